@@ -1,0 +1,1 @@
+"""The `inspect` command line: thin typer commands over the library."""

@@ -1,0 +1,74 @@
+"""What every command shares: the app, error handling, the --json output and the rich summary."""
+
+from __future__ import annotations
+
+import functools
+import json
+import logging
+import math
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from ..errors import InspectError
+
+app = typer.Typer(
+    name="inspect",
+    help="Post-excavation landscape inspection from the excavator's own stereo camera and LiDARs.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+err_console = Console(stderr=True)
+log = logging.getLogger("inspect_cli")
+
+
+def cli_errors(fn: Callable) -> Callable:
+    """Turn an InspectError into one red line on stderr and exit code 1; anything else is a bug and keeps its traceback."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except InspectError as err:
+            err_console.print(f"[bold red]error:[/] {err}", highlight=False, soft_wrap=True)
+            raise typer.Exit(1) from None
+
+    return wrapper
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    if hasattr(v, "item") and callable(v.item) and getattr(v, "ndim", 1) == 0:
+        return _clean(v.item())
+    if hasattr(v, "tolist"):
+        return _clean(v.tolist())
+    return v
+
+
+def emit(summary: dict, as_json: bool, title: str) -> None:
+    """Print ``summary`` as one JSON object on stdout with --json, and always a short table on stderr."""
+    summary = _clean(summary)
+    if as_json:
+        sys.stdout.write(json.dumps(summary) + "\n")
+        sys.stdout.flush()
+    if log.getEffectiveLevel() > logging.WARNING:
+        return
+    t = Table(title=title, show_header=False, title_justify="left")
+    for k, v in summary.items():
+        if isinstance(v, dict | list):
+            s = json.dumps(v)
+            v = s if len(s) < 100 else s[:97] + "..."
+        elif isinstance(v, float):
+            v = f"{v:.6g}"
+        t.add_row(str(k), str(v))
+    err_console.print(t)

@@ -1,0 +1,43 @@
+"""Entry point: `inspect` and its sub-commands (each module registers its commands on the shared app)."""
+
+from __future__ import annotations
+
+import logging
+
+import typer
+from rich.logging import RichHandler
+
+from .. import __version__, progress
+from ._common import app
+
+# Command modules: importing one registers its commands (heavy libraries are imported inside them).
+# from . import simulate as _simulate  # noqa: E402,F401
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"inspect {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    verbose: bool = typer.Option(False, "-v", "--verbose", help="Debug logging on stderr."),
+    quiet: bool = typer.Option(False, "-q", "--quiet", help="Only errors on stderr; no progress bars or summaries."),
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+) -> None:
+    """Post-excavation landscape inspection: simulate -> calibrate -> prior -> survey -> report."""
+    level = logging.DEBUG if verbose else logging.ERROR if quiet else logging.INFO
+    logger = logging.getLogger("inspect_cli")
+    logger.handlers[:] = [RichHandler(console=progress.stderr, show_path=False, show_time=False)]
+    logger.setLevel(level)
+    logger.propagate = False
+    progress.enable(not quiet)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,181 @@
+"""Elevation grids (DEMs) as GeoTIFF (rasterio) and .npz.
+
+A grid is axis-aligned in the vehicle frame (x forward, y left): cell (row, col) has its centre at
+x = x0_m + (col + 0.5) * cell_m, y = y0_m + (ny - row - 0.5) * cell_m, i.e. row 0 is the largest y,
+as a north-up raster with x as easting and y as northing. Bands are float32; NaN is "no data".
+rasterio is used rather than tifffile because it writes the georeferencing (transform, CRS, band
+descriptions, nodata) that GIS tools read.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputDataError
+from .atomic import atomic_path
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A regular grid in the vehicle frame."""
+
+    x0_m: float
+    """Smallest x of the grid's edge."""
+    y0_m: float
+    """Smallest y of the grid's edge."""
+    cell_m: float
+    """Edge of one square cell."""
+    nx: int
+    """Columns (along x)."""
+    ny: int
+    """Rows (along y, row 0 at the largest y)."""
+
+    @staticmethod
+    def covering(xmin: float, xmax: float, ymin: float, ymax: float, cell_m: float) -> Grid:
+        x0 = np.floor(xmin / cell_m) * cell_m
+        y0 = np.floor(ymin / cell_m) * cell_m
+        return Grid(float(x0), float(y0), float(cell_m), int(np.ceil((xmax - x0) / cell_m)), int(np.ceil((ymax - y0) / cell_m)))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.ny, self.nx)
+
+    def centers(self) -> tuple[np.ndarray, np.ndarray]:
+        """x and y of every cell centre, each ``(ny, nx)``."""
+        xs = self.x0_m + (np.arange(self.nx) + 0.5) * self.cell_m
+        ys = self.y0_m + (self.ny - np.arange(self.ny) - 0.5) * self.cell_m
+        return np.meshgrid(xs, ys)
+
+    def index(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Row, column and inside-mask of points; rows/cols are clipped where outside."""
+        col = np.floor((np.asarray(x) - self.x0_m) / self.cell_m).astype(np.int64)
+        row = self.ny - 1 - np.floor((np.asarray(y) - self.y0_m) / self.cell_m).astype(np.int64)
+        inside = (col >= 0) & (col < self.nx) & (row >= 0) & (row < self.ny)
+        return np.clip(row, 0, self.ny - 1), np.clip(col, 0, self.nx - 1), inside
+
+    def sample(self, band: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Bilinear interpolation of ``band`` at points; NaN outside the grid or next to no-data."""
+        fx = (np.asarray(x, float) - self.x0_m) / self.cell_m - 0.5
+        fy = self.ny - 0.5 - (np.asarray(y, float) - self.y0_m) / self.cell_m
+        c0 = np.floor(fx).astype(np.int64)
+        r0 = np.floor(fy).astype(np.int64)
+        ax = fx - c0
+        ay = fy - r0
+        ok = (c0 >= 0) & (c0 + 1 < self.nx) & (r0 >= 0) & (r0 + 1 < self.ny)
+        c0 = np.clip(c0, 0, self.nx - 2)
+        r0 = np.clip(r0, 0, self.ny - 2)
+        v = (
+            band[r0, c0] * (1 - ax) * (1 - ay)
+            + band[r0, c0 + 1] * ax * (1 - ay)
+            + band[r0 + 1, c0] * (1 - ax) * ay
+            + band[r0 + 1, c0 + 1] * ax * ay
+        )
+        return np.where(ok, v, np.nan)
+
+    def to_dict(self) -> dict:
+        return {"x0_m": self.x0_m, "y0_m": self.y0_m, "cell_m": self.cell_m, "nx": self.nx, "ny": self.ny}
+
+
+@dataclass(frozen=True)
+class Dem:
+    """A grid with named float bands, e.g. ``elevation``, ``sigma``, ``count``."""
+
+    grid: Grid
+    bands: dict[str, np.ndarray]
+    crs: str | None = None
+    """CRS (e.g. ``EPSG:32652``) when the grid is in site coordinates; None = vehicle frame."""
+    tags: dict | None = None
+
+    @property
+    def elevation(self) -> np.ndarray:
+        return self.bands["elevation"]
+
+    def band(self, name: str) -> np.ndarray:
+        if name not in self.bands:
+            raise InputDataError(f"DEM has no band '{name}' (has: {list(self.bands)})")
+        return self.bands[name]
+
+
+def write_dem(path: str | os.PathLike, dem: Dem) -> Path:
+    """Write a DEM as GeoTIFF (``.tif``) or compressed numpy (``.npz``), atomically."""
+    path = Path(path)
+    if path.suffix.lower() == ".npz":
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(
+                    f,
+                    grid=json.dumps(dem.grid.to_dict()),
+                    crs=dem.crs or "",
+                    tags=json.dumps(dem.tags or {}),
+                    band_names=np.array(list(dem.bands)),
+                    **{f"band_{k}": v.astype(np.float32) for k, v in dem.bands.items()},
+                )
+        return path
+    import rasterio
+    from rasterio.transform import from_origin
+
+    g = dem.grid
+    transform = from_origin(g.x0_m, g.y0_m + g.ny * g.cell_m, g.cell_m, g.cell_m)
+    with atomic_path(path) as tmp:
+        with rasterio.open(
+            tmp,
+            "w",
+            driver="GTiff",
+            width=g.nx,
+            height=g.ny,
+            count=len(dem.bands),
+            dtype="float32",
+            nodata=float("nan"),
+            transform=transform,
+            crs=dem.crs,
+            compress="deflate",
+        ) as ds:
+            for i, (name, arr) in enumerate(dem.bands.items(), start=1):
+                ds.write(arr.astype(np.float32), i)
+                ds.set_band_description(i, name)
+            ds.update_tags(frame="site" if dem.crs else "vehicle", **{k: str(v) for k, v in (dem.tags or {}).items()})
+    return path
+
+
+def read_dem(path: str | os.PathLike) -> Dem:
+    """Read a DEM written by ``write_dem`` (or any single-/multi-band north-up GeoTIFF)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputDataError(f"DEM not found: {path}")
+    if path.suffix.lower() == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                grid = Grid(**json.loads(str(z["grid"])))
+                bands = {str(n): z[f"band_{n}"].astype(np.float64) for n in z["band_names"]}
+                crs = str(z["crs"]) or None
+                tags = json.loads(str(z["tags"]))
+        except (KeyError, ValueError, OSError) as err:
+            raise InputDataError(f"{path}: not a DEM .npz written by inspect ({err})") from err
+        return Dem(grid, bands, crs, tags)
+    import rasterio
+    from rasterio.errors import RasterioIOError
+
+    try:
+        with rasterio.open(path) as ds:
+            t = ds.transform
+            if abs(t.b) > 1e-12 or abs(t.d) > 1e-12 or abs(abs(t.a) - abs(t.e)) > 1e-9 * abs(t.a) or t.e >= 0:
+                raise InputDataError(f"{path}: only north-up rasters with square cells are supported")
+            cell = abs(t.a)
+            grid = Grid(float(t.c), float(t.f - ds.height * cell), float(cell), ds.width, ds.height)
+            names = [d or ("elevation" if i == 0 else f"band{i + 1}") for i, d in enumerate(ds.descriptions)]
+            bands = {}
+            for i, n in enumerate(names, start=1):
+                a = ds.read(i).astype(np.float64)
+                if ds.nodata is not None and not np.isnan(ds.nodata):
+                    a[a == ds.nodata] = np.nan
+                bands[n] = a
+            crs = ds.crs.to_string() if ds.crs else None
+            tags = ds.tags()
+    except RasterioIOError as err:
+        raise InputDataError(f"{path}: not a readable GeoTIFF ({err})") from err
+    return Dem(grid, bands, crs, tags)
