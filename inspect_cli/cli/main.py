@@ -8,10 +8,10 @@ import typer
 from rich.logging import RichHandler
 
 from .. import __version__, progress
-from ._common import app
 
 # Command modules: importing one registers its commands (heavy libraries are imported inside them).
-# from . import simulate as _simulate  # noqa: E402,F401
+from . import simulate as _simulate  # noqa: E402,F401
+from ._common import app
 
 
 def _version(value: bool) -> None:

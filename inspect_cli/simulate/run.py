@@ -1,0 +1,354 @@
+"""`inspect simulate`: a synthetic excavation site with ground truth, rendered by ray casting.
+
+Writes the site folder of docs/formats.md: site.yaml, the nominal rig.yaml, survey/ (stereo sweep,
+joint readings with the paper's sensor errors, LiDAR scans), design/design.xml (LandXML TIN),
+calibration/ captures and truth/ (true rig, camera poses, as-built DEM and mesh).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .. import __version__
+from ..errors import ParameterError
+from ..geometry import make_T, transform_points
+from ..io.atomic import atomic_dir
+from ..io.dem import Dem, Grid, write_dem
+from ..io.pcd import write_pcd
+from ..io.tables import FRAME_COLUMNS, SCAN_COLUMNS, write_table
+from ..kinematics import Joints, T_vehicle_sensor, link_poses
+from ..landxml import write_landxml
+from ..progress import track
+from ..rig import Rig, save_rig
+from ..site import SITE_SCHEMA_VERSION, write_site_yaml
+from . import rigs
+from .scenes import SCENES, Terrain, albedo_raster, design_height, make_terrain
+from .sensors import LABEL_BODY, LABEL_TERRAIN, CameraRenderer, RayScene, box_mesh, grid_mesh, simulate_scan
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """What to simulate. Presets set the sizes; the noise figures are the paper's sensor errors."""
+
+    scene: str = "smooth-slope"
+    """One of SCENES."""
+    preset: str = "tiny"
+    """``tiny`` (seconds, for tests) or ``standard`` (the paper's sweep: 140 stereo frames at 1280x720)."""
+    seed: int = 0
+    frames: int = 12
+    """Stereo frames in the survey sweep."""
+    image_scale: float = 0.25
+    """Camera resolution relative to 1280x720 (the lens is the same)."""
+    terrain_cell_m: float = 0.05
+    """Spacing of the as-built mesh vertices (and of truth/asbuilt.tif)."""
+    texture_cell_m: float = 0.012
+    """Resolution of the soil texture."""
+    swing_range_deg: tuple[float, float] = (-30.0, 30.0)
+    sweep_duration_s: float = 60.0
+    boom_deg: float = rigs.BOOM_SURVEY_DEG
+    stick_deg: float = 10.0
+    """Stick held forward and up, out of the camera's view."""
+    bucket_deg: float = -100.0
+    swing_sigma_deg: float = 2.0
+    """Swing encoder error per reading (paper: 2 degree accuracy)."""
+    boom_sigma_deg: float = 0.1
+    """Boom IMU error per reading (paper: 0.1 degree)."""
+    vibration_deg: float = 0.05
+    """Amplitude of the boom's vibration about its axis during the sweep."""
+    lidar_beams: int = 16
+    lidar_azimuth: int = 512
+    lidar_scans: int = 6
+    """Revolutions written per LiDAR over the sweep (evenly spaced)."""
+    dust_fraction: float = 0.01
+    """Fraction of LiDAR returns from dust and falling soil."""
+    blur_fraction: float = 0.0
+    """Fraction of survey frames with motion blur (listed in truth/blurred_frames.csv)."""
+    noise_dn: float = 2.0
+    """Image noise, 1-sigma in 8-bit grey levels."""
+    calibration: bool = True
+    """Also render the calibration captures."""
+
+
+PRESETS = {
+    "tiny": {},
+    "standard": dict(
+        frames=140,
+        image_scale=1.0,
+        terrain_cell_m=0.02,
+        texture_cell_m=0.003,
+        lidar_beams=64,
+        lidar_azimuth=1024,
+        lidar_scans=60,
+    ),
+}
+
+
+def config_for(scene: str, preset: str, seed: int, **overrides) -> SimConfig:
+    if preset not in PRESETS:
+        raise ParameterError(f"unknown preset '{preset}' for --preset (choose tiny or standard)")
+    if scene not in SCENES:
+        raise ParameterError(f"unknown scene '{scene}' for --scene (choose one of: {', '.join(SCENES)})")
+    return SimConfig(scene=scene, preset=preset, seed=seed, **{**PRESETS[preset], **overrides})
+
+
+@dataclass(frozen=True)
+class SimResult:
+    root: Path
+    frames: int
+    images: int
+    lidar_points: int
+    roi_area_m2: float
+    seconds: float
+
+
+def _sensor_rig(rig: Rig, cfg: SimConfig) -> Rig:
+    lidars = {
+        n: replace(lid, beams=cfg.lidar_beams, azimuth_samples=cfg.lidar_azimuth)
+        for n, lid in rig.lidars.items()
+    }
+    out = replace(rig, lidars=lidars)
+    return rigs.scaled_rig(out, cfg.image_scale) if cfg.image_scale != 1.0 else out
+
+
+def _sweep_joints(cfg: SimConfig, t_s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """True joint angles (degrees) ``(N, 4)`` at times ``t_s``: swing eased from one end to the other, boom vibrating."""
+    a, b = cfg.swing_range_deg
+    u = np.clip(t_s / cfg.sweep_duration_s, 0, 1)
+    swing = a + (b - a) * (1 - np.cos(np.pi * u)) / 2
+    phase = rng.uniform(0, 2 * np.pi)
+    boom = cfg.boom_deg + cfg.vibration_deg * np.sin(2 * np.pi * 2.0 * t_s + phase)
+    return np.stack(
+        [swing, boom, np.full_like(t_s, cfg.stick_deg), np.full_like(t_s, cfg.bucket_deg)], axis=1
+    )
+
+
+def _readings(rig_true: Rig, true_deg: np.ndarray, cfg: SimConfig, rng: np.random.Generator) -> np.ndarray:
+    """What the encoder and IMUs report: true = reading + offset, plus per-reading noise."""
+    r = true_deg.copy()
+    r[:, 0] += -rig_true.arm.swing_offset_deg + rng.normal(0, cfg.swing_sigma_deg, len(r))
+    r[:, 1] += -rig_true.boom_joint.imu_offset_deg + rng.normal(0, cfg.boom_sigma_deg, len(r))
+    r[:, 2:] += rng.normal(0, 0.1, (len(r), 2))
+    return r
+
+
+def _true_joints(true_deg: np.ndarray) -> Joints:
+    return Joints(*np.radians(true_deg.T))
+
+
+def _body_meshes(rig: Rig, j: Joints, k: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    poses = link_poses(rig, j)
+    return [
+        box_mesh(poses[b.frame][k], b.center_m, b.half_extent_m)
+        for b in rig.arm.body_boxes
+        if b.frame != "cabin"
+    ] + [
+        box_mesh(poses["cabin"][k], b.center_m, b.half_extent_m)
+        for b in rig.arm.body_boxes
+        if b.frame == "cabin"
+    ]
+
+
+def _pose_row(T: np.ndarray) -> list[float]:
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(T[:3, :3]).as_quat()  # x y z w
+    return [float(v) for v in (*T[:3, 3], q[3], q[0], q[1], q[2])]
+
+
+POSE_COLUMNS = ("tx_m", "ty_m", "tz_m", "qw", "qx", "qy", "qz")
+
+
+def simulate(out: str | Path, cfg: SimConfig, force: bool = False) -> SimResult:
+    """Simulate a site into folder ``out`` (written atomically: a failure leaves nothing behind)."""
+    t0 = time.perf_counter()
+    out = Path(out)
+    if out.exists() and not force:
+        raise ParameterError(f"output folder exists: {out} (pass --force to replace it)")
+    rng = np.random.default_rng(cfg.seed)
+    rig_true = _sensor_rig(rigs.true_rig(rng), cfg)
+    rig_nom = _sensor_rig(rigs.nominal_rig(), cfg)
+    terrain = make_terrain(cfg.scene, cfg.terrain_cell_m, rng)
+    tex_grid, tex = albedo_raster(terrain, cfg.texture_cell_m, rng)
+
+    def albedo(p: np.ndarray, label: np.ndarray) -> np.ndarray:
+        return tex_grid.sample(tex, p[:, 0], p[:, 1])
+
+    V, F = grid_mesh(terrain.grid, terrain.asbuilt_m)
+    ground = RayScene()
+    ground.add(V, F, LABEL_TERRAIN)
+    sun = np.array(
+        [
+            np.cos(np.radians(50)) * np.cos(np.radians(135)),
+            np.cos(np.radians(50)) * np.sin(np.radians(135)),
+            np.sin(np.radians(50)),
+        ]
+    )
+
+    with atomic_dir(out, force=force) as root:
+        for d in ("survey/left", "survey/right", "survey/lidar", "design", "truth", "calibration"):
+            (root / d).mkdir(parents=True, exist_ok=True)
+        # Frames: the sweep.
+        t_s = np.linspace(0.0, cfg.sweep_duration_s, cfg.frames)
+        true_deg = _sweep_joints(cfg, t_s, rng)
+        read_deg = _readings(rig_true, true_deg, cfg, rng)
+        jt = _true_joints(true_deg)
+        T_v_left = T_vehicle_sensor(rig_true, jt, "left")
+        T_v_right = T_vehicle_sensor(rig_true, jt, "right")
+        renders = {
+            "left": CameraRenderer(rig_true.camera("left")),
+            "right": CameraRenderer(rig_true.camera("right")),
+        }
+        blurred = set(
+            rng.choice(cfg.frames, int(round(cfg.blur_fraction * cfg.frames)), replace=False).tolist()
+        )
+        rows, pose_rows = [], []
+        for k in track(range(cfg.frames), "rendering survey frames"):
+            gain = 1.0 + rng.normal(0, 0.04)
+            mb = int(rng.integers(9, 16)) if k in blurred else 0
+            names = {}
+            for cam, T in (("left", T_v_left[k]), ("right", T_v_right[k])):
+                img = renders[cam].render(
+                    ground, T, albedo, sun, rng, gain=gain, noise_dn=cfg.noise_dn, motion_blur_px=mb
+                )
+                names[cam] = f"{cam}/{k:06d}.png"
+                cv2.imwrite(str(root / "survey" / names[cam]), img)
+            rows.append([k, float(t_s[k]), *map(float, read_deg[k]), names["left"], names["right"]])
+            pose_rows.append([k, *_pose_row(T_v_left[k]), *_pose_row(T_v_right[k])])
+        write_table(root / "survey" / "frames.csv", FRAME_COLUMNS, rows)
+        write_table(
+            root / "truth" / "poses.csv",
+            ("frame", *(f"left_{c}" for c in POSE_COLUMNS), *(f"right_{c}" for c in POSE_COLUMNS)),
+            pose_rows,
+        )
+        write_table(
+            root / "truth" / "joints.csv",
+            ("frame", "timestamp_s", "swing_deg", "boom_deg", "stick_deg", "bucket_deg"),
+            [[k, float(t_s[k]), *map(float, true_deg[k])] for k in range(cfg.frames)],
+        )
+        write_table(root / "truth" / "blurred_frames.csv", ("frame",), [[k] for k in sorted(blurred)])
+
+        # LiDAR scans during the sweep, seeing the excavator's own arm too.
+        n_pts = 0
+        scan_rows = []
+        ts = np.linspace(0.0, cfg.sweep_duration_s, cfg.lidar_scans)
+        sdeg = _sweep_joints(cfg, ts, rng)
+        sread = _readings(rig_true, sdeg, cfg, rng)
+        sj = _true_joints(sdeg)
+        for k in track(range(cfg.lidar_scans), "scanning LiDARs"):
+            scene = RayScene()
+            scene.add(V, F, LABEL_TERRAIN)
+            for bv, bf in _body_meshes(rig_true, sj, k):
+                scene.add(bv, bf, LABEL_BODY)
+            for sensor in ("lidar_boom", "lidar_cabin"):
+                T = T_vehicle_sensor(
+                    rig_true,
+                    Joints(
+                        *(
+                            np.atleast_1d(a[k])
+                            for a in (sj.swing_rad, sj.boom_rad, sj.stick_rad, sj.bucket_rad)
+                        )
+                    ),
+                    sensor,
+                )[0]
+                pts = simulate_scan(scene, rig_true.lidars[sensor], T, rng, cfg.dust_fraction)
+                label = pts.pop("label")
+                name = f"{sensor}_{k:06d}.pcd"
+                write_pcd(root / "survey" / "lidar" / name, pts)
+                n_pts += label.size
+                scan_rows.append([len(scan_rows), float(ts[k]), sensor, name, *map(float, sread[k])])
+        write_table(root / "survey" / "lidar" / "scans.csv", SCAN_COLUMNS, scan_rows)
+
+        # Design as a LandXML TIN (a coarser grid: the design is smooth), truth as DEM + mesh.
+        dcell = 0.1 if cfg.preset == "standard" else 0.25
+        dgrid = Grid.covering(1.0, 11.0, -8.0, 8.0, dcell)
+        DX, DY = dgrid.centers()
+        dV, dF = grid_mesh(dgrid, design_height(cfg.scene, DX, DY))
+        write_landxml(root / "design" / "design.xml", {f"{cfg.scene}-design": (dV, dF)})
+        write_dem(
+            root / "truth" / "asbuilt.tif",
+            Dem(terrain.grid, {"elevation": terrain.asbuilt_m}, tags={"scene": cfg.scene}),
+        )
+        write_dem(
+            root / "truth" / "design.tif",
+            Dem(terrain.grid, {"elevation": terrain.design_m}, tags={"scene": cfg.scene}),
+        )
+        _write_roi_mesh(root / "truth" / "asbuilt.ply", terrain)
+        save_rig(replace(rig_true, name="truth"), root / "truth" / "rig.yaml")
+        save_rig(rig_nom, root / "rig.yaml")
+
+        if cfg.calibration:
+            _calibration_captures(root, rig_true, cfg, rng)
+
+        x0, x1, y0, y1 = terrain.roi
+        write_site_yaml(
+            root,
+            {
+                "schema_version": SITE_SCHEMA_VERSION,
+                "name": f"{cfg.scene}-{cfg.preset}-seed{cfg.seed}",
+                "units": "metre",
+                "frames": {
+                    "vehicle": "x forward, y left, z up; origin on the swing axis at ground level",
+                    "cameras": "OpenCV: x right, y down, z forward",
+                    "lidars": "z = spin axis",
+                },
+                "crs": None,
+                "T_site_vehicle": np.eye(4).tolist(),
+                "sensors": ["left", "right", "lidar_boom", "lidar_cabin"],
+                "roi_vehicle_m": {"xmin": x0, "xmax": x1, "ymin": y0, "ymax": y1},
+                "survey": {"frames": "survey/frames.csv", "lidar": "survey/lidar/scans.csv"},
+                "design": "design/design.xml",
+                "simulated": {
+                    "generator": f"inspect {__version__}",
+                    **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+                },
+            },
+        )
+    secs = time.perf_counter() - t0
+    log.info("simulated %s in %.1f s", out, secs)
+    return SimResult(out, cfg.frames, 2 * cfg.frames, n_pts, (x1 - x0) * (y1 - y0), secs)
+
+
+def _write_roi_mesh(path: Path, terrain: Terrain) -> None:
+    """The as-built mesh over the ROI (plus 0.5 m) as binary PLY, written with open3d."""
+    import open3d as o3d
+
+    from ..io.atomic import atomic_path
+
+    x0, x1, y0, y1 = terrain.roi
+    g = terrain.grid
+    X, Y = g.centers()
+    cols = np.flatnonzero((X[0] >= x0 - 0.5) & (X[0] <= x1 + 0.5))
+    rws = np.flatnonzero((Y[:, 0] >= y0 - 0.5) & (Y[:, 0] <= y1 + 0.5))
+    sub = Grid(
+        float(X[0, cols[0]] - g.cell_m / 2),
+        float(Y[rws[-1], 0] - g.cell_m / 2),
+        g.cell_m,
+        cols.size,
+        rws.size,
+    )
+    V, F = grid_mesh(sub, terrain.asbuilt_m[np.ix_(rws, cols)])
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F.astype(np.int32))
+    )
+    with atomic_path(path) as tmp:
+        o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, compressed=False, print_progress=False)
+
+
+def _calibration_captures(root: Path, rig_true: Rig, cfg: SimConfig, rng: np.random.Generator) -> None:
+    try:
+        from .captures import write_calibration_captures
+    except ImportError:  # the calibration capture synthesis lands with the calibration stage
+        log.warning("calibration captures are not simulated yet (inspect_cli/simulate/captures.py missing)")
+        return
+    write_calibration_captures(root, rig_true, cfg.preset, rng)
+
+
+__all__ = ["SimConfig", "SimResult", "simulate", "config_for", "PRESETS", "make_T", "transform_points"]
