@@ -1,0 +1,497 @@
+"""C2C: stereo camera intrinsics and the left-to-right extrinsic from checkerboard image pairs.
+
+Per camera: corners (``findChessboardCornersSB``, classic detector + ``cornerSubPix`` as fallback), then
+``calibrateCamera``; views whose reprojection RMS is far above the rest are reported and dropped, and the
+camera is calibrated again without them. Then ``stereoCalibrate`` with the intrinsics fixed (this behaves
+better than estimating everything at once, see docs/calibration.md), optionally followed by a joint
+refinement of all parameters. ``T_right_left`` is OpenCV's (R, T): ``p_right = T_right_left @ p_left``.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import CalibrationError, InputDataError, ParameterError
+from ..geometry import from_rotvec, invert, make_T, rotvec
+from ..rig import BoomJoint, Rig, Transform, save_rig
+from . import _report
+from .board import Board, detect_corners
+
+log = logging.getLogger(__name__)
+
+IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm")
+
+
+@dataclass(frozen=True)
+class C2CConfig:
+    model: str = "radtan"
+    """``radtan`` (pinhole, k1 k2 p1 p2 k3) or ``equidistant`` (pinhole fisheye, k1..k4)."""
+    fix_k3: bool = True
+    """Hold radtan k3 at 0: a 9x6 board rarely constrains it and a free k3 trades against k1, k2."""
+    detector: str = "sb"
+    """``sb`` (findChessboardCornersSB, classic as fallback) or ``classic`` only."""
+    outlier_factor: float = 3.0
+    """A view is an outlier when its RMS exceeds this many times the median view RMS ..."""
+    outlier_min_px: float = 0.3
+    """... and also exceeds this floor (so a very clean capture does not lose good views)."""
+    min_views: int = 3
+    """Fewest usable views per camera and stereo pairs."""
+    refine: bool = False
+    """After stereoCalibrate with fixed intrinsics, refine intrinsics and extrinsic jointly."""
+    min_tilt_range_deg: float = 20.0
+    """Warn when the board's tilt to the optical axis spans less than this over the views."""
+
+
+@dataclass(frozen=True)
+class ViewStat:
+    name: str
+    camera: str
+    rms_px: float
+    used: bool
+    tilt_deg: float = float("nan")
+    detector: str = ""
+
+
+@dataclass(frozen=True)
+class C2CResult:
+    cameras: dict[str, Camera]
+    T_right_left: Transform
+    stereo_rms_px: float
+    views: tuple[ViewStat, ...]
+    """Per camera and view: reprojection RMS and whether it was used."""
+    stereo_views: tuple[str, ...]
+    warnings: tuple[str, ...]
+    rig: Rig
+    rig_path: Path | None
+    report_path: Path | None
+    intrinsics_std: dict = field(default_factory=dict)
+    """Camera name -> 1-sigma of [fu, fv, pu, pv, distortion...] from calibrateCameraExtended (radtan only)."""
+
+    def summary(self) -> dict:
+        cams = [
+            {
+                "name": c.name,
+                "intrinsics": list(c.intrinsics),
+                "distortion_model": c.distortion_model,
+                "distortion_coeffs": list(c.distortion_coeffs),
+                "rms_px": c.rms_px,
+                "intrinsics_std": self.intrinsics_std.get(c.name),
+            }
+            for c in self.cameras.values()
+        ]
+        T = self.T_right_left.matrix
+        return {
+            "cameras": cams,
+            "stereo": {
+                "rms_px": self.stereo_rms_px,
+                "baseline_m": float(np.linalg.norm(T[:3, 3])),
+                "T_right_left": _report.mat_list(T),
+                "sigma": _report.sigma_summary(self.T_right_left.covariance),
+                "views": len(self.stereo_views),
+            },
+            "dropped_views": [f"{v.camera}/{v.name}" for v in self.views if not v.used],
+            "warnings": list(self.warnings),
+            "rig": None if self.rig_path is None else str(self.rig_path),
+            "report": None if self.report_path is None else str(self.report_path),
+        }
+
+
+def find_image_pairs(capture_dir: Path) -> tuple[dict[str, Path], dict[str, Path]]:
+    """Left and right images keyed by a shared name.
+
+    Either ``capture_dir/left/*`` and ``capture_dir/right/*`` (same file names, or names that differ only by a
+    ``left``/``right`` word), or one folder of ``left*.ext`` / ``right*.ext`` files (the OpenCV sample's
+    ``left01.jpg`` / ``right01.jpg``).
+    """
+    capture_dir = Path(capture_dir)
+    if not capture_dir.is_dir():
+        raise InputDataError(f"capture folder not found: {capture_dir}")
+
+    def images(d: Path) -> list[Path]:
+        return sorted(p for p in d.iterdir() if p.suffix.lower() in IMAGE_EXT and p.is_file())
+
+    def key(p: Path, side: str) -> str:
+        return re.sub(side, "", p.name, count=1, flags=re.IGNORECASE)
+
+    if (capture_dir / "left").is_dir() and (capture_dir / "right").is_dir():
+        left = {key(p, "left"): p for p in images(capture_dir / "left")}
+        right = {key(p, "right"): p for p in images(capture_dir / "right")}
+    else:
+        files = images(capture_dir)
+        left = {key(p, "left"): p for p in files if p.name.lower().startswith("left")}
+        right = {key(p, "right"): p for p in files if p.name.lower().startswith("right")}
+    if not left and not right:
+        raise InputDataError(
+            f"{capture_dir}: no images (expected left/ and right/ folders, or left*.png / right*.png files)"
+        )
+    return left, right
+
+
+def _read_gray(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise InputDataError(f"cannot read image {path}")
+    return img
+
+
+def _camera_from_cv(
+    name: str, K: np.ndarray, D: np.ndarray, size: tuple[int, int], model: str, rms: float
+) -> Camera:
+    d = np.asarray(D, float).ravel()
+    coeffs = tuple(float(v) for v in (d[:4] if model == "equidistant" else d[:5]))
+    return Camera(
+        name=name,
+        intrinsics=(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])),
+        resolution=(int(size[0]), int(size[1])),
+        distortion_model=model,
+        distortion_coeffs=coeffs,
+        rms_px=float(rms),
+    )
+
+
+def _view_rms(cam: Camera, obj: np.ndarray, uv: np.ndarray, T_cam_board: np.ndarray) -> float:
+    p = obj @ T_cam_board[:3, :3].T + T_cam_board[:3, 3]
+    pr, _ = cam.project(p)
+    return float(np.sqrt(np.mean(np.sum((pr - uv) ** 2, axis=1))))
+
+
+def _T_from_rt(r, t) -> np.ndarray:
+    return make_T(from_rotvec(np.asarray(r, float).ravel()), np.asarray(t, float).ravel())
+
+
+def _calibrate_mono(obj: np.ndarray, uvs: list[np.ndarray], size: tuple[int, int], cfg: C2CConfig, name: str):
+    """One camera: (Camera, list of T_cam_board, std of [fu fv pu pv dist...] or None)."""
+    import cv2
+
+    objs = [obj.astype(np.float32)] * len(uvs)
+    ims = [u.astype(np.float32).reshape(-1, 1, 2) for u in uvs]
+    if cfg.model == "equidistant":
+        flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+        try:
+            rms, K, D, rv, tv = cv2.fisheye.calibrate(
+                [o.reshape(-1, 1, 3).astype(np.float64) for o in objs],
+                [i.astype(np.float64) for i in ims],
+                size,
+                None,
+                None,
+                flags=flags,
+                criteria=crit,
+            )
+        except cv2.error as err:
+            raise CalibrationError(
+                f"camera '{name}': fisheye calibration failed ({err.msg}); add views or try --model radtan"
+            ) from err
+        std = None
+    else:
+        flags = cv2.CALIB_FIX_K3 if cfg.fix_k3 else 0
+        rms, K, D, rv, tv, std_i, _, _ = cv2.calibrateCameraExtended(objs, ims, size, None, None, flags=flags)
+        std = std_i.ravel()[:9]
+    cam = _camera_from_cv(name, K, D, size, cfg.model, rms)
+    return cam, [_T_from_rt(r, t) for r, t in zip(rv, tv, strict=True)], std
+
+
+def _tilt_deg(T_cam_board: np.ndarray) -> float:
+    """Angle between the board normal and the camera's optical axis."""
+    return float(np.degrees(np.arccos(np.clip(abs(T_cam_board[2, 2]), 0, 1))))
+
+
+def _coverage_warnings(name: str, uvs: list[np.ndarray], size: tuple[int, int]) -> list[str]:
+    w, h = size
+    allc = np.concatenate(uvs)
+    cells = np.zeros((3, 3), bool)
+    ix = np.clip((allc[:, 0] / w * 3).astype(int), 0, 2)
+    iy = np.clip((allc[:, 1] / h * 3).astype(int), 0, 2)
+    cells[iy, ix] = True
+    out = []
+    names = {(0, 0): "top-left", (0, 2): "top-right", (2, 0): "bottom-left", (2, 2): "bottom-right"}
+    empty = [n for (r, c), n in names.items() if not cells[r, c]]
+    if empty:
+        out.append(
+            f"camera '{name}': no board corners in the {', '.join(empty)} of the image; add views there (distortion is least constrained at the frame corners)"
+        )
+    return out
+
+
+def run(
+    capture_dir: str | Path,
+    board: Board,
+    rig: Rig | None = None,
+    out_rig: str | Path | None = None,
+    report_dir: str | Path | None = None,
+    config: C2CConfig = C2CConfig(),
+) -> C2CResult:
+    """Calibrate the stereo pair from the image pairs in ``capture_dir``.
+
+    Parameters
+    ----------
+    capture_dir
+        Folder with ``left/`` and ``right/`` images (or ``left*``/``right*`` files), see :func:`find_image_pairs`.
+    board
+        The checkerboard (inner corners, square size).
+    rig
+        Rig to update (cameras ``left``/``right`` and ``T_right_left`` are replaced). When None, a c2c-only
+        rig is made: the two cameras, ``T_right_left`` and a placeholder boom joint with source ``unknown``.
+    out_rig
+        Where to write the rig (atomically); None writes nothing.
+    report_dir
+        Folder for ``c2c.json``, ``c2c_views.png`` and ``c2c_coverage.png``; None writes no report.
+    """
+    import cv2
+
+    if config.model not in ("radtan", "equidistant"):
+        raise ParameterError(f"--model {config.model}: use radtan or equidistant")
+    left, right = find_image_pairs(Path(capture_dir))
+    obj = board.object_points()
+    det: dict[str, dict[str, np.ndarray]] = {"left": {}, "right": {}}
+    detector_used: dict[tuple[str, str], str] = {}
+    sizes: dict[str, tuple[int, int]] = {}
+    warnings: list[str] = []
+    for side, files in (("left", left), ("right", right)):
+        for k, p in files.items():
+            img = _read_gray(p)
+            s = (img.shape[1], img.shape[0])
+            if sizes.setdefault(side, s) != s:
+                raise InputDataError(
+                    f"{p}: image size {s[0]}x{s[1]} differs from the other {side} images ({sizes[side][0]}x{sizes[side][1]})"
+                )
+            c, how = detect_corners(img, board, config.detector)
+            if c is None:
+                log.info("board %dx%d not found in %s", board.cols, board.rows, p)
+                continue
+            det[side][k] = c
+            detector_used[(side, k)] = how
+    for side in ("left", "right"):
+        n_img = len(left if side == "left" else right)
+        if not det[side]:
+            raise InputDataError(
+                f"{capture_dir}: a {board.cols}x{board.rows} board was not found in any of the {n_img} {side} images "
+                "(check --board COLSxROWS counts inner corners, e.g. 9x6 for a 10x7-square board)"
+            )
+        missed = n_img - len(det[side])
+        if missed:
+            warnings.append(f"camera '{side}': board not found in {missed} of {n_img} images")
+    both = sorted(set(det["left"]) & set(det["right"]))
+    one_only = sorted(set(det["left"]) ^ set(det["right"]))
+    if one_only:
+        warnings.append(
+            f"board seen by one camera only in {len(one_only)} view(s) ({', '.join(one_only[:5])}): used for that camera's intrinsics, not for the stereo extrinsic"
+        )
+
+    views: list[ViewStat] = []
+    cams: dict[str, Camera] = {}
+    poses: dict[str, dict[str, np.ndarray]] = {}
+    stds: dict[str, list[float]] = {}
+    used_keys: dict[str, list[str]] = {}
+    for side in ("left", "right"):
+        keys = sorted(det[side])
+        if len(keys) < config.min_views:
+            raise CalibrationError(
+                f"camera '{side}': board found in only {len(keys)} images; need >= {config.min_views} (add views)"
+            )
+        cam, Ts, std = _calibrate_mono(obj, [det[side][k] for k in keys], sizes[side], config, side)
+        rms = np.array([_view_rms(cam, obj, det[side][k], T) for k, T in zip(keys, Ts, strict=True)])
+        thr = max(config.outlier_factor * float(np.median(rms)), config.outlier_min_px)
+        bad = [k for k, r in zip(keys, rms, strict=True) if r > thr]
+        if bad:
+            warnings.append(
+                f"camera '{side}': dropped {len(bad)} outlier view(s) {', '.join(bad)} (RMS above {thr:.3f} px)"
+            )
+            keep = [k for k in keys if k not in bad]
+            if len(keep) < config.min_views:
+                raise CalibrationError(
+                    f"camera '{side}': only {len(keep)} views left after dropping outliers; add views"
+                )
+            cam, Ts, std = _calibrate_mono(obj, [det[side][k] for k in keep], sizes[side], config, side)
+            keys_used = keep
+        else:
+            keys_used = keys
+        pose = dict(zip(keys_used, Ts, strict=True))
+        for k, r in zip(keys, rms, strict=True):
+            r_final = _view_rms(cam, obj, det[side][k], pose[k]) if k in pose else float(r)
+            views.append(
+                ViewStat(
+                    k,
+                    side,
+                    r_final,
+                    k in pose,
+                    _tilt_deg(pose[k]) if k in pose else float("nan"),
+                    detector_used[(side, k)],
+                )
+            )
+        cams[side] = cam
+        poses[side] = pose
+        used_keys[side] = keys_used
+        if std is not None:
+            stds[side] = [float(v) for v in std]
+        warnings += _coverage_warnings(side, [det[side][k] for k in keys_used], sizes[side])
+        tilts = np.array([_tilt_deg(T) for T in Ts])
+        if tilts.max() - tilts.min() < config.min_tilt_range_deg:
+            warnings.append(
+                f"camera '{side}': board tilt spans only {tilts.min():.0f}-{tilts.max():.0f} deg; add views tilted 30-45 deg about both board axes (focal length and principal point need it)"
+            )
+
+    stereo_keys = [k for k in both if k in poses["left"] and k in poses["right"]]
+    if len(stereo_keys) < config.min_views:
+        raise CalibrationError(
+            f"board found in both cameras in only {len(stereo_keys)} usable pairs; need >= {config.min_views} (add pairs)"
+        )
+    objs = [obj.astype(np.float32)] * len(stereo_keys)
+    L = [det["left"][k].astype(np.float32).reshape(-1, 1, 2) for k in stereo_keys]
+    R = [det["right"][k].astype(np.float32).reshape(-1, 1, 2) for k in stereo_keys]
+    cl, cr = cams["left"], cams["right"]
+    if sizes["left"] != sizes["right"]:
+        raise InputDataError(
+            f"{capture_dir}: left images are {sizes['left'][0]}x{sizes['left'][1]} but right images are {sizes['right'][0]}x{sizes['right'][1]}"
+        )
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+    if config.model == "equidistant":
+        o64 = [o.reshape(-1, 1, 3).astype(np.float64) for o in objs]
+        out = cv2.fisheye.stereoCalibrate(
+            o64,
+            [x.astype(np.float64) for x in L],
+            [x.astype(np.float64) for x in R],
+            cl.K,
+            cl.D,
+            cr.K,
+            cr.D,
+            sizes["left"],
+            flags=cv2.fisheye.CALIB_FIX_INTRINSIC,
+            criteria=crit,
+        )
+        Rrl, Trl = out[5], out[6]
+    else:
+        flags = cv2.CALIB_FIX_INTRINSIC
+        out = cv2.stereoCalibrateExtended(
+            objs, L, R, cl.K, cl.D, cr.K, cr.D, sizes["left"], None, None, flags=flags, criteria=crit
+        )
+        Rrl, Trl = out[5], out[6]
+        if config.refine:
+            fl = cv2.CALIB_USE_INTRINSIC_GUESS | (cv2.CALIB_FIX_K3 if config.fix_k3 else 0)
+            out = cv2.stereoCalibrateExtended(
+                objs, L, R, cl.K, cl.D, cr.K, cr.D, sizes["left"], Rrl, Trl, flags=fl, criteria=crit
+            )
+            cl = _camera_from_cv("left", out[1], out[2], sizes["left"], "radtan", cl.rms_px)
+            cr = _camera_from_cv("right", out[3], out[4], sizes["right"], "radtan", cr.rms_px)
+            Rrl, Trl = out[5], out[6]
+    T_rl = make_T(np.asarray(Rrl), np.asarray(Trl).ravel())
+
+    # Stereo RMS over both images with the left board poses re-solved under the final intrinsics.
+    sq_err = []
+    rel = []
+    for k in stereo_keys:
+        T_lb = _pnp(cl, obj, det["left"][k])
+        T_rb = _pnp(cr, obj, det["right"][k])
+        rel.append(T_rb @ invert(T_lb))
+        pl, _ = cl.project(obj @ T_lb[:3, :3].T + T_lb[:3, 3])
+        T_rb_s = T_rl @ T_lb
+        pr, _ = cr.project(obj @ T_rb_s[:3, :3].T + T_rb_s[:3, 3])
+        sq_err.append(np.sum((pl - det["left"][k]) ** 2, axis=1))
+        sq_err.append(np.sum((pr - det["right"][k]) ** 2, axis=1))
+    stereo_rms = float(np.sqrt(np.mean(np.concatenate(sq_err))))
+    # Covariance from the spread of the per-view relative poses: each view is one independent estimate,
+    # the joint solution is close to their mean, so its covariance is about their scatter / N.
+    rel = np.array(rel)
+    d = np.concatenate([rotvec(rel[:, :3, :3] @ T_rl[:3, :3].T), rel[:, :3, 3] - T_rl[:3, 3]], axis=1)
+    cov = np.cov(d.T) / len(stereo_keys)
+    tr = Transform("T_right_left", T_rl, covariance=cov, rms=stereo_rms, rms_unit="px", source="c2c")
+    for side, cam in (("left", cl), ("right", cr)):
+        extra = {"calibration": {"source": "c2c", "views": len(used_keys[side]), "detector": config.detector}}
+        if side in stds and not config.refine:
+            extra["calibration"]["intrinsics_std"] = stds[side][:4]
+            extra["calibration"]["distortion_std"] = stds[side][4:]
+        cams[side] = replace(cam, extra=extra)
+
+    if rig is None:
+        new_rig = Rig(
+            cameras=dict(cams),
+            transforms={"T_right_left": tr},
+            boom_joint=BoomJoint((0.0, 0.0, 0.0), (0.0, -1.0, 0.0), 0.0, source="unknown"),
+            name="c2c",
+            notes="c2c-only rig: cameras and T_right_left calibrated; boom_joint is a placeholder (source 'unknown'), no LiDARs or boom mounts.",
+        )
+    else:
+        new_rig = rig.with_camera(cams["left"]).with_camera(cams["right"]).with_transform(tr)
+    rig_path = save_rig(new_rig, out_rig) if out_rig is not None else None
+    res = C2CResult(
+        cameras=dict(cams),
+        T_right_left=tr,
+        stereo_rms_px=stereo_rms,
+        views=tuple(views),
+        stereo_views=tuple(stereo_keys),
+        warnings=tuple(warnings),
+        rig=new_rig,
+        rig_path=rig_path,
+        report_path=None,
+        intrinsics_std={k: v[:4] for k, v in stds.items()},
+    )
+    for w in warnings:
+        log.warning(w)
+    if report_dir is not None:
+        res = replace(res, report_path=_write_report(Path(report_dir), res, det, sizes, config))
+    return res
+
+
+def _pnp(cam: Camera, obj: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """``T_cam_board`` from corners, by PnP on undistorted normalised coordinates (works for both lens models)."""
+    import cv2
+
+    xy = cam.undistort_normalized(uv)
+    ok, r, t = cv2.solvePnP(obj, xy.reshape(-1, 1, 2), np.eye(3), None, flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        raise CalibrationError(f"camera '{cam.name}': PnP failed on a board view")
+    # Refine in pixel space, where the corner noise is isotropic.
+    T = _T_from_rt(r, t)
+    return refine_pose_px(cam, obj, uv, T)
+
+
+def refine_pose_px(cam: Camera, obj: np.ndarray, uv: np.ndarray, T0: np.ndarray) -> np.ndarray:
+    """Gauss-Newton on pixel reprojection error from an initial ``T_cam_board`` (any lens model)."""
+    from scipy.optimize import least_squares
+
+    def res(x):
+        T = make_T(from_rotvec(x[:3]) @ T0[:3, :3], T0[:3, 3] + x[3:])
+        p = obj @ T[:3, :3].T + T[:3, 3]
+        return (cam.project(p)[0] - uv).ravel()
+
+    sol = least_squares(res, np.zeros(6), method="lm", x_scale="jac")
+    x = sol.x
+    return make_T(from_rotvec(x[:3]) @ T0[:3, :3], T0[:3, 3] + x[3:])
+
+
+def _write_report(d: Path, res: C2CResult, det, sizes, cfg: C2CConfig) -> Path:
+    d.mkdir(parents=True, exist_ok=True)
+    data = res.summary()
+    data["views"] = [
+        {
+            "name": v.name,
+            "camera": v.camera,
+            "rms_px": v.rms_px,
+            "used": v.used,
+            "tilt_deg": v.tilt_deg,
+            "detector": v.detector,
+        }
+        for v in res.views
+    ]
+    data["config"] = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
+    names = sorted({v.name for v in res.views})
+    series = {}
+    for cam in ("left", "right"):
+        m = {v.name: v.rms_px for v in res.views if v.camera == cam}
+        series[cam] = np.array([m.get(n, np.nan) for n in names])
+    _report.plot_bars(
+        d / "c2c_views.png", names, series, "reprojection RMS (px)", "C2C per-view reprojection error"
+    )
+    used = {
+        cam: [det[cam][v.name] for v in res.views if v.camera == cam and v.used] for cam in ("left", "right")
+    }
+    _report.plot_coverage(d / "c2c_coverage.png", used, sizes)
+    return _report.write_json(d / "c2c.json", data)

@@ -1,0 +1,55 @@
+"""`inspect calibrate ...`: C2C, L2C, L2L, S2V, all four on a site, diff of two rigs, export."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ._common import app, cli_errors, emit
+
+calibrate_app = typer.Typer(
+    help="Calibrate the rig from checkerboard captures (paper IV-C) and compare/export rigs.",
+    no_args_is_help=True,
+)
+app.add_typer(calibrate_app, name="calibrate")
+
+_RIG_OUT = typer.Option(None, "-o", "--out", help="rig.yaml to write (default: --rig, updated in place).")
+_REPORT = typer.Option(
+    None, "--report", help="Report folder (default: calibration_report/ beside the output rig)."
+)
+_JSON = typer.Option(False, "--json", help="Print the key figures as JSON on stdout.")
+
+
+@calibrate_app.callback()
+def _calibrate() -> None:
+    """Calibrate the rig from checkerboard captures (paper IV-C) and compare/export rigs."""
+
+
+@calibrate_app.command("c2c")
+@cli_errors
+def c2c_cmd(
+    capture_dir: Path = typer.Argument(
+        ..., help="Folder with left/ and right/ images (or left*/right* files)."
+    ),
+    board: str = typer.Option(None, "--board", help="Inner corners COLSxROWS, e.g. 9x6."),
+    square: float = typer.Option(None, "--square", help="Square edge in metres, e.g. 0.03."),
+    board_file: Path = typer.Option(
+        None, "--board-file", help="Board YAML (calib/*.yaml) instead of --board/--square."
+    ),
+    rig: Path = typer.Option(None, "--rig", help="rig.yaml to update (default: write a c2c-only rig)."),
+    out: Path = _RIG_OUT,
+    report: Path = _REPORT,
+    model: str = typer.Option("radtan", "--model", help="radtan (pinhole) or equidistant (fisheye)."),
+    refine: bool = typer.Option(
+        False,
+        "--refine",
+        help="Joint refinement of intrinsics + extrinsic after the fixed-intrinsics stereo solve.",
+    ),
+    as_json: bool = _JSON,
+) -> None:
+    """Stereo intrinsics and T_right_left from checkerboard image pairs."""
+    from ..calibrate import api
+
+    res = api.c2c(capture_dir, board, square, board_file, rig, out, report, model=model, refine=refine)
+    emit(res.summary(), as_json, "c2c")

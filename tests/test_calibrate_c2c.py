@@ -1,0 +1,149 @@
+"""C2C on the real OpenCV/Bouguet stereo sample and CLI behaviour."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from inspect_cli.calibrate import c2c
+from inspect_cli.calibrate.board import board_from_spec, load_board
+from inspect_cli.cli.main import app
+from inspect_cli.rig import load_rig
+
+REPO = Path(__file__).resolve().parents[1]
+# Bouguet's published stereo result (README of the sample): T in mm, right camera w.r.t. left.
+BOUGUET_T_MM = np.array([-99.80198, 1.12443, 0.05041])
+BOUGUET_FC = {"left": (533.00371, 533.15260), "right": (536.98262, 536.56938)}
+
+
+@pytest.fixture(scope="module")
+def sample(shared_data) -> Path:
+    d = shared_data / "opencv-stereo-chessboard"
+    if not d.is_dir():
+        pytest.skip("opencv-stereo-chessboard sample absent")
+    return d
+
+
+@pytest.fixture(scope="module")
+def real_result(sample, tmp_path_factory):
+    out = tmp_path_factory.mktemp("c2c")
+    board = load_board(REPO / "calib" / "board-9x6-30mm.yaml")
+    return c2c.run(sample, board, out_rig=out / "rig.yaml", report_dir=out / "report")
+
+
+@pytest.mark.slow
+def test_real_sample_matches_bouguet(real_result):
+    r = real_result
+    baseline = np.linalg.norm(r.T_right_left.matrix[:3, 3])
+    assert abs(baseline - np.linalg.norm(BOUGUET_T_MM) / 1000) / (np.linalg.norm(BOUGUET_T_MM) / 1000) < 0.005
+    for name, (fu, fv) in BOUGUET_FC.items():
+        cam = r.cameras[name]
+        assert abs(cam.intrinsics[0] - fu) / fu < 0.01
+        assert abs(cam.intrinsics[1] - fv) / fv < 0.01
+        assert cam.rms_px < 0.3  # SB detector; the classic one gives ~0.41-0.46 px on this sample
+    # Direction of the baseline too: the right camera is ~100 mm along the left camera's +x, so T is -x.
+    t = r.T_right_left.matrix[:3, 3]
+    assert (
+        np.degrees(np.arccos(np.dot(t, BOUGUET_T_MM) / np.linalg.norm(t) / np.linalg.norm(BOUGUET_T_MM)))
+        < 1.0
+    )
+    assert r.stereo_rms_px < 0.35
+    assert len(r.stereo_views) >= 12
+
+
+@pytest.mark.slow
+def test_real_sample_writes_rig_and_report(real_result):
+    rig = load_rig(real_result.rig_path)
+    assert rig.boom_joint.source == "unknown"
+    assert rig.transforms["T_right_left"].source == "c2c"
+    assert rig.transforms["T_right_left"].covariance is not None
+    rep = json.loads((real_result.report_path).read_text())
+    assert {"cameras", "stereo", "views"} <= set(rep)
+    assert (real_result.report_path.parent / "c2c_views.png").stat().st_size > 1000
+    assert (real_result.report_path.parent / "c2c_coverage.png").stat().st_size > 1000
+    # Intrinsic standard deviations come from calibrateCameraExtended and are sub-pixel here.
+    assert all(0 < s < 2.0 for s in rig.cameras["left"].extra["calibration"]["intrinsics_std"])
+
+
+def test_pairing_left_right_folders(tmp_path):
+    for side in ("left", "right"):
+        (tmp_path / side).mkdir()
+        for k in ("000", "001"):
+            (tmp_path / side / f"{k}.png").write_bytes(b"")
+    (tmp_path / "right" / "002.png").write_bytes(b"")
+    left, right = c2c.find_image_pairs(tmp_path)
+    assert sorted(left) == ["000.png", "001.png"]
+    assert sorted(right) == ["000.png", "001.png", "002.png"]
+
+
+def test_board_spec():
+    b = board_from_spec("9x6", 0.03)
+    assert b.object_points().shape == (54, 3)
+    assert np.allclose(b.object_points()[8], [0.24, 0, 0])
+    assert b.orientable
+
+
+def test_cli_help():
+    r = CliRunner().invoke(app, ["calibrate", "c2c", "--help"])
+    assert r.exit_code == 0
+    assert "--board" in r.output
+
+
+@pytest.mark.slow
+def test_cli_c2c_json(sample, tmp_path):
+    r = CliRunner().invoke(
+        app,
+        [
+            "-q",
+            "calibrate",
+            "c2c",
+            str(sample),
+            "--board",
+            "9x6",
+            "--square",
+            "0.03",
+            "-o",
+            str(tmp_path / "rig.yaml"),
+            "--json",
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    assert [c["name"] for c in d["cameras"]] == ["left", "right"]
+    assert len(d["cameras"][0]["intrinsics"]) == 4
+    assert abs(d["stereo"]["baseline_m"] - 0.0998) < 0.0005
+    assert np.array(d["stereo"]["T_right_left"]).shape == (4, 4)
+    assert (tmp_path / "rig.yaml").is_file()
+
+
+def test_cli_bad_board(sample, tmp_path):
+    # A few images are enough to show the message; link them so the test stays fast.
+    for f in ("left01.jpg", "right01.jpg", "left02.jpg", "right02.jpg"):
+        (tmp_path / f).symlink_to(sample / f)
+    r = CliRunner().invoke(
+        app,
+        [
+            "calibrate",
+            "c2c",
+            str(tmp_path),
+            "--board",
+            "7x7",
+            "--square",
+            "0.03",
+            "-o",
+            str(tmp_path / "rig.yaml"),
+        ],
+    )
+    assert r.exit_code == 1
+    assert "was not found in any" in r.output and "--board" in r.output
+    assert not (tmp_path / "rig.yaml").exists()
+
+
+def test_cli_missing_square(tmp_path):
+    r = CliRunner().invoke(app, ["calibrate", "c2c", str(tmp_path), "--board", "9x6"])
+    assert r.exit_code == 1
+    assert "--square" in r.output
