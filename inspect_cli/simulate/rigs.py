@@ -25,9 +25,7 @@ def _camera_mount(along_m: float, below_m: float, lateral_m: float, down_deg: fl
 
 def nominal_rig() -> Rig:
     """The CAD rig: round numbers from the drawings, no calibration."""
-    left = Camera(
-        "left", (900.0, 900.0, 639.5, 359.5), (1280, 720), "radtan", (-0.10, 0.04, 0.0, 0.0, 0.0)
-    )
+    left = Camera("left", (900.0, 900.0, 639.5, 359.5), (1280, 720), "radtan", (-0.10, 0.04, 0.0, 0.0, 0.0))
     right = replace(left, name="right")
     baseline_m = 0.25
     T_boom_left = _camera_mount(3.0, 0.35, baseline_m / 2, 75.0)
@@ -35,16 +33,20 @@ def nominal_rig() -> Rig:
     # Boom LiDAR under the boom, spin axis (its z) parallel to the boom axis (boom -y): it sweeps the
     # vertical plane ahead. Its x points along the boom.
     R_bl = np.stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]], axis=1)
-    T_boom_lidar_boom = make_T(R_bl, [2.4, 0.0, -0.45])
+    T_boom_lidar_boom = make_T(R_bl, [2.4, 0.0, -0.75])
     # Cabin LiDAR on the cabin's left side, spin axis tilted 10 degrees forward.
     T_cabin_lidar_cabin = make_T(rot_axis_angle(np.array([0, 1.0, 0]), np.radians(10.0)), [0.4, 1.4, 2.9])
     boxes = (
-        Box("cabin", (-1.2, 0.6, 1.7), (1.8, 0.9, 1.3)),  # cabin and engine housing
+        Box(
+            "cabin", (-1.2, -0.1, 1.7), (1.8, 1.2, 1.3)
+        ),  # cabin and engine housing; the cabin LiDAR is beside it
         Box("boom", (2.85, 0.0, 0.0), (2.95, 0.45, 0.45)),
         Box("stick", (1.45, 0.0, 0.0), (1.55, 0.3, 0.3)),
         Box("bucket", (0.7, 0.0, 0.0), (0.8, 0.65, 0.5)),
     )
-    arm = Arm(boom_length_m=5.7, stick_length_m=2.9, bucket_length_m=1.4, swing_offset_deg=0.0, body_boxes=boxes)
+    arm = Arm(
+        boom_length_m=5.7, stick_length_m=2.9, bucket_length_m=1.4, swing_offset_deg=0.0, body_boxes=boxes
+    )
     lidars = {
         "lidar_boom": Lidar("lidar_boom", 64, (-22.5, 22.5), 1024, 10.0, 0.03, 0.0, 60.0),
         "lidar_cabin": Lidar("lidar_cabin", 64, (-22.5, 22.5), 1024, 10.0, 0.03, 0.0, 60.0),
@@ -59,7 +61,14 @@ def nominal_rig() -> Rig:
         }.items()
     }
     joint = BoomJoint((0.6, 0.0, 2.1), (0.0, -1.0, 0.0), 0.0)
-    return Rig(cameras={"left": left, "right": right}, transforms=tr, boom_joint=joint, lidars=lidars, arm=arm, name="nominal")
+    return Rig(
+        cameras={"left": left, "right": right},
+        transforms=tr,
+        boom_joint=joint,
+        lidars=lidars,
+        arm=arm,
+        name="nominal",
+    )
 
 
 def true_rig(rng: np.random.Generator) -> Rig:
@@ -85,7 +94,10 @@ def true_rig(rng: np.random.Generator) -> Rig:
     }
     axis = rot_axis_angle(rng.normal(size=3), np.radians(0.5)) @ np.array(nom.boom_joint.axis_direction_cabin)
     joint = BoomJoint(
-        tuple(np.array(nom.boom_joint.axis_point_cabin_m) + rng.normal(0, 0.02, 3)), tuple(axis), float(rng.normal(0, 0.5)), source="truth"
+        tuple(np.array(nom.boom_joint.axis_point_cabin_m) + rng.normal(0, 0.02, 3)),
+        tuple(axis),
+        float(rng.normal(0, 0.5)),
+        source="truth",
     )
     lidars = {
         "lidar_boom": replace(nom.lidars["lidar_boom"], range_offset_m=0.02),

@@ -193,7 +193,14 @@ def simulate(out: str | Path, cfg: SimConfig, force: bool = False) -> SimResult:
     )
 
     with atomic_dir(out, force=force) as root:
-        for d in ("survey/left", "survey/right", "survey/lidar", "design", "truth", "calibration"):
+        for d in (
+            "survey/left",
+            "survey/right",
+            "survey/lidar",
+            "design",
+            "truth/lidar_labels",
+            "calibration",
+        ):
             (root / d).mkdir(parents=True, exist_ok=True)
         # Frames: the sweep.
         t_s = np.linspace(0.0, cfg.sweep_duration_s, cfg.frames)
@@ -262,9 +269,16 @@ def simulate(out: str | Path, cfg: SimConfig, force: bool = False) -> SimResult:
                 label = pts.pop("label")
                 name = f"{sensor}_{k:06d}.pcd"
                 write_pcd(root / "survey" / "lidar" / name, pts)
+                # What each return really hit, for tests only: a real LiDAR does not label its points.
+                np.save(root / "truth" / "lidar_labels" / f"{sensor}_{k:06d}.npy", label.astype(np.uint8))
                 n_pts += label.size
                 scan_rows.append([len(scan_rows), float(ts[k]), sensor, name, *map(float, sread[k])])
         write_table(root / "survey" / "lidar" / "scans.csv", SCAN_COLUMNS, scan_rows)
+        write_table(
+            root / "truth" / "lidar_joints.csv",
+            ("scan", "timestamp_s", "swing_deg", "boom_deg", "stick_deg", "bucket_deg"),
+            [[i, float(ts[i // 2]), *map(float, sdeg[i // 2])] for i in range(len(scan_rows))],
+        )
 
         # Design as a LandXML TIN (a coarser grid: the design is smooth), truth as DEM + mesh.
         dcell = 0.1 if cfg.preset == "standard" else 0.25
