@@ -53,3 +53,36 @@ def c2c_cmd(
 
     res = api.c2c(capture_dir, board, square, board_file, rig, out, report, model=model, refine=refine)
     emit(res.summary(), as_json, "c2c")
+
+
+@calibrate_app.command("diff")
+@cli_errors
+def diff_cmd(
+    rig_a: Path = typer.Argument(
+        ..., help="First rig.yaml (e.g. the previous calibration or truth/rig.yaml)."
+    ),
+    rig_b: Path = typer.Argument(..., help="Second rig.yaml."),
+    as_json: bool = _JSON,
+) -> None:
+    """How two calibrations differ: rotation (deg) / translation (m) per transform, focal / principal point (px) per camera."""
+    from ..calibrate import diff
+
+    emit(diff.run(rig_a, rig_b).summary(), as_json, f"diff {rig_a} {rig_b}")
+
+
+@calibrate_app.command("export")
+@cli_errors
+def export_cmd(
+    rig: Path = typer.Argument(..., help="rig.yaml to export."),
+    to: str = typer.Option(
+        ..., "--to", help="kalibr (camchain), opencv (stereo YAML) or ros (camera_info left/right)."
+    ),
+    out: Path = typer.Option(
+        None, "-o", "--out", help="Output file (folder for ros); default beside the rig."
+    ),
+    as_json: bool = _JSON,
+) -> None:
+    """Export the stereo calibration to Kalibr, OpenCV or ROS camera_info."""
+    from ..calibrate import export
+
+    emit(export.run(rig, to, out).summary(), as_json, f"export {to}")
