@@ -1,0 +1,10 @@
+"""The report stage: as-built vs design (see docs/report.md).
+
+``run(asbuilt, design, out_dir, ReportConfig(...)) -> ReportResult`` writes report.html, deviation.png,
+deviation.tif, summary.json, hotspots.csv and hotspots.geojson.
+"""
+
+from .config import ReportConfig, ReportResult
+from .run import key_figures, load_asbuilt, run
+
+__all__ = ["ReportConfig", "ReportResult", "key_figures", "load_asbuilt", "run"]

@@ -1,0 +1,352 @@
+"""The report stage: as-built DEM against a design surface -> REPORT_DIR with HTML, rasters, tables."""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import hashlib
+import io
+import json
+import logging
+import os
+import platform
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..design import Surface, load_design
+from ..errors import InputDataError
+from ..io.atomic import atomic_dir
+from ..io.dem import Dem, read_dem, write_dem
+from . import analysis, figures
+from .config import ReportConfig, ReportResult
+from .html import render_html
+
+log = logging.getLogger(__name__)
+
+SCHEMA = "inspect-report/1"
+DEM_NAMES = ("dem.tif", "dem.npz")
+#: |median deviation| beyond this is more likely a datum or unit mismatch than digging.
+DATUM_WARNING_M = 1.0
+
+
+def load_asbuilt(path: str | os.PathLike) -> tuple[Dem, Path]:
+    """The as-built DEM: OUT/dem.tif (or dem.npz) of a survey output folder, or a DEM file given directly."""
+    p = Path(path)
+    if p.is_dir():
+        for name in DEM_NAMES:
+            if (p / name).is_file():
+                p = p / name
+                break
+        else:
+            raise InputDataError(
+                f"{p}: no dem.tif or dem.npz in this folder (pass a survey output folder or a DEM .tif/.npz)"
+            )
+    elif not p.exists():
+        raise InputDataError(f"as-built not found: {p} (pass a survey output folder or a DEM .tif/.npz)")
+    elif p.suffix.lower() not in (".tif", ".tiff", ".npz"):
+        raise InputDataError(f"{p}: the as-built must be a DEM .tif/.npz or a survey output folder")
+    dem = read_dem(p)
+    if "elevation" not in dem.bands:
+        raise InputDataError(f"{p}: the DEM has no 'elevation' band (has: {', '.join(dem.bands)})")
+    return dem, p
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def key_figures(summary: dict) -> dict:
+    """The flat subset of summary.json that ``inspect report --json`` prints (docs/report.md)."""
+    st, a, v = summary["statistics"], summary["areas"], summary["volumes"]
+    out = {
+        "report_dir": summary["report_dir"],
+        "verdict": summary["verdict"],
+        "pass": summary["pass"],
+        "count": st["count"],
+        "bias_m": st["bias_m"],
+        "mean_m": st["mean_m"],
+        "median_m": st["median_m"],
+        "std_m": st["std_m"],
+        "rmse_m": st["rmse_m"],
+        "nmad_m": st["nmad_m"],
+        "percent_within": a["percent_within"],
+        "percent_above": a["percent_above"],
+        "percent_below": a["percent_below"],
+        "percent_uncertain": a["percent_uncertain"],
+        "percent_uncovered": a["percent_uncovered"],
+        "cut_m3": v["cut_m3"],
+        "fill_m3": v["fill_m3"],
+        "net_m3": v["net_m3"],
+        "hotspots": summary["hotspots"]["count"],
+    }
+    c = summary.get("checkpoints")
+    if c:
+        out["checkpoint_rmse_m"] = c["rmse_m"]
+        out["checkpoint_le90_m"] = c["le90_m"]
+    return out
+
+
+def _hotspots_geojson(labels: np.ndarray, hs: list[dict], dem: Dem) -> dict:
+    """Hotspot outlines (cell edges) as GeoJSON polygons in the DEM's coordinates."""
+    from rasterio.features import shapes
+    from rasterio.transform import from_origin
+
+    g = dem.grid
+    tr = from_origin(g.x0_m, g.y0_m + g.ny * g.cell_m, g.cell_m, g.cell_m)
+    polys: dict[int, list] = {}
+    for geom, val in shapes(labels.astype(np.int32), mask=labels > 0, transform=tr, connectivity=8):
+        polys.setdefault(int(val), []).append(geom["coordinates"])
+    feats = []
+    for h in hs:
+        p = polys.get(h["id"], [])
+        geom = (
+            {"type": "Polygon", "coordinates": p[0]}
+            if len(p) == 1
+            else {"type": "MultiPolygon", "coordinates": p}
+        )
+        feats.append({"type": "Feature", "id": h["id"], "geometry": geom, "properties": h})
+    fc = {"type": "FeatureCollection", "features": feats}
+    # RFC 7946 assumes WGS84; these are projected / vehicle-frame metres, so say which (GeoJSON 2008 "crs" member).
+    fc["crs"] = {
+        "type": "name",
+        "properties": {"name": dem.crs or "vehicle frame (x forward, y left, metres)"},
+    }
+    return fc
+
+
+def _write_hotspots_csv(path: Path, hs: list[dict]) -> None:
+    cols = ["id", "kind", "cells", "area_m2", "mean_deviation_m", "max_deviation_m", "volume_m3", "centroid_x_m",
+            "centroid_y_m", "extreme_x_m", "extreme_y_m", "xmin_m", "xmax_m", "ymin_m", "ymax_m"]  # fmt: skip
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        w.writerows([[f"{h[c]:.6f}" if isinstance(h[c], float) else h[c] for c in cols] for h in hs])
+
+
+def _read_checkpoints(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    from ..io.tables import read_table
+
+    t = read_table(path, ("x", "y", "z"))
+    names = next((list(map(str, t[c])) for c in ("name", "id", "point") if c in t.columns), None)
+    return t["x"], t["y"], t["z"], names or [str(i + 1) for i in range(len(t))]
+
+
+def run(
+    asbuilt: str | os.PathLike,
+    design: str | os.PathLike | Surface,
+    out_dir: str | os.PathLike,
+    cfg: ReportConfig = ReportConfig(),
+    surface: str | None = None,
+    checkpoints: str | os.PathLike | None = None,
+    force: bool = False,
+    command: str | None = None,
+) -> ReportResult:
+    """Compare an as-built DEM with a design and write the report folder.
+
+    Parameters
+    ----------
+    asbuilt
+        Survey output folder (holding dem.tif with bands elevation, sigma, count) or a DEM .tif/.npz.
+    design
+        A design file or ``plane:`` spec (see inspect_cli.design), or an already loaded ``Surface``.
+    out_dir
+        Report folder; written under a temporary name and renamed at the end.
+    cfg
+        Tolerances and options.
+    surface
+        Surface name when the design file holds several.
+    checkpoints
+        CSV with columns x, y, z (and optionally name) of independently surveyed points.
+    force
+        Replace ``out_dir`` if it exists.
+    command
+        The command line, recorded in the provenance.
+    """
+    t_all = time.perf_counter()
+    timings: dict[str, float] = {}
+    warnings: list[str] = []
+
+    def warn(msg: str) -> None:
+        log.warning(msg)
+        warnings.append(msg)
+
+    lo, hi = cfg.tolerance_m
+    if not (lo <= 0 <= hi) or lo == hi:
+        from ..errors import ParameterError
+
+        raise ParameterError(
+            f"--tolerance {lo:+g},{hi:+g}: needs lower <= 0 <= upper and lower < upper (metres)"
+        )
+    t = time.perf_counter()
+    dem, dem_path = load_asbuilt(asbuilt)
+    surf = design if isinstance(design, Surface) else load_design(design, surface)
+    warnings.extend(surf.notes)
+    timings["read inputs"] = time.perf_counter() - t
+
+    if dem.crs and surf.crs and dem.crs != surf.crs:
+        warn(
+            f"DEM CRS {dem.crs} differs from the design's {surf.crs}; the report assumes both are in the same coordinates"
+        )
+    elif dem.crs and not surf.crs:
+        warn(
+            f"the DEM is in {dem.crs} but the design states no CRS; assuming the design is in the same coordinates"
+        )
+    elif surf.crs and not dem.crs:
+        warn(
+            f"the design is in {surf.crs} but the DEM states no CRS (vehicle frame?); assuming the same coordinates"
+        )
+    if "sigma" not in dem.bands:
+        warn(
+            f"{dem_path.name} has no 'sigma' band: survey uncertainty unknown, significance classes skipped (no cell is 'uncertain')"
+        )
+
+    t = time.perf_counter()
+    dv = analysis.compute_deviation(dem, surf, cfg)
+    res = analysis.statistics(dv, cfg, surf.area_2d_m2)
+    med = res["statistics"]["median_m"]
+    if abs(med) > DATUM_WARNING_M:
+        warn(
+            f"median deviation is {med:+.2f} m: check that the design and the survey share vertical datum and units"
+        )
+    if res["areas"]["percent_covered"] < cfg.min_coverage_pct:
+        warn(
+            f"only {res['areas']['percent_covered']:.1f} % of the design area on the survey grid was surveyed"
+        )
+    if res["areas"].get("design_area_off_grid_m2"):
+        warn(
+            f"{res['areas']['design_area_off_grid_m2']:.2f} m2 of the design lie outside the survey DEM grid and are not assessed"
+        )
+    timings["deviation and statistics"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    hs, labels = analysis.hotspots(dv, cfg)
+    sections = analysis.cross_sections(dv, surf, cfg)
+    timings["hotspots and sections"] = time.perf_counter() - t
+
+    check = None
+    if checkpoints is not None:
+        cp = Path(checkpoints)
+        x, y, z, names = _read_checkpoints(cp)
+        check = {"file": str(cp), **analysis.checkpoint_accuracy(dem, x, y, z, names)}
+
+    inputs = [{"role": "as-built DEM", "path": str(dem_path), "sha256": _sha256(dem_path)}]
+    if not surf.is_plane and Path(surf.path).is_file():
+        inputs.append({"role": "design", "path": surf.path, "sha256": _sha256(Path(surf.path))})
+    else:
+        inputs.append({"role": "design", "path": surf.path, "sha256": "(parametric)"})
+    if checkpoints is not None:
+        inputs.append({"role": "checkpoints", "path": str(checkpoints), "sha256": _sha256(Path(checkpoints))})
+    design_summary = {k: v for k, v in surf.summary().items() if k != "notes"}
+    design_summary["path"] = surf.path
+    g = dem.grid
+    summary = {
+        "schema": SCHEMA,
+        "report_dir": str(Path(out_dir)),
+        "verdict": res["verdict"],
+        "pass": res["pass"],
+        "verdict_reasons": res["verdict_reasons"],
+        "statistics": res["statistics"],
+        "areas": res["areas"],
+        "volumes": res["volumes"],
+        "significance": {"sigma_available": dv.sigma_m is not None, "confidence_z": cfg.confidence_z},
+        "hotspots": {"count": len(hs), "list": hs},
+        "sections": [{k: v for k, v in s.items() if not k.startswith("_")} for s in sections],
+        "checkpoints": check,
+        "design": design_summary,
+        "asbuilt": {"path": str(dem_path), **g.to_dict(), "bands": list(dem.bands), "crs": dem.crs},
+        "parameters": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+        "warnings": warnings,
+        "provenance": {
+            "tool_version": __version__,
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "created_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            "command": command or " ".join(sys.argv),
+            "inputs": inputs,
+            "timings_s": timings,
+        },
+    }
+
+    t = time.perf_counter()
+    big = max(abs(g.x0_m), abs(g.y0_m)) > 1e4
+    origin = (float(np.floor(g.x0_m / 100) * 100), float(np.floor(g.y0_m / 100) * 100)) if big else (0.0, 0.0)
+    heat = figures.heatmap(dv, cfg.tolerance_m, sections, hs, origin)
+    images = {
+        "heatmap": heat,
+        "classes": figures.class_map(dv, hs, origin),
+        "histogram": figures.histogram(dv, cfg.tolerance_m),
+        "sigma": figures.sigma_map(dv, origin) if dv.sigma_m is not None else None,
+        "sections": [figures.section_plot(s, cfg.tolerance_m) for s in sections],
+    }
+    timings["figures"] = time.perf_counter() - t
+
+    with atomic_dir(out_dir, force=force) as tmp:
+        t = time.perf_counter()
+        cls = np.where(dv.cls >= 0, dv.cls, np.nan).astype(np.float64)
+        sigma = dv.sigma_m if dv.sigma_m is not None else np.full(g.shape, np.nan)
+        write_dem(
+            tmp / "deviation.tif",
+            Dem(g, {"deviation": dv.deviation_m, "sigma": np.where(dv.in_design, sigma, np.nan), "class": cls},
+                crs=dem.crs, tags={"classes": "0 no data, 1 within, 2 above (cut), 3 below (over-dug), 4 uncertain",
+                                   "tolerance_m": f"{lo},{hi}"}),
+        )  # fmt: skip
+        (tmp / "deviation.png").write_bytes(heat)
+        _write_hotspots_csv(tmp / "hotspots.csv", hs)
+        (tmp / "hotspots.geojson").write_text(json.dumps(_hotspots_geojson(labels, hs, dem)))
+        outputs = [
+            "report.html",
+            "deviation.png",
+            "deviation.tif",
+            "summary.json",
+            "hotspots.csv",
+            "hotspots.geojson",
+        ]
+        if cfg.export_grid:
+            from PIL import Image
+
+            image, valid, meta = analysis.pseudo_image(dem)
+            np.save(tmp / "terrain_grid.npy", image)
+            np.save(tmp / "terrain_grid_valid.npy", valid)
+            Image.fromarray(np.round(image * 255).astype(np.uint8), mode="L").save(tmp / "terrain_grid.png")
+            (tmp / "terrain_grid.json").write_text(json.dumps(meta, indent=2))
+            outputs += ["terrain_grid.png", "terrain_grid.npy", "terrain_grid_valid.npy", "terrain_grid.json"]
+        summary["outputs"] = outputs
+        timings["write files"] = time.perf_counter() - t
+        timings["total"] = time.perf_counter() - t_all
+        (tmp / "report.html").write_text(render_html(summary, images, origin), encoding="utf-8")
+        buf = io.StringIO()
+        json.dump(_json_clean(summary), buf, indent=2, allow_nan=False)
+        (tmp / "summary.json").write_text(buf.getvalue())
+        _share(tmp)
+    return ReportResult(Path(out_dir), summary, bool(res["pass"]), res["verdict"])
+
+
+def _json_clean(v):
+    """NaN/inf -> null and numpy scalars -> Python, so summary.json is strict JSON."""
+    if isinstance(v, float):
+        return v if np.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _json_clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_json_clean(x) for x in v]
+    if isinstance(v, np.generic):
+        return _json_clean(v.item())
+    return v
+
+
+def _share(folder: Path) -> None:
+    """Give the report the usual permissions (temporary files and folders are created private, 0600/0700)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(folder, 0o777 & ~mask)
+    for f in folder.iterdir():
+        os.chmod(f, 0o666 & ~mask)
