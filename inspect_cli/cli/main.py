@@ -12,6 +12,7 @@ from .. import __version__, progress
 # Command modules: importing one registers its commands (heavy libraries are imported inside them).
 from . import simulate as _simulate  # noqa: E402,F401
 from . import design as _design  # noqa: E402,F401
+from . import report as _report  # noqa: E402,F401
 from . import calibrate as _calibrate  # noqa: E402,F401
 from ._common import app
 
