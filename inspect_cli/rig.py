@@ -307,7 +307,7 @@ def load_rig(path: str | os.PathLike, require: tuple[str, ...] = ()) -> Rig:
 def save_rig(rig: Rig, path: str | os.PathLike) -> Path:
     """Write ``rig.yaml`` atomically (temporary file then rename)."""
     path = Path(path)
-    text = "# inspect rig, see docs/formats.md\n" + yaml.safe_dump(rig_to_dict(rig), sort_keys=False)
+    text = "# inspect rig, see docs/formats.md\n" + yaml.safe_dump(rig_to_dict(rig), sort_keys=False, default_flow_style=None, width=200)
     atomic_write_text(path, text)
     return path
 
