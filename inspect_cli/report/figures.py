@@ -62,6 +62,13 @@ def band_edges(tolerance_m: tuple[float, float]) -> np.ndarray:
     return np.array([4 * lo, 3 * lo, 2 * lo, lo, hi, 2 * hi, 3 * hi, 4 * hi])
 
 
+def _figsize(dv: Deviation, rs: slice, cs: slice, extra_w: float = 2.4) -> tuple[float, float]:
+    """Figure size that follows the mapped area's aspect, so tall and wide sites both fill the figure."""
+    a = (rs.stop - rs.start) / max(cs.stop - cs.start, 1)
+    w, h = (8.0 / a, 8.0) if a >= 1 else (8.0, 8.0 * a)
+    return (max(w, 3.5) + extra_w, max(h, 3.0) + 1.2)
+
+
 def _map_axes(ax, dv: Deviation, origin, rs, cs, title):
     g = dv.grid
     ext = _extent(dv, origin)
@@ -93,7 +100,7 @@ def heatmap(dv: Deviation, tolerance_m, sections=(), hotspots=(), origin=(0.0, 0
     cmap.set_over(REDS[-1])
     norm = BoundaryNorm(edges, cmap.N)
     rs, cs = _crop(dv)
-    fig, ax = plt.subplots(figsize=(9, 7))
+    fig, ax = plt.subplots(figsize=_figsize(dv, rs, cs))
     ext = _map_axes(ax, dv, origin, rs, cs, title or "As-built minus design")
     nodata = np.where(dv.cls == CLASS_NO_DATA, 1.0, np.nan)
     ax.imshow(nodata, extent=ext, cmap=ListedColormap([GREY]), vmin=0, vmax=1, interpolation="nearest")
@@ -123,7 +130,7 @@ def heatmap(dv: Deviation, tolerance_m, sections=(), hotspots=(), origin=(0.0, 0
         ],
         loc="upper left",
         bbox_to_anchor=(0.0, -0.09),
-        ncol=4,
+        ncol=4 if fig.get_size_inches()[0] >= 9 else 2,
         fontsize=9,
         frameon=False,
     )
@@ -152,7 +159,7 @@ def class_map(dv: Deviation, hotspots=(), origin=(0.0, 0.0)) -> bytes:
     codes = sorted(CLASS_COLOURS)
     cmap = ListedColormap([CLASS_COLOURS[c] for c in codes])
     rs, cs = _crop(dv)
-    fig, ax = plt.subplots(figsize=(9, 7))
+    fig, ax = plt.subplots(figsize=_figsize(dv, rs, cs, 0.5))
     ext = _map_axes(ax, dv, origin, rs, cs, "Classes (deviation against tolerance and survey sigma)")
     ax.imshow(
         np.where(dv.cls >= 0, dv.cls, np.nan),
@@ -167,7 +174,7 @@ def class_map(dv: Deviation, hotspots=(), origin=(0.0, 0.0)) -> bytes:
         handles=[Patch(color=CLASS_COLOURS[c], label=CLASS_NAMES[c]) for c in codes],
         loc="upper left",
         bbox_to_anchor=(0.0, -0.09),
-        ncol=5,
+        ncol=5 if fig.get_size_inches()[0] >= 9 else 2,
         fontsize=9,
         frameon=False,
     )
@@ -197,7 +204,7 @@ def histogram(dv: Deviation, tolerance_m) -> bytes:
 def sigma_map(dv: Deviation, origin=(0.0, 0.0)) -> bytes:
     plt = _plt()
     rs, cs = _crop(dv)
-    fig, ax = plt.subplots(figsize=(9, 7))
+    fig, ax = plt.subplots(figsize=_figsize(dv, rs, cs, 1.5))
     ext = _map_axes(ax, dv, origin, rs, cs, "Survey uncertainty (1 sigma)")
     s = np.where(dv.covered, dv.sigma_m, np.nan) * 100.0
     vmax = np.nanpercentile(s, 99) if np.isfinite(s).any() else 1.0

@@ -24,8 +24,8 @@ TEMPLATE = r"""<!DOCTYPE html>
  h2 { font-size: 18px; margin: 4px 0 12px; border-bottom: 1px solid #e0e0e0; padding-bottom: 6px; }
  .verdict { display: inline-block; font-size: 20px; font-weight: bold; padding: 6px 18px; border-radius: 4px; color: #fff; }
  .v-pass { background: #2ca25f; } .v-fail { background: #c62828; } .v-inconclusive { background: #e69500; }
- .cards { display: flex; flex-wrap: wrap; gap: 12px; margin-top: 12px; }
- .card { flex: 1 1 150px; background: #fafafa; border: 1px solid #e0e0e0; border-radius: 5px; padding: 8px 12px; }
+ .cards { display: grid; grid-template-columns: repeat(auto-fill, minmax(170px, 1fr)); gap: 12px; margin-top: 12px; }
+ .card { background: #fafafa; border: 1px solid #e0e0e0; border-radius: 5px; padding: 8px 12px; }
  .card .k { font-size: 12px; color: #666; } .card .v { font-size: 20px; font-weight: bold; }
  .within { color: #2ca25f; } .above { color: #c62828; } .below { color: #1f5fa8; } .unc { color: #b07800; } .nodata { color: #757575; }
  table { border-collapse: collapse; font-size: 13px; margin: 6px 0 10px; }
@@ -33,6 +33,8 @@ TEMPLATE = r"""<!DOCTYPE html>
  th { background: #f0f0f0; } td.l, th.l { text-align: left; }
  .grid2 { display: flex; flex-wrap: wrap; gap: 18px; } .grid2 > div { flex: 1 1 520px; }
  img { max-width: 100%; height: auto; }
+ img.map { display: block; margin: 0 auto; max-height: 1000px; max-width: 100%; width: auto; }
+ img.map2 { display: block; max-height: 700px; max-width: 100%; width: auto; }
  .warn { background: #fff8e1; border-left: 4px solid #e69500; padding: 6px 12px; margin: 6px 0; font-size: 13px; }
  .mono { font-family: "DejaVu Sans Mono", monospace; font-size: 12px; word-break: break-all; }
  .note { font-size: 12px; color: #555; }
@@ -71,9 +73,9 @@ TEMPLATE = r"""<!DOCTYPE html>
  red: as-built above design (cut remaining); blue: below design (over-dug); each further band is one more tolerance width;
  grey: inside the design but not surveyed (never filled in). Numbers mark the largest hotspots (table below).
  {% if origin[0] or origin[1] %}Coordinates are relative to x = {{ "%.0f" | format(origin[0]) }}, y = {{ "%.0f" | format(origin[1]) }}.{% endif %}</p>
- <img alt="deviation heatmap" src="data:image/png;base64,{{ img.heatmap }}">
+ <img class="map" alt="deviation heatmap" src="data:image/png;base64,{{ img.heatmap }}">
  <div class="grid2">
-  <div><img alt="class map" src="data:image/png;base64,{{ img.classes }}"></div>
+  <div><img class="map2" alt="class map" src="data:image/png;base64,{{ img.classes }}"></div>
   <div><img alt="deviation histogram" src="data:image/png;base64,{{ img.histogram }}">
   {% if img.sigma %}<img alt="survey sigma" src="data:image/png;base64,{{ img.sigma }}">{% endif %}</div>
  </div>
@@ -88,14 +90,14 @@ TEMPLATE = r"""<!DOCTYPE html>
   <tr><td class="l">cells compared</td><td>{{ st.count }}</td></tr>
   <tr><td class="l">mean (bias)</td><td>{{ cm(st.mean_m) }}</td></tr>
   <tr><td class="l">median</td><td>{{ cm(st.median_m) }}</td></tr>
-  <tr><td class="l">standard deviation</td><td>{{ cm(st.std_m) }}</td></tr>
-  <tr><td class="l">RMSE</td><td>{{ cm(st.rmse_m) }}</td></tr>
-  <tr><td class="l">NMAD</td><td>{{ cm(st.nmad_m) }}</td></tr>
+  <tr><td class="l">standard deviation</td><td>{{ cmu(st.std_m) }}</td></tr>
+  <tr><td class="l">RMSE</td><td>{{ cmu(st.rmse_m) }}</td></tr>
+  <tr><td class="l">NMAD</td><td>{{ cmu(st.nmad_m) }}</td></tr>
   <tr><td class="l">5th / 95th percentile</td><td>{{ cm(st.p05_m) }} / {{ cm(st.p95_m) }}</td></tr>
   <tr><td class="l">minimum at (x, y)</td><td>{{ cm(st.min_m) }} at ({{ "%.2f" | format(st.min_at.x_m) }}, {{ "%.2f" | format(st.min_at.y_m) }})</td></tr>
   <tr><td class="l">maximum at (x, y)</td><td>{{ cm(st.max_m) }} at ({{ "%.2f" | format(st.max_at.x_m) }}, {{ "%.2f" | format(st.max_at.y_m) }})</td></tr>
   {% if st.sigma_median_m is defined and st.sigma_median_m is not none %}
-  <tr><td class="l">survey sigma, median / 95th pct.</td><td>{{ cm(st.sigma_median_m) }} / {{ cm(st.sigma_p95_m) }}</td></tr>
+  <tr><td class="l">survey sigma, median / 95th pct.</td><td>{{ cmu(st.sigma_median_m) }} / {{ cmu(st.sigma_p95_m) }}</td></tr>
   {% endif %}
  </table>
  </div>
@@ -132,7 +134,7 @@ TEMPLATE = r"""<!DOCTYPE html>
  {% if c.rmse_m is not none %}
  <table>
   <tr><th class="l">RMSE</th><th class="l">mean</th><th class="l">std</th><th class="l">LE90 (empirical)</th><th class="l">LE90 (1.6449 RMSE)</th><th class="l">max |dz|</th></tr>
-  <tr><td>{{ cm(c.rmse_m) }}</td><td>{{ cm(c.mean_m) }}</td><td>{{ cm(c.std_m) }}</td><td>{{ cm(c.le90_m) }}</td><td>{{ cm(c.le90_normal_m) }}</td><td>{{ cm(c.max_abs_m) }}</td></tr>
+  <tr><td>{{ cmu(c.rmse_m) }}</td><td>{{ cm(c.mean_m) }}</td><td>{{ cmu(c.std_m) }}</td><td>{{ cmu(c.le90_m) }}</td><td>{{ cmu(c.le90_normal_m) }}</td><td>{{ cmu(c.max_abs_m) }}</td></tr>
  </table>
  {% endif %}
  <table>
@@ -150,7 +152,7 @@ TEMPLATE = r"""<!DOCTYPE html>
   <tr><th class="l">section</th><th>start (x, y)</th><th>end (x, y)</th><th>length m</th><th>mean dev.</th><th>% within</th><th>a2 [1/m]</th><th>a1</th><th>a0 [m]</th><th>fit rms</th></tr>
   {% for x in s.sections %}<tr><td class="l">{{ x.name }}</td><td>{{ "%.2f, %.2f" | format(*x.start_m) }}</td><td>{{ "%.2f, %.2f" | format(*x.end_m) }}</td><td>{{ "%.2f" | format(x.length_m) }}</td>
   <td>{{ cm(x.mean_deviation_m) if x.mean_deviation_m is not none else "-" }}</td><td>{{ pct(x.percent_within) if x.percent_within is not none else "-" }}</td>
-  {% if x.fit %}<td>{{ "%.5g" | format(x.fit.a2) }}</td><td>{{ "%.5g" | format(x.fit.a1) }}</td><td>{{ "%.5g" | format(x.fit.a0) }}</td><td>{{ cm(x.fit.rms_m) }}</td>{% else %}<td colspan="4">too few surveyed samples</td>{% endif %}</tr>{% endfor %}
+  {% if x.fit %}<td>{{ "%.5g" | format(x.fit.a2) }}</td><td>{{ "%.5g" | format(x.fit.a1) }}</td><td>{{ "%.5g" | format(x.fit.a0) }}</td><td>{{ cmu(x.fit.rms_m) }}</td>{% else %}<td colspan="4">too few surveyed samples</td>{% endif %}</tr>{% endfor %}
  </table>
  {% for p in img.sections %}<img alt="cross-section" src="data:image/png;base64,{{ p }}">{% endfor %}
 </section>
@@ -220,6 +222,7 @@ def render_html(summary: dict, images: dict, origin: tuple[float, float]) -> str
         img=img,
         origin=origin,
         cm=lambda m: "-" if m is None else f"{m * 100:+.2f} cm",
+        cmu=lambda m: "-" if m is None else f"{m * 100:.2f} cm",
         m3=lambda m: f"{m:.3f} m³",
         pct=lambda p: "-" if p is None or p != p else f"{p:.1f} %",
     )
