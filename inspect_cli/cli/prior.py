@@ -1,0 +1,55 @@
+"""`inspect prior SITE`: the LiDAR elevation map (paper section V) as a DEM with per-cell sigma."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ._common import app, cli_errors, emit
+
+
+@app.command()
+@cli_errors
+def prior(
+    site: Path = typer.Argument(..., help="Site folder (site.yaml, survey/lidar/scans.csv)."),
+    rig: Path | None = typer.Option(None, "--rig", help="Calibrated rig.yaml (default: SITE/rig.yaml)."),
+    out: Path = typer.Option(
+        Path("prior.tif"), "-o", "--out", help=".tif (also writes .npz beside it) or .npz."
+    ),
+    cell: float = typer.Option(0.10, "--cell", help="Cell edge, m."),
+    window: float = typer.Option(0.2, "--window", help="Fusion time window, s (the paper's 5 Hz map)."),
+    gate: float = typer.Option(3.0, "--gate", help="Outlier gate, in sigmas of cell + point."),
+    q_u: float = typer.Option(0.0025, "--q-u", help="Q_u of eq. (1): variance after a bucket reset, m2."),
+    q_w: float = typer.Option(1e-6, "--q-w", help="Q_w of eq. (1): drift of untouched cells, m2/s."),
+    c: float = typer.Option(
+        1000.0, "--c", help="C of eq. (2): variance growth with distance to the cell centre, 1/m2."
+    ),
+    roi: str | None = typer.Option(
+        None, "--roi", help="xmin,xmax,ymin,ymax in the vehicle frame, m (default: site.yaml roi_vehicle_m)."
+    ),
+    range_sigma: float | None = typer.Option(
+        None, "--range-sigma", help="Override the LiDARs' range noise, m."
+    ),
+    fill: str = typer.Option("linear", "--fill", help="Gap filling for seeding: linear | none."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object on stdout."),
+) -> None:
+    """Fuse the site's LiDAR scans into a 2.5D elevation map: bands elevation, sigma, count, filled."""
+    from ..prior import PriorConfig, parse_roi, run
+    from ..rig import load_rig
+    from ..site import load_site
+
+    s = load_site(site)
+    cfg = PriorConfig(
+        cell_size_m=cell,
+        Q_u_m2=q_u,
+        Q_w_m2_per_s=q_w,
+        C_per_m2=c,
+        window_s=window,
+        gate=gate,
+        roi=parse_roi(roi),
+        range_sigma_m=range_sigma,
+        fill=fill,
+    )
+    r = run(s, load_rig(rig or s.rig_path), cfg, out)
+    emit(r.summary(), as_json, f"prior {out}")

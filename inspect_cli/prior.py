@@ -1,0 +1,906 @@
+"""LiDAR elevation prior: the real-time 2.5D landscape estimate of the paper's section V.
+
+A regular grid keeps, per cell, the MAP mean elevation and its variance (infinite = never observed).
+LiDAR scans are posed into the map frame with the joint readings, points on the excavator's own body
+(boxes around cabin, boom, stick and bucket) are dropped, and the rest are fused per time window:
+
+- process model, equation (1): cells the bucket tip swept below the current ground level reset to the
+  tip's elevation with variance ``Q_u``; every other observed cell drifts, variance ``+ Q_w * dt``;
+- measurement model, equation (2): a point at horizontal distance ``d`` from its cell centre measures
+  the cell's elevation with variance ``(1 + C d^2) v``, ``v`` the LiDAR's range variance;
+- the update is the information form of the Kalman/MAP update, summed per cell with ``np.bincount``;
+  points far outside the cell's current uncertainty (dust, falling soil) are gated out, and each
+  gated point inflates the cell's variance a little so that a real change eventually gets through
+  (the "multi-height noise" of ETH's elevation_mapping).
+
+The map frame is the vehicle frame, or the site frame (``site.yaml`` ``T_site_vehicle``) when the site
+has a CRS. ``fuse`` is the pure in-memory core; ``run`` reads a site, streams its scans window by window
+and writes the DEM (docs/prior.md).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputDataError, ParameterError
+from .geometry import invert
+from .io.dem import Dem, Grid, write_dem
+from .io.pcd import read_pcd
+from .io.tables import read_scans
+from .kinematics import T_vehicle_sensor, joints_from_readings, link_poses
+from .progress import track
+from .rig import Rig
+from .site import Site, load_site
+
+log = logging.getLogger(__name__)
+
+SENSORS = ("lidar_boom", "lidar_cabin")
+REJECT_REASONS = ("body", "gate", "nan", "roi")
+DEFAULT_ROI = (-15.0, 15.0, -15.0, 15.0)
+"""ROI when neither the config nor site.yaml gives one: the arm's reach (about 10 m) and some margin."""
+
+
+@dataclass(frozen=True)
+class PriorConfig:
+    """Options of the elevation prior (defaults and their reasons in docs/prior.md)."""
+
+    cell_size_m: float = 0.10
+    """Edge of one square cell. The paper runs 0.40 m for excavation planning; 0.10 m seeds the survey."""
+    Q_u_m2: float = 0.0025
+    """Q_u of equation (1): variance of a cell reset to the bucket tip's elevation (tip accuracy, teeth)."""
+    Q_w_m2_per_s: float = 1e-6
+    """Q_w of equation (1), per second: how fast an untouched cell may drift (micro-landslips)."""
+    C_per_m2: float = 1000.0
+    """C of equation (2): variance growth with horizontal distance from the cell centre. About
+    tan(max slope)^2 / v: 1000 /m2 allows a 45 degree slope at 3 cm range noise."""
+    window_s: float = 0.2
+    """Time window over which points are aggregated before one MAP update (the paper's 5 Hz map)."""
+    gate: float = 3.0
+    """Reject a point whose residual to the cell mean exceeds this many sigma (cell and point combined)."""
+    gate_inflate: float = 0.5
+    """A cell's variance grows by this factor for each point gated out *below* its mean, so a cell that locked
+    onto dust, or onto ground that has since gone, reopens within a few scans (ETH elevation_mapping's
+    multi-height noise idea, made relative). Points gated out above the mean (dust, falling soil) never
+    inflate: the LiDAR cannot see through the ground, but it can see through dust."""
+    roi: tuple[float, float, float, float] | None = None
+    """Region of interest ``(xmin, xmax, ymin, ymax)`` in the vehicle frame; the grid covers it. None: the
+    site's ``roi_vehicle_m`` (site.yaml) when it has one, else ``DEFAULT_ROI``."""
+    range_sigma_m: float | None = None
+    """Override of every LiDAR's 1-sigma range noise (default: ``rig.lidars[...].range_sigma_m``)."""
+    fill: str = "linear"
+    """Gap filling for seeding: ``linear`` (Delaunay interpolation inside the hull of observed cells) or ``none``."""
+    fill_slope: float = 0.5
+    """Sigma of a filled cell grows by this many metres per metre of distance to the nearest observed cell."""
+    min_range_m: float = 0.3
+    """Returns closer than this to the sensor are invalid (drivers write zeros for no return); counted as ``nan``."""
+
+    def validate(self) -> PriorConfig:
+        """Raise ParameterError naming the option when a value is out of range."""
+        checks = {
+            "--cell": self.cell_size_m > 0,
+            "--q-u": self.Q_u_m2 > 0,
+            "--q-w": self.Q_w_m2_per_s >= 0,
+            "--c": self.C_per_m2 >= 0,
+            "--window": self.window_s > 0,
+            "--gate": self.gate > 0,
+            "--gate-inflate": self.gate_inflate >= 0,
+            "--fill-slope": self.fill_slope >= 0,
+            "--min-range": self.min_range_m >= 0,
+        }
+        for flag, ok in checks.items():
+            value = getattr(self, _FLAG_FIELD[flag])
+            if not ok or not math.isfinite(float(value)):
+                raise ParameterError(f"{flag}: {value!r} is out of range")
+        roi = self.roi if self.roi is not None else DEFAULT_ROI
+        if len(roi) != 4 or not (roi[0] < roi[1] and roi[2] < roi[3]):
+            raise ParameterError(f"--roi: expected xmin,xmax,ymin,ymax with min < max, got {self.roi!r}")
+        if self.range_sigma_m is not None and not self.range_sigma_m > 0:
+            raise ParameterError(f"--range-sigma: {self.range_sigma_m!r} must be > 0")
+        if self.fill not in ("linear", "none"):
+            raise ParameterError(f"--fill: {self.fill!r} is not one of linear, none")
+        cells = (roi[1] - roi[0]) * (roi[3] - roi[2]) / self.cell_size_m**2
+        if cells > 5e7:
+            raise ParameterError(
+                f"--roi/--cell: {cells:.3g} cells is too many (at most 5e7); enlarge --cell or shrink --roi"
+            )
+        return self
+
+
+_FLAG_FIELD = {
+    "--cell": "cell_size_m",
+    "--q-u": "Q_u_m2",
+    "--q-w": "Q_w_m2_per_s",
+    "--c": "C_per_m2",
+    "--window": "window_s",
+    "--gate": "gate",
+    "--gate-inflate": "gate_inflate",
+    "--fill-slope": "fill_slope",
+    "--min-range": "min_range_m",
+}
+
+
+@dataclass(frozen=True)
+class ElevationMap:
+    """State of the 2.5D map: per-cell MAP mean and variance. Arrays are ``(ny, nx)``, row 0 = largest y."""
+
+    grid: Grid
+    mean_m: np.ndarray
+    """MAP elevation; meaningless (0) where ``var_m2`` is infinite."""
+    var_m2: np.ndarray
+    """Variance of the mean; ``inf`` = never observed."""
+    count: np.ndarray
+    """Points fused into the cell since it was last reset (int64)."""
+    filled: np.ndarray
+    """True where the value was interpolated for seeding, not measured (bool)."""
+    t_s: float = float("nan")
+    """End of the last fused time window (NaN before any)."""
+
+    @staticmethod
+    def empty(grid: Grid) -> ElevationMap:
+        return ElevationMap(
+            grid,
+            np.zeros(grid.shape),
+            np.full(grid.shape, np.inf),
+            np.zeros(grid.shape, np.int64),
+            np.zeros(grid.shape, bool),
+        )
+
+    def copy(self) -> ElevationMap:
+        return replace(
+            self,
+            mean_m=self.mean_m.copy(),
+            var_m2=self.var_m2.copy(),
+            count=self.count.copy(),
+            filled=self.filled.copy(),
+        )
+
+    @property
+    def observed(self) -> np.ndarray:
+        """Cells measured by at least one point (filled cells are not)."""
+        return np.isfinite(self.var_m2) & ~self.filled
+
+    def elevation(self) -> np.ndarray:
+        """Elevation with NaN where there is no data."""
+        return np.where(np.isfinite(self.var_m2), self.mean_m, np.nan)
+
+    def sigma(self) -> np.ndarray:
+        """1-sigma of the elevation with NaN where there is no data."""
+        return np.where(np.isfinite(self.var_m2), np.sqrt(self.var_m2), np.nan)
+
+    def to_dem(self, crs: str | None = None, tags: dict | None = None) -> Dem:
+        """The map as a DEM with bands ``elevation``, ``sigma``, ``count``, ``filled``."""
+        bands = {
+            "elevation": self.elevation(),
+            "sigma": self.sigma(),
+            "count": self.count.astype(np.float64),
+            "filled": self.filled.astype(np.float64),
+        }
+        return Dem(self.grid, bands, crs, tags)
+
+
+@dataclass(frozen=True)
+class FuseStats:
+    """What one call of ``fuse`` did."""
+
+    points_in: int
+    points_used: int
+    rejected: dict
+    """Points dropped by reason (``gate``, ``roi``)."""
+    windows: int
+    cells_reset: int
+    """Cell resets by the bucket (equation (1) case A), summed over windows."""
+    seconds: float
+
+
+@dataclass(frozen=True)
+class PriorResult:
+    """What ``run`` produced and wrote."""
+
+    map: ElevationMap
+    paths: tuple[Path, ...]
+    frame: str
+    """``vehicle`` or ``site``."""
+    crs: str | None
+    roi: tuple
+    """ROI used ``(xmin, xmax, ymin, ymax)``, vehicle frame."""
+    scans: int
+    scans_empty: int
+    scans_outside_roi: int
+    points_in: int
+    points_used: int
+    rejected: dict = field(default_factory=dict)
+    """Points dropped by reason: ``body``, ``gate``, ``nan``, ``roi``."""
+    seconds: float = 0.0
+    timing_s: dict = field(default_factory=dict)
+    """Wall time of ``read``, ``pose``, ``fuse``, ``fill``, ``write``."""
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def points_per_s(self) -> float:
+        """Fusion rate: points entering the filter per second of filter time."""
+        t = self.timing_s.get("fuse", 0.0)
+        return (
+            (self.points_in - self.rejected.get("nan", 0) - self.rejected.get("body", 0)) / t
+            if t > 0
+            else float("nan")
+        )
+
+    def summary(self) -> dict:
+        m = self.map
+        obs = m.observed
+        sig = m.sigma()[obs]
+        return {
+            "output": [str(p) for p in self.paths],
+            "frame": self.frame,
+            "crs": self.crs,
+            "roi": list(self.roi),
+            "grid": m.grid.to_dict(),
+            "cells": int(m.grid.nx * m.grid.ny),
+            "observed_cells": int(obs.sum()),
+            "filled_cells": int(m.filled.sum()),
+            "coverage": float(obs.mean()),
+            "sigma_median_m": float(np.median(sig)) if sig.size else None,
+            "scans": self.scans,
+            "scans_empty": self.scans_empty,
+            "scans_outside_roi": self.scans_outside_roi,
+            "points_in": self.points_in,
+            "points_used": self.points_used,
+            "points_rejected": dict(self.rejected),
+            "points_per_s": self.points_per_s,
+            "end_to_end_points_per_s": self.points_in / self.seconds if self.seconds > 0 else None,
+            "seconds": self.seconds,
+            "timing_s": dict(self.timing_s),
+            "warnings": list(self.warnings),
+        }
+
+
+# ----------------------------------------------------------------------------------------------
+# The filter: in-place predict / update on flat views of the map arrays.
+
+
+class _Filter:
+    """Equations (1) and (2) on flat ``(ny*nx,)`` arrays, updated in place; one instance per fusion run."""
+
+    def __init__(self, emap: ElevationMap, config: PriorConfig):
+        self.map = emap
+        self.g = emap.grid
+        self.cfg = config
+        self.n = emap.grid.nx * emap.grid.ny
+        self.mean = emap.mean_m.reshape(-1)
+        self.var = emap.var_m2.reshape(-1)
+        self.count = emap.count.reshape(-1)
+        self.filled = emap.filled.reshape(-1)
+        self.rejected = {"gate": 0, "roi": 0}
+        self.used = 0
+        self.resets = 0
+        self.seconds = 0.0
+
+    def cells(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Flat cell index, squared horizontal distance to the cell centre (m2) and inside-mask."""
+        g = self.g
+        fx = (x - g.x0_m) * (1.0 / g.cell_m)
+        fy = (g.y0_m + g.ny * g.cell_m - y) * (1.0 / g.cell_m)  # rows count down from the largest y
+        col = np.floor(fx)
+        row = np.floor(fy)
+        inside = (col >= 0) & (col < g.nx) & (row >= 0) & (row < g.ny)
+        dx = fx - col - 0.5
+        dy = fy - row - 0.5
+        d2 = (dx * dx + dy * dy) * (g.cell_m * g.cell_m)
+        flat = (row * g.nx + col).astype(np.int64)
+        return flat, d2, inside
+
+    def predict(self, dt_s: float, tip_m: np.ndarray | None = None) -> None:
+        """Equation (1): drift every observed cell by ``Q_w dt``; reset cells the bucket swept below ground.
+
+        ``tip_m`` is ``(M, 3)`` samples of the bucket's cutting edge in the map frame during the window.
+        """
+        seen = np.isfinite(self.var)
+        if dt_s > 0 and self.cfg.Q_w_m2_per_s > 0:
+            self.var[seen] += self.cfg.Q_w_m2_per_s * dt_s
+        if tip_m is None or len(tip_m) == 0:
+            return
+        flat, _, inside = self.cells(tip_m[:, 0], tip_m[:, 1])
+        flat, z = flat[inside], tip_m[inside, 2]
+        if flat.size == 0:
+            return
+        # Lowest tip elevation per cell: sort by (cell, z) and keep each cell's first entry.
+        order = np.lexsort((z, flat))
+        flat, z = flat[order], z[order]
+        first = np.r_[True, flat[1:] != flat[:-1]]
+        flat, z = flat[first], z[first]
+        dig = seen[flat] & (z < self.mean[flat])
+        c = flat[dig]
+        self.mean[c] = z[dig]
+        self.var[c] = self.cfg.Q_u_m2
+        self.count[c] = 0
+        self.filled[c] = False
+        self.resets += int(c.size)
+
+    def update(self, p_m: np.ndarray, v_m2: np.ndarray | float) -> None:
+        """Equation (2) and the MAP update with points ``(N, 3)`` of one window; ``v_m2`` the range variance."""
+        cfg = self.cfg
+        flat, d2, inside = self.cells(p_m[:, 0], p_m[:, 1])
+        n_out = int(inside.size - np.count_nonzero(inside))
+        y = p_m[:, 2]
+        v = np.asarray(v_m2, float)
+        if n_out:
+            self.rejected["roi"] += n_out
+            flat, d2, y = flat[inside], d2[inside], y[inside]
+            if v.ndim:
+                v = v[inside]
+        var_pt = v * (1.0 + cfg.C_per_m2 * d2)  # equation (2)
+        P = self.var[flat]
+        r = y - self.mean[flat]
+        g2 = cfg.gate * cfg.gate
+        seen = np.isfinite(P)
+        # For a seen cell P is finite; for an unseen one the comparison with inf is False, so it passes here.
+        bad = (r * r) > g2 * (P + var_pt)
+        w = 1.0 / var_pt
+        new = ~seen
+        if new.any():
+            # A cell seen for the first time has no prior to gate against: gate against this window's own
+            # weighted mean instead, so a lone dust return does not become the cell's first estimate.
+            fn, wn, yn = flat[new], w[new], y[new]
+            sw = np.bincount(fn, wn, self.n)
+            swy = np.bincount(fn, wn * yn, self.n)
+            m1 = swy[fn] / sw[fn]
+            rn = yn - m1
+            r[new] = rn
+            bad[new] = (rn * rn) > g2 * (var_pt[new] + 1.0 / sw[fn])
+        good = ~bad
+        n_bad = int(bad.size - np.count_nonzero(good))
+        if n_bad:
+            self.rejected["gate"] += n_bad
+            low = bad & (r < 0)
+            if cfg.gate_inflate > 0 and low.any():
+                nb = np.bincount(flat[low], minlength=self.n)
+                hit = np.flatnonzero(nb)
+                self.var[hit] *= (1.0 + cfg.gate_inflate) ** nb[hit]
+            flat, w, y = flat[good], w[good], y[good]
+        self.used += int(flat.size)
+        sw = np.bincount(flat, w, self.n)
+        swy = np.bincount(flat, w * y, self.n)
+        cnt = np.bincount(flat, minlength=self.n)
+        c = np.flatnonzero(cnt)
+        P0 = self.var[c]
+        info0 = np.where(np.isfinite(P0), 1.0 / P0, 0.0)
+        info = info0 + sw[c]
+        self.mean[c] = (np.where(info0 > 0, self.mean[c] * info0, 0.0) + swy[c]) / info
+        self.var[c] = 1.0 / info
+        self.count[c] += cnt[c]
+        self.filled[c] = False
+
+
+def _window_index(t_s: np.ndarray, t0_s: float, window_s: float) -> np.ndarray:
+    return np.floor((np.asarray(t_s, float) - t0_s) / window_s + 1e-9).astype(np.int64)
+
+
+def fuse(
+    points_m: np.ndarray,
+    var_m2: np.ndarray | float,
+    t_s: np.ndarray | float,
+    grid: Grid | ElevationMap,
+    config: PriorConfig = PriorConfig(),
+    *,
+    tip_m: np.ndarray | None = None,
+    tip_t_s: np.ndarray | None = None,
+    t0_s: float | None = None,
+) -> tuple[ElevationMap, FuseStats]:
+    """Fuse points into an elevation map, window by window (pure: the input map is not changed).
+
+    Parameters
+    ----------
+    points_m
+        ``(N, 3)`` points in the map frame, already free of the excavator's body and of NaNs.
+    var_m2
+        The ``v`` of equation (2): range variance, a scalar or ``(N,)``.
+    t_s
+        Scan time of each point ``(N,)`` (or one scalar): points are grouped into ``config.window_s`` windows.
+    grid
+        A ``Grid`` to start from an empty map, or an ``ElevationMap`` to continue from.
+    config
+        Filter options.
+    tip_m, tip_t_s
+        Optional bucket cutting-edge samples ``(M, 3)`` in the map frame and their times ``(M,)`` for the
+        reset case (A) of equation (1).
+    t0_s
+        Start of the first window (default: the earliest time, or the map's ``t_s`` when continuing).
+
+    Returns
+    -------
+    ElevationMap, FuseStats
+    """
+    tic = time.perf_counter()
+    config.validate()
+    emap = ElevationMap.empty(grid) if isinstance(grid, Grid) else grid.copy()
+    p = np.asarray(points_m, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise InputDataError(f"fuse: points must be (N, 3), got {p.shape}")
+    n = len(p)
+    t = np.broadcast_to(np.asarray(t_s, float), (n,))
+    v = np.asarray(var_m2, float)
+    if v.ndim:
+        v = np.broadcast_to(v, (n,))
+    if n and (not np.all(np.isfinite(p)) or not np.all(np.isfinite(t))):
+        raise InputDataError("fuse: points and times must be finite (drop NaN points first)")
+    f = _Filter(emap, config)
+    if n == 0:
+        return emap, FuseStats(0, 0, dict(f.rejected), 0, 0, time.perf_counter() - tic)
+    if t0_s is None:
+        t0_s = float(emap.t_s) if math.isfinite(emap.t_s) else float(t.min())
+    k = _window_index(t, t0_s, config.window_s)
+    if np.any(k[1:] < k[:-1]):
+        order = np.argsort(k, kind="stable")
+        p, t, k = p[order], t[order], k[order]
+        if v.ndim:
+            v = v[order]
+    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    ends = np.r_[starts[1:], n]
+    tip_k = None
+    if tip_m is not None and tip_t_s is not None and len(tip_m):
+        tip_m = np.asarray(tip_m, float)
+        tip_k = _window_index(tip_t_s, t0_s, config.window_s)
+    # ``prev`` is the last window already in the map; the first new window predicts over (prev, k].
+    if math.isfinite(emap.t_s):
+        prev = int(_window_index(np.array([emap.t_s]), t0_s, config.window_s)[0]) - 1
+    else:
+        prev = int(k[0]) - 1
+    for s, e in zip(starts, ends, strict=True):
+        kk = int(k[s])
+        dt = max(0, kk - prev) * config.window_s
+        tips = None if tip_k is None else tip_m[(tip_k > prev) & (tip_k <= kk)]
+        f.predict(dt, tips)
+        f.update(p[s:e], v[s:e] if v.ndim else v)
+        prev = kk
+    emap = replace(emap, t_s=t0_s + (int(k[-1]) + 1) * config.window_s)
+    stats = FuseStats(n, f.used, dict(f.rejected), len(starts), f.resets, time.perf_counter() - tic)
+    return emap, stats
+
+
+# ----------------------------------------------------------------------------------------------
+# Gap filling for seeding.
+
+
+def fill_gaps(emap: ElevationMap, config: PriorConfig = PriorConfig()) -> ElevationMap:
+    """Fill no-data cells inside the convex hull of observed cells by linear (Delaunay) interpolation.
+
+    Filled cells are flagged in ``filled``; their variance is the interpolated variance plus
+    ``(fill_slope * distance to the nearest observed cell)^2``, so they stay uncertain.
+    """
+    if config.fill == "none":
+        return emap
+    from scipy.ndimage import binary_dilation, distance_transform_edt
+    from scipy.spatial import Delaunay, QhullError
+
+    obs = np.isfinite(emap.var_m2) & ~emap.filled
+    holes = ~np.isfinite(emap.var_m2)
+    if obs.sum() < 3 or not holes.any():
+        return emap
+    # Only observed cells next to a hole shape the interpolant inside it; triangulating those (and the
+    # outline, which spans the hull where the observed area meets the grid's edge) keeps Qhull's work
+    # proportional to the holes' boundary instead of the whole map.
+    sites = (obs & binary_dilation(holes, structure=np.ones((3, 3), bool))) | _hull_cells(obs)
+    sr, sc = np.nonzero(sites)
+    try:
+        # QJ: cell centres are cocircular everywhere, which makes exact Delaunay slow in Qhull.
+        tri = Delaunay(np.c_[sc, sr].astype(np.float64), qhull_options="QJ")
+    except QhullError:
+        return emap  # observed cells on a line: no hull to fill
+    rows, cols, lam, simp = _rasterise(tri.simplices, sc, sr, holes)
+    if rows.size == 0:
+        return emap
+    verts = tri.simplices[simp]  # (K, 3) site indices
+    zs = emap.mean_m[sr, sc]
+    vs = emap.var_m2[sr, sc]
+    dist_m = distance_transform_edt(~obs) * emap.grid.cell_m
+    out = emap.copy()
+    out.mean_m[rows, cols] = np.einsum("kj,kj->k", lam, zs[verts])
+    out.var_m2[rows, cols] = (
+        np.einsum("kj,kj->k", lam, vs[verts]) + (config.fill_slope * dist_m[rows, cols]) ** 2
+    )
+    out.filled[rows, cols] = True
+    return out
+
+
+def _rasterise(simplices: np.ndarray, vx: np.ndarray, vy: np.ndarray, want: np.ndarray):
+    """Integer cells ``(row, col)`` inside triangles whose vertices are cells, where ``want`` is True.
+
+    Returns rows, cols, barycentric weights ``(K, 3)`` and the triangle of each cell. Vectorised:
+    every triangle's bounding box of cells is enumerated with ``np.repeat`` and tested at once (no
+    ``Delaunay.find_simplex``: its per-simplex LAPACK set-up is slow when BLAS threads compete).
+    """
+    x = vx[simplices].astype(np.float64)  # (T, 3)
+    y = vy[simplices].astype(np.float64)
+    det = (y[:, 1] - y[:, 2]) * (x[:, 0] - x[:, 2]) + (x[:, 2] - x[:, 1]) * (y[:, 0] - y[:, 2])
+    keep = np.abs(det) > 1e-9
+    x, y, det, tid = x[keep], y[keep], det[keep], np.flatnonzero(keep)
+    x0, x1 = x.min(1).astype(np.int64), x.max(1).astype(np.int64)
+    y0, y1 = y.min(1).astype(np.int64), y.max(1).astype(np.int64)
+    w = x1 - x0 + 1
+    n = w * (y1 - y0 + 1)
+    t = np.repeat(np.arange(len(n)), n)
+    k = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+    cx = x0[t] + k % w[t]
+    cy = y0[t] + k // w[t]
+    hit = want[cy, cx]
+    t, cx, cy = t[hit], cx[hit], cy[hit]
+    l0 = ((y[t, 1] - y[t, 2]) * (cx - x[t, 2]) + (x[t, 2] - x[t, 1]) * (cy - y[t, 2])) / det[t]
+    l1 = ((y[t, 2] - y[t, 0]) * (cx - x[t, 2]) + (x[t, 0] - x[t, 2]) * (cy - y[t, 2])) / det[t]
+    lam = np.stack([l0, l1, 1.0 - l0 - l1], axis=1)
+    inside = (lam >= -1e-9).all(axis=1)
+    t, cx, cy, lam = t[inside], cx[inside], cy[inside], lam[inside]
+    # A cell on an edge shared by two triangles appears twice; keep the first.
+    flat = cy * want.shape[1] + cx
+    _, first = np.unique(flat, return_index=True)
+    return cy[first], cx[first], lam[first], tid[t[first]]
+
+
+def _hull_cells(obs: np.ndarray) -> np.ndarray:
+    """Observed cells that are the first or last observed one of their row or column (outline of the area)."""
+    out = np.zeros_like(obs)
+    ny, nx = obs.shape
+    for axis, n in ((1, nx), (0, ny)):
+        anyo = obs.any(axis=axis)
+        first = np.argmax(obs, axis=axis)
+        last = n - 1 - np.argmax(np.flip(obs, axis=axis), axis=axis)
+        idx = np.flatnonzero(anyo)
+        if axis == 1:
+            out[idx, first[idx]] = True
+            out[idx, last[idx]] = True
+        else:
+            out[first[idx], idx] = True
+            out[last[idx], idx] = True
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Scans: posing and body rejection.
+
+
+def body_mask(p_sensor_m: np.ndarray, T_link_sensor: dict[str, np.ndarray], rig: Rig) -> np.ndarray:
+    """True for points ``(N, 3)`` (sensor frame) inside any of ``rig.arm.body_boxes``.
+
+    ``T_link_sensor`` maps the sensor frame into each link frame (``cabin``, ``boom``, ...) at this scan.
+    All boxes are tested with one matrix product: the points go into every box's frame at once.
+    """
+    boxes = rig.arm.body_boxes
+    if not boxes or len(p_sensor_m) == 0:
+        return np.zeros(len(p_sensor_m), bool)
+    R = np.concatenate([T_link_sensor[b.frame][:3, :3] for b in boxes], axis=0)  # (3B, 3)
+    t = np.concatenate([T_link_sensor[b.frame][:3, 3] - np.asarray(b.center_m, float) for b in boxes])
+    h = np.concatenate([np.asarray(b.half_extent_m, float) for b in boxes])
+    q = p_sensor_m @ R.T
+    q += t
+    np.abs(q, out=q)
+    inside = (q <= h).reshape(len(p_sensor_m), len(boxes), 3)
+    return inside.all(axis=2).any(axis=1)
+
+
+@dataclass(frozen=True)
+class _ScanPlan:
+    """Per-row poses of a scans.csv, computed once with the vectorised kinematics."""
+
+    T_map_sensor: np.ndarray  # (S, 4, 4)
+    T_link_sensor: list  # S dicts link -> (4, 4)
+    tip_m: np.ndarray  # (M, 3) cutting-edge samples in the map frame
+    tip_t_s: np.ndarray  # (M,)
+
+
+def _plan(rig: Rig, table, T_map_vehicle: np.ndarray, cell_m: float) -> _ScanPlan:
+    sensors = np.array(table["sensor"])
+    j = joints_from_readings(
+        rig, table["swing_deg"], table["boom_deg"], table["stick_deg"], table["bucket_deg"]
+    )
+    links = link_poses(rig, j)
+    S = len(sensors)
+    T_v_s = np.zeros((S, 4, 4))
+    for name in SENSORS:
+        sel = sensors == name
+        if sel.any():
+            T_v_s[sel] = T_vehicle_sensor(rig, j, name)[sel]
+    frames = sorted({b.frame for b in rig.arm.body_boxes})
+    inv_links = {fr: invert(links[fr]) for fr in frames}
+    T_link_sensor = [{fr: inv_links[fr][i] @ T_v_s[i] for fr in frames} for i in range(S)]
+    tip_m, tip_t = _cutting_edge(
+        rig, links["bucket"], np.asarray(table["timestamp_s"], float), T_map_vehicle, cell_m
+    )
+    return _ScanPlan(T_map_vehicle @ T_v_s, T_link_sensor, tip_m, tip_t)
+
+
+def _cutting_edge(
+    rig: Rig, T_v_bucket: np.ndarray, t_s: np.ndarray, T_map_vehicle: np.ndarray, cell_m: float
+):
+    """Samples ``(M, 3)`` of the bucket's cutting edge along its path, spaced at most half a cell, and their times."""
+    order = np.argsort(t_s, kind="stable")
+    t_s, T = t_s[order], T_v_bucket[order]
+    keep = np.r_[True, np.diff(t_s) > 0]
+    t_s, T = t_s[keep], T[keep]
+    tip = T[:, :3, 3] + T[:, :3, 0] * rig.arm.bucket_length_m
+    axis = T[:, :3, 1]  # the bucket's joint axis: the cutting edge runs along it
+    half_w = max((b.half_extent_m[1] for b in rig.arm.body_boxes if b.frame == "bucket"), default=0.0)
+    # Densify each segment between consecutive readings (not across gaps over 1 s: no sweep is known there).
+    seg = np.linalg.norm(np.diff(tip, axis=0), axis=1) if len(tip) > 1 else np.zeros(0)
+    nsub = (
+        np.where(np.diff(t_s) <= 1.0, np.ceil(seg / (0.5 * cell_m)).astype(np.int64), 0) + 1
+        if len(tip) > 1
+        else np.zeros(0, np.int64)
+    )
+    i0 = np.repeat(np.arange(len(seg)), nsub)
+    a = (np.arange(nsub.sum()) - np.repeat(np.cumsum(nsub) - nsub, nsub)) / np.repeat(nsub, nsub)
+    if len(tip):
+        i0 = np.r_[i0, len(tip) - 1]
+        a = np.r_[a, 0.0]
+        i1 = np.minimum(i0 + 1, len(tip) - 1)
+        path = tip[i0] * (1 - a)[:, None] + tip[i1] * a[:, None]
+        ax = axis[i0]
+        tt = t_s[i0] * (1 - a) + t_s[i1] * a
+    else:
+        return np.zeros((0, 3)), np.zeros(0)
+    offs = (
+        np.linspace(-half_w, half_w, max(1, int(np.ceil(2 * half_w / (0.5 * cell_m))) + 1))
+        if half_w > 0
+        else np.zeros(1)
+    )
+    pts = (path[:, None, :] + ax[:, None, :] * offs[None, :, None]).reshape(-1, 3)
+    pts = pts @ T_map_vehicle[:3, :3].T + T_map_vehicle[:3, 3]
+    return pts, np.repeat(tt, len(offs))
+
+
+def _prepare_scan(
+    cols: dict, T_map_sensor: np.ndarray, T_link_sensor: dict, rig: Rig, offset_m: float, config: PriorConfig
+) -> tuple[np.ndarray, dict]:
+    """Points of one scan in the map frame with NaNs, short returns and body points removed."""
+    xyz = np.stack([cols["x"], cols["y"], cols["z"]], axis=1)
+    r = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
+    ok = np.isfinite(r) & (r >= config.min_range_m)
+    n_bad = int(ok.size - np.count_nonzero(ok))
+    if n_bad:
+        xyz, r = xyz[ok], r[ok]
+    if offset_m:
+        # The sensor adds range_offset_m to every range: take it back off along the ray.
+        xyz *= ((r - offset_m) / r)[:, None]
+    body = body_mask(xyz, T_link_sensor, rig)
+    n_body = int(np.count_nonzero(body))
+    if n_body:
+        xyz = xyz[~body]
+    p = xyz @ T_map_sensor[:3, :3].T
+    p += T_map_sensor[:3, 3]
+    return p, {"nan": n_bad, "body": n_body}
+
+
+def parse_roi(text: str | None) -> tuple[float, float, float, float] | None:
+    """``"xmin,xmax,ymin,ymax"`` (metres, vehicle frame) to a tuple; None stays None."""
+    if text is None or not str(text).strip():
+        return None
+    try:
+        v = tuple(float(p) for p in str(text).split(","))
+    except ValueError as err:
+        raise ParameterError(f"--roi {text!r}: expected four numbers xmin,xmax,ymin,ymax") from err
+    if len(v) != 4 or not (v[0] < v[1] and v[2] < v[3]):
+        raise ParameterError(f"--roi {text!r}: expected xmin,xmax,ymin,ymax with min < max")
+    return v
+
+
+def _roi(config: PriorConfig, site: Site | None) -> tuple[float, float, float, float]:
+    if config.roi is not None:
+        return tuple(float(v) for v in config.roi)
+    r = (site.meta.get("roi_vehicle_m") if site is not None else None) or None
+    if isinstance(r, dict):
+        try:
+            roi = tuple(float(r[k]) for k in ("xmin", "xmax", "ymin", "ymax"))
+        except (KeyError, TypeError, ValueError) as err:
+            raise InputDataError(
+                f"{site.root / 'site.yaml'}: roi_vehicle_m needs xmin, xmax, ymin, ymax ({err})"
+            ) from err
+        if roi[0] < roi[1] and roi[2] < roi[3]:
+            return roi
+        raise InputDataError(f"{site.root / 'site.yaml'}: roi_vehicle_m has min >= max: {roi}")
+    return DEFAULT_ROI
+
+
+def _resolve(site_or_scans) -> tuple[Path, Site | None]:
+    if isinstance(site_or_scans, Site):
+        return site_or_scans.scans_csv, site_or_scans
+    p = Path(site_or_scans)
+    if p.is_dir():
+        site = load_site(p)
+        return site.scans_csv, site
+    if p.suffix.lower() == ".csv":
+        return p, None
+    raise InputDataError(f"{p}: expected a site folder (with site.yaml) or a scans.csv")
+
+
+def run(
+    site_or_scans: Site | str | os.PathLike,
+    rig: Rig,
+    config: PriorConfig = PriorConfig(),
+    out_path: str | os.PathLike | None = "prior.tif",
+) -> PriorResult:
+    """Build the LiDAR elevation prior of a site and write it as a DEM.
+
+    Parameters
+    ----------
+    site_or_scans
+        A ``Site``, a site folder, or a ``scans.csv`` (then the map is in the vehicle frame).
+    rig
+        The calibrated rig (LiDAR extrinsics, range noise and offset, arm, body boxes).
+    config
+        Filter options.
+    out_path
+        ``.tif``: writes the GeoTIFF and the same bands as ``.npz`` beside it (same stem);
+        ``.npz``: writes only the ``.npz``; None: writes nothing.
+
+    Returns
+    -------
+    PriorResult
+
+    Raises
+    ------
+    InputDataError
+        scans.csv or a PCD it names is missing, a sensor is unknown, or no point survived.
+    """
+    tic = time.perf_counter()
+    config.validate()
+    scans_csv, site = _resolve(site_or_scans)
+    table = read_scans(scans_csv)
+    lidar_dir = scans_csv.parent
+    if len(table) == 0:
+        raise InputDataError(f"{scans_csv}: no scans listed")
+    sensors = list(table["sensor"])
+    unknown = sorted(set(sensors) - set(SENSORS))
+    if unknown:
+        raise InputDataError(f"{scans_csv}: unknown sensor(s) {unknown} (expected {', '.join(SENSORS)})")
+    files = [lidar_dir / f for f in table["file"]]
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing:
+        more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
+        raise InputDataError(f"{scans_csv}: point cloud {missing[0]} is missing{more}")
+    v_of = {}
+    off_of = {}
+    for s in set(sensors):
+        lid = rig.lidars.get(s)
+        if lid is None and config.range_sigma_m is None:
+            raise InputDataError(
+                f"rig '{rig.name}' has no lidars.{s} entry (add it to rig.yaml or pass --range-sigma)"
+            )
+        v_of[s] = (config.range_sigma_m if config.range_sigma_m is not None else lid.range_sigma_m) ** 2
+        off_of[s] = lid.range_offset_m if lid is not None else 0.0
+
+    crs = site.crs if site is not None else None
+    T_map_vehicle = np.eye(4)
+    if crs:
+        T_map_vehicle = np.asarray(site.T_site_vehicle, float)
+        if abs(T_map_vehicle[2, 2] - 1.0) > 1e-6:
+            raise InputDataError(
+                f"{site.root / 'site.yaml'}: T_site_vehicle tilts the vertical; a 2.5D map needs a rotation about z only"
+            )
+    roi = _roi(config, site)
+    x0, x1, y0, y1 = roi
+    corners = (
+        np.array([[x0, y0, 0, 1], [x1, y0, 0, 1], [x0, y1, 0, 1], [x1, y1, 0, 1]], float) @ T_map_vehicle.T
+    )
+    grid = Grid.covering(
+        corners[:, 0].min(), corners[:, 0].max(), corners[:, 1].min(), corners[:, 1].max(), config.cell_size_m
+    )
+
+    plan = _plan(rig, table, T_map_vehicle, config.cell_size_m)
+    t = np.asarray(table["timestamp_s"], float)
+    order = np.argsort(t, kind="stable")
+    t0 = float(t[order[0]])
+    k = _window_index(t, t0, config.window_s)
+    emap = ElevationMap.empty(grid)
+    f = _Filter(emap, config)
+    tip_k = _window_index(plan.tip_t_s, t0, config.window_s)
+    counts = {"nan": 0, "body": 0}
+    timing = {"read": 0.0, "pose": 0.0, "fuse": 0.0}
+    n_in = 0
+    empty: list[str] = []
+    outside = 0
+    prev = int(k[order[0]]) - 1
+    groups = np.split(order, np.flatnonzero(np.diff(k[order])) + 1)
+    for grp in track(groups, "fusing LiDAR scans", total=len(groups)):
+        pts, var = [], []
+        for i in grp:
+            t1 = time.perf_counter()
+            cols = read_pcd(files[i])
+            t2 = time.perf_counter()
+            timing["read"] += t2 - t1
+            n = len(cols["x"])
+            n_in += n
+            if n == 0:
+                empty.append(table["file"][i])
+                continue
+            p, c = _prepare_scan(
+                cols, plan.T_map_sensor[i], plan.T_link_sensor[i], rig, off_of[sensors[i]], config
+            )
+            counts["nan"] += c["nan"]
+            counts["body"] += c["body"]
+            _, _, inside = f.cells(p[:, 0], p[:, 1])
+            if not inside.any():
+                outside += 1
+            pts.append(p)
+            var.append(np.full(len(p), v_of[sensors[i]]))
+            timing["pose"] += time.perf_counter() - t2
+        t3 = time.perf_counter()
+        kk = int(k[grp[0]])
+        tips = plan.tip_m[(tip_k > prev) & (tip_k <= kk)]
+        f.predict((kk - prev) * config.window_s, tips)
+        if pts:
+            f.update(np.concatenate(pts), np.concatenate(var))
+        prev = kk
+        timing["fuse"] += time.perf_counter() - t3
+    emap = replace(emap, t_s=t0 + (prev + 1) * config.window_s)
+    rejected = {
+        "body": counts["body"],
+        "gate": f.rejected["gate"],
+        "nan": counts["nan"],
+        "roi": f.rejected["roi"],
+    }
+
+    warnings: list[str] = []
+    if empty:
+        warnings.append(f"{len(empty)} of {len(files)} scans are empty (first: {empty[0]})")
+    if counts["nan"]:
+        warnings.append(f"dropped {counts['nan']} NaN or too-short (< {config.min_range_m} m) returns")
+    if outside:
+        warnings.append(f"{outside} of {len(files)} scans have no point inside the ROI {roi} (see --roi)")
+    for w in warnings:
+        log.warning(w)
+    if n_in == 0:
+        raise InputDataError(
+            f"{scans_csv}: all {len(files)} scans are empty; no LiDAR points to build a prior from"
+        )
+    if f.used == 0:
+        raise InputDataError(
+            f"{scans_csv}: none of {n_in} points could be used (rejected: {rejected}); check --roi {roi} and the rig"
+        )
+
+    t4 = time.perf_counter()
+    emap = fill_gaps(emap, config)
+    timing["fill"] = time.perf_counter() - t4
+
+    t5 = time.perf_counter()
+    paths: list[Path] = []
+    frame = "site" if crs else "vehicle"
+    if out_path is not None:
+        tags = {
+            "stage": "prior",
+            "cell_size_m": config.cell_size_m,
+            "window_s": config.window_s,
+            "gate": config.gate,
+            "fill": config.fill,
+            "frame_of_map": frame,
+        }
+        dem = emap.to_dem(crs, tags)
+        out = Path(out_path)
+        if out.suffix.lower() == ".npz":
+            paths.append(write_dem(out, dem))
+        elif out.suffix.lower() in (".tif", ".tiff"):
+            paths.append(write_dem(out, dem))
+            paths.append(write_dem(out.with_suffix(".npz"), dem))
+        else:
+            raise ParameterError(f"-o {out}: the output must end with .tif or .npz")
+    timing["write"] = time.perf_counter() - t5
+    return PriorResult(
+        map=emap,
+        paths=tuple(paths),
+        frame=frame,
+        crs=crs,
+        roi=roi,
+        scans=len(files),
+        scans_empty=len(empty),
+        scans_outside_roi=outside,
+        points_in=n_in,
+        points_used=f.used,
+        rejected=rejected,
+        seconds=time.perf_counter() - tic,
+        timing_s=timing,
+        warnings=tuple(warnings),
+    )
