@@ -1,0 +1,292 @@
+"""Design surfaces: LandXML reading (real Civil 3D file, units, namespaces, hostile XML), other formats, sampling."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from inspect_cli.cli.main import app
+from inspect_cli.design import design_info, list_surfaces, load_design, parse_plane
+from inspect_cli.errors import InputDataError, ParameterError
+from inspect_cli.io.dem import Dem, Grid, write_dem
+from inspect_cli.landxml import read_landxml, write_landxml
+
+# Civil 3D's own figures for ../shared/data/landxml/Example_Clean.xml (README of the issue); we compute ours
+# from the points and faces and never read the file's area2DSurf/area3DSurf attributes.
+CIVIL3D = {"A": (782.535, 787.571), "B": (276.289, 285.933), "C": (106.923, 116.346)}
+
+
+@pytest.fixture
+def example(shared_data):
+    p = shared_data / "landxml" / "Example_Clean.xml"
+    if not p.is_file():
+        pytest.skip("Example_Clean.xml absent")
+    return p
+
+
+def test_example_clean_areas_match_civil3d(example):
+    info = design_info(example)
+    got = {s["name"]: s for s in info["surfaces"]}
+    assert list(got) == ["A", "B", "C"]
+    for name, (a2, a3) in CIVIL3D.items():
+        # Civil 3D prints 3 decimals: agreement to half a unit of the last digit
+        assert got[name]["area_2d_m2"] == pytest.approx(a2, abs=5e-4)
+        assert got[name]["area_3d_m2"] == pytest.approx(a3, abs=5e-4)
+    assert (got["A"]["points"], got["A"]["faces"]) == (29, 45)
+    assert (got["B"]["points"], got["B"]["faces"]) == (92, 138)
+    # surface C carries 64 faces marked i="1" (invisible): they are not part of the area
+    assert got["C"]["faces"] == 179 and got["C"]["invisible_faces"] == 64
+    assert got["A"]["z_min_m"] == pytest.approx(1.85) and got["A"]["z_max_m"] == pytest.approx(2.75)
+    # points are northing-easting in the file: x (easting) is ~148e3, y (northing) ~6.399e6
+    e = got["A"]["extent"]
+    assert 148000 < e["xmin_m"] < e["xmax_m"] < 149000 and 6.39e6 < e["ymin_m"] < e["ymax_m"] < 6.41e6
+    assert got["A"]["units"] == "meter" and got["A"]["crs"] is None
+
+
+def test_example_clean_sampling_covers_the_area(example):
+    s = load_design(example, "A")
+    e = s.extent
+    g = Grid.covering(e[0], e[1], e[2], e[3], 0.05)
+    z = s.sample_grid(g)
+    # cell-centre sampling: the covered area differs from the exact area by at most the boundary cells
+    assert np.isfinite(z).sum() * 0.05**2 == pytest.approx(CIVIL3D["A"][0], rel=2e-3)
+    assert np.nanmin(z) >= 1.85 - 1e-9 and np.nanmax(z) <= 2.75 + 1e-9
+
+
+def test_select_surface(example):
+    assert load_design(example, "B").name == "B"
+    with pytest.raises(ParameterError, match="--surface Z"):
+        load_design(example, "Z")
+    with pytest.raises(ParameterError, match="choose one with --surface"):
+        load_design(example)
+
+
+def _tin(nx=5, ny=4, cell=1.0, a=0.1, b=-0.05, c=2.0):
+    xs, ys = np.meshgrid(np.arange(nx) * cell, np.arange(ny) * cell)
+    pts = np.column_stack([xs.ravel(), ys.ravel(), a * xs.ravel() + b * ys.ravel() + c])
+    i = np.arange(nx * ny).reshape(ny, nx)
+    q0, q1, q2, q3 = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel()
+    faces = np.concatenate([np.column_stack([q0, q1, q3]), np.column_stack([q0, q3, q2])])
+    return pts, faces
+
+
+def test_plane_tin_sampling_is_exact_and_nan_outside(tmp_path):
+    pts, faces = _tin()
+    p = write_landxml(tmp_path / "d.xml", {"plane": (pts, faces)})
+    s = load_design(p)
+    rng = np.random.default_rng(1)
+    x, y = rng.uniform(-1, 5, 2000), rng.uniform(-1, 4, 2000)
+    z = s.sample(x, y)
+    inside = (x >= 0) & (x <= 4) & (y >= 0) & (y <= 3)
+    # write_landxml rounds to 0.1 mm: that is the tolerance
+    np.testing.assert_allclose(z[inside], 0.1 * x[inside] - 0.05 * y[inside] + 2.0, atol=2e-4)
+    assert np.isnan(z[~inside]).all()
+    assert s.area_2d_m2 == pytest.approx(12.0, abs=1e-6)
+    assert s.area_3d_m2 == pytest.approx(12.0 * np.sqrt(1 + 0.1**2 + 0.05**2), rel=1e-5)
+    # the main direction is the rising fall line: atan2(-0.05, 0.1)
+    assert s.main_direction_deg() == pytest.approx(np.degrees(np.arctan2(-0.05, 0.1)), abs=0.1)
+
+
+def test_feet_are_converted_with_a_warning(tmp_path, caplog):
+    pts, faces = _tin(cell=10.0)
+    p = write_landxml(tmp_path / "ft.xml", {"ft": (pts, faces)}, linear_unit="foot")
+    with caplog.at_level(logging.WARNING, logger="inspect_cli"):
+        s = load_design(p)
+    assert "converted to metres" in caplog.text
+    assert s.units == "foot" and s.metres_per_unit == pytest.approx(0.3048)
+    assert s.area_2d_m2 == pytest.approx(40 * 30 * 0.3048**2, rel=1e-9)
+    assert s.summary()["z_max_m"] == pytest.approx(pts[:, 2].max() * 0.3048, rel=1e-6)
+    assert s.notes and "foot" in s.notes[0]
+
+
+LANDXML_10 = """<?xml version="1.0"?>
+<LandXML xmlns="http://www.landxml.org/schema/LandXML-1.0" version="1.0">
+ <Units><Imperial linearUnit="USSurveyFoot" areaUnit="squareFoot" volumeUnit="cubicYard"/></Units>
+ <CoordinateSystem epsgCode="2229" name="NAD83 / California zone 5 (ftUS)"/>
+ <Surfaces><Surface name="pad"><Definition surfType="TIN">
+  <Pnts><P id="10">0 0 100</P><P id="20">0 10 100</P><P id="30">10 10 100</P><P id="40">10 0 100</P></Pnts>
+  <Faces><F>10 20 30</F><F i="1">10 30 40</F></Faces>
+ </Definition></Surface></Surfaces>
+</LandXML>
+"""
+
+
+def test_landxml_10_namespace_ids_invisible_and_crs(tmp_path):
+    p = tmp_path / "v10.xml"
+    p.write_text(LANDXML_10)
+    f = read_landxml(p)
+    assert f.version == "1.0" and f.crs == "EPSG:2229" and f.linear_unit == "USSurveyFoot"
+    s = f.surfaces[0]
+    assert len(s.faces) == 1 and s.invisible_faces == 1
+    # ids 10, 20, 30 in N E Z order: (N=0,E=0), (N=0,E=10), (N=10,E=10) -> x = E, y = N
+    np.testing.assert_allclose(s.points[s.faces[0]][:, :2], [[0, 0], [10, 0], [10, 10]])
+    d = load_design(p)
+    assert d.area_2d_m2 == pytest.approx(50 * (1200 / 3937) ** 2)
+
+
+def test_no_surfaces_is_a_clear_error(tmp_path):
+    p = tmp_path / "empty.xml"
+    p.write_text(
+        '<?xml version="1.0"?><LandXML xmlns="http://www.landxml.org/schema/LandXML-1.2" version="1.2"><Surfaces/></LandXML>'
+    )
+    with pytest.raises(InputDataError, match="no TIN surface"):
+        load_design(p)
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("<LandXML><Surfaces><Surface name='a'>", "not well-formed"),
+        ("not xml at all", "not well-formed"),
+        ("<?xml version='1.0'?><Other/>", "not <LandXML>"),
+        (
+            """<?xml version="1.0"?>
+<!DOCTYPE lolz [<!ENTITY lol "lol"><!ENTITY lol2 "&lol;&lol;&lol;&lol;&lol;&lol;&lol;&lol;&lol;&lol;">
+<!ENTITY lol3 "&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;">]>
+<LandXML><Surfaces><Surface name="&lol3;"/></Surfaces></LandXML>""",
+            "entities or external references",
+        ),
+        (
+            """<?xml version="1.0"?>
+<!DOCTYPE x [<!ENTITY xxe SYSTEM "file:///etc/passwd">]>
+<LandXML><Surfaces><Surface name="&xxe;"/></Surfaces></LandXML>""",
+            "entities or external references",
+        ),
+    ],
+    ids=["truncated", "garbage", "not-landxml", "billion-laughs", "external-entity"],
+)
+def test_malformed_and_hostile_xml(tmp_path, text, match):
+    p = tmp_path / "bad.xml"
+    p.write_text(text)
+    with pytest.raises(InputDataError, match=match):
+        read_landxml(p)
+
+
+def test_face_with_unknown_point_id(tmp_path):
+    p = tmp_path / "x.xml"
+    p.write_text(LANDXML_10.replace("<F>10 20 30</F>", "<F>10 20 99</F>"))
+    with pytest.raises(InputDataError, match="point id 99"):
+        read_landxml(p)
+
+
+def test_points_csv_xyz_and_delaunay(tmp_path):
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 10, (300, 2))
+    z = 0.2 * xy[:, 0] + 1.0
+    (tmp_path / "p.csv").write_text(
+        "name,E,N,Z\n"
+        + "".join(
+            f"p{i},{a},{b},{c}\n" for i, (a, b, c) in enumerate(zip(xy[:, 0], xy[:, 1], z, strict=True))
+        )
+    )
+    (tmp_path / "p.xyz").write_text(
+        "".join(f"{a} {b} {c}\n" for a, b, c in zip(xy[:, 0], xy[:, 1], z, strict=True))
+    )
+    for name in ("p.csv", "p.xyz"):
+        s = load_design(tmp_path / name)
+        assert s.source == "points" and len(s.points) == 300
+        q = rng.uniform(2, 8, (500, 2))
+        np.testing.assert_allclose(s.sample(q[:, 0], q[:, 1]), 0.2 * q[:, 0] + 1.0, atol=1e-9)
+    (tmp_path / "bad.csv").write_text("a,b,c\n1,2,3\n")
+    with pytest.raises(InputDataError, match="names no x,y,z"):
+        load_design(tmp_path / "bad.csv")
+
+
+def test_ply_mesh(tmp_path):
+    import open3d as o3d
+
+    pts, faces = _tin()
+    m = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(pts), o3d.utility.Vector3iVector(faces.astype(np.int32))
+    )
+    o3d.io.write_triangle_mesh(str(tmp_path / "m.ply"), m)
+    s = load_design(tmp_path / "m.ply")
+    assert s.source == "mesh" and len(s.faces) == len(faces)
+    assert s.area_2d_m2 == pytest.approx(12.0)
+    assert s.sample(np.array([1.5]), np.array([1.5]))[0] == pytest.approx(0.15 - 0.075 + 2.0)
+
+
+def test_geotiff_design(tmp_path):
+    g = Grid(0.0, 0.0, 0.5, 20, 10)
+    xc, yc = g.centers()
+    z = 0.1 * xc + 3.0
+    z[0, 0] = np.nan
+    write_dem(tmp_path / "d.tif", Dem(g, {"elevation": z}))
+    s = load_design(tmp_path / "d.tif")
+    assert s.source == "raster"
+    # triangles join cell centres: (nx-1)(ny-1) quads of 0.25 m2, minus the one quad touching the hole
+    assert s.area_2d_m2 == pytest.approx((19 * 9 - 1) * 0.25)
+    np.testing.assert_allclose(s.sample_grid(g)[5, 3:15], z[5, 3:15], atol=1e-5)
+
+
+def test_parametric_plane():
+    s = parse_plane("plane:1,2,3,90,10")
+    # rising at 10 % towards +y
+    np.testing.assert_allclose(s.sample(np.array([1.0, 5.0]), np.array([2.0, 4.0])), [3.0, 3.2])
+    assert s.main_direction_deg() == pytest.approx(90.0)
+    assert s.area_2d_m2 is None and s.extent is None
+    assert parse_plane("plane:1.5").sample(np.array([7.0]), np.array([-3.0]))[0] == 1.5
+    with pytest.raises(ParameterError, match="plane:Z0"):
+        parse_plane("plane:1,2")
+    with pytest.raises(ParameterError, match="numbers"):
+        parse_plane("plane:a,b,c,d,e")
+
+
+def test_unknown_format_and_missing_file(tmp_path):
+    (tmp_path / "d.docx").write_text("x")
+    with pytest.raises(InputDataError, match="unknown design format"):
+        list_surfaces(tmp_path / "d.docx")
+    with pytest.raises(InputDataError, match="not found"):
+        list_surfaces(tmp_path / "nope.xml")
+
+
+def test_sampling_many_points_is_vectorised():
+    # 2 triangles covering 4 million cells -> every candidate pair goes through the chunked path
+    pts, faces = _tin(nx=2, ny=2, cell=100.0)
+    from inspect_cli.design import Surface
+
+    s = Surface("big", pts, faces, "points", "-")
+    g = Grid(0.0, 0.0, 0.05, 2000, 2000)
+    z = s.sample_grid(g)
+    xc, yc = g.centers()
+    np.testing.assert_allclose(z, 0.1 * xc - 0.05 * yc + 2.0, atol=1e-9)
+
+
+runner = CliRunner()
+
+
+def test_cli_design_info(example):
+    r = runner.invoke(app, ["design", "info", "--help"])
+    assert r.exit_code == 0 and "--surface" in r.output
+    r = runner.invoke(app, ["-q", "design", "info", str(example), "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    for s in d["surfaces"]:
+        for k in (
+            "name",
+            "points",
+            "faces",
+            "area_2d_m2",
+            "area_3d_m2",
+            "z_min_m",
+            "z_max_m",
+            "extent",
+            "units",
+            "crs",
+        ):
+            assert k in s
+    assert [s["name"] for s in d["surfaces"]] == ["A", "B", "C"]
+    r = runner.invoke(app, ["-q", "design", "info", str(example), "--surface", "C", "--json"])
+    assert r.exit_code == 0 and [s["name"] for s in json.loads(r.stdout)["surfaces"]] == ["C"]
+
+
+def test_cli_design_info_bad_input(tmp_path):
+    p = tmp_path / "bad.xml"
+    p.write_text("<LandXML")
+    r = runner.invoke(app, ["design", "info", str(p)])
+    assert r.exit_code == 1
+    assert "not well-formed" in r.output and "Traceback" not in r.output
