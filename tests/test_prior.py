@@ -1,0 +1,416 @@
+"""LiDAR elevation prior (inspect_cli/prior.py): the filter against surfaces whose answer is known.
+
+Synthetic inputs: a plane or paraboloid seen with Gaussian noise, plus dust above it and points on
+the excavator's body. Tolerances come from the noise put in: each cell's posterior sigma is the
+sigma/sqrt(n)-like figure of equation (2)'s information sum, so its error must stay within a few of
+those sigmas, and the errors divided by their sigmas must have a spread near 1.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from inspect_cli.errors import InputDataError, ParameterError
+from inspect_cli.io.dem import Grid, read_dem
+from inspect_cli.io.pcd import write_pcd
+from inspect_cli.io.tables import SCAN_COLUMNS, write_table
+from inspect_cli.kinematics import T_vehicle_sensor, joints_from_readings, link_poses
+from inspect_cli.prior import ElevationMap, PriorConfig, body_mask, fill_gaps, fuse, parse_roi, run
+from inspect_cli.rig import save_rig
+from inspect_cli.simulate.rigs import nominal_rig
+
+SIGMA_M = 0.03
+
+
+def plane(x, y):
+    return 0.08 * x - 0.05 * y + 0.2
+
+
+def paraboloid(x, y):
+    return 0.02 * (x - 6.0) ** 2 + 0.03 * y**2 - 0.1
+
+
+def _points(rng, n, surface, box=(2.0, 10.0, -4.0, 4.0), sigma=SIGMA_M):
+    x = rng.uniform(box[0], box[1], n)
+    y = rng.uniform(box[2], box[3], n)
+    return np.c_[x, y, surface(x, y) + rng.normal(0, sigma, n)]
+
+
+def _cell_truth(emap: ElevationMap, surface):
+    X, Y = emap.grid.centers()
+    return surface(X, Y)
+
+
+@pytest.mark.parametrize("surface", [plane, paraboloid])
+@pytest.mark.parametrize("C", [0.0, 1000.0])
+def test_fuse_recovers_surface_within_posterior_sigma(surface, C):
+    rng = np.random.default_rng(1)
+    grid = Grid.covering(0.0, 12.0, -6.0, 6.0, 0.2)
+    p = _points(rng, 200_000, surface)
+    t = np.sort(rng.uniform(0, 2.0, len(p)))
+    emap, stats = fuse(p, SIGMA_M**2, t, grid, PriorConfig(cell_size_m=0.2, gate=5.0, C_per_m2=C))
+    obs = emap.observed
+    assert stats.windows == 10
+    err = emap.mean_m[obs] - _cell_truth(emap, surface)[obs]
+    sig = np.sqrt(emap.var_m2[obs])
+    z = err / sig
+    # A cell holds ~50 points, so its sigma is about SIGMA/sqrt(50) ~ 4 mm, more with eq. (2)'s factor.
+    assert np.median(sig) < (1.2 if C == 0 else 2.5) * SIGMA_M / math.sqrt(50)
+    assert np.abs(z).max() < 5.0
+    if C == 0:
+        # Without the distance term the noise here is exactly the model's: the variance is calibrated.
+        assert 0.9 < z.std() < 1.1
+    else:
+        # Eq. (2) down-weights off-centre points as if the slope could bias them; on a surface this
+        # smooth they are as good as central ones, so the variance is conservative, never optimistic.
+        assert 0.4 < z.std() < 1.0
+    assert stats.points_used + stats.rejected["gate"] == len(p)
+    assert stats.rejected["gate"] < 1e-3 * len(p)  # at 5 sigma, noise alone is almost never gated
+
+
+def test_never_observed_cells_are_nan_and_infinite_variance():
+    rng = np.random.default_rng(2)
+    grid = Grid.covering(-5.0, 15.0, -10.0, 10.0, 0.25)
+    p = _points(rng, 50_000, plane, box=(2.0, 6.0, -2.0, 2.0))
+    emap, stats = fuse(p, SIGMA_M**2, 0.0, grid, PriorConfig(cell_size_m=0.25))
+    X, Y = grid.centers()
+    far = (X < 1.5) | (X > 6.5) | (np.abs(Y) > 2.5)
+    assert np.isinf(emap.var_m2[far]).all()
+    assert np.isnan(emap.elevation()[far]).all() and np.isnan(emap.sigma()[far]).all()
+    dem = emap.to_dem()
+    assert set(dem.bands) == {"elevation", "sigma", "count", "filled"}
+    assert np.isnan(dem.bands["elevation"][far]).all() and (dem.bands["count"][far] == 0).all()
+    assert stats.rejected["roi"] == 0
+
+
+def test_gate_rejects_dust_and_keeps_the_ground():
+    rng = np.random.default_rng(3)
+    grid = Grid.covering(0.0, 12.0, -6.0, 6.0, 0.2)
+    cfg = PriorConfig(cell_size_m=0.2)
+    ground = _points(rng, 150_000, plane)
+    t_ground = rng.uniform(0, 3.0, len(ground))
+    # Dust and falling soil: returns 0.3 to 2 m above the ground, 2% of the points, at any time
+    # (some in the very first window, where only the window's own mean can gate them).
+    dust = _points(rng, 3_000, plane, sigma=0.0)
+    dust[:, 2] += rng.uniform(0.3, 2.0, len(dust))
+    t_dust = rng.uniform(0, 3.0, len(dust))
+    p = np.r_[ground, dust]
+    t = np.r_[t_ground, t_dust]
+    emap, stats = fuse(p, SIGMA_M**2, t, grid, cfg)
+    obs = emap.observed
+    err = emap.mean_m[obs] - _cell_truth(emap, plane)[obs]
+    assert np.abs(err).max() < 6 * np.sqrt(emap.var_m2[obs]).max()
+    assert np.abs(err).max() < 0.03  # one accepted 0.3 m dust point in a 40-point cell would show as 7 mm+
+    assert stats.rejected["gate"] >= 0.97 * len(dust)
+    assert stats.rejected["gate"] < len(dust) + 0.01 * len(ground)
+
+
+def test_cell_locked_on_dust_reopens_when_ground_is_seen():
+    grid = Grid(0.0, 0.0, 0.5, 2, 2)
+    cfg = PriorConfig(cell_size_m=0.5)
+    rng = np.random.default_rng(4)
+    dust = np.array([[0.25, 0.75, 1.5]])  # alone in its window: nothing to gate it against
+    ground = np.c_[rng.uniform(0.1, 0.4, 400), rng.uniform(0.6, 0.9, 400), rng.normal(0, SIGMA_M, 400)]
+    p = np.r_[dust, ground]
+    t = np.r_[0.0, np.linspace(0.2, 4.0, 400)]
+    emap, stats = fuse(p, SIGMA_M**2, t, grid, cfg)
+    assert abs(emap.mean_m[0, 0]) < 0.02
+    assert stats.rejected["gate"] < 40  # reopened within a few windows
+
+
+def test_process_model_drift_and_bucket_reset():
+    grid = Grid(0.0, 0.0, 0.5, 4, 1)
+    cfg = PriorConfig(cell_size_m=0.5, Q_w_m2_per_s=1e-4, Q_u_m2=0.04**2, window_s=0.5)
+    rng = np.random.default_rng(5)
+    xs = rng.uniform(0.0, 2.0, 2000)
+    p0 = np.c_[xs, rng.uniform(0, 0.5, 2000), np.full(2000, 1.0)]
+    m1, _ = fuse(p0, SIGMA_M**2, 0.0, grid, cfg)
+    P1 = m1.var_m2.copy()
+    # Ten seconds later one point lands in cell 3 only; the bucket swept cell 1 at z = 0.7 (below 1.0)
+    # and cell 2 at z = 1.2 (above the ground: no reset).
+    tip = np.array([[0.75, 0.25, 0.7], [1.25, 0.25, 1.2]])
+    m2, st = fuse(
+        np.array([[1.75, 0.25, 1.0]]), SIGMA_M**2, 10.0, m1, cfg, tip_m=tip, tip_t_s=np.array([9.9, 9.9])
+    )
+    assert st.cells_reset == 1
+    assert m2.mean_m[0, 1] == pytest.approx(0.7) and m2.var_m2[0, 1] == pytest.approx(cfg.Q_u_m2)
+    assert m2.count[0, 1] == 0
+    dt = 10.5 - m1.t_s  # windows of 0.5 s: the map's clock runs to the end of the last window
+    assert m2.var_m2[0, 0] == pytest.approx(P1[0, 0] + cfg.Q_w_m2_per_s * dt, rel=1e-6)
+    assert m2.mean_m[0, 2] == pytest.approx(1.0)
+    assert m2.var_m2[0, 3] < P1[0, 3] + cfg.Q_w_m2_per_s * dt  # the new point's information came in
+    assert m1.mean_m[0, 1] == pytest.approx(1.0)  # fuse is pure: the first map is untouched
+
+
+def test_fill_is_linear_inside_the_hull_and_flagged():
+    g = Grid(0.0, 0.0, 0.1, 80, 60)
+    X, Y = g.centers()
+    z = 0.3 * X - 0.2 * Y + 1.0
+    rng = np.random.default_rng(6)
+    obs = ((rng.random(g.shape) < 0.3) | ((X - 4) ** 2 + (Y - 3) ** 2 > 4)) & (X > 0.5)
+    m = ElevationMap.empty(g)
+    m.mean_m[obs] = z[obs]
+    m.var_m2[obs] = 1e-4
+    f = fill_gaps(m, PriorConfig())
+    assert f.filled.sum() == (~obs & (X > 0.45)).sum()  # every hole inside the hull, nothing outside
+    assert np.abs(f.mean_m[f.filled] - z[f.filled]).max() < 1e-9
+    assert (f.var_m2[f.filled] > 1e-4).all()
+    assert np.isinf(f.var_m2[X < 0.45]).all()
+    assert not f.observed[f.filled].any()
+    assert fill_gaps(m, PriorConfig(fill="none")) is m
+
+
+def test_config_and_roi_validation():
+    with pytest.raises(ParameterError, match="--cell"):
+        fuse(np.zeros((1, 3)), 1e-3, 0.0, Grid(0, 0, 1, 1, 1), PriorConfig(cell_size_m=0.0))
+    with pytest.raises(ParameterError, match="--roi"):
+        parse_roi("1,0,0,1")
+    with pytest.raises(ParameterError, match="--fill"):
+        PriorConfig(fill="poisson").validate()
+    assert parse_roi("0,10,-5,5") == (0.0, 10.0, -5.0, 5.0) and parse_roi(None) is None
+
+
+# --------------------------------------------------------------------------------------------
+# A synthetic site: rays of both LiDARs cast analytically onto a plane, body points in the boxes.
+
+
+def _rays(beams: int, azimuths: int) -> np.ndarray:
+    el = np.radians(np.linspace(-22.5, 22.5, beams))
+    az = np.linspace(-np.pi, np.pi, azimuths, endpoint=False)
+    E, A = np.meshgrid(el, az, indexing="ij")
+    return np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1).reshape(-1, 3)
+
+
+def make_plane_site(
+    root: Path,
+    *,
+    scans: int = 6,
+    beams: int = 16,
+    azimuths: int = 512,
+    rate_hz: float = 2.0,
+    seed: int = 0,
+    body_points: int = 300,
+    nan_points: int = 20,
+    range_offset_m: float = 0.02,
+) -> dict:
+    """A site folder whose LiDARs see the plane ``plane(x, y)``; returns what was put in."""
+    rng = np.random.default_rng(seed)
+    rig = nominal_rig()
+    lidars = {
+        n: type(lid)(**{**lid.__dict__, "range_offset_m": range_offset_m}) for n, lid in rig.lidars.items()
+    }
+    rig = type(rig)(**{**rig.__dict__, "lidars": lidars})
+    (root / "survey" / "lidar").mkdir(parents=True)
+    save_rig(rig, root / "rig.yaml")
+    (root / "site.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "schema_version": 1,
+                "name": "plane",
+                "crs": None,
+                "roi_vehicle_m": {"xmin": 2, "xmax": 12, "ymin": -6, "ymax": 6},
+            }
+        )
+    )
+    rays = _rays(beams, azimuths)
+    rows = []
+    n_body = 0
+    for k in range(scans):
+        t = k / rate_hz
+        swing = -20.0 + 40.0 * k / max(1, scans - 1)
+        j = joints_from_readings(rig, [swing], [20.0], [10.0], [-100.0])
+        links = link_poses(rig, j)
+        for sensor in ("lidar_boom", "lidar_cabin"):
+            T = T_vehicle_sensor(rig, j, sensor)[0]
+            d = rays @ T[:3, :3].T
+            o = T[:3, 3]
+            a, b = 0.08, -0.05
+            denom = d[:, 2] - a * d[:, 0] - b * d[:, 1]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rng_m = (plane(o[0], o[1]) - o[2]) / denom
+            ok = np.isfinite(rng_m) & (rng_m > 0.5) & (rng_m < 40.0)
+            r = rng_m[ok] + rng.normal(0, SIGMA_M, ok.sum()) + range_offset_m
+            pts = rays[ok] * r[:, None]
+            # Returns from the arm: inside the boom and stick boxes (seen by the boom LiDAR too).
+            box = rig.arm.body_boxes[1 + (k % 2)]
+            q = (
+                np.asarray(box.center_m)
+                + rng.uniform(-1, 1, (body_points, 3)) * np.asarray(box.half_extent_m) * 0.95
+            )
+            T_s_link = np.linalg.inv(T) @ links[box.frame][0]
+            body = q @ T_s_link[:3, :3].T + T_s_link[:3, 3]
+            n_body += body_points
+            nan = np.full((nan_points, 3), np.nan)
+            allp = np.r_[pts, body, nan]
+            name = f"{sensor}_{k:04d}.pcd"
+            write_pcd(
+                root / "survey" / "lidar" / name,
+                {
+                    "x": allp[:, 0],
+                    "y": allp[:, 1],
+                    "z": allp[:, 2],
+                    "intensity": np.ones(len(allp)),
+                    "ring": np.zeros(len(allp)),
+                },
+            )
+            rows.append([len(rows), t, sensor, name, swing, 20.0, 10.0, -100.0])
+    write_table(root / "survey" / "lidar" / "scans.csv", SCAN_COLUMNS, rows)
+    return {"rig": rig, "body": n_body, "nan": nan_points * len(rows), "rows": rows}
+
+
+@pytest.fixture
+def plane_site(tmp_path):
+    info = make_plane_site(tmp_path / "site")
+    return tmp_path / "site", info
+
+
+def test_body_mask_matches_boxes():
+    rig = nominal_rig()
+    j = joints_from_readings(rig, [10.0], [20.0], [10.0], [-100.0])
+    links = link_poses(rig, j)
+    T_v_s = T_vehicle_sensor(rig, j, "lidar_boom")[0]
+    rng = np.random.default_rng(7)
+    T_link_sensor = {b.frame: np.linalg.inv(links[b.frame][0]) @ T_v_s for b in rig.arm.body_boxes}
+    inside, outside = [], []
+    for b in rig.arm.body_boxes:
+        c, h = np.asarray(b.center_m), np.asarray(b.half_extent_m)
+        T_s_l = np.linalg.inv(T_link_sensor[b.frame])
+        inside.append((c + rng.uniform(-0.99, 0.99, (100, 3)) * h) @ T_s_l[:3, :3].T + T_s_l[:3, 3])
+    p_in = np.concatenate(inside)
+    assert body_mask(p_in, T_link_sensor, rig).all()
+    far = rng.uniform(-1, 1, (1000, 3)) * 30.0 + np.array([0, 0, -40.0])  # well below everything
+    assert not body_mask(far, T_link_sensor, rig).any()
+    del outside
+
+
+def test_run_on_synthetic_site(plane_site):
+    root, info = plane_site
+    from inspect_cli.rig import load_rig
+
+    out = root / "out" / "prior.tif"
+    r = run(root, load_rig(root / "rig.yaml"), PriorConfig(), out)
+    assert r.rejected["body"] == info["body"]  # every body point, and no ground point, is in a box
+    assert r.rejected["nan"] == info["nan"]
+    assert r.frame == "vehicle" and r.roi == (2.0, 12.0, -6.0, 6.0)
+    dem = read_dem(out)
+    assert list(dem.bands) == ["elevation", "sigma", "count", "filled"]
+    npz = read_dem(out.with_suffix(".npz"))
+    np.testing.assert_array_equal(np.isnan(npz.bands["elevation"]), np.isnan(dem.bands["elevation"]))
+    X, Y = dem.grid.centers()
+    obs = dem.bands["count"] > 0
+    err = dem.bands["elevation"][obs] - plane(X, Y)[obs]
+    sig = dem.bands["sigma"][obs]
+    # Range noise SIGMA_M along rays; the range offset is corrected, so no bias is left.
+    assert abs(np.median(err)) < 0.005
+    assert np.abs(err / sig).max() < 6.0
+    assert obs.sum() > 1000
+    filled = dem.bands["filled"] > 0
+    assert np.isfinite(dem.bands["elevation"][filled]).all() and (dem.bands["count"][filled] == 0).all()
+    s = r.summary()
+    for k in ("cells", "coverage", "points_used", "points_rejected", "points_per_s", "seconds"):
+        assert k in s
+    assert set(s["points_rejected"]) == {"body", "gate", "nan", "roi"}
+    assert s["points_used"] + sum(s["points_rejected"].values()) == s["points_in"]
+
+
+def test_run_without_range_offset_correction_is_biased(plane_site):
+    root, info = plane_site
+    rig = info["rig"]
+    no_off = type(rig)(
+        **{
+            **rig.__dict__,
+            "lidars": {n: type(v)(**{**v.__dict__, "range_offset_m": 0.0}) for n, v in rig.lidars.items()},
+        }
+    )
+    a = run(root, rig, PriorConfig(fill="none"), None).map
+    b = run(root, no_off, PriorConfig(fill="none"), None).map
+    obs = a.observed & b.observed
+    X, Y = a.grid.centers()
+    ea = np.median(a.mean_m[obs] - plane(X, Y)[obs])
+    eb = np.median(b.mean_m[obs] - plane(X, Y)[obs])
+    # Left in, the 2 cm offset lengthens every ray: the ground comes out lower by the ray's vertical
+    # share of it (rays here descend 10 to 40 degrees: 3 to 13 mm), while corrected it is unbiased.
+    assert abs(ea) < 0.002
+    assert eb < ea - 0.003
+
+
+def test_run_bad_inputs(tmp_path):
+    root = tmp_path / "s"
+    info = make_plane_site(root, scans=2)
+    rig = info["rig"]
+    (root / "survey" / "lidar" / "lidar_cabin_0001.pcd").unlink()
+    with pytest.raises(InputDataError, match="lidar_cabin_0001.pcd"):
+        run(root, rig, PriorConfig(), tmp_path / "x.tif")
+    assert not (tmp_path / "x.tif").exists()
+
+    root2 = tmp_path / "s2"
+    make_plane_site(root2, scans=2)
+    with pytest.raises(InputDataError, match="--roi"):
+        run(root2, rig, PriorConfig(roi=(100.0, 110.0, 100.0, 110.0)), tmp_path / "y.tif")
+    assert not (tmp_path / "y.tif").exists()
+
+    root3 = tmp_path / "s3"
+    make_plane_site(root3, scans=2)
+    for f in (root3 / "survey" / "lidar").glob("*.pcd"):
+        write_pcd(f, {"x": np.zeros(0), "y": np.zeros(0), "z": np.zeros(0)})
+    with pytest.raises(InputDataError, match="empty"):
+        run(root3, rig, PriorConfig(), None)
+
+
+def test_run_warns_on_empty_scan_and_counts(tmp_path, caplog):
+    root = tmp_path / "s"
+    info = make_plane_site(root, scans=3)
+    write_pcd(
+        root / "survey" / "lidar" / "lidar_boom_0001.pcd",
+        {"x": np.zeros(0), "y": np.zeros(0), "z": np.zeros(0)},
+    )
+    with caplog.at_level("WARNING", logger="inspect_cli"):
+        r = run(root, info["rig"], PriorConfig(), None)
+    assert r.scans_empty == 1
+    assert any("empty" in w for w in r.warnings)
+    assert any("NaN" in w for w in r.warnings)
+
+
+def test_cli_prior(plane_site, tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from inspect_cli.cli.main import app
+
+    root, info = plane_site
+    runner = CliRunner()
+    res = runner.invoke(app, ["prior", "--help"])
+    assert res.exit_code == 0 and "--cell" in res.output
+    out = tmp_path / "p.npz"
+    res = runner.invoke(
+        app,
+        [
+            "-q",
+            "prior",
+            str(root),
+            "--rig",
+            str(root / "rig.yaml"),
+            "-o",
+            str(out),
+            "--cell",
+            "0.2",
+            "--json",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.stdout)
+    assert s["grid"]["cell_m"] == 0.2 and s["points_rejected"]["body"] == info["body"]
+    assert s["coverage"] > 0 and s["points_per_s"] > 0
+    assert out.is_file() and not out.with_suffix(".tif").exists()
+    (root / "survey" / "lidar" / "lidar_boom_0002.pcd").unlink()
+    res = runner.invoke(app, ["prior", str(root), "-o", str(tmp_path / "q.tif")])
+    assert res.exit_code == 1
+    assert "lidar_boom_0002.pcd" in res.output and "Traceback" not in res.output
+    res = runner.invoke(app, ["prior", str(root), "--roi", "1,2,3"])
+    assert res.exit_code == 1 and "--roi" in res.output
