@@ -1,0 +1,360 @@
+"""Report stage: closed-form synthetic cases, significance, hotspots, sections, checkpoints, outputs, CLI, browser."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from inspect_cli.cli.main import app
+from inspect_cli.design import load_design, parse_plane
+from inspect_cli.errors import InputDataError, ParameterError
+from inspect_cli.io.dem import Dem, Grid, read_dem, write_dem
+from inspect_cli.landxml import write_landxml
+from inspect_cli.report import ReportConfig, run
+from inspect_cli.report import analysis as A
+from inspect_cli.report.config import (
+    CLASS_ABOVE,
+    CLASS_BELOW,
+    CLASS_UNCERTAIN,
+    CLASS_WITHIN,
+    parse_section,
+    parse_tolerance,
+)
+
+GRID = Grid(0.0, -3.0, 0.05, 160, 120)  # 8 m x 6 m, 19,200 cells
+GRADE = 0.1  # design rises 10 % along +x
+
+
+def design_z(x, y):
+    return GRADE * x - 1.0
+
+
+def tin_file(path: Path, unit_m: float = 1.0, linear_unit: str = "meter") -> Path:
+    """The design plane as a LandXML TIN covering the whole grid, coordinates divided by ``unit_m``."""
+    xs, ys = np.meshgrid(np.linspace(-1, 9, 6), np.linspace(-4, 4, 5))
+    pts = np.column_stack([xs.ravel(), ys.ravel(), design_z(xs, ys).ravel()]) / unit_m
+    i = np.arange(xs.size).reshape(xs.shape)
+    a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel()
+    faces = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+    return write_landxml(path, {"plane": (pts, faces)}, linear_unit=linear_unit)
+
+
+def dem_with(offset, sigma=None, grid=GRID, holes=None) -> Dem:
+    xc, yc = grid.centers()
+    z = design_z(xc, yc) + offset(xc, yc)
+    if holes is not None:
+        z[holes(xc, yc)] = np.nan
+    bands = {"elevation": z}
+    if sigma is not None:
+        bands["sigma"] = np.full(grid.shape, sigma)
+        bands["count"] = np.ones(grid.shape)
+    return Dem(grid, bands)
+
+
+def deviation(dem: Dem, cfg=ReportConfig(), design=None):
+    d = design or parse_plane(f"plane:0,0,-1,0,{GRADE * 100}")
+    dv = A.compute_deviation(dem, d, cfg)
+    return dv, A.statistics(dv, cfg, d.area_2d_m2)
+
+
+def test_plane_offset_2cm_gives_bias_and_cut_volume():
+    dem = dem_with(lambda x, y: np.full_like(x, 0.02), sigma=0.002)
+    dv, r = deviation(dem)
+    area = GRID.nx * GRID.ny * GRID.cell_m**2
+    st, v, a = r["statistics"], r["volumes"], r["areas"]
+    # no noise was put in: exact up to float arithmetic
+    assert st["mean_m"] == pytest.approx(0.02, abs=1e-9) and st["median_m"] == pytest.approx(0.02, abs=1e-9)
+    assert st["std_m"] < 1e-9 and st["rmse_m"] == pytest.approx(0.02, abs=1e-9)
+    assert v["cut_m3"] == pytest.approx(0.02 * area, rel=1e-9) and v["fill_m3"] == 0.0
+    assert v["net_m3"] == pytest.approx(0.02 * area, rel=1e-9)
+    assert v["cut_beyond_tolerance_m3"] == 0.0
+    # 0.02 + 1.96 * 0.002 = 0.0239 < 0.03: every cell within
+    assert a["percent_within"] == 100.0 and r["verdict"] == "pass"
+    # offset 4 cm: everything above tolerance, volume beyond tolerance 1 cm x area
+    dv, r = deviation(dem_with(lambda x, y: np.full_like(x, 0.04), sigma=0.002))
+    assert r["areas"]["percent_above"] == 100.0 and r["verdict"] == "fail"
+    assert r["volumes"]["cut_beyond_tolerance_m3"] == pytest.approx(0.01 * area, rel=1e-9)
+
+
+def test_gaussian_bump_volume_and_hotspot():
+    h, s, x0, y0 = 0.10, 0.4, 4.0, 0.0
+
+    def bump(x, y):
+        return h * np.exp(-((x - x0) ** 2 + (y - y0) ** 2) / (2 * s**2))
+
+    def pit(x, y):
+        return -0.08 * np.exp(-((x - 1.5) ** 2 + (y + 1.5) ** 2) / (2 * 0.3**2))
+
+    dem = dem_with(lambda x, y: bump(x, y) + pit(x, y))
+    cfg = ReportConfig()
+    dv, r = deviation(dem, cfg)
+    # closed form: integral of h exp(-r^2 / 2 s^2) = 2 pi h s^2; cell sums of a smooth Gaussian on 5 cm cells
+    # agree to far better than 0.1 %
+    assert r["volumes"]["cut_m3"] == pytest.approx(2 * np.pi * h * s**2, rel=1e-3)
+    assert r["volumes"]["fill_m3"] == pytest.approx(2 * np.pi * 0.08 * 0.3**2, rel=1e-3)
+    hs, labels = A.hotspots(dv, cfg)
+    assert [x["kind"] for x in hs] == ["above", "below"]
+    top = hs[0]
+    # out of tolerance where h exp(-r^2/2s^2) > 0.03: a disc of radius s sqrt(2 ln(h/0.03))
+    r_out = s * np.sqrt(2 * np.log(h / 0.03))
+    assert top["area_m2"] == pytest.approx(np.pi * r_out**2, rel=0.03)
+    assert top["centroid_x_m"] == pytest.approx(x0, abs=0.01) and top["centroid_y_m"] == pytest.approx(
+        y0, abs=0.01
+    )
+    assert top["max_deviation_m"] == pytest.approx(h, abs=2e-3)
+    assert hs[1]["max_deviation_m"] == pytest.approx(-0.08, abs=2e-3) and hs[1]["volume_m3"] < 0
+    assert labels.max() == 2 and (labels == 1).sum() == top["cells"]
+
+
+def test_significance_marks_uncertain_cells():
+    # deviation 2 cm, sigma 1 cm: the 3 cm limit is within 1.96 sigma -> uncertain, never "within"
+    dv, r = deviation(dem_with(lambda x, y: np.full_like(x, 0.02), sigma=0.01))
+    assert (dv.cls[dv.covered] == CLASS_UNCERTAIN).all()
+    assert r["verdict"] == "inconclusive" and not r["pass"]
+    # deviation 6 cm, sigma 1 cm: 6 - 1.96 > 3 -> above for sure
+    dv, _ = deviation(dem_with(lambda x, y: np.full_like(x, 0.06), sigma=0.01))
+    assert (dv.cls[dv.covered] == CLASS_ABOVE).all()
+    dv, _ = deviation(dem_with(lambda x, y: np.full_like(x, -0.06), sigma=0.01))
+    assert (dv.cls[dv.covered] == CLASS_BELOW).all()
+    dv, _ = deviation(dem_with(lambda x, y: np.zeros_like(x), sigma=0.01))
+    assert (dv.cls[dv.covered] == CLASS_WITHIN).all()
+
+
+def test_no_data_is_never_filled_and_counts_as_uncovered():
+    dv, r = deviation(dem_with(lambda x, y: np.zeros_like(x), sigma=0.002, holes=lambda x, y: x < 2.0))
+    a = r["areas"]
+    assert a["percent_uncovered"] == pytest.approx(25.0) and a["percent_within"] == pytest.approx(75.0)
+    assert np.isnan(dv.deviation_m[:, :40]).all()
+    # 75 % covered < 90 % required: no verdict
+    assert r["verdict"] == "inconclusive" and any("surveyed" in m for m in r["verdict_reasons"])
+
+
+def test_no_overlap_is_a_clear_error(tmp_path):
+    far = Grid(100.0, 100.0, 0.05, 50, 50)
+    write_dem(tmp_path / "dem.tif", dem_with(lambda x, y: np.zeros_like(x), sigma=0.01, grid=far))
+    with pytest.raises(InputDataError, match="does not overlap"):
+        run(tmp_path, tin_file(tmp_path / "d.xml"), tmp_path / "rep")
+    assert not (tmp_path / "rep").exists()
+
+
+def test_design_in_feet_against_metres(tmp_path, caplog):
+    d = load_design(tin_file(tmp_path / "ft.xml", unit_m=0.3048, linear_unit="foot"))
+    assert any(
+        "foot" in n and "converted to metres" in n for n in d.notes
+    )  # run() copies notes into warnings
+    _, r = deviation(dem_with(lambda x, y: np.full_like(x, 0.02), sigma=0.002), design=d)
+    # after conversion the comparison is exact again (up to LandXML's 0.1 mm rounding of a foot value)
+    assert r["statistics"]["mean_m"] == pytest.approx(0.02, abs=1e-4)
+    assert r["areas"]["percent_within"] == 100.0
+
+
+@pytest.mark.slow
+def test_full_run_outputs(tmp_path):
+    def shape(x, y):
+        return 0.02 + 0.06 * np.exp(-((x - 5) ** 2 + (y - 1) ** 2) / 0.1)
+
+    write_dem(
+        tmp_path / "survey" / "dem.tif",
+        dem_with(shape, sigma=0.003, holes=lambda x, y: (x - 2) ** 2 + (y + 1) ** 2 < 0.3),
+    )
+    cp = tmp_path / "check.csv"
+    xy = np.array([[1.0, 0.0], [3.0, 1.0], [6.0, -2.0], [7.0, 2.0], [50.0, 50.0]])
+    e = np.array([0.01, -0.01, 0.02, -0.02, 0.0])
+    zc = design_z(xy[:, 0], xy[:, 1]) + shape(xy[:, 0], xy[:, 1]) - e
+    cp.write_text(
+        "name,x,y,z\n"
+        + "".join(
+            f"cp{i},{a},{b},{c:.9f}\n" for i, (a, b, c) in enumerate(zip(xy[:, 0], xy[:, 1], zc, strict=True))
+        )
+    )
+    cfg = ReportConfig(section=(0.5, -2.5, 7.5, 2.5), export_grid=True)
+    res = run(tmp_path / "survey", tin_file(tmp_path / "d.xml"), tmp_path / "rep", cfg, checkpoints=cp)
+    out = tmp_path / "rep"
+    for f in ("report.html", "deviation.png", "deviation.tif", "summary.json", "hotspots.csv", "hotspots.geojson",
+              "terrain_grid.png", "terrain_grid.npy", "terrain_grid.json"):  # fmt: skip
+        assert (out / f).is_file(), f
+    # strict JSON (no NaN)
+    s = json.loads((out / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
+    assert s["statistics"]["count"] == res.summary["statistics"]["count"]
+    c = s["checkpoints"]
+    assert c["used"] == 4 and c["outside_or_no_data"] == 1
+    # the DEM is sampled bilinearly on a surface that is linear + a smooth bump: residuals are e to < 1 mm
+    assert c["rmse_m"] == pytest.approx(np.sqrt(np.mean(e[:4] ** 2)), abs=1e-3)
+    assert c["le90_normal_m"] == pytest.approx(1.6449 * c["rmse_m"])
+    # deviation.tif: three bands, classes and no-data
+    t = read_dem(out / "deviation.tif")
+    assert list(t.bands) == ["deviation", "sigma", "class"]
+    cls = t.bands["class"]
+    assert set(np.unique(cls[np.isfinite(cls)])) <= {0, 1, 2, 3, 4} and (cls == 0).sum() > 0
+    # sections: the along line follows the 10 % fall line; a1 ~ 0.1 as the as-built is the plane + 2 cm + a bump
+    along = next(x for x in s["sections"] if x["name"] == "along")
+    assert along["azimuth_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert along["fit"]["a1"] == pytest.approx(GRADE, abs=0.02)
+    assert any(x["name"] == "user" and x["samples"] > 100 for x in s["sections"])
+    # hotspots: one cut-remaining region round (5, 1)
+    gj = json.loads((out / "hotspots.geojson").read_text())
+    assert len(gj["features"]) == s["hotspots"]["count"] == 1
+    f = gj["features"][0]
+    assert f["geometry"]["type"] == "Polygon" and f["properties"]["kind"] == "above"
+    ring = np.array(f["geometry"]["coordinates"][0])
+    assert ring[:, 0].min() < 5 < ring[:, 0].max() and ring[:, 1].min() < 1 < ring[:, 1].max()
+    assert len((out / "hotspots.csv").read_text().strip().splitlines()) == 2
+    # the HTML is self-contained: images inline, no external references
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 5 and 'src="http' not in html and "<link" not in html
+    assert "inspect 0.1.0" in html or "inspect " in html
+    # pseudo-image (EGTN eqs. 8-14): in [0, 1], row 0 = smallest y
+    img = np.load(out / "terrain_grid.npy")
+    assert img.shape == GRID.shape and img.min() == 0.0 and img.max() == 1.0
+    # existing output without force
+    with pytest.raises(ParameterError, match="--force"):
+        run(tmp_path / "survey", tin_file(tmp_path / "d.xml"), out, cfg)
+
+
+def test_pseudo_image_orientation_and_normalisation():
+    g = Grid(0.0, 0.0, 1.0, 4, 3)
+    xc, yc = g.centers()
+    z = 10.0 + yc + 0.1 * xc
+    z[0, 0] = np.nan  # top-left of the GeoTIFF = largest y, smallest x
+    img, valid, meta = A.pseudo_image(Dem(g, {"elevation": z}))
+    # eq. 10: i_y counts from y_min, so the GeoTIFF's last row is row 0 here
+    assert not valid[-1, 0] and valid.sum() == 11
+    assert img[-1, 0] == 0.0  # eq. 11: no data -> 0 (bottom of the range)
+    assert img.max() == 1.0 and img[0, 0] == pytest.approx((0.5 + 0.05 - 0.5 - 0.05) / (2.0 + 0.3))
+    assert meta["grid_width"] == 4 and meta["grid_height"] == 3
+
+
+def test_dem_without_sigma_skips_significance(tmp_path):
+    write_dem(
+        tmp_path / "asbuilt.tif",
+        Dem(GRID, {"elevation": dem_with(lambda x, y: np.full_like(x, 0.02)).elevation}),
+    )
+    dem, _ = __import__("inspect_cli.report", fromlist=["load_asbuilt"]).load_asbuilt(
+        tmp_path / "asbuilt.tif"
+    )
+    dv, r = deviation(dem)
+    assert (
+        dv.sigma_m is None
+        and r["areas"]["percent_uncertain"] == 0.0
+        and r["areas"]["percent_within"] == 100.0
+    )
+
+
+def test_parse_options():
+    assert parse_tolerance("-0.03,+0.03") == (-0.03, 0.03)
+    assert parse_tolerance("0.05") == (-0.05, 0.05)
+    assert parse_tolerance("-0.05,0.02") == (-0.05, 0.02)
+    with pytest.raises(ParameterError, match="--tolerance"):
+        parse_tolerance("0.03,-0.03")
+    with pytest.raises(ParameterError, match="--tolerance"):
+        parse_tolerance("abc")
+    assert parse_section("0,0,1,1") == (0, 0, 1, 1)
+    with pytest.raises(ParameterError, match="--section"):
+        parse_section("0,0,1")
+
+
+def test_missing_asbuilt(tmp_path):
+    with pytest.raises(InputDataError, match="no dem.tif"):
+        run(tmp_path, "plane:0", tmp_path / "rep")
+
+
+runner = CliRunner()
+
+
+def test_cli_report(tmp_path):
+    r = runner.invoke(app, ["report", "--help"])
+    assert r.exit_code == 0 and "--tolerance" in r.output and "--export-grid" in r.output
+    write_dem(tmp_path / "out" / "dem.tif", dem_with(lambda x, y: np.full_like(x, 0.02), sigma=0.002))
+    r = runner.invoke(
+        app,
+        ["-q", "report", str(tmp_path / "out"), "--design", f"plane:0,0,-1,0,{GRADE * 100}", "-o", str(tmp_path / "rep"),
+         "--tolerance", "-0.03,+0.03", "--json"],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    for k in ("count", "bias_m", "median_m", "std_m", "rmse_m", "nmad_m", "percent_within", "percent_above",
+              "percent_below", "percent_uncovered", "cut_m3", "fill_m3", "net_m3", "pass"):  # fmt: skip
+        assert k in d, k
+    assert d["pass"] is True and d["bias_m"] == pytest.approx(0.02, abs=1e-9)
+    # bad input: design that does not exist -> exit 1, one message, no traceback, no report folder
+    r = runner.invoke(
+        app,
+        [
+            "report",
+            str(tmp_path / "out"),
+            "--design",
+            str(tmp_path / "nope.xml"),
+            "-o",
+            str(tmp_path / "rep2"),
+        ],
+    )
+    assert r.exit_code == 1 and "design file not found" in r.output and "Traceback" not in r.output
+    assert not (tmp_path / "rep2").exists()
+    r = runner.invoke(
+        app,
+        [
+            "report",
+            str(tmp_path / "out"),
+            "--design",
+            "plane:0",
+            "-o",
+            str(tmp_path / "rep3"),
+            "--tolerance",
+            "0.03,-0.03",
+        ],
+    )
+    assert r.exit_code == 1 and "--tolerance" in r.output
+
+
+@pytest.mark.slow
+def test_simulated_site_against_truth(tmp_path):
+    """truth/asbuilt.tif vs design/design.xml: our deviation equals truth asbuilt - truth design up to the TIN's linearisation."""
+    from inspect_cli.simulate.run import config_for, simulate
+
+    site = tmp_path / "site"
+    simulate(site, config_for("crater-slope", "tiny", 0, calibration=False))
+    res = run(site / "truth" / "asbuilt.tif", site / "design" / "design.xml", tmp_path / "rep")
+    asb, des = read_dem(site / "truth" / "asbuilt.tif"), read_dem(site / "truth" / "design.tif")
+    dev = read_dem(tmp_path / "rep" / "deviation.tif").bands["deviation"]
+    m = np.isfinite(dev)
+    truth = (asb.elevation - des.elevation)[m]
+    # the simulator's LandXML design is a coarser TIN of the analytic design: 7 mm worst case on this scene
+    assert np.abs(dev[m] - truth).max() < 0.01
+    assert res.summary["statistics"]["mean_m"] == pytest.approx(truth.mean(), abs=1e-3)
+    assert any("no 'sigma' band" in w for w in res.summary["warnings"])
+    assert res.summary["hotspots"]["count"] >= 2  # the crater (over-dug) and the mound (cut remaining)
+    kinds = {h["kind"] for h in res.summary["hotspots"]["list"]}
+    assert kinds == {"above", "below"}
+
+
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian chromium not installed")
+def test_report_renders_in_headless_chromium(tmp_path):
+    write_dem(
+        tmp_path / "dem.tif",
+        dem_with(lambda x, y: 0.02 + 0.06 * np.exp(-((x - 5) ** 2 + y**2) / 0.1), sigma=0.003),
+    )
+    run(tmp_path / "dem.tif", load_design(tin_file(tmp_path / "d.xml")), tmp_path / "rep")
+    shot = tmp_path / "shot.png"
+    cmd = [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+           "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}",
+           f"--screenshot={shot}", "--window-size=1400,2000", (tmp_path / "rep" / "report.html").as_uri()]  # fmt: skip
+    subprocess.run(cmd, capture_output=True, timeout=120, check=False)
+    assert shot.is_file()
+    from PIL import Image
+
+    im = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    assert im.shape[:2] == (2000, 1400)
+    # the page rendered (not blank) and the heatmap's green "within" band is on screen
+    green = (np.abs(im - np.array([0x2C, 0xA2, 0x5F])).sum(axis=2) < 30).mean()
+    assert im.std() > 20 and green > 0.02
+    shutil.rmtree(tmp_path / "profile", ignore_errors=True)
