@@ -95,9 +95,7 @@ def heatmap(dv: Deviation, tolerance_m, sections=(), hotspots=(), origin=(0.0, 0
     from matplotlib.patches import Patch
 
     edges = band_edges(tolerance_m) * 100.0
-    cmap = ListedColormap([*BLUES[:3][::-1], GREEN, *REDS[:3]])
-    cmap.set_under(BLUES[-1])
-    cmap.set_over(REDS[-1])
+    cmap = ListedColormap([*BLUES[:3][::-1], GREEN, *REDS[:3]]).with_extremes(under=BLUES[-1], over=REDS[-1])
     norm = BoundaryNorm(edges, cmap.N)
     rs, cs = _crop(dv)
     fig, ax = plt.subplots(figsize=_figsize(dv, rs, cs))
