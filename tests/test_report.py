@@ -358,3 +358,21 @@ def test_report_renders_in_headless_chromium(tmp_path):
     green = (np.abs(im - np.array([0x2C, 0xA2, 0x5F])).sum(axis=2) < 30).mean()
     assert im.std() > 20 and green > 0.02
     shutil.rmtree(tmp_path / "profile", ignore_errors=True)
+
+
+def test_interpolated_cells_are_no_data():
+    from inspect_cli.report.run import _measured_only
+
+    dem = dem_with(lambda x, y: np.zeros_like(x), sigma=0.01)
+    filled = np.zeros(GRID.shape)
+    filled[:, :16] = 1.0  # the prior's linear gap fill marks its cells like this
+    dem = Dem(GRID, {**dem.bands, "filled": filled})
+    out, n = _measured_only(dem, ReportConfig())
+    assert (
+        n == 16 * GRID.ny
+        and np.isnan(out.elevation[:, :16]).all()
+        and np.isfinite(out.elevation[:, 16:]).all()
+    )
+    _, r = deviation(out)
+    assert r["areas"]["percent_uncovered"] == pytest.approx(10.0)
+    assert _measured_only(dem, ReportConfig(use_filled=True))[1] == 0

@@ -43,6 +43,8 @@ class ReportConfig:
     """Extra cross-section from (x1, y1) to (x2, y2), metres, in the DEM's frame."""
     export_grid: bool = False
     """Also write the terrain as the normalised grid pseudo-image (EGTN eqs. 8-14): terrain_grid.png/.npy/.json."""
+    use_filled: bool = False
+    """Compare interpolated cells too (DEM band ``filled`` > 0, or ``count`` == 0). Off: they are "no data"."""
     max_hotspots_listed: int = 50
     """Hotspots shown in the HTML (all of them go to hotspots.csv / .geojson)."""
 

@@ -56,6 +56,27 @@ def load_asbuilt(path: str | os.PathLike) -> tuple[Dem, Path]:
     return dem, p
 
 
+def _measured_only(dem: Dem, cfg: ReportConfig) -> tuple[Dem, int]:
+    """Blank the cells a DEM marks as interpolated (``filled`` > 0 or ``count`` == 0): a report never fills gaps."""
+    if cfg.use_filled:
+        return dem, 0
+    z = dem.elevation
+    interp = np.zeros(z.shape, bool)
+    if "filled" in dem.bands:
+        interp |= np.nan_to_num(dem.bands["filled"]) > 0.5
+    if "count" in dem.bands:
+        interp |= np.nan_to_num(dem.bands["count"], nan=1.0) <= 0
+    interp &= np.isfinite(z)
+    n = int(interp.sum())
+    if n == 0:
+        return dem, 0
+    bands = dict(dem.bands)
+    for k in ("elevation", "sigma"):
+        if k in bands:
+            bands[k] = np.where(interp, np.nan, bands[k])
+    return Dem(dem.grid, bands, dem.crs, dem.tags), n
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -204,6 +225,9 @@ def run(
         warn(
             f"the design is in {surf.crs} but the DEM states no CRS (vehicle frame?); assuming the same coordinates"
         )
+    dem, n_interp = _measured_only(dem, cfg)
+    if n_interp:
+        warn(f"{dem_path.name}: {n_interp} interpolated cells (band 'filled' or count 0) treated as no data")
     if "sigma" not in dem.bands:
         warn(
             f"{dem_path.name} has no 'sigma' band: survey uncertainty unknown, significance classes skipped (no cell is 'uncertain')"
