@@ -12,3 +12,13 @@ def shared_data() -> Path:
     if not d.is_dir():
         pytest.skip("../shared/data is absent")
     return d
+
+
+@pytest.fixture(scope="session")
+def tiny_site(tmp_path_factory) -> Path:
+    """One tiny simulated site (smooth-slope, seed 0) shared by every test that only reads it."""
+    from inspect_cli.simulate.run import config_for, simulate
+
+    out = tmp_path_factory.mktemp("shared-site") / "site"
+    simulate(out, config_for("smooth-slope", "tiny", 0))
+    return out

@@ -45,7 +45,7 @@ def test_site_layout_and_determinism(site, tmp_path):
             assert (site / "survey" / rel).is_file()
     load_rig(site / "rig.yaml", require=("left", "right", "T_boom_left", "T_right_left"))
     again = tmp_path / "again"
-    simulate(again, config_for("smooth-slope", "tiny", 3))
+    simulate(again, config_for("smooth-slope", "tiny", 3, calibration=False))
     a = cv2.imread(str(site / "survey" / frames["left_image"][5]), cv2.IMREAD_UNCHANGED)
     b = cv2.imread(str(again / "survey" / frames["left_image"][5]), cv2.IMREAD_UNCHANGED)
     assert np.array_equal(a, b), "same seed must give the same images"
