@@ -160,7 +160,11 @@ class Surface:
         lo = tri.min(axis=1)
         hi = tri.max(axis=1)
         size = np.median((hi - lo).max(axis=1)[good]) if good.any() else 1.0
-        bucket = max(float(size), 1e-6)
+        # Buckets a quarter of a triangle wide: the points tested per triangle approach its bounding box
+        # (about twice its area), but never much finer than the points' own spacing (empty buckets cost too).
+        span = max(float(np.ptp(px)) * float(np.ptp(py)), 1e-12)
+        spacing = np.sqrt(span / x.size)
+        bucket = max(float(size) / 4, 2.0 * spacing, 1e-6)
         bmin = np.minimum(lo.min(0), [px.min(), py.min()]) - bucket
         nbx = int(np.floor((max(hi[:, 0].max(), px.max()) - bmin[0]) / bucket)) + 1
         bx = np.floor((px - bmin[0]) / bucket).astype(np.int64)
