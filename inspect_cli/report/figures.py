@@ -212,11 +212,14 @@ def sigma_map(dv: Deviation, origin=(0.0, 0.0)) -> bytes:
 
 
 def section_plot(sec: dict, tolerance_m) -> bytes:
-    """Design, tolerance envelope, as-built and its second-order fit along one section."""
+    """Design, tolerance envelope, as-built and its second-order fit along one section; below, the deviation
+    itself against the tolerance band (on a slope the profile alone hides centimetres)."""
     plt = _plt()
     lo, hi = tolerance_m
     s, za, zd = sec["_s"], sec["_asbuilt"], sec["_design"]
-    fig, ax = plt.subplots(figsize=(9, 3.4))
+    fig, (ax, ax2) = plt.subplots(
+        2, 1, figsize=(9, 5.2), sharex=True, gridspec_kw={"height_ratios": [3, 2], "hspace": 0.08}
+    )
     ax.fill_between(
         s,
         zd + lo,
@@ -230,8 +233,7 @@ def section_plot(sec: dict, tolerance_m) -> bytes:
     ax.plot(s, za, color="#d95f02", lw=1.4, label="as-built")
     f = sec["fit"]
     if f is not None:
-        ok = np.isfinite(za)
-        ss = s[ok]
+        ss = s[np.isfinite(za)]
         ax.plot(
             ss,
             np.polyval([f["a2"], f["a1"], f["a0"]], ss),
@@ -240,9 +242,17 @@ def section_plot(sec: dict, tolerance_m) -> bytes:
             lw=1.4,
             label=f"fit a2={f['a2']:.4g}, a1={f['a1']:.4g}, a0={f['a0']:.4g}",
         )
-    ax.set_xlabel("distance along section [m]")
     ax.set_ylabel("z [m]")
     ax.set_title(f"Section '{sec['name']}' (azimuth {sec['azimuth_deg']:.1f} deg)", fontsize=11, loc="left")
     ax.legend(fontsize=8, loc="best")
     ax.grid(alpha=0.2)
+    d = (za - zd) * 100.0
+    ax2.axhspan(lo * 100, hi * 100, color=GREEN, alpha=0.25, lw=0)
+    ax2.axhline(0, color="k", lw=0.8)
+    ax2.plot(s, d, color="#d95f02", lw=1.2)
+    ax2.fill_between(s, hi * 100, d, where=d > hi * 100, color=REDS[2], alpha=0.6, lw=0, interpolate=True)
+    ax2.fill_between(s, lo * 100, d, where=d < lo * 100, color=BLUES[2], alpha=0.6, lw=0, interpolate=True)
+    ax2.set_ylabel("as-built - design [cm]")
+    ax2.set_xlabel("distance along section [m]")
+    ax2.grid(alpha=0.2)
     return _png(fig)

@@ -133,7 +133,7 @@ TEMPLATE = r"""<!DOCTYPE html>
  <p class="note">Survey DEM minus independently surveyed points ({{ c.file }}): {{ c.used }} of {{ c.points }} points on surveyed cells.</p>
  {% if c.rmse_m is not none %}
  <table>
-  <tr><th class="l">RMSE</th><th class="l">mean</th><th class="l">std</th><th class="l">LE90 (empirical)</th><th class="l">LE90 (1.6449 RMSE)</th><th class="l">max |dz|</th></tr>
+  <tr><th>RMSE</th><th>mean</th><th>std</th><th>LE90 (empirical)</th><th>LE90 (1.6449 RMSE)</th><th>max |dz|</th></tr>
   <tr><td>{{ cmu(c.rmse_m) }}</td><td>{{ cm(c.mean_m) }}</td><td>{{ cmu(c.std_m) }}</td><td>{{ cmu(c.le90_m) }}</td><td>{{ cmu(c.le90_normal_m) }}</td><td>{{ cmu(c.max_abs_m) }}</td></tr>
  </table>
  {% endif %}
