@@ -376,3 +376,26 @@ def test_interpolated_cells_are_no_data():
     _, r = deviation(out)
     assert r["areas"]["percent_uncovered"] == pytest.approx(10.0)
     assert _measured_only(dem, ReportConfig(use_filled=True))[1] == 0
+
+
+@pytest.mark.slow
+def test_warnings_crs_mismatch_and_unlabelled_feet(tmp_path):
+    # a design in feet labelled as metres: as-built (metres) = 0.3048 x design value
+    xs, ys = np.meshgrid(np.linspace(-1, 9, 11), np.linspace(-4, 4, 9))
+    zft = 10.0 * xs / 0.3048  # a 1:1 slope, in feet
+    i = np.arange(xs.size).reshape(xs.shape)
+    a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel()
+    faces = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+    p = write_landxml(
+        tmp_path / "d.xml",
+        {"s": (np.column_stack([xs.ravel(), ys.ravel(), zft.ravel()]), faces)},
+        crs="EPSG:25832",
+    )
+    xc, yc = GRID.centers()
+    write_dem(tmp_path / "dem.tif", Dem(GRID, {"elevation": 10.0 * xc}, crs="EPSG:32632"))
+    res = run(tmp_path / "dem.tif", p, tmp_path / "rep")
+    w = " | ".join(res.summary["warnings"])
+    assert "EPSG:32632" in w and "EPSG:25832" in w
+    assert "looks like feet labelled as metres" in w
+    assert "no 'sigma' band" in w
+    assert res.verdict == "fail"

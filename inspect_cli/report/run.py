@@ -77,6 +77,27 @@ def _measured_only(dem: Dem, cfg: ReportConfig) -> tuple[Dem, int]:
     return Dem(dem.grid, bands, dem.crs, dem.tags), n
 
 
+def _unit_mismatch(dv) -> str | None:
+    """A hint when as-built elevations look like the design's scaled by a foot/metre factor.
+
+    A design exported in feet but labelled metres (or the reverse) passes every format check; on a design
+    with enough relief the slope of as-built against design elevation then sits near 0.3048 or 3.2808 instead
+    of 1.
+    """
+    cov = dv.covered
+    d, z = dv.design_m[cov], dv.asbuilt_m[cov]
+    if d.size < 10 or np.std(d) < 0.2:
+        return None
+    slope = float(np.polyfit(d, z, 1)[0])
+    for factor, what in (
+        (0.3048, "the design looks like feet labelled as metres"),
+        (1 / 0.3048, "the survey looks like feet, the design metres"),
+    ):
+        if abs(slope / factor - 1) < 0.05:
+            return f"as-built rises {slope:.3f} m per metre of design elevation: {what}; check the units"
+    return None
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -241,6 +262,9 @@ def run(
         warn(
             f"median deviation is {med:+.2f} m: check that the design and the survey share vertical datum and units"
         )
+    unit_hint = _unit_mismatch(dv)
+    if unit_hint:
+        warn(unit_hint)
     if res["areas"]["percent_covered"] < cfg.min_coverage_pct:
         warn(
             f"only {res['areas']['percent_covered']:.1f} % of the design area on the survey grid was surveyed"
