@@ -1,0 +1,973 @@
+"""Two-step bundle adjustment (paper section VII): poses with a few thousand points, then every point alone.
+
+Pose convention: ``T_vehicle_left`` (camera to vehicle). A pose increment ``d = [w, rho]`` (rotation vector in
+rad, translation in m) is a *left* perturbation in the vehicle frame,
+``R <- exp(w) R``, ``t <- exp(w) t + rho``, the same one ``BAProblem.pose_prior_cov`` is expressed in. With the
+vehicle origin on the swing axis, a swing-encoder error is then a pure rotation ``w`` about z.
+
+Residuals are in pixels of the distorted image through :meth:`Camera.project` with the analytic Jacobian of the
+radtan / equidistant distortion, divided by each measurement's ``sigma_px``; the robust loss acts on that
+normalised residual, so its scale is in units of sigma.
+
+Backends of step one (``BAConfig.backend``): ``numpy`` (our own Levenberg-Marquardt with the points eliminated
+by the Schur complement; the default, see docs/ba.md for why), ``gtsam`` and ``pycolmap`` (Ceres) in
+:mod:`inspect_cli.survey.ba_backends`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from ..camera import Camera
+from ..errors import ConvergenceError, DegenerateCaptureError, ParameterError
+from ..geometry import from_rotvec, invert, make_T, rotvec
+from .types import BAProblem, BAResult, Observations
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("numpy", "gtsam", "pycolmap")
+LOSSES = ("huber", "cauchy", "none")
+
+
+@dataclass(frozen=True)
+class BAConfig:
+    """Settings of both steps of the bundle adjustment."""
+
+    backend: str = "numpy"
+    """Step-one (and full BA) solver: ``numpy`` (Schur-complement LM, default), ``gtsam`` or ``pycolmap``."""
+    loss: str = "cauchy"
+    """Robust loss on the sigma-normalised residual: ``cauchy``, ``huber`` or ``none``. Cauchy gives gross
+    mismatches (tens of sigma) almost no weight, where Huber still lets each pull with ``loss_scale`` sigma."""
+    loss_scale: float = 2.0
+    """Where the robust loss departs from least squares, in units of each measurement's sigma_px."""
+    outlier_gate: float = 5.0
+    """An observation whose final normalised residual exceeds this is reported as an outlier (and left out of
+    the point covariances); chi-square with 2 DoF exceeds 5^2 with probability 4e-6."""
+    max_iterations: int = 15
+    """Levenberg-Marquardt iterations of step one / full BA."""
+    point_iterations: int = 5
+    """Gauss-Newton iterations of step two (point-only)."""
+    pose_points: int = 4000
+    """Points sampled for step one of the two-step BA (the paper: thousands suffice)."""
+    min_views: int = 3
+    """A point needs observations in at least this many frames to be sampled for step one."""
+    function_tolerance: float = 1e-6
+    """Step one stops when the relative decrease of the cost falls below this."""
+    step_tolerance: float = 1e-8
+    """... or when the largest pose update is below this (rad / m)."""
+    point_tolerance_m: float = 1e-7
+    """Step two stops refining a point once its update is below this."""
+    chunk_observations: int = 2_000_000
+    """Observations processed at once (bounds the memory of the vectorised steps)."""
+    seed: int = 0
+    """Seed of the step-one point sampling."""
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ParameterError(f"BA backend '{self.backend}' is not one of {BACKENDS} (--ba-backend)")
+        if self.loss not in LOSSES:
+            raise ParameterError(f"robust loss '{self.loss}' is not one of {LOSSES}")
+        if self.loss_scale <= 0 or self.outlier_gate <= 0:
+            raise ParameterError("loss_scale and outlier_gate must be positive")
+
+
+# --------------------------------------------------------------------------------------------------- priors
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return S
+
+
+def pose_delta(T: np.ndarray, T0: np.ndarray) -> np.ndarray:
+    """Left-perturbation coordinates ``(..., 6)`` [rotvec, translation] of ``T`` relative to ``T0``.
+
+    ``T = make_T(exp(w), rho) @ T0``: ``w = log(R R0^T)``, ``rho = t - exp(w) t0``.
+    """
+    dR = T[..., :3, :3] @ np.swapaxes(T0[..., :3, :3], -1, -2)
+    w = rotvec(dR.reshape(-1, 3, 3)).reshape(dR.shape[:-2] + (3,))
+    rho = T[..., :3, 3] - np.einsum("...ij,...j->...i", dR, T0[..., :3, 3])
+    return np.concatenate([w, rho], axis=-1)
+
+
+def apply_delta(T: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``make_T(exp(w), rho) @ T`` for stacks ``T (F, 4, 4)``, ``d (F, 6)``."""
+    return make_T(from_rotvec(d[:, :3]), d[:, 3:]) @ T
+
+
+def pose_prior_covariance(
+    rig,
+    joints_readings_deg: np.ndarray,
+    sigmas_deg: tuple[float, float, float, float] = (2.0, 0.1, 0.1, 0.1),
+    floor_deg: float = 0.05,
+    floor_m: float = 0.002,
+    step_deg: float = 1e-3,
+) -> np.ndarray:
+    """Covariance ``(F, 6, 6)`` of each frame's left-camera pose from the joint sensors' accuracies.
+
+    Parameters
+    ----------
+    rig : Rig
+        Calibrated rig (kinematic chain and ``T_boom_left``).
+    joints_readings_deg : (F, 4) array
+        Swing, boom, stick and bucket readings per frame, degrees.
+    sigmas_deg : 4 floats
+        1-sigma of each reading (the paper: swing encoder 2 deg, boom IMU 0.1 deg).
+    floor_deg, floor_m : float
+        Isotropic floor added to the rotation / translation (boom vibration, mount play), so the
+        covariance is never singular; the stick and bucket do not move the camera at all.
+    step_deg : float
+        Central-difference step of the numerical Jacobian.
+
+    Returns
+    -------
+    (F, 6, 6) array
+        Covariance of the left perturbation [rotation vector (rad), translation (m)] of ``T_vehicle_left``
+        (see :func:`pose_delta`).
+    """
+    from ..kinematics import T_vehicle_sensor, joints_from_readings
+
+    r = np.atleast_2d(np.asarray(joints_readings_deg, dtype=np.float64))
+    if r.shape[-1] != 4:
+        raise ParameterError(f"joint readings must be (F, 4) [swing, boom, stick, bucket], got {r.shape}")
+
+    def pose(rd: np.ndarray) -> np.ndarray:
+        return T_vehicle_sensor(rig, joints_from_readings(rig, *rd.T), "left")
+
+    T0 = pose(r)
+    J = np.zeros((len(r), 6, 4))
+    for j in range(4):  # four joints, each evaluated for every frame at once
+        e = np.zeros(4)
+        e[j] = step_deg
+        J[:, :, j] = (pose_delta(pose(r + e), T0) - pose_delta(pose(r - e), T0)) / (2 * step_deg)
+    s2 = np.asarray(sigmas_deg, dtype=np.float64) ** 2
+    cov = np.einsum("fij,j,fkj->fik", J, s2, J)
+    cov += np.diag(np.r_[np.full(3, np.radians(floor_deg) ** 2), np.full(3, floor_m**2)])
+    return cov
+
+
+def _jl_inv(w: np.ndarray) -> np.ndarray:
+    """Inverse left Jacobian of SO(3), ``(N, 3, 3)``: d log(exp(dw) exp(w)) = J_l^-1(w) dw."""
+    th = np.linalg.norm(w, axis=-1)
+    W = _skew(w)
+    small = th < 1e-6
+    ths = np.where(small, 1.0, th)
+    c = np.where(small, 1.0 / 12.0, 1.0 / ths**2 - (1 + np.cos(ths)) / (2 * ths * np.sin(ths)))
+    return np.eye(3) - 0.5 * W + c[:, None, None] * (W @ W)
+
+
+def _prior_terms(
+    T: np.ndarray, T0: np.ndarray, info: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Residual ``e (F,6)``, Jacobian ``(F,6,6)`` wrt the left perturbation, and cost of the pose priors."""
+    e = pose_delta(T, T0)
+    J = np.zeros((len(T), 6, 6))
+    J[:, :3, :3] = _jl_inv(e[:, :3])
+    J[:, 3:, :3] = -_skew(e[:, 3:])
+    J[:, 3:, 3:] = np.eye(3)
+    cost = float(np.einsum("fi,fij,fj->", e, info, e))
+    return e, J, cost
+
+
+# ------------------------------------------------------------------------------------------- camera model
+
+
+def project_jacobian(cam: Camera, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels ``(N, 2)``, their Jacobian ``(N, 2, 3)`` wrt the camera-frame point, and the in-front mask."""
+    p = np.asarray(p_cam, dtype=np.float64)
+    front = p[:, 2] > 1e-6
+    iz = 1.0 / np.where(front, p[:, 2], 1.0)
+    x = p[:, 0] * iz
+    y = p[:, 1] * iz
+    fu, fv, pu, pv = cam.intrinsics
+    if cam.distortion_model == "none":
+        xd, yd = x, y
+        a, b, c, d = 1.0, 0.0, 0.0, 1.0
+    elif cam.distortion_model == "radtan":
+        k1, k2, p1, p2, k3 = cam.D
+        r2 = x * x + y * y
+        rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        drad = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+        xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        a = rad + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x
+        b = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y
+        c = b
+        d = rad + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x
+    else:  # equidistant
+        k1, k2, k3, k4 = cam.D
+        r = np.hypot(x, y)
+        th = np.arctan(r)
+        t2 = th * th
+        thd = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+        dthd = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+        ok = r > 1e-9
+        rs = np.where(ok, r, 1.0)
+        s = np.where(ok, thd / rs, 1.0)
+        # ds/dr / r, finite as r -> 0 (s is even in r)
+        dsr = np.where(ok, (dthd / (1 + rs * rs) * rs - thd) / rs**3, 0.0)
+        xd, yd = x * s, y * s
+        a = s + x * x * dsr
+        b = x * y * dsr
+        c = b
+        d = s + y * y * dsr
+    uv = np.stack([fu * xd + pu, fv * yd + pv], axis=1)
+    # d(x, y)/d p = [[1/z, 0, -x/z], [0, 1/z, -y/z]]
+    J = np.empty((p.shape[0], 2, 3))
+    a, b, c, d = (np.broadcast_to(v, x.shape) for v in (a, b, c, d))
+    J[:, 0, 0] = fu * a * iz
+    J[:, 0, 1] = fu * b * iz
+    J[:, 0, 2] = -fu * (a * x + b * y) * iz
+    J[:, 1, 0] = fv * c * iz
+    J[:, 1, 1] = fv * d * iz
+    J[:, 1, 2] = -fv * (c * x + d * y) * iz
+    return uv, J, front
+
+
+def undistort_fast(cam: Camera, uv: np.ndarray, iterations: int = 8) -> np.ndarray:
+    """Normalised coordinates ``(N, 2)`` of pixels ``(N, 2)``: vectorised Newton on :func:`project_jacobian`.
+
+    Much faster than ``cv2.undistortPoints`` with a tight criterion on millions of points; converges to
+    1e-10 in a few steps for lenses of moderate distortion.
+    """
+    fu, fv, pu, pv = cam.intrinsics
+    target = np.asarray(uv, dtype=np.float64)
+    xy = np.stack([(target[:, 0] - pu) / fu, (target[:, 1] - pv) / fv], axis=1)
+    for _ in range(iterations):
+        p = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+        u, J, _ = project_jacobian(cam, p)
+        A = J[:, :, :2]  # at z = 1 the first two columns are d uv / d (x, y)
+        e = target - u
+        det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+        xy = (
+            xy
+            + np.stack(
+                [A[:, 1, 1] * e[:, 0] - A[:, 0, 1] * e[:, 1], -A[:, 1, 0] * e[:, 0] + A[:, 0, 0] * e[:, 1]],
+                axis=1,
+            )
+            / det[:, None]
+        )
+    return xy
+
+
+def camera_from_vehicle(
+    T_vehicle_left: np.ndarray, T_right_left: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rotations ``(F, 2, 3, 3)`` and translations ``(F, 2, 3)`` mapping vehicle points into [left, right]."""
+    T_left_vehicle = invert(T_vehicle_left)
+    T = np.stack([T_left_vehicle, T_right_left @ T_left_vehicle], axis=1)
+    return T[..., :3, :3], T[..., :3, 3]
+
+
+def _robust_weight(s: np.ndarray, loss: str, k: float) -> tuple[np.ndarray, np.ndarray]:
+    """IRLS weight ``rho'(s)`` and cost ``rho(s)`` of squared normalised residuals ``s``."""
+    if loss == "none":
+        return np.ones_like(s), s
+    if loss == "huber":
+        r = np.sqrt(s)
+        inl = r <= k
+        return np.where(inl, 1.0, k / np.maximum(r, 1e-300)), np.where(inl, s, 2 * k * r - k * k)
+    k2 = k * k
+    return 1.0 / (1.0 + s / k2), k2 * np.log1p(s / k2)
+
+
+class _Residuals:
+    """Vectorised residuals and Jacobians of a set of observations (one chunk)."""
+
+    def __init__(self, left: Camera, right: Camera, obs: Observations):
+        self.cams = (left, right)
+        self.frame = obs.frame.astype(np.int64)
+        self.camera = obs.camera.astype(np.int64)
+        self.point = obs.point.astype(np.int64)
+        self.uv = obs.uv_px
+        self.isig = 1.0 / obs.sigma_px
+        self.is_right = self.camera == 1
+
+    def evaluate(self, R_cv, t_cv, X_obs, jacobians: bool):
+        """Normalised residuals ``(N, 2)``, in-front mask and (optionally) d r / d X ``(N, 2, 3)``."""
+        R = R_cv[self.frame, self.camera]
+        p = np.einsum("nij,nj->ni", R, X_obs) + t_cv[self.frame, self.camera]
+        uv = np.empty((len(p), 2))
+        J = np.empty((len(p), 2, 3)) if jacobians else None
+        front = np.empty(len(p), dtype=bool)
+        for c, cam in enumerate(self.cams):
+            m = self.is_right if c else ~self.is_right
+            if not m.any():
+                continue
+            u, Jc, f = project_jacobian(cam, p[m])
+            uv[m], front[m] = u, f
+            if jacobians:
+                J[m] = Jc
+        r = (uv - self.uv) * self.isig[:, None]
+        if not jacobians:
+            return r, front, None
+        JX = (J @ R) * self.isig[:, None, None]
+        return r, front, JX
+
+
+# ----------------------------------------------------------------------------------------- triangulation
+
+
+def _n_points(obs: Observations, n_points: int | None) -> int:
+    return int(n_points if n_points is not None else (obs.point.max() + 1 if len(obs) else 0))
+
+
+def triangulate(
+    left: Camera,
+    right: Camera,
+    T_vehicle_left: np.ndarray,
+    T_right_left: np.ndarray,
+    obs: Observations,
+    n_points: int | None = None,
+    chunk: int = 2_000_000,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Linear multi-view triangulation of every point from all its observations, vectorised.
+
+    Each observation's undistorted normalised coordinates (x, y) give two linear equations in the point
+    ``X``: ``(x r3 - r1) . X = t1 - x t3`` and likewise for y, with ``[r | t]`` the camera-from-vehicle
+    transform (the inhomogeneous DLT, fine for terrain at finite range). The 3x3 normal equations of every
+    point are summed with ``np.bincount`` and solved in one batched call.
+
+    Returns
+    -------
+    points : (P, 3) array
+        NaN where a point cannot be triangulated.
+    valid : (P,) bool
+        At least two observations, a well-conditioned system and positive depth in every view.
+    """
+    P = _n_points(obs, n_points)
+    R_cv, t_cv = camera_from_vehicle(T_vehicle_left, T_right_left)
+    A = np.zeros((P, 9))
+    b = np.zeros((P, 3))
+    count = np.bincount(obs.point, minlength=P)
+    for s in range(0, len(obs), chunk):
+        o = obs.subset(slice(s, s + chunk))
+        xy = np.empty((len(o), 2))
+        for c, cam in enumerate((left, right)):
+            m = o.camera == c
+            if m.any():
+                xy[m] = undistort_fast(cam, o.uv_px[m])
+        R = R_cv[o.frame, o.camera]
+        t = t_cv[o.frame, o.camera]
+        w = 1.0 / o.sigma_px**2
+        for k in range(2):
+            row = xy[:, k : k + 1] * R[:, 2] - R[:, k]
+            rhs = t[:, k] - xy[:, k] * t[:, 2]
+            AtA = (row[:, :, None] * row[:, None, :]).reshape(-1, 9) * w[:, None]
+            for j in range(9):
+                A[:, j] += np.bincount(o.point, AtA[:, j], minlength=P)
+            for j in range(3):
+                b[:, j] += np.bincount(o.point, row[:, j] * rhs * w, minlength=P)
+    A = A.reshape(P, 3, 3)
+    ev = np.linalg.eigvalsh(A)
+    valid = (count >= 2) & (ev[:, 0] > 1e-9 * np.maximum(ev[:, 2], 1e-300))
+    X = np.full((P, 3), np.nan)
+    if valid.any():
+        X[valid] = np.linalg.solve(A[valid], b[valid][..., None])[..., 0]
+    # positive depth in every view
+    p = (
+        np.einsum("nij,nj->ni", R_cv[obs.frame, obs.camera], np.nan_to_num(X[obs.point]))
+        + t_cv[obs.frame, obs.camera]
+    )
+    behind = np.bincount(obs.point, p[:, 2] <= 0, minlength=P) > 0
+    valid &= ~behind
+    X[~valid] = np.nan
+    return X, valid
+
+
+# ------------------------------------------------------------------------------------------ step two
+
+
+def refine_points(
+    left: Camera,
+    right: Camera,
+    T_vehicle_left: np.ndarray,
+    T_right_left: np.ndarray,
+    obs: Observations,
+    points_init: np.ndarray,
+    iterations: int = 5,
+    loss: str = "cauchy",
+    loss_scale: float = 2.0,
+    outlier_gate: float = 5.0,
+    tolerance_m: float = 1e-7,
+    chunk: int = 2_000_000,
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """Point-only bundle adjustment: poses fixed, every point refined alone (step two).
+
+    An independent 3-parameter Gauss-Newton per point with robust (IRLS) weights: each observation's
+    2x3 Jacobian (analytic, through the distortion) is turned into its point's 3x3 normal matrix and
+    gradient by ``np.bincount`` over the observations, and all ``(P, 3, 3)`` systems are solved in one
+    ``np.linalg.solve``. Points whose update falls below ``tolerance_m`` stop iterating.
+
+    Parameters
+    ----------
+    left, right : Camera
+    T_vehicle_left : (F, 4, 4) array
+        Refined (fixed) left-camera poses.
+    T_right_left : (4, 4) array
+    obs : Observations
+    points_init : (P, 3) array
+        Start (e.g. from :func:`triangulate`); NaN rows are left NaN.
+    iterations : int
+    loss, loss_scale : robust loss on the sigma-normalised residual (see :class:`BAConfig`).
+    outlier_gate : float
+        Final normalised residual above which an observation is an outlier.
+    tolerance_m : float
+    chunk : int
+        Observations processed at once.
+
+    Returns
+    -------
+    points : (P, 3) array
+    cov : (P, 3, 3) array
+        Inverse of each point's normal matrix over its inlier observations (pixel residuals weighted by
+        ``1 / sigma_px^2``), i.e. the covariance of the point given fixed poses. NaN if under-determined.
+    rms_px : float
+        RMS of the inlier pixel residuals.
+    inlier : (M,) bool
+    """
+    P = len(points_init)
+    X = np.array(points_init, dtype=np.float64, copy=True)
+    R_cv, t_cv = camera_from_vehicle(T_vehicle_left, T_right_left)
+    ok = np.all(np.isfinite(X), axis=1)
+    active = ok.copy()
+    chunks = [obs.subset(slice(s, s + chunk)) for s in range(0, len(obs), chunk)]
+    res = [_Residuals(left, right, o) for o in chunks]
+
+    def normal_eqs(mode: str):
+        H = np.zeros((P, 6))  # upper triangle of the symmetric 3x3
+        g = np.zeros((P, 3))
+        r_all = []
+        for rs in res:
+            m = active[rs.point] if mode == "iterate" else ok[rs.point]
+            idx = rs.point[m]
+            sub = _Sub(rs, m)
+            r, front, JX = sub.evaluate(R_cv, t_cv, X[idx], True)
+            s = np.einsum("ni,ni->n", r, r)
+            if mode == "iterate":
+                w, _ = _robust_weight(s, loss, loss_scale)
+            else:
+                w = (s < outlier_gate**2).astype(np.float64)
+            w = w * front
+            for j, (a, b) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+                H[:, j] += np.bincount(idx, w * np.einsum("ni,ni->n", JX[:, :, a], JX[:, :, b]), minlength=P)
+            for a in range(3):
+                g[:, a] += np.bincount(idx, w * np.einsum("ni,ni->n", JX[:, :, a], r), minlength=P)
+            r_all.append((m, r, w, front))
+        Hm = H[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(P, 3, 3)
+        return Hm, g, r_all
+
+    for _ in range(iterations):
+        if not active.any():
+            break
+        H, g, _ = normal_eqs("iterate")
+        a = active & (np.linalg.det(H) > 0)
+        dX = np.zeros((P, 3))
+        dX[a] = -np.linalg.solve(H[a], g[a][..., None])[..., 0]
+        X[a] += dX[a]
+        active = a & (np.abs(dX).max(axis=1) > tolerance_m)
+
+    H, _, r_all = normal_eqs("final")
+    cov = np.full((P, 3, 3), np.nan)
+    good = ok & (np.linalg.det(H) > 0)
+    cov[good] = np.linalg.inv(H[good])
+    inlier = np.zeros(len(obs), dtype=bool)
+    sq, n = 0.0, 0
+    for s0, (m, r, w, _) in zip(range(0, len(obs), chunk), r_all, strict=True):
+        sl = np.flatnonzero(m) + s0
+        inl = w > 0
+        inlier[sl[inl]] = True
+        r_px = r[inl] / res[s0 // chunk].isig[m][inl][:, None]
+        sq += float(np.sum(r_px**2))
+        n += int(inl.sum())
+    X[~ok] = np.nan
+    return X, cov, float(np.sqrt(sq / max(n, 1) / 2)), inlier
+
+
+class _Sub:
+    """A masked view of :class:`_Residuals` (the active points of step two)."""
+
+    def __init__(self, rs: _Residuals, m: np.ndarray):
+        self.cams = rs.cams
+        self.frame, self.camera, self.uv, self.isig = rs.frame[m], rs.camera[m], rs.uv[m], rs.isig[m]
+        self.is_right = rs.is_right[m]
+
+    evaluate = _Residuals.evaluate
+
+
+# ------------------------------------------------------------------------------------------ step one
+
+
+@dataclass
+class _Structure:
+    """Index bookkeeping of the Schur complement, computed once per problem."""
+
+    order: np.ndarray  # observations sorted by (point, frame)
+    obs_pair: np.ndarray  # (M,) pair index of each sorted observation
+    pair_start: np.ndarray  # (K,) first sorted observation of each (point, frame) pair
+    pair_point: np.ndarray
+    pair_frame: np.ndarray
+    point_pair_start: np.ndarray  # (P,) first pair of each point
+    point_obs_start: np.ndarray  # (P,) first sorted observation of each point
+
+
+def _structure(obs: Observations, F: int, P: int) -> _Structure:
+    order = np.lexsort((obs.frame, obs.point))
+    pt = obs.point[order]
+    fr = obs.frame[order]
+    key = pt * F + fr
+    new_pair = np.r_[True, key[1:] != key[:-1]]
+    pair_start = np.flatnonzero(new_pair)
+    obs_pair = np.cumsum(new_pair) - 1
+    pair_point = pt[pair_start]
+    pair_frame = fr[pair_start]
+    counts = np.bincount(pair_point, minlength=P)
+    if np.any(counts == 0):
+        raise DegenerateCaptureError("bundle adjustment: some points have no observations (drop them first)")
+    point_pair_start = np.r_[0, np.cumsum(counts)[:-1]]
+    point_obs_start = np.r_[0, np.cumsum(np.bincount(pt, minlength=P))[:-1]]
+    return _Structure(order, obs_pair, pair_start, pair_point, pair_frame, point_pair_start, point_obs_start)
+
+
+def _chunks(st: _Structure, P: int, max_obs: int) -> list[tuple[slice, slice, slice]]:
+    """Point ranges with at most ~``max_obs`` observations: (points, sorted obs, pairs)."""
+    M = len(st.order)
+    obs_end = np.r_[st.point_obs_start[1:], M]
+    bounds = [0]
+    while bounds[-1] < P:
+        limit = st.point_obs_start[bounds[-1]] + max_obs
+        nxt = int(np.searchsorted(obs_end, limit, side="right"))
+        bounds.append(min(P, max(nxt, bounds[-1] + 1)))
+    K = len(st.pair_point)
+    pair_bounds = np.r_[st.point_pair_start, K]
+    out = []
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        o_end = st.point_obs_start[b] if b < P else M
+        out.append(
+            (
+                slice(a, b),
+                slice(int(st.point_obs_start[a]), int(o_end)),
+                slice(int(pair_bounds[a]), int(pair_bounds[b])),
+            )
+        )
+    return out
+
+
+def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Concatenation of ``arange(s, s + c)`` for every (s, c), vectorised."""
+    total = int(counts.sum())
+    return np.repeat(starts - (np.cumsum(counts) - counts), counts) + np.arange(total)
+
+
+def _indicator(rows: np.ndarray, n_rows: int):
+    """Sparse ``(n_rows, len(rows))`` 0/1 matrix summing items into groups: a fast segmented sum."""
+    import scipy.sparse
+
+    n = len(rows)
+    return scipy.sparse.csr_matrix((np.ones(n), (rows, np.arange(n))), shape=(n_rows, n))
+
+
+def _gsum(G, A: np.ndarray) -> np.ndarray:
+    """Group sums ``G @ A`` of ``A (n, ...)`` -> ``(groups, ...)``."""
+    return np.asarray(G @ A.reshape(len(A), -1)).reshape((G.shape[0],) + A.shape[1:])
+
+
+def _outer2(wJ: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """``(wJ)^T J`` for stacks of 2-row Jacobians ``(n, 2, k)`` -> ``(n, k, k)``."""
+    return np.swapaxes(wJ, 1, 2) @ J
+
+
+def _lm_schur(
+    left: Camera,
+    right: Camera,
+    T_right_left: np.ndarray,
+    T_init: np.ndarray,
+    prior_cov: np.ndarray,
+    X_init: np.ndarray,
+    obs: Observations,
+    cfg: BAConfig,
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Levenberg-Marquardt over all poses and points, the points eliminated by the Schur complement.
+
+    With the left pose perturbation, an observation's pose Jacobian is its point Jacobian times
+    ``B(X) = [[X]x, -I]`` (3x6), the same for every observation of a point. So only each (point, frame)
+    pair's 3x3 ``V_k = sum J_X^T w J_X`` and gradient ``g_k`` are summed from the observations; the
+    pose-point block is ``W_k = B^T V_k`` and the pose-pose block ``B^T V_k B``. The reduced camera system
+    ``S = U - W V^-1 W^T`` (6F x 6F, dense: F is a few hundred) gets a 6x6 block for every pair of frames
+    sharing a point. Damping acts on the camera block only (the points are each well determined), so
+    ``S`` is built once per iteration and a rejected step costs just one more Cholesky solve. Group
+    sums are products with precomputed sparse 0/1 matrices; work is done in chunks of points so that
+    memory stays bounded for the full BA over millions of points.
+    """
+    F, P = len(T_init), len(X_init)
+    st = _structure(obs, F, P)
+    o = obs.subset(st.order)
+    chunks = _chunks(st, P, cfg.chunk_observations)
+    res = [_Residuals(left, right, o.subset(c[1])) for c in chunks]
+    pf = st.pair_frame
+    # frames seen by each point: first and last (pairs of a point are sorted by frame)
+    n_pairs = np.bincount(st.pair_point, minlength=P)
+    f_first = pf[st.point_pair_start]
+    f_last = pf[st.point_pair_start + n_pairs - 1]
+    window = max(1, int(np.median(f_last - f_first)) + 1)
+    ops = []
+    for sp, so, sk in chunks:
+        # points grouped by their first frame in windows of about one track length: each group's
+        # contribution W V^-1 W^T to S is one dense product over the few frames the group sees
+        pts = np.arange(sp.start, sp.stop)
+        gid = f_first[pts] // window
+        groups = []
+        for g in np.unique(gid):
+            q = pts[gid == g]
+            lo, hi = int(f_first[q].min()), int(f_last[q].max()) + 1
+            kk = _ranges(st.point_pair_start[q], n_pairs[q])
+            lp = np.repeat(np.arange(len(q)), n_pairs[q])
+            groups.append((kk, lp, pf[kk] - lo, lo, hi, len(q)))
+        ops.append((_indicator(st.obs_pair[so] - sk.start, sk.stop - sk.start), groups))
+    info = np.linalg.inv(prior_cov)
+    T, X = T_init.copy(), X_init.copy()
+    K = len(st.pair_point)
+    G_point_all = _indicator(st.pair_point, P)
+    G_frame_all = _indicator(pf, F)
+    sym = [0, 1, 2, 1, 3, 4, 2, 4, 5]
+
+    def cost_of(T, X):
+        R_cv, t_cv = camera_from_vehicle(T, T_right_left)
+        total = 0.0
+        for rs in res:
+            r, front, _ = rs.evaluate(R_cv, t_cv, X[rs.point], False)
+            _, rho = _robust_weight(np.einsum("ni,ni->n", r, r), cfg.loss, cfg.loss_scale)
+            total += float(np.where(front, rho, 4 * cfg.outlier_gate**2).sum())
+        return total + _prior_terms(T, T_init, info)[2]
+
+    def B_of(Xk: np.ndarray) -> np.ndarray:
+        B = np.zeros((len(Xk), 3, 6))
+        B[:, :, :3] = _skew(Xk)
+        B[:, :, 3:] = -np.eye(3)
+        return B
+
+    lam = 1e-4
+    cost = cost_of(T, X)
+    info_out = {"iterations": 0, "initial_cost": cost}
+    for it in range(cfg.max_iterations):
+        R_cv, t_cv = camera_from_vehicle(T, T_right_left)
+        Vk = np.empty((K, 3, 3))
+        gk = np.empty((K, 3))
+        for (_, _, sk), rs, (G_pair, _) in zip(chunks, res, ops, strict=True):
+            r, front, JX = rs.evaluate(R_cv, t_cv, X[rs.point], True)
+            w, _ = _robust_weight(np.einsum("ni,ni->n", r, r), cfg.loss, cfg.loss_scale)
+            w = w * front
+            wJ = JX * w[:, None, None]
+            h = np.stack(
+                [
+                    np.einsum("ni,ni->n", wJ[:, :, a], JX[:, :, b])
+                    for a, b in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+                ],
+                1,
+            )
+            Vk[sk] = _gsum(G_pair, h)[:, sym].reshape(-1, 3, 3)
+            gk[sk] = _gsum(G_pair, np.einsum("nij,ni->nj", wJ, r))
+        V = _gsum(G_point_all, Vk)
+        gp = _gsum(G_point_all, gk)
+        V += (1e-12 * np.trace(V, axis1=1, axis2=2) + 1e-300)[:, None, None] * np.eye(3)
+        Vinv = np.linalg.inv(V)
+        Bt = np.swapaxes(B_of(X[st.pair_point]), 1, 2)  # (K, 6, 3)
+        Wk = Bt @ Vk  # (K, 6, 3) pose-point blocks
+        U = _gsum(G_frame_all, Wk @ np.swapaxes(Bt, 1, 2))
+        gc = _gsum(G_frame_all, (Bt @ gk[:, :, None])[..., 0])
+        Y = Wk @ Vinv[st.pair_point]
+        rhs_red = _gsum(G_frame_all, (Y @ gp[st.pair_point][:, :, None])[..., 0])
+        S_red = np.zeros((6 * F, 6 * F))
+        for _, groups in ops:
+            for kk, lp, fl, lo, hi, n in groups:
+                Ym = np.zeros((hi - lo, 6, n, 3))
+                Wm = np.zeros((hi - lo, 6, n, 3))
+                Ym[fl, :, lp, :] = Y[kk]
+                Wm[fl, :, lp, :] = Wk[kk]
+                Ym = Ym.reshape(6 * (hi - lo), 3 * n)
+                S_red[6 * lo : 6 * hi, 6 * lo : 6 * hi] += Ym @ Wm.reshape(6 * (hi - lo), 3 * n).T
+        e, Jpr, _ = _prior_terms(T, T_init, info)
+        JtL = np.swapaxes(Jpr, 1, 2) @ info
+        U += JtL @ Jpr
+        gc += (JtL @ e[:, :, None])[..., 0]
+        S0 = scipy.linalg.block_diag(*U) - S_red
+        rhs = (rhs_red - gc).ravel()
+        dU = np.concatenate([np.diagonal(u) for u in U])
+        rel = 0.0
+        while True:
+            S = S0 + np.diag(lam * dU)
+            try:
+                dc = scipy.linalg.solve(S, rhs, assume_a="pos").reshape(F, 6)
+            except (np.linalg.LinAlgError, ValueError):
+                lam *= 10
+                if lam > 1e8:
+                    raise ConvergenceError(
+                        "bundle adjustment: the reduced camera system is singular"
+                    ) from None
+                continue
+            # dp = -V^-1 (g_p + sum_k W_k^T dc_f)
+            Wtd = (np.swapaxes(Wk, 1, 2) @ dc[pf][:, :, None])[..., 0]
+            dp = -(Vinv @ (gp + _gsum(G_point_all, Wtd))[:, :, None])[..., 0]
+            T_new = apply_delta(T, dc)
+            X_new = X + dp
+            c_new = cost_of(T_new, X_new)
+            if c_new < cost:
+                rel = (cost - c_new) / max(cost, 1e-300)
+                T, X, cost = T_new, X_new, c_new
+                lam = max(lam / 3, 1e-9)
+                break
+            lam *= 10
+            if lam > 1e8:
+                break
+        info_out["iterations"] = it + 1
+        if rel < cfg.function_tolerance or np.abs(dc).max() < cfg.step_tolerance:
+            break
+    info_out["final_cost"] = cost
+    return T, X, info_out
+
+
+def _pixel_stats(problem_like, T, X, obs: Observations, cfg: BAConfig) -> tuple[float, np.ndarray]:
+    """RMS pixel residual over inliers and the inlier mask (normalised residual below the gate)."""
+    left, right, T_rl = problem_like
+    R_cv, t_cv = camera_from_vehicle(T, T_rl)
+    r, front, _ = _Residuals(left, right, obs).evaluate(R_cv, t_cv, np.nan_to_num(X[obs.point]), False)
+    s = np.einsum("ni,ni->n", r, r)
+    inl = front & (s < cfg.outlier_gate**2) & np.all(np.isfinite(X[obs.point]), axis=1)
+    r_px = r / (1.0 / obs.sigma_px)[:, None]
+    return float(np.sqrt(np.mean(r_px[inl] ** 2))) if inl.any() else float("nan"), inl
+
+
+def _check(problem: BAProblem) -> None:
+    F = len(problem.T_vehicle_left_init)
+    o = problem.obs
+    if problem.pose_prior_cov.shape != (F, 6, 6):
+        raise ParameterError(f"pose_prior_cov must be ({F}, 6, 6), got {problem.pose_prior_cov.shape}")
+    if len(o) == 0:
+        raise DegenerateCaptureError(
+            "bundle adjustment: no observations (the sweep is too short or textureless)"
+        )
+    if (
+        o.frame.max() >= F
+        or o.frame.min() < 0
+        or o.point.max() >= len(problem.points_init)
+        or o.point.min() < 0
+    ):
+        raise ParameterError("bundle adjustment: observation frame/point indices out of range")
+
+
+def bundle_adjust_poses(problem: BAProblem, config: BAConfig = BAConfig()) -> BAResult:
+    """Step one: all camera poses and the problem's points jointly, with the kinematic pose priors.
+
+    The right camera follows the left through the fixed ``T_right_left``; the priors
+    (``problem.pose_prior_cov``, centred on ``problem.T_vehicle_left_init``) fix the gauge. Points with a
+    non-finite start are dropped (their observations are reported as outliers).
+
+    Returns
+    -------
+    BAResult
+        Refined poses and points; ``point_cov`` is None; ``rms_px`` has ``initial`` and ``poses``.
+    """
+    _check(problem)
+    t0 = time.perf_counter()
+    keep_pt = np.all(np.isfinite(problem.points_init), axis=1)
+    keep_obs = keep_pt[problem.obs.point]
+    remap = np.cumsum(keep_pt) - 1
+    o = problem.obs.subset(keep_obs)
+    o = Observations(remap[o.point], o.frame, o.camera, o.uv_px, o.sigma_px)
+    X0 = problem.points_init[keep_pt]
+    cams = (problem.left, problem.right, problem.T_right_left)
+    rms0, _ = _pixel_stats(cams, problem.T_vehicle_left_init, X0, o, config)
+    if config.backend == "numpy":
+        T, X, _ = _lm_schur(
+            problem.left,
+            problem.right,
+            problem.T_right_left,
+            problem.T_vehicle_left_init,
+            problem.pose_prior_cov,
+            X0,
+            o,
+            config,
+        )
+    else:
+        from . import ba_backends
+
+        T, X = ba_backends.solve(config.backend, problem, X0, o, config)
+    rms1, inl = _pixel_stats(cams, T, X, o, config)
+    points = np.full_like(problem.points_init, np.nan)
+    points[keep_pt] = X
+    inlier = np.zeros(len(problem.obs), dtype=bool)
+    inlier[np.flatnonzero(keep_obs)[inl]] = True
+    dt = time.perf_counter() - t0
+    log.info(
+        "BA poses (%s): %d frames, %d points, %d obs, %.3f -> %.3f px in %.2f s",
+        config.backend,
+        len(T),
+        len(X),
+        len(o),
+        rms0,
+        rms1,
+        dt,
+    )
+    return BAResult(T, points, None, inlier, {"initial": rms0, "poses": rms1}, {"poses": dt}, config.backend)
+
+
+def sample_pose_points(
+    obs: Observations, n_points: int, n_frames: int, min_views: int = 3, seed: int = 0
+) -> np.ndarray:
+    """Indices of about ``n_points`` points for step one: long tracks, spread over every frame.
+
+    Each frame contributes its longest tracks (ties broken at random) until the budget is spread evenly;
+    points seen in fewer than ``min_views`` frames are skipped.
+    """
+    P = int(obs.point.max()) + 1
+    pf = np.unique(obs.point * n_frames + obs.frame)
+    views = np.bincount(pf // n_frames, minlength=P)
+    cand = views[pf // n_frames] >= min_views
+    pf = pf[cand]
+    if pf.size == 0:
+        raise DegenerateCaptureError(
+            f"no point is tracked over {min_views} frames: the sweep is too short or textureless"
+        )
+    pt, fr = pf // n_frames, pf % n_frames
+    rng = np.random.default_rng(seed)
+    jitter = rng.random(P)
+    o = np.lexsort((jitter[pt], -views[pt], fr))
+    pt, fr = pt[o], fr[o]
+    start = np.searchsorted(fr, np.arange(n_frames))
+    rank = np.arange(len(fr)) - start[fr]
+    # each point counts in ~views frames, so per-frame quota * n_frames / mean(views) ~ n_points
+    mean_views = float(np.mean(views[views >= min_views]))
+    quota = max(1, int(np.ceil(n_points * mean_views / n_frames)))
+    chosen = np.unique(pt[rank < quota])
+    if chosen.size > n_points:
+        chosen = np.sort(rng.choice(chosen, n_points, replace=False))
+    return chosen
+
+
+def _subproblem(problem: BAProblem, pts: np.ndarray) -> tuple[BAProblem, np.ndarray]:
+    sel = np.zeros(len(problem.points_init), dtype=bool)
+    sel[pts] = True
+    m = sel[problem.obs.point]
+    remap = np.cumsum(sel) - 1
+    o = problem.obs.subset(m)
+    o = Observations(remap[o.point], o.frame, o.camera, o.uv_px, o.sigma_px)
+    return BAProblem(
+        problem.left,
+        problem.right,
+        problem.T_right_left,
+        problem.T_vehicle_left_init,
+        problem.pose_prior_cov,
+        problem.points_init[pts],
+        o,
+    ), m
+
+
+def two_step(
+    problem: BAProblem, config: BAConfig = BAConfig(), pose_points: np.ndarray | None = None
+) -> BAResult:
+    """The paper's two-step BA: step one on a few thousand points, then every point alone.
+
+    Parameters
+    ----------
+    problem : BAProblem
+        All points and observations.
+    config : BAConfig
+    pose_points : array of int, optional
+        Points to use in step one (e.g. the tracker's FAST features); sampled by
+        :func:`sample_pose_points` to ``config.pose_points`` when omitted.
+
+    Returns
+    -------
+    BAResult
+        ``rms_px`` keys ``initial``, ``poses`` (step one, on its points) and ``points`` (step two, all points);
+        ``seconds`` keys ``poses``, ``triangulate``, ``points``.
+    """
+    _check(problem)
+    F = len(problem.T_vehicle_left_init)
+    if pose_points is None:
+        pose_points = sample_pose_points(problem.obs, config.pose_points, F, config.min_views, config.seed)
+    sub, _ = _subproblem(problem, np.asarray(pose_points))
+    r1 = bundle_adjust_poses(sub, config)
+    t0 = time.perf_counter()
+    X0, _ = triangulate(
+        problem.left,
+        problem.right,
+        r1.T_vehicle_left,
+        problem.T_right_left,
+        problem.obs,
+        len(problem.points_init),
+        config.chunk_observations,
+    )
+    t1 = time.perf_counter()
+    X, cov, rms, inlier = refine_points(
+        problem.left,
+        problem.right,
+        r1.T_vehicle_left,
+        problem.T_right_left,
+        problem.obs,
+        X0,
+        config.point_iterations,
+        config.loss,
+        config.loss_scale,
+        config.outlier_gate,
+        config.point_tolerance_m,
+        config.chunk_observations,
+    )
+    t2 = time.perf_counter()
+    return BAResult(
+        r1.T_vehicle_left,
+        X,
+        cov,
+        inlier,
+        {"initial": r1.rms_px["initial"], "poses": r1.rms_px["poses"], "points": rms},
+        {
+            "poses": r1.seconds["poses"],
+            "triangulate": t1 - t0,
+            "points": t2 - t1,
+            "total": r1.seconds["poses"] + t2 - t0,
+        },
+        r1.backend,
+    )
+
+
+def full_ba(problem: BAProblem, config: BAConfig = BAConfig()) -> BAResult:
+    """Joint BA of all poses and ALL points (Table I's "full BA" baseline), then the point covariances.
+
+    Points are initialised by :func:`triangulate` from the initial poses where ``points_init`` is NaN.
+    The covariances (and final inlier mask) come from one point-only pass at the solution, so they are
+    comparable with :func:`two_step`'s.
+    """
+    r = bundle_adjust_poses(problem, config)
+    t0 = time.perf_counter()
+    X, cov, rms, inlier = refine_points(
+        problem.left,
+        problem.right,
+        r.T_vehicle_left,
+        problem.T_right_left,
+        problem.obs,
+        r.points,
+        0,
+        config.loss,
+        config.loss_scale,
+        config.outlier_gate,
+        config.point_tolerance_m,
+        config.chunk_observations,
+    )
+    dt = time.perf_counter() - t0
+    return BAResult(
+        r.T_vehicle_left,
+        X,
+        cov,
+        inlier,
+        {"initial": r.rms_px["initial"], "poses": r.rms_px["poses"], "points": rms},
+        {"poses": r.seconds["poses"], "covariance": dt, "total": r.seconds["poses"] + dt},
+        r.backend,
+    )

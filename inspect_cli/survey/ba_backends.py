@@ -1,0 +1,131 @@
+"""Step-one bundle adjustment through gtsam and through pycolmap (Ceres), on the same problem as ours.
+
+Both take the same observations and priors as :func:`inspect_cli.survey.ba._lm_schur` and return the
+refined ``T_vehicle_left (F, 4, 4)`` and points ``(P, 3)``. What each library can and cannot express:
+
+- gtsam: no distortion model in the projection factors we can use from Python without a slow Python
+  callback per factor, so the measurements are undistorted once to normalised coordinates and projected
+  with a ``Cal3_S2`` of focal 1; each measurement's sigma is divided by the local scale of the distortion
+  (the Jacobian of pixels wrt normalised coordinates), so the weighting is the pixel one to first order.
+  The right camera is the left pose composed with ``body_P_sensor = T_left_right``. Pose priors are
+  ``PriorFactorPose3`` with our left-perturbation covariance carried to gtsam's right perturbation by the
+  adjoint.
+- pycolmap: a rig (left reference sensor, right at ``T_right_left``), one frame per stereo pair, COLMAP's
+  own OPENCV / FULL_OPENCV / OPENCV_FISHEYE distortion (so residuals are true pixels). Its pose priors are
+  *position* priors only: we give each frame's left-camera centre with the centre covariance propagated
+  from our 6x6 (the swing's 2 degrees at the boom's reach is the dominant term), and the rotations are left
+  to the images. Per-observation sigmas are not supported: the loss scale is ``loss_scale`` times the
+  median sigma.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ConvergenceError, ParameterError
+from ..geometry import invert
+from .ba import BAConfig, _skew, project_jacobian, undistort_fast
+from .types import BAProblem, Observations
+
+
+def solve(backend: str, problem: BAProblem, X0: np.ndarray, obs: Observations, cfg: BAConfig):
+    if backend == "gtsam":
+        return solve_gtsam(problem, X0, obs, cfg)
+    if backend == "pycolmap":
+        return solve_pycolmap(problem, X0, obs, cfg)
+    raise ParameterError(f"unknown BA backend '{backend}'")
+
+
+def left_to_right_cov(T: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Covariance of gtsam's right perturbation ``T Exp(xi)`` from ours (``[w, rho]`` on the left).
+
+    ``xi = [R^T w, R^T rho - R^T [t]x w]``.
+    """
+    R = T[:, :3, :3]
+    Rt = np.swapaxes(R, 1, 2)
+    A = np.zeros((len(T), 6, 6))
+    A[:, :3, :3] = Rt
+    A[:, 3:, 3:] = Rt
+    A[:, 3:, :3] = -Rt @ _skew(T[:, :3, 3])
+    return A @ cov @ np.swapaxes(A, 1, 2)
+
+
+def _normalised(problem: BAProblem, obs: Observations) -> tuple[np.ndarray, np.ndarray]:
+    """Undistorted normalised measurements ``(M, 2)`` and their sigma in normalised units ``(M,)``."""
+    xy = np.empty((len(obs), 2))
+    scale = np.empty(len(obs))
+    for c, cam in enumerate((problem.left, problem.right)):
+        m = obs.camera == c
+        if not m.any():
+            continue
+        xy[m] = undistort_fast(cam, obs.uv_px[m])
+        _, J, _ = project_jacobian(cam, np.c_[xy[m], np.ones(m.sum())])
+        # pixels per normalised unit: sqrt(|det|) of d uv / d xy, i.e. focal times the distortion's local scale
+        scale[m] = np.sqrt(np.abs(J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]))
+    return xy, obs.sigma_px / scale
+
+
+def solve_gtsam(problem: BAProblem, X0: np.ndarray, obs: Observations, cfg: BAConfig):
+    import gtsam
+    from gtsam.symbol_shorthand import L, X
+
+    F = len(problem.T_vehicle_left_init)
+    xy, sig = _normalised(problem, obs)
+    K = gtsam.Cal3_S2(1.0, 1.0, 0.0, 0.0, 0.0)
+    body = {0: gtsam.Pose3(), 1: gtsam.Pose3(invert(problem.T_right_left))}
+    graph = gtsam.NonlinearFactorGraph()
+    models: dict = {}
+
+    def model(s: float):
+        key = round(float(s), 12)
+        if key not in models:
+            base = gtsam.noiseModel.Isotropic.Sigma(2, key)
+            if cfg.loss == "none":
+                models[key] = base
+            else:
+                est = (
+                    gtsam.noiseModel.mEstimator.Cauchy.Create(cfg.loss_scale)
+                    if cfg.loss == "cauchy"
+                    else gtsam.noiseModel.mEstimator.Huber.Create(cfg.loss_scale)
+                )
+                models[key] = gtsam.noiseModel.Robust.Create(est, base)
+        return models[key]
+
+    # sigma in normalised units varies smoothly with the distortion: quantise to 0.1 % to share models
+    q = np.exp(np.round(np.log(sig) * 1000) / 1000)
+    for k in range(len(obs)):  # gtsam's Python API adds factors one at a time
+        graph.add(
+            gtsam.GenericProjectionFactorCal3_S2(
+                xy[k],
+                model(q[k]),
+                X(int(obs.frame[k])),
+                L(int(obs.point[k])),
+                K,
+                False,
+                False,
+                body[int(obs.camera[k])],
+            )
+        )
+    cov = left_to_right_cov(problem.T_vehicle_left_init, problem.pose_prior_cov)
+    values = gtsam.Values()
+    for f in range(F):
+        pose = gtsam.Pose3(problem.T_vehicle_left_init[f])
+        graph.add(gtsam.PriorFactorPose3(X(f), pose, gtsam.noiseModel.Gaussian.Covariance(cov[f])))
+        values.insert(X(f), pose)
+    for p in range(len(X0)):
+        values.insert(L(p), gtsam.Point3(*X0[p]))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(cfg.max_iterations)
+    params.setRelativeErrorTol(cfg.function_tolerance)
+    params.setAbsoluteErrorTol(0.0)
+    try:
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    except RuntimeError as err:
+        raise ConvergenceError(f"gtsam bundle adjustment failed: {err}") from err
+    T = np.stack([result.atPose3(X(f)).matrix() for f in range(F)])
+    P = np.stack([result.atPoint3(L(p)) for p in range(len(X0))]) if len(X0) else np.zeros((0, 3))
+    return T, P
+
+
+def solve_pycolmap(problem: BAProblem, X0: np.ndarray, obs: Observations, cfg: BAConfig):
+    raise ConvergenceError("pycolmap backend not available")

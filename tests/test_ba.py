@@ -1,0 +1,246 @@
+"""Bundle adjustment against ground truth on synthetic swing sweeps of the simulator's true rig.
+
+Noise put in: 0.3 px Gaussian pixel noise, 3 % gross outliers (8-40 px), initial poses from joint
+readings with the paper's errors (swing 2 deg, boom 0.1 deg per reading). Tolerances below are derived
+from these figures where the comment says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from inspect_cli.camera import Camera
+from inspect_cli.errors import InspectError, ParameterError
+from inspect_cli.geometry import invert, pose_error
+from inspect_cli.kinematics import T_vehicle_sensor, joints_from_readings
+from inspect_cli.simulate.rigs import nominal_rig, true_rig
+from inspect_cli.survey import ba
+from inspect_cli.survey.ba_synthetic import make_problem
+from inspect_cli.survey.types import BAProblem, Observations
+
+SWING_SIGMA_DEG = 2.0
+
+
+@pytest.fixture(scope="module")
+def sweep():
+    return make_problem(frames=20, points=1500, sigma_px=0.3, outlier_fraction=0.03, seed=0)
+
+
+@pytest.fixture(scope="module")
+def sweep_ba(sweep):
+    return ba.bundle_adjust_poses(sweep.problem, ba.BAConfig())
+
+
+def _relative(T: np.ndarray) -> np.ndarray:
+    return invert(T[:-1]) @ T[1:]
+
+
+# ------------------------------------------------------------------------------------------- priors
+
+
+def test_pose_prior_covariance_matches_monte_carlo():
+    rig = nominal_rig()
+    F = 5
+    read = np.stack([np.linspace(-30, 30, F), np.full(F, 20.0), np.full(F, 10.0), np.full(F, -100.0)], 1)
+    sig = (2.0, 0.1, 0.1, 0.1)
+    cov = ba.pose_prior_covariance(rig, read, sig, floor_deg=0.0, floor_m=0.0)
+    assert cov.shape == (F, 6, 6)
+    assert np.allclose(cov, np.swapaxes(cov, 1, 2))
+    rng = np.random.default_rng(0)
+    n = 4000
+    T0 = T_vehicle_sensor(rig, joints_from_readings(rig, *read.T), "left")
+    for f in (0, F - 1):
+        r = read[f] + rng.normal(0, sig, (n, 4))
+        d = ba.pose_delta(
+            T_vehicle_sensor(rig, joints_from_readings(rig, *r.T), "left"), np.broadcast_to(T0[f], (n, 4, 4))
+        )
+        emp = np.cov(d.T)
+        # the yaw variance (swing) to within the 4000-sample error (~2.2 %) plus linearisation
+        assert emp[2, 2] == pytest.approx(cov[f, 2, 2], rel=0.08)
+        # translation: only the boom's 0.1 deg about its own axis moves the camera centre (a swing error is
+        # a pure rotation in this parametrisation, the swing axis passing through the vehicle origin)
+        assert np.trace(emp[3:, 3:]) == pytest.approx(np.trace(cov[f, 3:, 3:]), rel=0.1)
+    assert np.degrees(np.sqrt(cov[:, 2, 2])) == pytest.approx(2.0, rel=1e-3)
+
+
+def test_pose_prior_floor_makes_it_regular():
+    rig = nominal_rig()
+    read = np.array([[0.0, 20.0, 10.0, -100.0]])
+    cov = ba.pose_prior_covariance(rig, read, (0.0, 0.0, 0.0, 0.0))
+    assert np.allclose(np.diag(cov[0]), [np.radians(0.05) ** 2] * 3 + [0.002**2] * 3)
+    assert np.all(np.linalg.eigvalsh(ba.pose_prior_covariance(rig, read)) > 0)
+
+
+# ------------------------------------------------------------------------------------------- camera
+
+
+@pytest.mark.parametrize(
+    "cam",
+    [
+        Camera("c", (900.0, 905.0, 640.0, 360.0), (1280, 720), "radtan", (-0.12, 0.05, 4e-4, -3e-4, 0.01)),
+        Camera("c", (400.0, 400.0, 320.0, 240.0), (640, 480), "equidistant", (0.1, -0.02, 0.003, -0.001)),
+        Camera("c", (500.0, 500.0, 320.0, 240.0), (640, 480), "none", (0.0, 0.0, 0.0, 0.0, 0.0)),
+    ],
+)
+def test_projection_jacobian_and_undistortion(cam):
+    rng = np.random.default_rng(1)
+    p = np.c_[rng.uniform(-0.6, 0.6, (200, 2)), np.ones(200)] * rng.uniform(2, 8, (200, 1))
+    uv, J, front = ba.project_jacobian(cam, p)
+    assert front.all()
+    assert np.allclose(uv, cam.project(p)[0], atol=1e-10)
+    h = 1e-6
+    num = np.stack(
+        [(cam.project(p + h * e)[0] - cam.project(p - h * e)[0]) / (2 * h) for e in np.eye(3)], axis=2
+    )
+    assert np.allclose(J, num, rtol=1e-6, atol=1e-4)
+    xy = ba.undistort_fast(cam, uv)
+    assert np.allclose(xy, p[:, :2] / p[:, 2:], atol=1e-10)
+
+
+# ------------------------------------------------------------------------------------- triangulation
+
+
+def test_triangulate_noise_free_is_exact():
+    s = make_problem(frames=8, points=300, noise_px=0.0, outlier_fraction=0.0, seed=2)
+    p = s.problem
+    X, valid = ba.triangulate(p.left, p.right, s.T_true, p.T_right_left, p.obs, len(s.X_true))
+    assert valid.mean() > 0.95
+    assert np.abs(X[valid] - s.X_true[valid]).max() < 1e-8
+
+
+# ------------------------------------------------------------------------------------- step two
+
+
+def test_refine_points_covariance_is_consistent_and_outliers_rejected():
+    s = make_problem(frames=20, points=3000, sigma_px=0.3, outlier_fraction=0.03, seed=1, max_views=6)
+    p = s.problem
+    X0, _ = ba.triangulate(p.left, p.right, s.T_true, p.T_right_left, p.obs, len(s.X_true))
+    X, cov, rms, inlier = ba.refine_points(p.left, p.right, s.T_true, p.T_right_left, p.obs, X0)
+    ok = np.isfinite(cov[:, 0, 0])
+    assert ok.mean() > 0.95
+    e = X[ok] - s.X_true[ok]
+    d2 = np.einsum("pi,pij,pj->p", e, np.linalg.inv(cov[ok]), e)
+    # chi-square with 3 DoF has median 2.37; the sample median of ~3000 is within a few %
+    assert 2.37 / 1.25 < np.median(d2) < 2.37 * 1.25
+    # residual RMS per coordinate: sigma * sqrt((2n - 3) / 2n) with n ~ 6 views
+    assert 0.3 * 0.8 < rms < 0.3 * 1.05
+    # Cauchy loss + 5-sigma gate: the 8-40 px outliers are flagged, the inliers kept
+    assert (~inlier[s.outlier]).mean() > 0.97
+    assert (~inlier[~s.outlier]).mean() < 0.005
+
+
+def test_refine_points_is_robust_to_outliers():
+    s = make_problem(frames=12, points=800, sigma_px=0.3, outlier_fraction=0.05, seed=4, max_views=6)
+    p = s.problem
+    X0, _ = ba.triangulate(p.left, p.right, s.T_true, p.T_right_left, p.obs, len(s.X_true))
+    hit = np.bincount(p.obs.point[s.outlier], minlength=len(s.X_true)) > 0
+    err = {}
+    for loss in ("none", "huber", "cauchy"):
+        X, cov, _, _ = ba.refine_points(p.left, p.right, s.T_true, p.T_right_left, p.obs, X0, loss=loss)
+        e = np.linalg.norm(X - s.X_true, axis=1)
+        err[loss] = (np.nanmedian(e[hit]), np.nanmedian(e[~hit]))
+    # points with a gross outlier among their views: least squares is dragged off, Cauchy is as good as on
+    # clean points (within the spread of a median over ~200 points), Huber in between
+    assert err["none"][0] > 3 * err["none"][1]
+    assert err["cauchy"][0] < 1.3 * err["cauchy"][1]
+    assert err["cauchy"][0] < err["huber"][0] < err["none"][0]
+
+
+# ------------------------------------------------------------------------------------- step one
+
+
+def test_bundle_adjust_poses_improves_on_the_joint_readings(sweep, sweep_ba):
+    p, r = sweep.problem, sweep_ba
+    rot0, tr0 = pose_error(p.T_vehicle_left_init, sweep.T_true)
+    rot1, tr1 = pose_error(r.T_vehicle_left, sweep.T_true)
+    assert np.median(rot1) < np.median(rot0) and np.median(tr1) < np.median(tr0)
+    # relative poses: from ~2.8 deg (two independent 2-deg readings) to what 0.3 px over ~1500 points allow
+    rr0, rt0 = pose_error(_relative(p.T_vehicle_left_init), _relative(sweep.T_true))
+    rr1, rt1 = pose_error(_relative(r.T_vehicle_left), _relative(sweep.T_true))
+    assert np.median(rr1) < 0.03 and np.median(rr1) < np.median(rr0) / 50
+    assert np.median(rt1) < 0.002
+    # the absolute yaw is the gauge: the images cannot see it, so the MAP is the mean of the swing readings'
+    # errors (all priors equal), known to 2 deg / sqrt(20) = 0.45 deg
+    yaw = np.degrees(ba.pose_delta(r.T_vehicle_left, sweep.T_true)[:, 2])
+    swing_err = sweep.readings_deg[:, 0] - np.linspace(-20, 20, 20)
+    assert np.abs(yaw - swing_err.mean()).max() < 0.03
+    # RMS per coordinate ~ sigma = 0.3 px (a few thousand points hardly reduce the DoF)
+    assert r.rms_px["poses"] == pytest.approx(0.3, rel=0.05)
+    assert r.rms_px["initial"] > 2 * r.rms_px["poses"]
+    # outliers found
+    assert (~r.inlier[sweep.outlier]).mean() > 0.97
+    assert (~r.inlier[~sweep.outlier]).mean() < 0.005
+
+
+def test_noise_free_converges_to_the_truth():
+    s = make_problem(frames=12, points=600, noise_px=0.0, outlier_fraction=0.0, seed=3)
+    # loose priors: the images alone fix everything but the gauge (a rigid motion)
+    p = replace(s.problem, pose_prior_cov=s.problem.pose_prior_cov * 1e8)
+    cfg = ba.BAConfig(max_iterations=40, function_tolerance=1e-15, step_tolerance=1e-12)
+    r = ba.bundle_adjust_poses(p, cfg)
+    assert r.rms_px["poses"] < 1e-6
+    D = r.T_vehicle_left[0] @ invert(s.T_true[0])
+    d = ba.pose_delta(invert(D) @ r.T_vehicle_left, s.T_true)
+    assert np.abs(d).max() < 1e-6  # rad and m
+    Xa = (r.points - D[:3, 3]) @ D[:3, :3]
+    ok = np.isfinite(Xa[:, 0])
+    assert np.abs(Xa[ok] - s.X_true[ok]).max() < 1e-6
+
+
+@pytest.mark.slow
+def test_two_step_matches_full_ba():
+    s = make_problem(frames=20, points=3000, sigma_px=0.3, outlier_fraction=0.03, seed=1, max_views=6)
+    p = s.problem
+    cfg = ba.BAConfig(pose_points=1000)
+    r2 = ba.two_step(p, cfg)
+    rf = ba.full_ba(p, cfg)
+    e2 = np.abs(r2.points[:, 2] - s.X_true[:, 2])
+    ef = np.abs(rf.points[:, 2] - s.X_true[:, 2])
+    # the paper: "the difference in the overall accuracy ... is negligible"; target 0.05 cm
+    assert abs(np.nanmedian(e2) - np.nanmedian(ef)) < 0.0005
+    assert r2.point_cov is not None and rf.point_cov is not None
+    assert set(r2.rms_px) == {"initial", "poses", "points"}
+    assert r2.seconds["total"] > 0
+
+
+def test_sample_pose_points_spreads_over_frames(sweep):
+    p = sweep.problem
+    pts = ba.sample_pose_points(p.obs, 400, len(p.T_vehicle_left_init), 3, 0)
+    assert 200 <= len(pts) <= 400 and np.all(np.diff(pts) > 0)
+    m = np.isin(p.obs.point, pts)
+    per_frame = np.bincount(p.obs.frame[m], minlength=len(p.T_vehicle_left_init))
+    assert per_frame.min() > 0.2 * per_frame.mean()
+
+
+@pytest.mark.slow
+def test_gtsam_backend_agrees():
+    pytest.importorskip("gtsam")
+    s = make_problem(frames=8, points=400, sigma_px=0.3, outlier_fraction=0.03, seed=5)
+    rn = ba.bundle_adjust_poses(s.problem, ba.BAConfig(backend="numpy"))
+    rg = ba.bundle_adjust_poses(s.problem, ba.BAConfig(backend="gtsam"))
+    a, t = pose_error(_relative(rg.T_vehicle_left), _relative(rn.T_vehicle_left))
+    assert a.max() < 0.01 and t.max() < 0.001
+    assert rg.rms_px["poses"] == pytest.approx(rn.rms_px["poses"], rel=0.02)
+
+
+# ------------------------------------------------------------------------------------- bad input
+
+
+def test_bad_config_and_problem():
+    with pytest.raises(ParameterError, match="backend"):
+        ba.BAConfig(backend="ceres")
+    with pytest.raises(ParameterError, match="loss"):
+        ba.BAConfig(loss="tukey")
+    rig = true_rig(np.random.default_rng(0))
+    cam = rig.cameras["left"]
+    o = Observations(
+        np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int8), np.zeros((0, 2)), np.zeros(0)
+    )
+    prob = BAProblem(cam, cam, np.eye(4), np.eye(4)[None], np.eye(6)[None] * 1e-4, np.zeros((0, 3)), o)
+    with pytest.raises(InspectError, match="no observations"):
+        ba.bundle_adjust_poses(prob)
+    with pytest.raises(ParameterError, match="pose_prior_cov"):
+        ba.bundle_adjust_poses(replace(prob, pose_prior_cov=np.eye(6)))
