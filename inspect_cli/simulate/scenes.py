@@ -76,7 +76,7 @@ def make_stones(scene: str, grid: Grid, rng: np.random.Generator) -> np.ndarray:
     """Gravel up to 10 cm: a power-law size distribution (many small, few large)."""
     x0, x1, y0, y1 = EXTENT_M
     area = (x1 - x0) * (y1 - y0)
-    density = 30.0 if scene in ("uneven-slope", "cut-45") else 12.0  # stones >= 2 cm per m2
+    density = 80.0 if scene in ("uneven-slope", "cut-45") else 40.0  # stones >= 2 cm per m2
     k = rng.poisson(density * area)
     d = 0.02 * (1 - rng.random(k)) ** (-1 / 1.6)
     d = d[d <= 0.10]
@@ -134,9 +134,12 @@ def albedo_raster(terrain: Terrain, cell_m: float, rng: np.random.Generator) -> 
     x0, x1, y0, y1 = EXTENT_M
     g = Grid.covering(x0, x1, y0, y1, cell_m)
     a = np.zeros(g.shape)
-    for i, scale_m in enumerate((0.4, 0.12, 0.04, 0.015)):
-        a += (0.5**i) * _smooth_noise(g.shape, max(scale_m / cell_m, 0.7), rng)
-    a = 0.45 + 0.09 * a
+    # Soil has strong fine texture (grains, clods, crumbs): the fine octaves are nearly as strong as the
+    # coarse ones, which is what lets an 11x11 px patch be tracked. Octaves finer than the raster are skipped.
+    for scale_m, w in ((0.4, 1.0), (0.12, 0.7), (0.04, 0.6), (0.015, 0.55), (0.006, 0.45)):
+        if scale_m / cell_m >= 0.7:
+            a += w * _smooth_noise(g.shape, scale_m / cell_m, rng)
+    a = 0.45 + 0.07 * a
     s = terrain.stones
     stone = splat(g, s[:, 0], s[:, 1], s[:, 3] - 1.0, s[:, 2] / 2.5)
     a = a * (1.0 + np.clip(stone, -0.6, 0.8))
