@@ -347,8 +347,12 @@ def _from_points(path: Path) -> Surface:
             raise InputDataError(
                 f"{path}: header {head} names no x,y,z (or e,n,z / easting,northing,elevation) columns"
             )
+    import io
+
     try:
-        rows = np.array([[float(r.split(sep)[c]) for c in cols] for r in body])
+        rows = np.loadtxt(
+            io.StringIO("\n".join(body)), delimiter=sep, usecols=cols, ndmin=2, dtype=np.float64
+        )
     except (ValueError, IndexError) as err:
         raise InputDataError(f"{path}: every row needs numeric x, y, z ({err})") from err
     return _triangulate(path, rows.reshape(-1, 3), "points")
