@@ -56,7 +56,7 @@ class BAConfig:
     """Points sampled for step one of the two-step BA (the paper: thousands suffice)."""
     min_views: int = 3
     """A point needs observations in at least this many frames to be sampled for step one."""
-    function_tolerance: float = 1e-6
+    function_tolerance: float = 1e-5
     """Step one stops when the relative decrease of the cost falls below this."""
     step_tolerance: float = 1e-8
     """... or when the largest pose update is below this (rad / m)."""
@@ -280,37 +280,67 @@ def _robust_weight(s: np.ndarray, loss: str, k: float) -> tuple[np.ndarray, np.n
 
 
 class _Residuals:
-    """Vectorised residuals and Jacobians of a set of observations (one chunk)."""
+    """Vectorised residuals and Jacobians of a set of observations (one chunk).
 
-    def __init__(self, left: Camera, right: Camera, obs: Observations):
+    The observations are held sorted by image (camera, then frame) so that each image's points are
+    transformed by one 3x3 product and each camera's projection runs on a contiguous slice; ``perm``
+    maps back to the order given (``self.x[i]`` is ``given.x[perm[i]]``).
+    """
+
+    def __init__(
+        self, left: Camera, right: Camera, obs: Observations, n_frames: int, perm: np.ndarray | None = None
+    ):
         self.cams = (left, right)
-        self.frame = obs.frame.astype(np.int64)
-        self.camera = obs.camera.astype(np.int64)
-        self.point = obs.point.astype(np.int64)
-        self.uv = obs.uv_px
-        self.isig = 1.0 / obs.sigma_px
-        self.is_right = self.camera == 1
+        self.n_frames = n_frames
+        key = obs.camera.astype(np.int64) * n_frames + obs.frame
+        self.perm = np.argsort(key, kind="stable") if perm is None else perm
+        self.key = key[self.perm]
+        self.point = obs.point[self.perm]
+        self.uv = obs.uv_px[self.perm]
+        self.isig = 1.0 / obs.sigma_px[self.perm]
+        self.bounds = np.searchsorted(self.key, np.arange(2 * n_frames + 1))
+
+    def subset(self, m: np.ndarray) -> _Residuals:
+        """The observations where ``m`` (in this object's order) is true, still sorted."""
+        out = object.__new__(_Residuals)
+        out.cams, out.n_frames = self.cams, self.n_frames
+        out.perm, out.key, out.point, out.uv, out.isig = (
+            self.perm[m],
+            self.key[m],
+            self.point[m],
+            self.uv[m],
+            self.isig[m],
+        )
+        out.bounds = np.searchsorted(out.key, np.arange(2 * self.n_frames + 1))
+        return out
 
     def evaluate(self, R_cv, t_cv, X_obs, jacobians: bool):
         """Normalised residuals ``(N, 2)``, in-front mask and (optionally) d r / d X ``(N, 2, 3)``."""
-        R = R_cv[self.frame, self.camera]
-        p = np.einsum("nij,nj->ni", R, X_obs) + t_cv[self.frame, self.camera]
-        uv = np.empty((len(p), 2))
-        J = np.empty((len(p), 2, 3)) if jacobians else None
-        front = np.empty(len(p), dtype=bool)
+        Rf = np.swapaxes(R_cv, 0, 1).reshape(-1, 3, 3)  # image index = camera * F + frame
+        tf = np.swapaxes(t_cv, 0, 1).reshape(-1, 3)
+        b = self.bounds
+        n = len(X_obs)
+        p = np.empty((n, 3))
+        busy = np.flatnonzero(b[1:] > b[:-1])
+        for i in busy:  # one product per image, not per point
+            p[b[i] : b[i + 1]] = X_obs[b[i] : b[i + 1]] @ Rf[i].T + tf[i]
+        uv = np.empty((n, 2))
+        J = np.empty((n, 2, 3)) if jacobians else None
+        front = np.empty(n, dtype=bool)
         for c, cam in enumerate(self.cams):
-            m = self.is_right if c else ~self.is_right
-            if not m.any():
-                continue
-            u, Jc, f = project_jacobian(cam, p[m])
-            uv[m], front[m] = u, f
-            if jacobians:
-                J[m] = Jc
+            lo, hi = b[c * self.n_frames], b[(c + 1) * self.n_frames]
+            if hi > lo:
+                u, Jc, f = project_jacobian(cam, p[lo:hi])
+                uv[lo:hi], front[lo:hi] = u, f
+                if jacobians:
+                    J[lo:hi] = Jc
         r = (uv - self.uv) * self.isig[:, None]
         if not jacobians:
             return r, front, None
-        JX = (J @ R) * self.isig[:, None, None]
-        return r, front, JX
+        for i in busy:
+            J[b[i] : b[i + 1]] = J[b[i] : b[i + 1]] @ Rf[i]
+        J *= self.isig[:, None, None]
+        return r, front, J
 
 
 # ----------------------------------------------------------------------------------------- triangulation
@@ -440,7 +470,8 @@ def refine_points(
     ok = np.all(np.isfinite(X), axis=1)
     active = ok.copy()
     chunks = [obs.subset(slice(s, s + chunk)) for s in range(0, len(obs), chunk)]
-    res = [_Residuals(left, right, o) for o in chunks]
+    F = len(T_vehicle_left)
+    res = [_Residuals(left, right, o, F) for o in chunks]
 
     def normal_eqs(mode: str):
         H = np.zeros((P, 6))  # upper triangle of the symmetric 3x3
@@ -448,8 +479,8 @@ def refine_points(
         r_all = []
         for rs in res:
             m = active[rs.point] if mode == "iterate" else ok[rs.point]
-            idx = rs.point[m]
-            sub = _Sub(rs, m)
+            sub = rs.subset(m)
+            idx = sub.point
             r, front, JX = sub.evaluate(R_cv, t_cv, X[idx], True)
             s = np.einsum("ni,ni->n", r, r)
             if mode == "iterate":
@@ -461,7 +492,7 @@ def refine_points(
                 H[:, j] += np.bincount(idx, w * np.einsum("ni,ni->n", JX[:, :, a], JX[:, :, b]), minlength=P)
             for a in range(3):
                 g[:, a] += np.bincount(idx, w * np.einsum("ni,ni->n", JX[:, :, a], r), minlength=P)
-            r_all.append((m, r, w, front))
+            r_all.append((sub, r, w))
         Hm = H[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(P, 3, 3)
         return Hm, g, r_all
 
@@ -481,26 +512,14 @@ def refine_points(
     cov[good] = np.linalg.inv(H[good])
     inlier = np.zeros(len(obs), dtype=bool)
     sq, n = 0.0, 0
-    for s0, (m, r, w, _) in zip(range(0, len(obs), chunk), r_all, strict=True):
-        sl = np.flatnonzero(m) + s0
+    for s0, (sub, r, w) in zip(range(0, len(obs), chunk), r_all, strict=True):
         inl = w > 0
-        inlier[sl[inl]] = True
-        r_px = r[inl] / res[s0 // chunk].isig[m][inl][:, None]
+        inlier[sub.perm[inl] + s0] = True
+        r_px = r[inl] / sub.isig[inl][:, None]
         sq += float(np.sum(r_px**2))
         n += int(inl.sum())
     X[~ok] = np.nan
     return X, cov, float(np.sqrt(sq / max(n, 1) / 2)), inlier
-
-
-class _Sub:
-    """A masked view of :class:`_Residuals` (the active points of step two)."""
-
-    def __init__(self, rs: _Residuals, m: np.ndarray):
-        self.cams = rs.cams
-        self.frame, self.camera, self.uv, self.isig = rs.frame[m], rs.camera[m], rs.uv[m], rs.isig[m]
-        self.is_right = rs.is_right[m]
-
-    evaluate = _Residuals.evaluate
 
 
 # ------------------------------------------------------------------------------------------ step one
@@ -611,7 +630,7 @@ def _lm_schur(
     st = _structure(obs, F, P)
     o = obs.subset(st.order)
     chunks = _chunks(st, P, cfg.chunk_observations)
-    res = [_Residuals(left, right, o.subset(c[1])) for c in chunks]
+    res = [_Residuals(left, right, o.subset(c[1]), F) for c in chunks]
     pf = st.pair_frame
     # frames seen by each point: first and last (pairs of a point are sorted by frame)
     n_pairs = np.bincount(st.pair_point, minlength=P)
@@ -619,7 +638,7 @@ def _lm_schur(
     f_last = pf[st.point_pair_start + n_pairs - 1]
     window = max(1, int(np.median(f_last - f_first)) + 1)
     ops = []
-    for sp, so, sk in chunks:
+    for (sp, so, sk), rs in zip(chunks, res, strict=True):
         # points grouped by their first frame in windows of about one track length: each group's
         # contribution W V^-1 W^T to S is one dense product over the few frames the group sees
         pts = np.arange(sp.start, sp.stop)
@@ -631,7 +650,7 @@ def _lm_schur(
             kk = _ranges(st.point_pair_start[q], n_pairs[q])
             lp = np.repeat(np.arange(len(q)), n_pairs[q])
             groups.append((kk, lp, pf[kk] - lo, lo, hi, len(q)))
-        ops.append((_indicator(st.obs_pair[so] - sk.start, sk.stop - sk.start), groups))
+        ops.append((_indicator(st.obs_pair[so][rs.perm] - sk.start, sk.stop - sk.start), groups))
     info = np.linalg.inv(prior_cov)
     T, X = T_init.copy(), X_init.copy()
     K = len(st.pair_point)
@@ -738,11 +757,15 @@ def _pixel_stats(problem_like, T, X, obs: Observations, cfg: BAConfig) -> tuple[
     """RMS pixel residual over inliers and the inlier mask (normalised residual below the gate)."""
     left, right, T_rl = problem_like
     R_cv, t_cv = camera_from_vehicle(T, T_rl)
-    r, front, _ = _Residuals(left, right, obs).evaluate(R_cv, t_cv, np.nan_to_num(X[obs.point]), False)
+    rs = _Residuals(left, right, obs, len(T))
+    r, front, _ = rs.evaluate(R_cv, t_cv, np.nan_to_num(X[rs.point]), False)
     s = np.einsum("ni,ni->n", r, r)
-    inl = front & (s < cfg.outlier_gate**2) & np.all(np.isfinite(X[obs.point]), axis=1)
-    r_px = r / (1.0 / obs.sigma_px)[:, None]
-    return float(np.sqrt(np.mean(r_px[inl] ** 2))) if inl.any() else float("nan"), inl
+    inl_s = front & (s < cfg.outlier_gate**2) & np.all(np.isfinite(X[rs.point]), axis=1)
+    r_px = r / rs.isig[:, None]
+    inl = np.zeros(len(obs), dtype=bool)
+    inl[rs.perm[inl_s]] = True
+    r_px = r_px[inl_s]
+    return float(np.sqrt(np.mean(r_px**2))) if inl.any() else float("nan"), inl
 
 
 def _check(problem: BAProblem) -> None:

@@ -127,5 +127,127 @@ def solve_gtsam(problem: BAProblem, X0: np.ndarray, obs: Observations, cfg: BACo
     return T, P
 
 
+def _colmap_camera(pycolmap, cam, camera_id: int):
+    fu, fv, pu, pv = cam.intrinsics
+    # COLMAP puts pixel centres at +0.5 (the top-left pixel's centre is (0.5, 0.5)); ours at 0
+    base = [fu, fv, pu + 0.5, pv + 0.5]
+    if cam.distortion_model == "equidistant":
+        model, params = "OPENCV_FISHEYE", base + list(cam.D)
+    elif cam.distortion_model == "none":
+        model, params = "PINHOLE", base
+    else:
+        k1, k2, p1, p2, k3 = cam.D
+        if k3 == 0.0:
+            model, params = "OPENCV", base + [k1, k2, p1, p2]
+        else:
+            model, params = "FULL_OPENCV", base + [k1, k2, p1, p2, k3, 0.0, 0.0, 0.0]
+    return pycolmap.Camera(
+        model=model, width=cam.width, height=cam.height, params=params, camera_id=camera_id
+    )
+
+
+def _rigid(pycolmap, T: np.ndarray):
+    return pycolmap.Rigid3d(pycolmap.Rotation3d(T[:3, :3]), T[:3, 3])
+
+
 def solve_pycolmap(problem: BAProblem, X0: np.ndarray, obs: Observations, cfg: BAConfig):
-    raise ConvergenceError("pycolmap backend not available")
+    import pycolmap
+
+    F = len(problem.T_vehicle_left_init)
+    rec = pycolmap.Reconstruction()
+    cams = [_colmap_camera(pycolmap, c, i + 1) for i, c in enumerate((problem.left, problem.right))]
+    for c in cams:
+        rec.add_camera(c)
+    rig = pycolmap.Rig()
+    rig.rig_id = 1
+    rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, 1))
+    rig.add_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, 2), _rigid(pycolmap, problem.T_right_left))
+    rec.add_rig(rig)
+    # image id of (frame f, camera c) = 2 f + c + 1; observations sorted per image give the point2D index
+    image_of = obs.frame * 2 + obs.camera + 1
+    order = np.lexsort((obs.point, image_of))
+    counts = np.bincount(image_of, minlength=2 * F + 1)
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    idx2d = np.empty(len(obs), dtype=np.int64)
+    idx2d[order] = np.arange(len(obs)) - starts[image_of[order]]
+    T_left_vehicle = invert(problem.T_vehicle_left_init)
+    uv = obs.uv_px + 0.5
+    for f in range(F):
+        frame = pycolmap.Frame()
+        frame.frame_id = f + 1
+        frame.rig_id = 1
+        frame.rig_from_world = _rigid(pycolmap, T_left_vehicle[f])
+        for c in range(2):
+            frame.add_data_id(
+                pycolmap.data_t(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, c + 1), 2 * f + c + 1)
+            )
+        rec.add_frame(frame)
+        rec.register_frame(f + 1)
+        for c in range(2):
+            iid = 2 * f + c + 1
+            sel = order[starts[iid] : starts[iid] + counts[iid]]
+            image = pycolmap.Image(name=f"{f:05d}_{c}", keypoints=uv[sel], camera_id=c + 1, image_id=iid)
+            image.frame_id = f + 1
+            rec.add_image(image)
+    # tracks, one Python call per point (pycolmap has no batched constructor)
+    po = np.argsort(obs.point, kind="stable")
+    pstart = np.searchsorted(obs.point[po], np.arange(len(X0) + 1))
+    ids = np.empty(len(X0), dtype=np.int64)
+    for p in range(len(X0)):
+        sl = po[pstart[p] : pstart[p + 1]]
+        track = pycolmap.Track()
+        track.add_elements(
+            [pycolmap.TrackElement(int(i), int(j)) for i, j in zip(image_of[sl], idx2d[sl], strict=True)]
+        )
+        ids[p] = rec.add_point3D(X0[p], track)
+
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = False
+    opts.refine_principal_point = False
+    opts.refine_extra_params = False
+    opts.refine_sensor_from_rig = False
+    opts.print_summary = False
+    sigma = float(np.median(obs.sigma_px))
+    if cfg.loss != "none":
+        opts.ceres.loss_function_type = getattr(pycolmap.LossFunctionType, cfg.loss.upper())
+        opts.ceres.loss_function_scale = cfg.loss_scale * sigma
+    so = opts.ceres.solver_options
+    so.max_num_iterations = cfg.max_iterations
+    so.function_tolerance = cfg.function_tolerance
+    so.num_threads = -1
+    config = pycolmap.BundleAdjustmentConfig()
+    for iid in range(1, 2 * F + 1):
+        config.add_image(iid)
+    # position priors on the left camera centres, covariance of c = t: d c = -[t]x w + rho
+    T0 = problem.T_vehicle_left_init
+    A = np.concatenate([-_skew(T0[:, :3, 3]), np.broadcast_to(np.eye(3), (F, 3, 3))], axis=2)
+    cov_c = A @ problem.pose_prior_cov @ np.swapaxes(A, 1, 2)
+    priors = []
+    for f in range(F):
+        pr = pycolmap.PosePrior()
+        pr.pose_prior_id = f + 1
+        pr.corr_data_id = pycolmap.data_t(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, 1), 2 * f + 1)
+        pr.position = T0[f, :3, 3]
+        pr.position_covariance = cov_c[f]
+        pr.coordinate_system = pycolmap.PosePriorCoordinateSystem.CARTESIAN
+        priors.append(pr)
+    prior_opts = pycolmap.PosePriorBundleAdjustmentOptions()
+    try:
+        adjuster = pycolmap.create_pose_prior_bundle_adjuster(opts, prior_opts, config, priors, rec)
+        summary = adjuster.solve()
+    except (RuntimeError, ValueError) as err:
+        raise ConvergenceError(f"pycolmap bundle adjustment failed: {err}") from err
+    if summary is not None and hasattr(summary, "is_solution_usable") and not summary.is_solution_usable():
+        raise ConvergenceError("pycolmap bundle adjustment: no usable solution")
+    T = np.stack(
+        [
+            invert(
+                rec.frame(f + 1).rig_from_world.matrix4x4()
+                if hasattr(rec.frame(f + 1).rig_from_world, "matrix4x4")
+                else np.r_[rec.frame(f + 1).rig_from_world.matrix(), [[0, 0, 0, 1.0]]]
+            )
+            for f in range(F)
+        ]
+    )
+    P = np.stack([rec.point3D(int(i)).xyz for i in ids]) if len(ids) else np.zeros((0, 3))
+    return T, P

@@ -48,10 +48,13 @@ def make_problem(
     seed: int = 0,
     rig_seed: int = 1,
     noise_px: float | None = None,
+    point_seed: int | None = None,
 ) -> SyntheticBA:
     """Build a problem; ``max_views`` keeps only each point's first views (dense-track-like).
 
     ``sigma_px`` is the reported measurement sigma; ``noise_px`` (default: the same) the noise put in.
+    ``point_seed`` draws the points from their own stream, so problems with the same ``seed`` share the
+    poses and readings (e.g. sparse and dense points of one sweep).
     """
     rng = np.random.default_rng(seed)
     rig = true_rig(np.random.default_rng(rig_seed))
@@ -73,54 +76,61 @@ def make_problem(
     R_cv, t_cv = camera_from_vehicle(T_true, T_rl)
     c = T_true[:, :3, 3]
     axis = T_true[:, :3, 2]
-    s = -c[:, 2] / axis[:, 2]
-    foot = c + s[:, None] * axis
+    foot = c + (-c[:, 2] / axis[:, 2])[:, None] * axis
     r_foot = np.hypot(foot[:, 0], foot[:, 1])
     ang = np.arctan2(foot[:, 1], foot[:, 0])
-    n = points * 4
-    rad = rng.uniform(r_foot.min() - 1.2, r_foot.max() + 1.2, n)
-    th = rng.uniform(ang.min() - 0.25, ang.max() + 0.25, n)
-    x, y = rad * np.cos(th), rad * np.sin(th)
-    X = np.stack([x, y, terrain_z(x, y)], 1)
-
-    # project into every frame and camera
-    pi, fi, ci, uv = [], [], [], []
-    for cam_i, cam in enumerate((left, right)):
-        p = np.einsum("fij,nj->fni", R_cv[:, cam_i], X) + t_cv[:, cam_i, None, :]
-        u, front = cam.project(p.reshape(-1, 3))
-        u = u.reshape(frames, n, 2)
-        front = front.reshape(frames, n)
-        ok = (
-            front
-            & (u[..., 0] > 5)
-            & (u[..., 0] < cam.width - 6)
-            & (u[..., 1] > 5)
-            & (u[..., 1] < cam.height - 6)
-        )
-        f_idx, p_idx = np.nonzero(ok)
-        pi.append(p_idx)
-        fi.append(f_idx)
-        ci.append(np.full(p_idx.size, cam_i))
-        uv.append(u[f_idx, p_idx])
-    pi, fi, ci, uv = (np.concatenate(a) for a in (pi, fi, ci, uv))
-    o = np.lexsort((ci, fi, pi))
-    pi, fi, ci, uv = pi[o], fi[o], ci[o], uv[o]
-    if max_views is not None:
-        start = np.searchsorted(pi, np.arange(n))
-        keep = (np.arange(pi.size) - start[pi]) < max_views
-        pi, fi, ci, uv = pi[keep], fi[keep], ci[keep], uv[keep]
-    nviews = np.bincount(np.unique(pi * frames + fi) // frames, minlength=n)
-    good = np.flatnonzero(nviews >= min_views)
-    good = good[:points] if good.size > points else good
-    sel = np.zeros(n, dtype=bool)
-    sel[good] = True
-    remap = np.cumsum(sel) - 1
-    m = sel[pi]
-    pi, fi, ci, uv = remap[pi[m]], fi[m], ci[m], uv[m]
-    X = X[good]
-    uv = uv + rng.normal(0, sigma_px if noise_px is None else noise_px, uv.shape)
-    outlier = rng.random(pi.size) < outlier_fraction
-    uv[outlier] += rng.uniform(8, 40, (outlier.sum(), 2)) * rng.choice([-1, 1], (outlier.sum(), 2))
+    prng = rng if point_seed is None else np.random.default_rng(point_seed)
+    # candidates in chunks (bounded memory for millions of points), each projected into every image
+    per_chunk = max(1000, 20_000_000 // (2 * frames))
+    need = points
+    parts = []
+    while need > 0:
+        n = min(per_chunk, 4 * need)
+        rad = prng.uniform(r_foot.min() - 1.2, r_foot.max() + 1.2, n)
+        th = prng.uniform(ang.min() - 0.25, ang.max() + 0.25, n)
+        x, y = rad * np.cos(th), rad * np.sin(th)
+        X = np.stack([x, y, terrain_z(x, y)], 1)
+        pi, fi, ci, uv = [], [], [], []
+        for cam_i, cam in enumerate((left, right)):
+            pc = np.einsum("fij,nj->fni", R_cv[:, cam_i], X) + t_cv[:, cam_i, None, :]
+            u, front = cam.project(pc.reshape(-1, 3))
+            u = u.reshape(frames, n, 2)
+            front = front.reshape(frames, n)
+            ok = (
+                front
+                & (u[..., 0] > 5)
+                & (u[..., 0] < cam.width - 6)
+                & (u[..., 1] > 5)
+                & (u[..., 1] < cam.height - 6)
+            )
+            f_idx, p_idx = np.nonzero(ok)
+            pi.append(p_idx)
+            fi.append(f_idx)
+            ci.append(np.full(p_idx.size, cam_i))
+            uv.append(u[f_idx, p_idx])
+        pi, fi, ci, uv = (np.concatenate(a) for a in (pi, fi, ci, uv))
+        o = np.lexsort((ci, fi, pi))
+        pi, fi, ci, uv = pi[o], fi[o], ci[o], uv[o]
+        if max_views is not None:
+            start = np.searchsorted(pi, np.arange(n))
+            keep = (np.arange(pi.size) - start[pi]) < max_views
+            pi, fi, ci, uv = pi[keep], fi[keep], ci[keep], uv[keep]
+        nviews = np.bincount(np.unique(pi * frames + fi) // frames, minlength=n)
+        good = np.flatnonzero(nviews >= min_views)[:need]
+        sel = np.zeros(n, dtype=bool)
+        sel[good] = True
+        m = sel[pi]
+        parts.append((X[good], (np.cumsum(sel) - 1)[pi[m]], fi[m], ci[m], uv[m]))
+        need -= good.size
+        if good.size == 0:
+            break
+    offs = np.cumsum([0] + [len(q[0]) for q in parts])
+    X = np.concatenate([q[0] for q in parts])
+    pi = np.concatenate([q[1] + o for q, o in zip(parts, offs, strict=False)])
+    fi, ci, uv = (np.concatenate([q[k] for q in parts]) for k in (2, 3, 4))
+    uv = uv + prng.normal(0, sigma_px if noise_px is None else noise_px, uv.shape)
+    outlier = prng.random(pi.size) < outlier_fraction
+    uv[outlier] += prng.uniform(8, 40, (outlier.sum(), 2)) * prng.choice([-1, 1], (outlier.sum(), 2))
     obs = Observations(
         pi.astype(np.int64), fi.astype(np.int64), ci.astype(np.int8), uv, np.full(pi.size, float(sigma_px))
     )
