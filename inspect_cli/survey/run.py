@@ -1,0 +1,948 @@
+"""`inspect survey`: the landscape from the swing-sweep stereo images (paper section VII).
+
+Stages (each timed in ``survey.json`` ``timings_s``):
+
+1. ``poses``: every frame's left-camera pose from the joint readings through the calibrated chain, with
+   the sensor accuracies as their covariance (``ba.pose_prior_covariance``).
+2. ``blur``: variance of the Laplacian of every left image; frames far below the sweep's median are
+   motion-blurred, reported and dropped.
+3. ``tracking``: FAST features in keyframes, tracked by the batched affine KLT (tracking.py) into the
+   left and right images of the following frames, every guess predicted from the prior. While
+   tracking, each new frame's pose is corrected on-line (pyramidal LK from the previous frame, then
+   PnP on the keyframes' stereo points), because the swing encoder's 2 degrees would put the
+   prediction tens of pixels off; those corrected poses only seed the tracker, the bundle adjustment
+   starts from the joint readings.
+4. ``bundle_adjustment``: ``ba.two_step`` (poses with the FAST tracks, then every point alone), or
+   ``ba.full_ba`` with ``--ba full``.
+5. ``dense``: a grid of patches in keyframes inside the region of interest, seeded by the refined poses
+   and the prior, tracked the same way, triangulated and refined point by point (``ba.refine_points``).
+6. ``dem`` and ``write``: inverse-variance weighted plane fit per DEM cell (``np.bincount`` sums), and
+   every output written into ``OUT`` at once (``atomic_dir``).
+
+Images are read frame by frame (a sliding window of keyframes is all that is held).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import DegenerateCaptureError, InputDataError, ParameterError
+from ..geometry import invert, make_T
+from ..io.atomic import atomic_dir
+from ..io.dem import Dem, Grid, read_dem, write_dem
+from ..io.tables import JOINT_COLUMNS, read_frames
+from ..kinematics import T_vehicle_sensor, joints_from_readings
+from ..progress import track as progress
+from ..rig import Rig
+from ..site import Site, load_site
+from . import tracking as tk
+from .types import BAProblem, Observations
+
+log = logging.getLogger(__name__)
+
+METHODS = ("multi-view", "single-view")
+BA_MODES = ("two-step", "full")
+
+
+@dataclass(frozen=True)
+class SurveyConfig:
+    """Options of the survey (defaults and their reasons in docs/survey.md)."""
+
+    method: str = "multi-view"
+    """``multi-view`` (the sweep, the paper's method) or ``single-view`` (one stereo pair, SGBM)."""
+    ba: str = "two-step"
+    """``two-step`` (the paper's) or ``full`` (joint BA of poses and all points, Table I's baseline)."""
+    ba_backend: str = "numpy"
+    """Step-one solver passed to ``ba.BAConfig.backend``."""
+    features_per_image: int = 300
+    """FAST corners per keyframe for the pose step (grid-bucketed)."""
+    fast_threshold: int = 10
+    keyframe_deg: float = 3.0
+    """A keyframe every this many degrees of swing (at least every other frame)."""
+    window_deg: float = 4.0
+    """A keyframe's features are tracked into the frames within this swing angle after it."""
+    dense_keyframe_deg: float = 8.0
+    """Keyframe spacing of the dense step: each keyframe's grid covers its own stretch of ground (the
+    image's footprint spans about 60 degrees of swing, so 8 degrees gives every spot several keyframes)."""
+    dense_view_deg: tuple[float, ...] = (-8.0, -4.0, 4.0, 8.0)
+    """Swing angles, relative to the keyframe, of the frames each dense patch is tracked into (plus the
+    keyframe's right image). Wider angles give longer baselines (4 degrees ~ 0.25 m, the stereo baseline)."""
+    dense_points_per_cell: float = 1.0
+    """Grid spacing of dense patches per keyframe: about this many patches per DEM cell at the image centre."""
+    dense_min_eig_ratio: float = 0.3
+    """Patches whose structure tensor's smaller eigenvalue (cv2.cornerMinEigenVal) is below this times the
+    image's median are too textureless to track."""
+    klt: tk.KltConfig = field(default_factory=tk.KltConfig)
+    """KLT of the pose step (predictions off by the on-line pose error: three pyramid levels)."""
+    dense_klt: tk.KltConfig = field(default_factory=lambda: tk.KltConfig(levels=2, iterations=6))
+    """KLT of the dense step (predictions from the refined poses: two levels suffice)."""
+    sigma_floor_px: float = 0.05
+    """Lower bound on a measurement's sigma (the KLT's own estimate is optimistic on clean patches)."""
+    blur_ratio: float = 0.35
+    """A frame whose variance of the Laplacian is below this times the sweep's median is blurred."""
+    cell_m: float = 0.05
+    """DEM cell edge."""
+    min_views: int = 3
+    """A dense point needs inlier observations in this many images."""
+    max_point_sigma_m: float = 0.03
+    """Dense points with a larger vertical 1-sigma (from their covariance) are dropped."""
+    roi: tuple[float, float, float, float] | None = None
+    """``(xmin, xmax, ymin, ymax)`` vehicle frame; None: the site's ``roi_vehicle_m``, else the prior's extent."""
+    single_view_frame: int | None = None
+    """Frame used by ``single-view`` (default: the middle of the sweep)."""
+    seed: int = 0
+
+    def validate(self) -> None:
+        if self.method not in METHODS:
+            raise ParameterError(f"--method {self.method!r}: choose one of {', '.join(METHODS)}")
+        if self.ba not in BA_MODES:
+            raise ParameterError(f"--ba {self.ba!r}: choose one of {', '.join(BA_MODES)}")
+        if self.cell_m <= 0:
+            raise ParameterError("--cell must be positive")
+
+
+@dataclass(frozen=True)
+class SurveyResult:
+    """What ``run`` produced (and wrote into ``out_dir``)."""
+
+    out_dir: Path
+    T_vehicle_left: np.ndarray
+    """(F, 4, 4) refined left-camera poses (initial ones for dropped frames)."""
+    points: np.ndarray
+    """(N, 3) dense cloud, vehicle frame."""
+    dem: Dem
+    summary: dict
+    """The content of survey.json."""
+
+
+# --------------------------------------------------------------------------------------------
+# Inputs
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """The survey's frames: joint readings and image paths, checked to exist."""
+
+    frames_csv: Path
+    readings_deg: np.ndarray
+    """(F, 4) swing, boom, stick, bucket."""
+    timestamps_s: np.ndarray
+    left: list[Path]
+    right: list[Path]
+
+    def __len__(self) -> int:
+        return len(self.left)
+
+    def read(self, k: int, cam: str = "left") -> np.ndarray:
+        p = (self.left if cam == "left" else self.right)[k]
+        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise InputDataError(f"{p}: unreadable image (listed in {self.frames_csv}, frame {k})")
+        return img
+
+    def pair(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        a, b = self.read(k, "left"), self.read(k, "right")
+        if a.shape != b.shape:
+            raise InputDataError(
+                f"frame {k}: left {self.left[k].name} is {a.shape[::-1]} but right {self.right[k].name} is {b.shape[::-1]} pixels"
+            )
+        return a, b
+
+
+def load_sweep(site: Site, rig: Rig, min_frames: int = 3) -> Sweep:
+    """Read frames.csv, check every listed image exists and the first pair matches the rig's cameras."""
+    for name in ("left", "right"):
+        if name not in rig.cameras:
+            raise InputDataError(
+                f"rig '{rig.name}' has no camera '{name}' (rig.yaml needs cameras.left and cameras.right)"
+            )
+    rig.T("T_right_left")
+    rig.T("T_boom_left")
+    t = read_frames(site.frames_csv)
+    base = site.frames_csv.parent
+    left = [base / p for p in t["left_image"]]
+    right = [base / p for p in t["right_image"]]
+    for i, (a, b) in enumerate(zip(left, right, strict=True)):
+        for p, col in ((a, "left_image"), (b, "right_image")):
+            if not str(p.relative_to(base)).strip() or not p.is_file():
+                raise InputDataError(f"{site.frames_csv}: frame {int(t['frame'][i])} {col} {p} is missing")
+    if len(left) < min_frames:
+        raise DegenerateCaptureError(
+            f"{site.frames_csv}: {len(left)} frame(s); a survey needs at least {min_frames}"
+        )
+    sw = Sweep(
+        site.frames_csv,
+        np.stack([t[c] for c in JOINT_COLUMNS], axis=1),
+        np.asarray(t["timestamp_s"]),
+        left,
+        right,
+    )
+    a, b = sw.pair(0)
+    for img, cam, p in ((a, rig.camera("left"), left[0]), (b, rig.camera("right"), right[0])):
+        if (img.shape[1], img.shape[0]) != (cam.width, cam.height):
+            raise InputDataError(
+                f"{p}: image is {img.shape[1]}x{img.shape[0]} but rig camera '{cam.name}' is {cam.width}x{cam.height}"
+            )
+    return sw
+
+
+def kinematic_poses(rig: Rig, readings_deg: np.ndarray) -> np.ndarray:
+    """(F, 4, 4) T_vehicle_left from the joint readings through the calibrated chain."""
+    r = np.asarray(readings_deg, float)
+    return T_vehicle_sensor(rig, joints_from_readings(rig, r[:, 0], r[:, 1], r[:, 2], r[:, 3]), "left")
+
+
+def _roi(config: SurveyConfig, site: Site, prior: Dem) -> tuple[float, float, float, float]:
+    if config.roi is not None:
+        return tuple(float(v) for v in config.roi)
+    r = site.meta.get("roi_vehicle_m")
+    if isinstance(r, dict) and all(k in r for k in ("xmin", "xmax", "ymin", "ymax")):
+        return tuple(float(r[k]) for k in ("xmin", "xmax", "ymin", "ymax"))
+    g = prior.grid
+    return (g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m)
+
+
+def _swing_step_deg(readings_deg: np.ndarray) -> float:
+    """Median swing per frame, from a straight-line fit (the per-reading noise is 2 degrees)."""
+    s = readings_deg[:, 0]
+    k = np.arange(len(s))
+    slope = np.polyfit(k, s, 1)[0] if len(s) > 1 else 1.0
+    return max(abs(float(slope)), 1e-3)
+
+
+# --------------------------------------------------------------------------------------------
+# Tracking over the sweep
+
+
+@dataclass
+class _Ref:
+    frame: int
+    pyr: list
+    uv: np.ndarray
+    X: np.ndarray
+    tmpl: list
+    ids: np.ndarray
+    targets: set
+    last_uv: np.ndarray
+    last_ok: np.ndarray
+    rays: tk.RefRays
+    X_stereo: np.ndarray | None = None
+
+
+@dataclass
+class _Obs:
+    point: list = field(default_factory=list)
+    frame: list = field(default_factory=list)
+    camera: list = field(default_factory=list)
+    uv: list = field(default_factory=list)
+    sigma: list = field(default_factory=list)
+
+    def add(self, ids, frame, cam, uv, sigma) -> None:
+        self.point.append(np.asarray(ids, np.int64))
+        self.frame.append(np.full(len(ids), frame, np.int64))
+        self.camera.append(np.full(len(ids), cam, np.int8))
+        self.uv.append(np.asarray(uv, float).reshape(-1, 2))
+        self.sigma.append(np.asarray(sigma, float))
+
+    def build(self) -> Observations:
+        if not self.point:
+            return Observations(
+                np.zeros(0, np.int64),
+                np.zeros(0, np.int64),
+                np.zeros(0, np.int8),
+                np.zeros((0, 2)),
+                np.zeros(0),
+            )
+        return Observations(
+            np.concatenate(self.point),
+            np.concatenate(self.frame),
+            np.concatenate(self.camera),
+            np.concatenate(self.uv),
+            np.concatenate(self.sigma),
+        )
+
+
+@dataclass(frozen=True)
+class Tracks:
+    obs: Observations
+    points_prior: np.ndarray
+    """(P, 3) each point's prior intersection (vehicle frame)."""
+    ref_frame: np.ndarray
+    """(P,) keyframe each point was detected in."""
+    T_track: np.ndarray
+    """(F, 4, 4) poses used for prediction (on-line corrected or given)."""
+    attempts: int
+    """Patch tracks attempted (forward), for the rate figures."""
+    frame_success: np.ndarray
+    """(F,) fraction of predicted patches tracked, NaN where not a target."""
+
+
+def _pose_from_pnp(
+    cam, X: np.ndarray, uv: np.ndarray, T_guess: np.ndarray, thresh_px: float
+) -> tuple[np.ndarray | None, int]:
+    if len(X) < 12:
+        return None, 0
+    T_cv = invert(T_guess)
+    rvec, _ = cv2.Rodrigues(T_cv[:3, :3])
+    tvec = T_cv[:3, 3].reshape(3, 1).copy()
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(
+        X.astype(np.float64),
+        uv.astype(np.float64),
+        cam.K,
+        cam.D,
+        rvec,
+        tvec,
+        useExtrinsicGuess=True,
+        iterationsCount=100,
+        reprojectionError=thresh_px,
+        confidence=0.999,
+        flags=cv2.SOLVEPNP_ITERATIVE,
+    )
+    if not ok or inl is None or len(inl) < 10:
+        return None, 0
+    inl = inl.ravel()
+    rvec, tvec = cv2.solvePnPRefineLM(
+        X[inl].astype(np.float64), uv[inl].astype(np.float64), cam.K, cam.D, rvec, tvec
+    )
+    R, _ = cv2.Rodrigues(rvec)
+    return invert(make_T(R, tvec.ravel())), len(inl)
+
+
+def track_sweep(
+    sweep: Sweep,
+    rig: Rig,
+    surface: tk.PriorSurface,
+    kept: np.ndarray,
+    refs: np.ndarray,
+    targets: dict[int, list[int]],
+    feature_fn,
+    T_init: np.ndarray,
+    config: SurveyConfig,
+    online: bool,
+    roi: tuple[float, float, float, float],
+    desc: str,
+) -> Tracks:
+    """Track features of keyframes ``refs`` into the left and right images of ``targets[ref]``.
+
+    Every patch is tracked from its keyframe (no chaining, so no drift), its guess predicted from the
+    prior with the current pose of the target frame. With ``online`` the pose of each new frame is
+    first corrected from the previous frame (LK + PnP); otherwise ``T_init`` is used as it is.
+    """
+    from . import ba
+
+    L, Rc = rig.camera("left"), rig.camera("right")
+    T_rl = rig.T("T_right_left")
+    T_lr = invert(T_rl)
+    klt = config.klt if online else config.dense_klt
+    # How many frames back a keyframe may look: the buffer of image pyramids held.
+    pos_all = {int(k): i for i, k in enumerate(kept)}
+    max_back = max(
+        [0] + [pos_all[int(r)] - pos_all[t] for r in refs for t in targets.get(int(r), []) if t in pos_all]
+    )
+    margin = klt.half_px + 3
+    T = T_init.copy()
+    refset = set(int(r) for r in refs)
+    active: dict[int, _Ref] = {}
+    obs = _Obs()
+    prior_pts, ref_frame = [], []
+    n_points = 0
+    attempts = 0
+    succ = np.full(len(sweep), np.nan)
+    prev: tuple[int, np.ndarray] | None = None
+    history: list[int] = []
+    thresh = 2.0 * L.width / 1280 + 1.0
+    kept_list = [int(k) for k in kept]
+    kpos = {k: i for i, k in enumerate(kept_list)}
+    buffer: dict[int, tuple] = {}
+
+    def keep_back(j: int) -> set:
+        i = kpos[j]
+        return set(kept_list[max(0, i - max_back) : i + 1])
+
+    def visit(ref: _Ref, j: int, pyr_l, pyr_r) -> tuple[int, int]:
+        nonlocal attempts
+        n_try = n_ok = 0
+        r = ref.frame
+        for cam_i, (cam, pyr, Tj) in enumerate(((L, pyr_l, T[j]), (Rc, pyr_r, T[j] @ T_lr))):
+            if j == r and cam_i == 0:
+                continue
+            uv_p, A, _, ok = tk.predict(surface, ref.rays, cam, Tj, points=ref.X)
+            ok &= tk.in_image(cam, uv_p, margin)
+            idx = np.flatnonzero(ok)
+            if idx.size == 0:
+                continue
+            res = tk.track_fb(ref.pyr, pyr, ref.uv[idx], uv_p[idx], A[idx], klt, [t[idx] for t in ref.tmpl])
+            attempts += idx.size
+            good = res.ok
+            n_try += idx.size
+            n_ok += int(good.sum())
+            sig = np.maximum(res.sigma_px[good], config.sigma_floor_px)
+            obs.add(ref.ids[idx[good]], j, cam_i, res.uv_px[good], sig)
+            if cam_i == 0 and j > r:
+                ref.last_ok[:] = False
+                ref.last_ok[idx[good]] = True
+                ref.last_uv[idx[good]] = res.uv_px[good]
+            if j == r and cam_i == 1:
+                # The keyframe's own measurement, as certain as its stereo match; then its stereo points for PnP.
+                obs.add(ref.ids[idx[good]], j, 0, ref.uv[idx[good]], sig)
+                ng = int(good.sum())
+                o2 = Observations(
+                    np.r_[idx[good], idx[good]],
+                    np.zeros(2 * ng, np.int64),
+                    np.r_[np.zeros(ng, np.int8), np.ones(ng, np.int8)],
+                    np.r_[ref.uv[idx[good]], res.uv_px[good]],
+                    np.r_[sig, sig],
+                )
+                Xs, valid = ba.triangulate(L, Rc, T[j][None], T_rl, o2, len(ref.uv))
+                Xs[~valid] = np.nan
+                # Stereo points far from the prior are mismatches (or the prior is off there): not for PnP.
+                far = np.linalg.norm(Xs - ref.X, axis=1) > 0.5
+                Xs[far] = np.nan
+                ref.X_stereo = Xs
+                ref.last_ok[:] = False
+                ref.last_ok[idx[good]] = True
+        return n_try, n_ok
+
+    for j in progress(kept_list, desc):
+        img_l, img_r = sweep.pair(j)
+        pyr_l = tk.pyramid(img_l, klt.levels)
+        pyr_r = tk.pyramid(img_r, klt.levels)
+        if online and prev is not None:
+            pj, pimg = prev
+            if len(history) >= 2:
+                a, b = history[-2], history[-1]
+                D = T[b] @ invert(T[a])
+                s = max(
+                    1,
+                    int(
+                        round(
+                            (sweep.timestamps_s[j] - sweep.timestamps_s[b])
+                            / max(sweep.timestamps_s[b] - sweep.timestamps_s[a], 1e-9)
+                        )
+                    ),
+                )
+                T_pred = np.linalg.matrix_power(D, s) @ T[b]
+            else:
+                T_pred = T_init[j] @ invert(T_init[pj]) @ T[pj]
+            Xs, us = [], []
+            for ref in active.values():
+                if ref.X_stereo is None:
+                    continue
+                m = ref.last_ok & np.all(np.isfinite(ref.X_stereo), axis=1)
+                Xs.append(ref.X_stereo[m])
+                us.append(ref.last_uv[m])
+            if Xs and sum(len(x) for x in Xs) >= 12:
+                X = np.concatenate(Xs)
+                u0 = np.concatenate(us).astype(np.float32)
+                u1, _ = tk.project_vehicle(L, T_pred, X)
+                lk, st, _ = cv2.calcOpticalFlowPyrLK(
+                    pimg,
+                    img_l,
+                    u0.reshape(-1, 1, 2),
+                    u1.astype(np.float32).reshape(-1, 1, 2),
+                    winSize=(21, 21),
+                    maxLevel=4,
+                    flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                    criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01),
+                )
+                st = st.ravel().astype(bool)
+                Tn, _n = _pose_from_pnp(L, X[st], lk.reshape(-1, 2)[st], T_pred, thresh)
+                T[j] = Tn if Tn is not None else T_pred
+            else:
+                T[j] = T_pred
+        if j in refset:
+            uv = feature_fn(img_l, T[j])
+            rays = tk.ref_rays(L, T[j], uv)
+            X, ok = surface.intersect(rays.origin, rays.d[0])
+            ok &= (X[:, 0] >= roi[0]) & (X[:, 0] <= roi[1]) & (X[:, 1] >= roi[2]) & (X[:, 1] <= roi[3])
+            uv, X = uv[ok], X[ok]
+            rays = tk.RefRays(rays.origin[ok], rays.d[:, ok], rays.step_px)
+            if len(uv):
+                ids = np.arange(n_points, n_points + len(uv))
+                n_points += len(uv)
+                prior_pts.append(X)
+                ref_frame.append(np.full(len(uv), j))
+                tmpl = tk.templates(pyr_l, uv, klt.half_px)
+                active[j] = _Ref(
+                    j,
+                    pyr_l,
+                    uv,
+                    X,
+                    tmpl,
+                    ids,
+                    set(targets.get(j, [])) | {j},
+                    uv.copy(),
+                    np.ones(len(uv), bool),
+                    rays,
+                )
+        buffer[j] = (pyr_l, pyr_r)
+        for old in [k for k in buffer if k not in keep_back(j)]:
+            del buffer[old]
+        # A new keyframe first meets its own right image, then the buffered frames before it.
+        order = ([j] if j in active else []) + [r for r in active if r != j]
+        for r in order:
+            ref = active[r]
+            for t in sorted(ref.targets):
+                if t > j or t not in buffer:
+                    continue
+                n_try, n_ok = visit(ref, t, *buffer[t])
+                if n_try:
+                    prev_s = succ[t]
+                    succ[t] = n_ok / n_try if np.isnan(prev_s) else 0.5 * (prev_s + n_ok / n_try)
+                ref.targets.discard(t)
+            # Targets that are no longer buffered (dropped frames) are given up.
+            ref.targets = {t for t in ref.targets if t > j}
+            if not ref.targets:
+                del active[r]
+        prev = (j, img_l)
+        history.append(j)
+    P = n_points
+    return (
+        Tracks(
+            obs.build(),
+            np.concatenate(prior_pts) if prior_pts else np.zeros((0, 3)),
+            np.concatenate(ref_frame) if ref_frame else np.zeros(0, np.int64),
+            T,
+            attempts,
+            succ,
+        )
+        if P
+        else Tracks(obs.build(), np.zeros((0, 3)), np.zeros(0, np.int64), T, attempts, succ)
+    )
+
+
+def _plan(
+    kept: np.ndarray,
+    step_deg: float,
+    key_deg: float,
+    view_deg: tuple[float, ...] | None,
+    window_deg: float | None,
+):
+    """Keyframes among the kept frames and each one's target frames."""
+    key_every = max(1, int(round(key_deg / step_deg)))
+    refs = kept[::key_every]
+    pos = {int(k): i for i, k in enumerate(kept)}
+    targets: dict[int, list[int]] = {}
+    for r in refs:
+        i = pos[int(r)]
+        if view_deg is not None:
+            offs = sorted({int(np.sign(a)) * max(1, int(round(abs(a) / step_deg))) for a in view_deg})
+            tg = [int(kept[i + o]) for o in offs if 0 <= i + o < len(kept)]
+        else:
+            w = max(1, int(round(window_deg / step_deg)))
+            tg = [int(k) for k in kept[i + 1 : i + 1 + w]]
+        targets[int(r)] = tg
+    return refs, targets
+
+
+def _fast_fn(config: SurveyConfig, cam):
+    border = config.klt.half_px + 4
+
+    def fn(img, T):
+        uv, _ = tk.detect_fast(
+            img, config.features_per_image, threshold=config.fast_threshold, border_px=border
+        )
+        return uv
+
+    return fn
+
+
+def _dense_fn(config: SurveyConfig, cam, step: float):
+    border = config.klt.half_px + 4
+    us = np.arange(border, cam.width - border, step)
+    vs = np.arange(border, cam.height - border, step)
+    U, V = np.meshgrid(us, vs)
+    grid_uv = np.stack([U.ravel(), V.ravel()], axis=1)
+    gi = np.round(grid_uv).astype(int)
+
+    def fn(img, T):
+        eig = cv2.cornerMinEigenVal(img.astype(np.float32), 2 * config.klt.half_px + 1, 3)
+        e = eig[gi[:, 1], gi[:, 0]]
+        return grid_uv[e >= config.dense_min_eig_ratio * np.median(e)]
+
+    return fn
+
+
+# --------------------------------------------------------------------------------------------
+# Gridding and outputs
+
+
+def grid_points(points: np.ndarray, sigma_z: np.ndarray, grid: Grid, min_count: int = 1) -> Dem:
+    """Inverse-variance weighted plane fit per cell (``np.bincount`` sums); bands elevation, sigma, count.
+
+    A plane rather than a mean, because on a 45 degree slope the points of a 5 cm cell span 5 cm
+    of height and are not evenly spread; cells with fewer than 3 points or a degenerate spread
+    fall back to the weighted mean.
+    """
+    row, col, inside = grid.index(points[:, 0], points[:, 1])
+    ok = inside & np.all(np.isfinite(points), axis=1) & np.isfinite(sigma_z) & (sigma_z > 0)
+    cell = (row * grid.nx + col)[ok]
+    p = points[ok]
+    w = 1.0 / sigma_z[ok] ** 2
+    Xc, Yc = grid.centers()
+    dx = p[:, 0] - Xc.ravel()[cell]
+    dy = p[:, 1] - Yc.ravel()[cell]
+    z = p[:, 2]
+    n = grid.nx * grid.ny
+
+    def s(v):
+        return np.bincount(cell, v, minlength=n)
+
+    cnt = np.bincount(cell, minlength=n).astype(float)
+    sw, swx, swy, swxx, swxy, swyy = (
+        s(w),
+        s(w * dx),
+        s(w * dy),
+        s(w * dx * dx),
+        s(w * dx * dy),
+        s(w * dy * dy),
+    )
+    swz, swzx, swzy = s(w * z), s(w * z * dx), s(w * z * dy)
+    M = np.stack([sw, swx, swy, swx, swxx, swxy, swy, swxy, swyy], axis=1).reshape(n, 3, 3)
+    rhs = np.stack([swz, swzx, swzy], axis=1)
+    elev = np.full(n, np.nan)
+    has = cnt >= max(min_count, 1)
+    mean = np.where(sw > 0, swz / np.where(sw > 0, sw, 1), np.nan)
+    elev[has] = mean[has]
+    # Plane fit where at least 3 points spread over the cell (well-conditioned normal matrix).
+    h = grid.cell_m
+    fit = has & (cnt >= 3)
+    if fit.any():
+        Mi = M[fit]
+        scale = np.array([1.0, 1 / h, 1 / h])
+        Ms = Mi * scale[None, :, None] * scale[None, None, :]
+        ev = np.linalg.eigvalsh(Ms)
+        good = ev[:, 0] > 1e-3 * ev[:, 2]
+        sol = np.full((fit.sum(), 3), np.nan)
+        sol[good] = np.linalg.solve(Mi[good], rhs[fit][good][..., None])[..., 0]
+        e = elev[fit]
+        e[good] = sol[good, 0]
+        elev[fit] = e
+    # sigma: the formal one from the weights, inflated by the weighted scatter about the mean.
+    sz = np.where(sw > 0, np.sqrt(1.0 / np.where(sw > 0, sw, 1)), np.nan)
+    var = s(w * z * z) / np.where(sw > 0, sw, 1) - mean**2
+    sig = np.sqrt(sz**2 + np.maximum(var, 0) / np.maximum(cnt, 1))
+    sig[~has] = np.nan
+    shape = grid.shape
+    return Dem(
+        grid,
+        {"elevation": elev.reshape(shape), "sigma": sig.reshape(shape), "count": cnt.reshape(shape)},
+        tags={"source": "inspect survey"},
+    )
+
+
+def _write_cloud(out: Path, points: np.ndarray, sigma_z: np.ndarray) -> None:
+    import laspy
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    o3d.io.write_point_cloud(str(out / "cloud.ply"), pc, write_ascii=False)
+    hdr = laspy.LasHeader(point_format=0, version="1.2")
+    hdr.scales = np.array([1e-4, 1e-4, 1e-4])
+    hdr.offsets = np.floor(points.min(axis=0)) if len(points) else np.zeros(3)
+    las = laspy.LasData(hdr)
+    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
+    las.write(str(out / "cloud.las"))
+
+
+def _pose_rows(T: np.ndarray) -> list[list]:
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
+    return [[k, *T[k, :3, 3].tolist(), q[k, 3], q[k, 0], q[k, 1], q[k, 2]] for k in range(len(T))]
+
+
+def _write_outputs(
+    out: Path, points: np.ndarray, sigma_z: np.ndarray, dem: Dem, T: np.ndarray, summary: dict
+) -> None:
+    import csv
+
+    _write_cloud(out, points, sigma_z)
+    write_dem(out / "dem.tif", dem)
+    with open(out / "poses.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frame", "tx_m", "ty_m", "tz_m", "qw", "qx", "qy", "qz"])
+        for r in _pose_rows(T):
+            w.writerow([r[0], *(f"{v:.9g}" for v in r[1:])])
+    (out / "survey.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    return v
+
+
+# --------------------------------------------------------------------------------------------
+# The stage
+
+
+def run(
+    site: Site | str | Path,
+    rig: Rig,
+    prior: Dem | str | Path,
+    out_dir: str | Path,
+    config: SurveyConfig = SurveyConfig(),
+    force: bool = False,
+) -> SurveyResult:
+    """Survey a site: poses, tracking, bundle adjustment, dense cloud, DEM; writes ``out_dir``.
+
+    Parameters
+    ----------
+    site : a ``Site`` or site folder (survey/frames.csv and images).
+    rig : the calibrated rig (cameras, stereo extrinsic, kinematic chain).
+    prior : the LiDAR prior DEM (``inspect prior``) or its path; any DEM with an ``elevation`` band.
+    out_dir : folder to write (created atomically; must not exist unless ``force``).
+
+    Returns
+    -------
+    SurveyResult
+
+    Raises
+    ------
+    InputDataError
+        Missing/unreadable images, size mismatch, rig without cameras.
+    DegenerateCaptureError
+        Too few frames, or too little texture to track and triangulate.
+    """
+    from . import ba
+
+    wall0 = time.perf_counter()
+    config.validate()
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not force:
+        raise ParameterError(f"output folder exists: {out_dir} (pass --force to replace it)")
+    site = site if isinstance(site, Site) else load_site(site)
+    prior_dem = prior if isinstance(prior, Dem) else read_dem(prior)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    sweep = load_sweep(site, rig)
+    surface = tk.PriorSurface(prior_dem)
+    roi = _roi(config, site, prior_dem)
+    T_kin = kinematic_poses(rig, sweep.readings_deg)
+    cov = ba.pose_prior_covariance(rig, sweep.readings_deg)
+    timings["poses"] = time.perf_counter() - t0
+    if config.method == "single-view":
+        from .single_view import run_single_view
+
+        return run_single_view(site, sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0)
+
+    # Blurred frames.
+    t0 = time.perf_counter()
+    scores = np.array([tk.blur_score(sweep.read(k)) for k in progress(range(len(sweep)), "blur check")])
+    blurred = scores < config.blur_ratio * np.median(scores)
+    kept = np.flatnonzero(~blurred)
+    if blurred.any():
+        log.warning(
+            "dropping %d motion-blurred frame(s): %s", blurred.sum(), np.flatnonzero(blurred).tolist()
+        )
+    if kept.size < 3:
+        raise DegenerateCaptureError(
+            f"{sweep.frames_csv}: only {kept.size} sharp frame(s); a survey needs at least 3"
+        )
+    timings["blur"] = time.perf_counter() - t0
+
+    step = _swing_step_deg(sweep.readings_deg)
+    L = rig.camera("left")
+    # Sparse tracks for the pose step.
+    t0 = time.perf_counter()
+    refs, targets = _plan(kept, step, max(config.keyframe_deg, step), None, config.window_deg)
+    sp = track_sweep(
+        sweep, rig, surface, kept, refs, targets, _fast_fn(config, L), T_kin, config, True, roi, "tracking"
+    )
+    timings["tracking"] = time.perf_counter() - t0
+    n_sparse = len(sp.points_prior)
+    if n_sparse < 20 or len(sp.obs) < 60:
+        raise DegenerateCaptureError(
+            f"{sweep.frames_csv}: only {n_sparse} features could be tracked (too little texture or overlap to triangulate)"
+        )
+    # Blur that the Laplacian missed shows up as a collapse of the tracking success.
+    med_succ = np.nanmedian(sp.frame_success)
+    collapsed = np.flatnonzero(sp.frame_success < 0.3 * med_succ)
+    obs = sp.obs
+    if collapsed.size:
+        log.warning("dropping %d frame(s) where tracking collapsed: %s", collapsed.size, collapsed.tolist())
+        obs = obs.subset(~np.isin(obs.frame, collapsed))
+        kept = np.setdiff1d(kept, collapsed)
+    bacfg = ba.BAConfig(backend=config.ba_backend, seed=config.seed)
+    # Points start from the tracking poses, moved rigidly onto the joint readings' poses on average
+    # (the readings fix the absolute placement; the tracked chain the relative one).
+    T_al = _align_chain(sp.T_track, T_kin, kept)
+    X0, valid = ba.triangulate(L, rig.camera("right"), T_al, rig.T("T_right_left"), obs, n_sparse)
+    counts = np.bincount(obs.point, minlength=n_sparse)
+    X0[~valid] = sp.points_prior[~valid]
+    problem = BAProblem(L, rig.camera("right"), rig.T("T_right_left"), T_kin, cov, X0, obs)
+    t0 = time.perf_counter()
+    dense_timing = 0.0
+    if config.ba == "two-step":
+        sel = np.flatnonzero(valid & (counts >= 3))
+        res = ba.two_step(problem, bacfg, pose_points=sel if sel.size <= bacfg.pose_points else None)
+        timings["bundle_adjustment"] = time.perf_counter() - t0
+        T_ref = res.T_vehicle_left
+        t0 = time.perf_counter()
+        dense = _dense(sweep, rig, surface, kept, step, T_ref, config, roi)
+        dobs = dense.obs
+        Xd0, dvalid = ba.triangulate(
+            L, rig.camera("right"), T_ref, rig.T("T_right_left"), dobs, len(dense.points_prior)
+        )
+        Xd0[~dvalid] = np.nan
+        Xd, covd, rms_d, inl_d = ba.refine_points(
+            L, rig.camera("right"), T_ref, rig.T("T_right_left"), dobs, Xd0
+        )
+        dense_timing = time.perf_counter() - t0
+        rms = dict(res.rms_px)
+        rms["dense"] = rms_d
+    else:
+        t0d = time.perf_counter()
+        dense = _dense(sweep, rig, surface, kept, step, T_al, config, roi)
+        dense_timing = time.perf_counter() - t0d
+        dobs = dense.obs
+        off = n_sparse
+        allobs = Observations(
+            np.r_[obs.point, dobs.point + off],
+            np.r_[obs.frame, dobs.frame],
+            np.r_[obs.camera, dobs.camera],
+            np.r_[obs.uv_px, dobs.uv_px],
+            np.r_[obs.sigma_px, dobs.sigma_px],
+        )
+        Xd0, dvalid = ba.triangulate(
+            L, rig.camera("right"), T_al, rig.T("T_right_left"), dobs, len(dense.points_prior)
+        )
+        Xd0[~dvalid] = np.nan
+        t0 = time.perf_counter()
+        full = BAProblem(L, rig.camera("right"), rig.T("T_right_left"), T_kin, cov, np.r_[X0, Xd0], allobs)
+        res = ba.full_ba(full, bacfg)
+        timings["bundle_adjustment"] = time.perf_counter() - t0
+        T_ref = res.T_vehicle_left
+        Xd = res.points[off:]
+        covd = res.point_cov[off:]
+        inl_d = res.inlier[len(obs) :]
+        rms = dict(res.rms_px)
+        rms["dense"] = res.rms_px.get("points")
+    timings["dense"] = dense_timing
+
+    # Dense points: enough inlier views, a sane covariance, inside the ROI.
+    t0 = time.perf_counter()
+    Pd = len(Xd)
+    views = np.bincount(dobs.point[inl_d], minlength=Pd)
+    sz = np.sqrt(np.abs(covd[:, 2, 2]))
+    keep = (
+        np.all(np.isfinite(Xd), axis=1)
+        & (views >= config.min_views)
+        & np.isfinite(sz)
+        & (sz <= config.max_point_sigma_m)
+    )
+    keep &= (Xd[:, 0] >= roi[0]) & (Xd[:, 0] <= roi[1]) & (Xd[:, 1] >= roi[2]) & (Xd[:, 1] <= roi[3])
+    # Gross outliers against the prior (a mismatch that survived every check) cannot be right.
+    dz_prior = Xd[:, 2] - surface.height(Xd[:, 0], Xd[:, 1])
+    keep &= np.abs(dz_prior) < 0.5
+    pts, szk = Xd[keep], sz[keep]
+    if len(pts) < 10:
+        raise DegenerateCaptureError(
+            f"{sweep.frames_csv}: only {len(pts)} dense points survived (too little texture or overlap)"
+        )
+    grid = Grid.covering(roi[0], roi[1], roi[2], roi[3], config.cell_m)
+    dem = grid_points(pts, szk, grid)
+    timings["dem"] = time.perf_counter() - t0
+    valid_cells = np.isfinite(dem.elevation)
+    area = float(valid_cells.sum() * config.cell_m**2)
+    T_out = T_ref.copy()
+    summary = {
+        "method": "multi-view",
+        "ba": config.ba,
+        "ba_backend": res.backend,
+        "frames": len(sweep),
+        "frames_used": int(len(kept)),
+        "blurred_frames": np.flatnonzero(blurred).tolist() + collapsed.tolist(),
+        "features": int(n_sparse),
+        "tracks": int(n_sparse),
+        "sparse_observations": int(len(obs)),
+        "dense_tracks": int(Pd),
+        "dense_observations": int(len(dobs)),
+        "points": int(len(pts)),
+        "residual_rms_px": rms,
+        "area_m2": area,
+        "cells": int(valid_cells.sum()),
+        "cell_m": config.cell_m,
+        "roi": list(roi),
+        "patch_tracks": int(sp.attempts + dense.attempts),
+        "config": _jsonable(asdict(config)),
+    }
+    t0 = time.perf_counter()
+    with atomic_dir(out_dir, force=force) as tmp:
+        timings["write"] = 0.0
+        wall = time.perf_counter() - wall0
+        summary["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
+        summary["seconds"] = round(wall, 3)
+        summary["s_per_m2"] = wall / area if area > 0 else None
+        _write_outputs(tmp, pts, szk, dem, T_out, summary)
+        timings["write"] = time.perf_counter() - t0
+        wall = time.perf_counter() - wall0
+        summary["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
+        summary["seconds"] = round(wall, 3)
+        summary["s_per_m2"] = wall / area if area > 0 else None
+        (tmp / "survey.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    summary["output"] = str(out_dir)
+    log.info(
+        "survey: %d points, %.1f m2 in %.1f s (%.3f s/m2)",
+        len(pts),
+        area,
+        wall,
+        summary["s_per_m2"] or np.nan,
+    )
+    return SurveyResult(out_dir, T_out, pts, dem, summary)
+
+
+def _dense(sweep, rig, surface, kept, step, T, config, roi) -> Tracks:
+    refs, targets = _plan(kept, step, max(config.dense_keyframe_deg, step), config.dense_view_deg, None)
+    L = rig.camera("left")
+    # Pixel spacing for the wanted ground spacing, at the range of the image centre's ray.
+    o, d = tk.rays_vehicle(L, T[int(kept[len(kept) // 2])], np.array([[L.width / 2, L.height / 2]]))
+    X, ok = surface.intersect(o, d)
+    rng_m = float(np.linalg.norm(X[0] - o[0])) if ok[0] else 5.0
+    step_px = max(2.0, config.cell_m / np.sqrt(config.dense_points_per_cell) * L.intrinsics[0] / rng_m)
+    return track_sweep(
+        sweep,
+        rig,
+        surface,
+        kept,
+        refs,
+        targets,
+        _dense_fn(config, L, step_px),
+        T,
+        config,
+        False,
+        roi,
+        "dense tracking",
+    )
+
+
+def _align_chain(T_track: np.ndarray, T_kin: np.ndarray, kept: np.ndarray) -> np.ndarray:
+    """Rotate the tracked chain about the swing (z) axis so its camera centres match the readings' on average.
+
+    The chain is right relative to itself but carries frame 0's encoder error; the mean of the
+    readings is the better absolute placement, and a rotation about z is the encoder's degree of freedom.
+    """
+    a = T_track[kept, :3, 3]
+    b = T_kin[kept, :3, 3]
+    ang = np.arctan2(b[:, 1], b[:, 0]) - np.arctan2(a[:, 1], a[:, 0])
+    ang = np.angle(np.mean(np.exp(1j * ang)))
+    c, s = np.cos(ang), np.sin(ang)
+    Rz = np.eye(4)
+    Rz[:2, :2] = [[c, -s], [s, c]]
+    out = T_kin.copy()
+    out[kept] = Rz @ T_track[kept]
+    return out

@@ -1,0 +1,580 @@
+"""Features and batched affine KLT tracking seeded by the LiDAR prior (paper section VII).
+
+- FAST corners with grid bucketing: the highest-scoring few per cell, so the pose step sees the
+  whole image rather than the most textured corner of it.
+- Affine KLT: each patch is warped into the target image by ``x_tgt = c + A o`` (``o`` the
+  template offset, ``A`` 2x2) with gain/bias ``I(W(o)) ~ alpha T(o) + beta``; Gauss-Newton in the
+  forward-compositional form over an image pyramid. All patches are solved at once: one
+  ``cv2.remap`` per pyramid level and iteration samples every warped patch (with a one-pixel
+  border, so that the gradients are taken inside the warped patch by central differences), every
+  8x8 normal matrix is built from gradient-product patches times one fixed matrix of patch-offset
+  monomials, and ``np.linalg.solve`` solves the whole (N, 8, 8) stack.
+- The initial guess comes from the prior: a feature's ray is intersected with the prior surface
+  (``PriorSurface.intersect``), the point is projected into the other image for the predicted
+  position, and the local tangent plane of the prior gives the predicted affine ``A`` (the
+  homography of that plane, linearised by projecting two nearby rays through it).
+- Bad tracks are rejected by a forward-backward check and a normalised cross-correlation threshold.
+
+Pixel convention: pixel (0, 0) is the centre of the top-left pixel; pyramid level ``l`` maps a
+level-0 position ``x`` to ``(x + 0.5) / 2**l - 0.5``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..camera import Camera
+from ..geometry import invert
+from ..io.dem import Dem
+
+REMAP_MAX_ROWS = 32000
+"""cv2.remap refuses maps with 32,767 rows or more; batched maps are folded below this."""
+
+
+# --------------------------------------------------------------------------------------------
+# Features
+
+
+def detect_fast(
+    img: np.ndarray,
+    n_max: int = 500,
+    grid: tuple[int, int] = (8, 12),
+    threshold: int = 10,
+    border_px: int = 12,
+    mask: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """FAST corners spread over the image by grid bucketing.
+
+    Parameters
+    ----------
+    img : (H, W) uint8 image.
+    n_max : total number of corners wanted; each of the ``grid`` cells keeps its best ``n_max / cells``.
+    grid : rows and columns of the bucketing grid.
+    threshold : FAST intensity threshold (grey levels).
+    border_px : corners closer than this to the image edge are dropped (the patch must fit).
+    mask : optional (H, W) bool, corners only where True.
+
+    Returns
+    -------
+    uv_px : (N, 2) float64 corner positions, best first within each cell.
+    score : (N,) FAST response.
+    """
+    fast = cv2.FastFeatureDetector_create(threshold=int(threshold), nonmaxSuppression=True)
+    kps = fast.detect(img, None)
+    if not kps:
+        return np.zeros((0, 2)), np.zeros(0)
+    uv = np.array([k.pt for k in kps], dtype=np.float64)
+    score = np.array([k.response for k in kps], dtype=np.float64)
+    h, w = img.shape[:2]
+    keep = (
+        (uv[:, 0] >= border_px)
+        & (uv[:, 0] < w - border_px)
+        & (uv[:, 1] >= border_px)
+        & (uv[:, 1] < h - border_px)
+    )
+    if mask is not None:
+        ui = np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
+        vi = np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1)
+        keep &= mask[vi, ui]
+    uv, score = uv[keep], score[keep]
+    return bucket(uv, score, (w, h), n_max, grid)
+
+
+def bucket(
+    uv: np.ndarray, score: np.ndarray, size: tuple[int, int], n_max: int, grid: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the best ``n_max / cells`` points of each grid cell (vectorised rank within cell)."""
+    if uv.shape[0] == 0:
+        return uv, score
+    w, h = size
+    rows, cols = grid
+    cell = np.minimum((uv[:, 1] * rows / h).astype(int), rows - 1) * cols + np.minimum(
+        (uv[:, 0] * cols / w).astype(int), cols - 1
+    )
+    order = np.lexsort((-score, cell))
+    cs = cell[order]
+    first = np.searchsorted(cs, cs, side="left")
+    rank = np.arange(cs.size) - first
+    quota = max(1, int(np.ceil(n_max / (rows * cols))))
+    sel = order[rank < quota]
+    sel = sel[np.argsort(-score[sel], kind="stable")][:n_max]
+    return uv[sel], score[sel]
+
+
+# --------------------------------------------------------------------------------------------
+# Pyramids and batched sampling
+
+
+def pyramid(img: np.ndarray, levels: int) -> list[np.ndarray]:
+    """Gaussian pyramid of float32 images, level 0 = the image."""
+    out = [np.asarray(img, dtype=np.float32)]
+    for _ in range(levels - 1):
+        out.append(cv2.pyrDown(out[-1]))
+    return out
+
+
+def sample(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a float32 image at arrays ``x, y`` of any shape (one ``cv2.remap`` call).
+
+    Outside the image the value is NaN. The maps are folded into rows of up to 4096 so that any
+    number of samples stays below remap's row limit.
+    """
+    shape = x.shape
+    n = x.size
+    width = max(4096, int(np.ceil(n / REMAP_MAX_ROWS)))
+    rows = max(1, int(np.ceil(n / width)))
+    mx = np.full(rows * width, -10.0, np.float32)
+    my = np.full(rows * width, -10.0, np.float32)
+    mx[:n] = x.ravel()
+    my[:n] = y.ravel()
+    mx = mx.reshape(rows, width)
+    my = my.reshape(rows, width)
+    out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    return out.ravel()[:n].reshape(shape)
+
+
+def to_level(uv: np.ndarray, level: int) -> np.ndarray:
+    s = 2.0**level
+    return (uv + 0.5) / s - 0.5
+
+
+# --------------------------------------------------------------------------------------------
+# Batched affine KLT
+
+
+@dataclass(frozen=True)
+class KltConfig:
+    """Options of the affine KLT."""
+
+    half_px: int = 5
+    """Patch half-size: patches are (2 h + 1)^2 pixels (11 x 11 by default)."""
+    levels: int = 3
+    """Pyramid levels (level 0 = full resolution)."""
+    iterations: int = 8
+    """Gauss-Newton iterations per level at most (converged patches stop early)."""
+    eps_px: float = 0.02
+    """A patch has converged when its centre moves less than this (level pixels; 3x at coarser levels).
+    cv2.remap interpolates at 1/32 pixel, so steps below ~0.02 px are quantisation jitter."""
+    min_ncc: float = 0.8
+    """Tracks whose final normalised cross-correlation with the template is below this are rejected."""
+    fb_px: float = 0.5
+    """Forward-backward check: tracking back must land within this of the start (level-0 pixels)."""
+    max_shift_px: float = 30.0
+    """A track may move at most this far from its predicted position (level-0 pixels)."""
+    min_det: float = 0.25
+    """Reject warps that shrink or mirror the patch (det A below this) or blow it up (above 1/this)."""
+
+
+@dataclass(frozen=True)
+class KltResult:
+    """Per patch: where it went, with what warp and how well it matched."""
+
+    uv_px: np.ndarray
+    """(N, 2) tracked centre in the target image (level 0)."""
+    A: np.ndarray
+    """(N, 2, 2) affine warp from template offsets to target offsets."""
+    ncc: np.ndarray
+    """(N,) normalised cross-correlation of the final warped patch with the template."""
+    sigma_px: np.ndarray
+    """(N,) 1-sigma of the centre from the Gauss-Newton covariance (residual variance times H^-1)."""
+    ok: np.ndarray
+    """(N,) bool: converged inside the image, plausible warp, above the NCC threshold."""
+
+
+def _offsets(h: int, border: int) -> tuple[np.ndarray, np.ndarray]:
+    r = np.arange(-h - border, h + border + 1, dtype=np.float64)
+    oy, ox = np.meshgrid(r, r, indexing="ij")
+    return ox.ravel(), oy.ravel()
+
+
+def templates(ref_pyr: list[np.ndarray], uv_ref: np.ndarray, half_px: int) -> list[np.ndarray]:
+    """Axis-aligned template patches ``(N, n)`` of every level, ``n = (2 h + 1)^2``, sampled once."""
+    ox, oy = _offsets(half_px, 0)
+    out = []
+    for lev, img in enumerate(ref_pyr):
+        c = to_level(uv_ref, lev)
+        out.append(sample(img, c[:, 0:1] + ox, c[:, 1:2] + oy))
+    return out
+
+
+def _monomials(h: int) -> np.ndarray:
+    """(n, 9) patch-offset monomials: [1, ox, oy, ox^2, ox oy, oy^2] then [1, ox, oy] again."""
+    ox, oy = _offsets(h, 0)
+    one = np.ones_like(ox)
+    return np.stack([one, ox, oy, ox * ox, ox * oy, oy * oy, one, ox, oy], axis=1).astype(np.float32)
+
+
+# Index into the 6 products of m3[i] * m3[j] (m3 = [1, ox, oy]).
+_PAIR = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+
+
+def _normal_equations(
+    g_x: np.ndarray,
+    g_y: np.ndarray,
+    tmpl: np.ndarray,
+    resid: np.ndarray,
+    mono: np.ndarray,
+    t_sums: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """8x8 Gauss-Newton systems of all patches from gradient products times the monomial matrix.
+
+    Unknowns: [dcx, da11, da12, dcy, da21, da22, dalpha, dbeta]; residual r = I(W(o)) - alpha T - beta;
+    the Jacobian row of a pixel is [gx, gx ox, gx oy, gy, gy ox, gy oy, -T, -1]. Every sum over the
+    patch is one row of ``prod @ mono``: (N, 9, n) @ (n, 9), a single batched matrix product.
+    ``t_sums`` is (N, 2): sum T^2 and sum T, fixed per level.
+    """
+    N, n = g_x.shape
+    G = np.empty((N, 9, n), dtype=np.float32)
+    np.multiply(g_x, g_x, out=G[:, 0])
+    np.multiply(g_x, g_y, out=G[:, 1])
+    np.multiply(g_y, g_y, out=G[:, 2])
+    np.multiply(g_x, tmpl, out=G[:, 3])
+    np.multiply(g_y, tmpl, out=G[:, 4])
+    G[:, 5] = g_x
+    G[:, 6] = g_y
+    np.multiply(g_x, resid, out=G[:, 7])
+    np.multiply(g_y, resid, out=G[:, 8])
+    # One large GEMM rather than N small ones: (N * 9, n) @ (n, 9).
+    S = (G.reshape(N * 9, n) @ mono).reshape(N, 9, 9).astype(np.float64)
+    prod = S[:, 0:3, 0:6]
+    cross = S[:, 3:7, 6:9]
+    jr = S[:, 7:9, 6:9]
+    H = np.empty((N, 8, 8))
+    H[:, 0:3, 0:3] = prod[:, 0][:, _PAIR]
+    H[:, 0:3, 3:6] = prod[:, 1][:, _PAIR]
+    H[:, 3:6, 0:3] = prod[:, 1][:, _PAIR]
+    H[:, 3:6, 3:6] = prod[:, 2][:, _PAIR]
+    H[:, 0:3, 6] = -cross[:, 0]
+    H[:, 3:6, 6] = -cross[:, 1]
+    H[:, 0:3, 7] = -cross[:, 2]
+    H[:, 3:6, 7] = -cross[:, 3]
+    H[:, 6, :6] = H[:, :6, 6]
+    H[:, 7, :6] = H[:, :6, 7]
+    H[:, 6, 6] = t_sums[:, 0]
+    H[:, 6, 7] = H[:, 7, 6] = t_sums[:, 1]
+    H[:, 7, 7] = n
+    b = np.empty((N, 8))
+    b[:, 0:3] = jr[:, 0]
+    b[:, 3:6] = jr[:, 1]
+    b[:, 6] = -np.einsum("ij,ij->i", tmpl, resid, dtype=np.float64)
+    b[:, 7] = -resid.sum(axis=1, dtype=np.float64)
+    return H, b
+
+
+def track(
+    tmpl_pyr: list[np.ndarray],
+    tgt_pyr: list[np.ndarray],
+    uv_init: np.ndarray,
+    A_init: np.ndarray,
+    config: KltConfig = KltConfig(),
+) -> KltResult:
+    """Track template patches into a target image pyramid with the affine + gain/bias model.
+
+    Parameters
+    ----------
+    tmpl_pyr : per level, (N, n) template patches from ``templates``.
+    tgt_pyr : target image pyramid (``pyramid``), at least as many levels as ``tmpl_pyr``.
+    uv_init : (N, 2) predicted centres in the target (level 0).
+    A_init : (N, 2, 2) predicted affine warps.
+
+    Returns
+    -------
+    KltResult
+    """
+    h = config.half_px
+    n_lev = min(len(tmpl_pyr), len(tgt_pyr))
+    N = uv_init.shape[0]
+    mono = _monomials(h)
+    ox_b, oy_b = _offsets(h, 1)
+    side = 2 * h + 3
+    c = uv_init.astype(np.float64).copy()
+    A = A_init.astype(np.float64).copy()
+    alpha = np.ones(N)
+    beta = np.zeros(N)
+    ncc = np.zeros(N)
+    sigma = np.full(N, np.inf)
+    valid = np.all(np.isfinite(c), axis=1) & np.all(np.isfinite(A.reshape(N, 4)), axis=1)
+    for lev in range(n_lev - 1, -1, -1):
+        img = tgt_pyr[lev]
+        T_all = np.asarray(tmpl_pyr[lev], dtype=np.float32)
+        valid &= np.all(np.isfinite(T_all), axis=1)
+        active = np.flatnonzero(valid)
+        t_sums_all = np.stack(
+            [np.einsum("ij,ij->i", T_all, T_all, dtype=np.float64), T_all.sum(1, dtype=np.float64)], axis=1
+        )
+        eps = config.eps_px if lev == 0 else 3 * config.eps_px
+        for it in range(config.iterations):
+            if active.size == 0:
+                break
+            cl = to_level(c[active], lev)
+            Aa = A[active]
+            # Warped patch with a one-pixel border: x = c + A o for o on the (2h+3)^2 grid.
+            X = (cl[:, 0:1] + Aa[:, 0, 0:1] * ox_b + Aa[:, 0, 1:2] * oy_b).astype(np.float32)
+            Y = (cl[:, 1:2] + Aa[:, 1, 0:1] * ox_b + Aa[:, 1, 1:2] * oy_b).astype(np.float32)
+            P = sample(img, X, Y).reshape(-1, side, side)
+            inner = P[:, 1:-1, 1:-1].reshape(active.size, -1)
+            # Gradients w.r.t. template offsets, inside the warped patch (central differences).
+            g_x = 0.5 * (P[:, 1:-1, 2:] - P[:, 1:-1, :-2]).reshape(active.size, -1)
+            g_y = 0.5 * (P[:, 2:, 1:-1] - P[:, :-2, 1:-1]).reshape(active.size, -1)
+            T = T_all[active]
+            inside = np.isfinite(P.reshape(active.size, -1)).all(axis=1)
+            r = inner - alpha[active, None].astype(np.float32) * T - beta[active, None].astype(np.float32)
+            bad = ~inside
+            if bad.any():
+                valid[active[bad]] = False
+                keep = ~bad
+                active, inner, g_x, g_y, T, r, Aa = (
+                    active[keep],
+                    inner[keep],
+                    g_x[keep],
+                    g_y[keep],
+                    T[keep],
+                    r[keep],
+                    Aa[keep],
+                )
+                if active.size == 0:
+                    break
+            H, b = _normal_equations(g_x, g_y, T, r, mono, t_sums_all[active])
+            # A little Levenberg damping keeps textureless or edge-only patches from exploding.
+            H[:, np.arange(8), np.arange(8)] *= 1.0 + 1e-6
+            H[:, np.arange(8), np.arange(8)] += 1e-6
+            try:
+                d = np.linalg.solve(H, -b[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                d = np.zeros_like(b)
+            d = np.where(np.isfinite(d), d, 0.0)
+            dc = d[:, [0, 3]]
+            dA = d[:, [1, 2, 4, 5]].reshape(-1, 2, 2)
+            # Forward compositional: W <- W o W_delta, i.e. c += A dc (level units), A <- A (I + dA).
+            step_l = np.einsum("nij,nj->ni", Aa, dc)
+            c[active] += step_l * 2.0**lev
+            A[active] = Aa + np.einsum("nij,njk->nik", Aa, dA)
+            alpha[active] += d[:, 6]
+            beta[active] += d[:, 7]
+            if lev == 0 or it == config.iterations - 1:
+                n = r.shape[1]
+                Tc = T - T.mean(axis=1, keepdims=True)
+                Ic = inner - inner.mean(axis=1, keepdims=True)
+                ncc[active] = (Tc * Ic).sum(1) / np.sqrt((Tc * Tc).sum(1) * (Ic * Ic).sum(1) + 1e-12)
+                if lev == 0:
+                    s2 = (r * r).sum(1) / max(n - 8, 1)
+                    Hinv = np.linalg.inv(H[:, [0, 3]][:, :, [0, 3]] - _schur(H))
+                    cov = np.einsum("nij,njk,nlk->nil", Aa, Hinv, Aa) * s2[:, None, None]
+                    sigma[active] = np.sqrt(np.maximum(np.trace(cov, axis1=1, axis2=2) / 2.0, 0.0))
+            moving = np.abs(step_l).max(axis=1) > eps
+            active = active[moving]
+    det = np.linalg.det(A)
+    ok = valid & (ncc >= config.min_ncc) & (det > config.min_det) & (det < 1.0 / config.min_det)
+    ok &= np.linalg.norm(c - uv_init, axis=1) <= config.max_shift_px
+    ok &= np.isfinite(sigma)
+    return KltResult(c, A, ncc, sigma, ok)
+
+
+def _schur(H: np.ndarray) -> np.ndarray:
+    """Schur complement correction that marginalises the 4 warp-shape and 2 photometric unknowns out of the centre."""
+    ci = [0, 3]
+    oi = [1, 2, 4, 5, 6, 7]
+    Hco = H[:, ci][:, :, oi]
+    Hoo = H[:, oi][:, :, oi]
+    return Hco @ np.linalg.solve(Hoo, np.swapaxes(Hco, 1, 2))
+
+
+def track_fb(
+    ref_pyr: list[np.ndarray],
+    tgt_pyr: list[np.ndarray],
+    uv_ref: np.ndarray,
+    uv_init: np.ndarray,
+    A_init: np.ndarray,
+    config: KltConfig = KltConfig(),
+    tmpl: list[np.ndarray] | None = None,
+) -> KltResult:
+    """``track`` from ``ref_pyr`` at ``uv_ref`` into ``tgt_pyr``, then back, rejecting tracks that do not return.
+
+    The backward pass tracks an axis-aligned patch of the target at the found position into the
+    reference with the inverse warp as its guess; it must land within ``config.fb_px`` of ``uv_ref``.
+    """
+    if tmpl is None:
+        tmpl = templates(ref_pyr[: config.levels], uv_ref, config.half_px)
+    fwd = track(tmpl, tgt_pyr[: config.levels], uv_init, A_init, config)
+    idx = np.flatnonzero(fwd.ok)
+    if idx.size == 0:
+        return fwd
+    # Back-tracking starts at the answer: full resolution and a few iterations are enough.
+    back_cfg = KltConfig(**{**config.__dict__, "levels": 1, "iterations": min(4, config.iterations)})
+    btmpl = templates(tgt_pyr[: back_cfg.levels], fwd.uv_px[idx], config.half_px)
+    bwd = track(btmpl, ref_pyr[: back_cfg.levels], uv_ref[idx], np.linalg.inv(fwd.A[idx]), back_cfg)
+    ok = fwd.ok.copy()
+    ok[idx] = bwd.ok & (np.linalg.norm(bwd.uv_px - uv_ref[idx], axis=1) <= config.fb_px)
+    return KltResult(fwd.uv_px, fwd.A, fwd.ncc, fwd.sigma_px, ok)
+
+
+# --------------------------------------------------------------------------------------------
+# The prior surface: ray casting and the predicted affine warp
+
+
+class PriorSurface:
+    """A DEM used as the prior terrain surface: heights, ray intersections and local tangent planes."""
+
+    def __init__(self, dem: Dem) -> None:
+        z = np.asarray(dem.elevation, dtype=np.float64).copy()
+        bad = ~np.isfinite(z)
+        if bad.all():
+            from ..errors import InputDataError
+
+            raise InputDataError("prior DEM has no valid elevation (band 'elevation' is all NaN)")
+        if bad.any():
+            # Holes get the nearest valid cell, so a ray through a hole still meets a plausible surface.
+            from scipy.ndimage import distance_transform_edt
+
+            idx = distance_transform_edt(bad, return_distances=False, return_indices=True)
+            z = z[tuple(idx)]
+        self.dem = dem
+        self.grid = dem.grid
+        self.z = z
+
+    def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return self.grid.sample(self.z, x, y)
+
+    def gradient(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        e = self.grid.cell_m
+        gx = (self.height(x + e, y) - self.height(x - e, y)) / (2 * e)
+        gy = (self.height(x, y + e) - self.height(x, y - e)) / (2 * e)
+        return gx, gy
+
+    def intersect(
+        self, origin: np.ndarray, direction: np.ndarray, iterations: int = 30
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """First crossing of rays ``origin + t direction`` (both (N, 3), vehicle frame) with the surface.
+
+        Newton on f(t) = z(t) - h(x(t), y(t)) with the local slope, started at the ray's crossing of
+        the mean elevation; returns points (N, 3) and a mask of rays that converged inside the grid.
+        """
+        o = np.asarray(origin, float)
+        d = np.asarray(direction, float)
+        if o.shape[0] == 0:
+            return np.zeros((0, 3)), np.zeros(0, bool)
+        z0 = float(np.nanmedian(self.z))
+        t = (z0 - o[:, 2]) / np.where(np.abs(d[:, 2]) > 1e-9, d[:, 2], -1e-9)
+        t = np.maximum(t, 0.1)
+        for _ in range(iterations):
+            p = o + t[:, None] * d
+            f = p[:, 2] - self.height(p[:, 0], p[:, 1])
+            gx, gy = self.gradient(p[:, 0], p[:, 1])
+            df = d[:, 2] - gx * d[:, 0] - gy * d[:, 1]
+            df = np.where(np.abs(df) > 1e-3, df, np.sign(df) * 1e-3 + (df == 0) * -1e-3)
+            step = np.clip(-f / df, -1.0, 1.0)
+            step = np.where(np.isfinite(step), step, 0.0)
+            t = np.maximum(t + step, 0.05)
+            if np.nanmax(np.abs(step)) < 1e-6:
+                break
+        p = o + t[:, None] * d
+        f = p[:, 2] - self.height(p[:, 0], p[:, 1])
+        ok = np.isfinite(f) & (np.abs(f) < 1e-3)
+        return p, ok
+
+    def normal(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        gx, gy = self.gradient(x, y)
+        n = np.stack([-gx, -gy, np.ones_like(gx)], axis=1)
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def rays_vehicle(cam: Camera, T_vehicle_cam: np.ndarray, uv_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ray origins and unit directions (N, 3) in the vehicle frame through pixels ``uv_px``; one pose or (N, 4, 4)."""
+    xy = cam.undistort_normalized(uv_px)
+    d_cam = np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1)
+    d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
+    T = np.asarray(T_vehicle_cam)
+    if T.ndim == 2:
+        return np.broadcast_to(T[:3, 3], d_cam.shape).copy(), d_cam @ T[:3, :3].T
+    return T[:, :3, 3].copy(), np.einsum("nij,nj->ni", T[:, :3, :3], d_cam)
+
+
+def project_vehicle(
+    cam: Camera, T_vehicle_cam: np.ndarray, p_vehicle: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Project vehicle-frame points (N, 3) into a camera at pose ``T_vehicle_cam`` (one (4, 4) or (N, 4, 4))."""
+    T = invert(np.asarray(T_vehicle_cam))
+    if T.ndim == 2:
+        p_cam = p_vehicle @ T[:3, :3].T + T[:3, 3]
+    else:
+        p_cam = np.einsum("nij,nj->ni", T[:, :3, :3], p_vehicle) + T[:, :3, 3]
+    uv, front = cam.project(p_cam)
+    return uv, front
+
+
+@dataclass(frozen=True)
+class RefRays:
+    """Rays of reference features and of their +-step neighbours, cast once and reused for every target."""
+
+    origin: np.ndarray
+    """(N, 3) camera centre (vehicle frame)."""
+    d: np.ndarray
+    """(5, N, 3) unit directions through uv, uv + (s, 0), uv - (s, 0), uv + (0, s), uv - (0, s)."""
+    step_px: float
+
+
+def ref_rays(cam: Camera, T_vehicle_cam: np.ndarray, uv: np.ndarray, step_px: float = 2.0) -> RefRays:
+    offs = np.array([[0, 0], [step_px, 0], [-step_px, 0], [0, step_px], [0, -step_px]], float)
+    n = uv.shape[0]
+    o, d = rays_vehicle(cam, T_vehicle_cam, (uv[None] + offs[:, None]).reshape(-1, 2))
+    return RefRays(o[:n], d.reshape(5, n, 3), step_px)
+
+
+def predict(
+    surface: PriorSurface,
+    rays: RefRays,
+    cam_tgt: Camera,
+    T_vehicle_tgt: np.ndarray,
+    points: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Predicted position and affine warp of reference features in a target image, from the prior.
+
+    Each feature's ray is intersected with the prior (or ``points`` (N, 3) are used when given), the
+    prior's tangent plane there is taken as the local surface, and the rays through ``uv +- step``
+    are intersected with that plane and projected into the target: central differences give the
+    2x2 affine (the plane-induced homography linearised at the feature, lens distortion included).
+
+    Returns
+    -------
+    uv_tgt : (N, 2) predicted position in the target.
+    A : (N, 2, 2) predicted affine from reference offsets to target offsets.
+    points : (N, 3) the prior points (vehicle frame).
+    ok : (N,) bool, ray met the prior and the point is in front of the target camera.
+    """
+    o = rays.origin
+    if points is None:
+        points, ok = surface.intersect(o, rays.d[0])
+    else:
+        ok = np.all(np.isfinite(points), axis=1)
+    n = surface.normal(points[:, 0], points[:, 1])
+    n = np.where(np.isfinite(n), n, [0.0, 0.0, 1.0])
+    N = points.shape[0]
+    # All five points (centre and the four neighbours on the tangent plane), projected in one call.
+    t = np.einsum("ni,ni->n", points - o, n)[None] / np.einsum("kni,ni->kn", rays.d[1:], n)
+    q = np.concatenate([points[None], o[None] + t[..., None] * rays.d[1:]], axis=0).reshape(-1, 3)
+    uv_all, front = project_vehicle(cam_tgt, T_vehicle_tgt, q)
+    uv_all = uv_all.reshape(5, N, 2)
+    ok &= front.reshape(5, N).all(axis=0)
+    A = np.empty((N, 2, 2))
+    A[:, :, 0] = (uv_all[1] - uv_all[2]) / (2 * rays.step_px)
+    A[:, :, 1] = (uv_all[3] - uv_all[4]) / (2 * rays.step_px)
+    uv_t = uv_all[0]
+    ok &= np.all(np.isfinite(uv_t), axis=1) & np.all(np.isfinite(A.reshape(-1, 4)), axis=1)
+    return uv_t, A, points, ok
+
+
+def in_image(cam: Camera, uv: np.ndarray, margin_px: float) -> np.ndarray:
+    return (
+        (uv[:, 0] >= margin_px)
+        & (uv[:, 0] <= cam.width - 1 - margin_px)
+        & (uv[:, 1] >= margin_px)
+        & (uv[:, 1] <= cam.height - 1 - margin_px)
+    )
+
+
+def blur_score(img: np.ndarray) -> float:
+    """Variance of the Laplacian: drops sharply in a motion-blurred frame."""
+    return float(cv2.Laplacian(img, cv2.CV_32F).var())
