@@ -399,3 +399,31 @@ def test_warnings_crs_mismatch_and_unlabelled_feet(tmp_path):
     assert "looks like feet labelled as metres" in w
     assert "no 'sigma' band" in w
     assert res.verdict == "fail"
+
+
+def test_band_edges_symmetric_and_one_sided():
+    from inspect_cli.report.figures import band_edges
+
+    np.testing.assert_allclose(
+        band_edges((-0.03, 0.03)), [-0.12, -0.09, -0.06, -0.03, 0.03, 0.06, 0.09, 0.12]
+    )
+    e = band_edges((-0.05, 0.0))
+    assert np.all(np.diff(e) > 0) and e[3] == -0.05 and e[4] == 0.0
+
+
+def test_ring_hotspot_inside_point_lies_in_the_region():
+    def ring(x, y):
+        r = np.hypot(x - 4, y)
+        return np.where((r > 1.0) & (r < 1.5), 0.05, 0.0)
+
+    dv, _ = deviation(dem_with(ring))
+    hs, labels = A.hotspots(dv, ReportConfig())
+    assert len(hs) == 1
+    h = hs[0]
+    assert h["area_m2"] == pytest.approx(np.pi * (1.5**2 - 1.0**2), rel=0.03)
+    # the centroid is the ring's centre, outside the region; the inside point is on the ring
+    assert h["centroid_x_m"] == pytest.approx(4.0, abs=0.01) and abs(h["centroid_y_m"]) < 0.01
+    r_in = np.hypot(h["inside_x_m"] - 4, h["inside_y_m"])
+    assert 1.0 < r_in < 1.5
+    row, col, _ = GRID.index(np.array([h["inside_x_m"]]), np.array([h["inside_y_m"]]))
+    assert labels[row[0], col[0]] == h["id"]

@@ -245,6 +245,11 @@ def hotspots(dv: Deviation, cfg: ReportConfig) -> tuple[list[dict], np.ndarray]:
         cx = ndimage.sum_labels(xc, lab, idx) / cells
         cy = ndimage.sum_labels(yc, lab, idx) / cells
         objs = ndimage.find_objects(lab)
+        # The centroid of a C-shaped region lies outside it: also give the region's cell nearest the centroid.
+        ccx, ccy = np.r_[0.0, cx][lab], np.r_[0.0, cy][lab]
+        inside = np.array(ndimage.minimum_position((xc - ccx) ** 2 + (yc - ccy) ** 2, lab, idx)).reshape(
+            -1, 2
+        )
         keep = cells * a >= cfg.min_hotspot_area_m2
         parts.append(
             (
@@ -257,10 +262,13 @@ def hotspots(dv: Deviation, cfg: ReportConfig) -> tuple[list[dict], np.ndarray]:
                 cx[keep],
                 cy[keep],
                 [objs[i - 1] for i in idx[keep]],
+                inside[keep],
             )
         )
-    for kind, _lab, idx, cells, s, ext_pos, cx, cy, objs in parts:
-        for lid, nc, sm, (r, c), x, y, ob in zip(idx, cells, s, ext_pos, cx, cy, objs, strict=True):
+    for kind, _lab, idx, cells, s, ext_pos, cx, cy, objs, inside in parts:
+        for lid, nc, sm, (r, c), x, y, ob, (ri, ci) in zip(
+            idx, cells, s, ext_pos, cx, cy, objs, inside, strict=True
+        ):
             rows.append(
                 {
                     "kind": kind,
@@ -272,6 +280,8 @@ def hotspots(dv: Deviation, cfg: ReportConfig) -> tuple[list[dict], np.ndarray]:
                     "volume_m3": float(sm * a),
                     "centroid_x_m": float(x),
                     "centroid_y_m": float(y),
+                    "inside_x_m": float(xc[ri, ci]),
+                    "inside_y_m": float(yc[ri, ci]),
                     "extreme_x_m": float(xc[r, c]),
                     "extreme_y_m": float(yc[r, c]),
                     "xmin_m": float(g.x0_m + ob[1].start * g.cell_m),

@@ -57,9 +57,14 @@ def _crop(dv: Deviation) -> tuple[slice, slice]:
 
 
 def band_edges(tolerance_m: tuple[float, float]) -> np.ndarray:
-    """Colour-band edges: 4 blue bands below, one green band within, 4 red bands above the tolerance."""
+    """Colour-band edges: 3 blue bands below, one green band within, 3 red bands above the tolerance, each
+    one tolerance width wide (a one-sided tolerance such as -0.05,0 borrows the other side's width)."""
     lo, hi = tolerance_m
-    return np.array([4 * lo, 3 * lo, 2 * lo, lo, hi, 2 * hi, 3 * hi, 4 * hi])
+    w_lo = -lo if lo < 0 else hi
+    w_hi = hi if hi > 0 else -lo
+    return np.array(
+        [lo - 3 * w_lo, lo - 2 * w_lo, lo - w_lo, lo, hi, hi + w_hi, hi + 2 * w_hi, hi + 3 * w_hi]
+    )
 
 
 def _figsize(dv: Deviation, rs: slice, cs: slice, extra_w: float = 2.4) -> tuple[float, float]:
@@ -139,7 +144,7 @@ def _label_hotspots(ax, hotspots, origin, n=15):
     for h in list(hotspots)[:n]:
         ax.annotate(
             str(h["id"]),
-            (h["centroid_x_m"] - origin[0], h["centroid_y_m"] - origin[1]),
+            (h["inside_x_m"] - origin[0], h["inside_y_m"] - origin[1]),
             fontsize=8,
             ha="center",
             va="center",

@@ -167,7 +167,7 @@ def _hotspots_geojson(labels: np.ndarray, hs: list[dict], dem: Dem) -> dict:
 
 def _write_hotspots_csv(path: Path, hs: list[dict]) -> None:
     cols = ["id", "kind", "cells", "area_m2", "mean_deviation_m", "max_deviation_m", "volume_m3", "centroid_x_m",
-            "centroid_y_m", "extreme_x_m", "extreme_y_m", "xmin_m", "xmax_m", "ymin_m", "ymax_m"]  # fmt: skip
+            "centroid_y_m", "inside_x_m", "inside_y_m", "extreme_x_m", "extreme_y_m", "xmin_m", "xmax_m", "ymin_m", "ymax_m"]  # fmt: skip
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(cols)
