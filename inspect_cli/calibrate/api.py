@@ -49,3 +49,131 @@ def c2c(
     out = Path(out) if out is not None else (Path(rig_path) if rig_path is not None else Path("rig.yaml"))
     rep = Path(report_dir) if report_dir is not None else default_report_dir(out)
     return step.run(capture_dir, b, rig=rig, out_rig=out, report_dir=rep, config=step.C2CConfig(**config))
+
+
+def _out(out: Path | None, rig_path: Path) -> Path:
+    return Path(out) if out is not None else Path(rig_path)
+
+
+def l2c(
+    capture_dir: Path,
+    rig_path: Path,
+    out: Path | None = None,
+    report_dir: Path | None = None,
+    board_file: Path | None = None,
+    cameras: list[str] | None = None,
+    lidars: list[str] | None = None,
+    estimate_range_offset: bool = True,
+):
+    """`inspect calibrate l2c`: every (camera, lidar) pair of ``cameras`` x ``lidars`` (defaults from poses.csv)."""
+    from . import l2c as step
+
+    capture_dir = Path(capture_dir)
+    board = resolve_board(None, None, board_file, capture_dir)
+    rig = load_rig(rig_path)
+    pairs = None
+    if cameras or lidars:
+        cols = step.read_index(capture_dir)
+        cams = cameras or [c[6:] for c in cols if c.startswith("image_")][:1]
+        lids = lidars or [c[5:] for c in cols if c.startswith("scan_")]
+        pairs = [(c, lid) for c in cams for lid in lids]
+    out = _out(out, rig_path)
+    rep = Path(report_dir) if report_dir is not None else default_report_dir(out)
+    cfg = step.L2CConfig(estimate_range_offset=estimate_range_offset)
+    return step.run(capture_dir, board, rig, pairs, out_rig=out, report_dir=rep, config=cfg)
+
+
+def l2l(
+    capture_dir: Path,
+    rig_path: Path,
+    report_dir: Path | None = None,
+    global_init: bool = False,
+    out: Path | None = None,
+):
+    """`inspect calibrate l2l`: T_lidar_cabin_lidar_boom at every boom step (report only; s2v uses them)."""
+    from . import l2l as step
+
+    rep = Path(report_dir) if report_dir is not None else default_report_dir(_out(out, rig_path))
+    return step.run(
+        capture_dir, load_rig(rig_path), report_dir=rep, config=step.L2LConfig(global_init=global_init)
+    )
+
+
+def s2v(
+    capture_dir: Path,
+    rig_path: Path,
+    out: Path | None = None,
+    report_dir: Path | None = None,
+    global_init: bool = False,
+):
+    """`inspect calibrate s2v`: l2l on the boom sweep, then the boom joint and sensor mounts."""
+    from . import l2l as l2l_step
+    from . import s2v as step
+
+    rig = load_rig(rig_path)
+    out = _out(out, rig_path)
+    rep = Path(report_dir) if report_dir is not None else default_report_dir(out)
+    lres = l2l_step.run(capture_dir, rig, report_dir=rep, config=l2l_step.L2LConfig(global_init=global_init))
+    ground = sweep_ground_scan(Path(capture_dir), rig, lres.target)
+    return step.run(lres, rig, ground, out_rig=out, report_dir=rep)
+
+
+def sweep_ground_scan(capture_dir: Path, rig: Rig, lidar: str):
+    """The first sweep scan of ``lidar`` with its range offset removed (it sees the ground all round)."""
+    from .l2l import _points, read_sweep
+
+    cols = read_sweep(capture_dir, "lidar_boom" if lidar != "lidar_boom" else "lidar_cabin", lidar)
+    return _points(capture_dir / cols[f"scan_{lidar}"][0], rig.lidars[lidar].range_offset_m)
+
+
+def run_all(site_dir: Path, out: Path | None = None, report_dir: Path | None = None):
+    """`inspect calibrate all SITE`: c2c, l2c, l2l + s2v on a site's calibration captures, from its nominal rig.yaml.
+
+    Writes ``out`` (default ``SITE/calibration/rig.yaml``) and the reports (default beside it in
+    ``calibration_report/``). When the site has ``truth/rig.yaml`` (simulated), the result also holds
+    the difference to it.
+    """
+    from dataclasses import dataclass
+
+    from ..site import load_site
+    from . import c2c as c2c_step
+    from . import diff as diff_step
+    from . import l2c as l2c_step
+    from . import l2l as l2l_step
+    from . import s2v as s2v_step
+
+    site = load_site(site_dir)
+    cal = site.calibration_dir
+    out = Path(out) if out is not None else cal / "rig.yaml"
+    rep = Path(report_dir) if report_dir is not None else default_report_dir(out)
+    board = resolve_board(None, None, None, cal / "stereo")
+    rig = load_rig(site.rig_path)
+    r1 = c2c_step.run(cal / "stereo", board, rig=rig, report_dir=rep)
+    r2 = l2c_step.run(cal / "lidar_camera", board, r1.rig, report_dir=rep)
+    r3 = l2l_step.run(cal / "boom_sweep", r2.rig, report_dir=rep)
+    r4 = s2v_step.run(
+        r3, r2.rig, sweep_ground_scan(cal / "boom_sweep", r2.rig, r3.target), out_rig=out, report_dir=rep
+    )
+
+    @dataclass(frozen=True)
+    class AllResult:
+        c2c: object
+        l2c: object
+        l2l: object
+        s2v: object
+        rig_path: Path
+        vs_truth: dict | None
+
+        def summary(self) -> dict:
+            return {
+                "c2c": self.c2c.summary(),
+                "l2c": self.l2c.summary(),
+                "l2l": self.l2l.summary(),
+                "s2v": self.s2v.summary(),
+                "rig": str(self.rig_path),
+                "vs_truth": self.vs_truth,
+            }
+
+    truth = site.truth_dir / "rig.yaml"
+    vs = diff_step.diff_rigs(load_rig(truth), r4.rig).summary() if truth.is_file() else None
+    return AllResult(r1, r2, r3, r4, out, vs)

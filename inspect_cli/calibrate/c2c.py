@@ -42,8 +42,11 @@ class C2CConfig:
     """... and also exceeds this floor (so a very clean capture does not lose good views)."""
     min_views: int = 3
     """Fewest usable views per camera and stereo pairs."""
-    refine: bool = False
-    """After stereoCalibrate with fixed intrinsics, refine intrinsics and extrinsic jointly."""
+    refine: bool = True
+    """After stereoCalibrate with fixed intrinsics, refine intrinsics and extrinsic jointly (radtan only).
+
+    The stereo constraint ties the two cameras' board poses together, which pins the principal points
+    better than either camera alone (0.46 -> 0.12 deg stereo rotation error on the tiny simulated capture)."""
     min_tilt_range_deg: float = 20.0
     """Warn when the board's tilt to the optical axis spans less than this over the views."""
 
@@ -386,6 +389,7 @@ def run(
 
     # Stereo RMS over both images with the left board poses re-solved under the final intrinsics.
     sq_err = []
+    sq_side: dict[str, list[np.ndarray]] = {"left": [], "right": []}
     rel = []
     for k in stereo_keys:
         T_lb = _pnp(cl, obj, det["left"][k])
@@ -394,8 +398,9 @@ def run(
         pl, _ = cl.project(obj @ T_lb[:3, :3].T + T_lb[:3, 3])
         T_rb_s = T_rl @ T_lb
         pr, _ = cr.project(obj @ T_rb_s[:3, :3].T + T_rb_s[:3, 3])
-        sq_err.append(np.sum((pl - det["left"][k]) ** 2, axis=1))
-        sq_err.append(np.sum((pr - det["right"][k]) ** 2, axis=1))
+        sq_side["left"].append(np.sum((pl - det["left"][k]) ** 2, axis=1))
+        sq_side["right"].append(np.sum((pr - det["right"][k]) ** 2, axis=1))
+        sq_err += [sq_side["left"][-1], sq_side["right"][-1]]
     stereo_rms = float(np.sqrt(np.mean(np.concatenate(sq_err))))
     # Covariance from the spread of the per-view relative poses: each view is one independent estimate,
     # the joint solution is close to their mean, so its covariance is about their scatter / N.
@@ -404,10 +409,20 @@ def run(
     cov = np.cov(d.T) / len(stereo_keys)
     tr = Transform("T_right_left", T_rl, covariance=cov, rms=stereo_rms, rms_unit="px", source="c2c")
     for side, cam in (("left", cl), ("right", cr)):
-        extra = {"calibration": {"source": "c2c", "views": len(used_keys[side]), "detector": config.detector}}
-        if side in stds and not config.refine:
+        extra = {
+            "calibration": {
+                "source": "c2c",
+                "views": len(used_keys[side]),
+                "detector": config.detector,
+                "refined": config.refine,
+            }
+        }
+        if side in stds:
+            # From the per-camera solve; the joint refinement can only tighten them.
             extra["calibration"]["intrinsics_std"] = stds[side][:4]
             extra["calibration"]["distortion_std"] = stds[side][4:]
+        if config.refine and config.model == "radtan":
+            cam = replace(cam, rms_px=float(np.sqrt(np.mean(np.concatenate(sq_side[side])))))
         cams[side] = replace(cam, extra=extra)
 
     if rig is None:

@@ -86,3 +86,87 @@ def export_cmd(
     from ..calibrate import export
 
     emit(export.run(rig, to, out).summary(), as_json, f"export {to}")
+
+
+@calibrate_app.command("l2c")
+@cli_errors
+def l2c_cmd(
+    capture_dir: Path = typer.Argument(
+        ..., help="lidar_camera capture folder (poses.csv, images, PCD scans)."
+    ),
+    rig: Path = typer.Option(
+        ..., "--rig", help="rig.yaml with the cameras (after c2c) and starting extrinsics."
+    ),
+    out: Path = _RIG_OUT,
+    report: Path = _REPORT,
+    board_file: Path = typer.Option(
+        None, "--board-file", help="Board YAML (default: board.yaml in or above the capture)."
+    ),
+    camera: list[str] = typer.Option(
+        None, "--camera", help="Camera(s) to calibrate (default: the first in poses.csv)."
+    ),
+    lidar: list[str] = typer.Option(
+        None, "--lidar", help="LiDAR(s) to calibrate (default: all in poses.csv)."
+    ),
+    range_offset: bool = typer.Option(
+        True, "--range-offset/--no-range-offset", help="Estimate each LiDAR's range offset jointly."
+    ),
+    as_json: bool = _JSON,
+) -> None:
+    """LiDAR-to-camera extrinsics from board poses (point-to-plane, robust, with covariance)."""
+    from ..calibrate import api
+
+    emit(
+        api.l2c(capture_dir, rig, out, report, board_file, camera, lidar, range_offset).summary(),
+        as_json,
+        "l2c",
+    )
+
+
+@calibrate_app.command("l2l")
+@cli_errors
+def l2l_cmd(
+    capture_dir: Path = typer.Argument(..., help="boom_sweep capture folder (sweep.csv, PCD scans)."),
+    rig: Path = typer.Option(..., "--rig", help="rig.yaml (starting estimate, LiDAR range offsets)."),
+    report: Path = _REPORT,
+    global_init: bool = typer.Option(
+        False, "--global-init", help="Start from FPFH + RANSAC instead of the rig."
+    ),
+    as_json: bool = _JSON,
+) -> None:
+    """Cabin LiDAR to boom LiDAR at every boom angle of a sweep (planes, then ICP)."""
+    from ..calibrate import api
+
+    emit(api.l2l(capture_dir, rig, report, global_init).summary(), as_json, "l2l")
+
+
+@calibrate_app.command("s2v")
+@cli_errors
+def s2v_cmd(
+    capture_dir: Path = typer.Argument(..., help="boom_sweep capture folder."),
+    rig: Path = typer.Option(..., "--rig", help="rig.yaml after c2c and l2c."),
+    out: Path = _RIG_OUT,
+    report: Path = _REPORT,
+    global_init: bool = typer.Option(False, "--global-init", help="l2l starts from FPFH + RANSAC."),
+    as_json: bool = _JSON,
+) -> None:
+    """Boom axis, r_l and every sensor's mount from L2L over the boom sweep."""
+    from ..calibrate import api
+
+    emit(api.s2v(capture_dir, rig, out, report, global_init).summary(), as_json, "s2v")
+
+
+@calibrate_app.command("all")
+@cli_errors
+def all_cmd(
+    site: Path = typer.Argument(..., help="Site folder (site.yaml, rig.yaml, calibration/)."),
+    out: Path = typer.Option(
+        None, "-o", "--out", help="rig.yaml to write (default: SITE/calibration/rig.yaml)."
+    ),
+    report: Path = _REPORT,
+    as_json: bool = _JSON,
+) -> None:
+    """c2c, l2c, l2l and s2v in order on a site, starting from its nominal rig.yaml."""
+    from ..calibrate import api
+
+    emit(api.run_all(site, out, report).summary(), as_json, "calibrate all")

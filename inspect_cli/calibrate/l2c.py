@@ -1,0 +1,563 @@
+"""L2C: LiDAR-to-camera extrinsic from board poses seen at the same instant by a camera and a LiDAR.
+
+Per pose: the board's pose in the camera from PnP on its corners gives the board plane and the backing
+board's outline in the camera frame. The board's points in the LiDAR scan are found automatically:
+the points near where the board must be (from the current extrinsic estimate), a RANSAC plane
+(open3d ``segment_plane``) among them, and its inliers inside the backing board's outline. The
+extrinsic minimises the point-to-plane distances of those LiDAR points to the camera's board planes
+(robust soft-L1 loss, scipy ``least_squares``), optionally with the LiDAR's range offset (Kim et al.,
+ICRA 2021: an unmodelled offset of a few cm becomes a few cm of translation). Points are re-selected
+with the solved extrinsic and the problem solved again.
+
+Covariance: cluster-robust (sandwich) estimate with one cluster per pose, because the camera's plane
+error is shared by all points of a pose, which a plain ``(J^T J)^-1 s^2`` would treat as independent.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import CalibrationError, InputDataError, ParameterError
+from ..geometry import from_rotvec, invert, make_T
+from ..io.pcd import read_pcd
+from ..io.tables import JOINT_COLUMNS, read_table
+from ..rig import Rig, Transform, save_rig
+from . import _report
+from .board import Board, detect_corners
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class L2CConfig:
+    estimate_range_offset: bool = True
+    """Estimate the LiDAR's constant range offset jointly with the extrinsic."""
+    crop_m: float = 0.35
+    """First pass: keep LiDAR points this close to the predicted board (plane distance and outline margin).
+    It must cover the error of the starting extrinsic (CAD rig: ~2 deg, ~10 cm at 3 m)."""
+    edge_trim_m: float = 0.03
+    """Second pass: drop points this close to the backing board's edge (beam footprint straddles it)."""
+    min_points: int = 30
+    """Fewest board points for a pose to count."""
+    max_condition: float = 15.0
+    """Largest allowed condition number of the stacked board normals (3D spread of the poses)."""
+    passes: int = 3
+    """Select-then-solve passes."""
+
+
+@dataclass(frozen=True)
+class PoseObs:
+    """One board pose: the camera's plane and the LiDAR points on the board."""
+
+    pose: str
+    n_cam: np.ndarray
+    """Board plane unit normal in the camera frame (pointing away from the camera)."""
+    d_cam: float
+    """Plane offset: ``n_cam . p = d_cam`` for points on the board (m)."""
+    T_cam_board: np.ndarray
+    points_lidar: np.ndarray = field(repr=False)
+    """Board points ``(N, 3)`` in the LiDAR frame."""
+
+
+@dataclass(frozen=True)
+class L2CSolution:
+    T_cam_lidar: np.ndarray
+    range_offset_m: float
+    covariance: np.ndarray
+    """6x6 left-perturbation covariance [rotvec rad, translation m] of ``T_cam_lidar``."""
+    range_offset_sigma_m: float
+    rms_m: float
+    per_pose_rms_m: np.ndarray
+    residuals_m: np.ndarray = field(repr=False)
+
+
+@dataclass(frozen=True)
+class L2CPairResult:
+    camera: str
+    lidar: str
+    transform: Transform
+    """``T_<camera>_<lidar>``."""
+    range_offset_m: float
+    range_offset_sigma_m: float
+    poses_used: tuple[str, ...]
+    poses_skipped: tuple[str, ...]
+    per_pose_rms_m: tuple[float, ...]
+    points_per_pose: tuple[int, ...]
+
+    def summary(self) -> dict:
+        return {
+            "name": self.transform.name,
+            "camera": self.camera,
+            "lidar": self.lidar,
+            "matrix": _report.mat_list(self.transform.matrix),
+            "sigma": _report.sigma_summary(self.transform.covariance),
+            "rms_m": self.transform.rms,
+            "range_offset_m": self.range_offset_m,
+            "range_offset_sigma_m": self.range_offset_sigma_m,
+            "poses_used": len(self.poses_used),
+            "poses_skipped": list(self.poses_skipped),
+        }
+
+
+@dataclass(frozen=True)
+class L2CResult:
+    pairs: tuple[L2CPairResult, ...]
+    warnings: tuple[str, ...]
+    rig: Rig
+    rig_path: Path | None
+    report_path: Path | None
+    lidar_to_lidar: dict = field(default_factory=dict)
+    """``T_<lidar b>_<lidar a>`` -> {matrix, planes, condition, via_camera}: from the board planes both LiDARs saw
+    (closed form, see :func:`inspect_cli.calibrate.l2l.solve_plane_pairs`), and through the camera."""
+
+    def pair(self, camera: str, lidar: str) -> L2CPairResult:
+        return next(p for p in self.pairs if p.camera == camera and p.lidar == lidar)
+
+    def summary(self) -> dict:
+        return {
+            "transforms": [p.summary() for p in self.pairs],
+            "lidar_to_lidar": [{"name": k, **v} for k, v in self.lidar_to_lidar.items()],
+            "warnings": list(self.warnings),
+            "rig": None if self.rig_path is None else str(self.rig_path),
+            "report": None if self.report_path is None else str(self.report_path),
+        }
+
+
+def _apply(x: np.ndarray, T0: np.ndarray) -> np.ndarray:
+    """Left perturbation ``exp([w, v]) T0`` (first order in v: ``R = R(w) R0``, ``t = R(w) t0 + v``)."""
+    Rw = from_rotvec(x[:3])
+    return make_T(Rw @ T0[:3, :3], Rw @ T0[:3, 3] + x[3:6])
+
+
+def check_normals(normals: np.ndarray, max_condition: float, what: str) -> float:
+    """Condition number of stacked plane normals ``(K, 3)``; CalibrationError when they do not span 3D."""
+    if len(normals) < 3:
+        raise CalibrationError(
+            f"{what}: only {len(normals)} usable board pose(s); need >= 3 (better 10+) with the board tilted differently "
+            "(left/right, up/down, and facing the sensors)"
+        )
+    s = np.linalg.svd(np.asarray(normals), compute_uv=False)
+    cond = float(s[0] / max(s[-1], 1e-12))
+    if cond > max_condition:
+        raise CalibrationError(
+            f"{what}: board normals do not span 3D (condition number {cond:.0f} > {max_condition:g}); add poses with the "
+            "board tilted 20-40 degrees about its horizontal and its vertical axis, in both directions"
+        )
+    return cond
+
+
+def solve_planes(
+    obs: list[PoseObs],
+    T0_cam_lidar: np.ndarray,
+    sigma_m: float,
+    estimate_offset: bool = True,
+    offset0_m: float = 0.0,
+) -> L2CSolution:
+    """Minimise point-to-plane distances of LiDAR board points to the camera's board planes.
+
+    Parameters
+    ----------
+    obs
+        Poses with camera planes and LiDAR points.
+    T0_cam_lidar
+        Starting extrinsic.
+    sigma_m
+        LiDAR range noise (sets the robust loss scale).
+    estimate_offset
+        Also estimate the range offset ``o``: a measured point ``p`` is at true range ``|p| - o``.
+    """
+    from scipy.optimize import least_squares
+
+    P = np.concatenate([o.points_lidar for o in obs])
+    idx = np.concatenate([np.full(len(o.points_lidar), i) for i, o in enumerate(obs)])
+    N = np.array([o.n_cam for o in obs])[idx]
+    D = np.array([o.d_cam for o in obs])[idx]
+    rng_m = np.linalg.norm(P, axis=1)
+    u = P / rng_m[:, None]
+    npar = 7 if estimate_offset else 6
+
+    def model(x):
+        off = x[6] if estimate_offset else offset0_m
+        q = P - u * off
+        T = _apply(x, T0_cam_lidar)
+        pc = q @ T[:3, :3].T + T[:3, 3]
+        return np.einsum("ij,ij->i", N, pc) - D
+
+    def jac(x):
+        # d r / d [w, v] for a left perturbation: r = n . (exp(w) (R0 q + t0) + v) - d.
+        off = x[6] if estimate_offset else offset0_m
+        T = _apply(x, T0_cam_lidar)
+        pc = (P - u * off) @ T[:3, :3].T + T[:3, 3] - x[3:6]
+        J = np.empty((len(P), npar))
+        J[:, :3] = np.cross(pc, N)
+        J[:, 3:6] = N
+        if estimate_offset:
+            J[:, 6] = -np.einsum("ij,ij->i", N, u @ T[:3, :3].T)
+        return J
+
+    x0 = np.zeros(npar)
+    if estimate_offset:
+        x0[6] = offset0_m
+    f_scale = max(2.0 * sigma_m, 1e-4)
+    sol = least_squares(
+        model,
+        x0,
+        jac=jac,
+        loss="soft_l1",
+        f_scale=f_scale,
+        method="trf",
+        x_scale="jac",
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-12,
+        max_nfev=200,
+    )
+    # Re-linearise at the solution (small-angle jac is exact there) and form the sandwich covariance.
+    x = sol.x
+    r = model(x)
+    J = jac(np.concatenate([x[:6], x[6:]]))
+    z = (r / f_scale) ** 2
+    w = 1.0 / np.sqrt(1.0 + z)  # soft_l1 IRLS weights
+    A = (J * w[:, None]).T @ J
+    Ainv = np.linalg.pinv(A)
+    G = len(obs)
+    g = np.zeros((G, npar))
+    np.add.at(g, idx, J * (w * r)[:, None])
+    B = g.T @ g
+    dof = max(len(P) - npar, 1)
+    cov_cluster = Ainv @ B @ Ainv * (G / max(G - 1, 1)) * ((len(P) - 1) / dof)
+    s2 = float(np.sum(w * r**2) / dof)
+    cov_iid = Ainv * s2
+    # The larger of the two: the cluster estimate is noisy with few poses, the iid one too small when
+    # the camera planes carry error.
+    cov = cov_cluster if np.trace(cov_cluster[:6, :6]) >= np.trace(cov_iid[:6, :6]) else cov_iid
+    T = _apply(x, T0_cam_lidar)
+    # The perturbation is about T0; the last pass starts at the previous solution, so the increment is
+    # tiny and the covariance holds at T as well.
+    cov6 = cov[:6, :6]
+    per = np.sqrt(np.bincount(idx, r**2, G) / np.maximum(np.bincount(idx, None, G), 1))
+    return L2CSolution(
+        T_cam_lidar=T,
+        range_offset_m=float(x[6]) if estimate_offset else offset0_m,
+        covariance=cov6,
+        range_offset_sigma_m=float(np.sqrt(cov[6, 6])) if estimate_offset else 0.0,
+        rms_m=float(np.sqrt(np.mean(r**2))),
+        per_pose_rms_m=per,
+        residuals_m=r,
+    )
+
+
+def select_board_points(
+    points_lidar: np.ndarray,
+    T_cam_board: np.ndarray,
+    T_cam_lidar: np.ndarray,
+    board: Board,
+    margin_m: float,
+    plane_tol_m: float,
+    ransac_tol_m: float,
+) -> np.ndarray:
+    """LiDAR points ``(M, 3)`` on the backing board, found near its predicted place.
+
+    Points within ``plane_tol_m`` of the predicted plane and inside the outline grown by ``margin_m``
+    (negative shrinks it) are candidates; a RANSAC plane among them, close to the predicted orientation,
+    gives the board points.
+    """
+    import open3d as o3d
+
+    T_board_lidar = invert(T_cam_board) @ T_cam_lidar
+    q = points_lidar @ T_board_lidar[:3, :3].T + T_board_lidar[:3, 3]
+    ol = board.outline_m()
+    x0, y0 = ol[:, 0].min() - margin_m, ol[:, 1].min() - margin_m
+    x1, y1 = ol[:, 0].max() + margin_m, ol[:, 1].max() + margin_m
+    m = (np.abs(q[:, 2]) < plane_tol_m) & (q[:, 0] > x0) & (q[:, 0] < x1) & (q[:, 1] > y0) & (q[:, 1] < y1)
+    cand = points_lidar[m]
+    if len(cand) < 10:
+        return cand
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cand))
+    plane, inl = pc.segment_plane(ransac_tol_m, 3, 300)
+    n = np.asarray(plane[:3])
+    n_pred = T_board_lidar[2, :3]  # board z in the LiDAR frame
+    if abs(float(n @ n_pred)) / np.linalg.norm(n) < np.cos(np.radians(25)):
+        return cand[:0]
+    return cand[np.asarray(inl, dtype=np.int64)]
+
+
+def read_index(capture_dir: Path) -> dict:
+    """Columns of ``poses.csv`` in a lidar_camera capture (see docs/calibration.md)."""
+    p = Path(capture_dir) / "poses.csv"
+    if not p.is_file():
+        raise InputDataError(
+            f"{capture_dir}: no poses.csv (columns pose, image_<camera>, scan_<lidar>, joint readings)"
+        )
+    import csv
+
+    with open(p, newline="") as f:
+        head = next(csv.reader(f), [])
+    text = tuple(h for h in head if h.startswith(("image_", "scan_")))
+    t = read_table(p, ("pose",), text=text + ("pose",))
+    return t.columns
+
+
+def initial_extrinsic(rig: Rig, camera: str, lidar: str, readings: dict) -> np.ndarray:
+    """``T_<camera>_<lidar>`` from the rig: stored directly, or through the excavator's kinematics."""
+    for name in (f"T_{camera}_{lidar}",):
+        try:
+            return rig.T(name)
+        except Exception:
+            pass
+    from ..kinematics import T_vehicle_sensor, joints_from_readings
+
+    j = joints_from_readings(rig, *(readings.get(c, 0.0) for c in JOINT_COLUMNS))
+    try:
+        return invert(T_vehicle_sensor(rig, j, camera)[0]) @ T_vehicle_sensor(rig, j, lidar)[0]
+    except Exception as err:
+        raise InputDataError(
+            f"rig '{rig.name}' gives no starting guess for T_{camera}_{lidar}: add it to rig.yaml transforms (a CAD value is enough)"
+        ) from err
+
+
+def board_plane_l2l(obs_a: list[PoseObs], obs_b: list[PoseObs], ra: L2CPairResult, rb: L2CPairResult) -> dict:
+    """``T_<b>_<a>`` between two LiDARs from the board planes both saw (closed form), and the camera chain."""
+    from .l2l import Patch, solve_plane_pairs
+
+    def patch(o: PoseObs, off: float) -> Patch:
+        P = o.points_lidar
+        P = P - P / np.linalg.norm(P, axis=1, keepdims=True) * off
+        c = P.mean(axis=0)
+        n = np.linalg.svd(P - c, full_matrices=False)[2][2]
+        n = -n if n @ c > 0 else n
+        return Patch(n, float(n @ c), c, len(P), 1.0)
+
+    A = {o.pose: o for o in obs_a}
+    pairs = [(patch(A[o.pose], ra.range_offset_m), patch(o, rb.range_offset_m)) for o in obs_b if o.pose in A]
+    via = invert(rb.transform.matrix) @ ra.transform.matrix
+    if len(pairs) < 3:
+        return {"matrix": None, "planes": len(pairs), "condition": None, "via_camera": _report.mat_list(via)}
+    T, cond = solve_plane_pairs(pairs, np.sqrt([min(a.n_points, b.n_points) for a, b in pairs]))
+    return {
+        "matrix": _report.mat_list(T),
+        "planes": len(pairs),
+        "condition": cond,
+        "via_camera": _report.mat_list(via),
+    }
+
+
+def _same_link(camera: str, lidar: str) -> bool:
+    from ..kinematics import sensor_parent
+
+    try:
+        return sensor_parent(camera)[0] == sensor_parent(lidar)[0]
+    except KeyError:
+        return True
+
+
+def run(
+    capture_dir: str | Path,
+    board: Board,
+    rig: Rig,
+    pairs: list[tuple[str, str]] | None = None,
+    out_rig: str | Path | None = None,
+    report_dir: str | Path | None = None,
+    config: L2CConfig = L2CConfig(),
+) -> L2CResult:
+    """Calibrate camera-LiDAR pairs from a lidar_camera capture.
+
+    Parameters
+    ----------
+    capture_dir
+        Folder with ``poses.csv`` (``image_<camera>``, ``scan_<lidar>`` columns, paths relative to it).
+    board
+        The board, including its backing board (the LiDAR sees the backing board).
+    rig
+        Cameras (intrinsics, from c2c) and a starting extrinsic for every pair.
+    pairs
+        ``(camera, lidar)`` pairs; default: the first camera of the index with every LiDAR in it.
+    out_rig, report_dir
+        Where to write the updated rig (same-link pairs become ``T_<camera>_<lidar>``; estimated range
+        offsets go into the LiDAR specs) and the report (``l2c.json``, ``l2c_residuals.png``).
+    """
+    import cv2
+
+    capture_dir = Path(capture_dir)
+    cols = read_index(capture_dir)
+    cams = [c[6:] for c in cols if c.startswith("image_")]
+    lids = [c[5:] for c in cols if c.startswith("scan_")]
+    if pairs is None:
+        if not cams or not lids:
+            raise InputDataError(f"{capture_dir}/poses.csv needs image_<camera> and scan_<lidar> columns")
+        pairs = [(cams[0], lid) for lid in lids]
+    for cam, lid in pairs:
+        if cam not in cams:
+            raise ParameterError(
+                f"--camera {cam}: poses.csv has no image_{cam} column (has: {', '.join(cams)})"
+            )
+        if lid not in lids:
+            raise ParameterError(
+                f"--lidar {lid}: poses.csv has no scan_{lid} column (has: {', '.join(lids)})"
+            )
+        rig.camera(cam)
+        if lid not in rig.lidars:
+            raise InputDataError(
+                f"rig '{rig.name}' has no lidar '{lid}' (has: {', '.join(rig.lidars) or 'none'})"
+            )
+    n = len(cols["pose"])
+    poses = [str(int(p)) if isinstance(p, float) and p.is_integer() else str(p) for p in cols["pose"]]
+    warnings: list[str] = []
+    obj = board.object_points()
+    from .c2c import _pnp
+
+    # Camera side: board pose per image (once per camera).
+    cam_pose: dict[str, dict[int, np.ndarray]] = {}
+    for cam in sorted({c for c, _ in pairs}):
+        cam_pose[cam] = {}
+        camera = rig.camera(cam)
+        for i in range(n):
+            f = capture_dir / cols[f"image_{cam}"][i]
+            img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+            if img is None:
+                raise InputDataError(f"cannot read image {f} (listed in {capture_dir}/poses.csv)")
+            if (img.shape[1], img.shape[0]) != tuple(camera.resolution):
+                raise InputDataError(
+                    f"{f}: image is {img.shape[1]}x{img.shape[0]} but camera '{cam}' in the rig is {camera.width}x{camera.height}"
+                )
+            c, _ = detect_corners(img, board)
+            if c is None:
+                warnings.append(f"pose {poses[i]}: board not found in {f.name} ({cam})")
+                continue
+            cam_pose[cam][i] = _pnp(camera, obj, c)
+        if not cam_pose[cam]:
+            raise InputDataError(
+                f"{capture_dir}: the {board.cols}x{board.rows} board was not found in any {cam} image (check board.yaml / --board-file)"
+            )
+
+    results = []
+    new_rig = rig
+    for cam, lid in pairs:
+        spec = rig.lidars[lid]
+        sigma = max(spec.range_sigma_m, 0.005)
+        scans = {}
+        for i in cam_pose[cam]:
+            f = capture_dir / cols[f"scan_{lid}"][i]
+            if not f.is_file():
+                raise InputDataError(
+                    f"LiDAR scan missing for pose {poses[i]}: {f} (listed in {capture_dir}/poses.csv column scan_{lid})"
+                )
+            d = read_pcd(f)
+            scans[i] = np.stack([d["x"], d["y"], d["z"]], axis=1)
+        readings = {c: float(np.median(cols[c])) for c in JOINT_COLUMNS if c in cols}
+        T = initial_extrinsic(rig, cam, lid, readings)
+        off = spec.range_offset_m
+        sol = None
+        for k in range(config.passes):
+            first = k == 0
+            obs = []
+            skipped = []
+            for i, T_cb in cam_pose[cam].items():
+                # Undo the current offset estimate before selecting, so the plane test is unbiased.
+                P = scans[i]
+                P = P - P / np.linalg.norm(P, axis=1, keepdims=True) * off
+                pts = select_board_points(
+                    P,
+                    T_cb,
+                    T,
+                    board,
+                    margin_m=config.crop_m if first else -config.edge_trim_m,
+                    plane_tol_m=config.crop_m if first else 4 * sigma + 0.02,
+                    ransac_tol_m=2.5 * sigma,
+                )
+                if len(pts) < config.min_points:
+                    skipped.append(poses[i])
+                    continue
+                pts = pts + pts / np.linalg.norm(pts, axis=1, keepdims=True) * off  # back to measured ranges
+                n_c = T_cb[:3, 2]
+                obs.append(PoseObs(poses[i], n_c, float(n_c @ T_cb[:3, 3]), T_cb, pts))
+            check_normals(np.array([o.n_cam for o in obs]), config.max_condition, f"l2c {cam}-{lid}")
+            sol = solve_planes(obs, T, sigma, config.estimate_range_offset, off)
+            T, off = sol.T_cam_lidar, sol.range_offset_m
+        if skipped:
+            warnings.append(
+                f"l2c {cam}-{lid}: too few board points in pose(s) {', '.join(skipped)}; left out"
+            )
+        name = f"T_{cam}_{lid}"
+        tr = Transform(
+            name, sol.T_cam_lidar, covariance=sol.covariance, rms=sol.rms_m, rms_unit="m", source="l2c"
+        )
+        res = L2CPairResult(
+            cam,
+            lid,
+            tr,
+            sol.range_offset_m,
+            sol.range_offset_sigma_m,
+            tuple(o.pose for o in obs),
+            tuple(skipped),
+            tuple(float(v) for v in sol.per_pose_rms_m),
+            tuple(len(o.points_lidar) for o in obs),
+        )
+        results.append((res, sol, obs))
+        if _same_link(cam, lid):
+            new_rig = new_rig.with_transform(tr)
+            if config.estimate_range_offset:
+                new_rig = replace(
+                    new_rig,
+                    lidars={
+                        **new_rig.lidars,
+                        lid: replace(new_rig.lidars[lid], range_offset_m=sol.range_offset_m),
+                    },
+                )
+    # LiDAR-to-LiDAR from the same board planes (the poses both LiDARs saw), closed form.
+    l2l_planes = {}
+    for (ra, _, oa), (rb, _, ob) in ((x, y) for k, x in enumerate(results) for y in results[k + 1 :]):
+        if ra.camera != rb.camera or ra.lidar == rb.lidar:
+            continue
+        l2l_planes[f"T_{rb.lidar}_{ra.lidar}"] = board_plane_l2l(oa, ob, ra, rb)
+    # A LiDAR calibrated only across links still gets its range offset.
+    for res, *_ in results:
+        if config.estimate_range_offset and not any(
+            r.lidar == res.lidar and _same_link(r.camera, r.lidar) for r, *_ in results
+        ):
+            new_rig = replace(
+                new_rig,
+                lidars={
+                    **new_rig.lidars,
+                    res.lidar: replace(new_rig.lidars[res.lidar], range_offset_m=res.range_offset_m),
+                },
+            )
+    for w in warnings:
+        log.warning(w)
+    rig_path = save_rig(new_rig, out_rig) if out_rig is not None else None
+    out = L2CResult(tuple(r for r, *_ in results), tuple(warnings), new_rig, rig_path, None, l2l_planes)
+    if report_dir is not None:
+        rd = Path(report_dir)
+        rd.mkdir(parents=True, exist_ok=True)
+        data = out.summary()
+        data["per_pose"] = [
+            {
+                "pair": r.transform.name,
+                "poses": list(r.poses_used),
+                "rms_m": list(r.per_pose_rms_m),
+                "points": list(r.points_per_pose),
+            }
+            for r, *_ in results
+        ]
+        _report.plot_hist(
+            rd / "l2c_residuals.png",
+            {r.transform.name: s.residuals_m for r, s, _ in results},
+            "point-to-plane residual (m)",
+            "L2C residuals",
+        )
+        labels = sorted({p for r, *_ in results for p in r.poses_used}, key=lambda s: (len(s), s))
+        series = {
+            r.transform.name: np.array(
+                [dict(zip(r.poses_used, r.per_pose_rms_m, strict=True)).get(p, np.nan) for p in labels]
+            )
+            for r, *_ in results
+        }
+        _report.plot_bars(
+            rd / "l2c_poses.png", labels, series, "RMS point-to-plane (m)", "L2C per-pose residual"
+        )
+        out = replace(out, report_path=_report.write_json(rd / "l2c.json", data))
+    return out

@@ -1,0 +1,469 @@
+"""Synthesis of the calibration captures of a simulated site (what `inspect calibrate` reads).
+
+Writes, under ``root/calibration/``:
+
+- ``board.yaml``: the board used (pattern + backing board, see docs/calibration.md);
+- ``stereo/{left,right}/NNNNNN.png``: checkerboard pairs at varied distances, positions and tilts;
+- ``lidar_camera/``: board poses seen at one instant by both cameras and both LiDARs, with
+  ``poses.csv`` (columns ``pose, timestamp_s, swing_deg, boom_deg, stick_deg, bucket_deg,
+  image_left, image_right, scan_lidar_boom, scan_lidar_cabin``; paths relative to the CSV's folder;
+  joint columns are the encoder / IMU readings), images in ``left/``, ``right/`` and PCD scans
+  (``x y z intensity ring``, each in its LiDAR's own frame) in ``lidar/``;
+- ``boom_sweep/``: the boom raised in steps through 40 degrees while both LiDARs scan a static scene
+  (ground, boxes, the board on a stand), with ``sweep.csv`` (``step, timestamp_s, swing_deg, boom_deg,
+  stick_deg, bucket_deg, scan_lidar_boom, scan_lidar_cabin``) and PCDs in ``lidar/``.
+
+and under ``root/truth/``: ``calibration_boards.csv`` (the true ``T_vehicle_board`` of every lidar_camera
+pose), ``calibration_sweep.csv`` (true boom angle of every sweep step) and ``calibration_boom.csv``.
+
+Images are rendered analytically: each pixel's ray (``Camera.pixel_rays()``, lens distortion included) is
+intersected with the board plane and the ground plane, on a 3x3 sub-pixel grid (the camera at 3x
+resolution) averaged down for anti-aliasing, then blurred slightly and given sensor noise. LiDAR scans
+are ray cast by :func:`inspect_cli.simulate.sensors.simulate_scan` (range noise and range offset of the
+rig's Lidar spec). During calibration the machine does not swing (swing 0: cabin = vehicle frame).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..calibrate.board import Board, save_board
+from ..camera import Camera
+from ..geometry import invert, make_T, rot_axis_angle, transform_points
+from ..io.pcd import write_pcd
+from ..io.tables import write_table
+from ..kinematics import Joints, T_vehicle_sensor
+from ..rig import Rig
+from .sensors import LABEL_BOARD, LABEL_OBJECT, LABEL_TERRAIN, RayScene, box_mesh, simulate_scan
+
+log = logging.getLogger(__name__)
+
+CALIBRATION_BOOM_DEG = 30.0
+"""True boom angle held during the stereo and lidar_camera captures: the cameras look 45 degrees down."""
+SWEEP_BOOM_DEG = (5.0, 45.0)
+"""True boom angles at the two ends of the boom sweep."""
+BOOM_IMU_SIGMA_DEG = 0.1
+
+SIM_BOARDS = {
+    # 9x6 inner corners of 80 mm squares on a 1.0 x 0.76 m backing board (calib/board-9x6-80mm-sim.yaml).
+    "standard": Board("board-9x6-80mm-sim", 9, 6, 0.08, 1.00, 0.76, (0.18, 0.18), "black"),
+    # Fewer, larger squares so a 320x180 camera still resolves them (calib/board-7x4-120mm-sim.yaml).
+    "tiny": Board("board-7x4-120mm-sim", 7, 4, 0.12, 1.16, 0.80, (0.22, 0.22), "black"),
+}
+PRESET_SIZES = {
+    "tiny": dict(stereo_pairs=20, lidar_poses=12, sweep_steps=6),
+    "standard": dict(stereo_pairs=24, lidar_poses=20, sweep_steps=9),
+}
+
+
+def _rotate(d: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``d @ R.T`` for ``(N, 3)`` arrays, by columns: a BLAS ``(N,3)@(3,3)`` is 20x slower here when its
+    threads compete for the cores."""
+    return d[:, :1] * R[:, 0] + d[:, 1:2] * R[:, 1] + d[:, 2:3] * R[:, 2]
+
+
+def _joints(boom_deg: float) -> Joints:
+    z = np.zeros(1)
+    return Joints(z, np.radians(np.atleast_1d(boom_deg)), z, z)
+
+
+def _readings(rig_true: Rig, boom_true_deg: float, rng: np.random.Generator) -> list[float]:
+    """Encoder / IMU readings of swing, boom, stick, bucket (true = reading + offset)."""
+    return [
+        float(-rig_true.arm.swing_offset_deg),
+        float(boom_true_deg - rig_true.boom_joint.imu_offset_deg + rng.normal(0, BOOM_IMU_SIGMA_DEG)),
+        0.0,
+        0.0,
+    ]
+
+
+class BoardRenderer:
+    """Renders one camera seeing the board and the ground plane, with 3x3 sub-pixel anti-aliasing."""
+
+    SS = 3
+
+    def __init__(self, camera: Camera, board: Board) -> None:
+        self.camera = camera
+        self.board = board
+        # The camera at 3x resolution: its pixel centres are the 3x3 sub-pixel samples of the real one.
+        self.rays = camera.scaled(self.SS).pixel_rays().reshape(-1, 3)
+
+    def _albedo_board(self, q: np.ndarray) -> np.ndarray:
+        b = self.board
+        i = np.floor(q[:, 0] / b.square_m + 1).astype(np.int64)
+        j = np.floor(q[:, 1] / b.square_m + 1).astype(np.int64)
+        in_pat = (i >= 0) & (i <= b.cols) & (j >= 0) & (j <= b.rows)
+        black = ((i + j) % 2 == 0) == (b.first_square == "black")
+        return np.where(in_pat & black, 0.07, 0.85)
+
+    @staticmethod
+    def _albedo_ground(p: np.ndarray) -> np.ndarray:
+        x, y = p[:, 0], p[:, 1]
+        return 0.38 + 0.06 * np.sin(1.7 * x + 0.3) * np.cos(2.3 * y) + 0.04 * np.sin(5.1 * x - 3.7 * y)
+
+    def _background(self, T_world_cam: np.ndarray):
+        """World rays, ground distances and the ground/sky image of a camera pose (cached: the cameras hold still)."""
+        key = T_world_cam.tobytes()
+        if getattr(self, "_bg_key", None) != key:
+            d = _rotate(self.rays, T_world_cam[:3, :3])
+            o = T_world_cam[:3, 3]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tg = np.where(d[:, 2] < -1e-9, -o[2] / d[:, 2], np.inf)
+            val = np.full(d.shape[0], 0.75)  # sky
+            hitg = np.isfinite(tg)
+            val[hitg] = self._albedo_ground(o + d[hitg] * tg[hitg, None])
+            self._bg_key, self._bg = key, (d, tg, val)
+        return self._bg
+
+    def _board_pixels(self, T_world_cam: np.ndarray, T_world_board: np.ndarray) -> np.ndarray:
+        """Indices of the sub-pixel rays inside the board's image bounding box (all rays if it reaches behind)."""
+        cam3 = self.camera.scaled(self.SS)
+        e = np.linspace(0, 1, 9)[:, None]
+        ol = self.board.outline_m()
+        edge = np.concatenate([ol[k] + e * (ol[(k + 1) % 4] - ol[k]) for k in range(4)])
+        p = transform_points(invert(T_world_cam) @ T_world_board, edge)
+        if np.any(p[:, 2] < 0.05):
+            return np.arange(self.rays.shape[0])
+        uv, _ = cam3.project(p)
+        u0, v0 = np.floor(uv.min(axis=0)).astype(int) - 4
+        u1, v1 = np.ceil(uv.max(axis=0)).astype(int) + 4
+        W3, H3 = cam3.width, cam3.height
+        u0, u1 = np.clip([u0, u1], 0, W3)
+        v0, v1 = np.clip([v0, v1], 0, H3)
+        vv, uu = np.mgrid[v0:v1, u0:u1]
+        return (vv * W3 + uu).ravel()
+
+    def render(
+        self,
+        T_world_cam: np.ndarray,
+        T_world_board: np.ndarray | None,
+        rng: np.random.Generator,
+        noise_dn: float,
+        blur_px: float = 0.5,
+    ) -> np.ndarray:
+        """8-bit grey image of the board at ``T_world_board`` (None: ground only) from a camera at ``T_world_cam``."""
+        d, tg, bg = self._background(T_world_cam)
+        o = T_world_cam[:3, 3]
+        val = bg.copy()
+        if T_world_board is not None:
+            sel = self._board_pixels(T_world_cam, T_world_board)
+            ds, tgs = d[sel], tg[sel]
+            n = T_world_board[:3, 2]
+            p0 = T_world_board[:3, 3]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tb = ((p0 - o) @ n) / (ds @ n)
+            ok = (tb > 0) & (tb < tgs)
+            q = _rotate(o + ds[ok] * tb[ok, None] - p0, T_world_board[:3, :3].T)
+            ol = self.board.outline_m()
+            inside = (
+                (q[:, 0] >= ol[0, 0]) & (q[:, 0] <= ol[1, 0]) & (q[:, 1] >= ol[0, 1]) & (q[:, 1] <= ol[2, 1])
+            )
+            idx = sel[np.flatnonzero(ok)[inside]]
+            val[idx] = self._albedo_board(q[inside])
+        H, W = self.camera.height, self.camera.width
+        img = val.reshape(H, self.SS, W, self.SS).mean(axis=(1, 3)) * 235.0
+        img = img.astype(np.float32)
+        if blur_px > 0:
+            img = cv2.GaussianBlur(img, (0, 0), blur_px)
+        if noise_dn > 0:
+            img = img + rng.normal(0.0, noise_dn, img.shape).astype(np.float32)
+        return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+def _board_facing(
+    T_world_cam: np.ndarray,
+    target_cam: np.ndarray,
+    board: Board,
+    tilt_deg: float,
+    tilt_axis_deg: float,
+    roll_deg: float,
+) -> np.ndarray:
+    """``T_world_board`` with the backing board's centre at ``target_cam`` (camera frame), facing the camera,
+    then tilted by ``tilt_deg`` about an in-plane axis at ``tilt_axis_deg`` and turned ``roll_deg`` in plane."""
+    z = target_cam / np.linalg.norm(target_cam)  # board z points away from the camera
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], axis=1)
+    a = np.radians(tilt_axis_deg)
+    R = rot_axis_angle(R @ np.array([np.cos(a), np.sin(a), 0.0]), np.radians(tilt_deg)) @ R
+    R = R @ rot_axis_angle(np.array([0, 0, 1.0]), np.radians(roll_deg))
+    c = board.backing_center_m()
+    T_cam_board = make_T(R, target_cam - R @ c)
+    return T_world_cam @ T_cam_board
+
+
+def _in_view(cam: Camera, T_cam_board: np.ndarray, pts_board: np.ndarray, margin_px: float) -> bool:
+    p = transform_points(T_cam_board, pts_board)
+    if np.any(p[:, 2] < 0.3):
+        return False
+    uv, _ = cam.project(p)
+    return bool(
+        np.all(
+            (uv[:, 0] > margin_px)
+            & (uv[:, 0] < cam.width - 1 - margin_px)
+            & (uv[:, 1] > margin_px)
+            & (uv[:, 1] < cam.height - 1 - margin_px)
+        )
+    )
+
+
+def _board_mesh(T_world_board: np.ndarray, board: Board) -> tuple[np.ndarray, np.ndarray]:
+    V = transform_points(T_world_board, board.outline_m())
+    return V, np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def _ground_mesh(half_m: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
+    V = np.array(
+        [[-half_m, -half_m, 0.0], [half_m, -half_m, 0.0], [half_m, half_m, 0.0], [-half_m, half_m, 0.0]]
+    )
+    return V, np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def _scan(
+    scene: RayScene, rig: Rig, sensor: str, T_world_sensor: np.ndarray, rng: np.random.Generator
+) -> dict:
+    pts = simulate_scan(scene, rig.lidars[sensor], T_world_sensor, rng, dust_fraction=0.0)
+    pts.pop("label")
+    return pts
+
+
+def write_calibration_captures(
+    root: Path, rig_true: Rig, preset: str, rng: np.random.Generator, noise: bool = True
+) -> dict:
+    """Write the calibration captures of a simulated site under ``root/calibration`` (see module docstring).
+
+    Parameters
+    ----------
+    root
+        The site folder being written.
+    rig_true
+        The true rig at the preset's sensor resolution (cameras and LiDAR specs as in the survey).
+    preset
+        ``tiny`` or ``standard``: sets the board and the number of poses.
+    rng
+        Random generator (board poses, image and range noise).
+    noise
+        False renders without image noise and LiDAR range noise (range offsets stay).
+
+    Returns
+    -------
+    dict
+        Counts and the calibration boom angle, for the simulator's summary.
+    """
+    root = Path(root)
+    board = SIM_BOARDS.get(preset, SIM_BOARDS["standard"])
+    sizes = PRESET_SIZES.get(preset, PRESET_SIZES["standard"])
+    cal = root / "calibration"
+    for d in (
+        "stereo/left",
+        "stereo/right",
+        "lidar_camera/left",
+        "lidar_camera/right",
+        "lidar_camera/lidar",
+        "boom_sweep/lidar",
+    ):
+        (cal / d).mkdir(parents=True, exist_ok=True)
+    save_board(board, cal / "board.yaml")
+    noise_dn = 2.0 if noise else 0.0
+    if not noise:
+        rig_true = replace(
+            rig_true, lidars={n: replace(lid, range_sigma_m=0.0) for n, lid in rig_true.lidars.items()}
+        )
+    jc = _joints(CALIBRATION_BOOM_DEG)
+    T_v = {s: T_vehicle_sensor(rig_true, jc, s)[0] for s in ("left", "right", "lidar_boom", "lidar_cabin")}
+    cams = {n: rig_true.camera(n) for n in ("left", "right")}
+    renderers = {n: BoardRenderer(c, board) for n, c in cams.items()}
+    T_right_left = rig_true.T("T_right_left")
+    pattern = board.object_points()
+    outline = board.outline_m()
+    margin = 0.04 * cams["left"].width
+
+    # Stereo pairs: board centres spread over a 4x4 grid of image positions (corners included).
+    grid = np.array([(u, v) for v in (0.2, 0.4, 0.6, 0.8) for u in (0.15, 0.38, 0.62, 0.85)])
+    order = rng.permutation(len(grid))
+    n_st = 0
+    tries = 0
+    while n_st < sizes["stereo_pairs"] and tries < 4000:
+        tries += 1
+        gu, gv = grid[order[n_st % len(grid)]] + rng.normal(0, 0.03, 2)
+        dist = rng.uniform(1.0, 2.2) * (board.square_m / 0.08) ** 0.5
+        xy = cams["left"].undistort_normalized(
+            np.array([[gu * cams["left"].width, gv * cams["left"].height]])
+        )[0]
+        target = np.array([xy[0], xy[1], 1.0]) * dist
+        T_wb = _board_facing(
+            T_v["left"], target, board, rng.uniform(10, 45), rng.uniform(0, 360), rng.uniform(-25, 25)
+        )
+        T_lb = invert(T_v["left"]) @ T_wb
+        if np.any(transform_points(T_wb, outline)[:, 2] < 0.05):
+            continue
+        if not (
+            _in_view(cams["left"], T_lb, pattern, margin / 2)
+            and _in_view(cams["right"], T_right_left @ T_lb, pattern, margin / 2)
+        ):
+            continue
+        for n in ("left", "right"):
+            cv2.imwrite(
+                str(cal / "stereo" / n / f"{n_st:06d}.png"), renderers[n].render(T_v[n], T_wb, rng, noise_dn)
+            )
+        n_st += 1
+
+    # LiDAR-camera poses: the backing board seen by both cameras and both LiDARs, normals well spread.
+    ground = _ground_mesh()
+    rows, truth_rows = [], []
+    n_lc = 0
+    tries = 0
+    from .run import POSE_COLUMNS, _pose_row
+
+    while n_lc < sizes["lidar_poses"] and tries < 4000:
+        tries += 1
+        # Spread over the view and over range: the range offset is only separable from the translation
+        # when the board is seen in different directions and at different distances.
+        gu, gv = rng.uniform(0.2, 0.8), rng.uniform(0.2, 0.8)
+        xy = cams["left"].undistort_normalized(
+            np.array([[gu * cams["left"].width, gv * cams["left"].height]])
+        )[0]
+        target = np.array([xy[0], xy[1], 1.0]) * rng.uniform(1.8, 4.0)
+        T_wb = _board_facing(
+            T_v["left"], target, board, rng.uniform(15, 45), rng.uniform(0, 360), rng.uniform(-15, 15)
+        )
+        T_lb = invert(T_v["left"]) @ T_wb
+        if np.any(transform_points(T_wb, outline)[:, 2] < 0.1):
+            continue
+        if not (
+            _in_view(cams["left"], T_lb, outline, 2)
+            and _in_view(cams["right"], T_right_left @ T_lb, outline, 2)
+        ):
+            continue
+        # Every sensor on the pattern's side of the board, at an incidence under 65 degrees.
+        n_w = -T_wb[:3, 2]
+        c_w = transform_points(T_wb, board.backing_center_m()[None])[0]
+        facing = [(T_v[s][:3, 3] - c_w) @ n_w / np.linalg.norm(T_v[s][:3, 3] - c_w) for s in T_v]
+        if min(facing) < np.cos(np.radians(65)):
+            continue
+        scene = RayScene()
+        scene.add(*ground, LABEL_TERRAIN)
+        scene.add(*_board_mesh(T_wb, board), LABEL_BOARD)
+        scans = {}
+        for s in ("lidar_boom", "lidar_cabin"):
+            full = simulate_scan(scene, rig_true.lidars[s], T_v[s], rng, dust_fraction=0.0)
+            if np.count_nonzero(full.pop("label") == LABEL_BOARD) < 40:
+                break
+            scans[s] = full
+        if len(scans) < 2:
+            continue
+        rec = {"pose": n_lc, "timestamp_s": 10.0 * n_lc}
+        for n in ("left", "right"):
+            name = f"{n}/{n_lc:06d}.png"
+            cv2.imwrite(str(cal / "lidar_camera" / name), renderers[n].render(T_v[n], T_wb, rng, noise_dn))
+            rec[f"image_{n}"] = name
+        for s, pts in scans.items():
+            name = f"lidar/{s}_{n_lc:06d}.pcd"
+            write_pcd(cal / "lidar_camera" / name, pts)
+            rec[f"scan_{s}"] = name
+        rd = _readings(rig_true, CALIBRATION_BOOM_DEG, rng)
+        rows.append(
+            [
+                rec["pose"],
+                rec["timestamp_s"],
+                *rd,
+                rec["image_left"],
+                rec["image_right"],
+                rec["scan_lidar_boom"],
+                rec["scan_lidar_cabin"],
+            ]
+        )
+        truth_rows.append([n_lc, *_pose_row(T_wb)])
+        n_lc += 1
+    if n_lc < sizes["lidar_poses"]:
+        log.warning("only %d lidar_camera board poses could be placed", n_lc)
+    write_table(
+        cal / "lidar_camera" / "poses.csv",
+        (
+            "pose",
+            "timestamp_s",
+            "swing_deg",
+            "boom_deg",
+            "stick_deg",
+            "bucket_deg",
+            "image_left",
+            "image_right",
+            "scan_lidar_boom",
+            "scan_lidar_cabin",
+        ),
+        rows,
+    )
+    (root / "truth").mkdir(parents=True, exist_ok=True)
+    write_table(
+        root / "truth" / "calibration_boards.csv", ("pose", *(f"board_{c}" for c in POSE_COLUMNS)), truth_rows
+    )
+
+    # Boom sweep: static scene with 3D structure; the boom rises in steps.
+    scene = RayScene()
+    scene.add(*ground, LABEL_TERRAIN)
+    boxes = [
+        ((6.0, 0.6, 0.5), (0.5, 0.6, 0.5), 25.0),
+        ((8.0, -1.3, 0.75), (0.6, 0.4, 0.75), -20.0),
+        ((5.2, -1.6, 0.35), (0.4, 0.4, 0.35), 40.0),
+        ((10.0, 1.6, 1.0), (0.7, 0.5, 1.0), 10.0),
+        ((4.0, 1.8, 0.6), (0.5, 0.3, 0.6), -35.0),
+    ]
+    for c, h, yaw in boxes:
+        Tb = make_T(rot_axis_angle(np.array([0, 0, 1.0]), np.radians(yaw)), c)
+        scene.add(*box_mesh(Tb, (0, 0, 0), h), LABEL_OBJECT)
+    # The board on a stand, leaning back 40 degrees so that both LiDARs see its face.
+    zs = np.array([np.cos(np.radians(40)), 0.0, -np.sin(np.radians(40))])
+    xs = np.array([0.0, -1.0, 0.0])
+    stand = make_T(
+        rot_axis_angle(np.array([0, 0, 1.0]), np.radians(15)) @ np.stack([xs, np.cross(zs, xs), zs], axis=1),
+        (7.0, 0.8, 1.2),
+    )
+    scene.add(*_board_mesh(stand @ make_T(np.eye(3), -board.backing_center_m()), board), LABEL_BOARD)
+    sweep_rows = []
+    angles = np.linspace(*SWEEP_BOOM_DEG, sizes["sweep_steps"])
+    for k, b in enumerate(angles):
+        j = _joints(b)
+        rec = []
+        for s in ("lidar_boom", "lidar_cabin"):
+            pts = _scan(scene, rig_true, s, T_vehicle_sensor(rig_true, j, s)[0], rng)
+            name = f"lidar/{s}_{k:06d}.pcd"
+            write_pcd(cal / "boom_sweep" / name, pts)
+            rec.append(name)
+        sweep_rows.append([k, 5.0 * k, *_readings(rig_true, float(b), rng), *rec])
+    write_table(
+        cal / "boom_sweep" / "sweep.csv",
+        (
+            "step",
+            "timestamp_s",
+            "swing_deg",
+            "boom_deg",
+            "stick_deg",
+            "bucket_deg",
+            "scan_lidar_boom",
+            "scan_lidar_cabin",
+        ),
+        sweep_rows,
+    )
+    write_table(
+        root / "truth" / "calibration_sweep.csv",
+        ("step", "boom_true_deg"),
+        [[k, float(b)] for k, b in enumerate(angles)],
+    )
+    write_table(
+        root / "truth" / "calibration_boom.csv",
+        ("capture", "boom_true_deg"),
+        [["stereo", CALIBRATION_BOOM_DEG], ["lidar_camera", CALIBRATION_BOOM_DEG]],
+    )
+    return {
+        "board": str(cal / "board.yaml"),
+        "stereo_pairs": n_st,
+        "lidar_camera_poses": n_lc,
+        "boom_sweep_steps": len(angles),
+        "calibration_boom_deg": CALIBRATION_BOOM_DEG,
+    }
