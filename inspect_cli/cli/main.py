@@ -15,6 +15,7 @@ from . import design as _design  # noqa: E402,F401
 from . import report as _report  # noqa: E402,F401
 from . import calibrate as _calibrate  # noqa: E402,F401
 from . import prior as _prior  # noqa: E402,F401
+from . import survey as _survey  # noqa: E402,F401
 from ._common import app
 
 

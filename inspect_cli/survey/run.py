@@ -639,11 +639,24 @@ def grid_points(points: np.ndarray, sigma_z: np.ndarray, grid: Grid, min_count: 
 
 
 def _write_cloud(out: Path, points: np.ndarray, sigma_z: np.ndarray) -> None:
-    import laspy
-    import open3d as o3d
+    """cloud.ply (binary little-endian, x y z float64 + sigma_z float32) and cloud.las (laspy, 0.1 mm scale).
 
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
-    o3d.io.write_point_cloud(str(out / "cloud.ply"), pc, write_ascii=False)
+    The PLY is written with numpy: it is a header and one array, and open3d's import alone costs
+    seconds, a large share of a survey's budget; open3d, CloudCompare and PDAL read it.
+    """
+    import laspy
+
+    rec = np.empty(len(points), dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("sigma_z", "<f4")])
+    rec["x"], rec["y"], rec["z"] = points[:, 0], points[:, 1], points[:, 2]
+    rec["sigma_z"] = sigma_z
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment inspect survey, vehicle frame, metres\n"
+        f"element vertex {len(points)}\nproperty double x\nproperty double y\nproperty double z\n"
+        "property float sigma_z\nend_header\n"
+    )
+    with open(out / "cloud.ply", "wb") as f:
+        f.write(header.encode("ascii"))
+        f.write(rec.tobytes())
     hdr = laspy.LasHeader(point_format=0, version="1.2")
     hdr.scales = np.array([1e-4, 1e-4, 1e-4])
     hdr.offsets = np.floor(points.min(axis=0)) if len(points) else np.zeros(3)
@@ -692,7 +705,7 @@ def _jsonable(v):
 
 def run(
     site: Site | str | Path,
-    rig: Rig,
+    rig: Rig | str | Path,
     prior: Dem | str | Path,
     out_dir: str | Path,
     config: SurveyConfig = SurveyConfig(),
@@ -703,7 +716,7 @@ def run(
     Parameters
     ----------
     site : a ``Site`` or site folder (survey/frames.csv and images).
-    rig : the calibrated rig (cameras, stereo extrinsic, kinematic chain).
+    rig : the calibrated rig (cameras, stereo extrinsic, kinematic chain), or its rig.yaml.
     prior : the LiDAR prior DEM (``inspect prior``) or its path; any DEM with an ``elevation`` band.
     out_dir : folder to write (created atomically; must not exist unless ``force``).
 
@@ -718,10 +731,13 @@ def run(
     DegenerateCaptureError
         Too few frames, or too little texture to track and triangulate.
     """
+    from ..rig import load_rig
     from . import ba
 
     wall0 = time.perf_counter()
     config.validate()
+    if not isinstance(rig, Rig):
+        rig = load_rig(rig)
     out_dir = Path(out_dir)
     if out_dir.exists() and not force:
         raise ParameterError(f"output folder exists: {out_dir} (pass --force to replace it)")
@@ -736,9 +752,7 @@ def run(
     cov = ba.pose_prior_covariance(rig, sweep.readings_deg)
     timings["poses"] = time.perf_counter() - t0
     if config.method == "single-view":
-        from .single_view import run_single_view
-
-        return run_single_view(site, sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0)
+        return _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0)
 
     # Blurred frames.
     t0 = time.perf_counter()
@@ -946,3 +960,112 @@ def _align_chain(T_track: np.ndarray, T_kin: np.ndarray, kept: np.ndarray) -> np
     out = T_kin.copy()
     out[kept] = Rz @ T_track[kept]
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# Baseline: single-view stereo (Table II's second row)
+
+
+def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0) -> SurveyResult:
+    """One stereo pair, rectified (cv2.stereoRectify), matched densely (StereoSGBM), no sweep and no BA.
+
+    The pair is placed by its joint readings alone, so its absolute error includes the full swing
+    encoder error of that one frame.
+    """
+    L, R = rig.camera("left"), rig.camera("right")
+    if "equidistant" in (L.distortion_model, R.distortion_model):
+        raise ParameterError(
+            "--method single-view supports radtan cameras only (rig.yaml has an equidistant lens)"
+        )
+    t0 = time.perf_counter()
+    k = config.single_view_frame if config.single_view_frame is not None else len(sweep) // 2
+    if not 0 <= k < len(sweep):
+        raise ParameterError(f"single-view frame {k} is not in 0..{len(sweep) - 1}")
+    img_l, img_r = sweep.pair(k)
+    size = (L.width, L.height)
+    T_rl = rig.T("T_right_left")
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
+        L.K,
+        L.D.reshape(1, -1),
+        R.K,
+        R.D.reshape(1, -1),
+        size,
+        np.ascontiguousarray(T_rl[:3, :3]),
+        T_rl[:3, 3].reshape(3, 1).copy(),
+        flags=cv2.CALIB_ZERO_DISPARITY,
+        alpha=0,
+    )
+    m1 = cv2.initUndistortRectifyMap(L.K, L.D, R1, P1, size, cv2.CV_32FC1)
+    m2 = cv2.initUndistortRectifyMap(R.K, R.D, R2, P2, size, cv2.CV_32FC1)
+    rl = cv2.remap(img_l, m1[0], m1[1], cv2.INTER_LINEAR)
+    rr = cv2.remap(img_r, m2[0], m2[1], cv2.INTER_LINEAR)
+    f = float(P1[0, 0])
+    B = float(np.linalg.norm(T_rl[:3, 3]))
+    # Disparities for ranges down to 2 m, in SGBM's multiples of 16.
+    n_disp = int(16 * np.ceil(f * B / 2.0 / 16))
+    block = 5
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=n_disp,
+        blockSize=block,
+        P1=8 * block * block,
+        P2=32 * block * block,
+        disp12MaxDiff=1,
+        uniquenessRatio=10,
+        speckleWindowSize=100,
+        speckleRange=2,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
+    disp = sgbm.compute(rl, rr).astype(np.float32) / 16.0
+    timings["tracking"] = time.perf_counter() - t0
+    timings["bundle_adjustment"] = 0.0
+    t0 = time.perf_counter()
+    xyz = cv2.reprojectImageTo3D(disp, Q)
+    ok = (disp > 0.5) & np.all(np.isfinite(xyz), axis=2)
+    p_rect = xyz[ok].astype(np.float64)
+    p_left = p_rect @ R1  # R1 rotates the left camera into the rectified frame: p_rect = R1 p_left
+    T = T_kin[k]
+    pts = p_left @ T[:3, :3].T + T[:3, 3]
+    # Depth from disparity: sigma_z ~ Z^2 / (f B) * sigma_d, with sigma_d = 0.25 px for SGBM's subpixel fit.
+    sz = p_rect[:, 2] ** 2 / (f * B) * 0.25
+    keep = (pts[:, 0] >= roi[0]) & (pts[:, 0] <= roi[1]) & (pts[:, 1] >= roi[2]) & (pts[:, 1] <= roi[3])
+    pts, sz = pts[keep], sz[keep]
+    timings["dense"] = time.perf_counter() - t0
+    if len(pts) < 10:
+        raise DegenerateCaptureError(
+            f"{sweep.left[k]}: stereo matching found only {len(pts)} points in the ROI"
+        )
+    t0 = time.perf_counter()
+    grid = Grid.covering(roi[0], roi[1], roi[2], roi[3], config.cell_m)
+    dem = grid_points(pts, sz, grid)
+    timings["dem"] = time.perf_counter() - t0
+    area = float(np.isfinite(dem.elevation).sum() * config.cell_m**2)
+    summary = {
+        "method": "single-view",
+        "ba": None,
+        "frame": int(k),
+        "frames": len(sweep),
+        "frames_used": 1,
+        "blurred_frames": [],
+        "features": 0,
+        "tracks": 0,
+        "points": int(len(pts)),
+        "residual_rms_px": {},
+        "area_m2": area,
+        "cells": int(np.isfinite(dem.elevation).sum()),
+        "cell_m": config.cell_m,
+        "roi": list(roi),
+        "config": _jsonable(asdict(config)),
+    }
+    T_out = T_kin.copy()
+    t0 = time.perf_counter()
+    with atomic_dir(out_dir, force=force) as tmp:
+        _write_outputs(tmp, pts, sz, dem, T_out, summary)
+        timings["write"] = time.perf_counter() - t0
+        wall = time.perf_counter() - wall0
+        summary["timings_s"] = {k_: round(v, 3) for k_, v in timings.items()}
+        summary["seconds"] = round(wall, 3)
+        summary["s_per_m2"] = wall / area if area > 0 else None
+        (tmp / "survey.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    summary["output"] = str(out_dir)
+    return SurveyResult(out_dir, T_out, pts, dem, summary)

@@ -1,0 +1,61 @@
+"""`inspect survey` and `inspect evaluate`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ._common import app, cli_errors, emit
+
+
+@app.command()
+@cli_errors
+def survey(
+    site: Path = typer.Argument(..., help="Site folder (site.yaml, survey/frames.csv and images)."),
+    rig: Path = typer.Option(None, help="Calibrated rig.yaml (default: SITE/rig.yaml)."),
+    prior: Path = typer.Option(
+        ..., help="LiDAR prior DEM from `inspect prior` (any DEM with an elevation band)."
+    ),
+    out: Path = typer.Option(
+        ..., "-o", "--out", help="Output folder (cloud.ply/.las, dem.tif, poses.csv, survey.json)."
+    ),
+    ba: str = typer.Option(
+        "two-step", help="two-step (the paper's) | full (joint BA of poses and all points)."
+    ),
+    method: str = typer.Option(
+        "multi-view", help="multi-view (the sweep) | single-view (one stereo pair, SGBM)."
+    ),
+    cell: float = typer.Option(0.05, help="DEM cell edge, m."),
+    force: bool = typer.Option(False, help="Replace OUT if it exists."),
+    json_out: bool = typer.Option(
+        False, "--json", help="Print survey.json's summary as one JSON object on stdout."
+    ),
+) -> None:
+    """Reconstruct the landscape from the swing sweep: affine KLT seeded by the prior, two-step BA, dense DEM."""
+    from ..survey.run import SurveyConfig, run
+
+    r = run(
+        site,
+        rig or site / "rig.yaml",
+        prior,
+        out,
+        SurveyConfig(method=method, ba=ba, cell_m=cell),
+        force=force,
+    )
+    emit({k: v for k, v in r.summary.items() if k != "config"}, json_out, "survey")
+
+
+@app.command()
+@cli_errors
+def evaluate(
+    out: Path = typer.Argument(..., help="`inspect survey` output folder, or a DEM file."),
+    reference: Path = typer.Option(
+        ..., help="Reference DEM (e.g. truth/asbuilt.tif) or checkpoints CSV (x,y,z)."
+    ),
+    json_out: bool = typer.Option(False, "--json", help="Print the figures as one JSON object on stdout."),
+) -> None:
+    """Elevation error of a survey against a reference, as-is and after a best-fit rigid alignment."""
+    from ..survey.evaluate import evaluate as evaluate_survey
+
+    emit(evaluate_survey(out, reference), json_out, "evaluation (cm)")

@@ -1,0 +1,202 @@
+"""`inspect evaluate`: elevation error of a survey against a reference DEM or surveyed checkpoints.
+
+Two views of the same comparison:
+
+- as-is: the survey DEM's valid cells against the reference sampled at the cell centres (or the
+  survey sampled at the checkpoints), so placement errors (the swing encoder's yaw above all) count;
+- ``aligned``: after a best-fit rigid motion of the survey onto the reference (a 6-DoF Gauss-Newton on
+  the elevation residuals, with the reference's slopes giving the horizontal terms), as any comparison
+  with a separately placed total station needs; what is left is the shape error.
+
+Errors are survey minus reference, in centimetres.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputDataError
+from ..geometry import from_rotvec
+from ..io.dem import Dem, Grid, read_dem
+from ..io.tables import read_table
+
+STAT_KEYS = ("count", "median_abs_cm", "mean_cm", "std_cm", "rmse_cm", "p95_abs_cm", "coverage")
+
+
+def _stats(err_m: np.ndarray, coverage: float) -> dict:
+    e = err_m[np.isfinite(err_m)] * 100.0
+    if e.size == 0:
+        return {
+            "count": 0,
+            "median_abs_cm": None,
+            "mean_cm": None,
+            "std_cm": None,
+            "rmse_cm": None,
+            "p95_abs_cm": None,
+            "coverage": coverage,
+        }
+    a = np.abs(e)
+    return {
+        "count": int(e.size),
+        "median_abs_cm": float(np.median(a)),
+        "mean_cm": float(e.mean()),
+        "std_cm": float(e.std()),
+        "rmse_cm": float(np.sqrt(np.mean(e * e))),
+        "p95_abs_cm": float(np.percentile(a, 95)),
+        "coverage": float(coverage),
+    }
+
+
+def _load_survey(out_or_dem) -> Dem:
+    if isinstance(out_or_dem, Dem):
+        return out_or_dem
+    p = Path(out_or_dem)
+    if p.is_dir():
+        f = p / "dem.tif"
+        if not f.is_file():
+            raise InputDataError(f"{p}: no dem.tif (is it an `inspect survey` output folder?)")
+        return read_dem(f)
+    return read_dem(p)
+
+
+def _surface_sampler(dem: Dem):
+    band = dem.elevation
+    g = dem.grid
+
+    def z(x, y):
+        return g.sample(band, x, y)
+
+    def grad(x, y):
+        e = g.cell_m
+        return (z(x + e, y) - z(x - e, y)) / (2 * e), (z(x, y + e) - z(x, y - e)) / (2 * e)
+
+    return z, grad
+
+
+def align_rigid(
+    points: np.ndarray, z_of, grad_of, iterations: int = 10, damping: float = 1e-3
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid motion (R, t) about the points' centroid that puts ``points`` (N, 3) onto the surface ``z_of(x, y)``.
+
+    Gauss-Newton on r = z'(p) - z_of(x'(p), y'(p)) with p' = c + R (p - c) + t; the horizontal terms are
+    seen only through the surface slopes, so a little Levenberg damping keeps them at zero on flat ground.
+    Returns the 4x4 transform and the final mask of points that stayed on the surface and were used.
+    """
+    p = np.asarray(points, float)
+    c = p.mean(axis=0)
+    q = p - c
+    T = np.eye(4)
+    use = np.ones(len(p), bool)
+    for _ in range(iterations):
+        pt = q @ T[:3, :3].T + T[:3, 3] + c
+        zr = z_of(pt[:, 0], pt[:, 1])
+        gx, gy = grad_of(pt[:, 0], pt[:, 1])
+        r = pt[:, 2] - zr
+        ok = np.isfinite(r) & np.isfinite(gx) & np.isfinite(gy)
+        # Robust: ignore gross residuals (outlier cells) beyond 5 x the median absolute residual.
+        if ok.sum() < 6:
+            break
+        mad = np.median(np.abs(r[ok]))
+        ok &= np.abs(r) <= max(5 * 1.4826 * mad, 1e-4)
+        use = ok
+        # d r / d [w, t] for p' = exp(w) (p' - c) + c + t (left increment about the centroid)
+        v = pt - c
+        dz_dp = np.stack([-gx, -gy, np.ones_like(gx)], axis=1)  # gradient of r w.r.t. p'
+        J = np.concatenate([np.cross(v, dz_dp), dz_dp], axis=1)  # (d/dw) = v x grad, (d/dt) = grad
+        Jo, ro = J[ok], r[ok]
+        H = Jo.T @ Jo
+        H += damping * np.trace(H) / 6 * np.eye(6)
+        dx = -np.linalg.solve(H, Jo.T @ ro)
+        D = np.eye(4)
+        D[:3, :3] = from_rotvec(dx[:3])
+        D[:3, 3] = dx[3:]
+        T = D @ T
+        if np.abs(dx).max() < 1e-7:
+            break
+    # Express about the vehicle origin: p' = R (p - c) + t + c = R p + (t + c - R c).
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3]
+    out[:3, 3] = T[:3, 3] + c - T[:3, :3] @ c
+    return out, use
+
+
+def _read_checkpoints(path: Path) -> np.ndarray:
+    t = read_table(path, ("x", "y", "z"))
+    return np.stack([t["x"], t["y"], t["z"]], axis=1)
+
+
+def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
+    """Elevation error of a survey DEM against a reference DEM or a checkpoints CSV (x,y,z).
+
+    Parameters
+    ----------
+    out_or_dem : an ``inspect survey`` output folder, a DEM file, or a ``Dem``.
+    reference : a DEM (e.g. the simulator's truth/asbuilt.tif) or a CSV with columns x, y, z.
+
+    Returns
+    -------
+    dict
+        ``count, median_abs_cm, mean_cm, std_cm, rmse_cm, p95_abs_cm, coverage`` as-is, and under
+        ``aligned`` the same after the best-fit rigid alignment (plus ``rotation_deg``,
+        ``translation_m`` of that alignment, survey to reference).
+    """
+    survey = _load_survey(out_or_dem)
+    sg = survey.grid
+    z_s = survey.elevation
+    valid = np.isfinite(z_s)
+    if not valid.any():
+        raise InputDataError("the survey DEM has no valid elevation cell")
+    X, Y = sg.centers()
+    pts = np.stack([X[valid], Y[valid], z_s[valid]], axis=1)
+    if isinstance(reference, Dem) or Path(reference).suffix.lower() in (".tif", ".tiff", ".npz"):
+        ref = reference if isinstance(reference, Dem) else read_dem(reference)
+        z_ref, g_ref = _surface_sampler(ref)
+        # Coverage: reference cells inside the survey's grid (its ROI) that have a survey elevation.
+        rX, rY = ref.grid.centers()
+        rvalid = np.isfinite(ref.elevation)
+        row, col, inside = sg.index(rX[rvalid], rY[rvalid])
+        in_roi = inside.sum()
+        covered = (inside & valid[row, col]).sum()
+        coverage = float(covered / in_roi) if in_roi else 0.0
+        err = pts[:, 2] - z_ref(pts[:, 0], pts[:, 1])
+        out = _stats(err, coverage)
+        T, _ = align_rigid(pts, z_ref, g_ref)
+        pa = pts @ T[:3, :3].T + T[:3, 3]
+        err_a = pa[:, 2] - z_ref(pa[:, 0], pa[:, 1])
+    else:
+        path = Path(reference)
+        if not path.is_file():
+            raise InputDataError(
+                f"reference not found: {path} (pass --reference a DEM .tif or a checkpoints .csv)"
+            )
+        cp = _read_checkpoints(path)
+        z_sv, g_sv = _surface_sampler(survey)
+        row, col, inside = sg.index(cp[:, 0], cp[:, 1])
+        zs = z_sv(cp[:, 0], cp[:, 1])
+        coverage = float(np.isfinite(zs[inside]).mean()) if inside.any() else 0.0
+        err = zs - cp[:, 2]
+        out = _stats(err, coverage)
+        # Align the checkpoints onto the survey, then express the result as survey -> reference.
+        Tc, _ = align_rigid(cp, z_sv, g_sv)
+        T = np.linalg.inv(Tc)
+        ca = cp @ Tc[:3, :3].T + Tc[:3, 3]
+        err_a = -(ca[:, 2] - z_sv(ca[:, 0], ca[:, 1]))
+    aligned = _stats(err_a, out["coverage"])
+    from ..geometry import rotvec
+
+    aligned["rotation_deg"] = [float(v) for v in np.degrees(rotvec(T[:3, :3]))]
+    aligned["translation_m"] = [float(v) for v in T[:3, 3]]
+    out["aligned"] = aligned
+    return out
+
+
+def reference_grid_error(survey: Dem, reference: Dem) -> np.ndarray:
+    """Per-cell error (survey - reference) in metres on the survey grid, NaN where either is missing."""
+    X, Y = survey.grid.centers()
+    return survey.elevation - reference.grid.sample(reference.elevation, X, Y)
+
+
+__all__ = ["STAT_KEYS", "align_rigid", "evaluate", "reference_grid_error", "Grid"]
