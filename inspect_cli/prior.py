@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -64,7 +65,7 @@ class PriorConfig:
     """Time window over which points are aggregated before one MAP update (the paper's 5 Hz map)."""
     gate: float = 3.0
     """Reject a point whose residual to the cell mean exceeds this many sigma (cell and point combined)."""
-    gate_inflate: float = 0.5
+    gate_inflate: float = 1.0
     """A cell's variance grows by this factor for each point gated out *below* its mean, so a cell that locked
     onto dust, or onto ground that has since gone, reopens within a few scans (ETH elevation_mapping's
     multi-height noise idea, made relative). Points gated out above the mean (dust, falling soil) never
@@ -78,6 +79,16 @@ class PriorConfig:
     """Gap filling for seeding: ``linear`` (Delaunay interpolation inside the hull of observed cells) or ``none``."""
     fill_slope: float = 0.5
     """Sigma of a filled cell grows by this many metres per metre of distance to the nearest observed cell."""
+    despike_m: float | None = 0.3
+    """After fusion, clear cells standing more than this above the median of their observed 5x5
+    neighbours: dust in mid-air over ground no ray reached. Only upward: the LiDAR sees no point below
+    the surface. 0.3 m passes a 45 degree slope at 0.1 m cells. None: keep every cell."""
+    min_count: int = 2
+    """After fusion, cells holding fewer points are cleared: a cell seen by one return only cannot gate
+    it (in the simulator these are sky returns of dust, metres above unseen ground). They are filled."""
+    body_margin_m: float = 0.5
+    """Padding added to every body box: the boxes are posed from joint readings, and a 2 degree swing
+    error (the paper's encoder) moves the stick 25 cm at 7 m; unpadded, its edges leak into the map."""
     min_range_m: float = 0.3
     """Returns closer than this to the sensor are invalid (drivers write zeros for no return); counted as ``nan``."""
 
@@ -93,6 +104,8 @@ class PriorConfig:
             "--gate-inflate": self.gate_inflate >= 0,
             "--fill-slope": self.fill_slope >= 0,
             "--min-range": self.min_range_m >= 0,
+            "--body-margin": self.body_margin_m >= 0,
+            "--min-count": self.min_count >= 1,
         }
         for flag, ok in checks.items():
             value = getattr(self, _FLAG_FIELD[flag])
@@ -103,6 +116,8 @@ class PriorConfig:
             raise ParameterError(f"--roi: expected xmin,xmax,ymin,ymax with min < max, got {self.roi!r}")
         if self.range_sigma_m is not None and not self.range_sigma_m > 0:
             raise ParameterError(f"--range-sigma: {self.range_sigma_m!r} must be > 0")
+        if self.despike_m is not None and not self.despike_m > 0:
+            raise ParameterError(f"--despike: {self.despike_m!r} must be > 0 (or none)")
         if self.fill not in ("linear", "none"):
             raise ParameterError(f"--fill: {self.fill!r} is not one of linear, none")
         cells = (roi[1] - roi[0]) * (roi[3] - roi[2]) / self.cell_size_m**2
@@ -123,6 +138,8 @@ _FLAG_FIELD = {
     "--gate-inflate": "gate_inflate",
     "--fill-slope": "fill_slope",
     "--min-range": "min_range_m",
+    "--body-margin": "body_margin_m",
+    "--min-count": "min_count",
 }
 
 
@@ -265,10 +282,36 @@ class PriorResult:
 # The filter: in-place predict / update on flat views of the map arrays.
 
 
+_HEAP_TUNED = False
+
+
+def _keep_heap() -> None:
+    """Ask glibc to keep freed memory instead of returning it to the OS after every window.
+
+    Each window allocates a few dozen temporaries of a few MB; with glibc's default trim threshold
+    every one of them is a fresh mmap whose pages fault in on first touch, which took more than half
+    of the fusion time (16 -> 30 M points/s of CPU measured). Process-wide and harmless apart from the
+    process holding on to up to 256 MB of freed heap; set INSPECT_NO_MALLOPT=1 to skip it.
+    """
+    global _HEAP_TUNED
+    if _HEAP_TUNED or os.environ.get("INSPECT_NO_MALLOPT") or not sys.platform.startswith("linux"):
+        return
+    _HEAP_TUNED = True
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-1, 256 << 20)  # M_TRIM_THRESHOLD
+        libc.mallopt(-3, 32 << 20)  # M_MMAP_THRESHOLD (glibc's maximum on 64-bit)
+    except (OSError, AttributeError):  # not glibc (musl, ...): keep the defaults
+        pass
+
+
 class _Filter:
     """Equations (1) and (2) on flat ``(ny*nx,)`` arrays, updated in place; one instance per fusion run."""
 
     def __init__(self, emap: ElevationMap, config: PriorConfig):
+        _keep_heap()
         self.map = emap
         self.g = emap.grid
         self.cfg = config
@@ -277,23 +320,43 @@ class _Filter:
         self.var = emap.var_m2.reshape(-1)
         self.count = emap.count.reshape(-1)
         self.filled = emap.filled.reshape(-1)
+        # Working copies with one spare bin past the last cell for points outside the grid (finite
+        # variance there, so those points never take the first-observation path).
+        self.mean_e = np.r_[self.mean, 0.0]
+        self.var_e = np.r_[self.var, 1.0]
+        self.count_e = np.r_[self.count, 0]
+        self.filled_e = np.r_[self.filled, False]
         self.rejected = {"gate": 0, "roi": 0}
         self.used = 0
         self.resets = 0
         self.seconds = 0.0
 
     def cells(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Flat cell index, squared horizontal distance to the cell centre (m2) and inside-mask."""
+        """Flat cell index, squared horizontal distance to the cell centre (in cells^2) and inside-mask.
+
+        Written with in-place operations on contiguous ``x``, ``y``: at 13 M points/s every pass counts.
+        """
         g = self.g
-        fx = (x - g.x0_m) * (1.0 / g.cell_m)
-        fy = (g.y0_m + g.ny * g.cell_m - y) * (1.0 / g.cell_m)  # rows count down from the largest y
-        col = np.floor(fx)
-        row = np.floor(fy)
-        inside = (col >= 0) & (col < g.nx) & (row >= 0) & (row < g.ny)
-        dx = fx - col - 0.5
-        dy = fy - row - 0.5
-        d2 = (dx * dx + dy * dy) * (g.cell_m * g.cell_m)
-        flat = (row * g.nx + col).astype(np.int64)
+        inv = 1.0 / g.cell_m
+        # Coordinates in cells, shifted by half a cell so that rint() gives the cell and the remainder
+        # is the offset from its centre, in [-0.5, 0.5].
+        fx = np.multiply(x, inv)
+        fx -= g.x0_m * inv + 0.5
+        fy = np.multiply(y, -inv)
+        fy += (g.y0_m + g.ny * g.cell_m) * inv - 0.5  # rows count down from the largest y
+        col = np.rint(fx)
+        row = np.rint(fy)
+        fx -= col
+        fy -= row
+        d2 = np.square(fx, out=fx)
+        d2 += np.square(fy, out=fy)
+        ci = col.astype(np.int64)
+        flat = row.astype(np.int64)
+        # Negative indices wrap to huge unsigned ones: one comparison per axis tests both bounds.
+        inside = ci.view(np.uint64) < g.nx
+        inside &= flat.view(np.uint64) < g.ny
+        flat *= g.nx
+        flat += ci
         return flat, d2, inside
 
     def predict(self, dt_s: float, tip_m: np.ndarray | None = None) -> None:
@@ -301,12 +364,12 @@ class _Filter:
 
         ``tip_m`` is ``(M, 3)`` samples of the bucket's cutting edge in the map frame during the window.
         """
-        seen = np.isfinite(self.var)
+        seen = np.isfinite(self.var_e)
         if dt_s > 0 and self.cfg.Q_w_m2_per_s > 0:
-            self.var[seen] += self.cfg.Q_w_m2_per_s * dt_s
+            self.var_e[seen] += self.cfg.Q_w_m2_per_s * dt_s
         if tip_m is None or len(tip_m) == 0:
             return
-        flat, _, inside = self.cells(tip_m[:, 0], tip_m[:, 1])
+        flat, _, inside = self.cells(np.ascontiguousarray(tip_m[:, 0]), np.ascontiguousarray(tip_m[:, 1]))
         flat, z = flat[inside], tip_m[inside, 2]
         if flat.size == 0:
             return
@@ -315,67 +378,88 @@ class _Filter:
         flat, z = flat[order], z[order]
         first = np.r_[True, flat[1:] != flat[:-1]]
         flat, z = flat[first], z[first]
-        dig = seen[flat] & (z < self.mean[flat])
+        dig = seen[flat] & (z < self.mean_e[flat])
         c = flat[dig]
-        self.mean[c] = z[dig]
-        self.var[c] = self.cfg.Q_u_m2
-        self.count[c] = 0
-        self.filled[c] = False
+        self.mean_e[c] = z[dig]
+        self.var_e[c] = self.cfg.Q_u_m2
+        self.count_e[c] = 0
+        self.filled_e[c] = False
         self.resets += int(c.size)
 
-    def update(self, p_m: np.ndarray, v_m2: np.ndarray | float) -> None:
-        """Equation (2) and the MAP update with points ``(N, 3)`` of one window; ``v_m2`` the range variance."""
+    def update(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, v_m2: np.ndarray | float) -> np.ndarray:
+        """Equation (2) and the MAP update with the points of one window (contiguous coordinate arrays,
+        map frame); ``v_m2`` is the range variance, a scalar or per point. Returns the inside-grid mask.
+
+        No boolean compression of the point arrays (it costs five times an arithmetic pass): points
+        outside the grid go to one spare bin past the last cell, rejected points get zero weight.
+        """
         cfg = self.cfg
-        flat, d2, inside = self.cells(p_m[:, 0], p_m[:, 1])
+        n = self.n
+        flat, d2, inside = self.cells(x, y)
+        y = z
         n_out = int(inside.size - np.count_nonzero(inside))
-        y = p_m[:, 2]
-        v = np.asarray(v_m2, float)
         if n_out:
             self.rejected["roi"] += n_out
-            flat, d2, y = flat[inside], d2[inside], y[inside]
-            if v.ndim:
-                v = v[inside]
-        var_pt = v * (1.0 + cfg.C_per_m2 * d2)  # equation (2)
-        P = self.var[flat]
-        r = y - self.mean[flat]
+            np.putmask(flat, ~inside, n)
+        # Equation (2): the point's variance as a measurement of the cell-centre elevation.
+        var_pt = d2
+        var_pt *= cfg.C_per_m2 * self.g.cell_m**2  # d2 is in cells^2
+        var_pt += 1.0
+        var_pt *= v_m2
+        P = self.var_e[flat]
+        r = y - self.mean_e[flat]
         g2 = cfg.gate * cfg.gate
-        seen = np.isfinite(P)
-        # For a seen cell P is finite; for an unseen one the comparison with inf is False, so it passes here.
-        bad = (r * r) > g2 * (P + var_pt)
-        w = 1.0 / var_pt
-        new = ~seen
-        if new.any():
+        # A never-observed cell has P = inf, so the test below is False for it: it is gated further down.
+        lim = P + var_pt
+        lim *= g2
+        bad = np.square(r) > lim
+        w = np.reciprocal(var_pt, out=var_pt)
+        new = np.flatnonzero(np.isinf(P))
+        if new.size:
             # A cell seen for the first time has no prior to gate against: gate against this window's own
-            # weighted mean instead, so a lone dust return does not become the cell's first estimate.
+            # weighted mean instead, so a dust return among ground returns does not join the first estimate.
             fn, wn, yn = flat[new], w[new], y[new]
-            sw = np.bincount(fn, wn, self.n)
-            swy = np.bincount(fn, wn * yn, self.n)
-            m1 = swy[fn] / sw[fn]
-            rn = yn - m1
+            sw = np.bincount(fn, wn, n + 1)
+            swy = np.bincount(fn, wn * yn, n + 1)
+            rn = yn - swy[fn] / sw[fn]
             r[new] = rn
-            bad[new] = (rn * rn) > g2 * (var_pt[new] + 1.0 / sw[fn])
-        good = ~bad
-        n_bad = int(bad.size - np.count_nonzero(good))
+            bad[new] = np.square(rn) > g2 * (1.0 / wn + 1.0 / sw[fn])
+        if n_out:
+            bad &= inside
+        n_bad = int(np.count_nonzero(bad))
         if n_bad:
             self.rejected["gate"] += n_bad
-            low = bad & (r < 0)
-            if cfg.gate_inflate > 0 and low.any():
-                nb = np.bincount(flat[low], minlength=self.n)
+            low = np.flatnonzero(bad & (r < 0))
+            if cfg.gate_inflate > 0 and low.size:
+                nb = np.bincount(flat[low], minlength=n + 1)
                 hit = np.flatnonzero(nb)
-                self.var[hit] *= (1.0 + cfg.gate_inflate) ** nb[hit]
-            flat, w, y = flat[good], w[good], y[good]
-        self.used += int(flat.size)
-        sw = np.bincount(flat, w, self.n)
-        swy = np.bincount(flat, w * y, self.n)
-        cnt = np.bincount(flat, minlength=self.n)
-        c = np.flatnonzero(cnt)
-        P0 = self.var[c]
+                self.var_e[hit] *= (1.0 + cfg.gate_inflate) ** nb[hit]
+            np.putmask(w, bad, 0.0)
+        good = np.logical_not(bad, out=bad)
+        if n_out:
+            good &= inside
+        self.used += int(inside.size - n_out - n_bad)
+        sw = np.bincount(flat, w, n + 1)
+        swy = np.bincount(flat, w * y, n + 1)
+        cnt = np.bincount(flat, good, n + 1)
+        c = np.flatnonzero(cnt[:n])
+        P0 = self.var_e[c]
         info0 = np.where(np.isfinite(P0), 1.0 / P0, 0.0)
         info = info0 + sw[c]
-        self.mean[c] = (np.where(info0 > 0, self.mean[c] * info0, 0.0) + swy[c]) / info
-        self.var[c] = 1.0 / info
-        self.count[c] += cnt[c]
-        self.filled[c] = False
+        self.mean_e[c] = (np.where(info0 > 0, self.mean_e[c] * info0, 0.0) + swy[c]) / info
+        self.var_e[c] = 1.0 / info
+        self.count_e[c] += cnt[c].astype(np.int64)
+        self.filled_e[c] = False
+        return inside
+
+    def finish(self) -> ElevationMap:
+        """Copy the working arrays back into the map (the spare bin is dropped)."""
+        n = self.n
+        self.mean[:] = self.mean_e[:n]
+        self.var[:] = self.var_e[:n]
+        self.count[:] = self.count_e[:n]
+        self.filled[:] = self.filled_e[:n]
+        return self.map
 
 
 def _window_index(t_s: np.ndarray, t0_s: float, window_s: float) -> np.ndarray:
@@ -428,7 +512,8 @@ def fuse(
     v = np.asarray(var_m2, float)
     if v.ndim:
         v = np.broadcast_to(v, (n,))
-    if n and (not np.all(np.isfinite(p)) or not np.all(np.isfinite(t))):
+    # A sum is one pass without a temporary, and is NaN/inf exactly when some element is.
+    if n and not (np.isfinite(p.sum(axis=0)).all() and np.isfinite(t.sum())):
         raise InputDataError("fuse: points and times must be finite (drop NaN points first)")
     f = _Filter(emap, config)
     if n == 0:
@@ -443,6 +528,7 @@ def fuse(
             v = v[order]
     starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
     ends = np.r_[starts[1:], n]
+    x, y, z = np.ascontiguousarray(p.T)  # one pass here saves strided access in every window
     tip_k = None
     if tip_m is not None and tip_t_s is not None and len(tip_m):
         tip_m = np.asarray(tip_m, float)
@@ -457,8 +543,9 @@ def fuse(
         dt = max(0, kk - prev) * config.window_s
         tips = None if tip_k is None else tip_m[(tip_k > prev) & (tip_k <= kk)]
         f.predict(dt, tips)
-        f.update(p[s:e], v[s:e] if v.ndim else v)
+        f.update(x[s:e], y[s:e], z[s:e], v[s:e] if v.ndim else v)
         prev = kk
+    f.finish()
     emap = replace(emap, t_s=t0_s + (int(k[-1]) + 1) * config.window_s)
     stats = FuseStats(n, f.used, dict(f.rejected), len(starts), f.resets, time.perf_counter() - tic)
     return emap, stats
@@ -466,6 +553,36 @@ def fuse(
 
 # ----------------------------------------------------------------------------------------------
 # Gap filling for seeding.
+
+
+def despike(emap: ElevationMap, config: PriorConfig = PriorConfig()) -> tuple[ElevationMap, int]:
+    """Clear upward spikes and cells with too few points (``PriorConfig.despike_m``, ``min_count``).
+
+    Returns the map and the number of cells cleared.
+    """
+    if config.despike_m is None and config.min_count <= 1:
+        return emap, 0
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    obs = emap.observed
+    z = np.where(obs, emap.mean_m, np.nan)
+    win = sliding_window_view(np.pad(z, 2, constant_values=np.nan), (5, 5))  # (ny, nx, 5, 5) view
+    n_nb = np.isfinite(win).sum(axis=(2, 3)) - obs
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows: median NaN, handled below
+            med = np.nanmedian(win.reshape(*z.shape, 25), axis=2)
+        spike = obs & (n_nb >= 3) & (z - med > (np.inf if config.despike_m is None else config.despike_m))
+    bad = spike | (obs & (emap.count < config.min_count))
+    if not bad.any():
+        return emap, 0
+    out = emap.copy()
+    out.mean_m[bad] = 0.0
+    out.var_m2[bad] = np.inf
+    out.count[bad] = 0
+    return out, int(bad.sum())
 
 
 def fill_gaps(emap: ElevationMap, config: PriorConfig = PriorConfig()) -> ElevationMap:
@@ -564,23 +681,32 @@ def _hull_cells(obs: np.ndarray) -> np.ndarray:
 # Scans: posing and body rejection.
 
 
-def body_mask(p_sensor_m: np.ndarray, T_link_sensor: dict[str, np.ndarray], rig: Rig) -> np.ndarray:
-    """True for points ``(N, 3)`` (sensor frame) inside any of ``rig.arm.body_boxes``.
+def body_mask(
+    p_sensor_m: np.ndarray, T_link_sensor: dict[str, np.ndarray], rig: Rig, margin_m: float = 0.0
+) -> np.ndarray:
+    """True for points ``(N, 3)`` (sensor frame) inside any of ``rig.arm.body_boxes`` grown by ``margin_m``.
 
     ``T_link_sensor`` maps the sensor frame into each link frame (``cabin``, ``boom``, ...) at this scan.
-    All boxes are tested with one matrix product: the points go into every box's frame at once.
     """
+    return _body_mask_T(np.asarray(p_sensor_m, float).T, T_link_sensor, rig, margin_m)
+
+
+def _body_mask_T(
+    xyz: np.ndarray, T_link_sensor: dict[str, np.ndarray], rig: Rig, margin_m: float = 0.0
+) -> np.ndarray:
+    """``body_mask`` for points as rows ``(3, N)``: all boxes at once, one ``(3B, 3) @ (3, N)`` product."""
     boxes = rig.arm.body_boxes
-    if not boxes or len(p_sensor_m) == 0:
-        return np.zeros(len(p_sensor_m), bool)
+    n = xyz.shape[1]
+    if not boxes or n == 0:
+        return np.zeros(n, bool)
     R = np.concatenate([T_link_sensor[b.frame][:3, :3] for b in boxes], axis=0)  # (3B, 3)
     t = np.concatenate([T_link_sensor[b.frame][:3, 3] - np.asarray(b.center_m, float) for b in boxes])
-    h = np.concatenate([np.asarray(b.half_extent_m, float) for b in boxes])
-    q = p_sensor_m @ R.T
-    q += t
+    h = np.concatenate([np.asarray(b.half_extent_m, float) for b in boxes]) + margin_m
+    q = R @ xyz
+    q += t[:, None]
     np.abs(q, out=q)
-    inside = (q <= h).reshape(len(p_sensor_m), len(boxes), 3)
-    return inside.all(axis=2).any(axis=1)
+    inside = (q <= h[:, None]).reshape(len(boxes), 3, n)
+    return inside.all(axis=1).any(axis=0)
 
 
 @dataclass(frozen=True)
@@ -656,22 +782,25 @@ def _cutting_edge(
 def _prepare_scan(
     cols: dict, T_map_sensor: np.ndarray, T_link_sensor: dict, rig: Rig, offset_m: float, config: PriorConfig
 ) -> tuple[np.ndarray, dict]:
-    """Points of one scan in the map frame with NaNs, short returns and body points removed."""
-    xyz = np.stack([cols["x"], cols["y"], cols["z"]], axis=1)
-    r = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
-    ok = np.isfinite(r) & (r >= config.min_range_m)
+    """Points ``(3, N)`` of one scan in the map frame with NaNs, short returns and body points removed.
+
+    Coordinates are rows (``(3, N)``) so that every later pass runs over contiguous memory.
+    """
+    xyz = np.stack([cols["x"], cols["y"], cols["z"]])
+    r = np.sqrt(np.einsum("in,in->n", xyz, xyz))
+    ok = r >= config.min_range_m  # False for NaN too
     n_bad = int(ok.size - np.count_nonzero(ok))
     if n_bad:
-        xyz, r = xyz[ok], r[ok]
+        xyz, r = xyz[:, ok], r[ok]
     if offset_m:
         # The sensor adds range_offset_m to every range: take it back off along the ray.
-        xyz *= ((r - offset_m) / r)[:, None]
-    body = body_mask(xyz, T_link_sensor, rig)
+        xyz *= (r - offset_m) / r
+    body = _body_mask_T(xyz, T_link_sensor, rig, config.body_margin_m)
     n_body = int(np.count_nonzero(body))
     if n_body:
-        xyz = xyz[~body]
-    p = xyz @ T_map_sensor[:3, :3].T
-    p += T_map_sensor[:3, 3]
+        xyz = xyz[:, ~body]
+    p = T_map_sensor[:3, :3] @ xyz
+    p += T_map_sensor[:3, 3:4]
     return p, {"nan": n_bad, "body": n_body}
 
 
@@ -822,20 +951,26 @@ def run(
             )
             counts["nan"] += c["nan"]
             counts["body"] += c["body"]
-            _, _, inside = f.cells(p[:, 0], p[:, 1])
-            if not inside.any():
-                outside += 1
             pts.append(p)
-            var.append(np.full(len(p), v_of[sensors[i]]))
+            var.append(np.full(p.shape[1], v_of[sensors[i]]))
             timing["pose"] += time.perf_counter() - t2
         t3 = time.perf_counter()
         kk = int(k[grp[0]])
         tips = plan.tip_m[(tip_k > prev) & (tip_k <= kk)]
         f.predict((kk - prev) * config.window_s, tips)
         if pts:
-            f.update(np.concatenate(pts), np.concatenate(var))
+            x, y, z = np.concatenate(pts, axis=1) if len(pts) > 1 else pts[0]
+            inside = f.update(x, y, z, np.concatenate(var))
+            # Scans with no point in the ROI, from the update's own inside-mask (no extra pass).
+            sizes = np.array([q.shape[1] for q in pts])
+            nonempty = sizes > 0
+            per_scan = (
+                np.add.reduceat(inside, np.r_[0, np.cumsum(sizes)[:-1]][nonempty]) if nonempty.any() else []
+            )
+            outside += int(np.count_nonzero(np.asarray(per_scan) == 0)) + int((~nonempty).sum())
         prev = kk
         timing["fuse"] += time.perf_counter() - t3
+    f.finish()
     emap = replace(emap, t_s=t0 + (prev + 1) * config.window_s)
     rejected = {
         "body": counts["body"],
@@ -863,6 +998,9 @@ def run(
         )
 
     t4 = time.perf_counter()
+    emap, n_spikes = despike(emap, config)
+    if n_spikes:
+        log.info("cleared %d cells with a spike or fewer than %d points", n_spikes, config.min_count)
     emap = fill_gaps(emap, config)
     timing["fill"] = time.perf_counter() - t4
 

@@ -293,7 +293,7 @@ def test_run_on_synthetic_site(plane_site):
     from inspect_cli.rig import load_rig
 
     out = root / "out" / "prior.tif"
-    r = run(root, load_rig(root / "rig.yaml"), PriorConfig(), out)
+    r = run(root, load_rig(root / "rig.yaml"), PriorConfig(body_margin_m=0.0), out)
     assert r.rejected["body"] == info["body"]  # every body point, and no ground point, is in a box
     assert r.rejected["nan"] == info["nan"]
     assert r.frame == "vehicle" and r.roi == (2.0, 12.0, -6.0, 6.0)
@@ -405,7 +405,8 @@ def test_cli_prior(plane_site, tmp_path):
     )
     assert res.exit_code == 0, res.output
     s = json.loads(res.stdout)
-    assert s["grid"]["cell_m"] == 0.2 and s["points_rejected"]["body"] == info["body"]
+    # The default 0.5 m padding also takes the ground right beside the cabin (its box ends 0.4 m up).
+    assert s["grid"]["cell_m"] == 0.2 and s["points_rejected"]["body"] >= info["body"]
     assert s["coverage"] > 0 and s["points_per_s"] > 0
     assert out.is_file() and not out.with_suffix(".tif").exists()
     (root / "survey" / "lidar" / "lidar_boom_0002.pcd").unlink()

@@ -31,6 +31,9 @@ def prior(
     range_sigma: float | None = typer.Option(
         None, "--range-sigma", help="Override the LiDARs' range noise, m."
     ),
+    body_margin: float = typer.Option(
+        0.5, "--body-margin", help="Padding of the body boxes, m (joint-reading errors)."
+    ),
     fill: str = typer.Option("linear", "--fill", help="Gap filling for seeding: linear | none."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object on stdout."),
 ) -> None:
@@ -40,16 +43,8 @@ def prior(
     from ..site import load_site
 
     s = load_site(site)
-    cfg = PriorConfig(
-        cell_size_m=cell,
-        Q_u_m2=q_u,
-        Q_w_m2_per_s=q_w,
-        C_per_m2=c,
-        window_s=window,
-        gate=gate,
-        roi=parse_roi(roi),
-        range_sigma_m=range_sigma,
-        fill=fill,
-    )
+    opts = dict(cell_size_m=cell, Q_u_m2=q_u, Q_w_m2_per_s=q_w, C_per_m2=c, window_s=window, gate=gate)
+    opts |= dict(range_sigma_m=range_sigma, fill=fill, body_margin_m=body_margin)
+    cfg = PriorConfig(**opts, roi=parse_roi(roi))
     r = run(s, load_rig(rig or s.rig_path), cfg, out)
     emit(r.summary(), as_json, f"prior {out}")
