@@ -692,9 +692,18 @@ def body_mask(
 
 
 def _body_mask_T(
-    xyz: np.ndarray, T_link_sensor: dict[str, np.ndarray], rig: Rig, margin_m: float = 0.0
+    xyz: np.ndarray,
+    T_link_sensor: dict[str, np.ndarray],
+    rig: Rig,
+    margin_m: float = 0.0,
+    r2: np.ndarray | None = None,
 ) -> np.ndarray:
-    """``body_mask`` for points as rows ``(3, N)``: all boxes at once, one ``(3B, 3) @ (3, N)`` product."""
+    """``body_mask`` for points as rows ``(3, N)``; ``r2`` their squared ranges when already known.
+
+    Two stages: a bounding-sphere test of every box, ``|p - c|^2 <= R^2`` written as
+    ``p.c >= (|p|^2 + |c|^2 - R^2) / 2`` (one ``(B, 3) @ (3, N)`` product on the ranges we already
+    have), then the exact box test on the few candidates it leaves (points on or near the body).
+    """
     boxes = rig.arm.body_boxes
     n = xyz.shape[1]
     if not boxes or n == 0:
@@ -702,11 +711,24 @@ def _body_mask_T(
     R = np.concatenate([T_link_sensor[b.frame][:3, :3] for b in boxes], axis=0)  # (3B, 3)
     t = np.concatenate([T_link_sensor[b.frame][:3, 3] - np.asarray(b.center_m, float) for b in boxes])
     h = np.concatenate([np.asarray(b.half_extent_m, float) for b in boxes]) + margin_m
-    q = R @ xyz
-    q += t[:, None]
-    np.abs(q, out=q)
-    inside = (q <= h[:, None]).reshape(len(boxes), 3, n)
-    return inside.all(axis=1).any(axis=0)
+    B = len(boxes)
+    # Box centres in the sensor frame: q = R p + t = 0  <=>  p = -R^T t (per box).
+    Rb = R.reshape(B, 3, 3)
+    c = -np.einsum("bji,bj->bi", Rb, t.reshape(B, 3))
+    rad2 = (h.reshape(B, 3) ** 2).sum(axis=1)
+    if r2 is None:
+        r2 = np.einsum("in,in->n", xyz, xyz)
+    dots = c @ xyz  # (B, N)
+    dots -= 0.5 * r2
+    near = (dots >= (0.5 * ((c**2).sum(axis=1) - rad2))[:, None]).any(axis=0)
+    cand = np.flatnonzero(near)
+    out = np.zeros(n, bool)
+    if cand.size:
+        q = R @ xyz[:, cand]
+        q += t[:, None]
+        np.abs(q, out=q)
+        out[cand] = (q <= h[:, None]).reshape(B, 3, cand.size).all(axis=1).any(axis=0)
+    return out
 
 
 @dataclass(frozen=True)
@@ -787,15 +809,18 @@ def _prepare_scan(
     Coordinates are rows (``(3, N)``) so that every later pass runs over contiguous memory.
     """
     xyz = np.stack([cols["x"], cols["y"], cols["z"]])
-    r = np.sqrt(np.einsum("in,in->n", xyz, xyz))
-    ok = r >= config.min_range_m  # False for NaN too
+    r2 = np.einsum("in,in->n", xyz, xyz)
+    ok = r2 >= config.min_range_m**2  # False for NaN too
     n_bad = int(ok.size - np.count_nonzero(ok))
     if n_bad:
-        xyz, r = xyz[:, ok], r[ok]
+        xyz, r2 = xyz[:, ok], r2[ok]
     if offset_m:
         # The sensor adds range_offset_m to every range: take it back off along the ray.
-        xyz *= (r - offset_m) / r
-    body = _body_mask_T(xyz, T_link_sensor, rig, config.body_margin_m)
+        r = np.sqrt(r2)
+        scale = (r - offset_m) / r
+        xyz *= scale
+        r2 *= scale * scale
+    body = _body_mask_T(xyz, T_link_sensor, rig, config.body_margin_m, r2)
     n_body = int(np.count_nonzero(body))
     if n_body:
         xyz = xyz[:, ~body]
