@@ -39,7 +39,22 @@ def run_demo(out: Path, scene: str = "smooth-slope", seed: int = 0, force: bool 
         seconds[name] = round(time.perf_counter() - t0, 2)
         return r
 
-    site = out / "site"
-    stage("simulate", simulate, site, config_for(scene, "tiny", seed), force=force)
-    outputs["simulate"] = str(site)
+    from . import prior as prior_stage
+    from .report.run import run as report_run
+    from .rig import load_rig
+    from .site import load_site
+    from .survey.run import run as survey_run
+
+    site_dir = out / "site"
+    stage("simulate", simulate, site_dir, config_for(scene, "tiny", seed), force=force)
+    outputs["simulate"] = str(site_dir)
+    site = load_site(site_dir)
+    # Calibration is not wired in yet: the demo starts from the nominal (CAD) rig the site ships.
+    rig = load_rig(site.rig_path)
+    stage("prior", prior_stage.run, site, rig, prior_stage.PriorConfig(), out / "prior.tif")
+    outputs["prior"] = str(out / "prior.tif")
+    stage("survey", survey_run, site, rig, out / "prior.tif", out / "survey", force=True)
+    outputs["survey"] = str(out / "survey")
+    stage("report", report_run, out / "survey", site.design_path, out / "report", force=True)
+    outputs["report"] = str(out / "report" / "report.html")
     return DemoResult(out, outputs, seconds)
