@@ -415,3 +415,37 @@ def test_cli_prior(plane_site, tmp_path):
     assert "lidar_boom_0002.pcd" in res.output and "Traceback" not in res.output
     res = runner.invoke(app, ["prior", str(root), "--roi", "1,2,3"])
     assert res.exit_code == 1 and "--roi" in res.output
+
+
+# --------------------------------------------------------------------------------------------
+# A tiny simulated site against its truth.
+
+
+@pytest.fixture(scope="module")
+def tiny_site(tmp_path_factory):
+    from inspect_cli.simulate.run import config_for, simulate
+
+    root = tmp_path_factory.mktemp("prior") / "tiny"
+    simulate(root, config_for("smooth-slope", "tiny", 0, calibration=False))
+    return root
+
+
+@pytest.mark.slow
+def test_tiny_simulated_site_against_truth(tiny_site):
+    from inspect_cli.rig import load_rig
+
+    r = run(tiny_site, load_rig(tiny_site / "truth" / "rig.yaml"), PriorConfig(), tiny_site / "prior.tif")
+    truth = read_dem(tiny_site / "truth" / "asbuilt.tif")
+    dem = read_dem(tiny_site / "prior.tif")
+    X, Y = dem.grid.centers()
+    zt = truth.grid.sample(truth.elevation, X, Y)
+    obs = (dem.bands["count"] > 0) & np.isfinite(zt)
+    err = dem.bands["elevation"][obs] - zt[obs]
+    # 16-beam LiDARs with 3 cm range noise, 2 degree swing-encoder noise per scan, gravel up to 10 cm:
+    # a cell's error is a few cm; the median stays within the range noise.
+    assert obs.mean() > 0.3
+    assert np.median(np.abs(err)) < 0.03
+    assert np.percentile(np.abs(err), 95) < 0.15
+    assert r.rejected["body"] > 0 and r.rejected["gate"] > 0  # the arm and the dust were seen and dropped
+    filled = dem.bands["filled"] > 0
+    assert filled.any() and np.isfinite(dem.bands["elevation"][filled]).all()
