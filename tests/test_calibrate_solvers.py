@@ -1,0 +1,154 @@
+"""Noise-free and degenerate inputs for the l2c, l2l and s2v solvers (no data, fast).
+
+Noise-free inputs must give the truth to 1e-3 deg and 0.1 mm (issue 6); the tolerances below are that.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from inspect_cli.calibrate import l2c, l2l, s2v
+from inspect_cli.calibrate.board import Board
+from inspect_cli.errors import CalibrationError
+from inspect_cli.geometry import invert, make_T, perturb, pose_error, rot_axis_angle
+from inspect_cli.kinematics import T_vehicle_sensor, joints_from_readings
+from inspect_cli.simulate.rigs import nominal_rig, true_rig
+
+BOARD = Board("b", 9, 6, 0.08, 1.0, 0.76, (0.18, 0.18))
+
+
+def _board_poses(rng, n, spread_deg=35.0):
+    """T_cam_board facing the camera at 2-4 m with tilts about random in-plane axes."""
+    out = []
+    for _ in range(n):
+        c = np.array([rng.uniform(-0.8, 0.8), rng.uniform(-0.5, 0.5), rng.uniform(2, 4)])
+        ax = rng.normal(size=3)
+        ax[2] = 0
+        R = rot_axis_angle(ax, np.radians(rng.uniform(10, spread_deg)))
+        out.append(make_T(R, c - R @ BOARD.backing_center_m()))
+    return out
+
+
+def _obs(T_cam_board, T_cam_lidar, offset_m=0.0):
+    u, v = np.meshgrid(np.linspace(-0.1, 0.9, 25), np.linspace(-0.1, 0.5, 20))
+    q = np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], axis=1)
+    out = []
+    for i, T in enumerate(T_cam_board):
+        p_cam = q @ T[:3, :3].T + T[:3, 3]
+        T_l_c = invert(T_cam_lidar)
+        p_l = p_cam @ T_l_c[:3, :3].T + T_l_c[:3, 3]
+        r = np.linalg.norm(p_l, axis=1, keepdims=True)
+        p_meas = p_l * (r + offset_m) / r  # the sensor adds the offset to every range
+        n = T[:3, 2]
+        out.append(l2c.PoseObs(str(i), n, float(n @ T[:3, 3]), T, p_meas))
+    return out
+
+
+def test_l2c_noise_free_recovers_truth():
+    rng = np.random.default_rng(0)
+    T_true = make_T(rot_axis_angle([0.2, 1.0, 0.1], np.radians(95)), [0.12, -0.4, 0.05])
+    obs = _obs(_board_poses(rng, 8), T_true, offset_m=0.03)
+    T0 = perturb(T_true, 1.5, 0.06, rng)
+    sol = l2c.solve_planes(obs, T0, 0.02, estimate_offset=True, offset0_m=0.0)
+    er, et = pose_error(sol.T_cam_lidar, T_true)
+    assert er < 1e-3 and et < 1e-4
+    assert abs(sol.range_offset_m - 0.03) < 1e-4
+    assert sol.rms_m < 1e-6
+
+
+def test_l2c_too_few_or_parallel_poses():
+    with pytest.raises(CalibrationError, match="need >= 3"):
+        l2c.check_normals(np.array([[0, 0, 1.0], [0, 0.1, 1]]), 15, "l2c left-lidar_boom")
+    n = np.array([[0, 0.01, 1.0], [0.01, 0, 1], [0, -0.01, 1], [-0.01, 0, 1]])
+    with pytest.raises(CalibrationError, match="tilted 20-40 degrees"):
+        l2c.check_normals(n / np.linalg.norm(n, axis=1, keepdims=True), 15, "l2c")
+    rng = np.random.default_rng(1)
+    good = np.array([T[:3, 2] for T in _board_poses(rng, 10)])
+    assert l2c.check_normals(good, 15, "l2c") < 15
+
+
+def test_l2l_planes_closed_form_exact():
+    rng = np.random.default_rng(2)
+    T = make_T(rot_axis_angle(rng.normal(size=3), 0.7), [1.0, -2.0, 0.5])
+    normals = rng.normal(size=(6, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    d_s = rng.uniform(-5, -1, 6)
+    pairs = []
+    for n_s, d in zip(normals, d_s, strict=True):
+        n_t = T[:3, :3] @ n_s
+        d_t = d + n_t @ T[:3, 3]
+        c = n_s * d
+        pairs.append((l2l.Patch(n_s, d, c, 100, 1.0), l2l.Patch(n_t, d_t, T[:3, :3] @ c + T[:3, 3], 100, 1.0)))
+    Te, cond = l2l.solve_plane_pairs(pairs)
+    er, et = pose_error(Te, T)
+    assert er < 1e-5 and et < 1e-9 and cond < 10  # arccos resolves ~1e-6 deg
+
+
+def _sweep(rig, readings_deg):
+    T = []
+    for m in readings_deg:
+        j = joints_from_readings(rig, 0, m, 0, 0)
+        T.append(invert(T_vehicle_sensor(rig, j, "lidar_cabin")[0]) @ T_vehicle_sensor(rig, j, "lidar_boom")[0])
+    return np.array(T)
+
+
+def test_s2v_noise_free_axis_and_rl():
+    rig = true_rig(np.random.default_rng(3))
+    m = np.linspace(0, 40, 7)
+    a, q, C, d, cov, rr, rt, _ = s2v.fit_axis(_sweep(rig, m), m, s2v.S2VConfig())
+    R_c_lc = rig.T("T_cabin_lidar_cabin")
+    a_true = R_c_lc[:3, :3].T @ np.array(rig.boom_joint.axis_direction_cabin)
+    assert np.degrees(np.arccos(min(1.0, a @ a_true))) < 1e-3
+    q_true = invert(R_c_lc) @ np.append(rig.boom_joint.axis_point_cabin_m, 1.0)
+    v = q - q_true[:3]
+    assert np.linalg.norm(v - (v @ a_true) * a_true) < 1e-4
+    assert np.abs(d).max() < 1e-3 and rt < 1e-4
+
+
+def _l2l_result(rig, m):
+    steps = tuple(
+        l2l.StepResult(k, float(mk), None, T, np.eye(6) * 1e-8, 0, 0.0, 1.0, "rig") for k, (mk, T) in enumerate(zip(m, _sweep(rig, m), strict=True))
+    )
+    return l2l.L2LResult(steps, (), rig, None, None)
+
+
+def _ground(rig):
+    """Noise-free level ground seen by the cabin LiDAR: a grid of points z = 0 in the cabin frame."""
+    x, y = np.meshgrid(np.linspace(-10, 15, 80), np.linspace(-10, 10, 60))
+    p = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    T = invert(rig.T("T_cabin_lidar_cabin"))
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+def test_s2v_run_noise_free_relative_poses():
+    truth = true_rig(np.random.default_rng(4))
+    nom = nominal_rig()
+    # Start from CAD except the camera-LiDAR mount (l2c's output), as in `calibrate all`.
+    from inspect_cli.rig import Transform
+
+    T_l_lb = invert(truth.T("T_boom_left")) @ truth.T("T_boom_lidar_boom")
+    start = nom.with_transform(Transform("T_left_lidar_boom", T_l_lb, source="l2c"))
+    m = np.linspace(0, 40, 6) - truth.boom_joint.imu_offset_deg
+    res = s2v.run(_l2l_result(truth, m), start, _ground(truth))
+    assert not res.warnings
+    for reading in (0.0, 25.0):
+        jt = joints_from_readings(truth, 0, reading, 0, 0)
+        je = joints_from_readings(res.rig, 0, reading, 0, 0)
+        for s in ("lidar_boom", "left"):
+            Te = invert(T_vehicle_sensor(res.rig, je, "lidar_cabin")[0]) @ T_vehicle_sensor(res.rig, je, s)[0]
+            Tt = invert(T_vehicle_sensor(truth, jt, "lidar_cabin")[0]) @ T_vehicle_sensor(truth, jt, s)[0]
+            er, et = pose_error(Te, Tt)
+            assert er < 1e-3 and et < 1e-4, (s, reading, er, et)
+    # Gauge-free: the cabin LiDAR's height and the axis tilt from the ground are exact.
+    assert abs(res.rig.T("T_cabin_lidar_cabin")[2, 3] - truth.T("T_cabin_lidar_cabin")[2, 3]) < 1e-4
+    assert abs(res.rig.boom_joint.axis_direction_cabin[2] - truth.boom_joint.axis_direction_cabin[2]) < 1e-5
+
+
+def test_s2v_warns_on_short_boom_range():
+    truth = true_rig(np.random.default_rng(5))
+    m = np.linspace(0, 20, 5)
+    res = s2v.run(_l2l_result(truth, m), truth, _ground(truth))
+    assert any("30" in w for w in res.warnings)
+    with pytest.raises(CalibrationError, match="need >= 3"):
+        s2v.run(_l2l_result(truth, m[:2]), truth, _ground(truth))
