@@ -436,6 +436,9 @@ class PriorSurface:
         self.z = z
 
     def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        # NaN coordinates (rays that missed) are moved off the grid, where sample() returns NaN.
+        x = np.where(np.isfinite(x), x, -1e9)
+        y = np.where(np.isfinite(y), y, -1e9)
         return self.grid.sample(self.z, x, y)
 
     def gradient(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

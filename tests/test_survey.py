@@ -1,0 +1,269 @@
+"""The survey pipeline end to end on a tiny simulated site, its outputs, evaluate, bad input and the CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+from test_tracking import tiny_site, truth_poses  # noqa: F401  (session fixture shared with the tracking tests)
+from typer.testing import CliRunner
+
+from inspect_cli.errors import DegenerateCaptureError, InputDataError
+from inspect_cli.geometry import pose_error
+from inspect_cli.io.dem import Dem, Grid, read_dem, write_dem
+from inspect_cli.rig import load_rig
+from inspect_cli.survey import evaluate as ev
+from inspect_cli.survey import run as sr
+
+FAST = sr.SurveyConfig(dense_points_per_cell=0.2)
+"""Tiny-site settings: a sparser dense grid keeps the test to seconds (the tiny images are 320x180)."""
+
+
+@pytest.fixture(scope="session")
+def tiny_prior(tiny_site, tmp_path_factory):  # noqa: F811
+    """The real LiDAR prior of the tiny site (`inspect prior`), with the calibrated (true) rig."""
+    from inspect_cli.prior import PriorConfig
+    from inspect_cli.prior import run as prior_run
+
+    p = tmp_path_factory.mktemp("prior") / "prior.tif"
+    prior_run(tiny_site, load_rig(tiny_site / "truth" / "rig.yaml"), PriorConfig(), p)
+    return p
+
+
+@pytest.fixture(scope="session")
+def tiny_survey(tiny_site, tiny_prior, tmp_path_factory):  # noqa: F811
+    out = tmp_path_factory.mktemp("surv") / "out"
+    return sr.run(tiny_site, tiny_site / "truth" / "rig.yaml", tiny_prior, out, FAST)
+
+
+# ---------------------------------------------------------------------------------------- units
+
+
+def test_grid_points_fits_planes_in_cells():
+    """On a tilted plane the per-cell plane fit gives the elevation at the cell centre, not the mean of the points."""
+    rng = np.random.default_rng(0)
+    g = Grid(0.0, 0.0, 0.05, 20, 20)
+    xy = rng.uniform(0.0, 1.0, (20000, 2)) ** 2  # deliberately uneven spread within cells
+    z = 0.9 * xy[:, 0] + 0.3 * xy[:, 1] + 2.0
+    dem = sr.grid_points(np.column_stack([xy, z]), np.full(len(z), 0.01), g)
+    X, Y = g.centers()
+    ok = dem.bands["count"] >= 3
+    assert ok.mean() > 0.5
+    assert np.allclose(dem.elevation[ok], (0.9 * X + 0.3 * Y + 2.0)[ok], atol=1e-6)
+
+
+def test_evaluate_separates_offset_from_shape(tmp_path):
+    g = Grid(0.0, 0.0, 0.05, 120, 100)
+    X, Y = g.centers()
+    ref = 0.3 * X + 0.1 * np.sin(3 * Y) + 1.0
+    write_dem(tmp_path / "ref.tif", Dem(g, {"elevation": ref}))
+    # Survey: the reference moved 4 cm up (a placement error), plus 2 mm of noise (the shape error).
+    rng = np.random.default_rng(1)
+    surv = ref + 0.04 + rng.normal(0, 0.002, ref.shape)
+    surv[:10] = np.nan
+    write_dem(
+        tmp_path / "s.tif",
+        Dem(g, {"elevation": surv, "sigma": np.full_like(ref, 0.002), "count": np.ones_like(ref)}),
+    )
+    r = ev.evaluate(tmp_path / "s.tif", tmp_path / "ref.tif")
+    assert set(ev.STAT_KEYS) <= set(r) and set(ev.STAT_KEYS) <= set(r["aligned"])
+    assert r["median_abs_cm"] == pytest.approx(4.0, abs=0.05)
+    assert r["mean_cm"] == pytest.approx(4.0, abs=0.05)
+    assert r["aligned"]["median_abs_cm"] < 0.2
+    assert r["aligned"]["std_cm"] == pytest.approx(0.2, abs=0.03)
+    assert r["aligned"]["translation_m"][2] == pytest.approx(-0.04, abs=0.005)
+    assert r["coverage"] == pytest.approx(0.9, abs=0.01)
+    # Checkpoints: the same figures from a CSV of x, y, z.
+    with open(tmp_path / "cp.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["x", "y", "z"])
+        for x, y in rng.uniform([0.5, 1.0], [5.5, 4.3], (300, 2)):
+            w.writerow([x, y, 0.3 * x + 0.1 * np.sin(3 * y) + 1.0])
+    c = ev.evaluate(tmp_path / "s.tif", tmp_path / "cp.csv")
+    assert c["count"] == 300
+    assert c["median_abs_cm"] == pytest.approx(4.0, abs=0.1)
+    assert c["aligned"]["median_abs_cm"] < 0.3
+
+
+# ---------------------------------------------------------------------------------------- pipeline
+
+
+@pytest.mark.slow
+def test_survey_tiny_end_to_end(tiny_site, tiny_survey, tiny_prior):  # noqa: F811
+    r = tiny_survey
+    out = r.out_dir
+    for f in ("cloud.ply", "cloud.las", "dem.tif", "poses.csv", "survey.json"):
+        assert (out / f).is_file(), f
+    s = json.loads((out / "survey.json").read_text())
+    for k in ("timings_s", "area_m2", "s_per_m2", "points", "features", "tracks", "residual_rms_px"):
+        assert k in s, k
+    assert "bundle_adjustment" in s["timings_s"]
+    assert s["area_m2"] > 3.0 and s["points"] > 1000
+    assert s["s_per_m2"] == pytest.approx(s["seconds"] / s["area_m2"], rel=1e-3)
+    dem = read_dem(out / "dem.tif")
+    assert list(dem.bands) == ["elevation", "sigma", "count"]
+    # Area = valid cells x cell area.
+    assert s["area_m2"] == pytest.approx(np.isfinite(dem.elevation).sum() * 0.05**2)
+    # Poses: the BA moved the joint-reading poses (2 degree swing noise) towards the truth.
+    TL, _ = truth_poses(tiny_site)
+    rig = load_rig(tiny_site / "truth" / "rig.yaml")
+    sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
+    T_kin = sr.kinematic_poses(rig, sweep.readings_deg)
+    rot0, _ = pose_error(T_kin, TL)
+    rot1, _ = pose_error(r.T_vehicle_left, TL)
+    assert np.median(rot1) < 0.5 * np.median(rot0)
+    # Residual RMS: the KLT's measurement noise is ~0.1 px at this resolution.
+    assert s["residual_rms_px"]["poses"] < 0.3
+    # Accuracy vs truth. At the tiny preset one pixel is ~2 cm on the ground (4x the standard
+    # preset's), so the bounds here are 4x looser than the issue's targets at standard.
+    e = ev.evaluate(out, tiny_site / "truth" / "asbuilt.tif")
+    assert e["aligned"]["median_abs_cm"] < 1.5
+    assert e["median_abs_cm"] < 4.0
+    # Better than the LiDAR prior it was seeded with.
+    p = ev.evaluate(tiny_prior, tiny_site / "truth" / "asbuilt.tif")
+    assert e["aligned"]["median_abs_cm"] < p["aligned"]["median_abs_cm"]
+
+
+@pytest.mark.slow
+def test_single_view_baseline(tiny_site, tiny_prior, tmp_path):  # noqa: F811
+    r = sr.run(
+        tiny_site,
+        tiny_site / "truth" / "rig.yaml",
+        tiny_prior,
+        tmp_path / "sv",
+        sr.SurveyConfig(method="single-view"),
+    )
+    assert r.summary["method"] == "single-view" and r.summary["points"] > 1000
+    e = ev.evaluate(tmp_path / "sv", tiny_site / "truth" / "asbuilt.tif")
+    # One stereo pair at 320x180, 0.25 m baseline, 4-9 m range: a few cm.
+    assert e["aligned"]["median_abs_cm"] < 5.0
+
+
+# ---------------------------------------------------------------------------------------- bad input
+
+
+def _copy(site, tmp_path):
+    dst = tmp_path / "site"
+    shutil.copytree(site, dst, ignore=shutil.ignore_patterns("lidar", "truth", "calibration", "design"))
+    return dst
+
+
+def _edit_frames(site, fn):
+    p = site / "survey" / "frames.csv"
+    rows = list(csv.reader(open(p)))
+    rows = fn(rows)
+    with open(p, "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+
+
+@pytest.mark.parametrize(
+    "case", ["missing_image", "empty_image_cell", "size_mismatch", "no_cameras", "too_few_frames"]
+)
+def test_bad_input_names_the_file_and_writes_nothing(tiny_site, tiny_prior, tmp_path, case):  # noqa: F811
+    site = _copy(tiny_site, tmp_path)
+    rig = tiny_site / "truth" / "rig.yaml"
+    expect = InputDataError
+    if case == "missing_image":
+        (site / "survey" / "right" / "000003.png").unlink()
+        words = "000003.png"
+    elif case == "empty_image_cell":
+        _edit_frames(
+            site,
+            lambda rows: [rows[0]] + [r[:6] + ["", r[7]] if i == 2 else r for i, r in enumerate(rows[1:])],
+        )
+        words = "left_image"
+    elif case == "size_mismatch":
+        img = cv2.imread(str(site / "survey" / "right" / "000000.png"), cv2.IMREAD_GRAYSCALE)
+        cv2.imwrite(str(site / "survey" / "right" / "000000.png"), img[:-10])
+        words = "000000.png"
+    elif case == "no_cameras":
+        text = (tiny_site / "truth" / "rig.yaml").read_text()
+        d = __import__("yaml").safe_load(text)
+        d["cameras"].pop("right")
+        rig = tmp_path / "rig.yaml"
+        rig.write_text(__import__("yaml").safe_dump(d))
+        words = "right"
+    else:
+        _edit_frames(site, lambda rows: rows[:3])
+        expect = DegenerateCaptureError
+        words = "at least 3"
+    out = tmp_path / "out"
+    with pytest.raises(expect) as err:
+        sr.run(site, rig, tiny_prior, out, FAST)
+    assert words in str(err.value)
+    assert not out.exists()
+    assert not any(p.name.startswith(".out") for p in tmp_path.iterdir())
+
+
+# ---------------------------------------------------------------------------------------- CLI
+
+
+def test_cli_help():
+    from inspect_cli.cli.main import app
+
+    runner = CliRunner()
+    for cmd in ("survey", "evaluate"):
+        r = runner.invoke(app, [cmd, "--help"])
+        assert r.exit_code == 0, r.output
+        assert "--json" in r.output
+
+
+@pytest.mark.slow
+def test_cli_survey_and_evaluate(tiny_site, tiny_prior, tmp_path):  # noqa: F811
+    from inspect_cli.cli.main import app
+
+    runner = CliRunner()
+    out = tmp_path / "o"
+    args = [
+        "-q",
+        "survey",
+        str(tiny_site),
+        "--rig",
+        str(tiny_site / "truth" / "rig.yaml"),
+        "--prior",
+        str(tiny_prior),
+        "-o",
+        str(out),
+    ]
+    r = runner.invoke(app, [*args, "--method", "single-view", "--json"])
+    assert r.exit_code == 0, r.output
+    s = json.loads(r.stdout)
+    assert s["method"] == "single-view" and "bundle_adjustment" in s["timings_s"]
+    # The folder exists now: a second run without --force is refused with a clear message.
+    r = runner.invoke(app, [*args, "--method", "single-view"])
+    assert r.exit_code == 1 and "--force" in r.output
+    r = runner.invoke(
+        app, ["-q", "evaluate", str(out), "--reference", str(tiny_site / "truth" / "asbuilt.tif"), "--json"]
+    )
+    assert r.exit_code == 0, r.output
+    e = json.loads(r.stdout)
+    assert e["count"] > 100 and "aligned" in e
+    r = runner.invoke(
+        app,
+        ["-q", "evaluate", str(tmp_path / "nope"), "--reference", str(tiny_site / "truth" / "asbuilt.tif")],
+    )
+    assert r.exit_code == 1 and "nope" in r.output
+
+
+def test_cli_survey_bad_method(tiny_site, tiny_prior, tmp_path):  # noqa: F811
+    from inspect_cli.cli.main import app
+
+    r = CliRunner().invoke(
+        app,
+        [
+            "survey",
+            str(tiny_site),
+            "--prior",
+            str(tiny_prior),
+            "-o",
+            str(tmp_path / "o"),
+            "--method",
+            "magic",
+        ],
+    )
+    assert r.exit_code == 1 and "--method" in r.output
+    assert not (tmp_path / "o").exists()
