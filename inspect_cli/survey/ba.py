@@ -60,7 +60,7 @@ class BAConfig:
     """Step one stops when the relative decrease of the cost falls below this."""
     step_tolerance: float = 1e-8
     """... or when the largest pose update is below this (rad / m)."""
-    point_tolerance_m: float = 1e-7
+    point_tolerance_m: float = 1e-5
     """Step two stops refining a point once its update is below this."""
     chunk_observations: int = 2_000_000
     """Observations processed at once (bounds the memory of the vectorised steps)."""
@@ -345,6 +345,47 @@ class _Residuals:
 
 # ----------------------------------------------------------------------------------------- triangulation
 
+_SYM = (0, 1, 2, 1, 3, 4, 2, 4, 5)
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def _sym3_solve(H: np.ndarray, g: np.ndarray | None = None):
+    """Closed-form inverse (and solve) of symmetric 3x3 stacks given by their upper triangle ``(P, 6)``.
+
+    Elementwise (adjugate over determinant): several times faster than batched LAPACK on tiny matrices.
+    Returns ``(det (P,), inverse upper triangle (P, 6), x (P, 3) or None)``.
+    """
+    with np.errstate(all="ignore"):  # singular systems come out non-finite and are rejected by the caller
+        return _sym3_solve_raw(H, g)
+
+
+def _sym3_solve_raw(H: np.ndarray, g: np.ndarray | None):
+    a, b, c, d, e, f = H.T  # [[a b c] [b d e] [c e f]]
+    A = d * f - e * e
+    B = c * e - b * f
+    C = b * e - c * d
+    det = a * A + b * B + c * C
+    inv = np.stack([A, B, C, a * f - c * c, b * c - a * e, a * d - b * b], axis=1) / det[:, None]
+    x = None
+    if g is not None:
+        i = inv
+        x = np.stack(
+            [
+                i[:, 0] * g[:, 0] + i[:, 1] * g[:, 1] + i[:, 2] * g[:, 2],
+                i[:, 1] * g[:, 0] + i[:, 3] * g[:, 1] + i[:, 4] * g[:, 2],
+                i[:, 2] * g[:, 0] + i[:, 4] * g[:, 1] + i[:, 5] * g[:, 2],
+            ],
+            axis=1,
+        )
+    return det, inv, x
+
+
+def _well_posed(det: np.ndarray, H: np.ndarray, rel: float = 1e-9) -> np.ndarray:
+    """Determinant clearly positive relative to the scale of the matrix (trace^3)."""
+    tr = H[:, 0] + H[:, 3] + H[:, 5]
+    with np.errstate(all="ignore"):
+        return np.isfinite(det) & np.isfinite(tr) & (det > rel * np.maximum(tr, 1e-300) ** 3 / 27)
+
 
 def _n_points(obs: Observations, n_points: int | None) -> int:
     return int(n_points if n_points is not None else (obs.point.max() + 1 if len(obs) else 0))
@@ -378,36 +419,37 @@ def triangulate(
     A = np.zeros((P, 9))
     b = np.zeros((P, 3))
     count = np.bincount(obs.point, minlength=P)
+    A = np.zeros((P, 6))
+    b = np.zeros((P, 3))
+    behind = np.zeros(P, dtype=bool)
     for s in range(0, len(obs), chunk):
         o = obs.subset(slice(s, s + chunk))
         xy = np.empty((len(o), 2))
         for c, cam in enumerate((left, right)):
             m = o.camera == c
             if m.any():
-                xy[m] = undistort_fast(cam, o.uv_px[m])
+                # a linear initialisation needs no more than ~1e-6 of a pixel: 4 Newton steps
+                xy[m] = undistort_fast(cam, o.uv_px[m], iterations=4)
         R = R_cv[o.frame, o.camera]
         t = t_cv[o.frame, o.camera]
         w = 1.0 / o.sigma_px**2
-        for k in range(2):
-            row = xy[:, k : k + 1] * R[:, 2] - R[:, k]
-            rhs = t[:, k] - xy[:, k] * t[:, 2]
-            AtA = (row[:, :, None] * row[:, None, :]).reshape(-1, 9) * w[:, None]
-            for j in range(9):
-                A[:, j] += np.bincount(o.point, AtA[:, j], minlength=P)
-            for j in range(3):
-                b[:, j] += np.bincount(o.point, row[:, j] * rhs * w, minlength=P)
-    A = A.reshape(P, 3, 3)
-    ev = np.linalg.eigvalsh(A)
-    valid = (count >= 2) & (ev[:, 0] > 1e-9 * np.maximum(ev[:, 2], 1e-300))
-    X = np.full((P, 3), np.nan)
-    if valid.any():
-        X[valid] = np.linalg.solve(A[valid], b[valid][..., None])[..., 0]
+        rx = xy[:, :1] * R[:, 2] - R[:, 0]
+        ry = xy[:, 1:] * R[:, 2] - R[:, 1]
+        bx = (t[:, 0] - xy[:, 0] * t[:, 2]) * w
+        by = (t[:, 1] - xy[:, 1] * t[:, 2]) * w
+        for j, (u, v) in enumerate(_UPPER):
+            A[:, j] += np.bincount(o.point, (rx[:, u] * rx[:, v] + ry[:, u] * ry[:, v]) * w, minlength=P)
+        for j in range(3):
+            b[:, j] += np.bincount(o.point, rx[:, j] * bx + ry[:, j] * by, minlength=P)
+    det, _, X = _sym3_solve(A, b)
+    valid = (count >= 2) & _well_posed(det, A)
+    X[~valid] = np.nan
     # positive depth in every view
-    p = (
-        np.einsum("nij,nj->ni", R_cv[obs.frame, obs.camera], np.nan_to_num(X[obs.point]))
-        + t_cv[obs.frame, obs.camera]
-    )
-    behind = np.bincount(obs.point, p[:, 2] <= 0, minlength=P) > 0
+    for s in range(0, len(obs), chunk):
+        o = obs.subset(slice(s, s + chunk))
+        Xo = np.nan_to_num(X[o.point])
+        z = np.einsum("nj,nj->n", R_cv[o.frame, o.camera][:, 2], Xo) + t_cv[o.frame, o.camera][:, 2]
+        behind |= np.bincount(o.point, z <= 0, minlength=P) > 0
     valid &= ~behind
     X[~valid] = np.nan
     return X, valid
@@ -427,12 +469,15 @@ def refine_points(
     loss: str = "cauchy",
     loss_scale: float = 2.0,
     outlier_gate: float = 5.0,
-    tolerance_m: float = 1e-7,
+    tolerance_m: float = 1e-5,
     chunk: int = 2_000_000,
+    robust_iterations: int = 2,
 ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """Point-only bundle adjustment: poses fixed, every point refined alone (step two).
 
-    An independent 3-parameter Gauss-Newton per point with robust (IRLS) weights: each observation's
+    An independent 3-parameter Gauss-Newton per point, the first ``robust_iterations`` with robust (IRLS)
+    weights, then on the observations within ``outlier_gate`` (plain least squares, quadratic convergence,
+    and the same observations the covariance is computed from): each observation's
     2x3 Jacobian (analytic, through the distortion) is turned into its point's 3x3 normal matrix and
     gradient by ``np.bincount`` over the observations, and all ``(P, 3, 3)`` systems are solved in one
     ``np.linalg.solve``. Points whose update falls below ``tolerance_m`` stop iterating.
@@ -472,51 +517,71 @@ def refine_points(
     chunks = [obs.subset(slice(s, s + chunk)) for s in range(0, len(obs), chunk)]
     F = len(T_vehicle_left)
     res = [_Residuals(left, right, o, F) for o in chunks]
+    # the gate-weighted normal matrix of each point, kept from the last pass that saw it: its covariance
+    H_gate = np.zeros((P, 6))
+    inlier_s = [np.zeros(len(rs.point), dtype=bool) for rs in res]
+    sq_px = [np.zeros(len(rs.point)) for rs in res]
 
-    def normal_eqs(mode: str):
-        H = np.zeros((P, 6))  # upper triangle of the symmetric 3x3
+    def one_pass(final: bool, robust: bool):
+        H = np.zeros((P, 6))
+        Hg = np.zeros((P, 6))
         g = np.zeros((P, 3))
-        r_all = []
-        for rs in res:
-            m = active[rs.point] if mode == "iterate" else ok[rs.point]
+        seen = np.zeros(P, dtype=bool)
+        for ci, rs in enumerate(res):
+            m = active[rs.point]
+            if not m.any():
+                continue
             sub = rs.subset(m)
             idx = sub.point
             r, front, JX = sub.evaluate(R_cv, t_cv, X[idx], True)
-            s = np.einsum("ni,ni->n", r, r)
-            if mode == "iterate":
-                w, _ = _robust_weight(s, loss, loss_scale)
-            else:
-                w = (s < outlier_gate**2).astype(np.float64)
-            w = w * front
-            for j, (a, b) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
-                H[:, j] += np.bincount(idx, w * np.einsum("ni,ni->n", JX[:, :, a], JX[:, :, b]), minlength=P)
-            for a in range(3):
-                g[:, a] += np.bincount(idx, w * np.einsum("ni,ni->n", JX[:, :, a], r), minlength=P)
-            r_all.append((sub, r, w))
-        Hm = H[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(P, 3, 3)
-        return Hm, g, r_all
+            s2 = np.einsum("ni,ni->n", r, r)
+            gate = (s2 < outlier_gate**2) & front
+            # robust (IRLS) weights bring each point clear of its outliers; then Gauss-Newton on the gated
+            # inliers converges quadratically (IRLS weights that move with r only converge linearly)
+            w = _robust_weight(s2, loss, loss_scale)[0] * front if robust else gate.astype(np.float64)
+            for j, (a, b) in enumerate(_UPPER):
+                jj = JX[:, 0, a] * JX[:, 0, b] + JX[:, 1, a] * JX[:, 1, b]
+                Hg[:, j] += np.bincount(idx, jj * gate, minlength=P)
+                if not final:
+                    H[:, j] += np.bincount(idx, jj * w, minlength=P)
+            if not final:
+                wr = r * w[:, None]
+                for a in range(3):
+                    g[:, a] += np.bincount(idx, JX[:, 0, a] * wr[:, 0] + JX[:, 1, a] * wr[:, 1], minlength=P)
+            pos = np.flatnonzero(m)
+            inlier_s[ci][pos] = gate
+            sq_px[ci][pos] = s2 / sub.isig**2
+            seen[idx] = True
+        H_gate[seen] = Hg[seen]
+        return H, g
 
-    for _ in range(iterations):
+    for it in range(iterations + 1):
         if not active.any():
             break
-        H, g, _ = normal_eqs("iterate")
-        a = active & (np.linalg.det(H) > 0)
-        dX = np.zeros((P, 3))
-        dX[a] = -np.linalg.solve(H[a], g[a][..., None])[..., 0]
-        X[a] += dX[a]
-        active = a & (np.abs(dX).max(axis=1) > tolerance_m)
+        if it == iterations:  # the last pass only refreshes residuals and covariances of moving points
+            one_pass(True, False)
+            break
+        H, g = one_pass(False, it < robust_iterations)
+        det, _, dX = _sym3_solve(H[active], g[active])
+        good = _well_posed(det, H[active])
+        step = np.zeros((P, 3))
+        ia = np.flatnonzero(active)
+        step[ia[good]] = -dX[good]
+        X += step
+        moving = np.zeros(P, dtype=bool)
+        moving[ia[good]] = np.abs(step[ia[good]]).max(axis=1) > tolerance_m
+        active = moving
+        log.debug("refine_points pass %d: %d moving", it, int(moving.sum()))
 
-    H, _, r_all = normal_eqs("final")
+    det, inv, _ = _sym3_solve(H_gate)
+    good = ok & _well_posed(det, H_gate)
     cov = np.full((P, 3, 3), np.nan)
-    good = ok & (np.linalg.det(H) > 0)
-    cov[good] = np.linalg.inv(H[good])
+    cov[good] = inv[good][:, _SYM].reshape(-1, 3, 3)
     inlier = np.zeros(len(obs), dtype=bool)
     sq, n = 0.0, 0
-    for s0, (sub, r, w) in zip(range(0, len(obs), chunk), r_all, strict=True):
-        inl = w > 0
-        inlier[sub.perm[inl] + s0] = True
-        r_px = r[inl] / sub.isig[inl][:, None]
-        sq += float(np.sum(r_px**2))
+    for s0, rs, inl, e2 in zip(range(0, len(obs), chunk), res, inlier_s, sq_px, strict=True):
+        inlier[rs.perm[inl] + s0] = True
+        sq += float(e2[inl].sum())
         n += int(inl.sum())
     X[~ok] = np.nan
     return X, cov, float(np.sqrt(sq / max(n, 1) / 2)), inlier
@@ -613,6 +678,7 @@ def _lm_schur(
     X_init: np.ndarray,
     obs: Observations,
     cfg: BAConfig,
+    T_start: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Levenberg-Marquardt over all poses and points, the points eliminated by the Schur complement.
 
@@ -652,7 +718,8 @@ def _lm_schur(
             groups.append((kk, lp, pf[kk] - lo, lo, hi, len(q)))
         ops.append((_indicator(st.obs_pair[so][rs.perm] - sk.start, sk.stop - sk.start), groups))
     info = np.linalg.inv(prior_cov)
-    T, X = T_init.copy(), X_init.copy()
+    # the priors are centred on T_init; the iterations may start elsewhere (a warm start)
+    T, X = (T_init if T_start is None else T_start).copy(), X_init.copy()
     K = len(st.pair_point)
     G_point_all = _indicator(st.pair_point, P)
     G_frame_all = _indicator(pf, F)
@@ -786,7 +853,9 @@ def _check(problem: BAProblem) -> None:
         raise ParameterError("bundle adjustment: observation frame/point indices out of range")
 
 
-def bundle_adjust_poses(problem: BAProblem, config: BAConfig = BAConfig()) -> BAResult:
+def bundle_adjust_poses(
+    problem: BAProblem, config: BAConfig = BAConfig(), T_start: np.ndarray | None = None
+) -> BAResult:
     """Step one: all camera poses and the problem's points jointly, with the kinematic pose priors.
 
     The right camera follows the left through the fixed ``T_right_left``; the priors
@@ -807,7 +876,7 @@ def bundle_adjust_poses(problem: BAProblem, config: BAConfig = BAConfig()) -> BA
     o = Observations(remap[o.point], o.frame, o.camera, o.uv_px, o.sigma_px)
     X0 = problem.points_init[keep_pt]
     cams = (problem.left, problem.right, problem.T_right_left)
-    rms0, _ = _pixel_stats(cams, problem.T_vehicle_left_init, X0, o, config)
+    rms0, _ = _pixel_stats(cams, problem.T_vehicle_left_init if T_start is None else T_start, X0, o, config)
     if config.backend == "numpy":
         T, X, _ = _lm_schur(
             problem.left,
@@ -818,8 +887,11 @@ def bundle_adjust_poses(problem: BAProblem, config: BAConfig = BAConfig()) -> BA
             X0,
             o,
             config,
+            T_start,
         )
     else:
+        if T_start is not None:
+            raise ParameterError(f"BA backend '{config.backend}' takes no warm start (use backend 'numpy')")
         from . import ba_backends
 
         T, X = ba_backends.solve(config.backend, problem, X0, o, config)
@@ -961,15 +1033,51 @@ def two_step(
     )
 
 
-def full_ba(problem: BAProblem, config: BAConfig = BAConfig()) -> BAResult:
-    """Joint BA of all poses and ALL points (Table I's "full BA" baseline), then the point covariances.
+def full_ba(
+    problem: BAProblem, config: BAConfig = BAConfig(), pose_points: np.ndarray | None = None
+) -> BAResult:
+    """Joint BA of all poses and ALL points (Table I's "full BA" baseline).
 
-    Points are initialised by :func:`triangulate` from the initial poses where ``points_init`` is NaN.
-    The covariances (and final inlier mask) come from one point-only pass at the solution, so they are
-    comparable with :func:`two_step`'s.
+    Started as well as we can: step one on the sampled points (as in :func:`two_step`) gives consistent
+    poses, every point is triangulated from them, then Levenberg-Marquardt runs over all poses and all points
+    together (points from the raw joint readings are often behind a camera: consecutive frames' readings
+    disagree by ~3 degrees over a baseline of centimetres). The covariances and the final inlier mask come
+    from one point-only pass at the solution, so they are comparable with :func:`two_step`'s.
+
+    Returns
+    -------
+    BAResult
+        ``seconds`` keys ``warm_start`` (step one and triangulation), ``joint`` and ``covariance``.
     """
-    r = bundle_adjust_poses(problem, config)
+    _check(problem)
+    F = len(problem.T_vehicle_left_init)
     t0 = time.perf_counter()
+    if pose_points is None:
+        pose_points = sample_pose_points(problem.obs, config.pose_points, F, config.min_views, config.seed)
+    sub, _ = _subproblem(problem, np.asarray(pose_points))
+    r1 = bundle_adjust_poses(sub, config)
+    X0, _ = triangulate(
+        problem.left,
+        problem.right,
+        r1.T_vehicle_left,
+        problem.T_right_left,
+        problem.obs,
+        len(problem.points_init),
+        config.chunk_observations,
+    )
+    t1 = time.perf_counter()
+    # the joint problem keeps the priors on the joint readings, not on the warm start
+    warm = BAProblem(
+        problem.left,
+        problem.right,
+        problem.T_right_left,
+        problem.T_vehicle_left_init,
+        problem.pose_prior_cov,
+        X0,
+        problem.obs,
+    )
+    r = bundle_adjust_poses(warm, config, T_start=r1.T_vehicle_left)
+    t2 = time.perf_counter()
     X, cov, rms, inlier = refine_points(
         problem.left,
         problem.right,
@@ -984,13 +1092,13 @@ def full_ba(problem: BAProblem, config: BAConfig = BAConfig()) -> BAResult:
         config.point_tolerance_m,
         config.chunk_observations,
     )
-    dt = time.perf_counter() - t0
+    t3 = time.perf_counter()
     return BAResult(
         r.T_vehicle_left,
         X,
         cov,
         inlier,
-        {"initial": r.rms_px["initial"], "poses": r.rms_px["poses"], "points": rms},
-        {"poses": r.seconds["poses"], "covariance": dt, "total": r.seconds["poses"] + dt},
+        {"initial": r1.rms_px["initial"], "poses": r.rms_px["poses"], "points": rms},
+        {"warm_start": t1 - t0, "joint": t2 - t1, "covariance": t3 - t2, "total": t3 - t0},
         r.backend,
     )
