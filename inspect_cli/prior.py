@@ -86,9 +86,10 @@ class PriorConfig:
     min_count: int = 2
     """After fusion, cells holding fewer points are cleared: a cell seen by one return only cannot gate
     it (in the simulator these are sky returns of dust, metres above unseen ground). They are filled."""
-    body_margin_m: float = 0.5
-    """Padding added to every body box: the boxes are posed from joint readings, and a 2 degree swing
-    error (the paper's encoder) moves the stick 25 cm at 7 m; unpadded, its edges leak into the map."""
+    body_margin_m: float = 0.2
+    """Padding added to every body box. Returns from the machine lie on the box faces and the range
+    noise scatters half of them outward; 0.2 m is 3 sigma of 3 cm range noise plus a 0.1 degree arm
+    IMU error at 9 m, with slack for the boxes being boxes. (Swing errors move LiDARs and boxes alike.)"""
     min_range_m: float = 0.3
     """Returns closer than this to the sensor are invalid (drivers write zeros for no return); counted as ``nan``."""
 
@@ -512,41 +513,54 @@ def fuse(
     v = np.asarray(var_m2, float)
     if v.ndim:
         v = np.broadcast_to(v, (n,))
-    # A sum is one pass without a temporary, and is NaN/inf exactly when some element is.
-    if n and not (np.isfinite(p.sum(axis=0)).all() and np.isfinite(t.sum())):
-        raise InputDataError("fuse: points and times must be finite (drop NaN points first)")
     f = _Filter(emap, config)
     if n == 0:
         return emap, FuseStats(0, 0, dict(f.rejected), 0, 0, time.perf_counter() - tic)
+    p = np.ascontiguousarray(p)
+    # A sum is one pass without a temporary, and is NaN/inf exactly when some element is.
+    if not (np.isfinite(p.reshape(-1).sum()) and np.isfinite(t.sum())):
+        raise InputDataError("fuse: points and times must be finite (drop NaN points first)")
+    w_s = config.window_s
+    in_order = t.strides == (0,) or bool(np.all(t[1:] >= t[:-1]))
     if t0_s is None:
-        t0_s = float(emap.t_s) if math.isfinite(emap.t_s) else float(t.min())
-    k = _window_index(t, t0_s, config.window_s)
-    if np.any(k[1:] < k[:-1]):
+        t0_s = float(emap.t_s) if math.isfinite(emap.t_s) else float(t[0] if in_order else t.min())
+    if in_order:
+        # Points come in time order (a stream): find the windows' first points by bisection
+        # instead of computing a window index per point.
+        k0, k1 = _window_index(np.array([t[0], t[-1]]), t0_s, w_s)
+        ks = np.arange(k0, k1 + 2)
+        bounds = np.searchsorted(t, t0_s + (ks - 1e-9) * w_s, side="left")
+        bounds[0], bounds[-1] = 0, n
+        keep = bounds[1:] > bounds[:-1]
+        win, starts, ends = ks[:-1][keep], bounds[:-1][keep], bounds[1:][keep]
+    else:
+        k = _window_index(t, t0_s, w_s)
         order = np.argsort(k, kind="stable")
-        p, t, k = p[order], t[order], k[order]
+        p, k = p[order], k[order]
         if v.ndim:
             v = v[order]
-    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
-    ends = np.r_[starts[1:], n]
-    x, y, z = np.ascontiguousarray(p.T)  # one pass here saves strided access in every window
+        starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+        ends = np.r_[starts[1:], n]
+        win = k[starts]
     tip_k = None
     if tip_m is not None and tip_t_s is not None and len(tip_m):
         tip_m = np.asarray(tip_m, float)
-        tip_k = _window_index(tip_t_s, t0_s, config.window_s)
+        tip_k = _window_index(tip_t_s, t0_s, w_s)
     # ``prev`` is the last window already in the map; the first new window predicts over (prev, k].
     if math.isfinite(emap.t_s):
-        prev = int(_window_index(np.array([emap.t_s]), t0_s, config.window_s)[0]) - 1
+        prev = int(_window_index(np.array([emap.t_s]), t0_s, w_s)[0]) - 1
     else:
-        prev = int(k[0]) - 1
-    for s, e in zip(starts, ends, strict=True):
-        kk = int(k[s])
-        dt = max(0, kk - prev) * config.window_s
+        prev = int(win[0]) - 1
+    for kk, s, e in zip(win.tolist(), starts, ends, strict=True):
+        dt = max(0, kk - prev) * w_s
         tips = None if tip_k is None else tip_m[(tip_k > prev) & (tip_k <= kk)]
         f.predict(dt, tips)
-        f.update(x[s:e], y[s:e], z[s:e], v[s:e] if v.ndim else v)
+        # Columns of one window: transposed while the window is in cache, cheaper than one big transpose.
+        x, y, z = np.ascontiguousarray(p[s:e].T)
+        f.update(x, y, z, v[s:e] if v.ndim else v)
         prev = kk
     f.finish()
-    emap = replace(emap, t_s=t0_s + (int(k[-1]) + 1) * config.window_s)
+    emap = replace(emap, t_s=t0_s + (int(win[-1]) + 1) * w_s)
     stats = FuseStats(n, f.used, dict(f.rejected), len(starts), f.resets, time.perf_counter() - tic)
     return emap, stats
 

@@ -405,7 +405,7 @@ def test_cli_prior(plane_site, tmp_path):
     )
     assert res.exit_code == 0, res.output
     s = json.loads(res.stdout)
-    # The default 0.5 m padding also takes the ground right beside the cabin (its box ends 0.4 m up).
+    # The default padding may also take ground right beside the cabin (its box ends 0.4 m up).
     assert s["grid"]["cell_m"] == 0.2 and s["points_rejected"]["body"] >= info["body"]
     assert s["coverage"] > 0 and s["points_per_s"] > 0
     assert out.is_file() and not out.with_suffix(".tif").exists()

@@ -32,7 +32,7 @@ def prior(
         None, "--range-sigma", help="Override the LiDARs' range noise, m."
     ),
     body_margin: float = typer.Option(
-        0.5, "--body-margin", help="Padding of the body boxes, m (joint-reading errors)."
+        0.2, "--body-margin", help="Padding of the body boxes, m (range noise on the body, arm IMU errors)."
     ),
     fill: str = typer.Option("linear", "--fill", help="Gap filling for seeding: linear | none."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object on stdout."),
