@@ -36,14 +36,21 @@ def site(tmp_path_factory) -> Path:
 
 
 def test_board_files_match_simulator():
-    for name, b in (("board-9x6-80mm-sim", SIM_BOARDS["standard"]), ("board-7x4-120mm-sim", SIM_BOARDS["tiny"])):
+    for name, b in (
+        ("board-9x6-80mm-sim", SIM_BOARDS["standard"]),
+        ("board-7x4-120mm-sim", SIM_BOARDS["tiny"]),
+    ):
         assert load_board(REPO / "calib" / f"{name}.yaml") == b
 
 
 def test_capture_layout(site):
     cal = site / "calibration"
     assert load_board(cal / "board.yaml") == SIM_BOARDS["tiny"]
-    assert len(list((cal / "stereo" / "left").glob("*.png"))) == len(list((cal / "stereo" / "right").glob("*.png"))) >= 12
+    assert (
+        len(list((cal / "stereo" / "left").glob("*.png")))
+        == len(list((cal / "stereo" / "right").glob("*.png")))
+        >= 12
+    )
     head = (cal / "lidar_camera" / "poses.csv").read_text().splitlines()
     assert head[0].split(",")[-4:] == ["image_left", "image_right", "scan_lidar_boom", "scan_lidar_cabin"]
     assert len(head) - 1 >= 10
@@ -54,7 +61,22 @@ def test_capture_layout(site):
 
 def test_cli_c2c_on_sim(site, tmp_path):
     out = tmp_path / "rig.yaml"
-    r = CliRunner().invoke(app, ["-q", "calibrate", "c2c", str(site / "calibration" / "stereo"), "--board-file", str(site / "calibration" / "board.yaml"), "--rig", str(site / "rig.yaml"), "-o", str(out), "--json"])
+    r = CliRunner().invoke(
+        app,
+        [
+            "-q",
+            "calibrate",
+            "c2c",
+            str(site / "calibration" / "stereo"),
+            "--board-file",
+            str(site / "calibration" / "board.yaml"),
+            "--rig",
+            str(site / "rig.yaml"),
+            "-o",
+            str(out),
+            "--json",
+        ],
+    )
     assert r.exit_code == 0, r.output
     d = json.loads(r.stdout)
     truth = load_rig(site / "truth" / "rig.yaml")
@@ -72,7 +94,20 @@ def test_cli_l2c_missing_scan(site, tmp_path):
     cap = tmp_path / "lc"
     shutil.copytree(site / "calibration" / "lidar_camera", cap)
     next((cap / "lidar").glob("lidar_boom_*.pcd")).unlink()
-    r = CliRunner().invoke(app, ["calibrate", "l2c", str(cap), "--rig", str(site / "rig.yaml"), "--board-file", str(site / "calibration" / "board.yaml"), "-o", str(tmp_path / "r.yaml")])
+    r = CliRunner().invoke(
+        app,
+        [
+            "calibrate",
+            "l2c",
+            str(cap),
+            "--rig",
+            str(site / "rig.yaml"),
+            "--board-file",
+            str(site / "calibration" / "board.yaml"),
+            "-o",
+            str(tmp_path / "r.yaml"),
+        ],
+    )
     assert r.exit_code == 1
     assert "LiDAR scan missing" in r.output
     assert not (tmp_path / "r.yaml").exists()
@@ -85,7 +120,10 @@ def test_cli_rig_other_schema(site, tmp_path):
     d = yaml.safe_load((site / "rig.yaml").read_text())
     d["schema_version"] = 2
     (tmp_path / "rig.yaml").write_text(yaml.safe_dump(d))
-    r = CliRunner().invoke(app, ["calibrate", "s2v", str(site / "calibration" / "boom_sweep"), "--rig", str(tmp_path / "rig.yaml")])
+    r = CliRunner().invoke(
+        app,
+        ["calibrate", "s2v", str(site / "calibration" / "boom_sweep"), "--rig", str(tmp_path / "rig.yaml")],
+    )
     assert r.exit_code == 1 and "schema_version" in r.output
 
 
@@ -95,7 +133,9 @@ def test_cli_all(site):
     assert r.exit_code == 0, r.output
     d = json.loads(r.stdout)
     rig = load_rig(site / "calibration" / "rig.yaml")
-    assert {rig.transforms[n].source for n in ("T_boom_left", "T_boom_lidar_boom", "T_cabin_lidar_cabin")} == {"s2v"}
+    assert {
+        rig.transforms[n].source for n in ("T_boom_left", "T_boom_lidar_boom", "T_cabin_lidar_cabin")
+    } == {"s2v"}
     assert rig.transforms["T_right_left"].source == "c2c"
     assert rig.boom_joint.source == "s2v"
     vs = {t["name"]: t for t in d["vs_truth"]["transforms"]}

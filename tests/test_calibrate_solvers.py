@@ -79,7 +79,9 @@ def test_l2l_planes_closed_form_exact():
         n_t = T[:3, :3] @ n_s
         d_t = d + n_t @ T[:3, 3]
         c = n_s * d
-        pairs.append((l2l.Patch(n_s, d, c, 100, 1.0), l2l.Patch(n_t, d_t, T[:3, :3] @ c + T[:3, 3], 100, 1.0)))
+        pairs.append(
+            (l2l.Patch(n_s, d, c, 100, 1.0), l2l.Patch(n_t, d_t, T[:3, :3] @ c + T[:3, 3], 100, 1.0))
+        )
     Te, cond = l2l.solve_plane_pairs(pairs)
     er, et = pose_error(Te, T)
     assert er < 1e-5 and et < 1e-9 and cond < 10  # arccos resolves ~1e-6 deg
@@ -89,7 +91,9 @@ def _sweep(rig, readings_deg):
     T = []
     for m in readings_deg:
         j = joints_from_readings(rig, 0, m, 0, 0)
-        T.append(invert(T_vehicle_sensor(rig, j, "lidar_cabin")[0]) @ T_vehicle_sensor(rig, j, "lidar_boom")[0])
+        T.append(
+            invert(T_vehicle_sensor(rig, j, "lidar_cabin")[0]) @ T_vehicle_sensor(rig, j, "lidar_boom")[0]
+        )
     return np.array(T)
 
 
@@ -108,7 +112,8 @@ def test_s2v_noise_free_axis_and_rl():
 
 def _l2l_result(rig, m):
     steps = tuple(
-        l2l.StepResult(k, float(mk), None, T, np.eye(6) * 1e-8, 0, 0.0, 1.0, "rig") for k, (mk, T) in enumerate(zip(m, _sweep(rig, m), strict=True))
+        l2l.StepResult(k, float(mk), None, T, np.eye(6) * 1e-8, 0, 0.0, 1.0, "rig")
+        for k, (mk, T) in enumerate(zip(m, _sweep(rig, m), strict=True))
     )
     return l2l.L2LResult(steps, (), rig, None, None)
 

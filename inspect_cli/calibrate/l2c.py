@@ -47,6 +47,9 @@ class L2CConfig:
     """Largest allowed condition number of the stacked board normals (3D spread of the poses)."""
     passes: int = 3
     """Select-then-solve passes."""
+    jackknife: bool = True
+    """Covariance from leave-one-pose-out re-solves (the larger of it and the sandwich estimate per axis):
+    on simulated captures the sandwich alone was 2-3x optimistic in translation."""
 
 
 @dataclass(frozen=True)
@@ -251,6 +254,38 @@ def solve_planes(
     )
 
 
+def jackknife_covariance(
+    obs: list[PoseObs], sol: L2CSolution, sigma_m: float, estimate_offset: bool
+) -> L2CSolution:
+    """Replace the covariance by the leave-one-pose-out jackknife where that is larger (per parameter)."""
+    T = sol.T_cam_lidar
+    xs = []
+    for k in range(len(obs)):
+        s = solve_planes(obs[:k] + obs[k + 1 :], T, sigma_m, estimate_offset, sol.range_offset_m)
+        D = s.T_cam_lidar @ invert(T)
+        xs.append(
+            np.concatenate([from_rotvec_inv(D[:3, :3]), D[:3, 3], [s.range_offset_m - sol.range_offset_m]])
+        )
+    X = np.array(xs)
+    n = len(obs)
+    Xc = X - X.mean(axis=0)
+    cov_jk = (n - 1) / n * Xc.T @ Xc
+    cov6 = cov_jk[:6, :6]
+    # Keep the larger of the two estimates, axis by axis, with the jackknife's correlations.
+    s_old = np.sqrt(np.diag(sol.covariance))
+    s_jk = np.sqrt(np.diag(cov6))
+    scale = np.maximum(s_old, s_jk) / np.maximum(s_jk, 1e-15)
+    cov6 = cov6 * np.outer(scale, scale)
+    off_sigma = max(sol.range_offset_sigma_m, float(np.sqrt(cov_jk[6, 6]))) if estimate_offset else 0.0
+    return replace(sol, covariance=cov6, range_offset_sigma_m=off_sigma)
+
+
+def from_rotvec_inv(R: np.ndarray) -> np.ndarray:
+    from ..geometry import rotvec
+
+    return rotvec(R)
+
+
 def select_board_points(
     points_lidar: np.ndarray,
     T_cam_board: np.ndarray,
@@ -384,6 +419,9 @@ def run(
 
     capture_dir = Path(capture_dir)
     cols = read_index(capture_dir)
+    import open3d as o3d
+
+    o3d.utility.random.seed(0)  # RANSAC plane segmentation: same input, same result
     cams = [c[6:] for c in cols if c.startswith("image_")]
     lids = [c[5:] for c in cols if c.startswith("scan_")]
     if pairs is None:
@@ -477,6 +515,8 @@ def run(
                 obs.append(PoseObs(poses[i], n_c, float(n_c @ T_cb[:3, 3]), T_cb, pts))
             check_normals(np.array([o.n_cam for o in obs]), config.max_condition, f"l2c {cam}-{lid}")
             sol = solve_planes(obs, T, sigma, config.estimate_range_offset, off)
+        if config.jackknife and len(obs) >= 4:
+            sol = jackknife_covariance(obs, sol, sigma, config.estimate_range_offset)
             T, off = sol.T_cam_lidar, sol.range_offset_m
         if skipped:
             warnings.append(

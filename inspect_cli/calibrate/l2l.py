@@ -374,6 +374,9 @@ def run(
 
     capture_dir = Path(capture_dir)
     cols = read_sweep(capture_dir, source, target)
+    import open3d as o3d
+
+    o3d.utility.random.seed(0)  # RANSAC plane segmentation: same input, same result
     for s in (source, target):
         if s not in rig.lidars:
             raise InputDataError(f"rig '{rig.name}' has no lidar '{s}'")

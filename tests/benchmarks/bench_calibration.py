@@ -8,10 +8,9 @@ quantities (see docs/calibration.md) are compared where the LiDAR data cannot fi
 from __future__ import annotations
 
 import argparse
-import time
-from dataclasses import replace
-from pathlib import Path
 import tempfile
+import time
+from pathlib import Path
 
 import numpy as np
 
@@ -21,7 +20,7 @@ from inspect_cli.calibrate.board import load_board
 from inspect_cli.geometry import invert, pose_error
 from inspect_cli.io.tables import read_table
 from inspect_cli.kinematics import Joints, T_vehicle_sensor, joints_from_readings
-from inspect_cli.rig import load_rig, save_rig
+from inspect_cli.rig import save_rig
 from inspect_cli.simulate import rigs
 from inspect_cli.simulate.captures import CALIBRATION_BOOM_DEG, write_calibration_captures
 from inspect_cli.simulate.run import _sensor_rig, config_for
@@ -71,7 +70,12 @@ def main() -> None:
         ("c2c", "baseline error (mm)", f"{e_base * 1000:.3f}", "< 0.1"),
         ("c2c", "focal error, worst camera (px)", f"{e_f:.3f}", "< 0.5"),
         ("c2c", "principal point error, worst camera (px)", f"{e_pp:.3f}", "-"),
-        ("c2c", "reprojection RMS left / right / stereo (px)", f"{r1.cameras['left'].rms_px:.3f} / {r1.cameras['right'].rms_px:.3f} / {r1.stereo_rms_px:.3f}", "-"),
+        (
+            "c2c",
+            "reprojection RMS left / right / stereo (px)",
+            f"{r1.cameras['left'].rms_px:.3f} / {r1.cameras['right'].rms_px:.3f} / {r1.stereo_rms_px:.3f}",
+            "-",
+        ),
     ]
 
     jc = _joint(CALIBRATION_BOOM_DEG)
@@ -83,18 +87,48 @@ def main() -> None:
             er, et = pose_error(p.transform.matrix, _rel(truth, jc, p.camera, p.lidar))
             sr, st = p.transform.sigma()
             tag = "offset estimated" if est else "offset not estimated"
-            rows.append(("l2c", f"{p.transform.name} ({tag}): error deg / cm", f"{er:.3f} / {et * 100:.2f}", "< 0.2 / 0.7" + (" (< 1 cm with offset)" if est else "")))
-            rows.append(("l2c", f"{p.transform.name} ({tag}): reported 1-sigma deg / cm (ratio error/sigma)", f"{sr:.3f} / {st * 100:.2f} ({er / sr:.1f}, {et / st:.1f})", "ratio <= 2"))
+            rows.append(
+                (
+                    "l2c",
+                    f"{p.transform.name} ({tag}): error deg / cm",
+                    f"{er:.3f} / {et * 100:.2f}",
+                    "< 0.2 / 0.7" + (" (< 1 cm with offset)" if est else ""),
+                )
+            )
+            rows.append(
+                (
+                    "l2c",
+                    f"{p.transform.name} ({tag}): reported 1-sigma deg / cm (ratio error/sigma)",
+                    f"{sr:.3f} / {st * 100:.2f} ({er / sr:.1f}, {et / st:.1f})",
+                    "ratio <= 2",
+                )
+            )
             if est:
-                rows.append(("l2c", f"{p.lidar} range offset est / true (cm)", f"{p.range_offset_m * 100:.2f} +- {p.range_offset_sigma_m * 100:.2f} / {truth.lidars[p.lidar].range_offset_m * 100:.2f}", "-"))
+                rows.append(
+                    (
+                        "l2c",
+                        f"{p.lidar} range offset est / true (cm)",
+                        f"{p.range_offset_m * 100:.2f} +- {p.range_offset_sigma_m * 100:.2f} / {truth.lidars[p.lidar].range_offset_m * 100:.2f}",
+                        "-",
+                    )
+                )
         if est:
             r2 = r2x
     ll = r2.lidar_to_lidar.get("T_lidar_cabin_lidar_boom")
     if ll and ll["matrix"] is not None:
         er, et = pose_error(np.array(ll["matrix"]), _rel(truth, jc, "lidar_cabin", "lidar_boom"))
-        rows.append(("l2l", f"from {ll['planes']} board planes at the calibration angle: deg / cm", f"{er:.3f} / {et * 100:.2f}", "< 0.15 / 0.6"))
+        rows.append(
+            (
+                "l2l",
+                f"from {ll['planes']} board planes at the calibration angle: deg / cm",
+                f"{er:.3f} / {et * 100:.2f}",
+                "< 0.15 / 0.6",
+            )
+        )
         er, et = pose_error(np.array(ll["via_camera"]), _rel(truth, jc, "lidar_cabin", "lidar_boom"))
-        rows.append(("l2l", "through the camera (two l2c results): deg / cm", f"{er:.3f} / {et * 100:.2f}", "-"))
+        rows.append(
+            ("l2l", "through the camera (two l2c results): deg / cm", f"{er:.3f} / {et * 100:.2f}", "-")
+        )
 
     t0 = time.perf_counter()
     r3 = l2l.run(cal / "boom_sweep", r2.rig)
@@ -108,11 +142,32 @@ def main() -> None:
         if s.T_planes is not None:
             e_pl.append(pose_error(s.T_planes, Tt))
     e_icp = np.array(e_icp)
-    rows.append(("l2l", f"sweep, ICP, {len(r3.steps)} steps: median / max deg", f"{np.median(e_icp[:, 0]):.3f} / {e_icp[:, 0].max():.3f}", "better than planes"))
-    rows.append(("l2l", "sweep, ICP: median / max cm", f"{np.median(e_icp[:, 1]) * 100:.2f} / {e_icp[:, 1].max() * 100:.2f}", "-"))
+    rows.append(
+        (
+            "l2l",
+            f"sweep, ICP, {len(r3.steps)} steps: median / max deg",
+            f"{np.median(e_icp[:, 0]):.3f} / {e_icp[:, 0].max():.3f}",
+            "better than planes",
+        )
+    )
+    rows.append(
+        (
+            "l2l",
+            "sweep, ICP: median / max cm",
+            f"{np.median(e_icp[:, 1]) * 100:.2f} / {e_icp[:, 1].max() * 100:.2f}",
+            "-",
+        )
+    )
     if e_pl:
         e_pl = np.array(e_pl)
-        rows.append(("l2l", f"sweep, scene planes only ({len(e_pl)} steps usable): median deg / cm", f"{np.median(e_pl[:, 0]):.3f} / {np.median(e_pl[:, 1]) * 100:.2f}", "< 0.15 / 0.6"))
+        rows.append(
+            (
+                "l2l",
+                f"sweep, scene planes only ({len(e_pl)} steps usable): median deg / cm",
+                f"{np.median(e_pl[:, 0]):.3f} / {np.median(e_pl[:, 1]) * 100:.2f}",
+                "< 0.15 / 0.6",
+            )
+        )
 
     t0 = time.perf_counter()
     r4 = s2v.run(r3, r2.rig, sweep_ground_scan(cal / "boom_sweep", r2.rig, "lidar_cabin"))
@@ -128,22 +183,55 @@ def main() -> None:
     a_est_c = np.array(r4.rig.boom_joint.axis_direction_cabin)
     e_ax_c = np.degrees(np.arccos(np.clip(a_est_c @ a_t, -1, 1)))
     rows += [
-        ("s2v", f"boom range in the sweep (deg)", f"{r4.boom_range_deg:.1f}", ">= 30"),
-        ("s2v", "axis direction error in the cabin LiDAR frame (deg), reported 1-sigma", f"{e_ax:.3f} ({r4.axis_sigma_deg:.3f})", "< 0.25"),
+        ("s2v", "boom range in the sweep (deg)", f"{r4.boom_range_deg:.1f}", ">= 30"),
+        (
+            "s2v",
+            "axis direction error in the cabin LiDAR frame (deg), reported 1-sigma",
+            f"{e_ax:.3f} ({r4.axis_sigma_deg:.3f})",
+            "< 0.25",
+        ),
         ("s2v", "axis direction error in the cabin frame (deg; yaw is a CAD gauge)", f"{e_ax_c:.3f}", "-"),
-        ("s2v", "r_l error (cm), reported 1-sigma", f"{abs(r4.r_l_m - r_true) * 100:.2f} ({r4.r_l_sigma_m * 100:.2f})", "< 1.2"),
+        (
+            "s2v",
+            "r_l error (cm), reported 1-sigma",
+            f"{abs(r4.r_l_m - r_true) * 100:.2f} ({r4.r_l_sigma_m * 100:.2f})",
+            "< 1.2",
+        ),
     ]
     for m in (0.0, 20.0, 40.0):
         jt = joints_from_readings(truth, 0, m, 0, 0)
         je = joints_from_readings(r4.rig, 0, m, 0, 0)
         er, et = pose_error(_rel(r4.rig, je, "lidar_cabin", "left"), _rel(truth, jt, "lidar_cabin", "left"))
-        rows.append(("s2v", f"T_lidar_cabin_left at IMU reading {m:.0f} deg: deg / cm", f"{er:.3f} / {et * 100:.2f}", "-"))
-        er, et = pose_error(_rel(r4.rig, je, "lidar_cabin", "lidar_boom"), _rel(truth, jt, "lidar_cabin", "lidar_boom"))
-        rows.append(("s2v", f"T_lidar_cabin_lidar_boom at IMU reading {m:.0f} deg: deg / cm", f"{er:.3f} / {et * 100:.2f}", "-"))
+        rows.append(
+            (
+                "s2v",
+                f"T_lidar_cabin_left at IMU reading {m:.0f} deg: deg / cm",
+                f"{er:.3f} / {et * 100:.2f}",
+                "-",
+            )
+        )
+        er, et = pose_error(
+            _rel(r4.rig, je, "lidar_cabin", "lidar_boom"), _rel(truth, jt, "lidar_cabin", "lidar_boom")
+        )
+        rows.append(
+            (
+                "s2v",
+                f"T_lidar_cabin_lidar_boom at IMU reading {m:.0f} deg: deg / cm",
+                f"{er:.3f} / {et * 100:.2f}",
+                "-",
+            )
+        )
     dd = diff.diff_rigs(truth, r4.rig)
     for n in ("T_boom_left", "T_boom_lidar_boom", "T_cabin_lidar_cabin"):
         t_ = dd.transform(n)
-        rows.append(("diff", f"{n} vs truth (deg / cm; includes the gauge)", f"{t_.rotation_deg:.3f} / {t_.translation_m * 100:.2f}", "-"))
+        rows.append(
+            (
+                "diff",
+                f"{n} vs truth (deg / cm; includes the gauge)",
+                f"{t_.rotation_deg:.3f} / {t_.translation_m * 100:.2f}",
+                "-",
+            )
+        )
     save_rig(r4.rig, root / "calibrated_rig.yaml")
 
     lines = [
@@ -155,13 +243,19 @@ def main() -> None:
         f"{truth.lidars['lidar_boom'].range_sigma_m * 100:.0f} cm, range offsets {truth.lidars['lidar_boom'].range_offset_m * 100:.1f} / "
         f"{truth.lidars['lidar_cabin'].range_offset_m * 100:.1f} cm, image noise 2 DN, boom IMU noise 0.1 deg.",
         "",
-        "Reproduce: `.venv/bin/python tests/benchmarks/bench_calibration.py --preset " + args.preset + f" --seed {args.seed}`",
+        "Reproduce: `.venv/bin/python tests/benchmarks/bench_calibration.py --preset "
+        + args.preset
+        + f" --seed {args.seed}`",
         "",
         "| step | quantity | result | target (issue 6) |",
         "|---|---|---|---|",
         *[f"| {a} | {b} | {c} | {d_} |" for a, b, c, d_ in rows],
         "",
-        "Seconds (one run, shared 2-core machine): capture synthesis " + f"{t_gen:.0f}" + ", " + ", ".join(f"{k} {v:.1f}" for k, v in times.items()) + ".",
+        "Seconds (one run, shared 2-core machine): capture synthesis "
+        + f"{t_gen:.0f}"
+        + ", "
+        + ", ".join(f"{k} {v:.1f}" for k, v in times.items())
+        + ".",
         "",
         "Gauge: the cabin LiDAR's x, y and yaw in the cabin frame and the IMU offset cannot be observed from LiDAR data",
         "without swinging the cabin or a reference for boom angle zero; they keep their CAD values, so `T_cabin_lidar_cabin`,",
