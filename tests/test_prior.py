@@ -449,3 +449,34 @@ def test_tiny_simulated_site_against_truth(tiny_site):
     assert r.rejected["body"] > 0 and r.rejected["gate"] > 0  # the arm and the dust were seen and dropped
     filled = dem.bands["filled"] > 0
     assert filled.any() and np.isfinite(dem.bands["elevation"][filled]).all()
+
+
+def test_run_in_site_crs(tmp_path):
+    root = tmp_path / "s"
+    info = make_plane_site(root, scans=2)
+    meta = yaml.safe_load((root / "site.yaml").read_text())
+    T = np.eye(4)
+    T[:3, 3] = [350000.0, 4100000.0, 50.0]  # UTM-like offset, no rotation
+    meta.update(crs="EPSG:32652", T_site_vehicle=T.tolist())
+    (root / "site.yaml").write_text(yaml.safe_dump(meta))
+    r = run(root, info["rig"], PriorConfig(fill="none"), tmp_path / "p.tif")
+    dem = read_dem(tmp_path / "p.tif")
+    assert r.frame == "site" and "32652" in dem.crs
+    assert dem.grid.x0_m == pytest.approx(350002.0) and dem.grid.y0_m == pytest.approx(4099994.0)
+    X, Y = dem.grid.centers()
+    obs = dem.bands["count"] > 0
+    err = dem.bands["elevation"][obs] - (plane(X - 350000.0, Y - 4100000.0)[obs] + 50.0)
+    assert abs(np.median(err)) < 0.005
+
+
+def test_run_scans_csv_with_missing_joint_value(tmp_path):
+    root = tmp_path / "s"
+    info = make_plane_site(root, scans=2)
+    csv = root / "survey" / "lidar" / "scans.csv"
+    lines = csv.read_text().splitlines()
+    cells = lines[2].split(",")
+    cells[4] = ""  # swing_deg of the second scan
+    lines[2] = ",".join(cells)
+    csv.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputDataError, match="swing_deg.*line 3"):
+        run(root, info["rig"], PriorConfig(), None)
