@@ -213,7 +213,7 @@ def match_patches(
 
 
 def solve_plane_pairs(
-    pairs: list[tuple[Patch, Patch]], weights: np.ndarray | None = None
+    pairs: list[tuple[Patch, Patch]], weights: np.ndarray | None = None, refine: bool = True
 ) -> tuple[np.ndarray, float]:
     """Closed-form ``T_tgt_src`` from matched planes, and the condition number of the target normals.
 
@@ -231,7 +231,45 @@ def solve_plane_pairs(
     sw = np.sqrt(w)
     t, *_ = np.linalg.lstsq(nt * sw[:, None], (dt - ds) * sw, rcond=None)
     sv = np.linalg.svd(nt, compute_uv=False) if len(nt) >= 3 else np.array([1.0, 0.0])
-    return make_T(R, t), float(sv[0] / max(sv[-1], 1e-12))
+    T = make_T(R, t)
+    if refine and len(pairs) >= 3:
+        T = _refine_plane_pairs(pairs, T, w)
+    return T, float(sv[0] / max(sv[-1], 1e-12))
+
+
+def _refine_plane_pairs(
+    pairs, T0: np.ndarray, w: np.ndarray, sigma_n_rad: float = 0.005, sigma_d_m: float = 0.01
+) -> np.ndarray:
+    """Least squares on normal alignment and on each patch centroid's distance to the other sensor's plane.
+
+    The closed form's translation uses plane offsets, whose error is the normal's error times the range
+    (0.2 deg at 3 m is 1 cm); the distance of a centroid to the other plane only carries the normal's error
+    times the in-plane distance between the two centroids.
+    """
+    from scipy.optimize import least_squares
+
+    from ..geometry import from_rotvec
+
+    ns = np.array([a.normal for a, _ in pairs])
+    nt = np.array([b.normal for _, b in pairs])
+    cs = np.array([a.centroid for a, _ in pairs])
+    ct = np.array([b.centroid for _, b in pairs])
+    ds = np.array([a.offset_m for a, _ in pairs])
+    dt = np.array([b.offset_m for _, b in pairs])
+    sw = np.sqrt(w / w.mean())[:, None]
+
+    def res(x):
+        Rw = from_rotvec(x[:3])
+        R = Rw @ T0[:3, :3]
+        t = Rw @ T0[:3, 3] + x[3:]
+        r_n = np.cross(ns @ R.T, nt) / sigma_n_rad
+        r_t = (np.einsum("ij,ij->i", nt, cs @ R.T + t) - dt) / sigma_d_m
+        r_s = (np.einsum("ij,ij->i", ns, (ct - t) @ R) - ds) / sigma_d_m
+        return np.concatenate([(r_n * sw).ravel(), r_t * sw[:, 0], r_s * sw[:, 0]])
+
+    x = least_squares(res, np.zeros(6), method="lm").x
+    Rw = from_rotvec(x[:3])
+    return make_T(Rw @ T0[:3, :3], Rw @ T0[:3, 3] + x[3:])
 
 
 def _fpfh_init(src, tgt, voxel_m: float) -> np.ndarray:
