@@ -266,6 +266,22 @@ def main() -> None:
             )
         lines += [
             "",
+            "Sites: `standard` = a full `inspect simulate --preset standard --seed 0` site found in the sites",
+            "folder; `LiDAR-standard` = the standard preset's terrain (2 cm mesh) and LiDARs (64 x 1024, 60",
+            "revolutions each, 1 % dust, 2 degree swing-encoder noise per reading) with 2 small camera frames",
+            "and no calibration captures, seed 0 (same statistics; another noise draw, since the random stream",
+            "differs). Rigs: `truth/rig.yaml` stands for a perfect calibration; `rig.yaml` is the nominal CAD",
+            "rig whose LiDAR mounts are off by about 1 degree / 3 cm.",
+            "",
+            "Reading: with a calibrated rig the LiDAR-only DEM is well inside the paper's LiDAR-only figures",
+            "(the simulator is kinder: the machine is exactly its boxes, range noise is Gaussian, the truth is",
+            "the very surface the rays hit, and the paper's reference is a total station). The remaining",
+            "spread comes from the 2 degree swing-encoder noise, which shifts whole scans by 10-30 cm",
+            "sideways at 8 m and so biases slopes scan by scan; that is also why the posterior sigma is",
+            "optimistic on slopes (87-94 % of cells within 3 sigma instead of 99.7 %) and why `--gate 6` does",
+            "a little better there. With the uncalibrated nominal rig the map is 7.5-8 cm low everywhere:",
+            "the LiDAR extrinsics must be calibrated before the prior is worth seeding anything with.",
+            "",
             "Points rejected per site (calibrated rig, defaults): "
             + "; ".join(
                 f"{s}: {a['rejected']}" for s, _, lbl, a in rows if lbl.endswith("defaults") and "true" in lbl
