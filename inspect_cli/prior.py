@@ -235,6 +235,8 @@ class PriorResult:
     points_used: int
     rejected: dict = field(default_factory=dict)
     """Points dropped by reason: ``body``, ``gate``, ``nan``, ``roi``."""
+    cells_cleared: int = 0
+    """Cells fused but then cleared as spikes or for holding fewer than ``min_count`` points."""
     seconds: float = 0.0
     timing_s: dict = field(default_factory=dict)
     """Wall time of ``read``, ``pose``, ``fuse``, ``fill``, ``write``."""
@@ -263,6 +265,7 @@ class PriorResult:
             "cells": int(m.grid.nx * m.grid.ny),
             "observed_cells": int(obs.sum()),
             "filled_cells": int(m.filled.sum()),
+            "cleared_cells": self.cells_cleared,
             "coverage": float(obs.mean()),
             "sigma_median_m": float(np.median(sig)) if sig.size else None,
             "scans": self.scans,
@@ -1077,6 +1080,7 @@ def run(
         points_in=n_in,
         points_used=f.used,
         rejected=rejected,
+        cells_cleared=n_spikes,
         seconds=time.perf_counter() - tic,
         timing_s=timing,
         warnings=tuple(warnings),

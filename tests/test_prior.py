@@ -480,3 +480,22 @@ def test_run_scans_csv_with_missing_joint_value(tmp_path):
     csv.write_text("\n".join(lines) + "\n")
     with pytest.raises(InputDataError, match="swing_deg.*line 3"):
         run(root, info["rig"], PriorConfig(), None)
+
+
+def test_despike_clears_spikes_and_single_point_cells_but_not_a_45_degree_slope():
+    from inspect_cli.prior import despike
+
+    g = Grid(0.0, 0.0, 0.1, 40, 30)
+    X, Y = g.centers()
+    m = ElevationMap.empty(g)
+    m.mean_m[:] = 1.0 * X  # 45 degrees
+    m.var_m2[:] = 1e-4
+    m.count[:] = 10
+    m.mean_m[10, 10] += 1.0  # dust seen by several returns
+    m.count[20, 20] = 1  # a cell seen by one return only
+    out, n = despike(m, PriorConfig())
+    assert n == 2
+    assert np.isinf(out.var_m2[10, 10]) and np.isinf(out.var_m2[20, 20])
+    assert np.isfinite(out.var_m2).sum() == g.nx * g.ny - 2
+    m.mean_m[5, 5] -= 1.0  # a hole is not a spike: the LiDAR sees nothing below the surface
+    assert despike(m, PriorConfig(min_count=1))[1] == 1

@@ -84,18 +84,18 @@ def bench_fuse(seconds: float) -> dict:
     t = np.concatenate(ts)
     del pts, ts
     grid = Grid.covering(-15.0, 15.0, -15.0, 15.0, 0.1)
-    best = None
-    for _ in range(3):
+    walls, cpus = [], []
+    for _ in range(5):
         w, c = time.perf_counter(), time.process_time()
         _, st = fuse(p, 0.03**2, t, grid, PriorConfig())
-        w, c = time.perf_counter() - w, time.process_time() - c
-        if best is None or c < best[1]:
-            best = (w, c, st)
-    w, c, st = best
+        walls.append(time.perf_counter() - w)
+        cpus.append(time.process_time() - c)
+    # Best of five for each clock: the machine is shared, and other jobs only ever add time.
     return {
         "points": len(p),
-        "wall_s": w,
-        "cpu_s": c,
+        "data_s": seconds,
+        "wall_s": min(walls),
+        "cpu_s": min(cpus),
         "used": st.points_used,
         "roi": st.rejected["roi"],
         "gate": st.rejected["gate"],
@@ -136,6 +136,7 @@ def bench_end_to_end(seconds: float) -> dict:
         w, c = time.perf_counter() - w, time.process_time() - c
     return {
         "points": r.points_in,
+        "data_s": seconds,
         "wall_s": w,
         "cpu_s": c,
         "timing": r.timing_s,
@@ -230,13 +231,17 @@ def main() -> None:
         "",
         f"Target: 13.1 M points/s = 10x real time for two 64-beam x 1024 LiDARs at 10 Hz ({RATE_REAL / 1e6:.2f} M/s).",
         "",
-        "| what | points | wall s | CPU s | M points/s (wall) | M points/s (CPU) | x real time (CPU) |",
+        "`points` counts returns (sky rays, which a driver reports as no return, are dropped before `fuse` and",
+        "counted as `nan` by `run`). x real time = seconds of LiDAR data per second of processing.",
+        "",
+        "| what | points | wall s | CPU s | M points/s (wall) | M points/s (CPU) | x real time (wall / CPU) |",
         "|---|---:|---:|---:|---:|---:|---:|",
-        f"| `fuse` in memory ({secs:.0f} s stream, 0.1 m cells, 30 x 30 m) | {f['points']:,} | {f['wall_s']:.2f} | {f['cpu_s']:.2f} "
-        f"| {f['points'] / f['wall_s'] / 1e6:.1f} | {f['points'] / f['cpu_s'] / 1e6:.1f} | {f['points'] / f['cpu_s'] / RATE_REAL:.1f} |",
-        f"| `run` end to end from PCD ({e['scans']} scans: read, pose, body boxes, fuse, fill, write) | {e['points']:,} "
-        f"| {e['wall_s']:.2f} | {e['cpu_s']:.2f} | {e['points'] / e['wall_s'] / 1e6:.1f} | {e['points'] / e['cpu_s'] / 1e6:.1f} "
-        f"| {e['points'] / e['cpu_s'] / RATE_REAL:.1f} |",
+        f"| `fuse` in memory ({secs:.0f} s of data, 0.1 m cells, 30 x 30 m; best of 5) | {f['points']:,} | {f['wall_s']:.2f} "
+        f"| {f['cpu_s']:.2f} | {f['points'] / f['wall_s'] / 1e6:.1f} | {f['points'] / f['cpu_s'] / 1e6:.1f} "
+        f"| {f['data_s'] / f['wall_s']:.0f} / {f['data_s'] / f['cpu_s']:.0f} |",
+        f"| `run` end to end from PCD ({e['data_s']:.0f} s of data, {e['scans']} scans: read, pose, body boxes, fuse, fill, write) "
+        f"| {e['points']:,} | {e['wall_s']:.2f} | {e['cpu_s']:.2f} | {e['points'] / e['wall_s'] / 1e6:.1f} "
+        f"| {e['points'] / e['cpu_s'] / 1e6:.1f} | {e['data_s'] / e['wall_s']:.1f} / {e['data_s'] / e['cpu_s']:.1f} |",
         "",
         "End-to-end wall seconds by step: "
         + ", ".join(f"{k} {v:.2f}" for k, v in e["timing"].items())
