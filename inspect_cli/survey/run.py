@@ -79,10 +79,15 @@ class SurveyConfig:
     dense_min_eig_ratio: float = 0.3
     """Patches whose structure tensor's smaller eigenvalue (cv2.cornerMinEigenVal) is below this times the
     image's median are too textureless to track."""
-    klt: tk.KltConfig = field(default_factory=tk.KltConfig)
+    klt: tk.KltConfig = field(default_factory=lambda: tk.KltConfig(half_px=7, levels=3))
     """KLT of the pose step (predictions off by the on-line pose error: three pyramid levels)."""
-    dense_klt: tk.KltConfig = field(default_factory=lambda: tk.KltConfig(levels=2, iterations=6))
+    dense_klt: tk.KltConfig = field(default_factory=lambda: tk.KltConfig(half_px=7, levels=2, iterations=6))
     """KLT of the dense step (predictions from the refined poses: two levels suffice)."""
+    track_width_px: int = 640
+    """Images are tracked at the pyramid level closest to this width (level 1 for 1280 px): the
+    simulated soil's texture is smooth at the pixel scale of 1280 x 720, where full-resolution
+    patches see mostly sensor noise (NCC ~0.5); at half resolution the same patch size has half
+    the noise and NCC ~0.99, and costs a quarter. ``levels`` of the KLT configs count from there."""
     sigma_floor_px: float = 0.05
     """Lower bound on a measurement's sigma (the KLT's own estimate is optimistic on clean patches)."""
     blur_ratio: float = 0.35
@@ -340,13 +345,13 @@ def track_sweep(
     L, Rc = rig.camera("left"), rig.camera("right")
     T_rl = rig.T("T_right_left")
     T_lr = invert(T_rl)
-    klt = config.klt if online else config.dense_klt
+    klt = klt_for(config.klt if online else config.dense_klt, L, config.track_width_px)
     # How many frames back a keyframe may look: the buffer of image pyramids held.
     pos_all = {int(k): i for i, k in enumerate(kept)}
     max_back = max(
         [0] + [pos_all[int(r)] - pos_all[t] for r in refs for t in targets.get(int(r), []) if t in pos_all]
     )
-    margin = klt.half_px + 3
+    margin = (klt.half_px + 3) * 2**klt.finest_level
     T = T_init.copy()
     refset = set(int(r) for r in refs)
     active: dict[int, _Ref] = {}
@@ -542,20 +547,34 @@ def _plan(
     return refs, targets
 
 
+def klt_for(klt: tk.KltConfig, cam, track_width_px: int) -> tk.KltConfig:
+    """The KLT config with its finest level chosen for this camera's resolution (see ``track_width_px``)."""
+    from dataclasses import replace
+
+    f = max(0, int(round(np.log2(max(cam.width, 1) / max(track_width_px, 1)))))
+    return replace(klt, finest_level=f, levels=klt.levels + f)
+
+
 def _fast_fn(config: SurveyConfig, cam):
-    border = config.klt.half_px + 4
+    klt = klt_for(config.klt, cam, config.track_width_px)
+    f = klt.finest_level
+    border = klt.half_px + 4
 
     def fn(img, T):
-        uv, _ = tk.detect_fast(
-            img, config.features_per_image, threshold=config.fast_threshold, border_px=border
-        )
-        return uv
+        # Corners at the tracking resolution: at full resolution FAST would fire on sensor noise.
+        small = img
+        for _ in range(f):
+            small = cv2.pyrDown(small)
+        uv, _ = tk.detect_fast(small, config.features_per_image, threshold=config.fast_threshold, border_px=border)
+        return (uv + 0.5) * 2**f - 0.5
 
     return fn
 
 
 def _dense_fn(config: SurveyConfig, cam, step: float):
-    border = config.klt.half_px + 4
+    klt = klt_for(config.dense_klt, cam, config.track_width_px)
+    scale = 2**klt.finest_level
+    border = (klt.half_px + 4) * scale
     us = np.arange(border, cam.width - border, step)
     vs = np.arange(border, cam.height - border, step)
     U, V = np.meshgrid(us, vs)
@@ -563,7 +582,7 @@ def _dense_fn(config: SurveyConfig, cam, step: float):
     gi = np.round(grid_uv).astype(int)
 
     def fn(img, T):
-        eig = cv2.cornerMinEigenVal(img.astype(np.float32), 2 * config.klt.half_px + 1, 3)
+        eig = cv2.cornerMinEigenVal(img.astype(np.float32), (2 * klt.half_px + 1) * scale | 1, 3)
         e = eig[gi[:, 1], gi[:, 0]]
         return grid_uv[e >= config.dense_min_eig_ratio * np.median(e)]
 

@@ -164,6 +164,10 @@ class KltConfig:
     """Forward-backward check: tracking back must land within this of the start (level-0 pixels)."""
     max_shift_px: float = 30.0
     """A track may move at most this far from its predicted position (level-0 pixels)."""
+    finest_level: int = 0
+    """Pyramid level at which tracking stops. 1 tracks at half resolution: for fine images whose texture
+    is smooth at the patch scale (the standard preset's 1280x720), a half-resolution 11x11 patch sees as
+    much texture as a 21x21 one at full resolution for a quarter of the work, with half the noise."""
     min_det: float = 0.25
     """Reject warps that shrink or mirror the patch (det A below this) or blow it up (above 1/this)."""
 
@@ -297,7 +301,8 @@ def track(
     ncc = np.zeros(N)
     sigma = np.full(N, np.inf)
     valid = np.all(np.isfinite(c), axis=1) & np.all(np.isfinite(A.reshape(N, 4)), axis=1)
-    for lev in range(n_lev - 1, -1, -1):
+    f_lev = min(config.finest_level, n_lev - 1)
+    for lev in range(n_lev - 1, f_lev - 1, -1):
         img = tgt_pyr[lev]
         T_all = np.asarray(tmpl_pyr[lev], dtype=np.float32)
         valid &= np.all(np.isfinite(T_all), axis=1)
@@ -305,7 +310,7 @@ def track(
         t_sums_all = np.stack(
             [np.einsum("ij,ij->i", T_all, T_all, dtype=np.float64), T_all.sum(1, dtype=np.float64)], axis=1
         )
-        eps = config.eps_px if lev == 0 else 3 * config.eps_px
+        eps = config.eps_px if lev == f_lev else 3 * config.eps_px
         for it in range(config.iterations):
             if active.size == 0:
                 break
@@ -354,17 +359,22 @@ def track(
             A[active] = Aa + np.einsum("nij,njk->nik", Aa, dA)
             alpha[active] += d[:, 6]
             beta[active] += d[:, 7]
-            if lev == 0 or it == config.iterations - 1:
+            moving = np.abs(step_l).max(axis=1) > eps
+            if lev == f_lev or it == config.iterations - 1:
                 n = r.shape[1]
                 Tc = T - T.mean(axis=1, keepdims=True)
                 Ic = inner - inner.mean(axis=1, keepdims=True)
                 ncc[active] = (Tc * Ic).sum(1) / np.sqrt((Tc * Tc).sum(1) * (Ic * Ic).sum(1) + 1e-12)
-                if lev == 0:
-                    s2 = (r * r).sum(1) / max(n - 8, 1)
-                    Hinv = np.linalg.inv(H[:, [0, 3]][:, :, [0, 3]] - _schur(H))
-                    cov = np.einsum("nij,njk,nlk->nil", Aa, Hinv, Aa) * s2[:, None, None]
-                    sigma[active] = np.sqrt(np.maximum(np.trace(cov, axis1=1, axis2=2) / 2.0, 0.0))
-            moving = np.abs(step_l).max(axis=1) > eps
+                if lev == f_lev:
+                    # Covariance only once a patch stops: residual variance times the centre's block of H^-1.
+                    done = ~moving | (it == config.iterations - 1)
+                    if done.any():
+                        Hd = H[done]
+                        s2 = (r[done] * r[done]).sum(1) / max(n - 8, 1)
+                        Hinv = np.linalg.inv(Hd[:, [0, 3]][:, :, [0, 3]] - _schur(Hd))
+                        Ad = Aa[done]
+                        cov = np.einsum("nij,njk,nlk->nil", Ad, Hinv, Ad) * (s2 * 4.0**lev)[:, None, None]
+                        sigma[active[done]] = np.sqrt(np.maximum(np.trace(cov, axis1=1, axis2=2) / 2.0, 0.0))
             active = active[moving]
     det = np.linalg.det(A)
     ok = valid & (ncc >= config.min_ncc) & (det > config.min_det) & (det < 1.0 / config.min_det)
@@ -403,7 +413,7 @@ def track_fb(
     if idx.size == 0:
         return fwd
     # Back-tracking starts at the answer: full resolution and a few iterations are enough.
-    back_cfg = KltConfig(**{**config.__dict__, "levels": 1, "iterations": min(4, config.iterations)})
+    back_cfg = KltConfig(**{**config.__dict__, "levels": config.finest_level + 1, "iterations": min(4, config.iterations)})
     btmpl = templates(tgt_pyr[: back_cfg.levels], fwd.uv_px[idx], config.half_px)
     bwd = track(btmpl, ref_pyr[: back_cfg.levels], uv_ref[idx], np.linalg.inv(fwd.A[idx]), back_cfg)
     ok = fwd.ok.copy()

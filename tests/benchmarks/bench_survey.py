@@ -1,0 +1,178 @@
+"""Benchmark of `inspect survey` against the simulator's truth; writes docs/benchmarks/survey.md.
+
+For each of the paper's four Table II scenes at the ``standard`` preset (140 stereo frames at 1280x720,
+swing -30..30 degrees, joint readings with the paper's sensor errors), with the true rig standing in for
+a calibrated one:
+
+- LiDAR only: ``inspect prior`` (inspect_cli/prior.py) on the site's scans;
+- single-view stereo: ``inspect survey --method single-view`` (one rectified pair, SGBM);
+- multi-view: ``inspect survey`` (affine KLT seeded by that prior, two-step BA, dense step);
+
+each evaluated with ``inspect evaluate`` against truth/asbuilt.tif, as-is and after the best-fit rigid
+alignment. Table I: the same survey with ``--ba full`` on the scenes given by ``--full`` (seconds per m2).
+Every survey runs in its own process under ``/usr/bin/time`` so its wall time and peak memory are its own.
+
+    .venv/bin/python tests/benchmarks/bench_survey.py                     # all four scenes
+    .venv/bin/python tests/benchmarks/bench_survey.py --scenes smooth-slope --full smooth-slope
+
+Sites are reused from /work/tmp-sites (or --sites DIR) and simulated there when missing (minutes each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+INSPECT = str(ROOT / ".venv" / "bin" / "inspect")
+SCENES = ("smooth-slope", "crater-slope", "uneven-slope", "flat")
+PAPER_II = {  # Table II of the paper, cm: (median, std) per row and scene
+    "LiDAR only": {"smooth-slope": (2.7, 6.0), "crater-slope": (1.4, 5.9), "uneven-slope": (0.8, 8.8), "flat": (3.0, 4.2)},
+    "Single-view stereo": {"smooth-slope": (1.5, 13.4), "crater-slope": (1.5, 4.2), "uneven-slope": (2.8, 3.7), "flat": (9.1, 4.0)},
+    "Multi-view stereo": {"smooth-slope": (0.4, 4.7), "crater-slope": (0.6, 2.8), "uneven-slope": (0.8, 7.0), "flat": (0.5, 2.7)},
+}
+
+
+def _site(sites: Path, scene: str) -> Path:
+    for name in (f"{scene}-standard", f"{scene}-standard-seed0"):
+        p = sites / name
+        if (p / "truth" / "asbuilt.tif").is_file() and (p / "survey" / "frames.csv").is_file():
+            return p
+    p = sites / f"{scene}-standard-seed0"
+    print(f"simulating {p} ...", file=sys.stderr)
+    subprocess.run([INSPECT, "-q", "simulate", str(p), "--scene", scene, "--preset", "standard", "--seed", "0", "--force"], check=True)
+    return p
+
+
+def _timed(cmd: list[str]) -> tuple[dict, float, float]:
+    """Run a command printing JSON; return (json, wall s, peak RSS GB)."""
+    t0 = time.perf_counter()
+    r = subprocess.run(["/usr/bin/time", "-f", "MAXRSS_KB %M", *cmd], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if r.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{r.stderr[-2000:]}")
+    rss = [ln for ln in r.stderr.splitlines() if ln.startswith("MAXRSS_KB")]
+    gb = int(rss[-1].split()[1]) / 1e6 if rss else float("nan")
+    return json.loads(r.stdout.strip().splitlines()[-1]), wall, gb
+
+
+def _evaluate(out: Path, site: Path) -> dict:
+    r = subprocess.run([INSPECT, "-q", "evaluate", str(out), "--reference", str(site / "truth" / "asbuilt.tif"), "--json"], capture_output=True, text=True, check=True)
+    return json.loads(r.stdout)
+
+
+def bench_scene(site: Path, work: Path, full: bool) -> dict:
+    rig = site / "truth" / "rig.yaml"
+    prior = work / "prior.tif"
+    res: dict = {"site": str(site)}
+    pj, pw, pm = _timed([INSPECT, "-q", "prior", str(site), "--rig", str(rig), "-o", str(prior), "--json"])
+    res["lidar"] = {"eval": _evaluate(prior, site), "wall_s": pw, "peak_gb": pm}
+    for key, extra in (("single", ["--method", "single-view"]), ("multi", []), ("full", ["--ba", "full"])):
+        if key == "full" and not full:
+            continue
+        out = work / f"out-{key}"
+        s, w, m = _timed([INSPECT, "-q", "survey", str(site), "--rig", str(rig), "--prior", str(prior), "-o", str(out), "--force", "--json", *extra])
+        res[key] = {"survey": s, "eval": _evaluate(out, site), "wall_s": w, "peak_gb": m}
+        print(f"{site.name} {key}: {json.dumps({k: res[key]['eval'][k] for k in ('median_abs_cm', 'std_cm')})} aligned "
+              f"{json.dumps({k: res[key]['eval']['aligned'][k] for k in ('median_abs_cm', 'std_cm')})} {w:.0f} s", file=sys.stderr)
+    return res
+
+
+def _cell(e: dict | None, key: str) -> str:
+    if e is None or e.get(key) is None:
+        return "-"
+    return f"{e[key]:.2f}"
+
+
+def write_md(results: dict, path: Path) -> None:
+    scenes = [s for s in SCENES if s in results]
+    L = ["## Survey (`inspect survey`, `inspect evaluate`)", ""]
+    L += [
+        "Standard preset (140 stereo frames, 1280x720, swing -30..30 deg, swing encoder 2 deg per reading), true rig as the",
+        "calibrated one, elevation error against truth/asbuilt.tif on the survey DEM's valid 5 cm cells, in cm.",
+        "Reproduce: `.venv/bin/python tests/benchmarks/bench_survey.py`. Each survey ran as its own process on a",
+        "2-core machine shared with other jobs, so wall times are upper bounds.",
+        "",
+        "### Table II layout: median absolute error / standard deviation (cm)",
+        "",
+        "| Method | " + " | ".join(f"{s} median | {s} std" for s in scenes) + " |",
+        "|---|" + "---|---|" * len(scenes),
+    ]
+    rows = (("LiDAR only", "lidar"), ("Single-view stereo", "single"), ("Multi-view stereo (ours)", "multi"))
+    for label, key in rows:
+        for mode in ("as-is", "aligned"):
+            cells = []
+            for s in scenes:
+                r = results[s].get(key)
+                e = None if r is None else (r["eval"] if mode == "as-is" else r["eval"]["aligned"])
+                cells += [_cell(e, "median_abs_cm"), _cell(e, "std_cm")]
+            L.append(f"| {label}, {mode} | " + " | ".join(cells) + " |")
+    for label, d in PAPER_II.items():
+        L.append(f"| paper: {label} | " + " | ".join(f"{d[s][0]} | {d[s][1]}" for s in scenes) + " |")
+    L += ["", "Coverage (fraction of the ROI's reference cells with a survey elevation) and area:", ""]
+    L += ["| Scene | LiDAR coverage | single-view area m2 | multi-view area m2 | multi-view coverage | multi-view points |", "|---|---|---|---|---|---|"]
+    for s in scenes:
+        r = results[s]
+        L.append(
+            f"| {s} | {r['lidar']['eval']['coverage']:.2f} | {r['single']['survey']['area_m2']:.1f} | {r['multi']['survey']['area_m2']:.1f} | "
+            f"{r['multi']['eval']['coverage']:.2f} | {r['multi']['survey']['points']} |"
+        )
+    L += ["", "### Table I layout: computation time", ""]
+    L += ["| Scene | Method | Area m2 | Wall s | s/m2 | BA s | peak memory GB | aligned median cm |", "|---|---|---|---|---|---|---|---|"]
+    for s in scenes:
+        for key, label in (("multi", "two-step BA"), ("full", "full BA"), ("single", "single-view")):
+            r = results[s].get(key)
+            if r is None:
+                continue
+            sv = r["survey"]
+            L.append(
+                f"| {s} | {label} | {sv['area_m2']:.1f} | {sv['seconds']:.1f} | {sv['s_per_m2']:.3f} | "
+                f"{sv['timings_s'].get('bundle_adjustment', 0):.1f} | {r['peak_gb']:.2f} | {r['eval']['aligned']['median_abs_cm']:.3f} |"
+            )
+    L += ["", "Stage timings of the multi-view surveys (s):", ""]
+    stages = ["poses", "blur", "tracking", "bundle_adjustment", "dense", "dem", "write"]
+    L += ["| Scene | " + " | ".join(stages) + " |", "|---|" + "---|" * len(stages)]
+    for s in scenes:
+        t = results[s]["multi"]["survey"]["timings_s"]
+        L.append(f"| {s} | " + " | ".join(f"{t.get(k, 0):.1f}" for k in stages) + " |")
+    L += [
+        "",
+        "Paper, Table I: two-step BA 0.64 s/m2 (upward slope, 75 m2) and 0.584 s/m2 (flat, 101 m2) on four cores; full",
+        "BA 11.1 and 9.68 s/m2. COLMAP through pycolmap on a 140-frame sweep of this kind (measured earlier on this",
+        "machine, docs/../shared/notes/measured.md, not re-run here): 1,718-1,916 s for about 42 m2 (45 s/m2), sparse",
+        "points 0.27-0.34 cm median and 5.0-5.4 cm standard deviation after aligning its cameras to the truth.",
+        "",
+    ]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(L) + "\n")
+    (path.parent / "survey.json").write_text(json.dumps(results, indent=1) + "\n")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenes", nargs="*", default=list(SCENES))
+    ap.add_argument("--full", nargs="*", default=["smooth-slope", "flat"], help="Scenes that also run --ba full.")
+    ap.add_argument("--sites", type=Path, default=Path("/work/tmp-sites"))
+    ap.add_argument("--work", type=Path, default=Path("/work/tmp-sites/bench-survey"))
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks" / "survey.md")
+    a = ap.parse_args()
+    results = {}
+    prev = a.out.parent / "survey.json"
+    if prev.is_file():
+        results = {k: v for k, v in json.loads(prev.read_text()).items() if k in SCENES}
+    for scene in a.scenes:
+        site = _site(a.sites, scene)
+        work = a.work / scene
+        work.mkdir(parents=True, exist_ok=True)
+        results[scene] = bench_scene(site, work, scene in a.full)
+        write_md(results, a.out)
+    print(a.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
