@@ -50,6 +50,10 @@ class BAConfig:
     the point covariances); chi-square with 2 DoF exceeds 5^2 with probability 4e-6."""
     max_iterations: int = 15
     """Levenberg-Marquardt iterations of step one / full BA."""
+    robust_iterations: int = 5
+    """Step-one iterations with robust IRLS weights; after them the observations within ``outlier_gate``
+    are kept and solved by plain least squares (quadratic convergence). Step two does the same after
+    two robust iterations (:func:`refine_points`)."""
     point_iterations: int = 5
     """Gauss-Newton iterations of step two (point-only)."""
     pose_points: int = 4000
@@ -541,9 +545,10 @@ def refine_points(
             w = _robust_weight(s2, loss, loss_scale)[0] * front if robust else gate.astype(np.float64)
             for j, (a, b) in enumerate(_UPPER):
                 jj = JX[:, 0, a] * JX[:, 0, b] + JX[:, 1, a] * JX[:, 1, b]
-                Hg[:, j] += np.bincount(idx, jj * gate, minlength=P)
-                if not final:
+                if robust:  # gated passes: the gated normal matrix is H itself
                     H[:, j] += np.bincount(idx, jj * w, minlength=P)
+                else:
+                    Hg[:, j] += np.bincount(idx, jj * w, minlength=P)
             if not final:
                 wr = r * w[:, None]
                 for a in range(3):
@@ -552,7 +557,9 @@ def refine_points(
             inlier_s[ci][pos] = gate
             sq_px[ci][pos] = s2 / sub.isig**2
             seen[idx] = True
-        H_gate[seen] = Hg[seen]
+        if not robust:
+            H_gate[seen] = Hg[seen]
+            H = Hg
         return H, g
 
     for it in range(iterations + 1):
@@ -561,6 +568,7 @@ def refine_points(
         if it == iterations:  # the last pass only refreshes residuals and covariances of moving points
             one_pass(True, False)
             break
+        # every point ends on a gated pass (its covariance and inlier flags come from it)
         H, g = one_pass(False, it < robust_iterations)
         det, _, dX = _sym3_solve(H[active], g[active])
         good = _well_posed(det, H[active])
@@ -570,6 +578,8 @@ def refine_points(
         X += step
         moving = np.zeros(P, dtype=bool)
         moving[ia[good]] = np.abs(step[ia[good]]).max(axis=1) > tolerance_m
+        if it < robust_iterations:
+            moving[ia[good]] = True
         active = moving
         log.debug("refine_points pass %d: %d moving", it, int(moving.sum()))
 
@@ -725,14 +735,28 @@ def _lm_schur(
     G_frame_all = _indicator(pf, F)
     sym = [0, 1, 2, 1, 3, 4, 2, 4, 5]
 
+    # After ``robust_iterations`` the observations within the gate are frozen and the rest is plain
+    # least squares on them: Gauss-Newton then converges quadratically, where IRLS weights that move
+    # with the residuals only converge linearly.
+    gated: list | None = None
+
     def cost_of(T, X):
         R_cv, t_cv = camera_from_vehicle(T, T_right_left)
         total = 0.0
-        for rs in res:
+        for ci, rs in enumerate(res):
             r, front, _ = rs.evaluate(R_cv, t_cv, X[rs.point], False)
-            _, rho = _robust_weight(np.einsum("ni,ni->n", r, r), cfg.loss, cfg.loss_scale)
-            total += float(np.where(front, rho, 4 * cfg.outlier_gate**2).sum())
+            s2 = np.einsum("ni,ni->n", r, r)
+            if gated is None:
+                rho = _robust_weight(s2, cfg.loss, cfg.loss_scale)[1]
+                total += float(np.where(front, rho, 4 * cfg.outlier_gate**2).sum())
+            else:
+                total += float(np.where(front, s2, 4 * cfg.outlier_gate**2)[gated[ci]].sum())
         return total + _prior_terms(T, T_init, info)[2]
+
+    def weights(ci: int, r: np.ndarray, front: np.ndarray) -> np.ndarray:
+        if gated is None:
+            return _robust_weight(np.einsum("ni,ni->n", r, r), cfg.loss, cfg.loss_scale)[0] * front
+        return gated[ci] * front
 
     def B_of(Xk: np.ndarray) -> np.ndarray:
         B = np.zeros((len(Xk), 3, 6))
@@ -747,10 +771,15 @@ def _lm_schur(
         R_cv, t_cv = camera_from_vehicle(T, T_right_left)
         Vk = np.empty((K, 3, 3))
         gk = np.empty((K, 3))
-        for (_, _, sk), rs, (G_pair, _) in zip(chunks, res, ops, strict=True):
+        if gated is None and it >= cfg.robust_iterations and cfg.loss != "none":
+            gated = []
+            for rs in res:
+                r, front, _ = rs.evaluate(R_cv, t_cv, X[rs.point], False)
+                gated.append((np.einsum("ni,ni->n", r, r) < cfg.outlier_gate**2) & front)
+            cost = cost_of(T, X)
+        for ci, ((_, _, sk), rs, (G_pair, _)) in enumerate(zip(chunks, res, ops, strict=True)):
             r, front, JX = rs.evaluate(R_cv, t_cv, X[rs.point], True)
-            w, _ = _robust_weight(np.einsum("ni,ni->n", r, r), cfg.loss, cfg.loss_scale)
-            w = w * front
+            w = weights(ci, r, front)
             wJ = JX * w[:, None, None]
             h = np.stack(
                 [
