@@ -741,10 +741,16 @@ def _body_mask_T(
     cand = np.flatnonzero(near)
     out = np.zeros(n, bool)
     if cand.size:
-        q = R @ xyz[:, cand]
-        q += t[:, None]
-        np.abs(q, out=q)
-        out[cand] = (q <= h[:, None]).reshape(B, 3, cand.size).all(axis=1).any(axis=0)
+        pc = xyz[:, cand]
+        hit = np.zeros(cand.size, bool)
+        # One (3, 3) product per box (B is 4): a single (3B, 3) product is ten times slower here, as it
+        # takes OpenBLAS's threaded path, which stalls when the cores are busy.
+        for b in range(B):
+            q = Rb[b] @ pc
+            q += t[3 * b : 3 * b + 3, None]
+            np.abs(q, out=q)
+            hit |= (q <= h[3 * b : 3 * b + 3, None]).all(axis=0)
+        out[cand] = hit
     return out
 
 
