@@ -147,3 +147,15 @@ def test_cli_missing_square(tmp_path):
     r = CliRunner().invoke(app, ["calibrate", "c2c", str(tmp_path), "--board", "9x6"])
     assert r.exit_code == 1
     assert "--square" in r.output
+
+
+@pytest.mark.slow
+def test_real_sample_fisheye_model(sample):
+    board = load_board(REPO / "calib" / "board-9x6-30mm.yaml")
+    r = c2c.run(sample, board, config=c2c.C2CConfig(model="equidistant"))
+    assert (
+        r.cameras["left"].distortion_model == "equidistant" and len(r.cameras["left"].distortion_coeffs) == 4
+    )
+    # The lens is not a fisheye, but the equidistant model fits it about as well (measured 0.26 px, 99.43 mm).
+    assert r.cameras["left"].rms_px < 0.35
+    assert abs(np.linalg.norm(r.T_right_left.matrix[:3, 3]) - 0.0998) / 0.0998 < 0.01

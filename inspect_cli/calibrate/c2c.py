@@ -387,7 +387,8 @@ def run(
             Rrl, Trl = out[5], out[6]
     T_rl = make_T(np.asarray(Rrl), np.asarray(Trl).ravel())
 
-    # Stereo RMS over both images with the left board poses re-solved under the final intrinsics.
+    # Stereo RMS over both images with the left board poses re-solved under the final intrinsics and
+    # carried to the right camera by T_right_left.
     sq_err = []
     sq_side: dict[str, list[np.ndarray]] = {"left": [], "right": []}
     rel = []
@@ -398,9 +399,12 @@ def run(
         pl, _ = cl.project(obj @ T_lb[:3, :3].T + T_lb[:3, 3])
         T_rb_s = T_rl @ T_lb
         pr, _ = cr.project(obj @ T_rb_s[:3, :3].T + T_rb_s[:3, 3])
-        sq_side["left"].append(np.sum((pl - det["left"][k]) ** 2, axis=1))
-        sq_side["right"].append(np.sum((pr - det["right"][k]) ** 2, axis=1))
-        sq_err += [sq_side["left"][-1], sq_side["right"][-1]]
+        pr_own, _ = cr.project(obj @ T_rb[:3, :3].T + T_rb[:3, 3])
+        e_l = np.sum((pl - det["left"][k]) ** 2, axis=1)
+        sq_err += [e_l, np.sum((pr - det["right"][k]) ** 2, axis=1)]
+        # Per-camera RMS: each camera with its own board pose (what calibrateCamera reports).
+        sq_side["left"].append(e_l)
+        sq_side["right"].append(np.sum((pr_own - det["right"][k]) ** 2, axis=1))
     stereo_rms = float(np.sqrt(np.mean(np.concatenate(sq_err))))
     # Covariance from the spread of the per-view relative poses: each view is one independent estimate,
     # the joint solution is close to their mean, so its covariance is about their scatter / N.

@@ -357,15 +357,13 @@ def initial_extrinsic(rig: Rig, camera: str, lidar: str, readings: dict) -> np.n
 
 def board_plane_l2l(obs_a: list[PoseObs], obs_b: list[PoseObs], ra: L2CPairResult, rb: L2CPairResult) -> dict:
     """``T_<b>_<a>`` between two LiDARs from the board planes both saw (closed form), and the camera chain."""
-    from .l2l import Patch, solve_plane_pairs
+    from .l2l import Patch, fit_plane_ranges, solve_plane_pairs
 
     def patch(o: PoseObs, off: float) -> Patch:
         P = o.points_lidar
         P = P - P / np.linalg.norm(P, axis=1, keepdims=True) * off
-        c = P.mean(axis=0)
-        n = np.linalg.svd(P - c, full_matrices=False)[2][2]
-        n = -n if n @ c > 0 else n
-        return Patch(n, float(n @ c), c, len(P), 1.0)
+        n, d = fit_plane_ranges(P)
+        return Patch(n, d, P.mean(axis=0), len(P), 1.0)
 
     A = {o.pose: o for o in obs_a}
     pairs = [(patch(A[o.pose], ra.range_offset_m), patch(o, rb.range_offset_m)) for o in obs_b if o.pose in A]

@@ -133,6 +133,33 @@ def _pcd(points: np.ndarray):
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, np.float64)))
 
 
+def fit_plane_ranges(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Plane ``n . p = d`` through LiDAR points ``(N, 3)`` (sensor frame), by least squares on range.
+
+    A LiDAR's noise is along each ray; an SVD (total least squares) plane treats it as isotropic and tilts
+    away from the viewing direction at oblique incidence (0.3-0.4 deg for a 1 m board at 3 cm noise). Here
+    the residual is the range error itself: ``|p| - d / (n . u)``. The normal faces the sensor.
+    """
+    from scipy.optimize import least_squares
+
+    from ..geometry import from_rotvec
+
+    c = points.mean(axis=0)
+    n0 = np.linalg.svd(points - c, full_matrices=False)[2][2]
+    n0 = -n0 if n0 @ c > 0 else n0
+    r = np.linalg.norm(points, axis=1)
+    u = points / r[:, None]
+
+    def res(x):
+        n = from_rotvec(np.array([x[0], x[1], 0.0])) @ n0
+        return r - (x[2] / (u @ n))
+
+    d0 = float(n0 @ c)
+    sol = least_squares(res, np.array([0.0, 0.0, d0]), method="lm", x_scale=np.array([1e-3, 1e-3, 1e-2]))
+    n = from_rotvec(np.array([sol.x[0], sol.x[1], 0.0])) @ n0
+    return n, float(sol.x[2])
+
+
 def extract_patches(points: np.ndarray, cfg: L2LConfig, sigma_m: float) -> list[Patch]:
     """Planes of a scan ``(N, 3)`` (sensor frame), one per RANSAC plane, largest first.
 
@@ -169,13 +196,11 @@ def extract_patches(points: np.ndarray, cfg: L2LConfig, sigma_m: float) -> list[
         if len(q) < cfg.min_plane_points:
             continue
         c = q.mean(axis=0)
-        _, sv, vt = np.linalg.svd(q - c, full_matrices=False)
-        nrm = vt[2]
-        if nrm @ c > 0:  # towards the sensor (origin)
-            nrm = -nrm
-        if abs(nrm @ c) < 0.2:
+        sv = np.linalg.svd(q - c, compute_uv=False)
+        nrm, off = fit_plane_ranges(q)
+        if abs(off) < 0.2:
             continue
-        out.append(Patch(nrm, float(nrm @ c), c, len(q), float(2 * sv[1] / np.sqrt(len(q)))))
+        out.append(Patch(nrm, off, c, len(q), float(2 * sv[1] / np.sqrt(len(q)))))
     return sorted(out, key=lambda p: -p.n_points)
 
 
