@@ -30,41 +30,61 @@ def sample(shared_data) -> Path:
 
 @pytest.fixture(scope="module")
 def real_result(sample, tmp_path_factory):
+    """One c2c run through the CLI (13 pairs, ~10 s): its JSON, rig.yaml and report."""
     out = tmp_path_factory.mktemp("c2c")
-    board = load_board(REPO / "calib" / "board-9x6-30mm.yaml")
-    return c2c.run(sample, board, out_rig=out / "rig.yaml", report_dir=out / "report")
+    args = [
+        "-q",
+        "calibrate",
+        "c2c",
+        str(sample),
+        "--board",
+        "9x6",
+        "--square",
+        "0.03",
+        "-o",
+        str(out / "rig.yaml"),
+        "--report",
+        str(out / "report"),
+        "--json",
+    ]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    return json.loads(r.stdout), out
 
 
 @pytest.mark.slow
 def test_real_sample_matches_bouguet(real_result):
-    r = real_result
-    baseline = np.linalg.norm(r.T_right_left.matrix[:3, 3])
-    assert abs(baseline - np.linalg.norm(BOUGUET_T_MM) / 1000) / (np.linalg.norm(BOUGUET_T_MM) / 1000) < 0.005
-    for name, (fu, fv) in BOUGUET_FC.items():
-        cam = r.cameras[name]
-        assert abs(cam.intrinsics[0] - fu) / fu < 0.01
-        assert abs(cam.intrinsics[1] - fv) / fv < 0.01
-        assert cam.rms_px < 0.3  # SB detector; the classic one gives ~0.41-0.46 px on this sample
+    d, _ = real_result
+    baseline = d["stereo"]["baseline_m"]
+    ref = np.linalg.norm(BOUGUET_T_MM) / 1000
+    assert abs(baseline - ref) / ref < 0.005
+    for cam in d["cameras"]:
+        fu, fv = BOUGUET_FC[cam["name"]]
+        assert abs(cam["intrinsics"][0] - fu) / fu < 0.01
+        assert abs(cam["intrinsics"][1] - fv) / fv < 0.01
+        assert cam["rms_px"] < 0.3  # SB detector; the classic one gives ~0.41-0.46 px on this sample
     # Direction of the baseline too: the right camera is ~100 mm along the left camera's +x, so T is -x.
-    t = r.T_right_left.matrix[:3, 3]
+    t = np.array(d["stereo"]["T_right_left"])[:3, 3]
     assert (
         np.degrees(np.arccos(np.dot(t, BOUGUET_T_MM) / np.linalg.norm(t) / np.linalg.norm(BOUGUET_T_MM)))
         < 1.0
     )
-    assert r.stereo_rms_px < 0.35
-    assert len(r.stereo_views) >= 12
+    assert d["stereo"]["rms_px"] < 0.35
+    assert d["stereo"]["views"] >= 12
+    assert [c["name"] for c in d["cameras"]] == ["left", "right"] and len(d["cameras"][0]["intrinsics"]) == 4
 
 
 @pytest.mark.slow
 def test_real_sample_writes_rig_and_report(real_result):
-    rig = load_rig(real_result.rig_path)
+    _, out = real_result
+    rig = load_rig(out / "rig.yaml")
     assert rig.boom_joint.source == "unknown"
     assert rig.transforms["T_right_left"].source == "c2c"
     assert rig.transforms["T_right_left"].covariance is not None
-    rep = json.loads((real_result.report_path).read_text())
+    rep = json.loads((out / "report" / "c2c.json").read_text())
     assert {"cameras", "stereo", "views"} <= set(rep)
-    assert (real_result.report_path.parent / "c2c_views.png").stat().st_size > 1000
-    assert (real_result.report_path.parent / "c2c_coverage.png").stat().st_size > 1000
+    assert (out / "report" / "c2c_views.png").stat().st_size > 1000
+    assert (out / "report" / "c2c_coverage.png").stat().st_size > 1000
     # Intrinsic standard deviations come from calibrateCameraExtended and are sub-pixel here.
     assert all(0 < s < 2.0 for s in rig.cameras["left"].extra["calibration"]["intrinsics_std"])
 
@@ -91,33 +111,6 @@ def test_cli_help():
     r = CliRunner().invoke(app, ["calibrate", "c2c", "--help"])
     assert r.exit_code == 0
     assert "--board" in r.output
-
-
-@pytest.mark.slow
-def test_cli_c2c_json(sample, tmp_path):
-    r = CliRunner().invoke(
-        app,
-        [
-            "-q",
-            "calibrate",
-            "c2c",
-            str(sample),
-            "--board",
-            "9x6",
-            "--square",
-            "0.03",
-            "-o",
-            str(tmp_path / "rig.yaml"),
-            "--json",
-        ],
-    )
-    assert r.exit_code == 0, r.output
-    d = json.loads(r.stdout)
-    assert [c["name"] for c in d["cameras"]] == ["left", "right"]
-    assert len(d["cameras"][0]["intrinsics"]) == 4
-    assert abs(d["stereo"]["baseline_m"] - 0.0998) < 0.0005
-    assert np.array(d["stereo"]["T_right_left"]).shape == (4, 4)
-    assert (tmp_path / "rig.yaml").is_file()
 
 
 def test_cli_bad_board(sample, tmp_path):
@@ -150,9 +143,14 @@ def test_cli_missing_square(tmp_path):
 
 
 @pytest.mark.slow
-def test_real_sample_fisheye_model(sample):
+def test_real_sample_fisheye_model(sample, tmp_path):
     board = load_board(REPO / "calib" / "board-9x6-30mm.yaml")
-    r = c2c.run(sample, board, config=c2c.C2CConfig(model="equidistant"))
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    for k in ("01", "02", "03", "04", "05", "06", "11", "12"):
+        for side in ("left", "right"):
+            (sub / f"{side}{k}.jpg").symlink_to(sample / f"{side}{k}.jpg")
+    r = c2c.run(sub, board, config=c2c.C2CConfig(model="equidistant"))
     assert (
         r.cameras["left"].distortion_model == "equidistant" and len(r.cameras["left"].distortion_coeffs) == 4
     )

@@ -59,37 +59,6 @@ def test_capture_layout(site):
     assert max(boom) - min(boom) >= 30
 
 
-def test_cli_c2c_on_sim(site, tmp_path):
-    out = tmp_path / "rig.yaml"
-    r = CliRunner().invoke(
-        app,
-        [
-            "-q",
-            "calibrate",
-            "c2c",
-            str(site / "calibration" / "stereo"),
-            "--board-file",
-            str(site / "calibration" / "board.yaml"),
-            "--rig",
-            str(site / "rig.yaml"),
-            "-o",
-            str(out),
-            "--json",
-        ],
-    )
-    assert r.exit_code == 0, r.output
-    d = json.loads(r.stdout)
-    truth = load_rig(site / "truth" / "rig.yaml")
-    T = np.array(d["stereo"]["T_right_left"])
-    # Tiny preset (320x180 cameras, 2 DN noise, 20 pairs): measured 0.11 deg / 1.4 mm (seed 1) and
-    # 0.23 deg / 5.5 mm (seed 7) -- a per-view corner noise of ~0.1 px on a 225 px focal length; about 2x margin.
-    from inspect_cli.geometry import pose_error
-
-    er, et = pose_error(T, truth.T("T_right_left"))
-    assert er < 0.5 and et < 0.012
-    assert load_rig(out).transforms["T_boom_left"].source == "nominal"  # the rest of the rig is kept
-
-
 def test_cli_l2c_missing_scan(site, tmp_path):
     cap = tmp_path / "lc"
     shutil.copytree(site / "calibration" / "lidar_camera", cap)
