@@ -267,3 +267,19 @@ def test_cli_survey_bad_method(tiny_site, tiny_prior, tmp_path):  # noqa: F811
     )
     assert r.exit_code == 1 and "--method" in r.output
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_blurred_frames_are_detected_and_dropped(tmp_path, tiny_prior):
+    """A quarter of the frames motion-blurred (9-16 px): the variance-of-Laplacian check finds exactly those."""
+    from inspect_cli.simulate.run import config_for, simulate
+
+    site = tmp_path / "blur"
+    simulate(site, config_for("smooth-slope", "tiny", 0, calibration=False, blur_fraction=0.25))
+    truth = sorted(int(r[0]) for r in list(csv.reader(open(site / "truth" / "blurred_frames.csv")))[1:])
+    assert len(truth) == 3
+    r = sr.run(site, site / "truth" / "rig.yaml", tiny_prior, tmp_path / "out", FAST)
+    assert sorted(r.summary["blurred_frames"]) == truth
+    assert r.summary["frames_used"] == 12 - len(truth)
+    e = ev.evaluate(tmp_path / "out", site / "truth" / "asbuilt.tif")
+    assert e["aligned"]["median_abs_cm"] < 1.5

@@ -289,6 +289,15 @@ class Tracks:
     """(F,) fraction of predicted patches tracked, NaN where not a target."""
 
 
+def _se3_power(D: np.ndarray, s: float) -> np.ndarray:
+    """``D ** s`` for a rigid transform (the screw motion scaled), via the matrix logarithm."""
+    from scipy.linalg import expm, logm
+
+    out = np.real(expm(s * logm(D)))
+    out[3] = [0.0, 0.0, 0.0, 1.0]
+    return out
+
+
 def _pose_from_pnp(
     cam, X: np.ndarray, uv: np.ndarray, T_guess: np.ndarray, thresh_px: float
 ) -> tuple[np.ndarray | None, int]:
@@ -424,16 +433,11 @@ def track_sweep(
             if len(history) >= 2:
                 a, b = history[-2], history[-1]
                 D = T[b] @ invert(T[a])
-                s = max(
-                    1,
-                    int(
-                        round(
-                            (sweep.timestamps_s[j] - sweep.timestamps_s[b])
-                            / max(sweep.timestamps_s[b] - sweep.timestamps_s[a], 1e-9)
-                        )
-                    ),
+                # Constant velocity in time: the motion a -> b scaled to b -> j (frames may have been dropped).
+                s = (sweep.timestamps_s[j] - sweep.timestamps_s[b]) / max(
+                    sweep.timestamps_s[b] - sweep.timestamps_s[a], 1e-9
                 )
-                T_pred = np.linalg.matrix_power(D, s) @ T[b]
+                T_pred = _se3_power(D, s) @ T[b]
             else:
                 T_pred = T_init[j] @ invert(T_init[pj]) @ T[pj]
             Xs, us = [], []
@@ -565,7 +569,9 @@ def _fast_fn(config: SurveyConfig, cam):
         small = img
         for _ in range(f):
             small = cv2.pyrDown(small)
-        uv, _ = tk.detect_fast(small, config.features_per_image, threshold=config.fast_threshold, border_px=border)
+        uv, _ = tk.detect_fast(
+            small, config.features_per_image, threshold=config.fast_threshold, border_px=border
+        )
         return (uv + 0.5) * 2**f - 0.5
 
     return fn
@@ -775,7 +781,10 @@ def run(
 
     # Blurred frames.
     t0 = time.perf_counter()
-    scores = np.array([tk.blur_score(sweep.read(k)) for k in progress(range(len(sweep)), "blur check")])
+    blur_level = klt_for(config.klt, rig.camera("left"), config.track_width_px).finest_level + 1
+    scores = np.array(
+        [tk.blur_score(sweep.read(k), blur_level) for k in progress(range(len(sweep)), "blur check")]
+    )
     blurred = scores < config.blur_ratio * np.median(scores)
     kept = np.flatnonzero(~blurred)
     if blurred.any():
@@ -805,6 +814,7 @@ def run(
     # Blur that the Laplacian missed shows up as a collapse of the tracking success.
     med_succ = np.nanmedian(sp.frame_success)
     collapsed = np.flatnonzero(sp.frame_success < 0.3 * med_succ)
+    log.info("tracking success per frame: %s", np.round(sp.frame_success, 2).tolist())
     obs = sp.obs
     if collapsed.size:
         log.warning("dropping %d frame(s) where tracking collapsed: %s", collapsed.size, collapsed.tolist())

@@ -413,7 +413,9 @@ def track_fb(
     if idx.size == 0:
         return fwd
     # Back-tracking starts at the answer: full resolution and a few iterations are enough.
-    back_cfg = KltConfig(**{**config.__dict__, "levels": config.finest_level + 1, "iterations": min(4, config.iterations)})
+    back_cfg = KltConfig(
+        **{**config.__dict__, "levels": config.finest_level + 1, "iterations": min(4, config.iterations)}
+    )
     btmpl = templates(tgt_pyr[: back_cfg.levels], fwd.uv_px[idx], config.half_px)
     bwd = track(btmpl, ref_pyr[: back_cfg.levels], uv_ref[idx], np.linalg.inv(fwd.A[idx]), back_cfg)
     ok = fwd.ok.copy()
@@ -588,6 +590,12 @@ def in_image(cam: Camera, uv: np.ndarray, margin_px: float) -> np.ndarray:
     )
 
 
-def blur_score(img: np.ndarray) -> float:
-    """Variance of the Laplacian: drops sharply in a motion-blurred frame."""
+def blur_score(img: np.ndarray, level: int = 1) -> float:
+    """Variance of the Laplacian at pyramid ``level``: drops sharply in a motion-blurred frame.
+
+    Taken below full resolution because there the sensor noise, which blur does not remove (it is
+    added after the exposure), dominates the Laplacian.
+    """
+    for _ in range(level):
+        img = cv2.pyrDown(img)
     return float(cv2.Laplacian(img, cv2.CV_32F).var())

@@ -31,9 +31,24 @@ ROOT = Path(__file__).resolve().parents[2]
 INSPECT = str(ROOT / ".venv" / "bin" / "inspect")
 SCENES = ("smooth-slope", "crater-slope", "uneven-slope", "flat")
 PAPER_II = {  # Table II of the paper, cm: (median, std) per row and scene
-    "LiDAR only": {"smooth-slope": (2.7, 6.0), "crater-slope": (1.4, 5.9), "uneven-slope": (0.8, 8.8), "flat": (3.0, 4.2)},
-    "Single-view stereo": {"smooth-slope": (1.5, 13.4), "crater-slope": (1.5, 4.2), "uneven-slope": (2.8, 3.7), "flat": (9.1, 4.0)},
-    "Multi-view stereo": {"smooth-slope": (0.4, 4.7), "crater-slope": (0.6, 2.8), "uneven-slope": (0.8, 7.0), "flat": (0.5, 2.7)},
+    "LiDAR only": {
+        "smooth-slope": (2.7, 6.0),
+        "crater-slope": (1.4, 5.9),
+        "uneven-slope": (0.8, 8.8),
+        "flat": (3.0, 4.2),
+    },
+    "Single-view stereo": {
+        "smooth-slope": (1.5, 13.4),
+        "crater-slope": (1.5, 4.2),
+        "uneven-slope": (2.8, 3.7),
+        "flat": (9.1, 4.0),
+    },
+    "Multi-view stereo": {
+        "smooth-slope": (0.4, 4.7),
+        "crater-slope": (0.6, 2.8),
+        "uneven-slope": (0.8, 7.0),
+        "flat": (0.5, 2.7),
+    },
 }
 
 
@@ -44,7 +59,22 @@ def _site(sites: Path, scene: str) -> Path:
             return p
     p = sites / f"{scene}-standard-seed0"
     print(f"simulating {p} ...", file=sys.stderr)
-    subprocess.run([INSPECT, "-q", "simulate", str(p), "--scene", scene, "--preset", "standard", "--seed", "0", "--force"], check=True)
+    subprocess.run(
+        [
+            INSPECT,
+            "-q",
+            "simulate",
+            str(p),
+            "--scene",
+            scene,
+            "--preset",
+            "standard",
+            "--seed",
+            "0",
+            "--force",
+        ],
+        check=True,
+    )
     return p
 
 
@@ -61,7 +91,12 @@ def _timed(cmd: list[str]) -> tuple[dict, float, float]:
 
 
 def _evaluate(out: Path, site: Path) -> dict:
-    r = subprocess.run([INSPECT, "-q", "evaluate", str(out), "--reference", str(site / "truth" / "asbuilt.tif"), "--json"], capture_output=True, text=True, check=True)
+    r = subprocess.run(
+        [INSPECT, "-q", "evaluate", str(out), "--reference", str(site / "truth" / "asbuilt.tif"), "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return json.loads(r.stdout)
 
 
@@ -75,10 +110,29 @@ def bench_scene(site: Path, work: Path, full: bool) -> dict:
         if key == "full" and not full:
             continue
         out = work / f"out-{key}"
-        s, w, m = _timed([INSPECT, "-q", "survey", str(site), "--rig", str(rig), "--prior", str(prior), "-o", str(out), "--force", "--json", *extra])
+        s, w, m = _timed(
+            [
+                INSPECT,
+                "-q",
+                "survey",
+                str(site),
+                "--rig",
+                str(rig),
+                "--prior",
+                str(prior),
+                "-o",
+                str(out),
+                "--force",
+                "--json",
+                *extra,
+            ]
+        )
         res[key] = {"survey": s, "eval": _evaluate(out, site), "wall_s": w, "peak_gb": m}
-        print(f"{site.name} {key}: {json.dumps({k: res[key]['eval'][k] for k in ('median_abs_cm', 'std_cm')})} aligned "
-              f"{json.dumps({k: res[key]['eval']['aligned'][k] for k in ('median_abs_cm', 'std_cm')})} {w:.0f} s", file=sys.stderr)
+        print(
+            f"{site.name} {key}: {json.dumps({k: res[key]['eval'][k] for k in ('median_abs_cm', 'std_cm')})} aligned "
+            f"{json.dumps({k: res[key]['eval']['aligned'][k] for k in ('median_abs_cm', 'std_cm')})} {w:.0f} s",
+            file=sys.stderr,
+        )
     return res
 
 
@@ -114,7 +168,10 @@ def write_md(results: dict, path: Path) -> None:
     for label, d in PAPER_II.items():
         L.append(f"| paper: {label} | " + " | ".join(f"{d[s][0]} | {d[s][1]}" for s in scenes) + " |")
     L += ["", "Coverage (fraction of the ROI's reference cells with a survey elevation) and area:", ""]
-    L += ["| Scene | LiDAR coverage | single-view area m2 | multi-view area m2 | multi-view coverage | multi-view points |", "|---|---|---|---|---|---|"]
+    L += [
+        "| Scene | LiDAR coverage | single-view area m2 | multi-view area m2 | multi-view coverage | multi-view points |",
+        "|---|---|---|---|---|---|",
+    ]
     for s in scenes:
         r = results[s]
         L.append(
@@ -122,7 +179,10 @@ def write_md(results: dict, path: Path) -> None:
             f"{r['multi']['eval']['coverage']:.2f} | {r['multi']['survey']['points']} |"
         )
     L += ["", "### Table I layout: computation time", ""]
-    L += ["| Scene | Method | Area m2 | Wall s | s/m2 | BA s | peak memory GB | aligned median cm |", "|---|---|---|---|---|---|---|---|"]
+    L += [
+        "| Scene | Method | Area m2 | Wall s | s/m2 | BA s | peak memory GB | aligned median cm |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for s in scenes:
         for key, label in (("multi", "two-step BA"), ("full", "full BA"), ("single", "single-view")):
             r = results[s].get(key)
@@ -155,7 +215,9 @@ def write_md(results: dict, path: Path) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenes", nargs="*", default=list(SCENES))
-    ap.add_argument("--full", nargs="*", default=["smooth-slope", "flat"], help="Scenes that also run --ba full.")
+    ap.add_argument(
+        "--full", nargs="*", default=["smooth-slope", "flat"], help="Scenes that also run --ba full."
+    )
     ap.add_argument("--sites", type=Path, default=Path("/work/tmp-sites"))
     ap.add_argument("--work", type=Path, default=Path("/work/tmp-sites/bench-survey"))
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks" / "survey.md")
