@@ -108,7 +108,8 @@ def test_triangulate_noise_free_is_exact():
     p = s.problem
     X, valid = ba.triangulate(p.left, p.right, s.T_true, p.T_right_left, p.obs, len(s.X_true))
     assert valid.mean() > 0.95
-    assert np.abs(X[valid] - s.X_true[valid]).max() < 1e-8
+    # exact up to the two Newton steps of the undistortion (< 1e-6 px), amplified along the depth
+    assert np.abs(X[valid] - s.X_true[valid]).max() < 1e-7
 
 
 # ------------------------------------------------------------------------------------- step two

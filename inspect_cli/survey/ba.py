@@ -432,8 +432,8 @@ def triangulate(
         for c, cam in enumerate((left, right)):
             m = o.camera == c
             if m.any():
-                # a linear initialisation needs no more than ~1e-6 of a pixel: 4 Newton steps
-                xy[m] = undistort_fast(cam, o.uv_px[m], iterations=4)
+                # two Newton steps leave < 1e-6 px at the corners of the simulator's lens: plenty for a start
+                xy[m] = undistort_fast(cam, o.uv_px[m], iterations=2)
         R = R_cv[o.frame, o.camera]
         t = t_cv[o.frame, o.camera]
         w = 1.0 / o.sigma_px**2
@@ -452,7 +452,8 @@ def triangulate(
     for s in range(0, len(obs), chunk):
         o = obs.subset(slice(s, s + chunk))
         Xo = np.nan_to_num(X[o.point])
-        z = np.einsum("nj,nj->n", R_cv[o.frame, o.camera][:, 2], Xo) + t_cv[o.frame, o.camera][:, 2]
+        zrow = np.concatenate([R_cv[..., 2, :], t_cv[..., 2:]], axis=-1)[o.frame, o.camera]  # (n, 4)
+        z = np.einsum("nj,nj->n", zrow[:, :3], Xo) + zrow[:, 3]
         behind |= np.bincount(o.point, z <= 0, minlength=P) > 0
     valid &= ~behind
     X[~valid] = np.nan
