@@ -760,6 +760,7 @@ def run(
     from . import ba
 
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     config.validate()
     if not isinstance(rig, Rig):
         rig = load_rig(rig)
@@ -777,7 +778,7 @@ def run(
     cov = ba.pose_prior_covariance(rig, sweep.readings_deg)
     timings["poses"] = time.perf_counter() - t0
     if config.method == "single-view":
-        return _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0)
+        return _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0, cpu0)
 
     # Blurred frames.
     t0 = time.perf_counter()
@@ -930,12 +931,14 @@ def run(
         wall = time.perf_counter() - wall0
         summary["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
         summary["seconds"] = round(wall, 3)
+        summary["cpu_s"] = round(time.process_time() - cpu0, 3)
         summary["s_per_m2"] = wall / area if area > 0 else None
         _write_outputs(tmp, pts, szk, dem, T_out, summary)
         timings["write"] = time.perf_counter() - t0
         wall = time.perf_counter() - wall0
         summary["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
         summary["seconds"] = round(wall, 3)
+        summary["cpu_s"] = round(time.process_time() - cpu0, 3)
         summary["s_per_m2"] = wall / area if area > 0 else None
         (tmp / "survey.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
     summary["output"] = str(out_dir)
@@ -995,7 +998,7 @@ def _align_chain(T_track: np.ndarray, T_kin: np.ndarray, kept: np.ndarray) -> np
 # Baseline: single-view stereo (Table II's second row)
 
 
-def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0) -> SurveyResult:
+def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0, cpu0) -> SurveyResult:
     """One stereo pair, rectified (cv2.stereoRectify), matched densely (StereoSGBM), no sweep and no BA.
 
     The pair is placed by its joint readings alone, so its absolute error includes the full swing
@@ -1094,6 +1097,7 @@ def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wa
         wall = time.perf_counter() - wall0
         summary["timings_s"] = {k_: round(v, 3) for k_, v in timings.items()}
         summary["seconds"] = round(wall, 3)
+        summary["cpu_s"] = round(time.process_time() - cpu0, 3)
         summary["s_per_m2"] = wall / area if area > 0 else None
         (tmp / "survey.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
     summary["output"] = str(out_dir)
