@@ -318,7 +318,23 @@ def select_board_points(
     n_pred = T_board_lidar[2, :3]  # board z in the LiDAR frame
     if abs(float(n @ n_pred)) / np.linalg.norm(n) < np.cos(np.radians(25)):
         return cand[:0]
-    return cand[np.asarray(inl, dtype=np.int64)]
+    sel = cand[np.asarray(inl, dtype=np.int64)]
+    # RANSAC's plane comes from 3 points and is tilted by up to a degree; its inlier band truncates the
+    # noise asymmetrically and biases any fit towards that tilt. Re-select about the refitted plane with
+    # a band on the range error (the LiDAR's noise is along the ray), wider than RANSAC's.
+    from .l2l import fit_plane_ranges
+
+    sigma = ransac_tol_m / 2.5
+    r = np.linalg.norm(cand, axis=1)
+    u = cand / r[:, None]
+    for _ in range(3):
+        if len(sel) < 10:
+            break
+        nf, df = fit_plane_ranges(sel)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = r - df / (u @ nf)
+        sel = cand[np.abs(e) < 3.5 * sigma]
+    return sel
 
 
 def read_index(capture_dir: Path) -> dict:
