@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import ParameterError
@@ -126,6 +127,28 @@ def sweep_ground_scan(capture_dir: Path, rig: Rig, lidar: str):
     return _points(capture_dir / cols[f"scan_{lidar}"][0], rig.lidars[lidar].range_offset_m)
 
 
+@dataclass(frozen=True)
+class AllResult:
+    """The four steps of `calibrate all` and the difference to the simulator's truth (None for real sites)."""
+
+    c2c: object
+    l2c: object
+    l2l: object
+    s2v: object
+    rig_path: Path
+    vs_truth: dict | None
+
+    def summary(self) -> dict:
+        return {
+            "c2c": self.c2c.summary(),
+            "l2c": self.l2c.summary(),
+            "l2l": self.l2l.summary(),
+            "s2v": self.s2v.summary(),
+            "rig": str(self.rig_path),
+            "vs_truth": self.vs_truth,
+        }
+
+
 def run_all(site_dir: Path, out: Path | None = None, report_dir: Path | None = None):
     """`inspect calibrate all SITE`: c2c, l2c, l2l + s2v on a site's calibration captures, from its nominal rig.yaml.
 
@@ -133,8 +156,6 @@ def run_all(site_dir: Path, out: Path | None = None, report_dir: Path | None = N
     ``calibration_report/``). When the site has ``truth/rig.yaml`` (simulated), the result also holds
     the difference to it.
     """
-    from dataclasses import dataclass
-
     from ..site import load_site
     from . import c2c as c2c_step
     from . import diff as diff_step
@@ -154,25 +175,6 @@ def run_all(site_dir: Path, out: Path | None = None, report_dir: Path | None = N
     r4 = s2v_step.run(
         r3, r2.rig, sweep_ground_scan(cal / "boom_sweep", r2.rig, r3.target), out_rig=out, report_dir=rep
     )
-
-    @dataclass(frozen=True)
-    class AllResult:
-        c2c: object
-        l2c: object
-        l2l: object
-        s2v: object
-        rig_path: Path
-        vs_truth: dict | None
-
-        def summary(self) -> dict:
-            return {
-                "c2c": self.c2c.summary(),
-                "l2c": self.l2c.summary(),
-                "l2l": self.l2l.summary(),
-                "s2v": self.s2v.summary(),
-                "rig": str(self.rig_path),
-                "vs_truth": self.vs_truth,
-            }
 
     truth = site.truth_dir / "rig.yaml"
     vs = diff_step.diff_rigs(load_rig(truth), r4.rig).summary() if truth.is_file() else None
