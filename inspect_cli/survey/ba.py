@@ -53,9 +53,13 @@ class BAConfig:
     robust_iterations: int = 5
     """Step-one iterations with robust IRLS weights; after them the observations within ``outlier_gate``
     are kept and solved by plain least squares (quadratic convergence). Step two does the same after
-    two robust iterations (:func:`refine_points`)."""
-    point_iterations: int = 5
+    ``point_robust_iterations`` (:func:`refine_points`)."""
+    point_iterations: int = 6
     """Gauss-Newton iterations of step two (point-only)."""
+    point_robust_iterations: int = 4
+    """Step-two iterations with robust IRLS weights before the gated least squares. Fewer leave points
+    with two gross outliers among six views inside the gate (2: 1.6 % of inliers lost and a 12 cm
+    elevation standard deviation on the benchmark's dense points; 4: 0.07 % and 4 cm)."""
     pose_points: int = 4000
     """Points sampled for step one of the two-step BA (the paper: thousands suffice)."""
     min_views: int = 3
@@ -470,13 +474,13 @@ def refine_points(
     T_right_left: np.ndarray,
     obs: Observations,
     points_init: np.ndarray,
-    iterations: int = 5,
+    iterations: int = 6,
     loss: str = "cauchy",
     loss_scale: float = 2.0,
     outlier_gate: float = 5.0,
     tolerance_m: float = 1e-5,
     chunk: int = 2_000_000,
-    robust_iterations: int = 2,
+    robust_iterations: int = 4,
 ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """Point-only bundle adjustment: poses fixed, every point refined alone (step two).
 

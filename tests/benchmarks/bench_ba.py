@@ -47,7 +47,9 @@ def _sparse():
 def _combined(n_dense: int):
     """Sparse (first SPARSE points) + dense points of the same sweep in one problem."""
     s = _sparse()
-    d = make_problem(frames=FRAMES, points=n_dense, swing_range_deg=SWEEP, max_views=6, min_views=2, seed=0, point_seed=2)
+    d = make_problem(
+        frames=FRAMES, points=n_dense, swing_range_deg=SWEEP, max_views=6, min_views=2, seed=0, point_seed=2
+    )
     a, b = s.problem.obs, d.problem.obs
     P = len(s.X_true)
     obs = Observations(
@@ -59,7 +61,13 @@ def _combined(n_dense: int):
     )
     p = s.problem
     prob = BAProblem(
-        p.left, p.right, p.T_right_left, p.T_vehicle_left_init, p.pose_prior_cov, np.r_[p.points_init, d.problem.points_init], obs
+        p.left,
+        p.right,
+        p.T_right_left,
+        p.T_vehicle_left_init,
+        p.pose_prior_cov,
+        np.r_[p.points_init, d.problem.points_init],
+        obs,
     )
     return prob, s.T_true, np.r_[s.X_true, d.X_true]
 
@@ -75,14 +83,22 @@ def _pose_stats(T, T_true) -> dict:
     }
 
 
-def _z_stats(X, X_true) -> dict:
+def _z_stats(X, X_true, cov=None) -> dict:
     dz = X[:, 2] - X_true[:, 2]
     ok = np.isfinite(dz)
-    return {
+    out = {
         "median_abs_dz_cm": float(100 * np.median(np.abs(dz[ok]))),
         "std_dz_cm": float(100 * np.std(dz[ok])),
+        "p95_abs_dz_cm": float(100 * np.percentile(np.abs(dz[ok]), 95)),
         "points_ok": int(ok.sum()),
     }
+    if cov is not None:
+        # as the survey keeps them: a reported elevation sigma of 5 cm or better
+        good = ok & (np.sqrt(np.abs(cov[:, 2, 2])) <= 0.05)
+        out["kept_sigma5cm"] = int(good.sum())
+        out["std_dz_kept_cm"] = float(100 * np.std(dz[good]))
+        out["median_abs_dz_kept_cm"] = float(100 * np.median(np.abs(dz[good])))
+    return out
 
 
 def stage(name: str, n_dense: int) -> dict:
@@ -114,7 +130,7 @@ def stage(name: str, n_dense: int) -> dict:
         out["step_seconds"] = r.seconds
         out["rms_px"] = r.rms_px
         out["poses"] = _pose_stats(r.T_vehicle_left, T_true)
-        out["z"] = _z_stats(r.points, X_true)
+        out["z"] = _z_stats(r.points, X_true, r.point_cov)
         np.save(f"/tmp/bench_ba_{name}_z.npy", r.points[:, 2])
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return out
@@ -133,6 +149,10 @@ def main() -> None:
     ap.add_argument("--stage")
     ap.add_argument("--dense", type=int, default=1_500_000)
     ap.add_argument("--skip", default="", help="comma-separated stages to skip (e.g. step1:gtsam,full)")
+    ap.add_argument(
+        "--only", default="", help="comma-separated stages to (re)run; the others come from --results"
+    )
+    ap.add_argument("--results", default="/tmp/bench_ba_results.json", help="stage results kept between runs")
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "ba.md"))
     a = ap.parse_args()
     if a.stage:
@@ -141,6 +161,9 @@ def main() -> None:
     skip = set(a.skip.split(",")) if a.skip else set()
     one = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     results = {}
+    only = set(a.only.split(",")) if a.only else None
+    if only is not None and Path(a.results).exists():
+        results = json.loads(Path(a.results).read_text())
     for name, env in [
         ("step1:numpy", one),
         ("step1:numpy@2threads", {}),
@@ -149,12 +172,13 @@ def main() -> None:
         ("two_step", one),
         ("full", one),
     ]:
-        if name in skip:
+        if name in skip or (only is not None and name not in only):
             continue
         t = time.perf_counter()
         results[name] = _run(name.split("@")[0], a.dense, env)
         print(f"{name}: {time.perf_counter() - t:.1f} s wall (incl. problem generation)", file=sys.stderr)
         print(json.dumps(results[name]), file=sys.stderr)
+    Path(a.results).write_text(json.dumps(results))
     write_md(results, a.dense, Path(a.out))
 
 
@@ -199,17 +223,23 @@ def write_md(results: dict, n_dense: int, path: Path) -> None:
         "",
         "## Two-step vs full BA (numpy backend, 1 BLAS thread), same tracks",
         "",
-        "| method | points | obs | wall s | CPU s | steps (s) | median abs dz cm | std dz cm | peak MB |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| method | points | obs | wall s | CPU s | steps (s) | median abs dz cm | std dz cm | p95 abs dz cm | kept (sigma_z <= 5 cm): n, median, std cm | peak MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for k in ("two_step", "full"):
         r = results.get(k)
         if not r or "error" in r:
             continue
         steps = ", ".join(f"{a} {b:.2f}" for a, b in r["step_seconds"].items())
+        z = r["z"]
+        kept = (
+            f"{z['kept_sigma5cm']}, {z['median_abs_dz_kept_cm']:.4f}, {z['std_dz_kept_cm']:.3f}"
+            if "kept_sigma5cm" in z
+            else "n/a"
+        )
         lines.append(
             f"| {k} | {r['points']} | {r['observations']} | {r['seconds']:.2f} | {r['cpu_seconds']:.2f} | {steps} | "
-            f"{r['z']['median_abs_dz_cm']:.4f} | {r['z']['std_dz_cm']:.3f} | {r['peak_rss_mb']:.0f} |"
+            f"{z['median_abs_dz_cm']:.4f} | {z['std_dz_cm']:.3f} | {_f(z.get('p95_abs_dz_cm'), '{:.3f}')} | {kept} | {r['peak_rss_mb']:.0f} |"
         )
     ts, fu = results.get("two_step"), results.get("full")
     if ts and fu and "error" not in ts and "error" not in fu:
