@@ -57,7 +57,7 @@ SIM_BOARDS = {
 }
 PRESET_SIZES = {
     "tiny": dict(stereo_pairs=20, lidar_poses=12, sweep_steps=6),
-    "standard": dict(stereo_pairs=24, lidar_poses=20, sweep_steps=9),
+    "standard": dict(stereo_pairs=24, lidar_poses=24, sweep_steps=9),
 }
 
 
@@ -329,7 +329,7 @@ def write_calibration_captures(
         xy = cams["left"].undistort_normalized(
             np.array([[gu * cams["left"].width, gv * cams["left"].height]])
         )[0]
-        target = np.array([xy[0], xy[1], 1.0]) * rng.uniform(1.8, 4.0)
+        target = np.array([xy[0], xy[1], 1.0]) * rng.uniform(1.5, 5.0)
         T_wb = _board_facing(
             T_v["left"], target, board, rng.uniform(15, 45), rng.uniform(0, 360), rng.uniform(-15, 15)
         )

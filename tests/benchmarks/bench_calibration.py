@@ -42,6 +42,7 @@ def main() -> None:
     ap.add_argument("--preset", default="standard")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--root", default=None, help="Reuse/keep captures here.")
+    ap.add_argument("--out", default=str(REPO / "docs" / "benchmarks" / "calibration.md"))
     args = ap.parse_args()
     root = Path(args.root or tempfile.mkdtemp(prefix="bench_calib_"))
     cfg = config_for("flat", args.preset, args.seed)
@@ -262,7 +263,7 @@ def main() -> None:
         "`T_boom_lidar_boom` and `T_boom_left` differ from the truth by the CAD error of those conventions (last rows) while",
         "every sensor-to-sensor transform at any boom reading (the `T_lidar_cabin_*` rows) is what the survey depends on.",
     ]
-    out = REPO / "docs" / "benchmarks" / "calibration.md"
+    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
