@@ -321,6 +321,9 @@ def write_calibration_captures(
     tries = 0
     from .run import POSE_COLUMNS, _pose_row
 
+    # Squares of at least 10 px so the corners are found: up to 5 m at 1280x720, ~2.7 m at 320x180.
+    d_max = min(5.0, cams["left"].intrinsics[0] * board.square_m / 10.0)
+    d_min = min(1.5, 0.6 * d_max)
     while n_lc < sizes["lidar_poses"] and tries < 4000:
         tries += 1
         # Spread over the view and over range: the range offset is only separable from the translation
@@ -329,7 +332,7 @@ def write_calibration_captures(
         xy = cams["left"].undistort_normalized(
             np.array([[gu * cams["left"].width, gv * cams["left"].height]])
         )[0]
-        target = np.array([xy[0], xy[1], 1.0]) * rng.uniform(1.5, 5.0)
+        target = np.array([xy[0], xy[1], 1.0]) * rng.uniform(d_min, d_max)
         T_wb = _board_facing(
             T_v["left"], target, board, rng.uniform(15, 45), rng.uniform(0, 360), rng.uniform(-15, 15)
         )
