@@ -291,6 +291,10 @@ class Tracks:
 
 def _se3_power(D: np.ndarray, s: float) -> np.ndarray:
     """``D ** s`` for a rigid transform (the screw motion scaled), via the matrix logarithm."""
+    k = int(round(s))
+    if abs(s - k) < 0.05 and k >= 0:
+        # The usual case (no dropped frame): an integer power, no matrix logarithm needed.
+        return np.linalg.matrix_power(D, k)
     from scipy.linalg import expm, logm
 
     out = np.real(expm(s * logm(D)))

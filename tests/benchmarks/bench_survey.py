@@ -189,8 +189,10 @@ def write_md(results: dict, path: Path) -> None:
             if r is None:
                 continue
             sv = r["survey"]
+            cpu = sv.get("cpu_s")
+            cpu_txt = f"{cpu:.1f} | {cpu / sv['area_m2']:.3f}" if cpu else "- | -"
             L.append(
-                f"| {s} | {label} | {sv['area_m2']:.1f} | {sv['seconds']:.1f} | {sv['s_per_m2']:.3f} | "
+                f"| {s} | {label} | {sv['area_m2']:.1f} | {sv['seconds']:.1f} | {sv['s_per_m2']:.3f} | {cpu_txt} | "
                 f"{sv['timings_s'].get('bundle_adjustment', 0):.1f} | {r['peak_gb']:.2f} | {r['eval']['aligned']['median_abs_cm']:.3f} |"
             )
     L += ["", "Stage timings of the multi-view surveys (s):", ""]
