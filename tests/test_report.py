@@ -226,7 +226,11 @@ def test_pseudo_image_orientation_and_normalisation():
     # eq. 10: i_y counts from y_min, so the GeoTIFF's last row is row 0 here
     assert not valid[-1, 0] and valid.sum() == 11
     assert img[-1, 0] == 0.0  # eq. 11: no data -> 0 (bottom of the range)
-    assert img.max() == 1.0 and img[0, 0] == pytest.approx((0.5 + 0.05 - 0.5 - 0.05) / (2.0 + 0.3))
+    # valid z spans 10.55 (y 0.5, x 0.5) .. 12.85 (y 2.5, x 3.5): 2.3 m; row 0 = y 0.5, last row = y 2.5
+    assert img.max() == 1.0 and img[0, 0] == 0.0 and valid[0, 0]  # the lowest valid cell, not the fill
+    assert img[0, 1] == pytest.approx(0.1 / 2.3)  # y 0.5, x 1.5: z 10.65
+    assert img[-1, 1] == pytest.approx(2.1 / 2.3)  # y 2.5, x 1.5: z 12.65
+    assert img[-1, -1] == 1.0 and img[0, -1] == pytest.approx(0.3 / 2.3)  # x 3.5 at y 2.5 / y 0.5
     assert meta["grid_width"] == 4 and meta["grid_height"] == 3
 
 
