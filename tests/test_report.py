@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from inspect_cli import __version__
 from inspect_cli.cli.main import app
 from inspect_cli.design import load_design, parse_plane
 from inspect_cli.errors import InputDataError, ParameterError
@@ -208,7 +209,7 @@ def test_full_run_outputs(tmp_path):
     # the HTML is self-contained: images inline, no external references
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 5 and 'src="http' not in html and "<link" not in html
-    assert "inspect 0.1.0" in html or "inspect " in html
+    assert f"inspect {__version__}" in html
     # pseudo-image (EGTN eqs. 8-14): in [0, 1], row 0 = smallest y
     img = np.load(out / "terrain_grid.npy")
     assert img.shape == GRID.shape and img.min() == 0.0 and img.max() == 1.0
