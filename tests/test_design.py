@@ -213,14 +213,21 @@ def test_ply_mesh(tmp_path):
 def test_geotiff_design(tmp_path):
     g = Grid(0.0, 0.0, 0.5, 20, 10)
     xc, yc = g.centers()
-    z = 0.1 * xc + 3.0
-    z[0, 0] = np.nan
+    z = 0.1 * xc + 0.2 * yc + 3.0  # a y term too, so that a raster read upside down would be caught
+    z[0, 0] = np.nan  # row 0 = largest y: the hole is at (x 0.25, y 4.75)
     write_dem(tmp_path / "d.tif", Dem(g, {"elevation": z}))
     s = load_design(tmp_path / "d.tif")
     assert s.source == "raster"
     # triangles join cell centres: (nx-1)(ny-1) quads of 0.25 m2, minus the one quad touching the hole
     assert s.area_2d_m2 == pytest.approx((19 * 9 - 1) * 0.25)
     np.testing.assert_allclose(s.sample_grid(g)[5, 3:15], z[5, 3:15], atol=1e-5)
+    zs = s.sample_grid(g)
+    ok = np.isfinite(z)
+    np.testing.assert_allclose(zs[ok], z[ok], atol=1e-5)
+    assert np.isnan(zs[0, 0]) and np.isfinite(zs).sum() == z.size - 1
+    # the quad next to the hole is missing at the largest y, not at the smallest
+    near_hole, far_corner = s.sample(np.array([0.4, 0.4]), np.array([4.6, 0.4]))
+    assert np.isnan(near_hole) and far_corner == pytest.approx(0.1 * 0.4 + 0.2 * 0.4 + 3.0, abs=1e-5)
 
 
 def test_parametric_plane():
