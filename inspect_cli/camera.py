@@ -40,7 +40,9 @@ class Camera:
 
     def __post_init__(self) -> None:
         if self.camera_model != "pinhole":
-            raise SchemaError(f"camera '{self.name}': camera_model '{self.camera_model}' is not supported (use pinhole)")
+            raise SchemaError(
+                f"camera '{self.name}': camera_model '{self.camera_model}' is not supported (use pinhole)"
+            )
         if self.distortion_model not in DISTORTION_MODELS:
             raise SchemaError(
                 f"camera '{self.name}': distortion_model '{self.distortion_model}' is not one of {DISTORTION_MODELS}"
@@ -50,8 +52,14 @@ class Camera:
             raise SchemaError(f"camera '{self.name}': radtan needs 4 or 5 distortion_coeffs, got {n}")
         if self.distortion_model == "equidistant" and n != 4:
             raise SchemaError(f"camera '{self.name}': equidistant needs 4 distortion_coeffs, got {n}")
-        if len(self.intrinsics) != 4 or not np.all(np.isfinite(self.intrinsics)) or min(self.intrinsics[:2]) <= 0:
-            raise SchemaError(f"camera '{self.name}': intrinsics must be 4 finite numbers [fu, fv, pu, pv] with fu, fv > 0")
+        if (
+            len(self.intrinsics) != 4
+            or not np.all(np.isfinite(self.intrinsics))
+            or min(self.intrinsics[:2]) <= 0
+        ):
+            raise SchemaError(
+                f"camera '{self.name}': intrinsics must be 4 finite numbers [fu, fv, pu, pv] with fu, fv > 0"
+            )
 
     @property
     def K(self) -> np.ndarray:
@@ -152,17 +160,36 @@ class Camera:
 
     @staticmethod
     def from_dict(name: str, d: dict) -> Camera:
+        if not isinstance(d, dict):
+            raise SchemaError(f"camera '{name}' must be a mapping (camera_model, intrinsics, ...), got {d!r}")
         try:
-            known = {"camera_model", "intrinsics", "distortion_model", "distortion_coeffs", "resolution", "rms_px"}
+            res = tuple(int(v) for v in d["resolution"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise SchemaError(f"camera '{name}': resolution must be [width, height] in pixels") from err
+        if len(res) != 2 or min(res) <= 0:
+            raise SchemaError(
+                f"camera '{name}': resolution must be [width, height] in pixels, got {list(res)}"
+            )
+        try:
+            known = {
+                "camera_model",
+                "intrinsics",
+                "distortion_model",
+                "distortion_coeffs",
+                "resolution",
+                "rms_px",
+            }
             return Camera(
                 name=name,
                 camera_model=str(d.get("camera_model", "pinhole")),
                 intrinsics=tuple(float(v) for v in d["intrinsics"]),
                 distortion_model=str(d.get("distortion_model", "radtan")),
                 distortion_coeffs=tuple(float(v) for v in d.get("distortion_coeffs", [0, 0, 0, 0, 0])),
-                resolution=tuple(int(v) for v in d["resolution"]),
+                resolution=res,
                 rms_px=None if d.get("rms_px") is None else float(d["rms_px"]),
                 extra={k: v for k, v in d.items() if k not in known},
             )
         except (KeyError, TypeError, ValueError) as err:
-            raise SchemaError(f"camera '{name}': {err!r} (needs intrinsics, resolution, distortion_coeffs)") from err
+            raise SchemaError(
+                f"camera '{name}': {err!r} (needs intrinsics, resolution, distortion_coeffs)"
+            ) from err

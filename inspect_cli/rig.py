@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -66,7 +65,19 @@ def _split(name: str) -> tuple[str, str]:
     raise SchemaError(f"transform name '{name}': frames must be two of {sorted(FRAMES)}")
 
 
-FRAMES = {"vehicle", "cabin", "boom", "stick", "bucket", "left", "right", "lidar_boom", "lidar_cabin", "imu_boom", "site"}
+FRAMES = {
+    "vehicle",
+    "cabin",
+    "boom",
+    "stick",
+    "bucket",
+    "left",
+    "right",
+    "lidar_boom",
+    "lidar_cabin",
+    "imu_boom",
+    "site",
+}
 
 
 @dataclass(frozen=True)
@@ -162,16 +173,26 @@ class Rig:
         return float(np.linalg.norm(self.T("T_right_left")[:3, 3]))
 
 
-def _mat(value, what: str, shape: tuple[int, ...]) -> np.ndarray:
+def _mat(value, what: str, shape: tuple[int, ...] | None) -> np.ndarray:
     try:
         a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as err:
         raise SchemaError(f"{what}: not a numeric array") from err
-    if a.shape != shape:
+    if shape is not None and a.shape != shape:
         raise SchemaError(f"{what}: expected shape {shape}, got {a.shape}")
     if not np.all(np.isfinite(a)):
         raise SchemaError(f"{what}: holds NaN or infinite values")
     return a
+
+
+def _number(value, what: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise SchemaError(f"{what}: not a number ({value!r})") from err
+    if not np.isfinite(v):
+        raise SchemaError(f"{what}: must be finite, got {value!r}")
+    return v
 
 
 def rig_to_dict(rig: Rig) -> dict:
@@ -230,49 +251,94 @@ def rig_from_dict(d: dict, source: str = "rig.yaml") -> Rig:
         raise SchemaError(f"{source}: not a YAML mapping")
     ver = d.get("schema_version")
     if ver != SCHEMA_VERSION:
-        raise SchemaError(f"{source}: schema_version {ver!r} is not supported (this tool reads {SCHEMA_VERSION})")
+        raise SchemaError(
+            f"{source}: schema_version {ver!r} is not supported (this tool reads {SCHEMA_VERSION})"
+        )
     cams = d.get("cameras") or {}
     if not isinstance(cams, dict):
         raise SchemaError(f"{source}: 'cameras' must be a mapping of name -> camera")
-    cameras = {str(n): Camera.from_dict(str(n), c) for n, c in cams.items()}
+    try:
+        cameras = {str(n): Camera.from_dict(str(n), c) for n, c in cams.items()}
+    except SchemaError as err:
+        raise SchemaError(f"{source}: {err}") from err
     transforms = {}
     for n, t in (d.get("transforms") or {}).items():
         _split(n)
         if not isinstance(t, dict) or "matrix" not in t:
             raise SchemaError(f"{source}: transform {n} needs a 'matrix' (4x4)")
         M = _mat(t["matrix"], f"{source}: {n}.matrix", (4, 4))
-        if np.abs(M[:3, :3] @ M[:3, :3].T - np.eye(3)).max() > 1e-6 or np.abs(M[3] - [0, 0, 0, 1]).max() > 1e-9:
+        if (
+            np.abs(M[:3, :3] @ M[:3, :3].T - np.eye(3)).max() > 1e-6
+            or np.abs(M[3] - [0, 0, 0, 1]).max() > 1e-9
+        ):
             raise SchemaError(f"{source}: {n}.matrix is not a rigid transform (rotation not orthonormal)")
-        cov = None if t.get("covariance") is None else _mat(t["covariance"], f"{source}: {n}.covariance", (6, 6))
+        if np.linalg.det(M[:3, :3]) < 0:
+            raise SchemaError(f"{source}: {n}.matrix is a reflection (determinant -1), not a rotation")
+        cov = (
+            None
+            if t.get("covariance") is None
+            else _mat(t["covariance"], f"{source}: {n}.covariance", (6, 6))
+        )
         transforms[n] = Transform(
-            name=n, matrix=M, covariance=cov, rms=t.get("rms"), rms_unit=t.get("rms_unit"), source=t.get("source", "")
+            name=n,
+            matrix=M,
+            covariance=cov,
+            rms=t.get("rms"),
+            rms_unit=t.get("rms_unit"),
+            source=t.get("source", ""),
         )
     bj = d.get("boom_joint")
     if not isinstance(bj, dict):
-        raise SchemaError(f"{source}: missing 'boom_joint' (axis_point_cabin_m, axis_direction_cabin, imu_offset_deg)")
+        raise SchemaError(
+            f"{source}: missing 'boom_joint' (axis_point_cabin_m, axis_direction_cabin, imu_offset_deg)"
+        )
     axis = _mat(bj.get("axis_direction_cabin"), f"{source}: boom_joint.axis_direction_cabin", (3,))
-    if abs(np.linalg.norm(axis) - 1) > 1e-6:
-        axis = axis / np.linalg.norm(axis)
+    if np.linalg.norm(axis) < 1e-9:
+        raise SchemaError(f"{source}: boom_joint.axis_direction_cabin is the zero vector")
+    axis = axis / np.linalg.norm(axis)
     boom = BoomJoint(
-        axis_point_cabin_m=tuple(_mat(bj.get("axis_point_cabin_m"), f"{source}: boom_joint.axis_point_cabin_m", (3,))),
+        axis_point_cabin_m=tuple(
+            _mat(bj.get("axis_point_cabin_m"), f"{source}: boom_joint.axis_point_cabin_m", (3,))
+        ),
         axis_direction_cabin=tuple(axis),
-        imu_offset_deg=float(bj.get("imu_offset_deg", 0.0)),
-        covariance=None if bj.get("covariance") is None else np.asarray(bj["covariance"], float),
-        source=bj.get("source", ""),
+        imu_offset_deg=_number(bj.get("imu_offset_deg", 0.0), f"{source}: boom_joint.imu_offset_deg"),
+        # Its size depends on which parameters s2v estimated; only its values are checked here.
+        covariance=None
+        if bj.get("covariance") is None
+        else _mat(bj["covariance"], f"{source}: boom_joint.covariance", None),
+        source=str(bj.get("source", "")),
     )
     lidars = {}
-    for n, lid in (d.get("lidars") or {}).items():
+    lids = d.get("lidars") or {}
+    if not isinstance(lids, dict):
+        raise SchemaError(f"{source}: 'lidars' must be a mapping of name -> lidar")
+    for n, lid in lids.items():
+        if not isinstance(lid, dict):
+            raise SchemaError(f"{source}: lidar '{n}' must be a mapping (beams, range_sigma_m, ...)")
         try:
             lidars[n] = Lidar(name=n, **{k: tuple(v) if isinstance(v, list) else v for k, v in lid.items()})
         except TypeError as err:
             raise SchemaError(f"{source}: lidar '{n}': {err}") from err
+        for f in ("range_sigma_m", "max_range_m", "rate_hz"):
+            if not _number(getattr(lidars[n], f), f"{source}: lidars.{n}.{f}") > 0:
+                raise SchemaError(f"{source}: lidars.{n}.{f} must be > 0")
+        _number(lidars[n].range_offset_m, f"{source}: lidars.{n}.range_offset_m")
     a = d.get("arm") or {}
+    if not isinstance(a, dict):
+        raise SchemaError(f"{source}: 'arm' must be a mapping")
     try:
         boxes = tuple(
-            Box(frame=b["frame"], center_m=tuple(b["center_m"]), half_extent_m=tuple(b["half_extent_m"]))
+            Box(
+                frame=str(b["frame"]),
+                center_m=tuple(_mat(b["center_m"], f"{source}: arm.body_boxes.center_m", (3,))),
+                half_extent_m=tuple(
+                    _mat(b["half_extent_m"], f"{source}: arm.body_boxes.half_extent_m", (3,))
+                ),
+            )
             for b in a.get("body_boxes", [])
         )
-        arm = Arm(**{k: v for k, v in a.items() if k != "body_boxes"}, body_boxes=boxes)
+        nums = {k: _number(v, f"{source}: arm.{k}") for k, v in a.items() if k != "body_boxes"}
+        arm = Arm(**nums, body_boxes=boxes)
     except (TypeError, KeyError) as err:
         raise SchemaError(f"{source}: arm: {err}") from err
     return Rig(
@@ -307,18 +373,15 @@ def load_rig(path: str | os.PathLike, require: tuple[str, ...] = ()) -> Rig:
 def save_rig(rig: Rig, path: str | os.PathLike) -> Path:
     """Write ``rig.yaml`` atomically (temporary file then rename)."""
     path = Path(path)
-    text = "# inspect rig, see docs/formats.md\n" + yaml.safe_dump(rig_to_dict(rig), sort_keys=False, default_flow_style=None, width=200)
+    text = "# inspect rig, see docs/formats.md\n" + yaml.safe_dump(
+        rig_to_dict(rig), sort_keys=False, default_flow_style=None, width=200
+    )
     atomic_write_text(path, text)
     return path
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from .io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)

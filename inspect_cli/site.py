@@ -60,7 +60,10 @@ def load_site(path: str | os.PathLike) -> Site:
         raise SchemaError(f"{f}: not valid YAML ({err})") from err
     if not isinstance(d, dict) or d.get("schema_version") != SITE_SCHEMA_VERSION:
         raise SchemaError(f"{f}: schema_version must be {SITE_SCHEMA_VERSION}")
-    T = np.asarray(d.get("T_site_vehicle", np.eye(4).tolist()), dtype=np.float64)
+    try:
+        T = np.asarray(d.get("T_site_vehicle", np.eye(4).tolist()), dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise SchemaError(f"{f}: T_site_vehicle must be a 4x4 matrix of numbers") from err
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise SchemaError(f"{f}: T_site_vehicle must be a 4x4 matrix")
     return Site(root=root, name=str(d.get("name", root.name)), crs=d.get("crs"), T_site_vehicle=T, meta=d)
@@ -69,4 +72,7 @@ def load_site(path: str | os.PathLike) -> Site:
 def write_site_yaml(root: Path, meta: dict) -> None:
     from .rig import atomic_write_text
 
-    atomic_write_text(root / "site.yaml", "# inspect site dataset, see docs/formats.md\n" + yaml.safe_dump(meta, sort_keys=False))
+    atomic_write_text(
+        root / "site.yaml",
+        "# inspect site dataset, see docs/formats.md\n" + yaml.safe_dump(meta, sort_keys=False),
+    )

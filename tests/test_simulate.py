@@ -183,3 +183,8 @@ def test_cli_simulate_help_and_bad_scene(tmp_path):
     r = CliRunner().invoke(app, ["simulate", str(tmp_path / "x"), "--scene", "moon"])
     assert r.exit_code == 1 and "--scene" in r.output and "Traceback" not in r.output
     assert not (tmp_path / "x").exists()
+    r = CliRunner().invoke(app, ["simulate", str(tmp_path / "x"), "--blur-fraction", "2"])
+    assert r.exit_code == 1 and "--blur-fraction" in r.output
+    (tmp_path / "file").write_text("")
+    r = CliRunner().invoke(app, ["simulate", str(tmp_path / "file" / "site")])
+    assert r.exit_code == 1 and "is a file" in r.output and "Traceback" not in r.output

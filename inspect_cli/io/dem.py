@@ -39,7 +39,13 @@ class Grid:
     def covering(xmin: float, xmax: float, ymin: float, ymax: float, cell_m: float) -> Grid:
         x0 = np.floor(xmin / cell_m) * cell_m
         y0 = np.floor(ymin / cell_m) * cell_m
-        return Grid(float(x0), float(y0), float(cell_m), int(np.ceil((xmax - x0) / cell_m)), int(np.ceil((ymax - y0) / cell_m)))
+        return Grid(
+            float(x0),
+            float(y0),
+            float(cell_m),
+            int(np.ceil((xmax - x0) / cell_m)),
+            int(np.ceil((ymax - y0) / cell_m)),
+        )
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -62,13 +68,14 @@ class Grid:
         """Bilinear interpolation of ``band`` at points; NaN outside the grid or next to no-data."""
         fx = (np.asarray(x, float) - self.x0_m) / self.cell_m - 0.5
         fy = self.ny - 0.5 - (np.asarray(y, float) - self.y0_m) / self.cell_m
-        c0 = np.floor(fx).astype(np.int64)
-        r0 = np.floor(fy).astype(np.int64)
+        if self.nx < 2 or self.ny < 2:
+            return np.full(np.broadcast_shapes(np.shape(fx), np.shape(fy)), np.nan)
+        # Inside the hull of the cell centres, the last row and column included (there the weight is 1).
+        ok = (fx >= 0) & (fx <= self.nx - 1) & (fy >= 0) & (fy <= self.ny - 1)
+        c0 = np.clip(np.floor(fx).astype(np.int64), 0, self.nx - 2)
+        r0 = np.clip(np.floor(fy).astype(np.int64), 0, self.ny - 2)
         ax = fx - c0
         ay = fy - r0
-        ok = (c0 >= 0) & (c0 + 1 < self.nx) & (r0 >= 0) & (r0 + 1 < self.ny)
-        c0 = np.clip(c0, 0, self.nx - 2)
-        r0 = np.clip(r0, 0, self.ny - 2)
         v = (
             band[r0, c0] * (1 - ax) * (1 - ay)
             + band[r0, c0 + 1] * ax * (1 - ay)
@@ -138,7 +145,9 @@ def write_dem(path: str | os.PathLike, dem: Dem) -> Path:
             for i, (name, arr) in enumerate(dem.bands.items(), start=1):
                 ds.write(arr.astype(np.float32), i)
                 ds.set_band_description(i, name)
-            ds.update_tags(frame="site" if dem.crs else "vehicle", **{k: str(v) for k, v in (dem.tags or {}).items()})
+            ds.update_tags(
+                frame="site" if dem.crs else "vehicle", **{k: str(v) for k, v in (dem.tags or {}).items()}
+            )
     return path
 
 
@@ -154,8 +163,13 @@ def read_dem(path: str | os.PathLike) -> Dem:
                 bands = {str(n): z[f"band_{n}"].astype(np.float64) for n in z["band_names"]}
                 crs = str(z["crs"]) or None
                 tags = json.loads(str(z["tags"]))
-        except (KeyError, ValueError, OSError) as err:
+        except (KeyError, TypeError, ValueError, OSError) as err:
             raise InputDataError(f"{path}: not a DEM .npz written by inspect ({err})") from err
+        bad = [n for n, b in bands.items() if b.shape != grid.shape]
+        if bad:
+            raise InputDataError(
+                f"{path}: band(s) {', '.join(bad)} do not have the grid's shape {grid.shape}"
+            )
         return Dem(grid, bands, crs, tags)
     import rasterio
     from rasterio.errors import RasterioIOError

@@ -96,6 +96,10 @@ def config_for(scene: str, preset: str, seed: int, **overrides) -> SimConfig:
         raise ParameterError(f"unknown preset '{preset}' for --preset (choose tiny or standard)")
     if scene not in SCENES:
         raise ParameterError(f"unknown scene '{scene}' for --scene (choose one of: {', '.join(SCENES)})")
+    for flag in ("blur_fraction", "dust_fraction"):
+        v = overrides.get(flag, 0.0)
+        if not 0.0 <= v <= 1.0:  # also false for NaN
+            raise ParameterError(f"--{flag.replace('_', '-')} must be a fraction in [0, 1], got {v}")
     return SimConfig(scene=scene, preset=preset, seed=seed, **{**PRESETS[preset], **overrides})
 
 
