@@ -269,23 +269,56 @@ def plane_site(tmp_path):
     return tmp_path / "site", info
 
 
-def test_body_mask_matches_boxes():
+def _in_any_box(p_sensor, T_link_sensor, rig, margin):
+    """Reference box test, one box at a time, straight from the definition."""
+    hit = np.zeros(len(p_sensor), bool)
+    for b in rig.arm.body_boxes:
+        T = T_link_sensor[b.frame]
+        q = p_sensor @ T[:3, :3].T + T[:3, 3]
+        hit |= (np.abs(q - np.asarray(b.center_m)) <= np.asarray(b.half_extent_m) + margin).all(axis=1)
+    return hit
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.2])
+@pytest.mark.parametrize("sensor", ["lidar_boom", "lidar_cabin"])
+def test_body_mask_matches_boxes(margin, sensor):
     rig = nominal_rig()
     j = joints_from_readings(rig, [10.0], [20.0], [10.0], [-100.0])
     links = link_poses(rig, j)
-    T_v_s = T_vehicle_sensor(rig, j, "lidar_boom")[0]
+    T_v_s = T_vehicle_sensor(rig, j, sensor)[0]
     rng = np.random.default_rng(7)
     T_link_sensor = {b.frame: np.linalg.inv(links[b.frame][0]) @ T_v_s for b in rig.arm.body_boxes}
-    inside, outside = [], []
-    for b in rig.arm.body_boxes:
+    inside, outside, owner = [], [], []
+    for ib, b in enumerate(rig.arm.body_boxes):
         c, h = np.asarray(b.center_m), np.asarray(b.half_extent_m)
         T_s_l = np.linalg.inv(T_link_sensor[b.frame])
-        inside.append((c + rng.uniform(-0.99, 0.99, (100, 3)) * h) @ T_s_l[:3, :3].T + T_s_l[:3, 3])
+        # Just inside the padded box, and just outside each of its six faces (1.05 h + margin along
+        # the face's normal, within the face elsewhere): a box twice too big, a centre of the wrong
+        # sign or a wrong pose would mask the latter or miss the former.
+        q_in = c + rng.uniform(-0.99, 0.99, (100, 3)) * (h + margin)
+        q_out = []
+        for axis in range(3):
+            for sign in (-1.0, 1.0):
+                q = c + rng.uniform(-0.95, 0.95, (50, 3)) * h
+                q[:, axis] = c[axis] + sign * (1.05 * h[axis] + margin)
+                q_out.append(q)
+                owner.append(np.full(len(q), 6 * ib + 2 * axis + (sign > 0)))
+        q_out = np.concatenate(q_out)
+        inside.append(q_in @ T_s_l[:3, :3].T + T_s_l[:3, 3])
+        outside.append(q_out @ T_s_l[:3, :3].T + T_s_l[:3, 3])
     p_in = np.concatenate(inside)
-    assert body_mask(p_in, T_link_sensor, rig).all()
+    assert body_mask(p_in, T_link_sensor, rig, margin).all()
+    p_out, owner = np.concatenate(outside), np.concatenate(owner)
+    # The boxes overlap at the joints: a point outside one box may be inside its neighbour (the
+    # boom's and stick's end faces lie inside the next link's box), but each box keeps at least four
+    # faces mostly clear of the others, so every box is really tested from outside.
+    free = ~_in_any_box(p_out, T_link_sensor, rig, margin)
+    face_free = np.bincount(owner, free, 6 * len(rig.arm.body_boxes)) / np.bincount(owner)
+    assert ((face_free.reshape(-1, 6) > 0.5).sum(axis=1) >= 4).all()
+    assert not body_mask(p_out[free], T_link_sensor, rig, margin).any()
+    np.testing.assert_array_equal(body_mask(p_out, T_link_sensor, rig, margin), ~free)
     far = rng.uniform(-1, 1, (1000, 3)) * 30.0 + np.array([0, 0, -40.0])  # well below everything
-    assert not body_mask(far, T_link_sensor, rig).any()
-    del outside
+    assert not body_mask(far, T_link_sensor, rig, margin).any()
 
 
 def test_run_on_synthetic_site(plane_site):
