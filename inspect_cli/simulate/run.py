@@ -29,7 +29,16 @@ from ..rig import Rig, save_rig
 from ..site import SITE_SCHEMA_VERSION, write_site_yaml
 from . import rigs
 from .scenes import SCENES, Terrain, albedo_raster, design_height, make_terrain
-from .sensors import LABEL_BODY, LABEL_TERRAIN, CameraRenderer, RayScene, box_mesh, grid_mesh, simulate_scan
+from .sensors import (
+    LABEL_BODY,
+    LABEL_TERRAIN,
+    CameraRenderer,
+    CompositeScene,
+    RayScene,
+    box_mesh,
+    grid_mesh,
+    simulate_scan,
+)
 
 log = logging.getLogger(__name__)
 
@@ -254,10 +263,10 @@ def simulate(out: str | Path, cfg: SimConfig, force: bool = False) -> SimResult:
         sread = _readings(rig_true, sdeg, cfg, rng)
         sj = _true_joints(sdeg)
         for k in track(range(cfg.lidar_scans), "scanning LiDARs"):
-            scene = RayScene()
-            scene.add(V, F, LABEL_TERRAIN)
+            body = RayScene()
             for bv, bf in _body_meshes(rig_true, sj, k):
-                scene.add(bv, bf, LABEL_BODY)
+                body.add(bv, bf, LABEL_BODY)
+            scene = CompositeScene(ground, body)
             for sensor in ("lidar_boom", "lidar_cabin"):
                 T = T_vehicle_sensor(
                     rig_true,

@@ -93,8 +93,12 @@ def splat(grid: Grid, xs: np.ndarray, ys: np.ndarray, values: np.ndarray, radius
     for c in classes:  # a handful of size classes, not a loop over stones
         m = cls_of == c
         row, col, inside = grid.index(xs[m], ys[m])
-        img = np.zeros(grid.shape, np.float32)
-        np.add.at(img, (row[inside], col[inside]), values[m][inside])
+        flat = row[inside] * grid.nx + col[inside]
+        img = (
+            np.bincount(flat, values[m][inside], minlength=grid.nx * grid.ny)
+            .reshape(grid.shape)
+            .astype(np.float32)
+        )
         sigma = float(2.0**c)
         if sigma < 0.5:
             out += img

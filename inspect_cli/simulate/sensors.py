@@ -95,6 +95,26 @@ class RayScene:
         return {"t": t, "normal": n, "label": label}
 
 
+class CompositeScene:
+    """Several RayScenes cast as one (nearest hit wins): a static terrain BVH is built once and
+    only the moving excavator body is rebuilt per LiDAR revolution."""
+
+    def __init__(self, *scenes: RayScene) -> None:
+        self.scenes = scenes
+
+    def cast(self, origins: np.ndarray, dirs: np.ndarray) -> dict[str, np.ndarray]:
+        hits = [s.cast(origins, dirs) for s in self.scenes]
+        best = hits[0]
+        for h in hits[1:]:
+            closer = h["t"] < best["t"]
+            best = {
+                "t": np.where(closer, h["t"], best["t"]),
+                "normal": np.where(closer[:, None], h["normal"], best["normal"]),
+                "label": np.where(closer, h["label"], best["label"]),
+            }
+        return best
+
+
 def lidar_ray_directions(lidar: Lidar) -> tuple[np.ndarray, np.ndarray]:
     """Unit directions ``(beams*azimuth_samples, 3)`` in the LiDAR frame (z = spin axis) and each ray's ring."""
     el = np.radians(np.linspace(lidar.vertical_fov_deg[0], lidar.vertical_fov_deg[1], lidar.beams))
@@ -106,7 +126,7 @@ def lidar_ray_directions(lidar: Lidar) -> tuple[np.ndarray, np.ndarray]:
 
 
 def simulate_scan(
-    scene: RayScene,
+    scene: RayScene | CompositeScene,
     lidar: Lidar,
     T_world_lidar: np.ndarray,
     rng: np.random.Generator,
