@@ -165,16 +165,21 @@ class Surface:
         span = max(float(np.ptp(px)) * float(np.ptp(py)), 1e-12)
         spacing = np.sqrt(span / x.size)
         bucket = max(float(size) / 4, 2.0 * spacing, 1e-6)
-        bmin = np.minimum(lo.min(0), [px.min(), py.min()]) - bucket
-        nbx = int(np.floor((max(hi[:, 0].max(), px.max()) - bmin[0]) / bucket)) + 1
-        bx = np.floor((px - bmin[0]) / bucket).astype(np.int64)
-        by = np.floor((py - bmin[1]) / bucket).astype(np.int64)
+        # The buckets cover the points only: a triangle far larger than the query area (a km-wide boundary
+        # triangle around a small grid) then touches only the buckets of the points, not millions of empty ones.
+        pmin = np.array([px.min(), py.min()])
+        pmax = np.array([px.max(), py.max()])
+        nbxy = np.floor((pmax - pmin) / bucket).astype(np.int64) + 1
+        nbx = int(nbxy[0])
+        bx = np.floor((px - pmin[0]) / bucket).astype(np.int64)
+        by = np.floor((py - pmin[1]) / bucket).astype(np.int64)
         pb = by * nbx + bx
         order = np.argsort(pb, kind="stable")
         pb_sorted = pb[order]
-        # triangle -> buckets its bounding box touches
-        tb0 = np.floor((lo - bmin) / bucket).astype(np.int64)
-        tb1 = np.floor((hi - bmin) / bucket).astype(np.int64)
+        # triangle -> buckets its bounding box touches, clipped to the points' buckets; boxes missing them drop out
+        good = good & (hi >= pmin).all(axis=1) & (lo <= pmax).all(axis=1)
+        tb0 = np.clip(np.floor((lo - pmin) / bucket), 0, nbxy - 1).astype(np.int64)
+        tb1 = np.clip(np.floor((hi - pmin) / bucket), 0, nbxy - 1).astype(np.int64)
         tw = (tb1[:, 0] - tb0[:, 0] + 1) * good
         th = (tb1[:, 1] - tb0[:, 1] + 1) * good
         nb = tw * th

@@ -263,6 +263,23 @@ def test_sampling_many_points_is_vectorised():
     np.testing.assert_allclose(z, 0.1 * xc - 0.05 * yc + 2.0, atol=1e-9)
 
 
+def test_sampling_a_small_grid_beside_a_huge_triangle():
+    # a fine TIN (0.5 m cells on 10 m x 10 m) plus one 4 km boundary triangle, all on the same plane: the
+    # 4 km triangle's bounding box spans ~1e9 buckets of the fine TIN's size; only those holding points count
+    from inspect_cli.design import Surface
+
+    pts, faces = _tin(nx=21, ny=21, cell=0.5)
+    big = np.array([[20.0, 0.0], [4020.0, 0.0], [20.0, 4000.0]])
+    big = np.column_stack([big, 0.1 * big[:, 0] - 0.05 * big[:, 1] + 2.0])
+    s = Surface("mixed", np.vstack([pts, big]), np.vstack([faces, [[441, 442, 443]]]), "points", "-")
+    g = Grid(0.0, 0.0, 0.02, 1500, 500)  # x 0..30, y 0..10
+    z = s.sample_grid(g)
+    xc, yc = g.centers()
+    covered = (xc <= 10) | (xc >= 20)  # fine TIN, then the big triangle (x - 20 + y < 4000 everywhere here)
+    np.testing.assert_allclose(z[covered], 0.1 * xc[covered] - 0.05 * yc[covered] + 2.0, atol=1e-9)
+    assert np.isnan(z[~covered]).all()
+
+
 runner = CliRunner()
 
 
