@@ -115,8 +115,10 @@ class PriorConfig:
         roi = self.roi if self.roi is not None else DEFAULT_ROI
         if len(roi) != 4 or not (roi[0] < roi[1] and roi[2] < roi[3]):
             raise ParameterError(f"--roi: expected xmin,xmax,ymin,ymax with min < max, got {self.roi!r}")
-        if self.range_sigma_m is not None and not self.range_sigma_m > 0:
-            raise ParameterError(f"--range-sigma: {self.range_sigma_m!r} must be > 0")
+        if self.range_sigma_m is not None and not (
+            math.isfinite(self.range_sigma_m) and self.range_sigma_m > 0
+        ):
+            raise ParameterError(f"--range-sigma: {self.range_sigma_m!r} must be finite and > 0")
         if self.despike_m is not None and not self.despike_m > 0:
             raise ParameterError(f"--despike: {self.despike_m!r} must be > 0 (or none)")
         if self.fill not in ("linear", "none"):
@@ -921,7 +923,8 @@ def run(
     Raises
     ------
     InputDataError
-        scans.csv or a PCD it names is missing, a sensor is unknown, or no point survived.
+        scans.csv or a PCD it names is missing, a sensor is unknown, a LiDAR's ``range_sigma_m`` in the
+        rig is not finite and > 0, no point survived, or the fused map has no finite elevation.
     """
     tic = time.perf_counter()
     config.validate()
@@ -947,8 +950,22 @@ def run(
             raise InputDataError(
                 f"rig '{rig.name}' has no lidars.{s} entry (add it to rig.yaml or pass --range-sigma)"
             )
-        v_of[s] = (config.range_sigma_m if config.range_sigma_m is not None else lid.range_sigma_m) ** 2
-        off_of[s] = lid.range_offset_m if lid is not None else 0.0
+        if config.range_sigma_m is None:
+            sigma = float(lid.range_sigma_m)
+            # Zero noise would give every point infinite weight and the map NaN means (inf / inf).
+            if not (math.isfinite(sigma) and sigma > 0):
+                raise InputDataError(
+                    f"rig '{rig.name}': lidars.{s}.range_sigma_m = {lid.range_sigma_m!r} must be finite "
+                    "and > 0 (fix rig.yaml or pass --range-sigma)"
+                )
+        else:
+            sigma = config.range_sigma_m
+        v_of[s] = sigma**2
+        off_of[s] = float(lid.range_offset_m) if lid is not None else 0.0
+        if not math.isfinite(off_of[s]):
+            raise InputDataError(
+                f"rig '{rig.name}': lidars.{s}.range_offset_m = {off_of[s]!r} must be finite"
+            )
 
     crs = site.crs if site is not None else None
     T_map_vehicle = np.eye(4)
@@ -1051,6 +1068,12 @@ def run(
         log.info("cleared %d cells with a spike or fewer than %d points", n_spikes, config.min_count)
     emap = fill_gaps(emap, config)
     timing["fill"] = time.perf_counter() - t4
+    if not np.isfinite(emap.elevation()).any():
+        # Never write an all-NaN map with exit 0 (e.g. every cell cleared for holding < min_count points).
+        raise InputDataError(
+            f"{scans_csv}: the fused map has no finite elevation ({f.used} points used, "
+            f"{n_spikes} cells cleared by the despike / min_count step); check the rig's LiDAR noise and --roi"
+        )
 
     t5 = time.perf_counter()
     paths: list[Path] = []

@@ -395,6 +395,37 @@ def test_run_bad_inputs(tmp_path):
         run(root3, rig, PriorConfig(), None)
 
 
+@pytest.mark.parametrize("sigma", [0.0, -0.01, float("inf"), float("nan")])
+def test_run_rejects_a_rig_without_range_noise(tmp_path, sigma):
+    root = tmp_path / "s"
+    rig = make_plane_site(root, scans=2)["rig"]
+    lidars = dict(rig.lidars)
+    lidars["lidar_boom"] = type(lidars["lidar_boom"])(
+        **{**lidars["lidar_boom"].__dict__, "range_sigma_m": sigma}
+    )
+    bad = type(rig)(**{**rig.__dict__, "lidars": lidars})
+    out = tmp_path / "p.tif"
+    # Zero noise would weigh every point infinitely: an all-NaN map, formerly written with exit 0.
+    with pytest.raises(InputDataError, match=r"lidars\.lidar_boom\.range_sigma_m"):
+        run(root, bad, PriorConfig(), out)
+    assert not out.exists() and not out.with_suffix(".npz").exists()
+    # --range-sigma overrides the rig's value, so the same rig then works.
+    r = run(root, bad, PriorConfig(range_sigma_m=0.03, fill="none"), None)
+    assert np.isfinite(r.map.elevation()).any()
+    with pytest.raises(ParameterError, match="--range-sigma"):
+        run(root, bad, PriorConfig(range_sigma_m=float("inf")), None)
+
+
+def test_run_never_writes_an_all_nan_map(tmp_path):
+    root = tmp_path / "s"
+    rig = make_plane_site(root, scans=2)["rig"]
+    out = tmp_path / "p.tif"
+    # Every cell holds fewer points than min_count, so the clean-up step clears the whole map.
+    with pytest.raises(InputDataError, match="no finite elevation"):
+        run(root, rig, PriorConfig(min_count=10**9), out)
+    assert not out.exists() and not out.with_suffix(".npz").exists()
+
+
 def test_run_warns_on_empty_scan_and_counts(tmp_path, caplog):
     root = tmp_path / "s"
     info = make_plane_site(root, scans=3)
