@@ -916,7 +916,7 @@ def run(
         "frames_used": int(len(kept)),
         "blurred_frames": np.flatnonzero(blurred).tolist() + collapsed.tolist(),
         "features": int(n_sparse),
-        "tracks": int(n_sparse),
+        "tracks": int((np.bincount(obs.point, minlength=n_sparse) >= 2).sum()),
         "sparse_observations": int(len(obs)),
         "dense_tracks": int(Pd),
         "dense_observations": int(len(dobs)),
