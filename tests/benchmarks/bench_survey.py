@@ -180,8 +180,8 @@ def write_md(results: dict, path: Path) -> None:
         )
     L += ["", "### Table I layout: computation time", ""]
     L += [
-        "| Scene | Method | Area m2 | Wall s | s/m2 | BA s | peak memory GB | aligned median cm |",
-        "|---|---|---|---|---|---|---|---|",
+        "| Scene | Method | Area m2 | Wall s | s/m2 (wall) | CPU s | CPU s/m2 | BA s | peak memory GB | aligned median cm |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in scenes:
         for key, label in (("multi", "two-step BA"), ("full", "full BA"), ("single", "single-view")):
@@ -223,11 +223,17 @@ def main() -> int:
     ap.add_argument("--sites", type=Path, default=Path("/work/tmp-sites"))
     ap.add_argument("--work", type=Path, default=Path("/work/tmp-sites/bench-survey"))
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks" / "survey.md")
+    ap.add_argument(
+        "--render", action="store_true", help="Only rewrite the table from docs/benchmarks/survey.json."
+    )
     a = ap.parse_args()
     results = {}
     prev = a.out.parent / "survey.json"
     if prev.is_file():
         results = {k: v for k, v in json.loads(prev.read_text()).items() if k in SCENES}
+    if a.render:
+        write_md(results, a.out)
+        return 0
     for scene in a.scenes:
         site = _site(a.sites, scene)
         work = a.work / scene
