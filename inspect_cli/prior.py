@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputDataError, ParameterError
+from .errors import InputDataError, ParameterError, SchemaError
 from .geometry import invert
 from .io.dem import Dem, Grid, write_dem
 from .io.pcd import read_pcd
@@ -868,20 +868,36 @@ def parse_roi(text: str | None) -> tuple[float, float, float, float] | None:
 
 
 def _roi(config: PriorConfig, site: Site | None) -> tuple[float, float, float, float]:
+    """The ROI: ``config.roi``, else site.yaml ``roi_vehicle_m``, else ``DEFAULT_ROI``.
+
+    site.yaml may give ``roi_vehicle_m`` as a mapping ``{xmin, xmax, ymin, ymax}`` or as a list
+    ``[xmin, xmax, ymin, ymax]``; anything else is a SchemaError (never silently the default).
+    """
     if config.roi is not None:
         return tuple(float(v) for v in config.roi)
-    r = (site.meta.get("roi_vehicle_m") if site is not None else None) or None
-    if isinstance(r, dict):
-        try:
-            roi = tuple(float(r[k]) for k in ("xmin", "xmax", "ymin", "ymax"))
-        except (KeyError, TypeError, ValueError) as err:
-            raise InputDataError(
-                f"{site.root / 'site.yaml'}: roi_vehicle_m needs xmin, xmax, ymin, ymax ({err})"
-            ) from err
-        if roi[0] < roi[1] and roi[2] < roi[3]:
-            return roi
-        raise InputDataError(f"{site.root / 'site.yaml'}: roi_vehicle_m has min >= max: {roi}")
-    return DEFAULT_ROI
+    r = site.meta.get("roi_vehicle_m") if site is not None else None
+    if r is None:
+        return DEFAULT_ROI
+    where = f"{site.root / 'site.yaml'}: roi_vehicle_m"
+    if isinstance(r, dict) and {"xmin", "xmax", "ymin", "ymax"} <= set(r):
+        values = [r[k] for k in ("xmin", "xmax", "ymin", "ymax")]
+    elif isinstance(r, (list, tuple)) and len(r) == 4:
+        values = list(r)
+    else:
+        raise SchemaError(
+            f"{where}: expected {{xmin, xmax, ymin, ymax}} or a list [xmin, xmax, ymin, ymax], got {r!r}"
+        )
+    try:
+        if any(isinstance(v, (bool, str)) for v in values):
+            raise TypeError("not a number")
+        roi = tuple(float(v) for v in values)
+    except (TypeError, ValueError) as err:
+        raise SchemaError(f"{where}: values must be numbers, got {r!r}") from err
+    if not all(math.isfinite(v) for v in roi):
+        raise SchemaError(f"{where}: values must be finite, got {r!r}")
+    if not (roi[0] < roi[1] and roi[2] < roi[3]):
+        raise SchemaError(f"{where}: min >= max in {roi} (order: xmin, xmax, ymin, ymax)")
+    return roi
 
 
 def _resolve(site_or_scans) -> tuple[Path, Site | None]:
@@ -976,6 +992,8 @@ def run(
                 f"{site.root / 'site.yaml'}: T_site_vehicle tilts the vertical; a 2.5D map needs a rotation about z only"
             )
     roi = _roi(config, site)
+    if config.roi is None:
+        replace(config, roi=roi).validate()  # the cell-count limit, for a site.yaml ROI too
     x0, x1, y0, y1 = roi
     corners = (
         np.array([[x0, y0, 0, 1], [x1, y0, 0, 1], [x0, y1, 0, 1], [x1, y1, 0, 1]], float) @ T_map_vehicle.T

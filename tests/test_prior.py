@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import yaml
 
-from inspect_cli.errors import InputDataError, ParameterError
+from inspect_cli.errors import InputDataError, ParameterError, SchemaError
 from inspect_cli.io.dem import Grid, read_dem
 from inspect_cli.io.pcd import write_pcd
 from inspect_cli.io.tables import SCAN_COLUMNS, write_table
@@ -531,6 +531,53 @@ def test_run_in_site_crs(tmp_path):
     obs = dem.bands["count"] > 0
     err = dem.bands["elevation"][obs] - (plane(X - 350000.0, Y - 4100000.0)[obs] + 50.0)
     assert abs(np.median(err)) < 0.005
+
+
+def _set_site_roi(root: Path, roi) -> None:
+    meta = yaml.safe_load((root / "site.yaml").read_text())
+    meta["roi_vehicle_m"] = roi
+    (root / "site.yaml").write_text(yaml.safe_dump(meta))
+
+
+def test_run_site_roi_as_list_or_mapping(tmp_path):
+    root = tmp_path / "s"
+    rig = make_plane_site(root, scans=2)["rig"]
+    cfg = PriorConfig(fill="none")
+    _set_site_roi(root, [3, 11, -5, 4])  # formerly ignored: the default +-15 m was used
+    r = run(root, rig, cfg, None)
+    assert r.roi == (3.0, 11.0, -5.0, 4.0)
+    g = r.map.grid
+    assert g.x0_m == pytest.approx(3.0) and g.y0_m == pytest.approx(-5.0)
+    assert g.nx * g.cell_m == pytest.approx(8.0) and g.ny * g.cell_m == pytest.approx(9.0)
+    _set_site_roi(root, {"xmin": 3, "xmax": 11, "ymin": -5, "ymax": 4})
+    assert run(root, rig, cfg, None).roi == (3.0, 11.0, -5.0, 4.0)
+    _set_site_roi(root, None)
+    assert run(root, rig, cfg, None).roi == (-15.0, 15.0, -15.0, 15.0)
+
+
+@pytest.mark.parametrize(
+    "roi",
+    [
+        [3, 11, -5],
+        [3, 11, -5, 4, 0],
+        "3,11,-5,4",
+        5.0,
+        [],
+        {"xmin": 3, "xmax": 11},
+        {"x": [3, 11], "y": [-5, 4]},
+        [3, "eleven", -5, 4],
+        [3, float("inf"), -5, 4],
+        [11, 3, -5, 4],
+        {"xmin": 3, "xmax": 11, "ymin": 4, "ymax": -5},
+    ],
+)
+def test_run_rejects_a_malformed_site_roi(tmp_path, roi):
+    root = tmp_path / "s"
+    rig = make_plane_site(root, scans=1)["rig"]
+    _set_site_roi(root, roi)
+    with pytest.raises(SchemaError, match="site.yaml: roi_vehicle_m"):
+        run(root, rig, PriorConfig(), tmp_path / "p.tif")
+    assert not (tmp_path / "p.tif").exists()
 
 
 def test_run_scans_csv_with_missing_joint_value(tmp_path):
