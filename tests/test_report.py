@@ -260,6 +260,10 @@ def test_parse_options():
     with pytest.raises(ParameterError, match="--tolerance"):
         parse_tolerance("abc")
     assert parse_section("0,0,1,1") == (0, 0, 1, 1)
+    with pytest.raises(ParameterError, match="--section.*finite"):
+        parse_section("nan,0,1,1")
+    with pytest.raises(ParameterError, match="--tolerance.*finite"):
+        parse_tolerance("nan")
     with pytest.raises(ParameterError, match="--section"):
         parse_section("0,0,1")
 
@@ -315,6 +319,32 @@ def test_cli_report(tmp_path):
         ],
     )
     assert r.exit_code == 1 and "--tolerance" in r.output
+
+
+def test_cli_report_bad_section(tmp_path):
+    write_dem(tmp_path / "out" / "dem.tif", dem_with(lambda x, y: np.full_like(x, 0.02), sigma=0.002))
+
+    def report(section, name):
+        args = ["report", str(tmp_path / "out"), "--design", f"plane:0,0,-1,0,{GRADE * 100}", "-o",
+                str(tmp_path / name), "--section", section]  # fmt: skip
+        return runner.invoke(app, args)
+
+    for section in ("nan,0,1,1", "0,0,inf,1"):
+        r = report(section, "rep_nan")
+        assert r.exit_code == 1 and "--section" in r.output and "finite" in r.output, r.output
+        assert "Traceback" not in r.output and len(r.output.strip().splitlines()) == 1
+    assert not (tmp_path / "rep_nan").exists()
+    # a line missing the 8 m x 6 m grid altogether
+    r = report("100,100,200,100", "rep_out")
+    assert r.exit_code == 1 and "--section" in r.output and "misses the survey DEM grid" in r.output
+    assert "Traceback" not in r.output and not (tmp_path / "rep_out").exists()
+    # a line 1e9 m long is clipped to the grid (x 0..8) instead of being sampled every 2.5 cm along 1e9 m
+    r = report("0,0,1e9,0", "rep_long")
+    assert r.exit_code == 0, r.output
+    user = next(x for x in json.loads((tmp_path / "rep_long" / "summary.json").read_text())["sections"]
+                if x["name"] == "user")  # fmt: skip
+    assert user["start_m"] == [0.0, 0.0] and user["end_m"] == pytest.approx([8.0, 0.0])
+    assert user["length_m"] == pytest.approx(8.0) and 300 < user["samples"] <= 321
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..design import Surface
-from ..errors import InputDataError
+from ..errors import InputDataError, ParameterError
 from ..io.dem import Dem, Grid
 from .config import (
     CLASS_ABOVE,
@@ -305,9 +305,36 @@ def hotspots(dv: Deviation, cfg: ReportConfig) -> tuple[list[dict], np.ndarray]:
     return result, out_labels
 
 
+def clip_section(grid: Grid, section: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    """The part of the line ``section`` (x1, y1, x2, y2) inside the grid's extent (Liang-Barsky clipping).
+
+    Stations are laid every half cell along the line, so a line kilometres long must not be sampled beyond
+    the grid. Raises ParameterError when the line misses the grid altogether.
+    """
+    x1, y1, x2, y2 = section
+    dx, dy = x2 - x1, y2 - y1
+    xmin, ymin = grid.x0_m, grid.y0_m
+    xmax, ymax = xmin + grid.nx * grid.cell_m, ymin + grid.ny * grid.cell_m
+    t0, t1 = 0.0, 1.0
+    for p, q in ((-dx, x1 - xmin), (dx, xmax - x1), (-dy, y1 - ymin), (dy, ymax - y1)):
+        if p == 0:
+            if q < 0:
+                t0, t1 = 1.0, 0.0
+        elif p < 0:
+            t0 = max(t0, q / p)
+        else:
+            t1 = min(t1, q / p)
+    if t0 > t1:
+        raise ParameterError(
+            f"--section {x1:g},{y1:g},{x2:g},{y2:g}: the line misses the survey DEM grid "
+            f"(x {xmin:.2f}..{xmax:.2f}, y {ymin:.2f}..{ymax:.2f} m)"
+        )
+    return x1 + t0 * dx, y1 + t0 * dy, x1 + t1 * dx, y1 + t1 * dy
+
+
 def cross_sections(dv: Deviation, design: Surface, cfg: ReportConfig) -> list[dict]:
     """Profiles along the design's main direction and across it (through the covered area's centroid), plus
-    ``cfg.section`` when given. Each carries the sampled stations and a second-order polynomial fit
+    ``cfg.section`` when given (clipped to the grid, see ``clip_section``). Each carries the sampled stations and a second-order polynomial fit
     ``z = a2 s^2 + a1 s + a0`` of the as-built profile (s = metres from the section's start), the terrain
     features of the LSTM bucket-trajectory paper (section F)."""
     g = dv.grid
@@ -323,7 +350,7 @@ def cross_sections(dv: Deviation, design: Surface, cfg: ReportConfig) -> list[di
         t0, t1 = float(t.min()) - g.cell_m, float(t.max()) + g.cell_m
         lines.append((name, (cx + t0 * u[0], cy + t0 * u[1]), (cx + t1 * u[0], cy + t1 * u[1])))
     if cfg.section is not None:
-        x1, y1, x2, y2 = cfg.section
+        x1, y1, x2, y2 = clip_section(g, cfg.section)
         lines.append(("user", (x1, y1), (x2, y2)))
     lo, hi = cfg.tolerance_m
     out = []

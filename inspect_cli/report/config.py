@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,6 +71,8 @@ def _floats(text: str, flag: str, n: tuple[int, ...]) -> list[float]:
         v = [float(p) for p in text.replace(" ", "").split(",") if p != ""]
     except ValueError as err:
         raise ParameterError(f"{flag} {text}: expected comma-separated numbers ({err})") from err
+    if not all(math.isfinite(x) for x in v):
+        raise ParameterError(f"{flag} {text}: expected finite numbers (no nan or inf)")
     if len(v) not in n:
         raise ParameterError(f"{flag} {text}: expected {' or '.join(map(str, n))} comma-separated numbers")
     return v

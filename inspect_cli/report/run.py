@@ -230,6 +230,8 @@ def run(
         )
     t = time.perf_counter()
     dem, dem_path = load_asbuilt(asbuilt)
+    if cfg.section is not None:
+        analysis.clip_section(dem.grid, cfg.section)  # a line missing the grid fails now, not after the work
     surf = design if isinstance(design, Surface) else load_design(design, surface)
     warnings.extend(surf.notes)
     timings["read inputs"] = time.perf_counter() - t
