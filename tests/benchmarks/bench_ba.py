@@ -195,6 +195,7 @@ def write_md(results: dict, n_dense: int, path: Path) -> None:
         f"(synthetic tracks on the true rig's {FRAMES}-frame sweep, see the script's docstring).",
         f"Machine: 2 cores, shared; load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} "
         "(wall times on a loaded machine are inflated; CPU seconds are the process's own).",
+        "With `--only`, the other rows are kept from the previous run (`--results`).",
         "",
         "## Step one (poses + sampled points), per backend, same tracks",
         "",
