@@ -20,6 +20,7 @@ and writes the DEM (docs/prior.md).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -32,6 +33,7 @@ import numpy as np
 
 from .errors import InputDataError, ParameterError, SchemaError
 from .geometry import invert
+from .io.atomic import atomic_path
 from .io.dem import Dem, Grid, write_dem
 from .io.pcd import read_pcd
 from .io.tables import read_scans
@@ -900,6 +902,21 @@ def _roi(config: PriorConfig, site: Site | None) -> tuple[float, float, float, f
     return roi
 
 
+def _output_paths(out_path: str | os.PathLike | None) -> list[Path]:
+    """Files ``run`` writes for ``-o out_path``: ``X.tif`` -> ``X.tif`` and ``X.npz``; ``X.npz`` -> itself."""
+    if out_path is None:
+        return []
+    out = Path(out_path)
+    suffix = out.suffix.lower()
+    if suffix not in (".tif", ".tiff", ".npz"):
+        raise ParameterError(f"-o {out}: the output must end with .tif or .npz")
+    paths = [out] if suffix == ".npz" else [out, out.with_suffix(".npz")]
+    for p in paths:
+        if p.is_dir():
+            raise ParameterError(f"-o {out}: {p} is a folder")
+    return paths
+
+
 def _resolve(site_or_scans) -> tuple[Path, Site | None]:
     if isinstance(site_or_scans, Site):
         return site_or_scans.scans_csv, site_or_scans
@@ -944,6 +961,7 @@ def run(
     """
     tic = time.perf_counter()
     config.validate()
+    outputs = _output_paths(out_path)  # a bad -o fails before any work
     scans_csv, site = _resolve(site_or_scans)
     table = read_scans(scans_csv)
     lidar_dir = scans_csv.parent
@@ -1106,14 +1124,13 @@ def run(
             "frame_of_map": frame,
         }
         dem = emap.to_dem(crs, tags)
-        out = Path(out_path)
-        if out.suffix.lower() == ".npz":
-            paths.append(write_dem(out, dem))
-        elif out.suffix.lower() in (".tif", ".tiff"):
-            paths.append(write_dem(out, dem))
-            paths.append(write_dem(out.with_suffix(".npz"), dem))
-        else:
-            raise ParameterError(f"-o {out}: the output must end with .tif or .npz")
+        # Every file under a temporary name first; they are renamed into place (innermost first) only
+        # after all of them were written, so a failure leaves none of them (nor a .tif without its .npz).
+        with contextlib.ExitStack() as stack:
+            tmps = [stack.enter_context(atomic_path(p)) for p in outputs]
+            for tmp in tmps:
+                write_dem(tmp, dem)
+        paths.extend(outputs)
     timing["write"] = time.perf_counter() - t5
     return PriorResult(
         map=emap,

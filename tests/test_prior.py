@@ -426,6 +426,37 @@ def test_run_never_writes_an_all_nan_map(tmp_path):
     assert not out.exists() and not out.with_suffix(".npz").exists()
 
 
+def test_run_checks_the_output_before_any_work(tmp_path):
+    # The scans.csv does not even exist: the -o error must come first, not after the fusion.
+    with pytest.raises(ParameterError, match="-o .*must end with .tif or .npz"):
+        run(tmp_path / "nothing" / "scans.csv", nominal_rig(), PriorConfig(), tmp_path / "p.png")
+    (tmp_path / "d.npz").mkdir()
+    with pytest.raises(ParameterError, match="is a folder"):
+        run(tmp_path / "nothing" / "scans.csv", nominal_rig(), PriorConfig(), tmp_path / "d.tif")
+
+
+def test_run_writes_tif_and_npz_together_or_neither(plane_site, tmp_path, monkeypatch):
+    import inspect_cli.prior as prior_mod
+
+    root, info = plane_site
+    real = prior_mod.write_dem
+
+    def fail_on_npz(path, dem):
+        if Path(path).suffix == ".npz":
+            raise OSError("disk full")
+        return real(path, dem)
+
+    monkeypatch.setattr(prior_mod, "write_dem", fail_on_npz)
+    out = tmp_path / "out" / "p.tif"
+    with pytest.raises(OSError, match="disk full"):
+        run(root, info["rig"], PriorConfig(fill="none"), out)
+    assert list(out.parent.iterdir()) == []  # no .tif without its .npz, no temporary left behind
+    monkeypatch.setattr(prior_mod, "write_dem", real)
+    r = run(root, info["rig"], PriorConfig(fill="none"), out)
+    assert r.paths == (out, out.with_suffix(".npz"))
+    assert sorted(p.name for p in out.parent.iterdir()) == ["p.npz", "p.tif"]
+
+
 def test_run_warns_on_empty_scan_and_counts(tmp_path, caplog):
     root = tmp_path / "s"
     info = make_plane_site(root, scans=3)
