@@ -135,14 +135,31 @@ def _first(el, name: str):
 
 
 def _parse_numbers(texts: list[str], per_row: int, what: str, path: Path) -> np.ndarray:
-    flat = " ".join(texts).replace(",", " ").split()
+    """(len(texts), per_row) floats; each element must hold exactly ``per_row`` finite numbers.
+
+    The count is checked per element, not in total: ``<P>0 0</P><P>0 10 5 7</P>`` has the right total
+    and would otherwise be read as two shifted points.
+    """
+    tokens = [t.replace(",", " ").split() for t in texts]
+    counts = np.array([len(t) for t in tokens])
+    bad = np.flatnonzero(counts != per_row)
+    if bad.size:
+        k = int(bad[0])
+        raise InputDataError(
+            f"{path}: every {what} entry must hold {per_row} numbers; entry {k + 1} holds {counts[k]} "
+            f"('{texts[k].strip()[:60]}')"
+        )
     try:
-        arr = np.array(flat, dtype=np.float64)
+        arr = np.array([v for t in tokens for v in t], dtype=np.float64).reshape(-1, per_row)
     except ValueError as err:
         raise InputDataError(f"{path}: {what} hold a value that is not a number ({err})") from err
-    if arr.size != per_row * len(texts):
-        raise InputDataError(f"{path}: every {what} entry must hold {per_row} numbers")
-    return arr.reshape(-1, per_row)
+    bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
+    if bad.size:
+        k = int(bad[0])
+        raise InputDataError(
+            f"{path}: {what} entry {k + 1} holds a value that is not finite ('{texts[k].strip()[:60]}')"
+        )
+    return arr
 
 
 def read_landxml(path: str | os.PathLike) -> LandXmlFile:

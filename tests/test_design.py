@@ -173,6 +173,26 @@ def test_face_with_unknown_point_id(tmp_path):
         read_landxml(p)
 
 
+@pytest.mark.parametrize(
+    ("old", "new", "match"),
+    [
+        # right total count (4 x 3 = 12), wrong per element: would be read as shifted points
+        ("<P id=\"10\">0 0 100</P><P id=\"20\">0 10 100</P>", "<P id=\"10\">0 0</P><P id=\"20\">0 10 100 7</P>",
+         "entry 1 holds 2"),
+        ("<P id=\"20\">0 10 100</P>", "<P id=\"20\">0 10 NaN</P>", "entry 2 holds a value that is not finite"),
+        ("<P id=\"30\">10 10 100</P>", "<P id=\"30\">10 inf 100</P>", "not finite"),
+        ("<F>10 20 30</F>", "<F>10 20</F>", "<F> entry must hold 3 numbers; entry 1 holds 2"),
+    ],
+    ids=["points-shifted", "nan-elevation", "inf-coordinate", "short-face"],
+)  # fmt: skip
+def test_point_and_face_counts_per_element(tmp_path, old, new, match):
+    p = tmp_path / "x.xml"
+    assert old in LANDXML_10
+    p.write_text(LANDXML_10.replace(old, new))
+    with pytest.raises(InputDataError, match=match):
+        read_landxml(p)
+
+
 def test_points_csv_xyz_and_delaunay(tmp_path):
     rng = np.random.default_rng(0)
     xy = rng.uniform(0, 10, (300, 2))
