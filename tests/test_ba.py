@@ -228,6 +228,20 @@ def test_gtsam_backend_agrees():
     assert rg.rms_px["poses"] == pytest.approx(rn.rms_px["poses"], rel=0.02)
 
 
+@pytest.mark.slow
+def test_pycolmap_backend_runs_with_position_priors():
+    pytest.importorskip("pycolmap")
+    s = make_problem(frames=8, points=400, sigma_px=0.3, outlier_fraction=0.03, seed=5)
+    r = ba.bundle_adjust_poses(s.problem, ba.BAConfig(backend="pycolmap"))
+    a0, _ = pose_error(_relative(s.problem.T_vehicle_left_init), _relative(s.T_true))
+    a1, t1 = pose_error(_relative(r.T_vehicle_left), _relative(s.T_true))
+    # position-only priors leave the whole sweep's rotation loose (docs/ba.md), but the relative poses are
+    # fixed by the images: far better than the readings, at the precision the noise allows
+    assert np.median(a1) < 0.05 and np.median(a1) < np.median(a0) / 20
+    assert r.rms_px["poses"] == pytest.approx(0.3, rel=0.1)
+    assert (~r.inlier[s.outlier]).mean() > 0.97
+
+
 # ------------------------------------------------------------------------------------- bad input
 
 
