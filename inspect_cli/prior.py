@@ -869,6 +869,16 @@ def parse_roi(text: str | None) -> tuple[float, float, float, float] | None:
     return v
 
 
+def parse_despike(text: str | float | None) -> float | None:
+    """``--despike``: metres, or ``none`` (also an empty value) to keep every cell."""
+    if text is None or str(text).strip().lower() in ("", "none"):
+        return None
+    try:
+        return float(text)
+    except ValueError as err:
+        raise ParameterError(f"--despike {text!r}: expected metres (e.g. 0.3) or none") from err
+
+
 def _roi(config: PriorConfig, site: Site | None) -> tuple[float, float, float, float]:
     """The ROI: ``config.roi``, else site.yaml ``roi_vehicle_m``, else ``DEFAULT_ROI``.
 

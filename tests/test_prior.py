@@ -512,6 +512,61 @@ def test_cli_prior(plane_site, tmp_path):
     assert res.exit_code == 1 and "--roi" in res.output
 
 
+def test_cli_prior_has_every_flag_its_errors_name():
+    """Each flag a PriorConfig error message names exists on `inspect prior`, with the config's default."""
+    import dataclasses
+
+    import typer.main
+
+    from inspect_cli.cli.main import app
+    from inspect_cli.prior import _FLAG_FIELD
+
+    cmd = typer.main.get_command(app).commands["prior"]
+    params = {opt: p for p in cmd.params for opt in p.opts}
+    defaults = {f.name: f.default for f in dataclasses.fields(PriorConfig)}
+    flags = {**_FLAG_FIELD, "--range-sigma": "range_sigma_m", "--despike": "despike_m", "--fill": "fill"}
+    for flag, name in flags.items():
+        assert flag in params, flag
+        default = params[flag].default
+        assert (float(default) if name == "despike_m" else default) == defaults[name], flag
+    assert "--roi" in params
+
+
+def test_cli_prior_filter_options(plane_site, tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from inspect_cli.cli.main import app
+
+    root, _ = plane_site
+    runner = CliRunner()
+    base = ["prior", str(root), "-o", str(tmp_path / "p.npz"), "--cell", "0.2", "--fill", "none"]
+    res = runner.invoke(app, ["-q", *base, "--json"])
+    assert res.exit_code == 0, res.output
+    default = json.loads(res.stdout)
+    # min_count 1 and no despike keep every fused cell; min-count 3 clears more than the default 2.
+    res = runner.invoke(app, ["-q", *base, "--min-count", "1", "--despike", "none", "--json"])
+    assert res.exit_code == 0, res.output
+    keep = json.loads(res.stdout)
+    assert keep["cleared_cells"] == 0 and keep["observed_cells"] > default["observed_cells"]
+    res = runner.invoke(app, ["-q", *base, "--min-count", "3", "--json"])
+    assert json.loads(res.stdout)["cleared_cells"] > default["cleared_cells"]
+    # A larger minimum range drops more returns as "nan" (the synthetic LiDARs see ground from 0.5 m).
+    res = runner.invoke(app, ["-q", *base, "--min-range", "3.0", "--json"])
+    assert json.loads(res.stdout)["points_rejected"]["nan"] > default["points_rejected"]["nan"]
+    for flag, value in (
+        ("--min-count", "0"),
+        ("--despike", "high"),
+        ("--despike", "0"),
+        ("--gate-inflate", "-1"),
+        ("--fill-slope", "-0.5"),
+        ("--min-range", "-1"),
+    ):
+        res = runner.invoke(app, [*base, flag, value])
+        assert res.exit_code == 1 and flag in res.output and "Traceback" not in res.output, (flag, res.output)
+
+
 # --------------------------------------------------------------------------------------------
 # A tiny simulated site against its truth.
 

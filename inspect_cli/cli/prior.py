@@ -35,16 +35,30 @@ def prior(
         0.2, "--body-margin", help="Padding of the body boxes, m (range noise on the body, arm IMU errors)."
     ),
     fill: str = typer.Option("linear", "--fill", help="Gap filling for seeding: linear | none."),
+    fill_slope: float = typer.Option(
+        0.5, "--fill-slope", help="Sigma growth of a filled cell per m of distance to data, m/m."
+    ),
+    gate_inflate: float = typer.Option(
+        1.0, "--gate-inflate", help="Variance growth of a cell per point gated out below it (1 = doubles)."
+    ),
+    despike: str = typer.Option(
+        "0.3", "--despike", help="Clear cells this far above their 5x5 neighbours' median, m, or 'none'."
+    ),
+    min_count: int = typer.Option(2, "--min-count", help="Clear cells fused from fewer points than this."),
+    min_range: float = typer.Option(
+        0.3, "--min-range", help="Drop returns closer than this to the sensor (no-return zeros), m."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object on stdout."),
 ) -> None:
     """Fuse the site's LiDAR scans into a 2.5D elevation map: bands elevation, sigma, count, filled."""
-    from ..prior import PriorConfig, parse_roi, run
+    from ..prior import PriorConfig, parse_despike, parse_roi, run
     from ..rig import load_rig
     from ..site import load_site
 
     s = load_site(site)
     opts = dict(cell_size_m=cell, Q_u_m2=q_u, Q_w_m2_per_s=q_w, C_per_m2=c, window_s=window, gate=gate)
-    opts |= dict(range_sigma_m=range_sigma, fill=fill, body_margin_m=body_margin)
-    cfg = PriorConfig(**opts, roi=parse_roi(roi))
+    opts |= dict(range_sigma_m=range_sigma, fill=fill, body_margin_m=body_margin, fill_slope=fill_slope)
+    opts |= dict(gate_inflate=gate_inflate, min_count=min_count, min_range_m=min_range)
+    cfg = PriorConfig(**opts, roi=parse_roi(roi), despike_m=parse_despike(despike))
     r = run(s, load_rig(rig or s.rig_path), cfg, out)
     emit(r.summary(), as_json, f"prior {out}")
