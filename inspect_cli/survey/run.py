@@ -90,8 +90,9 @@ class SurveyConfig:
     the noise and NCC ~0.99, and costs a quarter. ``levels`` of the KLT configs count from there."""
     sigma_floor_px: float = 0.05
     """Lower bound on a measurement's sigma (the KLT's own estimate is optimistic on clean patches)."""
-    blur_ratio: float = 0.35
-    """A frame whose variance of the Laplacian is below this times the sweep's median is blurred."""
+    blur_ratio: float = 0.6
+    """A frame whose variance of the Laplacian (at half resolution) is below this times the local median
+    of the sweep (15 frames) is blurred."""
     cell_m: float = 0.05
     """DEM cell edge."""
     min_views: int = 3
@@ -786,11 +787,14 @@ def run(
 
     # Blurred frames.
     t0 = time.perf_counter()
-    blur_level = klt_for(config.klt, rig.camera("left"), config.track_width_px).finest_level + 1
-    scores = np.array(
-        [tk.blur_score(sweep.read(k), blur_level) for k in progress(range(len(sweep)), "blur check")]
-    )
-    blurred = scores < config.blur_ratio * np.median(scores)
+    # One level below full resolution separates blurred from sharp frames best at both presets
+    # (measured: blurred <= 0.46 x, sharp >= 0.75 x the median at 1280 px; 0.27 x vs 0.85 x at 320 px).
+    scores = np.array([tk.blur_score(sweep.read(k), 1) for k in progress(range(len(sweep)), "blur check")])
+    from scipy.ndimage import median_filter
+
+    # Against the local median of the sweep (15 frames), so that texture changing along the sweep is not blur.
+    local = median_filter(scores, size=min(15, len(scores)), mode="nearest")
+    blurred = scores < config.blur_ratio * local
     kept = np.flatnonzero(~blurred)
     if blurred.any():
         log.warning(
