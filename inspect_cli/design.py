@@ -280,13 +280,28 @@ def _from_raster(path: Path) -> Surface:
     z = dem.bands["elevation"] if "elevation" in dem.bands else next(iter(dem.bands.values()))
     factor, units, notes = 1.0, "meter", []
     if dem.crs:
-        try:
-            from rasterio.crs import CRS
+        from rasterio.crs import CRS
+        from rasterio.errors import CRSError
 
-            name, factor = CRS.from_user_input(dem.crs).linear_units_factor
-            units = name
-        except Exception:  # noqa: BLE001 -- a CRS rasterio cannot interpret: keep metres, say so
-            factor = 1.0
+        try:
+            crs = CRS.from_user_input(dem.crs)
+        except CRSError as err:
+            crs = None
+            msg = f"{path.name}: raster CRS {dem.crs!r} not understood ({err}); coordinates taken as metres"
+            log.warning(msg)
+            notes.append(msg)
+        if crs is not None and crs.is_geographic:
+            # degrees of latitude/longitude as metres would make a surface a few metres wide
+            raise InputDataError(
+                f"{path}: the raster is in a geographic CRS ({dem.crs}, degrees); "
+                "reproject the design to a projected CRS in metres or feet (e.g. gdalwarp -t_srs EPSG:<UTM zone>)"
+            )
+        if crs is not None and crs.is_projected:
+            units, factor = crs.linear_units_factor
+        elif crs is not None:
+            msg = f"{path.name}: raster CRS {dem.crs!r} is neither projected nor geographic; coordinates taken as metres"
+            log.warning(msg)
+            notes.append(msg)
     if factor != 1.0:
         msg = f"{path.name}: raster CRS unit is {units}; coordinates and elevations converted to metres (x {factor:.10g})"
         log.warning(msg)

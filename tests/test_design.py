@@ -250,6 +250,21 @@ def test_geotiff_design(tmp_path):
     assert np.isnan(near_hole) and far_corner == pytest.approx(0.1 * 0.4 + 0.2 * 0.4 + 3.0, abs=1e-5)
 
 
+def test_geotiff_design_in_a_geographic_crs_is_refused(tmp_path):
+    g = Grid(11.0, 48.0, 1e-5, 10, 10)  # ~1 m cells in degrees
+    xc, _ = g.centers()
+    write_dem(tmp_path / "deg.tif", Dem(g, {"elevation": 500.0 + 0 * xc}, crs="EPSG:4326"))
+    with pytest.raises(InputDataError, match=r"deg.tif: the raster is in a geographic CRS \(EPSG:4326"):
+        load_design(tmp_path / "deg.tif")
+    # a projected CRS in metres is read as before
+    write_dem(
+        tmp_path / "utm.tif",
+        Dem(Grid(0.0, 0.0, 1.0, 10, 10), {"elevation": 500.0 + 0 * xc}, crs="EPSG:32632"),
+    )
+    s = load_design(tmp_path / "utm.tif")
+    assert s.metres_per_unit == 1.0 and s.area_2d_m2 == pytest.approx(81.0) and not s.notes
+
+
 def test_parametric_plane():
     s = parse_plane("plane:1,2,3,90,10")
     # rising at 10 % towards +y
