@@ -268,6 +268,26 @@ def test_parse_options():
         parse_section("0,0,1")
 
 
+def test_cheap_argument_checks_come_before_the_analysis(tmp_path, monkeypatch):
+    write_dem(tmp_path / "dem.tif", dem_with(lambda x, y: np.zeros_like(x), sigma=0.01))
+    (tmp_path / "rep").mkdir()
+
+    def no_work(*args, **kwargs):
+        pytest.fail("the analysis ran before the arguments were checked")
+
+    monkeypatch.setattr(A, "compute_deviation", no_work)
+    with pytest.raises(ParameterError, match="--force"):
+        run(tmp_path / "dem.tif", "plane:-1", tmp_path / "rep")
+    with pytest.raises(InputDataError, match="--checkpoints .*not found"):
+        run(tmp_path / "dem.tif", "plane:-1", tmp_path / "rep2", checkpoints=tmp_path / "nope.csv")
+    with pytest.raises(ParameterError, match="--section .*misses"):
+        run(tmp_path / "dem.tif", "plane:-1", tmp_path / "rep2", ReportConfig(section=(50, 50, 60, 60)))
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InputDataError, match="not a folder"):
+        run(tmp_path / "dem.tif", "plane:-1", tmp_path / "file")
+    assert not (tmp_path / "rep2").exists() and list((tmp_path / "rep").iterdir()) == []
+
+
 def test_missing_asbuilt(tmp_path):
     with pytest.raises(InputDataError, match="no dem.tif"):
         run(tmp_path, "plane:0", tmp_path / "rep")

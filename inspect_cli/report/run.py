@@ -228,11 +228,22 @@ def run(
         raise ParameterError(
             f"--tolerance {lo:+g},{hi:+g}: needs lower <= 0 <= upper and lower < upper (metres)"
         )
+    out_path = Path(out_dir)
+    # cheap checks first: a clash with an existing folder must not cost the whole analysis
+    if out_path.exists() and not out_path.is_dir():
+        raise InputDataError(f"output {out_path} exists and is not a folder")
+    if out_path.exists() and not force:
+        from ..errors import ParameterError
+
+        raise ParameterError(f"output folder exists: {out_path} (pass --force to replace it)")
+    if checkpoints is not None and not Path(checkpoints).is_file():
+        raise InputDataError(f"--checkpoints {checkpoints}: file not found")
     t = time.perf_counter()
     dem, dem_path = load_asbuilt(asbuilt)
     if cfg.section is not None:
         analysis.clip_section(dem.grid, cfg.section)  # a line missing the grid fails now, not after the work
     surf = design if isinstance(design, Surface) else load_design(design, surface)
+    cp_table = _read_checkpoints(Path(checkpoints)) if checkpoints is not None else None
     warnings.extend(surf.notes)
     timings["read inputs"] = time.perf_counter() - t
 
@@ -283,10 +294,9 @@ def run(
     timings["hotspots and sections"] = time.perf_counter() - t
 
     check = None
-    if checkpoints is not None:
-        cp = Path(checkpoints)
-        x, y, z, names = _read_checkpoints(cp)
-        check = {"file": str(cp), **analysis.checkpoint_accuracy(dem, x, y, z, names)}
+    if cp_table is not None:
+        x, y, z, names = cp_table
+        check = {"file": str(checkpoints), **analysis.checkpoint_accuracy(dem, x, y, z, names)}
 
     inputs = [{"role": "as-built DEM", "path": str(dem_path), "sha256": _sha256(dem_path)}]
     if not surf.is_plane and Path(surf.path).is_file():
