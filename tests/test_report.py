@@ -99,6 +99,10 @@ def test_gaussian_bump_volume_and_hotspot():
     # agree to far better than 0.1 %
     assert r["volumes"]["cut_m3"] == pytest.approx(2 * np.pi * h * s**2, rel=1e-3)
     assert r["volumes"]["fill_m3"] == pytest.approx(2 * np.pi * 0.08 * 0.3**2, rel=1e-3)
+    # extremes at the cell centres nearest the bump's peak and the pit's bottom (half a 5 cm cell away at most)
+    mx, mn = r["statistics"]["max_at"], r["statistics"]["min_at"]
+    assert (mx["x_m"], mx["y_m"]) == (pytest.approx(x0, abs=0.026), pytest.approx(y0, abs=0.026))
+    assert (mn["x_m"], mn["y_m"]) == (pytest.approx(1.5, abs=0.026), pytest.approx(-1.5, abs=0.026))
     hs, labels = A.hotspots(dv, cfg)
     assert [x["kind"] for x in hs] == ["above", "below"]
     top = hs[0]

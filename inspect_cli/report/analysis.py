@@ -106,10 +106,9 @@ def compute_deviation(dem: Dem, design: Surface, cfg: ReportConfig) -> Deviation
     return Deviation(grid, z, d, dev, sigma, cls)
 
 
-def _loc(grid: Grid, flat_index: int) -> dict:
-    r, c = np.unravel_index(flat_index, grid.shape)
-    xc, yc = grid.x0_m + (c + 0.5) * grid.cell_m, grid.y0_m + (grid.ny - r - 0.5) * grid.cell_m
-    return {"x_m": float(xc), "y_m": float(yc)}
+def _loc(xc: np.ndarray, yc: np.ndarray, flat_index: int) -> dict:
+    """Centre of the cell ``flat_index`` given the grid's ``centers()``."""
+    return {"x_m": float(xc.flat[flat_index]), "y_m": float(yc.flat[flat_index])}
 
 
 def statistics(dv: Deviation, cfg: ReportConfig, design_area_2d_m2: float | None) -> dict:
@@ -123,6 +122,7 @@ def statistics(dv: Deviation, cfg: ReportConfig, design_area_2d_m2: float | None
     counts = {c: int((dv.cls == c).sum()) for c in CLASS_NAMES}
     n_design = int(dv.in_design.sum())
     lo, hi = cfg.tolerance_m
+    xc, yc = dv.grid.centers()
 
     def pct(k: int, of: int) -> float:
         return 100.0 * k / of if of else float("nan")
@@ -136,9 +136,9 @@ def statistics(dv: Deviation, cfg: ReportConfig, design_area_2d_m2: float | None
         "rmse_m": float(np.sqrt(np.mean(d**2))),
         "nmad_m": float(NMAD_FACTOR * np.median(np.abs(d - med))),
         "min_m": float(d.min()),
-        "min_at": _loc(dv.grid, int(np.nanargmin(flat))),
+        "min_at": _loc(xc, yc, int(np.nanargmin(flat))),
         "max_m": float(d.max()),
-        "max_at": _loc(dv.grid, int(np.nanargmax(flat))),
+        "max_at": _loc(xc, yc, int(np.nanargmax(flat))),
         "p05_m": float(np.percentile(d, 5)),
         "p95_m": float(np.percentile(d, 95)),
     }
