@@ -306,18 +306,17 @@ def _from_raster(path: Path) -> Surface:
         msg = f"{path.name}: raster CRS unit is {units}; coordinates and elevations converted to metres (x {factor:.10g})"
         log.warning(msg)
         notes.append(msg)
-    g = dem.grid
-    xc, yc = g.centers()
-    ok = np.isfinite(z)
-    idx = np.full(z.shape, -1, np.int64)
-    idx[ok] = np.arange(ok.sum())
-    pts = np.column_stack([xc[ok], yc[ok], z[ok]]) * factor
-    a, b = idx[:-1, :-1], idx[:-1, 1:]
-    c, d = idx[1:, :-1], idx[1:, 1:]
-    quad = (a >= 0) & (b >= 0) & (c >= 0) & (d >= 0)
-    faces = np.concatenate(
-        [np.column_stack([a[quad], c[quad], b[quad]]), np.column_stack([b[quad], c[quad], d[quad]])]
-    )
+    from .simulate.sensors import grid_mesh
+
+    verts, tris = grid_mesh(dem.grid, z)
+    # grid_mesh lists the first triangle of every quad, then the second: a quad stays only when all four
+    # corners hold data, and vertices without data are dropped (faces renumbered)
+    first, second = np.split(tris, 2)
+    ok = np.isfinite(z).ravel()
+    quad = ok[first].all(axis=1) & ok[second].all(axis=1)
+    renum = np.cumsum(ok) - 1
+    pts = verts[ok] * factor
+    faces = renum[np.concatenate([first[quad], second[quad]])].astype(np.int64)
     if len(faces) == 0:
         raise InputDataError(f"{path}: the raster has no 2x2 block of valid cells to make a surface from")
     return Surface(path.stem, pts, faces, "raster", str(path), units, factor, dem.crs, notes=tuple(notes))
