@@ -14,6 +14,7 @@ from inspect_cli.design import design_info, list_surfaces, load_design, parse_pl
 from inspect_cli.errors import InputDataError, ParameterError
 from inspect_cli.io.dem import Dem, Grid, write_dem
 from inspect_cli.landxml import read_landxml, write_landxml
+from inspect_cli.simulate.sensors import grid_mesh
 
 # Civil 3D's own figures for ../shared/data/landxml/Example_Clean.xml (README of the issue); we compute ours
 # from the points and faces and never read the file's area2DSurf/area3DSurf attributes.
@@ -66,12 +67,10 @@ def test_select_surface(example):
 
 
 def _tin(nx=5, ny=4, cell=1.0, a=0.1, b=-0.05, c=2.0):
-    xs, ys = np.meshgrid(np.arange(nx) * cell, np.arange(ny) * cell)
-    pts = np.column_stack([xs.ravel(), ys.ravel(), a * xs.ravel() + b * ys.ravel() + c])
-    i = np.arange(nx * ny).reshape(ny, nx)
-    q0, q1, q2, q3 = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel()
-    faces = np.concatenate([np.column_stack([q0, q1, q3]), np.column_stack([q0, q3, q2])])
-    return pts, faces
+    """The plane z = a x + b y + c as a TIN with vertices at x = 0, cell, ..., (nx-1) cell (likewise y)."""
+    g = Grid(-cell / 2, -cell / 2, cell, nx, ny)  # cell centres at 0, cell, 2 cell, ...
+    xc, yc = g.centers()
+    return grid_mesh(g, a * xc + b * yc + c)
 
 
 def test_plane_tin_sampling_is_exact_and_nan_outside(tmp_path):

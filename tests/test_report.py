@@ -27,6 +27,7 @@ from inspect_cli.report.config import (
     parse_section,
     parse_tolerance,
 )
+from inspect_cli.simulate.sensors import grid_mesh
 
 GRID = Grid(0.0, -3.0, 0.05, 160, 120)  # 8 m x 6 m, 19,200 cells
 GRADE = 0.1  # design rises 10 % along +x
@@ -38,12 +39,10 @@ def design_z(x, y):
 
 def tin_file(path: Path, unit_m: float = 1.0, linear_unit: str = "meter") -> Path:
     """The design plane as a LandXML TIN covering the whole grid, coordinates divided by ``unit_m``."""
-    xs, ys = np.meshgrid(np.linspace(-1, 9, 6), np.linspace(-4, 4, 5))
-    pts = np.column_stack([xs.ravel(), ys.ravel(), design_z(xs, ys).ravel()]) / unit_m
-    i = np.arange(xs.size).reshape(xs.shape)
-    a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel()
-    faces = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
-    return write_landxml(path, {"plane": (pts, faces)}, linear_unit=linear_unit)
+    g = Grid(-2.0, -5.0, 2.0, 6, 5)  # vertices (cell centres) x -1..9, y -4..4 every 2 m
+    xs, ys = g.centers()
+    pts, faces = grid_mesh(g, design_z(xs, ys))
+    return write_landxml(path, {"plane": (pts / unit_m, faces)}, linear_unit=linear_unit)
 
 
 def dem_with(offset, sigma=None, grid=GRID, holes=None) -> Dem:
@@ -440,16 +439,10 @@ def test_interpolated_cells_are_no_data():
 @pytest.mark.slow
 def test_warnings_crs_mismatch_and_unlabelled_feet(tmp_path):
     # a design in feet labelled as metres: as-built (metres) = 0.3048 x design value
-    xs, ys = np.meshgrid(np.linspace(-1, 9, 11), np.linspace(-4, 4, 9))
+    g = Grid(-1.5, -4.5, 1.0, 11, 9)  # vertices x -1..9, y -4..4 every metre
+    xs, _ = g.centers()
     zft = 10.0 * xs / 0.3048  # a 1:1 slope, in feet
-    i = np.arange(xs.size).reshape(xs.shape)
-    a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel()
-    faces = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
-    p = write_landxml(
-        tmp_path / "d.xml",
-        {"s": (np.column_stack([xs.ravel(), ys.ravel(), zft.ravel()]), faces)},
-        crs="EPSG:25832",
-    )
+    p = write_landxml(tmp_path / "d.xml", {"s": grid_mesh(g, zft)}, crs="EPSG:25832")
     xc, yc = GRID.centers()
     write_dem(tmp_path / "dem.tif", Dem(GRID, {"elevation": 10.0 * xc}, crs="EPSG:32632"))
     res = run(tmp_path / "dem.tif", p, tmp_path / "rep")
