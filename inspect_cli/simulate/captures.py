@@ -57,7 +57,7 @@ SIM_BOARDS = {
 }
 PRESET_SIZES = {
     "tiny": dict(stereo_pairs=20, lidar_poses=12, sweep_steps=6),
-    "standard": dict(stereo_pairs=24, lidar_poses=24, sweep_steps=9),
+    "standard": dict(stereo_pairs=24, lidar_poses=40, sweep_steps=9),
 }
 
 
