@@ -306,7 +306,7 @@ def _from_raster(path: Path) -> Surface:
         msg = f"{path.name}: raster CRS unit is {units}; coordinates and elevations converted to metres (x {factor:.10g})"
         log.warning(msg)
         notes.append(msg)
-    from .simulate.sensors import grid_mesh
+    from .io.dem import grid_mesh
 
     verts, tris = grid_mesh(dem.grid, z)
     # grid_mesh lists the first triangle of every quad, then the second: a quad stays only when all four

@@ -12,9 +12,8 @@ from typer.testing import CliRunner
 from inspect_cli.cli.main import app
 from inspect_cli.design import design_info, list_surfaces, load_design, parse_plane
 from inspect_cli.errors import InputDataError, ParameterError
-from inspect_cli.io.dem import Dem, Grid, write_dem
+from inspect_cli.io.dem import Dem, Grid, grid_mesh, write_dem
 from inspect_cli.landxml import read_landxml, write_landxml
-from inspect_cli.simulate.sensors import grid_mesh
 
 # Civil 3D's own figures for ../shared/data/landxml/Example_Clean.xml (README of the issue); we compute ours
 # from the points and faces and never read the file's area2DSurf/area3DSurf attributes.

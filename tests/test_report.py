@@ -15,7 +15,7 @@ from inspect_cli import __version__
 from inspect_cli.cli.main import app
 from inspect_cli.design import load_design, parse_plane
 from inspect_cli.errors import InputDataError, ParameterError
-from inspect_cli.io.dem import Dem, Grid, read_dem, write_dem
+from inspect_cli.io.dem import Dem, Grid, grid_mesh, read_dem, write_dem
 from inspect_cli.landxml import write_landxml
 from inspect_cli.report import ReportConfig, run
 from inspect_cli.report import analysis as A
@@ -27,7 +27,6 @@ from inspect_cli.report.config import (
     parse_section,
     parse_tolerance,
 )
-from inspect_cli.simulate.sensors import grid_mesh
 
 GRID = Grid(0.0, -3.0, 0.05, 160, 120)  # 8 m x 6 m, 19,200 cells
 GRADE = 0.1  # design rises 10 % along +x

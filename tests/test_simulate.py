@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 
 from inspect_cli.geometry import invert, make_T, transform_points
-from inspect_cli.io.dem import read_dem
+from inspect_cli.io.dem import grid_mesh, read_dem
 from inspect_cli.io.pcd import read_pcd
 from inspect_cli.io.tables import read_frames, read_scans, read_table
 from inspect_cli.kinematics import Joints, T_vehicle_sensor
 from inspect_cli.rig import load_rig
 from inspect_cli.simulate.run import config_for, simulate
 from inspect_cli.simulate.scenes import SCENES, design_height, make_terrain
-from inspect_cli.simulate.sensors import CameraRenderer, RayScene, grid_mesh
+from inspect_cli.simulate.sensors import CameraRenderer, RayScene
 from inspect_cli.site import load_site
 
 

@@ -5,16 +5,15 @@ from __future__ import annotations
 import functools
 import json
 import logging
-import math
 import sys
 from collections.abc import Callable
-from typing import Any
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
 from ..errors import InspectError
+from ..jsonutil import to_jsonable
 
 app = typer.Typer(
     name="inspect",
@@ -41,23 +40,9 @@ def cli_errors(fn: Callable) -> Callable:
     return wrapper
 
 
-def _clean(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    if hasattr(v, "item") and callable(v.item) and getattr(v, "ndim", 1) == 0:
-        return _clean(v.item())
-    if hasattr(v, "tolist"):
-        return _clean(v.tolist())
-    return v
-
-
 def emit(summary: dict, as_json: bool, title: str) -> None:
     """Print ``summary`` as one JSON object on stdout with --json, and always a short table on stderr."""
-    summary = _clean(summary)
+    summary = to_jsonable(summary)
     if as_json:
         sys.stdout.write(json.dumps(summary) + "\n")
         sys.stdout.flush()

@@ -8,7 +8,8 @@ import sys
 import typer
 from rich.table import Table
 
-from ._common import _clean, app, cli_errors, err_console, log
+from ..jsonutil import to_jsonable
+from ._common import app, cli_errors, err_console, log
 
 design_app = typer.Typer(
     help="Design surfaces (LandXML, GeoTIFF, points, meshes, plane:...).", no_args_is_help=True
@@ -46,7 +47,7 @@ def info(
     """Point/face counts, 2D/3D area of the visible faces, elevation range, extent, units and CRS per surface."""
     from ..design import design_info
 
-    summary = _clean(design_info(file, surface))
+    summary = to_jsonable(design_info(file, surface))
     if as_json:
         sys.stdout.write(json.dumps(summary) + "\n")
     if log.getEffectiveLevel() <= 30:

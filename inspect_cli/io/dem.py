@@ -88,6 +88,18 @@ class Grid:
         return {"x0_m": self.x0_m, "y0_m": self.y0_m, "cell_m": self.cell_m, "nx": self.nx, "ny": self.ny}
 
 
+def grid_mesh(grid: Grid, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices ``(ny*nx, 3)`` at the cell centres of ``grid`` with heights ``z`` and two triangles per quad."""
+    X, Y = grid.centers()
+    V = np.stack([X.ravel(), Y.ravel(), z.ravel()], axis=1)
+    ny, nx = grid.shape
+    idx = np.arange(ny * nx).reshape(ny, nx)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+    # Rows run towards -y, so (a, c, b) is counter-clockwise seen from above: normals point up.
+    F = np.concatenate([np.stack([a, c, b], -1).reshape(-1, 3), np.stack([b, c, d], -1).reshape(-1, 3)])
+    return V, F
+
+
 @dataclass(frozen=True)
 class Dem:
     """A grid with named float bands, e.g. ``elevation``, ``sigma``, ``count``."""

@@ -22,6 +22,7 @@ from ..design import Surface, load_design
 from ..errors import InputDataError
 from ..io.atomic import atomic_dir
 from ..io.dem import Dem, read_dem, write_dem
+from ..jsonutil import to_jsonable
 from . import analysis, figures
 from .config import ReportConfig, ReportResult
 from .html import render_html
@@ -384,29 +385,6 @@ def run(
         timings["total"] = time.perf_counter() - t_all
         (tmp / "report.html").write_text(render_html(summary, images, origin), encoding="utf-8")
         buf = io.StringIO()
-        json.dump(_json_clean(summary), buf, indent=2, allow_nan=False)
+        json.dump(to_jsonable(summary), buf, indent=2, allow_nan=False)
         (tmp / "summary.json").write_text(buf.getvalue())
-        _share(tmp)
     return ReportResult(Path(out_dir), summary, bool(res["pass"]), res["verdict"])
-
-
-def _json_clean(v):
-    """NaN/inf -> null and numpy scalars -> Python, so summary.json is strict JSON."""
-    if isinstance(v, float):
-        return v if np.isfinite(v) else None
-    if isinstance(v, dict):
-        return {k: _json_clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_json_clean(x) for x in v]
-    if isinstance(v, np.generic):
-        return _json_clean(v.item())
-    return v
-
-
-def _share(folder: Path) -> None:
-    """Give the report the usual permissions (temporary files and folders are created private, 0600/0700)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(folder, 0o777 & ~mask)
-    for f in folder.iterdir():
-        os.chmod(f, 0o666 & ~mask)

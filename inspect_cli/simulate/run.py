@@ -19,7 +19,7 @@ from .. import __version__
 from ..errors import ParameterError
 from ..geometry import make_T, transform_points
 from ..io.atomic import atomic_dir
-from ..io.dem import Dem, Grid, write_dem
+from ..io.dem import Dem, Grid, grid_mesh, write_dem
 from ..io.pcd import write_pcd
 from ..io.tables import FRAME_COLUMNS, SCAN_COLUMNS, write_table
 from ..kinematics import Joints, T_vehicle_sensor, link_poses
@@ -36,7 +36,6 @@ from .sensors import (
     CompositeScene,
     RayScene,
     box_mesh,
-    grid_mesh,
     simulate_scan,
 )
 

@@ -14,25 +14,12 @@ import numpy as np
 
 from ..camera import Camera
 from ..geometry import transform_points
-from ..io.dem import Grid
 from ..rig import Lidar
 
 LABEL_TERRAIN = 0
 LABEL_BODY = 1
 LABEL_BOARD = 2
 LABEL_OBJECT = 3
-
-
-def grid_mesh(grid: Grid, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices ``(ny*nx, 3)`` at the cell centres of ``grid`` with heights ``z`` and two triangles per quad."""
-    X, Y = grid.centers()
-    V = np.stack([X.ravel(), Y.ravel(), z.ravel()], axis=1)
-    ny, nx = grid.shape
-    idx = np.arange(ny * nx).reshape(ny, nx)
-    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
-    # Rows run towards -y, so (a, c, b) is counter-clockwise seen from above: normals point up.
-    F = np.concatenate([np.stack([a, c, b], -1).reshape(-1, 3), np.stack([b, c, d], -1).reshape(-1, 3)])
-    return V, F
 
 
 def box_mesh(T_world_box: np.ndarray, center_m, half_extent_m) -> tuple[np.ndarray, np.ndarray]:
