@@ -290,29 +290,43 @@ class PriorResult:
 # The filter: in-place predict / update on flat views of the map arrays.
 
 
-_HEAP_TUNED = False
+_HEAP_TUNED: bool | None = None
+"""None until ``_keep_heap`` first ran; then whether glibc's thresholds were set."""
 
 
-def _keep_heap() -> None:
+def _keep_heap() -> bool:
     """Ask glibc to keep freed memory instead of returning it to the OS after every window.
 
     Each window allocates a few dozen temporaries of a few MB; with glibc's default trim threshold
     every one of them is a fresh mmap whose pages fault in on first touch, which took more than half
-    of the fusion time (16 -> 30 M points/s of CPU measured). Process-wide and harmless apart from the
-    process holding on to up to 256 MB of freed heap; set INSPECT_NO_MALLOPT=1 to skip it.
+    of the fusion time (docs/prior.md, "Heap", for the measured effect). Process-wide and harmless
+    apart from the process holding on to up to 256 MB of freed heap; set INSPECT_NO_MALLOPT=1 to skip
+    it. Anything but glibc (musl, macOS, Windows, no ctypes) keeps its defaults: this never raises.
+    Returns True when the thresholds were set (on this call or an earlier one).
     """
     global _HEAP_TUNED
-    if _HEAP_TUNED or os.environ.get("INSPECT_NO_MALLOPT") or not sys.platform.startswith("linux"):
-        return
-    _HEAP_TUNED = True
+    if _HEAP_TUNED is not None:
+        return _HEAP_TUNED
+    _HEAP_TUNED = False
+    if os.environ.get("INSPECT_NO_MALLOPT") or not sys.platform.startswith("linux"):
+        return False
     try:
+        # glibc answers CS_GNU_LIBC_VERSION; musl and others raise ValueError/OSError or return None.
+        if not (os.confstr("CS_GNU_LIBC_VERSION") or "").startswith("glibc"):
+            return False
         import ctypes
 
-        libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(-1, 256 << 20)  # M_TRIM_THRESHOLD
-        libc.mallopt(-3, 32 << 20)  # M_MMAP_THRESHOLD (glibc's maximum on 64-bit)
-    except (OSError, AttributeError):  # not glibc (musl, ...): keep the defaults
-        pass
+        libc = ctypes.CDLL(None)  # the C library this process already runs on
+        mallopt = libc.mallopt
+        mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+        mallopt.restype = ctypes.c_int
+        ok = mallopt(-1, 256 << 20) == 1  # M_TRIM_THRESHOLD; mallopt returns 1 on success
+        ok &= mallopt(-3, 32 << 20) == 1  # M_MMAP_THRESHOLD (glibc's maximum on 64-bit)
+    except Exception as err:  # noqa: BLE001 -- a tuning hint: never let it stop the fusion
+        log.debug("mallopt skipped: %s", err)
+        return False
+    _HEAP_TUNED = bool(ok)
+    return _HEAP_TUNED
 
 
 class _Filter:

@@ -175,6 +175,42 @@ def test_config_and_roi_validation():
     assert parse_roi("0,10,-5,5") == (0.0, 10.0, -5.0, 5.0) and parse_roi(None) is None
 
 
+def test_heap_tuning_never_raises_off_glibc(monkeypatch):
+    import ctypes
+    import os
+    import sys
+
+    import inspect_cli.prior as prior_mod
+
+    def fresh():
+        monkeypatch.setattr(prior_mod, "_HEAP_TUNED", None)
+        return prior_mod._keep_heap()
+
+    monkeypatch.setenv("INSPECT_NO_MALLOPT", "1")
+    assert fresh() is False
+    monkeypatch.delenv("INSPECT_NO_MALLOPT")
+    monkeypatch.setattr(sys, "platform", "darwin")
+    assert fresh() is False
+    monkeypatch.setattr(sys, "platform", "linux")
+
+    def no_confstr(name):
+        raise ValueError(f"unrecognized configuration name {name!r}")  # as on musl
+
+    for confstr in (no_confstr, lambda name: None, lambda name: "musl 1.2"):
+        monkeypatch.setattr(os, "confstr", confstr)
+        assert fresh() is False
+    monkeypatch.setattr(os, "confstr", lambda name: "glibc 2.36")
+
+    def no_libc(*args, **kwargs):
+        raise OSError("libc not found")
+
+    monkeypatch.setattr(ctypes, "CDLL", no_libc)
+    assert fresh() is False
+    # Whatever happened above, fusion still works (the guard only decides about a speed hint).
+    emap, stats = fuse(np.array([[0.5, 0.5, 1.0], [0.5, 0.5, 1.0]]), 1e-4, 0.0, Grid(0, 0, 1, 1, 1))
+    assert stats.points_used == 2 and emap.mean_m[0, 0] == pytest.approx(1.0)
+
+
 # --------------------------------------------------------------------------------------------
 # A synthetic site: rays of both LiDARs cast analytically onto a plane, body points in the boxes.
 
