@@ -3,18 +3,24 @@
 from __future__ import annotations
 
 import logging
+import os
+
+# The solvers make many small BLAS calls, for which OpenBLAS's threads cost more than they give: bundle
+# adjustment step one took 6.1 s with two threads against 1.8 s with one (docs/benchmarks/ba.md). Set before
+# numpy is imported; a user's own setting wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import typer
 from rich.logging import RichHandler
 
 from .. import __version__, progress
+from . import calibrate as _calibrate  # noqa: E402,F401
+from . import design as _design  # noqa: E402,F401
+from . import prior as _prior  # noqa: E402,F401
+from . import report as _report  # noqa: E402,F401
 
 # Command modules: importing one registers its commands (heavy libraries are imported inside them).
 from . import simulate as _simulate  # noqa: E402,F401
-from . import design as _design  # noqa: E402,F401
-from . import report as _report  # noqa: E402,F401
-from . import calibrate as _calibrate  # noqa: E402,F401
-from . import prior as _prior  # noqa: E402,F401
 from . import survey as _survey  # noqa: E402,F401
 from ._common import app
 
