@@ -236,7 +236,11 @@ def rig_to_dict(rig: Rig) -> dict:
             "bucket_length_m": rig.arm.bucket_length_m,
             "swing_offset_deg": rig.arm.swing_offset_deg,
             "body_boxes": [
-                {"frame": b.frame, "center_m": list(b.center_m), "half_extent_m": list(b.half_extent_m)}
+                {
+                    "frame": b.frame,
+                    "center_m": [float(v) for v in b.center_m],
+                    "half_extent_m": [float(v) for v in b.half_extent_m],
+                }
                 for b in rig.arm.body_boxes
             ],
         },

@@ -21,6 +21,9 @@ def test_rig_round_trips_through_yaml(tmp_path):
         r, t = pose_error(back.T(name), tr.matrix)
         assert r < 1e-9 and t < 1e-12
     assert back.cameras == rig.cameras
+    # What was read must save again (plain Python numbers only: yaml.safe_dump refuses numpy scalars).
+    again = load_rig(save_rig(back, tmp_path / "again.yaml"))
+    assert rig_to_dict(again) == rig_to_dict(back)
     assert np.allclose(back.T("T_left_right") @ rig.T("T_right_left"), np.eye(4))
 
 
