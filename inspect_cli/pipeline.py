@@ -40,6 +40,7 @@ def run_demo(out: Path, scene: str = "smooth-slope", seed: int = 0, force: bool 
         return r
 
     from . import prior as prior_stage
+    from .calibrate.api import run_all as calibrate_all
     from .report.run import run as report_run
     from .rig import load_rig
     from .site import load_site
@@ -49,8 +50,9 @@ def run_demo(out: Path, scene: str = "smooth-slope", seed: int = 0, force: bool 
     stage("simulate", simulate, site_dir, config_for(scene, "tiny", seed), force=force)
     outputs["simulate"] = str(site_dir)
     site = load_site(site_dir)
-    # Calibration is not wired in yet: the demo starts from the nominal (CAD) rig the site ships.
-    rig = load_rig(site.rig_path)
+    stage("calibrate", calibrate_all, site_dir, out / "rig.yaml", out / "calibration_report")
+    outputs["calibrate"] = str(out / "rig.yaml")
+    rig = load_rig(out / "rig.yaml")
     stage("prior", prior_stage.run, site, rig, prior_stage.PriorConfig(), out / "prior.tif")
     outputs["prior"] = str(out / "prior.tif")
     stage("survey", survey_run, site, rig, out / "prior.tif", out / "survey", force=True)
