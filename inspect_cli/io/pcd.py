@@ -36,7 +36,16 @@ def write_pcd(path: str | os.PathLike, fields: dict[str, np.ndarray]) -> Path:
     return path
 
 
-_TYPES = {("F", 4): "<f4", ("F", 8): "<f8", ("U", 1): "u1", ("U", 2): "<u2", ("U", 4): "<u4", ("I", 1): "i1", ("I", 2): "<i2", ("I", 4): "<i4"}
+_TYPES = {
+    ("F", 4): "<f4",
+    ("F", 8): "<f8",
+    ("U", 1): "u1",
+    ("U", 2): "<u2",
+    ("U", 4): "<u4",
+    ("I", 1): "i1",
+    ("I", 2): "<i2",
+    ("I", 4): "<i4",
+}
 
 
 def read_pcd(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -81,7 +90,11 @@ def read_pcd(path: str | os.PathLike) -> dict[str, np.ndarray]:
         out = {nm: rec[nm].astype(np.float64) for nm in names}
     elif mode == "ascii":
         try:
-            arr = np.loadtxt(raw[pos:].decode("ascii").splitlines(), ndmin=2) if n else np.zeros((0, len(names)))
+            arr = (
+                np.loadtxt(raw[pos:].decode("ascii").splitlines(), ndmin=2)
+                if n
+                else np.zeros((0, len(names)))
+            )
         except ValueError as err:
             raise InputDataError(f"{path}: bad ASCII PCD data ({err})") from err
         out = {nm: arr[:, i].astype(np.float64) for i, nm in enumerate(names)}
