@@ -188,3 +188,17 @@ def test_cli_simulate_help_and_bad_scene(tmp_path):
     (tmp_path / "file").write_text("")
     r = CliRunner().invoke(app, ["simulate", str(tmp_path / "file" / "site")])
     assert r.exit_code == 1 and "is a file" in r.output and "Traceback" not in r.output
+
+
+def test_committed_sample_site_is_valid_and_current():
+    """samples/tiny-site is what `make sample` makes with the current presets (regenerate it when they change)."""
+    from dataclasses import asdict
+
+    root = Path(__file__).resolve().parents[1] / "samples" / "tiny-site"
+    site = load_site(root)
+    frames = read_frames(site.frames_csv)
+    assert all((root / "survey" / p).is_file() for p in frames["left_image"] + frames["right_image"])
+    load_rig(site.rig_path, require=("left", "right", "T_boom_left", "T_right_left"))
+    cfg = asdict(config_for("smooth-slope", "tiny", 0))
+    stored = site.meta["simulated"]
+    assert {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.items()} == {k: stored[k] for k in cfg}
