@@ -18,6 +18,15 @@ sysdeps:
 	    echo "error: open3d needs the system library libusb-1.0-0; install it with: sudo apt-get install libusb-1.0-0" >&2; exit 1; \
 	  fi; \
 	fi
+	@# Debian's own python3 ships venv without ensurepip; that lives in python3-venv.
+	@if ! $(PY) -c "import ensurepip, venv" >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
+	    echo "installing python3-venv"; \
+	    (apt-get install -y -qq python3-venv >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq python3-venv)); \
+	  else \
+	    echo "error: $(PY) cannot create a virtual environment; install it with: sudo apt-get install python3-venv" >&2; exit 1; \
+	  fi; \
+	fi
 
 $(STAMP): pyproject.toml | sysdeps
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
