@@ -89,6 +89,25 @@ def test_evaluate_separates_offset_from_shape(tmp_path):
     assert c["aligned"]["median_abs_cm"] < 0.3
 
 
+def test_evaluate_leaves_out_gap_filled_cells(tmp_path):
+    """The prior's interpolated cells (band 'filled') are not measurements and must not count."""
+    g = Grid(0.0, 0.0, 0.1, 50, 40)
+    X, Y = g.centers()
+    ref = 0.2 * X + 0.5
+    write_dem(tmp_path / "ref.tif", Dem(g, {"elevation": ref}))
+    dem = ref + 0.01
+    filled = np.zeros_like(ref)
+    filled[:, :10] = 1.0
+    dem[:, :10] += 0.5  # interpolation far off the truth
+    write_dem(
+        tmp_path / "p.tif", Dem(g, {"elevation": dem, "sigma": np.full_like(ref, 0.01), "filled": filled})
+    )
+    r = ev.evaluate(tmp_path / "p.tif", tmp_path / "ref.tif")
+    assert r["count"] == 40 * 40
+    assert r["median_abs_cm"] == pytest.approx(1.0, abs=1e-3)
+    assert r["std_cm"] < 1e-3
+
+
 # ---------------------------------------------------------------------------------------- pipeline
 
 

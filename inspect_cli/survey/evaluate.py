@@ -147,8 +147,11 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
     sg = survey.grid
     z_s = survey.elevation
     valid = np.isfinite(z_s)
+    if "filled" in survey.bands:
+        # Gap-filled cells (the prior's interpolation for seeding) are not measurements.
+        valid &= ~(np.nan_to_num(survey.bands["filled"]) > 0)
     if not valid.any():
-        raise InputDataError("the survey DEM has no valid elevation cell")
+        raise InputDataError("the survey DEM has no valid (measured, not gap-filled) elevation cell")
     X, Y = sg.centers()
     pts = np.stack([X[valid], Y[valid], z_s[valid]], axis=1)
     if isinstance(reference, Dem) or Path(reference).suffix.lower() in (".tif", ".tiff", ".npz"):
