@@ -157,3 +157,28 @@ def test_real_sample_fisheye_model(sample, tmp_path):
     # The lens is not a fisheye, but the equidistant model fits it about as well (measured 0.26 px, 99.43 mm).
     assert r.cameras["left"].rms_px < 0.35
     assert abs(np.linalg.norm(r.T_right_left.matrix[:3, 3]) - 0.0998) / 0.0998 < 0.01
+
+
+def test_wrong_board_size_is_an_error_not_a_calibration(tiny_site, tmp_path):
+    """A 3x3 board definition still finds corner grids in a 7x4 board's images; the RMS gives it away."""
+    from typer.testing import CliRunner
+
+    from inspect_cli.cli.main import app
+
+    out = tmp_path / "rig.yaml"
+    r = CliRunner().invoke(
+        app,
+        [
+            "calibrate",
+            "c2c",
+            str(tiny_site / "calibration" / "stereo"),
+            "--board",
+            "3x3",
+            "--square",
+            "0.1",
+            "-o",
+            str(out),
+        ],
+    )
+    assert r.exit_code == 1 and "--board" in r.output and "Traceback" not in r.output
+    assert not out.exists()

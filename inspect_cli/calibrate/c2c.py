@@ -49,6 +49,9 @@ class C2CConfig:
     better than either camera alone (0.46 -> 0.12 deg stereo rotation error on the tiny simulated capture)."""
     min_tilt_range_deg: float = 20.0
     """Warn when the board's tilt to the optical axis spans less than this over the views."""
+    max_rms_px: float = 2.0
+    """Refuse a result whose stereo or per-camera reprojection RMS is above this: a correct board
+    definition gives well under 1 px (0.26 px on the real sample), a wrong --board or --square far more."""
 
 
 @dataclass(frozen=True)
@@ -429,6 +432,12 @@ def run(
             cam = replace(cam, rms_px=float(np.sqrt(np.mean(np.concatenate(sq_side[side])))))
         cams[side] = replace(cam, extra=extra)
 
+    worst = max(stereo_rms, *(c.rms_px for c in cams.values()))
+    if not worst <= config.max_rms_px:  # also catches NaN
+        raise CalibrationError(
+            f"{capture_dir}: reprojection RMS {worst:.2f} px is far above a good calibration's (< {config.max_rms_px} px):"
+            " check --board (inner corners COLSxROWS, not squares) against the printed board"
+        )
     if rig is None:
         new_rig = Rig(
             cameras=dict(cams),
