@@ -108,10 +108,12 @@ def test_cli_all(site):
     assert rig.transforms["T_right_left"].source == "c2c"
     assert rig.boom_joint.source == "s2v"
     vs = {t["name"]: t for t in d["vs_truth"]["transforms"]}
-    # Tiny preset: 16-beam LiDARs and 320x180 cameras; generous bounds that still catch a broken chain
-    # (the nominal rig is ~1 deg / 3 cm off; gauge terms are CAD-level, see docs/calibration.md).
-    assert vs["T_right_left"]["rotation_deg"] < 0.35
-    assert d["vs_truth"]["boom_joint"]["axis_deg"] < 2.0
+    # Tiny preset: 16-beam LiDARs and 320x180 cameras. The nominal rig is exactly 0.30 deg off in the stereo
+    # rotation and 0.50 deg in the boom axis (simulate/rigs.py), so the bounds demand a real improvement
+    # (measured on this capture: 0.12 and under 0.45 deg; 0.03 deg on another seed); gauge terms are
+    # CAD-level, see docs/calibration.md.
+    assert vs["T_right_left"]["rotation_deg"] < 0.2
+    assert d["vs_truth"]["boom_joint"]["axis_deg"] < 0.45
     assert 2.0 < d["s2v"]["r_l_m"] < 3.0
     assert (site / "calibration" / "calibration_report" / "s2v.json").is_file()
     assert (site / "calibration" / "calibration_report" / "l2c_residuals.png").is_file()

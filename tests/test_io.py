@@ -39,3 +39,30 @@ def test_frames_table_errors_name_column_and_line(tmp_path):
     write_table(tmp_path / "g.csv", FRAME_COLUMNS[:-1], [row[:-1]])
     with pytest.raises(InputDataError, match="missing column.*right_image"):
         read_frames(tmp_path / "g.csv")
+
+
+def test_frames_must_be_finite_unique_and_increasing(tmp_path):
+    def rows(*edits):
+        r = [[k, 0.5 * k, 1.0, 20.0, 10.0, -100.0, f"left/{k}.png", f"right/{k}.png"] for k in range(4)]
+        for i, j, v in edits:
+            r[i][j] = v
+        return r
+
+    for edits, message in (
+        ([(2, 2, "inf")], "infinite"),
+        ([(2, 0, 1)], "'frame' must increase"),
+        ([(3, 1, 0.5)], "'timestamp_s' must increase"),
+        ([(3, 6, "left/1.png")], "same image twice"),
+    ):
+        write_table(tmp_path / "f.csv", FRAME_COLUMNS, rows(*edits))
+        with pytest.raises(InputDataError, match=message):
+            read_frames(tmp_path / "f.csv")
+
+
+def test_cli_error_keeps_bracketed_text(tmp_path):
+    from typer.testing import CliRunner
+
+    from inspect_cli.cli.main import app
+
+    r = CliRunner().invoke(app, ["design", "info", str(tmp_path / "nope[fu, fv].xml")])
+    assert r.exit_code == 1 and "nope[fu, fv].xml" in r.output

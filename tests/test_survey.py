@@ -135,8 +135,8 @@ def test_survey_tiny_end_to_end(tiny_site, tiny_survey, tiny_prior):  # noqa: F8
     rot0, _ = pose_error(T_kin, TL)
     rot1, _ = pose_error(r.T_vehicle_left, TL)
     assert np.median(rot1) < 0.5 * np.median(rot0)
-    # Residual RMS: the KLT's measurement noise is ~0.1 px at this resolution.
-    assert s["residual_rms_px"]["poses"] < 0.3
+    # Residual RMS after step one: measured 0.029 px (0.114 px at the joint-reading poses before BA).
+    assert s["residual_rms_px"]["poses"] < 0.06
     # Accuracy vs truth. At the tiny preset one pixel is ~2 cm on the ground (4x the standard
     # preset's), so the bounds here are 4x looser than the targets at standard.
     e = ev.evaluate(out, tiny_site / "truth" / "asbuilt.tif")

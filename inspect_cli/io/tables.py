@@ -70,14 +70,30 @@ def read_table(path: str | os.PathLike, required: tuple[str, ...], text: tuple[s
                 raise InputDataError(f"{path}: column '{c}' must be numeric ({err})") from err
             cols[c] = vals
     for c in required:
-        if c not in text and np.isnan(cols[c]).any():
-            bad = int(np.flatnonzero(np.isnan(cols[c]))[0]) + 2
-            raise InputDataError(f"{path}: column '{c}' has an empty or NaN value (first at line {bad})")
+        if c not in text and not np.isfinite(cols[c]).all():
+            bad = int(np.flatnonzero(~np.isfinite(cols[c]))[0]) + 2
+            raise InputDataError(
+                f"{path}: column '{c}' has an empty, NaN or infinite value (first at line {bad})"
+            )
     return Table(path, cols)
 
 
+def _strictly_increasing(t: Table, index: str, time: str = "timestamp_s") -> Table:
+    for c in (index, time):
+        bad = np.flatnonzero(np.diff(t[c]) <= 0)
+        if bad.size:
+            raise InputDataError(
+                f"{t.path}: column '{c}' must increase strictly from row to row (line {int(bad[0]) + 3} repeats or goes back)"
+            )
+    return t
+
+
 def read_frames(path: str | os.PathLike) -> Table:
-    return read_table(path, FRAME_COLUMNS, text=("left_image", "right_image"))
+    t = _strictly_increasing(read_table(path, FRAME_COLUMNS, text=("left_image", "right_image")), "frame")
+    for c in ("left_image", "right_image"):
+        if len(set(t[c])) != len(t):
+            raise InputDataError(f"{t.path}: column '{c}' lists the same image twice")
+    return t
 
 
 def read_scans(path: str | os.PathLike) -> Table:
