@@ -19,6 +19,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import CalibrationError, InputDataError, ParameterError
 from ..geometry import from_rotvec, invert, make_T, rotvec
+from ..progress import track
 from ..rig import BoomJoint, Rig, Transform, save_rig
 from . import _report
 from .board import Board, detect_corners
@@ -262,7 +263,7 @@ def run(
     sizes: dict[str, tuple[int, int]] = {}
     warnings: list[str] = []
     for side, files in (("left", left), ("right", right)):
-        for k, p in files.items():
+        for k, p in track(list(files.items()), f"c2c: finding the board in the {side} images"):
             img = _read_gray(p)
             s = (img.shape[1], img.shape[0])
             if sizes.setdefault(side, s) != s:

@@ -25,6 +25,7 @@ from ..errors import CalibrationError, InputDataError, ParameterError
 from ..geometry import from_rotvec, invert, make_T
 from ..io.pcd import read_pcd
 from ..io.tables import JOINT_COLUMNS, read_table
+from ..progress import track
 from ..rig import Rig, Transform, save_rig
 from . import _report
 from .board import Board, detect_corners
@@ -477,7 +478,7 @@ def run(
     for cam in sorted({c for c, _ in pairs}):
         cam_pose[cam] = {}
         camera = rig.camera(cam)
-        for i in range(n):
+        for i in track(range(n), f"l2c: board poses in the {cam} images"):
             f = capture_dir / cols[f"image_{cam}"][i]
             img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
             if img is None:
