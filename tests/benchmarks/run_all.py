@@ -14,7 +14,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 PARTS = ROOT / "docs" / "benchmarks"
-ORDER = ["simulate", "calibration", "prior", "ba", "survey", "report"]
+ORDER = ["simulate", "calibration", "prior", "ba", "survey", "colmap", "report"]
 
 
 def assemble() -> Path:

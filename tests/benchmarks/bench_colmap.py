@@ -1,0 +1,219 @@
+"""Against the peer a user would pick instead: COLMAP (through pycolmap) and `inspect survey` on the same frames.
+
+COLMAP: CPU SIFT, sequential matching, incremental mapping with the intrinsics fixed to the true ones;
+its cameras are then aligned (Sim3) to the true camera centres and its sparse points' elevations are
+compared with truth/asbuilt.tif. Ours: `inspect prior` + `inspect survey` with the true rig on the same
+frames, evaluated the same way (as-is and aligned). A subset of the standard sweep is used because the
+whole sweep takes COLMAP about half an hour here (../shared/notes/measured.md).
+
+Run: .venv/bin/python tests/benchmarks/bench_colmap.py [--site DIR] [--first 60] [--frames 20]
+Writes docs/benchmarks/colmap.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+INSPECT = str(Path(sys.executable).parent / "inspect")
+
+
+def subset_site(site: Path, out: Path, first: int, n: int) -> Path:
+    """A site folder holding frames first..first+n-1 of ``site`` (images and everything else linked)."""
+    if out.exists():
+        shutil.rmtree(out)
+    (out / "survey").mkdir(parents=True)
+    for name in ("site.yaml", "rig.yaml", "design", "truth", "calibration"):
+        (out / name).symlink_to((site / name).resolve())
+    for name in ("left", "right", "lidar"):
+        (out / "survey" / name).symlink_to((site / "survey" / name).resolve())
+    lines = (site / "survey" / "frames.csv").read_text().splitlines()
+    (out / "survey" / "frames.csv").write_text(
+        "\n".join([lines[0], *lines[1 + first : 1 + first + n]]) + "\n"
+    )
+    return out
+
+
+def run_ours(site: Path, work: Path) -> dict:
+    rig = site / "truth" / "rig.yaml"
+    prior = work / "prior.tif"
+    subprocess.run([INSPECT, "-q", "prior", str(site), "--rig", str(rig), "-o", str(prior)], check=True)
+    t0 = time.perf_counter()
+    r = subprocess.run(
+        [
+            INSPECT,
+            "-q",
+            "survey",
+            str(site),
+            "--rig",
+            str(rig),
+            "--prior",
+            str(prior),
+            "-o",
+            str(work / "survey"),
+            "--force",
+            "--json",
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    wall = time.perf_counter() - t0
+    s = json.loads(r.stdout)
+    e = json.loads(
+        subprocess.run(
+            [
+                INSPECT,
+                "-q",
+                "evaluate",
+                str(work / "survey"),
+                "--reference",
+                str(site / "truth" / "asbuilt.tif"),
+                "--json",
+            ],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
+    )
+    return {"wall_s": wall, "area_m2": s["area_m2"], "points": s["points"], "eval": e}
+
+
+def run_colmap(site: Path, work: Path) -> dict:
+    import pycolmap
+    import yaml
+
+    from inspect_cli.io.dem import read_dem
+    from inspect_cli.io.tables import read_frames, read_table
+    from inspect_cli.rig import load_rig
+
+    rig = load_rig(site / "truth" / "rig.yaml")
+    frames = read_frames(site / "survey" / "frames.csv")
+    img_dir = work / "images"
+    if work.exists():
+        shutil.rmtree(work)
+    for cam in ("left", "right"):
+        (img_dir / cam).mkdir(parents=True)
+        for rel in frames[f"{cam}_image"]:
+            (img_dir / cam / Path(rel).name).symlink_to((site / "survey" / rel).resolve())
+    db = work / "database.db"
+    t0 = time.perf_counter()
+    for cam in ("left", "right"):
+        c = rig.camera(cam)
+        ro = pycolmap.ImageReaderOptions()
+        ro.camera_model = "OPENCV"
+        fu, fv, pu, pv = c.intrinsics
+        k1, k2, p1, p2, _ = c.D
+        ro.camera_params = ",".join(str(v) for v in (fu, fv, pu, pv, k1, k2, p1, p2))
+        names = [f"{cam}/{Path(r).name}" for r in frames[f"{cam}_image"]]
+        pycolmap.extract_features(
+            db,
+            img_dir,
+            image_names=names,
+            camera_mode=pycolmap.CameraMode.SINGLE,
+            reader_options=ro,
+            device=pycolmap.Device.cpu,
+        )
+    t1 = time.perf_counter()
+    pycolmap.match_sequential(db, device=pycolmap.Device.cpu)
+    t2 = time.perf_counter()
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.ba_refine_focal_length = False
+    opts.ba_refine_principal_point = False
+    opts.ba_refine_extra_params = False
+    recs = pycolmap.incremental_mapping(db, img_dir, work / "sparse", options=opts)
+    t3 = time.perf_counter()
+    rec = max(recs.values(), key=lambda r: r.num_reg_images())
+    # True camera centres from truth/poses.csv (T_vehicle_<cam> translations).
+    tp = read_table(site / "truth" / "poses.csv", ("frame",))
+    idx = {int(f): i for i, f in enumerate(tp["frame"])}
+    names, centres = [], []
+    for cam in ("left", "right"):
+        for f, rel in zip(frames["frame"], frames[f"{cam}_image"], strict=True):
+            i = idx[int(f)]
+            names.append(f"{cam}/{Path(rel).name}")
+            centres.append([tp[f"{cam}_tx_m"][i], tp[f"{cam}_ty_m"][i], tp[f"{cam}_tz_m"][i]])
+    ro = pycolmap.RANSACOptions()
+    ro.max_error = 0.05
+    sim = pycolmap.align_reconstruction_to_locations(rec, names, np.array(centres), 3, ro)
+    if sim is None:
+        raise RuntimeError("COLMAP reconstruction could not be aligned to the true camera centres")
+    rec.transform(sim)
+    xyz = np.array([p.xyz for p in rec.points3D.values()])
+    dem = read_dem(site / "truth" / "asbuilt.tif")
+    dz = xyz[:, 2] - dem.grid.sample(dem.elevation, xyz[:, 0], xyz[:, 1])
+    roi = json.loads(
+        json.dumps(__import__("yaml").safe_load((site / "site.yaml").read_text())["roi_vehicle_m"])
+    )
+    inside = (
+        (xyz[:, 0] > roi["xmin"])
+        & (xyz[:, 0] < roi["xmax"])
+        & (xyz[:, 1] > roi["ymin"])
+        & (xyz[:, 1] < roi["ymax"])
+    )
+    ok = np.isfinite(dz) & inside
+    dz = dz[ok]
+    cells = np.unique(np.floor(xyz[ok, :2] / 0.05).astype(np.int64), axis=0)
+    return {
+        "wall_s": t3 - t0,
+        "extract_s": t1 - t0,
+        "match_s": t2 - t1,
+        "map_s": t3 - t2,
+        "registered": rec.num_reg_images(),
+        "images": 2 * len(frames),
+        "points": int(ok.sum()),
+        "area_m2": float(len(cells) * 0.05**2),
+        "median_abs_cm": float(np.median(np.abs(dz)) * 100),
+        "std_cm": float(np.std(dz) * 100),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--site", type=Path, default=Path("/work/tmp-sites/smooth-slope-standard"))
+    ap.add_argument("--work", type=Path, default=Path("/work/tmp-sites/bench-colmap"))
+    ap.add_argument("--first", type=int, default=60)
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks" / "colmap.md")
+    a = ap.parse_args()
+    a.work.mkdir(parents=True, exist_ok=True)
+    sub = subset_site(a.site, a.work / "site", a.first, a.frames)
+    ours = run_ours(sub, a.work)
+    col = run_colmap(sub, a.work / "colmap")
+    e = ours["eval"]
+    lines = [
+        "## Against COLMAP (pycolmap) on the same frames",
+        "",
+        f"Site `{a.site.name}`, frames {a.first}-{a.first + a.frames - 1} ({a.frames} stereo frames, {2 * a.frames} images of 1280x720),",
+        "true rig for ours, true intrinsics held fixed for COLMAP; elevation error against truth/asbuilt.tif inside the ROI.",
+        f"Reproduce: `.venv/bin/python tests/benchmarks/bench_colmap.py --first {a.first} --frames {a.frames}`.",
+        "",
+        "| method | wall s | area m2 | s/m2 | points | median abs cm | std cm |",
+        "|---|---|---|---|---|---|---|",
+        f"| COLMAP (SIFT, sequential, incremental; {col['registered']}/{col['images']} registered; aligned to true centres) | "
+        f"{col['wall_s']:.1f} | {col['area_m2']:.1f} | {col['wall_s'] / max(col['area_m2'], 1e-9):.2f} | {col['points']:,} | "
+        f"{col['median_abs_cm']:.2f} | {col['std_cm']:.2f} |",
+        f"| inspect survey, aligned | {ours['wall_s']:.1f} | {ours['area_m2']:.1f} | {ours['wall_s'] / ours['area_m2']:.2f} | "
+        f"{ours['points']:,} | {e['aligned']['median_abs_cm']:.2f} | {e['aligned']['std_cm']:.2f} |",
+        f"| inspect survey, as-is | | | | | {e['median_abs_cm']:.2f} | {e['std_cm']:.2f} |",
+        "",
+        "Area: ours is the DEM's valid 5 cm cells; COLMAP's the 5 cm cells holding at least one of its sparse points.",
+        "",
+        f"COLMAP stages: extraction {col['extract_s']:.1f} s, matching {col['match_s']:.1f} s, mapping {col['map_s']:.1f} s. "
+        f"Speed ratio (COLMAP wall / ours): {col['wall_s'] / ours['wall_s']:.1f}x; per m2: "
+        f"{(col['wall_s'] / max(col['area_m2'], 1e-9)) / (ours['wall_s'] / ours['area_m2']):.1f}x.",
+    ]
+    a.out.write_text("\n".join(lines) + "\n")
+    print(a.out.read_text())
+
+
+if __name__ == "__main__":
+    main()
