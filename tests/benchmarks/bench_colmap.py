@@ -150,9 +150,7 @@ def run_colmap(site: Path, work: Path) -> dict:
     xyz = np.array([p.xyz for p in rec.points3D.values()])
     dem = read_dem(site / "truth" / "asbuilt.tif")
     dz = xyz[:, 2] - dem.grid.sample(dem.elevation, xyz[:, 0], xyz[:, 1])
-    roi = json.loads(
-        json.dumps(__import__("yaml").safe_load((site / "site.yaml").read_text())["roi_vehicle_m"])
-    )
+    roi = yaml.safe_load((site / "site.yaml").read_text())["roi_vehicle_m"]
     inside = (
         (xyz[:, 0] > roi["xmin"])
         & (xyz[:, 0] < roi["xmax"])
