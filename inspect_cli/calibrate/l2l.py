@@ -51,10 +51,10 @@ class L2LConfig:
     """Largest condition number of the matched normals for the plane solution to be used."""
     max_plane_jump_deg: float = 3.0
     max_plane_jump_m: float = 0.25
+    """A plane solution further than this from the starting estimate is not used (ICP starts from the estimate)."""
     max_icp_jump_deg: float = 5.0
     max_icp_jump_m: float = 0.4
     """An ICP result further than this from its start is rejected (diverged on too sparse an overlap)."""
-    """A plane solution further than this from the starting estimate is not used (ICP starts from the estimate)."""
 
 
 @dataclass(frozen=True)
