@@ -38,6 +38,7 @@ from ..geometry import invert, make_T
 from ..io.atomic import atomic_dir
 from ..io.dem import Dem, Grid, read_dem, write_dem
 from ..io.tables import JOINT_COLUMNS, read_frames
+from ..jsonutil import to_jsonable
 from ..kinematics import T_vehicle_sensor, joints_from_readings
 from ..progress import track as progress
 from ..rig import Rig
@@ -702,9 +703,7 @@ def _pose_rows(T: np.ndarray) -> list[list]:
     return [[k, *T[k, :3, 3].tolist(), q[k, 3], q[k, 0], q[k, 1], q[k, 2]] for k in range(len(T))]
 
 
-def _write_outputs(
-    out: Path, points: np.ndarray, sigma_z: np.ndarray, dem: Dem, T: np.ndarray, summary: dict
-) -> None:
+def _write_outputs(out: Path, points: np.ndarray, sigma_z: np.ndarray, dem: Dem, T: np.ndarray) -> None:
     import csv
 
     _write_cloud(out, points, sigma_z)
@@ -714,19 +713,17 @@ def _write_outputs(
         w.writerow(["frame", "tx_m", "ty_m", "tz_m", "qw", "qx", "qy", "qz"])
         for r in _pose_rows(T):
             w.writerow([r[0], *(f"{v:.9g}" for v in r[1:])])
-    (out / "survey.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
 
 
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {k: _jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.generic):
-        v = v.item()
-    if isinstance(v, float) and not np.isfinite(v):
-        return None
-    return v
+def _write_summary(out: Path, summary: dict, timings: dict, wall0: float, cpu0: float, area: float) -> float:
+    """Put the timings (writing included) into ``summary`` and write survey.json; returns the wall time."""
+    wall = time.perf_counter() - wall0
+    summary["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
+    summary["seconds"] = round(wall, 3)
+    summary["cpu_s"] = round(time.process_time() - cpu0, 3)
+    summary["s_per_m2"] = wall / area if area > 0 else None
+    (out / "survey.json").write_text(json.dumps(to_jsonable(summary), indent=2) + "\n")
+    return wall
 
 
 # --------------------------------------------------------------------------------------------
@@ -931,24 +928,13 @@ def run(
         "cell_m": config.cell_m,
         "roi": list(roi),
         "patch_tracks": int(sp.attempts + dense.attempts),
-        "config": _jsonable(asdict(config)),
+        "config": to_jsonable(asdict(config)),
     }
     t0 = time.perf_counter()
     with atomic_dir(out_dir, force=force) as tmp:
-        timings["write"] = 0.0
-        wall = time.perf_counter() - wall0
-        summary["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
-        summary["seconds"] = round(wall, 3)
-        summary["cpu_s"] = round(time.process_time() - cpu0, 3)
-        summary["s_per_m2"] = wall / area if area > 0 else None
-        _write_outputs(tmp, pts, szk, dem, T_out, summary)
+        _write_outputs(tmp, pts, szk, dem, T_out)
         timings["write"] = time.perf_counter() - t0
-        wall = time.perf_counter() - wall0
-        summary["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
-        summary["seconds"] = round(wall, 3)
-        summary["cpu_s"] = round(time.process_time() - cpu0, 3)
-        summary["s_per_m2"] = wall / area if area > 0 else None
-        (tmp / "survey.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+        wall = _write_summary(tmp, summary, timings, wall0, cpu0, area)
     summary["output"] = str(out_dir)
     log.info(
         "survey: %d points, %.1f m2 in %.1f s (%.3f s/m2)",
@@ -1095,18 +1081,13 @@ def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wa
         "cells": int(np.isfinite(dem.elevation).sum()),
         "cell_m": config.cell_m,
         "roi": list(roi),
-        "config": _jsonable(asdict(config)),
+        "config": to_jsonable(asdict(config)),
     }
     T_out = T_kin.copy()
     t0 = time.perf_counter()
     with atomic_dir(out_dir, force=force) as tmp:
-        _write_outputs(tmp, pts, sz, dem, T_out, summary)
+        _write_outputs(tmp, pts, sz, dem, T_out)
         timings["write"] = time.perf_counter() - t0
-        wall = time.perf_counter() - wall0
-        summary["timings_s"] = {k_: round(v, 3) for k_, v in timings.items()}
-        summary["seconds"] = round(wall, 3)
-        summary["cpu_s"] = round(time.process_time() - cpu0, 3)
-        summary["s_per_m2"] = wall / area if area > 0 else None
-        (tmp / "survey.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+        _write_summary(tmp, summary, timings, wall0, cpu0, area)
     summary["output"] = str(out_dir)
     return SurveyResult(out_dir, T_out, pts, dem, summary)
