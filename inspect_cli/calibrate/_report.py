@@ -3,34 +3,26 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
 from ..io.atomic import atomic_path
-
-
-def jsonable(v):
-    """Plain JSON types from numpy values, dataclass-free dicts and lists; NaN/inf become None."""
-    if isinstance(v, dict):
-        return {str(k): jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return jsonable(v.tolist())
-    if isinstance(v, np.generic):
-        return jsonable(v.item())
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, Path):
-        return str(v)
-    return v
+from ..jsonutil import to_jsonable
 
 
 def write_json(path: Path, data: dict) -> Path:
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(jsonable(data), indent=1) + "\n")
+        tmp.write_text(json.dumps(to_jsonable(data), indent=1) + "\n")
+    return path
+
+
+def _save(fig, path: Path) -> Path:
+    """Write a figure as PNG atomically and free it."""
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    _plt().close(fig)
     return path
 
 
@@ -59,11 +51,7 @@ def plot_bars(
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_coverage(
@@ -80,11 +68,7 @@ def plot_coverage(
         ax.set_ylim(h, 0)
         ax.set_aspect("equal")
         ax.set_title(f"{name}: corners of {len(views)} views")
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_hist(path: Path, values: dict[str, np.ndarray], xlabel: str, title: str) -> Path:
@@ -97,11 +81,7 @@ def plot_hist(path: Path, values: dict[str, np.ndarray], xlabel: str, title: str
     ax.set_xlabel(xlabel)
     ax.set_title(title)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def mat_list(T: np.ndarray) -> list[list[float]]:
