@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -82,8 +83,15 @@ class SurveyConfig:
     image's median are too textureless to track."""
     klt: tk.KltConfig = field(default_factory=lambda: tk.KltConfig(half_px=7, levels=3))
     """KLT of the pose step (predictions off by the on-line pose error: three pyramid levels)."""
-    dense_klt: tk.KltConfig = field(default_factory=lambda: tk.KltConfig(half_px=7, levels=2, iterations=6))
-    """KLT of the dense step (predictions from the refined poses: two levels suffice)."""
+    dense_klt: tk.KltConfig = field(
+        default_factory=lambda: tk.KltConfig(half_px=7, levels=1, iterations=5, fb_px=0.0)
+    )
+    """KLT of the dense step. Predictions from the refined poses and the prior are within a pixel or
+    two (median 0.14 px, max 3 px on uneven-slope), inside the basin of the tracking level alone, so
+    coarser levels only cost time. No forward-backward check: each dense point is tracked into up to
+    nine images and kept only with three inlier views of the point-only BA's robust gate; with the
+    check on, the same points survived (36,410 of 37,000 on uneven-slope, identical errors) at twice
+    the cost."""
     track_width_px: int = 640
     """Images are tracked at the pyramid level closest to this width (level 1 for 1280 px): the
     simulated soil's texture is smooth at the pixel scale of 1280 x 720, where full-resolution
@@ -105,6 +113,8 @@ class SurveyConfig:
     single_view_frame: int | None = None
     """Frame used by ``single-view`` (default: the middle of the sweep)."""
     seed: int = 0
+    threads: int = 2
+    """Threads decoding images (``cv2.imread`` releases the GIL, so decoding overlaps the numpy work)."""
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -198,6 +208,56 @@ def load_sweep(site: Site, rig: Rig, min_frames: int = 3) -> Sweep:
                 f"{p}: image is {img.shape[1]}x{img.shape[0]} but rig camera '{cam.name}' is {cam.width}x{cam.height}"
             )
     return sw
+
+
+@dataclass(frozen=True)
+class Images:
+    """Every kept frame's stereo pair at the tracking resolution, decoded once.
+
+    The sweep is decoded in one pass (two threads: ``cv2.imread`` and ``cv2.pyrDown`` release the
+    GIL) and only pyramid level ``level`` is held, as float32: a quarter of the pixels of the
+    standard preset's 1280x720 images, 0.9 MB per image, 260 MB for its 280. The tracking and
+    dense passes build the coarser levels from it when they need them; the full-resolution images
+    are never held and never decoded twice.
+    """
+
+    level: int
+    left: dict[int, np.ndarray]
+    right: dict[int, np.ndarray]
+
+    def pyramids(self, k: int, levels: int) -> tuple[list, list]:
+        """Left and right pyramids of frame ``k`` with ``levels`` levels; levels below ``level`` are None."""
+        out = []
+        for base in (self.left[k], self.right[k]):
+            pyr: list = [None] * self.level + [base]
+            for _ in range(levels - self.level - 1):
+                pyr.append(cv2.pyrDown(pyr[-1]))
+            out.append(pyr)
+        return out[0], out[1]
+
+    def u8(self, k: int) -> np.ndarray:
+        """Frame ``k``'s left image at ``level`` as 8 bits (FAST and OpenCV's LK want 8-bit images)."""
+        return np.clip(self.left[k] + 0.5, 0, 255).astype(np.uint8)
+
+
+def decode(sweep: Sweep, frames: np.ndarray, level: int, threads: int = 2) -> Images:
+    """Decode ``frames`` of the sweep and keep pyramid level ``level`` of each (see ``Images``)."""
+
+    def one(k: int):
+        out = []
+        for img in sweep.pair(int(k)):
+            f = img.astype(np.float32)
+            for _ in range(level):
+                f = cv2.pyrDown(f)
+            out.append(f)
+        return int(k), out[0], out[1]
+
+    left: dict[int, np.ndarray] = {}
+    right: dict[int, np.ndarray] = {}
+    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+        for k, a, b in progress(pool.map(one, frames), "decoding images", total=len(frames)):
+            left[k], right[k] = a, b
+    return Images(level, left, right)
 
 
 def kinematic_poses(rig: Rig, readings_deg: np.ndarray) -> np.ndarray:
@@ -337,6 +397,7 @@ def _pose_from_pnp(
 
 def track_sweep(
     sweep: Sweep,
+    images: Images,
     rig: Rig,
     surface: tk.PriorSurface,
     kept: np.ndarray,
@@ -386,54 +447,60 @@ def track_sweep(
         i = kpos[j]
         return set(kept_list[max(0, i - max_back) : i + 1])
 
-    def visit(ref: _Ref, j: int, pyr_l, pyr_r) -> tuple[int, int]:
-        nonlocal attempts
-        n_try = n_ok = 0
-        r = ref.frame
+    def jobs(ref: _Ref, j: int, pyr_l, pyr_r) -> list[tuple]:
+        """The KLT calls that track ``ref``'s patches into frame ``j``'s left and right images."""
+        out = []
         for cam_i, (cam, pyr, Tj) in enumerate(((L, pyr_l, T[j]), (Rc, pyr_r, T[j] @ T_lr))):
-            if j == r and cam_i == 0:
+            if j == ref.frame and cam_i == 0:
                 continue
             uv_p, A, _, ok = tk.predict(surface, ref.rays, cam, Tj, points=ref.X)
             ok &= tk.in_image(cam, uv_p, margin)
             idx = np.flatnonzero(ok)
             if idx.size == 0:
                 continue
-            res = tk.track_fb(ref.pyr, pyr, ref.uv[idx], uv_p[idx], A[idx], klt, [t[idx] for t in ref.tmpl])
-            attempts += idx.size
-            good = res.ok
-            n_try += idx.size
-            n_ok += int(good.sum())
-            sig = np.maximum(res.sigma_px[good], config.sigma_floor_px)
-            obs.add(ref.ids[idx[good]], j, cam_i, res.uv_px[good], sig)
-            if cam_i == 0 and j > r:
-                ref.last_ok[:] = False
-                ref.last_ok[idx[good]] = True
-                ref.last_uv[idx[good]] = res.uv_px[good]
-            if j == r and cam_i == 1:
-                # The keyframe's own measurement, as certain as its stereo match; then its stereo points for PnP.
-                obs.add(ref.ids[idx[good]], j, 0, ref.uv[idx[good]], sig)
-                ng = int(good.sum())
-                o2 = Observations(
-                    np.r_[idx[good], idx[good]],
-                    np.zeros(2 * ng, np.int64),
-                    np.r_[np.zeros(ng, np.int8), np.ones(ng, np.int8)],
-                    np.r_[ref.uv[idx[good]], res.uv_px[good]],
-                    np.r_[sig, sig],
-                )
-                Xs, valid = ba.triangulate(L, Rc, T[j][None], T_rl, o2, len(ref.uv))
-                Xs[~valid] = np.nan
-                # Stereo points far from the prior are mismatches (or the prior is off there): not for PnP.
-                far = np.linalg.norm(Xs - ref.X, axis=1) > 0.5
-                Xs[far] = np.nan
-                ref.X_stereo = Xs
-                ref.last_ok[:] = False
-                ref.last_ok[idx[good]] = True
-        return n_try, n_ok
+            tmpl = [None if t is None else t[idx] for t in ref.tmpl]
+            out.append((ref, j, cam_i, idx, (ref.pyr, pyr, ref.uv[idx], uv_p[idx], A[idx], klt, tmpl)))
+        return out
 
+    def finish(ref: _Ref, j: int, cam_i: int, idx: np.ndarray, res: tk.KltResult) -> int:
+        """Book one KLT call's tracks; returns how many succeeded."""
+        nonlocal attempts
+        r = ref.frame
+        attempts += idx.size
+        good = res.ok
+        sig = np.maximum(res.sigma_px[good], config.sigma_floor_px)
+        obs.add(ref.ids[idx[good]], j, cam_i, res.uv_px[good], sig)
+        if cam_i == 0 and j > r:
+            ref.last_ok[:] = False
+            ref.last_ok[idx[good]] = True
+            ref.last_uv[idx[good]] = res.uv_px[good]
+        if j == r and cam_i == 1:
+            # The keyframe's own measurement, as certain as its stereo match; then its stereo points for PnP.
+            obs.add(ref.ids[idx[good]], j, 0, ref.uv[idx[good]], sig)
+            ng = int(good.sum())
+            o2 = Observations(
+                np.r_[idx[good], idx[good]],
+                np.zeros(2 * ng, np.int64),
+                np.r_[np.zeros(ng, np.int8), np.ones(ng, np.int8)],
+                np.r_[ref.uv[idx[good]], res.uv_px[good]],
+                np.r_[sig, sig],
+            )
+            Xs, valid = ba.triangulate(L, Rc, T[j][None], T_rl, o2, len(ref.uv))
+            Xs[~valid] = np.nan
+            # Stereo points far from the prior are mismatches (or the prior is off there): not for PnP.
+            far = np.linalg.norm(Xs - ref.X, axis=1) > 0.5
+            Xs[far] = np.nan
+            ref.X_stereo = Xs
+            ref.last_ok[:] = False
+            ref.last_ok[idx[good]] = True
+        return int(good.sum())
+
+    lev = images.level
+    s_lev = 2.0**lev
+    pool = ThreadPoolExecutor(max_workers=max(1, config.threads))
     for j in progress(kept_list, desc):
-        img_l, img_r = sweep.pair(j)
-        pyr_l = tk.pyramid(img_l, klt.levels)
-        pyr_r = tk.pyramid(img_r, klt.levels)
+        pyr_l, pyr_r = images.pyramids(j, klt.levels)
+        img_l = images.u8(j)
         if online and prev is not None:
             pj, pimg = prev
             if len(history) >= 2:
@@ -457,18 +524,20 @@ def track_sweep(
                 X = np.concatenate(Xs)
                 u0 = np.concatenate(us).astype(np.float32)
                 u1, _ = tk.project_vehicle(L, T_pred, X)
+                # Translation-only LK at the tracking resolution: only a seed for this frame's pose.
                 lk, st, _ = cv2.calcOpticalFlowPyrLK(
                     pimg,
                     img_l,
-                    u0.reshape(-1, 1, 2),
-                    u1.astype(np.float32).reshape(-1, 1, 2),
+                    ((u0 + 0.5) / s_lev - 0.5).reshape(-1, 1, 2),
+                    ((u1 + 0.5) / s_lev - 0.5).astype(np.float32).reshape(-1, 1, 2),
                     winSize=(21, 21),
-                    maxLevel=4,
+                    maxLevel=max(1, 4 - lev),
                     flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
                     criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01),
                 )
                 st = st.ravel().astype(bool)
-                Tn, _n = _pose_from_pnp(L, X[st], lk.reshape(-1, 2)[st], T_pred, thresh)
+                lk = (lk.reshape(-1, 2).astype(np.float64) + 0.5) * s_lev - 0.5
+                Tn, _n = _pose_from_pnp(L, X[st], lk[st], T_pred, thresh)
                 T[j] = Tn if Tn is not None else T_pred
             else:
                 T[j] = T_pred
@@ -484,7 +553,7 @@ def track_sweep(
                 n_points += len(uv)
                 prior_pts.append(X)
                 ref_frame.append(np.full(len(uv), j))
-                tmpl = tk.templates(pyr_l, uv, klt.half_px)
+                tmpl = tk.templates(pyr_l, uv, klt.half_px, klt.finest_level)
                 active[j] = _Ref(
                     j,
                     pyr_l,
@@ -502,22 +571,36 @@ def track_sweep(
             del buffer[old]
         # A new keyframe first meets its own right image, then the buffered frames before it.
         order = ([j] if j in active else []) + [r for r in active if r != j]
+        work, visited = [], []
         for r in order:
             ref = active[r]
             for t in sorted(ref.targets):
-                if t > j or t not in buffer:
-                    continue
-                n_try, n_ok = visit(ref, t, *buffer[t])
-                if n_try:
-                    prev_s = succ[t]
-                    succ[t] = n_ok / n_try if np.isnan(prev_s) else 0.5 * (prev_s + n_ok / n_try)
-                ref.targets.discard(t)
+                if t <= j and t in buffer:
+                    work += jobs(ref, t, *buffer[t])
+                    visited.append((ref, t))
+        # The KLT calls of this frame are independent: two threads (numpy and cv2.remap release the
+        # GIL); their bookkeeping then runs in the order of the list, as a sequential loop would.
+        tried: dict[tuple[int, int], list[int]] = {}
+        for (ref, t, cam_i, idx, _), res in zip(
+            work, pool.map(lambda w: tk.track_fb(*w[4]), work), strict=True
+        ):
+            n = tried.setdefault((ref.frame, t), [0, 0])
+            n[0] += idx.size
+            n[1] += finish(ref, t, cam_i, idx, res)
+        for (_r, t), (n_try, n_ok) in tried.items():
+            prev_s = succ[t]
+            succ[t] = n_ok / n_try if np.isnan(prev_s) else 0.5 * (prev_s + n_ok / n_try)
+        for ref, t in visited:
+            ref.targets.discard(t)
+        for r in order:
+            ref = active[r]
             # Targets that are no longer buffered (dropped frames) are given up.
             ref.targets = {t for t in ref.targets if t > j}
             if not ref.targets:
                 del active[r]
         prev = (j, img_l)
         history.append(j)
+    pool.shutdown()
     P = n_points
     return (
         Tracks(
@@ -571,12 +654,9 @@ def _fast_fn(config: SurveyConfig, cam):
     border = klt.half_px + 4
 
     def fn(img, T):
-        # Corners at the tracking resolution: at full resolution FAST would fire on sensor noise.
-        small = img
-        for _ in range(f):
-            small = cv2.pyrDown(small)
+        # ``img`` is at the tracking resolution (level f): at full resolution FAST would fire on sensor noise.
         uv, _ = tk.detect_fast(
-            small, config.features_per_image, threshold=config.fast_threshold, border_px=border
+            img, config.features_per_image, threshold=config.fast_threshold, border_px=border
         )
         return (uv + 0.5) * 2**f - 0.5
 
@@ -591,10 +671,11 @@ def _dense_fn(config: SurveyConfig, cam, step: float):
     vs = np.arange(border, cam.height - border, step)
     U, V = np.meshgrid(us, vs)
     grid_uv = np.stack([U.ravel(), V.ravel()], axis=1)
-    gi = np.round(grid_uv).astype(int)
+    # Grid positions at the tracking level, where the texture is measured over one patch.
+    gi = np.round((grid_uv + 0.5) / scale - 0.5).astype(int)
 
     def fn(img, T):
-        eig = cv2.cornerMinEigenVal(img.astype(np.float32), (2 * klt.half_px + 1) * scale | 1, 3)
+        eig = cv2.cornerMinEigenVal(img.astype(np.float32), (2 * klt.half_px + 1) | 1, 3)
         e = eig[gi[:, 1], gi[:, 0]]
         return grid_uv[e >= config.dense_min_eig_ratio * np.median(e)]
 
@@ -786,7 +867,11 @@ def run(
     t0 = time.perf_counter()
     # One level below full resolution separates blurred from sharp frames best at both presets
     # (measured: blurred <= 0.46 x, sharp >= 0.75 x the median at 1280 px; 0.27 x vs 0.85 x at 320 px).
-    scores = np.array([tk.blur_score(sweep.read(k), 1) for k in progress(range(len(sweep)), "blur check")])
+    level = klt_for(config.klt, rig.camera("left"), config.track_width_px).finest_level
+    images = decode(sweep, np.arange(len(sweep)), level, config.threads)
+    timings["decode"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    scores = np.array([tk.blur_score(images.left[k], max(0, 1 - level)) for k in range(len(sweep))])
     from scipy.ndimage import median_filter
 
     # Against the local median of the sweep (15 frames), so that texture changing along the sweep is not blur.
@@ -809,7 +894,19 @@ def run(
     t0 = time.perf_counter()
     refs, targets = _plan(kept, step, max(config.keyframe_deg, step), None, config.window_deg)
     sp = track_sweep(
-        sweep, rig, surface, kept, refs, targets, _fast_fn(config, L), T_kin, config, True, roi, "tracking"
+        sweep,
+        images,
+        rig,
+        surface,
+        kept,
+        refs,
+        targets,
+        _fast_fn(config, L),
+        T_kin,
+        config,
+        True,
+        roi,
+        "tracking",
     )
     timings["tracking"] = time.perf_counter() - t0
     n_sparse = len(sp.points_prior)
@@ -842,7 +939,7 @@ def run(
         timings["bundle_adjustment"] = time.perf_counter() - t0
         T_ref = res.T_vehicle_left
         t0 = time.perf_counter()
-        dense = _dense(sweep, rig, surface, kept, step, T_ref, config, roi)
+        dense = _dense(sweep, images, rig, surface, kept, step, T_ref, config, roi)
         dobs = dense.obs
         Xd0, dvalid = ba.triangulate(
             L, rig.camera("right"), T_ref, rig.T("T_right_left"), dobs, len(dense.points_prior)
@@ -856,7 +953,7 @@ def run(
         rms["dense"] = rms_d
     else:
         t0d = time.perf_counter()
-        dense = _dense(sweep, rig, surface, kept, step, T_al, config, roi)
+        dense = _dense(sweep, images, rig, surface, kept, step, T_al, config, roi)
         dense_timing = time.perf_counter() - t0d
         dobs = dense.obs
         off = n_sparse
@@ -946,7 +1043,7 @@ def run(
     return SurveyResult(out_dir, T_out, pts, dem, summary)
 
 
-def _dense(sweep, rig, surface, kept, step, T, config, roi) -> Tracks:
+def _dense(sweep, images, rig, surface, kept, step, T, config, roi) -> Tracks:
     refs, targets = _plan(kept, step, max(config.dense_keyframe_deg, step), config.dense_view_deg, None)
     L = rig.camera("left")
     # Pixel spacing for the wanted ground spacing, at the range of the image centre's ray.
@@ -956,6 +1053,7 @@ def _dense(sweep, rig, surface, kept, step, T, config, roi) -> Tracks:
     step_px = max(2.0, config.cell_m / np.sqrt(config.dense_points_per_cell) * L.intrinsics[0] / rng_m)
     return track_sweep(
         sweep,
+        images,
         rig,
         surface,
         kept,

@@ -119,10 +119,14 @@ def pyramid(img: np.ndarray, levels: int) -> list[np.ndarray]:
 def sample(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear samples of a float32 image at arrays ``x, y`` of any shape (one ``cv2.remap`` call).
 
-    Outside the image the value is NaN. The maps are folded into rows of up to 4096 so that any
-    number of samples stays below remap's row limit.
+    Outside the image the value is NaN. A 2D map of fewer than 32,767 rows (e.g. one row per patch)
+    is passed as it is; anything else is folded into rows of 4,096 (below remap's row limit).
     """
     shape = x.shape
+    if x.ndim == 2 and x.shape[0] < REMAP_MAX_ROWS and x.shape[0] > 0:
+        mx = np.ascontiguousarray(x, dtype=np.float32)
+        my = np.ascontiguousarray(y, dtype=np.float32)
+        return cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
     n = x.size
     width = max(4096, int(np.ceil(n / REMAP_MAX_ROWS)))
     rows = max(1, int(np.ceil(n / width)))
@@ -161,7 +165,8 @@ class KltConfig:
     min_ncc: float = 0.8
     """Tracks whose final normalised cross-correlation with the template is below this are rejected."""
     fb_px: float = 0.5
-    """Forward-backward check: tracking back must land within this of the start (level-0 pixels)."""
+    """Forward-backward check: tracking back must land within this of the start (level-0 pixels);
+    0 turns the check off (for callers that check the tracks otherwise, e.g. across many views)."""
     max_shift_px: float = 30.0
     """A track may move at most this far from its predicted position (level-0 pixels)."""
     finest_level: int = 0
@@ -194,82 +199,136 @@ def _offsets(h: int, border: int) -> tuple[np.ndarray, np.ndarray]:
     return ox.ravel(), oy.ravel()
 
 
-def templates(ref_pyr: list[np.ndarray], uv_ref: np.ndarray, half_px: int) -> list[np.ndarray]:
-    """Axis-aligned template patches ``(N, n)`` of every level, ``n = (2 h + 1)^2``, sampled once."""
-    ox, oy = _offsets(half_px, 0)
-    out = []
-    for lev, img in enumerate(ref_pyr):
-        c = to_level(uv_ref, lev)
-        out.append(sample(img, c[:, 0:1] + ox, c[:, 1:2] + oy))
-    return out
-
-
 def _monomials(h: int) -> np.ndarray:
-    """(n, 9) patch-offset monomials: [1, ox, oy, ox^2, ox oy, oy^2] then [1, ox, oy] again."""
+    """(n, 6) patch-offset monomials [1, ox, oy, ox^2, ox oy, oy^2]; the first three are m3 = [1, ox, oy]."""
     ox, oy = _offsets(h, 0)
     one = np.ones_like(ox)
-    return np.stack([one, ox, oy, ox * ox, ox * oy, oy * oy, one, ox, oy], axis=1).astype(np.float32)
+    return np.stack([one, ox, oy, ox * ox, ox * oy, oy * oy], axis=1).astype(np.float32)
 
 
 # Index into the 6 products of m3[i] * m3[j] (m3 = [1, ox, oy]).
 _PAIR = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
 
 
-def _normal_equations(
-    g_x: np.ndarray,
-    g_y: np.ndarray,
-    tmpl: np.ndarray,
-    resid: np.ndarray,
-    mono: np.ndarray,
-    t_sums: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """8x8 Gauss-Newton systems of all patches from gradient products times the monomial matrix.
+@dataclass(frozen=True)
+class Template:
+    """One pyramid level of N template patches with everything the inverse-compositional KLT reuses.
 
-    Unknowns: [dcx, da11, da12, dcy, da21, da22, dalpha, dbeta]; residual r = I(W(o)) - alpha T - beta;
-    the Jacobian row of a pixel is [gx, gx ox, gx oy, gy, gy ox, gy oy, -T, -1]. Every sum over the
-    patch is one row of ``prod @ mono``: (N, 9, n) @ (n, 9), a single batched matrix product.
-    ``t_sums`` is (N, 2): sum T^2 and sum T, fixed per level.
+    The Jacobian of a pixel, ``[tx m3, ty m3, T, 1]`` for the unknowns
+    ``[dcx, da11, da12, dcy, da21, da22, dalpha, dbeta]`` (``tx, ty`` the template's gradients,
+    ``m3 = [1, ox, oy]``), depends on the template only, so its 8x8 normal matrix is inverted once
+    here and serves every iteration of every target the template is tracked into.
     """
-    N, n = g_x.shape
-    G = np.empty((N, 9, n), dtype=np.float32)
-    np.multiply(g_x, g_x, out=G[:, 0])
-    np.multiply(g_x, g_y, out=G[:, 1])
-    np.multiply(g_y, g_y, out=G[:, 2])
-    np.multiply(g_x, tmpl, out=G[:, 3])
-    np.multiply(g_y, tmpl, out=G[:, 4])
-    G[:, 5] = g_x
-    G[:, 6] = g_y
-    np.multiply(g_x, resid, out=G[:, 7])
-    np.multiply(g_y, resid, out=G[:, 8])
-    # One large GEMM rather than N small ones: (N * 9, n) @ (n, 9).
-    S = (G.reshape(N * 9, n) @ mono).reshape(N, 9, 9).astype(np.float64)
-    prod = S[:, 0:3, 0:6]
-    cross = S[:, 3:7, 6:9]
-    jr = S[:, 7:9, 6:9]
+
+    T: np.ndarray
+    """(N, n) float32 patch values."""
+    tx: np.ndarray
+    """(N, n) float32 gradient along x (central differences, level pixels)."""
+    ty: np.ndarray
+    """(N, n) float32 gradient along y."""
+    H_inv: np.ndarray
+    """(N, 8, 8) inverse normal matrices (NaN where singular)."""
+    mean: np.ndarray
+    """(N,) float32 patch mean."""
+    ss: np.ndarray
+    """(N,) float64 sum of squared deviations from the mean (for the NCC)."""
+
+    def __getitem__(self, idx) -> Template:
+        return Template(
+            self.T[idx], self.tx[idx], self.ty[idx], self.H_inv[idx], self.mean[idx], self.ss[idx]
+        )
+
+    def __len__(self) -> int:
+        return self.T.shape[0]
+
+
+def _warp_rows(c: np.ndarray, A: np.ndarray, basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sample positions ``c + A o`` of every patch, (N, n) each, from one float32 GEMM."""
+    N = c.shape[0]
+    rows = np.empty((2, N, 3), np.float32)
+    rows[0, :, 0], rows[0, :, 1:] = c[:, 0], A[:, 0]
+    rows[1, :, 0], rows[1, :, 1:] = c[:, 1], A[:, 1]
+    XY = rows.reshape(-1, 3) @ basis
+    return XY[:N], XY[N:]
+
+
+def _basis(h: int, border: int) -> np.ndarray:
+    ox, oy = _offsets(h, border)
+    return np.stack([np.ones_like(ox), ox, oy]).astype(np.float32)
+
+
+def _inv2(M: np.ndarray) -> np.ndarray:
+    """Inverses of a stack of 2x2 matrices in closed form (np.linalg.inv is ten times slower on them)."""
+    det = M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0]
+    out = np.empty_like(M)
+    out[:, 0, 0] = M[:, 1, 1]
+    out[:, 1, 1] = M[:, 0, 0]
+    out[:, 0, 1] = -M[:, 0, 1]
+    out[:, 1, 0] = -M[:, 1, 0]
+    return out / det[:, None, None]
+
+
+def _template(img: np.ndarray, c: np.ndarray, h: int) -> Template:
+    """Axis-aligned template patches of half-size ``h`` at level positions ``c`` (N, 2)."""
+    side = 2 * h + 3
+    N = c.shape[0]
+    X, Y = _warp_rows(c, np.broadcast_to(np.eye(2), (N, 2, 2)), _basis(h, 1))
+    P = sample(img, X, Y).reshape(N, side, side)
+    T = np.ascontiguousarray(P[:, 1:-1, 1:-1]).reshape(N, -1)
+    n = T.shape[1]
+    # Every patch sum of the normal matrix is one row of a single GEMM: (N * 7, n) @ (n, 6).
+    G = np.empty((N, 7, n), np.float32)
+    tx, ty = G[:, 5], G[:, 6]
+    np.subtract(P[:, 1:-1, 2:], P[:, 1:-1, :-2], out=tx.reshape(N, side - 2, side - 2))
+    np.subtract(P[:, 2:, 1:-1], P[:, :-2, 1:-1], out=ty.reshape(N, side - 2, side - 2))
+    tx *= 0.5
+    ty *= 0.5
+    np.multiply(tx, tx, out=G[:, 0])
+    np.multiply(tx, ty, out=G[:, 1])
+    np.multiply(ty, ty, out=G[:, 2])
+    np.multiply(tx, T, out=G[:, 3])
+    np.multiply(ty, T, out=G[:, 4])
+    S = (G.reshape(-1, n) @ _monomials(h)).reshape(N, 7, 6).astype(np.float64)
+    mean = T.mean(axis=1)
+    Tc = T - mean[:, None]
+    ss = np.einsum("ij,ij->i", Tc, Tc).astype(np.float64)
+    sT = mean.astype(np.float64) * n
     H = np.empty((N, 8, 8))
-    H[:, 0:3, 0:3] = prod[:, 0][:, _PAIR]
-    H[:, 0:3, 3:6] = prod[:, 1][:, _PAIR]
-    H[:, 3:6, 0:3] = prod[:, 1][:, _PAIR]
-    H[:, 3:6, 3:6] = prod[:, 2][:, _PAIR]
-    H[:, 0:3, 6] = -cross[:, 0]
-    H[:, 3:6, 6] = -cross[:, 1]
-    H[:, 0:3, 7] = -cross[:, 2]
-    H[:, 3:6, 7] = -cross[:, 3]
+    H[:, 0:3, 0:3] = S[:, 0][:, _PAIR]
+    H[:, 0:3, 3:6] = S[:, 1][:, _PAIR]
+    H[:, 3:6, 0:3] = S[:, 1][:, _PAIR]
+    H[:, 3:6, 3:6] = S[:, 2][:, _PAIR]
+    H[:, 0:3, 6] = S[:, 3, :3]
+    H[:, 3:6, 6] = S[:, 4, :3]
+    H[:, 0:3, 7] = S[:, 5, :3]
+    H[:, 3:6, 7] = S[:, 6, :3]
     H[:, 6, :6] = H[:, :6, 6]
     H[:, 7, :6] = H[:, :6, 7]
-    H[:, 6, 6] = t_sums[:, 0]
-    H[:, 6, 7] = H[:, 7, 6] = t_sums[:, 1]
+    H[:, 6, 6] = ss + sT * sT / n
+    H[:, 6, 7] = H[:, 7, 6] = sT
     H[:, 7, 7] = n
-    b = np.empty((N, 8))
-    b[:, 0:3] = jr[:, 0]
-    b[:, 3:6] = jr[:, 1]
-    b[:, 6] = -np.einsum("ij,ij->i", tmpl, resid, dtype=np.float64)
-    b[:, 7] = -resid.sum(axis=1, dtype=np.float64)
-    return H, b
+    # A little Levenberg damping keeps textureless or edge-only patches from exploding.
+    d = np.arange(8)
+    H[:, d, d] = H[:, d, d] * (1.0 + 1e-6) + 1e-6
+    good = np.isfinite(H.reshape(N, -1)).all(axis=1)
+    H_inv = np.full((N, 8, 8), np.nan)
+    if good.any():
+        H_inv[good] = np.linalg.inv(H[good])
+    return Template(T, np.ascontiguousarray(tx), np.ascontiguousarray(ty), H_inv, mean, ss)
+
+
+def templates(
+    ref_pyr: list[np.ndarray], uv_ref: np.ndarray, half_px: int, finest_level: int = 0
+) -> list[Template | None]:
+    """Templates of every pyramid level (``None`` below ``finest_level``, which tracking never visits)."""
+    return [
+        _template(img, to_level(uv_ref, lev), half_px) if lev >= finest_level else None
+        for lev, img in enumerate(ref_pyr)
+    ]
 
 
 def track(
-    tmpl_pyr: list[np.ndarray],
+    tmpl_pyr: list[Template | None],
     tgt_pyr: list[np.ndarray],
     uv_init: np.ndarray,
     A_init: np.ndarray,
@@ -277,9 +336,16 @@ def track(
 ) -> KltResult:
     """Track template patches into a target image pyramid with the affine + gain/bias model.
 
+    Inverse-compositional Gauss-Newton (Baker & Matthews 2004) coarse to fine: the residual
+    ``e = I(W(o)) - alpha T(o) - beta`` is linearised on the template side, so an iteration is one
+    ``cv2.remap`` of every warped patch, two products and one small GEMM for ``J^T e``, and a
+    multiplication by the template's stored inverse normal matrix; the warp is updated by
+    ``W <- W o W(dp)^-1``. Gain enters the geometric Jacobian as a constant factor, which changes the
+    step length but not where the iteration stops.
+
     Parameters
     ----------
-    tmpl_pyr : per level, (N, n) template patches from ``templates``.
+    tmpl_pyr : per level, the ``Template`` of the N patches (``templates``).
     tgt_pyr : target image pyramid (``pyramid``), at least as many levels as ``tmpl_pyr``.
     uv_init : (N, 2) predicted centres in the target (level 0).
     A_init : (N, 2, 2) predicted affine warps.
@@ -291,105 +357,104 @@ def track(
     h = config.half_px
     n_lev = min(len(tmpl_pyr), len(tgt_pyr))
     N = uv_init.shape[0]
-    mono = _monomials(h)
-    ox_b, oy_b = _offsets(h, 1)
-    side = 2 * h + 3
+    mono3 = np.ascontiguousarray(_monomials(h)[:, :3])
+    basis = _basis(h, 0)
     c = uv_init.astype(np.float64).copy()
     A = A_init.astype(np.float64).copy()
     alpha = np.ones(N)
     beta = np.zeros(N)
-    ncc = np.zeros(N)
-    sigma = np.full(N, np.inf)
     valid = np.all(np.isfinite(c), axis=1) & np.all(np.isfinite(A.reshape(N, 4)), axis=1)
     f_lev = min(config.finest_level, n_lev - 1)
     for lev in range(n_lev - 1, f_lev - 1, -1):
         img = tgt_pyr[lev]
-        T_all = np.asarray(tmpl_pyr[lev], dtype=np.float32)
-        valid &= np.all(np.isfinite(T_all), axis=1)
-        active = np.flatnonzero(valid)
-        t_sums_all = np.stack(
-            [np.einsum("ij,ij->i", T_all, T_all, dtype=np.float64), T_all.sum(1, dtype=np.float64)], axis=1
-        )
+        tp = tmpl_pyr[lev]
+        # A coarse level whose larger footprint leaves the image (template or target) is skipped by
+        # that patch, not fatal: the finer levels still see it whole.
+        finest = lev == f_lev
+        usable = np.isfinite(tp.H_inv[:, 0, 0])
+        if finest:
+            valid &= usable
+        active = np.flatnonzero(valid & usable)
         eps = config.eps_px if lev == f_lev else 3 * config.eps_px
-        for it in range(config.iterations):
+        scale = 2.0**lev
+        for _it in range(config.iterations):
             if active.size == 0:
                 break
-            cl = to_level(c[active], lev)
+            na = active.size
+            # While every patch is still iterating, slices instead of copies of the template arrays.
+            sel = slice(None) if na == N else active
             Aa = A[active]
-            # Warped patch with a one-pixel border: x = c + A o for o on the (2h+3)^2 grid.
-            X = (cl[:, 0:1] + Aa[:, 0, 0:1] * ox_b + Aa[:, 0, 1:2] * oy_b).astype(np.float32)
-            Y = (cl[:, 1:2] + Aa[:, 1, 0:1] * ox_b + Aa[:, 1, 1:2] * oy_b).astype(np.float32)
-            P = sample(img, X, Y).reshape(-1, side, side)
-            inner = P[:, 1:-1, 1:-1].reshape(active.size, -1)
-            # Gradients w.r.t. template offsets, inside the warped patch (central differences).
-            g_x = 0.5 * (P[:, 1:-1, 2:] - P[:, 1:-1, :-2]).reshape(active.size, -1)
-            g_y = 0.5 * (P[:, 2:, 1:-1] - P[:, :-2, 1:-1]).reshape(active.size, -1)
-            T = T_all[active]
-            inside = np.isfinite(P.reshape(active.size, -1)).all(axis=1)
-            r = inner - alpha[active, None].astype(np.float32) * T - beta[active, None].astype(np.float32)
-            bad = ~inside
-            if bad.any():
-                valid[active[bad]] = False
-                keep = ~bad
-                active, inner, g_x, g_y, T, r, Aa = (
-                    active[keep],
-                    inner[keep],
-                    g_x[keep],
-                    g_y[keep],
-                    T[keep],
-                    r[keep],
-                    Aa[keep],
-                )
+            X, Y = _warp_rows((c[active] + 0.5) / scale - 0.5, Aa, basis)
+            e = sample(img, X, Y)
+            T = tp.T[sel]
+            e -= T * alpha[active, None].astype(np.float32)
+            e -= beta[active, None].astype(np.float32)
+            G = np.empty((na, 2, e.shape[1]), np.float32)
+            np.multiply(tp.tx[sel], e, out=G[:, 0])
+            np.multiply(tp.ty[sel], e, out=G[:, 1])
+            b = np.empty((na, 8))
+            b[:, 0:6] = (G.reshape(-1, e.shape[1]) @ mono3).reshape(na, 6)
+            b[:, 6] = np.einsum("ij,ij->i", T, e)
+            b[:, 7] = e.sum(axis=1)
+            # A patch that left the image has NaN samples, hence a NaN gradient: it is dropped here.
+            inside = np.isfinite(b).all(axis=1)
+            if not inside.all():
+                if finest:
+                    valid[active[~inside]] = False
+                active, b, Aa = active[inside], b[inside], Aa[inside]
                 if active.size == 0:
                     break
-            H, b = _normal_equations(g_x, g_y, T, r, mono, t_sums_all[active])
-            # A little Levenberg damping keeps textureless or edge-only patches from exploding.
-            H[:, np.arange(8), np.arange(8)] *= 1.0 + 1e-6
-            H[:, np.arange(8), np.arange(8)] += 1e-6
-            try:
-                d = np.linalg.solve(H, -b[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                d = np.zeros_like(b)
-            d = np.where(np.isfinite(d), d, 0.0)
-            dc = d[:, [0, 3]]
-            dA = d[:, [1, 2, 4, 5]].reshape(-1, 2, 2)
-            # Forward compositional: W <- W o W_delta, i.e. c += A dc (level units), A <- A (I + dA).
-            step_l = np.einsum("nij,nj->ni", Aa, dc)
-            c[active] += step_l * 2.0**lev
-            A[active] = Aa + np.einsum("nij,njk->nik", Aa, dA)
-            alpha[active] += d[:, 6]
-            beta[active] += d[:, 7]
-            moving = np.abs(step_l).max(axis=1) > eps
-            if lev == f_lev or it == config.iterations - 1:
-                n = r.shape[1]
-                Tc = T - T.mean(axis=1, keepdims=True)
-                Ic = inner - inner.mean(axis=1, keepdims=True)
-                ncc[active] = (Tc * Ic).sum(1) / np.sqrt((Tc * Tc).sum(1) * (Ic * Ic).sum(1) + 1e-12)
-                if lev == f_lev:
-                    # Covariance only once a patch stops: residual variance times the centre's block of H^-1.
-                    done = ~moving | (it == config.iterations - 1)
-                    if done.any():
-                        Hd = H[done]
-                        s2 = (r[done] * r[done]).sum(1) / max(n - 8, 1)
-                        Hinv = np.linalg.inv(Hd[:, [0, 3]][:, :, [0, 3]] - _schur(Hd))
-                        Ad = Aa[done]
-                        cov = np.einsum("nij,njk,nlk->nil", Ad, Hinv, Ad) * (s2 * 4.0**lev)[:, None, None]
-                        sigma[active[done]] = np.sqrt(np.maximum(np.trace(cov, axis1=1, axis2=2) / 2.0, 0.0))
-            active = active[moving]
-    det = np.linalg.det(A)
+            q = np.einsum("nij,nj->ni", tp.H_inv[active], b)
+            a = alpha[active]
+            dc = q[:, [0, 3]] / a[:, None]
+            dA = (q[:, [1, 2, 4, 5]] / a[:, None]).reshape(-1, 2, 2)
+            # Inverse compositional: W(o) <- W(W_d^-1(o)), W_d(o) = dc + (I + dA) o, i.e.
+            # A <- A (I + dA)^-1 and c <- c - A_new dc.
+            A_new = Aa @ _inv2(np.eye(2) + dA)
+            step_l = -np.einsum("nij,nj->ni", A_new, dc)
+            c[active] += step_l * scale
+            A[active] = A_new
+            alpha[active] = a + q[:, 6]
+            beta[active] += q[:, 7]
+            active = active[np.abs(step_l).max(axis=1) > eps]
+    # Match quality and covariance, once, at the warp where each patch stopped.
+    ncc = np.zeros(N)
+    sigma = np.full(N, np.inf)
+    valid &= np.isfinite(c).all(axis=1) & np.isfinite(A.reshape(N, 4)).all(axis=1)
+    idx = np.flatnonzero(valid)
+    if idx.size:
+        tp = tmpl_pyr[f_lev][idx]
+        scale = 2.0**f_lev
+        X, Y = _warp_rows((c[idx] + 0.5) / scale - 0.5, A[idx], basis)
+        Ic = sample(tgt_pyr[f_lev], X, Y)
+        n = Ic.shape[1]
+        # All from three sums of the patch centred on the template's mean (no float64 copy of it):
+        # the NCC, and the residual sum of squares of the final gain/bias fit.
+        Ic -= tp.mean[:, None]
+        s1 = Ic.sum(axis=1).astype(np.float64)
+        s2 = np.einsum("ij,ij->i", Ic, Ic).astype(np.float64)
+        sti = np.einsum("ij,ij->i", tp.T - tp.mean[:, None], Ic).astype(np.float64)
+        ssi = np.maximum(s2 - s1 * s1 / n, 0.0)
+        inside = np.isfinite(s2)
+        ncc[idx] = np.where(inside, sti / np.sqrt(tp.ss * ssi + 1e-12), 0.0)
+        # Least-squares gain/bias of I on T leaves ssi (1 - ncc^2) of residual.
+        rss = ssi * (1.0 - np.minimum(ncc[idx] ** 2, 1.0))
+        s2_res = rss / max(n - 8, 1)
+        a = np.where(tp.ss > 0, sti / np.maximum(tp.ss, 1e-12), 1.0)
+        a = np.where(np.abs(a) > 1e-3, a, 1e-3)
+        # Marginal covariance of the centre: its 2x2 block of H^-1 (the other six unknowns marginalised),
+        # in template offsets scaled by 1 / gain, mapped into the target through A.
+        Ai = A[idx]
+        Hcc = tp.H_inv[:, [0, 3]][:, :, [0, 3]]
+        cov = np.einsum("nij,njk,nlk->nil", Ai, Hcc, Ai) * (s2_res * scale**2 / a**2)[:, None, None]
+        sig = np.sqrt(np.maximum(np.trace(cov, axis1=1, axis2=2) / 2.0, 0.0))
+        sigma[idx] = np.where(inside & np.isfinite(sig), sig, np.inf)
+        valid[idx] &= inside
+    det = np.linalg.det(np.where(np.isfinite(A), A, 0.0))
     ok = valid & (ncc >= config.min_ncc) & (det > config.min_det) & (det < 1.0 / config.min_det)
     ok &= np.linalg.norm(c - uv_init, axis=1) <= config.max_shift_px
     ok &= np.isfinite(sigma)
     return KltResult(c, A, ncc, sigma, ok)
-
-
-def _schur(H: np.ndarray) -> np.ndarray:
-    """Schur complement correction that marginalises the 4 warp-shape and 2 photometric unknowns out of the centre."""
-    ci = [0, 3]
-    oi = [1, 2, 4, 5, 6, 7]
-    Hco = H[:, ci][:, :, oi]
-    Hoo = H[:, oi][:, :, oi]
-    return Hco @ np.linalg.solve(Hoo, np.swapaxes(Hco, 1, 2))
 
 
 def track_fb(
@@ -399,7 +464,7 @@ def track_fb(
     uv_init: np.ndarray,
     A_init: np.ndarray,
     config: KltConfig = KltConfig(),
-    tmpl: list[np.ndarray] | None = None,
+    tmpl: list[Template | None] | None = None,
 ) -> KltResult:
     """``track`` from ``ref_pyr`` at ``uv_ref`` into ``tgt_pyr``, then back, rejecting tracks that do not return.
 
@@ -407,17 +472,17 @@ def track_fb(
     reference with the inverse warp as its guess; it must land within ``config.fb_px`` of ``uv_ref``.
     """
     if tmpl is None:
-        tmpl = templates(ref_pyr[: config.levels], uv_ref, config.half_px)
+        tmpl = templates(ref_pyr[: config.levels], uv_ref, config.half_px, config.finest_level)
     fwd = track(tmpl, tgt_pyr[: config.levels], uv_init, A_init, config)
     idx = np.flatnonzero(fwd.ok)
-    if idx.size == 0:
+    if idx.size == 0 or config.fb_px <= 0:
         return fwd
-    # Back-tracking starts at the answer: full resolution and a few iterations are enough.
+    # Back-tracking starts at the answer: the finest level and a few iterations are enough.
     back_cfg = KltConfig(
         **{**config.__dict__, "levels": config.finest_level + 1, "iterations": min(4, config.iterations)}
     )
-    btmpl = templates(tgt_pyr[: back_cfg.levels], fwd.uv_px[idx], config.half_px)
-    bwd = track(btmpl, ref_pyr[: back_cfg.levels], uv_ref[idx], np.linalg.inv(fwd.A[idx]), back_cfg)
+    btmpl = templates(tgt_pyr[: back_cfg.levels], fwd.uv_px[idx], config.half_px, config.finest_level)
+    bwd = track(btmpl, ref_pyr[: back_cfg.levels], uv_ref[idx], _inv2(fwd.A[idx]), back_cfg)
     ok = fwd.ok.copy()
     ok[idx] = bwd.ok & (np.linalg.norm(bwd.uv_px - uv_ref[idx], axis=1) <= config.fb_px)
     return KltResult(fwd.uv_px, fwd.A, fwd.ncc, fwd.sigma_px, ok)

@@ -33,7 +33,9 @@ class Observations:
         return int(self.point.size)
 
     def subset(self, mask: np.ndarray) -> Observations:
-        return Observations(self.point[mask], self.frame[mask], self.camera[mask], self.uv_px[mask], self.sigma_px[mask])
+        return Observations(
+            self.point[mask], self.frame[mask], self.camera[mask], self.uv_px[mask], self.sigma_px[mask]
+        )
 
 
 @dataclass(frozen=True)
