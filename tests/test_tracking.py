@@ -180,3 +180,48 @@ def test_tracking_matches_truth_projection(tiny_site, prior_kind):
         assert np.mean(err < 0.3) > 0.7, (cam, k)
         # The KLT's own sigma is the right order: the errors are not many times larger.
         assert np.median(err) < 4 * np.median(res.sigma_px[res.ok])
+
+
+def test_coarse_levels_that_leave_the_image_do_not_reject_border_patches():
+    """A patch 12 px from the border is whole at the finest level but not at the coarser ones.
+
+    Those levels are skipped for it (the finer ones still close a 1.5 px gap), instead of rejecting
+    the track, which lost the border strip of every image before.
+    """
+    rng = np.random.default_rng(7)
+    ref = _texture(rng, 240, 320)
+    M = np.float32([[1, 0, 1.5], [0, 1, -1.0]])
+    tgt = cv2.warpAffine(ref, M, (320, 240), flags=cv2.INTER_CUBIC)
+    uv = np.column_stack([np.full(20, 14.0), np.linspace(40, 200, 20)])
+    truth = uv + [1.5, -1.0]
+    A = np.broadcast_to(np.eye(2), (20, 2, 2))
+    res = tk.track_fb(tk.pyramid(ref, 4), tk.pyramid(tgt, 4), uv, uv, A, tk.KltConfig(levels=4))
+    assert res.ok.all()
+    assert np.max(np.linalg.norm(res.uv_px - truth, axis=1)) < 0.1
+
+
+def test_inverse_compositional_sigma_follows_the_noise():
+    """The KLT's sigma grows with the image noise, and is the right order for the error it claims.
+
+    Noise of 1 and 2 grey levels on both images of a texture of ~20 grey levels' contrast: every patch
+    is tracked at both. Twice the noise gives a bit under twice the sigma (interpolation leaves a
+    floor). For a 2D Gaussian error of per-axis sigma s the median distance is 1.18 s.
+    """
+    rng = np.random.default_rng(8)
+    ref = _texture(rng, 240, 320, blur=2.0)
+    uv = np.stack(np.meshgrid(np.arange(40, 281, 12.0), np.arange(40, 201, 12.0)), -1).reshape(-1, 2)
+    n = len(uv)
+    A = np.broadcast_to(np.eye(2), (n, 2, 2))
+    out = []
+    for noise in (1.0, 2.0):
+        tgt = ref + rng.normal(0, noise, ref.shape).astype(np.float32)
+        src = ref + rng.normal(0, noise, ref.shape).astype(np.float32)
+        res = tk.track(tk.templates([src], uv, 5), [tgt], uv + 0.4, A, tk.KltConfig(levels=1))
+        assert res.ok.mean() > 0.95
+        err = np.linalg.norm(res.uv_px[res.ok] - uv[res.ok], axis=1)
+        out.append((np.median(res.sigma_px[res.ok]), np.median(err)))
+    (s1, e1), (s2, e2) = out
+    assert 1.4 < s2 / s1 < 2.5
+    assert 1.4 < e2 / e1 < 3.0
+    for s, e in out:
+        assert 1 / 3 < e / (1.18 * s) < 3

@@ -136,6 +136,77 @@ def bench_scene(site: Path, work: Path, full: bool) -> dict:
     return res
 
 
+ROBUST = "robust:smooth-slope"
+"""Key of the robustness run: smooth-slope with 10 % of its frames motion-blurred and 5 % LiDAR dust."""
+
+
+def robust_site(sites: Path) -> Path:
+    p = sites / "smooth-slope-robust"
+    if not (p / "truth" / "blurred_frames.csv").is_file():
+        print(f"simulating {p} ...", file=sys.stderr)
+        subprocess.run(
+            [
+                INSPECT,
+                "-q",
+                "simulate",
+                str(p),
+                "--scene",
+                "smooth-slope",
+                "--preset",
+                "standard",
+                "--seed",
+                "0",
+            ]
+            + ["--blur-fraction", "0.1", "--dust-fraction", "0.05", "--force"],
+            check=True,
+        )
+    return p
+
+
+def bench_robust(site: Path, work: Path) -> dict:
+    """Prior and multi-view survey on the robustness site; which frames were truly blurred and which dropped."""
+    res = bench_scene(site, work, False)
+    res.pop("single", None)
+    lines = (site / "truth" / "blurred_frames.csv").read_text().split()
+    res["blurred_true"] = sorted(int(v) for v in lines[1:])
+    return res
+
+
+def _robust_md(results: dict) -> list[str]:
+    r = results.get(ROBUST)
+    if r is None:
+        return []
+    clean = results.get("smooth-slope")
+    true_b = set(r["blurred_true"])
+    found = set(r["multi"]["survey"]["blurred_frames"])
+    L = [
+        "### Robustness: 10 % of frames motion-blurred, 5 % LiDAR dust, 2 degree swing encoder",
+        "",
+        "Site `smooth-slope-robust`: `inspect simulate --scene smooth-slope --preset standard --seed 0",
+        "--blur-fraction 0.1 --dust-fraction 0.05` (the clean site has 0 % blur and 1 % dust; both have the",
+        "2 degree swing-encoder error per reading). Median absolute error / standard deviation, cm:",
+        "",
+        "| run | LiDAR prior | multi-view as-is | multi-view aligned | area m2 | wall s |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, x in (("robustness site", r), ("clean site", clean)):
+        if x is None:
+            continue
+        lv, mv = x["lidar"]["eval"], x["multi"]["eval"]
+        L.append(
+            f"| {name} | {lv['median_abs_cm']:.2f} / {lv['std_cm']:.2f} | {mv['median_abs_cm']:.2f} / {mv['std_cm']:.2f} "
+            f"| {mv['aligned']['median_abs_cm']:.2f} / {mv['aligned']['std_cm']:.2f} | {x['multi']['survey']['area_m2']:.1f} "
+            f"| {x['multi']['wall_s']:.1f} |"
+        )
+    L += [
+        "",
+        f"Blurred frames: {len(true_b)} simulated, {len(found)} dropped by the survey, {len(true_b & found)} of them "
+        f"correctly; missed {sorted(true_b - found)}, sharp frames dropped {sorted(found - true_b)}.",
+        "",
+    ]
+    return L
+
+
 def _cell(e: dict | None, key: str) -> str:
     if e is None or e.get(key) is None:
         return "-"
@@ -196,7 +267,7 @@ def write_md(results: dict, path: Path) -> None:
                 f"{sv['timings_s'].get('bundle_adjustment', 0):.1f} | {r['peak_gb']:.2f} | {r['eval']['aligned']['median_abs_cm']:.3f} |"
             )
     L += ["", "Stage timings of the multi-view surveys (s):", ""]
-    stages = ["poses", "blur", "tracking", "bundle_adjustment", "dense", "dem", "write"]
+    stages = ["poses", "decode", "blur", "tracking", "bundle_adjustment", "dense", "dem", "write"]
     L += ["| Scene | " + " | ".join(stages) + " |", "|---|" + "---|" * len(stages)]
     for s in scenes:
         t = results[s]["multi"]["survey"]["timings_s"]
@@ -209,6 +280,7 @@ def write_md(results: dict, path: Path) -> None:
         "points 0.27-0.34 cm median and 5.0-5.4 cm standard deviation after aligning its cameras to the truth.",
         "",
     ]
+    L += _robust_md(results)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L) + "\n")
     (path.parent / "survey.json").write_text(json.dumps(results, indent=1) + "\n")
@@ -226,11 +298,14 @@ def main() -> int:
     ap.add_argument(
         "--render", action="store_true", help="Only rewrite the table from docs/benchmarks/survey.json."
     )
+    ap.add_argument(
+        "--robust", action="store_true", help="Also run the robustness site (10 %% blur, 5 %% dust)."
+    )
     a = ap.parse_args()
     results = {}
     prev = a.out.parent / "survey.json"
     if prev.is_file():
-        results = {k: v for k, v in json.loads(prev.read_text()).items() if k in SCENES}
+        results = {k: v for k, v in json.loads(prev.read_text()).items() if k in SCENES or k == ROBUST}
     if a.render:
         write_md(results, a.out)
         return 0
@@ -239,6 +314,11 @@ def main() -> int:
         work = a.work / scene
         work.mkdir(parents=True, exist_ok=True)
         results[scene] = bench_scene(site, work, scene in a.full)
+        write_md(results, a.out)
+    if a.robust:
+        work = a.work / "robust"
+        work.mkdir(parents=True, exist_ok=True)
+        results[ROBUST] = bench_robust(robust_site(a.sites), work)
         write_md(results, a.out)
     print(a.out)
     return 0
