@@ -854,8 +854,14 @@ def _lm_schur(
     return T, X, info_out
 
 
-def _pixel_stats(problem_like, T, X, obs: Observations, cfg: BAConfig) -> tuple[float, np.ndarray]:
-    """RMS pixel residual over inliers and the inlier mask (normalised residual below the gate)."""
+def _pixel_stats(
+    problem_like, T, X, obs: Observations, cfg: BAConfig, gated: bool = True
+) -> tuple[float, np.ndarray]:
+    """RMS pixel residual over inliers and the inlier mask (normalised residual below the gate).
+
+    With ``gated=False`` the RMS is over every observation in front of its camera: the figure for a
+    start, where the joint readings' 2 degrees may put every observation beyond the gate.
+    """
     left, right, T_rl = problem_like
     R_cv, t_cv = camera_from_vehicle(T, T_rl)
     rs = _Residuals(left, right, obs, len(T))
@@ -865,8 +871,8 @@ def _pixel_stats(problem_like, T, X, obs: Observations, cfg: BAConfig) -> tuple[
     r_px = r / rs.isig[:, None]
     inl = np.zeros(len(obs), dtype=bool)
     inl[rs.perm[inl_s]] = True
-    r_px = r_px[inl_s]
-    return float(np.sqrt(np.mean(r_px**2))) if inl.any() else float("nan"), inl
+    r_px = r_px[inl_s if gated else front & np.all(np.isfinite(r_px), axis=1)]
+    return float(np.sqrt(np.mean(r_px**2))) if r_px.size else float("nan"), inl
 
 
 def _check(problem: BAProblem) -> None:
@@ -910,7 +916,9 @@ def bundle_adjust_poses(
     o = Observations(remap[o.point], o.frame, o.camera, o.uv_px, o.sigma_px)
     X0 = problem.points_init[keep_pt]
     cams = (problem.left, problem.right, problem.T_right_left)
-    rms0, _ = _pixel_stats(cams, problem.T_vehicle_left_init if T_start is None else T_start, X0, o, config)
+    rms0, _ = _pixel_stats(
+        cams, problem.T_vehicle_left_init if T_start is None else T_start, X0, o, config, gated=False
+    )
     if config.backend == "numpy":
         T, X, _ = _lm_schur(
             problem.left,
