@@ -481,6 +481,7 @@ def refine_points(
     tolerance_m: float = 1e-5,
     chunk: int = 2_000_000,
     robust_iterations: int = 4,
+    clean_sigma: float = 3.0,
 ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """Point-only bundle adjustment: poses fixed, every point refined alone (step two).
 
@@ -506,6 +507,9 @@ def refine_points(
         Final normalised residual above which an observation is an outlier.
     tolerance_m : float
     chunk : int
+    clean_sigma : float
+        Points whose every normalised residual is below this after the first robust pass leave the
+        robust phase early (they have no outlier); the rest continue it.
         Observations processed at once.
 
     Returns
@@ -535,6 +539,7 @@ def refine_points(
         H = np.zeros((P, 6))
         Hg = np.zeros((P, 6))
         g = np.zeros((P, 3))
+        big = np.zeros(P)
         seen = np.zeros(P, dtype=bool)
         for ci, rs in enumerate(res):
             m = active[rs.point]
@@ -545,6 +550,8 @@ def refine_points(
             r, front, JX = sub.evaluate(R_cv, t_cv, X[idx], True)
             s2 = np.einsum("ni,ni->n", r, r)
             gate = (s2 < outlier_gate**2) & front
+            if robust:
+                big += np.bincount(idx, (s2 > clean_sigma**2) | ~front, minlength=P)
             # robust (IRLS) weights bring each point clear of its outliers; then Gauss-Newton on the gated
             # inliers converges quadratically (IRLS weights that move with r only converge linearly)
             w = _robust_weight(s2, loss, loss_scale)[0] * front if robust else gate.astype(np.float64)
@@ -565,26 +572,36 @@ def refine_points(
         if not robust:
             H_gate[seen] = Hg[seen]
             H = Hg
-        return H, g
+        return H, g, big
 
+    alive = ok.copy()
     for it in range(iterations + 1):
+        if it == robust_iterations:
+            # Every point ends on gated passes (its covariance and inlier flags come from them), also
+            # one that reached its robust (IRLS) fixed point early and stopped there.
+            active = alive.copy()
         if not active.any():
+            if it < robust_iterations:
+                continue
             break
         if it == iterations:  # the last pass only refreshes residuals and covariances of moving points
             one_pass(True, False)
             break
-        # every point ends on a gated pass (its covariance and inlier flags come from it)
-        H, g = one_pass(False, it < robust_iterations)
+        H, g, big = one_pass(False, it < robust_iterations)
         det, _, dX = _sym3_solve(H[active], g[active])
         good = _well_posed(det, H[active])
         step = np.zeros((P, 3))
         ia = np.flatnonzero(active)
+        alive[ia[~good]] = False
         step[ia[good]] = -dX[good]
         X += step
         moving = np.zeros(P, dtype=bool)
         moving[ia[good]] = np.abs(step[ia[good]]).max(axis=1) > tolerance_m
-        if it < robust_iterations:
-            moving[ia[good]] = True
+        if it == 0 and robust_iterations > 0:
+            # A point none of whose observations is beyond ``clean_sigma`` at the start has no outlier
+            # to be brought clear of: it skips the rest of the robust phase (the gated passes still
+            # give it the same least-squares answer), which then runs on the few that need it.
+            moving &= big > 0
         active = moving
         log.debug("refine_points pass %d: %d moving", it, int(moving.sum()))
 
