@@ -100,10 +100,44 @@ def _evaluate(out: Path, site: Path) -> dict:
     return json.loads(r.stdout)
 
 
+def footprint_m2(site: Path) -> float:
+    """Area of the ROI's truth cells that the left camera sees in at least one frame (true poses).
+
+    The ground the sweep can reconstruct at all: the denominator of a survey's coverage of what it saw.
+    """
+    import csv
+
+    import numpy as np
+    import yaml
+    from scipy.spatial.transform import Rotation
+
+    sys.path.insert(0, str(ROOT))
+    from inspect_cli.geometry import invert
+    from inspect_cli.io.dem import read_dem
+    from inspect_cli.rig import load_rig
+
+    t = read_dem(site / "truth" / "asbuilt.tif")
+    X, Y = t.grid.centers()
+    z = t.elevation
+    roi = yaml.safe_load((site / "site.yaml").read_text())["roi_vehicle_m"]
+    m = np.isfinite(z) & (X >= roi["xmin"]) & (X <= roi["xmax"]) & (Y >= roi["ymin"]) & (Y <= roi["ymax"])
+    P = np.c_[X[m], Y[m], z[m]]
+    cam = load_rig(site / "truth" / "rig.yaml").camera("left")
+    seen = np.zeros(len(P), bool)
+    for row in csv.DictReader((site / "truth" / "poses.csv").open()):
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_quat([float(row[f"left_q{c}"]) for c in "xyzw"]).as_matrix()
+        T[:3, 3] = [float(row[f"left_t{c}_m"]) for c in "xyz"]
+        Ti = invert(T)
+        uv, front = cam.project(P @ Ti[:3, :3].T + Ti[:3, 3])
+        seen |= front & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+    return float(seen.sum() * t.grid.cell_m**2)
+
+
 def bench_scene(site: Path, work: Path, full: bool) -> dict:
     rig = site / "truth" / "rig.yaml"
     prior = work / "prior.tif"
-    res: dict = {"site": str(site)}
+    res: dict = {"site": str(site), "footprint_m2": footprint_m2(site)}
     pj, pw, pm = _timed([INSPECT, "-q", "prior", str(site), "--rig", str(rig), "-o", str(prior), "--json"])
     res["lidar"] = {"eval": _evaluate(prior, site), "wall_s": pw, "peak_gb": pm}
     for key, extra in (("single", ["--method", "single-view"]), ("multi", []), ("full", ["--ba", "full"])):
@@ -207,6 +241,14 @@ def _robust_md(results: dict) -> list[str]:
     return L
 
 
+def _f1(v) -> str:
+    return "-" if v is None else f"{v:.1f}"
+
+
+def _f2(v) -> str:
+    return "-" if v is None else f"{v:.2f}"
+
+
 def _cell(e: dict | None, key: str) -> str:
     if e is None or e.get(key) is None:
         return "-"
@@ -240,15 +282,24 @@ def write_md(results: dict, path: Path) -> None:
         L.append(f"| paper: {label} | " + " | ".join(f"{d[s][0]} | {d[s][1]}" for s in scenes) + " |")
     L += ["", "Coverage (fraction of the ROI's reference cells with a survey elevation) and area:", ""]
     L += [
-        "| Scene | LiDAR coverage | single-view area m2 | multi-view area m2 | multi-view coverage | multi-view points |",
-        "|---|---|---|---|---|---|",
+        "| Scene | LiDAR coverage | camera footprint in ROI m2 | single-view area m2 | multi-view area m2 | "
+        "multi-view coverage of ROI | of footprint | multi-view points |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for s in scenes:
         r = results[s]
+        fp = r.get("footprint_m2")
+        a = r["multi"]["survey"]["area_m2"]
         L.append(
-            f"| {s} | {r['lidar']['eval']['coverage']:.2f} | {r['single']['survey']['area_m2']:.1f} | {r['multi']['survey']['area_m2']:.1f} | "
-            f"{r['multi']['eval']['coverage']:.2f} | {r['multi']['survey']['points']} |"
+            f"| {s} | {r['lidar']['eval']['coverage']:.2f} | {_f1(fp)} | {r['single']['survey']['area_m2']:.1f} | {a:.1f} | "
+            f"{r['multi']['eval']['coverage']:.2f} | {_f2(a / fp if fp else None)} | {r['multi']['survey']['points']} |"
         )
+    L += [
+        "",
+        "Camera footprint: the ROI's cells the left camera sees in at least one frame (true poses). The paper's",
+        "140 frames over the same -30..30 degrees covered 75-101 m2 (Table I); this preset's camera, 2.8 m above",
+        "the ground at boom 20 degrees, sees about 30 m2, so its s/m2 is measured over less than half the area.",
+    ]
     L += ["", "### Table I layout: computation time", ""]
     L += [
         "| Scene | Method | Area m2 | Wall s | s/m2 (wall) | CPU s | CPU s/m2 | BA s | peak memory GB | aligned median cm |",
