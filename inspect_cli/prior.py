@@ -597,19 +597,41 @@ def despike(emap: ElevationMap, config: PriorConfig = PriorConfig()) -> tuple[El
     """
     if config.despike_m is None and config.min_count <= 1:
         return emap, 0
+    import warnings
+
     from numpy.lib.stride_tricks import sliding_window_view
 
     obs = emap.observed
     z = np.where(obs, emap.mean_m, np.nan)
-    win = sliding_window_view(np.pad(z, 2, constant_values=np.nan), (5, 5))  # (ny, nx, 5, 5) view
-    n_nb = np.isfinite(win).sum(axis=(2, 3)) - obs
-    with np.errstate(all="ignore"):
-        import warnings
+    limit = np.inf if config.despike_m is None else config.despike_m
 
-        with warnings.catch_warnings():
+    def local(half: int, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Observed neighbours and the median of the (2 half + 1)^2 window, at ``cells`` (flat indices)."""
+        k = 2 * half + 1
+        win = sliding_window_view(np.pad(z, half, constant_values=np.nan), (k, k)).reshape(-1, k * k)[cells]
+        with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows: median NaN, handled below
-            med = np.nanmedian(win.reshape(*z.shape, 25), axis=2)
-        spike = obs & (n_nb >= 3) & (z - med > (np.inf if config.despike_m is None else config.despike_m))
+            return np.isfinite(win).sum(axis=1) - 1, np.nanmedian(win, axis=1)
+
+    idx = np.flatnonzero(obs)
+    n_nb, med = local(2, idx)
+    # A cell at the map's edge or beside a gap may lack neighbours in 5 x 5: it is judged on 9 x 9, and
+    # one that has no three observed neighbours even there is kept only if enough returns agree on it
+    # (an isolated cell of two dust returns 6 m up, at the ROI's edge, passed before).
+    few = n_nb < 3
+    if few.any():
+        n9, m9 = local(4, idx[few])
+        n_nb[few], med[few] = n9, m9
+    with np.errstate(invalid="ignore"):
+        spike_i = (n_nb >= 3) & (z.ravel()[idx] - med > limit)
+    lonely_i = (
+        (n_nb < 3) & (emap.count.ravel()[idx] < 2 * config.min_count)
+        if config.despike_m is not None
+        else False
+    )
+    spike = np.zeros(z.size, bool)
+    spike[idx] = spike_i | lonely_i
+    spike = spike.reshape(z.shape)
     bad = spike | (obs & (emap.count < config.min_count))
     if not bad.any():
         return emap, 0

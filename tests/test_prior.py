@@ -732,3 +732,35 @@ def test_despike_clears_spikes_and_single_point_cells_but_not_a_45_degree_slope(
     assert np.isfinite(out.var_m2).sum() == g.nx * g.ny - 2
     m.mean_m[5, 5] -= 1.0  # a hole is not a spike: the LiDAR sees nothing below the surface
     assert despike(m, PriorConfig(min_count=1))[1] == 1
+
+
+def test_despike_judges_edge_cells_on_a_wider_window_and_clears_lonely_dust():
+    """Cells at the map's edge or beside a gap have few 5x5 neighbours: a 9x9 window judges them, and a
+    cell with no three observed neighbours even there needs twice ``min_count`` returns to stay."""
+    from inspect_cli.prior import despike
+
+    g = Grid(0.0, 0.0, 0.1, 40, 30)
+    m = ElevationMap.empty(g)
+    m.mean_m[:] = 0.5
+    m.var_m2[:] = 1e-4
+    m.count[:] = 10
+
+    def unobserve(rows, cols):
+        m.var_m2[rows, cols] = np.inf
+        m.count[rows, cols] = 0
+
+    # Rows 0-3 unobserved: a dust cell 6 m up on row 0 has one observed cell in its 5x5 window, but its
+    # 9x9 window reaches the ground of row 4.
+    unobserve(slice(0, 4), slice(None))
+    m.var_m2[0, 20], m.count[0, 20], m.mean_m[0, 20] = 1e-4, 2, 6.5
+    m.var_m2[1, 21], m.count[1, 21] = 1e-4, 10
+    # A gap of rows 18-29, columns 0-12: cells inside it see nothing even in 9x9.
+    unobserve(slice(18, 30), slice(0, 13))
+    m.var_m2[25, 2], m.count[25, 2] = 1e-4, 3  # three returns alone: too few to verify
+    m.var_m2[25, 8], m.count[25, 8] = 1e-4, 8  # eight returns alone: kept
+    out, n = despike(m, PriorConfig())
+    assert np.isinf(out.var_m2[0, 20]) and np.isinf(out.var_m2[25, 2])
+    assert np.isfinite(out.var_m2[25, 8]) and np.isfinite(out.var_m2[1, 21])
+    assert n == 2
+    # with despiking off, only min_count applies
+    assert despike(m, PriorConfig(despike_m=None))[1] == 0
