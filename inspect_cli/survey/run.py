@@ -114,7 +114,8 @@ class SurveyConfig:
     """Frame used by ``single-view`` (default: the middle of the sweep)."""
     seed: int = 0
     threads: int = 2
-    """Threads decoding images (``cv2.imread`` releases the GIL, so decoding overlaps the numpy work)."""
+    """Threads for decoding images and for the KLT calls of a frame (``cv2.imread``, ``cv2.remap`` and
+    numpy's large-array operations release the GIL)."""
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -497,110 +498,110 @@ def track_sweep(
 
     lev = images.level
     s_lev = 2.0**lev
-    pool = ThreadPoolExecutor(max_workers=max(1, config.threads))
-    for j in progress(kept_list, desc):
-        pyr_l, pyr_r = images.pyramids(j, klt.levels)
-        img_l = images.u8(j)
-        if online and prev is not None:
-            pj, pimg = prev
-            if len(history) >= 2:
-                a, b = history[-2], history[-1]
-                D = T[b] @ invert(T[a])
-                # Constant velocity in time: the motion a -> b scaled to b -> j (frames may have been dropped).
-                s = (sweep.timestamps_s[j] - sweep.timestamps_s[b]) / max(
-                    sweep.timestamps_s[b] - sweep.timestamps_s[a], 1e-9
-                )
-                T_pred = _se3_power(D, s) @ T[b]
-            else:
-                T_pred = T_init[j] @ invert(T_init[pj]) @ T[pj]
-            Xs, us = [], []
-            for ref in active.values():
-                if ref.X_stereo is None:
-                    continue
-                m = ref.last_ok & np.all(np.isfinite(ref.X_stereo), axis=1)
-                Xs.append(ref.X_stereo[m])
-                us.append(ref.last_uv[m])
-            if Xs and sum(len(x) for x in Xs) >= 12:
-                X = np.concatenate(Xs)
-                u0 = np.concatenate(us).astype(np.float32)
-                u1, _ = tk.project_vehicle(L, T_pred, X)
-                # Translation-only LK at the tracking resolution: only a seed for this frame's pose.
-                lk, st, _ = cv2.calcOpticalFlowPyrLK(
-                    pimg,
-                    img_l,
-                    ((u0 + 0.5) / s_lev - 0.5).reshape(-1, 1, 2),
-                    ((u1 + 0.5) / s_lev - 0.5).astype(np.float32).reshape(-1, 1, 2),
-                    winSize=(21, 21),
-                    maxLevel=max(1, 4 - lev),
-                    flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-                    criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01),
-                )
-                st = st.ravel().astype(bool)
-                lk = (lk.reshape(-1, 2).astype(np.float64) + 0.5) * s_lev - 0.5
-                Tn, _n = _pose_from_pnp(L, X[st], lk[st], T_pred, thresh)
-                T[j] = Tn if Tn is not None else T_pred
-            else:
-                T[j] = T_pred
-        if j in refset:
-            uv = feature_fn(img_l, T[j])
-            rays = tk.ref_rays(L, T[j], uv)
-            X, ok = surface.intersect(rays.origin, rays.d[0])
-            ok &= (X[:, 0] >= roi[0]) & (X[:, 0] <= roi[1]) & (X[:, 1] >= roi[2]) & (X[:, 1] <= roi[3])
-            uv, X = uv[ok], X[ok]
-            rays = tk.RefRays(rays.origin[ok], rays.d[:, ok], rays.step_px)
-            if len(uv):
-                ids = np.arange(n_points, n_points + len(uv))
-                n_points += len(uv)
-                prior_pts.append(X)
-                ref_frame.append(np.full(len(uv), j))
-                tmpl = tk.templates(pyr_l, uv, klt.half_px, klt.finest_level)
-                active[j] = _Ref(
-                    j,
-                    pyr_l,
-                    uv,
-                    X,
-                    tmpl,
-                    ids,
-                    set(targets.get(j, [])) | {j},
-                    uv.copy(),
-                    np.ones(len(uv), bool),
-                    rays,
-                )
-        buffer[j] = (pyr_l, pyr_r)
-        for old in [k for k in buffer if k not in keep_back(j)]:
-            del buffer[old]
-        # A new keyframe first meets its own right image, then the buffered frames before it.
-        order = ([j] if j in active else []) + [r for r in active if r != j]
-        work, visited = [], []
-        for r in order:
-            ref = active[r]
-            for t in sorted(ref.targets):
-                if t <= j and t in buffer:
-                    work += jobs(ref, t, *buffer[t])
-                    visited.append((ref, t))
-        # The KLT calls of this frame are independent: two threads (numpy and cv2.remap release the
-        # GIL); their bookkeeping then runs in the order of the list, as a sequential loop would.
-        tried: dict[tuple[int, int], list[int]] = {}
-        for (ref, t, cam_i, idx, _), res in zip(
-            work, pool.map(lambda w: tk.track_fb(*w[4]), work), strict=True
-        ):
-            n = tried.setdefault((ref.frame, t), [0, 0])
-            n[0] += idx.size
-            n[1] += finish(ref, t, cam_i, idx, res)
-        for (_r, t), (n_try, n_ok) in tried.items():
-            prev_s = succ[t]
-            succ[t] = n_ok / n_try if np.isnan(prev_s) else 0.5 * (prev_s + n_ok / n_try)
-        for ref, t in visited:
-            ref.targets.discard(t)
-        for r in order:
-            ref = active[r]
-            # Targets that are no longer buffered (dropped frames) are given up.
-            ref.targets = {t for t in ref.targets if t > j}
-            if not ref.targets:
-                del active[r]
-        prev = (j, img_l)
-        history.append(j)
-    pool.shutdown()
+    # The pool lives only as long as the sweep (and is shut down on an error too).
+    with ThreadPoolExecutor(max_workers=max(1, config.threads)) as pool:
+        for j in progress(kept_list, desc):
+            pyr_l, pyr_r = images.pyramids(j, klt.levels)
+            img_l = images.u8(j)
+            if online and prev is not None:
+                pj, pimg = prev
+                if len(history) >= 2:
+                    a, b = history[-2], history[-1]
+                    D = T[b] @ invert(T[a])
+                    # Constant velocity in time: the motion a -> b scaled to b -> j (frames may have been dropped).
+                    s = (sweep.timestamps_s[j] - sweep.timestamps_s[b]) / max(
+                        sweep.timestamps_s[b] - sweep.timestamps_s[a], 1e-9
+                    )
+                    T_pred = _se3_power(D, s) @ T[b]
+                else:
+                    T_pred = T_init[j] @ invert(T_init[pj]) @ T[pj]
+                Xs, us = [], []
+                for ref in active.values():
+                    if ref.X_stereo is None:
+                        continue
+                    m = ref.last_ok & np.all(np.isfinite(ref.X_stereo), axis=1)
+                    Xs.append(ref.X_stereo[m])
+                    us.append(ref.last_uv[m])
+                if Xs and sum(len(x) for x in Xs) >= 12:
+                    X = np.concatenate(Xs)
+                    u0 = np.concatenate(us).astype(np.float32)
+                    u1, _ = tk.project_vehicle(L, T_pred, X)
+                    # Translation-only LK at the tracking resolution: only a seed for this frame's pose.
+                    lk, st, _ = cv2.calcOpticalFlowPyrLK(
+                        pimg,
+                        img_l,
+                        ((u0 + 0.5) / s_lev - 0.5).reshape(-1, 1, 2),
+                        ((u1 + 0.5) / s_lev - 0.5).astype(np.float32).reshape(-1, 1, 2),
+                        winSize=(21, 21),
+                        maxLevel=max(1, 4 - lev),
+                        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01),
+                    )
+                    st = st.ravel().astype(bool)
+                    lk = (lk.reshape(-1, 2).astype(np.float64) + 0.5) * s_lev - 0.5
+                    Tn, _n = _pose_from_pnp(L, X[st], lk[st], T_pred, thresh)
+                    T[j] = Tn if Tn is not None else T_pred
+                else:
+                    T[j] = T_pred
+            if j in refset:
+                uv = feature_fn(img_l, T[j])
+                rays = tk.ref_rays(L, T[j], uv)
+                X, ok = surface.intersect(rays.origin, rays.d[0])
+                ok &= (X[:, 0] >= roi[0]) & (X[:, 0] <= roi[1]) & (X[:, 1] >= roi[2]) & (X[:, 1] <= roi[3])
+                uv, X = uv[ok], X[ok]
+                rays = tk.RefRays(rays.origin[ok], rays.d[:, ok], rays.step_px)
+                if len(uv):
+                    ids = np.arange(n_points, n_points + len(uv))
+                    n_points += len(uv)
+                    prior_pts.append(X)
+                    ref_frame.append(np.full(len(uv), j))
+                    tmpl = tk.templates(pyr_l, uv, klt.half_px, klt.finest_level)
+                    active[j] = _Ref(
+                        j,
+                        pyr_l,
+                        uv,
+                        X,
+                        tmpl,
+                        ids,
+                        set(targets.get(j, [])) | {j},
+                        uv.copy(),
+                        np.ones(len(uv), bool),
+                        rays,
+                    )
+            buffer[j] = (pyr_l, pyr_r)
+            for old in [k for k in buffer if k not in keep_back(j)]:
+                del buffer[old]
+            # A new keyframe first meets its own right image, then the buffered frames before it.
+            order = ([j] if j in active else []) + [r for r in active if r != j]
+            work, visited = [], []
+            for r in order:
+                ref = active[r]
+                for t in sorted(ref.targets):
+                    if t <= j and t in buffer:
+                        work += jobs(ref, t, *buffer[t])
+                        visited.append((ref, t))
+            # The KLT calls of this frame are independent: two threads (numpy and cv2.remap release the
+            # GIL); their bookkeeping then runs in the order of the list, as a sequential loop would.
+            tried: dict[tuple[int, int], list[int]] = {}
+            for (ref, t, cam_i, idx, _), res in zip(
+                work, pool.map(lambda w: tk.track_fb(*w[4]), work), strict=True
+            ):
+                n = tried.setdefault((ref.frame, t), [0, 0])
+                n[0] += idx.size
+                n[1] += finish(ref, t, cam_i, idx, res)
+            for (_r, t), (n_try, n_ok) in tried.items():
+                prev_s = succ[t]
+                succ[t] = n_ok / n_try if np.isnan(prev_s) else 0.5 * (prev_s + n_ok / n_try)
+            for ref, t in visited:
+                ref.targets.discard(t)
+            for r in order:
+                ref = active[r]
+                # Targets that are no longer buffered (dropped frames) are given up.
+                ref.targets = {t for t in ref.targets if t > j}
+                if not ref.targets:
+                    del active[r]
+            prev = (j, img_l)
+            history.append(j)
     P = n_points
     return (
         Tracks(
