@@ -57,6 +57,54 @@ def test_l2c_noise_free_recovers_truth():
     assert sol.rms_m < 1e-6
 
 
+def _ray_board_points(T_l_board, rays_per_axis=(30, 24), sigma_m=0.0, rng=None):
+    """Points of a LiDAR's rays on a board (range noise along each ray, as a real LiDAR has it)."""
+    u, v = np.meshgrid(np.linspace(-0.1, 0.9, rays_per_axis[0]), np.linspace(-0.1, 0.5, rays_per_axis[1]))
+    q = np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], axis=1)
+    p = q @ T_l_board[:3, :3].T + T_l_board[:3, 3]
+    if sigma_m > 0:
+        r = np.linalg.norm(p, axis=1, keepdims=True)
+        p = p * (r + rng.normal(0, sigma_m, r.shape)) / r
+    return p
+
+
+def test_l2c_range_residual_unbiased():
+    """Range noise along the rays at oblique incidence: the solution's mean over noise draws is the truth.
+
+    The LiDAR sits 2 m beside the camera, so it sees the boards at up to ~80 deg incidence. The former
+    point-to-plane cost (the noisy point inside its Jacobian: errors in variables) came out 0.16 deg off
+    on average here; the range residual 0.02 deg. 8 draws of 16 boards x 720 points at 3 cm: the mean's
+    standard error is ~0.025 deg, so 0.08 deg is a ~3-sigma bound that the biased solver fails.
+    """
+    rng = np.random.default_rng(11)
+    T_true = make_T(rot_axis_angle([0.2, 1.0, 0.1], np.radians(95)), [2.0, 0.3, 0.5])
+    boards = [(T, invert(T_true) @ T) for T in _board_poses(rng, 16, spread_deg=45.0)]
+    errs = []
+    for _ in range(8):
+        obs = []
+        for i, (T, T_lb) in enumerate(boards):
+            n = T[:3, 2]
+            pts = _ray_board_points(T_lb, sigma_m=0.03, rng=rng)
+            obs.append(l2c.PoseObs(str(i), n, float(n @ T[:3, 3]), T, pts))
+        sol = l2c.solve_planes(obs, T_true, 0.03, estimate_offset=False)
+        errs.append(l2c.from_rotvec_inv(sol.T_cam_lidar[:3, :3] @ T_true[:3, :3].T))
+    assert np.degrees(np.linalg.norm(np.mean(errs, axis=0))) < 0.08
+
+
+def test_board_planes_l2l_noise_free():
+    rng = np.random.default_rng(12)
+    T_b_a = make_T(rot_axis_angle([0.3, -1.0, 0.4], np.radians(40)), [0.8, 2.1, -1.4])
+    pa, pb = [], []
+    for T in _board_poses(rng, 10, spread_deg=45.0):  # boards in frame a
+        pa.append(_ray_board_points(T))
+        pb.append(_ray_board_points(T_b_a @ T, rays_per_axis=(12, 9)))
+    T0 = perturb(T_b_a, 2.0, 0.1, rng)
+    Te, cov = l2c.refine_board_planes(pa, pb, T0, 0.03)
+    er, et = pose_error(Te, T_b_a)
+    assert er < 1e-3 and et < 1e-4
+    assert cov.shape == (6, 6)
+
+
 def test_l2c_too_few_or_parallel_poses():
     with pytest.raises(CalibrationError, match="need >= 3"):
         l2c.check_normals(np.array([[0, 0, 1.0], [0, 0.1, 1]]), 15, "l2c left-lidar_boom")

@@ -4,10 +4,11 @@ Per pose: the board's pose in the camera from PnP on its corners gives the board
 board's outline in the camera frame. The board's points in the LiDAR scan are found automatically:
 the points near where the board must be (from the current extrinsic estimate), a RANSAC plane
 (open3d ``segment_plane``) among them, and its inliers inside the backing board's outline. The
-extrinsic minimises the point-to-plane distances of those LiDAR points to the camera's board planes
-(robust soft-L1 loss, scipy ``least_squares``), optionally with the LiDAR's range offset (Kim et al.,
-ICRA 2021: an unmodelled offset of a few cm becomes a few cm of translation). Points are re-selected
-with the solved extrinsic and the problem solved again.
+extrinsic minimises the range residuals of those LiDAR points against the camera's board planes (how
+far along its ray each point is from where the ray meets the plane: the LiDAR's noise is along its
+rays; robust soft-L1 loss, scipy ``least_squares``), optionally with the LiDAR's range offset (Kim et
+al., ICRA 2021: an unmodelled offset of a few cm becomes a few cm of translation). Points are
+re-selected with the solved extrinsic and the problem solved again.
 
 Covariance: cluster-robust (sandwich) estimate with one cluster per pose, because the camera's plane
 error is shared by all points of a pose, which a plain ``(J^T J)^-1 s^2`` would treat as independent.
@@ -161,7 +162,7 @@ def solve_planes(
     estimate_offset: bool = True,
     offset0_m: float = 0.0,
 ) -> L2CSolution:
-    """Minimise point-to-plane distances of LiDAR board points to the camera's board planes.
+    """Minimise the range residuals of LiDAR board points against the camera's board planes.
 
     Parameters
     ----------
@@ -184,23 +185,32 @@ def solve_planes(
     u = P / rng_m[:, None]
     npar = 7 if estimate_offset else 6
 
-    def model(x):
+    # Residual: the range error along each ray, not the point-to-plane distance. A LiDAR's noise is along
+    # its rays; with the noisy point inside the Jacobian, the point-to-plane cost's expectation carries a
+    # term sigma^2 * sum (n . R u)^2 that depends on the rotation (errors in variables), and minimising it
+    # turns the rays towards grazing incidence. On the standard simulated capture that biased the cabin
+    # LiDAR by ~0.1 deg and ~0.9 cm (Monte Carlo over noise draws, same board poses). The range residual
+    # ``|p| - o - rho(x)`` (rho: where the ray meets the camera's plane) has the noise alone as its error.
+    def parts(x):
         off = x[6] if estimate_offset else offset0_m
-        q = P - u * off
         T = _apply(x, T0_cam_lidar)
-        pc = q @ T[:3, :3].T + T[:3, 3]
-        return np.einsum("ij,ij->i", N, pc) - D
+        a = (u @ T[:3, :3].T * N).sum(axis=1)  # cos(incidence) in the camera frame
+        a = np.where(np.abs(a) < 0.1, np.copysign(0.1, a), a)  # grazing rays: bounded, not infinite
+        rho = (D - N @ T[:3, 3]) / a
+        return T, a, rho, rng_m - off - rho
+
+    def model(x):
+        return parts(x)[3]
 
     def jac(x):
-        # d r / d [w, v] for a left perturbation: r = n . (exp(w) (R0 q + t0) + v) - d.
-        off = x[6] if estimate_offset else offset0_m
-        T = _apply(x, T0_cam_lidar)
-        pc = (P - u * off) @ T[:3, :3].T + T[:3, 3] - x[3:6]
+        # Left perturbation [w, v] of T: d rho / dw = -((t + rho R u) x n) / a, d rho / dv = -n / a.
+        T, a, rho, _ = parts(x)
+        pm = T[:3, 3] + rho[:, None] * (u @ T[:3, :3].T)  # the model point on the plane
         J = np.empty((len(P), npar))
-        J[:, :3] = np.cross(pc, N)
-        J[:, 3:6] = N
+        J[:, :3] = np.cross(pm, N) / a[:, None]
+        J[:, 3:6] = N / a[:, None]
         if estimate_offset:
-            J[:, 6] = -np.einsum("ij,ij->i", N, u @ T[:3, :3].T)
+            J[:, 6] = -1.0
         return J
 
     x0 = np.zeros(npar)
@@ -382,24 +392,133 @@ def initial_extrinsic(rig: Rig, camera: str, lidar: str, readings: dict) -> np.n
         ) from err
 
 
-def board_plane_l2l(obs_a: list[PoseObs], obs_b: list[PoseObs], ra: L2CPairResult, rb: L2CPairResult) -> dict:
-    """``T_<b>_<a>`` between two LiDARs from the board planes both saw (closed form), and the camera chain."""
+def refine_board_planes(
+    points_a: list[np.ndarray], points_b: list[np.ndarray], T0_b_a: np.ndarray, sigma_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``T_b_a`` between two LiDARs and every board's plane, jointly, from the raw board points.
+
+    Unknowns: the transform and one plane per board (in frame ``a``). Residuals: the range error of every
+    point of both LiDARs against its board's plane (the maximum-likelihood problem for range noise). The
+    plane-parameter solution (:func:`inspect_cli.calibrate.l2l.solve_plane_pairs`) weights every plane
+    alike, although a board 7 m from a LiDAR carries a few hundred points and a normal ~0.4 deg off, and a
+    board 2 m away a thousand points and a normal ~0.1 deg off; here each point counts once.
+
+    Parameters
+    ----------
+    points_a, points_b
+        Per board, its points ``(N, 3)`` in LiDAR ``a`` and ``b`` (range offsets already removed).
+    T0_b_a
+        Starting transform (``p_b = T_b_a p_a``).
+    sigma_m
+        Range noise (robust loss scale).
+
+    Returns
+    -------
+    T_b_a, covariance
+        The transform and its 6x6 left-perturbation covariance ``s^2 (J^T J)^-1`` (marginal over the planes).
+    """
+    from scipy.optimize import least_squares
+
+    from .l2l import fit_plane_ranges
+
+    K = len(points_a)
+    Pa, Pb = np.concatenate(points_a), np.concatenate(points_b)
+    ka = np.concatenate([np.full(len(p), k) for k, p in enumerate(points_a)])
+    kb = np.concatenate([np.full(len(p), k) for k, p in enumerate(points_b)])
+    ra, rb = np.linalg.norm(Pa, axis=1), np.linalg.norm(Pb, axis=1)
+    ua, ub = Pa / ra[:, None], Pb / rb[:, None]
+    planes = [fit_plane_ranges(p) for p in points_a]
+    n0 = np.array([n for n, _ in planes])
+    d0 = np.array([d for _, d in planes])
+    # Tangent basis per plane for the two normal parameters.
+    e1 = np.cross(n0, np.where(np.abs(n0[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(n0, e1)
+    M, Ma = len(Pa) + len(Pb), len(Pa)
+    cols_k = 6 + 3 * np.arange(K)
+
+    def unpack(x):
+        T = _apply(x[:6], T0_b_a)
+        q = x[6:].reshape(K, 3)
+        m = n0 + q[:, :1] * e1 + q[:, 1:2] * e2
+        nrm = np.linalg.norm(m, axis=1)
+        return T, m / nrm[:, None], d0 + q[:, 2], nrm
+
+    def res(x):
+        T, n, d, _ = unpack(x)
+        ca = np.einsum("ij,ij->i", n[ka], ua)
+        nb = n @ T[:3, :3].T
+        db = d + nb @ T[:3, 3]
+        cb = np.einsum("ij,ij->i", nb[kb], ub)
+        return np.concatenate([ra - d[ka] / ca, rb - db[kb] / cb])
+
+    def jac(x):
+        T, n, d, nrm = unpack(x)
+        R, t = T[:3, :3], T[:3, 3]
+        J = np.zeros((M, 6 + 3 * K))
+        ia, ib = np.arange(Ma), Ma + np.arange(len(Pb))
+        # Normal parameters: dn/dq_j = (I - n n^T) e_j / |m|.
+        dn = [(e - np.einsum("ij,ij->i", e, n)[:, None] * n) / nrm[:, None] for e in (e1, e2)]
+        ca = np.einsum("ij,ij->i", n[ka], ua)
+        g_a = (d[ka] / ca**2)[:, None] * ua  # d r_a / d n
+        for j in range(2):
+            J[ia, cols_k[ka] + j] = np.einsum("ij,ij->i", g_a, dn[j][ka])
+        J[ia, cols_k[ka] + 2] = -1.0 / ca
+        nb = n @ R.T
+        db = d + nb @ t
+        cb = np.einsum("ij,ij->i", nb[kb], ub)
+        ubR = ub @ R  # R^T u_b
+        g_b = -(R.T @ t)[None, :] / cb[:, None] + (db[kb] / cb**2)[:, None] * ubR  # d r_b / d n
+        for j in range(2):
+            J[ib, cols_k[kb] + j] = np.einsum("ij,ij->i", g_b, dn[j][kb])
+        J[ib, cols_k[kb] + 2] = -1.0 / cb
+        J[ib, :3] = (db[kb] / cb**2)[:, None] * np.cross(nb[kb], ub)
+        J[ib, 3:6] = -nb[kb] / cb[:, None]
+        return J
+
+    f_scale = max(2.0 * sigma_m, 1e-4)
+    sol = least_squares(
+        res, np.zeros(6 + 3 * K), jac=jac, loss="soft_l1", f_scale=f_scale, method="trf", x_scale="jac"
+    )
+    T = unpack(sol.x)[0]
+    J, r = jac(sol.x), res(sol.x)
+    w = 1.0 / np.sqrt(1.0 + (r / f_scale) ** 2)
+    s2 = float(np.sum(w * r**2) / max(M - len(sol.x), 1))
+    cov = np.linalg.pinv((J * w[:, None]).T @ J)[:6, :6] * s2
+    return T, cov
+
+
+def board_plane_l2l(
+    obs_a: list[PoseObs], obs_b: list[PoseObs], ra: L2CPairResult, rb: L2CPairResult, sigma_m: float
+) -> dict:
+    """``T_<b>_<a>`` between two LiDARs from the boards both saw, and through the camera (two l2c results).
+
+    Closed form on the fitted planes first, then the joint refinement of :func:`refine_board_planes`.
+    """
     from .l2l import Patch, fit_plane_ranges, solve_plane_pairs
 
-    def patch(o: PoseObs, off: float) -> Patch:
+    def unbias(o: PoseObs, off: float) -> np.ndarray:
         P = o.points_lidar
-        P = P - P / np.linalg.norm(P, axis=1, keepdims=True) * off
+        return P - P / np.linalg.norm(P, axis=1, keepdims=True) * off
+
+    def patch(P: np.ndarray) -> Patch:
         n, d = fit_plane_ranges(P)
         return Patch(n, d, P.mean(axis=0), len(P), 1.0)
 
     A = {o.pose: o for o in obs_a}
-    pairs = [(patch(A[o.pose], ra.range_offset_m), patch(o, rb.range_offset_m)) for o in obs_b if o.pose in A]
+    both = [
+        (unbias(A[o.pose], ra.range_offset_m), unbias(o, rb.range_offset_m)) for o in obs_b if o.pose in A
+    ]
     via = invert(rb.transform.matrix) @ ra.transform.matrix
-    if len(pairs) < 3:
-        return {"matrix": None, "planes": len(pairs), "condition": None, "via_camera": _report.mat_list(via)}
-    T, cond = solve_plane_pairs(pairs, np.sqrt([min(a.n_points, b.n_points) for a, b in pairs]))
+    if len(both) < 3:
+        return {"matrix": None, "planes": len(both), "condition": None, "via_camera": _report.mat_list(via)}
+    pairs = [(patch(a), patch(b)) for a, b in both]
+    T0, cond = solve_plane_pairs(pairs, np.sqrt([min(a.n_points, b.n_points) for a, b in pairs]))
+    T, cov = refine_board_planes([a for a, _ in both], [b for _, b in both], T0, sigma_m)
     return {
         "matrix": _report.mat_list(T),
+        "sigma": _report.sigma_summary(cov),
+        "closed_form": _report.mat_list(T0),
         "planes": len(pairs),
         "condition": cond,
         "via_camera": _report.mat_list(via),
@@ -540,9 +659,12 @@ def run(
                 obs.append(PoseObs(poses[i], n_c, float(n_c @ T_cb[:3, 3]), T_cb, pts))
             check_normals(np.array([o.n_cam for o in obs]), config.max_condition, f"l2c {cam}-{lid}")
             sol = solve_planes(obs, T, sigma, config.estimate_range_offset, off)
+            # The next pass selects with this solution. (Until this fix the update sat after the loop, so
+            # every pass selected about the starting CAD extrinsic: a 14 cm band about a plane ~10 cm off
+            # cut the board's points asymmetrically.)
+            T, off = sol.T_cam_lidar, sol.range_offset_m
         if config.jackknife and len(obs) >= 4:
             sol = jackknife_covariance(obs, sol, sigma, config.estimate_range_offset)
-            T, off = sol.T_cam_lidar, sol.range_offset_m
         if skipped:
             warnings.append(
                 f"l2c {cam}-{lid}: too few board points in pose(s) {', '.join(skipped)}; left out"
@@ -578,7 +700,8 @@ def run(
     for (ra, _, oa), (rb, _, ob) in ((x, y) for k, x in enumerate(results) for y in results[k + 1 :]):
         if ra.camera != rb.camera or ra.lidar == rb.lidar:
             continue
-        l2l_planes[f"T_{rb.lidar}_{ra.lidar}"] = board_plane_l2l(oa, ob, ra, rb)
+        sig = max(rig.lidars[ra.lidar].range_sigma_m, rig.lidars[rb.lidar].range_sigma_m, 0.005)
+        l2l_planes[f"T_{rb.lidar}_{ra.lidar}"] = board_plane_l2l(oa, ob, ra, rb, sig)
     # A LiDAR calibrated only across links still gets its range offset.
     for res, *_ in results:
         if config.estimate_range_offset and not any(
@@ -611,7 +734,7 @@ def run(
         _report.plot_hist(
             rd / "l2c_residuals.png",
             {r.transform.name: s.residuals_m for r, s, _ in results},
-            "point-to-plane residual (m)",
+            "range residual (m)",
             "L2C residuals",
         )
         labels = sorted({p for r, *_ in results for p in r.poses_used}, key=lambda s: (len(s), s))
@@ -622,7 +745,7 @@ def run(
             for r, *_ in results
         }
         _report.plot_bars(
-            rd / "l2c_poses.png", labels, series, "RMS point-to-plane (m)", "L2C per-pose residual"
+            rd / "l2c_poses.png", labels, series, "RMS range residual (m)", "L2C per-pose residual"
         )
         out = replace(out, report_path=_report.write_json(rd / "l2c.json", data))
     return out

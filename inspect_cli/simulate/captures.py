@@ -57,7 +57,10 @@ SIM_BOARDS = {
 }
 PRESET_SIZES = {
     "tiny": dict(stereo_pairs=20, lidar_poses=12, sweep_steps=6),
-    "standard": dict(stereo_pairs=24, lidar_poses=40, sweep_steps=9),
+    # 64 lidar_camera poses: the cabin LiDAR sees every board 4-8 m away inside the camera's view cone, ~250
+    # points each, so its extrinsic and range offset are noise-limited; 40 poses gave a Cramer-Rao 1-sigma of
+    # 0.55 cm / 0.40 cm (translation / offset), 64 give ~0.4 / 0.25 (docs/calibration.md, capture guidance).
+    "standard": dict(stereo_pairs=24, lidar_poses=64, sweep_steps=9),
 }
 
 

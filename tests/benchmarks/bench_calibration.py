@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,18 @@ def _joint(b_deg: float) -> Joints:
 
 def _rel(rig, j, a: str, b: str) -> np.ndarray:
     return invert(T_vehicle_sensor(rig, j, a)[0]) @ T_vehicle_sensor(rig, j, b)[0]
+
+
+def _sigma_position(cov: np.ndarray, T: np.ndarray) -> tuple[float, float]:
+    """1-sigma rotation (deg) and 1-sigma of the translation vector of ``T`` (m) from a left-perturbation covariance.
+
+    ``T = exp([w, v]) T_hat`` moves the translation by ``w x t + v``: the translation error the table reports
+    (the LiDAR's position in the camera frame) carries the rotation times the camera-LiDAR distance, which the
+    ``v`` block alone (``Transform.sigma``) does not; for the cabin LiDAR 3.2 m away that is most of it.
+    """
+    t = T[:3, 3]
+    A = np.concatenate([-np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]), np.eye(3)], axis=1)
+    return float(np.degrees(np.sqrt(np.trace(cov[:3, :3])))), float(np.sqrt(np.trace(A @ cov @ A.T)))
 
 
 def main() -> None:
@@ -80,28 +93,37 @@ def main() -> None:
     ]
 
     jc = _joint(CALIBRATION_BOOM_DEG)
-    for est in (True, False):
+    # Three l2c runs: the offset estimated (the default; target < 1 cm), the offset known (the rig carries
+    # the true offsets, as for a LiDAR without one: the issue's 0.7 cm case), the offset ignored (what an
+    # unmodelled 2 cm offset costs; no target).
+    known = replace(
+        r1.rig,
+        lidars={
+            n: replace(lid, range_offset_m=truth.lidars[n].range_offset_m) for n, lid in r1.rig.lidars.items()
+        },
+    )
+    for tag, rig_in, est in (
+        ("offset estimated", r1.rig, True),
+        ("offset known", known, False),
+        ("offset ignored", r1.rig, False),
+    ):
         t0 = time.perf_counter()
-        r2x = l2c.run(cal / "lidar_camera", board, r1.rig, config=l2c.L2CConfig(estimate_range_offset=est))
-        times["l2c" if est else "l2c (no offset)"] = time.perf_counter() - t0
+        r2x = l2c.run(cal / "lidar_camera", board, rig_in, config=l2c.L2CConfig(estimate_range_offset=est))
+        times[f"l2c ({tag})"] = time.perf_counter() - t0
+        target = {"offset estimated": "< 0.2 / 1", "offset known": "< 0.2 / 0.7", "offset ignored": "-"}[tag]
         for p in r2x.pairs:
-            er, et = pose_error(p.transform.matrix, _rel(truth, jc, p.camera, p.lidar))
-            sr, st = p.transform.sigma()
-            tag = "offset estimated" if est else "offset not estimated"
+            T_t = _rel(truth, jc, p.camera, p.lidar)
+            er, et = pose_error(p.transform.matrix, T_t)
+            sr, st = _sigma_position(p.transform.covariance, p.transform.matrix)
             rows.append(
-                (
-                    "l2c",
-                    f"{p.transform.name} ({tag}): error deg / cm",
-                    f"{er:.3f} / {et * 100:.2f}",
-                    "< 0.2 / 0.7" + (" (< 1 cm with offset)" if est else ""),
-                )
+                ("l2c", f"{p.transform.name} ({tag}): error deg / cm", f"{er:.3f} / {et * 100:.2f}", target)
             )
             rows.append(
                 (
                     "l2c",
                     f"{p.transform.name} ({tag}): reported 1-sigma deg / cm (ratio error/sigma)",
                     f"{sr:.3f} / {st * 100:.2f} ({er / sr:.1f}, {et / st:.1f})",
-                    "ratio <= 2",
+                    "ratio <= 2" if tag != "offset ignored" else "-",
                 )
             )
             if est:
@@ -117,16 +139,27 @@ def main() -> None:
             r2 = r2x
     ll = r2.lidar_to_lidar.get("T_lidar_cabin_lidar_boom")
     if ll and ll["matrix"] is not None:
-        er, et = pose_error(np.array(ll["matrix"]), _rel(truth, jc, "lidar_cabin", "lidar_boom"))
+        T_t = _rel(truth, jc, "lidar_cabin", "lidar_boom")
+        er, et = pose_error(np.array(ll["closed_form"]), T_t)
         rows.append(
             (
                 "l2l",
-                f"from {ll['planes']} board planes at the calibration angle: deg / cm",
+                f"from {ll['planes']} board planes, closed form on the fitted planes: deg / cm",
                 f"{er:.3f} / {et * 100:.2f}",
+                "-",
+            )
+        )
+        er, et = pose_error(np.array(ll["matrix"]), T_t)
+        sg = ll["sigma"]
+        rows.append(
+            (
+                "l2l",
+                f"from {ll['planes']} board planes, joint planes + points (default): deg / cm (1-sigma)",
+                f"{er:.3f} / {et * 100:.2f} ({np.linalg.norm(sg['rotation_deg']):.3f} / {np.linalg.norm(sg['translation_m']) * 100:.2f})",
                 "< 0.15 / 0.6",
             )
         )
-        er, et = pose_error(np.array(ll["via_camera"]), _rel(truth, jc, "lidar_cabin", "lidar_boom"))
+        er, et = pose_error(np.array(ll["via_camera"]), T_t)
         rows.append(
             ("l2l", "through the camera (two l2c results): deg / cm", f"{er:.3f} / {et * 100:.2f}", "-")
         )
