@@ -602,7 +602,10 @@ def despike(emap: ElevationMap, config: PriorConfig = PriorConfig()) -> tuple[El
     from numpy.lib.stride_tricks import sliding_window_view
 
     obs = emap.observed
-    z = np.where(obs, emap.mean_m, np.nan)
+    # Neighbours are judged only among cells that keep min_count points: with 5 % dust, single-return
+    # dust cells 4-6 m up fill whole unobserved stretches and would carry the median with them.
+    trusted = obs & (emap.count >= config.min_count)
+    z = np.where(trusted, emap.mean_m, np.nan)
     limit = np.inf if config.despike_m is None else config.despike_m
 
     def local(half: int, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -613,7 +616,7 @@ def despike(emap: ElevationMap, config: PriorConfig = PriorConfig()) -> tuple[El
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows: median NaN, handled below
             return np.isfinite(win).sum(axis=1) - 1, np.nanmedian(win, axis=1)
 
-    idx = np.flatnonzero(obs)
+    idx = np.flatnonzero(trusted)
     n_nb, med = local(2, idx)
     # A cell at the map's edge or beside a gap may lack neighbours in 5 x 5: it is judged on 9 x 9, and
     # one that has no three observed neighbours even there is kept only if enough returns agree on it

@@ -764,3 +764,25 @@ def test_despike_judges_edge_cells_on_a_wider_window_and_clears_lonely_dust():
     assert n == 2
     # with despiking off, only min_count applies
     assert despike(m, PriorConfig(despike_m=None))[1] == 0
+
+
+def test_despike_ignores_single_return_neighbours():
+    """A layer of single-return dust cells must not carry the median: a two-return dust cell inside it is
+    still a spike against the trusted ground around it."""
+    from inspect_cli.prior import despike
+
+    g = Grid(0.0, 0.0, 0.1, 20, 20)
+    m = ElevationMap.empty(g)
+    m.mean_m[:] = 0.2
+    m.var_m2[:] = 1e-4
+    m.count[:] = 10
+    m.mean_m[5:15, 5:15] = 4.5  # dust layer of single returns
+    m.count[5:15, 5:15] = 1
+    m.count[10, 10] = 2  # one dust cell with two returns inside it
+    ring = np.zeros((20, 20), bool)
+    ring[3:17, 3:17] = True
+    ring[5:15, 5:15] = False
+    out, n = despike(m, PriorConfig())
+    assert np.isinf(out.var_m2[10, 10])
+    assert np.isinf(out.var_m2[5:15, 5:15]).all()
+    assert np.isfinite(out.var_m2[ring]).all()
