@@ -405,7 +405,8 @@ def track(
                 if active.size == 0:
                     break
             q = np.einsum("nij,nj->ni", tp.H_inv[active], b)
-            a = alpha[active]
+            # A patch whose gain collapsed matches nothing: NaN steps reject it at the next iteration.
+            a = np.where(np.abs(alpha[active]) > 1e-3, alpha[active], np.nan)
             dc = q[:, [0, 3]] / a[:, None]
             dA = (q[:, [1, 2, 4, 5]] / a[:, None]).reshape(-1, 2, 2)
             # Inverse compositional: W(o) <- W(W_d^-1(o)), W_d(o) = dc + (I + dA) o, i.e.
