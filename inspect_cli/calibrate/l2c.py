@@ -49,6 +49,8 @@ class L2CConfig:
     """Largest allowed condition number of the stacked board normals (3D spread of the poses)."""
     passes: int = 3
     """Select-then-solve passes."""
+    max_offset_sigma_m: float = 0.01
+    """Warn when the estimated range offset's 1-sigma is above this (tiny simulated capture: 5 cm)."""
     jackknife: bool = True
     """Covariance from leave-one-pose-out re-solves (the larger of it and the sandwich estimate per axis):
     on simulated captures the sandwich alone was 2-3x optimistic in translation."""
@@ -668,6 +670,13 @@ def run(
         if skipped:
             warnings.append(
                 f"l2c {cam}-{lid}: too few board points in pose(s) {', '.join(skipped)}; left out"
+            )
+        if config.estimate_range_offset and sol.range_offset_sigma_m > config.max_offset_sigma_m:
+            # Still written (it is the best estimate), but the user should know it is barely measured.
+            warnings.append(
+                f"l2c {cam}-{lid}: range offset {sol.range_offset_m * 100:.1f} +- {sol.range_offset_sigma_m * 100:.1f} cm "
+                "is poorly determined; add board poses nearer to and farther from this LiDAR and across its view "
+                "(docs/calibration.md, capture guidance), or pass --no-range-offset if its spec has none"
             )
         name = f"T_{cam}_{lid}"
         tr = Transform(
