@@ -260,3 +260,33 @@ def test_bad_config_and_problem():
         ba.bundle_adjust_poses(prob)
     with pytest.raises(ParameterError, match="pose_prior_cov"):
         ba.bundle_adjust_poses(replace(prob, pose_prior_cov=np.eye(6)))
+
+
+def test_settle_gauge_finds_the_priors_placement_from_any_start():
+    """A rigid motion of the whole reconstruction leaves reprojections unchanged; settle_gauge must put it
+    where the priors want it, from anywhere: the same answer from the truth and from the truth moved by
+    1 deg of yaw and 5 cm, never a higher prior cost, and points moved with the poses."""
+    from inspect_cli.geometry import make_T, rot_axis_angle
+    from inspect_cli.survey.ba import _prior_terms, settle_gauge
+    from inspect_cli.survey.ba_synthetic import make_problem
+
+    s = make_problem(frames=30, points=50, seed=3)
+    p = s.problem
+    info = np.linalg.inv(p.pose_prior_cov)
+    G = make_T(rot_axis_angle(np.array([0.0, 0.0, 1.0]), np.radians(1.0)), np.array([0.05, -0.03, 0.01]))
+    T_a, X_a = settle_gauge(s.T_true, s.X_true, p.T_vehicle_left_init, p.pose_prior_cov)
+    T_b, X_b = settle_gauge(
+        G @ s.T_true, s.X_true @ G[:3, :3].T + G[:3, 3], p.T_vehicle_left_init, p.pose_prior_cov
+    )
+    assert np.allclose(T_a, T_b, atol=1e-9)
+    assert np.allclose(X_a, X_b, atol=1e-8)
+    cost = lambda T: _prior_terms(T, p.T_vehicle_left_init, info)[2]  # noqa: E731
+    assert cost(T_a) <= cost(s.T_true) + 1e-9
+    assert cost(T_b) < cost(G @ s.T_true)
+    # relative poses and the points' place in the cameras are untouched
+    from inspect_cli.geometry import invert, transform_points
+
+    assert np.allclose(invert(T_a[0]) @ T_a[5], invert(s.T_true[0]) @ s.T_true[5], atol=1e-9)
+    assert np.allclose(
+        transform_points(invert(T_a[2]), X_a), transform_points(invert(s.T_true[2]), s.X_true), atol=1e-9
+    )

@@ -111,6 +111,35 @@ def apply_delta(T: np.ndarray, d: np.ndarray) -> np.ndarray:
     return make_T(from_rotvec(d[:, :3]), d[:, 3:]) @ T
 
 
+def settle_gauge(
+    T: np.ndarray, X: np.ndarray, T0: np.ndarray, prior_cov: np.ndarray, iterations: int = 5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Move the whole reconstruction rigidly to where the pose priors put it.
+
+    A rigid motion of every pose and point together leaves every reprojection unchanged: only the
+    joint-reading priors fix it, and weakly (2 deg per swing reading, 0.17 deg for the mean of 140),
+    so Levenberg-Marquardt, whose steps are sized by the images, stops long before it has travelled
+    along that direction (measured: 0.55 deg of yaw left on crater-slope where the readings' mean
+    error is 0.05 deg). This solves that 6-parameter problem on its own: Gauss-Newton on a common left
+    perturbation ``G`` of all poses, ``T_k <- G T_k``, ``X <- G X``, minimising the prior cost.
+    """
+    info = np.linalg.inv(prior_cov)
+    T = np.array(T, dtype=np.float64, copy=True)
+    X = np.array(X, dtype=np.float64, copy=True)
+    for _ in range(iterations):
+        e, J, _ = _prior_terms(T, T0, info)
+        JtL = np.swapaxes(J, 1, 2) @ info
+        H = np.einsum("fij,fjk->ik", JtL, J)
+        g = np.einsum("fij,fj->i", JtL, e)
+        xi = -np.linalg.solve(H, g)
+        G = make_T(from_rotvec(xi[:3][None])[0], xi[3:])
+        T = G @ T
+        X = X @ G[:3, :3].T + G[:3, 3]
+        if np.abs(xi).max() < 1e-12:
+            break
+    return T, X
+
+
 def pose_prior_covariance(
     rig,
     joints_readings_deg: np.ndarray,
@@ -954,6 +983,7 @@ def bundle_adjust_poses(
         from . import ba_backends
 
         T, X = ba_backends.solve(config.backend, problem, X0, o, config)
+    T, X = settle_gauge(T, X, problem.T_vehicle_left_init, problem.pose_prior_cov)
     rms1, inl = _pixel_stats(cams, T, X, o, config)
     points = np.full_like(problem.points_init, np.nan)
     points[keep_pt] = X
