@@ -134,6 +134,44 @@ def footprint_m2(site: Path) -> float:
     return float(seen.sum() * t.grid.cell_m**2)
 
 
+def placement(site: Path, out: Path) -> dict:
+    """The sweep's yaw error (mean camera-centre azimuth of poses.csv against truth/poses.csv), and the
+    best the joint readings allow: the same priors' placement of the *true* relative poses."""
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT))
+    from scipy.spatial.transform import Rotation
+
+    from inspect_cli.geometry import make_T
+    from inspect_cli.io.tables import read_table
+    from inspect_cli.rig import load_rig
+    from inspect_cli.site import load_site
+    from inspect_cli.survey import ba
+    from inspect_cli.survey import run as sr
+
+    def poses(path: Path, pre: str) -> np.ndarray:
+        t = read_table(path, ("frame",))
+        q = np.stack([t[f"{pre}q{c}"] for c in "xyzw"], axis=1)
+        return make_T(Rotation.from_quat(q).as_matrix(), np.stack([t[f"{pre}t{c}_m"] for c in "xyz"], axis=1))
+
+    def yaw_deg(T: np.ndarray, T_true: np.ndarray) -> float:
+        a = np.arctan2(T[:, 1, 3], T[:, 0, 3]) - np.arctan2(T_true[:, 1, 3], T_true[:, 0, 3])
+        return float(np.degrees(np.angle(np.mean(np.exp(1j * a)))))
+
+    T_true = poses(site / "truth" / "poses.csv", "left_")
+    rig = load_rig(site / "truth" / "rig.yaml")
+    sweep = sr.load_sweep(load_site(site), rig)
+    T0 = sr.kinematic_poses(rig, sweep.readings_deg)
+    T_best, _ = ba.settle_gauge(
+        T_true, np.zeros((1, 3)), T0, ba.pose_prior_covariance(rig, sweep.readings_deg)
+    )
+    return {
+        "yaw_deg": yaw_deg(poses(out / "poses.csv", ""), T_true),
+        "best_yaw_deg": yaw_deg(T_best, T_true),
+        "readings_only_yaw_deg": yaw_deg(T0, T_true),
+    }
+
+
 def bench_scene(site: Path, work: Path, full: bool) -> dict:
     rig = site / "truth" / "rig.yaml"
     prior = work / "prior.tif"
@@ -162,6 +200,8 @@ def bench_scene(site: Path, work: Path, full: bool) -> dict:
             ]
         )
         res[key] = {"survey": s, "eval": _evaluate(out, site), "wall_s": w, "peak_gb": m}
+        if key != "single":
+            res[key]["placement"] = placement(site, out)
         print(
             f"{site.name} {key}: {json.dumps({k: res[key]['eval'][k] for k in ('median_abs_cm', 'std_cm')})} aligned "
             f"{json.dumps({k: res[key]['eval']['aligned'][k] for k in ('median_abs_cm', 'std_cm')})} {w:.0f} s",
@@ -300,6 +340,21 @@ def write_md(results: dict, path: Path) -> None:
         "140 frames over the same -30..30 degrees covered 75-101 m2 (Table I); this preset's camera, 2.8 m above",
         "the ground at boom 20 degrees, sees about 30 m2, so its s/m2 is measured over less than half the area.",
     ]
+    L += [
+        "",
+        "Placement: the sweep's yaw error about the swing axis (mean camera-centre azimuth of poses.csv",
+        "against truth/poses.csv), the best the joint readings allow (the same pose priors' placement of the",
+        "true relative poses), and the readings' frame-by-frame mean:",
+        "",
+        "| Scene | survey yaw deg | best from the readings deg | readings' mean deg |",
+        "|---|---|---|---|",
+    ]
+    for s in scenes:
+        pl = results[s]["multi"].get("placement")
+        if pl:
+            L.append(
+                f"| {s} | {pl['yaw_deg']:.3f} | {pl['best_yaw_deg']:.3f} | {pl['readings_only_yaw_deg']:.3f} |"
+            )
     L += ["", "### Table I layout: computation time", ""]
     L += [
         "| Scene | Method | Area m2 | Wall s | s/m2 (wall) | CPU s | CPU s/m2 | BA s | peak memory GB | aligned median cm |",
