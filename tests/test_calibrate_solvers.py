@@ -5,6 +5,8 @@ Noise-free inputs must give the truth to 1e-3 deg and 0.1 mm (issue 6); the tole
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -103,6 +105,39 @@ def test_board_planes_l2l_noise_free():
     er, et = pose_error(Te, T_b_a)
     assert er < 1e-3 and et < 1e-4
     assert cov.shape == (6, 6)
+
+
+def test_planes_joint_offsets_noise_free():
+    """Transform, planes and both LiDARs' range offsets from patches seen at different incidences."""
+    rng = np.random.default_rng(13)
+    T_b_a = make_T(rot_axis_angle([0.3, -1.0, 0.4], np.radians(40)), [0.8, 2.1, -1.4])
+    pa, pb = [], []
+    for T in _board_poses(rng, 10, spread_deg=45.0):
+        for P, T_s, off in ((pa, T, 0.02), (pb, T_b_a @ T, -0.015)):
+            p = _ray_board_points(T_s, rays_per_axis=(15, 12))
+            P.append(p * (1 + off / np.linalg.norm(p, axis=1, keepdims=True)))
+    T0 = perturb(T_b_a, 2.0, 0.1, rng)
+    Te, cov, off, off_sigma = l2l.refine_planes_joint(pa, pb, T0, 0.03, estimate_offsets=True)
+    er, et = pose_error(Te, T_b_a)
+    assert er < 1e-3 and et < 1e-4
+    assert np.abs(off - [0.02, -0.015]).max() < 1e-4
+    assert cov.shape == (6, 6) and off_sigma.shape == (2,)
+
+
+def test_s2v_takes_l2l_range_offsets():
+    """When l2l re-estimated the range offsets (and registered with them), the s2v rig carries them."""
+    truth = true_rig(np.random.default_rng(6))
+    m = np.linspace(0, 40, 6)
+    res = _l2l_result(truth, m)
+    lids = {n: replace(lid, range_offset_m=0.01 * (k + 1)) for k, (n, lid) in enumerate(truth.lidars.items())}
+    res = replace(res, rig=replace(truth, lidars=lids), extra={"range_offsets": {"applied": True}})
+    out = s2v.run(res, truth, _ground(truth))
+    assert {n: lid.range_offset_m for n, lid in out.rig.lidars.items()} == {
+        n: lid.range_offset_m for n, lid in lids.items()
+    }
+    not_applied = replace(res, extra={"range_offsets": {"applied": False}})
+    out = s2v.run(not_applied, truth, _ground(truth))
+    assert out.rig.lidars == truth.lidars
 
 
 def test_l2c_too_few_or_parallel_poses():
@@ -205,3 +240,52 @@ def test_s2v_warns_on_short_boom_range():
     assert any("30" in w for w in res.warnings)
     with pytest.raises(CalibrationError, match="need >= 3"):
         s2v.run(_l2l_result(truth, m[:2]), truth, _ground(truth))
+
+
+def _scene_scans(offsets_m=(0.02, -0.015), sigma_m=0.0, seed=0):
+    """Noise-free scans of a sweep-like scene (ground and boxes) by two LiDARs with range offsets."""
+    from inspect_cli.rig import Lidar
+    from inspect_cli.simulate.sensors import RayScene, box_mesh, simulate_scan
+
+    scene = RayScene()
+    scene.add(
+        np.array([[-30, -30, 0.0], [30, -30, 0], [30, 30, 0], [-30, 30, 0]]),
+        np.array([[0, 1, 2], [0, 2, 3]]),
+        0,
+    )
+    for c, h, yaw in (
+        ((6.0, 0.6, 0.5), (0.5, 0.6, 0.5), 25.0),
+        ((8.0, -1.3, 0.75), (0.6, 0.4, 0.75), -20.0),
+        ((5.2, -1.6, 0.35), (0.4, 0.4, 0.35), 40.0),
+        ((10.0, 1.6, 1.0), (0.7, 0.5, 1.0), 10.0),
+        ((4.0, 1.8, 0.6), (0.5, 0.3, 0.6), -35.0),
+    ):
+        scene.add(*box_mesh(make_T(rot_axis_angle([0, 0, 1.0], np.radians(yaw)), c), (0, 0, 0), h), 3)
+    T_w_a = make_T(rot_axis_angle([0, 1.0, 0], np.radians(10)), [0.4, 0.0, 2.9])
+    T_w_b = make_T(rot_axis_angle([0.1, 1.0, 0], np.radians(35)), [2.5, -0.3, 4.2])
+    rng = np.random.default_rng(seed)
+    P = []
+    for T_w, off in zip((T_w_a, T_w_b), offsets_m, strict=True):
+        lid = Lidar("l", beams=64, azimuth_samples=1024, range_sigma_m=sigma_m, range_offset_m=off)
+        d = simulate_scan(scene, lid, T_w, rng)
+        P.append(np.stack([d["x"], d["y"], d["z"]], axis=1))
+    return P[0], P[1], invert(T_w_b) @ T_w_a
+
+
+@pytest.mark.slow
+def test_scene_planes_noise_free_with_offsets():
+    """The sweep's scene refinement (segmentation, transform, planes and both range offsets) recovers the truth.
+
+    Noise-free scans, so the sigma handed in is small (3 mm): the 3.5-sigma bands then also drop the
+    few points of a neighbouring surface that a voxel at an edge mixes into a patch (at the real 3 cm
+    they stay and the soft-L1 loss bounds their pull).
+    """
+    Pa, Pb, T_b_a = _scene_scans()
+    T0 = perturb(T_b_a, 0.3, 0.02, np.random.default_rng(1))
+    r = l2l.refine_scene_planes(Pa, Pb, T0, l2l.L2LConfig(), 0.003, estimate_offsets=True)
+    assert r is not None
+    T, cov, n_patches, cond, off, _ = r
+    er, et = pose_error(T, T_b_a)
+    assert er < 1e-3 and et < 1e-4, (er, et)
+    assert np.abs(off - [0.02, -0.015]).max() < 1e-4, off
+    assert n_patches >= 5 and cond <= l2l.L2LConfig().max_condition

@@ -55,6 +55,24 @@ class L2LConfig:
     max_icp_jump_deg: float = 5.0
     max_icp_jump_m: float = 0.4
     """An ICP result further than this from its start is rejected (diverged on too sparse an overlap)."""
+    scene_offsets: bool = True
+    """Estimate both LiDARs' range offsets from the sweep's planar patches (transform, planes and offsets
+    jointly on the range residuals), replace the rig's (l2c's) by them when well determined, and run ICP
+    again with them. Assumes the patches (ground, box faces, boards) are flat well under the range noise."""
+    scene_offset_steps: int = 5
+    """Sweep steps (evenly spread) used for the range offsets."""
+    max_offset_sigma_m: float = 0.004
+    """The sweep's range offsets replace the rig's only when both 1-sigma are below this."""
+    scene_max_planes: int = 20
+    """RANSAC planes extracted from the merged scans for the scene refinement."""
+    scene_max_points: int = 15000
+    """Most points per patch and scan in the scene refinement (random subset)."""
+    max_incidence_deg: float = 78.0
+    """Rays meeting a scene patch more obliquely are not used in the scene refinement."""
+    scene_min_points: int = 40
+    """Fewest points of each scan on a scene patch."""
+    scene_band_m: float = 0.03
+    """Range band beyond 3.5 sigma about a patch's plane (covers the error of the transform it was found with)."""
 
 
 @dataclass(frozen=True)
@@ -110,6 +128,7 @@ class L2LResult:
                 }
                 for s in self.steps
             ],
+            "range_offsets": self.extra.get("range_offsets"),
             "warnings": list(self.warnings),
             "rig": None if self.rig_path is None else str(self.rig_path),
             "report": None if self.report_path is None else str(self.report_path),
@@ -297,6 +316,262 @@ def _refine_plane_pairs(
     return make_T(Rw @ T0[:3, :3], Rw @ T0[:3, 3] + x[3:])
 
 
+def scene_plane_points(
+    P_src: np.ndarray, P_tgt: np.ndarray, T_tgt_src: np.ndarray, cfg: L2LConfig, sigma_m: float
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Planar patches both scans see, with each scan's own points on them.
+
+    Both scans (``(N, 3)`` each, in their own frames, range offsets removed) are merged in the target
+    frame through ``T_tgt_src`` and voxelised; iterated RANSAC planes on the voxels, each split into
+    connected 2D clusters (DBSCAN), define the patches. Every raw point inherits its voxel's patch, then
+    keeps it only if its range error against the patch plane (fitted to that scan's points alone) is
+    within 3.5 sigma. Rays meeting a patch at more than ``max_incidence_deg`` are dropped: there the range
+    changes by metres for a milliradian of plane tilt, so any non-planarity of the surface (real ground)
+    would dominate. Returns per patch (source points in the source frame, target points in the target
+    frame), patches seen by only one scan left out.
+    """
+
+    Q = P_src @ T_tgt_src[:3, :3].T + T_tgt_src[:3, 3]
+    U = np.concatenate([Q, P_tgt])
+    key = np.floor(U / cfg.voxel_m).astype(np.int64)
+    kv, vox, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    vox = vox.ravel()
+    V = np.stack([np.bincount(vox, U[:, k]) for k in range(3)], axis=1) / cnt[:, None]
+    label = np.full(len(V), -1)
+    free = np.arange(len(V))
+    tol = max(2.5 * sigma_m, 0.5 * cfg.voxel_m)
+    n_lab = 0
+    for _ in range(cfg.scene_max_planes):
+        if len(free) < cfg.min_plane_points:
+            break
+        _, inl = _pcd(V[free]).segment_plane(tol, 3, 500)
+        inl = np.asarray(inl, dtype=np.int64)
+        if len(inl) < cfg.min_plane_points:
+            break
+        idx = free[inl]
+        free = np.delete(free, inl)
+        lab = np.asarray(_pcd(V[idx]).cluster_dbscan(eps=max(4 * cfg.voxel_m, 0.5), min_points=5))
+        for k in np.unique(lab[lab >= 0]):
+            m = idx[lab == k]
+            if len(m) < cfg.min_plane_points:
+                continue
+            sv = np.linalg.svd(V[m] - V[m].mean(axis=0), compute_uv=False) / np.sqrt(len(m))
+            if sv[1] > 0.06:  # 2D, not a single ring
+                label[m] = n_lab
+                n_lab += 1
+    if n_lab == 0:
+        return []
+    # Every patch's plane from the merged voxels (target frame).
+    NT = np.zeros((n_lab, 3))
+    DT = np.zeros(n_lab)
+    for k in range(n_lab):
+        m = label == k
+        c = V[m].mean(axis=0)
+        NT[k] = np.linalg.svd(V[m] - c, full_matrices=False)[2][2]
+        DT[k] = NT[k] @ c
+    # A point near the plane of another patch in its neighbourhood is ambiguous (the foot of a box face
+    # on the ground, the edge between two faces): a voxel there mixes the two surfaces, and its points
+    # would be outliers of the patch it was given to. Such points are dropped. Patches of one surface
+    # (the ground split into clusters) do not count as others.
+    cosang = NT @ NT.T
+    same = (np.abs(cosang) > np.cos(np.radians(10.0))) & (np.abs(DT[:, None] - np.sign(cosang) * DT) < 0.2)
+    base = kv.min(axis=0) - 1
+    dims = kv.max(axis=0) - base + 2
+    code = ((kv - base) * np.array([dims[1] * dims[2], dims[2], 1])).sum(axis=1)
+    order = np.argsort(code)
+    amb = np.zeros(len(V), bool)
+    thr = 2.0 * sigma_m + 0.5 * cfg.voxel_m
+    own = np.maximum(label, 0)
+    for off in np.stack(np.meshgrid(*[[-1, 0, 1]] * 3, indexing="ij"), axis=-1).reshape(-1, 3):
+        c2 = ((kv + off - base) * np.array([dims[1] * dims[2], dims[2], 1])).sum(axis=1)
+        pos = np.clip(np.searchsorted(code, c2, sorter=order), 0, len(code) - 1)
+        nb = np.where(code[order[pos]] == c2, label[order[pos]], -1)
+        other = (nb >= 0) & (label >= 0) & ~same[own, np.maximum(nb, 0)]
+        amb |= other & (np.abs(np.einsum("ij,ij->i", V, NT[np.maximum(nb, 0)]) - DT[np.maximum(nb, 0)]) < thr)
+    lab_pt = np.where(amb[vox], -1, label[vox])
+    lab_s, lab_t = lab_pt[: len(Q)], lab_pt[len(Q) :]
+    cos_min = np.cos(np.radians(cfg.max_incidence_deg))
+    R, t = T_tgt_src[:3, :3], T_tgt_src[:3, 3]
+    out = []
+    rng = np.random.default_rng(0)
+    for k in range(n_lab):
+        # Each scan keeps its points whose range error against the patch's plane is small, then against
+        # its own refit (as l2c's board points). A RANSAC slab through a box's corner holds voxels of two
+        # faces; their points fail this test except along the edge, and the 2D test below drops such a strip.
+        sides = []
+        for P, lab_k, n, d in ((P_src, lab_s, R.T @ NT[k], DT[k] - NT[k] @ t), (P_tgt, lab_t, NT[k], DT[k])):
+            p = P[lab_k == k]
+            r = np.linalg.norm(p, axis=1)
+            cu = p @ n / np.maximum(r, 1e-9)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                keep = (np.abs(cu) > cos_min) & (np.abs(r - d / cu) < 3.5 * sigma_m + cfg.scene_band_m)
+            p = p[keep]
+            for _ in range(2):
+                if len(p) < cfg.scene_min_points:
+                    break
+                n, d = fit_plane_ranges(p)
+                r = np.linalg.norm(p, axis=1)
+                p = p[np.abs(r - d / (p @ n / r)) < 3.5 * sigma_m]
+            if len(p) < cfg.scene_min_points:
+                break
+            sv = np.linalg.svd(p - p.mean(axis=0), compute_uv=False) / np.sqrt(len(p))
+            if sv[1] < 0.06:
+                break
+            if len(p) > cfg.scene_max_points:  # bounded work per patch; the ground has ~10^5 points
+                p = p[rng.choice(len(p), cfg.scene_max_points, replace=False)]
+            sides.append(p)
+        if len(sides) == 2:
+            out.append((sides[0], sides[1]))
+    return out
+
+
+def refine_planes_joint(
+    points_a: list[np.ndarray],
+    points_b: list[np.ndarray],
+    T0_b_a: np.ndarray,
+    sigma_m: float,
+    estimate_offsets: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``T_b_a``, one plane per patch and optionally both range offset corrections, jointly.
+
+    The maximum-likelihood problem for range noise (each LiDAR's noise is along its own rays): the
+    residual of every point is its range minus where its ray meets its patch's plane, the planes are
+    unknowns (in frame ``a``). Point-to-plane ICP instead puts the noisy points in its Jacobian and takes
+    the target normals from noisy neighbourhoods (errors in variables).
+    With ``estimate_offsets`` each LiDAR's range offset correction (a measured range is ``true + o``;
+    added to what was already removed from the points) is estimated too: the patches' planarity at
+    different incidences separates it from the plane offsets. That assumes the patches are flat to well
+    under the range noise (boxes, boards, paved ground).
+
+    Parameters
+    ----------
+    points_a, points_b
+        Per patch, its points ``(N, 3)`` in LiDAR ``a`` and ``b``.
+    T0_b_a
+        Starting transform (``p_b = T_b_a p_a``).
+    sigma_m
+        Range noise (robust loss scale).
+    estimate_offsets
+        Also estimate the two range offset corrections.
+
+    Returns
+    -------
+    T_b_a, covariance, offsets_m, offsets_sigma_m
+        The transform, its 6x6 left-perturbation covariance ``s^2 (J^T J)^-1`` (marginal over the planes
+        and offsets), the offset corrections of ``a`` and ``b`` (zeros when not estimated) and their 1-sigma.
+    """
+    from scipy.optimize import least_squares
+
+    from .l2c import _apply
+
+    K = len(points_a)
+    Pa, Pb = np.concatenate(points_a), np.concatenate(points_b)
+    ka = np.concatenate([np.full(len(p), k) for k, p in enumerate(points_a)])
+    kb = np.concatenate([np.full(len(p), k) for k, p in enumerate(points_b)])
+    ra, rb = np.linalg.norm(Pa, axis=1), np.linalg.norm(Pb, axis=1)
+    ua, ub = Pa / ra[:, None], Pb / rb[:, None]
+    planes = [fit_plane_ranges(p) for p in points_a]
+    n0 = np.array([n for n, _ in planes])
+    d0 = np.array([d for _, d in planes])
+    e1 = np.cross(n0, np.where(np.abs(n0[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(n0, e1)
+    Ma, M = len(Pa), len(Pa) + len(Pb)
+    no = 2 if estimate_offsets else 0
+    npar = 6 + 3 * K + no
+    cols_k = 6 + 3 * np.arange(K)
+
+    def unpack(x):
+        T = _apply(x[:6], T0_b_a)
+        q = x[6 : 6 + 3 * K].reshape(K, 3)
+        m = n0 + q[:, :1] * e1 + q[:, 1:2] * e2
+        nrm = np.linalg.norm(m, axis=1)
+        off = x[6 + 3 * K :] if estimate_offsets else np.zeros(2)
+        return T, m / nrm[:, None], d0 + q[:, 2], nrm, off
+
+    def res(x):
+        T, n, d, _, off = unpack(x)
+        ca = np.einsum("ij,ij->i", n[ka], ua)
+        nb = n @ T[:3, :3].T
+        db = d + nb @ T[:3, 3]
+        cb = np.einsum("ij,ij->i", nb[kb], ub)
+        return np.concatenate([ra - off[0] - d[ka] / ca, rb - off[1] - db[kb] / cb])
+
+    def jac(x):
+        T, n, d, nrm, _ = unpack(x)
+        R, t = T[:3, :3], T[:3, 3]
+        J = np.zeros((M, npar))
+        ia, ib = np.arange(Ma), Ma + np.arange(len(Pb))
+        dn = [(e - np.einsum("ij,ij->i", e, n)[:, None] * n) / nrm[:, None] for e in (e1, e2)]
+        ca = np.einsum("ij,ij->i", n[ka], ua)
+        g_a = (d[ka] / ca**2)[:, None] * ua
+        for j in range(2):
+            J[ia, cols_k[ka] + j] = np.einsum("ij,ij->i", g_a, dn[j][ka])
+        J[ia, cols_k[ka] + 2] = -1.0 / ca
+        nb = n @ R.T
+        db = d + nb @ t
+        cb = np.einsum("ij,ij->i", nb[kb], ub)
+        g_b = -(R.T @ t)[None, :] / cb[:, None] + (db[kb] / cb**2)[:, None] * (ub @ R)
+        for j in range(2):
+            J[ib, cols_k[kb] + j] = np.einsum("ij,ij->i", g_b, dn[j][kb])
+        J[ib, cols_k[kb] + 2] = -1.0 / cb
+        J[ib, :3] = (db[kb] / cb**2)[:, None] * np.cross(nb[kb], ub)
+        J[ib, 3:6] = -nb[kb] / cb[:, None]
+        if estimate_offsets:
+            J[ia, npar - 2] = -1.0
+            J[ib, npar - 1] = -1.0
+        return J
+
+    f_scale = max(2.0 * sigma_m, 1e-4)
+    sol = least_squares(
+        res, np.zeros(npar), jac=jac, loss="soft_l1", f_scale=f_scale, method="trf", x_scale="jac"
+    )
+    T, *_, off = unpack(sol.x)
+    J, r = jac(sol.x), res(sol.x)
+    w = 1.0 / np.sqrt(1.0 + (r / f_scale) ** 2)
+    s2 = float(np.sum(w * r**2) / max(M - npar, 1))
+    C = np.linalg.pinv((J * w[:, None]).T @ J) * s2
+    off_sig = np.sqrt(np.diag(C)[npar - 2 :]) if estimate_offsets else np.zeros(2)
+    return T, C[:6, :6], np.asarray(off, float), off_sig
+
+
+def refine_scene_planes(
+    P_src: np.ndarray,
+    P_tgt: np.ndarray,
+    T0: np.ndarray,
+    cfg: L2LConfig,
+    sigma_m: float,
+    estimate_offsets: bool = False,
+) -> tuple[np.ndarray, np.ndarray, int, float, np.ndarray, np.ndarray] | None:
+    """``T_tgt_src`` from the shared scene's planar patches (:func:`scene_plane_points`, :func:`refine_planes_joint`).
+
+    Returns (T, 6x6 covariance, patches, condition number of the patch normals, offset corrections of
+    source and target, their 1-sigma), or None when fewer than 3 patches are shared or their normals do
+    not span 3D (condition number above ``max_condition``).
+    """
+    T = T0
+    off = np.zeros(2)
+    for _ in range(2):  # re-segment with the refined transform
+        Ps = P_src * (1.0 - off[0] / np.linalg.norm(P_src, axis=1, keepdims=True))
+        Pt = P_tgt * (1.0 - off[1] / np.linalg.norm(P_tgt, axis=1, keepdims=True))
+        pats = scene_plane_points(Ps, Pt, T, cfg, sigma_m)
+        if len(pats) < 3:
+            return None
+        normals = np.array([fit_plane_ranges(b)[0] for _, b in pats])
+        # Each normal weighted by its patch's support, so that a few small faces do not fake a spread;
+        # capped, so that the ground's ~10^4 points do not hide a well-supported face either.
+        w = np.sqrt([min(len(a), len(b), 1000) for a, b in pats])
+        sv = np.linalg.svd(normals * (w / w.max())[:, None], compute_uv=False)
+        cond = float(sv[0] / max(sv[-1], 1e-12))
+        if cond > cfg.max_condition:
+            return None
+        T, cov, d_off, off_sig = refine_planes_joint(
+            [a for a, _ in pats], [b for _, b in pats], T, sigma_m, estimate_offsets
+        )
+        off = off + d_off
+    return T, cov, len(pats), cond, off, off_sig
+
+
 def _fpfh_init(src, tgt, voxel_m: float) -> np.ndarray:
     import open3d as o3d
 
@@ -413,6 +688,89 @@ def _points(path: Path, offset_m: float) -> np.ndarray:
     return P * (1.0 - offset_m / np.maximum(r, 1e-9))
 
 
+def _shift_ranges(P: np.ndarray, d_m: float) -> np.ndarray:
+    """Points ``(N, 3)`` with ``d_m`` more range offset removed (true range = range - d_m)."""
+    return P * (1.0 - d_m / np.maximum(np.linalg.norm(P, axis=1, keepdims=True), 1e-9))
+
+
+def _register_sweep(
+    rig: Rig,
+    cols: dict,
+    boom: np.ndarray,
+    scans: dict,
+    source: str,
+    target: str,
+    cfg: L2LConfig,
+    sigma_m: float,
+    starts: list[StepResult] | None = None,
+) -> list[StepResult]:
+    """Register every step, lowest boom reading first; ``starts``: a previous pass's results to start from."""
+    from ..kinematics import T_vehicle_sensor, joints_from_readings, link_poses
+
+    axis = np.array(rig.boom_joint.axis_direction_cabin)
+    prev_by_step = {s.step: s for s in starts} if starts else {}
+    steps: list[StepResult] = []
+    prev = None
+    for i in np.argsort(boom):
+        Ps, Pt = scans[i]
+        step = int(cols["step"][i])
+        if step in prev_by_step:
+            T0, init = prev_by_step[step].T, prev_by_step[step].init
+        elif prev is None:
+            rd = {c: (float(cols[c][i]) if c in cols else 0.0) for c in JOINT_COLUMNS}
+            j = joints_from_readings(rig, *(rd[c] for c in JOINT_COLUMNS))
+            T0 = invert(T_vehicle_sensor(rig, j, target)[0]) @ T_vehicle_sensor(rig, j, source)[0]
+            init = "rig"
+        else:
+            rd = {c: (float(cols[c][i]) if c in cols else 0.0) for c in JOINT_COLUMNS}
+            j = joints_from_readings(rig, *(rd[c] for c in JOINT_COLUMNS))
+            # Previous solution turned by the IMU's angle change about the rig's boom axis (in the target frame).
+            T_cabin_tgt = invert(link_poses(rig, j)["cabin"][0]) @ T_vehicle_sensor(rig, j, target)[0]
+            T_bj = make_T(np.eye(3), rig.boom_joint.axis_point_cabin_m)
+            dR = make_T(rot_axis_angle(axis, np.radians(boom[i] - prev[0])), np.zeros(3))
+            G = invert(T_cabin_tgt) @ T_bj @ dR @ invert(T_bj) @ T_cabin_tgt
+            T0 = G @ prev[1]
+            init = "previous"
+        Tp, T, cov, nm, rmse, fit, how = register(Ps, Pt, T0, cfg, sigma_m, init)
+        steps.append(StepResult(step, float(boom[i]), Tp, T, cov, nm, rmse, fit, how))
+        prev = (boom[i], T)
+    return steps
+
+
+def sweep_range_offsets(steps: list[StepResult], scans: dict, cfg: L2LConfig, sigma_m: float) -> dict | None:
+    """Range offset corrections of the source and target LiDAR from the sweep's planar patches.
+
+    On ``scene_offset_steps`` evenly spread steps, :func:`refine_scene_planes` with the offsets free, from
+    the step's ICP result; the per-step estimates are averaged. The 1-sigma is the larger of the formal
+    one of the mean and the steps' scatter over sqrt(n) (the formal per-step 1-sigma was ~2x smaller than
+    the scatter on the standard simulated sweep). None when no step has enough shared patches.
+    """
+    # ``scans`` was filled in the same order (lowest boom reading first) as ``steps``.
+    pairs = list(zip(steps, scans.values(), strict=True))
+    idx = np.unique(np.round(np.linspace(0, len(pairs) - 1, min(cfg.scene_offset_steps, len(pairs)))))
+    est, sig = [], []
+    for k in idx.astype(int):
+        s, (Ps, Pt) = pairs[k]
+        r = refine_scene_planes(Ps, Pt, s.T, cfg, sigma_m, estimate_offsets=True)
+        if r is not None:
+            est.append(r[4])
+            sig.append(r[5])
+    if not est:
+        return None
+    E, S = np.array(est), np.array(sig)
+    w = 1.0 / np.maximum(S, 1e-6) ** 2
+    mean = (E * w).sum(axis=0) / w.sum(axis=0)
+    formal = 1.0 / np.sqrt(w.sum(axis=0))
+    scatter = E.std(axis=0, ddof=1) / np.sqrt(len(E)) if len(E) > 1 else formal * np.inf
+    return {
+        "correction_m": [float(v) for v in mean],
+        "sigma_m": [float(v) for v in np.maximum(formal, scatter)],
+        "per_step_m": E.tolist(),
+        "steps_used": len(E),
+        "applied": False,
+    }
+
+
 def read_sweep(capture_dir: Path, source: str, target: str) -> dict:
     p = Path(capture_dir) / "sweep.csv"
     cols = ("step", f"scan_{source}", f"scan_{target}", "boom_deg")
@@ -430,11 +788,11 @@ def run(
 ) -> L2LResult:
     """``T_<target>_<source>`` at every step of a boom sweep (``sweep.csv`` with ``scan_<lidar>`` and joint columns).
 
-    The rig is written back unchanged except for its notes (the per-angle transforms are the input of s2v,
-    kept in the result and the report ``l2l.json``).
+    The per-angle transforms are the input of s2v, kept in the result and the report ``l2l.json``. With
+    ``scene_offsets`` (default) both LiDARs' range offsets are re-estimated from the sweep's planar
+    patches (:func:`sweep_range_offsets`); when well determined they replace the rig's, the ICP runs
+    again with them, and the result's rig (written to ``out_rig``) carries them.
     """
-    from ..kinematics import T_vehicle_sensor, joints_from_readings, link_poses
-
     capture_dir = Path(capture_dir)
     cols = read_sweep(capture_dir, source, target)
     import open3d as o3d
@@ -448,44 +806,67 @@ def run(
         raise InputDataError(f"{capture_dir}/sweep.csv has no rows")
     boom = np.asarray(cols["boom_deg"], float)
     sig = max(rig.lidars[source].range_sigma_m, rig.lidars[target].range_sigma_m, 0.005)
-    steps: list[StepResult] = []
     warnings: list[str] = []
-    axis = np.array(rig.boom_joint.axis_direction_cabin)
-    prev = None
+    extra: dict = {}
+    offsets = {source: rig.lidars[source].range_offset_m, target: rig.lidars[target].range_offset_m}
+    scans = {}
     for i in np.argsort(boom):
         fs, ft = capture_dir / cols[f"scan_{source}"][i], capture_dir / cols[f"scan_{target}"][i]
         for f in (fs, ft):
             if not f.is_file():
                 raise InputDataError(f"LiDAR scan missing for sweep step {int(cols['step'][i])}: {f}")
-        Ps = _points(fs, rig.lidars[source].range_offset_m)
-        Pt = _points(ft, rig.lidars[target].range_offset_m)
-        rd = {c: (float(cols[c][i]) if c in cols else 0.0) for c in JOINT_COLUMNS}
-        j = joints_from_readings(rig, *(rd[c] for c in JOINT_COLUMNS))
-        if prev is None:
-            T0 = invert(T_vehicle_sensor(rig, j, target)[0]) @ T_vehicle_sensor(rig, j, source)[0]
-            init = "rig"
-        else:
-            # Previous solution turned by the IMU's angle change about the rig's boom axis (in the target frame).
-            T_cabin_tgt = invert(link_poses(rig, j)["cabin"][0]) @ T_vehicle_sensor(rig, j, target)[0]
-            T_bj = make_T(np.eye(3), rig.boom_joint.axis_point_cabin_m)
-            dR = make_T(rot_axis_angle(axis, np.radians(boom[i] - prev[0])), np.zeros(3))
-            G = invert(T_cabin_tgt) @ T_bj @ dR @ invert(T_bj) @ T_cabin_tgt
-            T0 = G @ prev[1]
-            init = "previous"
-        Tp, T, cov, nm, rmse, fit, how = register(Ps, Pt, T0, config, sig, init)
-        if Tp is None:
-            warnings.append(
-                f"l2l step {int(cols['step'][i])}: planes do not constrain the transform ({nm} matched); used {how} + ICP"
+        scans[i] = (_points(fs, offsets[source]), _points(ft, offsets[target]))
+    steps = _register_sweep(rig, cols, boom, scans, source, target, config, sig)
+    if config.scene_offsets:
+        est = sweep_range_offsets(steps, scans, config, sig)
+        extra["range_offsets"] = est
+        if est is not None and max(est["sigma_m"]) < config.max_offset_sigma_m:
+            d_s, d_t = est["correction_m"]
+            log.info(
+                "l2l: range offsets from the sweep's planes %s %.2f cm (rig %.2f), %s %.2f cm (rig %.2f); ICP again",
+                source,
+                100 * (offsets[source] + d_s),
+                100 * offsets[source],
+                target,
+                100 * (offsets[target] + d_t),
+                100 * offsets[target],
             )
-        steps.append(StepResult(int(cols["step"][i]), float(boom[i]), Tp, T, cov, nm, rmse, fit, how))
-        prev = (boom[i], T)
+            scans = {k: (_shift_ranges(a, d_s), _shift_ranges(b, d_t)) for k, (a, b) in scans.items()}
+            offsets = {source: offsets[source] + d_s, target: offsets[target] + d_t}
+            steps = _register_sweep(rig, cols, boom, scans, source, target, config, sig, steps)
+            rig = replace(
+                rig,
+                lidars={
+                    **rig.lidars,
+                    source: replace(rig.lidars[source], range_offset_m=float(offsets[source])),
+                    target: replace(rig.lidars[target], range_offset_m=float(offsets[target])),
+                },
+            )
+            est["applied"] = True
+        elif est is not None:
+            warnings.append(
+                f"l2l: range offsets from the sweep's planes are poorly determined (1-sigma "
+                f"{100 * est['sigma_m'][0]:.2f} / {100 * est['sigma_m'][1]:.2f} cm); the rig's are kept"
+            )
+    for s in steps:
+        if s.T_planes is None:
+            warnings.append(
+                f"l2l step {s.step}: planes do not constrain the transform ({s.planes_matched} matched); used {s.init} + ICP"
+            )
     if len(steps) >= 2 and boom.max() - boom.min() < 1e-6:
         warnings.append("l2l: all sweep steps have the same boom reading; s2v needs the boom moved")
     for w in warnings:
         log.warning(w)
     rig_path = save_rig(rig, out_rig) if out_rig is not None else None
     res = L2LResult(
-        tuple(sorted(steps, key=lambda s: s.step)), tuple(warnings), rig, rig_path, None, source, target
+        tuple(sorted(steps, key=lambda s: s.step)),
+        tuple(warnings),
+        rig,
+        rig_path,
+        None,
+        source,
+        target,
+        extra,
     )
     if report_dir is not None:
         rd_ = Path(report_dir)

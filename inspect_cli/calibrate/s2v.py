@@ -215,6 +215,26 @@ def run(
     ground_points_lidar_cabin
         A cabin LiDAR scan ``(N, 3)`` (range offset removed) seeing the level ground around the machine.
     """
+    ro = l2l_result.extra.get("range_offsets") or {}
+    if ro.get("applied"):
+        # l2l re-estimated the range offsets from the sweep's planes and registered with them: the rig
+        # written here carries them, and the ground scan (read with the rig's offset) is shifted to match.
+        lt = l2l_result.target
+        dg = l2l_result.rig.lidars[lt].range_offset_m - rig.lidars[lt].range_offset_m
+        g = np.asarray(ground_points_lidar_cabin, float)
+        ground_points_lidar_cabin = g * (
+            1.0 - dg / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-9)
+        )
+        rig = replace(
+            rig,
+            lidars={
+                **rig.lidars,
+                **{
+                    n: replace(rig.lidars[n], range_offset_m=l2l_result.rig.lidars[n].range_offset_m)
+                    for n in (l2l_result.source, lt)
+                },
+            },
+        )
     steps = l2l_result.steps
     if len(steps) < 3:
         raise CalibrationError(
