@@ -120,6 +120,9 @@ def test_cli_all(site):
     cab = next(t for t in d["l2c"]["transforms"] if t["lidar"] == "lidar_cabin")
     assert cab["range_offset_sigma_m"] > 0.01
     assert any("lidar_cabin: range offset" in w and "poorly determined" in w for w in d["l2c"]["warnings"])
+    # 16-beam scans hold too few points on the sweep's boxes for the scene's range offsets: l2c's are kept.
+    ro = d["l2l"]["range_offsets"]
+    assert ro is None or not ro["applied"]
     assert d["vs_truth"]["boom_joint"]["axis_deg"] < 1.5
     assert 2.0 < d["s2v"]["r_l_m"] < 3.0
     assert (site / "calibration" / "calibration_report" / "s2v.json").is_file()

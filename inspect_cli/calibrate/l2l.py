@@ -10,6 +10,10 @@ RANSAC (as in the EGTN terrain-sensing paper, section 3.1.1), then ICP.
 
 The starting estimate of the first step is the rig's kinematics at the IMU reading; later steps start
 from the previous solution turned by the IMU's angle change about the rig's boom axis.
+
+Both LiDARs' range offsets are then re-estimated from the sweep's shared planar patches (transform, one
+plane per patch and the two offsets jointly, on the range residual of every point: the maximum-likelihood
+problem for noise along the rays), and the ICP runs again with them (see :func:`sweep_range_offsets`).
 """
 
 from __future__ import annotations

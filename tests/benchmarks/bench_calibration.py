@@ -176,10 +176,36 @@ def main() -> None:
         if s.T_planes is not None:
             e_pl.append(pose_error(s.T_planes, Tt))
     e_icp = np.array(e_icp)
+    ro = r3.extra.get("range_offsets")
+    if ro is not None:
+        for k, n in enumerate((r3.source, r3.target)):
+            rows.append(
+                (
+                    "l2l",
+                    f"{n} range offset from the sweep's planes est / true (cm){'' if ro['applied'] else ' (not applied)'}",
+                    f"{r3.rig.lidars[n].range_offset_m * 100:.2f} +- {ro['sigma_m'][k] * 100:.2f} / {truth.lidars[n].range_offset_m * 100:.2f}",
+                    "-",
+                )
+            )
+    # The same sweep with l2c's offsets (the scene's not estimated): what the sweep's offsets change.
+    t0 = time.perf_counter()
+    r3b = l2l.run(cal / "boom_sweep", r2.rig, config=l2l.L2LConfig(scene_offsets=False))
+    times["l2l (l2c's offsets)"] = time.perf_counter() - t0
+    e_b = np.array(
+        [pose_error(s.T, _rel(truth, _joint(bt[s.step]), "lidar_cabin", "lidar_boom")) for s in r3b.steps]
+    )
     rows.append(
         (
             "l2l",
-            f"sweep, ICP, {len(r3.steps)} steps: median / max deg",
+            f"sweep, ICP with l2c's range offsets, {len(r3b.steps)} steps: median / max deg; median / max cm",
+            f"{np.median(e_b[:, 0]):.3f} / {e_b[:, 0].max():.3f}; {np.median(e_b[:, 1]) * 100:.2f} / {e_b[:, 1].max() * 100:.2f}",
+            "-",
+        )
+    )
+    rows.append(
+        (
+            "l2l",
+            f"sweep, ICP (default: the sweep's range offsets), {len(r3.steps)} steps: median / max deg",
             f"{np.median(e_icp[:, 0]):.3f} / {e_icp[:, 0].max():.3f}",
             "better than planes",
         )
