@@ -119,8 +119,8 @@ def settle_gauge(
     A rigid motion of every pose and point together leaves every reprojection unchanged: only the
     joint-reading priors fix it, and weakly (2 deg per swing reading, 0.17 deg for the mean of 140),
     so Levenberg-Marquardt, whose steps are sized by the images, stops long before it has travelled
-    along that direction (measured: 0.55 deg of yaw left on crater-slope where the readings' mean
-    error is 0.05 deg). This solves that 6-parameter problem on its own: Gauss-Newton on a common left
+    along that direction (measured: 0.55 deg of yaw left on crater-slope, where the same priors put
+    the true relative poses 0.19 deg off). This solves that 6-parameter problem on its own: Gauss-Newton on a common left
     perturbation ``G`` of all poses, ``T_k <- G T_k``, ``X <- G X``, minimising the prior cost.
     """
     info = np.linalg.inv(prior_cov)
@@ -536,10 +536,10 @@ def refine_points(
         Final normalised residual above which an observation is an outlier.
     tolerance_m : float
     chunk : int
+        Observations processed at once.
     clean_sigma : float
         Points whose every normalised residual is below this after the first robust pass leave the
         robust phase early (they have no outlier); the rest continue it.
-        Observations processed at once.
 
     Returns
     -------
