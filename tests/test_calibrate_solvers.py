@@ -289,3 +289,18 @@ def test_scene_planes_noise_free_with_offsets():
     assert er < 1e-3 and et < 1e-4, (er, et)
     assert np.abs(off - [0.02, -0.015]).max() < 1e-4, off
     assert n_patches >= 5 and cond <= l2l.L2LConfig().max_condition
+
+
+@pytest.mark.slow
+def test_register_scene_icp():
+    """ICP brings a 0.5 deg / 3 cm start to the truth on a noise-free scene (ground and boxes).
+
+    Not exact: ICP matches 5 cm voxel centroids, which sample the two scans' surfaces differently; the
+    bound (0.05 deg / 0.5 cm) is ten times below the start's error.
+    """
+    Pa, Pb, T_b_a = _scene_scans(offsets_m=(0.0, 0.0))
+    T0 = perturb(T_b_a, 0.5, 0.03, np.random.default_rng(2))
+    _, T, cov, *_ = l2l.register(Pa, Pb, T0, l2l.L2LConfig(), 0.01)
+    er, et = pose_error(T, T_b_a)
+    assert er < 0.05 and et < 0.005, (er, et)
+    assert cov.shape == (6, 6)

@@ -137,6 +137,8 @@ def main() -> None:
                 )
         if est:
             r2 = r2x
+        if tag == "offset known":
+            r2_known = r2x
     ll = r2.lidar_to_lidar.get("T_lidar_cabin_lidar_boom")
     if ll and ll["matrix"] is not None:
         T_t = _rel(truth, jc, "lidar_cabin", "lidar_boom")
@@ -159,6 +161,17 @@ def main() -> None:
                 "< 0.15 / 0.6",
             )
         )
+        lk = r2_known.lidar_to_lidar.get("T_lidar_cabin_lidar_boom")
+        if lk and lk["matrix"] is not None:
+            er, et = pose_error(np.array(lk["matrix"]), T_t)
+            rows.append(
+                (
+                    "l2l",
+                    "same, with the true range offsets (the offset-known l2c run): deg / cm",
+                    f"{er:.3f} / {et * 100:.2f}",
+                    "-",
+                )
+            )
         er, et = pose_error(np.array(ll["via_camera"]), T_t)
         rows.append(
             ("l2l", "through the camera (two l2c results): deg / cm", f"{er:.3f} / {et * 100:.2f}", "-")
