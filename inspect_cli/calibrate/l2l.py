@@ -746,8 +746,10 @@ def sweep_range_offsets(steps: list[StepResult], scans: dict, cfg: L2LConfig, si
 
     On ``scene_offset_steps`` evenly spread steps, :func:`refine_scene_planes` with the offsets free, from
     the step's ICP result; the per-step estimates are averaged. The 1-sigma is the larger of the formal
-    one of the mean and the steps' scatter over sqrt(n) (the formal per-step 1-sigma was ~2x smaller than
-    the scatter on the standard simulated sweep). None when no step has enough shared patches.
+    one of the mean and the steps' scatter (standard deviation). Not the scatter over sqrt(n): the steps see
+    the same scene, patches and segmentation pattern, so their errors are not independent; on the standard
+    simulated sweeps the error was 1.4-2.0x the scatter over sqrt(5) and 0.6-0.9x the scatter. None when no
+    step has enough shared patches.
     """
     # ``scans`` was filled in the same order (lowest boom reading first) as ``steps``.
     pairs = list(zip(steps, scans.values(), strict=True))
@@ -765,7 +767,7 @@ def sweep_range_offsets(steps: list[StepResult], scans: dict, cfg: L2LConfig, si
     w = 1.0 / np.maximum(S, 1e-6) ** 2
     mean = (E * w).sum(axis=0) / w.sum(axis=0)
     formal = 1.0 / np.sqrt(w.sum(axis=0))
-    scatter = E.std(axis=0, ddof=1) / np.sqrt(len(E)) if len(E) > 1 else formal * np.inf
+    scatter = E.std(axis=0, ddof=1) if len(E) > 1 else formal * np.inf
     return {
         "correction_m": [float(v) for v in mean],
         "sigma_m": [float(v) for v in np.maximum(formal, scatter)],
