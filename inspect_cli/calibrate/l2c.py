@@ -419,74 +419,10 @@ def refine_board_planes(
     T_b_a, covariance
         The transform and its 6x6 left-perturbation covariance ``s^2 (J^T J)^-1`` (marginal over the planes).
     """
-    from scipy.optimize import least_squares
+    # The same maximum-likelihood problem the l2l scene refinement solves, without range offsets.
+    from .l2l import refine_planes_joint
 
-    from .l2l import fit_plane_ranges
-
-    K = len(points_a)
-    Pa, Pb = np.concatenate(points_a), np.concatenate(points_b)
-    ka = np.concatenate([np.full(len(p), k) for k, p in enumerate(points_a)])
-    kb = np.concatenate([np.full(len(p), k) for k, p in enumerate(points_b)])
-    ra, rb = np.linalg.norm(Pa, axis=1), np.linalg.norm(Pb, axis=1)
-    ua, ub = Pa / ra[:, None], Pb / rb[:, None]
-    planes = [fit_plane_ranges(p) for p in points_a]
-    n0 = np.array([n for n, _ in planes])
-    d0 = np.array([d for _, d in planes])
-    # Tangent basis per plane for the two normal parameters.
-    e1 = np.cross(n0, np.where(np.abs(n0[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n0, e1)
-    M, Ma = len(Pa) + len(Pb), len(Pa)
-    cols_k = 6 + 3 * np.arange(K)
-
-    def unpack(x):
-        T = _apply(x[:6], T0_b_a)
-        q = x[6:].reshape(K, 3)
-        m = n0 + q[:, :1] * e1 + q[:, 1:2] * e2
-        nrm = np.linalg.norm(m, axis=1)
-        return T, m / nrm[:, None], d0 + q[:, 2], nrm
-
-    def res(x):
-        T, n, d, _ = unpack(x)
-        ca = np.einsum("ij,ij->i", n[ka], ua)
-        nb = n @ T[:3, :3].T
-        db = d + nb @ T[:3, 3]
-        cb = np.einsum("ij,ij->i", nb[kb], ub)
-        return np.concatenate([ra - d[ka] / ca, rb - db[kb] / cb])
-
-    def jac(x):
-        T, n, d, nrm = unpack(x)
-        R, t = T[:3, :3], T[:3, 3]
-        J = np.zeros((M, 6 + 3 * K))
-        ia, ib = np.arange(Ma), Ma + np.arange(len(Pb))
-        # Normal parameters: dn/dq_j = (I - n n^T) e_j / |m|.
-        dn = [(e - np.einsum("ij,ij->i", e, n)[:, None] * n) / nrm[:, None] for e in (e1, e2)]
-        ca = np.einsum("ij,ij->i", n[ka], ua)
-        g_a = (d[ka] / ca**2)[:, None] * ua  # d r_a / d n
-        for j in range(2):
-            J[ia, cols_k[ka] + j] = np.einsum("ij,ij->i", g_a, dn[j][ka])
-        J[ia, cols_k[ka] + 2] = -1.0 / ca
-        nb = n @ R.T
-        db = d + nb @ t
-        cb = np.einsum("ij,ij->i", nb[kb], ub)
-        ubR = ub @ R  # R^T u_b
-        g_b = -(R.T @ t)[None, :] / cb[:, None] + (db[kb] / cb**2)[:, None] * ubR  # d r_b / d n
-        for j in range(2):
-            J[ib, cols_k[kb] + j] = np.einsum("ij,ij->i", g_b, dn[j][kb])
-        J[ib, cols_k[kb] + 2] = -1.0 / cb
-        J[ib, :3] = (db[kb] / cb**2)[:, None] * np.cross(nb[kb], ub)
-        J[ib, 3:6] = -nb[kb] / cb[:, None]
-        return J
-
-    f_scale = max(2.0 * sigma_m, 1e-4)
-    sol = least_squares(
-        res, np.zeros(6 + 3 * K), jac=jac, loss="soft_l1", f_scale=f_scale, method="trf", x_scale="jac"
-    )
-    T = unpack(sol.x)[0]
-    J, r = jac(sol.x), res(sol.x)
-    w = 1.0 / np.sqrt(1.0 + (r / f_scale) ** 2)
-    s2 = float(np.sum(w * r**2) / max(M - len(sol.x), 1))
-    cov = np.linalg.pinv((J * w[:, None]).T @ J)[:6, :6] * s2
+    T, cov, _, _ = refine_planes_joint(points_a, points_b, T0_b_a, sigma_m)
     return T, cov
 
 
