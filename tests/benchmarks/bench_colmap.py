@@ -24,6 +24,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 INSPECT = str(Path(sys.executable).parent / "inspect")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_survey import _evaluate, survey_cmd  # noqa: E402  (the survey's command line, written once)
 
 
 def subset_site(site: Path, out: Path, first: int, n: int) -> Path:
@@ -48,42 +51,11 @@ def run_ours(site: Path, work: Path) -> dict:
     subprocess.run([INSPECT, "-q", "prior", str(site), "--rig", str(rig), "-o", str(prior)], check=True)
     t0 = time.perf_counter()
     r = subprocess.run(
-        [
-            INSPECT,
-            "-q",
-            "survey",
-            str(site),
-            "--rig",
-            str(rig),
-            "--prior",
-            str(prior),
-            "-o",
-            str(work / "survey"),
-            "--force",
-            "--json",
-        ],
-        check=True,
-        capture_output=True,
-        text=True,
+        survey_cmd(site, rig, prior, work / "survey"), check=True, capture_output=True, text=True
     )
     wall = time.perf_counter() - t0
     s = json.loads(r.stdout)
-    e = json.loads(
-        subprocess.run(
-            [
-                INSPECT,
-                "-q",
-                "evaluate",
-                str(work / "survey"),
-                "--reference",
-                str(site / "truth" / "asbuilt.tif"),
-                "--json",
-            ],
-            check=True,
-            capture_output=True,
-            text=True,
-        ).stdout
-    )
+    e = _evaluate(work / "survey", site)
     return {"wall_s": wall, "area_m2": s["area_m2"], "points": s["points"], "eval": e}
 
 

@@ -57,25 +57,27 @@ def _site(sites: Path, scene: str) -> Path:
         p = sites / name
         if (p / "truth" / "asbuilt.tif").is_file() and (p / "survey" / "frames.csv").is_file():
             return p
-    p = sites / f"{scene}-standard-seed0"
+    return simulate_standard(sites / f"{scene}-standard-seed0", scene)
+
+
+def simulate_standard(p: Path, scene: str, *extra: str) -> Path:
+    """``inspect simulate`` a standard-preset site of ``scene`` (seed 0) into ``p``, with ``extra`` options."""
     print(f"simulating {p} ...", file=sys.stderr)
     subprocess.run(
-        [
-            INSPECT,
-            "-q",
-            "simulate",
-            str(p),
-            "--scene",
-            scene,
-            "--preset",
-            "standard",
-            "--seed",
-            "0",
-            "--force",
-        ],
+        [INSPECT, "-q", "simulate", str(p), "--scene", scene, "--preset", "standard", "--seed", "0", *extra]
+        + ["--force"],
         check=True,
     )
     return p
+
+
+def survey_cmd(site: Path, rig: Path, prior: Path, out: Path, *extra: str) -> list[str]:
+    """The ``inspect survey ... --json`` command line every benchmark runs."""
+    return [INSPECT, "-q", "survey", str(site), "--rig", str(rig), "--prior", str(prior), "-o", str(out)] + [
+        "--force",
+        "--json",
+        *extra,
+    ]
 
 
 def _timed(cmd: list[str]) -> tuple[dict, float, float]:
@@ -182,23 +184,7 @@ def bench_scene(site: Path, work: Path, full: bool) -> dict:
         if key == "full" and not full:
             continue
         out = work / f"out-{key}"
-        s, w, m = _timed(
-            [
-                INSPECT,
-                "-q",
-                "survey",
-                str(site),
-                "--rig",
-                str(rig),
-                "--prior",
-                str(prior),
-                "-o",
-                str(out),
-                "--force",
-                "--json",
-                *extra,
-            ]
-        )
+        s, w, m = _timed(survey_cmd(site, rig, prior, out, *extra))
         res[key] = {"survey": s, "eval": _evaluate(out, site), "wall_s": w, "peak_gb": m}
         if key != "single":
             res[key]["placement"] = placement(site, out)
@@ -217,23 +203,7 @@ ROBUST = "robust:smooth-slope"
 def robust_site(sites: Path) -> Path:
     p = sites / "smooth-slope-robust"
     if not (p / "truth" / "blurred_frames.csv").is_file():
-        print(f"simulating {p} ...", file=sys.stderr)
-        subprocess.run(
-            [
-                INSPECT,
-                "-q",
-                "simulate",
-                str(p),
-                "--scene",
-                "smooth-slope",
-                "--preset",
-                "standard",
-                "--seed",
-                "0",
-            ]
-            + ["--blur-fraction", "0.1", "--dust-fraction", "0.05", "--force"],
-            check=True,
-        )
+        simulate_standard(p, "smooth-slope", "--blur-fraction", "0.1", "--dust-fraction", "0.05")
     return p
 
 
