@@ -611,7 +611,11 @@ def despike(emap: ElevationMap, config: PriorConfig = PriorConfig()) -> tuple[El
     def local(half: int, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Observed neighbours and the median of the (2 half + 1)^2 window, at ``cells`` (flat indices)."""
         k = 2 * half + 1
-        win = sliding_window_view(np.pad(z, half, constant_values=np.nan), (k, k)).reshape(-1, k * k)[cells]
+        r, c = np.unravel_index(cells, z.shape)
+        # Only the windows of ``cells`` are gathered (not a copy of every window of the map).
+        win = sliding_window_view(np.pad(z, half, constant_values=np.nan), (k, k))[r, c].reshape(
+            len(cells), k * k
+        )
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows: median NaN, handled below
             return np.isfinite(win).sum(axis=1) - 1, np.nanmedian(win, axis=1)
