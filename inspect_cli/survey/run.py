@@ -502,7 +502,8 @@ def track_sweep(
     with ThreadPoolExecutor(max_workers=max(1, config.threads)) as pool:
         for j in progress(kept_list, desc):
             pyr_l, pyr_r = images.pyramids(j, klt.levels)
-            img_l = images.u8(j)
+            # 8 bits for LK (the on-line pose) and for the keyframes' features only.
+            img_l = images.u8(j) if online or j in refset else None
             if online and prev is not None:
                 pj, pimg = prev
                 if len(history) >= 2:
