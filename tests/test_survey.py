@@ -19,8 +19,8 @@ from inspect_cli.rig import load_rig
 from inspect_cli.survey import evaluate as ev
 from inspect_cli.survey import run as sr
 
-FAST = sr.SurveyConfig(dense_points_per_cell=0.2)
-"""Tiny-site settings: a sparser dense grid keeps the test to seconds (the tiny images are 320x180)."""
+FAST = sr.SurveyConfig()
+"""Tiny-site settings: the defaults (one dense patch per 5 cm cell keeps the tests to seconds)."""
 
 
 @pytest.fixture(scope="session")
@@ -54,6 +54,72 @@ def test_grid_points_fits_planes_in_cells():
     ok = dem.bands["count"] >= 3
     assert ok.mean() > 0.5
     assert np.allclose(dem.elevation[ok], (0.9 * X + 0.3 * Y + 2.0)[ok], atol=1e-6)
+
+
+def test_grid_points_one_point_per_cell_gives_the_centre():
+    """One point per cell, anywhere in it: the neighbourhood plane puts each cell at its centre's height."""
+    rng = np.random.default_rng(1)
+    g = Grid(0.0, 0.0, 0.05, 30, 20)
+    X, Y = g.centers()
+    xy = np.column_stack([X.ravel(), Y.ravel()]) + rng.uniform(-0.025, 0.025, (X.size, 2))
+    z = (
+        1.0 * xy[:, 0] - 0.4 * xy[:, 1] + 0.5
+    )  # a 45 degree slope: 2.5 cm off the centre is 2.5 cm off in height
+    dem = sr.grid_points(np.column_stack([xy, z]), np.full(len(z), 0.003), g)
+    assert np.isfinite(dem.elevation).all() and (dem.bands["count"] == 1).all()
+    assert np.allclose(dem.elevation, 1.0 * X - 0.4 * Y + 0.5, atol=1e-9)
+    # The mean of the cell's own point (the old gridding) would be off by up to 1.75 cm.
+    assert np.abs(z - (1.0 * X - 0.4 * Y + 0.5).ravel()).max() > 0.01
+
+
+def test_interpolate_poses_follows_the_swing():
+    """Frames left out are interpolated from their used neighbours: exact in rotation for a steady swing,
+    the camera centre on the chord of the arc (extrapolated after the last used frame)."""
+    from inspect_cli.geometry import make_T, rot_axis_angle
+
+    t = np.arange(20) * 0.43
+    ang = np.radians(1.0) * t / 0.43 - 0.2
+    T0 = make_T(rot_axis_angle(np.array([1.0, 0, 0]), 2.0), np.array([4.0, 0.3, 2.8]))
+    T = np.stack([make_T(rot_axis_angle(np.array([0, 0, 1.0]), a), np.zeros(3)) @ T0 for a in ang])
+    used = np.arange(0, 20, 3)
+    Ti = sr.interpolate_poses(np.where(np.isin(np.arange(20), used)[:, None, None], T, np.eye(4)), used, t)
+    err = np.array([pose_error(a, b) for a, b in zip(Ti, T, strict=True)])
+    # A chord (or its extension past the last used frame, s > 1) is r theta^2 |s (s - 1)| / 2 off the arc.
+    r, theta = np.linalg.norm(T0[:2, 3]), np.radians(3.0)
+    i = np.clip(np.searchsorted(used, np.arange(20)) - 1, 0, len(used) - 2)
+    s = (np.arange(20) - used[i]) / 3.0
+    bound = r * theta**2 * np.abs(s * (s - 1)) / 2
+    # (1e-5 deg: arccos's resolution near 1 in pose_error)
+    assert err[:, 0].max() < 1e-5
+    assert np.all(err[:, 1] <= 1.01 * bound + 1e-12)
+    assert np.array_equal(Ti[used], T[used])
+
+
+def test_assign_cells_gives_each_cell_its_most_central_keyframes():
+    """Three cameras looking down from 3 m, 0.6 m apart: each cell centre is measured from its nearest
+    keyframe(s), exactly ``per_cell`` times, at the pixel of its centre."""
+    from inspect_cli.camera import Camera
+    from inspect_cli.geometry import look_at
+
+    cam = Camera("left", (300.0, 300.0, 160.0, 90.0), (320, 180))
+    g = Grid(-3.0, -3.0, 0.1, 60, 60)
+    surface = sr.tk.PriorSurface(Dem(g, {"elevation": np.zeros(g.shape)}))
+    xk = np.array([-0.6, 0.0, 0.6])
+    T = np.stack(
+        [look_at(np.array([x, 0.0, 3.0]), np.array([x, 0.0, 0.0]), np.array([0, 1.0, 0])) for x in xk]
+    )
+    # One row of cells along x at y = 0.05: the score's x term decides (no ties).
+    roi = (-1.5, 1.5, 0.0, 0.1)
+    cx = np.arange(-1.45, 1.5, 0.1)
+    for per_cell in (1, 2):
+        uv = sr.assign_cells(cam, T, surface, roi, 0.1, per_cell, 5.0)
+        for k, u in enumerate(uv):
+            o, d = sr.tk.rays_vehicle(cam, T[k], u)
+            P = o - d * (o[:, 2:3] / d[:, 2:3])
+            assert np.allclose(P[:, 1], 0.05, atol=1e-9)
+            owners = np.argsort(np.abs(cx[:, None] - xk[None, :]), axis=1)[:, :per_cell]
+            want = cx[(owners == k).any(axis=1)]
+            assert np.allclose(np.sort(P[:, 0]), want, atol=1e-9)
 
 
 def test_evaluate_separates_offset_from_shape(tmp_path):
@@ -300,5 +366,18 @@ def test_blurred_frames_are_detected_and_dropped(tmp_path, tiny_prior):
     r = sr.run(site, site / "truth" / "rig.yaml", tiny_prior, tmp_path / "out", FAST)
     assert sorted(r.summary["blurred_frames"]) == truth
     assert r.summary["frames_used"] == 12 - len(truth)
+    # Every other frame: a blurred one is replaced by a sharp neighbour, never used.
+    rig = load_rig(site / "truth" / "rig.yaml")
+    sweep = sr.load_sweep(sr.load_site(site), rig)
+    step = sr._swing_step_deg(sweep.readings_deg)
+    cfg = sr.SurveyConfig(frame_step_deg=2 * step)
+    images, kept, blurred, examined = sr.select_frames(sweep, 0, cfg, step)
+    assert set(blurred) <= set(truth) and not set(kept) & set(truth)
+    assert sorted(images.left) == kept.tolist()
+    for k in range(0, 12, 2):
+        assert k in kept or k in blurred
+        if k in blurred:
+            assert (k + 1 in kept) or (k - 1 in kept) or {k - 1, k + 1} & set(blurred)
+    assert examined == len(kept) + len(blurred) > 6
     e = ev.evaluate(tmp_path / "out", site / "truth" / "asbuilt.tif")
     assert e["aligned"]["median_abs_cm"] < 1.5

@@ -66,6 +66,12 @@ class SurveyConfig:
     features_per_image: int = 300
     """FAST corners per keyframe for the pose step (grid-bucketed)."""
     fast_threshold: int = 10
+    frame_step_deg: float = 1.5
+    """Use a frame every this many degrees of swing (0: every frame). The other frames are neither
+    decoded nor tracked: with every patch predicted from the prior, a frame 1.5 degrees on (about 30
+    px at the tracking level) is as easy to track into as the next one, and the baselines that fix
+    the points and poses come from the frames 3-8 degrees apart anyway. A frame found blurred is
+    replaced by its nearest sharp neighbour. Poses of the frames not used are interpolated."""
     keyframe_deg: float = 3.0
     """A keyframe every this many degrees of swing (at least every other frame)."""
     window_deg: float = 4.0
@@ -76,8 +82,9 @@ class SurveyConfig:
     dense_view_deg: tuple[float, ...] = (-8.0, -4.0, 4.0, 8.0)
     """Swing angles, relative to the keyframe, of the frames each dense patch is tracked into (plus the
     keyframe's right image). Wider angles give longer baselines (4 degrees ~ 0.25 m, the stereo baseline)."""
-    dense_points_per_cell: float = 1.0
-    """Grid spacing of dense patches per keyframe: about this many patches per DEM cell at the image centre."""
+    dense_patches_per_cell: int = 1
+    """Dense patches per DEM cell, each from another keyframe: every cell's centre is tracked from the
+    keyframe(s) that see it closest to the image centre (``assign_cells``)."""
     dense_min_eig_ratio: float = 0.3
     """Patches whose structure tensor's smaller eigenvalue (cv2.cornerMinEigenVal) is below this times the
     image's median are too textureless to track."""
@@ -124,6 +131,8 @@ class SurveyConfig:
             raise ParameterError(f"--ba {self.ba!r}: choose one of {', '.join(BA_MODES)}")
         if self.cell_m <= 0:
             raise ParameterError("--cell must be positive")
+        if not np.isfinite(self.frame_step_deg) or self.frame_step_deg < 0:
+            raise ParameterError("frame_step_deg must be 0 (every frame) or a positive angle")
 
 
 @dataclass(frozen=True)
@@ -132,7 +141,7 @@ class SurveyResult:
 
     out_dir: Path
     T_vehicle_left: np.ndarray
-    """(F, 4, 4) refined left-camera poses (initial ones for dropped frames)."""
+    """(F, 4, 4) refined left-camera poses (interpolated for the frames not used)."""
     points: np.ndarray
     """(N, 3) dense cloud, vehicle frame."""
     dem: Dem
@@ -259,6 +268,78 @@ def decode(sweep: Sweep, frames: np.ndarray, level: int, threads: int = 2) -> Im
         for k, a, b in progress(pool.map(one, frames), "decoding images", total=len(frames)):
             left[k], right[k] = a, b
     return Images(level, left, right)
+
+
+def select_frames(
+    sweep: Sweep, level: int, config: SurveyConfig, step_deg: float
+) -> tuple[Images, np.ndarray, np.ndarray, int]:
+    """Decode the frames the survey uses and drop the motion-blurred ones.
+
+    A frame every ``config.frame_step_deg`` of swing is decoded and scored (variance of the
+    Laplacian against the local median of the frames chosen, 15 of them, so that texture changing
+    along the sweep is not taken for blur). A blurred frame is replaced by its nearest neighbour
+    (within half the spacing) that is sharp by the same measure.
+
+    Returns
+    -------
+    images, kept (sorted frame indices in use), blurred (every frame examined and found blurred),
+    examined (how many frames were decoded and scored).
+    """
+    from scipy.ndimage import median_filter
+
+    F = len(sweep)
+    stride = 1 if config.frame_step_deg <= 0 else max(1, int(round(config.frame_step_deg / step_deg)))
+    chosen = np.arange(0, F, stride)
+    images = decode(sweep, chosen, level, config.threads)
+    blur_level = max(0, 1 - level)
+    scores = np.array([tk.blur_score(images.left[int(k)], blur_level) for k in chosen])
+    need = config.blur_ratio * median_filter(scores, size=min(15, len(scores)), mode="nearest")
+    bad = scores < need
+    kept = set(chosen[~bad].tolist())
+    blurred = set(chosen[bad].tolist())
+    examined = len(chosen)
+    taken = set(chosen.tolist())
+    offsets = [d for a in range(1, stride // 2 + 1) for d in (a, -a)]
+    for k, thr in zip(chosen[bad], need[bad], strict=True):
+        for c in (int(k) + d for d in offsets):
+            if not 0 <= c < F or c in taken:
+                continue
+            taken.add(c)
+            extra = decode(sweep, np.array([c]), level, 1)
+            examined += 1
+            if tk.blur_score(extra.left[c], blur_level) >= thr:
+                images.left[c], images.right[c] = extra.left[c], extra.right[c]
+                kept.add(c)
+                break
+            blurred.add(c)
+    for k in blurred:
+        images.left.pop(k, None)
+        images.right.pop(k, None)
+    return images, np.array(sorted(kept), np.int64), np.array(sorted(blurred), np.int64), examined
+
+
+def interpolate_poses(T: np.ndarray, used: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """Poses of the frames not in ``used``, interpolated in time between their used neighbours.
+
+    Rotation by the scaled relative rotation (slerp), camera centre linearly (over 1.5 degrees of
+    swing the chord is within 0.4 mm of the arc); before the first or after the last used frame the
+    motion of the nearest two is extrapolated.
+    """
+    from scipy.spatial.transform import Rotation
+
+    out = T.copy()
+    used = np.sort(np.asarray(used, np.int64))
+    miss = np.setdiff1d(np.arange(len(T)), used)
+    if len(used) < 2 or miss.size == 0:
+        return out
+    i = np.clip(np.searchsorted(used, miss) - 1, 0, len(used) - 2)
+    a, b = used[i], used[i + 1]
+    s = (t_s[miss] - t_s[a]) / np.maximum(t_s[b] - t_s[a], 1e-9)
+    Ra = T[a, :3, :3]
+    rv = Rotation.from_matrix(T[b, :3, :3] @ np.swapaxes(Ra, 1, 2)).as_rotvec()
+    out[miss, :3, :3] = Rotation.from_rotvec(rv * s[:, None]).as_matrix() @ Ra
+    out[miss, :3, 3] = T[a, :3, 3] + s[:, None] * (T[b, :3, 3] - T[a, :3, 3])
+    return out
 
 
 def kinematic_poses(rig: Rig, readings_deg: np.ndarray) -> np.ndarray:
@@ -545,7 +626,7 @@ def track_sweep(
                 else:
                     T[j] = T_pred
             if j in refset:
-                uv = feature_fn(img_l, T[j])
+                uv = feature_fn(j, img_l, T[j])
                 rays = tk.ref_rays(L, T[j], uv)
                 X, ok = surface.intersect(rays.origin, rays.d[0])
                 ok &= (X[:, 0] >= roi[0]) & (X[:, 0] <= roi[1]) & (X[:, 1] >= roi[2]) & (X[:, 1] <= roi[3])
@@ -628,6 +709,10 @@ def _plan(
     """Keyframes among the kept frames and each one's target frames."""
     key_every = max(1, int(round(key_deg / step_deg)))
     refs = kept[::key_every]
+    if view_deg is not None and refs[-1] != kept[-1]:
+        # The dense step also starts from the last frame: the ground beyond the last regular
+        # keyframe's view is seen only at the end of the sweep.
+        refs = np.r_[refs, kept[-1]]
     pos = {int(k): i for i, k in enumerate(kept)}
     targets: dict[int, list[int]] = {}
     for r in refs:
@@ -655,7 +740,7 @@ def _fast_fn(config: SurveyConfig, cam):
     f = klt.finest_level
     border = klt.half_px + 4
 
-    def fn(img, T):
+    def fn(j, img, T):
         # ``img`` is at the tracking resolution (level f): at full resolution FAST would fire on sensor noise.
         uv, _ = tk.detect_fast(
             img, config.features_per_image, threshold=config.fast_threshold, border_px=border
@@ -665,83 +750,144 @@ def _fast_fn(config: SurveyConfig, cam):
     return fn
 
 
-def _dense_fn(config: SurveyConfig, cam, step: float):
+def _dense_fn(config: SurveyConfig, cam, cells: dict[int, np.ndarray]):
+    """Patch centres of each dense keyframe: its cells' centres (``cells[j]``, pixels), where textured."""
     klt = klt_for(config.dense_klt, cam, config.track_width_px)
     scale = 2**klt.finest_level
     border = (klt.half_px + 4) * scale
-    us = np.arange(border, cam.width - border, step)
-    vs = np.arange(border, cam.height - border, step)
-    U, V = np.meshgrid(us, vs)
-    grid_uv = np.stack([U.ravel(), V.ravel()], axis=1)
-    # Grid positions at the tracking level, where the texture is measured over one patch.
-    gi = np.round((grid_uv + 0.5) / scale - 0.5).astype(int)
 
-    def fn(img, T):
+    def fn(j, img, T):
+        uv = cells.get(int(j), np.zeros((0, 2)))
+        inside = (
+            (uv[:, 0] >= border)
+            & (uv[:, 0] < cam.width - border)
+            & (uv[:, 1] >= border)
+            & (uv[:, 1] < cam.height - border)
+        )
+        uv = uv[inside]
+        if not len(uv):
+            return uv
+        # Texture measured over one patch at the tracking level.
+        gi = np.round((uv + 0.5) / scale - 0.5).astype(int)
         eig = cv2.cornerMinEigenVal(img.astype(np.float32), (2 * klt.half_px + 1) | 1, 3)
         e = eig[gi[:, 1], gi[:, 0]]
-        return grid_uv[e >= config.dense_min_eig_ratio * np.median(e)]
+        return uv[e >= config.dense_min_eig_ratio * np.median(e)]
 
     return fn
+
+
+def assign_cells(
+    cam,
+    T_keys: np.ndarray,
+    surface: tk.PriorSurface,
+    roi: tuple[float, float, float, float],
+    cell_m: float,
+    per_cell: int,
+    margin_px: float,
+) -> list[np.ndarray]:
+    """Which keyframes measure which DEM cells: each cell's centre goes to the ``per_cell`` keyframes
+    that see it closest to their image centre (largest ``max(|du|/W, |dv|/H)`` smallest).
+
+    Planning the dense patches on the ground instead of on a pixel grid gives every cell the same
+    number of patches, whether the ground is near (many pixels per cell) or far (few), and no cell is
+    measured again by every keyframe whose image happens to contain it.
+
+    Returns
+    -------
+    For each keyframe, the (n, 2) pixel positions of its cells' centres (on the prior surface).
+    """
+    grid = Grid.covering(roi[0], roi[1], roi[2], roi[3], cell_m)
+    X, Y = grid.centers()
+    Z = surface.height(X.ravel(), Y.ravel())
+    ok = np.isfinite(Z)
+    P = np.c_[X.ravel()[ok], Y.ravel()[ok], Z[ok]]
+    K = len(T_keys)
+    uv = np.zeros((K, len(P), 2))
+    score = np.full((K, len(P)), np.inf)
+    for k in range(K):
+        uv[k], front = tk.project_vehicle(cam, T_keys[k], P)
+        inside = (
+            front
+            & (uv[k, :, 0] >= margin_px)
+            & (uv[k, :, 0] < cam.width - margin_px)
+            & (uv[k, :, 1] >= margin_px)
+            & (uv[k, :, 1] < cam.height - margin_px)
+        )
+        d = np.maximum(
+            np.abs(uv[k, :, 0] - cam.width / 2) / cam.width, np.abs(uv[k, :, 1] - cam.height / 2) / cam.height
+        )
+        score[k, inside] = d[inside]
+    best = np.argsort(score, axis=0)[: max(1, per_cell)]
+    out = []
+    for k in range(K):
+        m = np.any(best == k, axis=0) & np.isfinite(score[k])
+        out.append(uv[k, m])
+    return out
 
 
 # --------------------------------------------------------------------------------------------
 # Gridding and outputs
 
 
-def grid_points(points: np.ndarray, sigma_z: np.ndarray, grid: Grid, min_count: int = 1) -> Dem:
-    """Inverse-variance weighted plane fit per cell (``np.bincount`` sums); bands elevation, sigma, count.
+def grid_points(
+    points: np.ndarray, sigma_z: np.ndarray, grid: Grid, min_count: int = 1, reach_cells: float = 0.75
+) -> Dem:
+    """DEM of a point cloud: bands elevation, sigma, count.
 
-    A plane rather than a mean, because on a 45 degree slope the points of a 5 cm cell span 5 cm
-    of height and are not evenly spread; cells with fewer than 3 points or a degenerate spread
-    fall back to the weighted mean.
+    A cell's elevation is a plane, fitted by weighted least squares (``np.bincount`` sums) to the
+    points of the cell and its eight neighbours and evaluated at the cell's centre. A point's weight
+    is its inverse variance times a Gaussian of its distance from that centre (1-sigma
+    ``reach_cells`` cells). A plane rather than a mean, because a cell's elevation is the surface at
+    its centre: on a 45 degree slope a point 2 cm off the centre is 2 cm off in height, and a cell
+    often holds one or two points, not spread evenly. Only cells with ``min_count`` points of their
+    own get an elevation (the neighbours shape the plane, they do not extend the coverage); where
+    the neighbourhood's spread is degenerate the weighted mean of the cell's own points is used.
+    ``sigma`` is the formal one of the cell's own points, inflated by their scatter about their mean.
     """
     row, col, inside = grid.index(points[:, 0], points[:, 1])
     ok = inside & np.all(np.isfinite(points), axis=1) & np.isfinite(sigma_z) & (sigma_z > 0)
-    cell = (row * grid.nx + col)[ok]
-    p = points[ok]
+    row, col, p = row[ok], col[ok], points[ok]
     w = 1.0 / sigma_z[ok] ** 2
-    Xc, Yc = grid.centers()
-    dx = p[:, 0] - Xc.ravel()[cell]
-    dy = p[:, 1] - Yc.ravel()[cell]
-    z = p[:, 2]
     n = grid.nx * grid.ny
+    cell = row * grid.nx + col
+    Xc, Yc = grid.centers()
+    Xc, Yc = Xc.ravel(), Yc.ravel()
+    h = grid.cell_m
+    z = p[:, 2]
 
-    def s(v):
-        return np.bincount(cell, v, minlength=n)
+    def s(idx, v):
+        return np.bincount(idx, v, minlength=n)
 
     cnt = np.bincount(cell, minlength=n).astype(float)
-    sw, swx, swy, swxx, swxy, swyy = (
-        s(w),
-        s(w * dx),
-        s(w * dy),
-        s(w * dx * dx),
-        s(w * dx * dy),
-        s(w * dy * dy),
-    )
-    swz, swzx, swzy = s(w * z), s(w * z * dx), s(w * z * dy)
-    M = np.stack([sw, swx, swy, swx, swxx, swxy, swy, swxy, swyy], axis=1).reshape(n, 3, 3)
-    rhs = np.stack([swz, swzx, swzy], axis=1)
-    elev = np.full(n, np.nan)
+    sw_own = s(cell, w)
+    mean = np.where(sw_own > 0, s(cell, w * z) / np.where(sw_own > 0, sw_own, 1), np.nan)
+    # Neighbourhood sums, one pass per neighbour offset (9 passes over the points).
+    M = np.zeros((n, 6))  # sw, swx, swy, swxx, swxy, swyy (x, y in cells)
+    rhs = np.zeros((n, 3))
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            r, c = row + di, col + dj
+            m = (r >= 0) & (r < grid.ny) & (c >= 0) & (c < grid.nx)
+            t = (r * grid.nx + c)[m]
+            dx = (p[m, 0] - Xc[t]) / h
+            dy = (p[m, 1] - Yc[t]) / h
+            g = w[m] * np.exp(-0.5 * (dx * dx + dy * dy) / reach_cells**2)
+            for k, v in enumerate((g, g * dx, g * dy, g * dx * dx, g * dx * dy, g * dy * dy)):
+                M[:, k] += s(t, v)
+            for k, v in enumerate((g * z[m], g * z[m] * dx, g * z[m] * dy)):
+                rhs[:, k] += s(t, v)
     has = cnt >= max(min_count, 1)
-    mean = np.where(sw > 0, swz / np.where(sw > 0, sw, 1), np.nan)
+    elev = np.full(n, np.nan)
     elev[has] = mean[has]
-    # Plane fit where at least 3 points spread over the cell (well-conditioned normal matrix).
-    h = grid.cell_m
-    fit = has & (cnt >= 3)
-    if fit.any():
-        Mi = M[fit]
-        scale = np.array([1.0, 1 / h, 1 / h])
-        Ms = Mi * scale[None, :, None] * scale[None, None, :]
-        ev = np.linalg.eigvalsh(Ms)
-        good = ev[:, 0] > 1e-3 * ev[:, 2]
-        sol = np.full((fit.sum(), 3), np.nan)
-        sol[good] = np.linalg.solve(Mi[good], rhs[fit][good][..., None])[..., 0]
-        e = elev[fit]
-        e[good] = sol[good, 0]
-        elev[fit] = e
-    # sigma: the formal one from the weights, inflated by the weighted scatter about the mean.
-    sz = np.where(sw > 0, np.sqrt(1.0 / np.where(sw > 0, sw, 1)), np.nan)
-    var = s(w * z * z) / np.where(sw > 0, sw, 1) - mean**2
+    A = M[has][:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
+    ev = np.linalg.eigvalsh(A)
+    good = ev[:, 0] > 1e-3 * np.maximum(ev[:, 2], 1e-300)
+    sol = np.linalg.solve(A[good], rhs[has][good][..., None])[..., 0]
+    e = elev[has]
+    e[good] = sol[:, 0]
+    elev[has] = e
+    sz = np.where(sw_own > 0, np.sqrt(1.0 / np.where(sw_own > 0, sw_own, 1)), np.nan)
+    var = s(cell, w * z * z) / np.where(sw_own > 0, sw_own, 1) - mean**2
     sig = np.sqrt(sz**2 + np.maximum(var, 0) / np.maximum(cnt, 1))
     sig[~has] = np.nan
     shape = grid.shape
@@ -786,16 +932,18 @@ def _pose_rows(T: np.ndarray) -> list[list]:
     return [[k, *T[k, :3, 3].tolist(), q[k, 3], q[k, 0], q[k, 1], q[k, 2]] for k in range(len(T))]
 
 
-def _write_outputs(out: Path, points: np.ndarray, sigma_z: np.ndarray, dem: Dem, T: np.ndarray) -> None:
+def _write_outputs(
+    out: Path, points: np.ndarray, sigma_z: np.ndarray, dem: Dem, T: np.ndarray, source: list[str]
+) -> None:
     import csv
 
     _write_cloud(out, points, sigma_z)
     write_dem(out / "dem.tif", dem)
     with open(out / "poses.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["frame", "tx_m", "ty_m", "tz_m", "qw", "qx", "qy", "qz"])
-        for r in _pose_rows(T):
-            w.writerow([r[0], *(f"{v:.9g}" for v in r[1:])])
+        w.writerow(["frame", "tx_m", "ty_m", "tz_m", "qw", "qx", "qy", "qz", "source"])
+        for r, src in zip(_pose_rows(T), source, strict=True):
+            w.writerow([r[0], *(f"{v:.9g}" for v in r[1:]), src])
 
 
 def _write_summary(out: Path, summary: dict, timings: dict, wall0: float, cpu0: float, area: float) -> float:
@@ -865,32 +1013,24 @@ def run(
     if config.method == "single-view":
         return _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0, cpu0)
 
-    # Blurred frames.
+    # The frames used, decoded once; blurred ones dropped.
     t0 = time.perf_counter()
+    step = _swing_step_deg(sweep.readings_deg)
     # One level below full resolution separates blurred from sharp frames best at both presets
     # (measured: blurred <= 0.46 x, sharp >= 0.75 x the median at 1280 px; 0.27 x vs 0.85 x at 320 px).
     level = klt_for(config.klt, rig.camera("left"), config.track_width_px).finest_level
-    images = decode(sweep, np.arange(len(sweep)), level, config.threads)
-    timings["decode"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    scores = np.array([tk.blur_score(images.left[k], max(0, 1 - level)) for k in range(len(sweep))])
-    from scipy.ndimage import median_filter
-
-    # Against the local median of the sweep (15 frames), so that texture changing along the sweep is not blur.
-    local = median_filter(scores, size=min(15, len(scores)), mode="nearest")
-    blurred = scores < config.blur_ratio * local
-    kept = np.flatnonzero(~blurred)
-    if blurred.any():
-        log.warning(
-            "dropping %d motion-blurred frame(s): %s", blurred.sum(), np.flatnonzero(blurred).tolist()
-        )
+    images, kept, blurred, examined = select_frames(sweep, level, config, step)
+    if blurred.size:
+        log.warning("dropping %d motion-blurred frame(s): %s", blurred.size, blurred.tolist())
     if kept.size < 3:
         raise DegenerateCaptureError(
-            f"{sweep.frames_csv}: only {kept.size} sharp frame(s); a survey needs at least 3"
+            f"{sweep.frames_csv}: only {kept.size} sharp frame(s) among the {examined} examined; a survey needs at least 3"
         )
-    timings["blur"] = time.perf_counter() - t0
+    # Swing between used frames (the plans below count in used frames).
+    step = step * max(1.0, float(np.median(np.diff(kept)))) if kept.size > 1 else step
+    # Decoding and the blur check are one step: each replacement of a blurred frame is decoded on demand.
+    timings["decode"] = time.perf_counter() - t0
 
-    step = _swing_step_deg(sweep.readings_deg)
     L = rig.camera("left")
     # Sparse tracks for the pose step.
     t0 = time.perf_counter()
@@ -1007,14 +1147,16 @@ def run(
     timings["dem"] = time.perf_counter() - t0
     valid_cells = np.isfinite(dem.elevation)
     area = float(valid_cells.sum() * config.cell_m**2)
-    T_out = T_ref.copy()
+    # Frames not used (not chosen, blurred, collapsed) only had their readings: interpolate them.
+    T_out = interpolate_poses(T_ref, kept, sweep.timestamps_s)
     summary = {
         "method": "multi-view",
         "ba": config.ba,
         "ba_backend": res.backend,
         "frames": len(sweep),
         "frames_used": int(len(kept)),
-        "blurred_frames": np.flatnonzero(blurred).tolist() + collapsed.tolist(),
+        "frames_examined": int(examined),
+        "blurred_frames": sorted(blurred.tolist() + collapsed.tolist()),
         "features": int(n_sparse),
         "tracks": int((np.bincount(obs.point, minlength=n_sparse) >= 2).sum()),
         "sparse_observations": int(len(obs)),
@@ -1031,7 +1173,9 @@ def run(
     }
     t0 = time.perf_counter()
     with atomic_dir(out_dir, force=force) as tmp:
-        _write_outputs(tmp, pts, szk, dem, T_out)
+        source = np.full(len(sweep), "interpolated", object)
+        source[kept] = "refined"
+        _write_outputs(tmp, pts, szk, dem, T_out, source.tolist())
         timings["write"] = time.perf_counter() - t0
         wall = _write_summary(tmp, summary, timings, wall0, cpu0, area)
     summary["output"] = str(out_dir)
@@ -1048,11 +1192,17 @@ def run(
 def _dense(sweep, images, rig, surface, kept, step, T, config, roi) -> Tracks:
     refs, targets = _plan(kept, step, max(config.dense_keyframe_deg, step), config.dense_view_deg, None)
     L = rig.camera("left")
-    # Pixel spacing for the wanted ground spacing, at the range of the image centre's ray.
-    o, d = tk.rays_vehicle(L, T[int(kept[len(kept) // 2])], np.array([[L.width / 2, L.height / 2]]))
-    X, ok = surface.intersect(o, d)
-    rng_m = float(np.linalg.norm(X[0] - o[0])) if ok[0] else 5.0
-    step_px = max(2.0, config.cell_m / np.sqrt(config.dense_points_per_cell) * L.intrinsics[0] / rng_m)
+    klt = klt_for(config.dense_klt, L, config.track_width_px)
+    uv = assign_cells(
+        L,
+        T[refs],
+        surface,
+        roi,
+        config.cell_m,
+        config.dense_patches_per_cell,
+        (klt.half_px + 4) * 2**klt.finest_level,
+    )
+    cells = {int(r): u for r, u in zip(refs, uv, strict=True)}
     return track_sweep(
         sweep,
         images,
@@ -1061,7 +1211,7 @@ def _dense(sweep, images, rig, surface, kept, step, T, config, roi) -> Tracks:
         kept,
         refs,
         targets,
-        _dense_fn(config, L, step_px),
+        _dense_fn(config, L, cells),
         T,
         config,
         False,
@@ -1186,7 +1336,8 @@ def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wa
     T_out = T_kin.copy()
     t0 = time.perf_counter()
     with atomic_dir(out_dir, force=force) as tmp:
-        _write_outputs(tmp, pts, sz, dem, T_out)
+        source = np.full(len(sweep), "readings", object)
+        _write_outputs(tmp, pts, sz, dem, T_out, source.tolist())
         timings["write"] = time.perf_counter() - t0
         _write_summary(tmp, summary, timings, wall0, cpu0, area)
     summary["output"] = str(out_dir)
