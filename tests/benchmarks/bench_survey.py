@@ -188,6 +188,8 @@ def bench_scene(site: Path, work: Path, full: bool) -> dict:
         res[key] = {"survey": s, "eval": _evaluate(out, site), "wall_s": w, "peak_gb": m}
         if key != "single":
             res[key]["placement"] = placement(site, out)
+            rows = (out / "poses.csv").read_text().splitlines()[1:]
+            res[key]["used_frames"] = [int(x.split(",")[0]) for x in rows if x.endswith(",refined")]
         print(
             f"{site.name} {key}: {json.dumps({k: res[key]['eval'][k] for k in ('median_abs_cm', 'std_cm')})} aligned "
             f"{json.dumps({k: res[key]['eval']['aligned'][k] for k in ('median_abs_cm', 'std_cm')})} {w:.0f} s",
@@ -223,6 +225,8 @@ def _robust_md(results: dict) -> list[str]:
     clean = results.get("smooth-slope")
     true_b = set(r["blurred_true"])
     found = set(r["multi"]["survey"]["blurred_frames"])
+    used = set(r["multi"]["used_frames"])
+    examined = r["multi"]["survey"].get("frames_examined")
     L = [
         "### Robustness: 10 % of frames motion-blurred, 5 % LiDAR dust, 2 degree swing encoder",
         "",
@@ -244,8 +248,10 @@ def _robust_md(results: dict) -> list[str]:
         )
     L += [
         "",
-        f"Blurred frames: {len(true_b)} simulated, {len(found)} dropped by the survey, {len(true_b & found)} of them "
-        f"correctly; missed {sorted(true_b - found)}, sharp frames dropped {sorted(found - true_b)}.",
+        f"Blurred frames: {len(true_b)} simulated. The survey decoded and scored {examined} of the "
+        f"{r['multi']['survey']['frames']} frames (a frame every 1.5 deg, and neighbours of blurred ones), found "
+        f"{len(found)} blurred, {len(true_b & found)} of them truly blurred (sharp frames reported blurred: "
+        f"{sorted(found - true_b)}), and used {len(used)} frames, of which blurred: {sorted(used & true_b)}.",
         "",
     ]
     return L
@@ -343,7 +349,7 @@ def write_md(results: dict, path: Path) -> None:
                 f"{sv['timings_s'].get('bundle_adjustment', 0):.1f} | {r['peak_gb']:.2f} | {r['eval']['aligned']['median_abs_cm']:.3f} |"
             )
     L += ["", "Stage timings of the multi-view surveys (s):", ""]
-    stages = ["poses", "decode", "blur", "tracking", "bundle_adjustment", "dense", "dem", "write"]
+    stages = ["poses", "decode", "tracking", "bundle_adjustment", "dense", "dem", "write"]
     L += ["| Scene | " + " | ".join(stages) + " |", "|---|" + "---|" * len(stages)]
     for s in scenes:
         t = results[s]["multi"]["survey"]["timings_s"]
