@@ -20,6 +20,7 @@ import logging
 import time
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import scipy.linalg
 
@@ -295,6 +296,22 @@ def undistort_fast(cam: Camera, uv: np.ndarray, iterations: int = 8) -> np.ndarr
     return xy
 
 
+def _undistort_start(cam: Camera, uv: np.ndarray) -> np.ndarray:
+    """Normalised coordinates good enough to triangulate a start from (step two then refines in pixels).
+
+    radtan: OpenCV's fixed-point iteration, 8 rounds (6x faster than two Newton steps of
+    :func:`undistort_fast` on 1.9 M pixels; 1e-6 px off at the corners of the simulator's lens, more
+    on a wide one, which only moves the start). Other models: :func:`undistort_fast`.
+    """
+    if cam.distortion_model != "radtan" or len(uv) == 0:
+        return undistort_fast(cam, uv, iterations=2)
+    crit = (cv2.TERM_CRITERIA_COUNT, 8, 0.0)
+    out = cv2.undistortPoints(
+        np.ascontiguousarray(uv, np.float64).reshape(-1, 1, 2), cam.K, cam.D, criteria=crit
+    )
+    return out.reshape(-1, 2)
+
+
 def camera_from_vehicle(
     T_vehicle_left: np.ndarray, T_right_left: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -465,8 +482,7 @@ def triangulate(
         for c, cam in enumerate((left, right)):
             m = o.camera == c
             if m.any():
-                # two Newton steps leave < 1e-6 px at the corners of the simulator's lens: plenty for a start
-                xy[m] = undistort_fast(cam, o.uv_px[m], iterations=2)
+                xy[m] = _undistort_start(cam, o.uv_px[m])
         R = R_cv[o.frame, o.camera]
         t = t_cv[o.frame, o.camera]
         w = 1.0 / o.sigma_px**2
@@ -579,11 +595,16 @@ def refine_points(
             r, front, JX = sub.evaluate(R_cv, t_cv, X[idx], True)
             s2 = np.einsum("ni,ni->n", r, r)
             gate = (s2 < outlier_gate**2) & front
-            if robust:
-                big += np.bincount(idx, (s2 > clean_sigma**2) | ~front, minlength=P)
             # robust (IRLS) weights bring each point clear of its outliers; then Gauss-Newton on the gated
             # inliers converges quadratically (IRLS weights that move with r only converge linearly)
-            w = _robust_weight(s2, loss, loss_scale)[0] * front if robust else gate.astype(np.float64)
+            w = gate.astype(np.float64)
+            if robust:
+                nb = np.bincount(idx, (s2 > clean_sigma**2) | ~front, minlength=P)
+                big += nb
+                # A point without a residual beyond ``clean_sigma`` has no outlier to be brought clear
+                # of: it takes a plain Gauss-Newton step now (and then leaves the robust phase).
+                dirty = nb[idx] > 0
+                w[dirty] = _robust_weight(s2[dirty], loss, loss_scale)[0] * front[dirty]
             for j, (a, b) in enumerate(_UPPER):
                 jj = JX[:, 0, a] * JX[:, 0, b] + JX[:, 1, a] * JX[:, 1, b]
                 if robust:  # gated passes: the gated normal matrix is H itself
