@@ -540,7 +540,9 @@ def track_sweep(
             idx = np.flatnonzero(ok)
             if idx.size == 0:
                 continue
-            tmpl = [None if t is None else t[idx] for t in ref.tmpl]
+            # (no copy of the templates when every patch is predicted inside: the common case)
+            full = idx.size == len(ref.uv)
+            tmpl = ref.tmpl if full else [None if t is None else t[idx] for t in ref.tmpl]
             out.append((ref, j, cam_i, idx, (ref.pyr, pyr, ref.uv[idx], uv_p[idx], A[idx], klt, tmpl)))
         return out
 

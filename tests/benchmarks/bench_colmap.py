@@ -56,7 +56,16 @@ def run_ours(site: Path, work: Path) -> dict:
     wall = time.perf_counter() - t0
     s = json.loads(r.stdout)
     e = _evaluate(work / "survey", site)
-    return {"wall_s": wall, "area_m2": s["area_m2"], "points": s["points"], "eval": e}
+    # ``seconds``: the survey's own time (survey.json), measured as COLMAP's is (in the process, after
+    # the imports); ``wall_s``: the whole ``inspect survey`` command, Python's start-up and imports included.
+    return {
+        "wall_s": wall,
+        "seconds": s["seconds"],
+        "area_m2": s["area_m2"],
+        "points": s["points"],
+        "frames_used": s["frames_used"],
+        "eval": e,
+    }
 
 
 def run_colmap(site: Path, work: Path) -> dict:
@@ -166,20 +175,25 @@ def main() -> None:
         "true rig for ours, true intrinsics held fixed for COLMAP; elevation error against truth/asbuilt.tif inside the ROI.",
         f"Reproduce: `.venv/bin/python tests/benchmarks/bench_colmap.py --first {a.first} --frames {a.frames}`.",
         "",
-        "| method | wall s | area m2 | s/m2 | points | median abs cm | std cm |",
-        "|---|---|---|---|---|---|---|",
+        "| method | wall s (in process) | wall s (whole command) | area m2 | s/m2 | points | median abs cm | std cm |",
+        "|---|---|---|---|---|---|---|---|",
         f"| COLMAP (SIFT, sequential, incremental; {col['registered']}/{col['images']} registered; aligned to true centres) | "
-        f"{col['wall_s']:.1f} | {col['area_m2']:.1f} | {col['wall_s'] / max(col['area_m2'], 1e-9):.2f} | {col['points']:,} | "
+        f"{col['wall_s']:.1f} | | {col['area_m2']:.1f} | {col['wall_s'] / max(col['area_m2'], 1e-9):.2f} | {col['points']:,} | "
         f"{col['median_abs_cm']:.2f} | {col['std_cm']:.2f} |",
-        f"| inspect survey, aligned | {ours['wall_s']:.1f} | {ours['area_m2']:.1f} | {ours['wall_s'] / ours['area_m2']:.2f} | "
+        f"| inspect survey ({ours['frames_used']} of the {a.frames} frames used), aligned | {ours['seconds']:.2f} | {ours['wall_s']:.2f} | "
+        f"{ours['area_m2']:.1f} | {ours['seconds'] / ours['area_m2']:.3f} | "
         f"{ours['points']:,} | {e['aligned']['median_abs_cm']:.2f} | {e['aligned']['std_cm']:.2f} |",
-        f"| inspect survey, as-is | | | | | {e['median_abs_cm']:.2f} | {e['std_cm']:.2f} |",
+        f"| inspect survey, as-is | | | | | | {e['median_abs_cm']:.2f} | {e['std_cm']:.2f} |",
         "",
         "Area: ours is the DEM's valid 5 cm cells; COLMAP's the 5 cm cells holding at least one of its sparse points.",
+        "In process: from the call of the library function to its return (COLMAP: extraction + matching + mapping",
+        "in pycolmap after its import; ours: survey.json `seconds`). Whole command: ours as a user runs it,",
+        "`inspect survey ...` from the shell, Python's start-up and imports (about 1.2 s) included.",
         "",
         f"COLMAP stages: extraction {col['extract_s']:.1f} s, matching {col['match_s']:.1f} s, mapping {col['map_s']:.1f} s. "
-        f"Speed ratio (COLMAP wall / ours): {col['wall_s'] / ours['wall_s']:.1f}x; per m2: "
-        f"{(col['wall_s'] / max(col['area_m2'], 1e-9)) / (ours['wall_s'] / ours['area_m2']):.1f}x.",
+        f"Speed ratio (COLMAP / ours): {col['wall_s'] / ours['seconds']:.1f}x in process, "
+        f"{col['wall_s'] / ours['wall_s']:.1f}x against our whole command; per m2 (in process): "
+        f"{(col['wall_s'] / max(col['area_m2'], 1e-9)) / (ours['seconds'] / ours['area_m2']):.1f}x.",
     ]
     a.out.write_text("\n".join(lines) + "\n")
     print(a.out.read_text())
