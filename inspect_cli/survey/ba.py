@@ -299,8 +299,8 @@ def undistort_fast(cam: Camera, uv: np.ndarray, iterations: int = 8) -> np.ndarr
 def _undistort_start(cam: Camera, uv: np.ndarray) -> np.ndarray:
     """Normalised coordinates good enough to triangulate a start from (step two then refines in pixels).
 
-    radtan: OpenCV's fixed-point iteration, 8 rounds (6x faster than two Newton steps of
-    :func:`undistort_fast` on 1.9 M pixels; 1e-6 px off at the corners of the simulator's lens, more
+    radtan: OpenCV's fixed-point iteration, 8 rounds (4x faster than two Newton steps of
+    :func:`undistort_fast` on 1.9 M pixels; 1e-7 px off at the corners of the simulator's lens, more
     on a wide one, which only moves the start). Other models: :func:`undistort_fast`.
     """
     if cam.distortion_model != "radtan" or len(uv) == 0:
