@@ -788,7 +788,8 @@ def assign_cells(
     margin_px: float,
 ) -> list[np.ndarray]:
     """Which keyframes measure which DEM cells: each cell's centre goes to the ``per_cell`` keyframes
-    that see it closest to their image centre (largest ``max(|du|/W, |dv|/H)`` smallest).
+    that see it closest to their image centre (smallest ``max(|du| / W, |dv| / H)``, ``du, dv`` its
+    offset from the centre), among those that see it at least ``margin_px`` inside the image.
 
     Planning the dense patches on the ground instead of on a pixel grid gives every cell the same
     number of patches, whether the ground is near (many pixels per cell) or far (few), and no cell is
