@@ -122,6 +122,20 @@ def test_assign_cells_gives_each_cell_its_most_central_keyframes():
             assert np.allclose(np.sort(P[:, 0]), want, atol=1e-9)
 
 
+def test_select_frames_spacing_and_short_sweeps(tiny_site):  # noqa: F811
+    """Frames every ``frame_step_deg``; a spacing longer than the sweep still leaves three frames."""
+    rig = load_rig(tiny_site / "truth" / "rig.yaml")
+    sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
+    step = sr._swing_step_deg(sweep.readings_deg)
+    F = len(sweep)
+    _, kept, blurred, examined = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=2 * step), step)
+    assert not blurred.size and kept.tolist() == list(range(0, F, 2)) and examined == len(kept)
+    _, kept, _, _ = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=1000.0), step)
+    assert kept.tolist() == list(range(0, F, (F - 1) // 2))
+    _, kept, _, _ = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=0.0), step)
+    assert kept.tolist() == list(range(F))
+
+
 def test_evaluate_separates_offset_from_shape(tmp_path):
     g = Grid(0.0, 0.0, 0.05, 120, 100)
     X, Y = g.centers()

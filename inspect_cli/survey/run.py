@@ -289,6 +289,8 @@ def select_frames(
 
     F = len(sweep)
     stride = 1 if config.frame_step_deg <= 0 else max(1, int(round(config.frame_step_deg / step_deg)))
+    # A short sweep keeps at least three frames of its own.
+    stride = min(stride, max(1, (F - 1) // 2))
     chosen = np.arange(0, F, stride)
     images = decode(sweep, chosen, level, config.threads)
     blur_level = max(0, 1 - level)
