@@ -54,6 +54,14 @@ class L2CConfig:
     jackknife: bool = True
     """Covariance from leave-one-pose-out re-solves (the larger of it and the sandwich estimate per axis):
     on simulated captures the sandwich alone was 2-3x optimistic in translation."""
+    l2l_scene: bool = False
+    """Also solve the LiDAR-to-LiDAR transform from the board points *and* the static scene both LiDARs see
+    besides the boards (the ground), jointly (:func:`board_plane_l2l`, keys ``scene_icp`` and
+    ``scene_ground``). Off: on the simulated benchmark it was not better than the board planes alone in
+    rotation on both seeds (docs/calibration.md, l2l)."""
+    l2l_scene_poses: int = 8
+    """Poses (evenly spread) whose scans give the scene for ``l2l_scene``: the scene is static, so more
+    poses add only independent range noise on the same surfaces."""
 
 
 @dataclass(frozen=True)
@@ -360,6 +368,32 @@ def select_board_points(
     return sel
 
 
+def scene_points(
+    points_lidar: np.ndarray,
+    T_cam_board: np.ndarray,
+    T_cam_lidar: np.ndarray,
+    board: Board,
+    margin_m: float = 0.3,
+) -> np.ndarray:
+    """The points of a scan ``(N, 3)`` that are not on or near the backing board: the static scene.
+
+    A point is dropped when it lies within ``margin_m`` of the board's plane and its ray meets that plane
+    within the outline grown by ``margin_m`` (the board, its edges and mixed returns at its rim).
+    """
+    T_board_lidar = invert(T_cam_board) @ T_cam_lidar
+    q = points_lidar @ T_board_lidar[:3, :3].T + T_board_lidar[:3, 3]
+    o_b = T_board_lidar[:3, 3]
+    u_b = q - o_b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_hit = -o_b[2] / u_b[:, 2]
+    q_ray = o_b + u_b * s_hit[:, None]
+    ol = board.outline_m()
+    x0, y0 = ol[:, 0].min() - margin_m, ol[:, 1].min() - margin_m
+    x1, y1 = ol[:, 0].max() + margin_m, ol[:, 1].max() + margin_m
+    inside = (q_ray[:, 0] > x0) & (q_ray[:, 0] < x1) & (q_ray[:, 1] > y0) & (q_ray[:, 1] < y1) & (s_hit > 0)
+    return points_lidar[~(inside & (np.abs(q[:, 2]) < margin_m))]
+
+
 def read_index(capture_dir: Path) -> dict:
     """Columns of ``poses.csv`` in a lidar_camera capture (see docs/calibration.md)."""
     p = Path(capture_dir) / "poses.csv"
@@ -427,13 +461,32 @@ def refine_board_planes(
 
 
 def board_plane_l2l(
-    obs_a: list[PoseObs], obs_b: list[PoseObs], ra: L2CPairResult, rb: L2CPairResult, sigma_m: float
+    obs_a: list[PoseObs],
+    obs_b: list[PoseObs],
+    ra: L2CPairResult,
+    rb: L2CPairResult,
+    sigma_m: float,
+    scenes: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict:
     """``T_<b>_<a>`` between two LiDARs from the boards both saw, and through the camera (two l2c results).
 
     Closed form on the fitted planes first, then the joint refinement of :func:`refine_board_planes`.
+    With ``scenes`` (the static scene besides the boards, in frame ``a`` and ``b``, range offsets
+    removed) also two joint solutions of boards and scene (``L2CConfig.l2l_scene``): ``scene_icp``, the
+    scene's point-to-plane ICP residuals added to the board range residuals, each weighted by its
+    information (:func:`inspect_cli.calibrate.l2l.refine_planes_scene_joint`, the scene's variance
+    inflated by its measured autocorrelation); ``scene_ground``, the scene's ground plane as one more
+    plane of the range-residual problem with both range offsets estimated (the ground is seen at all
+    incidences, which separates the offsets from the planes).
     """
-    from .l2l import Patch, fit_plane_ranges, solve_plane_pairs
+    from .l2l import (
+        Patch,
+        fit_plane_ranges,
+        ground_points,
+        refine_planes_joint,
+        refine_planes_scene_joint,
+        solve_plane_pairs,
+    )
 
     def unbias(o: PoseObs, off: float) -> np.ndarray:
         P = o.points_lidar
@@ -453,7 +506,7 @@ def board_plane_l2l(
     pairs = [(patch(a), patch(b)) for a, b in both]
     T0, cond = solve_plane_pairs(pairs, np.sqrt([min(a.n_points, b.n_points) for a, b in pairs]))
     T, cov = refine_board_planes([a for a, _ in both], [b for _, b in both], T0, sigma_m)
-    return {
+    out = {
         "matrix": _report.mat_list(T),
         "sigma": _report.sigma_summary(cov),
         "closed_form": _report.mat_list(T0),
@@ -461,6 +514,29 @@ def board_plane_l2l(
         "condition": cond,
         "via_camera": _report.mat_list(via),
     }
+    if scenes is not None and min(len(scenes[0]), len(scenes[1])) >= 100:
+        pa, pb = [a for a, _ in both], [b for _, b in both]
+        j = refine_planes_scene_joint(pa, pb, scenes[0], scenes[1], T0, sigma_m)
+        out["scene_icp"] = {
+            "matrix": _report.mat_list(j.T),
+            "sigma": _report.sigma_summary(j.covariance),
+            "scene_inflation": j.scene_inflation,
+            "scene_sigma_m": j.scene_sigma_m,
+            "scene_pairs": j.scene_pairs,
+        }
+        ga, gb = ground_points(scenes[0], sigma_m), ground_points(scenes[1], sigma_m)
+        if min(len(ga), len(gb)) >= 100:
+            Tg, cg, off, off_sig = refine_planes_joint(
+                pa + [ga], pb + [gb], T0, sigma_m, estimate_offsets=True
+            )
+            out["scene_ground"] = {
+                "matrix": _report.mat_list(Tg),
+                "sigma": _report.sigma_summary(cg),
+                "range_offset_m": [ra.range_offset_m + float(off[0]), rb.range_offset_m + float(off[1])],
+                "range_offset_sigma_m": [float(v) for v in off_sig],
+                "ground_points": [len(ga), len(gb)],
+            }
+    return out
 
 
 def _same_link(camera: str, lidar: str) -> bool:
@@ -629,7 +705,15 @@ def run(
             tuple(float(v) for v in sol.per_pose_rms_m),
             tuple(len(o.points_lidar) for o in obs),
         )
-        results.append((res, sol, obs))
+        scene = {}
+        if config.l2l_scene:
+            idx = np.unique(np.round(np.linspace(0, len(obs) - 1, min(config.l2l_scene_poses, len(obs)))))
+            by_pose = {poses[i]: i for i in cam_pose[cam]}
+            for o in (obs[int(k)] for k in idx):
+                P = scans[by_pose[o.pose]]
+                P = P - P / np.linalg.norm(P, axis=1, keepdims=True) * sol.range_offset_m
+                scene[o.pose] = scene_points(P, o.T_cam_board, sol.T_cam_lidar, board)
+        results.append((res, sol, obs, scene))
         if _same_link(cam, lid):
             new_rig = new_rig.with_transform(tr)
             if config.estimate_range_offset:
@@ -642,11 +726,17 @@ def run(
                 )
     # LiDAR-to-LiDAR from the same board planes (the poses both LiDARs saw), closed form.
     l2l_planes = {}
-    for (ra, _, oa), (rb, _, ob) in ((x, y) for k, x in enumerate(results) for y in results[k + 1 :]):
+    for (ra, _, oa, sa), (rb, _, ob, sb) in ((x, y) for k, x in enumerate(results) for y in results[k + 1 :]):
         if ra.camera != rb.camera or ra.lidar == rb.lidar:
             continue
         sig = max(rig.lidars[ra.lidar].range_sigma_m, rig.lidars[rb.lidar].range_sigma_m, 0.005)
-        l2l_planes[f"T_{rb.lidar}_{ra.lidar}"] = board_plane_l2l(oa, ob, ra, rb, sig)
+        common = sorted(set(sa) & set(sb))
+        scenes = (
+            (np.concatenate([sa[p] for p in common]), np.concatenate([sb[p] for p in common]))
+            if common
+            else None
+        )
+        l2l_planes[f"T_{rb.lidar}_{ra.lidar}"] = board_plane_l2l(oa, ob, ra, rb, sig, scenes)
     # A LiDAR calibrated only across links still gets its range offset.
     for res, *_ in results:
         if config.estimate_range_offset and not any(
@@ -678,7 +768,7 @@ def run(
         ]
         _report.plot_hist(
             rd / "l2c_residuals.png",
-            {r.transform.name: s.residuals_m for r, s, _ in results},
+            {r.transform.name: s.residuals_m for r, s, *_ in results},
             "range residual (m)",
             "L2C residuals",
         )

@@ -429,6 +429,76 @@ def scene_plane_points(
     return out
 
 
+def _planes_problem(points_a, points_b, T0_b_a, estimate_offsets):
+    """Residuals and Jacobian of the joint range-residual problem of :func:`refine_planes_joint`.
+
+    Parameters ``x``: left perturbation of ``T0_b_a`` (6), per patch a normal tilt (2) and offset change (1)
+    about its plane fitted in frame ``a``, then optionally the two range offset corrections. Returns
+    ``(res, jac, unpack, npar)``; ``unpack(x) -> (T, normals, offsets, |m|, range offsets)``.
+    """
+    from .l2c import _apply
+
+    K = len(points_a)
+    Pa, Pb = np.concatenate(points_a), np.concatenate(points_b)
+    ka = np.concatenate([np.full(len(p), k) for k, p in enumerate(points_a)])
+    kb = np.concatenate([np.full(len(p), k) for k, p in enumerate(points_b)])
+    ra, rb = np.linalg.norm(Pa, axis=1), np.linalg.norm(Pb, axis=1)
+    ua, ub = Pa / ra[:, None], Pb / rb[:, None]
+    planes = [fit_plane_ranges(p) for p in points_a]
+    n0 = np.array([n for n, _ in planes])
+    d0 = np.array([d for _, d in planes])
+    e1 = np.cross(n0, np.where(np.abs(n0[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(n0, e1)
+    Ma, M = len(Pa), len(Pa) + len(Pb)
+    no = 2 if estimate_offsets else 0
+    npar = 6 + 3 * K + no
+    cols_k = 6 + 3 * np.arange(K)
+
+    def unpack(x):
+        T = _apply(x[:6], T0_b_a)
+        q = x[6 : 6 + 3 * K].reshape(K, 3)
+        m = n0 + q[:, :1] * e1 + q[:, 1:2] * e2
+        nrm = np.linalg.norm(m, axis=1)
+        off = x[6 + 3 * K : 6 + 3 * K + no] if estimate_offsets else np.zeros(2)
+        return T, m / nrm[:, None], d0 + q[:, 2], nrm, off
+
+    def res(x):
+        T, n, d, _, off = unpack(x)
+        ca = np.einsum("ij,ij->i", n[ka], ua)
+        nb = n @ T[:3, :3].T
+        db = d + nb @ T[:3, 3]
+        cb = np.einsum("ij,ij->i", nb[kb], ub)
+        return np.concatenate([ra - off[0] - d[ka] / ca, rb - off[1] - db[kb] / cb])
+
+    def jac(x, ncols=None):
+        T, n, d, nrm, _ = unpack(x)
+        R, t = T[:3, :3], T[:3, 3]
+        J = np.zeros((M, npar if ncols is None else ncols))
+        ia, ib = np.arange(Ma), Ma + np.arange(len(Pb))
+        dn = [(e - np.einsum("ij,ij->i", e, n)[:, None] * n) / nrm[:, None] for e in (e1, e2)]
+        ca = np.einsum("ij,ij->i", n[ka], ua)
+        g_a = (d[ka] / ca**2)[:, None] * ua
+        for j in range(2):
+            J[ia, cols_k[ka] + j] = np.einsum("ij,ij->i", g_a, dn[j][ka])
+        J[ia, cols_k[ka] + 2] = -1.0 / ca
+        nb = n @ R.T
+        db = d + nb @ t
+        cb = np.einsum("ij,ij->i", nb[kb], ub)
+        g_b = -(R.T @ t)[None, :] / cb[:, None] + (db[kb] / cb**2)[:, None] * (ub @ R)
+        for j in range(2):
+            J[ib, cols_k[kb] + j] = np.einsum("ij,ij->i", g_b, dn[j][kb])
+        J[ib, cols_k[kb] + 2] = -1.0 / cb
+        J[ib, :3] = (db[kb] / cb**2)[:, None] * np.cross(nb[kb], ub)
+        J[ib, 3:6] = -nb[kb] / cb[:, None]
+        if estimate_offsets:
+            J[ia, 6 + 3 * K] = -1.0
+            J[ib, 7 + 3 * K] = -1.0
+        return J
+
+    return res, jac, unpack, npar
+
+
 def refine_planes_joint(
     points_a: list[np.ndarray],
     points_b: list[np.ndarray],
@@ -466,66 +536,7 @@ def refine_planes_joint(
     """
     from scipy.optimize import least_squares
 
-    from .l2c import _apply
-
-    K = len(points_a)
-    Pa, Pb = np.concatenate(points_a), np.concatenate(points_b)
-    ka = np.concatenate([np.full(len(p), k) for k, p in enumerate(points_a)])
-    kb = np.concatenate([np.full(len(p), k) for k, p in enumerate(points_b)])
-    ra, rb = np.linalg.norm(Pa, axis=1), np.linalg.norm(Pb, axis=1)
-    ua, ub = Pa / ra[:, None], Pb / rb[:, None]
-    planes = [fit_plane_ranges(p) for p in points_a]
-    n0 = np.array([n for n, _ in planes])
-    d0 = np.array([d for _, d in planes])
-    e1 = np.cross(n0, np.where(np.abs(n0[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n0, e1)
-    Ma, M = len(Pa), len(Pa) + len(Pb)
-    no = 2 if estimate_offsets else 0
-    npar = 6 + 3 * K + no
-    cols_k = 6 + 3 * np.arange(K)
-
-    def unpack(x):
-        T = _apply(x[:6], T0_b_a)
-        q = x[6 : 6 + 3 * K].reshape(K, 3)
-        m = n0 + q[:, :1] * e1 + q[:, 1:2] * e2
-        nrm = np.linalg.norm(m, axis=1)
-        off = x[6 + 3 * K :] if estimate_offsets else np.zeros(2)
-        return T, m / nrm[:, None], d0 + q[:, 2], nrm, off
-
-    def res(x):
-        T, n, d, _, off = unpack(x)
-        ca = np.einsum("ij,ij->i", n[ka], ua)
-        nb = n @ T[:3, :3].T
-        db = d + nb @ T[:3, 3]
-        cb = np.einsum("ij,ij->i", nb[kb], ub)
-        return np.concatenate([ra - off[0] - d[ka] / ca, rb - off[1] - db[kb] / cb])
-
-    def jac(x):
-        T, n, d, nrm, _ = unpack(x)
-        R, t = T[:3, :3], T[:3, 3]
-        J = np.zeros((M, npar))
-        ia, ib = np.arange(Ma), Ma + np.arange(len(Pb))
-        dn = [(e - np.einsum("ij,ij->i", e, n)[:, None] * n) / nrm[:, None] for e in (e1, e2)]
-        ca = np.einsum("ij,ij->i", n[ka], ua)
-        g_a = (d[ka] / ca**2)[:, None] * ua
-        for j in range(2):
-            J[ia, cols_k[ka] + j] = np.einsum("ij,ij->i", g_a, dn[j][ka])
-        J[ia, cols_k[ka] + 2] = -1.0 / ca
-        nb = n @ R.T
-        db = d + nb @ t
-        cb = np.einsum("ij,ij->i", nb[kb], ub)
-        g_b = -(R.T @ t)[None, :] / cb[:, None] + (db[kb] / cb**2)[:, None] * (ub @ R)
-        for j in range(2):
-            J[ib, cols_k[kb] + j] = np.einsum("ij,ij->i", g_b, dn[j][kb])
-        J[ib, cols_k[kb] + 2] = -1.0 / cb
-        J[ib, :3] = (db[kb] / cb**2)[:, None] * np.cross(nb[kb], ub)
-        J[ib, 3:6] = -nb[kb] / cb[:, None]
-        if estimate_offsets:
-            J[ia, npar - 2] = -1.0
-            J[ib, npar - 1] = -1.0
-        return J
-
+    res, jac, unpack, npar = _planes_problem(points_a, points_b, T0_b_a, estimate_offsets)
     f_scale = max(2.0 * sigma_m, 1e-4)
     sol = least_squares(
         res, np.zeros(npar), jac=jac, loss="soft_l1", f_scale=f_scale, method="trf", x_scale="jac"
@@ -533,10 +544,204 @@ def refine_planes_joint(
     T, *_, off = unpack(sol.x)
     J, r = jac(sol.x), res(sol.x)
     w = 1.0 / np.sqrt(1.0 + (r / f_scale) ** 2)
-    s2 = float(np.sum(w * r**2) / max(M - npar, 1))
+    s2 = float(np.sum(w * r**2) / max(len(r) - npar, 1))
     C = np.linalg.pinv((J * w[:, None]).T @ J) * s2
     off_sig = np.sqrt(np.diag(C)[npar - 2 :]) if estimate_offsets else np.zeros(2)
     return T, C[:6, :6], np.asarray(off, float), off_sig
+
+
+def ground_points(P: np.ndarray, sigma_m: float, max_points: int = 10000, voxel_m: float = 0.1) -> np.ndarray:
+    """The points ``(N, 3)`` of a scan (sensor frame) on its largest plane (the ground), at most ``max_points``.
+
+    RANSAC (open3d ``segment_plane``) on the voxelised points finds the plane; the raw points are then
+    re-selected by their range error against the plane refitted on range residuals (the LiDAR's noise is
+    along its rays), as l2c does for the boards. A random subset keeps the work bounded.
+    """
+    if len(P) < 10:
+        return P[:0]
+    V = np.asarray(_pcd(P).voxel_down_sample(voxel_m).points)
+    _, inl = _pcd(V).segment_plane(max(2.5 * sigma_m, 0.5 * voxel_m), 3, 500)
+    sel = V[np.asarray(inl, dtype=np.int64)]
+    r = np.linalg.norm(P, axis=1)
+    u = P / np.maximum(r, 1e-9)[:, None]
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        if len(sel) < 10:
+            return P[:0]
+        n, d = fit_plane_ranges(
+            sel if len(sel) <= max_points else sel[rng.choice(len(sel), max_points, replace=False)]
+        )
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = r - d / (u @ n)
+        sel = P[np.abs(e) < 3.5 * sigma_m]
+    if len(sel) > max_points:
+        sel = sel[rng.choice(len(sel), max_points, replace=False)]
+    return sel
+
+
+@dataclass(frozen=True)
+class JointSceneResult:
+    """:func:`refine_planes_scene_joint`'s solution."""
+
+    T: np.ndarray
+    """``T_b_a``."""
+    covariance: np.ndarray
+    """6x6 left-perturbation covariance of ``T`` (marginal over the planes and offsets)."""
+    offsets_m: np.ndarray
+    """Range offset corrections of ``a`` and ``b`` (zeros when not estimated)."""
+    offsets_sigma_m: np.ndarray
+    scene_inflation: float
+    """Variance factor applied to the scene's residuals (measured, or as given)."""
+    scene_sigma_m: float
+    """Robust standard deviation of the scene's point-to-plane residuals."""
+    scene_pairs: int
+    """Scene correspondences in the last iteration."""
+
+
+def scene_inflation_factor(
+    J: np.ndarray, r: np.ndarray, points: np.ndarray, cell_m: float
+) -> tuple[float, int]:
+    """Variance inflation of correlated residuals, from their spatial autocorrelation.
+
+    The residuals ``r`` (Jacobian rows ``J``) are grouped into cubic cells of ``cell_m`` by ``points``; the
+    cluster-robust score covariance ``M = sum_c g_c g_c^T`` (``g_c = J_c^T r_c``) is compared with the one
+    independent residuals would give, ``s^2 J^T J``: the factor is ``tr(M (J^T J)^+) / (rank s^2)``,
+    1 for independent residuals, the average cluster size for residuals equal within a cell. Invariant to
+    the units of the parameters. Returns (factor, rank of ``J^T J``).
+    """
+    H = J.T @ J
+    w, V = np.linalg.eigh(H)
+    keep = w > w.max() * 1e-9
+    Hp = (V[:, keep] / w[keep]) @ V[:, keep].T
+    cell = np.floor(points / cell_m).astype(np.int64)
+    _, c = np.unique(cell, axis=0, return_inverse=True)
+    c = c.ravel()
+    g = np.stack([np.bincount(c, J[:, k] * r) for k in range(J.shape[1])], axis=1)
+    s2 = float(np.mean(r**2))
+    rank = int(keep.sum())
+    return float(np.trace((g.T @ g) @ Hp) / max(rank * s2, 1e-300)), rank
+
+
+def refine_planes_scene_joint(
+    points_a: list[np.ndarray],
+    points_b: list[np.ndarray],
+    scene_a: np.ndarray,
+    scene_b: np.ndarray,
+    T0_b_a: np.ndarray,
+    sigma_m: float,
+    estimate_offsets: bool = False,
+    scene_inflation: float | None = None,
+    max_distance_m: float = 0.15,
+    voxel_m: float = 0.05,
+    normal_radius_m: float = 0.5,
+    cell_m: float = 1.0,
+    max_scene_points: int = 15000,
+    iterations: int = 6,
+) -> JointSceneResult:
+    """``T_b_a`` from board planes and the shared scene together: one cost, each part with its own weight.
+
+    Board part: the range residual of every board point against its board's plane, one plane per board
+    unknown (as :func:`refine_planes_joint`). Scene part: point-to-plane ICP residuals of the scene
+    (everything both LiDARs see besides the boards; ``scene_a`` in frame ``a``, ``scene_b`` in frame ``b``,
+    range offsets removed), each voxel centroid of ``a`` against the nearest voxel of ``b`` within
+    ``max_distance_m`` and its normal (``normal_radius_m`` neighbourhood), correspondences re-found each
+    iteration. The scene residuals are weighted by ``1 / (kappa s_scene^2)`` against the board's
+    ``1 / sigma_m^2``: ``s_scene`` their robust spread, ``kappa`` their variance inflation
+    (``scene_inflation``, or measured from their spatial autocorrelation by
+    :func:`scene_inflation_factor` with ``cell_m`` cells: neighbouring residuals share target normals and
+    surface, so they are not independent). With ``estimate_offsets`` both LiDARs' range offset
+    corrections are unknowns in both parts.
+
+    Returns
+    -------
+    JointSceneResult
+    """
+    import open3d as o3d
+    from scipy.optimize import least_squares
+    from scipy.spatial import cKDTree
+
+    res_b, jac_b, unpack, npar = _planes_problem(points_a, points_b, T0_b_a, estimate_offsets)
+    src = np.asarray(_pcd(scene_a).voxel_down_sample(voxel_m).points)
+    if len(src) > max_scene_points:
+        src = src[np.random.default_rng(0).choice(len(src), max_scene_points, replace=False)]
+    tgt0 = np.asarray(_pcd(scene_b).voxel_down_sample(voxel_m).points)
+    u_s = src / np.linalg.norm(src, axis=1, keepdims=True)
+    u_t = tgt0 / np.linalg.norm(tgt0, axis=1, keepdims=True)
+    io = 6 + 3 * len(points_a)
+    f_scale = max(2.0 * sigma_m, 1e-4)
+
+    def scene_rows(x, idx, q, n):
+        """Point-to-plane residuals of source voxels ``idx`` on target points ``q`` (normals ``n``), Jacobian.
+
+        ``q`` are the target voxels with the offset correction of the iteration that found them; the
+        change of the target's offset within an iteration moves them along their rays ``u_t``.
+        """
+        T, *_, off = unpack(x)
+        p = (src[idx] - off[0] * u_s[idx]) @ T[:3, :3].T + T[:3, 3]
+        r = np.einsum("ij,ij->i", n, p - q[0] + (off[1] - q[2]) * q[1])
+        J = np.zeros((len(idx), npar))
+        # Left perturbation (w, v) moves p by w x (p - v0) + v, with v0 = x[3:6] (see l2c._apply).
+        J[:, :3] = np.cross(p - x[3:6], n)
+        J[:, 3:6] = n
+        if estimate_offsets:
+            J[:, io] = -np.einsum("ij,ij->i", n, u_s[idx] @ T[:3, :3].T)
+            J[:, io + 1] = np.einsum("ij,ij->i", n, q[1])
+        return r, J
+
+    x = np.zeros(npar)
+    kappa = scene_inflation
+    k_ = 1.0
+    s_scene = sigma_m
+    idx = np.arange(0)
+    for it in range(iterations):
+        T, *_, off = unpack(x)
+        # The target with the current offset correction: its normals change with it (a range offset
+        # bends a plane seen at varying incidence), so they are re-estimated every iteration.
+        tgt = tgt0 - off[1] * u_t
+        tgt_pc = _pcd(tgt)
+        tgt_pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius_m, max_nn=40))
+        tgt_n = np.asarray(tgt_pc.normals)
+        p = (src - off[0] * u_s) @ T[:3, :3].T + T[:3, 3]
+        d, j = cKDTree(tgt).query(p, distance_upper_bound=max_distance_m)
+        idx = np.flatnonzero(np.isfinite(d))
+        j = j[idx]
+        q = (tgt[j], u_t[j], float(off[1]))
+        n = tgt_n[j]
+        r0, J0 = scene_rows(x, idx, q, n)
+        if it > 0:  # gate at 3 robust sigma of the previous solution's residuals (Tukey-like)
+            ok = np.abs(r0) < 3.0 * s_scene
+            idx, j, n, r0, J0 = idx[ok], j[ok], n[ok], r0[ok], J0[ok]
+            q = (tgt[j], u_t[j], float(off[1]))
+        # Floored: on noise-free data the spread is ~0 and the scene would be weighted without bound.
+        s_scene = max(float(1.4826 * np.median(np.abs(r0 - np.median(r0)))), 0.05 * sigma_m)
+        if scene_inflation is None and it > 0:
+            kappa = scene_inflation_factor(J0[:, :6], r0, src[idx], cell_m)[0]
+        k_ = 1.0 if kappa is None else max(kappa, 1.0)
+        wsc = sigma_m / (np.sqrt(k_) * s_scene)
+
+        def res(x_, idx=idx, q=q, n=n, wsc=wsc):
+            return np.concatenate([res_b(x_), wsc * scene_rows(x_, idx, q, n)[0]])
+
+        def jac(x_, idx=idx, q=q, n=n, wsc=wsc):
+            return np.concatenate([jac_b(x_), wsc * scene_rows(x_, idx, q, n)[1]])
+
+        x_new = least_squares(res, x, jac=jac, loss="soft_l1", f_scale=f_scale, method="trf", x_scale="jac").x
+        dx = np.abs(x_new - x)
+        x = x_new
+        if (
+            it > 1
+            and dx[:3].max() < 1e-6
+            and dx[3:6].max() < 1e-5
+            and (not estimate_offsets or dx[io:].max() < 1e-5)
+        ):
+            break
+    T, *_, off = unpack(x)
+    J, r = jac(x), res(x)
+    w = 1.0 / np.sqrt(1.0 + (r / f_scale) ** 2)
+    s2 = float(np.sum(w * r**2) / max(len(r) - npar, 1))
+    C = np.linalg.pinv((J * w[:, None]).T @ J) * s2
+    off_sig = np.sqrt(np.diag(C)[io : io + 2]) if estimate_offsets else np.zeros(2)
+    return JointSceneResult(T, C[:6, :6], np.asarray(off, float), off_sig, float(k_), s_scene, int(len(idx)))
 
 
 def refine_scene_planes(

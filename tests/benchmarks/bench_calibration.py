@@ -108,7 +108,13 @@ def main() -> None:
         ("offset ignored", r1.rig, False),
     ):
         t0 = time.perf_counter()
-        r2x = l2c.run(cal / "lidar_camera", board, rig_in, config=l2c.L2CConfig(estimate_range_offset=est))
+        # The offset-estimated run also solves the joint board + scene l2l (off by default in l2c).
+        r2x = l2c.run(
+            cal / "lidar_camera",
+            board,
+            rig_in,
+            config=l2c.L2CConfig(estimate_range_offset=est, l2l_scene=tag == "offset estimated"),
+        )
         times[f"l2c ({tag})"] = time.perf_counter() - t0
         target = {"offset estimated": "< 0.2 / 1", "offset known": "< 0.2 / 0.7", "offset ignored": "-"}[tag]
         for p in r2x.pairs:
@@ -176,6 +182,30 @@ def main() -> None:
         rows.append(
             ("l2l", "through the camera (two l2c results): deg / cm", f"{er:.3f} / {et * 100:.2f}", "-")
         )
+        js = ll.get("scene_icp")
+        if js is not None:
+            er, et = pose_error(np.array(js["matrix"]), T_t)
+            rows.append(
+                (
+                    "l2l",
+                    "joint: board planes + the lidar_camera scans' ground as ICP point-to-plane residuals "
+                    f"(variance x {js['scene_inflation']:.1f}, from their autocorrelation in 1 m cells), l2c's offsets: deg / cm",
+                    f"{er:.3f} / {et * 100:.2f}",
+                    "better than planes (not met: off by default)",
+                )
+            )
+        jg = ll.get("scene_ground")
+        if jg is not None:
+            er, et = pose_error(np.array(jg["matrix"]), T_t)
+            o = jg["range_offset_m"]
+            rows.append(
+                (
+                    "l2l",
+                    "joint: board planes + that ground as one more plane, range residuals, both offsets estimated: deg / cm (offsets boom / cabin cm)",
+                    f"{er:.3f} / {et * 100:.2f} ({o[0] * 100:.2f} / {o[1] * 100:.2f})",
+                    "better than planes (not met: off by default)",
+                )
+            )
 
     t0 = time.perf_counter()
     r3 = l2l.run(cal / "boom_sweep", r2.rig)
