@@ -136,6 +136,27 @@ def test_select_frames_spacing_and_short_sweeps(tiny_site):  # noqa: F811
     assert kept.tolist() == list(range(F))
 
 
+@pytest.mark.slow
+def test_full_ba_survey_agrees_with_two_step(tiny_site, tiny_prior, tiny_survey, tmp_path):  # noqa: F811
+    """``--ba full`` on the same site: the same DEM cells to well under the tiny preset's noise."""
+    from dataclasses import replace
+
+    r = sr.run(
+        tiny_site, tiny_site / "truth" / "rig.yaml", tiny_prior, tmp_path / "full", replace(FAST, ba="full")
+    )
+    assert r.summary["ba"] == "full"
+    a, b = tiny_survey.dem.elevation, r.dem.elevation
+    both = np.isfinite(a) & np.isfinite(b)
+    assert both.sum() > 0.8 * np.isfinite(a).sum()
+    truth = tiny_site / "truth" / "asbuilt.tif"
+    e2, ef = ev.evaluate(tiny_survey.out_dir, truth), ev.evaluate(r.out_dir, truth)
+    # The issue's bar for the two BAs: median errors within 0.05 cm of each other.
+    assert abs(ef["aligned"]["median_abs_cm"] - e2["aligned"]["median_abs_cm"]) < 0.05
+    assert abs(ef["median_abs_cm"] - e2["median_abs_cm"]) < 0.05
+    # Cell by cell they differ by well under either's error (0.07 against 0.25 cm, median).
+    assert np.median(np.abs(a[both] - b[both])) * 100 < 0.5 * e2["aligned"]["median_abs_cm"]
+
+
 def test_evaluate_separates_offset_from_shape(tmp_path):
     g = Grid(0.0, 0.0, 0.05, 120, 100)
     X, Y = g.centers()
