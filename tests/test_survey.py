@@ -95,6 +95,30 @@ def test_interpolate_poses_follows_the_swing():
     assert np.array_equal(Ti[used], T[used])
 
 
+def test_place_counts_the_readings_of_unused_frames():
+    """Placing a sweep of which only every third frame was refined: the same rigid placement as the
+    priors of all frames give the true poses (what the readings allow), not that of the used third."""
+    from inspect_cli.survey import ba
+    from inspect_cli.survey.ba_synthetic import make_problem
+
+    s = make_problem(frames=140, points=50, swing_range_deg=(-30.0, 30.0), seed=3)
+    T0, cov = s.problem.T_vehicle_left_init, s.problem.pose_prior_cov
+    t = np.arange(140) * 0.43
+    used = np.arange(0, 140, 3)  # the survey's every-third frame
+    T = T0.copy()  # as the BA leaves them: refined where used, the readings' pose elsewhere
+    T[used] = s.T_true[used]
+    best, _ = ba.settle_gauge(s.T_true, np.zeros((0, 3)), T0, cov)
+    placed, _ = sr._place(T, np.zeros((0, 3)), used, T0, cov, t)
+    only_used, _ = ba.settle_gauge(T, np.zeros((0, 3)), T0, cov)
+    err = np.array([pose_error(a, b) for a, b in zip(placed, best, strict=True)])
+    bad = np.array([pose_error(a, b) for a, b in zip(only_used, best, strict=True)])
+    # Over 1.3 deg the interpolated centres sit on chords, 0.3 mm inside the arc: the placement moves
+    # by 0.0006 deg / 0.5 mm, against the 2 / sqrt(140) = 0.17 deg that 140 readings allow.
+    assert err[:, 0].max() < 0.002 and err[:, 1].max() < 1.5e-3
+    # Left at their readings, the unused frames' priors drag the sweep (5 deg here).
+    assert bad[:, 0].max() > 10 * err[:, 0].max()
+
+
 def test_assign_cells_gives_each_cell_its_most_central_keyframes():
     """Three cameras looking down from 3 m, 0.6 m apart: each cell centre is measured from its nearest
     keyframe(s), exactly ``per_cell`` times, at the pixel of its centre."""

@@ -1083,8 +1083,8 @@ def run(
     if config.ba == "two-step":
         sel = np.flatnonzero(valid & (counts >= 3))
         res = ba.two_step(problem, bacfg, pose_points=sel if sel.size <= bacfg.pose_points else None)
+        T_ref, _ = _place(res.T_vehicle_left, np.zeros((0, 3)), kept, T_kin, cov, sweep.timestamps_s)
         timings["bundle_adjustment"] = time.perf_counter() - t0
-        T_ref = res.T_vehicle_left
         t0 = time.perf_counter()
         dense = _dense(sweep, images, rig, surface, kept, step, T_ref, config, roi)
         dobs = dense.obs
@@ -1118,9 +1118,8 @@ def run(
         t0 = time.perf_counter()
         full = BAProblem(L, rig.camera("right"), rig.T("T_right_left"), T_kin, cov, np.r_[X0, Xd0], allobs)
         res = ba.full_ba(full, bacfg)
+        T_ref, Xd = _place(res.T_vehicle_left, res.points[off:], kept, T_kin, cov, sweep.timestamps_s)
         timings["bundle_adjustment"] = time.perf_counter() - t0
-        T_ref = res.T_vehicle_left
-        Xd = res.points[off:]
         covd = res.point_cov[off:]
         inl_d = res.inlier[len(obs) :]
         rms = dict(res.rms_px)
@@ -1152,8 +1151,8 @@ def run(
     timings["dem"] = time.perf_counter() - t0
     valid_cells = np.isfinite(dem.elevation)
     area = float(valid_cells.sum() * config.cell_m**2)
-    # Frames not used (not chosen, blurred, collapsed) only had their readings: interpolate them.
-    T_out = interpolate_poses(T_ref, kept, sweep.timestamps_s)
+    # Frames not used (not chosen, blurred, collapsed): interpolated (by ``_place``).
+    T_out = T_ref.copy()
     summary = {
         "method": "multi-view",
         "ba": config.ba,
@@ -1223,6 +1222,22 @@ def _dense(sweep, images, rig, surface, kept, step, T, config, roi) -> Tracks:
         roi,
         "dense tracking",
     )
+
+
+def _place(
+    T: np.ndarray, X: np.ndarray, used: np.ndarray, T_kin: np.ndarray, cov: np.ndarray, t_s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The sweep moved rigidly to where every frame's joint readings put it, the unused frames included.
+
+    The bundle adjustment sees only the frames used (a third of the sweep): the others keep their
+    readings' poses, and its gauge step (``ba.settle_gauge``) lets those pull the whole sweep back
+    towards the readings of the used frames alone. But every frame's reading says where the sweep
+    is (2 deg each, so 140 of them fix the yaw to 0.17 deg, the used 47 to 0.29): with the unused
+    frames' poses interpolated from the refined ones, their readings count too.
+    """
+    from . import ba
+
+    return ba.settle_gauge(interpolate_poses(T, used, t_s), X, T_kin, cov)
 
 
 def _align_chain(T_track: np.ndarray, T_kin: np.ndarray, kept: np.ndarray) -> np.ndarray:

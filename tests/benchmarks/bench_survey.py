@@ -225,7 +225,7 @@ def _robust_md(results: dict) -> list[str]:
     clean = results.get("smooth-slope")
     true_b = set(r["blurred_true"])
     found = set(r["multi"]["survey"]["blurred_frames"])
-    used = set(r["multi"]["used_frames"])
+    used = set(r["multi"].get("used_frames", []))  # (absent in results from before frame selection)
     examined = r["multi"]["survey"].get("frames_examined")
     L = [
         "### Robustness: 10 % of frames motion-blurred, 5 % LiDAR dust, 2 degree swing encoder",
