@@ -14,6 +14,10 @@ from the previous solution turned by the IMU's angle change about the rig's boom
 Both LiDARs' range offsets are then re-estimated from the sweep's shared planar patches (transform, one
 plane per patch and the two offsets jointly, on the range residual of every point: the maximum-likelihood
 problem for noise along the rays), and the ICP runs again with them (see :func:`sweep_range_offsets`).
+
+:func:`refine_planes_scene_joint` solves the board-plane problem and the shared scene's point-to-plane ICP
+residuals in one cost (l2c calls it with ``L2CConfig.l2l_scene``; measured and not adopted, see
+docs/calibration.md).
 """
 
 from __future__ import annotations
@@ -637,6 +641,7 @@ def refine_planes_scene_joint(
     cell_m: float = 1.0,
     max_scene_points: int = 15000,
     iterations: int = 6,
+    seed: int = 0,
 ) -> JointSceneResult:
     """``T_b_a`` from board planes and the shared scene together: one cost, each part with its own weight.
 
@@ -663,7 +668,7 @@ def refine_planes_scene_joint(
     res_b, jac_b, unpack, npar = _planes_problem(points_a, points_b, T0_b_a, estimate_offsets)
     src = np.asarray(_pcd(scene_a).voxel_down_sample(voxel_m).points)
     if len(src) > max_scene_points:
-        src = src[np.random.default_rng(0).choice(len(src), max_scene_points, replace=False)]
+        src = src[np.random.default_rng(seed).choice(len(src), max_scene_points, replace=False)]
     tgt0 = np.asarray(_pcd(scene_b).voxel_down_sample(voxel_m).points)
     u_s = src / np.linalg.norm(src, axis=1, keepdims=True)
     u_t = tgt0 / np.linalg.norm(tgt0, axis=1, keepdims=True)
