@@ -411,6 +411,11 @@ def test_cli_survey_bad_method(tiny_site, tiny_prior, tmp_path):  # noqa: F811
     )
     assert r.exit_code == 1 and "--method" in r.output
     assert not (tmp_path / "o").exists()
+    base = ["survey", str(tiny_site), "--prior", str(tiny_prior), "-o", str(tmp_path / "o")]
+    for bad in ("-1", "nan"):
+        r = CliRunner().invoke(app, [*base, "--frame-step", bad])
+        assert r.exit_code == 1 and "--frame-step" in r.output
+    assert not (tmp_path / "o").exists()
 
 
 @pytest.mark.slow

@@ -27,6 +27,9 @@ def survey(
         "multi-view", help="multi-view (the sweep) | single-view (one stereo pair, SGBM)."
     ),
     cell: float = typer.Option(0.05, help="DEM cell edge, m."),
+    frame_step: float = typer.Option(
+        1.5, help="Use a frame every this many degrees of swing (0: every frame)."
+    ),
     force: bool = typer.Option(False, help="Replace OUT if it exists."),
     json_out: bool = typer.Option(
         False, "--json", help="Print survey.json's summary as one JSON object on stdout."
@@ -40,7 +43,7 @@ def survey(
         rig or site / "rig.yaml",
         prior,
         out,
-        SurveyConfig(method=method, ba=ba, cell_m=cell),
+        SurveyConfig(method=method, ba=ba, cell_m=cell, frame_step_deg=frame_step),
         force=force,
     )
     emit({k: v for k, v in r.summary.items() if k != "config"}, json_out, "survey")

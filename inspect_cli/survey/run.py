@@ -132,7 +132,7 @@ class SurveyConfig:
         if self.cell_m <= 0:
             raise ParameterError("--cell must be positive")
         if not np.isfinite(self.frame_step_deg) or self.frame_step_deg < 0:
-            raise ParameterError("frame_step_deg must be 0 (every frame) or a positive angle")
+            raise ParameterError("--frame-step must be 0 (every frame) or a positive angle in degrees")
 
 
 @dataclass(frozen=True)
