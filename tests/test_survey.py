@@ -72,6 +72,24 @@ def test_grid_points_one_point_per_cell_gives_the_centre():
     assert np.abs(z - (1.0 * X - 0.4 * Y + 0.5).ravel()).max() > 0.01
 
 
+def test_grid_points_keeps_a_step_sharp():
+    """A 10 cm bench riser through a 30 % slope, one point per cell: the cells beside the step fall back
+    to their own point (off by at most slope x half a cell) instead of a plane smeared across it."""
+    rng = np.random.default_rng(2)
+    g = Grid(0.0, 0.0, 0.05, 40, 20)
+    X, Y = g.centers()
+    xy = np.column_stack([X.ravel(), Y.ravel()]) + rng.uniform(-0.025, 0.025, (X.size, 2))
+
+    def f(x, y):
+        return 0.3 * x + np.where(x > 1.0, 0.1, 0.0)
+
+    dem = sr.grid_points(np.column_stack([xy, f(xy[:, 0], xy[:, 1])]), np.full(X.size, 0.0007), g)
+    err = np.abs(dem.elevation - f(X, Y))
+    assert err.max() <= 0.3 * 0.025 * np.sqrt(2) + 1e-9
+    # Away from the step the neighbourhood planes are exact.
+    assert np.all(err[np.abs(X - 1.0) > 0.1] < 1e-9)
+
+
 def test_interpolate_poses_follows_the_swing():
     """Frames left out are interpolated from their used neighbours: exact in rotation for a steady swing,
     the camera centre on the chord of the arc (extrapolated after the last used frame)."""

@@ -835,7 +835,12 @@ def assign_cells(
 
 
 def grid_points(
-    points: np.ndarray, sigma_z: np.ndarray, grid: Grid, min_count: int = 1, reach_cells: float = 0.75
+    points: np.ndarray,
+    sigma_z: np.ndarray,
+    grid: Grid,
+    min_count: int = 1,
+    reach_cells: float = 0.75,
+    breakline_m: float = 0.005,
 ) -> Dem:
     """DEM of a point cloud: bands elevation, sigma, count.
 
@@ -845,8 +850,11 @@ def grid_points(
     ``reach_cells`` cells). A plane rather than a mean, because a cell's elevation is the surface at
     its centre: on a 45 degree slope a point 2 cm off the centre is 2 cm off in height, and a cell
     often holds one or two points, not spread evenly. Only cells with ``min_count`` points of their
-    own get an elevation (the neighbours shape the plane, they do not extend the coverage); where
-    the neighbourhood's spread is degenerate the weighted mean of the cell's own points is used.
+    own get an elevation (the neighbours shape the plane, they do not extend the coverage). Where
+    the neighbourhood's spread is degenerate, or its points scatter about the plane by more than
+    ``breakline_m`` RMS (a step or a ridge runs through it: 5 mm is ten times the points' noise and
+    four times what a 1 m radius of curvature gives over the Gaussian's reach), the weighted mean
+    of the cell's own points is used instead.
     ``sigma`` is the formal one of the cell's own points, inflated by their scatter about their mean.
     """
     row, col, inside = grid.index(points[:, 0], points[:, 1])
@@ -869,6 +877,7 @@ def grid_points(
     # Neighbourhood sums, one pass per neighbour offset (9 passes over the points).
     M = np.zeros((n, 6))  # sw, swx, swy, swxx, swxy, swyy (x, y in cells)
     rhs = np.zeros((n, 3))
+    passes = []
     for di in (-1, 0, 1):
         for dj in (-1, 0, 1):
             r, c = row + di, col + dj
@@ -877,6 +886,7 @@ def grid_points(
             dx = (p[m, 0] - Xc[t]) / h
             dy = (p[m, 1] - Yc[t]) / h
             g = w[m] * np.exp(-0.5 * (dx * dx + dy * dy) / reach_cells**2)
+            passes.append((t, dx, dy, g, z[m]))
             for k, v in enumerate((g, g * dx, g * dy, g * dx * dx, g * dx * dy, g * dy * dy)):
                 M[:, k] += s(t, v)
             for k, v in enumerate((g * z[m], g * z[m] * dx, g * z[m] * dy)):
@@ -887,10 +897,18 @@ def grid_points(
     A = M[has][:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
     ev = np.linalg.eigvalsh(A)
     good = ev[:, 0] > 1e-3 * np.maximum(ev[:, 2], 1e-300)
-    sol = np.linalg.solve(A[good], rhs[has][good][..., None])[..., 0]
-    e = elev[has]
-    e[good] = sol[:, 0]
-    elev[has] = e
+    coef = np.full((n, 3), np.nan)
+    idx = np.flatnonzero(has)[good]
+    coef[idx] = np.linalg.solve(A[good], rhs[has][good][..., None])[..., 0]
+    # Where the neighbourhood is not a plane (a trench wall, a bench riser: a breakline through it) its
+    # plane would smear the step into the cells beside it; there the cell's own points decide.
+    r2 = np.zeros(n)
+    for t, dx, dy, g, zz in passes:
+        r2 += s(t, g * (zz - coef[t, 0] - coef[t, 1] * dx - coef[t, 2] * dy) ** 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(r2 / M[:, 0])
+    planar = np.isfinite(coef[:, 0]) & (rms <= breakline_m)
+    elev[planar] = coef[planar, 0]
     sz = np.where(sw_own > 0, np.sqrt(1.0 / np.where(sw_own > 0, sw_own, 1)), np.nan)
     var = s(cell, w * z * z) / np.where(sw_own > 0, sw_own, 1) - mean**2
     sig = np.sqrt(sz**2 + np.maximum(var, 0) / np.maximum(cnt, 1))
