@@ -165,17 +165,49 @@ def test_assign_cells_gives_each_cell_its_most_central_keyframes():
 
 
 def test_select_frames_spacing_and_short_sweeps(tiny_site):  # noqa: F811
-    """Frames every ``frame_step_deg``; a spacing longer than the sweep still leaves three frames."""
+    """A frame at every ``frame_step_deg`` of (smoothed) swing travel, the first and last always; a
+    spacing longer than the sweep still leaves three frames; 0 keeps every frame."""
     rig = load_rig(tiny_site / "truth" / "rig.yaml")
     sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
-    step = sr._swing_step_deg(sweep.readings_deg)
+    travel = sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
     F = len(sweep)
-    _, kept, blurred, examined = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=2 * step), step)
-    assert not blurred.size and kept.tolist() == list(range(0, F, 2)) and examined == len(kept)
-    _, kept, _, _ = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=1000.0), step)
-    assert kept.tolist() == list(range(0, F, (F - 1) // 2))
-    _, kept, _, _ = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=0.0), step)
+    # The readings are 2 deg noisy per frame; the smoothed travel is monotonic and spans the readings'
+    # range to within the end readings' noise.
+    sw = sweep.readings_deg[:, 0]
+    assert np.all(np.diff(travel) > 0) and abs(travel[-1] - abs(sw[-1] - sw[0])) < 3 * 2.0
+    per = float(np.median(np.diff(travel)))
+    cfg = sr.SurveyConfig(frame_step_deg=2.5 * per)
+    _, kept, blurred, examined = sr.select_frames(sweep, 0, cfg)
+    assert not blurred.size and examined == len(kept)
+    assert kept[0] == 0 and kept[-1] == F - 1
+    gaps = np.diff(travel[kept])
+    # Each chosen frame is the first at or past its mark: gaps within one frame's travel of the step.
+    assert np.all(gaps[:-1] <= cfg.frame_step_deg + np.diff(travel).max() + 1e-9)
+    assert np.all(gaps[:-1] >= cfg.frame_step_deg - np.diff(travel).max() - 1e-9)
+    _, kept, _, _ = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=1000.0))
+    assert kept.tolist() == [0, (F - 1) // 2, F - 1] or kept.tolist() == [0, F // 2, F - 1]
+    _, kept, _, _ = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=0.0))
     assert kept.tolist() == list(range(F))
+
+
+def test_survey_on_every_other_frame(tiny_site, tiny_prior, tiny_survey, tmp_path):  # noqa: F811
+    """The tiny sweep with a frame every two frames' travel: the survey still works, poses.csv says which
+    frames were refined, and the error stays at the every-frame survey's level."""
+    from dataclasses import replace
+
+    rig = load_rig(tiny_site / "truth" / "rig.yaml")
+    sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
+    per = float(np.median(np.diff(sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s))))
+    cfg = replace(FAST, frame_step_deg=2 * per)
+    r = sr.run(tiny_site, tiny_site / "truth" / "rig.yaml", tiny_prior, tmp_path / "o", cfg)
+    assert r.summary["frames_used"] < r.summary["frames"]
+    rows = list(csv.DictReader(open(tmp_path / "o" / "poses.csv")))
+    src = [x["source"] for x in rows]
+    assert len(rows) == r.summary["frames"] and src.count("refined") == r.summary["frames_used"]
+    assert set(src) == {"refined", "interpolated"} and src[0] == src[-1] == "refined"
+    e = ev.evaluate(tmp_path / "o", tiny_site / "truth" / "asbuilt.tif")
+    e1 = ev.evaluate(tiny_survey.out_dir, tiny_site / "truth" / "asbuilt.tif")
+    assert e["aligned"]["median_abs_cm"] < 2 * e1["aligned"]["median_abs_cm"]
 
 
 @pytest.mark.slow
@@ -451,15 +483,14 @@ def test_blurred_frames_are_detected_and_dropped(tmp_path, tiny_prior):
     # Every other frame: a blurred one is replaced by a sharp neighbour, never used.
     rig = load_rig(site / "truth" / "rig.yaml")
     sweep = sr.load_sweep(sr.load_site(site), rig)
-    step = sr._swing_step_deg(sweep.readings_deg)
-    cfg = sr.SurveyConfig(frame_step_deg=2 * step)
-    images, kept, blurred, examined = sr.select_frames(sweep, 0, cfg, step)
+    travel = sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
+    cfg = sr.SurveyConfig(frame_step_deg=1.5 * float(np.median(np.diff(travel))))
+    images, kept, blurred, examined = sr.select_frames(sweep, 0, cfg)
     assert set(blurred) <= set(truth) and not set(kept) & set(truth)
     assert sorted(images.left) == kept.tolist()
-    for k in range(0, 12, 2):
-        assert k in kept or k in blurred
-        if k in blurred:
-            assert (k + 1 in kept) or (k - 1 in kept) or {k - 1, k + 1} & set(blurred)
-    assert examined == len(kept) + len(blurred) > 6
+    # Every frame decoded is either used or reported blurred, and some blurred frame was met.
+    assert examined == len(kept) + len(blurred) and len(blurred) >= 1
+    # No two used frames further apart than the spacing allows once a blurred one is skipped.
+    assert np.diff(travel[kept]).max() <= 3 * cfg.frame_step_deg
     e = ev.evaluate(tmp_path / "out", site / "truth" / "asbuilt.tif")
     assert e["aligned"]["median_abs_cm"] < 1.5

@@ -602,7 +602,9 @@ def refine_points(
                 nb = np.bincount(idx, (s2 > clean_sigma**2) | ~front, minlength=P)
                 big += nb
                 # A point without a residual beyond ``clean_sigma`` has no outlier to be brought clear
-                # of: it takes a plain Gauss-Newton step now (and then leaves the robust phase).
+                # of: it takes a plain Gauss-Newton step now (and then leaves the robust phase). Counted
+                # within this chunk of observations: a point split across two chunks may get IRLS
+                # weights in one and gate weights in the other for this pass; the passes after mend it.
                 dirty = nb[idx] > 0
                 w[dirty] = _robust_weight(s2[dirty], loss, loss_scale)[0] * front[dirty]
             for j, (a, b) in enumerate(_UPPER):

@@ -222,13 +222,13 @@ def load_sweep(site: Site, rig: Rig, min_frames: int = 3) -> Sweep:
 
 @dataclass(frozen=True)
 class Images:
-    """Every kept frame's stereo pair at the tracking resolution, decoded once.
+    """The stereo pairs of the frames the survey uses, at the tracking resolution, decoded once.
 
-    The sweep is decoded in one pass (two threads: ``cv2.imread`` and ``cv2.pyrDown`` release the
-    GIL) and only pyramid level ``level`` is held, as float32: a quarter of the pixels of the
-    standard preset's 1280x720 images, 0.9 MB per image, 260 MB for its 280. The tracking and
-    dense passes build the coarser levels from it when they need them; the full-resolution images
-    are never held and never decoded twice.
+    Decoded in one pass (two threads: ``cv2.imread`` and ``cv2.pyrDown`` release the GIL), only
+    pyramid level ``level`` held, as float32: a quarter of the pixels of the standard preset's
+    1280x720 images, 0.9 MB per image, ~85 MB for the ~47 pairs a standard sweep uses. The tracking
+    and dense passes build the coarser levels from it when they need them; the full-resolution
+    images are never held and never decoded twice.
     """
 
     level: int
@@ -270,15 +270,34 @@ def decode(sweep: Sweep, frames: np.ndarray, level: int, threads: int = 2) -> Im
     return Images(level, left, right)
 
 
+def swing_travel_deg(readings_deg: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """Swing travelled up to each frame (degrees, 0 at the first), from the readings smoothed in time.
+
+    The encoder's 2 deg per reading is far more than the swing between frames (0.4 deg), so the
+    readings are smoothed by a low-order polynomial in time (degree a third of the frames, at most 5:
+    an eased start and stop, a reversal) before the travel is summed.
+    """
+    s = np.asarray(readings_deg, float)[:, 0]
+    F = len(s)
+    if F < 2:
+        return np.zeros(F)
+    t = np.asarray(t_s, float)
+    deg = int(min(5, max(1, (F - 1) // 3)))
+    fit = np.polynomial.Polynomial.fit(t, s, deg) if np.ptp(t) > 0 else None
+    sm = fit(t) if fit is not None else np.linspace(s[0], s[-1], F)
+    return np.r_[0.0, np.cumsum(np.abs(np.diff(sm)))]
+
+
 def select_frames(
-    sweep: Sweep, level: int, config: SurveyConfig, step_deg: float
+    sweep: Sweep, level: int, config: SurveyConfig
 ) -> tuple[Images, np.ndarray, np.ndarray, int]:
     """Decode the frames the survey uses and drop the motion-blurred ones.
 
-    A frame every ``config.frame_step_deg`` of swing is decoded and scored (variance of the
-    Laplacian against the local median of the frames chosen, 15 of them, so that texture changing
-    along the sweep is not taken for blur). A blurred frame is replaced by its nearest neighbour
-    (within half the spacing) that is sharp by the same measure.
+    A frame at every ``config.frame_step_deg`` of swing travel (``swing_travel_deg``; the first and
+    the last frame always, and at least three) is decoded and scored (variance of the Laplacian
+    against the local median of the frames chosen, 15 of them, so that texture changing along the
+    sweep is not taken for blur). A blurred frame is replaced by its nearest neighbour within half
+    the gap to the next chosen frames that is sharp by the same measure.
 
     Returns
     -------
@@ -288,10 +307,14 @@ def select_frames(
     from scipy.ndimage import median_filter
 
     F = len(sweep)
-    stride = 1 if config.frame_step_deg <= 0 else max(1, int(round(config.frame_step_deg / step_deg)))
-    # A short sweep keeps at least three frames of its own.
-    stride = min(stride, max(1, (F - 1) // 2))
-    chosen = np.arange(0, F, stride)
+    if config.frame_step_deg <= 0:
+        chosen = np.arange(F)
+    else:
+        travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
+        marks = np.arange(0.0, travel[-1], config.frame_step_deg)
+        chosen = np.unique(np.r_[np.searchsorted(travel, marks).clip(0, F - 1), F - 1])
+        if len(chosen) < 3:  # a short sweep keeps at least three frames of its own
+            chosen = np.unique(np.round(np.linspace(0, F - 1, min(3, F))).astype(np.int64))
     images = decode(sweep, chosen, level, config.threads)
     blur_level = max(0, 1 - level)
     scores = np.array([tk.blur_score(images.left[int(k)], blur_level) for k in chosen])
@@ -301,9 +324,10 @@ def select_frames(
     blurred = set(chosen[bad].tolist())
     examined = len(chosen)
     taken = set(chosen.tolist())
-    offsets = [d for a in range(1, stride // 2 + 1) for d in (a, -a)]
-    for k, thr in zip(chosen[bad], need[bad], strict=True):
-        for c in (int(k) + d for d in offsets):
+    # Half the gap to the nearer chosen neighbour: how far a replacement may be.
+    gap = np.minimum(np.diff(np.r_[-F, chosen]), np.diff(np.r_[chosen, 2 * F]))
+    for k, thr, half in zip(chosen[bad], need[bad], gap[bad] // 2, strict=True):
+        for c in (int(k) + d for a in range(1, int(half) + 1) for d in (a, -a)):
             if not 0 <= c < F or c in taken:
                 continue
             taken.add(c)
@@ -360,12 +384,6 @@ def _roi(config: SurveyConfig, site: Site, prior: Dem) -> tuple[float, float, fl
     return (g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m)
 
 
-def _swing_step_deg(readings_deg: np.ndarray) -> float:
-    """Median swing per frame, from a straight-line fit (the per-reading noise is 2 degrees)."""
-    s = readings_deg[:, 0]
-    k = np.arange(len(s))
-    slope = np.polyfit(k, s, 1)[0] if len(s) > 1 else 1.0
-    return max(abs(float(slope)), 1e-3)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1038,11 +1056,10 @@ def run(
 
     # The frames used, decoded once; blurred ones dropped.
     t0 = time.perf_counter()
-    step = _swing_step_deg(sweep.readings_deg)
     # One level below full resolution separates blurred from sharp frames best at both presets
     # (measured: blurred <= 0.46 x, sharp >= 0.75 x the median at 1280 px; 0.27 x vs 0.85 x at 320 px).
     level = klt_for(config.klt, rig.camera("left"), config.track_width_px).finest_level
-    images, kept, blurred, examined = select_frames(sweep, level, config, step)
+    images, kept, blurred, examined = select_frames(sweep, level, config)
     if blurred.size:
         log.warning("dropping %d motion-blurred frame(s): %s", blurred.size, blurred.tolist())
     if kept.size < 3:
@@ -1050,7 +1067,8 @@ def run(
             f"{sweep.frames_csv}: only {kept.size} sharp frame(s) among the {examined} examined; a survey needs at least 3"
         )
     # Swing between used frames (the plans below count in used frames).
-    step = step * max(1.0, float(np.median(np.diff(kept)))) if kept.size > 1 else step
+    travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
+    step = max(float(np.median(np.diff(travel[kept]))), 1e-3) if kept.size > 1 else 1.0
     # Decoding and the blur check are one step: each replacement of a blurred frame is decoded on demand.
     timings["decode"] = time.perf_counter() - t0
 
@@ -1088,6 +1106,10 @@ def run(
         log.warning("dropping %d frame(s) where tracking collapsed: %s", collapsed.size, collapsed.tolist())
         obs = obs.subset(~np.isin(obs.frame, collapsed))
         kept = np.setdiff1d(kept, collapsed)
+        if kept.size < 3:
+            raise DegenerateCaptureError(
+                f"{sweep.frames_csv}: tracking collapsed in all but {kept.size} frame(s); a survey needs at least 3"
+            )
     bacfg = ba.BAConfig(backend=config.ba_backend, seed=config.seed)
     # Points start from the tracking poses, moved rigidly onto the joint readings' poses on average
     # (the readings fix the absolute placement; the tracked chain the relative one).
@@ -1138,7 +1160,9 @@ def run(
         res = ba.full_ba(full, bacfg)
         T_ref, Xd = _place(res.T_vehicle_left, res.points[off:], kept, T_kin, cov, sweep.timestamps_s)
         timings["bundle_adjustment"] = time.perf_counter() - t0
-        covd = res.point_cov[off:]
+        # The placement is a rigid motion: the points' covariances turn with it.
+        G = (T_ref[kept[0]] @ invert(res.T_vehicle_left[kept[0]]))[:3, :3]
+        covd = G @ res.point_cov[off:] @ G.T
         inl_d = res.inlier[len(obs) :]
         rms = dict(res.rms_px)
         rms["dense"] = res.rms_px.get("points")

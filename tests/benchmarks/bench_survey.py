@@ -278,7 +278,7 @@ def write_md(results: dict, path: Path) -> None:
         "Standard preset (140 stereo frames, 1280x720, swing -30..30 deg, swing encoder 2 deg per reading), true rig as the",
         "calibrated one, elevation error against truth/asbuilt.tif on the survey DEM's valid 5 cm cells, in cm.",
         "Reproduce: `.venv/bin/python tests/benchmarks/bench_survey.py`. Each survey ran as its own process on a",
-        "2-core machine shared with other jobs, so wall times are upper bounds.",
+        "2-core machine; wall times on this machine vary between runs (docs/survey.md gives repeats and load).",
         "",
         "### Table II layout: median absolute error / standard deviation (cm)",
         "",
