@@ -740,8 +740,12 @@ def _plan(
     for r in refs:
         i = pos[int(r)]
         if view_deg is not None:
-            offs = sorted({int(np.sign(a)) * max(1, int(round(abs(a) / step_deg))) for a in view_deg})
-            tg = [int(kept[i + o]) for o in offs if 0 <= i + o < len(kept)]
+            offs = {int(np.sign(a)) * max(1, int(round(abs(a) / step_deg))) for a in view_deg}
+            if r in (refs[0], refs[-1]):
+                # The ground at the outer edge of the sweep's first and last images leaves the view
+                # within a few degrees: the neighbouring used frames give it its third view.
+                offs |= {1, -1}
+            tg = [int(kept[i + o]) for o in sorted(offs) if 0 <= i + o < len(kept)]
         else:
             w = max(1, int(round(window_deg / step_deg)))
             tg = [int(k) for k in kept[i + 1 : i + 1 + w]]
@@ -870,9 +874,10 @@ def grid_points(
     often holds one or two points, not spread evenly. Only cells with ``min_count`` points of their
     own get an elevation (the neighbours shape the plane, they do not extend the coverage). Where
     the neighbourhood's spread is degenerate, or its points scatter about the plane by more than
-    ``breakline_m`` RMS (a step or a ridge runs through it: 5 mm is ten times the points' noise and
-    four times what a 1 m radius of curvature gives over the Gaussian's reach), the weighted mean
-    of the cell's own points is used instead.
+    ``breakline_m`` RMS or three times their own sigma (a step or a ridge runs through it: 5 mm is
+    ten times the survey's dense points' noise and four times what a 1 m radius of curvature gives
+    over the Gaussian's reach), the cell's own points decide: their plane with 3 or more points,
+    else their weighted mean.
     ``sigma`` is the formal one of the cell's own points, inflated by their scatter about their mean.
     """
     row, col, inside = grid.index(points[:, 0], points[:, 1])
@@ -892,40 +897,55 @@ def grid_points(
     cnt = np.bincount(cell, minlength=n).astype(float)
     sw_own = s(cell, w)
     mean = np.where(sw_own > 0, s(cell, w * z) / np.where(sw_own > 0, sw_own, 1), np.nan)
-    # Neighbourhood sums, one pass per neighbour offset (9 passes over the points).
-    M = np.zeros((n, 6))  # sw, swx, swy, swxx, swxy, swyy (x, y in cells)
-    rhs = np.zeros((n, 3))
-    passes = []
-    for di in (-1, 0, 1):
-        for dj in (-1, 0, 1):
-            r, c = row + di, col + dj
-            m = (r >= 0) & (r < grid.ny) & (c >= 0) & (c < grid.nx)
-            t = (r * grid.nx + c)[m]
-            dx = (p[m, 0] - Xc[t]) / h
-            dy = (p[m, 1] - Yc[t]) / h
-            g = w[m] * np.exp(-0.5 * (dx * dx + dy * dy) / reach_cells**2)
-            passes.append((t, dx, dy, g, z[m]))
+    s2 = sigma_z[ok] ** 2
+
+    def neighbours():
+        """(target cell, dx, dy in cells, weight, point index) for each of the 9 neighbour offsets."""
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                r, c = row + di, col + dj
+                m = np.flatnonzero((r >= 0) & (r < grid.ny) & (c >= 0) & (c < grid.nx))
+                t = (r * grid.nx + c)[m]
+                dx = (p[m, 0] - Xc[t]) / h
+                dy = (p[m, 1] - Yc[t]) / h
+                g = w[m] * np.exp(-0.5 * (dx * dx + dy * dy) / reach_cells**2)
+                yield di == dj == 0, t, dx, dy, g, m
+
+    def planes(M, rhs, rows):
+        """Plane coefficients (n, 3) from the sums, NaN where the spread is degenerate or not in ``rows``."""
+        A = M[rows][:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
+        ev = np.linalg.eigvalsh(A)
+        good = ev[:, 0] > 1e-3 * np.maximum(ev[:, 2], 1e-300)
+        coef = np.full((n, 3), np.nan)
+        idx = np.flatnonzero(rows)[good]
+        coef[idx] = np.linalg.solve(A[good], rhs[rows][good][..., None])[..., 0]
+        return coef
+
+    # Neighbourhood sums (and the cell's own points' sums, for the fallback).
+    M, rhs = np.zeros((n, 6)), np.zeros((n, 3))  # M: sw, swx, swy, swxx, swxy, swyy (x, y in cells)
+    M0, rhs0 = np.zeros((n, 6)), np.zeros((n, 3))
+    for own, t, dx, dy, g, m in neighbours():
+        for acc, ra in ((M, rhs), (M0, rhs0)) if own else ((M, rhs),):
             for k, v in enumerate((g, g * dx, g * dy, g * dx * dx, g * dx * dy, g * dy * dy)):
-                M[:, k] += s(t, v)
+                acc[:, k] += s(t, v)
             for k, v in enumerate((g * z[m], g * z[m] * dx, g * z[m] * dy)):
-                rhs[:, k] += s(t, v)
+                ra[:, k] += s(t, v)
     has = cnt >= max(min_count, 1)
+    coef = planes(M, rhs, has)
+    # Where the neighbourhood is not a plane (a trench wall, a bench riser: a breakline through it) its
+    # plane would smear the step into the cells beside it; there the cell's own points decide. "Not a
+    # plane": its points scatter about it by more than ``breakline_m`` or three times their own noise.
+    r2, e2 = np.zeros(n), np.zeros(n)
+    for _, t, dx, dy, g, m in neighbours():
+        r2 += s(t, g * (z[m] - coef[t, 0] - coef[t, 1] * dx - coef[t, 2] * dy) ** 2)
+        e2 += s(t, g * s2[m])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms, noise = np.sqrt(r2 / M[:, 0]), np.sqrt(e2 / M[:, 0])
+    planar = np.isfinite(coef[:, 0]) & (rms <= np.maximum(breakline_m, 3 * noise))
+    own = planes(M0, rhs0, has & ~planar & (cnt >= 3))
     elev = np.full(n, np.nan)
     elev[has] = mean[has]
-    A = M[has][:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
-    ev = np.linalg.eigvalsh(A)
-    good = ev[:, 0] > 1e-3 * np.maximum(ev[:, 2], 1e-300)
-    coef = np.full((n, 3), np.nan)
-    idx = np.flatnonzero(has)[good]
-    coef[idx] = np.linalg.solve(A[good], rhs[has][good][..., None])[..., 0]
-    # Where the neighbourhood is not a plane (a trench wall, a bench riser: a breakline through it) its
-    # plane would smear the step into the cells beside it; there the cell's own points decide.
-    r2 = np.zeros(n)
-    for t, dx, dy, g, zz in passes:
-        r2 += s(t, g * (zz - coef[t, 0] - coef[t, 1] * dx - coef[t, 2] * dy) ** 2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.sqrt(r2 / M[:, 0])
-    planar = np.isfinite(coef[:, 0]) & (rms <= breakline_m)
+    elev[np.isfinite(own[:, 0])] = own[np.isfinite(own[:, 0]), 0]
     elev[planar] = coef[planar, 0]
     sz = np.where(sw_own > 0, np.sqrt(1.0 / np.where(sw_own > 0, sw_own, 1)), np.nan)
     var = s(cell, w * z * z) / np.where(sw_own > 0, sw_own, 1) - mean**2
