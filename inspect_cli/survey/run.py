@@ -270,22 +270,28 @@ def decode(sweep: Sweep, frames: np.ndarray, level: int, threads: int = 2) -> Im
     return Images(level, left, right)
 
 
-def swing_travel_deg(readings_deg: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+def swing_travel_deg(readings_deg: np.ndarray, t_s: np.ndarray, sigma_deg: float = 2.0) -> np.ndarray:
     """Swing travelled up to each frame (degrees, 0 at the first), from the readings smoothed in time.
 
-    The encoder's 2 deg per reading is far more than the swing between frames (0.4 deg), so the
-    readings are smoothed by a low-order polynomial in time (degree a third of the frames, at most 5:
-    an eased start and stop, a reversal) before the travel is summed.
+    The encoder's ``sigma_deg`` (2 deg) per reading is far more than the swing between frames (0.4
+    deg), so the readings are smoothed by a polynomial in time before the travel is summed: the
+    lowest degree (1 to 5: an eased start and stop, a reversal) whose residual RMS is within 1.25
+    times the encoder's noise.
     """
     s = np.asarray(readings_deg, float)[:, 0]
     F = len(s)
     if F < 2:
         return np.zeros(F)
     t = np.asarray(t_s, float)
-    deg = int(min(5, max(1, (F - 1) // 3)))
-    fit = np.polynomial.Polynomial.fit(t, s, deg) if np.ptp(t) > 0 else None
-    sm = fit(t) if fit is not None else np.linspace(s[0], s[-1], F)
-    return np.r_[0.0, np.cumsum(np.abs(np.diff(sm)))]
+    if np.ptp(t) <= 0:
+        return np.r_[0.0, np.cumsum(np.abs(np.diff(np.linspace(s[0], s[-1], F))))]
+    # The lowest degree that explains the readings down to their noise: a higher one would follow
+    # the noise and add its wiggles to the travel (on 20 frames, degree 5 chose 13 frames, not 8).
+    for deg in range(1, min(5, F - 2) + 1):
+        fit = np.polynomial.Polynomial.fit(t, s, deg)
+        if np.sqrt(np.mean((s - fit(t)) ** 2)) <= 1.25 * sigma_deg:
+            break
+    return np.r_[0.0, np.cumsum(np.abs(np.diff(fit(t))))]
 
 
 def select_frames(
