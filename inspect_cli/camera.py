@@ -124,16 +124,24 @@ class Camera:
         s = np.where(r > 1e-12, thd / np.maximum(r, 1e-12), 1.0)
         return x * s, y * s
 
-    def undistort_normalized(self, uv: np.ndarray) -> np.ndarray:
-        """Normalised image coordinates ``(N, 2)`` (x/z, y/z) of pixels ``(N, 2)``: the inverse of ``project``."""
-        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 1, 2)
+    def undistort_normalized(self, uv: np.ndarray, iterations: int | None = None) -> np.ndarray:
+        """Normalised image coordinates ``(N, 2)`` (x/z, y/z) of pixels ``(N, 2)``: the inverse of ``project``.
+
+        ``iterations`` (radtan only): a fixed number of OpenCV's fixed-point rounds instead of
+        iterating to 1e-12 -- half the time on millions of pixels, enough for a start value.
+        """
+        uv = np.ascontiguousarray(uv, dtype=np.float64).reshape(-1, 1, 2)
         if self.distortion_model == "equidistant":
             out = cv2.fisheye.undistortPoints(uv, self.K, self.D)
         elif self.distortion_model == "none":
             out = cv2.undistortPoints(uv, self.K, np.zeros(5))
         else:
             # Many iterations: the default 5 leaves ~0.1 px error at the corners of a wide lens.
-            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+            crit = (
+                (cv2.TERM_CRITERIA_COUNT, iterations, 0.0)
+                if iterations
+                else (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+            )
             out = cv2.undistortPoints(uv, self.K, self.D, R=None, P=None, criteria=crit)
         return out.reshape(-1, 2)
 

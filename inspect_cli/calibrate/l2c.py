@@ -307,6 +307,31 @@ def from_rotvec_inv(R: np.ndarray) -> np.ndarray:
     return rotvec(R)
 
 
+def _board_frame(
+    points_lidar: np.ndarray, T_cam_board: np.ndarray, T_cam_lidar: np.ndarray, board: Board, margin_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``T_board_lidar``, the scan points in the predicted board frame ``(N, 3)``, and whether each
+    one's ray meets the board's plane inside its outline grown by ``margin_m``.
+
+    The outline test uses where each *ray* meets the predicted plane, not the noisy point: a point's
+    range noise also moves it in-plane (at oblique incidence), so testing the point would keep, near
+    the edges, mostly the points whose noise pulled them towards the sensor -- a range-correlated
+    selection that biased the range offset by +0.6 to +1.2 cm on simulated captures.
+    """
+    T_board_lidar = invert(T_cam_board) @ T_cam_lidar
+    q = points_lidar @ T_board_lidar[:3, :3].T + T_board_lidar[:3, 3]
+    o_b = T_board_lidar[:3, 3]
+    u_b = q - o_b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_hit = -o_b[2] / u_b[:, 2]
+    q_ray = o_b + u_b * s_hit[:, None]
+    ol = board.outline_m()
+    x0, y0 = ol[:, 0].min() - margin_m, ol[:, 1].min() - margin_m
+    x1, y1 = ol[:, 0].max() + margin_m, ol[:, 1].max() + margin_m
+    inside = (q_ray[:, 0] > x0) & (q_ray[:, 0] < x1) & (q_ray[:, 1] > y0) & (q_ray[:, 1] < y1) & (s_hit > 0)
+    return T_board_lidar, q, inside
+
+
 def select_board_points(
     points_lidar: np.ndarray,
     T_cam_board: np.ndarray,
@@ -324,21 +349,7 @@ def select_board_points(
     """
     import open3d as o3d
 
-    T_board_lidar = invert(T_cam_board) @ T_cam_lidar
-    q = points_lidar @ T_board_lidar[:3, :3].T + T_board_lidar[:3, 3]
-    # The outline test uses where each *ray* meets the predicted plane, not the noisy point: a point's
-    # range noise also moves it in-plane (at oblique incidence), so testing the point would keep, near
-    # the edges, mostly the points whose noise pulled them towards the sensor -- a range-correlated
-    # selection that biased the range offset by +0.6 to +1.2 cm on simulated captures.
-    o_b = T_board_lidar[:3, 3]
-    u_b = q - o_b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_hit = -o_b[2] / u_b[:, 2]
-    q_ray = o_b + u_b * s_hit[:, None]
-    ol = board.outline_m()
-    x0, y0 = ol[:, 0].min() - margin_m, ol[:, 1].min() - margin_m
-    x1, y1 = ol[:, 0].max() + margin_m, ol[:, 1].max() + margin_m
-    inside = (q_ray[:, 0] > x0) & (q_ray[:, 0] < x1) & (q_ray[:, 1] > y0) & (q_ray[:, 1] < y1) & (s_hit > 0)
+    T_board_lidar, q, inside = _board_frame(points_lidar, T_cam_board, T_cam_lidar, board, margin_m)
     m = (np.abs(q[:, 2]) < plane_tol_m) & inside
     cand = points_lidar[m]
     if len(cand) < 10:
@@ -380,17 +391,7 @@ def scene_points(
     A point is dropped when it lies within ``margin_m`` of the board's plane and its ray meets that plane
     within the outline grown by ``margin_m`` (the board, its edges and mixed returns at its rim).
     """
-    T_board_lidar = invert(T_cam_board) @ T_cam_lidar
-    q = points_lidar @ T_board_lidar[:3, :3].T + T_board_lidar[:3, 3]
-    o_b = T_board_lidar[:3, 3]
-    u_b = q - o_b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_hit = -o_b[2] / u_b[:, 2]
-    q_ray = o_b + u_b * s_hit[:, None]
-    ol = board.outline_m()
-    x0, y0 = ol[:, 0].min() - margin_m, ol[:, 1].min() - margin_m
-    x1, y1 = ol[:, 0].max() + margin_m, ol[:, 1].max() + margin_m
-    inside = (q_ray[:, 0] > x0) & (q_ray[:, 0] < x1) & (q_ray[:, 1] > y0) & (q_ray[:, 1] < y1) & (s_hit > 0)
+    _, q, inside = _board_frame(points_lidar, T_cam_board, T_cam_lidar, board, margin_m)
     return points_lidar[~(inside & (np.abs(q[:, 2]) < margin_m))]
 
 

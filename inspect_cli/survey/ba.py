@@ -20,7 +20,6 @@ import logging
 import time
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import scipy.linalg
 
@@ -305,11 +304,7 @@ def _undistort_start(cam: Camera, uv: np.ndarray) -> np.ndarray:
     """
     if cam.distortion_model != "radtan" or len(uv) == 0:
         return undistort_fast(cam, uv, iterations=2)
-    crit = (cv2.TERM_CRITERIA_COUNT, 8, 0.0)
-    out = cv2.undistortPoints(
-        np.ascontiguousarray(uv, np.float64).reshape(-1, 1, 2), cam.K, cam.D, criteria=crit
-    )
-    return out.reshape(-1, 2)
+    return cam.undistort_normalized(uv, iterations=8)
 
 
 def camera_from_vehicle(

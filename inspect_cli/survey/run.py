@@ -390,8 +390,6 @@ def _roi(config: SurveyConfig, site: Site, prior: Dem) -> tuple[float, float, fl
     return (g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m)
 
 
-
-
 # --------------------------------------------------------------------------------------------
 # Tracking over the sweep
 
@@ -783,20 +781,13 @@ def _fast_fn(config: SurveyConfig, cam):
 
 
 def _dense_fn(config: SurveyConfig, cam, cells: dict[int, np.ndarray]):
-    """Patch centres of each dense keyframe: its cells' centres (``cells[j]``, pixels), where textured."""
+    """Patch centres of each dense keyframe: its cells' centres (``cells[j]``, pixels, already at least a
+    patch and its margin inside the image: ``assign_cells``), where textured."""
     klt = klt_for(config.dense_klt, cam, config.track_width_px)
     scale = 2**klt.finest_level
-    border = (klt.half_px + 4) * scale
 
     def fn(j, img, T):
         uv = cells.get(int(j), np.zeros((0, 2)))
-        inside = (
-            (uv[:, 0] >= border)
-            & (uv[:, 0] < cam.width - border)
-            & (uv[:, 1] >= border)
-            & (uv[:, 1] < cam.height - border)
-        )
-        uv = uv[inside]
         if not len(uv):
             return uv
         # Texture measured over one patch at the tracking level.
