@@ -405,7 +405,7 @@ class _Ref:
     targets: set
     last_uv: np.ndarray
     last_ok: np.ndarray
-    rays: tk.RefRays
+    tangent: tk.TangentPoints
     X_stereo: np.ndarray | None = None
 
 
@@ -559,7 +559,7 @@ def track_sweep(
         for cam_i, (cam, pyr, Tj) in enumerate(((L, pyr_l, T[j]), (Rc, pyr_r, T[j] @ T_lr))):
             if j == ref.frame and cam_i == 0:
                 continue
-            uv_p, A, _, ok = tk.predict(surface, ref.rays, cam, Tj, points=ref.X)
+            uv_p, A, ok = tk.predict_tangent(ref.tangent, cam, Tj)
             ok &= tk.in_image(cam, uv_p, margin)
             idx = np.flatnonzero(ok)
             if idx.size == 0:
@@ -674,7 +674,7 @@ def track_sweep(
                         set(targets.get(j, [])) | {j},
                         uv.copy(),
                         np.ones(len(uv), bool),
-                        rays,
+                        tk.tangent_points(surface, rays, X),
                     )
             buffer[j] = (pyr_l, pyr_r)
             for old in [k for k in buffer if k not in keep_back(j)]:

@@ -270,10 +270,15 @@ def _inv2(M: np.ndarray) -> np.ndarray:
 
 def _template(img: np.ndarray, c: np.ndarray, h: int) -> Template:
     """Axis-aligned template patches of half-size ``h`` at level positions ``c`` (N, 2)."""
+    X, Y = _warp_rows(c, np.broadcast_to(np.eye(2), (c.shape[0], 2, 2)), _basis(h, 1))
+    return _template_of(sample(img, X, Y), h)
+
+
+def _template_of(samples: np.ndarray, h: int) -> Template:
+    """The ``Template`` of patches sampled with a one-pixel border, ``samples`` (N, (2 h + 3)^2)."""
     side = 2 * h + 3
-    N = c.shape[0]
-    X, Y = _warp_rows(c, np.broadcast_to(np.eye(2), (N, 2, 2)), _basis(h, 1))
-    P = sample(img, X, Y).reshape(N, side, side)
+    N = samples.shape[0]
+    P = samples.reshape(N, side, side)
     T = np.ascontiguousarray(P[:, 1:-1, 1:-1]).reshape(N, -1)
     n = T.shape[1]
     # Every patch sum of the normal matrix is one row of a single GEMM: (N * 7, n) @ (n, 6).
@@ -327,6 +332,64 @@ def templates(
     ]
 
 
+def templates_multi(
+    pyrs: list[list[np.ndarray]],
+    which: np.ndarray,
+    uv: np.ndarray,
+    half_px: int,
+    finest_level: int,
+    levels: int,
+) -> list[Template | None]:
+    """``templates`` of patches taken from several images: patch ``i`` from pyramid ``pyrs[which[i]]``."""
+    N = uv.shape[0]
+    out: list[Template | None] = []
+    for lev in range(levels):
+        if lev < finest_level:
+            out.append(None)
+            continue
+        X, Y = _warp_rows(to_level(uv, lev), np.broadcast_to(np.eye(2), (N, 2, 2)), _basis(half_px, 1))
+        out.append(
+            _template_of(_sample_groups([p[lev] for p in pyrs], _groups(which, len(pyrs)), X, Y), half_px)
+        )
+    return out
+
+
+def concat_templates(parts: list[list[Template | None]]) -> list[Template | None]:
+    """Level by level concatenation of the template pyramids of several patch sets."""
+    out: list[Template | None] = []
+    for lev in range(min(len(p) for p in parts)):
+        ts = [p[lev] for p in parts]
+        if any(t is None for t in ts):
+            out.append(None)
+            continue
+        out.append(
+            Template(*(np.concatenate([getattr(t, f) for t in ts]) for f in Template.__dataclass_fields__))
+        )
+    return out
+
+
+def _groups(which: np.ndarray, K: int) -> list[np.ndarray] | None:
+    """Indices of the patches of each of ``K`` images (None when there is a single image)."""
+    if K == 1:
+        return None
+    order = np.argsort(which, kind="stable")
+    bounds = np.searchsorted(which[order], np.arange(K + 1))
+    return [order[bounds[k] : bounds[k + 1]] for k in range(K)]
+
+
+def _sample_groups(
+    imgs: list[np.ndarray], groups: list[np.ndarray] | None, X: np.ndarray, Y: np.ndarray
+) -> np.ndarray:
+    """``sample`` of row ``i`` of ``X, Y`` in the image of its group: one ``cv2.remap`` per image."""
+    if groups is None:
+        return sample(imgs[0], X, Y)
+    out = np.empty(X.shape, np.float32)
+    for img, g in zip(imgs, groups, strict=True):
+        if g.size:
+            out[g] = sample(img, X[g], Y[g])
+    return out
+
+
 def track(
     tmpl_pyr: list[Template | None],
     tgt_pyr: list[np.ndarray],
@@ -334,7 +397,25 @@ def track(
     A_init: np.ndarray,
     config: KltConfig = KltConfig(),
 ) -> KltResult:
-    """Track template patches into a target image pyramid with the affine + gain/bias model.
+    """Track template patches into a target image pyramid with the affine + gain/bias model
+    (``track_multi`` with a single target)."""
+    return track_multi(tmpl_pyr, [tgt_pyr], np.zeros(uv_init.shape[0], np.int64), uv_init, A_init, config)
+
+
+def track_multi(
+    tmpl_pyr: list[Template | None],
+    tgt_pyrs: list[list[np.ndarray]],
+    which: np.ndarray,
+    uv_init: np.ndarray,
+    A_init: np.ndarray,
+    config: KltConfig = KltConfig(),
+) -> KltResult:
+    """Track template patches into target image pyramids, patch ``i`` into ``tgt_pyrs[which[i]]``,
+    with the affine + gain/bias model.
+
+    A Gauss-Newton iteration on a few hundred patches costs its ~60 numpy calls more than its
+    pixels, so the patches of every target image of a frame (or of a whole dense keyframe) go
+    through one iteration together: one ``cv2.remap`` per image, everything else batched.
 
     Inverse-compositional Gauss-Newton (Baker & Matthews 2004) coarse to fine: the residual
     ``e = I(W(o)) - alpha T(o) - beta`` is linearised on the template side, so an iteration is one
@@ -355,8 +436,10 @@ def track(
     KltResult
     """
     h = config.half_px
-    n_lev = min(len(tmpl_pyr), len(tgt_pyr))
+    n_lev = min([len(tmpl_pyr)] + [len(p) for p in tgt_pyrs])
     N = uv_init.shape[0]
+    K = len(tgt_pyrs)
+    which = np.asarray(which, np.int64)
     mono3 = np.ascontiguousarray(_monomials(h)[:, :3])
     basis = _basis(h, 0)
     c = uv_init.astype(np.float64).copy()
@@ -366,7 +449,7 @@ def track(
     valid = np.all(np.isfinite(c), axis=1) & np.all(np.isfinite(A.reshape(N, 4)), axis=1)
     f_lev = min(config.finest_level, n_lev - 1)
     for lev in range(n_lev - 1, f_lev - 1, -1):
-        img = tgt_pyr[lev]
+        imgs = [p[lev] for p in tgt_pyrs]
         tp = tmpl_pyr[lev]
         # A coarse level whose larger footprint leaves the image (template or target) is skipped by
         # that patch, not fatal: the finer levels still see it whole.
@@ -385,7 +468,7 @@ def track(
             sel = slice(None) if na == N else active
             Aa = A[active]
             X, Y = _warp_rows((c[active] + 0.5) / scale - 0.5, Aa, basis)
-            e = sample(img, X, Y)
+            e = _sample_groups(imgs, _groups(which[active], K), X, Y)
             T = tp.T[sel]
             e -= T * alpha[active, None].astype(np.float32)
             e -= beta[active, None].astype(np.float32)
@@ -427,7 +510,7 @@ def track(
         tp = tmpl_pyr[f_lev][idx]
         scale = 2.0**f_lev
         X, Y = _warp_rows((c[idx] + 0.5) / scale - 0.5, A[idx], basis)
-        Ic = sample(tgt_pyr[f_lev], X, Y)
+        Ic = _sample_groups([p[f_lev] for p in tgt_pyrs], _groups(which[idx], K), X, Y)
         n = Ic.shape[1]
         # All from three sums of the patch centred on the template's mean (no float64 copy of it):
         # the NCC, and the residual sum of squares of the final gain/bias fit.
@@ -467,14 +550,34 @@ def track_fb(
     config: KltConfig = KltConfig(),
     tmpl: list[Template | None] | None = None,
 ) -> KltResult:
-    """``track`` from ``ref_pyr`` at ``uv_ref`` into ``tgt_pyr``, then back, rejecting tracks that do not return.
+    """``track`` from ``ref_pyr`` at ``uv_ref`` into ``tgt_pyr``, then back, rejecting tracks that do not return
+    (``track_fb_multi`` with one reference and one target)."""
+    if tmpl is None:
+        tmpl = templates(ref_pyr[: config.levels], uv_ref, config.half_px, config.finest_level)
+    zero = np.zeros(uv_ref.shape[0], np.int64)
+    return track_fb_multi([ref_pyr], zero, [tgt_pyr], zero, uv_ref, uv_init, A_init, config, tmpl)
+
+
+def track_fb_multi(
+    ref_pyrs: list[list[np.ndarray]],
+    ref_which: np.ndarray,
+    tgt_pyrs: list[list[np.ndarray]],
+    tgt_which: np.ndarray,
+    uv_ref: np.ndarray,
+    uv_init: np.ndarray,
+    A_init: np.ndarray,
+    config: KltConfig,
+    tmpl: list[Template | None],
+) -> KltResult:
+    """Patches of several references tracked into several targets (patch ``i`` from
+    ``ref_pyrs[ref_which[i]]`` at ``uv_ref[i]``, with templates ``tmpl``, into ``tgt_pyrs[tgt_which[i]]``),
+    then back, rejecting tracks that do not return.
 
     The backward pass tracks an axis-aligned patch of the target at the found position into the
     reference with the inverse warp as its guess; it must land within ``config.fb_px`` of ``uv_ref``.
     """
-    if tmpl is None:
-        tmpl = templates(ref_pyr[: config.levels], uv_ref, config.half_px, config.finest_level)
-    fwd = track(tmpl, tgt_pyr[: config.levels], uv_init, A_init, config)
+    tgt = [p[: config.levels] for p in tgt_pyrs]
+    fwd = track_multi(tmpl, tgt, tgt_which, uv_init, A_init, config)
     idx = np.flatnonzero(fwd.ok)
     if idx.size == 0 or config.fb_px <= 0:
         return fwd
@@ -482,8 +585,11 @@ def track_fb(
     back_cfg = KltConfig(
         **{**config.__dict__, "levels": config.finest_level + 1, "iterations": min(4, config.iterations)}
     )
-    btmpl = templates(tgt_pyr[: back_cfg.levels], fwd.uv_px[idx], config.half_px, config.finest_level)
-    bwd = track(btmpl, ref_pyr[: back_cfg.levels], uv_ref[idx], _inv2(fwd.A[idx]), back_cfg)
+    btmpl = templates_multi(
+        tgt, np.asarray(tgt_which)[idx], fwd.uv_px[idx], config.half_px, config.finest_level, back_cfg.levels
+    )
+    refs = [p[: back_cfg.levels] for p in ref_pyrs]
+    bwd = track_multi(btmpl, refs, np.asarray(ref_which)[idx], uv_ref[idx], _inv2(fwd.A[idx]), back_cfg)
     ok = fwd.ok.copy()
     ok[idx] = bwd.ok & (np.linalg.norm(bwd.uv_px - uv_ref[idx], axis=1) <= config.fb_px)
     return KltResult(fwd.uv_px, fwd.A, fwd.ncc, fwd.sigma_px, ok)
@@ -512,18 +618,44 @@ class PriorSurface:
         self.dem = dem
         self.grid = dem.grid
         self.z = z
+        # The slope is the central difference over one cell either side of the point. Bilinear
+        # interpolation is linear in the grid values, so that difference of two interpolated heights
+        # is the interpolation of the grid of central differences: heights and both slopes then come
+        # from one set of weights (five interpolations per Newton step became one). NaN where the
+        # difference would reach off the grid, as the two heights would.
+        e = self.grid.cell_m
+        hzg = np.full(z.shape + (3,), np.nan)
+        hzg[..., 0] = z
+        hzg[:, 1:-1, 1] = (z[:, 2:] - z[:, :-2]) / (2 * e)
+        # rows run towards -y
+        hzg[1:-1, :, 2] = (z[:-2, :] - z[2:, :]) / (2 * e)
+        self._hzg = hzg
+
+    def _sample(self, x: np.ndarray, y: np.ndarray, bands: slice) -> np.ndarray:
+        """Bilinear interpolation of bands ``[h, dh/dx, dh/dy][bands]`` at points, (N, k); NaN off the grid."""
+        g = self.grid
+        # NaN coordinates (rays that missed) are moved off the grid, where the result is NaN.
+        fx = (np.where(np.isfinite(x), x, -1e9) - g.x0_m) / g.cell_m - 0.5
+        fy = g.ny - 0.5 - (np.where(np.isfinite(y), y, -1e9) - g.y0_m) / g.cell_m
+        band = self._hzg[..., bands]
+        if g.nx < 2 or g.ny < 2:
+            return np.full(np.shape(fx) + band.shape[-1:], np.nan)
+        ok = (fx >= 0) & (fx <= g.nx - 1) & (fy >= 0) & (fy <= g.ny - 1)
+        c0 = np.clip(np.floor(fx).astype(np.int64), 0, g.nx - 2)
+        r0 = np.clip(np.floor(fy).astype(np.int64), 0, g.ny - 2)
+        ax = (fx - c0)[..., None]
+        ay = (fy - r0)[..., None]
+        v = (band[r0, c0] * (1 - ax) + band[r0, c0 + 1] * ax) * (1 - ay) + (
+            band[r0 + 1, c0] * (1 - ax) + band[r0 + 1, c0 + 1] * ax
+        ) * ay
+        return np.where(ok[..., None], v, np.nan)
 
     def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        # NaN coordinates (rays that missed) are moved off the grid, where sample() returns NaN.
-        x = np.where(np.isfinite(x), x, -1e9)
-        y = np.where(np.isfinite(y), y, -1e9)
-        return self.grid.sample(self.z, x, y)
+        return self._sample(np.asarray(x, float), np.asarray(y, float), slice(0, 1))[..., 0]
 
     def gradient(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        e = self.grid.cell_m
-        gx = (self.height(x + e, y) - self.height(x - e, y)) / (2 * e)
-        gy = (self.height(x, y + e) - self.height(x, y - e)) / (2 * e)
-        return gx, gy
+        v = self._sample(np.asarray(x, float), np.asarray(y, float), slice(1, 3))
+        return v[..., 0], v[..., 1]
 
     def intersect(
         self, origin: np.ndarray, direction: np.ndarray, iterations: int = 30
@@ -542,9 +674,9 @@ class PriorSurface:
         t = np.maximum(t, 0.1)
         for _ in range(iterations):
             p = o + t[:, None] * d
-            f = p[:, 2] - self.height(p[:, 0], p[:, 1])
-            gx, gy = self.gradient(p[:, 0], p[:, 1])
-            df = d[:, 2] - gx * d[:, 0] - gy * d[:, 1]
+            hzg = self._sample(p[:, 0], p[:, 1], slice(0, 3))
+            f = p[:, 2] - hzg[:, 0]
+            df = d[:, 2] - hzg[:, 1] * d[:, 0] - hzg[:, 2] * d[:, 1]
             df = np.where(np.abs(df) > 1e-3, df, np.sign(df) * 1e-3 + (df == 0) * -1e-3)
             step = np.clip(-f / df, -1.0, 1.0)
             step = np.where(np.isfinite(step), step, 0.0)
@@ -604,6 +736,53 @@ def ref_rays(cam: Camera, T_vehicle_cam: np.ndarray, uv: np.ndarray, step_px: fl
     return RefRays(o[:n], d.reshape(5, n, 3), step_px)
 
 
+@dataclass(frozen=True)
+class TangentPoints:
+    """What a prediction needs that does not depend on the target: for each reference feature, its
+    point on the prior and where the rays of its +-step neighbours meet the prior's tangent plane there."""
+
+    q: np.ndarray
+    """(5, N, 3) vehicle-frame points: the feature's, then those of the rays in ``RefRays.d[1:]``."""
+    ok: np.ndarray
+    """(N,) bool: the ray met the prior."""
+    step_px: float
+
+
+def tangent_points(surface: PriorSurface, rays: RefRays, points: np.ndarray | None = None) -> TangentPoints:
+    """Intersect the features' rays with the prior (or take ``points`` (N, 3)) and their neighbours'
+    rays with the prior's tangent plane there; computed once per keyframe, reused for every target."""
+    o = rays.origin
+    if points is None:
+        points, ok = surface.intersect(o, rays.d[0])
+    else:
+        ok = np.all(np.isfinite(points), axis=1)
+    n = surface.normal(points[:, 0], points[:, 1])
+    n = np.where(np.isfinite(n), n, [0.0, 0.0, 1.0])
+    t = np.einsum("ni,ni->n", points - o, n)[None] / np.einsum("kni,ni->kn", rays.d[1:], n)
+    q = np.concatenate([points[None], o[None] + t[..., None] * rays.d[1:]], axis=0)
+    return TangentPoints(q, ok, rays.step_px)
+
+
+def predict_tangent(
+    tp: TangentPoints, cam_tgt: Camera, T_vehicle_tgt: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Predicted position (N, 2), affine warp (N, 2, 2) and validity (N,) of the features in a target.
+
+    All five points are projected in one call; central differences of the four neighbours give the
+    2x2 affine (the plane-induced homography linearised at the feature, lens distortion included).
+    """
+    N = tp.q.shape[1]
+    uv_all, front = project_vehicle(cam_tgt, T_vehicle_tgt, tp.q.reshape(-1, 3))
+    uv_all = uv_all.reshape(5, N, 2)
+    ok = tp.ok & front.reshape(5, N).all(axis=0)
+    A = np.empty((N, 2, 2))
+    A[:, :, 0] = (uv_all[1] - uv_all[2]) / (2 * tp.step_px)
+    A[:, :, 1] = (uv_all[3] - uv_all[4]) / (2 * tp.step_px)
+    uv_t = uv_all[0]
+    ok &= np.all(np.isfinite(uv_t), axis=1) & np.all(np.isfinite(A.reshape(-1, 4)), axis=1)
+    return uv_t, A, ok
+
+
 def predict(
     surface: PriorSurface,
     rays: RefRays,
@@ -615,8 +794,8 @@ def predict(
 
     Each feature's ray is intersected with the prior (or ``points`` (N, 3) are used when given), the
     prior's tangent plane there is taken as the local surface, and the rays through ``uv +- step``
-    are intersected with that plane and projected into the target: central differences give the
-    2x2 affine (the plane-induced homography linearised at the feature, lens distortion included).
+    are intersected with that plane and projected into the target (``tangent_points`` then
+    ``predict_tangent``; a caller with many targets computes the first once).
 
     Returns
     -------
@@ -625,26 +804,9 @@ def predict(
     points : (N, 3) the prior points (vehicle frame).
     ok : (N,) bool, ray met the prior and the point is in front of the target camera.
     """
-    o = rays.origin
-    if points is None:
-        points, ok = surface.intersect(o, rays.d[0])
-    else:
-        ok = np.all(np.isfinite(points), axis=1)
-    n = surface.normal(points[:, 0], points[:, 1])
-    n = np.where(np.isfinite(n), n, [0.0, 0.0, 1.0])
-    N = points.shape[0]
-    # All five points (centre and the four neighbours on the tangent plane), projected in one call.
-    t = np.einsum("ni,ni->n", points - o, n)[None] / np.einsum("kni,ni->kn", rays.d[1:], n)
-    q = np.concatenate([points[None], o[None] + t[..., None] * rays.d[1:]], axis=0).reshape(-1, 3)
-    uv_all, front = project_vehicle(cam_tgt, T_vehicle_tgt, q)
-    uv_all = uv_all.reshape(5, N, 2)
-    ok &= front.reshape(5, N).all(axis=0)
-    A = np.empty((N, 2, 2))
-    A[:, :, 0] = (uv_all[1] - uv_all[2]) / (2 * rays.step_px)
-    A[:, :, 1] = (uv_all[3] - uv_all[4]) / (2 * rays.step_px)
-    uv_t = uv_all[0]
-    ok &= np.all(np.isfinite(uv_t), axis=1) & np.all(np.isfinite(A.reshape(-1, 4)), axis=1)
-    return uv_t, A, points, ok
+    tp = tangent_points(surface, rays, points)
+    uv_t, A, ok = predict_tangent(tp, cam_tgt, T_vehicle_tgt)
+    return uv_t, A, tp.q[0], ok
 
 
 def in_image(cam: Camera, uv: np.ndarray, margin_px: float) -> np.ndarray:
