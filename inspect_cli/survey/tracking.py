@@ -28,7 +28,10 @@ import numpy as np
 
 from ..camera import Camera
 from ..geometry import invert
-from ..io.dem import Dem
+from ..io.dem import Dem, Grid
+
+EDGE_PAD_CELLS = 2
+"""The prior surface extends this many cells beyond the prior DEM, at its edge cells' heights."""
 
 REMAP_MAX_ROWS = 32000
 """cv2.remap refuses maps with 32,767 rows or more; batched maps are folded below this."""
@@ -270,15 +273,10 @@ def _inv2(M: np.ndarray) -> np.ndarray:
 
 def _template(img: np.ndarray, c: np.ndarray, h: int) -> Template:
     """Axis-aligned template patches of half-size ``h`` at level positions ``c`` (N, 2)."""
-    X, Y = _warp_rows(c, np.broadcast_to(np.eye(2), (c.shape[0], 2, 2)), _basis(h, 1))
-    return _template_of(sample(img, X, Y), h)
-
-
-def _template_of(samples: np.ndarray, h: int) -> Template:
-    """The ``Template`` of patches sampled with a one-pixel border, ``samples`` (N, (2 h + 3)^2)."""
     side = 2 * h + 3
-    N = samples.shape[0]
-    P = samples.reshape(N, side, side)
+    N = c.shape[0]
+    X, Y = _warp_rows(c, np.broadcast_to(np.eye(2), (N, 2, 2)), _basis(h, 1))
+    P = sample(img, X, Y).reshape(N, side, side)
     T = np.ascontiguousarray(P[:, 1:-1, 1:-1]).reshape(N, -1)
     n = T.shape[1]
     # Every patch sum of the normal matrix is one row of a single GEMM: (N * 7, n) @ (n, 6).
@@ -332,64 +330,6 @@ def templates(
     ]
 
 
-def templates_multi(
-    pyrs: list[list[np.ndarray]],
-    which: np.ndarray,
-    uv: np.ndarray,
-    half_px: int,
-    finest_level: int,
-    levels: int,
-) -> list[Template | None]:
-    """``templates`` of patches taken from several images: patch ``i`` from pyramid ``pyrs[which[i]]``."""
-    N = uv.shape[0]
-    out: list[Template | None] = []
-    for lev in range(levels):
-        if lev < finest_level:
-            out.append(None)
-            continue
-        X, Y = _warp_rows(to_level(uv, lev), np.broadcast_to(np.eye(2), (N, 2, 2)), _basis(half_px, 1))
-        out.append(
-            _template_of(_sample_groups([p[lev] for p in pyrs], _groups(which, len(pyrs)), X, Y), half_px)
-        )
-    return out
-
-
-def concat_templates(parts: list[list[Template | None]]) -> list[Template | None]:
-    """Level by level concatenation of the template pyramids of several patch sets."""
-    out: list[Template | None] = []
-    for lev in range(min(len(p) for p in parts)):
-        ts = [p[lev] for p in parts]
-        if any(t is None for t in ts):
-            out.append(None)
-            continue
-        out.append(
-            Template(*(np.concatenate([getattr(t, f) for t in ts]) for f in Template.__dataclass_fields__))
-        )
-    return out
-
-
-def _groups(which: np.ndarray, K: int) -> list[np.ndarray] | None:
-    """Indices of the patches of each of ``K`` images (None when there is a single image)."""
-    if K == 1:
-        return None
-    order = np.argsort(which, kind="stable")
-    bounds = np.searchsorted(which[order], np.arange(K + 1))
-    return [order[bounds[k] : bounds[k + 1]] for k in range(K)]
-
-
-def _sample_groups(
-    imgs: list[np.ndarray], groups: list[np.ndarray] | None, X: np.ndarray, Y: np.ndarray
-) -> np.ndarray:
-    """``sample`` of row ``i`` of ``X, Y`` in the image of its group: one ``cv2.remap`` per image."""
-    if groups is None:
-        return sample(imgs[0], X, Y)
-    out = np.empty(X.shape, np.float32)
-    for img, g in zip(imgs, groups, strict=True):
-        if g.size:
-            out[g] = sample(img, X[g], Y[g])
-    return out
-
-
 def track(
     tmpl_pyr: list[Template | None],
     tgt_pyr: list[np.ndarray],
@@ -397,25 +337,7 @@ def track(
     A_init: np.ndarray,
     config: KltConfig = KltConfig(),
 ) -> KltResult:
-    """Track template patches into a target image pyramid with the affine + gain/bias model
-    (``track_multi`` with a single target)."""
-    return track_multi(tmpl_pyr, [tgt_pyr], np.zeros(uv_init.shape[0], np.int64), uv_init, A_init, config)
-
-
-def track_multi(
-    tmpl_pyr: list[Template | None],
-    tgt_pyrs: list[list[np.ndarray]],
-    which: np.ndarray,
-    uv_init: np.ndarray,
-    A_init: np.ndarray,
-    config: KltConfig = KltConfig(),
-) -> KltResult:
-    """Track template patches into target image pyramids, patch ``i`` into ``tgt_pyrs[which[i]]``,
-    with the affine + gain/bias model.
-
-    A Gauss-Newton iteration on a few hundred patches costs its ~60 numpy calls more than its
-    pixels, so the patches of every target image of a frame (or of a whole dense keyframe) go
-    through one iteration together: one ``cv2.remap`` per image, everything else batched.
+    """Track template patches into a target image pyramid with the affine + gain/bias model.
 
     Inverse-compositional Gauss-Newton (Baker & Matthews 2004) coarse to fine: the residual
     ``e = I(W(o)) - alpha T(o) - beta`` is linearised on the template side, so an iteration is one
@@ -436,10 +358,8 @@ def track_multi(
     KltResult
     """
     h = config.half_px
-    n_lev = min([len(tmpl_pyr)] + [len(p) for p in tgt_pyrs])
+    n_lev = min(len(tmpl_pyr), len(tgt_pyr))
     N = uv_init.shape[0]
-    K = len(tgt_pyrs)
-    which = np.asarray(which, np.int64)
     mono3 = np.ascontiguousarray(_monomials(h)[:, :3])
     basis = _basis(h, 0)
     c = uv_init.astype(np.float64).copy()
@@ -449,7 +369,7 @@ def track_multi(
     valid = np.all(np.isfinite(c), axis=1) & np.all(np.isfinite(A.reshape(N, 4)), axis=1)
     f_lev = min(config.finest_level, n_lev - 1)
     for lev in range(n_lev - 1, f_lev - 1, -1):
-        imgs = [p[lev] for p in tgt_pyrs]
+        img = tgt_pyr[lev]
         tp = tmpl_pyr[lev]
         # A coarse level whose larger footprint leaves the image (template or target) is skipped by
         # that patch, not fatal: the finer levels still see it whole.
@@ -468,7 +388,7 @@ def track_multi(
             sel = slice(None) if na == N else active
             Aa = A[active]
             X, Y = _warp_rows((c[active] + 0.5) / scale - 0.5, Aa, basis)
-            e = _sample_groups(imgs, _groups(which[active], K), X, Y)
+            e = sample(img, X, Y)
             T = tp.T[sel]
             e -= T * alpha[active, None].astype(np.float32)
             e -= beta[active, None].astype(np.float32)
@@ -510,7 +430,7 @@ def track_multi(
         tp = tmpl_pyr[f_lev][idx]
         scale = 2.0**f_lev
         X, Y = _warp_rows((c[idx] + 0.5) / scale - 0.5, A[idx], basis)
-        Ic = _sample_groups([p[f_lev] for p in tgt_pyrs], _groups(which[idx], K), X, Y)
+        Ic = sample(tgt_pyr[f_lev], X, Y)
         n = Ic.shape[1]
         # All from three sums of the patch centred on the template's mean (no float64 copy of it):
         # the NCC, and the residual sum of squares of the final gain/bias fit.
@@ -550,34 +470,14 @@ def track_fb(
     config: KltConfig = KltConfig(),
     tmpl: list[Template | None] | None = None,
 ) -> KltResult:
-    """``track`` from ``ref_pyr`` at ``uv_ref`` into ``tgt_pyr``, then back, rejecting tracks that do not return
-    (``track_fb_multi`` with one reference and one target)."""
-    if tmpl is None:
-        tmpl = templates(ref_pyr[: config.levels], uv_ref, config.half_px, config.finest_level)
-    zero = np.zeros(uv_ref.shape[0], np.int64)
-    return track_fb_multi([ref_pyr], zero, [tgt_pyr], zero, uv_ref, uv_init, A_init, config, tmpl)
-
-
-def track_fb_multi(
-    ref_pyrs: list[list[np.ndarray]],
-    ref_which: np.ndarray,
-    tgt_pyrs: list[list[np.ndarray]],
-    tgt_which: np.ndarray,
-    uv_ref: np.ndarray,
-    uv_init: np.ndarray,
-    A_init: np.ndarray,
-    config: KltConfig,
-    tmpl: list[Template | None],
-) -> KltResult:
-    """Patches of several references tracked into several targets (patch ``i`` from
-    ``ref_pyrs[ref_which[i]]`` at ``uv_ref[i]``, with templates ``tmpl``, into ``tgt_pyrs[tgt_which[i]]``),
-    then back, rejecting tracks that do not return.
+    """``track`` from ``ref_pyr`` at ``uv_ref`` into ``tgt_pyr``, then back, rejecting tracks that do not return.
 
     The backward pass tracks an axis-aligned patch of the target at the found position into the
     reference with the inverse warp as its guess; it must land within ``config.fb_px`` of ``uv_ref``.
     """
-    tgt = [p[: config.levels] for p in tgt_pyrs]
-    fwd = track_multi(tmpl, tgt, tgt_which, uv_init, A_init, config)
+    if tmpl is None:
+        tmpl = templates(ref_pyr[: config.levels], uv_ref, config.half_px, config.finest_level)
+    fwd = track(tmpl, tgt_pyr[: config.levels], uv_init, A_init, config)
     idx = np.flatnonzero(fwd.ok)
     if idx.size == 0 or config.fb_px <= 0:
         return fwd
@@ -585,11 +485,8 @@ def track_fb_multi(
     back_cfg = KltConfig(
         **{**config.__dict__, "levels": config.finest_level + 1, "iterations": min(4, config.iterations)}
     )
-    btmpl = templates_multi(
-        tgt, np.asarray(tgt_which)[idx], fwd.uv_px[idx], config.half_px, config.finest_level, back_cfg.levels
-    )
-    refs = [p[: back_cfg.levels] for p in ref_pyrs]
-    bwd = track_multi(btmpl, refs, np.asarray(ref_which)[idx], uv_ref[idx], _inv2(fwd.A[idx]), back_cfg)
+    btmpl = templates(tgt_pyr[: back_cfg.levels], fwd.uv_px[idx], config.half_px, config.finest_level)
+    bwd = track(btmpl, ref_pyr[: back_cfg.levels], uv_ref[idx], _inv2(fwd.A[idx]), back_cfg)
     ok = fwd.ok.copy()
     ok[idx] = bwd.ok & (np.linalg.norm(bwd.uv_px - uv_ref[idx], axis=1) <= config.fb_px)
     return KltResult(fwd.uv_px, fwd.A, fwd.ncc, fwd.sigma_px, ok)
@@ -615,8 +512,17 @@ class PriorSurface:
 
             idx = distance_transform_edt(bad, return_distances=False, return_indices=True)
             z = z[tuple(idx)]
+        # Edge cells repeated outward: heights and slopes then exist up to the prior's own border and
+        # a little beyond (otherwise the outer half cell had no height and the outer cell and a half
+        # no slope, and the rays there found no surface: 7 % of the dense patches of a standard
+        # sweep, the whole strip of ROI nearest the machine). Only initial guesses come from it.
+        pad = EDGE_PAD_CELLS
+        z = np.pad(z, pad, mode="edge")
+        g = dem.grid
         self.dem = dem
-        self.grid = dem.grid
+        self.grid = Grid(
+            g.x0_m - pad * g.cell_m, g.y0_m - pad * g.cell_m, g.cell_m, g.nx + 2 * pad, g.ny + 2 * pad
+        )
         self.z = z
         # The slope is the central difference over one cell either side of the point. Bilinear
         # interpolation is linear in the grid values, so that difference of two interpolated heights
