@@ -151,6 +151,46 @@ def test_refine_points_is_robust_to_outliers():
     assert err["cauchy"][0] < err["huber"][0] < err["none"][0]
 
 
+def test_step_two_does_not_depend_on_threads_chunks_or_observation_order():
+    # Each chunk holds whole points and each point is solved alone: threads, chunk size and the order the
+    # observations come in (the survey's are by frame, not by point) change nothing beyond rounding.
+    s = make_problem(frames=12, points=800, sigma_px=0.3, outlier_fraction=0.05, seed=4, max_views=6)
+    p = s.problem
+    args = (p.left, p.right, s.T_true, p.T_right_left)
+    X0, v0 = ba.triangulate(*args, p.obs, len(s.X_true), workers=1)
+    ref = ba.refine_points(*args, p.obs, X0, workers=1)
+    shuffle = np.random.default_rng(0).permutation(len(p.obs))
+    o = p.obs.subset(shuffle)
+    for workers, chunk in ((1, 500), (2, 10**9), (3, 700)):
+        X1, v1 = ba.triangulate(*args, o, len(s.X_true), chunk=chunk, workers=workers)
+        assert np.array_equal(v1, v0)
+        assert np.allclose(X1[v1], X0[v0], rtol=0, atol=1e-9)
+        X, cov, rms, inlier = ba.refine_points(*args, o, X1, chunk=chunk, workers=workers)
+        assert np.allclose(X, ref[0], rtol=0, atol=1e-9, equal_nan=True)
+        assert np.allclose(cov, ref[1], rtol=1e-7, atol=0, equal_nan=True)
+        assert abs(rms - ref[2]) < 1e-9
+        assert np.array_equal(inlier, ref[3][shuffle])
+
+
+def test_step_two_edge_cases():
+    s = make_problem(frames=6, points=50, seed=3)
+    p = s.problem
+    args = (p.left, p.right, s.T_true, p.T_right_left)
+    # no observations at all: nothing to triangulate, nothing refined
+    empty = p.obs.subset(np.zeros(len(p.obs), dtype=bool))
+    X, valid = ba.triangulate(*args, empty, 5)
+    assert X.shape == (5, 3) and not valid.any() and np.isnan(X).all()
+    Xr, cov, rms, inl = ba.refine_points(*args, empty, np.zeros((5, 3)))
+    assert np.isnan(cov).all() and inl.size == 0 and rms == 0.0
+    # points without observations (after the last observed one too) stay as given, with no covariance
+    X0, _ = ba.triangulate(*args, p.obs, len(s.X_true) + 3)
+    assert np.isnan(X0[-3:]).all()
+    start = np.r_[s.X_true, np.ones((3, 3))]
+    Xr, cov, _, inl = ba.refine_points(*args, p.obs, start, workers=2)
+    assert np.array_equal(Xr[-3:], np.ones((3, 3))) and np.isnan(cov[-3:]).all()
+    assert np.isfinite(cov[:-3]).mean() > 0.9
+
+
 # ------------------------------------------------------------------------------------- step one
 
 

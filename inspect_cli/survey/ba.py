@@ -17,7 +17,9 @@ by the Schur complement; the default, see docs/ba.md for why), ``gtsam`` and ``p
 from __future__ import annotations
 
 import logging
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -440,6 +442,99 @@ def _n_points(obs: Observations, n_points: int | None) -> int:
     return int(n_points if n_points is not None else (obs.point.max() + 1 if len(obs) else 0))
 
 
+_BLOCK = 32768
+"""Observations per vectorised block of step two: a block's temporaries stay in the core's cache, where
+whole-array passes over millions of observations run from memory (``project_jacobian`` on 1.9 M points:
+0.32 s at once, 0.15 s in blocks of 16-64 k)."""
+
+
+def _resolve_workers(workers: int | None) -> int:
+    """Threads of step two: ``None`` takes the machine's cores, at most 4."""
+    if workers is None:
+        workers = min(4, os.cpu_count() or 1)
+    return max(1, int(workers))
+
+
+def _run_chunks(fn, n_chunks: int, workers: int) -> None:
+    """``fn(c)`` for every chunk, on ``workers`` threads (numpy's and OpenCV's kernels release the GIL)."""
+    if workers <= 1 or n_chunks <= 1:
+        for c in range(n_chunks):
+            fn(c)
+        return
+    with ThreadPoolExecutor(max_workers=min(workers, n_chunks)) as pool:
+        for _ in pool.map(fn, range(n_chunks)):  # re-raises a chunk's error here
+            pass
+
+
+class _PointLayout:
+    """Observations regrouped for step two: chunks of whole points, sorted by image within a chunk.
+
+    Every point of step two is solved alone, so a chunk holding all the observations of a range of
+    points is a complete problem that one worker thread takes start to end, writing only its own rows.
+    Within a chunk the observations are sorted by image (camera, then frame): each image's transform
+    is one 3x3 product and each camera's projection runs on contiguous blocks. ``perm`` maps back to
+    the order given (``self.uv[i]`` is ``obs.uv_px[perm[i]]``); ``local`` is the point index within
+    its chunk.
+    """
+
+    def __init__(self, obs: Observations, n_frames: int, n_points: int, max_obs: int, workers: int):
+        M = len(obs)
+        self.n_frames = n_frames
+        n_chunks = max(1, -(-M // max(1, max_obs)))
+        if workers > 1:  # a few chunks per thread, a multiple of the threads: none waits for the last
+            n_chunks = workers * max(2, -(-n_chunks // workers))
+        cum = np.cumsum(np.bincount(obs.point, minlength=n_points))
+        # chunk c ends after the last point whose cumulative count is within (c + 1) M / n_chunks
+        cuts = np.searchsorted(cum, (M / n_chunks) * np.arange(1, n_chunks), side="right")
+        self.point_bounds = np.unique(np.r_[0, cuts, n_points]).astype(np.int64)
+        nc = len(self.point_bounds) - 1
+        cid = np.repeat(np.arange(nc, dtype=np.int16), np.diff(self.point_bounds))[obs.point]
+        # two stable passes (radix sorts of 16-bit keys): by image, then by chunk
+        kdt = np.int16 if 2 * n_frames < 2**15 else np.int64
+        key = (obs.camera.astype(kdt) * kdt(n_frames)) + obs.frame.astype(kdt)
+        order = np.argsort(key, kind="stable")
+        if nc > 1:
+            order = order[np.argsort(cid[order], kind="stable")]
+        self.perm = order
+        self.key = key[order]
+        self.local = obs.point[order] - self.point_bounds[cid[order]]
+        self.uv = np.take(obs.uv_px, order, axis=0)
+        self.sigma = obs.sigma_px[order]
+        self.isig = 1.0 / self.sigma
+        self.obs_bounds = np.r_[0, np.cumsum(np.bincount(cid, minlength=nc))].astype(np.int64)
+        self.n_chunks = nc
+
+    def chunk(self, c: int) -> tuple[int, int, int, int]:
+        """Observation range ``lo:hi`` and point range ``a:b`` of chunk ``c``."""
+        return (
+            int(self.obs_bounds[c]),
+            int(self.obs_bounds[c + 1]),
+            int(self.point_bounds[c]),
+            int(self.point_bounds[c + 1]),
+        )
+
+    def blocks(self, keys: np.ndarray):
+        """``(camera, s, e)`` blocks of at most ``_BLOCK`` observations of one camera, over sorted keys."""
+        cb = int(np.searchsorted(keys, self.n_frames))
+        for cam, s0, e0 in ((0, 0, cb), (1, cb, len(keys))):
+            for s in range(s0, e0, _BLOCK):
+                yield cam, s, min(s + _BLOCK, e0)
+
+    @staticmethod
+    def pieces(kb: np.ndarray):
+        """``(image, s, e)`` runs of one image within a block of sorted image keys."""
+        cut = np.flatnonzero(kb[1:] != kb[:-1]) + 1
+        starts = np.r_[0, cut]
+        ends = np.r_[cut, len(kb)]
+        return list(zip(kb[starts].tolist(), starts.tolist(), ends.tolist(), strict=True))
+
+
+def _image_transforms(T_vehicle_left: np.ndarray, T_right_left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-from-vehicle rotations ``(2F, 3, 3)`` and translations ``(2F, 3)`` by image key."""
+    R_cv, t_cv = camera_from_vehicle(T_vehicle_left, T_right_left)
+    return np.swapaxes(R_cv, 0, 1).reshape(-1, 3, 3), np.swapaxes(t_cv, 0, 1).reshape(-1, 3)
+
+
 def triangulate(
     left: Camera,
     right: Camera,
@@ -448,13 +543,15 @@ def triangulate(
     obs: Observations,
     n_points: int | None = None,
     chunk: int = 2_000_000,
+    workers: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Linear multi-view triangulation of every point from all its observations, vectorised.
 
     Each observation's undistorted normalised coordinates (x, y) give two linear equations in the point
     ``X``: ``(x r3 - r1) . X = t1 - x t3`` and likewise for y, with ``[r | t]`` the camera-from-vehicle
     transform (the inhomogeneous DLT, fine for terrain at finite range). The 3x3 normal equations of every
-    point are summed with ``np.bincount`` and solved in one batched call.
+    point are summed with ``np.bincount`` and solved in closed form, in chunks of whole points
+    (``chunk`` observations at most) on ``workers`` threads (default: the cores, at most 4).
 
     Returns
     -------
@@ -464,47 +561,110 @@ def triangulate(
         At least two observations, a well-conditioned system and positive depth in every view.
     """
     P = _n_points(obs, n_points)
-    R_cv, t_cv = camera_from_vehicle(T_vehicle_left, T_right_left)
-    A = np.zeros((P, 9))
-    b = np.zeros((P, 3))
-    count = np.bincount(obs.point, minlength=P)
-    A = np.zeros((P, 6))
-    b = np.zeros((P, 3))
-    behind = np.zeros(P, dtype=bool)
-    for s in range(0, len(obs), chunk):
-        o = obs.subset(slice(s, s + chunk))
-        xy = np.empty((len(o), 2))
-        for c, cam in enumerate((left, right)):
-            m = o.camera == c
-            if m.any():
-                xy[m] = _undistort_start(cam, o.uv_px[m])
-        R = R_cv[o.frame, o.camera]
-        t = t_cv[o.frame, o.camera]
-        w = 1.0 / o.sigma_px**2
-        rx = xy[:, :1] * R[:, 2] - R[:, 0]
-        ry = xy[:, 1:] * R[:, 2] - R[:, 1]
-        bx = (t[:, 0] - xy[:, 0] * t[:, 2]) * w
-        by = (t[:, 1] - xy[:, 1] * t[:, 2]) * w
-        for j, (u, v) in enumerate(_UPPER):
-            A[:, j] += np.bincount(o.point, (rx[:, u] * rx[:, v] + ry[:, u] * ry[:, v]) * w, minlength=P)
-        for j in range(3):
-            b[:, j] += np.bincount(o.point, rx[:, j] * bx + ry[:, j] * by, minlength=P)
-    det, _, X = _sym3_solve(A, b)
-    valid = (count >= 2) & _well_posed(det, A)
-    X[~valid] = np.nan
-    # positive depth in every view
-    for s in range(0, len(obs), chunk):
-        o = obs.subset(slice(s, s + chunk))
-        Xo = np.nan_to_num(X[o.point])
-        zrow = np.concatenate([R_cv[..., 2, :], t_cv[..., 2:]], axis=-1)[o.frame, o.camera]  # (n, 4)
-        z = np.einsum("nj,nj->n", zrow[:, :3], Xo) + zrow[:, 3]
-        behind |= np.bincount(o.point, z <= 0, minlength=P) > 0
-    valid &= ~behind
-    X[~valid] = np.nan
+    X = np.full((P, 3), np.nan)
+    valid = np.zeros(P, dtype=bool)
+    if P == 0 or len(obs) == 0:
+        return X, valid
+    workers = _resolve_workers(workers)
+    Rf, tf = _image_transforms(T_vehicle_left, T_right_left)
+    lay = _PointLayout(obs, len(T_vehicle_left), P, chunk, workers)
+    cams = (left, right)
+
+    def work(c: int) -> None:
+        lo, hi, a, b = lay.chunk(c)
+        if hi == lo:
+            return
+        idx = lay.local[lo:hi]
+        keys = lay.key[lo:hi]
+        n, nP = hi - lo, b - a
+        q = np.empty((9, n))  # per observation: normal-matrix upper triangle, right-hand side
+        for cam, s, e in lay.blocks(keys):
+            kb = keys[s:e]
+            xy = _undistort_start(cams[cam], lay.uv[lo + s : lo + e])
+            Rb = np.take(Rf, kb, axis=0)
+            tb = np.take(tf, kb, axis=0)
+            w = lay.isig[lo + s : lo + e] ** 2
+            x, y = xy[:, :1], xy[:, 1:]
+            rx = x * Rb[:, 2] - Rb[:, 0]
+            ry = y * Rb[:, 2] - Rb[:, 1]
+            bx = (tb[:, 0] - x[:, 0] * tb[:, 2]) * w
+            by = (tb[:, 1] - y[:, 0] * tb[:, 2]) * w
+            for j, (u, v) in enumerate(_UPPER):
+                q[j, s:e] = (rx[:, u] * rx[:, v] + ry[:, u] * ry[:, v]) * w
+            for j in range(3):
+                q[6 + j, s:e] = rx[:, j] * bx + ry[:, j] * by
+        A = np.stack([np.bincount(idx, q[j], minlength=nP) for j in range(6)], axis=1)
+        rhs = np.stack([np.bincount(idx, q[6 + j], minlength=nP) for j in range(3)], axis=1)
+        det, _, Xc = _sym3_solve(A, rhs)
+        ok = (np.bincount(idx, minlength=nP) >= 2) & _well_posed(det, A)
+        # positive depth in every view
+        Xz = np.nan_to_num(Xc)
+        z = q[0]
+        for _, s, e in lay.blocks(keys):
+            Xo = np.take(Xz, idx[s:e], axis=0)
+            for img, ps, pe in lay.pieces(keys[s:e]):
+                z[s + ps : s + pe] = Xo[ps:pe] @ Rf[img, 2] + tf[img, 2]
+        ok &= np.bincount(idx, z <= 0, minlength=nP) == 0
+        Xc[~ok] = np.nan
+        X[a:b] = Xc
+        valid[a:b] = ok
+
+    _run_chunks(work, lay.n_chunks, workers)
     return X, valid
 
 
 # ------------------------------------------------------------------------------------------ step two
+
+
+def _point_terms(
+    lay: _PointLayout,
+    cams: tuple[Camera, Camera],
+    Rf: np.ndarray,
+    tf: np.ndarray,
+    lo: int,
+    hi: int,
+    sel: np.ndarray | None,
+    Xc: np.ndarray,
+    idx: np.ndarray,
+    q: np.ndarray,
+    s2: np.ndarray,
+    front: np.ndarray,
+) -> None:
+    """Squared normalised residuals, in-front mask and per-observation normal terms of one chunk.
+
+    Fills ``q[:, :n]`` (6 or 9 rows) with the upper triangle of ``J^T J`` and (9 rows) ``J^T r`` of each
+    observation, unweighted (the robust weights need all the residuals of a point first), ``J`` the
+    sigma-normalised 2x3 Jacobian wrt the vehicle-frame point; ``s2[:n]``, ``front[:n]``. ``sel``:
+    the chunk's observations taken (all when None); ``idx`` their chunk-local points.
+    """
+    keys = lay.key[lo:hi] if sel is None else np.take(lay.key[lo:hi], sel)
+    grad = q.shape[0] == 9
+    for cam, s, e in lay.blocks(keys):
+        if sel is None:
+            uv_o, isig = lay.uv[lo + s : lo + e], lay.isig[lo + s : lo + e]
+        else:
+            rows = sel[s:e] + lo
+            uv_o, isig = np.take(lay.uv, rows, axis=0), np.take(lay.isig, rows)
+        Xo = np.take(Xc, idx[s:e], axis=0)
+        p = np.empty((e - s, 3))
+        pcs = lay.pieces(keys[s:e])
+        for img, ps, pe in pcs:
+            np.matmul(Xo[ps:pe], Rf[img].T, out=p[ps:pe])
+            p[ps:pe] += tf[img]
+        uv, Jc, f = project_jacobian(cams[cam], p)
+        J = np.empty_like(Jc)
+        for img, ps, pe in pcs:  # d uv / d X = (d uv / d p) R, one 3x3 product per image
+            np.matmul(Jc[ps:pe].reshape(-1, 3), Rf[img], out=J[ps:pe].reshape(-1, 3))
+        r = (uv - uv_o) * isig[:, None]
+        J *= isig[:, None, None]
+        s2[s:e] = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
+        front[s:e] = f
+        Ju, Jv = J[:, 0], J[:, 1]
+        for j, (a, b) in enumerate(_UPPER):
+            q[j, s:e] = Ju[:, a] * Ju[:, b] + Jv[:, a] * Jv[:, b]
+        if grad:
+            for a in range(3):
+                q[6 + a, s:e] = Ju[:, a] * r[:, 0] + Jv[:, a] * r[:, 1]
 
 
 def refine_points(
@@ -522,6 +682,7 @@ def refine_points(
     chunk: int = 2_000_000,
     robust_iterations: int = 4,
     clean_sigma: float = 3.0,
+    workers: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """Point-only bundle adjustment: poses fixed, every point refined alone (step two).
 
@@ -529,8 +690,10 @@ def refine_points(
     weights, then on the observations within ``outlier_gate`` (plain least squares, quadratic convergence,
     and the same observations the covariance is computed from): each observation's
     2x3 Jacobian (analytic, through the distortion) is turned into its point's 3x3 normal matrix and
-    gradient by ``np.bincount`` over the observations, and all ``(P, 3, 3)`` systems are solved in one
-    ``np.linalg.solve``. Points whose update falls below ``tolerance_m`` stop iterating.
+    gradient by ``np.bincount`` over the observations, and all 3x3 systems are solved in closed form.
+    Points whose update falls below ``tolerance_m`` stop iterating. The points are split into chunks of
+    whole points (``chunk`` observations at most); each chunk is a complete problem, iterated start to
+    end by one of ``workers`` threads.
 
     Parameters
     ----------
@@ -547,10 +710,12 @@ def refine_points(
         Final normalised residual above which an observation is an outlier.
     tolerance_m : float
     chunk : int
-        Observations processed at once.
+        Observations processed at once (at most; a chunk holds whole points).
     clean_sigma : float
         Points whose every normalised residual is below this after the first robust pass leave the
         robust phase early (they have no outlier); the rest continue it.
+    workers : int, optional
+        Threads over the chunks (default: the machine's cores, at most 4); 1 runs in the caller's thread.
 
     Returns
     -------
@@ -563,105 +728,108 @@ def refine_points(
     inlier : (M,) bool
     """
     P = len(points_init)
+    M = len(obs)
     X = np.array(points_init, dtype=np.float64, copy=True)
-    R_cv, t_cv = camera_from_vehicle(T_vehicle_left, T_right_left)
     ok = np.all(np.isfinite(X), axis=1)
-    active = ok.copy()
-    chunks = [obs.subset(slice(s, s + chunk)) for s in range(0, len(obs), chunk)]
-    F = len(T_vehicle_left)
-    res = [_Residuals(left, right, o, F) for o in chunks]
-    # the gate-weighted normal matrix of each point, kept from the last pass that saw it: its covariance
-    H_gate = np.zeros((P, 6))
-    inlier_s = [np.zeros(len(rs.point), dtype=bool) for rs in res]
-    sq_px = [np.zeros(len(rs.point)) for rs in res]
+    cov = np.full((P, 3, 3), np.nan)
+    inlier = np.zeros(M, dtype=bool)
+    if P == 0 or M == 0:
+        X[~ok] = np.nan
+        return X, cov, 0.0, inlier
+    workers = _resolve_workers(workers)
+    Rf, tf = _image_transforms(T_vehicle_left, T_right_left)
+    lay = _PointLayout(obs, len(T_vehicle_left), P, chunk, workers)
+    cams = (left, right)
+    inlier_s = np.zeros(M, dtype=bool)  # in the layout's order
+    sq_px = np.zeros(M)
+    gate2, clean2 = outlier_gate**2, clean_sigma**2
 
-    def one_pass(final: bool, robust: bool):
-        H = np.zeros((P, 6))
-        Hg = np.zeros((P, 6))
-        g = np.zeros((P, 3))
-        big = np.zeros(P)
-        seen = np.zeros(P, dtype=bool)
-        for ci, rs in enumerate(res):
-            m = active[rs.point]
-            if not m.any():
-                continue
-            sub = rs.subset(m)
-            idx = sub.point
-            r, front, JX = sub.evaluate(R_cv, t_cv, X[idx], True)
-            s2 = np.einsum("ni,ni->n", r, r)
-            gate = (s2 < outlier_gate**2) & front
+    def work(c: int) -> None:
+        lo, hi, a, b = lay.chunk(c)
+        if hi == lo:
+            return
+        nP = b - a
+        loc = lay.local[lo:hi]
+        Xc = X[a:b]  # a view: the chunk's rows of X are its own
+        okc = ok[a:b]
+        # buffers of the chunk, reused by every pass (fresh large arrays would be page-faulted each time)
+        q = np.empty((9, hi - lo))
+        s2 = np.empty(hi - lo)
+        front = np.empty(hi - lo, dtype=bool)
+        # the gate-weighted normal matrix of each point, kept from the last pass that saw it: its covariance
+        H_gate = np.zeros((nP, 6))
+
+        def one_pass(active: np.ndarray, final: bool, robust: bool):
+            sel = None if active.all() else np.flatnonzero(active[loc])
+            idx = loc if sel is None else np.take(loc, sel)
+            n = len(idx)
+            qn = q[: 6 if final else 9, :n]
+            _point_terms(lay, cams, Rf, tf, lo, hi, sel, Xc, idx, qn, s2, front)
+            s2n, fn = s2[:n], front[:n]
+            gate = (s2n < gate2) & fn
             # robust (IRLS) weights bring each point clear of its outliers; then Gauss-Newton on the gated
             # inliers converges quadratically (IRLS weights that move with r only converge linearly)
             w = gate.astype(np.float64)
+            big = None
             if robust:
-                nb = np.bincount(idx, (s2 > clean_sigma**2) | ~front, minlength=P)
-                big += nb
+                big = np.bincount(idx, (s2n > clean2) | ~fn, minlength=nP)
                 # A point without a residual beyond ``clean_sigma`` has no outlier to be brought clear
-                # of: it takes a plain Gauss-Newton step now (and then leaves the robust phase). Counted
-                # within this chunk of observations: a point split across two chunks may get IRLS
-                # weights in one and gate weights in the other for this pass; the passes after mend it.
-                dirty = nb[idx] > 0
-                w[dirty] = _robust_weight(s2[dirty], loss, loss_scale)[0] * front[dirty]
-            for j, (a, b) in enumerate(_UPPER):
-                jj = JX[:, 0, a] * JX[:, 0, b] + JX[:, 1, a] * JX[:, 1, b]
-                if robust:  # gated passes: the gated normal matrix is H itself
-                    H[:, j] += np.bincount(idx, jj * w, minlength=P)
-                else:
-                    Hg[:, j] += np.bincount(idx, jj * w, minlength=P)
-            if not final:
-                wr = r * w[:, None]
-                for a in range(3):
-                    g[:, a] += np.bincount(idx, JX[:, 0, a] * wr[:, 0] + JX[:, 1, a] * wr[:, 1], minlength=P)
-            pos = np.flatnonzero(m)
-            inlier_s[ci][pos] = gate
-            sq_px[ci][pos] = s2 / sub.isig**2
-            seen[idx] = True
-        if not robust:
-            H_gate[seen] = Hg[seen]
-            H = Hg
-        return H, g, big
+                # of: it takes a plain Gauss-Newton step now (and then leaves the robust phase). Its
+                # chunk holds all of its observations, so this is decided on all of them.
+                dirty = big[idx] > 0
+                w[dirty] = _robust_weight(s2n[dirty], loss, loss_scale)[0] * fn[dirty]
+            qn *= w
+            H = np.stack([np.bincount(idx, qn[j], minlength=nP) for j in range(6)], axis=1)
+            g = None if final else np.stack([np.bincount(idx, qn[6 + j], minlength=nP) for j in range(3)], 1)
+            if sel is None:
+                pos, sig = slice(lo, hi), lay.sigma[lo:hi]
+            else:
+                pos = sel + lo
+                sig = np.take(lay.sigma, pos)
+            inlier_s[pos] = gate
+            sq_px[pos] = s2n * sig * sig
+            if not robust:  # gated passes: the gated normal matrix is H itself
+                H_gate[active] = H[active]
+            return H, g, big
 
-    alive = ok.copy()
-    for it in range(iterations + 1):
-        if it == robust_iterations:
-            # Every point ends on gated passes (its covariance and inlier flags come from them), also
-            # one that reached its robust (IRLS) fixed point early and stopped there.
-            active = alive.copy()
-        if not active.any():
-            if it < robust_iterations:
-                continue
-            break
-        if it == iterations:  # the last pass only refreshes residuals and covariances of moving points
-            one_pass(True, False)
-            break
-        H, g, big = one_pass(False, it < robust_iterations)
-        det, _, dX = _sym3_solve(H[active], g[active])
-        good = _well_posed(det, H[active])
-        step = np.zeros((P, 3))
-        ia = np.flatnonzero(active)
-        alive[ia[~good]] = False
-        step[ia[good]] = -dX[good]
-        X += step
-        moving = np.zeros(P, dtype=bool)
-        moving[ia[good]] = np.abs(step[ia[good]]).max(axis=1) > tolerance_m
-        if it == 0 and robust_iterations > 0:
-            # A point none of whose observations is beyond ``clean_sigma`` at the start has no outlier
-            # to be brought clear of: it skips the rest of the robust phase (the gated passes still
-            # give it the same least-squares answer), which then runs on the few that need it.
-            moving &= big > 0
-        active = moving
-        log.debug("refine_points pass %d: %d moving", it, int(moving.sum()))
+        active = okc.copy()
+        alive = okc.copy()
+        for it in range(iterations + 1):
+            if it == robust_iterations:
+                # Every point ends on gated passes (its covariance and inlier flags come from them), also
+                # one that reached its robust (IRLS) fixed point early and stopped there.
+                active = alive.copy()
+            if not active.any():
+                if it < robust_iterations:
+                    continue
+                break
+            if it == iterations:  # the last pass only refreshes residuals and covariances of moving points
+                one_pass(active, True, False)
+                break
+            H, g, big = one_pass(active, False, it < robust_iterations)
+            ia = np.flatnonzero(active)
+            det, _, dX = _sym3_solve(H[ia], g[ia])
+            good = _well_posed(det, H[ia])
+            alive[ia[~good]] = False
+            ig = ia[good]
+            step = -dX[good]
+            Xc[ig] += step
+            moving = np.zeros(nP, dtype=bool)
+            moving[ig] = np.abs(step).max(axis=1) > tolerance_m
+            if it == 0 and robust_iterations > 0:
+                # A point none of whose observations is beyond ``clean_sigma`` at the start has no outlier
+                # to be brought clear of: it skips the rest of the robust phase (the gated passes still
+                # give it the same least-squares answer), which then runs on the few that need it.
+                moving &= big > 0
+            active = moving
+        det, inv, _ = _sym3_solve(H_gate)
+        good = okc & _well_posed(det, H_gate)
+        cov[a:b][good] = inv[good][:, _SYM].reshape(-1, 3, 3)
 
-    det, inv, _ = _sym3_solve(H_gate)
-    good = ok & _well_posed(det, H_gate)
-    cov = np.full((P, 3, 3), np.nan)
-    cov[good] = inv[good][:, _SYM].reshape(-1, 3, 3)
-    inlier = np.zeros(len(obs), dtype=bool)
-    sq, n = 0.0, 0
-    for s0, rs, inl, e2 in zip(range(0, len(obs), chunk), res, inlier_s, sq_px, strict=True):
-        inlier[rs.perm[inl] + s0] = True
-        sq += float(e2[inl].sum())
-        n += int(inl.sum())
+    _run_chunks(work, lay.n_chunks, workers)
+    inlier[lay.perm[inlier_s]] = True
+    n = int(inlier_s.sum())
+    sq = float(sq_px[inlier_s].sum())
     X[~ok] = np.nan
     return X, cov, float(np.sqrt(sq / max(n, 1) / 2)), inlier
 
