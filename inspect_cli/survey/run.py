@@ -88,12 +88,15 @@ class SurveyConfig:
     dense_min_eig_ratio: float = 0.3
     """Patches whose structure tensor's smaller eigenvalue (cv2.cornerMinEigenVal) is below this times the
     image's median are too textureless to track."""
-    klt: tk.KltConfig = field(default_factory=lambda: tk.KltConfig(half_px=7, levels=3))
-    """KLT of the pose step (predictions off by the on-line pose error: three pyramid levels)."""
+    klt: tk.KltConfig = field(default_factory=lambda: tk.KltConfig(half_px=5, levels=3))
+    """KLT of the pose step (predictions off by the on-line pose error: three pyramid levels). 11 x 11
+    patches: a FAST corner is well localised by its own neighbourhood (15 x 15 gave the same errors
+    on all four scenes for 20-30 % more tracking), unlike the dense step's grid patches."""
     dense_klt: tk.KltConfig = field(
         default_factory=lambda: tk.KltConfig(half_px=7, levels=1, iterations=5, fb_px=0.0)
     )
-    """KLT of the dense step. Predictions from the refined poses and the prior are within a pixel or
+    """KLT of the dense step, 15 x 15 patches (11 x 11 on crater-slope: aligned std 0.31 -> 0.42 cm).
+    Predictions from the refined poses and the prior are within a pixel or
     two (median 0.14 px, max 3 px on uneven-slope), inside the basin of the tracking level alone, so
     coarser levels only cost time. No forward-backward check: each dense point is tracked into up to
     nine images and kept only with three inlier views of the point-only BA's robust gate; with the
