@@ -172,6 +172,24 @@ def test_step_two_does_not_depend_on_threads_chunks_or_observation_order():
         assert np.array_equal(inlier, ref[3][shuffle])
 
 
+def test_settled_points_match_full_iteration():
+    # Clean points whose first Gauss-Newton step is under settle_m stop there: quadratic convergence puts
+    # them within ~0.35 step^2 / m (1.4 um for 2 mm) of where more passes would take them, far inside the
+    # 10 um tolerance, and their linearised residuals give the same inlier flags and RMS.
+    s = make_problem(frames=12, points=1500, sigma_px=0.3, outlier_fraction=0.03, seed=5, max_views=6)
+    p = s.problem
+    args = (p.left, p.right, s.T_true, p.T_right_left, p.obs)
+    X0, _ = ba.triangulate(*args, len(s.X_true))
+    Xa, cova, rmsa, inla = ba.refine_points(*args, X0, settle_m=0.0)
+    Xb, covb, rmsb, inlb = ba.refine_points(*args, X0, settle_m=2e-3)
+    assert np.nanmax(np.abs(Xb - Xa)) < 1e-5
+    assert np.array_equal(inla, inlb)
+    assert abs(rmsb - rmsa) < 1e-3 * rmsa
+    ok = np.isfinite(cova[:, 2, 2])
+    assert np.array_equal(ok, np.isfinite(covb[:, 2, 2]))
+    assert np.allclose(covb[ok], cova[ok], rtol=1e-2, atol=0)
+
+
 def test_step_two_edge_cases():
     s = make_problem(frames=6, points=50, seed=3)
     p = s.problem

@@ -488,20 +488,19 @@ class _PointLayout:
         cuts = np.searchsorted(cum, (M / n_chunks) * np.arange(1, n_chunks), side="right")
         self.point_bounds = np.unique(np.r_[0, cuts, n_points]).astype(np.int64)
         nc = len(self.point_bounds) - 1
-        cid = np.repeat(np.arange(nc, dtype=np.int16), np.diff(self.point_bounds))[obs.point]
-        # two stable passes (radix sorts of 16-bit keys): by image, then by chunk
-        kdt = np.int16 if 2 * n_frames < 2**15 else np.int64
-        key = (obs.camera.astype(kdt) * kdt(n_frames)) + obs.frame.astype(kdt)
+        # one stable sort (a radix sort when the key fits 16 bits) by chunk, then image (camera, frame)
+        n_img = 2 * n_frames
+        kdt = np.int16 if nc * n_img < 2**15 else np.int64
+        cid = np.repeat(np.arange(nc, dtype=kdt), np.diff(self.point_bounds))[obs.point]
+        key = cid * kdt(n_img) + obs.camera.astype(kdt) * kdt(n_frames) + obs.frame.astype(kdt)
         order = np.argsort(key, kind="stable")
-        if nc > 1:
-            order = order[np.argsort(cid[order], kind="stable")]
         self.perm = order
-        self.key = key[order]
-        self.local = obs.point[order] - self.point_bounds[cid[order]]
+        cid = cid[order]
+        self.key = key[order] - cid * kdt(n_img)  # the image key: camera * F + frame
+        self.local = obs.point[order] - self.point_bounds[cid]
         self.uv = np.take(obs.uv_px, order, axis=0)
         self.sigma = obs.sigma_px[order]
-        self.isig = 1.0 / self.sigma
-        self.obs_bounds = np.r_[0, np.cumsum(np.bincount(cid, minlength=nc))].astype(np.int64)
+        self.obs_bounds = np.r_[0, cum[self.point_bounds[1:] - 1]].astype(np.int64)
         self.n_chunks = nc
 
     def chunk(self, c: int) -> tuple[int, int, int, int]:
@@ -527,6 +526,11 @@ class _PointLayout:
         starts = np.r_[0, cut]
         ends = np.r_[cut, len(kb)]
         return list(zip(kb[starts].tolist(), starts.tolist(), ends.tolist(), strict=True))
+
+
+def _point_sums(idx: np.ndarray, n_points: int, q: np.ndarray) -> np.ndarray:
+    """Per-point sums ``(n_points, k)`` of the columns of ``q (k, n)``, column ``i`` of point ``idx[i]``."""
+    return np.stack([np.bincount(idx, row, minlength=n_points) for row in q], axis=1)
 
 
 def _image_transforms(T_vehicle_left: np.ndarray, T_right_left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -583,7 +587,7 @@ def triangulate(
             xy = _undistort_start(cams[cam], lay.uv[lo + s : lo + e])
             Rb = np.take(Rf, kb, axis=0)
             tb = np.take(tf, kb, axis=0)
-            w = lay.isig[lo + s : lo + e] ** 2
+            w = 1.0 / lay.sigma[lo + s : lo + e] ** 2
             x, y = xy[:, :1], xy[:, 1:]
             rx = x * Rb[:, 2] - Rb[:, 0]
             ry = y * Rb[:, 2] - Rb[:, 1]
@@ -593,13 +597,13 @@ def triangulate(
                 q[j, s:e] = (rx[:, u] * rx[:, v] + ry[:, u] * ry[:, v]) * w
             for j in range(3):
                 q[6 + j, s:e] = rx[:, j] * bx + ry[:, j] * by
-        A = np.stack([np.bincount(idx, q[j], minlength=nP) for j in range(6)], axis=1)
-        rhs = np.stack([np.bincount(idx, q[6 + j], minlength=nP) for j in range(3)], axis=1)
+        Ab = _point_sums(idx, nP, q)
+        A, rhs = Ab[:, :6], Ab[:, 6:]
         det, _, Xc = _sym3_solve(A, rhs)
         ok = (np.bincount(idx, minlength=nP) >= 2) & _well_posed(det, A)
         # positive depth in every view
         Xz = np.nan_to_num(Xc)
-        z = q[0]
+        z = np.empty(n)
         for _, s, e in lay.blocks(keys):
             Xo = np.take(Xz, idx[s:e], axis=0)
             for img, ps, pe in lay.pieces(keys[s:e]):
@@ -629,22 +633,23 @@ def _point_terms(
     q: np.ndarray,
     s2: np.ndarray,
     front: np.ndarray,
+    jr: np.ndarray | None = None,
 ) -> None:
     """Squared normalised residuals, in-front mask and per-observation normal terms of one chunk.
 
-    Fills ``q[:, :n]`` (6 or 9 rows) with the upper triangle of ``J^T J`` and (9 rows) ``J^T r`` of each
+    Fills ``q (n, 9)`` with the upper triangle of ``J^T J`` and ``J^T r`` of each
     observation, unweighted (the robust weights need all the residuals of a point first), ``J`` the
-    sigma-normalised 2x3 Jacobian wrt the vehicle-frame point; ``s2[:n]``, ``front[:n]``. ``sel``:
-    the chunk's observations taken (all when None); ``idx`` their chunk-local points.
+    sigma-normalised 2x3 Jacobian wrt the vehicle-frame point; ``s2[:n]``, ``front[:n]`` and, when
+    given, ``jr (8, n)`` with ``J`` (row u, row v) and ``r``. ``sel``: the chunk's observations taken
+    (all when None); ``idx`` their chunk-local points.
     """
     keys = lay.key[lo:hi] if sel is None else np.take(lay.key[lo:hi], sel)
-    grad = q.shape[0] == 9
     for cam, s, e in lay.blocks(keys):
         if sel is None:
-            uv_o, isig = lay.uv[lo + s : lo + e], lay.isig[lo + s : lo + e]
+            uv_o, sig = lay.uv[lo + s : lo + e], lay.sigma[lo + s : lo + e]
         else:
             rows = sel[s:e] + lo
-            uv_o, isig = np.take(lay.uv, rows, axis=0), np.take(lay.isig, rows)
+            uv_o, sig = np.take(lay.uv, rows, axis=0), np.take(lay.sigma, rows)
         Xo = np.take(Xc, idx[s:e], axis=0)
         p = np.empty((e - s, 3))
         pcs = lay.pieces(keys[s:e])
@@ -655,6 +660,7 @@ def _point_terms(
         J = np.empty_like(Jc)
         for img, ps, pe in pcs:  # d uv / d X = (d uv / d p) R, one 3x3 product per image
             np.matmul(Jc[ps:pe].reshape(-1, 3), Rf[img], out=J[ps:pe].reshape(-1, 3))
+        isig = 1.0 / sig
         r = (uv - uv_o) * isig[:, None]
         J *= isig[:, None, None]
         s2[s:e] = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
@@ -662,9 +668,11 @@ def _point_terms(
         Ju, Jv = J[:, 0], J[:, 1]
         for j, (a, b) in enumerate(_UPPER):
             q[j, s:e] = Ju[:, a] * Ju[:, b] + Jv[:, a] * Jv[:, b]
-        if grad:
-            for a in range(3):
-                q[6 + a, s:e] = Ju[:, a] * r[:, 0] + Jv[:, a] * r[:, 1]
+        for a in range(3):
+            q[6 + a, s:e] = Ju[:, a] * r[:, 0] + Jv[:, a] * r[:, 1]
+        if jr is not None:
+            jr[:6, s:e] = J.reshape(-1, 6).T
+            jr[6:, s:e] = r.T
 
 
 def refine_points(
@@ -683,6 +691,7 @@ def refine_points(
     robust_iterations: int = 4,
     clean_sigma: float = 3.0,
     workers: int | None = None,
+    settle_m: float = 2e-3,
 ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """Point-only bundle adjustment: poses fixed, every point refined alone (step two).
 
@@ -716,6 +725,13 @@ def refine_points(
         robust phase early (they have no outlier); the rest continue it.
     workers : int, optional
         Threads over the chunks (default: the machine's cores, at most 4); 1 runs in the caller's thread.
+    settle_m : float
+        A clean point (see ``clean_sigma``) whose first step is below this has converged: Gauss-Newton
+        from the triangulated start converges quadratically, its next step about 0.35 step^2 / m
+        (measured: under 2 um after a first step of 2 mm, against ``tolerance_m`` 10 um), so it is not
+        evaluated again. Its covariance comes from the first pass (2 mm from the end: a relative change
+        of ~1e-3) and its residuals, inlier flags and RMS share from the linearised residuals
+        ``r + J dX`` at its final position. 0 evaluates every point again after the robust phase.
 
     Returns
     -------
@@ -759,12 +775,13 @@ def refine_points(
         # the gate-weighted normal matrix of each point, kept from the last pass that saw it: its covariance
         H_gate = np.zeros((nP, 6))
 
-        def one_pass(active: np.ndarray, final: bool, robust: bool):
+        def one_pass(active: np.ndarray, robust: bool, keep: bool = False):
             sel = None if active.all() else np.flatnonzero(active[loc])
             idx = loc if sel is None else np.take(loc, sel)
             n = len(idx)
-            qn = q[: 6 if final else 9, :n]
-            _point_terms(lay, cams, Rf, tf, lo, hi, sel, Xc, idx, qn, s2, front)
+            qn = q[:, :n]
+            jr = np.empty((8, n)) if keep else None
+            _point_terms(lay, cams, Rf, tf, lo, hi, sel, Xc, idx, qn, s2, front, jr)
             s2n, fn = s2[:n], front[:n]
             gate = (s2n < gate2) & fn
             # robust (IRLS) weights bring each point clear of its outliers; then Gauss-Newton on the gated
@@ -779,8 +796,8 @@ def refine_points(
                 dirty = big[idx] > 0
                 w[dirty] = _robust_weight(s2n[dirty], loss, loss_scale)[0] * fn[dirty]
             qn *= w
-            H = np.stack([np.bincount(idx, qn[j], minlength=nP) for j in range(6)], axis=1)
-            g = None if final else np.stack([np.bincount(idx, qn[6 + j], minlength=nP) for j in range(3)], 1)
+            Hg = _point_sums(idx, nP, qn)
+            H, g = Hg[:, :6], Hg[:, 6:]
             if sel is None:
                 pos, sig = slice(lo, hi), lay.sigma[lo:hi]
             else:
@@ -790,23 +807,41 @@ def refine_points(
             sq_px[pos] = s2n * sig * sig
             if not robust:  # gated passes: the gated normal matrix is H itself
                 H_gate[active] = H[active]
-            return H, g, big
+            return H, g, big, (idx, pos, sig, jr)
+
+        def settle(calm: np.ndarray, step_all: np.ndarray, H: np.ndarray, first) -> None:
+            # converged clean points: gated normal matrix from the first pass (their weights were the
+            # gate's), residuals linearised to their final position
+            H_gate[calm] = H[calm]
+            idx, pos, sig, jr = first
+            m = calm[idx]
+            d = np.take(step_all, idx[m], axis=0)
+            jm = jr[:, m]
+            ru = jm[6] + jm[0] * d[:, 0] + jm[1] * d[:, 1] + jm[2] * d[:, 2]
+            rv = jm[7] + jm[3] * d[:, 0] + jm[4] * d[:, 1] + jm[5] * d[:, 2]
+            s2m = ru * ru + rv * rv
+            pm = (np.arange(lo, hi) if isinstance(pos, slice) else pos)[m]
+            inlier_s[pm] = s2m < gate2
+            sq_px[pm] = s2m * sig[m] ** 2
 
         active = okc.copy()
         alive = okc.copy()
+        settled = np.zeros(nP, dtype=bool)
         for it in range(iterations + 1):
             if it == robust_iterations:
                 # Every point ends on gated passes (its covariance and inlier flags come from them), also
-                # one that reached its robust (IRLS) fixed point early and stopped there.
-                active = alive.copy()
+                # one that reached its robust (IRLS) fixed point early and stopped there; not one that
+                # settled on its first, already gated, pass.
+                active = alive & ~settled
             if not active.any():
                 if it < robust_iterations:
                     continue
                 break
             if it == iterations:  # the last pass only refreshes residuals and covariances of moving points
-                one_pass(active, True, False)
+                one_pass(active, False)
                 break
-            H, g, big = one_pass(active, False, it < robust_iterations)
+            first = it == 0 and robust_iterations > 0
+            H, g, big, terms = one_pass(active, it < robust_iterations, first and settle_m > 0)
             ia = np.flatnonzero(active)
             det, _, dX = _sym3_solve(H[ia], g[ia])
             good = _well_posed(det, H[ia])
@@ -816,11 +851,19 @@ def refine_points(
             Xc[ig] += step
             moving = np.zeros(nP, dtype=bool)
             moving[ig] = np.abs(step).max(axis=1) > tolerance_m
-            if it == 0 and robust_iterations > 0:
+            if first:
                 # A point none of whose observations is beyond ``clean_sigma`` at the start has no outlier
                 # to be brought clear of: it skips the rest of the robust phase (the gated passes still
                 # give it the same least-squares answer), which then runs on the few that need it.
                 moving &= big > 0
+                if settle_m > 0:
+                    calm = np.zeros(nP, dtype=bool)
+                    calm[ig] = (big[ig] == 0) & (np.abs(step).max(axis=1) <= settle_m)
+                    step_all = np.zeros((nP, 3))
+                    step_all[ig] = step
+                    settle(calm, step_all, H, terms)
+                    settled |= calm
+                del terms
             active = moving
         det, inv, _ = _sym3_solve(H_gate)
         good = okc & _well_posed(det, H_gate)
