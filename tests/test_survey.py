@@ -137,6 +137,68 @@ def test_place_counts_the_readings_of_unused_frames():
     assert bad[:, 0].max() > 10 * err[:, 0].max()
 
 
+def test_merge_tracks_moves_the_later_chain_onto_the_earlier():
+    """Two runs of keyframes (``track_sweep_parts``) share frames 4-5: the later run's chain, started
+    from readings 2 deg off, is moved rigidly onto the earlier one there, point ids follow on."""
+    from inspect_cli.geometry import make_T, rot_axis_angle
+    from inspect_cli.survey.types import Observations
+
+    F = 10
+    T_true = np.stack(
+        [
+            make_T(rot_axis_angle(np.array([0, 0, 1.0]), np.radians(1.5 * k)), np.array([4.0, 0, 2.8]))
+            for k in range(F)
+        ]
+    )
+    off = make_T(rot_axis_angle(np.array([0, 0, 1.0]), np.radians(2.0)), np.array([0.01, -0.02, 0.0]))
+
+    def tracks(frames, T, n_pts):
+        o = Observations(
+            np.arange(n_pts),
+            np.full(n_pts, frames[0]),
+            np.zeros(n_pts, np.int8),
+            np.zeros((n_pts, 2)),
+            np.ones(n_pts),
+        )
+        succ = np.full(F, np.nan)
+        succ[frames] = 0.9
+        return sr.Tracks(o, np.zeros((n_pts, 3)), np.full(n_pts, frames[0]), T, n_pts, succ)
+
+    a = tracks(np.arange(0, 6), T_true, 3)
+    b = tracks(np.arange(4, 10), off @ T_true, 5)  # a whole chain 2 deg off: its start had only readings
+    m = sr._merge_tracks([(a, np.arange(0, 6)), (b, np.arange(4, 10))], np.tile(np.eye(4), (F, 1, 1)), True)
+    rot, tr = pose_error(m.T_track, T_true)
+    assert rot.max() < 1e-5 and tr.max() < 1e-9  # (1e-5 deg: arccos resolution in pose_error)
+    assert m.obs.point.tolist() == [0, 1, 2, 3, 4, 5, 6, 7]
+    assert len(m.points_prior) == 8 and m.attempts == 8
+    assert np.allclose(m.frame_success, 0.9)
+
+
+def test_survey_in_two_runs_matches_one_chain(tiny_site, tiny_prior, tiny_survey, tmp_path):  # noqa: F811
+    """The default survey tracks in two runs of keyframes (two threads); one thread gives one chain.
+    Same DEM cells to well under the tiny preset's error, and the same error."""
+    from dataclasses import replace
+
+    rig = load_rig(tiny_site / "truth" / "rig.yaml")
+    sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
+    step = float(np.median(np.diff(sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s))))
+    refs, _ = sr._plan(np.arange(len(sweep)), step, max(FAST.keyframe_deg, step), None, FAST.window_deg)
+    assert len(refs) >= 8  # the default's pose step does run as two runs of >= 4 keyframes
+    r1 = sr.run(
+        tiny_site, tiny_site / "truth" / "rig.yaml", tiny_prior, tmp_path / "one", replace(FAST, threads=1)
+    )
+    a, b = tiny_survey.dem.elevation, r1.dem.elevation
+    both = np.isfinite(a) & np.isfinite(b)
+    assert both.sum() > 0.95 * np.isfinite(b).sum()
+    truth = tiny_site / "truth" / "asbuilt.tif"
+    e2, e1 = ev.evaluate(tiny_survey.out_dir, truth), ev.evaluate(r1.out_dir, truth)
+    assert (
+        abs(e2["aligned"]["median_abs_cm"] - e1["aligned"]["median_abs_cm"])
+        < 0.1 * e1["aligned"]["median_abs_cm"] + 0.02
+    )
+    assert np.median(np.abs(a[both] - b[both])) * 100 < 0.5 * e1["aligned"]["median_abs_cm"]
+
+
 def test_assign_cells_gives_each_cell_its_most_central_keyframes():
     """Three cameras looking down from 3 m, 0.6 m apart: each cell centre is measured from its nearest
     keyframe(s), exactly ``per_cell`` times, at the pixel of its centre."""

@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -85,6 +86,9 @@ class SurveyConfig:
     dense_patches_per_cell: int = 1
     """Dense patches per DEM cell, each from another keyframe: every cell's centre is tracked from the
     keyframe(s) that see it closest to the image centre (``assign_cells``)."""
+    pose_seed_points: int = 200
+    """At most this many of the previous frame's stereo points are followed by LK into a new frame for
+    its PnP seed pose (all ~600 of them took 12 % of the pose step's time for no better a seed)."""
     dense_min_eig_ratio: float = 0.3
     """Patches whose structure tensor's smaller eigenvalue (cv2.cornerMinEigenVal) is below this times the
     image's median are too textureless to track."""
@@ -517,13 +521,14 @@ def track_sweep(
     config: SurveyConfig,
     online: bool,
     roi: tuple[float, float, float, float],
-    desc: str,
+    desc: str | None,
 ) -> Tracks:
     """Track features of keyframes ``refs`` into the left and right images of ``targets[ref]``.
 
     Every patch is tracked from its keyframe (no chaining, so no drift), its guess predicted from the
     prior with the current pose of the target frame. With ``online`` the pose of each new frame is
     first corrected from the previous frame (LK + PnP); otherwise ``T_init`` is used as it is.
+    ``desc``: the progress bar's title (None: no bar).
     """
     from . import ba
 
@@ -610,7 +615,7 @@ def track_sweep(
     s_lev = 2.0**lev
     # The pool lives only as long as the sweep (and is shut down on an error too).
     with ThreadPoolExecutor(max_workers=max(1, config.threads)) as pool:
-        for j in progress(kept_list, desc):
+        for j in progress(kept_list, desc) if desc else kept_list:
             pyr_l, pyr_r = images.pyramids(j, klt.levels)
             # 8 bits for LK (the on-line pose) and for the keyframes' features only.
             img_l = images.u8(j) if online or j in refset else None
@@ -636,6 +641,10 @@ def track_sweep(
                 if Xs and sum(len(x) for x in Xs) >= 12:
                     X = np.concatenate(Xs)
                     u0 = np.concatenate(us).astype(np.float32)
+                    if len(X) > config.pose_seed_points:
+                        # an even spread over the keyframes' points is plenty for a RANSAC seed
+                        pick = np.round(np.linspace(0, len(X) - 1, config.pose_seed_points)).astype(np.int64)
+                        X, u0 = X[pick], u0[pick]
                     u1, _ = tk.project_vehicle(L, T_pred, X)
                     # Translation-only LK at the tracking resolution: only a seed for this frame's pose.
                     lk, st, _ = cv2.calcOpticalFlowPyrLK(
@@ -725,6 +734,115 @@ def track_sweep(
         )
         if P
         else Tracks(obs.build(), np.zeros((0, 3)), np.zeros(0, np.int64), T, attempts, succ)
+    )
+
+
+def track_sweep_parts(
+    sweep: Sweep,
+    images: Images,
+    rig: Rig,
+    surface: tk.PriorSurface,
+    kept: np.ndarray,
+    refs: np.ndarray,
+    targets: dict[int, list[int]],
+    feature_fn,
+    T_init: np.ndarray,
+    config: SurveyConfig,
+    online: bool,
+    roi: tuple[float, float, float, float],
+    desc: str,
+) -> Tracks:
+    """``track_sweep`` with the keyframes cut into ``config.threads`` contiguous runs, one per thread.
+
+    Each run tracks its own keyframes over the frames they reach, with its own on-line pose chain:
+    a sweep's tracking is otherwise one sequential chain, each frame's pose waiting for the last.
+    Where two runs meet, the frames between the first keyframe of the later run and the last target
+    of the earlier one are tracked by both (features of both runs, as the single chain would have
+    them), and the later chain is moved rigidly onto the earlier one there (its start has only the
+    joint readings' pose). Merged, the tracks are the single chain's, with point ids renumbered.
+    """
+    parts = max(1, min(int(config.threads), len(refs) // 4))
+    if parts == 1:
+        return track_sweep(
+            sweep, images, rig, surface, kept, refs, targets, feature_fn, T_init, config, online, roi, desc
+        )
+    from dataclasses import replace
+
+    pos = {int(k): i for i, k in enumerate(kept)}
+    runs = np.array_split(np.asarray(refs), parts)
+    sub = replace(config, threads=1)
+
+    def one(i: int) -> tuple[Tracks, np.ndarray]:
+        rr = runs[i]
+        reach = [pos[int(r)] for r in rr] + [pos[t] for r in rr for t in targets.get(int(r), []) if t in pos]
+        ks = kept[min(reach) : max(reach) + 1]
+        # one progress bar (rich shows one live display at a time): the first run's
+        tr = track_sweep(
+            sweep,
+            images,
+            rig,
+            surface,
+            ks,
+            rr,
+            targets,
+            feature_fn,
+            T_init,
+            sub,
+            online,
+            roi,
+            desc if i == 0 else None,
+        )
+        return tr, ks
+
+    with ThreadPoolExecutor(max_workers=parts) as pool:
+        out = list(pool.map(one, range(parts)))
+    return _merge_tracks(out, T_init, online)
+
+
+def _merge_tracks(parts: list[tuple[Tracks, np.ndarray]], T_init: np.ndarray, online: bool) -> Tracks:
+    """One ``Tracks`` from those of consecutive runs of keyframes (``track_sweep_parts``)."""
+    from scipy.spatial.transform import Rotation
+
+    T = T_init.copy()
+    done = np.zeros(len(T_init), bool)
+    obs: list[Observations] = []
+    prior, ref_frame = [], []
+    off = 0
+    succ = np.full((len(parts), len(T_init)), np.nan)
+    for i, (tr, ks) in enumerate(parts):
+        Tp = tr.T_track
+        shared = ks[done[ks]]
+        if online and shared.size:
+            # the later chain onto the earlier one, on the frames both tracked (mean rigid motion)
+            D = T[shared] @ invert(Tp[shared])
+            M = np.eye(4)
+            M[:3, :3] = Rotation.from_matrix(D[:, :3, :3]).mean().as_matrix()
+            M[:3, 3] = D[:, :3, 3].mean(axis=0)
+            Tp = M @ Tp
+        new = ks[~done[ks]]
+        T[new] = Tp[new]
+        done[ks] = True
+        o = tr.obs
+        obs.append(Observations(o.point + off, o.frame, o.camera, o.uv_px, o.sigma_px))
+        prior.append(tr.points_prior)
+        ref_frame.append(tr.ref_frame)
+        off += len(tr.points_prior)
+        succ[i] = tr.frame_success
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: frames no run tracked into
+        frame_success = np.nanmean(succ, axis=0)
+    return Tracks(
+        Observations(
+            *(
+                np.concatenate([getattr(o, f) for o in obs])
+                for f in ("point", "frame", "camera", "uv_px", "sigma_px")
+            )
+        ),
+        np.concatenate(prior),
+        np.concatenate(ref_frame),
+        T,
+        sum(tr.attempts for tr, _ in parts),
+        frame_success,
     )
 
 
@@ -1049,7 +1167,24 @@ def run(
         Missing/unreadable images, size mismatch, rig without cameras.
     DegenerateCaptureError
         Too few frames, or too little texture to track and triangulate.
+
+    Notes
+    -----
+    The multi-view survey splits its work over ``config.threads`` threads of its own (decoding,
+    runs of keyframes); OpenCV's own thread pool is held at one thread meanwhile (and restored
+    after), as its workers inside each call would only compete with them for the same cores
+    (measured on 2 cores, tracking of the standard sweep: 2.45-2.83 s with, 2.25-2.36 s without).
     """
+    n_cv = cv2.getNumThreads()
+    if config.method == "multi-view" and config.threads > 1:
+        cv2.setNumThreads(1)
+    try:
+        return _run(site, rig, prior, out_dir, config, force)
+    finally:
+        cv2.setNumThreads(n_cv)
+
+
+def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> SurveyResult:
     from ..rig import load_rig
     from . import ba
 
@@ -1096,7 +1231,7 @@ def run(
     # Sparse tracks for the pose step.
     t0 = time.perf_counter()
     refs, targets = _plan(kept, step, max(config.keyframe_deg, step), None, config.window_deg)
-    sp = track_sweep(
+    sp = track_sweep_parts(
         sweep,
         images,
         rig,
@@ -1269,7 +1404,7 @@ def _dense(sweep, images, rig, surface, kept, step, T, config, roi) -> Tracks:
         (klt.half_px + 4) * 2**klt.finest_level,
     )
     cells = {int(r): u for r, u in zip(refs, uv, strict=True)}
-    return track_sweep(
+    return track_sweep_parts(
         sweep,
         images,
         rig,
