@@ -175,7 +175,7 @@ def test_step_two_does_not_depend_on_threads_chunks_or_observation_order():
 def test_settled_points_match_full_iteration():
     # Clean points whose first Gauss-Newton step is under settle_m stop there: quadratic convergence puts
     # them within ~0.35 step^2 / m (1.4 um for 2 mm) of where more passes would take them, far inside the
-    # 10 um tolerance, and their linearised residuals give the same inlier flags and RMS.
+    # 10 um tolerance; their residuals are evaluated where they stop: the same inlier flags and RMS.
     s = make_problem(frames=12, points=1500, sigma_px=0.3, outlier_fraction=0.03, seed=5, max_views=6)
     p = s.problem
     args = (p.left, p.right, s.T_true, p.T_right_left, p.obs)

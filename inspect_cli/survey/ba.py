@@ -633,15 +633,13 @@ def _point_terms(
     q: np.ndarray,
     s2: np.ndarray,
     front: np.ndarray,
-    jr: np.ndarray | None = None,
 ) -> None:
     """Squared normalised residuals, in-front mask and per-observation normal terms of one chunk.
 
     Fills ``q (n, 9)`` with the upper triangle of ``J^T J`` and ``J^T r`` of each
     observation, unweighted (the robust weights need all the residuals of a point first), ``J`` the
-    sigma-normalised 2x3 Jacobian wrt the vehicle-frame point; ``s2[:n]``, ``front[:n]`` and, when
-    given, ``jr (8, n)`` with ``J`` (row u, row v) and ``r``. ``sel``: the chunk's observations taken
-    (all when None); ``idx`` their chunk-local points.
+    sigma-normalised 2x3 Jacobian wrt the vehicle-frame point; ``s2[:n]``, ``front[:n]``. ``sel``:
+    the chunk's observations taken (all when None); ``idx`` their chunk-local points.
     """
     keys = lay.key[lo:hi] if sel is None else np.take(lay.key[lo:hi], sel)
     for cam, s, e in lay.blocks(keys):
@@ -670,9 +668,34 @@ def _point_terms(
             q[j, s:e] = Ju[:, a] * Ju[:, b] + Jv[:, a] * Jv[:, b]
         for a in range(3):
             q[6 + a, s:e] = Ju[:, a] * r[:, 0] + Jv[:, a] * r[:, 1]
-        if jr is not None:
-            jr[:6, s:e] = J.reshape(-1, 6).T
-            jr[6:, s:e] = r.T
+
+
+def _point_residuals(
+    lay: _PointLayout,
+    cams: tuple[Camera, Camera],
+    Rf: np.ndarray,
+    tf: np.ndarray,
+    lo: int,
+    hi: int,
+    sel: np.ndarray,
+    Xc: np.ndarray,
+    idx: np.ndarray,
+    s2: np.ndarray,
+    front: np.ndarray,
+) -> None:
+    """Squared normalised residuals ``s2[:n]`` and in-front mask of the chunk's observations ``sel``."""
+    keys = np.take(lay.key[lo:hi], sel)
+    for cam, s, e in lay.blocks(keys):
+        rows = sel[s:e] + lo
+        Xo = np.take(Xc, idx[s:e], axis=0)
+        p = np.empty((e - s, 3))
+        for img, ps, pe in lay.pieces(keys[s:e]):
+            np.matmul(Xo[ps:pe], Rf[img].T, out=p[ps:pe])
+            p[ps:pe] += tf[img]
+        uv, f = cams[cam].project(p)
+        r = (uv - np.take(lay.uv, rows, axis=0)) / np.take(lay.sigma, rows)[:, None]
+        s2[s:e] = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
+        front[s:e] = f
 
 
 def refine_points(
@@ -730,8 +753,8 @@ def refine_points(
         from the triangulated start converges quadratically, its next step about 0.35 step^2 / m
         (measured: under 2 um after a first step of 2 mm, against ``tolerance_m`` 10 um), so it is not
         evaluated again. Its covariance comes from the first pass (2 mm from the end: a relative change
-        of ~1e-3) and its residuals, inlier flags and RMS share from the linearised residuals
-        ``r + J dX`` at its final position. 0 evaluates every point again after the robust phase.
+        of ~1e-3); its residuals, inlier flags and RMS share are evaluated at its final position
+        (projection only, no Jacobian). 0 evaluates every point again after the robust phase.
 
     Returns
     -------
@@ -775,13 +798,12 @@ def refine_points(
         # the gate-weighted normal matrix of each point, kept from the last pass that saw it: its covariance
         H_gate = np.zeros((nP, 6))
 
-        def one_pass(active: np.ndarray, robust: bool, keep: bool = False):
+        def one_pass(active: np.ndarray, robust: bool):
             sel = None if active.all() else np.flatnonzero(active[loc])
             idx = loc if sel is None else np.take(loc, sel)
             n = len(idx)
             qn = q[:, :n]
-            jr = np.empty((8, n)) if keep else None
-            _point_terms(lay, cams, Rf, tf, lo, hi, sel, Xc, idx, qn, s2, front, jr)
+            _point_terms(lay, cams, Rf, tf, lo, hi, sel, Xc, idx, qn, s2, front)
             s2n, fn = s2[:n], front[:n]
             gate = (s2n < gate2) & fn
             # robust (IRLS) weights bring each point clear of its outliers; then Gauss-Newton on the gated
@@ -807,22 +829,18 @@ def refine_points(
             sq_px[pos] = s2n * sig * sig
             if not robust:  # gated passes: the gated normal matrix is H itself
                 H_gate[active] = H[active]
-            return H, g, big, (idx, pos, sig, jr)
+            return H, g, big
 
-        def settle(calm: np.ndarray, step_all: np.ndarray, H: np.ndarray, first) -> None:
+        def settle(calm: np.ndarray, H: np.ndarray) -> None:
             # converged clean points: gated normal matrix from the first pass (their weights were the
-            # gate's), residuals linearised to their final position
+            # gate's); residuals and inlier flags at their final position (no Jacobians needed)
             H_gate[calm] = H[calm]
-            idx, pos, sig, jr = first
-            m = calm[idx]
-            d = np.take(step_all, idx[m], axis=0)
-            jm = jr[:, m]
-            ru = jm[6] + jm[0] * d[:, 0] + jm[1] * d[:, 1] + jm[2] * d[:, 2]
-            rv = jm[7] + jm[3] * d[:, 0] + jm[4] * d[:, 1] + jm[5] * d[:, 2]
-            s2m = ru * ru + rv * rv
-            pm = (np.arange(lo, hi) if isinstance(pos, slice) else pos)[m]
-            inlier_s[pm] = s2m < gate2
-            sq_px[pm] = s2m * sig[m] ** 2
+            sel = np.flatnonzero(calm[loc])
+            n = len(sel)
+            _point_residuals(lay, cams, Rf, tf, lo, hi, sel, Xc, np.take(loc, sel), s2, front)
+            pos = sel + lo
+            inlier_s[pos] = (s2[:n] < gate2) & front[:n]
+            sq_px[pos] = s2[:n] * np.take(lay.sigma, pos) ** 2
 
         active = okc.copy()
         alive = okc.copy()
@@ -841,7 +859,7 @@ def refine_points(
                 one_pass(active, False)
                 break
             first = it == 0 and robust_iterations > 0
-            H, g, big, terms = one_pass(active, it < robust_iterations, first and settle_m > 0)
+            H, g, big = one_pass(active, it < robust_iterations)
             ia = np.flatnonzero(active)
             det, _, dX = _sym3_solve(H[ia], g[ia])
             good = _well_posed(det, H[ia])
@@ -859,11 +877,8 @@ def refine_points(
                 if settle_m > 0:
                     calm = np.zeros(nP, dtype=bool)
                     calm[ig] = (big[ig] == 0) & (np.abs(step).max(axis=1) <= settle_m)
-                    step_all = np.zeros((nP, 3))
-                    step_all[ig] = step
-                    settle(calm, step_all, H, terms)
+                    settle(calm, H)
                     settled |= calm
-                del terms
             active = moving
         det, inv, _ = _sym3_solve(H_gate)
         good = okc & _well_posed(det, H_gate)
