@@ -6,15 +6,20 @@ degrees (the standard preset's sweep), joint readings with the paper's errors (s
 (~30 observations each, as the FAST features of the pose step); step two adds dense points seen in 3 stereo
 frames (6 observations each). The same tracks go to every backend and to the full BA.
 
-Each measurement runs in its own process so that its peak memory (``ru_maxrss``) is its own:
+Each measurement runs in its own process so that its peak memory (``ru_maxrss``) is its own. Everything
+runs with one BLAS thread; step two of the two-step BA (triangulation and point refinement) runs its
+chunks of points on ``workers`` threads (default: the cores, at most 4: 2 here), and once more on one
+(row ``two_step@1worker``, for the CPU-seconds comparison):
 
     .venv/bin/python tests/benchmarks/bench_ba.py                # 1.5 M dense points
     .venv/bin/python tests/benchmarks/bench_ba.py --dense 200000 # quicker
+    .venv/bin/python tests/benchmarks/bench_ba.py --only two_step,two_step@1worker  # full from before
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import resource
@@ -120,6 +125,11 @@ def stage(name: str, n_dense: int) -> dict:
         prob, T_true, X_true = _combined(n_dense)
         out["observations"] = len(prob.obs)
         out["points"] = len(X_true)
+        workers = os.environ.get("BENCH_BA_WORKERS")
+        if workers:  # two_step takes no thread count: fix it on the step-two functions it calls
+            for fn in ("triangulate", "refine_points"):
+                setattr(ba, fn, functools.partial(getattr(ba, fn), workers=int(workers)))
+        out["workers"] = int(workers) if workers else ba._resolve_workers(None)
         c0, t0 = time.process_time(), time.perf_counter()
         if name == "two_step":
             r = ba.two_step(prob, ba.BAConfig(), pose_points=np.arange(SPARSE))
@@ -170,6 +180,7 @@ def main() -> None:
         ("step1:gtsam", one),
         ("step1:pycolmap", one),
         ("two_step", one),
+        ("two_step@1worker", {**one, "BENCH_BA_WORKERS": "1"}),
         ("full", one),
     ]:
         if name in skip or (only is not None and name not in only):
@@ -224,10 +235,13 @@ def write_md(results: dict, n_dense: int, path: Path) -> None:
         "",
         "## Two-step vs full BA (numpy backend, 1 BLAS thread), same tracks",
         "",
-        "| method | points | obs | wall s | CPU s | steps (s) | median abs dz cm | std dz cm | p95 abs dz cm | kept (sigma_z <= 5 cm): n, median, std cm | peak MB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "Step two of the two-step BA runs its chunks of points on `workers` threads (`two_step`: the default, "
+        "2 on this machine; `two_step@1worker`: one); the full BA has no such independent parts.",
+        "",
+        "| method | workers | points | obs | wall s | CPU s | steps (s) | median abs dz cm | std dz cm | p95 abs dz cm | kept (sigma_z <= 5 cm): n, median, std cm | peak MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for k in ("two_step", "full"):
+    for k in ("two_step", "two_step@1worker", "full"):
         r = results.get(k)
         if not r or "error" in r:
             continue
@@ -239,17 +253,20 @@ def write_md(results: dict, n_dense: int, path: Path) -> None:
             else "n/a"
         )
         lines.append(
-            f"| {k} | {r['points']} | {r['observations']} | {r['seconds']:.2f} | {r['cpu_seconds']:.2f} | {steps} | "
+            f"| {k} | {r.get('workers', 1 if k == 'full' else 'n/a')} | {r['points']} | {r['observations']} | {r['seconds']:.2f} | {r['cpu_seconds']:.2f} | {steps} | "
             f"{z['median_abs_dz_cm']:.4f} | {z['std_dz_cm']:.3f} | {_f(z.get('p95_abs_dz_cm'), '{:.3f}')} | {kept} | {r['peak_rss_mb']:.0f} |"
         )
-    ts, fu = results.get("two_step"), results.get("full")
-    if ts and fu and "error" not in ts and "error" not in fu:
-        z2 = np.load("/tmp/bench_ba_two_step_z.npy")
+    fu = results.get("full")
+    for k in ("two_step", "two_step@1worker"):
+        ts = results.get(k)
+        if not (ts and fu and "error" not in ts and "error" not in fu):
+            continue
+        z2 = np.load(f"/tmp/bench_ba_{k.split('@')[0]}_z.npy")
         zf = np.load("/tmp/bench_ba_full_z.npy")
         ok = np.isfinite(z2) & np.isfinite(zf)
         lines += [
             "",
-            f"Speed-up of two-step over full BA: **{fu['seconds'] / ts['seconds']:.1f}x** wall, "
+            f"Speed-up of `{k}` over full BA: **{fu['seconds'] / ts['seconds']:.1f}x** wall, "
             f"{fu['cpu_seconds'] / ts['cpu_seconds']:.1f}x CPU (paper: 17x; target 20x). Difference of the median "
             f"absolute elevation errors: {abs(ts['z']['median_abs_dz_cm'] - fu['z']['median_abs_dz_cm']):.4f} cm "
             f"(target 0.05 cm); per point, median |z_two-step - z_full| = {100 * np.median(np.abs(z2[ok] - zf[ok])):.4f} cm.",
