@@ -181,8 +181,9 @@ def test_survey_in_two_runs_matches_one_chain(tiny_site, tiny_prior, tiny_survey
 
     rig = load_rig(tiny_site / "truth" / "rig.yaml")
     sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
-    step = float(np.median(np.diff(sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s))))
-    refs, _ = sr._plan(np.arange(len(sweep)), step, max(FAST.keyframe_deg, step), None, FAST.window_deg)
+    travel = sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
+    _, kept, _, _ = sr.select_frames(sweep, 0, FAST)
+    refs, _ = sr._plan(kept, travel[kept], FAST.keyframe_deg, None, FAST.window_deg)
     assert len(refs) >= 8  # the default's pose step does run as two runs of >= 4 keyframes
     r1 = sr.run(
         tiny_site, tiny_site / "truth" / "rig.yaml", tiny_prior, tmp_path / "one", replace(FAST, threads=1)
@@ -227,8 +228,10 @@ def test_assign_cells_gives_each_cell_its_most_central_keyframes():
 
 
 def test_select_frames_spacing_and_short_sweeps(tiny_site):  # noqa: F811
-    """A frame at every ``frame_step_deg`` of (smoothed) swing travel, the first and last always; a
-    spacing longer than the sweep still leaves three frames; 0 keeps every frame."""
+    """A frame at every ``frame_step_deg`` of (smoothed) swing travel, the first and last always, and
+    the end guards; a spacing longer than the sweep still leaves three frames; 0 keeps every frame."""
+    from dataclasses import replace
+
     rig = load_rig(tiny_site / "truth" / "rig.yaml")
     sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
     travel = sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
@@ -238,7 +241,7 @@ def test_select_frames_spacing_and_short_sweeps(tiny_site):  # noqa: F811
     sw = sweep.readings_deg[:, 0]
     assert np.all(np.diff(travel) > 0) and abs(travel[-1] - abs(sw[-1] - sw[0])) < 3 * 2.0
     per = float(np.median(np.diff(travel)))
-    cfg = sr.SurveyConfig(frame_step_deg=2.5 * per)
+    cfg = sr.SurveyConfig(frame_step_deg=2.5 * per, end_guard_deg=0.0)
     _, kept, blurred, examined = sr.select_frames(sweep, 0, cfg)
     assert not blurred.size and examined == len(kept)
     assert kept[0] == 0 and kept[-1] == F - 1
@@ -246,7 +249,13 @@ def test_select_frames_spacing_and_short_sweeps(tiny_site):  # noqa: F811
     # Each chosen frame is the first at or past its mark: gaps within one frame's travel of the step.
     assert np.all(gaps[:-1] <= cfg.frame_step_deg + np.diff(travel).max() + 1e-9)
     assert np.all(gaps[:-1] >= cfg.frame_step_deg - np.diff(travel).max() - 1e-9)
-    _, kept, _, _ = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=1000.0))
+    # The end guards add the first frames at or past ``end_guard_deg`` from either end.
+    g = 0.5 * per
+    _, kg, _, _ = sr.select_frames(sweep, 0, replace(cfg, end_guard_deg=g))
+    extra = sorted(set(kg.tolist()) - set(kept.tolist()))
+    assert set(extra) <= {int(np.searchsorted(travel, g)), int(np.searchsorted(travel, travel[-1] - g))}
+    assert int(np.searchsorted(travel, g)) in kg and int(np.searchsorted(travel, travel[-1] - g)) in kg
+    _, kept, _, _ = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=1000.0, end_guard_deg=0.0))
     assert kept.tolist() == [0, (F - 1) // 2, F - 1] or kept.tolist() == [0, F // 2, F - 1]
     _, kept, _, _ = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=0.0))
     assert kept.tolist() == list(range(F))
@@ -539,7 +548,12 @@ def test_blurred_frames_are_detected_and_dropped(tmp_path, tiny_prior):
     simulate(site, config_for("smooth-slope", "tiny", 0, calibration=False, blur_fraction=0.25))
     truth = sorted(int(r[0]) for r in list(csv.reader(open(site / "truth" / "blurred_frames.csv")))[1:])
     assert len(truth) == 3
-    r = sr.run(site, site / "truth" / "rig.yaml", tiny_prior, tmp_path / "out", FAST)
+    from dataclasses import replace
+
+    # every frame examined: each blurred one must be found
+    r = sr.run(
+        site, site / "truth" / "rig.yaml", tiny_prior, tmp_path / "out", replace(FAST, frame_step_deg=0.0)
+    )
     assert sorted(r.summary["blurred_frames"]) == truth
     assert r.summary["frames_used"] == 12 - len(truth)
     # Every other frame: a blurred one is replaced by a sharp neighbour, never used.

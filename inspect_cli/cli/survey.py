@@ -28,7 +28,7 @@ def survey(
     ),
     cell: float = typer.Option(0.05, help="DEM cell edge, m."),
     frame_step: float = typer.Option(
-        1.5, help="Use a frame every this many degrees of swing (0: every frame)."
+        6.0, help="Use a frame every this many degrees of swing (0: every frame); docs/survey.md."
     ),
     force: bool = typer.Option(False, help="Replace OUT if it exists."),
     json_out: bool = typer.Option(

@@ -67,16 +67,22 @@ class SurveyConfig:
     features_per_image: int = 300
     """FAST corners per keyframe for the pose step (grid-bucketed)."""
     fast_threshold: int = 10
-    frame_step_deg: float = 1.5
-    """Use a frame every this many degrees of swing (0: every frame). The other frames are neither
-    decoded nor tracked: with every patch predicted from the prior, a frame 1.5 degrees on (about 30
-    px at the tracking level) is as easy to track into as the next one, and the baselines that fix
-    the points and poses come from the frames 3-8 degrees apart anyway. A frame found blurred is
-    replaced by its nearest sharp neighbour. Poses of the frames not used are interpolated."""
-    keyframe_deg: float = 3.0
-    """A keyframe every this many degrees of swing (at least every other frame)."""
-    window_deg: float = 4.0
-    """A keyframe's features are tracked into the frames within this swing angle after it."""
+    frame_step_deg: float = 6.0
+    """Use a frame every this many degrees of swing (0: every frame), 11 of the standard sweep's 140
+    (plus the two ``end_guard_deg`` frames). The other frames are neither decoded nor tracked; their
+    poses are interpolated. Every patch is predicted from the prior, so a frame 6 degrees on is as
+    easy to track into as the next one, and the longer baselines fix points and poses better:
+    measured on the four standard scenes against 1.5 degrees (41 frames), the aligned errors stayed
+    within 0.03 cm (better on smooth-slope and flat, 0.136 -> 0.162 cm median on crater-slope) for
+    35-40 % of the time. A frame found blurred is replaced by its nearest sharp neighbour."""
+    end_guard_deg: float = 1.5
+    """The frames this far in from the first and the last are used too: the ground at the outer
+    edge of the sweep's first and last images leaves the view within a few degrees, and these
+    frames give it its third view (without them, 2.5 m2 of smooth-slope's 26 m2 was lost)."""
+    keyframe_deg: float = 6.0
+    """A keyframe every this many degrees of swing (every used frame at the default step)."""
+    window_deg: float = 12.0
+    """A keyframe's features are tracked into the frames within this swing angle after it (two)."""
     dense_keyframe_deg: float = 8.0
     """Keyframe spacing of the dense step: each keyframe's grid covers its own stretch of ground (the
     image's footprint spans about 60 degrees of swing, so 8 degrees gives every spot several keyframes)."""
@@ -97,9 +103,11 @@ class SurveyConfig:
     patches: a FAST corner is well localised by its own neighbourhood (15 x 15 gave the same errors
     on all four scenes for 20-30 % more tracking), unlike the dense step's grid patches."""
     dense_klt: tk.KltConfig = field(
-        default_factory=lambda: tk.KltConfig(half_px=7, levels=1, iterations=5, fb_px=0.0)
+        default_factory=lambda: tk.KltConfig(half_px=7, levels=1, iterations=5, fb_px=0.0, eps_px=0.05)
     )
-    """KLT of the dense step, 15 x 15 patches (11 x 11 on crater-slope: aligned std 0.31 -> 0.42 cm).
+    """KLT of the dense step, 15 x 15 patches (11 x 11 on crater-slope: aligned std 0.31 -> 0.42 cm),
+    stopping once a patch moves less than 0.05 px of the tracking level (0.02 px took 20 % longer
+    for the same errors: the last steps of a converged patch are remap's 1/32 px jitter).
     Predictions from the refined poses and the prior are within a pixel or
     two (median 0.14 px, max 3 px on uneven-slope), inside the basin of the tracking level alone, so
     coarser levels only cost time. No forward-backward check: each dense point is tracked into up to
@@ -325,6 +333,9 @@ def select_frames(
     else:
         travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
         marks = np.arange(0.0, travel[-1], config.frame_step_deg)
+        g = config.end_guard_deg
+        if g > 0 and travel[-1] > 2 * g:
+            marks = np.r_[marks, g, travel[-1] - g]
         chosen = np.unique(np.r_[np.searchsorted(travel, marks).clip(0, F - 1), F - 1])
         if len(chosen) < 3:  # a short sweep keeps at least three frames of its own
             chosen = np.unique(np.round(np.linspace(0, F - 1, min(3, F))).astype(np.int64))
@@ -848,34 +859,44 @@ def _merge_tracks(parts: list[tuple[Tracks, np.ndarray]], T_init: np.ndarray, on
 
 def _plan(
     kept: np.ndarray,
-    step_deg: float,
+    travel_deg: np.ndarray,
     key_deg: float,
     view_deg: tuple[float, ...] | None,
     window_deg: float | None,
 ):
-    """Keyframes among the kept frames and each one's target frames."""
-    key_every = max(1, int(round(key_deg / step_deg)))
-    refs = kept[::key_every]
-    if view_deg is not None and refs[-1] != kept[-1]:
+    """Keyframes among the kept frames and each one's target frames, by swing travel.
+
+    ``travel_deg`` is each kept frame's swing travel: the used frames need not be evenly spaced (a
+    blurred frame's replacement, the frames near the sweep's ends). A keyframe is the first frame at
+    least ``key_deg`` (less half a frame step) past the last. Pose step (``window_deg``): every frame
+    within the window after the keyframe, at least the next. Dense step (``view_deg``): the frame
+    nearest each angle, and the sweep's first and last frames as keyframes, with their neighbours.
+    """
+    t = np.asarray(travel_deg, float)
+    n = len(kept)
+    half = 0.5 * (float(np.median(np.diff(t))) if n > 1 else 0.0)
+    ref_i = [0]
+    for i in range(1, n):
+        if t[i] - t[ref_i[-1]] >= key_deg - half:
+            ref_i.append(i)
+    if view_deg is not None and ref_i[-1] != n - 1:
         # The dense step also starts from the last frame: the ground beyond the last regular
         # keyframe's view is seen only at the end of the sweep.
-        refs = np.r_[refs, kept[-1]]
-    pos = {int(k): i for i, k in enumerate(kept)}
+        ref_i.append(n - 1)
     targets: dict[int, list[int]] = {}
-    for r in refs:
-        i = pos[int(r)]
+    for i in ref_i:
         if view_deg is not None:
-            offs = {int(np.sign(a)) * max(1, int(round(abs(a) / step_deg))) for a in view_deg}
-            if r in (refs[0], refs[-1]):
+            tg = {int(np.argmin(np.abs(t - (t[i] + a)))) for a in view_deg}
+            if i in (ref_i[0], ref_i[-1]):
                 # The ground at the outer edge of the sweep's first and last images leaves the view
                 # within a few degrees: the neighbouring used frames give it its third view.
-                offs |= {1, -1}
-            tg = [int(kept[i + o]) for o in sorted(offs) if 0 <= i + o < len(kept)]
+                tg |= {i - 1, i + 1}
+            tg = sorted(j for j in tg if 0 <= j < n and j != i)
         else:
-            w = max(1, int(round(window_deg / step_deg)))
-            tg = [int(k) for k in kept[i + 1 : i + 1 + w]]
-        targets[int(r)] = tg
-    return refs, targets
+            w = np.flatnonzero((t > t[i]) & (t <= t[i] + window_deg + 1e-9))
+            tg = list(w) if w.size else ([i + 1] if i + 1 < n else [])
+        targets[int(kept[i])] = [int(kept[j]) for j in tg]
+    return kept[np.array(ref_i)], targets
 
 
 def klt_for(klt: tk.KltConfig, cam, track_width_px: int) -> tk.KltConfig:
@@ -1221,16 +1242,15 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         raise DegenerateCaptureError(
             f"{sweep.frames_csv}: only {kept.size} sharp frame(s) among the {examined} examined; a survey needs at least 3"
         )
-    # Swing between used frames (the plans below count in used frames).
+    # Swing travel of every frame: the plans below space keyframes and targets by it.
     travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
-    step = max(float(np.median(np.diff(travel[kept]))), 1e-3) if kept.size > 1 else 1.0
     # Decoding and the blur check are one step: each replacement of a blurred frame is decoded on demand.
     timings["decode"] = time.perf_counter() - t0
 
     L = rig.camera("left")
     # Sparse tracks for the pose step.
     t0 = time.perf_counter()
-    refs, targets = _plan(kept, step, max(config.keyframe_deg, step), None, config.window_deg)
+    refs, targets = _plan(kept, travel[kept], config.keyframe_deg, None, config.window_deg)
     sp = track_sweep_parts(
         sweep,
         images,
@@ -1281,7 +1301,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         T_ref, _ = _place(res.T_vehicle_left, np.zeros((0, 3)), kept, T_kin, cov, sweep.timestamps_s)
         timings["bundle_adjustment"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        dense = _dense(sweep, images, rig, surface, kept, step, T_ref, config, roi)
+        dense = _dense(sweep, images, rig, surface, kept, travel[kept], T_ref, config, roi)
         dobs = dense.obs
         Xd0, dvalid = ba.triangulate(
             L, rig.camera("right"), T_ref, rig.T("T_right_left"), dobs, len(dense.points_prior)
@@ -1295,7 +1315,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         rms["dense"] = rms_d
     else:
         t0d = time.perf_counter()
-        dense = _dense(sweep, images, rig, surface, kept, step, T_al, config, roi)
+        dense = _dense(sweep, images, rig, surface, kept, travel[kept], T_al, config, roi)
         dense_timing = time.perf_counter() - t0d
         dobs = dense.obs
         off = n_sparse
@@ -1390,8 +1410,8 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     return SurveyResult(out_dir, T_out, pts, dem, summary)
 
 
-def _dense(sweep, images, rig, surface, kept, step, T, config, roi) -> Tracks:
-    refs, targets = _plan(kept, step, max(config.dense_keyframe_deg, step), config.dense_view_deg, None)
+def _dense(sweep, images, rig, surface, kept, travel_deg, T, config, roi) -> Tracks:
+    refs, targets = _plan(kept, travel_deg, config.dense_keyframe_deg, config.dense_view_deg, None)
     L = rig.camera("left")
     klt = klt_for(config.dense_klt, L, config.track_width_px)
     uv = assign_cells(
