@@ -1292,13 +1292,22 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     X0, valid = ba.triangulate(L, rig.camera("right"), T_al, rig.T("T_right_left"), obs, n_sparse)
     counts = np.bincount(obs.point, minlength=n_sparse)
     X0[~valid] = sp.points_prior[~valid]
-    problem = BAProblem(L, rig.camera("right"), rig.T("T_right_left"), T_kin, cov, X0, obs)
+    problem = _on_used_frames(
+        BAProblem(L, rig.camera("right"), rig.T("T_right_left"), T_kin, cov, X0, obs), kept
+    )
     t0 = time.perf_counter()
     dense_timing = 0.0
     if config.ba == "two-step":
         sel = np.flatnonzero(valid & (counts >= 3))
         res = ba.two_step(problem, bacfg, pose_points=sel if sel.size <= bacfg.pose_points else None)
-        T_ref, _ = _place(res.T_vehicle_left, np.zeros((0, 3)), kept, T_kin, cov, sweep.timestamps_s)
+        T_ref, _ = _place(
+            _all_frames(res.T_vehicle_left, kept, T_kin),
+            np.zeros((0, 3)),
+            kept,
+            T_kin,
+            cov,
+            sweep.timestamps_s,
+        )
         timings["bundle_adjustment"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         dense = _dense(sweep, images, rig, surface, kept, travel[kept], T_ref, config, roi)
@@ -1332,11 +1341,18 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         Xd0[~dvalid] = np.nan
         t0 = time.perf_counter()
         full = BAProblem(L, rig.camera("right"), rig.T("T_right_left"), T_kin, cov, np.r_[X0, Xd0], allobs)
-        res = ba.full_ba(full, bacfg)
-        T_ref, Xd = _place(res.T_vehicle_left, res.points[off:], kept, T_kin, cov, sweep.timestamps_s)
+        res = ba.full_ba(_on_used_frames(full, kept), bacfg)
+        T_ref, Xd = _place(
+            _all_frames(res.T_vehicle_left, kept, T_kin),
+            res.points[off:],
+            kept,
+            T_kin,
+            cov,
+            sweep.timestamps_s,
+        )
         timings["bundle_adjustment"] = time.perf_counter() - t0
         # The placement is a rigid motion: the points' covariances turn with it.
-        G = (T_ref[kept[0]] @ invert(res.T_vehicle_left[kept[0]]))[:3, :3]
+        G = (T_ref[kept[0]] @ invert(res.T_vehicle_left[0]))[:3, :3]
         covd = G @ res.point_cov[off:] @ G.T
         inl_d = res.inlier[len(obs) :]
         rms = dict(res.rms_px)
@@ -1439,6 +1455,34 @@ def _dense(sweep, images, rig, surface, kept, travel_deg, T, config, roi) -> Tra
         roi,
         "dense tracking",
     )
+
+
+def _on_used_frames(problem: BAProblem, used: np.ndarray) -> BAProblem:
+    """The BA problem over the used frames only (frame ``used[i]`` becomes frame ``i``).
+
+    The others have no observation, only their readings' prior, which holds them where they are:
+    their poses come out as they went in, and the step's cost does not, since the reduced camera
+    system is 6F x 6F over every frame of the sweep (140 where 13 are used)."""
+    idx = np.full(len(problem.T_vehicle_left_init), -1, np.int64)
+    idx[used] = np.arange(len(used))
+    o = problem.obs
+    return BAProblem(
+        problem.left,
+        problem.right,
+        problem.T_right_left,
+        problem.T_vehicle_left_init[used],
+        problem.pose_prior_cov[used],
+        problem.points_init,
+        Observations(o.point, idx[o.frame], o.camera, o.uv_px, o.sigma_px),
+    )
+
+
+def _all_frames(T_used: np.ndarray, used: np.ndarray, T_kin: np.ndarray) -> np.ndarray:
+    """Poses of every frame: the used ones' refined, the others' still at their readings (``_place``
+    interpolates those)."""
+    T = T_kin.copy()
+    T[used] = T_used
+    return T
 
 
 def _place(
