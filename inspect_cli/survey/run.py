@@ -73,8 +73,8 @@ class SurveyConfig:
     poses are interpolated. Every patch is predicted from the prior, so a frame 6 degrees on is as
     easy to track into as the next one, and the longer baselines fix points and poses better:
     measured on the four standard scenes against 1.5 degrees (41 frames), the aligned errors stayed
-    within 0.03 cm (better on smooth-slope and flat, 0.136 -> 0.162 cm median on crater-slope) for
-    35-40 % of the time. A frame found blurred is replaced by its nearest sharp neighbour."""
+    within 0.03 cm (better on smooth-slope and flat, 0.133 -> 0.162 cm median on crater-slope) in
+    about half the wall time (docs/survey.md). A blurred frame is replaced by a sharp neighbour."""
     end_guard_deg: float = 1.5
     """The frames this far in from the first and the last are used too: the ground at the outer
     edge of the sweep's first and last images leaves the view within a few degrees, and these
@@ -110,8 +110,8 @@ class SurveyConfig:
     for the same errors: the last steps of a converged patch are remap's 1/32 px jitter).
     Predictions from the refined poses and the prior are within a pixel or
     two (median 0.14 px, max 3 px on uneven-slope), inside the basin of the tracking level alone, so
-    coarser levels only cost time. No forward-backward check: each dense point is tracked into up to
-    nine images and kept only with three inlier views of the point-only BA's robust gate; with the
+    coarser levels only cost time. No forward-backward check: each dense point is tracked into its
+    keyframe's right image and the neighbouring frames' images and kept only with three inlier views of the point-only BA's robust gate; with the
     check on, the same points survived (36,410 of 37,000 on uneven-slope, identical errors) at twice
     the cost."""
     track_width_px: int = 640

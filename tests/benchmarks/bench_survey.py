@@ -249,7 +249,8 @@ def _robust_md(results: dict) -> list[str]:
     L += [
         "",
         f"Blurred frames: {len(true_b)} simulated. The survey decoded and scored {examined} of the "
-        f"{r['multi']['survey']['frames']} frames (a frame every 1.5 deg, and neighbours of blurred ones), found "
+        f"{r['multi']['survey']['frames']} frames (a frame every {r['multi']['survey']['config']['frame_step_deg']:g} deg, "
+        f"the end guards, and neighbours of blurred ones), found "
         f"{len(found)} blurred, {len(true_b & found)} of them truly blurred (sharp frames reported blurred: "
         f"{sorted(found - true_b)}), and used {len(used)} frames, of which blurred: {sorted(used & true_b)}.",
         "",
