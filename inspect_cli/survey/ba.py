@@ -573,6 +573,26 @@ def triangulate(
     Rf, tf = _image_transforms(T_vehicle_left, T_right_left)
     lay = _PointLayout(obs, len(T_vehicle_left), P, chunk, workers)
     cams = (left, right)
+    # With r_k the rows of an image's rotation, an observation's equations are rx = x r3 - r1 and
+    # ry = y r3 - r2 (right-hand sides t1 - x t3, t2 - y t3): its normal-matrix terms
+    # w (rx rx^T + ry ry^T) and right-hand side are w [(x^2 + y^2), x, y, 1] times per-image constants,
+    # so each image's 9 terms are one (9, 4) x (4, n) product.
+    R0, R1, R2 = Rf[:, 0], Rf[:, 1], Rf[:, 2]
+    t0, t1, t2 = tf[:, :1], tf[:, 1:2], tf[:, 2:]
+    iu, iv = np.array(_UPPER).T
+
+    def sym(Ma, Mb):  # upper triangle of Ma Mb^T + Mb Ma^T for stacks of row vectors
+        return Ma[:, iu] * Mb[:, iv] + Mb[:, iu] * Ma[:, iv]
+
+    C = np.stack(
+        [
+            np.concatenate([sym(R2, R2) / 2, -R2 * t2], axis=1),
+            np.concatenate([-sym(R2, R0), R2 * t0 + R0 * t2], axis=1),
+            np.concatenate([-sym(R2, R1), R2 * t1 + R1 * t2], axis=1),
+            np.concatenate([(sym(R0, R0) + sym(R1, R1)) / 2, -(R0 * t0 + R1 * t1)], axis=1),
+        ],
+        axis=2,
+    )  # (2F, 9, 4)
 
     def work(c: int) -> None:
         lo, hi, a, b = lay.chunk(c)
@@ -583,20 +603,14 @@ def triangulate(
         n, nP = hi - lo, b - a
         q = np.empty((9, n))  # per observation: normal-matrix upper triangle, right-hand side
         for cam, s, e in lay.blocks(keys):
-            kb = keys[s:e]
             xy = _undistort_start(cams[cam], lay.uv[lo + s : lo + e])
-            Rb = np.take(Rf, kb, axis=0)
-            tb = np.take(tf, kb, axis=0)
-            w = 1.0 / lay.sigma[lo + s : lo + e] ** 2
-            x, y = xy[:, :1], xy[:, 1:]
-            rx = x * Rb[:, 2] - Rb[:, 0]
-            ry = y * Rb[:, 2] - Rb[:, 1]
-            bx = (tb[:, 0] - x[:, 0] * tb[:, 2]) * w
-            by = (tb[:, 1] - y[:, 0] * tb[:, 2]) * w
-            for j, (u, v) in enumerate(_UPPER):
-                q[j, s:e] = (rx[:, u] * rx[:, v] + ry[:, u] * ry[:, v]) * w
-            for j in range(3):
-                q[6 + j, s:e] = rx[:, j] * bx + ry[:, j] * by
+            S = np.empty((4, e - s))  # [w (x^2 + y^2), w x, w y, w]
+            S[3] = 1.0 / lay.sigma[lo + s : lo + e] ** 2
+            np.multiply(S[3], xy[:, 0], out=S[1])
+            np.multiply(S[3], xy[:, 1], out=S[2])
+            S[0] = S[1] * xy[:, 0] + S[2] * xy[:, 1]
+            for img, ps, pe in lay.pieces(keys[s:e]):
+                np.matmul(C[img], S[:, ps:pe], out=q[:, s + ps : s + pe])
         Ab = _point_sums(idx, nP, q)
         A, rhs = Ab[:, :6], Ab[:, 6:]
         det, _, Xc = _sym3_solve(A, rhs)
