@@ -11,11 +11,23 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
+from inspect_cli.calibrate import l2c
 from inspect_cli.calibrate.board import load_board
 from inspect_cli.cli.main import app
+from inspect_cli.geometry import invert, pose_error, transform_points
+from inspect_cli.io.pcd import read_pcd
+from inspect_cli.io.tables import read_table
+from inspect_cli.kinematics import T_vehicle_sensor
 from inspect_cli.rig import load_rig, save_rig
 from inspect_cli.simulate import rigs
-from inspect_cli.simulate.captures import SIM_BOARDS, write_calibration_captures
+from inspect_cli.simulate.captures import (
+    CALIBRATION_BOOM_DEG,
+    SIM_BOARDS,
+    STRUCTURE_CLEARANCE_M,
+    _joints,
+    structure_distance_m,
+    write_calibration_captures,
+)
 from inspect_cli.simulate.run import _sensor_rig, config_for
 from inspect_cli.site import write_site_yaml
 
@@ -57,6 +69,83 @@ def test_capture_layout(site):
     sweep = (cal / "boom_sweep" / "sweep.csv").read_text().splitlines()
     boom = [float(r.split(",")[3]) for r in sweep[1:]]
     assert max(boom) - min(boom) >= 30
+
+
+def _pose_T(row: dict, k: int) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    q = [row[f"board_q{c}"][k] for c in "xyzw"]
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(q).as_matrix()
+    T[:3, 3] = [row[f"board_t{c}_m"][k] for c in "xyz"]
+    return T
+
+
+def test_capture_structures_seen_and_clear_of_boards(site):
+    """Both LiDARs see the site's wall and boxes in the lidar_camera and boom_sweep scans; no board is near them."""
+    truth = load_rig(site / "truth" / "rig.yaml")
+    board = SIM_BOARDS["tiny"]
+    t = read_table(site / "truth" / "calibration_boards.csv", ("pose",)).columns
+    u, v = np.meshgrid(np.linspace(0, 1, 5), np.linspace(0, 1, 5))
+    ol = board.outline_m()
+    face = ol[0] + u.reshape(-1, 1) * (ol[1] - ol[0]) + v.reshape(-1, 1) * (ol[3] - ol[0])
+    d_min = min(
+        structure_distance_m(transform_points(_pose_T(t, k), face)).min() for k in range(len(t["pose"]))
+    )
+    assert d_min >= STRUCTURE_CLEARANCE_M
+    jc = _joints(CALIBRATION_BOOM_DEG)
+    cap = site / "calibration"
+    for s in ("lidar_boom", "lidar_cabin"):
+        for f in (
+            next((cap / "lidar_camera" / "lidar").glob(f"{s}_*.pcd")),
+            cap / "boom_sweep" / "lidar" / f"{s}_000003.pcd",
+        ):
+            d = read_pcd(f)
+            P = np.stack([d["x"], d["y"], d["z"]], axis=1)
+            T = T_vehicle_sensor(truth, jc, s)[0]
+            if "boom_sweep" in str(f):  # step 3's true boom angle
+                b = read_table(site / "truth" / "calibration_sweep.csv", ("step", "boom_true_deg")).columns
+                T = T_vehicle_sensor(truth, _joints(float(b["boom_true_deg"][3])), s)[0]
+            on = structure_distance_m(transform_points(T, P)) < 0.1
+            # Beyond the ground's extent under the boards: points on vertical faces (16-beam tiny scans).
+            assert on.sum() > 100, (s, f.name, on.sum())
+
+
+@pytest.mark.slow
+def test_l2l_scene_planes_better_than_board_planes(site):
+    """On a capture with vertical structure the scene refines l2l's board-plane result against the truth.
+
+    Tiny preset (12 poses, 16-beam LiDARs): l2c's cabin range offset is cm off (its 1-sigma ~3 cm), and the
+    board-plane l2l inherits it (measured 0.28 deg / 5.7 cm); the scene's patches estimate both offsets
+    and fix it (0.024 deg / 0.27 cm). Asserted: the refinement is used, not worse than the board planes by
+    more than their 2-sigma, and within 4x its own reported 1-sigma (measured 1.6x, 1.1x) -- a bound
+    derived from the noise through the solver's covariance, not a fitted number. l2c's board point
+    selection must not lock onto a wall: every pose used, each pose's RMS range residual under 2x the
+    range noise.
+    """
+    truth = load_rig(site / "truth" / "rig.yaml")
+    rig = load_rig(site / "rig.yaml")
+    from dataclasses import replace
+
+    # True intrinsics (c2c is tested elsewhere); the CAD extrinsics as the start.
+    rig = replace(rig, cameras=truth.cameras).with_transform(truth.transforms["T_right_left"])
+    board = load_board(site / "calibration" / "board.yaml")
+    r = l2c.run(site / "calibration" / "lidar_camera", board, rig, config=l2c.L2CConfig(jackknife=False))
+    n_poses = len((site / "calibration" / "lidar_camera" / "poses.csv").read_text().splitlines()) - 1
+    for p in r.pairs:
+        assert len(p.poses_used) == n_poses, p.poses_skipped
+        assert max(p.per_pose_rms_m) < 2.0 * truth.lidars[p.lidar].range_sigma_m, p.per_pose_rms_m
+    ll = r.lidar_to_lidar["T_lidar_cabin_lidar_boom"]
+    jc = _joints(CALIBRATION_BOOM_DEG)
+    T_t = invert(T_vehicle_sensor(truth, jc, "lidar_cabin")[0]) @ T_vehicle_sensor(truth, jc, "lidar_boom")[0]
+    assert ll["method"] == "scene_planes", ll["warnings"]
+    eb = pose_error(np.array(ll["board_planes"]["matrix"]), T_t)
+    es = pose_error(np.array(ll["scene_planes"]["matrix"]), T_t)
+    sb = {k: np.linalg.norm(v) for k, v in ll["board_planes"]["sigma"].items()}
+    ss = {k: np.linalg.norm(v) for k, v in ll["scene_planes"]["sigma"].items()}
+    assert es[0] <= eb[0] + 2 * sb["rotation_deg"] and es[1] <= eb[1] + 2 * sb["translation_m"], (es, eb)
+    assert es[0] < 4 * ss["rotation_deg"] and es[1] < 4 * ss["translation_m"], (es, ss)
+    assert np.array_equal(ll["matrix"], ll["scene_planes"]["matrix"])
 
 
 def test_cli_l2c_missing_scan(site, tmp_path):
@@ -120,9 +209,16 @@ def test_cli_all(site):
     cab = next(t for t in d["l2c"]["transforms"] if t["lidar"] == "lidar_cabin")
     assert cab["range_offset_sigma_m"] > 0.01
     assert any("lidar_cabin: range offset" in w and "poorly determined" in w for w in d["l2c"]["warnings"])
-    # 16-beam scans hold too few points on the sweep's boxes for the scene's range offsets: l2c's are kept.
+    # With the site's wall, container and box even the 16-beam sweep pins both range offsets (l2c's cabin
+    # offset is cm off here); before them (ground and small boxes only) the sweep's offsets were too poor
+    # to apply. Measured 2.13 / -1.64 cm against 2.0 / -1.5, 1-sigma 0.13 / 0.34 cm.
     ro = d["l2l"]["range_offsets"]
-    assert ro is None or not ro["applied"]
+    assert ro is not None and ro["applied"]
+    for k, n in enumerate(("lidar_boom", "lidar_cabin")):
+        err = abs(
+            rig.lidars[n].range_offset_m - load_rig(site / "truth" / "rig.yaml").lidars[n].range_offset_m
+        )
+        assert err < 3 * ro["sigma_m"][k] + 0.001, (n, err, ro["sigma_m"])
     assert d["vs_truth"]["boom_joint"]["axis_deg"] < 1.5
     assert 2.0 < d["s2v"]["r_l_m"] < 3.0
     assert (site / "calibration" / "calibration_report" / "s2v.json").is_file()

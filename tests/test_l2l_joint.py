@@ -131,3 +131,21 @@ def test_joint_with_noise_no_worse_than_planes():
     assert ej[0] <= ep[0] + 2 * s_rot, (ej, ep, s_rot)
     assert ej[1] <= ep[1] + 2 * s_tr, (ej, ep, s_tr)
     assert r.scene_inflation >= 1.0 and r.scene_pairs > 1000
+
+
+@pytest.mark.slow
+def test_sparse_solver_matches_scipy():
+    """The sparse reweighted Gauss-Newton (the scene-plane problems of 10^5 points) finds scipy's soft-L1
+    minimum: same transform, offsets and covariance on noisy data, the truth on noise-free data."""
+    pa, pb, _, _, T_b_a = _capture(6, 0.03, 11)
+    T0 = perturb(T_b_a, 1.0, 0.05, np.random.default_rng(12))
+    A = l2l.refine_planes_joint(pa, pb, T0, 0.03, estimate_offsets=True)
+    B = l2l.refine_planes_joint(pa, pb, T0, 0.03, estimate_offsets=True, sparse=True)
+    er, et = pose_error(A[0], B[0])
+    assert er < 1e-4 and et < 1e-5, (er, et)
+    assert np.abs(A[2] - B[2]).max() < 1e-5
+    assert np.allclose(A[1], B[1], rtol=1e-3, atol=1e-12)
+    pa, pb, _, _, T_b_a = _capture(6, 0.0, 13)
+    T, _, off, _ = l2l.refine_planes_joint(pa, pb, T0, 0.03, estimate_offsets=True, sparse=True)
+    er, et = pose_error(T, T_b_a)
+    assert er < 1e-3 and et < 1e-4 and np.abs(off - OFFSETS_M).max() < 1e-4, (er, et, off)

@@ -17,13 +17,14 @@ error is shared by all points of a pose, which a plain ``(J^T J)^-1 s^2`` would 
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import CalibrationError, InputDataError, ParameterError
-from ..geometry import from_rotvec, invert, make_T
+from ..geometry import from_rotvec, invert, make_T, pose_error
 from ..io.pcd import read_pcd
 from ..io.tables import JOINT_COLUMNS, read_table
 from ..progress import track
@@ -54,14 +55,26 @@ class L2CConfig:
     jackknife: bool = True
     """Covariance from leave-one-pose-out re-solves (the larger of it and the sandwich estimate per axis):
     on simulated captures the sandwich alone was 2-3x optimistic in translation."""
-    l2l_scene: bool = False
-    """Also solve the LiDAR-to-LiDAR transform from the board points *and* the static scene both LiDARs see
-    besides the boards (the ground), jointly (:func:`board_plane_l2l`, keys ``scene_icp`` and
-    ``scene_ground``). Off: on the simulated benchmark it was not better than the board planes alone in
-    rotation on both seeds (docs/calibration.md, l2l)."""
+    l2l_scene: bool = True
+    """Refine the LiDAR-to-LiDAR transform from the board planes with the static scene both LiDARs see
+    besides the boards (:func:`board_plane_l2l`, key ``scene_planes``): its planar patches (ground, walls,
+    box faces) as more planes of the same range-residual problem, both range offsets estimated. On the
+    simulated site with a wall, a container and a box it was better than the board planes alone on both
+    seeds and every scene subset (docs/calibration.md, l2l); on flat ground alone it fixes tilt, height
+    and the offsets but not yaw."""
+    l2l_scene_compare: bool = False
+    """Also the scene forms measured and not adopted (keys ``scene_o3d_icp``: open3d point-to-plane ICP with
+    a Tukey kernel from the board-plane result; ``scene_icp``: the joint board range + scene ICP cost;
+    ``scene_ground``: the ground as the only scene plane). The benchmark turns it on; it adds 1-3 minutes."""
     l2l_scene_poses: int = 8
     """Poses (evenly spread) whose scans give the scene for ``l2l_scene``: the scene is static, so more
     poses add only independent range noise on the same surfaces."""
+    l2l_scene_max_jump_deg: float = 0.3
+    l2l_scene_max_jump_m: float = 0.03
+    """A scene refinement further from the board-plane result than this, or than 4x that result's 1-sigma
+    (its translation's plus l2c's two range offsets', which it inherits), is not used (a wrong patch, e.g.
+    something moved between the poses); the board-plane result is kept with a warning. The tiny simulated
+    capture's board planes are 0.3 deg / 5 cm off (l2c's cabin offset 3 cm off), and the scene fixes that."""
 
 
 @dataclass(frozen=True)
@@ -468,24 +481,28 @@ def board_plane_l2l(
     rb: L2CPairResult,
     sigma_m: float,
     scenes: tuple[np.ndarray, np.ndarray] | None = None,
+    config: L2CConfig = L2CConfig(),
 ) -> dict:
-    """``T_<b>_<a>`` between two LiDARs from the boards both saw, and through the camera (two l2c results).
+    """``T_<b>_<a>`` between two LiDARs from the boards both saw, refined with the scene, and through the camera.
 
-    Closed form on the fitted planes first, then the joint refinement of :func:`refine_board_planes`.
-    With ``scenes`` (the static scene besides the boards, in frame ``a`` and ``b``, range offsets
-    removed) also two joint solutions of boards and scene (``L2CConfig.l2l_scene``): ``scene_icp``, the
-    scene's point-to-plane ICP residuals added to the board range residuals, each weighted by its
-    information (:func:`inspect_cli.calibrate.l2l.refine_planes_scene_joint`, the scene's variance
-    inflated by its measured autocorrelation); ``scene_ground``, the scene's ground plane as one more
-    plane of the range-residual problem with both range offsets estimated (the ground is seen at all
-    incidences, which separates the offsets from the planes).
+    Closed form on the fitted planes first, then the joint refinement of :func:`refine_board_planes`
+    (``board_planes``). With ``scenes`` (the static scene besides the boards, in frame ``a`` and ``b``,
+    l2c's range offsets removed): ``scene_planes``, the planar patches both LiDARs see in it
+    (:func:`inspect_cli.calibrate.l2l.scene_plane_points`) as more planes of the same range-residual
+    problem, both range offsets estimated (the ground, walls and box faces are seen at many incidences,
+    which separates the offsets from the planes; :func:`inspect_cli.calibrate.l2l.refine_planes_joint`).
+    The result's ``matrix`` is ``scene_planes`` when it succeeds (``method``), else ``board_planes``.
+    With ``config.l2l_scene_compare`` also the forms measured and not adopted (see :class:`L2CConfig`).
     """
     from .l2l import (
+        L2LConfig,
         Patch,
         fit_plane_ranges,
         ground_points,
+        icp_scene,
         refine_planes_joint,
         refine_planes_scene_joint,
+        scene_plane_points,
         solve_plane_pairs,
     )
 
@@ -510,33 +527,81 @@ def board_plane_l2l(
     out = {
         "matrix": _report.mat_list(T),
         "sigma": _report.sigma_summary(cov),
+        "method": "board_planes",
+        "board_planes": {"matrix": _report.mat_list(T), "sigma": _report.sigma_summary(cov)},
         "closed_form": _report.mat_list(T0),
         "planes": len(pairs),
         "condition": cond,
         "via_camera": _report.mat_list(via),
+        "warnings": [],
     }
-    if scenes is not None and min(len(scenes[0]), len(scenes[1])) >= 100:
-        pa, pb = [a for a, _ in both], [b for _, b in both]
-        j = refine_planes_scene_joint(pa, pb, scenes[0], scenes[1], T0, sigma_m)
-        out["scene_icp"] = {
-            "matrix": _report.mat_list(j.T),
-            "sigma": _report.sigma_summary(j.covariance),
-            "scene_inflation": j.scene_inflation,
-            "scene_sigma_m": j.scene_sigma_m,
-            "scene_pairs": j.scene_pairs,
+    if scenes is None or min(len(scenes[0]), len(scenes[1])) < 100:
+        return out
+    pa, pb = [a for a, _ in both], [b for _, b in both]
+    pats = scene_plane_points(scenes[0], scenes[1], T, L2LConfig(), sigma_m)
+    if pats:
+        t0 = time.perf_counter()
+        Ts, cs, off, off_sig = refine_planes_joint(
+            pa + [p for p, _ in pats],
+            pb + [q for _, q in pats],
+            T,
+            sigma_m,
+            estimate_offsets=True,
+            sparse=True,
+        )
+        dr, dt = pose_error(Ts, T)
+        s_rot = float(np.degrees(np.sqrt(np.trace(cov[:3, :3]))))
+        s_tr = float(np.sqrt(np.trace(cov[3:, 3:]))) + float(
+            np.hypot(ra.range_offset_sigma_m, rb.range_offset_sigma_m)
+        )
+        max_deg = max(config.l2l_scene_max_jump_deg, 4.0 * s_rot)
+        max_m = max(config.l2l_scene_max_jump_m, 4.0 * s_tr)
+        out["scene_planes"] = {
+            "matrix": _report.mat_list(Ts),
+            "sigma": _report.sigma_summary(cs),
+            "range_offset_m": [ra.range_offset_m + float(off[0]), rb.range_offset_m + float(off[1])],
+            "range_offset_sigma_m": [float(v) for v in off_sig],
+            "patches": len(pats),
+            "patch_points": [[len(p), len(q)] for p, q in pats],
+            "seconds": time.perf_counter() - t0,
         }
-        ga, gb = ground_points(scenes[0], sigma_m), ground_points(scenes[1], sigma_m)
-        if min(len(ga), len(gb)) >= 100:
-            Tg, cg, off, off_sig = refine_planes_joint(
-                pa + [ga], pb + [gb], T0, sigma_m, estimate_offsets=True
+        if dr <= max_deg and dt <= max_m:
+            out.update(matrix=_report.mat_list(Ts), sigma=_report.sigma_summary(cs), method="scene_planes")
+        else:
+            out["warnings"].append(
+                f"l2l from the scene's planes moved {dr:.2f} deg / {dt * 100:.1f} cm from the board planes' result "
+                f"(more than {max_deg:.2f} deg / {max_m * 100:.1f} cm): the board planes' result is kept; did "
+                "something in the scene move between the poses?"
             )
-            out["scene_ground"] = {
-                "matrix": _report.mat_list(Tg),
-                "sigma": _report.sigma_summary(cg),
-                "range_offset_m": [ra.range_offset_m + float(off[0]), rb.range_offset_m + float(off[1])],
-                "range_offset_sigma_m": [float(v) for v in off_sig],
-                "ground_points": [len(ga), len(gb)],
-            }
+    if not config.l2l_scene_compare:
+        return out
+    Ti, ci, rmse, fit = icp_scene(scenes[0], scenes[1], T, sigma_m)
+    out["scene_o3d_icp"] = {
+        "matrix": _report.mat_list(Ti),
+        "sigma": _report.sigma_summary(ci),
+        "rmse_m": rmse,
+        "fitness": fit,
+    }
+    j = refine_planes_scene_joint(pa, pb, scenes[0], scenes[1], T0, sigma_m)
+    out["scene_icp"] = {
+        "matrix": _report.mat_list(j.T),
+        "sigma": _report.sigma_summary(j.covariance),
+        "scene_inflation": j.scene_inflation,
+        "scene_sigma_m": j.scene_sigma_m,
+        "scene_pairs": j.scene_pairs,
+    }
+    ga, gb = ground_points(scenes[0], sigma_m), ground_points(scenes[1], sigma_m)
+    if min(len(ga), len(gb)) >= 100:
+        Tg, cg, off, off_sig = refine_planes_joint(
+            pa + [ga], pb + [gb], T0, sigma_m, estimate_offsets=True, sparse=True
+        )
+        out["scene_ground"] = {
+            "matrix": _report.mat_list(Tg),
+            "sigma": _report.sigma_summary(cg),
+            "range_offset_m": [ra.range_offset_m + float(off[0]), rb.range_offset_m + float(off[1])],
+            "range_offset_sigma_m": [float(v) for v in off_sig],
+            "ground_points": [len(ga), len(gb)],
+        }
     return out
 
 
@@ -737,7 +802,9 @@ def run(
             if common
             else None
         )
-        l2l_planes[f"T_{rb.lidar}_{ra.lidar}"] = board_plane_l2l(oa, ob, ra, rb, sig, scenes)
+        ll = board_plane_l2l(oa, ob, ra, rb, sig, scenes, config)
+        warnings += ll.get("warnings", [])
+        l2l_planes[f"T_{rb.lidar}_{ra.lidar}"] = ll
     # A LiDAR calibrated only across links still gets its range offset.
     for res, *_ in results:
         if config.estimate_range_offset and not any(

@@ -475,10 +475,14 @@ def _planes_problem(points_a, points_b, T0_b_a, estimate_offsets):
         cb = np.einsum("ij,ij->i", nb[kb], ub)
         return np.concatenate([ra - off[0] - d[ka] / ca, rb - off[1] - db[kb] / cb])
 
-    def jac(x, ncols=None):
+    def jac(x, ncols=None, sparse=False):
         T, n, d, nrm, _ = unpack(x)
         R, t = T[:3, :3], T[:3, 3]
-        J = np.zeros((M, npar if ncols is None else ncols))
+        J = (
+            _SparseRows(M, npar if ncols is None else ncols)
+            if sparse
+            else np.zeros((M, npar if ncols is None else ncols))
+        )
         ia, ib = np.arange(Ma), Ma + np.arange(len(Pb))
         dn = [(e - np.einsum("ij,ij->i", e, n)[:, None] * n) / nrm[:, None] for e in (e1, e2)]
         ca = np.einsum("ij,ij->i", n[ka], ua)
@@ -498,9 +502,75 @@ def _planes_problem(points_a, points_b, T0_b_a, estimate_offsets):
         if estimate_offsets:
             J[ia, 6 + 3 * K] = -1.0
             J[ib, 7 + 3 * K] = -1.0
-        return J
+        return J.tocsr() if sparse else J
 
     return res, jac, unpack, npar
+
+
+class _SparseRows:
+    """Collects ``J[rows, cols] = values`` assignments (as the dense Jacobian code makes them) into a sparse
+    matrix: each row of the plane problem has at most 10 non-zeros (transform, its plane, its offset)."""
+
+    def __init__(self, n_rows: int, n_cols: int) -> None:
+        self.shape = (n_rows, n_cols)
+        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def __setitem__(self, key, value) -> None:
+        rows, cols = key
+        rows = np.asarray(rows)
+        if isinstance(cols, slice):
+            cols = np.arange(*cols.indices(self.shape[1]))
+            rr = np.repeat(rows, len(cols))
+            cc = np.tile(cols, len(rows))
+            vv = np.broadcast_to(value, (len(rows), len(cols))).ravel()
+        else:
+            rr = rows
+            cc = np.broadcast_to(np.asarray(cols), rows.shape)
+            vv = np.broadcast_to(value, rows.shape)
+        self.parts.append((rr.ravel(), np.asarray(cc).ravel(), np.asarray(vv, float).ravel()))
+
+    def tocsr(self):
+        from scipy.sparse import coo_matrix
+
+        r, c, v = (np.concatenate(x) for x in zip(*self.parts, strict=True))
+        return coo_matrix((v, (r, c)), shape=self.shape).tocsr()
+
+
+def _irls_gauss_newton(res, jac_sparse, x0: np.ndarray, f_scale: float, iterations: int = 30) -> np.ndarray:
+    """The soft-L1 minimum of ``res`` by iteratively reweighted Gauss-Newton on a sparse Jacobian.
+
+    Same cost as scipy's ``least_squares(loss="soft_l1")`` (weights ``(1 + (r/f)^2)^-1/2`` are its
+    ``rho'``), solved through the small dense normal equations ``J^T W J`` (a few hundred unknowns)
+    instead of scipy's dense SVD of a 10^5-row Jacobian: ~20x faster on the lidar_camera scene problem.
+    A small Levenberg damping keeps the first steps safe; the start is the board-plane solution.
+    """
+    x = np.array(x0, float)
+
+    def cost(x_):
+        r_ = res(x_)
+        return float(np.sum(2.0 * f_scale**2 * (np.sqrt(1.0 + (r_ / f_scale) ** 2) - 1.0)))
+
+    c = cost(x)
+    lam = 1e-6
+    for _ in range(iterations):
+        r = res(x)
+        w = 1.0 / np.sqrt(1.0 + (r / f_scale) ** 2)
+        J = jac_sparse(x)
+        JW = J.multiply(w[:, None]).tocsr()
+        H = (JW.T @ J).toarray()
+        g = JW.T @ r
+        while True:
+            dx = -np.linalg.solve(H + lam * np.diag(np.maximum(np.diag(H), 1e-12)), g)
+            c_new = cost(x + dx)
+            if c_new <= c or lam > 1e6:
+                break
+            lam *= 10.0
+        if c_new > c:
+            break
+        x, c, lam = x + dx, c_new, max(lam / 10.0, 1e-9)
+        if np.abs(dx[:3]).max() < 1e-9 and np.abs(dx[3:6]).max() < 1e-8:
+            break
+    return x
 
 
 def refine_planes_joint(
@@ -509,6 +579,7 @@ def refine_planes_joint(
     T0_b_a: np.ndarray,
     sigma_m: float,
     estimate_offsets: bool = False,
+    sparse: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``T_b_a``, one plane per patch and optionally both range offset corrections, jointly.
 
@@ -531,6 +602,8 @@ def refine_planes_joint(
         Range noise (robust loss scale).
     estimate_offsets
         Also estimate the two range offset corrections.
+    sparse
+        Solve on the sparse Jacobian (:func:`_irls_gauss_newton`; same cost, for 10^5 points and more).
 
     Returns
     -------
@@ -542,14 +615,18 @@ def refine_planes_joint(
 
     res, jac, unpack, npar = _planes_problem(points_a, points_b, T0_b_a, estimate_offsets)
     f_scale = max(2.0 * sigma_m, 1e-4)
-    sol = least_squares(
-        res, np.zeros(npar), jac=jac, loss="soft_l1", f_scale=f_scale, method="trf", x_scale="jac"
-    )
-    T, *_, off = unpack(sol.x)
-    J, r = jac(sol.x), res(sol.x)
+    if sparse:
+        x = _irls_gauss_newton(res, lambda x_: jac(x_, sparse=True), np.zeros(npar), f_scale)
+    else:
+        x = least_squares(
+            res, np.zeros(npar), jac=jac, loss="soft_l1", f_scale=f_scale, method="trf", x_scale="jac"
+        ).x
+    T, *_, off = unpack(x)
+    J, r = jac(x, sparse=sparse), res(x)
     w = 1.0 / np.sqrt(1.0 + (r / f_scale) ** 2)
     s2 = float(np.sum(w * r**2) / max(len(r) - npar, 1))
-    C = np.linalg.pinv((J * w[:, None]).T @ J) * s2
+    H = (J.multiply(w[:, None]).T @ J).toarray() if sparse else (J * w[:, None]).T @ J
+    C = np.linalg.pinv(H) * s2
     off_sig = np.sqrt(np.diag(C)[npar - 2 :]) if estimate_offsets else np.zeros(2)
     return T, C[:6, :6], np.asarray(off, float), off_sig
 
@@ -780,7 +857,7 @@ def refine_scene_planes(
         if cond > cfg.max_condition:
             return None
         T, cov, d_off, off_sig = refine_planes_joint(
-            [a for a, _ in pats], [b for _, b in pats], T, sigma_m, estimate_offsets
+            [a for a, _ in pats], [b for _, b in pats], T, sigma_m, estimate_offsets, sparse=True
         )
         off = off + d_off
     return T, cov, len(pats), cond, off, off_sig
@@ -818,7 +895,6 @@ def register(
     """``T_tgt_src`` of two scans: plane solution, then ICP. Returns (T_planes or None, T, cov, n_matched, rmse, fitness, init)."""
     import open3d as o3d
 
-    reg = o3d.pipelines.registration
     src = _pcd(P_src).voxel_down_sample(cfg.voxel_m)
     tgt = _pcd(P_tgt).voxel_down_sample(cfg.voxel_m)
     if cfg.global_init:
@@ -844,19 +920,8 @@ def register(
     tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=max(10 * cfg.voxel_m, 0.5), max_nn=40))
     rmse, fit = float("nan"), float("nan")
     if cfg.icp:
-        k = max(3 * sigma_m, cfg.voxel_m)
         T_start = T
-        for dmax in (cfg.icp_max_distance_m, 0.5 * cfg.icp_max_distance_m):
-            res = reg.registration_icp(
-                src,
-                tgt,
-                dmax,
-                T,
-                reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=k)),
-                reg.ICPConvergenceCriteria(1e-9, 1e-9, 60),
-            )
-            T = np.asarray(res.transformation)
-        rmse, fit = float(res.inlier_rmse), float(res.fitness)
+        T, rmse, fit = _icp(src, tgt, T, cfg, sigma_m)
         dr, dt = pose_error(T, T_start)
         if fit <= 0 or dr > cfg.max_icp_jump_deg or dt > cfg.max_icp_jump_m:
             log.warning(
@@ -874,6 +939,68 @@ def register(
         0.5 * cfg.icp_max_distance_m,
     )
     return T_planes, T, cov, n_match, rmse, fit, init
+
+
+def _icp(src, tgt, T: np.ndarray, cfg: L2LConfig, sigma_m: float) -> tuple[np.ndarray, float, float]:
+    """open3d point-to-plane ICP of voxelised clouds (``tgt`` with normals), Tukey kernel (k = 3 sigma),
+    ``icp_max_distance_m`` then half of it. Returns (T, inlier rmse, fitness)."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    k = max(3 * sigma_m, cfg.voxel_m)
+    for dmax in (cfg.icp_max_distance_m, 0.5 * cfg.icp_max_distance_m):
+        res = reg.registration_icp(
+            src,
+            tgt,
+            dmax,
+            T,
+            reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=k)),
+            reg.ICPConvergenceCriteria(1e-9, 1e-9, 60),
+        )
+        T = np.asarray(res.transformation)
+    return T, float(res.inlier_rmse), float(res.fitness)
+
+
+def icp_scene(
+    scene_a: np.ndarray,
+    scene_b: np.ndarray,
+    T0_b_a: np.ndarray,
+    sigma_m: float,
+    cfg: L2LConfig = L2LConfig(),
+    keep_fraction: float = 1.0,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """``T_b_a`` refined by open3d point-to-plane ICP (robust Tukey kernel) on a scene both LiDARs see.
+
+    The same ICP as each boom sweep step (:func:`register`: ``cfg.voxel_m`` voxels, target normals from a
+    0.5 m neighbourhood, ``icp_max_distance_m`` then half), started at ``T0_b_a`` (the board-plane
+    solution). ``keep_fraction`` < 1 keeps a random subset of the source voxels (``seed``): the spread of
+    the result over subsets measures how much of it is the particular sample of the scene.
+
+    Returns
+    -------
+    T_b_a, covariance, rmse_m, fitness
+        The transform, its ``s^2 (J^T J)^-1`` covariance (optimistic: neighbouring residuals correlate),
+        ICP's inlier RMSE and fitness.
+    """
+    import open3d as o3d
+
+    src = _pcd(scene_a).voxel_down_sample(cfg.voxel_m)
+    if keep_fraction < 1.0:
+        P = np.asarray(src.points)
+        keep = np.random.default_rng(seed).random(len(P)) < keep_fraction
+        src = _pcd(P[keep])
+    tgt = _pcd(scene_b).voxel_down_sample(cfg.voxel_m)
+    tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=max(10 * cfg.voxel_m, 0.5), max_nn=40))
+    T, rmse, fit = _icp(src, tgt, np.asarray(T0_b_a, float), cfg, sigma_m)
+    cov = _icp_covariance(
+        np.asarray(src.points),
+        np.asarray(tgt.points),
+        np.asarray(tgt.normals),
+        T,
+        0.5 * cfg.icp_max_distance_m,
+    )
+    return T, cov, rmse, fit
 
 
 def _icp_covariance(

@@ -10,15 +10,22 @@ Writes, under ``root/calibration/``:
   joint columns are the encoder / IMU readings), images in ``left/``, ``right/`` and PCD scans
   (``x y z intensity ring``, each in its LiDAR's own frame) in ``lidar/``;
 - ``boom_sweep/``: the boom raised in steps through 40 degrees while both LiDARs scan a static scene
-  (ground, boxes, the board on a stand), with ``sweep.csv`` (``step, timestamp_s, swing_deg, boom_deg,
+  (ground, boxes, the board on a stand, the site's structures), with ``sweep.csv`` (``step, timestamp_s, swing_deg, boom_deg,
   stick_deg, bucket_deg, scan_lidar_boom, scan_lidar_cabin``) and PCDs in ``lidar/``.
 
 and under ``root/truth/``: ``calibration_boards.csv`` (the true ``T_vehicle_board`` of every lidar_camera
 pose), ``calibration_sweep.csv`` (true boom angle of every sweep step) and ``calibration_boom.csv``.
 
+Both captures are taken at a site with vertical structure, as a real calibration site has it
+(:data:`SITE_STRUCTURES`: a building wall ahead, a container and a box with faces turned 35 and -30 degrees),
+which both LiDARs see beyond the board poses: the ground alone fixes only the tilt and height of the
+LiDAR-to-LiDAR transform, these faces fix its yaw and horizontal translation. Board poses keep
+:data:`STRUCTURE_CLEARANCE_M` from them and are not hidden by them from any sensor.
+
 Images are rendered analytically: each pixel's ray (``Camera.pixel_rays()``, lens distortion included) is
-intersected with the board plane and the ground plane, on a 3x3 sub-pixel grid (the camera at 3x
-resolution) averaged down for anti-aliasing, then blurred slightly and given sensor noise. LiDAR scans
+intersected with the board plane and the ground plane (and cast against the structures), on a 3x3
+sub-pixel grid (the camera at 3x resolution) averaged down for anti-aliasing, then blurred slightly and
+given sensor noise. LiDAR scans
 are ray cast by :func:`inspect_cli.simulate.sensors.simulate_scan` (range noise and range offset of the
 rig's Lidar spec). During calibration the machine does not swing (swing 0: cabin = vehicle frame).
 """
@@ -49,6 +56,21 @@ SWEEP_BOOM_DEG = (5.0, 45.0)
 """True boom angles at the two ends of the boom sweep."""
 BOOM_IMU_SIGMA_DEG = 0.1
 
+SITE_STRUCTURES = (
+    # (centre xyz, half extents, yaw deg) in the vehicle frame: oriented boxes standing on the ground.
+    # A building wall across the site 13.5 m ahead (10.5 m from the boom LiDAR), turned 6 degrees: out of
+    # the cameras' view, in both LiDARs' (the boom LiDAR scans a vertical fan 45 degrees wide).
+    ((13.5, 0.0, 1.75), (0.15, 7.0, 1.75), 6.0),
+    # A 20 ft container whose long side faces the machine's centre line at 35 degrees: normals sideways.
+    ((10.0, -3.6, 1.295), (3.05, 1.22, 1.295), 35.0),
+    # A stack of material, faces turned -30 / 60 degrees.
+    ((11.5, 2.2, 0.9), (0.75, 0.6, 0.9), -30.0),
+)
+"""Vertical structure of the simulated calibration site (both the lidar_camera and the boom_sweep captures)."""
+STRUCTURE_CLEARANCE_M = 0.6
+"""Least distance of a board pose from any structure: beyond l2c's first-pass crop (0.35 m) plus the CAD
+start's error, so that the LiDAR board selection cannot take a wall for the board."""
+
 SIM_BOARDS = {
     # 9x6 inner corners of 80 mm squares on a 1.0 x 0.76 m backing board (calib/board-9x6-80mm-sim.yaml).
     "standard": Board("board-9x6-80mm-sim", 9, 6, 0.08, 1.00, 0.76, (0.18, 0.18), "black"),
@@ -62,6 +84,43 @@ PRESET_SIZES = {
     # 0.55 cm / 0.40 cm (translation / offset), 64 give ~0.4 / 0.25 (docs/calibration.md, capture guidance).
     "standard": dict(stereo_pairs=24, lidar_poses=64, sweep_steps=9),
 }
+
+
+def _structure_boxes() -> list[tuple[np.ndarray, np.ndarray]]:
+    """``(T_world_box, half_extent_m)`` of every :data:`SITE_STRUCTURES` box."""
+    return [
+        (make_T(rot_axis_angle(np.array([0, 0, 1.0]), np.radians(yaw)), c), np.asarray(h, float))
+        for c, h, yaw in SITE_STRUCTURES
+    ]
+
+
+def structure_meshes() -> list[tuple[np.ndarray, np.ndarray]]:
+    """Triangle meshes ``(V, F)`` of the site's structures (:data:`SITE_STRUCTURES`)."""
+    return [box_mesh(T, (0, 0, 0), h) for T, h in _structure_boxes()]
+
+
+def structure_distance_m(points: np.ndarray) -> np.ndarray:
+    """Distance of points ``(N, 3)`` (vehicle frame) from the nearest structure (0 inside one)."""
+    d = np.full(len(points), np.inf)
+    for T, h in _structure_boxes():
+        q = np.abs((points - T[:3, 3]) @ T[:3, :3])
+        d = np.minimum(d, np.linalg.norm(np.maximum(q - h, 0.0), axis=1))
+    return d
+
+
+def _structure_scene() -> RayScene:
+    scene = RayScene()
+    for V, F in structure_meshes():
+        scene.add(V, F, LABEL_OBJECT)
+    return scene
+
+
+def _hidden_by_structure(scene: RayScene, origin: np.ndarray, targets: np.ndarray) -> bool:
+    """Whether a structure lies between ``origin`` and any of ``targets`` (all vehicle frame)."""
+    v = targets - origin
+    dist = np.linalg.norm(v, axis=1)
+    t = scene.cast(origin[None, :], v / dist[:, None])["t"]
+    return bool(np.any(t < dist - 1e-3))
 
 
 def _rotate(d: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -90,9 +149,10 @@ class BoardRenderer:
 
     SS = 3
 
-    def __init__(self, camera: Camera, board: Board) -> None:
+    def __init__(self, camera: Camera, board: Board, structures: RayScene | None = None) -> None:
         self.camera = camera
         self.board = board
+        self.structures = structures
         # The camera at 3x resolution: its pixel centres are the 3x3 sub-pixel samples of the real one.
         self.rays = camera.scaled(self.SS).pixel_rays().reshape(-1, 3)
 
@@ -109,6 +169,12 @@ class BoardRenderer:
         x, y = p[:, 0], p[:, 1]
         return 0.38 + 0.06 * np.sin(1.7 * x + 0.3) * np.cos(2.3 * y) + 0.04 * np.sin(5.1 * x - 3.7 * y)
 
+    @staticmethod
+    def _albedo_structure(p: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """Painted faces, shaded by their orientation (so that edges show), with a faint texture."""
+        shade = 0.45 + 0.25 * (n @ np.array([0.48, 0.6, 0.64]))
+        return shade + 0.03 * np.sin(3.1 * p[:, 0] + 2.3 * p[:, 1]) * np.cos(4.3 * p[:, 2])
+
     def _background(self, T_world_cam: np.ndarray):
         """World rays, ground distances and the ground/sky image of a camera pose (cached: the cameras hold still)."""
         key = T_world_cam.tobytes()
@@ -120,6 +186,13 @@ class BoardRenderer:
             val = np.full(d.shape[0], 0.75)  # sky
             hitg = np.isfinite(tg)
             val[hitg] = self._albedo_ground(o + d[hitg] * tg[hitg, None])
+            if self.structures is not None:
+                # Cast in chunks: the 3x camera has millions of rays.
+                for k in range(0, d.shape[0], 1 << 21):
+                    h = self.structures.cast(o[None, :], d[k : k + (1 << 21)])
+                    sl = np.flatnonzero(h["t"] < tg[k : k + (1 << 21)])
+                    tg[k + sl] = h["t"][sl]
+                    val[k + sl] = self._albedo_structure(o + d[k + sl] * h["t"][sl, None], h["normal"][sl])
             self._bg_key, self._bg = key, (d, tg, val)
         return self._bg
 
@@ -281,7 +354,8 @@ def write_calibration_captures(
     jc = _joints(CALIBRATION_BOOM_DEG)
     T_v = {s: T_vehicle_sensor(rig_true, jc, s)[0] for s in ("left", "right", "lidar_boom", "lidar_cabin")}
     cams = {n: rig_true.camera(n) for n in ("left", "right")}
-    renderers = {n: BoardRenderer(c, board) for n, c in cams.items()}
+    structures = _structure_scene()
+    renderers = {n: BoardRenderer(c, board, structures) for n, c in cams.items()}
     T_right_left = rig_true.T("T_right_left")
     pattern = board.object_points()
     outline = board.outline_m()
@@ -353,8 +427,18 @@ def write_calibration_captures(
         facing = [(T_v[s][:3, 3] - c_w) @ n_w / np.linalg.norm(T_v[s][:3, 3] - c_w) for s in T_v]
         if min(facing) < np.cos(np.radians(65)):
             continue
+        # Clear of the structures and seen past them by every sensor (the capture guidance's rule).
+        u, v = np.meshgrid(np.linspace(0, 1, 5), np.linspace(0, 1, 5))
+        ol_w = transform_points(T_wb, outline)
+        face = ol_w[0] + u.reshape(-1, 1) * (ol_w[1] - ol_w[0]) + v.reshape(-1, 1) * (ol_w[3] - ol_w[0])
+        if structure_distance_m(face).min() < STRUCTURE_CLEARANCE_M or any(
+            _hidden_by_structure(structures, T_v[s][:3, 3], face) for s in T_v
+        ):
+            continue
         scene = RayScene()
         scene.add(*ground, LABEL_TERRAIN)
+        for V, F in structure_meshes():
+            scene.add(V, F, LABEL_OBJECT)
         scene.add(*_board_mesh(T_wb, board), LABEL_BOARD)
         scans = {}
         for s in ("lidar_boom", "lidar_cabin"):
@@ -413,6 +497,8 @@ def write_calibration_captures(
     # Boom sweep: static scene with 3D structure; the boom rises in steps.
     scene = RayScene()
     scene.add(*ground, LABEL_TERRAIN)
+    for V, F in structure_meshes():
+        scene.add(V, F, LABEL_OBJECT)
     boxes = [
         ((6.0, 0.6, 0.5), (0.5, 0.6, 0.5), 25.0),
         ((8.0, -1.3, 0.75), (0.6, 0.4, 0.75), -20.0),

@@ -108,12 +108,12 @@ def main() -> None:
         ("offset ignored", r1.rig, False),
     ):
         t0 = time.perf_counter()
-        # The offset-estimated run also solves the joint board + scene l2l (off by default in l2c).
+        # The offset-estimated run also solves the scene forms not adopted (open3d ICP, joint ICP, ground plane).
         r2x = l2c.run(
             cal / "lidar_camera",
             board,
             rig_in,
-            config=l2c.L2CConfig(estimate_range_offset=est, l2l_scene=tag == "offset estimated"),
+            config=l2c.L2CConfig(estimate_range_offset=est, l2l_scene_compare=tag == "offset estimated"),
         )
         times[f"l2c ({tag})"] = time.perf_counter() - t0
         target = {"offset estimated": "< 0.2 / 1", "offset known": "< 0.2 / 0.7", "offset ignored": "-"}[tag]
@@ -157,23 +157,40 @@ def main() -> None:
                 "-",
             )
         )
-        er, et = pose_error(np.array(ll["matrix"]), T_t)
-        sg = ll["sigma"]
+        bp = ll["board_planes"]
+        er, et = pose_error(np.array(bp["matrix"]), T_t)
+        sg = bp["sigma"]
         rows.append(
             (
                 "l2l",
-                f"from {ll['planes']} board planes, joint planes + points (default): deg / cm (1-sigma)",
+                f"from {ll['planes']} board planes alone, joint planes + points: deg / cm (1-sigma)",
                 f"{er:.3f} / {et * 100:.2f} ({np.linalg.norm(sg['rotation_deg']):.3f} / {np.linalg.norm(sg['translation_m']) * 100:.2f})",
                 "< 0.15 / 0.6",
             )
         )
-        lk = r2_known.lidar_to_lidar.get("T_lidar_cabin_lidar_boom")
-        if lk and lk["matrix"] is not None:
-            er, et = pose_error(np.array(lk["matrix"]), T_t)
+        sp = ll.get("scene_planes")
+        if sp is not None:
+            er, et = pose_error(np.array(sp["matrix"]), T_t)
+            sg = sp["sigma"]
+            o = sp["range_offset_m"]
             rows.append(
                 (
                     "l2l",
-                    "same, with the true range offsets (the offset-known l2c run): deg / cm",
+                    f"board planes + the scene's {sp['patches']} planar patches (ground, wall, container, box faces), "
+                    f"range residuals, both offsets estimated ({'default' if ll['method'] == 'scene_planes' else 'not used: ' + '; '.join(ll['warnings'])}): "
+                    "deg / cm (1-sigma) (offsets boom / cabin cm)",
+                    f"{er:.3f} / {et * 100:.2f} ({np.linalg.norm(sg['rotation_deg']):.3f} / {np.linalg.norm(sg['translation_m']) * 100:.2f}) "
+                    f"({o[0] * 100:.2f} / {o[1] * 100:.2f}); {sp['seconds']:.1f} s",
+                    "better than planes",
+                )
+            )
+        lk = r2_known.lidar_to_lidar.get("T_lidar_cabin_lidar_boom")
+        if lk and lk["matrix"] is not None:
+            er, et = pose_error(np.array(lk["board_planes"]["matrix"]), T_t)
+            rows.append(
+                (
+                    "l2l",
+                    "board planes alone, with the true range offsets (the offset-known l2c run): deg / cm",
                     f"{er:.3f} / {et * 100:.2f}",
                     "-",
                 )
@@ -182,16 +199,27 @@ def main() -> None:
         rows.append(
             ("l2l", "through the camera (two l2c results): deg / cm", f"{er:.3f} / {et * 100:.2f}", "-")
         )
+        ji = ll.get("scene_o3d_icp")
+        if ji is not None:
+            er, et = pose_error(np.array(ji["matrix"]), T_t)
+            rows.append(
+                (
+                    "l2l",
+                    "open3d point-to-plane ICP (Tukey kernel) on the scene, from the board-plane result, l2c's offsets: deg / cm",
+                    f"{er:.3f} / {et * 100:.2f}",
+                    "better than planes (not adopted)",
+                )
+            )
         js = ll.get("scene_icp")
         if js is not None:
             er, et = pose_error(np.array(js["matrix"]), T_t)
             rows.append(
                 (
                     "l2l",
-                    "joint: board planes + the lidar_camera scans' ground as ICP point-to-plane residuals "
+                    "joint: board planes + the scene as ICP point-to-plane residuals "
                     f"(variance x {js['scene_inflation']:.1f}, from their autocorrelation in 1 m cells), l2c's offsets: deg / cm",
                     f"{er:.3f} / {et * 100:.2f}",
-                    "better than planes (not met: off by default)",
+                    "better than planes (not adopted)",
                 )
             )
         jg = ll.get("scene_ground")
@@ -201,9 +229,9 @@ def main() -> None:
             rows.append(
                 (
                     "l2l",
-                    "joint: board planes + that ground as one more plane, range residuals, both offsets estimated: deg / cm (offsets boom / cabin cm)",
+                    "joint: board planes + the ground alone as one more plane, range residuals, both offsets estimated: deg / cm (offsets boom / cabin cm)",
                     f"{er:.3f} / {et * 100:.2f} ({o[0] * 100:.2f} / {o[1] * 100:.2f})",
-                    "better than planes (not met: off by default)",
+                    "-",
                 )
             )
 
@@ -230,6 +258,33 @@ def main() -> None:
                     "-",
                 )
             )
+    # Each step's transform from the scene's planar patches (range residuals, the sweep's offsets) instead
+    # of ICP: with the site's wall, container and box the patches' normals span 3D (measured, not the default).
+    sw = l2l.read_sweep(cal / "boom_sweep", r3.source, r3.target)
+    sig_l = max(r3.rig.lidars[r3.source].range_sigma_m, r3.rig.lidars[r3.target].range_sigma_m, 0.005)
+    e_sp = []
+    t0 = time.perf_counter()
+    for s in r3.steps:
+        i = int(np.flatnonzero(np.asarray(sw["step"]).astype(int) == s.step)[0])
+        Ps, Pt = (
+            l2l._points(cal / "boom_sweep" / sw[f"scan_{n}"][i], r3.rig.lidars[n].range_offset_m)
+            for n in (r3.source, r3.target)
+        )
+        rr = l2l.refine_scene_planes(Ps, Pt, s.T, l2l.L2LConfig(), sig_l)
+        if rr is not None:
+            e_sp.append(pose_error(rr[0], _rel(truth, _joint(bt[s.step]), "lidar_cabin", "lidar_boom")))
+    times["sweep scene planes"] = time.perf_counter() - t0
+    if e_sp:
+        e_sp = np.array(e_sp)
+        rows.append(
+            (
+                "l2l",
+                f"sweep, each step from the scene's planar patches (range residuals, the sweep's offsets; not the default), "
+                f"{len(e_sp)} steps: median / max deg; median / max cm",
+                f"{np.median(e_sp[:, 0]):.3f} / {e_sp[:, 0].max():.3f}; {np.median(e_sp[:, 1]) * 100:.2f} / {e_sp[:, 1].max() * 100:.2f}",
+                "-",
+            )
+        )
     # The same sweep with l2c's offsets (the scene's not estimated): what the sweep's offsets change.
     t0 = time.perf_counter()
     r3b = l2l.run(cal / "boom_sweep", r2.rig, config=l2l.L2LConfig(scene_offsets=False))
