@@ -448,10 +448,16 @@ whole-array passes over millions of observations run from memory (``project_jaco
 0.32 s at once, 0.15 s in blocks of 16-64 k)."""
 
 
-def _resolve_workers(workers: int | None) -> int:
-    """Threads of step two: ``None`` takes the machine's cores, at most 4."""
+_THREADED_OBS = 200_000
+"""Below this many observations step two runs in the caller's thread unless told otherwise: the pool and
+the extra chunks cost more than they give (20 k points, 240 k observations: 1.2x the CPU on two
+threads), and the survey's per-frame stereo triangulations are tiny."""
+
+
+def _resolve_workers(workers: int | None, n_obs: int | None = None) -> int:
+    """Threads of step two: ``None`` takes the machine's cores, at most 4 (one for small problems)."""
     if workers is None:
-        workers = min(4, os.cpu_count() or 1)
+        workers = 1 if n_obs is not None and n_obs < _THREADED_OBS else min(4, os.cpu_count() or 1)
     return max(1, int(workers))
 
 
@@ -555,7 +561,8 @@ def triangulate(
     ``X``: ``(x r3 - r1) . X = t1 - x t3`` and likewise for y, with ``[r | t]`` the camera-from-vehicle
     transform (the inhomogeneous DLT, fine for terrain at finite range). The 3x3 normal equations of every
     point are summed with ``np.bincount`` and solved in closed form, in chunks of whole points
-    (``chunk`` observations at most) on ``workers`` threads (default: the cores, at most 4).
+    (``chunk`` observations at most) on ``workers`` threads (default: the cores, at most 4; one below
+    200 k observations).
 
     Returns
     -------
@@ -569,7 +576,7 @@ def triangulate(
     valid = np.zeros(P, dtype=bool)
     if P == 0 or len(obs) == 0:
         return X, valid
-    workers = _resolve_workers(workers)
+    workers = _resolve_workers(workers, len(obs))
     Rf, tf = _image_transforms(T_vehicle_left, T_right_left)
     lay = _PointLayout(obs, len(T_vehicle_left), P, chunk, workers)
     cams = (left, right)
@@ -761,7 +768,8 @@ def refine_points(
         Points whose every normalised residual is below this after the first robust pass leave the
         robust phase early (they have no outlier); the rest continue it.
     workers : int, optional
-        Threads over the chunks (default: the machine's cores, at most 4); 1 runs in the caller's thread.
+        Threads over the chunks (default: the machine's cores, at most 4; one below 200 k
+        observations); 1 runs in the caller's thread.
     settle_m : float
         A clean point (see ``clean_sigma``) whose first step is below this has converged: Gauss-Newton
         from the triangulated start converges quadratically, its next step about 0.35 step^2 / m
@@ -789,7 +797,7 @@ def refine_points(
     if P == 0 or M == 0:
         X[~ok] = np.nan
         return X, cov, 0.0, inlier
-    workers = _resolve_workers(workers)
+    workers = _resolve_workers(workers, len(obs))
     Rf, tf = _image_transforms(T_vehicle_left, T_right_left)
     lay = _PointLayout(obs, len(T_vehicle_left), P, chunk, workers)
     cams = (left, right)
