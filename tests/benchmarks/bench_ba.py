@@ -137,6 +137,8 @@ def stage(name: str, n_dense: int) -> dict:
             r = ba.full_ba(prob, ba.BAConfig())
         out["seconds"] = time.perf_counter() - t0
         out["cpu_seconds"] = time.process_time() - c0
+        out["finished_utc"] = time.strftime("%Y-%m-%d %H:%M", time.gmtime())
+        out["load_avg_1min"] = os.getloadavg()[0]
         out["step_seconds"] = r.seconds
         out["rms_px"] = r.rms_px
         out["poses"] = _pose_stats(r.T_vehicle_left, T_true)
@@ -164,9 +166,15 @@ def main() -> None:
     )
     ap.add_argument("--results", default="/tmp/bench_ba_results.json", help="stage results kept between runs")
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "ba.md"))
+    ap.add_argument("--note", default="", help="markdown file appended to the table (which run, what load)")
+    ap.add_argument("--write-only", action="store_true", help="only rewrite --out from --results")
     a = ap.parse_args()
+    note = Path(a.note).read_text() if a.note else ""
     if a.stage:
         print(json.dumps(stage(a.stage, a.dense)))
+        return
+    if a.write_only:
+        write_md(json.loads(Path(a.results).read_text()), a.dense, Path(a.out), note)
         return
     skip = set(a.skip.split(",")) if a.skip else set()
     one = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
@@ -190,23 +198,33 @@ def main() -> None:
         print(f"{name}: {time.perf_counter() - t:.1f} s wall (incl. problem generation)", file=sys.stderr)
         print(json.dumps(results[name]), file=sys.stderr)
     Path(a.results).write_text(json.dumps(results))
-    write_md(results, a.dense, Path(a.out))
+    write_md(results, a.dense, Path(a.out), note)
 
 
 def _f(x, fmt="{:.2f}"):
     return "n/a" if x is None else fmt.format(x)
 
 
-def write_md(results: dict, n_dense: int, path: Path) -> None:
+def write_md(results: dict, n_dense: int, path: Path, note: str = "") -> None:
     load = os.getloadavg()
     lines = [
         "# Bundle adjustment benchmark",
         "",
         f"Reproduce: `.venv/bin/python tests/benchmarks/bench_ba.py --dense {n_dense}` "
         f"(synthetic tracks on the true rig's {FRAMES}-frame sweep, see the script's docstring).",
-        f"Machine: 2 cores, shared; load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} "
-        "(wall times on a loaded machine are inflated; CPU seconds are the process's own).",
+        f"Machine: 2 cores, shared; load average when this file was written {load[0]:.1f} / {load[1]:.1f} / "
+        f"{load[2]:.1f} (wall times on a loaded machine are inflated; CPU seconds are the process's own).",
         "With `--only`, the other rows are kept from the previous run (`--results`).",
+        "Rows with a recorded run: "
+        + (
+            "; ".join(
+                f"`{k}` finished {r['finished_utc']} UTC at 1-min load {r['load_avg_1min']:.1f}"
+                for k, r in results.items()
+                if "finished_utc" in r
+            )
+            or "none"
+        )
+        + ".",
         "",
         "## Step one (poses + sampled points), per backend, same tracks",
         "",
@@ -271,6 +289,8 @@ def write_md(results: dict, n_dense: int, path: Path) -> None:
             f"absolute elevation errors: {abs(ts['z']['median_abs_dz_cm'] - fu['z']['median_abs_dz_cm']):.4f} cm "
             f"(target 0.05 cm); per point, median |z_two-step - z_full| = {100 * np.median(np.abs(z2[ok] - zf[ok])):.4f} cm.",
         ]
+    if note:
+        lines += ["", note.strip()]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
     print(f"wrote {path}", file=sys.stderr)
