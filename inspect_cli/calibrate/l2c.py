@@ -72,7 +72,8 @@ class L2CConfig:
     l2l_scene_max_jump_deg: float = 0.3
     l2l_scene_max_jump_m: float = 0.03
     """A scene refinement further from the board-plane result than this, or than 4x that result's 1-sigma
-    (its translation's plus l2c's two range offsets', which it inherits), is not used (a wrong patch, e.g.
+    (its translation's plus l2c's two range offsets', which it inherits), plus the length of the scene's two
+    range offset corrections (they move the transform legitimately), is not used (a wrong patch, e.g.
     something moved between the poses); the board-plane result is kept with a warning. The tiny simulated
     capture's board planes are 0.3 deg / 5 cm off (l2c's cabin offset 3 cm off), and the scene fixes that."""
 
@@ -555,7 +556,9 @@ def board_plane_l2l(
             np.hypot(ra.range_offset_sigma_m, rb.range_offset_sigma_m)
         )
         max_deg = max(config.l2l_scene_max_jump_deg, 4.0 * s_rot)
-        max_m = max(config.l2l_scene_max_jump_m, 4.0 * s_tr)
+        # The scene's offset corrections move the transform along the rays legitimately (a LiDAR whose
+        # offset l2c did not estimate, or got wrong): that part of the jump is allowed on top.
+        max_m = max(config.l2l_scene_max_jump_m, 4.0 * s_tr) + float(np.hypot(*off))
         out["scene_planes"] = {
             "matrix": _report.mat_list(Ts),
             "sigma": _report.sigma_summary(cs),

@@ -81,6 +81,16 @@ class L2LConfig:
     """Fewest points of each scan on a scene patch."""
     scene_band_m: float = 0.03
     """Range band beyond 3.5 sigma about a patch's plane (covers the error of the transform it was found with)."""
+    scene_transform: bool = True
+    """Each step's final transform from the scene's planar patches (:func:`refine_scene_planes`: range
+    residuals, one plane per patch, the range offsets as applied) instead of ICP's, when the patches pin it:
+    its 1-sigma under ``scene_transform_max_sigma_deg`` / ``_m`` and within ``max_icp_jump`` of ICP's
+    result. Needs vertical faces in several directions (a wall, a container: capture guidance); on
+    ground and small boxes alone the patches leave yaw and lateral translation to 0.1-0.2 deg / 1-1.7 cm
+    (1-sigma) and ICP is kept. On the simulated site with a wall: per-step median 0.008-0.013 deg /
+    0.16-0.24 cm against ICP's 0.028-0.035 deg / 0.31-0.34 cm (docs/calibration.md, Accuracy)."""
+    scene_transform_max_sigma_deg: float = 0.05
+    scene_transform_max_sigma_m: float = 0.005
 
 
 @dataclass(frozen=True)
@@ -1078,6 +1088,34 @@ def _register_sweep(
     return steps
 
 
+def scene_transform_steps(
+    steps: list[StepResult], scans: dict, cfg: L2LConfig, sigma_m: float
+) -> list[StepResult]:
+    """Steps whose transform the scene's planar patches pin (see ``L2LConfig.scene_transform``) take it.
+
+    ``scans`` in the order of ``steps`` (lowest boom reading first), range offsets applied. A step keeps
+    ICP's result when the patches' normals do not span 3D, their 1-sigma is above the configured bounds,
+    or the result is further than ``max_icp_jump`` from ICP's.
+    """
+    out = []
+    for s, (Ps, Pt) in zip(steps, scans.values(), strict=True):
+        r = refine_scene_planes(Ps, Pt, s.T, cfg, sigma_m)
+        if r is not None:
+            T, cov = r[0], r[1]
+            s_rot = float(np.degrees(np.sqrt(np.trace(cov[:3, :3]))))
+            s_tr = float(np.sqrt(np.trace(cov[3:, 3:])))
+            dr, dt = pose_error(T, s.T)
+            if (
+                s_rot <= cfg.scene_transform_max_sigma_deg
+                and s_tr <= cfg.scene_transform_max_sigma_m
+                and dr <= cfg.max_icp_jump_deg
+                and dt <= cfg.max_icp_jump_m
+            ):
+                s = replace(s, T=T, covariance=cov, init=s.init + "+scene-planes")
+        out.append(s)
+    return out
+
+
 def sweep_range_offsets(steps: list[StepResult], scans: dict, cfg: L2LConfig, sigma_m: float) -> dict | None:
     """Range offset corrections of the source and target LiDAR from the sweep's planar patches.
 
@@ -1190,6 +1228,14 @@ def run(
             warnings.append(
                 f"l2l: range offsets from the sweep's planes are poorly determined (1-sigma "
                 f"{100 * est['sigma_m'][0]:.2f} / {100 * est['sigma_m'][1]:.2f} cm); the rig's are kept"
+            )
+    if config.scene_transform:
+        steps = scene_transform_steps(steps, scans, config, sig)
+        n_sc = sum(s.init.endswith("+scene-planes") for s in steps)
+        if n_sc < len(steps):
+            warnings.append(
+                f"l2l: the scene's planes pin the transform at {n_sc} of {len(steps)} steps; ICP kept at the others "
+                "(vertical faces in several directions in both LiDARs' view help: docs/calibration.md, capture guidance)"
             )
     for s in steps:
         if s.T_planes is None:

@@ -258,36 +258,27 @@ def main() -> None:
                     "-",
                 )
             )
-    # Each step's transform from the scene's planar patches (range residuals, the sweep's offsets) instead
-    # of ICP: with the site's wall, container and box the patches' normals span 3D (measured, not the default).
-    sw = l2l.read_sweep(cal / "boom_sweep", r3.source, r3.target)
-    sig_l = max(r3.rig.lidars[r3.source].range_sigma_m, r3.rig.lidars[r3.target].range_sigma_m, 0.005)
-    e_sp = []
+    n_sc = sum(s.init.endswith("+scene-planes") for s in r3.steps)
+    # The same sweep with ICP's transform at every step (the previous default; the sweep's offsets).
     t0 = time.perf_counter()
-    for s in r3.steps:
-        i = int(np.flatnonzero(np.asarray(sw["step"]).astype(int) == s.step)[0])
-        Ps, Pt = (
-            l2l._points(cal / "boom_sweep" / sw[f"scan_{n}"][i], r3.rig.lidars[n].range_offset_m)
-            for n in (r3.source, r3.target)
+    r3i = l2l.run(cal / "boom_sweep", r2.rig, config=l2l.L2LConfig(scene_transform=False))
+    times["l2l (ICP only)"] = time.perf_counter() - t0
+    e_i = np.array(
+        [pose_error(s.T, _rel(truth, _joint(bt[s.step]), "lidar_cabin", "lidar_boom")) for s in r3i.steps]
+    )
+    rows.append(
+        (
+            "l2l",
+            f"sweep, ICP at every step (the sweep's range offsets; previous default), {len(r3i.steps)} steps: median / max deg; median / max cm",
+            f"{np.median(e_i[:, 0]):.3f} / {e_i[:, 0].max():.3f}; {np.median(e_i[:, 1]) * 100:.2f} / {e_i[:, 1].max() * 100:.2f}",
+            "-",
         )
-        rr = l2l.refine_scene_planes(Ps, Pt, s.T, l2l.L2LConfig(), sig_l)
-        if rr is not None:
-            e_sp.append(pose_error(rr[0], _rel(truth, _joint(bt[s.step]), "lidar_cabin", "lidar_boom")))
-    times["sweep scene planes"] = time.perf_counter() - t0
-    if e_sp:
-        e_sp = np.array(e_sp)
-        rows.append(
-            (
-                "l2l",
-                f"sweep, each step from the scene's planar patches (range residuals, the sweep's offsets; not the default), "
-                f"{len(e_sp)} steps: median / max deg; median / max cm",
-                f"{np.median(e_sp[:, 0]):.3f} / {e_sp[:, 0].max():.3f}; {np.median(e_sp[:, 1]) * 100:.2f} / {e_sp[:, 1].max() * 100:.2f}",
-                "-",
-            )
-        )
+    )
     # The same sweep with l2c's offsets (the scene's not estimated): what the sweep's offsets change.
     t0 = time.perf_counter()
-    r3b = l2l.run(cal / "boom_sweep", r2.rig, config=l2l.L2LConfig(scene_offsets=False))
+    r3b = l2l.run(
+        cal / "boom_sweep", r2.rig, config=l2l.L2LConfig(scene_offsets=False, scene_transform=False)
+    )
     times["l2l (l2c's offsets)"] = time.perf_counter() - t0
     e_b = np.array(
         [pose_error(s.T, _rel(truth, _joint(bt[s.step]), "lidar_cabin", "lidar_boom")) for s in r3b.steps]
@@ -303,7 +294,8 @@ def main() -> None:
     rows.append(
         (
             "l2l",
-            f"sweep, ICP (default: the sweep's range offsets), {len(r3.steps)} steps: median / max deg",
+            f"sweep (default: each step from the scene's planar patches where they pin it, {n_sc} of {len(r3.steps)} steps, "
+            f"else ICP; the sweep's range offsets): median / max deg",
             f"{np.median(e_icp[:, 0]):.3f} / {e_icp[:, 0].max():.3f}",
             "better than planes",
         )
@@ -311,7 +303,7 @@ def main() -> None:
     rows.append(
         (
             "l2l",
-            "sweep, ICP: median / max cm",
+            "sweep (default): median / max cm",
             f"{np.median(e_icp[:, 1]) * 100:.2f} / {e_icp[:, 1].max() * 100:.2f}",
             "-",
         )
@@ -321,7 +313,7 @@ def main() -> None:
         rows.append(
             (
                 "l2l",
-                f"sweep, scene planes only ({len(e_pl)} steps usable): median deg / cm",
+                f"sweep, closed form on each step's matched planes only ({len(e_pl)} steps usable): median deg / cm",
                 f"{np.median(e_pl[:, 0]):.3f} / {np.median(e_pl[:, 1]) * 100:.2f}",
                 "< 0.15 / 0.6",
             )
