@@ -137,6 +137,20 @@ def test_place_counts_the_readings_of_unused_frames():
     assert bad[:, 0].max() > 10 * err[:, 0].max()
 
 
+def test_se3_power_is_the_scaled_screw_motion():
+    """The closed form against scipy's matrix functions, small rotations and negative powers included."""
+    from scipy.linalg import expm, logm
+
+    from inspect_cli.geometry import make_T, rot_axis_angle
+
+    rng = np.random.default_rng(0)
+    for ang in (0.4, 0.05, 1e-8):
+        D = make_T(rot_axis_angle(rng.normal(size=3), ang), rng.normal(size=3))
+        for s in (0.3, 1.7, 2.4, -0.6):
+            ref = np.real(expm(s * logm(D)))
+            assert np.abs(sr._se3_power(D, s)[:3] - ref[:3]).max() < 1e-10
+
+
 def test_merge_tracks_moves_the_later_chain_onto_the_earlier():
     """Two runs of keyframes (``track_sweep_parts``) share frames 4-5: the later run's chain, started
     from readings 2 deg off, is moved rigidly onto the earlier one there, point ids follow on."""

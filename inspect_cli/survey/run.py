@@ -24,8 +24,10 @@ Images are read frame by frame (a sliding window of keyframes is all that is hel
 
 from __future__ import annotations
 
+import importlib
 import json
 import logging
+import threading
 import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
@@ -36,7 +38,7 @@ import cv2
 import numpy as np
 
 from ..errors import DegenerateCaptureError, InputDataError, ParameterError
-from ..geometry import invert, make_T
+from ..geometry import from_rotvec, invert, make_T, rotvec
 from ..io.atomic import atomic_dir
 from ..io.dem import Dem, Grid, read_dem, write_dem
 from ..io.tables import JOINT_COLUMNS, read_frames
@@ -325,8 +327,6 @@ def select_frames(
     images, kept (sorted frame indices in use), blurred (every frame examined and found blurred),
     examined (how many frames were decoded and scored).
     """
-    from scipy.ndimage import median_filter
-
     F = len(sweep)
     if config.frame_step_deg <= 0:
         chosen = np.arange(F)
@@ -342,7 +342,11 @@ def select_frames(
     images = decode(sweep, chosen, level, config.threads)
     blur_level = max(0, 1 - level)
     scores = np.array([tk.blur_score(images.left[int(k)], blur_level) for k in chosen])
-    need = config.blur_ratio * median_filter(scores, size=min(15, len(scores)), mode="nearest")
+    k = min(15, len(scores))
+    # running median over k frames, edges repeated, the upper middle one of an even window (as
+    # scipy.ndimage.median_filter with mode 'nearest', without importing scipy.ndimage: 0.05 s)
+    win = np.lib.stride_tricks.sliding_window_view(np.pad(scores, (k // 2, k - 1 - k // 2), mode="edge"), k)
+    need = config.blur_ratio * np.partition(win, k // 2, axis=1)[:, k // 2]
     bad = scores < need
     kept = set(chosen[~bad].tolist())
     blurred = set(chosen[bad].tolist())
@@ -476,16 +480,29 @@ class Tracks:
 
 
 def _se3_power(D: np.ndarray, s: float) -> np.ndarray:
-    """``D ** s`` for a rigid transform (the screw motion scaled), via the matrix logarithm."""
+    """``D ** s`` for a rigid transform: the screw motion scaled, in closed form.
+
+    The rotation vector ``w`` scales by ``s``; the translation is ``V(s w) s u`` with ``u = V(w)^-1 t``
+    the screw's log translation and ``V(w) = I + (1 - cos a) / a^2 [w]x + (a - sin a) / a^3 [w]x^2``
+    (``a = |w|``): ``expm(s logm(D))`` without scipy.linalg's matrix functions.
+    """
     k = int(round(s))
     if abs(s - k) < 0.05 and k >= 0:
-        # The usual case (no dropped frame): an integer power, no matrix logarithm needed.
+        # The usual case (no dropped frame): an integer power.
         return np.linalg.matrix_power(D, k)
-    from scipy.linalg import expm, logm
 
-    out = np.real(expm(s * logm(D)))
-    out[3] = [0.0, 0.0, 0.0, 1.0]
-    return out
+    def V(w: np.ndarray) -> np.ndarray:
+        a = float(np.linalg.norm(w))
+        W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+        if a < 1e-6:  # series of both coefficients
+            b, c = 0.5 - a * a / 24, 1.0 / 6 - a * a / 120
+        else:
+            b, c = (1 - np.cos(a)) / a**2, (a - np.sin(a)) / a**3
+        return np.eye(3) + b * W + c * W @ W
+
+    w = rotvec(D[:3, :3])
+    u = np.linalg.solve(V(w), D[:3, 3])
+    return make_T(from_rotvec(s * w), V(s * w) @ (s * u))
 
 
 def _pose_from_pnp(
@@ -1235,6 +1252,8 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     # One level below full resolution separates blurred from sharp frames best at both presets
     # (measured: blurred <= 0.46 x, sharp >= 0.75 x the median at 1280 px; 0.27 x vs 0.85 x at 320 px).
     level = klt_for(config.klt, rig.camera("left"), config.track_width_px).finest_level
+    # laspy is needed by the last stage only: its import (0.06-0.14 s) runs beside the decoding
+    _prefetch("laspy")
     images, kept, blurred, examined = select_frames(sweep, level, config)
     if blurred.size:
         log.warning("dropping %d motion-blurred frame(s): %s", blurred.size, blurred.tolist())
@@ -1455,6 +1474,20 @@ def _dense(sweep, images, rig, surface, kept, travel_deg, T, config, roi) -> Tra
         roi,
         "dense tracking",
     )
+
+
+def _prefetch(module: str) -> None:
+    """Import ``module`` in a background thread, so that the stage that needs it finds it imported.
+
+    A failure is left to that stage, whose own import raises it where it belongs."""
+
+    def go() -> None:
+        try:
+            importlib.import_module(module)
+        except Exception:  # noqa: BLE001  (re-raised by the stage's own import)
+            pass
+
+    threading.Thread(target=go, daemon=True, name=f"import {module}").start()
 
 
 def _on_used_frames(problem: BAProblem, used: np.ndarray) -> BAProblem:

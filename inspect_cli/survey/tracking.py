@@ -508,10 +508,13 @@ class PriorSurface:
             raise InputDataError("prior DEM has no valid elevation (band 'elevation' is all NaN)")
         if bad.any():
             # Holes get the nearest valid cell, so a ray through a hole still meets a plausible surface.
-            from scipy.ndimage import distance_transform_edt
-
-            idx = distance_transform_edt(bad, return_distances=False, return_indices=True)
-            z = z[tuple(idx)]
+            # (OpenCV's labelled distance transform: every cell gets the label of its nearest valid
+            # cell, the valid cells numbered in row-major order.)
+            _, lab = cv2.distanceTransformWithLabels(
+                bad.astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+            )
+            rows, cols = np.nonzero(~bad)
+            z = z[rows[lab - 1], cols[lab - 1]]
         # Edge cells repeated outward: heights and slopes then exist up to the prior's own border and
         # a little beyond (otherwise the outer half cell had no height and the outer cell and a half
         # no slope, and the rays there found no surface: 7 % of the dense patches of a standard

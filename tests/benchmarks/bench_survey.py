@@ -246,11 +246,12 @@ def _robust_md(results: dict) -> list[str]:
             f"| {mv['aligned']['median_abs_cm']:.2f} / {mv['aligned']['std_cm']:.2f} | {x['multi']['survey']['area_m2']:.1f} "
             f"| {x['multi']['wall_s']:.1f} |"
         )
+    step = r["multi"]["survey"].get("config", {}).get("frame_step_deg", "?")
     L += [
         "",
         f"Blurred frames: {len(true_b)} simulated. The survey decoded and scored {examined} of the "
-        f"{r['multi']['survey']['frames']} frames (a frame every {r['multi']['survey']['config']['frame_step_deg']:g} deg, "
-        f"the end guards, and neighbours of blurred ones), found "
+        f"{r['multi']['survey']['frames']} frames (a frame every {step} deg, the end guards, and neighbours "
+        f"of blurred ones), found "
         f"{len(found)} blurred, {len(true_b & found)} of them truly blurred (sharp frames reported blurred: "
         f"{sorted(found - true_b)}), and used {len(used)} frames, of which blurred: {sorted(used & true_b)}.",
         "",
