@@ -215,6 +215,9 @@ def bench_robust(site: Path, work: Path) -> dict:
     res.pop("single", None)
     lines = (site / "truth" / "blurred_frames.csv").read_text().split()
     res["blurred_true"] = sorted(int(v) for v in lines[1:])
+    res["frame_step_deg"] = json.loads((work / "out-multi" / "survey.json").read_text())["config"][
+        "frame_step_deg"
+    ]
     return res
 
 
@@ -246,7 +249,7 @@ def _robust_md(results: dict) -> list[str]:
             f"| {mv['aligned']['median_abs_cm']:.2f} / {mv['aligned']['std_cm']:.2f} | {x['multi']['survey']['area_m2']:.1f} "
             f"| {x['multi']['wall_s']:.1f} |"
         )
-    step = r["multi"]["survey"].get("config", {}).get("frame_step_deg", "?")
+    step = r.get("frame_step_deg", "?")
     L += [
         "",
         f"Blurred frames: {len(true_b)} simulated. The survey decoded and scored {examined} of the "
