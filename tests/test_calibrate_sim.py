@@ -199,11 +199,11 @@ def test_cli_all(site):
     vs = {t["name"]: t for t in d["vs_truth"]["transforms"]}
     # Tiny preset: 16-beam LiDARs and 320x180 cameras. The nominal rig is exactly 0.30 deg off in the stereo
     # rotation (simulate/rigs.py), so this bound demands a real improvement (measured 0.12 deg here, 0.03 on
-    # another seed). The boom axis is NOT better than CAD at this preset (0.57 deg here, 0.78 before the l2c
-    # fixes, against the nominal's 0.28: the truth is CAD turned 0.5 deg about a random axis; the standard
-    # preset gets 0.08-0.21 deg in the cabin LiDAR frame, docs/benchmarks.md): the tiny sweep's ICP steps
-    # (16 beams) limit it to ~0.4 deg even with the true range offsets (docs/calibration.md, known limits),
-    # so the bound only catches a broken chain.
+    # another seed). The boom axis is NOT better than CAD at this preset (1.12-1.16 deg here since the site
+    # has its wall and boxes, 0.57 before, against the nominal's 0.28: the truth is CAD turned 0.5 deg about
+    # a random axis; the standard preset gets 0.02-0.05 deg in the cabin LiDAR frame, docs/benchmarks.md):
+    # the tiny sweep's ICP steps (16 beams; the scene's planes do not pin them at this resolution) are
+    # 0.1-1.2 deg off (docs/calibration.md, known limits), so the bound only catches a broken chain.
     assert vs["T_right_left"]["rotation_deg"] < 0.2
     # 12 poses of a 16-beam cabin LiDAR 4-5 m away cannot pin its range offset (~5 cm 1-sigma): l2c says so.
     cab = next(t for t in d["l2c"]["transforms"] if t["lidar"] == "lidar_cabin")
