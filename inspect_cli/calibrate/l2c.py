@@ -140,8 +140,9 @@ class L2CResult:
     rig_path: Path | None
     report_path: Path | None
     lidar_to_lidar: dict = field(default_factory=dict)
-    """``T_<lidar b>_<lidar a>`` -> {matrix, planes, condition, via_camera}: from the board planes both LiDARs saw
-    (closed form, see :func:`inspect_cli.calibrate.l2l.solve_plane_pairs`), and through the camera."""
+    """``T_<lidar b>_<lidar a>`` -> {matrix, method, board_planes, scene_planes, planes, condition, via_camera, ...}:
+    from the board planes both LiDARs saw, refined with the scene's planar patches (:func:`board_plane_l2l`),
+    and through the camera. Report only: the rig's transforms come from l2l / s2v on the boom sweep."""
 
     def pair(self, camera: str, lidar: str) -> L2CPairResult:
         return next(p for p in self.pairs if p.camera == camera and p.lidar == lidar)
