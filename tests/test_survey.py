@@ -151,6 +151,75 @@ def test_se3_power_is_the_scaled_screw_motion():
             assert np.abs(sr._se3_power(D, s)[:3] - ref[:3]).max() < 1e-10
 
 
+def test_plan_by_travel_windows_and_coarse_steps():
+    """Pose windows reach the frames two marks on although each sits a little past its mark; at a
+    coarse step a dense keyframe whose nearest frame is itself still gets its neighbours."""
+    t = np.r_[0.0, 1.6, 6.2, 12.3, 18.1, 24.4, 30.2, 34.7, 36.3]  # end guards at 1.6 and 34.7
+    kept = np.arange(len(t)) * 3
+    refs, tg = sr._plan(kept, t, 6.0, None, 12.0)
+    assert tg[int(kept[2])] == [int(kept[3]), int(kept[4])]  # 12.3 and 18.1 from 6.2: two frames
+    assert all(len(v) >= 1 for r, v in tg.items() if r != kept[-1])
+    refs, tg = sr._plan(kept, t, 8.0, (-8.0, -4.0, 4.0, 8.0), None)
+    assert all(tg[int(r)] for r in refs)
+    t20 = np.arange(0.0, 61.0, 20.0)
+    refs, tg = sr._plan(np.arange(4), t20, 8.0, (-8.0, -4.0, 4.0, 8.0), None)
+    assert tg[1] == [0, 2] and tg[2] == [1, 3]
+
+
+def test_blur_threshold_is_scipys_running_median(tmp_path):
+    """select_frames' running median of the blur scores equals scipy.ndimage.median_filter('nearest')."""
+    from scipy.ndimage import median_filter
+
+    rng = np.random.default_rng(2)
+    for n in (3, 4, 8, 15, 23):
+        sc = rng.random(n)
+        k = min(15, n)
+        win = np.lib.stride_tricks.sliding_window_view(np.pad(sc, (k // 2, k - 1 - k // 2), mode="edge"), k)
+        assert np.array_equal(
+            np.partition(win, k // 2, axis=1)[:, k // 2], median_filter(sc, size=k, mode="nearest")
+        )
+
+
+def test_prior_surface_fills_holes_and_extends_its_edges():
+    """Holes take their nearest valid cell (as scipy's exact EDT, up to ties); beyond the DEM's edge the
+    surface keeps the edge cells' heights for two cells (slopes for one) and is NaN further out."""
+    from scipy.ndimage import distance_transform_edt
+
+    from inspect_cli.survey import tracking as tk
+
+    rng = np.random.default_rng(1)
+    z = rng.normal(size=(40, 30))
+    bad = rng.random(z.shape) < 0.3
+    bad[10:25, 5:15] = True
+    zz = np.where(bad, np.nan, z)
+    g = Grid(0.0, 0.0, 0.1, 30, 40)
+    s = tk.PriorSurface(Dem(g, {"elevation": zz}))
+    inner = s.z[2:-2, 2:-2]
+    assert np.array_equal(inner[~bad], z[~bad])
+    d = distance_transform_edt(bad)
+    src = {v: ij for ij, v in np.ndenumerate(z) if not bad[ij]}
+    for ij in zip(*np.nonzero(bad), strict=True):
+        si = src[inner[ij]]
+        assert np.hypot(si[0] - ij[0], si[1] - ij[1]) == pytest.approx(d[ij])
+    # a point 0.12 m beyond the left edge, level with cell row 0 (y = 3.95): the edge cell's height
+    h = s.height(np.array([-0.12, -0.5]), np.array([3.95, 3.95]))
+    assert h[0] == pytest.approx(inner[0, 0]) and np.isnan(h[1])
+    # slopes (central differences over a cell either side) reach one cell less far
+    gx, gy = s.gradient(np.array([-0.04, 0.05, -0.12]), np.array([3.85, 3.85, 3.85]))
+    assert np.all(np.isfinite(gx[:2])) and np.all(np.isfinite(gy[:2])) and np.isnan(gx[2])
+
+
+def test_on_used_frames_renumbers_and_refuses_strays():
+    from inspect_cli.survey.ba_synthetic import make_problem
+
+    p = make_problem(frames=12, points=30, swing_range_deg=(-10.0, 10.0), seed=1).problem
+    used = np.unique(p.obs.frame)
+    sub = sr._on_used_frames(p, used)
+    assert np.array_equal(used[sub.obs.frame], p.obs.frame) and len(sub.T_vehicle_left_init) == len(used)
+    with pytest.raises(ValueError):
+        sr._on_used_frames(p, used[1:])
+
+
 def test_merge_tracks_moves_the_later_chain_onto_the_earlier():
     """Two runs of keyframes (``track_sweep_parts``) share frames 4-5: the later run's chain, started
     from readings 2 deg off, is moved rigidly onto the earlier one there, point ids follow on."""

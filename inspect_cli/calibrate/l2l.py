@@ -16,8 +16,8 @@ plane per patch and the two offsets jointly, on the range residual of every poin
 problem for noise along the rays), and the ICP runs again with them (see :func:`sweep_range_offsets`).
 
 :func:`refine_planes_scene_joint` solves the board-plane problem and the shared scene's point-to-plane ICP
-residuals in one cost (l2c calls it with ``L2CConfig.l2l_scene``; measured and not adopted, see
-docs/calibration.md).
+residuals in one cost (l2c calls it only with ``L2CConfig.l2l_scene_compare``; measured and not
+adopted, see docs/calibration.md).
 """
 
 from __future__ import annotations

@@ -139,7 +139,8 @@ class SurveyConfig:
     seed: int = 0
     threads: int = 2
     """Threads for decoding images and for the KLT calls of a frame (``cv2.imread``, ``cv2.remap`` and
-    numpy's large-array operations release the GIL)."""
+    numpy's large-array operations release the GIL), and how many runs of keyframes are tracked at
+    once (``track_sweep_parts``)."""
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -150,6 +151,12 @@ class SurveyConfig:
             raise ParameterError("--cell must be positive")
         if not np.isfinite(self.frame_step_deg) or self.frame_step_deg < 0:
             raise ParameterError("--frame-step must be 0 (every frame) or a positive angle in degrees")
+        if not np.isfinite(self.end_guard_deg) or self.end_guard_deg < 0:
+            raise ParameterError("SurveyConfig.end_guard_deg must be 0 (none) or a positive angle in degrees")
+        if self.pose_seed_points < 12:
+            raise ParameterError(
+                "SurveyConfig.pose_seed_points must be at least 12 (a PnP seed needs points)"
+            )
 
 
 @dataclass(frozen=True)
@@ -243,7 +250,7 @@ class Images:
 
     Decoded in one pass (two threads: ``cv2.imread`` and ``cv2.pyrDown`` release the GIL), only
     pyramid level ``level`` held, as float32: a quarter of the pixels of the standard preset's
-    1280x720 images, 0.9 MB per image, ~85 MB for the ~47 pairs a standard sweep uses. The tracking
+    1280x720 images, 0.9 MB per image, ~24 MB for the 13 pairs a standard sweep uses. The tracking
     and dense passes build the coarser levels from it when they need them; the full-resolution
     images are never held and never decoded twice.
     """
@@ -333,6 +340,8 @@ def select_frames(
     else:
         travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
         marks = np.arange(0.0, travel[-1], config.frame_step_deg)
+        # a mark within half a step of the end would add a frame with almost no baseline to the last
+        marks = marks[marks <= travel[-1] - 0.5 * config.frame_step_deg]
         g = config.end_guard_deg
         if g > 0 and travel[-1] > 2 * g:
             marks = np.r_[marks, g, travel[-1] - g]
@@ -487,8 +496,8 @@ def _se3_power(D: np.ndarray, s: float) -> np.ndarray:
     (``a = |w|``): ``expm(s logm(D))`` without scipy.linalg's matrix functions.
     """
     k = int(round(s))
-    if abs(s - k) < 0.05 and k >= 0:
-        # The usual case (no dropped frame): an integer power.
+    if abs(s - k) < 1e-9 and k >= 0:
+        # An integer power (frames evenly spaced in time).
         return np.linalg.matrix_power(D, k)
 
     def V(w: np.ndarray) -> np.ndarray:
@@ -840,19 +849,27 @@ def _merge_tracks(parts: list[tuple[Tracks, np.ndarray]], T_init: np.ndarray, on
     for i, (tr, ks) in enumerate(parts):
         Tp = tr.T_track
         shared = ks[done[ks]]
+        pts = tr.points_prior
         if online and shared.size:
-            # the later chain onto the earlier one, on the frames both tracked (mean rigid motion)
+            # the later chain onto the earlier one, on the frames both tracked (mean rigid motion);
+            # its prior points (cast with its chain's poses) move with it
             D = T[shared] @ invert(Tp[shared])
             M = np.eye(4)
             M[:3, :3] = Rotation.from_matrix(D[:, :3, :3]).mean().as_matrix()
             M[:3, 3] = D[:, :3, 3].mean(axis=0)
             Tp = M @ Tp
+            pts = pts @ M[:3, :3].T + M[:3, 3]
+        elif online and i:
+            log.warning(
+                "tracking run %d shares no frame with the runs before it: its poses keep the readings' placement",
+                i,
+            )
         new = ks[~done[ks]]
         T[new] = Tp[new]
         done[ks] = True
         o = tr.obs
         obs.append(Observations(o.point + off, o.frame, o.camera, o.uv_px, o.sigma_px))
-        prior.append(tr.points_prior)
+        prior.append(pts)
         ref_frame.append(tr.ref_frame)
         off += len(tr.points_prior)
         succ[i] = tr.frame_success
@@ -903,14 +920,20 @@ def _plan(
     targets: dict[int, list[int]] = {}
     for i in ref_i:
         if view_deg is not None:
-            tg = {int(np.argmin(np.abs(t - (t[i] + a)))) for a in view_deg}
+            tg = set()
+            for a in view_deg:
+                j = int(np.argmin(np.abs(t - (t[i] + a))))
+                # at a coarse frame step the keyframe itself can be the nearest: take the next one that way
+                tg.add(j if j != i else i + int(np.sign(a)))
             if i in (ref_i[0], ref_i[-1]):
                 # The ground at the outer edge of the sweep's first and last images leaves the view
                 # within a few degrees: the neighbouring used frames give it its third view.
                 tg |= {i - 1, i + 1}
             tg = sorted(j for j in tg if 0 <= j < n and j != i)
         else:
-            w = np.flatnonzero((t > t[i]) & (t <= t[i] + window_deg + 1e-9))
+            # half a step of slack: each used frame sits at or just past its mark, so the frame two
+            # marks on is a little more than two steps away
+            w = np.flatnonzero((t > t[i]) & (t <= t[i] + window_deg + half))
             tg = list(w) if w.size else ([i + 1] if i + 1 < n else [])
         targets[int(kept[i])] = [int(kept[j]) for j in tg]
     return kept[np.array(ref_i)], targets
@@ -1499,6 +1522,10 @@ def _on_used_frames(problem: BAProblem, used: np.ndarray) -> BAProblem:
     idx = np.full(len(problem.T_vehicle_left_init), -1, np.int64)
     idx[used] = np.arange(len(used))
     o = problem.obs
+    if (idx[o.frame] < 0).any():
+        raise ValueError(
+            "observations on frames outside the used ones (a bug: they would map to another frame)"
+        )
     return BAProblem(
         problem.left,
         problem.right,
@@ -1526,7 +1553,7 @@ def _place(
     The bundle adjustment sees only the frames used (a third of the sweep): the others keep their
     readings' poses, and its gauge step (``ba.settle_gauge``) lets those pull the whole sweep back
     towards the readings of the used frames alone. But every frame's reading says where the sweep
-    is (2 deg each, so 140 of them fix the yaw to 0.17 deg, the used 47 to 0.29): with the unused
+    is (2 deg each, so 140 of them fix the yaw to 0.17 deg, the used 13 to 0.55): with the unused
     frames' poses interpolated from the refined ones, their readings count too.
     """
     from . import ba
