@@ -558,8 +558,11 @@ def board_plane_l2l(
         )
         max_deg = max(config.l2l_scene_max_jump_deg, 4.0 * s_rot)
         # The scene's offset corrections move the transform along the rays legitimately (a LiDAR whose
-        # offset l2c did not estimate, or got wrong): that part of the jump is allowed on top.
-        max_m = max(config.l2l_scene_max_jump_m, 4.0 * s_tr) + float(np.hypot(*off))
+        # offset l2c did not estimate, or got wrong): that part of the jump is allowed on top, but no
+        # more of it than the corrections' own 3 sigma, so that a bad patch which also inflates the
+        # offsets cannot loosen its own guard.
+        off_allow = np.minimum(np.abs(off), 3.0 * np.asarray(off_sig, float))
+        max_m = max(config.l2l_scene_max_jump_m, 4.0 * s_tr) + float(np.hypot(*off_allow))
         out["scene_planes"] = {
             "matrix": _report.mat_list(Ts),
             "sigma": _report.sigma_summary(cs),
