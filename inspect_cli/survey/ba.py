@@ -641,6 +641,16 @@ def triangulate(
 # ------------------------------------------------------------------------------------------ step two
 
 
+def _in_cameras(Xo: np.ndarray, pieces: list, Rf: np.ndarray, tf: np.ndarray) -> np.ndarray:
+    """Vehicle-frame points ``Xo (n, 3)`` in their observations' camera frames, one product per image
+    run (``_PointLayout.pieces``)."""
+    p = np.empty((len(Xo), 3))
+    for img, ps, pe in pieces:
+        np.matmul(Xo[ps:pe], Rf[img].T, out=p[ps:pe])
+        p[ps:pe] += tf[img]
+    return p
+
+
 def _point_terms(
     lay: _PointLayout,
     cams: tuple[Camera, Camera],
@@ -669,12 +679,8 @@ def _point_terms(
         else:
             rows = sel[s:e] + lo
             uv_o, sig = np.take(lay.uv, rows, axis=0), np.take(lay.sigma, rows)
-        Xo = np.take(Xc, idx[s:e], axis=0)
-        p = np.empty((e - s, 3))
         pcs = lay.pieces(keys[s:e])
-        for img, ps, pe in pcs:
-            np.matmul(Xo[ps:pe], Rf[img].T, out=p[ps:pe])
-            p[ps:pe] += tf[img]
+        p = _in_cameras(np.take(Xc, idx[s:e], axis=0), pcs, Rf, tf)
         uv, Jc, f = project_jacobian(cams[cam], p)
         J = np.empty_like(Jc)
         for img, ps, pe in pcs:  # d uv / d X = (d uv / d p) R, one 3x3 product per image
@@ -708,11 +714,7 @@ def _point_residuals(
     keys = np.take(lay.key[lo:hi], sel)
     for cam, s, e in lay.blocks(keys):
         rows = sel[s:e] + lo
-        Xo = np.take(Xc, idx[s:e], axis=0)
-        p = np.empty((e - s, 3))
-        for img, ps, pe in lay.pieces(keys[s:e]):
-            np.matmul(Xo[ps:pe], Rf[img].T, out=p[ps:pe])
-            p[ps:pe] += tf[img]
+        p = _in_cameras(np.take(Xc, idx[s:e], axis=0), lay.pieces(keys[s:e]), Rf, tf)
         uv, f = cams[cam].project(p)
         r = (uv - np.take(lay.uv, rows, axis=0)) / np.take(lay.sigma, rows)[:, None]
         s2[s:e] = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
