@@ -65,24 +65,29 @@ class Grid:
         return np.clip(row, 0, self.ny - 1), np.clip(col, 0, self.nx - 1), inside
 
     def sample(self, band: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Bilinear interpolation of ``band`` at points; NaN outside the grid or next to no-data."""
+        """Bilinear interpolation of ``band`` at points; NaN outside the grid or next to no-data.
+
+        ``band`` is ``(ny, nx)``, or ``(ny, nx, k)`` for k values per cell interpolated with the same
+        weights (the result then has a trailing axis of k)."""
         fx = (np.asarray(x, float) - self.x0_m) / self.cell_m - 0.5
         fy = self.ny - 0.5 - (np.asarray(y, float) - self.y0_m) / self.cell_m
+        tail = band.shape[2:]
         if self.nx < 2 or self.ny < 2:
-            return np.full(np.broadcast_shapes(np.shape(fx), np.shape(fy)), np.nan)
+            return np.full(np.broadcast_shapes(np.shape(fx), np.shape(fy)) + tail, np.nan)
         # Inside the hull of the cell centres, the last row and column included (there the weight is 1).
         ok = (fx >= 0) & (fx <= self.nx - 1) & (fy >= 0) & (fy <= self.ny - 1)
         c0 = np.clip(np.floor(fx).astype(np.int64), 0, self.nx - 2)
         r0 = np.clip(np.floor(fy).astype(np.int64), 0, self.ny - 2)
-        ax = fx - c0
-        ay = fy - r0
+        extra = (np.newaxis,) * len(tail)
+        ax = (fx - c0)[(..., *extra)]
+        ay = (fy - r0)[(..., *extra)]
         v = (
             band[r0, c0] * (1 - ax) * (1 - ay)
             + band[r0, c0 + 1] * ax * (1 - ay)
             + band[r0 + 1, c0] * (1 - ax) * ay
             + band[r0 + 1, c0 + 1] * ax * ay
         )
-        return np.where(ok, v, np.nan)
+        return np.where(ok[(..., *extra)], v, np.nan)
 
     def to_dict(self) -> dict:
         return {"x0_m": self.x0_m, "y0_m": self.y0_m, "cell_m": self.cell_m, "nx": self.nx, "ny": self.ny}

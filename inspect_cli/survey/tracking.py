@@ -542,22 +542,10 @@ class PriorSurface:
 
     def _sample(self, x: np.ndarray, y: np.ndarray, bands: slice) -> np.ndarray:
         """Bilinear interpolation of bands ``[h, dh/dx, dh/dy][bands]`` at points, (N, k); NaN off the grid."""
-        g = self.grid
         # NaN coordinates (rays that missed) are moved off the grid, where the result is NaN.
-        fx = (np.where(np.isfinite(x), x, -1e9) - g.x0_m) / g.cell_m - 0.5
-        fy = g.ny - 0.5 - (np.where(np.isfinite(y), y, -1e9) - g.y0_m) / g.cell_m
-        band = self._hzg[..., bands]
-        if g.nx < 2 or g.ny < 2:
-            return np.full(np.shape(fx) + band.shape[-1:], np.nan)
-        ok = (fx >= 0) & (fx <= g.nx - 1) & (fy >= 0) & (fy <= g.ny - 1)
-        c0 = np.clip(np.floor(fx).astype(np.int64), 0, g.nx - 2)
-        r0 = np.clip(np.floor(fy).astype(np.int64), 0, g.ny - 2)
-        ax = (fx - c0)[..., None]
-        ay = (fy - r0)[..., None]
-        v = (band[r0, c0] * (1 - ax) + band[r0, c0 + 1] * ax) * (1 - ay) + (
-            band[r0 + 1, c0] * (1 - ax) + band[r0 + 1, c0 + 1] * ax
-        ) * ay
-        return np.where(ok[..., None], v, np.nan)
+        x = np.where(np.isfinite(x), x, -1e9)
+        y = np.where(np.isfinite(y), y, -1e9)
+        return self.grid.sample(self._hzg[..., bands], x, y)
 
     def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return self._sample(np.asarray(x, float), np.asarray(y, float), slice(0, 1))[..., 0]
