@@ -319,7 +319,7 @@ def swing_travel_deg(readings_deg: np.ndarray, t_s: np.ndarray, sigma_deg: float
 
 
 def select_frames(
-    sweep: Sweep, level: int, config: SurveyConfig
+    sweep: Sweep, level: int, config: SurveyConfig, travel_deg: np.ndarray | None = None
 ) -> tuple[Images, np.ndarray, np.ndarray, int]:
     """Decode the frames the survey uses and drop the motion-blurred ones.
 
@@ -332,13 +332,16 @@ def select_frames(
     Returns
     -------
     images, kept (sorted frame indices in use), blurred (every frame examined and found blurred),
-    examined (how many frames were decoded and scored).
+    examined (how many frames were decoded and scored). ``travel_deg``: ``swing_travel_deg`` of the
+    sweep when the caller has it already.
     """
     F = len(sweep)
     if config.frame_step_deg <= 0:
         chosen = np.arange(F)
     else:
-        travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
+        travel = (
+            swing_travel_deg(sweep.readings_deg, sweep.timestamps_s) if travel_deg is None else travel_deg
+        )
         marks = np.arange(0.0, travel[-1], config.frame_step_deg)
         # a mark within half a step of the end would add a frame with almost no baseline to the last
         marks = marks[marks <= travel[-1] - 0.5 * config.frame_step_deg]
@@ -1277,15 +1280,15 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     level = klt_for(config.klt, rig.camera("left"), config.track_width_px).finest_level
     # laspy is needed by the last stage only: its import (0.06-0.14 s) runs beside the decoding
     _prefetch("laspy")
-    images, kept, blurred, examined = select_frames(sweep, level, config)
+    # Swing travel of every frame: the frame choice and the plans below space frames by it.
+    travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
+    images, kept, blurred, examined = select_frames(sweep, level, config, travel)
     if blurred.size:
         log.warning("dropping %d motion-blurred frame(s): %s", blurred.size, blurred.tolist())
     if kept.size < 3:
         raise DegenerateCaptureError(
             f"{sweep.frames_csv}: only {kept.size} sharp frame(s) among the {examined} examined; a survey needs at least 3"
         )
-    # Swing travel of every frame: the plans below space keyframes and targets by it.
-    travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
     # Decoding and the blur check are one step: each replacement of a blurred frame is decoded on demand.
     timings["decode"] = time.perf_counter() - t0
 
