@@ -846,6 +846,7 @@ def _merge_tracks(parts: list[tuple[Tracks, np.ndarray]], T_init: np.ndarray, on
     T = T_init.copy()
     done = np.zeros(len(T_init), bool)
     obs: list[Observations] = []
+    offsets: list[int] = []
     prior, ref_frame = [], []
     off = 0
     succ = np.full((len(parts), len(T_init)), np.nan)
@@ -870,8 +871,8 @@ def _merge_tracks(parts: list[tuple[Tracks, np.ndarray]], T_init: np.ndarray, on
         new = ks[~done[ks]]
         T[new] = Tp[new]
         done[ks] = True
-        o = tr.obs
-        obs.append(Observations(o.point + off, o.frame, o.camera, o.uv_px, o.sigma_px))
+        obs.append(tr.obs)
+        offsets.append(off)
         prior.append(pts)
         ref_frame.append(tr.ref_frame)
         off += len(tr.points_prior)
@@ -880,12 +881,7 @@ def _merge_tracks(parts: list[tuple[Tracks, np.ndarray]], T_init: np.ndarray, on
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: frames no run tracked into
         frame_success = np.nanmean(succ, axis=0)
     return Tracks(
-        Observations(
-            *(
-                np.concatenate([getattr(o, f) for o in obs])
-                for f in ("point", "frame", "camera", "uv_px", "sigma_px")
-            )
-        ),
+        Observations.concat(obs, offsets),
         np.concatenate(prior),
         np.concatenate(ref_frame),
         T,
@@ -1373,13 +1369,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         dense_timing = time.perf_counter() - t0d
         dobs = dense.obs
         off = n_sparse
-        allobs = Observations(
-            np.r_[obs.point, dobs.point + off],
-            np.r_[obs.frame, dobs.frame],
-            np.r_[obs.camera, dobs.camera],
-            np.r_[obs.uv_px, dobs.uv_px],
-            np.r_[obs.sigma_px, dobs.sigma_px],
-        )
+        allobs = Observations.concat([obs, dobs], [0, off])
         Xd0, dvalid = ba.triangulate(
             L, rig.camera("right"), T_al, rig.T("T_right_left"), dobs, len(dense.points_prior)
         )

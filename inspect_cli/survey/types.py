@@ -37,6 +37,17 @@ class Observations:
             self.point[mask], self.frame[mask], self.camera[mask], self.uv_px[mask], self.sigma_px[mask]
         )
 
+    @staticmethod
+    def concat(parts: list[Observations], point_offsets: list[int]) -> Observations:
+        """The observations of several point sets in one, part ``i``'s point ids shifted by ``point_offsets[i]``."""
+        return Observations(
+            np.concatenate([o.point + k for o, k in zip(parts, point_offsets, strict=True)]),
+            np.concatenate([o.frame for o in parts]),
+            np.concatenate([o.camera for o in parts]),
+            np.concatenate([o.uv_px for o in parts]),
+            np.concatenate([o.sigma_px for o in parts]),
+        )
+
 
 @dataclass(frozen=True)
 class BAProblem:

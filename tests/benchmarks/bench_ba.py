@@ -57,13 +57,7 @@ def _combined(n_dense: int):
     )
     a, b = s.problem.obs, d.problem.obs
     P = len(s.X_true)
-    obs = Observations(
-        np.r_[a.point, b.point + P],
-        np.r_[a.frame, b.frame],
-        np.r_[a.camera, b.camera],
-        np.r_[a.uv_px, b.uv_px],
-        np.r_[a.sigma_px, b.sigma_px],
-    )
+    obs = Observations.concat([a, b], [0, P])
     p = s.problem
     prob = BAProblem(
         p.left,
