@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
 
 import cv2
@@ -12,7 +13,7 @@ import pytest
 from test_tracking import tiny_site, truth_poses  # noqa: F401  (session fixture shared with the tracking tests)
 from typer.testing import CliRunner
 
-from inspect_cli.errors import DegenerateCaptureError, InputDataError
+from inspect_cli.errors import DegenerateCaptureError, InputDataError, InspectError
 from inspect_cli.geometry import pose_error
 from inspect_cli.io.dem import Dem, Grid, read_dem, write_dem
 from inspect_cli.rig import load_rig
@@ -281,6 +282,55 @@ def test_survey_in_two_runs_matches_one_chain(tiny_site, tiny_prior, tiny_survey
         < 0.1 * e1["aligned"]["median_abs_cm"] + 0.02
     )
     assert np.median(np.abs(a[both] - b[both])) * 100 < 0.5 * e1["aligned"]["median_abs_cm"]
+
+
+def test_runs_in_processes_equal_runs_in_threads(tiny_site, tiny_prior, tiny_survey, tmp_path):  # noqa: F811
+    """The later run of keyframes in a forked process (the default) or in a thread: the same numbers."""
+    from dataclasses import replace
+
+    if not sr._can_fork():
+        pytest.skip("this platform does not fork")
+    assert FAST.processes and FAST.threads == 2
+    r = sr.run(
+        tiny_site,
+        tiny_site / "truth" / "rig.yaml",
+        tiny_prior,
+        tmp_path / "thr",
+        replace(FAST, processes=False),
+    )
+    assert np.array_equal(r.points, tiny_survey.points)
+    assert np.array_equal(r.dem.elevation, tiny_survey.dem.elevation, equal_nan=True)
+    assert np.array_equal(r.T_vehicle_left, tiny_survey.T_vehicle_left)
+
+
+def test_forked_worker_returns_values_and_raises_errors():
+    if not sr._can_fork():
+        pytest.skip("this platform does not fork")
+    big = np.arange(10**6, dtype=np.float64)
+    assert np.array_equal(sr._forked(lambda: big * 2)(), big * 2)  # inherited, computed, sent back
+
+    def fails():
+        raise DegenerateCaptureError("frames.csv: nothing to track")
+
+    with pytest.raises(DegenerateCaptureError, match="nothing to track"):
+        sr._forked(fails)()
+
+    def dies():
+        os._exit(3)
+
+    with pytest.raises(InspectError, match="exit code 3"):
+        sr._forked(dies)()
+
+    def spin():  # 0.3 s of CPU in the child
+        import time
+
+        t = time.process_time()
+        while time.process_time() - t < 0.3:
+            pass
+
+    c0 = sr._cpu_s()
+    sr._forked(spin)()
+    assert sr._cpu_s() - c0 >= 0.25  # survey.json's cpu_s counts the workers' CPU too
 
 
 def test_assign_cells_gives_each_cell_its_most_central_keyframes():

@@ -27,6 +27,7 @@ from __future__ import annotations
 import importlib
 import json
 import logging
+import os
 import threading
 import time
 import warnings
@@ -37,7 +38,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import DegenerateCaptureError, InputDataError, ParameterError
+from ..errors import DegenerateCaptureError, InputDataError, InspectError, ParameterError
 from ..geometry import from_rotvec, invert, make_T, rotvec
 from ..io.atomic import atomic_dir
 from ..io.dem import Dem, Grid, read_dem, write_dem
@@ -141,6 +142,9 @@ class SurveyConfig:
     """Threads for decoding images and for the KLT calls of a frame (``cv2.imread``, ``cv2.remap`` and
     numpy's large-array operations release the GIL), and how many runs of keyframes are tracked at
     once (``track_sweep_parts``)."""
+    processes: bool = True
+    """Track the runs of keyframes after the first in forked processes rather than threads (where the
+    platform forks): the results are the same, and processes do not share the GIL."""
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -809,7 +813,10 @@ def track_sweep_parts(
     from dataclasses import replace
 
     pos = {int(k): i for i, k in enumerate(kept)}
-    runs = np.array_split(np.asarray(refs), parts)
+    # The first run (in this process, which also waits for the others and merges) gets the smaller
+    # share of an odd count: on the standard sweep 6 + 5 keyframes took 0.89 / 0.65 s, 5 + 6 0.66 / 0.71 s.
+    sizes = sorted(len(r) for r in np.array_split(np.asarray(refs), parts))
+    runs = np.split(np.asarray(refs), np.cumsum(sizes)[:-1])
     sub = replace(config, threads=1)
 
     def one(i: int) -> tuple[Tracks, np.ndarray]:
@@ -834,9 +841,88 @@ def track_sweep_parts(
         )
         return tr, ks
 
-    with ThreadPoolExecutor(max_workers=parts) as pool:
-        out = list(pool.map(one, range(parts)))
+    if config.processes and _can_fork():
+        # Threads share one GIL, and the KLT's bookkeeping between numpy calls holds it: two runs in
+        # threads reached ~1.2x on 2 cores, in processes ~1.9x (docs/survey.md, Speed).
+        later = [_forked(lambda i=i: one(i)) for i in range(1, parts)]
+        try:
+            first = one(0)
+            out = [first] + [wait() for wait in later]
+        finally:
+            for wait in later:
+                wait.cancel()
+    else:
+        with ThreadPoolExecutor(max_workers=parts) as pool:
+            out = list(pool.map(one, range(parts)))
     return _merge_tracks(out, T_init, online)
+
+
+def _can_fork() -> bool:
+    import multiprocessing as mp
+
+    return "fork" in mp.get_all_start_methods()
+
+
+@dataclass
+class _Child:
+    """A forked child computing one value (``_forked``)."""
+
+    process: object
+    conn: object
+
+    def __call__(self):
+        """Wait for the child and return its value (or raise its exception)."""
+        try:
+            kind, value = self.conn.recv()
+        except EOFError:
+            self.process.join()
+            raise InspectError(
+                f"a survey worker process died (exit code {self.process.exitcode}); "
+                "rerun, or pass threads=1 / processes=False to run in one process"
+            ) from None
+        finally:
+            self.conn.close()
+        self.process.join()
+        if kind == "err":
+            raise value
+        return value
+
+    def cancel(self) -> None:
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join()
+
+
+def _forked(fn) -> _Child:
+    """Run ``fn()`` in a forked child process, which inherits every array it needs without a copy.
+
+    Its value (or exception) comes back pickled through a pipe; call the returned ``_Child`` to
+    wait for it."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+
+    def child() -> None:
+        recv.close()
+        try:
+            out = ("ok", fn())
+        except BaseException as e:  # noqa: BLE001  (handed to the parent, which raises it)
+            out = ("err", e)
+        try:
+            send.send(out)
+        except Exception as e:  # noqa: BLE001  (an exception that does not pickle)
+            send.send(("err", InspectError(f"survey worker: {type(out[1]).__name__}: {out[1]} ({e})")))
+        send.close()
+
+    with warnings.catch_warnings():
+        # Python 3.12+ warns about fork in a threaded process; nothing here holds a lock across it
+        # (the decoding pool is shut down and the prefetching import has been joined).
+        warnings.simplefilter("ignore", DeprecationWarning)
+        proc = ctx.Process(target=child, daemon=True, name="survey run")
+        proc.start()
+    send.close()
+    return _Child(proc, recv)
 
 
 def _merge_tracks(parts: list[tuple[Tracks, np.ndarray]], T_init: np.ndarray, online: bool) -> Tracks:
@@ -1185,12 +1271,19 @@ def _write_outputs(
             w.writerow([r[0], *(f"{v:.9g}" for v in r[1:]), src])
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its waited-for children (``_forked`` workers)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def _write_summary(out: Path, summary: dict, timings: dict, wall0: float, cpu0: float, area: float) -> float:
     """Put the timings (writing included) into ``summary`` and write survey.json; returns the wall time."""
     wall = time.perf_counter() - wall0
     summary["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
     summary["seconds"] = round(wall, 3)
-    summary["cpu_s"] = round(time.process_time() - cpu0, 3)
+    # this process's CPU and that of the worker processes it forked and waited for
+    summary["cpu_s"] = round(_cpu_s() - cpu0, 3)
     summary["s_per_m2"] = wall / area if area > 0 else None
     (out / "survey.json").write_text(json.dumps(to_jsonable(summary), indent=2) + "\n")
     return wall
@@ -1249,7 +1342,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     from . import ba
 
     wall0 = time.perf_counter()
-    cpu0 = time.process_time()
+    cpu0 = _cpu_s()
     config.validate()
     if not isinstance(rig, Rig):
         rig = load_rig(rig)
@@ -1275,7 +1368,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     # (measured: blurred <= 0.46 x, sharp >= 0.75 x the median at 1280 px; 0.27 x vs 0.85 x at 320 px).
     level = klt_for(config.klt, rig.camera("left"), config.track_width_px).finest_level
     # laspy is needed by the last stage only: its import (0.06-0.14 s) runs beside the decoding
-    _prefetch("laspy")
+    prefetch = _prefetch("laspy")
     # Swing travel of every frame: the frame choice and the plans below space frames by it.
     travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
     images, kept, blurred, examined = select_frames(sweep, level, config, travel)
@@ -1287,6 +1380,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         )
     # Decoding and the blur check are one step: each replacement of a blurred frame is decoded on demand.
     timings["decode"] = time.perf_counter() - t0
+    prefetch.join()  # before any fork (``track_sweep_parts``): no import may be half done in a child
 
     L = rig.camera("left")
     # Sparse tracks for the pose step.
@@ -1492,10 +1586,10 @@ def _dense(sweep, images, rig, surface, kept, travel_deg, T, config, roi) -> Tra
     )
 
 
-def _prefetch(module: str) -> None:
+def _prefetch(module: str) -> threading.Thread:
     """Import ``module`` in a background thread, so that the stage that needs it finds it imported.
 
-    A failure is left to that stage, whose own import raises it where it belongs."""
+    A failure is left to that stage, whose own import raises it where it belongs. Returns the thread."""
 
     def go() -> None:
         try:
@@ -1503,7 +1597,9 @@ def _prefetch(module: str) -> None:
         except Exception:  # noqa: BLE001  (re-raised by the stage's own import)
             pass
 
-    threading.Thread(target=go, daemon=True, name=f"import {module}").start()
+    t = threading.Thread(target=go, daemon=True, name=f"import {module}")
+    t.start()
+    return t
 
 
 def _on_used_frames(problem: BAProblem, used: np.ndarray) -> BAProblem:
