@@ -101,10 +101,14 @@ class SurveyConfig:
     dense_min_eig_ratio: float = 0.3
     """Patches whose structure tensor's smaller eigenvalue (cv2.cornerMinEigenVal) is below this times the
     image's median are too textureless to track."""
-    klt: tk.KltConfig = field(default_factory=lambda: tk.KltConfig(half_px=5, levels=3))
+    klt: tk.KltConfig = field(default_factory=lambda: tk.KltConfig(half_px=5, levels=3, fb_px=0.0))
     """KLT of the pose step (predictions off by the on-line pose error: three pyramid levels). 11 x 11
     patches: a FAST corner is well localised by its own neighbourhood (15 x 15 gave the same errors
-    on all four scenes for 20-30 % more tracking), unlike the dense step's grid patches."""
+    on all four scenes for 20-30 % more tracking), unlike the dense step's grid patches. No
+    forward-backward check: the NCC, warp and shift gates, PnP's RANSAC and step one's robust gate
+    already reject what it would; measured on the four standard scenes and the robust one, the
+    errors were the same to 0.003 cm with and without it, and the check doubled the KLT work
+    (pose-step tracking 0.45-0.68 s with it, 0.36-0.47 s without)."""
     dense_klt: tk.KltConfig = field(
         default_factory=lambda: tk.KltConfig(half_px=7, levels=1, iterations=5, fb_px=0.0, eps_px=0.05)
     )
