@@ -199,11 +199,7 @@ def test_cli_all(site):
     vs = {t["name"]: t for t in d["vs_truth"]["transforms"]}
     # Tiny preset: 16-beam LiDARs and 320x180 cameras. The nominal rig is exactly 0.30 deg off in the stereo
     # rotation (simulate/rigs.py), so this bound demands a real improvement (measured 0.12 deg here, 0.03 on
-    # another seed). The boom axis is NOT better than CAD at this preset (1.12-1.16 deg here since the site
-    # has its wall and boxes, 0.57 before, against the nominal's 0.28: the truth is CAD turned 0.5 deg about
-    # a random axis; the standard preset gets 0.02-0.05 deg in the cabin LiDAR frame, docs/benchmarks.md):
-    # the tiny sweep's ICP steps (16 beams; the scene's planes do not pin them at this resolution) are
-    # 0.1-1.2 deg off (docs/calibration.md, known limits), so the bound only catches a broken chain.
+    # another seed).
     assert vs["T_right_left"]["rotation_deg"] < 0.2
     # 12 poses of a 16-beam cabin LiDAR 4-5 m away cannot pin its range offset (~5 cm 1-sigma): l2c says so.
     cab = next(t for t in d["l2c"]["transforms"] if t["lidar"] == "lidar_cabin")
@@ -219,8 +215,25 @@ def test_cli_all(site):
             rig.lidars[n].range_offset_m - load_rig(site / "truth" / "rig.yaml").lidars[n].range_offset_m
         )
         assert err < 3 * ro["sigma_m"][k] + 0.001, (n, err, ro["sigma_m"])
-    assert d["vs_truth"]["boom_joint"]["axis_deg"] < 1.5
-    assert 2.0 < d["s2v"]["r_l_m"] < 3.0
+    # Every sweep step takes the scene's planes (1-sigma 0.044-0.058 deg / 0.72-0.86 cm at 16 beams; their
+    # errors 0.02-0.08 deg / 0.4-1.1 cm, ICP's 0.1-1.4 deg / 1.5-4.4 cm): docs/calibration.md, l2l.
+    assert all(s["init"].endswith("+scene-planes") for s in d["l2l"]["steps"])
+    # The boom axis, gauge-free (in the cabin LiDAR frame), and r_l within 3x their reported 1-sigma
+    # (measured 0.024 deg, 1-sigma 0.115; r_l 0.08 cm off, 1-sigma 0.79 cm; with ICP at every step, as
+    # before the switch's bounds took the 16-beam steps, 1.20 deg and 3.6 cm).
+    truth = load_rig(site / "truth" / "rig.yaml")
+    a_true = truth.T("T_cabin_lidar_cabin")[:3, :3].T @ np.array(truth.boom_joint.axis_direction_cabin)
+    a_est = rig.T("T_cabin_lidar_cabin")[:3, :3].T @ np.array(rig.boom_joint.axis_direction_cabin)
+    e_axis_deg = np.degrees(np.arccos(np.clip(abs(a_est @ a_true), -1.0, 1.0)))
+    assert e_axis_deg < 3 * d["s2v"]["boom_joint"]["axis_sigma_deg"], e_axis_deg
+    # The boom frame's origin is on the axis, its axes the cabin's at reading 0 (as the benchmark's r_l).
+    a_c = np.array(truth.boom_joint.axis_direction_cabin)
+    v = truth.T("T_boom_lidar_boom")[:3, 3]
+    r_true = np.linalg.norm(v - (v @ a_c) * a_c)
+    assert abs(d["s2v"]["r_l_m"] - r_true) < 3 * d["s2v"]["r_l_sigma_m"], (d["s2v"]["r_l_m"], r_true)
+    # In the cabin frame the axis also carries the gauge (the cabin's yaw is CAD's, docs/calibration.md
+    # s2v): measured 0.275 deg here, the nominal's CAD axis 0.28 deg (the truth is CAD turned 0.5 deg).
+    assert d["vs_truth"]["boom_joint"]["axis_deg"] < 0.6
     assert (site / "calibration" / "calibration_report" / "s2v.json").is_file()
     assert (site / "calibration" / "calibration_report" / "l2c_residuals.png").is_file()
 
