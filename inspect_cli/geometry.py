@@ -8,7 +8,9 @@ Stacks of transforms are ``(..., 4, 4)``.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+# Rotations in closed form with numpy rather than scipy's ``Rotation``: importing scipy.spatial costs
+# every command ~0.15 s (1280 x 720 survey: 0.15 s of a 2 s run); tests check these against scipy.
 
 
 def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -41,7 +43,7 @@ def rot_axis_angle(axis: np.ndarray, angle_rad: np.ndarray | float) -> np.ndarra
     axis = np.asarray(axis, dtype=np.float64)
     axis = axis / np.linalg.norm(axis)
     angle = np.asarray(angle_rad, dtype=np.float64)
-    return Rotation.from_rotvec(angle[..., None] * axis).as_matrix()
+    return from_rotvec(angle[..., None] * axis)
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -56,13 +58,70 @@ def rot_z(a: float) -> np.ndarray:
     return rot_axis_angle(np.array([0, 0, 1.0]), a)
 
 
+def quat_wxyz(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(..., 4)`` ``[w, x, y, z]`` with ``w >= 0`` of rotations ``(..., 3, 3)``.
+
+    Shepperd's method: each quaternion from the largest of its four squared components, so no
+    division by a small number. Matrices a little off orthonormal give the nearest unit quaternion's
+    direction, normalised."""
+    R = np.asarray(R, dtype=np.float64)
+    m = R.reshape(-1, 3, 3)
+    d0, d1, d2 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    a = m[:, 2, 1] - m[:, 1, 2]
+    b = m[:, 0, 2] - m[:, 2, 0]
+    c = m[:, 1, 0] - m[:, 0, 1]
+    e = m[:, 0, 1] + m[:, 1, 0]
+    f = m[:, 0, 2] + m[:, 2, 0]
+    g = m[:, 1, 2] + m[:, 2, 1]
+    # (4 w^2, 4 x^2, 4 y^2, 4 z^2) and, for each choice of the largest, the other components times 4 of it
+    big = np.stack([1 + d0 + d1 + d2, 1 + d0 - d1 - d2, 1 - d0 + d1 - d2, 1 - d0 - d1 + d2], 1)
+    cand = np.stack(
+        [
+            np.stack([big[:, 0], a, b, c], 1),
+            np.stack([a, big[:, 1], e, f], 1),
+            np.stack([b, e, big[:, 2], g], 1),
+            np.stack([c, f, g, big[:, 3]], 1),
+        ],
+        1,
+    )
+    q = cand[np.arange(len(m)), np.argmax(big, axis=1)]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
+    return q.reshape(R.shape[:-2] + (4,))
+
+
 def rotvec(R: np.ndarray) -> np.ndarray:
-    """Axis-angle vectors ``(..., 3)`` in radians of rotations ``(..., 3, 3)``."""
-    return Rotation.from_matrix(R).as_rotvec()
+    """Axis-angle vectors ``(..., 3)`` in radians of rotations ``(..., 3, 3)`` (angle in [0, pi])."""
+    q = quat_wxyz(R)
+    w, v = q[..., 0], q[..., 1:]
+    n = np.linalg.norm(v, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # angle / n, with its series 2 / w - 2 n^2 / (3 w^3) where n is too small to divide by
+        k = np.where(n > 1e-6, 2.0 * np.arctan2(n, w) / n, 2.0 / w - 2.0 * n**2 / (3.0 * w**3))
+    return v * k[..., None]
 
 
 def from_rotvec(r: np.ndarray) -> np.ndarray:
-    return Rotation.from_rotvec(r).as_matrix()
+    """Rotation matrices ``(..., 3, 3)`` of axis-angle vectors ``(..., 3)`` (Rodrigues' formula)."""
+    r = np.asarray(r, dtype=np.float64)
+    th2 = np.einsum("...i,...i->...", r, r)
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # sin(t) / t and (1 - cos(t)) / t^2, by their series near zero
+        A = np.where(small, 1.0 - th2 / 6.0, np.sin(th) / th)
+        B = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(th)) / th2)
+    K = np.zeros(r.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -r[..., 2], r[..., 1], -r[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = r[..., 2], -r[..., 1], r[..., 0]
+    return np.eye(3) + A[..., None, None] * K + B[..., None, None] * (K @ K)
+
+
+def mean_rotation(R: np.ndarray) -> np.ndarray:
+    """Chordal mean of rotations ``(N, 3, 3)``: the rotation nearest their average matrix (SVD)."""
+    U, _, Vt = np.linalg.svd(np.asarray(R, dtype=np.float64).mean(axis=0))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
 
 
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:

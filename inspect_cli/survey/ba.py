@@ -23,7 +23,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from ..camera import Camera
 from ..errors import ConvergenceError, DegenerateCaptureError, ParameterError
@@ -1132,14 +1131,18 @@ def _lm_schur(
         JtL = np.swapaxes(Jpr, 1, 2) @ info
         U += JtL @ Jpr
         gc += (JtL @ e[:, :, None])[..., 0]
-        S0 = scipy.linalg.block_diag(*U) - S_red
+        S0 = -S_red
+        for f in range(F):  # the block diagonal of U (F is the frames: a few to a few hundred)
+            S0[6 * f : 6 * f + 6, 6 * f : 6 * f + 6] += U[f]
         rhs = (rhs_red - gc).ravel()
         dU = np.concatenate([np.diagonal(u) for u in U])
         rel = 0.0
         while True:
             S = S0 + np.diag(lam * dU)
             try:
-                dc = scipy.linalg.solve(S, rhs, assume_a="pos").reshape(F, 6)
+                # Cholesky first: it refuses a system that is not positive definite (more damping)
+                np.linalg.cholesky(S)
+                dc = np.linalg.solve(S, rhs).reshape(F, 6)
             except (np.linalg.LinAlgError, ValueError):
                 lam *= 10
                 if lam > 1e8:

@@ -39,7 +39,7 @@ import cv2
 import numpy as np
 
 from ..errors import DegenerateCaptureError, InputDataError, InspectError, ParameterError
-from ..geometry import from_rotvec, invert, make_T, rotvec
+from ..geometry import from_rotvec, invert, make_T, mean_rotation, quat_wxyz, rotvec
 from ..io.atomic import atomic_dir
 from ..io.dem import Dem, Grid, read_dem, write_dem
 from ..io.tables import JOINT_COLUMNS, read_frames
@@ -399,8 +399,6 @@ def interpolate_poses(T: np.ndarray, used: np.ndarray, t_s: np.ndarray) -> np.nd
     swing the chord is within 0.4 mm of the arc); before the first or after the last used frame the
     motion of the nearest two is extrapolated.
     """
-    from scipy.spatial.transform import Rotation
-
     out = T.copy()
     used = np.sort(np.asarray(used, np.int64))
     miss = np.setdiff1d(np.arange(len(T)), used)
@@ -410,8 +408,8 @@ def interpolate_poses(T: np.ndarray, used: np.ndarray, t_s: np.ndarray) -> np.nd
     a, b = used[i], used[i + 1]
     s = (t_s[miss] - t_s[a]) / np.maximum(t_s[b] - t_s[a], 1e-9)
     Ra = T[a, :3, :3]
-    rv = Rotation.from_matrix(T[b, :3, :3] @ np.swapaxes(Ra, 1, 2)).as_rotvec()
-    out[miss, :3, :3] = Rotation.from_rotvec(rv * s[:, None]).as_matrix() @ Ra
+    rv = rotvec(T[b, :3, :3] @ np.swapaxes(Ra, 1, 2))
+    out[miss, :3, :3] = from_rotvec(rv * s[:, None]) @ Ra
     out[miss, :3, 3] = T[a, :3, 3] + s[:, None] * (T[b, :3, 3] - T[a, :3, 3])
     return out
 
@@ -931,8 +929,6 @@ def _forked(fn) -> _Child:
 
 def _merge_tracks(parts: list[tuple[Tracks, np.ndarray]], T_init: np.ndarray, online: bool) -> Tracks:
     """One ``Tracks`` from those of consecutive runs of keyframes (``track_sweep_parts``)."""
-    from scipy.spatial.transform import Rotation
-
     T = T_init.copy()
     done = np.zeros(len(T_init), bool)
     obs: list[Observations] = []
@@ -949,7 +945,7 @@ def _merge_tracks(parts: list[tuple[Tracks, np.ndarray]], T_init: np.ndarray, on
             # its prior points (cast with its chain's poses) move with it
             D = T[shared] @ invert(Tp[shared])
             M = np.eye(4)
-            M[:3, :3] = Rotation.from_matrix(D[:, :3, :3]).mean().as_matrix()
+            M[:3, :3] = mean_rotation(D[:, :3, :3])
             M[:3, 3] = D[:, :3, 3].mean(axis=0)
             Tp = M @ Tp
             pts = pts @ M[:3, :3].T + M[:3, 3]
@@ -1255,10 +1251,8 @@ def _write_cloud(out: Path, points: np.ndarray, sigma_z: np.ndarray) -> None:
 
 
 def _pose_rows(T: np.ndarray) -> list[list]:
-    from scipy.spatial.transform import Rotation
-
-    q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
-    return [[k, *T[k, :3, 3].tolist(), q[k, 3], q[k, 0], q[k, 1], q[k, 2]] for k in range(len(T))]
+    q = quat_wxyz(T[:, :3, :3])
+    return [[k, *T[k, :3, 3].tolist(), *q[k].tolist()] for k in range(len(T))]
 
 
 def _write_outputs(
@@ -1371,8 +1365,8 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     # One level below full resolution separates blurred from sharp frames best at both presets
     # (measured: blurred <= 0.46 x, sharp >= 0.75 x the median at 1280 px; 0.27 x vs 0.85 x at 320 px).
     level = klt_for(config.klt, rig.camera("left"), config.track_width_px).finest_level
-    # laspy is needed by the last stage only: its import (0.06-0.14 s) runs beside the decoding
-    prefetch = _prefetch("laspy")
+    # scipy.sparse (the BA's group sums) and laspy (the last stage) are imported beside the decoding
+    prefetch = _prefetch("scipy.sparse", "laspy")
     # Swing travel of every frame: the frame choice and the plans below space frames by it.
     travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
     images, kept, blurred, examined = select_frames(sweep, level, config, travel)
@@ -1590,18 +1584,19 @@ def _dense(sweep, images, rig, surface, kept, travel_deg, T, config, roi) -> Tra
     )
 
 
-def _prefetch(module: str) -> threading.Thread:
-    """Import ``module`` in a background thread, so that the stage that needs it finds it imported.
+def _prefetch(*modules: str) -> threading.Thread:
+    """Import ``modules`` in a background thread, so that the stages that need them find them imported.
 
     A failure is left to that stage, whose own import raises it where it belongs. Returns the thread."""
 
     def go() -> None:
-        try:
-            importlib.import_module(module)
-        except Exception:  # noqa: BLE001  (re-raised by the stage's own import)
-            pass
+        for module in modules:
+            try:
+                importlib.import_module(module)
+            except Exception:  # noqa: BLE001  (re-raised by the stage's own import)
+                pass
 
-    t = threading.Thread(target=go, daemon=True, name=f"import {module}")
+    t = threading.Thread(target=go, daemon=True, name=f"import {', '.join(modules)}")
     t.start()
     return t
 
