@@ -23,6 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse
 
 from ..camera import Camera
 from ..errors import ConvergenceError, DegenerateCaptureError, ParameterError
@@ -980,9 +981,9 @@ def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
 
 
 def _indicator(rows: np.ndarray, n_rows: int):
-    """Sparse ``(n_rows, len(rows))`` 0/1 matrix summing items into groups: a fast segmented sum."""
-    import scipy.sparse
-
+    """Sparse ``(n_rows, len(rows))`` 0/1 matrix summing items into groups: a fast segmented sum
+    (scipy's CSR product: 0.2 s for 7.5 M rows of 9 into 1.5 M groups, where ``np.bincount`` per
+    column took 1.6 s and ``np.add.reduceat`` 1.5 s)."""
     n = len(rows)
     return scipy.sparse.csr_matrix((np.ones(n), (rows, np.arange(n))), shape=(n_rows, n))
 

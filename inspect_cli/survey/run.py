@@ -48,6 +48,7 @@ from ..kinematics import T_vehicle_sensor, joints_from_readings
 from ..progress import track as progress
 from ..rig import Rig
 from ..site import Site, load_site
+from . import ba
 from . import tracking as tk
 from .types import BAProblem, Observations
 
@@ -576,8 +577,6 @@ def track_sweep(
     first corrected from the previous frame (LK + PnP); otherwise ``T_init`` is used as it is.
     ``desc``: the progress bar's title (None: no bar).
     """
-    from . import ba
-
     L, Rc = rig.camera("left"), rig.camera("right")
     T_rl = rig.T("T_right_left")
     T_lr = invert(T_rl)
@@ -1337,7 +1336,6 @@ def run(
 
 def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> SurveyResult:
     from ..rig import load_rig
-    from . import ba
 
     wall0 = time.perf_counter()
     cpu0 = _cpu_s()
@@ -1365,8 +1363,8 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     # One level below full resolution separates blurred from sharp frames best at both presets
     # (measured: blurred <= 0.46 x, sharp >= 0.75 x the median at 1280 px; 0.27 x vs 0.85 x at 320 px).
     level = klt_for(config.klt, rig.camera("left"), config.track_width_px).finest_level
-    # scipy.sparse (the BA's group sums) and laspy (the last stage) are imported beside the decoding
-    prefetch = _prefetch("scipy.sparse", "laspy")
+    # laspy is needed by the last stage only: its import (0.06-0.14 s) runs beside the decoding
+    prefetch = _prefetch("laspy")
     # Swing travel of every frame: the frame choice and the plans below space frames by it.
     travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
     images, kept, blurred, examined = select_frames(sweep, level, config, travel)
@@ -1644,8 +1642,6 @@ def _place(
     is (2 deg each, so 140 of them fix the yaw to 0.17 deg, the used 13 to 0.55): with the unused
     frames' poses interpolated from the refined ones, their readings count too.
     """
-    from . import ba
-
     return ba.settle_gauge(interpolate_poses(T, used, t_s), X, T_kin, cov)
 
 
