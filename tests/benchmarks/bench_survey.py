@@ -27,6 +27,8 @@ import sys
 import time
 from pathlib import Path
 
+from host_index import cpu_times, host_index_s, steal_fraction
+
 ROOT = Path(__file__).resolve().parents[2]
 INSPECT = str(ROOT / ".venv" / "bin" / "inspect")
 SCENES = ("smooth-slope", "crater-slope", "uneven-slope", "flat")
@@ -83,13 +85,18 @@ def survey_cmd(site: Path, rig: Path, prior: Path, out: Path, *extra: str) -> li
 def _timed(cmd: list[str]) -> tuple[dict, float, float]:
     """Run a command printing JSON; return (json, wall s, peak RSS GB)."""
     t0 = time.perf_counter()
+    c0 = cpu_times()
     r = subprocess.run(["/usr/bin/time", "-f", "MAXRSS_KB %M", *cmd], capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    steal = steal_fraction(c0, cpu_times())
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{r.stderr[-2000:]}")
     rss = [ln for ln in r.stderr.splitlines() if ln.startswith("MAXRSS_KB")]
     gb = int(rss[-1].split()[1]) / 1e6 if rss else float("nan")
-    return json.loads(r.stdout.strip().splitlines()[-1]), wall, gb
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    if isinstance(out, dict) and steal is not None:
+        out["host_steal"] = steal  # the hypervisor's share of the CPU during the command
+    return out, wall, gb
 
 
 def _evaluate(out: Path, site: Path) -> dict:
@@ -183,6 +190,8 @@ def bench_scene(site: Path, work: Path, full: bool) -> dict:
     for key, extra in (("single", ["--method", "single-view"]), ("multi", []), ("full", ["--ba", "full"])):
         if key == "full" and not full:
             continue
+        if key == "multi":
+            res["host_index_s"] = host_index_s()
         out = work / f"out-{key}"
         s, w, m = _timed(survey_cmd(site, rig, prior, out, *extra))
         res[key] = {"survey": s, "eval": _evaluate(out, site), "wall_s": w, "peak_gb": m}
@@ -266,6 +275,14 @@ def _f1(v) -> str:
     return "-" if v is None else f"{v:.1f}"
 
 
+def _pct(v) -> str:
+    return "-" if v is None else f"{100 * v:.0f}"
+
+
+def _f3(v) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
 def _f2(v) -> str:
     return "-" if v is None else f"{v:.2f}"
 
@@ -338,8 +355,8 @@ def write_md(results: dict, path: Path) -> None:
             )
     L += ["", "### Table I layout: computation time", ""]
     L += [
-        "| Scene | Method | Area m2 | Wall s | s/m2 (wall) | CPU s | CPU s/m2 | BA s | peak memory GB | aligned median cm |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| Scene | Method | Area m2 | Wall s | s/m2 (wall) | CPU s | CPU s/m2 | BA s | peak memory GB | aligned median cm | host index s | steal % |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in scenes:
         for key, label in (("multi", "two-step BA"), ("full", "full BA"), ("single", "single-view")):
@@ -351,8 +368,18 @@ def write_md(results: dict, path: Path) -> None:
             cpu_txt = f"{cpu:.1f} | {cpu / sv['area_m2']:.3f}" if cpu else "- | -"
             L.append(
                 f"| {s} | {label} | {sv['area_m2']:.1f} | {sv['seconds']:.1f} | {sv['s_per_m2']:.3f} | {cpu_txt} | "
-                f"{sv['timings_s'].get('bundle_adjustment', 0):.1f} | {r['peak_gb']:.2f} | {r['eval']['aligned']['median_abs_cm']:.3f} |"
+                f"{sv['timings_s'].get('bundle_adjustment', 0):.1f} | {r['peak_gb']:.2f} | {r['eval']['aligned']['median_abs_cm']:.3f} | "
+                f"{_f3(results[s].get('host_index_s')) if key == 'multi' else ''} | {_pct(sv.get('host_steal'))} |"
             )
+    L += [
+        "",
+        "Wall s: survey.json's `seconds` (the call of the survey to its return: inputs read, outputs written); the",
+        "whole command adds Python's start-up and imports (about 1 s). Peak memory: the largest process's RSS",
+        "(the forked tracking worker shares the parent's pages). Host index: seconds of a fixed single-threaded",
+        "workload (tests/benchmarks/host_index.py, two processes at once) just before the multi-view survey; steal %:",
+        "the share of the CPU the hypervisor gave to other guests during the command (/proc/stat). Both move within",
+        "a session on this VM, and survey times move with them (docs/survey.md, Measured).",
+    ]
     L += ["", "Stage timings of the multi-view surveys (s):", ""]
     stages = ["poses", "decode", "tracking", "bundle_adjustment", "dense", "dem", "write"]
     L += ["| Scene | " + " | ".join(stages) + " |", "|---|" + "---|" * len(stages)]
