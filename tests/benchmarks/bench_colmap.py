@@ -27,6 +27,7 @@ INSPECT = str(Path(sys.executable).parent / "inspect")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_survey import _evaluate, survey_cmd  # noqa: E402  (the survey's command line, written once)
+from host_index import cpu_times, steal_fraction  # noqa: E402
 
 
 def subset_site(site: Path, out: Path, first: int, n: int) -> Path:
@@ -165,8 +166,12 @@ def main() -> None:
     a = ap.parse_args()
     a.work.mkdir(parents=True, exist_ok=True)
     sub = subset_site(a.site, a.work / "site", a.first, a.frames)
+    c0 = cpu_times()
     ours = run_ours(sub, a.work)
+    c1 = cpu_times()
     col = run_colmap(sub, a.work / "colmap")
+    c2 = cpu_times()
+    steal = (steal_fraction(c0, c1) or 0.0, steal_fraction(c1, c2) or 0.0)
     e = ours["eval"]
     lines = [
         "## Against COLMAP (pycolmap) on the same frames",
@@ -194,6 +199,8 @@ def main() -> None:
         f"Speed ratio (COLMAP / ours): {col['wall_s'] / ours['seconds']:.1f}x in process, "
         f"{col['wall_s'] / ours['wall_s']:.1f}x against our whole command; per m2 (in process): "
         f"{(col['wall_s'] / max(col['area_m2'], 1e-9)) / (ours['seconds'] / ours['area_m2']):.1f}x.",
+        f"The hypervisor's steal share of the CPU (/proc/stat) during ours: {100 * steal[0]:.0f} %, during COLMAP's: "
+        f"{100 * steal[1]:.0f} %.",
     ]
     a.out.write_text("\n".join(lines) + "\n")
     print(a.out.read_text())
