@@ -355,8 +355,8 @@ def write_md(results: dict, path: Path) -> None:
             )
     L += ["", "### Table I layout: computation time", ""]
     L += [
-        "| Scene | Method | Area m2 | Wall s | s/m2 (wall) | CPU s | CPU s/m2 | BA s | peak memory GB | aligned median cm | host index s | steal % |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| Scene | Method | Area m2 | Wall s | s/m2 (wall) | whole command s | its s/m2 | CPU s | CPU s/m2 | BA s | peak memory GB | aligned median cm | host index s | steal % |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in scenes:
         for key, label in (("multi", "two-step BA"), ("full", "full BA"), ("single", "single-view")):
@@ -367,14 +367,16 @@ def write_md(results: dict, path: Path) -> None:
             cpu = sv.get("cpu_s")
             cpu_txt = f"{cpu:.1f} | {cpu / sv['area_m2']:.3f}" if cpu else "- | -"
             L.append(
-                f"| {s} | {label} | {sv['area_m2']:.1f} | {sv['seconds']:.1f} | {sv['s_per_m2']:.3f} | {cpu_txt} | "
+                f"| {s} | {label} | {sv['area_m2']:.1f} | {sv['seconds']:.1f} | {sv['s_per_m2']:.3f} | "
+                f"{r['wall_s']:.1f} | {r['wall_s'] / sv['area_m2']:.3f} | {cpu_txt} | "
                 f"{sv['timings_s'].get('bundle_adjustment', 0):.1f} | {r['peak_gb']:.2f} | {r['eval']['aligned']['median_abs_cm']:.3f} | "
                 f"{_f3(results[s].get('host_index_s')) if key == 'multi' else ''} | {_pct(sv.get('host_steal'))} |"
             )
     L += [
         "",
         "Wall s: survey.json's `seconds` (the call of the survey to its return: inputs read, outputs written); the",
-        "whole command adds Python's start-up and imports (about 1 s). Peak memory: the largest process's RSS",
+        "whole command (`inspect survey ...` under /usr/bin/time) adds Python's start-up, imports and exit (about 1 s).",
+        "Peak memory: the largest process's RSS",
         "(the forked tracking worker shares the parent's pages). Host index: seconds of a fixed single-threaded",
         "workload (tests/benchmarks/host_index.py, two processes at once) just before the multi-view survey; steal %:",
         "the share of the CPU the hypervisor gave to other guests during the command (/proc/stat). Both move within",
