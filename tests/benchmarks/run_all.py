@@ -14,7 +14,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 PARTS = ROOT / "docs" / "benchmarks"
-ORDER = ["simulate", "calibration", "prior", "ba", "survey", "colmap", "report"]
+ORDER = ["simulate", "calibration", "prior", "ba", "survey", "survey_repeat", "colmap", "report"]
 
 
 def assemble() -> Path:
