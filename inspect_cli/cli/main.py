@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 
 # The solvers make many small BLAS calls, for which OpenBLAS's threads cost more than they give: bundle
 # adjustment step one took 6.1 s with two threads against 1.8 s with one (docs/benchmarks/ba.md). Set before
@@ -34,8 +35,12 @@ def _version(value: bool) -> None:
 @app.callback()
 def _root(
     verbose: bool = typer.Option(False, "-v", "--verbose", help="Debug logging on stderr."),
-    quiet: bool = typer.Option(False, "-q", "--quiet", help="Only errors on stderr; no progress bars or summaries."),
-    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+    quiet: bool = typer.Option(
+        False, "-q", "--quiet", help="Only errors on stderr; no progress bars or summaries."
+    ),
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version."
+    ),
 ) -> None:
     """Post-excavation landscape inspection: simulate -> calibrate -> prior -> survey -> report."""
     level = logging.DEBUG if verbose else logging.ERROR if quiet else logging.INFO
@@ -47,7 +52,29 @@ def _root(
 
 
 def main() -> None:
-    app()
+    """The ``inspect`` command: run, then leave without Python's teardown of the loaded libraries.
+
+    Unloading numpy, cv2, scipy, rasterio, laspy, rich and the rest took ~0.2 s after every command
+    (measured: 0.98 s against 0.76 s for their import alone and exit). Every output is written and
+    closed (atomically renamed) before a command returns, so the process flushes its streams and
+    logs and exits at once. An exception that is not the command's own exit keeps the usual path.
+    """
+    try:
+        app()
+        code = 0
+    except SystemExit as e:
+        code = e.code
+    if not isinstance(code, int):  # typer/click give ints; a message string means failure
+        if code is not None:
+            print(code, file=sys.stderr)
+        code = 0 if code is None else 1
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (BrokenPipeError, ValueError):  # a reader that left early (`| head`), a closed stream
+            pass
+    os._exit(code)
 
 
 if __name__ == "__main__":

@@ -1406,7 +1406,11 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     # Blur that the Laplacian missed shows up as a collapse of the tracking success.
     med_succ = np.nanmedian(sp.frame_success)
     collapsed = np.flatnonzero(sp.frame_success < 0.3 * med_succ)
-    log.info("tracking success per frame: %s", np.round(sp.frame_success, 2).tolist())
+    tracked = np.flatnonzero(np.isfinite(sp.frame_success))
+    log.info(
+        "tracking success per used frame: %s",
+        dict(zip(tracked.tolist(), np.round(sp.frame_success[tracked], 2).tolist(), strict=True)),
+    )
     obs = sp.obs
     if collapsed.size:
         log.warning("dropping %d frame(s) where tracking collapsed: %s", collapsed.size, collapsed.tolist())

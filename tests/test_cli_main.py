@@ -1,0 +1,41 @@
+"""The `inspect` entry point itself (main: run the app, flush, leave without the interpreter's teardown)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+
+def _inspect(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "inspect_cli.cli.main", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_main_exit_codes_and_flushed_output(tmp_path):
+    ok = _inspect("--version")
+    assert ok.returncode == 0 and ok.stdout.startswith("inspect ")
+    usage = _inspect("no-such-command")
+    assert usage.returncode == 2 and "No such command" in usage.stderr
+    missing = _inspect(
+        "survey",
+        str(tmp_path / "nowhere"),
+        "--rig",
+        str(tmp_path / "rig.yaml"),
+        "--prior",
+        "p.tif",
+        "-o",
+        "out",
+    )
+    assert missing.returncode == 1 and "rig.yaml" in missing.stderr and "Traceback" not in missing.stderr
+
+
+def test_main_output_survives_the_fast_exit():
+    """A command's whole JSON reaches the pipe before the process leaves."""
+    rig = Path(__file__).resolve().parents[1] / "calib" / "nominal-rig.yaml"
+    r = _inspect("calibrate", "diff", str(rig), str(rig), "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["transforms"] and all(t["rotation_deg"] == 0 for t in d["transforms"])
