@@ -669,6 +669,8 @@ def test_cli_survey_bad_method(tiny_site, tiny_prior, tmp_path):  # noqa: F811
     for bad in ("-1", "nan"):
         r = CliRunner().invoke(app, [*base, "--frame-step", bad])
         assert r.exit_code == 1 and "--frame-step" in r.output
+    r = CliRunner().invoke(app, [*base, "--threads", "0"])
+    assert r.exit_code == 1 and "--threads" in r.output
     assert not (tmp_path / "o").exists()
 
 

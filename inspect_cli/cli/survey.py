@@ -30,6 +30,10 @@ def survey(
     frame_step: float = typer.Option(
         6.0, help="Use a frame every this many degrees of swing (0: every frame); docs/survey.md."
     ),
+    threads: int = typer.Option(
+        2,
+        help="Runs of keyframes tracked at once (the later in a forked process); 1: one process, one chain.",
+    ),
     force: bool = typer.Option(False, help="Replace OUT if it exists."),
     json_out: bool = typer.Option(
         False, "--json", help="Print survey.json's summary as one JSON object on stdout."
@@ -43,7 +47,7 @@ def survey(
         rig or site / "rig.yaml",
         prior,
         out,
-        SurveyConfig(method=method, ba=ba, cell_m=cell, frame_step_deg=frame_step),
+        SurveyConfig(method=method, ba=ba, cell_m=cell, frame_step_deg=frame_step, threads=threads),
         force=force,
     )
     emit({k: v for k, v in r.summary.items() if k != "config"}, json_out, "survey")

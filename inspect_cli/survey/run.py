@@ -162,6 +162,8 @@ class SurveyConfig:
             raise ParameterError("--frame-step must be 0 (every frame) or a positive angle in degrees")
         if not np.isfinite(self.end_guard_deg) or self.end_guard_deg < 0:
             raise ParameterError("SurveyConfig.end_guard_deg must be 0 (none) or a positive angle in degrees")
+        if not isinstance(self.threads, int) or self.threads < 1:
+            raise ParameterError("--threads must be a whole number of at least 1")
         if self.pose_seed_points < 12:
             raise ParameterError(
                 "SurveyConfig.pose_seed_points must be at least 12 (a PnP seed needs points)"
@@ -844,7 +846,7 @@ def track_sweep_parts(
 
     if config.processes and _can_fork():
         # Threads share one GIL, and the KLT's bookkeeping between numpy calls holds it: two runs in
-        # threads reached ~1.2x on 2 cores, in processes ~1.9x (docs/survey.md, Speed).
+        # threads reached ~1.2x on 2 cores, in processes ~1.8x (their CPU seconds over the wall time).
         later = [_forked(lambda i=i: one(i)) for i in range(1, parts)]
         try:
             first = one(0)
@@ -879,7 +881,7 @@ class _Child:
             self.process.join()
             raise InspectError(
                 f"a survey worker process died (exit code {self.process.exitcode}); "
-                "rerun, or pass threads=1 / processes=False to run in one process"
+                "rerun, or pass --threads 1 to run in one process"
             ) from None
         finally:
             self.conn.close()
