@@ -957,7 +957,11 @@ def register(
 
 def _icp(src, tgt, T: np.ndarray, cfg: L2LConfig, sigma_m: float) -> tuple[np.ndarray, float, float]:
     """open3d point-to-plane ICP of voxelised clouds (``tgt`` with normals), Tukey kernel (k = 3 sigma),
-    ``icp_max_distance_m`` then half of it. Returns (T, inlier rmse, fitness)."""
+    ``icp_max_distance_m`` then half of it. Returns (T, inlier rmse, fitness).
+
+    Other kernels and scales, voxel sizes, normal radii, coarse-to-fine schedules and generalized ICP (also
+    with range-noise covariances) were measured on the standard captures and none was better, at the
+    lidar_camera scene or the sweep steps (docs/calibration.md, l2l, "open3d ICP variants")."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
