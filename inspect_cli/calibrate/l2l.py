@@ -90,11 +90,14 @@ class L2LConfig:
     (1-sigma) and ICP is kept. On the simulated site with a wall: per-step median 0.008-0.013 deg /
     0.16-0.24 cm against ICP's 0.028-0.035 deg / 0.31-0.34 cm (docs/calibration.md, Accuracy)."""
     scene_transform_max_sigma_deg: float = 0.1
-    scene_transform_max_sigma_m: float = 0.01
+    scene_transform_max_sigma_m: float = 0.012
     """Bounds between the two kinds of scene measured (1-sigma per step): ground and small boxes only
     0.15-0.20 deg / 1.1-1.7 cm, where ICP is better (keep ICP); ground, wall, container and box 0.015-0.019
     deg / 0.22-0.28 cm at 64 beams and 0.044-0.058 deg / 0.72-0.86 cm at 16 beams (the tiny preset),
-    where the scene's planes are 0.02-0.08 deg / 0.3-1.1 cm off and ICP 0.1-1.4 deg / 1.5-4.4 cm."""
+    where the scene's planes are 0.02-0.08 deg / 0.3-1.1 cm off and ICP 0.1-1.4 deg / 1.5-4.4 cm. The
+    translation bound, 1.2 cm, leaves 40 % above the tiny preset's worst step (0.79-0.86 cm over three
+    runs, open3d's RANSAC varying it) so that a pinned step is not sent back to ICP by chance; the
+    flat site's steps stay rejected by the rotation bound."""
 
 
 @dataclass(frozen=True)
