@@ -57,8 +57,9 @@ def test_rotations_match_scipy():
     assert np.abs(back[not_pi] - Rotation.from_matrix(R_sp[not_pi]).as_rotvec()).max() < 1e-12
     q = g.quat_wxyz(R_sp)
     q_sp = Rotation.from_matrix(R_sp).as_quat()[:, [3, 0, 1, 2]]
-    q_sp *= np.where(q_sp[:, :1] < 0, -1, 1)
-    assert np.all(q[:, 0] >= 0) and np.abs(np.abs(q) - np.abs(q_sp)).max() < 1e-14
+    # q and -q are one rotation (at pi, w = 0 leaves the sign to either): the nearer of the two
+    d = np.minimum(np.abs(q - q_sp).max(axis=1), np.abs(q + q_sp).max(axis=1))
+    assert np.all(q[:, 0] >= 0) and d.max() < 1e-14
     assert np.abs(g.rot_axis_angle(axes[0], angles[0]) - R[0]).max() < 1e-14
 
 

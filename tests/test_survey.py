@@ -291,6 +291,12 @@ def test_runs_in_processes_equal_runs_in_threads(tiny_site, tiny_prior, tiny_sur
     if not sr._can_fork():
         pytest.skip("this platform does not fork")
     assert FAST.processes and FAST.threads == 2
+    rig = load_rig(tiny_site / "truth" / "rig.yaml")
+    sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
+    travel = sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
+    _, kept, _, _ = sr.select_frames(sweep, 0, FAST)
+    refs, _ = sr._plan(kept, travel[kept], FAST.keyframe_deg, None, FAST.window_deg)
+    assert len(refs) // 4 >= 2  # so the default survey did fork a second run
     r = sr.run(
         tiny_site,
         tiny_site / "truth" / "rig.yaml",
