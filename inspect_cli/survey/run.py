@@ -1422,7 +1422,10 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
             raise DegenerateCaptureError(
                 f"{sweep.frames_csv}: tracking collapsed in all but {kept.size} frame(s); a survey needs at least 3"
             )
-    bacfg = ba.BAConfig(backend=config.ba_backend, seed=config.seed)
+    # Three robust (IRLS) iterations before the gate, not the library's five: from the readings' poses
+    # (21-34 px rms) three already settle which observations are inliers. Measured on the four
+    # standard scenes and the robust site: the same errors to 0.003 cm, BA 0.31 -> 0.25 s.
+    bacfg = ba.BAConfig(backend=config.ba_backend, seed=config.seed, robust_iterations=3)
     # Points start from the tracking poses, moved rigidly onto the joint readings' poses on average
     # (the readings fix the absolute placement; the tracked chain the relative one).
     T_al = _align_chain(sp.T_track, T_kin, kept)
