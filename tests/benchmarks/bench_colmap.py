@@ -193,7 +193,7 @@ def main() -> None:
         "Area: ours is the DEM's valid 5 cm cells; COLMAP's the 5 cm cells holding at least one of its sparse points.",
         "In process: from the call of the library function to its return (COLMAP: extraction + matching + mapping",
         "in pycolmap after its import; ours: survey.json `seconds`). Whole command: ours as a user runs it,",
-        "`inspect survey ...` from the shell, Python's start-up and imports (about 1.2 s) included.",
+        f"`inspect survey ...` from the shell, Python's start-up and imports ({ours['wall_s'] - ours['seconds']:.2f} s here) included.",
         "",
         f"COLMAP stages: extraction {col['extract_s']:.1f} s, matching {col['match_s']:.1f} s, mapping {col['map_s']:.1f} s. "
         f"Speed ratio (COLMAP / ours): {col['wall_s'] / ours['seconds']:.1f}x in process, "
