@@ -861,9 +861,11 @@ def track_sweep_parts(
 
 
 def _can_fork() -> bool:
+    """Whether the later runs can go to forked processes: the platform forks, and this process may
+    have children (a daemonic multiprocessing worker may not; it runs them in threads)."""
     import multiprocessing as mp
 
-    return "fork" in mp.get_all_start_methods()
+    return "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
 
 
 @dataclass
