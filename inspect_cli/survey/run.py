@@ -1324,10 +1324,12 @@ def run(
 
     Notes
     -----
-    The multi-view survey splits its work over ``config.threads`` threads of its own (decoding,
-    runs of keyframes); OpenCV's own thread pool is held at one thread meanwhile (and restored
-    after), as its workers inside each call would only compete with them for the same cores
-    (measured on 2 cores, tracking of the standard sweep: 2.45-2.83 s with, 2.25-2.36 s without).
+    The multi-view survey splits its work ``config.threads`` ways: decoding threads, and runs of
+    keyframes of which all but the first go to forked worker processes (``config.processes``; the
+    caller's process must be allowed to fork). OpenCV's own thread pool is held at one thread
+    meanwhile (and restored after), as its workers inside each call would only compete with them for
+    the same cores (measured on 2 cores, tracking of the standard sweep: 2.45-2.83 s with, 2.25-2.36 s
+    without).
     """
     n_cv = cv2.getNumThreads()
     if config.method == "multi-view" and config.threads > 1:
