@@ -14,15 +14,14 @@ Sites and priors as bench_survey.py leaves them (/work/tmp-sites, /work/tmp-site
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from bench_survey import INSPECT, ROOT, SCENES, _site
-from host_index import cpu_times, host_index_s, steal_fraction
+from bench_survey import ROOT, SCENES, _site, _timed, survey_cmd
+from host_index import host_index_s
 
 
 def main() -> int:
@@ -41,14 +40,11 @@ def main() -> int:
     t_start = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     for _ in range(a.rounds):
         for s, site in sites.items():
-            out = a.work / s / "out-repeat"
-            cmd = [INSPECT, "-q", "survey", str(site), "--rig", str(site / "truth" / "rig.yaml")]
-            cmd += ["--prior", str(a.work / s / "prior.tif"), "-o", str(out), "--force", "--json"]
-            c0, t0 = cpu_times(), time.perf_counter()
-            r = subprocess.run(cmd, capture_output=True, text=True, check=True)
-            wall = time.perf_counter() - t0
-            d = json.loads(r.stdout)
-            res[s].append((d["s_per_m2"], wall / d["area_m2"], steal_fraction(c0, cpu_times()) or 0.0))
+            cmd = survey_cmd(
+                site, site / "truth" / "rig.yaml", a.work / s / "prior.tif", a.work / s / "out-repeat"
+            )
+            d, wall, _ = _timed(cmd)
+            res[s].append((d["s_per_m2"], wall / d["area_m2"], d.get("host_steal", 0.0)))
             print(f"{s}: {d['s_per_m2']:.3f} s/m2 (command {wall / d['area_m2']:.3f})", file=sys.stderr)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
     L = [
