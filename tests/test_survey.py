@@ -258,16 +258,22 @@ def test_merge_tracks_moves_the_later_chain_onto_the_earlier():
     assert np.allclose(m.frame_success, 0.9)
 
 
+def _pose_keyframes(site):
+    """The pose step's keyframes of the default survey of ``site`` (``_plan`` on the frames it uses)."""
+    rig = load_rig(site / "truth" / "rig.yaml")
+    sweep = sr.load_sweep(sr.load_site(site), rig)
+    travel = sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
+    _, kept, _, _ = sr.select_frames(sweep, 0, FAST)
+    refs, _ = sr._plan(kept, travel[kept], FAST.keyframe_deg, None, FAST.window_deg)
+    return refs
+
+
 def test_survey_in_two_runs_matches_one_chain(tiny_site, tiny_prior, tiny_survey, tmp_path):  # noqa: F811
     """The default survey tracks in two runs of keyframes (two threads); one thread gives one chain.
     Same DEM cells to well under the tiny preset's error, and the same error."""
     from dataclasses import replace
 
-    rig = load_rig(tiny_site / "truth" / "rig.yaml")
-    sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
-    travel = sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
-    _, kept, _, _ = sr.select_frames(sweep, 0, FAST)
-    refs, _ = sr._plan(kept, travel[kept], FAST.keyframe_deg, None, FAST.window_deg)
+    refs = _pose_keyframes(tiny_site)
     assert len(refs) >= 8  # the default's pose step does run as two runs of >= 4 keyframes
     r1 = sr.run(
         tiny_site, tiny_site / "truth" / "rig.yaml", tiny_prior, tmp_path / "one", replace(FAST, threads=1)
@@ -291,11 +297,7 @@ def test_runs_in_processes_equal_runs_in_threads(tiny_site, tiny_prior, tiny_sur
     if not sr._can_fork():
         pytest.skip("this platform does not fork")
     assert FAST.processes and FAST.threads == 2
-    rig = load_rig(tiny_site / "truth" / "rig.yaml")
-    sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
-    travel = sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
-    _, kept, _, _ = sr.select_frames(sweep, 0, FAST)
-    refs, _ = sr._plan(kept, travel[kept], FAST.keyframe_deg, None, FAST.window_deg)
+    refs = _pose_keyframes(tiny_site)
     assert len(refs) // 4 >= 2  # so the default survey did fork a second run
     r = sr.run(
         tiny_site,
