@@ -201,3 +201,60 @@ class Camera:
             raise SchemaError(
                 f"camera '{name}': {err!r} (needs intrinsics, resolution, distortion_coeffs)"
             ) from err
+
+
+@dataclass(frozen=True)
+class StereoRectification:
+    """``cv2.stereoRectify``'s outputs for a stereo pair (zero disparity at infinity, no black border).
+
+    ``R1`` turns the left camera's frame into the rectified one (``p_rect = R1 @ p_left``), ``P1``/``P2``
+    are the rectified projections, ``Q`` maps (u, v, disparity) to rectified left-camera points.
+    """
+
+    left: Camera
+    right: Camera
+    R1: np.ndarray
+    R2: np.ndarray
+    P1: np.ndarray
+    P2: np.ndarray
+    Q: np.ndarray
+
+    def maps(self) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+        """``cv2.remap`` maps (x, y) of the left and the right image into the rectified pair."""
+        size = (self.left.width, self.left.height)
+
+        def one(c: Camera, R: np.ndarray, P: np.ndarray):
+            if c.distortion_model == "equidistant":
+                return cv2.fisheye.initUndistortRectifyMap(c.K, c.D, R, P, size, cv2.CV_32FC1)
+            return cv2.initUndistortRectifyMap(c.K, c.D, R, P, size, cv2.CV_32FC1)
+
+        return one(self.left, self.R1, self.P1), one(self.right, self.R2, self.P2)
+
+
+def stereo_rectify(left: Camera, right: Camera, T_right_left: np.ndarray) -> StereoRectification:
+    """Rectify a stereo pair with OpenCV (``cv2.fisheye.stereoRectify`` when the left lens is equidistant).
+
+    ``T_right_left`` (4, 4) maps left-camera points into the right camera, m.
+    """
+    size = (left.width, left.height)
+    R = np.ascontiguousarray(T_right_left[:3, :3], dtype=np.float64)
+    t = np.asarray(T_right_left[:3, 3], dtype=np.float64).reshape(3, 1).copy()
+    if left.distortion_model == "equidistant":
+        R1, R2, P1, P2, Q = cv2.fisheye.stereoRectify(
+            left.K,
+            left.D,
+            right.K,
+            right.D,
+            size,
+            R,
+            t,
+            flags=cv2.CALIB_ZERO_DISPARITY,
+            newImageSize=size,
+            balance=0.0,
+            fov_scale=1.0,
+        )
+    else:
+        R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
+            left.K, left.D, right.K, right.D, size, R, t, flags=cv2.CALIB_ZERO_DISPARITY, alpha=0
+        )
+    return StereoRectification(left, right, R1, R2, P1, P2, Q)

@@ -49,7 +49,10 @@ def T_vehicle_cabin(swing_rad: np.ndarray) -> np.ndarray:
 def T_cabin_boom(rig: Rig, boom_rad: np.ndarray) -> np.ndarray:
     b = np.atleast_1d(np.asarray(boom_rad, float))
     bj = rig.boom_joint
-    return make_T(rot_axis_angle(np.array(bj.axis_direction_cabin), b), np.broadcast_to(bj.axis_point_cabin_m, (b.size, 3)))
+    return make_T(
+        rot_axis_angle(np.array(bj.axis_direction_cabin), b),
+        np.broadcast_to(bj.axis_point_cabin_m, (b.size, 3)),
+    )
 
 
 def _link(rig: Rig, length_m: float, angle_rad: np.ndarray) -> np.ndarray:
@@ -66,7 +69,13 @@ def link_poses(rig: Rig, j: Joints) -> dict[str, np.ndarray]:
     T_v_b = T_v_c @ T_cabin_boom(rig, j.boom_rad)
     T_v_s = T_v_b @ _link(rig, rig.arm.boom_length_m, j.stick_rad)
     T_v_k = T_v_s @ _link(rig, rig.arm.stick_length_m, j.bucket_rad)
-    return {"vehicle": np.broadcast_to(np.eye(4), T_v_c.shape).copy(), "cabin": T_v_c, "boom": T_v_b, "stick": T_v_s, "bucket": T_v_k}
+    return {
+        "vehicle": np.broadcast_to(np.eye(4), T_v_c.shape).copy(),
+        "cabin": T_v_c,
+        "boom": T_v_b,
+        "stick": T_v_s,
+        "bucket": T_v_k,
+    }
 
 
 def bucket_tip_vehicle(rig: Rig, j: Joints) -> np.ndarray:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputDataError, ParameterError, SchemaError
+from .errors import InputDataError, ParameterError
 from .geometry import invert
 from .io.atomic import atomic_path
 from .io.dem import Dem, Grid, write_dem
@@ -923,36 +923,12 @@ def parse_despike(text: str | float | None) -> float | None:
 
 
 def _roi(config: PriorConfig, site: Site | None) -> tuple[float, float, float, float]:
-    """The ROI: ``config.roi``, else site.yaml ``roi_vehicle_m``, else ``DEFAULT_ROI``.
-
-    site.yaml may give ``roi_vehicle_m`` as a mapping ``{xmin, xmax, ymin, ymax}`` or as a list
-    ``[xmin, xmax, ymin, ymax]``; anything else is a SchemaError (never silently the default).
-    """
+    """The ROI: ``config.roi``, else site.yaml ``roi_vehicle_m`` (:attr:`Site.roi_vehicle_m`), else ``DEFAULT_ROI``."""
     if config.roi is not None:
         return tuple(float(v) for v in config.roi)
-    r = site.meta.get("roi_vehicle_m") if site is not None else None
-    if r is None:
-        return DEFAULT_ROI
-    where = f"{site.root / 'site.yaml'}: roi_vehicle_m"
-    if isinstance(r, dict) and {"xmin", "xmax", "ymin", "ymax"} <= set(r):
-        values = [r[k] for k in ("xmin", "xmax", "ymin", "ymax")]
-    elif isinstance(r, (list, tuple)) and len(r) == 4:
-        values = list(r)
-    else:
-        raise SchemaError(
-            f"{where}: expected {{xmin, xmax, ymin, ymax}} or a list [xmin, xmax, ymin, ymax], got {r!r}"
-        )
-    try:
-        if any(isinstance(v, (bool, str)) for v in values):
-            raise TypeError("not a number")
-        roi = tuple(float(v) for v in values)
-    except (TypeError, ValueError) as err:
-        raise SchemaError(f"{where}: values must be numbers, got {r!r}") from err
-    if not all(math.isfinite(v) for v in roi):
-        raise SchemaError(f"{where}: values must be finite, got {r!r}")
-    if not (roi[0] < roi[1] and roi[2] < roi[3]):
-        raise SchemaError(f"{where}: min >= max in {roi} (order: xmin, xmax, ymin, ymax)")
-    return roi
+    if site is not None and site.roi_vehicle_m is not None:
+        return site.roi_vehicle_m
+    return DEFAULT_ROI
 
 
 def _output_paths(out_path: str | os.PathLike | None) -> list[Path]:

@@ -40,7 +40,9 @@ def track(it: Iterable[T], description: str, total: int | None = None) -> Iterat
         console=stderr,
         transient=True,
     ) as p:
-        task = p.add_task(description, total=total if total is not None else (len(it) if hasattr(it, "__len__") else None))
+        task = p.add_task(
+            description, total=total if total is not None else (len(it) if hasattr(it, "__len__") else None)
+        )
         for x in it:
             yield x
             p.advance(task)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,8 @@ class Site:
     T_site_vehicle: np.ndarray
     """4x4, vehicle frame to site coordinates (identity when the design is in the vehicle frame)."""
     meta: dict
+    roi_vehicle_m: tuple[float, float, float, float] | None = None
+    """site.yaml's region of interest (xmin, xmax, ymin, ymax) in the vehicle frame, m; None when absent."""
 
     @property
     def rig_path(self) -> Path:
@@ -66,7 +69,42 @@ def load_site(path: str | os.PathLike) -> Site:
         raise SchemaError(f"{f}: T_site_vehicle must be a 4x4 matrix of numbers") from err
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise SchemaError(f"{f}: T_site_vehicle must be a 4x4 matrix")
-    return Site(root=root, name=str(d.get("name", root.name)), crs=d.get("crs"), T_site_vehicle=T, meta=d)
+    return Site(
+        root=root,
+        name=str(d.get("name", root.name)),
+        crs=d.get("crs"),
+        T_site_vehicle=T,
+        meta=d,
+        roi_vehicle_m=parse_roi_vehicle(d.get("roi_vehicle_m"), f"{f}: roi_vehicle_m"),
+    )
+
+
+def parse_roi_vehicle(r, where: str) -> tuple[float, float, float, float] | None:
+    """site.yaml's ``roi_vehicle_m``: a mapping ``{xmin, xmax, ymin, ymax}`` or a list ``[xmin, xmax, ymin, ymax]``.
+
+    None stays None; anything else is a SchemaError naming ``where`` (never silently a default).
+    """
+    if r is None:
+        return None
+    if isinstance(r, dict) and {"xmin", "xmax", "ymin", "ymax"} <= set(r):
+        values = [r[k] for k in ("xmin", "xmax", "ymin", "ymax")]
+    elif isinstance(r, (list, tuple)) and len(r) == 4:
+        values = list(r)
+    else:
+        raise SchemaError(
+            f"{where}: expected {{xmin, xmax, ymin, ymax}} or a list [xmin, xmax, ymin, ymax], got {r!r}"
+        )
+    try:
+        if any(isinstance(v, (bool, str)) for v in values):
+            raise TypeError("not a number")
+        roi = tuple(float(v) for v in values)
+    except (TypeError, ValueError) as err:
+        raise SchemaError(f"{where}: values must be numbers, got {r!r}") from err
+    if not all(math.isfinite(v) for v in roi):
+        raise SchemaError(f"{where}: values must be finite, got {r!r}")
+    if not (roi[0] < roi[1] and roi[2] < roi[3]):
+        raise SchemaError(f"{where}: min >= max in {roi} (order: xmin, xmax, ymin, ymax)")
+    return roi
 
 
 def write_site_yaml(root: Path, meta: dict) -> None:

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ..camera import stereo_rectify
 from ..errors import ParameterError
 from ..io.atomic import atomic_dir, atomic_path
 from ..rig import Rig, atomic_write_text, load_rig
@@ -35,38 +36,8 @@ class ExportResult:
 
 
 def _rectify(rig: Rig):
-    import cv2
-
-    L, R = rig.camera("left"), rig.camera("right")
-    T = rig.T("T_right_left")
-    size = (L.width, L.height)
-    if L.distortion_model == "equidistant":
-        R1, R2, P1, P2, Q = cv2.fisheye.stereoRectify(
-            L.K,
-            L.D,
-            R.K,
-            R.D,
-            size,
-            np.ascontiguousarray(T[:3, :3]),
-            T[:3, 3].reshape(3, 1).copy(),
-            flags=cv2.CALIB_ZERO_DISPARITY,
-            newImageSize=size,
-            balance=0.0,
-            fov_scale=1.0,
-        )
-    else:
-        R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
-            L.K,
-            L.D,
-            R.K,
-            R.D,
-            size,
-            np.ascontiguousarray(T[:3, :3]),
-            T[:3, 3].reshape(3, 1).copy(),
-            flags=cv2.CALIB_ZERO_DISPARITY,
-            alpha=0,
-        )
-    return R1, R2, P1, P2, Q
+    r = stereo_rectify(rig.camera("left"), rig.camera("right"), rig.T("T_right_left"))
+    return r.R1, r.R2, r.P1, r.P2, r.Q
 
 
 def to_kalibr(rig: Rig) -> dict:

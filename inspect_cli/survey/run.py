@@ -38,6 +38,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..camera import stereo_rectify
 from ..errors import DegenerateCaptureError, InputDataError, InspectError, ParameterError
 from ..geometry import from_rotvec, invert, make_T, mean_rotation, quat_wxyz, rotvec
 from ..io.atomic import atomic_dir
@@ -426,9 +427,8 @@ def kinematic_poses(rig: Rig, readings_deg: np.ndarray) -> np.ndarray:
 def _roi(config: SurveyConfig, site: Site, prior: Dem) -> tuple[float, float, float, float]:
     if config.roi is not None:
         return tuple(float(v) for v in config.roi)
-    r = site.meta.get("roi_vehicle_m")
-    if isinstance(r, dict) and all(k in r for k in ("xmin", "xmax", "ymin", "ymax")):
-        return tuple(float(r[k]) for k in ("xmin", "xmax", "ymin", "ymax"))
+    if site.roi_vehicle_m is not None:
+        return site.roi_vehicle_m
     g = prior.grid
     return (g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m)
 
@@ -1681,36 +1681,20 @@ def _align_chain(T_track: np.ndarray, T_kin: np.ndarray, kept: np.ndarray) -> np
 
 
 def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0, cpu0) -> SurveyResult:
-    """One stereo pair, rectified (cv2.stereoRectify), matched densely (StereoSGBM), no sweep and no BA.
+    """One stereo pair, rectified (:func:`camera.stereo_rectify`), matched densely (StereoSGBM), no sweep and no BA.
 
     The pair is placed by its joint readings alone, so its absolute error includes the full swing
     encoder error of that one frame.
     """
-    L, R = rig.camera("left"), rig.camera("right")
-    if "equidistant" in (L.distortion_model, R.distortion_model):
-        raise ParameterError(
-            "--method single-view supports radtan cameras only (rig.yaml has an equidistant lens)"
-        )
     t0 = time.perf_counter()
     k = config.single_view_frame if config.single_view_frame is not None else len(sweep) // 2
     if not 0 <= k < len(sweep):
         raise ParameterError(f"single-view frame {k} is not in 0..{len(sweep) - 1}")
     img_l, img_r = sweep.pair(k)
-    size = (L.width, L.height)
     T_rl = rig.T("T_right_left")
-    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
-        L.K,
-        L.D.reshape(1, -1),
-        R.K,
-        R.D.reshape(1, -1),
-        size,
-        np.ascontiguousarray(T_rl[:3, :3]),
-        T_rl[:3, 3].reshape(3, 1).copy(),
-        flags=cv2.CALIB_ZERO_DISPARITY,
-        alpha=0,
-    )
-    m1 = cv2.initUndistortRectifyMap(L.K, L.D, R1, P1, size, cv2.CV_32FC1)
-    m2 = cv2.initUndistortRectifyMap(R.K, R.D, R2, P2, size, cv2.CV_32FC1)
+    rect = stereo_rectify(rig.camera("left"), rig.camera("right"), T_rl)
+    R1, P1, Q = rect.R1, rect.P1, rect.Q
+    m1, m2 = rect.maps()
     rl = cv2.remap(img_l, m1[0], m1[1], cv2.INTER_LINEAR)
     rr = cv2.remap(img_r, m2[0], m2[1], cv2.INTER_LINEAR)
     f = float(P1[0, 0])
