@@ -8,23 +8,26 @@ STAMP := $(VENV)/.installed
 
 install: $(STAMP)
 
-# open3d links against libusb-1.0 at import time; it is a Debian package, not a wheel.
+# System packages from Debian, not wheels: libusb-1.0-0 (open3d links it at import time), python3-venv
+# (Debian's python3 ships venv without ensurepip) and chromium (the report's real-browser test renders
+# report.html in it). As root they are installed with apt-get; otherwise a clear message says what to install.
+APT_NEEDS := libusb-1.0-0:/usr/lib/x86_64-linux-gnu/libusb-1.0.so.0 chromium:/usr/bin/chromium
+
 sysdeps:
-	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+	@missing=""; \
+	for want in $(APT_NEEDS); do \
+	  pkg=$${want%%:*}; file=$${want#*:}; \
+	  if [ "$$pkg" = libusb-1.0-0 ] && ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then continue; fi; \
+	  [ -e "$$file" ] || missing="$$missing $$pkg"; \
+	done; \
+	$(PY) -c "import ensurepip, venv" >/dev/null 2>&1 || missing="$$missing python3-venv"; \
+	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
-	    echo "installing libusb-1.0-0 (needed by open3d)"; \
-	    (apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq libusb-1.0-0)); \
+	    echo "installing Debian packages:$$missing"; \
+	    (apt-get install -y -qq $$missing >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq $$missing >/dev/null)) \
+	      || { echo "error: apt-get could not install$$missing" >&2; exit 1; }; \
 	  else \
-	    echo "error: open3d needs the system library libusb-1.0-0; install it with: sudo apt-get install libusb-1.0-0" >&2; exit 1; \
-	  fi; \
-	fi
-	@# Debian's own python3 ships venv without ensurepip; that lives in python3-venv.
-	@if ! $(PY) -c "import ensurepip, venv" >/dev/null 2>&1; then \
-	  if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
-	    echo "installing python3-venv"; \
-	    (apt-get install -y -qq python3-venv >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq python3-venv)); \
-	  else \
-	    echo "error: $(PY) cannot create a virtual environment; install it with: sudo apt-get install python3-venv" >&2; exit 1; \
+	    echo "error: inspect needs the Debian packages$$missing; install them with: sudo apt-get install$$missing" >&2; exit 1; \
 	  fi; \
 	fi
 

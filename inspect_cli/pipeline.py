@@ -1,44 +1,104 @@
-"""The whole product on one screen: simulate -> calibrate -> prior -> survey -> report.
+"""The whole product on one screen: calibrate -> prior -> survey -> report, for a real site.
 
-Each stage is one library call that reads the previous stage's files and writes its own; the
-commands in inspect_cli/cli/ call the same functions one at a time.
+Each stage is one library call whose typed result feeds the next; the commands in inspect_cli/cli/
+call the same functions one at a time. ``run`` is what `inspect run SITE -o OUT` does, and
+``run_demo`` is `inspect simulate` of a tiny site followed by ``run``.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+
+from .errors import InputDataError
 
 log = logging.getLogger(__name__)
 
 
+def _prior_config():
+    from .prior import PriorConfig
+
+    return PriorConfig()
+
+
+def _survey_config():
+    from .survey.run import SurveyConfig
+
+    return SurveyConfig()
+
+
+def _report_config():
+    from .report.config import ReportConfig
+
+    return ReportConfig()
+
+
 @dataclass(frozen=True)
-class DemoResult:
-    root: Path
-    """Folder holding everything the demo produced."""
-    outputs: dict[str, str]
-    """Stage name -> the main file or folder it wrote."""
+class PipelineConfig:
+    """The configuration of each stage (their defaults are the documented ones)."""
+
+    prior: object = field(default_factory=_prior_config)
+    """``prior.PriorConfig``."""
+    survey: object = field(default_factory=_survey_config)
+    """``survey.run.SurveyConfig``."""
+    report: object = field(default_factory=_report_config)
+    """``report.config.ReportConfig``."""
+
+
+@dataclass(frozen=True)
+class PipelineResult:
+    """What ``run`` produced, stage by stage (each stage's own typed result)."""
+
+    out_dir: Path
+    """Folder holding everything: rig.yaml (when calibrated here), prior.tif, survey/, report/."""
+    rig_path: Path
+    """The rig the prior and the survey used: the given one, or OUT/rig.yaml from the site's captures."""
+    calibration: object | None
+    """``calibrate.api.AllResult`` when the rig was calibrated here, else None."""
+    prior: object
+    """``prior.PriorResult``."""
+    survey: object
+    """``survey.run.SurveyResult``."""
+    report: object | None
+    """``report.config.ReportResult``; None when there was no design to compare with."""
     seconds: dict[str, float]
-    """Stage name -> wall time."""
+    """Stage name -> wall time, s."""
+
+    @property
+    def outputs(self) -> dict[str, str]:
+        """Stage name -> the main file or folder it wrote."""
+        out = {"prior": str(self.prior.paths[0]), "survey": str(self.survey.out_dir)}
+        if self.calibration is not None:
+            out = {"calibrate": str(self.rig_path), **out}
+        if self.report is not None:
+            out["report"] = str(self.report.out_dir / "report.html")
+        return out
 
 
-def run_demo(out: Path, scene: str = "smooth-slope", seed: int = 0, force: bool = False) -> DemoResult:
-    """Simulate a tiny site in ``out`` and run every stage on it."""
-    from .simulate.run import config_for, simulate
+def run(
+    site_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    rig: str | os.PathLike | None = None,
+    design: str | os.PathLike | None = None,
+    configs: PipelineConfig | None = None,
+    force: bool = False,
+) -> PipelineResult:
+    """Inspect a site: calibrate (when no rig is given), prior, survey, report; writes ``out_dir``.
 
-    out = Path(out)
-    outputs: dict[str, str] = {}
-    seconds: dict[str, float] = {}
-
-    def stage(name: str, fn, *args, **kwargs):
-        t0 = time.perf_counter()
-        log.info("demo: %s", name)
-        r = fn(*args, **kwargs)
-        seconds[name] = round(time.perf_counter() - t0, 2)
-        return r
-
+    Parameters
+    ----------
+    site_dir : a site folder (site.yaml, survey/, and calibration/ when ``rig`` is None).
+    out_dir : folder to create; an existing one is an error unless ``force`` (then it is replaced).
+    rig : a calibrated rig.yaml; None calibrates one from the site's captures into OUT/rig.yaml.
+    design : the design surface (LandXML, DEM, or a ``plane:`` spec); None takes the site's
+        design/design.xml, and without one the report is skipped (a warning says so).
+    configs : the stages' configurations.
+    force : replace ``out_dir`` if it exists.
+    """
     from . import prior as prior_stage
     from .calibrate.api import run_all as calibrate_all
     from .report.run import run as report_run
@@ -46,17 +106,67 @@ def run_demo(out: Path, scene: str = "smooth-slope", seed: int = 0, force: bool 
     from .site import load_site
     from .survey.run import run as survey_run
 
-    site_dir = out / "site"
-    stage("simulate", simulate, site_dir, config_for(scene, "tiny", seed), force=force)
-    outputs["simulate"] = str(site_dir)
+    configs = configs or PipelineConfig()
     site = load_site(site_dir)
-    stage("calibrate", calibrate_all, site_dir, out / "rig.yaml", out / "calibration_report")
-    outputs["calibrate"] = str(out / "rig.yaml")
-    rig = load_rig(out / "rig.yaml")
-    stage("prior", prior_stage.run, site, rig, prior_stage.PriorConfig(), out / "prior.tif")
-    outputs["prior"] = str(out / "prior.tif")
-    stage("survey", survey_run, site, rig, out / "prior.tif", out / "survey", force=True)
-    outputs["survey"] = str(out / "survey")
-    stage("report", report_run, out / "survey", site.design_path, out / "report", force=True)
-    outputs["report"] = str(out / "report" / "report.html")
-    return DemoResult(out, outputs, seconds)
+    out = Path(out_dir)
+    if out.resolve() == site.root.resolve() or out.resolve() in site.root.resolve().parents:
+        raise InputDataError(f"output folder {out} holds the site {site.root}; choose a folder outside it")
+    if out.exists() and not force:
+        raise InputDataError(f"{out} exists; choose another output folder or replace it with force")
+    if design is None and site.design_path.is_file():
+        design = site.design_path
+    if rig is not None and not Path(rig).is_file():
+        raise InputDataError(f"rig {rig} does not exist")
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    seconds: dict[str, float] = {}
+
+    def stage(name: str, fn, *args, **kwargs):
+        t0 = time.perf_counter()
+        log.info("%s ...", name)
+        r = fn(*args, **kwargs)
+        seconds[name] = round(time.perf_counter() - t0, 2)
+        return r
+
+    calibration = None
+    if rig is None:
+        calibration = stage(
+            "calibrate", calibrate_all, site.root, out / "rig.yaml", out / "calibration_report"
+        )
+        rig = calibration.rig_path
+    rig_path = Path(rig)
+    the_rig = load_rig(rig_path)
+    prior = stage("prior", prior_stage.run, site, the_rig, configs.prior, out / "prior.tif")
+    # The prior's own file (its .tif carries the frame and CRS tags the survey checks), as `inspect survey` reads it.
+    survey = stage(
+        "survey", survey_run, site, the_rig, prior.paths[0], out / "survey", configs.survey, force=True
+    )
+    report = None
+    if design is None:
+        log.warning("%s has no design/design.xml and none was given: no report (give a design)", site.root)
+    else:
+        report = stage(
+            "report", report_run, survey.out_dir, design, out / "report", configs.report, force=True
+        )
+    return PipelineResult(out, rig_path, calibration, prior, survey, report, seconds)
+
+
+def run_demo(out: str | os.PathLike, scene: str = "smooth-slope", seed: int = 0) -> PipelineResult:
+    """Simulate a tiny site in ``out``/site and inspect it with ``run`` into ``out``/inspect (replacing both)."""
+    from .simulate.run import config_for, simulate
+
+    out = Path(out)
+    t0 = time.perf_counter()
+    simulate(out / "site", config_for(scene, "tiny", seed), force=True)
+    simulate_s = round(time.perf_counter() - t0, 2)
+    r = run(out / "site", out / "inspect", force=True)
+    return PipelineResult(
+        r.out_dir,
+        r.rig_path,
+        r.calibration,
+        r.prior,
+        r.survey,
+        r.report,
+        {"simulate": simulate_s, **r.seconds},
+    )

@@ -19,6 +19,7 @@ from . import calibrate as _calibrate  # noqa: E402,F401
 from . import design as _design  # noqa: E402,F401
 from . import prior as _prior  # noqa: E402,F401
 from . import report as _report  # noqa: E402,F401
+from . import run as _run  # noqa: E402,F401
 
 # Command modules: importing one registers its commands (heavy libraries are imported inside them).
 from . import simulate as _simulate  # noqa: E402,F401

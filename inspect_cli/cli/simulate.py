@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ._common import app, cli_errors, emit, err_console
+from ._common import app, cli_errors, emit
 
 
 @app.command()
@@ -40,19 +40,3 @@ def simulate(
         json_out,
         "simulated site",
     )
-
-
-@app.command()
-@cli_errors
-def demo(
-    out: Path = typer.Option(Path("demo-out"), "--out", help="Folder for everything the demo makes."),
-    scene: str = typer.Option("smooth-slope", help="Scene to simulate."),
-    seed: int = typer.Option(0, help="Random seed."),
-    json_out: bool = typer.Option(False, "--json", help="Print key figures as one JSON object on stdout."),
-) -> None:
-    """Simulate a tiny site and run every stage on it, ending with the path of what it produced."""
-    from ..pipeline import run_demo
-
-    r = run_demo(out, scene, seed, force=True)
-    emit({"out": str(r.root), **{f"{k}_s": v for k, v in r.seconds.items()}, **r.outputs}, json_out, "demo")
-    err_console.print(f"[bold green]done:[/] {r.outputs.get('report', r.root)}")

@@ -1,0 +1,52 @@
+"""`inspect run SITE -o OUT`: every stage on a real site; `inspect demo`: the same on a simulated tiny site."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ._common import app, cli_errors, emit, err_console
+
+
+def _emit(r, as_json: bool, title: str) -> None:
+    emit({"out": str(r.out_dir), **{f"{k}_s": v for k, v in r.seconds.items()}, **r.outputs}, as_json, title)
+    err_console.print(f"[bold green]done:[/] {r.outputs.get('report', r.out_dir)}")
+
+
+@app.command("run")
+@cli_errors
+def run_site(
+    site: Path = typer.Argument(..., help="Site folder (site.yaml, survey/, calibration/ when no --rig)."),
+    out: Path = typer.Option(
+        ..., "-o", "--out", help="Output folder: rig.yaml, prior.tif, survey/, report/."
+    ),
+    rig: Path | None = typer.Option(
+        None, "--rig", help="Calibrated rig.yaml (default: calibrate from SITE)."
+    ),
+    design: str | None = typer.Option(
+        None,
+        "--design",
+        help="Design surface: LandXML, DEM or plane: spec (default: SITE/design/design.xml).",
+    ),
+    force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
+    as_json: bool = typer.Option(False, "--json", help="Print key figures as one JSON object on stdout."),
+) -> None:
+    """Inspect a site: calibrate (unless --rig), LiDAR prior, survey, report against the design."""
+    from ..pipeline import run
+
+    _emit(run(site, out, rig=rig, design=design, force=force), as_json, "run")
+
+
+@app.command()
+@cli_errors
+def demo(
+    out: Path = typer.Option(Path("demo-out"), "-o", "--out", help="Folder for everything the demo makes."),
+    scene: str = typer.Option("smooth-slope", help="Scene to simulate."),
+    seed: int = typer.Option(0, help="Random seed."),
+    as_json: bool = typer.Option(False, "--json", help="Print key figures as one JSON object on stdout."),
+) -> None:
+    """Simulate a tiny site (OUT/site) and inspect it (OUT/inspect), ending with the path of the report."""
+    from ..pipeline import run_demo
+
+    _emit(run_demo(out, scene, seed), as_json, "demo")

@@ -1,0 +1,79 @@
+"""`pipeline.run` (`inspect run`) and `pipeline.run_demo` (`inspect demo`): the stages chained by their typed results."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from inspect_cli import pipeline
+from inspect_cli import prior as prior_stage
+from inspect_cli.cli.main import app
+from inspect_cli.io.dem import read_dem
+from inspect_cli.rig import load_rig
+from inspect_cli.site import load_site
+from inspect_cli.survey.run import run as survey_run
+
+runner = CliRunner()
+
+
+def test_run_with_a_rig_equals_the_stages_one_by_one(tiny_site, tmp_path):
+    rig = tiny_site / "truth" / "rig.yaml"
+    r = pipeline.run(tiny_site, tmp_path / "out", rig=rig)
+    assert r.calibration is None and r.rig_path == rig
+    assert set(r.outputs) == {"prior", "survey", "report"}
+    assert (r.out_dir / "report" / "report.html").is_file()
+    assert r.report.verdict in ("pass", "fail", "inconclusive")
+    # The same stages called one at a time, as the commands do, give the same DEM to the bit.
+    site, the_rig = load_site(tiny_site), load_rig(rig)
+    p = prior_stage.run(site, the_rig, prior_stage.PriorConfig(), tmp_path / "prior.tif")
+    s = survey_run(site, the_rig, p.paths[0], tmp_path / "survey")
+    a, b = read_dem(r.out_dir / "survey" / "dem.tif"), read_dem(s.out_dir / "dem.tif")
+    np.testing.assert_array_equal(a.elevation, b.elevation)
+    assert r.survey.summary["tracks"] == s.summary["tracks"]
+
+
+def test_run_without_design_skips_the_report(tiny_site, tmp_path):
+    site = tmp_path / "site"
+    shutil.copytree(tiny_site, site, ignore=shutil.ignore_patterns("calibration", "design"))
+    r = pipeline.run(site, tmp_path / "out", rig=site / "truth" / "rig.yaml")
+    assert r.report is None and "report" not in r.outputs
+    assert (r.out_dir / "survey" / "dem.tif").is_file()
+
+
+def test_run_cli_bad_inputs(tiny_site, tmp_path):
+    (tmp_path / "out").mkdir()
+    res = runner.invoke(app, ["run", str(tiny_site), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 1 and "exists" in res.output
+    res = runner.invoke(app, ["run", str(tiny_site), "-o", str(tiny_site), "--force"])
+    assert res.exit_code == 1 and "holds the site" in res.output
+    res = runner.invoke(
+        app, ["run", str(tiny_site), "-o", str(tmp_path / "o2"), "--rig", str(tmp_path / "no.yaml")]
+    )
+    assert res.exit_code == 1 and "no.yaml" in res.output
+    assert not (tmp_path / "o2").exists()
+
+
+def test_run_help():
+    res = runner.invoke(app, ["run", "--help"])
+    assert res.exit_code == 0 and "--rig" in res.output and "--design" in res.output
+
+
+@pytest.mark.slow
+def test_demo_simulates_calibrates_and_reports(tmp_path):
+    res = runner.invoke(app, ["demo", "-o", str(tmp_path / "demo"), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["calibrate"].endswith("rig.yaml") and out["report"].endswith("report.html")
+    # The demo calibrates from the simulated captures: the stereo baseline it finds is the true one
+    # within 3 sigma of the covariance c2c states for it (rotation then translation, rad and m).
+    rig = load_rig(out["calibrate"])
+    truth = load_rig(tmp_path / "demo" / "site" / "truth" / "rig.yaml")
+    d = rig.T("T_right_left")[:3, 3] - truth.T("T_right_left")[:3, 3]
+    sigma_m = np.sqrt(np.diag(np.asarray(rig.transforms["T_right_left"].covariance)))[3:]
+    assert np.all(np.abs(d) < 3 * sigma_m)
+    summary = json.loads((tmp_path / "demo" / "inspect" / "report" / "summary.json").read_text())
+    assert summary["verdict"] in ("pass", "fail", "inconclusive")
