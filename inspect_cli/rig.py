@@ -76,6 +76,7 @@ FRAMES = {
     "lidar_boom",
     "lidar_cabin",
     "imu_boom",
+    "gnss",
     "site",
 }
 

@@ -1,0 +1,213 @@
+"""The vehicle's placement in site coordinates from the cabin's GNSS: one ``T_site_vehicle`` per sweep.
+
+The machine stands still during a sweep while the cabin swings, so the primary antenna draws a circle
+arc about the swing axis and the dual-antenna heading turns with the swing. With the antenna's place
+on the cabin (``T_cabin_gnss`` in the rig: origin at the primary antenna's phase centre, x along the
+baseline towards the secondary antenna) and the swing readings interpolated to each fix, the fixes
+and headings are fitted by least squares for the vehicle's position and grid azimuth.
+
+What a swing cannot tell apart:
+
+- the vehicle's azimuth and the swing encoder's offset enter every cabin sensor only as their sum,
+  so the offset stays the rig's and the azimuth absorbs any error of it (the survey sees the sum only);
+- the tilt of the swing axis shows only as a height wave of amplitude ``radius x tilt`` over the arc
+  (2 m and 2 cm of height noise: ~0.6 deg), so the tilt is taken from site.yaml's ``T_site_vehicle``
+  when it has one, else level is assumed and said.
+
+RTK errors are correlated over minutes (multipath, the reference station's corrections), so the fixes
+of one sweep do not average them down: the placement's stated sigma is the fixes' median stated sigma
+combined with the fit's formal one, never the formal one alone.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import DegenerateCaptureError, InputDataError
+from .geometry import make_T, rot_z
+from .georef import SiteCRS, tilt_deg, yaw_to_azimuth_deg
+from .io.gnss import GnssFixes
+
+log = logging.getLogger(__name__)
+
+MIN_FIXES = 5
+"""Fewer RTK-class fixes within the sweep than this cannot place it."""
+
+
+@dataclass(frozen=True)
+class Placement:
+    """``T_site_vehicle`` of one sweep and how well it is known."""
+
+    T_site_vehicle: np.ndarray
+    """4x4; vehicle metres to site units (see :func:`site_from_vehicle`)."""
+    sigma_horizontal_m: float
+    sigma_vertical_m: float
+    sigma_heading_deg: float
+    source: str
+    """``gnss`` or ``site.yaml``."""
+    fixes_used: int
+    fixes_dropped: dict
+    """Reason -> count: ``not_rtk``, ``outside_sweep``."""
+    residual_rms: dict
+    """RMS of the fit's residuals: ``horizontal_m``, ``vertical_m``, ``heading_deg``."""
+    level_assumed: bool
+    """No tilt was measured: the vehicle's z axis is taken as the site's vertical."""
+
+    def summary(self) -> dict:
+        return {
+            "source": self.source,
+            "azimuth_deg": float(
+                yaw_to_azimuth_deg(math.atan2(self.T_site_vehicle[1, 0], self.T_site_vehicle[0, 0]))
+            ),
+            "origin": [float(v) for v in self.T_site_vehicle[:3, 3]],
+            "tilt_deg": tilt_deg(self.T_site_vehicle),
+            "level_assumed": self.level_assumed,
+            "sigma": {
+                "horizontal_m": self.sigma_horizontal_m,
+                "vertical_m": self.sigma_vertical_m,
+                "heading_deg": self.sigma_heading_deg,
+            },
+            "fixes_used": self.fixes_used,
+            "fixes_dropped": dict(self.fixes_dropped),
+            "residual_rms": dict(self.residual_rms),
+        }
+
+
+def units_scale(crs: SiteCRS | None) -> float:
+    """Site units per metre (1 for metric CRSs and the vehicle frame)."""
+    return 1.0 if crs is None else 1.0 / crs.metres_per_unit
+
+
+def site_from_vehicle(T_site_vehicle: np.ndarray, p_vehicle_m: np.ndarray, crs: SiteCRS | None) -> np.ndarray:
+    """Points ``(N, 3)`` from vehicle metres to site coordinates: scaled to the CRS's units, then placed (float64)."""
+    p = np.asarray(p_vehicle_m, np.float64) * units_scale(crs)
+    return p @ T_site_vehicle[:3, :3].T + T_site_vehicle[:3, 3]
+
+
+def vehicle_from_site(T_site_vehicle: np.ndarray, p_site: np.ndarray, crs: SiteCRS | None) -> np.ndarray:
+    """Inverse of :func:`site_from_vehicle`."""
+    d = np.asarray(p_site, np.float64) - T_site_vehicle[:3, 3]
+    return (d @ T_site_vehicle[:3, :3]) / units_scale(crs)
+
+
+def _wrap_deg(a: np.ndarray) -> np.ndarray:
+    return (np.asarray(a) + 180.0) % 360.0 - 180.0
+
+
+def fit_placement(
+    fixes: GnssFixes,
+    t_sweep_s: np.ndarray,
+    swing_deg: np.ndarray,
+    swing_offset_deg: float,
+    T_cabin_gnss: np.ndarray,
+    crs: SiteCRS | None,
+    R_tilt: np.ndarray | None = None,
+) -> Placement:
+    """Fit ``T_site_vehicle`` to the fixes taken during the sweep.
+
+    Parameters
+    ----------
+    fixes : gnss.csv's fixes (site units).
+    t_sweep_s, swing_deg : the sweep's frame times and swing readings (frames.csv), interpolated to the fixes.
+    swing_offset_deg : the rig's swing encoder offset (added to every reading, as in the kinematics).
+    T_cabin_gnss : 4x4, the antenna frame in the cabin frame, m.
+    crs : the site CRS (its units); None for a metric frame.
+    R_tilt : 3x3 roll and pitch of the vehicle (its yaw is ignored); None assumes level.
+    """
+    from scipy.optimize import least_squares
+
+    t = np.asarray(t_sweep_s, np.float64)
+    inside = (fixes.t_s >= t.min()) & (fixes.t_s <= t.max())
+    rtk = fixes.rtk
+    dropped = {"not_rtk": int(np.sum(inside & ~rtk)), "outside_sweep": int(np.sum(~inside))}
+    use = fixes.subset(inside & rtk)
+    if dropped["not_rtk"]:
+        log.warning(
+            "%s: %d of %d fixes during the sweep are not RTK (%s) and are left out",
+            fixes.path,
+            dropped["not_rtk"],
+            int(inside.sum()),
+            ", ".join(sorted(set(np.asarray(fixes.fix)[inside & ~rtk].tolist()))),
+        )
+    if len(use) < MIN_FIXES:
+        raise DegenerateCaptureError(
+            f"{fixes.path}: {len(use)} RTK fixes during the sweep ({t.min():.2f}-{t.max():.2f} s); "
+            f"at least {MIN_FIXES} are needed to place it (fixes outside the sweep: {dropped['outside_sweep']}, "
+            f"not RTK: {dropped['not_rtk']})"
+        )
+    k = units_scale(crs)
+    theta = np.radians(np.interp(use.t_s, t, np.asarray(swing_deg, np.float64)) + swing_offset_deg)
+    R_vc = rot_z(theta)  # (N, 3, 3) cabin in vehicle
+    a_v = np.einsum("nij,j->ni", R_vc, T_cabin_gnss[:3, 3]) * k  # antenna in the vehicle frame, site units
+    x_v = np.einsum("nij,j->ni", R_vc, T_cabin_gnss[:3, 0])  # baseline direction
+    level = R_tilt is None
+    if level:
+        R_t = np.eye(3)
+    else:
+        # Keep roll and pitch only: the yaw is what the fit finds.
+        yaw = math.atan2(R_tilt[1, 0], R_tilt[0, 0])
+        R_t = rot_z(-yaw) @ R_tilt
+    has_h = np.isfinite(use.heading_deg)
+    if not has_h.any() and np.ptp(theta) < math.radians(10):
+        raise DegenerateCaptureError(
+            f"{fixes.path}: no headings and the cabin swung only {math.degrees(np.ptp(theta)):.1f} deg: "
+            "the vehicle's azimuth cannot be found from so short an arc"
+        )
+
+    def model(x):
+        R = rot_z(x[3]) @ R_t
+        p = a_v @ R.T + x[:3]
+        d = x_v @ R.T
+        az = np.degrees(np.arctan2(d[:, 0], d[:, 1]))
+        return p, az
+
+    def res(x):
+        p, az = model(x)
+        r_p = ((p - use.enh) / use.sigma_enh).ravel()
+        r_h = _wrap_deg(az[has_h] - use.heading_deg[has_h]) / use.sigma_heading_deg[has_h]
+        return np.concatenate([r_p, r_h])
+
+    # Start: the mean position minus the mean antenna offset; azimuth from the mean heading or the arc.
+    if has_h.any():
+        az0 = np.degrees(np.arctan2(x_v[has_h, 0], x_v[has_h, 1]))
+        yaw0 = math.radians(
+            float(np.degrees(np.angle(np.mean(np.exp(1j * np.radians(az0 - use.heading_deg[has_h]))))))
+        )
+    else:
+        c = use.enh[:, :2] - use.enh[:, :2].mean(0)
+        b = a_v[:, :2] - a_v[:, :2].mean(0)
+        yaw0 = math.atan2(np.sum(b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0]), np.sum(b * c))
+    x0 = np.r_[use.enh.mean(0) - a_v.mean(0) @ (rot_z(yaw0) @ R_t).T, yaw0]
+    sol = least_squares(res, x0, method="lm", x_scale=np.r_[1.0, 1.0, 1.0, 1e-3])
+    if not sol.success or not np.all(np.isfinite(sol.x)):
+        raise InputDataError(f"{fixes.path}: the placement fit did not converge ({sol.message})")
+    J = sol.jac
+    try:
+        cov = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError as err:
+        raise DegenerateCaptureError(f"{fixes.path}: the fixes do not determine the placement") from err
+    p, az = model(sol.x)
+    d = p - use.enh
+    rms = {
+        "horizontal_m": float(np.sqrt(np.mean(np.sum(d[:, :2] ** 2, 1)))) / k,
+        "vertical_m": float(np.sqrt(np.mean(d[:, 2] ** 2))) / k,
+        "heading_deg": float(np.sqrt(np.mean(_wrap_deg(az[has_h] - use.heading_deg[has_h]) ** 2)))
+        if has_h.any()
+        else float("nan"),
+    }
+    # Correlated RTK errors do not average over one sweep: the median stated sigma is a floor.
+    s_h = math.hypot(math.sqrt((cov[0, 0] + cov[1, 1]) / 2), float(np.median(use.sigma_enh[:, :2]))) / k
+    s_v = math.hypot(math.sqrt(cov[2, 2]), float(np.median(use.sigma_enh[:, 2]))) / k
+    s_az = math.degrees(math.sqrt(cov[3, 3]))
+    if has_h.any():
+        s_az = math.hypot(s_az, float(np.median(use.sigma_heading_deg[has_h])))
+    T = make_T(rot_z(sol.x[3]) @ R_t, sol.x[:3])
+    if level:
+        log.warning(
+            "no tilt of the vehicle measured: level assumed (give T_site_vehicle's tilt in site.yaml)"
+        )
+    return Placement(T, s_h, s_v, s_az, "gnss", len(use), dropped, rms, level)

@@ -1,0 +1,192 @@
+"""Site coordinates (georef), gnss.csv and the GNSS placement fit, against independent expectations."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from inspect_cli.errors import DegenerateCaptureError, InputDataError, SchemaError
+from inspect_cli.geometry import make_T, rot_z
+from inspect_cli.georef import (
+    T_site_vehicle_from,
+    check_rigid,
+    geographic_to_site,
+    load_crs,
+    meridian_convergence_deg,
+    true_to_grid_azimuth_deg,
+)
+from inspect_cli.io.gnss import GnssFixes, read_gnss, write_gnss
+from inspect_cli.placement import fit_placement, site_from_vehicle, vehicle_from_site
+
+SWEREF = "EPSG:3006"  # SWEREF 99 TM: transverse Mercator, central meridian 15 E, scale 0.9996
+
+
+def test_crs_checks():
+    c = load_crs(SWEREF, "site.yaml: crs")
+    assert c.horizontal_unit == "metre" and c.metres_per_unit == 1.0
+    ft = load_crs("EPSG:2229", "x")  # NAD83 / California zone 5 (ftUS)
+    assert ft.metres_per_unit == pytest.approx(1200 / 3937)
+    assert "US survey foot" in ft.units_note
+    with pytest.raises(SchemaError, match="geographic"):
+        load_crs("EPSG:4326", "site.yaml: crs")
+    with pytest.raises(SchemaError, match="not a CRS pyproj knows"):
+        load_crs("EPSG:999999", "site.yaml: crs")
+
+
+def test_meridian_convergence_against_the_series():
+    c = load_crs(SWEREF, "x")
+    E, N = 674_000.0, 6_580_000.0
+    lat, lon = (
+        59.32287,
+        18.05797,
+    )  # geographic position of (E, N), from pyproj and checked by the series below
+    e, n, _ = geographic_to_site(lat, lon, 0.0, c, None)
+    assert abs(e - E) < 1.0 and abs(n - N) < 1.0
+    # Transverse Mercator: gamma = dl sin(phi) (1 + dl^2 cos^2(phi) / 3 (1 + 3 eta^2)) to third order.
+    dl, phi = math.radians(lon - 15.0), math.radians(lat)
+    eta2 = 0.00673949674228 * math.cos(phi) ** 2  # second eccentricity^2 of GRS 80 times cos^2
+    gamma = math.degrees(dl * math.sin(phi) * (1 + dl**2 * math.cos(phi) ** 2 / 3 * (1 + 3 * eta2)))
+    assert meridian_convergence_deg(c, E, N)[0] == pytest.approx(gamma, abs=2e-4)
+    assert 2.5 < gamma < 2.7  # the issue's "about 2.6 deg at E 674,000"
+    # True north has grid azimuth -gamma: a grid azimuth of 0 is a true azimuth of +gamma.
+    assert true_to_grid_azimuth_deg(gamma, c, E, N)[0] == pytest.approx(0.0, abs=2e-4)
+
+
+def test_geoid_separation_and_feet():
+    c = load_crs(SWEREF, "x")
+    _, _, H = geographic_to_site(59.3, 18.0, 60.0, c, 24.5)
+    assert H == pytest.approx(35.5)
+    ft = load_crs("EPSG:2229", "x")
+    _, _, Hf = geographic_to_site(34.0, -118.0, 100.0, ft, 0.0)
+    assert Hf == pytest.approx(100.0 / (1200 / 3937))
+
+
+def test_T_site_vehicle_from_and_rigid_checks():
+    T = T_site_vehicle_from(674_000.0, 6_580_000.0, 30.0, 90.0)  # x axis towards grid east
+    np.testing.assert_allclose(T[:3, 0], [1, 0, 0], atol=1e-15)
+    T = T_site_vehicle_from(0, 0, 0, 0.0)  # x axis towards grid north
+    np.testing.assert_allclose(T[:3, 0], [0, 1, 0], atol=1e-15)
+    check_rigid(T_site_vehicle_from(1, 2, 3, 30, 2, -3), "x")
+    bad = np.eye(4)
+    bad[0, 0] = 1.001
+    with pytest.raises(SchemaError, match="not a rotation"):
+        check_rigid(bad, "site.yaml: T_site_vehicle")
+    mirror = np.diag([1.0, -1.0, 1.0, 1.0])
+    with pytest.raises(SchemaError, match="not a rotation"):
+        check_rigid(mirror, "site.yaml: T_site_vehicle")
+
+
+def test_site_vehicle_round_trip_at_national_grid_magnitudes():
+    T = T_site_vehicle_from(674_123.4567, 6_580_432.1234, 31.25, 37.0, 1.5, -2.0)
+    p = np.random.default_rng(0).uniform(-10, 10, (1000, 3))
+    q = site_from_vehicle(T, p, None)
+    np.testing.assert_allclose(vehicle_from_site(T, q, None), p, atol=1e-9)
+    ft = load_crs("EPSG:2229", "x")
+    qf = site_from_vehicle(T, p, ft)  # 1 m is 3.28 ft
+    np.testing.assert_allclose(np.linalg.norm(qf[1] - qf[0]), np.linalg.norm(p[1] - p[0]) * 3937 / 1200)
+
+
+def _sweep_fixes(T_sv, T_cabin_gnss, swing_offset_deg, rng, n=120, sig=(0.01, 0.02, 0.05), heading=True):
+    t = np.linspace(0.0, 60.0, n)
+    swing_true = np.linspace(-30, 30, n)
+    th = np.radians(swing_true + swing_offset_deg)
+    R = rot_z(th)
+    a = np.einsum("nij,j->ni", R, T_cabin_gnss[:3, 3])
+    x = np.einsum("nij,j->ni", R, T_cabin_gnss[:3, 0])
+    p = a @ T_sv[:3, :3].T + T_sv[:3, 3]
+    d = x @ T_sv[:3, :3].T
+    az = np.degrees(np.arctan2(d[:, 0], d[:, 1]))
+    s = np.array([sig[0], sig[0], sig[1]])
+    enh = p + rng.normal(0, 1, (n, 3)) * s
+    hd = (az + rng.normal(0, sig[2], n)) if heading else np.full(n, np.nan)
+    fixes = GnssFixes(
+        path=__import__("pathlib").Path("gnss.csv"),
+        t_s=t,
+        enh=enh,
+        heading_deg=hd,
+        fix=("rtk_fixed",) * n,
+        sigma_enh=np.tile(s, (n, 1)),
+        sigma_heading_deg=np.full(n, sig[2] if heading else np.nan),
+    )
+    return fixes, t, swing_true
+
+
+def test_fit_placement_recovers_the_truth_within_its_stated_sigma():
+    rng = np.random.default_rng(3)
+    T_sv = T_site_vehicle_from(674_000.0, 6_580_000.0, 31.0, 212.0)
+    T_cg = make_T(
+        rot_z(np.radians(5.0)), np.array([-1.2, 0.8, 3.1])
+    )  # antenna behind-left, baseline turned 5 deg
+    fixes, t, swing = _sweep_fixes(T_sv, T_cg, 0.0, rng)
+    p = fit_placement(fixes, t, swing, 0.0, T_cg, None)
+    assert p.fixes_used == 120 and p.level_assumed
+    # White noise only here: the error is well inside the stated sigma, which has the per-fix sigma as a floor.
+    assert np.linalg.norm(p.T_site_vehicle[:2, 3] - T_sv[:2, 3]) < 3 * p.sigma_horizontal_m
+    assert abs(p.T_site_vehicle[2, 3] - T_sv[2, 3]) < 3 * p.sigma_vertical_m
+    az = math.degrees(math.atan2(p.T_site_vehicle[1, 0], p.T_site_vehicle[0, 0]))
+    az_true = math.degrees(math.atan2(T_sv[1, 0], T_sv[0, 0]))
+    assert abs(az - az_true) < 3 * p.sigma_heading_deg
+    # The formal part alone: 120 fixes of 1 cm put the centre within ~1 mm; check the fit uses them.
+    assert np.linalg.norm(p.T_site_vehicle[:2, 3] - T_sv[:2, 3]) < 0.005
+    assert p.residual_rms["horizontal_m"] == pytest.approx(0.01 * math.sqrt(2), rel=0.2)
+
+
+def test_fit_placement_without_headings_uses_the_arc():
+    rng = np.random.default_rng(4)
+    T_sv = T_site_vehicle_from(500_000.0, 6_000_000.0, 10.0, 75.0)
+    T_cg = make_T(np.eye(3), np.array([-1.5, 1.0, 3.0]))
+    fixes, t, swing = _sweep_fixes(T_sv, T_cg, 0.0, rng, heading=False)
+    p = fit_placement(fixes, t, swing, 0.0, T_cg, None)
+    az = math.degrees(math.atan2(p.T_site_vehicle[1, 0], p.T_site_vehicle[0, 0]))
+    az_true = math.degrees(math.atan2(T_sv[1, 0], T_sv[0, 0]))
+    # 1 cm fixes on a 1.8 m arc over 60 deg: the azimuth to a few tenths of a degree.
+    assert abs(az - az_true) < 3 * p.sigma_heading_deg and p.sigma_heading_deg < 0.5
+
+
+def test_fit_placement_refuses_too_few_or_non_rtk(tmp_path):
+    rng = np.random.default_rng(5)
+    T_sv = T_site_vehicle_from(0, 0, 0, 0)
+    T_cg = make_T(np.eye(3), np.array([-1.0, 1.0, 3.0]))
+    fixes, t, swing = _sweep_fixes(T_sv, T_cg, 0.0, rng, n=8)
+    single = GnssFixes(
+        fixes.path,
+        fixes.t_s,
+        fixes.enh,
+        fixes.heading_deg,
+        ("single",) * 8,
+        fixes.sigma_enh,
+        fixes.sigma_heading_deg,
+    )
+    with pytest.raises(DegenerateCaptureError, match="0 RTK fixes"):
+        fit_placement(single, t, swing, 0.0, T_cg, None)
+
+
+def test_gnss_csv_round_trip_to_a_tenth_of_a_millimetre(tmp_path):
+    rng = np.random.default_rng(6)
+    T_sv = T_site_vehicle_from(674_000.0, 6_580_000.0, 31.0, 10.0)
+    fixes, _, _ = _sweep_fixes(T_sv, make_T(np.eye(3), np.array([-1.0, 1.0, 3.0])), 0.0, rng, n=20)
+    back = read_gnss(write_gnss(tmp_path / "gnss.csv", fixes))
+    np.testing.assert_allclose(back.enh, fixes.enh, rtol=0, atol=5e-5)
+    np.testing.assert_allclose(back.heading_deg, fixes.heading_deg, atol=5e-7)
+    assert back.fix == fixes.fix
+
+
+def test_gnss_csv_bad_rows(tmp_path):
+    head = "timestamp_s,easting,northing,height,heading_deg,fix,sigma_easting,sigma_northing,sigma_height,sigma_heading_deg\n"
+    f = tmp_path / "gnss.csv"
+    f.write_text(head + "0,1,2,3,,rtk_fixed,0.01,0.01,0.02,\n1,nan,2,3,,rtk_fixed,0.01,0.01,0.02,\n")
+    with pytest.raises(InputDataError, match="easting"):
+        read_gnss(f)
+    f.write_text(head + "0,1,2,3,,moon,0.01,0.01,0.02,\n")
+    with pytest.raises(InputDataError, match="fix"):
+        read_gnss(f)
+    f.write_text(head + "1,1,2,3,,2,0.01,0.01,0.02,\n0,1,2,3,,2,0.01,0.01,0.02,\n")
+    with pytest.raises(InputDataError, match="goes back"):
+        read_gnss(f)
+    f.write_text(head + "0,1,2,3,10,2,0.01,0.01,0.02,\n")
+    with pytest.raises(InputDataError, match="sigma_heading_deg"):
+        read_gnss(f)
+    f.write_text(head + "0,1,2,3,,2,0.01,0.01,0.02,\n")
+    assert read_gnss(f).fix == ("gbas",)  # ROS NavSatStatus code 2
