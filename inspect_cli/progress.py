@@ -28,7 +28,8 @@ def enable(on: bool = True) -> None:
 
 def track(it: Iterable[T], description: str, total: int | None = None) -> Iterator[T]:
     """Iterate with a rich progress bar on stderr when enabled (library code calls this, never rich directly)."""
-    if not _enabled:
+    # A bar redrawn into a log file or a pipe is noise (and rich leaves blank lines there): terminals only.
+    if not _enabled or not stderr.is_terminal:
         yield from it
         return
     with Progress(

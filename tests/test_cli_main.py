@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 
 def _inspect(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
@@ -39,3 +41,32 @@ def test_main_output_survives_the_fast_exit():
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
     assert d["transforms"] and all(t["rotation_deg"] == 0 for t in d["transforms"])
+
+
+@pytest.mark.slow
+def test_ctrl_c_prints_one_line_exits_130_and_writes_nothing(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "site"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "inspect_cli.cli.main", "simulate", str(out), "--preset", "standard"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        # Interrupt once the work has begun: the simulator's temporary folder beside OUT exists.
+        for _ in range(3000):  # up to 5 min on a loaded machine; seconds on an idle one
+            if list(tmp_path.glob(".site.*")) or p.poll() is not None:
+                break
+            time.sleep(0.1)
+        assert list(tmp_path.glob(".site.*")), "the simulation never started"
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        p.kill()
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "interrupted; nothing written"
+    assert "Traceback" not in err
+    assert not out.exists() and not list(tmp_path.glob(".site.*"))

@@ -27,8 +27,16 @@ err_console = Console(stderr=True)
 log = logging.getLogger("inspect_cli")
 
 
+INTERRUPTED = 130
+"""Exit code after Ctrl-C (128 + SIGINT), as shells report it."""
+
+
 def cli_errors(fn: Callable) -> Callable:
-    """Turn an InspectError into one red line on stderr and exit code 1; anything else is a bug and keeps its traceback."""
+    """Turn an InspectError into one red line on stderr and exit code 1, Ctrl-C into one line and exit 130.
+
+    Anything else is a bug and keeps its traceback. Every output is written under a temporary name and
+    renamed when whole (io/atomic.py), so an interrupted command has written nothing.
+    """
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -38,6 +46,9 @@ def cli_errors(fn: Callable) -> Callable:
             # Escaped: messages quote things like [fu, fv, pu, pv] that rich would take for markup.
             err_console.print(f"[bold red]error:[/] {escape(str(err))}", highlight=False, soft_wrap=True)
             raise typer.Exit(1) from None
+        except KeyboardInterrupt:
+            err_console.print("interrupted; nothing written", highlight=False)
+            raise typer.Exit(INTERRUPTED) from None
 
     return wrapper
 

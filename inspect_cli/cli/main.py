@@ -65,6 +65,9 @@ def main() -> None:
         code = 0
     except SystemExit as e:
         code = e.code
+    except KeyboardInterrupt:  # between commands' own handling (cli_errors), e.g. while parsing
+        print("interrupted; nothing written", file=sys.stderr)
+        code = 130
     if not isinstance(code, int):  # typer/click give ints; a message string means failure
         if code is not None:
             print(code, file=sys.stderr)
