@@ -53,8 +53,42 @@ def cli_errors(fn: Callable) -> Callable:
     return wrapper
 
 
+def _fmt(v) -> str:
+    if isinstance(v, bool) or v is None:
+        return str(v)
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list):
+        if all(isinstance(x, int | float) and not isinstance(x, bool) for x in v) and len(v) <= 6:
+            return ", ".join(_fmt(x) for x in v)
+        if all(isinstance(x, str) for x in v) and len(", ".join(v)) <= 80:
+            return ", ".join(v)
+        return f"{len(v)} items (--json for all)"
+    return str(v)
+
+
+def summary_rows(summary: dict, prefix: str = "", depth: int = 3) -> list[tuple[str, str]]:
+    """``summary`` as (key, readable value) rows: nested mappings become dotted keys, numbers 4 digits."""
+    rows: list[tuple[str, str]] = []
+    for k, v in summary.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v and depth > 1:
+            rows += summary_rows(v, key + ".", depth - 1)
+        elif isinstance(v, dict):
+            rows.append((key, f"{len(v)} entries (--json for all)" if v else "-"))
+        elif isinstance(v, list) and v and depth > 1 and all(isinstance(x, dict) and "name" in x for x in v):
+            for x in v:
+                rest = {a: b for a, b in x.items() if a != "name"}
+                rows += summary_rows(rest, f"{key}.{x['name']}.", depth - 1)
+        elif isinstance(v, list) and not v:
+            rows.append((key, "-"))
+        else:
+            rows.append((key, _fmt(v)))
+    return rows
+
+
 def emit(summary: dict, as_json: bool, title: str) -> None:
-    """Print ``summary`` as one JSON object on stdout with --json, and always a short table on stderr."""
+    """Print ``summary`` as one JSON object on stdout with --json, and always a readable table on stderr."""
     summary = to_jsonable(summary)
     if as_json:
         sys.stdout.write(json.dumps(summary) + "\n")
@@ -62,11 +96,6 @@ def emit(summary: dict, as_json: bool, title: str) -> None:
     if log.getEffectiveLevel() > logging.WARNING:
         return
     t = Table(title=title, show_header=False, title_justify="left")
-    for k, v in summary.items():
-        if isinstance(v, dict | list):
-            s = json.dumps(v)
-            v = s if len(s) < 100 else s[:97] + "..."
-        elif isinstance(v, float):
-            v = f"{v:.6g}"
-        t.add_row(str(k), str(v))
+    for k, v in summary_rows(summary):
+        t.add_row(k, v)
     err_console.print(t)
