@@ -55,6 +55,10 @@ class Site:
 def load_site(path: str | os.PathLike) -> Site:
     root = Path(path)
     f = root / "site.yaml"
+    if not root.exists():
+        raise InputDataError(f"site folder {root} does not exist")
+    if not root.is_dir():
+        raise InputDataError(f"{root} is a file, not a site folder (give the folder holding site.yaml)")
     if not f.is_file():
         raise InputDataError(f"not a site folder: {root} has no site.yaml (make one with `inspect simulate`)")
     try:

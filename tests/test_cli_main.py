@@ -70,3 +70,28 @@ def test_ctrl_c_prints_one_line_exits_130_and_writes_nothing(tmp_path):
     assert err.strip().splitlines()[-1] == "interrupted; nothing written"
     assert "Traceback" not in err
     assert not out.exists() and not list(tmp_path.glob(".site.*"))
+
+
+def test_repeated_warnings_become_one_line_with_the_count():
+    import logging
+
+    from inspect_cli.cli.main import _Repeats
+
+    f = _Repeats()
+    recs = [
+        logging.LogRecord("inspect_cli.x", logging.WARNING, "", 0, "planes do not constrain %s", (i,), None)
+        for i in range(6)
+    ]
+    assert [f.filter(r) for r in recs] == [True] + [False] * 5
+    other = logging.LogRecord("inspect_cli.x", logging.WARNING, "", 0, "another", (), None)
+    assert f.filter(other)
+    got = []
+    h = logging.Handler()
+    h.emit = got.append
+    lg = logging.getLogger("inspect_cli")
+    lg.addHandler(h)
+    try:
+        f.report()
+    finally:
+        lg.removeHandler(h)
+    assert [r.getMessage() for r in got] == ["5 more like: planes do not constrain 0"]

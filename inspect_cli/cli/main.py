@@ -27,6 +27,34 @@ from . import survey as _survey  # noqa: E402,F401
 from ._common import app
 
 
+class _Repeats(logging.Filter):
+    """Let the first record of each message template through and count the rest (one line, not six)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: dict[tuple[str, str], list] = {}
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        key = (record.name, str(record.msg))
+        if key in self.seen:
+            self.seen[key][1] += 1
+            return False
+        self.seen[key] = [record, 0]
+        return True
+
+    def report(self) -> None:
+        """Log one line per repeated message with its count (the lines themselves pass: the table is cleared)."""
+        repeated = [(r, n) for r, n in self.seen.values() if n]
+        self.seen.clear()
+        for record, more in repeated:
+            first = record.getMessage().splitlines()[0]
+            first = first if len(first) < 120 else first[:117] + "..."
+            logging.getLogger("inspect_cli").log(record.levelno, "%d more like: %s", more, first)
+
+
+_repeats = _Repeats()
+
+
 def _version(value: bool) -> None:
     if value:
         typer.echo(f"inspect {__version__}")
@@ -46,7 +74,9 @@ def _root(
     """Post-excavation landscape inspection: simulate -> calibrate -> prior -> survey -> report."""
     level = logging.DEBUG if verbose else logging.ERROR if quiet else logging.INFO
     logger = logging.getLogger("inspect_cli")
-    logger.handlers[:] = [RichHandler(console=progress.stderr, show_path=False, show_time=False)]
+    handler = RichHandler(console=progress.stderr, show_path=False, show_time=False)
+    handler.addFilter(_repeats)
+    logger.handlers[:] = [handler]
     logger.setLevel(level)
     logger.propagate = False
     progress.enable(not quiet)
@@ -68,6 +98,7 @@ def main() -> None:
     except KeyboardInterrupt:  # between commands' own handling (cli_errors), e.g. while parsing
         print("interrupted; nothing written", file=sys.stderr)
         code = 130
+    _repeats.report()
     if not isinstance(code, int):  # typer/click give ints; a message string means failure
         if code is not None:
             print(code, file=sys.stderr)
