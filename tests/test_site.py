@@ -48,3 +48,15 @@ def test_survey_uses_the_list_form_roi(tiny_site, tmp_path):
     half = s.dem.grid.cell_m / 2
     assert X[seen].min() >= roi[0] - half and X[seen].max() <= roi[1] + half
     assert Y[seen].min() >= roi[2] - half and Y[seen].max() <= roi[3] + half
+
+
+def test_site_folder_messages(tmp_path):
+    from inspect_cli.errors import InputDataError
+
+    with pytest.raises(InputDataError, match="does not exist"):
+        load_site(tmp_path / "nowhere")
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(InputDataError, match="is a file"):
+        load_site(tmp_path / "f")
+    with pytest.raises(InputDataError, match="has no site.yaml"):
+        load_site(tmp_path)
