@@ -26,6 +26,25 @@ class Site:
     meta: dict
     roi_vehicle_m: tuple[float, float, float, float] | None = None
     """site.yaml's region of interest (xmin, xmax, ymin, ymax) in the vehicle frame, m; None when absent."""
+    T_site_vehicle_sigma: dict | None = None
+    """site.yaml's stated 1-sigma of ``T_site_vehicle``: ``horizontal_m``, ``vertical_m``, ``heading_deg``."""
+    geoid_separation_m: float | None = None
+    """N of the site's geoid model: orthometric height = ellipsoidal height - N; None when not stated."""
+    T_site_vehicle_given: bool = False
+    """site.yaml states ``T_site_vehicle`` (rather than the identity by default)."""
+
+    @property
+    def site_crs(self):
+        """The checked :class:`georef.SiteCRS` of ``crs``, or None (vehicle-frame site)."""
+        if not self.crs:
+            return None
+        from .georef import load_crs
+
+        return load_crs(self.crs, f"{self.root / 'site.yaml'}: crs")
+
+    @property
+    def gnss_csv(self) -> Path:
+        return self.root / "survey" / "gnss.csv"
 
     @property
     def rig_path(self) -> Path:
@@ -67,19 +86,42 @@ def load_site(path: str | os.PathLike) -> Site:
         raise SchemaError(f"{f}: not valid YAML ({err})") from err
     if not isinstance(d, dict) or d.get("schema_version") != SITE_SCHEMA_VERSION:
         raise SchemaError(f"{f}: schema_version must be {SITE_SCHEMA_VERSION}")
-    try:
-        T = np.asarray(d.get("T_site_vehicle", np.eye(4).tolist()), dtype=np.float64)
-    except (TypeError, ValueError) as err:
-        raise SchemaError(f"{f}: T_site_vehicle must be a 4x4 matrix of numbers") from err
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise SchemaError(f"{f}: T_site_vehicle must be a 4x4 matrix")
+    from .georef import check_rigid
+
+    T = check_rigid(d.get("T_site_vehicle", np.eye(4).tolist()), f"{f}: T_site_vehicle")
+    crs = d.get("crs")
+    if crs is not None and not isinstance(crs, str):
+        raise SchemaError(f"{f}: crs must be text such as EPSG:3006, got {crs!r}")
+    if crs:
+        from .georef import load_crs
+
+        load_crs(crs, f"{f}: crs")  # unknown or geographic CRSs fail at load, naming site.yaml
+    sigma = d.get("T_site_vehicle_sigma")
+    if sigma is not None:
+        keys = ("horizontal_m", "vertical_m", "heading_deg")
+        if not isinstance(sigma, dict) or set(sigma) - set(keys):
+            raise SchemaError(f"{f}: T_site_vehicle_sigma must map some of {', '.join(keys)} to numbers")
+        try:
+            sigma = {k: float(sigma[k]) for k in keys if k in sigma}
+        except (TypeError, ValueError) as err:
+            raise SchemaError(f"{f}: T_site_vehicle_sigma values must be numbers") from err
+        if not all(math.isfinite(v) and v >= 0 for v in sigma.values()):
+            raise SchemaError(f"{f}: T_site_vehicle_sigma values must be finite and >= 0")
+    geoid = d.get("geoid_separation_m")
+    if geoid is not None:
+        if isinstance(geoid, bool) or not isinstance(geoid, int | float) or not math.isfinite(geoid):
+            raise SchemaError(f"{f}: geoid_separation_m must be a number (m), got {geoid!r}")
+        geoid = float(geoid)
     return Site(
         root=root,
         name=str(d.get("name", root.name)),
-        crs=d.get("crs"),
+        crs=crs or None,
         T_site_vehicle=T,
         meta=d,
         roi_vehicle_m=parse_roi_vehicle(d.get("roi_vehicle_m"), f"{f}: roi_vehicle_m"),
+        T_site_vehicle_sigma=sigma,
+        geoid_separation_m=geoid,
+        T_site_vehicle_given="T_site_vehicle" in d,
     )
 
 
