@@ -1,4 +1,4 @@
-"""LiDAR elevation prior (inspect_cli/prior.py): the filter against surfaces whose answer is known.
+"""LiDAR elevation prior (inspect_cli/prior/): the filter against surfaces whose answer is known.
 
 Synthetic inputs: a plane or paraboloid seen with Gaussian noise, plus dust above it and points on
 the excavator's body. Tolerances come from the noise put in: each cell's posterior sigma is the
@@ -15,12 +15,13 @@ import numpy as np
 import pytest
 import yaml
 
+from inspect_cli.cli.prior import parse_roi
 from inspect_cli.errors import InputDataError, ParameterError, SchemaError
 from inspect_cli.io.dem import Grid, read_dem
 from inspect_cli.io.pcd import write_pcd
 from inspect_cli.io.tables import SCAN_COLUMNS, write_table
 from inspect_cli.kinematics import T_vehicle_sensor, joints_from_readings, link_poses
-from inspect_cli.prior import ElevationMap, PriorConfig, body_mask, fill_gaps, fuse, parse_roi, run
+from inspect_cli.prior import ElevationMap, PriorConfig, body_mask, despike, fill_gaps, fuse, run
 from inspect_cli.rig import save_rig
 from inspect_cli.simulate.rigs import nominal_rig
 
@@ -180,11 +181,11 @@ def test_heap_tuning_never_raises_off_glibc(monkeypatch):
     import os
     import sys
 
-    import inspect_cli.prior as prior_mod
+    from inspect_cli.prior.heap import keep_heap
 
     def fresh():
-        monkeypatch.setattr(prior_mod, "_HEAP_TUNED", None)
-        return prior_mod._keep_heap()
+        keep_heap.cache_clear()
+        return keep_heap()
 
     monkeypatch.setenv("INSPECT_NO_MALLOPT", "1")
     assert fresh() is False
@@ -209,6 +210,7 @@ def test_heap_tuning_never_raises_off_glibc(monkeypatch):
     # Whatever happened above, fusion still works (the guard only decides about a speed hint).
     emap, stats = fuse(np.array([[0.5, 0.5, 1.0], [0.5, 0.5, 1.0]]), 1e-4, 0.0, Grid(0, 0, 1, 1, 1))
     assert stats.points_used == 2 and emap.mean_m[0, 0] == pytest.approx(1.0)
+    keep_heap.cache_clear()  # later fusions in this process ask glibc again, with the real platform
 
 
 # --------------------------------------------------------------------------------------------
@@ -472,7 +474,10 @@ def test_run_checks_the_output_before_any_work(tmp_path):
 
 
 def test_run_writes_tif_and_npz_together_or_neither(plane_site, tmp_path, monkeypatch):
-    import inspect_cli.prior as prior_mod
+    import importlib
+
+    # The module, not the function of the same name that inspect_cli.prior exports.
+    prior_mod = importlib.import_module("inspect_cli.prior.run")
 
     root, info = plane_site
     real = prior_mod.write_dem
@@ -555,7 +560,7 @@ def test_cli_prior_has_every_flag_its_errors_name():
     import typer.main
 
     from inspect_cli.cli.main import app
-    from inspect_cli.prior import _FLAG_FIELD
+    from inspect_cli.prior.config import _FLAG_FIELD
 
     cmd = typer.main.get_command(app).commands["prior"]
     params = {opt: p for p in cmd.params for opt in p.opts}
@@ -716,8 +721,6 @@ def test_run_scans_csv_with_missing_joint_value(tmp_path):
 
 
 def test_despike_clears_spikes_and_single_point_cells_but_not_a_45_degree_slope():
-    from inspect_cli.prior import despike
-
     g = Grid(0.0, 0.0, 0.1, 40, 30)
     X, Y = g.centers()
     m = ElevationMap.empty(g)
@@ -737,8 +740,6 @@ def test_despike_clears_spikes_and_single_point_cells_but_not_a_45_degree_slope(
 def test_despike_judges_edge_cells_on_a_wider_window_and_clears_lonely_dust():
     """Cells at the map's edge or beside a gap have few 5x5 neighbours: a 9x9 window judges them, and a
     cell with no three observed neighbours even there needs twice ``min_count`` returns to stay."""
-    from inspect_cli.prior import despike
-
     g = Grid(0.0, 0.0, 0.1, 40, 30)
     m = ElevationMap.empty(g)
     m.mean_m[:] = 0.5
@@ -769,8 +770,6 @@ def test_despike_judges_edge_cells_on_a_wider_window_and_clears_lonely_dust():
 def test_despike_ignores_single_return_neighbours():
     """A layer of single-return dust cells must not carry the median: a two-return dust cell inside it is
     still a spike against the trusted ground around it."""
-    from inspect_cli.prior import despike
-
     g = Grid(0.0, 0.0, 0.1, 20, 20)
     m = ElevationMap.empty(g)
     m.mean_m[:] = 0.2

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from ..errors import ParameterError
 from ._common import app, cli_errors, emit
 
 
@@ -51,7 +52,7 @@ def prior(
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object on stdout."),
 ) -> None:
     """Fuse the site's LiDAR scans into a 2.5D elevation map: bands elevation, sigma, count, filled."""
-    from ..prior import PriorConfig, parse_despike, parse_roi, run
+    from ..prior import PriorConfig, run
     from ..rig import load_rig
     from ..site import load_site
 
@@ -62,3 +63,26 @@ def prior(
     cfg = PriorConfig(**opts, roi=parse_roi(roi), despike_m=parse_despike(despike))
     r = run(s, load_rig(rig or s.rig_path), cfg, out)
     emit(r.summary(), as_json, f"prior {out}")
+
+
+def parse_roi(text: str | None) -> tuple[float, float, float, float] | None:
+    """``--roi "xmin,xmax,ymin,ymax"`` (metres, vehicle frame) to a tuple; None stays None."""
+    if text is None or not str(text).strip():
+        return None
+    try:
+        v = tuple(float(p) for p in str(text).split(","))
+    except ValueError as err:
+        raise ParameterError(f"--roi {text!r}: expected four numbers xmin,xmax,ymin,ymax") from err
+    if len(v) != 4 or not (v[0] < v[1] and v[2] < v[3]):
+        raise ParameterError(f"--roi {text!r}: expected xmin,xmax,ymin,ymax with min < max")
+    return v
+
+
+def parse_despike(text: str | float | None) -> float | None:
+    """``--despike``: metres, or ``none`` (also an empty value) to keep every cell."""
+    if text is None or str(text).strip().lower() in ("", "none"):
+        return None
+    try:
+        return float(text)
+    except ValueError as err:
+        raise ParameterError(f"--despike {text!r}: expected metres (e.g. 0.3) or none") from err
