@@ -14,7 +14,15 @@ class InputDataError(InspectError, ValueError):
 
 
 class ParameterError(InspectError, ValueError):
-    """A command-line option or config value is out of range or inconsistent."""
+    """A command-line option or config value is out of range or inconsistent.
+
+    ``parameter`` names the config field or argument at fault (None: none in particular), so that a
+    command can name its own flag for it; library messages name parameters, never flags.
+    """
+
+    def __init__(self, message: str = "", parameter: str | None = None) -> None:
+        super().__init__(message)
+        self.parameter = parameter
 
 
 class SchemaError(InputDataError):
