@@ -167,12 +167,17 @@ def test_fill_is_linear_inside_the_hull_and_flagged():
 
 
 def test_config_and_roi_validation():
-    with pytest.raises(ParameterError, match="--cell"):
+    with pytest.raises(ParameterError, match=r"PriorConfig\.cell_size_m: 0\.0 is out of range") as err:
         fuse(np.zeros((1, 3)), 1e-3, 0.0, Grid(0, 0, 1, 1, 1), PriorConfig(cell_size_m=0.0))
+    assert err.value.parameter == "cell_size_m"
     with pytest.raises(ParameterError, match="--roi"):
         parse_roi("1,0,0,1")
-    with pytest.raises(ParameterError, match="--fill"):
+    with pytest.raises(ParameterError, match=r"PriorConfig\.fill") as err:
         PriorConfig(fill="poisson").validate()
+    assert err.value.parameter == "fill"
+    with pytest.raises(ParameterError, match="too many") as err:
+        PriorConfig(cell_size_m=0.001).validate()
+    assert err.value.parameter == "roi"
     assert parse_roi("0,10,-5,5") == (0.0, 10.0, -5.0, 5.0) and parse_roi(None) is None
 
 
@@ -421,7 +426,7 @@ def test_run_bad_inputs(tmp_path):
 
     root2 = tmp_path / "s2"
     make_plane_site(root2, scans=2)
-    with pytest.raises(InputDataError, match="--roi"):
+    with pytest.raises(InputDataError, match=r"PriorConfig\.roi"):
         run(root2, rig, PriorConfig(roi=(100.0, 110.0, 100.0, 110.0)), tmp_path / "y.tif")
     assert not (tmp_path / "y.tif").exists()
 
@@ -450,7 +455,7 @@ def test_run_rejects_a_rig_without_range_noise(tmp_path, sigma):
     # --range-sigma overrides the rig's value, so the same rig then works.
     r = run(root, bad, PriorConfig(range_sigma_m=0.03, fill="none"), None)
     assert np.isfinite(r.map.elevation()).any()
-    with pytest.raises(ParameterError, match="--range-sigma"):
+    with pytest.raises(ParameterError, match=r"PriorConfig\.range_sigma_m"):
         run(root, bad, PriorConfig(range_sigma_m=float("inf")), None)
 
 
@@ -466,7 +471,7 @@ def test_run_never_writes_an_all_nan_map(tmp_path):
 
 def test_run_checks_the_output_before_any_work(tmp_path):
     # The scans.csv does not even exist: the -o error must come first, not after the fusion.
-    with pytest.raises(ParameterError, match="-o .*must end with .tif or .npz"):
+    with pytest.raises(ParameterError, match="out_path .*must end with .tif or .npz"):
         run(tmp_path / "nothing" / "scans.csv", nominal_rig(), PriorConfig(), tmp_path / "p.png")
     (tmp_path / "d.npz").mkdir()
     with pytest.raises(ParameterError, match="is a folder"):
@@ -553,24 +558,64 @@ def test_cli_prior(plane_site, tmp_path):
     assert res.exit_code == 1 and "--roi" in res.output
 
 
-def test_cli_prior_has_every_flag_its_errors_name():
-    """Each flag a PriorConfig error message names exists on `inspect prior`, with the config's default."""
+def test_cli_prior_has_a_flag_for_every_field_the_library_names():
+    """Every PriorConfig field has a flag on `inspect prior` with the config's default, and every
+    ``PriorConfig.<name>`` the library's messages mention is a field (so the CLI can name its flag)."""
     import dataclasses
+    import re
 
     import typer.main
 
+    import inspect_cli.prior
     from inspect_cli.cli.main import app
-    from inspect_cli.prior.config import _FLAG_FIELD
+    from inspect_cli.cli.prior import FLAG_OF_FIELD
 
     cmd = typer.main.get_command(app).commands["prior"]
     params = {opt: p for p in cmd.params for opt in p.opts}
     defaults = {f.name: f.default for f in dataclasses.fields(PriorConfig)}
-    flags = {**_FLAG_FIELD, "--range-sigma": "range_sigma_m", "--despike": "despike_m", "--fill": "fill"}
-    for flag, name in flags.items():
+    assert set(FLAG_OF_FIELD) == set(defaults)
+    for name, flag in FLAG_OF_FIELD.items():
         assert flag in params, flag
         default = params[flag].default
-        assert (float(default) if name == "despike_m" else default) == defaults[name], flag
-    assert "--roi" in params
+        if name == "despike_m":
+            default = float(default)
+        elif name == "roi":
+            default = None  # parsed from text: empty is the config's None
+        assert default == defaults[name], flag
+    named = set()
+    for f in Path(inspect_cli.prior.__file__).parent.glob("*.py"):
+        named |= set(re.findall(r"PriorConfig\.(\w+)", f.read_text()))
+    assert named and named <= set(defaults), named - set(defaults)
+
+
+def test_cli_prior_errors_and_warnings_name_flags_not_fields(plane_site, tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from inspect_cli.cli.main import app
+
+    root, _ = plane_site
+    runner = CliRunner()
+    res = runner.invoke(app, ["prior", str(root), "-o", str(tmp_path / "p.png")])
+    assert res.exit_code == 1 and "-o " in res.output and "must end with .tif or .npz" in res.output
+    assert "out_path" not in res.output
+    res = runner.invoke(app, ["prior", str(root), "-o", str(tmp_path / "p.npz"), "--cell", "0"])
+    assert res.exit_code == 1 and "--cell: 0.0 is out of range" in res.output
+    res = runner.invoke(app, ["prior", str(root), "-o", str(tmp_path / "p.npz"), "--cell", "0.001"])
+    assert res.exit_code == 1 and "enlarge --cell or shrink --roi" in res.output
+    # No scan reaches this ROI: a warning, then the error, both naming --roi.
+    far = ["-o", str(tmp_path / "p.npz"), "--roi", "100,110,100,110"]
+    res = runner.invoke(app, ["prior", str(root), *far])
+    assert res.exit_code == 1 and "check --roi (100.0, 110.0, 100.0, 110.0)" in res.output
+    assert "(see --roi)" in res.output and "PriorConfig" not in res.output and "Traceback" not in res.output
+    # A ROI that holds part of the data: the warning reaches the JSON summary in flags too.
+    res = runner.invoke(
+        app, ["-q", "prior", str(root), "-o", str(tmp_path / "p.npz"), "--roi", "2,4,-6,-5", "--json"]
+    )
+    assert res.exit_code == 0, res.output
+    warnings = json.loads(res.stdout)["warnings"]
+    assert any("(see --roi)" in w for w in warnings) and not any("PriorConfig" in w for w in warnings)
 
 
 def test_cli_prior_filter_options(plane_site, tmp_path):

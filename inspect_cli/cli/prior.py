@@ -2,12 +2,35 @@
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import re
+from collections.abc import Iterator
 from pathlib import Path
 
 import typer
 
-from ..errors import ParameterError
+from ..errors import InspectError, ParameterError
 from ._common import app, cli_errors, emit
+
+FLAG_OF_FIELD = {
+    "cell_size_m": "--cell",
+    "Q_u_m2": "--q-u",
+    "Q_w_m2_per_s": "--q-w",
+    "C_per_m2": "--c",
+    "window_s": "--window",
+    "gate": "--gate",
+    "gate_inflate": "--gate-inflate",
+    "roi": "--roi",
+    "range_sigma_m": "--range-sigma",
+    "fill": "--fill",
+    "fill_slope": "--fill-slope",
+    "despike_m": "--despike",
+    "min_count": "--min-count",
+    "body_margin_m": "--body-margin",
+    "min_range_m": "--min-range",
+}
+"""The flag of every PriorConfig field."""
 
 
 @app.command()
@@ -61,8 +84,39 @@ def prior(
     opts |= dict(range_sigma_m=range_sigma, fill=fill, body_margin_m=body_margin, fill_slope=fill_slope)
     opts |= dict(gate_inflate=gate_inflate, min_count=min_count, min_range_m=min_range)
     cfg = PriorConfig(**opts, roi=parse_roi(roi), despike_m=parse_despike(despike))
-    r = run(s, load_rig(rig or s.rig_path), cfg, out)
-    emit(r.summary(), as_json, f"prior {out}")
+    with library_words_as_flags():
+        r = run(s, load_rig(rig or s.rig_path), cfg, out)
+    summary = r.summary()
+    summary["warnings"] = [as_flags(w) for w in summary["warnings"]]
+    emit(summary, as_json, f"prior {out}")
+
+
+def as_flags(text: str) -> str:
+    """``text`` of the prior library with every ``PriorConfig.<field>`` named by its flag."""
+    return re.sub(r"PriorConfig\.(\w+)", lambda m: FLAG_OF_FIELD.get(m[1], m[0]), text)
+
+
+class _AsFlags(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        record.msg, record.args = as_flags(record.getMessage()), None
+        return True
+
+
+@contextlib.contextmanager
+def library_words_as_flags() -> Iterator[None]:
+    """Within: the prior library's errors and log lines name this command's flags, not its parameters."""
+    logger, flt = logging.getLogger("inspect_cli.prior"), _AsFlags()
+    logger.addFilter(flt)
+    try:
+        yield
+    except InspectError as err:
+        text = as_flags(str(err))
+        if isinstance(err, ParameterError) and err.parameter == "out_path":
+            text = re.sub(r"^out_path\b", "-o", text)
+        err.args = (text,)
+        raise
+    finally:
+        logger.removeFilter(flt)
 
 
 def parse_roi(text: str | None) -> tuple[float, float, float, float] | None:

@@ -57,53 +57,44 @@ class PriorConfig:
     """Returns closer than this to the sensor are invalid (drivers write zeros for no return); counted as ``nan``."""
 
     def validate(self) -> PriorConfig:
-        """Raise ParameterError naming the option when a value is out of range."""
+        """Raise ParameterError when a value is out of range; it names the field (``PriorConfig.<field>``)."""
         checks = {
-            "--cell": self.cell_size_m > 0,
-            "--q-u": self.Q_u_m2 > 0,
-            "--q-w": self.Q_w_m2_per_s >= 0,
-            "--c": self.C_per_m2 >= 0,
-            "--window": self.window_s > 0,
-            "--gate": self.gate > 0,
-            "--gate-inflate": self.gate_inflate >= 0,
-            "--fill-slope": self.fill_slope >= 0,
-            "--min-range": self.min_range_m >= 0,
-            "--body-margin": self.body_margin_m >= 0,
-            "--min-count": self.min_count >= 1,
+            "cell_size_m": self.cell_size_m > 0,
+            "Q_u_m2": self.Q_u_m2 > 0,
+            "Q_w_m2_per_s": self.Q_w_m2_per_s >= 0,
+            "C_per_m2": self.C_per_m2 >= 0,
+            "window_s": self.window_s > 0,
+            "gate": self.gate > 0,
+            "gate_inflate": self.gate_inflate >= 0,
+            "fill_slope": self.fill_slope >= 0,
+            "min_range_m": self.min_range_m >= 0,
+            "body_margin_m": self.body_margin_m >= 0,
+            "min_count": self.min_count >= 1,
         }
-        for flag, ok in checks.items():
-            value = getattr(self, _FLAG_FIELD[flag])
+        for name, ok in checks.items():
+            value = getattr(self, name)
             if not ok or not math.isfinite(float(value)):
-                raise ParameterError(f"{flag}: {value!r} is out of range")
+                raise _out_of_range(name, f"{value!r} is out of range")
         roi = self.roi if self.roi is not None else DEFAULT_ROI
         if len(roi) != 4 or not (roi[0] < roi[1] and roi[2] < roi[3]):
-            raise ParameterError(f"--roi: expected xmin,xmax,ymin,ymax with min < max, got {self.roi!r}")
+            raise _out_of_range("roi", f"expected xmin,xmax,ymin,ymax with min < max, got {self.roi!r}")
         if self.range_sigma_m is not None and not (
             math.isfinite(self.range_sigma_m) and self.range_sigma_m > 0
         ):
-            raise ParameterError(f"--range-sigma: {self.range_sigma_m!r} must be finite and > 0")
+            raise _out_of_range("range_sigma_m", f"{self.range_sigma_m!r} must be finite and > 0")
         if self.despike_m is not None and not self.despike_m > 0:
-            raise ParameterError(f"--despike: {self.despike_m!r} must be > 0 (or none)")
+            raise _out_of_range("despike_m", f"{self.despike_m!r} must be > 0 (or none)")
         if self.fill not in ("linear", "none"):
-            raise ParameterError(f"--fill: {self.fill!r} is not one of linear, none")
+            raise _out_of_range("fill", f"{self.fill!r} is not one of linear, none")
         cells = (roi[1] - roi[0]) * (roi[3] - roi[2]) / self.cell_size_m**2
         if cells > 5e7:
             raise ParameterError(
-                f"--roi/--cell: {cells:.3g} cells is too many (at most 5e7); enlarge --cell or shrink --roi"
+                f"PriorConfig.roi/PriorConfig.cell_size_m: {cells:.3g} cells is too many (at most 5e7); "
+                "enlarge PriorConfig.cell_size_m or shrink PriorConfig.roi",
+                parameter="roi",
             )
         return self
 
 
-_FLAG_FIELD = {
-    "--cell": "cell_size_m",
-    "--q-u": "Q_u_m2",
-    "--q-w": "Q_w_m2_per_s",
-    "--c": "C_per_m2",
-    "--window": "window_s",
-    "--gate": "gate",
-    "--gate-inflate": "gate_inflate",
-    "--fill-slope": "fill_slope",
-    "--min-range": "min_range_m",
-    "--body-margin": "body_margin_m",
-    "--min-count": "min_count",
-}
+def _out_of_range(name: str, detail: str) -> ParameterError:
+    return ParameterError(f"PriorConfig.{name}: {detail}", parameter=name)

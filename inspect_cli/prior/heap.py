@@ -7,7 +7,7 @@ import logging
 import os
 import sys
 
-log = logging.getLogger(__name__)
+log = logging.getLogger(__package__)  # inspect_cli.prior, as before the package was split
 
 
 @functools.cache

@@ -27,7 +27,7 @@ from .fusion import MapFilter, window_index
 from .result import PriorResult
 from .scans import SENSORS, plan_scans, prepare_scan
 
-log = logging.getLogger(__name__)
+log = logging.getLogger(__package__)  # inspect_cli.prior, as before the package was split
 
 
 def run(
@@ -62,7 +62,7 @@ def run(
     """
     tic = time.perf_counter()
     config.validate()
-    outputs = _output_paths(out_path)  # a bad -o fails before any work
+    outputs = _output_paths(out_path)  # a bad out_path fails before any work
     ctx = _context(site_or_scans, rig, config)
     fused = _fuse_scans(ctx)
     warnings = _check_fused(ctx, fused)
@@ -168,7 +168,7 @@ def _lidar_noise(rig: Rig, config: PriorConfig, sensors: set[str]) -> tuple[dict
         lid = rig.lidars.get(s)
         if lid is None and config.range_sigma_m is None:
             raise InputDataError(
-                f"rig '{rig.name}' has no lidars.{s} entry (add it to rig.yaml or pass --range-sigma)"
+                f"rig '{rig.name}' has no lidars.{s} entry (add it to rig.yaml or pass PriorConfig.range_sigma_m)"
             )
         if config.range_sigma_m is None:
             sigma = float(lid.range_sigma_m)
@@ -176,7 +176,7 @@ def _lidar_noise(rig: Rig, config: PriorConfig, sensors: set[str]) -> tuple[dict
             if not (math.isfinite(sigma) and sigma > 0):
                 raise InputDataError(
                     f"rig '{rig.name}': lidars.{s}.range_sigma_m = {lid.range_sigma_m!r} must be finite "
-                    "and > 0 (fix rig.yaml or pass --range-sigma)"
+                    "and > 0 (fix rig.yaml or pass PriorConfig.range_sigma_m)"
                 )
         else:
             sigma = config.range_sigma_m
@@ -288,7 +288,7 @@ def _check_fused(ctx: _Context, fused: _Fused) -> list[str]:
         )
     if fused.outside:
         warnings.append(
-            f"{fused.outside} of {n_files} scans have no point inside the ROI {ctx.roi} (see --roi)"
+            f"{fused.outside} of {n_files} scans have no point inside the ROI {ctx.roi} (see PriorConfig.roi)"
         )
     for w in warnings:
         log.warning(w)
@@ -299,7 +299,7 @@ def _check_fused(ctx: _Context, fused: _Fused) -> list[str]:
     if fused.points_used == 0:
         raise InputDataError(
             f"{ctx.scans_csv}: none of {fused.points_in} points could be used (rejected: {fused.rejected}); "
-            f"check --roi {ctx.roi} and the rig"
+            f"check PriorConfig.roi {ctx.roi} and the rig"
         )
     return warnings
 
@@ -315,7 +315,7 @@ def _clean(ctx: _Context, fused: _Fused) -> tuple[ElevationMap, int]:
         # Never write an all-NaN map with exit 0 (e.g. every cell cleared for holding < min_count points).
         raise InputDataError(
             f"{ctx.scans_csv}: the fused map has no finite elevation ({fused.points_used} points used, "
-            f"{n_spikes} cells cleared by the despike / min_count step); check the rig's LiDAR noise and --roi"
+            f"{n_spikes} cells cleared by the despike / min_count step); check the rig's LiDAR noise and PriorConfig.roi"
         )
     return emap, n_spikes
 
@@ -350,17 +350,17 @@ def _roi(config: PriorConfig, site: Site | None) -> tuple[float, float, float, f
 
 
 def _output_paths(out_path: str | os.PathLike | None) -> list[Path]:
-    """Files ``run`` writes for ``-o out_path``: ``X.tif`` -> ``X.tif`` and ``X.npz``; ``X.npz`` -> itself."""
+    """Files ``run`` writes for ``out_path``: ``X.tif`` -> ``X.tif`` and ``X.npz``; ``X.npz`` -> itself."""
     if out_path is None:
         return []
     out = Path(out_path)
     suffix = out.suffix.lower()
     if suffix not in (".tif", ".tiff", ".npz"):
-        raise ParameterError(f"-o {out}: the output must end with .tif or .npz")
+        raise ParameterError(f"out_path {out}: the output must end with .tif or .npz", parameter="out_path")
     paths = [out] if suffix == ".npz" else [out, out.with_suffix(".npz")]
     for p in paths:
         if p.is_dir():
-            raise ParameterError(f"-o {out}: {p} is a folder")
+            raise ParameterError(f"out_path {out}: {p} is a folder", parameter="out_path")
     return paths
 
 
