@@ -46,6 +46,7 @@ from ..io.pcd import write_pcd
 from ..io.tables import write_table
 from ..kinematics import Joints, T_vehicle_sensor
 from ..rig import Rig
+from .poses import POSE_COLUMNS, pose_row
 from .sensors import LABEL_BOARD, LABEL_OBJECT, LABEL_TERRAIN, RayScene, box_mesh, simulate_scan
 
 log = logging.getLogger(__name__)
@@ -251,7 +252,7 @@ class BoardRenderer:
         return np.clip(np.round(img), 0, 255).astype(np.uint8)
 
 
-def _board_facing(
+def board_facing(
     T_world_cam: np.ndarray,
     target_cam: np.ndarray,
     board: Board,
@@ -374,7 +375,7 @@ def write_calibration_captures(
             np.array([[gu * cams["left"].width, gv * cams["left"].height]])
         )[0]
         target = np.array([xy[0], xy[1], 1.0]) * dist
-        T_wb = _board_facing(
+        T_wb = board_facing(
             T_v["left"], target, board, rng.uniform(10, 45), rng.uniform(0, 360), rng.uniform(-25, 25)
         )
         T_lb = invert(T_v["left"]) @ T_wb
@@ -396,8 +397,6 @@ def write_calibration_captures(
     rows, truth_rows = [], []
     n_lc = 0
     tries = 0
-    from .run import POSE_COLUMNS, _pose_row
-
     # Squares of at least 10 px so the corners are found: up to 5 m at 1280x720, ~2.7 m at 320x180.
     d_max = min(5.0, cams["left"].intrinsics[0] * board.square_m / 10.0)
     d_min = min(1.5, 0.6 * d_max)
@@ -410,7 +409,7 @@ def write_calibration_captures(
             np.array([[gu * cams["left"].width, gv * cams["left"].height]])
         )[0]
         target = np.array([xy[0], xy[1], 1.0]) * rng.uniform(d_min, d_max)
-        T_wb = _board_facing(
+        T_wb = board_facing(
             T_v["left"], target, board, rng.uniform(15, 45), rng.uniform(0, 360), rng.uniform(-15, 15)
         )
         T_lb = invert(T_v["left"]) @ T_wb
@@ -469,7 +468,7 @@ def write_calibration_captures(
                 rec["scan_lidar_cabin"],
             ]
         )
-        truth_rows.append([n_lc, *_pose_row(T_wb)])
+        truth_rows.append([n_lc, *pose_row(T_wb)])
         n_lc += 1
     if n_lc < sizes["lidar_poses"]:
         log.warning("only %d lidar_camera board poses could be placed", n_lc)
@@ -559,3 +558,6 @@ def write_calibration_captures(
         "boom_sweep_steps": len(angles),
         "calibration_boom_deg": CALIBRATION_BOOM_DEG,
     }
+
+
+_board_facing = board_facing  # the old name, for tests/test_calibrate_c2c_checks.py

@@ -17,7 +17,6 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ParameterError
-from ..geometry import make_T, transform_points
 from ..io.atomic import atomic_dir
 from ..io.dem import Dem, Grid, grid_mesh, write_dem
 from ..io.pcd import write_pcd
@@ -28,7 +27,10 @@ from ..progress import track
 from ..rig import Rig, save_rig
 from ..site import SITE_SCHEMA_VERSION, write_site_yaml
 from . import rigs
-from .scenes import SCENES, Terrain, albedo_raster, design_height, make_terrain
+from .captures import write_calibration_captures
+from .config import PRESETS, SimConfig, config_for, sensor_rig
+from .poses import POSE_COLUMNS, pose_row
+from .scenes import Terrain, albedo_raster, design_height, make_terrain
 from .sensors import (
     LABEL_BODY,
     LABEL_TERRAIN,
@@ -43,75 +45,6 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class SimConfig:
-    """What to simulate. Presets set the sizes; the noise figures are the paper's sensor errors."""
-
-    scene: str = "smooth-slope"
-    """One of SCENES."""
-    preset: str = "tiny"
-    """``tiny`` (seconds, for tests) or ``standard`` (the paper's sweep: 140 stereo frames at 1280x720)."""
-    seed: int = 0
-    frames: int = 12
-    """Stereo frames in the survey sweep."""
-    image_scale: float = 0.25
-    """Camera resolution relative to 1280x720 (the lens is the same)."""
-    terrain_cell_m: float = 0.05
-    """Spacing of the as-built mesh vertices (and of truth/asbuilt.tif)."""
-    texture_cell_m: float = 0.012
-    """Resolution of the soil texture."""
-    swing_range_deg: tuple[float, float] = (-30.0, 30.0)
-    sweep_duration_s: float = 60.0
-    boom_deg: float = rigs.BOOM_SURVEY_DEG
-    stick_deg: float = 10.0
-    """Stick held forward and up, out of the camera's view."""
-    bucket_deg: float = -100.0
-    swing_sigma_deg: float = 2.0
-    """Swing encoder error per reading (paper: 2 degree accuracy)."""
-    boom_sigma_deg: float = 0.1
-    """Boom IMU error per reading (paper: 0.1 degree)."""
-    vibration_deg: float = 0.05
-    """Amplitude of the boom's vibration about its axis during the sweep."""
-    lidar_beams: int = 16
-    lidar_azimuth: int = 512
-    lidar_scans: int = 6
-    """Revolutions written per LiDAR over the sweep (evenly spaced)."""
-    dust_fraction: float = 0.01
-    """Fraction of LiDAR returns from dust and falling soil."""
-    blur_fraction: float = 0.0
-    """Fraction of survey frames with motion blur (listed in truth/blurred_frames.csv)."""
-    noise_dn: float = 2.0
-    """Image noise, 1-sigma in 8-bit grey levels."""
-    calibration: bool = True
-    """Also render the calibration captures."""
-
-
-PRESETS = {
-    "tiny": {},
-    "standard": dict(
-        frames=140,
-        image_scale=1.0,
-        terrain_cell_m=0.02,
-        texture_cell_m=0.003,
-        lidar_beams=64,
-        lidar_azimuth=1024,
-        lidar_scans=60,
-    ),
-}
-
-
-def config_for(scene: str, preset: str, seed: int, **overrides) -> SimConfig:
-    if preset not in PRESETS:
-        raise ParameterError(f"unknown preset '{preset}' for --preset (choose tiny or standard)")
-    if scene not in SCENES:
-        raise ParameterError(f"unknown scene '{scene}' for --scene (choose one of: {', '.join(SCENES)})")
-    for flag in ("blur_fraction", "dust_fraction"):
-        v = overrides.get(flag, 0.0)
-        if not 0.0 <= v <= 1.0:  # also false for NaN
-            raise ParameterError(f"--{flag.replace('_', '-')} must be a fraction in [0, 1], got {v}")
-    return SimConfig(scene=scene, preset=preset, seed=seed, **{**PRESETS[preset], **overrides})
-
-
-@dataclass(frozen=True)
 class SimResult:
     root: Path
     frames: int
@@ -119,15 +52,6 @@ class SimResult:
     lidar_points: int
     roi_area_m2: float
     seconds: float
-
-
-def _sensor_rig(rig: Rig, cfg: SimConfig) -> Rig:
-    lidars = {
-        n: replace(lid, beams=cfg.lidar_beams, azimuth_samples=cfg.lidar_azimuth)
-        for n, lid in rig.lidars.items()
-    }
-    out = replace(rig, lidars=lidars)
-    return rigs.scaled_rig(out, cfg.image_scale) if cfg.image_scale != 1.0 else out
 
 
 def _sweep_joints(cfg: SimConfig, t_s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -168,16 +92,6 @@ def _body_meshes(rig: Rig, j: Joints, k: int) -> list[tuple[np.ndarray, np.ndarr
     ]
 
 
-def _pose_row(T: np.ndarray) -> list[float]:
-    from scipy.spatial.transform import Rotation
-
-    q = Rotation.from_matrix(T[:3, :3]).as_quat()  # x y z w
-    return [float(v) for v in (*T[:3, 3], q[3], q[0], q[1], q[2])]
-
-
-POSE_COLUMNS = ("tx_m", "ty_m", "tz_m", "qw", "qx", "qy", "qz")
-
-
 def simulate(out: str | Path, cfg: SimConfig, force: bool = False) -> SimResult:
     """Simulate a site into folder ``out`` (written atomically: a failure leaves nothing behind)."""
     t0 = time.perf_counter()
@@ -185,8 +99,8 @@ def simulate(out: str | Path, cfg: SimConfig, force: bool = False) -> SimResult:
     if out.exists() and not force:
         raise ParameterError(f"output folder exists: {out} (pass --force to replace it)")
     rng = np.random.default_rng(cfg.seed)
-    rig_true = _sensor_rig(rigs.true_rig(rng), cfg)
-    rig_nom = _sensor_rig(rigs.nominal_rig(), cfg)
+    rig_true = sensor_rig(rigs.true_rig(rng), cfg)
+    rig_nom = sensor_rig(rigs.nominal_rig(), cfg)
     terrain = make_terrain(cfg.scene, cfg.terrain_cell_m, rng)
     tex_grid, tex = albedo_raster(terrain, cfg.texture_cell_m, rng)
 
@@ -240,7 +154,7 @@ def simulate(out: str | Path, cfg: SimConfig, force: bool = False) -> SimResult:
                 names[cam] = f"{cam}/{k:06d}.png"
                 cv2.imwrite(str(root / "survey" / names[cam]), img)
             rows.append([k, float(t_s[k]), *map(float, read_deg[k]), names["left"], names["right"]])
-            pose_rows.append([k, *_pose_row(T_v_left[k]), *_pose_row(T_v_right[k])])
+            pose_rows.append([k, *pose_row(T_v_left[k]), *pose_row(T_v_right[k])])
         write_table(root / "survey" / "frames.csv", FRAME_COLUMNS, rows)
         write_table(
             root / "truth" / "poses.csv",
@@ -311,7 +225,7 @@ def simulate(out: str | Path, cfg: SimConfig, force: bool = False) -> SimResult:
         save_rig(rig_nom, root / "rig.yaml")
 
         if cfg.calibration:
-            _calibration_captures(root, rig_true, cfg, rng)
+            write_calibration_captures(root, rig_true, cfg.preset, rng)
 
         x0, x1, y0, y1 = terrain.roi
         write_site_yaml(
@@ -368,13 +282,7 @@ def _write_roi_mesh(path: Path, terrain: Terrain) -> None:
         o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, compressed=False, print_progress=False)
 
 
-def _calibration_captures(root: Path, rig_true: Rig, cfg: SimConfig, rng: np.random.Generator) -> None:
-    try:
-        from .captures import write_calibration_captures
-    except ImportError:  # the calibration capture synthesis lands with the calibration stage
-        log.warning("calibration captures are not simulated yet (inspect_cli/simulate/captures.py missing)")
-        return
-    write_calibration_captures(root, rig_true, cfg.preset, rng)
+__all__ = ["PRESETS", "SimConfig", "SimResult", "config_for", "sensor_rig", "simulate"]
 
-
-__all__ = ["SimConfig", "SimResult", "simulate", "config_for", "PRESETS", "make_T", "transform_points"]
+# The old name, for tests/test_calibrate_sim.py, tests/test_calibrate_c2c_checks.py, bench_calibration.py.
+_sensor_rig = sensor_rig
