@@ -185,9 +185,38 @@ def test_cli_simulate_help_and_bad_scene(tmp_path):
     assert not (tmp_path / "x").exists()
     r = CliRunner().invoke(app, ["simulate", str(tmp_path / "x"), "--blur-fraction", "2"])
     assert r.exit_code == 1 and "--blur-fraction" in r.output
+    r = CliRunner().invoke(app, ["simulate", str(tmp_path / "x"), "--preset", "huge"])
+    assert r.exit_code == 1 and "--preset: unknown preset 'huge'" in r.output
     (tmp_path / "file").write_text("")
     r = CliRunner().invoke(app, ["simulate", str(tmp_path / "file" / "site")])
     assert r.exit_code == 1 and "is a file" in r.output and "Traceback" not in r.output
+    (tmp_path / "there").mkdir()
+    r = CliRunner().invoke(app, ["simulate", str(tmp_path / "there")])
+    assert r.exit_code == 1 and "(pass --force to replace it)" in r.output
+
+
+def test_simulator_errors_name_parameters_and_the_cli_has_their_flags(tmp_path):
+    import typer.main
+
+    from inspect_cli.cli.main import app
+    from inspect_cli.cli.simulate import FLAG_OF_PARAMETER
+    from inspect_cli.errors import ParameterError
+
+    for args, kwargs, parameter in (
+        (("moon", "tiny", 0), {}, "scene"),
+        (("flat", "huge", 0), {}, "preset"),
+        (("flat", "tiny", 0), {"blur_fraction": 1.5}, "blur_fraction"),
+        (("flat", "tiny", 0), {"dust_fraction": float("nan")}, "dust_fraction"),
+    ):
+        with pytest.raises(ParameterError, match=rf"SimConfig\.{parameter}\b") as err:
+            config_for(*args, **kwargs)
+        assert err.value.parameter == parameter and "--" not in str(err.value)
+    (tmp_path / "there").mkdir()
+    with pytest.raises(ParameterError, match=r"force=True") as err:
+        simulate(tmp_path / "there", config_for("flat", "tiny", 0))
+    assert err.value.parameter == "force"
+    params = {opt for p in typer.main.get_command(app).commands["simulate"].params for opt in p.opts}
+    assert set(FLAG_OF_PARAMETER.values()) <= params
 
 
 def test_committed_sample_site_is_valid_and_current():
@@ -201,4 +230,6 @@ def test_committed_sample_site_is_valid_and_current():
     load_rig(site.rig_path, require=("left", "right", "T_boom_left", "T_right_left"))
     cfg = asdict(config_for("smooth-slope", "tiny", 0))
     stored = site.meta["simulated"]
-    assert {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.items()} == {k: stored[k] for k in cfg}
+    assert {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.items()} == {
+        k: stored[k] for k in cfg
+    }

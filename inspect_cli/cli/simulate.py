@@ -2,11 +2,23 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 
 import typer
 
+from ..errors import ParameterError
 from ._common import app, cli_errors, emit, err_console
+
+FLAG_OF_PARAMETER = {
+    "SimConfig.scene": "--scene",
+    "SimConfig.preset": "--preset",
+    "SimConfig.blur_fraction": "--blur-fraction",
+    "SimConfig.dust_fraction": "--dust-fraction",
+    "force=True": "--force",
+}
+"""How the simulator's messages name a parameter -> the flag of `inspect simulate` that sets it."""
 
 
 @app.command()
@@ -26,8 +38,9 @@ def simulate(
     """Simulate a site with ground truth: rendered stereo sweep, LiDAR scans, calibration captures, design."""
     from ..simulate.run import config_for, simulate
 
-    cfg = config_for(scene, preset, seed, blur_fraction=blur_fraction, dust_fraction=dust_fraction)
-    r = simulate(out, cfg, force=force)
+    with _parameters_as_flags():
+        cfg = config_for(scene, preset, seed, blur_fraction=blur_fraction, dust_fraction=dust_fraction)
+        r = simulate(out, cfg, force=force)
     emit(
         {
             "site": str(r.root),
@@ -42,6 +55,19 @@ def simulate(
     )
 
 
+@contextlib.contextmanager
+def _parameters_as_flags() -> Iterator[None]:
+    """Within: a ParameterError of the simulator names the flags of these commands, not its parameters."""
+    try:
+        yield
+    except ParameterError as err:
+        text = str(err)
+        for word, flag in FLAG_OF_PARAMETER.items():
+            text = text.replace(word, flag)
+        err.args = (text,)
+        raise
+
+
 @app.command()
 @cli_errors
 def demo(
@@ -53,6 +79,7 @@ def demo(
     """Simulate a tiny site and run every stage on it, ending with the path of what it produced."""
     from ..pipeline import run_demo
 
-    r = run_demo(out, scene, seed, force=True)
+    with _parameters_as_flags():
+        r = run_demo(out, scene, seed, force=True)
     emit({"out": str(r.root), **{f"{k}_s": v for k, v in r.seconds.items()}, **r.outputs}, json_out, "demo")
     err_console.print(f"[bold green]done:[/] {r.outputs.get('report', r.root)}")

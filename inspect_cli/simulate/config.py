@@ -68,14 +68,26 @@ PRESETS = {
 
 
 def config_for(scene: str, preset: str, seed: int, **overrides) -> SimConfig:
+    """The ``SimConfig`` of ``preset`` for ``scene`` and ``seed``, with ``overrides`` of its fields.
+
+    Raises
+    ------
+    ParameterError
+        Unknown scene or preset, or a ``blur_fraction`` / ``dust_fraction`` outside [0, 1]; it names the field.
+    """
     if preset not in PRESETS:
-        raise ParameterError(f"unknown preset '{preset}' for --preset (choose tiny or standard)")
+        raise ParameterError(
+            f"SimConfig.preset: unknown preset '{preset}' (choose tiny or standard)", parameter="preset"
+        )
     if scene not in SCENES:
-        raise ParameterError(f"unknown scene '{scene}' for --scene (choose one of: {', '.join(SCENES)})")
-    for flag in ("blur_fraction", "dust_fraction"):
-        v = overrides.get(flag, 0.0)
+        raise ParameterError(
+            f"SimConfig.scene: unknown scene '{scene}' (choose one of: {', '.join(SCENES)})",
+            parameter="scene",
+        )
+    for name in ("blur_fraction", "dust_fraction"):
+        v = overrides.get(name, 0.0)
         if not 0.0 <= v <= 1.0:  # also false for NaN
-            raise ParameterError(f"--{flag.replace('_', '-')} must be a fraction in [0, 1], got {v}")
+            raise ParameterError(f"SimConfig.{name} must be a fraction in [0, 1], got {v}", parameter=name)
     return SimConfig(scene=scene, preset=preset, seed=seed, **{**PRESETS[preset], **overrides})
 
 

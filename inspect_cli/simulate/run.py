@@ -97,7 +97,9 @@ def simulate(out: str | Path, cfg: SimConfig, force: bool = False) -> SimResult:
     t0 = time.perf_counter()
     out = Path(out)
     if out.exists() and not force:
-        raise ParameterError(f"output folder exists: {out} (pass --force to replace it)")
+        raise ParameterError(
+            f"output folder exists: {out} (pass force=True to replace it)", parameter="force"
+        )
     rng = np.random.default_rng(cfg.seed)
     rig_true = sensor_rig(rigs.true_rig(rng), cfg)
     rig_nom = sensor_rig(rigs.nominal_rig(), cfg)

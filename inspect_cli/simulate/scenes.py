@@ -48,7 +48,9 @@ def _softramp(x: np.ndarray, x0: float, x1: float, h: float, r: float = 0.15) ->
 def design_height(scene: str, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Design elevation of ``scene`` at points (any shape)."""
     if scene not in SCENES:
-        raise ParameterError(f"unknown scene '{scene}' (choose one of: {', '.join(SCENES)}) for --scene")
+        raise ParameterError(
+            f"unknown scene '{scene}' (choose one of: {', '.join(SCENES)})", parameter="scene"
+        )
     if scene == "flat":
         return np.zeros_like(x)
     if scene in ("smooth-slope", "crater-slope", "uneven-slope"):
