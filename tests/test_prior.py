@@ -658,7 +658,8 @@ def test_cli_prior_filter_options(plane_site, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def tiny_site(tmp_path_factory):
+def tiny_site_no_calibration(tmp_path_factory):
+    """A tiny simulated site (smooth-slope, seed 0) without calibration captures: the prior needs none."""
     from inspect_cli.simulate.run import config_for, simulate
 
     root = tmp_path_factory.mktemp("prior") / "tiny"
@@ -667,12 +668,13 @@ def tiny_site(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_tiny_simulated_site_against_truth(tiny_site):
+def test_tiny_simulated_site_against_truth(tiny_site_no_calibration):
     from inspect_cli.rig import load_rig
 
-    r = run(tiny_site, load_rig(tiny_site / "truth" / "rig.yaml"), PriorConfig(), tiny_site / "prior.tif")
-    truth = read_dem(tiny_site / "truth" / "asbuilt.tif")
-    dem = read_dem(tiny_site / "prior.tif")
+    site = tiny_site_no_calibration
+    r = run(site, load_rig(site / "truth" / "rig.yaml"), PriorConfig(), site / "prior.tif")
+    truth = read_dem(site / "truth" / "asbuilt.tif")
+    dem = read_dem(site / "prior.tif")
     X, Y = dem.grid.centers()
     zt = truth.grid.sample(truth.elevation, X, Y)
     obs = (dem.bands["count"] > 0) & np.isfinite(zt)
