@@ -7,7 +7,7 @@ import logging
 import math
 import os
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +24,8 @@ from .cleanup import despike, fill_gaps
 from .config import DEFAULT_ROI, PriorConfig
 from .elevation_map import ElevationMap
 from .fusion import MapFilter, window_index
-from .result import PriorResult
-from .scans import SENSORS, plan_scans, prepare_scan
+from .result import REJECT_REASONS, PriorResult
+from .scans import SENSORS, ScanPlan, plan_scans, prepare_scan
 
 log = logging.getLogger(__package__)  # inspect_cli.prior, as before the package was split
 
@@ -114,6 +114,7 @@ class _Context:
     crs: str | None
     """The site's CRS; None: the map is in the vehicle frame."""
     T_map_vehicle: np.ndarray
+    """The map frame from the vehicle frame: the site's ``T_site_vehicle`` with a CRS, else identity."""
     roi: tuple[float, float, float, float]
     """ROI used, vehicle frame."""
     grid: Grid
@@ -121,30 +122,11 @@ class _Context:
 
 
 def _context(site_or_scans: Site | str | os.PathLike, rig: Rig, config: PriorConfig) -> _Context:
-    """The scans and the map frame, checked: every error about the inputs comes from here."""
-    scans_csv, site = _resolve(site_or_scans)
-    table = read_scans(scans_csv)
-    lidar_dir = scans_csv.parent
-    if len(table) == 0:
-        raise InputDataError(f"{scans_csv}: no scans listed")
+    """The scans, the LiDARs' noise and the map's frame and grid, checked: every error about the inputs."""
+    scans_csv, site, table, files = _scan_table(site_or_scans)
     sensors = list(table["sensor"])
-    unknown = sorted(set(sensors) - set(SENSORS))
-    if unknown:
-        raise InputDataError(f"{scans_csv}: unknown sensor(s) {unknown} (expected {', '.join(SENSORS)})")
-    files = [lidar_dir / f for f in table["file"]]
-    missing = [str(f) for f in files if not f.is_file()]
-    if missing:
-        more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
-        raise InputDataError(f"{scans_csv}: point cloud {missing[0]} is missing{more}")
     var_m2, offset_m = _lidar_noise(rig, config, set(sensors))
-    crs = site.crs if site is not None else None
-    T_map_vehicle = np.eye(4)
-    if crs:
-        T_map_vehicle = np.asarray(site.T_site_vehicle, float)
-        if abs(T_map_vehicle[2, 2] - 1.0) > 1e-6:
-            raise InputDataError(
-                f"{site.root / 'site.yaml'}: T_site_vehicle tilts the vertical; a 2.5D map needs a rotation about z only"
-            )
+    crs, T_map_vehicle = _map_frame(site)
     roi = _roi(config, site)
     if config.roi is None:
         replace(config, roi=roi).validate()  # the cell-count limit, for a site.yaml ROI too
@@ -158,6 +140,36 @@ def _context(site_or_scans: Site | str | os.PathLike, rig: Rig, config: PriorCon
     return _Context(
         config, rig, scans_csv, site, table, files, sensors, var_m2, offset_m, crs, T_map_vehicle, roi, grid
     )
+
+
+def _scan_table(site_or_scans: Site | str | os.PathLike) -> tuple[Path, Site | None, dict, list[Path]]:
+    """scans.csv, its site (None for a bare scans.csv), its table and its PCDs, each of which must exist."""
+    scans_csv, site = _resolve(site_or_scans)
+    table = read_scans(scans_csv)
+    if len(table) == 0:
+        raise InputDataError(f"{scans_csv}: no scans listed")
+    unknown = sorted(set(table["sensor"]) - set(SENSORS))
+    if unknown:
+        raise InputDataError(f"{scans_csv}: unknown sensor(s) {unknown} (expected {', '.join(SENSORS)})")
+    files = [scans_csv.parent / f for f in table["file"]]
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing:
+        more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
+        raise InputDataError(f"{scans_csv}: point cloud {missing[0]} is missing{more}")
+    return scans_csv, site, table, files
+
+
+def _map_frame(site: Site | None) -> tuple[str | None, np.ndarray]:
+    """The site's CRS and ``T_site_vehicle`` when it has a CRS, else no CRS and the vehicle frame."""
+    crs = site.crs if site is not None else None
+    if not crs:
+        return crs, np.eye(4)
+    T_map_vehicle = np.asarray(site.T_site_vehicle, float)
+    if abs(T_map_vehicle[2, 2] - 1.0) > 1e-6:
+        raise InputDataError(
+            f"{site.root / 'site.yaml'}: T_site_vehicle tilts the vertical; a 2.5D map needs a rotation about z only"
+        )
+    return crs, T_map_vehicle
 
 
 def _lidar_noise(rig: Rig, config: PriorConfig, sensors: set[str]) -> tuple[dict, dict]:
@@ -191,64 +203,37 @@ def _lidar_noise(rig: Rig, config: PriorConfig, sensors: set[str]) -> tuple[dict
 
 @dataclass
 class _Fused:
-    """What the fusion loop made and counted."""
+    """What the fusion loop made and counted (filled in as it runs)."""
 
     map: ElevationMap
-    points_in: int
-    points_used: int
-    rejected: dict
-    """Points dropped by reason, keys ``REJECT_REASONS``."""
-    empty: list[str]
+    points_in: int = 0
+    points_used: int = 0
+    rejected: dict = field(default_factory=lambda: dict.fromkeys(REJECT_REASONS, 0))
+    """Points dropped by reason."""
+    empty: list[str] = field(default_factory=list)
     """scans.csv ``file`` of every scan without a point."""
-    outside: int
+    outside: int = 0
     """Scans without a point in the ROI (empty ones included)."""
-    timing_s: dict
-    """Wall time of ``read``, ``pose``, ``fuse`` so far."""
+    timing_s: dict = field(default_factory=lambda: {"read": 0.0, "pose": 0.0, "fuse": 0.0})
+    """Wall time of ``read``, ``pose``, ``fuse`` (``run`` adds ``fill`` and ``write``)."""
 
 
 def _fuse_scans(ctx: _Context) -> _Fused:
     """Stream the scans through the filter, one time window at a time, in time order."""
-    config, rig, table, files, sensors = ctx.config, ctx.rig, ctx.table, ctx.files, ctx.sensors
-    plan = plan_scans(rig, table, ctx.T_map_vehicle, config.cell_size_m)
-    t = np.asarray(table["timestamp_s"], float)
+    config = ctx.config
+    plan = plan_scans(ctx.rig, ctx.table, ctx.T_map_vehicle, config.cell_size_m)
+    t = np.asarray(ctx.table["timestamp_s"], float)
     order = np.argsort(t, kind="stable")
     t0 = float(t[order[0]])
     k = window_index(t, t0, config.window_s)
     emap = ElevationMap.empty(ctx.grid)
     f = MapFilter(emap, config)
+    fused = _Fused(emap)
     tip_k = window_index(plan.tip_t_s, t0, config.window_s)
-    counts = {"nan": 0, "body": 0}
-    timing = {"read": 0.0, "pose": 0.0, "fuse": 0.0}
-    n_in = 0
-    empty: list[str] = []
-    outside = 0
     prev = int(k[order[0]]) - 1
     groups = np.split(order, np.flatnonzero(np.diff(k[order])) + 1)
     for grp in track(groups, "fusing LiDAR scans", total=len(groups)):
-        pts, var = [], []
-        for i in grp:
-            t1 = time.perf_counter()
-            cols = read_pcd(files[i])
-            t2 = time.perf_counter()
-            timing["read"] += t2 - t1
-            n = len(cols["x"])
-            n_in += n
-            if n == 0:
-                empty.append(table["file"][i])
-                continue
-            p, c = prepare_scan(
-                cols,
-                plan.T_map_sensor[i],
-                {fr: T[i] for fr, T in plan.T_link_sensor.items()},
-                rig,
-                ctx.offset_m[sensors[i]],
-                config,
-            )
-            counts["nan"] += c["nan"]
-            counts["body"] += c["body"]
-            pts.append(p)
-            var.append(np.full(p.shape[1], ctx.var_m2[sensors[i]]))
-            timing["pose"] += time.perf_counter() - t2
+        pts, var = _window_points(ctx, plan, grp, fused)
         t3 = time.perf_counter()
         kk = int(k[grp[0]])
         tips = plan.tip_m[(tip_k > prev) & (tip_k <= kk)]
@@ -262,18 +247,50 @@ def _fuse_scans(ctx: _Context) -> _Fused:
             per_scan = (
                 np.add.reduceat(inside, np.r_[0, np.cumsum(sizes)[:-1]][nonempty]) if nonempty.any() else []
             )
-            outside += int(np.count_nonzero(np.asarray(per_scan) == 0)) + int((~nonempty).sum())
+            fused.outside += int(np.count_nonzero(np.asarray(per_scan) == 0)) + int((~nonempty).sum())
         prev = kk
-        timing["fuse"] += time.perf_counter() - t3
+        fused.timing_s["fuse"] += time.perf_counter() - t3
     f.finish()
-    emap = replace(emap, t_s=t0 + (prev + 1) * config.window_s)
-    rejected = {
-        "body": counts["body"],
-        "gate": f.rejected["gate"],
-        "nan": counts["nan"],
-        "roi": f.rejected["roi"],
-    }
-    return _Fused(emap, n_in, f.used, rejected, empty, outside, timing)
+    fused.map = replace(emap, t_s=t0 + (prev + 1) * config.window_s)
+    fused.points_used = f.used
+    fused.rejected["gate"] = f.rejected["gate"]
+    fused.rejected["roi"] = f.rejected["roi"]
+    return fused
+
+
+def _window_points(
+    ctx: _Context, plan: ScanPlan, rows: np.ndarray, fused: _Fused
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Points ``(3, N)`` in the map frame and their range variances ``(N,)`` of each non-empty scan in ``rows``.
+
+    Counts into ``fused`` the points read, the empty scans, the NaN and body points, and the time taken.
+    """
+    pts, var = [], []
+    for i in rows:
+        t1 = time.perf_counter()
+        cols = read_pcd(ctx.files[i])
+        t2 = time.perf_counter()
+        fused.timing_s["read"] += t2 - t1
+        n = len(cols["x"])
+        fused.points_in += n
+        if n == 0:
+            fused.empty.append(ctx.table["file"][i])
+            continue
+        sensor = ctx.sensors[i]
+        p, c = prepare_scan(
+            cols,
+            plan.T_map_sensor[i],
+            {fr: T[i] for fr, T in plan.T_link_sensor.items()},
+            ctx.rig,
+            ctx.offset_m[sensor],
+            ctx.config,
+        )
+        fused.rejected["nan"] += c["nan"]
+        fused.rejected["body"] += c["body"]
+        pts.append(p)
+        var.append(np.full(p.shape[1], ctx.var_m2[sensor]))
+        fused.timing_s["pose"] += time.perf_counter() - t2
+    return pts, var
 
 
 def _check_fused(ctx: _Context, fused: _Fused) -> list[str]:
