@@ -84,33 +84,35 @@ def prior(
     opts |= dict(range_sigma_m=range_sigma, fill=fill, body_margin_m=body_margin, fill_slope=fill_slope)
     opts |= dict(gate_inflate=gate_inflate, min_count=min_count, min_range_m=min_range)
     cfg = PriorConfig(**opts, roi=parse_roi(roi), despike_m=parse_despike(despike))
-    with library_words_as_flags():
+    with _library_words_as_flags():
         r = run(s, load_rig(rig or s.rig_path), cfg, out)
     summary = r.summary()
-    summary["warnings"] = [as_flags(w) for w in summary["warnings"]]
+    summary["warnings"] = [_as_flags(w) for w in summary["warnings"]]
     emit(summary, as_json, f"prior {out}")
 
 
-def as_flags(text: str) -> str:
+def _as_flags(text: str) -> str:
     """``text`` of the prior library with every ``PriorConfig.<field>`` named by its flag."""
     return re.sub(r"PriorConfig\.(\w+)", lambda m: FLAG_OF_FIELD.get(m[1], m[0]), text)
 
 
 class _AsFlags(logging.Filter):
+    """Rewords every record of the logger it is on with ``_as_flags``."""
+
     def filter(self, record: logging.LogRecord) -> bool:
-        record.msg, record.args = as_flags(record.getMessage()), None
+        record.msg, record.args = _as_flags(record.getMessage()), None
         return True
 
 
 @contextlib.contextmanager
-def library_words_as_flags() -> Iterator[None]:
+def _library_words_as_flags() -> Iterator[None]:
     """Within: the prior library's errors and log lines name this command's flags, not its parameters."""
-    logger, flt = logging.getLogger("inspect_cli.prior"), _AsFlags()
+    logger, flt = logging.getLogger("inspect_cli.prior"), _AsFlags()  # the logger of the whole package
     logger.addFilter(flt)
     try:
         yield
     except InspectError as err:
-        text = as_flags(str(err))
+        text = _as_flags(str(err))
         if isinstance(err, ParameterError) and err.parameter == "out_path":
             text = re.sub(r"^out_path\b", "-o", text)
         err.args = (text,)
@@ -126,9 +128,9 @@ def parse_roi(text: str | None) -> tuple[float, float, float, float] | None:
     try:
         v = tuple(float(p) for p in str(text).split(","))
     except ValueError as err:
-        raise ParameterError(f"--roi {text!r}: expected four numbers xmin,xmax,ymin,ymax") from err
+        raise ParameterError(f"--roi {text!r}: expected four numbers xmin,xmax,ymin,ymax", "roi") from err
     if len(v) != 4 or not (v[0] < v[1] and v[2] < v[3]):
-        raise ParameterError(f"--roi {text!r}: expected xmin,xmax,ymin,ymax with min < max")
+        raise ParameterError(f"--roi {text!r}: expected xmin,xmax,ymin,ymax with min < max", "roi")
     return v
 
 
@@ -139,4 +141,4 @@ def parse_despike(text: str | float | None) -> float | None:
     try:
         return float(text)
     except ValueError as err:
-        raise ParameterError(f"--despike {text!r}: expected metres (e.g. 0.3) or none") from err
+        raise ParameterError(f"--despike {text!r}: expected metres (e.g. 0.3) or none", "despike_m") from err
