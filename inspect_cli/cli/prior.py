@@ -2,11 +2,35 @@
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import re
+from collections.abc import Iterator
 from pathlib import Path
 
 import typer
 
+from ..errors import InspectError, ParameterError
 from ._common import app, cli_errors, emit
+
+FLAG_OF_FIELD = {
+    "cell_size_m": "--cell",
+    "Q_u_m2": "--q-u",
+    "Q_w_m2_per_s": "--q-w",
+    "C_per_m2": "--c",
+    "window_s": "--window",
+    "gate": "--gate",
+    "gate_inflate": "--gate-inflate",
+    "roi": "--roi",
+    "range_sigma_m": "--range-sigma",
+    "fill": "--fill",
+    "fill_slope": "--fill-slope",
+    "despike_m": "--despike",
+    "min_count": "--min-count",
+    "body_margin_m": "--body-margin",
+    "min_range_m": "--min-range",
+}
+"""The flag of every PriorConfig field."""
 
 
 @app.command()
@@ -51,7 +75,7 @@ def prior(
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object on stdout."),
 ) -> None:
     """Fuse the site's LiDAR scans into a 2.5D elevation map: bands elevation, sigma, count, filled."""
-    from ..prior import PriorConfig, parse_despike, parse_roi, run
+    from ..prior import PriorConfig, run
     from ..rig import load_rig
     from ..site import load_site
 
@@ -60,5 +84,61 @@ def prior(
     opts |= dict(range_sigma_m=range_sigma, fill=fill, body_margin_m=body_margin, fill_slope=fill_slope)
     opts |= dict(gate_inflate=gate_inflate, min_count=min_count, min_range_m=min_range)
     cfg = PriorConfig(**opts, roi=parse_roi(roi), despike_m=parse_despike(despike))
-    r = run(s, load_rig(rig or s.rig_path), cfg, out)
-    emit(r.summary(), as_json, f"prior {out}")
+    with _library_words_as_flags():
+        r = run(s, load_rig(rig or s.rig_path), cfg, out)
+    summary = r.summary()
+    summary["warnings"] = [_as_flags(w) for w in summary["warnings"]]
+    emit(summary, as_json, f"prior {out}")
+
+
+def _as_flags(text: str) -> str:
+    """``text`` of the prior library with every ``PriorConfig.<field>`` named by its flag."""
+    return re.sub(r"PriorConfig\.(\w+)", lambda m: FLAG_OF_FIELD.get(m[1], m[0]), text)
+
+
+class _AsFlags(logging.Filter):
+    """Rewords every record of the logger it is on with ``_as_flags``."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        record.msg, record.args = _as_flags(record.getMessage()), None
+        return True
+
+
+@contextlib.contextmanager
+def _library_words_as_flags() -> Iterator[None]:
+    """Within: the prior library's errors and log lines name this command's flags, not its parameters."""
+    logger, flt = logging.getLogger("inspect_cli.prior"), _AsFlags()  # the logger of the whole package
+    logger.addFilter(flt)
+    try:
+        yield
+    except InspectError as err:
+        text = _as_flags(str(err))
+        if isinstance(err, ParameterError) and err.parameter == "out_path":
+            text = re.sub(r"^out_path\b", "-o", text)
+        err.args = (text,)
+        raise
+    finally:
+        logger.removeFilter(flt)
+
+
+def parse_roi(text: str | None) -> tuple[float, float, float, float] | None:
+    """``--roi "xmin,xmax,ymin,ymax"`` (metres, vehicle frame) to a tuple; None stays None."""
+    if text is None or not str(text).strip():
+        return None
+    try:
+        v = tuple(float(p) for p in str(text).split(","))
+    except ValueError as err:
+        raise ParameterError(f"--roi {text!r}: expected four numbers xmin,xmax,ymin,ymax", "roi") from err
+    if len(v) != 4 or not (v[0] < v[1] and v[2] < v[3]):
+        raise ParameterError(f"--roi {text!r}: expected xmin,xmax,ymin,ymax with min < max", "roi")
+    return v
+
+
+def parse_despike(text: str | float | None) -> float | None:
+    """``--despike``: metres, or ``none`` (also an empty value) to keep every cell."""
+    if text is None or str(text).strip().lower() in ("", "none"):
+        return None
+    try:
+        return float(text)
+    except ValueError as err:
+        raise ParameterError(f"--despike {text!r}: expected metres (e.g. 0.3) or none", "despike_m") from err

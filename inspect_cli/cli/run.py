@@ -48,5 +48,8 @@ def demo(
 ) -> None:
     """Simulate a tiny site (OUT/site) and inspect it (OUT/inspect), ending with the path of the report."""
     from ..pipeline import run_demo
+    from .simulate import simulator_flags
 
-    _emit(run_demo(out, scene, seed), as_json, "demo")
+    with simulator_flags():
+        r = run_demo(out, scene, seed)
+    _emit(r, as_json, "demo")
