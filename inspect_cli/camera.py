@@ -101,28 +101,73 @@ class Camera:
         z = np.where(front, p[:, 2], 1.0)
         x = p[:, 0] / z
         y = p[:, 1] / z
-        xd, yd = self._distort(x, y)
+        xd, yd, _ = self._distort(x, y)
         fu, fv, pu, pv = self.intrinsics
         return np.stack([fu * xd + pu, fv * yd + pv], axis=1), front
 
-    def _distort(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def project_jacobian(self, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pixels ``(N, 2)`` of camera-frame points ``(N, 3)``, their Jacobian ``(N, 2, 3)`` wrt the point
+        (analytic, through the distortion), and the in-front mask.
+
+        The pixels are :meth:`project`'s to rounding (one reciprocal of the depth, multiplied, where
+        :meth:`project` divides).
+        """
+        p = np.asarray(p_cam, dtype=np.float64)
+        front = p[:, 2] > 1e-6
+        iz = 1.0 / np.where(front, p[:, 2], 1.0)
+        x = p[:, 0] * iz
+        y = p[:, 1] * iz
+        fu, fv, pu, pv = self.intrinsics
+        xd, yd, dxy = self._distort(x, y, jacobian=True)
+        uv = np.stack([fu * xd + pu, fv * yd + pv], axis=1)
+        # d(x, y)/d p = [[1/z, 0, -x/z], [0, 1/z, -y/z]]
+        J = np.empty((p.shape[0], 2, 3))
+        a, b, c, d = (np.broadcast_to(v, x.shape) for v in dxy)
+        J[:, 0, 0] = fu * a * iz
+        J[:, 0, 1] = fu * b * iz
+        J[:, 0, 2] = -fu * (a * x + b * y) * iz
+        J[:, 1, 0] = fv * c * iz
+        J[:, 1, 1] = fv * d * iz
+        J[:, 1, 2] = -fv * (c * x + d * y) * iz
+        return uv, J, front
+
+    def _distort(
+        self, x: np.ndarray, y: np.ndarray, jacobian: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, tuple | None]:
+        """Distorted normalised coordinates ``(xd, yd)`` of ``(x, y)`` and, with ``jacobian``, their
+        derivative ``[[a, b], [c, d]] = d(xd, yd) / d(x, y)`` as ``(a, b, c, d)`` (else None)."""
         if self.distortion_model == "none":
-            return x, y
-        d = self.D
+            return x, y, ((1.0, 0.0, 0.0, 1.0) if jacobian else None)
         if self.distortion_model == "radtan":
-            k1, k2, p1, p2, k3 = d
+            k1, k2, p1, p2, k3 = self.D
             r2 = x * x + y * y
             radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
             xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
             yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-            return xd, yd
-        k1, k2, k3, k4 = d
+            if not jacobian:
+                return xd, yd, None
+            dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+            a = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
+            b = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
+            d = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
+            return xd, yd, (a, b, b, d)
+        k1, k2, k3, k4 = self.D
         r = np.hypot(x, y)
         th = np.arctan(r)
         th2 = th * th
         thd = th * (1 + th2 * (k1 + th2 * (k2 + th2 * (k3 + th2 * k4))))
+        # below r ~ 1e-8, arctan(r) and the polynomial round to r and 1: s is exactly 1 there
         s = np.where(r > 1e-12, thd / np.maximum(r, 1e-12), 1.0)
-        return x * s, y * s
+        xd, yd = x * s, y * s
+        if not jacobian:
+            return xd, yd, None
+        dthd = 1 + th2 * (3 * k1 + th2 * (5 * k2 + th2 * (7 * k3 + th2 * 9 * k4)))
+        ok = r > 1e-9
+        rs = np.where(ok, r, 1.0)
+        # ds/dr / r, finite as r -> 0 (s is even in r); below 1e-9 the difference would be rounding noise
+        dsr = np.where(ok, (dthd / (1 + rs * rs) * rs - thd) / rs**3, 0.0)
+        b = x * y * dsr
+        return xd, yd, (s + x * x * dsr, b, b, s + y * y * dsr)
 
     def undistort_normalized(self, uv: np.ndarray, iterations: int | None = None) -> np.ndarray:
         """Normalised image coordinates ``(N, 2)`` (x/z, y/z) of pixels ``(N, 2)``: the inverse of ``project``.
@@ -144,6 +189,46 @@ class Camera:
             )
             out = cv2.undistortPoints(uv, self.K, self.D, R=None, P=None, criteria=crit)
         return out.reshape(-1, 2)
+
+    def undistort_fast(self, uv: np.ndarray, iterations: int = 8) -> np.ndarray:
+        """Normalised coordinates ``(N, 2)`` of pixels ``(N, 2)``: vectorised Newton on :meth:`project_jacobian`.
+
+        Much faster than ``cv2.undistortPoints`` with a tight criterion on millions of points; converges to
+        1e-10 in a few steps for lenses of moderate distortion.
+        """
+        fu, fv, pu, pv = self.intrinsics
+        target = np.asarray(uv, dtype=np.float64)
+        xy = np.stack([(target[:, 0] - pu) / fu, (target[:, 1] - pv) / fv], axis=1)
+        for _ in range(iterations):
+            p = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+            u, J, _ = self.project_jacobian(p)
+            A = J[:, :, :2]  # at z = 1 the first two columns are d uv / d (x, y)
+            e = target - u
+            det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+            xy = (
+                xy
+                + np.stack(
+                    [
+                        A[:, 1, 1] * e[:, 0] - A[:, 0, 1] * e[:, 1],
+                        -A[:, 1, 0] * e[:, 0] + A[:, 0, 0] * e[:, 1],
+                    ],
+                    axis=1,
+                )
+                / det[:, None]
+            )
+        return xy
+
+    def undistort_start(self, uv: np.ndarray) -> np.ndarray:
+        """Normalised coordinates ``(N, 2)`` of pixels ``(N, 2)``, good enough to triangulate a start from
+        (which a refinement in pixels then corrects).
+
+        radtan: OpenCV's fixed-point iteration, 8 rounds (4x faster than two Newton steps of
+        :meth:`undistort_fast` on 1.9 M pixels; 1e-7 px off at the corners of the simulator's lens, more
+        on a wide one, which only moves the start). Other models: two steps of :meth:`undistort_fast`.
+        """
+        if self.distortion_model != "radtan" or len(uv) == 0:
+            return self.undistort_fast(uv, iterations=2)
+        return self.undistort_normalized(uv, iterations=8)
 
     def pixel_rays(self) -> np.ndarray:
         """Unit ray directions ``(H, W, 3)`` in the camera frame through every pixel centre."""

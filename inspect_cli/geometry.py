@@ -111,10 +111,28 @@ def from_rotvec(r: np.ndarray) -> np.ndarray:
         # sin(t) / t and (1 - cos(t)) / t^2, by their series near zero
         A = np.where(small, 1.0 - th2 / 6.0, np.sin(th) / th)
         B = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(th)) / th2)
-    K = np.zeros(r.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -r[..., 2], r[..., 1], -r[..., 0]
-    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = r[..., 2], -r[..., 1], r[..., 0]
+    K = skew(r)
     return np.eye(3) + A[..., None, None] * K + B[..., None, None] * (K @ K)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices ``(..., 3, 3)`` of vectors ``(..., 3)``: ``skew(v) @ u == np.cross(v, u)``."""
+    v = np.asarray(v, dtype=np.float64)
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return S
+
+
+def so3_left_jacobian_inv(w: np.ndarray) -> np.ndarray:
+    """Inverse left Jacobians of SO(3) ``(N, 3, 3)`` at rotation vectors ``w (N, 3)``, radians:
+    ``rotvec(from_rotvec(dw) @ from_rotvec(w)) = w + J_l^-1(w) dw`` to first order in ``dw``."""
+    th = np.linalg.norm(w, axis=-1)
+    W = skew(w)
+    small = th < 1e-6
+    ths = np.where(small, 1.0, th)
+    c = np.where(small, 1.0 / 12.0, 1.0 / ths**2 - (1 + np.cos(ths)) / (2 * ths * np.sin(ths)))
+    return np.eye(3) - 0.5 * W + c[:, None, None] * (W @ W)
 
 
 def mean_rotation(R: np.ndarray) -> np.ndarray:

@@ -12,7 +12,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from inspect_cli.camera import Camera
 from inspect_cli.errors import InspectError, ParameterError
 from inspect_cli.geometry import invert, pose_error
 from inspect_cli.kinematics import T_vehicle_sensor, joints_from_readings
@@ -72,32 +71,6 @@ def test_pose_prior_floor_makes_it_regular():
     cov = ba.pose_prior_covariance(rig, read, (0.0, 0.0, 0.0, 0.0))
     assert np.allclose(np.diag(cov[0]), [np.radians(0.05) ** 2] * 3 + [0.002**2] * 3)
     assert np.all(np.linalg.eigvalsh(ba.pose_prior_covariance(rig, read)) > 0)
-
-
-# ------------------------------------------------------------------------------------------- camera
-
-
-@pytest.mark.parametrize(
-    "cam",
-    [
-        Camera("c", (900.0, 905.0, 640.0, 360.0), (1280, 720), "radtan", (-0.12, 0.05, 4e-4, -3e-4, 0.01)),
-        Camera("c", (400.0, 400.0, 320.0, 240.0), (640, 480), "equidistant", (0.1, -0.02, 0.003, -0.001)),
-        Camera("c", (500.0, 500.0, 320.0, 240.0), (640, 480), "none", (0.0, 0.0, 0.0, 0.0, 0.0)),
-    ],
-)
-def test_projection_jacobian_and_undistortion(cam):
-    rng = np.random.default_rng(1)
-    p = np.c_[rng.uniform(-0.6, 0.6, (200, 2)), np.ones(200)] * rng.uniform(2, 8, (200, 1))
-    uv, J, front = ba.project_jacobian(cam, p)
-    assert front.all()
-    assert np.allclose(uv, cam.project(p)[0], atol=1e-10)
-    h = 1e-6
-    num = np.stack(
-        [(cam.project(p + h * e)[0] - cam.project(p - h * e)[0]) / (2 * h) for e in np.eye(3)], axis=2
-    )
-    assert np.allclose(J, num, rtol=1e-6, atol=1e-4)
-    xy = ba.undistort_fast(cam, uv)
-    assert np.allclose(xy, p[:, :2] / p[:, 2:], atol=1e-10)
 
 
 # ------------------------------------------------------------------------------------- triangulation

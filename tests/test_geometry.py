@@ -75,3 +75,28 @@ def test_mean_rotation_matches_scipy_for_nearby_rotations():
     )  # 1e-6: chordal vs quaternion mean
     assert np.abs(M @ M.T - np.eye(3)).max() < 1e-14 and np.linalg.det(M) > 0
     assert np.abs(g.mean_rotation(Rs[:1]) - Rs[0]).max() < 1e-14
+
+
+@settings(max_examples=50, deadline=None)
+@given(vec, vec)
+def test_skew_is_the_cross_product(v, u):
+    v, u = np.array(v), np.array(u)
+    assert np.allclose(g.skew(v) @ u, np.cross(v, u), atol=1e-12)
+    assert np.array_equal(g.skew(np.stack([v, u]))[1], g.skew(u))
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3), st.floats(0.0, 1.0))
+def test_so3_left_jacobian_inv_is_the_derivative_of_the_log(w, scale):
+    # d rotvec(exp(dw) exp(w)) / d dw by central differences (w scaled into (0, 3] rad, and near zero)
+    w = np.array(w) * scale
+    if np.linalg.norm(w) > 3.0:
+        w *= 3.0 / np.linalg.norm(w)
+    h = 1e-6
+    R = from_rotvec(w)
+    num = np.stack(
+        [(g.rotvec(from_rotvec(h * e) @ R) - g.rotvec(from_rotvec(-h * e) @ R)) / (2 * h) for e in np.eye(3)],
+        axis=1,
+    )
+    # central differences: error ~ h^2 times the third derivative, plus rounding ~ 1e-16 / h
+    assert np.allclose(g.so3_left_jacobian_inv(w[None])[0], num, atol=1e-6)

@@ -27,7 +27,7 @@ import scipy.sparse
 
 from ..camera import Camera
 from ..errors import ConvergenceError, DegenerateCaptureError, ParameterError
-from ..geometry import from_rotvec, invert, make_T, rotvec
+from ..geometry import from_rotvec, invert, make_T, rotvec, skew, so3_left_jacobian_inv
 from .types import BAProblem, BAResult, Observations
 
 log = logging.getLogger(__name__)
@@ -87,14 +87,6 @@ class BAConfig:
 
 
 # --------------------------------------------------------------------------------------------------- priors
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    v = np.asarray(v, dtype=np.float64)
-    S = np.zeros(v.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    return S
 
 
 def pose_delta(T: np.ndarray, T0: np.ndarray) -> np.ndarray:
@@ -193,120 +185,17 @@ def pose_prior_covariance(
     return cov
 
 
-def _jl_inv(w: np.ndarray) -> np.ndarray:
-    """Inverse left Jacobian of SO(3), ``(N, 3, 3)``: d log(exp(dw) exp(w)) = J_l^-1(w) dw."""
-    th = np.linalg.norm(w, axis=-1)
-    W = _skew(w)
-    small = th < 1e-6
-    ths = np.where(small, 1.0, th)
-    c = np.where(small, 1.0 / 12.0, 1.0 / ths**2 - (1 + np.cos(ths)) / (2 * ths * np.sin(ths)))
-    return np.eye(3) - 0.5 * W + c[:, None, None] * (W @ W)
-
-
 def _prior_terms(
     T: np.ndarray, T0: np.ndarray, info: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Residual ``e (F,6)``, Jacobian ``(F,6,6)`` wrt the left perturbation, and cost of the pose priors."""
     e = pose_delta(T, T0)
     J = np.zeros((len(T), 6, 6))
-    J[:, :3, :3] = _jl_inv(e[:, :3])
-    J[:, 3:, :3] = -_skew(e[:, 3:])
+    J[:, :3, :3] = so3_left_jacobian_inv(e[:, :3])
+    J[:, 3:, :3] = -skew(e[:, 3:])
     J[:, 3:, 3:] = np.eye(3)
     cost = float(np.einsum("fi,fij,fj->", e, info, e))
     return e, J, cost
-
-
-# ------------------------------------------------------------------------------------------- camera model
-
-
-def project_jacobian(cam: Camera, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixels ``(N, 2)``, their Jacobian ``(N, 2, 3)`` wrt the camera-frame point, and the in-front mask."""
-    p = np.asarray(p_cam, dtype=np.float64)
-    front = p[:, 2] > 1e-6
-    iz = 1.0 / np.where(front, p[:, 2], 1.0)
-    x = p[:, 0] * iz
-    y = p[:, 1] * iz
-    fu, fv, pu, pv = cam.intrinsics
-    if cam.distortion_model == "none":
-        xd, yd = x, y
-        a, b, c, d = 1.0, 0.0, 0.0, 1.0
-    elif cam.distortion_model == "radtan":
-        k1, k2, p1, p2, k3 = cam.D
-        r2 = x * x + y * y
-        rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        drad = k1 + r2 * (2 * k2 + 3 * k3 * r2)
-        xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        a = rad + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x
-        b = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y
-        c = b
-        d = rad + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x
-    else:  # equidistant
-        k1, k2, k3, k4 = cam.D
-        r = np.hypot(x, y)
-        th = np.arctan(r)
-        t2 = th * th
-        thd = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
-        dthd = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
-        ok = r > 1e-9
-        rs = np.where(ok, r, 1.0)
-        s = np.where(ok, thd / rs, 1.0)
-        # ds/dr / r, finite as r -> 0 (s is even in r)
-        dsr = np.where(ok, (dthd / (1 + rs * rs) * rs - thd) / rs**3, 0.0)
-        xd, yd = x * s, y * s
-        a = s + x * x * dsr
-        b = x * y * dsr
-        c = b
-        d = s + y * y * dsr
-    uv = np.stack([fu * xd + pu, fv * yd + pv], axis=1)
-    # d(x, y)/d p = [[1/z, 0, -x/z], [0, 1/z, -y/z]]
-    J = np.empty((p.shape[0], 2, 3))
-    a, b, c, d = (np.broadcast_to(v, x.shape) for v in (a, b, c, d))
-    J[:, 0, 0] = fu * a * iz
-    J[:, 0, 1] = fu * b * iz
-    J[:, 0, 2] = -fu * (a * x + b * y) * iz
-    J[:, 1, 0] = fv * c * iz
-    J[:, 1, 1] = fv * d * iz
-    J[:, 1, 2] = -fv * (c * x + d * y) * iz
-    return uv, J, front
-
-
-def undistort_fast(cam: Camera, uv: np.ndarray, iterations: int = 8) -> np.ndarray:
-    """Normalised coordinates ``(N, 2)`` of pixels ``(N, 2)``: vectorised Newton on :func:`project_jacobian`.
-
-    Much faster than ``cv2.undistortPoints`` with a tight criterion on millions of points; converges to
-    1e-10 in a few steps for lenses of moderate distortion.
-    """
-    fu, fv, pu, pv = cam.intrinsics
-    target = np.asarray(uv, dtype=np.float64)
-    xy = np.stack([(target[:, 0] - pu) / fu, (target[:, 1] - pv) / fv], axis=1)
-    for _ in range(iterations):
-        p = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
-        u, J, _ = project_jacobian(cam, p)
-        A = J[:, :, :2]  # at z = 1 the first two columns are d uv / d (x, y)
-        e = target - u
-        det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
-        xy = (
-            xy
-            + np.stack(
-                [A[:, 1, 1] * e[:, 0] - A[:, 0, 1] * e[:, 1], -A[:, 1, 0] * e[:, 0] + A[:, 0, 0] * e[:, 1]],
-                axis=1,
-            )
-            / det[:, None]
-        )
-    return xy
-
-
-def _undistort_start(cam: Camera, uv: np.ndarray) -> np.ndarray:
-    """Normalised coordinates good enough to triangulate a start from (step two then refines in pixels).
-
-    radtan: OpenCV's fixed-point iteration, 8 rounds (4x faster than two Newton steps of
-    :func:`undistort_fast` on 1.9 M pixels; 1e-7 px off at the corners of the simulator's lens, more
-    on a wide one, which only moves the start). Other models: :func:`undistort_fast`.
-    """
-    if cam.distortion_model != "radtan" or len(uv) == 0:
-        return undistort_fast(cam, uv, iterations=2)
-    return cam.undistort_normalized(uv, iterations=8)
 
 
 def camera_from_vehicle(
@@ -381,7 +270,7 @@ class _Residuals:
         for c, cam in enumerate(self.cams):
             lo, hi = b[c * self.n_frames], b[(c + 1) * self.n_frames]
             if hi > lo:
-                u, Jc, f = project_jacobian(cam, p[lo:hi])
+                u, Jc, f = cam.project_jacobian(p[lo:hi])
                 uv[lo:hi], front[lo:hi] = u, f
                 if jacobians:
                     J[lo:hi] = Jc
@@ -610,7 +499,7 @@ def triangulate(
         n, nP = hi - lo, b - a
         q = np.empty((9, n))  # per observation: normal-matrix upper triangle, right-hand side
         for cam, s, e in lay.blocks(keys):
-            xy = _undistort_start(cams[cam], lay.uv[lo + s : lo + e])
+            xy = cams[cam].undistort_start(lay.uv[lo + s : lo + e])
             S = np.empty((4, e - s))  # [w (x^2 + y^2), w x, w y, w]
             S[3] = 1.0 / lay.sigma[lo + s : lo + e] ** 2
             np.multiply(S[3], xy[:, 0], out=S[1])
@@ -681,7 +570,7 @@ def _point_terms(
             uv_o, sig = np.take(lay.uv, rows, axis=0), np.take(lay.sigma, rows)
         pcs = lay.pieces(keys[s:e])
         p = _in_cameras(np.take(Xc, idx[s:e], axis=0), pcs, Rf, tf)
-        uv, Jc, f = project_jacobian(cams[cam], p)
+        uv, Jc, f = cams[cam].project_jacobian(p)
         J = np.empty_like(Jc)
         for img, ps, pe in pcs:  # d uv / d X = (d uv / d p) R, one 3x3 product per image
             np.matmul(Jc[ps:pe].reshape(-1, 3), Rf[img], out=J[ps:pe].reshape(-1, 3))
@@ -1079,7 +968,7 @@ def _lm_schur(
 
     def B_of(Xk: np.ndarray) -> np.ndarray:
         B = np.zeros((len(Xk), 3, 6))
-        B[:, :, :3] = _skew(Xk)
+        B[:, :, :3] = skew(Xk)
         B[:, :, 3:] = -np.eye(3)
         return B
 

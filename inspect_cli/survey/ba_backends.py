@@ -23,8 +23,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import ConvergenceError, ParameterError
-from ..geometry import invert
-from .ba import BAConfig, _skew, project_jacobian, undistort_fast
+from ..geometry import invert, skew
+from .ba import BAConfig
 from .types import BAProblem, Observations
 
 
@@ -46,7 +46,7 @@ def left_to_right_cov(T: np.ndarray, cov: np.ndarray) -> np.ndarray:
     A = np.zeros((len(T), 6, 6))
     A[:, :3, :3] = Rt
     A[:, 3:, 3:] = Rt
-    A[:, 3:, :3] = -Rt @ _skew(T[:, :3, 3])
+    A[:, 3:, :3] = -Rt @ skew(T[:, :3, 3])
     return A @ cov @ np.swapaxes(A, 1, 2)
 
 
@@ -58,8 +58,8 @@ def _normalised(problem: BAProblem, obs: Observations) -> tuple[np.ndarray, np.n
         m = obs.camera == c
         if not m.any():
             continue
-        xy[m] = undistort_fast(cam, obs.uv_px[m])
-        _, J, _ = project_jacobian(cam, np.c_[xy[m], np.ones(m.sum())])
+        xy[m] = cam.undistort_fast(obs.uv_px[m])
+        _, J, _ = cam.project_jacobian(np.c_[xy[m], np.ones(m.sum())])
         # pixels per normalised unit: sqrt(|det|) of d uv / d xy, i.e. focal times the distortion's local scale
         scale[m] = np.sqrt(np.abs(J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]))
     return xy, obs.sigma_px / scale
@@ -220,7 +220,7 @@ def solve_pycolmap(problem: BAProblem, X0: np.ndarray, obs: Observations, cfg: B
         config.add_image(iid)
     # position priors on the left camera centres, covariance of c = t: d c = -[t]x w + rho
     T0 = problem.T_vehicle_left_init
-    A = np.concatenate([-_skew(T0[:, :3, 3]), np.broadcast_to(np.eye(3), (F, 3, 3))], axis=2)
+    A = np.concatenate([-skew(T0[:, :3, 3]), np.broadcast_to(np.eye(3), (F, 3, 3))], axis=2)
     cov_c = A @ problem.pose_prior_cov @ np.swapaxes(A, 1, 2)
     priors = []
     for f in range(F):
