@@ -298,7 +298,7 @@ def test_settle_gauge_finds_the_priors_placement_from_any_start():
     where the priors want it, from anywhere: the same answer from the truth and from the truth moved by
     1 deg of yaw and 5 cm, never a higher prior cost, and points moved with the poses."""
     from inspect_cli.geometry import make_T, rot_axis_angle
-    from inspect_cli.survey.ba import _prior_terms, settle_gauge
+    from inspect_cli.survey.ba import prior_terms, settle_gauge
     from inspect_cli.survey.ba_synthetic import make_problem
 
     s = make_problem(frames=30, points=50, seed=3)
@@ -311,7 +311,7 @@ def test_settle_gauge_finds_the_priors_placement_from_any_start():
     )
     assert np.allclose(T_a, T_b, atol=1e-9)
     assert np.allclose(X_a, X_b, atol=1e-8)
-    cost = lambda T: _prior_terms(T, p.T_vehicle_left_init, info)[2]  # noqa: E731
+    cost = lambda T: prior_terms(T, p.T_vehicle_left_init, info)[2]  # noqa: E731
     assert cost(T_a) <= cost(s.T_true) + 1e-9
     assert cost(T_b) < cost(G @ s.T_true)
     # relative poses and the points' place in the cameras are untouched

@@ -123,7 +123,7 @@ def stage(name: str, n_dense: int) -> dict:
         if workers:  # two_step takes no thread count: fix it on the step-two functions it calls
             for fn in ("triangulate", "refine_points"):
                 setattr(ba, fn, functools.partial(getattr(ba, fn), workers=int(workers)))
-        out["workers"] = int(workers) if workers else ba._resolve_workers(None, len(prob.obs))
+        out["workers"] = int(workers) if workers else ba.resolve_workers(None, len(prob.obs))
         c0, t0 = time.process_time(), time.perf_counter()
         if name == "two_step":
             r = ba.two_step(prob, ba.BAConfig(), pose_points=np.arange(SPARSE))

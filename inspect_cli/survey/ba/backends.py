@@ -1,6 +1,6 @@
 """Step-one bundle adjustment through gtsam and through pycolmap (Ceres), on the same problem as ours.
 
-Both take the same observations and priors as :func:`inspect_cli.survey.ba._lm_schur` and return the
+Both take the same observations and priors as the ``numpy`` backend (:mod:`.poses`) and return the
 refined ``T_vehicle_left (F, 4, 4)`` and points ``(P, 3)``. What each library can and cannot express:
 
 - gtsam: no distortion model in the projection factors we can use from Python without a slow Python
@@ -22,10 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ConvergenceError, ParameterError
-from ..geometry import invert, skew
-from .ba import BAConfig
-from .types import BAProblem, Observations
+from ...errors import ConvergenceError, ParameterError
+from ...geometry import invert, skew
+from ..types import BAProblem, Observations
+from .config import BAConfig
 
 
 def solve(backend: str, problem: BAProblem, X0: np.ndarray, obs: Observations, cfg: BAConfig):
