@@ -11,13 +11,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from ba_synthetic import make_problem
 
 from inspect_cli.errors import InspectError, ParameterError
 from inspect_cli.geometry import invert, pose_error
 from inspect_cli.kinematics import T_vehicle_sensor, joints_from_readings
 from inspect_cli.simulate.rigs import nominal_rig, true_rig
 from inspect_cli.survey import ba
-from inspect_cli.survey.ba_synthetic import make_problem
 from inspect_cli.survey.types import BAProblem, Observations
 
 SWING_SIGMA_DEG = 2.0
@@ -299,7 +299,6 @@ def test_settle_gauge_finds_the_priors_placement_from_any_start():
     1 deg of yaw and 5 cm, never a higher prior cost, and points moved with the poses."""
     from inspect_cli.geometry import make_T, rot_axis_angle
     from inspect_cli.survey.ba import prior_terms, settle_gauge
-    from inspect_cli.survey.ba_synthetic import make_problem
 
     s = make_problem(frames=30, points=50, seed=3)
     p = s.problem

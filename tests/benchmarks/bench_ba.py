@@ -32,10 +32,12 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from ba_synthetic import make_problem  # noqa: E402
 
 from inspect_cli.geometry import invert, pose_error  # noqa: E402
 from inspect_cli.survey import ba  # noqa: E402
-from inspect_cli.survey.ba_synthetic import make_problem  # noqa: E402
 from inspect_cli.survey.types import BAProblem, Observations  # noqa: E402
 
 FRAMES = 140
