@@ -7,11 +7,14 @@ from these figures where the comment says so.
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 from ba_synthetic import make_problem
+from typer.testing import CliRunner
 
 from inspect_cli.errors import InspectError, ParameterError
 from inspect_cli.geometry import invert, pose_error
@@ -320,3 +323,58 @@ def test_settle_gauge_finds_the_priors_placement_from_any_start():
     assert np.allclose(
         transform_points(invert(T_a[2]), X_a), transform_points(invert(s.T_true[2]), s.X_true), atol=1e-9
     )
+
+
+# ------------------------------------------------------------------------------------------- CLI
+
+SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "tiny-site"
+
+
+@pytest.fixture(scope="module")
+def sample_prior(tmp_path_factory) -> Path:
+    """The LiDAR prior of samples/tiny-site with its true rig (as ``inspect prior`` writes it)."""
+    from inspect_cli.prior import PriorConfig
+    from inspect_cli.prior import run as prior_run
+    from inspect_cli.rig import load_rig
+
+    p = tmp_path_factory.mktemp("prior") / "prior.tif"
+    prior_run(SAMPLE, load_rig(SAMPLE / "truth" / "rig.yaml"), PriorConfig(), p)
+    return p
+
+
+def _survey_args(prior: Path, out: Path) -> list[str]:
+    return [
+        "-q",
+        "survey",
+        str(SAMPLE),
+        "--rig",
+        str(SAMPLE / "truth" / "rig.yaml"),
+        "--prior",
+        str(prior),
+    ] + [
+        "-o",
+        str(out),
+    ]
+
+
+@pytest.mark.slow
+def test_cli_survey_with_the_gtsam_backend(sample_prior, tmp_path):
+    from inspect_cli.cli.main import app
+    from inspect_cli.survey.evaluate import evaluate
+
+    out = tmp_path / "o"
+    r = CliRunner().invoke(app, [*_survey_args(sample_prior, out), "--ba-backend", "gtsam", "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["ba_backend"] == "gtsam"
+    # the bound tests/test_survey.py puts on the default (numpy) survey of the tiny preset, where one pixel
+    # is ~2 cm on the ground: the backends differ in step one only, by far less than that (docs/ba.md)
+    assert evaluate(out, SAMPLE / "truth" / "asbuilt.tif")["aligned"]["median_abs_cm"] < 1.5
+
+
+def test_cli_survey_refuses_an_unknown_ba_backend(sample_prior, tmp_path):
+    from inspect_cli.cli.main import app
+
+    out = tmp_path / "o"
+    r = CliRunner().invoke(app, [*_survey_args(sample_prior, out), "--ba-backend", "ceres"])
+    assert r.exit_code != 0 and "--ba-backend" in r.output and "ceres" in r.output
+    assert "Traceback" not in r.output and not out.exists()

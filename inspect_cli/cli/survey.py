@@ -9,6 +9,18 @@ import typer
 from ._common import app, cli_errors, emit
 
 
+def _ba_backend(value: str) -> str:
+    """``--ba-backend``, checked by the library (``BAConfig.backend``) before the survey starts."""
+    from ..errors import ParameterError
+    from ..survey.ba import BAConfig
+
+    try:
+        BAConfig(backend=value)
+    except ParameterError as err:
+        raise typer.BadParameter(str(err)) from None
+    return value
+
+
 @app.command()
 @cli_errors
 def survey(
@@ -22,6 +34,11 @@ def survey(
     ),
     ba: str = typer.Option(
         "two-step", help="two-step (the paper's) | full (joint BA of poses and all points)."
+    ),
+    ba_backend: str = typer.Option(
+        "numpy",
+        callback=_ba_backend,
+        help="Step-one solver of the bundle adjustment: numpy (default) | gtsam | pycolmap; docs/ba.md.",
     ),
     method: str = typer.Option(
         "multi-view", help="multi-view (the sweep) | single-view (one stereo pair, SGBM)."
@@ -47,7 +64,14 @@ def survey(
         rig or site / "rig.yaml",
         prior,
         out,
-        SurveyConfig(method=method, ba=ba, cell_m=cell, frame_step_deg=frame_step, threads=threads),
+        SurveyConfig(
+            method=method,
+            ba=ba,
+            ba_backend=ba_backend,
+            cell_m=cell,
+            frame_step_deg=frame_step,
+            threads=threads,
+        ),
         force=force,
     )
     emit({k: v for k, v in r.summary.items() if k != "config"}, json_out, "survey")

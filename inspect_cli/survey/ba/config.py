@@ -53,8 +53,8 @@ class BAConfig:
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
-            raise ParameterError(f"BA backend '{self.backend}' is not one of {BACKENDS} (--ba-backend)")
+            raise ParameterError(f"BAConfig.backend {self.backend!r} is not one of {', '.join(BACKENDS)}")
         if self.loss not in LOSSES:
-            raise ParameterError(f"robust loss '{self.loss}' is not one of {LOSSES}")
+            raise ParameterError(f"BAConfig.loss {self.loss!r} is not one of {', '.join(LOSSES)}")
         if self.loss_scale <= 0 or self.outlier_gate <= 0:
-            raise ParameterError("loss_scale and outlier_gate must be positive")
+            raise ParameterError("BAConfig.loss_scale and BAConfig.outlier_gate must be positive")
