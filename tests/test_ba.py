@@ -237,9 +237,16 @@ def test_two_step_matches_full_ba():
     ef = np.abs(rf.points[:, 2] - s.X_true[:, 2])
     # the paper: "the difference in the overall accuracy ... is negligible"; target 0.05 cm
     assert abs(np.nanmedian(e2) - np.nanmedian(ef)) < 0.0005
-    assert r2.point_cov is not None and rf.point_cov is not None
-    assert set(r2.rms_px) == {"initial", "poses", "points"}
-    assert r2.seconds["total"] > 0
+    for r in (r2, rf):
+        # RMS per coordinate of the final residuals: a point of n inlier views fits 3 parameters to 2n
+        # coordinates of 0.3 px noise, so sigma * sqrt(sum(2n - 3) / sum(2n)); over ~30 k coordinates its
+        # sampling error is ~0.5 % (the poses' 6 parameters per frame take another ~0.5 % in the full BA)
+        n = np.bincount(p.obs.point[r.inlier], minlength=len(s.X_true))
+        n = n[n >= 2]
+        assert r.rms_px["points"] == pytest.approx(0.3 * np.sqrt((2 * n - 3).sum() / (2 * n).sum()), rel=0.03)
+        # the 8-40 px outliers (27-130 sigma) are all beyond the 5-sigma gate; inliers beyond it: 4e-6
+        assert (~r.inlier[s.outlier]).mean() > 0.97
+        assert (~r.inlier[~s.outlier]).mean() < 0.005
 
 
 def test_sample_pose_points_spreads_over_frames(sweep):
@@ -253,7 +260,6 @@ def test_sample_pose_points_spreads_over_frames(sweep):
 
 @pytest.mark.slow
 def test_gtsam_backend_agrees():
-    pytest.importorskip("gtsam")
     s = make_problem(frames=8, points=400, sigma_px=0.3, outlier_fraction=0.03, seed=5)
     rn = ba.bundle_adjust_poses(s.problem, ba.BAConfig(backend="numpy"))
     rg = ba.bundle_adjust_poses(s.problem, ba.BAConfig(backend="gtsam"))
@@ -264,7 +270,6 @@ def test_gtsam_backend_agrees():
 
 @pytest.mark.slow
 def test_pycolmap_backend_runs_with_position_priors():
-    pytest.importorskip("pycolmap")
     s = make_problem(frames=8, points=400, sigma_px=0.3, outlier_fraction=0.03, seed=5)
     r = ba.bundle_adjust_poses(s.problem, ba.BAConfig(backend="pycolmap"))
     a0, _ = pose_error(_relative(s.problem.T_vehicle_left_init), _relative(s.T_true))
