@@ -14,6 +14,11 @@ chunks of points on ``workers`` threads (default: the cores, at most 4: 2 here),
     .venv/bin/python tests/benchmarks/bench_ba.py                # 1.5 M dense points
     .venv/bin/python tests/benchmarks/bench_ba.py --dense 200000 # quicker
     .venv/bin/python tests/benchmarks/bench_ba.py --only two_step,two_step@1worker  # full from before
+
+It writes docs/benchmarks/ba.md (``--out``) and the step-one table of docs/ba.md (``--doc``, between its
+``bench_ba.py step-one table`` markers); ``-`` skips either. The step-one table alone, about a minute:
+
+    .venv/bin/python tests/benchmarks/bench_ba.py --only step1:numpy,step1:numpy@2threads,step1:gtsam,step1:pycolmap --out -
 """
 
 from __future__ import annotations
@@ -102,10 +107,17 @@ def _z_stats(X, X_true, cov=None) -> dict:
     return out
 
 
+def _z_path(name: str) -> Path:
+    """Where stage ``name`` (the full row name, ``two_step@1worker`` too) leaves its points' z."""
+    return Path(f"/tmp/bench_ba_{name}_z.npy")
+
+
 def stage(name: str, n_dense: int) -> dict:
+    """Run the row ``name``; its variant after ``@`` is set by the caller's environment only."""
     out: dict = {"stage": name}
-    if name.startswith("step1:"):
-        backend = name.split(":")[1]
+    kind = name.split("@")[0]
+    if kind.startswith("step1:"):
+        backend = kind.split(":")[1]
         s = _sparse()
         out["observations"] = len(s.problem.obs)
         out["points"] = len(s.X_true)
@@ -127,19 +139,19 @@ def stage(name: str, n_dense: int) -> dict:
                 setattr(ba, fn, functools.partial(getattr(ba, fn), workers=int(workers)))
         out["workers"] = int(workers) if workers else ba.resolve_workers(None, len(prob.obs))
         c0, t0 = time.process_time(), time.perf_counter()
-        if name == "two_step":
+        if kind == "two_step":
             r = ba.two_step(prob, ba.BAConfig(), pose_points=np.arange(SPARSE))
         else:
             r = ba.full_ba(prob, ba.BAConfig())
         out["seconds"] = time.perf_counter() - t0
         out["cpu_seconds"] = time.process_time() - c0
-        out["finished_utc"] = time.strftime("%Y-%m-%d %H:%M", time.gmtime())
-        out["load_avg_1min"] = os.getloadavg()[0]
         out["step_seconds"] = r.seconds
         out["rms_px"] = r.rms_px
         out["poses"] = _pose_stats(r.T_vehicle_left, T_true)
         out["z"] = _z_stats(r.points, X_true, r.point_cov)
-        np.save(f"/tmp/bench_ba_{name}_z.npy", r.points[:, 2])
+        np.save(_z_path(name), r.points[:, 2])
+    out["finished_utc"] = time.strftime("%Y-%m-%d %H:%M", time.gmtime())
+    out["load_avg_1min"] = os.getloadavg()[0]
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return out
 
@@ -161,7 +173,12 @@ def main() -> None:
         "--only", default="", help="comma-separated stages to (re)run; the others come from --results"
     )
     ap.add_argument("--results", default="/tmp/bench_ba_results.json", help="stage results kept between runs")
-    ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "ba.md"))
+    ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "ba.md"), help="'-': not written")
+    ap.add_argument(
+        "--doc",
+        default=str(ROOT / "docs" / "ba.md"),
+        help="its step-one table is rewritten; '-': not written",
+    )
     ap.add_argument("--note", default="", help="markdown file appended to the table (which run, what load)")
     ap.add_argument("--write-only", action="store_true", help="only rewrite --out from --results")
     a = ap.parse_args()
@@ -170,10 +187,11 @@ def main() -> None:
         print(json.dumps(stage(a.stage, a.dense)))
         return
     if a.write_only:
-        write_md(json.loads(Path(a.results).read_text()), a.dense, Path(a.out), note)
+        _write(json.loads(Path(a.results).read_text()), a, note)
         return
     skip = set(a.skip.split(",")) if a.skip else set()
     one = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    commit = _commit()
     results = {}
     only = set(a.only.split(",")) if a.only else None
     if only is not None and Path(a.results).exists():
@@ -190,11 +208,28 @@ def main() -> None:
         if name in skip or (only is not None and name not in only):
             continue
         t = time.perf_counter()
-        results[name] = _run(name.split("@")[0], a.dense, env)
+        results[name] = {**_run(name, a.dense, env), "commit": commit}
         print(f"{name}: {time.perf_counter() - t:.1f} s wall (incl. problem generation)", file=sys.stderr)
         print(json.dumps(results[name]), file=sys.stderr)
     Path(a.results).write_text(json.dumps(results))
-    write_md(results, a.dense, Path(a.out), note)
+    _write(results, a, note)
+
+
+def _commit() -> str:
+    """The checked-out commit, ``+changes`` when inspect_cli/ or tests/ differ from it."""
+    git = ["git", "-C", str(ROOT)]
+    head = subprocess.run([*git, "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False)
+    dirty = subprocess.run(
+        [*git, "status", "--porcelain", "inspect_cli", "tests"], capture_output=True, text=True, check=False
+    )
+    return (head.stdout.strip() or "unknown") + ("+changes" if dirty.stdout.strip() else "")
+
+
+def _write(results: dict, a: argparse.Namespace, note: str) -> None:
+    if a.out != "-":
+        write_md(results, a.dense, Path(a.out), note)
+    if a.doc != "-":
+        write_doc_table(results, Path(a.doc))
 
 
 def _f(x, fmt="{:.2f}"):
@@ -275,8 +310,8 @@ def write_md(results: dict, n_dense: int, path: Path, note: str = "") -> None:
         ts = results.get(k)
         if not (ts and fu and "error" not in ts and "error" not in fu):
             continue
-        z2 = np.load(f"/tmp/bench_ba_{k.split('@')[0]}_z.npy")
-        zf = np.load("/tmp/bench_ba_full_z.npy")
+        z2 = np.load(_z_path(k))
+        zf = np.load(_z_path("full"))
         ok = np.isfinite(z2) & np.isfinite(zf)
         lines += [
             "",
@@ -290,6 +325,62 @@ def write_md(results: dict, n_dense: int, path: Path, note: str = "") -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
     print(f"wrote {path}", file=sys.stderr)
+
+
+DOC_BEGIN = "<!-- bench_ba.py step-one table: written by tests/benchmarks/bench_ba.py, not by hand -->"
+DOC_END = "<!-- end of the bench_ba.py step-one table -->"
+DOC_ROWS = (
+    ("step1:numpy", "numpy (default)"),
+    ("step1:numpy@2threads", "numpy, 2 BLAS threads"),
+    ("step1:gtsam", "gtsam"),
+    ("step1:pycolmap", "pycolmap"),
+)
+
+
+def write_doc_table(results: dict, path: Path) -> None:
+    """Rewrite the step-one table of docs/ba.md (between ``DOC_BEGIN`` and ``DOC_END``) from ``results``."""
+    text = path.read_text()
+    if DOC_BEGIN not in text or DOC_END not in text:
+        raise SystemExit(f"{path}: no step-one table markers ({DOC_BEGIN!r} ... {DOC_END!r})")
+    rows = [(k, label, results[k]) for k, label in DOC_ROWS if k in results and "error" not in results[k]]
+    if not rows:
+        print(f"{path}: no step-one results, table left as it is", file=sys.stderr)
+        return
+    r0 = rows[0][2]
+    lines = [
+        DOC_BEGIN,
+        f"{r0['points']:,} points, {r0['observations']:,} observations on {FRAMES} frames, 3 % outliers; one "
+        "BLAS thread unless said. RMS: step one's inliers (the readings' row: every observation in front "
+        "of its camera).",
+        "",
+        "| backend | wall s | CPU s | RMS px | relative rot / trans between frames | whole-sweep rot (gauge) "
+        "| outliers flagged |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for _, label, r in rows:
+        p = r["poses"]
+        lines.append(
+            f"| {label} | {r['seconds']:.2f} | {r['cpu_seconds']:.2f} | {r['rms_px']['poses']:.3f} | "
+            f"{p['rel_rot_deg']:.3f} deg / {p['rel_trans_mm']:.1f} mm | {p['abs_rot_deg']:.2f} deg | "
+            f"{100 * r['outliers_flagged']:.1f} % |"
+        )
+    i = r0["initial"]
+    lines += [
+        f"| joint readings | | | {r0['rms_px']['initial']:.0f} (initial) | {i['rel_rot_deg']:.1f} deg / "
+        f"{i['rel_trans_mm']:.0f} mm | {i['abs_rot_deg']:.1f} deg | |",
+        "",
+        "Measured "
+        + "; ".join(
+            f"`{k}` {r['finished_utc']} UTC at 1-min load {r['load_avg_1min']:.1f}, commit {r.get('commit', 'unknown')}"
+            for k, _, r in rows
+        )
+        + " (2 shared cores: wall seconds grow with the load, CPU seconds are the process's own).",
+        DOC_END,
+    ]
+    head, rest = text.split(DOC_BEGIN, 1)
+    tail = rest.split(DOC_END, 1)[1]
+    path.write_text(head + "\n".join(lines) + tail)
+    print(f"wrote the step-one table of {path}", file=sys.stderr)
 
 
 if __name__ == "__main__":
