@@ -7,18 +7,20 @@ from these figures where the comment says so.
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
+from ba_synthetic import make_problem
+from typer.testing import CliRunner
 
-from inspect_cli.camera import Camera
 from inspect_cli.errors import InspectError, ParameterError
 from inspect_cli.geometry import invert, pose_error
 from inspect_cli.kinematics import T_vehicle_sensor, joints_from_readings
 from inspect_cli.simulate.rigs import nominal_rig, true_rig
 from inspect_cli.survey import ba
-from inspect_cli.survey.ba_synthetic import make_problem
 from inspect_cli.survey.types import BAProblem, Observations
 
 SWING_SIGMA_DEG = 2.0
@@ -72,32 +74,6 @@ def test_pose_prior_floor_makes_it_regular():
     cov = ba.pose_prior_covariance(rig, read, (0.0, 0.0, 0.0, 0.0))
     assert np.allclose(np.diag(cov[0]), [np.radians(0.05) ** 2] * 3 + [0.002**2] * 3)
     assert np.all(np.linalg.eigvalsh(ba.pose_prior_covariance(rig, read)) > 0)
-
-
-# ------------------------------------------------------------------------------------------- camera
-
-
-@pytest.mark.parametrize(
-    "cam",
-    [
-        Camera("c", (900.0, 905.0, 640.0, 360.0), (1280, 720), "radtan", (-0.12, 0.05, 4e-4, -3e-4, 0.01)),
-        Camera("c", (400.0, 400.0, 320.0, 240.0), (640, 480), "equidistant", (0.1, -0.02, 0.003, -0.001)),
-        Camera("c", (500.0, 500.0, 320.0, 240.0), (640, 480), "none", (0.0, 0.0, 0.0, 0.0, 0.0)),
-    ],
-)
-def test_projection_jacobian_and_undistortion(cam):
-    rng = np.random.default_rng(1)
-    p = np.c_[rng.uniform(-0.6, 0.6, (200, 2)), np.ones(200)] * rng.uniform(2, 8, (200, 1))
-    uv, J, front = ba.project_jacobian(cam, p)
-    assert front.all()
-    assert np.allclose(uv, cam.project(p)[0], atol=1e-10)
-    h = 1e-6
-    num = np.stack(
-        [(cam.project(p + h * e)[0] - cam.project(p - h * e)[0]) / (2 * h) for e in np.eye(3)], axis=2
-    )
-    assert np.allclose(J, num, rtol=1e-6, atol=1e-4)
-    xy = ba.undistort_fast(cam, uv)
-    assert np.allclose(xy, p[:, :2] / p[:, 2:], atol=1e-10)
 
 
 # ------------------------------------------------------------------------------------- triangulation
@@ -261,9 +237,16 @@ def test_two_step_matches_full_ba():
     ef = np.abs(rf.points[:, 2] - s.X_true[:, 2])
     # the paper: "the difference in the overall accuracy ... is negligible"; target 0.05 cm
     assert abs(np.nanmedian(e2) - np.nanmedian(ef)) < 0.0005
-    assert r2.point_cov is not None and rf.point_cov is not None
-    assert set(r2.rms_px) == {"initial", "poses", "points"}
-    assert r2.seconds["total"] > 0
+    for r in (r2, rf):
+        # RMS per coordinate of the final residuals: a point of n inlier views fits 3 parameters to 2n
+        # coordinates of 0.3 px noise, so sigma * sqrt(sum(2n - 3) / sum(2n)); over ~30 k coordinates its
+        # sampling error is ~0.5 % (the poses' 6 parameters per frame take another ~0.5 % in the full BA)
+        n = np.bincount(p.obs.point[r.inlier], minlength=len(s.X_true))
+        n = n[n >= 2]
+        assert r.rms_px["points"] == pytest.approx(0.3 * np.sqrt((2 * n - 3).sum() / (2 * n).sum()), rel=0.03)
+        # the 8-40 px outliers (27-130 sigma) are all beyond the 5-sigma gate; inliers beyond it: 4e-6
+        assert (~r.inlier[s.outlier]).mean() > 0.97
+        assert (~r.inlier[~s.outlier]).mean() < 0.005
 
 
 def test_sample_pose_points_spreads_over_frames(sweep):
@@ -277,7 +260,6 @@ def test_sample_pose_points_spreads_over_frames(sweep):
 
 @pytest.mark.slow
 def test_gtsam_backend_agrees():
-    pytest.importorskip("gtsam")
     s = make_problem(frames=8, points=400, sigma_px=0.3, outlier_fraction=0.03, seed=5)
     rn = ba.bundle_adjust_poses(s.problem, ba.BAConfig(backend="numpy"))
     rg = ba.bundle_adjust_poses(s.problem, ba.BAConfig(backend="gtsam"))
@@ -288,7 +270,6 @@ def test_gtsam_backend_agrees():
 
 @pytest.mark.slow
 def test_pycolmap_backend_runs_with_position_priors():
-    pytest.importorskip("pycolmap")
     s = make_problem(frames=8, points=400, sigma_px=0.3, outlier_fraction=0.03, seed=5)
     r = ba.bundle_adjust_poses(s.problem, ba.BAConfig(backend="pycolmap"))
     a0, _ = pose_error(_relative(s.problem.T_vehicle_left_init), _relative(s.T_true))
@@ -325,8 +306,7 @@ def test_settle_gauge_finds_the_priors_placement_from_any_start():
     where the priors want it, from anywhere: the same answer from the truth and from the truth moved by
     1 deg of yaw and 5 cm, never a higher prior cost, and points moved with the poses."""
     from inspect_cli.geometry import make_T, rot_axis_angle
-    from inspect_cli.survey.ba import _prior_terms, settle_gauge
-    from inspect_cli.survey.ba_synthetic import make_problem
+    from inspect_cli.survey.ba import prior_terms, settle_gauge
 
     s = make_problem(frames=30, points=50, seed=3)
     p = s.problem
@@ -338,7 +318,7 @@ def test_settle_gauge_finds_the_priors_placement_from_any_start():
     )
     assert np.allclose(T_a, T_b, atol=1e-9)
     assert np.allclose(X_a, X_b, atol=1e-8)
-    cost = lambda T: _prior_terms(T, p.T_vehicle_left_init, info)[2]  # noqa: E731
+    cost = lambda T: prior_terms(T, p.T_vehicle_left_init, info)[2]  # noqa: E731
     assert cost(T_a) <= cost(s.T_true) + 1e-9
     assert cost(T_b) < cost(G @ s.T_true)
     # relative poses and the points' place in the cameras are untouched
@@ -348,3 +328,58 @@ def test_settle_gauge_finds_the_priors_placement_from_any_start():
     assert np.allclose(
         transform_points(invert(T_a[2]), X_a), transform_points(invert(s.T_true[2]), s.X_true), atol=1e-9
     )
+
+
+# ------------------------------------------------------------------------------------------- CLI
+
+SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "tiny-site"
+
+
+@pytest.fixture(scope="module")
+def sample_prior(tmp_path_factory) -> Path:
+    """The LiDAR prior of samples/tiny-site with its true rig (as ``inspect prior`` writes it)."""
+    from inspect_cli.prior import PriorConfig
+    from inspect_cli.prior import run as prior_run
+    from inspect_cli.rig import load_rig
+
+    p = tmp_path_factory.mktemp("prior") / "prior.tif"
+    prior_run(SAMPLE, load_rig(SAMPLE / "truth" / "rig.yaml"), PriorConfig(), p)
+    return p
+
+
+def _survey_args(prior: Path, out: Path) -> list[str]:
+    return [
+        "-q",
+        "survey",
+        str(SAMPLE),
+        "--rig",
+        str(SAMPLE / "truth" / "rig.yaml"),
+        "--prior",
+        str(prior),
+    ] + [
+        "-o",
+        str(out),
+    ]
+
+
+@pytest.mark.slow
+def test_cli_survey_with_the_gtsam_backend(sample_prior, tmp_path):
+    from inspect_cli.cli.main import app
+    from inspect_cli.survey.evaluate import evaluate
+
+    out = tmp_path / "o"
+    r = CliRunner().invoke(app, [*_survey_args(sample_prior, out), "--ba-backend", "gtsam", "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["ba_backend"] == "gtsam"
+    # the bound tests/test_survey.py puts on the default (numpy) survey of the tiny preset, where one pixel
+    # is ~2 cm on the ground: the backends differ in step one only, by far less than that (docs/ba.md)
+    assert evaluate(out, SAMPLE / "truth" / "asbuilt.tif")["aligned"]["median_abs_cm"] < 1.5
+
+
+def test_cli_survey_refuses_an_unknown_ba_backend(sample_prior, tmp_path):
+    from inspect_cli.cli.main import app
+
+    out = tmp_path / "o"
+    r = CliRunner().invoke(app, [*_survey_args(sample_prior, out), "--ba-backend", "ceres"])
+    assert r.exit_code != 0 and "--ba-backend" in r.output and "ceres" in r.output
+    assert "Traceback" not in r.output and not out.exists()
