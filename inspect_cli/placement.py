@@ -211,3 +211,93 @@ def fit_placement(
             "no tilt of the vehicle measured: level assumed (give T_site_vehicle's tilt in site.yaml)"
         )
     return Placement(T, s_h, s_v, s_az, "gnss", len(use), dropped, rms, level)
+
+
+def placement_of(
+    site, rig, t_s: np.ndarray | None = None, swing_deg: np.ndarray | None = None
+) -> Placement | None:
+    """The vehicle's placement for a site with a CRS (None for a vehicle-frame site).
+
+    survey/gnss.csv wins when present (fitted with the rig's ``T_cabin_gnss`` against the swing readings
+    ``t_s``/``swing_deg``, by default the sweep's frames.csv); a disagreement with site.yaml's
+    ``T_site_vehicle`` beyond the stated sigmas is a warning. Otherwise site.yaml's matrix is the
+    placement, with its stated ``T_site_vehicle_sigma`` (NaN when not stated).
+    """
+    from .io.gnss import read_gnss
+
+    crs = site.site_crs
+    if crs is None:
+        return None
+    where = site.root / "site.yaml"
+    if not site.gnss_csv.is_file():
+        if not site.T_site_vehicle_given:
+            raise InputDataError(
+                f"{where} gives crs {site.crs} but nothing places the vehicle in it: add T_site_vehicle "
+                f"to site.yaml or the machine's GNSS fixes as {site.gnss_csv}"
+            )
+        s = site.T_site_vehicle_sigma or {}
+        nan = float("nan")
+        return Placement(
+            site.T_site_vehicle,
+            s.get("horizontal_m", nan),
+            s.get("vertical_m", nan),
+            s.get("heading_deg", nan),
+            "site.yaml",
+            0,
+            {},
+            {},
+            level_assumed=False,
+        )
+    if "T_cabin_gnss" not in rig.transforms:
+        raise InputDataError(
+            f"{site.gnss_csv}: the rig '{rig.name}' has no T_cabin_gnss (the primary antenna's place on the "
+            "cabin, x along the baseline); add it to rig.yaml or remove gnss.csv to use site.yaml's T_site_vehicle"
+        )
+    if t_s is None:
+        from .io.tables import read_frames
+
+        frames = read_frames(site.frames_csv)
+        t_s, swing_deg = frames["timestamp_s"], frames["swing_deg"]
+    tilted = site.T_site_vehicle_given and tilt_deg(site.T_site_vehicle) > 1e-9
+    p = fit_placement(
+        read_gnss(site.gnss_csv),
+        t_s,
+        swing_deg,
+        rig.arm.swing_offset_deg,
+        rig.T("T_cabin_gnss"),
+        crs,
+        R_tilt=site.T_site_vehicle[:3, :3] if tilted else None,
+    )
+    if site.T_site_vehicle_given:
+        _compare(p, site, crs)
+    return p
+
+
+def _compare(p: Placement, site, crs: SiteCRS) -> None:
+    """Warn when gnss.csv's placement and site.yaml's differ beyond their combined sigmas (3 sigma)."""
+    T0, T1 = site.T_site_vehicle, p.T_site_vehicle
+    s = site.T_site_vehicle_sigma or {}
+    d_h = float(np.hypot(*(T1[:2, 3] - T0[:2, 3]))) * crs.metres_per_unit
+    d_v = abs(float(T1[2, 3] - T0[2, 3])) * crs.metres_per_vertical_unit
+    d_az = abs(
+        float(_wrap_deg(math.degrees(math.atan2(T1[1, 0], T1[0, 0]) - math.atan2(T0[1, 0], T0[0, 0]))))
+    )
+    for what, d, mine, theirs, unit in (
+        ("horizontal", d_h, p.sigma_horizontal_m, s.get("horizontal_m"), "m"),
+        ("vertical", d_v, p.sigma_vertical_m, s.get("vertical_m"), "m"),
+        ("heading", d_az, p.sigma_heading_deg, s.get("heading_deg"), "deg"),
+    ):
+        if theirs is None:
+            continue
+        bound = 3 * math.hypot(mine, theirs)
+        if d > bound:
+            log.warning(
+                "GNSS placement and site.yaml's T_site_vehicle differ by %.3g %s %s (3 sigma: %.3g %s); "
+                "using the GNSS (%s)",
+                d,
+                unit,
+                what,
+                bound,
+                unit,
+                site.gnss_csv,
+            )

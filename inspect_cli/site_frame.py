@@ -10,6 +10,8 @@ A DEM is a surface z(x, y) in its own frame. Moving it to another frame is a res
 transform of cell centres: for each target cell centre the surface point straight above it (along the
 target's z) is found by a fixed-point iteration on the source surface; with a level placement the
 first step is exact, and with a tilt t over a slope s each step shrinks the error by about t * s.
+Values are interpolated bilinearly where the four source cells hold data and taken from the nearest
+cell elsewhere, so holes do not grow.
 """
 
 from __future__ import annotations
@@ -77,6 +79,14 @@ def resample_dem(
     src = dem.grid
     zs = dem.elevation.astype(np.float64)
 
+    def sample(band: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        # Bilinear where the four neighbours hold data, else the nearest cell: a DEM with holes keeps
+        # every cell it had instead of losing a border around each hole.
+        v = src.sample(band, px, py)
+        row, col, inside = src.index(px, py)
+        near = np.where(inside, band[row, col], np.nan)
+        return np.where(np.isfinite(v), v, near)
+
     def src_xy(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q = np.stack([x, y, z], axis=1)
         p = q @ A.T + b
@@ -85,12 +95,12 @@ def resample_dem(
     # z of the destination point whose source image lies on the surface: p_z(z) = Zs(p_x(z), p_y(z)).
     z = np.zeros_like(x)
     px, py, pz = src_xy(z)
-    z = z + (src.sample(zs, px, py) - pz) / A[2, 2]
+    z = z + (sample(zs, px, py) - pz) / A[2, 2]
     for _ in range(iterations - 1):
         px, py, pz = src_xy(z)
-        z = z + (src.sample(zs, px, py) - pz) / A[2, 2]
+        z = z + (sample(zs, px, py) - pz) / A[2, 2]
     px, py, _ = src_xy(z)
-    z = np.where(np.isfinite(src.sample(zs, px, py)), z, np.nan)
+    z = np.where(np.isfinite(sample(zs, px, py)), z, np.nan)
     # The destination's vertical per source vertical: a height difference dz_src is dz_src / A[2, 2].
     bands = {"elevation": z.reshape(grid.shape).astype(np.float32)}
     row, col, inside = src.index(px, py)
@@ -98,7 +108,7 @@ def resample_dem(
         if name == "elevation":
             continue
         if name in CONTINUOUS:
-            v = src.sample(band.astype(np.float64), px, py) / abs(A[2, 2])
+            v = sample(band.astype(np.float64), px, py) / abs(A[2, 2])
         else:
             v = np.where(inside, band[row, col].astype(np.float64), np.nan)
         bands[name] = np.where(np.isfinite(z), v, np.nan).reshape(grid.shape).astype(np.float32)

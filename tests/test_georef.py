@@ -190,3 +190,37 @@ def test_gnss_csv_bad_rows(tmp_path):
         read_gnss(f)
     f.write_text(head + "0,1,2,3,,2,0.01,0.01,0.02,\n")
     assert read_gnss(f).fix == ("gbas",)  # ROS NavSatStatus code 2
+
+
+def test_placement_of_a_site(tiny_site, tmp_path):
+    import shutil
+
+    import yaml
+
+    from inspect_cli.placement import placement_of
+    from inspect_cli.rig import load_rig
+    from inspect_cli.site import load_site
+
+    root = tmp_path / "site"
+    shutil.copytree(tiny_site, root, ignore=shutil.ignore_patterns("calibration"))
+    rig = load_rig(root / "truth" / "rig.yaml")
+    assert placement_of(load_site(root), rig) is None  # no CRS: the vehicle frame
+    meta = yaml.safe_load((root / "site.yaml").read_text())
+    meta.pop("T_site_vehicle")
+    meta["crs"] = SWEREF
+    (root / "site.yaml").write_text(yaml.safe_dump(meta))
+    with pytest.raises(InputDataError, match="nothing places the vehicle"):
+        placement_of(load_site(root), rig)
+    T = T_site_vehicle_from(674_000.0, 6_580_000.0, 30.0, 37.0)
+    meta.update(T_site_vehicle=T.tolist(), T_site_vehicle_sigma={"horizontal_m": 0.02})
+    (root / "site.yaml").write_text(yaml.safe_dump(meta))
+    p = placement_of(load_site(root), rig)
+    assert p.source == "site.yaml" and p.sigma_horizontal_m == 0.02 and np.isnan(p.sigma_vertical_m)
+    np.testing.assert_array_equal(p.T_site_vehicle, T)
+    (root / "survey" / "gnss.csv").write_text("timestamp_s\n")
+    with pytest.raises(InputDataError, match="T_cabin_gnss"):
+        placement_of(load_site(root), rig)
+    meta["T_site_vehicle"] = [[1.0, 0, 0, 0], [0, 2.0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    (root / "site.yaml").write_text(yaml.safe_dump(meta))
+    with pytest.raises(SchemaError, match="not a rotation"):
+        load_site(root)

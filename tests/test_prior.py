@@ -832,3 +832,25 @@ def test_despike_ignores_single_return_neighbours():
     assert np.isinf(out.var_m2[10, 10])
     assert np.isinf(out.var_m2[5:15, 5:15]).all()
     assert np.isfinite(out.var_m2[ring]).all()
+
+
+def test_run_in_site_crs_turned_and_tilted(tmp_path):
+    """A placement with a heading and a tilt (no longer refused): the map's cells lie on the true surface."""
+    from inspect_cli.georef import T_site_vehicle_from
+    from inspect_cli.site_frame import apply, invert_similarity
+
+    root = tmp_path / "s"
+    info = make_plane_site(root, scans=2)
+    meta = yaml.safe_load((root / "site.yaml").read_text())
+    T = T_site_vehicle_from(350000.0, 4100000.0, 50.0, 37.0, 1.5, -2.0)
+    meta.update(crs="EPSG:32652", T_site_vehicle=T.tolist())
+    (root / "site.yaml").write_text(yaml.safe_dump(meta))
+    r = run(root, info["rig"], PriorConfig(fill="none"), tmp_path / "p.tif")
+    dem = read_dem(tmp_path / "p.tif")
+    assert r.frame == "site" and "32652" in dem.crs
+    X, Y = dem.grid.centers()
+    ok = np.isfinite(dem.elevation)
+    assert ok.sum() > 100 and 349_980 < X[ok].min() < 350_020 and 4_099_980 < Y[ok].min() < 4_100_020
+    p_v = apply(invert_similarity(T), np.c_[X[ok], Y[ok], dem.elevation[ok].astype(np.float64)])
+    err = p_v[:, 2] - plane(p_v[:, 0], p_v[:, 1])
+    assert abs(np.median(err)) < 0.005

@@ -17,9 +17,11 @@ from ..io.atomic import atomic_path
 from ..io.dem import Grid, write_dem
 from ..io.pcd import read_pcd
 from ..io.tables import read_scans
+from ..placement import Placement, placement_of, units_scale
 from ..progress import track
 from ..rig import Rig
 from ..site import Site, load_site
+from ..site_frame import grid_covering, resample_dem, similarity
 from .cleanup import despike, fill_gaps
 from .config import DEFAULT_ROI, PriorConfig
 from .elevation_map import ElevationMap
@@ -112,9 +114,12 @@ class _Context:
     offset_m: dict[str, float]
     """Range offset of each LiDAR, taken back off every return."""
     crs: str | None
-    """The site's CRS; None: the map is in the vehicle frame."""
+    """The site's CRS; None: the written map is in the vehicle frame."""
+    placement: Placement | None
+    """The vehicle in the site CRS (placement.placement_of); the written map is resampled into it."""
     T_map_vehicle: np.ndarray
-    """The map frame from the vehicle frame: the site's ``T_site_vehicle`` with a CRS, else identity."""
+    """The fusion's frame from the vehicle frame: always the identity (the map is fused in the vehicle
+    frame and moved into site coordinates when written)."""
     roi: tuple[float, float, float, float]
     """ROI used, vehicle frame."""
     grid: Grid
@@ -126,7 +131,8 @@ def _context(site_or_scans: Site | str | os.PathLike, rig: Rig, config: PriorCon
     scans_csv, site, table, files = _scan_table(site_or_scans)
     sensors = list(table["sensor"])
     var_m2, offset_m = _lidar_noise(rig, config, set(sensors))
-    crs, T_map_vehicle = _map_frame(site)
+    crs, placement = _map_frame(site, rig, table)
+    T_map_vehicle = np.eye(4)
     roi = _roi(config, site)
     if config.roi is None:
         replace(config, roi=roi).validate()  # the cell-count limit, for a site.yaml ROI too
@@ -138,7 +144,20 @@ def _context(site_or_scans: Site | str | os.PathLike, rig: Rig, config: PriorCon
         corners[:, 0].min(), corners[:, 0].max(), corners[:, 1].min(), corners[:, 1].max(), config.cell_size_m
     )
     return _Context(
-        config, rig, scans_csv, site, table, files, sensors, var_m2, offset_m, crs, T_map_vehicle, roi, grid
+        config,
+        rig,
+        scans_csv,
+        site,
+        table,
+        files,
+        sensors,
+        var_m2,
+        offset_m,
+        crs,
+        placement,
+        T_map_vehicle,
+        roi,
+        grid,
     )
 
 
@@ -159,17 +178,17 @@ def _scan_table(site_or_scans: Site | str | os.PathLike) -> tuple[Path, Site | N
     return scans_csv, site, table, files
 
 
-def _map_frame(site: Site | None) -> tuple[str | None, np.ndarray]:
-    """The site's CRS and ``T_site_vehicle`` when it has a CRS, else no CRS and the vehicle frame."""
-    crs = site.crs if site is not None else None
-    if not crs:
-        return crs, np.eye(4)
-    T_map_vehicle = np.asarray(site.T_site_vehicle, float)
-    if abs(T_map_vehicle[2, 2] - 1.0) > 1e-6:
-        raise InputDataError(
-            f"{site.root / 'site.yaml'}: T_site_vehicle tilts the vertical; a 2.5D map needs a rotation about z only"
-        )
-    return crs, T_map_vehicle
+def _map_frame(site: Site | None, rig: Rig, table) -> tuple[str | None, Placement | None]:
+    """The site's CRS and the vehicle's placement in it; no CRS and None for a vehicle-frame site.
+
+    The placement is the survey's (gnss.csv when present, else site.yaml), fitted against the sweep's
+    frames.csv, or against the scans' own swing readings when the site has no frames.csv.
+    """
+    if site is None or not site.crs:
+        return None, None
+    if site.frames_csv.is_file():
+        return site.crs, placement_of(site, rig)
+    return site.crs, placement_of(site, rig, np.asarray(table["timestamp_s"]), np.asarray(table["swing_deg"]))
 
 
 def _lidar_noise(rig: Rig, config: PriorConfig, sensors: set[str]) -> tuple[dict, dict]:
@@ -348,13 +367,26 @@ def _write(ctx: _Context, emap: ElevationMap, frame: str, outputs: list[Path]) -
         "fill": config.fill,
         "frame_of_map": frame,
     }
-    dem = emap.to_dem(ctx.crs, tags)
+    dem = emap.to_dem(None, tags)
+    if ctx.placement is not None:
+        dem = _to_site(ctx, dem)
     # Every file under a temporary name first; they are renamed into place (innermost first) only
     # after all of them were written, so a failure leaves none of them (nor a .tif without its .npz).
     with contextlib.ExitStack() as stack:
         tmps = [stack.enter_context(atomic_path(p)) for p in outputs]
         for tmp in tmps:
             write_dem(tmp, dem)
+
+
+def _to_site(ctx: _Context, dem):
+    """The vehicle-frame map resampled onto a north-up grid of the site CRS (cells of the same size, in its units)."""
+    crs = ctx.site.site_crs
+    k = units_scale(crs)
+    M = similarity(ctx.placement.T_site_vehicle, k)
+    z = float(np.nanmedian(dem.elevation)) if np.isfinite(dem.elevation).any() else 0.0
+    grid = grid_covering(ctx.roi, M, ctx.config.cell_size_m * k, z)
+    tags = dict(dem.tags or {}, placement_source=ctx.placement.source, units=crs.units_note)
+    return resample_dem(dem, M, grid, ctx.crs, tags)
 
 
 def _roi(config: PriorConfig, site: Site | None) -> tuple[float, float, float, float]:
