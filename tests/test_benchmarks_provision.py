@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / "benchmarks"))
 import sites  # noqa: E402
 from sites import SiteError, SiteSpec, parse_spec, plan, provision, sites_root  # noqa: E402
 
-FAKE = r'''
+FAKE = r"""
 import argparse, pathlib, shutil, sys, yaml
 ap = argparse.ArgumentParser()
 ap.add_argument("out"); ap.add_argument("--scene"); ap.add_argument("--preset"); ap.add_argument("--seed", type=int)
@@ -40,7 +40,7 @@ sim = {"generator": "inspect 0.1.0", "scene": a.scene, "preset": a.preset, "seed
        "blur_fraction": a.blur_fraction, "dust_fraction": a.dust_fraction}
 (out / "site.yaml").write_text(yaml.safe_dump({"schema_version": 1, "simulated": sim}))
 print("{}")
-'''
+"""
 SIM = {"version": "inspect 0.1.0", "source_sha256": "a" * 64}
 
 
@@ -144,7 +144,12 @@ def test_a_foreign_folder_that_does_not_match_is_refused_and_left_alone(tmp_path
     spec = SiteSpec("flat", "standard", 0)
     site = root / spec.name
     site.mkdir(parents=True)
-    sim = {"generator": "inspect 0.1.0", **spec.expected_simulated(), "blur_fraction": 0.0, "dust_fraction": 0.01}
+    sim = {
+        "generator": "inspect 0.1.0",
+        **spec.expected_simulated(),
+        "blur_fraction": 0.0,
+        "dust_fraction": 0.01,
+    }
     if what == "other seed":
         sim["seed"] = 3
     elif what == "other generator":
