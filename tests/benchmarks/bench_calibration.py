@@ -1,19 +1,28 @@
 """Calibration accuracy on simulated captures with known truth: c2c, l2c, l2l, s2v.
 
-Run: .venv/bin/python tests/benchmarks/bench_calibration.py [--preset standard|tiny] [--seed N]
-Writes docs/benchmarks/calibration.md. Errors are against the simulator's true rig; gauge-free
-quantities (see docs/calibration.md) are compared where the LiDAR data cannot fix a convention.
+Run: .venv/bin/python tests/benchmarks/bench_calibration.py [--preset standard|tiny] [--seeds 1 2]
+Writes docs/benchmarks/calibration.md: one table per seed, and which targets each seed meets. Errors are
+against the simulator's true rig (the site's truth/rig.yaml); gauge-free quantities (see docs/calibration.md)
+are compared where the LiDAR data cannot fix a convention.
+
+The captures are those of a simulated site, ``inspect simulate --scene flat --preset P --seed N``
+(sites.py: made once under the sites root, reused): the calibration site with vertical structure
+(a wall, a container, a box) that every simulated site carries. The calibrated rig of each seed is
+written to WORK/<site>/calibrated_rig.yaml, never into the site.
 """
 
 from __future__ import annotations
 
 import argparse
-import tempfile
+import re
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from sites import SiteSpec, add_sites_argument, provenance_path, provision_all, sites_root
+from stamp import header, stamped
 
 from inspect_cli.calibrate import c2c, diff, l2c, l2l, s2v
 from inspect_cli.calibrate.api import sweep_ground_scan
@@ -21,10 +30,8 @@ from inspect_cli.calibrate.board import load_board
 from inspect_cli.geometry import invert, pose_error
 from inspect_cli.io.tables import read_table
 from inspect_cli.kinematics import Joints, T_vehicle_sensor, joints_from_readings
-from inspect_cli.rig import save_rig
-from inspect_cli.simulate import rigs
-from inspect_cli.simulate.captures import CALIBRATION_BOOM_DEG, write_calibration_captures
-from inspect_cli.simulate.run import _sensor_rig, config_for
+from inspect_cli.rig import load_rig, save_rig
+from inspect_cli.simulate.captures import BOOM_IMU_SIGMA_DEG, CALIBRATION_BOOM_DEG
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -50,23 +57,14 @@ def _sigma_position(cov: np.ndarray, T: np.ndarray) -> tuple[float, float]:
     return float(np.degrees(np.sqrt(np.trace(cov[:3, :3])))), float(np.sqrt(np.trace(A @ cov @ A.T)))
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--preset", default="standard")
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--root", default=None, help="Reuse/keep captures here.")
-    ap.add_argument("--out", default=str(REPO / "docs" / "benchmarks" / "calibration.md"))
-    args = ap.parse_args()
-    root = Path(args.root or tempfile.mkdtemp(prefix="bench_calib_"))
-    cfg = config_for("flat", args.preset, args.seed)
-    rng = np.random.default_rng(args.seed)
-    truth = _sensor_rig(rigs.true_rig(rng), cfg)
-    nominal = _sensor_rig(rigs.nominal_rig(), cfg)
-    t0 = time.perf_counter()
-    if not (root / "calibration" / "boom_sweep" / "sweep.csv").is_file():
-        write_calibration_captures(root, truth, args.preset, rng)
-    t_gen = time.perf_counter() - t0
-    cal = root / "calibration"
+def measure(site: Path, work: Path) -> dict:
+    """c2c, l2c (three ways), l2l (the default and the compared forms) and s2v on the captures of ``site``.
+
+    Returns the table rows (step, quantity, result, target), the seconds per step and what the captures hold.
+    """
+    truth = load_rig(site / "truth" / "rig.yaml")
+    nominal = load_rig(site / "rig.yaml")
+    cal = site / "calibration"
     board = load_board(cal / "board.yaml")
     rows: list[tuple[str, str, str, str]] = []  # (step, quantity, result, target)
     times = {}
@@ -238,7 +236,7 @@ def main() -> None:
     t0 = time.perf_counter()
     r3 = l2l.run(cal / "boom_sweep", r2.rig)
     times["l2l"] = time.perf_counter() - t0
-    true_b = read_table(root / "truth" / "calibration_sweep.csv", ("step", "boom_true_deg")).columns
+    true_b = read_table(site / "truth" / "calibration_sweep.csv", ("step", "boom_true_deg")).columns
     bt = dict(zip(true_b["step"].astype(int), true_b["boom_true_deg"], strict=True))
     e_icp, e_pl = [], []
     for s in r3.steps:
@@ -382,42 +380,157 @@ def main() -> None:
                 "-",
             )
         )
-    save_rig(r4.rig, root / "calibrated_rig.yaml")
+    work.mkdir(parents=True, exist_ok=True)
+    save_rig(r4.rig, work / "calibrated_rig.yaml")
+    lb, lc = truth.lidars["lidar_boom"], truth.lidars["lidar_cabin"]
+    return {
+        "rows": rows,
+        "times": times,
+        "captures": {
+            "stereo_pairs": len(r1.stereo_views),
+            "lidar_camera_poses": len(r2.pairs[0].poses_used),
+            "sweep_steps": len(r3.steps),
+            "camera": f"{truth.cameras['left'].width}x{truth.cameras['left'].height}",
+            "lidar": f"{lb.beams} beams x {lb.azimuth_samples}",
+            "range_sigma_cm": lb.range_sigma_m * 100,
+            "range_offsets_cm": (lb.range_offset_m * 100, lc.range_offset_m * 100),
+        },
+    }
 
-    lines = [
-        "# Calibration benchmark (simulated captures)",
+
+_NUM = re.compile(r"-?\d+(?:\.\d+)?")
+
+
+def target_met(result: str, target: str, planes_deg: float | None) -> bool | None:
+    """Whether a row's result meets its target column; None where the target is not a number to check.
+
+    ``< a / b`` compares the result's leading figures ``x / y`` one by one; ``ratio <= r`` the pair in
+    parentheses; ``>= a`` the leading figure; ``better than planes`` the leading figure (rotation, deg)
+    against ``planes_deg``, the board-plane l2l rotation error of the same seed.
+    """
+    lead = result.split(" (")[0].split(";")[0]
+    vals = [float(v) for v in _NUM.findall(lead)]
+    if target.startswith("<"):
+        lim = [float(v) for v in _NUM.findall(target)]
+        return bool(len(vals) >= len(lim) and all(abs(v) < t for v, t in zip(vals, lim, strict=False)))
+    if target.startswith(">="):
+        return bool(vals) and vals[0] >= float(_NUM.findall(target)[0])
+    if target.startswith("ratio <="):
+        m = re.search(r"\(([-\d.]+), ([-\d.]+)\)", result)
+        return None if m is None else max(float(m[1]), float(m[2])) <= float(_NUM.findall(target)[0])
+    if target.startswith("better than planes") and planes_deg is not None and vals:
+        return vals[0] < planes_deg
+    return None
+
+
+def _planes_deg(rows) -> float | None:
+    for _, q, res, _ in rows:
+        if "board planes alone, joint planes + points" in q:
+            return float(_NUM.findall(res)[0])
+    return None
+
+
+def write_md(results: dict, preset: str, out: Path, head: str) -> None:
+    """One table per seed, then the targets each seed meets and misses (from the rows' own figures)."""
+    seeds = sorted(results)
+    lines = stamped("## Calibration (simulated captures)", head) + [
+        f"Preset `{preset}`, seeds {', '.join(map(str, seeds))}: the captures of the simulated site "
+        f"`inspect simulate --scene flat --preset {preset} --seed N` (a wall, a container and a box stand in both "
+        "LiDAR captures: docs/calibration.md, Files), one run per seed.",
         "",
-        f"Preset `{args.preset}`, seed {args.seed}: {len(r1.stereo_views)} stereo pairs, {len(r2.pairs[0].poses_used)} lidar_camera poses, "
-        f"{len(r3.steps)} boom sweep steps; cameras {truth.cameras['left'].width}x{truth.cameras['left'].height}, LiDARs "
-        f"{truth.lidars['lidar_boom'].beams} beams x {truth.lidars['lidar_boom'].azimuth_samples}, range noise "
-        f"{truth.lidars['lidar_boom'].range_sigma_m * 100:.0f} cm, range offsets {truth.lidars['lidar_boom'].range_offset_m * 100:.1f} / "
-        f"{truth.lidars['lidar_cabin'].range_offset_m * 100:.1f} cm, image noise 2 DN, boom IMU noise 0.1 deg.",
+        f"Reproduce: `.venv/bin/python tests/benchmarks/bench_calibration.py --preset {preset} --seeds "
+        + " ".join(map(str, seeds))
+        + "`",
         "",
-        "Reproduce: `.venv/bin/python tests/benchmarks/bench_calibration.py --preset "
-        + args.preset
-        + f" --seed {args.seed}`",
+    ]
+    summary = []
+    for seed in seeds:
+        r = results[seed]
+        c = r["captures"]
+        lines += [
+            f"### Seed {seed}",
+            "",
+            f"Site `{r['site']}` ({r['site_note']}): {c['stereo_pairs']} stereo pairs, {c['lidar_camera_poses']} "
+            f"lidar_camera poses, {c['sweep_steps']} boom sweep steps; cameras {c['camera']}, LiDARs {c['lidar']}, "
+            f"range noise {c['range_sigma_cm']:.0f} cm, range offsets {c['range_offsets_cm'][0]:.1f} / "
+            f"{c['range_offsets_cm'][1]:.1f} cm, boom IMU noise {BOOM_IMU_SIGMA_DEG} deg.",
+            "",
+            "| step | quantity | result | target (issue 6) |",
+            "|---|---|---|---|",
+            *[f"| {a} | {b} | {c_} | {d_} |" for a, b, c_, d_ in r["rows"]],
+            "",
+            "Seconds (one run on a shared machine; its load is in the stamp above): "
+            + ", ".join(f"{k} {v:.1f}" for k, v in r["times"].items())
+            + ".",
+            "",
+        ]
+        pd = _planes_deg(r["rows"])
+        checked = [(q, res, t, target_met(res, t, pd)) for _, q, res, t in r["rows"]]
+        checked = [x for x in checked if x[3] is not None]
+        missed = [f"{q}: {res} against {t}" for q, res, t, ok in checked if not ok]
+        summary.append(
+            f"- seed {seed}: {len(checked) - len(missed)} of {len(checked)} numeric targets met"
+            + ("." if not missed else "; missed: " + "; ".join(missed) + ".")
+        )
+    lines += [
+        "### Targets",
         "",
-        "| step | quantity | result | target (issue 6) |",
-        "|---|---|---|---|",
-        *[f"| {a} | {b} | {c} | {d_} |" for a, b, c, d_ in rows],
+        "Rows whose target is a number, checked against their result (`better than planes`: the rotation error",
+        "against the board-plane l2l row's of the same seed):",
         "",
-        "Seconds (one run, shared 2-core machine): capture synthesis "
-        + f"{t_gen:.0f}"
-        + ", "
-        + ", ".join(f"{k} {v:.1f}" for k, v in times.items())
-        + ".",
+        *summary,
+        "",
+        "`l2c (offset estimated)` includes the compare-only scene forms (`L2CConfig(l2l_scene_compare=True)`: open3d",
+        "ICP, the joint ICP cost, the ground plane); the default scene-plane refinement is the seconds in its row. The",
+        'open3d ICP variants tried against the planes (none adopted) are in docs/calibration.md, l2l, "open3d ICP variants".',
         "",
         "Gauge: the cabin LiDAR's x, y and yaw in the cabin frame and the IMU offset cannot be observed from LiDAR data",
         "without swinging the cabin or a reference for boom angle zero; they keep their CAD values, so `T_cabin_lidar_cabin`,",
         "`T_boom_lidar_boom` and `T_boom_left` differ from the truth by the CAD error of those conventions (last rows) while",
         "every sensor-to-sensor transform at any boom reading (the `T_lidar_cabin_*` rows) is what the survey depends on.",
     ]
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    print(f"captures in {root}")
+
+
+def _site_note(root: Path, spec: SiteSpec) -> str:
+    """How the site came to be, from its provenance file (sites.py)."""
+    import json
+
+    prov = json.loads(provenance_path(root, spec).read_text())
+    made = prov.get("made")
+    if made:
+        return f"simulated in {made['seconds']:.0f} s at commit {made['commit']}, {made['date']}"
+    return f"adopted {prov.get('adopted', '')}".strip()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--preset", default="standard", choices=["tiny", "standard"])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
+    ap.add_argument(
+        "--work", type=Path, default=None, help="Calibrated rigs go here (default SITES/bench-calibration)."
+    )
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "benchmarks" / "calibration.md")
+    add_sites_argument(ap)
+    a = ap.parse_args()
+    root = sites_root(a.sites)
+    work = a.work or root / "bench-calibration"
+    specs = [SiteSpec("flat", a.preset, s) for s in a.seeds]
+    if a.dry_run:
+        provision_all(specs, root, dry_run=True)
+        print(f"write {a.out}")
+        return 0
+    head = header()
+    sites = provision_all(specs, root)
+    results = {}
+    for spec, site in sites.items():
+        r = measure(site, work / spec.name)
+        results[spec.seed] = {**r, "site": spec.name, "site_note": _site_note(root, spec)}
+        write_md(results, a.preset, a.out, head)
+    print(a.out.read_text())
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
