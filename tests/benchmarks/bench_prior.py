@@ -1,18 +1,16 @@
 """Benchmark of the LiDAR elevation prior: fusion speed and accuracy against simulator truth.
 
-Run: ``.venv/bin/python tests/benchmarks/bench_prior.py [--sites /work/tmp-sites] [--quick]``
-Writes docs/benchmarks/prior.md.
+Run: ``.venv/bin/python tests/benchmarks/bench_prior.py [--preset standard|tiny] [--sites DIR] [--quick]``
+Writes docs/benchmarks/prior.md; every figure in it, the reading below the table included, comes from this run.
 
 Speed: a synthetic stream of realistic size (two 64-beam x 1024 LiDARs at 10 Hz cast onto a sloped
 plane from the nominal rig during a swing sweep, 13.1 M returns = 10 s of data), fused (a) in memory
 with ``fuse`` and (b) end to end with ``run`` from PCD files (reading, posing, body boxes, fusion,
 gap filling, writing). Wall and CPU seconds are both reported: the machine is shared.
 
-Accuracy: the four Table II scenes. A full ``standard`` site is used when ``SITES/<scene>-standard-seed0``
-exists; otherwise a LiDAR-standard site is simulated once into ``SITES/prior-lidar-<scene>-seed0``: the
-``standard`` preset's terrain (2 cm mesh) and LiDARs (64 x 1024, 60 revolutions each, 1 % dust,
-2 degree swing-encoder noise) with only 2 small camera frames and no calibration captures (the prior
-reads none of those, and they are what makes a standard site take many minutes).
+Accuracy: the four Table II scenes, each the site ``inspect simulate --scene S --preset P --seed 0``
+(sites.py: made once under the sites root and reused; the survey, its repeats and COLMAP's comparison
+measure on the same sites).
 """
 
 from __future__ import annotations
@@ -29,7 +27,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
+
+from sites import INSPECT, SiteSpec, add_sites_argument, provision_all, sites_root  # noqa: E402
+from stamp import header, stamped  # noqa: E402
 
 from inspect_cli.io.dem import Grid, read_dem  # noqa: E402
 from inspect_cli.kinematics import T_vehicle_sensor, joints_from_readings  # noqa: E402
@@ -145,22 +145,6 @@ def bench_end_to_end(seconds: float) -> dict:
     }
 
 
-def site_for(scene: str, sites: Path) -> tuple[Path, str]:
-    full = sites / f"{scene}-standard-seed0"
-    if (full / "site.yaml").is_file():
-        return full, "standard"
-    lid = sites / f"prior-lidar-{scene}-seed0"
-    if not (lid / "site.yaml").is_file():
-        from inspect_cli.simulate.run import config_for, simulate
-
-        print(f"simulating {lid} (LiDAR-standard, about 2 minutes)", file=sys.stderr)
-        cfg = config_for(
-            scene, "standard", 0, frames=2, image_scale=0.25, texture_cell_m=0.012, calibration=False
-        )
-        simulate(lid, cfg)
-    return lid, "LiDAR-standard"
-
-
 def accuracy(site: Path, rig_file: str, config: PriorConfig) -> dict:
     from inspect_cli.site import load_site
 
@@ -196,38 +180,145 @@ def accuracy(site: Path, rig_file: str, config: PriorConfig) -> dict:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--sites", type=Path, default=Path("/work/tmp-sites"))
+CONFIGS = (
+    ("truth/rig.yaml", PriorConfig(), "calibrated (true) rig, defaults"),
+    ("truth/rig.yaml", PriorConfig(gate=6.0), "calibrated (true) rig, --gate 6"),
+    ("rig.yaml", PriorConfig(), "nominal (CAD) rig, defaults"),
+)
+
+
+def site_facts(site: Path) -> dict:
+    """What the reading below the table quotes of a site: its swing-encoder noise, ROI and nominal rig's error."""
+    import json
+    import subprocess
+
+    import yaml
+
+    doc = yaml.safe_load((site / "site.yaml").read_text())
+    r = subprocess.run(
+        [
+            INSPECT,
+            "-q",
+            "calibrate",
+            "diff",
+            str(site / "truth" / "rig.yaml"),
+            str(site / "rig.yaml"),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    d = {t["name"]: t for t in json.loads(r.stdout)["transforms"]}
+    lid = [d[n] for n in ("T_boom_lidar_boom", "T_cabin_lidar_cabin") if n in d]
+    return {
+        "swing_sigma_deg": doc["simulated"]["swing_sigma_deg"],
+        "roi_x_m": (doc["roi_vehicle_m"]["xmin"], doc["roi_vehicle_m"]["xmax"]),
+        "nominal_lidar_deg": [t["rotation_deg"] for t in lid],
+        "nominal_lidar_cm": [100 * t["translation_m"] for t in lid],
+    }
+
+
+def _span(vals, fmt: str) -> str:
+    lo, hi = min(vals), max(vals)
+    return format(lo, fmt) if format(lo, fmt) == format(hi, fmt) else f"{format(lo, fmt)}-{format(hi, fmt)}"
+
+
+def reading(rows: list, facts: dict) -> list[str]:
+    """The paragraph under the accuracy table, every figure in it taken from ``rows`` and ``facts``."""
+    by = {(scene, label): a["obs"] for scene, _, label, a in rows}
+    scenes = list(dict.fromkeys(scene for scene, *_ in rows))
+    slopes = [s for s in scenes if s != "flat"]
+    cal, gate, nom = (c[2] for c in CONFIGS)
+    L = []
+    above = [
+        f"{s} {name} {by[s, cal][key]:.2f} against {PAPER[s][i]}"
+        for s in scenes
+        for i, (name, key) in enumerate((("median", "median_abs_cm"), ("std", "std_cm")))
+        if by[s, cal][key] >= PAPER[s][i]
+    ]
+    n = 2 * len(scenes)
+    if not above:
+        L.append(
+            f"Reading: with a calibrated rig the LiDAR-only DEM's median and standard deviation are below the paper's "
+            f"LiDAR-only figures on every scene ({n} of {n}; the simulator is kinder: the machine is exactly its "
+            "boxes, range noise is Gaussian, the truth is the very surface the rays hit, and the paper's reference "
+            "is a total station)."
+        )
+    else:
+        L.append(
+            f"Reading: with a calibrated rig the LiDAR-only DEM's median and standard deviation are below the paper's "
+            f"LiDAR-only figures in {n - len(above)} of {n} (not: {'; '.join(above)})."
+        )
+    sig = facts["swing_sigma_deg"]
+    x0, x1 = facts["roi_x_m"]
+    shift = [100 * x * np.tan(np.radians(sig)) for x in (x0, x1)]
+    L.append(
+        f"Spread remains from the {sig:g} degree swing-encoder noise per reading, which moves a whole scan "
+        f"{shift[0]:.0f}-{shift[1]:.0f} cm sideways across the ROI ({x0:g}-{x1:g} m out) and so biases slopes scan by scan."
+    )
+    if slopes:
+        w = [by[s, cal]["within_3sigma"] for s in slopes]
+        flat = f" ({by['flat', cal]['within_3sigma']:.0%} on flat)" if "flat" in scenes else ""
+        verdict = "optimistic on the slopes" if max(w) < 0.99 else "about right on the slopes"
+        L.append(
+            f"The posterior sigma is {verdict}: {_span([100 * v for v in w], '.0f')} % of measured cells lie within "
+            f"3 sigma{flat}, where an honest sigma gives 99.7 %."
+        )
+        better = [s for s in slopes if by[s, gate]["std_cm"] < by[s, cal]["std_cm"]]
+        detail = ", ".join(
+            f"{s} {by[s, cal]['std_cm']:.2f} -> {by[s, gate]['std_cm']:.2f} cm" for s in slopes
+        )
+        L.append(
+            f"`--gate 6` lowers the standard deviation on {len(better)} of {len(slopes)} slopes ({detail})."
+        )
+    means = [by[s, nom]["mean_cm"] for s in scenes]
+    where = "low on every scene" if max(means) < 0 else "off"
+    L.append(
+        f"With the uncalibrated nominal rig (its LiDAR mounts {_span(facts['nominal_lidar_deg'], '.1f')} deg / "
+        f"{_span(facts['nominal_lidar_cm'], '.1f')} cm from the truth, `inspect calibrate diff`) the map is {where}: "
+        f"mean error {_span([abs(m) for m in means], '.1f')} cm; the LiDAR extrinsics must be calibrated before the "
+        "prior is worth seeding anything with."
+    )
+    return [" ".join(L)]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument(
+        "--preset", default="standard", choices=["tiny", "standard"], help="Preset of the scenes' sites."
+    )
+    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
     ap.add_argument("--quick", action="store_true", help="1 s streams, skip the accuracy runs")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks" / "prior.md")
+    add_sites_argument(ap)
     args = ap.parse_args()
-    load = os.getloadavg()
+    specs = [] if args.quick else [SiteSpec(s, args.preset, 0) for s in args.scenes]
+    root = sites_root(args.sites)
+    if args.dry_run:
+        provision_all(specs, root, dry_run=True)
+        print(f"write {args.out}")
+        return 0
+    head = header()
+    sites = provision_all(specs, root)
     secs = 1.0 if args.quick else 10.0
     f = bench_fuse(secs)
     e = bench_end_to_end(1.0 if args.quick else 5.0)
     rows = []
-    if not args.quick:
-        configs = [
-            ("truth/rig.yaml", PriorConfig(), "calibrated (true) rig, defaults"),
-            ("truth/rig.yaml", PriorConfig(gate=6.0), "calibrated (true) rig, --gate 6"),
-            ("rig.yaml", PriorConfig(), "nominal (CAD) rig, defaults"),
-        ]
-        for scene in SCENES:
-            site, kind = site_for(scene, args.sites)
-            for rig_file, cfg, label in configs:
-                a = accuracy(site, rig_file, cfg)
-                rows.append((scene, kind, label, a))
-                print(scene, label, a["obs"], file=sys.stderr)
+    for spec, site in sites.items():
+        for rig_file, cfg, label in CONFIGS:
+            a = accuracy(site, rig_file, cfg)
+            rows.append((spec.scene, spec.name, label, a))
+            print(spec.scene, label, a["obs"], file=sys.stderr)
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    lines = [
-        "# LiDAR elevation prior (`inspect prior`)",
+    reproduce = "" if args.preset == "standard" else f" --preset {args.preset}"
+    reproduce += "" if args.scenes == list(SCENES) else " --scenes " + " ".join(args.scenes)
+    reproduce += " --quick" if args.quick else ""
+    lines = stamped("## LiDAR elevation prior (`inspect prior`)", head) + [
+        f"Reproduce: `.venv/bin/python tests/benchmarks/bench_prior.py{reproduce}` (writes this file). Wall times",
+        "move with the machine's load (in the stamp); CPU seconds (this process) are the steadier figure.",
         "",
-        "Reproduce: `.venv/bin/python tests/benchmarks/bench_prior.py` (writes this file). Machine: 2 cores,",
-        f"shared with other jobs; load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} at the start, so wall",
-        "times are inflated; CPU seconds (this process) are the steadier figure.",
-        "",
-        "## Speed",
+        "### Speed",
         "",
         f"Target: 13.1 M points/s = 10x real time for two 64-beam x 1024 LiDARs at 10 Hz ({RATE_REAL / 1e6:.2f} M/s).",
         "",
@@ -251,7 +342,7 @@ def main() -> None:
     ]
     if rows:
         lines += [
-            "## Accuracy against truth/asbuilt.tif (Table II scenes)",
+            "### Accuracy against truth/asbuilt.tif (Table II scenes)",
             "",
             "Error = DEM - truth sampled at the cell centres (`Grid.sample`), over cells measured by the LiDARs",
             "inside the site's ROI (filled cells excluded; the `all` columns include them). Median of |error| and",
@@ -271,21 +362,12 @@ def main() -> None:
             )
         lines += [
             "",
-            "Sites: `standard` = a full `inspect simulate --preset standard --seed 0` site found in the sites",
-            "folder; `LiDAR-standard` = the standard preset's terrain (2 cm mesh) and LiDARs (64 x 1024, 60",
-            "revolutions each, 1 % dust, 2 degree swing-encoder noise per reading) with 2 small camera frames",
-            "and no calibration captures, seed 0 (same statistics; another noise draw, since the random stream",
-            "differs). Rigs: `truth/rig.yaml` stands for a perfect calibration; `rig.yaml` is the nominal CAD",
-            "rig whose LiDAR mounts are off by about 1 degree / 3 cm.",
+            "Sites: `inspect simulate --scene S --preset "
+            + args.preset
+            + " --seed 0` (the site column; made once under the sites root by tests/benchmarks/sites.py).",
+            "Rigs: `truth/rig.yaml` stands for a perfect calibration; `rig.yaml` is the nominal CAD rig.",
             "",
-            "Reading: with a calibrated rig the LiDAR-only DEM is well inside the paper's LiDAR-only figures",
-            "(the simulator is kinder: the machine is exactly its boxes, range noise is Gaussian, the truth is",
-            "the very surface the rays hit, and the paper's reference is a total station). The remaining",
-            "spread comes from the 2 degree swing-encoder noise, which shifts whole scans by 10-30 cm",
-            "sideways at 8 m and so biases slopes scan by scan; that is also why the posterior sigma is",
-            "optimistic on slopes (87-94 % of cells within 3 sigma instead of 99.7 %) and why `--gate 6` does",
-            "a little better there. With the uncalibrated nominal rig the map is 7.5-8 cm low everywhere:",
-            "the LiDAR extrinsics must be calibrated before the prior is worth seeding anything with.",
+            *reading(rows, site_facts(next(iter(sites.values())))),
             "",
             "Points rejected per site (calibrated rig, defaults): "
             + "; ".join(
@@ -294,9 +376,10 @@ def main() -> None:
             "",
         ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines))
+    args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
