@@ -12,10 +12,12 @@ each evaluated with ``inspect evaluate`` against truth/asbuilt.tif, as-is and af
 alignment. Table I: the same survey with ``--ba full`` on the scenes given by ``--full`` (seconds per m2).
 Every survey runs in its own process under ``/usr/bin/time`` so its wall time and peak memory are its own.
 
-    .venv/bin/python tests/benchmarks/bench_survey.py                     # all four scenes
-    .venv/bin/python tests/benchmarks/bench_survey.py --scenes smooth-slope --full smooth-slope
+    .venv/bin/python tests/benchmarks/bench_survey.py                     # all four scenes and the robustness site
+    .venv/bin/python tests/benchmarks/bench_survey.py --scenes smooth-slope --full smooth-slope --no-robust
 
-Sites are reused from /work/tmp-sites (or --sites DIR) and simulated there when missing (minutes each).
+Sites: ``inspect simulate --scene S --preset P --seed 0`` (and the robustness site, the same with 10 % of the
+frames blurred and 5 % dust), made once under the sites root by sites.py and reused. Scenes not run this time
+keep their results from docs/benchmarks/survey.json, and the section names the run each came from.
 """
 
 from __future__ import annotations
@@ -28,9 +30,10 @@ import time
 from pathlib import Path
 
 from host_index import cpu_times, host_index_s, steal_fraction
+from sites import INSPECT, SiteSpec, add_sites_argument, provision_all, sites_root
+from stamp import commit, header, now, stamped
 
 ROOT = Path(__file__).resolve().parents[2]
-INSPECT = str(ROOT / ".venv" / "bin" / "inspect")
 SCENES = ("smooth-slope", "crater-slope", "uneven-slope", "flat")
 PAPER_II = {  # Table II of the paper, cm: (median, std) per row and scene
     "LiDAR only": {
@@ -54,25 +57,6 @@ PAPER_II = {  # Table II of the paper, cm: (median, std) per row and scene
 }
 
 
-def _site(sites: Path, scene: str) -> Path:
-    for name in (f"{scene}-standard", f"{scene}-standard-seed0"):
-        p = sites / name
-        if (p / "truth" / "asbuilt.tif").is_file() and (p / "survey" / "frames.csv").is_file():
-            return p
-    return simulate_standard(sites / f"{scene}-standard-seed0", scene)
-
-
-def simulate_standard(p: Path, scene: str, *extra: str) -> Path:
-    """``inspect simulate`` a standard-preset site of ``scene`` (seed 0) into ``p``, with ``extra`` options."""
-    print(f"simulating {p} ...", file=sys.stderr)
-    subprocess.run(
-        [INSPECT, "-q", "simulate", str(p), "--scene", scene, "--preset", "standard", "--seed", "0", *extra]
-        + ["--force"],
-        check=True,
-    )
-    return p
-
-
 def survey_cmd(site: Path, rig: Path, prior: Path, out: Path, *extra: str) -> list[str]:
     """The ``inspect survey ... --json`` command line every benchmark runs."""
     return [INSPECT, "-q", "survey", str(site), "--rig", str(rig), "--prior", str(prior), "-o", str(out)] + [
@@ -82,7 +66,7 @@ def survey_cmd(site: Path, rig: Path, prior: Path, out: Path, *extra: str) -> li
     ]
 
 
-def _timed(cmd: list[str]) -> tuple[dict, float, float]:
+def timed(cmd: list[str]) -> tuple[dict, float, float]:
     """Run a command printing JSON; return (json, wall s, peak RSS GB)."""
     t0 = time.perf_counter()
     c0 = cpu_times()
@@ -99,7 +83,8 @@ def _timed(cmd: list[str]) -> tuple[dict, float, float]:
     return out, wall, gb
 
 
-def _evaluate(out: Path, site: Path) -> dict:
+def evaluate(out: Path, site: Path) -> dict:
+    """``inspect evaluate OUT --reference SITE/truth/asbuilt.tif --json``: as-is and aligned error."""
     r = subprocess.run(
         [INSPECT, "-q", "evaluate", str(out), "--reference", str(site / "truth" / "asbuilt.tif"), "--json"],
         capture_output=True,
@@ -181,20 +166,40 @@ def placement(site: Path, out: Path) -> dict:
     }
 
 
+def site_facts(site: Path) -> dict:
+    """What the section's prose quotes of a site: site.yaml's ``simulated`` block and the left camera's
+    median height above the vehicle's ground level (truth/poses.csv)."""
+    import csv
+    import statistics
+
+    import yaml
+
+    heights = [float(r["left_tz_m"]) for r in csv.DictReader((site / "truth" / "poses.csv").open())]
+    return {
+        "simulated": yaml.safe_load((site / "site.yaml").read_text())["simulated"],
+        "camera_height_m": statistics.median(heights),
+    }
+
+
 def bench_scene(site: Path, work: Path, full: bool) -> dict:
     rig = site / "truth" / "rig.yaml"
     prior = work / "prior.tif"
-    res: dict = {"site": str(site), "footprint_m2": footprint_m2(site)}
-    pj, pw, pm = _timed([INSPECT, "-q", "prior", str(site), "--rig", str(rig), "-o", str(prior), "--json"])
-    res["lidar"] = {"eval": _evaluate(prior, site), "wall_s": pw, "peak_gb": pm}
+    res: dict = {
+        "site": str(site),
+        "run": {"commit": commit(), "date": now()},
+        **site_facts(site),
+        "footprint_m2": footprint_m2(site),
+    }
+    pj, pw, pm = timed([INSPECT, "-q", "prior", str(site), "--rig", str(rig), "-o", str(prior), "--json"])
+    res["lidar"] = {"eval": evaluate(prior, site), "wall_s": pw, "peak_gb": pm}
     for key, extra in (("single", ["--method", "single-view"]), ("multi", []), ("full", ["--ba", "full"])):
         if key == "full" and not full:
             continue
         if key == "multi":
             res["host_index_s"] = host_index_s()
         out = work / f"out-{key}"
-        s, w, m = _timed(survey_cmd(site, rig, prior, out, *extra))
-        res[key] = {"survey": s, "eval": _evaluate(out, site), "wall_s": w, "peak_gb": m}
+        s, w, m = timed(survey_cmd(site, rig, prior, out, *extra))
+        res[key] = {"survey": s, "eval": evaluate(out, site), "wall_s": w, "peak_gb": m}
         if key != "single":
             res[key]["placement"] = placement(site, out)
             rows = (out / "poses.csv").read_text().splitlines()[1:]
@@ -209,13 +214,16 @@ def bench_scene(site: Path, work: Path, full: bool) -> dict:
 
 ROBUST = "robust:smooth-slope"
 """Key of the robustness run: smooth-slope with 10 % of its frames motion-blurred and 5 % LiDAR dust."""
+ROBUST_OPTIONS = (("--blur-fraction", "0.1"), ("--dust-fraction", "0.05"))
 
 
-def robust_site(sites: Path) -> Path:
-    p = sites / "smooth-slope-robust"
-    if not (p / "truth" / "blurred_frames.csv").is_file():
-        simulate_standard(p, "smooth-slope", "--blur-fraction", "0.1", "--dust-fraction", "0.05")
-    return p
+def scene_spec(scene: str, preset: str = "standard") -> SiteSpec:
+    """The site every survey benchmark measures ``scene`` on (seed 0, the simulator's defaults)."""
+    return SiteSpec(scene, preset, 0)
+
+
+def robust_spec(preset: str = "standard") -> SiteSpec:
+    return SiteSpec("smooth-slope", preset, 0, ROBUST_OPTIONS)
 
 
 def bench_robust(site: Path, work: Path) -> dict:
@@ -239,12 +247,21 @@ def _robust_md(results: dict) -> list[str]:
     found = set(r["multi"]["survey"]["blurred_frames"])
     used = set(r["multi"].get("used_frames", []))  # (absent in results from before frame selection)
     examined = r["multi"]["survey"].get("frames_examined")
+    sim = r["simulated"]
+    clean_txt = ""
+    if clean is not None:
+        cs = clean["simulated"]
+        clean_txt = (
+            f" (the clean site has {100 * cs['blur_fraction']:.0f} % blur and {100 * cs['dust_fraction']:.0f} % dust; "
+            f"it has {cs['swing_sigma_deg']:g} degree swing-encoder error per reading)"
+        )
     L = [
-        "### Robustness: 10 % of frames motion-blurred, 5 % LiDAR dust, 2 degree swing encoder",
+        f"### Robustness: {100 * sim['blur_fraction']:.0f} % of frames motion-blurred, {100 * sim['dust_fraction']:.0f} % "
+        f"LiDAR dust, {sim['swing_sigma_deg']:g} degree swing encoder",
         "",
-        "Site `smooth-slope-robust`: `inspect simulate --scene smooth-slope --preset standard --seed 0",
-        "--blur-fraction 0.1 --dust-fraction 0.05` (the clean site has 0 % blur and 1 % dust; both have the",
-        "2 degree swing-encoder error per reading). Median absolute error / standard deviation, cm:",
+        f"Site `{Path(r['site']).name}`: `inspect simulate --scene {sim['scene']} --preset {sim['preset']} --seed {sim['seed']} "
+        f"--blur-fraction {sim['blur_fraction']:g} --dust-fraction {sim['dust_fraction']:g}`{clean_txt}. "
+        "Median absolute error / standard deviation, cm:",
         "",
         "| run | LiDAR prior | multi-view as-is | multi-view aligned | area m2 | wall s |",
         "|---|---|---|---|---|---|",
@@ -293,14 +310,35 @@ def _cell(e: dict | None, key: str) -> str:
     return f"{e[key]:.2f}"
 
 
-def write_md(results: dict, path: Path) -> None:
+def _span(vals, fmt: str) -> str:
+    lo, hi = format(min(vals), fmt), format(max(vals), fmt)
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def _earlier_runs(results: dict, run: dict | None) -> list[str]:
+    """A line naming the results that come from another run than this one (kept from survey.json)."""
+    other = {k: v["run"] for k, v in results.items() if v.get("run") != run}
+    if not other:
+        return []
+    txt = "; ".join(f"{k}: commit {r['commit']}, {r['date']}" for k, r in other.items())
+    return [f"Results of another run than the stamp's (kept from docs/benchmarks/survey.json): {txt}.", ""]
+
+
+def write_md(results: dict, path: Path, head: str, run: dict | None = None) -> None:
+    """The section from ``results`` (scene -> bench_scene's dict); ``run``: this run's commit and date."""
     scenes = [s for s in SCENES if s in results]
-    L = ["## Survey (`inspect survey`, `inspect evaluate`)", ""]
+    sim = results[scenes[0]]["simulated"]
+    w, h = round(1280 * sim["image_scale"]), round(720 * sim["image_scale"])
+    L = stamped("## Survey (`inspect survey`, `inspect evaluate`)", head)
+    L += _earlier_runs(results, run)
     L += [
-        "Standard preset (140 stereo frames, 1280x720, swing -30..30 deg, swing encoder 2 deg per reading), true rig as the",
+        f"Preset `{sim['preset']}` ({sim['frames']} stereo frames, {w}x{h}, swing {sim['swing_range_deg'][0]:g}.."
+        f"{sim['swing_range_deg'][1]:g} deg, swing encoder {sim['swing_sigma_deg']:g} deg per reading), true rig as the",
         "calibrated one, elevation error against truth/asbuilt.tif on the survey DEM's valid 5 cm cells, in cm.",
-        "Reproduce: `.venv/bin/python tests/benchmarks/bench_survey.py`. Each survey ran as its own process on a",
-        "2-core machine; wall times on this machine vary between runs (docs/survey.md gives repeats and load).",
+        "Reproduce: `.venv/bin/python tests/benchmarks/bench_survey.py"
+        + ("" if sim["preset"] == "standard" else f" --preset {sim['preset']}")
+        + "`. Each survey ran as its own process; wall times",
+        "on this machine vary between runs (docs/survey.md gives repeats and load; the survey_repeat section measures them).",
         "",
         "### Table II layout: median absolute error / standard deviation (cm)",
         "",
@@ -332,11 +370,18 @@ def write_md(results: dict, path: Path) -> None:
             f"| {s} | {r['lidar']['eval']['coverage']:.2f} | {_f1(fp)} | {r['single']['survey']['area_m2']:.1f} | {a:.1f} | "
             f"{r['multi']['eval']['coverage']:.2f} | {_f2(a / fp if fp else None)} | {r['multi']['survey']['points']} |"
         )
+    fps = [results[s]["footprint_m2"] for s in scenes if results[s].get("footprint_m2")]
+    fp_each = ", ".join(
+        f"{sc} {results[sc]['footprint_m2']:.1f}" for sc in scenes if results[sc].get("footprint_m2")
+    )
+    cam_h = [results[s]["camera_height_m"] for s in scenes]
     L += [
         "",
         "Camera footprint: the ROI's cells the left camera sees in at least one frame (true poses). The paper's",
-        "140 frames over the same -30..30 degrees covered 75-101 m2 (Table I); this preset's camera, 2.8 m above",
-        "the ground at boom 20 degrees, sees about 30 m2, so its s/m2 is measured over less than half the area.",
+        "140 frames over -30..30 degrees covered 75-101 m2 (Table I); this preset's left camera, at a median "
+        f"{_span(cam_h, '.1f')} m",
+        f"above the vehicle's ground level with the boom at {sim['boom_deg']:g} degrees, sees {_span(fps, '.1f')} m2 of the ROI "
+        f"({fp_each}), so its s/m2 is measured over that area.",
     ]
     L += [
         "",
@@ -353,6 +398,12 @@ def write_md(results: dict, path: Path) -> None:
             L.append(
                 f"| {s} | {pl['yaw_deg']:.3f} | {pl['best_yaw_deg']:.3f} | {pl['readings_only_yaw_deg']:.3f} |"
             )
+    overhead = [
+        results[sc][k]["wall_s"] - results[sc][k]["survey"]["seconds"]
+        for sc in scenes
+        for k in ("multi", "full", "single")
+        if results[sc].get(k)
+    ]
     L += ["", "### Table I layout: computation time", ""]
     L += [
         "| Scene | Method | Area m2 | Wall s | s/m2 (wall) | whole command s | its s/m2 | CPU s | CPU s/m2 | BA s | peak memory GB | aligned median cm | host index s | steal % |",
@@ -375,7 +426,8 @@ def write_md(results: dict, path: Path) -> None:
     L += [
         "",
         "Wall s: survey.json's `seconds` (the call of the survey to its return: inputs read, outputs written); the",
-        "whole command (`inspect survey ...` under /usr/bin/time) adds Python's start-up, imports and exit (about 1 s).",
+        "whole command (`inspect survey ...` under /usr/bin/time) adds Python's start-up, imports and exit "
+        f"({_span(overhead, '.1f')} s here).",
         "Peak memory: the largest process's RSS",
         "(the forked tracking worker shares the parent's pages). Host index: seconds of a fixed single-threaded",
         "workload (tests/benchmarks/host_index.py, two processes at once) just before the multi-view survey; steal %:",
@@ -391,51 +443,89 @@ def write_md(results: dict, path: Path) -> None:
     L += [
         "",
         "Paper, Table I: two-step BA 0.64 s/m2 (upward slope, 75 m2) and 0.584 s/m2 (flat, 101 m2) on four cores; full",
-        "BA 11.1 and 9.68 s/m2. COLMAP through pycolmap on a 140-frame sweep of this kind (measured earlier on this",
-        "machine, docs/../shared/notes/measured.md, not re-run here): 1,718-1,916 s for about 42 m2 (45 s/m2), sparse",
-        "points 0.27-0.34 cm median and 5.0-5.4 cm standard deviation after aligning its cameras to the truth.",
+        "BA 11.1 and 9.68 s/m2. COLMAP (pycolmap) on the same kind of sweep, whole and in part: the section",
+        '"Against COLMAP" (tests/benchmarks/bench_colmap.py), measured on this machine.',
         "",
     ]
     L += _robust_md(results)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L) + "\n")
-    (path.parent / "survey.json").write_text(json.dumps(results, indent=1) + "\n")
+
+
+def load_results(path: Path, preset: str) -> tuple[dict, str | None]:
+    """Results of earlier runs kept in ``path`` (survey.json) for ``preset``, and the stamp they were written under.
+
+    Results that do not record their run (written before this script did) are dropped: a table row must
+    name the commit it was measured at.
+    """
+    if not path.is_file():
+        return {}, None
+    data = json.loads(path.read_text())
+    keep = {
+        k: v
+        for k, v in data.items()
+        if (k in SCENES or k == ROBUST)
+        and isinstance(v, dict)
+        and v.get("run")
+        and v.get("simulated", {}).get("preset") == preset
+    }
+    return keep, data.get("stamp")
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--scenes", nargs="*", default=list(SCENES))
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", nargs="*", default=list(SCENES), choices=SCENES)
     ap.add_argument(
         "--full", nargs="*", default=["smooth-slope", "flat"], help="Scenes that also run --ba full."
     )
-    ap.add_argument("--sites", type=Path, default=Path("/work/tmp-sites"))
-    ap.add_argument("--work", type=Path, default=Path("/work/tmp-sites/bench-survey"))
+    ap.add_argument("--preset", default="standard", choices=["tiny", "standard"], help="Preset of the sites.")
+    ap.add_argument("--work", type=Path, default=None, help="Survey outputs (default SITES/bench-survey).")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks" / "survey.md")
     ap.add_argument(
-        "--render", action="store_true", help="Only rewrite the table from docs/benchmarks/survey.json."
+        "--render", action="store_true", help="Only rewrite the section from survey.json beside --out."
     )
     ap.add_argument(
-        "--robust", action="store_true", help="Also run the robustness site (10 %% blur, 5 %% dust)."
+        "--robust",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="Also run the robustness site (10 %% blur, 5 %% dust).",
     )
+    add_sites_argument(ap)
     a = ap.parse_args()
-    results = {}
-    prev = a.out.parent / "survey.json"
-    if prev.is_file():
-        results = {k: v for k, v in json.loads(prev.read_text()).items() if k in SCENES or k == ROBUST}
-    if a.render:
-        write_md(results, a.out)
-        return 0
-    for scene in a.scenes:
-        site = _site(a.sites, scene)
-        work = a.work / scene
-        work.mkdir(parents=True, exist_ok=True)
-        results[scene] = bench_scene(site, work, scene in a.full)
-        write_md(results, a.out)
+    root = sites_root(a.sites)
+    work_root = a.work or root / "bench-survey"
+    specs = {scene: scene_spec(scene, a.preset) for scene in a.scenes}
     if a.robust:
-        work = a.work / "robust"
+        specs[ROBUST] = robust_spec(a.preset)
+    store = a.out.parent / "survey.json"
+    results, old_stamp = load_results(store, a.preset)
+    if a.dry_run:
+        provision_all(specs.values(), root, dry_run=True)
+        print(f"write {a.out} and {store}; survey outputs under {work_root}")
+        return 0
+    if a.render:
+        if not results or old_stamp is None:
+            print(f"error: {store} holds no results of this script for preset {a.preset}", file=sys.stderr)
+            return 1
+        write_md(results, a.out, old_stamp, next(iter(results.values()))["run"])
+        return 0
+    head = header()
+    run = {"commit": commit(), "date": now()}
+    sites = provision_all(specs.values(), root)
+
+    def save() -> None:
+        write_md(results, a.out, head, run)
+        store.write_text(json.dumps({"stamp": head, **results}, indent=1) + "\n")
+
+    for key, spec in specs.items():
+        work = work_root / ("robust" if key == ROBUST else key)
         work.mkdir(parents=True, exist_ok=True)
-        results[ROBUST] = bench_robust(robust_site(a.sites), work)
-        write_md(results, a.out)
+        if key == ROBUST:
+            results[key] = bench_robust(sites[spec], work)
+        else:
+            results[key] = bench_scene(sites[spec], work, key in a.full)
+        results[key]["run"] = run
+        save()
     print(a.out)
     return 0
 
