@@ -3,11 +3,13 @@
 COLMAP: CPU SIFT, sequential matching, incremental mapping with the intrinsics fixed to the true ones;
 its cameras are then aligned (Sim3) to the true camera centres and its sparse points' elevations are
 compared with truth/asbuilt.tif. Ours: `inspect prior` + `inspect survey` with the true rig on the same
-frames, evaluated the same way (as-is and aligned). A subset of the standard sweep is used because the
-whole sweep takes COLMAP about half an hour here (../shared/notes/measured.md).
+frames, evaluated the same way (as-is and aligned). Each ``--runs FIRST:N`` measures frames FIRST..FIRST+N-1
+of the site: by default 20 frames of the middle (minutes) and the whole 140-frame sweep (COLMAP takes
+about half an hour on it here).
 
-Run: .venv/bin/python tests/benchmarks/bench_colmap.py [--site DIR] [--first 60] [--frames 20]
-Writes docs/benchmarks/colmap.md.
+Run: .venv/bin/python tests/benchmarks/bench_colmap.py [--preset standard] [--runs 60:20 0:140]
+Writes docs/benchmarks/colmap.md. Site: ``inspect simulate --scene smooth-slope --preset P --seed 0``
+(sites.py, shared with the survey benchmarks).
 """
 
 from __future__ import annotations
@@ -21,13 +23,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_survey import evaluate, scene_spec, survey_cmd  # the survey's command line, written once
+from host_index import cpu_times, steal_fraction
+from sites import INSPECT, add_sites_argument, provision_all, sites_root
+from stamp import header, stamped
 
 ROOT = Path(__file__).resolve().parents[2]
-INSPECT = str(Path(sys.executable).parent / "inspect")
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_survey import _evaluate, survey_cmd  # noqa: E402  (the survey's command line, written once)
-from host_index import cpu_times, steal_fraction  # noqa: E402
 
 
 def subset_site(site: Path, out: Path, first: int, n: int) -> Path:
@@ -56,7 +57,7 @@ def run_ours(site: Path, work: Path) -> dict:
     )
     wall = time.perf_counter() - t0
     s = json.loads(r.stdout)
-    e = _evaluate(work / "survey", site)
+    e = evaluate(work / "survey", site)
     # ``seconds``: the survey's own time (survey.json), measured as COLMAP's is (in the process, after
     # the imports); ``wall_s``: the whole ``inspect survey`` command, Python's start-up and imports included.
     return {
@@ -153,58 +154,117 @@ def run_colmap(site: Path, work: Path) -> dict:
         "area_m2": float(len(cells) * 0.05**2),
         "median_abs_cm": float(np.median(np.abs(dz)) * 100),
         "std_cm": float(np.std(dz) * 100),
+        "image_size": f"{rig.camera('left').width}x{rig.camera('left').height}",
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--site", type=Path, default=Path("/work/tmp-sites/smooth-slope-standard"))
-    ap.add_argument("--work", type=Path, default=Path("/work/tmp-sites/bench-colmap"))
-    ap.add_argument("--first", type=int, default=60)
-    ap.add_argument("--frames", type=int, default=20)
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks" / "colmap.md")
-    a = ap.parse_args()
-    a.work.mkdir(parents=True, exist_ok=True)
-    sub = subset_site(a.site, a.work / "site", a.first, a.frames)
+def measure(site: Path, work: Path, first: int, n: int) -> dict:
+    """COLMAP and ours on frames first..first+n-1 of ``site``, with the steal share during each."""
+    work.mkdir(parents=True, exist_ok=True)
+    sub = subset_site(site, work / "site", first, n)
     c0 = cpu_times()
-    ours = run_ours(sub, a.work)
+    ours = run_ours(sub, work)
     c1 = cpu_times()
-    col = run_colmap(sub, a.work / "colmap")
+    col = run_colmap(sub, work / "colmap")
     c2 = cpu_times()
     steal = (steal_fraction(c0, c1) or 0.0, steal_fraction(c1, c2) or 0.0)
+    return {"first": first, "frames": n, "ours": ours, "colmap": col, "steal": steal}
+
+
+def run_md(r: dict) -> list[str]:
+    first, n, ours, col, steal = r["first"], r["frames"], r["ours"], r["colmap"], r["steal"]
     e = ours["eval"]
-    lines = [
-        "## Against COLMAP (pycolmap) on the same frames",
-        "",
-        f"Site `{a.site.name}`, frames {a.first}-{a.first + a.frames - 1} ({a.frames} stereo frames, {2 * a.frames} images of 1280x720),",
-        "true rig for ours, true intrinsics held fixed for COLMAP; elevation error against truth/asbuilt.tif inside the ROI.",
-        f"Reproduce: `.venv/bin/python tests/benchmarks/bench_colmap.py --first {a.first} --frames {a.frames}`.",
+    return [
+        f"### Frames {first}-{first + n - 1} ({n} stereo frames, {2 * n} images of {col['image_size']})",
         "",
         "| method | wall s (in process) | wall s (whole command) | area m2 | s/m2 | points | median abs cm | std cm |",
         "|---|---|---|---|---|---|---|---|",
         f"| COLMAP (SIFT, sequential, incremental; {col['registered']}/{col['images']} registered; aligned to true centres) | "
         f"{col['wall_s']:.1f} | | {col['area_m2']:.1f} | {col['wall_s'] / max(col['area_m2'], 1e-9):.2f} | {col['points']:,} | "
         f"{col['median_abs_cm']:.2f} | {col['std_cm']:.2f} |",
-        f"| inspect survey ({ours['frames_used']} of the {a.frames} frames used), aligned | {ours['seconds']:.2f} | {ours['wall_s']:.2f} | "
+        f"| inspect survey ({ours['frames_used']} of the {n} frames used), aligned | {ours['seconds']:.2f} | {ours['wall_s']:.2f} | "
         f"{ours['area_m2']:.1f} | {ours['seconds'] / ours['area_m2']:.3f} | "
         f"{ours['points']:,} | {e['aligned']['median_abs_cm']:.2f} | {e['aligned']['std_cm']:.2f} |",
         f"| inspect survey, as-is | | | | | | {e['median_abs_cm']:.2f} | {e['std_cm']:.2f} |",
         "",
-        "Area: ours is the DEM's valid 5 cm cells; COLMAP's the 5 cm cells holding at least one of its sparse points.",
-        "In process: from the call of the library function to its return (COLMAP: extraction + matching + mapping",
-        "in pycolmap after its import; ours: survey.json `seconds`). Whole command: ours as a user runs it,",
-        f"`inspect survey ...` from the shell, Python's start-up and imports ({ours['wall_s'] - ours['seconds']:.2f} s here) included.",
-        "",
         f"COLMAP stages: extraction {col['extract_s']:.1f} s, matching {col['match_s']:.1f} s, mapping {col['map_s']:.1f} s. "
         f"Speed ratio (COLMAP / ours): {col['wall_s'] / ours['seconds']:.1f}x in process, "
         f"{col['wall_s'] / ours['wall_s']:.1f}x against our whole command; per m2 (in process): "
-        f"{(col['wall_s'] / max(col['area_m2'], 1e-9)) / (ours['seconds'] / ours['area_m2']):.1f}x.",
+        f"{(col['wall_s'] / max(col['area_m2'], 1e-9)) / (ours['seconds'] / ours['area_m2']):.1f}x. "
+        f"Our whole command's start-up and imports: {ours['wall_s'] - ours['seconds']:.2f} s.",
         f"The hypervisor's steal share of the CPU (/proc/stat) during ours: {100 * steal[0]:.0f} %, during COLMAP's: "
         f"{100 * steal[1]:.0f} %.",
+        "",
     ]
-    a.out.write_text("\n".join(lines) + "\n")
+
+
+def write_md(site_name: str, runs: list[dict], out: Path, head: str, reproduce: str) -> None:
+    lines = stamped("## Against COLMAP (pycolmap) on the same frames", head) + [
+        f"Site `{site_name}`, true rig for ours, true intrinsics held fixed for COLMAP; elevation error against",
+        f"truth/asbuilt.tif inside the ROI. Reproduce: `.venv/bin/python tests/benchmarks/bench_colmap.py{reproduce}`.",
+        "",
+        "Area: ours is the DEM's valid 5 cm cells; COLMAP's the 5 cm cells holding at least one of its sparse points.",
+        "In process: from the call of the library function to its return (COLMAP: extraction + matching + mapping",
+        "in pycolmap after its import; ours: survey.json `seconds`). Whole command: ours as a user runs it,",
+        "`inspect survey ...` from the shell, Python's start-up and imports included.",
+        "",
+    ]
+    for r in runs:
+        lines += run_md(r)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(lines).rstrip("\n") + "\n")
+
+
+def _run_arg(text: str) -> tuple[int, int]:
+    try:
+        first, n = (int(v) for v in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--runs {text!r}: expected FIRST:N, e.g. 60:20") from None
+    if first < 0 or n < 2:
+        raise argparse.ArgumentTypeError(f"--runs {text!r}: FIRST >= 0 and N >= 2")
+    return first, n
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--preset", default="standard", choices=["tiny", "standard"], help="Preset of the site.")
+    ap.add_argument(
+        "--runs",
+        nargs="+",
+        type=_run_arg,
+        default=[(60, 20), (0, 140)],
+        help="FIRST:N frame ranges to measure.",
+    )
+    ap.add_argument("--work", type=Path, default=None, help="Scratch folder (default SITES/bench-colmap).")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks" / "colmap.md")
+    add_sites_argument(ap)
+    a = ap.parse_args()
+    root = sites_root(a.sites)
+    work = a.work or root / "bench-colmap"
+    spec = scene_spec("smooth-slope", a.preset)
+    if a.dry_run:
+        provision_all([spec], root, dry_run=True)
+        print(f"write {a.out}; scratch under {work}")
+        return 0
+    head = header()
+    site = provision_all([spec], root)[spec]
+    frames = len((site / "survey" / "frames.csv").read_text().splitlines()) - 1
+    bad = [f"{f}:{n}" for f, n in a.runs if f + n > frames]
+    if bad:
+        print(f"error: --runs {' '.join(bad)}: the site {site} has {frames} frames", file=sys.stderr)
+        return 1
+    reproduce = (
+        ("" if a.preset == "standard" else f" --preset {a.preset}")
+        + " --runs "
+        + " ".join(f"{f}:{n}" for f, n in a.runs)
+    )
+    runs = []
+    for first, n in a.runs:
+        runs.append(measure(site, work / f"frames-{first}-{n}", first, n))
+        write_md(spec.name, runs, a.out, head, reproduce)
     print(a.out.read_text())
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,11 +1,13 @@
 """Report stage: accuracy of the deviation against simulator truth, and speed / memory by grid size.
 
-Writes docs/benchmarks/report.md. Run: .venv/bin/python tests/benchmarks/bench_report.py
-(about two minutes: three tiny simulated sites, then `inspect report` on synthetic grids up to 4 M cells).
+Writes docs/benchmarks/report.md. Run: .venv/bin/python tests/benchmarks/bench_report.py [--sizes 500 1000 2000]
+(about two minutes: three tiny simulated sites, made once under the sites root by sites.py and reused, then
+`inspect report` on synthetic grids up to 4 M cells).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import re
 import subprocess
@@ -15,20 +17,21 @@ import time
 from pathlib import Path
 
 import numpy as np
+from sites import INSPECT, SiteSpec, add_sites_argument, provision_all, sites_root
+from stamp import header, stamped
 
 ROOT = Path(__file__).resolve().parents[2]
 OUT = ROOT / "docs" / "benchmarks" / "report.md"
-INSPECT = str(Path(sys.executable).parent / "inspect")
+SCENES = ("smooth-slope", "crater-slope", "cut-45")
+TIN_VERTICES = 60
+"""The synthetic design of the speed runs: a TIN of TIN_VERTICES x TIN_VERTICES vertices."""
 
 
-def accuracy(scene: str, tmp: Path) -> dict:
+def accuracy(scene: str, site: Path, tmp: Path) -> dict:
     """truth/asbuilt.tif against design/design.xml; reference = truth asbuilt - truth design.tif (analytic design)."""
     from inspect_cli.io.dem import read_dem
     from inspect_cli.report import ReportConfig, run
-    from inspect_cli.simulate.run import config_for, simulate
 
-    site = tmp / scene
-    simulate(site, config_for(scene, "tiny", 0, calibration=False), force=True)
     t0 = time.perf_counter()
     res = run(
         site / "truth" / "asbuilt.tif",
@@ -63,7 +66,7 @@ def accuracy(scene: str, tmp: Path) -> dict:
 
 
 def speed(n: int, tmp: Path) -> dict:
-    """`inspect report` on an n x n DEM (2 cm cells) against a 60 x 60-vertex TIN, in a fresh process."""
+    """`inspect report` on an n x n DEM (2 cm cells) against a TIN_VERTICES^2-vertex TIN, in a fresh process."""
     from inspect_cli.io.dem import Dem, Grid, write_dem
     from inspect_cli.landxml import write_landxml
 
@@ -77,9 +80,10 @@ def speed(n: int, tmp: Path) -> dict:
         tmp / f"s{n}" / "dem.tif",
         Dem(g, {"elevation": z, "sigma": np.full(g.shape, 0.005), "count": np.ones(g.shape)}),
     )
-    xs, ys = np.meshgrid(np.linspace(0, L, 60), np.linspace(0, L, 60))
+    k = TIN_VERTICES
+    xs, ys = np.meshgrid(np.linspace(0, L, k), np.linspace(0, L, k))
     pts = np.column_stack([xs.ravel(), ys.ravel(), 0.1 * xs.ravel()])
-    i = np.arange(3600).reshape(60, 60)
+    i = np.arange(k * k).reshape(k, k)
     q = [i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel()]
     faces = np.concatenate([np.column_stack([q[0], q[1], q[3]]), np.column_stack([q[0], q[3], q[2]])])
     write_landxml(tmp / f"d{n}.xml", {"d": (pts, faces)})
@@ -91,25 +95,41 @@ def speed(n: int, tmp: Path) -> dict:
     rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", r.stderr).group(1)) / 1024
     summ = json.loads((tmp / f"r{n}" / "summary.json").read_text())
     return {"cells": n * n, "wall_s": wall, "rss_mb": rss, "timings": summ["provenance"]["timings_s"],
-            "html_kb": (tmp / f"r{n}" / "report.html").stat().st_size / 1024}  # fmt: skip
+            "html_kb": (tmp / f"r{n}" / "report.html").stat().st_size / 1024, "faces": len(faces)}  # fmt: skip
 
 
-def main() -> None:
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument(
+        "--sizes", type=int, nargs="+", default=[500, 1000, 2000], help="DEM edges (cells) to time."
+    )
+    ap.add_argument("--out", type=Path, default=OUT)
+    add_sites_argument(ap)
+    a = ap.parse_args()
+    root = sites_root(a.sites)
+    specs = [SiteSpec(s, "tiny", 0) for s in SCENES]
+    if a.dry_run:
+        provision_all(specs, root, dry_run=True)
+        print(f"write {a.out}")
+        return 0
+    head = header()
+    sites = provision_all(specs, root)
     with tempfile.TemporaryDirectory(dir=ROOT.parent) as d:
         tmp = Path(d)
-        acc = [accuracy(s, tmp) for s in ("smooth-slope", "crater-slope", "cut-45")]
-        spd = [speed(n, tmp) for n in (500, 1000, 2000)]
-    lines = [
-        "## Report (`inspect report`)",
-        "",
-        "Measured by `.venv/bin/python tests/benchmarks/bench_report.py` on this machine (2 cores); single runs.",
+        acc = [accuracy(spec.scene, site, tmp) for spec, site in sites.items()]
+        spd = [speed(n, tmp) for n in a.sizes]
+    worst = max(acc, key=lambda r: r["err_max_mm"])
+    sizes = "" if a.sizes == [500, 1000, 2000] else " --sizes " + " ".join(map(str, a.sizes))
+    lines = stamped("## Report (`inspect report`)", head) + [
+        f"Measured by `.venv/bin/python tests/benchmarks/bench_report.py{sizes}`; single runs.",
         "",
         "### Deviation against simulator truth (tiny preset, seed 0, truth/asbuilt.tif vs design/design.xml)",
         "",
         "Reference: truth/asbuilt.tif minus truth/design.tif (the analytic design) on the same cells. Since the",
         "as-built cancels, the error is exactly analytic design minus the simulator's LandXML TIN as we sample it:",
         "the TIN's linearisation (a coarser grid of the analytic design; on cut-45 it cuts the sharp bends of the",
-        "45-degree face and side walls, hence 86 mm there) plus our sampling, which the closed-form tests show exact",
+        f"45-degree face and side walls; the largest error, {worst['err_max_mm']:.0f} mm, is on {worst['scene']}) plus our "
+        "sampling, which the closed-form tests show exact",
         "to float precision. Volumes differ from truth by the same linearisation.",
         "",
         "| scene | cells | max err mm | RMS err mm | bias mm (truth) | cut m3 (truth) | over-cut m3 (truth) | verdict | hotspots | s |",
@@ -122,7 +142,8 @@ def main() -> None:
         )
     lines += [
         "",
-        "### Speed and memory by DEM size (2 cm cells, 6,962-face TIN design, sigma band, whole `inspect report` process)",
+        f"### Speed and memory by DEM size (2 cm cells, {spd[0]['faces']:,}-face TIN design, sigma band, whole "
+        "`inspect report` process)",
         "",
         "| cells | wall s | peak RSS MB | read | deviation + stats | hotspots + sections | figures | write | report.html KB |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -134,10 +155,11 @@ def main() -> None:
             f"| {t['hotspots and sections']:.2f} | {t['figures']:.2f} | {t['write files']:.2f} | {s['html_kb']:.0f} |"
         )
     lines.append("")
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text("\n".join(lines))
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text("\n".join(lines))
     print("\n".join(lines))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
