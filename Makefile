@@ -44,8 +44,10 @@ test: install
 sample: install
 	$(BIN)/inspect simulate samples/tiny-site --scene smooth-slope --preset tiny --seed 0 --force
 
+# Hours on a fresh clone (sites are simulated once under $$INSPECT_BENCH_SITES, default /work/tmp-sites, then
+# reused). One section: make benchmark SECTION=survey (several: SECTION="prior survey"); SITES=DIR moves the sites.
 benchmark: install
-	$(BIN)/python tests/benchmarks/run_all.py
+	$(BIN)/python tests/benchmarks/run_all.py $(if $(SECTION),--only $(SECTION)) $(if $(SITES),--sites $(SITES))
 
 clean:
 	rm -rf $(VENV) demo-out .pytest_cache
