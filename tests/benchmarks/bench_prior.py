@@ -241,7 +241,7 @@ def reading(rows: list, facts: dict) -> list[str]:
     if not above:
         L.append(
             f"Reading: with a calibrated rig the LiDAR-only DEM's median and standard deviation are below the paper's "
-            f"LiDAR-only figures on every scene ({n} of {n}; the simulator is kinder: the machine is exactly its "
+            f"LiDAR-only figures on every scene ({n} of {n} figures; the simulator is kinder: the machine is exactly its "
             "boxes, range noise is Gaussian, the truth is the very surface the rays hit, and the paper's reference "
             "is a total station)."
         )
@@ -259,7 +259,7 @@ def reading(rows: list, facts: dict) -> list[str]:
     )
     if slopes:
         w = [by[s, cal]["within_3sigma"] for s in slopes]
-        flat = f" ({by['flat', cal]['within_3sigma']:.0%} on flat)" if "flat" in scenes else ""
+        flat = f" ({100 * by['flat', cal]['within_3sigma']:.0f} % on flat)" if "flat" in scenes else ""
         verdict = "optimistic on the slopes" if max(w) < 0.99 else "about right on the slopes"
         L.append(
             f"The posterior sigma is {verdict}: {_span([100 * v for v in w], '.0f')} % of measured cells lie within "

@@ -105,21 +105,21 @@ def main() -> int:
     )
     ap.add_argument("--out", type=Path, default=OUT)
     add_sites_argument(ap)
-    a = ap.parse_args()
-    root = sites_root(a.sites)
+    args = ap.parse_args()
+    root = sites_root(args.sites)
     specs = [SiteSpec(s, "tiny", 0) for s in SCENES]
-    if a.dry_run:
+    if args.dry_run:
         provision_all(specs, root, dry_run=True)
-        print(f"write {a.out}")
+        print(f"write {args.out}")
         return 0
     head = header()
     sites = provision_all(specs, root)
     with tempfile.TemporaryDirectory(dir=ROOT.parent) as d:
         tmp = Path(d)
         acc = [accuracy(spec.scene, site, tmp) for spec, site in sites.items()]
-        spd = [speed(n, tmp) for n in a.sizes]
+        spd = [speed(n, tmp) for n in args.sizes]
     worst = max(acc, key=lambda r: r["err_max_mm"])
-    sizes = "" if a.sizes == [500, 1000, 2000] else " --sizes " + " ".join(map(str, a.sizes))
+    sizes = "" if args.sizes == [500, 1000, 2000] else " --sizes " + " ".join(map(str, args.sizes))
     lines = stamped("## Report (`inspect report`)", head) + [
         f"Measured by `.venv/bin/python tests/benchmarks/bench_report.py{sizes}`; single runs.",
         "",
@@ -155,8 +155,8 @@ def main() -> int:
             f"| {t['hotspots and sections']:.2f} | {t['figures']:.2f} | {t['write files']:.2f} | {s['html_kb']:.0f} |"
         )
     lines.append("")
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text("\n".join(lines))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
 

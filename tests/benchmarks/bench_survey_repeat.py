@@ -70,7 +70,7 @@ def main() -> int:
             res[s].append((d["s_per_m2"], wall / d["area_m2"], d.get("host_steal", 0.0)))
             print(f"{s}: {d['s_per_m2']:.3f} s/m2 (command {wall / d['area_m2']:.3f})", file=sys.stderr)
     L = [
-        f"### {t_start}, commit {commit()}, preset {a.preset}, {a.rounds} rounds, host index {index:.3f} s, "
+        f"### {t_start}, commit {commit()}, preset {a.preset}, {a.rounds} round{'s' if a.rounds != 1 else ''}, host index {index:.3f} s, "
         f"load {load[0]:.2f}",
         "",
         "| scene | survey s/m2 median | min | max | whole command s/m2 median | steal % median |",
