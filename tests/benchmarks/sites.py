@@ -18,6 +18,7 @@ The sites root is ``--sites DIR``, else ``$INSPECT_BENCH_SITES``, else /work/tmp
 from __future__ import annotations
 
 import argparse
+import fcntl
 import hashlib
 import json
 import os
@@ -88,7 +89,7 @@ def parse_spec(text: str) -> SiteSpec:
     parts = text.split(":")
     pos = [p for p in parts if not p.startswith("--")]
     opts = tuple(tuple(p.split("=", 1)) for p in parts if p.startswith("--"))
-    if not pos or len(pos) > 3 or any(len(o) != 2 for o in opts):
+    if not pos or len(pos) > 3 or any(len(o) != 2 for o in opts) or (len(pos) > 2 and not pos[2].isdigit()):
         raise ValueError(f"site spec {text!r}: expected scene[:preset[:seed]][:--flag=value...]")
     return SiteSpec(pos[0], pos[1] if len(pos) > 1 else "standard", int(pos[2]) if len(pos) > 2 else 0, opts)
 
@@ -248,6 +249,14 @@ def provision(
         simulating failed.
     """
     simulator = simulator or simulator_id()
+    root.mkdir(parents=True, exist_ok=True)
+    # Two benchmarks started at once wait for one simulation of a site they share instead of racing.
+    with open(root / f".{spec.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return _provision_locked(spec, root, simulate_cmd, simulator)
+
+
+def _provision_locked(spec: SiteSpec, root: Path, simulate_cmd, simulator: dict) -> Path:
     p = plan(spec, root, simulator)
     if p.action == "refuse":
         raise SiteError(
@@ -267,10 +276,8 @@ def provision(
         _write_provenance(prov_file, record)
         print(f"site {p.path}: adopted (its site.yaml matches; no provenance file before)", file=sys.stderr)
         return p.path
-    root.mkdir(parents=True, exist_ok=True)
-    prov_file.unlink(
-        missing_ok=True
-    )  # a failed run below must not leave the old provenance beside a new site
+    # A failed run below must not leave the old provenance beside a new site.
+    prov_file.unlink(missing_ok=True)
     cmd = [*simulate_cmd, str(p.path), *spec.args(), "--json"] + (["--force"] if p.action == "remake" else [])
     print(f"site {p.path}: simulating{' again: ' + p.reason if p.reason else ''} ...", file=sys.stderr)
     t0 = time.perf_counter()
@@ -295,16 +302,22 @@ def provision(
 
 
 def provision_all(specs, root: Path, dry_run: bool = False) -> dict[SiteSpec, Path]:
-    """``provision`` each spec in order (or, with ``dry_run``, print its plan); the site folder of each."""
-    simulator = simulator_id()
-    out = {}
-    for s in dict.fromkeys(specs):
-        if dry_run:
-            p = plan(s, root, simulator)
-            print(f"site {p.describe()}")
-            out[s] = p.path
-        else:
-            out[s] = provision(s, root, simulator=simulator)
+    """``provision`` each spec in order (or, with ``dry_run``, print its plan); the site folder of each.
+
+    For the benchmark scripts: a ``SiteError`` ends the process with its message (exit status 1).
+    """
+    try:
+        simulator = simulator_id()
+        out = {}
+        for s in dict.fromkeys(specs):
+            if dry_run:
+                p = plan(s, root, simulator)
+                print(f"site {p.describe()}")
+                out[s] = p.path
+            else:
+                out[s] = provision(s, root, simulator=simulator)
+    except SiteError as err:
+        sys.exit(f"error: {err}")
     return out
 
 
@@ -321,7 +334,7 @@ def main() -> int:
         for path in provision_all(specs, sites_root(a.sites), dry_run=a.check).values():
             if not a.check:
                 print(path)
-    except (ValueError, SiteError) as err:
+    except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
     return 0
