@@ -10,8 +10,8 @@ install: $(STAMP)
 
 # System packages from Debian, not wheels: libusb-1.0-0 (open3d links it at import time), python3-venv
 # (Debian's python3 ships venv without ensurepip) and chromium (the report's real-browser test renders
-# report.html in it). As root they are installed with apt-get; otherwise a clear message says what to install.
-APT_NEEDS := libusb-1.0-0:/usr/lib/x86_64-linux-gnu/libusb-1.0.so.0 chromium:/usr/bin/chromium
+# report.html in it) and time (the benchmarks measure peak memory with /usr/bin/time). As root they are installed with apt-get; otherwise a clear message says what to install.
+APT_NEEDS := libusb-1.0-0:/usr/lib/x86_64-linux-gnu/libusb-1.0.so.0 chromium:/usr/bin/chromium time:/usr/bin/time
 
 sysdeps:
 	@missing=""; \
