@@ -312,3 +312,195 @@ def test_config_keys_and_errors(tmp_path):
     with pytest.raises(ParameterError, match="end_s"):
         config_from({"time": {"start_s": 5, "end_s": 1}})
     assert math.isclose(config_from({"time": {"stereo_tolerance_s": 0.01}}).stereo_tolerance_s, 0.01)
+
+
+# GNSS ----------------------------------------------------------------------------------------------
+
+UTM32 = "EPSG:32632"
+
+
+def _arc_fixes(
+    t_s: np.ndarray, swing_deg: np.ndarray, centre_en=(500123.4, 5300456.7), yaw_deg=30.0, arm=(-1.2, 0.9)
+):
+    """Antenna positions (grid E, N) on the arc about the swing axis, and the cabin's grid heading (deg)."""
+    a = np.radians(yaw_deg + swing_deg)
+    e = centre_en[0] + np.cos(a) * arm[0] - np.sin(a) * arm[1]
+    n = centre_en[1] + np.sin(a) * arm[0] + np.cos(a) * arm[1]
+    return e, n, np.mod(90.0 - np.degrees(a), 360.0)
+
+
+def _site_with_gnss(tmp: Path) -> Path:
+    """A copy of the tiny site's survey with a 10 Hz survey/gnss.csv in UTM 32N (a no-fix row, a row without heading)."""
+    import shutil
+
+    import yaml
+
+    from inspect_cli.ingest.gnss import GNSS_COLUMNS
+    from inspect_cli.io.tables import write_table
+
+    site = tmp / "gnss-site"
+    shutil.copytree(TINY / "survey", site / "survey")
+    shutil.copy(TINY / "rig.yaml", site / "rig.yaml")
+    meta = yaml.safe_load((TINY / "site.yaml").read_text())
+    meta["gnss"] = {
+        "file": "survey/gnss.csv",
+        "crs": UTM32,
+        "units": "metre",
+        "heights": "orthometric",
+        "geoid_separation_m": 47.25,
+    }
+    (site / "site.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+    t = np.arange(0, 601) * 0.1
+    swing = -30 + 60 * (1 - np.cos(np.pi * t / 60)) / 2
+    e, n, hd = _arc_fixes(t, swing)
+    rows = []
+    for k in range(t.size):
+        fix = 2 if k != 37 else -1
+        row = [t[k], e[k], n[k], 512.25 + 0.01 * k, hd[k], fix, 0.012, 0.018, 0.025, 0.15]
+        if fix < 0:
+            row[1:5] = [float("nan")] * 4
+            row[6:] = [float("nan")] * 4
+        if k == 50:
+            row[4] = row[9] = float("nan")
+        rows.append(row)
+    write_table(site / "survey" / "gnss.csv", GNSS_COLUMNS, rows)
+    return site
+
+
+def test_gnss_round_trip(tmp_path):
+    from inspect_cli.ingest.gnss import read_gnss
+
+    site = _site_with_gnss(tmp_path)
+    bag = tmp_path / "g"
+    _inspect("-q", "export-bag", site, "-o", bag, "--format", "mcap", "--config-out", tmp_path / "c.yaml")
+    r = _inspect(
+        "ingest", bag, "-o", tmp_path / "in", "--rig", TRUTH_RIG, "--config", tmp_path / "c.yaml", "--json"
+    )
+    s = json.loads(r.stdout)
+    assert s["kind"] == "site" and s["frames"] == 12
+    # One no-fix row among RTK fixes: reported.
+    assert any("1 of 601 fixes are not RTK (1 no fix)" in w for w in s["warnings"])
+    a, b = read_gnss(site / "survey" / "gnss.csv"), read_gnss(tmp_path / "in" / "survey" / "gnss.csv")
+    assert len(a) == len(b) == 601
+    assert np.array_equal(a["fix"], b["fix"])
+    assert np.abs(a["timestamp_s"] - b["timestamp_s"]).max() < 1e-9
+    # The row recorded without a heading gets one interpolated from its neighbours 0.1 s away.
+    assert np.isnan(a["heading_deg"][50]) and b["heading_deg"][50] == pytest.approx(
+        (a["heading_deg"][49] + a["heading_deg"][51]) / 2, abs=1e-6
+    )
+    assert b["sigma_heading_deg"][50] == pytest.approx(0.15)
+    a["heading_deg"][50] = b["heading_deg"][50]
+    a["sigma_heading_deg"][50] = b["sigma_heading_deg"][50]
+    for c, tol in (("easting", 1e-6), ("northing", 1e-6), ("height", 1e-9), ("heading_deg", 1e-7)):
+        assert np.array_equal(np.isnan(a[c]), np.isnan(b[c])), c
+        assert np.nanmax(np.abs(a[c] - b[c])) < tol, c
+    for c in ("sigma_easting", "sigma_northing", "sigma_height", "sigma_heading_deg"):
+        assert np.nanmax(np.abs(a[c] - b[c])) < 1e-9, c
+    meta = __import__("yaml").safe_load((tmp_path / "in" / "site.yaml").read_text())
+    assert meta["gnss"]["crs"] == UTM32 and meta["gnss"]["heights"] == "orthometric"
+    assert meta["survey"]["gnss"] == "survey/gnss.csv"
+
+
+def _snyder_utm(lat_deg, lon_deg, zone):
+    """Transverse Mercator by Snyder's series (USGS PP 1395, eqs. 8-9 to 8-11), WGS 84, northern UTM zone:
+    easting, northing and the point scale factor k. Truncated at A**6: well under 0.1 mm within 3 deg."""
+    a, f, k0 = 6378137.0, 1 / 298.257223563, 0.9996
+    e2 = f * (2 - f)
+    ep2 = e2 / (1 - e2)
+    phi, lam = np.radians(lat_deg), np.radians(lon_deg)
+    lam0 = np.radians(-183 + 6 * zone)
+    N = a / np.sqrt(1 - e2 * np.sin(phi) ** 2)
+    T = np.tan(phi) ** 2
+    C = ep2 * np.cos(phi) ** 2
+    A = (lam - lam0) * np.cos(phi)
+    M = a * (
+        (1 - e2 / 4 - 3 * e2**2 / 64 - 5 * e2**3 / 256) * phi
+        - (3 * e2 / 8 + 3 * e2**2 / 32 + 45 * e2**3 / 1024) * np.sin(2 * phi)
+        + (15 * e2**2 / 256 + 45 * e2**3 / 1024) * np.sin(4 * phi)
+        - (35 * e2**3 / 3072) * np.sin(6 * phi)
+    )
+    x = k0 * N * (A + (1 - T + C) * A**3 / 6 + (5 - 18 * T + T**2 + 72 * C - 58 * ep2) * A**5 / 120)
+    y = k0 * (
+        M
+        + N
+        * np.tan(phi)
+        * (
+            A**2 / 2
+            + (5 - T + 9 * C + 4 * C**2) * A**4 / 24
+            + (61 - 58 * T + T**2 + 600 * C - 330 * ep2) * A**6 / 720
+        )
+    )
+    k = k0 * (
+        1
+        + (1 + C) * A**2 / 2
+        + (5 - 4 * T + 42 * C + 13 * C**2 - 28 * ep2) * A**4 / 24
+        + (61 - 148 * T + 16 * T**2) * A**6 / 720
+    )
+    return x + 500000.0, y, k
+
+
+def _real_bag(shared_data) -> Path:
+    bag = shared_data / "rosbag-robot-localization" / "test1.bag"
+    if not bag.is_file():
+        pytest.skip("test1.bag is absent")
+    return bag
+
+
+def test_real_ros1_bag_fixes_in_utm19n(shared_data, tmp_path):
+    """The robot_localization test bag's 989 NavSatFix, projected with pyproj, against Snyder's series."""
+    from inspect_cli.ingest.bag import Recording
+    from inspect_cli.ingest.collect import collect
+    from inspect_cli.ingest.gnss import project_fixes, site_crs
+
+    bag = _real_bag(shared_data)
+    cfg = config_from({"gnss": {"topic": "/fix", "heading": "/imu/data"}, "crs": "EPSG:32619"})
+    with Recording([bag]) as rec:
+        got = collect(rec, cfg, tmp_path, {})
+    assert got.fixes.stamps_ns.size == 989
+    v = got.fixes.values
+    assert v["lat_deg"][0] == pytest.approx(42.375812) and v["status"][0] == 1
+    track = project_fixes(got.fixes, got.headings, site_crs("EPSG:32619"), None, 10**9)
+    assert any("989 of 989 fixes are not RTK (989 SBAS)" in w for w in track.warnings)
+    assert any("ellipsoidal" in w for w in track.warnings)
+    e, n, k = _snyder_utm(v["lat_deg"], v["lon_deg"], 19)
+    assert np.abs(track.easting - e).max() < 1e-3 and np.abs(track.northing - n).max() < 1e-3
+    # Equal east and north variances stay equal through the turn; the scale factor shrinks them.
+    sig = np.sqrt(v["cov_enu_m2"][:, 0, 0])
+    assert np.allclose(track.sigma_easting, sig * k, rtol=1e-7)
+    assert np.allclose(track.sigma_height, np.sqrt(v["cov_enu_m2"][:, 2, 2]))
+    assert np.array_equal(track.height, v["height_m"])
+    # The heading: ENU yaw to grid azimuth with the convergence, checked by a finite difference on Snyder's grid.
+    d = 1e-6
+    e1, n1, _ = _snyder_utm(v["lat_deg"] + d, v["lon_deg"], 19)
+    north_grid_az = np.degrees(np.arctan2(e1 - e, n1 - n))  # grid azimuth of true north = -convergence
+    yaw = np.interp(
+        got.fixes.stamps_ns, got.headings.stamps_ns, np.unwrap(got.headings.values["yaw_enu_rad"])
+    )
+    want = np.mod(90.0 - np.degrees(yaw) + north_grid_az, 360.0)
+    diff = np.abs((track.heading_deg - want + 180.0) % 360.0 - 180.0)
+    assert diff.max() < 1e-4
+    assert north_grid_az.mean() == pytest.approx(
+        1.447, abs=0.01
+    )  # west of zone 19's meridian: grid north is east of true
+
+
+def test_geographic_crs_is_refused(tmp_path):
+    from inspect_cli.ingest.gnss import site_crs
+
+    with pytest.raises(ParameterError, match="geographic"):
+        site_crs("EPSG:4326")
+    r = _inspect(
+        "ingest",
+        TINY,
+        "-o",
+        tmp_path / "x",
+        "--rig",
+        TRUTH_RIG,
+        "--gnss",
+        "/fix",
+        "--crs",
+        "EPSG:4326",
+        check=False,
+    )
+    assert r.returncode == 1 and "geographic" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "x").exists()

@@ -30,6 +30,7 @@ from ..progress import track
 from ..rig import atomic_write_text
 from ..site import load_site
 from .bagwriter import FORMATS, BagWriter, cloud_points
+from .gnss import read_gnss, site_crs
 
 log = logging.getLogger(__name__)
 
@@ -120,6 +121,8 @@ def export_bag(
     frames = read_frames(site.frames_csv)
     scans = read_scans(site.scans_csv) if site.scans_csv.is_file() else None
     events = _events(site.root, frames, scans)
+    gnss = _gnss_events(site)
+    events = sorted(events + gnss, key=lambda e: (e[0], e[1]))
     out = Path(out)
     lidars = sorted(set(scans["sensor"])) if scans is not None else []
     with _fresh(out, force) as target, BagWriter(target, fmt) as w:
@@ -137,6 +140,12 @@ def export_bag(
             **dict(zip(("swing", "boom", "stick", "bucket"), JOINT_NAMES, strict=True)),
         },
     }
+    if gnss:
+        g = site.meta["gnss"]
+        cfg["gnss"] = {"topic": TOPICS["gnss"], "heading": TOPICS["heading"]}
+        if g.get("geoid_separation_m") is not None:
+            cfg["gnss"]["geoid_separation_m"] = float(g["geoid_separation_m"])
+        cfg["crs"] = g["crs"]
     if site.roi_vehicle_m is not None:
         cfg["roi_vehicle_m"] = list(site.roi_vehicle_m)
     secs = time.perf_counter() - t0
@@ -202,7 +211,6 @@ def _events(root: Path, frames, scans) -> list[tuple[int, str, tuple]]:
     jr_all = np.concatenate([r_u, fill])
     for t, r in zip(jt_all, jr_all, strict=True):
         ev.append((int(t) + LATENCY_NS["joints"], "joints", (int(t), r)))
-    ev.sort(key=lambda e: (e[0], e[1]))
     return ev
 
 
@@ -230,4 +238,52 @@ def _message(w: BagWriter, kind: str, payload: tuple, root: Path):
         t, r = payload
         topic = TOPICS["joints"]
         return topic, w.joint_state(t, list(JOINT_NAMES), np.radians(r), topic)
+    if kind == "fix":
+        t, lat, lon, h, fix, cov = payload
+        return TOPICS["gnss"], w.navsat_fix(t, lat, lon, h, fix, cov, TOPICS["gnss"])
+    if kind == "heading":
+        t, yaw, var = payload
+        return TOPICS["heading"], w.imu_heading(t, yaw, var, TOPICS["heading"])
     raise AssertionError(kind)
+
+
+def _gnss_events(site) -> list[tuple[int, str, tuple]]:
+    """NavSatFix and Imu heading messages from survey/gnss.csv, converted back from the site CRS."""
+    f = site.root / "survey" / "gnss.csv"
+    if not f.is_file():
+        return []
+    g = site.meta.get("gnss")
+    if not isinstance(g, dict) or not g.get("crs"):
+        raise InputDataError(
+            f"{site.root / 'site.yaml'}: survey/gnss.csv needs a gnss entry with its crs (docs/formats.md)"
+        )
+    t = read_gnss(f)
+    crs = site_crs(str(g["crs"]))
+    N = float(g.get("geoid_separation_m") or 0.0) if g.get("heights") == "orthometric" else 0.0
+    ok = np.isfinite(t["easting"]) & np.isfinite(t["northing"])
+    lat = np.full(len(t), np.nan)
+    lon = np.full(len(t), np.nan)
+    cov = np.full((len(t), 3, 3), np.nan)
+    gamma = np.zeros(len(t))
+    if ok.any():
+        lat[ok], lon[ok] = crs.inverse(t["easting"][ok], t["northing"][ok])
+        # The inverse of ingest's propagation: grid sigmas (CRS units) back to a ground ENU covariance (m2).
+        Jinv = np.linalg.inv(crs.grid_jacobian(lat[ok], lon[ok]))
+        C = np.zeros((int(ok.sum()), 2, 2))
+        C[:, 0, 0] = t["sigma_easting"][ok] ** 2
+        C[:, 1, 1] = t["sigma_northing"][ok] ** 2
+        cov[ok, :2, :2] = Jinv @ C @ np.swapaxes(Jinv, 1, 2)
+        cov[ok, 2, :2] = cov[ok, :2, 2] = 0.0
+        cov[ok, 2, 2] = (t["sigma_height"][ok] * crs.unit_m) ** 2
+        gamma[ok] = crs.factors(lat[ok], lon[ok])[0]
+    h = t["height"] * crs.unit_m + N
+    stamps = EPOCH_NS + np.round(np.asarray(t["timestamp_s"]) * 1e9).astype(np.int64)
+    yaw = np.radians(90.0 - (t["heading_deg"] + gamma))
+    var = np.radians(t["sigma_heading_deg"]) ** 2
+    ev = []
+    for k, st in enumerate(stamps):
+        st = int(st)
+        ev.append((st + LATENCY_NS["gnss"], "fix", (st, lat[k], lon[k], h[k], int(t["fix"][k]), cov[k])))
+        if np.isfinite(t["heading_deg"][k]):
+            ev.append((st + LATENCY_NS["gnss"], "heading", (st, yaw[k], var[k])))
+    return ev

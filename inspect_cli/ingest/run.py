@@ -25,6 +25,7 @@ from ..rig import load_rig
 from .bag import Recording
 from .collect import Collected, collect
 from .config import IngestConfig
+from .gnss import GNSS_COLUMNS, at_times, gnss_meta, project_fixes, site_crs
 from .joints import readings_deg
 from .sync import interpolate, match_stereo
 from .write import StationData, write_station
@@ -126,6 +127,8 @@ def run(
     if cfg.design is not None and not cfg.design.is_file():
         raise InputDataError(f"design file not found: {cfg.design}")
     image_size = {n: tuple(rig.camera(n).resolution) for n in cfg.images}
+    crs = site_crs(cfg.crs) if cfg.crs else None
+    gnss_gap = int(round(cfg.max_gnss_gap_s * 1e9))
     dropped: dict[str, int] = {}
     with atomic_dir(out, force=force) as tmp:
         staging = tmp / ".staging"
@@ -138,11 +141,21 @@ def run(
         frame_ns, frame_files = _stereo_frames(got, cfg, dropped, warnings)
         frame_r, ok_f = _readings_at(got, frame_ns, cfg, rig.boom_joint.imu_offset_deg)
         _drop(dropped, "frames with a joint-reading gap", ~ok_f, warnings, cfg.max_joint_gap_s)
-        frame_ns, frame_r = frame_ns[ok_f], frame_r[ok_f]
-        frame_files = tuple(f for f, k in zip(frame_files, ok_f, strict=True) if k)
         scan_ns, scan_sensor, scan_files = _scans(got)
         scan_r, ok_s = _readings_at(got, scan_ns, cfg, rig.boom_joint.imu_offset_deg)
         _drop(dropped, "scans with a joint-reading gap", ~ok_s, warnings, cfg.max_joint_gap_s)
+        track = None
+        if got.fixes is not None and crs is not None:
+            track = project_fixes(got.fixes, got.headings, crs, cfg.geoid_separation_m, gnss_gap)
+            warnings += track.warnings
+            okg_f = at_times(track, frame_ns, gnss_gap)[1]
+            _drop(dropped, "frames with a GNSS gap", ok_f & ~okg_f, warnings, cfg.max_gnss_gap_s)
+            ok_f &= okg_f
+            okg_s = at_times(track, scan_ns, gnss_gap)[1]
+            _drop(dropped, "scans with a GNSS gap", ok_s & ~okg_s, warnings, cfg.max_gnss_gap_s)
+            ok_s &= okg_s
+        frame_ns, frame_r = frame_ns[ok_f], frame_r[ok_f]
+        frame_files = tuple(f for f, k in zip(frame_files, ok_f, strict=True) if k)
         scan_ns, scan_r = scan_ns[ok_s], scan_r[ok_s]
         scan_sensor = tuple(s for s, k in zip(scan_sensor, ok_s, strict=True) if k)
         scan_files = tuple(f for f, k in zip(scan_files, ok_s, strict=True) if k)
@@ -161,6 +174,7 @@ def run(
             scan_sensor=scan_sensor,
             scan_readings_deg=scan_r,
             scan_files=scan_files,
+            gnss_rows=None if track is None else track.rows(origin),
         )
         sensors = [*cfg.images, *cfg.lidars]
         write_station(
@@ -171,7 +185,8 @@ def run(
             roi_vehicle_m=cfg.roi_vehicle_m,
             sensors=sensors,
             recorded=recorded,
-            gnss_meta=None,
+            gnss_meta=None if track is None else gnss_meta(crs, cfg.geoid_separation_m),
+            gnss_columns=GNSS_COLUMNS,
         )
         stations = (_summary(data, rec_start=got.start_ns),)
         shutil.rmtree(staging, ignore_errors=True)

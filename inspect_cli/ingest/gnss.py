@@ -1,0 +1,260 @@
+"""GNSS fixes and headings in the site CRS: survey/gnss.csv (docs/formats.md).
+
+NavSatFix gives WGS 84 latitude, longitude and ellipsoidal height with an ENU covariance (m2); the Imu
+heading gives an ENU yaw (REP 103: counter-clockwise from east). The outputs are in the site's projected
+CRS and its units: easting, northing, height, and heading_deg as a grid azimuth (clockwise from grid
+north): true azimuth = 90 deg - yaw, grid azimuth = true azimuth - meridian convergence (pyproj's
+``Proj.get_factors``, negative west of the central meridian in the north). Sigmas turn with the
+convergence and scale with the point scale factor k, as the coordinates do.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputDataError, ParameterError
+from ..io.tables import Table, read_table
+from .collect import Series
+from .sync import interpolate, interpolate_angle
+
+log = logging.getLogger(__name__)
+
+GNSS_COLUMNS = (
+    "timestamp_s",
+    "easting",
+    "northing",
+    "height",
+    "heading_deg",
+    "fix",
+    "sigma_easting",
+    "sigma_northing",
+    "sigma_height",
+    "sigma_heading_deg",
+)
+FIX_RTK = 2
+"""NavSatStatus STATUS_GBAS_FIX: ground-based augmentation, i.e. RTK on a machine."""
+FIX_NAMES = {-1: "no fix", 0: "fix", 1: "SBAS", 2: "RTK (GBAS)"}
+
+
+@dataclass(frozen=True)
+class SiteCRS:
+    """A projected CRS for outputs, with what the GNSS conversion needs from it."""
+
+    name: str
+    """As given, e.g. ``EPSG:32632``."""
+    unit_m: float
+    """Metres per CRS unit of the horizontal axes (1 for metres, 0.3048006 for US survey feet)."""
+    unit_name: str
+
+    def _proj(self):
+        from pyproj import CRS, Proj
+
+        crs = CRS.from_user_input(self.name)
+        horizontal = crs.sub_crs_list[0] if crs.is_compound else crs
+        return Proj(horizontal)
+
+    def _to(self, inverse: bool = False):
+        from pyproj import CRS, Transformer
+
+        crs = CRS.from_user_input(self.name)
+        horizontal = crs.sub_crs_list[0] if crs.is_compound else crs
+        a, b = ("EPSG:4326", horizontal) if not inverse else (horizontal, "EPSG:4326")
+        return Transformer.from_crs(a, b, always_xy=True)
+
+    def forward(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Easting and northing ``(N,)`` in CRS units of WGS 84 latitudes and longitudes."""
+        e, n = self._to().transform(np.asarray(lon_deg, float), np.asarray(lat_deg, float))
+        return np.asarray(e, float), np.asarray(n, float)
+
+    def inverse(self, easting: np.ndarray, northing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """WGS 84 latitude and longitude (deg) of eastings and northings in CRS units."""
+        lon, lat = self._to(inverse=True).transform(np.asarray(easting, float), np.asarray(northing, float))
+        return np.asarray(lat, float), np.asarray(lon, float)
+
+    def factors(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Meridian convergence (deg, pyproj's sign) and point scale factor k of the projection."""
+        f = self._proj().get_factors(np.asarray(lon_deg, float), np.asarray(lat_deg, float))
+        return np.asarray(f.meridian_convergence, float), np.asarray(f.meridional_scale, float)
+
+    def grid_jacobian(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> np.ndarray:
+        """``(N, 2, 2)``: ground east/north metres to grid easting/northing in CRS units (k times a turn by the convergence)."""
+        gamma, k = self.factors(lat_deg, lon_deg)
+        g = np.radians(gamma)
+        c, s = np.cos(g), np.sin(g)
+        # Grid azimuth = true azimuth - gamma: a ground vector turns counter-clockwise by gamma.
+        J = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+        return J * (k / self.unit_m)[:, None, None]
+
+
+def site_crs(name: str) -> SiteCRS:
+    """Check that ``name`` is a projected CRS fit for outputs; a geographic (degree) CRS is refused."""
+    from pyproj import CRS
+    from pyproj.exceptions import CRSError
+
+    try:
+        crs = CRS.from_user_input(name)
+    except CRSError as err:
+        raise ParameterError(f"crs {name!r} is not a CRS pyproj knows ({err})") from err
+    horizontal = crs.sub_crs_list[0] if crs.is_compound else crs
+    if horizontal.is_geographic:
+        raise ParameterError(
+            f"crs {name} is geographic (degrees): outputs need a projected CRS in metres or feet, e.g. the site's UTM zone"
+        )
+    if not horizontal.is_projected:
+        raise ParameterError(f"crs {name} is not a projected CRS (it is {horizontal.type_name})")
+    ax = horizontal.axis_info[0]
+    return SiteCRS(name=name, unit_m=float(ax.unit_conversion_factor), unit_name=str(ax.unit_name))
+
+
+@dataclass(frozen=True)
+class GnssTrack:
+    """Fixes in the site CRS, one row per NavSatFix."""
+
+    t_ns: np.ndarray
+    """``(N,)`` header stamps, ns since the epoch."""
+    easting: np.ndarray
+    northing: np.ndarray
+    height: np.ndarray
+    """Ellipsoidal, or orthometric (ellipsoidal - N) with a geoid separation; CRS units."""
+    heading_deg: np.ndarray
+    """Grid azimuth, clockwise from grid north, [0, 360); NaN without a heading within the gap limit."""
+    fix: np.ndarray
+    """NavSatStatus: -1 no fix, 0 fix, 1 SBAS, 2 GBAS (RTK)."""
+    sigma_easting: np.ndarray
+    sigma_northing: np.ndarray
+    sigma_height: np.ndarray
+    sigma_heading_deg: np.ndarray
+    warnings: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
+    def rows(self, origin_ns: int, keep: np.ndarray | None = None) -> list[list]:
+        """Rows of survey/gnss.csv with ``timestamp_s`` relative to ``origin_ns``."""
+        idx = np.flatnonzero(keep) if keep is not None else np.arange(len(self))
+        cols = (
+            self.easting,
+            self.northing,
+            self.height,
+            self.heading_deg,
+            self.fix,
+            self.sigma_easting,
+            self.sigma_northing,
+            self.sigma_height,
+            self.sigma_heading_deg,
+        )
+        return [
+            [
+                (int(self.t_ns[i]) - origin_ns) / 1e9,
+                *(int(c[i]) if c is self.fix else float(c[i]) for c in cols),
+            ]
+            for i in idx
+        ]
+
+
+def project_fixes(
+    fixes: Series,
+    headings: Series | None,
+    crs: SiteCRS,
+    geoid_separation_m: float | None,
+    max_gap_ns: int,
+) -> GnssTrack:
+    """NavSatFix (and Imu heading) streams to a GnssTrack in ``crs``; warnings for non-RTK fixes and ellipsoidal heights."""
+    v = fixes.values
+    status = v["status"]
+    ok = status >= 0
+    lat, lon = v["lat_deg"], v["lon_deg"]
+    e = np.full(lat.size, np.nan)
+    n = np.full(lat.size, np.nan)
+    sig = np.full((lat.size, 3), np.nan)
+    gamma = np.full(lat.size, np.nan)
+    if ok.any():
+        e[ok], n[ok] = crs.forward(lat[ok], lon[ok])
+        J = crs.grid_jacobian(lat[ok], lon[ok])
+        C = v["cov_enu_m2"][ok]
+        C_grid = J @ C[:, :2, :2] @ np.swapaxes(J, 1, 2)
+        sig[ok, 0] = np.sqrt(C_grid[:, 0, 0])
+        sig[ok, 1] = np.sqrt(C_grid[:, 1, 1])
+        sig[ok, 2] = np.sqrt(C[:, 2, 2]) / crs.unit_m
+        gamma[ok] = crs.factors(lat[ok], lon[ok])[0]
+    h = v["height_m"] - (geoid_separation_m or 0.0)
+    h = np.where(ok, h / crs.unit_m, np.nan)
+    warnings = []
+    if geoid_separation_m is None:
+        warnings.append(
+            f"topic {fixes.topic}: heights are ellipsoidal (WGS 84); give gnss.geoid_separation_m for orthometric ones"
+        )
+    bad = int(np.count_nonzero(status != FIX_RTK))
+    if bad:
+        kinds = ", ".join(
+            f"{int(np.count_nonzero(status == s))} {FIX_NAMES[s]}" for s in (-1, 0, 1) if np.any(status == s)
+        )
+        warnings.append(
+            f"topic {fixes.topic}: {bad} of {status.size} fixes are not RTK ({kinds}): metre-level positions, not centimetre"
+        )
+    heading = np.full(lat.size, np.nan)
+    sig_heading = np.full(lat.size, np.nan)
+    if headings is not None:
+        yaw, hok = interpolate_angle(
+            headings.stamps_ns, headings.values["yaw_enu_rad"], fixes.stamps_ns, max_gap_ns
+        )
+        var, _ = interpolate(headings.stamps_ns, headings.values["var_rad2"], fixes.stamps_ns, max_gap_ns)
+        true_az = 90.0 - np.degrees(yaw)
+        heading = np.where(hok & ok, np.mod(true_az - gamma, 360.0), np.nan)
+        sig_heading = np.where(hok & ok, np.degrees(np.sqrt(var)), np.nan)
+        missing = int(np.count_nonzero(~hok & ok))
+        if missing:
+            warnings.append(
+                f"topic {headings.topic}: no heading within {max_gap_ns / 1e9:g} s of {missing} fixes (heading_deg NaN there)"
+            )
+    for w in warnings:
+        log.warning(w)
+    return GnssTrack(
+        t_ns=fixes.stamps_ns,
+        easting=e,
+        northing=n,
+        height=h,
+        heading_deg=heading,
+        fix=status,
+        sigma_easting=sig[:, 0],
+        sigma_northing=sig[:, 1],
+        sigma_height=sig[:, 2],
+        sigma_heading_deg=sig_heading,
+        warnings=tuple(warnings),
+    )
+
+
+def at_times(track: GnssTrack, t_ns: np.ndarray, max_gap_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """Easting and northing ``(M, 2)`` of the fixes (no-fix rows skipped) interpolated to ``t_ns``, and where that was allowed."""
+    good = np.isfinite(track.easting)
+    return interpolate(
+        track.t_ns[good], np.stack([track.easting[good], track.northing[good]], 1), t_ns, max_gap_ns
+    )
+
+
+def read_gnss(path) -> Table:
+    """Read survey/gnss.csv: every GNSS_COLUMNS column present; timestamps and fix types finite, the rest NaN where unknown."""
+    t = read_table(path, ("timestamp_s", "fix"))
+    missing = [c for c in GNSS_COLUMNS if c not in t.columns]
+    if missing:
+        raise InputDataError(
+            f"{path}: missing column(s) {', '.join(missing)} (docs/formats.md, survey/gnss.csv)"
+        )
+    bad = [c for c in GNSS_COLUMNS if not isinstance(t[c], np.ndarray)]
+    if bad:
+        raise InputDataError(f"{path}: column(s) {', '.join(bad)} must be numeric (NaN where unknown)")
+    return t
+
+
+def gnss_meta(crs: SiteCRS, geoid_separation_m: float | None) -> dict:
+    """site.yaml's ``gnss`` entry: what survey/gnss.csv's coordinates are."""
+    return {
+        "file": "survey/gnss.csv",
+        "crs": crs.name,
+        "units": crs.unit_name,
+        "heights": "ellipsoidal" if geoid_separation_m is None else "orthometric",
+        "geoid_separation_m": geoid_separation_m,
+    }
