@@ -356,7 +356,7 @@ def _site_with_gnss(tmp: Path) -> Path:
     rows = []
     for k in range(t.size):
         fix = 2 if k != 37 else -1
-        row = [t[k], e[k], n[k], 512.25 + 0.01 * k, hd[k], fix, 0.012, 0.018, 0.025, 0.15]
+        row = [t[k], f"{e[k]:.4f}", f"{n[k]:.4f}", 512.25 + 0.01 * k, hd[k], fix, 0.012, 0.018, 0.025, 0.15]
         if fix < 0:
             row[1:5] = [float("nan")] * 4
             row[6:] = [float("nan")] * 4
@@ -391,7 +391,8 @@ def test_gnss_round_trip(tmp_path):
     assert b["sigma_heading_deg"][50] == pytest.approx(0.15)
     a["heading_deg"][50] = b["heading_deg"][50]
     a["sigma_heading_deg"][50] = b["sigma_heading_deg"][50]
-    for c, tol in (("easting", 1e-6), ("northing", 1e-6), ("height", 1e-9), ("heading_deg", 1e-7)):
+    # Coordinates are written to 0.1 mm; the round trip itself is ~1e-9 m.
+    for c, tol in (("easting", 1.01e-4), ("northing", 1.01e-4), ("height", 1e-9), ("heading_deg", 1e-7)):
         assert np.array_equal(np.isnan(a[c]), np.isnan(b[c])), c
         assert np.nanmax(np.abs(a[c] - b[c])) < tol, c
     for c in ("sigma_easting", "sigma_northing", "sigma_height", "sigma_heading_deg"):
@@ -504,3 +505,200 @@ def test_geographic_crs_is_refused(tmp_path):
     )
     assert r.returncode == 1 and "geographic" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x").exists()
+
+
+# Sweeps and stations ------------------------------------------------------------------------------
+
+A_EN, B_EN = (500100.0, 5300400.0), (500130.0, 5300410.0)
+ARM = (-1.2, 0.9)  # the antenna in the cabin frame, m
+
+
+def _two_station_truth(t: np.ndarray):
+    """Swing (deg), vehicle yaw (deg), swing-axis position (E, N) and moving flag at times ``t``.
+
+    0-5 s idle, 5-65 s sweep -30 -> 30, 65-70 idle at A; 70-100 s drive to B (yaw 30 -> 60 deg,
+    swing held at 30); 100-105 idle, 105-165 s sweep 30 -> -30, 165-170 s idle at B.
+    """
+    u = lambda a, b: np.clip((t - a) / (b - a), 0, 1)  # noqa: E731
+    ease = lambda x: (1 - np.cos(np.pi * x)) / 2  # noqa: E731
+    swing = np.where(t < 100, -30 + 60 * ease(u(5, 65)), 30 - 60 * ease(u(105, 165)))
+    d = ease(u(70, 100))
+    yaw = 30 + 30 * d
+    e = A_EN[0] + (B_EN[0] - A_EN[0]) * d
+    n = A_EN[1] + (B_EN[1] - A_EN[1]) * d
+    return swing, yaw, e, n, (t > 70) & (t < 100)
+
+
+def _write_two_station_bag(
+    path: Path, fmt: str = "mcap", gnss: bool = True, heading: bool = True, odom: bool = False
+):
+    rng = np.random.default_rng(7)
+    E = 1_800_000_000 * 10**9
+    img = cv2.imencode(".png", np.tile(np.arange(320, dtype=np.uint8), (180, 1)))[1].tobytes()
+    crs = None
+    if gnss:
+        from inspect_cli.ingest.gnss import site_crs
+
+        crs = site_crs(UTM32)
+    events = []
+    with BagWriter(path, fmt) as w:
+        tj = np.arange(0, 170.0001, 0.02)
+        sw, _, _, _, _ = _two_station_truth(tj)
+        read = sw + rng.normal(0, 0.05, tj.size)
+        for k, t in enumerate(tj):
+            st = E + int(round(t * 1e9))
+            pos = np.radians([read[k], 20.0, 10.0, -100.0])
+            events.append(
+                (st, "/joints", w.joint_state(st, ["swing", "boom", "stick", "bucket"], pos, "/joints"))
+            )
+        for t in np.arange(0.5, 170, 1.0):  # a stereo frame a second
+            st = E + int(round(t * 1e9))
+            events.append((st, "/l", w.compressed_image(st, img, "png", "l", "/l")))
+            events.append((st + 2_000_000, "/r", w.compressed_image(st + 2_000_000, img, "png", "r", "/r")))
+        if gnss:
+            tg = np.arange(0, 170.0001, 0.1)
+            sw, yaw, e, n, _ = _two_station_truth(tg)
+            a = np.radians(yaw + sw)
+            pe = e + np.cos(a) * ARM[0] - np.sin(a) * ARM[1] + rng.normal(0, 0.01, tg.size)
+            pn = n + np.sin(a) * ARM[0] + np.cos(a) * ARM[1] + rng.normal(0, 0.01, tg.size)
+            lat, lon = crs.inverse(pe, pn)
+            gamma, _ = crs.factors(lat, lon)
+            grid_heading = 90.0 - np.degrees(a) + rng.normal(0, 0.1, tg.size)
+            yaw_enu = np.radians(90.0 - (grid_heading + gamma))
+            cov = np.diag([1e-4, 1e-4, 4e-4])
+            for k, t in enumerate(tg):
+                st = E + int(round(t * 1e9))
+                events.append((st, "/fix", w.navsat_fix(st, lat[k], lon[k], 300.0, 2, cov, "/fix")))
+                if heading:
+                    events.append(
+                        (st, "/heading", w.imu_heading(st, yaw_enu[k], np.radians(0.1) ** 2, "/heading"))
+                    )
+        if odom:
+            to = np.arange(0, 170.0001, 0.1)
+            *_, moving = _two_station_truth(to)
+            for k, t in enumerate(to):
+                st = E + int(round(t * 1e9))
+                events.append((st, "/odom", w.odometry(st, 1.05 * moving[k], 0.0, "/odom")))
+        for st, topic, msg in sorted(events, key=lambda x: x[0]):
+            w.write(topic, st + 1_000_000, msg)
+    return path
+
+
+def _two_station_args(gnss=True, heading=True, odom=False) -> list[str]:
+    a = ["--image", "left=/l", "--image", "right=/r", "--joints", "/joints"]
+    if gnss:
+        a += ["--gnss", "/fix", "--crs", UTM32]
+    if heading:
+        a += ["--heading", "/heading"]
+    if odom:
+        a += ["--odom", "/odom"]
+    return a
+
+
+@pytest.mark.parametrize(
+    "what",
+    [
+        dict(gnss=True, heading=True),
+        dict(gnss=True, heading=False),
+        dict(gnss=False, heading=False, odom=True),
+    ],
+)
+def test_two_stations_become_a_job(tmp_path, what):
+    import yaml
+
+    from inspect_cli.site import load_site
+
+    bag = _write_two_station_bag(tmp_path / "two", **what)
+    r = _inspect(
+        "-q", "ingest", bag, "-o", tmp_path / "job", "--rig", TRUTH_RIG, *_two_station_args(**what), "--json"
+    )
+    s = json.loads(r.stdout)
+    assert s["kind"] == "job" and s["stations"] == 2
+    job = yaml.safe_load((tmp_path / "job" / "site.yaml").read_text())
+    assert job["kind"] == "job" and job["stations"] == ["station-01", "station-02"]
+    assert job["crs"] == (UTM32 if what["gnss"] else None)
+    # Frames a second apart at t + 0.5 s; the drive (70-100 s) eases in and out. A frame whose swing axis
+    # is more than the tolerance (5 cm) plus the GNSS noise (3 x 1 cm) from its station must go; one
+    # within a few centimetres cannot be told from standing still.
+    tf = np.arange(0.5, 170, 1.0)
+    _, _, e, n, _ = _two_station_truth(tf)
+    off = np.minimum(np.hypot(e - A_EN[0], n - A_EN[1]), np.hypot(e - B_EN[0], n - B_EN[1]))
+    moving = s["dropped"]["frames while moving"]
+    assert np.count_nonzero(off > 0.08) <= moving <= np.count_nonzero(off > 0)
+    for k, st in enumerate(s["per_station"]):
+        site = load_site(tmp_path / "job" / st["name"])
+        f = read_frames(site.frames_csv)
+        t = f["timestamp_s"] + st["start_s"]
+        assert len(f) == st["frames"] >= 60
+        _, _, e, n, _ = _two_station_truth(t)
+        want = (A_EN, B_EN)[k]
+        assert np.hypot(e - want[0], n - want[1]).max() < 0.08
+        if what["gnss"]:
+            meta = yaml.safe_load((site.root / "site.yaml").read_text())
+            axis = meta["gnss"]["swing_axis"]
+            # 1 cm GNSS noise over ~600 fixes, the heading's 0.1 deg (1.5 mm at the antenna) or the
+            # swing readings' 0.05 deg: the axis to a few millimetres.
+            assert math.hypot(axis["easting"] - want[0], axis["northing"] - want[1]) < 0.01
+            assert axis["antenna_radius"] == pytest.approx(math.hypot(*ARM), abs=0.01)
+            g = read_table_gnss(site.root / "survey" / "gnss.csv")
+            assert len(g) == st["fixes"] > 500
+
+
+def read_table_gnss(path):
+    from inspect_cli.ingest.gnss import read_gnss
+
+    return read_gnss(path)
+
+
+def test_real_robot_drives_and_its_fixes_are_not_rtk(shared_data, tmp_path):
+    """The Husky drives all along (a pause of ~11 s at 240 s is shorter than a sweep): no stationary sweep."""
+    from inspect_cli.ingest.bag import Recording
+    from inspect_cli.ingest.collect import collect
+    from inspect_cli.ingest.config import StationConfig
+    from inspect_cli.ingest.gnss import project_fixes, site_crs
+    from inspect_cli.ingest.stations import segment
+
+    bag = _real_bag(shared_data)
+    for extra in ([], ["--odom", "/husky_velocity_controller/odom"]):
+        r = _inspect(
+            "ingest",
+            bag,
+            "-o",
+            tmp_path / "x",
+            "--rig",
+            TRUTH_RIG,
+            "--gnss",
+            "/fix",
+            "--crs",
+            "EPSG:32619",
+            *extra,
+            check=False,
+        )
+        assert r.returncode == 1 and "Traceback" not in r.stderr
+        assert "no stationary sweep" in r.stderr and "989 of 989 fixes are not RTK" in r.stderr
+        assert not (tmp_path / "x").exists()
+    cfg = config_from({"gnss": "/fix", "odometry": "/husky_velocity_controller/odom", "crs": "EPSG:32619"})
+    with Recording([bag]) as rec:
+        got = collect(rec, cfg, tmp_path, {})
+    tr = project_fixes(got.fixes, None, site_crs("EPSG:32619"), None, 10**9)
+    en = np.stack([tr.easting, tr.northing], 1)
+    sig = np.hypot(tr.sigma_easting, tr.sigma_northing) / np.sqrt(2)
+    by_gnss = segment(StationConfig(), tr.t_ns, en, sig, np.zeros(len(tr)))
+    o = got.odometry
+    by_odom = segment(
+        StationConfig(),
+        odom_t_ns=o.stamps_ns,
+        odom_speed_mps=o.values["speed_mps"],
+        odom_yaw_rate_rad_s=o.values["yaw_rate_rad_s"],
+    )
+    for seg in (by_gnss, by_odom):
+        assert seg.sweeps == ()
+        assert seg.moving_s == pytest.approx((seg.span_ns[1] - seg.span_ns[0]) / 1e9)
+    # With a shorter sweep allowed, the odometry finds the pause.
+    short = segment(
+        StationConfig(min_duration_s=5),
+        odom_t_ns=o.stamps_ns,
+        odom_speed_mps=o.values["speed_mps"],
+        odom_yaw_rate_rad_s=o.values["yaw_rate_rad_s"],
+    )
+    assert len(short.sweeps) >= 1 and all(5 <= s.duration_s < 20 for s in short.sweeps)

@@ -52,6 +52,8 @@ class StationConfig:
     """Odometry speed above which the tracks are driving."""
     yaw_rate_deg_s: float = 1.0
     """Odometry yaw rate above which the tracks are turning."""
+    swing_sigma_deg: float = 2.0
+    """Error of one swing reading (the paper's encoder: 2 deg), when the swing, not a GNSS heading, turns the arc."""
 
 
 @dataclass(frozen=True)

@@ -146,13 +146,21 @@ class GnssTrack:
             self.sigma_height,
             self.sigma_heading_deg,
         )
+        kind = ["coordinate"] * 3 + ["value", "integer"] + ["value"] * 4
         return [
             [
                 (int(self.t_ns[i]) - origin_ns) / 1e9,
-                *(int(c[i]) if c is self.fix else float(c[i]) for c in cols),
+                *(_cell(c, i, k) for c, k in zip(cols, kind, strict=True)),
             ]
             for i in idx
         ]
+
+
+def _cell(col: np.ndarray, i: int, kind: str):
+    if kind == "integer":
+        return int(col[i])
+    # Northings reach 10**7: nine significant digits would round them to centimetres; keep 0.1 mm.
+    return f"{col[i]:.4f}" if kind == "coordinate" and np.isfinite(col[i]) else float(col[i])
 
 
 def project_fixes(
@@ -249,12 +257,23 @@ def read_gnss(path) -> Table:
     return t
 
 
-def gnss_meta(crs: SiteCRS, geoid_separation_m: float | None) -> dict:
-    """site.yaml's ``gnss`` entry: what survey/gnss.csv's coordinates are."""
-    return {
+def gnss_meta(crs: SiteCRS, geoid_separation_m: float | None, sweep=None) -> dict:
+    """site.yaml's ``gnss`` entry: what survey/gnss.csv's coordinates are, and the sweep's swing axis when found.
+
+    ``sweep`` is an ingest/stations.py Sweep (in metres) or None.
+    """
+    d = {
         "file": "survey/gnss.csv",
         "crs": crs.name,
         "units": crs.unit_name,
         "heights": "ellipsoidal" if geoid_separation_m is None else "orthometric",
         "geoid_separation_m": geoid_separation_m,
     }
+    if sweep is not None and sweep.swing_axis_en is not None:
+        d["swing_axis"] = {
+            "easting": sweep.swing_axis_en[0] / crs.unit_m,
+            "northing": sweep.swing_axis_en[1] / crs.unit_m,
+            "antenna_radius": sweep.antenna_radius / crs.unit_m,
+            "fit_rms": sweep.residual_rms / crs.unit_m,
+        }
+    return d

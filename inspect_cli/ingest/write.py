@@ -129,12 +129,14 @@ def copy_design(design: Path, root: Path) -> str:
     return rel
 
 
-def write_job(root: Path, stations: list[str], crs: str | None, design: Path | None, recorded: dict) -> None:
+def write_job(
+    root: Path, name: str, stations: list[str], crs: str | None, design: Path | None, recorded: dict
+) -> None:
     """The job file SITE/site.yaml over station folders (``kind: job``)."""
     meta = {
         "schema_version": SITE_SCHEMA_VERSION,
         "kind": "job",
-        "name": root.name,
+        "name": name,
         "crs": crs,
         "stations": stations,
     }
