@@ -702,3 +702,191 @@ def test_real_robot_drives_and_its_fixes_are_not_rtk(shared_data, tmp_path):
         odom_yaw_rate_rad_s=o.values["yaw_rate_rad_s"],
     )
     assert len(short.sweeps) >= 1 and all(5 <= s.duration_s < 20 for s in short.sweeps)
+
+
+# Bad input ----------------------------------------------------------------------------------------
+
+E0 = 1_800_000_000 * 10**9
+
+
+def _mini_bag(
+    path: Path,
+    fmt="ros1",
+    sizes=None,
+    cloud_fields=("x", "y", "z"),
+    joint_t=None,
+    joint_names=None,
+    unstamped=False,
+):
+    """A 5-frame recording: left/right PNGs, a JointState a frame, a cloud a frame; pieces can be broken."""
+    sizes = sizes or [(320, 180)] * 5
+    joint_t = joint_t if joint_t is not None else [0.1 * k for k in range(5)]
+    names = joint_names or ["swing", "boom", "stick", "bucket"]
+    ev = []
+    with BagWriter(path, fmt) as w:
+        for k, (wd, ht) in enumerate(sizes):
+            st = E0 + int(0.1e9 * k)
+            png = cv2.imencode(".png", np.full((ht, wd), 100, np.uint8))[1].tobytes()
+            ev.append((st, "/l", w.compressed_image(st, png, "png", "l", "/l")))
+            ev.append((st + 10**6, "/r", w.compressed_image(st + 10**6, png, "png", "r", "/r")))
+            pts = np.zeros(4, dtype=[(f, "<f4") for f in cloud_fields])
+            ev.append((st, "/pts", w.cloud(st, pts, "lidar", "/pts")))
+        for k, t in enumerate(joint_t):
+            st = 0 if unstamped else E0 + int(round(t * 1e9))
+            # Receive times always increase: only the header stamps may go back.
+            ev.append((E0 + int(0.1e9 * k) + 5, "/j", w.joint_state(st, names, np.zeros(len(names)), "/j")))
+        for t, topic, msg in sorted(ev, key=lambda e: e[0]):
+            w.write(topic, t + 2 * 10**6, msg)
+    return path
+
+
+MINI = ["--image", "left=/l", "--image", "right=/r", "--lidar", "lidar_boom=/pts", "--joints", "/j"]
+
+
+def _fails(tmp_path: Path, bag, *args, match: str) -> str:
+    out = tmp_path / "out"
+    r = _inspect(
+        "ingest",
+        *([bag] if not isinstance(bag, list) else bag),
+        "-o",
+        out,
+        "--rig",
+        TRUTH_RIG,
+        *args,
+        check=False,
+    )
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr and "error:" in r.stderr
+    assert match in r.stderr, r.stderr
+    # Nothing half-written: no output, no temporary folder beside it.
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+    return r.stderr
+
+
+def test_mini_bag_is_fine(tmp_path):
+    bag = _mini_bag(tmp_path / "ok.bag")
+    r = _inspect("-q", "ingest", bag, "-o", tmp_path / "s", "--rig", TRUTH_RIG, *MINI, "--json")
+    s = json.loads(r.stdout)
+    assert s["frames"] == 5 and s["scans"] == 5 and s["dropped"] == {}
+
+
+def test_a_stream_without_header_stamps_uses_receive_times(tmp_path):
+    bag = _mini_bag(tmp_path / "u.bag", unstamped=True)
+    r = _inspect("-q", "ingest", bag, "-o", tmp_path / "s", "--rig", TRUTH_RIG, *MINI, "--json")
+    s = json.loads(r.stdout)
+    assert any("topic /j: messages carry no header stamp" in w for w in s["warnings"])
+    # The readings arrive 2 ms after the frames' stamps: the first frame precedes every reading.
+    assert s["frames"] == 4 and s["dropped"] == {
+        "frames with a joint-reading gap": 1,
+        "scans with a joint-reading gap": 1,
+    }
+
+
+def test_bad_recordings(tmp_path):
+    (tmp_path / "text.bag").write_text("hello\n")
+    _fails(tmp_path, tmp_path / "text.bag", *MINI, match="text.bag: not a readable ROS bag")
+    (tmp_path / "junk.mcap").write_bytes(b"\x00" * 100)
+    _fails(tmp_path, tmp_path / "junk.mcap", *MINI, match="junk.mcap: not a readable ROS bag")
+    (tmp_path / "folder").mkdir()
+    _fails(tmp_path, tmp_path / "folder", *MINI, match="folder: not a readable ROS bag")
+    _fails(tmp_path, tmp_path / "absent.bag", *MINI, match="recording not found: ")
+    good = _mini_bag(tmp_path / "good.bag")
+    _fails(tmp_path, [good, tmp_path / "folder"], *MINI, match="cannot be read as one recording")
+    raw = good.read_bytes()
+    (tmp_path / "cut.bag").write_bytes(raw[: len(raw) // 2])
+    _fails(
+        tmp_path,
+        tmp_path / "cut.bag",
+        *MINI,
+        match="cut.bag: not a readable ROS bag or MCAP file, or truncated",
+    )
+    m = _mini_bag(tmp_path / "m", fmt="mcap")
+    f = next(m.glob("*.mcap"))
+    raw = f.read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(raw[: len(raw) * 2 // 3])
+    _fails(
+        tmp_path,
+        tmp_path / "cut.mcap",
+        *MINI,
+        match="cut.mcap: not a readable ROS bag or MCAP file, or truncated",
+    )
+    # Damage inside the data (the index intact): found while reading, named by message.
+    bad = bytearray(raw)
+    for k in range(len(bad) // 4, len(bad) // 2, 97):
+        bad[k] ^= 0x5A
+    (tmp_path / "damaged.mcap").write_bytes(bytes(bad))
+    # (Where the damage lands decides which check finds it: the reader, or a decoder naming its topic.)
+    err = _fails(tmp_path, tmp_path / "damaged.mcap", *MINI, match="error: ")
+    assert "damaged.mcap: cannot read the recording at message" in err or "error: topic /" in err
+
+
+def test_bad_topics(tmp_path):
+    bag = _mini_bag(tmp_path / "b.bag")
+    _fails(
+        tmp_path,
+        bag,
+        *MINI,
+        "--image",
+        "left=/nope",
+        match="no topic /nope (image left); topics are: /j, /l, /pts, /r",
+    )
+    two = ["--image", "left=/l", "--image", "right=/r"]
+    want = "topic /pts (joints) is sensor_msgs/msg/PointCloud2, expected sensor_msgs/msg/JointState"
+    _fails(tmp_path, bag, *two, "--joints", "/pts", match=want)
+    _fails(tmp_path, bag, *MINI, "--joints", "/l", match="topic /l is mapped twice (image left and joints)")
+    _fails(
+        tmp_path,
+        bag,
+        *MINI,
+        "--joint",
+        "bucket=tip",
+        match="topic /j: JointState has no joint tip (it has: swing, boom, stick, bucket)",
+    )
+    _fails(tmp_path, bag, *MINI, "--lidar", "lidar_roof=/pts", match="lidars: lidar_roof not in rig")
+    _fails(tmp_path, bag, *MINI, "--start", "100", match="topic /l: no message between 100 s and the end")
+    _fails(
+        tmp_path,
+        bag,
+        *MINI,
+        "--start",
+        "0.5",
+        "--end",
+        "0.1",
+        match="time.end_s (0.1) must be after time.start_s (0.5)",
+    )
+    _fails(tmp_path, bag, "--image", "left=/l", match="images: give the cameras left and right")
+
+
+def test_bad_messages(tmp_path):
+    sizes = [(320, 180)] * 3 + [(160, 90)] * 2
+    _fails(
+        tmp_path,
+        _mini_bag(tmp_path / "v.bag", sizes=sizes),
+        *MINI,
+        match="topic /l: images of varying size (160x90 at message 4, 320x180 before)",
+    )
+    _fails(
+        tmp_path,
+        _mini_bag(tmp_path / "s.bag", sizes=[(160, 90)] * 5),
+        *MINI,
+        match="topic /l: images are 160x90 but the rig's camera left is 320x180",
+    )
+    _fails(
+        tmp_path,
+        _mini_bag(tmp_path / "c.bag", cloud_fields=("x", "y", "intensity")),
+        *MINI,
+        match="topic /pts: PointCloud2 has no z field (fields: x, y, intensity)",
+    )
+    back = [0.0, 0.1, 0.2, 0.15, 0.4]
+    _fails(
+        tmp_path,
+        _mini_bag(tmp_path / "t.bag", joint_t=back),
+        *MINI,
+        match="topic /j: header stamps go backwards or repeat at message 4",
+    )
+    _fails(
+        tmp_path,
+        _mini_bag(tmp_path / "n.bag", joint_names=["a", "b"]),
+        *MINI,
+        match="topic /j: JointState has no joint swing, boom, stick, bucket (it has: a, b)",
+    )

@@ -128,7 +128,7 @@ class Recording:
             reader.open()
         except (*errors, OSError) as err:
             raise InputDataError(
-                f"{_names(self.paths)}: not a readable ROS bag or MCAP file ({_why(err)})"
+                f"{_names(self.paths)}: not a readable ROS bag or MCAP file, or truncated ({_why(err)})"
             ) from err
         self._reader = reader
         return self
@@ -194,18 +194,34 @@ class Recording:
         deserialize: bool = True,
     ) -> Iterator[tuple[str, int, object]]:
         """(topic, receive time ns, message) in receive-time order; raw bytes when ``deserialize`` is False."""
-        errors = _reader_errors()
+        # rosbags checks a damaged chunk with assert and decodes damaged bytes into ValueErrors: inside
+        # the reader (and only there) those mean a corrupt file, not a bug of ours.
+        errors = (*_reader_errors(), AssertionError, ValueError)
         r = self.reader
-        it = r.messages(connections=connections, start=start_ns, stop=stop_ns)
-        topic = "?"
-        try:
-            for con, t_ns, raw in track(it, description, total=self.count(connections)):
+        it = iter(
+            track(
+                r.messages(connections=connections, start=start_ns, stop=stop_ns),
+                description,
+                total=self.count(connections),
+            )
+        )
+        n = 0
+        while True:
+            topic = None
+            try:
+                item = next(it, None)
+                if item is None:
+                    return
+                con, t_ns, raw = item
                 topic = con.topic
-                yield con.topic, int(t_ns), (r.deserialize(raw, con.msgtype) if deserialize else raw)
-        except errors as err:
-            raise InputDataError(
-                f"{_names(self.paths)}: cannot read the recording at topic {topic} (truncated or corrupt? {_why(err)})"
-            ) from err
+                msg = r.deserialize(raw, con.msgtype) if deserialize else raw
+            except errors as err:
+                where = f"message {n + 1}" + (f" (topic {topic})" if topic else "")
+                raise InputDataError(
+                    f"{_names(self.paths)}: cannot read the recording at {where} (corrupt or truncated? {_why(err)})"
+                ) from err
+            n += 1
+            yield con.topic, int(t_ns), msg
 
 
 def _why(err: BaseException) -> str:

@@ -120,15 +120,18 @@ def collect(
     ``image_size`` gives the (width, height) each camera must have (the rig's resolution).
     """
     what: dict[str, tuple[str, str]] = {}  # topic -> (kind, name)
+    labels: dict[str, str] = {}
     conns = []
 
     def want(topic: str | None, types: tuple[str, ...], kind: str, name: str) -> None:
         if topic is None:
             return
+        label = f"{'image' if kind == 'image' else 'lidar'} {name}" if kind in ("image", "cloud") else name
         if topic in what:
-            raise InputDataError(f"topic {topic} is mapped twice ({what[topic][1]} and {name})")
-        conns.extend(rec.connections(topic, types, name))
+            raise InputDataError(f"topic {topic} is mapped twice ({labels[topic]} and {label})")
+        conns.extend(rec.connections(topic, types, label))
         what[topic] = (kind, name)
+        labels[topic] = label
 
     for name, topic in cfg.images.items():
         want(topic, IMAGE_TYPES, "image", name)
