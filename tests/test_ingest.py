@@ -182,6 +182,15 @@ def test_decode_image_encodings_and_row_padding(writer):
     png_bytes = cv2.imencode(".png", grey)[1].tobytes()
     got, kept = decode_image(writer.compressed_image(1, png_bytes, "png", "c"), "/t")
     assert np.array_equal(got, grey) and kept == png_bytes
+    from inspect_cli.ingest.messages import grey_png
+
+    assert grey_png(writer.compressed_image(1, png_bytes, "png", "c")) == (7, 5, png_bytes)
+    damaged = bytearray(png_bytes)
+    damaged[len(damaged) // 2] ^= 0xFF  # inside IDAT: its CRC no longer matches
+    assert grey_png(writer.compressed_image(1, bytes(damaged), "png", "c")) is None
+    assert grey_png(writer.compressed_image(1, png_bytes[:-3], "png", "c")) is None
+    assert grey_png(writer.compressed_image(1, cv2.imencode(".png", g16)[1].tobytes(), "png", "c")) is None
+    assert grey_png(writer.image(1, grey, "mono8", "c")) is None
     jpg = cv2.imencode(".jpg", bgr)[1].tobytes()
     got, kept = decode_image(writer.compressed_image(1, jpg, "jpeg", "c"), "/t")
     assert got.shape == (5, 7) and kept is None

@@ -26,6 +26,7 @@ from .messages import (
     ODOMETRY_TYPES,
     decode_cloud,
     decode_image,
+    grey_png,
     header_stamp_ns,
     imu_yaw,
     joint_positions,
@@ -157,8 +158,12 @@ def collect(
         kind, name = what[topic]
         k = len(stamps[topic].log_ns)
         if kind == "image":
-            img, png = decode_image(msg, topic)
-            hw = (img.shape[1], img.shape[0])
+            fast = grey_png(msg)
+            if fast is not None:
+                img, png, hw = None, fast[2], (fast[0], fast[1])
+            else:
+                img, png = decode_image(msg, topic)
+                hw = (img.shape[1], img.shape[0])
             first = size.setdefault(topic, hw)
             if hw != first:
                 raise InputDataError(

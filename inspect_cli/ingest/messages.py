@@ -7,6 +7,7 @@ and the topic it came from, which every error names.
 from __future__ import annotations
 
 import math
+import zlib
 
 import cv2
 import numpy as np
@@ -29,6 +30,39 @@ def header_stamp_ns(msg) -> int:
     """The header stamp in ns since the epoch (0 when the publisher left it unset)."""
     st = msg.header.stamp
     return int(st.sec) * 1_000_000_000 + int(st.nanosec)
+
+
+def grey_png(msg) -> tuple[int, int, bytes] | None:
+    """Width, height and bytes of a CompressedImage that already is an 8-bit grey PNG with every chunk intact.
+
+    The chunk CRCs are checked (and the chunks must run from IHDR to IEND), which finds a damaged image
+    without inflating it: such a PNG is stored as it came. Anything else returns None and is decoded.
+    """
+    if not hasattr(msg, "format"):
+        return None
+    data = np.asarray(msg.data, dtype=np.uint8).tobytes()
+    if data[:8] != _PNG_MAGIC or len(data) < 8 + 25:
+        return None
+    pos, first, end = 8, True, False
+    while pos + 12 <= len(data):
+        n = int.from_bytes(data[pos : pos + 4], "big")
+        kind = data[pos + 4 : pos + 8]
+        if pos + 12 + n > len(data) or (first and kind != b"IHDR"):
+            return None
+        body = data[pos + 8 : pos + 8 + n]
+        if zlib.crc32(kind + body) != int.from_bytes(data[pos + 8 + n : pos + 12 + n], "big"):
+            return None
+        if first:
+            w, h = int.from_bytes(body[0:4], "big"), int.from_bytes(body[4:8], "big")
+            depth, colour = body[8], body[9]
+            if depth != 8 or colour != 0 or w == 0 or h == 0:
+                return None
+            first = False
+        pos += 12 + n
+        if kind == b"IEND":
+            end = True
+            break
+    return (w, h, data) if end and pos == len(data) else None
 
 
 def decode_image(msg, topic: str) -> tuple[np.ndarray, bytes | None]:

@@ -14,7 +14,7 @@ import logging
 import shutil
 import time
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -85,7 +85,7 @@ class IngestResult:
             "scans": self.scans,
             "fixes": self.fixes,
             "dropped": dict(self.dropped),
-            "per_station": [s.__dict__ for s in self.stations],
+            "per_station": [asdict(s) for s in self.stations],
             "warnings": list(self.warnings),
             "messages": self.messages,
             "mb_read": round(self.bytes_read / 1e6, 3),
@@ -145,7 +145,7 @@ def run(
                 f"(judged by {seg.method}) through the {(seg.span_ns[1] - seg.span_ns[0]) / 1e9:.1f} s recorded"
             )
         recorded = {"files": [str(p) for p in paths], "topics": cfg.topics()}
-        parts = _stations(tl, seg, out.name, crs)
+        parts = _stations(tl, seg, out.name)
         if not parts:
             raise InputDataError(f"{where}: no frame or scan left to write ({_reasons(tl.dropped)})")
         kind = "site" if len(parts) == 1 else "job"
@@ -268,7 +268,7 @@ def _segment(got: Collected, tl: _Timeline, cfg: IngestConfig, rig, crs) -> Segm
     return seg
 
 
-def _stations(tl: _Timeline, seg: Segmentation, name: str, crs) -> list[tuple[StationData, Sweep | None]]:
+def _stations(tl: _Timeline, seg: Segmentation, name: str) -> list[tuple[StationData, Sweep | None]]:
     """One StationData per sweep holding a frame or a scan (all of them when nothing tells driving)."""
     if seg.method == "none":
         f_of = np.zeros(tl.frame_ns.size, np.int64)
