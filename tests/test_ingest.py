@@ -615,6 +615,7 @@ def _two_station_args(gnss=True, heading=True, odom=False) -> list[str]:
 def test_two_stations_become_a_job(tmp_path, what):
     import yaml
 
+    from inspect_cli.ingest.gnss import read_gnss
     from inspect_cli.site import load_site
 
     bag = _write_two_station_bag(tmp_path / "two", **what)
@@ -649,14 +650,8 @@ def test_two_stations_become_a_job(tmp_path, what):
             # swing readings' 0.05 deg: the axis to a few millimetres.
             assert math.hypot(axis["easting"] - want[0], axis["northing"] - want[1]) < 0.01
             assert axis["antenna_radius"] == pytest.approx(math.hypot(*ARM), abs=0.01)
-            g = read_table_gnss(site.root / "survey" / "gnss.csv")
+            g = read_gnss(site.root / "survey" / "gnss.csv")
             assert len(g) == st["fixes"] > 500
-
-
-def read_table_gnss(path):
-    from inspect_cli.ingest.gnss import read_gnss
-
-    return read_gnss(path)
 
 
 def test_real_robot_drives_and_its_fixes_are_not_rtk(shared_data, tmp_path):
