@@ -1,8 +1,8 @@
 """Ingest speed: `inspect export-bag` then `inspect ingest` of the standard preset, in MCAP and ROS 1.
 
-Writes docs/benchmarks/ingest.md. Run: ``.venv/bin/python tests/benchmarks/bench_ingest.py [--sites /work/tmp-sites]``.
-The standard site (smooth-slope, seed 0: 140 stereo frames at 1280x720, 2 x 60 LiDAR revolutions of 64 x 1024)
-is taken from SITES/smooth-slope-standard-seed0, or simulated there first when missing (minutes).
+Writes docs/benchmarks/ingest.md. Run: ``.venv/bin/python tests/benchmarks/bench_ingest.py [--preset P] [--sites DIR]``.
+The site (smooth-slope, seed 0; standard: 140 stereo frames at 1280x720, 2 x 60 LiDAR revolutions of 64 x 1024)
+comes from tests/benchmarks/sites.py (made once, reused).
 Each ingest runs once as its own process; wall and CPU seconds are both given, with the host index and the
 hypervisor's steal share beside them (the machine is shared), and the ingested survey is checked to be the
 original's (frames.csv byte for byte, scans' joint readings equal).
@@ -11,7 +11,6 @@ original's (frames.csv byte for byte, scans' joint readings equal).
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import resource
 import shutil
@@ -26,6 +25,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from host_index import cpu_times, host_index_s, steal_fraction  # noqa: E402
+from sites import SiteSpec, add_sites_argument, provision_all, sites_root  # noqa: E402
+from stamp import header, stamped  # noqa: E402
 
 OUT = ROOT / "docs" / "benchmarks" / "ingest.md"
 
@@ -45,14 +46,6 @@ def _inspect(*args) -> tuple[dict, float, float]:
     if r.returncode != 0:
         raise SystemExit(f"inspect {' '.join(map(str, args))} failed:\n{r.stderr}")
     return json.loads(r.stdout), wall, (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
-
-
-def _site(sites: Path) -> Path:
-    site = sites / "smooth-slope-standard-seed0"
-    if not (site / "site.yaml").is_file():
-        print(f"simulating {site} (standard preset: minutes)", flush=True)
-        _inspect("simulate", site, "--scene", "smooth-slope", "--preset", "standard", "--seed", "0")
-    return site
 
 
 def _same_survey(a: Path, b: Path) -> bool:
@@ -100,27 +93,28 @@ def measure(site: Path, fmt: str, tmp: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sites", type=Path, default=ROOT.parent / "tmp-sites")
+    ap.add_argument("--preset", default="standard", help="Simulator preset of the site (tiny for a quick run).")
+    ap.add_argument("--out", type=Path, default=OUT)
+    add_sites_argument(ap)
     args = ap.parse_args()
-    site = _site(args.sites)
-    host = host_index_s()
+    root = sites_root(args.sites)
+    specs = [SiteSpec("smooth-slope", args.preset, 0)]
+    if args.dry_run:
+        provision_all(specs, root, dry_run=True)
+        print(f"write {args.out}")
+        return
+    head = header(host_index_s())
+    site = provision_all(specs, root)[specs[0]]
     with tempfile.TemporaryDirectory(dir=ROOT.parent, prefix="bench-ingest-") as d:
         rows = [measure(site, fmt, Path(d)) for fmt in ("mcap", "ros1")]
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT
-    ).stdout.strip()
-    lines = [
-        "## Ingest (`inspect export-bag`, `inspect ingest`)",
+    lines = stamped("## Ingest (`inspect export-bag`, `inspect ingest`)", head) + [
+        f"Measured by `.venv/bin/python tests/benchmarks/bench_ingest.py --preset {args.preset}`; single runs.",
         "",
-        f"Measured {datetime.date.today().isoformat()} at commit {commit} by `tests/benchmarks/bench_ingest.py`;",
-        f"host index {host:.3f} s (tests/benchmarks/host_index.py, lower is faster).",
-        "",
-        f"The standard preset ({site.name}: 140 stereo frames at 1280x720 as PNG, 2 x 60 LiDAR revolutions",
-        "of 64 x 1024) written by `inspect export-bag` as a recorder would (PNG CompressedImage, PointCloud2,",
-        "JointState at 50 Hz), then read back by `inspect ingest` with the config export-bag wrote. `ingest s`",
-        "is the command's own time (recording open to site written); wall and CPU are the whole process",
-        "(imports included). MB/s is the recording's size over `ingest s`. `same survey`: frames.csv identical",
-        "byte for byte and the scans' joint readings equal to the original site's.",
+        f"The {args.preset} preset's site ({site.name}) written by `inspect export-bag` as a recorder would (PNG",
+        "CompressedImage, PointCloud2, JointState at 50 Hz), then read back by `inspect ingest` with the config",
+        "export-bag wrote. `ingest s` is the command's own time (recording open to site written); wall and CPU",
+        "are the whole process (imports included). MB/s is the recording's size over `ingest s`. `same survey`:",
+        "frames.csv identical byte for byte and the scans' joint readings equal to the original site's.",
         "",
         "| format | recording MB | messages | export s | ingest s | ingest wall s | ingest CPU s | MB/s | frames | scans | same survey | steal |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
@@ -132,9 +126,9 @@ def main() -> None:
             f"{r['ingest_wall_s']:.1f} | {r['ingest_cpu_s']:.1f} | {r['mb_per_s']:.1f} | {r['frames']} | {r['scans']} | "
             f"{'yes' if r['same'] else 'NO'} | {steal} |"
         )
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text("\n".join(lines) + "\n")
-    print(OUT.read_text())
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    print(args.out.read_text())
 
 
 if __name__ == "__main__":

@@ -59,6 +59,7 @@ SECTIONS = (
         ("--preset", "tiny", "--scenes", "smooth-slope", "--rounds", "1"),
     ),
     Section("colmap", "bench_colmap.py", ("--preset", "tiny", "--runs", "0:12")),
+    Section("ingest", "bench_ingest.py", ("--preset", "tiny")),
     Section(
         "report",
         "bench_report.py",
