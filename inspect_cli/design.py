@@ -132,6 +132,31 @@ class Surface:
         w, v = np.linalg.eigh(cov)
         return float(np.degrees(np.arctan2(v[1, -1], v[0, -1])))
 
+    def scaled(self, plan: float, vertical: float) -> Surface:
+        """The same surface with x, y multiplied by ``plan`` and z by ``vertical`` (about the origin).
+
+        What the surface would be had its coordinates been read in another unit: ``scaled(0.3048, 0.3048)``
+        is a file in feet that was labelled metres, read correctly.
+        """
+        from dataclasses import replace
+
+        if self.is_plane:
+            x0, y0, z0, gx, gy = self.plane
+            k = vertical / plan
+            return replace(self, plane=(x0 * plan, y0 * plan, z0 * vertical, gx * k, gy * k))
+        return replace(self, points=self.points * np.array([plan, plan, vertical]))
+
+    def outline_segments(self) -> np.ndarray:
+        """(K, 2, 2) x y of the ends of every boundary edge (an edge of one visible face only); empty for a plane.
+
+        Drawn on the report's maps so that the whole design shows, also where it was not surveyed.
+        """
+        if self.is_plane or len(self.faces) == 0:
+            return np.zeros((0, 2, 2))
+        e = np.sort(self.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        edges, count = np.unique(e, axis=0, return_counts=True)
+        return self.points[edges[count == 1]][:, :, :2]
+
     def sample(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Design elevation at points (any shape); NaN outside the visible faces.
 

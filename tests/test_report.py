@@ -154,7 +154,14 @@ def test_design_in_feet_against_metres(tmp_path, caplog):
     _, r = deviation(dem_with(lambda x, y: np.full_like(x, 0.02), sigma=0.002), design=d)
     # after conversion the comparison is exact again (up to LandXML's 0.1 mm rounding of a foot value)
     assert r["statistics"]["mean_m"] == pytest.approx(0.02, abs=1e-4)
-    assert r["areas"]["percent_within"] == 100.0
+    # every cell on the grid is within; the TIN (10 m x 8 m) is larger than the 8 m x 6 m grid, and the part
+    # off the grid counts as not surveyed: one denominator, the whole design
+    a = r["areas"]
+    assert a["within_area_m2"] == pytest.approx(a["design_area_on_grid_m2"]) == pytest.approx(48.0)
+    # (LandXML keeps 0.1 mm of a foot value: the TIN's area is 80 m2 to a few 1e-6)
+    assert a["design_area_m2"] == pytest.approx(80.0, rel=1e-5)
+    assert a["percent_within"] == pytest.approx(60.0, rel=1e-5)
+    assert a["percent_uncovered"] == pytest.approx(40.0, rel=1e-5)
 
 
 @pytest.mark.slow
@@ -258,16 +265,53 @@ def test_parse_options():
     assert parse_tolerance("0.05") == (-0.05, 0.05)
     assert parse_tolerance("-0.05,0.02") == (-0.05, 0.02)
     with pytest.raises(ParameterError, match="--tolerance"):
-        parse_tolerance("0.03,-0.03")
+        parse_tolerance("0.03,-0.03", "--tolerance")
     with pytest.raises(ParameterError, match="--tolerance"):
-        parse_tolerance("abc")
+        parse_tolerance("abc", "--tolerance")
     assert parse_section("0,0,1,1") == (0, 0, 1, 1)
     with pytest.raises(ParameterError, match="--section.*finite"):
-        parse_section("nan,0,1,1")
+        parse_section("nan,0,1,1", "--section")
     with pytest.raises(ParameterError, match="--tolerance.*finite"):
-        parse_tolerance("nan")
+        parse_tolerance("nan", "--tolerance")
     with pytest.raises(ParameterError, match="--section"):
-        parse_section("0,0,1")
+        parse_section("0,0,1", "--section")
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [("3cm", (-0.03, 0.03)), ("30mm", (-0.03, 0.03)), ("0.03m", (-0.03, 0.03)), ("0.03", (-0.03, 0.03)),
+     ("-5cm,+2cm", (-0.05, 0.02)), ("-50mm, 0.02m", (-0.05, 0.02)), ("3 CM", (-0.03, 0.03)), ("0.5", (-0.5, 0.5)),
+     ("3m", (-3.0, 3.0))],
+)  # fmt: skip
+def test_tolerance_takes_units(text, expected):
+    lo, hi = parse_tolerance(text)
+    assert (lo, hi) == (pytest.approx(expected[0]), pytest.approx(expected[1]))
+
+
+@pytest.mark.parametrize(
+    "text, hint",
+    [("3", "did you mean 3cm?"), ("-3,+3", "did you mean -3cm,+3cm?"), ("30", "did you mean 30mm?"),
+     ("-5cm,3", "did you mean -5cm,3cm?")],
+)  # fmt: skip
+def test_bare_tolerance_above_half_a_metre_is_refused_with_the_unit_it_meant(text, hint):
+    # taken as metres, --tolerance 3 put every cell "within" +-3 m: no hotspot, a pass (issue 18)
+    with pytest.raises(ParameterError) as e:
+        parse_tolerance(text, "--tolerance")
+    m = str(e.value)
+    assert m.startswith(f"--tolerance {text}: ") and "m is not a plausible cut tolerance" in m and hint in m
+
+
+def test_tolerance_in_metres_on_purpose_warns_in_the_report(tmp_path):
+    write_dem(tmp_path / "dem.tif", dem_with(lambda x, y: np.full_like(x, 0.4), sigma=0.002))
+    res = run(
+        tmp_path / "dem.tif",
+        f"plane:0,0,-1,0,{GRADE * 100}",
+        tmp_path / "rep",
+        ReportConfig(tolerance_m=(-3, 3)),
+    )
+    w = [x for x in res.summary["warnings"] if x.startswith("tolerance -3 / +3 m")]
+    assert len(w) == 1 and "wider than any cut tolerance" in w[0]
+    assert w[0] in (tmp_path / "rep" / "report.html").read_text()
 
 
 def test_cheap_argument_checks_come_before_the_analysis(tmp_path, monkeypatch):
@@ -437,7 +481,7 @@ def test_interpolated_cells_are_no_data():
 
 @pytest.mark.slow
 def test_warnings_crs_mismatch_and_unlabelled_feet(tmp_path):
-    # a design in feet labelled as metres: as-built (metres) = 0.3048 x design value
+    # design elevations in feet labelled as metres: as-built (metres) = 0.3048 x design value
     g = Grid(-1.5, -4.5, 1.0, 11, 9)  # vertices x -1..9, y -4..4 every metre
     xs, _ = g.centers()
     zft = 10.0 * xs / 0.3048  # a 1:1 slope, in feet
@@ -447,9 +491,14 @@ def test_warnings_crs_mismatch_and_unlabelled_feet(tmp_path):
     res = run(tmp_path / "dem.tif", p, tmp_path / "rep")
     w = " | ".join(res.summary["warnings"])
     assert "EPSG:32632" in w and "EPSG:25832" in w
-    assert "looks like feet labelled as metres" in w
     assert "no 'sigma' band" in w
-    assert res.verdict == "fail"
+    # the unit mistake is the verdict's first reason (once: not a warning too), and a wrong unit gives no fail
+    first = res.summary["verdict_reasons"][0]
+    assert first.startswith("the design's elevations look like feet labelled as metres: scaled by 0.3048")
+    assert "looks like feet" not in w and "median deviation" not in w
+    u = res.summary["checks"]["unit_mismatch"]
+    assert (u["plan_factor"], u["vertical_factor"]) == (1.0, 0.3048)
+    assert res.verdict == "inconclusive"
 
 
 def test_band_edges_symmetric_and_one_sided():

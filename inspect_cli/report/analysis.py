@@ -111,8 +111,16 @@ def _loc(xc: np.ndarray, yc: np.ndarray, flat_index: int) -> dict:
     return {"x_m": float(xc.flat[flat_index]), "y_m": float(yc.flat[flat_index])}
 
 
-def statistics(dv: Deviation, cfg: ReportConfig, design_area_2d_m2: float | None) -> dict:
-    """Deviation statistics, class areas and percentages, volumes and the verdict (summary.json keys)."""
+def statistics(
+    dv: Deviation, cfg: ReportConfig, design_area_2d_m2: float | None, blockers: tuple[str, ...] = ()
+) -> dict:
+    """Deviation statistics, class areas and percentages, volumes and the verdict (summary.json keys).
+
+    Every percentage is of the whole design: its plan area, the part outside the survey grid included
+    (that part is "not surveyed"). An unbounded plane has no area of its own: its part on the grid is the
+    whole design. ``blockers`` are problems found before the comparison (a unit mismatch) that make any
+    verdict but ``inconclusive`` untrustworthy; see ``verdict``.
+    """
     a = dv.cell_area_m2
     cov = dv.covered
     d = dv.deviation_m[cov]
@@ -123,9 +131,6 @@ def statistics(dv: Deviation, cfg: ReportConfig, design_area_2d_m2: float | None
     n_design = int(dv.in_design.sum())
     lo, hi = cfg.tolerance_m
     xc, yc = dv.grid.centers()
-
-    def pct(k: int, of: int) -> float:
-        return 100.0 * k / of if of else float("nan")
 
     stats = {
         "count": n,
@@ -147,30 +152,34 @@ def statistics(dv: Deviation, cfg: ReportConfig, design_area_2d_m2: float | None
         s = s[np.isfinite(s)]
         stats["sigma_median_m"] = float(np.median(s)) if s.size else None
         stats["sigma_p95_m"] = float(np.percentile(s, 95)) if s.size else None
+    on_grid = n_design * a
+    # Cell centres sample the outline: a design wholly on the grid differs from its TIN area by the boundary
+    # cells (about 1 %), which is not "off the grid".
+    off_grid = (
+        design_area_2d_m2 - on_grid
+        if design_area_2d_m2 is not None and design_area_2d_m2 > on_grid * 1.02
+        else 0.0
+    )
+    total = on_grid + off_grid
     areas = {
         "cell_m": dv.grid.cell_m,
         "design_cells": n_design,
-        "design_area_on_grid_m2": n_design * a,
+        "design_area_m2": total,
+        "design_area_on_grid_m2": on_grid,
+        "design_area_off_grid_m2": off_grid,
         "design_area_2d_m2": design_area_2d_m2,
         "covered_area_m2": n * a,
         "within_area_m2": counts[CLASS_WITHIN] * a,
         "above_area_m2": counts[CLASS_ABOVE] * a,
         "below_area_m2": counts[CLASS_BELOW] * a,
         "uncertain_area_m2": counts[CLASS_UNCERTAIN] * a,
-        "uncovered_area_m2": counts[CLASS_NO_DATA] * a,
-        # shares of the design area on the survey grid (they add up to 100)
-        "percent_within": pct(counts[CLASS_WITHIN], n_design),
-        "percent_above": pct(counts[CLASS_ABOVE], n_design),
-        "percent_below": pct(counts[CLASS_BELOW], n_design),
-        "percent_uncertain": pct(counts[CLASS_UNCERTAIN], n_design),
-        "percent_uncovered": pct(counts[CLASS_NO_DATA], n_design),
-        "percent_covered": pct(n, n_design),
-        # shares of the surveyed part only
-        "percent_out_of_covered": pct(counts[CLASS_ABOVE] + counts[CLASS_BELOW], n),
-        "percent_uncertain_of_covered": pct(counts[CLASS_UNCERTAIN], n),
+        "uncovered_area_m2": counts[CLASS_NO_DATA] * a + off_grid,
     }
-    if design_area_2d_m2 is not None and design_area_2d_m2 > n_design * a * 1.02:
-        areas["design_area_off_grid_m2"] = design_area_2d_m2 - n_design * a
+    for k in ("within", "above", "below", "uncertain", "uncovered", "covered"):
+        areas[f"percent_{k}"] = 100.0 * areas[f"{k}_area_m2"] / total if total else float("nan")
+    # shares of the whole design (they add up to 100 with percent_within and percent_uncovered)
+    areas["out_area_m2"] = areas["above_area_m2"] + areas["below_area_m2"]
+    areas["percent_out"] = areas["percent_above"] + areas["percent_below"]
     sig = dv.sigma_m[cov] if dv.sigma_m is not None else None
     sig = np.where(np.isfinite(sig), sig, 0.0) if sig is not None else None
     volumes = {
@@ -183,34 +192,57 @@ def statistics(dv: Deviation, cfg: ReportConfig, design_area_2d_m2: float | None
         "net_sigma_independent_m3": float(np.sqrt((sig**2).sum()) * a) if sig is not None else None,
         "net_sigma_correlated_m3": float(sig.sum() * a) if sig is not None else None,
     }
-    out_pct = areas["percent_out_of_covered"]
-    unc_pct = areas["percent_uncertain_of_covered"]
-    if areas["percent_covered"] < cfg.min_coverage_pct or out_pct > cfg.max_out_pct:
-        verdict = "fail" if out_pct > cfg.max_out_pct else "inconclusive"
-    elif out_pct + unc_pct > cfg.max_out_pct:
-        verdict = "inconclusive"
-    else:
-        verdict = "pass"
-    reasons = []
-    if areas["percent_covered"] < cfg.min_coverage_pct:
-        reasons.append(
-            f"only {areas['percent_covered']:.1f} % of the design surveyed (< {cfg.min_coverage_pct:g} %)"
-        )
-    if out_pct > cfg.max_out_pct:
-        reasons.append(f"{out_pct:.1f} % of the surveyed area out of tolerance (> {cfg.max_out_pct:g} %)")
-    elif out_pct + unc_pct > cfg.max_out_pct:
-        reasons.append(
-            f"{out_pct:.1f} % out of tolerance plus {unc_pct:.1f} % uncertain exceeds {cfg.max_out_pct:g} %: "
-            "the survey is not precise enough to confirm a pass"
-        )
+    v, reasons = verdict(areas, cfg, blockers)
     return {
         "statistics": stats,
         "areas": areas,
         "volumes": volumes,
-        "verdict": verdict,
-        "pass": verdict == "pass",
+        "verdict": v,
+        "pass": v == "pass",
         "verdict_reasons": reasons,
     }
+
+
+def verdict(areas: dict, cfg: ReportConfig, blockers: tuple[str, ...] = ()) -> tuple[str, list[str]]:
+    """``pass``, ``fail`` or ``inconclusive`` and the reasons, all in shares of the whole design.
+
+    - ``inconclusive`` when a blocker was found (the comparison itself is in doubt, so neither a pass nor a
+      fail can be trusted), else
+    - ``fail`` when more than ``max_out_pct`` of the design is out of tolerance (significantly above or below:
+      known, whatever the rest holds), else
+    - ``inconclusive`` when less than ``min_coverage_pct`` of the design was surveyed, or when out plus
+      uncertain exceed ``max_out_pct`` (the survey cannot confirm a pass), else
+    - ``pass``.
+    """
+    out, unc, cov = areas["percent_out"], areas["percent_uncertain"], areas["percent_covered"]
+    total = areas["design_area_m2"]
+    reasons = list(blockers)
+    if out > cfg.max_out_pct:
+        reasons.append(
+            f"{out:.1f} % of the design is out of tolerance ({areas['out_area_m2']:.2f} of {total:.2f} m²; "
+            f"more than {cfg.max_out_pct:g} % fails)"
+        )
+    if cov < cfg.min_coverage_pct:
+        off = areas["design_area_off_grid_m2"]
+        where = f"; {off:.2f} m² of the design lie outside the survey grid" if off else ""
+        reasons.append(
+            f"only {cov:.1f} % of the design was surveyed ({areas['covered_area_m2']:.2f} of {total:.2f} m²{where}); "
+            f"a verdict needs {cfg.min_coverage_pct:g} %"
+        )
+    if out <= cfg.max_out_pct and out + unc > cfg.max_out_pct:
+        reasons.append(
+            f"{out:.1f} % of the design out of tolerance plus {unc:.1f} % uncertain is more than "
+            f"{cfg.max_out_pct:g} %: the survey is not precise enough to confirm a pass"
+        )
+    if blockers:
+        v = "inconclusive"
+    elif out > cfg.max_out_pct:
+        v = "fail"
+    elif reasons:
+        v = "inconclusive"
+    else:
+        v = "pass"
+    return v, reasons
 
 
 def hotspots(dv: Deviation, cfg: ReportConfig) -> tuple[list[dict], np.ndarray]:

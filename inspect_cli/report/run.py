@@ -23,7 +23,8 @@ from ..errors import InputDataError
 from ..io.atomic import atomic_dir
 from ..io.dem import Dem, read_dem, write_dem
 from ..jsonutil import to_jsonable
-from . import analysis, figures
+from . import analysis, checks, figures
+from .checks import DATUM_WARNING_M  # noqa: F401  (its old home)
 from .config import ReportConfig, ReportResult
 from .html import render_html
 
@@ -31,8 +32,6 @@ log = logging.getLogger(__name__)
 
 SCHEMA = "inspect-report/1"
 DEM_NAMES = ("dem.tif", "dem.npz")
-#: |median deviation| beyond this is more likely a datum or unit mismatch than digging.
-DATUM_WARNING_M = 1.0
 
 
 def load_asbuilt(path: str | os.PathLike) -> tuple[Dem, Path]:
@@ -78,25 +77,37 @@ def _measured_only(dem: Dem, cfg: ReportConfig) -> tuple[Dem, int]:
     return Dem(dem.grid, bands, dem.crs, dem.tags), n
 
 
-def _unit_mismatch(dv) -> str | None:
-    """A hint when as-built elevations look like the design's scaled by a foot/metre factor.
+def survey_record(dem_path: Path) -> dict:
+    """What the survey.json beside ``dem_path`` records about how the survey was made.
 
-    A design exported in feet but labelled metres (or the reverse) passes every format check; on a design
-    with enough relief the slope of as-built against design elevation then sits near 0.3048 or 3.2808 instead
-    of 1.
+    Keys ``site``, ``surveyed_at`` (ISO time), ``rig`` and ``prior`` (each ``{path, sha256}``) from its
+    ``inputs``, and ``survey_json`` (its path); None for anything not recorded (a DEM given without its
+    survey folder, or a survey.json written before these were recorded).
     """
-    cov = dv.covered
-    d, z = dv.design_m[cov], dv.asbuilt_m[cov]
-    if d.size < 10 or np.std(d) < 0.2:
-        return None
-    slope = float(np.polyfit(d, z, 1)[0])
-    for factor, what in (
-        (0.3048, "the design looks like feet labelled as metres"),
-        (1 / 0.3048, "the survey looks like feet, the design metres"),
-    ):
-        if abs(slope / factor - 1) < 0.05:
-            return f"as-built rises {slope:.3f} m per metre of design elevation: {what}; check the units"
-    return None
+    rec: dict = {"survey_json": None, "site": None, "surveyed_at": None, "rig": None, "prior": None}
+    f = dem_path.parent / "survey.json"
+    if dem_path.name not in DEM_NAMES or not f.is_file():
+        return rec
+    try:
+        data = json.loads(f.read_text())
+    except (OSError, ValueError) as err:
+        log.warning("%s: not readable JSON (%s); the survey's inputs are not shown", f, err)
+        return rec
+    rec["survey_json"] = str(f)
+    inputs = data.get("inputs") if isinstance(data, dict) else None
+    if not isinstance(inputs, dict):
+        return rec
+    for k in ("site", "surveyed_at"):
+        if isinstance(inputs.get(k), str) and inputs[k]:
+            rec[k] = inputs[k]
+    for k in ("rig", "prior"):
+        v = inputs.get(k)
+        if isinstance(v, dict) and isinstance(v.get("path"), str):
+            rec[k] = {
+                "path": v["path"],
+                "sha256": v.get("sha256") if isinstance(v.get("sha256"), str) else None,
+            }
+    return rec
 
 
 def _sha256(path: Path) -> str:
@@ -126,6 +137,9 @@ def key_figures(summary: dict) -> dict:
         "percent_below": a["percent_below"],
         "percent_uncertain": a["percent_uncertain"],
         "percent_uncovered": a["percent_uncovered"],
+        "percent_covered": a["percent_covered"],
+        "percent_out": a["percent_out"],
+        "design_area_m2": a["design_area_m2"],
         "cut_m3": v["cut_m3"],
         "fill_m3": v["fill_m3"],
         "net_m3": v["net_m3"],
@@ -227,8 +241,11 @@ def run(
         from ..errors import ParameterError
 
         raise ParameterError(
-            f"--tolerance {lo:+g},{hi:+g}: needs lower <= 0 <= upper and lower < upper (metres)"
+            f"tolerance_m ({lo:+g}, {hi:+g}): needs lower <= 0 <= upper and lower < upper (metres)"
         )
+    tol_warning = checks.tolerance_warning(cfg.tolerance_m)
+    if tol_warning:
+        warn(tol_warning)
     out_path = Path(out_dir)
     # cheap checks first: a clash with an existing folder must not cost the whole analysis
     if out_path.exists() and not out_path.is_dir():
@@ -262,31 +279,29 @@ def run(
         )
     dem, n_interp = _measured_only(dem, cfg)
     if n_interp:
-        warn(f"{dem_path.name}: {n_interp} interpolated cells (band 'filled' or count 0) treated as no data")
+        warn(
+            f"{dem_path.name}: {n_interp} interpolated cells (band 'filled' or count 0) treated as not surveyed"
+        )
     if "sigma" not in dem.bands:
         warn(
             f"{dem_path.name} has no 'sigma' band: survey uncertainty unknown, significance classes skipped (no cell is 'uncertain')"
         )
 
     t = time.perf_counter()
-    dv = analysis.compute_deviation(dem, surf, cfg)
-    res = analysis.statistics(dv, cfg, surf.area_2d_m2)
-    med = res["statistics"]["median_m"]
-    if abs(med) > DATUM_WARNING_M:
-        warn(
-            f"median deviation is {med:+.2f} m: check that the design and the survey share vertical datum and units"
-        )
-    unit_hint = _unit_mismatch(dv)
-    if unit_hint:
-        warn(unit_hint)
-    if res["areas"]["percent_covered"] < cfg.min_coverage_pct:
-        warn(
-            f"only {res['areas']['percent_covered']:.1f} % of the design area on the survey grid was surveyed"
-        )
-    if res["areas"].get("design_area_off_grid_m2"):
-        warn(
-            f"{res['areas']['design_area_off_grid_m2']:.2f} m2 of the design lie outside the survey DEM grid and are not assessed"
-        )
+    units = checks.unit_mismatch(dem, surf)
+    try:
+        dv = analysis.compute_deviation(dem, surf, cfg)
+    except InputDataError as err:
+        if units is None:
+            raise
+        raise InputDataError(
+            f"design '{surf.name}' ({surf.path}) cannot be compared with the survey as read: {units.message}"
+        ) from err
+    # A unit mismatch is the verdict's first reason (it makes any pass or fail meaningless), not a warning too.
+    res = analysis.statistics(dv, cfg, surf.area_2d_m2, blockers=(units.message,) if units else ())
+    datum = checks.datum_warning(res["statistics"]["median_m"])
+    if datum and units is None:
+        warn(datum)
     timings["deviation and statistics"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -319,6 +334,8 @@ def run(
         "areas": res["areas"],
         "volumes": res["volumes"],
         "significance": {"sigma_available": dv.sigma_m is not None, "confidence_z": cfg.confidence_z},
+        "checks": {"unit_mismatch": units.to_dict() if units else None},
+        "survey": survey_record(dem_path),
         "hotspots": {"count": len(hs), "list": hs},
         "sections": [{k: v for k, v in s.items() if not k.startswith("_")} for s in sections],
         "checkpoints": check,
@@ -357,7 +374,7 @@ def run(
         write_dem(
             tmp / "deviation.tif",
             Dem(g, {"deviation": dv.deviation_m, "sigma": np.where(dv.in_design, sigma, np.nan), "class": cls},
-                crs=dem.crs, tags={"classes": "0 no data, 1 within, 2 above (cut), 3 below (over-dug), 4 uncertain",
+                crs=dem.crs, tags={"classes": "0 not surveyed, 1 within, 2 above (cut remaining), 3 below (over-dug), 4 uncertain",
                                    "tolerance_m": f"{lo},{hi}"}),
         )  # fmt: skip
         (tmp / "deviation.png").write_bytes(heat)
