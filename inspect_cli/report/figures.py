@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import io
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from ..design import Surface
+from ..io.dem import Grid
 from .analysis import Deviation
 from .config import CLASS_ABOVE, CLASS_BELOW, CLASS_NAMES, CLASS_NO_DATA, CLASS_UNCERTAIN, CLASS_WITHIN
 
@@ -40,20 +44,97 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
-def _extent(dv: Deviation, origin: tuple[float, float]) -> list[float]:
-    g = dv.grid
-    x0, y0 = g.x0_m - origin[0], g.y0_m - origin[1]
-    return [x0, x0 + g.nx * g.cell_m, y0, y0 + g.ny * g.cell_m]
+#: Cells of the coarse raster that shows the design's footprint beyond the survey grid.
+MAX_FOOTPRINT_CELLS = 250_000
+#: Longer side of a map figure, inches (at 110 dpi about 700 px: a phone shows it at half size, still legible).
+MAP_INCHES = 6.5
+VEHICLE_FRAME = "vehicle frame (x forward, y left)"
+
+
+@dataclass(frozen=True)
+class MapFrame:
+    """What every map of one report shares: the area shown, the design's outline, the frame's label."""
+
+    origin: tuple[float, float]
+    """Subtracted from x and y on the axes (projected coordinates are ~1e6 m)."""
+    view_m: tuple[float, float, float, float]
+    """xmin, xmax, ymin, ymax shown: the whole design (off the survey grid too) with a small margin."""
+    outline: np.ndarray
+    """(K, 2, 2) boundary edges of the design, absolute x y; empty for a plane."""
+    footprint: np.ndarray | None
+    """(ny, nx) float, 1 where the design lies off the survey grid (drawn as not surveyed), NaN elsewhere."""
+    footprint_extent_m: tuple[float, float, float, float] | None
+    """xmin, xmax, ymin, ymax of ``footprint``."""
+    label: str
+    """The CRS, or the vehicle frame, written on every map."""
+    north_up: bool
+    """y is northing (a CRS is known): the arrow is a north arrow; else it shows +y of the vehicle frame."""
 
 
 def _crop(dv: Deviation) -> tuple[slice, slice]:
-    """Rows/cols of the design's footprint on the grid, with a small margin, so the plot shows the job."""
+    """Rows/cols of the design's footprint on the grid, with a small margin."""
     r = np.flatnonzero(dv.in_design.any(axis=1))
     c = np.flatnonzero(dv.in_design.any(axis=0))
     m = 3
     return slice(max(r[0] - m, 0), min(r[-1] + 1 + m, dv.grid.ny)), slice(
         max(c[0] - m, 0), min(c[-1] + 1 + m, dv.grid.nx)
     )
+
+
+def map_frame(dv: Deviation, design: Surface, crs: str | None, origin=(0.0, 0.0)) -> MapFrame:
+    """The view of the maps: the design's footprint on the grid and, for a TIN, its whole extent.
+
+    The part of the design beyond the survey grid has no cells; it is sampled on a coarse raster aligned
+    with the grid (at most ``MAX_FOOTPRINT_CELLS`` cells) so that the maps show it as not surveyed.
+    """
+    g = dv.grid
+    rs, cs = _crop(dv)
+    gx = (g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m)
+    view = [
+        gx[0] + cs.start * g.cell_m,
+        gx[0] + cs.stop * g.cell_m,
+        gx[3] - rs.stop * g.cell_m,
+        gx[3] - rs.start * g.cell_m,
+    ]
+    footprint, fext = None, None
+    e = design.extent
+    if e is not None:
+        m = 3 * g.cell_m
+        view = [
+            min(view[0], e[0] - m),
+            max(view[1], e[1] + m),
+            min(view[2], e[2] - m),
+            max(view[3], e[3] + m),
+        ]
+        if e[0] < gx[0] or e[1] > gx[1] or e[2] < gx[2] or e[3] > gx[3]:
+            area = (view[1] - view[0]) * (view[3] - view[2])
+            cell = g.cell_m * max(1, math.ceil(math.sqrt(area / MAX_FOOTPRINT_CELLS) / g.cell_m))
+            x0 = g.x0_m - math.ceil((g.x0_m - view[0]) / cell) * cell
+            y0 = g.y0_m - math.ceil((g.y0_m - view[2]) / cell) * cell
+            fg = Grid(x0, y0, cell, math.ceil((view[1] - x0) / cell), math.ceil((view[3] - y0) / cell))
+            xc, yc = fg.centers()
+            on_grid = (xc > gx[0]) & (xc < gx[1]) & (yc > gx[2]) & (yc < gx[3])
+            inside = np.isfinite(design.sample_grid(fg)) & ~on_grid
+            footprint = np.where(inside, 1.0, np.nan)
+            fext = (fg.x0_m, fg.x0_m + fg.nx * cell, fg.y0_m, fg.y0_m + fg.ny * cell)
+    return MapFrame(
+        origin, tuple(view), design.outline_segments(), footprint, fext, crs or VEHICLE_FRAME, crs is not None
+    )
+
+
+def _shift(ext, origin) -> list[float]:
+    return [ext[0] - origin[0], ext[1] - origin[0], ext[2] - origin[1], ext[3] - origin[1]]
+
+
+def _grid_extent(dv: Deviation, origin) -> list[float]:
+    g = dv.grid
+    return _shift((g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m), origin)
+
+
+def _nice(length: float) -> float:
+    """The largest 1, 2 or 5 times a power of ten not above ``length``."""
+    p = 10 ** math.floor(math.log10(length))
+    return max(k * p for k in (1, 2, 5) if k * p <= length)
 
 
 def band_edges(tolerance_m: tuple[float, float]) -> np.ndarray:
@@ -67,44 +148,92 @@ def band_edges(tolerance_m: tuple[float, float]) -> np.ndarray:
     )
 
 
-def _figsize(dv: Deviation, rs: slice, cs: slice, extra_w: float = 2.4) -> tuple[float, float]:
+def _figsize(frame: MapFrame, extra_w: float = 2.0) -> tuple[float, float]:
     """Figure size that follows the mapped area's aspect, so tall and wide sites both fill the figure."""
-    a = (rs.stop - rs.start) / max(cs.stop - cs.start, 1)
-    w, h = (8.0 / a, 8.0) if a >= 1 else (8.0, 8.0 * a)
+    v = frame.view_m
+    a = (v[3] - v[2]) / max(v[1] - v[0], 1e-9)
+    w, h = (MAP_INCHES / a, MAP_INCHES) if a >= 1 else (MAP_INCHES, MAP_INCHES * a)
     return (max(w, 3.5) + extra_w, max(h, 3.0) + 1.2)
 
 
-def _map_axes(ax, dv: Deviation, origin, rs, cs, title):
-    g = dv.grid
-    ext = _extent(dv, origin)
-    x_lo = ext[0] + cs.start * g.cell_m
-    x_hi = ext[0] + cs.stop * g.cell_m
-    y_hi = ext[3] - rs.start * g.cell_m
-    y_lo = ext[3] - rs.stop * g.cell_m
-    ax.set_xlim(x_lo, x_hi)
-    ax.set_ylim(y_lo, y_hi)
+def _map_axes(ax, dv: Deviation, frame: MapFrame, title: str) -> list[float]:
+    """Limits, labels and the design's footprint off the grid (grey: not surveyed); returns the grid's extent."""
+    from matplotlib.colors import ListedColormap
+
+    o = frame.origin
+    v = _shift(frame.view_m, o)
+    ax.set_xlim(v[0], v[1])
+    ax.set_ylim(v[2], v[3])
     ax.set_aspect("equal")
     ax.set_title(title, fontsize=11, loc="left")
-    sx = f" - {origin[0]:.0f}" if origin[0] else ""
-    sy = f" - {origin[1]:.0f}" if origin[1] else ""
+    sx = f" - {o[0]:.0f}" if o[0] else ""
+    sy = f" - {o[1]:.0f}" if o[1] else ""
     ax.set_xlabel(f"x{sx} [m]")
     ax.set_ylabel(f"y{sy} [m]")
     ax.grid(color="k", alpha=0.08)
-    return ext
+    if frame.footprint is not None:
+        ax.imshow(
+            frame.footprint,
+            extent=_shift(frame.footprint_extent_m, o),
+            cmap=ListedColormap([GREY]),
+            vmin=0,
+            vmax=1,
+            interpolation="nearest",
+            zorder=0.5,
+        )
+    return _grid_extent(dv, o)
 
 
-def heatmap(dv: Deviation, tolerance_m, sections=(), hotspots=(), origin=(0.0, 0.0), title=None) -> bytes:
-    """Deviation map: discrete bands centred on the tolerance (green within, reds above, blues below), grey = no data."""
+def _map_furniture(ax, frame: MapFrame) -> None:
+    """Design outline, north (or +y) arrow, scale bar and the frame's label, drawn over the data."""
+    from matplotlib.collections import LineCollection
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    if len(frame.outline):
+        seg = frame.outline - np.asarray(frame.origin)
+        ax.add_collection(LineCollection(seg, colors="k", linewidths=0.9, zorder=4))
+    ax.annotate(
+        "N" if frame.north_up else "+y",
+        xy=(0.94, 0.97),
+        xytext=(0.94, 0.86),
+        xycoords="axes fraction",
+        ha="center",
+        va="center",
+        fontsize=10,
+        weight="bold",
+        arrowprops={"arrowstyle": "-|>", "color": "k", "lw": 1.4},
+        bbox={"boxstyle": "round,pad=0.15", "fc": "white", "alpha": 0.8, "lw": 0},
+        zorder=6,
+    )
+    v = frame.view_m
+    length = _nice(0.25 * (v[1] - v[0]))
+    label = f"{length:g} m" if length >= 1 else f"{length * 100:g} cm"
+    bar = AnchoredSizeBar(
+        ax.transData, length, label, "lower right", pad=0.4, borderpad=0.5, sep=3, size_vertical=0,
+        frameon=True, fontproperties={"size": 9},
+    )  # fmt: skip
+    bar.patch.set_alpha(0.8)
+    bar.zorder = 6
+    ax.add_artist(bar)
+    ax.text(
+        0.01, 0.01, frame.label, transform=ax.transAxes, fontsize=8, ha="left", va="bottom", zorder=6,
+        bbox={"boxstyle": "round,pad=0.2", "fc": "white", "alpha": 0.8, "lw": 0},
+    )  # fmt: skip
+
+
+def heatmap(dv: Deviation, tolerance_m, frame: MapFrame, sections=(), hotspots=(), title=None) -> bytes:
+    """Deviation map: discrete bands centred on the tolerance (green within, reds above, blues below), grey = not surveyed."""
     plt = _plt()
     from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
     edges = band_edges(tolerance_m) * 100.0
     cmap = ListedColormap([*BLUES[:3][::-1], GREEN, *REDS[:3]]).with_extremes(under=BLUES[-1], over=REDS[-1])
     norm = BoundaryNorm(edges, cmap.N)
-    rs, cs = _crop(dv)
-    fig, ax = plt.subplots(figsize=_figsize(dv, rs, cs))
-    ext = _map_axes(ax, dv, origin, rs, cs, title or "As-built minus design")
+    fig, ax = plt.subplots(figsize=_figsize(frame))
+    ext = _map_axes(ax, dv, frame, title or "As-built minus design")
+    origin = frame.origin
     nodata = np.where(dv.cls == CLASS_NO_DATA, 1.0, np.nan)
     ax.imshow(nodata, extent=ext, cmap=ListedColormap([GREY]), vmin=0, vmax=1, interpolation="nearest")
     im = ax.imshow(dv.deviation_m * 100.0, extent=ext, cmap=cmap, norm=norm, interpolation="nearest")
@@ -113,7 +242,7 @@ def heatmap(dv: Deviation, tolerance_m, sections=(), hotspots=(), origin=(0.0, 0
     cb.ax.set_yticklabels([f"{e:+.1f}" for e in edges])
     for s in sections:
         (x1, y1), (x2, y2) = s["start_m"], s["end_m"]
-        ax.plot([x1 - origin[0], x2 - origin[0]], [y1 - origin[1], y2 - origin[1]], "k--", lw=1)
+        ax.plot([x1 - origin[0], x2 - origin[0]], [y1 - origin[1], y2 - origin[1]], "k--", lw=1, zorder=5)
         ax.annotate(
             s["name"],
             # inside the axes: an annotation anchored off the axes is not drawn
@@ -122,20 +251,20 @@ def heatmap(dv: Deviation, tolerance_m, sections=(), hotspots=(), origin=(0.0, 0
             ha="center",
             va="center",
             bbox={"boxstyle": "round", "fc": "white", "alpha": 0.8, "lw": 0},
+            zorder=5,
         )
     _label_hotspots(ax, hotspots, origin)
+    _map_furniture(ax, frame)
+    handles = [
+        Patch(color=GREEN, label="within tolerance"),
+        Patch(color=REDS[2], label="cut remaining"),
+        Patch(color=BLUES[2], label="over-dug"),
+        Patch(color=GREY, label="not surveyed"),
+    ]
+    if len(frame.outline):
+        handles.append(Line2D([], [], color="k", lw=0.9, label="design outline"))
     ax.legend(
-        handles=[
-            Patch(color=GREEN, label="within tolerance"),
-            Patch(color=REDS[2], label="cut remaining"),
-            Patch(color=BLUES[2], label="over-dug"),
-            Patch(color=GREY, label="no survey data"),
-        ],
-        loc="upper left",
-        bbox_to_anchor=(0.0, -0.09),
-        ncol=4 if fig.get_size_inches()[0] >= 9 else 2,
-        fontsize=9,
-        frameon=False,
+        handles=handles, loc="upper left", bbox_to_anchor=(0.0, -0.09), ncol=3, fontsize=9, frameon=False
     )
     return _png(fig)
 
@@ -150,20 +279,21 @@ def _label_hotspots(ax, hotspots, origin, n=15):
             va="center",
             weight="bold",
             bbox={"boxstyle": "circle,pad=0.2", "fc": "white", "ec": "k", "lw": 0.6, "alpha": 0.85},
+            zorder=5,
         )
 
 
-def class_map(dv: Deviation, hotspots=(), origin=(0.0, 0.0)) -> bytes:
+def class_map(dv: Deviation, frame: MapFrame, hotspots=()) -> bytes:
     """Cell classes after the significance test, with the hotspot ids."""
     plt = _plt()
     from matplotlib.colors import ListedColormap
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
     codes = sorted(CLASS_COLOURS)
     cmap = ListedColormap([CLASS_COLOURS[c] for c in codes])
-    rs, cs = _crop(dv)
-    fig, ax = plt.subplots(figsize=_figsize(dv, rs, cs, 0.5))
-    ext = _map_axes(ax, dv, origin, rs, cs, "Classes (deviation against tolerance and survey sigma)")
+    fig, ax = plt.subplots(figsize=_figsize(frame, 0.3))
+    ext = _map_axes(ax, dv, frame, "Classes (deviation against tolerance and survey sigma)")
     ax.imshow(
         np.where(dv.cls >= 0, dv.cls, np.nan),
         extent=ext,
@@ -172,14 +302,13 @@ def class_map(dv: Deviation, hotspots=(), origin=(0.0, 0.0)) -> bytes:
         vmax=len(codes) - 0.5,
         interpolation="nearest",
     )
-    _label_hotspots(ax, hotspots, origin)
+    _label_hotspots(ax, hotspots, frame.origin)
+    _map_furniture(ax, frame)
+    handles = [Patch(color=CLASS_COLOURS[c], label=CLASS_NAMES[c]) for c in codes]
+    if len(frame.outline):
+        handles.append(Line2D([], [], color="k", lw=0.9, label="design outline"))
     ax.legend(
-        handles=[Patch(color=CLASS_COLOURS[c], label=CLASS_NAMES[c]) for c in codes],
-        loc="upper left",
-        bbox_to_anchor=(0.0, -0.09),
-        ncol=5 if fig.get_size_inches()[0] >= 9 else 2,
-        fontsize=9,
-        frameon=False,
+        handles=handles, loc="upper left", bbox_to_anchor=(0.0, -0.09), ncol=2, fontsize=9, frameon=False
     )
     return _png(fig)
 
@@ -204,15 +333,20 @@ def histogram(dv: Deviation, tolerance_m) -> bytes:
     return _png(fig)
 
 
-def sigma_map(dv: Deviation, origin=(0.0, 0.0)) -> bytes:
+def sigma_map(dv: Deviation, frame: MapFrame) -> bytes:
+    """The survey's 1-sigma elevation uncertainty on the surveyed cells (grey: not surveyed)."""
     plt = _plt()
-    rs, cs = _crop(dv)
-    fig, ax = plt.subplots(figsize=_figsize(dv, rs, cs, 1.5))
-    ext = _map_axes(ax, dv, origin, rs, cs, "Survey uncertainty (1 sigma)")
+    from matplotlib.colors import ListedColormap
+
+    fig, ax = plt.subplots(figsize=_figsize(frame, 1.3))
+    ext = _map_axes(ax, dv, frame, "Survey uncertainty (1 sigma)")
+    nodata = np.where(dv.cls == CLASS_NO_DATA, 1.0, np.nan)
+    ax.imshow(nodata, extent=ext, cmap=ListedColormap([GREY]), vmin=0, vmax=1, interpolation="nearest")
     s = np.where(dv.covered, dv.sigma_m, np.nan) * 100.0
     vmax = np.nanpercentile(s, 99) if np.isfinite(s).any() else 1.0
     im = ax.imshow(s, extent=ext, cmap="viridis", vmin=0, vmax=vmax, interpolation="nearest")
     fig.colorbar(im, ax=ax, shrink=0.85, pad=0.02).set_label("sigma [cm]")
+    _map_furniture(ax, frame)
     return _png(fig)
 
 
@@ -245,7 +379,7 @@ def section_plot(sec: dict, tolerance_m) -> bytes:
             color="#7570b3",
             ls=":",
             lw=1.4,
-            label=f"fit a2={f['a2']:.4g}, a1={f['a1']:.4g}, a0={f['a0']:.4g}",
+            label="as-built, 2nd-order fit (appendix)",
         )
     ax.set_ylabel("z [m]")
     ax.set_title(f"Section '{sec['name']}' (azimuth {sec['azimuth_deg']:.1f} deg)", fontsize=11, loc="left")

@@ -357,12 +357,13 @@ def run(
     t = time.perf_counter()
     big = max(abs(g.x0_m), abs(g.y0_m)) > 1e4
     origin = (float(np.floor(g.x0_m / 100) * 100), float(np.floor(g.y0_m / 100) * 100)) if big else (0.0, 0.0)
-    heat = figures.heatmap(dv, cfg.tolerance_m, sections, hs, origin)
+    frame = figures.map_frame(dv, surf, dem.crs or surf.crs, origin)
+    heat = figures.heatmap(dv, cfg.tolerance_m, frame, sections, hs)
     images = {
         "heatmap": heat,
-        "classes": figures.class_map(dv, hs, origin),
+        "classes": figures.class_map(dv, frame, hs),
         "histogram": figures.histogram(dv, cfg.tolerance_m),
-        "sigma": figures.sigma_map(dv, origin) if dv.sigma_m is not None else None,
+        "sigma": figures.sigma_map(dv, frame) if dv.sigma_m is not None else None,
         "sections": [figures.section_plot(s, cfg.tolerance_m) for s in sections],
     }
     timings["figures"] = time.perf_counter() - t
