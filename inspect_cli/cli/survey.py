@@ -63,6 +63,25 @@ def evaluate(
     json_out: bool = typer.Option(False, "--json", help="Print the figures as one JSON object on stdout."),
 ) -> None:
     """Elevation error of a survey against a reference, as-is and after a best-fit rigid alignment."""
-    from ..survey.evaluate import evaluate as evaluate_survey
+    import json
+    import logging
+    import sys
 
-    emit(evaluate_survey(out, reference), json_out, "evaluation (cm)")
+    from rich.table import Table
+
+    from ..jsonutil import to_jsonable
+    from ..survey.evaluate import evaluate as evaluate_survey
+    from ..survey.evaluate import summary_rows
+    from ._common import err_console, log
+
+    result = evaluate_survey(out, reference)
+    if json_out:
+        sys.stdout.write(json.dumps(to_jsonable(result)) + "\n")
+        sys.stdout.flush()
+    if log.getEffectiveLevel() <= logging.WARNING:
+        t = Table(title=f"{out} against {reference} (survey - reference)", title_justify="left")
+        for name, justify in (("", "left"), ("as-is", "right"), ("aligned", "right")):
+            t.add_column(name, justify=justify)
+        for row in summary_rows(result):
+            t.add_row(*row)
+        err_console.print(t)

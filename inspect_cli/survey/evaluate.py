@@ -24,6 +24,10 @@ from ..io.dem import Dem, Grid, read_dem
 from ..io.tables import read_table
 
 STAT_KEYS = ("count", "median_abs_cm", "mean_cm", "std_cm", "rmse_cm", "p95_abs_cm", "coverage")
+DEM_SUFFIXES = (".tif", ".tiff", ".npz")
+CHECKPOINT_SUFFIXES = (".csv", ".txt")
+DESIGN_SUFFIXES = (".xml", ".landxml")
+REFERENCE_KINDS = "a DEM .tif/.npz (e.g. truth/asbuilt.tif) or a checkpoints .csv with columns x, y, z"
 
 
 def _stats(err_m: np.ndarray, coverage: float) -> dict:
@@ -50,6 +54,37 @@ def _stats(err_m: np.ndarray, coverage: float) -> dict:
     }
 
 
+def _georeferenced_dem(path: Path, expected: str) -> Dem:
+    """``read_dem`` of a file that must be a DEM; an image without georeferencing is named as such.
+
+    rasterio opens a PNG or a camera TIFF too (identity transform, no CRS); read as a DEM it would give
+    a "grid" of pixels one metre wide at the origin, which no survey overlaps.
+    """
+    suf = path.suffix.lower()
+    if suf != ".npz":
+        import warnings
+
+        import rasterio
+        from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter(
+                    "ignore", NotGeoreferencedWarning
+                )  # the point of this check: said below
+                with rasterio.open(path) as ds:
+                    bare = ds.crs is None and ds.transform.is_identity
+        except RasterioIOError as err:
+            if suf in DEM_SUFFIXES:
+                raise InputDataError(f"{path}: not a readable GeoTIFF ({err})") from err
+            raise InputDataError(f"{path}: not a DEM ({suf or 'no suffix'}); {expected}") from err
+        if bare:
+            raise InputDataError(f"{path}: not a DEM (no georeferencing); {expected}")
+        if suf not in DEM_SUFFIXES:
+            raise InputDataError(f"{path}: not a DEM ({suf}); {expected}")
+    return read_dem(path)
+
+
 def _load_survey(out_or_dem) -> Dem:
     if isinstance(out_or_dem, Dem):
         return out_or_dem
@@ -59,7 +94,24 @@ def _load_survey(out_or_dem) -> Dem:
         if not f.is_file():
             raise InputDataError(f"{p}: no dem.tif (is it an `inspect survey` output folder?)")
         return read_dem(f)
-    return read_dem(p)
+    if not p.is_file():
+        raise InputDataError(f"survey not found: {p} (an `inspect survey` output folder or its dem.tif)")
+    return _georeferenced_dem(p, "the survey must be an `inspect survey` output folder or its dem.tif")
+
+
+def _reference_kind(path: Path) -> str:
+    """``dem`` or ``checkpoints``; a design, an image or anything else is an InputDataError that says what to pass."""
+    if not path.is_file():
+        raise InputDataError(f"reference not found: {path} (pass {REFERENCE_KINDS})")
+    suf = path.suffix.lower()
+    if suf in DESIGN_SUFFIXES:
+        raise InputDataError(
+            f"{path}: a LandXML design, not a reference surface: designs go to `inspect report` "
+            f"(as-built against design, with tolerances); the reference must be {REFERENCE_KINDS}"
+        )
+    if suf in CHECKPOINT_SUFFIXES:
+        return "checkpoints"
+    return "dem"
 
 
 def _surface_sampler(dem: Dem):
@@ -154,8 +206,13 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
         raise InputDataError("the survey DEM has no valid (measured, not gap-filled) elevation cell")
     X, Y = sg.centers()
     pts = np.stack([X[valid], Y[valid], z_s[valid]], axis=1)
-    if isinstance(reference, Dem) or Path(reference).suffix.lower() in (".tif", ".tiff", ".npz"):
-        ref = reference if isinstance(reference, Dem) else read_dem(reference)
+    kind = "dem" if isinstance(reference, Dem) else _reference_kind(Path(reference))
+    if kind == "dem":
+        ref = (
+            reference
+            if isinstance(reference, Dem)
+            else _georeferenced_dem(Path(reference), f"the reference must be {REFERENCE_KINDS}")
+        )
         z_ref, g_ref = _surface_sampler(ref)
         # Coverage: reference cells inside the survey's grid (its ROI) that have a survey elevation.
         rX, rY = ref.grid.centers()
@@ -170,12 +227,7 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
         pa = pts @ T[:3, :3].T + T[:3, 3]
         err_a = pa[:, 2] - z_ref(pa[:, 0], pa[:, 1])
     else:
-        path = Path(reference)
-        if not path.is_file():
-            raise InputDataError(
-                f"reference not found: {path} (pass --reference a DEM .tif or a checkpoints .csv)"
-            )
-        cp = _read_checkpoints(path)
+        cp = _read_checkpoints(Path(reference))
         z_sv, g_sv = _surface_sampler(survey)
         row, col, inside = sg.index(cp[:, 0], cp[:, 1])
         zs = z_sv(cp[:, 0], cp[:, 1])
@@ -196,10 +248,33 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
     return out
 
 
+def summary_rows(result: dict) -> list[tuple[str, str, str]]:
+    """``evaluate``'s figures as (quantity, as-is, aligned) rows of text, errors in cm, for a terminal table."""
+    a = result["aligned"]
+
+    def cm(v, signed=False):
+        return "-" if v is None else (f"{v:+.2f} cm" if signed else f"{v:.2f} cm")
+
+    rows = [
+        ("cells compared", str(result["count"]), str(a["count"])),
+        ("coverage", f"{100 * result['coverage']:.1f} %", f"{100 * a['coverage']:.1f} %"),
+        ("median |error|", cm(result["median_abs_cm"]), cm(a["median_abs_cm"])),
+        ("mean error", cm(result["mean_cm"], True), cm(a["mean_cm"], True)),
+        ("std", cm(result["std_cm"]), cm(a["std_cm"])),
+        ("RMSE", cm(result["rmse_cm"]), cm(a["rmse_cm"])),
+        ("95th pct |error|", cm(result["p95_abs_cm"]), cm(a["p95_abs_cm"])),
+    ]
+    r, t = a.get("rotation_deg"), a.get("translation_m")
+    if r is not None and t is not None:
+        rows.append(("alignment rotation", "-", ", ".join(f"{v:+.3f}" for v in r) + " deg"))
+        rows.append(("alignment shift", "-", ", ".join(f"{100 * v:+.2f}" for v in t) + " cm"))
+    return rows
+
+
 def reference_grid_error(survey: Dem, reference: Dem) -> np.ndarray:
     """Per-cell error (survey - reference) in metres on the survey grid, NaN where either is missing."""
     X, Y = survey.grid.centers()
     return survey.elevation - reference.grid.sample(reference.elevation, X, Y)
 
 
-__all__ = ["STAT_KEYS", "align_rigid", "evaluate", "reference_grid_error", "Grid"]
+__all__ = ["STAT_KEYS", "align_rigid", "evaluate", "reference_grid_error", "summary_rows", "Grid"]
