@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import html
 import json
+import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
+from markupsafe import escape
 from typer.testing import CliRunner
 
 from inspect_cli import __version__
@@ -434,21 +438,74 @@ def test_simulated_site_against_truth(tmp_path):
     assert kinds == {"above", "below"}
 
 
-CHROMIUM = Path("/usr/bin/chromium")
+def _find_chromium() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        found = shutil.which(name)
+        if found:
+            return found
+    return None
+
+
+@pytest.fixture
+def chromium() -> str:
+    """The browser for the real-browser tests: skipped when absent, except under CI=true where it must be there."""
+    found = _find_chromium()
+    if found is None:
+        if os.environ.get("CI") == "true":
+            pytest.fail(
+                "CI=true and no chromium on PATH: the real-browser test must run in CI (apt-get install -y chromium)"
+            )
+        pytest.skip("chromium not installed")
+    return found
+
+
+def _chromium_cmd(chromium: str, profile: Path) -> list[str]:
+    return [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+            "--disable-component-update", "--disable-sync", "--no-first-run", "--hide-scrollbars",
+            f"--user-data-dir={profile}"]  # fmt: skip
+
+
+def _page_width_at(chromium: str, page: Path, width_px: int, tmp: Path) -> dict:
+    """scrollWidth of ``page`` laid out ``width_px`` wide, as a phone of that width would.
+
+    Headless Chromium keeps its window at least 500 px wide, so the page is shown in an iframe of
+    ``width_px``; the parent reads the frame's layout (file pages may read each other with
+    --allow-file-access-from-files) and leaves the figures in the DOM that --dump-dom prints.
+    """
+    wrap = tmp / f"wrap{width_px}.html"
+    wrap.write_text(
+        f"""<!DOCTYPE html><html><body style="margin:0"><iframe id="f" src="{page.as_uri()}" width="{width_px}"
+ height="1500" style="border:0"></iframe><script>
+document.getElementById("f").addEventListener("load", function () {{
+  var e = this.contentDocument.scrollingElement;
+  document.body.setAttribute("data-measure", JSON.stringify(
+    {{scroll_width: e.scrollWidth, inner_width: this.contentWindow.innerWidth, images: this.contentDocument.images.length}}));
+}});</script></body></html>"""
+    )
+    cmd = [*_chromium_cmd(chromium, tmp / "profile"), "--allow-file-access-from-files", "--window-size=800,1500",
+           "--virtual-time-budget=10000", "--dump-dom", wrap.as_uri()]  # fmt: skip
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False).stdout
+    m = re.search(r'data-measure="([^"]*)"', out)
+    assert m, f"the page did not load in chromium: {out[:500]}"
+    return json.loads(html.unescape(m.group(1)))
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian chromium not installed")
-def test_report_renders_in_headless_chromium(tmp_path):
+def test_report_renders_in_headless_chromium(tmp_path, chromium):
     write_dem(
         tmp_path / "dem.tif",
         dem_with(lambda x, y: 0.02 + 0.06 * np.exp(-((x - 5) ** 2 + y**2) / 0.1), sigma=0.003),
     )
+    # the design (10 m x 8 m) is larger than the 8 m x 6 m grid: the maps show its outline and the part off the grid
     run(tmp_path / "dem.tif", load_design(tin_file(tmp_path / "d.xml")), tmp_path / "rep")
+    page = tmp_path / "rep" / "report.html"
     shot = tmp_path / "shot.png"
-    cmd = [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-           "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}",
-           f"--screenshot={shot}", "--window-size=1400,2000", (tmp_path / "rep" / "report.html").as_uri()]  # fmt: skip
+    cmd = [
+        *_chromium_cmd(chromium, tmp_path / "profile"),
+        f"--screenshot={shot}",
+        "--window-size=1400,2000",
+        page.as_uri(),
+    ]
     subprocess.run(cmd, capture_output=True, timeout=120, check=False)
     assert shot.is_file()
     from PIL import Image
@@ -458,6 +515,12 @@ def test_report_renders_in_headless_chromium(tmp_path):
     # the page rendered (not blank) and the heatmap's green "within" band is on screen
     green = (np.abs(im - np.array([0x2C, 0xA2, 0x5F])).sum(axis=2) < 30).mean()
     assert im.std() > 20 and green > 0.02
+    # on a phone (420 px) nothing runs off the side: wide tables scroll inside their own box, images shrink
+    phone = _page_width_at(chromium, page, 420, tmp_path)
+    assert phone["inner_width"] == 420 and phone["images"] >= 5
+    assert phone["scroll_width"] <= 420, phone
+    desk = _page_width_at(chromium, page, 1400, tmp_path)
+    assert desk["scroll_width"] <= 1400, desk
     shutil.rmtree(tmp_path / "profile", ignore_errors=True)
 
 
@@ -527,3 +590,216 @@ def test_ring_hotspot_inside_point_lies_in_the_region():
     assert 1.0 < r_in < 1.5
     row, col, _ = GRID.index(np.array([h["inside_x_m"]]), np.array([h["inside_y_m"]]))
     assert labels[row[0], col[0]] == h["id"]
+
+
+# --------------------------------------------- issue 18: never a silently wrong answer (samples/tiny-site)
+
+SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "tiny-site"
+FOOT = 0.3048
+
+
+@pytest.fixture(scope="module")
+def tiny_survey(tmp_path_factory) -> Path:
+    """samples/tiny-site surveyed once with its true rig, on a prior made here with `inspect prior`."""
+    from inspect_cli.survey.run import SurveyConfig
+    from inspect_cli.survey.run import run as survey_run
+
+    d = tmp_path_factory.mktemp("tiny-report")
+    rig = SAMPLE / "truth" / "rig.yaml"
+    r = CliRunner().invoke(app, ["-q", "prior", str(SAMPLE), "--rig", str(rig), "-o", str(d / "prior.tif")])
+    assert r.exit_code == 0, r.output
+    survey_run(SAMPLE, rig, d / "prior.tif", d / "survey", SurveyConfig())
+    return d / "survey"
+
+
+@pytest.fixture(scope="module")
+def tiny_report(tiny_survey, tmp_path_factory):
+    """The tiny site's survey against its own (metric) design, with the defaults."""
+    return run(tiny_survey, SAMPLE / "design" / "design.xml", tmp_path_factory.mktemp("rep") / "rep")
+
+
+def _relabelled_design(path: Path, factor: float, linear_unit: str = "meter") -> Path:
+    """The tiny site's design with its coordinates multiplied by ``factor`` and written with ``linear_unit``."""
+    d = load_design(SAMPLE / "design" / "design.xml")
+    return write_landxml(path, {d.name: (d.points * factor, d.faces)}, linear_unit=linear_unit)
+
+
+@pytest.mark.slow
+def test_design_in_feet_labelled_metres_names_the_factor(tiny_survey, tmp_path):
+    # Feet written as metres: the design is 3.28 x too large. Before: "1577.53 m2 of the design lie outside the
+    # survey DEM grid" and a fail on 62 % "out of tolerance". Now the factor is named and no verdict is given.
+    res = run(tiny_survey, _relabelled_design(tmp_path / "ft.xml", 1 / FOOT), tmp_path / "rep")
+    first = res.summary["verdict_reasons"][0]
+    assert first.startswith(
+        "the design looks like feet labelled as metres: scaled by 0.3048 it agrees with the survey"
+    )
+    assert "design x 3.69..35.68" in first and "survey x 3.5" in first and "check the design's units" in first
+    assert res.verdict == "inconclusive" and not res.passed
+    u = res.summary["checks"]["unit_mismatch"]
+    assert u["plan_factor"] == u["vertical_factor"] == FOOT
+    # rescaled, the design fits the survey as well as the true design does (the survey's own error, ~1-2 cm)
+    assert u["median_abs_scaled_m"] < 0.03 < u["median_abs_as_read_m"]
+    assert str(escape(first)) in (tmp_path / "rep" / "report.html").read_text()
+    assert not any("feet" in w for w in res.summary["warnings"])  # once, as the reason
+
+
+@pytest.mark.slow
+def test_design_in_metres_labelled_feet_is_an_error_naming_the_factor(tiny_survey, tmp_path):
+    # metres written as feet: read as feet the design shrinks to x 0.3..3.3 m and misses the survey altogether
+    p = _relabelled_design(tmp_path / "m.xml", 1.0, linear_unit="foot")
+    r = runner.invoke(app, ["report", str(tiny_survey), "--design", str(p), "-o", str(tmp_path / "rep")])
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    msg = " ".join(r.output.split())
+    assert "cannot be compared with the survey as read" in msg
+    assert "the design looks like metres labelled as feet (or the survey is in feet): scaled by 3.2808" in msg
+    assert not (tmp_path / "rep").exists()
+
+
+@pytest.mark.slow
+def test_right_design_raises_no_unit_warning_and_counts_the_whole_design(tiny_report):
+    s = tiny_report.summary
+    assert s["checks"]["unit_mismatch"] is None
+    a = s["areas"]
+    design = load_design(SAMPLE / "design" / "design.xml")
+    # one denominator: the whole design, its part off the survey grid (x < 3.5, y beyond +-6.5) included
+    assert a["design_area_m2"] == pytest.approx(design.area_2d_m2)
+    assert a["design_area_off_grid_m2"] == pytest.approx(design.area_2d_m2 - a["design_area_on_grid_m2"])
+    assert a["design_area_off_grid_m2"] > 50
+    shares = ("within", "above", "below", "uncertain", "uncovered")
+    assert sum(a[f"percent_{k}"] for k in shares) == pytest.approx(100.0)
+    assert sum(a[f"{k}_area_m2"] for k in shares) == pytest.approx(a["design_area_m2"])
+    assert a["percent_covered"] == pytest.approx(100 * a["covered_area_m2"] / a["design_area_m2"])
+    # the coverage is said once, as the verdict's reason, with the same denominator as the tiles
+    cov = [r for r in s["verdict_reasons"] if "surveyed" in r]
+    assert len(cov) == 1 and f"only {a['percent_covered']:.1f} % of the design was surveyed" in cov[0]
+    assert "outside the survey grid" in cov[0]
+    assert not any("surveyed" in w or "survey grid" in w for w in s["warnings"])
+    assert s["verdict"] == "inconclusive"
+    page = (Path(s["report_dir"]) / "report.html").read_text()
+    assert (
+        f"{a['percent_uncovered']:.1f} %" in page
+        and "of the design" in page
+        and "% of the surveyed area" not in page
+    )
+
+
+def test_one_word_per_idea_in_the_page_and_the_docs(tmp_path):
+    from inspect_cli.report.html import TEMPLATE
+
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "report.md").read_text()
+    for text in (TEMPLATE, docs):
+        low = text.lower()
+        assert "over-cut" not in low and "overcut" not in low and "remaining cut" not in low
+        assert "% of the surveyed area" not in low and "design on the survey grid" not in low
+    assert "cut remaining" in TEMPLATE and "over-dug" in TEMPLATE and "not surveyed" in TEMPLATE
+
+
+@pytest.mark.slow
+def test_verdict_on_the_terminal_and_fail_on(tiny_survey, tiny_report, tmp_path):
+    from inspect_cli.report import verdict_lines
+
+    lines = verdict_lines(tiny_report)
+    assert lines[0] == "verdict: INCONCLUSIVE"
+    assert lines[1].startswith("  - only ") and "of the design was surveyed" in lines[1]
+    text = "\n".join(lines)
+    assert "cut remaining" in text and "over-dug" in text and "not surveyed" in text and "report.html" in text
+    assert verdict_lines(tiny_report.summary) == lines  # the summary.json content works as well
+    args = ["report", str(tiny_survey), "--design", str(SAMPLE / "design" / "design.xml")]
+    r = runner.invoke(app, [*args, "-o", str(tmp_path / "a")])
+    assert (
+        r.exit_code == 0
+        and "verdict: INCONCLUSIVE" in r.stderr
+        and lines[1].strip() in " ".join(r.stderr.split())
+    )
+    r = runner.invoke(app, [*args, "-o", str(tmp_path / "b"), "--fail-on", "fail"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, [*args, "-o", str(tmp_path / "c"), "--fail-on", "inconclusive", "--json"])
+    assert r.exit_code == 3 and json.loads(r.stdout)["verdict"] == "inconclusive"
+    assert (tmp_path / "c" / "report.html").is_file()  # the report is written whatever the exit code
+    r = runner.invoke(app, [*args, "-o", str(tmp_path / "d"), "--fail-on", "maybe"])
+    assert r.exit_code == 1 and "--fail-on maybe" in r.output and not (tmp_path / "d").exists()
+    # -q: only errors; the exit code still follows the verdict
+    r = runner.invoke(app, ["-q", *args, "-o", str(tmp_path / "e"), "--fail-on", "inconclusive"])
+    assert r.exit_code == 3 and r.stderr == ""
+
+
+def test_fail_on_fail_exits_3_on_a_failed_job(tmp_path):
+    write_dem(tmp_path / "dem.tif", dem_with(lambda x, y: np.full_like(x, 0.06), sigma=0.002))
+    args = [
+        "report",
+        str(tmp_path / "dem.tif"),
+        "--design",
+        f"plane:0,0,-1,0,{GRADE * 100}",
+        "--fail-on",
+        "fail",
+    ]
+    r = runner.invoke(app, [*args, "-o", str(tmp_path / "rep")])
+    assert r.exit_code == 3 and "verdict: FAIL" in r.stderr
+    assert "100.0 % of the design is out of tolerance" in r.stderr
+
+
+@pytest.mark.slow
+def test_cli_tolerance_units(tiny_survey, tmp_path):
+    args = ["report", str(tiny_survey), "--design", str(SAMPLE / "design" / "design.xml")]
+    r = runner.invoke(app, [*args, "-o", str(tmp_path / "rep"), "--tolerance", "3"])
+    assert r.exit_code == 1 and "Traceback" not in r.output and not (tmp_path / "rep").exists()
+    assert "--tolerance 3: 3 m is not a plausible cut tolerance; did you mean 3cm?" in " ".join(
+        r.output.split()
+    )
+    r = runner.invoke(app, ["-q", *args, "-o", str(tmp_path / "rep"), "--tolerance", "30mm", "--json"])
+    assert r.exit_code == 0, r.output
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert s["parameters"]["tolerance_m"] == [pytest.approx(-0.03), pytest.approx(0.03)]
+
+
+@pytest.mark.slow
+def test_report_names_the_survey_inputs_when_survey_json_records_them(tiny_survey, tiny_report, tmp_path):
+    # not recorded yet by the survey: the page says so
+    page = (Path(tiny_report.summary["report_dir"]) / "report.html").read_text()
+    assert tiny_report.summary["survey"]["rig"] is None
+    assert page.count("not recorded") >= 4  # site, survey time, rig file, prior file
+    survey = tmp_path / "survey"
+    shutil.copytree(tiny_survey, survey)
+    rec = json.loads((survey / "survey.json").read_text())
+    rec["inputs"] = {
+        "rig": {"path": "/site/truth/rig.yaml", "sha256": "ab" * 32},
+        "prior": {"path": "/site/prior.tif", "sha256": "cd" * 32},
+        "site": "Quarry 7, bench 3",
+        "surveyed_at": "2026-05-04T07:12:00Z",
+    }
+    (survey / "survey.json").write_text(json.dumps(rec))
+    res = run(survey, SAMPLE / "design" / "design.xml", tmp_path / "rep")
+    sv = res.summary["survey"]
+    assert sv["site"] == "Quarry 7, bench 3" and sv["surveyed_at"] == "2026-05-04T07:12:00Z"
+    assert sv["rig"] == {"path": "/site/truth/rig.yaml", "sha256": "ab" * 32}
+    page = (tmp_path / "rep" / "report.html").read_text()
+    for text in (
+        "Quarry 7, bench 3",
+        "2026-05-04T07:12:00Z",
+        "/site/truth/rig.yaml",
+        "ab" * 32,
+        "/site/prior.tif",
+        "cd" * 32,
+    ):
+        assert text in page, text
+    assert "Inspection report - Quarry 7, bench 3" in page
+
+
+def test_maps_show_the_whole_design_north_arrow_and_scale(tmp_path):
+    from inspect_cli.report import figures
+
+    design = load_design(tin_file(tmp_path / "d.xml"))  # x -1..9, y -4..4: beyond the 8 m x 6 m grid
+    dv, _ = deviation(dem_with(lambda x, y: np.zeros_like(x), sigma=0.002), design=design)
+    frame = figures.map_frame(dv, design, None)
+    v = frame.view_m
+    assert v[0] <= -1 and v[1] >= 9 and v[2] <= -4 and v[3] >= 4
+    # the outline is the rectangle's perimeter: 2 * (10 + 8) m
+    seg = frame.outline
+    assert np.hypot(*(seg[:, 1] - seg[:, 0]).T).sum() == pytest.approx(36.0)
+    # the footprint off the grid: the design's 80 m2 less the 48 m2 on the grid
+    e = frame.footprint_extent_m
+    cell = (e[1] - e[0]) / frame.footprint.shape[1]
+    assert np.isfinite(frame.footprint).sum() * cell**2 == pytest.approx(32.0, rel=0.02)
+    assert frame.label == "vehicle frame (x forward, y left)" and not frame.north_up
+    assert figures.map_frame(dv, design, "EPSG:25832").north_up
+    assert [figures._nice(x) for x in (2.5, 0.7, 13.0)] == [2, 0.5, 10]
