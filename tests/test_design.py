@@ -347,3 +347,48 @@ def test_cli_design_info_bad_input(tmp_path):
     r = runner.invoke(app, ["design", "info", str(p)])
     assert r.exit_code == 1
     assert "not well-formed" in r.output and "Traceback" not in r.output
+
+
+def test_scaled_surface_is_the_file_read_in_another_unit():
+    g = Grid(0.0, 0.0, 1.0, 4, 3)
+    xs, ys = g.centers()
+    pts, faces = grid_mesh(g, 2.0 + 0.5 * xs)
+    tin = _tin(pts, faces)
+    ft = tin.scaled(0.3048, 0.3048)
+    # a point of the surface moves with its coordinates: z(0.3048 p) = 0.3048 z(p)
+    assert ft.sample(np.array([0.3048 * 1.7]), np.array([0.3048 * 1.2]))[0] == pytest.approx(
+        0.3048 * (2.0 + 0.85)
+    )
+    assert ft.area_2d_m2 == pytest.approx(tin.area_2d_m2 * 0.3048**2)
+    z_only = tin.scaled(1.0, 1 / 0.3048)
+    assert z_only.extent == tin.extent and z_only.z_range_m[1] == pytest.approx(tin.z_range_m[1] / 0.3048)
+    plane = parse_plane("plane:1,2,3,0,10")
+    p2 = plane.scaled(0.3048, 0.3048)
+    x, y = np.array([0.3048 * 5.0]), np.array([0.3048 * 2.0])
+    assert p2.sample(x, y)[0] == pytest.approx(0.3048 * plane.sample(np.array([5.0]), np.array([2.0]))[0])
+    pz = plane.scaled(1.0, 2.0)
+    assert pz.sample(np.array([5.0]), np.array([2.0]))[0] == pytest.approx(2 * (3 + 0.1 * 4))
+
+
+def test_outline_segments_are_the_boundary_edges():
+    g = Grid(0.0, 0.0, 1.0, 4, 3)  # cell centres x 0.5..3.5, y 0.5..2.5: a 3 m x 2 m TIN
+    xs, ys = g.centers()
+    tin = _tin(*grid_mesh(g, np.zeros_like(xs)))
+    seg = tin.outline_segments()
+    assert seg.shape == (10, 2, 2)  # 3 + 2 + 3 + 2 unit edges
+    assert np.hypot(*(seg[:, 1] - seg[:, 0]).T).sum() == pytest.approx(10.0)
+    ends = seg.reshape(-1, 2)
+    on_edge = (
+        np.isclose(ends[:, 0], 0.5)
+        | np.isclose(ends[:, 0], 3.5)
+        | np.isclose(ends[:, 1], 0.5)
+        | np.isclose(ends[:, 1], 2.5)
+    )
+    assert on_edge.all()
+    assert parse_plane("plane:0").outline_segments().shape == (0, 2, 2)
+
+
+def _tin(pts, faces):
+    from inspect_cli.design import Surface
+
+    return Surface("t", pts, faces.astype(np.int64), "mesh", "t.ply")

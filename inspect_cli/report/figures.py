@@ -99,7 +99,8 @@ def map_frame(dv: Deviation, design: Surface, crs: str | None, origin=(0.0, 0.0)
     footprint, fext = None, None
     e = design.extent
     if e is not None:
-        m = 3 * g.cell_m
+        # a margin, so that the outline is not drawn on the axes' frame
+        m = max(3 * g.cell_m, 0.03 * max(e[1] - e[0], e[3] - e[2]))
         view = [
             min(view[0], e[0] - m),
             max(view[1], e[1] + m),
