@@ -47,7 +47,7 @@ class ReportConfig:
     export_grid: bool = False
     """Also write the terrain as the normalised grid pseudo-image (EGTN eqs. 8-14): terrain_grid.png/.npy/.json."""
     use_filled: bool = False
-    """Compare interpolated cells too (DEM band ``filled`` > 0, or ``count`` == 0). Off: they are "no data"."""
+    """Compare interpolated cells too (DEM band ``filled`` > 0, or ``count`` == 0). Off: they are not surveyed."""
     max_hotspots_listed: int = 50
     """Hotspots shown in the HTML (all of them go to hotspots.csv / .geojson)."""
 

@@ -24,7 +24,6 @@ from ..io.atomic import atomic_dir
 from ..io.dem import Dem, read_dem, write_dem
 from ..jsonutil import to_jsonable
 from . import analysis, checks, figures
-from .checks import DATUM_WARNING_M  # noqa: F401  (its old home)
 from .config import ReportConfig, ReportResult
 from .html import render_html
 
