@@ -353,7 +353,7 @@ def test_scaled_surface_is_the_file_read_in_another_unit():
     g = Grid(0.0, 0.0, 1.0, 4, 3)
     xs, ys = g.centers()
     pts, faces = grid_mesh(g, 2.0 + 0.5 * xs)
-    tin = _tin(pts, faces)
+    tin = _mesh_surface(pts, faces)
     ft = tin.scaled(0.3048, 0.3048)
     # a point of the surface moves with its coordinates: z(0.3048 p) = 0.3048 z(p)
     assert ft.sample(np.array([0.3048 * 1.7]), np.array([0.3048 * 1.2]))[0] == pytest.approx(
@@ -373,7 +373,7 @@ def test_scaled_surface_is_the_file_read_in_another_unit():
 def test_outline_segments_are_the_boundary_edges():
     g = Grid(0.0, 0.0, 1.0, 4, 3)  # cell centres x 0.5..3.5, y 0.5..2.5: a 3 m x 2 m TIN
     xs, ys = g.centers()
-    tin = _tin(*grid_mesh(g, np.zeros_like(xs)))
+    tin = _mesh_surface(*grid_mesh(g, np.zeros_like(xs)))
     seg = tin.outline_segments()
     assert seg.shape == (10, 2, 2)  # 3 + 2 + 3 + 2 unit edges
     assert np.hypot(*(seg[:, 1] - seg[:, 0]).T).sum() == pytest.approx(10.0)
@@ -388,7 +388,7 @@ def test_outline_segments_are_the_boundary_edges():
     assert parse_plane("plane:0").outline_segments().shape == (0, 2, 2)
 
 
-def _tin(pts, faces):
+def _mesh_surface(pts, faces):
     from inspect_cli.design import Surface
 
     return Surface("t", pts, faces.astype(np.int64), "mesh", "t.ply")
