@@ -29,13 +29,17 @@ from ._common import app
 
 
 class _Repeats(logging.Filter):
-    """Let the first record of each message template through and count the rest (one line, not six)."""
+    """Let the first warning of each message template through and count the rest (one line, not six).
+
+    Only warnings and errors: progress lines (info) share templates like ``"%s ..."`` on purpose."""
 
     def __init__(self) -> None:
         super().__init__()
         self.seen: dict[tuple[str, str], list] = {}
 
     def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < logging.WARNING:
+            return True
         key = (record.name, str(record.msg))
         if key in self.seen:
             self.seen[key][1] += 1

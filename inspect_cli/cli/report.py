@@ -56,7 +56,7 @@ def report(
     """
     from ..errors import ParameterError
     from ..jsonutil import to_jsonable
-    from ..report import ReportConfig, key_figures, run, verdict_lines
+    from ..report import ReportConfig, key_figures, run
     from ..report.config import parse_section, parse_tolerance
     from ..report.terminal import FAIL_ON, exit_code
 
@@ -71,13 +71,19 @@ def report(
     if as_json:
         sys.stdout.write(json.dumps(to_jsonable(key_figures(res.summary))) + "\n")
         sys.stdout.flush()
-    if log.getEffectiveLevel() <= logging.WARNING:
-        first, *rest = verdict_lines(res)
-        err_console.print(
-            f"[{VERDICT_STYLE[res.verdict]}]{escape(first)}[/]", highlight=False, soft_wrap=True
-        )
-        for line in rest:
-            err_console.print(line, markup=False, highlight=False, soft_wrap=True)
+    print_verdict(res)
     code = exit_code(res.verdict, fail_on)
     if code:
         raise typer.Exit(code)
+
+
+def print_verdict(res) -> None:
+    """The verdict block of ``report.verdict_lines`` on stderr (unless -q), its first line coloured."""
+    from ..report import verdict_lines
+
+    if log.getEffectiveLevel() > logging.WARNING:
+        return
+    first, *rest = verdict_lines(res)
+    err_console.print(f"[{VERDICT_STYLE[res.verdict]}]{escape(first)}[/]", highlight=False, soft_wrap=True)
+    for line in rest:
+        err_console.print(line, markup=False, highlight=False, soft_wrap=True)

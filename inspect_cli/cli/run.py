@@ -9,9 +9,32 @@ import typer
 from ._common import app, cli_errors, emit, err_console
 
 
-def _emit(r, as_json: bool, title: str) -> None:
-    emit({"out": str(r.out_dir), **{f"{k}_s": v for k, v in r.seconds.items()}, **r.outputs}, as_json, title)
-    err_console.print(f"[bold green]done:[/] {r.outputs.get('report', r.out_dir)}")
+def _emit(r, as_json: bool, title: str, fail_on: str | None = None) -> None:
+    """The key figures (--json and the table), the verdict block, and the exit code ``--fail-on`` asks for."""
+    from ..report.terminal import exit_code
+    from .report import print_verdict
+
+    verdict = {"verdict": r.report.verdict} if r.report is not None else {}
+    emit(
+        {"out": str(r.out_dir), **{f"{k}_s": v for k, v in r.seconds.items()}, **r.outputs, **verdict},
+        as_json,
+        title,
+    )
+    if r.report is None:
+        err_console.print(f"[bold green]done:[/] {r.out_dir} (no design: no report)")
+        return
+    print_verdict(r.report)
+    code = exit_code(r.report.verdict, fail_on)
+    if code:
+        raise typer.Exit(code)
+
+
+def _fail_on(value: str | None) -> str | None:
+    from ..report.terminal import FAIL_ON
+
+    if value is not None and value not in FAIL_ON:
+        raise typer.BadParameter(f"expected one of {', '.join(FAIL_ON)}")
+    return value
 
 
 @app.command("run")
@@ -30,12 +53,18 @@ def run_site(
         help="Design surface: LandXML, DEM or plane: spec (default: SITE/design/design.xml).",
     ),
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
+    fail_on: str | None = typer.Option(
+        None,
+        "--fail-on",
+        callback=_fail_on,
+        help="Exit 3 when the verdict is this or worse: fail | inconclusive.",
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print key figures as one JSON object on stdout."),
 ) -> None:
     """Inspect a site: calibrate (unless --rig), LiDAR prior, survey, report against the design."""
     from ..pipeline import run
 
-    _emit(run(site, out, rig=rig, design=design, force=force), as_json, "run")
+    _emit(run(site, out, rig=rig, design=design, force=force), as_json, "run", fail_on)
 
 
 @app.command()
