@@ -186,7 +186,7 @@ def test_prior_surface_fills_holes_and_extends_its_edges():
     surface keeps the edge cells' heights for two cells (slopes for one) and is NaN further out."""
     from scipy.ndimage import distance_transform_edt
 
-    from inspect_cli.survey import tracking as tk
+    from inspect_cli.survey import klt as tk
 
     rng = np.random.default_rng(1)
     z = rng.normal(size=(40, 30))

@@ -11,7 +11,7 @@ from inspect_cli.geometry import make_T
 from inspect_cli.io.dem import Dem, Grid, read_dem
 from inspect_cli.io.tables import read_frames, read_table
 from inspect_cli.rig import load_rig
-from inspect_cli.survey import tracking as tk
+from inspect_cli.survey import klt as tk
 
 
 def _texture(rng, h=240, w=320, blur=1.5):
