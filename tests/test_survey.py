@@ -167,18 +167,44 @@ def test_plan_by_travel_windows_and_coarse_steps():
     assert tg[1] == [0, 2] and tg[2] == [1, 3]
 
 
-def test_blur_threshold_is_scipys_running_median(tmp_path):
-    """select_frames' running median of the blur scores equals scipy.ndimage.median_filter('nearest')."""
+def test_select_frames_drops_the_frames_under_the_local_median(tmp_path):
+    """Every frame examined (frame step 0): select_frames drops exactly the frames whose blur score is
+    under ``blur_ratio`` times scipy.ndimage.median_filter of the scores (15 frames, edges repeated),
+    for thresholds between every two frames' ratios; at the default ratio those are the blurred frames,
+    although the texture fades along the sweep so that a median of the whole sweep would drop sharp
+    frames too. (Even windows included: 4 and 8 frames.)"""
     from scipy.ndimage import median_filter
 
+    from inspect_cli.survey.frames import blur_score, select_frames
+    from inspect_cli.survey.sweep import Sweep
+
     rng = np.random.default_rng(2)
-    for n in (3, 4, 8, 15, 23):
-        sc = rng.random(n)
-        k = min(15, n)
-        win = np.lib.stride_tricks.sliding_window_view(np.pad(sc, (k // 2, k - 1 - k // 2), mode="edge"), k)
-        assert np.array_equal(
-            np.partition(win, k // 2, axis=1)[:, k // 2], median_filter(sc, size=k, mode="nearest")
+    for F, blurred_truth in ((4, [2]), (8, [3]), (23, [5, 12, 19])):
+        paths = []
+        for k, contrast in enumerate(np.linspace(0.5, 1.0, F)):
+            tex = cv2.GaussianBlur(rng.normal(0.0, 1.0, (120, 160)).astype(np.float32), (0, 0), 1.2)
+            img = 128 + 40 * contrast * tex / tex.std()
+            if k in blurred_truth:  # motion blur: the fine texture gone
+                img = cv2.GaussianBlur(img, (0, 0), 3.0)
+            paths.append(tmp_path / f"{F}-{k}.png")
+            cv2.imwrite(str(paths[-1]), np.clip(img, 0, 255).astype(np.uint8))
+        sweep = Sweep(tmp_path / "frames.csv", np.zeros((F, 4)), 0.4 * np.arange(F), paths, paths)
+        scores = np.array(
+            [blur_score(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE).astype(np.float32), 1) for p in paths]
         )
+        med = median_filter(scores, size=min(15, F), mode="nearest")
+        r = np.unique(scores / med)
+        for ratio in np.r_[0.5 * r[0], 0.5 * (r[1:] + r[:-1]), 2 * r[-1]]:
+            cfg = sr.SurveyConfig(frame_step_deg=0.0, blur_ratio=float(ratio), threads=1)
+            images, kept, blurred, examined = select_frames(sweep, 0, cfg)
+            want = np.flatnonzero(scores < ratio * med)
+            assert blurred.tolist() == want.tolist()
+            assert kept.tolist() == sorted(set(range(F)) - set(want.tolist())) == sorted(images.left)
+            assert examined == F
+        _, _, blurred, _ = select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=0.0, threads=1))
+        assert blurred.tolist() == blurred_truth
+    # The faint start of the long sweep is under 0.6 x the whole sweep's median, but sharp.
+    assert np.count_nonzero(scores < 0.6 * np.median(scores)) > len(blurred_truth)
 
 
 def test_prior_surface_fills_holes_and_extends_its_edges():

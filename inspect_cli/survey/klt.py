@@ -716,14 +716,3 @@ def in_image(cam: Camera, uv: np.ndarray, margin_px: float) -> np.ndarray:
         & (uv[:, 1] >= margin_px)
         & (uv[:, 1] <= cam.height - 1 - margin_px)
     )
-
-
-def blur_score(img: np.ndarray, level: int = 1) -> float:
-    """Variance of the Laplacian at pyramid ``level``: drops sharply in a motion-blurred frame.
-
-    Taken below full resolution because there the sensor noise, which blur does not remove (it is
-    added after the exposure), dominates the Laplacian.
-    """
-    for _ in range(level):
-        img = cv2.pyrDown(img)
-    return float(cv2.Laplacian(img, cv2.CV_32F).var())

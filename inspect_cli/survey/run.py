@@ -51,7 +51,8 @@ from ..site import Site, load_site
 from . import ba
 from . import klt as tk
 from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
-from .sweep import Images, Sweep, decode, load_sweep
+from .frames import select_frames, swing_travel_deg
+from .sweep import Images, Sweep, load_sweep
 from .types import BAProblem, Observations
 
 # What the CLI, the pipeline and the benchmarks import from here; each lives in its own module.
@@ -70,96 +71,6 @@ log = logging.getLogger(__name__)
 
 # --------------------------------------------------------------------------------------------
 # Inputs
-
-
-def swing_travel_deg(readings_deg: np.ndarray, t_s: np.ndarray, sigma_deg: float = 2.0) -> np.ndarray:
-    """Swing travelled up to each frame (degrees, 0 at the first), from the readings smoothed in time.
-
-    The encoder's ``sigma_deg`` (2 deg) per reading is far more than the swing between frames (0.4
-    deg), so the readings are smoothed by a polynomial in time before the travel is summed: the
-    lowest degree (1 to 5: an eased start and stop, a reversal) whose residual RMS is within 1.25
-    times the encoder's noise.
-    """
-    s = np.asarray(readings_deg, float)[:, 0]
-    F = len(s)
-    if F < 2:
-        return np.zeros(F)
-    t = np.asarray(t_s, float)
-    if np.ptp(t) <= 0:
-        return np.r_[0.0, np.cumsum(np.abs(np.diff(np.linspace(s[0], s[-1], F))))]
-    # The lowest degree that explains the readings down to their noise: a higher one would follow
-    # the noise and add its wiggles to the travel (on 20 frames, degree 5 chose 13 frames, not 8).
-    for deg in range(1, min(5, F - 2) + 1):
-        fit = np.polynomial.Polynomial.fit(t, s, deg)
-        if np.sqrt(np.mean((s - fit(t)) ** 2)) <= 1.25 * sigma_deg:
-            break
-    return np.r_[0.0, np.cumsum(np.abs(np.diff(fit(t))))]
-
-
-def select_frames(
-    sweep: Sweep, level: int, config: SurveyConfig, travel_deg: np.ndarray | None = None
-) -> tuple[Images, np.ndarray, np.ndarray, int]:
-    """Decode the frames the survey uses and drop the motion-blurred ones.
-
-    A frame at every ``config.frame_step_deg`` of swing travel (``swing_travel_deg``; the first and
-    the last frame always, and at least three) is decoded and scored (variance of the Laplacian
-    against the local median of the frames chosen, 15 of them, so that texture changing along the
-    sweep is not taken for blur). A blurred frame is replaced by its nearest neighbour within half
-    the gap to the next chosen frames that is sharp by the same measure.
-
-    Returns
-    -------
-    images, kept (sorted frame indices in use), blurred (every frame examined and found blurred),
-    examined (how many frames were decoded and scored). ``travel_deg``: ``swing_travel_deg`` of the
-    sweep when the caller has it already.
-    """
-    F = len(sweep)
-    if config.frame_step_deg <= 0:
-        chosen = np.arange(F)
-    else:
-        travel = (
-            swing_travel_deg(sweep.readings_deg, sweep.timestamps_s) if travel_deg is None else travel_deg
-        )
-        marks = np.arange(0.0, travel[-1], config.frame_step_deg)
-        # a mark within half a step of the end would add a frame with almost no baseline to the last
-        marks = marks[marks <= travel[-1] - 0.5 * config.frame_step_deg]
-        g = config.end_guard_deg
-        if g > 0 and travel[-1] > 2 * g:
-            marks = np.r_[marks, g, travel[-1] - g]
-        chosen = np.unique(np.r_[np.searchsorted(travel, marks).clip(0, F - 1), F - 1])
-        if len(chosen) < 3:  # a short sweep keeps at least three frames of its own
-            chosen = np.unique(np.round(np.linspace(0, F - 1, min(3, F))).astype(np.int64))
-    images = decode(sweep, chosen, level, config.threads)
-    blur_level = max(0, 1 - level)
-    scores = np.array([tk.blur_score(images.left[int(k)], blur_level) for k in chosen])
-    k = min(15, len(scores))
-    # running median over k frames, edges repeated, the upper middle one of an even window (as
-    # scipy.ndimage.median_filter with mode 'nearest', without importing scipy.ndimage: 0.05 s)
-    win = np.lib.stride_tricks.sliding_window_view(np.pad(scores, (k // 2, k - 1 - k // 2), mode="edge"), k)
-    need = config.blur_ratio * np.partition(win, k // 2, axis=1)[:, k // 2]
-    bad = scores < need
-    kept = set(chosen[~bad].tolist())
-    blurred = set(chosen[bad].tolist())
-    examined = len(chosen)
-    taken = set(chosen.tolist())
-    # Half the gap to the nearer chosen neighbour: how far a replacement may be.
-    gap = np.minimum(np.diff(np.r_[-F, chosen]), np.diff(np.r_[chosen, 2 * F]))
-    for k, thr, half in zip(chosen[bad], need[bad], gap[bad] // 2, strict=True):
-        for c in (int(k) + d for a in range(1, int(half) + 1) for d in (a, -a)):
-            if not 0 <= c < F or c in taken:
-                continue
-            taken.add(c)
-            extra = decode(sweep, np.array([c]), level, 1)
-            examined += 1
-            if tk.blur_score(extra.left[c], blur_level) >= thr:
-                images.left[c], images.right[c] = extra.left[c], extra.right[c]
-                kept.add(c)
-                break
-            blurred.add(c)
-    for k in blurred:
-        images.left.pop(k, None)
-        images.right.pop(k, None)
-    return images, np.array(sorted(kept), np.int64), np.array(sorted(blurred), np.int64), examined
 
 
 def interpolate_poses(T: np.ndarray, used: np.ndarray, t_s: np.ndarray) -> np.ndarray:
