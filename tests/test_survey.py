@@ -143,13 +143,14 @@ def test_se3_power_is_the_scaled_screw_motion():
     from scipy.linalg import expm, logm
 
     from inspect_cli.geometry import make_T, rot_axis_angle
+    from inspect_cli.survey.poses import se3_power
 
     rng = np.random.default_rng(0)
     for ang in (0.4, 0.05, 1e-8):
         D = make_T(rot_axis_angle(rng.normal(size=3), ang), rng.normal(size=3))
         for s in (0.3, 1.7, 2.4, -0.6):
             ref = np.real(expm(s * logm(D)))
-            assert np.abs(sr._se3_power(D, s)[:3] - ref[:3]).max() < 1e-10
+            assert np.abs(se3_power(D, s)[:3] - ref[:3]).max() < 1e-10
 
 
 def test_plan_by_travel_windows_and_coarse_steps():

@@ -40,11 +40,10 @@ import numpy as np
 
 from ..camera import stereo_rectify
 from ..errors import DegenerateCaptureError, InspectError, ParameterError
-from ..geometry import from_rotvec, invert, make_T, mean_rotation, quat_wxyz, rotvec
+from ..geometry import invert, mean_rotation, quat_wxyz
 from ..io.atomic import atomic_dir
 from ..io.dem import Dem, Grid, read_dem, write_dem
 from ..jsonutil import to_jsonable
-from ..kinematics import T_vehicle_sensor, joints_from_readings
 from ..progress import track as progress
 from ..rig import Rig
 from ..site import Site, load_site
@@ -52,6 +51,7 @@ from . import ba
 from . import klt as tk
 from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
 from .frames import select_frames, swing_travel_deg
+from .poses import align_chain, interpolate_poses, kinematic_poses, pose_from_pnp, se3_power
 from .sweep import Images, Sweep, load_sweep
 from .types import BAProblem, Observations
 
@@ -71,34 +71,6 @@ log = logging.getLogger(__name__)
 
 # --------------------------------------------------------------------------------------------
 # Inputs
-
-
-def interpolate_poses(T: np.ndarray, used: np.ndarray, t_s: np.ndarray) -> np.ndarray:
-    """Poses of the frames not in ``used``, interpolated in time between their used neighbours.
-
-    Rotation by the scaled relative rotation (slerp), camera centre linearly (over 1.5 degrees of
-    swing the chord is within 0.4 mm of the arc); before the first or after the last used frame the
-    motion of the nearest two is extrapolated.
-    """
-    out = T.copy()
-    used = np.sort(np.asarray(used, np.int64))
-    miss = np.setdiff1d(np.arange(len(T)), used)
-    if len(used) < 2 or miss.size == 0:
-        return out
-    i = np.clip(np.searchsorted(used, miss) - 1, 0, len(used) - 2)
-    a, b = used[i], used[i + 1]
-    s = (t_s[miss] - t_s[a]) / np.maximum(t_s[b] - t_s[a], 1e-9)
-    Ra = T[a, :3, :3]
-    rv = rotvec(T[b, :3, :3] @ np.swapaxes(Ra, 1, 2))
-    out[miss, :3, :3] = from_rotvec(rv * s[:, None]) @ Ra
-    out[miss, :3, 3] = T[a, :3, 3] + s[:, None] * (T[b, :3, 3] - T[a, :3, 3])
-    return out
-
-
-def kinematic_poses(rig: Rig, readings_deg: np.ndarray) -> np.ndarray:
-    """(F, 4, 4) T_vehicle_left from the joint readings through the calibrated chain."""
-    r = np.asarray(readings_deg, float)
-    return T_vehicle_sensor(rig, joints_from_readings(rig, r[:, 0], r[:, 1], r[:, 2], r[:, 3]), "left")
 
 
 def _roi(config: SurveyConfig, site: Site, prior: Dem) -> tuple[float, float, float, float]:
@@ -175,63 +147,6 @@ class Tracks:
     """Patch tracks attempted (forward), for the rate figures."""
     frame_success: np.ndarray
     """(F,) fraction of predicted patches tracked, NaN where not a target."""
-
-
-def _se3_power(D: np.ndarray, s: float) -> np.ndarray:
-    """``D ** s`` for a rigid transform: the screw motion scaled, in closed form.
-
-    The rotation vector ``w`` scales by ``s``; the translation is ``V(s w) s u`` with ``u = V(w)^-1 t``
-    the screw's log translation and ``V(w) = I + (1 - cos a) / a^2 [w]x + (a - sin a) / a^3 [w]x^2``
-    (``a = |w|``): ``expm(s logm(D))`` without scipy.linalg's matrix functions.
-    """
-    k = int(round(s))
-    if abs(s - k) < 1e-9 and k >= 0:
-        # An integer power (frames evenly spaced in time).
-        return np.linalg.matrix_power(D, k)
-
-    def V(w: np.ndarray) -> np.ndarray:
-        a = float(np.linalg.norm(w))
-        W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-        if a < 1e-6:  # series of both coefficients
-            b, c = 0.5 - a * a / 24, 1.0 / 6 - a * a / 120
-        else:
-            b, c = (1 - np.cos(a)) / a**2, (a - np.sin(a)) / a**3
-        return np.eye(3) + b * W + c * W @ W
-
-    w = rotvec(D[:3, :3])
-    u = np.linalg.solve(V(w), D[:3, 3])
-    return make_T(from_rotvec(s * w), V(s * w) @ (s * u))
-
-
-def _pose_from_pnp(
-    cam, X: np.ndarray, uv: np.ndarray, T_guess: np.ndarray, thresh_px: float
-) -> tuple[np.ndarray | None, int]:
-    if len(X) < 12:
-        return None, 0
-    T_cv = invert(T_guess)
-    rvec, _ = cv2.Rodrigues(T_cv[:3, :3])
-    tvec = T_cv[:3, 3].reshape(3, 1).copy()
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(
-        X.astype(np.float64),
-        uv.astype(np.float64),
-        cam.K,
-        cam.D,
-        rvec,
-        tvec,
-        useExtrinsicGuess=True,
-        iterationsCount=100,
-        reprojectionError=thresh_px,
-        confidence=0.999,
-        flags=cv2.SOLVEPNP_ITERATIVE,
-    )
-    if not ok or inl is None or len(inl) < 10:
-        return None, 0
-    inl = inl.ravel()
-    rvec, tvec = cv2.solvePnPRefineLM(
-        X[inl].astype(np.float64), uv[inl].astype(np.float64), cam.K, cam.D, rvec, tvec
-    )
-    R, _ = cv2.Rodrigues(rvec)
-    return invert(make_T(R, tvec.ravel())), len(inl)
 
 
 def track_sweep(
@@ -352,7 +267,7 @@ def track_sweep(
                     s = (sweep.timestamps_s[j] - sweep.timestamps_s[b]) / max(
                         sweep.timestamps_s[b] - sweep.timestamps_s[a], 1e-9
                     )
-                    T_pred = _se3_power(D, s) @ T[b]
+                    T_pred = se3_power(D, s) @ T[b]
                 else:
                     T_pred = T_init[j] @ invert(T_init[pj]) @ T[pj]
                 Xs, us = [], []
@@ -383,7 +298,7 @@ def track_sweep(
                     )
                     st = st.ravel().astype(bool)
                     lk = (lk.reshape(-1, 2).astype(np.float64) + 0.5) * s_lev - 0.5
-                    Tn, _n = _pose_from_pnp(L, X[st], lk[st], T_pred, thresh)
+                    Tn, _n = pose_from_pnp(L, X[st], lk[st], T_pred, thresh)
                     T[j] = Tn if Tn is not None else T_pred
                 else:
                     T[j] = T_pred
@@ -1109,7 +1024,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     bacfg = ba.BAConfig(backend=config.ba_backend, seed=config.seed, robust_iterations=3)
     # Points start from the tracking poses, moved rigidly onto the joint readings' poses on average
     # (the readings fix the absolute placement; the tracked chain the relative one).
-    T_al = _align_chain(sp.T_track, T_kin, kept)
+    T_al = align_chain(sp.T_track, T_kin, kept)
     X0, valid = ba.triangulate(L, rig.camera("right"), T_al, rig.T("T_right_left"), obs, n_sparse)
     counts = np.bincount(obs.point, minlength=n_sparse)
     X0[~valid] = sp.points_prior[~valid]
@@ -1333,24 +1248,6 @@ def _place(
     frames' poses interpolated from the refined ones, their readings count too.
     """
     return ba.settle_gauge(interpolate_poses(T, used, t_s), X, T_kin, cov)
-
-
-def _align_chain(T_track: np.ndarray, T_kin: np.ndarray, kept: np.ndarray) -> np.ndarray:
-    """Rotate the tracked chain about the swing (z) axis so its camera centres match the readings' on average.
-
-    The chain is right relative to itself but carries frame 0's encoder error; the mean of the
-    readings is the better absolute placement, and a rotation about z is the encoder's degree of freedom.
-    """
-    a = T_track[kept, :3, 3]
-    b = T_kin[kept, :3, 3]
-    ang = np.arctan2(b[:, 1], b[:, 0]) - np.arctan2(a[:, 1], a[:, 0])
-    ang = np.angle(np.mean(np.exp(1j * ang)))
-    c, s = np.cos(ang), np.sin(ang)
-    Rz = np.eye(4)
-    Rz[:2, :2] = [[c, -s], [s, c]]
-    out = T_kin.copy()
-    out[kept] = Rz @ T_track[kept]
-    return out
 
 
 # --------------------------------------------------------------------------------------------
