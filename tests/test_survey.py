@@ -19,6 +19,7 @@ from inspect_cli.io.dem import Dem, Grid, read_dem, write_dem
 from inspect_cli.rig import load_rig
 from inspect_cli.survey import evaluate as ev
 from inspect_cli.survey import run as sr
+from inspect_cli.survey.gridding import grid_points
 
 FAST = sr.SurveyConfig()
 """Tiny-site settings: the defaults (one dense patch per 5 cm cell keeps the tests to seconds)."""
@@ -50,7 +51,7 @@ def test_grid_points_fits_planes_in_cells():
     g = Grid(0.0, 0.0, 0.05, 20, 20)
     xy = rng.uniform(0.0, 1.0, (20000, 2)) ** 2  # deliberately uneven spread within cells
     z = 0.9 * xy[:, 0] + 0.3 * xy[:, 1] + 2.0
-    dem = sr.grid_points(np.column_stack([xy, z]), np.full(len(z), 0.01), g)
+    dem = grid_points(np.column_stack([xy, z]), np.full(len(z), 0.01), g)
     X, Y = g.centers()
     ok = dem.bands["count"] >= 3
     assert ok.mean() > 0.5
@@ -66,7 +67,7 @@ def test_grid_points_one_point_per_cell_gives_the_centre():
     z = (
         1.0 * xy[:, 0] - 0.4 * xy[:, 1] + 0.5
     )  # a 45 degree slope: 2.5 cm off the centre is 2.5 cm off in height
-    dem = sr.grid_points(np.column_stack([xy, z]), np.full(len(z), 0.003), g)
+    dem = grid_points(np.column_stack([xy, z]), np.full(len(z), 0.003), g)
     assert np.isfinite(dem.elevation).all() and (dem.bands["count"] == 1).all()
     assert np.allclose(dem.elevation, 1.0 * X - 0.4 * Y + 0.5, atol=1e-9)
     # The mean of the cell's own point (the old gridding) would be off by up to 1.75 cm.
@@ -84,7 +85,7 @@ def test_grid_points_keeps_a_step_sharp():
     def f(x, y):
         return 0.3 * x + np.where(x > 1.0, 0.1, 0.0)
 
-    dem = sr.grid_points(np.column_stack([xy, f(xy[:, 0], xy[:, 1])]), np.full(X.size, 0.0007), g)
+    dem = grid_points(np.column_stack([xy, f(xy[:, 0], xy[:, 1])]), np.full(X.size, 0.0007), g)
     err = np.abs(dem.elevation - f(X, Y))
     assert err.max() <= 0.3 * 0.025 * np.sqrt(2) + 1e-9
     # Away from the step the neighbourhood planes are exact.
