@@ -357,6 +357,8 @@ def test_forked_worker_returns_values_and_raises_errors():
     with pytest.raises(InspectError, match="exit code 3"):
         sr._forked(dies)()
 
+    from inspect_cli.survey.clock import cpu_s
+
     def spin():  # 0.3 s of CPU in the child
         import time
 
@@ -364,9 +366,9 @@ def test_forked_worker_returns_values_and_raises_errors():
         while time.process_time() - t < 0.3:
             pass
 
-    c0 = sr._cpu_s()
+    c0 = cpu_s()
     sr._forked(spin)()
-    assert sr._cpu_s() - c0 >= 0.25  # survey.json's cpu_s counts the workers' CPU too
+    assert cpu_s() - c0 >= 0.25  # survey.json's cpu_s counts the workers' CPU too
 
 
 def test_assign_cells_gives_each_cell_its_most_central_keyframes():

@@ -24,11 +24,7 @@ Images are read frame by frame (a sliding window of keyframes is all that is hel
 
 from __future__ import annotations
 
-import importlib
-import json
 import logging
-import os
-import threading
 import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
@@ -40,18 +36,19 @@ import numpy as np
 
 from ..camera import stereo_rectify
 from ..errors import DegenerateCaptureError, InspectError, ParameterError
-from ..geometry import invert, mean_rotation, quat_wxyz
-from ..io.atomic import atomic_dir
-from ..io.dem import Dem, Grid, read_dem, write_dem
+from ..geometry import invert, mean_rotation
+from ..io.dem import Dem, Grid, read_dem
 from ..jsonutil import to_jsonable
 from ..progress import track as progress
 from ..rig import Rig
 from ..site import Site, load_site
 from . import ba
 from . import klt as tk
+from .clock import SurveyClock
 from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
 from .frames import select_frames, swing_travel_deg
 from .gridding import grid_points
+from .outputs import SurveyOutputs, prefetch_imports, write_survey
 from .poses import align_chain, interpolate_poses, kinematic_poses, pose_from_pnp, se3_power
 from .sweep import Images, Sweep, load_sweep
 from .types import BAProblem, Observations
@@ -716,70 +713,6 @@ def assign_cells(
 # Gridding and outputs
 
 
-def _write_cloud(out: Path, points: np.ndarray, sigma_z: np.ndarray) -> None:
-    """cloud.ply (binary little-endian, x y z float64 + sigma_z float32) and cloud.las (laspy, 0.1 mm scale).
-
-    The PLY is written with numpy: it is a header and one array, and open3d's import alone costs
-    seconds, a large share of a survey's budget; open3d, CloudCompare and PDAL read it.
-    """
-    import laspy
-
-    rec = np.empty(len(points), dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("sigma_z", "<f4")])
-    rec["x"], rec["y"], rec["z"] = points[:, 0], points[:, 1], points[:, 2]
-    rec["sigma_z"] = sigma_z
-    header = (
-        "ply\nformat binary_little_endian 1.0\ncomment inspect survey, vehicle frame, metres\n"
-        f"element vertex {len(points)}\nproperty double x\nproperty double y\nproperty double z\n"
-        "property float sigma_z\nend_header\n"
-    )
-    with open(out / "cloud.ply", "wb") as f:
-        f.write(header.encode("ascii"))
-        f.write(rec.tobytes())
-    hdr = laspy.LasHeader(point_format=0, version="1.2")
-    hdr.scales = np.array([1e-4, 1e-4, 1e-4])
-    hdr.offsets = np.floor(points.min(axis=0)) if len(points) else np.zeros(3)
-    las = laspy.LasData(hdr)
-    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
-    las.write(str(out / "cloud.las"))
-
-
-def _pose_rows(T: np.ndarray) -> list[list]:
-    q = quat_wxyz(T[:, :3, :3])
-    return [[k, *T[k, :3, 3].tolist(), *q[k].tolist()] for k in range(len(T))]
-
-
-def _write_outputs(
-    out: Path, points: np.ndarray, sigma_z: np.ndarray, dem: Dem, T: np.ndarray, source: list[str]
-) -> None:
-    import csv
-
-    _write_cloud(out, points, sigma_z)
-    write_dem(out / "dem.tif", dem)
-    with open(out / "poses.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["frame", "tx_m", "ty_m", "tz_m", "qw", "qx", "qy", "qz", "source"])
-        for r, src in zip(_pose_rows(T), source, strict=True):
-            w.writerow([r[0], *(f"{v:.9g}" for v in r[1:]), src])
-
-
-def _cpu_s() -> float:
-    """CPU seconds of this process and of its waited-for children (``_forked`` workers)."""
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
-
-
-def _write_summary(out: Path, summary: dict, timings: dict, wall0: float, cpu0: float, area: float) -> float:
-    """Put the timings (writing included) into ``summary`` and write survey.json; returns the wall time."""
-    wall = time.perf_counter() - wall0
-    summary["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
-    summary["seconds"] = round(wall, 3)
-    # this process's CPU and that of the worker processes it forked and waited for
-    summary["cpu_s"] = round(_cpu_s() - cpu0, 3)
-    summary["s_per_m2"] = wall / area if area > 0 else None
-    (out / "survey.json").write_text(json.dumps(to_jsonable(summary), indent=2) + "\n")
-    return wall
-
-
 # --------------------------------------------------------------------------------------------
 # The stage
 
@@ -833,8 +766,7 @@ def run(
 def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> SurveyResult:
     from ..rig import load_rig
 
-    wall0 = time.perf_counter()
-    cpu0 = _cpu_s()
+    clock = SurveyClock()
     config.validate()
     if not isinstance(rig, Rig):
         rig = load_rig(rig)
@@ -843,16 +775,15 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         raise ParameterError(f"output folder exists: {out_dir} (pass --force to replace it)")
     site = site if isinstance(site, Site) else load_site(site)
     prior_dem = prior if isinstance(prior, Dem) else read_dem(prior)
-    timings: dict[str, float] = {}
     t0 = time.perf_counter()
     sweep = load_sweep(site, rig)
     surface = tk.PriorSurface(prior_dem)
     roi = _roi(config, site, prior_dem)
     T_kin = kinematic_poses(rig, sweep.readings_deg)
     cov = ba.pose_prior_covariance(rig, sweep.readings_deg)
-    timings["poses"] = time.perf_counter() - t0
+    clock.record("poses", time.perf_counter() - t0)
     if config.method == "single-view":
-        return _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0, cpu0)
+        return _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, clock)
 
     # The frames used, decoded once; blurred ones dropped.
     t0 = time.perf_counter()
@@ -860,7 +791,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     # (measured: blurred <= 0.46 x, sharp >= 0.75 x the median at 1280 px; 0.27 x vs 0.85 x at 320 px).
     level = klt_for(config.klt, rig.camera("left"), config.track_width_px).finest_level
     # laspy is needed by the last stage only: its import (0.06-0.14 s) runs beside the decoding
-    prefetch = _prefetch("laspy")
+    prefetch = prefetch_imports()
     # Swing travel of every frame: the frame choice and the plans below space frames by it.
     travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
     images, kept, blurred, examined = select_frames(sweep, level, config, travel)
@@ -871,7 +802,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
             f"{sweep.frames_csv}: only {kept.size} sharp frame(s) among the {examined} examined; a survey needs at least 3"
         )
     # Decoding and the blur check are one step: each replacement of a blurred frame is decoded on demand.
-    timings["decode"] = time.perf_counter() - t0
+    clock.record("decode", time.perf_counter() - t0)
     prefetch.join()  # before any fork (``track_sweep_parts``): no import may be half done in a child
 
     L = rig.camera("left")
@@ -893,7 +824,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         roi,
         "tracking",
     )
-    timings["tracking"] = time.perf_counter() - t0
+    clock.record("tracking", time.perf_counter() - t0)
     n_sparse = len(sp.points_prior)
     if n_sparse < 20 or len(sp.obs) < 60:
         raise DegenerateCaptureError(
@@ -942,7 +873,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
             cov,
             sweep.timestamps_s,
         )
-        timings["bundle_adjustment"] = time.perf_counter() - t0
+        clock.record("bundle_adjustment", time.perf_counter() - t0)
         t0 = time.perf_counter()
         dense = _dense(sweep, images, rig, surface, kept, travel[kept], T_ref, config, roi)
         dobs = dense.obs
@@ -978,14 +909,14 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
             cov,
             sweep.timestamps_s,
         )
-        timings["bundle_adjustment"] = time.perf_counter() - t0
+        clock.record("bundle_adjustment", time.perf_counter() - t0)
         # The placement is a rigid motion: the points' covariances turn with it.
         G = (T_ref[kept[0]] @ invert(res.T_vehicle_left[0]))[:3, :3]
         covd = G @ res.point_cov[off:] @ G.T
         inl_d = res.inlier[len(obs) :]
         rms = dict(res.rms_px)
         rms["dense"] = res.rms_px.get("points")
-    timings["dense"] = dense_timing
+    clock.record("dense", dense_timing)
 
     # Dense points: enough inlier views, a sane covariance, inside the ROI.
     t0 = time.perf_counter()
@@ -1009,7 +940,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         )
     grid = Grid.covering(roi[0], roi[1], roi[2], roi[3], config.cell_m)
     dem = grid_points(pts, szk, grid)
-    timings["dem"] = time.perf_counter() - t0
+    clock.record("dem", time.perf_counter() - t0)
     valid_cells = np.isfinite(dem.elevation)
     area = float(valid_cells.sum() * config.cell_m**2)
     # Frames not used (not chosen, blurred, collapsed): interpolated (by ``_place``).
@@ -1036,14 +967,9 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         "patch_tracks": int(sp.attempts + dense.attempts),
         "config": to_jsonable(asdict(config)),
     }
-    t0 = time.perf_counter()
-    with atomic_dir(out_dir, force=force) as tmp:
-        source = np.full(len(sweep), "interpolated", object)
-        source[kept] = "refined"
-        _write_outputs(tmp, pts, szk, dem, T_out, source.tolist())
-        timings["write"] = time.perf_counter() - t0
-        wall = _write_summary(tmp, summary, timings, wall0, cpu0, area)
-    summary["output"] = str(out_dir)
+    source = np.full(len(sweep), "interpolated", object)
+    source[kept] = "refined"
+    wall = write_survey(out_dir, SurveyOutputs(pts, szk, dem, T_out, source.tolist(), summary), clock, force)
     log.info(
         "survey: %d points, %.1f m2 in %.1f s (%.3f s/m2)",
         len(pts),
@@ -1083,23 +1009,6 @@ def _dense(sweep, images, rig, surface, kept, travel_deg, T, config, roi) -> Tra
         roi,
         "dense tracking",
     )
-
-
-def _prefetch(*modules: str) -> threading.Thread:
-    """Import ``modules`` in a background thread, so that the stages that need them find them imported.
-
-    A failure is left to that stage, whose own import raises it where it belongs. Returns the thread."""
-
-    def go() -> None:
-        for module in modules:
-            try:
-                importlib.import_module(module)
-            except Exception:  # noqa: BLE001  (re-raised by the stage's own import)
-                pass
-
-    t = threading.Thread(target=go, daemon=True, name=f"import {', '.join(modules)}")
-    t.start()
-    return t
 
 
 def _on_used_frames(problem: BAProblem, used: np.ndarray) -> BAProblem:
@@ -1152,7 +1061,7 @@ def _place(
 # Baseline: single-view stereo (Table II's second row)
 
 
-def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0, cpu0) -> SurveyResult:
+def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, clock) -> SurveyResult:
     """One stereo pair, rectified (:func:`camera.stereo_rectify`), matched densely (StereoSGBM), no sweep and no BA.
 
     The pair is placed by its joint readings alone, so its absolute error includes the full swing
@@ -1187,8 +1096,8 @@ def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wa
         mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
     )
     disp = sgbm.compute(rl, rr).astype(np.float32) / 16.0
-    timings["tracking"] = time.perf_counter() - t0
-    timings["bundle_adjustment"] = 0.0
+    clock.record("tracking", time.perf_counter() - t0)
+    clock.record("bundle_adjustment", 0.0)
     t0 = time.perf_counter()
     xyz = cv2.reprojectImageTo3D(disp, Q)
     ok = (disp > 0.5) & np.all(np.isfinite(xyz), axis=2)
@@ -1200,7 +1109,7 @@ def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wa
     sz = p_rect[:, 2] ** 2 / (f * B) * 0.25
     keep = (pts[:, 0] >= roi[0]) & (pts[:, 0] <= roi[1]) & (pts[:, 1] >= roi[2]) & (pts[:, 1] <= roi[3])
     pts, sz = pts[keep], sz[keep]
-    timings["dense"] = time.perf_counter() - t0
+    clock.record("dense", time.perf_counter() - t0)
     if len(pts) < 10:
         raise DegenerateCaptureError(
             f"{sweep.left[k]}: stereo matching found only {len(pts)} points in the ROI"
@@ -1208,7 +1117,7 @@ def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wa
     t0 = time.perf_counter()
     grid = Grid.covering(roi[0], roi[1], roi[2], roi[3], config.cell_m)
     dem = grid_points(pts, sz, grid)
-    timings["dem"] = time.perf_counter() - t0
+    clock.record("dem", time.perf_counter() - t0)
     area = float(np.isfinite(dem.elevation).sum() * config.cell_m**2)
     summary = {
         "method": "single-view",
@@ -1228,11 +1137,6 @@ def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wa
         "config": to_jsonable(asdict(config)),
     }
     T_out = T_kin.copy()
-    t0 = time.perf_counter()
-    with atomic_dir(out_dir, force=force) as tmp:
-        source = np.full(len(sweep), "readings", object)
-        _write_outputs(tmp, pts, sz, dem, T_out, source.tolist())
-        timings["write"] = time.perf_counter() - t0
-        _write_summary(tmp, summary, timings, wall0, cpu0, area)
-    summary["output"] = str(out_dir)
+    source = np.full(len(sweep), "readings", object)
+    write_survey(out_dir, SurveyOutputs(pts, sz, dem, T_out, source.tolist(), summary), clock, force)
     return SurveyResult(out_dir, T_out, pts, dem, summary)
