@@ -34,7 +34,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..camera import stereo_rectify
 from ..errors import DegenerateCaptureError, InspectError, ParameterError
 from ..geometry import invert, mean_rotation
 from ..io.dem import Dem, Grid, read_dem
@@ -48,8 +47,10 @@ from .clock import SurveyClock
 from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
 from .frames import select_frames, swing_travel_deg
 from .gridding import grid_points
+from .inputs import survey_inputs
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
 from .poses import align_chain, interpolate_poses, kinematic_poses, pose_from_pnp, se3_power
+from .single_view import run_single_view
 from .sweep import Images, Sweep, load_sweep
 from .types import BAProblem, Observations
 
@@ -69,15 +70,6 @@ log = logging.getLogger(__name__)
 
 # --------------------------------------------------------------------------------------------
 # Inputs
-
-
-def _roi(config: SurveyConfig, site: Site, prior: Dem) -> tuple[float, float, float, float]:
-    if config.roi is not None:
-        return tuple(float(v) for v in config.roi)
-    if site.roi_vehicle_m is not None:
-        return site.roi_vehicle_m
-    g = prior.grid
-    return (g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m)
 
 
 # --------------------------------------------------------------------------------------------
@@ -775,15 +767,17 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         raise ParameterError(f"output folder exists: {out_dir} (pass --force to replace it)")
     site = site if isinstance(site, Site) else load_site(site)
     prior_dem = prior if isinstance(prior, Dem) else read_dem(prior)
-    t0 = time.perf_counter()
-    sweep = load_sweep(site, rig)
-    surface = tk.PriorSurface(prior_dem)
-    roi = _roi(config, site, prior_dem)
-    T_kin = kinematic_poses(rig, sweep.readings_deg)
-    cov = ba.pose_prior_covariance(rig, sweep.readings_deg)
-    clock.record("poses", time.perf_counter() - t0)
+    with clock.stage("poses"):
+        inputs = survey_inputs(site, rig, prior_dem, config)
     if config.method == "single-view":
-        return _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, clock)
+        return run_single_view(inputs, out_dir, force, clock)
+    sweep, surface, roi, T_kin, cov = (
+        inputs.sweep,
+        inputs.surface,
+        inputs.roi,
+        inputs.T_vehicle_left,
+        inputs.pose_cov,
+    )
 
     # The frames used, decoded once; blurred ones dropped.
     t0 = time.perf_counter()
@@ -1059,84 +1053,3 @@ def _place(
 
 # --------------------------------------------------------------------------------------------
 # Baseline: single-view stereo (Table II's second row)
-
-
-def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, clock) -> SurveyResult:
-    """One stereo pair, rectified (:func:`camera.stereo_rectify`), matched densely (StereoSGBM), no sweep and no BA.
-
-    The pair is placed by its joint readings alone, so its absolute error includes the full swing
-    encoder error of that one frame.
-    """
-    t0 = time.perf_counter()
-    k = config.single_view_frame if config.single_view_frame is not None else len(sweep) // 2
-    if not 0 <= k < len(sweep):
-        raise ParameterError(f"single-view frame {k} is not in 0..{len(sweep) - 1}")
-    img_l, img_r = sweep.pair(k)
-    T_rl = rig.T("T_right_left")
-    rect = stereo_rectify(rig.camera("left"), rig.camera("right"), T_rl)
-    R1, P1, Q = rect.R1, rect.P1, rect.Q
-    m1, m2 = rect.maps()
-    rl = cv2.remap(img_l, m1[0], m1[1], cv2.INTER_LINEAR)
-    rr = cv2.remap(img_r, m2[0], m2[1], cv2.INTER_LINEAR)
-    f = float(P1[0, 0])
-    B = float(np.linalg.norm(T_rl[:3, 3]))
-    # Disparities for ranges down to 2 m, in SGBM's multiples of 16.
-    n_disp = int(16 * np.ceil(f * B / 2.0 / 16))
-    block = 5
-    sgbm = cv2.StereoSGBM_create(
-        minDisparity=0,
-        numDisparities=n_disp,
-        blockSize=block,
-        P1=8 * block * block,
-        P2=32 * block * block,
-        disp12MaxDiff=1,
-        uniquenessRatio=10,
-        speckleWindowSize=100,
-        speckleRange=2,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
-    )
-    disp = sgbm.compute(rl, rr).astype(np.float32) / 16.0
-    clock.record("tracking", time.perf_counter() - t0)
-    clock.record("bundle_adjustment", 0.0)
-    t0 = time.perf_counter()
-    xyz = cv2.reprojectImageTo3D(disp, Q)
-    ok = (disp > 0.5) & np.all(np.isfinite(xyz), axis=2)
-    p_rect = xyz[ok].astype(np.float64)
-    p_left = p_rect @ R1  # R1 rotates the left camera into the rectified frame: p_rect = R1 p_left
-    T = T_kin[k]
-    pts = p_left @ T[:3, :3].T + T[:3, 3]
-    # Depth from disparity: sigma_z ~ Z^2 / (f B) * sigma_d, with sigma_d = 0.25 px for SGBM's subpixel fit.
-    sz = p_rect[:, 2] ** 2 / (f * B) * 0.25
-    keep = (pts[:, 0] >= roi[0]) & (pts[:, 0] <= roi[1]) & (pts[:, 1] >= roi[2]) & (pts[:, 1] <= roi[3])
-    pts, sz = pts[keep], sz[keep]
-    clock.record("dense", time.perf_counter() - t0)
-    if len(pts) < 10:
-        raise DegenerateCaptureError(
-            f"{sweep.left[k]}: stereo matching found only {len(pts)} points in the ROI"
-        )
-    t0 = time.perf_counter()
-    grid = Grid.covering(roi[0], roi[1], roi[2], roi[3], config.cell_m)
-    dem = grid_points(pts, sz, grid)
-    clock.record("dem", time.perf_counter() - t0)
-    area = float(np.isfinite(dem.elevation).sum() * config.cell_m**2)
-    summary = {
-        "method": "single-view",
-        "ba": None,
-        "frame": int(k),
-        "frames": len(sweep),
-        "frames_used": 1,
-        "blurred_frames": [],
-        "features": 0,
-        "tracks": 0,
-        "points": int(len(pts)),
-        "residual_rms_px": {},
-        "area_m2": area,
-        "cells": int(np.isfinite(dem.elevation).sum()),
-        "cell_m": config.cell_m,
-        "roi": list(roi),
-        "config": to_jsonable(asdict(config)),
-    }
-    T_out = T_kin.copy()
-    source = np.full(len(sweep), "readings", object)
-    write_survey(out_dir, SurveyOutputs(pts, sz, dem, T_out, source.tolist(), summary), clock, force)
-    return SurveyResult(out_dir, T_out, pts, dem, summary)
