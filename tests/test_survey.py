@@ -20,6 +20,7 @@ from inspect_cli.rig import load_rig
 from inspect_cli.survey import evaluate as ev
 from inspect_cli.survey import run as sr
 from inspect_cli.survey.gridding import grid_points
+from inspect_cli.survey.planning import assign_cells, dense_plan, pose_plan
 
 FAST = sr.SurveyConfig()
 """Tiny-site settings: the defaults (one dense patch per 5 cm cell keeps the tests to seconds)."""
@@ -159,13 +160,13 @@ def test_plan_by_travel_windows_and_coarse_steps():
     coarse step a dense keyframe whose nearest frame is itself still gets its neighbours."""
     t = np.r_[0.0, 1.6, 6.2, 12.3, 18.1, 24.4, 30.2, 34.7, 36.3]  # end guards at 1.6 and 34.7
     kept = np.arange(len(t)) * 3
-    refs, tg = sr._plan(kept, t, 6.0, None, 12.0)
+    refs, tg = pose_plan(kept, t, 6.0, 12.0)
     assert tg[int(kept[2])] == [int(kept[3]), int(kept[4])]  # 12.3 and 18.1 from 6.2: two frames
     assert all(len(v) >= 1 for r, v in tg.items() if r != kept[-1])
-    refs, tg = sr._plan(kept, t, 8.0, (-8.0, -4.0, 4.0, 8.0), None)
+    refs, tg = dense_plan(kept, t, 8.0, (-8.0, -4.0, 4.0, 8.0))
     assert all(tg[int(r)] for r in refs)
     t20 = np.arange(0.0, 61.0, 20.0)
-    refs, tg = sr._plan(np.arange(4), t20, 8.0, (-8.0, -4.0, 4.0, 8.0), None)
+    refs, tg = dense_plan(np.arange(4), t20, 8.0, (-8.0, -4.0, 4.0, 8.0))
     assert tg[1] == [0, 2] and tg[2] == [1, 3]
 
 
@@ -287,12 +288,12 @@ def test_merge_tracks_moves_the_later_chain_onto_the_earlier():
 
 
 def _pose_keyframes(site):
-    """The pose step's keyframes of the default survey of ``site`` (``_plan`` on the frames it uses)."""
+    """The pose step's keyframes of the default survey of ``site`` (``pose_plan`` on the frames it uses)."""
     rig = load_rig(site / "truth" / "rig.yaml")
     sweep = sr.load_sweep(sr.load_site(site), rig)
     travel = sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
     _, kept, _, _ = sr.select_frames(sweep, 0, FAST)
-    refs, _ = sr._plan(kept, travel[kept], FAST.keyframe_deg, None, FAST.window_deg)
+    refs, _ = pose_plan(kept, travel[kept], FAST.keyframe_deg, FAST.window_deg)
     return refs
 
 
@@ -388,7 +389,7 @@ def test_assign_cells_gives_each_cell_its_most_central_keyframes():
     roi = (-1.5, 1.5, 0.0, 0.1)
     cx = np.arange(-1.45, 1.5, 0.1)
     for per_cell in (1, 2):
-        uv = sr.assign_cells(cam, T, surface, roi, 0.1, per_cell, 5.0)
+        uv = assign_cells(cam, T, surface, roi, 0.1, per_cell, 5.0)
         for k, u in enumerate(uv):
             o, d = sr.tk.rays_vehicle(cam, T[k], u)
             P = o - d * (o[:, 2:3] / d[:, 2:3])

@@ -49,6 +49,7 @@ from .frames import select_frames, swing_travel_deg
 from .gridding import grid_points
 from .inputs import survey_inputs
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
+from .planning import DenseFeatures, FastFeatures, assign_cells, dense_plan, klt_for, pose_plan
 from .poses import align_chain, interpolate_poses, kinematic_poses, pose_from_pnp, se3_power
 from .single_view import run_single_view
 from .sweep import Images, Sweep, load_sweep
@@ -561,146 +562,6 @@ def _merge_tracks(parts: list[tuple[Tracks, np.ndarray]], T_init: np.ndarray, on
     )
 
 
-def _plan(
-    kept: np.ndarray,
-    travel_deg: np.ndarray,
-    key_deg: float,
-    view_deg: tuple[float, ...] | None,
-    window_deg: float | None,
-):
-    """Keyframes among the kept frames and each one's target frames, by swing travel.
-
-    ``travel_deg`` is each kept frame's swing travel: the used frames need not be evenly spaced (a
-    blurred frame's replacement, the frames near the sweep's ends). A keyframe is the first frame at
-    least ``key_deg`` (less half a frame step) past the last. Pose step (``window_deg``): every frame
-    within the window after the keyframe, at least the next. Dense step (``view_deg``): the frame
-    nearest each angle, and the sweep's first and last frames as keyframes, with their neighbours.
-    """
-    t = np.asarray(travel_deg, float)
-    n = len(kept)
-    half = 0.5 * (float(np.median(np.diff(t))) if n > 1 else 0.0)
-    ref_i = [0]
-    for i in range(1, n):
-        if t[i] - t[ref_i[-1]] >= key_deg - half:
-            ref_i.append(i)
-    if view_deg is not None and ref_i[-1] != n - 1:
-        # The dense step also starts from the last frame: the ground beyond the last regular
-        # keyframe's view is seen only at the end of the sweep.
-        ref_i.append(n - 1)
-    targets: dict[int, list[int]] = {}
-    for i in ref_i:
-        if view_deg is not None:
-            tg = set()
-            for a in view_deg:
-                j = int(np.argmin(np.abs(t - (t[i] + a))))
-                # at a coarse frame step the keyframe itself can be the nearest: take the next one that way
-                tg.add(j if j != i else i + int(np.sign(a)))
-            if i in (ref_i[0], ref_i[-1]):
-                # The ground at the outer edge of the sweep's first and last images leaves the view
-                # within a few degrees: the neighbouring used frames give it its third view.
-                tg |= {i - 1, i + 1}
-            tg = sorted(j for j in tg if 0 <= j < n and j != i)
-        else:
-            # half a step of slack: each used frame sits at or just past its mark, so the frame two
-            # marks on is a little more than two steps away
-            w = np.flatnonzero((t > t[i]) & (t <= t[i] + window_deg + half))
-            tg = list(w) if w.size else ([i + 1] if i + 1 < n else [])
-        targets[int(kept[i])] = [int(kept[j]) for j in tg]
-    return kept[np.array(ref_i)], targets
-
-
-def klt_for(klt: tk.KltConfig, cam, track_width_px: int) -> tk.KltConfig:
-    """The KLT config with its finest level chosen for this camera's resolution (see ``track_width_px``)."""
-    from dataclasses import replace
-
-    f = max(0, int(round(np.log2(max(cam.width, 1) / max(track_width_px, 1)))))
-    return replace(klt, finest_level=f, levels=klt.levels + f)
-
-
-def _fast_fn(config: SurveyConfig, cam):
-    klt = klt_for(config.klt, cam, config.track_width_px)
-    f = klt.finest_level
-    border = klt.half_px + 4
-
-    def fn(j, img, T):
-        # ``img`` is at the tracking resolution (level f): at full resolution FAST would fire on sensor noise.
-        uv, _ = tk.detect_fast(
-            img, config.features_per_image, threshold=config.fast_threshold, border_px=border
-        )
-        return (uv + 0.5) * 2**f - 0.5
-
-    return fn
-
-
-def _dense_fn(config: SurveyConfig, cam, cells: dict[int, np.ndarray]):
-    """Patch centres of each dense keyframe: its cells' centres (``cells[j]``, pixels, already at least a
-    patch and its margin inside the image: ``assign_cells``), where textured."""
-    klt = klt_for(config.dense_klt, cam, config.track_width_px)
-    scale = 2**klt.finest_level
-
-    def fn(j, img, T):
-        uv = cells.get(int(j), np.zeros((0, 2)))
-        if not len(uv):
-            return uv
-        # Texture measured over one patch at the tracking level.
-        gi = np.round((uv + 0.5) / scale - 0.5).astype(int)
-        eig = cv2.cornerMinEigenVal(img.astype(np.float32), (2 * klt.half_px + 1) | 1, 3)
-        e = eig[gi[:, 1], gi[:, 0]]
-        return uv[e >= config.dense_min_eig_ratio * np.median(e)]
-
-    return fn
-
-
-def assign_cells(
-    cam,
-    T_keys: np.ndarray,
-    surface: tk.PriorSurface,
-    roi: tuple[float, float, float, float],
-    cell_m: float,
-    per_cell: int,
-    margin_px: float,
-) -> list[np.ndarray]:
-    """Which keyframes measure which DEM cells: each cell's centre goes to the ``per_cell`` keyframes
-    that see it closest to their image centre (smallest ``max(|du| / W, |dv| / H)``, ``du, dv`` its
-    offset from the centre), among those that see it at least ``margin_px`` inside the image.
-
-    Planning the dense patches on the ground instead of on a pixel grid gives every cell the same
-    number of patches, whether the ground is near (many pixels per cell) or far (few), and no cell is
-    measured again by every keyframe whose image happens to contain it.
-
-    Returns
-    -------
-    For each keyframe, the (n, 2) pixel positions of its cells' centres (on the prior surface).
-    """
-    grid = Grid.covering(roi[0], roi[1], roi[2], roi[3], cell_m)
-    X, Y = grid.centers()
-    Z = surface.height(X.ravel(), Y.ravel())
-    ok = np.isfinite(Z)
-    P = np.c_[X.ravel()[ok], Y.ravel()[ok], Z[ok]]
-    K = len(T_keys)
-    uv = np.zeros((K, len(P), 2))
-    score = np.full((K, len(P)), np.inf)
-    for k in range(K):
-        uv[k], front = tk.project_vehicle(cam, T_keys[k], P)
-        inside = (
-            front
-            & (uv[k, :, 0] >= margin_px)
-            & (uv[k, :, 0] < cam.width - margin_px)
-            & (uv[k, :, 1] >= margin_px)
-            & (uv[k, :, 1] < cam.height - margin_px)
-        )
-        d = np.maximum(
-            np.abs(uv[k, :, 0] - cam.width / 2) / cam.width, np.abs(uv[k, :, 1] - cam.height / 2) / cam.height
-        )
-        score[k, inside] = d[inside]
-    best = np.argsort(score, axis=0)[: max(1, per_cell)]
-    out = []
-    for k in range(K):
-        m = np.any(best == k, axis=0) & np.isfinite(score[k])
-        out.append(uv[k, m])
-    return out
-
-
 # --------------------------------------------------------------------------------------------
 # Gridding and outputs
 
@@ -802,7 +663,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     L = rig.camera("left")
     # Sparse tracks for the pose step.
     t0 = time.perf_counter()
-    refs, targets = _plan(kept, travel[kept], config.keyframe_deg, None, config.window_deg)
+    refs, targets = pose_plan(kept, travel[kept], config.keyframe_deg, config.window_deg)
     sp = track_sweep_parts(
         sweep,
         images,
@@ -811,7 +672,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         kept,
         refs,
         targets,
-        _fast_fn(config, L),
+        FastFeatures.for_survey(config, L),
         T_kin,
         config,
         True,
@@ -975,7 +836,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
 
 
 def _dense(sweep, images, rig, surface, kept, travel_deg, T, config, roi) -> Tracks:
-    refs, targets = _plan(kept, travel_deg, config.dense_keyframe_deg, config.dense_view_deg, None)
+    refs, targets = dense_plan(kept, travel_deg, config.dense_keyframe_deg, config.dense_view_deg)
     L = rig.camera("left")
     klt = klt_for(config.dense_klt, L, config.track_width_px)
     uv = assign_cells(
@@ -996,7 +857,7 @@ def _dense(sweep, images, rig, surface, kept, travel_deg, T, config, roi) -> Tra
         kept,
         refs,
         targets,
-        _dense_fn(config, L, cells),
+        DenseFeatures.for_survey(config, L, cells),
         T,
         config,
         False,
