@@ -18,9 +18,12 @@ from inspect_cli.geometry import pose_error
 from inspect_cli.io.dem import Dem, Grid, read_dem, write_dem
 from inspect_cli.rig import load_rig
 from inspect_cli.survey import evaluate as ev
+from inspect_cli.survey import klt as tk
 from inspect_cli.survey import run as sr
 from inspect_cli.survey.gridding import grid_points
+from inspect_cli.survey.parallel import can_fork, forked, merge_tracks
 from inspect_cli.survey.planning import assign_cells, dense_plan, pose_plan
+from inspect_cli.survey.tracker import Tracks
 
 FAST = sr.SurveyConfig()
 """Tiny-site settings: the defaults (one dense patch per 5 cm cell keeps the tests to seconds)."""
@@ -215,8 +218,6 @@ def test_prior_surface_fills_holes_and_extends_its_edges():
     surface keeps the edge cells' heights for two cells (slopes for one) and is NaN further out."""
     from scipy.ndimage import distance_transform_edt
 
-    from inspect_cli.survey import klt as tk
-
     rng = np.random.default_rng(1)
     z = rng.normal(size=(40, 30))
     bad = rng.random(z.shape) < 0.3
@@ -275,11 +276,11 @@ def test_merge_tracks_moves_the_later_chain_onto_the_earlier():
         )
         succ = np.full(F, np.nan)
         succ[frames] = 0.9
-        return sr.Tracks(o, np.zeros((n_pts, 3)), np.full(n_pts, frames[0]), T, n_pts, succ)
+        return Tracks(o, np.zeros((n_pts, 3)), np.full(n_pts, frames[0]), T, n_pts, succ)
 
     a = tracks(np.arange(0, 6), T_true, 3)
     b = tracks(np.arange(4, 10), off @ T_true, 5)  # a whole chain 2 deg off: its start had only readings
-    m = sr._merge_tracks([(a, np.arange(0, 6)), (b, np.arange(4, 10))], np.tile(np.eye(4), (F, 1, 1)), True)
+    m = merge_tracks([(a, np.arange(0, 6)), (b, np.arange(4, 10))], np.tile(np.eye(4), (F, 1, 1)), True)
     rot, tr = pose_error(m.T_track, T_true)
     assert rot.max() < 1e-5 and tr.max() < 1e-9  # (1e-5 deg: arccos resolution in pose_error)
     assert m.obs.point.tolist() == [0, 1, 2, 3, 4, 5, 6, 7]
@@ -323,7 +324,7 @@ def test_runs_in_processes_equal_runs_in_threads(tiny_site, tiny_prior, tiny_sur
     """The later run of keyframes in a forked process (the default) or in a thread: the same numbers."""
     from dataclasses import replace
 
-    if not sr._can_fork():
+    if not can_fork():
         pytest.skip("this platform does not fork")
     assert FAST.processes and FAST.threads == 2
     refs = _pose_keyframes(tiny_site)
@@ -341,22 +342,22 @@ def test_runs_in_processes_equal_runs_in_threads(tiny_site, tiny_prior, tiny_sur
 
 
 def test_forked_worker_returns_values_and_raises_errors():
-    if not sr._can_fork():
+    if not can_fork():
         pytest.skip("this platform does not fork")
     big = np.arange(10**6, dtype=np.float64)
-    assert np.array_equal(sr._forked(lambda: big * 2)(), big * 2)  # inherited, computed, sent back
+    assert np.array_equal(forked(lambda: big * 2)(), big * 2)  # inherited, computed, sent back
 
     def fails():
         raise DegenerateCaptureError("frames.csv: nothing to track")
 
     with pytest.raises(DegenerateCaptureError, match="nothing to track"):
-        sr._forked(fails)()
+        forked(fails)()
 
     def dies():
         os._exit(3)
 
     with pytest.raises(InspectError, match="exit code 3"):
-        sr._forked(dies)()
+        forked(dies)()
 
     from inspect_cli.survey.clock import cpu_s
 
@@ -368,7 +369,7 @@ def test_forked_worker_returns_values_and_raises_errors():
             pass
 
     c0 = cpu_s()
-    sr._forked(spin)()
+    forked(spin)()
     assert cpu_s() - c0 >= 0.25  # survey.json's cpu_s counts the workers' CPU too
 
 
@@ -380,7 +381,7 @@ def test_assign_cells_gives_each_cell_its_most_central_keyframes():
 
     cam = Camera("left", (300.0, 300.0, 160.0, 90.0), (320, 180))
     g = Grid(-3.0, -3.0, 0.1, 60, 60)
-    surface = sr.tk.PriorSurface(Dem(g, {"elevation": np.zeros(g.shape)}))
+    surface = tk.PriorSurface(Dem(g, {"elevation": np.zeros(g.shape)}))
     xk = np.array([-0.6, 0.0, 0.6])
     T = np.stack(
         [look_at(np.array([x, 0.0, 3.0]), np.array([x, 0.0, 0.0]), np.array([0, 1.0, 0])) for x in xk]
@@ -391,7 +392,7 @@ def test_assign_cells_gives_each_cell_its_most_central_keyframes():
     for per_cell in (1, 2):
         uv = assign_cells(cam, T, surface, roi, 0.1, per_cell, 5.0)
         for k, u in enumerate(uv):
-            o, d = sr.tk.rays_vehicle(cam, T[k], u)
+            o, d = tk.rays_vehicle(cam, T[k], u)
             P = o - d * (o[:, 2:3] / d[:, 2:3])
             assert np.allclose(P[:, 1], 0.05, atol=1e-9)
             owners = np.argsort(np.abs(cx[:, None] - xk[None, :]), axis=1)[:, :per_cell]

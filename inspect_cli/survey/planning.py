@@ -16,6 +16,48 @@ from ..camera import Camera
 from ..io.dem import Grid
 from .config import SurveyConfig
 from .klt import KltConfig, PriorSurface, detect_fast, project_vehicle
+from .tracker import TrackingPass
+
+
+def pose_pass(
+    kept: np.ndarray, travel_deg: np.ndarray, T_readings: np.ndarray, config: SurveyConfig, cam: Camera
+) -> TrackingPass:
+    """The pose step's pass over the ``kept`` frames (``travel_deg`` their swing travel): FAST corners
+    of keyframes every ``keyframe_deg``, tracked into the frames ``window_deg`` after, each frame's
+    pose corrected on-line from ``T_readings`` (F, 4, 4)."""
+    refs, targets = pose_plan(kept, travel_deg, config.keyframe_deg, config.window_deg)
+    klt = klt_for(config.klt, cam, config.track_width_px)
+    return TrackingPass(
+        kept, refs, targets, FastFeatures.for_survey(config, cam), T_readings, klt, True, "tracking"
+    )
+
+
+def dense_pass(
+    kept: np.ndarray,
+    travel_deg: np.ndarray,
+    T: np.ndarray,
+    surface: PriorSurface,
+    roi: tuple[float, float, float, float],
+    config: SurveyConfig,
+    cam: Camera,
+) -> TrackingPass:
+    """The dense step's pass over the ``kept`` frames (``travel_deg`` their swing travel): every DEM
+    cell of ``roi`` from its most central keyframe(s) (``assign_cells``, at the ``surface``'s height),
+    tracked into the frames at ``dense_view_deg``, predicted with the poses ``T`` (F, 4, 4)."""
+    refs, targets = dense_plan(kept, travel_deg, config.dense_keyframe_deg, config.dense_view_deg)
+    klt = klt_for(config.dense_klt, cam, config.track_width_px)
+    uv = assign_cells(
+        cam,
+        T[refs],
+        surface,
+        roi,
+        config.cell_m,
+        config.dense_patches_per_cell,
+        (klt.half_px + 4) * 2**klt.finest_level,
+    )
+    cells = {int(r): u for r, u in zip(refs, uv, strict=True)}
+    features = DenseFeatures.for_survey(config, cam, cells)
+    return TrackingPass(kept, refs, targets, features, T, klt, False, "dense tracking")
 
 
 def klt_for(klt: KltConfig, cam: Camera, track_width_px: int) -> KltConfig:

@@ -26,33 +26,31 @@ from __future__ import annotations
 
 import logging
 import time
-import warnings
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ..errors import DegenerateCaptureError, InspectError, ParameterError
-from ..geometry import invert, mean_rotation
+from ..errors import DegenerateCaptureError, ParameterError
+from ..geometry import invert
 from ..io.dem import Dem, Grid, read_dem
 from ..jsonutil import to_jsonable
-from ..progress import track as progress
 from ..rig import Rig
 from ..site import Site, load_site
 from . import ba
-from . import klt as tk
 from .clock import SurveyClock
 from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
 from .frames import select_frames, swing_travel_deg
 from .gridding import grid_points
 from .inputs import survey_inputs
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
-from .planning import DenseFeatures, FastFeatures, assign_cells, dense_plan, klt_for, pose_plan
-from .poses import align_chain, interpolate_poses, kinematic_poses, pose_from_pnp, se3_power
+from .parallel import track_sweep_parts
+from .planning import dense_pass, klt_for, pose_pass
+from .poses import align_chain, interpolate_poses, kinematic_poses
 from .single_view import run_single_view
-from .sweep import Images, Sweep, load_sweep
+from .sweep import load_sweep
+from .tracker import TrackingInputs, Tracks
 from .types import BAProblem, Observations
 
 # What the CLI, the pipeline and the benchmarks import from here; each lives in its own module.
@@ -75,491 +73,6 @@ log = logging.getLogger(__name__)
 
 # --------------------------------------------------------------------------------------------
 # Tracking over the sweep
-
-
-@dataclass
-class _Ref:
-    frame: int
-    pyr: list
-    uv: np.ndarray
-    X: np.ndarray
-    tmpl: list
-    ids: np.ndarray
-    targets: set
-    last_uv: np.ndarray
-    last_ok: np.ndarray
-    tangent: tk.TangentPoints
-    X_stereo: np.ndarray | None = None
-
-
-@dataclass
-class _Obs:
-    point: list = field(default_factory=list)
-    frame: list = field(default_factory=list)
-    camera: list = field(default_factory=list)
-    uv: list = field(default_factory=list)
-    sigma: list = field(default_factory=list)
-
-    def add(self, ids, frame, cam, uv, sigma) -> None:
-        self.point.append(np.asarray(ids, np.int64))
-        self.frame.append(np.full(len(ids), frame, np.int64))
-        self.camera.append(np.full(len(ids), cam, np.int8))
-        self.uv.append(np.asarray(uv, float).reshape(-1, 2))
-        self.sigma.append(np.asarray(sigma, float))
-
-    def build(self) -> Observations:
-        if not self.point:
-            return Observations(
-                np.zeros(0, np.int64),
-                np.zeros(0, np.int64),
-                np.zeros(0, np.int8),
-                np.zeros((0, 2)),
-                np.zeros(0),
-            )
-        return Observations(
-            np.concatenate(self.point),
-            np.concatenate(self.frame),
-            np.concatenate(self.camera),
-            np.concatenate(self.uv),
-            np.concatenate(self.sigma),
-        )
-
-
-@dataclass(frozen=True)
-class Tracks:
-    obs: Observations
-    points_prior: np.ndarray
-    """(P, 3) each point's prior intersection (vehicle frame)."""
-    ref_frame: np.ndarray
-    """(P,) keyframe each point was detected in."""
-    T_track: np.ndarray
-    """(F, 4, 4) poses used for prediction (on-line corrected or given)."""
-    attempts: int
-    """Patch tracks attempted (forward), for the rate figures."""
-    frame_success: np.ndarray
-    """(F,) fraction of predicted patches tracked, NaN where not a target."""
-
-
-def track_sweep(
-    sweep: Sweep,
-    images: Images,
-    rig: Rig,
-    surface: tk.PriorSurface,
-    kept: np.ndarray,
-    refs: np.ndarray,
-    targets: dict[int, list[int]],
-    feature_fn,
-    T_init: np.ndarray,
-    config: SurveyConfig,
-    online: bool,
-    roi: tuple[float, float, float, float],
-    desc: str | None,
-) -> Tracks:
-    """Track features of keyframes ``refs`` into the left and right images of ``targets[ref]``.
-
-    Every patch is tracked from its keyframe (no chaining, so no drift), its guess predicted from the
-    prior with the current pose of the target frame. With ``online`` the pose of each new frame is
-    first corrected from the previous frame (LK + PnP); otherwise ``T_init`` is used as it is.
-    ``desc``: the progress bar's title (None: no bar).
-    """
-    L, Rc = rig.camera("left"), rig.camera("right")
-    T_rl = rig.T("T_right_left")
-    T_lr = invert(T_rl)
-    klt = klt_for(config.klt if online else config.dense_klt, L, config.track_width_px)
-    # How many frames back a keyframe may look: the buffer of image pyramids held.
-    pos_all = {int(k): i for i, k in enumerate(kept)}
-    max_back = max(
-        [0] + [pos_all[int(r)] - pos_all[t] for r in refs for t in targets.get(int(r), []) if t in pos_all]
-    )
-    margin = (klt.half_px + 3) * 2**klt.finest_level
-    T = T_init.copy()
-    refset = set(int(r) for r in refs)
-    active: dict[int, _Ref] = {}
-    obs = _Obs()
-    prior_pts, ref_frame = [], []
-    n_points = 0
-    attempts = 0
-    succ = np.full(len(sweep), np.nan)
-    prev: tuple[int, np.ndarray] | None = None
-    history: list[int] = []
-    thresh = 2.0 * L.width / 1280 + 1.0
-    kept_list = [int(k) for k in kept]
-    kpos = {k: i for i, k in enumerate(kept_list)}
-    buffer: dict[int, tuple] = {}
-
-    def keep_back(j: int) -> set:
-        i = kpos[j]
-        return set(kept_list[max(0, i - max_back) : i + 1])
-
-    def jobs(ref: _Ref, j: int, pyr_l, pyr_r) -> list[tuple]:
-        """The KLT calls that track ``ref``'s patches into frame ``j``'s left and right images."""
-        out = []
-        for cam_i, (cam, pyr, Tj) in enumerate(((L, pyr_l, T[j]), (Rc, pyr_r, T[j] @ T_lr))):
-            if j == ref.frame and cam_i == 0:
-                continue
-            uv_p, A, ok = tk.predict_tangent(ref.tangent, cam, Tj)
-            ok &= tk.in_image(cam, uv_p, margin)
-            idx = np.flatnonzero(ok)
-            if idx.size == 0:
-                continue
-            # (no copy of the templates when every patch is predicted inside: the common case)
-            full = idx.size == len(ref.uv)
-            tmpl = ref.tmpl if full else [None if t is None else t[idx] for t in ref.tmpl]
-            out.append((ref, j, cam_i, idx, (ref.pyr, pyr, ref.uv[idx], uv_p[idx], A[idx], klt, tmpl)))
-        return out
-
-    def finish(ref: _Ref, j: int, cam_i: int, idx: np.ndarray, res: tk.KltResult) -> int:
-        """Book one KLT call's tracks; returns how many succeeded."""
-        nonlocal attempts
-        r = ref.frame
-        attempts += idx.size
-        good = res.ok
-        sig = np.maximum(res.sigma_px[good], config.sigma_floor_px)
-        obs.add(ref.ids[idx[good]], j, cam_i, res.uv_px[good], sig)
-        if cam_i == 0 and j > r:
-            ref.last_ok[:] = False
-            ref.last_ok[idx[good]] = True
-            ref.last_uv[idx[good]] = res.uv_px[good]
-        if j == r and cam_i == 1:
-            # The keyframe's own measurement, as certain as its stereo match; then its stereo points for PnP.
-            obs.add(ref.ids[idx[good]], j, 0, ref.uv[idx[good]], sig)
-            ng = int(good.sum())
-            o2 = Observations(
-                np.r_[idx[good], idx[good]],
-                np.zeros(2 * ng, np.int64),
-                np.r_[np.zeros(ng, np.int8), np.ones(ng, np.int8)],
-                np.r_[ref.uv[idx[good]], res.uv_px[good]],
-                np.r_[sig, sig],
-            )
-            Xs, valid = ba.triangulate(L, Rc, T[j][None], T_rl, o2, len(ref.uv))
-            Xs[~valid] = np.nan
-            # Stereo points far from the prior are mismatches (or the prior is off there): not for PnP.
-            far = np.linalg.norm(Xs - ref.X, axis=1) > 0.5
-            Xs[far] = np.nan
-            ref.X_stereo = Xs
-            ref.last_ok[:] = False
-            ref.last_ok[idx[good]] = True
-        return int(good.sum())
-
-    lev = images.level
-    s_lev = 2.0**lev
-    # The pool lives only as long as the sweep (and is shut down on an error too).
-    with ThreadPoolExecutor(max_workers=max(1, config.threads)) as pool:
-        for j in progress(kept_list, desc) if desc else kept_list:
-            pyr_l, pyr_r = images.pyramids(j, klt.levels)
-            # 8 bits for LK (the on-line pose) and for the keyframes' features only.
-            img_l = images.u8(j) if online or j in refset else None
-            if online and prev is not None:
-                pj, pimg = prev
-                if len(history) >= 2:
-                    a, b = history[-2], history[-1]
-                    D = T[b] @ invert(T[a])
-                    # Constant velocity in time: the motion a -> b scaled to b -> j (frames may have been dropped).
-                    s = (sweep.timestamps_s[j] - sweep.timestamps_s[b]) / max(
-                        sweep.timestamps_s[b] - sweep.timestamps_s[a], 1e-9
-                    )
-                    T_pred = se3_power(D, s) @ T[b]
-                else:
-                    T_pred = T_init[j] @ invert(T_init[pj]) @ T[pj]
-                Xs, us = [], []
-                for ref in active.values():
-                    if ref.X_stereo is None:
-                        continue
-                    m = ref.last_ok & np.all(np.isfinite(ref.X_stereo), axis=1)
-                    Xs.append(ref.X_stereo[m])
-                    us.append(ref.last_uv[m])
-                if Xs and sum(len(x) for x in Xs) >= 12:
-                    X = np.concatenate(Xs)
-                    u0 = np.concatenate(us).astype(np.float32)
-                    if len(X) > config.pose_seed_points:
-                        # an even spread over the keyframes' points is plenty for a RANSAC seed
-                        pick = np.round(np.linspace(0, len(X) - 1, config.pose_seed_points)).astype(np.int64)
-                        X, u0 = X[pick], u0[pick]
-                    u1, _ = tk.project_vehicle(L, T_pred, X)
-                    # Translation-only LK at the tracking resolution: only a seed for this frame's pose.
-                    lk, st, _ = cv2.calcOpticalFlowPyrLK(
-                        pimg,
-                        img_l,
-                        ((u0 + 0.5) / s_lev - 0.5).reshape(-1, 1, 2),
-                        ((u1 + 0.5) / s_lev - 0.5).astype(np.float32).reshape(-1, 1, 2),
-                        winSize=(21, 21),
-                        maxLevel=max(1, 4 - lev),
-                        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-                        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01),
-                    )
-                    st = st.ravel().astype(bool)
-                    lk = (lk.reshape(-1, 2).astype(np.float64) + 0.5) * s_lev - 0.5
-                    Tn, _n = pose_from_pnp(L, X[st], lk[st], T_pred, thresh)
-                    T[j] = Tn if Tn is not None else T_pred
-                else:
-                    T[j] = T_pred
-            if j in refset:
-                uv = feature_fn(j, img_l, T[j])
-                rays = tk.ref_rays(L, T[j], uv)
-                X, ok = surface.intersect(rays.origin, rays.d[0])
-                ok &= (X[:, 0] >= roi[0]) & (X[:, 0] <= roi[1]) & (X[:, 1] >= roi[2]) & (X[:, 1] <= roi[3])
-                uv, X = uv[ok], X[ok]
-                rays = tk.RefRays(rays.origin[ok], rays.d[:, ok], rays.step_px)
-                if len(uv):
-                    ids = np.arange(n_points, n_points + len(uv))
-                    n_points += len(uv)
-                    prior_pts.append(X)
-                    ref_frame.append(np.full(len(uv), j))
-                    tmpl = tk.templates(pyr_l, uv, klt.half_px, klt.finest_level)
-                    active[j] = _Ref(
-                        j,
-                        pyr_l,
-                        uv,
-                        X,
-                        tmpl,
-                        ids,
-                        set(targets.get(j, [])) | {j},
-                        uv.copy(),
-                        np.ones(len(uv), bool),
-                        tk.tangent_points(surface, rays, X),
-                    )
-            buffer[j] = (pyr_l, pyr_r)
-            for old in [k for k in buffer if k not in keep_back(j)]:
-                del buffer[old]
-            # A new keyframe first meets its own right image, then the buffered frames before it.
-            order = ([j] if j in active else []) + [r for r in active if r != j]
-            work, visited = [], []
-            for r in order:
-                ref = active[r]
-                for t in sorted(ref.targets):
-                    if t <= j and t in buffer:
-                        work += jobs(ref, t, *buffer[t])
-                        visited.append((ref, t))
-            # The KLT calls of this frame are independent: two threads (numpy and cv2.remap release the
-            # GIL); their bookkeeping then runs in the order of the list, as a sequential loop would.
-            tried: dict[tuple[int, int], list[int]] = {}
-            for (ref, t, cam_i, idx, _), res in zip(
-                work, pool.map(lambda w: tk.track_fb(*w[4]), work), strict=True
-            ):
-                n = tried.setdefault((ref.frame, t), [0, 0])
-                n[0] += idx.size
-                n[1] += finish(ref, t, cam_i, idx, res)
-            for (_r, t), (n_try, n_ok) in tried.items():
-                prev_s = succ[t]
-                succ[t] = n_ok / n_try if np.isnan(prev_s) else 0.5 * (prev_s + n_ok / n_try)
-            for ref, t in visited:
-                ref.targets.discard(t)
-            for r in order:
-                ref = active[r]
-                # Targets that are no longer buffered (dropped frames) are given up.
-                ref.targets = {t for t in ref.targets if t > j}
-                if not ref.targets:
-                    del active[r]
-            prev = (j, img_l)
-            history.append(j)
-    P = n_points
-    return (
-        Tracks(
-            obs.build(),
-            np.concatenate(prior_pts) if prior_pts else np.zeros((0, 3)),
-            np.concatenate(ref_frame) if ref_frame else np.zeros(0, np.int64),
-            T,
-            attempts,
-            succ,
-        )
-        if P
-        else Tracks(obs.build(), np.zeros((0, 3)), np.zeros(0, np.int64), T, attempts, succ)
-    )
-
-
-def track_sweep_parts(
-    sweep: Sweep,
-    images: Images,
-    rig: Rig,
-    surface: tk.PriorSurface,
-    kept: np.ndarray,
-    refs: np.ndarray,
-    targets: dict[int, list[int]],
-    feature_fn,
-    T_init: np.ndarray,
-    config: SurveyConfig,
-    online: bool,
-    roi: tuple[float, float, float, float],
-    desc: str,
-) -> Tracks:
-    """``track_sweep`` with the keyframes cut into ``config.threads`` contiguous runs, one per thread.
-
-    Each run tracks its own keyframes over the frames they reach, with its own on-line pose chain:
-    a sweep's tracking is otherwise one sequential chain, each frame's pose waiting for the last.
-    Where two runs meet, the frames between the first keyframe of the later run and the last target
-    of the earlier one are tracked by both (features of both runs, as the single chain would have
-    them), and the later chain is moved rigidly onto the earlier one there (its start has only the
-    joint readings' pose). Merged, the tracks are the single chain's, with point ids renumbered.
-    """
-    parts = max(1, min(int(config.threads), len(refs) // 4))
-    if parts == 1:
-        return track_sweep(
-            sweep, images, rig, surface, kept, refs, targets, feature_fn, T_init, config, online, roi, desc
-        )
-    from dataclasses import replace
-
-    pos = {int(k): i for i, k in enumerate(kept)}
-    # The first run (in this process, which also waits for the others and merges) gets the smaller
-    # share of an odd count: on the standard sweep 6 + 5 keyframes took 0.89 / 0.65 s, 5 + 6 0.66 / 0.71 s.
-    sizes = sorted(len(r) for r in np.array_split(np.asarray(refs), parts))
-    runs = np.split(np.asarray(refs), np.cumsum(sizes)[:-1])
-    sub = replace(config, threads=1)
-
-    def one(i: int) -> tuple[Tracks, np.ndarray]:
-        rr = runs[i]
-        reach = [pos[int(r)] for r in rr] + [pos[t] for r in rr for t in targets.get(int(r), []) if t in pos]
-        ks = kept[min(reach) : max(reach) + 1]
-        # one progress bar (rich shows one live display at a time): the first run's
-        tr = track_sweep(
-            sweep,
-            images,
-            rig,
-            surface,
-            ks,
-            rr,
-            targets,
-            feature_fn,
-            T_init,
-            sub,
-            online,
-            roi,
-            desc if i == 0 else None,
-        )
-        return tr, ks
-
-    if config.processes and _can_fork():
-        # Threads share one GIL, and the KLT's bookkeeping between numpy calls holds it: two runs in
-        # threads reached ~1.2x on 2 cores, in processes ~1.8x (their CPU seconds over the wall time).
-        later = [_forked(lambda i=i: one(i)) for i in range(1, parts)]
-        try:
-            first = one(0)
-            out = [first] + [wait() for wait in later]
-        finally:
-            for wait in later:
-                wait.cancel()
-    else:
-        with ThreadPoolExecutor(max_workers=parts) as pool:
-            out = list(pool.map(one, range(parts)))
-    return _merge_tracks(out, T_init, online)
-
-
-def _can_fork() -> bool:
-    """Whether the later runs can go to forked processes: the platform forks, and this process may
-    have children (a daemonic multiprocessing worker may not; it runs them in threads)."""
-    import multiprocessing as mp
-
-    return "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
-
-
-@dataclass
-class _Child:
-    """A forked child computing one value (``_forked``)."""
-
-    process: object
-    conn: object
-
-    def __call__(self):
-        """Wait for the child and return its value (or raise its exception)."""
-        try:
-            kind, value = self.conn.recv()
-        except EOFError:
-            self.process.join()
-            raise InspectError(
-                f"a survey worker process died (exit code {self.process.exitcode}); "
-                "rerun, or pass --threads 1 to run in one process"
-            ) from None
-        finally:
-            self.conn.close()
-        self.process.join()
-        if kind == "err":
-            raise value
-        return value
-
-    def cancel(self) -> None:
-        if self.process.is_alive():
-            self.process.terminate()
-            self.process.join()
-
-
-def _forked(fn) -> _Child:
-    """Run ``fn()`` in a forked child process, which inherits every array it needs without a copy.
-
-    Its value (or exception) comes back pickled through a pipe; call the returned ``_Child`` to
-    wait for it."""
-    import multiprocessing as mp
-
-    ctx = mp.get_context("fork")
-    recv, send = ctx.Pipe(duplex=False)
-
-    def child() -> None:
-        recv.close()
-        try:
-            out = ("ok", fn())
-        except BaseException as e:  # noqa: BLE001  (handed to the parent, which raises it)
-            out = ("err", e)
-        try:
-            send.send(out)
-        except Exception as e:  # noqa: BLE001  (an exception that does not pickle)
-            send.send(("err", InspectError(f"survey worker: {type(out[1]).__name__}: {out[1]} ({e})")))
-        send.close()
-
-    with warnings.catch_warnings():
-        # Python 3.12+ warns about fork in a threaded process; nothing here holds a lock across it
-        # (the decoding pool is shut down and the prefetching import has been joined).
-        warnings.simplefilter("ignore", DeprecationWarning)
-        proc = ctx.Process(target=child, daemon=True, name="survey run")
-        proc.start()
-    send.close()
-    return _Child(proc, recv)
-
-
-def _merge_tracks(parts: list[tuple[Tracks, np.ndarray]], T_init: np.ndarray, online: bool) -> Tracks:
-    """One ``Tracks`` from those of consecutive runs of keyframes (``track_sweep_parts``)."""
-    T = T_init.copy()
-    done = np.zeros(len(T_init), bool)
-    obs: list[Observations] = []
-    offsets: list[int] = []
-    prior, ref_frame = [], []
-    off = 0
-    succ = np.full((len(parts), len(T_init)), np.nan)
-    for i, (tr, ks) in enumerate(parts):
-        Tp = tr.T_track
-        shared = ks[done[ks]]
-        pts = tr.points_prior
-        if online and shared.size:
-            # the later chain onto the earlier one, on the frames both tracked (mean rigid motion);
-            # its prior points (cast with its chain's poses) move with it
-            D = T[shared] @ invert(Tp[shared])
-            M = np.eye(4)
-            M[:3, :3] = mean_rotation(D[:, :3, :3])
-            M[:3, 3] = D[:, :3, 3].mean(axis=0)
-            Tp = M @ Tp
-            pts = pts @ M[:3, :3].T + M[:3, 3]
-        elif online and i:
-            log.warning(
-                "tracking run %d shares no frame with the runs before it: its poses keep the readings' placement",
-                i,
-            )
-        new = ks[~done[ks]]
-        T[new] = Tp[new]
-        done[ks] = True
-        obs.append(tr.obs)
-        offsets.append(off)
-        prior.append(pts)
-        ref_frame.append(tr.ref_frame)
-        off += len(tr.points_prior)
-        succ[i] = tr.frame_success
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: frames no run tracked into
-        frame_success = np.nanmean(succ, axis=0)
-    return Tracks(
-        Observations.concat(obs, offsets),
-        np.concatenate(prior),
-        np.concatenate(ref_frame),
-        T,
-        sum(tr.attempts for tr, _ in parts),
-        frame_success,
-    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -663,22 +176,8 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     L = rig.camera("left")
     # Sparse tracks for the pose step.
     t0 = time.perf_counter()
-    refs, targets = pose_plan(kept, travel[kept], config.keyframe_deg, config.window_deg)
-    sp = track_sweep_parts(
-        sweep,
-        images,
-        rig,
-        surface,
-        kept,
-        refs,
-        targets,
-        FastFeatures.for_survey(config, L),
-        T_kin,
-        config,
-        True,
-        roi,
-        "tracking",
-    )
+    tracking = TrackingInputs(sweep, images, rig, surface, roi, config)
+    sp = track_sweep_parts(tracking, pose_pass(kept, travel[kept], T_kin, config, L))
     clock.record("tracking", time.perf_counter() - t0)
     n_sparse = len(sp.points_prior)
     if n_sparse < 20 or len(sp.obs) < 60:
@@ -730,7 +229,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         )
         clock.record("bundle_adjustment", time.perf_counter() - t0)
         t0 = time.perf_counter()
-        dense = _dense(sweep, images, rig, surface, kept, travel[kept], T_ref, config, roi)
+        dense = _dense(tracking, kept, travel[kept], T_ref)
         dobs = dense.obs
         Xd0, dvalid = ba.triangulate(
             L, rig.camera("right"), T_ref, rig.T("T_right_left"), dobs, len(dense.points_prior)
@@ -744,7 +243,7 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         rms["dense"] = rms_d
     else:
         t0d = time.perf_counter()
-        dense = _dense(sweep, images, rig, surface, kept, travel[kept], T_al, config, roi)
+        dense = _dense(tracking, kept, travel[kept], T_al)
         dense_timing = time.perf_counter() - t0d
         dobs = dense.obs
         off = n_sparse
@@ -835,34 +334,10 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     return SurveyResult(out_dir, T_out, pts, dem, summary)
 
 
-def _dense(sweep, images, rig, surface, kept, travel_deg, T, config, roi) -> Tracks:
-    refs, targets = dense_plan(kept, travel_deg, config.dense_keyframe_deg, config.dense_view_deg)
-    L = rig.camera("left")
-    klt = klt_for(config.dense_klt, L, config.track_width_px)
-    uv = assign_cells(
-        L,
-        T[refs],
-        surface,
-        roi,
-        config.cell_m,
-        config.dense_patches_per_cell,
-        (klt.half_px + 4) * 2**klt.finest_level,
-    )
-    cells = {int(r): u for r, u in zip(refs, uv, strict=True)}
+def _dense(tracking, kept, travel_deg, T) -> Tracks:
+    i = tracking
     return track_sweep_parts(
-        sweep,
-        images,
-        rig,
-        surface,
-        kept,
-        refs,
-        targets,
-        DenseFeatures.for_survey(config, L, cells),
-        T,
-        config,
-        False,
-        roi,
-        "dense tracking",
+        i, dense_pass(kept, travel_deg, T, i.surface, i.roi, i.config, i.rig.camera("left"))
     )
 
 
