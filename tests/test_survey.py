@@ -17,15 +17,21 @@ from inspect_cli.errors import DegenerateCaptureError, InputDataError, InspectEr
 from inspect_cli.geometry import pose_error
 from inspect_cli.io.dem import Dem, Grid, read_dem, write_dem
 from inspect_cli.rig import load_rig
+from inspect_cli.site import load_site
 from inspect_cli.survey import evaluate as ev
 from inspect_cli.survey import klt as tk
 from inspect_cli.survey import run as sr
+from inspect_cli.survey.adjustment import on_used_frames, place_sweep
+from inspect_cli.survey.config import SurveyConfig
+from inspect_cli.survey.frames import select_frames, swing_travel_deg
 from inspect_cli.survey.gridding import grid_points
 from inspect_cli.survey.parallel import can_fork, forked, merge_tracks
 from inspect_cli.survey.planning import assign_cells, dense_plan, pose_plan
+from inspect_cli.survey.poses import interpolate_poses, kinematic_poses
+from inspect_cli.survey.sweep import load_sweep
 from inspect_cli.survey.tracker import Tracks
 
-FAST = sr.SurveyConfig()
+FAST = SurveyConfig()
 """Tiny-site settings: the defaults (one dense patch per 5 cm cell keeps the tests to seconds)."""
 
 
@@ -106,7 +112,7 @@ def test_interpolate_poses_follows_the_swing():
     T0 = make_T(rot_axis_angle(np.array([1.0, 0, 0]), 2.0), np.array([4.0, 0.3, 2.8]))
     T = np.stack([make_T(rot_axis_angle(np.array([0, 0, 1.0]), a), np.zeros(3)) @ T0 for a in ang])
     used = np.arange(0, 20, 3)
-    Ti = sr.interpolate_poses(np.where(np.isin(np.arange(20), used)[:, None, None], T, np.eye(4)), used, t)
+    Ti = interpolate_poses(np.where(np.isin(np.arange(20), used)[:, None, None], T, np.eye(4)), used, t)
     err = np.array([pose_error(a, b) for a, b in zip(Ti, T, strict=True)])
     # A chord (or its extension past the last used frame, s > 1) is r theta^2 |s (s - 1)| / 2 off the arc.
     r, theta = np.linalg.norm(T0[:2, 3]), np.radians(3.0)
@@ -132,7 +138,7 @@ def test_place_counts_the_readings_of_unused_frames():
     T = T0.copy()  # as the BA leaves them: refined where used, the readings' pose elsewhere
     T[used] = s.T_true[used]
     best, _ = ba.settle_gauge(s.T_true, np.zeros((0, 3)), T0, cov)
-    placed, _ = sr._place(T, np.zeros((0, 3)), used, T0, cov, t)
+    placed, _ = place_sweep(T, np.zeros((0, 3)), used, T0, cov, t)
     only_used, _ = ba.settle_gauge(T, np.zeros((0, 3)), T0, cov)
     err = np.array([pose_error(a, b) for a, b in zip(placed, best, strict=True)])
     bad = np.array([pose_error(a, b) for a, b in zip(only_used, best, strict=True)])
@@ -181,7 +187,7 @@ def test_select_frames_drops_the_frames_under_the_local_median(tmp_path):
     frames too. (Even windows included: 4 and 8 frames.)"""
     from scipy.ndimage import median_filter
 
-    from inspect_cli.survey.frames import blur_score, select_frames
+    from inspect_cli.survey.frames import blur_score
     from inspect_cli.survey.sweep import Sweep
 
     rng = np.random.default_rng(2)
@@ -201,13 +207,13 @@ def test_select_frames_drops_the_frames_under_the_local_median(tmp_path):
         med = median_filter(scores, size=min(15, F), mode="nearest")
         r = np.unique(scores / med)
         for ratio in np.r_[0.5 * r[0], 0.5 * (r[1:] + r[:-1]), 2 * r[-1]]:
-            cfg = sr.SurveyConfig(frame_step_deg=0.0, blur_ratio=float(ratio), threads=1)
+            cfg = SurveyConfig(frame_step_deg=0.0, blur_ratio=float(ratio), threads=1)
             images, kept, blurred, examined = select_frames(sweep, 0, cfg)
             want = np.flatnonzero(scores < ratio * med)
             assert blurred.tolist() == want.tolist()
             assert kept.tolist() == sorted(set(range(F)) - set(want.tolist())) == sorted(images.left)
             assert examined == F
-        _, _, blurred, _ = select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=0.0, threads=1))
+        _, _, blurred, _ = select_frames(sweep, 0, SurveyConfig(frame_step_deg=0.0, threads=1))
         assert blurred.tolist() == blurred_truth
     # The faint start of the long sweep is under 0.6 x the whole sweep's median, but sharp.
     assert np.count_nonzero(scores < 0.6 * np.median(scores)) > len(blurred_truth)
@@ -245,10 +251,10 @@ def test_on_used_frames_renumbers_and_refuses_strays():
 
     p = make_problem(frames=12, points=30, swing_range_deg=(-10.0, 10.0), seed=1).problem
     used = np.unique(p.obs.frame)
-    sub = sr._on_used_frames(p, used)
+    sub = on_used_frames(p, used)
     assert np.array_equal(used[sub.obs.frame], p.obs.frame) and len(sub.T_vehicle_left_init) == len(used)
     with pytest.raises(ValueError):
-        sr._on_used_frames(p, used[1:])
+        on_used_frames(p, used[1:])
 
 
 def test_merge_tracks_moves_the_later_chain_onto_the_earlier():
@@ -291,9 +297,9 @@ def test_merge_tracks_moves_the_later_chain_onto_the_earlier():
 def _pose_keyframes(site):
     """The pose step's keyframes of the default survey of ``site`` (``pose_plan`` on the frames it uses)."""
     rig = load_rig(site / "truth" / "rig.yaml")
-    sweep = sr.load_sweep(sr.load_site(site), rig)
-    travel = sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
-    _, kept, _, _ = sr.select_frames(sweep, 0, FAST)
+    sweep = load_sweep(load_site(site), rig)
+    travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
+    _, kept, _, _ = select_frames(sweep, 0, FAST)
     refs, _ = pose_plan(kept, travel[kept], FAST.keyframe_deg, FAST.window_deg)
     return refs
 
@@ -406,16 +412,16 @@ def test_select_frames_spacing_and_short_sweeps(tiny_site):  # noqa: F811
     from dataclasses import replace
 
     rig = load_rig(tiny_site / "truth" / "rig.yaml")
-    sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
-    travel = sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
+    sweep = load_sweep(load_site(tiny_site), rig)
+    travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
     F = len(sweep)
     # The readings are 2 deg noisy per frame; the smoothed travel is monotonic and spans the readings'
     # range to within the end readings' noise.
     sw = sweep.readings_deg[:, 0]
     assert np.all(np.diff(travel) > 0) and abs(travel[-1] - abs(sw[-1] - sw[0])) < 3 * 2.0
     per = float(np.median(np.diff(travel)))
-    cfg = sr.SurveyConfig(frame_step_deg=2.5 * per, end_guard_deg=0.0)
-    _, kept, blurred, examined = sr.select_frames(sweep, 0, cfg)
+    cfg = SurveyConfig(frame_step_deg=2.5 * per, end_guard_deg=0.0)
+    _, kept, blurred, examined = select_frames(sweep, 0, cfg)
     assert not blurred.size and examined == len(kept)
     assert kept[0] == 0 and kept[-1] == F - 1
     gaps = np.diff(travel[kept])
@@ -424,13 +430,13 @@ def test_select_frames_spacing_and_short_sweeps(tiny_site):  # noqa: F811
     assert np.all(gaps[:-1] >= cfg.frame_step_deg - np.diff(travel).max() - 1e-9)
     # The end guards add the first frames at or past ``end_guard_deg`` from either end.
     g = 0.5 * per
-    _, kg, _, _ = sr.select_frames(sweep, 0, replace(cfg, end_guard_deg=g))
+    _, kg, _, _ = select_frames(sweep, 0, replace(cfg, end_guard_deg=g))
     extra = sorted(set(kg.tolist()) - set(kept.tolist()))
     assert set(extra) <= {int(np.searchsorted(travel, g)), int(np.searchsorted(travel, travel[-1] - g))}
     assert int(np.searchsorted(travel, g)) in kg and int(np.searchsorted(travel, travel[-1] - g)) in kg
-    _, kept, _, _ = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=1000.0, end_guard_deg=0.0))
+    _, kept, _, _ = select_frames(sweep, 0, SurveyConfig(frame_step_deg=1000.0, end_guard_deg=0.0))
     assert kept.tolist() == [0, (F - 1) // 2, F - 1] or kept.tolist() == [0, F // 2, F - 1]
-    _, kept, _, _ = sr.select_frames(sweep, 0, sr.SurveyConfig(frame_step_deg=0.0))
+    _, kept, _, _ = select_frames(sweep, 0, SurveyConfig(frame_step_deg=0.0))
     assert kept.tolist() == list(range(F))
 
 
@@ -440,8 +446,8 @@ def test_survey_on_every_other_frame(tiny_site, tiny_prior, tiny_survey, tmp_pat
     from dataclasses import replace
 
     rig = load_rig(tiny_site / "truth" / "rig.yaml")
-    sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
-    per = float(np.median(np.diff(sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s))))
+    sweep = load_sweep(load_site(tiny_site), rig)
+    per = float(np.median(np.diff(swing_travel_deg(sweep.readings_deg, sweep.timestamps_s))))
     cfg = replace(FAST, frame_step_deg=2 * per)
     r = sr.run(tiny_site, tiny_site / "truth" / "rig.yaml", tiny_prior, tmp_path / "o", cfg)
     assert r.summary["frames_used"] < r.summary["frames"]
@@ -473,6 +479,17 @@ def test_full_ba_survey_agrees_with_two_step(tiny_site, tiny_prior, tiny_survey,
     assert abs(ef["median_abs_cm"] - e2["median_abs_cm"]) < 0.05
     # Cell by cell they differ by well under either's error (0.07 against 0.25 cm, median).
     assert np.median(np.abs(a[both] - b[both])) * 100 < 0.5 * e2["aligned"]["median_abs_cm"]
+
+
+def test_run_still_offers_what_its_callers_import():
+    """The CLI, the pipeline and the benchmarks import these from survey.run; each lives in its own module."""
+    from inspect_cli.survey import config, frames, poses, sweep
+
+    assert callable(sr.run)
+    assert (sr.SurveyConfig, sr.SurveyResult) == (config.SurveyConfig, config.SurveyResult)
+    assert (sr.METHODS, sr.BA_MODES) == (config.METHODS, config.BA_MODES)
+    assert sr.load_sweep is sweep.load_sweep and sr.kinematic_poses is poses.kinematic_poses
+    assert sr.select_frames is frames.select_frames
 
 
 def test_evaluate_separates_offset_from_shape(tmp_path):
@@ -530,6 +547,30 @@ def test_evaluate_leaves_out_gap_filled_cells(tmp_path):
 # ---------------------------------------------------------------------------------------- pipeline
 
 
+def _klt_noise_px(site, noise_dn: float) -> float:
+    """RMS over the FAST corners of the sweep's left images (the pose step's, at full resolution as the
+    tiny preset tracks) of a KLT patch's per-axis error from ``noise_dn`` of noise in both images."""
+    half = FAST.klt.half_px
+    var = []
+    for p in sorted((site / "survey" / "left").glob("*.png")):
+        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        assert img.shape[1] <= FAST.track_width_px  # tracked at full resolution
+        uv, _ = tk.detect_fast(
+            img, FAST.features_per_image, threshold=FAST.fast_threshold, border_px=half + 4
+        )
+        gy, gx = np.gradient(img.astype(np.float64))
+        u, v = np.round(uv).astype(int).T
+        a, b, c = (
+            cv2.boxFilter(
+                g, -1, (2 * half + 1, 2 * half + 1), normalize=False, borderType=cv2.BORDER_CONSTANT
+            )[v, u]
+            for g in (gx * gx, gx * gy, gy * gy)
+        )
+        # half the trace of (sum g g^T)^-1: the mean variance of the two axes, per unit noise variance
+        var.append(0.5 * (a + c) / (a * c - b * b))
+    return float(np.sqrt(2 * noise_dn**2 * np.mean(np.concatenate(var))))
+
+
 @pytest.mark.slow
 def test_survey_tiny_end_to_end(tiny_site, tiny_survey, tiny_prior):  # noqa: F811
     r = tiny_survey
@@ -549,13 +590,21 @@ def test_survey_tiny_end_to_end(tiny_site, tiny_survey, tiny_prior):  # noqa: F8
     # Poses: the BA moved the joint-reading poses (2 degree swing noise) towards the truth.
     TL, _ = truth_poses(tiny_site)
     rig = load_rig(tiny_site / "truth" / "rig.yaml")
-    sweep = sr.load_sweep(sr.load_site(tiny_site), rig)
-    T_kin = sr.kinematic_poses(rig, sweep.readings_deg)
+    sweep = load_sweep(load_site(tiny_site), rig)
+    T_kin = kinematic_poses(rig, sweep.readings_deg)
     rot0, _ = pose_error(T_kin, TL)
     rot1, _ = pose_error(r.T_vehicle_left, TL)
     assert np.median(rot1) < 0.5 * np.median(rot0)
-    # Residual RMS after step one: measured 0.029 px (0.114 px at the joint-reading poses before BA).
-    assert s["residual_rms_px"]["poses"] < 0.06
+    # Residual RMS after step one against the noise the simulator put in: ``noise_dn`` grey levels in
+    # both the keyframe's patch and the target move an 11 x 11 KLT patch by sigma_u per axis,
+    # sigma_u^2 = 2 noise_dn^2 [(sum g g^T)^-1]_axis over the patch's gradients g (the affine and gain
+    # terms hardly couple to the shift of a centred patch). The BA fits about a third of the numbers
+    # measured (3 per point, 6 per frame), which takes the RMS to ~0.8 sigma_u; wrong poses, a wrong
+    # camera or outliers let through would raise it: between 0.5 and 1.5 sigma_u.
+    from inspect_cli.simulate.run import config_for
+
+    sigma_u = _klt_noise_px(tiny_site, config_for("smooth-slope", "tiny", 0).noise_dn)
+    assert 0.5 * sigma_u < s["residual_rms_px"]["poses"] < 1.5 * sigma_u
     # Accuracy vs truth. At the tiny preset one pixel is ~2 cm on the ground (4x the standard
     # preset's), so the bounds here are 4x looser than the issue's targets at standard.
     e = ev.evaluate(out, tiny_site / "truth" / "asbuilt.tif")
@@ -573,7 +622,7 @@ def test_single_view_baseline(tiny_site, tiny_prior, tmp_path):  # noqa: F811
         tiny_site / "truth" / "rig.yaml",
         tiny_prior,
         tmp_path / "sv",
-        sr.SurveyConfig(method="single-view"),
+        SurveyConfig(method="single-view"),
     )
     assert r.summary["method"] == "single-view" and r.summary["points"] > 1000
     e = ev.evaluate(tmp_path / "sv", tiny_site / "truth" / "asbuilt.tif")
@@ -733,10 +782,10 @@ def test_blurred_frames_are_detected_and_dropped(tmp_path, tiny_prior):
     assert r.summary["frames_used"] == 12 - len(truth)
     # Every other frame: a blurred one is replaced by a sharp neighbour, never used.
     rig = load_rig(site / "truth" / "rig.yaml")
-    sweep = sr.load_sweep(sr.load_site(site), rig)
-    travel = sr.swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
-    cfg = sr.SurveyConfig(frame_step_deg=1.5 * float(np.median(np.diff(travel))))
-    images, kept, blurred, examined = sr.select_frames(sweep, 0, cfg)
+    sweep = load_sweep(load_site(site), rig)
+    travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
+    cfg = SurveyConfig(frame_step_deg=1.5 * float(np.median(np.diff(travel))))
+    images, kept, blurred, examined = select_frames(sweep, 0, cfg)
     assert set(blurred) <= set(truth) and not set(kept) & set(truth)
     assert sorted(images.left) == kept.tolist()
     # Every frame decoded is either used or reported blurred, and some blurred frame was met.
