@@ -115,7 +115,14 @@ def run(
         cv2.setNumThreads(n_cv)
 
 
-def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> SurveyResult:
+def _run(
+    site: Site | str | Path,
+    rig: Rig | str | Path,
+    prior: Dem | str | Path,
+    out_dir: str | Path,
+    config: SurveyConfig,
+    force: bool,
+) -> SurveyResult:
     """The inputs read and checked and the poses stage, then the chosen method."""
     clock = SurveyClock()
     config.validate()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -124,19 +125,21 @@ class Images:
 
 def decode(sweep: Sweep, frames: np.ndarray, level: int, threads: int = 2) -> Images:
     """Decode ``frames`` of the sweep and keep pyramid level ``level`` of each (see ``Images``)."""
-
-    def one(k: int):
-        out = []
-        for img in sweep.pair(int(k)):
-            f = img.astype(np.float32)
-            for _ in range(level):
-                f = cv2.pyrDown(f)
-            out.append(f)
-        return int(k), out[0], out[1]
-
     left: dict[int, np.ndarray] = {}
     right: dict[int, np.ndarray] = {}
     with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
-        for k, a, b in progress(pool.map(one, frames), "decoding images", total=len(frames)):
+        pairs = pool.map(partial(_decode_pair, sweep, level), frames)
+        for k, a, b in progress(pairs, "decoding images", total=len(frames)):
             left[k], right[k] = a, b
     return Images(level, left, right)
+
+
+def _decode_pair(sweep: Sweep, level: int, k: int) -> tuple[int, np.ndarray, np.ndarray]:
+    """Frame ``k``'s left and right images at pyramid level ``level``, float32."""
+    out = []
+    for img in sweep.pair(int(k)):
+        f = img.astype(np.float32)
+        for _ in range(level):
+            f = cv2.pyrDown(f)
+        out.append(f)
+    return int(k), out[0], out[1]
