@@ -14,6 +14,7 @@ import logging
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -44,7 +45,7 @@ from .types import Observations
 
 log = logging.getLogger(__name__)
 
-FeatureFn = Callable[[int, "np.ndarray | None", np.ndarray], np.ndarray]
+FeatureFn = Callable[[int, np.ndarray | None, np.ndarray], np.ndarray]
 """``(frame, its 8-bit left image at the tracking level, T_vehicle_left) -> (n, 2)`` full-resolution
 pixels of a keyframe's patch centres (``planning.FastFeatures``, ``planning.DenseFeatures``)."""
 
@@ -124,7 +125,7 @@ def track_sweep(inputs: TrackingInputs, job: TrackingPass) -> Tracks:
 
 
 def drop_collapsed_frames(
-    tracks: Tracks, kept: np.ndarray, frames_csv
+    tracks: Tracks, kept: np.ndarray, frames_csv: Path
 ) -> tuple[Observations, np.ndarray, np.ndarray]:
     """The pose step's tracks without the frames where tracking collapsed (blur the Laplacian missed).
 
