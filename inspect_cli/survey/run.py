@@ -1,1297 +1,72 @@
 """`inspect survey`: the landscape from the swing-sweep stereo images (paper section VII).
 
-Stages (each timed in ``survey.json`` ``timings_s``):
+Stages (each timed in ``survey.json`` ``timings_s``), and the modules that hold them:
 
-1. ``poses``: every frame's left-camera pose from the joint readings through the calibrated chain, with
-   the sensor accuracies as their covariance (``ba.pose_prior_covariance``).
-2. ``blur``: variance of the Laplacian of every left image; frames far below the sweep's median are
-   motion-blurred, reported and dropped.
-3. ``tracking``: FAST features in keyframes, tracked by the batched affine KLT (tracking.py) into the
-   left and right images of the following frames, every guess predicted from the prior. While
-   tracking, each new frame's pose is corrected on-line (pyramidal LK from the previous frame, then
-   PnP on the keyframes' stereo points), because the swing encoder's 2 degrees would put the
-   prediction tens of pixels off; those corrected poses only seed the tracker, the bundle adjustment
-   starts from the joint readings.
-4. ``bundle_adjustment``: ``ba.two_step`` (poses with the FAST tracks, then every point alone), or
-   ``ba.full_ba`` with ``--ba full``.
-5. ``dense``: a grid of patches in keyframes inside the region of interest, seeded by the refined poses
-   and the prior, tracked the same way, triangulated and refined point by point (``ba.refine_points``).
-6. ``dem`` and ``write``: inverse-variance weighted plane fit per DEM cell (``np.bincount`` sums), and
-   every output written into ``OUT`` at once (``atomic_dir``).
+1. ``poses`` (inputs.py, poses.py): every frame's left-camera pose from the joint readings through
+   the calibrated chain, with the sensor accuracies as their covariance (``ba.pose_prior_covariance``).
+2. ``decode`` (frames.py, sweep.py): a frame every ``frame_step_deg`` of swing travel, decoded once
+   at the tracking resolution; frames far below the sweep's running median of the variance of the
+   Laplacian are motion-blurred, replaced by a sharp neighbour where there is one, and reported.
+3. ``tracking`` (planning.py, tracker.py, parallel.py, klt.py): FAST features in keyframes, tracked
+   by the batched affine KLT into the left and right images of the following frames, every guess
+   predicted from the prior. While tracking, each new frame's pose is corrected on-line (pyramidal
+   LK from the previous frame, then PnP on the keyframes' stereo points), because the swing
+   encoder's 2 degrees would put the prediction tens of pixels off; those corrected poses only seed
+   the tracker, the bundle adjustment starts from the joint readings. The keyframes are tracked in
+   ``threads`` runs at once, the later ones in forked processes.
+4. ``bundle_adjustment`` (adjustment.py, ba): ``ba.two_step`` (poses with the FAST tracks, then
+   every point alone), or ``ba.full_ba`` with ``ba="full"``; the sweep then placed on every frame's
+   readings.
+5. ``dense``: a patch per DEM cell of the region of interest, in the keyframe that sees it most
+   centrally, seeded by the refined poses and the prior, tracked the same way, triangulated and
+   refined point by point (``ba.refine_points``).
+6. ``dem`` (gridding.py) and ``write`` (outputs.py): inverse-variance weighted plane fit per DEM
+   cell (``np.bincount`` sums), and every output written into ``OUT`` at once (``atomic_dir``).
 
-Images are read frame by frame (a sliding window of keyframes is all that is held).
+``method="single-view"`` runs the baseline of one stereo pair instead (single_view.py).
 """
 
 from __future__ import annotations
 
-import importlib
-import json
 import logging
-import os
-import threading
-import time
-import warnings
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ..camera import stereo_rectify
-from ..errors import DegenerateCaptureError, InputDataError, InspectError, ParameterError
-from ..geometry import from_rotvec, invert, make_T, mean_rotation, quat_wxyz, rotvec
-from ..io.atomic import atomic_dir
-from ..io.dem import Dem, Grid, read_dem, write_dem
-from ..io.tables import JOINT_COLUMNS, read_frames
+from ..errors import DegenerateCaptureError, ParameterError
+from ..io.dem import Dem, Grid, read_dem
 from ..jsonutil import to_jsonable
-from ..kinematics import T_vehicle_sensor, joints_from_readings
-from ..progress import track as progress
-from ..rig import Rig
+from ..rig import Rig, load_rig
 from ..site import Site, load_site
-from . import ba
-from . import tracking as tk
-from .types import BAProblem, Observations
+from .adjustment import adjust_all, adjust_poses, refine_dense, select_dense_points, sparse_start
+from .clock import SurveyClock
+from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
+from .frames import select_frames, swing_travel_deg
+from .gridding import grid_points
+from .inputs import SurveyInputs, survey_inputs
+from .outputs import SurveyOutputs, prefetch_imports, write_survey
+from .parallel import track_sweep_parts
+from .planning import dense_pass, klt_for, pose_pass
+from .poses import kinematic_poses
+from .single_view import run_single_view
+from .sweep import Images, load_sweep
+from .tracker import TrackingInputs, Tracks, drop_collapsed_frames
+
+# What the CLI, the pipeline and the benchmarks import from here; each lives in its own module.
+__all__ = [
+    "BA_MODES",
+    "METHODS",
+    "SurveyConfig",
+    "SurveyResult",
+    "kinematic_poses",
+    "load_sweep",
+    "run",
+    "select_frames",
+]
 
 log = logging.getLogger(__name__)
-
-METHODS = ("multi-view", "single-view")
-BA_MODES = ("two-step", "full")
-
-
-@dataclass(frozen=True)
-class SurveyConfig:
-    """Options of the survey (defaults and their reasons in docs/survey.md)."""
-
-    method: str = "multi-view"
-    """``multi-view`` (the sweep, the paper's method) or ``single-view`` (one stereo pair, SGBM)."""
-    ba: str = "two-step"
-    """``two-step`` (the paper's) or ``full`` (joint BA of poses and all points, Table I's baseline)."""
-    ba_backend: str = "numpy"
-    """Step-one solver passed to ``ba.BAConfig.backend``."""
-    features_per_image: int = 300
-    """FAST corners per keyframe for the pose step (grid-bucketed)."""
-    fast_threshold: int = 10
-    frame_step_deg: float = 6.0
-    """Use a frame every this many degrees of swing (0: every frame), 11 of the standard sweep's 140
-    (plus the two ``end_guard_deg`` frames). The other frames are neither decoded nor tracked; their
-    poses are interpolated. Every patch is predicted from the prior, so a frame 6 degrees on is as
-    easy to track into as the next one, and the longer baselines fix points and poses better:
-    measured on the four standard scenes against 1.5 degrees (41 frames), the aligned errors stayed
-    within 0.03 cm (better on smooth-slope and flat, 0.133 -> 0.162 cm median on crater-slope) in
-    about half the wall time (docs/survey.md). A blurred frame is replaced by a sharp neighbour."""
-    end_guard_deg: float = 1.5
-    """The frames this far in from the first and the last are used too: the ground at the outer
-    edge of the sweep's first and last images leaves the view within a few degrees, and these
-    frames give it its third view (without them, 2.5 m2 of smooth-slope's 26 m2 was lost)."""
-    keyframe_deg: float = 6.0
-    """A keyframe every this many degrees of swing (every used frame at the default step)."""
-    window_deg: float = 12.0
-    """A keyframe's features are tracked into the frames within this swing angle after it (two)."""
-    dense_keyframe_deg: float = 8.0
-    """Keyframe spacing of the dense step: each keyframe's grid covers its own stretch of ground (the
-    image's footprint spans about 60 degrees of swing, so 8 degrees gives every spot several keyframes)."""
-    dense_view_deg: tuple[float, ...] = (-8.0, -4.0, 4.0, 8.0)
-    """Swing angles, relative to the keyframe, of the frames each dense patch is tracked into (plus the
-    keyframe's right image). Wider angles give longer baselines (4 degrees ~ 0.25 m, the stereo baseline)."""
-    dense_patches_per_cell: int = 1
-    """Dense patches per DEM cell, each from another keyframe: every cell's centre is tracked from the
-    keyframe(s) that see it closest to the image centre (``assign_cells``)."""
-    pose_seed_points: int = 200
-    """At most this many of the previous frame's stereo points are followed by LK into a new frame for
-    its PnP seed pose (all ~600 of them took 12 % of the pose step's time for no better a seed)."""
-    dense_min_eig_ratio: float = 0.3
-    """Patches whose structure tensor's smaller eigenvalue (cv2.cornerMinEigenVal) is below this times the
-    image's median are too textureless to track."""
-    klt: tk.KltConfig = field(default_factory=lambda: tk.KltConfig(half_px=5, levels=3, fb_px=0.0))
-    """KLT of the pose step (predictions off by the on-line pose error: three pyramid levels). 11 x 11
-    patches: a FAST corner is well localised by its own neighbourhood (15 x 15 gave the same errors
-    on all four scenes for 20-30 % more tracking), unlike the dense step's grid patches. No
-    forward-backward check: the NCC, warp and shift gates, PnP's RANSAC and step one's robust gate
-    already reject what it would; measured on the four standard scenes and the robust one, the
-    errors were the same to 0.003 cm with and without it, and the check doubled the KLT work
-    (pose-step tracking 0.45-0.68 s with it, 0.36-0.47 s without)."""
-    dense_klt: tk.KltConfig = field(
-        default_factory=lambda: tk.KltConfig(half_px=7, levels=1, iterations=5, fb_px=0.0, eps_px=0.05)
-    )
-    """KLT of the dense step, 15 x 15 patches (11 x 11 on crater-slope: aligned std 0.31 -> 0.42 cm),
-    stopping once a patch moves less than 0.05 px of the tracking level (0.02 px took 20 % longer
-    for the same errors: the last steps of a converged patch are remap's 1/32 px jitter).
-    Predictions from the refined poses and the prior are within a pixel or
-    two (median 0.14 px, max 3 px on uneven-slope), inside the basin of the tracking level alone, so
-    coarser levels only cost time. No forward-backward check: each dense point is tracked into its
-    keyframe's right image and the neighbouring frames' images and kept only with three inlier views of the point-only BA's robust gate; with the
-    check on, the same points survived (36,410 of 37,000 on uneven-slope, identical errors) at twice
-    the cost."""
-    track_width_px: int = 640
-    """Images are tracked at the pyramid level closest to this width (level 1 for 1280 px): the
-    simulated soil's texture is smooth at the pixel scale of 1280 x 720, where full-resolution
-    patches see mostly sensor noise (NCC ~0.5); at half resolution the same patch size has half
-    the noise and NCC ~0.99, and costs a quarter. ``levels`` of the KLT configs count from there."""
-    sigma_floor_px: float = 0.05
-    """Lower bound on a measurement's sigma (the KLT's own estimate is optimistic on clean patches)."""
-    blur_ratio: float = 0.6
-    """A frame whose variance of the Laplacian (at half resolution) is below this times the local median
-    of the sweep (15 frames) is blurred."""
-    cell_m: float = 0.05
-    """DEM cell edge."""
-    min_views: int = 3
-    """A dense point needs inlier observations in this many images."""
-    max_point_sigma_m: float = 0.03
-    """Dense points with a larger vertical 1-sigma (from their covariance) are dropped."""
-    roi: tuple[float, float, float, float] | None = None
-    """``(xmin, xmax, ymin, ymax)`` vehicle frame; None: the site's ``roi_vehicle_m``, else the prior's extent."""
-    single_view_frame: int | None = None
-    """Frame used by ``single-view`` (default: the middle of the sweep)."""
-    seed: int = 0
-    threads: int = 2
-    """Threads for decoding images and for the KLT calls of a frame (``cv2.imread``, ``cv2.remap`` and
-    numpy's large-array operations release the GIL), and how many runs of keyframes are tracked at
-    once (``track_sweep_parts``)."""
-    processes: bool = True
-    """Track the runs of keyframes after the first in forked processes rather than threads (where the
-    platform forks): the results are the same, and processes do not share the GIL."""
-
-    def validate(self) -> None:
-        if self.method not in METHODS:
-            raise ParameterError(f"--method {self.method!r}: choose one of {', '.join(METHODS)}")
-        if self.ba not in BA_MODES:
-            raise ParameterError(f"--ba {self.ba!r}: choose one of {', '.join(BA_MODES)}")
-        if self.cell_m <= 0:
-            raise ParameterError("--cell must be positive")
-        if not np.isfinite(self.frame_step_deg) or self.frame_step_deg < 0:
-            raise ParameterError("--frame-step must be 0 (every frame) or a positive angle in degrees")
-        if not np.isfinite(self.end_guard_deg) or self.end_guard_deg < 0:
-            raise ParameterError("SurveyConfig.end_guard_deg must be 0 (none) or a positive angle in degrees")
-        if not isinstance(self.threads, int) or self.threads < 1:
-            raise ParameterError("--threads must be a whole number of at least 1")
-        if self.pose_seed_points < 12:
-            raise ParameterError(
-                "SurveyConfig.pose_seed_points must be at least 12 (a PnP seed needs points)"
-            )
-
-
-@dataclass(frozen=True)
-class SurveyResult:
-    """What ``run`` produced (and wrote into ``out_dir``)."""
-
-    out_dir: Path
-    T_vehicle_left: np.ndarray
-    """(F, 4, 4) refined left-camera poses (interpolated for the frames not used)."""
-    points: np.ndarray
-    """(N, 3) dense cloud, vehicle frame."""
-    dem: Dem
-    summary: dict
-    """The content of survey.json."""
-
-
-# --------------------------------------------------------------------------------------------
-# Inputs
-
-
-@dataclass(frozen=True)
-class Sweep:
-    """The survey's frames: joint readings and image paths, checked to exist."""
-
-    frames_csv: Path
-    readings_deg: np.ndarray
-    """(F, 4) swing, boom, stick, bucket."""
-    timestamps_s: np.ndarray
-    left: list[Path]
-    right: list[Path]
-
-    def __len__(self) -> int:
-        return len(self.left)
-
-    def read(self, k: int, cam: str = "left") -> np.ndarray:
-        p = (self.left if cam == "left" else self.right)[k]
-        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            raise InputDataError(f"{p}: unreadable image (listed in {self.frames_csv}, frame {k})")
-        return img
-
-    def pair(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        a, b = self.read(k, "left"), self.read(k, "right")
-        if a.shape != b.shape:
-            raise InputDataError(
-                f"frame {k}: left {self.left[k].name} is {a.shape[::-1]} but right {self.right[k].name} is {b.shape[::-1]} pixels"
-            )
-        return a, b
-
-
-def load_sweep(site: Site, rig: Rig, min_frames: int = 3) -> Sweep:
-    """Read frames.csv, check every listed image exists and the first pair matches the rig's cameras."""
-    for name in ("left", "right"):
-        if name not in rig.cameras:
-            raise InputDataError(
-                f"rig '{rig.name}' has no camera '{name}' (rig.yaml needs cameras.left and cameras.right)"
-            )
-    rig.T("T_right_left")
-    rig.T("T_boom_left")
-    t = read_frames(site.frames_csv)
-    base = site.frames_csv.parent
-    left = [base / p for p in t["left_image"]]
-    right = [base / p for p in t["right_image"]]
-    for i, (a, b) in enumerate(zip(left, right, strict=True)):
-        for p, col in ((a, "left_image"), (b, "right_image")):
-            if not str(p.relative_to(base)).strip() or not p.is_file():
-                raise InputDataError(f"{site.frames_csv}: frame {int(t['frame'][i])} {col} {p} is missing")
-    if len(left) < min_frames:
-        raise DegenerateCaptureError(
-            f"{site.frames_csv}: {len(left)} frame(s); a survey needs at least {min_frames}"
-        )
-    sw = Sweep(
-        site.frames_csv,
-        np.stack([t[c] for c in JOINT_COLUMNS], axis=1),
-        np.asarray(t["timestamp_s"]),
-        left,
-        right,
-    )
-    a, b = sw.pair(0)
-    for img, cam, p in ((a, rig.camera("left"), left[0]), (b, rig.camera("right"), right[0])):
-        if (img.shape[1], img.shape[0]) != (cam.width, cam.height):
-            raise InputDataError(
-                f"{p}: image is {img.shape[1]}x{img.shape[0]} but rig camera '{cam.name}' is {cam.width}x{cam.height}"
-            )
-    return sw
-
-
-@dataclass(frozen=True)
-class Images:
-    """The stereo pairs of the frames the survey uses, at the tracking resolution, decoded once.
-
-    Decoded in one pass (two threads: ``cv2.imread`` and ``cv2.pyrDown`` release the GIL), only
-    pyramid level ``level`` held, as float32: a quarter of the pixels of the standard preset's
-    1280x720 images, 0.9 MB per image, ~24 MB for the 13 pairs a standard sweep uses. The tracking
-    and dense passes build the coarser levels from it when they need them; the full-resolution
-    images are never held and never decoded twice.
-    """
-
-    level: int
-    left: dict[int, np.ndarray]
-    right: dict[int, np.ndarray]
-
-    def pyramids(self, k: int, levels: int) -> tuple[list, list]:
-        """Left and right pyramids of frame ``k`` with ``levels`` levels; levels below ``level`` are None."""
-        out = []
-        for base in (self.left[k], self.right[k]):
-            pyr: list = [None] * self.level + [base]
-            for _ in range(levels - self.level - 1):
-                pyr.append(cv2.pyrDown(pyr[-1]))
-            out.append(pyr)
-        return out[0], out[1]
-
-    def u8(self, k: int) -> np.ndarray:
-        """Frame ``k``'s left image at ``level`` as 8 bits (FAST and OpenCV's LK want 8-bit images)."""
-        return np.clip(self.left[k] + 0.5, 0, 255).astype(np.uint8)
-
-
-def decode(sweep: Sweep, frames: np.ndarray, level: int, threads: int = 2) -> Images:
-    """Decode ``frames`` of the sweep and keep pyramid level ``level`` of each (see ``Images``)."""
-
-    def one(k: int):
-        out = []
-        for img in sweep.pair(int(k)):
-            f = img.astype(np.float32)
-            for _ in range(level):
-                f = cv2.pyrDown(f)
-            out.append(f)
-        return int(k), out[0], out[1]
-
-    left: dict[int, np.ndarray] = {}
-    right: dict[int, np.ndarray] = {}
-    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
-        for k, a, b in progress(pool.map(one, frames), "decoding images", total=len(frames)):
-            left[k], right[k] = a, b
-    return Images(level, left, right)
-
-
-def swing_travel_deg(readings_deg: np.ndarray, t_s: np.ndarray, sigma_deg: float = 2.0) -> np.ndarray:
-    """Swing travelled up to each frame (degrees, 0 at the first), from the readings smoothed in time.
-
-    The encoder's ``sigma_deg`` (2 deg) per reading is far more than the swing between frames (0.4
-    deg), so the readings are smoothed by a polynomial in time before the travel is summed: the
-    lowest degree (1 to 5: an eased start and stop, a reversal) whose residual RMS is within 1.25
-    times the encoder's noise.
-    """
-    s = np.asarray(readings_deg, float)[:, 0]
-    F = len(s)
-    if F < 2:
-        return np.zeros(F)
-    t = np.asarray(t_s, float)
-    if np.ptp(t) <= 0:
-        return np.r_[0.0, np.cumsum(np.abs(np.diff(np.linspace(s[0], s[-1], F))))]
-    # The lowest degree that explains the readings down to their noise: a higher one would follow
-    # the noise and add its wiggles to the travel (on 20 frames, degree 5 chose 13 frames, not 8).
-    for deg in range(1, min(5, F - 2) + 1):
-        fit = np.polynomial.Polynomial.fit(t, s, deg)
-        if np.sqrt(np.mean((s - fit(t)) ** 2)) <= 1.25 * sigma_deg:
-            break
-    return np.r_[0.0, np.cumsum(np.abs(np.diff(fit(t))))]
-
-
-def select_frames(
-    sweep: Sweep, level: int, config: SurveyConfig, travel_deg: np.ndarray | None = None
-) -> tuple[Images, np.ndarray, np.ndarray, int]:
-    """Decode the frames the survey uses and drop the motion-blurred ones.
-
-    A frame at every ``config.frame_step_deg`` of swing travel (``swing_travel_deg``; the first and
-    the last frame always, and at least three) is decoded and scored (variance of the Laplacian
-    against the local median of the frames chosen, 15 of them, so that texture changing along the
-    sweep is not taken for blur). A blurred frame is replaced by its nearest neighbour within half
-    the gap to the next chosen frames that is sharp by the same measure.
-
-    Returns
-    -------
-    images, kept (sorted frame indices in use), blurred (every frame examined and found blurred),
-    examined (how many frames were decoded and scored). ``travel_deg``: ``swing_travel_deg`` of the
-    sweep when the caller has it already.
-    """
-    F = len(sweep)
-    if config.frame_step_deg <= 0:
-        chosen = np.arange(F)
-    else:
-        travel = (
-            swing_travel_deg(sweep.readings_deg, sweep.timestamps_s) if travel_deg is None else travel_deg
-        )
-        marks = np.arange(0.0, travel[-1], config.frame_step_deg)
-        # a mark within half a step of the end would add a frame with almost no baseline to the last
-        marks = marks[marks <= travel[-1] - 0.5 * config.frame_step_deg]
-        g = config.end_guard_deg
-        if g > 0 and travel[-1] > 2 * g:
-            marks = np.r_[marks, g, travel[-1] - g]
-        chosen = np.unique(np.r_[np.searchsorted(travel, marks).clip(0, F - 1), F - 1])
-        if len(chosen) < 3:  # a short sweep keeps at least three frames of its own
-            chosen = np.unique(np.round(np.linspace(0, F - 1, min(3, F))).astype(np.int64))
-    images = decode(sweep, chosen, level, config.threads)
-    blur_level = max(0, 1 - level)
-    scores = np.array([tk.blur_score(images.left[int(k)], blur_level) for k in chosen])
-    k = min(15, len(scores))
-    # running median over k frames, edges repeated, the upper middle one of an even window (as
-    # scipy.ndimage.median_filter with mode 'nearest', without importing scipy.ndimage: 0.05 s)
-    win = np.lib.stride_tricks.sliding_window_view(np.pad(scores, (k // 2, k - 1 - k // 2), mode="edge"), k)
-    need = config.blur_ratio * np.partition(win, k // 2, axis=1)[:, k // 2]
-    bad = scores < need
-    kept = set(chosen[~bad].tolist())
-    blurred = set(chosen[bad].tolist())
-    examined = len(chosen)
-    taken = set(chosen.tolist())
-    # Half the gap to the nearer chosen neighbour: how far a replacement may be.
-    gap = np.minimum(np.diff(np.r_[-F, chosen]), np.diff(np.r_[chosen, 2 * F]))
-    for k, thr, half in zip(chosen[bad], need[bad], gap[bad] // 2, strict=True):
-        for c in (int(k) + d for a in range(1, int(half) + 1) for d in (a, -a)):
-            if not 0 <= c < F or c in taken:
-                continue
-            taken.add(c)
-            extra = decode(sweep, np.array([c]), level, 1)
-            examined += 1
-            if tk.blur_score(extra.left[c], blur_level) >= thr:
-                images.left[c], images.right[c] = extra.left[c], extra.right[c]
-                kept.add(c)
-                break
-            blurred.add(c)
-    for k in blurred:
-        images.left.pop(k, None)
-        images.right.pop(k, None)
-    return images, np.array(sorted(kept), np.int64), np.array(sorted(blurred), np.int64), examined
-
-
-def interpolate_poses(T: np.ndarray, used: np.ndarray, t_s: np.ndarray) -> np.ndarray:
-    """Poses of the frames not in ``used``, interpolated in time between their used neighbours.
-
-    Rotation by the scaled relative rotation (slerp), camera centre linearly (over 1.5 degrees of
-    swing the chord is within 0.4 mm of the arc); before the first or after the last used frame the
-    motion of the nearest two is extrapolated.
-    """
-    out = T.copy()
-    used = np.sort(np.asarray(used, np.int64))
-    miss = np.setdiff1d(np.arange(len(T)), used)
-    if len(used) < 2 or miss.size == 0:
-        return out
-    i = np.clip(np.searchsorted(used, miss) - 1, 0, len(used) - 2)
-    a, b = used[i], used[i + 1]
-    s = (t_s[miss] - t_s[a]) / np.maximum(t_s[b] - t_s[a], 1e-9)
-    Ra = T[a, :3, :3]
-    rv = rotvec(T[b, :3, :3] @ np.swapaxes(Ra, 1, 2))
-    out[miss, :3, :3] = from_rotvec(rv * s[:, None]) @ Ra
-    out[miss, :3, 3] = T[a, :3, 3] + s[:, None] * (T[b, :3, 3] - T[a, :3, 3])
-    return out
-
-
-def kinematic_poses(rig: Rig, readings_deg: np.ndarray) -> np.ndarray:
-    """(F, 4, 4) T_vehicle_left from the joint readings through the calibrated chain."""
-    r = np.asarray(readings_deg, float)
-    return T_vehicle_sensor(rig, joints_from_readings(rig, r[:, 0], r[:, 1], r[:, 2], r[:, 3]), "left")
-
-
-def _roi(config: SurveyConfig, site: Site, prior: Dem) -> tuple[float, float, float, float]:
-    if config.roi is not None:
-        return tuple(float(v) for v in config.roi)
-    if site.roi_vehicle_m is not None:
-        return site.roi_vehicle_m
-    g = prior.grid
-    return (g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m)
-
-
-# --------------------------------------------------------------------------------------------
-# Tracking over the sweep
-
-
-@dataclass
-class _Ref:
-    frame: int
-    pyr: list
-    uv: np.ndarray
-    X: np.ndarray
-    tmpl: list
-    ids: np.ndarray
-    targets: set
-    last_uv: np.ndarray
-    last_ok: np.ndarray
-    tangent: tk.TangentPoints
-    X_stereo: np.ndarray | None = None
-
-
-@dataclass
-class _Obs:
-    point: list = field(default_factory=list)
-    frame: list = field(default_factory=list)
-    camera: list = field(default_factory=list)
-    uv: list = field(default_factory=list)
-    sigma: list = field(default_factory=list)
-
-    def add(self, ids, frame, cam, uv, sigma) -> None:
-        self.point.append(np.asarray(ids, np.int64))
-        self.frame.append(np.full(len(ids), frame, np.int64))
-        self.camera.append(np.full(len(ids), cam, np.int8))
-        self.uv.append(np.asarray(uv, float).reshape(-1, 2))
-        self.sigma.append(np.asarray(sigma, float))
-
-    def build(self) -> Observations:
-        if not self.point:
-            return Observations(
-                np.zeros(0, np.int64),
-                np.zeros(0, np.int64),
-                np.zeros(0, np.int8),
-                np.zeros((0, 2)),
-                np.zeros(0),
-            )
-        return Observations(
-            np.concatenate(self.point),
-            np.concatenate(self.frame),
-            np.concatenate(self.camera),
-            np.concatenate(self.uv),
-            np.concatenate(self.sigma),
-        )
-
-
-@dataclass(frozen=True)
-class Tracks:
-    obs: Observations
-    points_prior: np.ndarray
-    """(P, 3) each point's prior intersection (vehicle frame)."""
-    ref_frame: np.ndarray
-    """(P,) keyframe each point was detected in."""
-    T_track: np.ndarray
-    """(F, 4, 4) poses used for prediction (on-line corrected or given)."""
-    attempts: int
-    """Patch tracks attempted (forward), for the rate figures."""
-    frame_success: np.ndarray
-    """(F,) fraction of predicted patches tracked, NaN where not a target."""
-
-
-def _se3_power(D: np.ndarray, s: float) -> np.ndarray:
-    """``D ** s`` for a rigid transform: the screw motion scaled, in closed form.
-
-    The rotation vector ``w`` scales by ``s``; the translation is ``V(s w) s u`` with ``u = V(w)^-1 t``
-    the screw's log translation and ``V(w) = I + (1 - cos a) / a^2 [w]x + (a - sin a) / a^3 [w]x^2``
-    (``a = |w|``): ``expm(s logm(D))`` without scipy.linalg's matrix functions.
-    """
-    k = int(round(s))
-    if abs(s - k) < 1e-9 and k >= 0:
-        # An integer power (frames evenly spaced in time).
-        return np.linalg.matrix_power(D, k)
-
-    def V(w: np.ndarray) -> np.ndarray:
-        a = float(np.linalg.norm(w))
-        W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-        if a < 1e-6:  # series of both coefficients
-            b, c = 0.5 - a * a / 24, 1.0 / 6 - a * a / 120
-        else:
-            b, c = (1 - np.cos(a)) / a**2, (a - np.sin(a)) / a**3
-        return np.eye(3) + b * W + c * W @ W
-
-    w = rotvec(D[:3, :3])
-    u = np.linalg.solve(V(w), D[:3, 3])
-    return make_T(from_rotvec(s * w), V(s * w) @ (s * u))
-
-
-def _pose_from_pnp(
-    cam, X: np.ndarray, uv: np.ndarray, T_guess: np.ndarray, thresh_px: float
-) -> tuple[np.ndarray | None, int]:
-    if len(X) < 12:
-        return None, 0
-    T_cv = invert(T_guess)
-    rvec, _ = cv2.Rodrigues(T_cv[:3, :3])
-    tvec = T_cv[:3, 3].reshape(3, 1).copy()
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(
-        X.astype(np.float64),
-        uv.astype(np.float64),
-        cam.K,
-        cam.D,
-        rvec,
-        tvec,
-        useExtrinsicGuess=True,
-        iterationsCount=100,
-        reprojectionError=thresh_px,
-        confidence=0.999,
-        flags=cv2.SOLVEPNP_ITERATIVE,
-    )
-    if not ok or inl is None or len(inl) < 10:
-        return None, 0
-    inl = inl.ravel()
-    rvec, tvec = cv2.solvePnPRefineLM(
-        X[inl].astype(np.float64), uv[inl].astype(np.float64), cam.K, cam.D, rvec, tvec
-    )
-    R, _ = cv2.Rodrigues(rvec)
-    return invert(make_T(R, tvec.ravel())), len(inl)
-
-
-def track_sweep(
-    sweep: Sweep,
-    images: Images,
-    rig: Rig,
-    surface: tk.PriorSurface,
-    kept: np.ndarray,
-    refs: np.ndarray,
-    targets: dict[int, list[int]],
-    feature_fn,
-    T_init: np.ndarray,
-    config: SurveyConfig,
-    online: bool,
-    roi: tuple[float, float, float, float],
-    desc: str | None,
-) -> Tracks:
-    """Track features of keyframes ``refs`` into the left and right images of ``targets[ref]``.
-
-    Every patch is tracked from its keyframe (no chaining, so no drift), its guess predicted from the
-    prior with the current pose of the target frame. With ``online`` the pose of each new frame is
-    first corrected from the previous frame (LK + PnP); otherwise ``T_init`` is used as it is.
-    ``desc``: the progress bar's title (None: no bar).
-    """
-    L, Rc = rig.camera("left"), rig.camera("right")
-    T_rl = rig.T("T_right_left")
-    T_lr = invert(T_rl)
-    klt = klt_for(config.klt if online else config.dense_klt, L, config.track_width_px)
-    # How many frames back a keyframe may look: the buffer of image pyramids held.
-    pos_all = {int(k): i for i, k in enumerate(kept)}
-    max_back = max(
-        [0] + [pos_all[int(r)] - pos_all[t] for r in refs for t in targets.get(int(r), []) if t in pos_all]
-    )
-    margin = (klt.half_px + 3) * 2**klt.finest_level
-    T = T_init.copy()
-    refset = set(int(r) for r in refs)
-    active: dict[int, _Ref] = {}
-    obs = _Obs()
-    prior_pts, ref_frame = [], []
-    n_points = 0
-    attempts = 0
-    succ = np.full(len(sweep), np.nan)
-    prev: tuple[int, np.ndarray] | None = None
-    history: list[int] = []
-    thresh = 2.0 * L.width / 1280 + 1.0
-    kept_list = [int(k) for k in kept]
-    kpos = {k: i for i, k in enumerate(kept_list)}
-    buffer: dict[int, tuple] = {}
-
-    def keep_back(j: int) -> set:
-        i = kpos[j]
-        return set(kept_list[max(0, i - max_back) : i + 1])
-
-    def jobs(ref: _Ref, j: int, pyr_l, pyr_r) -> list[tuple]:
-        """The KLT calls that track ``ref``'s patches into frame ``j``'s left and right images."""
-        out = []
-        for cam_i, (cam, pyr, Tj) in enumerate(((L, pyr_l, T[j]), (Rc, pyr_r, T[j] @ T_lr))):
-            if j == ref.frame and cam_i == 0:
-                continue
-            uv_p, A, ok = tk.predict_tangent(ref.tangent, cam, Tj)
-            ok &= tk.in_image(cam, uv_p, margin)
-            idx = np.flatnonzero(ok)
-            if idx.size == 0:
-                continue
-            # (no copy of the templates when every patch is predicted inside: the common case)
-            full = idx.size == len(ref.uv)
-            tmpl = ref.tmpl if full else [None if t is None else t[idx] for t in ref.tmpl]
-            out.append((ref, j, cam_i, idx, (ref.pyr, pyr, ref.uv[idx], uv_p[idx], A[idx], klt, tmpl)))
-        return out
-
-    def finish(ref: _Ref, j: int, cam_i: int, idx: np.ndarray, res: tk.KltResult) -> int:
-        """Book one KLT call's tracks; returns how many succeeded."""
-        nonlocal attempts
-        r = ref.frame
-        attempts += idx.size
-        good = res.ok
-        sig = np.maximum(res.sigma_px[good], config.sigma_floor_px)
-        obs.add(ref.ids[idx[good]], j, cam_i, res.uv_px[good], sig)
-        if cam_i == 0 and j > r:
-            ref.last_ok[:] = False
-            ref.last_ok[idx[good]] = True
-            ref.last_uv[idx[good]] = res.uv_px[good]
-        if j == r and cam_i == 1:
-            # The keyframe's own measurement, as certain as its stereo match; then its stereo points for PnP.
-            obs.add(ref.ids[idx[good]], j, 0, ref.uv[idx[good]], sig)
-            ng = int(good.sum())
-            o2 = Observations(
-                np.r_[idx[good], idx[good]],
-                np.zeros(2 * ng, np.int64),
-                np.r_[np.zeros(ng, np.int8), np.ones(ng, np.int8)],
-                np.r_[ref.uv[idx[good]], res.uv_px[good]],
-                np.r_[sig, sig],
-            )
-            Xs, valid = ba.triangulate(L, Rc, T[j][None], T_rl, o2, len(ref.uv))
-            Xs[~valid] = np.nan
-            # Stereo points far from the prior are mismatches (or the prior is off there): not for PnP.
-            far = np.linalg.norm(Xs - ref.X, axis=1) > 0.5
-            Xs[far] = np.nan
-            ref.X_stereo = Xs
-            ref.last_ok[:] = False
-            ref.last_ok[idx[good]] = True
-        return int(good.sum())
-
-    lev = images.level
-    s_lev = 2.0**lev
-    # The pool lives only as long as the sweep (and is shut down on an error too).
-    with ThreadPoolExecutor(max_workers=max(1, config.threads)) as pool:
-        for j in progress(kept_list, desc) if desc else kept_list:
-            pyr_l, pyr_r = images.pyramids(j, klt.levels)
-            # 8 bits for LK (the on-line pose) and for the keyframes' features only.
-            img_l = images.u8(j) if online or j in refset else None
-            if online and prev is not None:
-                pj, pimg = prev
-                if len(history) >= 2:
-                    a, b = history[-2], history[-1]
-                    D = T[b] @ invert(T[a])
-                    # Constant velocity in time: the motion a -> b scaled to b -> j (frames may have been dropped).
-                    s = (sweep.timestamps_s[j] - sweep.timestamps_s[b]) / max(
-                        sweep.timestamps_s[b] - sweep.timestamps_s[a], 1e-9
-                    )
-                    T_pred = _se3_power(D, s) @ T[b]
-                else:
-                    T_pred = T_init[j] @ invert(T_init[pj]) @ T[pj]
-                Xs, us = [], []
-                for ref in active.values():
-                    if ref.X_stereo is None:
-                        continue
-                    m = ref.last_ok & np.all(np.isfinite(ref.X_stereo), axis=1)
-                    Xs.append(ref.X_stereo[m])
-                    us.append(ref.last_uv[m])
-                if Xs and sum(len(x) for x in Xs) >= 12:
-                    X = np.concatenate(Xs)
-                    u0 = np.concatenate(us).astype(np.float32)
-                    if len(X) > config.pose_seed_points:
-                        # an even spread over the keyframes' points is plenty for a RANSAC seed
-                        pick = np.round(np.linspace(0, len(X) - 1, config.pose_seed_points)).astype(np.int64)
-                        X, u0 = X[pick], u0[pick]
-                    u1, _ = tk.project_vehicle(L, T_pred, X)
-                    # Translation-only LK at the tracking resolution: only a seed for this frame's pose.
-                    lk, st, _ = cv2.calcOpticalFlowPyrLK(
-                        pimg,
-                        img_l,
-                        ((u0 + 0.5) / s_lev - 0.5).reshape(-1, 1, 2),
-                        ((u1 + 0.5) / s_lev - 0.5).astype(np.float32).reshape(-1, 1, 2),
-                        winSize=(21, 21),
-                        maxLevel=max(1, 4 - lev),
-                        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-                        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01),
-                    )
-                    st = st.ravel().astype(bool)
-                    lk = (lk.reshape(-1, 2).astype(np.float64) + 0.5) * s_lev - 0.5
-                    Tn, _n = _pose_from_pnp(L, X[st], lk[st], T_pred, thresh)
-                    T[j] = Tn if Tn is not None else T_pred
-                else:
-                    T[j] = T_pred
-            if j in refset:
-                uv = feature_fn(j, img_l, T[j])
-                rays = tk.ref_rays(L, T[j], uv)
-                X, ok = surface.intersect(rays.origin, rays.d[0])
-                ok &= (X[:, 0] >= roi[0]) & (X[:, 0] <= roi[1]) & (X[:, 1] >= roi[2]) & (X[:, 1] <= roi[3])
-                uv, X = uv[ok], X[ok]
-                rays = tk.RefRays(rays.origin[ok], rays.d[:, ok], rays.step_px)
-                if len(uv):
-                    ids = np.arange(n_points, n_points + len(uv))
-                    n_points += len(uv)
-                    prior_pts.append(X)
-                    ref_frame.append(np.full(len(uv), j))
-                    tmpl = tk.templates(pyr_l, uv, klt.half_px, klt.finest_level)
-                    active[j] = _Ref(
-                        j,
-                        pyr_l,
-                        uv,
-                        X,
-                        tmpl,
-                        ids,
-                        set(targets.get(j, [])) | {j},
-                        uv.copy(),
-                        np.ones(len(uv), bool),
-                        tk.tangent_points(surface, rays, X),
-                    )
-            buffer[j] = (pyr_l, pyr_r)
-            for old in [k for k in buffer if k not in keep_back(j)]:
-                del buffer[old]
-            # A new keyframe first meets its own right image, then the buffered frames before it.
-            order = ([j] if j in active else []) + [r for r in active if r != j]
-            work, visited = [], []
-            for r in order:
-                ref = active[r]
-                for t in sorted(ref.targets):
-                    if t <= j and t in buffer:
-                        work += jobs(ref, t, *buffer[t])
-                        visited.append((ref, t))
-            # The KLT calls of this frame are independent: two threads (numpy and cv2.remap release the
-            # GIL); their bookkeeping then runs in the order of the list, as a sequential loop would.
-            tried: dict[tuple[int, int], list[int]] = {}
-            for (ref, t, cam_i, idx, _), res in zip(
-                work, pool.map(lambda w: tk.track_fb(*w[4]), work), strict=True
-            ):
-                n = tried.setdefault((ref.frame, t), [0, 0])
-                n[0] += idx.size
-                n[1] += finish(ref, t, cam_i, idx, res)
-            for (_r, t), (n_try, n_ok) in tried.items():
-                prev_s = succ[t]
-                succ[t] = n_ok / n_try if np.isnan(prev_s) else 0.5 * (prev_s + n_ok / n_try)
-            for ref, t in visited:
-                ref.targets.discard(t)
-            for r in order:
-                ref = active[r]
-                # Targets that are no longer buffered (dropped frames) are given up.
-                ref.targets = {t for t in ref.targets if t > j}
-                if not ref.targets:
-                    del active[r]
-            prev = (j, img_l)
-            history.append(j)
-    P = n_points
-    return (
-        Tracks(
-            obs.build(),
-            np.concatenate(prior_pts) if prior_pts else np.zeros((0, 3)),
-            np.concatenate(ref_frame) if ref_frame else np.zeros(0, np.int64),
-            T,
-            attempts,
-            succ,
-        )
-        if P
-        else Tracks(obs.build(), np.zeros((0, 3)), np.zeros(0, np.int64), T, attempts, succ)
-    )
-
-
-def track_sweep_parts(
-    sweep: Sweep,
-    images: Images,
-    rig: Rig,
-    surface: tk.PriorSurface,
-    kept: np.ndarray,
-    refs: np.ndarray,
-    targets: dict[int, list[int]],
-    feature_fn,
-    T_init: np.ndarray,
-    config: SurveyConfig,
-    online: bool,
-    roi: tuple[float, float, float, float],
-    desc: str,
-) -> Tracks:
-    """``track_sweep`` with the keyframes cut into ``config.threads`` contiguous runs, one per thread.
-
-    Each run tracks its own keyframes over the frames they reach, with its own on-line pose chain:
-    a sweep's tracking is otherwise one sequential chain, each frame's pose waiting for the last.
-    Where two runs meet, the frames between the first keyframe of the later run and the last target
-    of the earlier one are tracked by both (features of both runs, as the single chain would have
-    them), and the later chain is moved rigidly onto the earlier one there (its start has only the
-    joint readings' pose). Merged, the tracks are the single chain's, with point ids renumbered.
-    """
-    parts = max(1, min(int(config.threads), len(refs) // 4))
-    if parts == 1:
-        return track_sweep(
-            sweep, images, rig, surface, kept, refs, targets, feature_fn, T_init, config, online, roi, desc
-        )
-    from dataclasses import replace
-
-    pos = {int(k): i for i, k in enumerate(kept)}
-    # The first run (in this process, which also waits for the others and merges) gets the smaller
-    # share of an odd count: on the standard sweep 6 + 5 keyframes took 0.89 / 0.65 s, 5 + 6 0.66 / 0.71 s.
-    sizes = sorted(len(r) for r in np.array_split(np.asarray(refs), parts))
-    runs = np.split(np.asarray(refs), np.cumsum(sizes)[:-1])
-    sub = replace(config, threads=1)
-
-    def one(i: int) -> tuple[Tracks, np.ndarray]:
-        rr = runs[i]
-        reach = [pos[int(r)] for r in rr] + [pos[t] for r in rr for t in targets.get(int(r), []) if t in pos]
-        ks = kept[min(reach) : max(reach) + 1]
-        # one progress bar (rich shows one live display at a time): the first run's
-        tr = track_sweep(
-            sweep,
-            images,
-            rig,
-            surface,
-            ks,
-            rr,
-            targets,
-            feature_fn,
-            T_init,
-            sub,
-            online,
-            roi,
-            desc if i == 0 else None,
-        )
-        return tr, ks
-
-    if config.processes and _can_fork():
-        # Threads share one GIL, and the KLT's bookkeeping between numpy calls holds it: two runs in
-        # threads reached ~1.2x on 2 cores, in processes ~1.8x (their CPU seconds over the wall time).
-        later = [_forked(lambda i=i: one(i)) for i in range(1, parts)]
-        try:
-            first = one(0)
-            out = [first] + [wait() for wait in later]
-        finally:
-            for wait in later:
-                wait.cancel()
-    else:
-        with ThreadPoolExecutor(max_workers=parts) as pool:
-            out = list(pool.map(one, range(parts)))
-    return _merge_tracks(out, T_init, online)
-
-
-def _can_fork() -> bool:
-    """Whether the later runs can go to forked processes: the platform forks, and this process may
-    have children (a daemonic multiprocessing worker may not; it runs them in threads)."""
-    import multiprocessing as mp
-
-    return "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
-
-
-@dataclass
-class _Child:
-    """A forked child computing one value (``_forked``)."""
-
-    process: object
-    conn: object
-
-    def __call__(self):
-        """Wait for the child and return its value (or raise its exception)."""
-        try:
-            kind, value = self.conn.recv()
-        except EOFError:
-            self.process.join()
-            raise InspectError(
-                f"a survey worker process died (exit code {self.process.exitcode}); "
-                "rerun, or pass --threads 1 to run in one process"
-            ) from None
-        finally:
-            self.conn.close()
-        self.process.join()
-        if kind == "err":
-            raise value
-        return value
-
-    def cancel(self) -> None:
-        if self.process.is_alive():
-            self.process.terminate()
-            self.process.join()
-
-
-def _forked(fn) -> _Child:
-    """Run ``fn()`` in a forked child process, which inherits every array it needs without a copy.
-
-    Its value (or exception) comes back pickled through a pipe; call the returned ``_Child`` to
-    wait for it."""
-    import multiprocessing as mp
-
-    ctx = mp.get_context("fork")
-    recv, send = ctx.Pipe(duplex=False)
-
-    def child() -> None:
-        recv.close()
-        try:
-            out = ("ok", fn())
-        except BaseException as e:  # noqa: BLE001  (handed to the parent, which raises it)
-            out = ("err", e)
-        try:
-            send.send(out)
-        except Exception as e:  # noqa: BLE001  (an exception that does not pickle)
-            send.send(("err", InspectError(f"survey worker: {type(out[1]).__name__}: {out[1]} ({e})")))
-        send.close()
-
-    with warnings.catch_warnings():
-        # Python 3.12+ warns about fork in a threaded process; nothing here holds a lock across it
-        # (the decoding pool is shut down and the prefetching import has been joined).
-        warnings.simplefilter("ignore", DeprecationWarning)
-        proc = ctx.Process(target=child, daemon=True, name="survey run")
-        proc.start()
-    send.close()
-    return _Child(proc, recv)
-
-
-def _merge_tracks(parts: list[tuple[Tracks, np.ndarray]], T_init: np.ndarray, online: bool) -> Tracks:
-    """One ``Tracks`` from those of consecutive runs of keyframes (``track_sweep_parts``)."""
-    T = T_init.copy()
-    done = np.zeros(len(T_init), bool)
-    obs: list[Observations] = []
-    offsets: list[int] = []
-    prior, ref_frame = [], []
-    off = 0
-    succ = np.full((len(parts), len(T_init)), np.nan)
-    for i, (tr, ks) in enumerate(parts):
-        Tp = tr.T_track
-        shared = ks[done[ks]]
-        pts = tr.points_prior
-        if online and shared.size:
-            # the later chain onto the earlier one, on the frames both tracked (mean rigid motion);
-            # its prior points (cast with its chain's poses) move with it
-            D = T[shared] @ invert(Tp[shared])
-            M = np.eye(4)
-            M[:3, :3] = mean_rotation(D[:, :3, :3])
-            M[:3, 3] = D[:, :3, 3].mean(axis=0)
-            Tp = M @ Tp
-            pts = pts @ M[:3, :3].T + M[:3, 3]
-        elif online and i:
-            log.warning(
-                "tracking run %d shares no frame with the runs before it: its poses keep the readings' placement",
-                i,
-            )
-        new = ks[~done[ks]]
-        T[new] = Tp[new]
-        done[ks] = True
-        obs.append(tr.obs)
-        offsets.append(off)
-        prior.append(pts)
-        ref_frame.append(tr.ref_frame)
-        off += len(tr.points_prior)
-        succ[i] = tr.frame_success
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: frames no run tracked into
-        frame_success = np.nanmean(succ, axis=0)
-    return Tracks(
-        Observations.concat(obs, offsets),
-        np.concatenate(prior),
-        np.concatenate(ref_frame),
-        T,
-        sum(tr.attempts for tr, _ in parts),
-        frame_success,
-    )
-
-
-def _plan(
-    kept: np.ndarray,
-    travel_deg: np.ndarray,
-    key_deg: float,
-    view_deg: tuple[float, ...] | None,
-    window_deg: float | None,
-):
-    """Keyframes among the kept frames and each one's target frames, by swing travel.
-
-    ``travel_deg`` is each kept frame's swing travel: the used frames need not be evenly spaced (a
-    blurred frame's replacement, the frames near the sweep's ends). A keyframe is the first frame at
-    least ``key_deg`` (less half a frame step) past the last. Pose step (``window_deg``): every frame
-    within the window after the keyframe, at least the next. Dense step (``view_deg``): the frame
-    nearest each angle, and the sweep's first and last frames as keyframes, with their neighbours.
-    """
-    t = np.asarray(travel_deg, float)
-    n = len(kept)
-    half = 0.5 * (float(np.median(np.diff(t))) if n > 1 else 0.0)
-    ref_i = [0]
-    for i in range(1, n):
-        if t[i] - t[ref_i[-1]] >= key_deg - half:
-            ref_i.append(i)
-    if view_deg is not None and ref_i[-1] != n - 1:
-        # The dense step also starts from the last frame: the ground beyond the last regular
-        # keyframe's view is seen only at the end of the sweep.
-        ref_i.append(n - 1)
-    targets: dict[int, list[int]] = {}
-    for i in ref_i:
-        if view_deg is not None:
-            tg = set()
-            for a in view_deg:
-                j = int(np.argmin(np.abs(t - (t[i] + a))))
-                # at a coarse frame step the keyframe itself can be the nearest: take the next one that way
-                tg.add(j if j != i else i + int(np.sign(a)))
-            if i in (ref_i[0], ref_i[-1]):
-                # The ground at the outer edge of the sweep's first and last images leaves the view
-                # within a few degrees: the neighbouring used frames give it its third view.
-                tg |= {i - 1, i + 1}
-            tg = sorted(j for j in tg if 0 <= j < n and j != i)
-        else:
-            # half a step of slack: each used frame sits at or just past its mark, so the frame two
-            # marks on is a little more than two steps away
-            w = np.flatnonzero((t > t[i]) & (t <= t[i] + window_deg + half))
-            tg = list(w) if w.size else ([i + 1] if i + 1 < n else [])
-        targets[int(kept[i])] = [int(kept[j]) for j in tg]
-    return kept[np.array(ref_i)], targets
-
-
-def klt_for(klt: tk.KltConfig, cam, track_width_px: int) -> tk.KltConfig:
-    """The KLT config with its finest level chosen for this camera's resolution (see ``track_width_px``)."""
-    from dataclasses import replace
-
-    f = max(0, int(round(np.log2(max(cam.width, 1) / max(track_width_px, 1)))))
-    return replace(klt, finest_level=f, levels=klt.levels + f)
-
-
-def _fast_fn(config: SurveyConfig, cam):
-    klt = klt_for(config.klt, cam, config.track_width_px)
-    f = klt.finest_level
-    border = klt.half_px + 4
-
-    def fn(j, img, T):
-        # ``img`` is at the tracking resolution (level f): at full resolution FAST would fire on sensor noise.
-        uv, _ = tk.detect_fast(
-            img, config.features_per_image, threshold=config.fast_threshold, border_px=border
-        )
-        return (uv + 0.5) * 2**f - 0.5
-
-    return fn
-
-
-def _dense_fn(config: SurveyConfig, cam, cells: dict[int, np.ndarray]):
-    """Patch centres of each dense keyframe: its cells' centres (``cells[j]``, pixels, already at least a
-    patch and its margin inside the image: ``assign_cells``), where textured."""
-    klt = klt_for(config.dense_klt, cam, config.track_width_px)
-    scale = 2**klt.finest_level
-
-    def fn(j, img, T):
-        uv = cells.get(int(j), np.zeros((0, 2)))
-        if not len(uv):
-            return uv
-        # Texture measured over one patch at the tracking level.
-        gi = np.round((uv + 0.5) / scale - 0.5).astype(int)
-        eig = cv2.cornerMinEigenVal(img.astype(np.float32), (2 * klt.half_px + 1) | 1, 3)
-        e = eig[gi[:, 1], gi[:, 0]]
-        return uv[e >= config.dense_min_eig_ratio * np.median(e)]
-
-    return fn
-
-
-def assign_cells(
-    cam,
-    T_keys: np.ndarray,
-    surface: tk.PriorSurface,
-    roi: tuple[float, float, float, float],
-    cell_m: float,
-    per_cell: int,
-    margin_px: float,
-) -> list[np.ndarray]:
-    """Which keyframes measure which DEM cells: each cell's centre goes to the ``per_cell`` keyframes
-    that see it closest to their image centre (smallest ``max(|du| / W, |dv| / H)``, ``du, dv`` its
-    offset from the centre), among those that see it at least ``margin_px`` inside the image.
-
-    Planning the dense patches on the ground instead of on a pixel grid gives every cell the same
-    number of patches, whether the ground is near (many pixels per cell) or far (few), and no cell is
-    measured again by every keyframe whose image happens to contain it.
-
-    Returns
-    -------
-    For each keyframe, the (n, 2) pixel positions of its cells' centres (on the prior surface).
-    """
-    grid = Grid.covering(roi[0], roi[1], roi[2], roi[3], cell_m)
-    X, Y = grid.centers()
-    Z = surface.height(X.ravel(), Y.ravel())
-    ok = np.isfinite(Z)
-    P = np.c_[X.ravel()[ok], Y.ravel()[ok], Z[ok]]
-    K = len(T_keys)
-    uv = np.zeros((K, len(P), 2))
-    score = np.full((K, len(P)), np.inf)
-    for k in range(K):
-        uv[k], front = tk.project_vehicle(cam, T_keys[k], P)
-        inside = (
-            front
-            & (uv[k, :, 0] >= margin_px)
-            & (uv[k, :, 0] < cam.width - margin_px)
-            & (uv[k, :, 1] >= margin_px)
-            & (uv[k, :, 1] < cam.height - margin_px)
-        )
-        d = np.maximum(
-            np.abs(uv[k, :, 0] - cam.width / 2) / cam.width, np.abs(uv[k, :, 1] - cam.height / 2) / cam.height
-        )
-        score[k, inside] = d[inside]
-    best = np.argsort(score, axis=0)[: max(1, per_cell)]
-    out = []
-    for k in range(K):
-        m = np.any(best == k, axis=0) & np.isfinite(score[k])
-        out.append(uv[k, m])
-    return out
-
-
-# --------------------------------------------------------------------------------------------
-# Gridding and outputs
-
-
-def grid_points(
-    points: np.ndarray,
-    sigma_z: np.ndarray,
-    grid: Grid,
-    min_count: int = 1,
-    reach_cells: float = 0.75,
-    breakline_m: float = 0.005,
-) -> Dem:
-    """DEM of a point cloud: bands elevation, sigma, count.
-
-    A cell's elevation is a plane, fitted by weighted least squares (``np.bincount`` sums) to the
-    points of the cell and its eight neighbours and evaluated at the cell's centre. A point's weight
-    is its inverse variance times a Gaussian of its distance from that centre (1-sigma
-    ``reach_cells`` cells). A plane rather than a mean, because a cell's elevation is the surface at
-    its centre: on a 45 degree slope a point 2 cm off the centre is 2 cm off in height, and a cell
-    often holds one or two points, not spread evenly. Only cells with ``min_count`` points of their
-    own get an elevation (the neighbours shape the plane, they do not extend the coverage). Where
-    the neighbourhood's spread is degenerate, or its points scatter about the plane by more than
-    ``breakline_m`` RMS or three times their own sigma (a step or a ridge runs through it: 5 mm is
-    ten times the survey's dense points' noise and four times what a 1 m radius of curvature gives
-    over the Gaussian's reach), the cell's own points decide: their plane with 3 or more points,
-    else their weighted mean.
-    ``sigma`` is the formal one of the cell's own points, inflated by their scatter about their mean.
-    """
-    row, col, inside = grid.index(points[:, 0], points[:, 1])
-    ok = inside & np.all(np.isfinite(points), axis=1) & np.isfinite(sigma_z) & (sigma_z > 0)
-    row, col, p = row[ok], col[ok], points[ok]
-    w = 1.0 / sigma_z[ok] ** 2
-    n = grid.nx * grid.ny
-    cell = row * grid.nx + col
-    Xc, Yc = grid.centers()
-    Xc, Yc = Xc.ravel(), Yc.ravel()
-    h = grid.cell_m
-    z = p[:, 2]
-
-    def s(idx, v):
-        return np.bincount(idx, v, minlength=n)
-
-    cnt = np.bincount(cell, minlength=n).astype(float)
-    sw_own = s(cell, w)
-    mean = np.where(sw_own > 0, s(cell, w * z) / np.where(sw_own > 0, sw_own, 1), np.nan)
-    s2 = sigma_z[ok] ** 2
-
-    def neighbours():
-        """(target cell, dx, dy in cells, weight, point index) for each of the 9 neighbour offsets."""
-        for di in (-1, 0, 1):
-            for dj in (-1, 0, 1):
-                r, c = row + di, col + dj
-                m = np.flatnonzero((r >= 0) & (r < grid.ny) & (c >= 0) & (c < grid.nx))
-                t = (r * grid.nx + c)[m]
-                dx = (p[m, 0] - Xc[t]) / h
-                dy = (p[m, 1] - Yc[t]) / h
-                g = w[m] * np.exp(-0.5 * (dx * dx + dy * dy) / reach_cells**2)
-                yield di == dj == 0, t, dx, dy, g, m
-
-    def planes(M, rhs, rows):
-        """Plane coefficients (n, 3) from the sums, NaN where the spread is degenerate or not in ``rows``."""
-        A = M[rows][:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
-        ev = np.linalg.eigvalsh(A)
-        good = ev[:, 0] > 1e-3 * np.maximum(ev[:, 2], 1e-300)
-        coef = np.full((n, 3), np.nan)
-        idx = np.flatnonzero(rows)[good]
-        coef[idx] = np.linalg.solve(A[good], rhs[rows][good][..., None])[..., 0]
-        return coef
-
-    # Neighbourhood sums (and the cell's own points' sums, for the fallback).
-    M, rhs = np.zeros((n, 6)), np.zeros((n, 3))  # M: sw, swx, swy, swxx, swxy, swyy (x, y in cells)
-    M0, rhs0 = np.zeros((n, 6)), np.zeros((n, 3))
-    for own, t, dx, dy, g, m in neighbours():
-        for acc, ra in ((M, rhs), (M0, rhs0)) if own else ((M, rhs),):
-            for k, v in enumerate((g, g * dx, g * dy, g * dx * dx, g * dx * dy, g * dy * dy)):
-                acc[:, k] += s(t, v)
-            for k, v in enumerate((g * z[m], g * z[m] * dx, g * z[m] * dy)):
-                ra[:, k] += s(t, v)
-    has = cnt >= max(min_count, 1)
-    coef = planes(M, rhs, has)
-    # Where the neighbourhood is not a plane (a trench wall, a bench riser: a breakline through it) its
-    # plane would smear the step into the cells beside it; there the cell's own points decide. "Not a
-    # plane": its points scatter about it by more than ``breakline_m`` or three times their own noise.
-    r2, e2 = np.zeros(n), np.zeros(n)
-    for _, t, dx, dy, g, m in neighbours():
-        r2 += s(t, g * (z[m] - coef[t, 0] - coef[t, 1] * dx - coef[t, 2] * dy) ** 2)
-        e2 += s(t, g * s2[m])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rms, noise = np.sqrt(r2 / M[:, 0]), np.sqrt(e2 / M[:, 0])
-    planar = np.isfinite(coef[:, 0]) & (rms <= np.maximum(breakline_m, 3 * noise))
-    own = planes(M0, rhs0, has & ~planar & (cnt >= 3))
-    elev = np.full(n, np.nan)
-    elev[has] = mean[has]
-    elev[np.isfinite(own[:, 0])] = own[np.isfinite(own[:, 0]), 0]
-    elev[planar] = coef[planar, 0]
-    sz = np.where(sw_own > 0, np.sqrt(1.0 / np.where(sw_own > 0, sw_own, 1)), np.nan)
-    var = s(cell, w * z * z) / np.where(sw_own > 0, sw_own, 1) - mean**2
-    sig = np.sqrt(sz**2 + np.maximum(var, 0) / np.maximum(cnt, 1))
-    sig[~has] = np.nan
-    shape = grid.shape
-    return Dem(
-        grid,
-        {"elevation": elev.reshape(shape), "sigma": sig.reshape(shape), "count": cnt.reshape(shape)},
-        tags={"source": "inspect survey"},
-    )
-
-
-def _write_cloud(out: Path, points: np.ndarray, sigma_z: np.ndarray) -> None:
-    """cloud.ply (binary little-endian, x y z float64 + sigma_z float32) and cloud.las (laspy, 0.1 mm scale).
-
-    The PLY is written with numpy: it is a header and one array, and open3d's import alone costs
-    seconds, a large share of a survey's budget; open3d, CloudCompare and PDAL read it.
-    """
-    import laspy
-
-    rec = np.empty(len(points), dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("sigma_z", "<f4")])
-    rec["x"], rec["y"], rec["z"] = points[:, 0], points[:, 1], points[:, 2]
-    rec["sigma_z"] = sigma_z
-    header = (
-        "ply\nformat binary_little_endian 1.0\ncomment inspect survey, vehicle frame, metres\n"
-        f"element vertex {len(points)}\nproperty double x\nproperty double y\nproperty double z\n"
-        "property float sigma_z\nend_header\n"
-    )
-    with open(out / "cloud.ply", "wb") as f:
-        f.write(header.encode("ascii"))
-        f.write(rec.tobytes())
-    hdr = laspy.LasHeader(point_format=0, version="1.2")
-    hdr.scales = np.array([1e-4, 1e-4, 1e-4])
-    hdr.offsets = np.floor(points.min(axis=0)) if len(points) else np.zeros(3)
-    las = laspy.LasData(hdr)
-    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
-    las.write(str(out / "cloud.las"))
-
-
-def _pose_rows(T: np.ndarray) -> list[list]:
-    q = quat_wxyz(T[:, :3, :3])
-    return [[k, *T[k, :3, 3].tolist(), *q[k].tolist()] for k in range(len(T))]
-
-
-def _write_outputs(
-    out: Path, points: np.ndarray, sigma_z: np.ndarray, dem: Dem, T: np.ndarray, source: list[str]
-) -> None:
-    import csv
-
-    _write_cloud(out, points, sigma_z)
-    write_dem(out / "dem.tif", dem)
-    with open(out / "poses.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["frame", "tx_m", "ty_m", "tz_m", "qw", "qx", "qy", "qz", "source"])
-        for r, src in zip(_pose_rows(T), source, strict=True):
-            w.writerow([r[0], *(f"{v:.9g}" for v in r[1:]), src])
-
-
-def _cpu_s() -> float:
-    """CPU seconds of this process and of its waited-for children (``_forked`` workers)."""
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
-
-
-def _write_summary(out: Path, summary: dict, timings: dict, wall0: float, cpu0: float, area: float) -> float:
-    """Put the timings (writing included) into ``summary`` and write survey.json; returns the wall time."""
-    wall = time.perf_counter() - wall0
-    summary["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
-    summary["seconds"] = round(wall, 3)
-    # this process's CPU and that of the worker processes it forked and waited for
-    summary["cpu_s"] = round(_cpu_s() - cpu0, 3)
-    summary["s_per_m2"] = wall / area if area > 0 else None
-    (out / "survey.json").write_text(json.dumps(to_jsonable(summary), indent=2) + "\n")
-    return wall
-
-
-# --------------------------------------------------------------------------------------------
-# The stage
 
 
 def run(
@@ -1340,11 +115,16 @@ def run(
         cv2.setNumThreads(n_cv)
 
 
-def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> SurveyResult:
-    from ..rig import load_rig
-
-    wall0 = time.perf_counter()
-    cpu0 = _cpu_s()
+def _run(
+    site: Site | str | Path,
+    rig: Rig | str | Path,
+    prior: Dem | str | Path,
+    out_dir: str | Path,
+    config: SurveyConfig,
+    force: bool,
+) -> SurveyResult:
+    """The inputs read and checked and the poses stage, then the chosen method."""
+    clock = SurveyClock()
     config.validate()
     if not isinstance(rig, Rig):
         rig = load_rig(rig)
@@ -1353,181 +133,55 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         raise ParameterError(f"output folder exists: {out_dir} (pass --force to replace it)")
     site = site if isinstance(site, Site) else load_site(site)
     prior_dem = prior if isinstance(prior, Dem) else read_dem(prior)
-    timings: dict[str, float] = {}
-    t0 = time.perf_counter()
-    sweep = load_sweep(site, rig)
-    surface = tk.PriorSurface(prior_dem)
-    roi = _roi(config, site, prior_dem)
-    T_kin = kinematic_poses(rig, sweep.readings_deg)
-    cov = ba.pose_prior_covariance(rig, sweep.readings_deg)
-    timings["poses"] = time.perf_counter() - t0
+    with clock.stage("poses"):
+        inputs = survey_inputs(site, rig, prior_dem, config)
     if config.method == "single-view":
-        return _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0, cpu0)
+        return run_single_view(inputs, out_dir, force, clock)
+    return _multi_view(inputs, out_dir, force, clock)
 
-    # The frames used, decoded once; blurred ones dropped.
-    t0 = time.perf_counter()
-    # One level below full resolution separates blurred from sharp frames best at both presets
-    # (measured: blurred <= 0.46 x, sharp >= 0.75 x the median at 1280 px; 0.27 x vs 0.85 x at 320 px).
-    level = klt_for(config.klt, rig.camera("left"), config.track_width_px).finest_level
-    # laspy is needed by the last stage only: its import (0.06-0.14 s) runs beside the decoding
-    prefetch = _prefetch("laspy")
-    # Swing travel of every frame: the frame choice and the plans below space frames by it.
-    travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
-    images, kept, blurred, examined = select_frames(sweep, level, config, travel)
-    if blurred.size:
-        log.warning("dropping %d motion-blurred frame(s): %s", blurred.size, blurred.tolist())
-    if kept.size < 3:
-        raise DegenerateCaptureError(
-            f"{sweep.frames_csv}: only {kept.size} sharp frame(s) among the {examined} examined; a survey needs at least 3"
-        )
-    # Decoding and the blur check are one step: each replacement of a blurred frame is decoded on demand.
-    timings["decode"] = time.perf_counter() - t0
+
+def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyClock) -> SurveyResult:
+    """The paper's survey of the sweep: frames, pose tracks, bundle adjustment, dense points, DEM."""
+    config, sweep, L = inputs.config, inputs.sweep, inputs.rig.camera("left")
+    with clock.stage("decode"):
+        # laspy is needed by the last stage only: its import runs beside the decoding
+        prefetch = prefetch_imports()
+        travel, images, kept, blurred, examined = _sharp_frames(inputs)
     prefetch.join()  # before any fork (``track_sweep_parts``): no import may be half done in a child
 
-    L = rig.camera("left")
-    # Sparse tracks for the pose step.
-    t0 = time.perf_counter()
-    refs, targets = _plan(kept, travel[kept], config.keyframe_deg, None, config.window_deg)
-    sp = track_sweep_parts(
-        sweep,
-        images,
-        rig,
-        surface,
-        kept,
-        refs,
-        targets,
-        _fast_fn(config, L),
-        T_kin,
-        config,
-        True,
-        roi,
-        "tracking",
-    )
-    timings["tracking"] = time.perf_counter() - t0
-    n_sparse = len(sp.points_prior)
-    if n_sparse < 20 or len(sp.obs) < 60:
-        raise DegenerateCaptureError(
-            f"{sweep.frames_csv}: only {n_sparse} features could be tracked (too little texture or overlap to triangulate)"
-        )
+    tracking = TrackingInputs(sweep, images, inputs.rig, inputs.surface, inputs.roi, config)
+    with clock.stage("tracking"):
+        sparse = track_sweep_parts(tracking, pose_pass(kept, travel[kept], inputs.T_vehicle_left, config, L))
     # Blur that the Laplacian missed shows up as a collapse of the tracking success.
-    med_succ = np.nanmedian(sp.frame_success)
-    collapsed = np.flatnonzero(sp.frame_success < 0.3 * med_succ)
-    tracked = np.flatnonzero(np.isfinite(sp.frame_success))
-    log.info(
-        "tracking success per used frame: %s",
-        dict(zip(tracked.tolist(), np.round(sp.frame_success[tracked], 2).tolist(), strict=True)),
-    )
-    obs = sp.obs
-    if collapsed.size:
-        log.warning("dropping %d frame(s) where tracking collapsed: %s", collapsed.size, collapsed.tolist())
-        obs = obs.subset(~np.isin(obs.frame, collapsed))
-        kept = np.setdiff1d(kept, collapsed)
-        if kept.size < 3:
-            raise DegenerateCaptureError(
-                f"{sweep.frames_csv}: tracking collapsed in all but {kept.size} frame(s); a survey needs at least 3"
-            )
-    # Three robust (IRLS) iterations before the gate, not the library's five: from the readings' poses
-    # (21-34 px rms) three already settle which observations are inliers. Measured on the four
-    # standard scenes and the robust site: the same errors to 0.003 cm, BA 0.31 -> 0.25 s.
-    bacfg = ba.BAConfig(backend=config.ba_backend, seed=config.seed, robust_iterations=3)
-    # Points start from the tracking poses, moved rigidly onto the joint readings' poses on average
-    # (the readings fix the absolute placement; the tracked chain the relative one).
-    T_al = _align_chain(sp.T_track, T_kin, kept)
-    X0, valid = ba.triangulate(L, rig.camera("right"), T_al, rig.T("T_right_left"), obs, n_sparse)
-    counts = np.bincount(obs.point, minlength=n_sparse)
-    X0[~valid] = sp.points_prior[~valid]
-    problem = _on_used_frames(
-        BAProblem(L, rig.camera("right"), rig.T("T_right_left"), T_kin, cov, X0, obs), kept
-    )
-    t0 = time.perf_counter()
-    dense_timing = 0.0
+    obs, kept, collapsed = drop_collapsed_frames(sparse, kept, sweep.frames_csv)
+    start = sparse_start(inputs, sparse, obs, kept)
     if config.ba == "two-step":
-        sel = np.flatnonzero(valid & (counts >= 3))
-        res = ba.two_step(problem, bacfg, pose_points=sel if sel.size <= bacfg.pose_points else None)
-        T_ref, _ = _place(
-            _all_frames(res.T_vehicle_left, kept, T_kin),
-            np.zeros((0, 3)),
-            kept,
-            T_kin,
-            cov,
-            sweep.timestamps_s,
-        )
-        timings["bundle_adjustment"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        dense = _dense(sweep, images, rig, surface, kept, travel[kept], T_ref, config, roi)
-        dobs = dense.obs
-        Xd0, dvalid = ba.triangulate(
-            L, rig.camera("right"), T_ref, rig.T("T_right_left"), dobs, len(dense.points_prior)
-        )
-        Xd0[~dvalid] = np.nan
-        Xd, covd, rms_d, inl_d = ba.refine_points(
-            L, rig.camera("right"), T_ref, rig.T("T_right_left"), dobs, Xd0
-        )
-        dense_timing = time.perf_counter() - t0
-        rms = dict(res.rms_px)
-        rms["dense"] = rms_d
+        with clock.stage("bundle_adjustment"):
+            poses = adjust_poses(start, config)
+        with clock.stage("dense"):
+            dense = _dense_tracks(tracking, kept, travel[kept], poses.T_vehicle_left)
+            points = refine_dense(start, poses.T_vehicle_left, dense)
     else:
-        t0d = time.perf_counter()
-        dense = _dense(sweep, images, rig, surface, kept, travel[kept], T_al, config, roi)
-        dense_timing = time.perf_counter() - t0d
-        dobs = dense.obs
-        off = n_sparse
-        allobs = Observations.concat([obs, dobs], [0, off])
-        Xd0, dvalid = ba.triangulate(
-            L, rig.camera("right"), T_al, rig.T("T_right_left"), dobs, len(dense.points_prior)
-        )
-        Xd0[~dvalid] = np.nan
-        t0 = time.perf_counter()
-        full = BAProblem(L, rig.camera("right"), rig.T("T_right_left"), T_kin, cov, np.r_[X0, Xd0], allobs)
-        res = ba.full_ba(_on_used_frames(full, kept), bacfg)
-        T_ref, Xd = _place(
-            _all_frames(res.T_vehicle_left, kept, T_kin),
-            res.points[off:],
-            kept,
-            T_kin,
-            cov,
-            sweep.timestamps_s,
-        )
-        timings["bundle_adjustment"] = time.perf_counter() - t0
-        # The placement is a rigid motion: the points' covariances turn with it.
-        G = (T_ref[kept[0]] @ invert(res.T_vehicle_left[0]))[:3, :3]
-        covd = G @ res.point_cov[off:] @ G.T
-        inl_d = res.inlier[len(obs) :]
-        rms = dict(res.rms_px)
-        rms["dense"] = res.rms_px.get("points")
-    timings["dense"] = dense_timing
+        with clock.stage("dense"):
+            dense = _dense_tracks(tracking, kept, travel[kept], start.T_aligned)
+        with clock.stage("bundle_adjustment"):
+            poses, points = adjust_all(start, dense, config)
 
-    # Dense points: enough inlier views, a sane covariance, inside the ROI.
-    t0 = time.perf_counter()
-    Pd = len(Xd)
-    views = np.bincount(dobs.point[inl_d], minlength=Pd)
-    sz = np.sqrt(np.abs(covd[:, 2, 2]))
-    keep = (
-        np.all(np.isfinite(Xd), axis=1)
-        & (views >= config.min_views)
-        & np.isfinite(sz)
-        & (sz <= config.max_point_sigma_m)
-    )
-    keep &= (Xd[:, 0] >= roi[0]) & (Xd[:, 0] <= roi[1]) & (Xd[:, 1] >= roi[2]) & (Xd[:, 1] <= roi[3])
-    # Gross outliers against the prior (a mismatch that survived every check) cannot be right.
-    dz_prior = Xd[:, 2] - surface.height(Xd[:, 0], Xd[:, 1])
-    keep &= np.abs(dz_prior) < 0.5
-    pts, szk = Xd[keep], sz[keep]
-    if len(pts) < 10:
-        raise DegenerateCaptureError(
-            f"{sweep.frames_csv}: only {len(pts)} dense points survived (too little texture or overlap)"
-        )
-    grid = Grid.covering(roi[0], roi[1], roi[2], roi[3], config.cell_m)
-    dem = grid_points(pts, szk, grid)
-    timings["dem"] = time.perf_counter() - t0
+    roi = inputs.roi
+    with clock.stage("dem"):
+        pts, sz = select_dense_points(points, dense.obs, inputs)
+        if len(pts) < 10:
+            raise DegenerateCaptureError(
+                f"{sweep.frames_csv}: only {len(pts)} dense points survived (too little texture or overlap)"
+            )
+        dem = grid_points(pts, sz, Grid.covering(roi[0], roi[1], roi[2], roi[3], config.cell_m))
     valid_cells = np.isfinite(dem.elevation)
     area = float(valid_cells.sum() * config.cell_m**2)
-    # Frames not used (not chosen, blurred, collapsed): interpolated (by ``_place``).
-    T_out = T_ref.copy()
+    n_sparse = len(sparse.points_prior)
     summary = {
         "method": "multi-view",
         "ba": config.ba,
-        "ba_backend": res.backend,
+        "ba_backend": poses.backend,
         "frames": len(sweep),
         "frames_used": int(len(kept)),
         "frames_examined": int(examined),
@@ -1535,25 +189,22 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
         "features": int(n_sparse),
         "tracks": int((np.bincount(obs.point, minlength=n_sparse) >= 2).sum()),
         "sparse_observations": int(len(obs)),
-        "dense_tracks": int(Pd),
-        "dense_observations": int(len(dobs)),
+        "dense_tracks": int(len(points.points)),
+        "dense_observations": int(len(dense.obs)),
         "points": int(len(pts)),
-        "residual_rms_px": rms,
+        "residual_rms_px": {**poses.rms_px, "dense": points.rms_px},
         "area_m2": area,
         "cells": int(valid_cells.sum()),
         "cell_m": config.cell_m,
         "roi": list(roi),
-        "patch_tracks": int(sp.attempts + dense.attempts),
+        "patch_tracks": int(sparse.attempts + dense.attempts),
         "config": to_jsonable(asdict(config)),
     }
-    t0 = time.perf_counter()
-    with atomic_dir(out_dir, force=force) as tmp:
-        source = np.full(len(sweep), "interpolated", object)
-        source[kept] = "refined"
-        _write_outputs(tmp, pts, szk, dem, T_out, source.tolist())
-        timings["write"] = time.perf_counter() - t0
-        wall = _write_summary(tmp, summary, timings, wall0, cpu0, area)
-    summary["output"] = str(out_dir)
+    # Frames not used (not chosen, blurred, collapsed): interpolated (``adjustment.place_sweep``).
+    T_out = poses.T_vehicle_left.copy()
+    source = np.full(len(sweep), "interpolated", object)
+    source[kept] = "refined"
+    wall = write_survey(out_dir, SurveyOutputs(pts, sz, dem, T_out, source.tolist(), summary), clock, force)
     log.info(
         "survey: %d points, %.1f m2 in %.1f s (%.3f s/m2)",
         len(pts),
@@ -1564,203 +215,31 @@ def _run(site, rig, prior, out_dir, config: SurveyConfig, force: bool) -> Survey
     return SurveyResult(out_dir, T_out, pts, dem, summary)
 
 
-def _dense(sweep, images, rig, surface, kept, travel_deg, T, config, roi) -> Tracks:
-    refs, targets = _plan(kept, travel_deg, config.dense_keyframe_deg, config.dense_view_deg, None)
-    L = rig.camera("left")
-    klt = klt_for(config.dense_klt, L, config.track_width_px)
-    uv = assign_cells(
-        L,
-        T[refs],
-        surface,
-        roi,
-        config.cell_m,
-        config.dense_patches_per_cell,
-        (klt.half_px + 4) * 2**klt.finest_level,
-    )
-    cells = {int(r): u for r, u in zip(refs, uv, strict=True)}
-    return track_sweep_parts(
-        sweep,
-        images,
-        rig,
-        surface,
-        kept,
-        refs,
-        targets,
-        _dense_fn(config, L, cells),
-        T,
-        config,
-        False,
-        roi,
-        "dense tracking",
-    )
+def _sharp_frames(inputs: SurveyInputs) -> tuple[np.ndarray, Images, np.ndarray, np.ndarray, int]:
+    """Every frame's swing travel, and ``select_frames``' images, kept, blurred and examined frames.
 
-
-def _prefetch(*modules: str) -> threading.Thread:
-    """Import ``modules`` in a background thread, so that the stages that need them find them imported.
-
-    A failure is left to that stage, whose own import raises it where it belongs. Returns the thread."""
-
-    def go() -> None:
-        for module in modules:
-            try:
-                importlib.import_module(module)
-            except Exception:  # noqa: BLE001  (re-raised by the stage's own import)
-                pass
-
-    t = threading.Thread(target=go, daemon=True, name=f"import {', '.join(modules)}")
-    t.start()
-    return t
-
-
-def _on_used_frames(problem: BAProblem, used: np.ndarray) -> BAProblem:
-    """The BA problem over the used frames only (frame ``used[i]`` becomes frame ``i``).
-
-    The others have no observation, only their readings' prior, which holds them where they are:
-    their poses come out as they went in, and the step's cost does not, since the reduced camera
-    system is 6F x 6F over every frame of the sweep (140 where 13 are used)."""
-    idx = np.full(len(problem.T_vehicle_left_init), -1, np.int64)
-    idx[used] = np.arange(len(used))
-    o = problem.obs
-    if (idx[o.frame] < 0).any():
-        raise ValueError(
-            "observations on frames outside the used ones (a bug: they would map to another frame)"
-        )
-    return BAProblem(
-        problem.left,
-        problem.right,
-        problem.T_right_left,
-        problem.T_vehicle_left_init[used],
-        problem.pose_prior_cov[used],
-        problem.points_init,
-        Observations(o.point, idx[o.frame], o.camera, o.uv_px, o.sigma_px),
-    )
-
-
-def _all_frames(T_used: np.ndarray, used: np.ndarray, T_kin: np.ndarray) -> np.ndarray:
-    """Poses of every frame: the used ones' refined, the others' still at their readings (``_place``
-    interpolates those)."""
-    T = T_kin.copy()
-    T[used] = T_used
-    return T
-
-
-def _place(
-    T: np.ndarray, X: np.ndarray, used: np.ndarray, T_kin: np.ndarray, cov: np.ndarray, t_s: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The sweep moved rigidly to where every frame's joint readings put it, the unused frames included.
-
-    The bundle adjustment sees only the frames used (a third of the sweep): the others keep their
-    readings' poses, and its gauge step (``ba.settle_gauge``) lets those pull the whole sweep back
-    towards the readings of the used frames alone. But every frame's reading says where the sweep
-    is (2 deg each, so 140 of them fix the yaw to 0.17 deg, the used 13 to 0.55): with the unused
-    frames' poses interpolated from the refined ones, their readings count too.
-    """
-    return ba.settle_gauge(interpolate_poses(T, used, t_s), X, T_kin, cov)
-
-
-def _align_chain(T_track: np.ndarray, T_kin: np.ndarray, kept: np.ndarray) -> np.ndarray:
-    """Rotate the tracked chain about the swing (z) axis so its camera centres match the readings' on average.
-
-    The chain is right relative to itself but carries frame 0's encoder error; the mean of the
-    readings is the better absolute placement, and a rotation about z is the encoder's degree of freedom.
-    """
-    a = T_track[kept, :3, 3]
-    b = T_kin[kept, :3, 3]
-    ang = np.arctan2(b[:, 1], b[:, 0]) - np.arctan2(a[:, 1], a[:, 0])
-    ang = np.angle(np.mean(np.exp(1j * ang)))
-    c, s = np.cos(ang), np.sin(ang)
-    Rz = np.eye(4)
-    Rz[:2, :2] = [[c, -s], [s, c]]
-    out = T_kin.copy()
-    out[kept] = Rz @ T_track[kept]
-    return out
-
-
-# --------------------------------------------------------------------------------------------
-# Baseline: single-view stereo (Table II's second row)
-
-
-def _run_single_view(sweep, rig, T_kin, roi, out_dir, config, force, timings, wall0, cpu0) -> SurveyResult:
-    """One stereo pair, rectified (:func:`camera.stereo_rectify`), matched densely (StereoSGBM), no sweep and no BA.
-
-    The pair is placed by its joint readings alone, so its absolute error includes the full swing
-    encoder error of that one frame.
-    """
-    t0 = time.perf_counter()
-    k = config.single_view_frame if config.single_view_frame is not None else len(sweep) // 2
-    if not 0 <= k < len(sweep):
-        raise ParameterError(f"single-view frame {k} is not in 0..{len(sweep) - 1}")
-    img_l, img_r = sweep.pair(k)
-    T_rl = rig.T("T_right_left")
-    rect = stereo_rectify(rig.camera("left"), rig.camera("right"), T_rl)
-    R1, P1, Q = rect.R1, rect.P1, rect.Q
-    m1, m2 = rect.maps()
-    rl = cv2.remap(img_l, m1[0], m1[1], cv2.INTER_LINEAR)
-    rr = cv2.remap(img_r, m2[0], m2[1], cv2.INTER_LINEAR)
-    f = float(P1[0, 0])
-    B = float(np.linalg.norm(T_rl[:3, 3]))
-    # Disparities for ranges down to 2 m, in SGBM's multiples of 16.
-    n_disp = int(16 * np.ceil(f * B / 2.0 / 16))
-    block = 5
-    sgbm = cv2.StereoSGBM_create(
-        minDisparity=0,
-        numDisparities=n_disp,
-        blockSize=block,
-        P1=8 * block * block,
-        P2=32 * block * block,
-        disp12MaxDiff=1,
-        uniquenessRatio=10,
-        speckleWindowSize=100,
-        speckleRange=2,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
-    )
-    disp = sgbm.compute(rl, rr).astype(np.float32) / 16.0
-    timings["tracking"] = time.perf_counter() - t0
-    timings["bundle_adjustment"] = 0.0
-    t0 = time.perf_counter()
-    xyz = cv2.reprojectImageTo3D(disp, Q)
-    ok = (disp > 0.5) & np.all(np.isfinite(xyz), axis=2)
-    p_rect = xyz[ok].astype(np.float64)
-    p_left = p_rect @ R1  # R1 rotates the left camera into the rectified frame: p_rect = R1 p_left
-    T = T_kin[k]
-    pts = p_left @ T[:3, :3].T + T[:3, 3]
-    # Depth from disparity: sigma_z ~ Z^2 / (f B) * sigma_d, with sigma_d = 0.25 px for SGBM's subpixel fit.
-    sz = p_rect[:, 2] ** 2 / (f * B) * 0.25
-    keep = (pts[:, 0] >= roi[0]) & (pts[:, 0] <= roi[1]) & (pts[:, 1] >= roi[2]) & (pts[:, 1] <= roi[3])
-    pts, sz = pts[keep], sz[keep]
-    timings["dense"] = time.perf_counter() - t0
-    if len(pts) < 10:
+    Raises ``DegenerateCaptureError`` with fewer than three sharp frames."""
+    config, sweep = inputs.config, inputs.sweep
+    # One level below full resolution separates blurred from sharp frames best at both presets
+    # (measured: blurred <= 0.46 x, sharp >= 0.75 x the median at 1280 px; 0.27 x vs 0.85 x at 320 px).
+    level = klt_for(config.klt, inputs.rig.camera("left"), config.track_width_px).finest_level
+    # Swing travel of every frame: the frame choice and the tracking plans space frames by it.
+    travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
+    images, kept, blurred, examined = select_frames(sweep, level, config, travel)
+    if blurred.size:
+        log.warning("dropping %d motion-blurred frame(s): %s", blurred.size, blurred.tolist())
+    if kept.size < 3:
         raise DegenerateCaptureError(
-            f"{sweep.left[k]}: stereo matching found only {len(pts)} points in the ROI"
+            f"{sweep.frames_csv}: only {kept.size} sharp frame(s) among the {examined} examined; a survey needs at least 3"
         )
-    t0 = time.perf_counter()
-    grid = Grid.covering(roi[0], roi[1], roi[2], roi[3], config.cell_m)
-    dem = grid_points(pts, sz, grid)
-    timings["dem"] = time.perf_counter() - t0
-    area = float(np.isfinite(dem.elevation).sum() * config.cell_m**2)
-    summary = {
-        "method": "single-view",
-        "ba": None,
-        "frame": int(k),
-        "frames": len(sweep),
-        "frames_used": 1,
-        "blurred_frames": [],
-        "features": 0,
-        "tracks": 0,
-        "points": int(len(pts)),
-        "residual_rms_px": {},
-        "area_m2": area,
-        "cells": int(np.isfinite(dem.elevation).sum()),
-        "cell_m": config.cell_m,
-        "roi": list(roi),
-        "config": to_jsonable(asdict(config)),
-    }
-    T_out = T_kin.copy()
-    t0 = time.perf_counter()
-    with atomic_dir(out_dir, force=force) as tmp:
-        source = np.full(len(sweep), "readings", object)
-        _write_outputs(tmp, pts, sz, dem, T_out, source.tolist())
-        timings["write"] = time.perf_counter() - t0
-        _write_summary(tmp, summary, timings, wall0, cpu0, area)
-    summary["output"] = str(out_dir)
-    return SurveyResult(out_dir, T_out, pts, dem, summary)
+    return travel, images, kept, blurred, examined
+
+
+def _dense_tracks(
+    tracking: TrackingInputs, kept: np.ndarray, travel_deg: np.ndarray, T: np.ndarray
+) -> Tracks:
+    """The dense pass over the ``kept`` frames, predicted with the poses ``T`` (F, 4, 4)."""
+    t = tracking
+    return track_sweep_parts(
+        t, dense_pass(kept, travel_deg, T, t.surface, t.roi, t.config, t.rig.camera("left"))
+    )
