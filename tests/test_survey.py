@@ -128,8 +128,9 @@ def test_interpolate_poses_follows_the_swing():
 def test_place_counts_the_readings_of_unused_frames():
     """Placing a sweep of which only every third frame was refined: the same rigid placement as the
     priors of all frames give the true poses (what the readings allow), not that of the used third."""
+    from ba_synthetic import make_problem
+
     from inspect_cli.survey import ba
-    from inspect_cli.survey.ba_synthetic import make_problem
 
     s = make_problem(frames=140, points=50, swing_range_deg=(-30.0, 30.0), seed=3)
     T0, cov = s.problem.T_vehicle_left_init, s.problem.pose_prior_cov
@@ -247,7 +248,7 @@ def test_prior_surface_fills_holes_and_extends_its_edges():
 
 
 def test_on_used_frames_renumbers_and_refuses_strays():
-    from inspect_cli.survey.ba_synthetic import make_problem
+    from ba_synthetic import make_problem
 
     p = make_problem(frames=12, points=30, swing_range_deg=(-10.0, 10.0), seed=1).problem
     used = np.unique(p.obs.frame)

@@ -141,7 +141,8 @@ def placement(site: Path, out: Path) -> dict:
     from inspect_cli.rig import load_rig
     from inspect_cli.site import load_site
     from inspect_cli.survey import ba
-    from inspect_cli.survey import run as sr
+    from inspect_cli.survey.poses import kinematic_poses
+    from inspect_cli.survey.sweep import load_sweep
 
     def poses(path: Path, pre: str) -> np.ndarray:
         t = read_table(path, ("frame",))
@@ -154,8 +155,8 @@ def placement(site: Path, out: Path) -> dict:
 
     T_true = poses(site / "truth" / "poses.csv", "left_")
     rig = load_rig(site / "truth" / "rig.yaml")
-    sweep = sr.load_sweep(load_site(site), rig)
-    T0 = sr.kinematic_poses(rig, sweep.readings_deg)
+    sweep = load_sweep(load_site(site), rig)
+    T0 = kinematic_poses(rig, sweep.readings_deg)
     T_best, _ = ba.settle_gauge(
         T_true, np.zeros((1, 3)), T0, ba.pose_prior_covariance(rig, sweep.readings_deg)
     )
