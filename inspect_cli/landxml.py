@@ -87,6 +87,14 @@ LINEAR_UNITS_M = {
 }
 
 
+def linear_unit_for(metres_per_unit: float) -> str | None:
+    """The LandXML ``linearUnit`` of a length unit given in metres (``meter``, ``USSurveyFoot``, ...), or None."""
+    for name, m in LINEAR_UNITS_M.items():
+        if abs(m - metres_per_unit) <= 1e-12 * m:
+            return name
+    return None
+
+
 @dataclass(frozen=True)
 class LandXmlSurface:
     """One TIN surface as read from a LandXML file, in the file's own linear unit."""

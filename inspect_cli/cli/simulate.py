@@ -16,6 +16,11 @@ FLAG_OF_PARAMETER = {
     "SimConfig.preset": "--preset",
     "SimConfig.blur_fraction": "--blur-fraction",
     "SimConfig.dust_fraction": "--dust-fraction",
+    "GeorefConfig.crs": "--crs",
+    "GeorefConfig.site_origin": "--site-origin",
+    "GeorefConfig.tilt_deg": "--tilt",
+    "GeorefConfig.placement_error": "--placement-error",
+    "GeorefConfig.gnss_rate_hz": "--gnss-rate",
     "force=True": "--force",
 }
 """How the simulator's messages name a parameter -> the flag of `inspect simulate` that sets it."""
@@ -33,26 +38,42 @@ def simulate(
     blur_fraction: float = typer.Option(0.0, help="Fraction of survey frames with motion blur."),
     dust_fraction: float = typer.Option(0.01, help="Fraction of LiDAR returns from dust."),
     force: bool = typer.Option(False, help="Replace OUT if it exists."),
+    crs: str | None = typer.Option(
+        None,
+        help="Projected CRS of the site (EPSG:3006, EPSG:2229): design, truth and survey/gnss.csv in it.",
+    ),
+    site_origin: str | None = typer.Option(
+        None,
+        help="E,N,H,YAW_DEG: the vehicle origin in the CRS's units, its x axis's grid azimuth (with --crs).",
+    ),
+    placement_error: float | None = typer.Option(
+        None,
+        help="Scale on every placement error: site.yaml's placement, antenna mount, GNSS noise (default 1; 0: none).",
+    ),
+    tilt: str | None = typer.Option(
+        None, help="ROLL,PITCH: the vehicle's true tilt in degrees (default level)."
+    ),
+    gnss_rate: float | None = typer.Option(
+        None, help="GNSS fixes per second in survey/gnss.csv (default 10)."
+    ),
     json_out: bool = typer.Option(False, "--json", help="Print key figures as one JSON object on stdout."),
 ) -> None:
     """Simulate a site with ground truth: rendered stereo sweep, LiDAR scans, calibration captures, design."""
-    from ..simulate.run import config_for, simulate
+    from ..simulate.run import config_for, georef_for, simulate
 
     with simulator_flags():
         cfg = config_for(scene, preset, seed, blur_fraction=blur_fraction, dust_fraction=dust_fraction)
-        r = simulate(out, cfg, force=force)
-    emit(
-        {
-            "site": str(r.root),
-            "frames": r.frames,
-            "images": r.images,
-            "lidar_points": r.lidar_points,
-            "roi_area_m2": r.roi_area_m2,
-            "seconds": round(r.seconds, 2),
-        },
-        json_out,
-        "simulated site",
-    )
+        geo = georef_for(crs, site_origin, tilt, placement_error, gnss_rate)
+        r = simulate(out, cfg, force=force, georef=geo)
+    summary = {
+        "site": str(r.root),
+        "frames": r.frames,
+        "images": r.images,
+        "lidar_points": r.lidar_points,
+        "roi_area_m2": r.roi_area_m2,
+        "seconds": round(r.seconds, 2),
+    }
+    emit({**summary, **(r.georef or {})}, json_out, "simulated site")
 
 
 @contextlib.contextmanager

@@ -13,6 +13,40 @@ from ..rig import Arm, BoomJoint, Box, Lidar, Rig, Transform
 BOOM_SURVEY_DEG = 20.0
 """Boom angle held during the survey sweep."""
 
+GNSS_PRIMARY_CABIN_M = (-1.6, -0.9, 3.1)
+"""CAD place of the primary antenna's phase centre: rear right corner of the cabin roof, 10 cm above it."""
+GNSS_HEADING_OFFSET_DEG = 90.0
+"""CAD direction of the baseline (primary -> secondary antenna) from the cabin's +x, about +z: the
+secondary sits at the rear left corner, 1.8 m across the roof, so the antennas are side by side."""
+GNSS_BASELINE_M = 1.8
+"""Distance between the antennas (the heading noise of a dual-antenna receiver scales with 1 / baseline)."""
+
+
+def nominal_T_cabin_gnss() -> np.ndarray:
+    """``T_cabin_gnss`` from CAD: origin at the primary antenna, x along the baseline, z up."""
+    return make_T(
+        rot_axis_angle(np.array([0, 0, 1.0]), np.radians(GNSS_HEADING_OFFSET_DEG)), GNSS_PRIMARY_CABIN_M
+    )
+
+
+def true_T_cabin_gnss(
+    lever_arm_sigma_m: float, heading_offset_sigma_deg: float, rng: np.random.Generator
+) -> np.ndarray:
+    """The as-built ``T_cabin_gnss``: the CAD one with a random lever arm error (per axis) and baseline turn.
+
+    Four normal draws whatever the sigmas, so that a zero sigma changes no later draw.
+    """
+    dt, dh = rng.normal(size=3), rng.normal()
+    R = rot_axis_angle(
+        np.array([0, 0, 1.0]), np.radians(GNSS_HEADING_OFFSET_DEG + heading_offset_sigma_deg * dh)
+    )
+    return make_T(R, np.asarray(GNSS_PRIMARY_CABIN_M) + lever_arm_sigma_m * dt)
+
+
+def with_gnss(rig: Rig, T_cabin_gnss: np.ndarray, source: str) -> Rig:
+    """``rig`` with the cabin's GNSS antenna frame ``T_cabin_gnss`` (source ``nominal`` or ``truth``)."""
+    return rig.with_transform(Transform("T_cabin_gnss", T_cabin_gnss, source=source))
+
 
 def _camera_mount(along_m: float, below_m: float, lateral_m: float, down_deg: float) -> np.ndarray:
     """``T_boom_cam`` for an OpenCV camera under the boom, optical axis ``down_deg`` below the boom's +x."""
@@ -119,4 +153,13 @@ def scaled_rig(rig: Rig, factor: float) -> Rig:
     return replace(rig, cameras={n: c.scaled(factor) for n, c in rig.cameras.items()})
 
 
-__all__ = ["nominal_rig", "true_rig", "scaled_rig", "invert", "BOOM_SURVEY_DEG"]
+__all__ = [
+    "nominal_rig",
+    "true_rig",
+    "scaled_rig",
+    "invert",
+    "BOOM_SURVEY_DEG",
+    "nominal_T_cabin_gnss",
+    "true_T_cabin_gnss",
+    "with_gnss",
+]

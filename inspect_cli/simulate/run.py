@@ -2,7 +2,10 @@
 
 Writes the site folder of docs/formats.md: site.yaml, the nominal rig.yaml, survey/ (stereo sweep,
 joint readings with the paper's sensor errors, LiDAR scans), design/design.xml (LandXML TIN),
-calibration/ captures and truth/ (true rig, camera poses, as-built DEM and mesh).
+calibration/ captures and truth/ (true rig, camera poses, as-built DEM and mesh). With a
+``GeorefConfig`` the site is in a CRS: design and truth DEMs in site coordinates, site.yaml's placement,
+the cabin's GNSS antenna in both rigs, survey/gnss.csv and truth/placement.yaml (simulate/site_coords.py,
+simulate/gnss.py); everything else is byte for byte the same as without.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from .. import __version__
 from ..errors import ParameterError
 from ..io.atomic import atomic_dir
 from ..io.dem import Dem, Grid, grid_mesh, write_dem
+from ..io.gnss import write_gnss
 from ..io.pcd import write_pcd
 from ..io.tables import FRAME_COLUMNS, SCAN_COLUMNS, write_table
 from ..kinematics import Joints, T_vehicle_sensor, link_poses
@@ -26,9 +30,10 @@ from ..landxml import write_landxml
 from ..progress import track
 from ..rig import Rig, save_rig
 from ..site import SITE_SCHEMA_VERSION, write_site_yaml
-from . import rigs
+from . import gnss as sim_gnss
+from . import rigs, site_coords
 from .captures import write_calibration_captures
-from .config import PRESETS, SimConfig, config_for, sensor_rig
+from .config import PRESETS, GeorefConfig, SimConfig, config_for, georef_for, sensor_rig, sweep_swing_deg
 from .poses import POSE_COLUMNS, pose_row
 from .scenes import Terrain, albedo_raster, design_height, make_terrain
 from .sensors import (
@@ -52,13 +57,13 @@ class SimResult:
     lidar_points: int
     roi_area_m2: float
     seconds: float
+    georef: dict | None = None
+    """For a site in a CRS: ``crs``, ``gnss_fixes`` and the true ``origin`` (site units)."""
 
 
 def _sweep_joints(cfg: SimConfig, t_s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """True joint angles (degrees) ``(N, 4)`` at times ``t_s``: swing eased from one end to the other, boom vibrating."""
-    a, b = cfg.swing_range_deg
-    u = np.clip(t_s / cfg.sweep_duration_s, 0, 1)
-    swing = a + (b - a) * (1 - np.cos(np.pi * u)) / 2
+    swing = sweep_swing_deg(cfg, t_s)
     phase = rng.uniform(0, 2 * np.pi)
     boom = cfg.boom_deg + cfg.vibration_deg * np.sin(2 * np.pi * 2.0 * t_s + phase)
     return np.stack(
@@ -92,14 +97,23 @@ def _body_meshes(rig: Rig, j: Joints, k: int) -> list[tuple[np.ndarray, np.ndarr
     ]
 
 
-def simulate(out: str | Path, cfg: SimConfig, force: bool = False) -> SimResult:
-    """Simulate a site into folder ``out`` (written atomically: a failure leaves nothing behind)."""
+def simulate(
+    out: str | Path, cfg: SimConfig, force: bool = False, georef: GeorefConfig | None = None
+) -> SimResult:
+    """Simulate a site into folder ``out`` (written atomically: a failure leaves nothing behind).
+
+    ``georef`` (see ``georef_for``) places the site in a CRS; None keeps it in the vehicle frame.
+    """
     t0 = time.perf_counter()
     out = Path(out)
     if out.exists() and not force:
         raise ParameterError(
             f"output folder exists: {out} (pass force=True to replace it)", parameter="force"
         )
+    placement = None
+    if georef is not None:
+        geo_rng = np.random.default_rng([cfg.seed, site_coords.GEOREF_STREAM])
+        placement = site_coords.draw_placement(georef, geo_rng)
     rng = np.random.default_rng(cfg.seed)
     rig_true = sensor_rig(rigs.true_rig(rng), cfg)
     rig_nom = sensor_rig(rigs.nominal_rig(), cfg)
@@ -213,23 +227,44 @@ def simulate(out: str | Path, cfg: SimConfig, force: bool = False) -> SimResult:
         dgrid = Grid.covering(1.0, 11.0, -8.0, 8.0, dcell)
         DX, DY = dgrid.centers()
         dV, dF = grid_mesh(dgrid, design_height(cfg.scene, DX, DY))
-        write_landxml(root / "design" / "design.xml", {f"{cfg.scene}-design": (dV, dF)})
-        write_dem(
-            root / "truth" / "asbuilt.tif",
-            Dem(terrain.grid, {"elevation": terrain.asbuilt_m}, tags={"scene": cfg.scene}),
-        )
-        write_dem(
-            root / "truth" / "design.tif",
-            Dem(terrain.grid, {"elevation": terrain.design_m}, tags={"scene": cfg.scene}),
-        )
+        truth_dems = {
+            name: Dem(terrain.grid, {"elevation": z}, tags={"scene": cfg.scene})
+            for name, z in (("asbuilt", terrain.asbuilt_m), ("design", terrain.design_m))
+        }
+        if placement is None:
+            write_landxml(root / "design" / "design.xml", {f"{cfg.scene}-design": (dV, dF)})
+            for name, dem in truth_dems.items():
+                write_dem(root / "truth" / f"{name}.tif", dem)
+        else:
+            site_coords.write_design(root / "design" / "design.xml", f"{cfg.scene}-design", dV, dF, placement)
+            for name, dem in truth_dems.items():
+                write_dem(root / "truth" / f"{name}.tif", site_coords.site_dem(dem, placement))
+                write_dem(root / "truth" / f"{name}_vehicle.tif", dem)
+            rig_true = rigs.with_gnss(rig_true, placement.T_cabin_gnss, "truth")
+            rig_nom = rigs.with_gnss(rig_nom, placement.T_cabin_gnss_nominal, "nominal")
         _write_roi_mesh(root / "truth" / "asbuilt.ply", terrain)
         save_rig(replace(rig_true, name="truth"), root / "truth" / "rig.yaml")
         save_rig(rig_nom, root / "rig.yaml")
+        georef_summary = None
+        if placement is not None:
+            georef_summary = _write_gnss(root, cfg, georef, placement, geo_rng)
 
         if cfg.calibration:
             write_calibration_captures(root, rig_true, cfg.preset, rng)
 
         x0, x1, y0, y1 = terrain.roi
+        site_keys = {"crs": None, "T_site_vehicle": np.eye(4).tolist()}
+        survey_files = {"frames": "survey/frames.csv", "lidar": "survey/lidar/scans.csv"}
+        simulated = {
+            "generator": f"inspect {__version__}",
+            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+        }
+        if placement is not None:
+            site_keys = site_coords.site_yaml_keys(georef, placement)
+            survey_files["gnss"] = "survey/gnss.csv"
+            simulated["georef"] = {
+                k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(georef).items()
+            }
         write_site_yaml(
             root,
             {
@@ -241,21 +276,41 @@ def simulate(out: str | Path, cfg: SimConfig, force: bool = False) -> SimResult:
                     "cameras": "OpenCV: x right, y down, z forward",
                     "lidars": "z = spin axis",
                 },
-                "crs": None,
-                "T_site_vehicle": np.eye(4).tolist(),
+                **site_keys,
                 "sensors": ["left", "right", "lidar_boom", "lidar_cabin"],
                 "roi_vehicle_m": {"xmin": x0, "xmax": x1, "ymin": y0, "ymax": y1},
-                "survey": {"frames": "survey/frames.csv", "lidar": "survey/lidar/scans.csv"},
+                "survey": survey_files,
                 "design": "design/design.xml",
-                "simulated": {
-                    "generator": f"inspect {__version__}",
-                    **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
-                },
+                "simulated": simulated,
             },
         )
     secs = time.perf_counter() - t0
     log.info("simulated %s in %.1f s", out, secs)
-    return SimResult(out, cfg.frames, 2 * cfg.frames, n_pts, (x1 - x0) * (y1 - y0), secs)
+    return SimResult(out, cfg.frames, 2 * cfg.frames, n_pts, (x1 - x0) * (y1 - y0), secs, georef_summary)
+
+
+def _write_gnss(
+    root: Path, cfg: SimConfig, geo: GeorefConfig, placement: site_coords.SitePlacement, rng
+) -> dict:
+    """survey/gnss.csv, truth/gnss.csv and truth/placement.yaml; returns the summary for SimResult."""
+    t = sim_gnss.fix_times_s(cfg, geo)
+    truth = sim_gnss.antenna_truth(cfg, t, placement.M_site_vehicle, placement.T_cabin_gnss)
+    fixes = sim_gnss.simulate_fixes(truth, geo, placement.units_per_m, rng, root / "survey" / "gnss.csv")
+    write_gnss(fixes.path, fixes)
+    sim_gnss.write_truth(root / "truth" / "gnss.csv", truth)
+    s_h, s_v, s_hd = sim_gnss.stated_sigmas(geo)
+    gnss = {
+        "fixes": int(t.size),
+        "t_first_s": float(t[0]),
+        "t_last_s": float(t[-1]),
+        "stated_sigma": {"horizontal_m": s_h, "vertical_m": s_v, "heading_deg": s_hd},
+    }
+    site_coords.write_truth_placement(root / "truth" / "placement.yaml", geo, placement, gnss)
+    return {
+        "crs": placement.crs.text,
+        "gnss_fixes": int(t.size),
+        "origin": [float(v) for v in placement.T_site_vehicle[:3, 3]],
+    }
 
 
 def _write_roi_mesh(path: Path, terrain: Terrain) -> None:
@@ -284,7 +339,16 @@ def _write_roi_mesh(path: Path, terrain: Terrain) -> None:
         o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, compressed=False, print_progress=False)
 
 
-__all__ = ["PRESETS", "SimConfig", "SimResult", "config_for", "sensor_rig", "simulate"]
+__all__ = [
+    "PRESETS",
+    "GeorefConfig",
+    "SimConfig",
+    "SimResult",
+    "config_for",
+    "georef_for",
+    "sensor_rig",
+    "simulate",
+]
 
 # The old name, for tests/test_calibrate_sim.py, tests/test_calibrate_c2c_checks.py, bench_calibration.py.
 _sensor_rig = sensor_rig
