@@ -446,7 +446,7 @@ def test_gnss_fixes_are_exactly_on_the_arc_without_placement_error(exact_site):
     np.testing.assert_allclose(fx.sigma_enh[0], [0.0141, 0.0141, 0.025], atol=1e-9)  # still the nominal ones
     s = load_site(exact_site)
     np.testing.assert_array_equal(s.T_site_vehicle, _placement(exact_site)["T_site_vehicle"])
-    assert s.T_site_vehicle_sigma == {"horizontal_m": 0.0, "vertical_m": 0.0, "heading_deg": 0.0}
+    assert s.T_site_vehicle_sigma == {"horizontal_m": 0.02, "vertical_m": 0.03, "heading_deg": 0.1}  # nominal
     np.testing.assert_array_equal(
         load_rig(exact_site / "rig.yaml").T("T_cabin_gnss"),
         load_rig(exact_site / "truth" / "rig.yaml").T("T_cabin_gnss"),

@@ -1,6 +1,7 @@
 """The simulator: synthetic excavation sites with ground truth (docs/simulate.md).
 
-Modules: ``config`` (SimConfig, presets), ``rigs`` (true and nominal rig), ``scenes`` (terrain),
-``sensors`` (ray-cast camera and LiDAR), ``captures`` (calibration captures), ``poses`` (truth pose
-rows) and ``run`` (``simulate``: the site folder).
+Modules: ``config`` (SimConfig, presets, GeorefConfig), ``rigs`` (true and nominal rig, the GNSS
+antenna mount), ``scenes`` (terrain), ``sensors`` (ray-cast camera and LiDAR), ``captures``
+(calibration captures), ``poses`` (truth pose rows), ``site_coords`` (a site in a CRS: placement and
+outputs in site coordinates), ``gnss`` (the cabin's RTK receiver) and ``run`` (``simulate``: the site folder).
 """

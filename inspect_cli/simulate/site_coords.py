@@ -87,17 +87,24 @@ def draw_placement(geo: GeorefConfig, rng: np.random.Generator) -> SitePlacement
     return SitePlacement(crs, T_true, T_stated, err, rigs.nominal_T_cabin_gnss(), T_cg)
 
 
+def _matrix(T: np.ndarray) -> list[list[float]]:
+    return [[float(v) for v in row] for row in T]
+
+
 def site_yaml_keys(geo: GeorefConfig, placement: SitePlacement) -> dict:
-    """site.yaml's ``crs``, ``T_site_vehicle`` (the stated one) and ``T_site_vehicle_sigma``."""
-    s = geo.placement_error
+    """site.yaml's ``crs``, ``T_site_vehicle`` (the stated one) and ``T_site_vehicle_sigma``.
+
+    The sigmas are the nominal ones whatever ``placement_error`` (as gnss.csv's), so that a site without
+    errors still weighs its placement as a real one would.
+    """
     return {
         "crs": placement.crs.text,
-        # Python floats are dumped with repr (17 digits): 1e-10 m at northing 6,580,000.
-        "T_site_vehicle": [[float(v) for v in row] for row in placement.T_site_vehicle_stated],
+        # Python floats are dumped with repr (17 digits): 1e-9 m at northing 6,580,000.
+        "T_site_vehicle": _matrix(placement.T_site_vehicle_stated),
         "T_site_vehicle_sigma": {
-            "horizontal_m": s * geo.placement_sigma_horizontal_m,
-            "vertical_m": s * geo.placement_sigma_vertical_m,
-            "heading_deg": s * geo.placement_sigma_heading_deg,
+            "horizontal_m": geo.placement_sigma_horizontal_m,
+            "vertical_m": geo.placement_sigma_vertical_m,
+            "heading_deg": geo.placement_sigma_heading_deg,
         },
     }
 
@@ -123,10 +130,6 @@ def site_dem(dem: Dem, placement: SitePlacement) -> Dem:
     # Cells beyond the source carry NaN through resample_dem's search, whose index casts then warn.
     with np.errstate(invalid="ignore"):
         return resample_dem(dem, M, grid, placement.crs.text, tags=dem.tags)
-
-
-def _matrix(T: np.ndarray) -> list[list[float]]:
-    return [[float(v) for v in row] for row in T]
 
 
 def write_truth_placement(path: Path, geo: GeorefConfig, placement: SitePlacement, gnss: dict) -> Path:
