@@ -3,7 +3,8 @@
 Board files live in ``calib/*.yaml`` (see docs/calibration.md). Board frame: origin at the first inner
 corner, x along the ``inner_corners[0]`` direction, y along ``inner_corners[1]``, z = x cross y (into the
 board, away from a camera that sees the pattern). The cameras see the squares; the LiDARs see the backing
-board, so its outline (``outline_m``) matters for LiDAR point selection.
+board, so its outline (``outline_m``) matters for LiDAR point selection. :func:`board_pose` gives the
+board's pose in a calibrated camera from its detected corners (c2c and l2c).
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..errors import InputDataError, ParameterError, SchemaError
+from ..camera import Camera
+from ..errors import CalibrationError, InputDataError, ParameterError, SchemaError
+from ..geometry import from_rotvec, make_T
 
 log = logging.getLogger(__name__)
 
@@ -232,3 +235,46 @@ def detect_corners(img: np.ndarray, board: Board, detector: str = "sb") -> tuple
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-3)
     c = cv2.cornerSubPix(img, c, (win, win), (-1, -1), crit)
     return canonical_order(c.reshape(-1, 2).astype(np.float64), img, board), "classic"
+
+
+def T_from_rvec(rvec, tvec) -> np.ndarray:
+    """4x4 transform from OpenCV's rotation vector and translation (``solvePnP``, ``calibrateCamera``)."""
+    return make_T(from_rotvec(np.asarray(rvec, float).ravel()), np.asarray(tvec, float).ravel())
+
+
+def board_pose(cam: Camera, obj: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """``T_cam_board`` from the board's corners in an image.
+
+    PnP on undistorted normalised coordinates (works for both lens models), then refined in pixels.
+
+    Parameters
+    ----------
+    cam
+        The calibrated camera (either lens model).
+    obj
+        Corners ``(N, 3)`` in the board frame (:meth:`Board.object_points`).
+    uv
+        The detected corners ``(N, 2)``, pixels, in the same order.
+    """
+    import cv2
+
+    xy = cam.undistort_normalized(uv)
+    ok, r, t = cv2.solvePnP(obj, xy.reshape(-1, 1, 2), np.eye(3), None, flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        raise CalibrationError(f"camera '{cam.name}': PnP failed on a board view")
+    # Refine in pixel space, where the corner noise is isotropic.
+    return refine_pose_px(cam, obj, uv, T_from_rvec(r, t))
+
+
+def refine_pose_px(cam: Camera, obj: np.ndarray, uv: np.ndarray, T0: np.ndarray) -> np.ndarray:
+    """Gauss-Newton on pixel reprojection error from an initial ``T_cam_board`` (any lens model)."""
+    from scipy.optimize import least_squares
+
+    def res(x):
+        T = make_T(from_rotvec(x[:3]) @ T0[:3, :3], T0[:3, 3] + x[3:])
+        p = obj @ T[:3, :3].T + T[:3, 3]
+        return (cam.project(p)[0] - uv).ravel()
+
+    sol = least_squares(res, np.zeros(6), method="lm", x_scale="jac")
+    x = sol.x
+    return make_T(from_rotvec(x[:3]) @ T0[:3, :3], T0[:3, 3] + x[3:])

@@ -18,11 +18,11 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import CalibrationError, InputDataError, ParameterError
-from ..geometry import from_rotvec, invert, make_T, rotvec
+from ..geometry import invert, make_T, rotvec
 from ..progress import track
 from ..rig import BoomJoint, Rig, Transform, save_rig
 from . import _report
-from .board import Board, detect_corners
+from .board import Board, T_from_rvec, board_pose, detect_corners
 
 log = logging.getLogger(__name__)
 
@@ -170,10 +170,6 @@ def _view_rms(cam: Camera, obj: np.ndarray, uv: np.ndarray, T_cam_board: np.ndar
     return float(np.sqrt(np.mean(np.sum((pr - uv) ** 2, axis=1))))
 
 
-def _T_from_rt(r, t) -> np.ndarray:
-    return make_T(from_rotvec(np.asarray(r, float).ravel()), np.asarray(t, float).ravel())
-
-
 def _calibrate_mono(obj: np.ndarray, uvs: list[np.ndarray], size: tuple[int, int], cfg: C2CConfig, name: str):
     """One camera: (Camera, list of T_cam_board, std of [fu fv pu pv dist...] or None)."""
     import cv2
@@ -203,7 +199,7 @@ def _calibrate_mono(obj: np.ndarray, uvs: list[np.ndarray], size: tuple[int, int
         rms, K, D, rv, tv, std_i, _, _ = cv2.calibrateCameraExtended(objs, ims, size, None, None, flags=flags)
         std = std_i.ravel()[:9]
     cam = _camera_from_cv(name, K, D, size, cfg.model, rms)
-    return cam, [_T_from_rt(r, t) for r, t in zip(rv, tv, strict=True)], std
+    return cam, [T_from_rvec(r, t) for r, t in zip(rv, tv, strict=True)], std
 
 
 def _tilt_deg(T_cam_board: np.ndarray) -> float:
@@ -397,8 +393,8 @@ def run(
     sq_side: dict[str, list[np.ndarray]] = {"left": [], "right": []}
     rel = []
     for k in stereo_keys:
-        T_lb = _pnp(cl, obj, det["left"][k])
-        T_rb = _pnp(cr, obj, det["right"][k])
+        T_lb = board_pose(cl, obj, det["left"][k])
+        T_rb = board_pose(cr, obj, det["right"][k])
         rel.append(T_rb @ invert(T_lb))
         pl, _ = cl.project(obj @ T_lb[:3, :3].T + T_lb[:3, 3])
         T_rb_s = T_rl @ T_lb
@@ -467,33 +463,6 @@ def run(
     if report_dir is not None:
         res = replace(res, report_path=_write_report(Path(report_dir), res, det, sizes, config))
     return res
-
-
-def _pnp(cam: Camera, obj: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """``T_cam_board`` from corners, by PnP on undistorted normalised coordinates (works for both lens models)."""
-    import cv2
-
-    xy = cam.undistort_normalized(uv)
-    ok, r, t = cv2.solvePnP(obj, xy.reshape(-1, 1, 2), np.eye(3), None, flags=cv2.SOLVEPNP_ITERATIVE)
-    if not ok:
-        raise CalibrationError(f"camera '{cam.name}': PnP failed on a board view")
-    # Refine in pixel space, where the corner noise is isotropic.
-    T = _T_from_rt(r, t)
-    return refine_pose_px(cam, obj, uv, T)
-
-
-def refine_pose_px(cam: Camera, obj: np.ndarray, uv: np.ndarray, T0: np.ndarray) -> np.ndarray:
-    """Gauss-Newton on pixel reprojection error from an initial ``T_cam_board`` (any lens model)."""
-    from scipy.optimize import least_squares
-
-    def res(x):
-        T = make_T(from_rotvec(x[:3]) @ T0[:3, :3], T0[:3, 3] + x[3:])
-        p = obj @ T[:3, :3].T + T[:3, 3]
-        return (cam.project(p)[0] - uv).ravel()
-
-    sol = least_squares(res, np.zeros(6), method="lm", x_scale="jac")
-    x = sol.x
-    return make_T(from_rotvec(x[:3]) @ T0[:3, :3], T0[:3, 3] + x[3:])
 
 
 def _write_report(d: Path, res: C2CResult, det, sizes, cfg: C2CConfig) -> Path:

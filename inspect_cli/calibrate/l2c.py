@@ -30,7 +30,7 @@ from ..io.tables import JOINT_COLUMNS, read_table
 from ..progress import track
 from ..rig import Rig, Transform, save_rig
 from . import _report
-from .board import Board, detect_corners
+from .board import Board, board_pose, detect_corners
 
 log = logging.getLogger(__name__)
 
@@ -677,8 +677,6 @@ def run(
     poses = [str(int(p)) if isinstance(p, float) and p.is_integer() else str(p) for p in cols["pose"]]
     warnings: list[str] = []
     obj = board.object_points()
-    from .c2c import _pnp
-
     # Camera side: board pose per image (once per camera).
     cam_pose: dict[str, dict[int, np.ndarray]] = {}
     for cam in sorted({c for c, _ in pairs}):
@@ -697,7 +695,7 @@ def run(
             if c is None:
                 warnings.append(f"pose {poses[i]}: board not found in {f.name} ({cam})")
                 continue
-            cam_pose[cam][i] = _pnp(camera, obj, c)
+            cam_pose[cam][i] = board_pose(camera, obj, c)
         if not cam_pose[cam]:
             raise InputDataError(
                 f"{capture_dir}: the {board.cols}x{board.rows} board was not found in any {cam} image (check board.yaml / --board-file)"
