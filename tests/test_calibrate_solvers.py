@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from inspect_cli.calibrate import l2c, l2l, s2v
+from inspect_cli.calibrate import l2c, l2l, patches, planes, registration, s2v, sweep
 from inspect_cli.calibrate.board import Board
 from inspect_cli.errors import CalibrationError
 from inspect_cli.geometry import invert, make_T, perturb, pose_error, rot_axis_angle
@@ -117,7 +117,7 @@ def test_planes_joint_offsets_noise_free():
             p = _ray_board_points(T_s, rays_per_axis=(15, 12))
             P.append(p * (1 + off / np.linalg.norm(p, axis=1, keepdims=True)))
     T0 = perturb(T_b_a, 2.0, 0.1, rng)
-    Te, cov, off, off_sigma = l2l.refine_planes_joint(pa, pb, T0, 0.03, estimate_offsets=True)
+    Te, cov, off, off_sigma = planes.refine_planes_joint(pa, pb, T0, 0.03, estimate_offsets=True)
     er, et = pose_error(Te, T_b_a)
     assert er < 1e-3 and et < 1e-4
     assert np.abs(off - [0.02, -0.015]).max() < 1e-4
@@ -163,9 +163,9 @@ def test_l2l_planes_closed_form_exact():
         d_t = d + n_t @ T[:3, 3]
         c = n_s * d
         pairs.append(
-            (l2l.Patch(n_s, d, c, 100, 1.0), l2l.Patch(n_t, d_t, T[:3, :3] @ c + T[:3, 3], 100, 1.0))
+            (planes.Patch(n_s, d, c, 100, 1.0), planes.Patch(n_t, d_t, T[:3, :3] @ c + T[:3, 3], 100, 1.0))
         )
-    Te, cond = l2l.solve_plane_pairs(pairs)
+    Te, cond = planes.solve_plane_pairs(pairs)
     er, et = pose_error(Te, T)
     assert er < 1e-5 and et < 1e-9 and cond < 10  # arccos resolves ~1e-6 deg
 
@@ -195,7 +195,7 @@ def test_s2v_noise_free_axis_and_rl():
 
 def _l2l_result(rig, m):
     steps = tuple(
-        l2l.StepResult(k, float(mk), None, T, np.eye(6) * 1e-8, 0, 0.0, 1.0, "rig")
+        sweep.StepResult(k, float(mk), None, T, np.eye(6) * 1e-8, 0, 0.0, 1.0, "rig")
         for k, (mk, T) in enumerate(zip(m, _sweep(rig, m), strict=True))
     )
     return l2l.L2LResult(steps, (), rig, None, None)
@@ -282,7 +282,7 @@ def test_scene_planes_noise_free_with_offsets():
     """
     Pa, Pb, T_b_a = _scene_scans()
     T0 = perturb(T_b_a, 0.3, 0.02, np.random.default_rng(1))
-    r = l2l.refine_scene_planes(Pa, Pb, T0, l2l.L2LConfig(), 0.003, estimate_offsets=True)
+    r = patches.refine_scene_planes(Pa, Pb, T0, l2l.L2LConfig(), 0.003, estimate_offsets=True)
     assert r is not None
     T, cov, n_patches, cond, off, _ = r
     er, et = pose_error(T, T_b_a)
@@ -300,7 +300,7 @@ def test_register_scene_icp():
     """
     Pa, Pb, T_b_a = _scene_scans(offsets_m=(0.0, 0.0))
     T0 = perturb(T_b_a, 0.5, 0.03, np.random.default_rng(2))
-    _, T, cov, *_ = l2l.register(Pa, Pb, T0, l2l.L2LConfig(), 0.01)
+    _, T, cov, *_ = registration.register(Pa, Pb, T0, l2l.L2LConfig(), 0.01)
     er, et = pose_error(T, T_b_a)
     assert er < 0.05 and et < 0.005, (er, et)
     assert cov.shape == (6, 6)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from inspect_cli.calibrate import l2l
+from inspect_cli.calibrate import l2l, planes
 from inspect_cli.geometry import invert, make_T, perturb, pose_error, rot_axis_angle
 
 T_W_A = make_T(rot_axis_angle([0, 1.0, 0], np.radians(20)), [0.4, 0.0, 2.9])
@@ -123,7 +123,7 @@ def test_joint_with_noise_no_worse_than_planes():
     pb = [_unbias(p, OFFSETS_M[1]) for p in pb]
     sa, sb = _unbias(sa, OFFSETS_M[0]), _unbias(sb, OFFSETS_M[1])
     T0 = perturb(T_b_a, 1.0, 0.05, np.random.default_rng(8))
-    Tp, Cp, *_ = l2l.refine_planes_joint(pa, pb, T0, 0.03)
+    Tp, Cp, *_ = planes.refine_planes_joint(pa, pb, T0, 0.03)
     r = l2l.refine_planes_scene_joint(pa, pb, sa, sb, T0, 0.03)
     ep, ej = pose_error(Tp, T_b_a), pose_error(r.T, T_b_a)
     s_rot = np.degrees(np.sqrt(np.trace(Cp[:3, :3])))
@@ -139,13 +139,13 @@ def test_sparse_solver_matches_scipy():
     minimum: same transform, offsets and covariance on noisy data, the truth on noise-free data."""
     pa, pb, _, _, T_b_a = _capture(6, 0.03, 11)
     T0 = perturb(T_b_a, 1.0, 0.05, np.random.default_rng(12))
-    A = l2l.refine_planes_joint(pa, pb, T0, 0.03, estimate_offsets=True)
-    B = l2l.refine_planes_joint(pa, pb, T0, 0.03, estimate_offsets=True, sparse=True)
+    A = planes.refine_planes_joint(pa, pb, T0, 0.03, estimate_offsets=True)
+    B = planes.refine_planes_joint(pa, pb, T0, 0.03, estimate_offsets=True, sparse=True)
     er, et = pose_error(A[0], B[0])
     assert er < 1e-4 and et < 1e-5, (er, et)
     assert np.abs(A[2] - B[2]).max() < 1e-5
     assert np.allclose(A[1], B[1], rtol=1e-3, atol=1e-12)
     pa, pb, _, _, T_b_a = _capture(6, 0.0, 13)
-    T, _, off, _ = l2l.refine_planes_joint(pa, pb, T0, 0.03, estimate_offsets=True, sparse=True)
+    T, _, off, _ = planes.refine_planes_joint(pa, pb, T0, 0.03, estimate_offsets=True, sparse=True)
     er, et = pose_error(T, T_b_a)
     assert er < 1e-3 and et < 1e-4 and np.abs(off - OFFSETS_M).max() < 1e-4, (er, et, off)

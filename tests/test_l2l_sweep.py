@@ -1,4 +1,4 @@
-"""The boom sweep's per-step switch from ICP to the scene's planes (``l2l.scene_transform_steps``).
+"""The boom sweep's per-step switch from ICP to the scene's planes (``sweep.scene_transform_steps``).
 
 Each step takes the transform of its scene's planar patches (range residuals, one plane per patch) when
 they pin it (normals spanning 3D, 1-sigma under ``scene_transform_max_sigma_deg`` / ``_m``, within
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from inspect_cli.calibrate import l2l
+from inspect_cli.calibrate import l2l, patches, sweep
 from inspect_cli.geometry import invert, make_T, perturb, pose_error, rot_axis_angle
 from inspect_cli.rig import Lidar
 from inspect_cli.simulate.sensors import RayScene, box_mesh, simulate_scan
@@ -56,9 +56,9 @@ def _scans(structures: bool, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return P[0], P[1]
 
 
-def _icp_step(T: np.ndarray) -> l2l.StepResult:
+def _icp_step(T: np.ndarray) -> sweep.StepResult:
     """A sweep step as ICP left it (its transform ``T``; the other fields are not used by the switch)."""
-    return l2l.StepResult(0, 20.0, None, T, np.eye(6) * 1e-8, 3, 0.03, 0.9, "previous")
+    return sweep.StepResult(0, 20.0, None, T, np.eye(6) * 1e-8, 3, 0.03, 0.9, "previous")
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +69,7 @@ def icp_T() -> np.ndarray:
 
 def test_pinned_step_takes_scene_planes(icp_T):
     scans = {0: _scans(True, 1)}
-    out = l2l.scene_transform_steps([_icp_step(icp_T)], scans, l2l.L2LConfig(), SIGMA_M)
+    out = sweep.scene_transform_steps([_icp_step(icp_T)], scans, l2l.L2LConfig(), SIGMA_M)
     s = out[0]
     assert s.init == "previous+scene-planes"
     er, et = pose_error(s.T, T_B_A)
@@ -86,13 +86,13 @@ def test_pinned_step_takes_scene_planes(icp_T):
 def test_sigma_bounds_keep_icp(icp_T):
     """The same pinned scene, with bounds below its 1-sigma: ICP is kept, untouched."""
     cfg = l2l.L2LConfig(scene_transform_max_sigma_deg=1e-4, scene_transform_max_sigma_m=1e-5)
-    s = l2l.scene_transform_steps([_icp_step(icp_T)], {0: _scans(True, 1)}, cfg, SIGMA_M)[0]
+    s = sweep.scene_transform_steps([_icp_step(icp_T)], {0: _scans(True, 1)}, cfg, SIGMA_M)[0]
     assert s.init == "previous" and np.array_equal(s.T, icp_T)
 
 
 def test_ground_only_keeps_icp(icp_T):
     """The ground alone fixes tilt and height, not yaw and horizontal translation: ICP is kept."""
     Pa, Pb = _scans(False, 2)
-    assert l2l.refine_scene_planes(Pa, Pb, icp_T, l2l.L2LConfig(), SIGMA_M) is None
-    s = l2l.scene_transform_steps([_icp_step(icp_T)], {0: (Pa, Pb)}, l2l.L2LConfig(), SIGMA_M)[0]
+    assert patches.refine_scene_planes(Pa, Pb, icp_T, l2l.L2LConfig(), SIGMA_M) is None
+    s = sweep.scene_transform_steps([_icp_step(icp_T)], {0: (Pa, Pb)}, l2l.L2LConfig(), SIGMA_M)[0]
     assert s.init == "previous" and np.array_equal(s.T, icp_T)

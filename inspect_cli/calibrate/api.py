@@ -121,10 +121,10 @@ def s2v(
 
 def sweep_ground_scan(capture_dir: Path, rig: Rig, lidar: str):
     """The first sweep scan of ``lidar`` with its range offset removed (it sees the ground all round)."""
-    from .l2l import _points, read_sweep
+    from .sweep import read_sweep, sweep_points
 
     cols = read_sweep(capture_dir, "lidar_boom" if lidar != "lidar_boom" else "lidar_cabin", lidar)
-    return _points(capture_dir / cols[f"scan_{lidar}"][0], rig.lidars[lidar].range_offset_m)
+    return sweep_points(capture_dir / cols[f"scan_{lidar}"][0], rig.lidars[lidar].range_offset_m)
 
 
 @dataclass(frozen=True)

@@ -24,13 +24,17 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import CalibrationError, InputDataError, ParameterError
-from ..geometry import from_rotvec, invert, make_T, pose_error
+from ..geometry import invert, pose_error
 from ..io.pcd import read_pcd
 from ..io.tables import JOINT_COLUMNS, read_table
 from ..progress import track
 from ..rig import Rig, Transform, save_rig
 from . import _report
 from .board import Board, board_pose, detect_corners
+from .l2l import ground_points, icp_scene, refine_planes_scene_joint
+from .l2l_config import L2LConfig
+from .patches import scene_plane_points
+from .planes import Patch, apply_left_perturbation, fit_plane_ranges, refine_planes_joint, solve_plane_pairs
 
 log = logging.getLogger(__name__)
 
@@ -157,12 +161,6 @@ class L2CResult:
         }
 
 
-def _apply(x: np.ndarray, T0: np.ndarray) -> np.ndarray:
-    """Left perturbation ``exp([w, v]) T0`` (first order in v: ``R = R(w) R0``, ``t = R(w) t0 + v``)."""
-    Rw = from_rotvec(x[:3])
-    return make_T(Rw @ T0[:3, :3], Rw @ T0[:3, 3] + x[3:6])
-
-
 def check_normals(normals: np.ndarray, max_condition: float, what: str) -> float:
     """Condition number of stacked plane normals ``(K, 3)``; CalibrationError when they do not span 3D."""
     if len(normals) < 3:
@@ -218,7 +216,7 @@ def solve_planes(
     # ``|p| - o - rho(x)`` (rho: where the ray meets the camera's plane) has the noise alone as its error.
     def parts(x):
         off = x[6] if estimate_offset else offset0_m
-        T = _apply(x, T0_cam_lidar)
+        T = apply_left_perturbation(x, T0_cam_lidar)
         a = (u @ T[:3, :3].T * N).sum(axis=1)  # cos(incidence) in the camera frame
         a = np.where(np.abs(a) < 0.1, np.copysign(0.1, a), a)  # grazing rays: bounded, not infinite
         rho = (D - N @ T[:3, 3]) / a
@@ -274,7 +272,7 @@ def solve_planes(
     # The larger of the two: the cluster estimate is noisy with few poses, the iid one too small when
     # the camera planes carry error.
     cov = cov_cluster if np.trace(cov_cluster[:6, :6]) >= np.trace(cov_iid[:6, :6]) else cov_iid
-    T = _apply(x, T0_cam_lidar)
+    T = apply_left_perturbation(x, T0_cam_lidar)
     # The perturbation is about T0; the last pass starts at the previous solution, so the increment is
     # tiny and the covariance holds at T as well.
     cov6 = cov[:6, :6]
@@ -379,8 +377,6 @@ def select_board_points(
     # RANSAC's plane comes from 3 points and is tilted by up to a degree; its inlier band truncates the
     # noise asymmetrically and biases any fit towards that tilt. Re-select about the refitted plane with
     # a band on the range error (the LiDAR's noise is along the ray), wider than RANSAC's.
-    from .l2l import fit_plane_ranges
-
     sigma = ransac_tol_m / 2.5
     r = np.linalg.norm(cand, axis=1)
     u = cand / r[:, None]
@@ -451,7 +447,7 @@ def refine_board_planes(
 
     Unknowns: the transform and one plane per board (in frame ``a``). Residuals: the range error of every
     point of both LiDARs against its board's plane (the maximum-likelihood problem for range noise). The
-    plane-parameter solution (:func:`inspect_cli.calibrate.l2l.solve_plane_pairs`) weights every plane
+    plane-parameter solution (:func:`inspect_cli.calibrate.planes.solve_plane_pairs`) weights every plane
     alike, although a board 7 m from a LiDAR carries a few hundred points and a normal ~0.4 deg off, and a
     board 2 m away a thousand points and a normal ~0.1 deg off; here each point counts once.
 
@@ -470,8 +466,6 @@ def refine_board_planes(
         The transform and its 6x6 left-perturbation covariance ``s^2 (J^T J)^-1`` (marginal over the planes).
     """
     # The same maximum-likelihood problem the l2l scene refinement solves, without range offsets.
-    from .l2l import refine_planes_joint
-
     T, cov, _, _ = refine_planes_joint(points_a, points_b, T0_b_a, sigma_m)
     return T, cov
 
@@ -490,23 +484,12 @@ def board_plane_l2l(
     Closed form on the fitted planes first, then the joint refinement of :func:`refine_board_planes`
     (``board_planes``). With ``scenes`` (the static scene besides the boards, in frame ``a`` and ``b``,
     l2c's range offsets removed): ``scene_planes``, the planar patches both LiDARs see in it
-    (:func:`inspect_cli.calibrate.l2l.scene_plane_points`) as more planes of the same range-residual
+    (:func:`inspect_cli.calibrate.patches.scene_plane_points`) as more planes of the same range-residual
     problem, both range offsets estimated (the ground, walls and box faces are seen at many incidences,
-    which separates the offsets from the planes; :func:`inspect_cli.calibrate.l2l.refine_planes_joint`).
+    which separates the offsets from the planes; :func:`inspect_cli.calibrate.planes.refine_planes_joint`).
     The result's ``matrix`` is ``scene_planes`` when it succeeds (``method``), else ``board_planes``.
     With ``config.l2l_scene_compare`` also the forms measured and not adopted (see :class:`L2CConfig`).
     """
-    from .l2l import (
-        L2LConfig,
-        Patch,
-        fit_plane_ranges,
-        ground_points,
-        icp_scene,
-        refine_planes_joint,
-        refine_planes_scene_joint,
-        scene_plane_points,
-        solve_plane_pairs,
-    )
 
     def unbias(o: PoseObs, off: float) -> np.ndarray:
         P = o.points_lidar

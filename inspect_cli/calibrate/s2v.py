@@ -28,7 +28,9 @@ from ..errors import CalibrationError
 from ..geometry import from_rotvec, invert, make_T, rot_axis_angle, rotvec
 from ..rig import BoomJoint, Rig, Transform, save_rig
 from . import _report
-from .l2l import L2LConfig, L2LResult, extract_patches
+from .l2l import L2LResult
+from .l2l_config import L2LConfig
+from .patches import extract_patches
 
 log = logging.getLogger(__name__)
 
