@@ -10,10 +10,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from inspect_cli.calibrate import l2c, l2l, patches, planes, registration, s2v, sweep
+from inspect_cli.calibrate import board_fit, l2c, l2l, patches, planes, registration, s2v, sweep
 from inspect_cli.calibrate.board import Board
 from inspect_cli.errors import CalibrationError
-from inspect_cli.geometry import invert, make_T, perturb, pose_error, rot_axis_angle
+from inspect_cli.geometry import invert, make_T, perturb, pose_error, rot_axis_angle, rotvec
 from inspect_cli.kinematics import T_vehicle_sensor, joints_from_readings
 from inspect_cli.simulate.rigs import nominal_rig, true_rig
 
@@ -43,7 +43,7 @@ def _obs(T_cam_board, T_cam_lidar, offset_m=0.0):
         r = np.linalg.norm(p_l, axis=1, keepdims=True)
         p_meas = p_l * (r + offset_m) / r  # the sensor adds the offset to every range
         n = T[:3, 2]
-        out.append(l2c.PoseObs(str(i), n, float(n @ T[:3, 3]), T, p_meas))
+        out.append(board_fit.PoseObs(str(i), n, float(n @ T[:3, 3]), T, p_meas))
     return out
 
 
@@ -52,7 +52,7 @@ def test_l2c_noise_free_recovers_truth():
     T_true = make_T(rot_axis_angle([0.2, 1.0, 0.1], np.radians(95)), [0.12, -0.4, 0.05])
     obs = _obs(_board_poses(rng, 8), T_true, offset_m=0.03)
     T0 = perturb(T_true, 1.5, 0.06, rng)
-    sol = l2c.solve_planes(obs, T0, 0.02, estimate_offset=True, offset0_m=0.0)
+    sol = board_fit.solve_planes(obs, T0, 0.02, estimate_offset=True, offset0_m=0.0)
     er, et = pose_error(sol.T_cam_lidar, T_true)
     assert er < 1e-3 and et < 1e-4
     assert abs(sol.range_offset_m - 0.03) < 1e-4
@@ -87,9 +87,9 @@ def test_l2c_range_residual_unbiased():
         for i, (T, T_lb) in enumerate(boards):
             n = T[:3, 2]
             pts = _ray_board_points(T_lb, sigma_m=0.03, rng=rng)
-            obs.append(l2c.PoseObs(str(i), n, float(n @ T[:3, 3]), T, pts))
-        sol = l2c.solve_planes(obs, T_true, 0.03, estimate_offset=False)
-        errs.append(l2c.from_rotvec_inv(sol.T_cam_lidar[:3, :3] @ T_true[:3, :3].T))
+            obs.append(board_fit.PoseObs(str(i), n, float(n @ T[:3, 3]), T, pts))
+        sol = board_fit.solve_planes(obs, T_true, 0.03, estimate_offset=False)
+        errs.append(rotvec(sol.T_cam_lidar[:3, :3] @ T_true[:3, :3].T))
     assert np.degrees(np.linalg.norm(np.mean(errs, axis=0))) < 0.08
 
 
@@ -142,13 +142,13 @@ def test_s2v_takes_l2l_range_offsets():
 
 def test_l2c_too_few_or_parallel_poses():
     with pytest.raises(CalibrationError, match="need >= 3"):
-        l2c.check_normals(np.array([[0, 0, 1.0], [0, 0.1, 1]]), 15, "l2c left-lidar_boom")
+        board_fit.check_normals(np.array([[0, 0, 1.0], [0, 0.1, 1]]), 15, "l2c left-lidar_boom")
     n = np.array([[0, 0.01, 1.0], [0.01, 0, 1], [0, -0.01, 1], [-0.01, 0, 1]])
     with pytest.raises(CalibrationError, match="tilted 20-40 degrees"):
-        l2c.check_normals(n / np.linalg.norm(n, axis=1, keepdims=True), 15, "l2c")
+        board_fit.check_normals(n / np.linalg.norm(n, axis=1, keepdims=True), 15, "l2c")
     rng = np.random.default_rng(1)
     good = np.array([T[:3, 2] for T in _board_poses(rng, 10)])
-    assert l2c.check_normals(good, 15, "l2c") < 15
+    assert board_fit.check_normals(good, 15, "l2c") < 15
 
 
 def test_l2l_planes_closed_form_exact():
