@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from inspect_cli.calibrate import board_fit, l2c, l2l, patches, planes, registration, s2v, sweep
+from inspect_cli.calibrate import board_fit, board_planes, l2l, patches, planes, registration, s2v, sweep
 from inspect_cli.calibrate.board import Board
 from inspect_cli.errors import CalibrationError
 from inspect_cli.geometry import invert, make_T, perturb, pose_error, rot_axis_angle, rotvec
@@ -101,7 +101,7 @@ def test_board_planes_l2l_noise_free():
         pa.append(_ray_board_points(T))
         pb.append(_ray_board_points(T_b_a @ T, rays_per_axis=(12, 9)))
     T0 = perturb(T_b_a, 2.0, 0.1, rng)
-    Te, cov = l2c.refine_board_planes(pa, pb, T0, 0.03)
+    Te, cov = board_planes.refine_board_planes(pa, pb, T0, 0.03)
     er, et = pose_error(Te, T_b_a)
     assert er < 1e-3 and et < 1e-4
     assert cov.shape == (6, 6)

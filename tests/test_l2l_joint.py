@@ -1,4 +1,5 @@
-"""The joint board-plane + scene-ICP l2l solver (``l2l.refine_planes_scene_joint``) on synthetic data.
+"""The joint board-plane + scene-ICP l2l solver (``refine_planes_scene_joint``, benchmark code measured and not
+adopted: tests/benchmarks/l2l_compare.py) and the sparse range-residual plane solver on synthetic data.
 
 Two LiDARs above a flat ground see a set of boards (one scan each, as in the lidar_camera capture) and
 the ground (the static scene besides the boards). Noise-free data must give the truth to 1e-3 deg and
@@ -10,8 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from benchmarks.l2l_compare import refine_planes_scene_joint, scene_inflation_factor
 
-from inspect_cli.calibrate import l2l, planes
+from inspect_cli.calibrate import planes
 from inspect_cli.geometry import invert, make_T, perturb, pose_error, rot_axis_angle
 
 T_W_A = make_T(rot_axis_angle([0, 1.0, 0], np.radians(20)), [0.4, 0.0, 2.9])
@@ -74,7 +76,7 @@ def _capture(n_boards: int, sigma: float, seed: int):
 def test_joint_noise_free_recovers_truth_with_offsets():
     pa, pb, sa, sb, T_b_a = _capture(10, 0.0, 3)
     T0 = perturb(T_b_a, 1.0, 0.05, np.random.default_rng(4))
-    r = l2l.refine_planes_scene_joint(pa, pb, sa, sb, T0, 0.03, estimate_offsets=True)
+    r = refine_planes_scene_joint(pa, pb, sa, sb, T0, 0.03, estimate_offsets=True)
     er, et = pose_error(r.T, T_b_a)
     assert er < 1e-3 and et < 1e-4, (er, et)
     assert np.abs(r.offsets_m - OFFSETS_M).max() < 1e-4, r.offsets_m
@@ -87,7 +89,7 @@ def test_joint_noise_free_fixed_offsets():
     pa = [_unbias(p, OFFSETS_M[0]) for p in pa]
     pb = [_unbias(p, OFFSETS_M[1]) for p in pb]
     T0 = perturb(T_b_a, 1.0, 0.05, np.random.default_rng(6))
-    r = l2l.refine_planes_scene_joint(
+    r = refine_planes_scene_joint(
         pa, pb, _unbias(sa, OFFSETS_M[0]), _unbias(sb, OFFSETS_M[1]), T0, 0.03, scene_inflation=4.0
     )
     er, et = pose_error(r.T, T_b_a)
@@ -101,12 +103,12 @@ def test_inflation_factor_counts_shared_residuals():
     pts = rng.uniform(0, 10, (4000, 3))
     # Jacobian rows that vary smoothly in space (as a rigid motion's do), so a cell's rows add up coherently.
     J = np.concatenate([np.ones((4000, 1)), pts / 10.0], axis=1)
-    k_iid, rank = l2l.scene_inflation_factor(J, rng.normal(size=4000), pts, 1.0)
+    k_iid, rank = scene_inflation_factor(J, rng.normal(size=4000), pts, 1.0)
     assert rank == 4 and 0.7 < k_iid < 1.3
     cell = np.floor(pts / 2.5).astype(int)  # 64 cells of ~62 residuals sharing one value
     _, c = np.unique(cell, axis=0, return_inverse=True)
     r = rng.normal(size=c.max() + 1)[c.ravel()]
-    k_cor, _ = l2l.scene_inflation_factor(J, r, pts, 2.5)
+    k_cor, _ = scene_inflation_factor(J, r, pts, 2.5)
     assert 30 < k_cor < 100, k_cor
 
 
@@ -124,7 +126,7 @@ def test_joint_with_noise_no_worse_than_planes():
     sa, sb = _unbias(sa, OFFSETS_M[0]), _unbias(sb, OFFSETS_M[1])
     T0 = perturb(T_b_a, 1.0, 0.05, np.random.default_rng(8))
     Tp, Cp, *_ = planes.refine_planes_joint(pa, pb, T0, 0.03)
-    r = l2l.refine_planes_scene_joint(pa, pb, sa, sb, T0, 0.03)
+    r = refine_planes_scene_joint(pa, pb, sa, sb, T0, 0.03)
     ep, ej = pose_error(Tp, T_b_a), pose_error(r.T, T_b_a)
     s_rot = np.degrees(np.sqrt(np.trace(Cp[:3, :3])))
     s_tr = np.sqrt(np.trace(Cp[3:, 3:]))

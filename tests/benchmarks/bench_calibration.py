@@ -8,6 +8,7 @@ quantities (see docs/calibration.md) are compared where the LiDAR data cannot fi
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from dataclasses import replace
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from inspect_cli.calibrate import c2c, diff, l2c, l2l, s2v
+from inspect_cli.calibrate import board_planes, c2c, diff, l2c, l2l, s2v
 from inspect_cli.calibrate.api import sweep_ground_scan
 from inspect_cli.calibrate.board import load_board
 from inspect_cli.geometry import invert, pose_error
@@ -27,6 +28,9 @@ from inspect_cli.simulate.captures import CALIBRATION_BOOM_DEG, write_calibratio
 from inspect_cli.simulate.run import _sensor_rig, config_for
 
 REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from l2l_compare import scene_forms  # noqa: E402  (the scene forms measured and not adopted)
 
 
 def _joint(b_deg: float) -> Joints:
@@ -48,6 +52,15 @@ def _sigma_position(cov: np.ndarray, T: np.ndarray) -> tuple[float, float]:
     t = T[:3, 3]
     A = np.concatenate([-np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]), np.eye(3)], axis=1)
     return float(np.degrees(np.sqrt(np.trace(cov[:3, :3])))), float(np.sqrt(np.trace(A @ cov @ A.T)))
+
+
+def _scene_forms_not_adopted(fits: list, rig) -> dict:
+    """``l2l_compare.scene_forms`` for ``T_lidar_cabin_lidar_boom`` from l2c's solved pairs (as l2c pairs them)."""
+    fa = next(f for f in fits if f.result.lidar == "lidar_boom")
+    fb = next(f for f in fits if f.result.lidar == "lidar_cabin" and f.result.camera == fa.result.camera)
+    a, b, sig, scenes = l2c.lidar_pair_inputs(fa, fb, rig)
+    bp = board_planes.solve_board_planes(*board_planes.shared_boards(a, b), sig)
+    return scene_forms(bp, a, b, scenes, sig)
 
 
 def main() -> None:
@@ -102,20 +115,23 @@ def main() -> None:
             n: replace(lid, range_offset_m=truth.lidars[n].range_offset_m) for n, lid in r1.rig.lidars.items()
         },
     )
+    not_adopted: dict = {}
     for tag, rig_in, est in (
         ("offset estimated", r1.rig, True),
         ("offset known", known, False),
         ("offset ignored", r1.rig, False),
     ):
         t0 = time.perf_counter()
-        # The offset-estimated run also solves the scene forms not adopted (open3d ICP, joint ICP, ground plane).
-        r2x = l2c.run(
-            cal / "lidar_camera",
-            board,
-            rig_in,
-            config=l2c.L2CConfig(estimate_range_offset=est, l2l_scene_compare=tag == "offset estimated"),
-        )
+        cfg_l2c = l2c.L2CConfig(estimate_range_offset=est)
+        fits, warns = l2c.fit_pairs(cal / "lidar_camera", board, rig_in, config=cfg_l2c)
+        r2x = l2c.result_from_fits(fits, warns, rig_in, cfg_l2c)
         times[f"l2c ({tag})"] = time.perf_counter() - t0
+        if est:
+            # The scene forms not adopted (open3d ICP, joint ICP, ground plane), from the same board points,
+            # scenes and board-plane start as l2c's board-plane l2l.
+            t0 = time.perf_counter()
+            not_adopted = _scene_forms_not_adopted(fits, rig_in)
+            times["l2l scene forms not adopted"] = time.perf_counter() - t0
         target = {"offset estimated": "< 0.2 / 1", "offset known": "< 0.2 / 0.7", "offset ignored": "-"}[tag]
         for p in r2x.pairs:
             T_t = _rel(truth, jc, p.camera, p.lidar)
@@ -199,7 +215,7 @@ def main() -> None:
         rows.append(
             ("l2l", "through the camera (two l2c results): deg / cm", f"{er:.3f} / {et * 100:.2f}", "-")
         )
-        ji = ll.get("scene_o3d_icp")
+        ji = not_adopted.get("scene_o3d_icp")
         if ji is not None:
             er, et = pose_error(np.array(ji["matrix"]), T_t)
             rows.append(
@@ -210,7 +226,7 @@ def main() -> None:
                     "better than planes (not adopted)",
                 )
             )
-        js = ll.get("scene_icp")
+        js = not_adopted.get("scene_icp")
         if js is not None:
             er, et = pose_error(np.array(js["matrix"]), T_t)
             rows.append(
@@ -222,7 +238,7 @@ def main() -> None:
                     "better than planes (not adopted)",
                 )
             )
-        jg = ll.get("scene_ground")
+        jg = not_adopted.get("scene_ground")
         if jg is not None:
             er, et = pose_error(np.array(jg["matrix"]), T_t)
             o = jg["range_offset_m"]
