@@ -68,13 +68,14 @@ def l2c(
 ):
     """`inspect calibrate l2c`: every (camera, lidar) pair of ``cameras`` x ``lidars`` (defaults from poses.csv)."""
     from . import l2c as step
+    from .lidar_camera import read_index
 
     capture_dir = Path(capture_dir)
     board = resolve_board(None, None, board_file, capture_dir)
     rig = load_rig(rig_path)
     pairs = None
     if cameras or lidars:
-        cols = step.read_index(capture_dir)
+        cols = read_index(capture_dir)
         cams = cameras or [c[6:] for c in cols if c.startswith("image_")][:1]
         lids = lidars or [c[5:] for c in cols if c.startswith("scan_")]
         pairs = [(c, lid) for c in cams for lid in lids]

@@ -25,17 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputDataError, ParameterError
-from ..geometry import invert
-from ..io.pcd import read_pcd
-from ..io.tables import JOINT_COLUMNS, read_table
-from ..progress import track
+from ..io.tables import JOINT_COLUMNS
 from ..rig import Rig, Transform, save_rig
 from . import _report
-from .board import Board, board_pose, detect_corners
+from .board import Board
 from .board_fit import L2CSolution, PoseObs, check_normals, jackknife_covariance, solve_planes
 from .board_planes import LidarBoards, board_plane_l2l
 from .board_points import scene_points, select_board_points
+from .lidar_camera import LidarCameraCapture, board_poses, initial_extrinsic, read_capture, read_scans
 
 log = logging.getLogger(__name__)
 
@@ -133,22 +130,6 @@ class L2CResult:
 
 
 @dataclass(frozen=True)
-class L2CCapture:
-    """A lidar_camera capture read for l2c: ``poses.csv``, the pairs to calibrate, the board and the rig."""
-
-    capture_dir: Path
-    columns: dict = field(repr=False)
-    """``poses.csv``'s columns (``pose``, ``image_<camera>``, ``scan_<lidar>``, joint readings)."""
-    poses: tuple[str, ...]
-    """Every row's pose label."""
-    pairs: tuple[tuple[str, str], ...]
-    """``(camera, lidar)`` pairs to calibrate."""
-    board: Board
-    rig: Rig
-    """Cameras (intrinsics) and the starting extrinsics."""
-
-
-@dataclass(frozen=True)
 class PairFit:
     """One camera-LiDAR pair as :func:`fit_pairs` solved it, with what board-plane L2L needs."""
 
@@ -166,40 +147,6 @@ class PairFit:
         return LidarBoards(self.obs, r.transform.matrix, r.range_offset_m, r.range_offset_sigma_m)
 
 
-def read_index(capture_dir: Path) -> dict:
-    """Columns of ``poses.csv`` in a lidar_camera capture (see docs/calibration.md)."""
-    p = Path(capture_dir) / "poses.csv"
-    if not p.is_file():
-        raise InputDataError(
-            f"{capture_dir}: no poses.csv (columns pose, image_<camera>, scan_<lidar>, joint readings)"
-        )
-    import csv
-
-    with open(p, newline="") as f:
-        head = next(csv.reader(f), [])
-    text = tuple(h for h in head if h.startswith(("image_", "scan_")))
-    t = read_table(p, ("pose",), text=text + ("pose",))
-    return t.columns
-
-
-def initial_extrinsic(rig: Rig, camera: str, lidar: str, readings: dict) -> np.ndarray:
-    """``T_<camera>_<lidar>`` from the rig: stored directly, or through the excavator's kinematics."""
-    for name in (f"T_{camera}_{lidar}",):
-        try:
-            return rig.T(name)
-        except Exception:
-            pass
-    from ..kinematics import T_vehicle_sensor, joints_from_readings
-
-    j = joints_from_readings(rig, *(readings.get(c, 0.0) for c in JOINT_COLUMNS))
-    try:
-        return invert(T_vehicle_sensor(rig, j, camera)[0]) @ T_vehicle_sensor(rig, j, lidar)[0]
-    except Exception as err:
-        raise InputDataError(
-            f"rig '{rig.name}' gives no starting guess for T_{camera}_{lidar}: add it to rig.yaml transforms (a CAD value is enough)"
-        ) from err
-
-
 def _same_link(camera: str, lidar: str) -> bool:
     from ..kinematics import sensor_parent
 
@@ -209,83 +156,8 @@ def _same_link(camera: str, lidar: str) -> bool:
         return True
 
 
-def read_capture(
-    capture_dir: str | Path, board: Board, rig: Rig, pairs: list[tuple[str, str]] | None = None
-) -> L2CCapture:
-    """Read ``poses.csv`` and check the pairs against its columns and the rig (see :func:`run`)."""
-    capture_dir = Path(capture_dir)
-    cols = read_index(capture_dir)
-    cams = [c[6:] for c in cols if c.startswith("image_")]
-    lids = [c[5:] for c in cols if c.startswith("scan_")]
-    if pairs is None:
-        if not cams or not lids:
-            raise InputDataError(f"{capture_dir}/poses.csv needs image_<camera> and scan_<lidar> columns")
-        pairs = [(cams[0], lid) for lid in lids]
-    for cam, lid in pairs:
-        if cam not in cams:
-            raise ParameterError(
-                f"--camera {cam}: poses.csv has no image_{cam} column (has: {', '.join(cams)})"
-            )
-        if lid not in lids:
-            raise ParameterError(
-                f"--lidar {lid}: poses.csv has no scan_{lid} column (has: {', '.join(lids)})"
-            )
-        rig.camera(cam)
-        if lid not in rig.lidars:
-            raise InputDataError(
-                f"rig '{rig.name}' has no lidar '{lid}' (has: {', '.join(rig.lidars) or 'none'})"
-            )
-    poses = tuple(str(int(p)) if isinstance(p, float) and p.is_integer() else str(p) for p in cols["pose"])
-    return L2CCapture(capture_dir, cols, poses, tuple(pairs), board, rig)
-
-
-def board_poses(capture: L2CCapture, warnings: list[str]) -> dict[str, dict[int, np.ndarray]]:
-    """Camera -> row -> ``T_cam_board`` for every image of the pairs' cameras where the board is found."""
-    import cv2
-
-    cols, poses, board, rig = capture.columns, capture.poses, capture.board, capture.rig
-    obj = board.object_points()
-    cam_pose: dict[str, dict[int, np.ndarray]] = {}
-    for cam in sorted({c for c, _ in capture.pairs}):
-        cam_pose[cam] = {}
-        camera = rig.camera(cam)
-        for i in track(range(len(poses)), f"l2c: board poses in the {cam} images"):
-            f = capture.capture_dir / cols[f"image_{cam}"][i]
-            img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
-            if img is None:
-                raise InputDataError(f"cannot read image {f} (listed in {capture.capture_dir}/poses.csv)")
-            if (img.shape[1], img.shape[0]) != tuple(camera.resolution):
-                raise InputDataError(
-                    f"{f}: image is {img.shape[1]}x{img.shape[0]} but camera '{cam}' in the rig is {camera.width}x{camera.height}"
-                )
-            c, _ = detect_corners(img, board)
-            if c is None:
-                warnings.append(f"pose {poses[i]}: board not found in {f.name} ({cam})")
-                continue
-            cam_pose[cam][i] = board_pose(camera, obj, c)
-        if not cam_pose[cam]:
-            raise InputDataError(
-                f"{capture.capture_dir}: the {board.cols}x{board.rows} board was not found in any {cam} image (check board.yaml / --board-file)"
-            )
-    return cam_pose
-
-
-def _read_scans(capture: L2CCapture, lid: str, rows) -> dict[int, np.ndarray]:
-    """Row -> the LiDAR's scan ``(N, 3)`` (measured ranges) for the given rows."""
-    scans = {}
-    for i in rows:
-        f = capture.capture_dir / capture.columns[f"scan_{lid}"][i]
-        if not f.is_file():
-            raise InputDataError(
-                f"LiDAR scan missing for pose {capture.poses[i]}: {f} (listed in {capture.capture_dir}/poses.csv column scan_{lid})"
-            )
-        d = read_pcd(f)
-        scans[i] = np.stack([d["x"], d["y"], d["z"]], axis=1)
-    return scans
-
-
 def fit_pair(
-    capture: L2CCapture,
+    capture: LidarCameraCapture,
     cam: str,
     lid: str,
     T_cam_board: dict[int, np.ndarray],
@@ -299,7 +171,7 @@ def fit_pair(
     rig, poses, board = capture.rig, capture.poses, capture.board
     spec = rig.lidars[lid]
     sigma = max(spec.range_sigma_m, 0.005)
-    scans = _read_scans(capture, lid, T_cam_board)
+    scans = read_scans(capture, lid, T_cam_board)
     readings = {c: float(np.median(capture.columns[c])) for c in JOINT_COLUMNS if c in capture.columns}
     T = initial_extrinsic(rig, cam, lid, readings)
     off = spec.range_offset_m
