@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from inspect_cli.calibrate import c2c
+from inspect_cli.calibrate import c2c, stereo_capture
 from inspect_cli.calibrate.board import board_from_spec, load_board
 from inspect_cli.cli.main import app
 from inspect_cli.rig import load_rig
@@ -95,7 +95,7 @@ def test_pairing_left_right_folders(tmp_path):
         for k in ("000", "001"):
             (tmp_path / side / f"{k}.png").write_bytes(b"")
     (tmp_path / "right" / "002.png").write_bytes(b"")
-    left, right = c2c.find_image_pairs(tmp_path)
+    left, right = stereo_capture.find_image_pairs(tmp_path)
     assert sorted(left) == ["000.png", "001.png"]
     assert sorted(right) == ["000.png", "001.png", "002.png"]
 

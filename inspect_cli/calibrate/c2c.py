@@ -10,7 +10,6 @@ refinement of all parameters. ``T_right_left`` is OpenCV's (R, T): ``p_right = T
 from __future__ import annotations
 
 import logging
-import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -19,14 +18,12 @@ import numpy as np
 from ..camera import Camera
 from ..errors import CalibrationError, InputDataError, ParameterError
 from ..geometry import invert, make_T, rotvec
-from ..progress import track
 from ..rig import BoomJoint, Rig, Transform, save_rig
 from . import _report
-from .board import Board, T_from_rvec, board_pose, detect_corners
+from .board import Board, T_from_rvec, board_pose
+from .stereo_capture import StereoCorners, find_corners
 
 log = logging.getLogger(__name__)
-
-IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm")
 
 
 @dataclass(frozen=True)
@@ -109,46 +106,6 @@ class C2CResult:
         }
 
 
-def find_image_pairs(capture_dir: Path) -> tuple[dict[str, Path], dict[str, Path]]:
-    """Left and right images keyed by a shared name.
-
-    Either ``capture_dir/left/*`` and ``capture_dir/right/*`` (same file names, or names that differ only by a
-    ``left``/``right`` word), or one folder of ``left*.ext`` / ``right*.ext`` files (the OpenCV sample's
-    ``left01.jpg`` / ``right01.jpg``).
-    """
-    capture_dir = Path(capture_dir)
-    if not capture_dir.is_dir():
-        raise InputDataError(f"capture folder not found: {capture_dir}")
-
-    def images(d: Path) -> list[Path]:
-        return sorted(p for p in d.iterdir() if p.suffix.lower() in IMAGE_EXT and p.is_file())
-
-    def key(p: Path, side: str) -> str:
-        return re.sub(side, "", p.name, count=1, flags=re.IGNORECASE)
-
-    if (capture_dir / "left").is_dir() and (capture_dir / "right").is_dir():
-        left = {key(p, "left"): p for p in images(capture_dir / "left")}
-        right = {key(p, "right"): p for p in images(capture_dir / "right")}
-    else:
-        files = images(capture_dir)
-        left = {key(p, "left"): p for p in files if p.name.lower().startswith("left")}
-        right = {key(p, "right"): p for p in files if p.name.lower().startswith("right")}
-    if not left and not right:
-        raise InputDataError(
-            f"{capture_dir}: no images (expected left/ and right/ folders, or left*.png / right*.png files)"
-        )
-    return left, right
-
-
-def _read_gray(path: Path) -> np.ndarray:
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise InputDataError(f"cannot read image {path}")
-    return img
-
-
 def _camera_from_cv(
     name: str, K: np.ndarray, D: np.ndarray, size: tuple[int, int], model: str, rms: float
 ) -> Camera:
@@ -224,137 +181,82 @@ def _coverage_warnings(name: str, uvs: list[np.ndarray], size: tuple[int, int]) 
     return out
 
 
-def run(
-    capture_dir: str | Path,
-    board: Board,
-    rig: Rig | None = None,
-    out_rig: str | Path | None = None,
-    report_dir: str | Path | None = None,
-    config: C2CConfig = C2CConfig(),
-) -> C2CResult:
-    """Calibrate the stereo pair from the image pairs in ``capture_dir``.
+@dataclass(frozen=True)
+class MonoCalibration:
+    """One camera calibrated alone, outlier views dropped."""
 
-    Parameters
-    ----------
-    capture_dir
-        Folder with ``left/`` and ``right/`` images (or ``left*``/``right*`` files), see :func:`find_image_pairs`.
-    board
-        The checkerboard (inner corners, square size).
-    rig
-        Rig to update (cameras ``left``/``right`` and ``T_right_left`` are replaced). When None, a c2c-only
-        rig is made: the two cameras, ``T_right_left`` and a placeholder boom joint with source ``unknown``.
-    out_rig
-        Where to write the rig (atomically); None writes nothing.
-    report_dir
-        Folder for ``c2c.json``, ``c2c_views.png`` and ``c2c_coverage.png``; None writes no report.
+    camera: Camera
+    poses: dict[str, np.ndarray] = field(repr=False)
+    """Used view -> ``T_cam_board``."""
+    views: list[ViewStat]
+    """Every view with the board, used or dropped."""
+    std: list[float] | None
+    """1-sigma of [fu, fv, pu, pv, distortion...] (radtan only)."""
+
+
+def calibrate_camera(
+    found: StereoCorners, side: str, obj: np.ndarray, config: C2CConfig, warnings: list[str]
+) -> MonoCalibration:
+    """One camera from its views; views whose RMS is far above the rest are dropped and it is calibrated again."""
+    det, size = found.corners[side], found.sizes[side]
+    keys = sorted(det)
+    if len(keys) < config.min_views:
+        raise CalibrationError(
+            f"camera '{side}': board found in only {len(keys)} images; need >= {config.min_views} (add views)"
+        )
+    cam, Ts, std = _calibrate_mono(obj, [det[k] for k in keys], size, config, side)
+    rms = np.array([_view_rms(cam, obj, det[k], T) for k, T in zip(keys, Ts, strict=True)])
+    thr = max(config.outlier_factor * float(np.median(rms)), config.outlier_min_px)
+    bad = [k for k, r in zip(keys, rms, strict=True) if r > thr]
+    if bad:
+        warnings.append(
+            f"camera '{side}': dropped {len(bad)} outlier view(s) {', '.join(bad)} (RMS above {thr:.3f} px)"
+        )
+        keep = [k for k in keys if k not in bad]
+        if len(keep) < config.min_views:
+            raise CalibrationError(
+                f"camera '{side}': only {len(keep)} views left after dropping outliers; add views"
+            )
+        cam, Ts, std = _calibrate_mono(obj, [det[k] for k in keep], size, config, side)
+        keys_used = keep
+    else:
+        keys_used = keys
+    pose = dict(zip(keys_used, Ts, strict=True))
+    views = []
+    for k, r in zip(keys, rms, strict=True):
+        r_final = _view_rms(cam, obj, det[k], pose[k]) if k in pose else float(r)
+        views.append(
+            ViewStat(
+                k,
+                side,
+                r_final,
+                k in pose,
+                _tilt_deg(pose[k]) if k in pose else float("nan"),
+                found.detector[(side, k)],
+            )
+        )
+    warnings += _coverage_warnings(side, [det[k] for k in keys_used], size)
+    tilts = np.array([_tilt_deg(T) for T in Ts])
+    if tilts.max() - tilts.min() < config.min_tilt_range_deg:
+        warnings.append(
+            f"camera '{side}': board tilt spans only {tilts.min():.0f}-{tilts.max():.0f} deg; add views tilted 30-45 deg about both board axes (focal length and principal point need it)"
+        )
+    return MonoCalibration(cam, pose, views, None if std is None else [float(v) for v in std])
+
+
+def calibrate_stereo(
+    found: StereoCorners, cl: Camera, cr: Camera, keys: list[str], obj: np.ndarray, config: C2CConfig
+) -> tuple[Camera, Camera, np.ndarray]:
+    """``stereoCalibrate`` with the intrinsics fixed, then (radtan, ``refine``) all jointly from there.
+
+    Returns the two cameras (refined or as given) and ``T_right_left``.
     """
     import cv2
 
-    if config.model not in ("radtan", "equidistant"):
-        raise ParameterError(f"--model {config.model}: use radtan or equidistant")
-    left, right = find_image_pairs(Path(capture_dir))
-    obj = board.object_points()
-    det: dict[str, dict[str, np.ndarray]] = {"left": {}, "right": {}}
-    detector_used: dict[tuple[str, str], str] = {}
-    sizes: dict[str, tuple[int, int]] = {}
-    warnings: list[str] = []
-    for side, files in (("left", left), ("right", right)):
-        for k, p in track(list(files.items()), f"c2c: finding the board in the {side} images"):
-            img = _read_gray(p)
-            s = (img.shape[1], img.shape[0])
-            if sizes.setdefault(side, s) != s:
-                raise InputDataError(
-                    f"{p}: image size {s[0]}x{s[1]} differs from the other {side} images ({sizes[side][0]}x{sizes[side][1]})"
-                )
-            c, how = detect_corners(img, board, config.detector)
-            if c is None:
-                log.info("board %dx%d not found in %s", board.cols, board.rows, p)
-                continue
-            det[side][k] = c
-            detector_used[(side, k)] = how
-    for side in ("left", "right"):
-        n_img = len(left if side == "left" else right)
-        if not det[side]:
-            raise InputDataError(
-                f"{capture_dir}: a {board.cols}x{board.rows} board was not found in any of the {n_img} {side} images "
-                "(check --board COLSxROWS counts inner corners, e.g. 9x6 for a 10x7-square board)"
-            )
-        missed = n_img - len(det[side])
-        if missed:
-            warnings.append(f"camera '{side}': board not found in {missed} of {n_img} images")
-    both = sorted(set(det["left"]) & set(det["right"]))
-    one_only = sorted(set(det["left"]) ^ set(det["right"]))
-    if one_only:
-        warnings.append(
-            f"board seen by one camera only in {len(one_only)} view(s) ({', '.join(one_only[:5])}): used for that camera's intrinsics, not for the stereo extrinsic"
-        )
-
-    views: list[ViewStat] = []
-    cams: dict[str, Camera] = {}
-    poses: dict[str, dict[str, np.ndarray]] = {}
-    stds: dict[str, list[float]] = {}
-    used_keys: dict[str, list[str]] = {}
-    for side in ("left", "right"):
-        keys = sorted(det[side])
-        if len(keys) < config.min_views:
-            raise CalibrationError(
-                f"camera '{side}': board found in only {len(keys)} images; need >= {config.min_views} (add views)"
-            )
-        cam, Ts, std = _calibrate_mono(obj, [det[side][k] for k in keys], sizes[side], config, side)
-        rms = np.array([_view_rms(cam, obj, det[side][k], T) for k, T in zip(keys, Ts, strict=True)])
-        thr = max(config.outlier_factor * float(np.median(rms)), config.outlier_min_px)
-        bad = [k for k, r in zip(keys, rms, strict=True) if r > thr]
-        if bad:
-            warnings.append(
-                f"camera '{side}': dropped {len(bad)} outlier view(s) {', '.join(bad)} (RMS above {thr:.3f} px)"
-            )
-            keep = [k for k in keys if k not in bad]
-            if len(keep) < config.min_views:
-                raise CalibrationError(
-                    f"camera '{side}': only {len(keep)} views left after dropping outliers; add views"
-                )
-            cam, Ts, std = _calibrate_mono(obj, [det[side][k] for k in keep], sizes[side], config, side)
-            keys_used = keep
-        else:
-            keys_used = keys
-        pose = dict(zip(keys_used, Ts, strict=True))
-        for k, r in zip(keys, rms, strict=True):
-            r_final = _view_rms(cam, obj, det[side][k], pose[k]) if k in pose else float(r)
-            views.append(
-                ViewStat(
-                    k,
-                    side,
-                    r_final,
-                    k in pose,
-                    _tilt_deg(pose[k]) if k in pose else float("nan"),
-                    detector_used[(side, k)],
-                )
-            )
-        cams[side] = cam
-        poses[side] = pose
-        used_keys[side] = keys_used
-        if std is not None:
-            stds[side] = [float(v) for v in std]
-        warnings += _coverage_warnings(side, [det[side][k] for k in keys_used], sizes[side])
-        tilts = np.array([_tilt_deg(T) for T in Ts])
-        if tilts.max() - tilts.min() < config.min_tilt_range_deg:
-            warnings.append(
-                f"camera '{side}': board tilt spans only {tilts.min():.0f}-{tilts.max():.0f} deg; add views tilted 30-45 deg about both board axes (focal length and principal point need it)"
-            )
-
-    stereo_keys = [k for k in both if k in poses["left"] and k in poses["right"]]
-    if len(stereo_keys) < config.min_views:
-        raise CalibrationError(
-            f"board found in both cameras in only {len(stereo_keys)} usable pairs; need >= {config.min_views} (add pairs)"
-        )
-    objs = [obj.astype(np.float32)] * len(stereo_keys)
-    L = [det["left"][k].astype(np.float32).reshape(-1, 1, 2) for k in stereo_keys]
-    R = [det["right"][k].astype(np.float32).reshape(-1, 1, 2) for k in stereo_keys]
-    cl, cr = cams["left"], cams["right"]
-    if sizes["left"] != sizes["right"]:
-        raise InputDataError(
-            f"{capture_dir}: left images are {sizes['left'][0]}x{sizes['left'][1]} but right images are {sizes['right'][0]}x{sizes['right'][1]}"
-        )
+    det, sizes = found.corners, found.sizes
+    objs = [obj.astype(np.float32)] * len(keys)
+    L = [det["left"][k].astype(np.float32).reshape(-1, 1, 2) for k in keys]
+    R = [det["right"][k].astype(np.float32).reshape(-1, 1, 2) for k in keys]
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
     if config.model == "equidistant":
         o64 = [o.reshape(-1, 1, 3).astype(np.float64) for o in objs]
@@ -385,14 +287,20 @@ def run(
             cl = _camera_from_cv("left", out[1], out[2], sizes["left"], "radtan", cl.rms_px)
             cr = _camera_from_cv("right", out[3], out[4], sizes["right"], "radtan", cr.rms_px)
             Rrl, Trl = out[5], out[6]
-    T_rl = make_T(np.asarray(Rrl), np.asarray(Trl).ravel())
+    return cl, cr, make_T(np.asarray(Rrl), np.asarray(Trl).ravel())
 
+
+def stereo_errors(
+    found: StereoCorners, cl: Camera, cr: Camera, T_rl: np.ndarray, keys: list[str], obj: np.ndarray
+) -> tuple[Transform, float, dict[str, float]]:
+    """``T_right_left`` with its covariance, the stereo RMS (px), and each camera's RMS with its own board poses."""
+    det = found.corners
     # Stereo RMS over both images with the left board poses re-solved under the final intrinsics and
     # carried to the right camera by T_right_left.
     sq_err = []
     sq_side: dict[str, list[np.ndarray]] = {"left": [], "right": []}
     rel = []
-    for k in stereo_keys:
+    for k in keys:
         T_lb = board_pose(cl, obj, det["left"][k])
         T_rb = board_pose(cr, obj, det["right"][k])
         rel.append(T_rb @ invert(T_lb))
@@ -408,49 +316,107 @@ def run(
     stereo_rms = float(np.sqrt(np.mean(np.concatenate(sq_err))))
     # Covariance from the spread of the per-view relative poses: each view is one independent estimate,
     # the joint solution is close to their mean, so its covariance is about their scatter / N.
-    rel = np.array(rel)
-    d = np.concatenate([rotvec(rel[:, :3, :3] @ T_rl[:3, :3].T), rel[:, :3, 3] - T_rl[:3, 3]], axis=1)
-    cov = np.cov(d.T) / len(stereo_keys)
+    rel_a = np.array(rel)
+    d = np.concatenate([rotvec(rel_a[:, :3, :3] @ T_rl[:3, :3].T), rel_a[:, :3, 3] - T_rl[:3, 3]], axis=1)
+    cov = np.cov(d.T) / len(keys)
     tr = Transform("T_right_left", T_rl, covariance=cov, rms=stereo_rms, rms_unit="px", source="c2c")
-    for side, cam in (("left", cl), ("right", cr)):
-        extra = {
-            "calibration": {
-                "source": "c2c",
-                "views": len(used_keys[side]),
-                "detector": config.detector,
-                "refined": config.refine,
-            }
-        }
-        if side in stds:
-            # From the per-camera solve; the joint refinement can only tighten them.
-            extra["calibration"]["intrinsics_std"] = stds[side][:4]
-            extra["calibration"]["distortion_std"] = stds[side][4:]
-        if config.refine and config.model == "radtan":
-            cam = replace(cam, rms_px=float(np.sqrt(np.mean(np.concatenate(sq_side[side])))))
-        cams[side] = replace(cam, extra=extra)
+    return tr, stereo_rms, {side: float(np.sqrt(np.mean(np.concatenate(v)))) for side, v in sq_side.items()}
 
+
+def _with_calibration(cam: Camera, mono: MonoCalibration, rms_px: float, config: C2CConfig) -> Camera:
+    """The camera with its ``calibration`` record (views, detector, 1-sigma) and, refined, its joint RMS."""
+    extra = {
+        "calibration": {
+            "source": "c2c",
+            "views": len(mono.poses),
+            "detector": config.detector,
+            "refined": config.refine,
+        }
+    }
+    if mono.std is not None:
+        # From the per-camera solve; the joint refinement can only tighten them.
+        extra["calibration"]["intrinsics_std"] = mono.std[:4]
+        extra["calibration"]["distortion_std"] = mono.std[4:]
+    if config.refine and config.model == "radtan":
+        cam = replace(cam, rms_px=rms_px)
+    return replace(cam, extra=extra)
+
+
+def _c2c_rig(rig: Rig | None, cams: dict[str, Camera], tr: Transform) -> Rig:
+    """``rig`` with the two cameras and ``T_right_left`` replaced, or a c2c-only rig."""
+    if rig is not None:
+        return rig.with_camera(cams["left"]).with_camera(cams["right"]).with_transform(tr)
+    return Rig(
+        cameras=dict(cams),
+        transforms={"T_right_left": tr},
+        boom_joint=BoomJoint((0.0, 0.0, 0.0), (0.0, -1.0, 0.0), 0.0, source="unknown"),
+        name="c2c",
+        notes="c2c-only rig: cameras and T_right_left calibrated; boom_joint is a placeholder (source 'unknown'), no LiDARs or boom mounts.",
+    )
+
+
+def run(
+    capture_dir: str | Path,
+    board: Board,
+    rig: Rig | None = None,
+    out_rig: str | Path | None = None,
+    report_dir: str | Path | None = None,
+    config: C2CConfig = C2CConfig(),
+) -> C2CResult:
+    """Calibrate the stereo pair from the image pairs in ``capture_dir``.
+
+    Parameters
+    ----------
+    capture_dir
+        Folder with ``left/`` and ``right/`` images (or ``left*``/``right*`` files), see :func:`~inspect_cli.calibrate.stereo_capture.find_image_pairs`.
+    board
+        The checkerboard (inner corners, square size).
+    rig
+        Rig to update (cameras ``left``/``right`` and ``T_right_left`` are replaced). When None, a c2c-only
+        rig is made: the two cameras, ``T_right_left`` and a placeholder boom joint with source ``unknown``.
+    out_rig
+        Where to write the rig (atomically); None writes nothing.
+    report_dir
+        Folder for ``c2c.json``, ``c2c_views.png`` and ``c2c_coverage.png``; None writes no report.
+    """
+    if config.model not in ("radtan", "equidistant"):
+        raise ParameterError(f"--model {config.model}: use radtan or equidistant")
+    warnings: list[str] = []
+    obj = board.object_points()
+    found = find_corners(Path(capture_dir), board, config.detector, warnings)
+    mono = {side: calibrate_camera(found, side, obj, config, warnings) for side in ("left", "right")}
+    stereo_keys = [k for k in found.both if k in mono["left"].poses and k in mono["right"].poses]
+    if len(stereo_keys) < config.min_views:
+        raise CalibrationError(
+            f"board found in both cameras in only {len(stereo_keys)} usable pairs; need >= {config.min_views} (add pairs)"
+        )
+    sizes = found.sizes
+    if sizes["left"] != sizes["right"]:
+        raise InputDataError(
+            f"{capture_dir}: left images are {sizes['left'][0]}x{sizes['left'][1]} but right images are {sizes['right'][0]}x{sizes['right'][1]}"
+        )
+    cl, cr, T_rl = calibrate_stereo(
+        found, mono["left"].camera, mono["right"].camera, stereo_keys, obj, config
+    )
+    tr, stereo_rms, rms_side = stereo_errors(found, cl, cr, T_rl, stereo_keys, obj)
+    cams = {
+        side: _with_calibration(cam, mono[side], rms_side[side], config)
+        for side, cam in (("left", cl), ("right", cr))
+    }
     worst = max(stereo_rms, *(c.rms_px for c in cams.values()))
     if not worst <= config.max_rms_px:  # also catches NaN
         raise CalibrationError(
             f"{capture_dir}: reprojection RMS {worst:.2f} px is far above a good calibration's (< {config.max_rms_px} px):"
             " check --board (inner corners COLSxROWS, not squares) against the printed board"
         )
-    if rig is None:
-        new_rig = Rig(
-            cameras=dict(cams),
-            transforms={"T_right_left": tr},
-            boom_joint=BoomJoint((0.0, 0.0, 0.0), (0.0, -1.0, 0.0), 0.0, source="unknown"),
-            name="c2c",
-            notes="c2c-only rig: cameras and T_right_left calibrated; boom_joint is a placeholder (source 'unknown'), no LiDARs or boom mounts.",
-        )
-    else:
-        new_rig = rig.with_camera(cams["left"]).with_camera(cams["right"]).with_transform(tr)
+    new_rig = _c2c_rig(rig, cams, tr)
     rig_path = save_rig(new_rig, out_rig) if out_rig is not None else None
+    stds = {side: m.std for side, m in mono.items() if m.std is not None}
     res = C2CResult(
         cameras=dict(cams),
         T_right_left=tr,
         stereo_rms_px=stereo_rms,
-        views=tuple(views),
+        views=tuple(v for m in mono.values() for v in m.views),
         stereo_views=tuple(stereo_keys),
         warnings=tuple(warnings),
         rig=new_rig,
@@ -461,7 +427,7 @@ def run(
     for w in warnings:
         log.warning(w)
     if report_dir is not None:
-        res = replace(res, report_path=_write_report(Path(report_dir), res, det, sizes, config))
+        res = replace(res, report_path=_write_report(Path(report_dir), res, found.corners, sizes, config))
     return res
 
 
