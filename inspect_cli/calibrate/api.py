@@ -13,18 +13,19 @@ from .board import Board, board_from_spec, load_board
 def resolve_board(
     board: str | None, square_m: float | None, board_file: str | Path | None, capture_dir: Path | None = None
 ) -> Board:
-    """The board from ``--board-file``, else ``--board COLSxROWS --square M``, else ``board.yaml`` in the capture folder."""
+    """The board from ``board_file``, else ``board`` (COLSxROWS inner corners) with ``square_m``, else
+    ``board.yaml`` in the capture folder or the one above it."""
     if board_file is not None:
         return load_board(board_file)
     if board is not None:
         if square_m is None:
-            raise ParameterError("--board needs --square (edge of one square in metres, e.g. 0.03)")
+            raise ParameterError("`board` needs `square_m` (edge of one square in metres, e.g. 0.03)")
         return board_from_spec(board, square_m)
     for d in (capture_dir, None if capture_dir is None else capture_dir.parent):
         if d is not None and (d / "board.yaml").is_file():
             return load_board(d / "board.yaml")
     raise ParameterError(
-        "no board given: pass --board COLSxROWS --square M or --board-file calib/<board>.yaml"
+        "no board given: pass `board` COLSxROWS and `square_m` M, or `board_file` calib/<board>.yaml"
     )
 
 
@@ -42,7 +43,7 @@ def c2c(
     report_dir: Path | None = None,
     **config,
 ):
-    """`inspect calibrate c2c`: see :func:`inspect_cli.calibrate.c2c.run`. ``out`` defaults to ``--rig`` (updated in place) or ./rig.yaml."""
+    """`inspect calibrate c2c`: see :func:`inspect_cli.calibrate.c2c.run`. ``out`` defaults to ``rig_path`` (updated in place) or ./rig.yaml."""
     from . import c2c as step
 
     b = resolve_board(board, square_m, board_file, Path(capture_dir))
@@ -168,7 +169,13 @@ def run_all(site_dir: Path, out: Path | None = None, report_dir: Path | None = N
     cal = site.calibration_dir
     out = Path(out) if out is not None else cal / "rig.yaml"
     rep = Path(report_dir) if report_dir is not None else default_report_dir(out)
-    board = resolve_board(None, None, None, cal / "stereo")
+    # The site's board.yaml, beside the stereo images or above them (a missing one is named as a file).
+    board = load_board(
+        next(
+            (d / "board.yaml" for d in (cal / "stereo", cal) if (d / "board.yaml").is_file()),
+            cal / "board.yaml",
+        )
+    )
     rig = load_rig(site.rig_path)
     r1 = c2c_step.run(cal / "stereo", board, rig=rig, report_dir=rep)
     r2 = l2c_step.run(cal / "lidar_camera", board, r1.rig, report_dir=rep)

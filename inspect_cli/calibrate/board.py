@@ -95,12 +95,12 @@ def board_from_spec(spec: str, square_m: float) -> Board:
     """A board from ``COLSxROWS`` inner corners and a square size; the backing is the pattern plus one square all round."""
     m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", spec)
     if not m:
-        raise ParameterError(f"--board '{spec}': expected COLSxROWS inner corners, e.g. 9x6")
+        raise ParameterError(f"`board` '{spec}': expected COLSxROWS inner corners, e.g. 9x6")
     cols, rows = int(m.group(1)), int(m.group(2))
     if cols < 3 or rows < 3:
-        raise ParameterError(f"--board '{spec}': need at least 3x3 inner corners")
+        raise ParameterError(f"`board` '{spec}': need at least 3x3 inner corners")
     if not (square_m > 0 and np.isfinite(square_m)):
-        raise ParameterError(f"--square {square_m}: must be a positive length in metres")
+        raise ParameterError(f"`square_m` {square_m}: must be a positive length in metres")
     return Board(
         name=f"board-{cols}x{rows}-{square_m * 1000:g}mm",
         cols=cols,
@@ -159,7 +159,7 @@ def board_from_dict(d: dict, source: str = "board.yaml") -> Board:
 def load_board(path: str | os.PathLike) -> Board:
     path = Path(path)
     if not path.is_file():
-        raise InputDataError(f"board file not found: {path} (pass --board-file calib/<board>.yaml)")
+        raise InputDataError(f"board file not found: {path} (board definitions: calib/*.yaml)")
     try:
         d = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:

@@ -49,7 +49,7 @@ class C2CConfig:
     """Warn when the board's tilt to the optical axis spans less than this over the views."""
     max_rms_px: float = 2.0
     """Refuse a result whose stereo or per-camera reprojection RMS is above this: a correct board
-    definition gives well under 1 px (0.26 px on the real sample), a wrong --board or --square far more."""
+    definition gives well under 1 px (0.26 px on the real sample), a wrong board definition (corner counts, square size) far more."""
 
 
 @dataclass(frozen=True)
@@ -148,7 +148,7 @@ def _calibrate_mono(obj: np.ndarray, uvs: list[np.ndarray], size: tuple[int, int
             )
         except cv2.error as err:
             raise CalibrationError(
-                f"camera '{name}': fisheye calibration failed ({err.msg}); add views or try --model radtan"
+                f"camera '{name}': fisheye calibration failed ({err.msg}); add views or try the radtan `model`"
             ) from err
         std = None
     else:
@@ -380,7 +380,7 @@ def run(
         Folder for ``c2c.json``, ``c2c_views.png`` and ``c2c_coverage.png``; None writes no report.
     """
     if config.model not in ("radtan", "equidistant"):
-        raise ParameterError(f"--model {config.model}: use radtan or equidistant")
+        raise ParameterError(f"`model` {config.model}: use radtan or equidistant")
     warnings: list[str] = []
     obj = board.object_points()
     found = find_corners(Path(capture_dir), board, config.detector, warnings)
@@ -407,7 +407,7 @@ def run(
     if not worst <= config.max_rms_px:  # also catches NaN
         raise CalibrationError(
             f"{capture_dir}: reprojection RMS {worst:.2f} px is far above a good calibration's (< {config.max_rms_px} px):"
-            " check --board (inner corners COLSxROWS, not squares) against the printed board"
+            " check `board` (inner corners COLSxROWS, not squares) against the printed board"
         )
     new_rig = _c2c_rig(rig, cams, tr)
     rig_path = save_rig(new_rig, out_rig) if out_rig is not None else None

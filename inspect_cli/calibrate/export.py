@@ -123,7 +123,7 @@ def run(rig_path: str | Path, to: str, out: str | Path | None = None) -> ExportR
     ``out`` defaults to ``<rig>-camchain.yaml``, ``<rig>-opencv.yaml`` or the folder ``<rig>-ros/``.
     """
     if to not in FORMATS:
-        raise ParameterError(f"--to {to}: choose one of {', '.join(FORMATS)}")
+        raise ParameterError(f"`to` {to}: choose one of {', '.join(FORMATS)}")
     rig_path = Path(rig_path)
     rig = load_rig(rig_path, require=("left", "right", "T_right_left"))
     stem = rig_path.with_suffix("")

@@ -214,7 +214,7 @@ def fit_pair(
         warnings.append(
             f"l2c {cam}-{lid}: range offset {sol.range_offset_m * 100:.1f} +- {sol.range_offset_sigma_m * 100:.1f} cm "
             "is poorly determined; add board poses nearer to and farther from this LiDAR and across its view "
-            "(docs/calibration.md, capture guidance), or pass --no-range-offset if its spec has none"
+            "(docs/calibration.md, capture guidance), or turn the range offset estimate off if its spec has none"
         )
     name = f"T_{cam}_{lid}"
     tr = Transform(

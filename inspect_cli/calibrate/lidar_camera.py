@@ -92,11 +92,11 @@ def read_capture(
     for cam, lid in pairs:
         if cam not in cams:
             raise ParameterError(
-                f"--camera {cam}: poses.csv has no image_{cam} column (has: {', '.join(cams)})"
+                f"`camera` {cam}: poses.csv has no image_{cam} column (has: {', '.join(cams)})"
             )
         if lid not in lids:
             raise ParameterError(
-                f"--lidar {lid}: poses.csv has no scan_{lid} column (has: {', '.join(lids)})"
+                f"`lidar` {lid}: poses.csv has no scan_{lid} column (has: {', '.join(lids)})"
             )
         rig.camera(cam)
         if lid not in rig.lidars:
@@ -133,7 +133,7 @@ def board_poses(capture: LidarCameraCapture, warnings: list[str]) -> dict[str, d
             cam_pose[cam][i] = board_pose(camera, obj, c)
         if not cam_pose[cam]:
             raise InputDataError(
-                f"{capture.capture_dir}: the {board.cols}x{board.rows} board was not found in any {cam} image (check board.yaml / --board-file)"
+                f"{capture.capture_dir}: the {board.cols}x{board.rows} board was not found in any {cam} image (check the board definition, board.yaml)"
             )
     return cam_pose
 

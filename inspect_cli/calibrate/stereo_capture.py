@@ -102,7 +102,7 @@ def find_corners(capture_dir: Path, board: Board, detector: str, warnings: list[
         if not det[side]:
             raise InputDataError(
                 f"{capture_dir}: a {board.cols}x{board.rows} board was not found in any of the {n_img} {side} images "
-                "(check --board COLSxROWS counts inner corners, e.g. 9x6 for a 10x7-square board)"
+                "(check that `board` COLSxROWS counts inner corners, e.g. 9x6 for a 10x7-square board)"
             )
         missed = n_img - len(det[side])
         if missed:

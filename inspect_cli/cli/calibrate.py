@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import re
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import typer
 
+from ..errors import InspectError
 from ._common import app, cli_errors, emit
 
 calibrate_app = typer.Typer(
@@ -19,6 +23,28 @@ _REPORT = typer.Option(
     None, "--report", help="Report folder (default: calibration_report/ beside the output rig)."
 )
 _JSON = typer.Option(False, "--json", help="Print the key figures as JSON on stdout.")
+
+FLAGS = {
+    "board": "--board",
+    "square_m": "--square",
+    "board_file": "--board-file",
+    "model": "--model",
+    "camera": "--camera",
+    "lidar": "--lidar",
+    "to": "--to",
+}
+"""Library parameter -> the flag that sets it. The calibration library names its parameters in its
+messages in backquotes (`square_m`); a command line user typed the flag (--square)."""
+
+
+@contextmanager
+def _as_flags() -> Iterator[None]:
+    """Re-raise a library error with its `parameter` names as the flags that set them."""
+    try:
+        yield
+    except InspectError as err:
+        msg = re.sub(r"`(\w+)`", lambda m: FLAGS.get(m.group(1), m.group(1)), str(err))
+        raise type(err)(msg) from err
 
 
 @calibrate_app.callback()
@@ -51,7 +77,8 @@ def c2c_cmd(
     """Stereo intrinsics and T_right_left from checkerboard image pairs."""
     from ..calibrate import api
 
-    res = api.c2c(capture_dir, board, square, board_file, rig, out, report, model=model, refine=refine)
+    with _as_flags():
+        res = api.c2c(capture_dir, board, square, board_file, rig, out, report, model=model, refine=refine)
     emit(res.summary(), as_json, "c2c")
 
 
@@ -85,7 +112,9 @@ def export_cmd(
     """Export the stereo calibration to Kalibr, OpenCV or ROS camera_info."""
     from ..calibrate import export
 
-    emit(export.run(rig, to, out).summary(), as_json, f"export {to}")
+    with _as_flags():
+        res = export.run(rig, to, out)
+    emit(res.summary(), as_json, f"export {to}")
 
 
 @calibrate_app.command("l2c")
@@ -116,11 +145,9 @@ def l2c_cmd(
     """LiDAR-to-camera extrinsics from board poses (point-to-plane, robust, with covariance)."""
     from ..calibrate import api
 
-    emit(
-        api.l2c(capture_dir, rig, out, report, board_file, camera, lidar, range_offset).summary(),
-        as_json,
-        "l2c",
-    )
+    with _as_flags():
+        res = api.l2c(capture_dir, rig, out, report, board_file, camera, lidar, range_offset)
+    emit(res.summary(), as_json, "l2c")
 
 
 @calibrate_app.command("l2l")
@@ -137,7 +164,9 @@ def l2l_cmd(
     """Cabin LiDAR to boom LiDAR at every boom angle of a sweep (planes, then ICP)."""
     from ..calibrate import api
 
-    emit(api.l2l(capture_dir, rig, report, global_init).summary(), as_json, "l2l")
+    with _as_flags():
+        res = api.l2l(capture_dir, rig, report, global_init)
+    emit(res.summary(), as_json, "l2l")
 
 
 @calibrate_app.command("s2v")
@@ -153,7 +182,9 @@ def s2v_cmd(
     """Boom axis, r_l and every sensor's mount from L2L over the boom sweep."""
     from ..calibrate import api
 
-    emit(api.s2v(capture_dir, rig, out, report, global_init).summary(), as_json, "s2v")
+    with _as_flags():
+        res = api.s2v(capture_dir, rig, out, report, global_init)
+    emit(res.summary(), as_json, "s2v")
 
 
 @calibrate_app.command("all")
@@ -169,4 +200,6 @@ def all_cmd(
     """c2c, l2c, l2l and s2v in order on a site, starting from its nominal rig.yaml."""
     from ..calibrate import api
 
-    emit(api.run_all(site, out, report).summary(), as_json, "calibrate all")
+    with _as_flags():
+        res = api.run_all(site, out, report)
+    emit(res.summary(), as_json, "calibrate all")
