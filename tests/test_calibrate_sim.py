@@ -231,9 +231,9 @@ def test_cli_all(site):
     v = truth.T("T_boom_lidar_boom")[:3, 3]
     r_true = np.linalg.norm(v - (v @ a_c) * a_c)
     assert abs(d["s2v"]["r_l_m"] - r_true) < 3 * d["s2v"]["r_l_sigma_m"], (d["s2v"]["r_l_m"], r_true)
-    # In the cabin frame the axis also carries the gauge (the cabin's yaw is CAD's, docs/calibration.md
-    # s2v): measured 0.275 deg here, the nominal's CAD axis 0.28 deg (the truth is CAD turned 0.5 deg).
-    assert d["vs_truth"]["boom_joint"]["axis_deg"] < 0.6
+    # Not asserted: the axis in the cabin frame. It also carries the gauge (the cabin's yaw is CAD's,
+    # docs/calibration.md s2v), so its error is the CAD value's (measured 0.275 deg here, the nominal's
+    # 0.28 deg) and no bound on it can tell a calibration from the CAD rig; the gauge-free axis above can.
     assert (site / "calibration" / "calibration_report" / "s2v.json").is_file()
     assert (site / "calibration" / "calibration_report" / "l2c_residuals.png").is_file()
 
