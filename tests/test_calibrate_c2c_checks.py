@@ -13,8 +13,8 @@ from inspect_cli.calibrate import c2c
 from inspect_cli.calibrate.board import load_board
 from inspect_cli.kinematics import Joints, T_vehicle_sensor
 from inspect_cli.simulate import rigs
-from inspect_cli.simulate.captures import CALIBRATION_BOOM_DEG, SIM_BOARDS, BoardRenderer, _board_facing
-from inspect_cli.simulate.run import _sensor_rig, config_for
+from inspect_cli.simulate.captures import CALIBRATION_BOOM_DEG, SIM_BOARDS, BoardRenderer, board_facing
+from inspect_cli.simulate.config import config_for, sensor_rig
 
 
 def _wave(img: np.ndarray, amp_px: float, period_px: float) -> np.ndarray:
@@ -60,7 +60,7 @@ def test_outlier_view_reported_and_left_out(tiny_site, tmp_path):
 def _centred_capture(root: Path, n: int, tilt_deg: tuple[float, float]) -> None:
     """Stereo pairs with the board always in the middle of the left image, at 1.6-2.0 m, tilted within ``tilt_deg``."""
     cfg = config_for("flat", "tiny", 0)
-    rig = _sensor_rig(rigs.true_rig(np.random.default_rng(3)), cfg)
+    rig = sensor_rig(rigs.true_rig(np.random.default_rng(3)), cfg)
     board = SIM_BOARDS["tiny"]
     z = np.zeros(1)
     j = Joints(z, np.radians([CALIBRATION_BOOM_DEG]), z, z)
@@ -70,7 +70,7 @@ def _centred_capture(root: Path, n: int, tilt_deg: tuple[float, float]) -> None:
     for k in range(n):
         T_wl = T_vehicle_sensor(rig, j, "left")[0]
         target = np.array([rng.normal(0, 0.02), rng.normal(0, 0.02), 1.0]) * rng.uniform(1.6, 2.0)
-        T_wb = _board_facing(
+        T_wb = board_facing(
             T_wl, target, board, rng.uniform(*tilt_deg), rng.uniform(0, 360), rng.uniform(-10, 10)
         )
         for side in ("left", "right"):

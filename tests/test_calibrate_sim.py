@@ -24,11 +24,11 @@ from inspect_cli.simulate.captures import (
     CALIBRATION_BOOM_DEG,
     SIM_BOARDS,
     STRUCTURE_CLEARANCE_M,
-    _joints,
+    boom_joints,
     structure_distance_m,
     write_calibration_captures,
 )
-from inspect_cli.simulate.run import _sensor_rig, config_for
+from inspect_cli.simulate.config import config_for, sensor_rig
 from inspect_cli.site import write_site_yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -39,9 +39,9 @@ def site(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("calsite")
     cfg = config_for("flat", "tiny", 0)
     rng = np.random.default_rng(7)
-    truth = _sensor_rig(rigs.true_rig(rng), cfg)
+    truth = sensor_rig(rigs.true_rig(rng), cfg)
     save_rig(truth, root / "truth" / "rig.yaml")
-    save_rig(_sensor_rig(rigs.nominal_rig(), cfg), root / "rig.yaml")
+    save_rig(sensor_rig(rigs.nominal_rig(), cfg), root / "rig.yaml")
     write_site_yaml(root, {"schema_version": 1, "name": "calsite"})
     write_calibration_captures(root, truth, "tiny", rng)
     return root
@@ -93,7 +93,7 @@ def test_capture_structures_seen_and_clear_of_boards(site):
         structure_distance_m(transform_points(_pose_T(t, k), face)).min() for k in range(len(t["pose"]))
     )
     assert d_min >= STRUCTURE_CLEARANCE_M
-    jc = _joints(CALIBRATION_BOOM_DEG)
+    jc = boom_joints(CALIBRATION_BOOM_DEG)
     cap = site / "calibration"
     for s in ("lidar_boom", "lidar_cabin"):
         for f in (
@@ -105,7 +105,7 @@ def test_capture_structures_seen_and_clear_of_boards(site):
             T = T_vehicle_sensor(truth, jc, s)[0]
             if "boom_sweep" in str(f):  # step 3's true boom angle
                 b = read_table(site / "truth" / "calibration_sweep.csv", ("step", "boom_true_deg")).columns
-                T = T_vehicle_sensor(truth, _joints(float(b["boom_true_deg"][3])), s)[0]
+                T = T_vehicle_sensor(truth, boom_joints(float(b["boom_true_deg"][3])), s)[0]
             on = structure_distance_m(transform_points(T, P)) < 0.1
             # Beyond the ground's extent under the boards: points on vertical faces (16-beam tiny scans).
             assert on.sum() > 100, (s, f.name, on.sum())
@@ -136,7 +136,7 @@ def test_l2l_scene_planes_better_than_board_planes(site):
         assert len(p.poses_used) == n_poses, p.poses_skipped
         assert max(p.per_pose_rms_m) < 2.0 * truth.lidars[p.lidar].range_sigma_m, p.per_pose_rms_m
     ll = r.lidar_to_lidar["T_lidar_cabin_lidar_boom"]
-    jc = _joints(CALIBRATION_BOOM_DEG)
+    jc = boom_joints(CALIBRATION_BOOM_DEG)
     T_t = invert(T_vehicle_sensor(truth, jc, "lidar_cabin")[0]) @ T_vehicle_sensor(truth, jc, "lidar_boom")[0]
     assert ll["method"] == "scene_planes", ll["warnings"]
     eb = pose_error(np.array(ll["board_planes"]["matrix"]), T_t)
@@ -231,9 +231,9 @@ def test_cli_all(site):
     v = truth.T("T_boom_lidar_boom")[:3, 3]
     r_true = np.linalg.norm(v - (v @ a_c) * a_c)
     assert abs(d["s2v"]["r_l_m"] - r_true) < 3 * d["s2v"]["r_l_sigma_m"], (d["s2v"]["r_l_m"], r_true)
-    # In the cabin frame the axis also carries the gauge (the cabin's yaw is CAD's, docs/calibration.md
-    # s2v): measured 0.275 deg here, the nominal's CAD axis 0.28 deg (the truth is CAD turned 0.5 deg).
-    assert d["vs_truth"]["boom_joint"]["axis_deg"] < 0.6
+    # Not asserted: the axis in the cabin frame. It also carries the gauge (the cabin's yaw is CAD's,
+    # docs/calibration.md s2v), so its error is the CAD value's (measured 0.275 deg here, the nominal's
+    # 0.28 deg) and no bound on it can tell a calibration from the CAD rig; the gauge-free axis above can.
     assert (site / "calibration" / "calibration_report" / "s2v.json").is_file()
     assert (site / "calibration" / "calibration_report" / "l2c_residuals.png").is_file()
 

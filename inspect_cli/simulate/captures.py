@@ -130,7 +130,7 @@ def _rotate(d: np.ndarray, R: np.ndarray) -> np.ndarray:
     return d[:, :1] * R[:, 0] + d[:, 1:2] * R[:, 1] + d[:, 2:3] * R[:, 2]
 
 
-def _joints(boom_deg: float) -> Joints:
+def boom_joints(boom_deg: float) -> Joints:
     z = np.zeros(1)
     return Joints(z, np.radians(np.atleast_1d(boom_deg)), z, z)
 
@@ -352,7 +352,7 @@ def write_calibration_captures(
         rig_true = replace(
             rig_true, lidars={n: replace(lid, range_sigma_m=0.0) for n, lid in rig_true.lidars.items()}
         )
-    jc = _joints(CALIBRATION_BOOM_DEG)
+    jc = boom_joints(CALIBRATION_BOOM_DEG)
     T_v = {s: T_vehicle_sensor(rig_true, jc, s)[0] for s in ("left", "right", "lidar_boom", "lidar_cabin")}
     cams = {n: rig_true.camera(n) for n in ("left", "right")}
     structures = _structure_scene()
@@ -519,7 +519,7 @@ def write_calibration_captures(
     sweep_rows = []
     angles = np.linspace(*SWEEP_BOOM_DEG, sizes["sweep_steps"])
     for k, b in enumerate(angles):
-        j = _joints(b)
+        j = boom_joints(b)
         rec = []
         for s in ("lidar_boom", "lidar_cabin"):
             pts = _scan(scene, rig_true, s, T_vehicle_sensor(rig_true, j, s)[0], rng)
@@ -558,6 +558,3 @@ def write_calibration_captures(
         "boom_sweep_steps": len(angles),
         "calibration_boom_deg": CALIBRATION_BOOM_DEG,
     }
-
-
-_board_facing = board_facing  # the old name, for tests/test_calibrate_c2c_checks.py

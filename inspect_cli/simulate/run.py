@@ -349,6 +349,3 @@ __all__ = [
     "sensor_rig",
     "simulate",
 ]
-
-# The old name, for tests/test_calibrate_sim.py, tests/test_calibrate_c2c_checks.py, bench_calibration.py.
-_sensor_rig = sensor_rig

@@ -93,7 +93,9 @@ def measure(site: Path, fmt: str, tmp: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--preset", default="standard", help="Simulator preset of the site (tiny for a quick run).")
+    ap.add_argument(
+        "--preset", default="standard", help="Simulator preset of the site (tiny for a quick run)."
+    )
     ap.add_argument("--out", type=Path, default=OUT)
     add_sites_argument(ap)
     args = ap.parse_args()
