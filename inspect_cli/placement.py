@@ -190,6 +190,10 @@ def fit_placement(
         cov = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError as err:
         raise DegenerateCaptureError(f"{fixes.path}: the fixes do not determine the placement") from err
+    # Residuals larger than the stated sigmas (the swing readings' own noise moves the modelled antenna)
+    # widen the formal covariance by the a-posteriori variance factor; never narrow it.
+    dof = max(1, J.shape[0] - J.shape[1])
+    cov *= max(1.0, float(np.sum(sol.fun**2)) / dof)
     p, az = model(sol.x)
     d = p - use.enh
     rms = {

@@ -551,9 +551,13 @@ def test_warnings_crs_mismatch_and_unlabelled_feet(tmp_path):
     p = write_landxml(tmp_path / "d.xml", {"s": grid_mesh(g, zft)}, crs="EPSG:25832")
     xc, yc = GRID.centers()
     write_dem(tmp_path / "dem.tif", Dem(GRID, {"elevation": 10.0 * xc}, crs="EPSG:32632"))
+    # Two CRSs (even near-identical ones) are a mix the report does not resolve: one error naming both.
+    with pytest.raises(InputDataError, match=r"EPSG:32632.*EPSG:25832"):
+        run(tmp_path / "dem.tif", p, tmp_path / "rep")
+    assert not (tmp_path / "rep").exists()
+    p = write_landxml(tmp_path / "d.xml", {"s": grid_mesh(g, zft)}, crs="EPSG:32632")
     res = run(tmp_path / "dem.tif", p, tmp_path / "rep")
     w = " | ".join(res.summary["warnings"])
-    assert "EPSG:32632" in w and "EPSG:25832" in w
     assert "no 'sigma' band" in w
     # the unit mistake is the verdict's first reason (once: not a warning too), and a wrong unit gives no fail
     first = res.summary["verdict_reasons"][0]

@@ -397,7 +397,8 @@ def test_assign_cells_gives_each_cell_its_most_central_keyframes():
     roi = (-1.5, 1.5, 0.0, 0.1)
     cx = np.arange(-1.45, 1.5, 0.1)
     for per_cell in (1, 2):
-        uv = assign_cells(cam, T, surface, roi, 0.1, per_cell, 5.0)
+        X, Y = Grid.covering(*roi, 0.1).centers()
+        uv = assign_cells(cam, T, surface, np.c_[X.ravel(), Y.ravel()], per_cell, 5.0)
         for k, u in enumerate(uv):
             o, d = tk.rays_vehicle(cam, T[k], u)
             P = o - d * (o[:, 2:3] / d[:, 2:3])

@@ -59,8 +59,15 @@ class Grid:
 
     def index(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Row, column and inside-mask of points; rows/cols are clipped where outside."""
-        col = np.floor((np.asarray(x) - self.x0_m) / self.cell_m).astype(np.int64)
-        row = self.ny - 1 - np.floor((np.asarray(y) - self.y0_m) / self.cell_m).astype(np.int64)
+        # A NaN coordinate (no data) lands outside the grid rather than on an undefined integer.
+        fx = np.nan_to_num(
+            (np.asarray(x, float) - self.x0_m) / self.cell_m, nan=-1.0, posinf=-1.0, neginf=-1.0
+        )
+        fy = np.nan_to_num(
+            (np.asarray(y, float) - self.y0_m) / self.cell_m, nan=-1.0, posinf=-1.0, neginf=-1.0
+        )
+        col = np.floor(fx).astype(np.int64)
+        row = self.ny - 1 - np.floor(fy).astype(np.int64)
         inside = (col >= 0) & (col < self.nx) & (row >= 0) & (row < self.ny)
         return np.clip(row, 0, self.ny - 1), np.clip(col, 0, self.nx - 1), inside
 
@@ -69,8 +76,16 @@ class Grid:
 
         ``band`` is ``(ny, nx)``, or ``(ny, nx, k)`` for k values per cell interpolated with the same
         weights (the result then has a trailing axis of k)."""
-        fx = (np.asarray(x, float) - self.x0_m) / self.cell_m - 0.5
-        fy = self.ny - 0.5 - (np.asarray(y, float) - self.y0_m) / self.cell_m
+        # NaN coordinates (no data) become -1: outside, so NaN comes out, without an undefined cast.
+        fx = np.nan_to_num(
+            (np.asarray(x, float) - self.x0_m) / self.cell_m - 0.5, nan=-1.0, posinf=-1.0, neginf=-1.0
+        )
+        fy = np.nan_to_num(
+            self.ny - 0.5 - (np.asarray(y, float) - self.y0_m) / self.cell_m,
+            nan=-1.0,
+            posinf=-1.0,
+            neginf=-1.0,
+        )
         tail = band.shape[2:]
         if self.nx < 2 or self.ny < 2:
             return np.full(np.broadcast_shapes(np.shape(fx), np.shape(fy)) + tail, np.nan)
@@ -162,8 +177,12 @@ def write_dem(path: str | os.PathLike, dem: Dem) -> Path:
             for i, (name, arr) in enumerate(dem.bands.items(), start=1):
                 ds.write(arr.astype(np.float32), i)
                 ds.set_band_description(i, name)
+            # The frame tag follows the CRS (a tag read back from another file must not contradict it).
             ds.update_tags(
-                frame="site" if dem.crs else "vehicle", **{k: str(v) for k, v in (dem.tags or {}).items()}
+                **{
+                    **{k: str(v) for k, v in (dem.tags or {}).items()},
+                    "frame": "site" if dem.crs else "vehicle",
+                }
             )
     return path
 

@@ -264,17 +264,21 @@ def run(
     warnings.extend(surf.notes)
     timings["read inputs"] = time.perf_counter() - t
 
-    if dem.crs and surf.crs and dem.crs != surf.crs:
-        warn(
-            f"DEM CRS {dem.crs} differs from the design's {surf.crs}; the report assumes both are in the same coordinates"
+    from ..survey.site_coords import same_crs
+
+    if dem.crs and surf.crs and not same_crs(dem.crs, surf.crs):
+        raise InputDataError(
+            f"{dem_path} is in {dem.crs} but the design {surf.source} is in {surf.crs}: reproject one of them "
+            "(the survey writes the site CRS of site.yaml)"
         )
-    elif dem.crs and not surf.crs:
+    if dem.crs and not surf.crs:
         warn(
             f"the DEM is in {dem.crs} but the design states no CRS; assuming the design is in the same coordinates"
         )
     elif surf.crs and not dem.crs:
         warn(
-            f"the design is in {surf.crs} but the DEM states no CRS (vehicle frame?); assuming the same coordinates"
+            f"the design is in {surf.crs} but the DEM is in the vehicle frame (no CRS); give the site its crs and "
+            "T_site_vehicle (or GNSS) in site.yaml so that the survey is written in the design's coordinates"
         )
     dem, n_interp = _measured_only(dem, cfg)
     if n_interp:

@@ -193,7 +193,8 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
     dict
         ``count, median_abs_cm, mean_cm, std_cm, rmse_cm, p95_abs_cm, coverage`` as-is, and under
         ``aligned`` the same after the best-fit rigid alignment (plus ``rotation_deg``,
-        ``translation_m`` of that alignment, survey to reference).
+        ``translation_m`` of that alignment, survey to reference, about the survey's centroid ``about``),
+        and ``frame``: the survey's CRS or ``vehicle``.
     """
     survey = _load_survey(out_or_dem)
     sg = survey.grid
@@ -212,6 +213,12 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
             reference
             if isinstance(reference, Dem)
             else _georeferenced_dem(Path(reference), f"the reference must be {REFERENCE_KINDS}")
+        )
+        _check_frames(
+            survey,
+            ref,
+            str(out_or_dem),
+            str(reference) if not isinstance(reference, Dem) else "the reference",
         )
         z_ref, g_ref = _surface_sampler(ref)
         # Coverage: reference cells inside the survey's grid (its ROI) that have a survey elevation.
@@ -242,10 +249,29 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
     aligned = _stats(err_a, out["coverage"])
     from ..geometry import rotvec
 
+    # The shift about the survey's centroid, not the frame origin: in site coordinates the origin is
+    # hundreds of km away and a tiny rotation about it reads as a large translation.
+    c = pts.mean(axis=0)
     aligned["rotation_deg"] = [float(v) for v in np.degrees(rotvec(T[:3, :3]))]
-    aligned["translation_m"] = [float(v) for v in T[:3, 3]]
+    aligned["translation_m"] = [float(v) for v in T[:3, 3] + T[:3, :3] @ c - c]
+    aligned["about"] = [float(v) for v in c]
     out["aligned"] = aligned
+    out["frame"] = survey.crs or "vehicle"
     return out
+
+
+def _check_frames(survey: Dem, ref: Dem, survey_name: str, ref_name: str) -> None:
+    """Survey and reference DEMs must be in one frame: both in the vehicle frame, or in the same CRS."""
+    from .site_coords import same_crs
+
+    def name(d: Dem) -> str:
+        return f"site coordinates ({d.crs})" if d.crs else "the vehicle frame (no CRS)"
+
+    if bool(survey.crs) != bool(ref.crs) or (survey.crs and not same_crs(survey.crs, ref.crs)):
+        raise InputDataError(
+            f"{survey_name} is in {name(survey)} but {ref_name} is in {name(ref)}: compare a survey with a "
+            "reference in the same frame (a simulated site in a CRS has its truth in that CRS)"
+        )
 
 
 def summary_rows(result: dict) -> list[tuple[str, str, str]]:

@@ -8,12 +8,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..io.dem import Dem
+from ..placement import placement_of
 from ..rig import Rig
 from ..site import Site
 from . import ba
 from .config import SurveyConfig
 from .klt import PriorSurface
 from .poses import kinematic_poses
+from .site_coords import SiteFrame, check_prior_covers, dem_cells_xy, prior_in_vehicle_frame
 from .sweep import Sweep, load_sweep
 
 
@@ -35,26 +37,44 @@ class SurveyInputs:
     """(F, 6, 6) those poses' covariance from the sensors' accuracies (``ba.pose_prior_covariance``)."""
     config: SurveyConfig
     """The survey's options."""
+    site_frame: SiteFrame | None = None
+    """The site CRS and the vehicle's placement in it (outputs in site coordinates); None: vehicle frame."""
+    prior_frame: str = "vehicle"
+    """The frame the prior file was in: ``vehicle`` or its CRS (then resampled into the vehicle frame)."""
+    cells_xy: np.ndarray | None = None
+    """(M, 2) vehicle-frame centres of the output DEM's cells, one dense patch each (``dem_cells_xy``)."""
 
 
-def survey_inputs(site: Site, rig: Rig, prior: Dem, config: SurveyConfig) -> SurveyInputs:
-    """Read and check the sweep (``load_sweep``), and place every frame by its joint readings.
+def survey_inputs(
+    site: Site, rig: Rig, prior: Dem, config: SurveyConfig, prior_name: str = "prior"
+) -> SurveyInputs:
+    """Read and check the sweep (``load_sweep``), place every frame by its joint readings, and read the
+    prior in the vehicle frame (by its own CRS tag) and the vehicle in the site CRS (``placement_of``).
 
     Raises
     ------
     InputDataError, DegenerateCaptureError
-        From ``load_sweep``: images missing or not the rig's size, too few frames.
+        From ``load_sweep``: images missing or not the rig's size, too few frames; a prior in another
+        frame than the site's, or one that does not meet the region surveyed.
     """
     sweep = load_sweep(site, rig)
-    surface = PriorSurface(prior)
-    roi = survey_roi(config, site, prior)
+    placement = placement_of(site, rig, sweep.timestamps_s, sweep.readings_deg[:, 0])
+    frame = SiteFrame(site.site_crs, placement) if placement is not None else None
+    roi_given = config.roi is not None or site.roi_vehicle_m is not None
+    prior_v = prior_in_vehicle_frame(
+        prior, prior_name, site, frame, survey_roi(config, site, prior) if roi_given else None
+    )
+    roi = survey_roi(config, site, prior_v)
+    check_prior_covers(prior_v, prior_name, roi, f"prior frame: {prior.crs or 'vehicle'}")
+    surface = PriorSurface(prior_v)
     T_kin = kinematic_poses(rig, sweep.readings_deg)
     cov = ba.pose_prior_covariance(rig, sweep.readings_deg)
-    return SurveyInputs(sweep, rig, surface, roi, T_kin, cov, config)
+    cells = dem_cells_xy(frame, roi, config.cell_m, surface)
+    return SurveyInputs(sweep, rig, surface, roi, T_kin, cov, config, frame, prior.crs or "vehicle", cells)
 
 
 def survey_roi(config: SurveyConfig, site: Site, prior: Dem) -> tuple[float, float, float, float]:
-    """The region surveyed: ``config.roi``, else the site's ``roi_vehicle_m``, else the prior's extent."""
+    """The region surveyed: ``config.roi``, else the site's ``roi_vehicle_m``, else the (vehicle-frame) prior's extent."""
     if config.roi is not None:
         return tuple(float(v) for v in config.roi)
     if site.roi_vehicle_m is not None:

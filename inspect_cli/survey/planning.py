@@ -13,7 +13,6 @@ import cv2
 import numpy as np
 
 from ..camera import Camera
-from ..io.dem import Grid
 from .config import SurveyConfig
 from .klt import KltConfig, PriorSurface, detect_fast, project_vehicle
 from .tracker import TrackingPass
@@ -37,21 +36,21 @@ def dense_pass(
     travel_deg: np.ndarray,
     T: np.ndarray,
     surface: PriorSurface,
-    roi: tuple[float, float, float, float],
+    cells_xy: np.ndarray,
     config: SurveyConfig,
     cam: Camera,
 ) -> TrackingPass:
     """The dense step's pass over the ``kept`` frames (``travel_deg`` their swing travel): every DEM
-    cell of ``roi`` from its most central keyframe(s) (``assign_cells``, at the ``surface``'s height),
-    tracked into the frames at ``dense_view_deg``, predicted with the poses ``T`` (F, 4, 4)."""
+    cell (``cells_xy``, (M, 2) its centre in the vehicle frame) from its most central keyframe(s)
+    (``assign_cells``, at the ``surface``'s height), tracked into the frames at ``dense_view_deg``,
+    predicted with the poses ``T`` (F, 4, 4)."""
     refs, targets = dense_plan(kept, travel_deg, config.dense_keyframe_deg, config.dense_view_deg)
     klt = klt_for(config.dense_klt, cam, config.track_width_px)
     uv = assign_cells(
         cam,
         T[refs],
         surface,
-        roi,
-        config.cell_m,
+        cells_xy,
         config.dense_patches_per_cell,
         (klt.half_px + 4) * 2**klt.finest_level,
     )
@@ -199,8 +198,7 @@ def assign_cells(
     cam: Camera,
     T_keys: np.ndarray,
     surface: PriorSurface,
-    roi: tuple[float, float, float, float],
-    cell_m: float,
+    cells_xy: np.ndarray,
     per_cell: int,
     margin_px: float,
 ) -> list[np.ndarray]:
@@ -216,11 +214,10 @@ def assign_cells(
     -------
     For each keyframe, the (n, 2) pixel positions of its cells' centres (on the prior surface).
     """
-    grid = Grid.covering(roi[0], roi[1], roi[2], roi[3], cell_m)
-    X, Y = grid.centers()
-    Z = surface.height(X.ravel(), Y.ravel())
+    X, Y = cells_xy[:, 0], cells_xy[:, 1]
+    Z = surface.height(X, Y)
     ok = np.isfinite(Z)
-    P = np.c_[X.ravel()[ok], Y.ravel()[ok], Z[ok]]
+    P = np.c_[X[ok], Y[ok], Z[ok]]
     K = len(T_keys)
     uv = np.zeros((K, len(P), 2))
     score = np.full((K, len(P)), np.inf)

@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from ..errors import DegenerateCaptureError, ParameterError
-from ..io.dem import Dem, Grid, read_dem
+from ..io.dem import Dem, read_dem
 from ..jsonutil import to_jsonable
 from ..rig import Rig, load_rig
 from ..site import Site, load_site
@@ -44,13 +44,13 @@ from .adjustment import adjust_all, adjust_poses, refine_dense, select_dense_poi
 from .clock import SurveyClock
 from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
 from .frames import select_frames, swing_travel_deg
-from .gridding import grid_points
 from .inputs import SurveyInputs, survey_inputs
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
 from .parallel import track_sweep_parts
 from .planning import dense_pass, klt_for, pose_pass
 from .poses import kinematic_poses
 from .single_view import run_single_view
+from .site_coords import output_cloud
 from .sweep import Images, load_sweep
 from .tracker import TrackingInputs, Tracks, drop_collapsed_frames
 
@@ -134,7 +134,9 @@ def _run(
     site = site if isinstance(site, Site) else load_site(site)
     prior_dem = prior if isinstance(prior, Dem) else read_dem(prior)
     with clock.stage("poses"):
-        inputs = survey_inputs(site, rig, prior_dem, config)
+        inputs = survey_inputs(
+            site, rig, prior_dem, config, "the prior DEM" if isinstance(prior, Dem) else str(prior)
+        )
     if config.method == "single-view":
         return run_single_view(inputs, out_dir, force, clock)
     return _multi_view(inputs, out_dir, force, clock)
@@ -159,11 +161,11 @@ def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyC
         with clock.stage("bundle_adjustment"):
             poses = adjust_poses(start, config)
         with clock.stage("dense"):
-            dense = _dense_tracks(tracking, kept, travel[kept], poses.T_vehicle_left)
+            dense = _dense_tracks(tracking, inputs.cells_xy, kept, travel[kept], poses.T_vehicle_left)
             points = refine_dense(start, poses.T_vehicle_left, dense)
     else:
         with clock.stage("dense"):
-            dense = _dense_tracks(tracking, kept, travel[kept], start.T_aligned)
+            dense = _dense_tracks(tracking, inputs.cells_xy, kept, travel[kept], start.T_aligned)
         with clock.stage("bundle_adjustment"):
             poses, points = adjust_all(start, dense, config)
 
@@ -174,7 +176,8 @@ def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyC
             raise DegenerateCaptureError(
                 f"{sweep.frames_csv}: only {len(pts)} dense points survived (too little texture or overlap)"
             )
-        dem = grid_points(pts, sz, Grid.covering(roi[0], roi[1], roi[2], roi[3], config.cell_m))
+        cloud = output_cloud(inputs, pts, sz, poses.T_vehicle_left)
+    dem = cloud.dem
     valid_cells = np.isfinite(dem.elevation)
     area = float(valid_cells.sum() * config.cell_m**2)
     n_sparse = len(sparse.points_prior)
@@ -198,13 +201,17 @@ def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyC
         "cell_m": config.cell_m,
         "roi": list(roi),
         "patch_tracks": int(sparse.attempts + dense.attempts),
+        **cloud.frame,
         "config": to_jsonable(asdict(config)),
     }
     # Frames not used (not chosen, blurred, collapsed): interpolated (``adjustment.place_sweep``).
     T_out = poses.T_vehicle_left.copy()
     source = np.full(len(sweep), "interpolated", object)
     source[kept] = "refined"
-    wall = write_survey(out_dir, SurveyOutputs(pts, sz, dem, T_out, source.tolist(), summary), clock, force)
+    outputs = SurveyOutputs(
+        cloud.points, cloud.sigma_z, dem, cloud.T_left, source.tolist(), summary, cloud.frame["crs"]
+    )
+    wall = write_survey(out_dir, outputs, clock, force)
     log.info(
         "survey: %d points, %.1f m2 in %.1f s (%.3f s/m2)",
         len(pts),
@@ -236,10 +243,11 @@ def _sharp_frames(inputs: SurveyInputs) -> tuple[np.ndarray, Images, np.ndarray,
 
 
 def _dense_tracks(
-    tracking: TrackingInputs, kept: np.ndarray, travel_deg: np.ndarray, T: np.ndarray
+    tracking: TrackingInputs, cells_xy: np.ndarray, kept: np.ndarray, travel_deg: np.ndarray, T: np.ndarray
 ) -> Tracks:
-    """The dense pass over the ``kept`` frames, predicted with the poses ``T`` (F, 4, 4)."""
+    """The dense pass over the ``kept`` frames for the DEM cells ``cells_xy`` (vehicle frame), predicted
+    with the poses ``T`` (F, 4, 4)."""
     t = tracking
     return track_sweep_parts(
-        t, dense_pass(kept, travel_deg, T, t.surface, t.roi, t.config, t.rig.camera("left"))
+        t, dense_pass(kept, travel_deg, T, t.surface, cells_xy, t.config, t.rig.camera("left"))
     )

@@ -11,14 +11,13 @@ import numpy as np
 
 from ..camera import StereoRectification, stereo_rectify
 from ..errors import DegenerateCaptureError, ParameterError
-from ..io.dem import Grid
 from ..jsonutil import to_jsonable
 from ..rig import Rig
 from .clock import SurveyClock
 from .config import SurveyResult
-from .gridding import grid_points
 from .inputs import SurveyInputs
 from .outputs import SurveyOutputs, write_survey
+from .site_coords import output_cloud
 
 
 @dataclass(frozen=True)
@@ -57,7 +56,8 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
             f"{sweep.left[k]}: stereo matching found only {len(pts)} points in the ROI"
         )
     with clock.stage("dem"):
-        dem = grid_points(pts, sz, Grid.covering(roi[0], roi[1], roi[2], roi[3], config.cell_m))
+        cloud = output_cloud(inputs, pts, sz, inputs.T_vehicle_left)
+    dem = cloud.dem
     area = float(np.isfinite(dem.elevation).sum() * config.cell_m**2)
     summary = {
         "method": "single-view",
@@ -74,11 +74,15 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
         "cells": int(np.isfinite(dem.elevation).sum()),
         "cell_m": config.cell_m,
         "roi": list(roi),
+        **cloud.frame,
         "config": to_jsonable(asdict(config)),
     }
     T_out = inputs.T_vehicle_left.copy()
     source = ["readings"] * len(sweep)
-    write_survey(out_dir, SurveyOutputs(pts, sz, dem, T_out, source, summary), clock, force)
+    outputs = SurveyOutputs(
+        cloud.points, cloud.sigma_z, dem, cloud.T_left, source, summary, cloud.frame["crs"]
+    )
+    write_survey(out_dir, outputs, clock, force)
     return SurveyResult(out_dir, T_out, pts, dem, summary)
 
 
