@@ -16,9 +16,20 @@ def shared_data() -> Path:
 
 @pytest.fixture(scope="session")
 def tiny_site(tmp_path_factory) -> Path:
-    """One tiny simulated site (smooth-slope, seed 0) shared by every test that only reads it."""
+    """The tiny simulated site (smooth-slope, seed 0) with calibration captures, shared by every test that only reads it."""
     from inspect_cli.simulate.run import config_for, simulate
 
     out = tmp_path_factory.mktemp("shared-site") / "site"
     simulate(out, config_for("smooth-slope", "tiny", 0))
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_site_no_calibration(tmp_path_factory) -> Path:
+    """The same tiny site (smooth-slope, seed 0) without calibration captures (12 stereo frames at 320x180):
+    what the prior, tracking and survey tests read (never write into it)."""
+    from inspect_cli.simulate.run import config_for, simulate
+
+    out = tmp_path_factory.mktemp("site-no-calibration") / "site"
+    simulate(out, config_for("smooth-slope", "tiny", 0, calibration=False))
     return out

@@ -657,24 +657,14 @@ def test_cli_prior_filter_options(plane_site, tmp_path):
 # A tiny simulated site against its truth.
 
 
-@pytest.fixture(scope="module")
-def tiny_site_no_calibration(tmp_path_factory):
-    """A tiny simulated site (smooth-slope, seed 0) without calibration captures: the prior needs none."""
-    from inspect_cli.simulate.run import config_for, simulate
-
-    root = tmp_path_factory.mktemp("prior") / "tiny"
-    simulate(root, config_for("smooth-slope", "tiny", 0, calibration=False))
-    return root
-
-
 @pytest.mark.slow
-def test_tiny_simulated_site_against_truth(tiny_site_no_calibration):
+def test_tiny_simulated_site_against_truth(tiny_site_no_calibration, tmp_path):
     from inspect_cli.rig import load_rig
 
     site = tiny_site_no_calibration
-    r = run(site, load_rig(site / "truth" / "rig.yaml"), PriorConfig(), site / "prior.tif")
+    r = run(site, load_rig(site / "truth" / "rig.yaml"), PriorConfig(), tmp_path / "prior.tif")
     truth = read_dem(site / "truth" / "asbuilt.tif")
-    dem = read_dem(site / "prior.tif")
+    dem = read_dem(tmp_path / "prior.tif")
     X, Y = dem.grid.centers()
     zt = truth.grid.sample(truth.elevation, X, Y)
     obs = (dem.bands["count"] > 0) & np.isfinite(zt)

@@ -10,7 +10,7 @@ import shutil
 import cv2
 import numpy as np
 import pytest
-from test_tracking import tiny_site, truth_poses  # noqa: F401  (session fixture shared with the tracking tests)
+from sim_truth import truth_poses
 from typer.testing import CliRunner
 
 from inspect_cli.errors import DegenerateCaptureError, InputDataError, InspectError
@@ -36,20 +36,20 @@ FAST = SurveyConfig()
 
 
 @pytest.fixture(scope="session")
-def tiny_prior(tiny_site, tmp_path_factory):  # noqa: F811
+def tiny_prior(tiny_site_no_calibration, tmp_path_factory):
     """The real LiDAR prior of the tiny site (`inspect prior`), with the calibrated (true) rig."""
     from inspect_cli.prior import PriorConfig
     from inspect_cli.prior import run as prior_run
 
     p = tmp_path_factory.mktemp("prior") / "prior.tif"
-    prior_run(tiny_site, load_rig(tiny_site / "truth" / "rig.yaml"), PriorConfig(), p)
+    prior_run(tiny_site_no_calibration, load_rig(tiny_site_no_calibration / "truth" / "rig.yaml"), PriorConfig(), p)
     return p
 
 
 @pytest.fixture(scope="session")
-def tiny_survey(tiny_site, tiny_prior, tmp_path_factory):  # noqa: F811
+def tiny_survey(tiny_site_no_calibration, tiny_prior, tmp_path_factory):
     out = tmp_path_factory.mktemp("surv") / "out"
-    return sr.run(tiny_site, tiny_site / "truth" / "rig.yaml", tiny_prior, out, FAST)
+    return sr.run(tiny_site_no_calibration, tiny_site_no_calibration / "truth" / "rig.yaml", tiny_prior, out, FAST)
 
 
 # ---------------------------------------------------------------------------------------- units
@@ -305,20 +305,20 @@ def _pose_keyframes(site):
     return refs
 
 
-def test_survey_in_two_runs_matches_one_chain(tiny_site, tiny_prior, tiny_survey, tmp_path):  # noqa: F811
+def test_survey_in_two_runs_matches_one_chain(tiny_site_no_calibration, tiny_prior, tiny_survey, tmp_path):
     """The default survey tracks in two runs of keyframes (two threads); one thread gives one chain.
     Same DEM cells to well under the tiny preset's error, and the same error."""
     from dataclasses import replace
 
-    refs = _pose_keyframes(tiny_site)
+    refs = _pose_keyframes(tiny_site_no_calibration)
     assert len(refs) >= 8  # the default's pose step does run as two runs of >= 4 keyframes
     r1 = sr.run(
-        tiny_site, tiny_site / "truth" / "rig.yaml", tiny_prior, tmp_path / "one", replace(FAST, threads=1)
+        tiny_site_no_calibration, tiny_site_no_calibration / "truth" / "rig.yaml", tiny_prior, tmp_path / "one", replace(FAST, threads=1)
     )
     a, b = tiny_survey.dem.elevation, r1.dem.elevation
     both = np.isfinite(a) & np.isfinite(b)
     assert both.sum() > 0.95 * np.isfinite(b).sum()
-    truth = tiny_site / "truth" / "asbuilt.tif"
+    truth = tiny_site_no_calibration / "truth" / "asbuilt.tif"
     e2, e1 = ev.evaluate(tiny_survey.out_dir, truth), ev.evaluate(r1.out_dir, truth)
     assert (
         abs(e2["aligned"]["median_abs_cm"] - e1["aligned"]["median_abs_cm"])
@@ -327,18 +327,18 @@ def test_survey_in_two_runs_matches_one_chain(tiny_site, tiny_prior, tiny_survey
     assert np.median(np.abs(a[both] - b[both])) * 100 < 0.5 * e1["aligned"]["median_abs_cm"]
 
 
-def test_runs_in_processes_equal_runs_in_threads(tiny_site, tiny_prior, tiny_survey, tmp_path):  # noqa: F811
+def test_runs_in_processes_equal_runs_in_threads(tiny_site_no_calibration, tiny_prior, tiny_survey, tmp_path):
     """The later run of keyframes in a forked process (the default) or in a thread: the same numbers."""
     from dataclasses import replace
 
     if not can_fork():
         pytest.skip("this platform does not fork")
     assert FAST.processes and FAST.threads == 2
-    refs = _pose_keyframes(tiny_site)
+    refs = _pose_keyframes(tiny_site_no_calibration)
     assert len(refs) // 4 >= 2  # so the default survey did fork a second run
     r = sr.run(
-        tiny_site,
-        tiny_site / "truth" / "rig.yaml",
+        tiny_site_no_calibration,
+        tiny_site_no_calibration / "truth" / "rig.yaml",
         tiny_prior,
         tmp_path / "thr",
         replace(FAST, processes=False),
@@ -408,13 +408,13 @@ def test_assign_cells_gives_each_cell_its_most_central_keyframes():
             assert np.allclose(np.sort(P[:, 0]), want, atol=1e-9)
 
 
-def test_select_frames_spacing_and_short_sweeps(tiny_site):  # noqa: F811
+def test_select_frames_spacing_and_short_sweeps(tiny_site_no_calibration):
     """A frame at every ``frame_step_deg`` of (smoothed) swing travel, the first and last always, and
     the end guards; a spacing longer than the sweep still leaves three frames; 0 keeps every frame."""
     from dataclasses import replace
 
-    rig = load_rig(tiny_site / "truth" / "rig.yaml")
-    sweep = load_sweep(load_site(tiny_site), rig)
+    rig = load_rig(tiny_site_no_calibration / "truth" / "rig.yaml")
+    sweep = load_sweep(load_site(tiny_site_no_calibration), rig)
     travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
     F = len(sweep)
     # The readings are 2 deg noisy per frame; the smoothed travel is monotonic and spans the readings'
@@ -442,39 +442,39 @@ def test_select_frames_spacing_and_short_sweeps(tiny_site):  # noqa: F811
     assert kept.tolist() == list(range(F))
 
 
-def test_survey_on_every_other_frame(tiny_site, tiny_prior, tiny_survey, tmp_path):  # noqa: F811
+def test_survey_on_every_other_frame(tiny_site_no_calibration, tiny_prior, tiny_survey, tmp_path):
     """The tiny sweep with a frame every two frames' travel: the survey still works, poses.csv says which
     frames were refined, and the error stays at the every-frame survey's level."""
     from dataclasses import replace
 
-    rig = load_rig(tiny_site / "truth" / "rig.yaml")
-    sweep = load_sweep(load_site(tiny_site), rig)
+    rig = load_rig(tiny_site_no_calibration / "truth" / "rig.yaml")
+    sweep = load_sweep(load_site(tiny_site_no_calibration), rig)
     per = float(np.median(np.diff(swing_travel_deg(sweep.readings_deg, sweep.timestamps_s))))
     cfg = replace(FAST, frame_step_deg=2 * per)
-    r = sr.run(tiny_site, tiny_site / "truth" / "rig.yaml", tiny_prior, tmp_path / "o", cfg)
+    r = sr.run(tiny_site_no_calibration, tiny_site_no_calibration / "truth" / "rig.yaml", tiny_prior, tmp_path / "o", cfg)
     assert r.summary["frames_used"] < r.summary["frames"]
     rows = list(csv.DictReader(open(tmp_path / "o" / "poses.csv")))
     src = [x["source"] for x in rows]
     assert len(rows) == r.summary["frames"] and src.count("refined") == r.summary["frames_used"]
     assert set(src) == {"refined", "interpolated"} and src[0] == src[-1] == "refined"
-    e = ev.evaluate(tmp_path / "o", tiny_site / "truth" / "asbuilt.tif")
-    e1 = ev.evaluate(tiny_survey.out_dir, tiny_site / "truth" / "asbuilt.tif")
+    e = ev.evaluate(tmp_path / "o", tiny_site_no_calibration / "truth" / "asbuilt.tif")
+    e1 = ev.evaluate(tiny_survey.out_dir, tiny_site_no_calibration / "truth" / "asbuilt.tif")
     assert e["aligned"]["median_abs_cm"] < 2 * e1["aligned"]["median_abs_cm"]
 
 
 @pytest.mark.slow
-def test_full_ba_survey_agrees_with_two_step(tiny_site, tiny_prior, tiny_survey, tmp_path):  # noqa: F811
+def test_full_ba_survey_agrees_with_two_step(tiny_site_no_calibration, tiny_prior, tiny_survey, tmp_path):
     """``--ba full`` on the same site: the same DEM cells to well under the tiny preset's noise."""
     from dataclasses import replace
 
     r = sr.run(
-        tiny_site, tiny_site / "truth" / "rig.yaml", tiny_prior, tmp_path / "full", replace(FAST, ba="full")
+        tiny_site_no_calibration, tiny_site_no_calibration / "truth" / "rig.yaml", tiny_prior, tmp_path / "full", replace(FAST, ba="full")
     )
     assert r.summary["ba"] == "full"
     a, b = tiny_survey.dem.elevation, r.dem.elevation
     both = np.isfinite(a) & np.isfinite(b)
     assert both.sum() > 0.8 * np.isfinite(a).sum()
-    truth = tiny_site / "truth" / "asbuilt.tif"
+    truth = tiny_site_no_calibration / "truth" / "asbuilt.tif"
     e2, ef = ev.evaluate(tiny_survey.out_dir, truth), ev.evaluate(r.out_dir, truth)
     # The issue's bar for the two BAs: median errors within 0.05 cm of each other.
     assert abs(ef["aligned"]["median_abs_cm"] - e2["aligned"]["median_abs_cm"]) < 0.05
@@ -574,7 +574,7 @@ def _klt_noise_px(site, noise_dn: float) -> float:
 
 
 @pytest.mark.slow
-def test_survey_tiny_end_to_end(tiny_site, tiny_survey, tiny_prior):  # noqa: F811
+def test_survey_tiny_end_to_end(tiny_site_no_calibration, tiny_survey, tiny_prior):
     r = tiny_survey
     out = r.out_dir
     for f in ("cloud.ply", "cloud.las", "dem.tif", "poses.csv", "survey.json"):
@@ -590,9 +590,9 @@ def test_survey_tiny_end_to_end(tiny_site, tiny_survey, tiny_prior):  # noqa: F8
     # Area = valid cells x cell area.
     assert s["area_m2"] == pytest.approx(np.isfinite(dem.elevation).sum() * 0.05**2)
     # Poses: the BA moved the joint-reading poses (2 degree swing noise) towards the truth.
-    TL, _ = truth_poses(tiny_site)
-    rig = load_rig(tiny_site / "truth" / "rig.yaml")
-    sweep = load_sweep(load_site(tiny_site), rig)
+    TL, _ = truth_poses(tiny_site_no_calibration)
+    rig = load_rig(tiny_site_no_calibration / "truth" / "rig.yaml")
+    sweep = load_sweep(load_site(tiny_site_no_calibration), rig)
     T_kin = kinematic_poses(rig, sweep.readings_deg)
     rot0, _ = pose_error(T_kin, TL)
     rot1, _ = pose_error(r.T_vehicle_left, TL)
@@ -605,29 +605,29 @@ def test_survey_tiny_end_to_end(tiny_site, tiny_survey, tiny_prior):  # noqa: F8
     # camera or outliers let through would raise it: between 0.5 and 1.5 sigma_u.
     from inspect_cli.simulate.run import config_for
 
-    sigma_u = _klt_noise_px(tiny_site, config_for("smooth-slope", "tiny", 0).noise_dn)
+    sigma_u = _klt_noise_px(tiny_site_no_calibration, config_for("smooth-slope", "tiny", 0).noise_dn)
     assert 0.5 * sigma_u < s["residual_rms_px"]["poses"] < 1.5 * sigma_u
     # Accuracy vs truth. At the tiny preset one pixel is ~2 cm on the ground (4x the standard
     # preset's), so the bounds here are 4x looser than the issue's targets at standard.
-    e = ev.evaluate(out, tiny_site / "truth" / "asbuilt.tif")
+    e = ev.evaluate(out, tiny_site_no_calibration / "truth" / "asbuilt.tif")
     assert e["aligned"]["median_abs_cm"] < 1.5
     assert e["median_abs_cm"] < 4.0
     # Better than the LiDAR prior it was seeded with.
-    p = ev.evaluate(tiny_prior, tiny_site / "truth" / "asbuilt.tif")
+    p = ev.evaluate(tiny_prior, tiny_site_no_calibration / "truth" / "asbuilt.tif")
     assert e["aligned"]["median_abs_cm"] < p["aligned"]["median_abs_cm"]
 
 
 @pytest.mark.slow
-def test_single_view_baseline(tiny_site, tiny_prior, tmp_path):  # noqa: F811
+def test_single_view_baseline(tiny_site_no_calibration, tiny_prior, tmp_path):
     r = sr.run(
-        tiny_site,
-        tiny_site / "truth" / "rig.yaml",
+        tiny_site_no_calibration,
+        tiny_site_no_calibration / "truth" / "rig.yaml",
         tiny_prior,
         tmp_path / "sv",
         SurveyConfig(method="single-view"),
     )
     assert r.summary["method"] == "single-view" and r.summary["points"] > 1000
-    e = ev.evaluate(tmp_path / "sv", tiny_site / "truth" / "asbuilt.tif")
+    e = ev.evaluate(tmp_path / "sv", tiny_site_no_calibration / "truth" / "asbuilt.tif")
     # One stereo pair at 320x180, 0.25 m baseline, 4-9 m range: a few cm.
     assert e["aligned"]["median_abs_cm"] < 5.0
 
@@ -652,9 +652,9 @@ def _edit_frames(site, fn):
 @pytest.mark.parametrize(
     "case", ["missing_image", "empty_image_cell", "size_mismatch", "no_cameras", "too_few_frames"]
 )
-def test_bad_input_names_the_file_and_writes_nothing(tiny_site, tiny_prior, tmp_path, case):  # noqa: F811
-    site = _copy(tiny_site, tmp_path)
-    rig = tiny_site / "truth" / "rig.yaml"
+def test_bad_input_names_the_file_and_writes_nothing(tiny_site_no_calibration, tiny_prior, tmp_path, case):
+    site = _copy(tiny_site_no_calibration, tmp_path)
+    rig = tiny_site_no_calibration / "truth" / "rig.yaml"
     expect = InputDataError
     if case == "missing_image":
         (site / "survey" / "right" / "000003.png").unlink()
@@ -670,7 +670,7 @@ def test_bad_input_names_the_file_and_writes_nothing(tiny_site, tiny_prior, tmp_
         cv2.imwrite(str(site / "survey" / "right" / "000000.png"), img[:-10])
         words = "000000.png"
     elif case == "no_cameras":
-        text = (tiny_site / "truth" / "rig.yaml").read_text()
+        text = (tiny_site_no_calibration / "truth" / "rig.yaml").read_text()
         d = __import__("yaml").safe_load(text)
         d["cameras"].pop("right")
         rig = tmp_path / "rig.yaml"
@@ -702,7 +702,7 @@ def test_cli_help():
 
 
 @pytest.mark.slow
-def test_cli_survey_and_evaluate(tiny_site, tiny_prior, tmp_path):  # noqa: F811
+def test_cli_survey_and_evaluate(tiny_site_no_calibration, tiny_prior, tmp_path):
     from inspect_cli.cli.main import app
 
     runner = CliRunner()
@@ -710,9 +710,9 @@ def test_cli_survey_and_evaluate(tiny_site, tiny_prior, tmp_path):  # noqa: F811
     args = [
         "-q",
         "survey",
-        str(tiny_site),
+        str(tiny_site_no_calibration),
         "--rig",
-        str(tiny_site / "truth" / "rig.yaml"),
+        str(tiny_site_no_calibration / "truth" / "rig.yaml"),
         "--prior",
         str(tiny_prior),
         "-o",
@@ -726,26 +726,26 @@ def test_cli_survey_and_evaluate(tiny_site, tiny_prior, tmp_path):  # noqa: F811
     r = runner.invoke(app, [*args, "--method", "single-view"])
     assert r.exit_code == 1 and "--force" in r.output
     r = runner.invoke(
-        app, ["-q", "evaluate", str(out), "--reference", str(tiny_site / "truth" / "asbuilt.tif"), "--json"]
+        app, ["-q", "evaluate", str(out), "--reference", str(tiny_site_no_calibration / "truth" / "asbuilt.tif"), "--json"]
     )
     assert r.exit_code == 0, r.output
     e = json.loads(r.stdout)
     assert e["count"] > 100 and "aligned" in e
     r = runner.invoke(
         app,
-        ["-q", "evaluate", str(tmp_path / "nope"), "--reference", str(tiny_site / "truth" / "asbuilt.tif")],
+        ["-q", "evaluate", str(tmp_path / "nope"), "--reference", str(tiny_site_no_calibration / "truth" / "asbuilt.tif")],
     )
     assert r.exit_code == 1 and "nope" in r.output
 
 
-def test_cli_survey_bad_method(tiny_site, tiny_prior, tmp_path):  # noqa: F811
+def test_cli_survey_bad_method(tiny_site_no_calibration, tiny_prior, tmp_path):
     from inspect_cli.cli.main import app
 
     r = CliRunner().invoke(
         app,
         [
             "survey",
-            str(tiny_site),
+            str(tiny_site_no_calibration),
             "--prior",
             str(tiny_prior),
             "-o",
@@ -756,7 +756,7 @@ def test_cli_survey_bad_method(tiny_site, tiny_prior, tmp_path):  # noqa: F811
     )
     assert r.exit_code == 1 and "--method" in r.output
     assert not (tmp_path / "o").exists()
-    base = ["survey", str(tiny_site), "--prior", str(tiny_prior), "-o", str(tmp_path / "o")]
+    base = ["survey", str(tiny_site_no_calibration), "--prior", str(tiny_prior), "-o", str(tmp_path / "o")]
     for bad in ("-1", "nan"):
         r = CliRunner().invoke(app, [*base, "--frame-step", bad])
         assert r.exit_code == 1 and "--frame-step" in r.output

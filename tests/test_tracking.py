@@ -5,37 +5,16 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
+from sim_truth import truth_poses
 
-from inspect_cli.geometry import make_T
 from inspect_cli.io.dem import Dem, Grid, read_dem
-from inspect_cli.io.tables import read_frames, read_table
+from inspect_cli.io.tables import read_frames
 from inspect_cli.rig import load_rig
 from inspect_cli.survey import klt as tk
 
 
 def _texture(rng, h=240, w=320, blur=1.5):
     return cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), blur)
-
-
-@pytest.fixture(scope="session")
-def tiny_site(tmp_path_factory):
-    """A tiny simulated site (12 stereo frames at 320x180), made once per session."""
-    from inspect_cli.simulate.run import config_for, simulate
-
-    root = tmp_path_factory.mktemp("survey") / "site"
-    simulate(root, config_for("smooth-slope", "tiny", 0, calibration=False))
-    return root
-
-
-def truth_poses(site) -> tuple[np.ndarray, np.ndarray]:
-    t = read_table(site / "truth" / "poses.csv", ("frame",))
-
-    def stack(p):
-        q = np.stack([t[f"{p}_q{c}"] for c in "xyzw"], axis=1)
-        return make_T(Rotation.from_quat(q).as_matrix(), np.stack([t[f"{p}_t{c}_m"] for c in "xyz"], axis=1))
-
-    return stack("left"), stack("right")
 
 
 def test_bucket_spreads_and_ranks():
@@ -142,26 +121,26 @@ def _degraded_prior(site, rng):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("prior_kind", ["truth", "degraded"])
-def test_tracking_matches_truth_projection(tiny_site, prior_kind):
+def test_tracking_matches_truth_projection(tiny_site_no_calibration, prior_kind):
     """Tracked positions vs the projection of the true surface point with the true poses.
 
     The truth point is the reference ray's intersection with truth/asbuilt.tif (bilinear on 5 cm
     cells, the renderer uses the triangle mesh of the same vertices), so part of the remaining
     error is that interpolation, not the tracker. Image noise is 2 grey levels on 11x11 patches.
     """
-    TL, TR = truth_poses(tiny_site)
-    rig = load_rig(tiny_site / "truth" / "rig.yaml")
+    TL, TR = truth_poses(tiny_site_no_calibration)
+    rig = load_rig(tiny_site_no_calibration / "truth" / "rig.yaml")
     L, R = rig.camera("left"), rig.camera("right")
-    truth_surf = tk.PriorSurface(read_dem(tiny_site / "truth" / "asbuilt.tif"))
+    truth_surf = tk.PriorSurface(read_dem(tiny_site_no_calibration / "truth" / "asbuilt.tif"))
     prior = (
         truth_surf
         if prior_kind == "truth"
-        else tk.PriorSurface(_degraded_prior(tiny_site, np.random.default_rng(5)))
+        else tk.PriorSurface(_degraded_prior(tiny_site_no_calibration, np.random.default_rng(5)))
     )
-    fr = read_frames(tiny_site / "survey" / "frames.csv")
+    fr = read_frames(tiny_site_no_calibration / "survey" / "frames.csv")
 
     def img(cam, k):
-        return cv2.imread(str(tiny_site / "survey" / fr[f"{cam}_image"][k]), cv2.IMREAD_GRAYSCALE)
+        return cv2.imread(str(tiny_site_no_calibration / "survey" / fr[f"{cam}_image"][k]), cv2.IMREAD_GRAYSCALE)
 
     i0 = img("left", 0)
     uv, _ = tk.detect_fast(i0, 400)
