@@ -17,6 +17,7 @@ from rich.logging import RichHandler
 from .. import __version__, progress
 from . import calibrate as _calibrate  # noqa: E402,F401
 from . import design as _design  # noqa: E402,F401
+from . import merge as _merge  # noqa: E402,F401
 from . import prior as _prior  # noqa: E402,F401
 from . import report as _report  # noqa: E402,F401
 from . import run as _run  # noqa: E402,F401
