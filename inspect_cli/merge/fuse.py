@@ -73,17 +73,19 @@ def _window(grid: Grid, extent: tuple[float, float, float, float]) -> tuple[slic
 
 @dataclass(frozen=True)
 class _Layer:
+    """A corrected station on its window of the merged grid (arrays of the window's shape)."""
+
     rows: slice
     cols: slice
     ok: np.ndarray
     z: np.ndarray
     var_cell: np.ndarray
-    weight: np.ndarray
     jac: np.ndarray
+    """(h, w, 4) the Jacobian of merge/surface.py: how the correction's error moves each cell."""
     count: np.ndarray
 
 
-def _layer(surface: StationSurface, theta: np.ndarray, cov: np.ndarray, grid: Grid) -> _Layer:
+def _layer(surface: StationSurface, theta: np.ndarray, grid: Grid) -> _Layer:
     rows, cols = _window(grid, corrected_extent(surface, theta))
     # The window's centres only: the whole grid's per station would make the cost grow as S x cells.
     xs, ys = np.meshgrid(
@@ -93,21 +95,35 @@ def _layer(surface: StationSurface, theta: np.ndarray, cov: np.ndarray, grid: Gr
     shape = xs.shape
     s = sample(surface, theta, np.stack([xs.ravel(), ys.ravel()], axis=1), keep_holes=True)
     ok = np.isfinite(s.z) & np.isfinite(s.sigma)
-    var_cell = np.where(ok, s.sigma**2, 0.0)
-    jac = np.where(ok[:, None], s.jacobian, 0.0)
-    var_place = np.einsum("ni,ij,nj->n", jac, cov, jac)
-    total = var_cell + var_place
-    weight = np.divide(1.0, total, out=np.zeros_like(total), where=ok & (total > 0))
     return _Layer(
         rows,
         cols,
         ok.reshape(shape),
         np.where(ok, s.z, 0.0).reshape(shape),
-        var_cell.reshape(shape),
-        weight.reshape(shape),
-        jac.reshape(shape + (4,)),
+        np.where(ok, s.sigma**2, 0.0).reshape(shape),
+        np.where(ok[:, None], s.jacobian, 0.0).reshape(shape + (4,)),
         np.where(ok, np.nan_to_num(s.count), 0.0).reshape(shape),
     )
+
+
+def _groups(layers: list[_Layer], grid: Grid) -> list[tuple[np.ndarray, list[int]]]:
+    """Cells grouped by the set of stations that hold data there: (flat cell indices, station indices)."""
+    words = (len(layers) + 63) // 64
+    cover = np.zeros((grid.ny, grid.nx, words), np.uint64)
+    for k, L in enumerate(layers):
+        cover[L.rows, L.cols, k // 64] |= L.ok.astype(np.uint64) << np.uint64(k % 64)
+    cover = cover.reshape(-1, words)
+    cells = np.flatnonzero(cover.any(axis=1))
+    if not len(cells):
+        return []
+    keys, inverse = np.unique(cover[cells], axis=0, return_inverse=True)
+    order = np.argsort(inverse.ravel(), kind="stable")
+    bounds = np.cumsum(np.bincount(inverse.ravel(), minlength=len(keys)))[:-1]
+    out = []
+    for key, idx in zip(keys, np.split(cells[order], bounds), strict=True):
+        members = [k for k in range(len(layers)) if int(key[k // 64]) >> (k % 64) & 1]
+        out.append((idx, members))
+    return out
 
 
 def fuse(
@@ -122,53 +138,46 @@ def fuse(
     covariance : (4S, 4S) the corrections' covariance (merge/coregister.py).
     grid : the merged grid (:func:`merged_grid`); ``crs`` labels the result.
     """
-    W = np.zeros(grid.shape)
-    WZ = np.zeros(grid.shape)
-    count = np.zeros(grid.shape)
-    seen = np.zeros(grid.shape, np.int64)
-    best = np.zeros(grid.shape)
-    station = np.zeros(grid.shape)
-    layers = []
-    for k, (s, t) in enumerate(zip(surfaces, theta, strict=True)):
-        L = _layer(s, t, covariance[4 * k : 4 * k + 4, 4 * k : 4 * k + 4], grid)
-        win = (L.rows, L.cols)
-        W[win] += L.weight
-        WZ[win] += L.weight * L.z
-        count[win] += L.count
-        seen[win] += L.ok
-        better = L.weight > best[win]
-        best[win] = np.where(better, L.weight, best[win])
-        station[win] = np.where(better, k + 1, station[win])
-        layers.append(L)
-    have = W > 0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        Winv = np.where(have, 1.0 / W, 0.0)
-    var = np.zeros(grid.shape)
-    scaled = []
-    for L in layers:
-        win = (L.rows, L.cols)
-        alpha = L.weight * Winv[win]
-        var[win] += alpha**2 * L.var_cell
-        scaled.append(L.jac * alpha[..., None])
-    for k, (L, b) in enumerate(zip(layers, scaled, strict=True)):
-        C = covariance[4 * k : 4 * k + 4, 4 * k : 4 * k + 4]
-        var[L.rows, L.cols] += np.einsum("...i,ij,...j->...", b, C, b)
-        for m in range(k + 1, len(layers)):
-            M = layers[m]
-            r0, r1 = max(L.rows.start, M.rows.start), min(L.rows.stop, M.rows.stop)
-            c0, c1 = max(L.cols.start, M.cols.start), min(L.cols.stop, M.cols.stop)
-            if r0 >= r1 or c0 >= c1:
-                continue
-            bk = b[r0 - L.rows.start : r1 - L.rows.start, c0 - L.cols.start : c1 - L.cols.start]
-            bm = scaled[m][r0 - M.rows.start : r1 - M.rows.start, c0 - M.cols.start : c1 - M.cols.start]
-            C_km = covariance[4 * k : 4 * k + 4, 4 * m : 4 * m + 4]
-            var[r0:r1, c0:c1] += 2.0 * np.einsum("...i,ij,...j->...", bk, C_km, bm)
-    nan = np.float32(np.nan)
+    layers = [_layer(s, t, grid) for s, t in zip(surfaces, theta, strict=True)]
+    n = grid.nx * grid.ny
+    elevation, var, count, station = (np.full(n, np.nan) for _ in range(4))
+    shared = 0
+    for cells, members in _groups(layers, grid):
+        k = len(members)
+        row, col = np.divmod(cells, grid.nx)
+        z = np.empty((len(cells), k))
+        c = np.empty((len(cells), k))
+        A = np.empty((len(cells), k, 4))
+        cnt = np.zeros(len(cells))
+        for m, s in enumerate(members):
+            L = layers[s]
+            r, q = row - L.rows.start, col - L.cols.start
+            z[:, m], c[:, m], A[:, m], cnt = L.z[r, q], L.var_cell[r, q], L.jac[r, q], cnt + L.count[r, q]
+        blocks = np.array(
+            [[covariance[4 * s : 4 * s + 4, 4 * t : 4 * t + 4] for t in members] for s in members]
+        )
+        # The covariance of the k stations' values in each cell: own cell noise plus shared placement.
+        Sigma = np.einsum("nsi,stij,ntj->nst", A, blocks, A)
+        Sigma[:, np.arange(k), np.arange(k)] += c
+        if k == 1:
+            w = np.ones((len(cells), 1))
+        else:
+            shared += len(cells)
+            x = np.linalg.solve(Sigma, np.ones((len(cells), k, 1)))[..., 0]
+            # Strongly correlated stations would get negative weights (an extrapolation): not for heights.
+            w = np.clip(x / x.sum(axis=1, keepdims=True), 0.0, None)
+            w /= w.sum(axis=1, keepdims=True)
+        elevation[cells] = np.sum(w * z, axis=1)
+        var[cells] = np.einsum("ns,nst,nt->n", w, Sigma, w)
+        count[cells] = cnt
+        station[cells] = np.asarray(members)[np.argmax(w, axis=1)] + 1
+    shape = grid.shape
     bands = {
-        "elevation": np.where(have, WZ * Winv, nan).astype(np.float32),
-        "sigma": np.where(have, np.sqrt(np.maximum(var, 0.0)), nan).astype(np.float32),
-        "count": np.where(have, count, nan).astype(np.float32),
-        "station": np.where(have, station, nan).astype(np.float32),
+        "elevation": elevation.reshape(shape).astype(np.float32),
+        "sigma": np.sqrt(np.maximum(var, 0.0)).reshape(shape).astype(np.float32),
+        "count": count.reshape(shape).astype(np.float32),
+        "station": station.reshape(shape).astype(np.float32),
     }
     dem = Dem(grid, bands, crs, {"source": "inspect merge"})
-    return Fused(dem, int(have.sum()), int((seen >= 2).sum()), tuple(int(L.ok.sum()) for L in layers))
+    cells = int(np.isfinite(elevation).sum())
+    return Fused(dem, cells, shared, tuple(int(L.ok.sum()) for L in layers))

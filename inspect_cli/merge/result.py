@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io.dem import Dem
+from .coregister import Coregistration
 
 
 @dataclass(frozen=True)
@@ -27,6 +28,8 @@ class MergeResult:
     """(4S, 4S) covariance of the corrections in m and deg (station by station, dx dy dz heading)."""
     points: int
     """Points in the merged cloud."""
+    coregistration: Coregistration
+    """The least squares as solved: corrections and covariance in the CRS's units and radians."""
     summary: dict
     """The content of merge.json."""
     warnings: tuple[str, ...] = ()

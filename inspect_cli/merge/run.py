@@ -300,6 +300,7 @@ def run(
         observed,
         cov,
         int(sum(points)),
+        coreg,
         summary,
         tuple(warnings),
     )
