@@ -1,22 +1,25 @@
-"""Fusing the corrected stations into one DEM: inverse-variance weights, sigma with the shared placement.
+"""Fusing the corrected stations into one DEM: inverse variance, with the placement error they share.
 
 Each station is resampled onto the merged grid with its correction (bilinear, the nearest cell where a
 neighbour is missing, so holes do not grow). A station's value in a cell has two errors:
 
-- its cell's own error, variance ``sigma_cell^2`` (the survey's sigma band), independent between cells
-  and stations;
+- its cell's own error, variance ``c_s = sigma_cell^2`` (the survey's sigma band), independent between
+  cells and stations;
 - the error left in its placement after co-registration, ``e_s(q) = a_s(q) . delta_s`` with ``a_s`` the
   Jacobian of merge/surface.py (slope times horizontal error, the vertical error, slope times lever arm
   times heading error) and ``delta_s`` the correction's error, covariance ``C_ss``. It is the same
-  ``delta_s`` for every cell of the station, and after a joint adjustment the stations' errors are
-  correlated (``C_st``: the common motion the prior decides is shared by all of them).
+  ``delta_s`` for every cell of the station, and after the joint adjustment the stations' errors are
+  correlated (``C_st``): the common motion the prior decides is shared by all of them.
 
-Weights are inverse variances of the sum, ``w_s = 1 / (sigma_cell^2 + a_s C_ss a_s)``; the fused value is
-``z = sum_s alpha_s z_s`` with ``alpha_s = w_s / sum w``. Its variance is that of this weighted sum, with
-the correlations: ``sum_s alpha_s^2 sigma_cell_s^2 + b^T C b`` where ``b`` stacks ``alpha_s a_s`` over
-the stations, i.e. the cross terms ``2 alpha_s alpha_t a_s C_st a_t`` of overlapping stations included.
-So cells seen twice average their cell noise down but not the placement error both stations share;
-``1 / sum w`` would claim that too.
+In a cell seen by stations ``s = 1..k`` the values' covariance is therefore
+``Sigma_st = delta_st c_s + a_s C_st a_t``, not diagonal. The fused value is the weighted mean with the
+generalised least-squares weights ``w = Sigma^-1 1 / (1^T Sigma^-1 1)`` and its variance
+``w^T Sigma w`` (``= 1 / (1^T Sigma^-1 1)``): with uncorrelated stations that is inverse-variance
+fusion of ``c_s + a_s C_ss a_s``, and with correlated ones it neither averages the shared placement error
+down (as ``1 / sum(1 / Sigma_ss)`` would) nor ends above the best single station's. Weights that would
+come out negative (strongly correlated stations, an extrapolation) are clipped to zero; with two
+stations that leaves the better one alone, so the bound holds there too. Cells are
+grouped by the set of stations that see them, and each group is one batched solve.
 """
 
 from __future__ import annotations
