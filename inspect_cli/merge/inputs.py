@@ -83,11 +83,13 @@ def _same_crs(a: SiteCRS, b: SiteCRS) -> bool:
 
 def _cloud_crs(path: Path, dem_crs: SiteCRS) -> None:
     import laspy
+    from laspy.errors import LaspyException
+    from pyproj.exceptions import CRSError
 
     try:
         with laspy.open(str(path)) as f:
             crs = f.header.parse_crs()
-    except Exception as err:  # laspy raises its own errors, OSError and pyproj's for a bad WKT
+    except (LaspyException, OSError, ValueError, CRSError) as err:
         raise InputDataError(f"{path}: not a readable LAS file ({err})") from err
     if crs is None:
         raise InputDataError(

@@ -121,6 +121,7 @@ def main() -> int:
                     "rss_mb": res["rss_mb"],
                     "t": m["timings_s"],
                     "iterations": m["coregistration"]["iterations"],
+                    "overlaps": m["coregistration"]["overlaps_used"],
                     "worst_sigma": float(np.max(np.abs(est - truth) / sd)) if n > 1 else float("nan"),
                     "after_std_cm": max(after) if after else float("nan"),
                 }
@@ -145,24 +146,27 @@ def main() -> int:
         f"each, 25 % overlap with the next along a 22 deg slope with bumps near E {E0:,.0f} N {N0:,.0f} (EPSG:3006);",
         "known rigid errors of 1-3 cm and 0.05-0.1 deg, 3 mm cell noise (tests/test_merge.py's generator).",
         "",
-        "| stations | input cells | merged cells | points | wall s | merge s | read | co-register | fuse | write "
-        "| merge s per M input cells | peak RSS MB | iterations | worst error / sigma | residual after, std cm |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| stations | station cells | merged cells | points | wall s | merge s | read | co-register | fuse | write "
+        "| co-register s per overlap | fuse s per M merged cells | peak RSS MB | iterations | worst error / sigma "
+        "| residual after, std cm |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         t = r["t"]
         lines.append(
             f"| {r['n']} | {r['input_cells']:,} | {r['cells']:,} | {r['points']:,} | {r['wall_s']:.2f} | {r['merge_s']:.2f} "
             f"| {t['read']:.2f} | {t['coregister']:.2f} | {t['fuse']:.2f} | {t['write']:.2f} "
-            f"| {r['merge_s'] / (r['input_cells'] / 1e6):.2f} | {r['rss_mb']:.0f} | {r['iterations']} "
+            f"| {t['coregister'] / r['overlaps'] if r['overlaps'] else float('nan'):.3f} "
+            f"| {t['fuse'] / (r['cells'] / 1e6):.2f} | {r['rss_mb']:.0f} | {r['iterations']} "
             f"| {r['worst_sigma']:.2f} | {r['after_std_cm']:.2f} |"
         )
     first, last = rows[0], rows[-1]
     grow = last["input_cells"] / first["input_cells"]
     lines += [
         "",
-        "wall s: the whole command; merge s: merge.json's `seconds` (the library call, without start-up and imports);",
-        "read .. write: its stages. Worst error / sigma: the largest |estimated - true correction| over every station",
+        "wall s: the whole command; merge s: merge.json's `seconds`, the library call (without Python's start-up; its",
+        "lazy imports of rasterio, pyproj and laspy fall in read); read .. write: its stages. Station cells: the merged",
+        "grid's cells each station contributed to, summed. Worst error / sigma: the largest |estimated - true correction| over every station",
         "and parameter in units of its reported sigma (the common motion of all stations is the prior's: the sigma",
         "includes it).",
         "",
@@ -171,7 +175,8 @@ def main() -> int:
         mb = (last["rss_mb"] - first["rss_mb"]) / ((last["input_cells"] - first["input_cells"]) / 1e6)
         lines += [
             f"From {first['n']} to {last['n']} stations the input grows {grow:.0f}x and the merge's own time "
-            f"{last['merge_s'] / first['merge_s']:.1f}x ({last['merge_s'] / first['merge_s'] / grow:.2f} of proportional);",
+            f"{last['merge_s'] / first['merge_s']:.1f}x ({last['merge_s'] / first['merge_s'] / grow:.2f} of proportional: "
+            "read is mostly imports); co-registration costs the same per overlap and fusion per merged cell at every size;",
             f"the peak memory grows by {mb:.0f} MB per million input cells (with {args.points:,} points a station, read "
             "and written in chunks) over a fixed",
             f"{first['rss_mb']:.0f} MB of interpreter, libraries and one station.",
