@@ -477,6 +477,15 @@ def test_a_cloud_in_the_vehicle_frame_is_refused_naming_it(tmp_path):
     _nothing_written(tmp_path / "out")
 
 
+def test_an_unreadable_cloud_is_refused_naming_it(tmp_path):
+    rng = np.random.default_rng(12)
+    d = make_station(tmp_path / "s1", 0, None, rng)
+    (d / "cloud.las").write_text("not a LAS file")
+    with pytest.raises(InputDataError, match="cloud.las: not a readable LAS file"):
+        run([d], tmp_path / "out")
+    _nothing_written(tmp_path / "out")
+
+
 def test_survey_json_disagreeing_with_its_dem_is_refused(tmp_path):
     rng = np.random.default_rng(9)
     (d,) = [make_station(tmp_path / "s1", 0, None, rng)]

@@ -172,11 +172,15 @@ def main() -> int:
         "",
     ]
     if len(rows) > 1:
+        co = [r["t"]["coregister"] / r["overlaps"] for r in rows if r["overlaps"]] or [float("nan")]
+        fu = [r["t"]["fuse"] / (r["cells"] / 1e6) for r in rows]
         mb = (last["rss_mb"] - first["rss_mb"]) / ((last["input_cells"] - first["input_cells"]) / 1e6)
         lines += [
             f"From {first['n']} to {last['n']} stations the input grows {grow:.0f}x and the merge's own time "
             f"{last['merge_s'] / first['merge_s']:.1f}x ({last['merge_s'] / first['merge_s'] / grow:.2f} of proportional: "
-            "read is mostly imports); co-registration costs the same per overlap and fusion per merged cell at every size;",
+            "read is mostly imports);",
+            f"co-registration costs {min(co):.3f}-{max(co):.3f} s per overlap and fusion {min(fu):.2f}-{max(fu):.2f} s per "
+            "million merged cells over these sizes;",
             f"the peak memory grows by {mb:.0f} MB per million input cells (with {args.points:,} points a station, read "
             "and written in chunks) over a fixed",
             f"{first['rss_mb']:.0f} MB of interpreter, libraries and one station.",
