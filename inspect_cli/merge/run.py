@@ -3,7 +3,7 @@
 stations  = read_stations(survey_dirs)           # inputs.py: checked, one site CRS
 overlaps  = find_overlaps(surfaces)              # overlaps.py: sample points on common ground
 coreg     = coregister(surfaces, overlaps)       # coregister.py: joint least squares, priors, observability
-fused     = fuse(surfaces, coreg)                # fuse.py: inverse-variance DEM, sigma with the shared placement
+fused     = fuse(surfaces, coreg)                # fuse.py: weighted per cell, sigma with the shared placement
 write_merged_cloud(stations, coreg.theta)        # cloud.py: corrected and concatenated LAS
 """
 
@@ -13,7 +13,7 @@ import json
 import logging
 import math
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -41,8 +41,8 @@ OBSERVED_SHARE = 0.5
 """A parameter is reported observed when less than this share of its prior variance is unobserved."""
 
 
-def _keys(suffix: str = "") -> list[str]:
-    return [f"{p}_{u}{suffix}" for p, u in zip(PARAMETERS, UNITS, strict=True)]
+def _keys() -> list[str]:
+    return [f"{p}_{u}" for p, u in zip(PARAMETERS, UNITS, strict=True)]
 
 
 def _report_scale(station: Station) -> np.ndarray:
@@ -116,21 +116,30 @@ def _warnings(
     return out
 
 
-def _station_summary(
-    s: Station,
-    k: int,
-    coreg: Coregistration,
-    corrections: np.ndarray,
-    sigma: np.ndarray,
-    observed: np.ndarray,
-    area_m2: float,
-    before: np.ndarray,
-    after: np.ndarray,
-    fused: Fused,
-    points: int,
-) -> dict:
+@dataclass(frozen=True)
+class _Merged:
+    """What merge.json is made of (report units: m and deg)."""
+
+    stations: list[Station]
+    overlaps: list[Overlap]
+    used: list[bool]
+    """Per overlap: large enough to be used."""
+    coreg: Coregistration
+    corrections: np.ndarray
+    sigma: np.ndarray
+    observed: np.ndarray
+    covariance: np.ndarray
+    r_before: list[np.ndarray]
+    r_after: list[np.ndarray]
+    fused: Fused
+    points: tuple[int, ...]
+    warnings: list[str]
+
+
+def _station_summary(m: _Merged, k: int, area_m2: float, before: np.ndarray, after: np.ndarray) -> dict:
+    s = m.stations[k]
     mpu = s.crs.metres_per_unit
-    prior = coreg.prior_sigma[k] * np.abs(_report_scale(s))
+    prior = m.coreg.prior_sigma[k] * np.abs(_report_scale(s))
     return {
         "name": f"station {s.id}",
         "id": s.id,
@@ -143,15 +152,61 @@ def _station_summary(
             "heading_deg": float(prior[3]),
         },
         "placement_sigma_source": s.sigma_source,
-        "correction": dict(zip(_keys(), corrections[k].tolist(), strict=True)),
-        "correction_sigma": dict(zip(_keys(), sigma[k].tolist(), strict=True)),
-        "observed": dict(zip(PARAMETERS, observed[k].tolist(), strict=True)),
+        "correction": dict(zip(_keys(), m.corrections[k].tolist(), strict=True)),
+        "correction_sigma": dict(zip(_keys(), m.sigma[k].tolist(), strict=True)),
+        "observed": dict(zip(PARAMETERS, m.observed[k].tolist(), strict=True)),
         "overlap_m2": area_m2,
         "checked": area_m2 > 0,
         "residual_before": residual_stats(before, mpu),
         "residual_after": residual_stats(after, mpu),
-        "cells": fused.station_cells[k],
-        "points": points,
+        "cells": m.fused.station_cells[k],
+        "points": m.points[k],
+    }
+
+
+def _summary(m: _Merged, config: MergeConfig, timings: dict, seconds: float) -> dict:
+    """The content of merge.json."""
+    crs = m.stations[0].crs
+    mpu2 = crs.metres_per_unit**2
+    used = [o for o, u in zip(m.overlaps, m.used, strict=True) if u]
+    factor = iter(m.coreg.variance_factor)  # one per used overlap, in order
+    before, after = _pooled(m.stations, m.overlaps, m.r_before), _pooled(m.stations, m.overlaps, m.r_after)
+    area = [sum(o.area for o in used if k in (o.i, o.j)) * mpu2 for k in range(len(m.stations))]
+    return {
+        "schema_version": 1,
+        "output": {"dem": "dem.tif", "cloud": "cloud.las"},
+        "crs": crs.text,
+        "crs_name": crs.name,
+        "units": crs.units_note,
+        "grid": m.fused.dem.grid.to_dict(),
+        "cells": m.fused.cells,
+        "shared_cells": m.fused.shared_cells,
+        "points": int(sum(m.points)),
+        "stations": [_station_summary(m, k, area[k], before[k], after[k]) for k in range(len(m.stations))],
+        "overlaps": [
+            {
+                "name": f"stations {m.stations[o.i].id}-{m.stations[o.j].id}",
+                "stations": [m.stations[o.i].id, m.stations[o.j].id],
+                "area_m2": o.area * mpu2,
+                "used": u,
+                "variance_factor": next(factor) if u else None,
+                "residual_before": residual_stats(rb, crs.metres_per_unit),
+                "residual_after": residual_stats(ra, crs.metres_per_unit),
+            }
+            for o, u, rb, ra in zip(m.overlaps, m.used, m.r_before, m.r_after, strict=True)
+        ],
+        "coregistration": {
+            "iterations": m.coreg.iterations,
+            "converged": m.coreg.converged,
+            "overlaps_used": len(used),
+            "unobserved_directions": m.coreg.unobserved_directions(),
+            "parameters": [f"station {s.id} {k}" for s in m.stations for k in _keys()],
+            "covariance": m.covariance.tolist(),
+        },
+        "warnings": m.warnings,
+        "seconds": seconds,
+        "timings_s": timings,
+        "config": asdict(config),
     }
 
 
@@ -192,7 +247,8 @@ def run(
 
     t = time.perf_counter()
     overlaps = find_overlaps(surfaces, cell, config.max_overlap_samples)
-    used = [o for o in overlaps if o.area >= config.min_overlap_m2 * k_h**2]
+    is_used = [o.area >= config.min_overlap_m2 * k_h**2 for o in overlaps]
+    used = [o for o, u in zip(overlaps, is_used, strict=True) if u]
     prior_sigma = np.stack([s.prior_sigma for s in stations])
     coreg = coregister(surfaces, used, prior_sigma, config, config.correlation_length_m * k_h)
     zero = np.zeros_like(coreg.theta)
@@ -226,63 +282,22 @@ def run(
         write_dem(tmp / "dem.tif", fused.dem)
         points = write_merged_cloud(tmp / "cloud.las", stations, coreg.theta, crs, config.chunk_points)
         timings["write"] = time.perf_counter() - t
-        mpu2 = crs.metres_per_unit**2
-        used_ids = {id(o) for o in used}
-        factor = dict(zip((id(o) for o in used), coreg.variance_factor, strict=True))
-        before_s, after_s = _pooled(stations, overlaps, r_before), _pooled(stations, overlaps, r_after)
-        area = [sum(o.area for o in used if k in (o.i, o.j)) * mpu2 for k in range(len(stations))]
-        timings_total = time.perf_counter() - t_start
-        summary = {
-            "schema_version": 1,
-            "output": {"dem": "dem.tif", "cloud": "cloud.las"},
-            "crs": crs.text,
-            "crs_name": crs.name,
-            "units": crs.units_note,
-            "grid": grid.to_dict(),
-            "cells": fused.cells,
-            "shared_cells": fused.shared_cells,
-            "points": int(sum(points)),
-            "stations": [
-                _station_summary(
-                    s,
-                    k,
-                    coreg,
-                    corrections,
-                    sigma,
-                    observed,
-                    area[k],
-                    before_s[k],
-                    after_s[k],
-                    fused,
-                    points[k],
-                )
-                for k, s in enumerate(stations)
-            ],
-            "overlaps": [
-                {
-                    "name": f"stations {stations[o.i].id}-{stations[o.j].id}",
-                    "stations": [stations[o.i].id, stations[o.j].id],
-                    "area_m2": o.area * mpu2,
-                    "used": id(o) in used_ids,
-                    "variance_factor": factor.get(id(o)),
-                    "residual_before": residual_stats(rb, crs.metres_per_unit),
-                    "residual_after": residual_stats(ra, crs.metres_per_unit),
-                }
-                for o, rb, ra in zip(overlaps, r_before, r_after, strict=True)
-            ],
-            "coregistration": {
-                "iterations": coreg.iterations,
-                "converged": coreg.converged,
-                "overlaps_used": len(used),
-                "unobserved_directions": coreg.unobserved_directions(),
-                "parameters": [f"station {s.id} {k}" for s in stations for k in _keys()],
-                "covariance": cov.tolist(),
-            },
-            "warnings": warnings,
-            "seconds": timings_total,
-            "timings_s": timings,
-            "config": asdict(config),
-        }
+        merged = _Merged(
+            stations,
+            overlaps,
+            is_used,
+            coreg,
+            corrections,
+            sigma,
+            observed,
+            cov,
+            r_before,
+            r_after,
+            fused,
+            points,
+            warnings,
+        )
+        summary = _summary(merged, config, timings, time.perf_counter() - t_start)
         (tmp / "merge.json").write_text(json.dumps(to_jsonable(summary), indent=2) + "\n")
     log.info(
         "merged %d stations: %d cells (%d seen by several), %d points -> %s",
