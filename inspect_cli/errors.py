@@ -39,3 +39,7 @@ class ConvergenceError(InspectError, RuntimeError):
 
 class DegenerateCaptureError(InputDataError):
     """A capture is too short, too textureless or too poorly spread to solve the problem."""
+
+
+class UnreadableImageError(InputDataError):
+    """An image file exists but cannot be decoded (truncated, corrupt): a survey skips such a frame."""

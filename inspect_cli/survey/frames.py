@@ -11,6 +11,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..errors import DegenerateCaptureError
 from .config import SurveyConfig
 from .sweep import Images, Sweep, decode
 
@@ -105,8 +106,9 @@ def select_frames(
 
     Returns
     -------
-    images, kept (sorted frame indices in use), blurred (every frame examined and found blurred),
-    examined (how many frames were decoded and scored).
+    images (``images.unreadable``: the frames whose files could not be decoded, skipped), kept (sorted
+    frame indices in use), blurred (every frame examined and found blurred), examined (how many frames
+    were decoded and scored).
     """
     F = len(sweep)
     if config.frame_step_deg <= 0:
@@ -118,11 +120,24 @@ def select_frames(
         chosen = frames_at_marks(travel, config.frame_step_deg, config.end_guard_deg)
     images = decode(sweep, chosen, level, config.threads)
     blur_level = max(0, 1 - level)
-    scores = np.array([blur_score(images.left[int(k)], blur_level) for k in chosen])
+    # An unreadable frame (a truncated file) is skipped like a blurred one and replaced the same way;
+    # its score is the readable frames' median for the running median, and it never passes.
+    readable = np.array([int(k) not in images.unreadable for k in chosen])
+    if not readable.any():
+        raise DegenerateCaptureError(
+            f"{sweep.frames_csv}: none of the {len(chosen)} chosen frames can be decoded"
+        )
+    raw = np.array(
+        [
+            blur_score(images.left[int(k)], blur_level) if ok else np.nan
+            for k, ok in zip(chosen, readable, strict=True)
+        ]
+    )
+    scores = np.where(readable, raw, np.nanmedian(raw))
     need = config.blur_ratio * running_median(scores, min(15, len(scores)))
-    bad = scores < need
+    bad = ~readable | (scores < need)
     kept = set(chosen[~bad].tolist())
-    blurred = set(chosen[bad].tolist())
+    blurred = set(chosen[bad & readable].tolist())
     examined = len(chosen)
     taken = set(chosen.tolist())
     # Half the gap to the nearer chosen neighbour: how far a replacement may be.
@@ -134,6 +149,9 @@ def select_frames(
             taken.add(c)
             extra = decode(sweep, np.array([c]), level, 1)
             examined += 1
+            if c in extra.unreadable:
+                images.unreadable[c] = extra.unreadable[c]
+                continue
             if blur_score(extra.left[c], blur_level) >= thr:
                 images.left[c], images.right[c] = extra.left[c], extra.right[c]
                 kept.add(c)

@@ -189,6 +189,7 @@ def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyC
         "frames_used": int(len(kept)),
         "frames_examined": int(examined),
         "blurred_frames": sorted(blurred.tolist() + collapsed.tolist()),
+        "unreadable_frames": sorted(images.unreadable),
         "features": int(n_sparse),
         "tracks": int((np.bincount(obs.point, minlength=n_sparse) >= 2).sum()),
         "sparse_observations": int(len(obs)),
@@ -233,6 +234,12 @@ def _sharp_frames(inputs: SurveyInputs) -> tuple[np.ndarray, Images, np.ndarray,
     # Swing travel of every frame: the frame choice and the tracking plans space frames by it.
     travel = swing_travel_deg(sweep.readings_deg, sweep.timestamps_s)
     images, kept, blurred, examined = select_frames(sweep, level, config, travel)
+    if images.unreadable:
+        log.warning(
+            "skipping %d unreadable frame(s): %s",
+            len(images.unreadable),
+            "; ".join(images.unreadable.values()),
+        )
     if blurred.size:
         log.warning("dropping %d motion-blurred frame(s): %s", blurred.size, blurred.tolist())
     if kept.size < 3:

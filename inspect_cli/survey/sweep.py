@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ..errors import DegenerateCaptureError, InputDataError
+from ..errors import DegenerateCaptureError, InputDataError, UnreadableImageError
 from ..io.tables import JOINT_COLUMNS, read_frames
 from ..progress import track as progress
 from ..rig import Rig
@@ -40,7 +40,7 @@ class Sweep:
         p = (self.left if cam == "left" else self.right)[k]
         img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
         if img is None:
-            raise InputDataError(f"{p}: unreadable image (listed in {self.frames_csv}, frame {k})")
+            raise UnreadableImageError(f"{p}: unreadable image (listed in {self.frames_csv}, frame {k})")
         return img
 
     def pair(self, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -81,13 +81,25 @@ def load_sweep(site: Site, rig: Rig, min_frames: int = 3) -> Sweep:
         left,
         right,
     )
-    a, b = sw.pair(0)
-    for img, cam, p in ((a, rig.camera("left"), left[0]), (b, rig.camera("right"), right[0])):
+    k0 = _first_readable(sw)
+    a, b = sw.pair(k0)
+    for img, cam, p in ((a, rig.camera("left"), left[k0]), (b, rig.camera("right"), right[k0])):
         if (img.shape[1], img.shape[0]) != (cam.width, cam.height):
             raise InputDataError(
                 f"{p}: image is {img.shape[1]}x{img.shape[0]} but rig camera '{cam.name}' is {cam.width}x{cam.height}"
             )
     return sw
+
+
+def _first_readable(sw: Sweep) -> int:
+    """The first frame whose two images decode (the unreadable ones are the survey's to skip)."""
+    for k in range(len(sw)):
+        try:
+            sw.pair(k)
+            return k
+        except UnreadableImageError:
+            continue
+    raise DegenerateCaptureError(f"{sw.frames_csv}: none of the {len(sw)} frames' images can be decoded")
 
 
 @dataclass(frozen=True)
@@ -107,6 +119,8 @@ class Images:
     """Frame index -> left image at ``level``, float32."""
     right: dict[int, np.ndarray]
     """Frame index -> right image at ``level``, float32."""
+    unreadable: dict[int, str] = field(default_factory=dict)
+    """Frame index -> why it could not be decoded (a truncated or corrupt file): skipped, not fatal."""
 
     def pyramids(self, k: int, levels: int) -> tuple[list, list]:
         """Left and right pyramids of frame ``k`` with ``levels`` levels; levels below ``level`` are None."""
@@ -127,19 +141,29 @@ def decode(sweep: Sweep, frames: np.ndarray, level: int, threads: int = 2) -> Im
     """Decode ``frames`` of the sweep and keep pyramid level ``level`` of each (see ``Images``)."""
     left: dict[int, np.ndarray] = {}
     right: dict[int, np.ndarray] = {}
+    unreadable: dict[int, str] = {}
     with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
         pairs = pool.map(partial(_decode_pair, sweep, level), frames)
-        for k, a, b in progress(pairs, "decoding images", total=len(frames)):
-            left[k], right[k] = a, b
-    return Images(level, left, right)
+        for k, a, b, why in progress(pairs, "decoding images", total=len(frames)):
+            if why is not None:
+                unreadable[k] = why
+            else:
+                left[k], right[k] = a, b
+    return Images(level, left, right, unreadable)
 
 
-def _decode_pair(sweep: Sweep, level: int, k: int) -> tuple[int, np.ndarray, np.ndarray]:
-    """Frame ``k``'s left and right images at pyramid level ``level``, float32."""
+def _decode_pair(
+    sweep: Sweep, level: int, k: int
+) -> tuple[int, np.ndarray | None, np.ndarray | None, str | None]:
+    """Frame ``k``'s left and right images at pyramid level ``level``, float32; or why they cannot be decoded."""
     out = []
-    for img in sweep.pair(int(k)):
+    try:
+        pair = sweep.pair(int(k))
+    except UnreadableImageError as err:
+        return int(k), None, None, str(err)
+    for img in pair:
         f = img.astype(np.float32)
         for _ in range(level):
             f = cv2.pyrDown(f)
         out.append(f)
-    return int(k), out[0], out[1]
+    return int(k), out[0], out[1], None
