@@ -30,7 +30,7 @@ from ..progress import track
 from ..rig import atomic_write_text
 from ..site import load_site
 from .bagwriter import FORMATS, BagWriter, cloud_points
-from .gnss import read_gnss, site_crs
+from .gnss import site_crs
 
 log = logging.getLogger(__name__)
 
@@ -141,7 +141,7 @@ def export_bag(
         },
     }
     if gnss:
-        g = site.meta["gnss"]
+        g = _gnss_frame(site)
         cfg["gnss"] = {"topic": TOPICS["gnss"], "heading": TOPICS["heading"]}
         if g.get("geoid_separation_m") is not None:
             cfg["gnss"]["geoid_separation_m"] = float(g["geoid_separation_m"])
@@ -247,24 +247,62 @@ def _message(w: BagWriter, kind: str, payload: tuple, root: Path):
     raise AssertionError(kind)
 
 
+# NavSatStatus of each fix word of gnss.csv (ROS cannot say RTK fixed or float: both are GBAS).
+_STATUS = {"rtk_fixed": 2, "rtk_float": 2, "dgps": 2, "gbas": 2, "sbas": 1, "single": 0, "none": -1}
+
+
+def _gnss_table(path: Path) -> dict:
+    """gnss.csv (inspect_cli/io/gnss.py) as the columns the export converts, ``fix`` as NavSatStatus codes."""
+    from ..io.gnss import read_gnss as read_site_gnss
+
+    g = read_site_gnss(path)
+    return {
+        "timestamp_s": g.t_s,
+        "easting": g.enh[:, 0],
+        "northing": g.enh[:, 1],
+        "height": g.enh[:, 2],
+        "heading_deg": g.heading_deg,
+        "fix": np.array([_STATUS[f] for f in g.fix]),
+        "sigma_easting": g.sigma_enh[:, 0],
+        "sigma_northing": g.sigma_enh[:, 1],
+        "sigma_height": g.sigma_enh[:, 2],
+        "sigma_heading_deg": g.sigma_heading_deg,
+    }
+
+
+def _gnss_frame(site) -> dict:
+    """What gnss.csv's coordinates are: site.yaml's ``gnss`` entry (an ingested site), else the site's CRS
+    (docs/formats.md, "Site coordinates"), heights orthometric when the site states its geoid separation."""
+    g = site.meta.get("gnss")
+    if isinstance(g, dict) and g.get("crs"):
+        return g
+    if not site.crs:
+        raise InputDataError(
+            f"{site.root / 'site.yaml'}: survey/gnss.csv needs the site's crs (or a gnss entry with its crs)"
+        )
+    orthometric = site.geoid_separation_m is not None
+    return {
+        "crs": site.crs,
+        "heights": "orthometric" if orthometric else "ellipsoidal",
+        "geoid_separation_m": site.geoid_separation_m,
+    }
+
+
 def _gnss_events(site) -> list[tuple[int, str, tuple]]:
     """NavSatFix and Imu heading messages from survey/gnss.csv, converted back from the site CRS."""
     f = site.root / "survey" / "gnss.csv"
     if not f.is_file():
         return []
-    g = site.meta.get("gnss")
-    if not isinstance(g, dict) or not g.get("crs"):
-        raise InputDataError(
-            f"{site.root / 'site.yaml'}: survey/gnss.csv needs a gnss entry with its crs (docs/formats.md)"
-        )
-    t = read_gnss(f)
+    g = _gnss_frame(site)
+    t = _gnss_table(f)
     crs = site_crs(str(g["crs"]))
     N = float(g.get("geoid_separation_m") or 0.0) if g.get("heights") == "orthometric" else 0.0
     ok = np.isfinite(t["easting"]) & np.isfinite(t["northing"])
-    lat = np.full(len(t), np.nan)
-    lon = np.full(len(t), np.nan)
-    cov = np.full((len(t), 3, 3), np.nan)
-    gamma = np.zeros(len(t))
+    n = len(t["timestamp_s"])
+    lat = np.full(n, np.nan)
+    lon = np.full(n, np.nan)
+    cov = np.full((n, 3, 3), np.nan)
+    gamma = np.zeros(n)
     if ok.any():
         lat[ok], lon[ok] = crs.inverse(t["easting"][ok], t["northing"][ok])
         # The inverse of ingest's propagation: grid sigmas (CRS units) back to a ground ENU covariance (m2).

@@ -17,7 +17,7 @@ import yaml
 
 from .. import __version__
 from ..io.tables import FRAME_COLUMNS, SCAN_COLUMNS, write_table
-from ..rig import atomic_write_text
+from ..rig import atomic_write_text, load_rig
 from ..site import SITE_SCHEMA_VERSION, write_site_yaml
 
 FRAME_DESCRIPTION = {
@@ -94,16 +94,22 @@ def write_station(
         write_table(survey / "gnss.csv", gnss_columns, data.gnss_rows)
         index["gnss"] = "survey/gnss.csv"
     shutil.copyfile(rig_path, root / "rig.yaml")
+    # With GNSS fixes in the site CRS and the antenna's place on the cabin in the rig, the survey places
+    # the vehicle itself (inspect_cli/placement.py): the site is in the CRS, no T_site_vehicle is guessed.
+    # Without the antenna's place the site stays in the vehicle frame (the fixes are kept for later).
+    placed = gnss_meta is not None and "T_cabin_gnss" in (load_rig(rig_path).transforms)
     meta = {
         "schema_version": SITE_SCHEMA_VERSION,
         "name": data.name,
         "units": "metre",
         "frames": FRAME_DESCRIPTION,
-        # The survey stays in the vehicle frame: placing the vehicle in the CRS is not done at ingest.
-        "crs": None,
-        "T_site_vehicle": np.eye(4).tolist(),
+        "crs": gnss_meta["crs"] if placed else None,
         "sensors": sensors,
     }
+    if not placed:
+        meta["T_site_vehicle"] = np.eye(4).tolist()
+    elif gnss_meta.get("geoid_separation_m") is not None:
+        meta["geoid_separation_m"] = gnss_meta["geoid_separation_m"]
     if roi_vehicle_m is not None:
         meta["roi_vehicle_m"] = dict(
             zip(("xmin", "xmax", "ymin", "ymax"), map(float, roi_vehicle_m), strict=True)
