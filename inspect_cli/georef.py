@@ -214,3 +214,13 @@ def check_rigid(T, where: str, tol: float = 1e-6) -> np.ndarray:
 def tilt_deg(T_site_vehicle: np.ndarray) -> float:
     """Angle between the vehicle's z axis and the site's vertical, degrees."""
     return math.degrees(math.acos(max(-1.0, min(1.0, float(T_site_vehicle[2, 2])))))
+
+
+def same_crs(a: str, b: str) -> bool:
+    """Whether two CRS texts name the same CRS (``EPSG:3006`` and its WKT are the same)."""
+    import pyproj
+
+    try:
+        return pyproj.CRS.from_user_input(a).equals(pyproj.CRS.from_user_input(b), ignore_axis_order=True)
+    except pyproj.exceptions.CRSError:
+        return a == b

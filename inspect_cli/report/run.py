@@ -264,7 +264,7 @@ def run(
     warnings.extend(surf.notes)
     timings["read inputs"] = time.perf_counter() - t
 
-    from ..survey.site_coords import same_crs
+    from ..georef import same_crs
 
     if dem.crs and surf.crs and not same_crs(dem.crs, surf.crs):
         raise InputDataError(

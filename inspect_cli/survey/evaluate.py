@@ -262,7 +262,7 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
 
 def _check_frames(survey: Dem, ref: Dem, survey_name: str, ref_name: str) -> None:
     """Survey and reference DEMs must be in one frame: both in the vehicle frame, or in the same CRS."""
-    from .site_coords import same_crs
+    from ..georef import same_crs
 
     def name(d: Dem) -> str:
         return f"site coordinates ({d.crs})" if d.crs else "the vehicle frame (no CRS)"

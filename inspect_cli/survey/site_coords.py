@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputDataError
-from ..georef import SiteCRS
+from ..georef import SiteCRS, same_crs
 from ..io.dem import Dem, Grid
 from ..placement import Placement, units_scale
 from ..site import Site
@@ -35,16 +35,6 @@ class SiteFrame:
     def M_site_vehicle(self) -> np.ndarray:
         """4x4 similarity: vehicle metres to site coordinates."""
         return similarity(self.placement.T_site_vehicle, self.units_per_m)
-
-
-def same_crs(a: str, b: str) -> bool:
-    """Whether two CRS texts name the same CRS (``EPSG:3006`` and its WKT are the same)."""
-    import pyproj
-
-    try:
-        return pyproj.CRS.from_user_input(a).equals(pyproj.CRS.from_user_input(b), ignore_axis_order=True)
-    except pyproj.exceptions.CRSError:
-        return a == b
 
 
 def prior_in_vehicle_frame(
