@@ -140,7 +140,7 @@ def run(
     prior = stage("prior", prior_stage.run, site, the_rig, configs.prior, out / "prior.tif")
     # The prior's own file (its .tif carries the frame and CRS tags the survey checks), as `inspect survey` reads it.
     survey = stage(
-        "survey", survey_run, site, the_rig, prior.paths[0], out / "survey", configs.survey, force=True
+        "survey", survey_run, site, rig_path, prior.paths[0], out / "survey", configs.survey, force=True
     )
     report = None
     if design is None:

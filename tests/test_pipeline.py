@@ -27,6 +27,13 @@ def test_run_with_a_rig_equals_the_stages_one_by_one(tiny_site, tmp_path):
     assert set(r.outputs) == {"prior", "survey", "report"}
     assert (r.out_dir / "report" / "report.html").is_file()
     assert r.report.verdict in ("pass", "fail", "inconclusive")
+    # survey.json records what it was made from, and the report names it (by content, not file times).
+    import hashlib
+
+    inputs = r.survey.summary["inputs"]
+    assert inputs["rig"]["sha256"] == hashlib.sha256(rig.read_bytes()).hexdigest()
+    assert inputs["prior"]["sha256"] == hashlib.sha256((r.out_dir / "prior.tif").read_bytes()).hexdigest()
+    assert inputs["rig"]["sha256"] in (r.out_dir / "report" / "report.html").read_text()
     # The same stages called one at a time, as the commands do, give the same DEM to the bit.
     site, the_rig = load_site(tiny_site), load_rig(rig)
     p = prior_stage.run(site, the_rig, prior_stage.PriorConfig(), tmp_path / "prior.tif")

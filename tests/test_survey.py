@@ -42,14 +42,18 @@ def tiny_prior(tiny_site_no_calibration, tmp_path_factory):
     from inspect_cli.prior import run as prior_run
 
     p = tmp_path_factory.mktemp("prior") / "prior.tif"
-    prior_run(tiny_site_no_calibration, load_rig(tiny_site_no_calibration / "truth" / "rig.yaml"), PriorConfig(), p)
+    prior_run(
+        tiny_site_no_calibration, load_rig(tiny_site_no_calibration / "truth" / "rig.yaml"), PriorConfig(), p
+    )
     return p
 
 
 @pytest.fixture(scope="session")
 def tiny_survey(tiny_site_no_calibration, tiny_prior, tmp_path_factory):
     out = tmp_path_factory.mktemp("surv") / "out"
-    return sr.run(tiny_site_no_calibration, tiny_site_no_calibration / "truth" / "rig.yaml", tiny_prior, out, FAST)
+    return sr.run(
+        tiny_site_no_calibration, tiny_site_no_calibration / "truth" / "rig.yaml", tiny_prior, out, FAST
+    )
 
 
 # ---------------------------------------------------------------------------------------- units
@@ -313,7 +317,11 @@ def test_survey_in_two_runs_matches_one_chain(tiny_site_no_calibration, tiny_pri
     refs = _pose_keyframes(tiny_site_no_calibration)
     assert len(refs) >= 8  # the default's pose step does run as two runs of >= 4 keyframes
     r1 = sr.run(
-        tiny_site_no_calibration, tiny_site_no_calibration / "truth" / "rig.yaml", tiny_prior, tmp_path / "one", replace(FAST, threads=1)
+        tiny_site_no_calibration,
+        tiny_site_no_calibration / "truth" / "rig.yaml",
+        tiny_prior,
+        tmp_path / "one",
+        replace(FAST, threads=1),
     )
     a, b = tiny_survey.dem.elevation, r1.dem.elevation
     both = np.isfinite(a) & np.isfinite(b)
@@ -451,7 +459,13 @@ def test_survey_on_every_other_frame(tiny_site_no_calibration, tiny_prior, tiny_
     sweep = load_sweep(load_site(tiny_site_no_calibration), rig)
     per = float(np.median(np.diff(swing_travel_deg(sweep.readings_deg, sweep.timestamps_s))))
     cfg = replace(FAST, frame_step_deg=2 * per)
-    r = sr.run(tiny_site_no_calibration, tiny_site_no_calibration / "truth" / "rig.yaml", tiny_prior, tmp_path / "o", cfg)
+    r = sr.run(
+        tiny_site_no_calibration,
+        tiny_site_no_calibration / "truth" / "rig.yaml",
+        tiny_prior,
+        tmp_path / "o",
+        cfg,
+    )
     assert r.summary["frames_used"] < r.summary["frames"]
     rows = list(csv.DictReader(open(tmp_path / "o" / "poses.csv")))
     src = [x["source"] for x in rows]
@@ -468,7 +482,11 @@ def test_full_ba_survey_agrees_with_two_step(tiny_site_no_calibration, tiny_prio
     from dataclasses import replace
 
     r = sr.run(
-        tiny_site_no_calibration, tiny_site_no_calibration / "truth" / "rig.yaml", tiny_prior, tmp_path / "full", replace(FAST, ba="full")
+        tiny_site_no_calibration,
+        tiny_site_no_calibration / "truth" / "rig.yaml",
+        tiny_prior,
+        tmp_path / "full",
+        replace(FAST, ba="full"),
     )
     assert r.summary["ba"] == "full"
     a, b = tiny_survey.dem.elevation, r.dem.elevation
@@ -726,14 +744,28 @@ def test_cli_survey_and_evaluate(tiny_site_no_calibration, tiny_prior, tmp_path)
     r = runner.invoke(app, [*args, "--method", "single-view"])
     assert r.exit_code == 1 and "--force" in r.output
     r = runner.invoke(
-        app, ["-q", "evaluate", str(out), "--reference", str(tiny_site_no_calibration / "truth" / "asbuilt.tif"), "--json"]
+        app,
+        [
+            "-q",
+            "evaluate",
+            str(out),
+            "--reference",
+            str(tiny_site_no_calibration / "truth" / "asbuilt.tif"),
+            "--json",
+        ],
     )
     assert r.exit_code == 0, r.output
     e = json.loads(r.stdout)
     assert e["count"] > 100 and "aligned" in e
     r = runner.invoke(
         app,
-        ["-q", "evaluate", str(tmp_path / "nope"), "--reference", str(tiny_site_no_calibration / "truth" / "asbuilt.tif")],
+        [
+            "-q",
+            "evaluate",
+            str(tmp_path / "nope"),
+            "--reference",
+            str(tiny_site_no_calibration / "truth" / "asbuilt.tif"),
+        ],
     )
     assert r.exit_code == 1 and "nope" in r.output
 

@@ -140,7 +140,9 @@ def test_tracking_matches_truth_projection(tiny_site_no_calibration, prior_kind)
     fr = read_frames(tiny_site_no_calibration / "survey" / "frames.csv")
 
     def img(cam, k):
-        return cv2.imread(str(tiny_site_no_calibration / "survey" / fr[f"{cam}_image"][k]), cv2.IMREAD_GRAYSCALE)
+        return cv2.imread(
+            str(tiny_site_no_calibration / "survey" / fr[f"{cam}_image"][k]), cv2.IMREAD_GRAYSCALE
+        )
 
     i0 = img("left", 0)
     uv, _ = tk.detect_fast(i0, 400)

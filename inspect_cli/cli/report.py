@@ -24,7 +24,9 @@ def report(
         "--design",
         help="Design: LandXML .xml, GeoTIFF, points .csv/.xyz, mesh .ply, or plane:X0,Y0,Z0,AZ_DEG,GRADE_PCT.",
     ),
-    output: Path = typer.Option(..., "-o", "--output", help="Report folder to write."),
+    output: Path = typer.Option(
+        ..., "-o", "--out", "--output", help="Report folder to write (--output: the old name)."
+    ),
     tolerance: str = typer.Option(
         "-3cm,+3cm",
         "--tolerance",

@@ -207,12 +207,22 @@ def read_dem(path: str | os.PathLike) -> Dem:
                 f"{path}: band(s) {', '.join(bad)} do not have the grid's shape {grid.shape}"
             )
         return Dem(grid, bands, crs, tags)
+    import warnings
+
     import rasterio
-    from rasterio.errors import RasterioIOError
+    from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 
     try:
-        with rasterio.open(path) as ds:
+        # An image (PNG, a camera TIFF) opens too, with no georeferencing: say that, not rasterio's warning.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            ds = rasterio.open(path)
+        with ds:
             t = ds.transform
+            if ds.crs is None and t.is_identity:
+                raise InputDataError(
+                    f"{path}: not a DEM (no georeferencing): give a GeoTIFF or .npz DEM such as `inspect prior` writes"
+                )
             if abs(t.b) > 1e-12 or abs(t.d) > 1e-12 or abs(abs(t.a) - abs(t.e)) > 1e-9 * abs(t.a) or t.e >= 0:
                 raise InputDataError(f"{path}: only north-up rasters with square cells are supported")
             cell = abs(t.a)

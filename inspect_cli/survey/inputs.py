@@ -43,6 +43,8 @@ class SurveyInputs:
     """The frame the prior file was in: ``vehicle`` or its CRS (then resampled into the vehicle frame)."""
     cells_xy: np.ndarray | None = None
     """(M, 2) vehicle-frame centres of the output DEM's cells, one dense patch each (``dem_cells_xy``)."""
+    record: dict | None = None
+    """survey.json's ``inputs``: site, survey time, rig and prior files with their sha256."""
 
 
 def survey_inputs(

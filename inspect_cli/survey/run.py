@@ -29,7 +29,7 @@ Stages (each timed in ``survey.json`` ``timings_s``), and the modules that hold 
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import cv2
@@ -126,6 +126,7 @@ def _run(
     """The inputs read and checked and the poses stage, then the chosen method."""
     clock = SurveyClock()
     config.validate()
+    rig_path = None if isinstance(rig, Rig) else Path(rig)
     if not isinstance(rig, Rig):
         rig = load_rig(rig)
     out_dir = Path(out_dir)
@@ -133,10 +134,12 @@ def _run(
         raise ParameterError(f"output folder exists: {out_dir} (pass --force to replace it)")
     site = site if isinstance(site, Site) else load_site(site)
     prior_dem = prior if isinstance(prior, Dem) else read_dem(prior)
+    record = _inputs_record(site, rig_path, None if isinstance(prior, Dem) else Path(prior))
     with clock.stage("poses"):
         inputs = survey_inputs(
             site, rig, prior_dem, config, "the prior DEM" if isinstance(prior, Dem) else str(prior)
         )
+        inputs = replace(inputs, record=record)
     if config.method == "single-view":
         return run_single_view(inputs, out_dir, force, clock)
     return _multi_view(inputs, out_dir, force, clock)
@@ -203,6 +206,7 @@ def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyC
         "roi": list(roi),
         "patch_tracks": int(sparse.attempts + dense.attempts),
         **cloud.frame,
+        "inputs": inputs.record,
         "config": to_jsonable(asdict(config)),
     }
     # Frames not used (not chosen, blurred, collapsed): interpolated (``adjustment.place_sweep``).
@@ -258,3 +262,25 @@ def _dense_tracks(
     return track_sweep_parts(
         t, dense_pass(kept, travel_deg, T, t.surface, cells_xy, t.config, t.rig.camera("left"))
     )
+
+
+def _inputs_record(site: Site, rig: Path | None, prior: Path | None) -> dict:
+    """survey.json's ``inputs``: the site, when it was surveyed, and the rig and prior files with their sha256.
+
+    A report names these, so that two reports can be told apart by what they were made from (file
+    modification times say nothing about content)."""
+    import datetime
+    import hashlib
+
+    def file(p: Path | None) -> dict | None:
+        if p is None:
+            return None
+        return {"path": str(p), "sha256": hashlib.sha256(p.read_bytes()).hexdigest()}
+
+    return {
+        "site": site.name,
+        "site_path": str(site.root),
+        "surveyed_at": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "rig": file(rig),
+        "prior": file(prior),
+    }

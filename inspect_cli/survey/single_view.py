@@ -75,6 +75,7 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
         "cell_m": config.cell_m,
         "roi": list(roi),
         **cloud.frame,
+        "inputs": inputs.record,
         "config": to_jsonable(asdict(config)),
     }
     T_out = inputs.T_vehicle_left.copy()

@@ -51,7 +51,9 @@ def _run(site: Path, work: Path) -> dict:
     rig = site / "truth" / "rig.yaml"
     work.mkdir(parents=True, exist_ok=True)
     _inspect("prior", site, "--rig", rig, "-o", work / "prior.tif")
-    s = _inspect("survey", site, "--rig", rig, "--prior", work / "prior.tif", "-o", work / "survey", "--force")
+    s = _inspect(
+        "survey", site, "--rig", rig, "--prior", work / "prior.tif", "-o", work / "survey", "--force"
+    )
     e = _inspect("evaluate", work / "survey", "--reference", site / "truth" / "asbuilt.tif")
     return {"survey": s, "eval": e}
 
