@@ -1,4 +1,4 @@
-"""`inspect simulate` and `inspect demo`."""
+"""`inspect simulate`: a synthetic site with ground truth (a vehicle-frame site, or one placed in a CRS)."""
 
 from __future__ import annotations
 
