@@ -16,24 +16,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputDataError, ParameterError
+from ..io.gnss import GNSS_COLUMNS
 from ..io.tables import Table, read_table
 from .collect import Series
 from .sync import interpolate, interpolate_angle
 
 log = logging.getLogger(__name__)
 
-GNSS_COLUMNS = (
-    "timestamp_s",
-    "easting",
-    "northing",
-    "height",
-    "heading_deg",
-    "fix",
-    "sigma_easting",
-    "sigma_northing",
-    "sigma_height",
-    "sigma_heading_deg",
-)
 FIX_RTK = 2
 """NavSatStatus STATUS_GBAS_FIX: ground-based augmentation, i.e. RTK on a machine."""
 FIX_NAMES = {-1: "no fix", 0: "fix", 1: "SBAS", 2: "RTK (GBAS)"}
