@@ -758,13 +758,18 @@ def test_cli_tolerance_units(tiny_survey, tmp_path):
 
 @pytest.mark.slow
 def test_report_names_the_survey_inputs_when_survey_json_records_them(tiny_survey, tiny_report, tmp_path):
-    # not recorded yet by the survey: the page says so
+    # the survey records its inputs (survey.json ``inputs``), and the page names them
     page = (Path(tiny_report.summary["report_dir"]) / "report.html").read_text()
-    assert tiny_report.summary["survey"]["rig"] is None
-    assert page.count("not recorded") >= 4  # site, survey time, rig file, prior file
+    assert tiny_report.summary["survey"]["rig"]["sha256"] in page
     survey = tmp_path / "survey"
     shutil.copytree(tiny_survey, survey)
     rec = json.loads((survey / "survey.json").read_text())
+    # a survey.json without them (an older survey): the page says "not recorded"
+    old = {k: v for k, v in rec.items() if k != "inputs"}
+    (survey / "survey.json").write_text(json.dumps(old))
+    res = run(survey, SAMPLE / "design" / "design.xml", tmp_path / "rep0")
+    assert res.summary["survey"]["rig"] is None
+    assert (tmp_path / "rep0" / "report.html").read_text().count("not recorded") >= 4
     rec["inputs"] = {
         "rig": {"path": "/site/truth/rig.yaml", "sha256": "ab" * 32},
         "prior": {"path": "/site/prior.tif", "sha256": "cd" * 32},
@@ -807,3 +812,11 @@ def test_maps_show_the_whole_design_north_arrow_and_scale(tmp_path):
     assert frame.label == "vehicle frame (x forward, y left)" and not frame.north_up
     assert figures.map_frame(dv, design, "EPSG:25832").north_up
     assert [figures._nice(x) for x in (2.5, 0.7, 13.0)] == [2, 0.5, 10]
+
+
+def test_a_dem_in_feet_is_refused_not_mixed_with_metres(tmp_path):
+    xc, _ = GRID.centers()
+    write_dem(tmp_path / "dem.tif", Dem(GRID, {"elevation": 0.1 * xc}, crs="EPSG:2229"))
+    with pytest.raises(InputDataError, match="US survey foot.*does not convert"):
+        run(tmp_path / "dem.tif", "plane:0", tmp_path / "rep")
+    assert not (tmp_path / "rep").exists()

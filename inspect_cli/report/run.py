@@ -52,7 +52,23 @@ def load_asbuilt(path: str | os.PathLike) -> tuple[Dem, Path]:
     dem = read_dem(p)
     if "elevation" not in dem.bands:
         raise InputDataError(f"{p}: the DEM has no 'elevation' band (has: {', '.join(dem.bands)})")
-    return dem, p
+    return _in_metres(dem, p), p
+
+
+def _in_metres(dem: Dem, path: Path) -> Dem:
+    """The DEM if its coordinates are metres; a DEM in a CRS measured in feet (a state plane) is refused
+    until the report's tolerances, volumes and deviation.tif carry the CRS's units (never a silent mix)."""
+    if not dem.crs:
+        return dem
+    from ..georef import load_crs
+
+    crs = load_crs(dem.crs, f"{path}: CRS")
+    if crs.metres_per_unit != 1.0 or crs.metres_per_vertical_unit != 1.0:
+        raise InputDataError(
+            f"{path} is in {crs.text} ({crs.units_note}): the report computes in metres and does not convert "
+            "a DEM in other units yet; survey the site in a metric CRS for the report"
+        )
+    return dem
 
 
 def _measured_only(dem: Dem, cfg: ReportConfig) -> tuple[Dem, int]:
