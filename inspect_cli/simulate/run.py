@@ -35,7 +35,7 @@ from . import rigs, site_coords
 from .captures import write_calibration_captures
 from .config import PRESETS, GeorefConfig, SimConfig, config_for, georef_for, sensor_rig, sweep_swing_deg
 from .poses import POSE_COLUMNS, pose_row
-from .scenes import Terrain, albedo_raster, design_height, make_terrain
+from .scenes import Terrain, albedo_raster, design_height, make_terrain, station_window
 from .sensors import (
     LABEL_BODY,
     LABEL_TERRAIN,
@@ -97,6 +97,44 @@ def _body_meshes(rig: Rig, j: Joints, k: int) -> list[tuple[np.ndarray, np.ndarr
     ]
 
 
+@dataclass(frozen=True)
+class World:
+    """What every station of a simulation shares: the machine (true and nominal rig) and the landscape."""
+
+    rig_true: Rig
+    """The machine as it is (truth/rig.yaml), at the preset's sensor resolution."""
+    rig_nom: Rig
+    """The machine as drawn (rig.yaml)."""
+    terrain: Terrain
+    """The landscape, in the vehicle frame of the (first) station."""
+    tex_grid: Grid
+    """Grid of the soil texture ``tex``, same frame."""
+    tex: np.ndarray
+    """(ny, nx) soil albedo."""
+
+
+def make_world(cfg: SimConfig, rng: np.random.Generator, length_m: float = 0.0) -> World:
+    """The rigs, the terrain and its texture, drawn from ``rng`` in this order; ``length_m`` extends the
+    landscape along +y for a job of stations (``scenes.make_terrain``)."""
+    rig_true = sensor_rig(rigs.true_rig(rng), cfg)
+    rig_nom = sensor_rig(rigs.nominal_rig(), cfg)
+    terrain = make_terrain(cfg.scene, cfg.terrain_cell_m, rng, length_m)
+    tex_grid, tex = albedo_raster(terrain, cfg.texture_cell_m, rng, length_m)
+    return World(rig_true, rig_nom, terrain, tex_grid, tex)
+
+
+@dataclass(frozen=True)
+class StationView:
+    """Where one station of a job stands in the landscape, and what its site.yaml says about it."""
+
+    name: str
+    """Folder name, ``station-01`` ...; the site is named after it."""
+    offset_m: float
+    """The vehicle's origin along the first station's +y axis, m (a whole number of terrain cells)."""
+    index: int
+    """0 for the first station."""
+
+
 def simulate(
     out: str | Path, cfg: SimConfig, force: bool = False, georef: GeorefConfig | None = None
 ) -> SimResult:
@@ -110,18 +148,45 @@ def simulate(
         raise ParameterError(
             f"output folder exists: {out} (pass force=True to replace it)", parameter="force"
         )
-    placement = None
+    placement = geo_rng = None
     if georef is not None:
         geo_rng = np.random.default_rng([cfg.seed, site_coords.GEOREF_STREAM])
         placement = site_coords.draw_placement(georef, geo_rng)
     rng = np.random.default_rng(cfg.seed)
-    rig_true = sensor_rig(rigs.true_rig(rng), cfg)
-    rig_nom = sensor_rig(rigs.nominal_rig(), cfg)
-    terrain = make_terrain(cfg.scene, cfg.terrain_cell_m, rng)
-    tex_grid, tex = albedo_raster(terrain, cfg.texture_cell_m, rng)
+    world = make_world(cfg, rng)
+    with atomic_dir(out, force=force) as root:
+        written = write_site(root, cfg, world, rng, georef, placement, geo_rng)
+    secs = time.perf_counter() - t0
+    log.info("simulated %s in %.1f s", out, secs)
+    return replace(written, root=out, seconds=secs)
+
+
+def write_site(
+    root: Path,
+    cfg: SimConfig,
+    world: World,
+    rng: np.random.Generator,
+    georef: GeorefConfig | None,
+    placement: site_coords.SitePlacement | None,
+    geo_rng: np.random.Generator | None,
+    station: StationView | None = None,
+) -> SimResult:
+    """Write one complete site folder into the (existing, empty) folder ``root``.
+
+    Every draw of the sensors' noise comes from ``rng``, those of the GNSS from ``geo_rng``. ``station``
+    None: the site stands at the landscape's origin (a plain site); else the vehicle stands
+    ``station.offset_m`` along the landscape's +y, which the terrain, texture and design follow.
+    ``seconds`` of the result is 0 (the caller times).
+    """
+    rig_true, rig_nom = world.rig_true, world.rig_nom
+    if station is None:
+        terrain, dy = world.terrain, 0.0
+    else:
+        terrain, dy = station_window(world.terrain, station.offset_m), station.offset_m
+    tex_grid, tex = world.tex_grid, world.tex
 
     def albedo(p: np.ndarray, label: np.ndarray) -> np.ndarray:
-        return tex_grid.sample(tex, p[:, 0], p[:, 1])
+        return tex_grid.sample(tex, p[:, 0], p[:, 1] + dy if dy else p[:, 1])
 
     V, F = grid_mesh(terrain.grid, terrain.asbuilt_m)
     ground = RayScene()
@@ -133,160 +198,161 @@ def simulate(
             np.sin(np.radians(50)),
         ]
     )
+    for d in (
+        "survey/left",
+        "survey/right",
+        "survey/lidar",
+        "design",
+        "truth/lidar_labels",
+        "calibration",
+    ):
+        (root / d).mkdir(parents=True, exist_ok=True)
+    # Frames: the sweep.
+    t_s = np.linspace(0.0, cfg.sweep_duration_s, cfg.frames)
+    true_deg = _sweep_joints(cfg, t_s, rng)
+    read_deg = _readings(rig_true, true_deg, cfg, rng)
+    jt = _true_joints(true_deg)
+    T_v_left = T_vehicle_sensor(rig_true, jt, "left")
+    T_v_right = T_vehicle_sensor(rig_true, jt, "right")
+    renders = {
+        "left": CameraRenderer(rig_true.camera("left")),
+        "right": CameraRenderer(rig_true.camera("right")),
+    }
+    blurred = set(
+        rng.choice(cfg.frames, int(round(cfg.blur_fraction * cfg.frames)), replace=False).tolist()
+    )
+    rows, pose_rows = [], []
+    for k in track(range(cfg.frames), "rendering survey frames"):
+        gain = 1.0 + rng.normal(0, 0.04)
+        mb = int(rng.integers(9, 16)) if k in blurred else 0
+        names = {}
+        for cam, T in (("left", T_v_left[k]), ("right", T_v_right[k])):
+            img = renders[cam].render(
+                ground, T, albedo, sun, rng, gain=gain, noise_dn=cfg.noise_dn, motion_blur_px=mb
+            )
+            names[cam] = f"{cam}/{k:06d}.png"
+            cv2.imwrite(str(root / "survey" / names[cam]), img)
+        rows.append([k, float(t_s[k]), *map(float, read_deg[k]), names["left"], names["right"]])
+        pose_rows.append([k, *pose_row(T_v_left[k]), *pose_row(T_v_right[k])])
+    write_table(root / "survey" / "frames.csv", FRAME_COLUMNS, rows)
+    write_table(
+        root / "truth" / "poses.csv",
+        ("frame", *(f"left_{c}" for c in POSE_COLUMNS), *(f"right_{c}" for c in POSE_COLUMNS)),
+        pose_rows,
+    )
+    write_table(
+        root / "truth" / "joints.csv",
+        ("frame", "timestamp_s", "swing_deg", "boom_deg", "stick_deg", "bucket_deg"),
+        [[k, float(t_s[k]), *map(float, true_deg[k])] for k in range(cfg.frames)],
+    )
+    write_table(root / "truth" / "blurred_frames.csv", ("frame",), [[k] for k in sorted(blurred)])
 
-    with atomic_dir(out, force=force) as root:
-        for d in (
-            "survey/left",
-            "survey/right",
-            "survey/lidar",
-            "design",
-            "truth/lidar_labels",
-            "calibration",
-        ):
-            (root / d).mkdir(parents=True, exist_ok=True)
-        # Frames: the sweep.
-        t_s = np.linspace(0.0, cfg.sweep_duration_s, cfg.frames)
-        true_deg = _sweep_joints(cfg, t_s, rng)
-        read_deg = _readings(rig_true, true_deg, cfg, rng)
-        jt = _true_joints(true_deg)
-        T_v_left = T_vehicle_sensor(rig_true, jt, "left")
-        T_v_right = T_vehicle_sensor(rig_true, jt, "right")
-        renders = {
-            "left": CameraRenderer(rig_true.camera("left")),
-            "right": CameraRenderer(rig_true.camera("right")),
+    # LiDAR scans during the sweep, seeing the excavator's own arm too.
+    n_pts = 0
+    scan_rows = []
+    ts = np.linspace(0.0, cfg.sweep_duration_s, cfg.lidar_scans)
+    sdeg = _sweep_joints(cfg, ts, rng)
+    sread = _readings(rig_true, sdeg, cfg, rng)
+    sj = _true_joints(sdeg)
+    for k in track(range(cfg.lidar_scans), "scanning LiDARs"):
+        body = RayScene()
+        for bv, bf in _body_meshes(rig_true, sj, k):
+            body.add(bv, bf, LABEL_BODY)
+        scene = CompositeScene(ground, body)
+        for sensor in ("lidar_boom", "lidar_cabin"):
+            T = T_vehicle_sensor(
+                rig_true,
+                Joints(
+                    *(
+                        np.atleast_1d(a[k])
+                        for a in (sj.swing_rad, sj.boom_rad, sj.stick_rad, sj.bucket_rad)
+                    )
+                ),
+                sensor,
+            )[0]
+            pts = simulate_scan(scene, rig_true.lidars[sensor], T, rng, cfg.dust_fraction)
+            label = pts.pop("label")
+            name = f"{sensor}_{k:06d}.pcd"
+            write_pcd(root / "survey" / "lidar" / name, pts)
+            # What each return really hit, for tests only: a real LiDAR does not label its points.
+            np.save(root / "truth" / "lidar_labels" / f"{sensor}_{k:06d}.npy", label.astype(np.uint8))
+            n_pts += label.size
+            scan_rows.append([len(scan_rows), float(ts[k]), sensor, name, *map(float, sread[k])])
+    write_table(root / "survey" / "lidar" / "scans.csv", SCAN_COLUMNS, scan_rows)
+    write_table(
+        root / "truth" / "lidar_joints.csv",
+        ("scan", "timestamp_s", "swing_deg", "boom_deg", "stick_deg", "bucket_deg"),
+        [[i, float(ts[i // 2]), *map(float, sdeg[i // 2])] for i in range(len(scan_rows))],
+    )
+
+    # Design as a LandXML TIN (a coarser grid: the design is smooth), truth as DEM + mesh.
+    dcell = 0.1 if cfg.preset == "standard" else 0.25
+    dgrid = Grid.covering(1.0, 11.0, -8.0, 8.0, dcell)
+    DX, DY = dgrid.centers()
+    dV, dF = grid_mesh(dgrid, design_height(cfg.scene, DX, DY + dy if dy else DY))
+    truth_dems = {
+        name: Dem(terrain.grid, {"elevation": z}, tags={"scene": cfg.scene})
+        for name, z in (("asbuilt", terrain.asbuilt_m), ("design", terrain.design_m))
+    }
+    if placement is None:
+        write_landxml(root / "design" / "design.xml", {f"{cfg.scene}-design": (dV, dF)})
+        for name, dem in truth_dems.items():
+            write_dem(root / "truth" / f"{name}.tif", dem)
+    else:
+        site_coords.write_design(root / "design" / "design.xml", f"{cfg.scene}-design", dV, dF, placement)
+        for name, dem in truth_dems.items():
+            write_dem(root / "truth" / f"{name}.tif", site_coords.site_dem(dem, placement))
+            write_dem(root / "truth" / f"{name}_vehicle.tif", dem)
+        rig_true = rigs.with_gnss(rig_true, placement.T_cabin_gnss, "truth")
+        rig_nom = rigs.with_gnss(rig_nom, placement.T_cabin_gnss_nominal, "nominal")
+    _write_roi_mesh(root / "truth" / "asbuilt.ply", terrain)
+    save_rig(replace(rig_true, name="truth"), root / "truth" / "rig.yaml")
+    save_rig(rig_nom, root / "rig.yaml")
+    georef_summary = None
+    if placement is not None:
+        georef_summary = _write_gnss(root, cfg, georef, placement, geo_rng)
+
+    if cfg.calibration:
+        write_calibration_captures(root, rig_true, cfg.preset, rng)
+
+    x0, x1, y0, y1 = terrain.roi
+    site_keys = {"crs": None, "T_site_vehicle": np.eye(4).tolist()}
+    survey_files = {"frames": "survey/frames.csv", "lidar": "survey/lidar/scans.csv"}
+    simulated = {
+        "generator": f"inspect {__version__}",
+        **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+    }
+    if placement is not None:
+        site_keys = site_coords.site_yaml_keys(georef, placement)
+        survey_files["gnss"] = "survey/gnss.csv"
+        simulated["georef"] = {
+            k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(georef).items()
         }
-        blurred = set(
-            rng.choice(cfg.frames, int(round(cfg.blur_fraction * cfg.frames)), replace=False).tolist()
-        )
-        rows, pose_rows = [], []
-        for k in track(range(cfg.frames), "rendering survey frames"):
-            gain = 1.0 + rng.normal(0, 0.04)
-            mb = int(rng.integers(9, 16)) if k in blurred else 0
-            names = {}
-            for cam, T in (("left", T_v_left[k]), ("right", T_v_right[k])):
-                img = renders[cam].render(
-                    ground, T, albedo, sun, rng, gain=gain, noise_dn=cfg.noise_dn, motion_blur_px=mb
-                )
-                names[cam] = f"{cam}/{k:06d}.png"
-                cv2.imwrite(str(root / "survey" / names[cam]), img)
-            rows.append([k, float(t_s[k]), *map(float, read_deg[k]), names["left"], names["right"]])
-            pose_rows.append([k, *pose_row(T_v_left[k]), *pose_row(T_v_right[k])])
-        write_table(root / "survey" / "frames.csv", FRAME_COLUMNS, rows)
-        write_table(
-            root / "truth" / "poses.csv",
-            ("frame", *(f"left_{c}" for c in POSE_COLUMNS), *(f"right_{c}" for c in POSE_COLUMNS)),
-            pose_rows,
-        )
-        write_table(
-            root / "truth" / "joints.csv",
-            ("frame", "timestamp_s", "swing_deg", "boom_deg", "stick_deg", "bucket_deg"),
-            [[k, float(t_s[k]), *map(float, true_deg[k])] for k in range(cfg.frames)],
-        )
-        write_table(root / "truth" / "blurred_frames.csv", ("frame",), [[k] for k in sorted(blurred)])
-
-        # LiDAR scans during the sweep, seeing the excavator's own arm too.
-        n_pts = 0
-        scan_rows = []
-        ts = np.linspace(0.0, cfg.sweep_duration_s, cfg.lidar_scans)
-        sdeg = _sweep_joints(cfg, ts, rng)
-        sread = _readings(rig_true, sdeg, cfg, rng)
-        sj = _true_joints(sdeg)
-        for k in track(range(cfg.lidar_scans), "scanning LiDARs"):
-            body = RayScene()
-            for bv, bf in _body_meshes(rig_true, sj, k):
-                body.add(bv, bf, LABEL_BODY)
-            scene = CompositeScene(ground, body)
-            for sensor in ("lidar_boom", "lidar_cabin"):
-                T = T_vehicle_sensor(
-                    rig_true,
-                    Joints(
-                        *(
-                            np.atleast_1d(a[k])
-                            for a in (sj.swing_rad, sj.boom_rad, sj.stick_rad, sj.bucket_rad)
-                        )
-                    ),
-                    sensor,
-                )[0]
-                pts = simulate_scan(scene, rig_true.lidars[sensor], T, rng, cfg.dust_fraction)
-                label = pts.pop("label")
-                name = f"{sensor}_{k:06d}.pcd"
-                write_pcd(root / "survey" / "lidar" / name, pts)
-                # What each return really hit, for tests only: a real LiDAR does not label its points.
-                np.save(root / "truth" / "lidar_labels" / f"{sensor}_{k:06d}.npy", label.astype(np.uint8))
-                n_pts += label.size
-                scan_rows.append([len(scan_rows), float(ts[k]), sensor, name, *map(float, sread[k])])
-        write_table(root / "survey" / "lidar" / "scans.csv", SCAN_COLUMNS, scan_rows)
-        write_table(
-            root / "truth" / "lidar_joints.csv",
-            ("scan", "timestamp_s", "swing_deg", "boom_deg", "stick_deg", "bucket_deg"),
-            [[i, float(ts[i // 2]), *map(float, sdeg[i // 2])] for i in range(len(scan_rows))],
-        )
-
-        # Design as a LandXML TIN (a coarser grid: the design is smooth), truth as DEM + mesh.
-        dcell = 0.1 if cfg.preset == "standard" else 0.25
-        dgrid = Grid.covering(1.0, 11.0, -8.0, 8.0, dcell)
-        DX, DY = dgrid.centers()
-        dV, dF = grid_mesh(dgrid, design_height(cfg.scene, DX, DY))
-        truth_dems = {
-            name: Dem(terrain.grid, {"elevation": z}, tags={"scene": cfg.scene})
-            for name, z in (("asbuilt", terrain.asbuilt_m), ("design", terrain.design_m))
-        }
-        if placement is None:
-            write_landxml(root / "design" / "design.xml", {f"{cfg.scene}-design": (dV, dF)})
-            for name, dem in truth_dems.items():
-                write_dem(root / "truth" / f"{name}.tif", dem)
-        else:
-            site_coords.write_design(root / "design" / "design.xml", f"{cfg.scene}-design", dV, dF, placement)
-            for name, dem in truth_dems.items():
-                write_dem(root / "truth" / f"{name}.tif", site_coords.site_dem(dem, placement))
-                write_dem(root / "truth" / f"{name}_vehicle.tif", dem)
-            rig_true = rigs.with_gnss(rig_true, placement.T_cabin_gnss, "truth")
-            rig_nom = rigs.with_gnss(rig_nom, placement.T_cabin_gnss_nominal, "nominal")
-        _write_roi_mesh(root / "truth" / "asbuilt.ply", terrain)
-        save_rig(replace(rig_true, name="truth"), root / "truth" / "rig.yaml")
-        save_rig(rig_nom, root / "rig.yaml")
-        georef_summary = None
-        if placement is not None:
-            georef_summary = _write_gnss(root, cfg, georef, placement, geo_rng)
-
-        if cfg.calibration:
-            write_calibration_captures(root, rig_true, cfg.preset, rng)
-
-        x0, x1, y0, y1 = terrain.roi
-        site_keys = {"crs": None, "T_site_vehicle": np.eye(4).tolist()}
-        survey_files = {"frames": "survey/frames.csv", "lidar": "survey/lidar/scans.csv"}
-        simulated = {
-            "generator": f"inspect {__version__}",
-            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
-        }
-        if placement is not None:
-            site_keys = site_coords.site_yaml_keys(georef, placement)
-            survey_files["gnss"] = "survey/gnss.csv"
-            simulated["georef"] = {
-                k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(georef).items()
-            }
-        write_site_yaml(
-            root,
-            {
-                "schema_version": SITE_SCHEMA_VERSION,
-                "name": f"{cfg.scene}-{cfg.preset}-seed{cfg.seed}",
-                "units": "metre",
-                "frames": {
-                    "vehicle": "x forward, y left, z up; origin on the swing axis at ground level",
-                    "cameras": "OpenCV: x right, y down, z forward",
-                    "lidars": "z = spin axis",
-                },
-                **site_keys,
-                "sensors": ["left", "right", "lidar_boom", "lidar_cabin"],
-                "roi_vehicle_m": {"xmin": x0, "xmax": x1, "ymin": y0, "ymax": y1},
-                "survey": survey_files,
-                "design": "design/design.xml",
-                "simulated": simulated,
+    name = f"{cfg.scene}-{cfg.preset}-seed{cfg.seed}"
+    if station is not None:
+        name = f"{name}-{station.name}"
+        simulated["station"] = {"index": station.index, "offset_y_m": station.offset_m}
+    write_site_yaml(
+        root,
+        {
+            "schema_version": SITE_SCHEMA_VERSION,
+            "name": name,
+            "units": "metre",
+            "frames": {
+                "vehicle": "x forward, y left, z up; origin on the swing axis at ground level",
+                "cameras": "OpenCV: x right, y down, z forward",
+                "lidars": "z = spin axis",
             },
-        )
-    secs = time.perf_counter() - t0
-    log.info("simulated %s in %.1f s", out, secs)
-    return SimResult(out, cfg.frames, 2 * cfg.frames, n_pts, (x1 - x0) * (y1 - y0), secs, georef_summary)
+            **site_keys,
+            "sensors": ["left", "right", "lidar_boom", "lidar_cabin"],
+            "roi_vehicle_m": {"xmin": x0, "xmax": x1, "ymin": y0, "ymax": y1},
+            "survey": survey_files,
+            "design": "design/design.xml",
+            "simulated": simulated,
+        },
+    )
+    x0, x1, y0, y1 = terrain.roi
+    return SimResult(root, cfg.frames, 2 * cfg.frames, n_pts, (x1 - x0) * (y1 - y0), 0.0, georef_summary)
 
 
 def _write_gnss(

@@ -74,9 +74,15 @@ def _smooth_noise(shape: tuple[int, int], corr_px: float, rng: np.random.Generat
     return (s / (s.std() + 1e-12)).astype(np.float64)
 
 
-def make_stones(scene: str, grid: Grid, rng: np.random.Generator) -> np.ndarray:
-    """Gravel up to 10 cm: a power-law size distribution (many small, few large)."""
+def extent_m(length_m: float = 0.0) -> tuple[float, float, float, float]:
+    """``EXTENT_M`` extended by ``length_m`` along +y: the landscape of a job of stations along the cut."""
     x0, x1, y0, y1 = EXTENT_M
+    return (x0, x1, y0, y1 + length_m)
+
+
+def make_stones(scene: str, grid: Grid, rng: np.random.Generator, length_m: float = 0.0) -> np.ndarray:
+    """Gravel up to 10 cm: a power-law size distribution (many small, few large), over ``extent_m(length_m)``."""
+    x0, x1, y0, y1 = extent_m(length_m)
     area = (x1 - x0) * (y1 - y0)
     density = 80.0 if scene in ("uneven-slope", "cut-45") else 40.0  # stones >= 2 cm per m2
     k = rng.poisson(density * area)
@@ -110,10 +116,19 @@ def splat(grid: Grid, xs: np.ndarray, ys: np.ndarray, values: np.ndarray, radius
     return out.astype(np.float64)
 
 
-def make_terrain(scene: str, cell_m: float, rng: np.random.Generator) -> Terrain:
-    """Design and as-built heights of ``scene`` on a grid of ``cell_m``."""
+def make_terrain(scene: str, cell_m: float, rng: np.random.Generator, length_m: float = 0.0) -> Terrain:
+    """Design and as-built heights of ``scene`` on a grid of ``cell_m``.
+
+    ``length_m`` (a whole number of cells) extends the landscape along +y beyond ``EXTENT_M``: the
+    ground of a job of stations along the cut, each station a window of it (``station_window``). The
+    random draws are the grid's, so a landscape of another length is another landscape; ``length_m``
+    0 gives the single site's exactly.
+    """
     x0, x1, y0, y1 = EXTENT_M
     grid = Grid.covering(x0, x1, y0, y1, cell_m)
+    extra = _cells(length_m, cell_m)
+    if extra:
+        grid = Grid(grid.x0_m, grid.y0_m, grid.cell_m, grid.nx, grid.ny + extra)
     X, Y = grid.centers()
     design = design_height(scene, X, Y)
     per_m = 1.0 / cell_m
@@ -127,7 +142,7 @@ def make_terrain(scene: str, cell_m: float, rng: np.random.Generator) -> Terrain
         dev -= 0.25 * np.exp(-(rr**4))
     # Spoil pile at the side of the working area.
     dev += 0.35 * np.exp(-(((X - 3.6) ** 2 + (Y + 5.3) ** 2) / (2 * 0.5**2)))
-    stones = make_stones(scene, grid, rng)
+    stones = make_stones(scene, grid, rng, length_m)
     # Stones stand about 40% of their diameter proud of the soil.
     gravel = splat(grid, stones[:, 0], stones[:, 1], 0.4 * stones[:, 2], stones[:, 2] / 3.0)
     asbuilt = design + dev + gravel
@@ -135,9 +150,44 @@ def make_terrain(scene: str, cell_m: float, rng: np.random.Generator) -> Terrain
     return Terrain(scene, grid, design, asbuilt, stones, roi)
 
 
-def albedo_raster(terrain: Terrain, cell_m: float, rng: np.random.Generator) -> tuple[Grid, np.ndarray]:
-    """Soil texture: multi-scale noise (4 octaves from 1.5 cm to 40 cm) plus the stones, in [0.05, 1]."""
-    x0, x1, y0, y1 = EXTENT_M
+def _cells(length_m: float, cell_m: float) -> int:
+    """``length_m`` as a whole number of ``cell_m`` cells, or a ParameterError."""
+    n = int(round(length_m / cell_m))
+    if n < 0 or abs(n * cell_m - length_m) > 1e-9:
+        raise ParameterError(
+            f"length_m {length_m} is not a whole number of {cell_m} m terrain cells", parameter="length_m"
+        )
+    return n
+
+
+def station_window(terrain: Terrain, offset_m: float) -> Terrain:
+    """The ``EXTENT_M`` window of a long landscape seen from a vehicle standing ``offset_m`` along +y.
+
+    The window's heights are the landscape's own cells (``offset_m`` a whole number of cells), in the
+    station's vehicle frame: the ground two stations share is the same ground, cell for cell.
+    """
+    g = terrain.grid
+    base = Grid.covering(*EXTENT_M, g.cell_m)
+    k = _cells(offset_m, g.cell_m)
+    top = g.ny - base.ny - k  # rows count from the largest y
+    if top < 0 or base.nx != g.nx:
+        raise ParameterError(
+            f"offset_m {offset_m} is beyond the landscape ({g.ny * g.cell_m:g} m along y)", parameter="offset_m"
+        )
+    rows = slice(top, top + base.ny)
+    stones = terrain.stones - np.array([0.0, offset_m, 0.0, 0.0])
+    x0, x1, y0, y1 = terrain.roi
+    return Terrain(
+        terrain.scene, base, terrain.design_m[rows], terrain.asbuilt_m[rows], stones, (x0, x1, y0, y1)
+    )
+
+
+def albedo_raster(
+    terrain: Terrain, cell_m: float, rng: np.random.Generator, length_m: float = 0.0
+) -> tuple[Grid, np.ndarray]:
+    """Soil texture: multi-scale noise (4 octaves from 1.5 cm to 40 cm) plus the stones, in [0.05, 1],
+    over ``extent_m(length_m)``."""
+    x0, x1, y0, y1 = extent_m(length_m)
     g = Grid.covering(x0, x1, y0, y1, cell_m)
     a = np.zeros(g.shape)
     # Soil has strong fine texture (grains, clods, crumbs): the fine octaves are nearly as strong as the
