@@ -21,6 +21,9 @@ FLAG_OF_PARAMETER = {
     "GeorefConfig.tilt_deg": "--tilt",
     "GeorefConfig.placement_error": "--placement-error",
     "GeorefConfig.gnss_rate_hz": "--gnss-rate",
+    "GeorefConfig.crs and GeorefConfig.site_origin": "--crs and --site-origin",
+    "stations must": "--stations must",
+    "step_m": "--station-step",
     "force=True": "--force",
 }
 """How the simulator's messages name a parameter -> the flag of `inspect simulate` that sets it."""
@@ -56,6 +59,13 @@ def simulate(
     gnss_rate: float | None = typer.Option(
         None, help="GNSS fixes per second in survey/gnss.csv (default 10)."
     ),
+    stations: int | None = typer.Option(
+        None,
+        help="Write a job of this many stations along one cut (OUT/site.yaml, OUT/station-01 ...; needs --crs).",
+    ),
+    station_step: float = typer.Option(
+        8.0, help="Distance between stations along the vehicle's y axis, m (8: the surveys overlap ~18 %)."
+    ),
     json_out: bool = typer.Option(False, "--json", help="Print key figures as one JSON object on stdout."),
 ) -> None:
     """Simulate a site with ground truth: rendered stereo sweep, LiDAR scans, calibration captures, design."""
@@ -64,6 +74,8 @@ def simulate(
     with simulator_flags():
         cfg = config_for(scene, preset, seed, blur_fraction=blur_fraction, dust_fraction=dust_fraction)
         geo = georef_for(crs, site_origin, tilt, placement_error, gnss_rate)
+        if stations is not None:
+            return _job(out, cfg, stations, geo, station_step, force, json_out)
         r = simulate(out, cfg, force=force, georef=geo)
     summary = {
         "site": str(r.root),
@@ -74,6 +86,22 @@ def simulate(
         "seconds": round(r.seconds, 2),
     }
     emit({**summary, **(r.georef or {})}, json_out, "simulated site")
+
+
+def _job(out: Path, cfg, stations: int, geo, step_m: float, force: bool, json_out: bool) -> None:
+    from ..simulate.stations import simulate_job
+
+    r = simulate_job(out, cfg, stations, geo, step_m=step_m, force=force)
+    summary = {
+        "job": str(r.root),
+        "stations": [str(s.root.name) for s in r.stations],
+        "step_m": r.step_m,
+        "roi_overlap_fraction": round(r.roi_overlap_fraction, 3),
+        "images": sum(s.images for s in r.stations),
+        "lidar_points": sum(s.lidar_points for s in r.stations),
+        "seconds": round(r.seconds, 2),
+    }
+    emit(summary, json_out, "simulated job")
 
 
 @contextlib.contextmanager

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from ..errors import ParameterError
 from ._common import app, cli_errors, emit
 
 
@@ -24,11 +25,18 @@ def _ba_backend(value: str) -> str:
 @app.command()
 @cli_errors
 def survey(
-    site: Path = typer.Argument(..., help="Site folder (site.yaml, survey/frames.csv and images)."),
-    rig: Path = typer.Option(None, help="Calibrated rig.yaml (default: SITE/rig.yaml)."),
-    prior: Path = typer.Option(
-        ..., help="LiDAR prior DEM from `inspect prior` (any DEM with an elevation band)."
+    site: Path = typer.Argument(
+        ..., help="Site folder (site.yaml, survey/frames.csv and images), or a job folder of stations."
     ),
+    rig: Path = typer.Option(None, help="Calibrated rig.yaml (default: SITE/rig.yaml, each station's own)."),
+    prior: Path = typer.Option(
+        None, help="LiDAR prior DEM from `inspect prior` (any DEM with an elevation band); a site only."
+    ),
+    prior_dir: Path = typer.Option(
+        None,
+        help="A job: folder of one <station>.tif prior per station (default: made from each station's scans).",
+    ),
+    jobs: int = typer.Option(2, help="A job: stations surveyed at once, each in its own process."),
     out: Path = typer.Option(
         ..., "-o", "--out", help="Output folder (cloud.ply/.las, dem.tif, poses.csv, survey.json)."
     ),
@@ -56,25 +64,42 @@ def survey(
         False, "--json", help="Print survey.json's summary as one JSON object on stdout."
     ),
 ) -> None:
-    """Reconstruct the landscape from the swing sweep: affine KLT seeded by the prior, two-step BA, dense DEM."""
+    """Reconstruct the landscape from the swing sweep: affine KLT seeded by the prior, two-step BA, dense DEM.
+
+    A job folder (site.yaml kind: job): every station surveyed, then merged into OUT (docs/merge.md)."""
+    from ..job import is_job
     from ..survey.run import SurveyConfig, run
 
-    r = run(
-        site,
-        rig or site / "rig.yaml",
-        prior,
-        out,
-        SurveyConfig(
-            method=method,
-            ba=ba,
-            ba_backend=ba_backend,
-            cell_m=cell,
-            frame_step_deg=frame_step,
-            threads=threads,
-        ),
-        force=force,
-    )
+    opts = dict(method=method, ba=ba, ba_backend=ba_backend, cell_m=cell, frame_step_deg=frame_step)
+    config = SurveyConfig(**opts, threads=threads)
+    if is_job(site):
+        return _survey_job(site, out, rig, prior, prior_dir, config, jobs, force, json_out)
+    if prior is None or prior_dir is not None:
+        raise ParameterError(f"{site} is a site: give its prior with --prior (--prior-dir is for a job)")
+    r = run(site, rig or site / "rig.yaml", prior, out, config, force=force)
     emit({k: v for k, v in r.summary.items() if k != "config"}, json_out, "survey")
+
+
+def _survey_job(site, out, rig, prior, prior_dir, config, jobs: int, force: bool, json_out: bool) -> None:
+    """`inspect survey JOB`: the stations surveyed and merged; the library's parameters named by their flags."""
+    from ..survey.job import survey_job
+
+    if prior is not None:
+        raise ParameterError(
+            f"{site} is a job of stations: give --prior-dir DIR (<station>.tif), not --prior"
+        )
+    try:
+        r = survey_job(site, out, rig, config, prior_dir=prior_dir, workers=jobs, force=force)
+    except ParameterError as err:
+        flag = {"force": "--force", "workers": "--jobs"}.get(err.parameter or "")
+        if flag:
+            err.args = (
+                str(err).replace("force replaces it", "pass --force to replace it").replace("workers", flag),
+            )
+        raise
+    s = r.summary
+    figures = {k: s[k] for k in ("crs", "surveyed", "failed", "seconds")}
+    emit({"output": str(r.out_dir), **figures, "merge": s["merge"]}, json_out, f"survey of job {site}")
 
 
 @app.command()

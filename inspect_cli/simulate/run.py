@@ -218,9 +218,7 @@ def write_site(
         "left": CameraRenderer(rig_true.camera("left")),
         "right": CameraRenderer(rig_true.camera("right")),
     }
-    blurred = set(
-        rng.choice(cfg.frames, int(round(cfg.blur_fraction * cfg.frames)), replace=False).tolist()
-    )
+    blurred = set(rng.choice(cfg.frames, int(round(cfg.blur_fraction * cfg.frames)), replace=False).tolist())
     rows, pose_rows = [], []
     for k in track(range(cfg.frames), "rendering survey frames"):
         gain = 1.0 + rng.normal(0, 0.04)
@@ -263,10 +261,7 @@ def write_site(
             T = T_vehicle_sensor(
                 rig_true,
                 Joints(
-                    *(
-                        np.atleast_1d(a[k])
-                        for a in (sj.swing_rad, sj.boom_rad, sj.stick_rad, sj.bucket_rad)
-                    )
+                    *(np.atleast_1d(a[k]) for a in (sj.swing_rad, sj.boom_rad, sj.stick_rad, sj.bucket_rad))
                 ),
                 sensor,
             )[0]
@@ -325,9 +320,7 @@ def write_site(
     if placement is not None:
         site_keys = site_coords.site_yaml_keys(georef, placement)
         survey_files["gnss"] = "survey/gnss.csv"
-        simulated["georef"] = {
-            k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(georef).items()
-        }
+        simulated["georef"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(georef).items()}
     name = f"{cfg.scene}-{cfg.preset}-seed{cfg.seed}"
     if station is not None:
         name = f"{name}-{station.name}"

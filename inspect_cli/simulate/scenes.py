@@ -172,7 +172,8 @@ def station_window(terrain: Terrain, offset_m: float) -> Terrain:
     top = g.ny - base.ny - k  # rows count from the largest y
     if top < 0 or base.nx != g.nx:
         raise ParameterError(
-            f"offset_m {offset_m} is beyond the landscape ({g.ny * g.cell_m:g} m along y)", parameter="offset_m"
+            f"offset_m {offset_m} is beyond the landscape ({g.ny * g.cell_m:g} m along y)",
+            parameter="offset_m",
         )
     rows = slice(top, top + base.ny)
     stones = terrain.stones - np.array([0.0, offset_m, 0.0, 0.0])
