@@ -222,4 +222,8 @@ def test_cli(job, surveyed, tmp_path, tiny_site):
     assert site.exit_code == 1 and "--prior" in site.output
     sim = runner.invoke(app, ["simulate", str(tmp_path / "s"), "--stations", "2"])
     assert sim.exit_code == 1 and "--crs and --site-origin" in sim.output
+    step = runner.invoke(
+        app, ["simulate", str(tmp_path / "s"), "--stations", "0", "--crs", CRS, "--site-origin", "1,2,3,4"]
+    )
+    assert step.exit_code == 1 and "--stations must be 1 to 99" in step.output
     assert not (tmp_path / "p").exists() and not (tmp_path / "s").exists()

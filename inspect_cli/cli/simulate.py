@@ -21,8 +21,7 @@ FLAG_OF_PARAMETER = {
     "GeorefConfig.tilt_deg": "--tilt",
     "GeorefConfig.placement_error": "--placement-error",
     "GeorefConfig.gnss_rate_hz": "--gnss-rate",
-    "GeorefConfig.crs and GeorefConfig.site_origin": "--crs and --site-origin",
-    "stations must": "--stations must",
+    "n_stations": "--stations",
     "step_m": "--station-step",
     "force=True": "--force",
 }

@@ -4,7 +4,7 @@ One machine (one true rig, one antenna mount) surveys one landscape from several
 is drawn once, longer than a site along the first station's +y (``scenes.make_terrain``'s
 ``length_m``); station k's vehicle stands ``k * step_m`` along that axis, so its terrain, texture and
 design are the same functions of the landscape seen from there, and the ground two stations share
-is the same ground, cell for cell. Each station is a complete site folder (run.write_site) with its
+is the same ground, cell for cell. Each station is a complete site folder (site_folder.write_site) with its
 own seed stream for the sensors' noise, ``default_rng([seed, STATION_STREAM, k])``, and its own GNSS
 stream ``default_rng([seed, GEOREF_STREAM, k])`` (station-01's is the plain site's); its true placement
 is the first one moved along the cut, and its site.yaml placement error is drawn on its own.
@@ -32,8 +32,8 @@ from ..rig import atomic_write_text
 from ..site import SITE_SCHEMA_VERSION
 from . import site_coords
 from .config import GeorefConfig, SimConfig
-from .run import SimResult, StationView, make_world, write_site
 from .scenes import design_height
+from .site_folder import SimResult, StationView, make_world, write_site
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +88,7 @@ def _check(n: int, step_m: float, cfg: SimConfig, geo: GeorefConfig | None) -> N
             parameter="crs",
         )
     if not 1 <= n <= MAX_STATIONS:
-        raise ParameterError(f"stations must be 1 to {MAX_STATIONS}, got {n}", parameter="stations")
+        raise ParameterError(f"n_stations must be 1 to {MAX_STATIONS}, got {n}", parameter="n_stations")
     cells = step_m / cfg.terrain_cell_m
     if not (step_m > 0 and abs(cells - round(cells)) < 1e-9):
         raise ParameterError(
