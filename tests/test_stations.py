@@ -218,6 +218,8 @@ def test_cli(job, surveyed, tmp_path, tiny_site):
         app, ["survey", str(job), "--prior-dir", str(tmp_path), "-o", str(tmp_path / "p")]
     )
     assert missing.exit_code == 1 and "station-01.tif" in missing.output
+    method = runner.invoke(app, ["survey", str(job), "--method", "nope", "-o", str(tmp_path / "p")])
+    assert method.exit_code == 1 and "--method" in method.output and "every station" not in method.output
     site = runner.invoke(app, ["survey", str(tiny_site), "-o", str(tmp_path / "p")])
     assert site.exit_code == 1 and "--prior" in site.output
     sim = runner.invoke(app, ["simulate", str(tmp_path / "s"), "--stations", "2"])

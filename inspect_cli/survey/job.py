@@ -181,6 +181,7 @@ def survey_job(
     rig_path = Path(rig) if rig is not None else None
     pdir = Path(prior_dir) if prior_dir is not None else None
     _check(job, out, rig_path, pdir, workers, force)
+    config.validate()  # a bad option is one error before the pool, not a failure of every station
     n = len(job.stations)
     pool_size = min(workers, n)
     station_config = replace(config, threads=max(1, config.threads // pool_size))
