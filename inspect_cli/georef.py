@@ -85,6 +85,11 @@ def load_crs(text: str, where: str) -> SiteCRS:
     v_unit, v_m = h_unit, h_m
     if vertical is not None and vertical.axis_info:
         v_unit, v_m = vertical.axis_info[0].unit_name, float(vertical.axis_info[0].unit_conversion_factor)
+    if abs(v_m - h_m) > 1e-12 * h_m:
+        raise SchemaError(
+            f"{where}: {text} ({crs.name}) measures heights in {v_unit} but eastings in {h_unit}; "
+            "site coordinates need one unit for x, y and z (use the horizontal CRS with heights in its unit)"
+        )
     auth = crs.to_authority()
     return SiteCRS(
         text=text.strip() if not auth else f"{auth[0]}:{auth[1]}",
@@ -191,7 +196,7 @@ def parse_site_origin(text: str) -> tuple[float, float, float, float]:
     return v[0], v[1], v[2], v[3]
 
 
-def check_rigid(T, where: str, tol: float = 1e-6) -> np.ndarray:
+def check_rigid(T, where: str, tol: float = 1e-4) -> np.ndarray:
     """``T`` as a float64 4x4 rigid transform, or a SchemaError naming ``where`` and what is wrong."""
     try:
         T = np.asarray(T, dtype=np.float64)
@@ -206,8 +211,14 @@ def check_rigid(T, where: str, tol: float = 1e-6) -> np.ndarray:
     if err > tol or np.linalg.det(R) < 0:
         raise SchemaError(
             f"{where}: the rotation part is not a rotation (R^T R deviates from I by {err:.2g}, "
-            f"det {np.linalg.det(R):.6g}); a scale or shear does not belong in a rigid placement"
+            f"det {np.linalg.det(R):.6g}); a scale, shear or mirror does not belong in a rigid placement "
+            "(rounding to 4 decimals or more is fine)"
         )
+    if err > 1e-12:
+        # Re-orthonormalise what rounding left (a matrix typed with 5 decimals is 0.0006 deg off).
+        u, _, vt = np.linalg.svd(R)
+        T = T.copy()
+        T[:3, :3] = u @ vt
     return T
 
 

@@ -118,6 +118,12 @@ def run(
     if rig is not None and not Path(rig).is_file():
         raise InputDataError(f"rig {rig} does not exist")
     if out.exists():
+        # --force replaces OUT: what is read from inside it (last run's rig, a design put there) would go too.
+        for what, p in (("rig", rig), ("design", design)):
+            if p is not None and Path(str(p)).exists() and out.resolve() in Path(str(p)).resolve().parents:
+                raise InputDataError(
+                    f"the {what} {p} is inside {out}, which force would replace: copy it out first"
+                )
         shutil.rmtree(out)
     out.mkdir(parents=True)
     seconds: dict[str, float] = {}

@@ -64,6 +64,7 @@ class Placement:
                 yaw_to_azimuth_deg(math.atan2(self.T_site_vehicle[1, 0], self.T_site_vehicle[0, 0]))
             ),
             "origin": [float(v) for v in self.T_site_vehicle[:3, 3]],
+            "T_site_vehicle": np.asarray(self.T_site_vehicle, float).tolist(),
             "tilt_deg": tilt_deg(self.T_site_vehicle),
             "level_assumed": self.level_assumed,
             "sigma": {
@@ -140,7 +141,9 @@ def fit_placement(
             f"not RTK: {dropped['not_rtk']})"
         )
     k = units_scale(crs)
-    theta = np.radians(np.interp(use.t_s, t, np.asarray(swing_deg, np.float64)) + swing_offset_deg)
+    # Readings that wrap at 0/360 (or +-180) are unwrapped before interpolating between them.
+    swing = np.degrees(np.unwrap(np.radians(np.asarray(swing_deg, np.float64))))
+    theta = np.radians(np.interp(use.t_s, t, swing) + swing_offset_deg)
     R_vc = rot_z(theta)  # (N, 3, 3) cabin in vehicle
     a_v = np.einsum("nij,j->ni", R_vc, T_cabin_gnss[:3, 3]) * k  # antenna in the vehicle frame, site units
     x_v = np.einsum("nij,j->ni", R_vc, T_cabin_gnss[:3, 0])  # baseline direction

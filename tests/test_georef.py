@@ -224,3 +224,21 @@ def test_placement_of_a_site(tiny_site, tmp_path):
     (root / "site.yaml").write_text(yaml.safe_dump(meta))
     with pytest.raises(SchemaError, match="not a rotation"):
         load_site(root)
+
+
+def test_mixed_height_units_and_rounded_matrices():
+    with pytest.raises(SchemaError, match="heights in metre but eastings in US survey foot"):
+        load_crs("EPSG:2227+5703", "site.yaml: crs")
+    T = np.round(T_site_vehicle_from(674_000.0, 6_580_000.0, 30.0, 37.0), 5)  # typed with 5 decimals
+    R = check_rigid(T, "x")[:3, :3]
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+
+
+def test_fit_placement_with_swing_readings_that_wrap():
+    rng = np.random.default_rng(7)
+    T_sv = T_site_vehicle_from(674_000.0, 6_580_000.0, 31.0, 212.0)
+    T_cg = make_T(rot_z(np.radians(5.0)), np.array([-1.2, 0.8, 3.1]))
+    fixes, t, swing = _sweep_fixes(T_sv, T_cg, 0.0, rng)
+    a = fit_placement(fixes, t, swing, 0.0, T_cg, None)
+    b = fit_placement(fixes, t, np.mod(swing, 360.0), 0.0, T_cg, None)  # -30..30 read as 330..360, 0..30
+    np.testing.assert_allclose(b.T_site_vehicle, a.T_site_vehicle, atol=1e-9)

@@ -3,8 +3,6 @@ same survey in the vehicle frame, and the frames checked wherever two files meet
 
 from __future__ import annotations
 
-import json
-
 import laspy
 import numpy as np
 import pytest
@@ -70,6 +68,7 @@ def test_site_survey_equals_the_vehicle_frame_survey(geo_site, tiny_site, tmp_pa
     for k in ("median_abs_cm", "std_cm"):
         assert abs(e_site[k] - e_veh[k]) < 0.1, (k, e_site[k], e_veh[k])
     assert abs(s_site.summary["area_m2"] - s_veh.summary["area_m2"]) < 0.005 * s_veh.summary["area_m2"]
+    assert abs(e_site["coverage"] - e_veh["coverage"]) < 0.005  # of the ROI's truth cells, both frames
     # The aligned shift is taken about the survey's centroid, not the grid's origin 6,580 km away.
     assert np.linalg.norm(e_site["aligned"]["translation_m"]) < 0.05
 
@@ -124,14 +123,15 @@ def test_frames_must_match(geo_site, tiny_site, tmp_path):
     with pytest.raises(InputDataError, match="does not meet the region surveyed"):
         survey_run(load_site(tiny_site), rig, tmp_path / "far.tif", tmp_path / "b")
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
-    # A site in a CRS with a T_site_vehicle that is not rigid.
-    meta = yaml.safe_load((geo_site / "site.yaml").read_text())
-    meta["T_site_vehicle"][0][0] *= 1.01
-    bad = tmp_path / "bad.yaml"
-    bad.write_text(yaml.safe_dump(meta))
-    from inspect_cli.errors import SchemaError
-    from inspect_cli.georef import check_rigid
+    # A site in a CRS with a T_site_vehicle that is not rigid (a 1 % scale): refused when the site loads.
+    import shutil
 
-    with pytest.raises(SchemaError, match="not a rotation"):
-        check_rigid(meta["T_site_vehicle"], str(bad))
-    assert json.loads(json.dumps(meta["crs"])) == "EPSG:3006"
+    from inspect_cli.errors import SchemaError
+
+    bad = tmp_path / "bad"
+    shutil.copytree(geo_site, bad, ignore=shutil.ignore_patterns("calibration", "survey", "truth"))
+    meta = yaml.safe_load((bad / "site.yaml").read_text())
+    meta["T_site_vehicle"][0][0] *= 1.01
+    (bad / "site.yaml").write_text(yaml.safe_dump(meta))
+    with pytest.raises(SchemaError, match="site.yaml: T_site_vehicle.*not a rotation"):
+        load_site(bad)

@@ -49,6 +49,13 @@ def cli_errors(fn: Callable) -> Callable:
         except KeyboardInterrupt:
             err_console.print("interrupted; nothing written", highlight=False)
             raise typer.Exit(INTERRUPTED) from None
+        except Exception as err:
+            # A library that turns Ctrl-C into its own error (open3d's import gives "ImportError:
+            # initialization failed" from the KeyboardInterrupt) was still interrupted, not broken.
+            if isinstance(err.__cause__, KeyboardInterrupt) or isinstance(err.__context__, KeyboardInterrupt):
+                err_console.print("interrupted; nothing written", highlight=False)
+                raise typer.Exit(INTERRUPTED) from None
+            raise
 
     return wrapper
 
@@ -57,7 +64,8 @@ def _fmt(v) -> str:
     if isinstance(v, bool) or v is None:
         return str(v)
     if isinstance(v, float):
-        return f"{v:.4g}"
+        # National-grid coordinates keep their millimetres; other figures four digits.
+        return f"{v:.3f}" if abs(v) >= 1e4 else f"{v:.4g}"
     if isinstance(v, list):
         if all(isinstance(x, int | float) and not isinstance(x, bool) for x in v) and len(v) <= 6:
             return ", ".join(_fmt(x) for x in v)

@@ -81,6 +81,7 @@ def _root(
     level = logging.DEBUG if verbose else logging.ERROR if quiet else logging.INFO
     logger = logging.getLogger("inspect_cli")
     handler = RichHandler(console=progress.stderr, show_path=False, show_time=False)
+    _repeats.seen.clear()  # one command's repeats (in-process callers run several)
     handler.addFilter(_repeats)
     logger.handlers[:] = [handler]
     logger.setLevel(level)

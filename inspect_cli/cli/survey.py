@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ..errors import ParameterError
+from ..errors import InputDataError, ParameterError
 from ._common import app, cli_errors, emit
 
 
@@ -72,6 +72,10 @@ def survey(
 
     opts = dict(method=method, ba=ba, ba_backend=ba_backend, cell_m=cell, frame_step_deg=frame_step)
     config = SurveyConfig(**opts, threads=threads)
+    if not site.is_dir():
+        raise InputDataError(
+            f"site folder {site} does not exist" if not site.exists() else f"{site} is not a folder"
+        )
     if is_job(site):
         return _survey_job(site, out, rig, prior, prior_dir, config, jobs, force, json_out)
     if prior is None or prior_dir is not None:

@@ -13,6 +13,7 @@ Errors are survey minus reference, in centimetres.
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -197,6 +198,15 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
         and ``frame``: the survey's CRS or ``vehicle``.
     """
     survey = _load_survey(out_or_dem)
+    if survey.crs:
+        from ..georef import load_crs
+
+        crs = load_crs(survey.crs, "the survey DEM's CRS")
+        if crs.metres_per_unit != 1.0:
+            raise InputDataError(
+                f"the survey DEM is in {crs.text} ({crs.units_note}): evaluate reports centimetres and does not "
+                "convert other units yet"
+            )
     sg = survey.grid
     z_s = survey.elevation
     valid = np.isfinite(z_s)
@@ -223,7 +233,7 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
         z_ref, g_ref = _surface_sampler(ref)
         # Coverage: reference cells inside the survey's grid (its ROI) that have a survey elevation.
         rX, rY = ref.grid.centers()
-        rvalid = np.isfinite(ref.elevation)
+        rvalid = np.isfinite(ref.elevation) & _in_surveyed_roi(out_or_dem, survey, rX, rY, ref.elevation)
         row, col, inside = sg.index(rX[rvalid], rY[rvalid])
         in_roi = inside.sum()
         covered = (inside & valid[row, col]).sum()
@@ -240,6 +250,12 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
         zs = z_sv(cp[:, 0], cp[:, 1])
         coverage = float(np.isfinite(zs[inside]).mean()) if inside.any() else 0.0
         err = zs - cp[:, 2]
+        if not np.isfinite(err).any():
+            frame = f"site coordinates ({survey.crs})" if survey.crs else "the vehicle frame"
+            raise InputDataError(
+                f"{reference}: none of its {len(cp)} checkpoints lies on the survey, which is in {frame}; "
+                "give checkpoints in the survey's frame"
+            )
         out = _stats(err, coverage)
         # Align the checkpoints onto the survey, then express the result as survey -> reference.
         Tc, _ = align_rigid(cp, z_sv, g_sv)
@@ -258,6 +274,39 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
     out["aligned"] = aligned
     out["frame"] = survey.crs or "vehicle"
     return out
+
+
+def _in_surveyed_roi(out_or_dem, survey: Dem, X: np.ndarray, Y: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """Reference cells inside the survey's ROI (survey.json ``roi``, vehicle frame), where a survey folder
+    records it; else every cell (the survey grid's extent decides).
+
+    In site coordinates the survey's grid is the north-up box around the turned ROI, most of which lies
+    outside it: coverage counted over the box would be far too low."""
+    if isinstance(out_or_dem, Dem) or not Path(out_or_dem).is_dir():
+        return np.ones(X.shape, bool)
+    f = Path(out_or_dem) / "survey.json"
+    try:
+        rec = json.loads(f.read_text())
+    except (OSError, ValueError):
+        return np.ones(X.shape, bool)
+    roi = rec.get("roi")
+    if not (isinstance(roi, list) and len(roi) == 4):
+        return np.ones(X.shape, bool)
+    x, y = X, Y
+    T = (rec.get("placement") or {}).get("T_site_vehicle")
+    if survey.crs and T is not None:
+        from ..georef import load_crs
+        from ..site_frame import apply, invert_similarity, similarity
+
+        k = 1.0 / load_crs(survey.crs, str(f)).metres_per_unit
+        v = apply(
+            invert_similarity(similarity(np.asarray(T, float), k)),
+            np.c_[X.ravel(), Y.ravel(), np.nan_to_num(Z.ravel())],
+        )
+        x, y = v[:, 0].reshape(X.shape), v[:, 1].reshape(X.shape)
+    elif survey.crs:
+        return np.ones(X.shape, bool)
+    return (x >= roi[0]) & (x <= roi[1]) & (y >= roi[2]) & (y <= roi[3])
 
 
 def _check_frames(survey: Dem, ref: Dem, survey_name: str, ref_name: str) -> None:

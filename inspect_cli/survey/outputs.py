@@ -82,6 +82,8 @@ def write_cloud(out: Path, points: np.ndarray, sigma_z: np.ndarray, crs: str | N
         f.write(rec.tobytes())
     hdr = laspy.LasHeader(point_format=6, version="1.4")
     hdr.scales = np.array([1e-4, 1e-4, 1e-4])
+    finite = np.all(np.isfinite(points), axis=1)
+    points, sigma_z = points[finite], np.asarray(sigma_z)[finite]  # LAS holds no NaN coordinate
     hdr.offsets = np.floor(points.min(axis=0)) if len(points) else np.zeros(3)
     hdr.add_extra_dim(laspy.ExtraBytesParams(name="sigma_z", type=np.float32, description="vertical 1-sigma"))
     if crs:
