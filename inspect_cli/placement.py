@@ -17,6 +17,12 @@ What a swing cannot tell apart:
 RTK errors are correlated over minutes (multipath, the reference station's corrections), so the fixes
 of one sweep do not average them down: the placement's stated sigma is the fixes' median stated sigma
 combined with the fit's formal one, never the formal one alone.
+
+The fit uses the same swing readings that fix the survey's gauge (its poses are placed on every
+frame's readings), so the readings' mean error turns the fitted azimuth and the survey's vehicle
+frame by opposite amounts and cancels in the survey's site-coordinate output. The stated sigmas are
+the GNSS's part only: against a *true* ``T_site_vehicle`` the fitted azimuth also carries that mean
+error (about 2 deg / sqrt(frames) with the simulator's encoder: 0.5 deg on 12 frames, 0.17 deg on 140).
 """
 
 from __future__ import annotations
