@@ -64,7 +64,7 @@ def test_every_mapped_flag_exists():
     """Each flag the mapping names is an option of some `inspect calibrate` command."""
     helps = "".join(
         CliRunner().invoke(app, ["calibrate", c, "--help"], terminal_width=200).output
-        for c in ("c2c", "l2c", "export")
+        for c in ("c2c", "l2c", "export", "all")
     )
     for flag in FLAGS.values():
         assert flag in helps, flag

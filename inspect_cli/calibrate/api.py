@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ..errors import ParameterError
@@ -151,39 +151,46 @@ class AllResult:
         }
 
 
-def run_all(site_dir: Path, out: Path | None = None, report_dir: Path | None = None):
+def run_all(
+    site_dir: Path, out: Path | None = None, report_dir: Path | None = None, force: bool = False
+) -> AllResult:
     """`inspect calibrate all SITE`: c2c, l2c, l2l + s2v on a site's calibration captures, from its nominal rig.yaml.
 
     Writes ``out`` (default ``SITE/calibration/rig.yaml``) and the reports (default beside it in
-    ``calibration_report/``). When the site has ``truth/rig.yaml`` (simulated), the result also holds
-    the difference to it.
+    ``calibration_report/``). Every input is checked before any work
+    (:func:`~inspect_cli.calibrate.site_inputs.check_inputs`); the report folder is built under a temporary
+    name and renamed at the end, so it is wholly this run's or absent, and an existing one is replaced only
+    with ``force``. When the site has ``truth/rig.yaml`` (simulated), the result also holds the difference to it.
     """
+    from ..io.atomic import atomic_dir
     from ..site import load_site
     from . import c2c as c2c_step
     from . import diff as diff_step
     from . import l2c as l2c_step
     from . import l2l as l2l_step
     from . import s2v as s2v_step
+    from .site_inputs import check_inputs, check_report_dir
 
     site = load_site(site_dir)
-    cal = site.calibration_dir
-    out = Path(out) if out is not None else cal / "rig.yaml"
+    out = Path(out) if out is not None else site.calibration_dir / "rig.yaml"
     rep = Path(report_dir) if report_dir is not None else default_report_dir(out)
-    # The site's board.yaml, beside the stereo images or above them (a missing one is named as a file).
-    board = load_board(
-        next(
-            (d / "board.yaml" for d in (cal / "stereo", cal) if (d / "board.yaml").is_file()),
-            cal / "board.yaml",
-        )
-    )
-    rig = load_rig(site.rig_path)
-    r1 = c2c_step.run(cal / "stereo", board, rig=rig, report_dir=rep)
-    r2 = l2c_step.run(cal / "lidar_camera", board, r1.rig, report_dir=rep)
-    r3 = l2l_step.run(cal / "boom_sweep", r2.rig, report_dir=rep)
-    r4 = s2v_step.run(
-        r3, r2.rig, sweep_ground_scan(cal / "boom_sweep", r2.rig, r3.target), out_rig=out, report_dir=rep
-    )
-
+    check_report_dir(rep, force)
+    inp = check_inputs(site.calibration_dir, site.rig_path)
+    with atomic_dir(rep, force=force) as tmp:
+        r1 = c2c_step.run(inp.stereo_dir, inp.board, rig=inp.rig, report_dir=tmp)
+        r2 = l2c_step.run(inp.lidar_camera_dir, inp.board, r1.rig, report_dir=tmp)
+        r3 = l2l_step.run(inp.sweep_dir, r2.rig, report_dir=tmp)
+        ground = sweep_ground_scan(inp.sweep_dir, r2.rig, r3.target)
+        # The rig is written last inside the block: a failure before it leaves the old rig and no report.
+        r4 = s2v_step.run(r3, r2.rig, ground, out_rig=out, report_dir=tmp)
+    r1, r2, r3, r4 = (_moved(r, rep) for r in (r1, r2, r3, r4))
     truth = site.truth_dir / "rig.yaml"
     vs = diff_step.diff_rigs(load_rig(truth), r4.rig).summary() if truth.is_file() else None
     return AllResult(r1, r2, r3, r4, out, vs)
+
+
+def _moved(res, report_dir: Path):
+    """A step's result with its report path in the final folder (it was written under a temporary name)."""
+    if getattr(res, "report_path", None) is None:
+        return res
+    return replace(res, report_path=report_dir / res.report_path.name)

@@ -32,6 +32,8 @@ FLAGS = {
     "camera": "--camera",
     "lidar": "--lidar",
     "to": "--to",
+    "force": "--force",
+    "report_dir": "--report",
 }
 """Library parameter -> the flag that sets it. The calibration library names its parameters in its
 messages in backquotes (`square_m`); a command line user typed the flag (--square)."""
@@ -195,11 +197,16 @@ def all_cmd(
         None, "-o", "--out", help="rig.yaml to write (default: SITE/calibration/rig.yaml)."
     ),
     report: Path = _REPORT,
+    force: bool = typer.Option(
+        False, "--force", help="Replace an existing report folder (it is never mixed with a new run's files)."
+    ),
     as_json: bool = _JSON,
 ) -> None:
-    """c2c, l2c, l2l and s2v in order on a site, starting from its nominal rig.yaml."""
+    """c2c, l2c, l2l and s2v in order on a site, starting from its nominal rig.yaml.
+
+    Every input is checked before any work; the report folder is written whole or not at all."""
     from ..calibrate import api
 
     with _as_flags():
-        res = api.run_all(site, out, report)
+        res = api.run_all(site, out, report, force)
     emit(res.summary(), as_json, "calibrate all")
