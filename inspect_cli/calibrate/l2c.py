@@ -33,6 +33,7 @@ from .board_fit import L2CSolution, PoseObs, check_normals, jackknife_covariance
 from .board_planes import LidarBoards, board_plane_l2l
 from .board_points import scene_points, select_board_points
 from .lidar_camera import LidarCameraCapture, board_poses, initial_extrinsic, read_capture, read_scans
+from .repeatable import open3d_repeatable
 
 log = logging.getLogger(__name__)
 
@@ -251,12 +252,10 @@ def fit_pairs(
 ) -> tuple[list[PairFit], list[str]]:
     """Every camera-LiDAR pair of a lidar_camera capture solved (see :func:`run`), and the warnings so far."""
     capture = read_capture(capture_dir, board, rig, pairs)
-    import open3d as o3d
-
-    o3d.utility.random.seed(0)  # RANSAC plane segmentation: same input, same result
     warnings: list[str] = []
     cam_pose = board_poses(capture, warnings)
-    fits = [fit_pair(capture, cam, lid, cam_pose[cam], config, warnings) for cam, lid in capture.pairs]
+    with open3d_repeatable():  # RANSAC plane segmentation: same input, same result
+        fits = [fit_pair(capture, cam, lid, cam_pose[cam], config, warnings) for cam, lid in capture.pairs]
     return fits, warnings
 
 
@@ -408,4 +407,5 @@ def run(
         offsets go into the LiDAR specs) and the report (``l2c.json``, ``l2c_residuals.png``).
     """
     fits, warnings = fit_pairs(capture_dir, board, rig, pairs, config)
-    return result_from_fits(fits, warnings, rig, config, out_rig, report_dir)
+    with open3d_repeatable():  # the scene-plane refinement of the LiDAR-to-LiDAR transforms
+        return result_from_fits(fits, warnings, rig, config, out_rig, report_dir)

@@ -33,6 +33,7 @@ from ..geometry import pose_error
 from ..rig import Rig, Transform, save_rig
 from . import _report
 from .l2l_config import L2LConfig
+from .repeatable import open3d_repeatable
 from .sweep import StepResult, Sweep, load_sweep, register_sweep, scene_transform_steps, sweep_range_offsets
 
 __all__ = ["L2LConfig", "L2LResult", "StepResult", "run", "transforms_from_result"]
@@ -99,17 +100,18 @@ def run(
     patches (:func:`~inspect_cli.calibrate.sweep.sweep_range_offsets`); when well determined they replace
     the rig's, the ICP runs again with them, and the result's rig (written to ``out_rig``) carries them.
     """
-    import open3d as o3d
-
-    o3d.utility.random.seed(0)  # RANSAC plane segmentation: same input, same result
     sweep = load_sweep(capture_dir, rig, source, target)
-    steps = register_sweep(sweep, rig, config)
     warnings: list[str] = []
     extra: dict = {}
-    if config.scene_offsets:
-        sweep, steps, rig, extra["range_offsets"] = _sweep_range_offsets(sweep, steps, rig, config, warnings)
-    if config.scene_transform:
-        steps = _scene_transform(sweep, steps, config, warnings)
+    # RANSAC plane segmentation and FPFH registration, ICP: same input, same result.
+    with open3d_repeatable():
+        steps = register_sweep(sweep, rig, config)
+        if config.scene_offsets:
+            sweep, steps, rig, extra["range_offsets"] = _sweep_range_offsets(
+                sweep, steps, rig, config, warnings
+            )
+        if config.scene_transform:
+            steps = _scene_transform(sweep, steps, config, warnings)
     warnings += _step_warnings(steps, sweep.boom_deg)
     for w in warnings:
         log.warning(w)
