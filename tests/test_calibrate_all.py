@@ -3,6 +3,7 @@ captures giving the same rig.yaml byte for byte."""
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -112,12 +113,50 @@ def test_forced_run_is_wholly_new_and_repeatable(tmp_path):
     site = _site(tmp_path)
     rep = _old_report(site)
     rigs = []
-    for _ in range(2):
-        r = CliRunner().invoke(app, ["-q", "calibrate", "all", str(site), "--force"])
+    for args in (
+        ["-q", "calibrate", "all", str(site), "--force", "--json"],
+        ["calibrate", "all", str(site), "--force"],
+    ):
+        r = CliRunner().invoke(app, args, terminal_width=200)
         assert r.exit_code == 0, r.output
+        if "--json" in args:
+            rows = {(o["step"], o["name"]): o for o in json.loads(r.stdout)["overview"]}
+            assert {s for s, _ in rows} == {"c2c", "l2c", "l2l", "s2v"}
+            # The sample's capture is tiny (12 lidar_camera poses, no vertical structure): l2c and l2l say so.
+            assert rows["l2c", "T_left_lidar_cabin"]["verdict"].startswith(
+                "poor: 12 board poses (guidance 60+)"
+            )
+            assert rows["l2l", "T_lidar_cabin_lidar_boom"]["verdict"].startswith(
+                "poor: scene planes pin 0 of 6"
+            )
+            assert rows["c2c", "T_right_left"]["residual"].endswith(" px")
+        else:
+            assert "change deg" in r.output and "vs truth: T_boom_left" in r.output, r.output
         names = {p.name for p in rep.iterdir()}
         assert "old-marker.txt" not in names and {"c2c.json", "l2c.json", "l2l.json", "s2v.json"} <= names
         assert all((rep / f).read_text() != "old\n" for f in ("c2c.json", "l2c.json", "l2l.json", "s2v.json"))
         rigs.append((site / "calibration" / "rig.yaml").read_bytes())
         _no_temporaries(site)
     assert rigs[0] == rigs[1]
+
+
+def test_standalone_c2c_refines_as_all_does(tmp_path):
+    """`calibrate c2c` refines by default, as `calibrate all` does (c2c.C2CConfig.refine); --no-refine keeps
+    the fixed-intrinsics stereo solve."""
+    from inspect_cli.calibrate import c2c
+    from inspect_cli.calibrate.board import load_board
+    from inspect_cli.rig import load_rig
+
+    cal = SAMPLE / "calibration"
+    as_in_all = c2c.run(cal / "stereo", load_board(cal / "board.yaml"), rig=load_rig(SAMPLE / "rig.yaml"))
+    mats = {}
+    for flag in ("--refine", "--no-refine", None):
+        out = tmp_path / f"{flag}.yaml"
+        args = ["-q", "calibrate", "c2c", str(cal / "stereo"), "--board-file", str(cal / "board.yaml")]
+        args += ["--rig", str(SAMPLE / "rig.yaml"), "-o", str(out), "--report", str(tmp_path / f"rep{flag}")]
+        r = CliRunner().invoke(app, args + ([flag] if flag else []))
+        assert r.exit_code == 0, r.output
+        mats[flag] = load_rig(out).T("T_right_left")
+    assert (mats[None] == as_in_all.T_right_left.matrix).all()
+    assert (mats["--refine"] == mats[None]).all()
+    assert not (mats["--no-refine"] == mats[None]).all()

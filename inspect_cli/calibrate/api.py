@@ -6,7 +6,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ..errors import ParameterError
-from ..rig import Rig, load_rig
+from ..rig import Rig, load_rig, save_rig
 from .board import Board, board_from_spec, load_board
 
 
@@ -139,9 +139,20 @@ class AllResult:
     s2v: object
     rig_path: Path
     vs_truth: dict | None
+    nominal: Rig | None = None
+    """The site's rig the run started from (the first step's input)."""
+
+    def overview(self) -> list[dict]:
+        """One row per step and transform: residual, change from the step's input, good/poor."""
+        from .overview import step_lines
+
+        if self.nominal is None:
+            return []
+        return [ln.row() for ln in step_lines(self.nominal, self.c2c, self.l2c, self.l2l, self.s2v)]
 
     def summary(self) -> dict:
         return {
+            "overview": self.overview(),
             "c2c": self.c2c.summary(),
             "l2c": self.l2c.summary(),
             "l2l": self.l2l.summary(),
@@ -181,12 +192,13 @@ def run_all(
         r2 = l2c_step.run(inp.lidar_camera_dir, inp.board, r1.rig, report_dir=tmp)
         r3 = l2l_step.run(inp.sweep_dir, r2.rig, report_dir=tmp)
         ground = sweep_ground_scan(inp.sweep_dir, r2.rig, r3.target)
-        # The rig is written last inside the block: a failure before it leaves the old rig and no report.
-        r4 = s2v_step.run(r3, r2.rig, ground, out_rig=out, report_dir=tmp)
+        r4 = s2v_step.run(r3, r2.rig, ground, report_dir=tmp)
+        # Last in the block, after every report file: a failure before it leaves the old rig and report.
+        r4 = replace(r4, rig_path=save_rig(r4.rig, out))
     r1, r2, r3, r4 = (_moved(r, rep) for r in (r1, r2, r3, r4))
     truth = site.truth_dir / "rig.yaml"
     vs = diff_step.diff_rigs(load_rig(truth), r4.rig).summary() if truth.is_file() else None
-    return AllResult(r1, r2, r3, r4, out, vs)
+    return AllResult(r1, r2, r3, r4, out, vs, inp.rig)
 
 
 def _moved(res, report_dir: Path):

@@ -70,9 +70,10 @@ def c2c_cmd(
     report: Path = _REPORT,
     model: str = typer.Option("radtan", "--model", help="radtan (pinhole) or equidistant (fisheye)."),
     refine: bool = typer.Option(
-        False,
-        "--refine",
-        help="Joint refinement of intrinsics + extrinsic after the fixed-intrinsics stereo solve.",
+        True,
+        "--refine/--no-refine",
+        help="Joint refinement of intrinsics + extrinsic after the fixed-intrinsics stereo solve (radtan;"
+        " as `calibrate all` does).",
     ),
     as_json: bool = _JSON,
 ) -> None:
@@ -209,4 +210,53 @@ def all_cmd(
 
     with _as_flags():
         res = api.run_all(site, out, report, force)
-    emit(res.summary(), as_json, "calibrate all")
+    _emit_all(res.summary(), as_json)
+
+
+def _emit_all(summary: dict, as_json: bool) -> None:
+    """The whole summary as JSON with --json; on stderr one line per step (the rest is in --json and the report)."""
+    import json
+    import logging
+    import sys
+
+    from rich.table import Table
+
+    from ..jsonutil import to_jsonable
+    from ._common import err_console
+
+    if as_json:
+        sys.stdout.write(json.dumps(to_jsonable(summary)) + "\n")
+        sys.stdout.flush()
+    if logging.getLogger("inspect_cli").getEffectiveLevel() > logging.WARNING:
+        return
+    t = Table(title="calibrate all", title_justify="left")
+    for col in ("step", "transform", "residual", "change deg", "change mm", "capture"):
+        t.add_column(col)
+    for r in summary["overview"]:
+        t.add_row(
+            r["step"],
+            r["name"],
+            r["residual"],
+            _num(r["change_deg"], 3),
+            _num(r["change_mm"], 1),
+            r["verdict"],
+        )
+    err_console.print(t)
+    report = summary["s2v"]["report"]
+    err_console.print(
+        f"rig: {summary['rig']}; report: {Path(report).parent if report else '-'}", highlight=False
+    )
+    vs = summary.get("vs_truth")
+    if vs:
+        err_console.print(
+            "vs truth: "
+            + ", ".join(
+                f"{d['name']} {d['rotation_deg']:.3f} deg / {1000 * d['translation_m']:.1f} mm"
+                for d in vs["transforms"]
+            ),
+            highlight=False,
+        )
+
+
+def _num(v: float, digits: int) -> str:
+    return "-" if v != v else f"{v:.{digits}f}"
