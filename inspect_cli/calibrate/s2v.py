@@ -31,6 +31,7 @@ from . import _report
 from .l2l import L2LResult
 from .l2l_config import L2LConfig
 from .patches import extract_patches
+from .repeatable import open3d_repeatable
 
 log = logging.getLogger(__name__)
 
@@ -182,7 +183,9 @@ def fit_axis(T: np.ndarray, boom_deg: np.ndarray, cfg: S2VConfig):
 
 def ground_plane(points: np.ndarray, up_guess: np.ndarray, sigma_m: float) -> tuple[np.ndarray, float]:
     """Unit normal (up) and offset ``n . p = d`` of the ground in a scan ``(N, 3)``: the largest plane within 25 deg of ``up_guess``."""
-    for p in extract_patches(points, L2LConfig(max_planes=6), sigma_m):
+    with open3d_repeatable():  # RANSAC plane segmentation: same scan, same ground
+        patches = extract_patches(points, L2LConfig(max_planes=6), sigma_m)
+    for p in patches:
         if p.normal @ up_guess > np.cos(np.radians(25)):
             return p.normal, p.offset_m
     raise CalibrationError(
