@@ -31,7 +31,7 @@ def test_main_exit_codes_and_flushed_output(tmp_path):
         "-o",
         "out",
     )
-    assert missing.returncode == 1 and "rig.yaml" in missing.stderr and "Traceback" not in missing.stderr
+    assert missing.returncode == 1 and "nowhere" in missing.stderr and "Traceback" not in missing.stderr
 
 
 def test_main_output_survives_the_fast_exit():

@@ -79,13 +79,17 @@ class GnssFixes:
 
 def read_gnss(path: str | os.PathLike) -> GnssFixes:
     """Read and check gnss.csv; a NaN, a negative sigma, an unknown fix or time going back is an InputDataError."""
-    required = ("timestamp_s", "easting", "northing", "height", "fix", "sigma_easting", "sigma_northing")
-    required += ("sigma_height",)
-    t = read_table(path, required, text=("fix",))
+    # Coordinates may be empty only where the receiver had no fix (a recorder logs those too).
+    t = read_table(path, ("timestamp_s", "fix"), text=("fix",))
     path = Path(path)
     n = len(t)
     if n == 0:
         raise InputDataError(f"{path}: no fixes listed")
+    missing = [c for c in GNSS_COLUMNS[:4] + GNSS_COLUMNS[6:9] if c not in t.columns]
+    if missing:
+        raise InputDataError(
+            f"{path}: missing column(s) {', '.join(missing)} (header: {', '.join(GNSS_COLUMNS)})"
+        )
     fix = tuple(_ROS_STATUS.get(f.strip(), f.strip().lower()) for f in t["fix"])
     unknown = sorted(set(fix) - set(FIX_WORDS))
     if unknown:
@@ -95,10 +99,21 @@ def read_gnss(path: str | os.PathLike) -> GnssFixes:
         raise InputDataError(
             f"{path}: timestamp_s must increase from row to row (line {line} repeats or goes back)"
         )
+    cols = ("easting", "northing", "height", "sigma_easting", "sigma_northing", "sigma_height")
+    for c in cols:
+        if isinstance(t[c], list):
+            raise InputDataError(f"{path}: column '{c}' must be numeric")
+    has_fix = np.array([f != "none" for f in fix])
+    bad = has_fix & ~np.all(np.isfinite(np.stack([t[c] for c in cols], axis=1)), axis=1)
+    if bad.any():
+        c = next(c for c in cols if not np.isfinite(t[c][int(np.flatnonzero(bad)[0])]))
+        raise InputDataError(
+            f"{path}: column '{c}' has an empty, NaN or infinite value in a row with a fix (first at row {int(np.flatnonzero(bad)[0]) + 1})"
+        )
     sig = np.stack([t["sigma_easting"], t["sigma_northing"], t["sigma_height"]], axis=1)
-    if np.any(sig <= 0):
-        line = int(np.flatnonzero(np.any(sig <= 0, axis=1))[0]) + 2
-        raise InputDataError(f"{path}: sigmas must be > 0 (line {line})")
+    if np.any(sig[has_fix] <= 0):
+        row = int(np.flatnonzero(has_fix & np.any(sig <= 0, axis=1))[0]) + 1
+        raise InputDataError(f"{path}: sigmas must be > 0 (row {row})")
 
     def optional(c: str) -> np.ndarray:
         v = t.columns.get(c)
