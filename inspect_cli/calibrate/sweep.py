@@ -17,6 +17,7 @@ from ..errors import InputDataError
 from ..geometry import invert, make_T, pose_error, rot_axis_angle
 from ..io.pcd import read_pcd
 from ..io.tables import JOINT_COLUMNS, read_table
+from ..progress import track
 from ..rig import Rig
 from .l2l_config import L2LConfig
 from .patches import refine_scene_planes
@@ -129,7 +130,8 @@ def register_sweep(
     prev_by_step = {s.step: s for s in starts} if starts else {}
     steps: list[StepResult] = []
     prev = None
-    for i, (Ps, Pt) in sweep.scans.items():
+    items = sweep.scans.items()
+    for i, (Ps, Pt) in track(items, "l2l: registering the boom sweep", total=len(items)):
         step = int(cols["step"][i])
         if step in prev_by_step:
             T0, init = prev_by_step[step].T, prev_by_step[step].init
@@ -164,7 +166,8 @@ def scene_transform_steps(
     or the result is further than ``max_icp_jump`` from ICP's.
     """
     out = []
-    for s, (Ps, Pt) in zip(steps, scans.values(), strict=True):
+    pairs = list(zip(steps, scans.values(), strict=True))
+    for s, (Ps, Pt) in track(pairs, "l2l: the scene's planes per step", total=len(pairs)):
         r = refine_scene_planes(Ps, Pt, s.T, cfg, sigma_m)
         if r is not None:
             T, cov = r[0], r[1]
