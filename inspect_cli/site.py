@@ -84,6 +84,13 @@ def load_site(path: str | os.PathLike) -> Site:
         d = yaml.safe_load(f.read_text())
     except yaml.YAMLError as err:
         raise SchemaError(f"{f}: not valid YAML ({err})") from err
+    if isinstance(d, dict) and d.get("kind") == "job":
+        stations = d.get("stations") or []
+        raise InputDataError(
+            f"{root} is a job of {len(stations)} station(s) ({', '.join(map(str, stations[:4]))}"
+            f"{', ...' if len(stations) > 4 else ''}), not one site: give a station's folder, or survey the job "
+            "as a whole (inspect survey JOB)"
+        )
     if not isinstance(d, dict) or d.get("schema_version") != SITE_SCHEMA_VERSION:
         raise SchemaError(f"{f}: schema_version must be {SITE_SCHEMA_VERSION}")
     from .georef import check_rigid

@@ -60,3 +60,11 @@ def test_site_folder_messages(tmp_path):
         load_site(tmp_path / "f")
     with pytest.raises(InputDataError, match="has no site.yaml"):
         load_site(tmp_path)
+
+
+def test_a_job_folder_is_not_a_site(tmp_path):
+    from inspect_cli.errors import InputDataError
+
+    (tmp_path / "site.yaml").write_text("kind: job\nstations: [station-01, station-02]\n")
+    with pytest.raises(InputDataError, match="job of 2 station.*inspect survey JOB"):
+        load_site(tmp_path)
