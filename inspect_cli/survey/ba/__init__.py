@@ -85,20 +85,7 @@ def two_step(
         config.chunk_observations,
     )
     t1 = time.perf_counter()
-    X, cov, rms, inlier = refine_points(
-        problem.left,
-        problem.right,
-        r1.T_vehicle_left,
-        problem.T_right_left,
-        problem.obs,
-        X0,
-        config.point_iterations,
-        config.loss,
-        config.loss_scale,
-        config.outlier_gate,
-        config.point_tolerance_m,
-        config.chunk_observations,
-    )
+    X, cov, rms, inlier = _points_alone(problem, config, r1.T_vehicle_left, X0, config.point_iterations)
     t2 = time.perf_counter()
     return BAResult(
         r1.T_vehicle_left,
@@ -113,6 +100,24 @@ def two_step(
             "total": r1.seconds["poses"] + t2 - t0,
         },
         r1.backend,
+    )
+
+
+def _points_alone(problem: BAProblem, config: BAConfig, T: np.ndarray, X0: np.ndarray, iterations: int):
+    """Step two (``refine_points``) of every point of ``problem`` with the poses ``T`` fixed, by ``config``."""
+    return refine_points(
+        problem.left,
+        problem.right,
+        T,
+        problem.T_right_left,
+        problem.obs,
+        X0,
+        iterations,
+        config.loss,
+        config.loss_scale,
+        config.outlier_gate,
+        config.point_tolerance_m,
+        config.chunk_observations,
     )
 
 
@@ -161,20 +166,7 @@ def full_ba(
     )
     r = bundle_adjust_poses(warm, config, T_start=r1.T_vehicle_left)
     t2 = time.perf_counter()
-    X, cov, rms, inlier = refine_points(
-        problem.left,
-        problem.right,
-        r.T_vehicle_left,
-        problem.T_right_left,
-        problem.obs,
-        r.points,
-        0,
-        config.loss,
-        config.loss_scale,
-        config.outlier_gate,
-        config.point_tolerance_m,
-        config.chunk_observations,
-    )
+    X, cov, rms, inlier = _points_alone(problem, config, r.T_vehicle_left, r.points, 0)
     t3 = time.perf_counter()
     return BAResult(
         r.T_vehicle_left,
