@@ -345,7 +345,7 @@ def _site_with_gnss(tmp: Path) -> Path:
 
     import yaml
 
-    from inspect_cli.ingest.gnss import GNSS_COLUMNS
+    from inspect_cli.io.gnss import GNSS_COLUMNS
     from inspect_cli.io.tables import write_table
 
     site = tmp / "gnss-site"

@@ -30,7 +30,7 @@ from ..progress import track
 from ..rig import atomic_write_text
 from ..site import load_site
 from .bagwriter import FORMATS, BagWriter, cloud_points
-from .gnss import site_crs
+from .gnss import read_gnss, site_crs
 
 log = logging.getLogger(__name__)
 
@@ -247,29 +247,6 @@ def _message(w: BagWriter, kind: str, payload: tuple, root: Path):
     raise AssertionError(kind)
 
 
-# NavSatStatus of each fix word of gnss.csv (ROS cannot say RTK fixed or float: both are GBAS).
-_STATUS = {"rtk_fixed": 2, "rtk_float": 2, "dgps": 2, "gbas": 2, "sbas": 1, "single": 0, "none": -1}
-
-
-def _gnss_table(path: Path) -> dict:
-    """gnss.csv (inspect_cli/io/gnss.py) as the columns the export converts, ``fix`` as NavSatStatus codes."""
-    from ..io.gnss import read_gnss as read_site_gnss
-
-    g = read_site_gnss(path)
-    return {
-        "timestamp_s": g.t_s,
-        "easting": g.enh[:, 0],
-        "northing": g.enh[:, 1],
-        "height": g.enh[:, 2],
-        "heading_deg": g.heading_deg,
-        "fix": np.array([_STATUS[f] for f in g.fix]),
-        "sigma_easting": g.sigma_enh[:, 0],
-        "sigma_northing": g.sigma_enh[:, 1],
-        "sigma_height": g.sigma_enh[:, 2],
-        "sigma_heading_deg": g.sigma_heading_deg,
-    }
-
-
 def _gnss_frame(site) -> dict:
     """What gnss.csv's coordinates are: site.yaml's ``gnss`` entry (an ingested site), else the site's CRS
     (docs/formats.md, "Site coordinates"), heights orthometric when the site states its geoid separation."""
@@ -294,7 +271,7 @@ def _gnss_events(site) -> list[tuple[int, str, tuple]]:
     if not f.is_file():
         return []
     g = _gnss_frame(site)
-    t = _gnss_table(f)
+    t = read_gnss(f)
     crs = site_crs(str(g["crs"]))
     N = float(g.get("geoid_separation_m") or 0.0) if g.get("heights") == "orthometric" else 0.0
     ok = np.isfinite(t["easting"]) & np.isfinite(t["northing"])

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputDataError, ParameterError
-from ..io.gnss import GNSS_COLUMNS
-from ..io.tables import Table, read_table
+from ..errors import ParameterError
+from ..io.gnss import read_gnss as read_site_gnss
+from ..io.tables import Table
 from .collect import Series
 from .sync import interpolate, interpolate_angle
 
@@ -232,18 +233,27 @@ def at_times(track: GnssTrack, t_ns: np.ndarray, max_gap_ns: int) -> tuple[np.nd
     )
 
 
+# NavSatStatus of each fix word of gnss.csv (ROS cannot say RTK fixed or float: both are GBAS).
+_STATUS = {"rtk_fixed": 2, "rtk_float": 2, "dgps": 2, "gbas": 2, "sbas": 1, "single": 0, "none": -1}
+
+
 def read_gnss(path) -> Table:
-    """Read survey/gnss.csv: every GNSS_COLUMNS column present; timestamps and fix types finite, the rest NaN where unknown."""
-    t = read_table(path, ("timestamp_s", "fix"))
-    missing = [c for c in GNSS_COLUMNS if c not in t.columns]
-    if missing:
-        raise InputDataError(
-            f"{path}: missing column(s) {', '.join(missing)} (docs/formats.md, survey/gnss.csv)"
-        )
-    bad = [c for c in GNSS_COLUMNS if not isinstance(t[c], np.ndarray)]
-    if bad:
-        raise InputDataError(f"{path}: column(s) {', '.join(bad)} must be numeric (NaN where unknown)")
-    return t
+    """survey/gnss.csv (read and checked by inspect_cli/io/gnss.py) as its columns, ``fix`` as ROS
+    NavSatStatus codes: the view the export converts back to messages."""
+    g = read_site_gnss(path)
+    columns = {
+        "timestamp_s": g.t_s,
+        "easting": g.enh[:, 0],
+        "northing": g.enh[:, 1],
+        "height": g.enh[:, 2],
+        "heading_deg": g.heading_deg,
+        "fix": np.array([_STATUS[f] for f in g.fix]),
+        "sigma_easting": g.sigma_enh[:, 0],
+        "sigma_northing": g.sigma_enh[:, 1],
+        "sigma_height": g.sigma_enh[:, 2],
+        "sigma_heading_deg": g.sigma_heading_deg,
+    }
+    return Table(Path(path), columns)
 
 
 def gnss_meta(crs: SiteCRS, geoid_separation_m: float | None, sweep=None) -> dict:

@@ -21,11 +21,12 @@ import numpy as np
 
 from ..errors import InputDataError, ParameterError
 from ..io.atomic import atomic_dir
+from ..io.gnss import GNSS_COLUMNS
 from ..rig import load_rig
 from .bag import Recording
 from .collect import Collected, collect
 from .config import IngestConfig
-from .gnss import GNSS_COLUMNS, GnssTrack, at_times, gnss_meta, project_fixes, site_crs
+from .gnss import GnssTrack, at_times, gnss_meta, project_fixes, site_crs
 from .joints import readings_deg
 from .stations import Segmentation, Sweep, segment
 from .sync import interpolate, match_stereo
