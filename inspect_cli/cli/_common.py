@@ -46,16 +46,13 @@ def cli_errors(fn: Callable) -> Callable:
             # Escaped: messages quote things like [fu, fv, pu, pv] that rich would take for markup.
             err_console.print(f"[bold red]error:[/] {escape(str(err))}", highlight=False, soft_wrap=True)
             raise typer.Exit(1) from None
-        except KeyboardInterrupt:
-            err_console.print("interrupted; nothing written", highlight=False)
-            raise typer.Exit(INTERRUPTED) from None
-        except Exception as err:
+        except (KeyboardInterrupt, Exception) as err:
             # A library that turns Ctrl-C into its own error (open3d's import gives "ImportError:
             # initialization failed" from the KeyboardInterrupt) was still interrupted, not broken.
-            if isinstance(err.__cause__, KeyboardInterrupt) or isinstance(err.__context__, KeyboardInterrupt):
-                err_console.print("interrupted; nothing written", highlight=False)
-                raise typer.Exit(INTERRUPTED) from None
-            raise
+            if not any(isinstance(e, KeyboardInterrupt) for e in (err, err.__cause__, err.__context__)):
+                raise
+            err_console.print("interrupted; nothing written", highlight=False)
+            raise typer.Exit(INTERRUPTED) from None
 
     return wrapper
 
