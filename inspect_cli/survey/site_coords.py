@@ -59,18 +59,14 @@ def prior_in_vehicle_frame(
         )
     M_vs = invert_similarity(frame.M_site_vehicle)
     g = prior.grid
+    cell = g.cell_m / frame.units_per_m
     if roi is None:
-        corners = np.array(
-            [[g.x0_m, g.y0_m], [g.x0_m + g.nx * g.cell_m, g.y0_m], [g.x0_m, g.y0_m + g.ny * g.cell_m]]
-            + [[g.x0_m + g.nx * g.cell_m, g.y0_m + g.ny * g.cell_m]]
-        )
         z = float(np.nanmedian(prior.elevation)) if np.isfinite(prior.elevation).any() else 0.0
-        v = apply(M_vs, np.c_[corners, np.full(4, z)])
-        box = (v[:, 0].min(), v[:, 0].max(), v[:, 1].min(), v[:, 1].max())
+        extent = (g.x0_m, g.x0_m + g.nx * g.cell_m, g.y0_m, g.y0_m + g.ny * g.cell_m)
+        grid = grid_covering(extent, M_vs, cell, z)
     else:
         margin = 2.0
-        box = (roi[0] - margin, roi[1] + margin, roi[2] - margin, roi[3] + margin)
-    grid = Grid.covering(*box, g.cell_m / frame.units_per_m)
+        grid = Grid.covering(roi[0] - margin, roi[1] + margin, roi[2] - margin, roi[3] + margin, cell)
     tags = dict(prior.tags or {}, resampled_from=f"{where} ({prior.crs})")
     return resample_dem(prior, M_vs, grid, None, tags)
 
