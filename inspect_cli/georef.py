@@ -235,3 +235,64 @@ def same_crs(a: str, b: str) -> bool:
         return pyproj.CRS.from_user_input(a).equals(pyproj.CRS.from_user_input(b), ignore_axis_order=True)
     except pyproj.exceptions.CRSError:
         return a == b
+
+
+@dataclass(frozen=True)
+class MetricView:
+    """A DEM in a CRS measured in feet (a state plane), seen in metres for computing in metres.
+
+    The report and evaluate compute tolerances, areas and volumes in metres; rather than carrying unit
+    factors through every formula they scale the grid and the heights once on reading
+    (``x_m = x * metres_per_unit``) and scale coordinates back when they write files in the CRS.
+    """
+
+    dem: object
+    """The scaled ``Dem``: grid origin and cell size in metres, elevation and sigma in metres."""
+    crs: SiteCRS | None
+    """The DEM's CRS, None for the vehicle frame."""
+
+    @property
+    def metres_per_unit(self) -> float:
+        return 1.0 if self.crs is None else self.crs.metres_per_unit
+
+    @property
+    def metres_per_vertical_unit(self) -> float:
+        return 1.0 if self.crs is None else self.crs.metres_per_vertical_unit
+
+    @property
+    def is_scaled(self) -> bool:
+        return self.metres_per_unit != 1.0 or self.metres_per_vertical_unit != 1.0
+
+    def to_crs_xy(self, x_m, y_m) -> tuple[np.ndarray, np.ndarray]:
+        """Metric-view coordinates back to the CRS's units."""
+        k = self.metres_per_unit
+        return np.asarray(x_m, float) / k, np.asarray(y_m, float) / k
+
+    def unit_label(self) -> str:
+        """Short name of the horizontal unit for axis labels (``m``, ``ftUS``, ``ft``)."""
+        if self.crs is None or self.metres_per_unit == 1.0:
+            return "m"
+        return "ftUS" if "survey" in self.crs.horizontal_unit.lower() else self.crs.horizontal_unit
+
+
+#: Bands that hold heights or height uncertainties and scale with the vertical unit.
+HEIGHT_BANDS = ("elevation", "sigma", "deviation", "z_min", "z_max")
+
+
+def metric_view(dem, where: str) -> MetricView:
+    """``dem`` (an ``io.dem.Dem``) with coordinates and heights in metres, and its CRS.
+
+    A DEM without a CRS (vehicle frame) or in a metric CRS is returned unchanged.
+    """
+    from .io.dem import Dem, Grid
+
+    if not dem.crs:
+        return MetricView(dem, None)
+    crs = load_crs(dem.crs, where)
+    kh, kv = crs.metres_per_unit, crs.metres_per_vertical_unit
+    if kh == 1.0 and kv == 1.0:
+        return MetricView(dem, crs)
+    g = dem.grid
+    grid = Grid(g.x0_m * kh, g.y0_m * kh, g.cell_m * kh, g.nx, g.ny)
+    bands = {k: (v * kv if k in HEIGHT_BANDS else v) for k, v in dem.bands.items()}
+    return MetricView(Dem(grid, bands, dem.crs, dem.tags), crs)

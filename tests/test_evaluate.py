@@ -98,3 +98,30 @@ def test_other_files_are_not_a_dem_either(dems, tmp_path):
         evaluate(out, cloud)
     with pytest.raises(InputDataError, match="reference not found"):
         evaluate(out, tmp_path / "nope.tif")
+
+
+def test_a_survey_in_us_feet_is_evaluated_in_centimetres(tmp_path):
+    """The same ground in EPSG:26945 (metres) and EPSG:2229 (US survey feet, the same projection): equal errors
+    in cm, to the float32 storage of heights near 30 m (~2e-6 m); the alignment's centroid in each CRS's unit."""
+    ft = 1200.0 / 3937.0
+    x0, y0 = 1_950_000.0, 600_000.0
+    xc, yc = GRID.centers()
+    ref = _terrain(xc, yc) + 30.0
+    noise = np.random.default_rng(0).normal(0.0, 0.002, ref.shape)
+    out = {}
+    for crs, k in (("EPSG:26945", 1.0), ("EPSG:2229", ft)):
+        g = Grid((x0 + GRID.x0_m) / k, (y0 + GRID.y0_m) / k, GRID.cell_m / k, GRID.nx, GRID.ny)
+        d = tmp_path / crs.replace(":", "")
+        write_dem(d / "ref.tif", Dem(g, {"elevation": ref / k}, crs=crs))
+        write_dem(d / "survey" / "dem.tif", Dem(g, {"elevation": (ref + 0.01 + noise) / k}, crs=crs))
+        out[crs] = evaluate(d / "survey", d / "ref.tif")
+    m, f = out["EPSG:26945"], out["EPSG:2229"]
+    assert m["mean_cm"] == pytest.approx(1.0, abs=0.05)  # the 1 cm put in, 2 mm noise over 6400 cells
+    for key in ("median_abs_cm", "mean_cm", "std_cm", "rmse_cm"):
+        assert f[key] == pytest.approx(m[key], abs=1e-3), key
+        assert f["aligned"][key] == pytest.approx(m["aligned"][key], abs=1e-3), key
+    assert f["coverage"] == pytest.approx(m["coverage"])
+    np.testing.assert_allclose(
+        np.asarray(f["aligned"]["about"][:2]) * ft, m["aligned"]["about"][:2], atol=1e-3
+    )
+    assert "US survey foot" in f["units"] and "units" not in m

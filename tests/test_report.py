@@ -814,9 +814,78 @@ def test_maps_show_the_whole_design_north_arrow_and_scale(tmp_path):
     assert [figures._nice(x) for x in (2.5, 0.7, 13.0)] == [2, 0.5, 10]
 
 
-def test_a_dem_in_feet_is_refused_not_mixed_with_metres(tmp_path):
-    xc, _ = GRID.centers()
-    write_dem(tmp_path / "dem.tif", Dem(GRID, {"elevation": 0.1 * xc}, crs="EPSG:2229"))
-    with pytest.raises(InputDataError, match="US survey foot.*does not convert"):
-        run(tmp_path / "dem.tif", "plane:0", tmp_path / "rep")
-    assert not (tmp_path / "rep").exists()
+def _state_plane_case(path: Path, k: float, crs: str) -> tuple[Path, Path, Path]:
+    """One survey, design and checkpoints at California zone 5 in the unit of ``k`` metres (1 or US feet).
+
+    The same ground in EPSG:26945 (metres) and EPSG:2229 (US survey feet, the same projection): only the
+    unit differs, so the report's figures must agree to rounding."""
+    X0, Y0 = 1_950_000.0, 600_000.0
+    g = Grid(X0, Y0, 0.05, 160, 120)
+    xc, yc = g.centers()
+    # a 5 cm high cut remaining 1.5 m across around (X0 + 3, Y0 + 2), over a 10 % design slope
+    bump = 0.05 * (np.hypot(xc - X0 - 3.0, yc - Y0 - 2.0) < 0.75)
+    z = 0.1 * (xc - X0) + 30.0 + bump
+    dem = Dem(Grid(X0 / k, Y0 / k, 0.05 / k, 160, 120), {"elevation": z / k, "sigma": np.full(g.shape, 0.002 / k),
+              "count": np.ones(g.shape)}, crs=crs)  # fmt: skip
+    write_dem(path / "dem.tif", dem)
+    dg = Grid(X0 - 2.0, Y0 - 2.0, 2.0, 7, 6)
+    dx, dy = dg.centers()
+    pts, faces = grid_mesh(dg, 0.1 * (dx - X0) + 30.0)
+    unit = "meter" if k == 1.0 else "USSurveyFoot"
+    write_landxml(path / "design.xml", {"cut": (pts / k, faces)}, linear_unit=unit, crs=crs)
+    cp = np.array([[X0 + 1.0, Y0 + 1.0], [X0 + 3.0, Y0 + 2.0], [X0 + 6.0, Y0 + 4.0]])
+    cz = 0.1 * (cp[:, 0] - X0) + 30.0 + np.array([0.01, 0.05, -0.01])
+    with open(path / "cp.csv", "w") as f:
+        f.write(
+            "name,x,y,z\n"
+            + "".join(
+                f"p{i},{x / k:.4f},{y / k:.4f},{zz / k:.5f}\n"
+                for i, (x, y), zz in zip(range(3), cp, cz, strict=True)
+            )
+        )
+    return path / "dem.tif", path / "design.xml", path / "cp.csv"
+
+
+def test_a_dem_in_us_feet_is_reported_in_metres_with_positions_in_feet(tmp_path):
+    ft = 1200.0 / 3937.0  # metres per US survey foot
+    (tmp_path / "m").mkdir()
+    (tmp_path / "ft").mkdir()
+    dm, des_m, cp_m = _state_plane_case(tmp_path / "m", 1.0, "EPSG:26945")
+    df, des_f, cp_f = _state_plane_case(tmp_path / "ft", ft, "EPSG:2229")
+    cfg = ReportConfig(tolerance_m=(-0.03, 0.03))
+    rm = run(dm, des_m, tmp_path / "rep-m", cfg, checkpoints=cp_m)
+    rf = run(df, des_f, tmp_path / "rep-ft", cfg, checkpoints=cp_f)
+    sm, sf = rm.summary, rf.summary
+    assert sm["verdict"] == sf["verdict"]
+    # Deviations, areas and volumes in metres whatever the CRS's unit. The files carry the same ground up to
+    # their precision: LandXML vertices at 1e-4 ft (+-1.5e-5 m), float32 heights (~2e-6 m at 100 ft), so
+    # deviations agree to 5e-5 m, volumes to that over the 48 m2 grid, the design's area (12 m x 10 m) to
+    # 1e-5 of itself; no cell lies near a class boundary.
+    tol = {"statistics": 5e-5, "areas": 1e-6, "volumes": 5e-5 * 48}
+    for block in ("statistics", "areas", "volumes"):
+        for key, v in sm[block].items():
+            if isinstance(v, float):
+                assert sf[block][key] == pytest.approx(v, rel=1e-5, abs=tol[block]), (block, key)
+    assert sm["statistics"]["max_m"] == pytest.approx(0.05, abs=1e-6)
+    # the hotspot: found in both, its area in m2 and its position in each CRS's own unit
+    hm, hf = sm["hotspots"]["list"], sf["hotspots"]["list"]
+    assert len(hm) == len(hf) == 1
+    assert hf[0]["area_m2"] == pytest.approx(hm[0]["area_m2"], rel=1e-6)
+    assert hf[0]["centroid_x_m"] * ft == pytest.approx(hm[0]["centroid_x_m"], abs=1e-3)
+    assert hf[0]["centroid_y_m"] * ft == pytest.approx(hm[0]["centroid_y_m"], abs=1e-3)
+    assert hm[0]["centroid_x_m"] == pytest.approx(1_950_003.0, abs=0.05)
+    # checkpoints read in feet: residuals in metres, positions back in feet
+    cm_, cf = sm["checkpoints"], sf["checkpoints"]
+    assert cf["rmse_m"] == pytest.approx(cm_["rmse_m"], abs=5e-5)
+    assert cf["residuals"][1]["x_m"] * ft == pytest.approx(cm_["residuals"][1]["x_m"], abs=1e-3)
+    # deviation.tif lies on the as-built's own grid, in feet, with deviations in metres
+    dev_f, dem_f = read_dem(tmp_path / "rep-ft" / "deviation.tif"), read_dem(df)
+    assert dev_f.grid == dem_f.grid and dev_f.crs == "EPSG:2229"
+    np.testing.assert_allclose(
+        read_dem(tmp_path / "rep-m" / "deviation.tif").bands["deviation"],
+        dev_f.bands["deviation"],
+        atol=5e-5,
+        equal_nan=True,
+    )
+    assert any("US survey foot" in w and "reported in metres" in w for w in sf["warnings"])
+    assert "ftUS" in (tmp_path / "rep-ft" / "report.html").read_text()

@@ -69,6 +69,8 @@ class MapFrame:
     """The CRS, or the vehicle frame, written on every map."""
     north_up: bool
     """y is northing (a CRS is known): the arrow is a north arrow; else it shows +y of the vehicle frame."""
+    origin_text: tuple[str, str] | None = None
+    """``origin`` as written on the axes when it is not in metres (a CRS in feet), e.g. ``2130000 ftUS``."""
 
 
 def _crop(dv: Deviation) -> tuple[slice, slice]:
@@ -81,7 +83,13 @@ def _crop(dv: Deviation) -> tuple[slice, slice]:
     )
 
 
-def map_frame(dv: Deviation, design: Surface, crs: str | None, origin=(0.0, 0.0)) -> MapFrame:
+def map_frame(
+    dv: Deviation,
+    design: Surface,
+    crs: str | None,
+    origin=(0.0, 0.0),
+    origin_text: tuple[str, str] | None = None,
+) -> MapFrame:
     """The view of the maps: the design's footprint on the grid and, for a TIN, its whole extent.
 
     The part of the design beyond the survey grid has no cells; it is sampled on a coarse raster aligned
@@ -119,7 +127,14 @@ def map_frame(dv: Deviation, design: Surface, crs: str | None, origin=(0.0, 0.0)
             footprint = np.where(inside, 1.0, np.nan)
             fext = (fg.x0_m, fg.x0_m + fg.nx * cell, fg.y0_m, fg.y0_m + fg.ny * cell)
     return MapFrame(
-        origin, tuple(view), design.outline_segments(), footprint, fext, crs or VEHICLE_FRAME, crs is not None
+        origin,
+        tuple(view),
+        design.outline_segments(),
+        footprint,
+        fext,
+        crs or VEHICLE_FRAME,
+        crs is not None,
+        origin_text,
     )
 
 
@@ -167,8 +182,9 @@ def _map_axes(ax, dv: Deviation, frame: MapFrame, title: str) -> list[float]:
     ax.set_ylim(v[2], v[3])
     ax.set_aspect("equal")
     ax.set_title(title, fontsize=11, loc="left")
-    sx = f" - {o[0]:.0f}" if o[0] else ""
-    sy = f" - {o[1]:.0f}" if o[1] else ""
+    ox, oy = frame.origin_text or (f"{o[0]:.0f}", f"{o[1]:.0f}")
+    sx = f" - {ox}" if o[0] else ""
+    sy = f" - {oy}" if o[1] else ""
     ax.set_xlabel(f"x{sx} [m]")
     ax.set_ylabel(f"y{sy} [m]")
     ax.grid(color="k", alpha=0.08)

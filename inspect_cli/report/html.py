@@ -91,7 +91,7 @@ TEMPLATE = r"""<!DOCTYPE html>
  red: cut remaining (as-built above design); blue: over-dug (below design); each further band is one more tolerance width;
  grey: design not surveyed (never filled in), also where the design lies beyond the survey grid; black line: the design's outline.
  Numbers mark the largest hotspots (table below).
- {% if origin[0] or origin[1] %}Coordinates are relative to x = {{ "%.0f" | format(origin[0]) }}, y = {{ "%.0f" | format(origin[1]) }}.{% endif %}</p>
+ {% if origin[0] or origin[1] %}Map axes are metres from x = {{ "%.0f" | format(origin[0]) }}, y = {{ "%.0f" | format(origin[1]) }}{% if unit != "m" %} {{ unit }}{% endif %}.{% endif %}{% if unit != "m" %} Positions in the tables are in {{ unit }} ({{ s.asbuilt.units }}); lengths, areas, volumes and deviations in metres.{% endif %}</p>
  <div class="grid2">
   <div><img class="map" alt="deviation map" src="data:image/png;base64,{{ img.heatmap }}"></div>
   <div><img class="map" alt="class map" src="data:image/png;base64,{{ img.classes }}"></div>
@@ -242,8 +242,10 @@ TEMPLATE = r"""<!DOCTYPE html>
 """
 
 
-def render_html(summary: dict, images: dict, origin: tuple[float, float]) -> str:
-    """Fill the template; ``images`` maps names to PNG bytes (``sections`` to a list of them)."""
+def render_html(summary: dict, images: dict, origin: tuple[float, float], unit: str = "m") -> str:
+    """Fill the template; ``images`` maps names to PNG bytes (``sections`` to a list of them).
+
+    ``origin`` (what the maps subtract) and the tables' positions are in the DEM's ``unit``."""
     import jinja2
 
     def b64(v):
@@ -264,6 +266,7 @@ def render_html(summary: dict, images: dict, origin: tuple[float, float]) -> str
         hs=summary["hotspots"]["list"][: summary["parameters"]["max_hotspots_listed"]],
         img=img,
         origin=origin,
+        unit=unit,
         sv=summary["survey"],
         site=summary["survey"]["site"],
         m2=lambda m: f"{m:.2f} m²",

@@ -12,7 +12,7 @@ import os
 import platform
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +20,7 @@ import numpy as np
 from .. import __version__
 from ..design import Surface, load_design
 from ..errors import InputDataError
+from ..georef import MetricView, metric_view
 from ..io.atomic import atomic_dir
 from ..io.dem import Dem, read_dem, write_dem
 from ..jsonutil import to_jsonable
@@ -34,7 +35,9 @@ DEM_NAMES = ("dem.tif", "dem.npz")
 
 
 def load_asbuilt(path: str | os.PathLike) -> tuple[Dem, Path]:
-    """The as-built DEM: OUT/dem.tif (or dem.npz) of a survey output folder, or a DEM file given directly."""
+    """The as-built DEM: OUT/dem.tif (or dem.npz) of a survey output folder, or a DEM file given directly.
+
+    In the file's own units; ``run`` computes on its ``georef.metric_view``."""
     p = Path(path)
     if p.is_dir():
         for name in DEM_NAMES:
@@ -52,23 +55,36 @@ def load_asbuilt(path: str | os.PathLike) -> tuple[Dem, Path]:
     dem = read_dem(p)
     if "elevation" not in dem.bands:
         raise InputDataError(f"{p}: the DEM has no 'elevation' band (has: {', '.join(dem.bands)})")
-    return _in_metres(dem, p), p
+    return dem, p
 
 
-def _in_metres(dem: Dem, path: Path) -> Dem:
-    """The DEM if its coordinates are metres; a DEM in a CRS measured in feet (a state plane) is refused
-    until the report's tolerances, volumes and deviation.tif carry the CRS's units (never a silent mix)."""
-    if not dem.crs:
-        return dem
-    from ..georef import load_crs
+#: Hotspot keys that are positions (converted back to the CRS's units in the files a report writes).
+HOTSPOT_POSITIONS = ("centroid_x_m", "centroid_y_m", "inside_x_m", "inside_y_m", "extreme_x_m", "extreme_y_m",
+                     "xmin_m", "xmax_m", "ymin_m", "ymax_m")  # fmt: skip
 
-    crs = load_crs(dem.crs, f"{path}: CRS")
-    if crs.metres_per_unit != 1.0 or crs.metres_per_vertical_unit != 1.0:
-        raise InputDataError(
-            f"{path} is in {crs.text} ({crs.units_note}): the report computes in metres and does not convert "
-            "a DEM in other units yet; survey the site in a metric CRS for the report"
-        )
-    return dem
+
+def _positions_in_crs(view: MetricView, hs: list[dict], sections: list[dict], check: dict | None):
+    """Hotspots, sections and checkpoint residuals with their positions in the DEM's CRS units.
+
+    The report computes in metres (``georef.metric_view``); positions go back to the units the DEM and the
+    design are in, so that a GIS overlays hotspots.geojson / hotspots.csv where they belong. Lengths, areas,
+    volumes and deviations stay metres.
+    """
+    if not view.is_scaled:
+        return hs, sections, check
+    kh, kv = view.metres_per_unit, view.metres_per_vertical_unit
+    hs = [{k: (v / kh if k in HOTSPOT_POSITIONS else v) for k, v in h.items()} for h in hs]
+    sections = [
+        {**s, "start_m": [v / kh for v in s["start_m"]], "end_m": [v / kh for v in s["end_m"]]}
+        for s in sections
+    ]
+    if check is not None:
+        res = [
+            {**r, "x_m": r["x_m"] / kh, "y_m": r["y_m"] / kh, "z_m": r["z_m"] / kv}
+            for r in check["residuals"]
+        ]
+        check = {**check, "residuals": res}
+    return hs, sections, check
 
 
 def _measured_only(dem: Dem, cfg: ReportConfig) -> tuple[Dem, int]:
@@ -272,11 +288,27 @@ def run(
     if checkpoints is not None and not Path(checkpoints).is_file():
         raise InputDataError(f"--checkpoints {checkpoints}: file not found")
     t = time.perf_counter()
-    dem, dem_path = load_asbuilt(asbuilt)
+    dem_file, dem_path = load_asbuilt(asbuilt)
+    view = metric_view(dem_file, f"{dem_path}: CRS")
+    dem = view.dem
+    kh, kv = view.metres_per_unit, view.metres_per_vertical_unit
+    if view.is_scaled:
+        # Positions the user gives (section ends, checkpoints, a plane's point) are in the DEM's units.
+        if cfg.section is not None:
+            cfg = replace(cfg, section=tuple(v * kh for v in cfg.section))
+        warn(
+            f"{dem_path.name} is in {view.crs.text} ({view.crs.units_note}): deviations, tolerances, areas and "
+            "volumes are reported in metres; positions (hotspots, sections, checkpoints) in the CRS's units"
+        )
     if cfg.section is not None:
         analysis.clip_section(dem.grid, cfg.section)  # a line missing the grid fails now, not after the work
     surf = design if isinstance(design, Surface) else load_design(design, surface)
+    if view.is_scaled and surf.is_plane:
+        x0, y0, z0, gx, gy = surf.plane
+        surf = replace(surf, plane=(x0 * kh, y0 * kh, z0 * kv, gx * kv / kh, gy * kv / kh))
     cp_table = _read_checkpoints(Path(checkpoints)) if checkpoints is not None else None
+    if cp_table is not None and view.is_scaled:
+        cp_table = (cp_table[0] * kh, cp_table[1] * kh, cp_table[2] * kv, cp_table[3])
     warnings.extend(surf.notes)
     timings["read inputs"] = time.perf_counter() - t
 
@@ -340,6 +372,9 @@ def run(
         inputs.append({"role": "design", "path": surf.path, "sha256": "(parametric)"})
     if checkpoints is not None:
         inputs.append({"role": "checkpoints", "path": str(checkpoints), "sha256": _sha256(Path(checkpoints))})
+    hs_out, sections_out, check = _positions_in_crs(
+        view, hs, [{k: v for k, v in s.items() if not k.startswith("_")} for s in sections], check
+    )
     design_summary = {k: v for k, v in surf.summary().items() if k != "notes"}
     design_summary["path"] = surf.path
     g = dem.grid
@@ -355,11 +390,17 @@ def run(
         "significance": {"sigma_available": dv.sigma_m is not None, "confidence_z": cfg.confidence_z},
         "checks": {"unit_mismatch": units.to_dict() if units else None},
         "survey": survey_record(dem_path),
-        "hotspots": {"count": len(hs), "list": hs},
-        "sections": [{k: v for k, v in s.items() if not k.startswith("_")} for s in sections],
+        "hotspots": {"count": len(hs), "list": hs_out},
+        "sections": sections_out,
         "checkpoints": check,
         "design": design_summary,
-        "asbuilt": {"path": str(dem_path), **g.to_dict(), "bands": list(dem.bands), "crs": dem.crs},
+        "asbuilt": {
+            "path": str(dem_path),
+            **dem_file.grid.to_dict(),
+            "bands": list(dem.bands),
+            "crs": dem.crs,
+            "units": view.crs.units_note if view.crs else "x, y, z in metres (vehicle frame)",
+        },  # fmt: skip
         "parameters": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
         "warnings": warnings,
         "provenance": {
@@ -374,9 +415,16 @@ def run(
     }
 
     t = time.perf_counter()
-    big = max(abs(g.x0_m), abs(g.y0_m)) > 1e4
-    origin = (float(np.floor(g.x0_m / 100) * 100), float(np.floor(g.y0_m / 100) * 100)) if big else (0.0, 0.0)
-    frame = figures.map_frame(dv, surf, dem.crs or surf.crs, origin)
+    gf = dem_file.grid  # the origin is a round number in the DEM's own units (feet stay feet)
+    big = max(abs(gf.x0_m), abs(gf.y0_m)) > 1e4
+    origin = (
+        (float(np.floor(gf.x0_m / 100) * 100), float(np.floor(gf.y0_m / 100) * 100)) if big else (0.0, 0.0)
+    )
+    unit = view.unit_label()
+    frame = figures.map_frame(
+        dv, surf, dem.crs or surf.crs, (origin[0] * kh, origin[1] * kh),
+        origin_text=tuple(f"{o:.0f}" + ("" if unit == "m" else f" {unit}") for o in origin),
+    )  # fmt: skip
     heat = figures.heatmap(dv, cfg.tolerance_m, frame, sections, hs)
     images = {
         "heatmap": heat,
@@ -391,15 +439,19 @@ def run(
         t = time.perf_counter()
         cls = np.where(dv.cls >= 0, dv.cls, np.nan).astype(np.float64)
         sigma = dv.sigma_m if dv.sigma_m is not None else np.full(g.shape, np.nan)
+        tags = {"classes": "0 not surveyed, 1 within, 2 above (cut remaining), 3 below (over-dug), 4 uncertain",
+                "tolerance_m": f"{lo},{hi}", "units": "deviation and sigma in metres"}  # fmt: skip
+        if view.crs is not None:
+            tags["units"] += f"; grid in {view.crs.text} ({view.crs.units_note})"
+        # The grid in the DEM's own units (feet stay feet), so that the raster overlays the as-built.
         write_dem(
             tmp / "deviation.tif",
-            Dem(g, {"deviation": dv.deviation_m, "sigma": np.where(dv.in_design, sigma, np.nan), "class": cls},
-                crs=dem.crs, tags={"classes": "0 not surveyed, 1 within, 2 above (cut remaining), 3 below (over-dug), 4 uncertain",
-                                   "tolerance_m": f"{lo},{hi}"}),
+            Dem(dem_file.grid, {"deviation": dv.deviation_m, "sigma": np.where(dv.in_design, sigma, np.nan),
+                                "class": cls}, crs=dem.crs, tags=tags),
         )  # fmt: skip
         (tmp / "deviation.png").write_bytes(heat)
-        _write_hotspots_csv(tmp / "hotspots.csv", hs)
-        (tmp / "hotspots.geojson").write_text(json.dumps(_hotspots_geojson(labels, hs, dem)))
+        _write_hotspots_csv(tmp / "hotspots.csv", hs_out)
+        (tmp / "hotspots.geojson").write_text(json.dumps(_hotspots_geojson(labels, hs_out, dem_file)))
         outputs = [
             "report.html",
             "deviation.png",
@@ -420,7 +472,7 @@ def run(
         summary["outputs"] = outputs
         timings["write files"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t_all
-        (tmp / "report.html").write_text(render_html(summary, images, origin), encoding="utf-8")
+        (tmp / "report.html").write_text(render_html(summary, images, origin, unit), encoding="utf-8")
         buf = io.StringIO()
         json.dump(to_jsonable(summary), buf, indent=2, allow_nan=False)
         (tmp / "summary.json").write_text(buf.getvalue())

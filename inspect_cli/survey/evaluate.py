@@ -197,16 +197,11 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
         ``translation_m`` of that alignment, survey to reference, about the survey's centroid ``about``),
         and ``frame``: the survey's CRS or ``vehicle``.
     """
-    survey = _load_survey(out_or_dem)
-    if survey.crs:
-        from ..georef import load_crs
+    from ..georef import metric_view
 
-        crs = load_crs(survey.crs, "the survey DEM's CRS")
-        if crs.metres_per_unit != 1.0:
-            raise InputDataError(
-                f"the survey DEM is in {crs.text} ({crs.units_note}): evaluate reports centimetres and does not "
-                "convert other units yet"
-            )
+    # A survey in a feet CRS (a state plane) is evaluated in metres: centimetres of error are centimetres.
+    view = metric_view(_load_survey(out_or_dem), "the survey DEM's CRS")
+    survey, kh, kv = view.dem, view.metres_per_unit, view.metres_per_vertical_unit
     sg = survey.grid
     z_s = survey.elevation
     valid = np.isfinite(z_s)
@@ -224,6 +219,7 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
             if isinstance(reference, Dem)
             else _georeferenced_dem(Path(reference), f"the reference must be {REFERENCE_KINDS}")
         )
+        ref = metric_view(ref, "the reference DEM's CRS").dem
         _check_frames(
             survey,
             ref,
@@ -233,7 +229,9 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
         z_ref, g_ref = _surface_sampler(ref)
         # Coverage: reference cells inside the survey's grid (its ROI) that have a survey elevation.
         rX, rY = ref.grid.centers()
-        rvalid = np.isfinite(ref.elevation) & _in_surveyed_roi(out_or_dem, survey, rX, rY, ref.elevation)
+        rvalid = np.isfinite(ref.elevation) & _in_surveyed_roi(
+            out_or_dem, survey, rX / kh, rY / kh, ref.elevation / kv
+        )
         row, col, inside = sg.index(rX[rvalid], rY[rvalid])
         in_roi = inside.sum()
         covered = (inside & valid[row, col]).sum()
@@ -244,7 +242,7 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
         pa = pts @ T[:3, :3].T + T[:3, 3]
         err_a = pa[:, 2] - z_ref(pa[:, 0], pa[:, 1])
     else:
-        cp = _read_checkpoints(Path(reference))
+        cp = _read_checkpoints(Path(reference)) * np.array([kh, kh, kv])  # in the survey's units
         z_sv, g_sv = _surface_sampler(survey)
         row, col, inside = sg.index(cp[:, 0], cp[:, 1])
         zs = z_sv(cp[:, 0], cp[:, 1])
@@ -270,9 +268,11 @@ def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
     c = pts.mean(axis=0)
     aligned["rotation_deg"] = [float(v) for v in np.degrees(rotvec(T[:3, :3]))]
     aligned["translation_m"] = [float(v) for v in T[:3, 3] + T[:3, :3] @ c - c]
-    aligned["about"] = [float(v) for v in c]
+    aligned["about"] = [float(v) for v in c / np.array([kh, kh, kv])]  # a position: in the CRS's units
     out["aligned"] = aligned
     out["frame"] = survey.crs or "vehicle"
+    if view.is_scaled:
+        out["units"] = f"{view.crs.units_note}; errors in metres and centimetres"
     return out
 
 
