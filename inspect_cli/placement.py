@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -62,6 +62,9 @@ class Placement:
     """RMS of the fit's residuals: ``horizontal_m``, ``vertical_m``, ``heading_deg``."""
     level_assumed: bool
     """No tilt was measured: the vehicle's z axis is taken as the site's vertical."""
+    heights: str = "as given"
+    """What the placement's heights are: ``as given`` (site.yaml's matrix, or gnss.csv not marked), ``orthometric``
+    (gnss.csv marked so, or made so with site.yaml's ``geoid_separation_m``) or ``ellipsoidal`` (warned)."""
 
     def summary(self) -> dict:
         return {
@@ -79,6 +82,7 @@ class Placement:
                 "heading_deg": self.sigma_heading_deg,
             },
             "fixes_used": self.fixes_used,
+            "heights": self.heights,
             "fixes_dropped": dict(self.fixes_dropped),
             "residual_rms": dict(self.residual_rms),
         }
@@ -272,8 +276,9 @@ def placement_of(
         frames = read_frames(site.frames_csv)
         t_s, swing_deg = frames["timestamp_s"], frames["swing_deg"]
     tilted = site.T_site_vehicle_given and tilt_deg(site.T_site_vehicle) > 1e-9
+    fixes, heights = orthometric_fixes(read_gnss(site.gnss_csv), site, crs)
     p = fit_placement(
-        read_gnss(site.gnss_csv),
+        fixes,
         t_s,
         swing_deg,
         rig.arm.swing_offset_deg,
@@ -281,9 +286,46 @@ def placement_of(
         crs,
         R_tilt=site.T_site_vehicle[:3, :3] if tilted else None,
     )
+    p = replace(p, heights=heights)
     if site.T_site_vehicle_given:
         _compare(p, site, crs)
     return p
+
+
+def orthometric_fixes(fixes: GnssFixes, site, crs: SiteCRS) -> tuple[GnssFixes, str]:
+    """gnss.csv's fixes with orthometric heights where site.yaml says how, and what the heights are.
+
+    site.yaml's ``gnss.heights`` (written by ``inspect ingest``) marks gnss.csv's heights ``ellipsoidal`` or
+    ``orthometric``. Ellipsoidal heights are made orthometric with the site's ``geoid_separation_m``
+    (``H = h - N``); without it they stay ellipsoidal, which puts the survey tens of metres off an orthometric
+    design, so that is a warning naming the key to add. Unmarked heights are taken as given (the simulator's
+    and a hand-written gnss.csv are in the design's datum).
+    """
+    g = site.meta.get("gnss") if isinstance(site.meta, dict) else None
+    marked = g.get("heights") if isinstance(g, dict) else None
+    if marked != "ellipsoidal":
+        return fixes, (marked if marked == "orthometric" else "as given")
+    where = site.root / "site.yaml"
+    if site.geoid_separation_m is None:
+        log.warning(
+            "%s: the heights are ellipsoidal (%s gnss.heights) and the site states no geoid_separation_m: "
+            "the survey's heights stay ellipsoidal, typically 20-60 m off an orthometric design; add the geoid "
+            "separation N of the site (orthometric = ellipsoidal - N) to %s",
+            site.gnss_csv,
+            where,
+            where,
+        )
+        return fixes, "ellipsoidal"
+    N = site.geoid_separation_m / crs.metres_per_vertical_unit
+    log.info(
+        "%s: ellipsoidal heights made orthometric with geoid_separation_m %.3f m (%s)",
+        site.gnss_csv,
+        site.geoid_separation_m,
+        where,
+    )
+    enh = fixes.enh.copy()
+    enh[:, 2] -= N
+    return replace(fixes, enh=enh), "orthometric"
 
 
 def _compare(p: Placement, site, crs: SiteCRS) -> None:

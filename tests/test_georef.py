@@ -242,3 +242,39 @@ def test_fit_placement_with_swing_readings_that_wrap():
     a = fit_placement(fixes, t, swing, 0.0, T_cg, None)
     b = fit_placement(fixes, t, np.mod(swing, 360.0), 0.0, T_cg, None)  # -30..30 read as 330..360, 0..30
     np.testing.assert_allclose(b.T_site_vehicle, a.T_site_vehicle, atol=1e-9)
+
+
+def test_ellipsoidal_gnss_heights_made_orthometric_or_warned(tmp_path, caplog):
+    from types import SimpleNamespace
+
+    from inspect_cli.placement import orthometric_fixes
+
+    rng = np.random.default_rng(0)
+    fixes, _, _ = _sweep_fixes(
+        T_site_vehicle_from(674_000.0, 6_580_000.0, 31.0, 0.0), np.eye(4), 0.0, rng, n=10
+    )
+
+    def site(heights, N):
+        return SimpleNamespace(
+            meta={"gnss": {"heights": heights}},
+            geoid_separation_m=N,
+            root=tmp_path,
+            gnss_csv=tmp_path / "gnss.csv",
+        )
+
+    sweref, ftus = load_crs(SWEREF, "t"), load_crs("EPSG:2229", "t")
+    f, h = orthometric_fixes(fixes, site("ellipsoidal", 24.5), sweref)
+    assert h == "orthometric"
+    np.testing.assert_allclose(f.enh[:, 2], fixes.enh[:, 2] - 24.5)
+    np.testing.assert_array_equal(f.enh[:, :2], fixes.enh[:, :2])
+    # N is metres; heights in US survey feet move by N in feet
+    f, _ = orthometric_fixes(fixes, site("ellipsoidal", 24.5), ftus)
+    np.testing.assert_allclose(fixes.enh[:, 2] - f.enh[:, 2], 24.5 * 3937 / 1200)
+    # already orthometric, or unmarked: as they are, whatever N says
+    for marked, word in (("orthometric", "orthometric"), (None, "as given")):
+        f, h = orthometric_fixes(fixes, site(marked, 24.5), sweref)
+        assert h == word and f is fixes
+    with caplog.at_level("WARNING"):
+        f, h = orthometric_fixes(fixes, site("ellipsoidal", None), sweref)
+    assert h == "ellipsoidal" and f is fixes
+    assert "heights are ellipsoidal" in caplog.text and "geoid_separation_m" in caplog.text
