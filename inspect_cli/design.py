@@ -423,11 +423,11 @@ def parse_plane(spec: str) -> Surface:
     try:
         v = [float(s) for s in body.split(",") if s.strip()]
     except ValueError as err:
-        raise ParameterError(f"--design {spec}: plane values must be numbers ({err})") from err
+        raise ParameterError(f"`design` {spec}: plane values must be numbers ({err})") from err
     if len(v) == 1:
         v = [0.0, 0.0, v[0], 0.0, 0.0]
     if len(v) != 5 or not np.isfinite(v).all():
-        raise ParameterError(f"--design {spec}: expected plane:Z0 or plane:X0,Y0,Z0,AZIMUTH_DEG,GRADE_PCT")
+        raise ParameterError(f"`design` {spec}: expected plane:Z0 or plane:X0,Y0,Z0,AZIMUTH_DEG,GRADE_PCT")
     x0, y0, z0, az, grade = v
     g = grade / 100.0
     a = np.radians(az)
@@ -448,7 +448,7 @@ def list_surfaces(design: str | os.PathLike) -> list[Surface]:
         return [parse_plane(s)]
     path = Path(design)
     if not path.is_file():
-        raise InputDataError(f"design file not found: {path} (pass --design FILE or --design plane:...)")
+        raise InputDataError(f"design file not found: {path} (pass `design=FILE` or `design=plane:...`)")
     suf = path.suffix.lower()
     if suf in XML_SUFFIXES:
         return _from_landxml(path)
@@ -470,11 +470,11 @@ def select_surface(surfaces: list[Surface], name: str | None, what: str = "desig
             if s.name == name:
                 return s
         raise ParameterError(
-            f"--surface {name}: {what} has no such surface (has: {', '.join(s.name for s in surfaces)})"
+            f"`surface` {name}: {what} has no such surface (has: {', '.join(s.name for s in surfaces)})"
         )
     if len(surfaces) > 1:
         raise ParameterError(
-            f"{what} holds {len(surfaces)} surfaces ({', '.join(s.name for s in surfaces)}); choose one with --surface NAME"
+            f"{what} holds {len(surfaces)} surfaces ({', '.join(s.name for s in surfaces)}); choose one with `surface=NAME`"
         )
     return surfaces[0]
 

@@ -59,9 +59,10 @@ def test_example_clean_sampling_covers_the_area(example):
 
 def test_select_surface(example):
     assert load_design(example, "B").name == "B"
-    with pytest.raises(ParameterError, match="--surface Z"):
+    # the library names its parameter; the CLI shows the flag (test_cli_names_flags_for_library_parameters)
+    with pytest.raises(ParameterError, match="`surface` Z"):
         load_design(example, "Z")
-    with pytest.raises(ParameterError, match="choose one with --surface"):
+    with pytest.raises(ParameterError, match="choose one with `surface=NAME`"):
         load_design(example)
 
 
@@ -339,6 +340,27 @@ def test_cli_design_info(example):
     assert [s["name"] for s in d["surfaces"]] == ["A", "B", "C"]
     r = runner.invoke(app, ["-q", "design", "info", str(example), "--surface", "C", "--json"])
     assert r.exit_code == 0 and [s["name"] for s in json.loads(r.stdout)["surfaces"]] == ["C"]
+
+
+def test_cli_names_flags_for_library_parameters(example, tmp_path):
+    """The library's `surface`, `design=FILE`, `checkpoints`, `force=True` read as the command's flags."""
+    r = runner.invoke(app, ["-q", "design", "info", str(example), "--surface", "Z"])
+    assert r.exit_code == 1 and "--surface Z:" in r.output and "`" not in r.output, r.output
+    write_dem(tmp_path / "dem.tif", Dem(Grid(0, 0, 0.1, 10, 10), {"elevation": np.zeros((10, 10))}))
+    (tmp_path / "exists").mkdir()
+    rep = ["-q", "report", str(tmp_path / "dem.tif"), "-o", str(tmp_path / "r")]
+    for extra, words in (
+        (["--design", str(tmp_path / "none.xml")], "(pass --design FILE or --design plane:...)"),
+        (["--design", "plane:x"], "--design plane:x: plane values must be numbers"),  # no emoji for :x:
+        (["--design", "plane:0", "--checkpoints", str(tmp_path / "n.csv")], "--checkpoints "),
+    ):
+        r = runner.invoke(app, rep + extra)
+        assert r.exit_code == 1 and words in r.output and "`" not in r.output, r.output
+    r = runner.invoke(
+        app,
+        ["-q", "report", str(tmp_path / "dem.tif"), "--design", "plane:0", "-o", str(tmp_path / "exists")],
+    )
+    assert r.exit_code == 1 and "(pass --force to replace it)" in r.output, r.output
 
 
 def test_cli_design_info_bad_input(tmp_path):

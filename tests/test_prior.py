@@ -471,7 +471,7 @@ def test_run_never_writes_an_all_nan_map(tmp_path):
 
 def test_run_checks_the_output_before_any_work(tmp_path):
     # The scans.csv does not even exist: the -o error must come first, not after the fusion.
-    with pytest.raises(ParameterError, match="out_path .*must end with .tif or .npz"):
+    with pytest.raises(ParameterError, match="`out_path` .*must end with .tif or .npz"):
         run(tmp_path / "nothing" / "scans.csv", nominal_rig(), PriorConfig(), tmp_path / "p.png")
     (tmp_path / "d.npz").mkdir()
     with pytest.raises(ParameterError, match="is a folder"):

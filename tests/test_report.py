@@ -227,7 +227,7 @@ def test_full_run_outputs(tmp_path):
     img = np.load(out / "terrain_grid.npy")
     assert img.shape == GRID.shape and img.min() == 0.0 and img.max() == 1.0
     # existing output without force
-    with pytest.raises(ParameterError, match="--force"):
+    with pytest.raises(ParameterError, match="`force=True`"):
         run(tmp_path / "survey", tin_file(tmp_path / "d.xml"), out, cfg)
 
 
@@ -326,11 +326,11 @@ def test_cheap_argument_checks_come_before_the_analysis(tmp_path, monkeypatch):
         pytest.fail("the analysis ran before the arguments were checked")
 
     monkeypatch.setattr(A, "compute_deviation", no_work)
-    with pytest.raises(ParameterError, match="--force"):
+    with pytest.raises(ParameterError, match="`force=True`"):
         run(tmp_path / "dem.tif", "plane:-1", tmp_path / "rep")
-    with pytest.raises(InputDataError, match="--checkpoints .*not found"):
+    with pytest.raises(InputDataError, match="`checkpoints` .*not found"):
         run(tmp_path / "dem.tif", "plane:-1", tmp_path / "rep2", checkpoints=tmp_path / "nope.csv")
-    with pytest.raises(ParameterError, match="--section .*misses"):
+    with pytest.raises(ParameterError, match="`section` .*misses"):
         run(tmp_path / "dem.tif", "plane:-1", tmp_path / "rep2", ReportConfig(section=(50, 50, 60, 60)))
     (tmp_path / "file").write_text("x")
     with pytest.raises(InputDataError, match="not a folder"):

@@ -212,11 +212,34 @@ def test_simulator_errors_name_parameters_and_the_cli_has_their_flags(tmp_path):
             config_for(*args, **kwargs)
         assert err.value.parameter == parameter and "--" not in str(err.value)
     (tmp_path / "there").mkdir()
-    with pytest.raises(ParameterError, match=r"force=True") as err:
+    with pytest.raises(ParameterError, match=r"`force=True`") as err:
         simulate(tmp_path / "there", config_for("flat", "tiny", 0))
     assert err.value.parameter == "force"
     params = {opt for p in typer.main.get_command(app).commands["simulate"].params for opt in p.opts}
     assert set(FLAG_OF_PARAMETER.values()) <= params
+
+
+def test_one_way_to_name_parameters_as_flags(caplog):
+    """_common.as_flags: the notations library messages use for parameters, and what a command shows."""
+    import logging
+
+    from inspect_cli.cli._common import as_flags, library_words_as_flags
+    from inspect_cli.errors import InputDataError
+
+    flags = {"force": "--force", "surface": "--surface", "cell_size_m": "--cell", "workers": "--jobs"}
+    assert (
+        as_flags("exists (pass `force=True` to replace it)", flags) == "exists (pass --force to replace it)"
+    )
+    assert as_flags("choose one with `surface=NAME`", flags) == "choose one with --surface NAME"
+    assert as_flags("PriorConfig.cell_size_m must be > 0", flags) == "--cell must be > 0"
+    assert as_flags("`workers` must be >= 1", flags) == "--jobs must be >= 1"
+    # a parameter the command has no flag for keeps the library's word (another map may have it)
+    assert as_flags("`tilt_deg=3` and SimConfig.seed", flags) == "`tilt_deg=3` and SimConfig.seed"
+    with pytest.raises(InputDataError, match=r"^bad --cell$"), library_words_as_flags(flags):
+        raise InputDataError("bad PriorConfig.cell_size_m")
+    with caplog.at_level(logging.WARNING), library_words_as_flags(flags):
+        logging.getLogger("inspect_cli.prior.run").warning("raise `cell_size_m` to %s", "0.1")
+    assert "raise --cell to 0.1" in caplog.text
 
 
 def test_committed_sample_site_is_valid_and_current():

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import logging
+import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 
 import typer
 from rich.console import Console
@@ -44,7 +46,11 @@ def cli_errors(fn: Callable) -> Callable:
             return fn(*args, **kwargs)
         except InspectError as err:
             # Escaped: messages quote things like [fu, fv, pu, pv] that rich would take for markup.
-            err_console.print(f"[bold red]error:[/] {escape(str(err))}", highlight=False, soft_wrap=True)
+            msg = as_flags(str(err), DEFAULT_FLAGS)
+            # emoji=False: a spec like plane:x: must not print as an emoji
+            err_console.print(
+                f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True, emoji=False
+            )
             raise typer.Exit(1) from None
         except (KeyboardInterrupt, Exception) as err:
             # A library that turns Ctrl-C into its own error (open3d's import gives "ImportError:
@@ -55,6 +61,85 @@ def cli_errors(fn: Callable) -> Callable:
             raise typer.Exit(INTERRUPTED) from None
 
     return wrapper
+
+
+DEFAULT_FLAGS = {
+    "force": "--force",
+    "threads": "--threads",
+    "design": "--design",
+    "surface": "--surface",
+    "checkpoints": "--checkpoints",
+    "section": "--section",
+    "method": "--method",
+    "ba": "--ba",
+    "cell_m": "--cell",
+    "frame_step_deg": "--frame-step",
+    "rig": "--rig",
+}
+"""Library parameters that are the same flag in every command that has them (a command adds its own map
+with ``library_words_as_flags`` where its flags differ, e.g. the prior's ``PriorConfig`` fields)."""
+
+_PARAMETER_WORD = re.compile(r"`(\w+)(?:=([^`]*))?`|\b[A-Z]\w*Config\.(\w+)")
+"""How library messages name a parameter: `name`, `name=VALUE` (backquoted), or ``SomeConfig.field``."""
+
+
+def as_flags(text: str, flags: Mapping[str, str]) -> str:
+    """``text`` of the library with each parameter it names written as the flag that sets it.
+
+    The library names its parameters, never flags (it is also called from Python), in one of two notations:
+    a backquoted `name` / `name=VALUE` (`force=True` is the bare flag, `surface=NAME` the flag and its
+    value), or ``SomeConfig.field``. A parameter without a flag in ``flags`` keeps the library's word (with its
+    backquotes, e.g. a parameter with no flag at all), so a command only lists the flags it has and several
+    maps can be applied in turn (the command's own, then ``DEFAULT_FLAGS`` in ``cli_errors``).
+    """
+
+    def word(m: re.Match) -> str:
+        name, value, field = m[1], m[2], m[3]
+        if field is not None:
+            return flags.get(field, m[0])
+        flag = flags.get(name)
+        if flag is None:
+            return m[0]
+        if value is None or value == "True":
+            return flag
+        return f"{flag} {value}"
+
+    return _PARAMETER_WORD.sub(word, text)
+
+
+class AsFlags(logging.Filter):
+    """Rewords the package's log records with ``as_flags`` (the CLI's handler has one with ``DEFAULT_FLAGS``)."""
+
+    def __init__(self, flags: Mapping[str, str]) -> None:
+        super().__init__()
+        self.flags = flags
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.name.startswith("inspect_cli"):
+            record.msg, record.args = as_flags(record.getMessage(), self.flags), None
+        return True
+
+
+@contextlib.contextmanager
+def library_words_as_flags(flags: Mapping[str, str]) -> Iterator[None]:
+    """Within: the library's errors and log lines name the command's flags (``as_flags``), not its parameters.
+
+    The one place where a command maps parameters to flags: the filter sits on the handlers of the root and
+    the package logger (a logger's own filters do not see records its children propagate), the error keeps its type and
+    attributes with the message reworded.
+    """
+    handlers = [*logging.getLogger().handlers, *logging.getLogger("inspect_cli").handlers]
+    flt = AsFlags(flags)
+    for h in handlers:
+        h.filters.insert(0, flt)  # before the handler's DEFAULT_FLAGS filter: the command's own flags win
+    try:
+        yield
+    except InspectError as err:
+        err.args = (as_flags(str(err), flags), *err.args[1:])
+        raise
+    finally:
+        for h in handlers:
+            h.removeFilter(flt)
 
 
 def _fmt(v) -> str:

@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-import re
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import typer
 
-from ..errors import InspectError
-from ._common import app, cli_errors, emit
+from ._common import app, cli_errors, emit, library_words_as_flags
 
 calibrate_app = typer.Typer(
     help="Calibrate the rig from checkerboard captures (paper IV-C) and compare/export rigs.",
@@ -37,16 +33,6 @@ FLAGS = {
 }
 """Library parameter -> the flag that sets it. The calibration library names its parameters in its
 messages in backquotes (`square_m`); a command line user typed the flag (--square)."""
-
-
-@contextmanager
-def _as_flags() -> Iterator[None]:
-    """Re-raise a library error with its `parameter` names as the flags that set them."""
-    try:
-        yield
-    except InspectError as err:
-        msg = re.sub(r"`(\w+)`", lambda m: FLAGS.get(m.group(1), m.group(1)), str(err))
-        raise type(err)(msg) from err
 
 
 @calibrate_app.callback()
@@ -80,7 +66,7 @@ def c2c_cmd(
     """Stereo intrinsics and T_right_left from checkerboard image pairs."""
     from ..calibrate import api
 
-    with _as_flags():
+    with library_words_as_flags(FLAGS):
         res = api.c2c(capture_dir, board, square, board_file, rig, out, report, model=model, refine=refine)
     emit(res.summary(), as_json, "c2c")
 
@@ -115,7 +101,7 @@ def export_cmd(
     """Export the stereo calibration to Kalibr, OpenCV or ROS camera_info."""
     from ..calibrate import export
 
-    with _as_flags():
+    with library_words_as_flags(FLAGS):
         res = export.run(rig, to, out)
     emit(res.summary(), as_json, f"export {to}")
 
@@ -148,7 +134,7 @@ def l2c_cmd(
     """LiDAR-to-camera extrinsics from board poses (point-to-plane, robust, with covariance)."""
     from ..calibrate import api
 
-    with _as_flags():
+    with library_words_as_flags(FLAGS):
         res = api.l2c(capture_dir, rig, out, report, board_file, camera, lidar, range_offset)
     emit(res.summary(), as_json, "l2c")
 
@@ -167,7 +153,7 @@ def l2l_cmd(
     """Cabin LiDAR to boom LiDAR at every boom angle of a sweep (planes, then ICP)."""
     from ..calibrate import api
 
-    with _as_flags():
+    with library_words_as_flags(FLAGS):
         res = api.l2l(capture_dir, rig, report, global_init)
     emit(res.summary(), as_json, "l2l")
 
@@ -185,7 +171,7 @@ def s2v_cmd(
     """Boom axis, r_l and every sensor's mount from L2L over the boom sweep."""
     from ..calibrate import api
 
-    with _as_flags():
+    with library_words_as_flags(FLAGS):
         res = api.s2v(capture_dir, rig, out, report, global_init)
     emit(res.summary(), as_json, "s2v")
 
@@ -208,7 +194,7 @@ def all_cmd(
     Every input is checked before any work; the report folder is written whole or not at all."""
     from ..calibrate import api
 
-    with _as_flags():
+    with library_words_as_flags(FLAGS):
         res = api.run_all(site, out, report, force)
     _emit_all(res.summary(), as_json)
 

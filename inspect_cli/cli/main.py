@@ -26,7 +26,7 @@ from . import run as _run  # noqa: E402,F401
 # Command modules: importing one registers its commands (heavy libraries are imported inside them).
 from . import simulate as _simulate  # noqa: E402,F401
 from . import survey as _survey  # noqa: E402,F401
-from ._common import app
+from ._common import DEFAULT_FLAGS, AsFlags, app
 
 
 class _Repeats(logging.Filter):
@@ -83,6 +83,7 @@ def _root(
     handler = RichHandler(console=progress.stderr, show_path=False, show_time=False)
     _repeats.seen.clear()  # one command's repeats (in-process callers run several)
     handler.addFilter(_repeats)
+    handler.addFilter(AsFlags(DEFAULT_FLAGS))
     logger.handlers[:] = [handler]
     logger.setLevel(level)
     logger.propagate = False

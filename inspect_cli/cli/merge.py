@@ -22,13 +22,7 @@ def merge(
     ),
 ) -> None:
     """Join station surveys in site coordinates into one DEM and cloud, co-registered on their overlaps."""
-    from ..errors import ParameterError
     from ..merge import run
 
-    try:
-        r = run(surveys, out, force=force)
-    except ParameterError as err:
-        if err.parameter == "force":
-            err.args = (f"output folder exists: {out} (pass --force to replace it)",)
-        raise
+    r = run(surveys, out, force=force)
     emit(r.key_figures(), json_out, f"merge {out} (corrections dx, dy, dz; residuals median, std)")

@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-import contextlib
-import logging
-import re
-from collections.abc import Iterator
 from pathlib import Path
 
 import typer
 
-from ..errors import InspectError, ParameterError
-from ._common import app, cli_errors, emit
+from ..errors import ParameterError
+from ._common import app, as_flags, cli_errors, emit, library_words_as_flags
 
 FLAG_OF_FIELD = {
     "cell_size_m": "--cell",
@@ -84,41 +80,11 @@ def prior(
     opts |= dict(range_sigma_m=range_sigma, fill=fill, body_margin_m=body_margin, fill_slope=fill_slope)
     opts |= dict(gate_inflate=gate_inflate, min_count=min_count, min_range_m=min_range)
     cfg = PriorConfig(**opts, roi=parse_roi(roi), despike_m=parse_despike(despike))
-    with _library_words_as_flags():
+    with library_words_as_flags({**FLAG_OF_FIELD, "out_path": "-o"}):
         r = run(s, load_rig(rig or s.rig_path), cfg, out)
     summary = r.summary()
-    summary["warnings"] = [_as_flags(w) for w in summary["warnings"]]
+    summary["warnings"] = [as_flags(w, FLAG_OF_FIELD) for w in summary["warnings"]]
     emit(summary, as_json, f"prior {out}")
-
-
-def _as_flags(text: str) -> str:
-    """``text`` of the prior library with every ``PriorConfig.<field>`` named by its flag."""
-    return re.sub(r"PriorConfig\.(\w+)", lambda m: FLAG_OF_FIELD.get(m[1], m[0]), text)
-
-
-class _AsFlags(logging.Filter):
-    """Rewords every record of the logger it is on with ``_as_flags``."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        record.msg, record.args = _as_flags(record.getMessage()), None
-        return True
-
-
-@contextlib.contextmanager
-def _library_words_as_flags() -> Iterator[None]:
-    """Within: the prior library's errors and log lines name this command's flags, not its parameters."""
-    logger, flt = logging.getLogger("inspect_cli.prior"), _AsFlags()  # the logger of the whole package
-    logger.addFilter(flt)
-    try:
-        yield
-    except InspectError as err:
-        text = _as_flags(str(err))
-        if isinstance(err, ParameterError) and err.parameter == "out_path":
-            text = re.sub(r"^out_path\b", "-o", text)
-        err.args = (text,)
-        raise
-    finally:
-        logger.removeFilter(flt)
 
 
 def parse_roi(text: str | None) -> tuple[float, float, float, float] | None:

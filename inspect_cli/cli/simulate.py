@@ -2,30 +2,28 @@
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
 from pathlib import Path
 
 import typer
 
-from ..errors import ParameterError
-from ._common import app, cli_errors, emit
+from ._common import app, cli_errors, emit, library_words_as_flags
 
 FLAG_OF_PARAMETER = {
-    "SimConfig.scene": "--scene",
-    "SimConfig.preset": "--preset",
-    "SimConfig.blur_fraction": "--blur-fraction",
-    "SimConfig.dust_fraction": "--dust-fraction",
-    "GeorefConfig.crs": "--crs",
-    "GeorefConfig.site_origin": "--site-origin",
-    "GeorefConfig.tilt_deg": "--tilt",
-    "GeorefConfig.placement_error": "--placement-error",
-    "GeorefConfig.gnss_rate_hz": "--gnss-rate",
+    "scene": "--scene",
+    "preset": "--preset",
+    "blur_fraction": "--blur-fraction",
+    "dust_fraction": "--dust-fraction",
+    "crs": "--crs",
+    "site_origin": "--site-origin",
+    "tilt_deg": "--tilt",
+    "placement_error": "--placement-error",
+    "gnss_rate_hz": "--gnss-rate",
     "n_stations": "--stations",
     "step_m": "--station-step",
-    "force=True": "--force",
+    "force": "--force",
 }
-"""How the simulator's messages name a parameter -> the flag of `inspect simulate` that sets it."""
+"""The simulator's parameters (SimConfig / GeorefConfig fields, simulate() arguments) -> the flag of
+`inspect simulate` that sets each (see ``_common.as_flags`` for how messages name them)."""
 
 
 @app.command()
@@ -103,14 +101,6 @@ def _job(out: Path, cfg, stations: int, geo, step_m: float, force: bool, json_ou
     emit(summary, json_out, "simulated job")
 
 
-@contextlib.contextmanager
-def simulator_flags() -> Iterator[None]:
-    """Within: a ParameterError of the simulator names the flags of these commands, not its parameters."""
-    try:
-        yield
-    except ParameterError as err:
-        text = str(err)
-        for word, flag in FLAG_OF_PARAMETER.items():
-            text = text.replace(word, flag)
-        err.args = (text,)
-        raise
+def simulator_flags():
+    """Within: the simulator's errors and log lines name the flags of these commands, not its parameters."""
+    return library_words_as_flags(FLAG_OF_PARAMETER)

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from ..errors import InputDataError, ParameterError
-from ._common import app, cli_errors, emit
+from ._common import app, cli_errors, emit, library_words_as_flags
 
 
 def _ba_backend(value: str) -> str:
@@ -92,15 +92,8 @@ def _survey_job(site, out, rig, prior, prior_dir, config, jobs: int, force: bool
         raise ParameterError(
             f"{site} is a job of stations: give --prior-dir DIR (<station>.tif), not --prior"
         )
-    try:
+    with library_words_as_flags({"workers": "--jobs"}):
         r = survey_job(site, out, rig, config, prior_dir=prior_dir, workers=jobs, force=force)
-    except ParameterError as err:
-        flag = {"force": "--force", "workers": "--jobs"}.get(err.parameter or "")
-        if flag:
-            err.args = (
-                str(err).replace("force replaces it", "pass --force to replace it").replace("workers", flag),
-            )
-        raise
     s = r.summary
     figures = {k: s[k] for k in ("crs", "surveyed", "failed", "seconds")}
     emit({"output": str(r.out_dir), **figures, "merge": s["merge"]}, json_out, f"survey of job {site}")

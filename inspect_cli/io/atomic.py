@@ -63,7 +63,7 @@ def atomic_dir(path: str | os.PathLike, force: bool = False) -> Iterator[Path]:
         yield tmp
         if path.exists():
             if not force:
-                raise ParameterError(f"output folder exists: {path} (pass --force to replace it)")
+                raise ParameterError(f"output folder exists: {path} (pass `force=True` to replace it)")
             shutil.rmtree(path)
         _share(tmp, is_dir=True)
         os.replace(tmp, path)

@@ -235,7 +235,7 @@ def run(
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
     if out_dir.exists() and not force:
-        raise ParameterError(f"output folder exists: {out_dir} (force replaces it)", "force")
+        raise ParameterError(f"output folder exists: {out_dir} (pass `force=True` to replace it)", "force")
     timings: dict[str, float] = {}
     t = time.perf_counter()
     stations = read_stations(list(survey_dirs), config)

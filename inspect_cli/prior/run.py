@@ -405,11 +405,11 @@ def _output_paths(out_path: str | os.PathLike | None) -> list[Path]:
     out = Path(out_path)
     suffix = out.suffix.lower()
     if suffix not in (".tif", ".tiff", ".npz"):
-        raise ParameterError(f"out_path {out}: the output must end with .tif or .npz", parameter="out_path")
+        raise ParameterError(f"`out_path` {out}: the output must end with .tif or .npz", parameter="out_path")
     paths = [out] if suffix == ".npz" else [out, out.with_suffix(".npz")]
     for p in paths:
         if p.is_dir():
-            raise ParameterError(f"out_path {out}: {p} is a folder", parameter="out_path")
+            raise ParameterError(f"`out_path` {out}: {p} is a folder", parameter="out_path")
     return paths
 
 

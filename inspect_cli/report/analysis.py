@@ -358,7 +358,7 @@ def clip_section(grid: Grid, section: tuple[float, float, float, float]) -> tupl
             t1 = min(t1, q / p)
     if t0 > t1:
         raise ParameterError(
-            f"--section {x1:g},{y1:g},{x2:g},{y2:g}: the line misses the survey DEM grid "
+            f"`section` {x1:g},{y1:g},{x2:g},{y2:g}: the line misses the survey DEM grid "
             f"(x {xmin:.2f}..{xmax:.2f}, y {ymin:.2f}..{ymax:.2f} m)"
         )
     return x1 + t0 * dx, y1 + t0 * dy, x1 + t1 * dx, y1 + t1 * dy
@@ -421,7 +421,7 @@ def cross_sections(dv: Deviation, design: Surface, cfg: ReportConfig) -> list[di
             }
         )
     if cfg.section is not None and out[-1]["samples"] == 0:
-        log.warning("--section %s: the line crosses no surveyed design cell", cfg.section)
+        log.warning("`section` %s: the line crosses no surveyed design cell", cfg.section)
     return out
 
 

@@ -284,9 +284,9 @@ def run(
     if out_path.exists() and not force:
         from ..errors import ParameterError
 
-        raise ParameterError(f"output folder exists: {out_path} (pass --force to replace it)")
+        raise ParameterError(f"output folder exists: {out_path} (pass `force=True` to replace it)")
     if checkpoints is not None and not Path(checkpoints).is_file():
-        raise InputDataError(f"--checkpoints {checkpoints}: file not found")
+        raise InputDataError(f"`checkpoints` {checkpoints}: file not found")
     t = time.perf_counter()
     dem_file, dem_path = load_asbuilt(asbuilt)
     view = metric_view(dem_file, f"{dem_path}: CRS")

@@ -33,7 +33,7 @@ def simulate(
     out = Path(out)
     if out.exists() and not force:
         raise ParameterError(
-            f"output folder exists: {out} (pass force=True to replace it)", parameter="force"
+            f"output folder exists: {out} (pass `force=True` to replace it)", parameter="force"
         )
     placement = geo_rng = None
     if georef is not None:

@@ -88,11 +88,11 @@ def _check(n: int, step_m: float, cfg: SimConfig, geo: GeorefConfig | None) -> N
             parameter="crs",
         )
     if not 1 <= n <= MAX_STATIONS:
-        raise ParameterError(f"n_stations must be 1 to {MAX_STATIONS}, got {n}", parameter="n_stations")
+        raise ParameterError(f"`n_stations` must be 1 to {MAX_STATIONS}, got {n}", parameter="n_stations")
     cells = step_m / cfg.terrain_cell_m
     if not (step_m > 0 and abs(cells - round(cells)) < 1e-9):
         raise ParameterError(
-            f"step_m must be > 0 and a whole number of {cfg.terrain_cell_m} m terrain cells, got {step_m}",
+            f"`step_m` must be > 0 and a whole number of {cfg.terrain_cell_m} m terrain cells, got {step_m}",
             parameter="step_m",
         )
 
@@ -121,7 +121,7 @@ def simulate_job(
     _check(n_stations, step_m, cfg, georef)
     if out.exists() and not force:
         raise ParameterError(
-            f"output folder exists: {out} (pass force=True to replace it)", parameter="force"
+            f"output folder exists: {out} (pass `force=True` to replace it)", parameter="force"
         )
     step_m = round(step_m / cfg.terrain_cell_m) * cfg.terrain_cell_m
     length_m = step_m * (n_stations - 1)

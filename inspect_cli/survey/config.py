@@ -115,17 +115,17 @@ class SurveyConfig:
     def validate(self) -> None:
         """Raise ``ParameterError`` naming the first option out of range."""
         if self.method not in METHODS:
-            raise ParameterError(f"--method {self.method!r}: choose one of {', '.join(METHODS)}")
+            raise ParameterError(f"`method` {self.method!r}: choose one of {', '.join(METHODS)}")
         if self.ba not in BA_MODES:
-            raise ParameterError(f"--ba {self.ba!r}: choose one of {', '.join(BA_MODES)}")
+            raise ParameterError(f"`ba` {self.ba!r}: choose one of {', '.join(BA_MODES)}")
         if self.cell_m <= 0:
-            raise ParameterError("--cell must be positive")
+            raise ParameterError("`cell_m` must be positive")
         if not np.isfinite(self.frame_step_deg) or self.frame_step_deg < 0:
-            raise ParameterError("--frame-step must be 0 (every frame) or a positive angle in degrees")
+            raise ParameterError("`frame_step_deg` must be 0 (every frame) or a positive angle in degrees")
         if not np.isfinite(self.end_guard_deg) or self.end_guard_deg < 0:
             raise ParameterError("SurveyConfig.end_guard_deg must be 0 (none) or a positive angle in degrees")
         if not isinstance(self.threads, int) or self.threads < 1:
-            raise ParameterError("--threads must be a whole number of at least 1")
+            raise ParameterError("`threads` must be a whole number of at least 1")
         if self.pose_seed_points < 12:
             raise ParameterError(
                 "SurveyConfig.pose_seed_points must be at least 12 (a PnP seed needs points)"

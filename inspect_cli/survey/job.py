@@ -121,12 +121,12 @@ def survey_station(task: StationTask) -> StationOutcome:
 
 def _check(job: Job, out: Path, rig: Path | None, prior_dir: Path | None, workers: int, force: bool) -> None:
     if out.exists() and not force:
-        raise ParameterError(f"output folder exists: {out} (force replaces it)", "force")
+        raise ParameterError(f"output folder exists: {out} (pass `force=True` to replace it)", "force")
     o, r = out.resolve(), job.root.resolve()
     if o == r or r in o.parents or o in r.parents:
         raise InputDataError(f"output folder {out} and the job {job.root} hold one another; choose another")
     if not isinstance(workers, int) or workers < 1:
-        raise ParameterError(f"workers must be a whole number >= 1, got {workers}", "workers")
+        raise ParameterError(f"`workers` must be a whole number >= 1, got {workers}", "workers")
     if rig is not None and not rig.is_file():
         raise InputDataError(f"rig {rig} does not exist")
     for name, d in zip(job.stations, job.station_dirs, strict=True):

@@ -151,7 +151,7 @@ class ForkedChild:
             self.process.join()
             raise InspectError(
                 f"a survey worker process died (exit code {self.process.exitcode}); "
-                "rerun, or pass --threads 1 to run in one process"
+                "rerun, or pass `threads=1` to run in one process"
             ) from None
         finally:
             self.conn.close()

@@ -131,7 +131,7 @@ def _run(
         rig = load_rig(rig)
     out_dir = Path(out_dir)
     if out_dir.exists() and not force:
-        raise ParameterError(f"output folder exists: {out_dir} (pass --force to replace it)")
+        raise ParameterError(f"output folder exists: {out_dir} (pass `force=True` to replace it)")
     site = site if isinstance(site, Site) else load_site(site)
     prior_dem = prior if isinstance(prior, Dem) else read_dem(prior)
     record = _inputs_record(site, rig_path, None if isinstance(prior, Dem) else Path(prior))
