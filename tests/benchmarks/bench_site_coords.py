@@ -55,7 +55,18 @@ def _run(site: Path, work: Path) -> dict:
         "survey", site, "--rig", rig, "--prior", work / "prior.tif", "-o", work / "survey", "--force"
     )
     e = _inspect("evaluate", work / "survey", "--reference", site / "truth" / "asbuilt.tif")
-    return {"survey": s, "eval": e}
+    # The report against the site's own design (vehicle frame or CRS), default tolerances: what a site
+    # engineer reads; the issue's "within 0.5 percentage points" is on its shares.
+    r = _inspect(
+        "report",
+        work / "survey",
+        "--design",
+        site / "design" / "design.xml",
+        "-o",
+        work / "report",
+        "--force",
+    )
+    return {"survey": s, "eval": e, "report": r}
 
 
 def main() -> None:
@@ -111,6 +122,21 @@ def main() -> None:
             f"| {scene} | {ev['median_abs_cm']:.3f} / {ev['std_cm']:.3f} | {ex['median_abs_cm']:.3f} / {ex['std_cm']:.3f} | "
             f"{ex['median_abs_cm'] - ev['median_abs_cm']:+.3f} / {ex['std_cm'] - ev['std_cm']:+.3f} | "
             f"{cov(v):.1f} / {cov(x):.1f} | {eg['median_abs_cm']:.3f} / {eg['std_cm']:.3f} | {eg['mean_cm']:+.3f} | {sv:.2f} |"
+        )
+    lines += [
+        "",
+        "The report against each site's own design (default tolerances): median deviation, cm, and the share of",
+        "the design within tolerance, % (the issue: within 0.5 percentage points between the frames).",
+        "",
+        "| scene | median vehicle / exact / GNSS cm | within vehicle / exact / GNSS % | exact - vehicle pp | verdicts |",
+        "|---|---|---|---|---|",
+    ]
+    for scene, v, x, g in rows:
+        rv, rx, rg = v["report"], x["report"], g["report"]
+        lines.append(
+            f"| {scene} | {rv['median_m'] * 100:+.2f} / {rx['median_m'] * 100:+.2f} / {rg['median_m'] * 100:+.2f} | "
+            f"{rv['percent_within']:.1f} / {rx['percent_within']:.1f} / {rg['percent_within']:.1f} | "
+            f"{rx['percent_within'] - rv['percent_within']:+.2f} | {rv['verdict']} / {rx['verdict']} / {rg['verdict']} |"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
