@@ -479,6 +479,15 @@ def select_surface(surfaces: list[Surface], name: str | None, what: str = "desig
     return surfaces[0]
 
 
+def is_design_spec(text: str) -> bool:
+    """Whether ``text`` names a design that is not a raster: ``plane:...``, a LandXML, mesh or point file.
+
+    A raster (.tif/.npz) is a DEM like any other; a reader that takes DEMs reads it as one."""
+    if text.startswith("plane:"):
+        return True
+    return Path(text).suffix.lower() in XML_SUFFIXES + MESH_SUFFIXES + POINT_SUFFIXES
+
+
 def load_design(design: str | os.PathLike, surface: str | None = None) -> Surface:
     """Read a design argument (file or ``plane:`` spec) and return one surface in metres."""
     return select_surface(list_surfaces(design), surface, str(design))

@@ -75,6 +75,7 @@ DEFAULT_FLAGS = {
     "cell_m": "--cell",
     "frame_step_deg": "--frame-step",
     "rig": "--rig",
+    "prior_kind": "--prior-kind",
 }
 """Library parameters that are the same flag in every command that has them (a command adds its own map
 with ``library_words_as_flags`` where its flags differ, e.g. the prior's ``PriorConfig`` fields)."""

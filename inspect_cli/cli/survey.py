@@ -30,7 +30,14 @@ def survey(
     ),
     rig: Path = typer.Option(None, help="Calibrated rig.yaml (default: SITE/rig.yaml, each station's own)."),
     prior: Path = typer.Option(
-        None, help="LiDAR prior DEM from `inspect prior` (any DEM with an elevation band); a site only."
+        None,
+        help="LiDAR prior DEM from `inspect prior` (any DEM with an elevation band), or without LiDAR a design "
+        "(LandXML, mesh, plane:...) or a previous survey's dem.tif; a site only.",
+    ),
+    prior_kind: str = typer.Option(
+        "auto",
+        help="auto | measured | guess: a guess (the design, a previous survey) is surveyed coarse to fine; "
+        "auto: measured only for `inspect prior`'s DEMs.",
     ),
     prior_dir: Path = typer.Option(
         None,
@@ -71,7 +78,7 @@ def survey(
     from ..survey.run import SurveyConfig, run
 
     opts = dict(method=method, ba=ba, ba_backend=ba_backend, cell_m=cell, frame_step_deg=frame_step)
-    config = SurveyConfig(**opts, threads=threads)
+    config = SurveyConfig(**opts, threads=threads, prior_kind=prior_kind)
     if not site.is_dir():
         raise InputDataError(
             f"site folder {site} does not exist" if not site.exists() else f"{site} is not a folder"

@@ -143,7 +143,7 @@ def select_dense_points(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The dense points worth keeping: inlier observations (of ``obs``) in ``config.min_views``
     images, a vertical 1-sigma within ``config.max_point_sigma_m``, inside the ROI, and within
-    0.5 m of the prior.
+    ``config.prior_gate_m`` of the prior.
 
     Returns
     -------
@@ -162,7 +162,7 @@ def select_dense_points(
     keep &= (Xd[:, 0] >= roi[0]) & (Xd[:, 0] <= roi[1]) & (Xd[:, 1] >= roi[2]) & (Xd[:, 1] <= roi[3])
     # Gross outliers against the prior (a mismatch that survived every check) cannot be right.
     dz_prior = Xd[:, 2] - inputs.surface.height(Xd[:, 0], Xd[:, 1])
-    keep &= np.abs(dz_prior) < 0.5
+    keep &= np.abs(dz_prior) < config.prior_gate_m
     return Xd[keep], sz[keep]
 
 

@@ -96,6 +96,15 @@ class SurveyConfig:
     """DEM cell edge."""
     min_views: int = 3
     """A dense point needs inlier observations in this many images."""
+    prior_gate_m: float = 0.5
+    """Points (stereo points for PnP, dense points) farther than this from the prior are mismatches. Right for a
+    LiDAR prior (a measurement, a few cm off at worst); a prior that is a guess (the design, a plane) needs
+    more: see ``run``'s ``prior_kind``."""
+    prior_kind: str = "auto"
+    """``measured`` (a LiDAR prior of this ground), ``guess`` (the design, a plane, a previous survey: surveyed
+    coarse to fine, ``survey.guess_prior``) or ``auto`` (by the prior DEM's tags)."""
+    guess_gate_m: float = 2.0
+    """``prior_gate_m`` of the first pass over a guess prior: a cut up to this far from the design is kept."""
     max_point_sigma_m: float = 0.03
     """Dense points with a larger vertical 1-sigma (from their covariance) are dropped."""
     roi: tuple[float, float, float, float] | None = None
@@ -124,6 +133,16 @@ class SurveyConfig:
             raise ParameterError("`frame_step_deg` must be 0 (every frame) or a positive angle in degrees")
         if not np.isfinite(self.end_guard_deg) or self.end_guard_deg < 0:
             raise ParameterError("SurveyConfig.end_guard_deg must be 0 (none) or a positive angle in degrees")
+        if self.prior_kind not in ("auto", "measured", "guess"):
+            raise ParameterError(
+                f"`prior_kind` {self.prior_kind!r}: choose one of auto, measured, guess", "prior_kind"
+            )
+        if (
+            not np.isfinite(self.prior_gate_m)
+            or self.prior_gate_m <= 0
+            or not self.guess_gate_m >= self.prior_gate_m
+        ):
+            raise ParameterError("`prior_gate_m` must be > 0 and `guess_gate_m` at least as large")
         if not isinstance(self.threads, int) or self.threads < 1:
             raise ParameterError("`threads` must be a whole number of at least 1")
         if self.pose_seed_points < 12:

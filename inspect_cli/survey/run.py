@@ -83,7 +83,11 @@ def run(
     ----------
     site : a ``Site`` or site folder (survey/frames.csv and images).
     rig : the calibrated rig (cameras, stereo extrinsic, kinematic chain), or its rig.yaml.
-    prior : the LiDAR prior DEM (``inspect prior``) or its path; any DEM with an ``elevation`` band.
+    prior : the LiDAR prior DEM (``inspect prior``) or its path; any DEM with an ``elevation`` band; or a
+        design (a LandXML / mesh file, ``plane:...``) for a rig without LiDAR. A prior that is not a
+        measurement (``config.prior_kind``, by default decided by the DEM's tags: ``guess_prior``) is
+        surveyed coarse to fine: a first pass with the gate widened to ``config.guess_gate_m``, then the
+        survey proper from the guess corrected by that pass.
     out_dir : folder to write (created atomically; must not exist unless ``force``).
 
     Returns
@@ -110,9 +114,101 @@ def run(
     if config.method == "multi-view" and config.threads > 1:
         cv2.setNumThreads(1)
     try:
-        return _run(site, rig, prior, out_dir, config, force)
+        site = site if isinstance(site, Site) else load_site(site)
+        guess = _guess_prior(prior, site, rig, config)
+        if guess is None:
+            return _run(site, rig, prior, out_dir, config, force)
+        return _coarse_to_fine(site, rig, prior, guess, Path(out_dir), config, force)
     finally:
         cv2.setNumThreads(n_cv)
+
+
+def _is_design(prior) -> bool:
+    from ..design import is_design_spec
+
+    return not isinstance(prior, Dem) and is_design_spec(str(prior))
+
+
+def _guess_prior(prior, site: Site, rig, config: SurveyConfig) -> tuple[Dem, str] | None:
+    """The prior as a guess DEM and why it is one; None for a measured prior (surveyed as it is)."""
+    from .guess_prior import design_prior, prior_kind_of
+
+    if _is_design(prior):
+        from ..design import load_design
+
+        if config.prior_kind == "measured":
+            raise ParameterError(
+                f"`prior_kind` measured: {prior} is a design, not a measurement", "prior_kind"
+            )
+        rig_obj = rig if isinstance(rig, Rig) else load_rig(rig)
+        return design_prior(load_design(str(prior)), site, rig_obj, config.roi), "a design"
+    dem = prior if isinstance(prior, Dem) else read_dem(prior)
+    kind, why = prior_kind_of(dem, config.prior_kind)
+    log.info("prior %s: %s (%s)", "the given DEM" if isinstance(prior, Dem) else prior, kind, why)
+    return None if kind == "measured" else (dem, why)
+
+
+def _coarse_to_fine(
+    site: Site, rig, prior, guess: tuple[Dem, str], out_dir: Path, config, force
+) -> SurveyResult:
+    """A guess prior surveyed in two passes (``guess_prior``); survey.json's ``prior`` says what the first found."""
+    import json
+    import tempfile
+
+    from ..io.atomic import atomic_path
+    from .guess_prior import refined_prior
+
+    guess_dem, why = guess
+    if out_dir.exists() and not force:  # before the first pass's minutes of work
+        raise ParameterError(f"output folder exists: {out_dir} (pass `force=True` to replace it)", "force")
+    log.info(
+        "the prior is a guess (%s): a first pass with points within %.2g m of it", why, config.guess_gate_m
+    )
+    with tempfile.TemporaryDirectory(prefix="inspect-first-pass-") as tmp:
+        try:
+            first = _run(
+                site,
+                rig,
+                guess_dem,
+                Path(tmp) / "first",
+                replace(config, prior_gate_m=config.guess_gate_m),
+                True,
+            )
+        except DegenerateCaptureError as err:
+            raise DegenerateCaptureError(
+                f"{err} (first pass over a guess prior, {why}, points kept within {config.guess_gate_m:g} m of it: "
+                "is the prior the design of this site, in its frame?)"
+            ) from err
+        first_dem = first.dem
+        if bool(first_dem.crs) != bool(guess_dem.crs):
+            from ..placement import placement_of
+            from .site_coords import SiteFrame, prior_in_vehicle_frame
+
+            rig_obj = rig if isinstance(rig, Rig) else load_rig(rig)
+            frame = SiteFrame(site.site_crs, placement_of(site, rig_obj))
+            first_dem = prior_in_vehicle_frame(first_dem, "the first pass", site, frame, None)
+        refined, found = refined_prior(guess_dem, first_dem)
+    log.info(
+        "first pass: the ground stands %+.2f m from the guess prior (median; 5-95 %%: %+.2f..%+.2f m) over %d cells",
+        found["offset_median_m"], found["offset_p5_m"], found["offset_p95_m"], found["cells_measured"],
+    )  # fmt: skip
+    result = _run(site, rig, refined, out_dir, config, force)
+    summary = dict(result.summary)
+    summary["prior"] = {
+        "kind": "guess",
+        "why": why,
+        "passes": 2,
+        "first_pass": {**found, "points": first.summary.get("points"), "area_m2": first.summary.get("area_m2"),
+                       "gate_m": config.guess_gate_m},
+    }  # fmt: skip
+    if isinstance(prior, str | Path) and Path(str(prior)).is_file():
+        summary["inputs"] = dict(
+            summary.get("inputs") or {}, prior=_inputs_record(site, None, Path(prior))["prior"]
+        )
+    f = out_dir / "survey.json"
+    with atomic_path(f) as tmp_f:
+        tmp_f.write_text(json.dumps(to_jsonable(summary), indent=2))
+    return replace(result, summary=summary)
 
 
 def _run(

@@ -470,7 +470,7 @@ class _SweepTracker:
             Xs, valid = ba.triangulate(self.L, self.R, self.T[j][None], self.T_rl, o2, len(ref.uv))
             Xs[~valid] = np.nan
             # Stereo points far from the prior are mismatches (or the prior is off there): not for PnP.
-            far = np.linalg.norm(Xs - ref.X, axis=1) > 0.5
+            far = np.linalg.norm(Xs - ref.X, axis=1) > self.inputs.config.prior_gate_m
             Xs[far] = np.nan
             ref.X_stereo = Xs
             ref.last_ok[:] = False
