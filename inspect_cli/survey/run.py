@@ -45,6 +45,7 @@ from .clock import SurveyClock
 from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
 from .frames import select_frames, swing_travel_deg
 from .inputs import SurveyInputs, survey_inputs
+from .mount_check import check_sweep
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
 from .parallel import track_sweep_parts
 from .planning import dense_pass, klt_for, pose_pass
@@ -180,6 +181,9 @@ def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyC
                 f"{sweep.frames_csv}: only {len(pts)} dense points survived (too little texture or overlap)"
             )
         cloud = output_cloud(inputs, pts, sz, poses.T_vehicle_left)
+        mount = check_sweep(inputs, start, poses.T_vehicle_left, pts, sz)
+    for line in mount.warnings():
+        log.warning(line)
     dem = cloud.dem
     valid_cells = np.isfinite(dem.elevation)
     area = float(valid_cells.sum() * config.cell_m**2)
@@ -208,6 +212,7 @@ def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyC
         **cloud.frame,
         "inputs": inputs.record,
         "config": to_jsonable(asdict(config)),
+        "mount_check": to_jsonable(mount.to_dict()),
     }
     # Frames not used (not chosen, blurred, collapsed): interpolated (``adjustment.place_sweep``).
     T_out = poses.T_vehicle_left.copy()

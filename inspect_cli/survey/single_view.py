@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -16,8 +17,11 @@ from ..rig import Rig
 from .clock import SurveyClock
 from .config import SurveyResult
 from .inputs import SurveyInputs
+from .mount_check import check_pair
 from .outputs import SurveyOutputs, write_survey
 from .site_coords import output_cloud
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -47,7 +51,8 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
         k = config.single_view_frame if config.single_view_frame is not None else len(sweep) // 2
         if not 0 <= k < len(sweep):
             raise ParameterError(f"single-view frame {k} is not in 0..{len(sweep) - 1}")
-        disparity = match_pair(*sweep.pair(k), inputs.rig)
+        pair = sweep.pair(k)
+        disparity = match_pair(*pair, inputs.rig)
     clock.record("bundle_adjustment", 0.0)
     with clock.stage("dense"):
         pts, sz = disparity_points(disparity, inputs.T_vehicle_left[k], roi)
@@ -57,6 +62,9 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
         )
     with clock.stage("dem"):
         cloud = output_cloud(inputs, pts, sz, inputs.T_vehicle_left)
+        mount = check_pair(inputs, k, pair, pts, sz)
+    for line in mount.warnings():
+        log.warning(line)
     dem = cloud.dem
     area = float(np.isfinite(dem.elevation).sum() * config.cell_m**2)
     summary = {
@@ -77,6 +85,7 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
         **cloud.frame,
         "inputs": inputs.record,
         "config": to_jsonable(asdict(config)),
+        "mount_check": to_jsonable(mount.to_dict()),
     }
     T_out = inputs.T_vehicle_left.copy()
     source = ["readings"] * len(sweep)

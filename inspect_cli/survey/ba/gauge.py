@@ -14,6 +14,9 @@ from ...errors import ParameterError
 from ...geometry import from_rotvec, make_T, rotvec, skew, so3_left_jacobian_inv
 from ...kinematics import T_vehicle_sensor, joints_from_readings
 
+JOINT_SIGMAS_DEG = (2.0, 0.1, 0.1, 0.1)
+"""1-sigma of each joint reading, swing, boom, stick and bucket (the paper: swing encoder 2 deg, boom IMU 0.1 deg)."""
+
 
 def pose_delta(T: np.ndarray, T0: np.ndarray) -> np.ndarray:
     """Left-perturbation coordinates ``(..., 6)`` [rotvec, translation] of ``T`` relative to ``T0``.
@@ -63,7 +66,7 @@ def settle_gauge(
 def pose_prior_covariance(
     rig,
     joints_readings_deg: np.ndarray,
-    sigmas_deg: tuple[float, float, float, float] = (2.0, 0.1, 0.1, 0.1),
+    sigmas_deg: tuple[float, float, float, float] = JOINT_SIGMAS_DEG,
     floor_deg: float = 0.05,
     floor_m: float = 0.002,
     step_deg: float = 1e-3,
