@@ -56,6 +56,15 @@ def tiny_survey(tiny_site_no_calibration, tiny_prior, tmp_path_factory):
     )
 
 
+def test_survey_mount_check_quiet_with_the_right_rig(tiny_survey):
+    """The mount check (issue 18, tests/test_mount_check.py) on the true rig: every reference ran,
+    nothing beyond the stated sensor errors, no warning."""
+    mount = tiny_survey.summary["mount_check"]
+    assert mount["ok"] and mount["warnings"] == []
+    assert {e["reference"] for e in mount["estimates"]} == {"poses", "prior", "stereo"}
+    assert mount["unseen"] == ["yaw_deg"]
+
+
 # ---------------------------------------------------------------------------------------- units
 
 

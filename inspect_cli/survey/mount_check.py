@@ -513,9 +513,9 @@ def epipolar_offset(
 ) -> tuple[list[MountEstimate], float]:
     """The right camera's turn against ``T_right_left`` from the tracks' distance to their epipolar lines.
 
-    The signed distance ``d`` (right pixels) is fitted robustly as ``d = a + b x`` (``x`` the left
-    point's normalised horizontal coordinate): the right camera turned about the left's x axis by
-    ``a / f`` (a constant vertical disparity) and about its z axis by ``b / f``. A turn about y or a
+    The signed distance ``d`` (right pixels) is fitted robustly as ``d = a (1 + y^2) + b x`` (``x``,
+    ``y`` the left point's normalised coordinates): the right camera turned about the left's x axis
+    by ``a / f`` (a vertical disparity) and about its z axis by ``b / f``. A turn about y or a
     baseline change keeps the epipolar geometry and is not seen here.
 
     Returns
@@ -534,7 +534,8 @@ def epipolar_offset(
     # that a positive distance is the right point below its line (image v grows downwards).
     sgn = np.sign(line[:, 1])
     d = f * sgn * np.einsum("ki,ki->k", xr, line) / np.hypot(line[:, 0], line[:, 1])
-    A = np.stack([np.ones(len(d)), xl[:, 0]], axis=1)
+    # A turn t about x moves a normalised y to (y + t) / (1 - t y) ~ y + t (1 + y^2); about z, by t x.
+    A = np.stack([1.0 + xl[:, 1] ** 2, xl[:, 0]], axis=1)
     wc = 1.0 / np.maximum(sigma_px, 1e-3) ** 2
     u = np.ones(len(d))
     for _ in range(8):
