@@ -142,3 +142,44 @@ def test_a_rig_of_another_machine_is_warned_about(tiny_site_no_calibration, prio
     mount, warned = _survey(tiny_site_no_calibration, path, prior, tmp_path / "s", "single-view", caplog)
     assert not mount["ok"] and warned
     assert all("recalibrate" in w for w in warned)
+
+
+@pytest.mark.slow
+def test_refine_mount_applies_what_the_poses_see(tiny_site_no_calibration, prior, tmp_path):
+    """``refine_mount`` on the knocked mount: the second survey's poses agree with the chain, and
+    survey.json says what was applied and how much the DEM moved (two surveys: slow)."""
+    site = tiny_site_no_calibration
+    truth = load_rig(site / "truth" / "rig.yaml")
+    knocked = _moved(truth, "T_boom_left", make_T(rot_x(math.radians(1.5)), np.zeros(3)), (0.03, 0.0, 0.0))
+    path = save_rig(knocked, tmp_path / "knocked.yaml")
+    res = sr.run(site, path, prior, tmp_path / "s", SurveyConfig(), refine_mount=True)
+    ref = res.summary["mount_refine"]
+    before = {e["name"]: e for e in ref["mount_check_before"]["estimates"]}
+    assert ref["applied"] == {k: before[k]["value"] for k in ("roll_deg", "x_m", "y_m")}
+    after = _by_name(res.summary["mount_check"])
+    for name in ("roll_deg", "x_m", "y_m"):
+        # What the poses saw is gone, to within the sigma they see it by.
+        assert abs(after[name]["value"]) < 4 * after[name]["sigma"], after[name]
+    # The 5 cm shift of the camera's centre moves the survey by centimetres, not millimetres.
+    assert ref["dem_change_m"]["cells"] > 1000 and abs(ref["dem_change_m"]["median"]) > 0.01
+
+
+def test_refine_mount_needs_the_sweep(tiny_site_no_calibration, prior, tmp_path):
+    from typer.testing import CliRunner
+
+    from inspect_cli.cli.main import app
+    from inspect_cli.errors import ParameterError
+
+    site = tiny_site_no_calibration
+    with pytest.raises(ParameterError, match="multi-view"):
+        sr.run(
+            site,
+            site / "truth" / "rig.yaml",
+            prior,
+            tmp_path / "s",
+            SurveyConfig(method="single-view"),
+            refine_mount=True,
+        )
+    args = ["survey", str(site), "--prior", str(prior), "-o", str(tmp_path / "c"), "--method", "single-view"]
+    r = CliRunner().invoke(app, [*args, "--refine-mount"])
+    assert r.exit_code == 1 and "--refine-mount" in r.output and not (tmp_path / "c").exists()

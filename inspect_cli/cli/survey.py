@@ -63,6 +63,12 @@ def survey(
     json_out: bool = typer.Option(
         False, "--json", help="Print survey.json's summary as one JSON object on stdout."
     ),
+    refine_mount: bool = typer.Option(
+        False,
+        "--refine-mount",
+        help="Survey twice: the second time with T_boom_left moved by what the mount check's poses see "
+        "(docs/mount_check.md); multi-view, a site only.",
+    ),
 ) -> None:
     """Reconstruct the landscape from the swing sweep: affine KLT seeded by the prior, two-step BA, dense DEM.
 
@@ -76,11 +82,13 @@ def survey(
         raise InputDataError(
             f"site folder {site} does not exist" if not site.exists() else f"{site} is not a folder"
         )
+    if refine_mount and (method != "multi-view" or is_job(site)):
+        raise ParameterError("--refine-mount needs --method multi-view on a site (not a job of stations)")
     if is_job(site):
         return _survey_job(site, out, rig, prior, prior_dir, config, jobs, force, json_out)
     if prior is None or prior_dir is not None:
         raise ParameterError(f"{site} is a site: give its prior with --prior (--prior-dir is for a job)")
-    r = run(site, rig or site / "rig.yaml", prior, out, config, force=force)
+    r = run(site, rig or site / "rig.yaml", prior, out, config, force=force, refine_mount=refine_mount)
     emit({k: v for k, v in r.summary.items() if k != "config"}, json_out, "survey")
 
 

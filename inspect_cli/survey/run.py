@@ -45,7 +45,7 @@ from .clock import SurveyClock
 from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
 from .frames import select_frames, swing_travel_deg
 from .inputs import SurveyInputs, survey_inputs
-from .mount_check import check_sweep
+from .mount_check import MountRefinement, check_sweep, refined_rig
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
 from .parallel import track_sweep_parts
 from .planning import dense_pass, klt_for, pose_pass
@@ -77,6 +77,7 @@ def run(
     out_dir: str | Path,
     config: SurveyConfig = SurveyConfig(),
     force: bool = False,
+    refine_mount: bool = False,
 ) -> SurveyResult:
     """Survey a site: poses, tracking, bundle adjustment, dense cloud, DEM; writes ``out_dir``.
 
@@ -86,6 +87,9 @@ def run(
     rig : the calibrated rig (cameras, stereo extrinsic, kinematic chain), or its rig.yaml.
     prior : the LiDAR prior DEM (``inspect prior``) or its path; any DEM with an ``elevation`` band.
     out_dir : folder to write (created atomically; must not exist unless ``force``).
+    refine_mount : survey once, move the rig's ``T_boom_left`` by what the mount check's poses see
+        (``mount_check.refined_rig``), survey again with it; survey.json's ``mount_refine`` says what
+        was applied and how much the DEM moved. Multi-view only.
 
     Returns
     -------
@@ -111,7 +115,7 @@ def run(
     if config.method == "multi-view" and config.threads > 1:
         cv2.setNumThreads(1)
     try:
-        return _run(site, rig, prior, out_dir, config, force)
+        return _run(site, rig, prior, out_dir, config, force, refine_mount)
     finally:
         cv2.setNumThreads(n_cv)
 
@@ -123,10 +127,16 @@ def _run(
     out_dir: str | Path,
     config: SurveyConfig,
     force: bool,
+    refine_mount: bool = False,
 ) -> SurveyResult:
     """The inputs read and checked and the poses stage, then the chosen method."""
     clock = SurveyClock()
     config.validate()
+    if refine_mount and config.method != "multi-view":
+        raise ParameterError(
+            "refine_mount needs the multi-view survey: one stereo pair has no motion to see the mount by",
+            parameter="refine_mount",
+        )
     rig_path = None if isinstance(rig, Rig) else Path(rig)
     if not isinstance(rig, Rig):
         rig = load_rig(rig)
@@ -143,11 +153,35 @@ def _run(
         inputs = replace(inputs, record=record)
     if config.method == "single-view":
         return run_single_view(inputs, out_dir, force, clock)
+    if refine_mount:
+        return _refined(site, inputs, prior_dem, out_dir, force, clock)
     return _multi_view(inputs, out_dir, force, clock)
 
 
-def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyClock) -> SurveyResult:
-    """The paper's survey of the sweep: frames, pose tracks, bundle adjustment, dense points, DEM."""
+def _refined(
+    site: Site, inputs: SurveyInputs, prior: Dem, out_dir: Path, force: bool, clock: SurveyClock
+) -> SurveyResult:
+    """``refine_mount``: the survey once (outputs discarded), the rig moved by what its poses saw, again."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="inspect-mount-") as tmp:
+        first = _multi_view(inputs, Path(tmp) / "first", False, SurveyClock())
+    boom = float(np.median(inputs.sweep.readings_deg[:, 1]))
+    rig, applied = refined_rig(inputs.rig, first.summary["mount_check"], boom)
+    refine = MountRefinement(rig, applied, first.dem, first.summary["area_m2"], first.summary["mount_check"])
+    again = survey_inputs(site, rig, prior, inputs.config, "the prior DEM")
+    return _multi_view(replace(again, record=inputs.record), out_dir, force, clock, refine)
+
+
+def _multi_view(
+    inputs: SurveyInputs,
+    out_dir: Path,
+    force: bool,
+    clock: SurveyClock,
+    refine: MountRefinement | None = None,
+) -> SurveyResult:
+    """The paper's survey of the sweep: frames, pose tracks, bundle adjustment, dense points, DEM;
+    ``refine``: survey.json's ``mount_refine`` against the first survey (``_refined``)."""
     config, sweep, L = inputs.config, inputs.sweep, inputs.rig.camera("left")
     with clock.stage("decode"):
         # laspy is needed by the last stage only: its import runs beside the decoding
@@ -214,6 +248,19 @@ def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyC
         "config": to_jsonable(asdict(config)),
         "mount_check": to_jsonable(mount.to_dict()),
     }
+    if refine is not None:
+        summary["mount_refine"] = to_jsonable(refine.summary(dem, area))
+        ch = summary["mount_refine"]["dem_change_m"]
+        log.info(
+            "refine mount: T_boom_left moved by %s; the DEM moved by %+.1f cm median (std %.1f cm) over "
+            "%d cells, area %.1f -> %.1f m2",
+            ", ".join(f"{k} {v:+.3g}" for k, v in refine.applied.items()) or "nothing (no poses' estimate)",
+            100 * (ch["median"] or 0.0),
+            100 * (ch["std"] or 0.0),
+            ch["cells"],
+            refine.area_before_m2,
+            area,
+        )
     # Frames not used (not chosen, blurred, collapsed): interpolated (``adjustment.place_sweep``).
     T_out = poses.T_vehicle_left.copy()
     source = np.full(len(sweep), "interpolated", object)
