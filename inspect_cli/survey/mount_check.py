@@ -136,7 +136,7 @@ class MountCheck:
             out.append(
                 f"mount check: {what} put the camera off the rig {self.rig}: "
                 + ", ".join(e.describe() for e in bad)
-                + f"; the stated sensor errors allow {', '.join(_limit(e) for e in bad)}: recalibrate {tool}"
+                + f"; the stated sensor and calibration errors allow {', '.join(_limit(e) for e in bad)}: recalibrate {tool}"
             )
         return out
 
