@@ -91,6 +91,9 @@ def test_a_design_far_below_the_ground_as_prior(lowered_design, lidar_survey, tm
     # sample's own as-built departures from its design (a few cm, with a spoil pile).
     assert p["first_pass"]["offset_median_m"] == pytest.approx(CUT_M, abs=0.05)
     assert r.summary["prior"] == p
+    # the mount check holds the survey against its poses and stereo, never against a guess prior
+    mc = r.summary["mount_check"]
+    assert mc["ok"] and {e["reference"] for e in mc["estimates"]} <= {"poses", "stereo"}
     assert not list(tmp_path.glob("inspect-first-pass-*"))
 
 

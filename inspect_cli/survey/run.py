@@ -45,6 +45,7 @@ from .clock import SurveyClock
 from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
 from .frames import select_frames, swing_travel_deg
 from .inputs import SurveyInputs, survey_inputs
+from .mount_check import MountRefinement, check_sweep, refined_rig
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
 from .parallel import track_sweep_parts
 from .planning import dense_pass, klt_for, pose_pass
@@ -76,6 +77,7 @@ def run(
     out_dir: str | Path,
     config: SurveyConfig = SurveyConfig(),
     force: bool = False,
+    refine_mount: bool = False,
 ) -> SurveyResult:
     """Survey a site: poses, tracking, bundle adjustment, dense cloud, DEM; writes ``out_dir``.
 
@@ -89,6 +91,9 @@ def run(
         surveyed coarse to fine: a first pass with the gate widened to ``config.guess_gate_m``, then the
         survey proper from the guess corrected by that pass.
     out_dir : folder to write (created atomically; must not exist unless ``force``).
+    refine_mount : survey once, move the rig's ``T_boom_left`` by what the mount check's poses see
+        (``mount_check.refined_rig``), survey again with it; survey.json's ``mount_refine`` says what
+        was applied and how much the DEM moved. Multi-view only.
 
     Returns
     -------
@@ -117,8 +122,8 @@ def run(
         site = site if isinstance(site, Site) else load_site(site)
         guess = _guess_prior(prior, site, rig, config)
         if guess is None:
-            return _run(site, rig, prior, out_dir, config, force)
-        return _coarse_to_fine(site, rig, prior, guess, Path(out_dir), config, force)
+            return _run(site, rig, prior, out_dir, config, force, refine_mount)
+        return _coarse_to_fine(site, rig, prior, guess, Path(out_dir), config, force, refine_mount)
     finally:
         cv2.setNumThreads(n_cv)
 
@@ -149,7 +154,7 @@ def _guess_prior(prior, site: Site, rig, config: SurveyConfig) -> tuple[Dem, str
 
 
 def _coarse_to_fine(
-    site: Site, rig, prior, guess: tuple[Dem, str], out_dir: Path, config, force
+    site: Site, rig, prior, guess: tuple[Dem, str], out_dir: Path, config, force, refine_mount: bool = False
 ) -> SurveyResult:
     """A guess prior surveyed in two passes (``guess_prior``); survey.json's ``prior`` says what the first found."""
     import json
@@ -159,6 +164,8 @@ def _coarse_to_fine(
     from .guess_prior import refined_prior
 
     guess_dem, why = guess
+    # Both passes know their prior is no measurement (the mount check then does not hold the DEM against it).
+    config = replace(config, prior_kind="guess")
     if out_dir.exists() and not force:  # before the first pass's minutes of work
         raise ParameterError(f"output folder exists: {out_dir} (pass `force=True` to replace it)", "force")
     log.info(
@@ -192,7 +199,7 @@ def _coarse_to_fine(
         "first pass: the ground stands %+.2f m from the guess prior (median; 5-95 %%: %+.2f..%+.2f m) over %d cells",
         found["offset_median_m"], found["offset_p5_m"], found["offset_p95_m"], found["cells_measured"],
     )  # fmt: skip
-    result = _run(site, rig, refined, out_dir, config, force)
+    result = _run(site, rig, refined, out_dir, config, force, refine_mount)
     summary = dict(result.summary)
     summary["prior"] = {
         "kind": "guess",
@@ -218,10 +225,16 @@ def _run(
     out_dir: str | Path,
     config: SurveyConfig,
     force: bool,
+    refine_mount: bool = False,
 ) -> SurveyResult:
     """The inputs read and checked and the poses stage, then the chosen method."""
     clock = SurveyClock()
     config.validate()
+    if refine_mount and config.method != "multi-view":
+        raise ParameterError(
+            "refine_mount needs the multi-view survey: one stereo pair has no motion to see the mount by",
+            parameter="refine_mount",
+        )
     rig_path = None if isinstance(rig, Rig) else Path(rig)
     if not isinstance(rig, Rig):
         rig = load_rig(rig)
@@ -238,11 +251,35 @@ def _run(
         inputs = replace(inputs, record=record)
     if config.method == "single-view":
         return run_single_view(inputs, out_dir, force, clock)
+    if refine_mount:
+        return _refined(site, inputs, prior_dem, out_dir, force, clock)
     return _multi_view(inputs, out_dir, force, clock)
 
 
-def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyClock) -> SurveyResult:
-    """The paper's survey of the sweep: frames, pose tracks, bundle adjustment, dense points, DEM."""
+def _refined(
+    site: Site, inputs: SurveyInputs, prior: Dem, out_dir: Path, force: bool, clock: SurveyClock
+) -> SurveyResult:
+    """``refine_mount``: the survey once (outputs discarded), the rig moved by what its poses saw, again."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="inspect-mount-") as tmp:
+        first = _multi_view(inputs, Path(tmp) / "first", False, SurveyClock())
+    boom = float(np.median(inputs.sweep.readings_deg[:, 1]))
+    rig, applied = refined_rig(inputs.rig, first.summary["mount_check"], boom)
+    refine = MountRefinement(rig, applied, first.dem, first.summary["area_m2"], first.summary["mount_check"])
+    again = survey_inputs(site, rig, prior, inputs.config, "the prior DEM")
+    return _multi_view(replace(again, record=inputs.record), out_dir, force, clock, refine)
+
+
+def _multi_view(
+    inputs: SurveyInputs,
+    out_dir: Path,
+    force: bool,
+    clock: SurveyClock,
+    refine: MountRefinement | None = None,
+) -> SurveyResult:
+    """The paper's survey of the sweep: frames, pose tracks, bundle adjustment, dense points, DEM;
+    ``refine``: survey.json's ``mount_refine`` against the first survey (``_refined``)."""
     config, sweep, L = inputs.config, inputs.sweep, inputs.rig.camera("left")
     with clock.stage("decode"):
         # laspy is needed by the last stage only: its import runs beside the decoding
@@ -276,6 +313,9 @@ def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyC
                 f"{sweep.frames_csv}: only {len(pts)} dense points survived (too little texture or overlap)"
             )
         cloud = output_cloud(inputs, pts, sz, poses.T_vehicle_left)
+        mount = check_sweep(inputs, start, poses.T_vehicle_left, pts, sz)
+    for line in mount.warnings():
+        log.warning(line)
     dem = cloud.dem
     valid_cells = np.isfinite(dem.elevation)
     area = float(valid_cells.sum() * config.cell_m**2)
@@ -304,7 +344,21 @@ def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyC
         **cloud.frame,
         "inputs": inputs.record,
         "config": to_jsonable(asdict(config)),
+        "mount_check": to_jsonable(mount.to_dict()),
     }
+    if refine is not None:
+        summary["mount_refine"] = to_jsonable(refine.summary(dem, area))
+        ch = summary["mount_refine"]["dem_change_m"]
+        log.info(
+            "refine mount: T_boom_left moved by %s; the DEM moved by %+.1f cm median (std %.1f cm) over "
+            "%d cells, area %.1f -> %.1f m2",
+            ", ".join(f"{k} {v:+.3g}" for k, v in refine.applied.items()) or "nothing (no poses' estimate)",
+            100 * (ch["median"] or 0.0),
+            100 * (ch["std"] or 0.0),
+            ch["cells"],
+            refine.area_before_m2,
+            area,
+        )
     # Frames not used (not chosen, blurred, collapsed): interpolated (``adjustment.place_sweep``).
     T_out = poses.T_vehicle_left.copy()
     source = np.full(len(sweep), "interpolated", object)
