@@ -844,3 +844,27 @@ def test_run_in_site_crs_turned_and_tilted(tmp_path):
     p_v = apply(invert_similarity(T), np.c_[X[ok], Y[ok], dem.elevation[ok].astype(np.float64)])
     err = p_v[:, 2] - plane(p_v[:, 0], p_v[:, 1])
     assert abs(np.median(err)) < 0.005
+
+
+def test_range_sigma_hint_is_given_only_where_following_it_works(tmp_path):
+    """A rig without a LiDAR's entry: the hint `PriorConfig.range_sigma_m` (the CLI's --range-sigma) works.
+
+    Formerly a rig with neither the LiDAR's entry nor its mount got the same hint, and following it led
+    to a second error (no transform T_..._lidar_...); now the first message names both missing pieces.
+    """
+    from dataclasses import replace
+
+    root = tmp_path / "s"
+    rig = make_plane_site(root, scans=2)["rig"]
+    sensor = next(iter(rig.lidars))
+    no_spec = replace(rig, lidars={n: v for n, v in rig.lidars.items() if n != sensor})
+    with pytest.raises(InputDataError, match=rf"no lidars\.{sensor} entry .*PriorConfig\.range_sigma_m"):
+        run(root, no_spec, PriorConfig(), None)
+    r = run(root, no_spec, PriorConfig(range_sigma_m=0.03, fill="none"), None)  # the hint, followed
+    assert np.isfinite(r.map.elevation()).any()
+    mount = next(n for n in rig.transforms if n.endswith(f"_{sensor}"))
+    no_lidar = replace(no_spec, transforms={n: t for n, t in rig.transforms.items() if n != mount})
+    for cfg in (PriorConfig(), PriorConfig(range_sigma_m=0.03)):
+        with pytest.raises(InputDataError, match=rf"no transform {mount} and no lidars\.{sensor} entry") as e:
+            run(root, no_lidar, cfg, None)
+        assert "range_sigma_m" not in str(e.value)

@@ -12,11 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputDataError, ParameterError
+from ..errors import InputDataError, ParameterError, SchemaError
 from ..io.atomic import atomic_path
 from ..io.dem import Grid, write_dem
 from ..io.pcd import read_pcd
 from ..io.tables import read_scans
+from ..kinematics import sensor_parent
 from ..placement import Placement, placement_of, units_scale
 from ..progress import track
 from ..rig import Rig
@@ -195,8 +196,11 @@ def _lidar_noise(rig: Rig, config: PriorConfig, sensors: set[str]) -> tuple[dict
     """Range variance and range offset of each LiDAR in ``sensors``, from the rig or ``config.range_sigma_m``."""
     v_of = {}
     off_of = {}
-    for s in sensors:
+    for s in sorted(sensors):
         lid = rig.lidars.get(s)
+        # Checked first: PriorConfig.range_sigma_m replaces a missing noise figure, not a missing mount,
+        # so its hint below is given only when following it works.
+        _check_mount(rig, s)
         if lid is None and config.range_sigma_m is None:
             raise InputDataError(
                 f"rig '{rig.name}' has no lidars.{s} entry (add it to rig.yaml or pass PriorConfig.range_sigma_m)"
@@ -218,6 +222,19 @@ def _lidar_noise(rig: Rig, config: PriorConfig, sensors: set[str]) -> tuple[dict
                 f"rig '{rig.name}': lidars.{s}.range_offset_m = {off_of[s]!r} must be finite"
             )
     return v_of, off_of
+
+
+def _check_mount(rig: Rig, sensor: str) -> None:
+    """InputDataError when the rig cannot place ``sensor`` on its link (no transform for it)."""
+    name = sensor_parent(sensor)[1]
+    try:
+        rig.T(name)
+    except SchemaError as err:
+        what = "" if sensor in rig.lidars else f" and no lidars.{sensor} entry"
+        raise InputDataError(
+            f"rig '{rig.name}' has no transform {name}{what}, but scans.csv has scans of {sensor}: "
+            f"add {'it' if not what else 'both'} to rig.yaml"
+        ) from err
 
 
 @dataclass
