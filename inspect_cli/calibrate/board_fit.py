@@ -44,6 +44,9 @@ class L2CSolution:
     rms_m: float
     per_pose_rms_m: np.ndarray
     residuals_m: np.ndarray = field(repr=False)
+    offset_covariance: np.ndarray | None = None
+    """Covariance ``(6,)`` of ``T_cam_lidar``'s parameters with the range offset (m); None when the offset
+    was not estimated."""
 
 
 def check_normals(normals: np.ndarray, max_condition: float, what: str) -> float:
@@ -170,6 +173,7 @@ def solve_planes(
         rms_m=float(np.sqrt(np.mean(r**2))),
         per_pose_rms_m=per,
         residuals_m=r,
+        offset_covariance=cov[:6, 6].copy() if estimate_offset else None,
     )
 
 
@@ -193,5 +197,28 @@ def jackknife_covariance(
     s_jk = np.sqrt(np.diag(cov6))
     scale = np.maximum(s_old, s_jk) / np.maximum(s_jk, 1e-15)
     cov6 = cov6 * np.outer(scale, scale)
-    off_sigma = max(sol.range_offset_sigma_m, float(np.sqrt(cov_jk[6, 6]))) if estimate_offset else 0.0
-    return replace(sol, covariance=cov6, range_offset_sigma_m=off_sigma)
+    if not estimate_offset:
+        return replace(sol, covariance=cov6)
+    off_sigma = max(sol.range_offset_sigma_m, float(np.sqrt(cov_jk[6, 6])))
+    off_scale = off_sigma / max(float(np.sqrt(cov_jk[6, 6])), 1e-15)
+    cross = cov_jk[:6, 6] * scale * off_scale
+    return replace(sol, covariance=cov6, range_offset_sigma_m=off_sigma, offset_covariance=cross)
+
+
+def solve_at_offset(
+    obs: list[PoseObs], free: L2CSolution, sigma_m: float, offset_m: float, offset_sigma_m: float
+) -> L2CSolution:
+    """The extrinsic with the range offset held at ``offset_m`` (1-sigma ``offset_sigma_m``), from the
+    solution ``free`` that estimated it.
+
+    The extrinsic is the best fit at that offset; its covariance is ``free``'s conditioned on the offset
+    and widened by the offset's own uncertainty through their correlation:
+    ``C66 - c c^T / C_oo + c c^T offset_sigma^2 / C_oo^2`` (``c``: ``free.offset_covariance``).
+    """
+    sol = solve_planes(obs, free.T_cam_lidar, sigma_m, False, offset_m)
+    c = free.offset_covariance
+    c_oo = free.range_offset_sigma_m**2
+    cov = free.covariance
+    if c is not None and c_oo > 0:
+        cov = cov - np.outer(c, c) / c_oo * (1.0 - offset_sigma_m**2 / c_oo)
+    return replace(sol, covariance=cov, range_offset_sigma_m=offset_sigma_m)

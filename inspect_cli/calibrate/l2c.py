@@ -25,14 +25,23 @@ from pathlib import Path
 
 import numpy as np
 
+from ..geometry import pose_error
 from ..io.tables import JOINT_COLUMNS
 from ..rig import Rig, Transform, save_rig
 from . import _report
 from .board import Board
-from .board_fit import L2CSolution, PoseObs, check_normals, jackknife_covariance, solve_planes
+from .board_fit import (
+    L2CSolution,
+    PoseObs,
+    check_normals,
+    jackknife_covariance,
+    solve_at_offset,
+    solve_planes,
+)
 from .board_planes import LidarBoards, board_plane_l2l
 from .board_points import scene_points, select_board_points
 from .lidar_camera import LidarCameraCapture, board_poses, initial_extrinsic, read_capture, read_scans
+from .range_offset import DEFAULT_PRIOR_SIGMA_M, OffsetPrior, map_offset, prior_sigma_m, why
 from .repeatable import open3d_repeatable
 
 log = logging.getLogger(__name__)
@@ -41,7 +50,14 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class L2CConfig:
     estimate_range_offset: bool = True
-    """Estimate the LiDAR's constant range offset jointly with the extrinsic."""
+    """Estimate the LiDAR's constant range offset jointly with the extrinsic, and keep its MAP estimate
+    under the prior below (:mod:`~inspect_cli.calibrate.range_offset`); off: the rig's value is kept."""
+    range_offset_prior_sigma_m: float = DEFAULT_PRIOR_SIGMA_M
+    """1-sigma of every LiDAR's range offset about the rig's ``range_offset_m`` (its spec: datasheet
+    range accuracy). A capture whose 1-sigma on the offset is well below it keeps its estimate; one well
+    above it keeps about the rig's value."""
+    range_offset_prior_sigma_by_lidar_m: tuple[tuple[str, float], ...] = ()
+    """``(lidar, sigma_m)`` pairs overriding ``range_offset_prior_sigma_m`` per LiDAR."""
     crop_m: float = 0.35
     """First pass: keep LiDAR points this close to the predicted board (plane distance and outline margin).
     It must cover the error of the starting extrinsic (CAD rig: ~2 deg, ~10 cm at 3 m)."""
@@ -54,7 +70,7 @@ class L2CConfig:
     passes: int = 3
     """Select-then-solve passes."""
     max_offset_sigma_m: float = 0.01
-    """Warn when the estimated range offset's 1-sigma is above this (tiny simulated capture: 5 cm)."""
+    """Warn when the capture's 1-sigma on the range offset is above this (tiny simulated capture: 1-5 cm)."""
     jackknife: bool = True
     """Covariance from leave-one-pose-out re-solves (the larger of it and the sandwich estimate per axis):
     on simulated captures the sandwich alone was 2-3x optimistic in translation."""
@@ -89,6 +105,9 @@ class L2CPairResult:
     poses_skipped: tuple[str, ...]
     per_pose_rms_m: tuple[float, ...]
     points_per_pose: tuple[int, ...]
+    offset_decision: dict | None = None
+    """The fits with and without the range offset and which offset was kept, why
+    (:func:`offset_decision`); None when the offset was not estimated."""
 
     def summary(self) -> dict:
         return {
@@ -100,6 +119,7 @@ class L2CPairResult:
             "rms_m": self.transform.rms,
             "range_offset_m": self.range_offset_m,
             "range_offset_sigma_m": self.range_offset_sigma_m,
+            "range_offset_fits": self.offset_decision,
             "poses_used": len(self.poses_used),
             "poses_skipped": list(self.poses_skipped),
         }
@@ -210,13 +230,27 @@ def fit_pair(
         sol = jackknife_covariance(obs, sol, sigma, config.estimate_range_offset)
     if skipped:
         warnings.append(f"l2c {cam}-{lid}: too few board points in pose(s) {', '.join(skipped)}; left out")
-    if config.estimate_range_offset and sol.range_offset_sigma_m > config.max_offset_sigma_m:
-        # Still written (it is the best estimate), but the user should know it is barely measured.
-        warnings.append(
-            f"l2c {cam}-{lid}: range offset {sol.range_offset_m * 100:.1f} +- {sol.range_offset_sigma_m * 100:.1f} cm "
-            "is poorly determined; add board poses nearer to and farther from this LiDAR and across its view "
-            "(docs/calibration.md, capture guidance), or turn the range offset estimate off if its spec has none"
+    decision = None
+    if config.estimate_range_offset:
+        prior = OffsetPrior(
+            spec.range_offset_m,
+            prior_sigma_m(lid, config.range_offset_prior_sigma_m, config.range_offset_prior_sigma_by_lidar_m),
         )
+        free = sol
+        sol, decision = offset_decision(obs, free, sigma, prior)
+        d = decision["with_vs_without"]
+        text = (
+            f"l2c {cam}-{lid}: {decision['why']}; RMS with / without the offset "
+            f"{100 * free.rms_m:.3f} / {100 * decision['without_offset']['rms_m']:.3f} cm, their extrinsics "
+            f"{d['rotation_deg']:.3f} deg / {100 * d['translation_m']:.2f} cm apart"
+        )
+        if free.range_offset_sigma_m > config.max_offset_sigma_m:
+            warnings.append(
+                f"{text}. The range offset is poorly determined by this capture: for a measured one add board "
+                "poses nearer to and farther from this LiDAR and across its view (docs/calibration.md, capture guidance)"
+            )
+        else:
+            log.info(text)
     name = f"T_{cam}_{lid}"
     tr = Transform(
         name, sol.T_cam_lidar, covariance=sol.covariance, rms=sol.rms_m, rms_unit="m", source="l2c"
@@ -231,6 +265,7 @@ def fit_pair(
         tuple(skipped),
         tuple(float(v) for v in sol.per_pose_rms_m),
         tuple(len(o.points_lidar) for o in obs),
+        decision,
     )
     scene = {}
     if config.l2l_scene:
@@ -241,6 +276,42 @@ def fit_pair(
             P = P - P / np.linalg.norm(P, axis=1, keepdims=True) * sol.range_offset_m
             scene[o.pose] = scene_points(P, o.T_cam_board, sol.T_cam_lidar, board)
     return PairFit(res, sol, tuple(obs), scene)
+
+
+def offset_decision(
+    obs: list[PoseObs], free: L2CSolution, sigma_m: float, prior: OffsetPrior
+) -> tuple[L2CSolution, dict]:
+    """The solution kept from ``free`` (range offset estimated) under the spec's ``prior``, and the report
+    of both fits: with the offset (``free``) and without it (held at the spec's value), the MAP offset
+    kept (:func:`~inspect_cli.calibrate.range_offset.map_offset`) with the extrinsic refitted at it."""
+    without = solve_planes(obs, free.T_cam_lidar, sigma_m, False, prior.offset_m)
+    kept_off = map_offset(free.range_offset_m, free.range_offset_sigma_m, prior)
+    kept = solve_at_offset(obs, free, sigma_m, kept_off.offset_m, kept_off.sigma_m)
+
+    def apart(a: L2CSolution, b: L2CSolution) -> dict:
+        dr, dt = pose_error(a.T_cam_lidar, b.T_cam_lidar)
+        return {"rotation_deg": float(dr), "translation_m": float(dt)}
+
+    report = {
+        "rule": "map",
+        "prior": {"offset_m": prior.offset_m, "sigma_m": prior.sigma_m},
+        "with_offset": {
+            "offset_m": free.range_offset_m,
+            "sigma_m": free.range_offset_sigma_m,
+            "rms_m": free.rms_m,
+        },
+        "without_offset": {"offset_m": prior.offset_m, "rms_m": without.rms_m},
+        "with_vs_without": apart(free, without),
+        "kept": {
+            "offset_m": kept_off.offset_m,
+            "sigma_m": kept_off.sigma_m,
+            "weight": kept_off.weight,
+            "rms_m": kept.rms_m,
+        },
+        "kept_vs_without": apart(kept, without),
+        "why": why(kept_off, free.range_offset_m, free.range_offset_sigma_m, prior),
+    }
+    return kept, report
 
 
 def fit_pairs(
