@@ -129,3 +129,24 @@ def test_l2c_offset_determined_is_recovered():
     assert abs(kept.range_offset_m - 0.025) < 3 * kept.range_offset_sigma_m, report
     assert report["kept"]["weight"] > 0.8
     assert _t_err_m(kept) < _t_err_m(board_fit.solve_planes(obs, T_CAM_LIDAR, SIGMA_M, False, 0.0))
+
+
+def test_l2l_sweep_offsets_follow_the_same_rule():
+    """l2l keeps the MAP of the sweep's range offsets under a prior at the rig's (l2c's) values.
+
+    Formerly a hard threshold: both 1-sigma under 4 mm replaced the rig's offsets wholesale, else neither
+    moved. The sweep's estimate for the boom LiDAR (+1 cm +- 3 mm) beside l2c's 1 mm posterior must move
+    it by only ~10 % of that; the cabin LiDAR's (-1 cm +- 5 mm) beside a 2 cm spec by ~94 %.
+    """
+    from inspect_cli.calibrate import l2l
+
+    cfg = l2l.L2LConfig(range_offset_prior_sigma_by_lidar_m=(("lidar_boom", 0.001),))
+    kept, whys = l2l.kept_sweep_offsets(
+        {"lidar_boom": 0.02, "lidar_cabin": -0.015}, [0.01, -0.01], [0.003, 0.005], cfg
+    )
+    assert kept[0].offset_m == pytest.approx(0.02 + 0.01 * 0.001**2 / (0.001**2 + 0.003**2))
+    assert kept[1].offset_m == pytest.approx(-0.015 - 0.01 * 0.02**2 / (0.02**2 + 0.005**2))
+    assert kept[0].sigma_m < 0.001 and kept[1].sigma_m < 0.005
+    assert (
+        whys[0].startswith("lidar_boom: range offset 3.00 +- 0.30 cm") and "the rig's 2.00 +- 0.10 cm" in whys[0]
+    )

@@ -190,7 +190,9 @@ def run_all(
     with atomic_dir(rep, force=force) as tmp:
         r1 = c2c_step.run(inp.stereo_dir, inp.board, rig=inp.rig, report_dir=tmp)
         r2 = l2c_step.run(inp.lidar_camera_dir, inp.board, r1.rig, report_dir=tmp)
-        r3 = l2l_step.run(inp.sweep_dir, r2.rig, report_dir=tmp)
+        # l2l's prior on the range offsets is l2c's posterior (not the spec again).
+        l2l_cfg = l2l_step.L2LConfig(range_offset_prior_sigma_by_lidar_m=r2.offset_sigmas_m())
+        r3 = l2l_step.run(inp.sweep_dir, r2.rig, report_dir=tmp, config=l2l_cfg)
         ground = sweep_ground_scan(inp.sweep_dir, r2.rig, r3.target)
         r4 = s2v_step.run(r3, r2.rig, ground, report_dir=tmp)
         # Last in the block, after every report file: a failure before it leaves the old rig and report.

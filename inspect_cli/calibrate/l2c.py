@@ -137,6 +137,15 @@ class L2CResult:
     from the board planes both LiDARs saw, refined with the scene's planar patches (:func:`~inspect_cli.calibrate.board_planes.board_plane_l2l`),
     and through the camera. Report only: the rig's transforms come from l2l / s2v on the boom sweep."""
 
+    def offset_sigmas_m(self) -> tuple[tuple[str, float], ...]:
+        """``(lidar, 1-sigma)`` of every range offset this result's rig carries from l2c (the same-link
+        pair's, as the rig), for the next step's prior; LiDARs whose offset was not estimated left out."""
+        out: dict[str, float] = {}
+        for p in sorted(self.pairs, key=lambda p: _same_link(p.camera, p.lidar)):
+            if p.offset_decision is not None:
+                out[p.lidar] = p.range_offset_sigma_m
+        return tuple(out.items())
+
     def pair(self, camera: str, lidar: str) -> L2CPairResult:
         return next(p for p in self.pairs if p.camera == camera and p.lidar == lidar)
 

@@ -33,10 +33,11 @@ from ..geometry import pose_error
 from ..rig import Rig, Transform, save_rig
 from . import _report
 from .l2l_config import L2LConfig
+from .range_offset import OffsetMAP, OffsetPrior, map_offset, prior_sigma_m, why
 from .repeatable import open3d_repeatable
 from .sweep import StepResult, Sweep, load_sweep, register_sweep, scene_transform_steps, sweep_range_offsets
 
-__all__ = ["L2LConfig", "L2LResult", "StepResult", "run", "transforms_from_result"]
+__all__ = ["L2LConfig", "L2LResult", "StepResult", "kept_sweep_offsets", "run", "transforms_from_result"]
 
 log = logging.getLogger(__name__)
 
@@ -97,8 +98,9 @@ def run(
 
     The per-angle transforms are the input of s2v, kept in the result and the report ``l2l.json``. With
     ``scene_offsets`` (default) both LiDARs' range offsets are re-estimated from the sweep's planar
-    patches (:func:`~inspect_cli.calibrate.sweep.sweep_range_offsets`); when well determined they replace
-    the rig's, the ICP runs again with them, and the result's rig (written to ``out_rig``) carries them.
+    patches (:func:`~inspect_cli.calibrate.sweep.sweep_range_offsets`); their MAP estimates under a prior
+    at the rig's values replace the rig's, the ICP runs again with them, and the result's rig (written
+    to ``out_rig``) carries them.
     """
     sweep = load_sweep(capture_dir, rig, source, target)
     warnings: list[str] = []
@@ -136,39 +138,83 @@ def run(
 def _sweep_range_offsets(
     sweep: Sweep, steps: list[StepResult], rig: Rig, config: L2LConfig, warnings: list[str]
 ) -> tuple[Sweep, list[StepResult], Rig, dict | None]:
-    """The range offsets from the sweep's planes; when well determined, the sweep registered again with
-    them and the rig carrying them. Returns (sweep, steps, rig, the estimate or None)."""
+    """The range offsets from the sweep's planes, kept as their MAP estimate under a prior at the rig's
+    values; the sweep registered again with them and the rig carrying them. Returns (sweep, steps, rig,
+    the estimate with both fits and the decision, or None when the sweep's planes give no estimate)."""
     source, target = sweep.source, sweep.target
     est = sweep_range_offsets(steps, sweep.scans, config, sweep.sigma_m)
-    if est is not None and max(est["sigma_m"]) < config.max_offset_sigma_m:
-        d_s, d_t = est["correction_m"]
-        offsets = sweep.offsets_m
-        log.info(
-            "l2l: range offsets from the sweep's planes %s %.2f cm (rig %.2f), %s %.2f cm (rig %.2f); ICP again",
-            source,
-            100 * (offsets[source] + d_s),
-            100 * offsets[source],
-            target,
-            100 * (offsets[target] + d_t),
-            100 * offsets[target],
-        )
-        sweep = sweep.with_range_offsets(d_s, d_t)
-        steps = register_sweep(sweep, rig, config, steps)
-        rig = replace(
-            rig,
-            lidars={
-                **rig.lidars,
-                source: replace(rig.lidars[source], range_offset_m=float(sweep.offsets_m[source])),
-                target: replace(rig.lidars[target], range_offset_m=float(sweep.offsets_m[target])),
-            },
-        )
-        est["applied"] = True
-    elif est is not None:
-        warnings.append(
-            f"l2l: range offsets from the sweep's planes are poorly determined (1-sigma "
-            f"{100 * est['sigma_m'][0]:.2f} / {100 * est['sigma_m'][1]:.2f} cm); the rig's are kept"
-        )
+    if est is None:
+        return sweep, steps, rig, None
+    offsets = sweep.offsets_m
+    kept, whys = kept_sweep_offsets(
+        {n: offsets[n] for n in (source, target)}, est["correction_m"], est["sigma_m"], config
+    )
+    d_s, d_t = (k.offset_m - offsets[n] for k, n in zip(kept, (source, target), strict=True))
+    before = steps
+    sweep = sweep.with_range_offsets(d_s, d_t)
+    steps = register_sweep(sweep, rig, config, steps)
+    rig = replace(
+        rig,
+        lidars={
+            **rig.lidars,
+            source: replace(rig.lidars[source], range_offset_m=float(sweep.offsets_m[source])),
+            target: replace(rig.lidars[target], range_offset_m=float(sweep.offsets_m[target])),
+        },
+    )
+    apart = [pose_error(a.T, b.T) for a, b in zip(before, steps, strict=True)]
+    est |= {
+        "applied": True,
+        "rule": "map",
+        "prior_sigma_m": [
+            prior_sigma_m(n, config.range_offset_prior_sigma_m, config.range_offset_prior_sigma_by_lidar_m)
+            for n in (source, target)
+        ],
+        "kept_correction_m": [float(d_s), float(d_t)],
+        "kept_sigma_m": [k.sigma_m for k in kept],
+        "weight": [k.weight for k in kept],
+        # The sweep registered without (at the rig's offsets) and with the kept offsets.
+        "without_offset": {"icp_rmse_m": _median_rmse(before)},
+        "with_offset": {"icp_rmse_m": _median_rmse(steps)},
+        "with_vs_without": {
+            "rotation_deg": float(max(a[0] for a in apart)),
+            "translation_m": float(max(a[1] for a in apart)),
+        },
+        "why": whys,
+    }
+    text = (
+        f"l2l: range offsets from the sweep's planes, {'; '.join(whys)}; ICP again: median RMSE with / without "
+        f"{100 * est['with_offset']['icp_rmse_m']:.2f} / {100 * est['without_offset']['icp_rmse_m']:.2f} cm, "
+        f"steps up to {est['with_vs_without']['rotation_deg']:.3f} deg / "
+        f"{100 * est['with_vs_without']['translation_m']:.2f} cm apart"
+    )
+    if max(est["sigma_m"]) > config.max_offset_sigma_m:
+        warnings.append(f"{text}. The sweep does not pin the range offsets well (poorly determined)")
+    else:
+        log.info(text)
     return sweep, steps, rig, est
+
+
+def kept_sweep_offsets(
+    offsets_m: dict[str, float], correction_m: list[float], sigma_m: list[float], config: L2LConfig
+) -> tuple[list[OffsetMAP], list[str]]:
+    """The range offsets kept from the sweep's estimate: per LiDAR (``offsets_m``: the rig's, in the order
+    of ``correction_m``), the MAP of ``rig's + correction`` (1-sigma ``sigma_m``) under a prior at the
+    rig's value with ``config``'s 1-sigma; and one sentence each saying why."""
+    kept, whys = [], []
+    for (lid, off), d, s in zip(offsets_m.items(), correction_m, sigma_m, strict=True):
+        prior = OffsetPrior(
+            off,
+            prior_sigma_m(lid, config.range_offset_prior_sigma_m, config.range_offset_prior_sigma_by_lidar_m),
+        )
+        kept.append(map_offset(off + d, s, prior))
+        whys.append(f"{lid}: {why(kept[-1], off + d, s, prior)}")
+    return kept, whys
+
+
+def _median_rmse(steps: list[StepResult]) -> float | None:
+    """Median ICP inlier RMSE of the steps (None without ICP)."""
+    v = np.array([s.icp_rmse_m for s in steps], float)
+    return float(np.nanmedian(v)) if np.isfinite(v).any() else None
 
 
 def _scene_transform(

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .range_offset import DEFAULT_PRIOR_SIGMA_M
+
 
 @dataclass(frozen=True)
 class L2LConfig:
@@ -34,12 +36,19 @@ class L2LConfig:
     """An ICP result further than this from its start is rejected (diverged on too sparse an overlap)."""
     scene_offsets: bool = True
     """Estimate both LiDARs' range offsets from the sweep's planar patches (transform, planes and offsets
-    jointly on the range residuals), replace the rig's (l2c's) by them when well determined, and run ICP
-    again with them. Assumes the patches (ground, box faces, boards) are flat well under the range noise."""
+    jointly on the range residuals), keep their MAP estimate under a prior at the rig's (l2c's) values
+    (:mod:`~inspect_cli.calibrate.range_offset`), and run ICP again with them. Assumes the patches
+    (ground, box faces, boards) are flat well under the range noise."""
     scene_offset_steps: int = 5
     """Sweep steps (evenly spread) used for the range offsets."""
     max_offset_sigma_m: float = 0.004
-    """The sweep's range offsets replace the rig's only when both 1-sigma are below this."""
+    """Warn when the sweep's 1-sigma on either range offset is above this (the MAP estimate is kept
+    either way: near the rig's value when the sweep does not pin the offset)."""
+    range_offset_prior_sigma_m: float = DEFAULT_PRIOR_SIGMA_M
+    """1-sigma of each LiDAR's range offset about the rig's ``range_offset_m`` (its spec, or l2c's
+    posterior when the rig comes from l2c: `calibrate all` passes that per LiDAR below)."""
+    range_offset_prior_sigma_by_lidar_m: tuple[tuple[str, float], ...] = ()
+    """``(lidar, sigma_m)`` pairs overriding ``range_offset_prior_sigma_m`` per LiDAR."""
     scene_max_planes: int = 20
     """RANSAC planes extracted from the merged scans for the scene refinement."""
     scene_max_points: int = 15000

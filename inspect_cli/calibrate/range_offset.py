@@ -74,12 +74,12 @@ def why(kept: OffsetMAP, estimate_m: float, sigma_m: float, prior: OffsetPrior) 
     if kept.weight >= 0.9:
         what = "the capture pins it: the estimate is kept"
     elif kept.weight <= 0.5:
-        what = "the capture does not determine it: about the spec's value is kept"
+        what = "the capture does not determine it: about the rig's value is kept"
     else:
         what = "the capture measures it only partly: the MAP estimate lies between"
     return (
-        f"range offset {100 * estimate_m:.2f} +- {100 * sigma_m:.2f} cm from the capture, spec "
+        f"range offset {100 * estimate_m:.2f} +- {100 * sigma_m:.2f} cm from the capture, the rig's "
         f"{100 * prior.offset_m:.2f} +- {100 * prior.sigma_m:.2f} cm: {what} "
         f"({100 * kept.offset_m:.2f} +- {100 * kept.sigma_m:.2f} cm, {100 * kept.weight:.0f} % of the way "
-        "from the spec to the estimate)"
+        "from the rig's value to the estimate)"
     )
