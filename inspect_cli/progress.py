@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from typing import TypeVar
 
 from rich.console import Console
@@ -47,3 +48,22 @@ def track(it: Iterable[T], description: str, total: int | None = None) -> Iterat
         for x in it:
             yield x
             p.advance(task)
+
+
+@contextmanager
+def stage(description: str) -> Iterator[None]:
+    """A bar with the elapsed time over one step of unknown length (a solve, a report), on stderr when
+    enabled and a terminal, like :func:`track`; nothing otherwise."""
+    if not _enabled or not stderr.is_terminal:
+        yield
+        return
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TimeElapsedColumn(),
+        console=stderr,
+        transient=True,
+    ) as p:
+        task = p.add_task(description, total=None)
+        yield
+        p.update(task, total=1, completed=1)

@@ -148,5 +148,17 @@ def test_l2l_sweep_offsets_follow_the_same_rule():
     assert kept[1].offset_m == pytest.approx(-0.015 - 0.01 * 0.02**2 / (0.02**2 + 0.005**2))
     assert kept[0].sigma_m < 0.001 and kept[1].sigma_m < 0.005
     assert (
-        whys[0].startswith("lidar_boom: range offset 3.00 +- 0.30 cm") and "the rig's 2.00 +- 0.10 cm" in whys[0]
+        whys[0].startswith("lidar_boom: range offset 3.00 +- 0.30 cm")
+        and "the rig's 2.00 +- 0.10 cm" in whys[0]
     )
+
+
+def test_cli_l2c_range_offset_sigma_checked_first(tmp_path):
+    from typer.testing import CliRunner
+
+    from inspect_cli.cli.main import app
+
+    args = ["calibrate", "l2c", str(tmp_path / "none"), "--rig", str(tmp_path / "rig.yaml")]
+    r = CliRunner().invoke(app, [*args, "--range-offset-sigma", "-0.01"])
+    assert r.exit_code == 1 and "--range-offset-sigma -0.01 must be finite and >= 0" in r.output, r.output
+    assert "Traceback" not in r.output

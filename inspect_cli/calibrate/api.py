@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import ParameterError
 from ..rig import Rig, load_rig, save_rig
 from .board import Board, board_from_spec, load_board
@@ -66,11 +68,19 @@ def l2c(
     cameras: list[str] | None = None,
     lidars: list[str] | None = None,
     estimate_range_offset: bool = True,
+    range_offset_prior_sigma_m: float | None = None,
 ):
     """`inspect calibrate l2c`: every (camera, lidar) pair of ``cameras`` x ``lidars`` (defaults from poses.csv)."""
     from . import l2c as step
     from .lidar_camera import read_index
 
+    if range_offset_prior_sigma_m is not None and not (
+        np.isfinite(range_offset_prior_sigma_m) and range_offset_prior_sigma_m >= 0
+    ):
+        raise ParameterError(
+            f"`range_offset_prior_sigma_m` {range_offset_prior_sigma_m!r} must be finite and >= 0 (m)",
+            "range_offset_prior_sigma_m",
+        )
     capture_dir = Path(capture_dir)
     board = resolve_board(None, None, board_file, capture_dir)
     rig = load_rig(rig_path)
@@ -83,6 +93,8 @@ def l2c(
     out = _out(out, rig_path)
     rep = Path(report_dir) if report_dir is not None else default_report_dir(out)
     cfg = step.L2CConfig(estimate_range_offset=estimate_range_offset)
+    if range_offset_prior_sigma_m is not None:
+        cfg = replace(cfg, range_offset_prior_sigma_m=range_offset_prior_sigma_m)
     return step.run(capture_dir, board, rig, pairs, out_rig=out, report_dir=rep, config=cfg)
 
 

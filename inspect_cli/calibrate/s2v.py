@@ -26,6 +26,7 @@ import numpy as np
 
 from ..errors import CalibrationError
 from ..geometry import from_rotvec, invert, make_T, rot_axis_angle, rotvec
+from ..progress import stage
 from ..rig import BoomJoint, Rig, Transform, save_rig
 from . import _report
 from .l2l import L2LResult
@@ -253,7 +254,8 @@ def run(
         warnings.append(
             f"s2v: the boom moved through only {rng_deg:.0f} deg; raise it through >= {config.min_range_deg:.0f} deg for an accurate axis"
         )
-    a, q, C, d_deg, cov, rms_rot, rms_tr, (u1, u2) = fit_axis(T, boom, config)
+    with stage("s2v: the boom axis from the sweep's steps"):
+        a, q, C, d_deg, cov, rms_rot, rms_tr, (u1, u2) = fit_axis(T, boom, config)
     axis_sigma_deg = float(np.degrees(np.sqrt(cov[0, 0] + cov[1, 1])))
     # r_l: distance of the boom LiDAR's origin from the axis (the same at every angle).
     v = C[:3, 3] - q
@@ -267,9 +269,10 @@ def run(
     # Gauge: cabin frame from the ground (z, height) and the CAD axis azimuth (yaw); x, y from CAD.
     R_c_lc_nom = rig.T("T_cabin_lidar_cabin")[:3, :3]
     up_guess = R_c_lc_nom.T @ np.array([0, 0, 1.0])
-    n_g, d_g = ground_plane(
-        ground_points_lidar_cabin, up_guess, max(rig.lidars[l2l_result.target].range_sigma_m, 0.005)
-    )
+    with stage("s2v: the ground plane (gauge)"):
+        n_g, d_g = ground_plane(
+            ground_points_lidar_cabin, up_guess, max(rig.lidars[l2l_result.target].range_sigma_m, 0.005)
+        )
     a_nom = np.array(rig.boom_joint.axis_direction_cabin)
     z = np.array([0, 0, 1.0])
     h_nom = a_nom - (a_nom @ z) * z
@@ -337,19 +340,24 @@ def run(
         extra,
     )
     if report_dir is not None:
-        rd = Path(report_dir)
-        rd.mkdir(parents=True, exist_ok=True)
-        data = res.summary()
-        data["steps"] = [
-            {"step": s.step, "boom_deg": s.boom_reading_deg, "correction_deg": float(c)}
-            for s, c in zip(steps, d_deg, strict=True)
-        ]
-        _report.plot_bars(
-            rd / "s2v_steps.png",
-            [f"{b:.1f}" for b in boom],
-            {"IMU correction (deg)": d_deg},
-            "deg",
-            "S2V fitted IMU correction per boom step",
-        )
-        res = replace(res, report_path=_report.write_json(rd / "s2v.json", data))
+        with stage("s2v: the report"):
+            res = _write_report(res, steps, Path(report_dir))
     return res
+
+
+def _write_report(res: S2VResult, steps, rd: Path) -> S2VResult:
+    """``s2v_steps.png`` and ``s2v.json`` in ``rd``; the result with its report path."""
+    rd.mkdir(parents=True, exist_ok=True)
+    data = res.summary()
+    data["steps"] = [
+        {"step": s.step, "boom_deg": s.boom_reading_deg, "correction_deg": float(c)}
+        for s, c in zip(steps, res.step_corrections_deg, strict=True)
+    ]
+    _report.plot_bars(
+        rd / "s2v_steps.png",
+        [f"{s.boom_reading_deg:.1f}" for s in steps],
+        {"IMU correction (deg)": res.step_corrections_deg},
+        "deg",
+        "S2V fitted IMU correction per boom step",
+    )
+    return replace(res, report_path=_report.write_json(rd / "s2v.json", data))

@@ -110,7 +110,7 @@ def load_sweep(capture_dir: str | Path, rig: Rig, source: str, target: str) -> S
     sig = max(rig.lidars[source].range_sigma_m, rig.lidars[target].range_sigma_m, 0.005)
     offsets = {source: rig.lidars[source].range_offset_m, target: rig.lidars[target].range_offset_m}
     scans = {}
-    for i in np.argsort(boom):
+    for i in track(np.argsort(boom), "l2l: reading the boom sweep's scans"):
         fs, ft = capture_dir / cols[f"scan_{source}"][i], capture_dir / cols[f"scan_{target}"][i]
         for f in (fs, ft):
             if not f.is_file():
@@ -199,7 +199,7 @@ def sweep_range_offsets(steps: list[StepResult], scans: dict, cfg: L2LConfig, si
     pairs = list(zip(steps, scans.values(), strict=True))
     idx = np.unique(np.round(np.linspace(0, len(pairs) - 1, min(cfg.scene_offset_steps, len(pairs)))))
     est, sig = [], []
-    for k in idx.astype(int):
+    for k in track(idx.astype(int), "l2l: range offsets from the sweep's planes"):
         s, (Ps, Pt) = pairs[k]
         r = refine_scene_planes(Ps, Pt, s.T, cfg, sigma_m, estimate_offsets=True)
         if r is not None:

@@ -34,6 +34,7 @@ FLAGS = {
     "to": "--to",
     "force": "--force",
     "report_dir": "--report",
+    "range_offset_prior_sigma_m": "--range-offset-sigma",
 }
 """Library parameter -> the flag that sets it. The calibration library names its parameters in its
 messages in backquotes (`square_m`); a command line user typed the flag (--square)."""
@@ -143,13 +144,21 @@ def l2c_cmd(
     range_offset: bool = typer.Option(
         True, "--range-offset/--no-range-offset", help="Estimate each LiDAR's range offset jointly."
     ),
+    range_offset_sigma: float | None = typer.Option(
+        None,
+        "--range-offset-sigma",
+        help="1-sigma of every LiDAR's range offset about the rig's value (datasheet range accuracy), m; "
+        "default 0.02. The offset kept is the MAP estimate under it.",
+    ),
     as_json: bool = _JSON,
 ) -> None:
     """LiDAR-to-camera extrinsics from board poses (point-to-plane, robust, with covariance)."""
     from ..calibrate import api
 
     with _as_flags():
-        res = api.l2c(capture_dir, rig, out, report, board_file, camera, lidar, range_offset)
+        res = api.l2c(
+            capture_dir, rig, out, report, board_file, camera, lidar, range_offset, range_offset_sigma
+        )
     emit(res.summary(), as_json, "l2c")
 
 
