@@ -8,7 +8,9 @@ points near where the board must be (from the current extrinsic estimate), a RAN
 the range residuals of those LiDAR points against the camera's board planes (how far along its ray each
 point is from where the ray meets the plane: the LiDAR's noise is along its rays; robust soft-L1 loss),
 optionally with the LiDAR's range offset (:func:`~inspect_cli.calibrate.board_fit.solve_planes`). Points
-are re-selected with the solved extrinsic and the problem solved again.
+are re-selected with the solved extrinsic and the problem solved again. The range offset kept is the MAP
+estimate under a prior at the rig's value (:mod:`~inspect_cli.calibrate.range_offset`, :func:`offset_decision`),
+the extrinsic refitted at it.
 
 From the poses two LiDARs both saw, the LiDAR-to-LiDAR transform from the board planes and the scene
 (:mod:`~inspect_cli.calibrate.board_planes`), for the report.

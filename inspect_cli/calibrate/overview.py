@@ -79,8 +79,12 @@ def step_lines(nominal: Rig, c2c, l2c, l2l, s2v) -> list[StepLine]:
         far = float(np.linalg.norm(p.transform.matrix[:3, 3])) >= FAR_LIDAR_M
         need = MIN_POSES_FAR if far else MIN_POSES_NEAR
         why = [f"{len(p.poses_used)} board poses (guidance {need}+)"] if len(p.poses_used) < need else []
-        if p.range_offset_sigma_m > 0.01:
-            why.append(f"range offset +- {100 * p.range_offset_sigma_m:.1f} cm")
+        d = p.offset_decision
+        if d is not None and d["with_offset"]["sigma_m"] > 0.01:
+            why.append(
+                f"range offset +- {100 * d['with_offset']['sigma_m']:.1f} cm (kept "
+                f"{100 * d['kept']['weight']:.0f} % of it)"
+            )
         rd, rt = _change(c2c.rig, l2c.rig, p.transform.name)
         out.append(StepLine("l2c", p.transform.name, f"{p.transform.rms:.4f} m", rd, rt, _verdict(why)))
     steps = l2l.steps
