@@ -159,6 +159,6 @@ def test_cli_l2c_range_offset_sigma_checked_first(tmp_path):
     from inspect_cli.cli.main import app
 
     args = ["calibrate", "l2c", str(tmp_path / "none"), "--rig", str(tmp_path / "rig.yaml")]
-    r = CliRunner().invoke(app, [*args, "--range-offset-sigma", "-0.01"])
-    assert r.exit_code == 1 and "--range-offset-sigma -0.01 must be finite and >= 0" in r.output, r.output
+    r = CliRunner().invoke(app, [*args, "--offset-sigma", "-0.01"])
+    assert r.exit_code == 1 and "--offset-sigma -0.01 must be finite and >= 0" in r.output, r.output
     assert "Traceback" not in r.output

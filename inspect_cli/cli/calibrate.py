@@ -34,7 +34,7 @@ FLAGS = {
     "to": "--to",
     "force": "--force",
     "report_dir": "--report",
-    "range_offset_prior_sigma_m": "--range-offset-sigma",
+    "range_offset_prior_sigma_m": "--offset-sigma",
 }
 """Library parameter -> the flag that sets it. The calibration library names its parameters in its
 messages in backquotes (`square_m`); a command line user typed the flag (--square)."""
@@ -146,7 +146,7 @@ def l2c_cmd(
     ),
     range_offset_sigma: float | None = typer.Option(
         None,
-        "--range-offset-sigma",
+        "--offset-sigma",
         help="1-sigma of every LiDAR's range offset about the rig's value (datasheet range accuracy), m; "
         "default 0.02. The offset kept is the MAP estimate under it.",
     ),
