@@ -78,7 +78,7 @@ def test_a_design_far_below_the_ground_as_prior(lowered_design, lidar_survey, tm
     Taken as a measurement (the gate of 0.5 m around it) the survey loses the ground; coarse to fine it
     matches the LiDAR prior's survey of the same images (same noise): median |error| within 0.15 cm,
     coverage within a tenth."""
-    with pytest.raises((DegenerateCaptureError, ParameterError)):
+    with pytest.raises(DegenerateCaptureError, match="dense points survived"):
         run(SAMPLE, RIG, lowered_design, tmp_path / "measured", SurveyConfig(prior_kind="measured"))
     r = run(SAMPLE, RIG, lowered_design, tmp_path / "guess", SurveyConfig())
     e = evaluate(tmp_path / "guess", SAMPLE / "truth" / "asbuilt.tif")

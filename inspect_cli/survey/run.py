@@ -120,9 +120,10 @@ def run(
         cv2.setNumThreads(1)
     try:
         site = site if isinstance(site, Site) else load_site(site)
-        guess = _guess_prior(prior, site, rig, config)
-        if guess is None:
-            return _run(site, rig, prior, out_dir, config, force, refine_mount)
+        given, kind, why = _guess_prior(prior, site, rig, config)
+        if kind == "measured":
+            return _run(site, rig, given, out_dir, config, force, refine_mount)
+        guess = (given if isinstance(given, Dem) else read_dem(given), why)
         return _coarse_to_fine(site, rig, prior, guess, Path(out_dir), config, force, refine_mount)
     finally:
         cv2.setNumThreads(n_cv)
@@ -134,23 +135,25 @@ def _is_design(prior) -> bool:
     return not isinstance(prior, Dem) and is_design_spec(str(prior))
 
 
-def _guess_prior(prior, site: Site, rig, config: SurveyConfig) -> tuple[Dem, str] | None:
-    """The prior as a guess DEM and why it is one; None for a measured prior (surveyed as it is)."""
+def _guess_prior(prior, site: Site, rig, config: SurveyConfig) -> tuple[Dem | str | Path, str, str]:
+    """The prior (as given, or a design rasterised to a DEM), ``measured`` or ``guess``, and why."""
     from .guess_prior import design_prior, prior_kind_of
 
     if _is_design(prior):
         from ..design import load_design
 
-        if config.prior_kind == "measured":
-            raise ParameterError(
-                f"`prior_kind` measured: {prior} is a design, not a measurement", "prior_kind"
-            )
         rig_obj = rig if isinstance(rig, Rig) else load_rig(rig)
-        return design_prior(load_design(str(prior)), site, rig_obj, config.roi), "a design"
+        dem = design_prior(load_design(str(prior)), site, rig_obj, config.roi)
+        if config.prior_kind == "measured":
+            log.warning(
+                "%s: a design taken as a measurement of the ground, as asked (`prior_kind` measured)", prior
+            )
+            return dem, "measured", "as given"
+        return dem, "guess", "a design"
     dem = prior if isinstance(prior, Dem) else read_dem(prior)
     kind, why = prior_kind_of(dem, config.prior_kind)
     log.info("prior %s: %s (%s)", "the given DEM" if isinstance(prior, Dem) else prior, kind, why)
-    return None if kind == "measured" else (dem, why)
+    return prior, kind, why
 
 
 def _coarse_to_fine(
