@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..io.dem import Dem
+from ..io.gnss import GnssFixes, read_gnss
 from ..placement import placement_of
 from ..rig import Rig
 from ..site import Site
@@ -45,6 +46,8 @@ class SurveyInputs:
     """(M, 2) vehicle-frame centres of the output DEM's cells, one dense patch each (``dem_cells_xy``)."""
     record: dict | None = None
     """survey.json's ``inputs``: site, survey time, rig and prior files with their sha256."""
+    gnss_fixes: GnssFixes | None = None
+    """gnss.csv's fixes when they placed the vehicle (the error budget linearises their fit); else None."""
 
 
 def survey_inputs(
@@ -72,7 +75,10 @@ def survey_inputs(
     T_kin = kinematic_poses(rig, sweep.readings_deg)
     cov = ba.pose_prior_covariance(rig, sweep.readings_deg)
     cells = dem_cells_xy(frame, roi, config.cell_m, surface)
-    return SurveyInputs(sweep, rig, surface, roi, T_kin, cov, config, frame, prior.crs or "vehicle", cells)
+    fixes = read_gnss(site.gnss_csv) if placement is not None and placement.source == "gnss" else None
+    return SurveyInputs(
+        sweep, rig, surface, roi, T_kin, cov, config, frame, prior.crs or "vehicle", cells, gnss_fixes=fixes
+    )
 
 
 def survey_roi(config: SurveyConfig, site: Site, prior: Dem) -> tuple[float, float, float, float]:

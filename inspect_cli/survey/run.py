@@ -47,6 +47,7 @@ from .frames import select_frames, swing_travel_deg
 from .inputs import SurveyInputs, survey_inputs
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
 from .parallel import track_sweep_parts
+from .placement_budget import survey_budget
 from .planning import dense_pass, klt_for, pose_pass
 from .poses import kinematic_poses
 from .single_view import run_single_view
@@ -206,6 +207,7 @@ def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyC
         "roi": list(roi),
         "patch_tracks": int(sparse.attempts + dense.attempts),
         **cloud.frame,
+        **survey_budget(inputs, dem),
         "inputs": inputs.record,
         "config": to_jsonable(asdict(config)),
     }

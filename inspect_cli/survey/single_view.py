@@ -17,6 +17,7 @@ from .clock import SurveyClock
 from .config import SurveyResult
 from .inputs import SurveyInputs
 from .outputs import SurveyOutputs, write_survey
+from .placement_budget import survey_budget
 from .site_coords import output_cloud
 
 
@@ -75,6 +76,7 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
         "cell_m": config.cell_m,
         "roi": list(roi),
         **cloud.frame,
+        **survey_budget(inputs, dem, np.array([k])),
         "inputs": inputs.record,
         "config": to_jsonable(asdict(config)),
     }
