@@ -33,7 +33,7 @@ import numpy as np
 from ..io.dem import Dem
 from ..kinematics import T_vehicle_sensor, joints_from_readings, link_poses
 from ..placement import Placement, units_scale
-from ..placement_model import FIT, Fixes, elevation_change, fix_jacobian, index, theta_of
+from ..placement_model import FIT, Fixes, antenna, elevation_change, fix_jacobian, index, theta_of
 from .ba.gauge import pose_delta, pose_prior_covariance
 
 
@@ -204,20 +204,67 @@ class _Fit:
     """(4,) per second of the fixes' clock offset."""
 
 
-def _fit_response(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> _Fit:
-    """The GNSS fit linearised at its solution, with the fixes the fit used (RTK, inside the sweep)."""
+def _fit_inputs(placement: Placement, fixes, t_s, swing_deg, rig, crs):
+    """The fixes the fit used (RTK, inside the sweep) as :class:`placement_model.Fixes`, with its
+    solution's parameter vector and the swing readings (unwrapped, deg)."""
     t = np.asarray(t_s, np.float64)
     use = fixes.subset((fixes.t_s >= t.min()) & (fixes.t_s <= t.max()) & fixes.rtk)
     sw = np.degrees(np.unwrap(np.radians(np.asarray(swing_deg, np.float64))))
-    tf = use.t_s
     f = Fixes(
-        np.radians(np.interp(tf, t, sw)),
-        np.zeros(len(tf)),
+        np.radians(np.interp(use.t_s, t, sw)),
+        np.zeros(len(use)),
         use.sigma_enh,
         np.where(np.isfinite(use.heading_deg), use.sigma_heading_deg, np.nan),
         units_scale(crs),
     )
     theta = theta_of(placement.T_site_vehicle, rig.T("T_cabin_gnss"), rig.arm.swing_offset_deg)
+    return use, f, theta, sw
+
+
+def gnss_sigmas(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> dict:
+    """The GNSS placement's horizontal (per axis) and vertical 1-sigma, m, with the white noise taken out.
+
+    A fix's stated sigma covers its white noise and its slowly varying error (multipath, the
+    corrections) together; placement.py keeps all of it, as it cannot tell them apart. The scatter
+    of the fit's residuals is the white part (vertical, and radial to the swing axis, where the
+    swing readings' own noise does not move the modelled antenna), and that part averages out over
+    the sweep's fixes: what stays is ``sqrt(stated^2 - scatter^2)``, with the fit's formal sigma.
+    Returns ``horizontal_m``, ``vertical_m`` and the ``stated``/``white`` figures behind them.
+    """
+
+    use, f, theta, _ = _fit_inputs(placement, fixes, t_s, swing_deg, rig, crs)
+    k = f.units_per_m
+    p, _ = antenna(theta, f)
+    d = (p - use.enh) / k
+    u = p[:, :2] - theta[:2]
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
+    white = {
+        "horizontal_m": float(np.sqrt(np.mean(np.sum(d[:, :2] * u, 1) ** 2))),
+        "vertical_m": float(np.sqrt(np.mean(d[:, 2] ** 2))),
+    }
+    stated = {
+        "horizontal_m": float(np.median(use.sigma_enh[:, :2])) / k,
+        "vertical_m": float(np.median(use.sigma_enh[:, 2])) / k,
+    }
+    # The formal part with the white scatter as each fix's noise (placement.py's a-posteriori factor
+    # also holds the swing readings' noise, which the swing links carry here).
+    Jx = fix_jacobian(theta, f)[:, list(FIT)]
+    cov = np.linalg.inv(Jx.T @ Jx) / k**2
+    formal2 = {
+        "horizontal_m": (cov[0, 0] + cov[1, 1]) / 2 * (white["horizontal_m"] / stated["horizontal_m"]) ** 2,
+        "vertical_m": cov[2, 2] * (white["vertical_m"] / stated["vertical_m"]) ** 2,
+    }
+    out = {}
+    for key in ("horizontal_m", "vertical_m"):
+        out[key] = math.sqrt(formal2[key] + max(stated[key] ** 2 - white[key] ** 2, 0.0))
+    return {**out, "stated": stated, "white": white}
+
+
+def _fit_response(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> _Fit:
+    """The GNSS fit linearised at its solution, with the fixes the fit used (RTK, inside the sweep)."""
+    t = np.asarray(t_s, np.float64)
+    use, f, theta, sw = _fit_inputs(placement, fixes, t_s, swing_deg, rig, crs)
+    tf = use.t_s
     J = fix_jacobian(theta, f)
     Jx = J[:, list(FIT)]
     S = -np.linalg.solve(Jx.T @ Jx, Jx.T)  # (4, rows): the fit's answer per unit residual change
@@ -360,14 +407,19 @@ def placement_budget(
     k = units_scale(crs) if placement is not None else 1.0
     if placement is not None:
         src = "measured" if placement.source == "gnss" else "stated (site.yaml)"
+        s_h, s_v = placement.sigma_horizontal_m, placement.sigma_vertical_m
+        notes = {}
+        if fit is not None:
+            gs = gnss_sigmas(placement, fixes, t_s, r[:, 0], rig, crs)
+            s_h, s_v = gs["horizontal_m"], gs["vertical_m"]
+            for key, what in (("horizontal_m", "horizontal"), ("vertical_m", "vertical")):
+                notes[what] = (
+                    f"fixes state {gs['stated'][key]:.4f} m, {gs['white'][key]:.4f} m of it white noise "
+                    "(the fit's residuals), which averages out over the sweep"
+                )
         for name, s, unit, rows in (
-            (
-                "GNSS placement, horizontal",
-                placement.sigma_horizontal_m,
-                "m per axis",
-                [[1, 0, 0, 0], [0, 1, 0, 0]],
-            ),
-            ("GNSS placement, vertical", placement.sigma_vertical_m, "m", [[0, 0, 1, 0]]),
+            ("GNSS placement, horizontal", s_h, "m per axis", [[1, 0, 0, 0], [0, 1, 0, 0]]),
+            ("GNSS placement, vertical", s_v, "m", [[0, 0, 1, 0]]),
             ("GNSS placement, heading", placement.sigma_heading_deg, "deg", [[0, 0, 0, 1]]),
         ):
             name = (
@@ -377,7 +429,14 @@ def placement_budget(
                 add(name, None, unit, "not stated", None, "site.yaml states no T_site_vehicle_sigma")
                 continue
             scale = rad(s) if unit == "deg" else s * k
-            add(name, float(s), unit, src, _cov(_p(np.array(rows, float)), scale))
+            add(
+                name,
+                float(s),
+                unit,
+                src,
+                _cov(_p(np.array(rows, float)), scale),
+                notes.get(name.split(", ")[-1], ""),
+            )
         R = placement.T_site_vehicle[:3, :3]
         tilt = _g(np.c_[R.T[:2], np.zeros((2, 3))])  # turns about the site's horizontal axes
         if placement.level_assumed:

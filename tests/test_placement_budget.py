@@ -1,0 +1,203 @@
+"""The placement chain's error budget (issue 19): the propagation, each link against what it must give on a
+plane, and the GNSS part against the spread of many simulated GNSS tracks through placement.py's fit."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from inspect_cli.geometry import from_rotvec, rotvec
+from inspect_cli.georef import T_site_vehicle_from, load_crs
+from inspect_cli.io.dem import Dem, Grid
+from inspect_cli.placement import Placement, fit_placement
+from inspect_cli.placement_model import elevation_change
+from inspect_cli.simulate import rigs
+from inspect_cli.simulate.config import config_for, georef_for, sweep_swing_deg
+from inspect_cli.simulate.gnss import antenna_truth, fix_times_s, simulate_fixes
+from inspect_cli.site_frame import similarity
+from inspect_cli.survey.placement_budget import BudgetAssumptions, placement_budget
+
+ORIGIN = (674_000.0, 6_580_000.0, 30.0, 37.0)
+SLOPE = math.tan(math.radians(25.0))
+
+
+def _surface(x, y):
+    return 0.3 * x - 0.05 * x**2 + 0.02 * x * y + 0.1 * y
+
+
+def test_elevation_change_is_the_first_order_of_a_moved_surface():
+    # A curved surface turned by 2 mrad about a point and shifted 1 cm: the elevation over fixed cells
+    # found by moving the surface exactly, against the linear formula; they differ at second order
+    # (omega^2 r and omega t: 1e-5 m at these sizes).
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(-5, 5, (2, 200))
+    p = np.c_[x, y, _surface(x, y)]
+    g = np.c_[0.3 - 0.1 * x + 0.02 * y, 0.02 * x + 0.1]
+    w, c, t = np.array([1e-3, -1.5e-3, 0.8e-3]), np.array([1.0, -2.0, 0.5]), np.array([0.01, -0.006, 0.004])
+    R = from_rotvec(w[None])[0]
+    # The moved surface's height above each (x, y): z solves p = c + R^T (q - t - c) on the old surface.
+    z = p[:, 2].copy()
+    for _ in range(20):
+        q = np.c_[x, y, z]
+        back = c + (q - t - c) @ R
+        z = z + _surface(back[:, 0], back[:, 1]) - back[:, 2]
+    dz = elevation_change(p, g, w, c, t)[0]
+    np.testing.assert_allclose(dz, z - p[:, 2], atol=5e-5)
+
+
+def _plane_dem(T_site_vehicle=None, crs=None) -> Dem:
+    """A 25 deg slope over the vehicle-frame ROI x 3..9 m, y -3..3 m (falling away from the machine)."""
+    if T_site_vehicle is None:
+        g = Grid.covering(3, 9, -3, 3, 0.1)
+        X, Y = g.centers()
+        return Dem(g, {"elevation": -SLOPE * X})
+    E0, N0, H0 = T_site_vehicle[:3, 3]
+    g = Grid.covering(E0 - 10, E0 + 10, N0 - 10, N0 + 10, 0.1)
+    X, Y = g.centers()
+    v = np.stack([X - E0, Y - N0, np.zeros_like(X)], -1) @ T_site_vehicle[:3, :3]
+    inside = (v[..., 0] > 3) & (v[..., 0] < 9) & (np.abs(v[..., 1]) < 3)
+    return Dem(g, {"elevation": np.where(inside, H0 - SLOPE * v[..., 0], np.nan)}, crs.text)
+
+
+def _readings(n: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    cfg = config_for("smooth-slope", "tiny", 0)
+    t = np.linspace(0, cfg.sweep_duration_s, n)
+    sw = sweep_swing_deg(cfg, t)
+    return np.c_[sw, np.full((n, 3), [20.0, 10.0, -100.0])], t
+
+
+def test_vehicle_frame_budget_on_a_plane():
+    rig = rigs.nominal_rig()  # CAD: every gauge link at its assumed sigma
+    r, t = _readings()
+    dem = _plane_dem()
+    b = placement_budget(rig, r, t, dem)
+    assert b.coordinates == "vehicle" and not b.placement_applicable
+    names = [ln.name for ln in b.links]
+    assert not any(n.startswith("GNSS") or n.startswith("antenna") for n in names)
+    ln = {x.name: x for x in b.links}
+    # A swing offset turns the survey about the swing axis: on z = -a x a turn w moves z by a w y.
+    X, Y = dem.grid.centers()
+    w = math.radians(BudgetAssumptions().swing_offset_deg)
+    assert ln["swing encoder offset"].rms_cm == pytest.approx(
+        100 * SLOPE * w * np.sqrt(np.mean(Y**2)), rel=1e-3
+    )
+    assert ln["swing encoder offset"].bias_cm == pytest.approx(100 * SLOPE * w * abs(np.mean(Y)), abs=1e-6)
+    # The cabin frame's height is a 1:1 elevation bias.
+    assert ln["cabin frame height"].bias_cm == pytest.approx(
+        100 * BudgetAssumptions().cabin_height_m, rel=1e-3
+    )
+    assert b.total_cm == pytest.approx(math.sqrt(sum(x.rms_cm**2 for x in b.links)), rel=1e-9)
+    assert b.largest.rms_cm == max(x.rms_cm for x in b.links)
+    for x in b.links:
+        assert x.rms_cm**2 == pytest.approx(x.bias_cm**2 + x.varying_cm**2, rel=1e-6, abs=1e-12)
+    s = json.loads(json.dumps(b.summary()))
+    assert s["placement"] == "not applicable (vehicle frame)" and len(s["links"]) == len(b.links)
+    # The true rig of the simulator: its gauge is exact, only the joint readings' noise remains.
+    tb = placement_budget(rigs.true_rig(np.random.default_rng(0)), r, t, dem)
+    assert {x.name for x in tb.links if x.rms_cm > 0} == {
+        "swing encoder noise",
+        "boom IMU noise",
+        "pose floor (vibration, mount play)",
+    }
+
+
+@pytest.fixture(scope="module")
+def gnss_case():
+    """A level machine in EPSG:3006, its cabin's fixes (RTK noise and bias of the simulator) over a tiny sweep."""
+    cfg = config_for("smooth-slope", "tiny", 0)
+    geo = georef_for("EPSG:3006", ORIGIN)
+    crs = load_crs(geo.crs, "EPSG:3006")
+    T = T_site_vehicle_from(*geo.site_origin)
+    Tcg = rigs.nominal_T_cabin_gnss()
+    truth = antenna_truth(cfg, fix_times_s(cfg, geo), similarity(T, 1.0), Tcg)
+    r, t = _readings(cfg.frames)
+    rig = rigs.with_gnss(rigs.nominal_rig(), Tcg, "nominal")
+    return {
+        "cfg": cfg,
+        "geo": geo,
+        "crs": crs,
+        "T": T,
+        "Tcg": Tcg,
+        "truth": truth,
+        "r": r,
+        "t": t,
+        "rig": rig,
+    }
+
+
+def _fit(case, rng):
+    fx = simulate_fixes(case["truth"], case["geo"], 1.0, rng, Path("gnss.csv"))
+    logging.disable(logging.WARNING)  # "level assumed", once per fit
+    try:
+        return fx, fit_placement(fx, case["t"], case["r"][:, 0], 0.0, case["Tcg"], case["crs"])
+    finally:
+        logging.disable(logging.NOTSET)
+
+
+def test_site_budget_links(gnss_case):
+    c = gnss_case
+    fx, pl = _fit(c, np.random.default_rng(5))
+    dem = _plane_dem(c["T"], c["crs"])
+    b = placement_budget(c["rig"], c["r"], c["t"], dem, pl, c["crs"], fx)
+    ln = {x.name: x for x in b.links}
+    assert b.coordinates == "site" and b.placement_applicable and b.placement_source == "gnss"
+    v = ln["GNSS placement, vertical"]
+    assert v.rms_cm == pytest.approx(100 * v.sigma, rel=1e-6) and v.varying_cm < 1e-6
+    # The fit's azimuth takes the swing offset's turn out of the site coordinates (placement.py).
+    assert ln["swing encoder offset"].rms_cm < 1e-6
+    # The antenna's height is the fitted height's, 1:1: its bias at least the lever arm's sigma.
+    s = BudgetAssumptions().antenna_lever_arm_m
+    assert ln["antenna lever arm"].bias_cm >= 100 * s * (1 - 1e-6)
+    # A clock offset dt turns the fitted azimuth by the swing rate times dt (1 deg/s on average here).
+    h = ln["GNSS placement, heading"]
+    per_rad = h.rms_cm / math.radians(h.sigma)
+    rate = math.radians(np.ptp(c["r"][:, 0]) / np.ptp(c["t"]))
+    assert ln["GNSS-camera time sync"].rms_cm == pytest.approx(
+        per_rad * rate * BudgetAssumptions().sync_s, rel=0.25
+    )
+    # site.yaml's placement instead: nothing absorbs the swing offset, and its sigmas are the stated ones.
+    sy = Placement(c["T"], 0.02, 0.03, 0.1, "site.yaml", 0, {}, {}, False)
+    by = {x.name: x for x in placement_budget(c["rig"], c["r"], c["t"], dem, sy, c["crs"]).links}
+    assert by["swing encoder offset"].rms_cm > 0.1
+    assert by["site.yaml placement, vertical"].rms_cm == pytest.approx(3.0, rel=1e-6)
+    assert "antenna lever arm" not in by and by["tilt"].sigma == BudgetAssumptions().tilt_deg
+
+
+def test_gnss_part_matches_the_spread_of_many_tracks(gnss_case):
+    # N simulated GNSS tracks (white noise and random-walk bias as the simulator draws them), each fitted
+    # by placement.fit_placement with exact swing readings, each fit's error carried to the 25 deg
+    # plane over the ROI; the pooled RMS against the budget's three GNSS links.
+    c = gnss_case
+    dem = _plane_dem(c["T"], c["crs"])
+    ok = np.isfinite(dem.elevation)
+    X, Y = dem.grid.centers()
+    p = np.c_[X[ok], Y[ok], dem.elevation[ok]]
+    grad = np.broadcast_to(-SLOPE * c["T"][:2, 0], (len(p), 2))
+    rng = np.random.default_rng(0)
+    n = 150
+    ms, pred = [], []
+    for i in range(n):  # one fit per draw: the draws are what is measured
+        fx, pl = _fit(c, rng)
+        Tf, T = pl.T_site_vehicle, c["T"]
+        w = rotvec((Tf[:3, :3] @ T[:3, :3].T)[None])[0]
+        dz = 100 * elevation_change(p, grad, w, T[:3, 3], Tf[:3, 3] - T[:3, 3])[0]
+        ms.append(np.mean(dz**2))
+        if i < 3:  # the budget hardly changes between draws (only the residuals' white scatter)
+            b = placement_budget(c["rig"], c["r"], c["t"], dem, pl, c["crs"], fx)
+            pred.append(sum(x.rms_cm**2 for x in b.links if x.name.startswith("GNSS placement")))
+    measured, predicted = math.sqrt(np.mean(ms)), math.sqrt(np.mean(pred))
+    # One vertical error per draw dominates: the pooled RMS of n draws is within 3 / sqrt(2 n) (17 %
+    # at n = 150, 3 sigma) of its expectation. The simulator's bias walk keeps growing through the
+    # sweep (std x sqrt(1 + 31 s / 300 s) at its middle, +5 %) beyond the fixes' stated bias, and its
+    # change within the sweep reads as white noise in the residuals (a few %): the budget is expected
+    # to sit up to ~10 % below the measured spread.
+    print(f"GNSS part: measured {measured:.3f} cm over {n} draws, budget {predicted:.3f} cm")
+    tol = 3 / math.sqrt(2 * n)
+    assert 1 - tol < measured / predicted < 1.10 + tol, (measured, predicted)
+    # placement.py's own stated sigmas (white noise included, never averaged) overstate it.
+    assert pl.sigma_vertical_m * 100 > measured
