@@ -201,3 +201,80 @@ def test_gnss_part_matches_the_spread_of_many_tracks(gnss_case):
     assert 1 - tol < measured / predicted < 1.10 + tol, (measured, predicted)
     # placement.py's own stated sigmas (white noise included, never averaged) overstate it.
     assert pl.sigma_vertical_m * 100 > measured
+
+
+def test_report_shows_the_budget_beside_the_verdict(tmp_path):
+    from inspect_cli.report import checks
+    from inspect_cli.report.run import survey_record
+    from inspect_cli.report.terminal import verdict_lines
+
+    rig = rigs.nominal_rig()
+    r, t = _readings()
+    b = placement_budget(rig, r, t, _plane_dem())
+    (tmp_path / "survey.json").write_text(
+        json.dumps({"placement_sigma_cm": b.total_cm, "placement_budget": b.summary(), "inputs": {}})
+    )
+    rec = survey_record(tmp_path / "dem.tif")
+    note = checks.placement_note(rec)
+    assert note.startswith(f"placement sigma {b.total_cm:.2f} cm (largest: {b.largest.name}")
+    assert "placement not applicable" in note
+    # A CAD rig's budget is far beyond a 3 cm tolerance: the report says so.
+    assert b.total_cm > 1.5 and "more than half the tolerance" in checks.placement_warning(rec, (-0.03, 0.03))
+    assert checks.placement_warning(rec, (-0.5, 0.5)) is None
+    assert checks.placement_note({"placement_budget": None}) is None
+    summary = {
+        "verdict": "pass",
+        "verdict_reasons": [],
+        "areas": dict.fromkeys(
+            (
+                "design_area_m2",
+                "percent_within",
+                "percent_above",
+                "percent_below",
+                "percent_uncertain",
+                "percent_uncovered",
+            ),
+            0.0,
+        ),
+        "volumes": {"cut_m3": 0.0, "fill_m3": 0.0},
+        "parameters": {"tolerance_m": [-0.03, 0.03]},
+        "hotspots": {"count": 0, "list": []},
+        "warnings": [],
+        "report_dir": str(tmp_path),
+        "survey": rec,
+    }
+    assert note in [ln.strip() for ln in verdict_lines(summary)]
+
+
+@pytest.mark.slow
+def test_as_is_error_of_a_gnss_placed_survey_against_its_budget(tmp_path):
+    # One georeferenced tiny site with the simulator's GNSS error, surveyed with its true rig (so the
+    # CAD links are exact): one seed is one draw of the placement error, so this only checks that the
+    # as-is error is within 3 sigma of what the budget gives with the survey's own error (a few mm on
+    # the tiny preset with the true rig); tests above check the GNSS part statistically.
+    from inspect_cli import prior as prior_stage
+    from inspect_cli.rig import load_rig
+    from inspect_cli.simulate.run import simulate
+    from inspect_cli.site import load_site
+    from inspect_cli.survey.evaluate import evaluate
+    from inspect_cli.survey.run import run as survey_run
+
+    out = tmp_path / "site"
+    simulate(
+        out, config_for("smooth-slope", "tiny", 2, calibration=False), georef=georef_for("EPSG:3006", ORIGIN)
+    )
+    site = load_site(out)
+    rig = load_rig(out / "truth" / "rig.yaml")
+    p = prior_stage.run(site, rig, prior_stage.PriorConfig(), tmp_path / "prior.tif")
+    s = survey_run(site, rig, p.paths[0], tmp_path / "survey")
+    doc = json.loads((tmp_path / "survey" / "survey.json").read_text())
+    b = doc["placement_budget"]
+    assert doc["placement_sigma_cm"] == pytest.approx(b["total_cm"]) and b["placement"] == "gnss"
+    assert s.summary["placement_sigma_cm"] == doc["placement_sigma_cm"]
+    links = {x["name"]: x for x in b["links"]}
+    assert links["antenna lever arm"]["source"] == "truth" and links["tilt"]["elevation_rms_cm"] is None
+    e = evaluate(tmp_path / "survey", out / "truth" / "asbuilt.tif")
+    own = 0.5  # cm: the survey's own error with the true rig, vehicle frame (test_site_coords)
+    bias = math.sqrt(sum((x["bias_cm"] or 0.0) ** 2 for x in b["links"]))
+    assert abs(e["mean_cm"]) < 3 * math.hypot(bias, own), (e["mean_cm"], bias)
+    assert e["rmse_cm"] < 3 * math.hypot(b["total_cm"], own), (e["rmse_cm"], b["total_cm"])

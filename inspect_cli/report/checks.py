@@ -180,3 +180,38 @@ def unit_mismatch(dem: Dem, design: Surface) -> UnitMismatch | None:
     return UnitMismatch(
         plan, vertical, base["coverage"], s["coverage"], base["median_abs_m"], s["median_abs_m"], msg
     )
+
+
+def placement_note(survey: dict) -> str | None:
+    """``placement sigma X cm (largest: LINK Y cm)`` from the survey record's error budget, or None.
+
+    ``survey`` is the report's record of survey.json (``run.survey_record``): its ``placement_sigma_cm``
+    and ``placement_budget``."""
+    b = survey.get("placement_budget")
+    if not isinstance(b, dict) or not isinstance(survey.get("placement_sigma_cm"), (int, float)):
+        return None
+    links = [
+        ln
+        for ln in b.get("links", [])
+        if isinstance(ln.get("elevation_rms_cm"), (int, float)) and np.isfinite(ln["elevation_rms_cm"])
+    ]
+    big = max(links, key=lambda ln: ln["elevation_rms_cm"], default=None)
+    where = "" if b.get("placement_applicable") else "; vehicle frame: placement not applicable"
+    most = f" (largest: {big['name']} {big['elevation_rms_cm']:.2f} cm{where})" if big else ""
+    return f"placement sigma {survey['placement_sigma_cm']:.2f} cm{most}"
+
+
+def placement_warning(survey: dict, tolerance_m: tuple[float, float]) -> str | None:
+    """A warning when the placement chain's 1-sigma exceeds half the narrower tolerance side: the as-is
+    comparison with the design then says more about where the survey sits than about the digging."""
+    s = survey.get("placement_sigma_cm")
+    if not isinstance(s, (int, float)) or not np.isfinite(s):
+        return None
+    half = 50.0 * min(-tolerance_m[0], tolerance_m[1])
+    if s <= half:
+        return None
+    return (
+        f"the survey's placement sigma is {s:.1f} cm, more than half the tolerance ({half * 2:.1f} cm): "
+        "cells near a tolerance limit are classed by where the survey sits as much as by the digging "
+        "(survey.json placement_budget names the largest links)"
+    )

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import base64
 
+from .checks import placement_note
+
 TEMPLATE = r"""<!DOCTYPE html>
 <html lang="en">
 <head>
@@ -66,6 +68,7 @@ TEMPLATE = r"""<!DOCTYPE html>
  <h2>Verdict</h2>
  <span class="verdict v-{{ s.verdict }}">{{ s.verdict | upper }}</span>
  {% for r in s.verdict_reasons %}<div class="reason">{{ r }}</div>{% endfor %}
+ {% if pnote %}<p class="note">{{ pnote }}: the as-is elevation's 1-sigma from where the survey sits (appendix, placement error budget).</p>{% endif %}
  <p class="note">Tolerance {{ "%+.1f" | format(tol[0] * 100) }} / {{ "%+.1f" | format(tol[1] * 100) }} cm. A pass needs at most
  {{ s.parameters.max_out_pct }} % of the design out of tolerance (significant at {{ s.parameters.confidence_z }} sigma of the survey)
  and at least {{ s.parameters.min_coverage_pct }} % of it surveyed. Every share is of the whole design, {{ "%.2f" | format(a.design_area_m2) }} m&sup2;{% if a.design_area_off_grid_m2 %}
@@ -219,6 +222,15 @@ TEMPLATE = r"""<!DOCTYPE html>
   {% for x in s.sections %}<tr><td class="l">{{ x.name }}</td>
   {% if x.fit %}<td>{{ "%.5g" | format(x.fit.a2) }}</td><td>{{ "%.5g" | format(x.fit.a1) }}</td><td>{{ "%.5g" | format(x.fit.a0) }}</td><td>{{ cmu(x.fit.rms_m) }}</td>{% else %}<td colspan="4">too few surveyed samples</td>{% endif %}</tr>{% endfor %}
  </table></div>
+ {% set pb = sv.placement_budget %}{% if pb %}
+ <h3>Placement error budget</h3>
+ <p class="note">Each link of the chain that places the survey ({{ pb.coordinates }} coordinates{% if not pb.placement_applicable %}; vehicle frame: the site placement is not applicable{% endif %}),
+ as cm of elevation over {{ pb.cells }} cells: RMS, its part common to every cell (bias) and the part that varies. Total (root-sum-square) {{ "%.2f" | format(pb.total_cm) }} cm.</p>
+ <div class="scroll"><table>
+  <tr><th class="l">link</th><th>sigma</th><th class="l">unit</th><th class="l">source</th><th>RMS [cm]</th><th>bias [cm]</th><th>varying [cm]</th></tr>
+  {% for x in pb.links %}<tr><td class="l">{{ x.name }}</td><td>{% if x.sigma is none %}-{% else %}{{ "%.4g" | format(x.sigma) }}{% endif %}</td><td class="l">{{ x.unit }}</td><td class="l">{{ x.source }}</td>
+  {% if x.sigma is none %}<td colspan="3">{{ x.note }}</td>{% else %}<td>{{ "%.2f" | format(x.elevation_rms_cm) }}</td><td>{{ "%.2f" | format(x.bias_cm) }}</td><td>{{ "%.2f" | format(x.varying_cm) }}</td>{% endif %}</tr>{% endfor %}
+ </table></div>{% endif %}
  <h3>Parameters</h3>
  <div class="scroll"><table>
   <tr><th class="l">parameter</th><th class="l">value</th></tr>
@@ -265,6 +277,7 @@ def render_html(summary: dict, images: dict, origin: tuple[float, float]) -> str
         img=img,
         origin=origin,
         sv=summary["survey"],
+        pnote=placement_note(summary["survey"]),
         site=summary["survey"]["site"],
         m2=lambda m: f"{m:.2f} m²",
         cm=lambda m: "-" if m is None else f"{m * 100:+.2f} cm",

@@ -96,10 +96,19 @@ def survey_record(dem_path: Path) -> dict:
     """What the survey.json beside ``dem_path`` records about how the survey was made.
 
     Keys ``site``, ``surveyed_at`` (ISO time), ``rig`` and ``prior`` (each ``{path, sha256}``) from its
-    ``inputs``, and ``survey_json`` (its path); None for anything not recorded (a DEM given without its
+    ``inputs``, ``placement_sigma_cm`` and ``placement_budget`` (the placement chain's error budget),
+    and ``survey_json`` (its path); None for anything not recorded (a DEM given without its
     survey folder, or a survey.json written before these were recorded).
     """
-    rec: dict = {"survey_json": None, "site": None, "surveyed_at": None, "rig": None, "prior": None}
+    rec: dict = {
+        "survey_json": None,
+        "site": None,
+        "surveyed_at": None,
+        "rig": None,
+        "prior": None,
+        "placement_sigma_cm": None,
+        "placement_budget": None,
+    }
     f = dem_path.parent / "survey.json"
     if dem_path.name not in DEM_NAMES or not f.is_file():
         return rec
@@ -109,6 +118,9 @@ def survey_record(dem_path: Path) -> dict:
         log.warning("%s: not readable JSON (%s); the survey's inputs are not shown", f, err)
         return rec
     rec["survey_json"] = str(f)
+    if isinstance(data, dict) and isinstance(data.get("placement_budget"), dict):
+        rec["placement_sigma_cm"] = data.get("placement_sigma_cm")
+        rec["placement_budget"] = data["placement_budget"]
     inputs = data.get("inputs") if isinstance(data, dict) else None
     if not isinstance(inputs, dict):
         return rec
@@ -321,6 +333,10 @@ def run(
     datum = checks.datum_warning(res["statistics"]["median_m"])
     if datum and units is None:
         warn(datum)
+    survey = survey_record(dem_path)
+    placement = checks.placement_warning(survey, cfg.tolerance_m)
+    if placement:
+        warn(placement)
     timings["deviation and statistics"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -354,7 +370,7 @@ def run(
         "volumes": res["volumes"],
         "significance": {"sigma_available": dv.sigma_m is not None, "confidence_z": cfg.confidence_z},
         "checks": {"unit_mismatch": units.to_dict() if units else None},
-        "survey": survey_record(dem_path),
+        "survey": survey,
         "hotspots": {"count": len(hs), "list": hs},
         "sections": [{k: v for k, v in s.items() if not k.startswith("_")} for s in sections],
         "checkpoints": check,

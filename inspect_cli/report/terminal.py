@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from .checks import placement_note
 from .config import ReportResult
 
 #: Exit code of ``inspect report --fail-on`` when the verdict is one it was told to fail on (1 is a user error).
@@ -36,6 +37,9 @@ def verdict_lines(result: ReportResult | dict) -> list[str]:
         f"{a['percent_uncovered']:.1f} % not surveyed"
     )
     lines.append(f"  volume: {v['cut_m3']:.3f} m³ cut remaining, {v['fill_m3']:.3f} m³ over-dug")
+    pb = placement_note(s.get("survey") or {})
+    if pb:
+        lines.append(f"  {pb}")
     hs = s["hotspots"]
     if hs["count"]:
         h = hs["list"][0]
@@ -54,3 +58,4 @@ def verdict_lines(result: ReportResult | dict) -> list[str]:
 def exit_code(verdict: str, fail_on: str | None) -> int:
     """``VERDICT_EXIT_CODE`` when ``verdict`` is one ``fail_on`` (None, ``fail`` or ``inconclusive``) names, else 0."""
     return VERDICT_EXIT_CODE if fail_on is not None and verdict in FAIL_ON[fail_on] else 0
+
