@@ -154,7 +154,10 @@ def fix_jacobian(theta: np.ndarray, f: Fixes, step: float = 1e-6) -> np.ndarray:
     The rows are those of :func:`fix_residuals`: ``3 N`` positions, then one per heading. ``step`` is in
     the parameters' units (site units, m, rad): far below any of them, far above rounding.
     """
-    p0, az0 = antenna(theta, f)
+    # Positions are linear in the translation: differencing them about a local origin keeps the
+    # digits a national grid's northing (6.58e6) would take from a 1e-6 step.
+    theta = np.array(theta, np.float64, copy=True)
+    theta[:3] = 0.0
     has_h = np.isfinite(f.sigma_heading_deg)
     cols = []
     for j in range(len(PARAMETERS)):  # eleven parameters, each for every fix at once
@@ -203,7 +206,7 @@ def control_rows(
         "height": (z, np.array([0, 0, 1.0])),
         "yaw": (np.array([0, 0, 1.0]), z),
         "roll": (R[:, 0], z),
-        "pitch": (R[:, 1], z),
+        "pitch": (rot_z(theta[3])[:, 1], z),  # R = Rz Ry Rx: pitch turns about the yawed y axis
         "swing_offset": (R[:, 2], z),
     }
     J = np.zeros((len(points_site), len(PARAMETERS)))
@@ -214,3 +217,43 @@ def control_rows(
     for i, n in enumerate(names):
         J[:, index(n)] = dz[i] / sigma
     return J
+
+
+def null_space(J: np.ndarray, rtol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Singular values of ``J`` (descending) and an orthonormal basis ``(P, k)`` of the parameter
+    directions it does not see (singular values below ``rtol`` times the largest)."""
+    _, s, vt = np.linalg.svd(J, full_matrices=True)
+    s_full = np.r_[s, np.zeros(vt.shape[0] - len(s))]
+    return s, vt[s_full < rtol * s_full[0]].T
+
+
+def marginal_sigmas(J: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
+    """1-sigma of each parameter from normalised rows ``J``; ``inf`` for one the rows do not determine
+    (it has a component along the null space)."""
+    s, N = null_space(J, rtol)
+    cov = np.linalg.pinv(J.T @ J, rcond=rtol**2)
+    sig = np.sqrt(np.clip(np.diag(cov), 0, None))
+    if N.size:
+        sig[np.linalg.norm(N, axis=1) > 1e-6] = np.inf
+    return sig
+
+
+def swing_null_directions(theta: np.ndarray) -> dict[str, np.ndarray]:
+    """The parameter directions ``(11,)`` a swing sweep's fixes and headings cannot see (a level machine).
+
+    - the vehicle's azimuth against the swing offset: both turn the cabin;
+    - the vehicle's height against the antenna's height on the cabin: both lift the antenna;
+    - the lever arm turned about the swing axis, with the swing offset turned back and the heading
+      offset forward: the antenna draws the same arc with the same headings.
+    """
+    n = len(PARAMETERS)
+    a, b, c = np.zeros(n), np.zeros(n), np.zeros(n)
+    a[index("yaw")], a[index("swing_offset")] = 1.0, -1.0
+    b[index("height")], b[index("lever_z")] = 1.0, -1.0
+    c[index("lever_x")], c[index("lever_y")] = -theta[7], theta[6]
+    c[index("swing_offset")], c[index("heading_offset")] = -1.0, 1.0
+    return {
+        "azimuth vs swing offset": a,
+        "vehicle height vs antenna height": b,
+        "lever arm turned about the swing axis": c,
+    }

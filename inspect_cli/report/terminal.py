@@ -58,4 +58,3 @@ def verdict_lines(result: ReportResult | dict) -> list[str]:
 def exit_code(verdict: str, fail_on: str | None) -> int:
     """``VERDICT_EXIT_CODE`` when ``verdict`` is one ``fail_on`` (None, ``fail`` or ``inconclusive``) names, else 0."""
     return VERDICT_EXIT_CODE if fail_on is not None and verdict in FAIL_ON[fail_on] else 0
-
