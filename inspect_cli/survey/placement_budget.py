@@ -30,7 +30,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..georef import SiteCRS
 from ..io.dem import Dem
+from ..io.gnss import GnssFixes
 from ..kinematics import T_vehicle_sensor, joints_from_readings, link_poses
 from ..placement import Placement, units_scale
 from ..placement_model import FIT, Fixes, antenna, elevation_change, fix_jacobian, index, theta_of
@@ -368,8 +370,8 @@ def placement_budget(
     t_s: np.ndarray,
     dem: Dem,
     placement: Placement | None = None,
-    crs=None,
-    fixes=None,
+    crs: SiteCRS | None = None,
+    fixes: GnssFixes | None = None,
     gauge_frames: np.ndarray | None = None,
     assumptions: BudgetAssumptions = BudgetAssumptions(),
 ) -> PlacementBudget:

@@ -61,6 +61,8 @@ SECTIONS = (
     Section("colmap", "bench_colmap.py", ("--preset", "tiny", "--runs", "0:12")),
     Section("site_coords", "bench_site_coords.py", ("--preset", "tiny", "--scenes", "smooth-slope")),
     Section("observability", "bench_observability.py", takes_sites=False),
+    # Tiny by default: a standard calibration takes ~15 min (cached under the script's --work).
+    Section("gauge", "bench_gauge.py", ("--seeds", "2"), takes_sites=False),
     Section("ingest", "bench_ingest.py", ("--preset", "tiny")),
     Section("merge", "bench_merge.py", ("--stations", "1", "2"), takes_sites=False),
     Section(
