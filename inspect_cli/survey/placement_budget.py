@@ -509,7 +509,13 @@ def placement_budget(
     Cf = np.einsum("fij,jk,flk->il", W, F, W)  # sum_k W_k F W_k'
     Cf10 = np.zeros((10, 10))
     Cf10[:6, :6] = Cf
-    add("pose floor (vibration, mount play)", a.pose_floor_deg, "deg, with mm", "assumed", Cf10)
+    add(
+        "pose floor (vibration, mount play)",
+        a.pose_floor_deg,
+        f"deg, and {a.pose_floor_m * 1000:g} mm, per frame",
+        "assumed",
+        Cf10,
+    )
     # The swing offset: the same turn of every frame; the GNSS fit's azimuth absorbs it.
     s_off = 0.0 if truth else a.swing_offset_deg
     row = _g(v.sum(0))
