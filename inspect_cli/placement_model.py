@@ -5,7 +5,7 @@ and takes the rest from the rig: the primary antenna's lever arm and the baselin
 (``T_cabin_gnss``), the swing encoder's offset, and the tilt. This module writes the same model with all
 eleven free (:data:`PARAMETERS`), so that one can ask what a capture determines (the observability
 study, docs/calibration.md) and how an error of a fixed one moves the fitted four (the error budget,
-:mod:`placement_budget`).
+:mod:`survey.placement_budget`).
 
 Observations, each divided by its stated sigma:
 
