@@ -48,6 +48,7 @@ from .inputs import SurveyInputs, survey_inputs
 from .mount_check import MountRefinement, check_sweep, refined_rig
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
 from .parallel import track_sweep_parts
+from .placement_budget import survey_budget
 from .planning import dense_pass, klt_for, pose_pass
 from .poses import kinematic_poses
 from .single_view import run_single_view
@@ -345,6 +346,7 @@ def _multi_view(
         "roi": list(roi),
         "patch_tracks": int(sparse.attempts + dense.attempts),
         **cloud.frame,
+        **survey_budget(inputs, dem),
         "inputs": inputs.record,
         "config": to_jsonable(asdict(config)),
         "mount_check": to_jsonable(mount.to_dict()),

@@ -19,6 +19,7 @@ from .config import SurveyResult
 from .inputs import SurveyInputs
 from .mount_check import check_pair
 from .outputs import SurveyOutputs, write_survey
+from .placement_budget import survey_budget
 from .site_coords import output_cloud
 
 log = logging.getLogger(__name__)
@@ -83,6 +84,7 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
         "cell_m": config.cell_m,
         "roi": list(roi),
         **cloud.frame,
+        **survey_budget(inputs, dem, np.array([k])),
         "inputs": inputs.record,
         "config": to_jsonable(asdict(config)),
         "mount_check": to_jsonable(mount.to_dict()),
