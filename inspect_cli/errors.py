@@ -43,3 +43,7 @@ class DegenerateCaptureError(InputDataError):
 
 class UnreadableImageError(InputDataError):
     """An image file exists but cannot be decoded (truncated, corrupt): a survey skips such a frame."""
+
+
+class RigError(InputDataError):
+    """The rig lacks sensors a stage needs (the message names the rig file and the sensors it needs)."""

@@ -85,7 +85,10 @@ def bucket_tip_vehicle(rig: Rig, j: Joints) -> np.ndarray:
 
 
 def sensor_parent(name: str) -> tuple[str, str]:
-    """Which link a sensor rides on and the rig transform that places it there."""
+    """Which link a version-1 sensor rides on and the rig transform that places it there.
+
+    Kept for callers that name the fixed sensors; a rig's own answer is ``rig.link_of(name)``.
+    """
     return {
         "left": ("boom", "T_boom_left"),
         "right": ("boom", "T_boom_right"),
@@ -95,11 +98,6 @@ def sensor_parent(name: str) -> tuple[str, str]:
 
 
 def T_vehicle_sensor(rig: Rig, j: Joints, sensor: str) -> np.ndarray:
-    """Pose stack ``(N, 4, 4)`` of a sensor (``left``, ``right``, ``lidar_boom``, ``lidar_cabin``) in the vehicle frame."""
-    link, _ = sensor_parent(sensor)
-    T_link = link_poses(rig, j)[link]
-    if sensor == "right":
-        T_link_s = rig.T("T_boom_left") @ rig.T("T_left_right")
-    else:
-        T_link_s = rig.T(sensor_parent(sensor)[1])
-    return T_link @ T_link_s
+    """Pose stack ``(N, 4, 4)`` of any of the rig's sensors (a camera, a LiDAR, ...) in the vehicle frame."""
+    T_link = link_poses(rig, j)[rig.link_of(sensor)]
+    return T_link @ rig.T_link_sensor(sensor)

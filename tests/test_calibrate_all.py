@@ -157,6 +157,8 @@ def test_standalone_c2c_refines_as_all_does(tmp_path):
         r = CliRunner().invoke(app, args + ([flag] if flag else []))
         assert r.exit_code == 0, r.output
         mats[flag] = load_rig(out).T("T_right_left")
+        # calibrate writes rig.yaml version 2 from the sample's version 1 and reads it back.
+        assert "schema_version: 2" in out.read_text() and load_rig(out).stereo_pair == ("left", "right")
     assert (mats[None] == as_in_all.T_right_left.matrix).all()
     assert (mats["--refine"] == mats[None]).all()
     assert not (mats["--no-refine"] == mats[None]).all()

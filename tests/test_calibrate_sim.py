@@ -176,7 +176,7 @@ def test_cli_l2c_missing_scan(site, tmp_path):
 
 def test_cli_rig_other_schema(site, tmp_path):
     d = yaml.safe_load((site / "rig.yaml").read_text())
-    d["schema_version"] = 2
+    d["schema_version"] = 3
     (tmp_path / "rig.yaml").write_text(yaml.safe_dump(d))
     r = CliRunner().invoke(
         app,

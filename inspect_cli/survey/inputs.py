@@ -70,7 +70,7 @@ def survey_inputs(
     check_prior_covers(prior_v, prior_name, roi, f"prior frame: {prior.crs or 'vehicle'}")
     surface = PriorSurface(prior_v)
     T_kin = kinematic_poses(rig, sweep.readings_deg)
-    cov = ba.pose_prior_covariance(rig, sweep.readings_deg)
+    cov = ba.pose_prior_covariance(rig, sweep.readings_deg, rig.joint_sigmas_deg)
     cells = dem_cells_xy(frame, roi, config.cell_m, surface)
     return SurveyInputs(sweep, rig, surface, roi, T_kin, cov, config, frame, prior.crs or "vehicle", cells)
 
