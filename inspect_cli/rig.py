@@ -20,7 +20,7 @@ import numpy as np
 import yaml
 
 from .camera import Camera
-from .errors import InputDataError, SchemaError
+from .errors import InputDataError, RigError, SchemaError
 
 log = logging.getLogger(__name__)
 
@@ -381,6 +381,56 @@ class Rig:
             by_joint.setdefault(j.joint, j.sigma_deg)
         return tuple(float(by_joint.get(j, d)) for j, d in zip(JOINTS, DEFAULT_JOINT_SIGMAS_DEG, strict=True))
 
+    def needs(
+        self,
+        stage: str,
+        *,
+        cameras: int = 0,
+        lidars: int = 0,
+        stereo: bool = False,
+        sensors: tuple[str, ...] = (),
+    ) -> None:
+        """Check the rig has the sensors a stage uses, else say which ones it needs.
+
+        Parameters
+        ----------
+        stage : str
+            The stage's name for the message (``prior``, ``survey``, ``c2c``, ...).
+        cameras, lidars : int
+            How many cameras / LiDARs the stage needs at least.
+        stereo : bool
+            The stage needs a stereo pair (``stereo`` in rig.yaml, or cameras ``left`` and ``right``).
+        sensors : tuple of str
+            Sensors the stage names (cameras or LiDARs), each of which must be in the rig.
+
+        Raises
+        ------
+        RigError
+            Naming the rig (and its file) and what is missing.
+        """
+        want, ok = [], True
+        if cameras:
+            want.append(_count(cameras, "camera"))
+            ok &= len(self.cameras) >= cameras
+        if lidars:
+            want.append(_count(lidars, "LiDAR"))
+            ok &= len(self.lidars) >= lidars
+        if stereo:
+            want.append("a stereo pair (rig.yaml's stereo: [reference, other], or cameras left and right)")
+            ok &= self.stereo_pair is not None
+        known = {*self.cameras, *self.lidars, *self.gnss, *self.joint_sensors}
+        sensors = tuple(dict.fromkeys(sensors))
+        if sensors:
+            want.append(f"the sensors {', '.join(sensors)}")
+            ok &= set(sensors) <= known
+        if ok:
+            return
+        have = f"cameras: {_names(self.cameras)}; LiDARs: {_names(self.lidars)}"
+        gone = [s for s in (*sensors, *(self.stereo or ())) if s not in known]
+        if gone:
+            have += f"; no {', '.join(dict.fromkeys(gone))}"
+        raise RigError(f"{stage} needs {' and '.join(want)}: rig '{self.name}'{self._where()} has {have}")
+
     def _where(self) -> str:
         return f" ({self.source})" if self.source else ""
 
@@ -395,6 +445,17 @@ class Rig:
         """Distance between the stereo pair's cameras."""
         a, b = self.stereo or ("left", "right")
         return float(np.linalg.norm(self.T_frames(b, a)[:3, 3]))
+
+
+def _count(n: int, what: str) -> str:
+    words = {1: "a", 2: "two", 3: "three"}
+    if n == 1:
+        return f"at least one {what}"
+    return f"{words.get(n, n)} {what}s"
+
+
+def _names(names) -> str:
+    return ", ".join(sorted(names)) or "none"
 
 
 def _mat(value, what: str, shape: tuple[int, ...] | None) -> np.ndarray:
@@ -667,11 +728,17 @@ def rig_from_dict(d: dict, source: str = "rig.yaml") -> Rig:
         links=links,
         source=source,
     )
-    if ver == 1:
+    if ver == 1 and source not in _NOTED_V1:
+        # Once per file and process: a pipeline reads the same rig in several stages.
+        _NOTED_V1.add(source)
         log.info("%s: rig.yaml schema version 1, converted on load (saving it writes version 2)", source)
     # A sensor without a chain of transforms to its link is allowed (a c2c-only rig): the stage that
     # places it says so (Rig.T_frames).
     return rig
+
+
+_NOTED_V1: set[str] = set()
+"""Version-1 files already noted in this process."""
 
 
 def _positive(value, what: str) -> float:

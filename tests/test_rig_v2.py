@@ -22,10 +22,16 @@ V1_FILES = [SAMPLE / "rig.yaml", SAMPLE / "truth" / "rig.yaml"]
 def test_v1_sample_rigs_load_unchanged(path, caplog, tmp_path):
     raw = yaml.safe_load(path.read_text())
     assert raw["schema_version"] == 1  # the samples stay version 1 on disk
+    copy = tmp_path / "v1" / "rig.yaml"
+    copy.parent.mkdir()
+    copy.write_text(path.read_text())
     with caplog.at_level(logging.INFO, logger="inspect_cli.rig"):
-        rig = load_rig(path)
+        rig = load_rig(copy)
+        load_rig(copy)
+    # One note at INFO per file, however many stages read it.
     notes = [r for r in caplog.records if "version 1" in r.getMessage()]
-    assert notes and all(r.levelno == logging.INFO for r in notes)
+    assert len(notes) == 1 and notes[0].levelno == logging.INFO
+    assert rig_to_dict(load_rig(path)) == rig_to_dict(rig)
     for name, t in raw["transforms"].items():
         assert (rig.T(name) == np.asarray(t["matrix"])).all()
     assert rig.links == {

@@ -381,6 +381,8 @@ def run(
     """
     if config.model not in ("radtan", "equidistant"):
         raise ParameterError(f"`model` {config.model}: use radtan or equidistant")
+    if rig is not None:
+        rig.needs("c2c", cameras=2)
     warnings: list[str] = []
     obj = board.object_points()
     found = find_corners(Path(capture_dir), board, config.detector, warnings)

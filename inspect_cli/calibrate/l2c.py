@@ -406,6 +406,7 @@ def run(
         Where to write the updated rig (same-link pairs become ``T_<camera>_<lidar>``; estimated range
         offsets go into the LiDAR specs) and the report (``l2c.json``, ``l2c_residuals.png``).
     """
+    rig.needs("l2c", cameras=1, lidars=1)  # the pairs' names are checked against poses.csv and the rig
     fits, warnings = fit_pairs(capture_dir, board, rig, pairs, config)
     with open3d_repeatable():  # the scene-plane refinement of the LiDAR-to-LiDAR transforms
         return result_from_fits(fits, warnings, rig, config, out_rig, report_dir)

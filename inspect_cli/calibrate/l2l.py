@@ -100,6 +100,7 @@ def run(
     patches (:func:`~inspect_cli.calibrate.sweep.sweep_range_offsets`); when well determined they replace
     the rig's, the ICP runs again with them, and the result's rig (written to ``out_rig``) carries them.
     """
+    rig.needs("l2l", lidars=2, sensors=(source, target))
     sweep = load_sweep(capture_dir, rig, source, target)
     warnings: list[str] = []
     extra: dict = {}

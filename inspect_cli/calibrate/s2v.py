@@ -220,6 +220,8 @@ def run(
     ground_points_lidar_cabin
         A cabin LiDAR scan ``(N, 3)`` (range offset removed) seeing the level ground around the machine.
     """
+    # The mounts it solves are today's two: the boom LiDAR's and the cabin LiDAR's (and the left camera's).
+    rig.needs("s2v", lidars=2, sensors=("lidar_boom", "lidar_cabin"))
     ro = l2l_result.extra.get("range_offsets") or {}
     if ro.get("applied"):
         # l2l re-estimated the range offsets from the sweep's planes and registered with them: the rig

@@ -58,12 +58,15 @@ def run(
 
     Raises
     ------
+    RigError
+        The rig has no LiDAR.
     InputDataError
         scans.csv or a PCD it names is missing, a sensor is unknown, a LiDAR's ``range_sigma_m`` in the
         rig is not finite and > 0, no point survived, or the fused map has no finite elevation.
     """
     tic = time.perf_counter()
     config.validate()
+    rig.needs("prior", lidars=1)
     outputs = _output_paths(out_path)  # a bad out_path fails before any work
     ctx = _context(site_or_scans, rig, config)
     fused = _fuse_scans(ctx)

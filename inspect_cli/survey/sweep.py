@@ -55,11 +55,7 @@ class Sweep:
 
 def load_sweep(site: Site, rig: Rig, min_frames: int = 3) -> Sweep:
     """Read frames.csv, check every listed image exists and the first pair matches the rig's cameras."""
-    for name in ("left", "right"):
-        if name not in rig.cameras:
-            raise InputDataError(
-                f"rig '{rig.name}' has no camera '{name}' (rig.yaml needs cameras.left and cameras.right)"
-            )
+    rig.needs("survey", stereo=True)
     rig.T("T_right_left")
     rig.T("T_boom_left")
     t = read_frames(site.frames_csv)
