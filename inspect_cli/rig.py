@@ -431,6 +431,40 @@ class Rig:
             have += f"; no {', '.join(dict.fromkeys(gone))}"
         raise RigError(f"{stage} needs {' and '.join(want)}: rig '{self.name}'{self._where()} has {have}")
 
+    def stereo_as_left_right(self) -> Rig:
+        """The rig with its stereo pair named ``left`` (reference) and ``right``, as the survey's code names them.
+
+        The same rig when the pair is already so named; otherwise the pair's cameras, frames,
+        transforms and links are renamed (``T_cabin_cam_a`` becomes ``T_cabin_left``).
+        """
+        self.needs("survey", stereo=True)
+        ref, other = self.stereo_pair
+        if (ref, other) == ("left", "right"):
+            return self
+        rename = {ref: "left", other: "right"}
+        clash = [n for n in ("left", "right") if n in self.sensor_names() and n not in rename]
+        if clash:
+            raise RigError(
+                f"rig '{self.name}'{self._where()}: the stereo pair is ({ref}, {other}) but another sensor is "
+                f"named {', '.join(clash)}; the survey names the pair left and right"
+            )
+
+        def r(n: str) -> str:
+            return rename.get(n, n)
+
+        trs = {}
+        for t in self.transforms.values():
+            p, c = r(t.parent), r(t.child)
+            trs[transform_name(p, c)] = replace(t, name=transform_name(p, c), frames=(p, c))
+        cams = {r(n): replace(c, name=r(n)) for n, c in self.cameras.items()}
+        return replace(
+            self,
+            cameras=cams,
+            transforms=trs,
+            stereo=("left", "right"),
+            links={r(n): link for n, link in self.links.items()},
+        )
+
     def _where(self) -> str:
         return f" ({self.source})" if self.source else ""
 

@@ -76,7 +76,9 @@ def _export_ingest(tmp: Path, fmt: str, bag_inside: bool = False) -> tuple[Path,
 
 def _same_survey_inputs(site: Path) -> None:
     a, b = read_frames(TINY / "survey" / "frames.csv"), read_frames(site / "survey" / "frames.csv")
-    assert (site / "survey" / "frames.csv").read_text() == (TINY / "survey" / "frames.csv").read_text()
+    got, want = ((d / "survey" / "frames.csv").read_text().split("\n", 1) for d in (site, TINY))
+    # The same rows; the header names the image columns after the cameras (the sample keeps the old names).
+    assert got[1] == want[1] and got[0] == want[0].replace("left_image,right_image", "image_left,image_right")
     for k in range(len(a)):
         for c in ("left_image", "right_image"):
             x = cv2.imread(str(TINY / "survey" / a[c][k]), cv2.IMREAD_UNCHANGED)

@@ -682,7 +682,7 @@ def test_bad_input_names_the_file_and_writes_nothing(tiny_site_no_calibration, t
             site,
             lambda rows: [rows[0]] + [r[:6] + ["", r[7]] if i == 2 else r for i, r in enumerate(rows[1:])],
         )
-        words = "left_image"
+        words = "image_left"
     elif case == "size_mismatch":
         img = cv2.imread(str(site / "survey" / "right" / "000000.png"), cv2.IMREAD_GRAYSCALE)
         cv2.imwrite(str(site / "survey" / "right" / "000000.png"), img[:-10])

@@ -1,9 +1,13 @@
 """Export the stereo calibration of a rig to other tools' formats.
 
-- ``kalibr``: a Kalibr camchain YAML (``cam0`` = left, ``cam1`` = right with ``T_cn_cnm1`` = ``T_right_left``).
+The pair is the rig's stereo pair (``stereo`` in rig.yaml; ``left``, ``right`` on the simulated rig):
+its reference camera first, the other second.
+
+- ``kalibr``: a Kalibr camchain YAML (``cam0`` = reference, ``cam1`` = other with ``T_cn_cnm1`` =
+  ``T_<other>_<reference>``, e.g. ``T_right_left``).
 - ``opencv``: a cv::FileStorage YAML with K1 D1 K2 D2 R T (stereoCalibrate's outputs) and R1 R2 P1 P2 Q
   of ``stereoRectify``.
-- ``ros``: two camera_info YAMLs (``left.yaml``, ``right.yaml``, camera_calibration_parsers layout) with
+- ``ros``: two camera_info YAMLs (``<camera>.yaml`` each, camera_calibration_parsers layout) with
   rectification and projection matrices from ``stereoRectify``.
 """
 
@@ -35,14 +39,23 @@ class ExportResult:
         return {"format": self.format, "files": [str(p) for p in self.paths]}
 
 
+def _pair(rig: Rig) -> tuple[str, str, np.ndarray]:
+    """The stereo pair's reference and other camera and ``T_<other>_<reference>``."""
+    rig.needs("export", stereo=True)
+    ref, other = rig.stereo_pair
+    return ref, other, rig.T_frames(other, ref)
+
+
 def _rectify(rig: Rig):
-    r = stereo_rectify(rig.camera("left"), rig.camera("right"), rig.T("T_right_left"))
+    ref, other, T = _pair(rig)
+    r = stereo_rectify(rig.camera(ref), rig.camera(other), T)
     return r.R1, r.R2, r.P1, r.P2, r.Q
 
 
 def to_kalibr(rig: Rig) -> dict:
+    ref, other, T_other_ref = _pair(rig)
     out = {}
-    for i, name in enumerate(("left", "right")):
+    for i, name in enumerate((ref, other)):
         c = rig.camera(name)
         d = list(c.distortion_coeffs)
         if c.distortion_model == "radtan":
@@ -60,7 +73,7 @@ def to_kalibr(rig: Rig) -> dict:
             "rostopic": f"/{name}/image_raw",
         }
         if i == 1:
-            cam["T_cn_cnm1"] = [[float(v) for v in row] for row in rig.T("T_right_left")]
+            cam["T_cn_cnm1"] = [[float(v) for v in row] for row in T_other_ref]
             cam["cam_overlaps"] = [0]
         else:
             cam["cam_overlaps"] = [1]
@@ -71,8 +84,8 @@ def to_kalibr(rig: Rig) -> dict:
 def _write_opencv(rig: Rig, path: Path) -> None:
     import cv2
 
-    L, Rc = rig.camera("left"), rig.camera("right")
-    T = rig.T("T_right_left")
+    ref, other, T = _pair(rig)
+    L, Rc = rig.camera(ref), rig.camera(other)
     R1, R2, P1, P2, Q = _rectify(rig)
     with atomic_path(path) as tmp:
         # FileStorage picks the format from the name, so the temporary file keeps the .yaml suffix.
@@ -125,7 +138,8 @@ def run(rig_path: str | Path, to: str, out: str | Path | None = None) -> ExportR
     if to not in FORMATS:
         raise ParameterError(f"`to` {to}: choose one of {', '.join(FORMATS)}")
     rig_path = Path(rig_path)
-    rig = load_rig(rig_path, require=("left", "right", "T_right_left"))
+    rig = load_rig(rig_path)
+    _pair(rig)
     stem = rig_path.with_suffix("")
     if to == "kalibr":
         p = Path(out) if out else Path(f"{stem}-camchain.yaml")
@@ -137,10 +151,11 @@ def run(rig_path: str | Path, to: str, out: str | Path | None = None) -> ExportR
         return ExportResult(to, (p,))
     d = Path(out) if out else Path(f"{stem}-ros")
     R1, R2, P1, P2, _ = _rectify(rig)
+    ref, other, _ = _pair(rig)
     with atomic_dir(d, force=True) as tmp:
-        for name, Rr, P in (("left", R1, P1), ("right", R2, P2)):
+        for name, Rr, P in ((ref, R1, P1), (other, R2, P2)):
             (tmp / f"{name}.yaml").write_text(yaml.safe_dump(_ros_info(rig, name, Rr, P), sort_keys=False))
-    return ExportResult(to, (d / "left.yaml", d / "right.yaml"))
+    return ExportResult(to, (d / f"{ref}.yaml", d / f"{other}.yaml"))
 
 
 __all__ = ["run", "to_kalibr", "FORMATS", "ExportResult"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +13,24 @@ from ..errors import InputDataError
 from .atomic import atomic_path
 
 JOINT_COLUMNS = ("swing_deg", "boom_deg", "stick_deg", "bucket_deg")
-FRAME_COLUMNS = ("frame", "timestamp_s", *JOINT_COLUMNS, "left_image", "right_image")
+
+
+def image_column(camera: str) -> str:
+    """frames.csv's column of ``camera``'s images: ``image_<camera>``."""
+    return f"image_{camera}"
+
+
+OLD_IMAGE_COLUMNS = {"left": "left_image", "right": "right_image"}
+"""The image columns of frames.csv before they followed the rig's camera names (still read)."""
+
+
+def frame_columns(cameras: tuple[str, ...] = ("left", "right")) -> tuple[str, ...]:
+    """frames.csv's header for a rig whose stereo pair is ``cameras``."""
+    return ("frame", "timestamp_s", *JOINT_COLUMNS, *(image_column(c) for c in cameras))
+
+
+FRAME_COLUMNS = frame_columns()
+"""frames.csv's header for the stereo pair ``left``, ``right``."""
 SCAN_COLUMNS = ("scan", "timestamp_s", "sensor", "file", *JOINT_COLUMNS)
 
 
@@ -23,6 +40,8 @@ class Table:
 
     path: Path
     columns: dict
+    file_columns: dict = field(default_factory=dict)
+    """Column name -> the file's name for it, where the file uses an old one (``image_left`` -> ``left_image``)."""
 
     def __len__(self) -> int:
         return len(next(iter(self.columns.values()))) if self.columns else 0
@@ -88,12 +107,46 @@ def _strictly_increasing(t: Table, index: str, time: str = "timestamp_s") -> Tab
     return t
 
 
-def read_frames(path: str | os.PathLike) -> Table:
-    t = _strictly_increasing(read_table(path, FRAME_COLUMNS, text=("left_image", "right_image")), "frame")
-    for c in ("left_image", "right_image"):
-        if len(set(t[c])) != len(t):
-            raise InputDataError(f"{t.path}: column '{c}' lists the same image twice")
-    return t
+def read_frames(path: str | os.PathLike, cameras: tuple[str, ...] = ("left", "right")) -> Table:
+    """Read frames.csv with an image column ``image_<camera>`` for each of ``cameras``.
+
+    The old columns ``left_image`` / ``right_image`` are read as ``image_left`` / ``image_right``; the
+    table holds both names of each, so that callers of either keep working.
+    """
+    path = Path(path)
+    head = _header(path)
+    cols = {c: image_column(c) for c in cameras}
+    for c, col in cols.items():
+        if col not in head and OLD_IMAGE_COLUMNS.get(c) in head:
+            cols[c] = OLD_IMAGE_COLUMNS[c]
+    missing = [col for c, col in cols.items() if col not in head]
+    if missing:
+        old = [OLD_IMAGE_COLUMNS[c] for c in cameras if image_column(c) in missing and c in OLD_IMAGE_COLUMNS]
+        also = f" (or the old {', '.join(old)})" if old else ""
+        raise InputDataError(
+            f"{path}: missing column(s) {', '.join(missing)}{also} (header is: {','.join(head)})"
+        )
+    required = (*frame_columns(()), *cols.values())
+    t = _strictly_increasing(read_table(path, required, text=tuple(cols.values())), "frame")
+    for col in cols.values():
+        if len(set(t[col])) != len(t):
+            raise InputDataError(f"{t.path}: column '{col}' lists the same image twice")
+    columns = dict(t.columns)
+    for c, col in cols.items():
+        columns[image_column(c)] = columns[col]
+        if c in OLD_IMAGE_COLUMNS:
+            columns[OLD_IMAGE_COLUMNS[c]] = columns[col]
+    return Table(t.path, columns, {image_column(c): col for c, col in cols.items()})
+
+
+def _header(path: Path) -> list[str]:
+    if not path.is_file():
+        raise InputDataError(f"table not found: {path}")
+    with open(path, newline="") as f:
+        first = next(csv.reader(f), None)
+    if not first:
+        raise InputDataError(f"{path}: empty file (expected a header row: {','.join(FRAME_COLUMNS)})")
+    return [h.strip() for h in first]
 
 
 def read_scans(path: str | os.PathLike) -> Table:

@@ -27,7 +27,7 @@ from .config import DEFAULT_ROI, PriorConfig
 from .elevation_map import ElevationMap
 from .fusion import MapFilter, window_index
 from .result import REJECT_REASONS, PriorResult
-from .scans import SENSORS, ScanPlan, plan_scans, prepare_scan
+from .scans import ScanPlan, plan_scans, prepare_scan
 
 log = logging.getLogger(__package__)  # inspect_cli.prior, as before the package was split
 
@@ -131,7 +131,7 @@ class _Context:
 
 def _context(site_or_scans: Site | str | os.PathLike, rig: Rig, config: PriorConfig) -> _Context:
     """The scans, the LiDARs' noise and the map's frame and grid, checked: every error about the inputs."""
-    scans_csv, site, table, files = _scan_table(site_or_scans)
+    scans_csv, site, table, files = _scan_table(site_or_scans, rig)
     sensors = list(table["sensor"])
     var_m2, offset_m = _lidar_noise(rig, config, set(sensors))
     crs, placement = _map_frame(site, rig, table)
@@ -164,15 +164,21 @@ def _context(site_or_scans: Site | str | os.PathLike, rig: Rig, config: PriorCon
     )
 
 
-def _scan_table(site_or_scans: Site | str | os.PathLike) -> tuple[Path, Site | None, dict, list[Path]]:
-    """scans.csv, its site (None for a bare scans.csv), its table and its PCDs, each of which must exist."""
+def _scan_table(
+    site_or_scans: Site | str | os.PathLike, rig: Rig
+) -> tuple[Path, Site | None, dict, list[Path]]:
+    """scans.csv, its site (None for a bare scans.csv), its table (sensors: the rig's LiDARs) and its PCDs,
+    each of which must exist."""
     scans_csv, site = _resolve(site_or_scans)
     table = read_scans(scans_csv)
     if len(table) == 0:
         raise InputDataError(f"{scans_csv}: no scans listed")
-    unknown = sorted(set(table["sensor"]) - set(SENSORS))
+    unknown = sorted(set(table["sensor"]) - set(rig.lidars))
     if unknown:
-        raise InputDataError(f"{scans_csv}: unknown sensor(s) {unknown} (expected {', '.join(SENSORS)})")
+        raise InputDataError(
+            f"{scans_csv}: unknown sensor(s) {unknown} (the LiDARs of rig '{rig.name}'"
+            f"{' ' + rig.source if rig.source else ''}: {', '.join(rig.lidars) or 'none'})"
+        )
     files = [scans_csv.parent / f for f in table["file"]]
     missing = [str(f) for f in files if not f.is_file()]
     if missing:

@@ -13,7 +13,7 @@ from .body import body_mask_3xn
 from .config import PriorConfig
 
 SENSORS = ("lidar_boom", "lidar_cabin")
-"""The LiDARs a scans.csv may name."""
+"""The LiDARs of a version-1 rig (a scans.csv may name any of its rig's LiDARs)."""
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ def plan_scans(rig: Rig, table, T_map_vehicle: np.ndarray, cell_m: float) -> Sca
     links = link_poses(rig, j)
     S = len(sensors)
     T_v_s = np.zeros((S, 4, 4))
-    for name in SENSORS:
+    for name in rig.lidars:
         sel = sensors == name
         if sel.any():
             T_v_s[sel] = T_vehicle_sensor(rig, j, name)[sel]

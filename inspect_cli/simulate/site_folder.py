@@ -22,7 +22,7 @@ from .. import __version__
 from ..io.dem import Dem, Grid, grid_mesh, write_dem
 from ..io.gnss import write_gnss
 from ..io.pcd import write_pcd
-from ..io.tables import FRAME_COLUMNS, SCAN_COLUMNS, write_table
+from ..io.tables import SCAN_COLUMNS, frame_columns, write_table
 from ..kinematics import Joints, T_vehicle_sensor, link_poses
 from ..landxml import write_landxml
 from ..progress import track
@@ -170,9 +170,11 @@ def write_site(
             np.sin(np.radians(50)),
         ]
     )
+    ref, other = rig_true.stereo_pair
+    lidar_names = list(rig_true.lidars)
     for d in (
-        "survey/left",
-        "survey/right",
+        f"survey/{ref}",
+        f"survey/{other}",
         "survey/lidar",
         "design",
         "truth/lidar_labels",
@@ -184,30 +186,27 @@ def write_site(
     true_deg = _sweep_joints(cfg, t_s, rng)
     read_deg = _readings(rig_true, true_deg, cfg, rng)
     jt = _true_joints(true_deg)
-    T_v_left = T_vehicle_sensor(rig_true, jt, "left")
-    T_v_right = T_vehicle_sensor(rig_true, jt, "right")
-    renders = {
-        "left": CameraRenderer(rig_true.camera("left")),
-        "right": CameraRenderer(rig_true.camera("right")),
-    }
+    T_v_left = T_vehicle_sensor(rig_true, jt, ref)
+    T_v_right = T_vehicle_sensor(rig_true, jt, other)
+    renders = {ref: CameraRenderer(rig_true.camera(ref)), other: CameraRenderer(rig_true.camera(other))}
     blurred = set(rng.choice(cfg.frames, int(round(cfg.blur_fraction * cfg.frames)), replace=False).tolist())
     rows, pose_rows = [], []
     for k in track(range(cfg.frames), "rendering survey frames"):
         gain = 1.0 + rng.normal(0, 0.04)
         mb = int(rng.integers(9, 16)) if k in blurred else 0
         names = {}
-        for cam, T in (("left", T_v_left[k]), ("right", T_v_right[k])):
+        for cam, T in ((ref, T_v_left[k]), (other, T_v_right[k])):
             img = renders[cam].render(
                 ground, T, albedo, sun, rng, gain=gain, noise_dn=cfg.noise_dn, motion_blur_px=mb
             )
             names[cam] = f"{cam}/{k:06d}.png"
             cv2.imwrite(str(root / "survey" / names[cam]), img)
-        rows.append([k, float(t_s[k]), *map(float, read_deg[k]), names["left"], names["right"]])
+        rows.append([k, float(t_s[k]), *map(float, read_deg[k]), names[ref], names[other]])
         pose_rows.append([k, *pose_row(T_v_left[k]), *pose_row(T_v_right[k])])
-    write_table(root / "survey" / "frames.csv", FRAME_COLUMNS, rows)
+    write_table(root / "survey" / "frames.csv", frame_columns((ref, other)), rows)
     write_table(
         root / "truth" / "poses.csv",
-        ("frame", *(f"left_{c}" for c in POSE_COLUMNS), *(f"right_{c}" for c in POSE_COLUMNS)),
+        ("frame", *(f"{ref}_{c}" for c in POSE_COLUMNS), *(f"{other}_{c}" for c in POSE_COLUMNS)),
         pose_rows,
     )
     write_table(
@@ -229,7 +228,7 @@ def write_site(
         for bv, bf in _body_meshes(rig_true, sj, k):
             body.add(bv, bf, LABEL_BODY)
         scene = CompositeScene(ground, body)
-        for sensor in ("lidar_boom", "lidar_cabin"):
+        for sensor in lidar_names:
             T = T_vehicle_sensor(
                 rig_true,
                 Joints(
@@ -249,7 +248,10 @@ def write_site(
     write_table(
         root / "truth" / "lidar_joints.csv",
         ("scan", "timestamp_s", "swing_deg", "boom_deg", "stick_deg", "bucket_deg"),
-        [[i, float(ts[i // 2]), *map(float, sdeg[i // 2])] for i in range(len(scan_rows))],
+        [
+            [i, float(ts[i // len(lidar_names)]), *map(float, sdeg[i // len(lidar_names)])]
+            for i in range(len(scan_rows))
+        ],
     )
 
     # Design as a LandXML TIN (a coarser grid: the design is smooth), truth as DEM + mesh.
@@ -309,7 +311,7 @@ def write_site(
                 "lidars": "z = spin axis",
             },
             **site_keys,
-            "sensors": ["left", "right", "lidar_boom", "lidar_cabin"],
+            "sensors": [*rig_true.cameras, *lidar_names],
             "roi_vehicle_m": {"xmin": x0, "xmax": x1, "ymin": y0, "ymax": y1},
             "survey": survey_files,
             "design": "design/design.xml",

@@ -60,6 +60,8 @@ def survey_inputs(
         frame than the site's, or one that does not meet the region surveyed.
     """
     sweep = load_sweep(site, rig)
+    # From here on the pair is left (reference) and right, whatever the rig calls them.
+    rig = rig.stereo_as_left_right()
     placement = placement_of(site, rig, sweep.timestamps_s, sweep.readings_deg[:, 0])
     frame = SiteFrame(site.site_crs, placement) if placement is not None else None
     roi_given = config.roi is not None or site.roi_vehicle_m is not None

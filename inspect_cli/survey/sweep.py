@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from ..errors import DegenerateCaptureError, InputDataError, UnreadableImageError
-from ..io.tables import JOINT_COLUMNS, read_frames
+from ..io.tables import JOINT_COLUMNS, image_column, read_frames
 from ..progress import track as progress
 from ..rig import Rig
 from ..site import Site
@@ -28,9 +28,9 @@ class Sweep:
     timestamps_s: np.ndarray
     """(F,) capture times."""
     left: list[Path]
-    """(F,) left images."""
+    """(F,) images of the stereo pair's reference camera (``left`` in the survey's code)."""
     right: list[Path]
-    """(F,) right images."""
+    """(F,) images of the pair's other camera."""
 
     def __len__(self) -> int:
         return len(self.left)
@@ -56,14 +56,16 @@ class Sweep:
 def load_sweep(site: Site, rig: Rig, min_frames: int = 3) -> Sweep:
     """Read frames.csv, check every listed image exists and the first pair matches the rig's cameras."""
     rig.needs("survey", stereo=True)
-    rig.T("T_right_left")
-    rig.T("T_boom_left")
-    t = read_frames(site.frames_csv)
+    ref, other = rig.stereo_pair
+    rig.T_frames(other, ref)
+    rig.T_link_sensor(ref)
+    t = read_frames(site.frames_csv, (ref, other))
     base = site.frames_csv.parent
-    left = [base / p for p in t["left_image"]]
-    right = [base / p for p in t["right_image"]]
+    cols = [t.file_columns[image_column(c)] for c in (ref, other)]
+    left = [base / p for p in t[image_column(ref)]]
+    right = [base / p for p in t[image_column(other)]]
     for i, (a, b) in enumerate(zip(left, right, strict=True)):
-        for p, col in ((a, "left_image"), (b, "right_image")):
+        for p, col in zip((a, b), cols, strict=True):
             if not str(p.relative_to(base)).strip() or not p.is_file():
                 raise InputDataError(f"{site.frames_csv}: frame {int(t['frame'][i])} {col} {p} is missing")
     if len(left) < min_frames:
@@ -79,7 +81,7 @@ def load_sweep(site: Site, rig: Rig, min_frames: int = 3) -> Sweep:
     )
     k0 = _first_readable(sw)
     a, b = sw.pair(k0)
-    for img, cam, p in ((a, rig.camera("left"), left[k0]), (b, rig.camera("right"), right[k0])):
+    for img, cam, p in ((a, rig.camera(ref), left[k0]), (b, rig.camera(other), right[k0])):
         if (img.shape[1], img.shape[0]) != (cam.width, cam.height):
             raise InputDataError(
                 f"{p}: image is {img.shape[1]}x{img.shape[0]} but rig camera '{cam.name}' is {cam.width}x{cam.height}"
