@@ -102,3 +102,39 @@ def test_exports_follow_the_stereo_pair_names(tmp_path):
     rig.write_text(yaml.safe_dump(d))
     with pytest.raises(RigError, match="export needs a stereo pair"):
         export.run(rig, "opencv", tmp_path / "o.yaml")
+
+
+def test_simulator_rig_kinds(tmp_path):
+    """--rig-kind: the same machine less some sensors; the stages say what they miss."""
+    from typer.testing import CliRunner
+
+    from inspect_cli.cli.main import app
+    from inspect_cli.simulate.run import config_for, simulate
+
+    r = CliRunner().invoke(app, ["simulate", str(tmp_path / "x"), "--rig-kind", "two-stereo"])
+    assert r.exit_code == 1 and "--rig-kind" in r.output and "stereo-only" in r.output
+    site = tmp_path / "stereo"
+    simulate(site, config_for("flat", "tiny", 0, rig_kind="stereo-only", calibration=False))
+    for f in ("rig.yaml", "truth/rig.yaml"):
+        rig = load_rig(site / f)
+        assert rig.lidars == {} and rig.stereo_pair == ("left", "right")
+        assert not any("lidar" in n for n in rig.transforms)
+    assert read_frames(site / "survey" / "frames.csv").file_columns["image_left"] == "image_left"
+    assert not (site / "survey" / "lidar" / "scans.csv").exists()
+    assert "lidar" not in yaml.safe_load((site / "site.yaml").read_text())["survey"]
+    with pytest.raises(RigError, match="prior needs at least one LiDAR"):
+        prior_run(site, load_rig(site / "truth" / "rig.yaml"), out_path=None)
+
+
+@pytest.mark.slow
+def test_one_lidar_site_gives_a_prior_and_a_survey(tmp_path):
+    from inspect_cli.simulate.run import config_for, simulate
+
+    site = tmp_path / "one"
+    simulate(site, config_for("smooth-slope", "tiny", 0, rig_kind="one-lidar", calibration=False))
+    rig = load_rig(site / "truth" / "rig.yaml")
+    assert list(rig.lidars) == ["lidar_boom"]
+    p = prior_run(site, rig, out_path=tmp_path / "prior.tif")
+    assert p.points_used > 0
+    s = survey_run(site, site / "truth" / "rig.yaml", tmp_path / "prior.tif", tmp_path / "s", SurveyConfig())
+    assert s.summary["points"] > 0

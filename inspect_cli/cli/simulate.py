@@ -16,6 +16,7 @@ FLAG_OF_PARAMETER = {
     "SimConfig.preset": "--preset",
     "SimConfig.blur_fraction": "--blur-fraction",
     "SimConfig.dust_fraction": "--dust-fraction",
+    "SimConfig.rig_kind": "--rig-kind",
     "GeorefConfig.crs": "--crs",
     "GeorefConfig.site_origin": "--site-origin",
     "GeorefConfig.tilt_deg": "--tilt",
@@ -39,6 +40,11 @@ def simulate(
     seed: int = typer.Option(0, help="Random seed: the same seed gives the same site."),
     blur_fraction: float = typer.Option(0.0, help="Fraction of survey frames with motion blur."),
     dust_fraction: float = typer.Option(0.01, help="Fraction of LiDAR returns from dust."),
+    rig_kind: str = typer.Option(
+        "standard",
+        help="standard (stereo pair, boom and cabin LiDARs) | one-lidar (no cabin LiDAR) | stereo-only "
+        "(no LiDAR); calibration captures for standard only.",
+    ),
     force: bool = typer.Option(False, help="Replace OUT if it exists."),
     crs: str | None = typer.Option(
         None,
@@ -71,7 +77,9 @@ def simulate(
     from ..simulate.run import config_for, georef_for, simulate
 
     with simulator_flags():
-        cfg = config_for(scene, preset, seed, blur_fraction=blur_fraction, dust_fraction=dust_fraction)
+        cfg = config_for(
+            scene, preset, seed, blur_fraction=blur_fraction, dust_fraction=dust_fraction, rig_kind=rig_kind
+        )
         geo = georef_for(crs, site_origin, tilt, placement_error, gnss_rate)
         if stations is not None:
             return _job(out, cfg, stations, geo, station_step, force, json_out)

@@ -54,7 +54,9 @@ class SimConfig:
     noise_dn: float = 2.0
     """Image noise, 1-sigma in 8-bit grey levels."""
     calibration: bool = True
-    """Also render the calibration captures."""
+    """Also render the calibration captures (of the ``standard`` rig only, so far)."""
+    rig_kind: str = "standard"
+    """The machine's sensors: one of ``rigs.RIG_KINDS`` (``standard``, ``one-lidar``, ``stereo-only``)."""
 
 
 PRESETS = {
@@ -77,7 +79,7 @@ def config_for(scene: str, preset: str, seed: int, **overrides) -> SimConfig:
     Raises
     ------
     ParameterError
-        Unknown scene or preset, or a ``blur_fraction`` / ``dust_fraction`` outside [0, 1]; it names the field.
+        Unknown scene, preset or rig kind, or a ``blur_fraction`` / ``dust_fraction`` outside [0, 1]; it names the field.
     """
     if preset not in PRESETS:
         raise ParameterError(
@@ -87,6 +89,12 @@ def config_for(scene: str, preset: str, seed: int, **overrides) -> SimConfig:
         raise ParameterError(
             f"SimConfig.scene: unknown scene '{scene}' (choose one of: {', '.join(SCENES)})",
             parameter="scene",
+        )
+    kind = overrides.get("rig_kind", "standard")
+    if kind not in rigs.RIG_KINDS:
+        raise ParameterError(
+            f"SimConfig.rig_kind: unknown rig kind '{kind}' (choose one of: {', '.join(rigs.RIG_KINDS)})",
+            parameter="rig_kind",
         )
     for name in ("blur_fraction", "dust_fraction"):
         v = overrides.get(name, 0.0)

@@ -148,12 +148,37 @@ def true_rig(rng: np.random.Generator) -> Rig:
     )
 
 
+RIG_KINDS = ("standard", "one-lidar", "stereo-only")
+"""The simulated machine's sensor sets: ``standard`` (the stereo pair on the boom, the boom and cabin
+LiDARs), ``one-lidar`` (without the cabin LiDAR), ``stereo-only`` (the stereo pair alone)."""
+_DROPPED = {"standard": (), "one-lidar": ("lidar_cabin",), "stereo-only": ("lidar_boom", "lidar_cabin")}
+
+
+def rig_of_kind(rig: Rig, kind: str) -> Rig:
+    """``rig`` with only the sensors of ``kind`` (one of :data:`RIG_KINDS`); the others' transforms go too.
+
+    The sensors kept are the same as in ``rig`` (the same draws of :func:`true_rig`), so a site of
+    another kind sees the same machine, less some sensors.
+    """
+    drop = set(_DROPPED[kind])
+    if not drop:
+        return rig
+    return replace(
+        rig,
+        lidars={n: v for n, v in rig.lidars.items() if n not in drop},
+        transforms={n: t for n, t in rig.transforms.items() if not {t.parent, t.child} & drop},
+        links={n: v for n, v in rig.links.items() if n not in drop},
+    )
+
+
 def scaled_rig(rig: Rig, factor: float) -> Rig:
     """The same rig with camera resolution scaled (tiny preset)."""
     return replace(rig, cameras={n: c.scaled(factor) for n, c in rig.cameras.items()})
 
 
 __all__ = [
+    "RIG_KINDS",
+    "rig_of_kind",
     "nominal_rig",
     "true_rig",
     "scaled_rig",

@@ -114,8 +114,8 @@ class World:
 def make_world(cfg: SimConfig, rng: np.random.Generator, length_m: float = 0.0) -> World:
     """The rigs, the terrain and its texture, drawn from ``rng`` in this order; ``length_m`` extends the
     landscape along +y for a job of stations (``scenes.make_terrain``)."""
-    rig_true = sensor_rig(rigs.true_rig(rng), cfg)
-    rig_nom = sensor_rig(rigs.nominal_rig(), cfg)
+    rig_true = sensor_rig(rigs.rig_of_kind(rigs.true_rig(rng), cfg.rig_kind), cfg)
+    rig_nom = sensor_rig(rigs.rig_of_kind(rigs.nominal_rig(), cfg.rig_kind), cfg)
     terrain = make_terrain(cfg.scene, cfg.terrain_cell_m, rng, length_m)
     tex_grid, tex = albedo_raster(terrain, cfg.texture_cell_m, rng, length_m)
     return World(rig_true, rig_nom, terrain, tex_grid, tex)
@@ -244,15 +244,16 @@ def write_site(
             np.save(root / "truth" / "lidar_labels" / f"{sensor}_{k:06d}.npy", label.astype(np.uint8))
             n_pts += label.size
             scan_rows.append([len(scan_rows), float(ts[k]), sensor, name, *map(float, sread[k])])
-    write_table(root / "survey" / "lidar" / "scans.csv", SCAN_COLUMNS, scan_rows)
-    write_table(
-        root / "truth" / "lidar_joints.csv",
-        ("scan", "timestamp_s", "swing_deg", "boom_deg", "stick_deg", "bucket_deg"),
-        [
-            [i, float(ts[i // len(lidar_names)]), *map(float, sdeg[i // len(lidar_names)])]
-            for i in range(len(scan_rows))
-        ],
-    )
+    if lidar_names:
+        write_table(root / "survey" / "lidar" / "scans.csv", SCAN_COLUMNS, scan_rows)
+        write_table(
+            root / "truth" / "lidar_joints.csv",
+            ("scan", "timestamp_s", "swing_deg", "boom_deg", "stick_deg", "bucket_deg"),
+            [
+                [i, float(ts[i // len(lidar_names)]), *map(float, sdeg[i // len(lidar_names)])]
+                for i in range(len(scan_rows))
+            ],
+        )
 
     # Design as a LandXML TIN (a coarser grid: the design is smooth), truth as DEM + mesh.
     dcell = 0.1 if cfg.preset == "standard" else 0.25
@@ -281,12 +282,19 @@ def write_site(
     if placement is not None:
         georef_summary = _write_gnss(root, cfg, georef, placement, geo_rng)
 
-    if cfg.calibration:
+    if cfg.calibration and cfg.rig_kind != "standard":
+        # The captures' poses and sweeps are laid out for the standard rig's four sensors.
+        log.warning(
+            "rig kind %s: no calibration captures (simulated for the standard rig only)", cfg.rig_kind
+        )
+    elif cfg.calibration:
         write_calibration_captures(root, rig_true, cfg.preset, rng)
 
     x0, x1, y0, y1 = terrain.roi
     site_keys = {"crs": None, "T_site_vehicle": np.eye(4).tolist()}
-    survey_files = {"frames": "survey/frames.csv", "lidar": "survey/lidar/scans.csv"}
+    survey_files = {"frames": "survey/frames.csv"}
+    if lidar_names:
+        survey_files["lidar"] = "survey/lidar/scans.csv"
     simulated = {
         "generator": f"inspect {__version__}",
         **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
