@@ -26,9 +26,11 @@ CRS = "EPSG:3006"
 ORIGIN = (674_000.0, 6_580_000.0, 100.0, 30.0)
 STEP_M = 8.0
 
-PLAIN_TINY_DIGEST = "1706375637813e33159d29048c4f0aad9aa0e2ed2a6bc3f54bd15e128e2a36f5"
-"""Every file of `inspect simulate` tiny seed 0 (smooth-slope, calibration), by the code before stations."""
-GEOREF_TINY_DIGEST = "cd6638fe285fc5aafe0636324c424fcfa5c0af3bae09585e940d17554e0a30fa"
+PLAIN_TINY_DIGEST = "8e857bcd0ac5620fae95e84ad7ab3604e856b6ab43b0a3fef3a445a669d23c46"
+"""Every file of `inspect simulate` tiny seed 0 (smooth-slope, calibration), by the code before stations;
+since rig.yaml v2 (issue 17) rig.yaml, truth/rig.yaml (version 2, the same rig), frames.csv's header
+(image_<camera>) and site.yaml's rig_kind changed, every other file is as before."""
+GEOREF_TINY_DIGEST = "7a546551f87faefc4edae4285f9703c560a02fcbaedc97dcd76f8e559708af9c"
 """The same with --crs EPSG:3006 --site-origin 674000,6580000,100,30."""
 
 
