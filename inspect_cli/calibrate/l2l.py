@@ -102,6 +102,7 @@ def run(
     at the rig's values replace the rig's, the ICP runs again with them, and the result's rig (written
     to ``out_rig``) carries them.
     """
+    rig.needs("l2l", lidars=2, sensors=(source, target))
     sweep = load_sweep(capture_dir, rig, source, target)
     warnings: list[str] = []
     extra: dict = {}

@@ -22,7 +22,7 @@ from .. import __version__
 from ..io.dem import Dem, Grid, grid_mesh, write_dem
 from ..io.gnss import write_gnss
 from ..io.pcd import write_pcd
-from ..io.tables import FRAME_COLUMNS, SCAN_COLUMNS, write_table
+from ..io.tables import SCAN_COLUMNS, frame_columns, write_table
 from ..kinematics import Joints, T_vehicle_sensor, link_poses
 from ..landxml import write_landxml
 from ..progress import track
@@ -114,8 +114,8 @@ class World:
 def make_world(cfg: SimConfig, rng: np.random.Generator, length_m: float = 0.0) -> World:
     """The rigs, the terrain and its texture, drawn from ``rng`` in this order; ``length_m`` extends the
     landscape along +y for a job of stations (``scenes.make_terrain``)."""
-    rig_true = sensor_rig(rigs.true_rig(rng), cfg)
-    rig_nom = sensor_rig(rigs.nominal_rig(), cfg)
+    rig_true = sensor_rig(rigs.rig_of_kind(rigs.true_rig(rng), cfg.rig_kind), cfg)
+    rig_nom = sensor_rig(rigs.rig_of_kind(rigs.nominal_rig(), cfg.rig_kind), cfg)
     terrain = make_terrain(cfg.scene, cfg.terrain_cell_m, rng, length_m)
     tex_grid, tex = albedo_raster(terrain, cfg.texture_cell_m, rng, length_m)
     return World(rig_true, rig_nom, terrain, tex_grid, tex)
@@ -170,9 +170,11 @@ def write_site(
             np.sin(np.radians(50)),
         ]
     )
+    ref, other = rig_true.stereo_pair
+    lidar_names = list(rig_true.lidars)
     for d in (
-        "survey/left",
-        "survey/right",
+        f"survey/{ref}",
+        f"survey/{other}",
         "survey/lidar",
         "design",
         "truth/lidar_labels",
@@ -184,30 +186,27 @@ def write_site(
     true_deg = _sweep_joints(cfg, t_s, rng)
     read_deg = _readings(rig_true, true_deg, cfg, rng)
     jt = _true_joints(true_deg)
-    T_v_left = T_vehicle_sensor(rig_true, jt, "left")
-    T_v_right = T_vehicle_sensor(rig_true, jt, "right")
-    renders = {
-        "left": CameraRenderer(rig_true.camera("left")),
-        "right": CameraRenderer(rig_true.camera("right")),
-    }
+    T_v_left = T_vehicle_sensor(rig_true, jt, ref)
+    T_v_right = T_vehicle_sensor(rig_true, jt, other)
+    renders = {ref: CameraRenderer(rig_true.camera(ref)), other: CameraRenderer(rig_true.camera(other))}
     blurred = set(rng.choice(cfg.frames, int(round(cfg.blur_fraction * cfg.frames)), replace=False).tolist())
     rows, pose_rows = [], []
     for k in track(range(cfg.frames), "rendering survey frames"):
         gain = 1.0 + rng.normal(0, 0.04)
         mb = int(rng.integers(9, 16)) if k in blurred else 0
         names = {}
-        for cam, T in (("left", T_v_left[k]), ("right", T_v_right[k])):
+        for cam, T in ((ref, T_v_left[k]), (other, T_v_right[k])):
             img = renders[cam].render(
                 ground, T, albedo, sun, rng, gain=gain, noise_dn=cfg.noise_dn, motion_blur_px=mb
             )
             names[cam] = f"{cam}/{k:06d}.png"
             cv2.imwrite(str(root / "survey" / names[cam]), img)
-        rows.append([k, float(t_s[k]), *map(float, read_deg[k]), names["left"], names["right"]])
+        rows.append([k, float(t_s[k]), *map(float, read_deg[k]), names[ref], names[other]])
         pose_rows.append([k, *pose_row(T_v_left[k]), *pose_row(T_v_right[k])])
-    write_table(root / "survey" / "frames.csv", FRAME_COLUMNS, rows)
+    write_table(root / "survey" / "frames.csv", frame_columns((ref, other)), rows)
     write_table(
         root / "truth" / "poses.csv",
-        ("frame", *(f"left_{c}" for c in POSE_COLUMNS), *(f"right_{c}" for c in POSE_COLUMNS)),
+        ("frame", *(f"{ref}_{c}" for c in POSE_COLUMNS), *(f"{other}_{c}" for c in POSE_COLUMNS)),
         pose_rows,
     )
     write_table(
@@ -229,7 +228,7 @@ def write_site(
         for bv, bf in _body_meshes(rig_true, sj, k):
             body.add(bv, bf, LABEL_BODY)
         scene = CompositeScene(ground, body)
-        for sensor in ("lidar_boom", "lidar_cabin"):
+        for sensor in lidar_names:
             T = T_vehicle_sensor(
                 rig_true,
                 Joints(
@@ -245,12 +244,16 @@ def write_site(
             np.save(root / "truth" / "lidar_labels" / f"{sensor}_{k:06d}.npy", label.astype(np.uint8))
             n_pts += label.size
             scan_rows.append([len(scan_rows), float(ts[k]), sensor, name, *map(float, sread[k])])
-    write_table(root / "survey" / "lidar" / "scans.csv", SCAN_COLUMNS, scan_rows)
-    write_table(
-        root / "truth" / "lidar_joints.csv",
-        ("scan", "timestamp_s", "swing_deg", "boom_deg", "stick_deg", "bucket_deg"),
-        [[i, float(ts[i // 2]), *map(float, sdeg[i // 2])] for i in range(len(scan_rows))],
-    )
+    if lidar_names:
+        write_table(root / "survey" / "lidar" / "scans.csv", SCAN_COLUMNS, scan_rows)
+        write_table(
+            root / "truth" / "lidar_joints.csv",
+            ("scan", "timestamp_s", "swing_deg", "boom_deg", "stick_deg", "bucket_deg"),
+            [
+                [i, float(ts[i // len(lidar_names)]), *map(float, sdeg[i // len(lidar_names)])]
+                for i in range(len(scan_rows))
+            ],
+        )
 
     # Design as a LandXML TIN (a coarser grid: the design is smooth), truth as DEM + mesh.
     dcell = 0.1 if cfg.preset == "standard" else 0.25
@@ -279,12 +282,19 @@ def write_site(
     if placement is not None:
         georef_summary = _write_gnss(root, cfg, georef, placement, geo_rng)
 
-    if cfg.calibration:
+    if cfg.calibration and cfg.rig_kind != "standard":
+        # The captures' poses and sweeps are laid out for the standard rig's four sensors.
+        log.warning(
+            "rig kind %s: no calibration captures (simulated for the standard rig only)", cfg.rig_kind
+        )
+    elif cfg.calibration:
         write_calibration_captures(root, rig_true, cfg.preset, rng)
 
     x0, x1, y0, y1 = terrain.roi
     site_keys = {"crs": None, "T_site_vehicle": np.eye(4).tolist()}
-    survey_files = {"frames": "survey/frames.csv", "lidar": "survey/lidar/scans.csv"}
+    survey_files = {"frames": "survey/frames.csv"}
+    if lidar_names:
+        survey_files["lidar"] = "survey/lidar/scans.csv"
     simulated = {
         "generator": f"inspect {__version__}",
         **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
@@ -309,7 +319,7 @@ def write_site(
                 "lidars": "z = spin axis",
             },
             **site_keys,
-            "sensors": ["left", "right", "lidar_boom", "lidar_cabin"],
+            "sensors": [*rig_true.cameras, *lidar_names],
             "roi_vehicle_m": {"xmin": x0, "xmax": x1, "ymin": y0, "ymax": y1},
             "survey": survey_files,
             "design": "design/design.xml",

@@ -63,6 +63,8 @@ def survey_inputs(
         frame than the site's, or one that does not meet the region surveyed.
     """
     sweep = load_sweep(site, rig)
+    # From here on the pair is left (reference) and right, whatever the rig calls them.
+    rig = rig.stereo_as_left_right()
     placement = placement_of(site, rig, sweep.timestamps_s, sweep.readings_deg[:, 0])
     frame = SiteFrame(site.site_crs, placement) if placement is not None else None
     roi_given = config.roi is not None or site.roi_vehicle_m is not None
@@ -73,7 +75,7 @@ def survey_inputs(
     check_prior_covers(prior_v, prior_name, roi, f"prior frame: {prior.crs or 'vehicle'}")
     surface = PriorSurface(prior_v)
     T_kin = kinematic_poses(rig, sweep.readings_deg)
-    cov = ba.pose_prior_covariance(rig, sweep.readings_deg)
+    cov = ba.pose_prior_covariance(rig, sweep.readings_deg, rig.joint_sigmas_deg)
     cells = dem_cells_xy(frame, roi, config.cell_m, surface)
     fixes = read_gnss(site.gnss_csv) if placement is not None and placement.source == "gnss" else None
     return SurveyInputs(
