@@ -846,25 +846,26 @@ def test_run_in_site_crs_turned_and_tilted(tmp_path):
     assert abs(np.median(err)) < 0.005
 
 
-def test_range_sigma_hint_is_given_only_where_following_it_works(tmp_path):
-    """A rig without a LiDAR's entry: the hint `PriorConfig.range_sigma_m` (the CLI's --range-sigma) works.
+def test_a_lidar_the_rig_lacks_is_named_with_what_to_add(tmp_path):
+    """scans.csv of a LiDAR the rig has no entry for: one message naming the entry and the mount to add.
 
-    Formerly a rig with neither the LiDAR's entry nor its mount got the same hint, and following it led
-    to a second error (no transform T_..._lidar_...); now the first message names both missing pieces.
-    """
+    Formerly the hint was `PriorConfig.range_sigma_m` (the CLI's --range-sigma), and with the mount missing
+    too following it led to a second error (no transform T_..._lidar_...). With rig.yaml v2 a LiDAR is what
+    the rig's lidars declare, so the message says what a LiDAR of the rig needs; a missing mount of a
+    declared LiDAR is named on its own."""
     from dataclasses import replace
 
     root = tmp_path / "s"
     rig = make_plane_site(root, scans=2)["rig"]
     sensor = next(iter(rig.lidars))
     no_spec = replace(rig, lidars={n: v for n, v in rig.lidars.items() if n != sensor})
-    with pytest.raises(InputDataError, match=rf"no lidars\.{sensor} entry .*PriorConfig\.range_sigma_m"):
-        run(root, no_spec, PriorConfig(), None)
-    r = run(root, no_spec, PriorConfig(range_sigma_m=0.03, fill="none"), None)  # the hint, followed
-    assert np.isfinite(r.map.elevation()).any()
-    mount = next(n for n in rig.transforms if n.endswith(f"_{sensor}"))
-    no_lidar = replace(no_spec, transforms={n: t for n, t in rig.transforms.items() if n != mount})
     for cfg in (PriorConfig(), PriorConfig(range_sigma_m=0.03)):
-        with pytest.raises(InputDataError, match=rf"no transform {mount} and no lidars\.{sensor} entry") as e:
-            run(root, no_lidar, cfg, None)
-        assert "range_sigma_m" not in str(e.value)
+        with pytest.raises(
+            InputDataError, match=rf"unknown sensor.*needs its entry lidars\.{sensor} .*mount"
+        ) as e:
+            run(root, no_spec, cfg, None)
+        assert "range_sigma_m)" in str(e.value) and "PriorConfig" not in str(e.value)
+    mount = next(n for n in rig.transforms if n.endswith(f"_{sensor}"))
+    no_mount = replace(rig, transforms={n: t for n, t in rig.transforms.items() if n != mount})
+    with pytest.raises(InputDataError, match=rf"no transform {mount}, but scans.csv has scans of {sensor}"):
+        run(root, no_mount, PriorConfig(), None)

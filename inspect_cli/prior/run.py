@@ -17,7 +17,6 @@ from ..io.atomic import atomic_path
 from ..io.dem import Grid, write_dem
 from ..io.pcd import read_pcd
 from ..io.tables import read_scans
-from ..kinematics import sensor_parent
 from ..placement import Placement, placement_of, units_scale
 from ..progress import track
 from ..rig import Rig
@@ -178,7 +177,8 @@ def _scan_table(
     if unknown:
         raise InputDataError(
             f"{scans_csv}: unknown sensor(s) {unknown} (the LiDARs of rig '{rig.name}'"
-            f"{' ' + rig.source if rig.source else ''}: {', '.join(rig.lidars) or 'none'})"
+            f"{' ' + rig.source if rig.source else ''}: {', '.join(rig.lidars) or 'none'}); a LiDAR of the "
+            f"machine needs its entry lidars.{unknown[0]} (range_sigma_m) and its mount on a link in rig.yaml"
         )
     files = [scans_csv.parent / f for f in table["file"]]
     missing = [str(f) for f in files if not f.is_file()]
@@ -235,15 +235,22 @@ def _lidar_noise(rig: Rig, config: PriorConfig, sensors: set[str]) -> tuple[dict
 
 def _check_mount(rig: Rig, sensor: str) -> None:
     """InputDataError when the rig cannot place ``sensor`` on its link (no transform for it)."""
-    name = sensor_parent(sensor)[1]
     try:
-        rig.T(name)
+        rig.T_link_sensor(sensor)
+        return
     except SchemaError as err:
-        what = "" if sensor in rig.lidars else f" and no lidars.{sensor} entry"
-        raise InputDataError(
-            f"rig '{rig.name}' has no transform {name}{what}, but scans.csv has scans of {sensor}: "
-            f"add {'it' if not what else 'both'} to rig.yaml"
-        ) from err
+        cause = err
+    link = rig.links.get(sensor) or _V1_LINKS.get(sensor, "<link>")
+    name = f"T_{link}_{sensor}"
+    what = "" if sensor in rig.lidars else f" and no lidars.{sensor} entry"
+    raise InputDataError(
+        f"rig '{rig.name}' has no transform {name}{what}, but scans.csv has scans of {sensor}: "
+        f"add {'it' if not what else 'both'} to rig.yaml"
+    ) from cause
+
+
+_V1_LINKS = {"lidar_boom": "boom", "lidar_cabin": "cabin"}
+"""Where the version-1 LiDARs ride, for naming the transform a rig lacks."""
 
 
 @dataclass
