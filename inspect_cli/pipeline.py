@@ -59,8 +59,8 @@ class PipelineResult:
     """The rig the prior and the survey used: the given one, or OUT/rig.yaml from the site's captures."""
     calibration: object | None
     """``calibrate.api.AllResult`` when the rig was calibrated here, else None."""
-    prior: object
-    """``prior.PriorResult``."""
+    prior: object | None
+    """``prior.PriorResult``; None for a rig without LiDAR (the design was the survey's prior)."""
     survey: object
     """``survey.run.SurveyResult``."""
     report: object | None
@@ -71,7 +71,9 @@ class PipelineResult:
     @property
     def outputs(self) -> dict[str, str]:
         """Stage name -> the main file or folder it wrote."""
-        out = {"prior": str(self.prior.paths[0]), "survey": str(self.survey.out_dir)}
+        out = {"survey": str(self.survey.out_dir)}
+        if self.prior is not None:
+            out = {"prior": str(self.prior.paths[0]), **out}
         if self.calibration is not None:
             out = {"calibrate": str(self.rig_path), **out}
         if self.report is not None:
@@ -143,10 +145,21 @@ def run(
         rig = calibration.rig_path
     rig_path = Path(rig)
     the_rig = load_rig(rig_path)
-    prior = stage("prior", prior_stage.run, site, the_rig, configs.prior, out / "prior.tif")
-    # The prior's own file (its .tif carries the frame and CRS tags the survey checks), as `inspect survey` reads it.
+    if the_rig.lidars:
+        prior = stage("prior", prior_stage.run, site, the_rig, configs.prior, out / "prior.tif")
+        # The prior's own file (its .tif carries the frame and CRS tags the survey checks), as `inspect survey` reads it.
+        survey_prior = prior.paths[0]
+    else:
+        # No LiDAR: the design is the survey's prior, a guess it surveys coarse to fine (survey/guess_prior.py).
+        if design is None:
+            raise InputDataError(
+                f"rig '{the_rig.name}' ({rig_path}) has no LiDAR, so there is no prior to make: give the site's "
+                "design (its design/design.xml or a design file) to serve as the survey's prior"
+            )
+        prior, survey_prior = None, design
+        log.info("rig '%s' has no LiDAR: the design %s is the survey's prior", the_rig.name, design)
     survey = stage(
-        "survey", survey_run, site, rig_path, prior.paths[0], out / "survey", configs.survey, force=True
+        "survey", survey_run, site, rig_path, survey_prior, out / "survey", configs.survey, force=True
     )
     report = None
     if design is None:
@@ -158,15 +171,29 @@ def run(
     return PipelineResult(out, rig_path, calibration, prior, survey, report, seconds)
 
 
-def run_demo(out: str | os.PathLike, scene: str = "smooth-slope", seed: int = 0) -> PipelineResult:
-    """Simulate a tiny site in ``out``/site and inspect it with ``run`` into ``out``/inspect (replacing both)."""
+def run_demo(
+    out: str | os.PathLike, scene: str = "smooth-slope", seed: int = 0, rig_kind: str = "standard"
+) -> PipelineResult:
+    """Simulate a tiny site in ``out``/site and inspect it with ``run`` into ``out``/inspect (replacing both).
+
+    ``rig_kind`` (``simulate.rigs.RIG_KINDS``): the simulator makes calibration captures for the standard rig
+    only, so another kind is inspected with the site's own rig.yaml (its nominal, CAD values: a warning says so).
+    """
     from .simulate.run import config_for, simulate
 
     out = Path(out)
     t0 = time.perf_counter()
-    simulate(out / "site", config_for(scene, "tiny", seed), force=True)
+    simulate(out / "site", config_for(scene, "tiny", seed, rig_kind=rig_kind), force=True)
     simulate_s = round(time.perf_counter() - t0, 2)
-    r = run(out / "site", out / "inspect", force=True)
+    rig = None
+    if rig_kind != "standard":
+        log.warning(
+            "rig kind %s: no calibration captures are simulated for it; the site's nominal rig.yaml (CAD values) "
+            "is used, so the placement is at CAD quality",
+            rig_kind,
+        )
+        rig = out / "site" / "rig.yaml"
+    r = run(out / "site", out / "inspect", rig=rig, force=True)
     return PipelineResult(
         r.out_dir,
         r.rig_path,

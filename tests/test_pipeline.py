@@ -84,3 +84,23 @@ def test_demo_simulates_calibrates_and_reports(tmp_path):
     assert np.all(np.abs(d) < 3 * sigma_m)
     summary = json.loads((tmp_path / "demo" / "inspect" / "report" / "summary.json").read_text())
     assert summary["verdict"] in ("pass", "fail", "inconclusive")
+
+
+def test_demo_of_a_rig_without_lidar_surveys_from_the_design(tmp_path):
+    """`inspect demo --rig-kind stereo-only`: no prior stage, the design is the survey's (guess) prior, and the
+    survey and the report say the placement is at CAD quality (no LiDAR to calibrate the camera's mount by)."""
+    r = runner.invoke(app, ["-q", "demo", "-o", str(tmp_path / "d"), "--rig-kind", "stereo-only", "--json"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert "prior" not in out and "prior_s" not in out and out["verdict"] in ("pass", "fail", "inconclusive")
+    s = json.loads((tmp_path / "d" / "inspect" / "survey" / "survey.json").read_text())
+    assert s["prior"]["kind"] == "guess" and s["prior"]["why"] == "a design"
+    assert s["inputs"]["prior"]["path"].endswith("design.xml")
+    assert "has no LiDAR" in s["placement_note"] and "CAD quality" in s["placement_note"]
+    rep = json.loads((tmp_path / "d" / "inspect" / "report" / "summary.json").read_text())
+    assert any("has no LiDAR" in w for w in rep["warnings"])
+    # the same site's own rig with the design missing: nothing to make a prior from, said before any work
+    site = tmp_path / "d" / "site"
+    shutil.rmtree(site / "design")
+    with pytest.raises(pipeline.InputDataError, match="has no LiDAR.*design"):
+        pipeline.run(site, tmp_path / "again", rig=site / "rig.yaml")

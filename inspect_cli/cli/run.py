@@ -73,6 +73,9 @@ def demo(
     out: Path = typer.Option(Path("demo-out"), "-o", "--out", help="Folder for everything the demo makes."),
     scene: str = typer.Option("smooth-slope", help="Scene to simulate."),
     seed: int = typer.Option(0, help="Random seed."),
+    rig_kind: str = typer.Option(
+        "standard", help="standard | one-lidar | stereo-only (no LiDAR: the design is the survey's prior)."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print key figures as one JSON object on stdout."),
 ) -> None:
     """Simulate a tiny site (OUT/site) and inspect it (OUT/inspect), ending with the path of the report."""
@@ -80,5 +83,5 @@ def demo(
     from .simulate import simulator_flags
 
     with simulator_flags():
-        r = run_demo(out, scene, seed)
+        r = run_demo(out, scene, seed, rig_kind)
     _emit(r, as_json, "demo")

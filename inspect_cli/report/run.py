@@ -113,6 +113,8 @@ def survey_record(dem_path: Path) -> dict:
 
     Keys ``site``, ``surveyed_at`` (ISO time), ``rig`` and ``prior`` (each ``{path, sha256}``) from its
     ``inputs``, ``placement_sigma_cm`` and ``placement_budget`` (the placement chain's error budget),
+    ``placement_note`` (what limits the placement for lack of sensors), ``prior_kind`` (``guess`` when the
+    survey's prior was no measurement, e.g. the design),
     and ``survey_json`` (its path); None for anything not recorded (a DEM given without its
     survey folder, or a survey.json written before these were recorded).
     """
@@ -124,6 +126,8 @@ def survey_record(dem_path: Path) -> dict:
         "prior": None,
         "placement_sigma_cm": None,
         "placement_budget": None,
+        "placement_note": None,
+        "prior_kind": None,
     }
     f = dem_path.parent / "survey.json"
     if dem_path.name not in DEM_NAMES or not f.is_file():
@@ -134,6 +138,10 @@ def survey_record(dem_path: Path) -> dict:
         log.warning("%s: not readable JSON (%s); the survey's inputs are not shown", f, err)
         return rec
     rec["survey_json"] = str(f)
+    if isinstance(data, dict) and isinstance(data.get("placement_note"), str):
+        rec["placement_note"] = data["placement_note"]
+    if isinstance(data, dict) and isinstance(data.get("prior"), dict):
+        rec["prior_kind"] = data["prior"].get("kind")
     if isinstance(data, dict) and isinstance(data.get("placement_budget"), dict):
         rec["placement_sigma_cm"] = data.get("placement_sigma_cm")
         rec["placement_budget"] = data["placement_budget"]
@@ -369,6 +377,8 @@ def run(
     placement = checks.placement_warning(survey, cfg.tolerance_m)
     if placement:
         warn(placement)
+    if survey["placement_note"]:
+        warn(survey["placement_note"])
     timings["deviation and statistics"] = time.perf_counter() - t
 
     t = time.perf_counter()

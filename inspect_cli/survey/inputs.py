@@ -3,6 +3,7 @@ surface, the region surveyed, and every frame's pose from its joint readings wit
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +19,8 @@ from .klt import PriorSurface
 from .poses import kinematic_poses
 from .site_coords import SiteFrame, check_prior_covers, dem_cells_xy, prior_in_vehicle_frame
 from .sweep import Sweep, load_sweep
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -63,6 +66,9 @@ def survey_inputs(
         frame than the site's, or one that does not meet the region surveyed.
     """
     sweep = load_sweep(site, rig)
+    note = rig_placement_note(rig)
+    if note:
+        log.warning(note)
     # From here on the pair is left (reference) and right, whatever the rig calls them.
     rig = rig.stereo_as_left_right()
     placement = placement_of(site, rig, sweep.timestamps_s, sweep.readings_deg[:, 0])
@@ -80,6 +86,16 @@ def survey_inputs(
     fixes = read_gnss(site.gnss_csv) if placement is not None and placement.source == "gnss" else None
     return SurveyInputs(
         sweep, rig, surface, roi, T_kin, cov, config, frame, prior.crs or "vehicle", cells, gnss_fixes=fixes
+    )
+
+
+def rig_placement_note(rig: Rig) -> str | None:
+    """What limits the placement for lack of sensors (None when the rig has a LiDAR to calibrate it by)."""
+    if rig.lidars:
+        return None
+    return (
+        f"rig '{rig.name}' has no LiDAR: the camera's mount on the boom (T_boom_left) and the boom axis cannot be "
+        "calibrated (l2c and s2v need one), so the as-built's placement is at the rig's CAD quality"
     )
 
 

@@ -44,7 +44,7 @@ from .adjustment import adjust_all, adjust_poses, refine_dense, select_dense_poi
 from .clock import SurveyClock
 from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
 from .frames import select_frames, swing_travel_deg
-from .inputs import SurveyInputs, survey_inputs
+from .inputs import SurveyInputs, rig_placement_note, survey_inputs
 from .mount_check import MountRefinement, check_sweep, refined_rig
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
 from .parallel import track_sweep_parts
@@ -348,6 +348,7 @@ def _multi_view(
         **cloud.frame,
         **survey_budget(inputs, dem),
         "inputs": inputs.record,
+        "placement_note": rig_placement_note(inputs.rig),
         "config": to_jsonable(asdict(config)),
         "mount_check": to_jsonable(mount.to_dict()),
     }

@@ -16,7 +16,7 @@ from ..jsonutil import to_jsonable
 from ..rig import Rig
 from .clock import SurveyClock
 from .config import SurveyResult
-from .inputs import SurveyInputs
+from .inputs import SurveyInputs, rig_placement_note
 from .mount_check import check_pair
 from .outputs import SurveyOutputs, write_survey
 from .placement_budget import survey_budget
@@ -86,6 +86,7 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
         **cloud.frame,
         **survey_budget(inputs, dem, np.array([k])),
         "inputs": inputs.record,
+        "placement_note": rig_placement_note(inputs.rig),
         "config": to_jsonable(asdict(config)),
         "mount_check": to_jsonable(mount.to_dict()),
     }
