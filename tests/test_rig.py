@@ -70,7 +70,7 @@ def test_bad_rig_files_name_the_problem(tmp_path, edit, message):
 
 
 def test_missing_rig_and_missing_camera(tmp_path):
-    with pytest.raises(InputDataError, match="--rig"):
+    with pytest.raises(InputDataError, match="rig file not found.*`rig=PATH`"):
         load_rig(tmp_path / "nope.yaml")
     d = rig_to_dict(nominal_rig())
     d["cameras"].pop("right")
