@@ -229,3 +229,63 @@ def test_cli(job, surveyed, tmp_path, tiny_site):
     )
     assert step.exit_code == 1 and "--stations must be 1 to 99" in step.output
     assert not (tmp_path / "p").exists() and not (tmp_path / "s").exists()
+
+
+def test_boundary_segments_outline_a_mask():
+    from inspect_cli.io.dem import Grid
+    from inspect_cli.report.stations import boundary_segments
+
+    g = Grid(10.0, 20.0, 0.5, 4, 3)  # 2 m by 1.5 m, row 0 the northern one (y 21.0 .. 21.5)
+    mask = np.zeros(g.shape, bool)
+    mask[0, 1:3] = True  # two cells: x 10.5 .. 11.5, y 21.0 .. 21.5
+    seg = boundary_segments(mask, g)
+    # A 1 x 0.5 m rectangle: 6 cell edges, perimeter 3 m, every end on its corners' lines.
+    assert len(seg) == 6
+    assert np.isclose(np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1).sum(), 3.0)
+    np.testing.assert_allclose([seg[..., 0].min(), seg[..., 0].max()], [10.5, 11.5])
+    np.testing.assert_allclose([seg[..., 1].min(), seg[..., 1].max()], [21.0, 21.5])
+
+
+def test_report_of_a_merged_survey_states_the_stations(job, surveyed, tmp_path):
+    from inspect_cli.report.run import run as report_run
+    from inspect_cli.report.stations import read_merge, station_outlines
+    from inspect_cli.report.terminal import verdict_lines
+
+    out = surveyed.out_dir
+    merge = json.loads((out / "merge.json").read_text())
+    rep = report_run(out, load_job(job).design_path, tmp_path / "report")
+    st = rep.summary["stations"]
+    assert st["crs"] == CRS and st["count"] == 2 and st["merge_json"] == str(out / "merge.json")
+    for got, want in zip(st["stations"], merge["stations"], strict=True):
+        assert got["correction"] == want["correction"]
+        assert got["correction_sigma"] == want["correction_sigma"]
+        assert got["residual_after"]["std_cm"] == want["residual_after"]["std_cm"]
+        assert got["outline"] == "station dem.tif"
+    html = (rep.out_dir / "report.html").read_text()
+    assert 'id="stations"' in html and CRS in html and "station-02" in html and "±" in html
+    assert any("2 stations merged in EPSG:3006" in line for line in verdict_lines(rep))
+    # Each footprint is its station's own DEM's, moved by its correction: a closed outline around
+    # the station's valid cells (its bounding box, to the outline raster's 0.25 m and the cm correction).
+    outlines = station_outlines(read_merge(out / "dem.tif"), read_dem(out / "dem.tif"), out)
+    for o, name in zip(outlines, ("station-01", "station-02"), strict=True):
+        d = read_dem(out / "stations" / name / "dem.tif")
+        X, Y = d.grid.centers()
+        ok = np.isfinite(d.elevation)
+        xy = o.segments.reshape(-1, 2)
+        assert o.label == name
+        assert abs(xy[:, 0].min() - X[ok].min()) < 0.35 and abs(xy[:, 1].max() - Y[ok].max()) < 0.35
+    # Without the station folders: the merged DEM's station band outlines them, and the report says so.
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    for f in ("dem.tif", "merge.json"):
+        shutil.copy(out / f, alone / f)
+    doc = json.loads((alone / "merge.json").read_text())
+    for s in doc["stations"]:
+        s["survey"] = str(tmp_path / "moved" / Path(s["survey"]).name)
+    (alone / "merge.json").write_text(json.dumps(doc))
+    outlines = station_outlines(read_merge(alone / "dem.tif"), read_dem(alone / "dem.tif"), alone)
+    assert [o.source for o in outlines] == ["merged station band"] * 2
+    # A single survey has no stations section.
+    one = report_run(out / "stations" / "station-01", load_job(job).design_path, tmp_path / "one")
+    assert one.summary["stations"] is None
+    assert 'id="stations"' not in (one.out_dir / "report.html").read_text()

@@ -12,6 +12,7 @@ from ..design import Surface
 from ..io.dem import Grid
 from .analysis import Deviation
 from .config import CLASS_ABOVE, CLASS_BELOW, CLASS_NAMES, CLASS_NO_DATA, CLASS_UNCERTAIN, CLASS_WITHIN
+from .stations import StationOutline
 
 GREEN = "#2ca25f"
 GREY = "#bdbdbd"
@@ -49,6 +50,9 @@ MAX_FOOTPRINT_CELLS = 250_000
 #: Longer side of a map figure, inches (at 110 dpi about 700 px: a phone shows it at half size, still legible).
 MAP_INCHES = 6.5
 VEHICLE_FRAME = "vehicle frame (x forward, y left)"
+#: Station outlines, one colour each in turn (ColorBrewer Paired's darker purple, brown, pink: apart from
+#: the deviation's reds, blues and green).
+STATION_COLOURS = ("#6a3d9a", "#b15928", "#e7298a")
 
 
 @dataclass(frozen=True)
@@ -69,6 +73,8 @@ class MapFrame:
     """The CRS, or the vehicle frame, written on every map."""
     north_up: bool
     """y is northing (a CRS is known): the arrow is a north arrow; else it shows +y of the vehicle frame."""
+    stations: tuple[StationOutline, ...] = ()
+    """A merged survey's stations, outlined and labelled on every map (report/stations.py); empty for one."""
 
 
 def _crop(dv: Deviation) -> tuple[slice, slice]:
@@ -81,7 +87,13 @@ def _crop(dv: Deviation) -> tuple[slice, slice]:
     )
 
 
-def map_frame(dv: Deviation, design: Surface, crs: str | None, origin=(0.0, 0.0)) -> MapFrame:
+def map_frame(
+    dv: Deviation,
+    design: Surface,
+    crs: str | None,
+    origin=(0.0, 0.0),
+    stations: tuple[StationOutline, ...] = (),
+) -> MapFrame:
     """The view of the maps: the design's footprint on the grid and, for a TIN, its whole extent.
 
     The part of the design beyond the survey grid has no cells; it is sampled on a coarse raster aligned
@@ -119,7 +131,14 @@ def map_frame(dv: Deviation, design: Surface, crs: str | None, origin=(0.0, 0.0)
             footprint = np.where(inside, 1.0, np.nan)
             fext = (fg.x0_m, fg.x0_m + fg.nx * cell, fg.y0_m, fg.y0_m + fg.ny * cell)
     return MapFrame(
-        origin, tuple(view), design.outline_segments(), footprint, fext, crs or VEHICLE_FRAME, crs is not None
+        origin,
+        tuple(view),
+        design.outline_segments(),
+        footprint,
+        fext,
+        crs or VEHICLE_FRAME,
+        crs is not None,
+        tuple(stations),
     )
 
 
@@ -193,6 +212,16 @@ def _map_furniture(ax, frame: MapFrame) -> None:
     if len(frame.outline):
         seg = frame.outline - np.asarray(frame.origin)
         ax.add_collection(LineCollection(seg, colors="k", linewidths=0.9, zorder=4))
+    for k, st in enumerate(frame.stations):
+        colour = STATION_COLOURS[k % len(STATION_COLOURS)]
+        seg = st.segments - np.asarray(frame.origin)
+        ax.add_collection(LineCollection(seg, colors=colour, linewidths=1.1, linestyles="--", zorder=4.5))
+        ax.annotate(
+            st.label,
+            (st.centre_xy[0] - frame.origin[0], st.centre_xy[1] - frame.origin[1]),
+            fontsize=8, ha="center", va="center", color=colour, weight="bold", zorder=5, clip_on=True,
+            bbox={"boxstyle": "round,pad=0.15", "fc": "white", "alpha": 0.7, "lw": 0},
+        )  # fmt: skip
     ax.annotate(
         "N" if frame.north_up else "+y",
         xy=(0.94, 0.97),
@@ -264,6 +293,8 @@ def heatmap(dv: Deviation, tolerance_m, frame: MapFrame, sections=(), hotspots=(
     ]
     if len(frame.outline):
         handles.append(Line2D([], [], color="k", lw=0.9, label="design outline"))
+    if frame.stations:
+        handles.append(Line2D([], [], color=STATION_COLOURS[0], lw=1.1, ls="--", label="station footprints"))
     ax.legend(
         handles=handles, loc="upper left", bbox_to_anchor=(0.0, -0.09), ncol=3, fontsize=9, frameon=False
     )
@@ -308,6 +339,8 @@ def class_map(dv: Deviation, frame: MapFrame, hotspots=()) -> bytes:
     handles = [Patch(color=CLASS_COLOURS[c], label=CLASS_NAMES[c]) for c in codes]
     if len(frame.outline):
         handles.append(Line2D([], [], color="k", lw=0.9, label="design outline"))
+    if frame.stations:
+        handles.append(Line2D([], [], color=STATION_COLOURS[0], lw=1.1, ls="--", label="station footprints"))
     ax.legend(
         handles=handles, loc="upper left", bbox_to_anchor=(0.0, -0.09), ncol=2, fontsize=9, frameon=False
     )

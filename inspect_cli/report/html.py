@@ -102,6 +102,34 @@ TEMPLATE = r"""<!DOCTYPE html>
  </div>
 </section>
 
+{% if s.stations %}{% set ms = s.stations %}
+<section id="stations">
+ <h2>Stations</h2>
+ <p class="note">{{ ms.count }} station surveys merged into this DEM in {{ ms.crs }}{% if ms.crs_name %} ({{ ms.crs_name }}){% endif %}
+ ({{ ms.merge_json }}). Before fusing, each station was corrected by a small rigid motion (shift dx, dy, dz; heading about its centre)
+ estimated on the overlaps, each station's stated placement a prior of its sigma; a parameter the overlaps do not see keeps that prior.
+ Dashed lines on the maps: each station's footprint{% if ms.stations | selectattr("outline", "equalto", "merged station band") | list %}
+ (where a station's own survey was not found: the cells it weighs most in){% endif %}.
+ Residuals: station minus the others on their overlaps, median / std.</p>
+ <div class="scroll"><table>
+  <tr><th class="l">station</th><th class="l">survey</th><th>dx</th><th>dy</th><th>dz</th><th>heading</th><th class="l">not observed</th><th>overlap m&sup2;</th><th>residual before</th><th>residual after</th></tr>
+  {% for x in ms.stations %}{% set c, e = x.correction or {}, x.correction_sigma or {} %}<tr><td class="l">{{ x.name }}</td><td class="l mono">{{ x.survey }}</td>
+  {% for k in ("dx_m", "dy_m", "dz_m") %}<td>{{ pm_cm(c[k], e[k]) }}</td>{% endfor %}
+  <td>{{ pm_deg(c.heading_deg, e.heading_deg) }}</td><td class="l">{{ x.unobserved | join(", ") or "-" }}</td>
+  <td>{{ "%.2f" | format(x.overlap_m2) if x.overlap_m2 is not none else "-" }}{% if not x.checked %} (not checked){% endif %}</td>
+  <td>{{ res(x.residual_before) }}</td><td>{{ res(x.residual_after) }}</td></tr>{% endfor %}
+ </table></div>
+ {% if ms.overlaps %}
+ <div class="scroll"><table>
+  <tr><th class="l">overlap</th><th>area m&sup2;</th><th class="l">used</th><th>residual before</th><th>residual after</th></tr>
+  {% for o in ms.overlaps %}<tr><td class="l">{{ o.name }}</td><td>{{ "%.2f" | format(o.area_m2) if o.area_m2 is not none else "-" }}</td><td class="l">{{ "yes" if o.used else "no (too small)" }}</td>
+  <td>{{ res(o.residual_before) }}</td><td>{{ res(o.residual_after) }}</td></tr>{% endfor %}
+ </table></div>
+ {% else %}<p>The stations do not overlap: nothing was checked; they are merged as placed.</p>{% endif %}
+ {% for w in ms.warnings %}<div class="warn">{{ w }}</div>{% endfor %}
+</section>
+{% endif %}
+
 <section id="statistics">
  <h2>Statistics</h2>
  <div class="grid2">
@@ -271,4 +299,7 @@ def render_html(summary: dict, images: dict, origin: tuple[float, float]) -> str
         cmu=lambda m: "-" if m is None else f"{m * 100:.2f} cm",
         m3=lambda m: f"{m:.3f} m³",
         pct=lambda p: "-" if p is None or p != p else f"{p:.1f} %",
+        pm_cm=lambda v, e: "-" if v is None else f"{v * 100:+.2f} ± {(e or 0) * 100:.2f} cm",
+        pm_deg=lambda v, e: "-" if v is None else f"{v:+.3f} ± {e or 0:.3f} deg",
+        res=lambda d: "-" if d["median_cm"] is None else f"{d['median_cm']:+.2f} / {d['std_cm']:.2f} cm",
     )

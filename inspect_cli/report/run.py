@@ -23,7 +23,7 @@ from ..errors import InputDataError
 from ..io.atomic import atomic_dir
 from ..io.dem import Dem, read_dem, write_dem
 from ..jsonutil import to_jsonable
-from . import analysis, checks, figures
+from . import analysis, checks, figures, stations
 from .config import ReportConfig, ReportResult
 from .html import render_html
 
@@ -340,6 +340,8 @@ def run(
         inputs.append({"role": "design", "path": surf.path, "sha256": "(parametric)"})
     if checkpoints is not None:
         inputs.append({"role": "checkpoints", "path": str(checkpoints), "sha256": _sha256(Path(checkpoints))})
+    merge_doc = stations.read_merge(dem_path)
+    outlines = stations.station_outlines(merge_doc, dem, dem_path.parent) if merge_doc else ()
     design_summary = {k: v for k, v in surf.summary().items() if k != "notes"}
     design_summary["path"] = surf.path
     g = dem.grid
@@ -355,6 +357,11 @@ def run(
         "significance": {"sigma_available": dv.sigma_m is not None, "confidence_z": cfg.confidence_z},
         "checks": {"unit_mismatch": units.to_dict() if units else None},
         "survey": survey_record(dem_path),
+        "stations": (
+            stations.stations_summary(merge_doc, dem_path.parent / stations.MERGE_JSON, outlines)
+            if merge_doc
+            else None
+        ),
         "hotspots": {"count": len(hs), "list": hs},
         "sections": [{k: v for k, v in s.items() if not k.startswith("_")} for s in sections],
         "checkpoints": check,
@@ -376,7 +383,7 @@ def run(
     t = time.perf_counter()
     big = max(abs(g.x0_m), abs(g.y0_m)) > 1e4
     origin = (float(np.floor(g.x0_m / 100) * 100), float(np.floor(g.y0_m / 100) * 100)) if big else (0.0, 0.0)
-    frame = figures.map_frame(dv, surf, dem.crs or surf.crs, origin)
+    frame = figures.map_frame(dv, surf, dem.crs or surf.crs, origin, outlines)
     heat = figures.heatmap(dv, cfg.tolerance_m, frame, sections, hs)
     images = {
         "heatmap": heat,

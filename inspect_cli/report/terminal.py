@@ -44,6 +44,19 @@ def verdict_lines(result: ReportResult | dict) -> list[str]:
             f"  hotspots: {hs['count']}; the largest, #1, {kind} {abs(h['volume_m3']):.3f} m³ "
             f"({h['area_m2']:.2f} m², extreme {h['max_deviation_m'] * 100:+.1f} cm) at x {h['inside_x_m']:.2f}, y {h['inside_y_m']:.2f}"
         )
+    ms = s.get("stations")
+    if ms:
+        res = [
+            (x["residual_before"]["std_cm"], x["residual_after"]["std_cm"])
+            for x in ms["stations"]
+            if x["residual_after"]["std_cm"] is not None
+        ]
+        spread = (
+            f"; overlap residual std {max(b for b, _ in res):.2f} -> {max(a for _, a in res):.2f} cm (worst station)"
+            if res
+            else "; no overlap checked"
+        )
+        lines.append(f"  {ms['count']} stations merged in {ms['crs']}{spread} (report, section Stations)")
     n = len(s["warnings"])
     if n:
         lines.append(f"  {n} warning{'s' if n > 1 else ''} (in the report, section Verdict)")
