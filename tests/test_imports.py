@@ -107,3 +107,17 @@ def test_no_stage_imports_the_simulator_or_tests():
         if not mod.startswith(MAY_IMPORT_SIMULATOR):
             bad += [f"{mod} imports {d}" for d in deps if d.startswith("inspect_cli.simulate")]
     assert not bad, "; ".join(bad)
+
+
+def test_the_cli_does_not_import_dask():
+    """`inspect --help` stays fast and works without the cluster extra: Dask is imported only for --scheduler."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, inspect_cli.cli.main\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')]\n"
+        "print(' '.join(bad))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""

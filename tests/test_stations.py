@@ -289,3 +289,100 @@ def test_report_of_a_merged_survey_states_the_stations(job, surveyed, tmp_path):
     one = report_run(out / "stations" / "station-01", load_job(job).design_path, tmp_path / "one")
     assert one.summary["stations"] is None
     assert 'id="stations"' not in (one.out_dir / "report.html").read_text()
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """One in-process Dask worker (cheap; the survey runs in its thread, as on a worker that cannot fork)."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as c:
+        yield c
+
+
+def test_survey_job_on_a_dask_cluster(job, surveyed, cluster, tmp_path):
+    from inspect_cli.survey.config import SurveyConfig
+    from inspect_cli.survey.job import survey_job
+
+    broken = tmp_path / "job"
+    shutil.copytree(job, broken)
+    for f in (broken / "station-02" / "survey" / "left").iterdir():
+        f.unlink()
+    out = tmp_path / "out"
+    r = survey_job(
+        broken,
+        out,
+        rig=job / "station-01" / "truth" / "rig.yaml",
+        config=SurveyConfig(threads=1),
+        prior_dir=surveyed.out_dir / "priors",
+        scheduler=cluster.scheduler_address,
+    )
+    # The failed station is named and the rest merged, as with the local pool.
+    assert r.failed == ("station-02",)
+    doc = json.loads((out / "job.json").read_text())
+    assert doc["scheduler"] == cluster.scheduler_address and doc["workers"] == 1
+    assert doc["failed"] == ["station-02"] and doc["stations"][1]["error"].startswith("InputDataError")
+    # On a worker the keyframe runs are not forked.
+    assert doc["survey_config"]["processes"] is False
+    # One thread per station, as the local pool of two gave each: the same survey, to the byte.
+    for f in ("dem.tif", "poses.csv"):
+        a = (out / "stations" / "station-01" / f).read_bytes()
+        assert a == (surveyed.out_dir / "stations" / "station-01" / f).read_bytes(), f
+    assert (out / "dem.tif").is_file()
+
+
+def test_a_task_the_cluster_loses_is_reported_not_raised(cluster):
+    distributed = pytest.importorskip("distributed")
+    from inspect_cli.survey.cluster import map_on_cluster
+
+    with distributed.Client(cluster.scheduler_address, set_as_default=False) as client:
+        got = map_on_cluster(
+            client, _reciprocal, [1, 0, 4], lambda item, err: f"{item}: {type(err).__name__}"
+        )
+    assert got == [1.0, "0: ZeroDivisionError", 0.25]
+
+
+def _reciprocal(x: int) -> float:
+    return 1 / x
+
+
+def test_an_unreachable_scheduler_is_one_message_and_nothing_written(job, surveyed, tmp_path):
+    pytest.importorskip("distributed")
+    import socket
+
+    from typer.testing import CliRunner
+
+    from inspect_cli.cli.main import app
+    from inspect_cli.survey.job import survey_job
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    rig = job / "station-01" / "truth" / "rig.yaml"
+    with pytest.raises(ParameterError, match="cannot reach the Dask scheduler") as err:
+        survey_job(job, tmp_path / "o", rig=rig, scheduler=address, scheduler_timeout_s=2.0)
+    assert err.value.parameter == "scheduler"
+    res = CliRunner().invoke(
+        app,
+        ["survey", str(job), "--rig", str(rig), "--prior-dir", str(surveyed.out_dir / "priors"),
+         "--scheduler", address, "-o", str(tmp_path / "o")],
+    )  # fmt: skip
+    assert res.exit_code == 1 and f"--scheduler {address}" in res.output
+    assert "Traceback" not in res.output
+    bad = CliRunner().invoke(app, ["survey", str(job), "--scheduler", "foo://x", "-o", str(tmp_path / "o")])
+    assert bad.exit_code == 1 and "unknown address scheme" in bad.output
+    assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o*"))
+
+
+def test_a_scheduler_without_dask_installed_says_what_to_install(monkeypatch):
+    import sys
+
+    from inspect_cli.survey.cluster import scheduler_client
+
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    with pytest.raises(ParameterError, match=r"inspect-cli\[cluster\]") as err:
+        with scheduler_client("tcp://127.0.0.1:8786"):
+            pass
+    assert err.value.parameter == "scheduler"

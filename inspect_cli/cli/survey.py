@@ -37,6 +37,11 @@ def survey(
         help="A job: folder of one <station>.tif prior per station (default: made from each station's scans).",
     ),
     jobs: int = typer.Option(2, help="A job: stations surveyed at once, each in its own process."),
+    scheduler: str = typer.Option(
+        None,
+        help="A job: Dask distributed scheduler (tcp://HOST:8786) whose workers survey the stations; they must "
+        "see the job and OUT's folder at the same paths (docs/merge.md). Needs inspect-cli[cluster].",
+    ),
     out: Path = typer.Option(
         ..., "-o", "--out", help="Output folder (cloud.ply/.las, dem.tif, poses.csv, survey.json)."
     ),
@@ -77,14 +82,18 @@ def survey(
             f"site folder {site} does not exist" if not site.exists() else f"{site} is not a folder"
         )
     if is_job(site):
-        return _survey_job(site, out, rig, prior, prior_dir, config, jobs, force, json_out)
-    if prior is None or prior_dir is not None:
-        raise ParameterError(f"{site} is a site: give its prior with --prior (--prior-dir is for a job)")
+        return _survey_job(site, out, rig, prior, prior_dir, config, jobs, scheduler, force, json_out)
+    if prior is None or prior_dir is not None or scheduler is not None:
+        raise ParameterError(
+            f"{site} is a site: give its prior with --prior (--prior-dir and --scheduler are for a job)"
+        )
     r = run(site, rig or site / "rig.yaml", prior, out, config, force=force)
     emit({k: v for k, v in r.summary.items() if k != "config"}, json_out, "survey")
 
 
-def _survey_job(site, out, rig, prior, prior_dir, config, jobs: int, force: bool, json_out: bool) -> None:
+def _survey_job(
+    site, out, rig, prior, prior_dir, config, jobs: int, scheduler, force: bool, json_out: bool
+) -> None:
     """`inspect survey JOB`: the stations surveyed and merged; the library's parameters named by their flags."""
     from ..survey.job import survey_job
 
@@ -93,10 +102,14 @@ def _survey_job(site, out, rig, prior, prior_dir, config, jobs: int, force: bool
             f"{site} is a job of stations: give --prior-dir DIR (<station>.tif), not --prior"
         )
     try:
-        r = survey_job(site, out, rig, config, prior_dir=prior_dir, workers=jobs, force=force)
+        r = survey_job(
+            site, out, rig, config, prior_dir=prior_dir, workers=jobs, force=force, scheduler=scheduler
+        )
     except ParameterError as err:
         flag = {"force": "--force", "workers": "--jobs"}.get(err.parameter or "")
-        if flag:
+        if err.parameter == "scheduler":
+            err.args = (f"--scheduler {scheduler}: {err}",)
+        elif flag:
             err.args = (
                 str(err).replace("force replaces it", "pass --force to replace it").replace("workers", flag),
             )

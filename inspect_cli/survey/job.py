@@ -10,12 +10,14 @@
 OUT is written atomically; a station whose prior or survey fails is named in job.json (and a warning)
 and the others are merged; when every station fails nothing is written. The pool is
 ``concurrent.futures.ProcessPoolExecutor``: one machine, its cores shared between the stations (each
-station's survey gets ``threads // workers`` of them, at least one). Spreading stations over several
-machines (Dask) is not done here.
+station's survey gets ``threads // workers`` of them, at least one). Given a Dask scheduler, the
+stations are tasks on its workers instead (survey/cluster.py; a shared filesystem), each survey with
+``threads`` threads and its keyframe runs in threads, not forked: a Dask worker cannot fork.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -119,6 +121,12 @@ def survey_station(task: StationTask) -> StationOutcome:
     return StationOutcome(task.name, True, secs, prior_seconds=t_prior, survey_seconds=secs - t_prior)
 
 
+def lost_station(task: StationTask, err: BaseException) -> StationOutcome:
+    """A station whose task the cluster lost (a worker died, the scheduler went away), as a failure."""
+    log.warning("station %s: its Dask task failed: %s: %s", task.name, type(err).__name__, err)
+    return StationOutcome(task.name, False, 0.0, f"the cluster lost its task: {type(err).__name__}: {err}")
+
+
 def _check(job: Job, out: Path, rig: Path | None, prior_dir: Path | None, workers: int, force: bool) -> None:
     if out.exists() and not force:
         raise ParameterError(f"output folder exists: {out} (force replaces it)", "force")
@@ -153,6 +161,8 @@ def survey_job(
     merge_config: MergeConfig = MergeConfig(),
     workers: int = 2,
     force: bool = False,
+    scheduler: str | None = None,
+    scheduler_timeout_s: float = 10.0,
 ) -> JobSurveyResult:
     """Survey every station of ``job`` and merge them into ``out_dir``.
 
@@ -165,15 +175,20 @@ def survey_job(
     config : the survey's configuration (``threads`` shared out between the workers).
     prior_dir : a folder with one ``<station>.tif`` prior per station; None makes each station's prior
         from its LiDAR scans with ``prior_config``.
-    workers : stations surveyed at once, each in its own process.
+    workers : stations surveyed at once, each in its own process (without ``scheduler``).
     force : replace ``out_dir`` if it exists.
+    scheduler : address of a Dask distributed scheduler (``tcp://HOST:8786``): each station a task on
+        its workers, which must see the job and ``out_dir``'s parent at the same paths; None: this
+        machine's process pool.
+    scheduler_timeout_s : how long to wait for the scheduler to answer and to have a worker.
 
     Raises
     ------
     InputDataError
         The job, the rig or a prior is missing; every station failed (each named).
     ParameterError
-        ``out_dir`` exists without ``force``; ``workers`` below 1.
+        ``out_dir`` exists without ``force``; ``workers`` below 1; the scheduler cannot be reached, has
+        no worker, or dask.distributed is not installed (parameter ``scheduler``); nothing is written.
     """
     t0 = time.perf_counter()
     job = job if isinstance(job, Job) else load_job(job)
@@ -185,7 +200,21 @@ def survey_job(
     n = len(job.stations)
     pool_size = min(workers, n)
     station_config = replace(config, threads=max(1, config.threads // pool_size))
-    with atomic_dir(out, force=force) as tmp:
+    with contextlib.ExitStack() as stack:
+        client = None
+        if scheduler is not None:
+            from .cluster import scheduler_client
+
+            # Connected before OUT is begun: an unreachable scheduler leaves nothing behind.
+            client = stack.enter_context(scheduler_client(scheduler, scheduler_timeout_s))
+            station_config = replace(config, processes=False)
+        tmp = stack.enter_context(atomic_dir(out, force=force))
+        if client is not None:
+            # A worker's working folder is not ours: it is sent absolute paths only.
+            tmp = tmp.resolve()
+            job = replace(job, station_dirs=tuple(d.resolve() for d in job.station_dirs))
+            rig_path = rig_path.resolve() if rig_path else None
+            pdir = pdir.resolve() if pdir else None
         (tmp / "stations").mkdir()
         if pdir is None:
             (tmp / "priors").mkdir()
@@ -202,10 +231,16 @@ def survey_job(
             )
             for name, d in zip(job.stations, job.station_dirs, strict=True)
         ]
-        log.info("surveying %d stations of %s, %d at a time", n, job.root, pool_size)
-        if pool_size == 1:
+        if client is not None:
+            from .cluster import map_on_cluster
+
+            log.info("surveying %d stations of %s on the Dask scheduler %s", n, job.root, scheduler)
+            outcomes = map_on_cluster(client, survey_station, tasks, lost_station)
+        elif pool_size == 1:
+            log.info("surveying %d stations of %s, one at a time", n, job.root)
             outcomes = [survey_station(t) for t in tasks]
         else:
+            log.info("surveying %d stations of %s, %d at a time", n, job.root, pool_size)
             with ProcessPoolExecutor(max_workers=pool_size) as pool:
                 outcomes = list(pool.map(survey_station, tasks))
         ok = [t for t, o in zip(tasks, outcomes, strict=True) if o.ok]
@@ -221,6 +256,9 @@ def survey_job(
         summary = _summary(
             job, out, tasks, outcomes, merged, pool_size, station_config, time.perf_counter() - t0
         )
+        summary["scheduler"] = scheduler
+        if client is not None:
+            summary["workers"] = len(client.scheduler_info()["workers"])
         (tmp / "job.json").write_text(json.dumps(to_jsonable(summary), indent=2) + "\n")
     failed = [o.name for o in outcomes if not o.ok]
     if failed:
