@@ -62,6 +62,7 @@ SECTIONS = (
     Section("site_coords", "bench_site_coords.py", ("--preset", "tiny", "--scenes", "smooth-slope")),
     Section("ingest", "bench_ingest.py", ("--preset", "tiny")),
     Section("merge", "bench_merge.py", ("--stations", "1", "2"), takes_sites=False),
+    Section("stations", "bench_stations.py", ("--stations", "1", "2"), takes_sites=False),
     Section(
         "report",
         "bench_report.py",
