@@ -24,7 +24,7 @@ from ..georef import MetricView, metric_view
 from ..io.atomic import atomic_dir
 from ..io.dem import Dem, read_dem, write_dem
 from ..jsonutil import to_jsonable
-from . import analysis, checks, figures
+from . import analysis, checks, figures, stations
 from .config import ReportConfig, ReportResult
 from .html import render_html
 
@@ -401,6 +401,13 @@ def run(
     hs_out, sections_out, check = _positions_in_crs(
         view, hs, [{k: v for k, v in s.items() if not k.startswith("_")} for s in sections], check
     )
+    merge_doc = stations.read_merge(dem_path)
+    # In the DEM's own units (as each station's dem.tif is) for summary.json; the maps draw the metric view.
+    outlines = stations.station_outlines(merge_doc, dem_file, dem_path.parent) if merge_doc else ()
+    outlines_map = tuple(
+        replace(o, segments=o.segments * kh, centre_xy=(o.centre_xy[0] * kh, o.centre_xy[1] * kh))
+        for o in outlines
+    )
     design_summary = {k: v for k, v in surf.summary().items() if k != "notes"}
     design_summary["path"] = surf.path
     g = dem.grid
@@ -416,6 +423,11 @@ def run(
         "significance": {"sigma_available": dv.sigma_m is not None, "confidence_z": cfg.confidence_z},
         "checks": {"unit_mismatch": units.to_dict() if units else None},
         "survey": survey,
+        "stations": (
+            stations.stations_summary(merge_doc, dem_path.parent / stations.MERGE_JSON, outlines)
+            if merge_doc
+            else None
+        ),
         "hotspots": {"count": len(hs), "list": hs_out},
         "sections": sections_out,
         "checkpoints": check,
@@ -449,7 +461,7 @@ def run(
     unit = view.unit_label()
     frame = figures.map_frame(
         dv, surf, dem.crs or surf.crs, (origin[0] * kh, origin[1] * kh),
-        origin_text=tuple(f"{o:.0f}" + ("" if unit == "m" else f" {unit}") for o in origin),
+        origin_text=tuple(f"{o:.0f}" + ("" if unit == "m" else f" {unit}") for o in origin), stations=outlines_map,
     )  # fmt: skip
     heat = figures.heatmap(dv, cfg.tolerance_m, frame, sections, hs)
     images = {

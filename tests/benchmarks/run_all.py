@@ -66,6 +66,7 @@ SECTIONS = (
     Section("gauge", "bench_gauge.py", ("--seeds", "2"), takes_sites=False),
     Section("ingest", "bench_ingest.py", ("--preset", "tiny")),
     Section("merge", "bench_merge.py", ("--stations", "1", "2"), takes_sites=False),
+    Section("stations", "bench_stations.py", ("--stations", "1", "2"), takes_sites=False),
     Section(
         "report",
         "bench_report.py",
