@@ -601,20 +601,9 @@ def check_sweep(
             rig, sweep.readings_deg[used], visual_poses(start, T_survey), inputs.pose_cov[used], config
         )
         est += e
-    if _prior_is_measured(inputs):
-        e, scatter["prior"], _ = prior_offset(
-            points, sigma_z, inputs.surface.dem, placement_noise(len(sweep)), config, *_mount_prior(inputs)
-        )
-        est += e
-    e, scatter["stereo"] = epipolar_offset(
-        rig.camera("left"),
-        rig.camera("right"),
-        rig.T("T_right_left"),
-        *stereo_pairs(start.problem.obs),
-        config,
-        _stereo_sigma_deg(rig),
+    est += _prior_and_stereo(
+        inputs, points, sigma_z, len(sweep), stereo_pairs(start.problem.obs), config, scatter
     )
-    est += e
     return _check(inputs, est, scatter)
 
 
@@ -628,24 +617,34 @@ def check_pair(
 ) -> MountCheck:
     """The single-view survey's mount check: its points against the prior and the pair's epipolar
     residual (one frame has no relative motion to compare with the chain's)."""
+    scatter: dict = {}
+    est = _prior_and_stereo(inputs, points, sigma_z, 1, sparse_stereo_pairs(*images), config, scatter)
+    return _check(inputs, est, scatter)
+
+
+def _prior_and_stereo(
+    inputs: SurveyInputs,
+    points,
+    sigma_z,
+    n_frames: int,
+    pairs: tuple,
+    config: MountCheckConfig,
+    scatter: dict,
+) -> list[MountEstimate]:
+    """The two references both surveys share: the points against a measured prior (never a guess prior:
+    ``_prior_is_measured``), over ``n_frames`` frames' placement noise, and the stereo ``pairs``' epipolar
+    residual; their scatter goes into ``scatter``."""
     rig = inputs.rig
     est: list[MountEstimate] = []
-    scatter: dict = {}
     if _prior_is_measured(inputs):
         e, scatter["prior"], _ = prior_offset(
-            points, sigma_z, inputs.surface.dem, placement_noise(1), config, *_mount_prior(inputs)
+            points, sigma_z, inputs.surface.dem, placement_noise(n_frames), config, *_mount_prior(inputs)
         )
         est += e
     e, scatter["stereo"] = epipolar_offset(
-        rig.camera("left"),
-        rig.camera("right"),
-        rig.T("T_right_left"),
-        *sparse_stereo_pairs(*images),
-        config,
-        _stereo_sigma_deg(rig),
+        rig.camera("left"), rig.camera("right"), rig.T("T_right_left"), *pairs, config, _stereo_sigma_deg(rig)
     )
-    est += e
-    return _check(inputs, est, scatter)
+    return est + e
 
 
 def _prior_is_measured(inputs: SurveyInputs) -> bool:

@@ -13,32 +13,15 @@ Writes docs/benchmarks/guess_prior.md.
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
-import sys
 import time
 from pathlib import Path
 
-from sites import SiteSpec, add_sites_argument, provision_all, sites_root
+from sites import SiteSpec, add_sites_argument, inspect_json, provision_all, sites_root
 from stamp import header, stamped
 
 ROOT = Path(__file__).resolve().parents[2]
 OUT = ROOT / "docs" / "benchmarks" / "guess_prior.md"
 SCENES = ("smooth-slope", "crater-slope", "uneven-slope", "flat")
-
-
-def _inspect(*args, check: bool = True) -> tuple[dict, str]:
-    r = subprocess.run(
-        [sys.executable, "-m", "inspect_cli.cli.main", "-q", *map(str, args), "--json"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
-    if r.returncode != 0:
-        if check:
-            raise SystemExit(f"inspect {' '.join(map(str, args))} failed:\n{r.stderr[-3000:]}")
-        return {}, r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit {r.returncode}"
-    return (json.loads(r.stdout.strip().splitlines()[-1]) if r.stdout.strip() else {}), ""
 
 
 def _lowered_design(site: Path, cut_m: float, out: Path) -> Path:
@@ -52,13 +35,13 @@ def _lowered_design(site: Path, cut_m: float, out: Path) -> Path:
 def _survey(site: Path, prior, out: Path, *extra) -> dict:
     rig = site / "truth" / "rig.yaml"
     t = time.perf_counter()
-    s, err = _inspect(
+    s, err = inspect_json(
         "survey", site, "--rig", rig, "--prior", prior, "-o", out, "--force", *extra, check=False
     )
     secs = time.perf_counter() - t
     if err:
         return {"error": err, "seconds": secs}
-    e, _ = _inspect("evaluate", out, "--reference", site / "truth" / "asbuilt.tif")
+    e, _ = inspect_json("evaluate", out, "--reference", site / "truth" / "asbuilt.tif")
     return {"survey": s, "eval": e, "seconds": secs}
 
 
@@ -91,7 +74,7 @@ def main() -> None:
     for spec, site in sites.items():
         w = args.work / f"{spec.scene}-{args.preset}"
         w.mkdir(parents=True, exist_ok=True)
-        _inspect("prior", site, "--rig", site / "truth" / "rig.yaml", "-o", w / "prior.tif")
+        inspect_json("prior", site, "--rig", site / "truth" / "rig.yaml", "-o", w / "prior.tif")
         lidar = _survey(site, w / "prior.tif", w / "lidar")
         for cut in args.cuts:
             design = _lowered_design(site, cut, w / f"design-{cut:g}.xml")

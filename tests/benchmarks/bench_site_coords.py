@@ -19,13 +19,10 @@ at the standard preset).
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
-from sites import SiteSpec, add_sites_argument, provision_all, sites_root
+from sites import SiteSpec, add_sites_argument, inspect_json, provision_all, sites_root
 from stamp import header, stamped
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -35,15 +32,7 @@ ORIGIN = "674000,6580000,30,37"
 
 
 def _inspect(*args) -> dict:
-    r = subprocess.run(
-        [sys.executable, "-m", "inspect_cli.cli.main", "-q", *map(str, args), "--json"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
-    if r.returncode != 0:
-        raise SystemExit(f"inspect {' '.join(map(str, args))} failed:\n{r.stderr[-3000:]}")
-    return json.loads(r.stdout.strip().splitlines()[-1]) if r.stdout.strip() else {}
+    return inspect_json(*args)[0]
 
 
 def _run(site: Path, work: Path) -> dict:

@@ -84,6 +84,22 @@ class SiteSpec:
         return out
 
 
+def inspect_json(*args, check: bool = True) -> tuple[dict, str]:
+    """`inspect -q ARGS --json` in a child: its JSON (the last stdout line) and, with ``check=False``, the error
+    line of a failed run ('' when it ran); with ``check`` a failure ends the benchmark with its stderr."""
+    r = subprocess.run(
+        [sys.executable, "-m", "inspect_cli.cli.main", "-q", *map(str, args), "--json"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    if r.returncode != 0:
+        if check:
+            raise SystemExit(f"inspect {' '.join(map(str, args))} failed:\n{r.stderr[-3000:]}")
+        return {}, r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit {r.returncode}"
+    return (json.loads(r.stdout.strip().splitlines()[-1]) if r.stdout.strip() else {}), ""
+
+
 def parse_spec(text: str) -> SiteSpec:
     """``scene[:preset[:seed]][:--flag=value...]`` (the command line form of ``SiteSpec``)."""
     parts = text.split(":")
