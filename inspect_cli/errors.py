@@ -43,3 +43,8 @@ class DegenerateCaptureError(InputDataError):
 
 class UnreadableImageError(InputDataError):
     """An image file exists but cannot be decoded (truncated, corrupt): a survey skips such a frame."""
+
+
+class ControlPointError(InputDataError):
+    """Control points that cannot adjust the placement: unreadable, too few or off the survey, along a
+    line, or disagreeing beyond their sigmas (inspect_cli/control.py)."""

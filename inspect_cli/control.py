@@ -1,0 +1,499 @@
+"""Control points: a survey's placement adjusted to a few points measured on the ground (rover, total station).
+
+A site engineer checks a machine survey against points measured independently. Their heights, against
+the survey's DEM at the same easting and northing, fit a small rigid correction of the placement by
+weighted least squares (docs/survey.md, "Control points"):
+
+    r_i  = z_ctrl_i - z_dem(p_i)                               residual before, per point
+    dz_i = t_z + (omega x q_i)_z - g_i . (t_xy + (omega x q_i)_xy)  q_i = p_i - c, g_i the DEM gradient
+
+for a rigid small motion ``(t, omega)`` of the surface about the centroid ``c`` of the DEM's cells.
+``t_z`` and the two tilts ``omega_x``, ``omega_y`` are always fitted. The horizontal shift ``t_x``,
+``t_y`` and the turn ``omega_z`` move the surface sideways, which changes heights only through the
+gradient: on a plane a shift along the gradient is a vertical offset, a shift across it nothing, and a
+turn about the vertical a cross-slope tilt, so there they cannot be told apart and are held (their
+elevation effect is taken up by ``t_z`` and the tilts, which is all the as-built needs). A horizontal
+parameter is fitted only where the terrain's relief determines it to ``max_horizontal_sigma_m`` and
+the points keep two redundant (so that an outlier can still be named).
+
+With two or more redundant points each point's residual, predicted from the others (leave-one-out,
+``e_i / (1 - h_ii)`` with the hat matrix of the weighted design), is compared with its stated sigma
+(and the DEM's); the worst beyond ``outlier_threshold`` is left out and the fit repeated. With one
+redundant point every normalised leave-one-out residual has the same size, so a disagreement is
+detected but the point cannot be named: that is an error.
+
+The correction is applied only where it helps: where the leave-one-out RMS (three points: the
+predicted one) is not below the RMS without correction, the placement is kept and the result says so.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ControlPointError
+from .geometry import make_T
+from .io.dem import Dem
+
+log = logging.getLogger(__name__)
+
+PARAMETERS = ("t_z", "omega_x", "omega_y", "t_x", "t_y", "omega_z")
+"""The correction's parameters in the design's column order: the first three are always fitted."""
+BASE = 3
+"""How many of ``PARAMETERS`` are always fitted (vertical offset and the two tilts)."""
+MIN_POINTS = 3
+"""Fewer control points on the surveyed area than this cannot fix an offset and a tilt."""
+
+
+@dataclass(frozen=True)
+class ControlPoints:
+    """Control points as read from their CSV (docs/formats.md, "Control points")."""
+
+    path: Path
+    """The CSV file."""
+    xyz: np.ndarray
+    """(N, 3) float64 in the survey's output frame: site coordinates (the CRS's units) or the vehicle frame (m)."""
+    names: tuple[str, ...]
+    """(N,) the ``name`` column, else the row numbers 1..N."""
+    sigma_m: np.ndarray
+    """(N,) vertical 1-sigma of each point, metres (the ``sigma`` column, else ``default_sigma_m``)."""
+    sha256: str
+    """Of the file's bytes."""
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+
+def read_control(path: str | Path, default_sigma_m: float = 0.01) -> ControlPoints:
+    """Read a control-point CSV: header with ``x, y, z``; optional ``name`` and ``sigma`` (metres).
+
+    Raises
+    ------
+    ControlPointError
+        Missing file or column, an empty, NaN or non-numeric value, a duplicate name, a sigma that is
+        not positive, fewer than three points.
+    """
+    from .errors import InputDataError
+    from .io.tables import read_table
+
+    path = Path(path)
+    if not path.is_file():
+        raise ControlPointError(f"control points {path}: file not found")
+    try:
+        t = read_table(path, ("x", "y", "z"), text=("name",))
+    except InputDataError as err:
+        raise ControlPointError(f"control points {err} (docs/formats.md, 'Control points')") from err
+    n = len(t)
+    names = tuple(t["name"]) if "name" in t.columns else tuple(str(i + 1) for i in range(n))
+    if any(not s for s in names):
+        raise ControlPointError(f"control points {path}: a row has an empty name")
+    if len(set(names)) != n:
+        dup = sorted(s for s in set(names) if names.count(s) > 1)
+        raise ControlPointError(f"control points {path}: duplicate name(s) {', '.join(dup)}")
+    if "sigma" in t.columns:
+        s = t["sigma"]
+        if not isinstance(s, np.ndarray):
+            raise ControlPointError(f"control points {path}: column 'sigma' must be numeric (metres)")
+        s = np.where(np.isnan(s), default_sigma_m, s)  # an empty cell takes the default
+        bad = ~np.isfinite(s) | (s <= 0)
+        if bad.any():
+            raise ControlPointError(
+                f"control points {path}: sigma must be a positive number of metres "
+                f"(point {names[int(np.flatnonzero(bad)[0])]})"
+            )
+    else:
+        s = np.full(n, float(default_sigma_m))
+    if n < MIN_POINTS:
+        raise ControlPointError(
+            f"control points {path}: {n} point(s); at least {MIN_POINTS} are needed for an offset and a tilt"
+        )
+    xyz = np.c_[t["x"], t["y"], t["z"]].astype(np.float64)
+    return ControlPoints(
+        path, xyz, names, np.asarray(s, np.float64), hashlib.sha256(path.read_bytes()).hexdigest()
+    )
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """How control points adjust a placement."""
+
+    outlier_threshold: float = 3.5
+    """A point whose leave-one-out residual exceeds this many of its sigmas is left out (3.5 rather
+    than 3: with 20 good points a 3-sigma gate would drop one in about 20 fits)."""
+    max_horizontal_sigma_m: float = 0.02
+    """A horizontal parameter is fitted only when the points determine it this well (the turn
+    ``omega_z`` times the points' RMS radius); else it is held at zero."""
+    max_extrapolation_sigma_m: float = 0.05
+    """The fitted correction's 1-sigma may not exceed this anywhere on the DEM (points along a line
+    leave the tilt across it undetermined)."""
+    gradient_window_m: float = 0.25
+    """The DEM's gradient is taken over a box of this width (a 5 cm cell's own noise is too rough)."""
+
+
+@dataclass(frozen=True)
+class ControlFit:
+    """The placement correction fitted to control points, and how each point agreed."""
+
+    centroid: np.ndarray
+    """(3,) the centre of the DEM's cells about which ``omega`` turns, DEM units."""
+    fitted: tuple[str, ...]
+    """Names (``PARAMETERS``) of the parameters fitted."""
+    held: tuple[str, ...]
+    """Names of those held at zero (the terrain does not determine them)."""
+    x: np.ndarray
+    """(6,) every parameter in ``PARAMETERS`` order (held ones 0): t in DEM units, omega in radians."""
+    cov: np.ndarray
+    """(6, 6) their covariance (zero rows and columns for the held ones)."""
+    names: tuple[str, ...]
+    """(N,) the points' names."""
+    status: tuple[str, ...]
+    """(N,) ``used``, ``outlier`` or ``off_area`` (no DEM cell under the point)."""
+    residual_before: np.ndarray
+    """(N,) z_ctrl - z_dem before the correction, DEM units (NaN off the area)."""
+    residual_fit: np.ndarray
+    """(N,) the same after the modelled correction (NaN off the area)."""
+    residual_loo: np.ndarray
+    """(N,) leave-one-out residuals of the used points (NaN for the others, and with no redundancy)."""
+    normalised_loo: np.ndarray
+    """(N,) ``residual_loo`` over its sigma (the outlier test; for outliers the value that dropped them)."""
+    rms_before: float
+    """RMS of ``residual_before`` over the used points."""
+    rms_predicted: float
+    """RMS of ``residual_loo`` over the used points; with no redundancy the predicted one (control sigma
+    and correction sigma combined)."""
+    correction_sigma: dict
+    """``rms`` and ``max`` over the DEM's cells of the fitted correction's 1-sigma, DEM units."""
+    applied: bool
+    """False when the correction would not improve the placement (``reason`` says why)."""
+    reason: str | None = None
+    """Why the correction was not applied."""
+    residual_after: np.ndarray | None = field(default=None)
+    """(N,) z_ctrl - z on the corrected DEM (set by the caller once the outputs are re-made)."""
+
+    @property
+    def T_correction(self) -> np.ndarray:
+        """4x4 rigid motion in the DEM's frame: ``p' = R (p - c) + c + t`` (the identity when not applied)."""
+        if not self.applied:
+            return np.eye(4)
+        from scipy.spatial.transform import Rotation
+
+        t = self.x[[3, 4, 0]]
+        R = Rotation.from_rotvec(self.x[[1, 2, 5]]).as_matrix()
+        c = self.centroid
+        return make_T(R, c + t - R @ c)
+
+    @property
+    def outliers(self) -> tuple[str, ...]:
+        return tuple(n for n, s in zip(self.names, self.status, strict=True) if s == "outlier")
+
+    @property
+    def off_area(self) -> tuple[str, ...]:
+        return tuple(n for n, s in zip(self.names, self.status, strict=True) if s == "off_area")
+
+    def summary(self, metres_per_unit: float = 1.0) -> dict:
+        """survey.json's ``control`` block (without the file): parameters with sigmas, points in cm."""
+        cm = 100.0 * metres_per_unit
+        sd = np.sqrt(np.clip(np.diag(self.cov), 0, None))
+
+        def par(i: int) -> dict:
+            if PARAMETERS[i].startswith("t_"):
+                return {"value_cm": float(self.x[i] * cm), "sigma_cm": float(sd[i] * cm)}
+            return {"value_deg": math.degrees(self.x[i]), "sigma_deg": math.degrees(sd[i])}
+
+        def c(v) -> float | None:
+            return float(v * cm) if np.isfinite(v) else None
+
+        after = self.residual_after if self.residual_after is not None else np.full(len(self.names), np.nan)
+        return {
+            "applied": self.applied,
+            "reason": self.reason,
+            "fitted": list(self.fitted),
+            "held": list(self.held),
+            "parameters": {
+                PARAMETERS[i]: par(i) for i in range(len(PARAMETERS)) if PARAMETERS[i] in self.fitted
+            },
+            "centroid": [float(v) for v in self.centroid],
+            "T_correction": self.T_correction.tolist(),
+            "points_used": int(sum(s == "used" for s in self.status)),
+            "outliers": list(self.outliers),
+            "off_area": list(self.off_area),
+            "rms_before_cm": c(self.rms_before),
+            "rms_predicted_cm": c(self.rms_predicted),
+            "rms_after_cm": c(_rms(after[np.array(self.status) == "used"])),
+            "correction_sigma_cm": {k: c(v) for k, v in self.correction_sigma.items()},
+            "points": [
+                {
+                    "name": n,
+                    "status": s,
+                    "before_cm": c(b),
+                    "after_cm": c(a),
+                    "loo_cm": c(o),
+                    "loo_normalised": float(z) if np.isfinite(z) else None,
+                }
+                for n, s, b, a, o, z in zip(
+                    self.names,
+                    self.status,
+                    self.residual_before,
+                    after,
+                    self.residual_loo,
+                    self.normalised_loo,
+                    strict=True,
+                )
+            ],
+        }
+
+
+def _rms(v: np.ndarray) -> float:
+    v = np.asarray(v, np.float64)
+    v = v[np.isfinite(v)]
+    return float(np.sqrt(np.mean(v**2))) if v.size else float("nan")
+
+
+def surface_gradient(dem: Dem, window_m: float) -> np.ndarray:
+    """(ny, nx, 2) dz/dx and dz/dy of the DEM smoothed over a ``window_m`` box (NaN where it holds no data)."""
+    from scipy.ndimage import uniform_filter
+
+    g = dem.grid
+    z = dem.elevation.astype(np.float64)
+    ok = np.isfinite(z)
+    k = max(3, int(round(window_m / g.cell_m)) | 1)
+    s = uniform_filter(np.where(ok, z, 0.0), k, mode="constant")
+    w = uniform_filter(ok.astype(np.float64), k, mode="constant")
+    zs = np.where(w > 0.3, s / np.maximum(w, 1e-12), np.nan)
+    d_row, d_col = np.gradient(zs, g.cell_m)
+    # Row 0 is the largest y: dz/dy is minus the derivative along the rows.
+    return np.stack([d_col, -d_row], axis=-1)
+
+
+def design(q: np.ndarray, grad: np.ndarray) -> np.ndarray:
+    """(N, 6) the elevation change of each point per unit of each parameter (``PARAMETERS`` order).
+
+    ``q`` (N, 3) points about the centroid, ``grad`` (N, 2) the surface gradient there."""
+    qx, qy, qz = q.T
+    gx, gy = grad.T
+    one = np.ones_like(qx)
+    return np.stack([one, qy + gy * qz, -qx - gx * qz, -gx, -gy, gx * qy - gy * qx], axis=1)
+
+
+def _solve(A: np.ndarray, r: np.ndarray, w: np.ndarray):
+    """Weighted least squares: parameters, covariance, leave-one-out residuals and their normalised values."""
+    sw = np.sqrt(w)
+    Aw, rw = A * sw[:, None], r * sw
+    N = Aw.T @ Aw
+    cov = np.linalg.inv(N)
+    x = cov @ (Aw.T @ rw)
+    h = np.einsum("ij,jk,ik->i", Aw, cov, Aw)
+    e = r - A @ x
+    free = 1.0 - h
+    with np.errstate(divide="ignore", invalid="ignore"):
+        loo = np.where(free > 1e-9, e / free, np.nan)
+        z = np.where(free > 1e-9, e * sw / np.sqrt(free), np.nan)
+    return x, cov, loo, z
+
+
+def _choose(A: np.ndarray, w: np.ndarray, radius: float, cfg: ControlConfig) -> list[int]:
+    """The columns to fit: the base three, plus the largest set of horizontal ones the points determine."""
+    n = len(A)
+    N = (A * w[:, None]).T @ A
+    scale = np.array([1.0, 1.0, radius])  # omega_z as the sideways motion at the points' radius
+    best: tuple[float, list[int]] | None = None
+    for size in (3, 2, 1):
+        if n < BASE + size + 2:
+            continue
+        for extra in itertools.combinations(range(BASE, len(PARAMETERS)), size):
+            cols = list(range(BASE)) + list(extra)
+            sub = N[np.ix_(cols, cols)]
+            if np.linalg.cond(sub) > 1e12:
+                continue
+            sd = np.sqrt(np.diag(np.linalg.inv(sub))[BASE:]) * scale[[e - BASE for e in extra]]
+            if np.all(sd <= cfg.max_horizontal_sigma_m) and (best is None or sd.max() < best[0]):
+                best = (float(sd.max()), cols)
+        if best is not None:
+            return best[1]
+    return list(range(BASE))
+
+
+def fit_control(
+    dem: Dem,
+    points: ControlPoints,
+    config: ControlConfig = ControlConfig(),
+    metres_per_unit: float = 1.0,
+) -> ControlFit:
+    """Fit the placement correction of ``dem`` to ``points`` (both in the same frame and units).
+
+    Parameters
+    ----------
+    dem : the survey's DEM (bands elevation and, if present, sigma).
+    points : the control points (``read_control``).
+    metres_per_unit : metres per unit of the DEM's coordinates (the points' sigmas are in metres).
+
+    Raises
+    ------
+    ControlPointError
+        Fewer than three points on the surveyed area (the others named); points along a line (tilt
+        undetermined); with one redundant point, points that disagree beyond their sigmas.
+    """
+    g = dem.grid
+    p = points.xyz
+    x, y = p[:, 0], p[:, 1]
+    z_dem = g.sample(dem.elevation.astype(np.float64), x, y)
+    grad_grid = surface_gradient(dem, config.gradient_window_m)
+    grad = np.nan_to_num(g.sample(grad_grid, x, y))
+    s_dem = (
+        g.sample(dem.bands["sigma"].astype(np.float64), x, y) if "sigma" in dem.bands else np.zeros(len(p))
+    )
+    sigma = np.hypot(points.sigma_m / metres_per_unit, np.nan_to_num(s_dem))
+    on = np.isfinite(z_dem)
+    names = points.names
+    where = f"control points {points.path}"
+    if (~on).any():
+        off = [names[i] for i in np.flatnonzero(~on)]
+        if on.sum() < MIN_POINTS:
+            X, Y = g.centers()
+            ok = np.isfinite(dem.elevation)
+            extent = (
+                f"x {X[ok].min():.2f}..{X[ok].max():.2f}, y {Y[ok].min():.2f}..{Y[ok].max():.2f}"
+                if ok.any()
+                else "no cell"
+            )
+            raise ControlPointError(
+                f"{where}: {int(on.sum())} of {len(p)} points lie on the surveyed area ({extent}); at least "
+                f"{MIN_POINTS} are needed. Off the area: {', '.join(off)} (are they in the survey's frame?)"
+            )
+        log.warning("%s: %d point(s) off the surveyed area, left out: %s", where, len(off), ", ".join(off))
+    X, Y = g.centers()
+    cells = np.isfinite(dem.elevation)
+    c = np.array([X[cells].mean(), Y[cells].mean(), float(np.nanmedian(dem.elevation))])
+    r = p[:, 2] - z_dem
+    A = design(p - c, grad)
+    # The correction's sigma is checked over the DEM's cells (a few thousand of them are plenty).
+    step = max(1, int(cells.sum()) // 4000)
+    cz = dem.elevation[cells][::step].astype(np.float64)
+    cq = np.c_[X[cells][::step], Y[cells][::step], cz] - c
+    cA = design(cq, np.nan_to_num(grad_grid[cells][::step]))
+    w = 1.0 / sigma**2
+    status = np.where(on, "used", "off_area").astype(object)
+    dropped: list[tuple[int, float, float]] = []
+    while True:
+        use = status == "used"
+        n = int(use.sum())
+        if n < MIN_POINTS:
+            raise ControlPointError(
+                f"{where}: after leaving out the outlier(s) {', '.join(names[i] for i, _, _ in dropped)} "
+                f"only {n} points remain; at least {MIN_POINTS} are needed"
+            )
+        q_use = (p - c)[use]
+        radius = float(np.sqrt(np.mean(np.sum(q_use[:, :2] ** 2, axis=1)))) or 1.0
+        _check_spread(q_use, A[use][:, :BASE], w[use], cA[:, :BASE], where, config, metres_per_unit)
+        cols = _choose(A[use], w[use], radius, config)
+        xs, cov_s, loo, zn = _solve(A[use][:, cols], r[use], w[use])
+        redundant = n - len(cols)
+        worst = int(np.nanargmax(np.abs(zn))) if redundant >= 1 else -1
+        if worst >= 0 and abs(zn[worst]) > config.outlier_threshold:
+            if redundant == 1:
+                listed = ", ".join(
+                    f"{names[i]} {r[i] * 100 * metres_per_unit:+.1f} cm" for i in np.flatnonzero(use)
+                )
+                raise ControlPointError(
+                    f"{where}: the {n} points disagree by {abs(zn[worst]):.1f} sigma, but with {n} points "
+                    f"(one more than the {len(cols)} parameters) it cannot be told which is off; check them or "
+                    f"add a point (residuals before: {listed})"
+                )
+            i = int(np.flatnonzero(use)[worst])
+            log.warning(
+                "%s: point %s is %.1f cm off the others (%.1f sigma): flagged as an outlier and left out",
+                where,
+                names[i],
+                loo[worst] * 100 * metres_per_unit,
+                abs(zn[worst]),
+            )
+            status[i] = "outlier"
+            dropped.append((i, loo[worst], zn[worst]))
+            continue
+        break
+    xfull = np.zeros(len(PARAMETERS))
+    cov = np.zeros((len(PARAMETERS), len(PARAMETERS)))
+    xfull[cols] = xs
+    # Residuals beyond the stated sigmas widen the covariance by the a-posteriori variance factor; never narrow it.
+    if redundant > 0:
+        chi2 = float(np.sum(w[use] * (r[use] - A[use][:, cols] @ xs) ** 2))
+        cov_s = cov_s * max(1.0, chi2 / redundant)
+    cov[np.ix_(cols, cols)] = cov_s
+    loo_all = np.full(len(p), np.nan)
+    z_all = np.full(len(p), np.nan)
+    loo_all[use] = loo
+    z_all[use] = zn
+    for i, lv, zv in dropped:
+        loo_all[i], z_all[i] = lv, zv
+    fit_res = np.where(on, r - A @ xfull, np.nan)
+    corr_sd = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", cA, cov, cA), 0, None))
+    corr = {"rms": _rms(corr_sd), "max": float(corr_sd.max()) if corr_sd.size else float("nan")}
+    rms_before = _rms(r[use])
+    if redundant > 0:
+        rms_pred = _rms(loo)
+    else:
+        log.warning("%s: %d points for %d parameters: no point checks the others", where, n, len(cols))
+        rms_pred = math.hypot(_rms(sigma[use]), corr["rms"])
+    applied, reason = True, None
+    if not rms_pred < rms_before:
+        applied = False
+        reason = (
+            f"the correction would not improve the placement: RMS {rms_before * 100 * metres_per_unit:.2f} cm "
+            f"without it, {rms_pred * 100 * metres_per_unit:.2f} cm predicted with it; placement kept"
+        )
+        log.warning("%s: %s", where, reason)
+    fitted = tuple(PARAMETERS[i] for i in cols)
+    held = tuple(k for k in PARAMETERS if k not in fitted)
+    return ControlFit(
+        c,
+        fitted,
+        held,
+        xfull,
+        cov,
+        names,
+        tuple(status.tolist()),
+        np.where(on, r, np.nan),
+        fit_res,
+        loo_all,
+        z_all,
+        rms_before,
+        rms_pred,
+        corr,
+        applied,
+        reason,
+    )
+
+
+def _check_spread(
+    q: np.ndarray,
+    A: np.ndarray,
+    w: np.ndarray,
+    cells_A: np.ndarray,
+    where: str,
+    config: ControlConfig,
+    metres_per_unit: float,
+) -> None:
+    """Offset and tilt must be determined over the whole DEM: points along a line leave the tilt across it free."""
+    N = (A * w[:, None]).T @ A
+    sv = np.linalg.svd(q[:, :2] - q[:, :2].mean(0), compute_uv=False)
+    across = float(sv[-1] / math.sqrt(len(q)))
+    along = float(sv[0] / math.sqrt(len(q)))
+    if np.linalg.cond(N) < 1e12:
+        cov = np.linalg.inv(N)
+        sd = float(np.sqrt(np.clip(np.einsum("ij,jk,ik->i", cells_A, cov, cells_A), 0, None)).max())
+        if sd <= config.max_extrapolation_sigma_m / metres_per_unit:
+            return
+        detail = f"the fitted tilt's 1-sigma would reach {sd * 100 * metres_per_unit:.0f} cm on the DEM"
+    else:
+        detail = "the tilt across their line is undetermined"
+    raise ControlPointError(
+        f"{where}: the {len(q)} points on the surveyed area lie nearly along a line (RMS spread "
+        f"{along * metres_per_unit:.2f} m along it, {across * metres_per_unit:.3f} m across): {detail}; "
+        "add a point away from the line"
+    )

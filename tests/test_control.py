@@ -1,0 +1,193 @@
+"""Control points (issue 19): reading the CSV, the placement correction fitted to them, outliers and bad input.
+
+Synthetic DEMs at SWEREF 99 TM-sized coordinates: the true terrain, moved by a known small rigid motion
+(the placement error), is the survey's DEM; control points are the true terrain plus 1 cm noise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from inspect_cli.control import ControlConfig, ControlPoints, fit_control, read_control
+from inspect_cli.errors import ControlPointError
+from inspect_cli.geometry import make_T
+from inspect_cli.io.dem import Dem, Grid
+from inspect_cli.site_frame import resample_dem
+
+E0, N0 = 674_000.0, 6_580_000.0
+SIGMA_M = 0.01
+
+
+def terrain(X, Y, bumpy=True):
+    """A 25 deg slope down towards +x with, when ``bumpy``, a mound and a trough (relief that fixes a shift)."""
+    x, y = X - E0, Y - N0
+    z = 30.0 - np.tan(np.radians(25)) * x
+    if bumpy:
+        z = (
+            z
+            + 0.6 * np.exp(-((x - 2) ** 2 + (y - 1.5) ** 2) / 1.0)
+            - 0.5 * np.exp(-((x - 4) ** 2 + (y + 2) ** 2) / 1.5)
+        )
+    return z
+
+
+def dems(motion: np.ndarray, bumpy=True) -> tuple[Dem, Dem]:
+    """The true DEM and the survey's one: the truth moved by ``motion`` (4x4), both on one 5 cm grid."""
+    g = Grid.covering(E0, E0 + 6, N0 - 4, N0 + 4, 0.05)
+    X, Y = g.centers()
+    true = Dem(g, {"elevation": terrain(X, Y, bumpy).astype(np.float32)}, "EPSG:3006")
+    # float32 elevations at 30 m are 2 um steps: well below the 1 cm of the points.
+    surveyed = resample_dem(true, motion, g, "EPSG:3006")
+    return true, surveyed
+
+
+def motion(t_m=(0, 0, 0), omega_deg=(0, 0, 0), about=(E0 + 3, N0, 0)) -> np.ndarray:
+    R = Rotation.from_rotvec(np.radians(omega_deg)).as_matrix()
+    c = np.array(about, float)
+    c[2] = terrain(np.array([c[0]]), np.array([c[1]]))[0]
+    return make_T(R, c + np.asarray(t_m, float) - R @ c)
+
+
+def points(n: int, seed: int = 0, bumpy=True, xy=None) -> ControlPoints:
+    rng = np.random.default_rng(seed)
+    if xy is None:
+        xy = np.c_[E0 + rng.uniform(0.3, 5.7, n), N0 + rng.uniform(-3.7, 3.7, n)]
+    z = terrain(xy[:, 0], xy[:, 1], bumpy) + rng.normal(0, SIGMA_M, len(xy))
+    names = tuple(f"CP{i + 1}" for i in range(len(xy)))
+    return ControlPoints(None, np.c_[xy, z], names, np.full(len(xy), SIGMA_M), "")
+
+
+def corrected(dem: Dem, fit) -> Dem:
+    return resample_dem(dem, fit.T_correction, dem.grid, dem.crs)
+
+
+def test_fit_recovers_an_offset_and_a_tilt():
+    # Placement error: 4 cm down, 0.15 deg and -0.1 deg of tilt (GNSS-class errors).
+    true, dem = dems(motion((0, 0, -0.04), (0.15, -0.1, 0)))
+    pts = points(20)
+    fit = fit_control(dem, pts)
+    assert fit.applied and set(fit.fitted) >= {"t_z", "omega_x", "omega_y"}
+    assert fit.status == ("used",) * 20
+    err = corrected(dem, fit).elevation - true.elevation
+    inner = np.isfinite(err)
+    # The corrected DEM is as good as 20 points of 1 cm determine it: the fit's own 1-sigma of the
+    # correction is about 1 cm / sqrt(20) = 0.22 cm at the centre and grows towards the edges.
+    assert fit.correction_sigma["rms"] < 0.006
+    assert np.sqrt(np.mean(err[inner] ** 2)) < 3 * fit.correction_sigma["rms"]
+    before = dem.elevation - true.elevation
+    assert np.sqrt(np.nanmean(before**2)) > 0.03  # the error put in is 10 times what is left
+    # The points' residuals: before about the 4 cm offset, after about their 1 cm noise.
+    assert fit.rms_before > 0.03 and fit.rms_predicted < 1.5 * SIGMA_M
+
+
+def test_planar_slope_holds_the_horizontal_shift_and_the_turn():
+    # On a plane a shift along the slope is a vertical offset and a turn is a cross-slope tilt: the
+    # fit holds them and still takes out the elevation error they make.
+    true, dem = dems(motion((0.03, 0.02, 0.01), (0, 0, 0.3)), bumpy=False)
+    fit = fit_control(dem, points(20, bumpy=False))
+    assert fit.fitted == ("t_z", "omega_x", "omega_y")
+    assert fit.held == ("t_x", "t_y", "omega_z")
+    err = corrected(dem, fit).elevation - true.elevation
+    assert np.sqrt(np.nanmean(err**2)) < 3 * fit.correction_sigma["rms"]
+    assert np.sqrt(np.nanmean((dem.elevation - true.elevation) ** 2)) > 0.02
+
+
+def test_relief_determines_a_horizontal_shift():
+    # With 20 points a mound and a trough of half a metre determine a shift to better than 2 cm.
+    true, dem = dems(motion((0.05, -0.04, 0.0)))
+    rng = np.random.default_rng(3)
+    # Points on the relief (where the gradient differs from the plane's), and a few around it.
+    xy = np.r_[
+        np.c_[E0 + 2 + rng.normal(0, 0.6, 12), N0 + 1.5 + rng.normal(0, 0.6, 12)],
+        np.c_[E0 + 4 + rng.normal(0, 0.7, 12), N0 - 2 + rng.normal(0, 0.7, 12)],
+        np.c_[E0 + rng.uniform(0.5, 5.5, 6), N0 + rng.uniform(-3.5, 3.5, 6)],
+    ]
+    fit = fit_control(dem, points(0, xy=xy))
+    assert {"t_x", "t_y"} <= set(fit.fitted)
+    sd = np.sqrt(np.diag(fit.cov))
+    # The correction undoes the motion: t = -(0.05, -0.04) within 4 of its own sigmas.
+    for i, want in ((3, -0.05), (4, 0.04)):
+        assert abs(fit.x[i] - want) < 4 * sd[i] + 0.003, (i, fit.x[i], sd[i])
+
+
+def test_a_point_20_cm_off_is_flagged_not_fitted():
+    true, dem = dems(motion((0, 0, -0.03), (0.1, 0, 0)))
+    # Twenty random points, and five spread as a surveyor would set them (four corners and the centre:
+    # five random ones can leave the bad point with such leverage that another looks worse).
+    five = np.c_[E0 + np.array([0.8, 5.2, 0.8, 3.0, 5.2]), N0 + np.array([-3.2, -3.2, 3.2, 0.2, 3.2])]
+    for n, xy in ((20, None), (5, five)):
+        pts = points(n, seed=5, xy=xy)
+        xyz = pts.xyz.copy()
+        xyz[2, 2] += 0.20
+        bad = ControlPoints(None, xyz, pts.names, pts.sigma_m, "")
+        fit = fit_control(dem, bad)
+        assert fit.outliers == ("CP3",), n
+        assert fit.status[2] == "outlier" and fit.applied
+        # The others carry the fit: the offset is found as without the outlier.
+        ref = fit_control(
+            dem, ControlPoints(None, np.delete(xyz, 2, 0), pts.names[:2] + pts.names[3:], pts.sigma_m[1:], "")
+        )
+        np.testing.assert_allclose(fit.x, ref.x, atol=1e-9)
+        s = fit.summary()
+        assert s["outliers"] == ["CP3"] and s["points"][2]["loo_cm"] > 15
+
+
+def test_four_points_with_one_off_cannot_name_it():
+    _, dem = dems(motion((0, 0, -0.03)))
+    four = np.c_[E0 + np.array([0.8, 5.2, 0.8, 5.2]), N0 + np.array([-3.2, -3.2, 3.2, 3.2])]
+    pts = points(4, seed=1, xy=four)
+    xyz = pts.xyz.copy()
+    xyz[0, 2] += 0.2
+    with pytest.raises(ControlPointError, match="cannot be told which"):
+        fit_control(dem, ControlPoints(None, xyz, pts.names, pts.sigma_m, ""))
+
+
+def test_bad_geometry_and_area():
+    _, dem = dems(motion((0, 0, -0.03)))
+    # Collinear points on the slope: the tilt about their line is free.
+    line = np.c_[E0 + np.linspace(0.5, 5.5, 6), np.full(6, N0 + 0.3)]
+    with pytest.raises(ControlPointError, match="along a line"):
+        fit_control(dem, points(0, xy=line))
+    # Nearly collinear (2 cm across 5 m): determined on paper, not over the DEM.
+    near = line + np.c_[np.zeros(6), [0, 0.02, -0.02, 0.01, 0, 0.02]]
+    with pytest.raises(ControlPointError, match="along a line.*cm on the DEM"):
+        fit_control(dem, points(0, xy=near))
+    # Off the area: named; with three left, the fit goes on without them.
+    xy = np.r_[
+        np.c_[E0 + np.array([1, 5, 3, 2.5]), N0 + np.array([-3, -2, 3, 0.5])],
+        [[E0 + 50, N0], [E0 - 3, N0 + 1]],
+    ]
+    fit = fit_control(dem, points(0, xy=xy))
+    assert fit.off_area == ("CP5", "CP6") and fit.status[:4] == ("used",) * 4
+    with pytest.raises(ControlPointError, match=r"2 of 4 points lie on the surveyed area.*CP3, CP4"):
+        fit_control(dem, points(0, xy=xy[[0, 1, 4, 5]]))
+
+
+def test_no_gain_keeps_the_placement():
+    # An exact placement: the points only add their noise, so the correction is not applied.
+    true, dem = dems(np.eye(4))
+    # (Seeded: with some draws the noise happens to predict a marginal gain, and the fit is applied.)
+    fit = fit_control(dem, points(6, seed=2), ControlConfig())
+    assert not fit.applied and "would not improve" in fit.reason
+    assert np.allclose(fit.T_correction, np.eye(4)) and fit.summary()["applied"] is False
+
+
+def test_read_control(tmp_path):
+    p = tmp_path / "c.csv"
+    p.write_text("name,x,y,z,sigma\nA,1,2,3,0.02\nB,2,3,4,\nC,3,1,2,0.01\n")
+    c = read_control(p)
+    assert c.names == ("A", "B", "C") and np.allclose(c.sigma_m, [0.02, 0.01, 0.01]) and len(c.sha256) == 64
+    for text, msg in (
+        ("x,y\n1,2\n", "missing column.*z"),
+        ("x,y,z\n1,2,nan\n2,3,4\n5,6,7\n", "empty, NaN"),
+        ("x,y,z\n1,2,a\n2,3,4\n5,6,7\n", "must be numeric"),
+        ("name,x,y,z\nA,1,2,3\nA,2,3,4\nB,5,6,7\n", "duplicate name.*A"),
+        ("x,y,z\n1,2,3\n2,3,4\n", "2 point.*at least 3"),
+        ("x,y,z,sigma\n1,2,3,0\n2,3,4,0.01\n5,6,7,0.01\n", "sigma must be a positive"),
+    ):
+        p.write_text(text)
+        with pytest.raises(ControlPointError, match=msg):
+            read_control(p)
+    with pytest.raises(ControlPointError, match="file not found"):
+        read_control(tmp_path / "none.csv")
