@@ -497,3 +497,9 @@ def _check_spread(
         f"{along * metres_per_unit:.2f} m along it, {across * metres_per_unit:.3f} m across): {detail}; "
         "add a point away from the line"
     )
+
+
+def residuals(dem: Dem, points: ControlPoints) -> np.ndarray:
+    """(N,) z_ctrl - z_dem at each point, DEM units (NaN off the surveyed area)."""
+    p = points.xyz
+    return p[:, 2] - dem.grid.sample(dem.elevation.astype(np.float64), p[:, 0], p[:, 1])

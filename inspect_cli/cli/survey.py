@@ -59,6 +59,11 @@ def survey(
         2,
         help="Runs of keyframes tracked at once (the later in a forked process); 1: one process, one chain.",
     ),
+    control: Path = typer.Option(
+        None,
+        help="Control points CSV (x, y, z[, name, sigma]) in the survey's output frame: the placement is "
+        "adjusted to them (docs/survey.md, 'Control points'); a site only.",
+    ),
     force: bool = typer.Option(False, help="Replace OUT if it exists."),
     json_out: bool = typer.Option(
         False, "--json", help="Print survey.json's summary as one JSON object on stdout."
@@ -67,6 +72,7 @@ def survey(
     """Reconstruct the landscape from the swing sweep: affine KLT seeded by the prior, two-step BA, dense DEM.
 
     A job folder (site.yaml kind: job): every station surveyed, then merged into OUT (docs/merge.md)."""
+    from ..errors import ControlPointError
     from ..job import is_job
     from ..survey.run import SurveyConfig, run
 
@@ -77,10 +83,16 @@ def survey(
             f"site folder {site} does not exist" if not site.exists() else f"{site} is not a folder"
         )
     if is_job(site):
+        if control is not None:
+            raise ParameterError(f"{site} is a job of stations: --control adjusts one site's survey")
         return _survey_job(site, out, rig, prior, prior_dir, config, jobs, force, json_out)
     if prior is None or prior_dir is not None:
         raise ParameterError(f"{site} is a site: give its prior with --prior (--prior-dir is for a job)")
-    r = run(site, rig or site / "rig.yaml", prior, out, config, force=force)
+    try:
+        r = run(site, rig or site / "rig.yaml", prior, out, config, force=force, control=control)
+    except ControlPointError as err:
+        err.args = (f"--control: {err}",)
+        raise
     emit({k: v for k, v in r.summary.items() if k != "config"}, json_out, "survey")
 
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..control import ControlPoints
 from ..io.dem import Dem
 from ..placement import placement_of
 from ..rig import Rig
@@ -45,6 +46,8 @@ class SurveyInputs:
     """(M, 2) vehicle-frame centres of the output DEM's cells, one dense patch each (``dem_cells_xy``)."""
     record: dict | None = None
     """survey.json's ``inputs``: site, survey time, rig and prior files with their sha256."""
+    control: ControlPoints | None = None
+    """Control points the placement is adjusted to (``control_points.placed_cloud``); None: none."""
 
 
 def survey_inputs(

@@ -35,6 +35,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..control import ControlPoints, read_control
 from ..errors import DegenerateCaptureError, ParameterError
 from ..io.dem import Dem, read_dem
 from ..jsonutil import to_jsonable
@@ -43,6 +44,7 @@ from ..site import Site, load_site
 from .adjustment import adjust_all, adjust_poses, refine_dense, select_dense_points, sparse_start
 from .clock import SurveyClock
 from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
+from .control_points import placed_cloud
 from .frames import select_frames, swing_travel_deg
 from .inputs import SurveyInputs, survey_inputs
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
@@ -50,7 +52,6 @@ from .parallel import track_sweep_parts
 from .planning import dense_pass, klt_for, pose_pass
 from .poses import kinematic_poses
 from .single_view import run_single_view
-from .site_coords import output_cloud
 from .sweep import Images, load_sweep
 from .tracker import TrackingInputs, Tracks, drop_collapsed_frames
 
@@ -76,6 +77,7 @@ def run(
     out_dir: str | Path,
     config: SurveyConfig = SurveyConfig(),
     force: bool = False,
+    control: ControlPoints | str | Path | None = None,
 ) -> SurveyResult:
     """Survey a site: poses, tracking, bundle adjustment, dense cloud, DEM; writes ``out_dir``.
 
@@ -85,6 +87,8 @@ def run(
     rig : the calibrated rig (cameras, stereo extrinsic, kinematic chain), or its rig.yaml.
     prior : the LiDAR prior DEM (``inspect prior``) or its path; any DEM with an ``elevation`` band.
     out_dir : folder to write (created atomically; must not exist unless ``force``).
+    control : control points (``control.read_control``) or their CSV: the placement is adjusted to
+        them before the outputs are written (survey/control_points.py; survey.json ``control``).
 
     Returns
     -------
@@ -96,6 +100,8 @@ def run(
         Missing/unreadable images, size mismatch, rig without cameras.
     DegenerateCaptureError
         Too few frames, or too little texture to track and triangulate.
+    ControlPointError
+        Control points that cannot be read or cannot adjust the placement (control.fit_control).
 
     Notes
     -----
@@ -110,7 +116,7 @@ def run(
     if config.method == "multi-view" and config.threads > 1:
         cv2.setNumThreads(1)
     try:
-        return _run(site, rig, prior, out_dir, config, force)
+        return _run(site, rig, prior, out_dir, config, force, control)
     finally:
         cv2.setNumThreads(n_cv)
 
@@ -122,6 +128,7 @@ def _run(
     out_dir: str | Path,
     config: SurveyConfig,
     force: bool,
+    control: ControlPoints | str | Path | None = None,
 ) -> SurveyResult:
     """The inputs read and checked and the poses stage, then the chosen method."""
     clock = SurveyClock()
@@ -134,12 +141,14 @@ def _run(
         raise ParameterError(f"output folder exists: {out_dir} (pass --force to replace it)")
     site = site if isinstance(site, Site) else load_site(site)
     prior_dem = prior if isinstance(prior, Dem) else read_dem(prior)
+    # Read before the work: a bad control file is one error now, not after the survey.
+    ctrl = control if isinstance(control, ControlPoints) or control is None else read_control(control)
     record = _inputs_record(site, rig_path, None if isinstance(prior, Dem) else Path(prior))
     with clock.stage("poses"):
         inputs = survey_inputs(
             site, rig, prior_dem, config, "the prior DEM" if isinstance(prior, Dem) else str(prior)
         )
-        inputs = replace(inputs, record=record)
+        inputs = replace(inputs, record=record, control=ctrl)
     if config.method == "single-view":
         return run_single_view(inputs, out_dir, force, clock)
     return _multi_view(inputs, out_dir, force, clock)
@@ -179,7 +188,7 @@ def _multi_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: SurveyC
             raise DegenerateCaptureError(
                 f"{sweep.frames_csv}: only {len(pts)} dense points survived (too little texture or overlap)"
             )
-        cloud = output_cloud(inputs, pts, sz, poses.T_vehicle_left)
+        cloud = placed_cloud(inputs, pts, sz, poses.T_vehicle_left)
     dem = cloud.dem
     valid_cells = np.isfinite(dem.elevation)
     area = float(valid_cells.sum() * config.cell_m**2)

@@ -15,9 +15,9 @@ from ..jsonutil import to_jsonable
 from ..rig import Rig
 from .clock import SurveyClock
 from .config import SurveyResult
+from .control_points import placed_cloud
 from .inputs import SurveyInputs
 from .outputs import SurveyOutputs, write_survey
-from .site_coords import output_cloud
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
             f"{sweep.left[k]}: stereo matching found only {len(pts)} points in the ROI"
         )
     with clock.stage("dem"):
-        cloud = output_cloud(inputs, pts, sz, inputs.T_vehicle_left)
+        cloud = placed_cloud(inputs, pts, sz, inputs.T_vehicle_left)
     dem = cloud.dem
     area = float(np.isfinite(dem.elevation).sum() * config.cell_m**2)
     summary = {
