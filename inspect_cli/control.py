@@ -22,7 +22,8 @@ With two or more redundant points each point's residual, predicted from the othe
 redundant point every normalised leave-one-out residual has the same size, so a disagreement is
 detected but the point cannot be named: that is an error.
 
-The correction is applied only where it helps: where the leave-one-out RMS (three points: the
+The correction is applied only where it helps: where it is within the points' noise (chi-square of
+the fitted parameters below its 95 % quantile), or where the leave-one-out RMS (three points: the
 predicted one) is not below the RMS without correction, the placement is kept and the result says so.
 """
 
@@ -126,9 +127,15 @@ class ControlConfig:
     outlier_threshold: float = 3.5
     """A point whose leave-one-out residual exceeds this many of its sigmas is left out (3.5 rather
     than 3: with 20 good points a 3-sigma gate would drop one in about 20 fits)."""
-    max_horizontal_sigma_m: float = 0.02
+    max_horizontal_sigma_m: float = 0.005
     """A horizontal parameter is fitted only when the points determine it this well (the turn
-    ``omega_z`` times the points' RMS radius); else it is held at zero."""
+    ``omega_z`` times the points' RMS radius); else it is held at zero. Tight, because a sideways
+    motion shows only through the gradient, where the survey's own shape errors of a few mm weigh as
+    much as the points' noise: on the tiny smooth-slope with 2 cm, a turn of 0.9 deg +- 0.3 was fitted
+    that the survey did not have."""
+    significance: float = 0.95
+    """The correction is applied only when it differs from none at this confidence (chi-square of the
+    fitted parameters with their covariance): a correction within the points' noise only adds it."""
     max_extrapolation_sigma_m: float = 0.05
     """The fitted correction's 1-sigma may not exceed this anywhere on the DEM (points along a line
     leave the tilt across it undetermined)."""
@@ -152,6 +159,8 @@ class ControlFit:
     """(6, 6) their covariance (zero rows and columns for the held ones)."""
     names: tuple[str, ...]
     """(N,) the points' names."""
+    xyz: np.ndarray
+    """(N, 3) the points as read (recorded so that a report can tell its checkpoints from them)."""
     status: tuple[str, ...]
     """(N,) ``used``, ``outlier`` or ``off_area`` (no DEM cell under the point)."""
     residual_before: np.ndarray
@@ -230,14 +239,18 @@ class ControlFit:
             "points": [
                 {
                     "name": n,
+                    "x": float(q[0]),
+                    "y": float(q[1]),
+                    "z": float(q[2]),
                     "status": s,
                     "before_cm": c(b),
                     "after_cm": c(a),
                     "loo_cm": c(o),
                     "loo_normalised": float(z) if np.isfinite(z) else None,
                 }
-                for n, s, b, a, o, z in zip(
+                for n, q, s, b, a, o, z in zip(
                     self.names,
+                    self.xyz,
                     self.status,
                     self.residual_before,
                     after,
@@ -342,7 +355,7 @@ def fit_control(
     g = dem.grid
     p = points.xyz
     x, y = p[:, 0], p[:, 1]
-    z_dem = g.sample(dem.elevation.astype(np.float64), x, y)
+    z_dem = surface_z(dem, x, y)
     grad_grid = surface_gradient(dem, config.gradient_window_m)
     grad = np.nan_to_num(g.sample(grad_grid, x, y))
     s_dem = (
@@ -441,7 +454,19 @@ def fit_control(
         log.warning("%s: %d points for %d parameters: no point checks the others", where, n, len(cols))
         rms_pred = math.hypot(_rms(sigma[use]), corr["rms"])
     applied, reason = True, None
-    if not rms_pred < rms_before:
+    from scipy.stats import chi2 as chi2_dist
+
+    # The correction must stand out of the noise: x' C^-1 x against the chi-square quantile of its size.
+    signif = float(xs @ np.linalg.solve(cov_s, xs))
+    bound = float(chi2_dist.ppf(config.significance, len(cols)))
+    if not signif > bound:
+        applied = False
+        reason = (
+            f"the correction is within the points' noise (chi-square {signif:.1f} for {len(cols)} parameters, "
+            f"{config.significance:.0%} bound {bound:.1f}): placement kept"
+        )
+        log.warning("%s: %s", where, reason)
+    elif not rms_pred < rms_before:
         applied = False
         reason = (
             f"the correction would not improve the placement: RMS {rms_before * 100 * metres_per_unit:.2f} cm "
@@ -457,6 +482,7 @@ def fit_control(
         xfull,
         cov,
         names,
+        p,
         tuple(status.tolist()),
         np.where(on, r, np.nan),
         fit_res,
@@ -499,7 +525,18 @@ def _check_spread(
     )
 
 
+def surface_z(dem: Dem, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The DEM's height at points: bilinear where the four cells hold data, else the cell's own (NaN: off the area).
+
+    A point beside a hole in the DEM keeps its cell's height rather than being taken off the area."""
+    g = dem.grid
+    z = dem.elevation.astype(np.float64)
+    v = g.sample(z, x, y)
+    row, col, inside = g.index(x, y)
+    return np.where(np.isfinite(v), v, np.where(inside, z[row, col], np.nan))
+
+
 def residuals(dem: Dem, points: ControlPoints) -> np.ndarray:
     """(N,) z_ctrl - z_dem at each point, DEM units (NaN off the surveyed area)."""
     p = points.xyz
-    return p[:, 2] - dem.grid.sample(dem.elevation.astype(np.float64), p[:, 0], p[:, 1])
+    return p[:, 2] - surface_z(dem, p[:, 0], p[:, 1])

@@ -103,7 +103,8 @@ def test_relief_determines_a_horizontal_shift():
         np.c_[E0 + 4 + rng.normal(0, 0.7, 12), N0 - 2 + rng.normal(0, 0.7, 12)],
         np.c_[E0 + rng.uniform(0.5, 5.5, 6), N0 + rng.uniform(-3.5, 3.5, 6)],
     ]
-    fit = fit_control(dem, points(0, xy=xy))
+    # (The default bound, 5 mm, is set for real surveys' shape errors; this DEM has none.)
+    fit = fit_control(dem, points(0, xy=xy), ControlConfig(max_horizontal_sigma_m=0.02))
     assert {"t_x", "t_y"} <= set(fit.fitted)
     sd = np.sqrt(np.diag(fit.cov))
     # The correction undoes the motion: t = -(0.05, -0.04) within 4 of its own sigmas.
@@ -167,9 +168,8 @@ def test_bad_geometry_and_area():
 def test_no_gain_keeps_the_placement():
     # An exact placement: the points only add their noise, so the correction is not applied.
     true, dem = dems(np.eye(4))
-    # (Seeded: with some draws the noise happens to predict a marginal gain, and the fit is applied.)
     fit = fit_control(dem, points(6, seed=2), ControlConfig())
-    assert not fit.applied and "would not improve" in fit.reason
+    assert not fit.applied and "within the points' noise" in fit.reason
     assert np.allclose(fit.T_correction, np.eye(4)) and fit.summary()["applied"] is False
 
 

@@ -180,3 +180,40 @@ def unit_mismatch(dem: Dem, design: Surface) -> UnitMismatch | None:
     return UnitMismatch(
         plan, vertical, base["coverage"], s["coverage"], base["median_abs_m"], s["median_abs_m"], msg
     )
+
+
+def control_reuse(
+    dem_path, names: list[str], x: np.ndarray, y: np.ndarray, tol: float = 0.01
+) -> tuple[list[str], str | None]:
+    """Checkpoints that are control points of the survey beside ``dem_path`` (its survey.json ``control``).
+
+    A checkpoint is one when it has a control point's name or lies within ``tol`` (the DEM's units) of
+    one in x and y: the survey was adjusted to those points, so they cannot check it. Returns the
+    names of such checkpoints (each with the control point it matches) and the survey.json read
+    (None when there is none or it records no control points)."""
+    import json
+    from pathlib import Path
+
+    f = Path(dem_path).parent / "survey.json"
+    try:
+        doc = json.loads(f.read_text()) if f.is_file() else None
+    except (OSError, ValueError):
+        return [], None
+    ctrl = doc.get("control") if isinstance(doc, dict) else None
+    pts = ctrl.get("points") if isinstance(ctrl, dict) else None
+    if not pts:
+        return [], None
+    cn = [str(p.get("name")) for p in pts]
+    cxy = np.array([[p.get("x", np.nan), p.get("y", np.nan)] for p in pts], np.float64)
+    d = np.hypot(
+        np.asarray(x, np.float64)[:, None] - cxy[:, 0], np.asarray(y, np.float64)[:, None] - cxy[:, 1]
+    )
+    near = d <= tol
+    same = np.array([[n == c for c in cn] for n in names], bool).reshape(len(names), len(cn))
+    hit = near | same
+    out = [
+        f"{n} (control point {cn[int(np.flatnonzero(hit[i])[0])]})"
+        for i, n in enumerate(names)
+        if hit[i].any()
+    ]
+    return out, str(f)

@@ -277,6 +277,13 @@ def run(
         analysis.clip_section(dem.grid, cfg.section)  # a line missing the grid fails now, not after the work
     surf = design if isinstance(design, Surface) else load_design(design, surface)
     cp_table = _read_checkpoints(Path(checkpoints)) if checkpoints is not None else None
+    if cp_table is not None:
+        reused, sj = checks.control_reuse(dem_path, cp_table[3], cp_table[0], cp_table[1])
+        if reused:
+            raise InputDataError(
+                f"--checkpoints {checkpoints}: {len(reused)} of its points are control points the survey was "
+                f"adjusted to ({sj}): {', '.join(reused)}; they cannot check it: give checkpoints not used as control"
+            )
     warnings.extend(surf.notes)
     timings["read inputs"] = time.perf_counter() - t
 

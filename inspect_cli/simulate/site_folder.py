@@ -28,6 +28,7 @@ from ..landxml import write_landxml
 from ..progress import track
 from ..rig import Rig, save_rig
 from ..site import SITE_SCHEMA_VERSION, write_site_yaml
+from . import control as sim_control
 from . import gnss as sim_gnss
 from . import rigs, site_coords
 from .captures import write_calibration_captures
@@ -273,6 +274,14 @@ def write_site(
         rig_true = rigs.with_gnss(rig_true, placement.T_cabin_gnss, "truth")
         rig_nom = rigs.with_gnss(rig_nom, placement.T_cabin_gnss_nominal, "nominal")
     _write_roi_mesh(root / "truth" / "asbuilt.ply", terrain)
+    noisy, _ = sim_control.control_points(
+        terrain.grid, terrain.asbuilt_m, terrain.roi, rig_true.camera("left"), T_v_left, cfg.seed
+    )
+    sim_control.write_control(
+        root / "truth" / "control.csv",
+        noisy,
+        None if placement is None else placement.M_site_vehicle,
+    )
     save_rig(replace(rig_true, name="truth"), root / "truth" / "rig.yaml")
     save_rig(rig_nom, root / "rig.yaml")
     georef_summary = None
