@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ControlPointError
+from .errors import ControlPointError, InputDataError
 from .geometry import make_T
 from .io.dem import Dem
 
@@ -80,7 +80,6 @@ def read_control(path: str | Path, default_sigma_m: float = 0.01) -> ControlPoin
         Missing file or column, an empty, NaN or non-numeric value, a duplicate name, a sigma that is
         not positive, fewer than three points.
     """
-    from .errors import InputDataError
     from .io.tables import read_table
 
     path = Path(path)
