@@ -250,6 +250,7 @@ GEOREF_ONLY = {
     "truth/design.tif",
     "survey/gnss.csv",
     "truth/gnss.csv",
+    "truth/control.csv",  # in site coordinates (issue 19)
     "truth/placement.yaml",
     "truth/asbuilt_vehicle.tif",
     "truth/design_vehicle.tif",

@@ -32,11 +32,18 @@ GEOREF_TINY_DIGEST = "cd6638fe285fc5aafe0636324c424fcfa5c0af3bae09585e940d17554e
 """The same with --crs EPSG:3006 --site-origin 674000,6580000,100,30."""
 
 
+ADDED_SINCE = {"truth/control.csv"}
+"""Files the simulator writes since the digests were taken (issue 19's control points, drawn from their
+own seed stream): left out, so that the digests still show every other file byte-identical."""
+
+
 def digest(root: Path) -> str:
     h = hashlib.sha256()
     for d, _, files in sorted(os.walk(root)):
         for f in sorted(files):
             p = os.path.join(d, f)
+            if os.path.relpath(p, root) in ADDED_SINCE:
+                continue
             h.update(os.path.relpath(p, root).encode())
             h.update(hashlib.sha256(Path(p).read_bytes()).digest())
     return h.hexdigest()
