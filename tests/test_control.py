@@ -191,3 +191,14 @@ def test_read_control(tmp_path):
             read_control(p)
     with pytest.raises(ControlPointError, match="file not found"):
         read_control(tmp_path / "none.csv")
+
+
+def test_three_points_fit_exactly_and_say_nothing_checks_them(caplog):
+    true, dem = dems(motion((0, 0, -0.05), (0.1, 0.1, 0)))
+    three = np.c_[E0 + np.array([0.8, 5.2, 3.0]), N0 + np.array([-3.2, -3.2, 3.2])]
+    fit = fit_control(dem, points(0, xy=three))
+    assert fit.applied and fit.fitted == ("t_z", "omega_x", "omega_y")
+    assert np.all(np.abs(fit.residual_fit) < 1e-6)  # three parameters through three points
+    assert np.all(np.isnan(fit.residual_loo)) and "no point checks the others" in caplog.text
+    # The predicted RMS is the points' noise and the correction's sigma combined, not zero.
+    assert SIGMA_M < fit.rms_predicted < 3 * SIGMA_M

@@ -166,3 +166,11 @@ def test_single_view_survey_with_control_in_the_vehicle_frame(tiny_site_no_calib
         assert c["rms_after_cm"] < c["rms_before_cm"]
     else:
         assert c["reason"] and c["rms_after_cm"] == pytest.approx(c["rms_before_cm"])
+
+
+def test_a_job_refuses_control(tmp_path):
+    job = tmp_path / "job"
+    job.mkdir()
+    (job / "site.yaml").write_text("kind: job\nname: j\nstations: [a, b]\n")
+    r = cli("survey", job, "-o", tmp_path / "o", "--control", tmp_path / "c.csv")
+    assert r.exit_code == 1 and "--control adjusts one site's survey" in r.output, r.output
