@@ -29,17 +29,16 @@ predicted one) is not below the RMS without correction, the placement is kept an
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import logging
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from .errors import ControlPointError, InputDataError
+from .errors import ControlPointError
 from .geometry import make_T
+from .io.control_points import MIN_POINTS, ControlPoints
 from .io.dem import Dem
 
 log = logging.getLogger(__name__)
@@ -48,75 +47,6 @@ PARAMETERS = ("t_z", "omega_x", "omega_y", "t_x", "t_y", "omega_z")
 """The correction's parameters in the design's column order: the first three are always fitted."""
 BASE = 3
 """How many of ``PARAMETERS`` are always fitted (vertical offset and the two tilts)."""
-MIN_POINTS = 3
-"""Fewer control points on the surveyed area than this cannot fix an offset and a tilt."""
-
-
-@dataclass(frozen=True)
-class ControlPoints:
-    """Control points as read from their CSV (docs/formats.md, "Control points")."""
-
-    path: Path
-    """The CSV file."""
-    xyz: np.ndarray
-    """(N, 3) float64 in the survey's output frame: site coordinates (the CRS's units) or the vehicle frame (m)."""
-    names: tuple[str, ...]
-    """(N,) the ``name`` column, else the row numbers 1..N."""
-    sigma_m: np.ndarray
-    """(N,) vertical 1-sigma of each point, metres (the ``sigma`` column, else ``default_sigma_m``)."""
-    sha256: str
-    """Of the file's bytes."""
-
-    def __len__(self) -> int:
-        return len(self.names)
-
-
-def read_control(path: str | Path, default_sigma_m: float = 0.01) -> ControlPoints:
-    """Read a control-point CSV: header with ``x, y, z``; optional ``name`` and ``sigma`` (metres).
-
-    Raises
-    ------
-    ControlPointError
-        Missing file or column, an empty, NaN or non-numeric value, a duplicate name, a sigma that is
-        not positive, fewer than three points.
-    """
-    from .io.tables import read_table
-
-    path = Path(path)
-    if not path.is_file():
-        raise ControlPointError(f"control points {path}: file not found")
-    try:
-        t = read_table(path, ("x", "y", "z"), text=("name",))
-    except InputDataError as err:
-        raise ControlPointError(f"control points {err} (docs/formats.md, 'Control points')") from err
-    n = len(t)
-    names = tuple(t["name"]) if "name" in t.columns else tuple(str(i + 1) for i in range(n))
-    if any(not s for s in names):
-        raise ControlPointError(f"control points {path}: a row has an empty name")
-    if len(set(names)) != n:
-        dup = sorted(s for s in set(names) if names.count(s) > 1)
-        raise ControlPointError(f"control points {path}: duplicate name(s) {', '.join(dup)}")
-    if "sigma" in t.columns:
-        s = t["sigma"]
-        if not isinstance(s, np.ndarray):
-            raise ControlPointError(f"control points {path}: column 'sigma' must be numeric (metres)")
-        s = np.where(np.isnan(s), default_sigma_m, s)  # an empty cell takes the default
-        bad = ~np.isfinite(s) | (s <= 0)
-        if bad.any():
-            raise ControlPointError(
-                f"control points {path}: sigma must be a positive number of metres "
-                f"(point {names[int(np.flatnonzero(bad)[0])]})"
-            )
-    else:
-        s = np.full(n, float(default_sigma_m))
-    if n < MIN_POINTS:
-        raise ControlPointError(
-            f"control points {path}: {n} point(s); at least {MIN_POINTS} are needed for an offset and a tilt"
-        )
-    xyz = np.c_[t["x"], t["y"], t["z"]].astype(np.float64)
-    return ControlPoints(
-        path, xyz, names, np.asarray(s, np.float64), hashlib.sha256(path.read_bytes()).hexdigest()
-    )
 
 
 @dataclass(frozen=True)

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from inspect_cli.control import ControlConfig, ControlPoints, fit_control, read_control
+from inspect_cli.control import ControlConfig, fit_control
 from inspect_cli.errors import ControlPointError
 from inspect_cli.geometry import make_T
+from inspect_cli.io.control_points import ControlPoints, read_control
 from inspect_cli.io.dem import Dem, Grid
 from inspect_cli.site_frame import resample_dem
 

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from inspect_cli.cli.main import app
-from inspect_cli.control import read_control
+from inspect_cli.io.control_points import read_control
 from inspect_cli.io.dem import Dem, Grid, read_dem, write_dem
 from inspect_cli.simulate.control import POINTS, SIGMA_M
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..control import ControlPoints
+from ..io.control_points import ControlPoints
 from ..io.dem import Dem
 from ..placement import placement_of
 from ..rig import Rig

@@ -35,8 +35,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..control import ControlPoints, read_control
 from ..errors import DegenerateCaptureError, ParameterError
+from ..io.control_points import ControlPoints, read_control
 from ..io.dem import Dem, read_dem
 from ..jsonutil import to_jsonable
 from ..rig import Rig, load_rig
@@ -87,7 +87,7 @@ def run(
     rig : the calibrated rig (cameras, stereo extrinsic, kinematic chain), or its rig.yaml.
     prior : the LiDAR prior DEM (``inspect prior``) or its path; any DEM with an ``elevation`` band.
     out_dir : folder to write (created atomically; must not exist unless ``force``).
-    control : control points (``control.read_control``) or their CSV: the placement is adjusted to
+    control : control points (``io.control_points.read_control``) or their CSV: the placement is adjusted to
         them before the outputs are written (survey/control_points.py; survey.json ``control``).
 
     Returns
