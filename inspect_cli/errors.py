@@ -47,3 +47,8 @@ class UnreadableImageError(InputDataError):
 
 class RigError(InputDataError):
     """The rig lacks sensors a stage needs (the message names the rig file and the sensors it needs)."""
+
+
+class ControlPointError(InputDataError):
+    """Control points that cannot adjust the placement: unreadable, too few or off the survey, along a
+    line, or disagreeing beyond their sigmas (inspect_cli/control.py)."""

@@ -327,6 +327,14 @@ def run(
         x0, y0, z0, gx, gy = surf.plane
         surf = replace(surf, plane=(x0 * kh, y0 * kh, z0 * kv, gx * kv / kh, gy * kv / kh))
     cp_table = _read_checkpoints(Path(checkpoints)) if checkpoints is not None else None
+    # Before the metric view: control points and checkpoints are both in the DEM's own units.
+    if cp_table is not None:
+        reused, sj = checks.control_reuse(dem_path, cp_table[3], cp_table[0], cp_table[1])
+        if reused:
+            raise InputDataError(
+                f"`checkpoints` {checkpoints}: {len(reused)} of its points are control points the survey was "
+                f"adjusted to ({sj}): {', '.join(reused)}; they cannot check it: give checkpoints not used as control"
+            )
     if cp_table is not None and view.is_scaled:
         cp_table = (cp_table[0] * kh, cp_table[1] * kh, cp_table[2] * kv, cp_table[3])
     warnings.extend(surf.notes)

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..io.control_points import ControlPoints
 from ..io.dem import Dem
 from ..io.gnss import GnssFixes, read_gnss
 from ..placement import placement_of
@@ -51,6 +52,8 @@ class SurveyInputs:
     """survey.json's ``inputs``: site, survey time, rig and prior files with their sha256."""
     gnss_fixes: GnssFixes | None = None
     """gnss.csv's fixes when they placed the vehicle (the error budget linearises their fit); else None."""
+    control: ControlPoints | None = None
+    """Control points the placement is adjusted to (``control_points.placed_cloud``); None: none."""
 
 
 def survey_inputs(

@@ -36,6 +36,7 @@ import cv2
 import numpy as np
 
 from ..errors import DegenerateCaptureError, ParameterError
+from ..io.control_points import ControlPoints, read_control
 from ..io.dem import Dem, read_dem
 from ..jsonutil import to_jsonable
 from ..rig import Rig, load_rig
@@ -43,6 +44,7 @@ from ..site import Site, load_site
 from .adjustment import adjust_all, adjust_poses, refine_dense, select_dense_points, sparse_start
 from .clock import SurveyClock
 from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
+from .control_points import placed_cloud
 from .frames import select_frames, swing_travel_deg
 from .inputs import SurveyInputs, rig_placement_note, survey_inputs
 from .mount_check import MountRefinement, check_sweep, refined_rig
@@ -52,7 +54,6 @@ from .placement_budget import survey_budget
 from .planning import dense_pass, klt_for, pose_pass
 from .poses import kinematic_poses
 from .single_view import run_single_view
-from .site_coords import output_cloud
 from .sweep import Images, load_sweep
 from .tracker import TrackingInputs, Tracks, drop_collapsed_frames
 
@@ -79,6 +80,7 @@ def run(
     config: SurveyConfig = SurveyConfig(),
     force: bool = False,
     refine_mount: bool = False,
+    control: ControlPoints | str | Path | None = None,
 ) -> SurveyResult:
     """Survey a site: poses, tracking, bundle adjustment, dense cloud, DEM; writes ``out_dir``.
 
@@ -95,6 +97,8 @@ def run(
     refine_mount : survey once, move the rig's ``T_boom_left`` by what the mount check's poses see
         (``mount_check.refined_rig``), survey again with it; survey.json's ``mount_refine`` says what
         was applied and how much the DEM moved. Multi-view only.
+    control : control points (``io.control_points.read_control``) or their CSV: the placement is adjusted to
+        them before the outputs are written (survey/control_points.py; survey.json ``control``).
 
     Returns
     -------
@@ -106,6 +110,8 @@ def run(
         Missing/unreadable images, size mismatch, rig without cameras.
     DegenerateCaptureError
         Too few frames, or too little texture to track and triangulate.
+    ControlPointError
+        Control points that cannot be read or cannot adjust the placement (control.fit_control).
 
     Notes
     -----
@@ -121,11 +127,13 @@ def run(
         cv2.setNumThreads(1)
     try:
         site = site if isinstance(site, Site) else load_site(site)
+        # Read before the work: a bad control file is one error now, not after the survey (or its first pass).
+        ctrl = control if isinstance(control, ControlPoints) or control is None else read_control(control)
         given, kind, why = _guess_prior(prior, site, rig, config)
         if kind == "measured":
-            return _run(site, rig, given, out_dir, config, force, refine_mount)
+            return _run(site, rig, given, out_dir, config, force, refine_mount, ctrl)
         guess = (given if isinstance(given, Dem) else read_dem(given), why)
-        return _coarse_to_fine(site, rig, prior, guess, Path(out_dir), config, force, refine_mount)
+        return _coarse_to_fine(site, rig, prior, guess, Path(out_dir), config, force, refine_mount, ctrl)
     finally:
         cv2.setNumThreads(n_cv)
 
@@ -158,7 +166,15 @@ def _guess_prior(prior, site: Site, rig, config: SurveyConfig) -> tuple[Dem | st
 
 
 def _coarse_to_fine(
-    site: Site, rig, prior, guess: tuple[Dem, str], out_dir: Path, config, force, refine_mount: bool = False
+    site: Site,
+    rig,
+    prior,
+    guess: tuple[Dem, str],
+    out_dir: Path,
+    config,
+    force,
+    refine_mount: bool = False,
+    control: ControlPoints | None = None,
 ) -> SurveyResult:
     """A guess prior surveyed in two passes (``guess_prior``); survey.json's ``prior`` says what the first found."""
     import json
@@ -203,7 +219,7 @@ def _coarse_to_fine(
         "first pass: the ground stands %+.2f m from the guess prior (median; 5-95 %%: %+.2f..%+.2f m) over %d cells",
         found["offset_median_m"], found["offset_p5_m"], found["offset_p95_m"], found["cells_measured"],
     )  # fmt: skip
-    result = _run(site, rig, refined, out_dir, config, force, refine_mount)
+    result = _run(site, rig, refined, out_dir, config, force, refine_mount, control)
     summary = dict(result.summary)
     summary["prior"] = {
         "kind": "guess",
@@ -230,6 +246,7 @@ def _run(
     config: SurveyConfig,
     force: bool,
     refine_mount: bool = False,
+    control: ControlPoints | str | Path | None = None,
 ) -> SurveyResult:
     """The inputs read and checked and the poses stage, then the chosen method."""
     clock = SurveyClock()
@@ -247,12 +264,14 @@ def _run(
         raise ParameterError(f"output folder exists: {out_dir} (pass `force=True` to replace it)")
     site = site if isinstance(site, Site) else load_site(site)
     prior_dem = prior if isinstance(prior, Dem) else read_dem(prior)
+    # Read before the work: a bad control file is one error now, not after the survey.
+    ctrl = control if isinstance(control, ControlPoints) or control is None else read_control(control)
     record = _inputs_record(site, rig_path, None if isinstance(prior, Dem) else Path(prior))
     with clock.stage("poses"):
         inputs = survey_inputs(
             site, rig, prior_dem, config, "the prior DEM" if isinstance(prior, Dem) else str(prior)
         )
-        inputs = replace(inputs, record=record)
+        inputs = replace(inputs, record=record, control=ctrl)
     if config.method == "single-view":
         return run_single_view(inputs, out_dir, force, clock)
     if refine_mount:
@@ -272,7 +291,9 @@ def _refined(
     rig, applied = refined_rig(inputs.rig, first.summary["mount_check"], boom)
     refine = MountRefinement(rig, applied, first.dem, first.summary["area_m2"], first.summary["mount_check"])
     again = survey_inputs(site, rig, prior, inputs.config, "the prior DEM")
-    return _multi_view(replace(again, record=inputs.record), out_dir, force, clock, refine)
+    return _multi_view(
+        replace(again, record=inputs.record, control=inputs.control), out_dir, force, clock, refine
+    )
 
 
 def _multi_view(
@@ -316,7 +337,7 @@ def _multi_view(
             raise DegenerateCaptureError(
                 f"{sweep.frames_csv}: only {len(pts)} dense points survived (too little texture or overlap)"
             )
-        cloud = output_cloud(inputs, pts, sz, poses.T_vehicle_left)
+        cloud = placed_cloud(inputs, pts, sz, poses.T_vehicle_left)
         mount = check_sweep(inputs, start, poses.T_vehicle_left, pts, sz)
     for line in mount.warnings():
         log.warning(line)

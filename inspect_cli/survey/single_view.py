@@ -16,11 +16,11 @@ from ..jsonutil import to_jsonable
 from ..rig import Rig
 from .clock import SurveyClock
 from .config import SurveyResult
+from .control_points import placed_cloud
 from .inputs import SurveyInputs, rig_placement_note
 from .mount_check import check_pair
 from .outputs import SurveyOutputs, write_survey
 from .placement_budget import survey_budget
-from .site_coords import output_cloud
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +62,7 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
             f"{sweep.left[k]}: stereo matching found only {len(pts)} points in the ROI"
         )
     with clock.stage("dem"):
-        cloud = output_cloud(inputs, pts, sz, inputs.T_vehicle_left)
+        cloud = placed_cloud(inputs, pts, sz, inputs.T_vehicle_left)
         mount = check_pair(inputs, k, pair, pts, sz)
     for line in mount.warnings():
         log.warning(line)
