@@ -84,19 +84,6 @@ def bucket_tip_vehicle(rig: Rig, j: Joints) -> np.ndarray:
     return T[:, :3, 3] + T[:, :3, 0] * rig.arm.bucket_length_m
 
 
-def sensor_parent(name: str) -> tuple[str, str]:
-    """Which link a version-1 sensor rides on and the rig transform that places it there.
-
-    Kept for callers that name the fixed sensors; a rig's own answer is ``rig.link_of(name)``.
-    """
-    return {
-        "left": ("boom", "T_boom_left"),
-        "right": ("boom", "T_boom_right"),
-        "lidar_boom": ("boom", "T_boom_lidar_boom"),
-        "lidar_cabin": ("cabin", "T_cabin_lidar_cabin"),
-    }[name]
-
-
 def T_vehicle_sensor(rig: Rig, j: Joints, sensor: str) -> np.ndarray:
     """Pose stack ``(N, 4, 4)`` of any of the rig's sensors (a camera, a LiDAR, ...) in the vehicle frame."""
     T_link = link_poses(rig, j)[rig.link_of(sensor)]

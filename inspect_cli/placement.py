@@ -273,7 +273,7 @@ def placement_of(
     if t_s is None:
         from .io.tables import read_frames
 
-        frames = read_frames(site.frames_csv)
+        frames = read_frames(site.frames_csv, ())  # the readings only, whatever the cameras are called
         t_s, swing_deg = frames["timestamp_s"], frames["swing_deg"]
     tilted = site.T_site_vehicle_given and tilt_deg(site.T_site_vehicle) > 1e-9
     fixes, heights = orthometric_fixes(read_gnss(site.gnss_csv), site, crs)

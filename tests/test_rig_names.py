@@ -87,6 +87,15 @@ def test_renamed_sensors_give_the_same_prior_and_survey(tmp_path):
             assert np.array_equal(fa.read(), fb.read(), equal_nan=True), name
 
 
+def test_renamed_sensors_survive_the_mount_refinement(tmp_path):
+    """--refine-mount's second survey with other names: its rig's pair is already called left/right, so it must
+    not read the sweep again (it failed: missing column(s) image_left, image_right)."""
+    site, rig = _renamed_site(tmp_path)
+    prior_run(site, load_rig(rig), out_path=tmp_path / "p.tif")
+    r = survey_run(site, rig, tmp_path / "p.tif", tmp_path / "s", SurveyConfig(), refine_mount=True)
+    assert r.summary["mount_refine"] is not None and np.isfinite(r.dem.elevation).any()
+
+
 def test_exports_follow_the_stereo_pair_names(tmp_path):
     from inspect_cli.calibrate import export
 

@@ -143,7 +143,7 @@ class L2CResult:
         """``(lidar, 1-sigma)`` of every range offset this result's rig carries from l2c (the same-link
         pair's, as the rig), for the next step's prior; LiDARs whose offset was not estimated left out."""
         out: dict[str, float] = {}
-        for p in sorted(self.pairs, key=lambda p: _same_link(p.camera, p.lidar)):
+        for p in sorted(self.pairs, key=lambda p: _same_link(self.rig, p.camera, p.lidar)):
             if p.offset_decision is not None:
                 out[p.lidar] = p.range_offset_sigma_m
         return tuple(out.items())
@@ -179,13 +179,11 @@ class PairFit:
         return LidarBoards(self.obs, r.transform.matrix, r.range_offset_m, r.range_offset_sigma_m)
 
 
-def _same_link(camera: str, lidar: str) -> bool:
-    from ..kinematics import sensor_parent
-
-    try:
-        return sensor_parent(camera)[0] == sensor_parent(lidar)[0]
-    except KeyError:
-        return True
+def _same_link(rig: Rig, camera: str, lidar: str) -> bool:
+    """Whether the rig puts both sensors on one link: only then is the pair's transform fixed (a boom camera
+    to a cabin LiDAR holds at the capture's boom angle only). A sensor on no link is not taken as the same."""
+    a, b = rig.links.get(camera), rig.links.get(lidar)
+    return a is not None and a == b
 
 
 def fit_pair(
@@ -382,7 +380,7 @@ def _updated_rig(rig: Rig, fits: list[PairFit], config: L2CConfig) -> Rig:
     new_rig = rig
     for f in fits:
         res, sol = f.result, f.solution
-        if _same_link(res.camera, res.lidar):
+        if _same_link(rig, res.camera, res.lidar):
             new_rig = new_rig.with_transform(res.transform)
             if config.estimate_range_offset:
                 new_rig = replace(
@@ -396,7 +394,7 @@ def _updated_rig(rig: Rig, fits: list[PairFit], config: L2CConfig) -> Rig:
     results = [f.result for f in fits]
     for res in results:
         if config.estimate_range_offset and not any(
-            r.lidar == res.lidar and _same_link(r.camera, r.lidar) for r in results
+            r.lidar == res.lidar and _same_link(rig, r.camera, r.lidar) for r in results
         ):
             new_rig = replace(
                 new_rig,

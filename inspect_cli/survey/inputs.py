@@ -11,7 +11,7 @@ import numpy as np
 from ..io.control_points import ControlPoints
 from ..io.dem import Dem
 from ..io.gnss import GnssFixes, read_gnss
-from ..placement import placement_of
+from ..placement import orthometric_fixes, placement_of
 from ..rig import Rig
 from ..site import Site
 from . import ba
@@ -57,7 +57,12 @@ class SurveyInputs:
 
 
 def survey_inputs(
-    site: Site, rig: Rig, prior: Dem, config: SurveyConfig, prior_name: str = "prior"
+    site: Site,
+    rig: Rig,
+    prior: Dem,
+    config: SurveyConfig,
+    prior_name: str = "prior",
+    sweep: Sweep | None = None,
 ) -> SurveyInputs:
     """Read and check the sweep (``load_sweep``), place every frame by its joint readings, and read the
     prior in the vehicle frame (by its own CRS tag) and the vehicle in the site CRS (``placement_of``).
@@ -67,8 +72,11 @@ def survey_inputs(
     InputDataError, DegenerateCaptureError
         From ``load_sweep``: images missing or not the rig's size, too few frames; a prior in another
         frame than the site's, or one that does not meet the region surveyed.
+
+    ``sweep``: the sweep already read (a second survey of it with another rig, ``refine_mount``); the rig may
+    then be one whose pair is already called left and right.
     """
-    sweep = load_sweep(site, rig)
+    sweep = sweep if sweep is not None else load_sweep(site, rig)
     note = rig_placement_note(rig)
     if note:
         log.warning(note)
@@ -86,7 +94,12 @@ def survey_inputs(
     T_kin = kinematic_poses(rig, sweep.readings_deg)
     cov = ba.pose_prior_covariance(rig, sweep.readings_deg, rig.joint_sigmas_deg)
     cells = dem_cells_xy(frame, roi, config.cell_m, surface)
-    fixes = read_gnss(site.gnss_csv) if placement is not None and placement.source == "gnss" else None
+    # The fixes as the placement fitted them (heights made orthometric where site.yaml says how).
+    fixes = (
+        orthometric_fixes(read_gnss(site.gnss_csv), site, frame.crs)[0]
+        if placement is not None and placement.source == "gnss"
+        else None
+    )
     return SurveyInputs(
         sweep, rig, surface, roi, T_kin, cov, config, frame, prior.crs or "vehicle", cells, gnss_fixes=fixes
     )

@@ -290,7 +290,7 @@ def _refined(
     boom = float(np.median(inputs.sweep.readings_deg[:, 1]))
     rig, applied = refined_rig(inputs.rig, first.summary["mount_check"], boom)
     refine = MountRefinement(rig, applied, first.dem, first.summary["area_m2"], first.summary["mount_check"])
-    again = survey_inputs(site, rig, prior, inputs.config, "the prior DEM")
+    again = survey_inputs(site, rig, prior, inputs.config, "the prior DEM", sweep=inputs.sweep)
     return _multi_view(
         replace(again, record=inputs.record, control=inputs.control), out_dir, force, clock, refine
     )
