@@ -32,7 +32,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -285,7 +285,8 @@ def fit_control(
     p = points.xyz
     x, y = p[:, 0], p[:, 1]
     z_dem = surface_z(dem, x, y)
-    grad_grid = surface_gradient(dem, config.gradient_window_m)
+    # The config's lengths are metres; the DEM's coordinates may be feet.
+    grad_grid = surface_gradient(dem, config.gradient_window_m / metres_per_unit)
     grad = np.nan_to_num(g.sample(grad_grid, x, y))
     s_dem = (
         g.sample(dem.bands["sigma"].astype(np.float64), x, y) if "sigma" in dem.bands else np.zeros(len(p))
@@ -333,7 +334,12 @@ def fit_control(
         q_use = (p - c)[use]
         radius = float(np.sqrt(np.mean(np.sum(q_use[:, :2] ** 2, axis=1)))) or 1.0
         _check_spread(q_use, A[use][:, :BASE], w[use], cA[:, :BASE], where, config, metres_per_unit)
-        cols = _choose(A[use], w[use], radius, config)
+        cols = _choose(
+            A[use],
+            w[use],
+            radius,
+            replace(config, max_horizontal_sigma_m=config.max_horizontal_sigma_m / metres_per_unit),
+        )
         xs, cov_s, loo, zn = _solve(A[use][:, cols], r[use], w[use])
         redundant = n - len(cols)
         worst = int(np.nanargmax(np.abs(zn))) if redundant >= 1 else -1

@@ -263,11 +263,6 @@ class MetricView:
     def is_scaled(self) -> bool:
         return self.metres_per_unit != 1.0 or self.metres_per_vertical_unit != 1.0
 
-    def to_crs_xy(self, x_m, y_m) -> tuple[np.ndarray, np.ndarray]:
-        """Metric-view coordinates back to the CRS's units."""
-        k = self.metres_per_unit
-        return np.asarray(x_m, float) / k, np.asarray(y_m, float) / k
-
     def unit_label(self) -> str:
         """Short name of the horizontal unit for axis labels (``m``, ``ftUS``, ``ft``)."""
         if self.crs is None or self.metres_per_unit == 1.0:

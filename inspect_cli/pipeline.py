@@ -119,6 +119,8 @@ def run(
         design = site.design_path
     if rig is not None and not Path(rig).is_file():
         raise InputDataError(f"rig {rig} does not exist")
+    if rig is not None and design is None:
+        _prior_possible(load_rig(rig), Path(rig))  # before OUT is replaced
     if out.exists():
         # --force replaces OUT: what is read from inside it (last run's rig, a design put there) would go too.
         for what, p in (("rig", rig), ("design", design)):
@@ -152,10 +154,7 @@ def run(
     else:
         # No LiDAR: the design is the survey's prior, a guess it surveys coarse to fine (survey/guess_prior.py).
         if design is None:
-            raise InputDataError(
-                f"rig '{the_rig.name}' ({rig_path}) has no LiDAR, so there is no prior to make: give the site's "
-                "design (its design/design.xml or a design file) to serve as the survey's prior"
-            )
+            _prior_possible(the_rig, rig_path)
         prior, survey_prior = None, design
         log.info("rig '%s' has no LiDAR: the design %s is the survey's prior", the_rig.name, design)
     survey = stage(
@@ -169,6 +168,15 @@ def run(
             "report", report_run, survey.out_dir, design, out / "report", configs.report, force=True
         )
     return PipelineResult(out, rig_path, calibration, prior, survey, report, seconds)
+
+
+def _prior_possible(rig, path: Path) -> None:
+    """An InputDataError when ``rig`` has no LiDAR to make a prior from and no design was found to stand in."""
+    if not rig.lidars:
+        raise InputDataError(
+            f"rig '{rig.name}' ({path}) has no LiDAR, so there is no prior to make: give the site's "
+            "design (its design/design.xml or a design file) to serve as the survey's prior"
+        )
 
 
 def run_demo(

@@ -102,5 +102,8 @@ def test_demo_of_a_rig_without_lidar_surveys_from_the_design(tmp_path):
     # the same site's own rig with the design missing: nothing to make a prior from, said before any work
     site = tmp_path / "d" / "site"
     shutil.rmtree(site / "design")
+    (tmp_path / "again").mkdir()
+    (tmp_path / "again" / "kept.txt").write_text("last run")
     with pytest.raises(pipeline.InputDataError, match="has no LiDAR.*design"):
-        pipeline.run(site, tmp_path / "again", rig=site / "rig.yaml")
+        pipeline.run(site, tmp_path / "again", rig=site / "rig.yaml", force=True)
+    assert (tmp_path / "again" / "kept.txt").is_file()  # said before OUT was replaced

@@ -889,3 +889,20 @@ def test_a_dem_in_us_feet_is_reported_in_metres_with_positions_in_feet(tmp_path)
     )
     assert any("US survey foot" in w and "reported in metres" in w for w in sf["warnings"])
     assert "ftUS" in (tmp_path / "rep-ft" / "report.html").read_text()
+
+
+def test_checkpoints_that_are_control_points_by_place_or_by_name(tmp_path):
+    """report.checks.control_reuse: a checkpoint is a control point when within 1 cm of one, or when both files
+    name their points alike; rows without names (numbered 1..N by the readers) are matched by place only."""
+    from inspect_cli.report.checks import control_reuse
+
+    pts = [{"name": str(i + 1), "x": 10.0 * i, "y": 0.0} for i in range(3)]
+    (tmp_path / "survey.json").write_text(json.dumps({"control": {"points": pts}}))
+    dem = tmp_path / "dem.tif"
+    far = np.array([5.0, 15.0]), np.array([3.0, 3.0])
+    assert control_reuse(dem, ["1", "2"], *far)[0] == []  # unnamed both sides, 10 m away: independent
+    hit, _ = control_reuse(dem, ["1", "2"], np.array([10.004, 5.0]), np.array([0.0, 3.0]))
+    assert hit == ["1 (control point 2)"]  # the one within 1 cm
+    named = [{**p, "name": f"CP{i + 1:02d}"} for i, p in enumerate(pts)]
+    (tmp_path / "survey.json").write_text(json.dumps({"control": {"points": named}}))
+    assert control_reuse(dem, ["CP03", "K1"], *far)[0] == ["CP03 (control point CP03)"]

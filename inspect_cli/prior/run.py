@@ -206,14 +206,8 @@ def _lidar_noise(rig: Rig, config: PriorConfig, sensors: set[str]) -> tuple[dict
     v_of = {}
     off_of = {}
     for s in sorted(sensors):
-        lid = rig.lidars.get(s)
-        # Checked first: PriorConfig.range_sigma_m replaces a missing noise figure, not a missing mount,
-        # so its hint below is given only when following it works.
+        lid = rig.lidars[s]  # _scan_table refused scans of a LiDAR the rig does not declare
         _check_mount(rig, s)
-        if lid is None and config.range_sigma_m is None:
-            raise InputDataError(
-                f"rig '{rig.name}' has no lidars.{s} entry (add it to rig.yaml or pass PriorConfig.range_sigma_m)"
-            )
         if config.range_sigma_m is None:
             sigma = float(lid.range_sigma_m)
             # Zero noise would give every point infinite weight and the map NaN means (inf / inf).
@@ -225,7 +219,7 @@ def _lidar_noise(rig: Rig, config: PriorConfig, sensors: set[str]) -> tuple[dict
         else:
             sigma = config.range_sigma_m
         v_of[s] = sigma**2
-        off_of[s] = float(lid.range_offset_m) if lid is not None else 0.0
+        off_of[s] = float(lid.range_offset_m)
         if not math.isfinite(off_of[s]):
             raise InputDataError(
                 f"rig '{rig.name}': lidars.{s}.range_offset_m = {off_of[s]!r} must be finite"
@@ -234,23 +228,14 @@ def _lidar_noise(rig: Rig, config: PriorConfig, sensors: set[str]) -> tuple[dict
 
 
 def _check_mount(rig: Rig, sensor: str) -> None:
-    """InputDataError when the rig cannot place ``sensor`` on its link (no transform for it)."""
+    """InputDataError when the rig cannot place the LiDAR ``sensor`` on its link (no transform for it)."""
     try:
         rig.T_link_sensor(sensor)
-        return
     except SchemaError as err:
-        cause = err
-    link = rig.links.get(sensor) or _V1_LINKS.get(sensor, "<link>")
-    name = f"T_{link}_{sensor}"
-    what = "" if sensor in rig.lidars else f" and no lidars.{sensor} entry"
-    raise InputDataError(
-        f"rig '{rig.name}' has no transform {name}{what}, but scans.csv has scans of {sensor}: "
-        f"add {'it' if not what else 'both'} to rig.yaml"
-    ) from cause
-
-
-_V1_LINKS = {"lidar_boom": "boom", "lidar_cabin": "cabin"}
-"""Where the version-1 LiDARs ride, for naming the transform a rig lacks."""
+        name = f"T_{rig.links.get(sensor, '<link>')}_{sensor}"
+        raise InputDataError(
+            f"rig '{rig.name}' has no transform {name}, but scans.csv has scans of {sensor}: add it to rig.yaml"
+        ) from err
 
 
 @dataclass

@@ -217,6 +217,11 @@ def placement_warning(survey: dict, tolerance_m: tuple[float, float]) -> str | N
     )
 
 
+def _row_numbers(names) -> bool:
+    """Whether ``names`` are just 1..N, what the CSV readers give rows without a name column."""
+    return list(names) == [str(i + 1) for i in range(len(names))]
+
+
 def control_reuse(
     dem_path, names: list[str], x: np.ndarray, y: np.ndarray, tol: float = 0.01
 ) -> tuple[list[str], str | None]:
@@ -244,7 +249,12 @@ def control_reuse(
         np.asarray(x, np.float64)[:, None] - cxy[:, 0], np.asarray(y, np.float64)[:, None] - cxy[:, 1]
     )
     near = d <= tol
-    same = np.array([[n == c for c in cn] for n in names], bool).reshape(len(names), len(cn))
+    # Names count only when both files had them: a file without a name column is numbered 1..N by its
+    # reader, and checkpoint "1" is not control point "1" (positions still catch a reused point).
+    if _row_numbers(names) or _row_numbers(cn):
+        same = np.zeros((len(names), len(cn)), bool)
+    else:
+        same = np.array([[n == c for c in cn] for n in names], bool).reshape(len(names), len(cn))
     hit = near | same
     out = [
         f"{n} (control point {cn[int(np.flatnonzero(hit[i])[0])]})"

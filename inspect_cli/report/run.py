@@ -308,6 +308,7 @@ def run(
     if checkpoints is not None and not Path(checkpoints).is_file():
         raise InputDataError(f"`checkpoints` {checkpoints}: file not found")
     t = time.perf_counter()
+    cfg_given = cfg  # the parameters as the user gave them, in the DEM's units, for summary.json
     dem_file, dem_path = load_asbuilt(asbuilt)
     view = metric_view(dem_file, f"{dem_path}: CRS")
     dem = view.dem
@@ -315,7 +316,7 @@ def run(
     if view.is_scaled:
         # Positions the user gives (section ends, checkpoints, a plane's point) are in the DEM's units.
         if cfg.section is not None:
-            cfg = replace(cfg, section=tuple(v * kh for v in cfg.section))
+            cfg = replace(cfg, section=tuple(v * kh for v in cfg.section))  # recorded as given (cfg_given)
         warn(
             f"{dem_path.name} is in {view.crs.text} ({view.crs.units_note}): deviations, tolerances, areas and "
             "volumes are reported in metres; positions (hotspots, sections, checkpoints) in the CRS's units"
@@ -447,7 +448,7 @@ def run(
             "crs": dem.crs,
             "units": view.crs.units_note if view.crs else "x, y, z in metres (vehicle frame)",
         },  # fmt: skip
-        "parameters": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+        "parameters": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg_given).items()},
         "warnings": warnings,
         "provenance": {
             "tool_version": __version__,

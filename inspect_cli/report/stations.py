@@ -92,12 +92,14 @@ def _coarse_footprint(valid: np.ndarray, grid: Grid) -> tuple[np.ndarray, Grid]:
     return binary_fill_holes(blocks), Grid(grid.x0_m, y0, k * grid.cell_m, nx, ny)
 
 
-def _corrected(seg: np.ndarray, station: dict) -> np.ndarray:
-    """Segments moved by the station's correction (merge/correction.py; heading is an azimuth, clockwise)."""
+def _corrected(seg: np.ndarray, station: dict, units_per_m: float = 1.0) -> np.ndarray:
+    """Segments moved by the station's correction (merge/correction.py; heading is an azimuth, clockwise).
+
+    The correction's shifts are metres; the segments are in the DEM's units (``units_per_m`` of them per metre)."""
     corr = station.get("correction") or {}
     centre = np.asarray(station.get("centre") or [0.0, 0.0], np.float64)[:2]
     yaw = -math.radians(corr.get("heading_deg") or 0.0)
-    shift = np.array([corr.get("dx_m") or 0.0, corr.get("dy_m") or 0.0])
+    shift = units_per_m * np.array([corr.get("dx_m") or 0.0, corr.get("dy_m") or 0.0])
     return rotate_xy(seg - centre, yaw) + centre + shift
 
 
@@ -119,6 +121,9 @@ def station_outlines(doc: dict, merged: Dem, merge_dir: Path) -> tuple[StationOu
     merge_dir : the folder of merge.json (a station's survey may be found under ``stations/`` there).
     """
     band = merged.bands.get("station")
+    from ..georef import load_crs
+
+    units_per_m = 1.0 / load_crs(merged.crs, "the merged DEM's CRS").metres_per_unit if merged.crs else 1.0
     out = []
     for s in doc["stations"]:
         sid = int(s.get("id", len(out) + 1))
@@ -132,7 +137,7 @@ def station_outlines(doc: dict, merged: Dem, merge_dir: Path) -> tuple[StationOu
                 log.warning("%s: not readable (%s); outlined by the merged DEM's station band", dem_path, err)
             else:
                 mask, g = _coarse_footprint(np.isfinite(d.elevation), d.grid)
-                seg, source = _corrected(boundary_segments(mask, g), s), "station dem.tif"
+                seg, source = _corrected(boundary_segments(mask, g), s, units_per_m), "station dem.tif"
         if seg is None and band is not None:
             mask, g = _coarse_footprint(np.nan_to_num(band, nan=0.0) == sid, merged.grid)
             seg, source = boundary_segments(mask, g), "merged station band"

@@ -20,6 +20,7 @@ On the tiny sample with the design lowered by 1 m: the first pass 0.74 cm median
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +104,9 @@ def design_prior(
 
         frame = SiteFrame(crs, placement_of(site, rig))
         kh, kv = crs.metres_per_unit, crs.metres_per_vertical_unit
+        if surface.is_plane:  # a plane: spec is in the site's units, as the report reads it (docs/report.md)
+            x0, y0, z0, gx, gy = surface.plane
+            surface = replace(surface, plane=(x0 * kh, y0 * kh, z0 * kv, gx * kv / kh, gy * kv / kh))
         grid = grid_covering(box, frame.M_site_vehicle, cell_m / kh)
         # The design is in metres (converted on import): sample it on the same grid scaled to metres.
         metric = Grid(grid.x0_m * kh, grid.y0_m * kh, grid.cell_m * kh, grid.nx, grid.ny)

@@ -126,6 +126,12 @@ def run(
     if config.method == "multi-view" and config.threads > 1:
         cv2.setNumThreads(1)
     try:
+        config.validate()  # before a coarse-to-fine first pass too
+        if refine_mount and config.method != "multi-view":
+            raise ParameterError(
+                "refine_mount needs the multi-view survey: one stereo pair has no motion to see the mount by",
+                parameter="refine_mount",
+            )
         site = site if isinstance(site, Site) else load_site(site)
         # Read before the work: a bad control file is one error now, not after the survey (or its first pass).
         ctrl = control if isinstance(control, ControlPoints) or control is None else read_control(control)
