@@ -54,6 +54,9 @@ class SurveyInputs:
     """gnss.csv's fixes when they placed the vehicle (the error budget linearises their fit); else None."""
     control: ControlPoints | None = None
     """Control points the placement is adjusted to (``control_points.placed_cloud``); None: none."""
+    summary_extra: dict | None = None
+    """Keys survey.json holds beside the survey's own (the coarse-to-fine ``prior`` and ``inputs.prior``
+    record), written with the rest: the output folder is whole when it appears."""
 
 
 def survey_inputs(

@@ -183,10 +183,8 @@ def _coarse_to_fine(
     control: ControlPoints | None = None,
 ) -> SurveyResult:
     """A guess prior surveyed in two passes (``guess_prior``); survey.json's ``prior`` says what the first found."""
-    import json
     import tempfile
 
-    from ..io.atomic import atomic_path
     from .guess_prior import refined_prior
 
     guess_dem, why = guess
@@ -225,23 +223,18 @@ def _coarse_to_fine(
         "first pass: the ground stands %+.2f m from the guess prior (median; 5-95 %%: %+.2f..%+.2f m) over %d cells",
         found["offset_median_m"], found["offset_p5_m"], found["offset_p95_m"], found["cells_measured"],
     )  # fmt: skip
-    result = _run(site, rig, refined, out_dir, config, force, refine_mount, control)
-    summary = dict(result.summary)
-    summary["prior"] = {
-        "kind": "guess",
-        "why": why,
-        "passes": 2,
-        "first_pass": {**found, "points": first.summary.get("points"), "area_m2": first.summary.get("area_m2"),
-                       "gate_m": config.guess_gate_m},
+    extra: dict = {
+        "prior": {
+            "kind": "guess",
+            "why": why,
+            "passes": 2,
+            "first_pass": {**found, "points": first.summary.get("points"), "area_m2": first.summary.get("area_m2"),
+                           "gate_m": config.guess_gate_m},
+        }
     }  # fmt: skip
     if isinstance(prior, str | Path) and Path(str(prior)).is_file():
-        summary["inputs"] = dict(
-            summary.get("inputs") or {}, prior=_inputs_record(site, None, Path(prior))["prior"]
-        )
-    f = out_dir / "survey.json"
-    with atomic_path(f) as tmp_f:
-        tmp_f.write_text(json.dumps(to_jsonable(summary), indent=2))
-    return replace(result, summary=summary)
+        extra["inputs"] = {"prior": _inputs_record(site, None, Path(prior))["prior"]}
+    return _run(site, rig, refined, out_dir, config, force, refine_mount, control, extra)
 
 
 def _run(
@@ -253,8 +246,10 @@ def _run(
     force: bool,
     refine_mount: bool = False,
     control: ControlPoints | str | Path | None = None,
+    summary_extra: dict | None = None,
 ) -> SurveyResult:
-    """The inputs read and checked and the poses stage, then the chosen method."""
+    """The inputs read and checked and the poses stage, then the chosen method (``summary_extra``: keys
+    survey.json gets beside the survey's own)."""
     clock = SurveyClock()
     config.validate()
     if refine_mount and config.method != "multi-view":
@@ -277,7 +272,7 @@ def _run(
         inputs = survey_inputs(
             site, rig, prior_dem, config, "the prior DEM" if isinstance(prior, Dem) else str(prior)
         )
-        inputs = replace(inputs, record=record, control=ctrl)
+        inputs = replace(inputs, record=record, control=ctrl, summary_extra=summary_extra)
     if config.method == "single-view":
         return run_single_view(inputs, out_dir, force, clock)
     if refine_mount:
@@ -298,8 +293,9 @@ def _refined(
     refine = MountRefinement(rig, applied, first.dem, first.summary["area_m2"], first.summary["mount_check"])
     again = survey_inputs(site, rig, prior, inputs.config, "the prior DEM", sweep=inputs.sweep)
     return _multi_view(
-        replace(again, record=inputs.record, control=inputs.control), out_dir, force, clock, refine
-    )
+        replace(again, record=inputs.record, control=inputs.control, summary_extra=inputs.summary_extra),
+        out_dir, force, clock, refine,
+    )  # fmt: skip
 
 
 def _multi_view(
@@ -379,6 +375,8 @@ def _multi_view(
         "config": to_jsonable(asdict(config)),
         "mount_check": to_jsonable(mount.to_dict()),
     }
+    for k, v in (inputs.summary_extra or {}).items():
+        summary[k] = {**summary[k], **v} if isinstance(v, dict) and isinstance(summary.get(k), dict) else v
     if refine is not None:
         summary["mount_refine"] = to_jsonable(refine.summary(dem, area))
         ch = summary["mount_refine"]["dem_change_m"]

@@ -90,6 +90,8 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
         "config": to_jsonable(asdict(config)),
         "mount_check": to_jsonable(mount.to_dict()),
     }
+    for k, v in (inputs.summary_extra or {}).items():
+        summary[k] = {**summary[k], **v} if isinstance(v, dict) and isinstance(summary.get(k), dict) else v
     T_out = inputs.T_vehicle_left.copy()
     source = ["readings"] * len(sweep)
     outputs = SurveyOutputs(
