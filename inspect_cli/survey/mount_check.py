@@ -700,8 +700,12 @@ class MountRefinement:
 
     def summary(self, after: Dem, area_after_m2: float) -> dict:
         """survey.json's ``mount_refine``: what was applied and how much the DEM moved by it."""
-        a, b = after.elevation, self.before.elevation
-        dz = (a - b)[np.isfinite(a) & np.isfinite(b)] if a.shape == b.shape else np.zeros(0)
+        a = after.elevation
+        if after.grid == self.before.grid:
+            b = self.before.elevation
+        else:  # another grid (a placement moved by control points): the first DEM at the second's cells
+            b = self.before.grid.sample(self.before.elevation, *after.grid.centers())
+        dz = (a - b)[np.isfinite(a) & np.isfinite(b)]
         return {
             "applied": self.applied,
             "T_boom_left": self.rig.T("T_boom_left").tolist(),
