@@ -357,6 +357,21 @@ def placement_noise(frames: int, floor_deg: float = 0.05, floor_m: float = 0.002
     return PlacementNoise(swing / n, math.hypot(boom, floor_deg) / n, floor_m / n)
 
 
+def _huber_fit(A: np.ndarray, b: np.ndarray, wc: np.ndarray, k: float, iterations: int = 8):
+    """Weighted least squares of ``A x = b`` (weights ``wc``) with Huber reweighting at ``k`` normalised
+    residuals: the solution, its last normal matrix, the normalised residuals, their MAD scatter and the
+    Huber weights after the last step."""
+    u = np.ones(len(b))
+    for _ in range(iterations):
+        W = wc * u
+        N = A.T @ (W[:, None] * A)
+        coef = np.linalg.solve(N, A.T @ (W * b))
+        t = np.abs(b - A @ coef) * np.sqrt(wc)
+        u = np.where(t <= k, 1.0, k / np.maximum(t, 1e-12))
+    res = (b - A @ coef) * np.sqrt(wc)
+    return coef, N, res, float(1.4826 * np.median(np.abs(res - np.median(res)))), u
+
+
 def prior_offset(
     points: np.ndarray,
     sigma_z: np.ndarray,
@@ -423,16 +438,8 @@ def prior_offset(
     # turns that into height.
     hx, hy = _slopes(prior, x, y)
     yaw_dz = np.nan_to_num(-hx * y + hy * x)
-    u = np.ones_like(r)
-    for _ in range(8):
-        W = wc * u
-        N = A.T @ (W[:, None] * A)
-        coef = np.linalg.solve(N, A.T @ (W * dz))
-        t = np.abs(dz - A @ coef) * np.sqrt(wc)
-        u = np.where(t <= config.huber_k, 1.0, config.huber_k / np.maximum(t, 1e-12))
-    res = (dz - A @ coef) * np.sqrt(wc)
     # Robust scatter (MAD) of the normalised residuals: gross cells (spoil, edges) do not inflate it.
-    scatter = float(1.4826 * np.median(np.abs(res - np.median(res))))
+    coef, N, res, scatter, u = _huber_fit(A, dz, wc, config.huber_k)
     Ninv = np.linalg.inv(N)
     cov = Ninv * max(1.0, scatter**2)
     L = Ninv @ (A.T * (wc * u))
@@ -537,15 +544,7 @@ def epipolar_offset(
     # A turn t about x moves a normalised y to (y + t) / (1 - t y) ~ y + t (1 + y^2); about z, by t x.
     A = np.stack([1.0 + xl[:, 1] ** 2, xl[:, 0]], axis=1)
     wc = 1.0 / np.maximum(sigma_px, 1e-3) ** 2
-    u = np.ones(len(d))
-    for _ in range(8):
-        W = wc * u
-        N = A.T @ (W[:, None] * A)
-        coef = np.linalg.solve(N, A.T @ (W * d))
-        t_res = np.abs(d - A @ coef) * np.sqrt(wc)
-        u = np.where(t_res <= config.huber_k, 1.0, config.huber_k / np.maximum(t_res, 1e-12))
-    res = (d - A @ coef) * np.sqrt(wc)
-    scatter = float(1.4826 * np.median(np.abs(res - np.median(res))))
+    coef, N, res, scatter, _ = _huber_fit(A, d, wc, config.huber_k)
     s = np.sqrt(np.diag(np.linalg.inv(N))) * max(1.0, scatter)
     cx, cz = calib_sigma_deg
     est = [
