@@ -143,13 +143,19 @@ def test_survey_job_merges(job, surveyed):
     assert (rep.out_dir / "report.html").is_file()
 
 
-def test_failed_station_is_reported_and_the_rest_merged(job, surveyed, tmp_path):
-    from inspect_cli.survey.job import survey_job
-
+def _job_with_a_broken_station(job, tmp_path):
+    """A copy of ``job`` whose station-02 has lost its left images (its survey fails)."""
     broken = tmp_path / "job"
     shutil.copytree(job, broken)
     for f in (broken / "station-02" / "survey" / "left").iterdir():
         f.unlink()
+    return broken
+
+
+def test_failed_station_is_reported_and_the_rest_merged(job, surveyed, tmp_path):
+    from inspect_cli.survey.job import survey_job
+
+    broken = _job_with_a_broken_station(job, tmp_path)
     out = tmp_path / "out"
     r = survey_job(
         broken,
@@ -314,10 +320,7 @@ def test_survey_job_on_a_dask_cluster(job, surveyed, cluster, tmp_path):
     from inspect_cli.survey.config import SurveyConfig
     from inspect_cli.survey.job import survey_job
 
-    broken = tmp_path / "job"
-    shutil.copytree(job, broken)
-    for f in (broken / "station-02" / "survey" / "left").iterdir():
-        f.unlink()
+    broken = _job_with_a_broken_station(job, tmp_path)
     out = tmp_path / "out"
     r = survey_job(
         broken,
