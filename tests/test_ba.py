@@ -116,7 +116,9 @@ def test_refine_points_is_robust_to_outliers():
     hit = np.bincount(p.obs.point[s.outlier], minlength=len(s.X_true)) > 0
     err = {}
     for loss in ("none", "huber", "cauchy"):
-        X, cov, _, _ = ba.refine_points(p.left, p.right, s.T_true, p.T_right_left, p.obs, X0, loss=loss)
+        X, cov, _, _ = ba.refine_points(
+            p.left, p.right, s.T_true, p.T_right_left, p.obs, X0, ba.PointRefineConfig(loss=loss)
+        )
         e = np.linalg.norm(X - s.X_true, axis=1)
         err[loss] = (np.nanmedian(e[hit]), np.nanmedian(e[~hit]))
     # points with a gross outlier among their views: least squares is dragged off; with the outlier gated
@@ -134,14 +136,16 @@ def test_step_two_does_not_depend_on_threads_chunks_or_observation_order():
     p = s.problem
     args = (p.left, p.right, s.T_true, p.T_right_left)
     X0, v0 = ba.triangulate(*args, p.obs, len(s.X_true), workers=1)
-    ref = ba.refine_points(*args, p.obs, X0, workers=1)
+    ref = ba.refine_points(*args, p.obs, X0, ba.PointRefineConfig(workers=1))
     shuffle = np.random.default_rng(0).permutation(len(p.obs))
     o = p.obs.subset(shuffle)
     for workers, chunk in ((1, 500), (2, 10**9), (3, 700)):
         X1, v1 = ba.triangulate(*args, o, len(s.X_true), chunk=chunk, workers=workers)
         assert np.array_equal(v1, v0)
         assert np.allclose(X1[v1], X0[v0], rtol=0, atol=1e-9)
-        X, cov, rms, inlier = ba.refine_points(*args, o, X1, chunk=chunk, workers=workers)
+        X, cov, rms, inlier = ba.refine_points(
+            *args, o, X1, ba.PointRefineConfig(chunk_observations=chunk, workers=workers)
+        )
         assert np.allclose(X, ref[0], rtol=0, atol=1e-9, equal_nan=True)
         assert np.allclose(cov, ref[1], rtol=1e-7, atol=0, equal_nan=True)
         assert abs(rms - ref[2]) < 1e-9
@@ -156,8 +160,8 @@ def test_settled_points_match_full_iteration():
     p = s.problem
     args = (p.left, p.right, s.T_true, p.T_right_left, p.obs)
     X0, _ = ba.triangulate(*args, len(s.X_true))
-    Xa, cova, rmsa, inla = ba.refine_points(*args, X0, settle_m=0.0)
-    Xb, covb, rmsb, inlb = ba.refine_points(*args, X0, settle_m=2e-3)
+    Xa, cova, rmsa, inla = ba.refine_points(*args, X0, ba.PointRefineConfig(settle_m=0.0))
+    Xb, covb, rmsb, inlb = ba.refine_points(*args, X0, ba.PointRefineConfig(settle_m=2e-3))
     assert np.nanmax(np.abs(Xb - Xa)) < 1e-5
     assert np.array_equal(inla, inlb)
     assert abs(rmsb - rmsa) < 1e-3 * rmsa
@@ -180,7 +184,7 @@ def test_step_two_edge_cases():
     X0, _ = ba.triangulate(*args, p.obs, len(s.X_true) + 3)
     assert np.isnan(X0[-3:]).all()
     start = np.r_[s.X_true, np.ones((3, 3))]
-    Xr, cov, _, inl = ba.refine_points(*args, p.obs, start, workers=2)
+    Xr, cov, _, inl = ba.refine_points(*args, p.obs, start, ba.PointRefineConfig(workers=2))
     assert np.array_equal(Xr[-3:], np.ones((3, 3))) and np.isnan(cov[-3:]).all()
     assert np.isfinite(cov[:-3]).mean() > 0.9
 

@@ -24,7 +24,6 @@ It writes docs/benchmarks/ba.md (``--out``) and the step-one table of docs/ba.md
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import resource
@@ -134,15 +133,13 @@ def stage(name: str, n_dense: int) -> dict:
         out["observations"] = len(prob.obs)
         out["points"] = len(X_true)
         workers = os.environ.get("BENCH_BA_WORKERS")
-        if workers:  # two_step takes no thread count: fix it on the step-two functions it calls
-            for fn in ("triangulate", "refine_points"):
-                setattr(ba, fn, functools.partial(getattr(ba, fn), workers=int(workers)))
-        out["workers"] = int(workers) if workers else ba.resolve_workers(None, len(prob.obs))
+        cfg = ba.BAConfig(workers=int(workers) if workers else None)
+        out["workers"] = ba.resolve_workers(cfg.workers, len(prob.obs))
         c0, t0 = time.process_time(), time.perf_counter()
         if kind == "two_step":
-            r = ba.two_step(prob, ba.BAConfig(), pose_points=np.arange(SPARSE))
+            r = ba.two_step(prob, cfg, pose_points=np.arange(SPARSE))
         else:
-            r = ba.full_ba(prob, ba.BAConfig())
+            r = ba.full_ba(prob, cfg)
         out["seconds"] = time.perf_counter() - t0
         out["cpu_seconds"] = time.process_time() - c0
         out["step_seconds"] = r.seconds

@@ -1,6 +1,6 @@
 """Two-step bundle adjustment (paper section VII): poses with a few thousand points, then every point alone.
 
-The package, one module per idea: :mod:`.config` (:class:`BAConfig`), :mod:`.gauge` (pose priors from the
+The package, one module per idea: :mod:`.config` (:class:`BAConfig`, :class:`PointRefineConfig`), :mod:`.gauge` (pose priors from the
 joint sensors and the gauge they fix), :mod:`.residuals` (the stereo pair's normalised reprojection
 residuals and the robust loss), :mod:`.poses` (step one), :mod:`.backends` (step one through gtsam or
 pycolmap), :mod:`.points` (step two: triangulation and point refinement). This module holds the two
@@ -15,7 +15,7 @@ import numpy as np
 
 from ...camera import Camera
 from ..types import BAProblem, BAResult
-from .config import BACKENDS, LOSSES, BAConfig
+from .config import BACKENDS, LOSSES, BAConfig, PointRefineConfig
 from .gauge import apply_delta, pose_delta, pose_prior_covariance, prior_terms, settle_gauge
 from .points import refine_points, resolve_workers, triangulate
 from .poses import bundle_adjust_poses, check_problem, sample_pose_points, subproblem
@@ -30,6 +30,7 @@ __all__ = [
     "BACKENDS",
     "LOSSES",
     "BAConfig",
+    "PointRefineConfig",
     "apply_delta",
     "bundle_adjust_poses",
     "camera_from_vehicle",
@@ -83,9 +84,18 @@ def two_step(
         problem.obs,
         len(problem.points_init),
         config.chunk_observations,
+        config.workers,
     )
     t1 = time.perf_counter()
-    X, cov, rms, inlier = _points_alone(problem, config, r1.T_vehicle_left, X0, config.point_iterations)
+    X, cov, rms, inlier = refine_points(
+        problem.left,
+        problem.right,
+        r1.T_vehicle_left,
+        problem.T_right_left,
+        problem.obs,
+        X0,
+        config.point_refine(),
+    )
     t2 = time.perf_counter()
     return BAResult(
         r1.T_vehicle_left,
@@ -100,24 +110,6 @@ def two_step(
             "total": r1.seconds["poses"] + t2 - t0,
         },
         r1.backend,
-    )
-
-
-def _points_alone(problem: BAProblem, config: BAConfig, T: np.ndarray, X0: np.ndarray, iterations: int):
-    """Step two (``refine_points``) of every point of ``problem`` with the poses ``T`` fixed, by ``config``."""
-    return refine_points(
-        problem.left,
-        problem.right,
-        T,
-        problem.T_right_left,
-        problem.obs,
-        X0,
-        iterations,
-        config.loss,
-        config.loss_scale,
-        config.outlier_gate,
-        config.point_tolerance_m,
-        config.chunk_observations,
     )
 
 
@@ -152,6 +144,7 @@ def full_ba(
         problem.obs,
         len(problem.points_init),
         config.chunk_observations,
+        config.workers,
     )
     t1 = time.perf_counter()
     # the joint problem keeps the priors on the joint readings, not on the warm start
@@ -166,7 +159,16 @@ def full_ba(
     )
     r = bundle_adjust_poses(warm, config, T_start=r1.T_vehicle_left)
     t2 = time.perf_counter()
-    X, cov, rms, inlier = _points_alone(problem, config, r.T_vehicle_left, r.points, 0)
+    # iterations 0: one gated pass at the joint solution, for the covariances and the inlier mask
+    X, cov, rms, inlier = refine_points(
+        problem.left,
+        problem.right,
+        r.T_vehicle_left,
+        problem.T_right_left,
+        problem.obs,
+        r.points,
+        config.point_refine(iterations=0),
+    )
     t3 = time.perf_counter()
     return BAResult(
         r.T_vehicle_left,

@@ -13,6 +13,7 @@ import numpy as np
 
 from ...camera import Camera
 from ..types import Observations
+from .config import PointRefineConfig
 from .residuals import camera_from_vehicle, robust_weight
 
 _SYM = (0, 1, 2, 1, 3, 4, 2, 4, 5)
@@ -347,27 +348,18 @@ def refine_points(
     T_right_left: np.ndarray,
     obs: Observations,
     points_init: np.ndarray,
-    iterations: int = 6,
-    loss: str = "cauchy",
-    loss_scale: float = 2.0,
-    outlier_gate: float = 5.0,
-    tolerance_m: float = 1e-5,
-    chunk: int = 2_000_000,
-    robust_iterations: int = 4,
-    clean_sigma: float = 3.0,
-    workers: int | None = None,
-    settle_m: float = 2e-3,
+    config: PointRefineConfig = PointRefineConfig(),
 ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """Point-only bundle adjustment: poses fixed, every point refined alone (step two).
 
-    An independent 3-parameter Gauss-Newton per point, the first ``robust_iterations`` with robust (IRLS)
-    weights, then on the observations within ``outlier_gate`` (plain least squares, quadratic convergence,
-    and the same observations the covariance is computed from): each observation's
+    An independent 3-parameter Gauss-Newton per point, the first ``config.robust_iterations`` with robust
+    (IRLS) weights, then on the observations within ``config.outlier_gate`` (plain least squares,
+    quadratic convergence, and the same observations the covariance is computed from): each observation's
     2x3 Jacobian (analytic, through the distortion) is turned into its point's 3x3 normal matrix and
     gradient by ``np.bincount`` over the observations, and all 3x3 systems are solved in closed form.
-    Points whose update falls below ``tolerance_m`` stop iterating. The points are split into chunks of
-    whole points (``chunk`` observations at most); each chunk is a complete problem, iterated start to
-    end by one of ``workers`` threads.
+    Points whose update falls below ``config.tolerance_m`` stop iterating. The points are split into
+    chunks of whole points (``config.chunk_observations`` observations at most); each chunk is a complete
+    problem, iterated start to end by one of ``config.workers`` threads.
 
     Parameters
     ----------
@@ -378,26 +370,7 @@ def refine_points(
     obs : Observations
     points_init : (P, 3) array
         Start (e.g. from :func:`triangulate`); NaN rows are left NaN.
-    iterations : int
-    loss, loss_scale : robust loss on the sigma-normalised residual (see :class:`BAConfig`).
-    outlier_gate : float
-        Final normalised residual above which an observation is an outlier.
-    tolerance_m : float
-    chunk : int
-        Observations processed at once (at most; a chunk holds whole points).
-    clean_sigma : float
-        Points whose every normalised residual is below this after the first robust pass leave the
-        robust phase early (they have no outlier); the rest continue it.
-    workers : int, optional
-        Threads over the chunks (default: the machine's cores, at most 4; one below 200 k
-        observations); 1 runs in the caller's thread.
-    settle_m : float
-        A clean point (see ``clean_sigma``) whose first step is below this has converged: Gauss-Newton
-        from the triangulated start converges quadratically, its next step about 0.35 step^2 / m
-        (measured: under 2 um after a first step of 2 mm, against ``tolerance_m`` 10 um), so it is not
-        evaluated again. Its covariance comes from the first pass (2 mm from the end: a relative change
-        of ~1e-3); its residuals, inlier flags and RMS share are evaluated at its final position
-        (projection only, no Jacobian). 0 evaluates every point again after the robust phase.
+    config : PointRefineConfig
 
     Returns
     -------
@@ -408,7 +381,18 @@ def refine_points(
     rms_px : float
         RMS of the inlier pixel residuals.
     inlier : (M,) bool
+
+    Notes
+    -----
+    ``config.settle_m``: Gauss-Newton from the triangulated start converges quadratically, its next step
+    about 0.35 step^2 / m (measured: under 2 um after a first step of 2 mm, against ``tolerance_m`` 10 um),
+    so a clean point whose first step is below ``settle_m`` is not evaluated again. Its covariance comes
+    from the first pass (2 mm from the end: a relative change of ~1e-3); its residuals, inlier flags and
+    RMS share are evaluated at its final position (projection only, no Jacobian).
     """
+    iterations, robust_iterations = config.iterations, config.robust_iterations
+    loss, loss_scale = config.loss, config.loss_scale
+    tolerance_m, settle_m = config.tolerance_m, config.settle_m
     P = len(points_init)
     M = len(obs)
     X = np.array(points_init, dtype=np.float64, copy=True)
@@ -418,13 +402,13 @@ def refine_points(
     if P == 0 or M == 0:
         X[~ok] = np.nan
         return X, cov, 0.0, inlier
-    workers = resolve_workers(workers, len(obs))
+    workers = resolve_workers(config.workers, len(obs))
     Rf, tf = _image_transforms(T_vehicle_left, T_right_left)
-    lay = _PointLayout(obs, len(T_vehicle_left), P, chunk, workers)
+    lay = _PointLayout(obs, len(T_vehicle_left), P, config.chunk_observations, workers)
     cams = (left, right)
     inlier_s = np.zeros(M, dtype=bool)  # in the layout's order
     sq_px = np.zeros(M)
-    gate2, clean2 = outlier_gate**2, clean_sigma**2
+    gate2, clean2 = config.outlier_gate**2, config.clean_sigma**2
 
     def work(c: int) -> None:
         lo, hi, a, b = lay.chunk(c)
