@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..io.dem import Dem
-from .klt import KltConfig
+from .klt.affine import KltConfig
 
 METHODS = ("multi-view", "single-view")
 """Values of ``SurveyConfig.method``."""

@@ -16,7 +16,7 @@ from ..rig import Rig
 from ..site import Site
 from . import ba
 from .config import SurveyConfig
-from .klt import PriorSurface
+from .klt.prior_guess import PriorSurface
 from .poses import kinematic_poses
 from .site_coords import SiteFrame, check_prior_covers, dem_cells_xy, prior_in_vehicle_frame
 from .sweep import Sweep, load_sweep

@@ -14,7 +14,9 @@ import numpy as np
 
 from ..camera import Camera
 from .config import SurveyConfig
-from .klt import KltConfig, PriorSurface, detect_fast, project_vehicle
+from .klt.affine import KltConfig
+from .klt.features import detect_fast
+from .klt.prior_guess import PriorSurface, project_vehicle
 from .tracker import TrackingPass
 
 

@@ -7,7 +7,7 @@ Stages (each timed in ``survey.json`` ``timings_s``), and the modules that hold 
 2. ``decode`` (frames.py, sweep.py): a frame every ``frame_step_deg`` of swing travel, decoded once
    at the tracking resolution; frames far below the sweep's running median of the variance of the
    Laplacian are motion-blurred, replaced by a sharp neighbour where there is one, and reported.
-3. ``tracking`` (planning.py, tracker.py, parallel.py, klt.py): FAST features in keyframes, tracked
+3. ``tracking`` (planning.py, tracker.py, parallel.py, klt/): FAST features in keyframes, tracked
    by the batched affine KLT into the left and right images of the following frames, every guess
    predicted from the prior. While tracking, each new frame's pose is corrected on-line (pyramidal
    LK from the previous frame, then PnP on the keyframes' stereo points), because the swing
@@ -47,7 +47,8 @@ from .config import BA_MODES, METHODS, SurveyConfig, SurveyResult
 from .control_points import placed_cloud
 from .frames import select_frames, swing_travel_deg
 from .inputs import SurveyInputs, rig_placement_note, survey_inputs
-from .mount_check import MountRefinement, check_sweep, refined_rig
+from .mount_check.checks import check_sweep
+from .mount_check.refine import MountRefinement, refined_rig
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
 from .parallel import track_sweep_parts
 from .placement_budget import survey_budget

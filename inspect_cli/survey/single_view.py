@@ -18,7 +18,7 @@ from .clock import SurveyClock
 from .config import SurveyResult
 from .control_points import placed_cloud
 from .inputs import SurveyInputs, rig_placement_note
-from .mount_check import check_pair
+from .mount_check.checks import check_pair
 from .outputs import SurveyOutputs, write_survey
 from .placement_budget import survey_budget
 

@@ -25,19 +25,16 @@ from ..progress import track as progress
 from ..rig import Rig
 from . import ba
 from .config import SurveyConfig
-from .klt import (
-    KltConfig,
-    KltResult,
+from .klt.affine import KltConfig, KltResult, templates, track_fb
+from .klt.features import in_image
+from .klt.prior_guess import (
     PriorSurface,
     RefRays,
     TangentPoints,
-    in_image,
     predict_tangent,
     project_vehicle,
     ref_rays,
     tangent_points,
-    templates,
-    track_fb,
 )
 from .poses import pose_from_pnp, se3_power
 from .sweep import Images, Sweep

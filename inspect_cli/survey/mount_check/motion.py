@@ -1,0 +1,74 @@
+"""The mount offset as a rigid motion in the cabin frame, and what of it the rig and the poses fix."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...geometry import from_rotvec, invert, make_T, rotvec, skew
+from ...kinematics import T_cabin_boom
+from ...rig import Rig
+
+
+def mount_motion(delta: np.ndarray, centre_cabin_m: np.ndarray) -> np.ndarray:
+    """The rigid motion ``(4, 4)`` in the cabin frame of an offset ``delta``.
+
+    Parameters
+    ----------
+    delta : (6,) roll, pitch, yaw (rad, about the cabin axes through ``centre_cabin_m``) and the
+        centre's shift x, y, z (m).
+    centre_cabin_m : (3,) the camera's centre, cabin frame.
+    """
+    c = np.asarray(centre_cabin_m, float)
+    R = from_rotvec(np.asarray(delta[:3], float)[None])[0]
+    return make_T(R, c + np.asarray(delta[3:], float) - R @ c)
+
+
+def mount_offset(rig: Rig, true_rig: Rig, boom_deg: float) -> np.ndarray:
+    """The offset ``(6,)`` [roll, pitch, yaw (deg), x, y, z (m)] of ``true_rig``'s left camera on the
+    boom against ``rig``'s, in the cabin frame at the boom reading ``boom_deg`` (``rig``'s IMU offset).
+
+    What the checks estimate, when ``true_rig`` is where the camera really is (tests, docs)."""
+    T_cb, _, _ = cabin_geometry(rig, boom_deg)
+    A = T_cb @ rig.T("T_boom_left")
+    B = T_cb @ true_rig.T("T_boom_left")
+    M = B @ invert(A)
+    w = rotvec(M[:3, :3][None])[0]
+    return np.r_[np.degrees(w), B[:3, 3] - A[:3, 3]]
+
+
+def cabin_geometry(rig: Rig, boom_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``T_cabin_boom`` at the reading ``boom_deg``, the left camera's centre and the boom axis point (cabin)."""
+    T_cb = T_cabin_boom(rig, np.radians([boom_deg + rig.boom_joint.imu_offset_deg]))[0]
+    return T_cb, (T_cb @ rig.T("T_boom_left"))[:3, 3], np.asarray(rig.boom_joint.axis_point_cabin_m, float)
+
+
+def observable_by_poses(rig: Rig, boom_deg: float) -> np.ndarray:
+    """``P (6, 6)``: what ``poses_offset`` estimates of an offset ``delta`` (rad, m), ``P @ delta``.
+
+    The offset less the three motions a swing about one axis cannot tell from the readings' offsets
+    (a turn about the swing axis, a vertical shift, a turn about the boom axis), so that its pitch,
+    yaw and vertical shift are zero."""
+    _, c, a = cabin_geometry(rig, boom_deg)
+    e_b = np.asarray(rig.boom_joint.axis_direction_cabin, float)
+    z = np.array([0.0, 0.0, 1.0])
+    N = np.stack([np.r_[z, np.cross(z, c)], np.r_[np.zeros(3), z], np.r_[e_b, np.cross(e_b, c - a)]], axis=1)
+    S = np.zeros((3, 6))
+    S[[0, 1, 2], [1, 2, 5]] = 1.0  # pitch, yaw, z
+    return np.eye(6) - N @ np.linalg.solve(S @ N, S)
+
+
+def rig_mount_covariance(rig: Rig, boom_deg: float) -> np.ndarray:
+    """``(6, 6)`` the rig's stated calibration covariance of ``T_boom_left`` as an offset ``delta``
+    (rad, m; ``mount_motion``); zeros when the rig states none (a simulator's truth, a CAD rig)."""
+    cov = rig.transforms["T_boom_left"].covariance if "T_boom_left" in rig.transforms else None
+    if cov is None:
+        return np.zeros((6, 6))
+    T_cb, _, _ = cabin_geometry(rig, boom_deg)
+    R = T_cb[:3, :3]
+    c_b = rig.T("T_boom_left")[:3, 3]
+    # Left perturbation [w, rho] of T_boom_left (boom frame): the centre moves by w x c_b + rho.
+    J = np.zeros((6, 6))
+    J[:3, :3] = R
+    J[3:, :3] = -R @ skew(c_b)
+    J[3:, 3:] = R
+    return J @ np.asarray(cov, float) @ J.T
