@@ -16,7 +16,7 @@ import argparse
 import time
 from pathlib import Path
 
-from sites import SiteSpec, add_sites_argument, inspect_json, provision_all, sites_root
+from sites import SiteSpec, bench_command, inspect_json
 from stamp import header, stamped
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -52,24 +52,28 @@ def _cell(r: dict) -> str:
     return f"{e['median_abs_cm']:.2f} / {e['std_cm']:.2f} / {e['mean_cm']:+.2f} / {100 * e['coverage']:.1f}"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def _arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--preset", default="standard", choices=("tiny", "standard"))
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
     ap.add_argument(
         "--cuts", nargs="+", type=float, default=[0.3, 0.5], help="Cut above the design used as prior, m."
     )
     ap.add_argument("--work", type=Path, default=ROOT.parent / "tmp-bench-guess-prior")
-    ap.add_argument("--out", type=Path, default=OUT)
-    add_sites_argument(ap)
-    args = ap.parse_args()
-    specs = [SiteSpec(s, args.preset, 0) for s in args.scenes]
-    if args.dry_run:
-        provision_all(specs, sites_root(args.sites), dry_run=True)
-        print(f"survey under {args.work}; write {args.out}")
+
+
+def main() -> None:
+    cmd = bench_command(
+        __doc__.split("\n\n")[0],
+        OUT,
+        lambda a: [SiteSpec(s, a.preset, 0) for s in a.scenes],
+        lambda a: f"survey under {a.work}; write {a.out}",
+        _arguments,
+    )
+    if cmd is None:
         return
+    args = cmd.args
     head = header()
-    sites = provision_all(specs, sites_root(args.sites))
+    sites = cmd.provision()
     rows = []
     for spec, site in sites.items():
         w = args.work / f"{spec.scene}-{args.preset}"

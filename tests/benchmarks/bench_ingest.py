@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from host_index import cpu_times, host_index_s, steal_fraction  # noqa: E402
-from sites import SiteSpec, add_sites_argument, provision_all, sites_root  # noqa: E402
+from sites import SiteSpec, bench_command  # noqa: E402
 from stamp import header, stamped  # noqa: E402
 
 OUT = ROOT / "docs" / "benchmarks" / "ingest.md"
@@ -91,22 +91,25 @@ def measure(site: Path, fmt: str, tmp: Path) -> dict:
     return row
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def _arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument(
         "--preset", default="standard", help="Simulator preset of the site (tiny for a quick run)."
     )
-    ap.add_argument("--out", type=Path, default=OUT)
-    add_sites_argument(ap)
-    args = ap.parse_args()
-    root = sites_root(args.sites)
-    specs = [SiteSpec("smooth-slope", args.preset, 0)]
-    if args.dry_run:
-        provision_all(specs, root, dry_run=True)
-        print(f"write {args.out}")
+
+
+def main() -> None:
+    cmd = bench_command(
+        __doc__.splitlines()[0],
+        OUT,
+        lambda a: [SiteSpec("smooth-slope", a.preset, 0)],
+        lambda a: f"write {a.out}",
+        _arguments,
+    )
+    if cmd is None:
         return
+    args = cmd.args
     head = header(host_index_s())
-    site = provision_all(specs, root)[specs[0]]
+    site = cmd.provision()[cmd.specs[0]]
     with tempfile.TemporaryDirectory(dir=ROOT.parent, prefix="bench-ingest-") as d:
         rows = [measure(site, fmt, Path(d)) for fmt in ("mcap", "ros1")]
     lines = stamped("## Ingest (`inspect export-bag`, `inspect ingest`)", head) + [

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sites import INSPECT, SiteSpec, add_sites_argument, provision_all, sites_root
+from sites import INSPECT, SiteSpec, bench_command
 from stamp import header, stamped
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -98,22 +98,25 @@ def speed(n: int, tmp: Path) -> dict:
             "html_kb": (tmp / f"r{n}" / "report.html").stat().st_size / 1024, "faces": len(faces)}  # fmt: skip
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def _arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument(
         "--sizes", type=int, nargs="+", default=[500, 1000, 2000], help="DEM edges (cells) to time."
     )
-    ap.add_argument("--out", type=Path, default=OUT)
-    add_sites_argument(ap)
-    args = ap.parse_args()
-    root = sites_root(args.sites)
-    specs = [SiteSpec(s, "tiny", 0) for s in SCENES]
-    if args.dry_run:
-        provision_all(specs, root, dry_run=True)
-        print(f"write {args.out}")
+
+
+def main() -> int:
+    cmd = bench_command(
+        __doc__.split("\n\n")[0],
+        OUT,
+        lambda a: [SiteSpec(s, "tiny", 0) for s in SCENES],
+        lambda a: f"write {a.out}",
+        _arguments,
+    )
+    if cmd is None:
         return 0
+    args = cmd.args
     head = header()
-    sites = provision_all(specs, root)
+    sites = cmd.provision()
     with tempfile.TemporaryDirectory(dir=ROOT.parent) as d:
         tmp = Path(d)
         acc = [accuracy(spec.scene, site, tmp) for spec, site in sites.items()]

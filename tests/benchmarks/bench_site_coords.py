@@ -22,7 +22,7 @@ import argparse
 import shutil
 from pathlib import Path
 
-from sites import SiteSpec, add_sites_argument, inspect_json, provision_all, sites_root
+from sites import SiteSpec, bench_command, inspect_json
 from stamp import header, stamped
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -58,21 +58,25 @@ def _run(site: Path, work: Path) -> dict:
     return {"survey": s, "eval": e, "report": r}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def _arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--preset", default="standard", choices=("tiny", "standard"))
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
     ap.add_argument("--work", type=Path, default=ROOT.parent / "tmp-bench-site-coords")
-    ap.add_argument("--out", type=Path, default=OUT)
-    add_sites_argument(ap)
-    args = ap.parse_args()
-    specs = [SiteSpec(s, args.preset, 0) for s in args.scenes]
-    if args.dry_run:
-        provision_all(specs, sites_root(args.sites), dry_run=True)
-        print(f"simulate georeferenced sites under {args.work}; write {args.out}")
+
+
+def main() -> None:
+    cmd = bench_command(
+        __doc__.split("\n\n")[0],
+        OUT,
+        lambda a: [SiteSpec(s, a.preset, 0) for s in a.scenes],
+        lambda a: f"simulate georeferenced sites under {a.work}; write {a.out}",
+        _arguments,
+    )
+    if cmd is None:
         return
+    args = cmd.args
     head = header()
-    sites = provision_all(specs, sites_root(args.sites))
+    sites = cmd.provision()
     rows = []
     for spec, vsite in sites.items():
         w = args.work / f"{spec.scene}-{args.preset}"

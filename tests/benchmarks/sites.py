@@ -25,6 +25,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -335,6 +336,49 @@ def provision_all(specs, root: Path, dry_run: bool = False) -> dict[SiteSpec, Pa
     except SiteError as err:
         sys.exit(f"error: {err}")
     return out
+
+
+@dataclass(frozen=True)
+class BenchCommand:
+    """A benchmark script's parsed command line and the sites it measures on (not yet provisioned)."""
+
+    args: argparse.Namespace
+    """The parsed arguments: the script's own, then ``out``, ``sites`` and ``dry_run``."""
+    specs: list[SiteSpec]
+    """The sites the script measures on."""
+    root: Path
+    """The sites root (``sites_root(args.sites)``)."""
+
+    def provision(self) -> dict[SiteSpec, Path]:
+        """Make or reuse every site (``provision_all``); the site folder of each spec."""
+        return provision_all(self.specs, self.root)
+
+
+def bench_command(
+    description: str,
+    out: Path,
+    specs: Callable[[argparse.Namespace], list[SiteSpec]],
+    dry_run_note: Callable[[argparse.Namespace], str],
+    arguments: Callable[[argparse.ArgumentParser], None] | None = None,
+) -> BenchCommand | None:
+    """The command line every benchmark script shares: its own ``arguments``, ``--out`` (default ``out``),
+    ``--sites`` and ``--dry-run``.
+
+    With ``--dry-run`` it prints each site's plan and ``dry_run_note(args)`` and returns None (the script
+    ends, having measured nothing); otherwise the parsed command, whose ``provision()`` makes the sites.
+    """
+    ap = argparse.ArgumentParser(description=description)
+    if arguments is not None:
+        arguments(ap)
+    ap.add_argument("--out", type=Path, default=out)
+    add_sites_argument(ap)
+    args = ap.parse_args()
+    cmd = BenchCommand(args, specs(args), sites_root(args.sites))
+    if args.dry_run:
+        provision_all(cmd.specs, cmd.root, dry_run=True)
+        print(dry_run_note(args))
+        return None
+    return cmd
 
 
 def main() -> int:
