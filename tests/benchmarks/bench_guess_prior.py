@@ -16,7 +16,7 @@ import argparse
 import time
 from pathlib import Path
 
-from sites import SiteSpec, bench_command, inspect_json
+from sites import add_scene_arguments, bench_command, inspect_json, scene_specs
 from stamp import header, stamped
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -53,8 +53,7 @@ def _cell(r: dict) -> str:
 
 
 def _arguments(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--preset", default="standard", choices=("tiny", "standard"))
-    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
+    add_scene_arguments(ap, SCENES)
     ap.add_argument(
         "--cuts", nargs="+", type=float, default=[0.3, 0.5], help="Cut above the design used as prior, m."
     )
@@ -65,7 +64,7 @@ def main() -> None:
     cmd = bench_command(
         __doc__.split("\n\n")[0],
         OUT,
-        lambda a: [SiteSpec(s, a.preset, 0) for s in a.scenes],
+        scene_specs,
         lambda a: f"survey under {a.work}; write {a.out}",
         _arguments,
     )

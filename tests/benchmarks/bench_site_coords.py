@@ -22,7 +22,7 @@ import argparse
 import shutil
 from pathlib import Path
 
-from sites import SiteSpec, bench_command, inspect_json
+from sites import add_scene_arguments, bench_command, inspect_json, scene_specs
 from stamp import header, stamped
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -59,8 +59,7 @@ def _run(site: Path, work: Path) -> dict:
 
 
 def _arguments(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--preset", default="standard", choices=("tiny", "standard"))
-    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
+    add_scene_arguments(ap, SCENES)
     ap.add_argument("--work", type=Path, default=ROOT.parent / "tmp-bench-site-coords")
 
 
@@ -68,7 +67,7 @@ def main() -> None:
     cmd = bench_command(
         __doc__.split("\n\n")[0],
         OUT,
-        lambda a: [SiteSpec(s, a.preset, 0) for s in a.scenes],
+        scene_specs,
         lambda a: f"simulate georeferenced sites under {a.work}; write {a.out}",
         _arguments,
     )

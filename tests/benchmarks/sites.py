@@ -338,6 +338,17 @@ def provision_all(specs, root: Path, dry_run: bool = False) -> dict[SiteSpec, Pa
     return out
 
 
+def add_scene_arguments(ap: argparse.ArgumentParser, scenes: tuple[str, ...]) -> None:
+    """``--preset`` (tiny or standard) and ``--scenes`` (some of ``scenes``), for :func:`scene_specs`."""
+    ap.add_argument("--preset", default="standard", choices=("tiny", "standard"))
+    ap.add_argument("--scenes", nargs="+", default=list(scenes), choices=scenes)
+
+
+def scene_specs(args: argparse.Namespace) -> list[SiteSpec]:
+    """One site per ``--scenes`` at ``--preset``, seed 0 (:func:`add_scene_arguments`)."""
+    return [SiteSpec(s, args.preset, 0) for s in args.scenes]
+
+
 @dataclass(frozen=True)
 class BenchCommand:
     """A benchmark script's parsed command line and the sites it measures on (not yet provisioned)."""
