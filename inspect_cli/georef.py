@@ -55,6 +55,50 @@ class SiteCRS:
 
         return pyproj.CRS.from_wkt(self.wkt)
 
+    # GNSS fixes (WGS 84) to and from this grid, as the ingest and export-bag convert them. Built from
+    # ``text`` (the user's code, as these conversions always were), so that PROJ picks the same pipeline.
+    def _horizontal(self):
+        import pyproj
+
+        crs = pyproj.CRS.from_user_input(self.text)
+        return crs.sub_crs_list[0] if crs.is_compound else crs
+
+    def _wgs84_transformer(self, inverse: bool = False):
+        from pyproj import Transformer
+
+        a, b = ("EPSG:4326", self._horizontal()) if not inverse else (self._horizontal(), "EPSG:4326")
+        return Transformer.from_crs(a, b, always_xy=True)
+
+    def grid_from_wgs84(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Easting and northing ``(N,)`` in CRS units of WGS 84 latitudes and longitudes (deg)."""
+        e, n = self._wgs84_transformer().transform(np.asarray(lon_deg, float), np.asarray(lat_deg, float))
+        return np.asarray(e, float), np.asarray(n, float)
+
+    def wgs84_from_grid(self, easting: np.ndarray, northing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """WGS 84 latitude and longitude (deg) of eastings and northings in CRS units."""
+        lon, lat = self._wgs84_transformer(inverse=True).transform(
+            np.asarray(easting, float), np.asarray(northing, float)
+        )
+        return np.asarray(lat, float), np.asarray(lon, float)
+
+    def projection_factors(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Meridian convergence (deg, pyproj's sign) and point scale factor k of the projection at WGS 84
+        latitudes and longitudes."""
+        from pyproj import Proj
+
+        f = Proj(self._horizontal()).get_factors(np.asarray(lon_deg, float), np.asarray(lat_deg, float))
+        return np.asarray(f.meridian_convergence, float), np.asarray(f.meridional_scale, float)
+
+    def grid_jacobian(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> np.ndarray:
+        """``(N, 2, 2)``: ground east/north metres to grid easting/northing in CRS units (k times a turn by
+        the convergence)."""
+        gamma, k = self.projection_factors(lat_deg, lon_deg)
+        g = np.radians(gamma)
+        c, s = np.cos(g), np.sin(g)
+        # Grid azimuth = true azimuth - gamma: a ground vector turns counter-clockwise by gamma.
+        J = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+        return J * (k / self.metres_per_unit)[:, None, None]
+
 
 def load_crs(text: str, where: str) -> SiteCRS:
     """Parse and check a site CRS (``EPSG:3006``, ``EPSG:32633``, WKT, a PROJ string).
@@ -227,14 +271,27 @@ def tilt_deg(T_site_vehicle: np.ndarray) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, float(T_site_vehicle[2, 2])))))
 
 
-def same_crs(a: str, b: str) -> bool:
-    """Whether two CRS texts name the same CRS (``EPSG:3006`` and its WKT are the same)."""
+def same_crs(a: SiteCRS | str, b: SiteCRS | str) -> bool:
+    """Whether two CRSs are the same (``EPSG:3006`` and its WKT are).
+
+    Parameters
+    ----------
+    a, b : SiteCRS or str
+        A checked CRS, or a CRS text (an authority code, WKT, a PROJ string). Axis order is not compared:
+        site coordinates are always easting, northing.
+    """
     import pyproj
 
+    ta = a.text if isinstance(a, SiteCRS) else a
+    tb = b.text if isinstance(b, SiteCRS) else b
+    if ta == tb:
+        return True
     try:
-        return pyproj.CRS.from_user_input(a).equals(pyproj.CRS.from_user_input(b), ignore_axis_order=True)
+        ca = a.pyproj() if isinstance(a, SiteCRS) else pyproj.CRS.from_user_input(a)
+        cb = b.pyproj() if isinstance(b, SiteCRS) else pyproj.CRS.from_user_input(b)
     except pyproj.exceptions.CRSError:
-        return a == b
+        return False
+    return ca.equals(cb, ignore_axis_order=True)
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from inspect_cli.georef import (
     geographic_to_site,
     load_crs,
     meridian_convergence_deg,
+    same_crs,
     true_to_grid_azimuth_deg,
 )
 from inspect_cli.io.gnss import GnssFixes, read_gnss, write_gnss
@@ -33,6 +34,14 @@ def test_crs_checks():
         load_crs("EPSG:4326", "site.yaml: crs")
     with pytest.raises(SchemaError, match="not a CRS pyproj knows"):
         load_crs("EPSG:999999", "site.yaml: crs")
+
+
+def test_same_crs_of_texts_and_checked_crss():
+    # One test for both forms callers hold: a checked SiteCRS (merge) and a CRS text (survey, report).
+    c = load_crs(SWEREF, "x")
+    assert same_crs(c, load_crs(c.wkt, "y")) and same_crs(SWEREF, c.wkt) and same_crs(c, SWEREF)
+    assert not same_crs(c, load_crs("EPSG:32633", "z"))
+    assert not same_crs("EPSG:3006", "not a crs")
 
 
 def test_meridian_convergence_against_the_series():

@@ -281,7 +281,7 @@ def _gnss_events(site) -> list[tuple[int, str, tuple]]:
     cov = np.full((n, 3, 3), np.nan)
     gamma = np.zeros(n)
     if ok.any():
-        lat[ok], lon[ok] = crs.inverse(t["easting"][ok], t["northing"][ok])
+        lat[ok], lon[ok] = crs.wgs84_from_grid(t["easting"][ok], t["northing"][ok])
         # The inverse of ingest's propagation: grid sigmas (CRS units) back to a ground ENU covariance (m2).
         Jinv = np.linalg.inv(crs.grid_jacobian(lat[ok], lon[ok]))
         C = np.zeros((int(ok.sum()), 2, 2))
@@ -289,9 +289,9 @@ def _gnss_events(site) -> list[tuple[int, str, tuple]]:
         C[:, 1, 1] = t["sigma_northing"][ok] ** 2
         cov[ok, :2, :2] = Jinv @ C @ np.swapaxes(Jinv, 1, 2)
         cov[ok, 2, :2] = cov[ok, :2, 2] = 0.0
-        cov[ok, 2, 2] = (t["sigma_height"][ok] * crs.unit_m) ** 2
-        gamma[ok] = crs.factors(lat[ok], lon[ok])[0]
-    h = t["height"] * crs.unit_m + N
+        cov[ok, 2, 2] = (t["sigma_height"][ok] * crs.metres_per_unit) ** 2
+        gamma[ok] = crs.projection_factors(lat[ok], lon[ok])[0]
+    h = t["height"] * crs.metres_per_unit + N
     stamps = EPOCH_NS + np.round(np.asarray(t["timestamp_s"]) * 1e9).astype(np.int64)
     yaw = np.radians(90.0 - (t["heading_deg"] + gamma))
     var = np.radians(t["sigma_heading_deg"]) ** 2

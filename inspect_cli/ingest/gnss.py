@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import ParameterError, SchemaError
+from ..georef import SiteCRS, load_crs
 from ..io.gnss import read_gnss as read_site_gnss
 from ..io.tables import Table
 from .collect import Series
@@ -29,74 +30,12 @@ FIX_RTK = 2
 FIX_NAMES = {-1: "no fix", 0: "fix", 1: "SBAS", 2: "RTK (GBAS)"}
 
 
-@dataclass(frozen=True)
-class SiteCRS:
-    """A projected CRS for outputs, with what the GNSS conversion needs from it."""
-
-    name: str
-    """As given, e.g. ``EPSG:32632``."""
-    unit_m: float
-    """Metres per CRS unit of the horizontal axes (1 for metres, 0.3048006 for US survey feet)."""
-    unit_name: str
-
-    def _proj(self):
-        from pyproj import CRS, Proj
-
-        crs = CRS.from_user_input(self.name)
-        horizontal = crs.sub_crs_list[0] if crs.is_compound else crs
-        return Proj(horizontal)
-
-    def _to(self, inverse: bool = False):
-        from pyproj import CRS, Transformer
-
-        crs = CRS.from_user_input(self.name)
-        horizontal = crs.sub_crs_list[0] if crs.is_compound else crs
-        a, b = ("EPSG:4326", horizontal) if not inverse else (horizontal, "EPSG:4326")
-        return Transformer.from_crs(a, b, always_xy=True)
-
-    def forward(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Easting and northing ``(N,)`` in CRS units of WGS 84 latitudes and longitudes."""
-        e, n = self._to().transform(np.asarray(lon_deg, float), np.asarray(lat_deg, float))
-        return np.asarray(e, float), np.asarray(n, float)
-
-    def inverse(self, easting: np.ndarray, northing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """WGS 84 latitude and longitude (deg) of eastings and northings in CRS units."""
-        lon, lat = self._to(inverse=True).transform(np.asarray(easting, float), np.asarray(northing, float))
-        return np.asarray(lat, float), np.asarray(lon, float)
-
-    def factors(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Meridian convergence (deg, pyproj's sign) and point scale factor k of the projection."""
-        f = self._proj().get_factors(np.asarray(lon_deg, float), np.asarray(lat_deg, float))
-        return np.asarray(f.meridian_convergence, float), np.asarray(f.meridional_scale, float)
-
-    def grid_jacobian(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> np.ndarray:
-        """``(N, 2, 2)``: ground east/north metres to grid easting/northing in CRS units (k times a turn by the convergence)."""
-        gamma, k = self.factors(lat_deg, lon_deg)
-        g = np.radians(gamma)
-        c, s = np.cos(g), np.sin(g)
-        # Grid azimuth = true azimuth - gamma: a ground vector turns counter-clockwise by gamma.
-        J = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-        return J * (k / self.unit_m)[:, None, None]
-
-
 def site_crs(name: str) -> SiteCRS:
-    """Check that ``name`` is a projected CRS fit for outputs; a geographic (degree) CRS is refused."""
-    from pyproj import CRS
-    from pyproj.exceptions import CRSError
-
+    """The checked projected CRS ``name`` of the outputs (``georef.load_crs``); a geographic (degree) CRS is refused."""
     try:
-        crs = CRS.from_user_input(name)
-    except CRSError as err:
-        raise ParameterError(f"crs {name!r} is not a CRS pyproj knows ({err})") from err
-    horizontal = crs.sub_crs_list[0] if crs.is_compound else crs
-    if horizontal.is_geographic:
-        raise ParameterError(
-            f"crs {name} is geographic (degrees): outputs need a projected CRS in metres or feet, e.g. the site's UTM zone"
-        )
-    if not horizontal.is_projected:
-        raise ParameterError(f"crs {name} is not a projected CRS (it is {horizontal.type_name})")
-    ax = horizontal.axis_info[0]
-    return SiteCRS(name=name, unit_m=float(ax.unit_conversion_factor), unit_name=str(ax.unit_name))
+        return load_crs(name, "crs")
+    except SchemaError as err:
+        raise ParameterError(str(err)) from err
 
 
 @dataclass(frozen=True)
@@ -170,16 +109,16 @@ def project_fixes(
     sig = np.full((lat.size, 3), np.nan)
     gamma = np.full(lat.size, np.nan)
     if ok.any():
-        e[ok], n[ok] = crs.forward(lat[ok], lon[ok])
+        e[ok], n[ok] = crs.grid_from_wgs84(lat[ok], lon[ok])
         J = crs.grid_jacobian(lat[ok], lon[ok])
         C = v["cov_enu_m2"][ok]
         C_grid = J @ C[:, :2, :2] @ np.swapaxes(J, 1, 2)
         sig[ok, 0] = np.sqrt(C_grid[:, 0, 0])
         sig[ok, 1] = np.sqrt(C_grid[:, 1, 1])
-        sig[ok, 2] = np.sqrt(C[:, 2, 2]) / crs.unit_m
-        gamma[ok] = crs.factors(lat[ok], lon[ok])[0]
+        sig[ok, 2] = np.sqrt(C[:, 2, 2]) / crs.metres_per_unit
+        gamma[ok] = crs.projection_factors(lat[ok], lon[ok])[0]
     h = v["height_m"] - (geoid_separation_m or 0.0)
-    h = np.where(ok, h / crs.unit_m, np.nan)
+    h = np.where(ok, h / crs.metres_per_unit, np.nan)
     warnings = []
     if geoid_separation_m is None:
         warnings.append(
@@ -263,16 +202,16 @@ def gnss_meta(crs: SiteCRS, geoid_separation_m: float | None, sweep=None) -> dic
     """
     d = {
         "file": "survey/gnss.csv",
-        "crs": crs.name,
-        "units": crs.unit_name,
+        "crs": crs.text,
+        "units": crs.horizontal_unit,
         "heights": "ellipsoidal" if geoid_separation_m is None else "orthometric",
         "geoid_separation_m": geoid_separation_m,
     }
     if sweep is not None and sweep.swing_axis_en is not None:
         d["swing_axis"] = {
-            "easting": sweep.swing_axis_en[0] / crs.unit_m,
-            "northing": sweep.swing_axis_en[1] / crs.unit_m,
-            "antenna_radius": sweep.antenna_radius / crs.unit_m,
-            "fit_rms": sweep.residual_rms / crs.unit_m,
+            "easting": sweep.swing_axis_en[0] / crs.metres_per_unit,
+            "northing": sweep.swing_axis_en[1] / crs.metres_per_unit,
+            "antenna_radius": sweep.antenna_radius / crs.metres_per_unit,
+            "fit_rms": sweep.residual_rms / crs.metres_per_unit,
         }
     return d

@@ -246,8 +246,8 @@ def _segment(got: Collected, tl: _Timeline, cfg: IngestConfig, rig, crs) -> Segm
             angle, angle_sigma = np.zeros(len(tr)), 0.0  # nothing turns the antenna: parked means still
         kw = dict(
             fix_t_ns=tr.t_ns,
-            fix_en=np.stack([tr.easting, tr.northing], 1) * crs.unit_m,
-            fix_sigma=np.hypot(tr.sigma_easting, tr.sigma_northing) / np.sqrt(2) * crs.unit_m,
+            fix_en=np.stack([tr.easting, tr.northing], 1) * crs.metres_per_unit,
+            fix_sigma=np.hypot(tr.sigma_easting, tr.sigma_northing) / np.sqrt(2) * crs.metres_per_unit,
             fix_swing_rad=angle,
             fix_angle_sigma_rad=angle_sigma,
         )

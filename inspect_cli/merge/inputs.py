@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputDataError, SchemaError
-from ..georef import SiteCRS, load_crs
+from ..georef import SiteCRS, load_crs, same_crs
 from ..io.dem import Dem, read_dem
 from .config import MergeConfig
 
@@ -77,10 +77,6 @@ def _number(v, where: str) -> float:
     return float(v)
 
 
-def _same_crs(a: SiteCRS, b: SiteCRS) -> bool:
-    return a.text == b.text or a.pyproj() == b.pyproj()
-
-
 def _cloud_crs(path: Path, dem_crs: SiteCRS) -> None:
     import laspy
     from laspy.errors import LaspyException
@@ -97,7 +93,7 @@ def _cloud_crs(path: Path, dem_crs: SiteCRS) -> None:
             "site coordinates (survey a site whose site.yaml has a crs)"
         )
     cloud = load_crs(crs.to_wkt(), str(path))
-    if not _same_crs(cloud, dem_crs):
+    if not same_crs(cloud, dem_crs):
         raise InputDataError(f"{path} is in {cloud.text} ({cloud.name}) but its dem.tif in {dem_crs.text}")
 
 
@@ -154,7 +150,7 @@ def read_station(folder: str | Path, station_id: int, config: MergeConfig) -> St
     stated = summary.get("crs")
     if stated is not None:
         said = load_crs(stated, f"{json_path} crs")
-        if not _same_crs(said, crs):
+        if not same_crs(said, crs):
             raise InputDataError(f"{json_path} gives crs {said.text} but {dem_path} carries {crs.text}")
     _cloud_crs(folder / "cloud.las", crs)
 
@@ -230,7 +226,7 @@ def read_stations(folders: list[str | Path] | tuple[str | Path, ...], config: Me
     stations = [read_station(f, k + 1, config) for k, f in enumerate(folders)]
     first = stations[0]
     for s in stations[1:]:
-        if not _same_crs(s.crs, first.crs):
+        if not same_crs(s.crs, first.crs):
             raise InputDataError(
                 f"{s.folder / 'dem.tif'} is in {s.crs.text} ({s.crs.name}) but {first.folder / 'dem.tif'} "
                 f"in {first.crs.text} ({first.crs.name}): stations must share one site CRS"
