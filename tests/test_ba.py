@@ -170,6 +170,16 @@ def test_settled_points_match_full_iteration():
     assert np.allclose(covb[ok], cova[ok], rtol=1e-2, atol=0)
 
 
+def test_point_refine_config_is_the_ba_config_of_step_two():
+    cfg = ba.BAConfig(loss="huber", loss_scale=1.5, point_iterations=3, point_robust_iterations=2, workers=1)
+    p = cfg.point_refine()
+    assert (p.loss, p.loss_scale, p.iterations, p.robust_iterations, p.workers) == ("huber", 1.5, 3, 2, 1)
+    assert p.tolerance_m == cfg.point_tolerance_m and p.chunk_observations == cfg.chunk_observations
+    assert cfg.point_refine(iterations=0).iterations == 0
+    with pytest.raises(ParameterError, match="PointRefineConfig.loss"):
+        ba.PointRefineConfig(loss="l1")
+
+
 def test_step_two_edge_cases():
     s = make_problem(frames=6, points=50, seed=3)
     p = s.problem
