@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -390,9 +391,6 @@ def refine_points(
     from the first pass (2 mm from the end: a relative change of ~1e-3); its residuals, inlier flags and
     RMS share are evaluated at its final position (projection only, no Jacobian).
     """
-    iterations, robust_iterations = config.iterations, config.robust_iterations
-    loss, loss_scale = config.loss, config.loss_scale
-    tolerance_m, settle_m = config.tolerance_m, config.settle_m
     P = len(points_init)
     M = len(obs)
     X = np.array(points_init, dtype=np.float64, copy=True)
@@ -405,115 +403,163 @@ def refine_points(
     workers = resolve_workers(config.workers, len(obs))
     Rf, tf = _image_transforms(T_vehicle_left, T_right_left)
     lay = _PointLayout(obs, len(T_vehicle_left), P, config.chunk_observations, workers)
-    cams = (left, right)
-    inlier_s = np.zeros(M, dtype=bool)  # in the layout's order
-    sq_px = np.zeros(M)
-    gate2, clean2 = config.outlier_gate**2, config.clean_sigma**2
-
-    def work(c: int) -> None:
-        lo, hi, a, b = lay.chunk(c)
-        if hi == lo:
-            return
-        nP = b - a
-        loc = lay.local[lo:hi]
-        Xc = X[a:b]  # a view: the chunk's rows of X are its own
-        okc = ok[a:b]
-        # buffers of the chunk, reused by every pass (fresh large arrays would be page-faulted each time)
-        q = np.empty((9, hi - lo))
-        s2 = np.empty(hi - lo)
-        front = np.empty(hi - lo, dtype=bool)
-        # the gate-weighted normal matrix of each point, kept from the last pass that saw it: its covariance
-        H_gate = np.zeros((nP, 6))
-
-        def one_pass(active: np.ndarray, robust: bool):
-            sel = None if active.all() else np.flatnonzero(active[loc])
-            idx = loc if sel is None else np.take(loc, sel)
-            n = len(idx)
-            qn = q[:, :n]
-            _point_terms(lay, cams, Rf, tf, lo, hi, sel, Xc, idx, qn, s2, front)
-            s2n, fn = s2[:n], front[:n]
-            gate = (s2n < gate2) & fn
-            # robust (IRLS) weights bring each point clear of its outliers; then Gauss-Newton on the gated
-            # inliers converges quadratically (IRLS weights that move with r only converge linearly)
-            w = gate.astype(np.float64)
-            big = None
-            if robust:
-                big = np.bincount(idx, (s2n > clean2) | ~fn, minlength=nP)
-                # A point without a residual beyond ``clean_sigma`` has no outlier to be brought clear
-                # of: it takes a plain Gauss-Newton step now (and then leaves the robust phase). Its
-                # chunk holds all of its observations, so this is decided on all of them.
-                dirty = big[idx] > 0
-                w[dirty] = robust_weight(s2n[dirty], loss, loss_scale)[0] * fn[dirty]
-            qn *= w
-            Hg = _point_sums(idx, nP, qn)
-            H, g = Hg[:, :6], Hg[:, 6:]
-            if sel is None:
-                pos, sig = slice(lo, hi), lay.sigma[lo:hi]
-            else:
-                pos = sel + lo
-                sig = np.take(lay.sigma, pos)
-            inlier_s[pos] = gate
-            sq_px[pos] = s2n * sig * sig
-            if not robust:  # gated passes: the gated normal matrix is H itself
-                H_gate[active] = H[active]
-            return H, g, big
-
-        def settle(calm: np.ndarray, H: np.ndarray) -> None:
-            # converged clean points: gated normal matrix from the first pass (their weights were the
-            # gate's); residuals and inlier flags at their final position (no Jacobians needed)
-            H_gate[calm] = H[calm]
-            sel = np.flatnonzero(calm[loc])
-            n = len(sel)
-            _point_residuals(lay, cams, Rf, tf, lo, hi, sel, Xc, np.take(loc, sel), s2, front)
-            pos = sel + lo
-            inlier_s[pos] = (s2[:n] < gate2) & front[:n]
-            sq_px[pos] = s2[:n] * np.take(lay.sigma, pos) ** 2
-
-        active = okc.copy()
-        alive = okc.copy()
-        settled = np.zeros(nP, dtype=bool)
-        for it in range(iterations + 1):
-            if it == robust_iterations:
-                # Every point ends on gated passes (its covariance and inlier flags come from them), also
-                # one that reached its robust (IRLS) fixed point early and stopped there; not one that
-                # settled on its first, already gated, pass.
-                active = alive & ~settled
-            if not active.any():
-                if it < robust_iterations:
-                    continue
-                break
-            if it == iterations:  # the last pass only refreshes residuals and covariances of moving points
-                one_pass(active, False)
-                break
-            first = it == 0 and robust_iterations > 0
-            H, g, big = one_pass(active, it < robust_iterations)
-            ia = np.flatnonzero(active)
-            det, _, dX = _sym3_solve(H[ia], g[ia])
-            good = _well_posed(det, H[ia])
-            alive[ia[~good]] = False
-            ig = ia[good]
-            step = -dX[good]
-            Xc[ig] += step
-            moving = np.zeros(nP, dtype=bool)
-            moving[ig] = np.abs(step).max(axis=1) > tolerance_m
-            if first:
-                # A point none of whose observations is beyond ``clean_sigma`` at the start has no outlier
-                # to be brought clear of: it skips the rest of the robust phase (the gated passes still
-                # give it the same least-squares answer), which then runs on the few that need it.
-                moving &= big > 0
-                if settle_m > 0:
-                    calm = np.zeros(nP, dtype=bool)
-                    calm[ig] = (big[ig] == 0) & (np.abs(step).max(axis=1) <= settle_m)
-                    settle(calm, H)
-                    settled |= calm
-            active = moving
-        det, inv, _ = _sym3_solve(H_gate)
-        good = okc & _well_posed(det, H_gate)
-        cov[a:b][good] = inv[good][:, _SYM].reshape(-1, 3, 3)
-
-    _run_chunks(work, lay.n_chunks, workers)
-    inlier[lay.perm[inlier_s]] = True
-    n = int(inlier_s.sum())
-    sq = float(sq_px[inlier_s].sum())
+    # inlier flags and squared pixel residuals in the layout's order
+    st = _StepTwo(lay, (left, right), Rf, tf, config, X, ok, cov, np.zeros(M, dtype=bool), np.zeros(M))
+    _run_chunks(lambda c: _refine_chunk(st, c), lay.n_chunks, workers)
+    inlier[lay.perm[st.inlier_s]] = True
+    n = int(st.inlier_s.sum())
+    sq = float(st.sq_px[st.inlier_s].sum())
     X[~ok] = np.nan
     return X, cov, float(np.sqrt(sq / max(n, 1) / 2)), inlier
+
+
+@dataclass(frozen=True)
+class _StepTwo:
+    """What every chunk of :func:`refine_points` shares; each chunk writes only its own rows of the arrays."""
+
+    lay: _PointLayout
+    cams: tuple[Camera, Camera]
+    Rf: np.ndarray
+    """(2F, 3, 3) camera-from-vehicle rotations by image key."""
+    tf: np.ndarray
+    """(2F, 3) their translations."""
+    config: PointRefineConfig
+    X: np.ndarray
+    """(P, 3) the points, refined in place."""
+    ok: np.ndarray
+    """(P,) bool: the point's start is finite."""
+    cov: np.ndarray
+    """(P, 3, 3) the covariances, written when a chunk ends."""
+    inlier_s: np.ndarray
+    """(M,) bool: inlier flags in the layout's order."""
+    sq_px: np.ndarray
+    """(M,) squared pixel residuals in the layout's order."""
+
+
+class _Chunk:
+    """One chunk of whole points: its ranges, its buffers and its points' gated normal matrices."""
+
+    def __init__(self, st: _StepTwo, c: int) -> None:
+        self.lo, self.hi, self.a, self.b = st.lay.chunk(c)
+        self.nP = self.b - self.a
+        self.loc = st.lay.local[self.lo : self.hi]
+        self.Xc = st.X[self.a : self.b]  # a view: the chunk's rows of X are its own
+        self.okc = st.ok[self.a : self.b]
+        # buffers of the chunk, reused by every pass (fresh large arrays would be page-faulted each time)
+        n = self.hi - self.lo
+        self.q = np.empty((9, n))
+        self.s2 = np.empty(n)
+        self.front = np.empty(n, dtype=bool)
+        # the gate-weighted normal matrix of each point, kept from the last pass that saw it: its covariance
+        self.H_gate = np.zeros((self.nP, 6))
+
+
+def _refine_chunk(st: _StepTwo, c: int) -> None:
+    """Step two of the points of chunk ``c``, start to end: the passes, then their covariances."""
+    ch = _Chunk(st, c)
+    if ch.hi == ch.lo:
+        return
+    _iterate(st, ch)
+    det, inv, _ = _sym3_solve(ch.H_gate)
+    good = ch.okc & _well_posed(det, ch.H_gate)
+    st.cov[ch.a : ch.b][good] = inv[good][:, _SYM].reshape(-1, 3, 3)
+
+
+def _iterate(st: _StepTwo, ch: _Chunk) -> None:
+    """The chunk's Gauss-Newton iterations: robust passes, then gated ones, each on the moving points."""
+    cfg = st.config
+    iterations, robust_iterations = cfg.iterations, cfg.robust_iterations
+    nP = ch.nP
+    active = ch.okc.copy()
+    alive = ch.okc.copy()
+    settled = np.zeros(nP, dtype=bool)
+    for it in range(iterations + 1):
+        if it == robust_iterations:
+            # Every point ends on gated passes (its covariance and inlier flags come from them), also
+            # one that reached its robust (IRLS) fixed point early and stopped there; not one that
+            # settled on its first, already gated, pass.
+            active = alive & ~settled
+        if not active.any():
+            if it < robust_iterations:
+                continue
+            break
+        if it == iterations:  # the last pass only refreshes residuals and covariances of moving points
+            _pass(st, ch, active, False)
+            break
+        first = it == 0 and robust_iterations > 0
+        H, g, big = _pass(st, ch, active, it < robust_iterations)
+        ia = np.flatnonzero(active)
+        det, _, dX = _sym3_solve(H[ia], g[ia])
+        good = _well_posed(det, H[ia])
+        alive[ia[~good]] = False
+        ig = ia[good]
+        step = -dX[good]
+        ch.Xc[ig] += step
+        moving = np.zeros(nP, dtype=bool)
+        moving[ig] = np.abs(step).max(axis=1) > cfg.tolerance_m
+        if first:
+            # A point none of whose observations is beyond ``clean_sigma`` at the start has no outlier
+            # to be brought clear of: it skips the rest of the robust phase (the gated passes still
+            # give it the same least-squares answer), which then runs on the few that need it.
+            moving &= big > 0
+            if cfg.settle_m > 0:
+                calm = np.zeros(nP, dtype=bool)
+                calm[ig] = (big[ig] == 0) & (np.abs(step).max(axis=1) <= cfg.settle_m)
+                _settle(st, ch, calm, H)
+                settled |= calm
+        active = moving
+
+
+def _pass(st: _StepTwo, ch: _Chunk, active: np.ndarray, robust: bool):
+    """One pass over the observations of the ``active`` points: their normal matrices ``H (nP, 6)`` and
+    gradients ``g (nP, 3)``, and (robust passes) each point's count of residuals beyond ``clean_sigma``."""
+    cfg, lay = st.config, st.lay
+    lo, hi, loc, nP = ch.lo, ch.hi, ch.loc, ch.nP
+    gate2, clean2 = cfg.outlier_gate**2, cfg.clean_sigma**2
+    sel = None if active.all() else np.flatnonzero(active[loc])
+    idx = loc if sel is None else np.take(loc, sel)
+    n = len(idx)
+    qn = ch.q[:, :n]
+    _point_terms(lay, st.cams, st.Rf, st.tf, lo, hi, sel, ch.Xc, idx, qn, ch.s2, ch.front)
+    s2n, fn = ch.s2[:n], ch.front[:n]
+    gate = (s2n < gate2) & fn
+    # robust (IRLS) weights bring each point clear of its outliers; then Gauss-Newton on the gated
+    # inliers converges quadratically (IRLS weights that move with r only converge linearly)
+    w = gate.astype(np.float64)
+    big = None
+    if robust:
+        big = np.bincount(idx, (s2n > clean2) | ~fn, minlength=nP)
+        # A point without a residual beyond ``clean_sigma`` has no outlier to be brought clear
+        # of: it takes a plain Gauss-Newton step now (and then leaves the robust phase). Its
+        # chunk holds all of its observations, so this is decided on all of them.
+        dirty = big[idx] > 0
+        w[dirty] = robust_weight(s2n[dirty], cfg.loss, cfg.loss_scale)[0] * fn[dirty]
+    qn *= w
+    Hg = _point_sums(idx, nP, qn)
+    H, g = Hg[:, :6], Hg[:, 6:]
+    if sel is None:
+        pos, sig = slice(lo, hi), lay.sigma[lo:hi]
+    else:
+        pos = sel + lo
+        sig = np.take(lay.sigma, pos)
+    st.inlier_s[pos] = gate
+    st.sq_px[pos] = s2n * sig * sig
+    if not robust:  # gated passes: the gated normal matrix is H itself
+        ch.H_gate[active] = H[active]
+    return H, g, big
+
+
+def _settle(st: _StepTwo, ch: _Chunk, calm: np.ndarray, H: np.ndarray) -> None:
+    """Converged clean points ``calm``: their gated normal matrix from the first pass (their weights were
+    the gate's); residuals and inlier flags at their final position (no Jacobians needed)."""
+    lay = st.lay
+    gate2 = st.config.outlier_gate**2
+    ch.H_gate[calm] = H[calm]
+    sel = np.flatnonzero(calm[ch.loc])
+    n = len(sel)
+    _point_residuals(
+        lay, st.cams, st.Rf, st.tf, ch.lo, ch.hi, sel, ch.Xc, np.take(ch.loc, sel), ch.s2, ch.front
+    )
+    pos = sel + ch.lo
+    st.inlier_s[pos] = (ch.s2[:n] < gate2) & ch.front[:n]
+    st.sq_px[pos] = ch.s2[:n] * np.take(lay.sigma, pos) ** 2
