@@ -69,23 +69,7 @@ def two_step(
         ``rms_px`` keys ``initial``, ``poses`` (step one, on its points) and ``points`` (step two, all points);
         ``seconds`` keys ``poses``, ``triangulate``, ``points``.
     """
-    check_problem(problem)
-    F = len(problem.T_vehicle_left_init)
-    if pose_points is None:
-        pose_points = sample_pose_points(problem.obs, config.pose_points, F, config.min_views, config.seed)
-    sub, _ = subproblem(problem, np.asarray(pose_points))
-    r1 = bundle_adjust_poses(sub, config)
-    t0 = time.perf_counter()
-    X0, _ = triangulate(
-        problem.left,
-        problem.right,
-        r1.T_vehicle_left,
-        problem.T_right_left,
-        problem.obs,
-        len(problem.points_init),
-        config.chunk_observations,
-        config.workers,
-    )
+    r1, X0, t_tri = _step_one_and_triangulate(problem, config, pose_points)
     t1 = time.perf_counter()
     X, cov, rms, inlier = refine_points(
         problem.left,
@@ -105,9 +89,9 @@ def two_step(
         {"initial": r1.rms_px["initial"], "poses": r1.rms_px["poses"], "points": rms},
         {
             "poses": r1.seconds["poses"],
-            "triangulate": t1 - t0,
+            "triangulate": t_tri,
             "points": t2 - t1,
-            "total": r1.seconds["poses"] + t2 - t0,
+            "total": r1.seconds["poses"] + t_tri + t2 - t1,
         },
         r1.backend,
     )
@@ -129,23 +113,8 @@ def full_ba(
     BAResult
         ``seconds`` keys ``warm_start`` (step one and triangulation), ``joint`` and ``covariance``.
     """
-    check_problem(problem)
-    F = len(problem.T_vehicle_left_init)
     t0 = time.perf_counter()
-    if pose_points is None:
-        pose_points = sample_pose_points(problem.obs, config.pose_points, F, config.min_views, config.seed)
-    sub, _ = subproblem(problem, np.asarray(pose_points))
-    r1 = bundle_adjust_poses(sub, config)
-    X0, _ = triangulate(
-        problem.left,
-        problem.right,
-        r1.T_vehicle_left,
-        problem.T_right_left,
-        problem.obs,
-        len(problem.points_init),
-        config.chunk_observations,
-        config.workers,
-    )
+    r1, X0, _ = _step_one_and_triangulate(problem, config, pose_points)
     t1 = time.perf_counter()
     # the joint problem keeps the priors on the joint readings, not on the warm start
     warm = BAProblem(
@@ -179,3 +148,26 @@ def full_ba(
         {"warm_start": t1 - t0, "joint": t2 - t1, "covariance": t3 - t2, "total": t3 - t0},
         r.backend,
     )
+
+
+def _step_one_and_triangulate(problem: BAProblem, config: BAConfig, pose_points: np.ndarray | None):
+    """Step one on ``pose_points`` (sampled when None), then every point triangulated from its poses:
+    step one's result, the points ``(P, 3)`` and the triangulation's seconds."""
+    check_problem(problem)
+    F = len(problem.T_vehicle_left_init)
+    if pose_points is None:
+        pose_points = sample_pose_points(problem.obs, config.pose_points, F, config.min_views, config.seed)
+    sub, _ = subproblem(problem, np.asarray(pose_points))
+    r1 = bundle_adjust_poses(sub, config)
+    t0 = time.perf_counter()
+    X0, _ = triangulate(
+        problem.left,
+        problem.right,
+        r1.T_vehicle_left,
+        problem.T_right_left,
+        problem.obs,
+        len(problem.points_init),
+        config.chunk_observations,
+        config.workers,
+    )
+    return r1, X0, time.perf_counter() - t0
