@@ -15,8 +15,12 @@ What a swing cannot tell apart:
   when it has one, else level is assumed and said.
 
 RTK errors are correlated over minutes (multipath, the reference station's corrections), so the fixes
-of one sweep do not average them down: the placement's stated sigma is the fixes' median stated sigma
-combined with the fit's formal one, never the formal one alone.
+of one sweep do not average them down, but their white noise does: a fix's stated sigma holds both, and
+the fit's residual scatter (vertical, and radial to the swing axis, where the swing readings' own noise
+does not move the modelled antenna) is the white part. The placement's horizontal and vertical sigma is
+``sqrt(stated^2 - white^2)`` (what stays common to the sweep) with the fit's formal sigma at the white
+scatter (:func:`gnss_sigma_parts`; the error budget takes the same figure). Checked against the spread of
+simulated tracks in tests/test_placement_budget.py; docs/calibration.md, "Error budget".
 
 The fit uses the same swing readings that fix the survey's gauge (its poses are placed on every
 frame's readings), so the readings' mean error turns the fitted azimuth and the survey's vehicle
@@ -29,7 +33,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -37,6 +41,7 @@ from .errors import DegenerateCaptureError, InputDataError
 from .geometry import make_T, rot_z
 from .georef import SiteCRS, tilt_deg, yaw_to_azimuth_deg
 from .io.gnss import GnssFixes
+from .placement_model import FIT, Fixes, antenna, fix_jacobian, theta_of
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +67,9 @@ class Placement:
     """RMS of the fit's residuals: ``horizontal_m``, ``vertical_m``, ``heading_deg``."""
     level_assumed: bool
     """No tilt was measured: the vehicle's z axis is taken as the site's vertical."""
+    sigma_parts: dict = field(default_factory=dict)
+    """How the GNSS sigmas were found (:func:`gnss_sigma_parts`): the fixes' median ``stated`` sigma and its
+    ``white`` part (the residuals' scatter), m, ``horizontal_m`` and ``vertical_m`` each; empty for site.yaml."""
     heights: str = "as given"
     """What the placement's heights are: ``as given`` (site.yaml's matrix, or gnss.csv not marked), ``orthometric``
     (gnss.csv marked so, or made so with site.yaml's ``geoid_separation_m``) or ``ellipsoidal`` (warned)."""
@@ -81,6 +89,7 @@ class Placement:
                 "vertical_m": self.sigma_vertical_m,
                 "heading_deg": self.sigma_heading_deg,
             },
+            "sigma_parts": {k: dict(v) for k, v in self.sigma_parts.items()},
             "fixes_used": self.fixes_used,
             "heights": self.heights,
             "fixes_dropped": dict(self.fixes_dropped),
@@ -216,18 +225,72 @@ def fit_placement(
         if has_h.any()
         else float("nan"),
     }
-    # Correlated RTK errors do not average over one sweep: the median stated sigma is a floor.
-    s_h = math.hypot(math.sqrt((cov[0, 0] + cov[1, 1]) / 2), float(np.median(use.sigma_enh[:, :2]))) / k
-    s_v = math.hypot(math.sqrt(cov[2, 2]), float(np.median(use.sigma_enh[:, 2]))) / k
+    T = make_T(rot_z(sol.x[3]) @ R_t, sol.x[:3])
+    f = Fixes(
+        np.radians(np.interp(use.t_s, t, swing)),
+        np.zeros(len(use)),
+        use.sigma_enh,
+        np.where(has_h, use.sigma_heading_deg, np.nan),
+        k,
+    )
+    parts = gnss_sigma_parts(use, f, theta_of(T, T_cabin_gnss, swing_offset_deg))
+    s_h, s_v = parts["horizontal_m"], parts["vertical_m"]
+    # The heading residuals also hold the swing readings' noise: nothing is taken out of the stated sigma.
     s_az = math.degrees(math.sqrt(cov[3, 3]))
     if has_h.any():
         s_az = math.hypot(s_az, float(np.median(use.sigma_heading_deg[has_h])))
-    T = make_T(rot_z(sol.x[3]) @ R_t, sol.x[:3])
     if level:
         log.warning(
             "no tilt of the vehicle measured: level assumed (give T_site_vehicle's tilt in site.yaml)"
         )
-    return Placement(T, s_h, s_v, s_az, "gnss", len(use), dropped, rms, level)
+    sigma_parts = {"stated": parts["stated"], "white": parts["white"]}
+    return Placement(T, s_h, s_v, s_az, "gnss", len(use), dropped, rms, level, sigma_parts)
+
+
+def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
+    """The GNSS placement's horizontal (per axis) and vertical 1-sigma, m, with the white noise taken out.
+
+    A fix's stated sigma covers its white noise and its slowly varying error (multipath, the
+    corrections) together. The scatter of the fit's residuals is the white part (vertical, and radial
+    to the swing axis, where the swing readings' own noise does not move the modelled antenna), and
+    that part averages out over the sweep's fixes: what stays is ``sqrt(stated^2 - white^2)``, with the
+    fit's formal sigma at the white scatter.
+
+    Parameters
+    ----------
+    use : the fixes the fit used (RTK, inside the sweep).
+    f : the same as :class:`placement_model.Fixes` (swing readings at each fix, without the offset).
+    theta : (11,) the fit's solution as :func:`placement_model.theta_of` gives it.
+
+    Returns
+    -------
+    dict
+        ``horizontal_m``, ``vertical_m`` and the ``stated`` / ``white`` figures behind them (each a dict
+        of ``horizontal_m`` and ``vertical_m``).
+    """
+    k = f.units_per_m
+    p, _ = antenna(theta, f)
+    d = (p - use.enh) / k
+    u = p[:, :2] - theta[:2]
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
+    white = {
+        "horizontal_m": float(np.sqrt(np.mean(np.sum(d[:, :2] * u, 1) ** 2))),
+        "vertical_m": float(np.sqrt(np.mean(d[:, 2] ** 2))),
+    }
+    stated = {
+        "horizontal_m": float(np.median(use.sigma_enh[:, :2])) / k,
+        "vertical_m": float(np.median(use.sigma_enh[:, 2])) / k,
+    }
+    # The formal part with the white scatter as each fix's noise (the swing readings' noise, which an
+    # a-posteriori factor would also hold, is the error budget's swing links).
+    Jx = fix_jacobian(theta, f)[:, list(FIT)]
+    cov = np.linalg.inv(Jx.T @ Jx) / k**2
+    formal2 = {
+        "horizontal_m": (cov[0, 0] + cov[1, 1]) / 2 * (white["horizontal_m"] / stated["horizontal_m"]) ** 2,
+        "vertical_m": cov[2, 2] * (white["vertical_m"] / stated["vertical_m"]) ** 2,
+    }
+    out = {key: math.sqrt(formal2[key] + max(stated[key] ** 2 - white[key] ** 2, 0.0)) for key in formal2}
+    return {**out, "stated": stated, "white": white}
 
 
 def placement_of(
@@ -240,8 +303,6 @@ def placement_of(
     ``T_site_vehicle`` beyond the stated sigmas is a warning. Otherwise site.yaml's matrix is the
     placement, with its stated ``T_site_vehicle_sigma`` (NaN when not stated).
     """
-    from .io.gnss import read_gnss
-
     crs = site.site_crs
     if crs is None:
         return None
@@ -276,7 +337,7 @@ def placement_of(
         frames = read_frames(site.frames_csv, ())  # the readings only, whatever the cameras are called
         t_s, swing_deg = frames["timestamp_s"], frames["swing_deg"]
     tilted = site.T_site_vehicle_given and tilt_deg(site.T_site_vehicle) > 1e-9
-    fixes, heights = orthometric_fixes(read_gnss(site.gnss_csv), site, crs)
+    fixes, heights = placement_fixes(site, rig, crs)
     p = fit_placement(
         fixes,
         t_s,
@@ -290,6 +351,43 @@ def placement_of(
     if site.T_site_vehicle_given:
         _compare(p, site, crs)
     return p
+
+
+GNSS_ANTENNA = "gnss"
+"""The antenna ``T_cabin_gnss`` places: the primary antenna of the cabin's dual-antenna receiver."""
+
+
+def with_antenna_sigmas(fixes: GnssFixes, rig, crs: SiteCRS | None) -> GnssFixes:
+    """The fixes with the sigmas the rig's antenna declares (rig.yaml v2 ``gnss.gnss``) instead of gnss.csv's.
+
+    A sigma the antenna does not declare (None) keeps each fix's stated one; headings stay NaN where the
+    receiver gave none. Sigmas are in metres in the rig and in site units in the fixes.
+    """
+    a = rig.gnss.get(GNSS_ANTENNA)
+    if a is None or (a.horizontal_sigma_m, a.vertical_sigma_m, a.heading_sigma_deg) == (None, None, None):
+        return fixes
+    k = units_scale(crs)
+    sig = fixes.sigma_enh.copy()
+    if a.horizontal_sigma_m is not None:
+        sig[:, :2] = a.horizontal_sigma_m * k
+    if a.vertical_sigma_m is not None:
+        sig[:, 2] = a.vertical_sigma_m * k
+    sh = fixes.sigma_heading_deg
+    if a.heading_sigma_deg is not None:
+        sh = np.where(np.isfinite(fixes.heading_deg), a.heading_sigma_deg, np.nan)
+    return replace(fixes, sigma_enh=sig, sigma_heading_deg=sh)
+
+
+def placement_fixes(site, rig, crs: SiteCRS) -> tuple[GnssFixes, str]:
+    """survey/gnss.csv's fixes as the placement fits them, and what their heights are.
+
+    Heights made orthometric where site.yaml says how (:func:`orthometric_fixes`), then the sigmas the
+    rig's antenna declares (:func:`with_antenna_sigmas`); the error budget takes the same fixes.
+    """
+    from .io.gnss import read_gnss
+
+    fixes, heights = orthometric_fixes(read_gnss(site.gnss_csv), site, crs)
+    return with_antenna_sigmas(fixes, rig, crs), heights
 
 
 def orthometric_fixes(fixes: GnssFixes, site, crs: SiteCRS) -> tuple[GnssFixes, str]:

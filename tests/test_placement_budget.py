@@ -199,8 +199,44 @@ def test_gnss_part_matches_the_spread_of_many_tracks(gnss_case):
     print(f"GNSS part: measured {measured:.3f} cm over {n} draws, budget {predicted:.3f} cm")
     tol = 3 / math.sqrt(2 * n)
     assert 1 - tol < measured / predicted < 1.10 + tol, (measured, predicted)
-    # placement.py's own stated sigmas (white noise included, never averaged) overstate it.
-    assert pl.sigma_vertical_m * 100 > measured
+    # placement.py states the same figure (white noise taken out): its vertical sigma is the budget's link,
+    # and the 2.5 cm a fix states (white and bias together) would have overstated the spread.
+    ln = {x.name: x for x in placement_budget(c["rig"], c["r"], c["t"], dem, pl, c["crs"], fx).links}
+    assert ln["GNSS placement, vertical"].sigma == pytest.approx(pl.sigma_vertical_m, rel=1e-12)
+    assert ln["GNSS placement, horizontal"].sigma == pytest.approx(pl.sigma_horizontal_m, rel=1e-12)
+    stated = pl.sigma_parts["stated"]["vertical_m"]
+    assert pl.sigma_vertical_m < stated and 100 * stated > measured * (1 + tol)
+
+
+def test_rig_sigmas_feed_the_budget(gnss_case):
+    # A rig v2 that declares its swing encoder's and its antenna's sigmas: the budget's swing links and the
+    # placement's fixes take them; a rig that declares none keeps the documented fallbacks.
+    from dataclasses import replace as dc_replace
+
+    from inspect_cli.placement import with_antenna_sigmas
+    from inspect_cli.rig import GnssAntenna, JointSensor
+    from inspect_cli.survey.placement_budget import joint_sigmas
+
+    c = gnss_case
+    a = BudgetAssumptions()
+    assert joint_sigmas(c["rig"], a) == ((2.0, 0.1, 0.1, 0.1), ("assumed",) * 4)
+    sensors = {
+        "enc": JointSensor("enc", "swing", 0.5, "encoder"),
+        "imu": JointSensor("imu", "boom", 0.05, "imu"),
+    }
+    rig = dc_replace(c["rig"], joint_sensors=sensors, gnss={"gnss": GnssAntenna("gnss", 0.004, 0.006)})
+    assert joint_sigmas(rig, a) == ((0.5, 0.05, 0.1, 0.1), ("rig", "rig", "assumed", "assumed"))
+    fx, pl = _fit(c, np.random.default_rng(5))
+    dem = _plane_dem(c["T"], c["crs"])
+    b0 = {x.name: x for x in placement_budget(c["rig"], c["r"], c["t"], dem, pl, c["crs"], fx).links}
+    b1 = {x.name: x for x in placement_budget(rig, c["r"], c["t"], dem, pl, c["crs"], fx).links}
+    s = b1["swing encoder noise"]
+    assert (s.sigma, s.source) == (0.5, "stated (rig)") and b0["swing encoder noise"].source == "assumed"
+    assert b1["boom IMU noise"].sigma == 0.05
+    fr = with_antenna_sigmas(fx, rig, c["crs"])
+    assert np.all(fr.sigma_enh[:, :2] == 0.004) and np.all(fr.sigma_enh[:, 2] == 0.006)
+    np.testing.assert_array_equal(fr.sigma_heading_deg, fx.sigma_heading_deg)  # not declared: gnss.csv's
+    assert with_antenna_sigmas(fx, c["rig"], c["crs"]) is fx
 
 
 def test_report_shows_the_budget_beside_the_verdict(tmp_path):

@@ -10,8 +10,8 @@ import numpy as np
 
 from ..io.control_points import ControlPoints
 from ..io.dem import Dem
-from ..io.gnss import GnssFixes, read_gnss
-from ..placement import orthometric_fixes, placement_of
+from ..io.gnss import GnssFixes
+from ..placement import placement_fixes, placement_of
 from ..rig import Rig
 from ..site import Site
 from . import ba
@@ -97,9 +97,9 @@ def survey_inputs(
     T_kin = kinematic_poses(rig, sweep.readings_deg)
     cov = ba.pose_prior_covariance(rig, sweep.readings_deg, rig.joint_sigmas_deg)
     cells = dem_cells_xy(frame, roi, config.cell_m, surface)
-    # The fixes as the placement fitted them (heights made orthometric where site.yaml says how).
+    # The fixes as the placement fitted them (orthometric heights, the rig antenna's sigmas).
     fixes = (
-        orthometric_fixes(read_gnss(site.gnss_csv), site, frame.crs)[0]
+        placement_fixes(site, rig, frame.crs)[0]
         if placement is not None and placement.source == "gnss"
         else None
     )

@@ -34,8 +34,9 @@ from ..georef import SiteCRS
 from ..io.dem import Dem
 from ..io.gnss import GnssFixes
 from ..kinematics import T_vehicle_sensor, joints_from_readings, link_poses
-from ..placement import Placement, units_scale
-from ..placement_model import FIT, Fixes, antenna, elevation_change, fix_jacobian, index, theta_of
+from ..placement import Placement, gnss_sigma_parts, units_scale
+from ..placement_model import FIT, Fixes, elevation_change, fix_jacobian, index, theta_of
+from ..rig import DEFAULT_JOINT_SENSORS, JOINTS
 from .ba.gauge import pose_delta, pose_prior_covariance
 
 
@@ -181,8 +182,26 @@ class _Gauge:
     """(F, 4, 4) ``T_vehicle_boom``."""
 
 
+def joint_sigmas(rig, a: BudgetAssumptions) -> tuple[tuple[float, ...], tuple[str, ...]]:
+    """1-sigma per reading of the swing, boom, stick and bucket sensors, deg, and where each comes from.
+
+    A joint sensor the rig declares (rig.yaml v2 ``joint_sensors``) gives its ``sigma_deg`` (``rig``);
+    a rig that declares none (version 1, or the defaults written back) takes the assumption
+    (``swing_sigma_deg``, ``boom_sigma_deg`` for the three arm joints: ``assumed``). The survey's pose
+    priors take the same figures (``Rig.joint_sigmas_deg``, whose defaults are these assumptions').
+    """
+    fallback = (a.swing_sigma_deg, a.boom_sigma_deg, a.boom_sigma_deg, a.boom_sigma_deg)
+    declared: dict[str, float] = {}
+    for j in rig.joint_sensors.values():
+        if j not in DEFAULT_JOINT_SENSORS:
+            declared.setdefault(j.joint, float(j.sigma_deg))
+    sig = tuple(declared.get(n, d) for n, d in zip(JOINTS, fallback, strict=True))
+    src = tuple("rig" if n in declared else "assumed" for n in JOINTS)
+    return sig, src
+
+
 def _gauge(rig, readings_deg: np.ndarray, a: BudgetAssumptions) -> _Gauge:
-    sig = (a.swing_sigma_deg, a.boom_sigma_deg, a.boom_sigma_deg, a.boom_sigma_deg)
+    sig = joint_sigmas(rig, a)[0]
     cov = pose_prior_covariance(rig, readings_deg, sig, a.pose_floor_deg, a.pose_floor_m)
     info = np.linalg.inv(cov)
     W = np.linalg.solve(info.sum(0), info)  # H^-1 info_k, (F, 6, 6)
@@ -224,42 +243,10 @@ def _fit_inputs(placement: Placement, fixes, t_s, swing_deg, rig, crs):
 
 
 def gnss_sigmas(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> dict:
-    """The GNSS placement's horizontal (per axis) and vertical 1-sigma, m, with the white noise taken out.
-
-    A fix's stated sigma covers its white noise and its slowly varying error (multipath, the
-    corrections) together; placement.py keeps all of it, as it cannot tell them apart. The scatter
-    of the fit's residuals is the white part (vertical, and radial to the swing axis, where the
-    swing readings' own noise does not move the modelled antenna), and that part averages out over
-    the sweep's fixes: what stays is ``sqrt(stated^2 - scatter^2)``, with the fit's formal sigma.
-    Returns ``horizontal_m``, ``vertical_m`` and the ``stated``/``white`` figures behind them.
-    """
-
+    """The GNSS placement's horizontal (per axis) and vertical 1-sigma, m, with the white noise taken out:
+    :func:`placement.gnss_sigma_parts` at the placement's solution (what ``fit_placement`` states)."""
     use, f, theta, _ = _fit_inputs(placement, fixes, t_s, swing_deg, rig, crs)
-    k = f.units_per_m
-    p, _ = antenna(theta, f)
-    d = (p - use.enh) / k
-    u = p[:, :2] - theta[:2]
-    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
-    white = {
-        "horizontal_m": float(np.sqrt(np.mean(np.sum(d[:, :2] * u, 1) ** 2))),
-        "vertical_m": float(np.sqrt(np.mean(d[:, 2] ** 2))),
-    }
-    stated = {
-        "horizontal_m": float(np.median(use.sigma_enh[:, :2])) / k,
-        "vertical_m": float(np.median(use.sigma_enh[:, 2])) / k,
-    }
-    # The formal part with the white scatter as each fix's noise (placement.py's a-posteriori factor
-    # also holds the swing readings' noise, which the swing links carry here).
-    Jx = fix_jacobian(theta, f)[:, list(FIT)]
-    cov = np.linalg.inv(Jx.T @ Jx) / k**2
-    formal2 = {
-        "horizontal_m": (cov[0, 0] + cov[1, 1]) / 2 * (white["horizontal_m"] / stated["horizontal_m"]) ** 2,
-        "vertical_m": cov[2, 2] * (white["vertical_m"] / stated["vertical_m"]) ** 2,
-    }
-    out = {}
-    for key in ("horizontal_m", "vertical_m"):
-        out[key] = math.sqrt(formal2[key] + max(stated[key] ** 2 - white[key] ** 2, 0.0))
-    return {**out, "stated": stated, "white": white}
+    return gnss_sigma_parts(use, f, theta)
 
 
 def _fit_response(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> _Fit:
@@ -411,9 +398,9 @@ def placement_budget(
         src = "measured" if placement.source == "gnss" else "stated (site.yaml)"
         s_h, s_v = placement.sigma_horizontal_m, placement.sigma_vertical_m
         notes = {}
-        if fit is not None:
-            gs = gnss_sigmas(placement, fixes, t_s, r[:, 0], rig, crs)
-            s_h, s_v = gs["horizontal_m"], gs["vertical_m"]
+        gs = placement.sigma_parts
+        if fit is not None and gs:
+            # placement.py's own figure (gnss_sigma_parts): the budget and survey.json's placement agree.
             for key, what in (("horizontal_m", "horizontal"), ("vertical_m", "vertical")):
                 notes[what] = (
                     f"fixes state {gs['stated'][key]:.4f} m, {gs['white'][key]:.4f} m of it white noise "
@@ -495,16 +482,18 @@ def placement_budget(
     rows = _g(v)
     if fit is not None:
         rows = rows + _p(fit.frames.T * rad(1.0))
+    (s_swing, s_boom, _, _), (src_swing, src_boom, _, _) = joint_sigmas(rig, a)
+    src_of = {"rig": "stated (rig)", "assumed": "assumed"}
     add(
         "swing encoder noise",
-        a.swing_sigma_deg,
+        s_swing,
         "deg per reading",
-        "assumed",
-        _cov(rows, a.swing_sigma_deg),
+        src_of[src_swing],
+        _cov(rows, s_swing),
         "its mean over the sweep turns the survey; the GNSS fit takes the same turn out" if fit else "",
     )
     vb = np.einsum("fij,fj->fi", W, J[:, :, 1])
-    add("boom IMU noise", a.boom_sigma_deg, "deg per reading", "assumed", _cov(_g(vb), a.boom_sigma_deg))
+    add("boom IMU noise", s_boom, "deg per reading", src_of[src_boom], _cov(_g(vb), s_boom))
     F = np.diag(np.r_[np.full(3, rad(a.pose_floor_deg) ** 2), np.full(3, a.pose_floor_m**2)])
     Cf = np.einsum("fij,jk,flk->il", W, F, W)  # sum_k W_k F W_k'
     Cf10 = np.zeros((10, 10))
