@@ -220,3 +220,12 @@ def _moved(res, report_dir: Path):
     if getattr(res, "report_path", None) is None:
         return res
     return replace(res, report_path=report_dir / res.report_path.name)
+
+
+def placement(site_dir: Path, rig_path: Path, out: Path | None = None, tape: Path | None = None):
+    """`inspect calibrate placement`: see :func:`inspect_cli.calibrate.placement.run`; ``out`` defaults to ``rig_path``."""
+    from ..site import load_site
+    from . import placement as step
+
+    site = load_site(site_dir)
+    return step.run(site.calibration_dir, load_rig(rig_path), site.site_crs, tape, _out(out, rig_path))

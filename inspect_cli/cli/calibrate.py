@@ -208,6 +208,29 @@ def all_cmd(
     _emit_all(res.summary(), as_json)
 
 
+@calibrate_app.command("placement")
+@cli_errors
+def placement_cmd(
+    site: Path = typer.Argument(
+        ..., help="Site folder with calibration/drive/ and/or calibration/antenna_tape.yaml."
+    ),
+    rig: Path = typer.Option(
+        ..., "--rig", help="The calibrated rig.yaml (with the antenna's CAD T_cabin_gnss)."
+    ),
+    out: Path = _RIG_OUT,
+    tape: Path = typer.Option(
+        None, "--tape", help="antenna_tape.yaml (default: SITE/calibration/antenna_tape.yaml when present)."
+    ),
+    as_json: bool = _JSON,
+) -> None:
+    """The GNSS antenna's heading offset from a straight drive and its height from a tape (docs/calibration.md)."""
+    from ..calibrate import api
+
+    with library_words_as_flags(FLAGS):
+        res = api.placement(site, rig, out, tape)
+    emit(res.summary(), as_json, "placement")
+
+
 def _emit_all(summary: dict, as_json: bool) -> None:
     """The whole summary as JSON with --json; on stderr one line per step (the rest is in --json and the report)."""
     import json

@@ -4,8 +4,9 @@ The folder of docs/formats.md: site.yaml, the nominal rig.yaml, survey/ (stereo 
 with the paper's sensor errors, LiDAR scans), design/design.xml (LandXML TIN), calibration/ captures and
 truth/ (true rig, camera poses, as-built DEM and mesh). With a ``GeorefConfig`` the site is in a CRS:
 design and truth DEMs in site coordinates, site.yaml's placement, the cabin's GNSS antenna in both rigs,
-survey/gnss.csv and truth/placement.yaml (simulate/site_coords.py, simulate/gnss.py); everything else is
-byte for byte the same as without. ``run.simulate`` writes one such site, ``stations.simulate_job`` a job
+survey/gnss.csv and truth/placement.yaml (simulate/site_coords.py, simulate/gnss.py), and with calibration
+captures the placement's (calibration/drive/, calibration/antenna_tape.yaml: simulate/drive.py); everything
+else is byte for byte the same as without. ``run.simulate`` writes one such site, ``stations.simulate_job`` a job
 of them over one landscape.
 """
 
@@ -33,6 +34,7 @@ from . import gnss as sim_gnss
 from . import rigs, site_coords
 from .captures import write_calibration_captures
 from .config import GeorefConfig, SimConfig, sensor_rig, sweep_swing_deg
+from .drive import write_drive_capture
 from .poses import POSE_COLUMNS, pose_row
 from .scenes import Terrain, albedo_raster, design_height, make_terrain, station_window
 from .sensors import (
@@ -298,6 +300,9 @@ def write_site(
         )
     elif cfg.calibration:
         write_calibration_captures(root, rig_true, cfg.preset, rng)
+        if placement is not None:
+            # The placement's own captures (a straight drive, a taped antenna height): issue 19.
+            write_drive_capture(root, cfg, georef, placement, rig_true, ground, albedo, sun)
 
     x0, x1, y0, y1 = terrain.roi
     site_keys = {"crs": None, "T_site_vehicle": np.eye(4).tolist()}

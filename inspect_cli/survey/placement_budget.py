@@ -446,19 +446,23 @@ def placement_budget(
         mount_truth = tr is not None and tr.source == "truth"
         cov_m = None if tr is None or tr.covariance is None else np.asarray(tr.covariance)
         if mount_truth:
-            s_lever, s_hoff, msrc = 0.0, 0.0, "truth"
+            s_axes, s_hoff, msrc = np.zeros(3), 0.0, "truth"
         elif cov_m is not None:
-            s_lever = float(np.sqrt(np.mean(np.diag(cov_m)[3:])))
+            # Per axis: `calibrate placement` tapes the height and may leave x, y at their CAD sigma.
+            s_axes = np.sqrt(np.clip(np.diag(cov_m)[3:], 0, None))
             s_hoff, msrc = float(math.degrees(math.sqrt(cov_m[2, 2]))), "calibrated"
         else:
-            s_lever, s_hoff, msrc = a.antenna_lever_arm_m, a.antenna_heading_offset_deg, "assumed CAD"
+            s_axes = np.full(3, a.antenna_lever_arm_m)
+            s_hoff, msrc = a.antenna_heading_offset_deg, "assumed CAD"
+        s_lever = float(np.sqrt(np.mean(s_axes**2)))
+        axes = ", ".join(f"{100 * v:.2g}" for v in s_axes)
         add(
             "antenna lever arm",
             s_lever,
             "m per axis",
             msrc,
-            _cov(_p(fit.lever.T), s_lever),
-            "its height is a 1:1 elevation bias; a swing cannot see it (docs/calibration.md)",
+            _cov(_p(fit.lever.T), s_axes),
+            f"x, y, z: {axes} cm (the sigma is their RMS); its height is a 1:1 elevation bias; a swing cannot see it (docs/calibration.md)",
         )
         add(
             "antenna heading offset",
