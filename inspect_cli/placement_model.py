@@ -48,6 +48,10 @@ PARAMETERS = (
 site's vertical counter-clockwise from east, roll and pitch, rad), the antenna's lever arm in the cabin
 (m), the baseline's heading offset about the cabin's z (rad) and the swing encoder's offset (rad)."""
 UNITS = ("unit", "unit", "unit", "rad", "rad", "rad", "m", "m", "m", "rad", "rad")
+CAD_LEVER_ARM_M = 0.02
+"""1-sigma per axis of the antenna's lever arm taken from the drawings (a tape check is ~1 cm)."""
+CAD_HEADING_OFFSET_DEG = 0.3
+"""1-sigma of the baseline's direction on the cabin from the drawings: 1 cm across a 1.8 m baseline."""
 FIT = (0, 1, 2, 3)
 """The parameters :func:`placement.fit_placement` fits; the others are the rig's or site.yaml's."""
 

@@ -91,14 +91,17 @@ def test_cli_placement_help_and_bad_tape(tmp_path):
 
     r = CliRunner().invoke(app, ["calibrate", "placement", "--help"])
     assert r.exit_code == 0 and "--tape" in r.output
-    (tmp_path / "site.yaml").write_text("schema_version: 1\nname: x\n")
     bad = tmp_path / "tape.yaml"
     bad.write_text("height_m: .nan\nheight_sigma_m: 0.01\n")
-    r = CliRunner().invoke(
-        app,
-        ["calibrate", "placement", str(tmp_path), "--rig", "samples/tiny-site/rig.yaml", "--tape", str(bad)],
-    )
-    assert r.exit_code != 0 and "Traceback" not in r.output
+    out = tmp_path / "rig.yaml"
+    site = Path(__file__).resolve().parents[1] / "samples" / "tiny-site"
+    args = ["calibrate", "placement", str(site), "--rig", str(site / "rig.yaml"), "-o", str(out)]
+    r = CliRunner().invoke(app, [*args, "--tape", str(bad)])
+    assert r.exit_code == 1 and "Traceback" not in r.output and not out.exists()
+    assert str(bad) in " ".join(r.output.split()) and "height_m is nan" in r.output
+    # A vehicle-frame site without drive capture or GNSS antenna: one message naming the rig.
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 1 and "T_cabin_gnss" in r.output and not out.exists()
 
 
 @pytest.fixture(scope="module")

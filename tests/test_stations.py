@@ -34,9 +34,12 @@ GEOREF_TINY_DIGEST = "7a546551f87faefc4edae4285f9703c560a02fcbaedc97dcd76f8e5597
 """The same with --crs EPSG:3006 --site-origin 674000,6580000,100,30."""
 
 
-ADDED_SINCE = {"truth/control.csv"}
-"""Files the simulator writes since the digests were taken (issue 19's control points, drawn from their
-own seed stream): left out, so that the digests still show every other file byte-identical."""
+ADDED_SINCE = {"truth/control.csv", "calibration/antenna_tape.yaml", "truth/drive.yaml"}
+"""Files the simulator writes since the digests were taken (issue 19's control points, and a georeferenced
+site's placement captures, each drawn from their own seed stream): left out, so that the digests still show
+every other file byte-identical."""
+ADDED_DIRS = ("calibration/drive/",)
+"""Folders the simulator writes since (issue 19's straight drive of a georeferenced site), left out alike."""
 
 
 def digest(root: Path) -> str:
@@ -44,9 +47,10 @@ def digest(root: Path) -> str:
     for d, _, files in sorted(os.walk(root)):
         for f in sorted(files):
             p = os.path.join(d, f)
-            if os.path.relpath(p, root) in ADDED_SINCE:
+            rel = os.path.relpath(p, root)
+            if rel in ADDED_SINCE or rel.startswith(ADDED_DIRS):
                 continue
-            h.update(os.path.relpath(p, root).encode())
+            h.update(rel.encode())
             h.update(hashlib.sha256(Path(p).read_bytes()).digest())
     return h.hexdigest()
 

@@ -185,8 +185,8 @@ def translation_direction(x0: np.ndarray, x1: np.ndarray, noise: float, rounds: 
 
     With no rotation between the frames (the cabin held, the tracks on firm level ground) the epipolar
     constraint is linear in the translation, ``t . (x0 x x1) = 0``: its least-squares null vector,
-    refitted without the matches beyond 3 sigma of the residuals (``noise``: one pixel, normalised,
-    floors that sigma). A free rotation would trade against the sideways direction (a ground plane
+    refitted without the matches beyond 3 robust sigmas of the residuals (``noise``: one pixel, normalised;
+    a tenth of it floors that sigma). A free rotation would trade against the sideways direction (a ground plane
     at similar depths shows a small yaw and a sideways shift alike), which is the very direction sought.
     """
     a = np.cross(np.c_[x0, np.ones(len(x0))], np.c_[x1, np.ones(len(x1))])
@@ -199,8 +199,8 @@ def translation_direction(x0: np.ndarray, x1: np.ndarray, noise: float, rounds: 
         an = a[keep] / n[keep, None]
         t = np.linalg.svd(an, full_matrices=False)[2][-1]
         r = np.abs(a @ t) / np.maximum(n, 1e-12)
-        scale = max(1.4826 * float(np.median(r[keep])), noise * 0.1)
-        keep = (r < 3 * max(scale, noise * 0.1)) & (n > 1e-9)
+        scale = max(1.4826 * float(np.median(r[keep])), 0.1 * noise)  # robust sigma, floored at 0.1 px
+        keep = (r < 3 * scale) & (n > 1e-9)
     return t
 
 

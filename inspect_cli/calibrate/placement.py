@@ -25,6 +25,7 @@ import numpy as np
 from ..errors import InputDataError
 from ..geometry import make_T, rot_z
 from ..placement import GNSS_ANTENNA, units_scale
+from ..placement_model import CAD_HEADING_OFFSET_DEG, CAD_LEVER_ARM_M
 from ..rig import Rig, Transform, save_rig
 from .antenna_tape import AntennaTape, read_tape
 from .drive import DriveConfig, DriveResult, solve_drive
@@ -33,10 +34,6 @@ log = logging.getLogger(__name__)
 
 SOURCE = "placement"
 """``T_cabin_gnss``'s source once this step wrote it."""
-CAD_HEADING_OFFSET_DEG = 0.3
-"""1-sigma of an uncalibrated baseline direction (1 cm across a 1.8 m baseline; the budget's assumption)."""
-CAD_LEVER_ARM_M = 0.02
-"""1-sigma per axis of an unmeasured lever arm component (from the drawings; the budget's assumption)."""
 TAPE_FILE = "antenna_tape.yaml"
 """The taped antenna height in a site's calibration/ folder."""
 
@@ -92,6 +89,10 @@ def run(
     config : what a usable drive is.
     """
     cdir = Path(calibration_dir)
+    tape_path = Path(tape) if tape is not None else cdir / TAPE_FILE
+    if tape is None and not tape_path.is_file():
+        tape_path = None
+    tp = None if tape_path is None else read_tape(tape_path)  # every input checked before the drive's work
     if "T_cabin_gnss" not in rig.transforms:
         raise InputDataError(
             f"{rig.source or 'the rig'}: no T_cabin_gnss (the primary antenna's place on the cabin, x along the "
@@ -102,15 +103,11 @@ def run(
             f"{cdir.parent / 'site.yaml'}: no crs: the drive's GNSS fixes need the site's CRS"
         )
     drive_dir = cdir / "drive"
-    tape_path = Path(tape) if tape is not None else cdir / TAPE_FILE
-    if tape is None and not tape_path.is_file():
-        tape_path = None
     if not (drive_dir / "gnss.csv").is_file() and tape_path is None:
         raise InputDataError(
             f"{cdir}: neither a drive capture (drive/gnss.csv, drive/frames.csv) nor {TAPE_FILE}: nothing "
             "determines the antenna's mount (docs/calibration.md, what a user records)"
         )
-    tp = None if tape_path is None else read_tape(tape_path)  # checked before the drive's work
     T0 = rig.T("T_cabin_gnss")
     old = rig.transforms["T_cabin_gnss"]
     C0 = None if old.covariance is None else np.asarray(old.covariance, np.float64)

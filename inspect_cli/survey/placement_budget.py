@@ -35,7 +35,16 @@ from ..io.dem import Dem
 from ..io.gnss import GnssFixes
 from ..kinematics import T_vehicle_sensor, joints_from_readings, link_poses
 from ..placement import Placement, gnss_sigma_parts, units_scale
-from ..placement_model import FIT, Fixes, elevation_change, fix_jacobian, index, theta_of
+from ..placement_model import (
+    CAD_HEADING_OFFSET_DEG,
+    CAD_LEVER_ARM_M,
+    FIT,
+    Fixes,
+    elevation_change,
+    fix_jacobian,
+    index,
+    theta_of,
+)
 from ..rig import DEFAULT_JOINT_SENSORS, JOINTS
 from .ba.gauge import pose_delta, pose_prior_covariance
 
@@ -57,9 +66,9 @@ class BudgetAssumptions:
     """The same, translation."""
     swing_offset_deg: float = 0.3
     """Swing encoder zero against the tracks, set at assembly by eye and never calibrated (CAD)."""
-    antenna_lever_arm_m: float = 0.02
+    antenna_lever_arm_m: float = CAD_LEVER_ARM_M
     """Primary antenna's place on the cabin, per axis, from the drawings (CAD; a tape check is ~1 cm)."""
-    antenna_heading_offset_deg: float = 0.3
+    antenna_heading_offset_deg: float = CAD_HEADING_OFFSET_DEG
     """Baseline direction on the cabin from the drawings: 1 cm across a 1.8 m baseline is 0.3 deg (CAD)."""
     cabin_level_deg: float = 0.05
     """Cabin frame's roll and pitch from the ground plane the cabin LiDAR sees (s2v), when the rig states none."""
