@@ -239,6 +239,36 @@ def test_rig_sigmas_feed_the_budget(gnss_case):
     assert with_antenna_sigmas(fx, c["rig"], c["crs"]) is fx
 
 
+def test_placement_calibrated_mount_replaces_the_cad_links(gnss_case):
+    # `calibrate placement` writes T_cabin_gnss with its covariance and its sources: the lever arm per axis
+    # and the heading offset at those sigmas; a drive also takes the cabin frame's yaw out (its heading
+    # offset is found in the rig's camera chain, docs/calibration.md), a tape alone does not.
+    from inspect_cli.rig import Transform
+
+    c = gnss_case
+    fx, pl = _fit(c, np.random.default_rng(5))
+    dem = _plane_dem(c["T"], c["crs"])
+    C = np.diag(np.r_[np.radians([0.3, 0.3, 0.07]), 0.02, 0.02, 0.01] ** 2)
+
+    def links(source):
+        rig = c["rig"].with_transform(Transform("T_cabin_gnss", c["Tcg"], covariance=C, source=source))
+        return {x.name: x for x in placement_budget(rig, c["r"], c["t"], dem, pl, c["crs"], fx).links}
+
+    cad = {x.name: x for x in placement_budget(c["rig"], c["r"], c["t"], dem, pl, c["crs"], fx).links}
+    both, tape = links("drive+tape"), links("tape")
+    h = both["antenna heading offset"]
+    assert (h.source, h.sigma) == ("calibrated", pytest.approx(0.07))
+    # The heading offset's share scales with its sigma (a linear link).
+    assert h.rms_cm == pytest.approx(cad["antenna heading offset"].rms_cm * 0.07 / 0.3, rel=1e-9)
+    # The taped height, 1:1 in the mean: from 2 cm to 1 cm, x and y at their 2 cm.
+    lv = both["antenna lever arm"]
+    assert lv.source == "calibrated" and lv.bias_cm < cad["antenna lever arm"].bias_cm
+    assert lv.sigma == pytest.approx(math.sqrt((0.02**2 * 2 + 0.01**2) / 3))
+    y = both["cabin frame yaw"]
+    assert (y.source, y.rms_cm) == ("calibrated (drive)", 0.0) and cad["cabin frame yaw"].rms_cm > 0.1
+    assert tape["cabin frame yaw"].rms_cm == cad["cabin frame yaw"].rms_cm
+
+
 def test_report_shows_the_budget_beside_the_verdict(tmp_path):
     from inspect_cli.report import checks
     from inspect_cli.report.run import survey_record

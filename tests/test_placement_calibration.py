@@ -163,7 +163,7 @@ def test_drive_and_tape_recover_the_truth(drive_site, tmp_path):
     print(f"antenna height error {100 * err_z:+.2f} cm (tape sigma {100 * TAPE_SIGMA_M:g} cm)")
     assert abs(err_z) < 3 * TAPE_SIGMA_M and T[2, 3] == pytest.approx(truth["antenna_height_taped_m"])
     tr = rig.transforms["T_cabin_gnss"]
-    assert tr.source == cal.SOURCE
+    assert tr.source == "drive+tape"
     C = np.asarray(tr.covariance)
     assert math.degrees(math.sqrt(C[2, 2])) == pytest.approx(d.heading_offset_sigma_deg)
     assert math.sqrt(C[5, 5]) == pytest.approx(TAPE_SIGMA_M) and math.sqrt(C[3, 3]) == cal.CAD_LEVER_ARM_M

@@ -8,7 +8,7 @@ step takes each from the one that sees it and leaves the rest at the rig's value
 - the antenna's **height** on the cabin (and, when measured, its x, y) from a tape or total station
   (calibrate/antenna_tape.py: ``calibration/antenna_tape.yaml`` or a file given);
 
-and writes ``T_cabin_gnss`` with a covariance (source ``placement``), which the error budget
+and writes ``T_cabin_gnss`` with a covariance (source ``drive+tape``, ``drive`` or ``tape``), which the error budget
 (survey/placement_budget.py) takes instead of the CAD assumptions for what was calibrated. What is not
 calibrated keeps the CAD sigmas of :class:`survey.placement_budget.BudgetAssumptions` in that covariance.
 """
@@ -32,8 +32,9 @@ from .drive import DriveConfig, DriveResult, solve_drive
 
 log = logging.getLogger(__name__)
 
-SOURCE = "placement"
-"""``T_cabin_gnss``'s source once this step wrote it."""
+SOURCES = ("drive", "tape")
+"""``T_cabin_gnss``'s source once this step wrote it: the sources used, joined by ``+`` (``drive+tape``); the
+error budget reads ``drive`` in it as a heading offset found in the rig's camera chain."""
 TAPE_FILE = "antenna_tape.yaml"
 """The taped antenna height in a site's calibration/ folder."""
 
@@ -113,7 +114,8 @@ def run(
     C0 = None if old.covariance is None else np.asarray(old.covariance, np.float64)
 
     def prior(i: int, cad: float) -> float:
-        return math.sqrt(C0[i, i]) if C0 is not None and old.source == SOURCE else cad
+        again = C0 is not None and set(old.source.split("+")) <= set(SOURCES)
+        return math.sqrt(C0[i, i]) if again else cad
 
     R, t = T0[:3, :3].copy(), T0[:3, 3].copy()
     s_rot = [math.radians(CAD_HEADING_OFFSET_DEG)] * 2 + [prior(2, math.radians(CAD_HEADING_OFFSET_DEG))]
@@ -147,9 +149,10 @@ def run(
             what["lever_x"] = what["lever_y"] = "calibrated"
     else:
         log.warning("no %s: the antenna's height stays the rig's (a swing cannot see it)", TAPE_FILE)
+    used = [n for n, got in (("drive", drive is not None), ("tape", tp is not None)) if got]
     C = np.diag(np.r_[s_rot, s_t] ** 2)
     new = rig.with_transform(
-        Transform("T_cabin_gnss", make_T(R, t), covariance=C, source=SOURCE, frames=old.frames)
+        Transform("T_cabin_gnss", make_T(R, t), covariance=C, source="+".join(used), frames=old.frames)
     )
     sig = {
         "heading_offset_deg": math.degrees(s_rot[2]),

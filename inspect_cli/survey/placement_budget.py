@@ -559,7 +559,21 @@ def placement_budget(
         ),
         ("cabin LiDAR x, y", [3, 4], "m per axis", "assumed CAD", "s2v's gauge: kept at CAD"),
     )
+    # A heading offset from `calibrate placement`'s drive is found in this rig's camera chain: with the GNSS
+    # fit the survey's azimuth then follows the cameras, and a yaw of the cabin frame cancels in it.
+    tg = rig.transforms.get("T_cabin_gnss")
+    drive_cal = fit is not None and tg is not None and "drive" in tg.source.split("+")
     for name, idx, unit, src, note in parts:
+        if name == "cabin frame yaw" and drive_cal and not cabin_truth:
+            add(
+                name,
+                0.0,
+                unit,
+                "calibrated (drive)",
+                np.zeros((10, 10)),
+                "taken out by the antenna heading offset from the straight drive (same camera chain)",
+            )
+            continue
         s_i = np.zeros(len(idx)) if cabin_truth else s6[idx]
         shown = float(math.degrees(s_i[0]) if idx[0] < 3 else s_i[0])
         add(
