@@ -1,4 +1,4 @@
-"""`inspect calibrate ...`: C2C, L2C, L2L, S2V, all four on a site, diff of two rigs, export."""
+"""`inspect calibrate ...`: C2C, L2C, L2L, S2V, all four on a site, the GNSS antenna placement, diff of two rigs, export."""
 
 from __future__ import annotations
 
