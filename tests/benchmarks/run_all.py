@@ -67,6 +67,7 @@ SECTIONS = (
     Section("ingest", "bench_ingest.py", ("--preset", "tiny")),
     Section("merge", "bench_merge.py", ("--stations", "1", "2"), takes_sites=False),
     Section("stations", "bench_stations.py", ("--stations", "1", "2"), takes_sites=False),
+    Section("stations_cut", "bench_stations_cut.py", ("--preset", "tiny")),
     Section(
         "report",
         "bench_report.py",

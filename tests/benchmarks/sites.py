@@ -63,6 +63,8 @@ class SiteSpec:
     def name(self) -> str:
         """Folder name: every field, so that two different specs never share a folder."""
         extra = "".join(f"-{flag.lstrip('-')}{value}" for flag, value in self.options)
+        # A CRS or an origin in a folder name: no ':' (GDAL reads ``X:...`` as a driver prefix) and no ','.
+        extra = extra.replace(":", "").replace(",", "_")
         return f"{self.scene}-{self.preset}-seed{self.seed}{extra}"
 
     def args(self) -> list[str]:
@@ -77,10 +79,18 @@ class SiteSpec:
         return {"scene": self.scene, "preset": self.preset, "seed": self.seed, "options": dict(self.options)}
 
     def expected_simulated(self) -> dict:
-        """The values site.yaml's ``simulated`` block must hold for a site made from this spec."""
+        """The values site.yaml's ``simulated`` block must hold for a site made from this spec.
+
+        A comma-separated value (``--site-origin E,N,H,YAW``) is the list of its numbers, as site.yaml holds it."""
         out: dict = {"scene": self.scene, "preset": self.preset, "seed": self.seed}
         for flag, value in self.options:
-            out[flag.lstrip("-").replace("-", "_")] = yaml.safe_load(value)
+            parsed = yaml.safe_load(value)
+            if isinstance(parsed, str) and "," in parsed:
+                try:
+                    parsed = [float(v) for v in parsed.split(",")]
+                except ValueError:
+                    pass
+            out[flag.lstrip("-").replace("-", "_")] = parsed
         return out
 
 
@@ -166,8 +176,21 @@ def _read_simulated(site: Path) -> dict | None:
     return sim if isinstance(sim, dict) else None
 
 
+def _simulated_value(simulated: dict, key: str):
+    """``key`` of a ``simulated`` block, or of its ``georef`` block (where a site in a CRS keeps --crs,
+    --site-origin, --placement-error)."""
+    if key in simulated:
+        return simulated[key]
+    georef = simulated.get("georef")
+    return georef.get(key) if isinstance(georef, dict) else None
+
+
 def _mismatch(simulated: dict, expected: dict) -> list[str]:
-    return [f"{k}={simulated.get(k)!r} (want {v!r})" for k, v in expected.items() if simulated.get(k) != v]
+    return [
+        f"{k}={_simulated_value(simulated, k)!r} (want {v!r})"
+        for k, v in expected.items()
+        if _simulated_value(simulated, k) != v
+    ]
 
 
 @dataclass(frozen=True)
