@@ -388,6 +388,31 @@ def test_an_unreachable_scheduler_is_one_message_and_nothing_written(job, survey
     assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o*"))
 
 
+def test_an_open_port_that_is_not_a_scheduler_is_one_clear_error(job, tmp_path):
+    """A plain listener accepts the connection and never speaks Dask: distributed's own connect would wait
+    for its handshake for ever; the probe gives up and says so, without Dask's noise on stderr."""
+    pytest.importorskip("distributed")
+    import socket
+    import subprocess
+    import sys
+
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        address = f"tcp://127.0.0.1:{listener.getsockname()[1]}"
+        r = subprocess.run(
+            [sys.executable, "-m", "inspect_cli.cli.main", "survey", str(job), "--rig",
+             str(job / "station-01" / "truth" / "rig.yaml"), "--scheduler", address, "-o", str(tmp_path / "o")],
+            capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+    assert r.returncode == 1
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith(f"error: --scheduler {address}:")
+    assert "no Dask scheduler" in lines[0] and "handshake" in lines[0]
+    assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o*"))
+
+
 def test_a_scheduler_without_dask_installed_says_what_to_install(monkeypatch):
     import sys
 

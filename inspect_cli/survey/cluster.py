@@ -25,6 +25,14 @@ R = TypeVar("R")
 CONNECT_TIMEOUT_S = 10.0
 """How long to wait for the scheduler to answer, and for it to have a worker."""
 
+HANDSHAKE_TIMEOUT_S = 5.0
+"""How long an open port may take to answer as Dask does (a scheduler sends its handshake on accepting,
+in milliseconds); what stays silent longer is not a scheduler. Capped by the connect timeout."""
+
+
+class NotAScheduler(OSError):
+    """The address accepts TCP connections but does not answer with Dask's handshake."""
+
 
 @contextlib.contextmanager
 def scheduler_client(address: str, connect_timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[Any]:
@@ -55,6 +63,8 @@ def scheduler_client(address: str, connect_timeout_s: float = CONNECT_TIMEOUT_S)
     try:
         _probe(address, connect_timeout_s)
         client = Client(address, timeout=connect_timeout_s, set_as_default=False)
+    except NotAScheduler as err:
+        raise ParameterError(f"no Dask scheduler at {address}: {err}", "scheduler") from err
     except (OSError, TimeoutError, ValueError, TypeError) as err:
         raise unreachable(err) from err
     try:
@@ -72,9 +82,20 @@ def scheduler_client(address: str, connect_timeout_s: float = CONNECT_TIMEOUT_S)
 
 
 def _probe(address: str, timeout_s: float) -> None:
-    """A plain TCP connection to a ``tcp://`` scheduler first: a refused or unknown address fails here at
-    once, where a ``Client`` that failed to connect would still try to close itself when collected (and
-    print a traceback of its own)."""
+    """A plain TCP connection to a ``tcp://`` scheduler first, then Dask's handshake, bounded in time.
+
+    A refused or unknown address fails here at once, where a ``Client`` that failed to connect would
+    still try to close itself when collected (and print a traceback of its own). An open port that is
+    not Dask's (a web server, a plain listener) fails in ``HANDSHAKE_TIMEOUT_S``: distributed's own
+    connect waits for the handshake without a bound, and a ``Client`` with it.
+
+    Raises
+    ------
+    NotAScheduler
+        The port is open but did not complete Dask's handshake in time.
+    OSError, ValueError
+        The address is refused, unknown or malformed.
+    """
     from distributed.comm import parse_address
     from distributed.comm.addressing import parse_host_port
     from distributed.comm.registry import backends
@@ -87,6 +108,39 @@ def _probe(address: str, timeout_s: float) -> None:
     host, port = parse_host_port(loc)
     with socket.create_connection((host, port), timeout=timeout_s):
         pass
+    _handshake(address, min(timeout_s, HANDSHAKE_TIMEOUT_S))
+
+
+def _handshake(address: str, timeout_s: float) -> None:
+    """Dask's comm handshake with ``address`` (``distributed.comm.connect``), given up after ``timeout_s``."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def shake() -> None:
+        comm = await connect(address, timeout=timeout_s)
+        await comm.close()
+
+    async def bounded() -> None:
+        task = asyncio.ensure_future(shake())
+        done, _ = await asyncio.wait({task}, timeout=timeout_s)
+        if not done:
+            task.cancel()
+            # The cancelled read closes its stream; a task left pending would be reported when collected.
+            await asyncio.gather(task, return_exceptions=True)
+            raise NotAScheduler(f"it accepts connections but sent no Dask handshake within {timeout_s:g} s")
+        task.result()
+
+    try:
+        asyncio.run(bounded())
+    except NotAScheduler:
+        raise
+    except Exception as err:  # noqa: BLE001 - whatever Dask's parser made of a foreign answer
+        # A closed connection (CommClosedError), or bytes read as Dask's frames: an SSH banner's
+        # "length" is exabytes (MemoryError). The address was parsed above: this is the other end.
+        raise NotAScheduler(
+            f"it answered something that is not Dask's handshake ({type(err).__name__})"
+        ) from err
 
 
 def map_on_cluster(
