@@ -138,6 +138,28 @@ def test_a_matching_site_without_provenance_is_adopted(tmp_path, fake):
     assert plan(spec, root, SIM).action == "reuse"
 
 
+def test_a_job_in_a_crs_is_named_safely_and_matched_on_its_georef_block(tmp_path):
+    """A job's site.yaml keeps --crs and --site-origin under ``simulated.georef``, the origin as a list."""
+    opts = (("--stations", "3"), ("--crs", "EPSG:3006"), ("--site-origin", "674000,6580000,30,37"))
+    spec = SiteSpec("smooth-slope", "tiny", 0, opts)
+    assert spec.name == "smooth-slope-tiny-seed0-crsEPSG3006-site-origin674000_6580000_30_37-stations3"
+    assert spec.expected_simulated()["site_origin"] == [674000.0, 6580000.0, 30.0, 37.0]
+    root = tmp_path / "sites"
+    (root / spec.name).mkdir(parents=True)
+    georef = {"crs": "EPSG:3006", "site_origin": [674000.0, 6580000.0, 30.0, 37.0], "placement_error": 1.0}
+    sim = {"generator": SIM["version"], "scene": "smooth-slope", "preset": "tiny", "seed": 0, "stations": 3}
+    (root / spec.name / "site.yaml").write_text(
+        yaml.safe_dump({"kind": "job", "simulated": {**sim, "georef": georef}})
+    )
+    assert plan(spec, root, SIM).action == "adopt"
+    georef["site_origin"][3] = 38.0
+    (root / spec.name / "site.yaml").write_text(
+        yaml.safe_dump({"kind": "job", "simulated": {**sim, "georef": georef}})
+    )
+    p = plan(spec, root, SIM)
+    assert p.action == "refuse" and "site_origin" in p.reason
+
+
 @pytest.mark.parametrize("what", ["other seed", "other generator", "no site.yaml"])
 def test_a_foreign_folder_that_does_not_match_is_refused_and_left_alone(tmp_path, fake, what):
     root = tmp_path / "sites"
