@@ -233,22 +233,69 @@ def render(out: Path, head: str, a: dict, sim_s: float, prior_s: float, rows: li
         ]
         multi = [r for r in rows if r["local"]["shared"]]
         if len(multi) > 1:
-            a, b = multi[0]["local"], multi[-1]["local"]
-
-            def work(x: dict) -> float:  # the merge without reading (mostly imports)
-                t = x["merge_t"]
-                return t["coregister"] + t["fuse"] + t["write"]
-
-            lines.append(
-                f"From {multi[0]['n']} stations (the first with an overlap to co-register) to {multi[-1]['n']} the cells grow "
-                f"{b['cells'] / a['cells']:.1f}x and the merge's own time {b['merge_s'] / a['merge_s']:.1f}x "
-                f"(co-register, fuse and write: {work(b) / work(a):.1f}x); one station has nothing to co-register."
-            )
+            lines += merge_growth(multi)
+        lines += load_note(head)
         lines.append("")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
+
+
+def merge_growth(multi: list[dict]) -> list[str]:
+    """What the rows with an overlap show of the merge's cost against the cells, either way.
+
+    Every row merges twice (after the local run and after the Dask run: the same merge, in the command's
+    process): their two growth figures are a measure of the noise."""
+    first, last = multi[0], multi[-1]
+    cells = last["local"]["cells"] / first["local"]["cells"]
+    shared = last["local"]["shared"] / first["local"]["shared"]
+
+    def growth(stage: str) -> list[float]:
+        return [last[k]["merge_t"][stage] / first[k]["merge_t"][stage] for k in ("local", "dask")]
+
+    def work(x: dict) -> float:  # the merge without reading (mostly imports)
+        t = x["merge_t"]
+        return t["coregister"] + t["fuse"] + t["write"]
+
+    w = [work(last[k]) / work(first[k]) for k in ("local", "dask")]
+    fuse, co = growth("fuse"), growth("coregister")
+
+    def verdict(g: list[float], base: float, what: str) -> str:
+        lo, hi = min(g), max(g)
+        if hi <= base:
+            return f"no faster than the {what}"
+        if lo > base:
+            return f"faster than the {what} (up to {hi / base:.2f}x their growth)"
+        return f"about as fast as the {what}: one run below their growth, one above ({lo / base:.2f}-{hi / base:.2f}x it)"
+
+    def pair(g: list[float]) -> str:
+        return f"{g[0]:.1f}x / {g[1]:.1f}x"
+
+    return [
+        f"From {first['n']} stations (the first with an overlap to co-register) to {last['n']} the merged cells grow "
+        f"{cells:.1f}x and the shared cells {shared:.1f}x. The same merge ran twice per row (after the local and after "
+        "the Dask run; local / Dask): co-register, fuse and write grow "
+        f"{pair(w)}, {verdict(w, cells, 'cells')}; fusion alone {pair(fuse)}, {verdict(fuse, cells, 'cells')}; "
+        f"co-registration {pair(co)}, {verdict(co, shared, 'shared cells')} (it works on the overlaps). "
+        "bench_merge.py's synthetic stations measure the merge alone on larger inputs."
+    ]
+
+
+def load_note(head: str) -> list[str]:
+    """The load the stamp recorded, said in words: above the cores, the timings are noisy."""
+    import re
+
+    m = re.search(r"\((\d+) cores.*load ([\d.]+) /", head)
+    if not m:
+        return []
+    cores, load = int(m.group(1)), float(m.group(2))
+    if load <= cores:
+        return [f"The load was {load:.1f} on {cores} cores when the run started (the stamp)."]
+    return [
+        f"The load was {load:.1f} on {cores} cores when the run started (the stamp): other work shared the cores "
+        "and these single-run timings are noisy (compare the two runs of each merge above)."
+    ]
 
 
 if __name__ == "__main__":
