@@ -35,7 +35,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from stamp import header, stamped  # noqa: E402
+from stamp import header, load_note, stamped  # noqa: E402
 
 OUT = ROOT / "docs" / "benchmarks" / "stations.md"
 INSPECT = [sys.executable, "-m", "inspect_cli.cli.main"]
@@ -234,7 +234,8 @@ def render(out: Path, head: str, a: dict, sim_s: float, prior_s: float, rows: li
         multi = [r for r in rows if r["local"]["shared"]]
         if len(multi) > 1:
             lines += merge_growth(multi)
-        lines += load_note(head)
+        note = load_note(head)
+        lines += [note[0].removesuffix(".") + " (compare the two runs of each merge above)."] if note else []
         lines.append("")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines))
@@ -279,22 +280,6 @@ def merge_growth(multi: list[dict]) -> list[str]:
         f"{pair(w)}, {verdict(w, cells, 'cells')}; fusion alone {pair(fuse)}, {verdict(fuse, cells, 'cells')}; "
         f"co-registration {pair(co)}, {verdict(co, shared, 'shared cells')} (it works on the overlaps). "
         "bench_merge.py's synthetic stations measure the merge alone on larger inputs."
-    ]
-
-
-def load_note(head: str) -> list[str]:
-    """The load the stamp recorded, said in words: above the cores, the timings are noisy."""
-    import re
-
-    m = re.search(r"\((\d+) cores.*load ([\d.]+) /", head)
-    if not m:
-        return []
-    cores, load = int(m.group(1)), float(m.group(2))
-    if load <= cores:
-        return [f"The load was {load:.1f} on {cores} cores when the run started (the stamp)."]
-    return [
-        f"The load was {load:.1f} on {cores} cores when the run started (the stamp): other work shared the cores "
-        "and these single-run timings are noisy (compare the two runs of each merge above)."
     ]
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 from sites import ROOT, SiteSpec, add_sites_argument, provision_all, sites_root
-from stamp import header, stamped
+from stamp import header, load_note, stamped
 
 OUT = ROOT / "docs" / "benchmarks" / "stations_cut.md"
 CRS = "EPSG:3006"
@@ -98,7 +98,7 @@ def measure(job: Path, work: Path, jobs: int) -> dict:
     }
 
 
-def render(out: Path, head: str, a: argparse.Namespace, job: Path, sim: dict, m: dict) -> str:
+def render(out: Path, head: str, a: argparse.Namespace, sim: dict, m: dict) -> str:
     def cm(d: dict | None, key: str, signed: bool = False) -> str:
         v = None if d is None else d.get(key)
         return "-" if v is None else (f"{v:+.2f}" if signed else f"{v:.2f}")
@@ -165,7 +165,7 @@ def render(out: Path, head: str, a: argparse.Namespace, job: Path, sim: dict, m:
         f"seen by more than one station; {merge['points']:,} points.",
         "",
     ]
-    lines += summary(m)
+    lines += summary(m) + load_note(head)
     if merge.get("warnings"):
         lines += ["", "merge.json's warnings:", ""] + [f"- {w}" for w in merge["warnings"]]
     lines.append("")
@@ -238,17 +238,22 @@ def main() -> int:
         provision_all([spec], root, dry_run=True)
         print(f"survey and merge under {work}; write {a.out}")
         return 0
-    head = header()
-    job = provision_all([spec], root)[spec]
-    sim = json.loads((root / f"{spec.name}.provenance.json").read_text())
-    work.mkdir(parents=True, exist_ok=True)
     saved = work / "measured.json"
     if a.render_only:
         m = json.loads(saved.read_text())
+        if "head" in m:
+            head, sim = m["head"], m["simulation"]
+        else:  # measured by the first version of this script, which kept its stamp in --out only
+            head = next(ln for ln in a.out.read_text().splitlines() if ln.startswith("_commit "))
+            sim = json.loads((root / f"{spec.name}.provenance.json").read_text())
     else:
-        m = measure(job, work, a.jobs)
+        head = header()
+        job = provision_all([spec], root)[spec]
+        sim = json.loads((root / f"{spec.name}.provenance.json").read_text())
+        work.mkdir(parents=True, exist_ok=True)
+        m = measure(job, work, a.jobs) | {"head": head, "simulation": sim}
         saved.write_text(json.dumps(m, indent=1, default=str))
-    print(render(a.out, head, a, job, sim, m))
+    print(render(a.out, head, a, sim, m))
     return 0
 
 

@@ -57,6 +57,22 @@ def header(index_s: float | None = None) -> str:
     )
 
 
+def load_note(head: str) -> list[str]:
+    """The load a stamp line recorded, said in words: above the cores, single-run timings are noisy."""
+    import re
+
+    m = re.search(r"\((\d+) cores.*load ([\d.]+) /", head)
+    if not m:
+        return []
+    cores, load = int(m.group(1)), float(m.group(2))
+    if load <= cores:
+        return [f"The load was {load:.1f} on {cores} cores when the run started (the stamp)."]
+    return [
+        f"The load was {load:.1f} on {cores} cores when the run started (the stamp): other work shared the cores "
+        "and these single-run timings are noisy."
+    ]
+
+
 def stamped(title: str, head: str) -> list[str]:
     """A section's first lines: its title, a blank line, the stamp ``head`` (``header()`` taken when the
     measurement started), a blank line."""
