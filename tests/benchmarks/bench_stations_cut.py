@@ -212,6 +212,13 @@ def summary(m: dict) -> list[str]:
         + (f" ({', '.join(better)})." if better else ".")
         + f" Over the whole merged DEM {m['merged']['median_abs_cm']:.2f} cm, mean {m['merged']['mean_cm']:+.2f} cm."
     )
+    n = sum(s["count"] for _, s, _ in rows)
+    common = sum(s["mean_cm"] * s["count"] for _, s, _ in rows) / n
+    out.append(
+        f"The stations' own mean errors, weighted by their cells, average {common:+.2f} cm beside the merged DEM's "
+        f"{m['merged']['mean_cm']:+.2f} cm: the overlaps take out the differences between the stations' placements, "
+        "not their common error, which keeps the placements' prior (the merged DEM is as well placed as their mean)."
+    )
     return out
 
 
