@@ -184,8 +184,10 @@ def run_demo(
 ) -> PipelineResult:
     """Simulate a tiny site in ``out``/site and inspect it with ``run`` into ``out``/inspect (replacing both).
 
-    ``rig_kind`` (``simulate.rigs.RIG_KINDS``): the simulator makes calibration captures for the standard rig
-    only, so another kind is inspected with the site's own rig.yaml (its nominal, CAD values: a warning says so).
+    ``rig_kind`` (``simulate.rigs.RIG_KINDS``): the site's rig is calibrated from its own simulated captures
+    (``calibrate all`` runs the steps its sensors allow), except for ``stereo-only``: without a LiDAR the
+    camera's mount cannot be calibrated, so that kind is inspected with the site's nominal rig.yaml (CAD
+    values; a warning says so) and the design as the survey's prior.
     """
     from .simulate.run import config_for, simulate
 
@@ -194,9 +196,9 @@ def run_demo(
     simulate(out / "site", config_for(scene, "tiny", seed, rig_kind=rig_kind), force=True)
     simulate_s = round(time.perf_counter() - t0, 2)
     rig = None
-    if rig_kind != "standard":
+    if rig_kind == "stereo-only":
         log.warning(
-            "rig kind %s: no calibration captures are simulated for it; the site's nominal rig.yaml (CAD values) "
+            "rig kind %s: no LiDAR to calibrate the camera's mount by; the site's nominal rig.yaml (CAD values) "
             "is used, so the placement is at CAD quality",
             rig_kind,
         )

@@ -39,6 +39,11 @@ DEFAULT_JOINT_SIGMAS_DEG = (2.0, 0.1, 0.1, 0.1)
 paper: swing encoder 2 deg, boom IMU 0.1 deg)."""
 V1_LINKS = {"left": "boom", "right": "boom", "lidar_boom": "boom", "lidar_cabin": "cabin", "gnss": "cabin"}
 """The links of a version-1 rig's fixed sensors."""
+V1_STEREO = ("left", "right")
+"""A version-1 rig's stereo pair (reference, other): the default pair where no rig names one (c2c without a
+rig, a rig with cameras ``left`` and ``right`` and no ``stereo``, the capture and ingest defaults)."""
+V1_SWEEP_LIDARS = ("lidar_boom", "lidar_cabin")
+"""A version-1 rig's boom and cabin LiDARs: the default names where no rig is at hand."""
 
 
 @dataclass(frozen=True)
@@ -251,8 +256,8 @@ class Rig:
             object.__setattr__(self, "gnss", {"gnss": GnssAntenna("gnss")})
         if not self.joint_sensors:
             object.__setattr__(self, "joint_sensors", {j.name: j for j in DEFAULT_JOINT_SENSORS})
-        if self.stereo is None and {"left", "right"} <= set(self.cameras):
-            object.__setattr__(self, "stereo", ("left", "right"))
+        if self.stereo is None and set(V1_STEREO) <= set(self.cameras):
+            object.__setattr__(self, "stereo", V1_STEREO)
         elif self.stereo is not None:
             object.__setattr__(self, "stereo", tuple(self.stereo))
         links = dict(self.links)
@@ -449,21 +454,68 @@ class Rig:
                 f"named {', '.join(clash)}; the survey names the pair left and right"
             )
 
+        return self.renamed(rename)
+
+    def renamed(self, names: dict[str, str]) -> Rig:
+        """The rig with sensors renamed (``names``: old -> new): their frames, transforms, links and the pair.
+
+        Cameras, LiDARs and GNSS antennas may be renamed; a new name that another sensor already holds is
+        refused.
+        """
+        known = {*self.cameras, *self.lidars, *self.gnss}
+        unknown = sorted(set(names) - known)
+        if unknown:
+            raise RigError(f"rig '{self.name}'{self._where()}: no sensor {', '.join(unknown)} to rename")
+        kept = [n for n in self.sensor_names() if n not in names]
+        clash = sorted({*names.values()} & set(kept)) + sorted(
+            n for n in set(names.values()) if list(names.values()).count(n) > 1
+        )
+        if clash:
+            raise RigError(
+                f"rig '{self.name}'{self._where()}: cannot rename to {', '.join(dict.fromkeys(clash))}: "
+                "another sensor holds that name"
+            )
+
         def r(n: str) -> str:
-            return rename.get(n, n)
+            return names.get(n, n)
 
         trs = {}
         for t in self.transforms.values():
             p, c = r(t.parent), r(t.child)
             trs[transform_name(p, c)] = replace(t, name=transform_name(p, c), frames=(p, c))
-        cams = {r(n): replace(c, name=r(n)) for n, c in self.cameras.items()}
         return replace(
             self,
-            cameras=cams,
+            cameras={r(n): replace(c, name=r(n)) for n, c in self.cameras.items()},
+            lidars={r(n): replace(v, name=r(n)) for n, v in self.lidars.items()},
+            gnss={r(n): replace(v, name=r(n)) for n, v in self.gnss.items()},
             transforms=trs,
-            stereo=("left", "right"),
+            stereo=None if self.stereo is None else (r(self.stereo[0]), r(self.stereo[1])),
             links={r(n): link for n, link in self.links.items()},
         )
+
+    def lidar_on(self, link: str) -> str | None:
+        """The (first) LiDAR riding on ``link`` (``boom``, ``cabin``), or None."""
+        return next((n for n in self.lidars if self.links.get(n) == link), None)
+
+    def sweep_lidars(self, stage: str) -> tuple[str, str]:
+        """The boom sweep's (source, target) LiDARs: the one on the boom and the one on the cabin.
+
+        l2l registers the source onto the target at every boom angle and s2v solves the boom joint from
+        them; ``stage`` names the step in the message when the rig has no such pair.
+
+        Raises
+        ------
+        RigError
+            The rig has fewer than two LiDARs, or none on the boom or none on the cabin.
+        """
+        self.needs(stage, lidars=2)
+        boom, cabin = self.lidar_on("boom"), self.lidar_on("cabin")
+        if boom is None or cabin is None:
+            on = ", ".join(f"{n} on the {self.links.get(n, 'no link')}" for n in self.lidars)
+            raise RigError(
+                f"{stage} needs a LiDAR on the boom and one on the cabin: rig '{self.name}'{self._where()} has {on}"
+            )
+        return boom, cabin
 
     def _where(self) -> str:
         return f" ({self.source})" if self.source else ""

@@ -93,7 +93,8 @@ def test_l2l_and_s2v_need_two_lidars(tmp_path):
     rig = _rig(tmp_path, lidars=("lidar_cabin",))
     with pytest.raises(RigError) as err:
         l2l.run(SAMPLE / "calibration" / "boom_sweep", rig)
-    _needs(err, "l2l needs two LiDARs", "LiDARs: lidar_cabin; no lidar_boom")
+    # The sweep's LiDARs are the rig's on the boom and on the cabin: no name is assumed.
+    _needs(err, "l2l needs two LiDARs", "LiDARs: lidar_cabin")
     with pytest.raises(RigError) as err:
         s2v.run(None, rig, None)
     _needs(err, "s2v needs two LiDARs")

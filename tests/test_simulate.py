@@ -253,9 +253,10 @@ def test_committed_sample_site_is_valid_and_current():
     load_rig(site.rig_path, require=("left", "right", "T_boom_left", "T_right_left"))
     cfg = asdict(config_for("smooth-slope", "tiny", 0))
     stored = site.meta["simulated"]
-    # The sample predates rig_kind (its rig is the standard one).
+    # The sample predates rig_kind and sensor_names (its rig is the standard one, its names today's).
+    later = {"rig_kind": "standard", "sensor_names": []}
     assert {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.items()} == {
-        k: stored.get(k, "standard" if k == "rig_kind" else None) for k in cfg
+        k: stored.get(k, later.get(k)) for k in cfg
     }
 
 

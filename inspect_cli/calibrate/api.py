@@ -9,6 +9,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..rig import Rig, load_rig, save_rig
+from ._report import write_json
 from .board import Board, board_from_spec, load_board
 
 
@@ -105,7 +106,7 @@ def l2l(
     global_init: bool = False,
     out: Path | None = None,
 ):
-    """`inspect calibrate l2l`: T_lidar_cabin_lidar_boom at every boom step (report only; s2v uses them)."""
+    """`inspect calibrate l2l`: the cabin LiDAR to the boom LiDAR at every boom step (report only; s2v uses them)."""
     from . import l2l as step
 
     rep = Path(report_dir) if report_dir is not None else default_report_dir(_out(out, rig_path))
@@ -137,13 +138,17 @@ def sweep_ground_scan(capture_dir: Path, rig: Rig, lidar: str):
     """The first sweep scan of ``lidar`` with its range offset removed (it sees the ground all round)."""
     from .sweep import read_sweep, sweep_points
 
-    cols = read_sweep(capture_dir, "lidar_boom" if lidar != "lidar_boom" else "lidar_cabin", lidar)
+    # The sweep's other LiDAR: read_sweep checks both columns.
+    other = next((n for n in rig.sweep_lidars("s2v") if n != lidar), lidar)
+    cols = read_sweep(capture_dir, other, lidar)
     return sweep_points(capture_dir / cols[f"scan_{lidar}"][0], rig.lidars[lidar].range_offset_m)
 
 
 @dataclass(frozen=True)
 class AllResult:
-    """The four steps of `calibrate all` and the difference to the simulator's truth (None for real sites)."""
+    """The steps of `calibrate all` and the difference to the simulator's truth (None for real sites).
+
+    A step the rig's sensors do not allow is None (``plan`` says why)."""
 
     c2c: object
     l2c: object
@@ -153,6 +158,8 @@ class AllResult:
     vs_truth: dict | None
     nominal: Rig | None = None
     """The site's rig the run started from (the first step's input)."""
+    plan: dict | None = None
+    """``calibrate.plan.CalibrationPlan.summary``: steps run and skipped (with why), parts at CAD quality."""
 
     def overview(self) -> list[dict]:
         """One row per step and transform: residual, change from the step's input, good/poor."""
@@ -165,19 +172,23 @@ class AllResult:
     def summary(self) -> dict:
         return {
             "overview": self.overview(),
-            "c2c": self.c2c.summary(),
-            "l2c": self.l2c.summary(),
-            "l2l": self.l2l.summary(),
-            "s2v": self.s2v.summary(),
+            **{s: None if r is None else r.summary() for s, r in self._steps().items()},
+            "plan": self.plan,
             "rig": str(self.rig_path),
             "vs_truth": self.vs_truth,
         }
+
+    def _steps(self) -> dict:
+        return {"c2c": self.c2c, "l2c": self.l2c, "l2l": self.l2l, "s2v": self.s2v}
 
 
 def run_all(
     site_dir: Path, out: Path | None = None, report_dir: Path | None = None, force: bool = False
 ) -> AllResult:
     """`inspect calibrate all SITE`: c2c, l2c, l2l + s2v on a site's calibration captures, from its nominal rig.yaml.
+
+    Only the steps the rig's sensors allow run (:func:`~inspect_cli.calibrate.plan.plan_for`); the others are
+    logged with why, and the report's ``plan.json`` and the rig's notes say which parts stay at CAD quality.
 
     Writes ``out`` (default ``SITE/calibration/rig.yaml``) and the reports (default beside it in
     ``calibration_report/``). Every input is checked before any work
@@ -192,6 +203,7 @@ def run_all(
     from . import l2c as l2c_step
     from . import l2l as l2l_step
     from . import s2v as s2v_step
+    from .plan import finish
     from .site_inputs import check_inputs, check_report_dir
 
     site = load_site(site_dir)
@@ -199,20 +211,34 @@ def run_all(
     rep = Path(report_dir) if report_dir is not None else default_report_dir(out)
     check_report_dir(rep, force)
     inp = check_inputs(site.calibration_dir, site.rig_path)
+    plan, rig = inp.plan, inp.rig
+    r1 = r2 = r3 = r4 = None
     with atomic_dir(rep, force=force) as tmp:
-        r1 = c2c_step.run(inp.stereo_dir, inp.board, rig=inp.rig, report_dir=tmp)
-        r2 = l2c_step.run(inp.lidar_camera_dir, inp.board, r1.rig, report_dir=tmp)
-        # l2l's prior on the range offsets is l2c's posterior (not the spec again).
-        l2l_cfg = l2l_step.L2LConfig(range_offset_prior_sigma_by_lidar_m=r2.offset_sigmas_m())
-        r3 = l2l_step.run(inp.sweep_dir, r2.rig, report_dir=tmp, config=l2l_cfg)
-        ground = sweep_ground_scan(inp.sweep_dir, r2.rig, r3.target)
-        r4 = s2v_step.run(r3, r2.rig, ground, report_dir=tmp)
+        if plan.runs("c2c"):
+            r1 = c2c_step.run(inp.stereo_dir, inp.board, rig=rig, report_dir=tmp)
+            rig = r1.rig
+        if plan.runs("l2c"):
+            r2 = l2c_step.run(inp.lidar_camera_dir, inp.board, rig, report_dir=tmp)
+            rig = r2.rig
+        if plan.runs("l2l"):
+            # l2l's prior on the range offsets is l2c's posterior (not the spec again).
+            sig = r2.offset_sigmas_m() if r2 is not None else ()
+            l2l_cfg = l2l_step.L2LConfig(range_offset_prior_sigma_by_lidar_m=sig)
+            r3 = l2l_step.run(inp.sweep_dir, rig, *plan.sweep, report_dir=tmp, config=l2l_cfg)
+            ground = sweep_ground_scan(inp.sweep_dir, rig, r3.target)
+            r4 = s2v_step.run(r3, rig, ground, report_dir=tmp)
+            rig = r4.rig
+        rig, cad = finish(rig, plan)
+        plan_summary = plan.summary(cad)
+        write_json(tmp / "plan.json", plan_summary)
         # Last in the block, after every report file: a failure before it leaves the old rig and report.
-        r4 = replace(r4, rig_path=save_rig(r4.rig, out))
-    r1, r2, r3, r4 = (_moved(r, rep) for r in (r1, r2, r3, r4))
+        rig_path = save_rig(rig, out)
+    r1, r2, r3, r4 = (None if r is None else _moved(r, rep) for r in (r1, r2, r3, r4))
+    if r4 is not None:
+        r4 = replace(r4, rig=rig, rig_path=rig_path)
     truth = site.truth_dir / "rig.yaml"
-    vs = diff_step.diff_rigs(load_rig(truth), r4.rig).summary() if truth.is_file() else None
-    return AllResult(r1, r2, r3, r4, out, vs, inp.rig)
+    vs = diff_step.diff_rigs(load_rig(truth), rig).summary() if truth.is_file() else None
+    return AllResult(r1, r2, r3, r4, out, vs, inp.rig, plan_summary)
 
 
 def _moved(res, report_dir: Path):

@@ -1,10 +1,11 @@
-"""C2C: stereo camera intrinsics and the left-to-right extrinsic from checkerboard image pairs.
+"""C2C: stereo camera intrinsics and the pair's extrinsic from checkerboard image pairs.
 
 Per camera: corners (``findChessboardCornersSB``, classic detector + ``cornerSubPix`` as fallback), then
 ``calibrateCamera``; views whose reprojection RMS is far above the rest are reported and dropped, and the
 camera is calibrated again without them. Then ``stereoCalibrate`` with the intrinsics fixed (this behaves
 better than estimating everything at once, see docs/calibration.md), optionally followed by a joint
-refinement of all parameters. ``T_right_left`` is OpenCV's (R, T): ``p_right = T_right_left @ p_left``.
+refinement of all parameters. The pair is the rig's (reference, other), ``left`` and ``right`` by default;
+its ``T_<other>_<reference>`` (``T_right_left``) is OpenCV's (R, T): ``p_right = T_right_left @ p_left``.
 """
 
 from __future__ import annotations
@@ -18,10 +19,10 @@ import numpy as np
 from ..camera import Camera
 from ..errors import CalibrationError, InputDataError, ParameterError
 from ..geometry import invert, make_T, rotvec
-from ..rig import BoomJoint, Rig, Transform, save_rig
+from ..rig import BoomJoint, Rig, Transform, save_rig, transform_name
 from . import _report
 from .board import Board, T_from_rvec, board_pose
-from .stereo_capture import StereoCorners, find_corners
+from .stereo_capture import DEFAULT_PAIR, StereoCorners, find_corners
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +67,7 @@ class ViewStat:
 class C2CResult:
     cameras: dict[str, Camera]
     T_right_left: Transform
+    """The pair's ``T_<other>_<reference>`` (named so for the default pair ``left``, ``right``)."""
     stereo_rms_px: float
     views: tuple[ViewStat, ...]
     """Per camera and view: reprojection RMS and whether it was used."""
@@ -96,6 +98,7 @@ class C2CResult:
                 "rms_px": self.stereo_rms_px,
                 "baseline_m": float(np.linalg.norm(T[:3, 3])),
                 "T_right_left": _report.mat_list(T),
+                "transform": self.T_right_left.name,
                 "sigma": _report.sigma_summary(self.T_right_left.covariance),
                 "views": len(self.stereo_views),
             },
@@ -254,9 +257,10 @@ def calibrate_stereo(
     import cv2
 
     det, sizes = found.corners, found.sizes
+    a, b = found.cameras
     objs = [obj.astype(np.float32)] * len(keys)
-    L = [det["left"][k].astype(np.float32).reshape(-1, 1, 2) for k in keys]
-    R = [det["right"][k].astype(np.float32).reshape(-1, 1, 2) for k in keys]
+    L = [det[a][k].astype(np.float32).reshape(-1, 1, 2) for k in keys]
+    R = [det[b][k].astype(np.float32).reshape(-1, 1, 2) for k in keys]
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
     if config.model == "equidistant":
         o64 = [o.reshape(-1, 1, 3).astype(np.float64) for o in objs]
@@ -268,7 +272,7 @@ def calibrate_stereo(
             cl.D,
             cr.K,
             cr.D,
-            sizes["left"],
+            sizes[a],
             flags=cv2.fisheye.CALIB_FIX_INTRINSIC,
             criteria=crit,
         )
@@ -276,16 +280,16 @@ def calibrate_stereo(
     else:
         flags = cv2.CALIB_FIX_INTRINSIC
         out = cv2.stereoCalibrateExtended(
-            objs, L, R, cl.K, cl.D, cr.K, cr.D, sizes["left"], None, None, flags=flags, criteria=crit
+            objs, L, R, cl.K, cl.D, cr.K, cr.D, sizes[a], None, None, flags=flags, criteria=crit
         )
         Rrl, Trl = out[5], out[6]
         if config.refine:
             fl = cv2.CALIB_USE_INTRINSIC_GUESS | (cv2.CALIB_FIX_K3 if config.fix_k3 else 0)
             out = cv2.stereoCalibrateExtended(
-                objs, L, R, cl.K, cl.D, cr.K, cr.D, sizes["left"], Rrl, Trl, flags=fl, criteria=crit
+                objs, L, R, cl.K, cl.D, cr.K, cr.D, sizes[a], Rrl, Trl, flags=fl, criteria=crit
             )
-            cl = _camera_from_cv("left", out[1], out[2], sizes["left"], "radtan", cl.rms_px)
-            cr = _camera_from_cv("right", out[3], out[4], sizes["right"], "radtan", cr.rms_px)
+            cl = _camera_from_cv(a, out[1], out[2], sizes[a], "radtan", cl.rms_px)
+            cr = _camera_from_cv(b, out[3], out[4], sizes[b], "radtan", cr.rms_px)
             Rrl, Trl = out[5], out[6]
     return cl, cr, make_T(np.asarray(Rrl), np.asarray(Trl).ravel())
 
@@ -295,31 +299,34 @@ def stereo_errors(
 ) -> tuple[Transform, float, dict[str, float]]:
     """``T_right_left`` with its covariance, the stereo RMS (px), and each camera's RMS with its own board poses."""
     det = found.corners
+    a, b = found.cameras
     # Stereo RMS over both images with the left board poses re-solved under the final intrinsics and
     # carried to the right camera by T_right_left.
     sq_err = []
-    sq_side: dict[str, list[np.ndarray]] = {"left": [], "right": []}
+    sq_side: dict[str, list[np.ndarray]] = {a: [], b: []}
     rel = []
     for k in keys:
-        T_lb = board_pose(cl, obj, det["left"][k])
-        T_rb = board_pose(cr, obj, det["right"][k])
+        T_lb = board_pose(cl, obj, det[a][k])
+        T_rb = board_pose(cr, obj, det[b][k])
         rel.append(T_rb @ invert(T_lb))
         pl, _ = cl.project(obj @ T_lb[:3, :3].T + T_lb[:3, 3])
         T_rb_s = T_rl @ T_lb
         pr, _ = cr.project(obj @ T_rb_s[:3, :3].T + T_rb_s[:3, 3])
         pr_own, _ = cr.project(obj @ T_rb[:3, :3].T + T_rb[:3, 3])
-        e_l = np.sum((pl - det["left"][k]) ** 2, axis=1)
-        sq_err += [e_l, np.sum((pr - det["right"][k]) ** 2, axis=1)]
+        e_l = np.sum((pl - det[a][k]) ** 2, axis=1)
+        sq_err += [e_l, np.sum((pr - det[b][k]) ** 2, axis=1)]
         # Per-camera RMS: each camera with its own board pose (what calibrateCamera reports).
-        sq_side["left"].append(e_l)
-        sq_side["right"].append(np.sum((pr_own - det["right"][k]) ** 2, axis=1))
+        sq_side[a].append(e_l)
+        sq_side[b].append(np.sum((pr_own - det[b][k]) ** 2, axis=1))
     stereo_rms = float(np.sqrt(np.mean(np.concatenate(sq_err))))
     # Covariance from the spread of the per-view relative poses: each view is one independent estimate,
     # the joint solution is close to their mean, so its covariance is about their scatter / N.
     rel_a = np.array(rel)
     d = np.concatenate([rotvec(rel_a[:, :3, :3] @ T_rl[:3, :3].T), rel_a[:, :3, 3] - T_rl[:3, 3]], axis=1)
     cov = np.cov(d.T) / len(keys)
-    tr = Transform("T_right_left", T_rl, covariance=cov, rms=stereo_rms, rms_unit="px", source="c2c")
+    tr = Transform(
+        transform_name(b, a), T_rl, covariance=cov, rms=stereo_rms, rms_unit="px", source="c2c", frames=(b, a)
+    )
     return tr, stereo_rms, {side: float(np.sqrt(np.mean(np.concatenate(v)))) for side, v in sq_side.items()}
 
 
@@ -343,12 +350,14 @@ def _with_calibration(cam: Camera, mono: MonoCalibration, rms_px: float, config:
 
 
 def _c2c_rig(rig: Rig | None, cams: dict[str, Camera], tr: Transform) -> Rig:
-    """``rig`` with the two cameras and ``T_right_left`` replaced, or a c2c-only rig."""
+    """``rig`` with the two cameras and the pair's transform replaced, or a c2c-only rig."""
     if rig is not None:
-        return rig.with_camera(cams["left"]).with_camera(cams["right"]).with_transform(tr)
+        for cam in cams.values():
+            rig = rig.with_camera(cam)
+        return rig.with_transform(tr)
     return Rig(
         cameras=dict(cams),
-        transforms={"T_right_left": tr},
+        transforms={tr.name: tr},
         boom_joint=BoomJoint((0.0, 0.0, 0.0), (0.0, -1.0, 0.0), 0.0, source="unknown"),
         name="c2c",
         notes="c2c-only rig: cameras and T_right_left calibrated; boom_joint is a placeholder (source 'unknown'), no LiDARs or boom mounts.",
@@ -368,11 +377,12 @@ def run(
     Parameters
     ----------
     capture_dir
-        Folder with ``left/`` and ``right/`` images (or ``left*``/``right*`` files), see :func:`~inspect_cli.calibrate.stereo_capture.find_image_pairs`.
+        Folder with ``<ref>/`` and ``<other>/`` images (or ``<ref>*``/``<other>*`` files) of the rig's stereo
+        pair (``left``, ``right`` without a rig), see :func:`~inspect_cli.calibrate.stereo_capture.find_image_pairs`.
     board
         The checkerboard (inner corners, square size).
     rig
-        Rig to update (cameras ``left``/``right`` and ``T_right_left`` are replaced). When None, a c2c-only
+        Rig to update (the stereo pair's cameras and ``T_<other>_<ref>`` are replaced). When None, a c2c-only
         rig is made: the two cameras, ``T_right_left`` and a placeholder boom joint with source ``unknown``.
     out_rig
         Where to write the rig (atomically); None writes nothing.
@@ -381,29 +391,30 @@ def run(
     """
     if config.model not in ("radtan", "equidistant"):
         raise ParameterError(f"`model` {config.model}: use radtan or equidistant")
+    pair = DEFAULT_PAIR
     if rig is not None:
         rig.needs("c2c", cameras=2)
+        rig.needs("c2c", stereo=True)
+        pair = rig.stereo_pair
+    a, b = pair
     warnings: list[str] = []
     obj = board.object_points()
-    found = find_corners(Path(capture_dir), board, config.detector, warnings)
-    mono = {side: calibrate_camera(found, side, obj, config, warnings) for side in ("left", "right")}
-    stereo_keys = [k for k in found.both if k in mono["left"].poses and k in mono["right"].poses]
+    found = find_corners(Path(capture_dir), board, config.detector, warnings, pair)
+    mono = {side: calibrate_camera(found, side, obj, config, warnings) for side in pair}
+    stereo_keys = [k for k in found.both if k in mono[a].poses and k in mono[b].poses]
     if len(stereo_keys) < config.min_views:
         raise CalibrationError(
             f"board found in both cameras in only {len(stereo_keys)} usable pairs; need >= {config.min_views} (add pairs)"
         )
     sizes = found.sizes
-    if sizes["left"] != sizes["right"]:
+    if sizes[a] != sizes[b]:
         raise InputDataError(
-            f"{capture_dir}: left images are {sizes['left'][0]}x{sizes['left'][1]} but right images are {sizes['right'][0]}x{sizes['right'][1]}"
+            f"{capture_dir}: {a} images are {sizes[a][0]}x{sizes[a][1]} but {b} images are {sizes[b][0]}x{sizes[b][1]}"
         )
-    cl, cr, T_rl = calibrate_stereo(
-        found, mono["left"].camera, mono["right"].camera, stereo_keys, obj, config
-    )
+    cl, cr, T_rl = calibrate_stereo(found, mono[a].camera, mono[b].camera, stereo_keys, obj, config)
     tr, stereo_rms, rms_side = stereo_errors(found, cl, cr, T_rl, stereo_keys, obj)
     cams = {
-        side: _with_calibration(cam, mono[side], rms_side[side], config)
-        for side, cam in (("left", cl), ("right", cr))
+        side: _with_calibration(cam, mono[side], rms_side[side], config) for side, cam in ((a, cl), (b, cr))
     }
     worst = max(stereo_rms, *(c.rms_px for c in cams.values()))
     if not worst <= config.max_rms_px:  # also catches NaN
@@ -450,14 +461,12 @@ def _write_report(d: Path, res: C2CResult, det, sizes, cfg: C2CConfig) -> Path:
     data["config"] = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
     names = sorted({v.name for v in res.views})
     series = {}
-    for cam in ("left", "right"):
+    for cam in det:
         m = {v.name: v.rms_px for v in res.views if v.camera == cam}
         series[cam] = np.array([m.get(n, np.nan) for n in names])
     _report.plot_bars(
         d / "c2c_views.png", names, series, "reprojection RMS (px)", "C2C per-view reprojection error"
     )
-    used = {
-        cam: [det[cam][v.name] for v in res.views if v.camera == cam and v.used] for cam in ("left", "right")
-    }
+    used = {cam: [det[cam][v.name] for v in res.views if v.camera == cam and v.used] for cam in det}
     _report.plot_coverage(d / "c2c_coverage.png", used, sizes)
     return _report.write_json(d / "c2c.json", data)

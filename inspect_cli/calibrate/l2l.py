@@ -30,7 +30,7 @@ import numpy as np
 
 from ..errors import CalibrationError
 from ..geometry import pose_error
-from ..rig import Rig, Transform, save_rig
+from ..rig import V1_SWEEP_LIDARS, Rig, Transform, save_rig
 from . import _report
 from .l2l_config import L2LConfig
 from .range_offset import OffsetMAP, OffsetPrior, map_offset, prior_sigma_m, why
@@ -49,8 +49,10 @@ class L2LResult:
     rig: Rig
     rig_path: Path | None
     report_path: Path | None
-    source: str = "lidar_boom"
-    target: str = "lidar_cabin"
+    source: str = V1_SWEEP_LIDARS[0]
+    """The boom LiDAR registered at every step."""
+    target: str = V1_SWEEP_LIDARS[1]
+    """The cabin LiDAR it is registered onto."""
     extra: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
@@ -88,8 +90,8 @@ class L2LResult:
 def run(
     capture_dir: str | Path,
     rig: Rig,
-    source: str = "lidar_boom",
-    target: str = "lidar_cabin",
+    source: str | None = None,
+    target: str | None = None,
     out_rig: str | Path | None = None,
     report_dir: str | Path | None = None,
     config: L2LConfig = L2LConfig(),
@@ -100,8 +102,12 @@ def run(
     ``scene_offsets`` (default) both LiDARs' range offsets are re-estimated from the sweep's planar
     patches (:func:`~inspect_cli.calibrate.sweep.sweep_range_offsets`); their MAP estimates under a prior
     at the rig's values replace the rig's, the ICP runs again with them, and the result's rig (written
-    to ``out_rig``) carries them.
+    to ``out_rig``) carries them. ``source`` and ``target`` default to the rig's LiDAR on the boom and
+    the one on the cabin (:meth:`~inspect_cli.rig.Rig.sweep_lidars`).
     """
+    if source is None or target is None:
+        boom, cabin = rig.sweep_lidars("l2l")
+        source, target = source or boom, target or cabin
     rig.needs("l2l", lidars=2, sensors=(source, target))
     sweep = load_sweep(capture_dir, rig, source, target)
     warnings: list[str] = []

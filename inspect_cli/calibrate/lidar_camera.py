@@ -79,7 +79,8 @@ def read_capture(
     board, rig
         The board and the rig the capture is calibrated with (cameras, LiDARs, starting extrinsics).
     pairs
-        ``(camera, lidar)`` pairs; default: the first camera of the index with every LiDAR in it.
+        ``(camera, lidar)`` pairs; default: the first of the index's cameras the rig has, with every LiDAR of
+        the index the rig has (a capture may hold sensors the rig does not calibrate).
     """
     capture_dir = Path(capture_dir)
     cols = read_index(capture_dir)
@@ -88,7 +89,9 @@ def read_capture(
     if pairs is None:
         if not cams or not lids:
             raise InputDataError(f"{capture_dir}/poses.csv needs image_<camera> and scan_<lidar> columns")
-        pairs = [(cams[0], lid) for lid in lids]
+        own_cams = [c for c in cams if c in rig.cameras] or cams
+        own_lids = [lid for lid in lids if lid in rig.lidars] or lids
+        pairs = [(own_cams[0], lid) for lid in own_lids]
     for cam, lid in pairs:
         if cam not in cams:
             raise ParameterError(

@@ -27,7 +27,7 @@ import numpy as np
 from ..errors import CalibrationError
 from ..geometry import from_rotvec, invert, make_T, rot_axis_angle, rotvec
 from ..progress import stage
-from ..rig import BoomJoint, Rig, Transform, save_rig
+from ..rig import BoomJoint, Rig, Transform, save_rig, transform_name
 from . import _report
 from .l2l import L2LResult
 from .l2l_config import L2LConfig
@@ -74,11 +74,7 @@ class S2VResult:
 
     def summary(self) -> dict:
         bj = self.rig.boom_joint
-        trs = {
-            n: self.rig.transforms[n]
-            for n in ("T_boom_lidar_boom", "T_cabin_lidar_cabin", "T_boom_left")
-            if n in self.rig.transforms
-        }
+        trs = {n: self.rig.transforms[n] for n in mount_names(self.rig) if n in self.rig.transforms}
         return {
             "boom_joint": {
                 "axis_direction_cabin": list(bj.axis_direction_cabin),
@@ -104,6 +100,18 @@ class S2VResult:
             "rig": None if self.rig_path is None else str(self.rig_path),
             "report": None if self.report_path is None else str(self.report_path),
         }
+
+
+def mount_names(rig: Rig) -> tuple[str, ...]:
+    """The link transforms s2v solves: the boom LiDAR's, the cabin LiDAR's and the stereo reference camera's
+    (``T_boom_lidar_boom``, ``T_cabin_lidar_cabin``, ``T_boom_left`` for a version-1 rig)."""
+    boom, cabin = rig.lidar_on("boom"), rig.lidar_on("cabin")
+    out = [transform_name("boom", boom)] if boom else []
+    out += [transform_name("cabin", cabin)] if cabin else []
+    ref = None if rig.stereo_pair is None else rig.stereo_pair[0]
+    if ref is not None and rig.links.get(ref) is not None:
+        out.append(transform_name(rig.links[ref], ref))
+    return tuple(out)
 
 
 def _rot_about_line(a: np.ndarray, q: np.ndarray, ang_rad: np.ndarray) -> np.ndarray:
@@ -221,8 +229,11 @@ def run(
     ground_points_lidar_cabin
         A cabin LiDAR scan ``(N, 3)`` (range offset removed) seeing the level ground around the machine.
     """
-    # The mounts it solves are today's two: the boom LiDAR's and the cabin LiDAR's (and the left camera's).
-    rig.needs("s2v", lidars=2, sensors=("lidar_boom", "lidar_cabin"))
+    # The mounts it solves: the sweep's boom LiDAR's and cabin LiDAR's (and the stereo reference camera's).
+    rig.needs("s2v", lidars=2)
+    lb, lc = l2l_result.source, l2l_result.target
+    rig.needs("s2v", sensors=(lb, lc))
+    T_cabin_lc_name, T_boom_lb_name = transform_name("cabin", lc), transform_name("boom", lb)
     ro = l2l_result.extra.get("range_offsets") or {}
     if ro.get("applied"):
         # l2l re-estimated the range offsets from the sweep's planes and registered with them: the rig
@@ -269,7 +280,7 @@ def run(
     )
 
     # Gauge: cabin frame from the ground (z, height) and the CAD axis azimuth (yaw); x, y from CAD.
-    R_c_lc_nom = rig.T("T_cabin_lidar_cabin")[:3, :3]
+    R_c_lc_nom = rig.T_frames("cabin", lc)[:3, :3]
     up_guess = R_c_lc_nom.T @ np.array([0, 0, 1.0])
     with stage("s2v: the ground plane (gauge)"):
         n_g, d_g = ground_plane(
@@ -284,7 +295,7 @@ def run(
     F_c = np.stack([h_nom, np.cross(z, h_nom), z], axis=1)
     F_l = np.stack([h, np.cross(n_g, h), n_g], axis=1)
     R_lc_c = F_l @ F_c.T
-    t_nom = rig.T("T_cabin_lidar_cabin")[:3, 3]
+    t_nom = rig.T_frames("cabin", lc)[:3, 3]
     T_c_lc = make_T(R_lc_c.T, np.array([t_nom[0], t_nom[1], -d_g]))
     a_c = R_lc_c.T @ a
     q_c = T_c_lc[:3, :3] @ q + T_c_lc[:3, 3]
@@ -300,16 +311,22 @@ def run(
     cov_lc = np.diag(
         [np.radians(0.05) ** 2, np.radians(0.05) ** 2, np.radians(1.0) ** 2, 0.03**2, 0.03**2, 0.005**2]
     )
-    new = rig.with_transform(Transform("T_cabin_lidar_cabin", T_c_lc, cov_lc, rms_tr, "m", "s2v"))
-    new = new.with_transform(Transform("T_boom_lidar_boom", T_boom_lb, cov_C, rms_tr, "m", "s2v"))
+    new = rig.with_transform(Transform(T_cabin_lc_name, T_c_lc, cov_lc, rms_tr, "m", "s2v", ("cabin", lc)))
+    new = new.with_transform(Transform(T_boom_lb_name, T_boom_lb, cov_C, rms_tr, "m", "s2v", ("boom", lb)))
     extra = {}
-    if "T_left_lidar_boom" in rig.transforms:
-        T_l_lb = rig.transforms["T_left_lidar_boom"]
+    ref = rig.stereo_pair[0] if rig.stereo_pair is not None else None
+    if ref is not None and rig.links.get(ref) == "boom" and transform_name(ref, lb) in rig.transforms:
+        T_l_lb = rig.transforms[transform_name(ref, lb)]
         T_b_left = T_boom_lb @ invert(T_l_lb.matrix)
         covl = None if T_l_lb.covariance is None else cov_C + T_l_lb.covariance
-        new = new.with_transform(Transform("T_boom_left", T_b_left, covl, None, None, "s2v"))
-    else:
-        warnings.append("s2v: rig has no T_left_lidar_boom (run l2c first); T_boom_left left as it was")
+        new = new.with_transform(
+            Transform(transform_name("boom", ref), T_b_left, covl, None, None, "s2v", ("boom", ref))
+        )
+    elif ref is not None:
+        warnings.append(
+            f"s2v: rig has no {transform_name(ref, lb)} on the boom (run l2c first); "
+            f"{transform_name(rig.links.get(ref, 'boom'), ref)} left as it was"
+        )
     cov_joint = np.zeros((6, 6))
     cov_joint[:3, :3] = np.outer(u1, u1) * cov[0, 0] + np.outer(u2, u2) * cov[1, 1]
     cov_joint[3:, 3:] = np.outer(u1, u1) * cov[2, 2] + np.outer(u2, u2) * cov[3, 3]

@@ -1,5 +1,6 @@
-"""The inputs of `calibrate all` checked before any work: the board, the nominal rig, the three capture
-folders with their index files and every file those name, and the output report folder.
+"""The inputs of `calibrate all` checked before any work: the board, the nominal rig, the capture folders of
+the steps its sensors allow (calibrate/plan.py) with their index files and every file those name, and the
+output report folder.
 
 A missing sweep or a report folder in the way is found in milliseconds, not after the stereo solve, and
 nothing is written when an input is wrong.
@@ -14,27 +15,26 @@ from ..errors import InputDataError, ParameterError
 from ..rig import Rig, load_rig
 from .board import Board, load_board
 from .lidar_camera import read_capture
+from .plan import CalibrationPlan, plan_for
 from .stereo_capture import find_image_pairs
 from .sweep import read_sweep
-
-SWEEP_SOURCE = "lidar_boom"
-"""The LiDAR the boom sweep registers onto the cabin's (``T_lidar_cabin_lidar_boom``)."""
-SWEEP_TARGET = "lidar_cabin"
 
 
 @dataclass(frozen=True)
 class CalibrationInputs:
     """A site's calibration inputs, read and checked."""
 
-    stereo_dir: Path
-    """``calibration/stereo``: left and right checkerboard images (c2c)."""
-    lidar_camera_dir: Path
-    """``calibration/lidar_camera``: ``poses.csv``, images and scans (l2c)."""
-    sweep_dir: Path
-    """``calibration/boom_sweep``: ``sweep.csv`` and scans (l2l, s2v)."""
+    stereo_dir: Path | None
+    """``calibration/stereo``: the stereo pair's checkerboard images (c2c); None when c2c is skipped."""
+    lidar_camera_dir: Path | None
+    """``calibration/lidar_camera``: ``poses.csv``, images and scans (l2c); None when l2c is skipped."""
+    sweep_dir: Path | None
+    """``calibration/boom_sweep``: ``sweep.csv`` and scans (l2l, s2v); None when they are skipped."""
     board: Board
     rig: Rig
-    """The site's nominal rig, the start of c2c."""
+    """The site's nominal rig, the start of the first step."""
+    plan: CalibrationPlan | None = None
+    """The steps the rig's sensors allow."""
 
 
 def _missing_files(capture_dir: Path, columns: dict, prefixes: tuple[str, ...], index: str) -> None:
@@ -63,35 +63,41 @@ def find_board(cal: Path) -> Board:
 
 
 def check_inputs(cal: Path, rig_path: Path) -> CalibrationInputs:
-    """Read and check every input of the four steps under ``cal`` (the site's ``calibration/``).
+    """Read and check every input of the steps the rig allows under ``cal`` (the site's ``calibration/``).
 
     Raises
     ------
     InputDataError
         A capture folder, index file, file an index names, the board or the rig is missing or unusable.
+    RigError
+        The rig has no sensors any step can calibrate (:func:`~inspect_cli.calibrate.plan.plan_for`).
     """
     cal = Path(cal)
     if not cal.is_dir():
         raise InputDataError(f"calibration folder not found: {cal} (stereo/, lidar_camera/, boom_sweep/)")
     board = find_board(cal)
     rig = load_rig(rig_path)
-    stereo, lidar_camera, sweep = cal / "stereo", cal / "lidar_camera", cal / "boom_sweep"
+    plan = plan_for(rig)
+    stereo = cal / "stereo" if plan.runs("c2c") else None
+    lidar_camera = cal / "lidar_camera" if plan.runs("l2c") else None
+    sweep = cal / "boom_sweep" if plan.runs("l2l") else None
     for d in (stereo, lidar_camera, sweep):
-        if not d.is_dir():
+        if d is not None and not d.is_dir():
             raise InputDataError(f"capture folder not found: {d}")
-    left, right = find_image_pairs(stereo)
-    if not set(left) & set(right):
-        raise InputDataError(f"{stereo}: no left and right images with matching names")
-    capture = read_capture(lidar_camera, board, rig)
-    _missing_files(lidar_camera, capture.columns, ("image_", "scan_"), "poses.csv")
-    cols = read_sweep(sweep, SWEEP_SOURCE, SWEEP_TARGET)
-    for lid in (SWEEP_SOURCE, SWEEP_TARGET):
-        if lid not in rig.lidars:
-            raise InputDataError(f"rig '{rig.name}' has no lidar '{lid}' (the boom sweep needs it)")
-    if len(cols["step"]) < 1:
-        raise InputDataError(f"{sweep}/sweep.csv has no rows")
-    _missing_files(sweep, cols, ("scan_",), "sweep.csv")
-    return CalibrationInputs(stereo, lidar_camera, sweep, board, rig)
+    if stereo is not None:
+        ref, other = plan.stereo
+        a, b = find_image_pairs(stereo, plan.stereo)
+        if not set(a) & set(b):
+            raise InputDataError(f"{stereo}: no {ref} and {other} images with matching names")
+    if lidar_camera is not None:
+        capture = read_capture(lidar_camera, board, rig)
+        _missing_files(lidar_camera, capture.columns, ("image_", "scan_"), "poses.csv")
+    if sweep is not None:
+        cols = read_sweep(sweep, *plan.sweep)
+        if len(cols["step"]) < 1:
+            raise InputDataError(f"{sweep}/sweep.csv has no rows")
+        _missing_files(sweep, cols, ("scan_",), "sweep.csv")
+    return CalibrationInputs(stereo, lidar_camera, sweep, board, rig, plan)
 
 
 def check_report_dir(report_dir: Path, force: bool) -> None:

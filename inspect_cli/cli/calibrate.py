@@ -200,7 +200,9 @@ def all_cmd(
 ) -> None:
     """c2c, l2c, l2l and s2v in order on a site, starting from its nominal rig.yaml.
 
-    Every input is checked before any work; the report folder is written whole or not at all."""
+    Only the steps the rig's sensors allow run (the others are named with why; what they would have
+    calibrated stays at CAD quality). Every input is checked before any work; the report folder is
+    written whole or not at all."""
     from ..calibrate import api
 
     with library_words_as_flags(FLAGS):
@@ -237,7 +239,12 @@ def _emit_all(summary: dict, as_json: bool) -> None:
             r["verdict"],
         )
     err_console.print(t)
-    report = summary["s2v"]["report"]
+    plan = summary.get("plan") or {}
+    for s in plan.get("skipped", []):
+        err_console.print(f"skipped {s['step']}: {s['why']}", highlight=False)
+    if plan.get("skipped") and plan.get("cad_quality"):
+        err_console.print(f"at CAD quality: {', '.join(plan['cad_quality'])}", highlight=False)
+    report = next((summary[s]["report"] for s in ("s2v", "l2c", "c2c") if summary.get(s)), None)
     err_console.print(
         f"rig: {summary['rig']}; report: {Path(report).parent if report else '-'}", highlight=False
     )

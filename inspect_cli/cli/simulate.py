@@ -41,7 +41,7 @@ def simulate(
     rig_kind: str = typer.Option(
         "standard",
         help="standard (stereo pair, boom and cabin LiDARs) | one-lidar (no cabin LiDAR) | stereo-only "
-        "(no LiDAR); calibration captures for standard only.",
+        "(no LiDAR); the calibration captures its sensors can make.",
     ),
     force: bool = typer.Option(False, help="Replace OUT if it exists."),
     crs: str | None = typer.Option(

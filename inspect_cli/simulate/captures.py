@@ -3,15 +3,21 @@
 Writes, under ``root/calibration/``:
 
 - ``board.yaml``: the board used (pattern + backing board, see docs/calibration.md);
-- ``stereo/{left,right}/NNNNNN.png``: checkerboard pairs at varied distances, positions and tilts;
-- ``lidar_camera/``: board poses seen at one instant by both cameras and both LiDARs, with
-  ``poses.csv`` (columns ``pose, timestamp_s, swing_deg, boom_deg, stick_deg, bucket_deg,
-  image_left, image_right, scan_lidar_boom, scan_lidar_cabin``; paths relative to the CSV's folder;
-  joint columns are the encoder / IMU readings), images in ``left/``, ``right/`` and PCD scans
-  (``x y z intensity ring``, each in its LiDAR's own frame) in ``lidar/``;
-- ``boom_sweep/``: the boom raised in steps through 40 degrees while both LiDARs scan a static scene
-  (ground, boxes, the board on a stand, the site's structures), with ``sweep.csv`` (``step, timestamp_s, swing_deg, boom_deg,
-  stick_deg, bucket_deg, scan_lidar_boom, scan_lidar_cabin``) and PCDs in ``lidar/``.
+- ``stereo/<ref>/NNNNNN.png``, ``stereo/<other>/NNNNNN.png``: checkerboard pairs of the rig's stereo pair
+  (``left``, ``right`` for the standard rig) at varied distances, positions and tilts;
+- ``lidar_camera/`` (a rig with a LiDAR): board poses seen at one instant by both cameras and every LiDAR,
+  with ``poses.csv`` (columns ``pose, timestamp_s, swing_deg, boom_deg, stick_deg, bucket_deg,
+  image_<ref>, image_<other>, scan_<lidar>...``, e.g. ``image_left, image_right, scan_lidar_boom,
+  scan_lidar_cabin``; paths relative to the CSV's folder; joint columns are the encoder / IMU readings),
+  images in ``<ref>/``, ``<other>/`` and PCD scans (``x y z intensity ring``, each in its LiDAR's own frame)
+  in ``lidar/``;
+- ``boom_sweep/`` (a rig with a LiDAR on the boom and one on the cabin): the boom raised in steps through
+  40 degrees while both LiDARs scan a static scene (ground, boxes, the board on a stand, the site's
+  structures), with ``sweep.csv`` (``step, timestamp_s, swing_deg, boom_deg, stick_deg, bucket_deg,
+  scan_<boom lidar>, scan_<cabin lidar>``) and PCDs in ``lidar/``.
+
+Every name follows the rig's sensors; a capture the rig's sensors cannot make is not written (the
+stereo-only rig has only ``stereo/``).
 
 and under ``root/truth/``: ``calibration_boards.csv`` (the true ``T_vehicle_board`` of every lidar_camera
 pose), ``calibration_sweep.csv`` (true boom angle of every sweep step) and ``calibration_boom.csv``.
@@ -336,15 +342,17 @@ def write_calibration_captures(
     root = Path(root)
     board = SIM_BOARDS.get(preset, SIM_BOARDS["standard"])
     sizes = PRESET_SIZES.get(preset, PRESET_SIZES["standard"])
+    rig_true.needs("the calibration captures", stereo=True)
+    ref, other = rig_true.stereo_pair
+    lidars = list(rig_true.lidars)
+    sweep = _sweep_lidars(rig_true)
     cal = root / "calibration"
-    for d in (
-        "stereo/left",
-        "stereo/right",
-        "lidar_camera/left",
-        "lidar_camera/right",
-        "lidar_camera/lidar",
-        "boom_sweep/lidar",
-    ):
+    dirs = [f"stereo/{ref}", f"stereo/{other}"]
+    if lidars:
+        dirs += [f"lidar_camera/{ref}", f"lidar_camera/{other}", "lidar_camera/lidar"]
+    if sweep is not None:
+        dirs.append("boom_sweep/lidar")
+    for d in dirs:
         (cal / d).mkdir(parents=True, exist_ok=True)
     save_board(board, cal / "board.yaml")
     noise_dn = 2.0 if noise else 0.0
@@ -353,14 +361,14 @@ def write_calibration_captures(
             rig_true, lidars={n: replace(lid, range_sigma_m=0.0) for n, lid in rig_true.lidars.items()}
         )
     jc = boom_joints(CALIBRATION_BOOM_DEG)
-    T_v = {s: T_vehicle_sensor(rig_true, jc, s)[0] for s in ("left", "right", "lidar_boom", "lidar_cabin")}
-    cams = {n: rig_true.camera(n) for n in ("left", "right")}
+    T_v = {s: T_vehicle_sensor(rig_true, jc, s)[0] for s in (ref, other, *lidars)}
+    cams = {n: rig_true.camera(n) for n in (ref, other)}
     structures = _structure_scene()
     renderers = {n: BoardRenderer(c, board, structures) for n, c in cams.items()}
-    T_right_left = rig_true.T("T_right_left")
+    T_right_left = rig_true.T_frames(other, ref)
     pattern = board.object_points()
     outline = board.outline_m()
-    margin = 0.04 * cams["left"].width
+    margin = 0.04 * cams[ref].width
 
     # Stereo pairs: board centres spread over a 4x4 grid of image positions (corners included).
     grid = np.array([(u, v) for v in (0.2, 0.4, 0.6, 0.8) for u in (0.15, 0.38, 0.62, 0.85)])
@@ -371,53 +379,48 @@ def write_calibration_captures(
         tries += 1
         gu, gv = grid[order[n_st % len(grid)]] + rng.normal(0, 0.03, 2)
         dist = rng.uniform(1.0, 2.2) * (board.square_m / 0.08) ** 0.5
-        xy = cams["left"].undistort_normalized(
-            np.array([[gu * cams["left"].width, gv * cams["left"].height]])
-        )[0]
+        xy = cams[ref].undistort_normalized(np.array([[gu * cams[ref].width, gv * cams[ref].height]]))[0]
         target = np.array([xy[0], xy[1], 1.0]) * dist
         T_wb = board_facing(
-            T_v["left"], target, board, rng.uniform(10, 45), rng.uniform(0, 360), rng.uniform(-25, 25)
+            T_v[ref], target, board, rng.uniform(10, 45), rng.uniform(0, 360), rng.uniform(-25, 25)
         )
-        T_lb = invert(T_v["left"]) @ T_wb
+        T_lb = invert(T_v[ref]) @ T_wb
         if np.any(transform_points(T_wb, outline)[:, 2] < 0.05):
             continue
         if not (
-            _in_view(cams["left"], T_lb, pattern, margin / 2)
-            and _in_view(cams["right"], T_right_left @ T_lb, pattern, margin / 2)
+            _in_view(cams[ref], T_lb, pattern, margin / 2)
+            and _in_view(cams[other], T_right_left @ T_lb, pattern, margin / 2)
         ):
             continue
-        for n in ("left", "right"):
+        for n in (ref, other):
             cv2.imwrite(
                 str(cal / "stereo" / n / f"{n_st:06d}.png"), renderers[n].render(T_v[n], T_wb, rng, noise_dn)
             )
         n_st += 1
 
-    # LiDAR-camera poses: the backing board seen by both cameras and both LiDARs, normals well spread.
+    # LiDAR-camera poses: the backing board seen by both cameras and every LiDAR, normals well spread.
     ground = _ground_mesh()
     rows, truth_rows = [], []
     n_lc = 0
     tries = 0
     # Squares of at least 10 px so the corners are found: up to 5 m at 1280x720, ~2.7 m at 320x180.
-    d_max = min(5.0, cams["left"].intrinsics[0] * board.square_m / 10.0)
+    d_max = min(5.0, cams[ref].intrinsics[0] * board.square_m / 10.0)
     d_min = min(1.5, 0.6 * d_max)
-    while n_lc < sizes["lidar_poses"] and tries < 4000:
+    while lidars and n_lc < sizes["lidar_poses"] and tries < 4000:
         tries += 1
         # Spread over the view and over range: the range offset is only separable from the translation
         # when the board is seen in different directions and at different distances.
         gu, gv = rng.uniform(0.2, 0.8), rng.uniform(0.2, 0.8)
-        xy = cams["left"].undistort_normalized(
-            np.array([[gu * cams["left"].width, gv * cams["left"].height]])
-        )[0]
+        xy = cams[ref].undistort_normalized(np.array([[gu * cams[ref].width, gv * cams[ref].height]]))[0]
         target = np.array([xy[0], xy[1], 1.0]) * rng.uniform(d_min, d_max)
         T_wb = board_facing(
-            T_v["left"], target, board, rng.uniform(15, 45), rng.uniform(0, 360), rng.uniform(-15, 15)
+            T_v[ref], target, board, rng.uniform(15, 45), rng.uniform(0, 360), rng.uniform(-15, 15)
         )
-        T_lb = invert(T_v["left"]) @ T_wb
+        T_lb = invert(T_v[ref]) @ T_wb
         if np.any(transform_points(T_wb, outline)[:, 2] < 0.1):
             continue
         if not (
-            _in_view(cams["left"], T_lb, outline, 2)
-            and _in_view(cams["right"], T_right_left @ T_lb, outline, 2)
+            _in_view(cams[ref], T_lb, outline, 2) and _in_view(cams[other], T_right_left @ T_lb, outline, 2)
         ):
             continue
         # Every sensor on the pattern's side of the board, at an incidence under 65 degrees.
@@ -440,15 +443,15 @@ def write_calibration_captures(
             scene.add(V, F, LABEL_OBJECT)
         scene.add(*_board_mesh(T_wb, board), LABEL_BOARD)
         scans = {}
-        for s in ("lidar_boom", "lidar_cabin"):
+        for s in lidars:
             full = simulate_scan(scene, rig_true.lidars[s], T_v[s], rng, dust_fraction=0.0)
             if np.count_nonzero(full.pop("label") == LABEL_BOARD) < 40:
                 break
             scans[s] = full
-        if len(scans) < 2:
+        if len(scans) < len(lidars):
             continue
         rec = {"pose": n_lc, "timestamp_s": 10.0 * n_lc}
-        for n in ("left", "right"):
+        for n in (ref, other):
             name = f"{n}/{n_lc:06d}.png"
             cv2.imwrite(str(cal / "lidar_camera" / name), renderers[n].render(T_v[n], T_wb, rng, noise_dn))
             rec[f"image_{n}"] = name
@@ -462,36 +465,68 @@ def write_calibration_captures(
                 rec["pose"],
                 rec["timestamp_s"],
                 *rd,
-                rec["image_left"],
-                rec["image_right"],
-                rec["scan_lidar_boom"],
-                rec["scan_lidar_cabin"],
+                rec[f"image_{ref}"],
+                rec[f"image_{other}"],
+                *(rec[f"scan_{s}"] for s in lidars),
             ]
         )
         truth_rows.append([n_lc, *pose_row(T_wb)])
         n_lc += 1
-    if n_lc < sizes["lidar_poses"]:
-        log.warning("only %d lidar_camera board poses could be placed", n_lc)
-    write_table(
-        cal / "lidar_camera" / "poses.csv",
-        (
-            "pose",
-            "timestamp_s",
-            "swing_deg",
-            "boom_deg",
-            "stick_deg",
-            "bucket_deg",
-            "image_left",
-            "image_right",
-            "scan_lidar_boom",
-            "scan_lidar_cabin",
-        ),
-        rows,
-    )
     (root / "truth").mkdir(parents=True, exist_ok=True)
+    if lidars:
+        if n_lc < sizes["lidar_poses"]:
+            log.warning("only %d lidar_camera board poses could be placed", n_lc)
+        write_table(
+            cal / "lidar_camera" / "poses.csv",
+            (
+                "pose",
+                "timestamp_s",
+                "swing_deg",
+                "boom_deg",
+                "stick_deg",
+                "bucket_deg",
+                f"image_{ref}",
+                f"image_{other}",
+                *(f"scan_{s}" for s in lidars),
+            ),
+            rows,
+        )
+        write_table(
+            root / "truth" / "calibration_boards.csv",
+            ("pose", *(f"board_{c}" for c in POSE_COLUMNS)),
+            truth_rows,
+        )
+    counts = {
+        "board": str(cal / "board.yaml"),
+        "stereo_pairs": n_st,
+        "lidar_camera_poses": n_lc,
+        "boom_sweep_steps": 0,
+        "calibration_boom_deg": CALIBRATION_BOOM_DEG,
+    }
     write_table(
-        root / "truth" / "calibration_boards.csv", ("pose", *(f"board_{c}" for c in POSE_COLUMNS)), truth_rows
+        root / "truth" / "calibration_boom.csv",
+        ("capture", "boom_true_deg"),
+        [["stereo", CALIBRATION_BOOM_DEG], *([["lidar_camera", CALIBRATION_BOOM_DEG]] if lidars else [])],
     )
+    if sweep is None:
+        log.info(
+            "rig '%s': no LiDAR on the boom and one on the cabin, so no boom_sweep capture", rig_true.name
+        )
+        return counts
+    return {**counts, "boom_sweep_steps": _write_boom_sweep(root, cal, rig_true, sweep, board, sizes, rng)}
+
+
+def _sweep_lidars(rig: Rig) -> tuple[str, str] | None:
+    """The rig's boom and cabin LiDARs for the boom sweep, or None (the rig cannot make one)."""
+    boom, cabin = rig.lidar_on("boom"), rig.lidar_on("cabin")
+    return None if boom is None or cabin is None else (boom, cabin)
+
+
+def _write_boom_sweep(
+    root: Path, cal: Path, rig_true: Rig, lidars: tuple[str, str], board: Board, sizes: dict, rng
+) -> int:
+    """``boom_sweep/`` and its truth (see the module docstring); the number of steps."""
+    ground = _ground_mesh()
 
     # Boom sweep: static scene with 3D structure; the boom rises in steps.
     scene = RayScene()
@@ -521,7 +556,7 @@ def write_calibration_captures(
     for k, b in enumerate(angles):
         j = boom_joints(b)
         rec = []
-        for s in ("lidar_boom", "lidar_cabin"):
+        for s in lidars:
             pts = _scan(scene, rig_true, s, T_vehicle_sensor(rig_true, j, s)[0], rng)
             name = f"lidar/{s}_{k:06d}.pcd"
             write_pcd(cal / "boom_sweep" / name, pts)
@@ -536,8 +571,7 @@ def write_calibration_captures(
             "boom_deg",
             "stick_deg",
             "bucket_deg",
-            "scan_lidar_boom",
-            "scan_lidar_cabin",
+            *(f"scan_{s}" for s in lidars),
         ),
         sweep_rows,
     )
@@ -546,15 +580,4 @@ def write_calibration_captures(
         ("step", "boom_true_deg"),
         [[k, float(b)] for k, b in enumerate(angles)],
     )
-    write_table(
-        root / "truth" / "calibration_boom.csv",
-        ("capture", "boom_true_deg"),
-        [["stereo", CALIBRATION_BOOM_DEG], ["lidar_camera", CALIBRATION_BOOM_DEG]],
-    )
-    return {
-        "board": str(cal / "board.yaml"),
-        "stereo_pairs": n_st,
-        "lidar_camera_poses": n_lc,
-        "boom_sweep_steps": len(angles),
-        "calibration_boom_deg": CALIBRATION_BOOM_DEG,
-    }
+    return len(angles)

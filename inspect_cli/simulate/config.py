@@ -54,9 +54,12 @@ class SimConfig:
     noise_dn: float = 2.0
     """Image noise, 1-sigma in 8-bit grey levels."""
     calibration: bool = True
-    """Also render the calibration captures (of the ``standard`` rig only, so far)."""
+    """Also render the calibration captures (those the rig kind's sensors can make)."""
     rig_kind: str = "standard"
     """The machine's sensors: one of ``rigs.RIG_KINDS`` (``standard``, ``one-lidar``, ``stereo-only``)."""
+    sensor_names: tuple[tuple[str, str], ...] = ()
+    """Sensors renamed ``(old, new)``, e.g. ``(("left", "cam_a"), ("lidar_boom", "mast_lidar"))``: the rigs,
+    the survey's and the captures' files follow the new names (the same machine and draws otherwise)."""
 
 
 PRESETS = {

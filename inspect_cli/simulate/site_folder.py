@@ -117,6 +117,8 @@ def make_world(cfg: SimConfig, rng: np.random.Generator, length_m: float = 0.0) 
     landscape along +y for a job of stations (``scenes.make_terrain``)."""
     rig_true = sensor_rig(rigs.rig_of_kind(rigs.true_rig(rng), cfg.rig_kind), cfg)
     rig_nom = sensor_rig(rigs.rig_of_kind(rigs.nominal_rig(), cfg.rig_kind), cfg)
+    if cfg.sensor_names:
+        rig_true, rig_nom = (r.renamed(dict(cfg.sensor_names)) for r in (rig_true, rig_nom))
     terrain = make_terrain(cfg.scene, cfg.terrain_cell_m, rng, length_m)
     tex_grid, tex = albedo_raster(terrain, cfg.texture_cell_m, rng, length_m)
     return World(rig_true, rig_nom, terrain, tex_grid, tex)
@@ -278,7 +280,7 @@ def write_site(
         rig_nom = rigs.with_gnss(rig_nom, placement.T_cabin_gnss_nominal, "nominal")
     _write_roi_mesh(root / "truth" / "asbuilt.ply", terrain)
     noisy, _ = sim_control.control_points(
-        terrain.grid, terrain.asbuilt_m, terrain.roi, rig_true.camera("left"), T_v_left, cfg.seed
+        terrain.grid, terrain.asbuilt_m, terrain.roi, rig_true.camera(ref), T_v_left, cfg.seed
     )
     sim_control.write_control(
         root / "truth" / "control.csv",
@@ -291,12 +293,8 @@ def write_site(
     if placement is not None:
         georef_summary = _write_gnss(root, cfg, georef, placement, geo_rng)
 
-    if cfg.calibration and cfg.rig_kind != "standard":
-        # The captures' poses and sweeps are laid out for the standard rig's four sensors.
-        log.warning(
-            "rig kind %s: no calibration captures (simulated for the standard rig only)", cfg.rig_kind
-        )
-    elif cfg.calibration:
+    if cfg.calibration:
+        # The captures the rig's sensors can make (the stereo-only rig: stereo pairs alone).
         write_calibration_captures(root, rig_true, cfg.preset, rng)
 
     x0, x1, y0, y1 = terrain.roi
