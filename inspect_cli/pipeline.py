@@ -193,7 +193,9 @@ def run_demo(
 
     out = Path(out)
     t0 = time.perf_counter()
-    simulate(out / "site", config_for(scene, "tiny", seed, rig_kind=rig_kind), force=True)
+    # The stereo-only kind is inspected with its nominal rig: its captures would go unused.
+    cfg = config_for(scene, "tiny", seed, rig_kind=rig_kind, calibration=rig_kind != "stereo-only")
+    simulate(out / "site", cfg, force=True)
     simulate_s = round(time.perf_counter() - t0, 2)
     rig = None
     if rig_kind == "stereo-only":

@@ -444,10 +444,10 @@ class Rig:
         """
         self.needs("survey", stereo=True)
         ref, other = self.stereo_pair
-        if (ref, other) == ("left", "right"):
+        if (ref, other) == V1_STEREO:
             return self
-        rename = {ref: "left", other: "right"}
-        clash = [n for n in ("left", "right") if n in self.sensor_names() and n not in rename]
+        rename = dict(zip((ref, other), V1_STEREO, strict=True))
+        clash = [n for n in V1_STEREO if n in self.sensor_names() and n not in rename]
         if clash:
             raise RigError(
                 f"rig '{self.name}'{self._where()}: the stereo pair is ({ref}, {other}) but another sensor is "
@@ -529,7 +529,7 @@ class Rig:
     @property
     def baseline_m(self) -> float:
         """Distance between the stereo pair's cameras."""
-        a, b = self.stereo or ("left", "right")
+        a, b = self.stereo or V1_STEREO
         return float(np.linalg.norm(self.T_frames(b, a)[:3, 3]))
 
 

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from inspect_cli.calibrate.plan import plan_for
 from inspect_cli.cli.main import app
-from inspect_cli.errors import RigError
+from inspect_cli.errors import ParameterError, RigError
 from inspect_cli.geometry import pose_error
 from inspect_cli.rig import load_rig, rig_to_dict, save_rig
 from inspect_cli.simulate import rigs
@@ -119,3 +119,99 @@ def test_one_lidar_calibrates_c2c_and_l2c(one_lidar_site, tmp_path):
     rot_deg, t_m = pose_error(truth.T_frames("left", "lidar_boom"), tr.matrix)
     s = np.sqrt(np.diag(np.asarray(tr.covariance)))
     assert rot_deg < 3 * np.degrees(np.linalg.norm(s[:3])) and t_m < 3 * np.linalg.norm(s[3:])
+
+
+NAMES = (("left", "cam_a"), ("right", "cam_b"), ("lidar_boom", "mast_lidar"), ("lidar_cabin", "roof_lidar"))
+
+
+@pytest.fixture(scope="module")
+def renamed_site(tmp_path_factory) -> Path:
+    """The tiny site (smooth-slope, seed 0) of a machine whose sensors have other names (NAMES), calibrated."""
+    from inspect_cli.simulate.run import simulate
+
+    root = tmp_path_factory.mktemp("renamed") / "site"
+    simulate(root, config_for("smooth-slope", "tiny", 0, sensor_names=NAMES))
+    return root
+
+
+@pytest.mark.slow
+def test_renamed_sensors_simulate_calibrate_prior_survey(renamed_site, tmp_path):
+    """Every file follows the rig's names, and simulate -> calibrate all -> prior -> survey goes through."""
+    from inspect_cli.calibrate.api import run_all
+    from inspect_cli.io.tables import read_frames
+    from inspect_cli.prior.run import run as prior_run
+    from inspect_cli.survey.config import SurveyConfig
+    from inspect_cli.survey.run import run as survey_run
+
+    site, cal = renamed_site, renamed_site / "calibration"
+    nominal = load_rig(site / "rig.yaml")
+    assert nominal.stereo_pair == ("cam_a", "cam_b") and list(nominal.lidars) == ["mast_lidar", "roof_lidar"]
+    assert sorted(p.name for p in (cal / "stereo").iterdir() if p.is_dir()) == ["cam_a", "cam_b"]
+    head = (cal / "lidar_camera" / "poses.csv").read_text().splitlines()[0]
+    assert head.endswith("image_cam_a,image_cam_b,scan_mast_lidar,scan_roof_lidar")
+    assert (
+        (cal / "boom_sweep" / "sweep.csv")
+        .read_text()
+        .splitlines()[0]
+        .endswith("scan_mast_lidar,scan_roof_lidar")
+    )
+    assert read_frames(site / "survey" / "frames.csv", ("cam_a", "cam_b"))["image_cam_a"][0].startswith(
+        "cam_a/"
+    )
+    r = run_all(site, tmp_path / "rig.yaml")
+    assert r.plan["steps"] == ["c2c", "l2c", "l2l", "s2v"] and r.plan["sweep_lidars"] == [
+        "mast_lidar",
+        "roof_lidar",
+    ]
+    rig = load_rig(tmp_path / "rig.yaml")
+    assert {
+        rig.transforms[n].source for n in ("T_boom_cam_a", "T_boom_mast_lidar", "T_cabin_roof_lidar")
+    } == {"s2v"}
+    assert rig.transforms["T_cam_b_cam_a"].source == "c2c" and rig.boom_joint.source == "s2v"
+    # The nominal stereo rotation is exactly 0.30 deg off (simulate/rigs.py): the bound demands c2c's work.
+    vs = {t["name"]: t for t in r.vs_truth["transforms"]}
+    assert vs["T_cam_b_cam_a"]["rotation_deg"] < 0.2
+    assert {o["name"] for o in r.overview()} >= {"T_cam_b_cam_a", "T_roof_lidar_mast_lidar", "T_boom_cam_a"}
+    p = prior_run(site, rig, out_path=tmp_path / "prior.tif")
+    assert p.points_used > 0
+    s = survey_run(
+        site,
+        tmp_path / "rig.yaml",
+        tmp_path / "prior.tif",
+        tmp_path / "s",
+        SurveyConfig(method="single-view"),
+    )
+    assert s.summary["points"] > 0
+
+
+@pytest.mark.slow
+def test_renamed_sensors_through_a_recording(renamed_site, tmp_path):
+    """export-bag names the topics after the rig's cameras and LiDARs; ingest writes survey/<camera>/,
+    frames.csv's image_<camera> and scans.csv's LiDAR names from the rig (no left/right assumed)."""
+    import csv
+
+    from inspect_cli.ingest.config import config_from
+    from inspect_cli.ingest.export import export_bag
+    from inspect_cli.ingest.run import run as ingest_run
+
+    e = export_bag(renamed_site, tmp_path / "bag", "mcap")
+    assert e.ingest_config["images"] == {
+        "cam_a": "/camera/cam_a/image_raw/compressed",
+        "cam_b": "/camera/cam_b/image_raw/compressed",
+    }
+    assert set(e.ingest_config["lidars"]) == {"mast_lidar", "roof_lidar"}
+    ingest_run([tmp_path / "bag"], tmp_path / "site", renamed_site / "rig.yaml", config_from(e.ingest_config))
+    survey = tmp_path / "site" / "survey"
+    head = (survey / "frames.csv").read_text().splitlines()[0]
+    assert (
+        head.endswith("image_cam_a,image_cam_b")
+        and (survey / "cam_a").is_dir()
+        and (survey / "cam_b").is_dir()
+    )
+    assert not (survey / "left").exists()
+    with open(survey / "lidar" / "scans.csv", newline="") as f:
+        assert {row["sensor"] for row in csv.DictReader(f)} == {"mast_lidar", "roof_lidar"}
+    # The rig's pair decides: images mapped to other names are refused, naming the pair.
+    bad = {**e.ingest_config, "images": {"left": "/a", "right": "/b"}}
+    with pytest.raises(ParameterError, match="stereo pair cam_a and cam_b"):
+        ingest_run([tmp_path / "bag"], tmp_path / "site2", renamed_site / "rig.yaml", config_from(bad))

@@ -861,7 +861,7 @@ def test_bad_topics(tmp_path):
         "0.1",
         match="time.end_s (0.1) must be after time.start_s (0.5)",
     )
-    _fails(tmp_path, bag, "--image", "left=/l", match="images: give the cameras left and right")
+    _fails(tmp_path, bag, "--image", "left=/l", match="images: give the rig's stereo pair left and right")
 
 
 def test_bad_messages(tmp_path):

@@ -136,14 +136,16 @@ def test_simulator_rig_kinds(tmp_path):
 
 
 @pytest.mark.slow
-def test_one_lidar_site_gives_a_prior_and_a_survey(tmp_path):
-    from inspect_cli.simulate.run import config_for, simulate
+def test_one_lidar_demo_calibrates_from_its_own_captures(tmp_path):
+    """`inspect demo --rig-kind one-lidar`: the site's captures hold its one LiDAR, `calibrate all` runs c2c and
+    l2c on them (l2l and s2v need two LiDARs), and the prior and the survey use the calibrated rig."""
+    from inspect_cli.pipeline import run_demo
 
-    site = tmp_path / "one"
-    simulate(site, config_for("smooth-slope", "tiny", 0, rig_kind="one-lidar", calibration=False))
-    rig = load_rig(site / "truth" / "rig.yaml")
-    assert list(rig.lidars) == ["lidar_boom"]
-    p = prior_run(site, rig, out_path=tmp_path / "prior.tif")
-    assert p.points_used > 0
-    s = survey_run(site, site / "truth" / "rig.yaml", tmp_path / "prior.tif", tmp_path / "s", SurveyConfig())
-    assert s.summary["points"] > 0
+    r = run_demo(tmp_path / "demo", rig_kind="one-lidar")
+    truth = load_rig(tmp_path / "demo" / "site" / "truth" / "rig.yaml")
+    assert list(truth.lidars) == ["lidar_boom"]
+    assert r.calibration is not None and r.rig_path == tmp_path / "demo" / "inspect" / "rig.yaml"
+    assert r.calibration.plan["steps"] == ["c2c", "l2c"]
+    assert r.calibration.l2l is None and r.calibration.s2v is None
+    assert load_rig(r.rig_path).transforms["T_left_lidar_boom"].source == "l2c"
+    assert r.prior.points_used > 0 and r.survey.summary["points"] > 0

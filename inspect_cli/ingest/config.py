@@ -61,9 +61,9 @@ class IngestConfig:
     """Topic mapping and time handling of one ingest (docs/formats.md, "Ingest configuration")."""
 
     images: Mapping[str, str] = field(default_factory=dict)
-    """Camera name (``left``, ``right``) -> Image or CompressedImage topic."""
+    """Camera name -> Image or CompressedImage topic: the rig's stereo pair (``left``, ``right`` by default)."""
     lidars: Mapping[str, str] = field(default_factory=dict)
-    """LiDAR name (``lidar_boom``, ``lidar_cabin``) -> PointCloud2 topic."""
+    """LiDAR name (as the rig names it, e.g. ``lidar_boom``) -> PointCloud2 topic."""
     joints_topic: str | None = None
     """JointState topic (positions in radians, REP 103)."""
     roles: Mapping[str, RoleConfig] = field(default_factory=dict)

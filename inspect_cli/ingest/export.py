@@ -25,9 +25,9 @@ import yaml
 
 from ..errors import InputDataError, ParameterError
 from ..io.pcd import read_pcd
-from ..io.tables import read_frames, read_scans
+from ..io.tables import image_column, read_frames, read_scans
 from ..progress import track
-from ..rig import atomic_write_text
+from ..rig import V1_STEREO, atomic_write_text, load_rig
 from ..site import load_site
 from .bagwriter import FORMATS, BagWriter, cloud_points
 from .gnss import read_gnss, site_crs
@@ -52,9 +52,16 @@ TOPICS = {
     "gnss": "/gnss/fix",
     "heading": "/gnss/heading",
 }
+"""The recording's topics; a camera's is :func:`image_topic` (``left`` and ``right`` listed here)."""
+
+
+def image_topic(camera: str) -> str:
+    """The recording's topic of ``camera``'s images (named as the rig names the camera)."""
+    return f"/camera/{camera}/image_raw/compressed"
 
 
 def lidar_topic(name: str) -> str:
+    """The recording's topic of LiDAR ``name``'s scans."""
     return f"/{name}/points"
 
 
@@ -118,9 +125,10 @@ def export_bag(
     if fmt not in FORMATS:
         raise ParameterError(f"format '{fmt}' is not one of {', '.join(FORMATS)}")
     site = load_site(site_path)
-    frames = read_frames(site.frames_csv)
+    pair = _stereo_pair(site)
+    frames = read_frames(site.frames_csv, pair)
     scans = read_scans(site.scans_csv) if site.scans_csv.is_file() else None
-    events = _events(site.root, frames, scans)
+    events = _events(site.root, frames, scans, pair)
     gnss = _gnss_events(site)
     events = sorted(events + gnss, key=lambda e: (e[0], e[1]))
     out = Path(out)
@@ -133,7 +141,7 @@ def export_bag(
         sum(f.stat().st_size for f in out.rglob("*") if f.is_file()) if out.is_dir() else out.stat().st_size
     )
     cfg = {
-        "images": {"left": TOPICS["left"], "right": TOPICS["right"]},
+        "images": {c: image_topic(c) for c in pair},
         "lidars": {n: lidar_topic(n) for n in lidars},
         "joints": {
             "topic": TOPICS["joints"],
@@ -162,17 +170,25 @@ def write_ingest_config(path: str | Path, cfg: dict) -> Path:
     return path
 
 
-def _events(root: Path, frames, scans) -> list[tuple[int, str, tuple]]:
+def _stereo_pair(site) -> tuple[str, str]:
+    """The site rig's stereo pair (version 1's left and right for a rig without one or no rig.yaml)."""
+    if not site.rig_path.is_file():
+        return V1_STEREO
+    return load_rig(site.rig_path).stereo_pair or V1_STEREO
+
+
+def _events(root: Path, frames, scans, pair: tuple[str, str] = V1_STEREO) -> list[tuple[int, str, tuple]]:
     """Every message to write as (receive time ns, kind, payload), in receive-time order."""
+    a, b = (image_column(c) for c in pair)
     ev: list[tuple[int, str, tuple]] = []
     ft = EPOCH_NS + np.round(np.asarray(frames["timestamp_s"]) * 1e9).astype(np.int64)
     fr = np.stack(
         [np.asarray(frames[c], float) for c in ("swing_deg", "boom_deg", "stick_deg", "bucket_deg")], axis=1
     )
     for k, t in enumerate(ft):
-        ev.append((int(t) + LATENCY_NS["image"], "image", ("left", int(t), frames["left_image"][k])))
+        ev.append((int(t) + LATENCY_NS["image"], "image", (pair[0], int(t), frames[a][k])))
         tr = int(t) + RIGHT_LAG_NS
-        ev.append((tr + LATENCY_NS["image"], "image", ("right", tr, frames["right_image"][k])))
+        ev.append((tr + LATENCY_NS["image"], "image", (pair[1], tr, frames[b][k])))
     jt, jr = [ft], [fr]
     if scans is not None and len(scans):
         st = EPOCH_NS + np.round(np.asarray(scans["timestamp_s"]) * 1e9).astype(np.int64)
@@ -227,7 +243,7 @@ def _message(w: BagWriter, kind: str, payload: tuple, root: Path):
             if img is None:
                 raise InputDataError(f"{f}: not an image")
             data = cv2.imencode(".png", img)[1].tobytes()
-        topic = TOPICS[cam]
+        topic = image_topic(cam)
         return topic, w.compressed_image(t, data, "mono8; png compressed", f"camera_{cam}", topic)
     if kind == "cloud":
         sensor, t, rel = payload

@@ -22,7 +22,7 @@ import numpy as np
 from ..errors import InputDataError, ParameterError
 from ..io.atomic import atomic_dir
 from ..io.gnss import GNSS_COLUMNS
-from ..rig import load_rig
+from ..rig import V1_STEREO, load_rig
 from .bag import Recording
 from .collect import Collected, collect
 from .config import IngestConfig
@@ -126,7 +126,7 @@ def run(
         raise ParameterError(f"output folder exists: {out} (replacing it must be asked for: force)")
     rig_path = Path(rig_path)
     rig = load_rig(rig_path)
-    _check_names(cfg, rig)
+    pair = _check_names(cfg, rig)
     if cfg.design is not None and not cfg.design.is_file():
         raise InputDataError(f"design file not found: {cfg.design}")
     crs = site_crs(cfg.crs) if cfg.crs else None
@@ -137,7 +137,7 @@ def run(
             bytes_read = rec.size_bytes
             got = collect(rec, cfg, staging, image_size)
         _check_not_empty(got, cfg)
-        tl = _timeline(got, cfg, rig, crs)
+        tl = _timeline(got, cfg, rig, crs, pair)
         seg = _segment(got, tl, cfg, rig, crs)
         where = ", ".join(map(str, paths))
         if seg.method != "none" and not seg.sweeps:
@@ -158,6 +158,7 @@ def run(
                 design=cfg.design,
                 roi_vehicle_m=cfg.roi_vehicle_m,
                 sensors=[*cfg.images, *cfg.lidars],
+                cameras=pair,
                 recorded=recorded,
                 gnss_meta=None if tl.track is None else gnss_meta(crs, cfg.geoid_separation_m, sweep),
                 gnss_columns=GNSS_COLUMNS,
@@ -187,11 +188,11 @@ class _Timeline:
     warnings: list
 
 
-def _timeline(got: Collected, cfg: IngestConfig, rig, crs) -> _Timeline:
+def _timeline(got: Collected, cfg: IngestConfig, rig, crs, pair: tuple[str, str]) -> _Timeline:
     dropped: dict[str, int] = {}
     warnings = list(got.warnings)
     boom_off = rig.boom_joint.imu_offset_deg
-    frame_ns, frame_files = _stereo_frames(got, cfg, dropped, warnings)
+    frame_ns, frame_files = _stereo_frames(got, cfg, dropped, warnings, pair)
     frame_r, ok_f = _readings_at(got, frame_ns, cfg, boom_off)
     _drop(dropped, "frames with a joint-reading gap", ~ok_f, warnings, cfg.max_joint_gap_s)
     scan_ns, scan_sensor, scan_files = _scans(got)
@@ -322,9 +323,13 @@ def sweep_origin(frame_ns: np.ndarray, scan_ns: np.ndarray) -> int:
     return int(frame_ns.min()) if frame_ns.size else int(scan_ns.min())
 
 
-def _check_names(cfg: IngestConfig, rig) -> None:
-    if cfg.images and set(cfg.images) != {"left", "right"}:
-        raise ParameterError(f"images: give the cameras left and right (got {', '.join(sorted(cfg.images))})")
+def _check_names(cfg: IngestConfig, rig) -> tuple[str, str]:
+    """The stereo pair the images are of (the rig's; version 1's left and right when it names none)."""
+    pair = rig.stereo_pair or V1_STEREO
+    if cfg.images and set(cfg.images) != set(pair):
+        raise ParameterError(
+            f"images: give the rig's stereo pair {pair[0]} and {pair[1]} (got {', '.join(sorted(cfg.images))})"
+        )
     bad = sorted(set(cfg.lidars) - set(rig.lidars))
     if bad:
         raise ParameterError(
@@ -334,6 +339,7 @@ def _check_names(cfg: IngestConfig, rig) -> None:
         raise ParameterError(
             "images and scans need the joint readings: give the JointState topic (joints.topic)"
         )
+    return pair
 
 
 def _check_not_empty(got: Collected, cfg: IngestConfig) -> None:
@@ -348,13 +354,13 @@ def _check_not_empty(got: Collected, cfg: IngestConfig) -> None:
 
 
 def _stereo_frames(
-    got: Collected, cfg: IngestConfig, dropped: dict, warnings: list
+    got: Collected, cfg: IngestConfig, dropped: dict, warnings: list, pair: tuple[str, str]
 ) -> tuple[np.ndarray, tuple]:
     if not got.images:
         return np.zeros(0, np.int64), ()
-    left, right = got.images["left"], got.images["right"]
+    left, right = got.images[pair[0]], got.images[pair[1]]
     m = match_stereo(left.stamps_ns, right.stamps_ns, int(round(cfg.stereo_tolerance_s * 1e9)))
-    for side, k in (("left", m.unmatched_left), ("right", m.unmatched_right)):
+    for side, k in ((pair[0], m.unmatched_left), (pair[1], m.unmatched_right)):
         if k:
             dropped[f"{side} images without a partner"] = k
             msg = f"{k} {side} image(s) have no partner within {cfg.stereo_tolerance_s * 1e3:g} ms; left out"

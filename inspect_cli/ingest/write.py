@@ -16,8 +16,8 @@ import numpy as np
 import yaml
 
 from .. import __version__
-from ..io.tables import FRAME_COLUMNS, SCAN_COLUMNS, write_table
-from ..rig import atomic_write_text, load_rig
+from ..io.tables import SCAN_COLUMNS, frame_columns, write_table
+from ..rig import V1_STEREO, atomic_write_text, load_rig
 from ..site import SITE_SCHEMA_VERSION, write_site_yaml
 
 FRAME_DESCRIPTION = {
@@ -64,20 +64,25 @@ def write_station(
     recorded: dict,
     gnss_meta: dict | None,
     gnss_columns: tuple[str, ...] = (),
+    cameras: tuple[str, str] = V1_STEREO,
 ) -> None:
-    """Write one complete site folder at ``root`` (inside the caller's temporary output)."""
+    """Write one complete site folder at ``root`` (inside the caller's temporary output).
+
+    ``cameras``: the stereo pair (reference, other) the frames' images are of; they go to ``survey/<camera>/``
+    and frames.csv's ``image_<camera>`` columns.
+    """
     survey = root / "survey"
-    for d in ("left", "right", "lidar"):
+    for d in (*cameras, "lidar"):
         (survey / d).mkdir(parents=True, exist_ok=True)
     rows = []
     for k, (t, r, (left, right)) in enumerate(
         zip(data.frame_ns, data.frame_readings_deg, data.frame_images, strict=True)
     ):
-        names = (f"left/{k:06d}.png", f"right/{k:06d}.png")
+        names = (f"{cameras[0]}/{k:06d}.png", f"{cameras[1]}/{k:06d}.png")
         os.replace(left, survey / names[0])
         os.replace(right, survey / names[1])
         rows.append([k, (int(t) - data.origin_ns) / 1e9, *map(float, r), *names])
-    write_table(survey / "frames.csv", FRAME_COLUMNS, rows)
+    write_table(survey / "frames.csv", frame_columns(cameras), rows)
     scan_rows = []
     count: dict[str, int] = {}
     for k, (t, sensor, r, f) in enumerate(

@@ -8,11 +8,11 @@ import numpy as np
 
 from ..geometry import invert
 from ..kinematics import T_vehicle_sensor, joints_from_readings, link_poses
-from ..rig import Rig
+from ..rig import V1_SWEEP_LIDARS, Rig
 from .body import body_mask_3xn
 from .config import PriorConfig
 
-SENSORS = ("lidar_boom", "lidar_cabin")
+SENSORS = V1_SWEEP_LIDARS
 """The LiDARs of a version-1 rig (a scans.csv may name any of its rig's LiDARs)."""
 
 
