@@ -149,3 +149,6 @@ def test_one_lidar_demo_calibrates_from_its_own_captures(tmp_path):
     assert r.calibration.l2l is None and r.calibration.s2v is None
     assert load_rig(r.rig_path).transforms["T_left_lidar_boom"].source == "l2c"
     assert r.prior.points_used > 0 and r.survey.summary["points"] > 0
+    # Without s2v the camera's mount stays CAD's: survey.json says so.
+    note = r.survey.summary["placement_note"]
+    assert "no LiDAR on the boom and one on the cabin" in note and "CAD quality" in note

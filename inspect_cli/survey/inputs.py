@@ -12,7 +12,7 @@ from ..io.control_points import ControlPoints
 from ..io.dem import Dem
 from ..io.gnss import GnssFixes, read_gnss
 from ..placement import orthometric_fixes, placement_of
-from ..rig import Rig
+from ..rig import Rig, transform_name
 from ..site import Site
 from . import ba
 from .config import SurveyConfig
@@ -109,9 +109,18 @@ def survey_inputs(
 
 
 def rig_placement_note(rig: Rig) -> str | None:
-    """What limits the placement for lack of sensors (None when the rig has a LiDAR to calibrate it by)."""
+    """What limits the placement for lack of sensors (None when the rig has the LiDARs to calibrate it by)."""
     if rig.lidars:
-        return None
+        ref = rig.stereo_pair[0] if rig.stereo_pair else None
+        link = rig.links.get(ref) if ref else None
+        mount = rig.transforms.get(transform_name(link, ref)) if link else None
+        if (rig.lidar_on("boom") and rig.lidar_on("cabin")) or mount is None or mount.source != "nominal":
+            return None
+        # One LiDAR (or none on the boom and the cabin): l2c ties the cameras to it, s2v cannot run.
+        return (
+            f"rig '{rig.name}' has no LiDAR on the boom and one on the cabin: the camera's mount ({mount.name}) "
+            "and the boom axis cannot be calibrated (s2v needs both), so the placement is at the rig's CAD quality"
+        )
     return (
         f"rig '{rig.name}' has no LiDAR: the camera's mount on the boom (T_boom_left) and the boom axis cannot be "
         "calibrated (l2c and s2v need one), so the as-built's placement is at the rig's CAD quality"
