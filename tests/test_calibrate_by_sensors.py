@@ -215,3 +215,27 @@ def test_renamed_sensors_through_a_recording(renamed_site, tmp_path):
     bad = {**e.ingest_config, "images": {"left": "/a", "right": "/b"}}
     with pytest.raises(ParameterError, match="stereo pair cam_a and cam_b"):
         ingest_run([tmp_path / "bag"], tmp_path / "site2", renamed_site / "rig.yaml", config_from(bad))
+
+
+def test_stereo_only_reads_only_the_stereo_capture(tmp_path, monkeypatch):
+    """A stereo-only rig's `calibrate all` checks and reads calibration/stereo alone (no lidar_camera/, boom_sweep/)."""
+    site = tmp_path / "site"
+    (site / "calibration").mkdir(parents=True)
+    shutil.copytree(SAMPLE / "calibration" / "stereo", site / "calibration" / "stereo")
+    shutil.copy(SAMPLE / "calibration" / "board.yaml", site / "calibration" / "board.yaml")
+    shutil.copy(SAMPLE / "site.yaml", site / "site.yaml")
+    save_rig(_kind("stereo-only"), site / "rig.yaml")
+
+    class Reached(Exception):
+        pass
+
+    def c2c_run(capture_dir, board, rig=None, **kw):
+        assert Path(capture_dir) == site / "calibration" / "stereo" and rig.stereo_pair == ("left", "right")
+        raise Reached
+
+    monkeypatch.setattr("inspect_cli.calibrate.c2c.run", c2c_run)
+    from inspect_cli.calibrate.api import run_all
+
+    with pytest.raises(Reached):
+        run_all(site)
+    assert not (site / "calibration" / "rig.yaml").exists()
