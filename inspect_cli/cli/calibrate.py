@@ -45,7 +45,8 @@ def _calibrate() -> None:
 @cli_errors
 def c2c_cmd(
     capture_dir: Path = typer.Argument(
-        ..., help="Folder with left/ and right/ images (or left*/right* files)."
+        ...,
+        help="Folder with the stereo pair's images: left/ and right/ (or left*/right* files), or as --rig names the pair.",
     ),
     board: str = typer.Option(None, "--board", help="Inner corners COLSxROWS, e.g. 9x6."),
     square: float = typer.Option(None, "--square", help="Square edge in metres, e.g. 0.03."),

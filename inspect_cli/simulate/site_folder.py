@@ -306,6 +306,9 @@ def write_site(
         "generator": f"inspect {__version__}",
         **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
     }
+    if not cfg.sensor_names:
+        # Today's names: site.yaml as before the option (the same file, byte for byte).
+        simulated.pop("sensor_names")
     if placement is not None:
         site_keys = site_coords.site_yaml_keys(georef, placement)
         survey_files["gnss"] = "survey/gnss.csv"
