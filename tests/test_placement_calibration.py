@@ -122,16 +122,8 @@ def _cad_rig(site: Path):
     return rigs.with_gnss(load_rig(site / "truth" / "rig.yaml"), rigs.nominal_T_cabin_gnss(), "nominal")
 
 
-@pytest.mark.slow
-def test_drive_and_tape_recover_the_truth(drive_site, tmp_path):
-    from inspect_cli.calibrate import placement as cal
-    from inspect_cli.rig import load_rig
-    from inspect_cli.site import load_site
-
-    site = load_site(drive_site)
-    truth = yaml.safe_load((drive_site / "truth" / "drive.yaml").read_text())
-    res = cal.run(site.calibration_dir, _cad_rig(drive_site), site.site_crs, out_rig=tmp_path / "rig.yaml")
-    d = res.drive
+def _heading_tolerance_deg() -> float:
+    """3 sigma of the drive's heading offset from the noise the simulator puts in."""
     geo = GeorefConfig("EPSG:3006", ORIGIN)
     # The noise put in. Course: 1 cm white per fix across the line, the fixes spread over the 4 m drive
     # (standing 1 s at each end), sigma = white / sqrt(sum s^2); the bias walk drifts
@@ -146,7 +138,20 @@ def test_drive_and_tape_recover_the_truth(drive_site, tmp_path):
     # 0.1 x 6 / sqrt(150) / 225 = 0.01 deg a pair; 0.05 deg also holds the boom IMU's 0.1 deg per reading
     # through the camera's tilt.
     s_cam = math.radians(0.05)
-    tol = 3 * math.degrees(math.sqrt(s_course**2 + s_drift**2 + s_head**2 + s_cam**2))
+    return 3 * math.degrees(math.sqrt(s_course**2 + s_drift**2 + s_head**2 + s_cam**2))
+
+
+@pytest.mark.slow
+def test_drive_and_tape_recover_the_truth(drive_site, tmp_path):
+    from inspect_cli.calibrate import placement as cal
+    from inspect_cli.rig import load_rig
+    from inspect_cli.site import load_site
+
+    site = load_site(drive_site)
+    truth = yaml.safe_load((drive_site / "truth" / "drive.yaml").read_text())
+    res = cal.run(site.calibration_dir, _cad_rig(drive_site), site.site_crs, out_rig=tmp_path / "rig.yaml")
+    d = res.drive
+    tol = _heading_tolerance_deg()
     err_h = d.heading_offset_deg - truth["heading_offset_deg"]
     print(
         f"heading offset error {err_h:+.4f} deg (tolerance {tol:.3f}; stated {d.heading_offset_sigma_deg:.3f})"
@@ -214,3 +219,25 @@ def test_calibrated_placement_lowers_the_as_is_mean(drive_site, tmp_path):
     assert lv["source"] == "calibrated" and hd["source"] == "calibrated" and hd["sigma"] < 0.3
     assert budgets["cad"]["antenna lever arm"]["source"] == "assumed CAD"
     assert lv["bias_cm"] < budgets["cad"]["antenna lever arm"]["bias_cm"]
+
+
+@pytest.mark.slow
+def test_calibrate_all_runs_the_placement_after_the_camera_chain(drive_site, tmp_path):
+    # `calibrate all` on a site with a drive capture and a tape: the placement step runs last, against the
+    # camera chain c2c/l2c/s2v calibrated, and its result is in the rig, the report and the summary.
+    from inspect_cli.calibrate.api import run_all
+    from inspect_cli.rig import load_rig
+
+    truth = yaml.safe_load((drive_site / "truth" / "drive.yaml").read_text())
+    res = run_all(drive_site, tmp_path / "rig.yaml", tmp_path / "report")
+    assert res.plan["placement"] == {"ran": True, "why": None}
+    assert (tmp_path / "report" / "placement.json").is_file()
+    rig = load_rig(tmp_path / "rig.yaml")
+    tr = rig.transforms["T_cabin_gnss"]
+    assert tr.source == "drive+tape"
+    assert rig.T("T_cabin_gnss")[2, 3] == pytest.approx(truth["antenna_height_taped_m"])
+    # The calibrated chain is not the true one: its own errors (s2v's boom axis, about 0.02 deg on tiny:
+    # docs/benchmarks/calibration.md) add to the drive's noise, well inside 0.1 deg more.
+    err = res.placement.drive.heading_offset_deg - truth["heading_offset_deg"]
+    assert abs(err) < _heading_tolerance_deg() + 0.1
+    assert res.summary()["placement"]["sigmas"]["calibrated"]["heading_offset"] == "calibrated"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -11,6 +12,8 @@ from ..errors import ParameterError
 from ..rig import Rig, load_rig, save_rig
 from ._report import write_json
 from .board import Board, board_from_spec, load_board
+
+log = logging.getLogger(__name__)
 
 
 def resolve_board(
@@ -160,6 +163,9 @@ class AllResult:
     """The site's rig the run started from (the first step's input)."""
     plan: dict | None = None
     """``calibrate.plan.CalibrationPlan.summary``: steps run and skipped (with why), parts at CAD quality."""
+    placement: object = None
+    """``calibrate.placement.PlacementCalibration`` when the site has a drive capture or a taped antenna
+    height (and a CRS and a GNSS antenna); None otherwise (``plan['placement']`` says why)."""
 
     def overview(self) -> list[dict]:
         """One row per step and transform: residual, change from the step's input, good/poor."""
@@ -173,6 +179,7 @@ class AllResult:
         return {
             "overview": self.overview(),
             **{s: None if r is None else r.summary() for s, r in self._steps().items()},
+            "placement": None if self.placement is None else self.placement.summary(),
             "plan": self.plan,
             "rig": str(self.rig_path),
             "vs_truth": self.vs_truth,
@@ -202,6 +209,7 @@ def run_all(
     from . import diff as diff_step
     from . import l2c as l2c_step
     from . import l2l as l2l_step
+    from . import placement as placement_step
     from . import s2v as s2v_step
     from .plan import finish
     from .site_inputs import check_inputs, check_report_dir
@@ -212,7 +220,9 @@ def run_all(
     check_report_dir(rep, force)
     inp = check_inputs(site.calibration_dir, site.rig_path)
     plan, rig = inp.plan, inp.rig
-    r1 = r2 = r3 = r4 = None
+    # After the camera chain: the drive's heading offset is found against it (calibrate/placement.py).
+    placement_why = placement_step.unavailable(site.calibration_dir, rig, site.site_crs)
+    r1 = r2 = r3 = r4 = r5 = None
     with atomic_dir(rep, force=force) as tmp:
         if plan.runs("c2c"):
             r1 = c2c_step.run(inp.stereo_dir, inp.board, rig=rig, report_dir=tmp)
@@ -228,8 +238,14 @@ def run_all(
             ground = sweep_ground_scan(inp.sweep_dir, rig, r3.target)
             r4 = s2v_step.run(r3, rig, ground, report_dir=tmp)
             rig = r4.rig
+        if placement_why is None:
+            r5 = placement_step.run(site.calibration_dir, rig, site.site_crs)
+            rig = r5.rig
+            write_json(tmp / "placement.json", r5.summary())
+        else:
+            log.info("placement: skipped (%s)", placement_why)
         rig, cad = finish(rig, plan)
-        plan_summary = plan.summary(cad)
+        plan_summary = {**plan.summary(cad), "placement": {"ran": r5 is not None, "why": placement_why}}
         write_json(tmp / "plan.json", plan_summary)
         # Last in the block, after every report file: a failure before it leaves the old rig and report.
         rig_path = save_rig(rig, out)
@@ -238,7 +254,7 @@ def run_all(
         r4 = replace(r4, rig=rig, rig_path=rig_path)
     truth = site.truth_dir / "rig.yaml"
     vs = diff_step.diff_rigs(load_rig(truth), rig).summary() if truth.is_file() else None
-    return AllResult(r1, r2, r3, r4, out, vs, inp.rig, plan_summary)
+    return AllResult(r1, r2, r3, r4, out, vs, inp.rig, plan_summary, r5)
 
 
 def _moved(res, report_dir: Path):

@@ -70,6 +70,25 @@ class PlacementCalibration:
         }
 
 
+def unavailable(calibration_dir: Path, rig: Rig, crs) -> str | None:
+    """Why `calibrate all` cannot run this step on ``calibration_dir`` (None: it can).
+
+    The tape file, when present, is read here, so a bad one stops `calibrate all` before any other step's work.
+    """
+    cdir = Path(calibration_dir)
+    has_drive = (cdir / "drive" / "gnss.csv").is_file()
+    has_tape = (cdir / TAPE_FILE).is_file()
+    if not (has_drive or has_tape):
+        return f"no drive capture (drive/gnss.csv) and no {TAPE_FILE} in {cdir}"
+    if "T_cabin_gnss" not in rig.transforms:
+        return "the rig has no GNSS antenna (T_cabin_gnss)"
+    if crs is None:
+        return "the site has no crs (the drive's GNSS fixes need one)"
+    if has_tape:
+        read_tape(cdir / TAPE_FILE)
+    return None
+
+
 def run(
     calibration_dir: Path,
     rig: Rig,

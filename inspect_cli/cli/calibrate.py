@@ -268,6 +268,18 @@ def _emit_all(summary: dict, as_json: bool) -> None:
         err_console.print(f"skipped {s['step']}: {s['why']}", highlight=False)
     if plan.get("skipped") and plan.get("cad_quality"):
         err_console.print(f"at CAD quality: {', '.join(plan['cad_quality'])}", highlight=False)
+    pl = summary.get("placement")
+    if pl:
+        h, sg = pl["heading_offset_deg"], pl["sigmas"]
+        err_console.print(
+            f"placement ({', '.join(k for k, v in sg['calibrated'].items() if v == 'calibrated') or 'nothing'} "
+            f"calibrated): heading offset {h['before']:.3f} -> {h['after']:.3f} deg "
+            f"(sigma {sg['heading_offset_deg']:.3f}), antenna height {pl['lever_arm_m']['after'][2]:.3f} m "
+            f"(sigma {100 * sg['lever_z_m']:.1f} cm)",
+            highlight=False,
+        )
+    elif (plan.get("placement") or {}).get("why"):
+        err_console.print(f"placement not calibrated: {plan['placement']['why']}", highlight=False)
     report = next((summary[s]["report"] for s in ("s2v", "l2c", "c2c") if summary.get(s)), None)
     err_console.print(
         f"rig: {summary['rig']}; report: {Path(report).parent if report else '-'}", highlight=False
