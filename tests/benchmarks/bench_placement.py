@@ -1,0 +1,375 @@
+"""The placement chain measured (issue 19): as-is error in site coordinates with a calibrated rig, from GNSS
+alone and with 3 and 5 control points, beside the true rig and the error budget's prediction.
+
+For each scene and seed the site is simulated georeferenced (``--crs EPSG:3006 --site-origin
+674000,6580000,30,37 --placement-error 1``: the site-coordinates issue's RTK noise and bias), its rig
+calibrated by `inspect calibrate all` on the site's own captures, and both the calibrated rig and the true
+rig (truth/rig.yaml) run through prior + survey three times: GNSS alone, ``--control`` with the first 3 and
+with the first 5 rows of truth/control.csv (farthest-point order, 1 cm noise). Each survey is evaluated
+as-is against truth/asbuilt.tif on its DEM's cells (median |e|, std, mean, RMSE, cm) and at the checkpoints:
+rows 6-20 of truth/control.csv, which no run uses as control. The budget column is survey.json's
+``placement_sigma_cm``.
+
+One calibration per set of captures: the true rig is the first draw of the site's generator and the
+calibration captures (a calibration site of their own: ground, wall, container, box) are drawn from it after
+the survey's frames and scans; when those take the same number of draws in every scene, the captures are
+byte for byte the same for every scene of a seed. The script does not assume it: it hashes what
+`calibrate all` reads (calibration/, rig.yaml, truth/rig.yaml) and calibrates each distinct set once.
+
+    .venv/bin/python tests/benchmarks/bench_placement.py [--preset tiny|standard] [--scenes ...] [--seeds 0 1]
+
+Writes docs/benchmarks/placement.md, again after each site, so that a run cut short leaves the sites it
+finished (the doc lists the sites asked for and those done). The sites and their calibrations are made
+once under --work and reused (at the standard preset a site takes ~5-10 min to simulate and ~15 min to
+calibrate); the priors and surveys are run every time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from sites import inspect_json
+from stamp import commit, header, stamped
+
+ROOT = Path(__file__).resolve().parents[2]
+OUT = ROOT / "docs" / "benchmarks" / "placement.md"
+SCENES = ("smooth-slope", "crater-slope", "uneven-slope", "flat")
+ORIGIN = "674000,6580000,30,37"
+CONTROL_SETS = (0, 3, 5)
+"""Control points used: none (GNSS alone), the first 3 and the first 5 rows of truth/control.csv."""
+CHECKPOINTS_FROM = 5
+"""Rows from this index on (0-based) are checkpoints: never used as control."""
+BUDGET_RATIO = 1.2
+"""Target: pooled as-is RMS from GNSS alone within this factor of the pooled budget, either way."""
+MEDIAN_5_CM, STD_5_CM = 0.6, 1.0
+"""Targets with 5 control points, every scene: as-is median |e| and std, cm."""
+
+
+@dataclass(frozen=True)
+class Run:
+    """One survey of one site, evaluated."""
+
+    scene: str
+    """Scene name."""
+    seed: int
+    """Simulator seed."""
+    rig: str
+    """``calibrated`` (`calibrate all`) or ``true`` (truth/rig.yaml)."""
+    control: int
+    """Number of control points used (0: GNSS alone)."""
+    median_cm: float
+    """As-is median |error| against truth/asbuilt.tif, cm."""
+    std_cm: float
+    """As-is standard deviation, cm."""
+    mean_cm: float
+    """As-is mean error (survey - truth), cm."""
+    rmse_cm: float
+    """As-is RMSE, cm."""
+    budget_cm: float | None
+    """survey.json ``placement_sigma_cm`` (None when the survey wrote none)."""
+    checkpoints_median_cm: float | None
+    """Median |error| at the checkpoints (control.csv rows not used as control by any run), cm."""
+    fit: str = "-"
+    """What the control fit did: ``applied``, or ``kept: <why>`` when the placement was left as it was."""
+    outliers: tuple[str, ...] = ()
+    """Control points the fit flagged and left out."""
+
+
+def split_control(rows: list[dict], n: int) -> list[dict]:
+    """The first ``n`` rows of truth/control.csv (its farthest-point order), as control."""
+    if n > CHECKPOINTS_FROM:
+        raise ValueError(f"{n} control points would overlap the checkpoints (rows {CHECKPOINTS_FROM + 1} on)")
+    return rows[:n]
+
+
+def pooled_rms(values) -> float:
+    """Root mean square of ``values`` (per-run RMSEs or sigmas): the RMS of the runs pooled with equal weight."""
+    v = [float(x) for x in values]
+    return math.sqrt(sum(x * x for x in v) / len(v)) if v else float("nan")
+
+
+def within_ratio(measured: float, predicted: float, factor: float = BUDGET_RATIO) -> bool:
+    """Whether ``measured`` is within ``factor`` of ``predicted`` in either direction."""
+    if not (predicted > 0 and measured > 0):
+        return False
+    r = measured / predicted
+    return 1.0 / factor <= r <= factor
+
+
+def _write_csv(path: Path, fields: list[str], rows: list[dict]) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _timed(seconds: dict, key: str, *args) -> dict:
+    t0 = time.perf_counter()
+    out = inspect_json(*args)[0]
+    seconds[key] = seconds.get(key, 0.0) + time.perf_counter() - t0
+    return out
+
+
+def capture_hash(site: Path) -> str:
+    """sha256 (16 hex digits) of what `calibrate all` reads: calibration/, rig.yaml and truth/rig.yaml."""
+    h = hashlib.sha256()
+    files = sorted(p for p in (site / "calibration").rglob("*") if p.is_file())
+    for f in [*files, site / "rig.yaml", site / "truth" / "rig.yaml"]:
+        h.update(f.relative_to(site).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def provision_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tuple[Path, Path, dict]:
+    """The georeferenced site under ``w`` and its calibrated rig, each made once (cache.json: seconds).
+
+    The calibration is cached under ``cals`` by ``capture_hash``: a site whose captures, nominal and true
+    rig are byte for byte those of a site calibrated before reuses that rig (``calibrate all`` would get
+    the same inputs); any other is calibrated."""
+    cache_file = w / "cache.json"
+    cache = json.loads(cache_file.read_text()) if cache_file.is_file() else {}
+    site = w / "site"
+    w.mkdir(parents=True, exist_ok=True)
+    if not (site / "site.yaml").is_file():
+        print(f"{scene} seed {seed}: simulating ...", file=sys.stderr, flush=True)
+        sec: dict = {}
+        _timed(
+            sec, "simulate", "simulate", site, "--scene", scene, "--preset", preset, "--seed", seed,
+            "--crs", "EPSG:3006", "--site-origin", ORIGIN, "--placement-error", "1", "--force",
+        )  # fmt: skip
+        cache = {"simulate": {"seconds": round(sec["simulate"], 1), "commit": commit()}}
+        cache_file.write_text(json.dumps(cache, indent=1) + "\n")
+    key = capture_hash(site)
+    c = cals / key
+    cal = c / "rig-calibrated.yaml"
+    if not cal.is_file():
+        print(f"{scene} seed {seed}: calibrate all (captures {key}) ...", file=sys.stderr, flush=True)
+        c.mkdir(parents=True, exist_ok=True)
+        sec = {}
+        tmp = c / "rig-calibrating.yaml"
+        _timed(sec, "calibrate", "calibrate", "all", site, "-o", tmp, "--report", c / "report", "--force")
+        tmp.rename(cal)
+        made = {"seconds": round(sec["calibrate"], 1), "commit": commit(), "site": f"{scene} seed {seed}"}
+        (c / "made.json").write_text(json.dumps(made, indent=1) + "\n")
+    made = json.loads((c / "made.json").read_text())
+    return site, cal, {**cache, "calibrate": made, "captures": key}
+
+
+def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tuple[list[Run], dict]:
+    """Every run of one site (rig x control set) and the seconds of each part."""
+    site, cal, cache = provision_site(w, scene, preset, seed, cals)
+    with open(site / "truth" / "control.csv", newline="") as f:
+        reader = csv.DictReader(f)
+        fields, rows = list(reader.fieldnames or []), list(reader)
+    _write_csv(w / "checkpoints.csv", fields, rows[CHECKPOINTS_FROM:])
+    for n in CONTROL_SETS[1:]:
+        _write_csv(w / f"control-{n}.csv", fields, split_control(rows, n))
+    sec = {
+        "simulate": cache["simulate"]["seconds"],
+        "calibrate": cache["calibrate"]["seconds"],
+        "calibrated_on": cache["calibrate"]["site"],
+        "captures": cache["captures"],
+    }
+    runs = []
+    for rig_name, rig in (("calibrated", cal), ("true", site / "truth" / "rig.yaml")):
+        prior = w / f"prior-{rig_name}.tif"
+        _timed(sec, "prior", "prior", site, "--rig", rig, "-o", prior)
+        for n in CONTROL_SETS:
+            out = w / f"survey-{rig_name}-{n}"
+            ctl = ("--control", w / f"control-{n}.csv") if n else ()
+            _timed(sec, "survey", "survey", site, "--rig", rig, "--prior", prior, "-o", out, "--force", *ctl)
+            e = _timed(sec, "evaluate", "evaluate", out, "--reference", site / "truth" / "asbuilt.tif")
+            c = _timed(sec, "evaluate", "evaluate", out, "--reference", w / "checkpoints.csv")
+            doc = json.loads((out / "survey.json").read_text())
+            budget = doc.get("placement_sigma_cm")
+            ctrl = doc.get("control") or {}
+            runs.append(
+                Run(
+                    scene, seed, rig_name, n, e["median_abs_cm"], e["std_cm"], e["mean_cm"], e["rmse_cm"],
+                    budget, c.get("median_abs_cm"), fit_word(ctrl) if n else "-", tuple(ctrl.get("outliers") or ()),
+                )
+            )  # fmt: skip
+            print(
+                f"{scene} seed {seed} {rig_name} control {n}: {e['median_abs_cm']:.2f} / {e['std_cm']:.2f} / "
+                f"{e['mean_cm']:+.2f} cm, budget {budget}",
+                file=sys.stderr,
+                flush=True,
+            )
+    return runs, sec
+
+
+def fit_word(ctrl: dict) -> str:
+    """survey.json's ``control`` block in a few words: ``applied``, or ``kept`` and the reason's first clause."""
+    if ctrl.get("applied"):
+        return "applied"
+    why = str(ctrl.get("reason") or "?").split(":")[0].split(" (")[0]
+    return "kept: " + why.removeprefix("the correction ")
+
+
+def _f(v, digits: int = 2, sign: bool = False) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v:+.{digits}f}" if sign else f"{v:.{digits}f}"
+
+
+def verdicts(runs: list[Run], scenes) -> dict:
+    """The targets: pooled RMS against the pooled budget (calibrated rig, GNSS alone), and per scene the
+    worst median and std with 5 control points (calibrated rig)."""
+    g = [r for r in runs if r.rig == "calibrated" and r.control == 0 and r.budget_cm is not None]
+    m, b = pooled_rms(r.rmse_cm for r in g), pooled_rms(r.budget_cm for r in g)
+    out = {"gnss": {"runs": len(g), "rms_cm": m, "budget_cm": b, "ratio": m / b if b else float("nan"),
+                    "pass": within_ratio(m, b)}}  # fmt: skip
+    per = {}
+    for scene in scenes:
+        five = [r for r in runs if r.rig == "calibrated" and r.control == 5 and r.scene == scene]
+        if five:
+            md, sd = max(r.median_cm for r in five), max(r.std_cm for r in five)
+            per[scene] = {"runs": len(five), "median_cm": md, "std_cm": sd,
+                          "pass": md <= MEDIAN_5_CM and sd <= STD_5_CM}  # fmt: skip
+    out["five"] = per
+    return out
+
+
+def shared_note(seconds: dict) -> str:
+    """Which sites shared one calibration (identical captures), as a sentence for the doc."""
+    groups: dict[str, list[str]] = {}
+    for (scene, seed), sec in seconds.items():
+        groups.setdefault(sec["captures"], []).append(f"{scene} seed {seed}")
+    shared = [g for g in groups.values() if len(g) > 1]
+    text = f"{len(groups)} distinct set(s) of calibration captures over {len(seconds)} site(s), each calibrated once"
+    if shared:
+        text += (
+            "; the captures of the scenes of one seed were byte for byte the same (they are drawn after the "
+            "survey's frames and scans, whose number of draws does not depend on the scene), so these shared a "
+            "rig: " + "; ".join(", ".join(g) for g in shared)
+        )
+    return text + "."
+
+
+def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[str, int]]) -> str:
+    done = sorted({(r.scene, r.seed) for r in runs}, key=asked.index)
+    left = [a for a in asked if a not in done]
+    lines = stamped(
+        "## Placement chain: as-is in site coordinates with a calibrated rig (`bench_placement.py`)", head
+    )
+    lines += [
+        f"Measured by `.venv/bin/python tests/benchmarks/bench_placement.py --preset {args.preset} --scenes "
+        f"{' '.join(args.scenes)} --seeds {' '.join(map(str, args.seeds))}`. Each site simulated with `--crs EPSG:3006",
+        f"--site-origin {ORIGIN} --placement-error 1` (RTK noise and bias of the site-coordinates issue); its rig from",
+        "`calibrate all` on its own captures, beside the true rig (truth/rig.yaml). " + shared_note(seconds),
+        "Control: none (GNSS alone), or `survey --control` with the first 3 / 5 rows of",
+        "truth/control.csv (farthest-point order, 1 cm noise). As-is against truth/asbuilt.tif on the survey DEM's",
+        "cells, cm; checkpoints: rows 6-20 of truth/control.csv (never control in any run), median |e| cm, which",
+        "includes their 1 cm noise. Budget: survey.json `placement_sigma_cm`.",
+        "",
+        f"Sites done ({len(done)} of {len(asked)}): " + ", ".join(f"{s} seed {d}" for s, d in done) + ".",
+    ]
+    if left:
+        lines.append("Not run (the run was cut short or they were not asked for): " +
+                     ", ".join(f"{s} seed {d}" for s, d in left) + ".")  # fmt: skip
+    lines += [
+        "",
+        "| scene | seed | rig | control | median abs | std | mean | RMSE | budget | checkpoints median | control fit | outliers |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---|---|",
+    ]
+    for r in runs:
+        lines.append(
+            f"| {r.scene} | {r.seed} | {r.rig} | {r.control} | {_f(r.median_cm)} | {_f(r.std_cm)} | "
+            f"{_f(r.mean_cm, sign=True)} | {_f(r.rmse_cm)} | {_f(r.budget_cm)} | {_f(r.checkpoints_median_cm)} | {r.fit} | "
+            f"{', '.join(r.outliers) or '-'} |"
+        )
+    v = verdicts(runs, [s for s in args.scenes])
+    g = v["gnss"]
+    lines += [
+        "",
+        "### Targets",
+        "",
+        f"From GNSS alone, calibrated rig: pooled as-is RMS over {g['runs']} run(s) {_f(g['rms_cm'])} cm against the",
+        f"pooled budget {_f(g['budget_cm'])} cm (RMS of the runs' `placement_sigma_cm`): ratio {_f(g['ratio'])}, target",
+        f"within {BUDGET_RATIO}x either way ({1 / BUDGET_RATIO:.2f}-{BUDGET_RATIO:.2f}): "
+        + ("**met**" if g["pass"] else "**not met**")
+        + (f" (on {g['runs']} of the {len(asked)} runs asked for)" if g["runs"] < len(asked) else "")
+        + ". The as-is RMSE also holds the survey's own error, which the budget leaves out.",
+        "",
+        f"With 5 control points, calibrated rig, every scene: median <= {MEDIAN_5_CM} cm and std <= {STD_5_CM} cm "
+        "(worst over the seeds run):",
+        "",
+        "| scene | runs | worst median | worst std | target |",
+        "|---|---:|---:|---:|---|",
+    ]
+    for scene, p in v["five"].items():
+        lines.append(
+            f"| {scene} | {p['runs']} | {_f(p['median_cm'])} | {_f(p['std_cm'])} | {'met' if p['pass'] else 'not met'} |"
+        )
+    t = [r for r in runs if r.rig == "true" and r.control == 0 and r.budget_cm is not None]
+    if t:
+        lines += [
+            "",
+            f"True rig from GNSS alone, for comparison: pooled RMS {_f(pooled_rms(r.rmse_cm for r in t))} cm, "
+            f"pooled budget {_f(pooled_rms(r.budget_cm for r in t))} cm ({len(t)} run(s)).",
+        ]
+    lines += [
+        "",
+        "Seconds per site (simulate and calibrate: when the cached site and rig were made, possibly in an earlier",
+        "run; prior: both rigs; survey and evaluate: all six runs):",
+        "",
+        "| scene | seed | simulate | calibrate all | rig calibrated on | prior | survey | evaluate |",
+        "|---|---:|---:|---:|---|---:|---:|---:|",
+    ]
+    for s, d in done:
+        sec = seconds[(s, d)]
+        own = sec["calibrated_on"] == f"{s} seed {d}"
+        lines.append(
+            f"| {s} | {d} | {_f(sec['simulate'], 0)} | {_f(sec['calibrate'], 0) if own else 'reused'} | "
+            f"{sec['calibrated_on']} | "
+            + " | ".join(_f(sec.get(k), 0) for k in ("prior", "survey", "evaluate"))
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--preset", default="standard", choices=("tiny", "standard"))
+    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--work", type=Path, default=ROOT.parent / "tmp-bench-placement")
+    ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--dry-run", action="store_true", help="Print which sites are cached; measure nothing.")
+    args = ap.parse_args()
+    # Seed-major: every scene of the first seed before the second, so a run cut short covers every scene.
+    asked = [(scene, seed) for seed in args.seeds for scene in args.scenes]
+    if args.dry_run:
+        for scene, seed in asked:
+            w = args.work / f"{scene}-{args.preset}-seed{seed}"
+            have = [
+                n
+                for n, p in (("site", w / "site" / "site.yaml"), ("rig", w / "rig-calibrated.yaml"))
+                if p.is_file()
+            ]
+            print(f"{w}: cached {', '.join(have) or 'nothing'}")
+        print(f"write {args.out}")
+        return
+    head = header()
+    runs: list[Run] = []
+    seconds = {}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    for scene, seed in asked:
+        w = args.work / f"{scene}-{args.preset}-seed{seed}"
+        r, sec = measure_site(w, scene, args.preset, seed, args.work / f"calibrations-{args.preset}")
+        runs += r
+        seconds[(scene, seed)] = sec
+        args.out.write_text(render(args, head, runs, seconds, asked))
+        print(f"{scene} seed {seed} done: {sec}", file=sys.stderr, flush=True)
+    print(args.out.read_text())
+
+
+if __name__ == "__main__":
+    main()
