@@ -64,6 +64,13 @@ SECTIONS = (
     Section("observability", "bench_observability.py", takes_sites=False),
     # Tiny by default: a standard calibration takes ~15 min (cached under the script's --work).
     Section("gauge", "bench_gauge.py", ("--seeds", "2"), takes_sites=False),
+    # Tiny by default: one scene, one seed; the standard run's calibrations are cached under its --work.
+    Section(
+        "placement",
+        "bench_placement.py",
+        ("--preset", "tiny", "--scenes", "smooth-slope", "--seeds", "0"),
+        takes_sites=False,
+    ),
     Section("ingest", "bench_ingest.py", ("--preset", "tiny")),
     Section("merge", "bench_merge.py", ("--stations", "1", "2"), takes_sites=False),
     Section("stations", "bench_stations.py", ("--stations", "1", "2"), takes_sites=False),

@@ -1,0 +1,57 @@
+"""tests/benchmarks/bench_placement.py's pure helpers: the control/checkpoint split, the pooled RMS, the
+budget ratio target, the capture hash and the control fit's words."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "benchmarks"))
+
+import bench_placement as bp  # noqa: E402
+
+
+def test_split_control_takes_the_first_rows_and_never_the_checkpoints():
+    rows = [{"name": f"CP{i:02d}"} for i in range(1, 21)]
+    assert [r["name"] for r in bp.split_control(rows, 3)] == ["CP01", "CP02", "CP03"]
+    assert len(bp.split_control(rows, 5)) == 5
+    with pytest.raises(ValueError):
+        bp.split_control(rows, bp.CHECKPOINTS_FROM + 1)
+
+
+def test_pooled_rms_weights_runs_equally():
+    assert bp.pooled_rms([3.0, 4.0]) == pytest.approx(math.sqrt(12.5))
+    assert bp.pooled_rms([2.0]) == 2.0
+    assert math.isnan(bp.pooled_rms([]))
+
+
+def test_within_ratio_is_two_sided():
+    assert bp.within_ratio(1.2, 1.0) and bp.within_ratio(1.0, 1.2)
+    assert not bp.within_ratio(1.21, 1.0) and not bp.within_ratio(1.0, 1.21)
+    assert not bp.within_ratio(1.0, 0.0)
+
+
+def test_capture_hash_follows_the_calibration_inputs_only(tmp_path):
+    def site(root: Path, survey: str) -> Path:
+        (root / "calibration" / "stereo").mkdir(parents=True)
+        (root / "truth").mkdir()
+        (root / "survey").mkdir()
+        (root / "calibration" / "stereo" / "a.png").write_bytes(b"board")
+        (root / "rig.yaml").write_text("nominal")
+        (root / "truth" / "rig.yaml").write_text("true")
+        (root / "survey" / "frames.csv").write_text(survey)
+        return root
+
+    a, b = site(tmp_path / "a", "one scene"), site(tmp_path / "b", "another scene")
+    assert bp.capture_hash(a) == bp.capture_hash(b)
+    (b / "calibration" / "stereo" / "a.png").write_bytes(b"board, other noise")
+    assert bp.capture_hash(a) != bp.capture_hash(b)
+
+
+def test_fit_word():
+    assert bp.fit_word({"applied": True}) == "applied"
+    kept = {"applied": False, "reason": "the correction is within the points' noise (chi-square 0.4): kept"}
+    assert bp.fit_word(kept) == "kept: is within the points' noise"
