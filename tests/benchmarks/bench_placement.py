@@ -12,9 +12,11 @@ rows 6-20 of truth/control.csv, which no run uses as control. The budget column 
 
 One calibration per set of captures: the true rig is the first draw of the site's generator and the
 calibration captures (a calibration site of their own: ground, wall, container, box) are drawn from it after
-the survey's frames and scans; when those take the same number of draws in every scene, the captures are
-byte for byte the same for every scene of a seed. The script does not assume it: it hashes what
-`calibrate all` reads (calibration/, rig.yaml, truth/rig.yaml) and calibrates each distinct set once.
+the terrain, the survey's frames and scans; where those take the same number of draws, the captures are byte
+for byte the same for the scenes of a seed (smooth-slope, crater-slope and flat at the tiny preset; uneven-slope
+draws a second noise layer and denser gravel, simulate/scenes.py, and gets captures of its own). The script does
+not assume it: it hashes what `calibrate all` reads (calibration/, rig.yaml, truth/rig.yaml) and calibrates
+each distinct set once.
 
     .venv/bin/python tests/benchmarks/bench_placement.py [--preset tiny|standard] [--scenes ...] [--seeds 0 1]
 
@@ -65,20 +67,22 @@ class Run:
     """``calibrated`` (`calibrate all`) or ``true`` (truth/rig.yaml)."""
     control: int
     """Number of control points used (0: GNSS alone)."""
-    median_cm: float
+    median_cm: float | None
     """As-is median |error| against truth/asbuilt.tif, cm."""
-    std_cm: float
+    std_cm: float | None
     """As-is standard deviation, cm."""
-    mean_cm: float
+    mean_cm: float | None
     """As-is mean error (survey - truth), cm."""
-    rmse_cm: float
+    rmse_cm: float | None
     """As-is RMSE, cm."""
     budget_cm: float | None
     """survey.json ``placement_sigma_cm`` (None when the survey wrote none)."""
     checkpoints_median_cm: float | None
-    """Median |error| at the checkpoints (control.csv rows not used as control by any run), cm."""
+    """Median |error| at the checkpoints (control.csv rows not used as control by any run), cm; this and the
+    figures above are None when the survey refused to run (``fit`` says why)."""
     fit: str = "-"
-    """What the control fit did: ``applied``, or ``kept: <why>`` when the placement was left as it was."""
+    """What the control fit did: ``applied``, ``kept: <why>`` when the placement was left as it was, or
+    ``refused: <message>`` when the survey stopped (e.g. control points off the surveyed area)."""
     outliers: tuple[str, ...] = ()
     """Control points the fit flagged and left out."""
 
@@ -184,7 +188,19 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
         for n in CONTROL_SETS:
             out = w / f"survey-{rig_name}-{n}"
             ctl = ("--control", w / f"control-{n}.csv") if n else ()
-            _timed(sec, "survey", "survey", site, "--rig", rig, "--prior", prior, "-o", out, "--force", *ctl)
+            t0 = time.perf_counter()
+            _, err = inspect_json(
+                "survey", site, "--rig", rig, "--prior", prior, "-o", out, "--force", *ctl, check=False
+            )
+            sec["survey"] = sec.get("survey", 0.0) + time.perf_counter() - t0
+            if (
+                err
+            ):  # e.g. control points off the surveyed area: a result of the run, not a failure of the script
+                runs.append(
+                    Run(scene, seed, rig_name, n, None, None, None, None, None, None, "refused: " + err)
+                )
+                print(f"{scene} seed {seed} {rig_name} control {n}: {err}", file=sys.stderr, flush=True)
+                continue
             e = _timed(sec, "evaluate", "evaluate", out, "--reference", site / "truth" / "asbuilt.tif")
             c = _timed(sec, "evaluate", "evaluate", out, "--reference", w / "checkpoints.csv")
             doc = json.loads((out / "survey.json").read_text())
@@ -222,17 +238,22 @@ def _f(v, digits: int = 2, sign: bool = False) -> str:
 def verdicts(runs: list[Run], scenes) -> dict:
     """The targets: pooled RMS against the pooled budget (calibrated rig, GNSS alone), and per scene the
     worst median and std with 5 control points (calibrated rig)."""
-    g = [r for r in runs if r.rig == "calibrated" and r.control == 0 and r.budget_cm is not None]
+    g = [
+        r for r in runs if r.rig == "calibrated" and r.control == 0 and r.budget_cm is not None and r.rmse_cm
+    ]
     m, b = pooled_rms(r.rmse_cm for r in g), pooled_rms(r.budget_cm for r in g)
     out = {"gnss": {"runs": len(g), "rms_cm": m, "budget_cm": b, "ratio": m / b if b else float("nan"),
                     "pass": within_ratio(m, b)}}  # fmt: skip
     per = {}
     for scene in scenes:
         five = [r for r in runs if r.rig == "calibrated" and r.control == 5 and r.scene == scene]
+        done = [r for r in five if r.median_cm is not None]
         if five:
-            md, sd = max(r.median_cm for r in five), max(r.std_cm for r in five)
-            per[scene] = {"runs": len(five), "median_cm": md, "std_cm": sd,
-                          "pass": md <= MEDIAN_5_CM and sd <= STD_5_CM}  # fmt: skip
+            md = max((r.median_cm for r in done), default=None)
+            sd = max((r.std_cm for r in done), default=None)
+            ok = len(done) == len(five) and md <= MEDIAN_5_CM and sd <= STD_5_CM
+            per[scene] = {"runs": len(five), "refused": len(five) - len(done), "median_cm": md, "std_cm": sd,
+                          "pass": ok}  # fmt: skip
     out["five"] = per
     return out
 
@@ -246,9 +267,9 @@ def shared_note(seconds: dict) -> str:
     text = f"{len(groups)} distinct set(s) of calibration captures over {len(seconds)} site(s), each calibrated once"
     if shared:
         text += (
-            "; the captures of the scenes of one seed were byte for byte the same (they are drawn after the "
-            "survey's frames and scans, whose number of draws does not depend on the scene), so these shared a "
-            "rig: " + "; ".join(", ".join(g) for g in shared)
+            "; the captures are drawn from the site's one generator after the terrain, the survey's frames and "
+            "scans, and came out byte for byte the same (so one rig) for: "
+            + "; ".join(", ".join(g) for g in shared)
         )
     return text + "."
 
@@ -301,14 +322,15 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
         f"With 5 control points, calibrated rig, every scene: median <= {MEDIAN_5_CM} cm and std <= {STD_5_CM} cm "
         "(worst over the seeds run):",
         "",
-        "| scene | runs | worst median | worst std | target |",
-        "|---|---:|---:|---:|---|",
+        "| scene | runs | refused | worst median | worst std | target |",
+        "|---|---:|---:|---:|---:|---|",
     ]
     for scene, p in v["five"].items():
         lines.append(
-            f"| {scene} | {p['runs']} | {_f(p['median_cm'])} | {_f(p['std_cm'])} | {'met' if p['pass'] else 'not met'} |"
+            f"| {scene} | {p['runs']} | {p['refused']} | {_f(p['median_cm'])} | {_f(p['std_cm'])} | "
+            f"{'met' if p['pass'] else 'not met'} |"
         )
-    t = [r for r in runs if r.rig == "true" and r.control == 0 and r.budget_cm is not None]
+    t = [r for r in runs if r.rig == "true" and r.control == 0 and r.budget_cm is not None and r.rmse_cm]
     if t:
         lines += [
             "",
