@@ -55,3 +55,23 @@ def test_fit_word():
     assert bp.fit_word({"applied": True}) == "applied"
     kept = {"applied": False, "reason": "the correction is within the points' noise (chi-square 0.4): kept"}
     assert bp.fit_word(kept) == "kept: is within the points' noise"
+
+
+def test_render_a_partial_run(tmp_path):
+    import argparse
+
+    runs = [
+        bp.Run("flat", 0, "calibrated", 0, 1.0, 1.5, 0.2, 1.6, 1.5, 0.9),
+        bp.Run("flat", 0, "calibrated", 3, None, None, None, None, None, None, "refused: off the area"),
+        bp.Run("flat", 0, "calibrated", 5, 0.5, 0.8, 0.1, 0.8, 1.4, 0.6, "applied", (), ("CP04",)),
+        bp.Run("flat", 0, "true", 0, 0.9, 0.5, -0.9, 1.0, 1.4, 0.7),
+    ]
+    seconds = {("flat", 0): {"simulate": 10.0, "calibrate": 20.0, "calibrated_on": "flat seed 0",
+                             "captures": "abc", "prior": 1.0, "survey": 2.0, "evaluate": 3.0}}  # fmt: skip
+    args = argparse.Namespace(preset="tiny", scenes=["flat", "smooth-slope"], seeds=[0])
+    text = bp.render(args, "_stamp_", runs, seconds, [("flat", 0), ("smooth-slope", 0)])
+    assert "Sites done (1 of 2): flat seed 0." in text
+    assert "Not run" in text and "smooth-slope seed 0" in text
+    assert "ratio 1.07" in text and "**met**" in text  # 1.6 / 1.5
+    assert "| flat | 1 | 0 | 0.50 | 0.80 | met |" in text
+    assert "off area CP04" in text

@@ -85,6 +85,8 @@ class Run:
     ``refused: <message>`` when the survey stopped (e.g. control points off the surveyed area)."""
     outliers: tuple[str, ...] = ()
     """Control points the fit flagged and left out."""
+    off_area: tuple[str, ...] = ()
+    """Control points off the surveyed area, left out."""
 
 
 def split_control(rows: list[dict], n: int) -> list[dict]:
@@ -193,11 +195,11 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
                 "survey", site, "--rig", rig, "--prior", prior, "-o", out, "--force", *ctl, check=False
             )
             sec["survey"] = sec.get("survey", 0.0) + time.perf_counter() - t0
-            if (
-                err
-            ):  # e.g. control points off the surveyed area: a result of the run, not a failure of the script
+            # A survey that refuses its control points (e.g. off the surveyed area) is a result, not a crash.
+            if err:
+                why = err.split(".csv: ", 1)[-1]  # the message after the file's name
                 runs.append(
-                    Run(scene, seed, rig_name, n, None, None, None, None, None, None, "refused: " + err)
+                    Run(scene, seed, rig_name, n, None, None, None, None, None, None, "refused: " + why)
                 )
                 print(f"{scene} seed {seed} {rig_name} control {n}: {err}", file=sys.stderr, flush=True)
                 continue
@@ -210,6 +212,7 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
                 Run(
                     scene, seed, rig_name, n, e["median_abs_cm"], e["std_cm"], e["mean_cm"], e["rmse_cm"],
                     budget, c.get("median_abs_cm"), fit_word(ctrl) if n else "-", tuple(ctrl.get("outliers") or ()),
+                    tuple(ctrl.get("off_area") or ()),
                 )
             )  # fmt: skip
             print(
@@ -227,6 +230,14 @@ def fit_word(ctrl: dict) -> str:
         return "applied"
     why = str(ctrl.get("reason") or "?").split(":")[0].split(" (")[0]
     return "kept: " + why.removeprefix("the correction ")
+
+
+def left_out(r: Run) -> str:
+    """The control points a run left out, by kind."""
+    parts = ([f"outlier {', '.join(r.outliers)}"] if r.outliers else []) + (
+        [f"off area {', '.join(r.off_area)}"] if r.off_area else []
+    )
+    return "; ".join(parts) or "-"
 
 
 def _f(v, digits: int = 2, sign: bool = False) -> str:
@@ -288,7 +299,9 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
         "Control: none (GNSS alone), or `survey --control` with the first 3 / 5 rows of",
         "truth/control.csv (farthest-point order, 1 cm noise). As-is against truth/asbuilt.tif on the survey DEM's",
         "cells, cm; checkpoints: rows 6-20 of truth/control.csv (never control in any run), median |e| cm, which",
-        "includes their 1 cm noise. Budget: survey.json `placement_sigma_cm`.",
+        "includes their 1 cm noise. Budget: survey.json `placement_sigma_cm`. Control fit: survey.json `control`:",
+        "`applied`, `kept` (the survey's own test left the placement as it was, so the row equals GNSS alone) or",
+        "`refused` (the survey stopped with that message); left out: outliers and points off the surveyed area.",
         "",
         f"Sites done ({len(done)} of {len(asked)}): " + ", ".join(f"{s} seed {d}" for s, d in done) + ".",
     ]
@@ -297,14 +310,14 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
                      ", ".join(f"{s} seed {d}" for s, d in left) + ".")  # fmt: skip
     lines += [
         "",
-        "| scene | seed | rig | control | median abs | std | mean | RMSE | budget | checkpoints median | control fit | outliers |",
+        "| scene | seed | rig | control | median abs | std | mean | RMSE | budget | checkpoints median | control fit | left out |",
         "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for r in runs:
         lines.append(
             f"| {r.scene} | {r.seed} | {r.rig} | {r.control} | {_f(r.median_cm)} | {_f(r.std_cm)} | "
             f"{_f(r.mean_cm, sign=True)} | {_f(r.rmse_cm)} | {_f(r.budget_cm)} | {_f(r.checkpoints_median_cm)} | {r.fit} | "
-            f"{', '.join(r.outliers) or '-'} |"
+            f"{left_out(r)} |"
         )
     v = verdicts(runs, [s for s in args.scenes])
     g = v["gnss"]
