@@ -382,14 +382,15 @@ def main() -> None:
     # Seed-major: every scene of the first seed before the second, so a run cut short covers every scene.
     asked = [(scene, seed) for seed in args.seeds for scene in args.scenes]
     if args.dry_run:
+        cals = args.work / f"calibrations-{args.preset}"
         for scene, seed in asked:
-            w = args.work / f"{scene}-{args.preset}-seed{seed}"
-            have = [
-                n
-                for n, p in (("site", w / "site" / "site.yaml"), ("rig", w / "rig-calibrated.yaml"))
-                if p.is_file()
-            ]
-            print(f"{w}: cached {', '.join(have) or 'nothing'}")
+            site = args.work / f"{scene}-{args.preset}-seed{seed}" / "site"
+            if not (site / "site.yaml").is_file():
+                print(f"{site}: to simulate, then calibrate unless its captures were calibrated before")
+                continue
+            key = capture_hash(site)
+            rig = (cals / key / "rig-calibrated.yaml").is_file()
+            print(f"{site}: cached; captures {key}: " + ("calibrated" if rig else "to calibrate"))
         print(f"write {args.out}")
         return
     head = header()
