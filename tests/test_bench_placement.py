@@ -18,6 +18,9 @@ def test_split_control_takes_the_first_rows_and_never_the_checkpoints():
     rows = [{"name": f"CP{i:02d}"} for i in range(1, 21)]
     assert [r["name"] for r in bp.split_control(rows, 3)] == ["CP01", "CP02", "CP03"]
     assert len(bp.split_control(rows, 5)) == 5
+    on = bp.split_control(rows, 5, ("CP01", "CP03"))
+    assert [r["name"] for r in on] == ["CP02", "CP04", "CP05", "CP06", "CP07"]
+    assert len(bp.split_control(rows, 5, tuple(f"CP{i:02d}" for i in range(1, 6)))) == 3  # rows 6-8 only
     with pytest.raises(ValueError):
         bp.split_control(rows, bp.CHECKPOINTS_FROM + 1)
 
@@ -64,6 +67,7 @@ def test_render_a_partial_run(tmp_path):
         bp.Run("flat", 0, "calibrated", 0, 1.0, 1.5, 0.2, 1.6, 1.5, 0.9),
         bp.Run("flat", 0, "calibrated", 3, None, None, None, None, None, None, "refused: off the area"),
         bp.Run("flat", 0, "calibrated", 5, 0.5, 0.8, 0.1, 0.8, 1.4, 0.6, "applied", (), ("CP04",)),
+        bp.Run("flat", 0, "calibrated", 5, 0.7, 0.8, 0.1, 0.8, 1.4, 0.6, "applied", (), (), True),
         bp.Run("flat", 0, "true", 0, 0.9, 0.5, -0.9, 1.0, 1.4, 0.7),
     ]
     seconds = {("flat", 0): {"simulate": 10.0, "calibrate": 20.0, "calibrated_on": "flat seed 0",
@@ -73,5 +77,6 @@ def test_render_a_partial_run(tmp_path):
     assert "Sites done (1 of 2): flat seed 0." in text
     assert "Not run" in text and "smooth-slope seed 0" in text
     assert "ratio 1.07" in text and "**met**" in text  # 1.6 / 1.5
-    assert "| flat | 1 | 0 | 0.50 | 0.80 | met |" in text
+    assert "| flat | 5 | 1 | 0 | 0.50 | 0.80 | met |" in text
+    assert "| flat | 5 on area | 1 | 0 | 0.70 | 0.80 | not met |" in text
     assert "off area CP04" in text

@@ -4,11 +4,12 @@ alone and with 3 and 5 control points, beside the true rig and the error budget'
 For each scene and seed the site is simulated georeferenced (``--crs EPSG:3006 --site-origin
 674000,6580000,30,37 --placement-error 1``: the site-coordinates issue's RTK noise and bias), its rig
 calibrated by `inspect calibrate all` on the site's own captures, and both the calibrated rig and the true
-rig (truth/rig.yaml) run through prior + survey three times: GNSS alone, ``--control`` with the first 3 and
-with the first 5 rows of truth/control.csv (farthest-point order, 1 cm noise). Each survey is evaluated
-as-is against truth/asbuilt.tif on its DEM's cells (median |e|, std, mean, RMSE, cm) and at the checkpoints:
-rows 6-20 of truth/control.csv, which no run uses as control. The budget column is survey.json's
-``placement_sigma_cm``.
+rig (truth/rig.yaml) run through prior + survey four times: GNSS alone, ``--control`` with the first 3 and
+with the first 5 rows of truth/control.csv (farthest-point order, 1 cm noise), and with the first 5 of rows
+1-8 that the first-5 survey did not find off its area (the farthest-apart first rows can lie on the ragged
+edge of the sweep that a survey does not cover). Each survey is evaluated as-is against truth/asbuilt.tif on
+its DEM's cells (median |e|, std, mean, RMSE, cm) and at the checkpoints: rows 9-20 of truth/control.csv,
+which no run uses as control. The budget column is survey.json's ``placement_sigma_cm``.
 
 One calibration per set of captures: the true rig is the first draw of the site's generator and the
 calibration captures (a calibration site of their own: ground, wall, container, box) are drawn from it after
@@ -46,8 +47,10 @@ OUT = ROOT / "docs" / "benchmarks" / "placement.md"
 SCENES = ("smooth-slope", "crater-slope", "uneven-slope", "flat")
 ORIGIN = "674000,6580000,30,37"
 CONTROL_SETS = (0, 3, 5)
-"""Control points used: none (GNSS alone), the first 3 and the first 5 rows of truth/control.csv."""
-CHECKPOINTS_FROM = 5
+"""Control points used: none (GNSS alone), the first 3 and the first 5 rows of truth/control.csv; then
+``ON_AREA`` of the first ``CHECKPOINTS_FROM`` rows that the survey with the first 5 found on its area."""
+ON_AREA = 5
+CHECKPOINTS_FROM = 8
 """Rows from this index on (0-based) are checkpoints: never used as control."""
 BUDGET_RATIO = 1.2
 """Target: pooled as-is RMS from GNSS alone within this factor of the pooled budget, either way."""
@@ -87,13 +90,23 @@ class Run:
     """Control points the fit flagged and left out."""
     off_area: tuple[str, ...] = ()
     """Control points off the surveyed area, left out."""
+    on_area: bool = False
+    """The control points are the first ``control`` rows of the first ``CHECKPOINTS_FROM`` that the survey with
+    the first 5 did not find off its area (not simply the first rows)."""
+
+    @property
+    def label(self) -> str:
+        return f"{self.control} on area" if self.on_area else str(self.control)
 
 
-def split_control(rows: list[dict], n: int) -> list[dict]:
-    """The first ``n`` rows of truth/control.csv (its farthest-point order), as control."""
+def split_control(rows: list[dict], n: int, off_area: tuple[str, ...] | None = None) -> list[dict]:
+    """The first ``n`` rows of truth/control.csv (its farthest-point order), as control; with ``off_area``
+    (names), the first ``n`` of the rows before the checkpoints that are not off the area."""
     if n > CHECKPOINTS_FROM:
         raise ValueError(f"{n} control points would overlap the checkpoints (rows {CHECKPOINTS_FROM + 1} on)")
-    return rows[:n]
+    if off_area is None:
+        return rows[:n]
+    return [r for r in rows[:CHECKPOINTS_FROM] if r.get("name") not in set(off_area)][:n]
 
 
 def pooled_rms(values) -> float:
@@ -187,9 +200,14 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
     for rig_name, rig in (("calibrated", cal), ("true", site / "truth" / "rig.yaml")):
         prior = w / f"prior-{rig_name}.tif"
         _timed(sec, "prior", "prior", site, "--rig", rig, "-o", prior)
-        for n in CONTROL_SETS:
-            out = w / f"survey-{rig_name}-{n}"
-            ctl = ("--control", w / f"control-{n}.csv") if n else ()
+        for n, on_area in [(n, False) for n in CONTROL_SETS] + [(ON_AREA, True)]:
+            tag = f"{n}-on-area" if on_area else str(n)
+            if on_area:  # the points the first-5 survey found off its area are skipped
+                five = [r for r in runs if r.rig == rig_name and r.control == 5 and not r.on_area][0]
+                picked = split_control(rows, n, five.off_area)
+                _write_csv(w / f"control-{tag}.csv", fields, picked)
+            out = w / f"survey-{rig_name}-{tag}"
+            ctl = ("--control", w / f"control-{tag}.csv") if n else ()
             t0 = time.perf_counter()
             _, err = inspect_json(
                 "survey", site, "--rig", rig, "--prior", prior, "-o", out, "--force", *ctl, check=False
@@ -199,9 +217,22 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
             if err:
                 why = err.split(".csv: ", 1)[-1]  # the message after the file's name
                 runs.append(
-                    Run(scene, seed, rig_name, n, None, None, None, None, None, None, "refused: " + why)
+                    Run(
+                        scene,
+                        seed,
+                        rig_name,
+                        n,
+                        None,
+                        None,
+                        None,
+                        None,
+                        None,
+                        None,
+                        "refused: " + why,
+                        on_area=on_area,
+                    )
                 )
-                print(f"{scene} seed {seed} {rig_name} control {n}: {err}", file=sys.stderr, flush=True)
+                print(f"{scene} seed {seed} {rig_name} control {tag}: {err}", file=sys.stderr, flush=True)
                 continue
             e = _timed(sec, "evaluate", "evaluate", out, "--reference", site / "truth" / "asbuilt.tif")
             c = _timed(sec, "evaluate", "evaluate", out, "--reference", w / "checkpoints.csv")
@@ -212,11 +243,11 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
                 Run(
                     scene, seed, rig_name, n, e["median_abs_cm"], e["std_cm"], e["mean_cm"], e["rmse_cm"],
                     budget, c.get("median_abs_cm"), fit_word(ctrl) if n else "-", tuple(ctrl.get("outliers") or ()),
-                    tuple(ctrl.get("off_area") or ()),
+                    tuple(ctrl.get("off_area") or ()), on_area,
                 )
             )  # fmt: skip
             print(
-                f"{scene} seed {seed} {rig_name} control {n}: {e['median_abs_cm']:.2f} / {e['std_cm']:.2f} / "
+                f"{scene} seed {seed} {rig_name} control {tag}: {e['median_abs_cm']:.2f} / {e['std_cm']:.2f} / "
                 f"{e['mean_cm']:+.2f} cm, budget {budget}",
                 file=sys.stderr,
                 flush=True,
@@ -256,15 +287,17 @@ def verdicts(runs: list[Run], scenes) -> dict:
     out = {"gnss": {"runs": len(g), "rms_cm": m, "budget_cm": b, "ratio": m / b if b else float("nan"),
                     "pass": within_ratio(m, b)}}  # fmt: skip
     per = {}
-    for scene in scenes:
-        five = [r for r in runs if r.rig == "calibrated" and r.control == 5 and r.scene == scene]
-        done = [r for r in five if r.median_cm is not None]
-        if five:
-            md = max((r.median_cm for r in done), default=None)
-            sd = max((r.std_cm for r in done), default=None)
-            ok = len(done) == len(five) and md <= MEDIAN_5_CM and sd <= STD_5_CM
-            per[scene] = {"runs": len(five), "refused": len(five) - len(done), "median_cm": md, "std_cm": sd,
-                          "pass": ok}  # fmt: skip
+    for on_area in (False, True):
+        for scene in scenes:
+            five = [r for r in runs if r.rig == "calibrated" and r.control == 5 and r.scene == scene
+                    and r.on_area == on_area]  # fmt: skip
+            done = [r for r in five if r.median_cm is not None]
+            if five:
+                md = max((r.median_cm for r in done), default=None)
+                sd = max((r.std_cm for r in done), default=None)
+                ok = len(done) == len(five) and md <= MEDIAN_5_CM and sd <= STD_5_CM
+                per[(scene, five[0].label)] = {"runs": len(five), "refused": len(five) - len(done),
+                                               "median_cm": md, "std_cm": sd, "pass": ok}  # fmt: skip
     out["five"] = per
     return out
 
@@ -297,8 +330,10 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
         f"--site-origin {ORIGIN} --placement-error 1` (RTK noise and bias of the site-coordinates issue); its rig from",
         "`calibrate all` on its own captures, beside the true rig (truth/rig.yaml). " + shared_note(seconds),
         "Control: none (GNSS alone), or `survey --control` with the first 3 / 5 rows of",
-        "truth/control.csv (farthest-point order, 1 cm noise). As-is against truth/asbuilt.tif on the survey DEM's",
-        "cells, cm; checkpoints: rows 6-20 of truth/control.csv (never control in any run), median |e| cm, which",
+        "truth/control.csv (farthest-point order, 1 cm noise), as the issue asks; `5 on area`: the first 5 of rows",
+        f"1-{CHECKPOINTS_FROM} that the first-5 survey did not find off its area (the first rows, the farthest apart, can",
+        "lie on the ragged edge the survey does not cover). As-is against truth/asbuilt.tif on the survey DEM's",
+        f"cells, cm; checkpoints: rows {CHECKPOINTS_FROM + 1}-20 of truth/control.csv (never control in any run), median |e| cm, which",
         "includes their 1 cm noise. Budget: survey.json `placement_sigma_cm`. Control fit: survey.json `control`:",
         "`applied`, `kept` (the survey's own test left the placement as it was, so the row equals GNSS alone) or",
         "`refused` (the survey stopped with that message); left out: outliers and points off the surveyed area.",
@@ -315,7 +350,7 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
     ]
     for r in runs:
         lines.append(
-            f"| {r.scene} | {r.seed} | {r.rig} | {r.control} | {_f(r.median_cm)} | {_f(r.std_cm)} | "
+            f"| {r.scene} | {r.seed} | {r.rig} | {r.label} | {_f(r.median_cm)} | {_f(r.std_cm)} | "
             f"{_f(r.mean_cm, sign=True)} | {_f(r.rmse_cm)} | {_f(r.budget_cm)} | {_f(r.checkpoints_median_cm)} | {r.fit} | "
             f"{left_out(r)} |"
         )
@@ -333,14 +368,14 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
         + ". The as-is RMSE also holds the survey's own error, which the budget leaves out.",
         "",
         f"With 5 control points, calibrated rig, every scene: median <= {MEDIAN_5_CM} cm and std <= {STD_5_CM} cm "
-        "(worst over the seeds run):",
+        "(worst over the seeds run; a refused survey fails the target):",
         "",
-        "| scene | runs | refused | worst median | worst std | target |",
-        "|---|---:|---:|---:|---:|---|",
+        "| scene | control | runs | refused | worst median | worst std | target |",
+        "|---|---|---:|---:|---:|---:|---|",
     ]
-    for scene, p in v["five"].items():
+    for (scene, label), p in v["five"].items():
         lines.append(
-            f"| {scene} | {p['runs']} | {p['refused']} | {_f(p['median_cm'])} | {_f(p['std_cm'])} | "
+            f"| {scene} | {label} | {p['runs']} | {p['refused']} | {_f(p['median_cm'])} | {_f(p['std_cm'])} | "
             f"{'met' if p['pass'] else 'not met'} |"
         )
     t = [r for r in runs if r.rig == "true" and r.control == 0 and r.budget_cm is not None and r.rmse_cm]
