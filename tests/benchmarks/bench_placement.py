@@ -6,8 +6,8 @@ For each scene and seed the site is simulated georeferenced (``--crs EPSG:3006 -
 calibrated by `inspect calibrate all` on the site's own captures, and both the calibrated rig and the true
 rig (truth/rig.yaml) run through prior + survey four times: GNSS alone, ``--control`` with the first 3 and
 with the first 5 rows of truth/control.csv (farthest-point order, 1 cm noise), and with the first 5 of rows
-1-8 that the first-5 survey did not find off its area (the farthest-apart first rows can lie on the ragged
-edge of the sweep that a survey does not cover). Each survey is evaluated as-is against truth/asbuilt.tif on
+1-8 that have a DEM cell in the same rig's GNSS-alone survey (the farthest-apart first rows can lie on the
+ragged edge of the sweep, or in a hole of the DEM, that the survey does not cover). Each survey is evaluated as-is against truth/asbuilt.tif on
 its DEM's cells (median |e|, std, mean, RMSE, cm) and at the checkpoints: rows 9-20 of truth/control.csv,
 which no run uses as control. The budget column is survey.json's ``placement_sigma_cm``.
 
@@ -202,9 +202,8 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
         _timed(sec, "prior", "prior", site, "--rig", rig, "-o", prior)
         for n, on_area in [(n, False) for n in CONTROL_SETS] + [(ON_AREA, True)]:
             tag = f"{n}-on-area" if on_area else str(n)
-            if on_area:  # the points the first-5 survey found off its area are skipped
-                five = [r for r in runs if r.rig == rig_name and r.control == 5 and not r.on_area][0]
-                picked = split_control(rows, n, five.off_area)
+            if on_area:  # the candidates without a DEM cell in this rig's GNSS-alone survey are skipped
+                picked = split_control(rows, n, off_dem(w / f"survey-{rig_name}-0" / "dem.tif", rows))
                 _write_csv(w / f"control-{tag}.csv", fields, picked)
             out = w / f"survey-{rig_name}-{tag}"
             ctl = ("--control", w / f"control-{tag}.csv") if n else ()
@@ -253,6 +252,24 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
                 flush=True,
             )
     return runs, sec
+
+
+def off_dem(dem_path: Path, rows: list[dict]) -> tuple[str, ...]:
+    """Names of the control rows whose nearest cell of the DEM ``dem_path`` (same frame) has no elevation."""
+    import numpy as np
+
+    from inspect_cli.io.dem import read_dem
+
+    if not dem_path.is_file():
+        return ()
+    d = read_dem(dem_path)
+    X, Y = d.grid.centers()
+    z = np.asarray(d.elevation).ravel()
+    X, Y = np.asarray(X).ravel(), np.asarray(Y).ravel()
+    xy = np.array([[float(r["x"]), float(r["y"])] for r in rows])
+    # One point at a time: a handful of points against the DEM's cells, not a loop over cells.
+    nearest = [int(np.argmin((X - x) ** 2 + (Y - y) ** 2)) for x, y in xy]
+    return tuple(r["name"] for r, i in zip(rows, nearest, strict=True) if not np.isfinite(z[i]))
 
 
 def fit_word(ctrl: dict) -> str:
@@ -331,8 +348,8 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
         "`calibrate all` on its own captures, beside the true rig (truth/rig.yaml). " + shared_note(seconds),
         "Control: none (GNSS alone), or `survey --control` with the first 3 / 5 rows of",
         "truth/control.csv (farthest-point order, 1 cm noise), as the issue asks; `5 on area`: the first 5 of rows",
-        f"1-{CHECKPOINTS_FROM} that the first-5 survey did not find off its area (the first rows, the farthest apart, can",
-        "lie on the ragged edge the survey does not cover). As-is against truth/asbuilt.tif on the survey DEM's",
+        f"1-{CHECKPOINTS_FROM} that have a DEM cell in the same rig's GNSS-alone survey (the first rows, the farthest apart,",
+        "can lie on the ragged edge or in a hole the survey does not cover). As-is against truth/asbuilt.tif on the survey DEM's",
         f"cells, cm; checkpoints: rows {CHECKPOINTS_FROM + 1}-20 of truth/control.csv (never control in any run), median |e| cm, which",
         "includes their 1 cm noise. Budget: survey.json `placement_sigma_cm`. Control fit: survey.json `control`:",
         "`applied`, `kept` (the survey's own test left the placement as it was, so the row equals GNSS alone) or",
