@@ -20,7 +20,7 @@ def test_split_control_takes_the_first_rows_and_never_the_checkpoints():
     assert len(bp.split_control(rows, 5)) == 5
     on = bp.split_control(rows, 5, ("CP01", "CP03"))
     assert [r["name"] for r in on] == ["CP02", "CP04", "CP05", "CP06", "CP07"]
-    assert len(bp.split_control(rows, 5, tuple(f"CP{i:02d}" for i in range(1, 6)))) == 3  # rows 6-8 only
+    assert len(bp.split_control(rows, 5, tuple(f"CP{i:02d}" for i in range(1, 8)))) == 3  # rows 8-10 only
     with pytest.raises(ValueError):
         bp.split_control(rows, bp.CHECKPOINTS_FROM + 1)
 

@@ -6,9 +6,9 @@ For each scene and seed the site is simulated georeferenced (``--crs EPSG:3006 -
 calibrated by `inspect calibrate all` on the site's own captures, and both the calibrated rig and the true
 rig (truth/rig.yaml) run through prior + survey four times: GNSS alone, ``--control`` with the first 3 and
 with the first 5 rows of truth/control.csv (farthest-point order, 1 cm noise), and with the first 5 of rows
-1-8 that have a DEM cell in the same rig's GNSS-alone survey (the farthest-apart first rows can lie on the
+1-10 that have a DEM cell in the same rig's GNSS-alone survey (the farthest-apart first rows can lie on the
 ragged edge of the sweep, or in a hole of the DEM, that the survey does not cover). Each survey is evaluated as-is against truth/asbuilt.tif on
-its DEM's cells (median |e|, std, mean, RMSE, cm) and at the checkpoints: rows 9-20 of truth/control.csv,
+its DEM's cells (median |e|, std, mean, RMSE, cm) and at the checkpoints: rows 11-20 of truth/control.csv,
 which no run uses as control. The budget column is survey.json's ``placement_sigma_cm``.
 
 One calibration per set of captures: the true rig is the first draw of the site's generator and the
@@ -50,7 +50,7 @@ CONTROL_SETS = (0, 3, 5)
 """Control points used: none (GNSS alone), the first 3 and the first 5 rows of truth/control.csv; then
 ``ON_AREA`` of the first ``CHECKPOINTS_FROM`` rows that the survey with the first 5 found on its area."""
 ON_AREA = 5
-CHECKPOINTS_FROM = 8
+CHECKPOINTS_FROM = 10
 """Rows from this index on (0-based) are checkpoints: never used as control."""
 BUDGET_RATIO = 1.2
 """Target: pooled as-is RMS from GNSS alone within this factor of the pooled budget, either way."""
