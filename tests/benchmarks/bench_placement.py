@@ -204,6 +204,7 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
             tag = f"{n}-on-area" if on_area else str(n)
             if on_area:  # the candidates without a DEM cell in this rig's GNSS-alone survey are skipped
                 picked = split_control(rows, n, off_dem(w / f"survey-{rig_name}-0" / "dem.tif", rows))
+                n = len(picked)  # fewer than 5 when fewer of the candidates are on the DEM: the label says so
                 _write_csv(w / f"control-{tag}.csv", fields, picked)
             out = w / f"survey-{rig_name}-{tag}"
             ctl = ("--control", w / f"control-{tag}.csv") if n else ()
@@ -306,14 +307,14 @@ def verdicts(runs: list[Run], scenes) -> dict:
     per = {}
     for on_area in (False, True):
         for scene in scenes:
-            five = [r for r in runs if r.rig == "calibrated" and r.control == 5 and r.scene == scene
+            five = [r for r in runs if r.rig == "calibrated" and (r.control == 5 or r.on_area) and r.scene == scene
                     and r.on_area == on_area]  # fmt: skip
             done = [r for r in five if r.median_cm is not None]
             if five:
                 md = max((r.median_cm for r in done), default=None)
                 sd = max((r.std_cm for r in done), default=None)
                 ok = len(done) == len(five) and md <= MEDIAN_5_CM and sd <= STD_5_CM
-                per[(scene, five[0].label)] = {"runs": len(five), "refused": len(five) - len(done),
+                per[(scene, "5 on area" if on_area else "5")] = {"runs": len(five), "refused": len(five) - len(done),
                                                "median_cm": md, "std_cm": sd, "pass": ok}  # fmt: skip
     out["five"] = per
     return out
@@ -405,7 +406,7 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
     lines += [
         "",
         "Seconds per site (simulate and calibrate: when the cached site and rig were made, possibly in an earlier",
-        "run; prior: both rigs; survey and evaluate: all six runs):",
+        "run; prior: both rigs; survey and evaluate: all eight runs):",
         "",
         "| scene | seed | simulate | calibrate all | rig calibrated on | prior | survey | evaluate |",
         "|---|---:|---:|---:|---|---:|---:|---:|",
