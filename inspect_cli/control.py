@@ -8,7 +8,9 @@ weighted least squares (docs/survey.md, "Control points"):
     dz_i = t_z + (omega x q_i)_z - g_i . (t_xy + (omega x q_i)_xy)  q_i = p_i - c, g_i the DEM gradient
 
 for a rigid small motion ``(t, omega)`` of the surface about the centroid ``c`` of the DEM's cells.
-``t_z`` and the two tilts ``omega_x``, ``omega_y`` are always fitted. The horizontal shift ``t_x``,
+``t_z`` is always fitted; the two tilts ``omega_x``, ``omega_y`` with it where the points show them (a
+redundant point, and the tilts beyond their noise at ``significance``: otherwise three points would tilt
+the DEM by their own noise). The horizontal shift ``t_x``,
 ``t_y`` and the turn ``omega_z`` move the surface sideways, which changes heights only through the
 gradient: on a plane a shift along the gradient is a vertical offset, a shift across it nothing, and a
 turn about the vertical a cross-slope tilt, so there they cannot be told apart and are held (their
@@ -44,9 +46,10 @@ from .io.dem import Dem
 log = logging.getLogger(__name__)
 
 PARAMETERS = ("t_z", "omega_x", "omega_y", "t_x", "t_y", "omega_z")
-"""The correction's parameters in the design's column order: the first three are always fitted."""
+"""The correction's parameters in the design's column order: the first three are fitted unless the points do
+not show the tilts (then ``t_z`` alone)."""
 BASE = 3
-"""How many of ``PARAMETERS`` are always fitted (vertical offset and the two tilts)."""
+"""How many of ``PARAMETERS`` are the base model (vertical offset and the two tilts)."""
 
 
 @dataclass(frozen=True)
@@ -365,14 +368,69 @@ def fit_control(
             dropped.append((i, loo[worst], zn[worst]))
             continue
         break
-    xfull = np.zeros(len(PARAMETERS))
-    cov = np.zeros((len(PARAMETERS), len(PARAMETERS)))
-    xfull[cols] = xs
-    # Residuals beyond the stated sigmas widen the covariance by the a-posteriori variance factor; never narrow it.
-    if redundant > 0:
-        chi2 = float(np.sum(w[use] * (r[use] - A[use][:, cols] @ xs) ** 2))
-        cov_s = cov_s * max(1.0, chi2 / redundant)
-    cov[np.ix_(cols, cols)] = cov_s
+    # Three points for three parameters: nothing checks the tilts, and a tilt fitted to 1 cm of point noise
+    # over a few metres tilts the whole DEM (on the standard smooth-slope it took the std from 0.28 to
+    # 1.94 cm), while a vertical offset alone still has two points to spare.
+    if redundant == 0 and len(cols) > 1:
+        log.warning(
+            "%s: %d points: no point would check a tilt; the vertical offset alone is fitted (%s held)",
+            where,
+            n,
+            ", ".join(PARAMETERS[i] for i in cols[1:]),
+        )
+        cols = [0]
+        xs, cov_s, loo, zn = _solve(A[use][:, cols], r[use], w[use])
+        redundant = n - 1
+    rms_before = _rms(r[use])
+    from scipy.stats import chi2 as chi2_dist
+
+    def assess(cols, xs, cov_s, loo, redundant):
+        """The fit's full covariance, correction sigma, predicted RMS and whether it is applied (and why not)."""
+        xfull = np.zeros(len(PARAMETERS))
+        cov = np.zeros((len(PARAMETERS), len(PARAMETERS)))
+        xfull[cols] = xs
+        # Residuals beyond the stated sigmas widen the covariance by the a-posteriori variance factor; never narrow it.
+        if redundant > 0:
+            chi2 = float(np.sum(w[use] * (r[use] - A[use][:, cols] @ xs) ** 2))
+            cov_s = cov_s * max(1.0, chi2 / redundant)
+        cov[np.ix_(cols, cols)] = cov_s
+        corr_sd = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", cA, cov, cA), 0, None))
+        corr = {"rms": _rms(corr_sd), "max": float(corr_sd.max()) if corr_sd.size else float("nan")}
+        rms_pred = _rms(loo) if redundant > 0 else math.hypot(_rms(sigma[use]), corr["rms"])
+        # The correction must stand out of the noise: x' C^-1 x against the chi-square quantile of its size.
+        signif = float(xs @ np.linalg.solve(cov_s, xs))
+        bound = float(chi2_dist.ppf(config.significance, len(cols)))
+        reason = None
+        if not signif > bound:
+            reason = (
+                f"the correction is within the points' noise (chi-square {signif:.1f} for {len(cols)} "
+                f"parameters, {config.significance:.0%} bound {bound:.1f}): placement kept"
+            )
+        elif not rms_pred < rms_before:
+            reason = (
+                f"the correction would not improve the placement: RMS {rms_before * 100 * metres_per_unit:.2f} "
+                f"cm without it, {rms_pred * 100 * metres_per_unit:.2f} cm predicted with it; placement kept"
+            )
+        return xfull, cov, corr, rms_pred, reason
+
+    xfull, cov, corr, rms_pred, reason = assess(cols, xs, cov_s, loo, redundant)
+    if reason is not None and len(cols) > 1:
+        # Few points badly spread can leave the tilts so loose that their leave-one-out predictions fail
+        # (4 points on the standard flat: one predicted 24 cm off) while a clear common offset stands out.
+        x1, c1, loo1, zn1 = _solve(A[use][:, [0]], r[use], w[use])
+        alt = assess([0], x1, c1, loo1, n - 1)
+        if alt[4] is None:
+            log.warning(
+                "%s: with the tilts %s; the vertical offset alone is applied (%s held)",
+                where,
+                reason.replace(": placement kept", "").replace("; placement kept", ""),
+                ", ".join(PARAMETERS[i] for i in cols[1:]),
+            )
+            cols, xs, loo, zn, redundant = [0], x1, loo1, zn1, n - 1
+            xfull, cov, corr, rms_pred, reason = alt
+    if reason is not None:
+        log.warning("%s: %s", where, reason)
+    applied = reason is None
     loo_all = np.full(len(p), np.nan)
     z_all = np.full(len(p), np.nan)
     loo_all[use] = loo
@@ -380,34 +438,6 @@ def fit_control(
     for i, lv, zv in dropped:
         loo_all[i], z_all[i] = lv, zv
     fit_res = np.where(on, r - A @ xfull, np.nan)
-    corr_sd = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", cA, cov, cA), 0, None))
-    corr = {"rms": _rms(corr_sd), "max": float(corr_sd.max()) if corr_sd.size else float("nan")}
-    rms_before = _rms(r[use])
-    if redundant > 0:
-        rms_pred = _rms(loo)
-    else:
-        log.warning("%s: %d points for %d parameters: no point checks the others", where, n, len(cols))
-        rms_pred = math.hypot(_rms(sigma[use]), corr["rms"])
-    applied, reason = True, None
-    from scipy.stats import chi2 as chi2_dist
-
-    # The correction must stand out of the noise: x' C^-1 x against the chi-square quantile of its size.
-    signif = float(xs @ np.linalg.solve(cov_s, xs))
-    bound = float(chi2_dist.ppf(config.significance, len(cols)))
-    if not signif > bound:
-        applied = False
-        reason = (
-            f"the correction is within the points' noise (chi-square {signif:.1f} for {len(cols)} parameters, "
-            f"{config.significance:.0%} bound {bound:.1f}): placement kept"
-        )
-        log.warning("%s: %s", where, reason)
-    elif not rms_pred < rms_before:
-        applied = False
-        reason = (
-            f"the correction would not improve the placement: RMS {rms_before * 100 * metres_per_unit:.2f} cm "
-            f"without it, {rms_pred * 100 * metres_per_unit:.2f} cm predicted with it; placement kept"
-        )
-        log.warning("%s: %s", where, reason)
     fitted = tuple(PARAMETERS[i] for i in cols)
     held = tuple(k for k in PARAMETERS if k not in fitted)
     return ControlFit(

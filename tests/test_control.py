@@ -194,12 +194,31 @@ def test_read_control(tmp_path):
         read_control(tmp_path / "none.csv")
 
 
-def test_three_points_fit_exactly_and_say_nothing_checks_them(caplog):
+def test_four_points_whose_tilts_would_not_help_still_take_out_a_clear_offset(caplog):
+    # Three points close together and one far: the tilts' leave-one-out predictions fail (the cluster
+    # cannot predict the far point's tilt and back), so the full fit is not applied; the 3 cm common
+    # offset still stands out of 1 cm points, and the offset alone is applied instead of nothing.
+    true, dem = dems(motion((0, 0, -0.03), (0, 0, 0)))
+    four = np.c_[E0 + np.array([0.8, 1.1, 5.2, 3.0]), N0 + np.array([-3.2, -2.9, -3.2, 3.2])]
+    fit = fit_control(dem, points(0, seed=1, xy=four))
+    assert fit.applied and fit.fitted == ("t_z",) and "the vertical offset alone is applied" in caplog.text
+    assert abs(fit.x[0] - 0.03) < 3 * SIGMA_M / 2  # four points of 1 cm
+    err = corrected(dem, fit).elevation - true.elevation
+    assert np.sqrt(np.nanmean(err**2)) < 0.5 * np.sqrt(np.nanmean((dem.elevation - true.elevation) ** 2))
+
+
+def test_three_points_fit_the_vertical_offset_alone_and_say_why(caplog):
+    # Three points for offset and two tilts would fit exactly, with nothing to check the tilts: the
+    # points' own 1 cm noise would tilt the DEM. The offset alone keeps two points to spare.
     true, dem = dems(motion((0, 0, -0.05), (0.1, 0.1, 0)))
     three = np.c_[E0 + np.array([0.8, 5.2, 3.0]), N0 + np.array([-3.2, -3.2, 3.2])]
     fit = fit_control(dem, points(0, xy=three))
-    assert fit.applied and fit.fitted == ("t_z", "omega_x", "omega_y")
-    assert np.all(np.abs(fit.residual_fit) < 1e-6)  # three parameters through three points
-    assert np.all(np.isnan(fit.residual_loo)) and "no point checks the others" in caplog.text
-    # The predicted RMS is the points' noise and the correction's sigma combined, not zero.
-    assert SIGMA_M < fit.rms_predicted < 3 * SIGMA_M
+    assert fit.applied and fit.fitted == ("t_z",)
+    assert "no point would check a tilt" in caplog.text
+    assert np.all(np.isfinite(fit.residual_loo))
+    # The 5 cm offset is taken out to the points' noise over sqrt(3) (and the 0.1 deg tilts' share at
+    # the points, which the offset cannot take: at most 0.1 deg x 3.2 m = 0.56 cm); what is left on the
+    # DEM is the tilts alone, at most 0.1 deg x 4.5 m across the ROI.
+    assert abs(fit.x[0] - 0.05) < 3 * SIGMA_M / np.sqrt(3) + 0.0056
+    err = corrected(dem, fit).elevation - true.elevation
+    assert np.sqrt(np.nanmean(err**2)) < 0.5 * np.sqrt(np.nanmean((dem.elevation - true.elevation) ** 2))
