@@ -383,6 +383,26 @@ def test_forked_worker_returns_values_and_raises_errors():
     with pytest.raises(InspectError, match="exit code 3"):
         forked(dies)()
 
+
+def test_a_forked_worker_stuck_on_an_inherited_lock_is_replaced_by_the_parent(caplog):
+    # A lock held by another thread at the fork stays held in the child for ever (seen as a survey worker
+    # waiting at 0 % CPU under load): the parent stops it and does its work itself.
+    import threading
+
+    if not can_fork():
+        pytest.skip("this platform does not fork")
+    lock = threading.Lock()
+
+    def needs_the_lock():
+        with lock:
+            return 42
+
+    lock.acquire()
+    child = forked(needs_the_lock, stall_s=1.0)
+    lock.release()  # the parent's copy is free again; the child's stays taken
+    assert child() == 42
+    assert "used no CPU" in caplog.text and not child.process.is_alive()
+
     from inspect_cli.survey.clock import cpu_s
 
     def spin():  # 0.3 s of CPU in the child

@@ -11,12 +11,15 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import os
+import time
 import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from functools import partial
 from multiprocessing.connection import Connection
+from pathlib import Path
 
 import numpy as np
 
@@ -134,6 +137,10 @@ def can_fork() -> bool:
     return "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
 
 
+STALL_S = 60.0
+"""A forked child alive this long without using any CPU time is taken as deadlocked (below)."""
+
+
 @dataclass
 class ForkedChild:
     """A forked child computing one value (``forked``)."""
@@ -142,10 +149,35 @@ class ForkedChild:
     """The child."""
     conn: Connection
     """The pipe's receiving end."""
+    fn: Callable[[], object] | None = None
+    """What the child computes: run here instead when the child is stuck."""
+    stall_s: float = STALL_S
+    """Wall seconds without CPU time after which the child is taken as stuck."""
 
     def __call__(self):
-        """Wait for the child and return its value (or raise its exception)."""
+        """Wait for the child and return its value (or raise its exception).
+
+        A child forked from a process with other threads can inherit a lock held by one of them (a
+        library's thread pool) and wait on it for ever, at no CPU: seen twice under heavy load. A
+        child that has used no CPU time for ``stall_s`` is stopped and its work done here instead.
+        """
         try:
+            cpu, since = _cpu_seconds(self.process.pid), time.monotonic()
+            while not self.conn.poll(min(5.0, self.stall_s / 4)):
+                now_cpu = _cpu_seconds(self.process.pid)
+                if now_cpu is None or now_cpu != cpu or not self.process.is_alive():
+                    cpu, since = now_cpu, time.monotonic()
+                    if not self.process.is_alive():
+                        break
+                elif self.fn is not None and time.monotonic() - since > self.stall_s:
+                    log.warning(
+                        "a survey worker process (pid %d) used no CPU for %.0f s (a lock inherited at the fork): "
+                        "stopped, its part of the sweep is tracked here",
+                        self.process.pid,
+                        self.stall_s,
+                    )
+                    self.cancel()
+                    return self.fn()
             kind, value = self.conn.recv()
         except EOFError:
             self.process.join()
@@ -167,7 +199,16 @@ class ForkedChild:
             self.process.join()
 
 
-def forked(fn: Callable[[], object]) -> ForkedChild:
+def _cpu_seconds(pid: int | None) -> float | None:
+    """User + system CPU seconds of process ``pid`` (Linux /proc); None where unknown."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def forked(fn: Callable[[], object], stall_s: float = STALL_S) -> ForkedChild:
     """Run ``fn()`` in a forked child process, which inherits every array it needs without a copy.
 
     Its value (or exception) comes back pickled through a pipe; call the returned ``ForkedChild`` to
@@ -182,7 +223,7 @@ def forked(fn: Callable[[], object]) -> ForkedChild:
         proc = ctx.Process(target=_child, args=(fn, recv, send), daemon=True, name="survey run")
         proc.start()
     send.close()
-    return ForkedChild(proc, recv)
+    return ForkedChild(proc, recv, fn, stall_s)
 
 
 def _child(fn: Callable[[], object], recv: Connection, send: Connection) -> None:
