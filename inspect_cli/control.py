@@ -336,7 +336,8 @@ def fit_control(
             )
         q_use = (p - c)[use]
         radius = float(np.sqrt(np.mean(np.sum(q_use[:, :2] ** 2, axis=1)))) or 1.0
-        _check_spread(q_use, A[use][:, :BASE], w[use], cA[:, :BASE], where, config, metres_per_unit)
+        if n > BASE:  # three points fit the offset alone (below), which any spread determines
+            _check_spread(q_use, A[use][:, :BASE], w[use], cA[:, :BASE], where, config, metres_per_unit)
         cols = _choose(
             A[use],
             w[use],

@@ -289,7 +289,22 @@ def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
         "horizontal_m": (cov[0, 0] + cov[1, 1]) / 2 * (white["horizontal_m"] / stated["horizontal_m"]) ** 2,
         "vertical_m": cov[2, 2] * (white["vertical_m"] / stated["vertical_m"]) ** 2,
     }
-    out = {key: math.sqrt(formal2[key] + max(stated[key] ** 2 - white[key] ** 2, 0.0)) for key in formal2}
+    out = {}
+    for key in formal2:
+        if white[key] < 0.9 * stated[key]:
+            out[key] = math.sqrt(formal2[key] + stated[key] ** 2 - white[key] ** 2)
+        else:
+            # The fixes scatter as much as (or more than) their stated sigma: the receiver states its
+            # precision only, or is optimistic, and what does not average out cannot be told from what
+            # does. The stated sigma stays the floor, as a per-fix error that does not average.
+            log.warning(
+                "GNSS fixes scatter %.2f cm %s about the fit, their stated sigma is %.2f cm: the placement "
+                "sigma keeps the stated one whole (the receiver's figure may not cover its errors)",
+                100 * white[key],
+                key.split("_")[0],
+                100 * stated[key],
+            )
+            out[key] = math.sqrt(formal2[key] + stated[key] ** 2)
     return {**out, "stated": stated, "white": white}
 
 

@@ -222,3 +222,7 @@ def test_three_points_fit_the_vertical_offset_alone_and_say_why(caplog):
     assert abs(fit.x[0] - 0.05) < 3 * SIGMA_M / np.sqrt(3) + 0.0056
     err = corrected(dem, fit).elevation - true.elevation
     assert np.sqrt(np.nanmean(err**2)) < 0.5 * np.sqrt(np.nanmean((dem.elevation - true.elevation) ** 2))
+    # Three points along a line fit the offset too: no tilt is fitted, so none is left undetermined.
+    line = np.c_[E0 + np.array([1.0, 3.0, 5.0]), N0 + np.array([0.0, 0.05, 0.0])]
+    fit = fit_control(dem, points(0, xy=line))
+    assert fit.fitted == ("t_z",) and abs(fit.x[0] - 0.05) < 3 * SIGMA_M / np.sqrt(3) + 0.0056

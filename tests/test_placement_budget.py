@@ -257,12 +257,16 @@ def test_placement_calibrated_mount_replaces_the_cad_links(gnss_case):
     cad = {x.name: x for x in placement_budget(c["rig"], c["r"], c["t"], dem, pl, c["crs"], fx).links}
     both, tape = links("drive+tape"), links("tape")
     h = both["antenna heading offset"]
-    assert (h.source, h.sigma) == ("calibrated", pytest.approx(0.07))
+    assert (h.source, h.sigma) == ("calibrated (drive)", pytest.approx(0.07))
+    # A tape alone leaves the heading offset at its CAD sigma, and says so; a drive alone the lever arm.
+    assert tape["antenna heading offset"].source == "assumed CAD"
+    assert tape["antenna lever arm"].source == "calibrated (tape)"
+    assert links("drive")["antenna lever arm"].source == "assumed CAD"
     # The heading offset's share scales with its sigma (a linear link).
     assert h.rms_cm == pytest.approx(cad["antenna heading offset"].rms_cm * 0.07 / 0.3, rel=1e-9)
     # The taped height, 1:1 in the mean: from 2 cm to 1 cm, x and y at their 2 cm.
     lv = both["antenna lever arm"]
-    assert lv.source == "calibrated" and lv.bias_cm < cad["antenna lever arm"].bias_cm
+    assert lv.source == "calibrated (tape)" and lv.bias_cm < cad["antenna lever arm"].bias_cm
     assert lv.sigma == pytest.approx(math.sqrt((0.02**2 * 2 + 0.01**2) / 3))
     y = both["cabin frame yaw"]
     assert (y.source, y.rms_cm) == ("calibrated (drive)", 0.0) and cad["cabin frame yaw"].rms_cm > 0.1
@@ -344,3 +348,18 @@ def test_as_is_error_of_a_gnss_placed_survey_against_its_budget(tmp_path):
     bias = math.sqrt(sum((x["bias_cm"] or 0.0) ** 2 for x in b["links"]))
     assert abs(e["mean_cm"]) < 3 * math.hypot(bias, own), (e["mean_cm"], bias)
     assert e["rmse_cm"] < 3 * math.hypot(b["total_cm"], own), (e["rmse_cm"], b["total_cm"])
+
+
+def test_fixes_that_scatter_beyond_their_stated_sigma_keep_it_whole(gnss_case, caplog):
+    # A receiver that states only its precision (or an optimistic one): the fit's residuals scatter as
+    # much as the stated sigma, nothing is left to call "does not average", and the placement sigma must
+    # not fall to the formal millimetres: the stated sigma stays its floor, with a warning.
+    from dataclasses import replace as dc_replace
+
+    c = gnss_case
+    fx, _ = _fit(c, np.random.default_rng(7))
+    optimistic = dc_replace(fx, sigma_enh=fx.sigma_enh * 0.3)
+    pl = fit_placement(optimistic, c["t"], c["r"][:, 0], 0.0, c["Tcg"], c["crs"])
+    stated = pl.sigma_parts["stated"]["vertical_m"]
+    assert pl.sigma_parts["white"]["vertical_m"] > 0.9 * stated  # the case this test is about
+    assert pl.sigma_vertical_m >= stated and "stated sigma" in caplog.text

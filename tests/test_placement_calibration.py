@@ -216,7 +216,7 @@ def test_calibrated_placement_lowers_the_as_is_mean(drive_site, tmp_path):
     assert abs(means["calibrated"]) < abs(means["cad"])
     # The budget takes the calibrated sigmas instead of the CAD assumptions.
     lv, hd = budgets["calibrated"]["antenna lever arm"], budgets["calibrated"]["antenna heading offset"]
-    assert lv["source"] == "calibrated" and hd["source"] == "calibrated" and hd["sigma"] < 0.3
+    assert lv["source"] == "calibrated (tape)" and hd["source"] == "calibrated (drive)" and hd["sigma"] < 0.3
     assert budgets["cad"]["antenna lever arm"]["source"] == "assumed CAD"
     assert lv["bias_cm"] < budgets["cad"]["antenna lever arm"]["bias_cm"]
 
@@ -241,3 +241,29 @@ def test_calibrate_all_runs_the_placement_after_the_camera_chain(drive_site, tmp
     err = res.placement.drive.heading_offset_deg - truth["heading_offset_deg"]
     assert abs(err) < _heading_tolerance_deg() + 0.1
     assert res.summary()["placement"]["sigmas"]["calibrated"]["heading_offset"] == "calibrated"
+
+
+def test_calibrate_all_checks_the_placement_inputs_before_any_work(tmp_path):
+    # `calibrate all` asks calibrate.placement.unavailable before c2c: a tape for another antenna or a
+    # drive gnss.csv that is not one is an error naming the file then, not after minutes of calibration.
+    from inspect_cli.calibrate import placement as cal
+    from inspect_cli.rig import load_rig
+    from inspect_cli.simulate import rigs
+
+    sample = Path(__file__).resolve().parents[1] / "samples" / "tiny-site" / "truth" / "rig.yaml"
+    rig = rigs.with_gnss(load_rig(sample), rigs.nominal_T_cabin_gnss(), "nominal")
+    cdir = tmp_path / "calibration"
+    cdir.mkdir()
+    assert "no drive capture" in cal.unavailable(cdir, rig, "EPSG:3006")
+    (cdir / cal.TAPE_FILE).write_text("height_m: 2.9\nheight_sigma_m: 0.01\n")
+    assert "no GNSS antenna" in cal.unavailable(cdir, load_rig(sample), "EPSG:3006")
+    (cdir / cal.TAPE_FILE).write_text("antenna: gnss_aux\nheight_m: 2.9\nheight_sigma_m: 0.01\n")
+    with pytest.raises(InputDataError, match="gnss_aux"):
+        cal.unavailable(cdir, rig, "EPSG:3006")
+    (cdir / cal.TAPE_FILE).write_text("height_m: 2.9\nheight_sigma_m: 0.01\n")
+    assert cal.unavailable(cdir, rig, "EPSG:3006") is None
+    assert "no crs" in cal.unavailable(cdir, rig, None)
+    (cdir / "drive").mkdir()
+    (cdir / "drive" / "gnss.csv").write_text("garbage\n")
+    with pytest.raises(InputDataError, match="gnss.csv"):
+        cal.unavailable(cdir, rig, "EPSG:3006")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import DegenerateCaptureError, ParameterError
 from ..rig import Rig, load_rig, save_rig
 from ._report import write_json
 from .board import Board, board_from_spec, load_board
@@ -239,9 +239,15 @@ def run_all(
             r4 = s2v_step.run(r3, rig, ground, report_dir=tmp)
             rig = r4.rig
         if placement_why is None:
-            r5 = placement_step.run(site.calibration_dir, rig, site.site_crs)
-            rig = r5.rig
-            write_json(tmp / "placement.json", r5.summary())
+            try:
+                r5 = placement_step.run(site.calibration_dir, rig, site.site_crs)
+            except DegenerateCaptureError as e:
+                # The camera chain's minutes of work stand on their own; the mount stays the rig's.
+                placement_why = f"the drive capture cannot be used: {e}"
+                log.warning("placement: not calibrated: %s", placement_why)
+            else:
+                rig = r5.rig
+                write_json(tmp / "placement.json", r5.summary())
         else:
             log.info("placement: skipped (%s)", placement_why)
         rig, cad = finish(rig, plan)

@@ -24,6 +24,7 @@ import numpy as np
 
 from ..errors import InputDataError
 from ..geometry import make_T, rot_z
+from ..io.gnss import read_gnss
 from ..placement import GNSS_ANTENNA, units_scale
 from ..placement_model import CAD_HEADING_OFFSET_DEG, CAD_LEVER_ARM_M
 from ..rig import Rig, Transform, save_rig
@@ -73,7 +74,9 @@ class PlacementCalibration:
 def unavailable(calibration_dir: Path, rig: Rig, crs) -> str | None:
     """Why `calibrate all` cannot run this step on ``calibration_dir`` (None: it can).
 
-    The tape file, when present, is read here, so a bad one stops `calibrate all` before any other step's work.
+    The tape file and the drive's gnss.csv, when present, are read here, so a bad one stops `calibrate all`
+    before any other step's work (a drive that turns out degenerate, e.g. not straight, is found only by
+    its solve: `calibrate all` then keeps the camera chain and says why the placement was not calibrated).
     """
     cdir = Path(calibration_dir)
     has_drive = (cdir / "drive" / "gnss.csv").is_file()
@@ -84,8 +87,19 @@ def unavailable(calibration_dir: Path, rig: Rig, crs) -> str | None:
         return "the rig has no GNSS antenna (T_cabin_gnss)"
     if crs is None:
         return "the site has no crs (the drive's GNSS fixes need one)"
+    if has_drive and not rig.cameras:
+        return "the rig has no camera (the drive's direction of travel is the cameras')"
     if has_tape:
-        read_tape(cdir / TAPE_FILE)
+        tp = read_tape(cdir / TAPE_FILE)
+        if tp.antenna != GNSS_ANTENNA:
+            raise InputDataError(
+                f"{cdir / TAPE_FILE}: antenna {tp.antenna!r}: the placement uses the primary antenna "
+                f"'{GNSS_ANTENNA}'"
+            )
+    if has_drive:
+        read_gnss(cdir / "drive" / "gnss.csv")
+        if not (cdir / "drive" / "frames.csv").is_file():
+            raise InputDataError(f"{cdir / 'drive'}: gnss.csv without frames.csv (the drive's stereo frames)")
     return None
 
 

@@ -456,20 +456,34 @@ def placement_budget(
         cov_m = None if tr is None or tr.covariance is None else np.asarray(tr.covariance)
         if mount_truth:
             s_axes, s_hoff, msrc = np.zeros(3), 0.0, "truth"
+            lever_src = head_src = msrc
         elif cov_m is not None:
             # Per axis: `calibrate placement` tapes the height and may leave x, y at their CAD sigma.
             s_axes = np.sqrt(np.clip(np.diag(cov_m)[3:], 0, None))
             s_hoff, msrc = float(math.degrees(math.sqrt(cov_m[2, 2]))), "calibrated"
+            mount_sources = set(tr.source.split("+"))
+            # `calibrate placement` writes what it did not calibrate at its CAD sigma: label each row by its source.
+            lever_src = (
+                "calibrated (tape)"
+                if "tape" in mount_sources
+                else ("assumed CAD" if "drive" in mount_sources else msrc)
+            )
+            head_src = (
+                "calibrated (drive)"
+                if "drive" in mount_sources
+                else ("assumed CAD" if "tape" in mount_sources else msrc)
+            )
         else:
             s_axes = np.full(3, a.antenna_lever_arm_m)
             s_hoff, msrc = a.antenna_heading_offset_deg, "assumed CAD"
+            lever_src = head_src = msrc
         s_lever = float(np.sqrt(np.mean(s_axes**2)))
         axes = ", ".join(f"{100 * v:.2g}" for v in s_axes)
         add(
             "antenna lever arm",
             s_lever,
             "m per axis",
-            msrc,
+            lever_src,
             _cov(_p(fit.lever.T), s_axes),
             f"x, y, z: {axes} cm (the sigma is their RMS); its height is a 1:1 elevation bias; a swing cannot see it (docs/calibration.md)",
         )
@@ -477,7 +491,7 @@ def placement_budget(
             "antenna heading offset",
             s_hoff,
             "deg",
-            msrc,
+            head_src,
             _cov(_p(fit.heading_offset), rad(s_hoff)),
             "turns the fitted azimuth, not the cameras: a swing cannot see it",
         )
