@@ -71,6 +71,16 @@ class PlacementCalibration:
         }
 
 
+def _primary_tape(path: Path) -> AntennaTape:
+    """The tape file, read and checked to be of the primary antenna (the one the placement fits)."""
+    tp = read_tape(path)
+    if tp.antenna != GNSS_ANTENNA:
+        raise InputDataError(
+            f"{path}: antenna {tp.antenna!r}: the placement uses the primary antenna '{GNSS_ANTENNA}'"
+        )
+    return tp
+
+
 def unavailable(calibration_dir: Path, rig: Rig, crs) -> str | None:
     """Why `calibrate all` cannot run this step on ``calibration_dir`` (None: it can).
 
@@ -90,12 +100,7 @@ def unavailable(calibration_dir: Path, rig: Rig, crs) -> str | None:
     if has_drive and not rig.cameras:
         return "the rig has no camera (the drive's direction of travel is the cameras')"
     if has_tape:
-        tp = read_tape(cdir / TAPE_FILE)
-        if tp.antenna != GNSS_ANTENNA:
-            raise InputDataError(
-                f"{cdir / TAPE_FILE}: antenna {tp.antenna!r}: the placement uses the primary antenna "
-                f"'{GNSS_ANTENNA}'"
-            )
+        _primary_tape(cdir / TAPE_FILE)
     if has_drive:
         read_gnss(cdir / "drive" / "gnss.csv")
         if not (cdir / "drive" / "frames.csv").is_file():
@@ -126,7 +131,9 @@ def run(
     tape_path = Path(tape) if tape is not None else cdir / TAPE_FILE
     if tape is None and not tape_path.is_file():
         tape_path = None
-    tp = None if tape_path is None else read_tape(tape_path)  # every input checked before the drive's work
+    tp = (
+        None if tape_path is None else _primary_tape(tape_path)
+    )  # every input checked before the drive's work
     if "T_cabin_gnss" not in rig.transforms:
         raise InputDataError(
             f"{rig.source or 'the rig'}: no T_cabin_gnss (the primary antenna's place on the cabin, x along the "
@@ -170,10 +177,6 @@ def run(
     else:
         log.warning("%s: no drive capture: the antenna's heading offset stays the rig's", drive_dir)
     if tp is not None:
-        if tp.antenna != GNSS_ANTENNA:
-            raise InputDataError(
-                f"{tape_path}: antenna {tp.antenna!r}: the placement uses the primary antenna '{GNSS_ANTENNA}'"
-            )
         t[2], s_t[2] = tp.height_m, tp.height_sigma_m
         what["lever_z"] = "calibrated"
         if tp.x_m is not None:
