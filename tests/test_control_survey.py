@@ -29,11 +29,13 @@ def test_simulated_control_points(tiny_site_no_calibration):
     dz = c.xyz[:, 2] - truth.grid.sample(truth.elevation.astype(float), c.xyz[:, 0], c.xyz[:, 1])
     # Heights are the truth's plus 1 cm noise (the truth DEM is bilinear on a 2 cm terrain grid: ~mm).
     assert np.all(np.abs(dz) < 4 * SIGMA_M) and 0.5 * SIGMA_M < np.std(dz) < 1.6 * SIGMA_M
-    # Farthest-point order: the first three span a triangle, not a line, and no two points coincide.
+    # Farthest-point order: the first two are the ends of the seen band (the sweep's arc, ~8 m at the tiny
+    # preset), the third is off the line between them (the band is ~2 m wide, 0.5 m of it inset on each
+    # side), and no two points coincide.
     a, b, d = c.xyz[:3, :2]
     u, v = b - a, d - a
-    area = 0.5 * abs(u[0] * v[1] - u[1] * v[0])
-    assert area > 2.0  # m2, of an area surveyed of ~25 m2
+    assert np.hypot(*u) > 5.0
+    assert abs(u[0] * v[1] - u[1] * v[0]) / np.hypot(*u) > 0.3
     gaps = np.hypot(*(c.xyz[:, None, :2] - c.xyz[None, :, :2]).transpose(2, 0, 1))
     assert gaps[~np.eye(POINTS, dtype=bool)].min() > 0.2
 
@@ -112,7 +114,9 @@ def test_survey_with_control_in_site_coordinates(geo_gnss, tmp_path):
         "omega_z",
     }
     assert all(k in c["parameters"]["t_z"] for k in ("value_cm", "sigma_cm"))
-    assert c["points_used"] >= 10 and not c["outliers"]
+    # The simulator sets its points inside what both cameras see (inset 0.5 m): nearly all are on the DEM
+    # (18-20 of 20 on the standard sites, simulate/control.py).
+    assert c["points_used"] >= 18 and not c["outliers"]
     assert s["placement"]["corrected_by_control"] is True
     # The points' own residuals: after, about their 1 cm noise plus the survey's own few mm.
     assert c["rms_after_cm"] < 1.5 and c["rms_after_cm"] < c["rms_before_cm"]

@@ -1,11 +1,15 @@
 """truth/control.csv: the control points a site engineer would measure with a rover (issue 19).
 
-Twenty points on the true as-built surface, in the part of the ROI the sweep's left camera sees in
-at least four frames (the part a survey can cover; four views keep them off its ragged edge), in
-farthest-point order: the first is the seen point farthest from their centroid, each next one the
-farthest from those before, so that the first 3, 5, ... points are spread as well as that many can be. Each point is a cell of a 0.25 m lattice with
-a uniform jitter of +-0.1 m; its height is the true surface's plus 1 cm Gaussian noise (horizontal
-position exact). All draws come from their own generator, ``default_rng([seed, CONTROL_STREAM])``, so
+Twenty points on the true as-built surface, in the part of the ROI that both cameras of the sweep see
+in at least 7 % of its frames (10 of 140), shrunk by 0.5 m all round: where a site engineer would set a rover, inside the
+worked area and off the ragged edge of what the cameras saw. Measured on seed 0's standard sites with
+the true rig's survey: with the left camera's four views and no inset, 9 of smooth-slope's 20 points
+fell outside the survey's DEM (the farthest-apart first rows most); with this mask 20, 20, 18 and 20 of
+the 20 (smooth-slope, crater-slope, uneven-slope, flat) are inside. In farthest-point order: the first
+is the kept point farthest from their centroid, each next one the farthest from those before, so that
+the first 3, 5, ... points are spread as well as that many can be. Each point is a cell of a 0.25 m
+lattice with a uniform jitter of +-0.1 m; its height is the true surface's plus 1 cm Gaussian noise
+(horizontal position exact). All draws come from their own generator, ``default_rng([seed, CONTROL_STREAM])``, so
 the control points change no other draw of the site. In site coordinates when the site has a CRS.
 """
 
@@ -15,6 +19,7 @@ import csv
 from pathlib import Path
 
 import numpy as np
+from scipy import ndimage
 
 from ..io.atomic import atomic_path
 from ..io.dem import Grid
@@ -26,7 +31,12 @@ POINTS = 20
 SIGMA_M = 0.01
 """1-sigma of the simulated rover's heights, metres (written as each point's ``sigma``)."""
 LATTICE_M = 0.25
-MIN_VIEWS = 4
+MIN_VIEWS, MIN_VIEW_FRACTION = 4, 0.07
+"""Both cameras (a stereo survey needs both) must see a point in this fraction of the sweep's frames, and
+in at least ``MIN_VIEWS``: 10 of the standard preset's 140, 4 of the tiny one's 12."""
+MASK_CELL_M = 0.1
+INSET_M = 0.5
+"""How far inside the seen area a point must be."""
 
 
 def seen_by(camera, T_vehicle_cam: np.ndarray, p: np.ndarray, margin_px: float = 10.0) -> np.ndarray:
@@ -58,15 +68,41 @@ def farthest_order(xy: np.ndarray, k: int) -> np.ndarray:
     return np.array(order)
 
 
+def seen_mask(
+    terrain_grid: Grid,
+    asbuilt_m: np.ndarray,
+    roi: tuple[float, float, float, float],
+    cameras: tuple,
+    T_vehicle_cams: tuple[np.ndarray, ...],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ny, nx) bool: the ROI cells (``MASK_CELL_M``) that every camera sees in enough frames, inset
+    by ``INSET_M``; and the cells' x and y centres."""
+    x0, x1, y0, y1 = roi
+    gx = np.arange(x0 + MASK_CELL_M / 2, x1, MASK_CELL_M)
+    gy = np.arange(y0 + MASK_CELL_M / 2, y1, MASK_CELL_M)
+    X, Y = np.meshgrid(gx, gy)
+    z = terrain_grid.sample(asbuilt_m, X.ravel(), Y.ravel())
+    ok = np.isfinite(z)
+    p = np.c_[X.ravel(), Y.ravel(), np.where(ok, z, 0.0)]
+    views = np.min([seen_by(c, T, p) for c, T in zip(cameras, T_vehicle_cams, strict=True)], axis=0)
+    need = max(MIN_VIEWS, round(MIN_VIEW_FRACTION * len(T_vehicle_cams[0])))
+    mask = ((views >= need) & ok).reshape(X.shape)
+    r = int(round(INSET_M / MASK_CELL_M))
+    disk = np.hypot(*np.mgrid[-r : r + 1, -r : r + 1]) <= r
+    return ndimage.binary_erosion(mask, structure=disk), gx, gy
+
+
 def control_points(
     terrain_grid: Grid,
     asbuilt_m: np.ndarray,
     roi: tuple[float, float, float, float],
-    camera,
-    T_vehicle_left: np.ndarray,
+    cameras: tuple,
+    T_vehicle_cams: tuple[np.ndarray, ...],
     seed: int,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(20, 3) vehicle-frame control points with the rover's noise, and (20, 3) the same without it."""
+    """(20, 3) vehicle-frame control points with the rover's noise, and (20, 3) the same without it.
+
+    ``cameras`` and ``T_vehicle_cams`` ((F, 4, 4) each): the stereo pair and its poses over the sweep."""
     rng = np.random.default_rng([seed, CONTROL_STREAM])
     x0, x1, y0, y1 = roi
     gx = np.arange(x0 + LATTICE_M / 2, x1, LATTICE_M)
@@ -75,10 +111,13 @@ def control_points(
     xy = np.c_[X.ravel(), Y.ravel()] + rng.uniform(-0.1, 0.1, (X.size, 2))
     z = terrain_grid.sample(asbuilt_m, xy[:, 0], xy[:, 1])
     p = np.c_[xy, z]
-    ok = np.isfinite(z)
-    p = p[ok]
-    seen = seen_by(camera, T_vehicle_left, p) >= MIN_VIEWS
-    cand = p[seen] if seen.sum() >= POINTS else p
+    p = p[np.isfinite(z)]
+    mask, mx, my = seen_mask(terrain_grid, asbuilt_m, roi, cameras, T_vehicle_cams)
+    i = np.clip(np.round((p[:, 1] - my[0]) / MASK_CELL_M).astype(int), 0, len(my) - 1)
+    j = np.clip(np.round((p[:, 0] - mx[0]) / MASK_CELL_M).astype(int), 0, len(mx) - 1)
+    inside = mask[i, j]
+    # A sweep too small for 20 points inside the mask (not one of the presets) keeps the whole ROI.
+    cand = p[inside] if inside.sum() >= POINTS else p
     true = cand[farthest_order(cand[:, :2], POINTS)]
     noisy = true.copy()
     noisy[:, 2] += rng.normal(0.0, SIGMA_M, len(true))

@@ -282,7 +282,12 @@ def write_site(
         rig_nom = rigs.with_gnss(rig_nom, placement.T_cabin_gnss_nominal, "nominal")
     _write_roi_mesh(root / "truth" / "asbuilt.ply", terrain)
     noisy, _ = sim_control.control_points(
-        terrain.grid, terrain.asbuilt_m, terrain.roi, rig_true.camera(ref), T_v_left, cfg.seed
+        terrain.grid,
+        terrain.asbuilt_m,
+        terrain.roi,
+        (rig_true.camera(ref), rig_true.camera(other)),
+        (T_v_left, T_v_right),
+        cfg.seed,
     )
     sim_control.write_control(
         root / "truth" / "control.csv",
