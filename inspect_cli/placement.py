@@ -378,10 +378,15 @@ def with_antenna_sigmas(fixes: GnssFixes, rig, crs: SiteCRS | None) -> GnssFixes
     A sigma the antenna does not declare (None) keeps each fix's stated one; headings stay NaN where the
     receiver gave none. Sigmas are in metres in the rig and in site units in the fixes.
     """
+    return with_antenna_sigmas_k(fixes, rig, units_scale(crs))
+
+
+def with_antenna_sigmas_k(fixes: GnssFixes, rig, units_per_m: float) -> GnssFixes:
+    """:func:`with_antenna_sigmas` for fixes in ``units_per_m`` site units per metre (the calibration's drive)."""
     a = rig.gnss.get(GNSS_ANTENNA)
     if a is None or (a.horizontal_sigma_m, a.vertical_sigma_m, a.heading_sigma_deg) == (None, None, None):
         return fixes
-    k = units_scale(crs)
+    k = units_per_m
     sig = fixes.sigma_enh.copy()
     if a.horizontal_sigma_m is not None:
         sig[:, :2] = a.horizontal_sigma_m * k

@@ -267,3 +267,21 @@ def test_calibrate_all_checks_the_placement_inputs_before_any_work(tmp_path):
     (cdir / "drive" / "gnss.csv").write_text("garbage\n")
     with pytest.raises(InputDataError, match="gnss.csv"):
         cal.unavailable(cdir, rig, "EPSG:3006")
+
+
+@pytest.mark.slow
+def test_the_drive_takes_the_heading_sigma_the_rig_declares(drive_site):
+    from dataclasses import replace
+
+    from inspect_cli.calibrate.drive import solve_drive
+    from inspect_cli.rig import GnssAntenna
+
+    rig = _cad_rig(drive_site)
+    base = solve_drive(drive_site / "calibration" / "drive", rig, 1.0)
+    # A receiver whose heading the rig declares at 0.5 deg: most of it does not average over the drive
+    # (the headings' own scatter is the simulator's 0.05 deg white noise), so the baseline's part of the
+    # stated sigma is ~0.5 deg instead of gnss.csv's ~0.05.
+    loud = replace(rig, gnss={"gnss": GnssAntenna("gnss", heading_sigma_deg=0.5)})
+    d = solve_drive(drive_site / "calibration" / "drive", loud, 1.0)
+    assert base.sigmas_deg["heading"] < 0.2 and d.sigmas_deg["heading"] == pytest.approx(0.5, rel=0.02)
+    assert d.heading_offset_deg == pytest.approx(base.heading_offset_deg, abs=1e-9)

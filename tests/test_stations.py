@@ -427,3 +427,23 @@ def test_a_scheduler_without_dask_installed_says_what_to_install(monkeypatch):
         with scheduler_client("tcp://127.0.0.1:8786"):
             pass
     assert err.value.parameter == "scheduler"
+
+
+def test_the_handshake_probe_works_inside_a_running_event_loop():
+    """Called from async code (a notebook's loop), the probe still tells a silent port from a scheduler
+    instead of failing on asyncio.run's "cannot be called from a running event loop"."""
+    pytest.importorskip("distributed")
+    import asyncio
+    import socket
+
+    from inspect_cli.survey.cluster import NotAScheduler, _probe
+
+    async def inside() -> str:
+        with socket.socket() as listener:
+            listener.bind(("127.0.0.1", 0))
+            listener.listen()
+            with pytest.raises(NotAScheduler) as err:
+                _probe(f"tcp://127.0.0.1:{listener.getsockname()[1]}", 1.0)
+        return str(err.value)
+
+    assert "sent no Dask handshake" in asyncio.run(inside())  # not "answered ... (RuntimeError)"

@@ -39,6 +39,7 @@ from ..errors import DegenerateCaptureError, InputDataError
 from ..io.gnss import GnssFixes, read_gnss
 from ..io.tables import read_frames
 from ..kinematics import T_vehicle_sensor, joints_from_readings
+from ..placement import with_antenna_sigmas_k
 from ..rig import Rig
 
 log = logging.getLogger(__name__)
@@ -258,7 +259,8 @@ def solve_drive(
     drive_dir = Path(drive_dir)
     gpath = drive_dir / "gnss.csv"
     fpath = drive_dir / "frames.csv"
-    fixes = read_gnss(gpath)
+    # The sigmas the rig's antenna declares win over gnss.csv's, as in the survey's placement.
+    fixes = with_antenna_sigmas_k(read_gnss(gpath), rig, units_per_m)
     rtk = fixes.rtk
     if rtk.sum() < config.min_rtk_fixes:
         kinds = ", ".join(sorted(set(np.asarray(fixes.fix)[~rtk].tolist()))) or "none"

@@ -111,6 +111,21 @@ def _probe(address: str, timeout_s: float) -> None:
     _handshake(address, min(timeout_s, HANDSHAKE_TIMEOUT_S))
 
 
+def _run_coroutine(make) -> None:
+    """``asyncio.run(make())``, also from a thread whose own event loop is running (a notebook's, a caller's
+    async code), where ``asyncio.run`` refuses: there the coroutine gets a loop of its own in a worker thread."""
+    import asyncio
+    from concurrent.futures import ThreadPoolExecutor
+
+    try:
+        asyncio.get_running_loop()
+    except RuntimeError:
+        asyncio.run(make())
+        return
+    with ThreadPoolExecutor(1) as pool:
+        pool.submit(lambda: asyncio.run(make())).result()
+
+
 def _handshake(address: str, timeout_s: float) -> None:
     """Dask's comm handshake with ``address`` (``distributed.comm.connect``), given up after ``timeout_s``."""
     import asyncio
@@ -132,7 +147,7 @@ def _handshake(address: str, timeout_s: float) -> None:
         task.result()
 
     try:
-        asyncio.run(bounded())
+        _run_coroutine(bounded)
     except NotAScheduler:
         raise
     except Exception as err:  # noqa: BLE001 - whatever Dask's parser made of a foreign answer
