@@ -116,6 +116,9 @@ class ControlFit:
     """Why the correction was not applied."""
     residual_after: np.ndarray | None = field(default=None)
     """(N,) z_ctrl - z on the corrected DEM (set by the caller once the outputs are re-made)."""
+    prior: dict | None = None
+    """The placement's stated sigma the points were weighed against (``sigma`` common, ``sigma_varying``, DEM
+    units) and each fitted parameter's ``gain`` (1: the points alone); None: no prior, the tests decided."""
 
     @property
     def T_correction(self) -> np.ndarray:
@@ -168,6 +171,13 @@ class ControlFit:
             "rms_predicted_cm": c(self.rms_predicted),
             "rms_after_cm": c(_rms(after[np.array(self.status) == "used"])),
             "correction_sigma_cm": {k: c(v) for k, v in self.correction_sigma.items()},
+            "prior": None
+            if self.prior is None
+            else {
+                "common_cm": c(self.prior["sigma"]),
+                "varying_cm": c(self.prior["sigma_varying"]),
+                "gain": dict(self.prior["gain"]),
+            },
             "points": [
                 {
                     "name": n,
@@ -269,6 +279,7 @@ def fit_control(
     points: ControlPoints,
     config: ControlConfig = ControlConfig(),
     metres_per_unit: float = 1.0,
+    prior_sigma: tuple[float, float] | None = None,
 ) -> ControlFit:
     """Fit the placement correction of ``dem`` to ``points`` (both in the same frame and units).
 
@@ -277,6 +288,12 @@ def fit_control(
     dem : the survey's DEM (bands elevation and, if present, sigma).
     points : the control points (``read_control``).
     metres_per_unit : metres per unit of the DEM's coordinates (the points' sigmas are in metres).
+    prior_sigma : the placement's own stated 1-sigma elevation error over the DEM, as its part common to
+        every cell and the part that varies over them (survey.json's ``placement_budget``: the links'
+        ``bias_cm`` and ``varying_cm``, root-sum-squared), DEM units. Given, the points and the placement
+        are weighed against each other (:func:`_with_prior`) and the correction is always applied; None:
+        the placement's error is unknown, and the correction is applied only where the points show it
+        (the significance and leave-one-out tests).
 
     Raises
     ------
@@ -390,8 +407,9 @@ def fit_control(
         xfull = np.zeros(len(PARAMETERS))
         cov = np.zeros((len(PARAMETERS), len(PARAMETERS)))
         xfull[cols] = xs
-        # Residuals beyond the stated sigmas widen the covariance by the a-posteriori variance factor; never narrow it.
-        if redundant > 0:
+        # Residuals beyond the stated sigmas widen the covariance by the a-posteriori variance factor; never narrow it
+        # (with a prior, _with_prior has widened the points' part already).
+        if redundant > 0 and prior is None:
             chi2 = float(np.sum(w[use] * (r[use] - A[use][:, cols] @ xs) ** 2))
             cov_s = cov_s * max(1.0, chi2 / redundant)
         cov[np.ix_(cols, cols)] = cov_s
@@ -414,7 +432,17 @@ def fit_control(
             )
         return xfull, cov, corr, rms_pred, reason
 
+    prior = None
+    if prior_sigma is not None and np.all(np.isfinite(prior_sigma)) and prior_sigma[0] > 0:
+        q_cells = cq[:, :2]
+        prior = _with_prior(A[use][:, cols], r[use], w[use], cols, prior_sigma, q_cells, redundant)
+        xs, cov_s = prior["x"], prior["cov"]
     xfull, cov, corr, rms_pred, reason = assess(cols, xs, cov_s, loo, redundant)
+    if prior is not None:
+        # The points' noise against the placement's own: what the significance and leave-one-out tests
+        # decide without a prior, the weights decide here (a correction within the points' noise is
+        # shrunk towards none by as much as the placement is better known than the points).
+        reason = None
     if reason is not None and len(cols) > 1:
         # Few points badly spread can leave the tilts so loose that their leave-one-out predictions fail
         # (4 points on the standard flat: one predicted 24 cm off) while a clear common offset stands out.
@@ -441,6 +469,17 @@ def fit_control(
     fit_res = np.where(on, r - A @ xfull, np.nan)
     fitted = tuple(PARAMETERS[i] for i in cols)
     held = tuple(k for k in PARAMETERS if k not in fitted)
+    if prior is not None:
+        log.info(
+            "%s: weighed against the placement's stated %.2f cm common, %.2f cm varying: %s",
+            where,
+            prior_sigma[0] * 100 * metres_per_unit,
+            prior_sigma[1] * 100 * metres_per_unit,
+            ", ".join(
+                f"{PARAMETERS[i]} {k:.0%} of the points' own"
+                for i, k in zip(cols, prior["gain"], strict=True)
+            ),
+        )
     return ControlFit(
         c,
         fitted,
@@ -459,7 +498,59 @@ def fit_control(
         corr,
         applied,
         reason,
+        prior=None
+        if prior is None
+        else {
+            "sigma": float(prior_sigma[0]),
+            "sigma_varying": float(prior_sigma[1]),
+            "gain": {PARAMETERS[i]: float(k) for i, k in zip(cols, prior["gain"], strict=True)},
+        },
     )
+
+
+def _with_prior(
+    A: np.ndarray,
+    r: np.ndarray,
+    w: np.ndarray,
+    cols: list[int],
+    prior_sigma: tuple[float, float],
+    q_cells: np.ndarray,
+    redundant: int,
+) -> dict:
+    """The correction weighed against the placement's stated sigma: ``x = (A'WA + P^-1)^-1 A'W r``.
+
+    The prior ``P`` is the placement's error as the budget states it, taken as independent per parameter:
+    its common part ``prior_sigma[0]`` on the vertical offset, and its varying part ``prior_sigma[1]``
+    shared by the two tilts, each tilt moving the DEM's cells (``q_cells``, about the centroid) by
+    ``prior_sigma[1] / sqrt(2)`` RMS; a horizontal parameter fitted from the relief keeps no prior (its
+    sigma is already held to a few mm). With 1 cm points and a placement stated at 3 cm the offset is
+    96 % the points' own; with a placement stated better than the points, mostly the placement's. The residuals beyond the points' sigmas widen the points' part by the a-posteriori factor
+    (as the fit without prior does), so an inflated spread does not pass for precision.
+
+    Returns ``x``, ``cov`` (the posterior) and ``gain``: each parameter's posterior over its points-only
+    estimate (1: the points alone; 0: the placement kept).
+    """
+    Wn = (A * w[:, None]).T
+    N = Wn @ A
+    x_ls = np.linalg.solve(N, Wn @ r)
+    if redundant > 0:
+        chi2 = float(np.sum(w * (r - A @ x_ls) ** 2))
+        N = N / max(1.0, chi2 / redundant)
+    R = max(float(np.sqrt(np.mean(np.sum(q_cells**2, axis=1)))), 1e-9)
+    # A varying part of 0 (a true rig's gauge) would pin the tilts exactly: floor it at a micrometre.
+    common, varying = prior_sigma[0], max(prior_sigma[1], 1e-6)
+    pinv = np.zeros(len(cols))
+    for j, c in enumerate(cols):
+        if PARAMETERS[c] == "t_z":
+            pinv[j] = 1.0 / common**2
+        elif PARAMETERS[c] in ("omega_x", "omega_y"):
+            # A tilt omega moves a cell at radius R by omega R; over the cells the RMS of one tilt's motion is
+            # omega times the RMS of the other coordinate, about R / sqrt(2).
+            pinv[j] = (R / math.sqrt(2.0)) ** 2 / (varying**2 / 2.0)
+    cov = np.linalg.inv(N + np.diag(pinv))
+    x = cov @ (N @ x_ls)
+    gain = np.diag(cov @ N)
+    return {"x": x, "cov": cov, "gain": gain}
 
 
 def _check_spread(

@@ -226,3 +226,62 @@ def test_three_points_fit_the_vertical_offset_alone_and_say_why(caplog):
     line = np.c_[E0 + np.array([1.0, 3.0, 5.0]), N0 + np.array([0.0, 0.05, 0.0])]
     fit = fit_control(dem, points(0, xy=line))
     assert fit.fitted == ("t_z",) and abs(fit.x[0] - 0.05) < 3 * SIGMA_M / np.sqrt(3) + 0.0056
+
+
+def test_points_weighed_against_the_placement_beat_keeping_it_and_the_significance_gate():
+    # Placements wrong by 1 cm (1-sigma) vertically and as stated (1 cm common, 1 mm varying), five 1 cm
+    # points each: the gate without
+    # a prior keeps the placement whenever the offset hides in the points' noise, while the points weighed
+    # against the stated 1 cm take out ~5/6 of it every time. Expected mean squares over the DEM (cm^2):
+    # kept 1.0; gated between 0.2 and 1.0; weighed ~0.2 (the offset's 1/(5 + 1)) plus the tilts' noise.
+    rng = np.random.default_rng(7)
+    ms = {"kept": [], "gated": [], "weighed": []}
+    five = np.c_[E0 + np.array([0.8, 0.8, 5.2, 5.2, 3.0]), N0 + np.array([-3.2, 3.2, -3.2, 3.2, 0.3])]
+    for k in range(40):
+        true, dem = dems(motion((0, 0, rng.normal(0, 0.01)), (0, 0, 0)))
+        pts = points(0, seed=100 + k, xy=five)
+        for name, fit in (
+            ("gated", fit_control(dem, pts)),
+            ("weighed", fit_control(dem, pts, prior_sigma=(0.01, 0.001))),
+        ):
+            err = corrected(dem, fit).elevation - true.elevation
+            ms[name].append(np.nanmean(err**2))
+        ms["kept"].append(np.nanmean((dem.elevation - true.elevation) ** 2))
+    m = {k: 1e4 * float(np.mean(v)) for k, v in ms.items()}
+    print({k: round(v, 3) for k, v in m.items()})
+    # 40 draws of a chi-square(1): the kept mean is within +-45 % of 1 cm^2 at 2 sigma.
+    assert 0.55 < m["kept"] < 1.45
+    assert m["weighed"] < 0.5 * m["kept"] and m["weighed"] < m["gated"]
+
+
+def test_a_placement_known_better_than_the_points_is_hardly_moved():
+    # Stated at 1 mm, the placement is right; five 1 cm points would move it by their own noise
+    # (1 cm / sqrt(5) = 4.5 mm) without the prior; with it the offset keeps ~1/21 of that.
+    true, dem = dems(motion((0, 0, 0), (0, 0, 0)))
+    five = np.c_[E0 + np.array([0.8, 0.8, 5.2, 5.2, 3.0]), N0 + np.array([-3.2, 3.2, -3.2, 3.2, 0.3])]
+    fit = fit_control(dem, points(0, seed=3, xy=five), prior_sigma=(0.001, 0.001))
+    assert fit.applied and fit.prior["gain"]["t_z"] < 0.1
+    err = corrected(dem, fit).elevation - true.elevation
+    assert np.sqrt(np.nanmean(err**2)) < 0.002
+
+
+def test_the_stated_sigma_after_control_is_the_fit_s():
+    from inspect_cli.survey.control_points import after_control
+
+    budget = {"placement_sigma_cm": 2.9, "placement_budget": {"total_cm": 2.9, "links": []}}
+    true, dem = dems(motion((0, 0, -0.03), (0, 0, 0)))
+    fit = fit_control(dem, points(8, seed=5), prior_sigma=(0.029, 0.005))
+    block = fit.summary()
+    out = after_control(budget, block)
+    assert out["placement_sigma_cm"] == pytest.approx(block["correction_sigma_cm"]["rms"], abs=1e-4)
+    # Eight 1 cm points on a 6 x 8 m DEM: the offset to ~0.35 cm, the tilts' share adds a little.
+    assert 0.2 < out["placement_sigma_cm"] < 1.0
+    assert out["placement_budget"]["control"]["total_cm_before_control"] == 2.9
+    assert after_control(budget, {**block, "applied": False}) is budget
+    # The report's line beside the verdict says which sigma it is.
+    from inspect_cli.report.checks import placement_note
+
+    note = placement_note(out)
+    assert note == (
+        f"placement sigma {out['placement_sigma_cm']:.2f} cm (corrected to 8 control points; the chain alone: 2.90 cm)"
+    )

@@ -10,29 +10,39 @@ and the points' residuals after are measured on the new DEM.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
 
 from ..control import ControlConfig, fit_control, residuals
 from ..site_frame import apply
+from .placement_budget import survey_budget
 from .site_coords import OutputCloud, output_cloud
 
 
 def placed_cloud(
-    inputs, points_m: np.ndarray, sigma_z_m: np.ndarray, T_vehicle_left: np.ndarray
-) -> OutputCloud:
-    """``output_cloud``, corrected by ``inputs.control`` when the survey has control points.
+    inputs,
+    points_m: np.ndarray,
+    sigma_z_m: np.ndarray,
+    T_vehicle_left: np.ndarray,
+    budget_frames: np.ndarray | None = None,
+) -> tuple[OutputCloud, dict]:
+    """``output_cloud``, corrected by ``inputs.control`` when the survey has control points, and survey.json's
+    ``placement_sigma_cm`` and ``placement_budget`` (``survey_budget``; ``budget_frames`` as it takes them).
 
-    The frame record gets a ``control`` block (survey.json): the file and its sha256, the frame the
-    points are in, and the fit's summary (``ControlFit.summary``)."""
+    The points are weighed against the placement's stated sigma, the budget's (``budget_prior``,
+    ``fit_control``'s prior), so a placement known better than the points moves less. The frame record gets a ``control``
+    block (survey.json): the file and its sha256, the frame the points are in, and the fit's summary
+    (``ControlFit.summary``). With the correction applied the stated sigma is the fit's (:func:`after_control`)."""
     cloud = output_cloud(inputs, points_m, sigma_z_m, T_vehicle_left)
+    budget = survey_budget(inputs, cloud.dem, budget_frames)
     ctrl = inputs.control
     if ctrl is None:
-        return cloud
+        return cloud, budget
     f = inputs.site_frame
     mpu = 1.0 if f is None else f.crs.metres_per_unit
-    fit = fit_control(cloud.dem, ctrl, ControlConfig(), mpu)
+    fit = fit_control(cloud.dem, ctrl, ControlConfig(), mpu, prior_sigma=budget_prior(budget, mpu))
     if fit.applied:
         C = fit.T_correction
         if f is None:
@@ -54,4 +64,44 @@ def placed_cloud(
         "frame": "vehicle frame (m)" if f is None else f"site coordinates ({f.crs.text}, {f.crs.units_note})",
         **fit.summary(mpu),
     }
-    return replace(cloud, frame={**cloud.frame, "control": block})
+    return replace(cloud, frame={**cloud.frame, "control": block}), after_control(budget, block)
+
+
+def budget_prior(budget: dict, metres_per_unit: float) -> tuple[float, float] | None:
+    """The budget's stated error as (common, varying) 1-sigmas in DEM units: its links' ``bias_cm`` and
+    ``varying_cm`` root-sum-squared (links without finite figures, e.g. a tilt not measured, left out as the
+    total leaves them); None without a budget."""
+    b = budget.get("placement_budget") or {}
+    links = [
+        ln
+        for ln in b.get("links", [])
+        if all(
+            isinstance(ln.get(k), (int, float)) and math.isfinite(ln[k]) for k in ("bias_cm", "varying_cm")
+        )
+    ]
+    if not links:
+        return None
+    bias = math.sqrt(sum(ln["bias_cm"] ** 2 for ln in links))
+    varying = math.sqrt(sum(ln["varying_cm"] ** 2 for ln in links))
+    return bias / 100.0 / metres_per_unit, varying / 100.0 / metres_per_unit
+
+
+def after_control(budget: dict, control: dict) -> dict:
+    """survey.json's ``placement_sigma_cm`` and ``placement_budget`` once control points corrected the placement.
+
+    The correction's posterior sigma over the DEM (``correction_sigma_cm.rms``: the vertical offset and the
+    tilts, the points weighed against the chain) is the stated sigma; the chain's links stay in the budget
+    as they were, with their total as ``total_cm_before_control``. The parts the points do not fit (a
+    horizontal shift or a turn on a plane, held) show on a slope as an offset and a tilt, which the fit
+    takes up. Unchanged when the correction was not applied."""
+    if not control.get("applied"):
+        return budget
+    sigma = control["correction_sigma_cm"]["rms"]
+    b = dict(budget["placement_budget"])
+    b["control"] = {
+        "points": control["points_used"],
+        "sigma_cm": sigma,
+        "total_cm_before_control": b.get("total_cm"),
+        "note": "the placement corrected to control points: its offset and tilts carry the fit's sigma",
+    }
+    return {"placement_sigma_cm": round(float(sigma), 4), "placement_budget": b}

@@ -51,7 +51,6 @@ from .mount_check.checks import check_sweep
 from .mount_check.refine import MountRefinement, refined_rig
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
 from .parallel import track_sweep_parts
-from .placement_budget import survey_budget
 from .planning import dense_pass, klt_for, pose_pass
 from .poses import kinematic_poses
 from .single_view import run_single_view
@@ -340,7 +339,7 @@ def _multi_view(
             raise DegenerateCaptureError(
                 f"{sweep.frames_csv}: only {len(pts)} dense points survived (too little texture or overlap)"
             )
-        cloud = placed_cloud(inputs, pts, sz, poses.T_vehicle_left)
+        cloud, budget = placed_cloud(inputs, pts, sz, poses.T_vehicle_left)
         mount = check_sweep(inputs, start, poses.T_vehicle_left, pts, sz)
     for line in mount.warnings():
         log.warning(line)
@@ -370,7 +369,7 @@ def _multi_view(
         "roi": list(roi),
         "patch_tracks": int(sparse.attempts + dense.attempts),
         **cloud.frame,
-        **survey_budget(inputs, dem),
+        **budget,
         "inputs": inputs.record,
         "placement_note": rig_placement_note(inputs.rig),
         "config": to_jsonable(asdict(config)),

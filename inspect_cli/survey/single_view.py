@@ -20,7 +20,6 @@ from .control_points import placed_cloud
 from .inputs import SurveyInputs, rig_placement_note
 from .mount_check.checks import check_pair
 from .outputs import SurveyOutputs, write_survey
-from .placement_budget import survey_budget
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +61,7 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
             f"{sweep.left[k]}: stereo matching found only {len(pts)} points in the ROI"
         )
     with clock.stage("dem"):
-        cloud = placed_cloud(inputs, pts, sz, inputs.T_vehicle_left)
+        cloud, budget = placed_cloud(inputs, pts, sz, inputs.T_vehicle_left, np.array([k]))
         mount = check_pair(inputs, k, pair, pts, sz)
     for line in mount.warnings():
         log.warning(line)
@@ -84,7 +83,7 @@ def run_single_view(inputs: SurveyInputs, out_dir: Path, force: bool, clock: Sur
         "cell_m": config.cell_m,
         "roi": list(roi),
         **cloud.frame,
-        **survey_budget(inputs, dem, np.array([k])),
+        **budget,
         "inputs": inputs.record,
         "placement_note": rig_placement_note(inputs.rig),
         "config": to_jsonable(asdict(config)),
