@@ -252,7 +252,39 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
                 file=sys.stderr,
                 flush=True,
             )
+        if rig_name == "calibrated":
+            runs.append(refined_run(w, site, rig, prior, scene, seed, sec))
     return runs, sec
+
+
+REFINED = "calibrated, --refine-mount"
+"""The calibrated rig with ``survey --refine-mount``: the sweep's own poses move the camera mount's roll and
+horizontal shift (docs/mount_check.md), which the cabin frame's CAD x, y (s2v's gauge) would otherwise keep."""
+
+
+def refined_run(w: Path, site: Path, rig: Path, prior: Path, scene: str, seed: int, sec: dict) -> Run:
+    """GNSS alone with the calibrated rig and ``--refine-mount``."""
+    out = w / "survey-calibrated-refined-0"
+    t0 = time.perf_counter()
+    _, err = inspect_json(
+        "survey", site, "--rig", rig, "--prior", prior, "-o", out, "--force", "--refine-mount", check=False
+    )
+    sec["survey"] = sec.get("survey", 0.0) + time.perf_counter() - t0
+    if err:
+        print(f"{scene} seed {seed} {REFINED}: {err}", file=sys.stderr, flush=True)
+        return Run(scene, seed, REFINED, 0, None, None, None, None, None, None, "refused: " + err)
+    e = _timed(sec, "evaluate", "evaluate", out, "--reference", site / "truth" / "asbuilt.tif")
+    c = _timed(sec, "evaluate", "evaluate", out, "--reference", w / "checkpoints.csv")
+    doc = json.loads((out / "survey.json").read_text())
+    print(
+        f"{scene} seed {seed} {REFINED}: {e['median_abs_cm']:.2f} / {e['std_cm']:.2f} / {e['mean_cm']:+.2f} cm",
+        file=sys.stderr,
+        flush=True,
+    )
+    return Run(
+        scene, seed, REFINED, 0, e["median_abs_cm"], e["std_cm"], e["mean_cm"], e["rmse_cm"],
+        doc.get("placement_sigma_cm"), c.get("median_abs_cm"),
+    )  # fmt: skip
 
 
 def off_dem(dem_path: Path, rows: list[dict]) -> tuple[str, ...]:
@@ -355,6 +387,8 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
         "includes their 1 cm noise. Budget: survey.json `placement_sigma_cm`. Control fit: survey.json `control`:",
         "`applied`, `kept` (the survey's own test left the placement as it was, so the row equals GNSS alone) or",
         "`refused` (the survey stopped with that message); left out: outliers and points off the surveyed area.",
+        f"`{REFINED}`: the calibrated rig surveyed with `--refine-mount` (the sweep's poses move the camera mount's",
+        "roll and horizontal shift, docs/mount_check.md), GNSS alone.",
         "",
         f"Sites done ({len(done)} of {len(asked)}): " + ", ".join(f"{s} seed {d}" for s, d in done) + ".",
     ]
@@ -396,6 +430,13 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
             f"| {scene} | {label} | {p['runs']} | {p['refused']} | {_f(p['median_cm'])} | {_f(p['std_cm'])} | "
             f"{'met' if p['pass'] else 'not met'} |"
         )
+    rf = [r for r in runs if r.rig == REFINED and r.rmse_cm]
+    if rf:
+        lines += [
+            "",
+            f"Calibrated rig with `--refine-mount`, GNSS alone: pooled RMS {_f(pooled_rms(r.rmse_cm for r in rf))} cm "
+            f"({len(rf)} run(s); the budget column is the calibrated rig's: the refinement is not in it).",
+        ]
     t = [r for r in runs if r.rig == "true" and r.control == 0 and r.budget_cm is not None and r.rmse_cm]
     if t:
         lines += [
