@@ -401,7 +401,21 @@ def test_a_forked_worker_stuck_on_an_inherited_lock_is_replaced_by_the_parent(ca
     child = forked(needs_the_lock, stall_s=1.0)
     lock.release()  # the parent's copy is free again; the child's stays taken
     assert child() == 42
-    assert "used no CPU" in caplog.text and not child.process.is_alive()
+    assert "s of CPU in" in caplog.text and not child.process.is_alive()
+
+    # Stuck but not idle: a thread waiting on the inherited lock in 5 ms steps (as the main thread of a
+    # child whose other thread holds the GIL while it waits in OpenCV asks for the GIL every 5 ms) uses
+    # about 1 % of a core, which is not work.
+    def polls_for_the_lock():
+        while not lock.acquire(timeout=0.005):
+            pass
+        lock.release()
+        return 43
+
+    lock.acquire()
+    child = forked(polls_for_the_lock, stall_s=2.0)
+    lock.release()
+    assert child() == 43 and not child.process.is_alive()
 
     from inspect_cli.survey.clock import cpu_s
 

@@ -14,6 +14,7 @@ import multiprocessing as mp
 import os
 import time
 import warnings
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
@@ -138,7 +139,12 @@ def can_fork() -> bool:
 
 
 STALL_S = 60.0
-"""A forked child alive this long without using any CPU time is taken as deadlocked (below)."""
+"""A forked child alive this long with next to no CPU time is taken as deadlocked (below)."""
+STALL_CPU_FRACTION = 0.02
+"""... where next to none is under this share of one core over ``STALL_S``. Not zero: a thread stuck on a
+lock inherited at the fork while it holds the GIL leaves the main thread waking every 5 ms to ask for the
+GIL (seen: 0.75 % of a core, in an OpenCV mutex), while a working child gets tens of percent even on a
+machine loaded five-fold."""
 
 
 @dataclass
@@ -162,19 +168,30 @@ class ForkedChild:
         child that has used no CPU time for ``stall_s`` is stopped and its work done here instead.
         """
         try:
-            cpu, since = _cpu_seconds(self.process.pid), time.monotonic()
+            # (wall, cpu) samples of the child; stuck when the last stall_s of them hold almost no CPU.
+            seen = deque([(time.monotonic(), _cpu_seconds(self.process.pid))])
             while not self.conn.poll(min(5.0, self.stall_s / 4)):
-                now_cpu = _cpu_seconds(self.process.pid)
-                if now_cpu is None or now_cpu != cpu or not self.process.is_alive():
-                    cpu, since = now_cpu, time.monotonic()
+                now, cpu = time.monotonic(), _cpu_seconds(self.process.pid)
+                if cpu is None or seen[0][1] is None or not self.process.is_alive():
+                    seen = deque([(now, cpu)])
                     if not self.process.is_alive():
                         break
-                elif self.fn is not None and time.monotonic() - since > self.stall_s:
+                    continue
+                seen.append((now, cpu))
+                while len(seen) > 2 and now - seen[1][0] >= self.stall_s:
+                    seen.popleft()  # keep a window just over stall_s long
+                t0, c0 = seen[0]
+                if (
+                    self.fn is not None
+                    and now - t0 >= self.stall_s
+                    and cpu - c0 < STALL_CPU_FRACTION * (now - t0)
+                ):
                     log.warning(
-                        "a survey worker process (pid %d) used no CPU for %.0f s (a lock inherited at the fork): "
-                        "stopped, its part of the sweep is tracked here",
+                        "a survey worker process (pid %d) used %.2f s of CPU in %.0f s (a lock inherited at the "
+                        "fork): stopped, its part of the sweep is tracked here",
                         self.process.pid,
-                        self.stall_s,
+                        cpu - c0,
+                        now - t0,
                     )
                     self.cancel()
                     return self.fn()
