@@ -1,0 +1,78 @@
+"""Dual-antenna headings that jump: spikes and steps in a sweep's heading series, found before any fit.
+
+While the machine stands and the cabin swings, the baseline's grid azimuth turns smoothly with the swing;
+its own noise is hundredths of a degree. Two faults break that, and a least-squares placement would
+take either into its azimuth without a word:
+
+- a *spike*: a few epochs off and back (a multipath burst, an epoch solved on a wrong baseline);
+- a *step*: the heading moves by degrees and stays there (the receiver re-solved the baseline's
+  ambiguity to another integer, or flipped it by 180 deg), with no step in the swing.
+
+Both are found in the heading series alone, so that the swing readings' own noise (2 deg per reading
+with the simulator's encoder) does not hide them: a running median over ``WINDOW`` epochs follows the
+swing's turn (a median of a ramp is the ramp) and removes a spike; an epoch off its median is a spike,
+a jump of the median from one epoch to the next beyond its neighbours' is a step. The threshold is
+``THRESHOLD_SIGMAS`` robust sigmas of the headings about their median, and never below ``MIN_JUMP_DEG``.
+
+What the placement does with them (placement.py): spikes are left out, a step leaves every heading of
+the sweep out (which side of it is right cannot be told), and the fit places the vehicle by the arc of
+the positions alone; each is said in a warning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+WINDOW = 9
+"""Epochs of the running median (odd): up to four neighbouring bad epochs are a spike, not a step."""
+THRESHOLD_SIGMAS = 8.0
+MIN_JUMP_DEG = 1.0
+"""Smaller jumps are within what the headings' stated sigma (0.05-0.1 deg) and the swing's turn allow."""
+
+
+@dataclass(frozen=True)
+class HeadingJumps:
+    """The spikes and steps of one heading series."""
+
+    spikes: np.ndarray
+    """(N,) bool: epochs off their neighbours' median."""
+    steps: np.ndarray
+    """(K,) indices ``i`` where the heading steps between epochs ``i`` and ``i + 1``."""
+    step_deg: np.ndarray
+    """(K,) the size of each step, deg."""
+    threshold_deg: float
+    """What was taken as a jump."""
+
+
+def heading_jumps(heading_deg: np.ndarray) -> HeadingJumps:
+    """Spikes and steps in ``heading_deg`` (N,), a sweep's headings in time order (NaN-free).
+
+    A series shorter than ``WINDOW`` has too few neighbours to judge: nothing is found."""
+    from scipy.ndimage import median_filter
+
+    h = np.degrees(np.unwrap(np.radians(np.asarray(heading_deg, np.float64))))
+    n = len(h)
+    none = HeadingJumps(np.zeros(n, bool), np.zeros(0, int), np.zeros(0), float("nan"))
+    if n < WINDOW:
+        return none
+    m = median_filter(h, WINDOW, mode="nearest")
+    r = h - m
+    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    thr = max(MIN_JUMP_DEG, THRESHOLD_SIGMAS * sigma)
+    spikes = np.abs(r) > thr
+    # The median's own step from one epoch to the next, against the steps about it (the swing's rate).
+    d = np.diff(m)
+    excess = d - median_filter(d, WINDOW, mode="nearest")
+    # A step of the median shows over a few consecutive differences as the window passes it: one step per
+    # run of them, at its largest difference, its size their summed excess over the swing's rate.
+    idx = np.flatnonzero(np.abs(excess) > thr / 2)
+    steps, sizes = [], []
+    if idx.size:
+        for g in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1):
+            size = float(np.sum(excess[g]))
+            if abs(size) > thr:
+                steps.append(int(g[np.argmax(np.abs(excess[g]))]))
+                sizes.append(size)
+    return HeadingJumps(spikes, np.array(steps, int), np.array(sizes), thr)

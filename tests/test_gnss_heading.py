@@ -1,0 +1,44 @@
+"""Dual-antenna headings that jump (issue 19's bad input): spikes and steps found in the series alone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from inspect_cli.gnss_heading import MIN_JUMP_DEG, heading_jumps
+
+
+def sweep_headings(n: int = 300, seed: int = 0) -> np.ndarray:
+    """A cabin swinging at 1 deg/s with a slow wobble, 10 Hz headings with 0.05 deg of white noise."""
+    t = np.arange(n) / 10.0
+    return 30.0 + t + 5.0 * np.sin(t / 5.0) + np.random.default_rng(seed).normal(0.0, 0.05, n)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_a_clean_sweep_has_no_jumps(seed):
+    j = heading_jumps(sweep_headings(seed=seed))
+    assert not j.spikes.any() and j.steps.size == 0 and j.threshold_deg == MIN_JUMP_DEG
+
+
+def test_spikes_are_found_where_they_are():
+    h = sweep_headings()
+    h[100] += 5.0
+    h[200:202] -= 3.0
+    j = heading_jumps(h)
+    assert np.flatnonzero(j.spikes).tolist() == [100, 200, 201] and j.steps.size == 0
+
+
+@pytest.mark.parametrize("jump", [1.5, 3.0, 180.0, -40.0])
+def test_a_step_that_stays_is_found_with_its_size(jump):
+    h = sweep_headings()
+    h[150:] += jump
+    h = (h + 180.0) % 360.0 - 180.0  # as a receiver writes them: wrapped
+    j = heading_jumps(h)
+    assert j.steps.tolist() == [149] and not j.spikes.any()
+    # The size to the series' own noise over the window (0.05 deg) plus the swing's turn it hides in.
+    assert j.step_deg[0] == pytest.approx(jump, abs=0.2)
+
+
+def test_too_short_a_series_is_not_judged():
+    j = heading_jumps(np.array([0.0, 10.0, 0.0]))
+    assert not j.spikes.any() and j.steps.size == 0
