@@ -399,6 +399,21 @@ def fit_control(
         cols = [0]
         xs, cov_s, loo, zn = _solve(A[use][:, cols], r[use], w[use])
         redundant = n - 1
+    # A set that had an outlier has shown itself less consistent than its sigmas: one point left to check
+    # the tilts is too few (on the standard uneven-slope, 5 points less one outlier fitted 0.3 deg tilts to
+    # the others' 2-3 cm local misfits and took the as-is std from 0.8 to 2.3 cm).
+    if dropped and redundant == 1 and len(cols) > 1:
+        log.warning(
+            "%s: with %s left out, %d points remain: one would check the tilts; the vertical offset alone "
+            "is fitted (%s held)",
+            where,
+            ", ".join(names[i] for i, _, _ in dropped),
+            n,
+            ", ".join(PARAMETERS[i] for i in cols[1:]),
+        )
+        cols = [0]
+        xs, cov_s, loo, zn = _solve(A[use][:, cols], r[use], w[use])
+        redundant = n - 1
     rms_before = _rms(r[use])
     from scipy.stats import chi2 as chi2_dist
 

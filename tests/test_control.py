@@ -126,11 +126,18 @@ def test_a_point_20_cm_off_is_flagged_not_fitted():
         fit = fit_control(dem, bad)
         assert fit.outliers == ("CP3",), n
         assert fit.status[2] == "outlier" and fit.applied
-        # The others carry the fit: the offset is found as without the outlier.
-        ref = fit_control(
-            dem, ControlPoints(None, np.delete(xyz, 2, 0), pts.names[:2] + pts.names[3:], pts.sigma_m[1:], "")
-        )
-        np.testing.assert_allclose(fit.x, ref.x, atol=1e-9)
+        if n == 20:
+            # The others carry the fit: the correction is found as without the outlier.
+            ref = fit_control(
+                dem,
+                ControlPoints(None, np.delete(xyz, 2, 0), pts.names[:2] + pts.names[3:], pts.sigma_m[1:], ""),
+            )
+            np.testing.assert_allclose(fit.x, ref.x, atol=1e-9)
+        else:
+            # Four left of a set that had an outlier: one would check the tilts, so the offset alone is fitted,
+            # to the points' noise over 2 and the 0.1 deg tilt's share at them (at most 0.1 deg x 3.2 m).
+            assert fit.fitted == ("t_z",)
+            assert abs(fit.x[0] - 0.03) < 3 * SIGMA_M / 2 + 0.0056
         s = fit.summary()
         assert s["outliers"] == ["CP3"] and s["points"][2]["loo_cm"] > 15
 

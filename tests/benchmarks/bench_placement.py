@@ -205,9 +205,12 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
             if on_area:  # the candidates without a DEM cell in this rig's GNSS-alone survey are skipped
                 picked = split_control(rows, n, off_dem(w / f"survey-{rig_name}-0" / "dem.tif", rows))
                 n = len(picked)  # fewer than 5 when fewer of the candidates are on the DEM: the label says so
-                _write_csv(w / f"control-{tag}.csv", fields, picked)
+                tag_file = f"{rig_name}-{tag}"  # each rig's survey finds its own area
+                _write_csv(w / f"control-{tag_file}.csv", fields, picked)
+            else:
+                tag_file = tag
             out = w / f"survey-{rig_name}-{tag}"
-            ctl = ("--control", w / f"control-{tag}.csv") if n else ()
+            ctl = ("--control", w / f"control-{tag_file}.csv") if n else ()
             t0 = time.perf_counter()
             _, err = inspect_json(
                 "survey", site, "--rig", rig, "--prior", prior, "-o", out, "--force", *ctl, check=False
