@@ -21,9 +21,12 @@ the positions alone; each is said in a warning.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 WINDOW = 9
 """Epochs of the running median (odd): up to four neighbouring bad epochs are a spike, not a step."""
@@ -76,3 +79,51 @@ def heading_jumps(heading_deg: np.ndarray) -> HeadingJumps:
                 steps.append(int(g[np.argmax(np.abs(excess[g]))]))
                 sizes.append(size)
     return HeadingJumps(spikes, np.array(steps, int), np.array(sizes), thr)
+
+
+def without_heading_jumps(fixes):
+    """``fixes`` (``io.gnss.GnssFixes``, one sweep's) with the headings of spikes left out, or every heading
+    left out when the series steps; a warning naming the file says which and how much.
+
+    The positions are kept: a spike or a step of the heading says nothing of where the antenna was."""
+    from dataclasses import replace
+
+    has = np.isfinite(fixes.heading_deg)
+    if has.sum() < WINDOW:
+        return fixes
+    order = np.argsort(fixes.t_s[has], kind="stable")
+    idx = np.flatnonzero(has)[order]
+    j = heading_jumps(fixes.heading_deg[idx])
+    drop = np.zeros(len(fixes.heading_deg), bool)
+    if j.steps.size:
+        k = int(j.steps[0])
+        log.warning(
+            "%s: the heading steps by %+.2f deg between t = %.2f and %.2f s and stays there (%d step(s) beyond "
+            "%.1f deg; the swing shows none): the receiver re-solved its baseline, and which side is right "
+            "cannot be told; every heading of the sweep is left out and the placement's azimuth comes from "
+            "the positions' arc",
+            fixes.path,
+            float(j.step_deg[0]),
+            float(fixes.t_s[idx[k]]),
+            float(fixes.t_s[idx[k + 1]]),
+            int(j.steps.size),
+            j.threshold_deg,
+        )
+        drop[idx] = True
+    elif j.spikes.any():
+        log.warning(
+            "%s: %d heading(s) jump off their neighbours by more than %.1f deg and back (at t = %s s): left out",
+            fixes.path,
+            int(j.spikes.sum()),
+            j.threshold_deg,
+            ", ".join(f"{v:.2f}" for v in fixes.t_s[idx[j.spikes]][:5])
+            + (" ..." if j.spikes.sum() > 5 else ""),
+        )
+        drop[idx[j.spikes]] = True
+    if not drop.any():
+        return fixes
+    return replace(
+        fixes,
+        heading_deg=np.where(drop, np.nan, fixes.heading_deg),
+        sigma_heading_deg=np.where(drop, np.nan, fixes.sigma_heading_deg),
+    )

@@ -42,3 +42,32 @@ def test_a_step_that_stays_is_found_with_its_size(jump):
 def test_too_short_a_series_is_not_judged():
     j = heading_jumps(np.array([0.0, 10.0, 0.0]))
     assert not j.spikes.any() and j.steps.size == 0
+
+
+def _fixes(h: np.ndarray):
+    from pathlib import Path
+
+    from inspect_cli.io.gnss import GnssFixes
+
+    n = len(h)
+    return GnssFixes(
+        Path("gnss.csv"), np.arange(n) / 10.0, np.zeros((n, 3)), h, ("rtk_fixed",) * n, np.full((n, 3), 0.01),
+        np.full(n, 0.05),
+    )  # fmt: skip
+
+
+def test_fixes_lose_the_spikes_or_every_heading_after_a_step():
+    from inspect_cli.gnss_heading import without_heading_jumps
+
+    h = sweep_headings()
+    clean = _fixes(h)
+    assert without_heading_jumps(clean) is clean
+    spiky = h.copy()
+    spiky[[50, 120]] += 6.0
+    out = without_heading_jumps(_fixes(spiky))
+    assert np.flatnonzero(np.isnan(out.heading_deg)).tolist() == [50, 120]
+    assert np.isnan(out.sigma_heading_deg[[50, 120]]).all() and np.all(out.enh == 0)
+    stepped = h.copy()
+    stepped[200:] += 2.5
+    out = without_heading_jumps(_fixes(stepped))
+    assert np.isnan(out.heading_deg).all() and len(out) == len(h)
