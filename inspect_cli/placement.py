@@ -42,6 +42,7 @@ from .geometry import make_T, rot_z
 from .georef import SiteCRS, tilt_deg, yaw_to_azimuth_deg
 from .io.gnss import GnssFixes
 from .placement_model import FIT, Fixes, antenna, fix_jacobian, theta_of
+from .placement_mount import MountFit, MountPriors, fit_mount, mount_priors
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +74,12 @@ class Placement:
     heights: str = "as given"
     """What the placement's heights are: ``as given`` (site.yaml's matrix, or gnss.csv not marked), ``orthometric``
     (gnss.csv marked so, or made so with site.yaml's ``geoid_separation_m``) or ``ellipsoidal`` (warned)."""
+    mount: dict = field(default_factory=dict)
+    """The antenna mount as the fit took it (:func:`fit_placement`'s ``mount``; empty when it held the mount):
+    ``fitted`` (the names of :data:`placement_model.MOUNT` it estimated), and for ``lever_x_m``, ``lever_y_m``
+    and ``heading_offset_deg`` each the ``rig`` value, the ``fitted`` one, its ``prior_sigma`` and posterior
+    ``sigma`` (equal where held); the fitted ``T_cabin_gnss`` (4x4) and what the error budget needs to redo the
+    fit's linearisation (:meth:`placement_mount.MountFit.record`)."""
 
     def summary(self) -> dict:
         return {
@@ -94,7 +101,13 @@ class Placement:
             "heights": self.heights,
             "fixes_dropped": dict(self.fixes_dropped),
             "residual_rms": dict(self.residual_rms),
+            **({"mount": mount_summary(self.mount)} if self.mount else {}),
         }
+
+
+def mount_summary(mount: dict) -> dict:
+    """survey.json's ``placement.mount``: Placement.mount with its arrays as lists."""
+    return {k: (np.asarray(v, float).tolist() if isinstance(v, np.ndarray) else v) for k, v in mount.items()}
 
 
 def units_scale(crs: SiteCRS | None) -> float:
@@ -126,8 +139,10 @@ def fit_placement(
     T_cabin_gnss: np.ndarray,
     crs: SiteCRS | None,
     R_tilt: np.ndarray | None = None,
+    mount: MountPriors | None = None,
+    swing_sigma_deg: float = 0.0,
 ) -> Placement:
-    """Fit ``T_site_vehicle`` to the fixes taken during the sweep.
+    """Fit ``T_site_vehicle`` to the fixes taken during the sweep, and with ``mount`` the antenna's mount too.
 
     Parameters
     ----------
@@ -137,6 +152,12 @@ def fit_placement(
     T_cabin_gnss : 4x4, the antenna frame in the cabin frame, m.
     crs : the site CRS (its units); None for a metric frame.
     R_tilt : 3x3 roll and pitch of the vehicle (its yaw is ignored); None assumes level.
+    mount : the mount's priors (:func:`placement_mount.mount_priors`): the lever arm's x, y and the heading
+        offset are then fitted with the four numbers, each with a pseudo-observation at ``T_cabin_gnss``'s
+        value and that sigma (0 holds one; :func:`placement_mount.fit_mount`). None holds the whole mount at
+        ``T_cabin_gnss`` (the fit of four numbers, and ``Placement.mount`` empty).
+    swing_sigma_deg : 1-sigma of one swing reading, with ``mount``: each frame's reading is corrected with
+        that prior (0 takes the readings as exact).
     """
     from scipy.optimize import least_squares
 
@@ -244,7 +265,41 @@ def fit_placement(
             "no tilt of the vehicle measured: level assumed (give T_site_vehicle's tilt in site.yaml)"
         )
     sigma_parts = {"stated": parts["stated"], "white": parts["white"]}
-    return Placement(T, s_h, s_v, s_az, "gnss", len(use), dropped, rms, level, sigma_parts)
+    held = Placement(T, s_h, s_v, s_az, "gnss", len(use), dropped, rms, level, sigma_parts)
+    if mount is None:
+        return held
+    theta4 = theta_of(T, T_cabin_gnss, swing_offset_deg)
+    mf = fit_mount(use, t, swing, theta4, T_cabin_gnss, k, mount, swing_sigma_deg, parts)
+    if not mf.free:
+        return replace(held, mount=mf.record())
+    return _mount_placement(held, mf, use, t, swing, k, has_h)
+
+
+def _mount_placement(held: Placement, mf: MountFit, use: GnssFixes, t, swing, k: float, has_h) -> Placement:
+    """The placement of a fit with the mount (:func:`placement_mount.fit_mount`): its four numbers, their
+    sigmas as the fit of four states them (the GNSS's part; the mount's is the error budget's mount links)."""
+    T = mf.T_site_vehicle
+    f = Fixes(
+        np.radians(np.interp(use.t_s, t, swing)) + mf.swing_correction_rad,
+        np.zeros(len(use)),
+        use.sigma_enh,
+        np.where(has_h, use.sigma_heading_deg, np.nan),
+        k,
+    )
+    parts = gnss_sigma_parts(use, f, mf.theta)
+    s_az = math.degrees(math.sqrt(mf.cov_fixes[3, 3]))
+    if has_h.any():
+        s_az = math.hypot(s_az, float(np.median(use.sigma_heading_deg[has_h])))
+    return replace(
+        held,
+        T_site_vehicle=T,
+        sigma_horizontal_m=parts["horizontal_m"],
+        sigma_vertical_m=parts["vertical_m"],
+        sigma_heading_deg=s_az,
+        residual_rms=mf.residual_rms,
+        sigma_parts={"stated": parts["stated"], "white": parts["white"]},
+        mount=mf.record(),
+    )
 
 
 def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
@@ -361,6 +416,8 @@ def placement_of(
         rig.T("T_cabin_gnss"),
         crs,
         R_tilt=site.T_site_vehicle[:3, :3] if tilted else None,
+        mount=mount_priors(rig),
+        swing_sigma_deg=rig.joint_sigmas_deg[0],
     )
     p = replace(p, heights=heights)
     if site.T_site_vehicle_given:

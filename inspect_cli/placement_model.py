@@ -53,7 +53,10 @@ CAD_LEVER_ARM_M = 0.02
 CAD_HEADING_OFFSET_DEG = 0.3
 """1-sigma of the baseline's direction on the cabin from the drawings: 1 cm across a 1.8 m baseline."""
 FIT = (0, 1, 2, 3)
-"""The parameters :func:`placement.fit_placement` fits; the others are the rig's or site.yaml's."""
+"""The parameters :func:`placement.fit_placement` always fits; the others are the rig's or site.yaml's."""
+MOUNT = (6, 7, 9)
+"""The antenna mount's parameters a swing sweep sees (lever arm x, y and the heading offset): with a prior
+at the rig's value and sigma, :func:`placement.fit_placement` fits them too (docs/calibration.md)."""
 
 
 def elevation_change(

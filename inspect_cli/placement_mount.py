@@ -1,0 +1,378 @@
+"""The antenna's mount fitted with the vehicle's placement: lever arm x, y and heading offset from the sweep.
+
+During a sweep the primary antenna draws an arc about the swing axis. Its radius, and its phase against the
+dual-antenna headings, make the lever arm's x, y on the cabin observable; what the arc cannot separate the
+vehicle's position and azimuth take up (:func:`placement_model.swing_null_directions`): a lever arm turned
+about the swing axis with the azimuth turned back draws the same arc, and only the headings tell it apart,
+through the heading offset. So the three are fitted together with the four placement numbers, each with a
+prior (a pseudo-observation) at the rig's value and its stated sigma (:func:`mount_priors`): the heading
+offset's prior (the drive's ~0.07 deg, the CAD 0.3 deg) is what pins the lever arm's tangential part. The
+antenna's height is not seen by a swing (it trades 1:1 with the vehicle's) and stays the rig's.
+
+Two errors that a fit of four numbers can ignore would read as a mount error here, so the fit models them:
+
+- the swing readings' own error (2 deg per reading for the simulator's encoder) turns the modelled antenna
+  by a different angle at every frame, which stretches or bends the arc: each frame's reading gets a
+  correction with the reading sigma as its prior, and the headings see the cabin's turn frame by frame (the
+  corrections' mean is the azimuth's, as without them: the survey's gauge cancels it as before);
+- the fixes' slowly varying error (multipath, the corrections: placement.py's module docstring) is not white:
+  over a sweep it drifts by ``bias x sqrt(sweep / GNSS_BIAS_PERIOD_S)`` and, on a short arc, that reads as a
+  longer or shorter arc, i.e. as the radius. The fixes are weighted with that covariance (white part plus a
+  random walk through the sweep, :func:`fix_noise`), so a short arc leaves the mount at its prior.
+
+Checked against simulated tracks in tests/test_placement_mount.py; docs/calibration.md, "The observability
+study".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .geometry import make_T, rot_z
+from .io.gnss import GnssFixes
+from .placement_model import (
+    CAD_HEADING_OFFSET_DEG,
+    CAD_LEVER_ARM_M,
+    FIT,
+    MOUNT,
+    PARAMETERS,
+    Fixes,
+    antenna,
+    fix_jacobian,
+    fix_residuals,
+    index,
+    rotation,
+)
+
+GNSS_BIAS_PERIOD_S = 300.0
+"""Time over which a fix's slowly varying error grows to its stated bias part (a random walk): minutes, as
+multipath and the reference station's corrections change (the simulator's ``gnss_bias_period_s``)."""
+WHITE_FLOOR = 0.9
+"""Residual scatter above this fraction of the stated sigma: the stated sigma is taken as white noise (a
+receiver that states its precision only; :func:`placement.gnss_sigma_parts` keeps the same rule)."""
+
+
+@dataclass(frozen=True)
+class MountPriors:
+    """The antenna mount's 1-sigma as the rig states it: the priors of :func:`fit_mount`.
+
+    A sigma of 0 (the simulator's true rig) holds that parameter at the rig's value.
+    """
+
+    lever_x_m: float
+    """The primary antenna's x on the cabin."""
+    lever_y_m: float
+    """Its y."""
+    lever_z_m: float
+    """Its height (never fitted: a swing cannot see it; the error budget takes it)."""
+    heading_offset_deg: float
+    """The baseline's direction about the cabin's z."""
+    lever_source: str
+    """Where the lever arm's sigmas come from: ``truth``, ``calibrated (tape)``, ``calibrated``, ``assumed CAD``."""
+    heading_source: str
+    """The same for the heading offset (``calibrated (drive)`` for `calibrate placement`'s drive)."""
+
+    def sigma(self, name: str) -> float:
+        """1-sigma of a lever arm component or the heading offset in the model's units (m, rad)."""
+        if name == "heading_offset":
+            return math.radians(self.heading_offset_deg)
+        return {"lever_x": self.lever_x_m, "lever_y": self.lever_y_m, "lever_z": self.lever_z_m}[name]
+
+
+def mount_priors(
+    rig, lever_arm_m: float = CAD_LEVER_ARM_M, heading_offset_deg: float = CAD_HEADING_OFFSET_DEG
+) -> MountPriors:
+    """The rig's stated sigmas of ``T_cabin_gnss``: 0 for a true rig, its covariance when it has one (a left
+    perturbation ``[w, rho]``: the heading offset is ``w_z``, the lever arm ``rho``), else the CAD figures.
+
+    `calibrate placement` writes what it did not calibrate at the CAD sigma and names its sources in the
+    transform's source (``drive+tape``): each part is labelled by the source that calibrated it.
+    """
+    tr = rig.transforms.get("T_cabin_gnss")
+    if tr is not None and tr.source == "truth":
+        return MountPriors(0.0, 0.0, 0.0, 0.0, "truth", "truth")
+    if tr is None or tr.covariance is None:
+        cad = "assumed CAD"
+        return MountPriors(lever_arm_m, lever_arm_m, lever_arm_m, heading_offset_deg, cad, cad)
+    s = np.sqrt(np.clip(np.diag(np.asarray(tr.covariance, np.float64)), 0, None))
+    sources = set(tr.source.split("+"))
+    lever = (
+        "calibrated (tape)" if "tape" in sources else ("assumed CAD" if "drive" in sources else "calibrated")
+    )
+    head = (
+        "calibrated (drive)" if "drive" in sources else ("assumed CAD" if "tape" in sources else "calibrated")
+    )
+    return MountPriors(float(s[3]), float(s[4]), float(s[5]), float(math.degrees(s[2])), lever, head)
+
+
+def interp_weights(t_s: np.ndarray, t_at_s: np.ndarray) -> np.ndarray:
+    """``(N, F)`` weights of ``N`` instants on ``F`` increasing frame times: ``np.interp`` as a matrix."""
+    t = np.asarray(t_s, np.float64)
+    tf = np.asarray(t_at_s, np.float64)
+    j = np.clip(np.searchsorted(t, tf, "right") - 1, 0, len(t) - 2)
+    u = np.clip((tf - t[j]) / (t[j + 1] - t[j]), 0.0, 1.0)
+    W = np.zeros((len(tf), len(t)))
+    W[np.arange(len(tf)), j] = 1 - u
+    W[np.arange(len(tf)), j + 1] += u
+    return W
+
+
+@dataclass(frozen=True)
+class FixNoise:
+    """The fixes' position error model of the mount fit: white per fix plus a random walk through the sweep."""
+
+    L_horizontal: np.ndarray
+    """(N, N) lower Cholesky factor of one horizontal axis's error covariance over the fixes, site units."""
+    L_vertical: np.ndarray
+    """The same for the height."""
+    white_ratio: dict
+    """``horizontal_m``, ``vertical_m``: the white part's fraction of the stated sigma (1: all white)."""
+
+
+def fix_noise(use: GnssFixes, white_ratio: dict, period_s: float = GNSS_BIAS_PERIOD_S) -> FixNoise:
+    """The fixes' error covariance per axis: ``(r s_i)^2`` white and ``(1 - r^2) s^2 (t - t_0) / period_s`` of
+    random walk from the first fix (its start is the placement's offset), ``s_i`` the stated sigmas, ``s``
+    their median and ``r`` the white ratio (the fit of four's residual scatter over the stated sigma)."""
+    tau = np.asarray(use.t_s, np.float64) - float(np.min(use.t_s))
+    K = np.minimum(tau[:, None], tau[None, :]) / period_s
+    L = []
+    ratio = {}
+    for key, cols in (("horizontal_m", [0, 1]), ("vertical_m", [2])):
+        r = float(white_ratio[key])
+        r = 1.0 if not math.isfinite(r) or r >= WHITE_FLOOR else max(r, 0.0)
+        ratio[key] = r
+        s_i = np.median(use.sigma_enh[:, cols], axis=1)
+        C = np.diag((r * s_i) ** 2) + (1.0 - r**2) * float(np.median(s_i)) ** 2 * K
+        L.append(np.linalg.cholesky(C))
+    return FixNoise(L[0], L[1], ratio)
+
+
+def whiten(rows: np.ndarray, f: Fixes, noise: FixNoise) -> np.ndarray:
+    """Rows ordered and normalised as :func:`placement_model.fix_residuals` (``3 N`` positions fix by fix at
+    the stated sigma, then the headings), ``(rows,)`` or ``(rows, P)``, whitened with ``noise``."""
+    from scipy.linalg import solve_triangular
+
+    R = np.asarray(rows, np.float64)
+    one = R.ndim == 1
+    R = R.reshape(len(R), -1)
+    n = len(f.sigma_enh)
+    pos = R[: 3 * n].reshape(n, 3, -1) * f.sigma_enh[:, :, None]  # back to site units
+    out = np.empty_like(pos)
+    for a, L in ((0, noise.L_horizontal), (1, noise.L_horizontal), (2, noise.L_vertical)):
+        out[:, a] = solve_triangular(L, pos[:, a], lower=True)
+    W = np.r_[out.reshape(3 * n, -1), R[3 * n :]]
+    return W[:, 0] if one else W
+
+
+def joint_design(
+    theta: np.ndarray, f: Fixes, noise: FixNoise, free, W_frames: np.ndarray | None
+) -> np.ndarray:
+    """The mount fit's whitened Jacobian ``(rows, 4 + len(free) + F)``: columns the four placement numbers,
+    the mount parameters ``free`` (indices in :data:`placement_model.PARAMETERS`) and, with ``W_frames``
+    (:func:`interp_weights` of the fixes on the frames), each frame's swing reading."""
+    J = fix_jacobian(theta, f)
+    cols = J[:, [*FIT, *free]]
+    if W_frames is not None:
+        has_h = np.isfinite(f.sigma_heading_deg)
+        row_fix = np.r_[np.repeat(np.arange(len(f.sigma_enh)), 3), np.flatnonzero(has_h)]
+        cols = np.c_[cols, J[:, index("swing_offset")][:, None] * W_frames[row_fix]]
+    return whiten(cols, f, noise)
+
+
+@dataclass(frozen=True)
+class MountFit:
+    """What :func:`fit_mount` found."""
+
+    priors: MountPriors
+    """The priors it was given."""
+    free: tuple[int, ...]
+    """The mount parameters it fitted (indices in :data:`placement_model.PARAMETERS`); empty: all held."""
+    theta: np.ndarray
+    """(11,) the solution (placement_model's parameter vector)."""
+    theta_rig: np.ndarray
+    """(11,) where it started: the fit of four with the rig's mount."""
+    T_site_vehicle: np.ndarray
+    """4x4, the fitted placement."""
+    T_cabin_gnss: np.ndarray
+    """4x4, the fitted mount (the rig's with its lever arm's x, y and heading offset changed)."""
+    T_cabin_gnss_rig: np.ndarray
+    """4x4, the rig's."""
+    posterior: np.ndarray
+    """(len(free), len(free)) covariance of the fitted mount parameters (m, rad)."""
+    cov_fixes: np.ndarray
+    """(4, 4) the fixes' share of the four placement numbers' covariance (site units, rad), widened by the
+    a-posteriori variance factor as the fit of four does."""
+    swing_correction_rad: np.ndarray
+    """(N,) the readings' correction at each fix (zeros without ``swing_sigma_deg``)."""
+    swing_sigma_deg: float
+    """The readings' prior sigma used (0: the readings taken as exact)."""
+    noise: FixNoise | None
+    """The fixes' error model (None when nothing was fitted)."""
+    residual_rms: dict
+    """As ``Placement.residual_rms``."""
+
+    def record(self) -> dict:
+        """``Placement.mount``: per parameter its rig value, fitted value, prior and posterior sigma."""
+
+        def heading_deg(T):
+            return math.degrees(math.atan2(T[1, 0], T[0, 0]))
+
+        Tr = self.T_cabin_gnss_rig
+        out: dict = {"fitted": [PARAMETERS[i] for i in self.free]}
+        for i, key, v0, v1 in (
+            (MOUNT[0], "lever_x_m", Tr[0, 3], self.T_cabin_gnss[0, 3]),
+            (MOUNT[1], "lever_y_m", Tr[1, 3], self.T_cabin_gnss[1, 3]),
+            (MOUNT[2], "heading_offset_deg", heading_deg(Tr), heading_deg(self.T_cabin_gnss)),
+        ):
+            prior = self.priors.sigma(PARAMETERS[i])
+            j = self.free.index(i) if i in self.free else None
+            post = prior if j is None else math.sqrt(self.posterior[j, j])
+            if key.endswith("_deg"):
+                prior, post = math.degrees(prior), math.degrees(post)
+            out[key] = {
+                "rig": float(v0),
+                "fitted": float(v1),
+                "prior_sigma": float(prior),
+                "sigma": float(post),
+            }
+        out["T_cabin_gnss"] = np.asarray(self.T_cabin_gnss, np.float64).copy()
+        out["swing_sigma_deg"] = float(self.swing_sigma_deg)
+        out["swing_correction_rms_deg"] = float(np.degrees(np.sqrt(np.mean(self.swing_correction_rad**2))))
+        out["white_ratio"] = {} if self.noise is None else dict(self.noise.white_ratio)
+        out["bias_period_s"] = GNSS_BIAS_PERIOD_S
+        return out
+
+
+def free_parameters(priors: MountPriors, has_headings: bool) -> tuple[int, ...]:
+    """The mount parameters a fit with ``priors`` estimates: a sigma above 0, and the heading offset only with
+    headings (nothing else sees it: it would stay at its prior)."""
+    return tuple(
+        i
+        for i in MOUNT
+        if priors.sigma(PARAMETERS[i]) > 0 and (PARAMETERS[i] != "heading_offset" or has_headings)
+    )
+
+
+def prior_information(priors: MountPriors, free, frames: int, swing_sigma_deg: float) -> np.ndarray:
+    """Diagonal ``(4 + len(free) + frames,)`` of the priors' information on :func:`joint_design`'s columns."""
+    s = [priors.sigma(PARAMETERS[i]) for i in free]
+    return np.r_[
+        np.zeros(len(FIT)), np.asarray(s) ** -2.0, np.full(frames, math.radians(swing_sigma_deg) ** -2.0)
+    ]
+
+
+def fit_mount(
+    use: GnssFixes,
+    t_s: np.ndarray,
+    swing_deg: np.ndarray,
+    theta_rig: np.ndarray,
+    T_cabin_gnss: np.ndarray,
+    units_per_m: float,
+    priors: MountPriors,
+    swing_sigma_deg: float,
+    sigma_parts: dict,
+) -> MountFit:
+    """Fit the four placement numbers with the mount's lever arm x, y and heading offset (module docstring).
+
+    Parameters
+    ----------
+    use : the fixes the fit of four used (RTK, inside the sweep).
+    t_s, swing_deg : the frames' times and swing readings (unwrapped, without the offset), deg.
+    theta_rig : (11,) the fit of four's solution with the rig's mount (:func:`placement_model.theta_of`).
+    T_cabin_gnss : 4x4, the rig's mount.
+    units_per_m : site units per metre.
+    priors : the mount's sigmas (:func:`mount_priors`).
+    swing_sigma_deg : 1-sigma of one swing reading (0: the readings taken as exact).
+    sigma_parts : :func:`placement.gnss_sigma_parts` of the fit of four (its ``stated`` and ``white``).
+    """
+    from scipy.optimize import least_squares
+
+    has_h = np.isfinite(use.heading_deg)
+    free = free_parameters(priors, bool(has_h.any()))
+    f0 = Fixes(
+        np.radians(np.interp(use.t_s, t_s, swing_deg)),
+        np.zeros(len(use)),
+        use.sigma_enh,
+        np.where(has_h, use.sigma_heading_deg, np.nan),
+        units_per_m,
+    )
+    T_rig = make_T(rotation(theta_rig), theta_rig[:3])
+    T_cg_rig = np.asarray(T_cabin_gnss, np.float64)
+    if not free:
+        z = np.zeros((0, 0))
+        return MountFit(
+            priors,
+            (),
+            theta_rig,
+            theta_rig,
+            T_rig,
+            T_cg_rig,
+            T_cg_rig,
+            z,
+            z,
+            np.zeros(len(use)),
+            0.0,
+            None,
+            {},
+        )
+    ns = len(t_s) if swing_sigma_deg > 0 else 0
+    W = interp_weights(t_s, use.t_s) if ns else None
+    ratio = {k: sigma_parts["white"][k] / sigma_parts["stated"][k] for k in ("horizontal_m", "vertical_m")}
+    noise = fix_noise(use, ratio)
+    cols = [*FIT, *free]
+    info_prior = prior_information(priors, free, ns, swing_sigma_deg)
+    s_prior = 1.0 / np.sqrt(info_prior[len(FIT) :])
+
+    def unpack(y):
+        theta = np.array(theta_rig, np.float64, copy=True)
+        theta[cols] += y[: len(cols)]
+        ds = W @ y[len(cols) :] if ns else np.zeros(len(use))
+        return theta, replace(f0, swing_reading_rad=f0.swing_reading_rad + ds), ds
+
+    def res(y):
+        theta, f, _ = unpack(y)
+        r = whiten(fix_residuals(theta, f, use.enh, use.heading_deg), f, noise)
+        return np.r_[r, y[len(FIT) :] / s_prior]
+
+    scale = np.r_[
+        np.full(3, 1e-2 * units_per_m),
+        1e-3,
+        [1e-3 if PARAMETERS[i] == "heading_offset" else 1e-2 for i in free],
+        np.full(ns, 1e-2),
+    ]
+    sol = least_squares(res, np.zeros(len(scale)), method="lm", x_scale=scale)
+    theta, f, ds = unpack(sol.x)
+    D = joint_design(theta, f, noise, free, W)
+    info = D.T @ D
+    Ai = np.linalg.inv(info + np.diag(info_prior))
+    # The a-posteriori factor of the fit of four, on the whitened fixes alone.
+    dof = max(1, D.shape[0] - D.shape[1])
+    factor = max(1.0, float(np.sum(sol.fun[: D.shape[0]] ** 2)) / dof)
+    nm = len(free)
+    p, az = antenna(theta, f)
+    d = (p - use.enh) / units_per_m
+    rms = {
+        "horizontal_m": float(np.sqrt(np.mean(np.sum(d[:, :2] ** 2, 1)))),
+        "vertical_m": float(np.sqrt(np.mean(d[:, 2] ** 2))),
+        "heading_deg": float(np.sqrt(np.mean(((az - use.heading_deg)[has_h] + 180.0) % 360.0 - 180.0) ** 2))
+        if has_h.any()
+        else float("nan"),
+    }
+    return MountFit(
+        priors,
+        free,
+        theta,
+        np.asarray(theta_rig, np.float64),
+        make_T(rotation(theta), theta[:3]),
+        make_T(rot_z(theta[9] - theta_rig[9]) @ T_cg_rig[:3, :3], theta[6:9]),
+        T_cg_rig,
+        Ai[len(FIT) : len(FIT) + nm, len(FIT) : len(FIT) + nm],
+        (Ai @ info @ Ai)[: len(FIT), : len(FIT)] * factor,
+        ds,
+        float(swing_sigma_deg) if ns else 0.0,
+        noise,
+        rms,
+    )
