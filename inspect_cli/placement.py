@@ -41,7 +41,7 @@ from .errors import DegenerateCaptureError, InputDataError
 from .geometry import make_T, rot_z
 from .georef import SiteCRS, tilt_deg, yaw_to_azimuth_deg
 from .io.gnss import GnssFixes
-from .placement_model import FIT, Fixes, antenna, fix_jacobian, theta_of
+from .placement_model import FIT, Fixes, fix_jacobian, residual_scatter, theta_of
 from .placement_mount import MountFit, MountPriors, fit_mount, mount_priors
 
 log = logging.getLogger(__name__)
@@ -324,14 +324,7 @@ def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
         of ``horizontal_m`` and ``vertical_m``).
     """
     k = f.units_per_m
-    p, _ = antenna(theta, f)
-    d = (p - use.enh) / k
-    u = p[:, :2] - theta[:2]
-    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
-    white = {
-        "horizontal_m": float(np.sqrt(np.mean(np.sum(d[:, :2] * u, 1) ** 2))),
-        "vertical_m": float(np.sqrt(np.mean(d[:, 2] ** 2))),
-    }
+    white = residual_scatter(theta, f, use.enh)
     stated = {
         "horizontal_m": float(np.median(use.sigma_enh[:, :2])) / k,
         "vertical_m": float(np.median(use.sigma_enh[:, 2])) / k,

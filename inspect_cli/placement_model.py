@@ -141,6 +141,19 @@ def antenna(theta: np.ndarray, f: Fixes) -> tuple[np.ndarray, np.ndarray]:
     return p, np.degrees(np.arctan2(d[:, 0], d[:, 1]))
 
 
+def residual_scatter(theta: np.ndarray, f: Fixes, enh: np.ndarray) -> dict:
+    """The fixes' scatter (m) about the model of ``theta``: ``horizontal_m`` radial to the swing axis (where the
+    swing readings' own noise does not move the modelled antenna) and ``vertical_m``; RMS over the fixes."""
+    p, _ = antenna(theta, f)
+    d = (p - enh) / f.units_per_m
+    u = p[:, :2] - theta[:2]
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
+    return {
+        "horizontal_m": float(np.sqrt(np.mean(np.sum(d[:, :2] * u, 1) ** 2))),
+        "vertical_m": float(np.sqrt(np.mean(d[:, 2] ** 2))),
+    }
+
+
 def wrap_deg(a: np.ndarray) -> np.ndarray:
     """Angles to (-180, 180] degrees."""
     return (np.asarray(a) + 180.0) % 360.0 - 180.0

@@ -44,7 +44,9 @@ from .placement_model import (
     fix_jacobian,
     fix_residuals,
     index,
+    residual_scatter,
     rotation,
+    wrap_deg,
 )
 
 GNSS_BIAS_PERIOD_S = 300.0
@@ -120,14 +122,26 @@ def interp_weights(t_s: np.ndarray, t_at_s: np.ndarray) -> np.ndarray:
     return W
 
 
+KL_TERMS = 24
+"""Terms of the random walk's Karhunen-Loeve expansion :func:`fix_noise` keeps: the rest is under 1 % of its
+variance, all at frequencies the white part covers."""
+
+
 @dataclass(frozen=True)
 class FixNoise:
-    """The fixes' position error model of the mount fit: white per fix plus a random walk through the sweep."""
+    """The fixes' position error model of the mount fit: white per fix plus a random walk through the sweep.
 
-    L_horizontal: np.ndarray
-    """(N, N) lower Cholesky factor of one horizontal axis's error covariance over the fixes, site units."""
-    L_vertical: np.ndarray
-    """The same for the height."""
+    Per axis, the covariance is ``D + F F'`` (``D`` the white part, ``F`` the walk's leading Karhunen-Loeve
+    terms), and whitening is ``(I + U diag(g) U') D^-1/2`` with ``U S V' = D^-1/2 F`` and
+    ``g = (1 + S^2)^-1/2 - 1``: O(N K) per column, no N x N factor.
+    """
+
+    inv_sqrt_white: tuple[np.ndarray, np.ndarray]
+    """(N,) ``D^-1/2`` of the horizontal axes and of the height, 1 / site units."""
+    U: tuple[np.ndarray, np.ndarray]
+    """(N, K) the same two: left singular vectors of ``D^-1/2 F``."""
+    g: tuple[np.ndarray, np.ndarray]
+    """(K,) the same two: ``(1 + S^2)^-1/2 - 1``."""
     white_ratio: dict
     """``horizontal_m``, ``vertical_m``: the white part's fraction of the stated sigma (1: all white)."""
 
@@ -137,32 +151,44 @@ def fix_noise(use: GnssFixes, white_ratio: dict, period_s: float = GNSS_BIAS_PER
     random walk from the first fix (its start is the placement's offset), ``s_i`` the stated sigmas, ``s``
     their median and ``r`` the white ratio (the fit of four's residual scatter over the stated sigma)."""
     tau = np.asarray(use.t_s, np.float64) - float(np.min(use.t_s))
-    K = np.minimum(tau[:, None], tau[None, :]) / period_s
-    L = []
+    span = max(float(tau.max()), 1e-9)
+    k = np.arange(1, KL_TERMS + 1) - 0.5
+    # Brownian motion of unit rate on [0, span]: sum_k z_k sqrt(2 span) sin(k pi tau / span) / (k pi).
+    phi = np.sqrt(2 * span) * np.sin(np.outer(tau, k) * math.pi / span) / (k * math.pi)
+    out: dict = {"d": [], "U": [], "g": []}
     ratio = {}
     for key, cols in (("horizontal_m", [0, 1]), ("vertical_m", [2])):
         r = float(white_ratio[key])
         r = 1.0 if not math.isfinite(r) or r >= WHITE_FLOOR else max(r, 0.0)
         ratio[key] = r
         s_i = np.median(use.sigma_enh[:, cols], axis=1)
-        C = np.diag((r * s_i) ** 2) + (1.0 - r**2) * float(np.median(s_i)) ** 2 * K
-        L.append(np.linalg.cholesky(C))
-    return FixNoise(L[0], L[1], ratio)
+        d = 1.0 / (max(r, 1e-3) * s_i)
+        F = phi * math.sqrt((1.0 - r**2) / period_s) * float(np.median(s_i))
+        # The thin SVD of D^-1/2 F from its K x K Gram matrix (K is small; N x K SVDs are slow in BLAS).
+        Psi = d[:, None] * F
+        S2, V = np.linalg.eigh(Psi.T @ Psi)
+        S2 = np.clip(S2, 0.0, None)
+        keep = S2 > 1e-12 * max(float(S2.max()), 1e-300)
+        U, S = (Psi @ V[:, keep]) / np.sqrt(S2[keep]), np.sqrt(S2[keep])
+        out["d"].append(d)
+        out["U"].append(U)
+        out["g"].append(1.0 / np.sqrt(1.0 + S**2) - 1.0)
+    return FixNoise(tuple(out["d"]), tuple(out["U"]), tuple(out["g"]), ratio)
 
 
 def whiten(rows: np.ndarray, f: Fixes, noise: FixNoise) -> np.ndarray:
     """Rows ordered and normalised as :func:`placement_model.fix_residuals` (``3 N`` positions fix by fix at
     the stated sigma, then the headings), ``(rows,)`` or ``(rows, P)``, whitened with ``noise``."""
-    from scipy.linalg import solve_triangular
-
     R = np.asarray(rows, np.float64)
     one = R.ndim == 1
     R = R.reshape(len(R), -1)
     n = len(f.sigma_enh)
     pos = R[: 3 * n].reshape(n, 3, -1) * f.sigma_enh[:, :, None]  # back to site units
     out = np.empty_like(pos)
-    for a, L in ((0, noise.L_horizontal), (1, noise.L_horizontal), (2, noise.L_vertical)):
-        out[:, a] = solve_triangular(L, pos[:, a], lower=True)
+    for a, j in ((0, 0), (1, 0), (2, 1)):
+        y = noise.inv_sqrt_white[j][:, None] * pos[:, a]
+        U = noise.U[j]
+        out[:, a] = y + U @ (noise.g[j][:, None] * (U.T @ y))
     W = np.r_[out.reshape(3 * n, -1), R[3 * n :]]
     return W[:, 0] if one else W
 
@@ -320,11 +346,13 @@ def fit_mount(
         )
     ns = len(t_s) if swing_sigma_deg > 0 else 0
     W = interp_weights(t_s, use.t_s) if ns else None
-    ratio = {k: sigma_parts["white"][k] / sigma_parts["stated"][k] for k in ("horizontal_m", "vertical_m")}
-    noise = fix_noise(use, ratio)
+    stated = sigma_parts["stated"]
+    ratio = {k: sigma_parts["white"][k] / stated[k] for k in stated}
     cols = [*FIT, *free]
     info_prior = prior_information(priors, free, ns, swing_sigma_deg)
     s_prior = 1.0 / np.sqrt(info_prior[len(FIT) :])
+
+    noise = fix_noise(use, ratio)
 
     def unpack(y):
         theta = np.array(theta_rig, np.float64, copy=True)
@@ -343,8 +371,23 @@ def fit_mount(
         [1e-3 if PARAMETERS[i] == "heading_offset" else 1e-2 for i in free],
         np.full(ns, 1e-2),
     ]
-    sol = least_squares(res, np.zeros(len(scale)), method="lm", x_scale=scale)
-    theta, f, ds = unpack(sol.x)
+    prior_rows = np.c_[np.zeros((len(s_prior), len(FIT))), np.diag(1.0 / s_prior)]
+
+    def jac(y):
+        theta, f, _ = unpack(y)
+        return np.r_[joint_design(theta, f, noise, free, W), prior_rows]
+
+    # Twice: the fit of four's residuals also hold the held mount's error (a radius off by 2 cm scatters
+    # radially), so the white part is measured again about the first solution.
+    y = np.zeros(len(scale))
+    theta, f, ds = unpack(y)
+    for again in (False, True):
+        if again:
+            white = residual_scatter(theta, f, use.enh)
+            noise = fix_noise(use, {k: white[k] / stated[k] for k in stated})
+        sol = least_squares(res, y, jac=jac, method="lm", x_scale=scale)
+        y = sol.x
+        theta, f, ds = unpack(y)
     D = joint_design(theta, f, noise, free, W)
     info = D.T @ D
     Ai = np.linalg.inv(info + np.diag(info_prior))
@@ -357,7 +400,7 @@ def fit_mount(
     rms = {
         "horizontal_m": float(np.sqrt(np.mean(np.sum(d[:, :2] ** 2, 1)))),
         "vertical_m": float(np.sqrt(np.mean(d[:, 2] ** 2))),
-        "heading_deg": float(np.sqrt(np.mean(((az - use.heading_deg)[has_h] + 180.0) % 360.0 - 180.0) ** 2))
+        "heading_deg": float(np.sqrt(np.mean(wrap_deg(az - use.heading_deg)[has_h] ** 2)))
         if has_h.any()
         else float("nan"),
     }

@@ -39,12 +39,14 @@ from ..placement_model import (
     CAD_HEADING_OFFSET_DEG,
     CAD_LEVER_ARM_M,
     FIT,
+    PARAMETERS,
     Fixes,
     elevation_change,
     fix_jacobian,
     index,
     theta_of,
 )
+from ..placement_mount import fix_noise, interp_weights, joint_design, mount_priors, whiten
 from ..rig import DEFAULT_JOINT_SENSORS, JOINTS
 from .ba.gauge import pose_delta, pose_prior_covariance
 
@@ -232,6 +234,9 @@ class _Fit:
     """(4, F) per rad of each frame's swing reading."""
     sync: np.ndarray
     """(4,) per second of the fixes' clock offset."""
+    fitted: dict
+    """Mount parameter name -> (prior, posterior) 1-sigma (m, rad) of what the fit estimated with a prior
+    (``lever`` and ``heading_offset`` above are then its answer to the prior's error); empty: the mount held."""
 
 
 def _fit_inputs(placement: Placement, fixes, t_s, swing_deg, rig, crs):
@@ -247,7 +252,9 @@ def _fit_inputs(placement: Placement, fixes, t_s, swing_deg, rig, crs):
         np.where(np.isfinite(use.heading_deg), use.sigma_heading_deg, np.nan),
         units_scale(crs),
     )
-    theta = theta_of(placement.T_site_vehicle, rig.T("T_cabin_gnss"), rig.arm.swing_offset_deg)
+    mount = placement.mount or {}
+    T_cg = mount["T_cabin_gnss"] if mount.get("fitted") else rig.T("T_cabin_gnss")
+    theta = theta_of(placement.T_site_vehicle, np.asarray(T_cg, np.float64), rig.arm.swing_offset_deg)
     return use, f, theta, sw
 
 
@@ -259,30 +266,74 @@ def gnss_sigmas(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> dict:
 
 
 def _fit_response(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> _Fit:
-    """The GNSS fit linearised at its solution, with the fixes the fit used (RTK, inside the sweep)."""
+    """The GNSS fit linearised at its solution, with the fixes the fit used (RTK, inside the sweep).
+
+    A fit that estimated the mount (``placement.mount``) is linearised as it was solved
+    (:func:`placement_mount.joint_design`: the fixes whitened, the mount and each frame's reading with their
+    priors): an error of what it estimated enters through its prior, ``A^-1 P``; the rest through the fixes.
+    """
     t = np.asarray(t_s, np.float64)
     use, f, theta, sw = _fit_inputs(placement, fixes, t_s, swing_deg, rig, crs)
     tf = use.t_s
     J = fix_jacobian(theta, f)
-    Jx = J[:, list(FIT)]
-    S = -np.linalg.solve(Jx.T @ Jx, Jx.T)  # (4, rows): the fit's answer per unit residual change
     # Each residual row belongs to one fix: positions 3 per fix, then the fixes with a heading.
     has_h = np.isfinite(f.sigma_heading_deg)
     row_fix = np.r_[np.repeat(np.arange(len(tf)), 3), np.flatnonzero(has_h)]
-    # Linear interpolation weights of each fix on the frames' readings (the fit's np.interp).
-    j = np.clip(np.searchsorted(t, tf, "right") - 1, 0, len(t) - 2)
-    u = np.clip((tf - t[j]) / (t[j + 1] - t[j]), 0.0, 1.0)
-    Wi = np.zeros((len(tf), len(t)))
-    Wi[np.arange(len(tf)), j] = 1 - u
-    Wi[np.arange(len(tf)), j + 1] += u
+    Wi = interp_weights(t, tf)  # the fit's np.interp of the frames' readings at each fix
     j_off = J[:, index("swing_offset")]
     rate = np.interp(tf, t, np.gradient(np.radians(sw), t))  # rad/s at each fix
+    lever = [index("lever_x"), index("lever_y"), index("lever_z")]
+    mount = placement.mount or {}
+    free = [index(n) for n in mount.get("fitted", ())]
+    if not free:
+        Jx = J[:, list(FIT)]
+        S = -np.linalg.solve(Jx.T @ Jx, Jx.T)  # (4, rows): the fit's answer per unit residual change
+        return _Fit(
+            lever=S @ J[:, lever],
+            heading_offset=S @ J[:, index("heading_offset")],
+            swing_offset=S @ j_off,
+            frames=S @ (j_off[:, None] * Wi[row_fix]),
+            sync=S @ (j_off * rate[row_fix]),
+            fitted={},
+        )
+    noise = fix_noise(use, mount["white_ratio"], mount["bias_period_s"])
+    s_sw = float(mount["swing_sigma_deg"])
+    D = joint_design(theta, f, noise, free, Wi if s_sw > 0 else None)
+    key = {"lever_x": "lever_x_m", "lever_y": "lever_y_m", "heading_offset": "heading_offset_deg"}
+    prior = {}
+    for i in free:
+        rec = mount[key[PARAMETERS[i]]]
+        to = math.radians if PARAMETERS[i] == "heading_offset" else float
+        prior[PARAMETERS[i]] = (to(rec["prior_sigma"]), to(rec["sigma"]))
+    P = np.r_[
+        np.zeros(len(FIT)),
+        [prior[PARAMETERS[i]][0] ** -2.0 for i in free],
+        np.full(len(t) if s_sw > 0 else 0, math.radians(s_sw) ** -2.0 if s_sw > 0 else 0.0),
+    ]
+    Ai = np.linalg.inv(D.T @ D + np.diag(P))
+    S = -(Ai @ D.T)[: len(FIT)]  # per unit whitened residual change
+
+    def through_fixes(cols):
+        return S @ whiten(cols, f, noise)
+
+    def through_prior(c):
+        return Ai[: len(FIT), c] * P[c]
+
+    col = {i: len(FIT) + n for n, i in enumerate(free)}
+    lev = np.stack([through_prior(col[i]) if i in col else through_fixes(J[:, i]) for i in lever], axis=1)
+    h = index("heading_offset")
+    frames = (
+        Ai[: len(FIT), len(FIT) + len(free) :] * P[len(FIT) + len(free) :]
+        if s_sw > 0
+        else through_fixes(j_off[:, None] * Wi[row_fix])
+    )
     return _Fit(
-        lever=S @ J[:, [index("lever_x"), index("lever_y"), index("lever_z")]],
-        heading_offset=S @ J[:, index("heading_offset")],
-        swing_offset=S @ j_off,
-        frames=S @ (j_off[:, None] * Wi[row_fix]),
-        sync=S @ (j_off * rate[row_fix]),
+        lever=lev,
+        heading_offset=through_prior(col[h]) if h in col else through_fixes(J[:, h]),
+        swing_offset=through_fixes(j_off),
+        frames=frames,
+        sync=through_fixes(j_off * rate[row_fix]),
+        fitted=prior,
     )
 
 
@@ -451,49 +502,51 @@ def placement_budget(
                 "tilt", a.tilt_deg, "deg per axis", "assumed", _cov(tilt, rad(a.tilt_deg)), "site.yaml's tilt"
             )
     if fit is not None:
-        tr = rig.transforms.get("T_cabin_gnss")
-        mount_truth = tr is not None and tr.source == "truth"
-        cov_m = None if tr is None or tr.covariance is None else np.asarray(tr.covariance)
-        if mount_truth:
-            s_axes, s_hoff, msrc = np.zeros(3), 0.0, "truth"
-            lever_src = head_src = msrc
-        elif cov_m is not None:
-            # Per axis: `calibrate placement` tapes the height and may leave x, y at their CAD sigma.
-            s_axes = np.sqrt(np.clip(np.diag(cov_m)[3:], 0, None))
-            s_hoff, msrc = float(math.degrees(math.sqrt(cov_m[2, 2]))), "calibrated"
-            mount_sources = set(tr.source.split("+"))
-            # `calibrate placement` writes what it did not calibrate at its CAD sigma: label each row by its source.
-            lever_src = (
-                "calibrated (tape)"
-                if "tape" in mount_sources
-                else ("assumed CAD" if "drive" in mount_sources else msrc)
-            )
-            head_src = (
-                "calibrated (drive)"
-                if "drive" in mount_sources
-                else ("assumed CAD" if "tape" in mount_sources else msrc)
+        # The rig's sigmas, labelled by what calibrated each (`calibrate placement` writes what it did not
+        # calibrate at its CAD sigma); a fit that estimated a part used its own prior, recorded in the placement.
+        mp = mount_priors(rig, a.antenna_lever_arm_m, a.antenna_heading_offset_deg)
+        s_axes = np.array([mp.lever_x_m, mp.lever_y_m, mp.lever_z_m])
+        post = s_axes.copy()
+        for j, name in enumerate(("lever_x", "lever_y")):
+            if name in fit.fitted:
+                s_axes[j], post[j] = fit.fitted[name]
+        s_hoff = post_hoff = mp.heading_offset_deg
+        if "heading_offset" in fit.fitted:
+            s_hoff, post_hoff = (math.degrees(v) for v in fit.fitted["heading_offset"])
+        axes = ", ".join(f"{100 * v:.2g}" for v in s_axes)
+        if {"lever_x", "lever_y"} & set(fit.fitted):
+            lever_src = f"fitted (sweep); height {mp.lever_source}"
+            lever_note = (
+                f"x, y fitted by the sweep: {100 * post[0]:.2g}, {100 * post[1]:.2g} cm after the fit, priors "
+                f"{100 * s_axes[0]:.2g}, {100 * s_axes[1]:.2g} cm ({mp.lever_source}); z: {100 * s_axes[2]:.2g} cm, a 1:1 "
+                "elevation bias a swing cannot see (the sigma is the RMS of the three after the fit; the share is "
+                "the fit's answer to the priors' error, with the position and azimuth it moves)"
             )
         else:
-            s_axes = np.full(3, a.antenna_lever_arm_m)
-            s_hoff, msrc = a.antenna_heading_offset_deg, "assumed CAD"
-            lever_src = head_src = msrc
-        s_lever = float(np.sqrt(np.mean(s_axes**2)))
-        axes = ", ".join(f"{100 * v:.2g}" for v in s_axes)
+            lever_src = mp.lever_source
+            lever_note = (
+                f"x, y, z: {axes} cm (the sigma is their RMS); its height is a 1:1 elevation bias; a swing "
+                "cannot see it (docs/calibration.md)"
+            )
         add(
             "antenna lever arm",
-            s_lever,
+            float(np.sqrt(np.mean(post**2))),
             "m per axis",
             lever_src,
             _cov(_p(fit.lever.T), s_axes),
-            f"x, y, z: {axes} cm (the sigma is their RMS); its height is a 1:1 elevation bias; a swing cannot see it (docs/calibration.md)",
+            lever_note,
         )
+        fitted_h = "heading_offset" in fit.fitted
         add(
             "antenna heading offset",
-            s_hoff,
+            post_hoff,
             "deg",
-            head_src,
+            "fitted (sweep)" if fitted_h else mp.heading_source,
             _cov(_p(fit.heading_offset), rad(s_hoff)),
-            "turns the fitted azimuth, not the cameras: a swing cannot see it",
+            f"fitted by the sweep with a prior of {s_hoff:.2g} deg ({mp.heading_source}): the headings against "
+            "the arc's phase; what is left turns the fitted azimuth, not the cameras"
+            if fitted_h
+            else "turns the fitted azimuth, not the cameras: a swing cannot see it",
         )
         add(
             "GNSS-camera time sync",
