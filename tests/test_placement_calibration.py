@@ -214,10 +214,12 @@ def test_calibrated_placement_lowers_the_as_is_mean(drive_site, tmp_path):
     )
     assert abs(shift + change) < bound, (shift, change, bound)
     assert abs(means["calibrated"]) < abs(means["cad"])
-    # The budget takes the calibrated sigmas instead of the CAD assumptions.
+    # The budget takes the calibrated sigmas instead of the CAD assumptions; the sweep's fit then estimates
+    # the lever arm's x, y and the heading offset with them as priors (placement_mount.py).
     lv, hd = budgets["calibrated"]["antenna lever arm"], budgets["calibrated"]["antenna heading offset"]
-    assert lv["source"] == "calibrated (tape)" and hd["source"] == "calibrated (drive)" and hd["sigma"] < 0.3
-    assert budgets["cad"]["antenna lever arm"]["source"] == "assumed CAD"
+    assert lv["source"] == "fitted (sweep); height calibrated (tape)"
+    assert hd["source"] == "fitted (sweep); prior calibrated (drive)" and hd["sigma"] < 0.3
+    assert budgets["cad"]["antenna lever arm"]["source"] == "fitted (sweep); height assumed CAD"
     assert lv["bias_cm"] < budgets["cad"]["antenna lever arm"]["bias_cm"]
 
 

@@ -261,7 +261,7 @@ def test_budget_of_a_fitted_mount_against_the_spread_of_the_fits():
     measured, predicted = math.sqrt(np.mean(ms)), math.sqrt(np.mean(pred))
     print(f"fitted mount: measured {measured:.3f} cm over {n} draws, budget {predicted:.3f} cm")
     assert ln["antenna lever arm"].source == "fitted (sweep); height calibrated (tape)"
-    assert ln["antenna heading offset"].source == "fitted (sweep)"
+    assert ln["antenna heading offset"].source == "fitted (sweep); prior assumed CAD"
     assert ln["antenna heading offset"].sigma == pytest.approx(first.mount["heading_offset_deg"]["sigma"])
     # The pooled RMS of n draws is within 3 / sqrt(2 n) of its expectation (34 % at n = 40). As in
     # test_placement_budget's GNSS part, the simulator's bias walk keeps growing through the sweep beyond the

@@ -541,7 +541,7 @@ def placement_budget(
             "antenna heading offset",
             post_hoff,
             "deg",
-            "fitted (sweep)" if fitted_h else mp.heading_source,
+            f"fitted (sweep); prior {mp.heading_source}" if fitted_h else mp.heading_source,
             _cov(_p(fit.heading_offset), rad(s_hoff)),
             f"fitted by the sweep with a prior of {s_hoff:.2g} deg ({mp.heading_source}): the headings against "
             "the arc's phase; what is left turns the fitted azimuth, not the cameras"
