@@ -4,7 +4,10 @@ The machine stands still during a sweep while the cabin swings, so the primary a
 arc about the swing axis and the dual-antenna heading turns with the swing. With the antenna's place
 on the cabin (``T_cabin_gnss`` in the rig: origin at the primary antenna's phase centre, x along the
 baseline towards the secondary antenna) and the swing readings interpolated to each fix, the fixes
-and headings are fitted by least squares for the vehicle's position and grid azimuth.
+and headings are fitted by least squares for the vehicle's position and grid azimuth; with the rig's
+mount sigmas (:func:`placement_of` gives them) the antenna's lever arm x, y and heading offset are fitted
+too, each with its prior (:mod:`placement_mount`: what the arc determines of them, and why the readings and
+the fixes' slow error are modelled there).
 
 What a swing cannot tell apart:
 
@@ -362,7 +365,8 @@ def placement_of(
     """The vehicle's placement for a site with a CRS (None for a vehicle-frame site).
 
     survey/gnss.csv wins when present (fitted with the rig's ``T_cabin_gnss`` against the swing readings
-    ``t_s``/``swing_deg``, by default the sweep's frames.csv); a disagreement with site.yaml's
+    ``t_s``/``swing_deg``, by default the sweep's frames.csv; the mount's lever arm x, y and heading offset
+    fitted with the rig's sigmas as priors and its swing sigma for the readings); a disagreement with site.yaml's
     ``T_site_vehicle`` beyond the stated sigmas is a warning. Otherwise site.yaml's matrix is the
     placement, with its stated ``T_site_vehicle_sigma`` (NaN when not stated).
     """

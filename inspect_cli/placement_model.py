@@ -1,8 +1,9 @@
 """The GNSS placement's observation model with every placement parameter free, and its Jacobian.
 
-:func:`placement.fit_placement` fits four numbers (easting, northing, height and azimuth of the vehicle)
-and takes the rest from the rig: the primary antenna's lever arm and the baseline's heading offset
-(``T_cabin_gnss``), the swing encoder's offset, and the tilt. This module writes the same model with all
+:func:`placement.fit_placement` fits four numbers (easting, northing, height and azimuth of the vehicle),
+with the rig's mount sigmas also the lever arm's x, y and the heading offset (:data:`MOUNT`,
+:mod:`placement_mount`), and takes the rest from the rig: the antenna's height on the cabin, the swing
+encoder's offset, and the tilt. This module writes the same model with all
 eleven free (:data:`PARAMETERS`), so that one can ask what a capture determines (the observability
 study, docs/calibration.md) and how an error of a fixed one moves the fitted four (the error budget,
 :mod:`survey.placement_budget`).
