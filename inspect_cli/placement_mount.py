@@ -129,51 +129,83 @@ variance, all at frequencies the white part covers."""
 
 @dataclass(frozen=True)
 class FixNoise:
-    """The fixes' position error model of the mount fit: white per fix plus a random walk through the sweep.
+    """The fixes' error model of the mount fit: white per fix plus a slowly varying part through the sweep.
 
-    Per axis, the covariance is ``D + F F'`` (``D`` the white part, ``F`` the walk's leading Karhunen-Loeve
-    terms), and whitening is ``(I + U diag(g) U') D^-1/2`` with ``U S V' = D^-1/2 F`` and
-    ``g = (1 + S^2)^-1/2 - 1``: O(N K) per column, no N x N factor.
+    Per axis (horizontal, height, heading) the covariance is ``D + F F'`` (``D`` the white part, ``F`` the slow
+    part's columns: for positions the random walk's leading Karhunen-Loeve terms, for the headings one error
+    common to the sweep, which no parameter takes up), and whitening is ``(I + U diag(g) U') D^-1/2`` with
+    ``U S V' = D^-1/2 F`` and ``g = (1 + S^2)^-1/2 - 1``: O(N K) per column, no N x N factor.
     """
 
-    inv_sqrt_white: tuple[np.ndarray, np.ndarray]
-    """(N,) ``D^-1/2`` of the horizontal axes and of the height, 1 / site units."""
-    U: tuple[np.ndarray, np.ndarray]
-    """(N, K) the same two: left singular vectors of ``D^-1/2 F``."""
-    g: tuple[np.ndarray, np.ndarray]
-    """(K,) the same two: ``(1 + S^2)^-1/2 - 1``."""
+    inv_sqrt_white: tuple[np.ndarray, ...]
+    """(N,) ``D^-1/2`` of the horizontal axes, of the height (1 / site units) and (H,) of the headings (1 / deg)."""
+    U: tuple[np.ndarray, ...]
+    """(N, K) the same three: left singular vectors of ``D^-1/2 F``."""
+    g: tuple[np.ndarray, ...]
+    """(K,) the same three: ``(1 + S^2)^-1/2 - 1``."""
     white_ratio: dict
-    """``horizontal_m``, ``vertical_m``: the white part's fraction of the stated sigma (1: all white)."""
+    """``horizontal_m``, ``vertical_m``, ``heading_deg``: the white sigma over the stated one (1 or more: all
+    white, at the residuals' scatter when that is larger)."""
+
+
+def _walk_basis(t_s: np.ndarray) -> np.ndarray:
+    """``(N, K)`` Brownian motion of unit rate from the first instant: ``sum_k z_k phi_k(tau)``."""
+    tau = np.asarray(t_s, np.float64) - float(np.min(t_s))
+    span = max(float(tau.max()), 1e-9)
+    k = np.arange(1, KL_TERMS + 1) - 0.5
+    return np.sqrt(2 * span) * np.sin(np.outer(tau, k) * math.pi / span) / (k * math.pi)
+
+
+def _woodbury(d: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``D^-1/2`` (as ``d``), ``U`` and ``g`` of :class:`FixNoise` for ``D + F F'``."""
+    # The thin SVD of D^-1/2 F from its K x K Gram matrix (K is small; N x K SVDs are slow in BLAS).
+    Psi = d[:, None] * F
+    S2, V = np.linalg.eigh(Psi.T @ Psi)
+    S2 = np.clip(S2, 0.0, None)
+    keep = S2 > 1e-12 * max(float(S2.max()), 1e-300)
+    U, S = (Psi @ V[:, keep]) / np.sqrt(S2[keep]), np.sqrt(S2[keep])
+    return d, U, 1.0 / np.sqrt(1.0 + S**2) - 1.0
+
+
+def _ratio(r) -> tuple[float, float]:
+    """The white sigma's and the slow part's fractions of the stated sigma for a residual scatter ratio ``r``:
+    at or above the floor, all white, and as large as the scatter (the model misses something the residuals
+    show, e.g. the swing's path between two frames' readings, which the headings see)."""
+    r = float(r) if math.isfinite(float(r)) else 1.0
+    if r >= WHITE_FLOOR:
+        return max(r, 1.0), 0.0
+    r = max(r, 1e-3)
+    return r, math.sqrt(1.0 - r**2)
 
 
 def fix_noise(use: GnssFixes, white_ratio: dict, period_s: float = GNSS_BIAS_PERIOD_S) -> FixNoise:
     """The fixes' error covariance per axis: ``(r s_i)^2`` white and ``(1 - r^2) s^2 (t - t_0) / period_s`` of
     random walk from the first fix (its start is the placement's offset), ``s_i`` the stated sigmas, ``s``
-    their median and ``r`` the white ratio (the fit of four's residual scatter over the stated sigma)."""
-    tau = np.asarray(use.t_s, np.float64) - float(np.min(use.t_s))
-    span = max(float(tau.max()), 1e-9)
-    k = np.arange(1, KL_TERMS + 1) - 0.5
-    # Brownian motion of unit rate on [0, span]: sum_k z_k sqrt(2 span) sin(k pi tau / span) / (k pi).
-    phi = np.sqrt(2 * span) * np.sin(np.outer(tau, k) * math.pi / span) / (k * math.pi)
-    out: dict = {"d": [], "U": [], "g": []}
-    ratio = {}
+    their median and ``r`` the white
+    ratio (the residuals' scatter over the stated sigma; 0.9 or more: all white, as gnss_sigma_parts, and at
+    the scatter when it exceeds the stated sigma). Headings: white at their scatter (at least 0.3 of the stated
+    sigma) and one error common to the sweep at the stated sigma."""
+    phi = _walk_basis(use.t_s)
+    parts, ratio = [], {}
     for key, cols in (("horizontal_m", [0, 1]), ("vertical_m", [2])):
-        r = float(white_ratio[key])
-        r = 1.0 if not math.isfinite(r) or r >= WHITE_FLOOR else max(r, 0.0)
+        r, slow = _ratio(white_ratio[key])
         ratio[key] = r
         s_i = np.median(use.sigma_enh[:, cols], axis=1)
-        d = 1.0 / (max(r, 1e-3) * s_i)
-        F = phi * math.sqrt((1.0 - r**2) / period_s) * float(np.median(s_i))
-        # The thin SVD of D^-1/2 F from its K x K Gram matrix (K is small; N x K SVDs are slow in BLAS).
-        Psi = d[:, None] * F
-        S2, V = np.linalg.eigh(Psi.T @ Psi)
-        S2 = np.clip(S2, 0.0, None)
-        keep = S2 > 1e-12 * max(float(S2.max()), 1e-300)
-        U, S = (Psi @ V[:, keep]) / np.sqrt(S2[keep]), np.sqrt(S2[keep])
-        out["d"].append(d)
-        out["U"].append(U)
-        out["g"].append(1.0 / np.sqrt(1.0 + S**2) - 1.0)
-    return FixNoise(tuple(out["d"]), tuple(out["U"]), tuple(out["g"]), ratio)
+        F = phi * slow / math.sqrt(period_s) * float(np.median(s_i))
+        parts.append(_woodbury(1.0 / (r * s_i), F))
+    # Headings: their scatter about the fit as the white part, and an error common to the sweep at the stated
+    # sigma. Nothing takes a common heading error up (the azimuth is also the arc's), and the scatter cannot
+    # show it, so its size is the receiver's statement (placement.py's azimuth sigma keeps it whole too).
+    has_h = np.isfinite(use.heading_deg)
+    r = float(white_ratio.get("heading_deg", 1.0))
+    ratio["heading_deg"] = r = max(r if math.isfinite(r) else 1.0, 0.3)
+    s_h = np.asarray(use.sigma_heading_deg, np.float64)[has_h]
+    if has_h.any():
+        F = np.full((int(has_h.sum()), 1), float(np.median(s_h)))
+        parts.append(_woodbury(1.0 / (r * s_h), F))
+    else:
+        parts.append((np.zeros(0), np.zeros((0, 0)), np.zeros(0)))
+    return FixNoise(*(tuple(p[i] for p in parts) for i in range(3)), ratio)
 
 
 def whiten(rows: np.ndarray, f: Fixes, noise: FixNoise) -> np.ndarray:
@@ -184,13 +216,36 @@ def whiten(rows: np.ndarray, f: Fixes, noise: FixNoise) -> np.ndarray:
     R = R.reshape(len(R), -1)
     n = len(f.sigma_enh)
     pos = R[: 3 * n].reshape(n, 3, -1) * f.sigma_enh[:, :, None]  # back to site units
+    s_h = np.asarray(f.sigma_heading_deg, np.float64)
+    head = R[3 * n :] * s_h[np.isfinite(s_h)][:, None]  # back to degrees
+
+    def w(j, y):
+        y = noise.inv_sqrt_white[j][:, None] * y
+        U = noise.U[j]
+        return y + U @ (noise.g[j][:, None] * (U.T @ y))
+
     out = np.empty_like(pos)
     for a, j in ((0, 0), (1, 0), (2, 1)):
-        y = noise.inv_sqrt_white[j][:, None] * pos[:, a]
-        U = noise.U[j]
-        out[:, a] = y + U @ (noise.g[j][:, None] * (U.T @ y))
-    W = np.r_[out.reshape(3 * n, -1), R[3 * n :]]
+        out[:, a] = w(j, pos[:, a])
+    W = np.r_[out.reshape(3 * n, -1), w(2, head) if len(head) else head]
     return W[:, 0] if one else W
+
+
+def white_ratios(theta: np.ndarray, f: Fixes, enh: np.ndarray, heading_deg: np.ndarray) -> dict:
+    """The residuals' scatter about ``theta`` over the stated sigmas: ``horizontal_m`` (radial), ``vertical_m``
+    and ``heading_deg`` (:func:`placement_model.residual_scatter`; the headings' scatter)."""
+    white = residual_scatter(theta, f, enh)
+    k = f.units_per_m
+    out = {
+        "horizontal_m": white["horizontal_m"] / (float(np.median(f.sigma_enh[:, :2])) / k),
+        "vertical_m": white["vertical_m"] / (float(np.median(f.sigma_enh[:, 2])) / k),
+    }
+    has_h = np.isfinite(f.sigma_heading_deg)
+    if has_h.any():
+        _, az = antenna(theta, f)
+        scatter = float(np.sqrt(np.mean(wrap_deg(az - heading_deg)[has_h] ** 2)))
+        out["heading_deg"] = scatter / float(np.median(f.sigma_heading_deg[has_h]))
+    return out
 
 
 def joint_design(
@@ -347,6 +402,7 @@ def fit_mount(
     ns = len(t_s) if swing_sigma_deg > 0 else 0
     W = interp_weights(t_s, use.t_s) if ns else None
     stated = sigma_parts["stated"]
+    # The fit of four's heading residuals hold the readings' noise: the headings start as all white.
     ratio = {k: sigma_parts["white"][k] / stated[k] for k in stated}
     cols = [*FIT, *free]
     info_prior = prior_information(priors, free, ns, swing_sigma_deg)
@@ -383,8 +439,7 @@ def fit_mount(
     theta, f, ds = unpack(y)
     for again in (False, True):
         if again:
-            white = residual_scatter(theta, f, use.enh)
-            noise = fix_noise(use, {k: white[k] / stated[k] for k in stated})
+            noise = fix_noise(use, white_ratios(theta, f, use.enh, use.heading_deg))
         sol = least_squares(res, y, jac=jac, method="lm", x_scale=scale)
         y = sol.x
         theta, f, ds = unpack(y)
