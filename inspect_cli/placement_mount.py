@@ -328,13 +328,12 @@ class MountFit:
 
 
 def free_parameters(priors: MountPriors, has_headings: bool) -> tuple[int, ...]:
-    """The mount parameters a fit with ``priors`` estimates: a sigma above 0, and the heading offset only with
-    headings (nothing else sees it: it would stay at its prior)."""
-    return tuple(
-        i
-        for i in MOUNT
-        if priors.sigma(PARAMETERS[i]) > 0 and (PARAMETERS[i] != "heading_offset" or has_headings)
-    )
+    """The mount parameters a fit with ``priors`` estimates: those with a sigma above 0, and none without
+    headings (then nothing tells the arc's phase from the azimuth, nor a reading's error from the arc: the
+    mount is held, as the fit of four holds it)."""
+    if not has_headings:
+        return ()
+    return tuple(i for i in MOUNT if priors.sigma(PARAMETERS[i]) > 0)
 
 
 def prior_information(priors: MountPriors, free, frames: int, swing_sigma_deg: float) -> np.ndarray:

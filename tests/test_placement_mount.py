@@ -145,6 +145,11 @@ def test_a_true_rig_keeps_the_fit_of_four():
     assert new.mount["fitted"] == [] and new.mount["lever_x_m"]["sigma"] == 0.0
     s = json.loads(json.dumps(new.summary()))
     assert s["mount"]["heading_offset_deg"]["fitted"] == pytest.approx(90.0)
+    # Without headings nothing tells the arc's phase from the azimuth: the CAD mount is held, and said.
+    nh = replace(fx, heading_deg=np.full(len(fx.t_s), np.nan), sigma_heading_deg=np.full(len(fx.t_s), np.nan))
+    held = _fit(c, nh, r, CAD)
+    np.testing.assert_array_equal(held.T_site_vehicle, _fit(c, nh, r, None).T_site_vehicle)
+    assert held.mount["fitted"] == [] and held.mount["lever_x_m"]["sigma"] == LEVER_M
 
 
 def test_mount_priors_from_the_rig():

@@ -16,8 +16,12 @@ coordinates as placement.py says.
   ``e_k`` the error of its predicted pose). A sensor's error enters ``e_k`` through the joint
   Jacobian; a mount's error through the adjoint of the link it rides on.
 - The GNSS fit: linearised at its solution (:mod:`placement_model`), an error ``n`` of what it holds
-  fixed (the antenna mount, the swing readings, the clock) moves the fitted four by
-  ``-(Jx' Jx)^-1 Jx' Jn n``.
+  fixed (the antenna's height, the clock; the whole mount and the readings when it held them) moves the
+  fitted four by ``-(Jx' Jx)^-1 Jx' Jn n``. What it estimated with a prior (the lever arm x, y and the
+  heading offset, each frame's swing reading: :mod:`placement_mount`) it answers through that prior,
+  ``A^-1 P n`` (``A`` its whitened normal matrix, ``P`` the priors' information): a full 4-vector per link,
+  so the fit's trade of the mount against the position and the azimuth stays inside the link, and the
+  links are independent sources.
 
 The links, their sigmas and where each comes from are :class:`BudgetAssumptions` (the assumed ones,
 each with its reason) and the rig's and placement's own figures (docs/calibration.md, "Error budget").
@@ -99,7 +103,8 @@ class BudgetLink:
     unit: str
     """Unit of ``sigma``, e.g. ``m``, ``deg``, ``deg per reading``, ``s``."""
     source: str
-    """``measured``, ``calibrated``, ``assumed CAD``, ``assumed`` or ``truth`` (a simulator's true rig)."""
+    """``measured``, ``calibrated``, ``assumed CAD``, ``assumed``, ``truth`` (a simulator's true rig), or for the
+    antenna mount ``fitted (sweep); ...`` (the GNSS fit estimated it, with the prior's source after the ``;``)."""
     rms_cm: float
     """RMS over the ROI's cells of the elevation error it causes (1-sigma), cm."""
     bias_cm: float
