@@ -1,8 +1,9 @@
 """The GNSS placement's observation model with every placement parameter free, and its Jacobian.
 
-:func:`placement.fit_placement` fits four numbers (easting, northing, height and azimuth of the vehicle)
-and takes the rest from the rig: the primary antenna's lever arm and the baseline's heading offset
-(``T_cabin_gnss``), the swing encoder's offset, and the tilt. This module writes the same model with all
+:func:`placement.fit_placement` fits four numbers (easting, northing, height and azimuth of the vehicle),
+with the rig's mount sigmas also the lever arm's x, y and the heading offset (:data:`MOUNT`,
+:mod:`placement_mount`), and takes the rest from the rig: the antenna's height on the cabin, the swing
+encoder's offset, and the tilt. This module writes the same model with all
 eleven free (:data:`PARAMETERS`), so that one can ask what a capture determines (the observability
 study, docs/calibration.md) and how an error of a fixed one moves the fitted four (the error budget,
 :mod:`survey.placement_budget`).
@@ -53,7 +54,10 @@ CAD_LEVER_ARM_M = 0.02
 CAD_HEADING_OFFSET_DEG = 0.3
 """1-sigma of the baseline's direction on the cabin from the drawings: 1 cm across a 1.8 m baseline."""
 FIT = (0, 1, 2, 3)
-"""The parameters :func:`placement.fit_placement` fits; the others are the rig's or site.yaml's."""
+"""The parameters :func:`placement.fit_placement` always fits; the others are the rig's or site.yaml's."""
+MOUNT = (6, 7, 9)
+"""The antenna mount's parameters a swing sweep sees (lever arm x, y and the heading offset): with a prior
+at the rig's value and sigma, :func:`placement.fit_placement` fits them too (docs/calibration.md)."""
 
 
 def elevation_change(
@@ -136,6 +140,19 @@ def antenna(theta: np.ndarray, f: Fixes) -> tuple[np.ndarray, np.ndarray]:
     b = np.array([math.cos(theta[9]), math.sin(theta[9]), 0.0])
     d = np.einsum("nij,j->ni", Rc, b) @ R.T
     return p, np.degrees(np.arctan2(d[:, 0], d[:, 1]))
+
+
+def residual_scatter(theta: np.ndarray, f: Fixes, enh: np.ndarray) -> dict:
+    """The fixes' scatter (m) about the model of ``theta``: ``horizontal_m`` radial to the swing axis (where the
+    swing readings' own noise does not move the modelled antenna) and ``vertical_m``; RMS over the fixes."""
+    p, _ = antenna(theta, f)
+    d = (p - enh) / f.units_per_m
+    u = p[:, :2] - theta[:2]
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
+    return {
+        "horizontal_m": float(np.sqrt(np.mean(np.sum(d[:, :2] * u, 1) ** 2))),
+        "vertical_m": float(np.sqrt(np.mean(d[:, 2] ** 2))),
+    }
 
 
 def wrap_deg(a: np.ndarray) -> np.ndarray:
