@@ -9,10 +9,10 @@ take either into its azimuth without a word:
   ambiguity to another integer, or flipped it by 180 deg), with no step in the swing.
 
 Both are found in the heading series alone, so that the swing readings' own noise (2 deg per reading
-with the simulator's encoder) does not hide them: a running median over ``WINDOW`` epochs follows the
-swing's turn (a median of a ramp is the ramp) and removes a spike; an epoch off its median is a spike,
-a jump of the median from one epoch to the next beyond its neighbours' is a step. The threshold is
-``THRESHOLD_SIGMAS`` robust sigmas of the headings about their median, and never below ``MIN_JUMP_DEG``.
+with the simulator's encoder) does not hide them: the epoch-to-epoch changes of a smooth turn follow
+their running median over ``WINDOW`` epochs (the swing's rate); a change beyond it by more than
+``THRESHOLD_SIGMAS`` robust sigmas (and never less than ``MIN_JUMP_DEG``) is a jump, and two of opposite
+sign close together that cancel are a spike (off and back), one alone a step.
 
 What the placement does with them (placement.py): spikes are left out, a step leaves every heading of
 the sweep out (which side of it is right cannot be told), and the fit places the vehicle by the arc of
@@ -52,32 +52,39 @@ class HeadingJumps:
 def heading_jumps(heading_deg: np.ndarray) -> HeadingJumps:
     """Spikes and steps in ``heading_deg`` (N,), a sweep's headings in time order (NaN-free).
 
-    A series shorter than ``WINDOW`` has too few neighbours to judge: nothing is found."""
+    In the epoch-to-epoch changes a jump stands out of the swing's rate (their running median): a step is
+    one such change, a spike two of opposite sign within ``WINDOW // 2`` epochs that cancel (off, then
+    back). A series shorter than ``WINDOW`` has too few neighbours to judge: nothing is found."""
     from scipy.ndimage import median_filter
 
     h = np.degrees(np.unwrap(np.radians(np.asarray(heading_deg, np.float64))))
     n = len(h)
-    none = HeadingJumps(np.zeros(n, bool), np.zeros(0, int), np.zeros(0), float("nan"))
+    spikes = np.zeros(n, bool)
     if n < WINDOW:
-        return none
-    m = median_filter(h, WINDOW, mode="nearest")
-    r = h - m
-    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+        return HeadingJumps(spikes, np.zeros(0, int), np.zeros(0), float("nan"))
+    d = np.diff(h)
+    e = d - median_filter(d, WINDOW, mode="nearest")
+    sigma = 1.4826 * float(np.median(np.abs(e - np.median(e))))
     thr = max(MIN_JUMP_DEG, THRESHOLD_SIGMAS * sigma)
-    spikes = np.abs(r) > thr
-    # The median's own step from one epoch to the next, against the steps about it (the swing's rate).
-    d = np.diff(m)
-    excess = d - median_filter(d, WINDOW, mode="nearest")
-    # A step of the median shows over a few consecutive differences as the window passes it: one step per
-    # run of them, at its largest difference, its size their summed excess over the swing's rate.
-    idx = np.flatnonzero(np.abs(excess) > thr / 2)
-    steps, sizes = [], []
-    if idx.size:
-        for g in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1):
-            size = float(np.sum(excess[g]))
-            if abs(size) > thr:
-                steps.append(int(g[np.argmax(np.abs(excess[g]))]))
-                sizes.append(size)
+    big = np.flatnonzero(np.abs(e) > thr)
+    steps, sizes, paired = [], [], set()
+    for k in big.tolist():  # the few jumps found, not the epochs
+        if k in paired:
+            continue
+        back = [
+            m
+            for m in big.tolist()
+            if k < m <= k + WINDOW // 2
+            and m not in paired
+            and np.sign(e[m]) != np.sign(e[k])
+            and abs(e[k] + e[m]) < thr
+        ]
+        if back:
+            paired.update((k, back[0]))
+            spikes[k + 1 : back[0] + 1] = True
+        else:
+            steps.append(k)
+            sizes.append(float(e[k]))
     return HeadingJumps(spikes, np.array(steps, int), np.array(sizes), thr)
 
 

@@ -43,6 +43,7 @@ import numpy as np
 from .errors import DegenerateCaptureError, InputDataError
 from .geometry import make_T, rot_z
 from .georef import SiteCRS, tilt_deg, yaw_to_azimuth_deg
+from .gnss_heading import without_heading_jumps
 from .io.gnss import GnssFixes
 from .placement_model import FIT, Fixes, fix_jacobian, residual_scatter, theta_of
 from .placement_mount import MountFit, MountPriors, fit_mount, mount_priors
@@ -183,6 +184,8 @@ def fit_placement(
             f"at least {MIN_FIXES} are needed to place it (fixes outside the sweep: {dropped['outside_sweep']}, "
             f"not RTK: {dropped['not_rtk']})"
         )
+    # A heading that jumps would turn the fitted azimuth by a share of the jump, silently.
+    use = without_heading_jumps(use)
     k = units_scale(crs)
     # Readings that wrap at 0/360 (or +-180) are unwrapped before interpolating between them.
     swing = np.degrees(np.unwrap(np.radians(np.asarray(swing_deg, np.float64))))
@@ -461,7 +464,8 @@ def placement_fixes(site, rig, crs: SiteCRS) -> tuple[GnssFixes, str]:
     from .io.gnss import read_gnss
 
     fixes, heights = orthometric_fixes(read_gnss(site.gnss_csv), site, crs)
-    return with_antenna_sigmas(fixes, rig, crs), heights
+    # Here too, so that the error budget (which reads these fixes) counts the headings the fit keeps.
+    return without_heading_jumps(with_antenna_sigmas(fixes, rig, crs)), heights
 
 
 def orthometric_fixes(fixes: GnssFixes, site, crs: SiteCRS) -> tuple[GnssFixes, str]:

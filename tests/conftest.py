@@ -1,9 +1,22 @@
+import logging
 import os
 from pathlib import Path
 
 import pytest
 
 SHARED = Path(os.environ.get("INSPECT_SHARED", Path(__file__).resolve().parents[1].parent / "shared"))
+
+
+@pytest.fixture(autouse=True)
+def _package_logger_as_found():
+    """The CLI's root callback gives the package logger its own handler, a level and ``propagate = False``
+    (inspect_cli/cli/main.py); left so after an in-process CLI test, it hid later tests' records from
+    caplog. Each test starts with the logger as the library leaves it."""
+    yield
+    lg = logging.getLogger("inspect_cli")
+    lg.handlers[:] = []
+    lg.setLevel(logging.NOTSET)
+    lg.propagate = True
 
 
 @pytest.fixture(scope="session")

@@ -287,3 +287,37 @@ def test_ellipsoidal_gnss_heights_made_orthometric_or_warned(tmp_path, caplog):
         f, h = orthometric_fixes(fixes, site("ellipsoidal", None), sweref)
     assert h == "ellipsoidal" and f is fixes
     assert "heights are ellipsoidal" in caplog.text and "geoid_separation_m" in caplog.text
+
+
+@pytest.mark.parametrize("kind", ["step", "spikes"])
+def test_a_heading_that_jumps_does_not_turn_the_placement(kind, caplog):
+    # A receiver that re-solves its baseline mid-sweep (a 3 deg step) or a few epochs off by 8 deg: fitted
+    # as they come, the azimuth takes a share of the jump (about half of a step in the middle); found,
+    # the fit keeps its stated sigma.
+    import logging
+    from dataclasses import replace
+
+    rng = np.random.default_rng(6)
+    T_sv = T_site_vehicle_from(674_000.0, 6_580_000.0, 31.0, 212.0)
+    T_cg = make_T(rot_z(np.radians(5.0)), np.array([-1.2, 0.8, 3.1]))
+    fixes, t, swing = _sweep_fixes(T_sv, T_cg, 0.0, rng)
+    h = fixes.heading_deg.copy()
+    if kind == "step":
+        h[60:] += 3.0
+    else:
+        h[[20, 21, 80]] += 8.0
+    bad = replace(fixes, heading_deg=h)
+    az_true = math.degrees(math.atan2(T_sv[1, 0], T_sv[0, 0]))
+    with caplog.at_level(logging.WARNING, logger="inspect_cli"):
+        p = fit_placement(bad, t, swing, 0.0, T_cg, None)
+    az = math.degrees(math.atan2(p.T_site_vehicle[1, 0], p.T_site_vehicle[0, 0]))
+    assert abs(az - az_true) < 3 * p.sigma_heading_deg
+    shift = 1.5 if kind == "step" else 8.0 * 3 / 120
+    assert abs(az - az_true) < shift / 3  # well inside what the jump would have turned it by
+    if kind == "step":
+        import re
+
+        size = float(re.search(r"the heading steps by ([+-][0-9.]+) deg", caplog.text).group(1))
+        assert size == pytest.approx(3.0, abs=0.2)  # the 0.05 deg noise of the epochs on either side
+    else:
+        assert "3 heading(s) jump" in caplog.text
