@@ -118,7 +118,9 @@ class ControlFit:
     """(N,) z_ctrl - z on the corrected DEM (set by the caller once the outputs are re-made)."""
     prior: dict | None = None
     """The placement's stated sigma the points were weighed against (``sigma`` common, ``sigma_varying``, DEM
-    units) and each fitted parameter's ``gain`` (1: the points alone); None: no prior, the tests decided."""
+    units), each fitted parameter's ``gain`` (1: the points alone) and ``conflict`` (None, or the chi-square
+    and bound by which the points contradicted the statement: then it was dropped, ``gain`` is empty and the
+    tests decided); None: no statement, the tests decided."""
 
     @property
     def T_correction(self) -> np.ndarray:
@@ -177,6 +179,7 @@ class ControlFit:
                 "common_cm": c(self.prior["sigma"]),
                 "varying_cm": c(self.prior["sigma_varying"]),
                 "gain": dict(self.prior["gain"]),
+                "conflict": self.prior.get("conflict"),
             },
             "points": [
                 {
@@ -447,11 +450,23 @@ def fit_control(
             )
         return xfull, cov, corr, rms_pred, reason
 
-    prior = None
-    if prior_sigma is not None and np.all(np.isfinite(prior_sigma)) and prior_sigma[0] > 0:
-        q_cells = cq[:, :2]
-        prior = _with_prior(A[use][:, cols], r[use], w[use], cols, prior_sigma, q_cells, redundant)
-        xs, cov_s = prior["x"], prior["cov"]
+    prior = conflict = None
+    if prior_sigma is not None and np.all(np.isfinite(prior_sigma)):
+        prior = _with_prior(A[use][:, cols], r[use], w[use], cols, prior_sigma, cq[:, :2], redundant)
+        if prior["conflict"] is not None:
+            log.warning(
+                "%s: the points contradict the placement's stated sigma (%.2f cm common, %.2f cm varying; "
+                "chi-square %.1f, %.1f%% bound %.1f): the statement is dropped and the points decide alone",
+                where,
+                prior_sigma[0] * 100 * metres_per_unit,
+                prior_sigma[1] * 100 * metres_per_unit,
+                prior["conflict"]["chi2"],
+                100 * PRIOR_CONFLICT,
+                prior["conflict"]["bound"],
+            )
+            prior, conflict = None, prior["conflict"]
+        else:
+            xs, cov_s = prior["x"], prior["cov"]
     xfull, cov, corr, rms_pred, reason = assess(cols, xs, cov_s, loo, redundant)
     if prior is not None:
         # The points' noise against the placement's own: what the significance and leave-one-out tests
@@ -514,13 +529,21 @@ def fit_control(
         applied,
         reason,
         prior=None
-        if prior is None
+        if prior is None and conflict is None
         else {
             "sigma": float(prior_sigma[0]),
             "sigma_varying": float(prior_sigma[1]),
-            "gain": {PARAMETERS[i]: float(k) for i, k in zip(cols, prior["gain"], strict=True)},
+            "gain": {}
+            if prior is None
+            else {PARAMETERS[i]: float(k) for i, k in zip(cols, prior["gain"], strict=True)},
+            "conflict": conflict,
         },
     )
+
+
+PRIOR_CONFLICT = 0.999
+"""The points contradict the placement's stated sigma when the difference between their correction and none
+is beyond this quantile of its chi-square (both covariances added): the statement is then dropped."""
 
 
 def _with_prior(
@@ -536,36 +559,54 @@ def _with_prior(
 
     The prior ``P`` is the placement's error as the budget states it, taken as independent per parameter:
     its common part ``prior_sigma[0]`` on the vertical offset, and its varying part ``prior_sigma[1]``
-    shared by the two tilts, each tilt moving the DEM's cells (``q_cells``, about the centroid) by
-    ``prior_sigma[1] / sqrt(2)`` RMS; a horizontal parameter fitted from the relief keeps no prior (its
-    sigma is already held to a few mm). With 1 cm points and a placement stated at 3 cm the offset is
-    96 % the points' own; with a placement stated better than the points, mostly the placement's. The residuals beyond the points' sigmas widen the points' part by the a-posteriori factor
-    (as the fit without prior does), so an inflated spread does not pass for precision.
+    shared by the two tilts, half its variance each, a tilt about x moving the DEM's cells (``q_cells``,
+    about the centroid) by its angle times their RMS y, a tilt about y by their RMS x; a horizontal
+    parameter fitted from the relief keeps no prior (its sigma is already held to a few mm). With five 1 cm
+    points and a placement stated at 3 cm the offset is 98 % the points' own; with a placement stated
+    better than the points, mostly the placement's. The residuals beyond the points' sigmas widen the
+    points' part by the a-posteriori factor (as the fit without prior does), so an inflated spread does not
+    pass for precision.
 
-    Returns ``x``, ``cov`` (the posterior) and ``gain``: each parameter's posterior over its points-only
-    estimate (1: the points alone; 0: the placement kept).
+    A statement the points contradict (the points-only correction against none, with the points' and the
+    prior's covariances added, beyond ``PRIOR_CONFLICT`` of its chi-square: a placement stated better than
+    it is, a tilt assumed level, a link the budget could not state) is not used: ``conflict`` holds the
+    chi-square and its bound, and the caller fits the points alone.
+
+    Returns ``x``, ``cov`` (the posterior), ``gain`` (each parameter's posterior over its points-only
+    estimate; 1: the points alone, 0: the placement kept) and ``conflict`` (None, or the test's figures).
     """
+    from scipy.stats import chi2 as chi2_dist
+
     Wn = (A * w[:, None]).T
     N = Wn @ A
     x_ls = np.linalg.solve(N, Wn @ r)
     if redundant > 0:
         chi2 = float(np.sum(w * (r - A @ x_ls) ** 2))
         N = N / max(1.0, chi2 / redundant)
-    R = max(float(np.sqrt(np.mean(np.sum(q_cells**2, axis=1)))), 1e-9)
-    # A varying part of 0 (a true rig's gauge) would pin the tilts exactly: floor it at a micrometre.
-    common, varying = prior_sigma[0], max(prior_sigma[1], 1e-6)
-    pinv = np.zeros(len(cols))
+    qx = max(float(np.sqrt(np.mean(q_cells[:, 0] ** 2))), 1e-9)
+    qy = max(float(np.sqrt(np.mean(q_cells[:, 1] ** 2))), 1e-9)
+    # A part of 0 (a true rig's gauge) would pin the parameter exactly: floor both at a micrometre.
+    common, varying = max(prior_sigma[0], 1e-6), max(prior_sigma[1], 1e-6)
+    p_var = np.full(len(cols), np.inf)
     for j, c in enumerate(cols):
         if PARAMETERS[c] == "t_z":
-            pinv[j] = 1.0 / common**2
-        elif PARAMETERS[c] in ("omega_x", "omega_y"):
-            # A tilt omega moves a cell at radius R by omega R; over the cells the RMS of one tilt's motion is
-            # omega times the RMS of the other coordinate, about R / sqrt(2).
-            pinv[j] = (R / math.sqrt(2.0)) ** 2 / (varying**2 / 2.0)
+            p_var[j] = common**2
+        elif PARAMETERS[c] == "omega_x":  # moves a cell by omega * y
+            p_var[j] = varying**2 / 2.0 / qy**2
+        elif PARAMETERS[c] == "omega_y":  # by omega * x
+            p_var[j] = varying**2 / 2.0 / qx**2
+    pinv = np.where(np.isfinite(p_var), 1.0 / p_var, 0.0)
+    # The points against the statement: x_ls ~ N(0, N^-1 + P) if the statement is right.
+    stated = np.isfinite(p_var)
+    C = np.linalg.inv(N)[np.ix_(stated, stated)] + np.diag(p_var[stated])
+    xs = x_ls[stated]
+    stat = float(xs @ np.linalg.solve(C, xs))
+    bound = float(chi2_dist.ppf(PRIOR_CONFLICT, int(stated.sum())))
+    conflict = None if stat <= bound else {"chi2": stat, "bound": bound}
     cov = np.linalg.inv(N + np.diag(pinv))
     x = cov @ (N @ x_ls)
     gain = np.diag(cov @ N)
-    return {"x": x, "cov": cov, "gain": gain}
+    return {"x": x, "cov": cov, "gain": gain, "conflict": conflict}
 
 
 def _check_spread(

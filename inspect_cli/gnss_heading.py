@@ -49,12 +49,16 @@ class HeadingJumps:
     """What was taken as a jump."""
 
 
-def heading_jumps(heading_deg: np.ndarray) -> HeadingJumps:
-    """Spikes and steps in ``heading_deg`` (N,), a sweep's headings in time order (NaN-free).
+def heading_jumps(heading_deg: np.ndarray, t_s: np.ndarray | None = None) -> HeadingJumps:
+    """Spikes and steps in ``heading_deg`` (N,), a sweep's headings in time order (NaN-free) at ``t_s``
+    (N,; None: evenly spaced).
 
-    In the epoch-to-epoch changes a jump stands out of the swing's rate (their running median): a step is
-    one such change, a spike two of opposite sign within ``WINDOW // 2`` epochs that cancel (off, then
-    back). A series shorter than ``WINDOW`` has too few neighbours to judge: nothing is found."""
+    In the epoch-to-epoch changes a jump stands out of the swing's turn over the same time (the running
+    median of the rate, times the interval, so that a gap of missing headings is no jump): a step is one
+    such change, a spike two of opposite sign within ``WINDOW // 2`` epochs that cancel (off, then back).
+    An unpaired jump within ``WINDOW // 2`` epochs of either end is a spike of the short side (the first
+    or last few headings off). A series shorter than ``WINDOW`` has too few neighbours to judge: nothing is
+    found."""
     from scipy.ndimage import median_filter
 
     h = np.degrees(np.unwrap(np.radians(np.asarray(heading_deg, np.float64))))
@@ -62,8 +66,11 @@ def heading_jumps(heading_deg: np.ndarray) -> HeadingJumps:
     spikes = np.zeros(n, bool)
     if n < WINDOW:
         return HeadingJumps(spikes, np.zeros(0, int), np.zeros(0), float("nan"))
-    d = np.diff(h)
-    e = d - median_filter(d, WINDOW, mode="nearest")
+    dt = np.diff(np.arange(n, dtype=np.float64) if t_s is None else np.asarray(t_s, np.float64))
+    dt = np.maximum(dt, 1e-9)
+    rate = np.diff(h) / dt
+    # "mirror" leaves an end value once in its own window, so that a bad first or last one stands out.
+    e = (rate - median_filter(rate, WINDOW, mode="mirror")) * dt
     sigma = 1.4826 * float(np.median(np.abs(e - np.median(e))))
     thr = max(MIN_JUMP_DEG, THRESHOLD_SIGMAS * sigma)
     big = np.flatnonzero(np.abs(e) > thr)
@@ -82,6 +89,10 @@ def heading_jumps(heading_deg: np.ndarray) -> HeadingJumps:
         if back:
             paired.update((k, back[0]))
             spikes[k + 1 : back[0] + 1] = True
+        elif k < WINDOW // 2:
+            spikes[: k + 1] = True
+        elif k >= len(e) - WINDOW // 2:
+            spikes[k + 1 :] = True
         else:
             steps.append(k)
             sizes.append(float(e[k]))
@@ -100,7 +111,7 @@ def without_heading_jumps(fixes):
         return fixes
     order = np.argsort(fixes.t_s[has], kind="stable")
     idx = np.flatnonzero(has)[order]
-    j = heading_jumps(fixes.heading_deg[idx])
+    j = heading_jumps(fixes.heading_deg[idx], fixes.t_s[idx])
     drop = np.zeros(len(fixes.heading_deg), bool)
     if j.steps.size:
         k = int(j.steps[0])

@@ -184,7 +184,10 @@ def fit_placement(
             f"at least {MIN_FIXES} are needed to place it (fixes outside the sweep: {dropped['outside_sweep']}, "
             f"not RTK: {dropped['not_rtk']})"
         )
-    # A heading that jumps would turn the fitted azimuth by a share of the jump, silently.
+    # A heading that jumps would turn the fitted azimuth by a share of the jump, silently. Judged here, on
+    # the fixes the fit uses (a glitch of a float fix or outside the sweep is no concern of it); the error
+    # budget reads the file's fixes and so still counts the headings left out here (its heading link is
+    # a tenth of a centimetre).
     use = without_heading_jumps(use)
     k = units_scale(crs)
     # Readings that wrap at 0/360 (or +-180) are unwrapped before interpolating between them.
@@ -464,8 +467,7 @@ def placement_fixes(site, rig, crs: SiteCRS) -> tuple[GnssFixes, str]:
     from .io.gnss import read_gnss
 
     fixes, heights = orthometric_fixes(read_gnss(site.gnss_csv), site, crs)
-    # Here too, so that the error budget (which reads these fixes) counts the headings the fit keeps.
-    return without_heading_jumps(with_antenna_sigmas(fixes, rig, crs)), heights
+    return with_antenna_sigmas(fixes, rig, crs), heights
 
 
 def orthometric_fixes(fixes: GnssFixes, site, crs: SiteCRS) -> tuple[GnssFixes, str]:

@@ -275,7 +275,10 @@ def test_a_placement_known_better_than_the_points_is_hardly_moved():
 def test_the_stated_sigma_after_control_is_the_fit_s():
     from inspect_cli.survey.control_points import after_control
 
-    budget = {"placement_sigma_cm": 2.9, "placement_budget": {"total_cm": 2.9, "links": []}}
+    budget = {
+        "placement_sigma_cm": 2.9,
+        "placement_budget": {"total_cm": 2.9, "links": [], "placement_applicable": True},
+    }
     true, dem = dems(motion((0, 0, -0.03), (0, 0, 0)))
     fit = fit_control(dem, points(8, seed=5), prior_sigma=(0.029, 0.005))
     block = fit.summary()
@@ -292,3 +295,20 @@ def test_the_stated_sigma_after_control_is_the_fit_s():
     assert note == (
         f"placement sigma {out['placement_sigma_cm']:.2f} cm (corrected to 8 control points; the chain alone: 2.90 cm)"
     )
+
+
+def test_points_that_contradict_the_stated_sigma_decide_alone():
+    # A placement 10 cm low stated at 3 mm (too good), twenty 1 cm points: weighed, the points would
+    # move it by 6 cm only and then state 3 mm; the statement is dropped and the points correct it.
+    true, dem = dems(motion((0, 0, -0.10), (0, 0, 0)))
+    fit = fit_control(dem, points(20, seed=4), prior_sigma=(0.003, 0.003))
+    assert fit.prior["conflict"] and fit.prior["conflict"]["chi2"] > fit.prior["conflict"]["bound"]
+    assert fit.applied and fit.prior["gain"] == {}
+    assert abs(fit.x[0] - 0.10) < 3 * SIGMA_M / np.sqrt(20)
+    # A tilt the placement assumed level (0.5 deg; its budget states 1.5 cm common, 0.45 cm varying):
+    # the same, the tilts from the points.
+    true, dem = dems(motion((0, 0, 0), (0.5, 0, 0)))
+    fit = fit_control(dem, points(20, seed=4), prior_sigma=(0.015, 0.0045))
+    assert fit.prior["conflict"] and fit.applied
+    err = corrected(dem, fit).elevation - true.elevation
+    assert np.sqrt(np.nanmean(err**2)) < 0.5 * np.sqrt(np.nanmean((dem.elevation - true.elevation) ** 2))

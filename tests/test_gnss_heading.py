@@ -71,3 +71,19 @@ def test_fixes_lose_the_spikes_or_every_heading_after_a_step():
     stepped[200:] += 2.5
     out = without_heading_jumps(_fixes(stepped))
     assert np.isnan(out.heading_deg).all() and len(out) == len(h)
+
+
+def test_a_gap_is_no_jump_and_the_ends_are_judged():
+    # 5 deg/s at 10 Hz with three headings missing: 2 deg of turn between two epochs is the swing's, not a step.
+    t = np.arange(200) / 10.0
+    h = 5.0 * t + np.random.default_rng(1).normal(0.0, 0.05, t.size)
+    keep = np.ones(t.size, bool)
+    keep[[90, 91, 92]] = False
+    j = heading_jumps(h[keep], t[keep])
+    assert not j.spikes.any() and j.steps.size == 0
+    # A bad first or last heading, and one next to the end: spikes, not a step that would drop them all.
+    for bad in ([0], [199], [1], [198]):
+        g = h.copy()
+        g[bad] += 3.0
+        j = heading_jumps(g, t)
+        assert np.flatnonzero(j.spikes).tolist() == bad and j.steps.size == 0, bad

@@ -416,6 +416,7 @@ def test_a_forked_worker_stuck_on_an_inherited_lock_is_replaced_by_the_parent(ca
     child = forked(polls_for_the_lock, stall_s=2.0)
     lock.release()
     assert child() == 43 and not child.process.is_alive()
+    assert caplog.text.count("s of CPU in") == 2
 
     from inspect_cli.survey.clock import cpu_s
 

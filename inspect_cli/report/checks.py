@@ -202,7 +202,7 @@ def placement_note(survey: dict) -> str | None:
         # Corrected to control points: the stated sigma is the fit's, the chain's links are what it replaced.
         return (
             f"placement sigma {survey['placement_sigma_cm']:.2f} cm (corrected to {ctrl.get('points')} control "
-            f"points; the chain alone: {ctrl['total_cm_before_control']:.2f} cm)"
+            f"points; the chain alone: {ctrl['total_cm_before_control']:.2f} cm{where})"
         )
     most = f" (largest: {big['name']} {big['elevation_rms_cm']:.2f} cm{where})" if big else ""
     return f"placement sigma {survey['placement_sigma_cm']:.2f} cm{most}"
