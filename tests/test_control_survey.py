@@ -133,8 +133,13 @@ def test_survey_with_control_in_site_coordinates(geo_gnss, tmp_path):
     assert abs(after["mean_cm"]) < abs(before["mean_cm"]) and after["median_abs_cm"] < before["median_abs_cm"]
     assert after["std_cm"] < before["std_cm"] + 0.1  # the tilt makes the shape no worse
 
-    # The control points are not checkpoints: the report refuses them (by name and by place).
+    # The report states the control fit's sigma beside the verdict and in the budget's appendix.
     design = site / "design" / "design.xml"
+    r = cli("report", out, "--design", design, "-o", tmp_path / "rep-ok", "--json")
+    assert r.exit_code == 0, r.output
+    html = next((tmp_path / "rep-ok").glob("*.html")).read_text()
+    assert f"corrected to {c['points_used']} control points" in html
+    # The control points are not checkpoints: the report refuses them (by name and by place).
     r = cli("report", out, "--design", design, "--checkpoints", ctrl, "-o", tmp_path / "rep")
     assert r.exit_code == 1 and "control points the survey was adjusted to" in r.output, r.output
     moved = tmp_path / "cp.csv"

@@ -253,7 +253,7 @@ TEMPLATE = r"""<!DOCTYPE html>
  {% set pb = sv.placement_budget %}{% if pb %}
  <h3>Placement error budget</h3>
  <p class="note">Each link of the chain that places the survey ({{ pb.coordinates }} coordinates{% if not pb.placement_applicable %}; vehicle frame: the site placement is not applicable{% endif %}),
- as cm of elevation over {{ pb.cells }} cells: RMS, its part common to every cell (bias) and the part that varies. Total (root-sum-square) {{ "%.2f" | format(pb.total_cm) }} cm.{% if pb.control %} The placement was then corrected to {{ pb.control.points }} control points: its sigma is the fit's, {{ "%.2f" | format(pb.control.sigma_cm) }} cm.{% endif %}</p>
+ as cm of elevation over {{ pb.cells }} cells: RMS, its part common to every cell (bias) and the part that varies. Total (root-sum-square) {{ "%.2f" | format(pb.total_cm) }} cm.{% if pb.get("control") %} The placement was then corrected to {{ pb.control.points }} control points: its sigma is the fit's, {{ "%.2f" | format(pb.control.sigma_cm) }} cm.{% endif %}</p>
  <div class="scroll"><table>
   <tr><th class="l">link</th><th>sigma</th><th class="l">unit</th><th class="l">source</th><th>RMS [cm]</th><th>bias [cm]</th><th>varying [cm]</th></tr>
   {% for x in pb.links %}<tr><td class="l">{{ x.name }}</td><td>{% if x.sigma is none %}-{% else %}{{ "%.4g" | format(x.sigma) }}{% endif %}</td><td class="l">{{ x.unit }}</td><td class="l">{{ x.source }}</td>
