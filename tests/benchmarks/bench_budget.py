@@ -1,0 +1,659 @@
+"""The placement error budget checked by Monte Carlo (issue 19): what survey.json's ``placement_budget`` says
+each link costs, against the as-is error of the same survey placed by K fits of freshly drawn errors.
+
+bench_placement.py compares the budget with 8 surveys, but the budget's largest links are errors drawn once
+per site (the sweep's RTK bias, the antenna mount), so 8 surveys hold about 2 independent draws of them.
+Here one survey per site is placed K times instead, each time with a fresh draw of what the budget says it
+covers, and nothing is surveyed again:
+
+- the sweep's RTK fixes: the noise-free fixes (simulate/gnss.py's ``antenna_truth`` at the site's true
+  placement and antenna mount) plus white noise and random-walk bias as ``simulate_fixes`` draws them, with
+  a fresh generator per draw; the fixes state the site's nominal sigmas whatever is switched on;
+- the antenna mount (``T_cabin_gnss``): the rig's lever arm per axis and heading offset off the true mount
+  by a normal draw at the sigma the rig states (the budget's reading of it: none for the true rig, the CAD
+  sigmas for a rig at CAD, the covariance `calibrate placement` writes), turned as
+  ``simulate.rigs.true_T_cabin_gnss`` turns it;
+- per link only, the GNSS-to-camera clock: the fixes' times shifted by a normal draw at the budget's
+  assumed sigma (the simulator has no clock error, so the "all" rows leave it out).
+
+Each draw is refitted by ``placement.fit_placement`` exactly as ``placement.placement_of`` calls it (checked
+at the start: the site's own gnss.csv gives the survey's placement), the survey's DEM cells (its dem.tif,
+taken back to the vehicle frame by the survey's own placement: the vehicle-frame surface the images made)
+are placed with it, and their elevation error is taken against truth/asbuilt_vehicle.tif at the true
+placement (truth/placement.yaml). ``e_0`` is the same with the fit of the noise-free fixes and the true
+mount: the survey's own error (its shape, and the swing readings it was placed on, one draw); the drawn
+part of a draw's error is ``e - e_0``. The RMS over cells and draws of that part is compared with the
+root-sum-square of the budget links the draw covers (placement_budget.placement_budget for that rig, on the
+survey's DEM), with a 90 % bootstrap interval over the draws.
+
+Rigs: ``true`` (truth/rig.yaml: exact mount), ``cad`` (the true rig with rig.yaml's CAD ``T_cabin_gnss``: the
+budget's CAD sigmas) and ``tape`` (``cad`` after ``calibrate placement`` with a tape of the antenna's
+height, 1 cm noise as simulate/drive.py draws it, and no drive). The camera chain is the true rig's in all
+three, so their vehicle-frame surveys are one survey.
+
+    .venv/bin/python tests/benchmarks/bench_budget.py [--preset tiny|standard] [--scenes ...] [--seeds 0] [--draws 200]
+
+Writes docs/benchmarks/budget.md. The sites (simulated without calibration captures: the library's
+``SimConfig.calibration=False``, which the CLI has no flag for), their priors and surveys are made once under
+--work and reused (a standard site takes ~5-10 min to simulate); the draws run every time (seconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from sites import inspect_json
+from stamp import commit, header, stamped
+
+ROOT = Path(__file__).resolve().parents[2]
+OUT = ROOT / "docs" / "benchmarks" / "budget.md"
+WORK = Path("/work/tmp-budgetmc")
+SCENES = ("smooth-slope", "crater-slope", "uneven-slope", "flat")
+ORIGIN = "674000,6580000,30,37"
+DRAWS = 200
+BOOTSTRAP = 2000
+GNSS_PARTS = ("horizontal", "vertical", "heading")
+RIGS = ("true", "cad", "tape")
+
+
+@dataclass(frozen=True)
+class McSite:
+    """What every draw of one survey needs, read once."""
+
+    truth: object
+    """simulate.gnss.GnssTruth: the noise-free fixes at the true placement and antenna mount."""
+    geo: object
+    """simulate.config.GeorefConfig the site was simulated with (its GNSS noise figures)."""
+    crs: object
+    """georef.SiteCRS of the site."""
+    t_s: np.ndarray
+    """(F,) the sweep's frame times, s (what the survey fits the placement against)."""
+    swing_deg: np.ndarray
+    """(F,) the sweep's swing readings, deg."""
+    swing_offset_deg: float
+    """The rig's swing encoder offset."""
+    R_tilt: np.ndarray | None
+    """site.yaml's tilt when it states one (as ``placement_of`` passes it), else None."""
+    T_site_vehicle_true: np.ndarray
+    """4x4 true placement (truth/placement.yaml), level."""
+    T_cabin_gnss_true: np.ndarray
+    """4x4 true antenna mount."""
+    survey_dem: object
+    """io.dem.Dem: the survey's dem.tif (site coordinates, at the survey's own placement)."""
+    T_site_vehicle_survey: np.ndarray
+    """4x4 the survey's own placement (survey.json), the one ``survey_dem`` was made at."""
+    cells_xy: np.ndarray
+    """(N, 2) site coordinates of the survey DEM's valid cells."""
+    truth_z: np.ndarray
+    """(N,) truth/asbuilt.tif at ``cells_xy`` (site units)."""
+    rig: object
+    """The rig whose antenna sigmas the fixes take (``placement.with_antenna_sigmas``)."""
+
+
+@dataclass(frozen=True)
+class Sources:
+    """Which error sources one set of draws holds."""
+
+    name: str
+    """Row label."""
+    gnss: tuple[str, ...] = ()
+    """GNSS components with error: some of ``horizontal`` (easting and northing), ``vertical``, ``heading``."""
+    parts: tuple[str, ...] = ("white", "bias")
+    """Which part of the GNSS error: ``white`` noise, random-walk ``bias``, or both."""
+    lever_sigma_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """1-sigma of the antenna lever arm's error per axis (cabin x, y, z), m."""
+    heading_offset_sigma_deg: float = 0.0
+    """1-sigma of the baseline's heading offset error, deg."""
+    sync_sigma_s: float = 0.0
+    """1-sigma of a clock offset of the fixes against the frames, s (one per draw)."""
+    links: tuple[str, ...] = ()
+    """The budget links (``BudgetLink.name``) these draws are what of."""
+
+
+@dataclass(frozen=True)
+class McResult:
+    """K draws of one ``Sources``: the drawn part of the as-is error and the placement errors behind it."""
+
+    sources: Sources
+    ms_drawn_cm2: np.ndarray
+    """(K,) mean over the survey's cells of ``(e - e_0)^2``, cm^2."""
+    ms_asis_cm2: np.ndarray
+    """(K,) mean over the cells of ``e^2`` (the whole as-is error), cm^2."""
+    mean_drawn_cm: np.ndarray
+    """(K,) mean over the cells of ``e - e_0``, cm."""
+    d_enh_m: np.ndarray
+    """(K, 3) fitted origin minus the noise-free fit's, m."""
+    d_yaw_deg: np.ndarray
+    """(K,) fitted azimuth minus the noise-free fit's, deg."""
+    stated: dict = field(default_factory=dict)
+    """Median over the draws of the fit's own sigmas (``Placement.sigma_*``)."""
+
+    def rms_cm(self, which: str = "drawn") -> float:
+        ms = self.ms_drawn_cm2 if which == "drawn" else self.ms_asis_cm2
+        return float(math.sqrt(np.mean(ms)))
+
+    def interval_cm(self, which: str = "drawn", level: float = 0.9, seed: int = 0) -> tuple[float, float]:
+        """Bootstrap interval (over the draws) of :meth:`rms_cm`."""
+        return bootstrap_rms(self.ms_drawn_cm2 if which == "drawn" else self.ms_asis_cm2, level, seed)
+
+
+def bootstrap_rms(ms: np.ndarray, level: float = 0.9, seed: int = 0, n: int = BOOTSTRAP) -> tuple[float, float]:
+    """``level`` bootstrap interval of ``sqrt(mean(ms))`` over resamples of the draws ``ms`` (K,)."""
+    ms = np.asarray(ms, float)
+    idx = np.random.default_rng(seed).integers(0, len(ms), size=(n, len(ms)))
+    r = np.sqrt(ms[idx].mean(1))
+    a = (1 - level) / 2
+    return float(np.quantile(r, a)), float(np.quantile(r, 1 - a))
+
+
+def draw_fixes(site: McSite, src: Sources, rng: np.random.Generator):
+    """One draw of the sweep's fixes with the GNSS error of ``src`` switched on (the rest exact).
+
+    ``simulate_fixes`` takes the same normal draws whatever the sigmas, so the same generator gives the same
+    noise to every ``Sources``: the rows of one survey are common random numbers. The fixes state the site's
+    nominal sigmas (``stated_sigmas`` of the full configuration), as gnss.csv does.
+    """
+    from inspect_cli.placement import units_scale
+    from inspect_cli.simulate.gnss import simulate_fixes, stated_sigmas
+
+    g = site.geo
+    off = {}
+    for comp, keys in (
+        ("horizontal", ("horizontal",)),
+        ("vertical", ("vertical",)),
+        ("heading", ("heading",)),
+    ):
+        for key in keys:
+            unit = "deg" if key == "heading" else "m"
+            if comp not in src.gnss or "white" not in src.parts:
+                off[f"gnss_white_{key}_{unit}"] = 0.0
+            if comp not in src.gnss or "bias" not in src.parts:
+                off[f"gnss_bias_{key}_{unit}"] = 0.0
+    k = units_scale(site.crs)
+    f = simulate_fixes(site.truth, replace(g, **off), k, rng, Path("mc/gnss.csv"))
+    s_h, s_v, s_hd = stated_sigmas(g)
+    n = len(f.t_s)
+    f = replace(
+        f, sigma_enh=np.tile(np.array([s_h, s_h, s_v]) * k, (n, 1)), sigma_heading_deg=np.full(n, s_hd)
+    )
+    return f
+
+
+def draw_mount(site: McSite, src: Sources, rng: np.random.Generator) -> np.ndarray:
+    """The mount the fit takes: the true one off by ``src``'s lever arm and heading offset sigmas.
+
+    Four normal draws whatever the sigmas, as ``simulate.rigs.true_T_cabin_gnss`` draws them."""
+    from inspect_cli.geometry import make_T, rot_z
+
+    dt, dh = rng.normal(size=3), rng.normal()
+    T = site.T_cabin_gnss_true
+    R = rot_z(math.radians(src.heading_offset_sigma_deg * dh)) @ T[:3, :3]
+    return make_T(R, T[:3, 3] + np.asarray(src.lever_sigma_m) * dt)
+
+
+def refit(site: McSite, fixes, T_cabin_gnss: np.ndarray):
+    """``placement.fit_placement`` as ``placement.placement_of`` calls it (the rig antenna's sigmas)."""
+    from inspect_cli.placement import fit_placement, with_antenna_sigmas
+
+    return fit_placement(
+        with_antenna_sigmas(fixes, site.rig, site.crs),
+        site.t_s,
+        site.swing_deg,
+        site.swing_offset_deg,
+        T_cabin_gnss,
+        site.crs,
+        R_tilt=site.R_tilt,
+    )
+
+
+def elevation_error_cm(site: McSite, T_site_vehicle: np.ndarray) -> np.ndarray:
+    """(N,) as-is elevation error (cm) at the survey DEM's cells of the survey placed by ``T_site_vehicle``.
+
+    The survey placed otherwise is its DEM moved by ``M = T_site_vehicle @ inv(T_site_vehicle_survey)``
+    (a turn about the vertical and a shift: the fits are level), read back at the same cells by bilinear
+    interpolation, as gridding the moved cloud would give; minus truth/asbuilt.tif there, as ``inspect
+    evaluate`` takes it. (Moving the cells' points and sampling the truth where they land has the same
+    RMS, but its change between two placements holds the truth's fine roughness, which ``e_0`` cancels:
+    the drawn part would not be the DEM's.)
+    """
+    M = np.asarray(T_site_vehicle, float) @ np.linalg.inv(site.T_site_vehicle_survey)
+    R, t = M[:3, :3], M[:3, 3]
+    if abs(R[2, 2] - 1.0) > 1e-12:
+        raise ValueError("elevation_error_cm: the placements differ by a tilt; only a turn about z is handled")
+    src = (site.cells_xy - t[:2]) @ R[:2, :2]  # R^T (x - t), row vectors
+    d = site.survey_dem
+    z = d.grid.sample(d.elevation, src[:, 0], src[:, 1]) + t[2]
+    return 100.0 * site.crs.metres_per_vertical_unit * (z - site.truth_z)
+
+
+def _yaw_deg(T: np.ndarray) -> float:
+    return math.degrees(math.atan2(T[1, 0], T[0, 0]))
+
+
+def reference_fit(site: McSite):
+    """The fit of the noise-free fixes with the true mount: its placement and the error ``e_0`` (cm)."""
+    from inspect_cli.placement import units_scale
+    from inspect_cli.simulate.gnss import stated_sigmas
+    from inspect_cli.io.gnss import GnssFixes
+
+    k = units_scale(site.crs)
+    s_h, s_v, s_hd = stated_sigmas(site.geo)
+    n = len(site.truth.t_s)
+    exact = GnssFixes(
+        Path("mc/gnss-exact.csv"),
+        site.truth.t_s,
+        site.truth.enh,
+        site.truth.heading_deg,
+        ("rtk_fixed",) * n,
+        np.tile(np.array([s_h, s_h, s_v]) * k, (n, 1)),
+        np.full(n, s_hd),
+    )
+    p0 = refit(site, exact, site.T_cabin_gnss_true)
+    return p0, elevation_error_cm(site, p0.T_site_vehicle)
+
+
+def run_draws(site: McSite, src: Sources, draws: int, seed: int = 0, reference=None) -> McResult:
+    """``draws`` fresh draws of ``src``: refit, place the survey, its error against truth.
+
+    Draw ``i`` takes the generators ``[seed, i, 0]`` (the fixes) and ``[seed, i, 1]`` (mount and clock)."""
+    from inspect_cli.placement import units_scale
+
+    p0, e0 = reference if reference is not None else reference_fit(site)
+    k = units_scale(site.crs)
+    ms_d, ms_a, mean_d, d_yaw = (np.zeros(draws) for _ in range(4))
+    d_enh = np.zeros((draws, 3))
+    sig = {"horizontal_m": [], "vertical_m": [], "heading_deg": []}
+    for i in range(draws):  # one least-squares fit per draw: the loop is over fits, not points
+        fixes = draw_fixes(site, src, np.random.default_rng([seed, i, 0]))
+        rng = np.random.default_rng([seed, i, 1])
+        T_mount = draw_mount(site, src, rng)
+        if src.sync_sigma_s:
+            fixes = replace(fixes, t_s=fixes.t_s + src.sync_sigma_s * rng.normal())
+        p = refit(site, fixes, T_mount)
+        e = elevation_error_cm(site, p.T_site_vehicle)
+        ok = np.isfinite(e) & np.isfinite(e0)
+        d = e[ok] - e0[ok]
+        ms_d[i], ms_a[i], mean_d[i] = np.mean(d**2), np.mean(e[ok] ** 2), np.mean(d)
+        d_enh[i] = (p.T_site_vehicle[:3, 3] - p0.T_site_vehicle[:3, 3]) / k
+        d_yaw[i] = (_yaw_deg(p.T_site_vehicle) - _yaw_deg(p0.T_site_vehicle) + 180.0) % 360.0 - 180.0
+        sig["horizontal_m"].append(p.sigma_horizontal_m)
+        sig["vertical_m"].append(p.sigma_vertical_m)
+        sig["heading_deg"].append(p.sigma_heading_deg)
+    return McResult(src, ms_d, ms_a, mean_d, d_enh, d_yaw, {k_: float(np.median(v)) for k_, v in sig.items()})
+
+
+# --- the sites, their surveys and the rigs evaluated -------------------------------------------------------
+
+
+def simulate_site(site: Path, scene: str, preset: str, seed: int) -> float:
+    """The georeferenced site, without calibration captures (the library's ``SimConfig.calibration``)."""
+    from inspect_cli.simulate.run import config_for, georef_for, simulate
+
+    t0 = time.perf_counter()
+    cfg = config_for(scene, preset, seed, calibration=False)
+    simulate(site, cfg, georef=georef_for("EPSG:3006", ORIGIN, None, 1.0, None))
+    return time.perf_counter() - t0
+
+
+def provision(w: Path, scene: str, preset: str, seed: int, resurvey: bool = False) -> dict:
+    """The site, its true-rig prior and survey under ``w``, each made once (cache.json: seconds, commit)."""
+    cache_file = w / "cache.json"
+    cache = json.loads(cache_file.read_text()) if cache_file.is_file() else {}
+    site = w / "site"
+    w.mkdir(parents=True, exist_ok=True)
+    if not (site / "site.yaml").is_file():
+        print(f"{scene} {preset} seed {seed}: simulating ...", file=sys.stderr, flush=True)
+        cache = {"simulate": {"seconds": round(simulate_site(site, scene, preset, seed), 1), "commit": commit()}}
+        cache_file.write_text(json.dumps(cache, indent=1) + "\n")
+    cache.setdefault("simulate", {"seconds": None, "commit": "?"})
+    rig = site / "truth" / "rig.yaml"
+    if resurvey or not (w / "survey" / "survey.json").is_file():
+        print(f"{scene} {preset} seed {seed}: prior and survey (true rig) ...", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        inspect_json("prior", site, "--rig", rig, "-o", w / "prior.tif")
+        inspect_json("survey", site, "--rig", rig, "--prior", w / "prior.tif", "-o", w / "survey", "--force")
+        cache["survey"] = {"seconds": round(time.perf_counter() - t0, 1), "commit": commit(),
+                           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}  # fmt: skip
+        cache_file.write_text(json.dumps(cache, indent=1) + "\n")
+    return cache
+
+
+def write_tape(path: Path, T_cabin_gnss_true: np.ndarray, seed: int) -> Path:
+    """antenna_tape.yaml as simulate/drive.py writes it: the true height plus the tape's noise."""
+    from inspect_cli.simulate.drive import TAPE_SIGMA_M
+
+    taped = float(T_cabin_gnss_true[2, 3]) + TAPE_SIGMA_M * float(np.random.default_rng([seed, 7]).normal())
+    path.write_text(
+        yaml.safe_dump({"antenna": "gnss", "height_m": round(taped, 4), "height_sigma_m": TAPE_SIGMA_M},
+                       sort_keys=False)  # fmt: skip
+    )
+    return path
+
+
+def rigs_of(w: Path, site_dir: Path, seed: int) -> dict:
+    """The rigs evaluated: ``true``, ``cad`` (rig.yaml's CAD mount on the true rig), ``tape``."""
+    from inspect_cli.calibrate.placement import run as calibrate_placement
+    from inspect_cli.rig import load_rig
+    from inspect_cli.site import load_site
+
+    true = load_rig(site_dir / "truth" / "rig.yaml")
+    cad = true.with_transform(load_rig(site_dir / "rig.yaml").transforms["T_cabin_gnss"])
+    tp = yaml.safe_load((site_dir / "truth" / "placement.yaml").read_text())
+    tape_file = write_tape(w / "antenna_tape.yaml", np.asarray(tp["T_cabin_gnss"], float), seed)
+    crs = load_site(site_dir).site_crs
+    tape = calibrate_placement(site_dir / "calibration", cad, crs, tape=tape_file).rig
+    return {"true": true, "cad": cad, "tape": tape}
+
+
+def mount_sigmas(rig) -> tuple[tuple[float, float, float], float]:
+    """The lever arm (per axis, m) and heading offset (deg) sigmas the rig states, as the budget reads them:
+    none for a true mount, the covariance when it has one, else the CAD sigmas."""
+    from inspect_cli.placement_model import CAD_HEADING_OFFSET_DEG, CAD_LEVER_ARM_M
+
+    tr = rig.transforms["T_cabin_gnss"]
+    if tr.source == "truth":
+        return (0.0, 0.0, 0.0), 0.0
+    if tr.covariance is not None:
+        d = np.sqrt(np.clip(np.diag(np.asarray(tr.covariance)), 0, None))
+        return (float(d[3]), float(d[4]), float(d[5])), math.degrees(float(d[2]))
+    return (CAD_LEVER_ARM_M,) * 3, CAD_HEADING_OFFSET_DEG
+
+
+def load_mc_site(site_dir: Path, survey_dir: Path, rig) -> tuple[McSite, dict]:
+    """The ``McSite`` of a survey and what the check at the start found (the mirror of placement_of)."""
+    from inspect_cli.georef import tilt_deg
+    from inspect_cli.io.dem import read_dem
+    from inspect_cli.placement import placement_of, units_scale
+    from inspect_cli.simulate.config import GeorefConfig, SimConfig
+    from inspect_cli.simulate.gnss import antenna_truth, fix_times_s
+    from inspect_cli.site import load_site
+    from inspect_cli.site_frame import similarity
+    from inspect_cli.survey.sweep import load_sweep
+
+    site = load_site(site_dir)
+    crs = site.site_crs
+    sim = site.meta["simulated"]
+    tup = lambda v: tuple(v) if isinstance(v, list) else v  # noqa: E731
+    cfg = SimConfig(**{f.name: tup(sim[f.name]) for f in fields(SimConfig) if f.name in sim})
+    geo = GeorefConfig(**{f.name: tup(sim["georef"][f.name]) for f in fields(GeorefConfig) if f.name in sim["georef"]})
+    tp = yaml.safe_load((site_dir / "truth" / "placement.yaml").read_text())
+    T_true = np.asarray(tp["T_site_vehicle"], float)
+    T_gnss = np.asarray(tp["T_cabin_gnss"], float)
+    k = units_scale(crs)
+    truth = antenna_truth(cfg, fix_times_s(cfg, geo), similarity(T_true, k), T_gnss)
+    # The recomputed noise-free fixes are truth/gnss.csv's (written to 0.1 mm).
+    tg = np.genfromtxt(site_dir / "truth" / "gnss.csv", delimiter=",", names=True)
+    gap_m = float(np.max(np.abs(np.c_[tg["easting"], tg["northing"], tg["height"]] - truth.enh))) / k
+    lr = rig.stereo_as_left_right()
+    sweep = load_sweep(site, lr)
+    doc = json.loads((survey_dir / "survey.json").read_text())
+    T_s = np.asarray(doc["placement"]["T_site_vehicle"], float)
+    dem = read_dem(survey_dir / "dem.tif")
+    X, Y = dem.grid.centers()
+    ok = np.isfinite(dem.elevation)
+    p_site = np.c_[X[ok], Y[ok], dem.elevation[ok]]
+    tilted = site.T_site_vehicle_given and tilt_deg(site.T_site_vehicle) > 1e-9
+    ref = read_dem(site_dir / "truth" / "asbuilt.tif")
+    mc = McSite(
+        truth, geo, crs, np.asarray(sweep.timestamps_s, float), np.asarray(sweep.readings_deg[:, 0], float),
+        float(lr.arm.swing_offset_deg), site.T_site_vehicle[:3, :3] if tilted else None, T_true, T_gnss,
+        dem, T_s, p_site[:, :2], ref.grid.sample(ref.elevation, p_site[:, 0], p_site[:, 1]), lr,
+    )  # fmt: skip
+    # The mirror of placement_of: the site's own gnss.csv through refit gives the survey's placement.
+    from inspect_cli.placement import placement_fixes
+
+    own = refit(mc, placement_fixes(site, lr, crs)[0], lr.T("T_cabin_gnss")).T_site_vehicle
+    lib = placement_of(site, lr, sweep.timestamps_s, sweep.readings_deg[:, 0]).T_site_vehicle
+    check = {
+        "truth_gnss_gap_m": gap_m,
+        "mirror_gap": float(np.max(np.abs(own - lib))),
+        "survey_gap": float(np.max(np.abs(lib - T_s))),
+        "cells": int(ok.sum()),
+    }
+    return mc, check
+
+
+def budget_of(site_dir: Path, survey_dir: Path, rig):
+    """placement_budget.placement_budget for ``rig`` on the survey's DEM, as survey_budget calls it."""
+    from inspect_cli.io.dem import read_dem
+    from inspect_cli.placement import placement_fixes, placement_of
+    from inspect_cli.site import load_site
+    from inspect_cli.survey.placement_budget import placement_budget
+    from inspect_cli.survey.sweep import load_sweep
+
+    site = load_site(site_dir)
+    lr = rig.stereo_as_left_right()
+    sweep = load_sweep(site, lr)
+    p = placement_of(site, lr, sweep.timestamps_s, sweep.readings_deg[:, 0])
+    fixes = placement_fixes(site, lr, site.site_crs)[0]
+    return placement_budget(
+        lr, sweep.readings_deg, sweep.timestamps_s, read_dem(survey_dir / "dem.tif"), p, site.site_crs, fixes
+    )
+
+
+H, V, HD = "GNSS placement, horizontal", "GNSS placement, vertical", "GNSS placement, heading"
+LEVER, HOFF, SYNC = "antenna lever arm", "antenna heading offset", "GNSS-camera time sync"
+
+
+def sources_for(rig_name: str, rig, sync_s: float) -> list[Sources]:
+    """The draws made for one rig: everything the budget covers and the simulator draws, then one link at a
+    time (the GNSS links and the clock with the true rig only: they do not depend on the mount's sigma)."""
+    lever, hoff = mount_sigmas(rig)
+    mount_links = (LEVER, HOFF) if rig_name != "true" else ()
+    out = [Sources("all drawn", GNSS_PARTS, ("white", "bias"), lever, hoff, 0.0, (H, V, HD, *mount_links))]
+    if rig_name == "true":
+        out += [
+            Sources("GNSS horizontal", ("horizontal",), links=(H,)),
+            Sources("GNSS vertical", ("vertical",), links=(V,)),
+            Sources("GNSS heading", ("heading",), links=(HD,)),
+            Sources("GNSS white noise only", GNSS_PARTS, ("white",)),
+            Sources("GNSS bias only", GNSS_PARTS, ("bias",)),
+            Sources("clock offset (not simulated)", sync_sigma_s=sync_s, links=(SYNC,)),
+        ]
+    else:
+        out += [
+            Sources("lever arm", lever_sigma_m=lever, links=(LEVER,)),
+            Sources("lever arm x, y", lever_sigma_m=(lever[0], lever[1], 0.0)),
+            Sources("lever arm z", lever_sigma_m=(0.0, 0.0, lever[2])),
+            Sources("heading offset", heading_offset_sigma_deg=hoff, links=(HOFF,)),
+        ]
+    return out
+
+
+@dataclass(frozen=True)
+class SiteResult:
+    """Every rig's draws on one survey."""
+
+    scene: str
+    seed: int
+    check: dict
+    """What the start's checks found (``load_mc_site``)."""
+    e0_rms_cm: float
+    """RMS of ``e_0``, the survey's own error at the noise-free placement."""
+    asis_survey_cm: float
+    """RMS of the survey's error at its own placement (its gnss.csv draw)."""
+    budgets: dict
+    """Rig -> PlacementBudget."""
+    results: dict
+    """Rig -> [McResult]."""
+    seconds: dict
+
+
+def measure_site(w: Path, scene: str, preset: str, seed: int, draws: int, resurvey: bool) -> SiteResult:
+    cache = provision(w, scene, preset, seed, resurvey)
+    site_dir, survey_dir = w / "site", w / "survey"
+    t0 = time.perf_counter()
+    rigs = rigs_of(w, site_dir, seed)
+    budgets, results, check = {}, {}, {}
+    e0_rms = asis = float("nan")
+    for name in RIGS:
+        rig = rigs[name]
+        budgets[name] = budget_of(site_dir, survey_dir, rig)
+        mc, chk = load_mc_site(site_dir, survey_dir, rig)
+        check[name] = chk
+        ref = reference_fit(mc)
+        if name == "true":
+            e0 = ref[1]
+            e0_rms = float(np.sqrt(np.nanmean(e0**2)))
+            doc = json.loads((survey_dir / "survey.json").read_text())
+            e_s = elevation_error_cm(mc, np.asarray(doc["placement"]["T_site_vehicle"], float))
+            asis = float(np.sqrt(np.nanmean(e_s**2)))
+            check["survey_json_budget_cm"] = doc.get("placement_sigma_cm")
+        sync_s = next(ln.sigma for ln in budgets[name].links if ln.name == SYNC)
+        results[name] = [run_draws(mc, s, draws, seed, ref) for s in sources_for(name, rig, sync_s)]
+        print(f"{scene} seed {seed} {name}: " + "; ".join(f"{r.sources.name} {r.rms_cm():.3f}" for r in results[name]),
+              file=sys.stderr, flush=True)  # fmt: skip
+    sec = {"simulate": cache["simulate"]["seconds"], "survey": (cache.get("survey") or {}).get("seconds"),
+           "survey_commit": (cache.get("survey") or {}).get("commit"), "draws": round(time.perf_counter() - t0, 1)}  # fmt: skip
+    return SiteResult(scene, seed, check, e0_rms, asis, budgets, results, sec)
+
+
+# --- the doc -------------------------------------------------------------------------------------------------
+
+
+def _f(v, d: int = 2) -> str:
+    return "-" if v is None or not np.isfinite(v) else f"{v:.{d}f}"
+
+
+def link_rss(budget, names) -> float:
+    """Root-sum-square of the budget links ``names`` (their RMS over the cells), cm."""
+    by = {ln.name: ln.rms_cm for ln in budget.links}
+    return float(math.sqrt(sum(by[n] ** 2 for n in names if np.isfinite(by.get(n, float("nan"))))))
+
+
+def drawn_in_budget(budget) -> tuple[str, ...]:
+    """The links of ``budget`` that no draw holds (they stay in its total)."""
+    drawn = {H, V, HD, LEVER, HOFF}
+    return tuple(ln.name for ln in budget.links if ln.name not in drawn and ln.sigma and np.isfinite(ln.rms_cm)
+                 and ln.rms_cm > 0)  # fmt: skip
+
+
+def render(args, head: str, done: list[SiteResult], asked) -> str:
+    lines = stamped("## Placement error budget against a Monte Carlo of its sources (`bench_budget.py`)", head)
+    lines += [
+        f"Measured by `.venv/bin/python tests/benchmarks/bench_budget.py --preset {args.preset} --scenes "
+        f"{' '.join(args.scenes)} --seeds {' '.join(map(str, args.seeds))} --draws {args.draws}`. One survey per site",
+        f"(`--crs EPSG:3006 --site-origin {ORIGIN} --placement-error 1`, no calibration captures, true rig's camera",
+        f"chain), placed {args.draws} times by `placement.fit_placement` on fresh draws of the sweep's RTK fixes (white",
+        "noise and random-walk bias as simulate/gnss.py draws them) and of the antenna mount at the sigma the rig",
+        "states; nothing is surveyed again. Error: the survey's DEM cells (taken to the vehicle frame by its own",
+        "placement) placed by each fit, against truth/asbuilt_vehicle.tif at the true placement. `drawn` is",
+        "`e - e_0`, `e_0` the error at the fit of the noise-free fixes with the true mount (the survey's own shape and",
+        "swing-reading error, one draw, not redrawn). MC RMS: over cells and draws, cm, with a 90 % bootstrap interval",
+        "over the draws; budget: root-sum-square of the links the draws cover (`placement_budget` for that rig on the",
+        "survey's DEM, what survey.json writes); ratio MC / budget (the issue's target for the whole chain: within 1.2x).",
+        "Rigs: `true` (truth/rig.yaml, exact mount), `cad` (the true rig with rig.yaml's CAD `T_cabin_gnss`, the",
+        "budget's CAD sigmas), `tape` (`cad` after `calibrate placement` with a tape of the antenna height, 1 cm,",
+        "no drive). Placement errors: the fits' origin and azimuth minus the noise-free fit's, RMS over the draws,",
+        "beside the sigma the fit states (median over the draws).",
+        "",
+        f"Sites done ({len(done)} of {len(asked)}): " + ", ".join(f"{r.scene} seed {r.seed}" for r in done) + ".",
+    ]
+    for r in done:
+        chk = r.check["true"]
+        lines += [
+            "",
+            f"### {r.scene}, {args.preset}, seed {r.seed}",
+            "",
+            f"{chk['cells']} DEM cells. Survey as-is RMS at its own placement (its gnss.csv): {_f(r.asis_survey_cm)} cm; "
+            f"`e_0` RMS: {_f(r.e0_rms_cm)} cm. survey.json `placement_sigma_cm` {r.check.get('survey_json_budget_cm')} "
+            f"(this script's budget for the true rig: {_f(r.budgets['true'].total_cm, 4)}). Checks: the refit mirrors",
+            f"`placement_of` to {chk['mirror_gap']:.1e}, which gives the survey's placement to {chk['survey_gap']:.1e}; the",
+            f"recomputed noise-free fixes match truth/gnss.csv to {chk['truth_gnss_gap_m'] * 1000:.2f} mm.",
+            "",
+            "| rig | draws of | budget links | budget cm | MC RMS cm | 90 % | ratio | mean over cells, RMS cm |",
+            "|---|---|---|---:|---:|---|---:|---:|",
+        ]
+        for rig in RIGS:
+            b = r.budgets[rig]
+            for m in r.results[rig]:
+                bud = link_rss(b, m.sources.links) if m.sources.links else float("nan")
+                lo, hi = m.interval_cm()
+                rms = m.rms_cm()
+                lines.append(
+                    f"| {rig} | {m.sources.name} | {', '.join(m.sources.links) or '-'} | {_f(bud)} | {_f(rms)} | "
+                    f"{_f(lo)}-{_f(hi)} | {_f(rms / bud) if bud > 0 else '-'} | "
+                    f"{_f(float(np.sqrt(np.mean(m.mean_drawn_cm ** 2))))} |"
+                )
+        lines += [
+            "",
+            "The whole chain (the issue's comparison): as-is RMS `e` over the draws (with the survey's own `e_0`)",
+            "against the budget's total, which also holds links no draw makes (listed).",
+            "",
+            "| rig | budget total cm | MC as-is RMS cm | 90 % | ratio | links in the total, not drawn |",
+            "|---|---:|---:|---|---:|---|",
+        ]
+        for rig in RIGS:
+            b, m = r.budgets[rig], r.results[rig][0]
+            lo, hi = m.interval_cm("asis")
+            extra = ", ".join(f"{n} {ln.rms_cm:.2f}" for n in drawn_in_budget(b) for ln in b.links if ln.name == n)
+            lines.append(f"| {rig} | {_f(b.total_cm)} | {_f(m.rms_cm('asis'))} | {_f(lo)}-{_f(hi)} | "
+                         f"{_f(m.rms_cm('asis') / b.total_cm)} | {extra or '-'} |")  # fmt: skip
+        lines += [
+            "",
+            "Placement errors of the fits: origin and azimuth minus the noise-free fit's, RMS over the draws, beside",
+            "the sigmas the fit states (median over the draws; `Placement.sigma_*`, horizontal per axis):",
+            "",
+            "| rig | draws of | dE cm | dN cm | dH cm | azimuth deg | stated horizontal cm | vertical cm | heading deg |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        for rig in RIGS:
+            for m in r.results[rig]:
+                rms = np.sqrt(np.mean(m.d_enh_m**2, 0)) * 100
+                az = float(np.sqrt(np.mean(m.d_yaw_deg**2)))
+                lines.append(
+                    f"| {rig} | {m.sources.name} | {_f(rms[0])} | {_f(rms[1])} | {_f(rms[2])} | {_f(az, 3)} | "
+                    f"{_f(100 * m.stated['horizontal_m'])} | {_f(100 * m.stated['vertical_m'])} | "
+                    f"{_f(m.stated['heading_deg'], 3)} |"
+                )
+        lines += [
+            "",
+            f"Seconds: simulate {_f(r.seconds['simulate'], 0)}, prior and survey {_f(r.seconds['survey'], 0)} (commit "
+            f"{r.seconds['survey_commit']}), rigs, budgets and draws {_f(r.seconds['draws'], 0)}.",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--preset", default="standard", choices=("tiny", "standard"))
+    ap.add_argument("--scenes", nargs="+", default=["smooth-slope"], choices=SCENES)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--draws", type=int, default=DRAWS)
+    ap.add_argument("--work", type=Path, default=WORK)
+    ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--resurvey", action="store_true", help="Run the prior and the survey again (else cached).")
+    ap.add_argument("--dry-run", action="store_true", help="Print which sites are cached; measure nothing.")
+    args = ap.parse_args()
+    asked = [(scene, seed) for seed in args.seeds for scene in args.scenes]
+    if args.dry_run:
+        for scene, seed in asked:
+            w = args.work / f"{scene}-{args.preset}-seed{seed}"
+            print(f"{w}: site {'cached' if (w / 'site' / 'site.yaml').is_file() else 'to simulate'}, survey "
+                  f"{'cached' if (w / 'survey' / 'survey.json').is_file() else 'to run'}")  # fmt: skip
+        print(f"write {args.out}")
+        return
+    # Every draw's fit logs the level assumption (and a floor warning): once is enough, in the doc.
+    logging.getLogger("inspect_cli.placement").setLevel(logging.ERROR)
+    head = header()
+    done = []
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    for scene, seed in asked:
+        w = args.work / f"{scene}-{args.preset}-seed{seed}"
+        done.append(measure_site(w, scene, args.preset, seed, args.draws, args.resurvey))
+        args.out.write_text(render(args, head, done, asked))
+    print(args.out.read_text())
+
+
+if __name__ == "__main__":
+    main()
