@@ -17,12 +17,11 @@ covers, and nothing is surveyed again:
   assumed sigma (the simulator has no clock error, so the "all" rows leave it out).
 
 Each draw is refitted by ``placement.fit_placement`` exactly as ``placement.placement_of`` calls it (checked
-at the start: the site's own gnss.csv gives the survey's placement), the survey's DEM cells (its dem.tif,
-taken back to the vehicle frame by the survey's own placement: the vehicle-frame surface the images made)
-are placed with it, and their elevation error is taken against truth/asbuilt_vehicle.tif at the true
-placement (truth/placement.yaml). ``e_0`` is the same with the fit of the noise-free fixes and the true
-mount: the survey's own error (its shape, and the swing readings it was placed on, one draw); the drawn
-part of a draw's error is ``e - e_0``. The RMS over cells and draws of that part is compared with the
+at the start: the site's own gnss.csv gives the survey's placement), the survey's DEM (its dem.tif) is moved
+from the survey's own placement to that fit's and read back at its cells, and the as-is elevation error is
+taken there against truth/asbuilt.tif, as ``inspect evaluate`` takes it (:func:`elevation_error_cm`).
+``e_0`` is the same at the fit of the noise-free fixes with the true mount: the survey's own error (its
+shape, and the swing readings it was placed on, one draw); the drawn part of a draw's error is ``e - e_0``. The RMS over cells and draws of that part is compared with the
 root-sum-square of the budget links the draw covers (placement_budget.placement_budget for that rig, on the
 survey's DEM), with a 90 % bootstrap interval over the draws.
 
@@ -51,7 +50,6 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-
 from sites import inspect_json
 from stamp import commit, header, stamped
 
@@ -137,6 +135,9 @@ class McResult:
     """(K,) fitted azimuth minus the noise-free fit's, deg."""
     stated: dict = field(default_factory=dict)
     """Median over the draws of the fit's own sigmas (``Placement.sigma_*``)."""
+    white_h_m: np.ndarray | None = None
+    """(K, 2) per draw: the white part of the horizontal GNSS error as the fit finds it
+    (``Placement.sigma_parts``), and as :func:`detrended_white_m` finds it."""
 
     def rms_cm(self, which: str = "drawn") -> float:
         ms = self.ms_drawn_cm2 if which == "drawn" else self.ms_asis_cm2
@@ -147,7 +148,9 @@ class McResult:
         return bootstrap_rms(self.ms_drawn_cm2 if which == "drawn" else self.ms_asis_cm2, level, seed)
 
 
-def bootstrap_rms(ms: np.ndarray, level: float = 0.9, seed: int = 0, n: int = BOOTSTRAP) -> tuple[float, float]:
+def bootstrap_rms(
+    ms: np.ndarray, level: float = 0.9, seed: int = 0, n: int = BOOTSTRAP
+) -> tuple[float, float]:
     """``level`` bootstrap interval of ``sqrt(mean(ms))`` over resamples of the draws ``ms`` (K,)."""
     ms = np.asarray(ms, float)
     idx = np.random.default_rng(seed).integers(0, len(ms), size=(n, len(ms)))
@@ -216,6 +219,38 @@ def refit(site: McSite, fixes, T_cabin_gnss: np.ndarray):
     )
 
 
+def detrended_white_m(site: McSite, fixes, T_site_vehicle: np.ndarray, T_cabin_gnss: np.ndarray) -> float:
+    """RMS of the fit's radial residuals once a shift of the circle's centre and of its radius is taken out, m.
+
+    ``placement.gnss_sigma_parts`` takes the RMS of the radial residuals (about the fitted origin) as the
+    fixes' white noise. The swing readings' noise moves the fitted origin off the arc's centre (the
+    tangential residuals are not symmetric), which puts a ``u . c`` term into every radial residual; the
+    least-squares fit of ``c`` (2) and a radius error (1) to them removes it (a proposed estimator, measured
+    here beside the library's).
+    """
+    from inspect_cli.placement import units_scale
+    from inspect_cli.placement_model import Fixes, antenna, theta_of
+
+    k = units_scale(site.crs)
+    use = fixes.subset((fixes.t_s >= site.t_s.min()) & (fixes.t_s <= site.t_s.max()) & fixes.rtk)
+    sw = np.degrees(np.unwrap(np.radians(site.swing_deg)))
+    f = Fixes(
+        np.radians(np.interp(use.t_s, site.t_s, sw)),
+        np.zeros(len(use)),
+        use.sigma_enh,
+        use.sigma_heading_deg,
+        k,
+    )
+    theta = theta_of(T_site_vehicle, T_cabin_gnss, site.swing_offset_deg)
+    p, _ = antenna(theta, f)
+    u = p[:, :2] - theta[:2]
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    rad = np.sum((p - use.enh)[:, :2] * u, 1) / k
+    A = np.c_[u, np.ones(len(u))]
+    res = rad - A @ np.linalg.lstsq(A, rad, rcond=None)[0]
+    return float(np.sqrt(np.mean(res**2)))
+
+
 def elevation_error_cm(site: McSite, T_site_vehicle: np.ndarray) -> np.ndarray:
     """(N,) as-is elevation error (cm) at the survey DEM's cells of the survey placed by ``T_site_vehicle``.
 
@@ -229,7 +264,9 @@ def elevation_error_cm(site: McSite, T_site_vehicle: np.ndarray) -> np.ndarray:
     M = np.asarray(T_site_vehicle, float) @ np.linalg.inv(site.T_site_vehicle_survey)
     R, t = M[:3, :3], M[:3, 3]
     if abs(R[2, 2] - 1.0) > 1e-12:
-        raise ValueError("elevation_error_cm: the placements differ by a tilt; only a turn about z is handled")
+        raise ValueError(
+            "elevation_error_cm: the placements differ by a tilt; only a turn about z is handled"
+        )
     src = (site.cells_xy - t[:2]) @ R[:2, :2]  # R^T (x - t), row vectors
     d = site.survey_dem
     z = d.grid.sample(d.elevation, src[:, 0], src[:, 1]) + t[2]
@@ -242,9 +279,9 @@ def _yaw_deg(T: np.ndarray) -> float:
 
 def reference_fit(site: McSite):
     """The fit of the noise-free fixes with the true mount: its placement and the error ``e_0`` (cm)."""
+    from inspect_cli.io.gnss import GnssFixes
     from inspect_cli.placement import units_scale
     from inspect_cli.simulate.gnss import stated_sigmas
-    from inspect_cli.io.gnss import GnssFixes
 
     k = units_scale(site.crs)
     s_h, s_v, s_hd = stated_sigmas(site.geo)
@@ -262,10 +299,13 @@ def reference_fit(site: McSite):
     return p0, elevation_error_cm(site, p0.T_site_vehicle)
 
 
-def run_draws(site: McSite, src: Sources, draws: int, seed: int = 0, reference=None) -> McResult:
+def run_draws(
+    site: McSite, src: Sources, draws: int, stream: tuple[int, ...] = (0,), reference=None
+) -> McResult:
     """``draws`` fresh draws of ``src``: refit, place the survey, its error against truth.
 
-    Draw ``i`` takes the generators ``[seed, i, 0]`` (the fixes) and ``[seed, i, 1]`` (mount and clock)."""
+    Draw ``i`` takes the generators ``[*stream, i, 0]`` (the fixes) and ``[*stream, i, 1]`` (mount and
+    clock): the same ``stream`` gives every ``Sources`` the same normal draws (common random numbers)."""
     from inspect_cli.placement import units_scale
 
     p0, e0 = reference if reference is not None else reference_fit(site)
@@ -273,9 +313,10 @@ def run_draws(site: McSite, src: Sources, draws: int, seed: int = 0, reference=N
     ms_d, ms_a, mean_d, d_yaw = (np.zeros(draws) for _ in range(4))
     d_enh = np.zeros((draws, 3))
     sig = {"horizontal_m": [], "vertical_m": [], "heading_deg": []}
+    white = np.zeros((draws, 2))
     for i in range(draws):  # one least-squares fit per draw: the loop is over fits, not points
-        fixes = draw_fixes(site, src, np.random.default_rng([seed, i, 0]))
-        rng = np.random.default_rng([seed, i, 1])
+        fixes = draw_fixes(site, src, np.random.default_rng([*stream, i, 0]))
+        rng = np.random.default_rng([*stream, i, 1])
         T_mount = draw_mount(site, src, rng)
         if src.sync_sigma_s:
             fixes = replace(fixes, t_s=fixes.t_s + src.sync_sigma_s * rng.normal())
@@ -289,7 +330,12 @@ def run_draws(site: McSite, src: Sources, draws: int, seed: int = 0, reference=N
         sig["horizontal_m"].append(p.sigma_horizontal_m)
         sig["vertical_m"].append(p.sigma_vertical_m)
         sig["heading_deg"].append(p.sigma_heading_deg)
-    return McResult(src, ms_d, ms_a, mean_d, d_enh, d_yaw, {k_: float(np.median(v)) for k_, v in sig.items()})
+        white[i] = (
+            p.sigma_parts["white"]["horizontal_m"],
+            detrended_white_m(site, fixes, p.T_site_vehicle, T_mount),
+        )
+    stated = {k_: float(np.median(v)) for k_, v in sig.items()}
+    return McResult(src, ms_d, ms_a, mean_d, d_enh, d_yaw, stated, white)
 
 
 # --- the sites, their surveys and the rigs evaluated -------------------------------------------------------
@@ -313,7 +359,9 @@ def provision(w: Path, scene: str, preset: str, seed: int, resurvey: bool = Fals
     w.mkdir(parents=True, exist_ok=True)
     if not (site / "site.yaml").is_file():
         print(f"{scene} {preset} seed {seed}: simulating ...", file=sys.stderr, flush=True)
-        cache = {"simulate": {"seconds": round(simulate_site(site, scene, preset, seed), 1), "commit": commit()}}
+        cache = {
+            "simulate": {"seconds": round(simulate_site(site, scene, preset, seed), 1), "commit": commit()}
+        }
         cache_file.write_text(json.dumps(cache, indent=1) + "\n")
     cache.setdefault("simulate", {"seconds": None, "commit": "?"})
     rig = site / "truth" / "rig.yaml"
@@ -322,8 +370,11 @@ def provision(w: Path, scene: str, preset: str, seed: int, resurvey: bool = Fals
         t0 = time.perf_counter()
         inspect_json("prior", site, "--rig", rig, "-o", w / "prior.tif")
         inspect_json("survey", site, "--rig", rig, "--prior", w / "prior.tif", "-o", w / "survey", "--force")
-        cache["survey"] = {"seconds": round(time.perf_counter() - t0, 1), "commit": commit(),
-                           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}  # fmt: skip
+        cache["survey"] = {
+            "seconds": round(time.perf_counter() - t0, 1),
+            "commit": commit(),
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        }
         cache_file.write_text(json.dumps(cache, indent=1) + "\n")
     return cache
 
@@ -334,8 +385,9 @@ def write_tape(path: Path, T_cabin_gnss_true: np.ndarray, seed: int) -> Path:
 
     taped = float(T_cabin_gnss_true[2, 3]) + TAPE_SIGMA_M * float(np.random.default_rng([seed, 7]).normal())
     path.write_text(
-        yaml.safe_dump({"antenna": "gnss", "height_m": round(taped, 4), "height_sigma_m": TAPE_SIGMA_M},
-                       sort_keys=False)  # fmt: skip
+        yaml.safe_dump(
+            {"antenna": "gnss", "height_m": round(taped, 4), "height_sigma_m": TAPE_SIGMA_M}, sort_keys=False
+        )
     )
     return path
 
@@ -385,7 +437,9 @@ def load_mc_site(site_dir: Path, survey_dir: Path, rig) -> tuple[McSite, dict]:
     sim = site.meta["simulated"]
     tup = lambda v: tuple(v) if isinstance(v, list) else v  # noqa: E731
     cfg = SimConfig(**{f.name: tup(sim[f.name]) for f in fields(SimConfig) if f.name in sim})
-    geo = GeorefConfig(**{f.name: tup(sim["georef"][f.name]) for f in fields(GeorefConfig) if f.name in sim["georef"]})
+    geo = GeorefConfig(
+        **{f.name: tup(sim["georef"][f.name]) for f in fields(GeorefConfig) if f.name in sim["georef"]}
+    )
     tp = yaml.safe_load((site_dir / "truth" / "placement.yaml").read_text())
     T_true = np.asarray(tp["T_site_vehicle"], float)
     T_gnss = np.asarray(tp["T_cabin_gnss"], float)
@@ -405,10 +459,21 @@ def load_mc_site(site_dir: Path, survey_dir: Path, rig) -> tuple[McSite, dict]:
     tilted = site.T_site_vehicle_given and tilt_deg(site.T_site_vehicle) > 1e-9
     ref = read_dem(site_dir / "truth" / "asbuilt.tif")
     mc = McSite(
-        truth, geo, crs, np.asarray(sweep.timestamps_s, float), np.asarray(sweep.readings_deg[:, 0], float),
-        float(lr.arm.swing_offset_deg), site.T_site_vehicle[:3, :3] if tilted else None, T_true, T_gnss,
-        dem, T_s, p_site[:, :2], ref.grid.sample(ref.elevation, p_site[:, 0], p_site[:, 1]), lr,
-    )  # fmt: skip
+        truth,
+        geo,
+        crs,
+        np.asarray(sweep.timestamps_s, float),
+        np.asarray(sweep.readings_deg[:, 0], float),
+        float(lr.arm.swing_offset_deg),
+        site.T_site_vehicle[:3, :3] if tilted else None,
+        T_true,
+        T_gnss,
+        dem,
+        T_s,
+        p_site[:, :2],
+        ref.grid.sample(ref.elevation, p_site[:, 0], p_site[:, 1]),
+        lr,
+    )
     # The mirror of placement_of: the site's own gnss.csv through refit gives the survey's placement.
     from inspect_cli.placement import placement_fixes
 
@@ -487,6 +552,8 @@ class SiteResult:
     results: dict
     """Rig -> [McResult]."""
     seconds: dict
+    geo: object = None
+    """The site's GeorefConfig (its GNSS noise figures)."""
 
 
 def measure_site(w: Path, scene: str, preset: str, seed: int, draws: int, resurvey: bool) -> SiteResult:
@@ -509,13 +576,25 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, draws: int, resurv
             e_s = elevation_error_cm(mc, np.asarray(doc["placement"]["T_site_vehicle"], float))
             asis = float(np.sqrt(np.nanmean(e_s**2)))
             check["survey_json_budget_cm"] = doc.get("placement_sigma_cm")
+            check["asis_cells"] = int(np.isfinite(e_s).sum())
+            ev = inspect_json("evaluate", survey_dir, "--reference", site_dir / "truth" / "asbuilt.tif")[0]
+            check["evaluate"] = {"rmse_cm": ev.get("rmse_cm"), "count": ev.get("count")}
         sync_s = next(ln.sigma for ln in budgets[name].links if ln.name == SYNC)
-        results[name] = [run_draws(mc, s, draws, seed, ref) for s in sources_for(name, rig, sync_s)]
-        print(f"{scene} seed {seed} {name}: " + "; ".join(f"{r.sources.name} {r.rms_cm():.3f}" for r in results[name]),
-              file=sys.stderr, flush=True)  # fmt: skip
-    sec = {"simulate": cache["simulate"]["seconds"], "survey": (cache.get("survey") or {}).get("seconds"),
-           "survey_commit": (cache.get("survey") or {}).get("commit"), "draws": round(time.perf_counter() - t0, 1)}  # fmt: skip
-    return SiteResult(scene, seed, check, e0_rms, asis, budgets, results, sec)
+        stream = (seed, SCENES.index(scene))  # independent draws on every site
+        results[name] = [run_draws(mc, s, draws, stream, ref) for s in sources_for(name, rig, sync_s)]
+        print(
+            f"{scene} seed {seed} {name}: "
+            + "; ".join(f"{r.sources.name} {r.rms_cm():.3f}" for r in results[name]),
+            file=sys.stderr,
+            flush=True,
+        )
+    sec = {
+        "simulate": cache["simulate"]["seconds"],
+        "survey": (cache.get("survey") or {}).get("seconds"),
+        "survey_commit": (cache.get("survey") or {}).get("commit"),
+        "draws": round(time.perf_counter() - t0, 1),
+    }
+    return SiteResult(scene, seed, check, e0_rms, asis, budgets, results, sec, mc.geo)
 
 
 # --- the doc -------------------------------------------------------------------------------------------------
@@ -534,30 +613,106 @@ def link_rss(budget, names) -> float:
 def drawn_in_budget(budget) -> tuple[str, ...]:
     """The links of ``budget`` that no draw holds (they stay in its total)."""
     drawn = {H, V, HD, LEVER, HOFF}
-    return tuple(ln.name for ln in budget.links if ln.name not in drawn and ln.sigma and np.isfinite(ln.rms_cm)
-                 and ln.rms_cm > 0)  # fmt: skip
+    return tuple(
+        ln.name
+        for ln in budget.links
+        if ln.name not in drawn and ln.sigma and np.isfinite(ln.rms_cm) and ln.rms_cm > 0
+    )
+
+
+def verdict(rms: float, lo: float, hi: float, budget: float) -> str:
+    """The budget against the MC interval: ``agrees`` inside it, else which way and by how much."""
+    if not budget > 0:
+        return "-"
+    if lo <= budget <= hi:
+        return "agrees"
+    return f"over-predicts {budget / rms:.2f}x" if budget > hi else f"under-predicts {rms / budget:.2f}x"
+
+
+def findings(r: SiteResult) -> list[str]:
+    """Which links the budget over- or under-predicts on this survey (outside the MC's 90 % interval), and why
+    for the GNSS horizontal and heading links, with the figures behind it."""
+    from inspect_cli.simulate.gnss import stated_sigmas
+
+    out = ["Findings (a budget outside the MC's 90 % interval):", ""]
+    for rig in RIGS:
+        for m in r.results[rig]:
+            if not m.sources.links:
+                continue
+            bud = link_rss(r.budgets[rig], m.sources.links)
+            v = verdict(m.rms_cm(), *m.interval_cm(), bud)
+            if v not in ("agrees", "-"):
+                out.append(
+                    f"- {rig} rig, {m.sources.name}: budget {_f(bud)} cm, MC {_f(m.rms_cm())} cm: {v}."
+                )
+    ok = [
+        f"{rig}"
+        for rig in RIGS
+        if verdict(
+            r.results[rig][0].rms_cm(),
+            *r.results[rig][0].interval_cm(),
+            link_rss(r.budgets[rig], r.results[rig][0].sources.links),
+        )
+        == "agrees"
+    ]
+    out.append(f"- Everything drawn at once agrees for the rigs: {', '.join(ok) or 'none'}.")
+    g = next(m for m in r.results["true"] if m.sources.name == "GNSS horizontal")
+    a = next(m for m in r.results["true"] if m.sources.name == "all drawn")
+    v_only = next(m for m in r.results["true"] if m.sources.name == "GNSS vertical")
+    s_h = stated_sigmas(r.geo)[0]
+    w_fit, w_det = (float(np.median(a.white_h_m[:, j])) for j in (0, 1))
+    per_axis = float(np.sqrt(np.mean(g.d_enh_m[:, :2] ** 2)))
+    floor = w_fit >= 0.9 * s_h  # gnss_sigma_parts' test
+    how = (
+        f"each fix's stated {_f(100 * s_h)} cm kept whole (`gnss_sigma_parts`' floor: the white part it finds, "
+        f"{_f(100 * w_fit)} cm, is above 0.9 of it)"
+        if floor
+        else f"`sqrt(stated^2 - white^2)` with each fix's stated {_f(100 * s_h)} cm and the white part it finds, "
+        f"{_f(100 * w_fit)} cm"
+    )
+    out += [
+        f"- GNSS horizontal: the fit states {_f(100 * a.stated['horizontal_m'])} cm per axis (median), its error is "
+        f"{_f(100 * per_axis)} cm per axis (MC). The stated figure is {how}; the simulated white noise is "
+        f"{_f(100 * r.geo.gnss_white_horizontal_m)} cm. The white part is the RMS of the radial residuals, and with no "
+        f"horizontal GNSS error at all (the `GNSS vertical` draws) they still scatter "
+        f"{_f(100 * float(np.median(v_only.white_h_m[:, 0])))} cm: the swing readings' noise moves the fitted origin "
+        "off the arc's centre, a `u . c` term in every radial residual, which is no white noise of the fixes (it "
+        "depends on the frames: fewer frames, a larger misfit). With that term and a radius error fitted and taken out "
+        f"(`detrended_white_m`) the white part is {_f(100 * w_det)} cm and the horizontal sigma would be "
+        f"{_f(100 * math.sqrt(max(s_h**2 - w_det**2, 0.0)))} cm per axis, against the MC's {_f(100 * per_axis)}.",
+        f"- GNSS heading: the fit states {_f(a.stated['heading_deg'], 3)} deg, its azimuth error is "
+        f"{_f(float(np.sqrt(np.mean(a.d_yaw_deg**2))), 3)} deg (MC): each fix's stated "
+        f"{_f(stated_sigmas(r.geo)[2], 3)} deg is kept whole, white noise "
+        f"({_f(r.geo.gnss_white_heading_deg, 3)} deg per fix, which averages out) included, because the heading "
+        "residuals also hold the swing readings' noise and cannot tell the white part.",
+    ]
+    return out
 
 
 def render(args, head: str, done: list[SiteResult], asked) -> str:
-    lines = stamped("## Placement error budget against a Monte Carlo of its sources (`bench_budget.py`)", head)
+    lines = stamped(
+        "## Placement error budget against a Monte Carlo of its sources (`bench_budget.py`)", head
+    )
     lines += [
         f"Measured by `.venv/bin/python tests/benchmarks/bench_budget.py --preset {args.preset} --scenes "
         f"{' '.join(args.scenes)} --seeds {' '.join(map(str, args.seeds))} --draws {args.draws}`. One survey per site",
         f"(`--crs EPSG:3006 --site-origin {ORIGIN} --placement-error 1`, no calibration captures, true rig's camera",
         f"chain), placed {args.draws} times by `placement.fit_placement` on fresh draws of the sweep's RTK fixes (white",
         "noise and random-walk bias as simulate/gnss.py draws them) and of the antenna mount at the sigma the rig",
-        "states; nothing is surveyed again. Error: the survey's DEM cells (taken to the vehicle frame by its own",
-        "placement) placed by each fit, against truth/asbuilt_vehicle.tif at the true placement. `drawn` is",
+        "states; nothing is surveyed again. Error: the survey's DEM moved from its own placement to each fit's and",
+        "read back at its cells (bilinear), against truth/asbuilt.tif there, as `inspect evaluate` takes it. `drawn` is",
         "`e - e_0`, `e_0` the error at the fit of the noise-free fixes with the true mount (the survey's own shape and",
         "swing-reading error, one draw, not redrawn). MC RMS: over cells and draws, cm, with a 90 % bootstrap interval",
         "over the draws; budget: root-sum-square of the links the draws cover (`placement_budget` for that rig on the",
         "survey's DEM, what survey.json writes); ratio MC / budget (the issue's target for the whole chain: within 1.2x).",
         "Rigs: `true` (truth/rig.yaml, exact mount), `cad` (the true rig with rig.yaml's CAD `T_cabin_gnss`, the",
         "budget's CAD sigmas), `tape` (`cad` after `calibrate placement` with a tape of the antenna height, 1 cm,",
-        "no drive). Placement errors: the fits' origin and azimuth minus the noise-free fit's, RMS over the draws,",
-        "beside the sigma the fit states (median over the draws).",
+        "no drive). The draws of one site share their generators across rows (common random numbers: rows differ",
+        "by the sources switched on, not by luck); each site has its own.",
         "",
-        f"Sites done ({len(done)} of {len(asked)}): " + ", ".join(f"{r.scene} seed {r.seed}" for r in done) + ".",
+        f"Sites done ({len(done)} of {len(asked)}): "
+        + ", ".join(f"{r.scene} seed {r.seed}" for r in done)
+        + ".",
     ]
     for r in done:
         chk = r.check["true"]
@@ -565,14 +720,16 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
             "",
             f"### {r.scene}, {args.preset}, seed {r.seed}",
             "",
-            f"{chk['cells']} DEM cells. Survey as-is RMS at its own placement (its gnss.csv): {_f(r.asis_survey_cm)} cm; "
+            f"{chk['cells']} DEM cells, {r.check['asis_cells']} with a full bilinear neighbourhood (the draws' cells). Survey "
+            f"as-is RMS at its own placement (its gnss.csv): {_f(r.asis_survey_cm)} cm (`inspect evaluate`: "
+            f"{_f(r.check['evaluate']['rmse_cm'])} cm on {r.check['evaluate']['count']} cells); "
             f"`e_0` RMS: {_f(r.e0_rms_cm)} cm. survey.json `placement_sigma_cm` {r.check.get('survey_json_budget_cm')} "
             f"(this script's budget for the true rig: {_f(r.budgets['true'].total_cm, 4)}). Checks: the refit mirrors",
             f"`placement_of` to {chk['mirror_gap']:.1e}, which gives the survey's placement to {chk['survey_gap']:.1e}; the",
             f"recomputed noise-free fixes match truth/gnss.csv to {chk['truth_gnss_gap_m'] * 1000:.2f} mm.",
             "",
-            "| rig | draws of | budget links | budget cm | MC RMS cm | 90 % | ratio | mean over cells, RMS cm |",
-            "|---|---|---|---:|---:|---|---:|---:|",
+            "| rig | draws of | budget links | budget cm | MC RMS cm | 90 % | ratio | budget | mean over cells, RMS cm |",
+            "|---|---|---|---:|---:|---|---:|---|---:|",
         ]
         for rig in RIGS:
             b = r.budgets[rig]
@@ -582,8 +739,8 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
                 rms = m.rms_cm()
                 lines.append(
                     f"| {rig} | {m.sources.name} | {', '.join(m.sources.links) or '-'} | {_f(bud)} | {_f(rms)} | "
-                    f"{_f(lo)}-{_f(hi)} | {_f(rms / bud) if bud > 0 else '-'} | "
-                    f"{_f(float(np.sqrt(np.mean(m.mean_drawn_cm ** 2))))} |"
+                    f"{_f(lo)}-{_f(hi)} | {_f(rms / bud) if bud > 0 else '-'} | {verdict(rms, lo, hi, bud)} | "
+                    f"{_f(float(np.sqrt(np.mean(m.mean_drawn_cm**2))))} |"
                 )
         lines += [
             "",
@@ -596,16 +753,25 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
         for rig in RIGS:
             b, m = r.budgets[rig], r.results[rig][0]
             lo, hi = m.interval_cm("asis")
-            extra = ", ".join(f"{n} {ln.rms_cm:.2f}" for n in drawn_in_budget(b) for ln in b.links if ln.name == n)
-            lines.append(f"| {rig} | {_f(b.total_cm)} | {_f(m.rms_cm('asis'))} | {_f(lo)}-{_f(hi)} | "
-                         f"{_f(m.rms_cm('asis') / b.total_cm)} | {extra or '-'} |")  # fmt: skip
+            extra = ", ".join(
+                f"{n} {ln.rms_cm:.2f}" for n in drawn_in_budget(b) for ln in b.links if ln.name == n
+            )
+            lines.append(
+                f"| {rig} | {_f(b.total_cm)} | {_f(m.rms_cm('asis'))} | {_f(lo)}-{_f(hi)} | "
+                f"{_f(m.rms_cm('asis') / b.total_cm)} | {extra or '-'} |"
+            )
         lines += [
             "",
             "Placement errors of the fits: origin and azimuth minus the noise-free fit's, RMS over the draws, beside",
             "the sigmas the fit states (median over the draws; `Placement.sigma_*`, horizontal per axis):",
             "",
-            "| rig | draws of | dE cm | dN cm | dH cm | azimuth deg | stated horizontal cm | vertical cm | heading deg |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+            "The last two columns: the white part of the horizontal GNSS error (median over the draws), as the fit",
+            "finds it (`sigma_parts`: the RMS of the radial residuals) and with the origin's misfit taken out",
+            "(`detrended_white_m`); the simulator's white noise is "
+            f"{100 * r.geo.gnss_white_horizontal_m:.2f} cm per axis.",
+            "",
+            "| rig | draws of | dE cm | dN cm | dH cm | azimuth deg | stated horizontal cm | vertical cm | heading deg | white h, fit cm | white h, detrended cm |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for rig in RIGS:
             for m in r.results[rig]:
@@ -614,8 +780,10 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
                 lines.append(
                     f"| {rig} | {m.sources.name} | {_f(rms[0])} | {_f(rms[1])} | {_f(rms[2])} | {_f(az, 3)} | "
                     f"{_f(100 * m.stated['horizontal_m'])} | {_f(100 * m.stated['vertical_m'])} | "
-                    f"{_f(m.stated['heading_deg'], 3)} |"
+                    f"{_f(m.stated['heading_deg'], 3)} | {_f(100 * float(np.median(m.white_h_m[:, 0])))} | "
+                    f"{_f(100 * float(np.median(m.white_h_m[:, 1])))} |"
                 )
+        lines += ["", *findings(r)]
         lines += [
             "",
             f"Seconds: simulate {_f(r.seconds['simulate'], 0)}, prior and survey {_f(r.seconds['survey'], 0)} (commit "
@@ -632,15 +800,19 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=DRAWS)
     ap.add_argument("--work", type=Path, default=WORK)
     ap.add_argument("--out", type=Path, default=OUT)
-    ap.add_argument("--resurvey", action="store_true", help="Run the prior and the survey again (else cached).")
+    ap.add_argument(
+        "--resurvey", action="store_true", help="Run the prior and the survey again (else cached)."
+    )
     ap.add_argument("--dry-run", action="store_true", help="Print which sites are cached; measure nothing.")
     args = ap.parse_args()
     asked = [(scene, seed) for seed in args.seeds for scene in args.scenes]
     if args.dry_run:
         for scene, seed in asked:
             w = args.work / f"{scene}-{args.preset}-seed{seed}"
-            print(f"{w}: site {'cached' if (w / 'site' / 'site.yaml').is_file() else 'to simulate'}, survey "
-                  f"{'cached' if (w / 'survey' / 'survey.json').is_file() else 'to run'}")  # fmt: skip
+            print(
+                f"{w}: site {'cached' if (w / 'site' / 'site.yaml').is_file() else 'to simulate'}, survey "
+                f"{'cached' if (w / 'survey' / 'survey.json').is_file() else 'to run'}"
+            )
         print(f"write {args.out}")
         return
     # Every draw's fit logs the level assumption (and a floor warning): once is enough, in the doc.

@@ -71,6 +71,9 @@ SECTIONS = (
         ("--preset", "tiny", "--scenes", "smooth-slope", "--seeds", "0"),
         takes_sites=False,
     ),
+    # One survey per site, placed K times by fresh draws of the budget's sources (no re-survey); its sites are
+    # simulated without calibration captures under the script's --work.
+    Section("budget", "bench_budget.py", ("--preset", "tiny", "--draws", "50"), takes_sites=False),
     Section("ingest", "bench_ingest.py", ("--preset", "tiny")),
     Section("merge", "bench_merge.py", ("--stations", "1", "2"), takes_sites=False),
     Section("stations", "bench_stations.py", ("--stations", "1", "2"), takes_sites=False),

@@ -1,0 +1,68 @@
+"""tests/benchmarks/bench_budget.py's draw -> refit -> error path on a synthetic sweep (no site, no survey).
+
+A flat surface surveyed exactly: the only elevation error is the placement's height, so a draw of a
+vertical RTK bias (no white noise, no random walk: one offset per sweep) or of the antenna's height must
+come back 1:1. The RMS over K draws of a normal error is sigma * sqrt(chi2_K / K): its relative spread is
+about 1 / sqrt(2K), and the tolerance is four of those.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "benchmarks"))
+
+import bench_budget as bb  # noqa: E402
+
+from inspect_cli.geometry import make_T, rot_z  # noqa: E402
+from inspect_cli.georef import load_crs  # noqa: E402
+from inspect_cli.io.dem import Dem, Grid  # noqa: E402
+from inspect_cli.simulate.config import config_for, georef_for, sweep_swing_deg  # noqa: E402
+from inspect_cli.simulate.gnss import antenna_truth, fix_times_s  # noqa: E402
+from inspect_cli.site_frame import similarity  # noqa: E402
+
+K = 100
+TOL = 4.0 / math.sqrt(2 * K)
+
+
+def _site(geo_changes: dict) -> bb.McSite:
+    cfg = config_for("smooth-slope", "tiny", 0)
+    # 2 fixes a second (not 10): five times cheaper fits, and nothing here averages white noise.
+    geo = replace(georef_for("EPSG:3006", bb.ORIGIN, None, 1.0, 2.0), **geo_changes)
+    crs = load_crs("EPSG:3006", "test")
+    T = make_T(rot_z(math.radians(53.0)), [674000.0, 6580000.0, 30.0])
+    T_gnss = make_T(rot_z(math.pi / 2), [-1.6, -0.9, 3.1])
+    truth = antenna_truth(cfg, fix_times_s(cfg, geo), similarity(T, 1.0), T_gnss)
+    t_s = np.linspace(0.0, cfg.sweep_duration_s, 12)
+    g = Grid(673996.0, 6580001.0, 0.1, 60, 60)
+    dem = Dem(g, {"elevation": np.full(g.shape, 30.0, np.float32)}, crs="EPSG:3006")
+    X, Y = g.centers()
+    cells = np.c_[X.ravel(), Y.ravel()]
+    return bb.McSite(
+        truth, geo, crs, t_s, sweep_swing_deg(cfg, t_s), 0.0, None, T, T_gnss, dem, T, cells,
+        np.full(len(cells), 30.0), SimpleNamespace(gnss={}),
+    )  # fmt: skip
+
+
+def test_vertical_bias_and_antenna_height_come_back_one_to_one():
+    # No white noise; the random walk starts at its full std and does not move within the sweep.
+    site = _site({"gnss_white_vertical_m": 0.0, "gnss_bias_period_s": 1e12, "gnss_bias_start_s": 1e12})
+    p0, e0 = bb.reference_fit(site)
+    assert np.nanmax(np.abs(e0)) < 1e-3  # exact fixes, exact readings: the survey placed exactly (cm)
+    r = bb.run_draws(site, bb.Sources("vertical bias", ("vertical",), ("bias",)), K, reference=(p0, e0))
+    sigma_cm = 100 * site.geo.gnss_bias_vertical_m
+    assert abs(r.rms_cm() / sigma_cm - 1) < TOL
+    # The error is the height offset, the same on every cell of a flat surface.
+    assert np.allclose(np.sqrt(r.ms_drawn_cm2), np.abs(r.mean_drawn_cm), rtol=1e-6)
+    lo, hi = r.interval_cm()
+    assert lo < r.rms_cm() < hi
+    m = bb.run_draws(
+        site, bb.Sources("antenna height", lever_sigma_m=(0.0, 0.0, 0.02)), K, reference=(p0, e0)
+    )
+    assert abs(m.rms_cm() / 2.0 - 1) < TOL
