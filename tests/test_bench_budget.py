@@ -31,10 +31,10 @@ K = 100
 TOL = 4.0 / math.sqrt(2 * K)
 
 
-def _site(geo_changes: dict) -> bb.McSite:
+def _site(geo_changes: dict, rate_hz: float = 2.0) -> bb.McSite:
     cfg = config_for("smooth-slope", "tiny", 0)
-    # 2 fixes a second (not 10): five times cheaper fits, and nothing here averages white noise.
-    geo = replace(georef_for("EPSG:3006", bb.ORIGIN, None, 1.0, 2.0), **geo_changes)
+    # 2 fixes a second by default (not 10): five times cheaper fits, where nothing averages white noise.
+    geo = replace(georef_for("EPSG:3006", bb.ORIGIN, None, 1.0, rate_hz), **geo_changes)
     crs = load_crs("EPSG:3006", "test")
     T = make_T(rot_z(math.radians(53.0)), [674000.0, 6580000.0, 30.0])
     T_gnss = make_T(rot_z(math.pi / 2), [-1.6, -0.9, 3.1])
@@ -66,3 +66,15 @@ def test_vertical_bias_and_antenna_height_come_back_one_to_one():
         site, bb.Sources("antenna height", lever_sigma_m=(0.0, 0.0, 0.02)), K, reference=(p0, e0)
     )
     assert abs(m.rms_cm() / 2.0 - 1) < TOL
+
+
+def test_second_difference_white_finds_the_white_noise_under_the_bias():
+    # 10 fixes a second over the 60 s sweep: ~600 fixes. The second difference of white noise of sigma s has
+    # variance 6 s^2, its neighbours correlate (-2/3, 1/6): the mean of ~600 squares has a relative spread of
+    # sqrt(140 / 600) / 6 ~ 8 %, the root half that; four of those is the tolerance.
+    site = _site({}, rate_hz=10.0)
+    f = bb.draw_fixes(site, bb.Sources("all", bb.GNSS_PARTS), np.random.default_rng(3))
+    w = bb.second_difference_white(f, site.t_s)
+    g = site.geo
+    want = np.r_[g.gnss_white_horizontal_m, g.gnss_white_vertical_m, g.gnss_white_heading_deg]
+    assert np.all(np.abs(w / want - 1) < 4 * 0.04)

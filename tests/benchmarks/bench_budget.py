@@ -138,6 +138,9 @@ class McResult:
     white_h_m: np.ndarray | None = None
     """(K, 2) per draw: the white part of the horizontal GNSS error as the fit finds it
     (``Placement.sigma_parts``), and as :func:`detrended_white_m` finds it."""
+    white_sd: np.ndarray | None = None
+    """(K, 3) per draw: the fixes' white noise from their second differences (:func:`second_difference_white`):
+    horizontal per axis and vertical (m), heading (deg)."""
 
     def rms_cm(self, which: str = "drawn") -> float:
         ms = self.ms_drawn_cm2 if which == "drawn" else self.ms_asis_cm2
@@ -217,6 +220,23 @@ def refit(site: McSite, fixes, T_cabin_gnss: np.ndarray):
         site.crs,
         R_tilt=site.R_tilt,
     )
+
+
+def second_difference_white(fixes, t_sweep_s: np.ndarray) -> np.ndarray:
+    """The fixes' white noise from their second differences in time: horizontal per axis, vertical (m), heading
+    (deg); the fixes inside the sweep, units of the fixes.
+
+    For white noise of sigma ``s`` a second difference has variance ``6 s^2``; the machine's own motion (the
+    antenna on a 2 m arc at a few degrees per second, 10 fixes a second) and the slow bias add next to nothing
+    to it, and no model (nor the swing readings) enters. A proposed estimator of the white part, measured here
+    beside the library's; a receiver whose noise is correlated from fix to fix makes it smaller, so the
+    sigma left after taking it out errs on the large side.
+    """
+    t = np.asarray(t_sweep_s, float)
+    use = fixes.subset((fixes.t_s >= t.min()) & (fixes.t_s <= t.max()) & fixes.rtk)
+    x = np.c_[use.enh, np.degrees(np.unwrap(np.radians(use.heading_deg)))]
+    s = np.sqrt(np.mean(np.diff(x, 2, axis=0) ** 2, 0) / 6.0)
+    return np.array([math.hypot(s[0], s[1]) / math.sqrt(2), s[2], s[3]])
 
 
 def detrended_white_m(site: McSite, fixes, T_site_vehicle: np.ndarray, T_cabin_gnss: np.ndarray) -> float:
@@ -314,6 +334,7 @@ def run_draws(
     d_enh = np.zeros((draws, 3))
     sig = {"horizontal_m": [], "vertical_m": [], "heading_deg": []}
     white = np.zeros((draws, 2))
+    white_sd = np.zeros((draws, 3))
     for i in range(draws):  # one least-squares fit per draw: the loop is over fits, not points
         fixes = draw_fixes(site, src, np.random.default_rng([*stream, i, 0]))
         rng = np.random.default_rng([*stream, i, 1])
@@ -330,12 +351,13 @@ def run_draws(
         sig["horizontal_m"].append(p.sigma_horizontal_m)
         sig["vertical_m"].append(p.sigma_vertical_m)
         sig["heading_deg"].append(p.sigma_heading_deg)
+        white_sd[i] = second_difference_white(fixes, site.t_s) / np.r_[k, k, 1.0]
         white[i] = (
             p.sigma_parts["white"]["horizontal_m"],
             detrended_white_m(site, fixes, p.T_site_vehicle, T_mount),
         )
     stated = {k_: float(np.median(v)) for k_, v in sig.items()}
-    return McResult(src, ms_d, ms_a, mean_d, d_enh, d_yaw, stated, white)
+    return McResult(src, ms_d, ms_a, mean_d, d_enh, d_yaw, stated, white, white_sd)
 
 
 # --- the sites, their surveys and the rigs evaluated -------------------------------------------------------
@@ -686,6 +708,59 @@ def findings(r: SiteResult) -> list[str]:
         f"({_f(r.geo.gnss_white_heading_deg, 3)} deg per fix, which averages out) included, because the heading "
         "residuals also hold the swing readings' noise and cannot tell the white part.",
     ]
+    out += proposed(r)
+    return out
+
+
+def _link(budget, name: str):
+    return next(ln for ln in budget.links if ln.name == name)
+
+
+def proposed(r: SiteResult) -> list[str]:
+    """The GNSS links with the white part from the fixes' second differences (:func:`second_difference_white`),
+    and the heading link propagated through the fit's response (as the heading offset's), against the MC."""
+    from inspect_cli.simulate.gnss import stated_sigmas
+
+    res = {m.sources.name: m for m in r.results["true"]}
+    a = res["all drawn"]
+    w = np.median(a.white_sd, 0)
+    stated = stated_sigmas(r.geo)
+    new = [math.sqrt(max(s_**2 - w_**2, 0.0)) for s_, w_ in zip(stated, w, strict=True)]
+    b = r.budgets["true"]
+    lh, lv, lhd = _link(b, H), _link(b, V), _link(b, HD)
+    hoff = _link(r.budgets["cad"], HOFF)
+    per_deg_fit = hoff.rms_cm / hoff.sigma  # the fit's response to a common heading error, cm per deg
+    mc_h = res["GNSS horizontal"]
+    mc_v = res["GNSS vertical"]
+    mc_hd = res["GNSS heading"]
+    az_hd = float(np.sqrt(np.mean(mc_hd.d_yaw_deg**2)))
+    rows = [
+        ("horizontal", "cm per axis", 100 * stated[0], 100 * w[0], 100 * new[0],
+         100 * float(np.sqrt(np.mean(mc_h.d_enh_m[:, :2] ** 2))), lh.rms_cm, lh.rms_cm * new[0] / lh.sigma, mc_h),
+        ("vertical", "cm", 100 * stated[1], 100 * w[1], 100 * new[1],
+         100 * float(np.sqrt(np.mean(mc_v.d_enh_m[:, 2] ** 2))), lv.rms_cm, lv.rms_cm * new[1] / lv.sigma, mc_v),
+        ("heading", "deg", stated[2], w[2], new[2], az_hd, lhd.rms_cm, per_deg_fit * new[2], mc_hd),
+    ]  # fmt: skip
+    out = [
+        "",
+        "A proposed change, measured: the white part of each GNSS component from the fixes' second differences in",
+        "time (`second_difference_white`: no model, no swing readings), the placement sigma `sqrt(stated^2 - white^2)`",
+        "from it, and the heading link propagated through the fit's response to a common heading error (the heading",
+        "offset link's response, which also shifts the origin; the budget today turns the DEM about the vehicle origin",
+        f"only: {_f(lhd.rms_cm / lhd.sigma)} cm per deg against the fit's {_f(per_deg_fit)}, and the MC's "
+        f"{_f(mc_hd.rms_cm() / az_hd) if az_hd > 0 else '-'}). Medians over the `all drawn` draws of the true rig:",
+        "",
+        "| GNSS link | unit | fix stated | white, second differences | sigma proposed | MC error | budget cm | "
+        "proposed cm | MC cm | 90 % |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for name, unit, st, wh, nw, err, bud, prop, m in rows:
+        d = 3 if unit == "deg" else 2
+        lo, hi = m.interval_cm()
+        out.append(
+            f"| {name} | {unit} | {_f(st, d)} | {_f(wh, d)} | {_f(nw, d)} | {_f(err, d)} | {_f(bud)} | {_f(prop)} | "
+            f"{_f(m.rms_cm())} | {_f(lo)}-{_f(hi)} |"
+        )
     return out
 
 
