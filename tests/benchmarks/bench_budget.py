@@ -162,6 +162,15 @@ def bootstrap_rms(
     return float(np.quantile(r, a)), float(np.quantile(r, 1 - a))
 
 
+def ratio_range(
+    ms: np.ndarray, n: int, budget_cm: float, level: float = 0.9, seed: int = 0, resamples: int = 5000
+) -> tuple[float, float]:
+    """``level`` range of ``sqrt(mean of n draws' ms) / budget_cm`` over resamples of ``n`` of the draws ``ms``."""
+    idx = np.random.default_rng(seed).integers(0, len(ms), size=(resamples, n))
+    r = np.sqrt(np.asarray(ms, float)[idx].mean(1)) / budget_cm
+    return float(np.quantile(r, (1 - level) / 2)), float(np.quantile(r, (1 + level) / 2))
+
+
 def draw_fixes(site: McSite, src: Sources, rng: np.random.Generator):
     """One draw of the sweep's fixes with the GNSS error of ``src`` switched on (the rest exact).
 
@@ -820,10 +829,13 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
         lines += [
             "",
             "The whole chain (the issue's comparison): as-is RMS `e` over the draws (with the survey's own `e_0`)",
-            "against the budget's total, which also holds links no draw makes (listed).",
+            "against the budget's total, which also holds links no draw makes (listed). The last two columns: the 90 %",
+            "range of that ratio when only 2 or 8 independent draws are pooled (resampled from these draws): what a",
+            "comparison over a few surveys, whose site-level errors are drawn once per site (bench_placement.py: 8",
+            "runs, about 2 independent draws of the antenna mount), can tell.",
             "",
-            "| rig | budget total cm | MC as-is RMS cm | 90 % | ratio | links in the total, not drawn |",
-            "|---|---:|---:|---|---:|---|",
+            "| rig | budget total cm | MC as-is RMS cm | 90 % | ratio | ratio from 2 draws | from 8 | links in the total, not drawn |",
+            "|---|---:|---:|---|---:|---|---|---|",
         ]
         for rig in RIGS:
             b, m = r.budgets[rig], r.results[rig][0]
@@ -831,9 +843,11 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
             extra = ", ".join(
                 f"{n} {ln.rms_cm:.2f}" for n in drawn_in_budget(b) for ln in b.links if ln.name == n
             )
+            few = [ratio_range(m.ms_asis_cm2, n, b.total_cm) for n in (2, 8)]
             lines.append(
                 f"| {rig} | {_f(b.total_cm)} | {_f(m.rms_cm('asis'))} | {_f(lo)}-{_f(hi)} | "
-                f"{_f(m.rms_cm('asis') / b.total_cm)} | {extra or '-'} |"
+                f"{_f(m.rms_cm('asis') / b.total_cm)} | {_f(few[0][0])}-{_f(few[0][1])} | "
+                f"{_f(few[1][0])}-{_f(few[1][1])} | {extra or '-'} |"
             )
         lines += [
             "",
