@@ -884,7 +884,7 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", default="standard", choices=("tiny", "standard"))
-    ap.add_argument("--scenes", nargs="+", default=["smooth-slope"], choices=SCENES)
+    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--draws", type=int, default=DRAWS)
     ap.add_argument("--work", type=Path, default=WORK)

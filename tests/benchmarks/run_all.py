@@ -73,7 +73,12 @@ SECTIONS = (
     ),
     # One survey per site, placed K times by fresh draws of the budget's sources (no re-survey); its sites are
     # simulated without calibration captures under the script's --work.
-    Section("budget", "bench_budget.py", ("--preset", "tiny", "--draws", "50"), takes_sites=False),
+    Section(
+        "budget",
+        "bench_budget.py",
+        ("--preset", "tiny", "--scenes", "smooth-slope", "--draws", "50"),
+        takes_sites=False,
+    ),
     Section("ingest", "bench_ingest.py", ("--preset", "tiny")),
     Section("merge", "bench_merge.py", ("--stations", "1", "2"), takes_sites=False),
     Section("stations", "bench_stations.py", ("--stations", "1", "2"), takes_sites=False),
