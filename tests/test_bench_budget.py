@@ -22,10 +22,11 @@ import bench_budget as bb  # noqa: E402
 
 from inspect_cli.geometry import make_T, rot_z  # noqa: E402
 from inspect_cli.georef import load_crs  # noqa: E402
-from inspect_cli.io.dem import Dem, Grid  # noqa: E402
+from inspect_cli.io.dem import Grid  # noqa: E402
 from inspect_cli.simulate.config import config_for, georef_for, sweep_swing_deg  # noqa: E402
 from inspect_cli.simulate.gnss import antenna_truth, fix_times_s  # noqa: E402
 from inspect_cli.site_frame import similarity  # noqa: E402
+from inspect_cli.survey.gridding import grid_points  # noqa: E402
 
 K = 100
 TOL = 4.0 / math.sqrt(2 * K)
@@ -40,14 +41,20 @@ def _site(geo_changes: dict, rate_hz: float = 2.0) -> bb.McSite:
     T_gnss = make_T(rot_z(math.pi / 2), [-1.6, -0.9, 3.1])
     truth = antenna_truth(cfg, fix_times_s(cfg, geo), similarity(T, 1.0), T_gnss)
     t_s = np.linspace(0.0, cfg.sweep_duration_s, 12)
-    g = Grid(673996.0, 6580001.0, 0.1, 60, 60)
-    dem = Dem(g, {"elevation": np.full(g.shape, 30.0, np.float32)}, crs="EPSG:3006")
-    X, Y = g.centers()
-    cells = np.c_[X.ravel(), Y.ravel()]
-    return bb.McSite(
-        truth, geo, crs, t_s, sweep_swing_deg(cfg, t_s), 0.0, None, T, T_gnss, dem, T, cells,
-        np.full(len(cells), 30.0), SimpleNamespace(gnss={}),
+    g = Grid(673996.0, 6580001.0, 0.1, 40, 40)
+    # A flat surface surveyed exactly: a 4 cm lattice of points at 30 m, gridded by the survey's gridder.
+    xs = np.arange(g.x0_m + 0.02, g.x0_m + g.nx * g.cell_m, 0.04)
+    ys = np.arange(g.y0_m + 0.02, g.y0_m + g.ny * g.cell_m, 0.04)
+    X, Y = np.meshgrid(xs, ys)
+    cloud = np.c_[X.ravel(), Y.ravel(), np.full(X.size, 30.0)]
+    sigma = np.full(len(cloud), 0.005)
+    dem = grid_points(cloud, sigma, g)
+    ok = np.isfinite(dem.elevation)
+    site = bb.McSite(
+        truth, geo, crs, t_s, sweep_swing_deg(cfg, t_s), 0.0, None, T, T_gnss, SimpleNamespace(gnss={}), dem, T,
+        ok, np.full(int(ok.sum()), 30.0), cloud, sigma,
     )  # fmt: skip
+    return replace(site, response=bb.regrid_response(site))
 
 
 def test_vertical_bias_and_antenna_height_come_back_one_to_one():
@@ -55,6 +62,9 @@ def test_vertical_bias_and_antenna_height_come_back_one_to_one():
     site = _site({"gnss_white_vertical_m": 0.0, "gnss_bias_period_s": 1e12, "gnss_bias_start_s": 1e12})
     p0, e0 = bb.reference_fit(site)
     assert np.nanmax(np.abs(e0)) < 1e-3  # exact fixes, exact readings: the survey placed exactly (cm)
+    # A flat surface answers no horizontal motion, and the linear response is the regridding's.
+    assert np.abs(site.response).max() < 1e-6
+    assert np.allclose(bb.elevation_error_cm(site, p0.T_site_vehicle, exact=True), e0, atol=1e-4)
     r = bb.run_draws(site, bb.Sources("vertical bias", ("vertical",), ("bias",)), K, reference=(p0, e0))
     sigma_cm = 100 * site.geo.gnss_bias_vertical_m
     assert abs(r.rms_cm() / sigma_cm - 1) < TOL

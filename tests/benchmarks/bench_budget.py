@@ -17,9 +17,11 @@ covers, and nothing is surveyed again:
   assumed sigma (the simulator has no clock error, so the "all" rows leave it out).
 
 Each draw is refitted by ``placement.fit_placement`` exactly as ``placement.placement_of`` calls it (checked
-at the start: the site's own gnss.csv gives the survey's placement), the survey's DEM (its dem.tif) is moved
-from the survey's own placement to that fit's and read back at its cells, and the as-is elevation error is
-taken there against truth/asbuilt.tif, as ``inspect evaluate`` takes it (:func:`elevation_error_cm`).
+at the start: the site's own gnss.csv gives the survey's placement), the survey's cloud (cloud.ply) is moved
+from the survey's own placement to that fit's and gridded again by the survey's gridder onto its DEM's grid
+(through the gridder's linear response to a horizontal motion; a vertical shift adds as it is), and the
+as-is elevation error is taken at the DEM's cells against truth/asbuilt.tif, as ``inspect evaluate`` takes it
+(:func:`elevation_error_cm`).
 ``e_0`` is the same at the fit of the noise-free fixes with the true mount: the survey's own error (its
 shape, and the swing readings it was placed on, one draw); the drawn part of a draw's error is ``e - e_0``. The RMS over cells and draws of that part is compared with the
 root-sum-square of the budget links the draw covers (placement_budget.placement_budget for that rig, on the
@@ -86,16 +88,23 @@ class McSite:
     """4x4 true placement (truth/placement.yaml), level."""
     T_cabin_gnss_true: np.ndarray
     """4x4 true antenna mount."""
+    rig: object
+    """The rig whose antenna sigmas the fixes take (``placement.with_antenna_sigmas``)."""
     survey_dem: object
     """io.dem.Dem: the survey's dem.tif (site coordinates, at the survey's own placement)."""
     T_site_vehicle_survey: np.ndarray
-    """4x4 the survey's own placement (survey.json), the one ``survey_dem`` was made at."""
-    cells_xy: np.ndarray
-    """(N, 2) site coordinates of the survey DEM's valid cells."""
+    """4x4 the survey's own placement (survey.json), the one ``survey_dem`` and ``cloud`` were made at."""
+    cells: np.ndarray
+    """(ny, nx) bool: the survey DEM's valid cells, the cells every error is taken over."""
     truth_z: np.ndarray
-    """(N,) truth/asbuilt.tif at ``cells_xy`` (site units)."""
-    rig: object
-    """The rig whose antenna sigmas the fixes take (``placement.with_antenna_sigmas``)."""
+    """(N,) truth/asbuilt.tif at the valid cells' centres (site units)."""
+    cloud: np.ndarray
+    """(P, 3) the survey's dense cloud (cloud.ply), site coordinates."""
+    cloud_sigma: np.ndarray
+    """(P,) its vertical sigmas, site units."""
+    response: np.ndarray | None = None
+    """(N, 3) change of the valid cells' elevation per unit of (shift east, shift north, site units; turn
+    about the survey's vehicle origin, rad) of the cloud, regridded (:func:`regrid_response`)."""
 
 
 @dataclass(frozen=True)
@@ -280,25 +289,77 @@ def detrended_white_m(site: McSite, fixes, T_site_vehicle: np.ndarray, T_cabin_g
     return float(np.sqrt(np.mean(res**2)))
 
 
-def elevation_error_cm(site: McSite, T_site_vehicle: np.ndarray) -> np.ndarray:
-    """(N,) as-is elevation error (cm) at the survey DEM's cells of the survey placed by ``T_site_vehicle``.
+def regrid(site: McSite, M: np.ndarray) -> np.ndarray:
+    """(N,) the valid cells' elevation of the survey's cloud moved by ``M`` (4x4, site to site) and gridded
+    again by the survey's own gridder (``gridding.grid_points``) onto its DEM's grid."""
+    from inspect_cli.survey.gridding import grid_points
 
-    The survey placed otherwise is its DEM moved by ``M = T_site_vehicle @ inv(T_site_vehicle_survey)``
-    (a turn about the vertical and a shift: the fits are level), read back at the same cells by bilinear
-    interpolation, as gridding the moved cloud would give; minus truth/asbuilt.tif there, as ``inspect
-    evaluate`` takes it. (Moving the cells' points and sampling the truth where they land has the same
-    RMS, but its change between two placements holds the truth's fine roughness, which ``e_0`` cancels:
-    the drawn part would not be the DEM's.)
-    """
+    q = site.cloud @ M[:3, :3].T + M[:3, 3]
+    return grid_points(q, site.cloud_sigma, site.survey_dem.grid).elevation[site.cells]
+
+
+def _turn_about(o: np.ndarray, psi: float, t: np.ndarray) -> np.ndarray:
+    """4x4: a turn by ``psi`` (rad) about the vertical through ``o``, then a shift ``t`` (site units)."""
+    from inspect_cli.geometry import make_T, rot_z
+
+    R = rot_z(psi)
+    return make_T(R, o - R @ o + t)
+
+
+def motion_of(site: McSite, T_site_vehicle: np.ndarray) -> np.ndarray:
+    """(shift east, north, up, site units; turn about the vertical through the survey's vehicle origin, rad)
+    that takes the survey placed at its own placement to ``T_site_vehicle``."""
     M = np.asarray(T_site_vehicle, float) @ np.linalg.inv(site.T_site_vehicle_survey)
-    R, t = M[:3, :3], M[:3, 3]
-    if abs(R[2, 2] - 1.0) > 1e-12:
+    if abs(M[2, 2] - 1.0) > 1e-12:
         raise ValueError(
-            "elevation_error_cm: the placements differ by a tilt; only a turn about z is handled"
+            "motion_of: the placements differ by a tilt; only a turn about the vertical is handled"
         )
-    src = (site.cells_xy - t[:2]) @ R[:2, :2]  # R^T (x - t), row vectors
-    d = site.survey_dem
-    z = d.grid.sample(d.elevation, src[:, 0], src[:, 1]) + t[2]
+    psi = math.atan2(M[1, 0], M[0, 0])
+    o = site.T_site_vehicle_survey[:3, 3]
+    t = M[:3, 3] - (o - M[:3, :3] @ o)
+    return np.r_[t, psi]
+
+
+def regrid_response(site: McSite, shift: float = 0.01, turn_rad: float = 0.002) -> np.ndarray:
+    """(N, 3) the valid cells' elevation change per unit of (shift east, north; turn), by central differences
+    of :func:`regrid` (1 cm, 0.11 deg): the gridder's own answer to a horizontal motion, which a draw scales.
+    A vertical shift needs none: the gridder's planes are linear in the heights.
+
+    A cell at the DEM's edge that loses its points one way takes the one-sided difference, and one that
+    loses them both ways none (0: it keeps its elevation), so that every valid cell is evaluated, as
+    ``inspect evaluate`` evaluates them."""
+    o = site.T_site_vehicle_survey[:3, 3]
+    base = site.survey_dem.elevation[site.cells].astype(np.float64)
+    cols = []
+    for t, psi, h in (
+        ([shift, 0, 0], 0.0, shift),
+        ([0, shift, 0], 0.0, shift),
+        ([0, 0, 0], turn_rad, turn_rad),
+    ):
+        up = regrid(site, _turn_about(o, psi, np.asarray(t, float)))
+        down = regrid(site, _turn_about(o, -psi, -np.asarray(t, float)))
+        c = (up - down) / (2 * h)
+        c = np.where(np.isfinite(c), c, (up - base) / h)
+        c = np.where(np.isfinite(c), c, (base - down) / h)
+        cols.append(np.nan_to_num(c, nan=0.0))
+    return np.stack(cols, axis=1)
+
+
+def elevation_error_cm(site: McSite, T_site_vehicle: np.ndarray, exact: bool = False) -> np.ndarray:
+    """(N,) as-is elevation error (cm) at the survey DEM's valid cells of the survey placed by
+    ``T_site_vehicle``, against truth/asbuilt.tif at the cells' centres (as ``inspect evaluate`` takes it).
+
+    The survey placed otherwise is its cloud moved (:func:`motion_of`) and gridded again: with ``exact`` by
+    :func:`regrid` (0.03-0.1 s), else by the linear response ``site.response`` (:func:`regrid_response`)
+    to the horizontal motion plus the vertical shift, what every draw uses (the script checks it against
+    ``exact`` on some draws). Moving the DEM's cells instead and reading the truth where they land has the
+    same RMS, but its change between two placements holds the truth's fine roughness, which ``e_0`` cancels.
+    """
+    m = motion_of(site, T_site_vehicle)
+    if exact:
+        z = regrid(site, np.asarray(T_site_vehicle, float) @ np.linalg.inv(site.T_site_vehicle_survey))
+    else:
+        z = site.survey_dem.elevation[site.cells] + site.response @ m[[0, 1, 3]] + m[2]
     return 100.0 * site.crs.metres_per_vertical_unit * (z - site.truth_z)
 
 
@@ -367,6 +428,20 @@ def run_draws(
         )
     stated = {k_: float(np.median(v)) for k_, v in sig.items()}
     return McResult(src, ms_d, ms_a, mean_d, d_enh, d_yaw, stated, white, white_sd)
+
+
+def linearity_check(site: McSite, src: Sources, draws: int, stream: tuple[int, ...]) -> dict:
+    """The first ``draws`` draws of ``src`` (run_draws' generators) with the cloud gridded again for each
+    (``exact``) against the linear response: the largest difference of a draw's RMS and of a cell, cm."""
+    d_rms = d_cell = 0.0
+    for i in range(draws):
+        fixes = draw_fixes(site, src, np.random.default_rng([*stream, i, 0]))
+        T = refit(site, fixes, draw_mount(site, src, np.random.default_rng([*stream, i, 1]))).T_site_vehicle
+        a, b = elevation_error_cm(site, T), elevation_error_cm(site, T, exact=True)
+        ok = np.isfinite(a) & np.isfinite(b)
+        d_rms = max(d_rms, abs(math.sqrt(np.mean(a[ok] ** 2)) - math.sqrt(np.mean(b[ok] ** 2))))
+        d_cell = max(d_cell, float(np.max(np.abs(a[ok] - b[ok]))))
+    return {"draws": draws, "rms_cm": d_rms, "cell_cm": d_cell}
 
 
 # --- the sites, their surveys and the rigs evaluated -------------------------------------------------------
@@ -452,6 +527,14 @@ def mount_sigmas(rig) -> tuple[tuple[float, float, float], float]:
     return (CAD_LEVER_ARM_M,) * 3, CAD_HEADING_OFFSET_DEG
 
 
+def read_cloud_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """cloud.ply as survey/outputs.py writes it (x y z float64, sigma_z float32): points (P, 3), sigmas (P,)."""
+    raw = path.read_bytes()
+    end = raw.index(b"end_header\n") + len(b"end_header\n")
+    rec = np.frombuffer(raw[end:], dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("sigma_z", "<f4")])
+    return np.c_[rec["x"], rec["y"], rec["z"]], rec["sigma_z"].astype(np.float64)
+
+
 def load_mc_site(site_dir: Path, survey_dir: Path, rig) -> tuple[McSite, dict]:
     """The ``McSite`` of a survey and what the check at the start found (the mirror of placement_of)."""
     from inspect_cli.georef import tilt_deg
@@ -486,7 +569,7 @@ def load_mc_site(site_dir: Path, survey_dir: Path, rig) -> tuple[McSite, dict]:
     dem = read_dem(survey_dir / "dem.tif")
     X, Y = dem.grid.centers()
     ok = np.isfinite(dem.elevation)
-    p_site = np.c_[X[ok], Y[ok], dem.elevation[ok]]
+    cloud, cloud_sigma = read_cloud_ply(survey_dir / "cloud.ply")
     tilted = site.T_site_vehicle_given and tilt_deg(site.T_site_vehicle) > 1e-9
     ref = read_dem(site_dir / "truth" / "asbuilt.tif")
     mc = McSite(
@@ -499,18 +582,24 @@ def load_mc_site(site_dir: Path, survey_dir: Path, rig) -> tuple[McSite, dict]:
         site.T_site_vehicle[:3, :3] if tilted else None,
         T_true,
         T_gnss,
+        lr,
         dem,
         T_s,
-        p_site[:, :2],
-        ref.grid.sample(ref.elevation, p_site[:, 0], p_site[:, 1]),
-        lr,
+        ok,
+        ref.grid.sample(ref.elevation, X[ok], Y[ok]),
+        cloud,
+        cloud_sigma,
     )
+    # The cloud gridded again at the survey's own placement is its dem.tif (float32).
+    same = float(np.nanmax(np.abs(regrid(mc, np.eye(4)) - dem.elevation[ok])))
+    mc = replace(mc, response=regrid_response(mc))
     # The mirror of placement_of: the site's own gnss.csv through refit gives the survey's placement.
     from inspect_cli.placement import placement_fixes
 
     own = refit(mc, placement_fixes(site, lr, crs)[0], lr.T("T_cabin_gnss")).T_site_vehicle
     lib = placement_of(site, lr, sweep.timestamps_s, sweep.readings_deg[:, 0]).T_site_vehicle
     check = {
+        "regrid_gap_m": same,
         "truth_gnss_gap_m": gap_m,
         "mirror_gap": float(np.max(np.abs(own - lib))),
         "survey_gap": float(np.max(np.abs(lib - T_s))),
@@ -612,7 +701,10 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, draws: int, resurv
             check["evaluate"] = {"rmse_cm": ev.get("rmse_cm"), "count": ev.get("count")}
         sync_s = next(ln.sigma for ln in budgets[name].links if ln.name == SYNC)
         stream = (seed, SCENES.index(scene))  # independent draws on every site
-        results[name] = [run_draws(mc, s, draws, stream, ref) for s in sources_for(name, rig, sync_s)]
+        srcs = sources_for(name, rig, sync_s)
+        results[name] = [run_draws(mc, s, draws, stream, ref) for s in srcs]
+        if name == "cad":  # the largest motions: GNSS, lever arm and heading offset at CAD
+            check["linearity"] = linearity_check(mc, srcs[0], min(10, draws), stream)
         print(
             f"{scene} seed {seed} {name}: "
             + "; ".join(f"{r.sources.name} {r.rms_cm():.3f}" for r in results[name]),
@@ -783,8 +875,9 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
         f"(`--crs EPSG:3006 --site-origin {ORIGIN} --placement-error 1`, no calibration captures, true rig's camera",
         f"chain), placed {args.draws} times by `placement.fit_placement` on fresh draws of the sweep's RTK fixes (white",
         "noise and random-walk bias as simulate/gnss.py draws them) and of the antenna mount at the sigma the rig",
-        "states; nothing is surveyed again. Error: the survey's DEM moved from its own placement to each fit's and",
-        "read back at its cells (bilinear), against truth/asbuilt.tif there, as `inspect evaluate` takes it. `drawn` is",
+        "states; nothing is surveyed again. Error: the survey's cloud moved from its own placement to each fit's and",
+        "gridded again onto its DEM's grid by the survey's gridder (through its linear response to a horizontal",
+        "motion, checked below), against truth/asbuilt.tif at the valid cells, as `inspect evaluate` takes it. `drawn` is",
         "`e - e_0`, `e_0` the error at the fit of the noise-free fixes with the true mount (the survey's own shape and",
         "swing-reading error, one draw, not redrawn). MC RMS: over cells and draws, cm, with a 90 % bootstrap interval",
         "over the draws; budget: root-sum-square of the links the draws cover (`placement_budget` for that rig on the",
@@ -804,13 +897,16 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
             "",
             f"### {r.scene}, {args.preset}, seed {r.seed}",
             "",
-            f"{chk['cells']} DEM cells, {r.check['asis_cells']} with a full bilinear neighbourhood (the draws' cells). Survey "
+            f"{chk['cells']} DEM cells ({r.check['asis_cells']} evaluated). Survey "
             f"as-is RMS at its own placement (its gnss.csv): {_f(r.asis_survey_cm)} cm (`inspect evaluate`: "
             f"{_f(r.check['evaluate']['rmse_cm'])} cm on {r.check['evaluate']['count']} cells); "
             f"`e_0` RMS: {_f(r.e0_rms_cm)} cm. survey.json `placement_sigma_cm` {r.check.get('survey_json_budget_cm')} "
             f"(this script's budget for the true rig: {_f(r.budgets['true'].total_cm, 4)}). Checks: the refit mirrors",
             f"`placement_of` to {chk['mirror_gap']:.1e}, which gives the survey's placement to {chk['survey_gap']:.1e}; the",
-            f"recomputed noise-free fixes match truth/gnss.csv to {chk['truth_gnss_gap_m'] * 1000:.2f} mm.",
+            f"recomputed noise-free fixes match truth/gnss.csv to {chk['truth_gnss_gap_m'] * 1000:.2f} mm; the cloud gridded",
+            f"again at the survey's placement is its dem.tif to {chk['regrid_gap_m'] * 1000:.4f} mm; the linear response against",
+            f"gridding the moved cloud again, on the first {r.check['linearity']['draws']} `all drawn` draws of the cad rig: "
+            f"{r.check['linearity']['rms_cm']:.4f} cm of a draw's RMS, {r.check['linearity']['cell_cm']:.3f} cm on a cell at most.",
             "",
             "| rig | draws of | budget links | budget cm | MC RMS cm | 90 % | ratio | budget | mean over cells, RMS cm |",
             "|---|---|---|---:|---:|---|---:|---|---:|",
