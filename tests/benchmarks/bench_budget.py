@@ -974,7 +974,46 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
             f"Seconds: simulate {_f(r.seconds['simulate'], 0)}, prior and survey {_f(r.seconds['survey'], 0)} (commit "
             f"{r.seconds['survey_commit']}), rigs, budgets and draws {_f(r.seconds['draws'], 0)}.",
         ]
+    if len(done) > 1:
+        lines += ["", *pooled(done)]
     return "\n".join(lines) + "\n"
+
+
+def pooled(done: list[SiteResult]) -> list[str]:
+    """Every row with budget links, pooled over the sites: the MC's RMS over all their draws (bootstrap
+    interval over them) against the RMS over the sites of the budget; and the whole chain the same way."""
+    out = [
+        f"### Pooled over the {len(done)} sites",
+        "",
+        "MC: RMS over every site's draws (90 % bootstrap interval); budget: RMS over the sites of each one's budget.",
+        "",
+        "| rig | draws of | budget cm | MC RMS cm | 90 % | ratio | budget |",
+        "|---|---|---:|---:|---|---:|---|",
+    ]
+    for rig in RIGS:
+        for j, m0 in enumerate(done[0].results[rig]):
+            if not m0.sources.links:
+                continue
+            ms = np.concatenate([r.results[rig][j].ms_drawn_cm2 for r in done])
+            bud = math.sqrt(np.mean([link_rss(r.budgets[rig], m0.sources.links) ** 2 for r in done]))
+            rms, (lo, hi) = math.sqrt(ms.mean()), bootstrap_rms(ms)
+            out.append(
+                f"| {rig} | {m0.sources.name} | {_f(bud)} | {_f(rms)} | {_f(lo)}-{_f(hi)} | {_f(rms / bud)} | "
+                f"{verdict(rms, lo, hi, bud)} |"
+            )
+    out += [
+        "",
+        "| rig | budget total cm | MC as-is RMS cm | 90 % | ratio | budget |",
+        "|---|---:|---:|---|---:|---|",
+    ]
+    for rig in RIGS:
+        ms = np.concatenate([r.results[rig][0].ms_asis_cm2 for r in done])
+        bud = math.sqrt(np.mean([r.budgets[rig].total_cm ** 2 for r in done]))
+        rms, (lo, hi) = math.sqrt(ms.mean()), bootstrap_rms(ms)
+        out.append(
+            f"| {rig} | {_f(bud)} | {_f(rms)} | {_f(lo)}-{_f(hi)} | {_f(rms / bud)} | {verdict(rms, lo, hi, bud)} |"
+        )
+    return out
 
 
 def main() -> None:
