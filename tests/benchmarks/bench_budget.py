@@ -674,6 +674,8 @@ class SiteResult:
     seconds: dict
     geo: object = None
     """The site's GeorefConfig (its GNSS noise figures)."""
+    sweep_t_s: np.ndarray | None = None
+    """(F,) the sweep's frame times, s."""
 
 
 def measure_site(w: Path, scene: str, preset: str, seed: int, draws: int, resurvey: bool) -> SiteResult:
@@ -717,7 +719,7 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, draws: int, resurv
         "survey_commit": (cache.get("survey") or {}).get("commit"),
         "draws": round(time.perf_counter() - t0, 1),
     }
-    return SiteResult(scene, seed, check, e0_rms, asis, budgets, results, sec, mc.geo)
+    return SiteResult(scene, seed, check, e0_rms, asis, budgets, results, sec, mc.geo, mc.t_s)
 
 
 # --- the doc -------------------------------------------------------------------------------------------------
@@ -809,6 +811,19 @@ def findings(r: SiteResult) -> list[str]:
         f"({_f(r.geo.gnss_white_heading_deg, 3)} deg per fix, which averages out) included, because the heading "
         "residuals also hold the swing readings' noise and cannot tell the white part.",
     ]
+    g = r.geo
+    span_s = float(np.ptp(r.sweep_t_s)) if r.sweep_t_s is not None else float("nan")
+    drift = math.sqrt(g.gnss_bias_start_s / g.gnss_bias_period_s + span_s / g.gnss_bias_period_s / 3)
+    dh = float(np.sqrt(np.mean(v_only.d_enh_m[:, 2] ** 2)))
+    out.append(
+        f"- GNSS vertical: the fit states {_f(100 * a.stated['vertical_m'])} cm (median; survey.json's draw "
+        f"{_f(100 * _link(r.budgets['true'], V).sigma)}), its height error is {_f(100 * dh)} cm (MC). The simulator's "
+        f"bias is a random walk started {g.gnss_bias_start_s:.0f} s before the sweep: over the sweep's "
+        f"{span_s:.0f} s its mean has a std of {_f(100 * g.gnss_bias_vertical_m)} cm x sqrt(start / period + "
+        f"sweep / (3 period)) = {_f(100 * g.gnss_bias_vertical_m * drift)} cm, where each fix states "
+        f"{_f(100 * g.gnss_bias_vertical_m)} cm of bias (with its white noise): the walk's drift over the sweep is in "
+        "no stated sigma (the simulator's convention, not the budget's propagation)."
+    )
     out += proposed(r)
     return out
 
