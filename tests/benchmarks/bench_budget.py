@@ -125,6 +125,9 @@ class Sources:
     """1-sigma of a clock offset of the fixes against the frames, s (one per draw)."""
     links: tuple[str, ...] = ()
     """The budget links (``BudgetLink.name``) these draws are what of."""
+    mount: object = None
+    """``placement_mount.MountPriors`` of the rig evaluated: the fit takes the mount with these priors, as
+    ``placement_of`` does for that rig, whatever is drawn (None: the mount held)."""
 
 
 @dataclass(frozen=True)
@@ -225,8 +228,9 @@ def draw_mount(site: McSite, src: Sources, rng: np.random.Generator) -> np.ndarr
     return make_T(R, T[:3, 3] + np.asarray(src.lever_sigma_m) * dt)
 
 
-def refit(site: McSite, fixes, T_cabin_gnss: np.ndarray):
-    """``placement.fit_placement`` as ``placement.placement_of`` calls it (the rig antenna's sigmas)."""
+def refit(site: McSite, fixes, T_cabin_gnss: np.ndarray, mount=None):
+    """``placement.fit_placement`` as ``placement.placement_of`` calls it (the rig antenna's sigmas; ``mount``:
+    the evaluated rig's ``MountPriors``, the mount fitted with them; None: held)."""
     from inspect_cli.placement import fit_placement, with_antenna_sigmas
 
     return fit_placement(
@@ -237,6 +241,8 @@ def refit(site: McSite, fixes, T_cabin_gnss: np.ndarray):
         T_cabin_gnss,
         site.crs,
         R_tilt=site.R_tilt,
+        mount=mount,
+        swing_sigma_deg=site.rig.joint_sigmas_deg[0] if mount is not None else 0.0,
     )
 
 
@@ -411,7 +417,7 @@ def run_draws(
         T_mount = draw_mount(site, src, rng)
         if src.sync_sigma_s:
             fixes = replace(fixes, t_s=fixes.t_s + src.sync_sigma_s * rng.normal())
-        p = refit(site, fixes, T_mount)
+        p = refit(site, fixes, T_mount, src.mount)
         e = elevation_error_cm(site, p.T_site_vehicle)
         ok = np.isfinite(e) & np.isfinite(e0)
         d = e[ok] - e0[ok]
@@ -436,7 +442,9 @@ def linearity_check(site: McSite, src: Sources, draws: int, stream: tuple[int, .
     d_rms = d_cell = 0.0
     for i in range(draws):
         fixes = draw_fixes(site, src, np.random.default_rng([*stream, i, 0]))
-        T = refit(site, fixes, draw_mount(site, src, np.random.default_rng([*stream, i, 1]))).T_site_vehicle
+        T = refit(
+            site, fixes, draw_mount(site, src, np.random.default_rng([*stream, i, 1])), src.mount
+        ).T_site_vehicle
         a, b = elevation_error_cm(site, T), elevation_error_cm(site, T, exact=True)
         ok = np.isfinite(a) & np.isfinite(b)
         d_rms = max(d_rms, abs(math.sqrt(np.mean(a[ok] ** 2)) - math.sqrt(np.mean(b[ok] ** 2))))
@@ -595,8 +603,9 @@ def load_mc_site(site_dir: Path, survey_dir: Path, rig) -> tuple[McSite, dict]:
     mc = replace(mc, response=regrid_response(mc))
     # The mirror of placement_of: the site's own gnss.csv through refit gives the survey's placement.
     from inspect_cli.placement import placement_fixes
+    from inspect_cli.placement_mount import mount_priors
 
-    own = refit(mc, placement_fixes(site, lr, crs)[0], lr.T("T_cabin_gnss")).T_site_vehicle
+    own = refit(mc, placement_fixes(site, lr, crs)[0], lr.T("T_cabin_gnss"), mount_priors(lr)).T_site_vehicle
     lib = placement_of(site, lr, sweep.timestamps_s, sweep.readings_deg[:, 0]).T_site_vehicle
     check = {
         "regrid_gap_m": same,
@@ -652,7 +661,10 @@ def sources_for(rig_name: str, rig, sync_s: float) -> list[Sources]:
             Sources("lever arm z", lever_sigma_m=(0.0, 0.0, lever[2])),
             Sources("heading offset", heading_offset_sigma_deg=hoff, links=(HOFF,)),
         ]
-    return out
+    from inspect_cli.placement_mount import mount_priors
+
+    priors = mount_priors(rig)
+    return [replace(s, mount=priors) for s in out]
 
 
 @dataclass(frozen=True)
