@@ -442,8 +442,9 @@ def with_antenna_sigmas(fixes: GnssFixes, rig, crs: SiteCRS | None) -> GnssFixes
 
 
 def with_antenna_sigmas_k(fixes: GnssFixes, rig, units_per_m: float) -> GnssFixes:
-    """:func:`with_antenna_sigmas` for fixes in ``units_per_m`` site units per metre (the calibration's drive)."""
-    a = rig.gnss.get(GNSS_ANTENNA)
+    """:func:`with_antenna_sigmas` for fixes in ``units_per_m`` site units per metre (the calibration's drive);
+    ``rig`` None keeps the fixes' own sigmas."""
+    a = None if rig is None else rig.gnss.get(GNSS_ANTENNA)
     if a is None or (a.horizontal_sigma_m, a.vertical_sigma_m, a.heading_sigma_deg) == (None, None, None):
         return fixes
     k = units_per_m
