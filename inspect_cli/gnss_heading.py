@@ -40,7 +40,7 @@ class HeadingJumps:
     """The spikes and steps of one heading series."""
 
     spikes: np.ndarray
-    """(N,) bool: epochs off their neighbours' median."""
+    """(N,) bool: epochs off and back again (or the first or last few off)."""
     steps: np.ndarray
     """(K,) indices ``i`` where the heading steps between epochs ``i`` and ``i + 1``."""
     step_deg: np.ndarray

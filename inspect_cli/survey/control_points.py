@@ -70,7 +70,8 @@ def placed_cloud(
 def budget_prior(budget: dict, metres_per_unit: float) -> tuple[float, float] | None:
     """The budget's stated error as (common, varying) 1-sigmas in DEM units: its links' ``bias_cm`` and
     ``varying_cm`` root-sum-squared (links without finite figures, e.g. a tilt not measured, left out as the
-    total leaves them); None without a budget."""
+    total leaves them: points that show such an error contradict the statement, and ``fit_control`` then
+    drops it); None without a budget."""
     b = budget.get("placement_budget") or {}
     links = [
         ln
