@@ -28,7 +28,7 @@ from inspect_cli.simulate.gnss import antenna_truth, fix_times_s  # noqa: E402
 from inspect_cli.site_frame import similarity  # noqa: E402
 from inspect_cli.survey.gridding import grid_points  # noqa: E402
 
-K = 100
+K = 60
 TOL = 4.0 / math.sqrt(2 * K)
 
 

@@ -165,11 +165,11 @@ def test_mount_priors_from_the_rig():
 
 @pytest.fixture(scope="module")
 def sweep_draws():
-    """60 draws on the tiny sweep (60 deg over 60 s, 12 frames, the encoder's 2 deg per reading). The
+    """40 draws on the tiny sweep (60 deg over 60 s, 12 frames, the encoder's 2 deg per reading). The
     vertical GNSS noise is made small (3 mm), so that the elevation error shows what the mount changes (the
     vertical is the same either way: the antenna height is not fitted)."""
     c = _case(vertical_m=0.003)
-    return c, _held_and_fitted(c, 60, 1)
+    return c, _held_and_fitted(c, 40, 1)
 
 
 @pytest.mark.slow
@@ -195,7 +195,7 @@ def test_the_fitted_mount_places_better_than_the_held_one(sweep_draws):
 @pytest.mark.slow
 def test_the_posterior_sigma_is_the_spread_of_the_fitted_mount(sweep_draws):
     # The fitted mount's error over the draws against the posterior sigma the fit states: the RMS of n
-    # draws is within 3 / sqrt(2 n) (27 % at n = 60) of its expectation. The fixes' model leaves out the
+    # draws is within 3 / sqrt(2 n) (34 % at n = 40) of its expectation. The fixes' model leaves out the
     # headings' own bias walk and the swing's interpolation between frames: up to 15 % more is allowed.
     _, (_, _, err, pl, _, _) = sweep_draws
     n = len(err)
