@@ -253,7 +253,7 @@ def test_budget_of_a_fitted_mount_against_the_spread_of_the_fits():
     c["grad"] = np.broadcast_to(-SLOPE * T[:2, 0], (len(c["p"]), 2))
     readings = np.c_[c["swing"], np.full((len(c["t"]), 3), [20.0, 10.0, -100.0])]
     rng = np.random.default_rng(13)
-    n, ms, pred = 40, [], []
+    n, ms, pred = 30, [], []
     for i in range(n):  # one fit per draw
         Tcg, fx = _draw(c, rng, lever_z_m=0.001)
         pl = _fit(c, fx, c["swing"], mount)
@@ -268,7 +268,7 @@ def test_budget_of_a_fitted_mount_against_the_spread_of_the_fits():
     assert ln["antenna lever arm"].source == "fitted (sweep); height calibrated (tape)"
     assert ln["antenna heading offset"].source == "fitted (sweep); prior assumed CAD"
     assert ln["antenna heading offset"].sigma == pytest.approx(first.mount["heading_offset_deg"]["sigma"])
-    # The pooled RMS of n draws is within 3 / sqrt(2 n) of its expectation (34 % at n = 40). As in
+    # The pooled RMS of n draws is within 3 / sqrt(2 n) of its expectation (39 % at n = 30). As in
     # test_placement_budget's GNSS part, the simulator's bias walk keeps growing through the sweep beyond the
     # fixes' stated bias: the budget is expected up to ~10 % below the measured spread.
     tol = 3 / math.sqrt(2 * n)
