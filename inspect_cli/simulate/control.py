@@ -68,6 +68,15 @@ def farthest_order(xy: np.ndarray, k: int) -> np.ndarray:
     return np.array(order)
 
 
+def _lattice(roi: tuple[float, float, float, float], step_m: float):
+    """Cell centres ``step_m`` apart over ``roi`` (x0, x1, y0, y1): their x and y, and the (ny, nx) grids."""
+    x0, x1, y0, y1 = roi
+    gx = np.arange(x0 + step_m / 2, x1, step_m)
+    gy = np.arange(y0 + step_m / 2, y1, step_m)
+    X, Y = np.meshgrid(gx, gy)
+    return gx, gy, X, Y
+
+
 def seen_mask(
     terrain_grid: Grid,
     asbuilt_m: np.ndarray,
@@ -77,10 +86,7 @@ def seen_mask(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ny, nx) bool: the ROI cells (``MASK_CELL_M``) that every camera sees in enough frames, inset
     by ``INSET_M``; and the cells' x and y centres."""
-    x0, x1, y0, y1 = roi
-    gx = np.arange(x0 + MASK_CELL_M / 2, x1, MASK_CELL_M)
-    gy = np.arange(y0 + MASK_CELL_M / 2, y1, MASK_CELL_M)
-    X, Y = np.meshgrid(gx, gy)
+    gx, gy, X, Y = _lattice(roi, MASK_CELL_M)
     z = terrain_grid.sample(asbuilt_m, X.ravel(), Y.ravel())
     ok = np.isfinite(z)
     p = np.c_[X.ravel(), Y.ravel(), np.where(ok, z, 0.0)]
@@ -104,10 +110,7 @@ def control_points(
 
     ``cameras`` and ``T_vehicle_cams`` ((F, 4, 4) each): the stereo pair and its poses over the sweep."""
     rng = np.random.default_rng([seed, CONTROL_STREAM])
-    x0, x1, y0, y1 = roi
-    gx = np.arange(x0 + LATTICE_M / 2, x1, LATTICE_M)
-    gy = np.arange(y0 + LATTICE_M / 2, y1, LATTICE_M)
-    X, Y = np.meshgrid(gx, gy)
+    _, _, X, Y = _lattice(roi, LATTICE_M)
     xy = np.c_[X.ravel(), Y.ravel()] + rng.uniform(-0.1, 0.1, (X.size, 2))
     z = terrain_grid.sample(asbuilt_m, xy[:, 0], xy[:, 1])
     p = np.c_[xy, z]
