@@ -155,7 +155,12 @@ def test_refine_mount_applies_what_the_poses_see(tiny_site_no_calibration, prior
     res = sr.run(site, path, prior, tmp_path / "s", SurveyConfig(), refine_mount=True)
     ref = res.summary["mount_refine"]
     before = {e["name"]: e for e in ref["mount_check_before"]["estimates"]}
-    assert ref["applied"] == {k: before[k]["value"] for k in ("roll_deg", "x_m", "y_m")}
+    applied = ref["applied"]
+    # What was applied is what the poses saw, weighed against the rig's statement (a truth rig states no
+    # covariance: the CAD mount's): each observed component by its gain, the rest by the prior's correlations.
+    for k in ("roll_deg", "x_m", "y_m"):
+        assert 0 < applied["gain"][k] <= 1 and np.sign(applied[k]) == np.sign(before[k]["value"])
+        assert abs(applied[k]) <= abs(before[k]["value"]) * 1.05
     after = _by_name(res.summary["mount_check"])
     for name in ("roll_deg", "x_m", "y_m"):
         # What the poses saw is gone, to within the sigma they see it by.

@@ -53,6 +53,7 @@ from ..placement_model import (
 from ..placement_mount import fix_noise, interp_weights, joint_design, mount_priors, whiten
 from ..rig import DEFAULT_JOINT_SENSORS, JOINTS
 from .ba.gauge import pose_delta, pose_prior_covariance
+from .mount_check.refine import REFINED_SOURCE
 
 
 @dataclass(frozen=True)
@@ -635,7 +636,20 @@ def placement_budget(
     # fit the survey's azimuth then follows the cameras, and a yaw of the cabin frame cancels in it.
     tg = rig.transforms.get("T_cabin_gnss")
     drive_cal = fit is not None and tg is not None and "drive" in tg.source.split("+")
+    tb = rig.transforms.get("T_boom_left")
+    refined = tb is not None and tb.source == REFINED_SOURCE and tb.covariance is not None
     for name, idx, unit, src, note in parts:
+        if refined and name in ("cabin frame level", "cabin LiDAR x, y") and not cabin_truth:
+            # mount_check.refined_rig folded them into the camera mount's posterior (the poses saw them).
+            add(
+                name,
+                0.0,
+                unit,
+                "fitted (sweep)",
+                np.zeros((10, 10)),
+                "in the camera mount's covariance: the sweep's poses refined the camera's roll and x, y",
+            )
+            continue
         if name == "cabin frame yaw" and drive_cal and not cabin_truth:
             add(
                 name,
@@ -657,9 +671,19 @@ def placement_budget(
             note + ("" if origin == "rig" else " (the rig states no covariance)"),
         )
     # The camera's mount on the boom (l2c + s2v: relative to the cabin LiDAR, calibrated).
-    tb = rig.transforms.get("T_boom_left")
     Mb = np.einsum("fij,fjk->ik", W, _adjoint(gauge.T_boom))
-    if tb is not None and tb.source == "truth":
+    if refined:
+        Cb = np.asarray(tb.covariance)
+        sd = float(math.degrees(math.sqrt(np.trace(Cb[:3, :3]))))
+        add(
+            "camera mount",
+            sd,
+            "deg",
+            "fitted (sweep)",
+            _embed(Mb @ Cb @ Mb.T),
+            "the rig's statement with the cabin frame's level and x, y, updated by the sweep's poses (refine mount)",
+        )
+    elif tb is not None and tb.source == "truth":
         add("camera mount", 0.0, "deg", "truth", np.zeros((10, 10)))
     elif tb is not None and tb.covariance is not None:
         Cb = np.asarray(tb.covariance)

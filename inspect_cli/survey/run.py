@@ -383,7 +383,7 @@ def _multi_view(
         log.info(
             "refine mount: T_boom_left moved by %s; the DEM moved by %+.1f cm median (std %.1f cm) over "
             "%d cells, area %.1f -> %.1f m2",
-            ", ".join(f"{k} {v:+.3g}" for k, v in refine.applied.items()) or "nothing (no poses' estimate)",
+            refine.describe(),
             100 * (ch["median"] or 0.0),
             100 * (ch["std"] or 0.0),
             ch["cells"],

@@ -30,10 +30,10 @@ from __future__ import annotations
 
 from .checks import check_pair, check_sweep
 from .fits import PlacementNoise, epipolar_offset, placement_noise, poses_offset, prior_offset
-from .motion import mount_motion, mount_offset, observable_by_poses, rig_mount_covariance
+from .motion import boom_to_offset, mount_motion, mount_offset, observable_by_poses, rig_mount_covariance
 from .records import COMPONENTS, REFERENCES, MountCheck, MountCheckConfig, MountEstimate
 from .references import sparse_stereo_pairs, stereo_pairs, visual_poses
-from .refine import MountRefinement, refined_rig
+from .refine import MountRefinement, offset_prior, refined_rig
 
 __all__ = [
     "COMPONENTS",
@@ -43,12 +43,14 @@ __all__ = [
     "MountEstimate",
     "MountRefinement",
     "PlacementNoise",
+    "boom_to_offset",
     "check_pair",
     "check_sweep",
     "epipolar_offset",
     "mount_motion",
     "mount_offset",
     "observable_by_poses",
+    "offset_prior",
     "placement_noise",
     "poses_offset",
     "prior_offset",

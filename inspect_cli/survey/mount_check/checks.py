@@ -37,15 +37,16 @@ def check_sweep(
     used = start.used
     est: list[MountEstimate] = []
     scatter: dict = {}
+    cov = None
     if len(used) >= 3:
-        e, scatter["poses"] = poses_offset(
+        e, scatter["poses"], cov = poses_offset(
             rig, sweep.readings_deg[used], visual_poses(start, T_survey), inputs.pose_cov[used], config
         )
         est += e
     est += _prior_and_stereo(
         inputs, points, sigma_z, len(sweep), stereo_pairs(start.problem.obs), config, scatter
     )
-    return _check(inputs, est, scatter)
+    return _check(inputs, est, scatter, cov)
 
 
 def check_pair(
@@ -109,7 +110,9 @@ def _stereo_sigma_deg(rig: Rig) -> tuple[float, float]:
     return math.degrees(math.sqrt(cov[0][0])), math.degrees(math.sqrt(cov[2][2]))
 
 
-def _check(inputs: SurveyInputs, est: list[MountEstimate], scatter: dict) -> MountCheck:
+def _check(
+    inputs: SurveyInputs, est: list[MountEstimate], scatter: dict, poses_cov: np.ndarray | None = None
+) -> MountCheck:
     refs = {e.reference for e in est}
     seen = {"roll_deg", "x_m", "y_m"} if "poses" in refs else set()
     if "prior" in refs:  # as the DEM's tilt and offset
@@ -117,4 +120,5 @@ def _check(inputs: SurveyInputs, est: list[MountEstimate], scatter: dict) -> Mou
     unseen = tuple(c for c in COMPONENTS if c not in seen)
     rec = (inputs.record or {}).get("rig")
     rig = rec["path"] if rec else f"'{inputs.rig.name}'"
-    return MountCheck(tuple(est), unseen, rig, {k: float(v) for k, v in scatter.items()})
+    cov = None if poses_cov is None else tuple(map(tuple, np.asarray(poses_cov, float).tolist()))
+    return MountCheck(tuple(est), unseen, rig, {k: float(v) for k, v in scatter.items()}, cov)

@@ -25,7 +25,7 @@ def poses_offset(
     T_visual: np.ndarray,
     pose_cov: np.ndarray,
     config: MountCheckConfig = MountCheckConfig(),
-) -> tuple[list[MountEstimate], float]:
+) -> tuple[list[MountEstimate], float, np.ndarray]:
     """The mount's roll and horizontal shift from visual poses against the kinematic chain.
 
     The model: ``T_visual[i] = G T_vehicle_cabin(swing_i) M(delta) T_cabin_boom(boom_i + e) T_boom_left``
@@ -44,7 +44,9 @@ def poses_offset(
 
     Returns
     -------
-    The ``roll_deg``, ``x_m`` and ``y_m`` estimates, and the RMS normalised residual.
+    The ``roll_deg``, ``x_m`` and ``y_m`` estimates (their sigmas with the rig's calibration covariance
+    added), the RMS normalised residual, and the fit's own ``(3, 3)`` covariance of roll (rad), x, y (m):
+    what the sweep measures, without the rig's statement (``refine.refined_rig`` weighs the two).
     """
     r = np.asarray(readings_deg, float)
     info = np.linalg.inv(pose_cov)
@@ -61,7 +63,7 @@ def poses_offset(
         make_estimate("x_m", p[8], s[8], "poses", config, sc[3]),
         make_estimate("y_m", p[9], s[9], "poses", config, sc[4]),
     ]
-    return est, scatter
+    return est, scatter, cov[7:, 7:]
 
 
 def _chain_poses(rig: Rig, r: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:

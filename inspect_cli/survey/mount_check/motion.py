@@ -57,18 +57,25 @@ def observable_by_poses(rig: Rig, boom_deg: float) -> np.ndarray:
     return np.eye(6) - N @ np.linalg.solve(S @ N, S)
 
 
+def boom_to_offset(rig: Rig, boom_deg: float) -> np.ndarray:
+    """``(6, 6)``: a left perturbation [w, rho] of ``T_boom_left`` (boom frame) as the offset ``delta``
+    (cabin frame at the boom reading ``boom_deg``, about the camera's centre; ``mount_motion``)."""
+    T_cb, _, _ = cabin_geometry(rig, boom_deg)
+    R = T_cb[:3, :3]
+    c_b = rig.T("T_boom_left")[:3, 3]
+    # The centre moves by w x c_b + rho in the boom frame.
+    J = np.zeros((6, 6))
+    J[:3, :3] = R
+    J[3:, :3] = -R @ skew(c_b)
+    J[3:, 3:] = R
+    return J
+
+
 def rig_mount_covariance(rig: Rig, boom_deg: float) -> np.ndarray:
     """``(6, 6)`` the rig's stated calibration covariance of ``T_boom_left`` as an offset ``delta``
     (rad, m; ``mount_motion``); zeros when the rig states none (a simulator's truth, a CAD rig)."""
     cov = rig.transforms["T_boom_left"].covariance if "T_boom_left" in rig.transforms else None
     if cov is None:
         return np.zeros((6, 6))
-    T_cb, _, _ = cabin_geometry(rig, boom_deg)
-    R = T_cb[:3, :3]
-    c_b = rig.T("T_boom_left")[:3, 3]
-    # Left perturbation [w, rho] of T_boom_left (boom frame): the centre moves by w x c_b + rho.
-    J = np.zeros((6, 6))
-    J[:3, :3] = R
-    J[3:, :3] = -R @ skew(c_b)
-    J[3:, 3:] = R
+    J = boom_to_offset(rig, boom_deg)
     return J @ np.asarray(cov, float) @ J.T

@@ -80,6 +80,9 @@ class MountCheck:
     """The rig file (or rig name) checked."""
     scatter: dict
     """Reference -> the fit's RMS normalised residual (1 when the stated errors explain the data)."""
+    poses_covariance: tuple | None = None
+    """(3, 3) covariance of the poses' roll (rad), x and y (m) from their fit alone (the estimates' sigmas
+    add the rig's calibration covariance); None without poses (a single pair, under three frames)."""
 
     @property
     def exceeded(self) -> tuple[MountEstimate, ...]:
@@ -125,6 +128,9 @@ class MountCheck:
             ],
             "unseen": list(self.unseen),
             "scatter": self.scatter,
+            "poses_covariance": None
+            if self.poses_covariance is None
+            else [list(r) for r in self.poses_covariance],
             "warnings": self.warnings(),
         }
 

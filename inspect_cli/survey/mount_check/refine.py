@@ -1,16 +1,48 @@
-"""Refining the rig by the mount check: the poses' estimates applied to ``T_boom_left``."""
+"""Refining the rig by the mount check: what the poses see, weighed against what the rig states, applied to
+``T_boom_left``.
+
+A swing sweep measures the camera's roll and horizontal place in the cabin frame (the poses' estimates,
+docs/mount_check.md) to millimetres. The rig states where the camera is too: its ``T_boom_left``
+calibration (l2c, s2v) and the cabin frame it hangs in, whose x, y and level s2v keeps at CAD or fits from
+the ground (``T_cabin_lidar_cabin``). The refinement is the update of that statement by the measurement
+(a Kalman step in the offset's six components), so a well calibrated roll moves little and a CAD x, y
+moves to what the sweep saw. A measurement the statement contradicts (beyond ``PRIOR_CONFLICT`` of its
+chi-square: a knocked mount, a rig of another machine) drops the statement, and the poses decide alone.
+The moved ``T_boom_left`` carries the posterior covariance of the whole offset; the error budget then
+counts the cabin frame's level and x, y inside it (placement_budget.py).
+"""
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from ...geometry import invert
+from ...geometry import invert, skew
 from ...io.dem import Dem
 from ...rig import Rig, Transform
-from .motion import cabin_geometry, mount_motion
+from .motion import boom_to_offset, cabin_geometry, mount_motion, rig_mount_covariance
+
+log = logging.getLogger(__name__)
+
+PRIOR_CONFLICT = 0.999
+"""Chi-square quantile (3 degrees of freedom) beyond which the poses contradict the rig's statement."""
+
+REFINED_SOURCE = "survey"
+"""``Transform.source`` of a ``T_boom_left`` the sweep refined."""
+
+OBSERVED = (0, 3, 4)
+"""The offset's components the poses estimate: roll, x, y (``COMPONENTS``)."""
+
+CAD_MOUNT = (math.radians(1.0) / math.sqrt(3), 0.03 / math.sqrt(3))
+"""Per-component 1-sigma (rad, m) of a ``T_boom_left`` that states no covariance: the budget's CAD camera
+mount (1 deg, 3 cm; ``BudgetAssumptions.camera_mount_deg`` / ``camera_mount_m`` spread over three axes)."""
+
+CAD_CABIN = (math.radians(0.05), 0.03)
+"""Per-axis 1-sigma of the cabin frame's level (rad) and of the cabin LiDAR's x, y (m) when
+``T_cabin_lidar_cabin`` states none (``BudgetAssumptions.cabin_level_deg`` / ``cabin_xy_m``)."""
 
 
 @dataclass(frozen=True)
@@ -20,14 +52,26 @@ class MountRefinement:
     rig: Rig
     """The rig with ``T_boom_left`` moved by ``applied`` (everything else as it was)."""
     applied: dict
-    """``roll_deg``, ``x_m``, ``y_m``: the poses' estimates applied (their pitch, yaw and vertical
-    shift cannot be seen by them and stay as the rig had them)."""
+    """The offset applied (``roll_deg`` ... ``z_m``), the gain on each observed component, the prior's and
+    the posterior's sigmas of the observed components, and whether the poses contradicted the rig."""
     before: Dem
     """The first survey's DEM, with the rig as given."""
     area_before_m2: float
     """Its area."""
     check_before: dict
     """Its ``mount_check``."""
+
+    def describe(self) -> str:
+        """``roll -0.02 deg, x +2.7 cm, y +5.3 cm (gains 0.41, 0.99, 0.99)`` for the log."""
+        a = self.applied
+        if not a:
+            return "nothing (no poses' estimate)"
+        gains = ", ".join(f"{g:.2f}" for g in a["gain"].values())
+        why = "" if a["conflict"]["prior_used"] else "; the rig's statement contradicted, not used"
+        return (
+            f"roll {a['roll_deg']:+.3f} deg, x {100 * a['x_m']:+.1f} cm, y {100 * a['y_m']:+.1f} cm "
+            f"(gains {gains}{why})"
+        )
 
     def summary(self, after: Dem, area_after_m2: float) -> dict:
         """survey.json's ``mount_refine``: what was applied and how much the DEM moved by it."""
@@ -51,17 +95,87 @@ class MountRefinement:
         }
 
 
-def refined_rig(rig: Rig, check: dict, boom_deg: float) -> tuple[Rig, dict]:
-    """``rig`` with ``T_boom_left`` moved by the poses' estimates of ``check`` (``MountCheck.to_dict``).
+def offset_prior(rig: Rig, boom_deg: float) -> np.ndarray:
+    """``(6, 6)`` what the rig states of the camera's offset in the cabin frame (rad, m; ``mount_motion``):
+    its ``T_boom_left`` covariance (``rig_mount_covariance``; CAD when it states none) and the cabin
+    frame's level and x, y (``T_cabin_lidar_cabin``; CAD when it states none).
 
-    Only what the poses see (roll, horizontal shift, in the cabin frame at ``boom_deg``) is applied;
-    without poses' estimates (a single pair, under three frames) the rig comes back as it was."""
+    The cabin's yaw and height are left out: they turn the camera about the swing axis and lift it, which
+    the poses cannot see, so the update would leave them as they are (the budget keeps them as links)."""
+    tb = rig.transforms.get("T_boom_left")
+    if tb is not None and tb.covariance is not None:
+        C = rig_mount_covariance(rig, boom_deg)
+    else:
+        J = boom_to_offset(rig, boom_deg)
+        C = J @ np.diag(np.repeat(np.square(CAD_MOUNT), 3)) @ J.T
+    tc = rig.transforms.get("T_cabin_lidar_cabin")
+    if tc is not None and tc.covariance is not None:
+        Cc = np.asarray(tc.covariance, float)
+    else:
+        Cc = np.diag([CAD_CABIN[0] ** 2] * 2 + [0.0] + [CAD_CABIN[1] ** 2] * 2 + [0.0])
+    keep = np.zeros((6, 6))
+    keep[[0, 1, 3, 4], [0, 1, 3, 4]] = 1.0  # level and x, y
+    Cc = keep @ Cc @ keep
+    _, c, _ = cabin_geometry(rig, boom_deg)
+    # A left perturbation [w, rho] of the cabin frame about its origin turns the camera by w and moves its
+    # centre by w x c + rho.
+    Jc = np.eye(6)
+    Jc[3:, :3] = -skew(c)
+    return C + Jc @ Cc @ Jc.T
+
+
+def refined_rig(rig: Rig, check: dict, boom_deg: float) -> tuple[Rig, dict]:
+    """``rig`` with ``T_boom_left`` moved by the poses' estimates of ``check`` (``MountCheck.to_dict``),
+    weighed against the rig's statement (:func:`offset_prior`).
+
+    Returns the rig (unchanged without poses' estimates: a single pair, under three frames) and what was
+    applied (``MountRefinement.applied``)."""
     est = {e["name"]: e["value"] for e in check["estimates"] if e["reference"] == "poses"}
-    if not est:
+    R = check.get("poses_covariance")
+    if not est or R is None:
         return rig, {}
+    z = np.array([math.radians(est["roll_deg"]), est["x_m"], est["y_m"]])
+    R = np.asarray(R, float)
     T_cb, c, _ = cabin_geometry(rig, boom_deg)
-    d = np.r_[math.radians(est["roll_deg"]), 0.0, 0.0, est["x_m"], est["y_m"], 0.0]
+    P = offset_prior(rig, boom_deg)
+    H = np.zeros((3, 6))
+    H[[0, 1, 2], list(OBSERVED)] = 1.0
+    S = H @ P @ H.T + R
+    chi2 = float(z @ np.linalg.solve(S, z))
+    from scipy.stats import chi2 as chi2_dist
+
+    conflict = chi2 > float(chi2_dist.ppf(PRIOR_CONFLICT, 3))
+    if conflict:
+        log.warning(
+            "refine mount: the sweep's poses contradict the rig's stated camera mount (chi-square %.1f "
+            "beyond its %g %% bound): the rig's statement is not used, the poses decide alone",
+            chi2,
+            100 * PRIOR_CONFLICT,
+        )
+        # The observed components free (a prior a hundred times wider than any mount error), the others kept.
+        P = P + H.T @ np.diag([math.radians(10.0) ** 2, 1.0, 1.0]) @ H
+        S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    d = K @ z
+    post = P - K @ H @ P
+    post = 0.5 * (post + post.T)
     X = invert(T_cb) @ mount_motion(d, c) @ T_cb @ rig.T("T_boom_left")
+    Ji = np.linalg.inv(boom_to_offset(rig, boom_deg))
     tr = rig.transforms["T_boom_left"]
-    moved = Transform(tr.name, X, tr.covariance, tr.rms, tr.rms_unit, "survey")
-    return rig.with_transform(moved), {k: est[k] for k in ("roll_deg", "x_m", "y_m")}
+    moved = Transform(tr.name, X, Ji @ post @ Ji.T, tr.rms, tr.rms_unit, REFINED_SOURCE, tr.frames)
+    names = ("roll_deg", "pitch_deg", "yaw_deg", "x_m", "y_m", "z_m")
+    applied = {
+        n: float(math.degrees(v) if i < 3 else v) for i, (n, v) in enumerate(zip(names, d, strict=True))
+    }
+    gain = np.diag(H @ K)
+    sig = {"prior": np.sqrt(np.diag(H @ P @ H.T)), "posterior": np.sqrt(np.diag(H @ post @ H.T))}
+    for i, n in enumerate(names[j] for j in OBSERVED):
+        applied.setdefault("gain", {})[n] = float(gain[i])
+        for k, s in sig.items():
+            applied.setdefault(f"{k}_sigma", {})[n] = float(math.degrees(s[i]) if i == 0 else s[i])
+    applied["conflict"] = {
+        "chi2": chi2,
+        "bound": float(chi2_dist.ppf(PRIOR_CONFLICT, 3)),
+        "prior_used": not conflict,
+    }
+    return rig.with_transform(moved), applied
