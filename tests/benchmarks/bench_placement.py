@@ -93,6 +93,10 @@ class Run:
     on_area: bool = False
     """The control points are the first ``control`` rows of the first ``CHECKPOINTS_FROM`` that the survey with
     the first 5 did not find off its area (not simply the first rows)."""
+    sweep_xy_cm: tuple[float, ...] | None = None
+    """``--refine-mount`` runs: the first survey's poses' x, y of the camera in the cabin frame, their
+    sigmas, and where the simulator put it against the calibrated rig (the part a swing sees,
+    ``observable_by_poses``), cm."""
 
     @property
     def label(self) -> str:
@@ -261,8 +265,34 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
 
 
 REFINED = "calibrated, --refine-mount"
-"""The calibrated rig with ``survey --refine-mount``: the sweep's own poses move the camera mount's roll and
-horizontal shift (docs/mount_check.md), which the cabin frame's CAD x, y (s2v's gauge) would otherwise keep."""
+"""The calibrated rig with ``survey --refine-mount``: the sweep's own poses, weighed against the rig's
+statement, move the camera's roll and horizontal place (docs/mount_check.md), which the cabin frame's CAD x, y
+(s2v's gauge) would otherwise keep."""
+
+
+def sweep_offset_cm(check: dict, rig: Path, true_rig: Path, boom_deg: float) -> tuple[float, ...]:
+    """The poses' x, y (and sigmas, from their fit alone) of a survey's ``mount_check`` beside where the
+    simulator put the camera against ``rig`` in the components a swing sees, cm."""
+    import numpy as np
+
+    from inspect_cli.geometry import invert
+    from inspect_cli.kinematics import T_vehicle_sensor, joints_from_readings
+    from inspect_cli.rig import load_rig
+    from inspect_cli.survey.mount_check import observable_by_poses
+    from inspect_cli.survey.mount_check.motion import rotvec
+
+    a, b = load_rig(rig), load_rig(true_rig)
+
+    def camera(r):  # the left camera in the cabin frame at swing 0 and the sweep's boom reading
+        return T_vehicle_sensor(r, joints_from_readings(r, [0.0], [boom_deg], [0.0], [0.0]), "left")[0]
+
+    A, B = camera(a), camera(b)
+    delta = np.r_[rotvec((B @ invert(A))[None, :3, :3])[0], B[:3, 3] - A[:3, 3]]
+    seen = observable_by_poses(a, boom_deg) @ delta
+    est = {e["name"]: e["value"] for e in check["estimates"] if e["reference"] == "poses"}
+    cov = np.asarray(check["poses_covariance"], float)
+    return (100 * est["x_m"], 100 * est["y_m"], 100 * math.sqrt(cov[1, 1]), 100 * math.sqrt(cov[2, 2]),
+            100 * seen[3], 100 * seen[4])  # fmt: skip
 
 
 def refined_run(w: Path, site: Path, rig: Path, prior: Path, scene: str, seed: int, sec: dict) -> Run:
@@ -284,9 +314,11 @@ def refined_run(w: Path, site: Path, rig: Path, prior: Path, scene: str, seed: i
         file=sys.stderr,
         flush=True,
     )
+    boom = float(doc["mount_refine"]["applied"]["boom_deg"])
+    xy = sweep_offset_cm(doc["mount_refine"]["mount_check_before"], rig, site / "truth" / "rig.yaml", boom)
     return Run(
         scene, seed, REFINED, 0, e["median_abs_cm"], e["std_cm"], e["mean_cm"], e["rmse_cm"],
-        doc.get("placement_sigma_cm"), c.get("median_abs_cm"),
+        doc.get("placement_sigma_cm"), c.get("median_abs_cm"), sweep_xy_cm=xy,
     )  # fmt: skip
 
 
@@ -333,12 +365,12 @@ def _f(v, digits: int = 2, sign: bool = False) -> str:
 def verdicts(runs: list[Run], scenes) -> dict:
     """The targets: pooled RMS against the pooled budget (calibrated rig, GNSS alone), and per scene the
     worst median and std with 5 control points (calibrated rig)."""
-    g = [
-        r for r in runs if r.rig == "calibrated" and r.control == 0 and r.budget_cm is not None and r.rmse_cm
-    ]
-    m, b = pooled_rms(r.rmse_cm for r in g), pooled_rms(r.budget_cm for r in g)
-    out = {"gnss": {"runs": len(g), "rms_cm": m, "budget_cm": b, "ratio": m / b if b else float("nan"),
-                    "pass": within_ratio(m, b)}}  # fmt: skip
+    out = {}
+    for key, rig in (("gnss", "calibrated"), ("refined", REFINED)):
+        g = [r for r in runs if r.rig == rig and r.control == 0 and r.budget_cm is not None and r.rmse_cm]
+        m, b = pooled_rms(r.rmse_cm for r in g), pooled_rms(r.budget_cm for r in g)
+        out[key] = {"runs": len(g), "rms_cm": m, "budget_cm": b, "ratio": m / b if b else float("nan"),
+                    "pass": within_ratio(m, b)}  # fmt: skip
     per = {}
     for on_area in (False, True):
         for scene in scenes:
@@ -390,8 +422,8 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
         "includes their 1 cm noise. Budget: survey.json `placement_sigma_cm`. Control fit: survey.json `control`:",
         "`applied`, `kept` (the survey's own test left the placement as it was, so the row equals GNSS alone) or",
         "`refused` (the survey stopped with that message); left out: outliers and points off the surveyed area.",
-        f"`{REFINED}`: the calibrated rig surveyed with `--refine-mount` (the sweep's poses move the camera mount's",
-        "roll and horizontal shift, docs/mount_check.md), GNSS alone.",
+        f"`{REFINED}`: the calibrated rig surveyed with `--refine-mount` (the sweep's poses, weighed against the rig's",
+        "statement, move the camera's roll and horizontal place, docs/mount_check.md), GNSS alone; its budget is its own.",
         "",
         f"Sites done ({len(done)} of {len(asked)}): " + ", ".join(f"{s} seed {d}" for s, d in done) + ".",
     ]
@@ -433,13 +465,35 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
             f"| {scene} | {label} | {p['runs']} | {p['refused']} | {_f(p['median_cm'])} | {_f(p['std_cm'])} | "
             f"{'met' if p['pass'] else 'not met'} |"
         )
-    rf = [r for r in runs if r.rig == REFINED and r.rmse_cm]
+    g = v["refined"]
+    if g["runs"]:
+        lines += [
+            "",
+            f"From GNSS alone, calibrated rig refined by the sweep (`{REFINED}`): pooled as-is RMS over {g['runs']} "
+            f"run(s) {_f(g['rms_cm'])} cm against its own pooled budget {_f(g['budget_cm'])} cm: ratio {_f(g['ratio'])}, "
+            + ("**met**" if g["pass"] else "**not met**")
+            + " (the same target).",
+        ]
+    rf = [r for r in runs if r.sweep_xy_cm is not None]
     if rf:
         lines += [
             "",
-            f"Calibrated rig with `--refine-mount`, GNSS alone: pooled RMS {_f(pooled_rms(r.rmse_cm for r in rf))} cm "
-            f"({len(rf)} run(s); the budget column is the calibrated rig's: the refinement is not in it).",
+            "### The camera's place from the sweep",
+            "",
+            "What the first survey's poses saw of the camera's horizontal place in the cabin frame against the",
+            "calibrated rig (survey.json `mount_refine.mount_check_before`; sigma: the poses' fit alone,",
+            "`poses_covariance`), beside where the simulator put it (truth/rig.yaml against the calibrated rig, the",
+            "part a swing sees: `observable_by_poses`), cm. The calibrated rig keeps the cabin LiDAR's x, y at CAD.",
+            "",
+            "| scene | seed | poses x | poses y | sigma x | sigma y | truth x | truth y | x - truth | y - truth |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
+        for r in rf:
+            x, y, sx, sy, tx, ty = r.sweep_xy_cm
+            lines.append(
+                f"| {r.scene} | {r.seed} | {_f(x, sign=True)} | {_f(y, sign=True)} | {_f(sx)} | {_f(sy)} | "
+                f"{_f(tx, sign=True)} | {_f(ty, sign=True)} | {_f(x - tx, sign=True)} | {_f(y - ty, sign=True)} |"
+            )
     t = [r for r in runs if r.rig == "true" and r.control == 0 and r.budget_cm is not None and r.rmse_cm]
     if t:
         lines += [

@@ -52,8 +52,9 @@ class MountRefinement:
     rig: Rig
     """The rig with ``T_boom_left`` moved by ``applied`` (everything else as it was)."""
     applied: dict
-    """The offset applied (``roll_deg`` ... ``z_m``), the gain on each observed component, the prior's and
-    the posterior's sigmas of the observed components, and whether the poses contradicted the rig."""
+    """The offset applied (``roll_deg`` ... ``z_m``, in the cabin frame at ``boom_deg``), the gain on each
+    observed component, the prior's and the posterior's sigmas of the observed components, and whether the
+    poses contradicted the rig (``conflict``)."""
     before: Dem
     """The first survey's DEM, with the rig as given."""
     area_before_m2: float
@@ -173,6 +174,7 @@ def refined_rig(rig: Rig, check: dict, boom_deg: float) -> tuple[Rig, dict]:
         applied.setdefault("gain", {})[n] = float(gain[i])
         for k, s in sig.items():
             applied.setdefault(f"{k}_sigma", {})[n] = float(math.degrees(s[i]) if i == 0 else s[i])
+    applied["boom_deg"] = float(boom_deg)  # the cabin frame's boom reading the offset is expressed at
     applied["conflict"] = {
         "chi2": chi2,
         "bound": float(chi2_dist.ppf(PRIOR_CONFLICT, 3)),
