@@ -420,14 +420,15 @@ def fit_control(
     rms_before = _rms(r[use])
     from scipy.stats import chi2 as chi2_dist
 
-    def assess(cols, xs, cov_s, loo, redundant):
-        """The fit's full covariance, correction sigma, predicted RMS and whether it is applied (and why not)."""
+    def assess(cols, xs, cov_s, loo, redundant, widen=True):
+        """The fit's full covariance, correction sigma, predicted RMS and whether it is applied (and why not);
+        ``widen``: the points alone (no prior), whose covariance the residuals' scatter may widen."""
         xfull = np.zeros(len(PARAMETERS))
         cov = np.zeros((len(PARAMETERS), len(PARAMETERS)))
         xfull[cols] = xs
         # Residuals beyond the stated sigmas widen the covariance by the a-posteriori variance factor; never narrow it
         # (with a prior, _with_prior has widened the points' part already).
-        if redundant > 0 and prior is None:
+        if redundant > 0 and widen:
             chi2 = float(np.sum(w[use] * (r[use] - A[use][:, cols] @ xs) ** 2))
             cov_s = cov_s * max(1.0, chi2 / redundant)
         cov[np.ix_(cols, cols)] = cov_s
@@ -467,7 +468,7 @@ def fit_control(
             prior, conflict = None, prior["conflict"]
         else:
             xs, cov_s = prior["x"], prior["cov"]
-    xfull, cov, corr, rms_pred, reason = assess(cols, xs, cov_s, loo, redundant)
+    xfull, cov, corr, rms_pred, reason = assess(cols, xs, cov_s, loo, redundant, widen=prior is None)
     if prior is not None:
         # The points' noise against the placement's own: what the significance and leave-one-out tests
         # decide without a prior, the weights decide here (a correction within the points' noise is
