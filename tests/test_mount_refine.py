@@ -149,3 +149,38 @@ def test_budget_of_a_refined_rig_counts_the_cabin_inside_the_mount():
     # The cabin's height and yaw, which a swing cannot see, stay as they were.
     for name in ("cabin frame height", "cabin frame yaw"):
         assert after[name].rms_cm == pytest.approx(before[name].rms_cm)
+
+
+def test_a_refinement_nobody_asked_for_keeps_a_contradicted_rig(caplog):
+    """``refine_mount=None`` (auto) never moves a mount the poses say is knocked: the rig stays, with a warning."""
+    rig = _calibrated_like()
+    z = np.array([math.radians(0.5), 0.20, -0.05])
+    with caplog.at_level(logging.WARNING, logger="inspect_cli"):
+        same, applied = refined_rig(rig, _check(z, np.diag(np.square(R_SIGMA))), BOOM_DEG, trust_poses=False)
+    assert same is rig and "kept" in applied and applied["conflict"]["chi2"] > applied["conflict"]["bound"]
+    assert any("kept as it was" in r.getMessage() for r in caplog.records)
+
+
+def test_auto_refine_is_for_site_coordinates_and_a_cad_camera_place():
+    """Auto: a site-coordinate multi-view survey whose rig keeps the camera's x, y at CAD; not a vehicle-frame
+    one, not the single-view one, not the simulator's exact rig, not a rig that states x, y to millimetres."""
+    from types import SimpleNamespace
+
+    from inspect_cli.survey.config import SurveyConfig
+    from inspect_cli.survey.run import auto_refine
+
+    sweep = SimpleNamespace(
+        readings_deg=np.c_[np.linspace(-30, 30, 12), np.full((12, 3), [BOOM_DEG, 10, -100])]
+    )
+
+    def inputs(rig, frame=object(), method="multi-view"):
+        return SimpleNamespace(rig=rig, sweep=sweep, site_frame=frame, config=SurveyConfig(method=method))
+
+    cad = _calibrated_like()
+    assert auto_refine(inputs(cad))
+    assert not auto_refine(inputs(cad, frame=None))
+    assert not auto_refine(inputs(cad, method="single-view"))
+    assert not auto_refine(inputs(rigs.true_rig(np.random.default_rng(0))))
+    tc = cad.transforms["T_cabin_lidar_cabin"]
+    tight = np.diag([math.radians(0.05) ** 2] * 2 + [math.radians(1.0) ** 2] + [0.002**2] * 2 + [0.005**2])
+    assert not auto_refine(inputs(cad.with_transform(Transform(tc.name, tc.matrix, tight, source="s2v"))))

@@ -80,11 +80,13 @@ def survey(
     json_out: bool = typer.Option(
         False, "--json", help="Print survey.json's summary as one JSON object on stdout."
     ),
-    refine_mount: bool = typer.Option(
-        False,
-        "--refine-mount",
-        help="Survey twice: the second time with T_boom_left moved by what the mount check's poses see "
-        "(docs/mount_check.md); multi-view, a site only.",
+    refine_mount: bool | None = typer.Option(
+        None,
+        "--refine-mount/--no-refine-mount",
+        help="Survey twice: the second time with T_boom_left moved by what the mount check's poses see, "
+        "weighed against the rig (docs/mount_check.md); multi-view, a site only. Default: only in site "
+        "coordinates with a rig whose camera x, y is at CAD (s2v's cabin LiDAR).",
+        show_default=False,
     ),
 ) -> None:
     """Reconstruct the landscape from the swing sweep: affine KLT seeded by the prior, two-step BA, dense DEM.
@@ -100,7 +102,7 @@ def survey(
         raise InputDataError(
             f"site folder {site} does not exist" if not site.exists() else f"{site} is not a folder"
         )
-    if refine_mount and (method != "multi-view" or is_job(site)):
+    if refine_mount is True and (method != "multi-view" or is_job(site)):
         raise ParameterError("--refine-mount needs --method multi-view on a site (not a job of stations)")
     if is_job(site):
         if control is not None:

@@ -48,7 +48,7 @@ from .control_points import placed_cloud
 from .frames import select_frames, swing_travel_deg
 from .inputs import SurveyInputs, rig_placement_note, survey_inputs
 from .mount_check.checks import check_sweep
-from .mount_check.refine import MountRefinement, refined_rig
+from .mount_check.refine import MountRefinement, offset_prior, refined_rig
 from .outputs import SurveyOutputs, prefetch_imports, write_survey
 from .parallel import track_sweep_parts
 from .planning import dense_pass, klt_for, pose_pass
@@ -79,7 +79,7 @@ def run(
     out_dir: str | Path,
     config: SurveyConfig = SurveyConfig(),
     force: bool = False,
-    refine_mount: bool = False,
+    refine_mount: bool | None = None,
     control: ControlPoints | str | Path | None = None,
 ) -> SurveyResult:
     """Survey a site: poses, tracking, bundle adjustment, dense cloud, DEM; writes ``out_dir``.
@@ -94,9 +94,13 @@ def run(
         surveyed coarse to fine: a first pass with the gate widened to ``config.guess_gate_m``, then the
         survey proper from the guess corrected by that pass.
     out_dir : folder to write (created atomically; must not exist unless ``force``).
-    refine_mount : survey once, move the rig's ``T_boom_left`` by what the mount check's poses see
-        (``mount_check.refined_rig``), survey again with it; survey.json's ``mount_refine`` says what
-        was applied and how much the DEM moved. Multi-view only.
+    refine_mount : survey once, move the rig's ``T_boom_left`` by what the mount check's poses see weighed
+        against what the rig states (``mount_check.refined_rig``), survey again with it; survey.json's
+        ``mount_refine`` says what was applied and how much the DEM moved. Multi-view only. None (the
+        default): refine when the survey is placed in site coordinates and the rig states the camera's
+        horizontal place no better than ``AUTO_REFINE_SIGMA_M`` (s2v's CAD cabin x, y: the largest link
+        of the placement's error budget otherwise), and then only where the poses agree with the rig's
+        statement (a contradiction keeps the rig and warns); False: never.
     control : control points (``io.control_points.read_control``) or their CSV: the placement is adjusted to
         them before the outputs are written (survey/control_points.py; survey.json ``control``).
 
@@ -127,7 +131,7 @@ def run(
         cv2.setNumThreads(1)
     try:
         config.validate()  # before a coarse-to-fine first pass too
-        if refine_mount and config.method != "multi-view":
+        if refine_mount is True and config.method != "multi-view":
             raise ParameterError(
                 "refine_mount needs the multi-view survey: one stereo pair has no motion to see the mount by",
                 parameter="refine_mount",
@@ -179,7 +183,7 @@ def _coarse_to_fine(
     out_dir: Path,
     config,
     force,
-    refine_mount: bool = False,
+    refine_mount: bool | None = None,
     control: ControlPoints | None = None,
 ) -> SurveyResult:
     """A guess prior surveyed in two passes (``guess_prior``); survey.json's ``prior`` says what the first found."""
@@ -204,6 +208,7 @@ def _coarse_to_fine(
                 Path(tmp) / "first",
                 replace(config, prior_gate_m=config.guess_gate_m),
                 True,
+                False,  # the first pass finds the ground; the mount is refined in the survey proper
             )
         except DegenerateCaptureError as err:
             raise DegenerateCaptureError(
@@ -244,7 +249,7 @@ def _run(
     out_dir: str | Path,
     config: SurveyConfig,
     force: bool,
-    refine_mount: bool = False,
+    refine_mount: bool | None = None,
     control: ControlPoints | str | Path | None = None,
     summary_extra: dict | None = None,
 ) -> SurveyResult:
@@ -252,7 +257,7 @@ def _run(
     survey.json gets beside the survey's own)."""
     clock = SurveyClock()
     config.validate()
-    if refine_mount and config.method != "multi-view":
+    if refine_mount is True and config.method != "multi-view":
         raise ParameterError(
             "refine_mount needs the multi-view survey: one stereo pair has no motion to see the mount by",
             parameter="refine_mount",
@@ -275,21 +280,54 @@ def _run(
         inputs = replace(inputs, record=record, control=ctrl, summary_extra=summary_extra)
     if config.method == "single-view":
         return run_single_view(inputs, out_dir, force, clock)
-    if refine_mount:
-        return _refined(site, inputs, prior_dem, out_dir, force, clock)
+    auto = refine_mount is None and auto_refine(inputs)
+    if refine_mount or auto:
+        return _refined(site, inputs, prior_dem, out_dir, force, clock, auto)
     return _multi_view(inputs, out_dir, force, clock)
 
 
+AUTO_REFINE_SIGMA_M = 0.01
+"""``refine_mount=None`` refines a site-coordinate survey whose rig states the camera's x or y in the cabin frame
+no better than this (``mount_check.offset_prior``: s2v keeps the cabin LiDAR's x, y at CAD, 3 cm, which the
+sweep's poses see to 3-4 mm; a rig calibrated to better needs no second survey)."""
+
+
+def auto_refine(inputs: SurveyInputs) -> bool:
+    """Whether ``refine_mount=None`` refines this survey (``AUTO_REFINE_SIGMA_M``): multi-view, placed in site
+    coordinates, a rig that is not the simulator's truth (exact: nothing to refine) and states the camera's
+    horizontal place in the cabin frame no better than that."""
+    tb = inputs.rig.transforms.get("T_boom_left")
+    if (
+        inputs.config.method != "multi-view"
+        or inputs.site_frame is None
+        or tb is None
+        or tb.source == "truth"
+    ):
+        return False
+    boom = float(np.median(inputs.sweep.readings_deg[:, 1]))
+    s = np.sqrt(np.diag(offset_prior(inputs.rig, boom))[3:5])
+    return bool(s.max() > AUTO_REFINE_SIGMA_M)
+
+
 def _refined(
-    site: Site, inputs: SurveyInputs, prior: Dem, out_dir: Path, force: bool, clock: SurveyClock
+    site: Site,
+    inputs: SurveyInputs,
+    prior: Dem,
+    out_dir: Path,
+    force: bool,
+    clock: SurveyClock,
+    auto: bool = False,
 ) -> SurveyResult:
-    """``refine_mount``: the survey once (outputs discarded), the rig moved by what its poses saw, again."""
+    """``refine_mount``: the survey once (outputs discarded), the rig moved by what its poses saw, again;
+    ``auto`` (``refine_mount=None``): a rig the poses contradict is kept as it was."""
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="inspect-mount-") as tmp:
         first = _multi_view(inputs, Path(tmp) / "first", False, SurveyClock())
     boom = float(np.median(inputs.sweep.readings_deg[:, 1]))
-    rig, applied = refined_rig(inputs.rig, first.summary["mount_check"], boom)
+    rig, applied = refined_rig(inputs.rig, first.summary["mount_check"], boom, trust_poses=not auto)
+    if applied:
+        applied["mode"] = "auto (site coordinates, the rig's camera x, y at CAD)" if auto else "asked"
     refine = MountRefinement(rig, applied, first.dem, first.summary["area_m2"], first.summary["mount_check"])
     again = survey_inputs(site, rig, prior, inputs.config, "the prior DEM", sweep=inputs.sweep)
     return _multi_view(

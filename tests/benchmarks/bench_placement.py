@@ -246,11 +246,17 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
             doc = json.loads((out / "survey.json").read_text())
             budget = doc.get("placement_sigma_cm")
             ctrl = doc.get("control") or {}
+            ref = doc.get("mount_refine") or {}
+            xy = None
+            if n == 0 and "x_m" in ref.get("applied", {}):
+                xy = sweep_offset_cm(
+                    ref["mount_check_before"], rig, site / "truth" / "rig.yaml", ref["applied"]["boom_deg"]
+                )
             runs.append(
                 Run(
                     scene, seed, rig_name, n, e["median_abs_cm"], e["std_cm"], e["mean_cm"], e["rmse_cm"],
                     budget, c.get("median_abs_cm"), fit_word(ctrl) if n else "-", tuple(ctrl.get("outliers") or ()),
-                    tuple(ctrl.get("off_area") or ()), on_area,
+                    tuple(ctrl.get("off_area") or ()), on_area, xy,
                 )
             )  # fmt: skip
             print(
@@ -260,14 +266,14 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> tup
                 flush=True,
             )
         if rig_name == "calibrated":
-            runs.append(refined_run(w, site, rig, prior, scene, seed, sec))
+            runs.append(unrefined_run(w, site, rig, prior, scene, seed, sec))
     return runs, sec
 
 
-REFINED = "calibrated, --refine-mount"
-"""The calibrated rig with ``survey --refine-mount``: the sweep's own poses, weighed against the rig's
-statement, move the camera's roll and horizontal place (docs/mount_check.md), which the cabin frame's CAD x, y
-(s2v's gauge) would otherwise keep."""
+UNREFINED = "calibrated, --no-refine-mount"
+"""The calibrated rig with ``survey --no-refine-mount``: the cabin frame's CAD x, y (s2v's gauge) kept, not
+the camera's place the sweep's own poses see (which a site-coordinate survey takes by default,
+docs/mount_check.md)."""
 
 
 def sweep_offset_cm(check: dict, rig: Path, true_rig: Path, boom_deg: float) -> tuple[float, ...]:
@@ -295,30 +301,28 @@ def sweep_offset_cm(check: dict, rig: Path, true_rig: Path, boom_deg: float) -> 
             100 * seen[3], 100 * seen[4])  # fmt: skip
 
 
-def refined_run(w: Path, site: Path, rig: Path, prior: Path, scene: str, seed: int, sec: dict) -> Run:
-    """GNSS alone with the calibrated rig and ``--refine-mount``."""
-    out = w / "survey-calibrated-refined-0"
+def unrefined_run(w: Path, site: Path, rig: Path, prior: Path, scene: str, seed: int, sec: dict) -> Run:
+    """GNSS alone with the calibrated rig and ``--no-refine-mount``."""
+    out = w / "survey-calibrated-unrefined-0"
     t0 = time.perf_counter()
     _, err = inspect_json(
-        "survey", site, "--rig", rig, "--prior", prior, "-o", out, "--force", "--refine-mount", check=False
+        "survey", site, "--rig", rig, "--prior", prior, "-o", out, "--force", "--no-refine-mount", check=False
     )
     sec["survey"] = sec.get("survey", 0.0) + time.perf_counter() - t0
     if err:
-        print(f"{scene} seed {seed} {REFINED}: {err}", file=sys.stderr, flush=True)
-        return Run(scene, seed, REFINED, 0, None, None, None, None, None, None, "refused: " + err)
+        print(f"{scene} seed {seed} {UNREFINED}: {err}", file=sys.stderr, flush=True)
+        return Run(scene, seed, UNREFINED, 0, None, None, None, None, None, None, "refused: " + err)
     e = _timed(sec, "evaluate", "evaluate", out, "--reference", site / "truth" / "asbuilt.tif")
     c = _timed(sec, "evaluate", "evaluate", out, "--reference", w / "checkpoints.csv")
     doc = json.loads((out / "survey.json").read_text())
     print(
-        f"{scene} seed {seed} {REFINED}: {e['median_abs_cm']:.2f} / {e['std_cm']:.2f} / {e['mean_cm']:+.2f} cm",
+        f"{scene} seed {seed} {UNREFINED}: {e['median_abs_cm']:.2f} / {e['std_cm']:.2f} / {e['mean_cm']:+.2f} cm",
         file=sys.stderr,
         flush=True,
     )
-    boom = float(doc["mount_refine"]["applied"]["boom_deg"])
-    xy = sweep_offset_cm(doc["mount_refine"]["mount_check_before"], rig, site / "truth" / "rig.yaml", boom)
     return Run(
-        scene, seed, REFINED, 0, e["median_abs_cm"], e["std_cm"], e["mean_cm"], e["rmse_cm"],
-        doc.get("placement_sigma_cm"), c.get("median_abs_cm"), sweep_xy_cm=xy,
+        scene, seed, UNREFINED, 0, e["median_abs_cm"], e["std_cm"], e["mean_cm"], e["rmse_cm"],
+        doc.get("placement_sigma_cm"), c.get("median_abs_cm"),
     )  # fmt: skip
 
 
@@ -366,7 +370,7 @@ def verdicts(runs: list[Run], scenes) -> dict:
     """The targets: pooled RMS against the pooled budget (calibrated rig, GNSS alone), and per scene the
     worst median and std with 5 control points (calibrated rig)."""
     out = {}
-    for key, rig in (("gnss", "calibrated"), ("refined", REFINED)):
+    for key, rig in (("gnss", "calibrated"), ("unrefined", UNREFINED)):
         g = [r for r in runs if r.rig == rig and r.control == 0 and r.budget_cm is not None and r.rmse_cm]
         m, b = pooled_rms(r.rmse_cm for r in g), pooled_rms(r.budget_cm for r in g)
         out[key] = {"runs": len(g), "rms_cm": m, "budget_cm": b, "ratio": m / b if b else float("nan"),
@@ -422,8 +426,8 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
         "includes their 1 cm noise. Budget: survey.json `placement_sigma_cm`. Control fit: survey.json `control`:",
         "`applied`, `kept` (the survey's own test left the placement as it was, so the row equals GNSS alone) or",
         "`refused` (the survey stopped with that message); left out: outliers and points off the surveyed area.",
-        f"`{REFINED}`: the calibrated rig surveyed with `--refine-mount` (the sweep's poses, weighed against the rig's",
-        "statement, move the camera's roll and horizontal place, docs/mount_check.md), GNSS alone; its budget is its own.",
+        "The calibrated rig's surveys in site coordinates refine the camera's place by the sweep's own poses (the",
+        f"default, docs/mount_check.md); `{UNREFINED}`: the same rig with that turned off, GNSS alone.",
         "",
         f"Sites done ({len(done)} of {len(asked)}): " + ", ".join(f"{s} seed {d}" for s, d in done) + ".",
     ]
@@ -465,13 +469,14 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
             f"| {scene} | {label} | {p['runs']} | {p['refused']} | {_f(p['median_cm'])} | {_f(p['std_cm'])} | "
             f"{'met' if p['pass'] else 'not met'} |"
         )
-    g = v["refined"]
+    g = v["unrefined"]
     if g["runs"]:
         lines += [
             "",
-            f"From GNSS alone, calibrated rig refined by the sweep (`{REFINED}`): pooled as-is RMS over {g['runs']} "
-            f"run(s) {_f(g['rms_cm'])} cm against its own pooled budget {_f(g['budget_cm'])} cm: ratio {_f(g['ratio'])}, "
-            + ("**met**" if g["pass"] else "**not met**")
+            f"For comparison, from GNSS alone with the calibrated rig kept as it is (`{UNREFINED}`: the cabin LiDAR's",
+            f"CAD x, y not refined by the sweep): pooled as-is RMS over {g['runs']} run(s) {_f(g['rms_cm'])} cm against",
+            f"its own pooled budget {_f(g['budget_cm'])} cm: ratio {_f(g['ratio'])}, "
+            + ("met" if g["pass"] else "not met")
             + " (the same target).",
         ]
     rf = [r for r in runs if r.sweep_xy_cm is not None]
@@ -480,8 +485,8 @@ def render(args, head: str, runs: list[Run], seconds: dict, asked: list[tuple[st
             "",
             "### The camera's place from the sweep",
             "",
-            "What the first survey's poses saw of the camera's horizontal place in the cabin frame against the",
-            "calibrated rig (survey.json `mount_refine.mount_check_before`; sigma: the poses' fit alone,",
+            "What the first of the calibrated rig's two surveys (GNSS alone) saw of the camera's horizontal place in the",
+            "cabin frame against that rig (survey.json `mount_refine.mount_check_before`; sigma: the poses' fit alone,",
             "`poses_covariance`), beside where the simulator put it (truth/rig.yaml against the calibrated rig, the",
             "part a swing sees: `observable_by_poses`), cm. The calibrated rig keeps the cabin LiDAR's x, y at CAD.",
             "",

@@ -67,6 +67,8 @@ class MountRefinement:
         a = self.applied
         if not a:
             return "nothing (no poses' estimate)"
+        if "kept" in a:
+            return f"nothing: {a['kept']} (chi-square {a['conflict']['chi2']:.1f})"
         gains = ", ".join(f"{g:.2f}" for g in a["gain"].values())
         why = "" if a["conflict"]["prior_used"] else "; the rig's statement contradicted, not used"
         return (
@@ -125,12 +127,16 @@ def offset_prior(rig: Rig, boom_deg: float) -> np.ndarray:
     return C + Jc @ Cc @ Jc.T
 
 
-def refined_rig(rig: Rig, check: dict, boom_deg: float) -> tuple[Rig, dict]:
+def refined_rig(rig: Rig, check: dict, boom_deg: float, trust_poses: bool = True) -> tuple[Rig, dict]:
     """``rig`` with ``T_boom_left`` moved by the poses' estimates of ``check`` (``MountCheck.to_dict``),
     weighed against the rig's statement (:func:`offset_prior`).
 
+    ``trust_poses``: where the poses contradict the statement, they decide alone (True, asked for), or the
+    rig is kept as it was (False: a refinement nobody asked for does not move a mount the mount check says is
+    knocked; its warning says to recalibrate).
+
     Returns the rig (unchanged without poses' estimates: a single pair, under three frames) and what was
-    applied (``MountRefinement.applied``)."""
+    applied (``MountRefinement.applied``; ``{}`` without estimates, only ``conflict`` and ``kept`` when kept)."""
     est = {e["name"]: e["value"] for e in check["estimates"] if e["reference"] == "poses"}
     R = check.get("poses_covariance")
     if not est or R is None:
@@ -145,7 +151,20 @@ def refined_rig(rig: Rig, check: dict, boom_deg: float) -> tuple[Rig, dict]:
     chi2 = float(z @ np.linalg.solve(S, z))
     from scipy.stats import chi2 as chi2_dist
 
-    conflict = chi2 > float(chi2_dist.ppf(PRIOR_CONFLICT, 3))
+    bound = float(chi2_dist.ppf(PRIOR_CONFLICT, 3))
+    conflict = chi2 > bound
+    if conflict and not trust_poses:
+        log.warning(
+            "refine mount: the sweep's poses contradict the rig's stated camera mount (chi-square %.1f beyond "
+            "its %g %% bound): the rig is kept as it was (see the mount check's warning)",
+            chi2,
+            100 * PRIOR_CONFLICT,
+        )
+        return rig, {
+            "kept": "the poses contradict the rig's statement",
+            "boom_deg": float(boom_deg),
+            "conflict": {"chi2": chi2, "bound": bound, "prior_used": True},
+        }
     if conflict:
         log.warning(
             "refine mount: the sweep's poses contradict the rig's stated camera mount (chi-square %.1f "
