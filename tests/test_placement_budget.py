@@ -314,6 +314,14 @@ def test_report_shows_the_budget_beside_the_verdict(tmp_path):
         "survey": rec,
     }
     assert note in [ln.strip() for ln in verdict_lines(summary)]
+    # The survey's mount check and the camera's place the sweep refined reach the report too.
+    doc = json.loads((tmp_path / "survey.json").read_text())
+    doc["mount_check"] = {"warnings": ["mount check: the visual poses ... recalibrate c2c/l2c"]}
+    doc["mount_refine"] = {"applied": {"x_m": 0.0273, "y_m": -0.0531}}
+    (tmp_path / "survey.json").write_text(json.dumps(doc))
+    rec = survey_record(tmp_path / "dem.tif")
+    assert rec["mount_warnings"] == doc["mount_check"]["warnings"]
+    assert "the camera's place refined by the sweep: x +2.7 cm, y -5.3 cm" in checks.placement_note(rec)
 
 
 @pytest.mark.slow

@@ -318,6 +318,17 @@ def test_tolerance_in_metres_on_purpose_warns_in_the_report(tmp_path):
     assert w[0] in (tmp_path / "rep" / "report.html").read_text()
 
 
+def test_the_surveys_mount_check_warns_in_the_report(tmp_path):
+    """A survey whose own data put the camera off its rig (survey.json mount_check): the report says so, in
+    its warnings and on its page, instead of a verdict that looks as sound as any other."""
+    write_dem(tmp_path / "dem.tif", dem_with(lambda x, y: np.zeros_like(x), sigma=0.002))
+    w = "mount check: the visual poses against the kinematic ones put the camera off the rig r.yaml: x +4.8 cm"
+    (tmp_path / "survey.json").write_text(json.dumps({"mount_check": {"warnings": [w]}, "inputs": {}}))
+    res = run(tmp_path / "dem.tif", f"plane:0,0,-1,0,{GRADE * 100}", tmp_path / "rep")
+    assert f"survey: {w}" in res.summary["warnings"]
+    assert html.escape(f"survey: {w}") in (tmp_path / "rep" / "report.html").read_text()
+
+
 def test_cheap_argument_checks_come_before_the_analysis(tmp_path, monkeypatch):
     write_dem(tmp_path / "dem.tif", dem_with(lambda x, y: np.zeros_like(x), sigma=0.01))
     (tmp_path / "rep").mkdir()

@@ -204,7 +204,13 @@ def placement_note(survey: dict) -> str | None:
             f"placement sigma {survey['placement_sigma_cm']:.2f} cm (corrected to {ctrl.get('points')} control "
             f"points; the chain alone: {ctrl['total_cm_before_control']:.2f} cm{where})"
         )
-    most = f" (largest: {big['name']} {big['elevation_rms_cm']:.2f} cm{where})" if big else ""
+    refined = survey.get("mount_refined")
+    moved = (
+        f"; the camera's place refined by the sweep: x {refined[0]:+.1f} cm, y {refined[1]:+.1f} cm"
+        if refined
+        else ""
+    )
+    most = f" (largest: {big['name']} {big['elevation_rms_cm']:.2f} cm{where}{moved})" if big else ""
     return f"placement sigma {survey['placement_sigma_cm']:.2f} cm{most}"
 
 

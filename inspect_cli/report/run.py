@@ -114,7 +114,9 @@ def survey_record(dem_path: Path) -> dict:
     Keys ``site``, ``surveyed_at`` (ISO time), ``rig`` and ``prior`` (each ``{path, sha256}``) from its
     ``inputs``, ``placement_sigma_cm`` and ``placement_budget`` (the placement chain's error budget),
     ``placement_note`` (what limits the placement for lack of sensors), ``prior_kind`` (``guess`` when the
-    survey's prior was no measurement, e.g. the design),
+    survey's prior was no measurement, e.g. the design), ``mount_warnings`` (the survey's mount check: the
+    rig it ran with against its own data, docs/mount_check.md; ``[]`` when it had none), ``mount_refined``
+    (the camera's x, y in cm the sweep moved the rig by, docs/mount_check.md ``--refine-mount``),
     and ``survey_json`` (its path); None for anything not recorded (a DEM given without its
     survey folder, or a survey.json written before these were recorded).
     """
@@ -128,6 +130,8 @@ def survey_record(dem_path: Path) -> dict:
         "placement_budget": None,
         "placement_note": None,
         "prior_kind": None,
+        "mount_warnings": None,
+        "mount_refined": None,
     }
     f = dem_path.parent / "survey.json"
     if dem_path.name not in DEM_NAMES or not f.is_file():
@@ -142,6 +146,12 @@ def survey_record(dem_path: Path) -> dict:
         rec["placement_note"] = data["placement_note"]
     if isinstance(data, dict) and isinstance(data.get("prior"), dict):
         rec["prior_kind"] = data["prior"].get("kind")
+    mc = data.get("mount_check") if isinstance(data, dict) else None
+    if isinstance(mc, dict) and isinstance(mc.get("warnings"), list):
+        rec["mount_warnings"] = [w for w in mc["warnings"] if isinstance(w, str)]
+    applied = ((data.get("mount_refine") or {}) if isinstance(data, dict) else {}).get("applied")
+    if isinstance(applied, dict) and all(isinstance(applied.get(k), (int, float)) for k in ("x_m", "y_m")):
+        rec["mount_refined"] = (100.0 * applied["x_m"], 100.0 * applied["y_m"])
     if isinstance(data, dict) and isinstance(data.get("placement_budget"), dict):
         rec["placement_sigma_cm"] = data.get("placement_sigma_cm")
         rec["placement_budget"] = data["placement_budget"]
@@ -388,6 +398,9 @@ def run(
         warn(placement)
     if survey["placement_note"]:
         warn(survey["placement_note"])
+    for w in survey["mount_warnings"] or ():
+        # The survey's own data put the camera off the rig it ran with: the DEM may sit wrong, and says nothing.
+        warn(f"survey: {w}")
     timings["deviation and statistics"] = time.perf_counter() - t
 
     t = time.perf_counter()
