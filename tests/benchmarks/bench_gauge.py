@@ -137,7 +137,7 @@ def study(site_dir: Path, w: Path, args) -> list[tuple]:
     for name, (rig, delta) in variants(cal, true).items():
         slug = "".join(c if c.isalnum() else "-" for c in name.lower())[:40]
         out = w / f"survey-{slug}"
-        s = survey_run(site, rig, prior, out, force=True)
+        s = survey_run(site, rig, prior, out, force=True, refine_mount=False)  # the rig as calibrated
         e = evaluate(out, site_dir / "truth" / "asbuilt.tif")
         rows.append((name, delta, e, e["aligned"], s.summary.get("placement_sigma_cm")))
         print(args.seed, name, f"{e['median_abs_cm']:.2f} {e['std_cm']:.2f} {e['mean_cm']:+.2f}", flush=True)
