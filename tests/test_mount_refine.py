@@ -120,6 +120,11 @@ def test_a_knocked_mount_drops_the_rigs_statement(caplog):
         -0.05, abs=1e-3
     )
     assert applied["roll_deg"] == pytest.approx(0.5, abs=0.01)
+    # A degenerate estimate (NaN from a failed fit) or a covariance that is none: nothing moves, no NaN rig.
+    same, kept = refined_rig(rig, _check(np.array([np.nan, 0.01, 0.0]), R), BOOM_DEG)
+    assert same is rig and "kept" in kept
+    same, kept = refined_rig(rig, _check(z, -100 * R), BOOM_DEG)
+    assert same is rig and "degenerate" in kept["kept"]
     # Without poses' estimates (a single pair) nothing moves.
     same, nothing = refined_rig(rig, {"estimates": [], "poses_covariance": None}, BOOM_DEG)
     assert same is rig and nothing == {}

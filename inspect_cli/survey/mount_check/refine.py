@@ -68,7 +68,8 @@ class MountRefinement:
         if not a:
             return "nothing (no poses' estimate)"
         if "kept" in a:
-            return f"nothing: {a['kept']} (chi-square {a['conflict']['chi2']:.1f})"
+            chi2 = a.get("conflict", {}).get("chi2")
+            return f"nothing: {a['kept']}" + (f" (chi-square {chi2:.1f})" if chi2 is not None else "")
         gains = ", ".join(f"{g:.2f}" for g in a["gain"].values())
         why = "" if a["conflict"]["prior_used"] else "; the rig's statement contradicted, not used"
         return (
@@ -148,6 +149,12 @@ def refined_rig(rig: Rig, check: dict, boom_deg: float, trust_poses: bool = True
     H = np.zeros((3, 6))
     H[[0, 1, 2], list(OBSERVED)] = 1.0
     S = H @ P @ H.T + R
+    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(S)) and np.all(np.linalg.eigvalsh(S) > 0)):
+        # A degenerate poses' fit, or a rig covariance that is no covariance: nothing to weigh, nothing moves.
+        log.warning(
+            "refine mount: the poses' estimate or the rig's covariance is degenerate: the rig is kept"
+        )
+        return rig, {"kept": "degenerate estimate or covariance", "boom_deg": float(boom_deg)}
     chi2 = float(z @ np.linalg.solve(S, z))
     from scipy.stats import chi2 as chi2_dist
 
