@@ -106,6 +106,32 @@ def test_vehicle_frame_budget_on_a_plane():
     }
 
 
+def test_what_a_plane_cannot_take_up():
+    """``nonplanar_cm``: on a plane every rigid motion changes the elevation by a plane, so control points'
+    offset and tilts take up every link; over relief a horizontal shift leaves what the slope's change does."""
+    rig = rigs.nominal_rig()
+    r, t = _readings()
+    flat = placement_budget(rig, r, t, _plane_dem())
+    assert flat.nonplanar_cm < 1e-6 * flat.total_cm
+    g = Grid.covering(3, 9, -3, 3, 0.1)
+    X, Y = g.centers()
+    curved = placement_budget(rig, r, t, Dem(g, {"elevation": _surface(X, Y)}))
+    ln = {x.name: x for x in curved.links}
+    # The cabin LiDAR's x, y shifts the camera horizontally: dz = -g . t with g changing over the ROI.
+    xy = ln["cabin LiDAR x, y"]
+    assert 0.05 * xy.varying_cm < xy.nonplanar_cm <= xy.varying_cm + 1e-9
+    # A lift stays an offset.
+    assert ln["cabin frame height"].nonplanar_cm < 1e-9
+    assert curved.nonplanar_cm == pytest.approx(math.sqrt(sum(x.nonplanar_cm**2 for x in curved.links)))
+    # Once control points corrected the placement, the stated sigma keeps it beside the fit's.
+    from inspect_cli.survey.control_points import after_control
+
+    doc = {"placement_sigma_cm": curved.total_cm, "placement_budget": curved.summary()}
+    out = after_control(doc, {"applied": True, "points_used": 5, "correction_sigma_cm": {"rms": 0.3}})
+    assert out["placement_sigma_cm"] == pytest.approx(math.hypot(0.3, curved.nonplanar_cm), abs=1e-4)
+    assert out["placement_budget"]["control"]["nonplanar_cm"] == pytest.approx(curved.nonplanar_cm, abs=1e-4)
+
+
 @pytest.fixture(scope="module")
 def gnss_case():
     """A level machine in EPSG:3006, its cabin's fixes (RTK noise and bias of the simulator) over a tiny sweep."""

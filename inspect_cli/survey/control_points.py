@@ -90,19 +90,26 @@ def budget_prior(budget: dict, metres_per_unit: float) -> tuple[float, float] | 
 def after_control(budget: dict, control: dict) -> dict:
     """survey.json's ``placement_sigma_cm`` and ``placement_budget`` once control points corrected the placement.
 
-    The correction's posterior sigma over the DEM (``correction_sigma_cm.rms``: the vertical offset and the
-    tilts, the points weighed against the chain) is the stated sigma; the chain's links stay in the budget
-    as they were, with their total as ``total_cm_before_control``. The parts the points do not fit (a
-    horizontal shift or a turn on a plane, held) show on a slope as an offset and a tilt, which the fit
-    takes up. Unchanged when the correction was not applied."""
+    The stated sigma is the correction's posterior sigma over the DEM (``correction_sigma_cm.rms``: the
+    vertical offset and the tilts, the points weighed against the chain) with what of the chain no plane
+    takes up (the budget's ``nonplanar_cm``: a horizontal shift or a turn over relief, which an offset and
+    two tilts cannot correct) added in quadrature; the chain's links stay in the budget as they were, with
+    their total as ``total_cm_before_control``. On a plane a horizontal shift or a turn is an offset and a
+    tilt, which the fit takes up. Unchanged when the correction was not applied."""
     if not control.get("applied"):
         return budget
-    sigma = control["correction_sigma_cm"]["rms"]
+    fitted = control["correction_sigma_cm"]["rms"]
     b = dict(budget["placement_budget"])
+    rest = b.get("nonplanar_cm")
+    rest = float(rest) if isinstance(rest, (int, float)) and math.isfinite(rest) else 0.0
+    sigma = math.hypot(fitted, rest)
     b["control"] = {
         "points": control["points_used"],
         "sigma_cm": sigma,
+        "fit_sigma_cm": fitted,
+        "nonplanar_cm": rest,
         "total_cm_before_control": b.get("total_cm"),
-        "note": "the placement corrected to control points: its offset and tilts carry the fit's sigma",
+        "note": "the placement corrected to control points: its offset and tilts carry the fit's sigma, and "
+        "what of the chain no plane takes up stays",
     }
     return {"placement_sigma_cm": round(float(sigma), 4), "placement_budget": b}

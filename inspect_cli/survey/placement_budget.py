@@ -112,6 +112,9 @@ class BudgetLink:
     """The part common to every cell (the ROI mean's 1-sigma), cm."""
     varying_cm: float
     """The part that varies over the ROI, ``sqrt(rms^2 - bias^2)``, cm."""
+    nonplanar_cm: float = float("nan")
+    """The part no plane over the DEM takes up (an offset and two tilts, what control points fit): the RMS
+    over the cells of what is left of the link's elevation change once its best plane is taken out, cm."""
     note: str = ""
     """Why the sigma is what it is, or what the link does here."""
 
@@ -131,6 +134,8 @@ class PlacementBudget:
     """``gnss``, ``site.yaml`` or None."""
     cells: int
     """ROI cells the RMS is taken over (the DEM's valid cells)."""
+    nonplanar_cm: float = float("nan")
+    """Root-sum-square of the links' ``nonplanar_cm``: what a placement corrected to control points keeps."""
 
     @property
     def largest(self) -> BudgetLink:
@@ -144,13 +149,19 @@ class PlacementBudget:
             "placement_applicable": self.placement_applicable,
             "placement": self.placement_source or "not applicable (vehicle frame)",
             "cells": self.cells,
+            "nonplanar_cm": round(self.nonplanar_cm, 4),
             "largest": self.largest.name,
             "links": [
                 {
-                    **{k: v for k, v in asdict(ln).items() if k not in ("rms_cm", "bias_cm", "varying_cm")},
+                    **{
+                        k: v
+                        for k, v in asdict(ln).items()
+                        if k not in ("rms_cm", "bias_cm", "varying_cm", "nonplanar_cm")
+                    },
                     "elevation_rms_cm": round(ln.rms_cm, 4),
                     "bias_cm": round(ln.bias_cm, 4),
                     "varying_cm": round(ln.varying_cm, 4),
+                    "nonplanar_cm": round(ln.nonplanar_cm, 4),
                 }
                 for ln in self.links
             ],
@@ -394,15 +405,28 @@ def _basis_dz(dem: Dem, placement: Placement | None, crs) -> tuple[np.ndarray, n
     return elevation_change(p, g, omega, o, t) * cm, ok
 
 
-def _stats(C: np.ndarray, B: np.ndarray) -> tuple[float, float, float]:
-    """RMS, mean (bias) and varying part (cm) over the cells of a link of covariance ``C`` (10, 10)."""
+def _stats(C: np.ndarray, B: np.ndarray, B_np: np.ndarray) -> tuple[float, float, float, float]:
+    """RMS, mean (bias), varying and non-planar part (cm) over the cells of a link of covariance ``C`` (10, 10);
+    ``B_np``: ``B`` less its best plane over the cells (:func:`_less_planes`)."""
     if B.shape[1] == 0:
-        return (float("nan"),) * 3
+        return (float("nan"),) * 4
     var = np.einsum("in,ij,jn->n", B, C, B)
     rms = math.sqrt(max(float(var.mean()), 0.0))
     m = B.mean(1)
     bias = math.sqrt(max(float(m @ C @ m), 0.0))
-    return rms, bias, math.sqrt(max(rms**2 - bias**2, 0.0))
+    nonplanar = math.sqrt(max(float(np.einsum("in,ij,jn->n", B_np, C, B_np).mean()), 0.0))
+    return rms, bias, math.sqrt(max(rms**2 - bias**2, 0.0)), nonplanar
+
+
+def _less_planes(B: np.ndarray, dem: Dem, ok: np.ndarray) -> np.ndarray:
+    """``B`` (10, N) with each row's least-squares plane over the cells (1, x, y) taken out: the elevation change
+    a correction of offset and tilts (control points) leaves."""
+    X, Y = dem.grid.centers()
+    A = np.c_[np.ones(int(ok.sum())), X[ok] - X[ok].mean(), Y[ok] - Y[ok].mean()]
+    if B.shape[1] < 3:
+        return np.zeros_like(B)
+    Q, _ = np.linalg.qr(A)
+    return B - (B @ Q) @ Q.T
 
 
 def _truth_rig(rig) -> bool:
@@ -446,6 +470,7 @@ def placement_budget(
     a = assumptions
     r = np.atleast_2d(np.asarray(readings_deg, np.float64))
     B, ok = _basis_dz(dem, placement, crs)
+    B_np = _less_planes(B, dem, ok)
     used = np.arange(len(r)) if gauge_frames is None else np.asarray(gauge_frames)
     gauge = _gauge(rig, r[used], a)
     W, J = gauge.W, gauge.J
@@ -456,8 +481,8 @@ def placement_budget(
     links: list[BudgetLink] = []
 
     def add(name, sigma, unit, source, C, note=""):
-        rms, bias, var = _stats(C, B) if sigma is not None else (float("nan"),) * 3
-        links.append(BudgetLink(name, sigma, unit, source, rms, bias, var, note))
+        rms, bias, var, npl = _stats(C, B, B_np) if sigma is not None else (float("nan"),) * 4
+        links.append(BudgetLink(name, sigma, unit, source, rms, bias, var, npl, note))
 
     k = units_scale(crs) if placement is not None else 1.0
     if placement is not None:
@@ -701,7 +726,8 @@ def placement_budget(
         )
     else:
         add("camera mount", None, "deg", "not stated", None, "calibrated without a covariance")
-    total = math.sqrt(sum(ln.rms_cm**2 for ln in links if ln.sigma is not None and np.isfinite(ln.rms_cm)))
+    stated = [ln for ln in links if ln.sigma is not None and np.isfinite(ln.rms_cm)]
+    total = math.sqrt(sum(ln.rms_cm**2 for ln in stated))
     return PlacementBudget(
         tuple(links),
         total,
@@ -709,6 +735,7 @@ def placement_budget(
         placement is not None,
         placement.source if placement is not None else None,
         int(ok.sum()),
+        math.sqrt(sum(ln.nonplanar_cm**2 for ln in stated)),
     )
 
 
