@@ -11,7 +11,13 @@ import pytest
 
 from inspect_cli.rig import Transform
 from inspect_cli.simulate import rigs
-from inspect_cli.survey.mount_check import boom_to_offset, mount_offset, offset_prior, refined_rig
+from inspect_cli.survey.mount_check import (
+    boom_to_offset,
+    mount_offset,
+    observable_by_poses,
+    offset_prior,
+    refined_rig,
+)
 from inspect_cli.survey.mount_check.refine import OBSERVED, REFINED_SOURCE
 from inspect_cli.survey.placement_budget import placement_budget
 
@@ -56,14 +62,15 @@ def test_refinement_weighs_the_poses_against_the_rig():
     noise = rng.multivariate_normal(np.zeros(3), R, n)
     left, raw, kept, z_post = [], [], [], []
     _, c, _ = _geometry(rig)
+    seen = observable_by_poses(rig, BOOM_DEG)[list(OBSERVED)]  # what the poses estimate of an offset
     for delta, e in zip(truth, noise, strict=True):
-        z = delta[list(OBSERVED)] + e
+        z = seen @ delta + e
         moved, applied = refined_rig(rig, _check(z, R), BOOM_DEG)
         assert applied["conflict"]["prior_used"]
         true_rig = rig.with_transform(_moved_by(rig, delta, c))
         rest = mount_offset(moved, true_rig, BOOM_DEG)  # where the camera is against the refined rig
         left.append(np.r_[math.radians(rest[0]), rest[3:5]])
-        raw.append(-e)
+        raw.append(delta[list(OBSERVED)] - z)  # the poses' estimate applied whole
         kept.append(delta[list(OBSERVED)])
         z_post.append(
             [
@@ -125,6 +132,12 @@ def test_a_knocked_mount_drops_the_rigs_statement(caplog):
     assert same is rig and "kept" in kept
     same, kept = refined_rig(rig, _check(z, -100 * R), BOOM_DEG)
     assert same is rig and "degenerate" in kept["kept"]
+    # survey.json writes a failed fit's NaN as null: read back, it keeps the rig too.
+    check = _check(z, R)
+    check["estimates"][1]["value"] = None
+    check["poses_covariance"][0][0] = None
+    same, kept = refined_rig(rig, check, BOOM_DEG)
+    assert same is rig and "degenerate" in kept["kept"]
     # Without poses' estimates (a single pair) nothing moves.
     same, nothing = refined_rig(rig, {"estimates": [], "poses_covariance": None}, BOOM_DEG)
     assert same is rig and nothing == {}
@@ -146,11 +159,15 @@ def test_budget_of_a_refined_rig_counts_the_cabin_inside_the_mount():
     for name in ("cabin LiDAR x, y", "cabin frame level"):
         assert after[name].rms_cm == 0.0 and after[name].source == "fitted (sweep)"
     assert after["camera mount"].source == "fitted (sweep)"
-    # The update only takes information in: the mount's link is below the three it replaces together.
-    together = math.sqrt(
-        sum(before[k].rms_cm ** 2 for k in ("cabin LiDAR x, y", "cabin frame level", "camera mount"))
-    )
-    assert after["camera mount"].rms_cm < together
+    # The update only takes information in: the mount's link is below the three it replaces together ...
+    three = ("cabin LiDAR x, y", "cabin frame level", "camera mount")
+    together = math.sqrt(sum(before[k].rms_cm ** 2 for k in three))
+    assert after["camera mount"].rms_cm < 0.5 * together
+    # ... and with poses that say nothing (their sigma 10^4 times larger) it is those three exactly: the prior
+    # holds the cabin's level and x, y and the mount as the budget counts them, mapped without loss.
+    vague, _ = refined_rig(rig, _check(np.zeros(3), R * 1e8), BOOM_DEG)
+    same = {x.name: x for x in placement_budget(vague, r, t, dem).links}
+    assert same["camera mount"].rms_cm == pytest.approx(together, rel=1e-4)
     # The cabin's height and yaw, which a swing cannot see, stay as they were.
     for name in ("cabin frame height", "cabin frame yaw"):
         assert after[name].rms_cm == pytest.approx(before[name].rms_cm)

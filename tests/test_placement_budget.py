@@ -127,9 +127,12 @@ def test_what_a_plane_cannot_take_up():
     from inspect_cli.survey.control_points import after_control
 
     doc = {"placement_sigma_cm": curved.total_cm, "placement_budget": curved.summary()}
-    out = after_control(doc, {"applied": True, "points_used": 5, "correction_sigma_cm": {"rms": 0.3}})
+    ctrl = {"applied": True, "points_used": 5, "correction_sigma_cm": {"rms": 0.3}}
+    out = after_control(doc, {**ctrl, "held": ["t_x", "t_y", "omega_z"]})
     assert out["placement_sigma_cm"] == pytest.approx(math.hypot(0.3, curved.nonplanar_cm), abs=1e-4)
     assert out["placement_budget"]["control"]["nonplanar_cm"] == pytest.approx(curved.nonplanar_cm, abs=1e-4)
+    # With the horizontal shift and the turn fitted too (relief that shows them), every rigid link is taken up.
+    assert after_control(doc, {**ctrl, "held": []})["placement_sigma_cm"] == pytest.approx(0.3)
 
 
 @pytest.fixture(scope="module")

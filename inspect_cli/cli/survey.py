@@ -84,7 +84,7 @@ def survey(
         None,
         "--refine-mount/--no-refine-mount",
         help="Survey twice: the second time with T_boom_left moved by what the mount check's poses see, "
-        "weighed against the rig (docs/mount_check.md); multi-view, a site only. Default: only in site "
+        "weighed against the rig (docs/mount_check.md); multi-view (each station of a job). Default: only in site "
         "coordinates with a rig whose camera x, y is at CAD (s2v's cabin LiDAR).",
         show_default=False,
     ),
@@ -102,12 +102,16 @@ def survey(
         raise InputDataError(
             f"site folder {site} does not exist" if not site.exists() else f"{site} is not a folder"
         )
-    if refine_mount is True and (method != "multi-view" or is_job(site)):
-        raise ParameterError("--refine-mount needs --method multi-view on a site (not a job of stations)")
+    if refine_mount is True and method != "multi-view":
+        raise ParameterError(
+            "--refine-mount needs --method multi-view (one stereo pair has no motion to see the mount by)"
+        )
     if is_job(site):
         if control is not None:
             raise ParameterError(f"{site} is a job of stations: --control adjusts one site's survey")
-        return _survey_job(site, out, rig, prior, prior_dir, config, jobs, scheduler, force, json_out)
+        return _survey_job(
+            site, out, rig, prior, prior_dir, config, jobs, scheduler, force, json_out, refine_mount
+        )
     if prior is None or prior_dir is not None or scheduler is not None:
         raise ParameterError(
             f"{site} is a site: give its prior with --prior (--prior-dir and --scheduler are for a job)"
@@ -130,7 +134,17 @@ def survey(
 
 
 def _survey_job(
-    site, out, rig, prior, prior_dir, config, jobs: int, scheduler, force: bool, json_out: bool
+    site,
+    out,
+    rig,
+    prior,
+    prior_dir,
+    config,
+    jobs: int,
+    scheduler,
+    force: bool,
+    json_out: bool,
+    refine_mount=None,
 ) -> None:
     """`inspect survey JOB`: the stations surveyed and merged; the library's parameters named by their flags."""
     from ..survey.job import survey_job
@@ -142,8 +156,9 @@ def _survey_job(
     with library_words_as_flags({"workers": "--jobs", "scheduler": "--scheduler"}):
         try:
             r = survey_job(
-                site, out, rig, config, prior_dir=prior_dir, workers=jobs, force=force, scheduler=scheduler
-            )
+                site, out, rig, config, prior_dir=prior_dir, workers=jobs, force=force, scheduler=scheduler,
+                refine_mount=refine_mount,
+            )  # fmt: skip
         except ParameterError as err:
             if err.parameter == "scheduler":
                 err.args = (f"--scheduler {scheduler}: {err}",)

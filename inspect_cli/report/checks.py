@@ -197,19 +197,19 @@ def placement_note(survey: dict) -> str | None:
     ]
     big = max(links, key=lambda ln: ln["elevation_rms_cm"], default=None)
     where = "" if b.get("placement_applicable") else "; vehicle frame: placement not applicable"
-    ctrl = b.get("control")
-    if isinstance(ctrl, dict) and isinstance(ctrl.get("total_cm_before_control"), (int, float)):
-        # Corrected to control points: the stated sigma is the fit's, the chain's links are what it replaced.
-        return (
-            f"placement sigma {survey['placement_sigma_cm']:.2f} cm (corrected to {ctrl.get('points')} control "
-            f"points; the chain alone: {ctrl['total_cm_before_control']:.2f} cm{where})"
-        )
     refined = survey.get("mount_refined")
     moved = (
         f"; the camera's place refined by the sweep: x {refined[0]:+.1f} cm, y {refined[1]:+.1f} cm"
         if refined
         else ""
     )
+    ctrl = b.get("control")
+    if isinstance(ctrl, dict) and isinstance(ctrl.get("total_cm_before_control"), (int, float)):
+        # Corrected to control points: the stated sigma is the fit's, the chain's links are what it replaced.
+        return (
+            f"placement sigma {survey['placement_sigma_cm']:.2f} cm (corrected to {ctrl.get('points')} control "
+            f"points; the chain alone: {ctrl['total_cm_before_control']:.2f} cm{where}{moved})"
+        )
     most = f" (largest: {big['name']} {big['elevation_rms_cm']:.2f} cm{where}{moved})" if big else ""
     return f"placement sigma {survey['placement_sigma_cm']:.2f} cm{most}"
 

@@ -87,13 +87,17 @@ def budget_prior(budget: dict, metres_per_unit: float) -> tuple[float, float] | 
     return bias / 100.0 / metres_per_unit, varying / 100.0 / metres_per_unit
 
 
+HORIZONTAL = frozenset({"t_x", "t_y", "omega_z"})
+"""The control fit's parameters (``control.PARAMETERS``) that move the DEM horizontally: held on a plane."""
+
+
 def after_control(budget: dict, control: dict) -> dict:
     """survey.json's ``placement_sigma_cm`` and ``placement_budget`` once control points corrected the placement.
 
     The stated sigma is the correction's posterior sigma over the DEM (``correction_sigma_cm.rms``: the
     vertical offset and the tilts, the points weighed against the chain) with what of the chain no plane
     takes up (the budget's ``nonplanar_cm``: a horizontal shift or a turn over relief, which an offset and
-    two tilts cannot correct) added in quadrature; the chain's links stay in the budget as they were, with
+    two tilts cannot correct) added in quadrature, unless the fit took the shift and the turn too; the chain's links stay in the budget as they were, with
     their total as ``total_cm_before_control``. On a plane a horizontal shift or a turn is an offset and a
     tilt, which the fit takes up. Unchanged when the correction was not applied."""
     if not control.get("applied"):
@@ -102,6 +106,9 @@ def after_control(budget: dict, control: dict) -> dict:
     b = dict(budget["placement_budget"])
     rest = b.get("nonplanar_cm")
     rest = float(rest) if isinstance(rest, (int, float)) and math.isfinite(rest) else 0.0
+    if not set(control.get("held") or ()) & HORIZONTAL:
+        # Every link is a small rigid motion: with the shift and the turn fitted too, the fit takes it all up.
+        rest = 0.0
     sigma = math.hypot(fitted, rest)
     b["control"] = {
         "points": control["points_used"],

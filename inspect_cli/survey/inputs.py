@@ -114,7 +114,12 @@ def rig_placement_note(rig: Rig) -> str | None:
         ref = rig.stereo_pair[0] if rig.stereo_pair else None
         link = rig.links.get(ref) if ref else None
         mount = rig.transforms.get(transform_name(link, ref)) if link else None
-        if (rig.lidar_on("boom") and rig.lidar_on("cabin")) or mount is None or mount.source != "nominal":
+        # A mount the sweep refined (``mount_check.refined_rig``) is still the CAD one but for its x, y and roll.
+        if (
+            (rig.lidar_on("boom") and rig.lidar_on("cabin"))
+            or mount is None
+            or mount.source not in ("nominal", "survey")
+        ):
             return None
         # One LiDAR (or none on the boom and the cabin): l2c ties the cameras to it, s2v cannot run.
         return (

@@ -60,6 +60,9 @@ class StationTask:
     """The station's survey folder (OUT/stations/<name>, inside the temporary OUT)."""
     survey: SurveyConfig
     prior: PriorConfig
+    refine_mount: bool | None = None
+    """``survey.run``'s: None refines the camera's place by the sweep where its rule says (site coordinates, a
+    CAD cabin x, y), True always, False never."""
 
 
 @dataclass(frozen=True)
@@ -104,7 +107,9 @@ def survey_station(task: StationTask) -> StationOutcome:
         if task.make_prior:
             prior_run(task.site_dir, rig, task.prior, task.prior_path)
             t_prior = time.perf_counter() - t0
-        survey_run(task.site_dir, rig, task.prior_path, task.out_dir, task.survey)
+        survey_run(
+            task.site_dir, rig, task.prior_path, task.out_dir, task.survey, refine_mount=task.refine_mount
+        )
     except InspectError as err:
         log.warning("station %s failed: %s", task.name, err)
         return StationOutcome(task.name, False, time.perf_counter() - t0, f"{type(err).__name__}: {err}")
@@ -163,6 +168,7 @@ def survey_job(
     force: bool = False,
     scheduler: str | None = None,
     scheduler_timeout_s: float = 10.0,
+    refine_mount: bool | None = None,
 ) -> JobSurveyResult:
     """Survey every station of ``job`` and merge them into ``out_dir``.
 
@@ -181,6 +187,7 @@ def survey_job(
         its workers, which must see the job and ``out_dir``'s parent at the same paths; None: this
         machine's process pool.
     scheduler_timeout_s : how long to wait for the scheduler to answer and to have a worker.
+    refine_mount : each station's ``survey.run(refine_mount=)`` (None: where its rule says).
 
     Raises
     ------
@@ -228,6 +235,7 @@ def survey_job(
                 tmp / "stations" / name,
                 station_config,
                 prior_config,
+                refine_mount,
             )
             for name, d in zip(job.stations, job.station_dirs, strict=True)
         ]

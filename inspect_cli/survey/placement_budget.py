@@ -53,6 +53,7 @@ from ..placement_model import (
 from ..placement_mount import fix_noise, interp_weights, joint_design, mount_priors, whiten
 from ..rig import DEFAULT_JOINT_SENSORS, JOINTS
 from .ba.gauge import pose_delta, pose_prior_covariance
+from .mount_check.motion import CAD_CABIN_LEVEL_RAD, CAD_CABIN_XY_M
 from .mount_check.refine import REFINED_SOURCE
 
 
@@ -77,13 +78,13 @@ class BudgetAssumptions:
     """Primary antenna's place on the cabin, per axis, from the drawings (CAD; a tape check is ~1 cm)."""
     antenna_heading_offset_deg: float = CAD_HEADING_OFFSET_DEG
     """Baseline direction on the cabin from the drawings: 1 cm across a 1.8 m baseline is 0.3 deg (CAD)."""
-    cabin_level_deg: float = 0.05
+    cabin_level_deg: float = math.degrees(CAD_CABIN_LEVEL_RAD)
     """Cabin frame's roll and pitch from the ground plane the cabin LiDAR sees (s2v), when the rig states none."""
     cabin_height_m: float = 0.005
     """Cabin frame's height above that ground plane (s2v), when the rig states none."""
     cabin_yaw_deg: float = 1.0
     """Cabin frame's yaw: the boom axis's azimuth kept at its CAD value (s2v's gauge), when the rig states none."""
-    cabin_xy_m: float = 0.03
+    cabin_xy_m: float = CAD_CABIN_XY_M
     """Cabin LiDAR's x, y on the cabin kept at CAD (s2v's gauge), when the rig states none."""
     camera_mount_deg: float = 1.0
     """An uncalibrated (CAD) camera mount on the boom, rotation (the simulator's CAD error)."""

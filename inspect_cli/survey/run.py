@@ -323,12 +323,20 @@ def _refined(
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="inspect-mount-") as tmp:
-        first = _multi_view(inputs, Path(tmp) / "first", False, SurveyClock())
+        # Without the control points: the second survey fits them (once, with its own messages).
+        first = _multi_view(replace(inputs, control=None), Path(tmp) / "first", False, SurveyClock())
     boom = float(np.median(inputs.sweep.readings_deg[:, 1]))
     rig, applied = refined_rig(inputs.rig, first.summary["mount_check"], boom, trust_poses=not auto)
     if applied:
         applied["mode"] = "auto (site coordinates, the rig's camera x, y at CAD)" if auto else "asked"
-    refine = MountRefinement(rig, applied, first.dem, first.summary["area_m2"], first.summary["mount_check"])
+    refine = MountRefinement(
+        rig,
+        applied,
+        first.dem,
+        first.summary["area_m2"],
+        first.summary["mount_check"],
+        inputs.control is not None,
+    )
     again = survey_inputs(site, rig, prior, inputs.config, "the prior DEM", sweep=inputs.sweep)
     return _multi_view(
         replace(again, record=inputs.record, control=inputs.control, summary_extra=inputs.summary_extra),

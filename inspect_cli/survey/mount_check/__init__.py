@@ -30,7 +30,14 @@ from __future__ import annotations
 
 from .checks import check_pair, check_sweep
 from .fits import PlacementNoise, epipolar_offset, placement_noise, poses_offset, prior_offset
-from .motion import boom_to_offset, mount_motion, mount_offset, observable_by_poses, rig_mount_covariance
+from .motion import (
+    boom_to_offset,
+    mount_motion,
+    mount_offset,
+    observable_by_poses,
+    rig_mount_covariance,
+    rig_offset_covariance,
+)
 from .records import COMPONENTS, REFERENCES, MountCheck, MountCheckConfig, MountEstimate
 from .references import sparse_stereo_pairs, stereo_pairs, visual_poses
 from .refine import MountRefinement, offset_prior, refined_rig
@@ -56,6 +63,7 @@ __all__ = [
     "prior_offset",
     "refined_rig",
     "rig_mount_covariance",
+    "rig_offset_covariance",
     "sparse_stereo_pairs",
     "stereo_pairs",
     "visual_poses",

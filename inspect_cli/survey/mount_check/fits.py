@@ -15,7 +15,7 @@ from ...io.dem import Dem
 from ...kinematics import T_cabin_boom, T_vehicle_cabin
 from ...rig import Rig
 from ..ba.gauge import JOINT_SIGMAS_DEG, pose_delta
-from .motion import mount_motion, observable_by_poses, rig_mount_covariance
+from .motion import mount_motion, observable_by_poses, rig_offset_covariance
 from .records import MountCheckConfig, MountEstimate, make_estimate
 
 
@@ -55,7 +55,9 @@ def poses_offset(
     s = np.sqrt(np.diag(cov))
     boom = float(np.median(r[:, 1]))
     P = observable_by_poses(rig, boom)
-    sc = np.sqrt(np.diag(P @ rig_mount_covariance(rig, boom) @ P.T))
+    # The rig's own statement of the camera's place: its mount and the cabin frame it hangs in (s2v keeps the
+    # cabin LiDAR's x, y at CAD: a 3 cm offset there is no knocked mount).
+    sc = np.sqrt(np.diag(P @ rig_offset_covariance(rig, boom) @ P.T))
     est = [
         make_estimate(
             "roll_deg", math.degrees(p[7]), math.degrees(s[7]), "poses", config, math.degrees(sc[0])

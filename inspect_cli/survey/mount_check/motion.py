@@ -79,3 +79,49 @@ def rig_mount_covariance(rig: Rig, boom_deg: float) -> np.ndarray:
         return np.zeros((6, 6))
     J = boom_to_offset(rig, boom_deg)
     return J @ np.asarray(cov, float) @ J.T
+
+
+CAD_MOUNT = (np.radians(1.0) / np.sqrt(3), 0.03 / np.sqrt(3))
+"""Per-component 1-sigma (rad, m) of a ``T_boom_left`` that states no covariance, when a CAD statement is
+wanted (the refinement's prior): 1 deg and 3 cm spread over three axes (``BudgetAssumptions.camera_mount_deg``
+and ``camera_mount_m`` take these)."""
+
+CAD_CABIN_LEVEL_RAD = float(np.radians(0.05))
+"""1-sigma per axis of the cabin frame's level when ``T_cabin_lidar_cabin`` states none (s2v's ground plane;
+``BudgetAssumptions.cabin_level_deg``)."""
+
+CAD_CABIN_XY_M = 0.03
+"""1-sigma per axis of the cabin LiDAR's x, y on the cabin when ``T_cabin_lidar_cabin`` states none (s2v keeps
+them at CAD; ``BudgetAssumptions.cabin_xy_m``)."""
+
+
+def rig_offset_covariance(rig: Rig, boom_deg: float, cad: bool = False) -> np.ndarray:
+    """``(6, 6)`` what the rig states of the camera's offset in the cabin frame (rad, m; ``mount_motion``): its
+    ``T_boom_left`` covariance (``rig_mount_covariance``) and the cabin frame's level and x, y
+    (``T_cabin_lidar_cabin``: every calibration is relative to the cabin LiDAR, so they move the camera).
+
+    ``cad``: a transform that states no covariance is at its CAD sigma (``CAD_MOUNT``, ``CAD_CABIN_*``: the
+    refinement's prior); else it adds nothing (the mount check holds such a rig to the sensor errors alone).
+    A ``truth`` transform (the simulator's) adds nothing either way. The cabin's yaw and height are left out:
+    they turn the camera about the swing axis and lift it, which the poses cannot see."""
+    tb = rig.transforms.get("T_boom_left")
+    C = rig_mount_covariance(rig, boom_deg)
+    if cad and tb is not None and tb.covariance is None and tb.source != "truth":
+        J = boom_to_offset(rig, boom_deg)
+        C = J @ np.diag(np.repeat(np.square(CAD_MOUNT), 3)) @ J.T
+    tc = rig.transforms.get("T_cabin_lidar_cabin")
+    if tc is None or tc.source == "truth" or (tc.covariance is None and not cad):
+        return C
+    if tc.covariance is not None:
+        Cc = np.asarray(tc.covariance, float)
+    else:
+        Cc = np.diag([CAD_CABIN_LEVEL_RAD**2] * 2 + [0.0] + [CAD_CABIN_XY_M**2] * 2 + [0.0])
+    keep = np.zeros((6, 6))
+    keep[[0, 1, 3, 4], [0, 1, 3, 4]] = 1.0  # level and x, y
+    Cc = keep @ Cc @ keep
+    _, c, _ = cabin_geometry(rig, boom_deg)
+    # A left perturbation [w, rho] of the cabin frame about its origin turns the camera by w and moves its
+    # centre by w x c + rho.
+    Jc = np.eye(6)
+    Jc[3:, :3] = -skew(c)
+    return C + Jc @ Cc @ Jc.T

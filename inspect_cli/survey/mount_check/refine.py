@@ -20,10 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...geometry import invert, skew
+from ...geometry import invert
 from ...io.dem import Dem
 from ...rig import Rig, Transform
-from .motion import boom_to_offset, cabin_geometry, mount_motion, rig_mount_covariance
+from .motion import boom_to_offset, cabin_geometry, mount_motion, observable_by_poses, rig_offset_covariance
 
 log = logging.getLogger(__name__)
 
@@ -35,14 +35,6 @@ REFINED_SOURCE = "survey"
 
 OBSERVED = (0, 3, 4)
 """The offset's components the poses estimate: roll, x, y (``COMPONENTS``)."""
-
-CAD_MOUNT = (math.radians(1.0) / math.sqrt(3), 0.03 / math.sqrt(3))
-"""Per-component 1-sigma (rad, m) of a ``T_boom_left`` that states no covariance: the budget's CAD camera
-mount (1 deg, 3 cm; ``BudgetAssumptions.camera_mount_deg`` / ``camera_mount_m`` spread over three axes)."""
-
-CAD_CABIN = (math.radians(0.05), 0.03)
-"""Per-axis 1-sigma of the cabin frame's level (rad) and of the cabin LiDAR's x, y (m) when
-``T_cabin_lidar_cabin`` states none (``BudgetAssumptions.cabin_level_deg`` / ``cabin_xy_m``)."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +53,8 @@ class MountRefinement:
     """Its area."""
     check_before: dict
     """Its ``mount_check``."""
+    with_control: bool = False
+    """The second survey fits control points (the first does not)."""
 
     def describe(self) -> str:
         """``roll -0.02 deg, x +2.7 cm, y +5.3 cm (gains 0.41, 0.99, 0.99)`` for the log."""
@@ -87,6 +81,8 @@ class MountRefinement:
         dz = (a - b)[np.isfinite(a) & np.isfinite(b)]
         return {
             "applied": self.applied,
+            # The first survey had no control points: with them, the change holds their correction too.
+            "dem_change_includes_control": self.with_control,
             "T_boom_left": self.rig.T("T_boom_left").tolist(),
             "dem_change_m": {
                 "cells": int(dz.size),
@@ -100,32 +96,9 @@ class MountRefinement:
 
 
 def offset_prior(rig: Rig, boom_deg: float) -> np.ndarray:
-    """``(6, 6)`` what the rig states of the camera's offset in the cabin frame (rad, m; ``mount_motion``):
-    its ``T_boom_left`` covariance (``rig_mount_covariance``; CAD when it states none) and the cabin
-    frame's level and x, y (``T_cabin_lidar_cabin``; CAD when it states none).
-
-    The cabin's yaw and height are left out: they turn the camera about the swing axis and lift it, which
-    the poses cannot see, so the update would leave them as they are (the budget keeps them as links)."""
-    tb = rig.transforms.get("T_boom_left")
-    if tb is not None and tb.covariance is not None:
-        C = rig_mount_covariance(rig, boom_deg)
-    else:
-        J = boom_to_offset(rig, boom_deg)
-        C = J @ np.diag(np.repeat(np.square(CAD_MOUNT), 3)) @ J.T
-    tc = rig.transforms.get("T_cabin_lidar_cabin")
-    if tc is not None and tc.covariance is not None:
-        Cc = np.asarray(tc.covariance, float)
-    else:
-        Cc = np.diag([CAD_CABIN[0] ** 2] * 2 + [0.0] + [CAD_CABIN[1] ** 2] * 2 + [0.0])
-    keep = np.zeros((6, 6))
-    keep[[0, 1, 3, 4], [0, 1, 3, 4]] = 1.0  # level and x, y
-    Cc = keep @ Cc @ keep
-    _, c, _ = cabin_geometry(rig, boom_deg)
-    # A left perturbation [w, rho] of the cabin frame about its origin turns the camera by w and moves its
-    # centre by w x c + rho.
-    Jc = np.eye(6)
-    Jc[3:, :3] = -skew(c)
-    return C + Jc @ Cc @ Jc.T
+    """``(6, 6)`` the refinement's prior of the camera's offset in the cabin frame (rad, m):
+    ``motion.rig_offset_covariance`` with CAD sigmas where the rig states none."""
+    return rig_offset_covariance(rig, boom_deg, cad=True)
 
 
 def refined_rig(rig: Rig, check: dict, boom_deg: float, trust_poses: bool = True) -> tuple[Rig, dict]:
@@ -138,16 +111,18 @@ def refined_rig(rig: Rig, check: dict, boom_deg: float, trust_poses: bool = True
 
     Returns the rig (unchanged without poses' estimates: a single pair, under three frames) and what was
     applied (``MountRefinement.applied``; ``{}`` without estimates, only ``conflict`` and ``kept`` when kept)."""
-    est = {e["name"]: e["value"] for e in check["estimates"] if e["reference"] == "poses"}
+    est = {e["name"]: _number(e["value"]) for e in check["estimates"] if e["reference"] == "poses"}
     R = check.get("poses_covariance")
     if not est or R is None:
         return rig, {}
+    # survey.json writes a NaN as null: both come back as NaN and end in the degenerate case below.
     z = np.array([math.radians(est["roll_deg"]), est["x_m"], est["y_m"]])
-    R = np.asarray(R, float)
+    R = np.array([[_number(v) for v in row] for row in R], float)
     T_cb, c, _ = cabin_geometry(rig, boom_deg)
     P = offset_prior(rig, boom_deg)
-    H = np.zeros((3, 6))
-    H[[0, 1, 2], list(OBSERVED)] = 1.0
+    # The poses see the offset less what a swing cannot show (``observable_by_poses``): their roll, x and y
+    # are those components of the projected offset (a yaw of the camera about its centre shows as a y shift).
+    H = observable_by_poses(rig, boom_deg)[list(OBSERVED)]
     S = H @ P @ H.T + R
     if not (np.all(np.isfinite(z)) and np.all(np.isfinite(S)) and np.all(np.linalg.eigvalsh(S) > 0)):
         # A degenerate poses' fit, or a rig covariance that is no covariance: nothing to weigh, nothing moves.
@@ -179,8 +154,11 @@ def refined_rig(rig: Rig, check: dict, boom_deg: float, trust_poses: bool = True
             chi2,
             100 * PRIOR_CONFLICT,
         )
-        # The observed components free (a prior a hundred times wider than any mount error), the others kept.
-        P = P + H.T @ np.diag([math.radians(10.0) ** 2, 1.0, 1.0]) @ H
+        # The observed components free (a prior a hundred times wider than any mount error), the others kept:
+        # roll, x and y of the offset are seen one to one (``observable_by_poses`` keeps them).
+        B = np.zeros((6, 3))
+        B[list(OBSERVED), [0, 1, 2]] = 1.0
+        P = P + B @ np.diag([math.radians(10.0) ** 2, 1.0, 1.0]) @ B.T
         S = H @ P @ H.T + R
     K = P @ H.T @ np.linalg.inv(S)
     d = K @ z
@@ -194,8 +172,10 @@ def refined_rig(rig: Rig, check: dict, boom_deg: float, trust_poses: bool = True
     applied = {
         n: float(math.degrees(v) if i < 3 else v) for i, (n, v) in enumerate(zip(names, d, strict=True))
     }
-    gain = np.diag(H @ K)
-    sig = {"prior": np.sqrt(np.diag(H @ P @ H.T)), "posterior": np.sqrt(np.diag(H @ post @ H.T))}
+    # Each observed component's share taken from the poses: its variance's reduction (1: the poses' alone).
+    obs = list(OBSERVED)
+    gain = 1.0 - np.diag(post)[obs] / np.maximum(np.diag(P)[obs], 1e-30)
+    sig = {"prior": np.sqrt(np.diag(P)[obs]), "posterior": np.sqrt(np.clip(np.diag(post)[obs], 0, None))}
     for i, n in enumerate(names[j] for j in OBSERVED):
         applied.setdefault("gain", {})[n] = float(gain[i])
         for k, s in sig.items():
@@ -207,3 +187,8 @@ def refined_rig(rig: Rig, check: dict, boom_deg: float, trust_poses: bool = True
         "prior_used": not conflict,
     }
     return rig.with_transform(moved), applied
+
+
+def _number(v) -> float:
+    """A figure read back from survey.json: null (a NaN written) as NaN."""
+    return float("nan") if v is None else float(v)
