@@ -99,9 +99,10 @@ def heading_jumps(heading_deg: np.ndarray, t_s: np.ndarray | None = None) -> Hea
     return HeadingJumps(spikes, np.array(steps, int), np.array(sizes), thr)
 
 
-def without_heading_jumps(fixes):
+def without_heading_jumps(fixes, warn: bool = True):
     """``fixes`` (``io.gnss.GnssFixes``, one sweep's) with the headings of spikes left out, or every heading
-    left out when the series steps; a warning naming the file says which and how much.
+    left out when the series steps; a warning naming the file says which and how much (``warn`` False: the
+    same fixes, silently, for a second reader of what the fit already said).
 
     The positions are kept: a spike or a step of the heading says nothing of where the antenna was."""
     from dataclasses import replace
@@ -113,9 +114,10 @@ def without_heading_jumps(fixes):
     idx = np.flatnonzero(has)[order]
     j = heading_jumps(fixes.heading_deg[idx], fixes.t_s[idx])
     drop = np.zeros(len(fixes.heading_deg), bool)
+    say = log.warning if warn else log.debug
     if j.steps.size:
         k = int(j.steps[0])
-        log.warning(
+        say(
             "%s: the heading steps by %+.2f deg between t = %.2f and %.2f s and stays there (%d step(s) beyond "
             "%.1f deg; the swing shows none): the receiver re-solved its baseline, and which side is right "
             "cannot be told; every heading of the sweep is left out and the placement's azimuth comes from "
@@ -129,7 +131,7 @@ def without_heading_jumps(fixes):
         )
         drop[idx] = True
     elif j.spikes.any():
-        log.warning(
+        say(
             "%s: %d heading(s) jump off their neighbours by more than %.1f deg and back (at t = %s s): left out",
             fixes.path,
             int(j.spikes.sum()),

@@ -19,11 +19,12 @@ What a swing cannot tell apart:
 
 RTK errors are correlated over minutes (multipath, the reference station's corrections), so the fixes
 of one sweep do not average them down, but their white noise does: a fix's stated sigma holds both, and
-the fit's residual scatter (vertical, and radial to the swing axis, where the swing readings' own noise
-does not move the modelled antenna) is the white part. The placement's horizontal and vertical sigma is
-``sqrt(stated^2 - white^2)`` (what stays common to the sweep) with the fit's formal sigma at the white
-scatter (:func:`gnss_sigma_parts`; the error budget takes the same figure). Checked against the spread of
-simulated tracks in tests/test_placement_budget.py; docs/calibration.md, "Error budget".
+the fixes' differences in time give the white part (:mod:`gnss_white`: their distance from the swing axis,
+their heights about the model and their headings, none of which takes the swing readings). The placement's
+horizontal, vertical and heading sigma is ``sqrt(stated^2 - white^2)`` (what stays common to the sweep) with
+the fit's formal sigma at the white noise (:func:`gnss_sigma_parts`; the error budget takes the same
+figures). Checked against the spread of simulated tracks in tests/test_placement_budget.py and
+tests/test_gnss_white.py; docs/calibration.md, "Error budget".
 
 The fit uses the same swing readings that fix the survey's gauge (its poses are placed on every
 frame's readings), so the readings' mean error turns the fitted azimuth and the survey's vehicle
@@ -44,8 +45,9 @@ from .errors import DegenerateCaptureError, InputDataError
 from .geometry import make_T, rot_z
 from .georef import SiteCRS, tilt_deg, yaw_to_azimuth_deg
 from .gnss_heading import without_heading_jumps
+from .gnss_white import WHITE_FLOOR, slow_part, white_noise
 from .io.gnss import GnssFixes
-from .placement_model import FIT, Fixes, fix_jacobian, residual_scatter, theta_of
+from .placement_model import FIT, Fixes, antenna, fix_jacobian, theta_of
 from .placement_mount import MountFit, MountPriors, fit_mount, mount_priors
 
 log = logging.getLogger(__name__)
@@ -74,7 +76,8 @@ class Placement:
     """No tilt was measured: the vehicle's z axis is taken as the site's vertical."""
     sigma_parts: dict = field(default_factory=dict)
     """How the GNSS sigmas were found (:func:`gnss_sigma_parts`): the fixes' median ``stated`` sigma and its
-    ``white`` part (the residuals' scatter), m, ``horizontal_m`` and ``vertical_m`` each; empty for site.yaml."""
+    ``white`` part (the fixes' differences in time, :mod:`gnss_white`), ``horizontal_m`` and ``vertical_m`` (m)
+    and ``heading_deg`` (deg; NaN without headings) each; empty for site.yaml."""
     heights: str = "as given"
     """What the placement's heights are: ``as given`` (site.yaml's matrix, or gnss.csv not marked), ``orthometric``
     (gnss.csv marked so, or made so with site.yaml's ``geoid_separation_m``) or ``ellipsoidal`` (warned)."""
@@ -135,6 +138,15 @@ def _wrap_deg(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + 180.0) % 360.0 - 180.0
 
 
+def fitted_fixes(fixes: GnssFixes, t_sweep_s: np.ndarray, warn: bool = False) -> GnssFixes:
+    """The fixes :func:`fit_placement` fits: RTK-class, inside the sweep (``t_sweep_s``'s span), with the
+    headings that jump left out (:func:`gnss_heading.without_heading_jumps`, which says so when ``warn``).
+    The error budget takes the same ones."""
+    t = np.asarray(t_sweep_s, np.float64)
+    use = fixes.subset((fixes.t_s >= t.min()) & (fixes.t_s <= t.max()) & fixes.rtk)
+    return without_heading_jumps(use, warn=warn)
+
+
 def fit_placement(
     fixes: GnssFixes,
     t_sweep_s: np.ndarray,
@@ -169,7 +181,7 @@ def fit_placement(
     inside = (fixes.t_s >= t.min()) & (fixes.t_s <= t.max())
     rtk = fixes.rtk
     dropped = {"not_rtk": int(np.sum(inside & ~rtk)), "outside_sweep": int(np.sum(~inside))}
-    use = fixes.subset(inside & rtk)
+    n_use = int(np.sum(inside & rtk))
     if dropped["not_rtk"]:
         log.warning(
             "%s: %d of %d fixes during the sweep are not RTK (%s) and are left out",
@@ -178,17 +190,16 @@ def fit_placement(
             int(inside.sum()),
             ", ".join(sorted(set(np.asarray(fixes.fix)[inside & ~rtk].tolist()))),
         )
-    if len(use) < MIN_FIXES:
+    if n_use < MIN_FIXES:
         raise DegenerateCaptureError(
-            f"{fixes.path}: {len(use)} RTK fixes during the sweep ({t.min():.2f}-{t.max():.2f} s); "
+            f"{fixes.path}: {n_use} RTK fixes during the sweep ({t.min():.2f}-{t.max():.2f} s); "
             f"at least {MIN_FIXES} are needed to place it (fixes outside the sweep: {dropped['outside_sweep']}, "
             f"not RTK: {dropped['not_rtk']})"
         )
-    # A heading that jumps would turn the fitted azimuth by a share of the jump, silently. Judged here, on
-    # the fixes the fit uses (a glitch of a float fix or outside the sweep is no concern of it); the error
-    # budget reads the file's fixes and so still counts the headings left out here (its heading link is
-    # a tenth of a centimetre).
-    use = without_heading_jumps(use)
+    # A heading that jumps would turn the fitted azimuth by a share of the jump, silently. Judged on the
+    # fixes the fit uses (a glitch of a float fix or outside the sweep is no concern of it); the error
+    # budget takes the same fixes (fitted_fixes).
+    use = fitted_fixes(fixes, t, warn=True)
     k = units_scale(crs)
     # Readings that wrap at 0/360 (or +-180) are unwrapped before interpolating between them.
     swing = np.degrees(np.unwrap(np.radians(np.asarray(swing_deg, np.float64))))
@@ -265,10 +276,8 @@ def fit_placement(
     )
     parts = gnss_sigma_parts(use, f, theta_of(T, T_cabin_gnss, swing_offset_deg))
     s_h, s_v = parts["horizontal_m"], parts["vertical_m"]
-    # The heading residuals also hold the swing readings' noise: nothing is taken out of the stated sigma.
-    s_az = math.degrees(math.sqrt(cov[3, 3]))
-    if has_h.any():
-        s_az = math.hypot(s_az, float(np.median(use.sigma_heading_deg[has_h])))
+    # Without headings the arc alone gives the azimuth: its formal sigma, widened as the fit's residuals say.
+    s_az = parts["heading_deg"] if has_h.any() else math.degrees(math.sqrt(cov[3, 3]))
     if level:
         log.warning(
             "no tilt of the vehicle measured: level assumed (give T_site_vehicle's tilt in site.yaml)"
@@ -296,9 +305,7 @@ def _mount_placement(held: Placement, mf: MountFit, use: GnssFixes, t, swing, k:
         k,
     )
     parts = gnss_sigma_parts(use, f, mf.theta)
-    s_az = math.degrees(math.sqrt(mf.cov_fixes[3, 3]))
-    if has_h.any():
-        s_az = math.hypot(s_az, float(np.median(use.sigma_heading_deg[has_h])))
+    s_az = parts["heading_deg"] if has_h.any() else math.degrees(math.sqrt(mf.cov_fixes[3, 3]))
     return replace(
         held,
         T_site_vehicle=T,
@@ -312,56 +319,80 @@ def _mount_placement(held: Placement, mf: MountFit, use: GnssFixes, t, swing, k:
 
 
 def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
-    """The GNSS placement's horizontal (per axis) and vertical 1-sigma, m, with the white noise taken out.
+    """The GNSS placement's horizontal (per axis), vertical (m) and heading (deg) 1-sigma, the white noise taken out.
 
     A fix's stated sigma covers its white noise and its slowly varying error (multipath, the
-    corrections) together. The scatter of the fit's residuals is the white part (vertical, and radial
-    to the swing axis, where the swing readings' own noise does not move the modelled antenna), and
-    that part averages out over the sweep's fixes: what stays is ``sqrt(stated^2 - white^2)``, with the
-    fit's formal sigma at the white scatter.
+    corrections) together. The white part is measured from the fixes' differences in time
+    (:func:`gnss_white.white_noise`: no swing reading enters, so their noise is not taken for the fixes'), and it
+    averages out over the sweep's fixes: what stays is ``sqrt(stated^2 - white^2)``
+    (:func:`gnss_white.slow_part`: the stated sigma whole when the white part is 0.9 of it or more, or
+    unknown), with the fit's formal sigma at the white noise. For the heading that is the azimuth's: an error
+    common to every heading turns the fitted azimuth one to one (the error budget propagates it through the
+    fit, which also moves the origin a little).
 
     Parameters
     ----------
-    use : the fixes the fit used (RTK, inside the sweep).
+    use : the fixes the fit used (:func:`fitted_fixes`).
     f : the same as :class:`placement_model.Fixes` (swing readings at each fix, without the offset).
     theta : (11,) the fit's solution as :func:`placement_model.theta_of` gives it.
 
     Returns
     -------
     dict
-        ``horizontal_m``, ``vertical_m`` and the ``stated`` / ``white`` figures behind them (each a dict
-        of ``horizontal_m`` and ``vertical_m``).
+        ``horizontal_m``, ``vertical_m``, ``heading_deg`` (NaN without headings) and the ``stated`` / ``white``
+        figures behind them (each a dict of the same three keys).
     """
     k = f.units_per_m
-    white = residual_scatter(theta, f, use.enh)
+    p, _ = antenna(theta, f)
+    white = white_noise(use, theta[:2], p[:, 2], k)
+    has_h = np.isfinite(f.sigma_heading_deg)
     stated = {
         "horizontal_m": float(np.median(use.sigma_enh[:, :2])) / k,
         "vertical_m": float(np.median(use.sigma_enh[:, 2])) / k,
+        "heading_deg": float(np.median(f.sigma_heading_deg[has_h])) if has_h.any() else float("nan"),
     }
-    # The formal part with the white scatter as each fix's noise (the swing readings' noise, which an
-    # a-posteriori factor would also hold, is the error budget's swing links).
-    Jx = fix_jacobian(theta, f)[:, list(FIT)]
-    cov = np.linalg.inv(Jx.T @ Jx) / k**2
+    # The formal part with each fix's white noise as its weight (the swing readings' noise, which an
+    # a-posteriori factor would also hold, is the error budget's swing links). Rows are normalised by
+    # the stated sigmas: scaled by stated / white, they are at the white noise (unknown: at the stated).
+    ratio = {
+        key: (stated[key] / white[key] if math.isfinite(white[key]) and white[key] > 0 else 1.0)
+        for key in stated
+    }
+    n = len(use)
+    scale = np.r_[
+        np.tile([ratio["horizontal_m"], ratio["horizontal_m"], ratio["vertical_m"]], n),
+        np.full(int(has_h.sum()), ratio["heading_deg"]),
+    ]
+    Jx = fix_jacobian(theta, f)[:, list(FIT)] * scale[:, None]
+    cov = np.linalg.inv(Jx.T @ Jx)
     formal2 = {
-        "horizontal_m": (cov[0, 0] + cov[1, 1]) / 2 * (white["horizontal_m"] / stated["horizontal_m"]) ** 2,
-        "vertical_m": cov[2, 2] * (white["vertical_m"] / stated["vertical_m"]) ** 2,
+        "horizontal_m": (cov[0, 0] + cov[1, 1]) / 2 / k**2,
+        "vertical_m": cov[2, 2] / k**2,
+        "heading_deg": math.degrees(math.sqrt(cov[3, 3])) ** 2,
     }
     out = {}
     for key in formal2:
-        if white[key] < 0.9 * stated[key]:
-            out[key] = math.sqrt(formal2[key] + stated[key] ** 2 - white[key] ** 2)
-        else:
-            # The fixes scatter as much as (or more than) their stated sigma: the receiver states its
-            # precision only, or is optimistic, and what does not average out cannot be told from what
-            # does. The stated sigma stays the floor, as a per-fix error that does not average.
+        if not math.isfinite(stated[key]):
+            out[key] = float("nan")
+            continue
+        slow = slow_part(stated[key], white[key])
+        if not (math.isfinite(white[key]) and white[key] < WHITE_FLOOR * stated[key]):
+            # The fixes scatter as much as (or more than) their stated sigma, or too few tell: the receiver
+            # states its precision only, or is optimistic, and what does not average out cannot be told from
+            # what does. The stated sigma stays the floor, as a per-fix error that does not average.
+            u, unit = (1.0, "deg") if key.endswith("_deg") else (100.0, "cm")
             log.warning(
-                "GNSS fixes scatter %.2f cm %s about the fit, their stated sigma is %.2f cm: the placement "
-                "sigma keeps the stated one whole (the receiver's figure may not cover its errors)",
-                100 * white[key],
+                "GNSS fixes: their %s white noise (from their differences in time) is %s, their stated sigma "
+                "%.3g %s: the placement sigma keeps the stated one whole (the receiver's figure may not cover "
+                "its errors)",
                 key.split("_")[0],
-                100 * stated[key],
+                f"{u * white[key]:.3g} {unit}"
+                if math.isfinite(white[key])
+                else "not measured (too few fixes)",
+                u * stated[key],
+                unit,
             )
-            out[key] = math.sqrt(formal2[key] + stated[key] ** 2)
+        out[key] = math.sqrt(formal2[key] + slow**2)
     return {**out, "stated": stated, "white": white}
 
 

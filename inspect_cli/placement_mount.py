@@ -32,6 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .geometry import make_T, rot_z
+from .gnss_white import WHITE_FLOOR
 from .io.gnss import GnssFixes
 from .placement_model import (
     CAD_HEADING_OFFSET_DEG,
@@ -52,9 +53,6 @@ from .placement_model import (
 GNSS_BIAS_PERIOD_S = 300.0
 """Time over which a fix's slowly varying error grows to its stated bias part (a random walk): minutes, as
 multipath and the reference station's corrections change (the simulator's ``gnss_bias_period_s``)."""
-WHITE_FLOOR = 0.9
-"""Residual scatter above this fraction of the stated sigma: the stated sigma is taken as white noise (a
-receiver that states its precision only; :func:`placement.gnss_sigma_parts` keeps the same rule)."""
 
 
 @dataclass(frozen=True)

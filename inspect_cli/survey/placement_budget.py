@@ -35,10 +35,11 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..georef import SiteCRS
+from ..gnss_white import slow_part
 from ..io.dem import Dem
 from ..io.gnss import GnssFixes
 from ..kinematics import T_vehicle_sensor, joints_from_readings, link_poses
-from ..placement import Placement, gnss_sigma_parts, units_scale
+from ..placement import Placement, fitted_fixes, gnss_sigma_parts, units_scale
 from ..placement_model import (
     CAD_HEADING_OFFSET_DEG,
     CAD_LEVER_ARM_M,
@@ -239,16 +240,21 @@ class _Fit:
     """(4, F) per rad of each frame's swing reading."""
     sync: np.ndarray
     """(4,) per second of the fixes' clock offset."""
+    heading: np.ndarray
+    """(4,) per rad of an error common to every heading of the sweep (the headings' slow error)."""
+    heading_white: np.ndarray
+    """(4, 4) covariance per rad^2 of an independent error of each heading (their white noise)."""
     fitted: dict
     """Mount parameter name -> (prior, posterior) 1-sigma (m, rad) of what the fit estimated with a prior
     (``lever`` and ``heading_offset`` above are then its answer to the prior's error); empty: the mount held."""
 
 
 def _fit_inputs(placement: Placement, fixes, t_s, swing_deg, rig, crs):
-    """The fixes the fit used (RTK, inside the sweep) as :class:`placement_model.Fixes`, with its
-    solution's parameter vector and the swing readings (unwrapped, deg)."""
+    """The fixes the fit used (:func:`placement.fitted_fixes`: RTK, inside the sweep, the headings that jump
+    left out) as :class:`placement_model.Fixes`, with its solution's parameter vector and the swing readings
+    (unwrapped, deg)."""
     t = np.asarray(t_s, np.float64)
-    use = fixes.subset((fixes.t_s >= t.min()) & (fixes.t_s <= t.max()) & fixes.rtk)
+    use = fitted_fixes(fixes, t)
     sw = np.degrees(np.unwrap(np.radians(np.asarray(swing_deg, np.float64))))
     f = Fixes(
         np.radians(np.interp(use.t_s, t, sw)),
@@ -287,18 +293,27 @@ def _fit_response(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> _Fit
     Wi = interp_weights(t, tf)  # the fit's np.interp of the frames' readings at each fix
     j_off = J[:, index("swing_offset")]
     rate = np.interp(tf, t, np.gradient(np.radians(sw), t))  # rad/s at each fix
+    # A heading error: the model's azimuth column of the heading offset (positions untouched), as a
+    # common error, and one column per heading for its own (white) error.
+    j_head = J[:, index("heading_offset")]
+    n_h = int(has_h.sum())
+    J_each = np.zeros((len(J), n_h))
+    J_each[3 * len(tf) + np.arange(n_h), np.arange(n_h)] = j_head[3 * len(tf) :]
     lever = [index("lever_x"), index("lever_y"), index("lever_z")]
     mount = placement.mount or {}
     free = [index(n) for n in mount.get("fitted", ())]
     if not free:
         Jx = J[:, list(FIT)]
         S = -np.linalg.solve(Jx.T @ Jx, Jx.T)  # (4, rows): the fit's answer per unit residual change
+        each = S @ J_each
         return _Fit(
             lever=S @ J[:, lever],
-            heading_offset=S @ J[:, index("heading_offset")],
+            heading_offset=S @ j_head,
             swing_offset=S @ j_off,
             frames=S @ (j_off[:, None] * Wi[row_fix]),
             sync=S @ (j_off * rate[row_fix]),
+            heading=S @ j_head,
+            heading_white=each @ each.T,
             fitted={},
         )
     noise = fix_noise(use, mount["white_ratio"], mount["bias_period_s"])
@@ -332,12 +347,15 @@ def _fit_response(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> _Fit
         if s_sw > 0
         else through_fixes(j_off[:, None] * Wi[row_fix])
     )
+    each = through_fixes(J_each)
     return _Fit(
         lever=lev,
         heading_offset=through_prior(col[h]) if h in col else through_fixes(J[:, h]),
         swing_offset=through_fixes(j_off),
         frames=frames,
         sync=through_fixes(j_off * rate[row_fix]),
+        heading=through_fixes(j_head),
+        heading_white=each @ each.T,
         fitted=prior,
     )
 
@@ -464,12 +482,26 @@ def placement_budget(
         s_h, s_v = placement.sigma_horizontal_m, placement.sigma_vertical_m
         notes = {}
         gs = placement.sigma_parts
+        heading_C = None
         if fit is not None and gs:
             # placement.py's own figure (gnss_sigma_parts): the budget and survey.json's placement agree.
             for key, what in (("horizontal_m", "horizontal"), ("vertical_m", "vertical")):
                 notes[what] = (
                     f"fixes state {gs['stated'][key]:.4f} m, {gs['white'][key]:.4f} m of it white noise "
-                    "(the fit's residuals), which averages out over the sweep"
+                    "(their differences in time), which averages out over the sweep"
+                )
+            st, wh = gs["stated"].get("heading_deg", np.nan), gs["white"].get("heading_deg", np.nan)
+            if np.isfinite(st):
+                # Through the fit, as its other links: a heading error common to the sweep turns the azimuth
+                # and, through the arc, shifts the origin; the white part per heading averages out.
+                slow = slow_part(st, wh)
+                w = wh if np.isfinite(wh) and slow < st else 0.0
+                heading_C = _cov(_p(fit.heading), rad(slow))
+                heading_C[6:, 6:] += fit.heading_white * rad(w) ** 2
+                notes["heading"] = (
+                    f"headings state {st:.3f} deg, {wh:.3f} deg of it white noise (their third differences), "
+                    f"which averages out; the {slow:.3f} deg common to the sweep through the fit's answer (its "
+                    "azimuth, and its origin through the arc)"
                 )
         for name, s, unit, rows in (
             ("GNSS placement, horizontal", s_h, "m per axis", [[1, 0, 0, 0], [0, 1, 0, 0]]),
@@ -483,14 +515,10 @@ def placement_budget(
                 add(name, None, unit, "not stated", None, "site.yaml states no T_site_vehicle_sigma")
                 continue
             scale = rad(s) if unit == "deg" else s * k
-            add(
-                name,
-                float(s),
-                unit,
-                src,
-                _cov(_p(np.array(rows, float)), scale),
-                notes.get(name.split(", ")[-1], ""),
-            )
+            C = _cov(_p(np.array(rows, float)), scale)
+            if unit == "deg" and heading_C is not None:
+                C = heading_C
+            add(name, float(s), unit, src, C, notes.get(name.split(", ")[-1], ""))
         R = placement.T_site_vehicle[:3, :3]
         tilt = _g(np.c_[R.T[:2], np.zeros((2, 3))])  # turns about the site's horizontal axes
         if placement.level_assumed:

@@ -1,0 +1,136 @@
+"""The GNSS fixes' white noise, from their differences in time: the part of a fix's error that averages out.
+
+A fix's stated sigma covers its white noise and its slowly varying error (multipath, the reference
+station's corrections) together, and only the white part averages out over a sweep's fixes
+(:func:`placement.gnss_sigma_parts`). A difference of order ``n`` over ``n + 1`` consecutive fixes is zero
+for anything that is a polynomial of degree below ``n`` over those fixes: it takes out the slow error (a
+random walk moves by ``bias x sqrt(dt / period)`` per fix, 0.06 cm at 1 Hz for the simulator's 1 cm over
+300 s) and whatever of the machine's motion is that smooth, and leaves the white noise. No model of the
+machine enters, and no swing reading: the readings' own noise (2 deg per reading for the simulator's
+encoder, 7 cm along a 2 m arc) is what made the fit's radial residuals overstate the white part (0.47 cm of
+radial misfit with no GNSS error at all, on the standard sweep).
+
+The antenna moves during a sweep, so each component is differenced in a series the swing does not move,
+or moves smoothly enough for the order taken:
+
+- horizontal: each fix's distance from the fitted swing axis (the placement's origin), second differences.
+  The antenna draws a circle about that axis, so the distance stays constant whatever the swing does; the raw
+  eastings would carry the arc's centripetal acceleration ``r w^2 dt^2`` (a 2 m arm at 30 deg/s: 0.55 cm per
+  second difference at 10 Hz, 55 cm at 1 Hz, against 2.4 cm for 1 cm of white noise). An error ``c`` of the
+  fitted centre enters as ``u(t) . c``, which turns with the swing and is as smooth as it. Only the radial
+  component of each fix's noise is measured; it is taken as the per-axis figure (the receiver states one
+  horizontal sigma for both axes).
+- vertical: the heights less the fit's modelled antenna height, second differences. The model takes out a
+  tilted machine's height wave (radius x tilt over the arc); the readings' noise moves a modelled height only by
+  radius x tilt x their error (0.1 mm at 2 m, 0.1 deg of tilt and 2 deg of reading error).
+- heading: the headings themselves, third differences. The heading turns with the cabin, and the swing
+  readings cannot take that turn out (their noise is 40 times the heading's); a third difference takes out a
+  turn at constant angular acceleration and leaves the swing's jerk ``j dt^3`` (the simulator's eased sweep:
+  1e-5 deg at 10 Hz; a real cabin starting a swing at 60 deg/s^3: 0.06 deg at 10 Hz, against 0.22 deg for 0.05
+  deg of white noise, and meaningless at 1 Hz: those windows are few, and the robust scale below ignores them).
+
+Gaps and rates: the differences are divided differences over the fixes' own times, each normalised to the
+variance of one fix's white noise (weights ``w_j = 1 / prod_{k != j} (t_j - t_k)``, the difference
+``sum w_j x_j / sqrt(sum w_j^2)``), so uneven spacing and any rate from 1 to 10 Hz need no resampling, and a
+heading left out (a jump, a missing one) only lengthens one window. A window spanning more than
+:data:`GAP_FACTOR` times the median spacing per step is left out: whatever is slow grows across a gap.
+
+The scale is robust, the median absolute difference over 0.6745: the few windows in which the swing starts
+or stops sharply, or a fix jumps, do not count. Noise correlated from fix to fix (a receiver's filter, at
+10 Hz common) makes the differences smaller than the white noise, so the sigma left after taking the white
+part out then errs on the large side.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .io.gnss import GnssFixes
+
+ORDERS = {"horizontal_m": 2, "vertical_m": 2, "heading_deg": 3}
+"""The difference order of each component (module docstring: why the heading's is higher)."""
+GAP_FACTOR = 3.0
+"""A window longer than this many median spacings per step spans a gap and is left out."""
+MIN_WINDOWS = 10
+"""Fewer windows than this measure no white noise (NaN): the placement then keeps the stated sigma whole."""
+MAD_TO_SIGMA = 1.0 / 0.6744897501960817
+"""The median absolute value of a unit normal is 0.6745."""
+WHITE_FLOOR = 0.9
+"""A white part at or above this fraction of the stated sigma: the stated sigma is kept whole (:func:`slow_part`)."""
+
+
+def normalised_differences(t_s: np.ndarray, x: np.ndarray, order: int) -> np.ndarray:
+    """Divided differences of ``order`` over every ``order + 1`` consecutive finite samples of ``x`` (N,) at
+    increasing times ``t_s`` (N,), each scaled to unit variance for white noise of unit sigma; windows that
+    span a gap (:data:`GAP_FACTOR`) left out."""
+    ok = np.isfinite(x) & np.isfinite(t_s)
+    t, v = np.asarray(t_s, np.float64)[ok], np.asarray(x, np.float64)[ok]
+    m = len(t) - order
+    if m <= 0:
+        return np.zeros(0)
+    span = t[order:] - t[:m]
+    step = float(np.median(np.diff(t)))
+    keep = (span > 0) & (span <= GAP_FACTOR * order * step)
+    # Weights of the divided difference, one loop step per point of the window (order + 1 <= 4).
+    w = np.ones((m, order + 1))
+    for j in range(order + 1):
+        for i in range(order + 1):
+            if i != j:
+                w[:, j] /= t[j : j + m] - t[i : i + m]
+    win = np.stack([v[j : j + m] for j in range(order + 1)], axis=1)
+    d = np.sum(w * win, axis=1) / np.sqrt(np.sum(w**2, axis=1))
+    return d[keep]
+
+
+def difference_sigma(t_s: np.ndarray, x: np.ndarray, order: int) -> float:
+    """Robust 1-sigma of ``x``'s white noise from its :func:`normalised_differences`; NaN with fewer than
+    :data:`MIN_WINDOWS` windows."""
+    d = normalised_differences(t_s, x, order)
+    if len(d) < MIN_WINDOWS:
+        return float("nan")
+    return float(np.median(np.abs(d)) * MAD_TO_SIGMA)
+
+
+def white_noise(
+    fixes: GnssFixes,
+    centre: np.ndarray,
+    modelled_height: np.ndarray | None = None,
+    units_per_m: float = 1.0,
+) -> dict:
+    """The fixes' white noise per component (module docstring): ``horizontal_m`` (per axis) and ``vertical_m``,
+    m, ``heading_deg``, deg; NaN where too few fixes (or headings) measure it.
+
+    Parameters
+    ----------
+    fixes : one sweep's fixes in time order, site units (the fit's: RTK, inside the sweep).
+    centre : (2,) the swing axis's easting and northing (the placement's origin), site units.
+    modelled_height : (N,) the fit's modelled antenna height at each fix, site units; None takes the heights
+        as they are (a level machine's antenna stays at one height).
+    units_per_m : site units per metre.
+    """
+    t = np.asarray(fixes.t_s, np.float64)
+    radial = np.hypot(*(fixes.enh[:, :2] - np.asarray(centre, np.float64)[:2]).T)
+    height = fixes.enh[:, 2] - (0.0 if modelled_height is None else np.asarray(modelled_height, np.float64))
+    heading = np.asarray(fixes.heading_deg, np.float64)
+    has = np.isfinite(heading)
+    if has.any():
+        # Unwrapped over the finite ones: a heading through north is no jump of 360 deg.
+        heading = heading.copy()
+        heading[has] = np.degrees(np.unwrap(np.radians(heading[has])))
+    k = float(units_per_m)
+    return {
+        "horizontal_m": difference_sigma(t, radial, ORDERS["horizontal_m"]) / k,
+        "vertical_m": difference_sigma(t, height, ORDERS["vertical_m"]) / k,
+        "heading_deg": difference_sigma(t, heading, ORDERS["heading_deg"]),
+    }
+
+
+def slow_part(stated: float, white: float, floor: float = WHITE_FLOOR) -> float:
+    """What of a stated sigma does not average out over a sweep: ``sqrt(stated^2 - white^2)``, or the stated sigma
+    whole when the white part is unknown (NaN) or ``floor`` of it or more (the receiver states its precision
+    only, or is optimistic: what averages cannot be told from what does not)."""
+    if not math.isfinite(white) or white >= floor * stated:
+        return float(stated)
+    return math.sqrt(stated**2 - white**2)

@@ -1,0 +1,245 @@
+"""The fixes' white noise from their differences in time (gnss_white), what the placement's sigmas and the
+error budget's GNSS links make of it: synthetic fixes and the tiny sweep, no simulated site."""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from inspect_cli.geometry import rotvec
+from inspect_cli.georef import T_site_vehicle_from, load_crs
+from inspect_cli.gnss_white import MIN_WINDOWS, difference_sigma, normalised_differences, white_noise
+from inspect_cli.io.gnss import GnssFixes
+from inspect_cli.placement import fit_placement
+from inspect_cli.placement_model import elevation_change
+from inspect_cli.simulate import rigs
+from inspect_cli.simulate.config import config_for, georef_for, sweep_swing_deg
+from inspect_cli.simulate.gnss import antenna_truth, fix_times_s, random_walk, simulate_fixes
+from inspect_cli.site_frame import similarity
+from inspect_cli.survey.placement_budget import placement_budget
+
+ORIGIN = (674_000.0, 6_580_000.0, 30.0, 37.0)
+SLOPE = math.tan(math.radians(25.0))
+MAD_SD = 1.166
+"""Sampling sd of a median-absolute-deviation sigma from n independent normals, times sqrt(n)."""
+
+
+def _mad_tol(windows: int, order: int, k: float = 4.0) -> float:
+    # Overlapping windows share fixes: counted as windows / (order + 1) independent ones (non-overlapping
+    # windows are independent; the overlapping ones only add information).
+    return k * MAD_SD * math.sqrt((order + 1) / windows)
+
+
+def _arc_fixes(
+    rate_hz: float, n: int, rng, white=(0.01, 0.02, 0.05), swing=None
+) -> tuple[GnssFixes, np.ndarray]:
+    """An antenna 1.84 m off the swing axis at ``rate_hz``, white noise plus the simulator's bias walk, with 10 %
+    of the fixes missing at random and a 20-fix gap."""
+    t = np.arange(n) / rate_hz
+    psi = np.radians(90.0 * np.sin(2 * np.pi * t / 20.0)) if swing is None else swing(t)  # up to 28 deg/s
+    centre = np.array([674_000.0, 6_580_000.0])
+    r = 1.84
+    enh = np.c_[centre[0] + r * np.cos(psi), centre[1] + r * np.sin(psi), np.full(n, 30.0)]
+    heading = np.degrees(np.pi / 2 - psi - 0.5)  # the baseline turns with the cabin (azimuth: clockwise)
+    walk = [random_walk(n, 1 / rate_hz, b, 300.0, 300.0, rng) for b in (0.01, 0.01, 0.015, 0.05)]
+    noise = rng.normal(size=(n, 4)) * np.r_[white[0], white[0], white[1], white[2]] + np.stack(walk, 1)
+    keep = rng.random(n) > 0.1
+    keep[n // 2 : n // 2 + 20] = False
+    f = GnssFixes(
+        Path("gnss.csv"),
+        t[keep],
+        (enh + noise[:, :3])[keep],
+        np.mod(heading + noise[:, 3], 360.0)[keep],
+        ("rtk_fixed",) * int(keep.sum()),
+        np.tile([0.0141, 0.0141, 0.025], (int(keep.sum()), 1)),
+        np.full(int(keep.sum()), 0.0707),
+    )
+    return f, centre
+
+
+def test_divided_differences_are_unit_white_noise_on_any_spacing():
+    # Uneven times: a quadratic (order 3: a cubic) differences to zero, and unit white noise to unit variance.
+    rng = np.random.default_rng(0)
+    t = np.cumsum(rng.uniform(0.05, 0.15, 4000))
+    for order in (2, 3):
+        poly = np.polyval(rng.normal(size=order), t)
+        assert np.abs(normalised_differences(t, poly * 1e-3, order)).max() < 1e-9
+        d = normalised_differences(t, rng.normal(size=len(t)), order)
+        # Mean square of ~4000 correlated unit squares: well within 10 % (its sd is about 3 %).
+        assert abs(np.mean(d**2) - 1) < 0.1
+    # A gap of 3 s in 0.1 s steps: no window spans it.
+    t2 = np.r_[np.arange(50) * 0.1, 8.0 + np.arange(50) * 0.1]
+    assert len(normalised_differences(t2, np.zeros(100), 2)) == 2 * (50 - 2)
+    assert math.isnan(difference_sigma(t2[: MIN_WINDOWS + 1], np.zeros(MIN_WINDOWS + 1), 2))
+
+
+@pytest.mark.parametrize("rate_hz", [1.0, 10.0])
+def test_white_noise_under_a_fast_swing_with_gaps(rate_hz):
+    # A cabin swinging +-90 deg at up to 28 deg/s: the raw eastings' second differences hold the arc's
+    # centripetal acceleration (r w^2 dt^2: 44 cm at 1 Hz); the distance from the swing axis does not, even
+    # about a centre 3 cm off.
+    rng = np.random.default_rng(int(rate_hz))
+    n = 3000
+    f, centre = _arc_fixes(rate_hz, n, rng)
+    w = white_noise(f, centre + [0.03, -0.02])
+    windows = len(f) - 3  # a few less across the gaps; the tolerance is not that tight
+    assert abs(w["horizontal_m"] / 0.01 - 1) < _mad_tol(windows, 2)
+    assert abs(w["vertical_m"] / 0.02 - 1) < _mad_tol(windows, 2)
+    raw = difference_sigma(f.t_s, f.enh[:, 0], 2)
+    if rate_hz == 1.0:
+        assert raw > 5 * 0.01  # why the radial distance: the arc is in the raw coordinates
+    else:
+        # Heading, third differences: the swing's jerk (2.8 deg/s^3) leaves 0.003 deg per difference at 10 Hz.
+        assert abs(w["heading_deg"] / 0.05 - 1) < _mad_tol(windows, 3)
+
+
+def test_white_noise_of_a_slow_swing_at_1_hz_headings_too():
+    # The headings at 1 Hz: a survey sweep's slow turn (60 deg over 60 s, eased) leaves 1e-2 deg of jerk.
+    rng = np.random.default_rng(5)
+    n = 3000
+    f, centre = _arc_fixes(1.0, n, rng, swing=lambda t: np.radians(30.0 * np.cos(np.pi * t / 60.0)))
+    w = white_noise(f, centre)
+    assert abs(w["heading_deg"] / 0.05 - 1) < _mad_tol(len(f) - 4, 3)
+
+
+@pytest.fixture(scope="module")
+def tiny_case():
+    """The tiny sweep (12 frames, 60 s, 10 Hz fixes) of a level machine in EPSG:3006, noise-free fixes."""
+    cfg = config_for("smooth-slope", "tiny", 0)
+    geo = georef_for("EPSG:3006", ORIGIN)
+    T = T_site_vehicle_from(*geo.site_origin)
+    Tcg = rigs.nominal_T_cabin_gnss()
+    t = np.linspace(0, cfg.sweep_duration_s, cfg.frames)
+    return {
+        "geo": geo,
+        "crs": load_crs(geo.crs, "EPSG:3006"),
+        "T": T,
+        "Tcg": Tcg,
+        "truth": antenna_truth(cfg, fix_times_s(cfg, geo), similarity(T, 1.0), Tcg),
+        "t": t,
+        "swing": sweep_swing_deg(cfg, t),
+        "rig": rigs.with_gnss(rigs.nominal_rig(), Tcg, "nominal"),
+    }
+
+
+def _fit(c, fixes, readings_deg):
+    logging.disable(logging.WARNING)  # "level assumed", once per fit
+    try:
+        return fit_placement(fixes, c["t"], readings_deg, 0.0, c["Tcg"], c["crs"])
+    finally:
+        logging.disable(logging.NOTSET)
+
+
+def test_the_placement_white_part_is_the_fixes_not_the_swing_readings_misfit(tiny_case):
+    # The simulator's 2 deg per swing reading on 12 frames: the modelled antenna runs up to 6 cm along the arc
+    # off the fixes, and the fit's origin off the arc's centre; the fit's radial residuals then scatter ~15 %
+    # more than the fixes' 1 cm of white noise (the residual estimate failed this). The fixes' own
+    # differences do not see the readings.
+    c = tiny_case
+    g = c["geo"]
+    draws, got = 20, []
+    for i in range(draws):  # one fit per draw
+        rng = np.random.default_rng([11, i])
+        readings = c["swing"] + 2.0 * rng.normal(size=len(c["t"]))
+        pl = _fit(c, simulate_fixes(c["truth"], g, 1.0, rng, Path("gnss.csv")), readings)
+        got.append([pl.sigma_parts["white"][k] for k in ("horizontal_m", "vertical_m", "heading_deg")])
+    n = pl.fixes_used
+    mean = np.mean(got, 0)
+    want = np.r_[g.gnss_white_horizontal_m, g.gnss_white_vertical_m, g.gnss_white_heading_deg]
+    tol = np.r_[_mad_tol(n - 2, 2), _mad_tol(n - 2, 2), _mad_tol(n - 3, 3)] / math.sqrt(draws)
+    assert np.all(np.abs(mean / want - 1) < tol), (mean, want, tol)
+    # The placement's sigmas: sqrt(stated^2 - white^2) (and the formal part, a few per cent of it).
+    s_h = math.sqrt(g.gnss_bias_horizontal_m**2)
+    assert pl.sigma_horizontal_m == pytest.approx(s_h, rel=0.15)
+    assert pl.sigma_heading_deg == pytest.approx(g.gnss_bias_heading_deg, rel=0.15)
+
+
+def _plane_dem(T, crs):
+    from inspect_cli.io.dem import Dem, Grid
+
+    E0, N0, H0 = T[:3, 3]
+    g = Grid.covering(E0 - 10, E0 + 10, N0 - 10, N0 + 10, 0.1)
+    X, Y = g.centers()
+    v = np.stack([X - E0, Y - N0, np.zeros_like(X)], -1) @ T[:3, :3]
+    inside = (v[..., 0] > 3) & (v[..., 0] < 9) & (np.abs(v[..., 1]) < 3)
+    return Dem(g, {"elevation": np.where(inside, H0 - SLOPE * v[..., 0], np.nan)}, crs.text)
+
+
+def _readings(c):
+    return np.c_[c["swing"], np.full((len(c["t"]), 3), [20.0, 10.0, -100.0])]
+
+
+def test_heading_link_against_the_spread_of_heading_only_fits(tiny_case):
+    # Only the headings err, mostly white (0.06 deg per fix; the bias walk's 0.045 deg is common to the sweep):
+    # the elevation error of each refit on a 25 deg slope, against the budget's heading link, which
+    # propagates the common part through the fit (its azimuth, and the origin the arc moves with it) and
+    # lets the white part average. The link that turned the DEM by each fix's whole stated 0.075 deg about
+    # the vehicle origin over-predicted by about 1.4x here.
+    c = tiny_case
+    geo = replace(
+        c["geo"],
+        gnss_white_horizontal_m=0.0,
+        gnss_bias_horizontal_m=0.0,
+        gnss_white_vertical_m=0.0,
+        gnss_bias_vertical_m=0.0,
+        gnss_white_heading_deg=0.06,
+        gnss_bias_heading_deg=0.045,
+    )
+    T = c["T"]
+    dem = _plane_dem(T, c["crs"])
+    X, Y = dem.grid.centers()
+    ok = np.isfinite(dem.elevation)
+    p = np.c_[X[ok], Y[ok], dem.elevation[ok]]
+    grad = np.broadcast_to(-SLOPE * T[:2, 0], (len(p), 2))
+    stated = simulate_fixes(c["truth"], c["geo"], 1.0, np.random.default_rng(0), Path("gnss.csv"))
+    # The fit of the noise-free fixes is the reference: the 12 frames' readings, interpolated to the fixes,
+    # miss the eased swing by up to 0.3 deg, which the fit of any draw holds too (the bench's e_0).
+    exact = replace(stated, enh=c["truth"].enh, heading_deg=c["truth"].heading_deg)
+    T0 = _fit(c, exact, c["swing"]).T_site_vehicle
+    n, ms, pred = 160, [], []
+    for i in range(n):  # one fit per draw
+        fx = simulate_fixes(c["truth"], geo, 1.0, np.random.default_rng([12, i]), Path("gnss.csv"))
+        fx = replace(fx, sigma_enh=stated.sigma_enh)  # the receiver states what it always does
+        pl = _fit(c, fx, c["swing"])
+        Tf = pl.T_site_vehicle
+        w = rotvec((Tf[:3, :3] @ T0[:3, :3].T)[None])[0]
+        ms.append(np.mean((100 * elevation_change(p, grad, w, T0[:3, 3], Tf[:3, 3] - T0[:3, 3])[0]) ** 2))
+        if i < 3:  # the link hardly changes between draws (only the measured white part)
+            b = placement_budget(c["rig"], _readings(c), c["t"], dem, pl, c["crs"], fx)
+            pred.append(next(x.rms_cm for x in b.links if x.name == "GNSS placement, heading") ** 2)
+    measured, predicted = math.sqrt(np.mean(ms)), math.sqrt(np.mean(pred))
+    # One common heading error per draw dominates: the RMS of n draws is within 3 / sqrt(2 n) (19 % at
+    # n = 160, 3 sigma) of its expectation; the bias walk's drift through the sweep adds up to ~5 %.
+    tol = 3 / math.sqrt(2 * n)
+    print(f"heading link: measured {measured:.4f} cm over {n} draws, budget {predicted:.4f} cm")
+    assert 1 - tol < measured / predicted < 1.05 + tol, (measured, predicted)
+    # The old link: the fixes' stated heading sigma whole, as a turn about the vehicle origin.
+    s = math.radians(pl.sigma_parts["stated"]["heading_deg"])
+    old = math.sqrt(np.mean((100 * elevation_change(p, grad, [0, 0, s], T0[:3, 3], np.zeros(3))[0]) ** 2))
+    assert measured / old < 1 - tol, (measured, old)
+
+
+def test_the_budget_takes_the_fixes_the_fit_used(tiny_case):
+    # Three headings off by 5 deg and back: the fit leaves them out (gnss_heading), and so must the budget,
+    # whether it is given the file's fixes or those the fit kept.
+    from inspect_cli.placement import fitted_fixes
+
+    c = tiny_case
+    fx = simulate_fixes(c["truth"], c["geo"], 1.0, np.random.default_rng(4), Path("gnss.csv"))
+    i = int(np.searchsorted(fx.t_s, 30.0))
+    spiky = replace(
+        fx, heading_deg=fx.heading_deg + np.where(np.isin(np.arange(len(fx)), [i, i + 1, i + 2]), 5.0, 0)
+    )
+    pl = _fit(c, spiky, c["swing"])
+    kept = fitted_fixes(spiky, c["t"])
+    assert int(np.isnan(kept.heading_deg).sum()) == 3
+    dem = _plane_dem(c["T"], c["crs"])
+    a = placement_budget(c["rig"], _readings(c), c["t"], dem, pl, c["crs"], spiky)
+    b = placement_budget(c["rig"], _readings(c), c["t"], dem, pl, c["crs"], kept)
+    for x, y in zip(a.links, b.links, strict=True):
+        assert x.rms_cm == pytest.approx(y.rms_cm, rel=1e-12, abs=1e-12, nan_ok=True), x.name
