@@ -78,13 +78,15 @@ def test_vertical_bias_and_antenna_height_come_back_one_to_one():
     assert abs(m.rms_cm() / 2.0 - 1) < TOL
 
 
-def test_second_difference_white_finds_the_white_noise_under_the_bias():
-    # 10 fixes a second over the 60 s sweep: ~600 fixes. The second difference of white noise of sigma s has
-    # variance 6 s^2, its neighbours correlate (-2/3, 1/6): the mean of ~600 squares has a relative spread of
-    # sqrt(140 / 600) / 6 ~ 8 %, the root half that; four of those is the tolerance.
+def test_the_refit_measures_the_white_noise_under_the_bias():
+    # 10 fixes a second over the 60 s sweep: ~600 fixes. The library's white part (gnss_white: the median
+    # absolute divided difference, orders 2 and 3) of n independent windows has a relative spread of about
+    # 1.166 / sqrt(n); the ~600 overlapping windows count as 600 / (order + 1), and four spreads are the tolerance.
     site = _site({}, rate_hz=10.0)
     f = bb.draw_fixes(site, bb.Sources("all", bb.GNSS_PARTS), np.random.default_rng(3))
-    w = bb.second_difference_white(f, site.t_s)
+    p = bb.refit(site, f, site.T_cabin_gnss_true)
+    w = np.array([p.sigma_parts["white"][k] for k in ("horizontal_m", "vertical_m", "heading_deg")])
     g = site.geo
     want = np.r_[g.gnss_white_horizontal_m, g.gnss_white_vertical_m, g.gnss_white_heading_deg]
-    assert np.all(np.abs(w / want - 1) < 4 * 0.04)
+    tol = 4 * 1.166 * np.sqrt(np.r_[3, 3, 4] / p.fixes_used)
+    assert np.all(np.abs(w / want - 1) < tol), (w, want, tol)

@@ -179,7 +179,7 @@ def test_heading_link_against_the_spread_of_heading_only_fits(tiny_case):
     # the elevation error of each refit on a 25 deg slope, against the budget's heading link, which
     # propagates the common part through the fit (its azimuth, and the origin the arc moves with it) and
     # lets the white part average. The link that turned the DEM by each fix's whole stated 0.075 deg about
-    # the vehicle origin over-predicted by about 1.4x here.
+    # the vehicle origin over-predicted by about 1.3x here.
     c = tiny_case
     geo = replace(
         c["geo"],
@@ -221,6 +221,7 @@ def test_heading_link_against_the_spread_of_heading_only_fits(tiny_case):
     # The old link: the fixes' stated heading sigma whole, as a turn about the vehicle origin.
     s = math.radians(pl.sigma_parts["stated"]["heading_deg"])
     old = math.sqrt(np.mean((100 * elevation_change(p, grad, [0, 0, s], T0[:3, 3], np.zeros(3))[0]) ** 2))
+    print(f"heading link as a turn of the stated sigma: {old:.4f} cm")
     assert measured / old < 1 - tol, (measured, old)
 
 

@@ -149,9 +149,10 @@ class McResult:
     """Median over the draws of the fit's own sigmas (``Placement.sigma_*``)."""
     white_h_m: np.ndarray | None = None
     """(K, 2) per draw: the white part of the horizontal GNSS error as the fit finds it
-    (``Placement.sigma_parts``), and as :func:`detrended_white_m` finds it."""
+    (``Placement.sigma_parts``: the fixes' differences in time, ``gnss_white``), and as
+    :func:`detrended_white_m` finds it from the fit's residuals."""
     white_sd: np.ndarray | None = None
-    """(K, 3) per draw: the fixes' white noise from their second differences (:func:`second_difference_white`):
+    """(K, 3) per draw: the fixes' white noise as the fit finds it (``Placement.sigma_parts["white"]``):
     horizontal per axis and vertical (m), heading (deg)."""
 
     def rms_cm(self, which: str = "drawn") -> float:
@@ -246,31 +247,14 @@ def refit(site: McSite, fixes, T_cabin_gnss: np.ndarray, mount=None):
     )
 
 
-def second_difference_white(fixes, t_sweep_s: np.ndarray) -> np.ndarray:
-    """The fixes' white noise from their second differences in time: horizontal per axis, vertical (m), heading
-    (deg); the fixes inside the sweep, units of the fixes.
-
-    For white noise of sigma ``s`` a second difference has variance ``6 s^2``; the machine's own motion (the
-    antenna on a 2 m arc at a few degrees per second, 10 fixes a second) and the slow bias add next to nothing
-    to it, and no model (nor the swing readings) enters. A proposed estimator of the white part, measured here
-    beside the library's; a receiver whose noise is correlated from fix to fix makes it smaller, so the
-    sigma left after taking it out errs on the large side.
-    """
-    t = np.asarray(t_sweep_s, float)
-    use = fixes.subset((fixes.t_s >= t.min()) & (fixes.t_s <= t.max()) & fixes.rtk)
-    x = np.c_[use.enh, np.degrees(np.unwrap(np.radians(use.heading_deg)))]
-    s = np.sqrt(np.mean(np.diff(x, 2, axis=0) ** 2, 0) / 6.0)
-    return np.array([math.hypot(s[0], s[1]) / math.sqrt(2), s[2], s[3]])
-
-
 def detrended_white_m(site: McSite, fixes, T_site_vehicle: np.ndarray, T_cabin_gnss: np.ndarray) -> float:
     """RMS of the fit's radial residuals once a shift of the circle's centre and of its radius is taken out, m.
 
-    ``placement.gnss_sigma_parts`` takes the RMS of the radial residuals (about the fitted origin) as the
-    fixes' white noise. The swing readings' noise moves the fitted origin off the arc's centre (the
-    tangential residuals are not symmetric), which puts a ``u . c`` term into every radial residual; the
-    least-squares fit of ``c`` (2) and a radius error (1) to them removes it (a proposed estimator, measured
-    here beside the library's).
+    ``placement.gnss_sigma_parts`` took the RMS of the radial residuals (about the fitted origin) as the
+    fixes' white noise until it took the fixes' differences in time (``gnss_white``). The swing readings'
+    noise moves the fitted origin off the arc's centre (the tangential residuals are not symmetric), which
+    puts a ``u . c`` term into every radial residual; the least-squares fit of ``c`` (2) and a radius error
+    (1) to them removes it: an estimator from the residuals, measured here beside the library's.
     """
     from inspect_cli.placement import units_scale
     from inspect_cli.placement_model import Fixes, antenna, theta_of
@@ -427,7 +411,7 @@ def run_draws(
         sig["horizontal_m"].append(p.sigma_horizontal_m)
         sig["vertical_m"].append(p.sigma_vertical_m)
         sig["heading_deg"].append(p.sigma_heading_deg)
-        white_sd[i] = second_difference_white(fixes, site.t_s) / np.r_[k, k, 1.0]
+        white_sd[i] = [p.sigma_parts["white"][k_] for k_ in ("horizontal_m", "vertical_m", "heading_deg")]
         white[i] = (
             p.sigma_parts["white"]["horizontal_m"],
             detrended_white_m(site, fixes, p.T_site_vehicle, T_mount),
@@ -807,21 +791,24 @@ def findings(r: SiteResult) -> list[str]:
         else f"`sqrt(stated^2 - white^2)` with each fix's stated {_f(100 * s_h)} cm and the white part it finds, "
         f"{_f(100 * w_fit)} cm"
     )
+    s_hd = stated_sigmas(r.geo)[2]
+    w_hd = float(np.median(a.white_sd[:, 2]))
     out += [
         f"- GNSS horizontal: the fit states {_f(100 * a.stated['horizontal_m'])} cm per axis (median), its error is "
         f"{_f(100 * per_axis)} cm per axis (MC). The stated figure is {how}; the simulated white noise is "
-        f"{_f(100 * r.geo.gnss_white_horizontal_m)} cm. The white part is the RMS of the radial residuals, and with no "
-        f"horizontal GNSS error at all (the `GNSS vertical` draws) they still scatter "
-        f"{_f(100 * float(np.median(v_only.white_h_m[:, 0])))} cm: the swing readings' noise moves the fitted origin "
-        "off the arc's centre, a `u . c` term in every radial residual, which is no white noise of the fixes (it "
-        "depends on the frames: fewer frames, a larger misfit). With that term and a radius error fitted and taken out "
-        f"(`detrended_white_m`) the white part is {_f(100 * w_det)} cm and the horizontal sigma would be "
-        f"{_f(100 * math.sqrt(max(s_h**2 - w_det**2, 0.0)))} cm per axis, against the MC's {_f(100 * per_axis)}.",
+        f"{_f(100 * r.geo.gnss_white_horizontal_m)} cm. The white part is measured from the fixes' differences in "
+        "time (`gnss_white`: the second differences of each fix's distance from the swing axis), which no swing "
+        "reading enters. The fit's radial residuals, the estimate before, also hold the readings' misfit: with no "
+        "horizontal GNSS error at all (the `GNSS vertical` draws) the fit finds "
+        f"{_f(100 * float(np.median(v_only.white_h_m[:, 0])))} cm of white noise now, and the residuals "
+        f"(`detrended_white_m`, their origin's misfit taken out) {_f(100 * float(np.median(v_only.white_h_m[:, 1])))} "
+        f"cm; on the `all drawn` draws {_f(100 * w_fit)} and {_f(100 * w_det)} cm.",
         f"- GNSS heading: the fit states {_f(a.stated['heading_deg'], 3)} deg, its azimuth error is "
-        f"{_f(float(np.sqrt(np.mean(a.d_yaw_deg**2))), 3)} deg (MC): each fix's stated "
-        f"{_f(stated_sigmas(r.geo)[2], 3)} deg is kept whole, white noise "
-        f"({_f(r.geo.gnss_white_heading_deg, 3)} deg per fix, which averages out) included, because the heading "
-        "residuals also hold the swing readings' noise and cannot tell the white part.",
+        f"{_f(float(np.sqrt(np.mean(a.d_yaw_deg**2))), 3)} deg (MC): each fix states {_f(s_hd, 3)} deg, of it "
+        f"{_f(w_hd, 3)} deg white noise (median; the headings' third differences, `gnss_white`; the simulator's "
+        f"{_f(r.geo.gnss_white_heading_deg, 3)}), which averages out. The budget's heading link takes the rest, "
+        f"{_f(math.sqrt(max(s_hd**2 - w_hd**2, 0.0)), 3)} deg common to the sweep, through the fit's answer to it "
+        "(its azimuth, and the origin the arc moves with it), as its other links.",
     ]
     g = r.geo
     span_s = float(np.ptp(r.sweep_t_s)) if r.sweep_t_s is not None else float("nan")
@@ -836,7 +823,7 @@ def findings(r: SiteResult) -> list[str]:
         f"{_f(100 * g.gnss_bias_vertical_m)} cm of bias (with its white noise): the walk's drift over the sweep is in "
         "no stated sigma (the simulator's convention, not the budget's propagation)."
     )
-    out += proposed(r)
+    out += white_parts(r)
     return out
 
 
@@ -844,50 +831,43 @@ def _link(budget, name: str):
     return next(ln for ln in budget.links if ln.name == name)
 
 
-def proposed(r: SiteResult) -> list[str]:
-    """The GNSS links with the white part from the fixes' second differences (:func:`second_difference_white`),
-    and the heading link propagated through the fit's response (as the heading offset's), against the MC."""
+def white_parts(r: SiteResult) -> list[str]:
+    """The GNSS links' white parts as the fit measures them (``gnss_white``, the median over the ``all drawn``
+    draws of the true rig) against the simulator's, and the sigma left, against the MC's error."""
     from inspect_cli.simulate.gnss import stated_sigmas
 
     res = {m.sources.name: m for m in r.results["true"]}
     a = res["all drawn"]
     w = np.median(a.white_sd, 0)
-    stated = stated_sigmas(r.geo)
-    new = [math.sqrt(max(s_**2 - w_**2, 0.0)) for s_, w_ in zip(stated, w, strict=True)]
+    g = r.geo
+    sim = (g.gnss_white_horizontal_m, g.gnss_white_vertical_m, g.gnss_white_heading_deg)
+    stated = stated_sigmas(g)
     b = r.budgets["true"]
-    lh, lv, lhd = _link(b, H), _link(b, V), _link(b, HD)
-    hoff = _link(r.budgets["cad"], HOFF)
-    per_deg_fit = hoff.rms_cm / hoff.sigma  # the fit's response to a common heading error, cm per deg
-    mc_h = res["GNSS horizontal"]
-    mc_v = res["GNSS vertical"]
-    mc_hd = res["GNSS heading"]
-    az_hd = float(np.sqrt(np.mean(mc_hd.d_yaw_deg**2)))
-    rows = [
-        ("horizontal", "cm per axis", 100 * stated[0], 100 * w[0], 100 * new[0],
-         100 * float(np.sqrt(np.mean(mc_h.d_enh_m[:, :2] ** 2))), lh.rms_cm, lh.rms_cm * new[0] / lh.sigma, mc_h),
-        ("vertical", "cm", 100 * stated[1], 100 * w[1], 100 * new[1],
-         100 * float(np.sqrt(np.mean(mc_v.d_enh_m[:, 2] ** 2))), lv.rms_cm, lv.rms_cm * new[1] / lv.sigma, mc_v),
-        ("heading", "deg", stated[2], w[2], new[2], az_hd, lhd.rms_cm, per_deg_fit * new[2], mc_hd),
-    ]  # fmt: skip
+    mc = {
+        "horizontal": float(np.sqrt(np.mean(res["GNSS horizontal"].d_enh_m[:, :2] ** 2))),
+        "vertical": float(np.sqrt(np.mean(res["GNSS vertical"].d_enh_m[:, 2] ** 2))),
+        "heading": float(np.sqrt(np.mean(res["GNSS heading"].d_yaw_deg ** 2))),
+    }
     out = [
         "",
-        "A proposed change, measured: the white part of each GNSS component from the fixes' second differences in",
-        "time (`second_difference_white`: no model, no swing readings), the placement sigma `sqrt(stated^2 - white^2)`",
-        "from it, and the heading link propagated through the fit's response to a common heading error (the heading",
-        "offset link's response, which also shifts the origin; the budget today turns the DEM about the vehicle origin",
-        f"only: {_f(lhd.rms_cm / lhd.sigma)} cm per deg against the fit's {_f(per_deg_fit)}, and the MC's "
-        f"{_f(mc_hd.rms_cm() / az_hd) if az_hd > 0 else '-'}). Medians over the `all drawn` draws of the true rig:",
+        "The GNSS links' white part, as the fit measures it from the fixes' differences in time (`gnss_white`;",
+        "median over the `all drawn` draws of the true rig), against the simulator's, and the placement sigma",
+        "the fit states (survey.json's draw, the budget's link) against the MC's error of that component alone:",
         "",
-        "| GNSS link | unit | fix stated | white, second differences | sigma proposed | MC error | budget cm | "
-        "proposed cm | MC cm | 90 % |",
+        "| GNSS link | unit | fix stated | white, measured | white, simulated | sigma stated | MC error | budget cm | "
+        "MC cm | 90 % |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
-    for name, unit, st, wh, nw, err, bud, prop, m in rows:
+    for j, (name, link, unit, u) in enumerate(
+        (("horizontal", H, "cm per axis", 100.0), ("vertical", V, "cm", 100.0), ("heading", HD, "deg", 1.0))
+    ):
         d = 3 if unit == "deg" else 2
+        ln = _link(b, link)
+        m = res[f"GNSS {name}"]
         lo, hi = m.interval_cm()
         out.append(
-            f"| {name} | {unit} | {_f(st, d)} | {_f(wh, d)} | {_f(nw, d)} | {_f(err, d)} | {_f(bud)} | {_f(prop)} | "
-            f"{_f(m.rms_cm())} | {_f(lo)}-{_f(hi)} |"
+            f"| {name} | {unit} | {_f(u * stated[j], d)} | {_f(u * w[j], d)} | {_f(u * sim[j], d)} | "
+            f"{_f(u * ln.sigma, d)} | {_f(u * mc[name], d)} | {_f(ln.rms_cm)} | {_f(m.rms_cm())} | {_f(lo)}-{_f(hi)} |"
         )
     return out
 
@@ -978,8 +958,8 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
             "the sigmas the fit states (median over the draws; `Placement.sigma_*`, horizontal per axis):",
             "",
             "The last two columns: the white part of the horizontal GNSS error (median over the draws), as the fit",
-            "finds it (`sigma_parts`: the RMS of the radial residuals) and with the origin's misfit taken out",
-            "(`detrended_white_m`); the simulator's white noise is "
+            "finds it (`sigma_parts`: the fixes' differences in time) and from the fit's radial residuals with the",
+            "origin's misfit taken out (`detrended_white_m`); the simulator's white noise is "
             f"{100 * r.geo.gnss_white_horizontal_m:.2f} cm per axis.",
             "",
             "| rig | draws of | dE cm | dN cm | dH cm | azimuth deg | stated horizontal cm | vertical cm | heading deg | white h, fit cm | white h, detrended cm |",
