@@ -26,7 +26,7 @@ or moves smoothly enough for the order taken:
 - heading: the headings themselves, third differences. The heading turns with the cabin, and the swing
   readings cannot take that turn out (their noise is 40 times the heading's); a third difference takes out a
   turn at constant angular acceleration and leaves the swing's jerk ``j dt^3`` (the simulator's eased sweep:
-  1e-5 deg at 10 Hz; a real cabin starting a swing at 60 deg/s^3: 0.06 deg at 10 Hz, against 0.22 deg for 0.05
+  under 1e-5 deg at 10 Hz; a real cabin starting a swing at 60 deg/s^3: 0.06 deg at 10 Hz, against 0.22 deg for 0.05
   deg of white noise, and meaningless at 1 Hz: those windows are few, and the robust scale below ignores them).
 
 Gaps and rates: the differences are divided differences over the fixes' own times, each normalised to the

@@ -47,7 +47,7 @@ from .georef import SiteCRS, tilt_deg, yaw_to_azimuth_deg
 from .gnss_heading import without_heading_jumps
 from .gnss_white import WHITE_FLOOR, slow_part, white_noise
 from .io.gnss import GnssFixes
-from .placement_model import FIT, Fixes, antenna, fix_jacobian, theta_of
+from .placement_model import FIT, Fixes, antenna, fix_jacobian, residual_scatter, theta_of
 from .placement_mount import MountFit, MountPriors, fit_mount, mount_priors
 
 log = logging.getLogger(__name__)
@@ -287,7 +287,14 @@ def fit_placement(
     if mount is None:
         return held
     theta4 = theta_of(T, T_cabin_gnss, swing_offset_deg)
-    mf = fit_mount(use, t, swing, theta4, T_cabin_gnss, k, mount, swing_sigma_deg, parts)
+    # The mount fit weighs the fixes by what the model cannot explain about the fit of four (its residual
+    # scatter: the readings' misfit between frames included, which its per-frame corrections only partly
+    # take up), not by the fixes' own white noise: exact fixes would otherwise be weighed as exact.
+    misfit = {
+        "stated": {key: parts["stated"][key] for key in ("horizontal_m", "vertical_m")},
+        "white": residual_scatter(theta4, f, use.enh),
+    }
+    mf = fit_mount(use, t, swing, theta4, T_cabin_gnss, k, mount, swing_sigma_deg, misfit)
     if not mf.free:
         return replace(held, mount=mf.record())
     return _mount_placement(held, mf, use, t, swing, k, has_h)

@@ -364,7 +364,10 @@ def fit_mount(
     units_per_m : site units per metre.
     priors : the mount's sigmas (:func:`mount_priors`).
     swing_sigma_deg : 1-sigma of one swing reading (0: the readings taken as exact).
-    sigma_parts : :func:`placement.gnss_sigma_parts` of the fit of four (its ``stated`` and ``white``).
+    sigma_parts : the fit of four's ``stated`` sigmas and its residual scatter as ``white``
+        (:func:`placement_model.residual_scatter`, ``horizontal_m`` and ``vertical_m`` each): the fixes'
+        first weights. The residuals, not the fixes' own white noise (:func:`placement.gnss_sigma_parts`), as
+        the model's misfit (the readings' between frames) is noise to this fit too.
     """
     from scipy.optimize import least_squares
 

@@ -81,7 +81,7 @@ def test_divided_differences_are_unit_white_noise_on_any_spacing():
 @pytest.mark.parametrize("rate_hz", [1.0, 10.0])
 def test_white_noise_under_a_fast_swing_with_gaps(rate_hz):
     # A cabin swinging +-90 deg at up to 28 deg/s: the raw eastings' second differences hold the arc's
-    # centripetal acceleration (r w^2 dt^2: 44 cm at 1 Hz); the distance from the swing axis does not, even
+    # centripetal acceleration (r w^2 dt^2: 45 cm at 1 Hz); the distance from the swing axis does not, even
     # about a centre 3 cm off.
     rng = np.random.default_rng(int(rate_hz))
     n = 3000
@@ -99,7 +99,7 @@ def test_white_noise_under_a_fast_swing_with_gaps(rate_hz):
 
 
 def test_white_noise_of_a_slow_swing_at_1_hz_headings_too():
-    # The headings at 1 Hz: a survey sweep's slow turn (60 deg over 60 s, eased) leaves 1e-2 deg of jerk.
+    # The headings at 1 Hz: a survey sweep's slow turn (60 deg over 60 s, eased) leaves 4e-3 deg per third difference.
     rng = np.random.default_rng(5)
     n = 3000
     f, centre = _arc_fixes(1.0, n, rng, swing=lambda t: np.radians(30.0 * np.cos(np.pi * t / 60.0)))
