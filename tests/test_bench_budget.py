@@ -76,6 +76,14 @@ def test_vertical_bias_and_antenna_height_come_back_one_to_one():
         site, bb.Sources("antenna height", lever_sigma_m=(0.0, 0.0, 0.02)), K, reference=(p0, e0)
     )
     assert abs(m.rms_cm() / 2.0 - 1) < TOL
+    # Paired with the GNSS noise on: against the fit of the same fixes with the true mount, the same 1:1.
+    pm = bb.run_draws(
+        site,
+        bb.Sources("antenna height", bb.GNSS_PARTS, lever_sigma_m=(0.0, 0.0, 0.02), paired=True),
+        K,
+        reference=(p0, e0),
+    )
+    np.testing.assert_allclose(np.sqrt(pm.ms_drawn_cm2), np.sqrt(m.ms_drawn_cm2), rtol=1e-6)
 
 
 def test_the_refit_measures_the_white_noise_under_the_bias():

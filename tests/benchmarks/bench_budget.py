@@ -23,8 +23,11 @@ from the survey's own placement to that fit's and gridded again by the survey's 
 as-is elevation error is taken at the DEM's cells against truth/asbuilt.tif, as ``inspect evaluate`` takes it
 (:func:`elevation_error_cm`).
 ``e_0`` is the same at the fit of the noise-free fixes with the true mount: the survey's own error (its
-shape, and the swing readings it was placed on, one draw); the drawn part of a draw's error is ``e - e_0``. The RMS over cells and draws of that part is compared with the
-root-sum-square of the budget links the draw covers (placement_budget.placement_budget for that rig, on the
+shape, and the swing readings it was placed on, one draw); the drawn part of a draw's error is ``e - e_0``.
+The antenna mount's rows alone are paired draws (``Sources.paired``): the GNSS noise on, and ``e_0`` the fit of
+the same fixes with the true mount, because a fit that estimates the mount weighs noise-free fixes as exact and
+then answers a mount error otherwise than with the survey's. The RMS over cells and draws of that part is
+compared with the root-sum-square of the budget links the draw covers (placement_budget.placement_budget for that rig, on the
 survey's DEM), with a 90 % bootstrap interval over the draws.
 
 Rigs: ``true`` (truth/rig.yaml: exact mount), ``cad`` (the true rig with rig.yaml's CAD ``T_cabin_gnss``: the
@@ -128,6 +131,11 @@ class Sources:
     mount: object = None
     """``placement_mount.MountPriors`` of the rig evaluated: the fit takes the mount with these priors, as
     ``placement_of`` does for that rig, whatever is drawn (None: the mount held)."""
+    paired: bool = False
+    """Each draw's error is taken against the fit of the same draw's fixes with the true mount instead of
+    ``e_0``: the mount's share alone with the GNSS noise on, so that a fit that estimates the mount weighs the
+    fixes as it does the survey's (noise-free fixes would be weighed as exact, and answer a mount error
+    otherwise than the budget, which is linearised at the survey's own fixes)."""
 
 
 @dataclass(frozen=True)
@@ -380,15 +388,23 @@ def reference_fit(site: McSite):
 
 
 def run_draws(
-    site: McSite, src: Sources, draws: int, stream: tuple[int, ...] = (0,), reference=None
+    site: McSite,
+    src: Sources,
+    draws: int,
+    stream: tuple[int, ...] = (0,),
+    reference=None,
+    pairs: dict | None = None,
 ) -> McResult:
     """``draws`` fresh draws of ``src``: refit, place the survey, its error against truth.
 
     Draw ``i`` takes the generators ``[*stream, i, 0]`` (the fixes) and ``[*stream, i, 1]`` (mount and
-    clock): the same ``stream`` gives every ``Sources`` the same normal draws (common random numbers)."""
+    clock): the same ``stream`` gives every ``Sources`` the same normal draws (common random numbers).
+    ``pairs`` (draw -> its paired reference fit and error, :attr:`Sources.paired`) is filled and reused across
+    the calls of one rig whose sources draw the same fixes."""
     from inspect_cli.placement import units_scale
 
-    p0, e0 = reference if reference is not None else reference_fit(site)
+    p00, e00 = reference if reference is not None else reference_fit(site)
+    pairs = {} if pairs is None else pairs
     k = units_scale(site.crs)
     ms_d, ms_a, mean_d, d_yaw = (np.zeros(draws) for _ in range(4))
     d_enh = np.zeros((draws, 3))
@@ -403,6 +419,13 @@ def run_draws(
             fixes = replace(fixes, t_s=fixes.t_s + src.sync_sigma_s * rng.normal())
         p = refit(site, fixes, T_mount, src.mount)
         e = elevation_error_cm(site, p.T_site_vehicle)
+        p0, e0 = p00, e00
+        if src.paired:
+            key = (i, src.gnss, src.parts)
+            if key not in pairs:
+                pr = refit(site, fixes, site.T_cabin_gnss_true, src.mount)
+                pairs[key] = (pr, elevation_error_cm(site, pr.T_site_vehicle))
+            p0, e0 = pairs[key]
         ok = np.isfinite(e) & np.isfinite(e0)
         d = e[ok] - e0[ok]
         ms_d[i], ms_a[i], mean_d[i] = np.mean(d**2), np.mean(e[ok] ** 2), np.mean(d)
@@ -639,11 +662,13 @@ def sources_for(rig_name: str, rig, sync_s: float) -> list[Sources]:
             Sources("clock offset (not simulated)", sync_sigma_s=sync_s, links=(SYNC,)),
         ]
     else:
+        # Paired draws, the GNSS noise on: the mount's share as the fit that estimates it answers it.
+        gnss = {"gnss": GNSS_PARTS, "paired": True}
         out += [
-            Sources("lever arm", lever_sigma_m=lever, links=(LEVER,)),
-            Sources("lever arm x, y", lever_sigma_m=(lever[0], lever[1], 0.0)),
-            Sources("lever arm z", lever_sigma_m=(0.0, 0.0, lever[2])),
-            Sources("heading offset", heading_offset_sigma_deg=hoff, links=(HOFF,)),
+            Sources("lever arm", lever_sigma_m=lever, links=(LEVER,), **gnss),
+            Sources("lever arm x, y", lever_sigma_m=(lever[0], lever[1], 0.0), **gnss),
+            Sources("lever arm z", lever_sigma_m=(0.0, 0.0, lever[2]), **gnss),
+            Sources("heading offset", heading_offset_sigma_deg=hoff, links=(HOFF,), **gnss),
         ]
     from inspect_cli.placement_mount import mount_priors
 
@@ -700,7 +725,8 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, draws: int, resurv
         sync_s = next(ln.sigma for ln in budgets[name].links if ln.name == SYNC)
         stream = (seed, SCENES.index(scene))  # independent draws on every site
         srcs = sources_for(name, rig, sync_s)
-        results[name] = [run_draws(mc, s, draws, stream, ref) for s in srcs]
+        pairs: dict = {}  # the paired rows of one rig share their reference fits
+        results[name] = [run_draws(mc, s, draws, stream, ref, pairs) for s in srcs]
         if name == "cad":  # the largest motions: GNSS, lever arm and heading offset at CAD
             check["linearity"] = linearity_check(mc, srcs[0], min(10, draws), stream)
         print(
@@ -886,7 +912,9 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
         "gridded again onto its DEM's grid by the survey's gridder (through its linear response to a horizontal",
         "motion, checked below), against truth/asbuilt.tif at the valid cells, as `inspect evaluate` takes it. `drawn` is",
         "`e - e_0`, `e_0` the error at the fit of the noise-free fixes with the true mount (the survey's own shape and",
-        "swing-reading error, one draw, not redrawn). MC RMS: over cells and draws, cm, with a 90 % bootstrap interval",
+        "swing-reading error, one draw, not redrawn); for the antenna mount's own rows (lever arm, heading offset)",
+        "`e_0` is the fit of the same draw's fixes (GNSS noise on) with the true mount, so that the fit weighs the",
+        "fixes as the survey's. MC RMS: over cells and draws, cm, with a 90 % bootstrap interval",
         "over the draws; budget: root-sum-square of the links the draws cover (`placement_budget` for that rig on the",
         "survey's DEM, what survey.json writes); ratio MC / budget (the issue's target for the whole chain: within 1.2x).",
         "Rigs: `true` (truth/rig.yaml, exact mount), `cad` (the true rig with rig.yaml's CAD `T_cabin_gnss`, the",
