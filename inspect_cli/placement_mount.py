@@ -32,6 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .geometry import make_T, rot_z
+from .gnss_white import WHITE_FLOOR
 from .io.gnss import GnssFixes
 from .placement_model import (
     CAD_HEADING_OFFSET_DEG,
@@ -52,9 +53,6 @@ from .placement_model import (
 GNSS_BIAS_PERIOD_S = 300.0
 """Time over which a fix's slowly varying error grows to its stated bias part (a random walk): minutes, as
 multipath and the reference station's corrections change (the simulator's ``gnss_bias_period_s``)."""
-WHITE_FLOOR = 0.9
-"""Residual scatter above this fraction of the stated sigma: the stated sigma is taken as white noise (a
-receiver that states its precision only; :func:`placement.gnss_sigma_parts` keeps the same rule)."""
 
 
 @dataclass(frozen=True)
@@ -366,7 +364,10 @@ def fit_mount(
     units_per_m : site units per metre.
     priors : the mount's sigmas (:func:`mount_priors`).
     swing_sigma_deg : 1-sigma of one swing reading (0: the readings taken as exact).
-    sigma_parts : :func:`placement.gnss_sigma_parts` of the fit of four (its ``stated`` and ``white``).
+    sigma_parts : the fit of four's ``stated`` sigmas and its residual scatter as ``white``
+        (:func:`placement_model.residual_scatter`, ``horizontal_m`` and ``vertical_m`` each): the fixes'
+        first weights. The residuals, not the fixes' own white noise (:func:`placement.gnss_sigma_parts`), as
+        the model's misfit (the readings' between frames) is noise to this fit too.
     """
     from scipy.optimize import least_squares
 

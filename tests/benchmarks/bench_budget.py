@@ -23,8 +23,11 @@ from the survey's own placement to that fit's and gridded again by the survey's 
 as-is elevation error is taken at the DEM's cells against truth/asbuilt.tif, as ``inspect evaluate`` takes it
 (:func:`elevation_error_cm`).
 ``e_0`` is the same at the fit of the noise-free fixes with the true mount: the survey's own error (its
-shape, and the swing readings it was placed on, one draw); the drawn part of a draw's error is ``e - e_0``. The RMS over cells and draws of that part is compared with the
-root-sum-square of the budget links the draw covers (placement_budget.placement_budget for that rig, on the
+shape, and the swing readings it was placed on, one draw); the drawn part of a draw's error is ``e - e_0``.
+The antenna mount's rows alone are paired draws (``Sources.paired``): the GNSS noise on, and ``e_0`` the fit of
+the same fixes with the true mount, because a fit that estimates the mount weighs noise-free fixes as exact and
+then answers a mount error otherwise than with the survey's. The RMS over cells and draws of that part is
+compared with the root-sum-square of the budget links the draw covers (placement_budget.placement_budget for that rig, on the
 survey's DEM), with a 90 % bootstrap interval over the draws.
 
 Rigs: ``true`` (truth/rig.yaml: exact mount), ``cad`` (the true rig with rig.yaml's CAD ``T_cabin_gnss``: the
@@ -128,6 +131,11 @@ class Sources:
     mount: object = None
     """``placement_mount.MountPriors`` of the rig evaluated: the fit takes the mount with these priors, as
     ``placement_of`` does for that rig, whatever is drawn (None: the mount held)."""
+    paired: bool = False
+    """Each draw's error is taken against the fit of the same draw's fixes with the true mount instead of
+    ``e_0``: the mount's share alone with the GNSS noise on, so that a fit that estimates the mount weighs the
+    fixes as it does the survey's (noise-free fixes would be weighed as exact, and answer a mount error
+    otherwise than the budget, which is linearised at the survey's own fixes)."""
 
 
 @dataclass(frozen=True)
@@ -149,9 +157,10 @@ class McResult:
     """Median over the draws of the fit's own sigmas (``Placement.sigma_*``)."""
     white_h_m: np.ndarray | None = None
     """(K, 2) per draw: the white part of the horizontal GNSS error as the fit finds it
-    (``Placement.sigma_parts``), and as :func:`detrended_white_m` finds it."""
+    (``Placement.sigma_parts``: the fixes' differences in time, ``gnss_white``), and as
+    :func:`detrended_white_m` finds it from the fit's residuals."""
     white_sd: np.ndarray | None = None
-    """(K, 3) per draw: the fixes' white noise from their second differences (:func:`second_difference_white`):
+    """(K, 3) per draw: the fixes' white noise as the fit finds it (``Placement.sigma_parts["white"]``):
     horizontal per axis and vertical (m), heading (deg)."""
 
     def rms_cm(self, which: str = "drawn") -> float:
@@ -246,31 +255,14 @@ def refit(site: McSite, fixes, T_cabin_gnss: np.ndarray, mount=None):
     )
 
 
-def second_difference_white(fixes, t_sweep_s: np.ndarray) -> np.ndarray:
-    """The fixes' white noise from their second differences in time: horizontal per axis, vertical (m), heading
-    (deg); the fixes inside the sweep, units of the fixes.
-
-    For white noise of sigma ``s`` a second difference has variance ``6 s^2``; the machine's own motion (the
-    antenna on a 2 m arc at a few degrees per second, 10 fixes a second) and the slow bias add next to nothing
-    to it, and no model (nor the swing readings) enters. A proposed estimator of the white part, measured here
-    beside the library's; a receiver whose noise is correlated from fix to fix makes it smaller, so the
-    sigma left after taking it out errs on the large side.
-    """
-    t = np.asarray(t_sweep_s, float)
-    use = fixes.subset((fixes.t_s >= t.min()) & (fixes.t_s <= t.max()) & fixes.rtk)
-    x = np.c_[use.enh, np.degrees(np.unwrap(np.radians(use.heading_deg)))]
-    s = np.sqrt(np.mean(np.diff(x, 2, axis=0) ** 2, 0) / 6.0)
-    return np.array([math.hypot(s[0], s[1]) / math.sqrt(2), s[2], s[3]])
-
-
 def detrended_white_m(site: McSite, fixes, T_site_vehicle: np.ndarray, T_cabin_gnss: np.ndarray) -> float:
     """RMS of the fit's radial residuals once a shift of the circle's centre and of its radius is taken out, m.
 
-    ``placement.gnss_sigma_parts`` takes the RMS of the radial residuals (about the fitted origin) as the
-    fixes' white noise. The swing readings' noise moves the fitted origin off the arc's centre (the
-    tangential residuals are not symmetric), which puts a ``u . c`` term into every radial residual; the
-    least-squares fit of ``c`` (2) and a radius error (1) to them removes it (a proposed estimator, measured
-    here beside the library's).
+    ``placement.gnss_sigma_parts`` took the RMS of the radial residuals (about the fitted origin) as the
+    fixes' white noise until it took the fixes' differences in time (``gnss_white``). The swing readings'
+    noise moves the fitted origin off the arc's centre (the tangential residuals are not symmetric), which
+    puts a ``u . c`` term into every radial residual; the least-squares fit of ``c`` (2) and a radius error
+    (1) to them removes it: an estimator from the residuals, measured here beside the library's.
     """
     from inspect_cli.placement import units_scale
     from inspect_cli.placement_model import Fixes, antenna, theta_of
@@ -396,15 +388,23 @@ def reference_fit(site: McSite):
 
 
 def run_draws(
-    site: McSite, src: Sources, draws: int, stream: tuple[int, ...] = (0,), reference=None
+    site: McSite,
+    src: Sources,
+    draws: int,
+    stream: tuple[int, ...] = (0,),
+    reference=None,
+    pairs: dict | None = None,
 ) -> McResult:
     """``draws`` fresh draws of ``src``: refit, place the survey, its error against truth.
 
     Draw ``i`` takes the generators ``[*stream, i, 0]`` (the fixes) and ``[*stream, i, 1]`` (mount and
-    clock): the same ``stream`` gives every ``Sources`` the same normal draws (common random numbers)."""
+    clock): the same ``stream`` gives every ``Sources`` the same normal draws (common random numbers).
+    ``pairs`` (draw -> its paired reference fit and error, :attr:`Sources.paired`) is filled and reused across
+    the calls of one rig whose sources draw the same fixes."""
     from inspect_cli.placement import units_scale
 
-    p0, e0 = reference if reference is not None else reference_fit(site)
+    p00, e00 = reference if reference is not None else reference_fit(site)
+    pairs = {} if pairs is None else pairs
     k = units_scale(site.crs)
     ms_d, ms_a, mean_d, d_yaw = (np.zeros(draws) for _ in range(4))
     d_enh = np.zeros((draws, 3))
@@ -419,6 +419,13 @@ def run_draws(
             fixes = replace(fixes, t_s=fixes.t_s + src.sync_sigma_s * rng.normal())
         p = refit(site, fixes, T_mount, src.mount)
         e = elevation_error_cm(site, p.T_site_vehicle)
+        p0, e0 = p00, e00
+        if src.paired:
+            key = (i, src.gnss, src.parts)
+            if key not in pairs:
+                pr = refit(site, fixes, site.T_cabin_gnss_true, src.mount)
+                pairs[key] = (pr, elevation_error_cm(site, pr.T_site_vehicle))
+            p0, e0 = pairs[key]
         ok = np.isfinite(e) & np.isfinite(e0)
         d = e[ok] - e0[ok]
         ms_d[i], ms_a[i], mean_d[i] = np.mean(d**2), np.mean(e[ok] ** 2), np.mean(d)
@@ -427,7 +434,7 @@ def run_draws(
         sig["horizontal_m"].append(p.sigma_horizontal_m)
         sig["vertical_m"].append(p.sigma_vertical_m)
         sig["heading_deg"].append(p.sigma_heading_deg)
-        white_sd[i] = second_difference_white(fixes, site.t_s) / np.r_[k, k, 1.0]
+        white_sd[i] = [p.sigma_parts["white"][k_] for k_ in ("horizontal_m", "vertical_m", "heading_deg")]
         white[i] = (
             p.sigma_parts["white"]["horizontal_m"],
             detrended_white_m(site, fixes, p.T_site_vehicle, T_mount),
@@ -655,11 +662,13 @@ def sources_for(rig_name: str, rig, sync_s: float) -> list[Sources]:
             Sources("clock offset (not simulated)", sync_sigma_s=sync_s, links=(SYNC,)),
         ]
     else:
+        # Paired draws, the GNSS noise on: the mount's share as the fit that estimates it answers it.
+        gnss = {"gnss": GNSS_PARTS, "paired": True}
         out += [
-            Sources("lever arm", lever_sigma_m=lever, links=(LEVER,)),
-            Sources("lever arm x, y", lever_sigma_m=(lever[0], lever[1], 0.0)),
-            Sources("lever arm z", lever_sigma_m=(0.0, 0.0, lever[2])),
-            Sources("heading offset", heading_offset_sigma_deg=hoff, links=(HOFF,)),
+            Sources("lever arm", lever_sigma_m=lever, links=(LEVER,), **gnss),
+            Sources("lever arm x, y", lever_sigma_m=(lever[0], lever[1], 0.0), **gnss),
+            Sources("lever arm z", lever_sigma_m=(0.0, 0.0, lever[2]), **gnss),
+            Sources("heading offset", heading_offset_sigma_deg=hoff, links=(HOFF,), **gnss),
         ]
     from inspect_cli.placement_mount import mount_priors
 
@@ -716,7 +725,8 @@ def measure_site(w: Path, scene: str, preset: str, seed: int, draws: int, resurv
         sync_s = next(ln.sigma for ln in budgets[name].links if ln.name == SYNC)
         stream = (seed, SCENES.index(scene))  # independent draws on every site
         srcs = sources_for(name, rig, sync_s)
-        results[name] = [run_draws(mc, s, draws, stream, ref) for s in srcs]
+        pairs: dict = {}  # the paired rows of one rig share their reference fits
+        results[name] = [run_draws(mc, s, draws, stream, ref, pairs) for s in srcs]
         if name == "cad":  # the largest motions: GNSS, lever arm and heading offset at CAD
             check["linearity"] = linearity_check(mc, srcs[0], min(10, draws), stream)
         print(
@@ -807,21 +817,24 @@ def findings(r: SiteResult) -> list[str]:
         else f"`sqrt(stated^2 - white^2)` with each fix's stated {_f(100 * s_h)} cm and the white part it finds, "
         f"{_f(100 * w_fit)} cm"
     )
+    s_hd = stated_sigmas(r.geo)[2]
+    w_hd = float(np.median(a.white_sd[:, 2]))
     out += [
         f"- GNSS horizontal: the fit states {_f(100 * a.stated['horizontal_m'])} cm per axis (median), its error is "
         f"{_f(100 * per_axis)} cm per axis (MC). The stated figure is {how}; the simulated white noise is "
-        f"{_f(100 * r.geo.gnss_white_horizontal_m)} cm. The white part is the RMS of the radial residuals, and with no "
-        f"horizontal GNSS error at all (the `GNSS vertical` draws) they still scatter "
-        f"{_f(100 * float(np.median(v_only.white_h_m[:, 0])))} cm: the swing readings' noise moves the fitted origin "
-        "off the arc's centre, a `u . c` term in every radial residual, which is no white noise of the fixes (it "
-        "depends on the frames: fewer frames, a larger misfit). With that term and a radius error fitted and taken out "
-        f"(`detrended_white_m`) the white part is {_f(100 * w_det)} cm and the horizontal sigma would be "
-        f"{_f(100 * math.sqrt(max(s_h**2 - w_det**2, 0.0)))} cm per axis, against the MC's {_f(100 * per_axis)}.",
+        f"{_f(100 * r.geo.gnss_white_horizontal_m)} cm. The white part is measured from the fixes' differences in "
+        "time (`gnss_white`: the second differences of each fix's distance from the swing axis), which no swing "
+        "reading enters. The fit's radial residuals, the estimate before, also hold the readings' misfit: with no "
+        "horizontal GNSS error at all (the `GNSS vertical` draws) the fit finds "
+        f"{_f(100 * float(np.median(v_only.white_h_m[:, 0])))} cm of white noise now, and the residuals "
+        f"(`detrended_white_m`, their origin's misfit taken out) {_f(100 * float(np.median(v_only.white_h_m[:, 1])))} "
+        f"cm; on the `all drawn` draws {_f(100 * w_fit)} and {_f(100 * w_det)} cm.",
         f"- GNSS heading: the fit states {_f(a.stated['heading_deg'], 3)} deg, its azimuth error is "
-        f"{_f(float(np.sqrt(np.mean(a.d_yaw_deg**2))), 3)} deg (MC): each fix's stated "
-        f"{_f(stated_sigmas(r.geo)[2], 3)} deg is kept whole, white noise "
-        f"({_f(r.geo.gnss_white_heading_deg, 3)} deg per fix, which averages out) included, because the heading "
-        "residuals also hold the swing readings' noise and cannot tell the white part.",
+        f"{_f(float(np.sqrt(np.mean(a.d_yaw_deg**2))), 3)} deg (MC): each fix states {_f(s_hd, 3)} deg, of it "
+        f"{_f(w_hd, 3)} deg white noise (median; the headings' third differences, `gnss_white`; the simulator's "
+        f"{_f(r.geo.gnss_white_heading_deg, 3)}), which averages out. The budget's heading link takes the rest, "
+        f"{_f(math.sqrt(max(s_hd**2 - w_hd**2, 0.0)), 3)} deg common to the sweep, through the fit's answer to it "
+        "(its azimuth, and the origin the arc moves with it), as its other links.",
     ]
     g = r.geo
     span_s = float(np.ptp(r.sweep_t_s)) if r.sweep_t_s is not None else float("nan")
@@ -836,7 +849,7 @@ def findings(r: SiteResult) -> list[str]:
         f"{_f(100 * g.gnss_bias_vertical_m)} cm of bias (with its white noise): the walk's drift over the sweep is in "
         "no stated sigma (the simulator's convention, not the budget's propagation)."
     )
-    out += proposed(r)
+    out += white_parts(r)
     return out
 
 
@@ -844,50 +857,43 @@ def _link(budget, name: str):
     return next(ln for ln in budget.links if ln.name == name)
 
 
-def proposed(r: SiteResult) -> list[str]:
-    """The GNSS links with the white part from the fixes' second differences (:func:`second_difference_white`),
-    and the heading link propagated through the fit's response (as the heading offset's), against the MC."""
+def white_parts(r: SiteResult) -> list[str]:
+    """The GNSS links' white parts as the fit measures them (``gnss_white``, the median over the ``all drawn``
+    draws of the true rig) against the simulator's, and the sigma left, against the MC's error."""
     from inspect_cli.simulate.gnss import stated_sigmas
 
     res = {m.sources.name: m for m in r.results["true"]}
     a = res["all drawn"]
     w = np.median(a.white_sd, 0)
-    stated = stated_sigmas(r.geo)
-    new = [math.sqrt(max(s_**2 - w_**2, 0.0)) for s_, w_ in zip(stated, w, strict=True)]
+    g = r.geo
+    sim = (g.gnss_white_horizontal_m, g.gnss_white_vertical_m, g.gnss_white_heading_deg)
+    stated = stated_sigmas(g)
     b = r.budgets["true"]
-    lh, lv, lhd = _link(b, H), _link(b, V), _link(b, HD)
-    hoff = _link(r.budgets["cad"], HOFF)
-    per_deg_fit = hoff.rms_cm / hoff.sigma  # the fit's response to a common heading error, cm per deg
-    mc_h = res["GNSS horizontal"]
-    mc_v = res["GNSS vertical"]
-    mc_hd = res["GNSS heading"]
-    az_hd = float(np.sqrt(np.mean(mc_hd.d_yaw_deg**2)))
-    rows = [
-        ("horizontal", "cm per axis", 100 * stated[0], 100 * w[0], 100 * new[0],
-         100 * float(np.sqrt(np.mean(mc_h.d_enh_m[:, :2] ** 2))), lh.rms_cm, lh.rms_cm * new[0] / lh.sigma, mc_h),
-        ("vertical", "cm", 100 * stated[1], 100 * w[1], 100 * new[1],
-         100 * float(np.sqrt(np.mean(mc_v.d_enh_m[:, 2] ** 2))), lv.rms_cm, lv.rms_cm * new[1] / lv.sigma, mc_v),
-        ("heading", "deg", stated[2], w[2], new[2], az_hd, lhd.rms_cm, per_deg_fit * new[2], mc_hd),
-    ]  # fmt: skip
+    mc = {
+        "horizontal": float(np.sqrt(np.mean(res["GNSS horizontal"].d_enh_m[:, :2] ** 2))),
+        "vertical": float(np.sqrt(np.mean(res["GNSS vertical"].d_enh_m[:, 2] ** 2))),
+        "heading": float(np.sqrt(np.mean(res["GNSS heading"].d_yaw_deg ** 2))),
+    }
     out = [
         "",
-        "A proposed change, measured: the white part of each GNSS component from the fixes' second differences in",
-        "time (`second_difference_white`: no model, no swing readings), the placement sigma `sqrt(stated^2 - white^2)`",
-        "from it, and the heading link propagated through the fit's response to a common heading error (the heading",
-        "offset link's response, which also shifts the origin; the budget today turns the DEM about the vehicle origin",
-        f"only: {_f(lhd.rms_cm / lhd.sigma)} cm per deg against the fit's {_f(per_deg_fit)}, and the MC's "
-        f"{_f(mc_hd.rms_cm() / az_hd) if az_hd > 0 else '-'}). Medians over the `all drawn` draws of the true rig:",
+        "The GNSS links' white part, as the fit measures it from the fixes' differences in time (`gnss_white`;",
+        "median over the `all drawn` draws of the true rig), against the simulator's, and the placement sigma",
+        "the fit states (survey.json's draw, the budget's link) against the MC's error of that component alone:",
         "",
-        "| GNSS link | unit | fix stated | white, second differences | sigma proposed | MC error | budget cm | "
-        "proposed cm | MC cm | 90 % |",
+        "| GNSS link | unit | fix stated | white, measured | white, simulated | sigma stated | MC error | budget cm | "
+        "MC cm | 90 % |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
-    for name, unit, st, wh, nw, err, bud, prop, m in rows:
+    for j, (name, link, unit, u) in enumerate(
+        (("horizontal", H, "cm per axis", 100.0), ("vertical", V, "cm", 100.0), ("heading", HD, "deg", 1.0))
+    ):
         d = 3 if unit == "deg" else 2
+        ln = _link(b, link)
+        m = res[f"GNSS {name}"]
         lo, hi = m.interval_cm()
         out.append(
-            f"| {name} | {unit} | {_f(st, d)} | {_f(wh, d)} | {_f(nw, d)} | {_f(err, d)} | {_f(bud)} | {_f(prop)} | "
-            f"{_f(m.rms_cm())} | {_f(lo)}-{_f(hi)} |"
+            f"| {name} | {unit} | {_f(u * stated[j], d)} | {_f(u * w[j], d)} | {_f(u * sim[j], d)} | "
+            f"{_f(u * ln.sigma, d)} | {_f(u * mc[name], d)} | {_f(ln.rms_cm)} | {_f(m.rms_cm())} | {_f(lo)}-{_f(hi)} |"
         )
     return out
 
@@ -906,7 +912,9 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
         "gridded again onto its DEM's grid by the survey's gridder (through its linear response to a horizontal",
         "motion, checked below), against truth/asbuilt.tif at the valid cells, as `inspect evaluate` takes it. `drawn` is",
         "`e - e_0`, `e_0` the error at the fit of the noise-free fixes with the true mount (the survey's own shape and",
-        "swing-reading error, one draw, not redrawn). MC RMS: over cells and draws, cm, with a 90 % bootstrap interval",
+        "swing-reading error, one draw, not redrawn); for the antenna mount's own rows (lever arm, heading offset)",
+        "`e_0` is the fit of the same draw's fixes (GNSS noise on) with the true mount, so that the fit weighs the",
+        "fixes as the survey's. MC RMS: over cells and draws, cm, with a 90 % bootstrap interval",
         "over the draws; budget: root-sum-square of the links the draws cover (`placement_budget` for that rig on the",
         "survey's DEM, what survey.json writes); ratio MC / budget (the issue's target for the whole chain: within 1.2x).",
         "Rigs: `true` (truth/rig.yaml, exact mount), `cad` (the true rig with rig.yaml's CAD `T_cabin_gnss`, the",
@@ -978,8 +986,8 @@ def render(args, head: str, done: list[SiteResult], asked) -> str:
             "the sigmas the fit states (median over the draws; `Placement.sigma_*`, horizontal per axis):",
             "",
             "The last two columns: the white part of the horizontal GNSS error (median over the draws), as the fit",
-            "finds it (`sigma_parts`: the RMS of the radial residuals) and with the origin's misfit taken out",
-            "(`detrended_white_m`); the simulator's white noise is "
+            "finds it (`sigma_parts`: the fixes' differences in time) and from the fit's radial residuals with the",
+            "origin's misfit taken out (`detrended_white_m`); the simulator's white noise is "
             f"{100 * r.geo.gnss_white_horizontal_m:.2f} cm per axis.",
             "",
             "| rig | draws of | dE cm | dN cm | dH cm | azimuth deg | stated horizontal cm | vertical cm | heading deg | white h, fit cm | white h, detrended cm |",
