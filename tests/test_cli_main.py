@@ -45,12 +45,16 @@ def test_main_output_survives_the_fast_exit():
 
 @pytest.mark.slow
 def test_ctrl_c_prints_one_line_exits_130_and_writes_nothing(tmp_path):
+    """SIGINT while `inspect simulate` writes into its temporary folder. The tiny preset (the default) is
+    interrupted at the same point as the standard one (the temporary folder's first appearance: the start of
+    write_site) and then still has seconds of rendering to do (about 4 s on a quiet machine, against the 0.1 s
+    poll); the standard preset only spent ~40 s more drawing its 3 mm texture before that folder existed."""
     import signal
     import time
 
     out = tmp_path / "site"
     p = subprocess.Popen(
-        [sys.executable, "-m", "inspect_cli.cli.main", "simulate", str(out), "--preset", "standard"],
+        [sys.executable, "-m", "inspect_cli.cli.main", "simulate", str(out), "--preset", "tiny"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -62,6 +66,7 @@ def test_ctrl_c_prints_one_line_exits_130_and_writes_nothing(tmp_path):
                 break
             time.sleep(0.1)
         assert list(tmp_path.glob(".site.*")), "the simulation never started"
+        assert p.poll() is None, "the simulation ended before it could be interrupted"
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=120)
     finally:
