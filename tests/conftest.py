@@ -1,6 +1,7 @@
 import logging
 import os
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
 
@@ -46,3 +47,48 @@ def tiny_site_no_calibration(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("site-no-calibration") / "site"
     simulate(out, config_for("smooth-slope", "tiny", 0, calibration=False))
     return out
+
+
+GEO_ORIGIN = (674_000.0, 6_580_000.0, 30.0, 37.0)
+"""SWEREF 99 TM (EPSG:3006), the vehicle's x axis 37 deg east of grid north: where tiny_geo_site stands."""
+
+
+@pytest.fixture(scope="session")
+def tiny_geo_site(tmp_path_factory) -> Path:
+    """The tiny smooth-slope site of seed 2 placed in EPSG:3006 at GEO_ORIGIN with every placement error of
+    the simulator (GNSS noise, site.yaml's stated placement, the antenna mount) and its calibration captures,
+    the drive and the tape among them. Read only: tests write into their own tmp_path.
+
+    Its survey inputs are those of the same site simulated with ``calibration=False`` byte for byte (the
+    captures draw from their own streams; only site.yaml's ``simulated.calibration`` differs), so the
+    tests that need no captures share it too."""
+    from inspect_cli.simulate.run import config_for, georef_for, simulate
+
+    out = tmp_path_factory.mktemp("geo-seed2") / "site"
+    simulate(out, config_for("smooth-slope", "tiny", 2), georef=georef_for("EPSG:3006", GEO_ORIGIN))
+    return out
+
+
+class GeoSurvey(NamedTuple):
+    """tiny_geo_site surveyed once with its true rig, placed by its own GNSS (no control points)."""
+
+    site: Path
+    """The site folder (tiny_geo_site)."""
+    prior: Path
+    """Its LiDAR prior (`inspect prior` with the true rig), in site coordinates."""
+    result: object
+    """The survey's SurveyResult (``result.out_dir`` holds survey.json, dem.tif ...)."""
+
+
+@pytest.fixture(scope="session")
+def tiny_geo_survey(tiny_geo_site, tmp_path_factory) -> GeoSurvey:
+    """tiny_geo_site's prior and survey with the true rig and the default settings (read only)."""
+    from inspect_cli import prior as prior_stage
+    from inspect_cli.rig import load_rig
+    from inspect_cli.site import load_site
+    from inspect_cli.survey.run import run as survey_run
+
+    root = tmp_path_factory.mktemp("geo-seed2-survey")
+    site, rig = load_site(tiny_geo_site), load_rig(tiny_geo_site / "truth" / "rig.yaml")
+    p = prior_stage.run(site, rig, prior_stage.PriorConfig(), root / "prior.tif")
+    return GeoSurvey(tiny_geo_site, p.paths[0], survey_run(site, rig, p.paths[0], root / "survey"))

@@ -14,8 +14,6 @@ from inspect_cli.io.control_points import read_control
 from inspect_cli.io.dem import Dem, Grid, read_dem, write_dem
 from inspect_cli.simulate.control import POINTS, SIGMA_M
 
-ORIGIN = "674000,6580000,30,37"  # SWEREF 99 TM, the vehicle's x axis 37 deg east of grid north
-
 
 def cli(*args: str):
     return CliRunner().invoke(app, ["-q", *map(str, args)])
@@ -59,32 +57,16 @@ def test_survey_control_bad_input(tiny_site_no_calibration, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def geo_gnss(tmp_path_factory):
+def geo_gnss(tiny_geo_survey):
     """The tiny smooth-slope site of seed 2 in EPSG:3006, placed by its simulated GNSS (with its errors),
-    its prior, and its survey without control points."""
-    from inspect_cli import prior as prior_stage
-    from inspect_cli.rig import load_rig
-    from inspect_cli.simulate.run import config_for, georef_for, simulate
-    from inspect_cli.site import load_site
-    from inspect_cli.survey.run import run as survey_run
-
-    root = tmp_path_factory.mktemp("geo-gnss")
-    site = root / "site"
-    e, n, h, yaw = map(float, ORIGIN.split(","))
-    simulate(
-        site,
-        config_for("smooth-slope", "tiny", 2, calibration=False),
-        georef=georef_for("EPSG:3006", (e, n, h, yaw)),
-    )
-    rig = load_rig(site / "truth" / "rig.yaml")
-    p = prior_stage.run(load_site(site), rig, prior_stage.PriorConfig(), root / "prior.tif")
-    survey_run(site, rig, p.paths[0], root / "plain")
-    return site, p.paths[0], root
+    its prior, and its survey without control points: conftest's tiny_geo_survey (the site's calibration
+    captures, which it has for other tests, do not reach the survey)."""
+    return tiny_geo_survey.site, tiny_geo_survey.prior, tiny_geo_survey.result.out_dir
 
 
 @pytest.mark.slow
 def test_survey_with_control_in_site_coordinates(geo_gnss, tmp_path):
-    site, prior, root = geo_gnss
+    site, prior, plain = geo_gnss
     ctrl = site / "truth" / "control.csv"
     out = tmp_path / "ctrl"
     r = cli(
@@ -126,7 +108,7 @@ def test_survey_with_control_in_site_coordinates(geo_gnss, tmp_path):
         assert r.exit_code == 0, r.output
         return json.loads(r.stdout)
 
-    before, after = as_is(root / "plain"), as_is(out)
+    before, after = as_is(plain), as_is(out)
     # The GNSS placement's error (about 1.2 cm of mean on this seed, its stated vertical sigma ~2 cm) is
     # taken out to what ~17 points of 1 cm determine: c["parameters"]["t_z"]["sigma_cm"] ~0.3 cm.
     assert abs(after["mean_cm"]) < 3 * c["parameters"]["t_z"]["sigma_cm"] + 0.2

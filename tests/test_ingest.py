@@ -900,11 +900,13 @@ def test_bad_messages(tmp_path):
 
 
 @pytest.mark.slow
-def test_round_trip_of_a_site_in_a_crs_keeps_its_gnss_placement(tmp_path):
+def test_round_trip_of_a_site_in_a_crs_keeps_its_gnss_placement(tiny_geo_survey, tmp_path):
     """A georeferenced site (gnss.csv, T_cabin_gnss in the rig) exported and ingested is surveyed in the same
-    site coordinates with the same GNSS placement: NavSatFix and heading through geographic and back."""
-    site = tmp_path / "site"
-    _inspect("-q", "simulate", site, "--crs", "EPSG:3006", "--site-origin", "674000,6580000,30,37")
+    site coordinates with the same GNSS placement: NavSatFix and heading through geographic and back.
+
+    The site is conftest's tiny_geo_site (seed 2, EPSG:3006 at 674000,6580000,30,37, every placement error
+    on), read only; its session survey (prior and survey with the true rig) is the original's."""
+    site = tiny_geo_survey.site
     rig = site / "truth" / "rig.yaml"
     _inspect("-q", "export-bag", site, "-o", tmp_path / "bag.mcap", "--config-out", tmp_path / "cfg.yaml")
     _inspect(
@@ -920,13 +922,11 @@ def test_round_trip_of_a_site_in_a_crs_keeps_its_gnss_placement(tmp_path):
     )
     meta = yaml.safe_load((tmp_path / "in" / "site.yaml").read_text())
     assert meta["crs"] == "EPSG:3006" and "T_site_vehicle" not in meta  # the survey places it from gnss.csv
-    out = {}
-    for name, root in (("original", site), ("ingested", tmp_path / "in")):
-        w = tmp_path / name
-        _inspect("-q", "prior", root, "--rig", rig, "-o", w / "prior.tif")
-        _inspect("-q", "survey", root, "--rig", rig, "--prior", w / "prior.tif", "-o", w / "survey")
-        out[name] = json.loads((w / "survey" / "survey.json").read_text())["placement"]
-    a, b = out["original"], out["ingested"]
+    w = tmp_path / "ingested"
+    _inspect("-q", "prior", tmp_path / "in", "--rig", rig, "-o", w / "prior.tif")
+    _inspect("-q", "survey", tmp_path / "in", "--rig", rig, "--prior", w / "prior.tif", "-o", w / "survey")
+    a = json.loads((tiny_geo_survey.result.out_dir / "survey.json").read_text())["placement"]
+    b = json.loads((w / "survey" / "survey.json").read_text())["placement"]
     assert a["source"] == b["source"] == "gnss" and a["fixes_used"] == b["fixes_used"]
     # gnss.csv holds 0.1 mm and 1e-6 deg; through latitude/longitude and back the fit moves far less than that.
     np.testing.assert_allclose(b["origin"], a["origin"], rtol=0, atol=2e-4)

@@ -317,33 +317,23 @@ def test_report_shows_the_budget_beside_the_verdict(tmp_path):
 
 
 @pytest.mark.slow
-def test_as_is_error_of_a_gnss_placed_survey_against_its_budget(tmp_path):
+def test_as_is_error_of_a_gnss_placed_survey_against_its_budget(tiny_geo_survey):
     # One georeferenced tiny site with the simulator's GNSS error, surveyed with its true rig (so the
     # CAD links are exact): one seed is one draw of the placement error, so this only checks that the
     # as-is error is within 3 sigma of what the budget gives with the survey's own error (a few mm on
     # the tiny preset with the true rig); tests above check the GNSS part statistically.
-    from inspect_cli import prior as prior_stage
-    from inspect_cli.rig import load_rig
-    from inspect_cli.simulate.run import simulate
-    from inspect_cli.site import load_site
+    # The site is conftest's tiny_geo_site (smooth-slope seed 2, EPSG:3006 at ORIGIN, its survey inputs
+    # those of the site without calibration captures byte for byte), surveyed once for the session.
     from inspect_cli.survey.evaluate import evaluate
-    from inspect_cli.survey.run import run as survey_run
 
-    out = tmp_path / "site"
-    simulate(
-        out, config_for("smooth-slope", "tiny", 2, calibration=False), georef=georef_for("EPSG:3006", ORIGIN)
-    )
-    site = load_site(out)
-    rig = load_rig(out / "truth" / "rig.yaml")
-    p = prior_stage.run(site, rig, prior_stage.PriorConfig(), tmp_path / "prior.tif")
-    s = survey_run(site, rig, p.paths[0], tmp_path / "survey")
-    doc = json.loads((tmp_path / "survey" / "survey.json").read_text())
+    out, s = tiny_geo_survey.site, tiny_geo_survey.result
+    doc = json.loads((s.out_dir / "survey.json").read_text())
     b = doc["placement_budget"]
     assert doc["placement_sigma_cm"] == pytest.approx(b["total_cm"]) and b["placement"] == "gnss"
     assert s.summary["placement_sigma_cm"] == doc["placement_sigma_cm"]
     links = {x["name"]: x for x in b["links"]}
     assert links["antenna lever arm"]["source"] == "truth" and links["tilt"]["elevation_rms_cm"] is None
-    e = evaluate(tmp_path / "survey", out / "truth" / "asbuilt.tif")
+    e = evaluate(s.out_dir, out / "truth" / "asbuilt.tif")
     own = 0.5  # cm: the survey's own error with the true rig, vehicle frame (test_site_coords)
     bias = math.sqrt(sum((x["bias_cm"] or 0.0) ** 2 for x in b["links"]))
     assert abs(e["mean_cm"]) < 3 * math.hypot(bias, own), (e["mean_cm"], bias)

@@ -18,7 +18,7 @@ from inspect_cli.calibrate.antenna_tape import read_tape
 from inspect_cli.calibrate.drive import DriveConfig, solve_drive
 from inspect_cli.errors import DegenerateCaptureError, InputDataError
 from inspect_cli.io.gnss import GnssFixes, write_gnss
-from inspect_cli.simulate.config import GeorefConfig, config_for, georef_for
+from inspect_cli.simulate.config import GeorefConfig
 from inspect_cli.simulate.drive import DRIVE_LENGTH_M, DRIVE_SPEED_M_S, TAPE_SIGMA_M
 
 ORIGIN = (674_000.0, 6_580_000.0, 30.0, 37.0)
@@ -105,13 +105,12 @@ def test_cli_placement_help_and_bad_tape(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def drive_site(tmp_path_factory):
-    """A georeferenced tiny site (seed 2) with its calibration captures, the drive and the tape among them."""
-    from inspect_cli.simulate.run import simulate
-
-    out = tmp_path_factory.mktemp("drive-site") / "site"
-    simulate(out, config_for("smooth-slope", "tiny", 2), georef=georef_for("EPSG:3006", ORIGIN))
-    return out
+def drive_site(tiny_geo_site):
+    """A georeferenced tiny site (seed 2) with its calibration captures, the drive and the tape among them:
+    conftest's tiny_geo_site (smooth-slope, EPSG:3006 at ORIGIN), shared with the site-coordinate tests."""
+    meta = yaml.safe_load((tiny_geo_site / "site.yaml").read_text())["simulated"]
+    assert meta["seed"] == 2 and meta["georef"]["site_origin"] == list(ORIGIN)
+    return tiny_geo_site
 
 
 def _cad_rig(site: Path):

@@ -88,16 +88,13 @@ def test_site_survey_equals_the_vehicle_frame_survey(geo_site, tiny_site, tmp_pa
 
 
 @pytest.mark.slow
-def test_gnss_placement_error_within_what_its_sigma_predicts(tmp_path):
-    out = tmp_path / "site"
-    simulate(out, config_for("smooth-slope", "tiny", 2), georef=georef_for("EPSG:3006", ORIGIN))
-    site = load_site(out)
-    rig = load_rig(out / "truth" / "rig.yaml")
-    p = prior_stage.run(site, rig, prior_stage.PriorConfig(), tmp_path / "prior.tif")
-    s = survey_run(site, rig, p.paths[0], tmp_path / "survey")
+def test_gnss_placement_error_within_what_its_sigma_predicts(tiny_geo_survey):
+    # conftest's tiny_geo_survey: the tiny site of seed 2 in EPSG:3006 at ORIGIN with every placement error,
+    # its LiDAR prior and survey with the true rig (placed by its gnss.csv).
+    out, s = tiny_geo_survey.site, tiny_geo_survey.result
     pl = s.summary["placement"]
     assert pl["source"] == "gnss" and pl["fixes_used"] > 100
-    e = evaluate(tmp_path / "survey", out / "truth" / "asbuilt.tif")
+    e = evaluate(s.out_dir, out / "truth" / "asbuilt.tif")
     # The mean elevation error is the placement's vertical error plus the survey's own (a few mm on the
     # tiny preset with the true rig): within 3 sigma of their sum.
     assert abs(e["mean_cm"]) / 100 < 3 * np.hypot(pl["sigma"]["vertical_m"], 0.005)
