@@ -92,3 +92,34 @@ def tiny_geo_survey(tiny_geo_site, tmp_path_factory) -> GeoSurvey:
     site, rig = load_site(tiny_geo_site), load_rig(tiny_geo_site / "truth" / "rig.yaml")
     p = prior_stage.run(site, rig, prior_stage.PriorConfig(), root / "prior.tif")
     return GeoSurvey(tiny_geo_site, p.paths[0], survey_run(site, rig, p.paths[0], root / "survey"))
+
+
+SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "tiny-site"
+"""The repository's sample site (`make sample`), read only."""
+
+
+class SampleSurvey(NamedTuple):
+    """samples/tiny-site surveyed once with its true rig and the default settings."""
+
+    prior: Path
+    """Its LiDAR prior, made with `inspect prior` (the CLI, in process) and the true rig."""
+    survey: Path
+    """The survey's output folder (survey.json, dem.tif, poses.csv ...)."""
+
+
+@pytest.fixture(scope="session")
+def sample_survey(tmp_path_factory) -> SampleSurvey:
+    """samples/tiny-site's prior (`inspect prior`) and survey (``survey.run``, SurveyConfig()) with its true
+    rig: what the report, guess-prior and ingest tests compare with or read (never write into it)."""
+    from typer.testing import CliRunner
+
+    from inspect_cli.cli.main import app
+    from inspect_cli.survey.run import SurveyConfig
+    from inspect_cli.survey.run import run as survey_run
+
+    d = tmp_path_factory.mktemp("sample-survey")
+    rig = SAMPLE / "truth" / "rig.yaml"
+    r = CliRunner().invoke(app, ["-q", "prior", str(SAMPLE), "--rig", str(rig), "-o", str(d / "prior.tif")])
+    assert r.exit_code == 0, r.output
+    survey_run(SAMPLE, rig, d / "prior.tif", d / "survey", SurveyConfig())
+    return SampleSurvey(d / "prior.tif", d / "survey")

@@ -12,8 +12,6 @@ from inspect_cli.design import load_design
 from inspect_cli.errors import DegenerateCaptureError, InputDataError, ParameterError
 from inspect_cli.io.dem import Dem, Grid
 from inspect_cli.landxml import write_landxml
-from inspect_cli.prior import PriorConfig
-from inspect_cli.prior import run as prior_run
 from inspect_cli.rig import load_rig
 from inspect_cli.site import load_site
 from inspect_cli.survey.config import SurveyConfig
@@ -37,12 +35,10 @@ def lowered_design(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def lidar_survey(tmp_path_factory):
-    """The sample surveyed from its LiDAR prior: what the guess prior's survey must match."""
-    w = tmp_path_factory.mktemp("lidar")
-    prior_run(load_site(SAMPLE), load_rig(RIG), PriorConfig(), w / "prior.tif")
-    run(SAMPLE, RIG, w / "prior.tif", w / "survey", SurveyConfig())
-    return evaluate(w / "survey", SAMPLE / "truth" / "asbuilt.tif")
+def lidar_survey(sample_survey):
+    """The sample surveyed from its LiDAR prior (conftest's sample_survey: the true rig, SurveyConfig()):
+    what the guess prior's survey must match."""
+    return evaluate(sample_survey.survey, SAMPLE / "truth" / "asbuilt.tif")
 
 
 def test_prior_kinds_by_tags():

@@ -46,19 +46,25 @@ def _inspect(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 
 def _survey(site: Path, out: Path) -> dict:
     """`inspect prior` + `inspect survey` with the site's truth rig; survey.json and the DEM's elevation."""
-    import rasterio
-
     _inspect("-q", "prior", site, "--rig", TRUTH_RIG, "-o", out / "prior.tif")
     _inspect("-q", "survey", site, "--rig", TRUTH_RIG, "--prior", out / "prior.tif", "-o", out / "survey")
-    with rasterio.open(out / "survey" / "dem.tif") as ds:
+    return _survey_outputs(out / "survey")
+
+
+def _survey_outputs(survey: Path) -> dict:
+    """survey.json, the DEM's elevation and poses.csv's lines of the survey folder ``survey``."""
+    import rasterio
+
+    with rasterio.open(survey / "dem.tif") as ds:
         z = ds.read(ds.descriptions.index("elevation") + 1).astype(np.float64)
-    poses = (out / "survey" / "poses.csv").read_text().splitlines()
-    return {"json": json.loads((out / "survey" / "survey.json").read_text()), "z": z, "poses": poses}
+    poses = (survey / "poses.csv").read_text().splitlines()
+    return {"json": json.loads((survey / "survey.json").read_text()), "z": z, "poses": poses}
 
 
 @pytest.fixture(scope="module")
-def original_survey(tmp_path_factory) -> dict:
-    return _survey(TINY, tmp_path_factory.mktemp("orig"))
+def original_survey(sample_survey) -> dict:
+    """The sample's own survey with its truth rig (conftest's sample_survey, made once for the session)."""
+    return _survey_outputs(sample_survey.survey)
 
 
 def _export_ingest(tmp: Path, fmt: str, bag_inside: bool = False) -> tuple[Path, dict]:

@@ -603,17 +603,10 @@ FOOT = 0.3048
 
 
 @pytest.fixture(scope="module")
-def tiny_survey(tmp_path_factory) -> Path:
-    """samples/tiny-site surveyed once with its true rig, on a prior made here with `inspect prior`."""
-    from inspect_cli.survey.run import SurveyConfig
-    from inspect_cli.survey.run import run as survey_run
-
-    d = tmp_path_factory.mktemp("tiny-report")
-    rig = SAMPLE / "truth" / "rig.yaml"
-    r = CliRunner().invoke(app, ["-q", "prior", str(SAMPLE), "--rig", str(rig), "-o", str(d / "prior.tif")])
-    assert r.exit_code == 0, r.output
-    survey_run(SAMPLE, rig, d / "prior.tif", d / "survey", SurveyConfig())
-    return d / "survey"
+def tiny_survey(sample_survey) -> Path:
+    """samples/tiny-site surveyed once with its true rig, on a prior made with `inspect prior` (conftest's
+    sample_survey, shared with the guess-prior and ingest tests; read only)."""
+    return sample_survey.survey
 
 
 @pytest.fixture(scope="module")
