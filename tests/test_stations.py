@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -66,13 +67,30 @@ def job(tmp_path_factory) -> Path:
     return out
 
 
+class Surveyed(NamedTuple):
+    """The job surveyed once by `inspect survey JOB` (its priors made from the stations' scans)."""
+
+    out_dir: Path
+    """OUT: stations/, priors/, dem.tif, merge.json, job.json."""
+    args: list[str]
+    """The command line it ran (the CLI test runs it again, without --force)."""
+    printed: dict
+    """What it printed with --json."""
+
+
 @pytest.fixture(scope="module")
-def surveyed(job, tmp_path_factory):
-    from inspect_cli.survey.job import survey_job
+def surveyed(job, tmp_path_factory) -> Surveyed:
+    """`inspect survey JOB --rig station-01's true rig --jobs 2 --json`: the CLI's run is the library's
+    survey_job with the CLI's defaults (SurveyConfig's), so the tests of the merge read this one run."""
+    from typer.testing import CliRunner
+
+    from inspect_cli.cli.main import app
 
     out = tmp_path_factory.mktemp("job-survey") / "out"
-    r = survey_job(job, out, rig=job / "station-01" / "truth" / "rig.yaml", workers=2)
-    return r
+    args = ["survey", str(job), "--rig", str(job / "station-01" / "truth" / "rig.yaml"), "-o", str(out)]
+    r = CliRunner().invoke(app, [*args, "--jobs", "2", "--json"])
+    assert r.exit_code == 0, r.output
+    return Surveyed(out, args, json.loads(r.stdout.strip().splitlines()[-1]))
 
 
 def test_plain_site_is_byte_identical(tiny_site, tmp_path):
@@ -220,17 +238,14 @@ def test_cli(job, surveyed, tmp_path, tiny_site):
     from inspect_cli.cli.main import app
 
     runner = CliRunner()
-    rig = str(job / "station-01" / "truth" / "rig.yaml")
     priors = str(surveyed.out_dir / "priors")
-    ok = runner.invoke(
-        app, ["survey", str(job), "--rig", rig, "--prior-dir", priors, "-o", str(tmp_path / "o"), "--json"]
-    )
-    assert ok.exit_code == 0, ok.output
-    assert json.loads(ok.stdout.strip().splitlines()[-1])["surveyed"] == ["station-01", "station-02"]
-    again = runner.invoke(
-        app, ["survey", str(job), "--rig", rig, "--prior-dir", priors, "-o", str(tmp_path / "o")]
-    )
+    # The module's survey of the job is the CLI's (the fixture): what it printed, then the same again.
+    assert surveyed.printed["surveyed"] == ["station-01", "station-02"]
+    assert surveyed.printed["output"] == str(surveyed.out_dir)
+    before = sorted(p.relative_to(surveyed.out_dir) for p in surveyed.out_dir.rglob("*"))
+    again = runner.invoke(app, [*surveyed.args, "--prior-dir", priors])
     assert again.exit_code == 1 and "--force" in again.output
+    assert sorted(p.relative_to(surveyed.out_dir) for p in surveyed.out_dir.rglob("*")) == before
     bad = runner.invoke(app, ["survey", str(job), "--prior", priors, "-o", str(tmp_path / "p")])
     assert bad.exit_code == 1 and "--prior-dir" in bad.output and "Traceback" not in bad.output
     missing = runner.invoke(
