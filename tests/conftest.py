@@ -49,6 +49,37 @@ def tiny_site_no_calibration(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="session")
+def tiny_prior(tiny_site_no_calibration, tmp_path_factory):
+    """The real LiDAR prior of the tiny site (`inspect prior`), with the calibrated (true) rig."""
+    from inspect_cli.prior import PriorConfig
+    from inspect_cli.prior import run as prior_run
+    from inspect_cli.rig import load_rig
+
+    p = tmp_path_factory.mktemp("prior") / "prior.tif"
+    prior_run(
+        tiny_site_no_calibration, load_rig(tiny_site_no_calibration / "truth" / "rig.yaml"), PriorConfig(), p
+    )
+    return p
+
+
+@pytest.fixture(scope="session")
+def tiny_survey(tiny_site_no_calibration, tiny_prior, tmp_path_factory):
+    """The tiny site surveyed with its true rig on tiny_prior and the default settings (SurveyConfig()):
+    the SurveyResult (read only; tests/test_report.py has a fixture of this name of its own)."""
+    from inspect_cli.survey import run as sr
+    from inspect_cli.survey.config import SurveyConfig
+
+    out = tmp_path_factory.mktemp("surv") / "out"
+    return sr.run(
+        tiny_site_no_calibration,
+        tiny_site_no_calibration / "truth" / "rig.yaml",
+        tiny_prior,
+        out,
+        SurveyConfig(),
+    )
+
+
 GEO_ORIGIN = (674_000.0, 6_580_000.0, 30.0, 37.0)
 """SWEREF 99 TM (EPSG:3006), the vehicle's x axis 37 deg east of grid north: where tiny_geo_site stands."""
 

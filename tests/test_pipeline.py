@@ -10,19 +10,21 @@ import pytest
 from typer.testing import CliRunner
 
 from inspect_cli import pipeline
-from inspect_cli import prior as prior_stage
 from inspect_cli.cli.main import app
 from inspect_cli.io.dem import read_dem
 from inspect_cli.rig import load_rig
-from inspect_cli.site import load_site
-from inspect_cli.survey.run import run as survey_run
 
 runner = CliRunner()
 
 
-def test_run_with_a_rig_equals_the_stages_one_by_one(tiny_site, tmp_path):
-    rig = tiny_site / "truth" / "rig.yaml"
-    r = pipeline.run(tiny_site, tmp_path / "out", rig=rig)
+def test_run_with_a_rig_equals_the_stages_one_by_one(
+    tiny_site_no_calibration, tiny_prior, tiny_survey, tmp_path
+):
+    # With a rig, `inspect run` reads no calibration captures: the tiny site without them, whose prior and
+    # survey made one stage at a time (as the commands do) are conftest's session fixtures.
+    site_dir = tiny_site_no_calibration
+    rig = site_dir / "truth" / "rig.yaml"
+    r = pipeline.run(site_dir, tmp_path / "out", rig=rig)
     assert r.calibration is None and r.rig_path == rig
     assert set(r.outputs) == {"prior", "survey", "report"}
     assert (r.out_dir / "report" / "report.html").is_file()
@@ -34,10 +36,10 @@ def test_run_with_a_rig_equals_the_stages_one_by_one(tiny_site, tmp_path):
     assert inputs["rig"]["sha256"] == hashlib.sha256(rig.read_bytes()).hexdigest()
     assert inputs["prior"]["sha256"] == hashlib.sha256((r.out_dir / "prior.tif").read_bytes()).hexdigest()
     assert inputs["rig"]["sha256"] in (r.out_dir / "report" / "report.html").read_text()
-    # The same stages called one at a time, as the commands do, give the same DEM to the bit.
-    site, the_rig = load_site(tiny_site), load_rig(rig)
-    p = prior_stage.run(site, the_rig, prior_stage.PriorConfig(), tmp_path / "prior.tif")
-    s = survey_run(site, the_rig, p.paths[0], tmp_path / "survey")
+    # The same stages called one at a time, as the commands do, give the same prior and DEM to the bit.
+    s = tiny_survey
+    p, q = read_dem(r.out_dir / "prior.tif"), read_dem(tiny_prior)
+    np.testing.assert_array_equal(p.elevation, q.elevation)
     a, b = read_dem(r.out_dir / "survey" / "dem.tif"), read_dem(s.out_dir / "dem.tif")
     np.testing.assert_array_equal(a.elevation, b.elevation)
     assert r.survey.summary["tracks"] == s.summary["tracks"]

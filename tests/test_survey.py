@@ -35,25 +35,8 @@ FAST = SurveyConfig()
 """Tiny-site settings: the defaults (one dense patch per 5 cm cell keeps the tests to seconds)."""
 
 
-@pytest.fixture(scope="session")
-def tiny_prior(tiny_site_no_calibration, tmp_path_factory):
-    """The real LiDAR prior of the tiny site (`inspect prior`), with the calibrated (true) rig."""
-    from inspect_cli.prior import PriorConfig
-    from inspect_cli.prior import run as prior_run
-
-    p = tmp_path_factory.mktemp("prior") / "prior.tif"
-    prior_run(
-        tiny_site_no_calibration, load_rig(tiny_site_no_calibration / "truth" / "rig.yaml"), PriorConfig(), p
-    )
-    return p
-
-
-@pytest.fixture(scope="session")
-def tiny_survey(tiny_site_no_calibration, tiny_prior, tmp_path_factory):
-    out = tmp_path_factory.mktemp("surv") / "out"
-    return sr.run(
-        tiny_site_no_calibration, tiny_site_no_calibration / "truth" / "rig.yaml", tiny_prior, out, FAST
-    )
+# tiny_prior and tiny_survey (the tiny site's LiDAR prior and its survey with FAST, the defaults) are session
+# fixtures in conftest.py: test_pipeline compares `inspect run` with them.
 
 
 def test_survey_mount_check_quiet_with_the_right_rig(tiny_survey):
