@@ -26,11 +26,14 @@ ORIGIN = (674_000.0, 6_580_000.0, 30.0, 37.0)  # SWEREF 99 TM, the vehicle's x a
 
 @pytest.fixture(scope="module")
 def geo_site(tmp_path_factory):
-    """The tiny smooth-slope site of seed 0 (as conftest's tiny_site) placed in EPSG:3006 without placement error."""
+    """The tiny smooth-slope site of seed 0 (as conftest's tiny_site) placed in EPSG:3006 without placement error.
+
+    Without calibration captures (no test here reads them; they took most of the simulation's time): the
+    survey's inputs, truth and placement are those of the site with them, byte for byte."""
     out = tmp_path_factory.mktemp("geo") / "site"
     simulate(
         out,
-        config_for("smooth-slope", "tiny", 0),
+        config_for("smooth-slope", "tiny", 0, calibration=False),
         georef=georef_for("EPSG:3006", ORIGIN, placement_error=0.0),
     )
     return out
