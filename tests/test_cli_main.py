@@ -47,8 +47,9 @@ def test_main_output_survives_the_fast_exit():
 def test_ctrl_c_prints_one_line_exits_130_and_writes_nothing(tmp_path):
     """SIGINT while `inspect simulate` writes into its temporary folder. The tiny preset (the default) is
     interrupted at the same point as the standard one (the temporary folder's first appearance: the start of
-    write_site) and then still has seconds of rendering to do (about 4 s on a quiet machine, against the 0.1 s
-    poll); the standard preset only spent ~40 s more drawing its 3 mm texture before that folder existed."""
+    write_site) and then still has seconds of rendering to do (about 4 s, measured under load, against the
+    0.1 s poll); the standard preset only spent ~50 s more in make_world (its 2 cm terrain and 3 mm
+    texture) before that folder existed."""
     import signal
     import time
 
