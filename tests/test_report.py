@@ -614,16 +614,16 @@ FOOT = 0.3048
 
 
 @pytest.fixture(scope="module")
-def tiny_survey(sample_survey) -> Path:
+def sample_survey_dir(sample_survey) -> Path:
     """samples/tiny-site surveyed once with its true rig, on a prior made with `inspect prior` (conftest's
     sample_survey, shared with the guess-prior and ingest tests; read only)."""
     return sample_survey.survey
 
 
 @pytest.fixture(scope="module")
-def tiny_report(tiny_survey, tmp_path_factory):
+def tiny_report(sample_survey_dir, tmp_path_factory):
     """The tiny site's survey against its own (metric) design, with the defaults."""
-    return run(tiny_survey, SAMPLE / "design" / "design.xml", tmp_path_factory.mktemp("rep") / "rep")
+    return run(sample_survey_dir, SAMPLE / "design" / "design.xml", tmp_path_factory.mktemp("rep") / "rep")
 
 
 def _relabelled_design(path: Path, factor: float, linear_unit: str = "meter") -> Path:
@@ -633,10 +633,10 @@ def _relabelled_design(path: Path, factor: float, linear_unit: str = "meter") ->
 
 
 @pytest.mark.slow
-def test_design_in_feet_labelled_metres_names_the_factor(tiny_survey, tmp_path):
+def test_design_in_feet_labelled_metres_names_the_factor(sample_survey_dir, tmp_path):
     # Feet written as metres: the design is 3.28 x too large. Before: "1577.53 m2 of the design lie outside the
     # survey DEM grid" and a fail on 62 % "out of tolerance". Now the factor is named and no verdict is given.
-    res = run(tiny_survey, _relabelled_design(tmp_path / "ft.xml", 1 / FOOT), tmp_path / "rep")
+    res = run(sample_survey_dir, _relabelled_design(tmp_path / "ft.xml", 1 / FOOT), tmp_path / "rep")
     first = res.summary["verdict_reasons"][0]
     assert first.startswith(
         "the design looks like feet labelled as metres: scaled by 0.3048 it agrees with the survey"
@@ -652,10 +652,12 @@ def test_design_in_feet_labelled_metres_names_the_factor(tiny_survey, tmp_path):
 
 
 @pytest.mark.slow
-def test_design_in_metres_labelled_feet_is_an_error_naming_the_factor(tiny_survey, tmp_path):
+def test_design_in_metres_labelled_feet_is_an_error_naming_the_factor(sample_survey_dir, tmp_path):
     # metres written as feet: read as feet the design shrinks to x 0.3..3.3 m and misses the survey altogether
     p = _relabelled_design(tmp_path / "m.xml", 1.0, linear_unit="foot")
-    r = runner.invoke(app, ["report", str(tiny_survey), "--design", str(p), "-o", str(tmp_path / "rep")])
+    r = runner.invoke(
+        app, ["report", str(sample_survey_dir), "--design", str(p), "-o", str(tmp_path / "rep")]
+    )
     assert r.exit_code == 1 and "Traceback" not in r.output
     msg = " ".join(r.output.split())
     assert "cannot be compared with the survey as read" in msg
@@ -703,7 +705,7 @@ def test_one_word_per_idea_in_the_page_and_the_docs(tmp_path):
 
 
 @pytest.mark.slow
-def test_verdict_on_the_terminal_and_fail_on(tiny_survey, tiny_report, tmp_path):
+def test_verdict_on_the_terminal_and_fail_on(sample_survey_dir, tiny_report, tmp_path):
     from inspect_cli.report import verdict_lines
 
     lines = verdict_lines(tiny_report)
@@ -712,7 +714,7 @@ def test_verdict_on_the_terminal_and_fail_on(tiny_survey, tiny_report, tmp_path)
     text = "\n".join(lines)
     assert "cut remaining" in text and "over-dug" in text and "not surveyed" in text and "report.html" in text
     assert verdict_lines(tiny_report.summary) == lines  # the summary.json content works as well
-    args = ["report", str(tiny_survey), "--design", str(SAMPLE / "design" / "design.xml")]
+    args = ["report", str(sample_survey_dir), "--design", str(SAMPLE / "design" / "design.xml")]
     r = runner.invoke(app, [*args, "-o", str(tmp_path / "a")])
     assert (
         r.exit_code == 0
@@ -747,8 +749,8 @@ def test_fail_on_fail_exits_3_on_a_failed_job(tmp_path):
 
 
 @pytest.mark.slow
-def test_cli_tolerance_units(tiny_survey, tmp_path):
-    args = ["report", str(tiny_survey), "--design", str(SAMPLE / "design" / "design.xml")]
+def test_cli_tolerance_units(sample_survey_dir, tmp_path):
+    args = ["report", str(sample_survey_dir), "--design", str(SAMPLE / "design" / "design.xml")]
     r = runner.invoke(app, [*args, "-o", str(tmp_path / "rep"), "--tolerance", "3"])
     assert r.exit_code == 1 and "Traceback" not in r.output and not (tmp_path / "rep").exists()
     assert "--tolerance 3: 3 m is not a plausible cut tolerance; did you mean 3cm?" in " ".join(
@@ -761,12 +763,14 @@ def test_cli_tolerance_units(tiny_survey, tmp_path):
 
 
 @pytest.mark.slow
-def test_report_names_the_survey_inputs_when_survey_json_records_them(tiny_survey, tiny_report, tmp_path):
+def test_report_names_the_survey_inputs_when_survey_json_records_them(
+    sample_survey_dir, tiny_report, tmp_path
+):
     # the survey records its inputs (survey.json ``inputs``), and the page names them
     page = (Path(tiny_report.summary["report_dir"]) / "report.html").read_text()
     assert tiny_report.summary["survey"]["rig"]["sha256"] in page
     survey = tmp_path / "survey"
-    shutil.copytree(tiny_survey, survey)
+    shutil.copytree(sample_survey_dir, survey)
     rec = json.loads((survey / "survey.json").read_text())
     # a survey.json without them (an older survey): the page says "not recorded"
     old = {k: v for k, v in rec.items() if k != "inputs"}
