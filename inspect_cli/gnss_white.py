@@ -27,7 +27,9 @@ or moves smoothly enough for the order taken:
   readings cannot take that turn out (their noise is 40 times the heading's); a third difference takes out a
   turn at constant angular acceleration and leaves the swing's jerk ``j dt^3`` (the simulator's eased sweep:
   under 1e-5 deg at 10 Hz; a real cabin starting a swing at 60 deg/s^3: 0.06 deg at 10 Hz, against 0.22 deg for 0.05
-  deg of white noise, and meaningless at 1 Hz: those windows are few, and the robust scale below ignores them).
+  deg of white noise: those windows are few, and the robust scale below ignores them). Below 4 Hz
+  (:data:`HEADING_MAX_SPACING_S`) the jerk over three steps is no longer small and the headings' white part
+  is not measured: the stated sigma is kept whole.
 
 Gaps and rates: the differences are divided differences over the fixes' own times, each normalised to the
 variance of one fix's white noise (weights ``w_j = 1 / prod_{k != j} (t_j - t_k)``, the difference
@@ -53,6 +55,10 @@ ORDERS = {"horizontal_m": 2, "vertical_m": 2, "heading_deg": 3}
 """The difference order of each component (module docstring: why the heading's is higher)."""
 GAP_FACTOR = 3.0
 """A window longer than this many median spacings per step spans a gap and is left out."""
+HEADING_MAX_SPACING_S = 0.25
+"""Headings further apart than this (under 4 Hz) measure no white noise (NaN: the stated sigma kept whole): a
+swing's jerk over three such steps is no longer small against the noise (at 1 Hz a +-20 deg swing over 30 s
+read 0.062 deg of white for 0.05)."""
 MIN_WINDOWS = 10
 """Fewer windows than this measure no white noise (NaN): the placement then keeps the stated sigma whole."""
 MAD_TO_SIGMA = 1.0 / 0.6744897501960817
@@ -71,17 +77,20 @@ def normalised_differences(t_s: np.ndarray, x: np.ndarray, order: int) -> np.nda
     if m <= 0:
         return np.zeros(0)
     span = t[order:] - t[:m]
-    step = float(np.median(np.diff(t)))
-    keep = (span > 0) & (span <= GAP_FACTOR * order * step)
+    dt = np.diff(t)
+    step = float(np.median(dt))
+    # A window with two fixes at one time (a library caller's duplicate stamp) has no divided difference.
+    inner = np.stack([dt[j : j + m] for j in range(order)], axis=1) > 0
+    keep = inner.all(axis=1) & (span <= GAP_FACTOR * order * step)
+    tk = np.stack([t[j : j + m] for j in range(order + 1)], axis=1)[keep]
     # Weights of the divided difference, one loop step per point of the window (order + 1 <= 4).
-    w = np.ones((m, order + 1))
+    w = np.ones_like(tk)
     for j in range(order + 1):
         for i in range(order + 1):
             if i != j:
-                w[:, j] /= t[j : j + m] - t[i : i + m]
-    win = np.stack([v[j : j + m] for j in range(order + 1)], axis=1)
-    d = np.sum(w * win, axis=1) / np.sqrt(np.sum(w**2, axis=1))
-    return d[keep]
+                w[:, j] /= tk[:, j] - tk[:, i]
+    win = np.stack([v[j : j + m] for j in range(order + 1)], axis=1)[keep]
+    return np.sum(w * win, axis=1) / np.sqrt(np.sum(w**2, axis=1))
 
 
 def difference_sigma(t_s: np.ndarray, x: np.ndarray, order: int) -> float:
@@ -123,7 +132,9 @@ def white_noise(
     return {
         "horizontal_m": difference_sigma(t, radial, ORDERS["horizontal_m"]) / k,
         "vertical_m": difference_sigma(t, height, ORDERS["vertical_m"]) / k,
-        "heading_deg": difference_sigma(t, heading, ORDERS["heading_deg"]),
+        "heading_deg": difference_sigma(t, heading, ORDERS["heading_deg"])
+        if has.sum() > 1 and float(np.median(np.diff(t[has]))) <= HEADING_MAX_SPACING_S
+        else float("nan"),
     }
 
 

@@ -47,7 +47,7 @@ from .georef import SiteCRS, tilt_deg, yaw_to_azimuth_deg
 from .gnss_heading import without_heading_jumps
 from .gnss_white import WHITE_FLOOR, slow_part, white_noise
 from .io.gnss import GnssFixes
-from .placement_model import FIT, Fixes, antenna, fix_jacobian, residual_scatter, theta_of
+from .placement_model import FIT, Fixes, antenna, fix_jacobian, index, residual_scatter, rotation, theta_of
 from .placement_mount import MountFit, MountPriors, fit_mount, mount_priors
 
 log = logging.getLogger(__name__)
@@ -351,7 +351,11 @@ def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
     """
     k = f.units_per_m
     p, _ = antenna(theta, f)
-    white = white_noise(use, theta[:2], p[:, 2], k)
+    # The antenna circles the swing axis at its own height: on a tilted machine that centre is off the
+    # vehicle origin by the mast's height times the tilt (3.1 m and 1 deg: 5.4 cm), which would put the arc's
+    # centripetal change into the radial distance's differences at 1-2 Hz.
+    centre = theta[:3] + k * rotation(theta) @ np.array([0.0, 0.0, theta[index("lever_z")]])
+    white = white_noise(use, centre[:2], p[:, 2], k)
     has_h = np.isfinite(f.sigma_heading_deg)
     stated = {
         "horizontal_m": float(np.median(use.sigma_enh[:, :2])) / k,
@@ -362,7 +366,11 @@ def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
     # a-posteriori factor would also hold, is the error budget's swing links). Rows are normalised by
     # the stated sigmas: scaled by stated / white, they are at the white noise (unknown: at the stated).
     ratio = {
-        key: (stated[key] / white[key] if math.isfinite(white[key]) and white[key] > 0 else 1.0)
+        key: (
+            stated[key] / white[key]
+            if math.isfinite(white[key]) and 0 < white[key] < WHITE_FLOOR * stated[key]
+            else 1.0  # not told from the rest (below): at the stated, as the slow part keeps it whole
+        )
         for key in stated
     }
     n = len(use)

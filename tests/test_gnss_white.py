@@ -98,13 +98,19 @@ def test_white_noise_under_a_fast_swing_with_gaps(rate_hz):
         assert abs(w["heading_deg"] / 0.05 - 1) < _mad_tol(windows, 3)
 
 
-def test_white_noise_of_a_slow_swing_at_1_hz_headings_too():
-    # The headings at 1 Hz: a survey sweep's slow turn (60 deg over 60 s, eased) leaves 4e-3 deg per third difference.
+def test_white_noise_of_a_slow_swing_headings_at_5_hz_not_at_1_hz():
+    # At 5 Hz a survey sweep's slow turn (60 deg over 60 s, eased) leaves 3e-5 deg per third difference. At 1 Hz
+    # a real swing's jerk over three steps is no longer small (a +-20 deg swing over 30 s read 0.062 deg for
+    # 0.05): the headings' white part is not measured there and the stated sigma is kept whole.
     rng = np.random.default_rng(5)
     n = 3000
-    f, centre = _arc_fixes(1.0, n, rng, swing=lambda t: np.radians(30.0 * np.cos(np.pi * t / 60.0)))
+    swing = lambda t: np.radians(30.0 * np.cos(np.pi * t / 60.0))  # noqa: E731
+    f, centre = _arc_fixes(5.0, n, rng, swing=swing)
     w = white_noise(f, centre)
     assert abs(w["heading_deg"] / 0.05 - 1) < _mad_tol(len(f) - 4, 3)
+    f1, centre1 = _arc_fixes(1.0, n, rng, swing=swing)
+    w1 = white_noise(f1, centre1)
+    assert np.isnan(w1["heading_deg"]) and np.isfinite(w1["horizontal_m"])
 
 
 @pytest.fixture(scope="module")
@@ -244,3 +250,40 @@ def test_the_budget_takes_the_fixes_the_fit_used(tiny_case):
     b = placement_budget(c["rig"], _readings(c), c["t"], dem, pl, c["crs"], kept)
     for x, y in zip(a.links, b.links, strict=True):
         assert x.rms_cm == pytest.approx(y.rms_cm, rel=1e-12, abs=1e-12, nan_ok=True), x.name
+
+
+def test_a_tilted_machines_antenna_circles_the_axis_at_its_own_height():
+    """1 Hz fixes of a machine rolled 2 deg: the antenna (3.1 m up the mast) circles the swing axis at its own
+    height, 11 cm off the vehicle origin; the white part is measured about that centre (review: about the
+    origin it read 1.63 cm for 1.00, and the stated sigma came out too small)."""
+    from inspect_cli.placement import gnss_sigma_parts
+    from inspect_cli.placement_model import Fixes, antenna, index
+
+    rng = np.random.default_rng(11)
+    n = 1200
+    t = np.arange(n, dtype=float)  # 1 Hz
+    psi = np.radians(60.0 * np.sin(2 * np.pi * t / 10.0))  # +-60 deg every 10 s
+    theta = np.zeros(11)
+    theta[:3] = (674_000.0, 6_580_000.0, 30.0)
+    theta[index("roll")] = math.radians(2.0)
+    theta[index("lever_x")], theta[index("lever_z")] = 1.84, 3.1
+    f = Fixes(psi, np.zeros(n), np.tile([0.0141, 0.0141, 0.025], (n, 1)), np.full(n, np.nan), 1.0)
+    p, _ = antenna(theta, f)
+    enh = p + rng.normal(size=(n, 3)) * [0.01, 0.01, 0.02]
+    fixes = GnssFixes(
+        Path("gnss.csv"), t, enh, np.full(n, np.nan), ("rtk_fixed",) * n, f.sigma_enh, np.full(n, np.nan)
+    )
+    white = gnss_sigma_parts(fixes, f, theta)["white"]["horizontal_m"]
+    assert abs(white / 0.01 - 1) < _mad_tol(n - 2, 2)
+    # About the vehicle origin the arc's centripetal change would have entered: the test can tell.
+    assert white_noise(fixes, theta[:2], p[:, 2])["horizontal_m"] > 0.01 * (1 + _mad_tol(n - 2, 2))
+
+
+def test_a_duplicate_time_stamp_costs_one_window_not_the_component():
+    rng = np.random.default_rng(2)
+    t = np.arange(200) / 10.0
+    t[100] = t[99]  # a library caller's duplicate stamp (gnss.csv refuses them)
+    x = rng.normal(size=200) * 0.01
+    with np.errstate(all="raise"):
+        s = difference_sigma(t, x, 2)
+    assert abs(s / 0.01 - 1) < _mad_tol(197, 2)

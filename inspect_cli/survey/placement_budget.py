@@ -309,16 +309,16 @@ def _fit_response(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> _Fit
     # A heading error: the model's azimuth column of the heading offset (positions untouched), as a
     # common error, and one column per heading for its own (white) error.
     j_head = J[:, index("heading_offset")]
-    n_h = int(has_h.sum())
-    J_each = np.zeros((len(J), n_h))
-    J_each[3 * len(tf) + np.arange(n_h), np.arange(n_h)] = j_head[3 * len(tf) :]
+    n3 = 3 * len(tf)
+    # Heading h's own error moves its own residual row only (a diagonal block): the fit's answer to each is a
+    # column of S times that row's entry, never an (rows x headings) matrix (20 Hz over 5 min: 3.7 GB).
     lever = [index("lever_x"), index("lever_y"), index("lever_z")]
     mount = placement.mount or {}
     free = [index(n) for n in mount.get("fitted", ())]
     if not free:
         Jx = J[:, list(FIT)]
         S = -np.linalg.solve(Jx.T @ Jx, Jx.T)  # (4, rows): the fit's answer per unit residual change
-        each = S @ J_each
+        each = S[:, n3:] * j_head[n3:]
         return _Fit(
             lever=S @ J[:, lever],
             heading_offset=S @ j_head,
@@ -360,7 +360,12 @@ def _fit_response(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> _Fit
         if s_sw > 0
         else through_fixes(j_off[:, None] * Wi[row_fix])
     )
-    each = through_fixes(J_each)
+    # through_fixes of that diagonal block, by whiten's structure (D^-1/2, then I + U diag(g) U').
+    s_h = np.asarray(f.sigma_heading_deg, np.float64)
+    dv = noise.inv_sqrt_white[2] * j_head[n3:] * s_h[np.isfinite(s_h)]
+    Sh = S[:, n3:]
+    U, g = noise.U[2], noise.g[2]
+    each = Sh * dv + ((Sh @ U) * g) @ (U.T * dv)
     return _Fit(
         lever=lev,
         heading_offset=through_prior(col[h]) if h in col else through_fixes(J[:, h]),
@@ -513,9 +518,12 @@ def placement_budget(
         if fit is not None and gs:
             # placement.py's own figure (gnss_sigma_parts): the budget and survey.json's placement agree.
             for key, what in (("horizontal_m", "horizontal"), ("vertical_m", "vertical")):
+                st_k, wh_k = gs["stated"][key], gs["white"][key]
                 notes[what] = (
-                    f"fixes state {gs['stated'][key]:.4f} m, {gs['white'][key]:.4f} m of it white noise "
-                    "(their differences in time), which averages out over the sweep"
+                    f"fixes state {st_k:.4f} m, {wh_k:.4f} m of it white noise (their differences in time), "
+                    "which averages out over the sweep"
+                    if np.isfinite(wh_k) and slow_part(st_k, wh_k) < st_k
+                    else f"fixes state {st_k:.4f} m; their white noise not told from the rest: the stated kept whole"
                 )
             st, wh = gs["stated"].get("heading_deg", np.nan), gs["white"].get("heading_deg", np.nan)
             if np.isfinite(st):
@@ -529,6 +537,9 @@ def placement_budget(
                     f"headings state {st:.3f} deg, {wh:.3f} deg of it white noise (their third differences), "
                     f"which averages out; the {slow:.3f} deg common to the sweep through the fit's answer (its "
                     "azimuth, and its origin through the arc)"
+                    if w > 0
+                    else f"headings state {st:.3f} deg; their white noise not told from the rest: the stated kept "
+                    "whole, common to the sweep, through the fit's answer"
                 )
         for name, s, unit, rows in (
             ("GNSS placement, horizontal", s_h, "m per axis", [[1, 0, 0, 0], [0, 1, 0, 0]]),
