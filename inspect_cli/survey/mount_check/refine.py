@@ -181,11 +181,7 @@ def refined_rig(rig: Rig, check: dict, boom_deg: float, trust_poses: bool = True
         for k, s in sig.items():
             applied.setdefault(f"{k}_sigma", {})[n] = float(math.degrees(s[i]) if i == 0 else s[i])
     applied["boom_deg"] = float(boom_deg)  # the cabin frame's boom reading the offset is expressed at
-    applied["conflict"] = {
-        "chi2": chi2,
-        "bound": float(chi2_dist.ppf(PRIOR_CONFLICT, 3)),
-        "prior_used": not conflict,
-    }
+    applied["conflict"] = {"chi2": chi2, "bound": bound, "prior_used": not conflict}
     return rig.with_transform(moved), applied
 
 
