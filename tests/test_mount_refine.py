@@ -206,3 +206,6 @@ def test_auto_refine_is_for_site_coordinates_and_a_cad_camera_place():
     tc = cad.transforms["T_cabin_lidar_cabin"]
     tight = np.diag([math.radians(0.05) ** 2] * 2 + [math.radians(1.0) ** 2] + [0.002**2] * 2 + [0.005**2])
     assert not auto_refine(inputs(cad.with_transform(Transform(tc.name, tc.matrix, tight, source="s2v"))))
+    # A rig the sweep refined (saved and given again) states the cabin inside its mount: not twice, not again.
+    refined, _ = refined_rig(cad, _check(np.zeros(3), np.diag(np.square(R_SIGMA))), BOOM_DEG)
+    assert not auto_refine(inputs(refined))

@@ -108,6 +108,11 @@ def survey_inputs(
     )
 
 
+CAD_MOUNTS = ("nominal", "survey")
+"""Sources of a camera mount at CAD quality: ``nominal``, and ``survey`` (``mount_check.motion.REFINED_SOURCE``,
+not imported: that package imports this module), whose x, y and roll only the sweep refined."""
+
+
 def rig_placement_note(rig: Rig) -> str | None:
     """What limits the placement for lack of sensors (None when the rig has the LiDARs to calibrate it by)."""
     if rig.lidars:
@@ -118,7 +123,7 @@ def rig_placement_note(rig: Rig) -> str | None:
         if (
             (rig.lidar_on("boom") and rig.lidar_on("cabin"))
             or mount is None
-            or mount.source not in ("nominal", "survey")
+            or mount.source not in CAD_MOUNTS
         ):
             return None
         # One LiDAR (or none on the boom and the cabin): l2c ties the cameras to it, s2v cannot run.

@@ -95,6 +95,11 @@ CAD_CABIN_XY_M = 0.03
 them at CAD; ``BudgetAssumptions.cabin_xy_m``)."""
 
 
+REFINED_SOURCE = "survey"
+"""``Transform.source`` of a ``T_boom_left`` the sweep refined (``refine.refined_rig``): its covariance is the
+posterior of the camera's whole offset, the cabin frame's level and x, y inside it."""
+
+
 def rig_offset_covariance(rig: Rig, boom_deg: float, cad: bool = False) -> np.ndarray:
     """``(6, 6)`` what the rig states of the camera's offset in the cabin frame (rad, m; ``mount_motion``): its
     ``T_boom_left`` covariance (``rig_mount_covariance``) and the cabin frame's level and x, y
@@ -110,7 +115,8 @@ def rig_offset_covariance(rig: Rig, boom_deg: float, cad: bool = False) -> np.nd
         J = boom_to_offset(rig, boom_deg)
         C = J @ np.diag(np.repeat(np.square(CAD_MOUNT), 3)) @ J.T
     tc = rig.transforms.get("T_cabin_lidar_cabin")
-    if tc is None or tc.source == "truth" or (tc.covariance is None and not cad):
+    refined = tb is not None and tb.source == REFINED_SOURCE and tb.covariance is not None
+    if refined or tc is None or tc.source == "truth" or (tc.covariance is None and not cad):
         return C
     if tc.covariance is not None:
         Cc = np.asarray(tc.covariance, float)

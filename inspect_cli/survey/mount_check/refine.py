@@ -23,15 +23,20 @@ import numpy as np
 from ...geometry import invert
 from ...io.dem import Dem
 from ...rig import Rig, Transform
-from .motion import boom_to_offset, cabin_geometry, mount_motion, observable_by_poses, rig_offset_covariance
+from .motion import (
+    REFINED_SOURCE,
+    boom_to_offset,
+    cabin_geometry,
+    mount_motion,
+    observable_by_poses,
+    rig_offset_covariance,
+)
 
 log = logging.getLogger(__name__)
 
 PRIOR_CONFLICT = 0.999
 """Chi-square quantile (3 degrees of freedom) beyond which the poses contradict the rig's statement."""
 
-REFINED_SOURCE = "survey"
-"""``Transform.source`` of a ``T_boom_left`` the sweep refined."""
 
 OBSERVED = (0, 3, 4)
 """The offset's components the poses estimate: roll, x, y (``COMPONENTS``)."""
