@@ -193,7 +193,9 @@ def fix_noise(use: GnssFixes, white_ratio: dict, period_s: float = GNSS_BIAS_PER
         parts.append(_woodbury(1.0 / (r * s_i), F))
     # Headings: their scatter about the fit as the white part, and an error common to the sweep at the stated
     # sigma. Nothing takes a common heading error up (the azimuth is also the arc's), and the scatter cannot
-    # show it, so its size is the receiver's statement (placement.py's azimuth sigma keeps it whole too).
+    # show it, so its size is the receiver's statement. (placement.py's azimuth sigma and the budget's heading
+    # link now take the stated sigma less the headings' white part: this model is the more cautious one, left
+    # so because the mount's posterior was checked against draws with it.)
     has_h = np.isfinite(use.heading_deg)
     r = float(white_ratio.get("heading_deg", 1.0))
     ratio["heading_deg"] = r = max(r if math.isfinite(r) else 1.0, 0.3)
