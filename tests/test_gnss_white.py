@@ -10,6 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_placement_budget import (
+    _plane_dem,  # the 25 deg slope over the vehicle-frame ROI, in site coordinates
+)
 
 from inspect_cli.geometry import rotvec
 from inspect_cli.georef import T_site_vehicle_from, load_crs
@@ -163,17 +166,6 @@ def test_the_placement_white_part_is_the_fixes_not_the_swing_readings_misfit(tin
     s_h = math.sqrt(g.gnss_bias_horizontal_m**2)
     assert pl.sigma_horizontal_m == pytest.approx(s_h, rel=0.15)
     assert pl.sigma_heading_deg == pytest.approx(g.gnss_bias_heading_deg, rel=0.15)
-
-
-def _plane_dem(T, crs):
-    from inspect_cli.io.dem import Dem, Grid
-
-    E0, N0, H0 = T[:3, 3]
-    g = Grid.covering(E0 - 10, E0 + 10, N0 - 10, N0 + 10, 0.1)
-    X, Y = g.centers()
-    v = np.stack([X - E0, Y - N0, np.zeros_like(X)], -1) @ T[:3, :3]
-    inside = (v[..., 0] > 3) & (v[..., 0] < 9) & (np.abs(v[..., 1]) < 3)
-    return Dem(g, {"elevation": np.where(inside, H0 - SLOPE * v[..., 0], np.nan)}, crs.text)
 
 
 def _readings(c):

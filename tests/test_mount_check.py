@@ -30,16 +30,9 @@ from inspect_cli.survey.mount_check import (
 
 
 @pytest.fixture(scope="module")
-def prior(tiny_site_no_calibration, tmp_path_factory):
-    """The tiny site's LiDAR prior, made with its true rig."""
-    from inspect_cli.prior import PriorConfig
-    from inspect_cli.prior import run as prior_run
-
-    p = tmp_path_factory.mktemp("mount-prior") / "prior.tif"
-    prior_run(
-        tiny_site_no_calibration, load_rig(tiny_site_no_calibration / "truth" / "rig.yaml"), PriorConfig(), p
-    )
-    return p
+def prior(tiny_prior):
+    """The tiny site's LiDAR prior, made with its true rig (conftest's session ``tiny_prior``; read only)."""
+    return tiny_prior
 
 
 def _moved(rig, name: str, M_child: np.ndarray, shift_parent_m=(0.0, 0.0, 0.0)):
