@@ -15,7 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..control import ControlConfig, fit_control, residuals
+from ..control import BASE, PARAMETERS, ControlConfig, fit_control, residuals
 from ..site_frame import apply
 from .placement_budget import survey_budget
 from .site_coords import OutputCloud, output_cloud
@@ -87,8 +87,8 @@ def budget_prior(budget: dict, metres_per_unit: float) -> tuple[float, float] | 
     return bias / 100.0 / metres_per_unit, varying / 100.0 / metres_per_unit
 
 
-HORIZONTAL = frozenset({"t_x", "t_y", "omega_z"})
-"""The control fit's parameters (``control.PARAMETERS``) that move the DEM horizontally: held on a plane."""
+HORIZONTAL = frozenset(PARAMETERS[BASE:])
+"""The control fit's parameters that move the DEM horizontally (``t_x``, ``t_y``, ``omega_z``): held on a plane."""
 
 
 def after_control(budget: dict, control: dict) -> dict:

@@ -54,8 +54,7 @@ from ..placement_model import (
 from ..placement_mount import fix_noise, interp_weights, joint_design, mount_priors, whiten
 from ..rig import DEFAULT_JOINT_SENSORS, JOINTS
 from .ba.gauge import pose_delta, pose_prior_covariance
-from .mount_check.motion import CAD_CABIN_LEVEL_RAD, CAD_CABIN_XY_M
-from .mount_check.refine import REFINED_SOURCE
+from .mount_check.motion import CAD_CABIN_LEVEL_RAD, CAD_CABIN_XY_M, CAD_MOUNT_DEG, CAD_MOUNT_M, is_refined
 
 
 @dataclass(frozen=True)
@@ -87,9 +86,9 @@ class BudgetAssumptions:
     """Cabin frame's yaw: the boom axis's azimuth kept at its CAD value (s2v's gauge), when the rig states none."""
     cabin_xy_m: float = CAD_CABIN_XY_M
     """Cabin LiDAR's x, y on the cabin kept at CAD (s2v's gauge), when the rig states none."""
-    camera_mount_deg: float = 1.0
+    camera_mount_deg: float = CAD_MOUNT_DEG
     """An uncalibrated (CAD) camera mount on the boom, rotation (the simulator's CAD error)."""
-    camera_mount_m: float = 0.03
+    camera_mount_m: float = CAD_MOUNT_M
     """The same, translation."""
     tilt_deg: float = 0.1
     """A tilt given in site.yaml, per axis: an inclinometer-class reading of the machine's roll and pitch."""
@@ -702,7 +701,7 @@ def placement_budget(
     tg = rig.transforms.get("T_cabin_gnss")
     drive_cal = fit is not None and tg is not None and "drive" in tg.source.split("+")
     tb = rig.transforms.get("T_boom_left")
-    refined = tb is not None and tb.source == REFINED_SOURCE and tb.covariance is not None
+    refined = is_refined(rig)
     for name, idx, unit, src, note in parts:
         if refined and name in ("cabin frame level", "cabin LiDAR x, y") and not cabin_truth:
             # mount_check.refined_rig folded them into the camera mount's posterior (the poses saw them).

@@ -81,10 +81,14 @@ def rig_mount_covariance(rig: Rig, boom_deg: float) -> np.ndarray:
     return J @ np.asarray(cov, float) @ J.T
 
 
-CAD_MOUNT = (np.radians(1.0) / np.sqrt(3), 0.03 / np.sqrt(3))
-"""Per-component 1-sigma (rad, m) of a ``T_boom_left`` that states no covariance, when a CAD statement is
-wanted (the refinement's prior): 1 deg and 3 cm spread over three axes (``BudgetAssumptions.camera_mount_deg``
+CAD_MOUNT_DEG, CAD_MOUNT_M = 1.0, 0.03
+"""A CAD camera mount's error, rotation and translation (the simulator's; ``BudgetAssumptions.camera_mount_deg``
 and ``camera_mount_m`` take these)."""
+
+CAD_MOUNT = (np.radians(CAD_MOUNT_DEG) / np.sqrt(3), CAD_MOUNT_M / np.sqrt(3))
+"""Per-component 1-sigma (rad, m) of a ``T_boom_left`` that states no covariance, when a CAD statement is
+wanted (the refinement's prior): ``CAD_MOUNT_DEG`` and ``CAD_MOUNT_M`` spread over three axes, as the budget
+spreads them."""
 
 CAD_CABIN_LEVEL_RAD = float(np.radians(0.05))
 """1-sigma per axis of the cabin frame's level when ``T_cabin_lidar_cabin`` states none (s2v's ground plane;
@@ -98,6 +102,12 @@ them at CAD; ``BudgetAssumptions.cabin_xy_m``)."""
 REFINED_SOURCE = "survey"
 """``Transform.source`` of a ``T_boom_left`` the sweep refined (``refine.refined_rig``): its covariance is the
 posterior of the camera's whole offset, the cabin frame's level and x, y inside it."""
+
+
+def is_refined(rig: Rig) -> bool:
+    """Whether the rig's ``T_boom_left`` is one the sweep refined (``REFINED_SOURCE``, with its posterior)."""
+    tb = rig.transforms.get("T_boom_left")
+    return tb is not None and tb.source == REFINED_SOURCE and tb.covariance is not None
 
 
 def rig_offset_covariance(rig: Rig, boom_deg: float, cad: bool = False) -> np.ndarray:
@@ -115,8 +125,7 @@ def rig_offset_covariance(rig: Rig, boom_deg: float, cad: bool = False) -> np.nd
         J = boom_to_offset(rig, boom_deg)
         C = J @ np.diag(np.repeat(np.square(CAD_MOUNT), 3)) @ J.T
     tc = rig.transforms.get("T_cabin_lidar_cabin")
-    refined = tb is not None and tb.source == REFINED_SOURCE and tb.covariance is not None
-    if refined or tc is None or tc.source == "truth" or (tc.covariance is None and not cad):
+    if is_refined(rig) or tc is None or tc.source == "truth" or (tc.covariance is None and not cad):
         return C
     if tc.covariance is not None:
         Cc = np.asarray(tc.covariance, float)
