@@ -55,7 +55,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from sites import inspect_json
+from sites import inspect_json, simulated_once
 from stamp import commit, header, stamped
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -475,15 +475,9 @@ def simulate_site(site: Path, scene: str, preset: str, seed: int) -> float:
 def provision(w: Path, scene: str, preset: str, seed: int, resurvey: bool = False) -> dict:
     """The site, its true-rig prior and survey under ``w``, each made once (cache.json: seconds, commit)."""
     cache_file = w / "cache.json"
-    cache = json.loads(cache_file.read_text()) if cache_file.is_file() else {}
-    site = w / "site"
-    w.mkdir(parents=True, exist_ok=True)
-    if not (site / "site.yaml").is_file():
-        print(f"{scene} {preset} seed {seed}: simulating ...", file=sys.stderr, flush=True)
-        cache = {
-            "simulate": {"seconds": round(simulate_site(site, scene, preset, seed), 1), "commit": commit()}
-        }
-        cache_file.write_text(json.dumps(cache, indent=1) + "\n")
+    site, cache = simulated_once(
+        w, f"{scene} {preset} seed {seed}", lambda site: simulate_site(site, scene, preset, seed)
+    )
     cache.setdefault("simulate", {"seconds": None, "commit": "?"})
     rig = site / "truth" / "rig.yaml"
     if resurvey or not (w / "survey" / "survey.json").is_file():

@@ -39,7 +39,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from sites import inspect_json
+from sites import inspect_json, simulated_once
 from stamp import commit, header, stamped
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -156,19 +156,16 @@ def provision_site(w: Path, scene: str, preset: str, seed: int, cals: Path) -> t
     The calibration is cached under ``cals`` by ``capture_hash``: a site whose captures, nominal and true
     rig are byte for byte those of a site calibrated before reuses that rig (``calibrate all`` would get
     the same inputs); any other is calibrated."""
-    cache_file = w / "cache.json"
-    cache = json.loads(cache_file.read_text()) if cache_file.is_file() else {}
-    site = w / "site"
-    w.mkdir(parents=True, exist_ok=True)
-    if not (site / "site.yaml").is_file():
-        print(f"{scene} seed {seed}: simulating ...", file=sys.stderr, flush=True)
+
+    def simulate(site: Path) -> float:
         sec: dict = {}
         _timed(
             sec, "simulate", "simulate", site, "--scene", scene, "--preset", preset, "--seed", seed,
             "--crs", "EPSG:3006", "--site-origin", ORIGIN, "--placement-error", "1", "--force",
         )  # fmt: skip
-        cache = {"simulate": {"seconds": round(sec["simulate"], 1), "commit": commit()}}
-        cache_file.write_text(json.dumps(cache, indent=1) + "\n")
+        return sec["simulate"]
+
+    site, cache = simulated_once(w, f"{scene} seed {seed}", simulate)
     key = capture_hash(site)
     c = cals / key
     cal = c / "rig-calibrated.yaml"

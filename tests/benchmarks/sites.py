@@ -436,3 +436,20 @@ def main() -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def simulated_once(w: Path, label: str, simulate: Callable[[Path], float]) -> tuple[Path, dict]:
+    """``w``/site made once by ``simulate(site)`` (its seconds) and ``w``/cache.json, the record of what was made
+    there (``simulate``: seconds and commit), read back on a later run. A benchmark's own cache under its
+    ``--work`` folder, beside the shared site cache above: the site exists or is made, nothing else is checked."""
+    from stamp import commit
+
+    cache_file = w / "cache.json"
+    cache = json.loads(cache_file.read_text()) if cache_file.is_file() else {}
+    site = w / "site"
+    w.mkdir(parents=True, exist_ok=True)
+    if not (site / "site.yaml").is_file():
+        print(f"{label}: simulating ...", file=sys.stderr, flush=True)
+        cache = {"simulate": {"seconds": round(simulate(site), 1), "commit": commit()}}
+        cache_file.write_text(json.dumps(cache, indent=1) + "\n")
+    return site, cache
