@@ -94,7 +94,7 @@ class ControlFit:
     xyz: np.ndarray
     """(N, 3) the points as read (recorded so that a report can tell its checkpoints from them)."""
     status: tuple[str, ...]
-    """(N,) ``used``, ``outlier`` or ``off_area`` (no DEM cell under the point)."""
+    """(N,) ``used``, ``outlier`` or ``off_area`` (no DEM height under the point: `surface_z`)."""
     residual_before: np.ndarray
     """(N,) z_ctrl - z_dem before the correction, DEM units (NaN off the area)."""
     residual_fit: np.ndarray
@@ -311,9 +311,7 @@ def fit_control(
     # The config's lengths are metres; the DEM's coordinates may be feet.
     grad_grid = surface_gradient(dem, config.gradient_window_m / metres_per_unit)
     grad = np.nan_to_num(g.sample(grad_grid, x, y))
-    s_dem = (
-        g.sample(dem.bands["sigma"].astype(np.float64), x, y) if "sigma" in dem.bands else np.zeros(len(p))
-    )
+    s_dem = g.sample_at_points(dem.bands["sigma"], x, y) if "sigma" in dem.bands else np.zeros(len(p))
     sigma = np.hypot(points.sigma_m / metres_per_unit, np.nan_to_num(s_dem))
     on = np.isfinite(z_dem)
     names = points.names
@@ -640,14 +638,11 @@ def _check_spread(
 
 
 def surface_z(dem: Dem, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """The DEM's height at points: bilinear where the four cells hold data, else the cell's own (NaN: off the area).
+    """The DEM's height at points (NaN: off the area), small holes bridged (:meth:`io.dem.Grid.sample_at_points`).
 
-    A point beside a hole in the DEM keeps its cell's height rather than being taken off the area."""
-    g = dem.grid
-    z = dem.elevation.astype(np.float64)
-    v = g.sample(z, x, y)
-    row, col, inside = g.index(x, y)
-    return np.where(np.isfinite(v), v, np.where(inside, z[row, col], np.nan))
+    A point beside a hole keeps its cell's height, and one in a hole surrounded by data the plane through
+    its neighbours, rather than being taken off the area."""
+    return dem.grid.sample_at_points(dem.elevation, x, y)
 
 
 def residuals(dem: Dem, points: ControlPoints) -> np.ndarray:

@@ -312,3 +312,37 @@ def test_points_that_contradict_the_stated_sigma_decide_alone():
     assert fit.prior["conflict"] and fit.applied
     err = corrected(dem, fit).elevation - true.elevation
     assert np.sqrt(np.nanmean(err**2)) < 0.5 * np.sqrt(np.nanmean((dem.elevation - true.elevation) ** 2))
+
+
+def test_a_point_in_a_hole_of_the_dem_is_on_the_area_and_one_past_its_edge_is_not():
+    """A 5 cm DEM has empty cells inside the surveyed area; a point there is interpolated, not dropped."""
+    true, dem = dems(motion((0, 0, -0.03)), bumpy=False)
+    g = dem.grid
+    z = dem.elevation.astype(np.float64).copy()
+    xy = np.c_[E0 + np.array([1.0, 5.0, 3.0, 2.5, 4.2]), N0 + np.array([-3.0, -2.0, 3.0, 0.5, 1.1])]
+    row, col, _ = g.index(xy[:, 0], xy[:, 1])
+    # A 3x3 hole about the first point, a single empty cell under the second.
+    z[row[0] - 1 : row[0] + 2, col[0] - 1 : col[0] + 2] = np.nan
+    z[row[1], col[1]] = np.nan
+    holed = Dem(g, {"elevation": z.astype(np.float32)}, dem.crs)
+    bilinear = g.sample(z, xy[:, 0], xy[:, 1])
+    assert np.isnan(bilinear[:2]).all()
+    bridged = g.sample_at_points(z, xy[:, 0], xy[:, 1])
+    # The slope is a plane: the plane through the cells about the hole is the surface itself, to the
+    # float32 storage (2 um at 30 m).
+    want = g.sample(dem.elevation.astype(np.float64), xy[:, 0], xy[:, 1])
+    np.testing.assert_allclose(bridged, want, atol=1e-5)
+    fit = fit_control(holed, points(0, bumpy=False, xy=xy))
+    assert fit.off_area == () and fit.status == ("used",) * 5
+    # The 3 cm drop comes back within 4 of the fit's own sigma (5 points of 1 cm).
+    assert fit.applied and abs(fit.x[0] - 0.03) < 4 * np.sqrt(fit.cov[0, 0])
+    # A point whose cells lie on one side only (the DEM's edge, cut with a hole about it) is not extrapolated.
+    edge = np.array([[g.x0_m + 0.5 * g.cell_m, N0 + 0.2]])
+    r, c, _ = g.index(edge[:, 0], edge[:, 1])
+    z2 = dem.elevation.astype(np.float64).copy()
+    z2[r[0] - 1 : r[0] + 2, : c[0] + 2] = np.nan
+    assert np.isnan(g.sample_at_points(z2, edge[:, 0], edge[:, 1])).all()
+    # A hole wider than the bridge (7x7 cells) stays off the area.
+    z3 = dem.elevation.astype(np.float64).copy()
+    z3[row[0] - 3 : row[0] + 4, col[0] - 3 : col[0] + 4] = np.nan
+    assert np.isnan(g.sample_at_points(z3, xy[:1, 0], xy[:1, 1])).all()

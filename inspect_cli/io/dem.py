@@ -19,6 +19,9 @@ import numpy as np
 from ..errors import InputDataError
 from .atomic import atomic_path
 
+FILL_CELLS = 3
+"""How far (cells) :meth:`Grid.sample_at_points` looks across a hole in the DEM: at 5 cm, 15 cm all round (a hole of 3 x 3 cells is bridged)."""
+
 
 @dataclass(frozen=True)
 class Grid:
@@ -103,6 +106,56 @@ class Grid:
             + band[r0 + 1, c0 + 1] * ax * ay
         )
         return np.where(ok[(..., *extra)], v, np.nan)
+
+    def sample_at_points(
+        self, band: np.ndarray, x: np.ndarray, y: np.ndarray, fill_cells: int = FILL_CELLS
+    ) -> np.ndarray:
+        """``band`` (ny, nx) at a few surveyed points (control points, checkpoints), small holes bridged.
+
+        Bilinear where the four cells about the point hold data; else the point's own cell; else, when the
+        cell is a hole, a least-squares plane through the cells with data within ``fill_cells`` cells,
+        provided those lie on every side of the point (each quadrant about it holds one): the plane then
+        interpolates across the hole, it never extrapolates past the DEM's edge. NaN otherwise.
+
+        A 5 cm DEM has single empty cells inside the surveyed area (a cell no point fell in); a rover's
+        point there is on the survey, and leaving it out would drop it from a fit of a few points."""
+        band = np.asarray(band, dtype=np.float64)
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        v = self.sample(band, x, y)
+        row, col, inside = self.index(x, y)
+        v = np.where(np.isfinite(v), v, np.where(inside, band[row, col], np.nan))
+        hole = np.flatnonzero(inside & ~np.isfinite(v))
+        if hole.size == 0 or fill_cells < 1:
+            return v
+        # A (holes, K) window of cell offsets about each hole; cells off the grid count as no data.
+        d = np.arange(-fill_cells, fill_cells + 1)
+        dr, dc = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
+        r = row[hole, None] + dr[None, :]
+        c = col[hole, None] + dc[None, :]
+        on = (r >= 0) & (r < self.ny) & (c >= 0) & (c < self.nx)
+        z = band[np.clip(r, 0, self.ny - 1), np.clip(c, 0, self.nx - 1)]
+        cx = self.x0_m + (c + 0.5) * self.cell_m - x[hole, None]
+        cy = self.y0_m + (self.ny - r - 0.5) * self.cell_m - y[hole, None]
+        use = on & np.isfinite(z) & (np.hypot(dr, dc)[None, :] <= fill_cells + 1e-9)
+        quadrants = np.stack(
+            [
+                use & (cx >= 0) & (cy >= 0),
+                use & (cx < 0) & (cy >= 0),
+                use & (cx < 0) & (cy < 0),
+                use & (cx >= 0) & (cy < 0),
+            ]
+        ).any(axis=2)
+        # Plane z = a + b dx + c dy about the point: its value there is a. Offsets in cells keep it well scaled.
+        w = use.astype(np.float64)
+        A = np.stack([np.ones_like(cx), cx / self.cell_m, cy / self.cell_m], axis=2)
+        N = np.einsum("hk,hki,hkj->hij", w, A, A)
+        b = np.einsum("hk,hki,hk->hi", w, A, np.where(use, z, 0.0))
+        ok = quadrants.all(axis=0) & (np.abs(np.linalg.det(N)) > 1e-9)
+        N[~ok] = np.eye(3)
+        a = np.linalg.solve(N, b[..., None])[:, 0, 0]
+        v[hole] = np.where(ok, a, np.nan)
+        return v
 
     def to_dict(self) -> dict:
         return {"x0_m": self.x0_m, "y0_m": self.y0_m, "cell_m": self.cell_m, "nx": self.nx, "ny": self.ny}

@@ -324,21 +324,19 @@ def unrefined_run(w: Path, site: Path, rig: Path, prior: Path, scene: str, seed:
 
 
 def off_dem(dem_path: Path, rows: list[dict]) -> tuple[str, ...]:
-    """Names of the control rows whose nearest cell of the DEM ``dem_path`` (same frame) has no elevation."""
+    """Names of the control rows with no height on the DEM ``dem_path`` (same frame), as the control fit
+    samples it (:func:`inspect_cli.control.surface_z`: small holes bridged)."""
     import numpy as np
 
+    from inspect_cli.control import surface_z
     from inspect_cli.io.dem import read_dem
 
     if not dem_path.is_file():
         return ()
-    d = read_dem(dem_path)
-    X, Y = d.grid.centers()
-    z = np.asarray(d.elevation).ravel()
-    X, Y = np.asarray(X).ravel(), np.asarray(Y).ravel()
-    xy = np.array([[float(r["x"]), float(r["y"])] for r in rows])
-    # One point at a time: a handful of points against the DEM's cells, not a loop over cells.
-    nearest = [int(np.argmin((X - x) ** 2 + (Y - y) ** 2)) for x, y in xy]
-    return tuple(r["name"] for r, i in zip(rows, nearest, strict=True) if not np.isfinite(z[i]))
+    z = surface_z(
+        read_dem(dem_path), np.array([float(r["x"]) for r in rows]), np.array([float(r["y"]) for r in rows])
+    )
+    return tuple(r["name"] for r, v in zip(rows, z, strict=True) if not np.isfinite(v))
 
 
 def fit_word(ctrl: dict) -> str:
