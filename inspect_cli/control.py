@@ -41,7 +41,7 @@ import numpy as np
 from .errors import ControlPointError
 from .geometry import make_T
 from .io.control_points import MIN_POINTS, ControlPoints
-from .io.dem import Dem
+from .io.dem import Dem, PointSample
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +73,10 @@ class ControlConfig:
     leave the tilt across it undetermined)."""
     gradient_window_m: float = 0.25
     """The DEM's gradient is taken over a box of this width (a 5 cm cell's own noise is too rough)."""
+    breakline_m: float = 0.005
+    """A point in a hole of the DEM takes the plane through the cells about it only when they scatter about
+    it by at most this (or three times their own noise): the survey's gridder's breakline
+    (``SurveyConfig.breakline_m``). Beside a step the hole stays a hole and the point is off the area."""
 
 
 @dataclass(frozen=True)
@@ -214,19 +218,48 @@ def _rms(v: np.ndarray) -> float:
 
 
 def surface_gradient(dem: Dem, window_m: float) -> np.ndarray:
-    """(ny, nx, 2) dz/dx and dz/dy of the DEM smoothed over a ``window_m`` box (NaN where it holds no data)."""
+    """(ny, nx, 2) dz/dx and dz/dy: the least-squares plane through the cells with data in a ``window_m`` box
+    about each cell (NaN where under 30 % of the box holds data).
+
+    A plane rather than the differences of the box's mean: beside a hole the mean is lopsided and its
+    differences are biased (40 % on a 25 deg slope beside a 3 x 3 cell hole), while a plane through the
+    cells that are there is not. The plane's moments are box sums (``uniform_filter``) of the cells' heights
+    times their column and row, taken about each cell."""
     from scipy.ndimage import uniform_filter
 
     g = dem.grid
     z = dem.elevation.astype(np.float64)
     ok = np.isfinite(z)
     k = max(3, int(round(window_m / g.cell_m)) | 1)
-    s = uniform_filter(np.where(ok, z, 0.0), k, mode="constant")
-    w = uniform_filter(ok.astype(np.float64), k, mode="constant")
-    zs = np.where(w > 0.3, s / np.maximum(w, 1e-12), np.nan)
-    d_row, d_col = np.gradient(zs, g.cell_m)
-    # Row 0 is the largest y: dz/dy is minus the derivative along the rows.
-    return np.stack([d_col, -d_row], axis=-1)
+    w = ok.astype(np.float64)
+    # Heights about their median and columns, rows about the grid's centre: the moments about each cell
+    # (the box sums less the cell's own offset times them) then cancel less.
+    zw = np.where(ok, z - (np.median(z[ok]) if ok.any() else 0.0), 0.0)
+    V, U = np.mgrid[0 : g.ny, 0 : g.nx].astype(np.float64)  # row, column
+    U -= g.nx / 2
+    V -= g.ny / 2
+
+    def box(a: np.ndarray) -> np.ndarray:
+        return uniform_filter(a, k, mode="constant")
+
+    m0, mu, mv = box(w), box(w * U), box(w * V)
+    muu, muv, mvv = box(w * U * U), box(w * U * V), box(w * V * V)
+    mz, muz, mvz = box(zw), box(zw * U), box(zw * V)
+    su, sv = mu - U * m0, mv - V * m0
+    suu = muu - 2 * U * mu + U * U * m0
+    suv = muv - U * mv - V * mu + U * V * m0
+    svv = mvv - 2 * V * mv + V * V * m0
+    suz, svz = muz - U * mz, mvz - V * mz
+    N = np.stack([np.stack([m0, su, sv], -1), np.stack([su, suu, suv], -1), np.stack([sv, suv, svv], -1)], -2)
+    rhs = np.stack([mz, suz, svz], -1)
+    has = m0 > 0.3
+    has &= np.abs(np.linalg.det(N)) > 1e-9 * np.maximum(m0, 1e-12) ** 3
+    N[~has] = np.eye(3)
+    coef = np.linalg.solve(N, rhs[..., None])[..., 0]
+    # Row 0 is the largest y: dz/dy is minus the slope along the rows.
+    out = np.stack([coef[..., 1], -coef[..., 2]], axis=-1) / g.cell_m
+    out[~has] = np.nan
+    return out
 
 
 def design(q: np.ndarray, grad: np.ndarray) -> np.ndarray:
@@ -307,12 +340,20 @@ def fit_control(
     g = dem.grid
     p = points.xyz
     x, y = p[:, 0], p[:, 1]
-    z_dem = surface_z(dem, x, y)
+    at = surface_sample(dem, x, y, config.breakline_m / metres_per_unit)
+    z_dem = at.value
     # The config's lengths are metres; the DEM's coordinates may be feet.
     grad_grid = surface_gradient(dem, config.gradient_window_m / metres_per_unit)
-    grad = np.nan_to_num(g.sample(grad_grid, x, y))
-    s_dem = g.sample_at_points(dem.bands["sigma"], x, y) if "sigma" in dem.bands else np.zeros(len(p))
+    # In a bridged hole the box about the point is mostly hole: the bridging plane's slope is the better one.
+    grad = np.nan_to_num(np.where(at.bridged[:, None], at.gradient, g.sample(grad_grid, x, y)))
+    s_dem = at.sigma if "sigma" in dem.bands else np.zeros(len(p))
     sigma = np.hypot(points.sigma_m / metres_per_unit, np.nan_to_num(s_dem))
+    if at.bridged.any():
+        log.info(
+            "%s: %s in a hole of the DEM: each takes the plane through the cells about it",
+            f"control points {points.path}",
+            ", ".join(points.names[i] for i in np.flatnonzero(at.bridged)),
+        )
     on = np.isfinite(z_dem)
     names = points.names
     where = f"control points {points.path}"
@@ -637,15 +678,24 @@ def _check_spread(
     )
 
 
-def surface_z(dem: Dem, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """The DEM's height at points (NaN: off the area), small holes bridged (:meth:`io.dem.Grid.sample_at_points`).
+def surface_sample(dem: Dem, x: np.ndarray, y: np.ndarray, breakline: float = np.inf) -> PointSample:
+    """The DEM's height (and sigma) at points, small holes bridged (:meth:`io.dem.Grid.sample_at_points`):
+    a point beside a hole keeps its cell's height, and one in a hole with data all round on a plane (within
+    ``breakline``, DEM units, or three times the cells' sigma) the plane's, rather than being taken off the
+    area."""
+    sigma = dem.bands.get("sigma")
+    return dem.grid.sample_at_points(dem.elevation, x, y, sigma, breakline)
 
-    A point beside a hole keeps its cell's height, and one in a hole surrounded by data the plane through
-    its neighbours, rather than being taken off the area."""
-    return dem.grid.sample_at_points(dem.elevation, x, y)
+
+def surface_z(dem: Dem, x: np.ndarray, y: np.ndarray, breakline: float = np.inf) -> np.ndarray:
+    """(N,) :func:`surface_sample`'s height (NaN: off the area)."""
+    return surface_sample(dem, x, y, breakline).value
 
 
-def residuals(dem: Dem, points: ControlPoints) -> np.ndarray:
-    """(N,) z_ctrl - z_dem at each point, DEM units (NaN off the surveyed area)."""
+def residuals(
+    dem: Dem, points: ControlPoints, config: ControlConfig = ControlConfig(), metres_per_unit: float = 1.0
+) -> np.ndarray:
+    """(N,) z_ctrl - z_dem at each point, DEM units (NaN off the surveyed area), sampled as :func:`fit_control`
+    samples them."""
     p = points.xyz
-    return p[:, 2] - surface_z(dem, p[:, 0], p[:, 1])
+    return p[:, 2] - surface_z(dem, p[:, 0], p[:, 1], config.breakline_m / metres_per_unit)

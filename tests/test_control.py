@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from inspect_cli.control import ControlConfig, fit_control
+from inspect_cli.control import ControlConfig, fit_control, surface_gradient
 from inspect_cli.errors import ControlPointError
 from inspect_cli.geometry import make_T
 from inspect_cli.io.control_points import ControlPoints, read_control
@@ -314,35 +314,66 @@ def test_points_that_contradict_the_stated_sigma_decide_alone():
     assert np.sqrt(np.nanmean(err**2)) < 0.5 * np.sqrt(np.nanmean((dem.elevation - true.elevation) ** 2))
 
 
-def test_a_point_in_a_hole_of_the_dem_is_on_the_area_and_one_past_its_edge_is_not():
-    """A 5 cm DEM has empty cells inside the surveyed area; a point there is interpolated, not dropped."""
-    true, dem = dems(motion((0, 0, -0.03)), bumpy=False)
+def test_sample_at_points_bridges_a_hole_on_a_plane_and_nowhere_else():
+    """A 5 cm DEM has empty cells inside the surveyed area: a point there takes the plane through the cells
+    about it, but not past the DEM's edge, across a wide hole or beside a step."""
+    g = Grid.covering(0.0, 3.0, 0.0, 2.0, 0.05)
+    X, Y = g.centers()
+    plane = 30.0 - 0.47 * X + 0.21 * Y  # tilted both ways: a sign slip of x or y shows
+    rng = np.random.default_rng(4)
+    # 15 points at least 30 cm (6 cells) apart: their holes do not meet.
+    lattice = np.stack(np.meshgrid(np.arange(0.5, 2.6, 0.5), np.arange(0.5, 1.6, 0.5)), -1).reshape(-1, 2)
+    xy = lattice + rng.uniform(-0.1, 0.1, lattice.shape)
+    row, col, _ = g.index(xy[:, 0], xy[:, 1])
+    for size in (1, 3):  # a single empty cell, a 3 x 3 one: bridged, to float64 round-off
+        z = plane.copy()
+        h = size // 2
+        for r, c in zip(row, col, strict=True):  # one hole per point: a handful of points
+            z[r - h : r + h + 1, c - h : c + h + 1] = np.nan
+        at = g.sample_at_points(z, xy[:, 0], xy[:, 1], np.full_like(z, 0.002), breakline=0.005)
+        want = 30.0 - 0.47 * xy[:, 0] + 0.21 * xy[:, 1]
+        assert at.bridged.all()
+        np.testing.assert_allclose(at.value, want, atol=1e-9)
+        np.testing.assert_allclose(at.gradient, np.tile([-0.47, 0.21], (len(xy), 1)), atol=1e-9)
+        np.testing.assert_allclose(at.sigma, 0.002, atol=1e-9)  # on a plane the RMS adds nothing
+        # The box gradient beside and in the holes is the plane's too (a box mean's differences were not).
+        grad = surface_gradient(Dem(g, {"elevation": z}), 0.25)
+        np.testing.assert_allclose(grad[row, col], np.tile([-0.47, 0.21], (len(xy), 1)), atol=1e-9)
+    one = xy[:1]
+    r0, c0 = row[0], col[0]
+
+    def at(z):
+        return g.sample_at_points(z, one[:, 0], one[:, 1], breakline=0.005).value[0]
+
+    # A round hole of 3.5 cells' radius: no cell within 3 of the point's; those beyond (3, 2 cells off:
+    # 3.6) do not count, though they lie on every side.
+    z = plane.copy()
+    R, C = np.mgrid[0 : g.ny, 0 : g.nx]
+    z[np.hypot(R - r0, C - c0) <= 3.5] = np.nan
+    assert np.isnan(at(z))
+    # An outer corner of the data (a quadrant about the point empty): not extrapolated.
+    z = plane.copy()
+    z[: r0 + 1, : c0 + 1] = np.nan  # rows up to the point's (larger y) and columns up to it (smaller x)
+    assert np.isnan(at(z))
+    # A 30 cm step through the hole: its cells lie on no plane, the point is off the area.
+    z = np.where(X > xy[0, 0] + 0.04, plane - 0.3, plane)
+    z[r0 - 1 : r0 + 2, c0 - 1 : c0 + 2] = np.nan
+    assert np.isnan(at(z))
+    assert np.isfinite(g.sample_at_points(z, one[:, 0], one[:, 1]).value[0])  # no breakline: bridged
+
+
+def test_a_control_point_in_a_hole_of_the_dem_is_fitted():
+    """The first control point of a standard uneven-slope survey fell in one empty cell and was left out."""
+    _, dem = dems(motion((0, 0, -0.03)))
     g = dem.grid
     z = dem.elevation.astype(np.float64).copy()
     xy = np.c_[E0 + np.array([1.0, 5.0, 3.0, 2.5, 4.2]), N0 + np.array([-3.0, -2.0, 3.0, 0.5, 1.1])]
     row, col, _ = g.index(xy[:, 0], xy[:, 1])
-    # A 3x3 hole about the first point, a single empty cell under the second.
     z[row[0] - 1 : row[0] + 2, col[0] - 1 : col[0] + 2] = np.nan
     z[row[1], col[1]] = np.nan
     holed = Dem(g, {"elevation": z.astype(np.float32)}, dem.crs)
-    bilinear = g.sample(z, xy[:, 0], xy[:, 1])
-    assert np.isnan(bilinear[:2]).all()
-    bridged = g.sample_at_points(z, xy[:, 0], xy[:, 1])
-    # The slope is a plane: the plane through the cells about the hole is the surface itself, to the
-    # float32 storage (2 um at 30 m).
-    want = g.sample(dem.elevation.astype(np.float64), xy[:, 0], xy[:, 1])
-    np.testing.assert_allclose(bridged, want, atol=1e-5)
-    fit = fit_control(holed, points(0, bumpy=False, xy=xy))
+    assert np.isnan(g.sample(z, xy[:2, 0], xy[:2, 1])).all()  # bilinear alone would leave them out
+    fit = fit_control(holed, points(0, xy=xy))
     assert fit.off_area == () and fit.status == ("used",) * 5
     # The 3 cm drop comes back within 4 of the fit's own sigma (5 points of 1 cm).
     assert fit.applied and abs(fit.x[0] - 0.03) < 4 * np.sqrt(fit.cov[0, 0])
-    # A point whose cells lie on one side only (the DEM's edge, cut with a hole about it) is not extrapolated.
-    edge = np.array([[g.x0_m + 0.5 * g.cell_m, N0 + 0.2]])
-    r, c, _ = g.index(edge[:, 0], edge[:, 1])
-    z2 = dem.elevation.astype(np.float64).copy()
-    z2[r[0] - 1 : r[0] + 2, : c[0] + 2] = np.nan
-    assert np.isnan(g.sample_at_points(z2, edge[:, 0], edge[:, 1])).all()
-    # A hole wider than the bridge (7x7 cells) stays off the area.
-    z3 = dem.elevation.astype(np.float64).copy()
-    z3[row[0] - 3 : row[0] + 4, col[0] - 3 : col[0] + 4] = np.nan
-    assert np.isnan(g.sample_at_points(z3, xy[:1, 0], xy[:1, 1])).all()

@@ -24,6 +24,22 @@ FILL_CELLS = 3
 
 
 @dataclass(frozen=True)
+class PointSample:
+    """A band at a few points (:meth:`Grid.sample_at_points`)."""
+
+    value: np.ndarray
+    """(N,) the band there; NaN: no data (off the grid, past the DEM's edge, in a wide hole or beside a step)."""
+    bridged: np.ndarray
+    """(N,) bool: in a hole, from the plane through the cells about it."""
+    plane_rms: np.ndarray
+    """(N,) those cells' RMS about their plane (0 where not bridged), band units."""
+    sigma: np.ndarray
+    """(N,) the ``sigma`` band there (NaN without one); bridged, its cells' with the plane's RMS in quadrature."""
+    gradient: np.ndarray
+    """(N, 2) the bridging plane's d/dx, d/dy (NaN where not bridged), band units per coordinate unit."""
+
+
+@dataclass(frozen=True)
 class Grid:
     """A regular grid in the vehicle frame."""
 
@@ -108,35 +124,53 @@ class Grid:
         return np.where(ok[(..., *extra)], v, np.nan)
 
     def sample_at_points(
-        self, band: np.ndarray, x: np.ndarray, y: np.ndarray, fill_cells: int = FILL_CELLS
-    ) -> np.ndarray:
-        """``band`` (ny, nx) at a few surveyed points (control points, checkpoints), small holes bridged.
+        self,
+        band: np.ndarray,
+        x: np.ndarray,
+        y: np.ndarray,
+        sigma: np.ndarray | None = None,
+        breakline: float = np.inf,
+        fill_cells: int = FILL_CELLS,
+    ) -> PointSample:
+        """``band`` (ny, nx) at a few surveyed points (control points), small holes bridged.
 
         Bilinear where the four cells about the point hold data; else the point's own cell; else, when the
         cell is a hole, a least-squares plane through the cells with data within ``fill_cells`` cells,
-        provided those lie on every side of the point (each quadrant about it holds one): the plane then
-        interpolates across the hole, it never extrapolates past the DEM's edge. NaN otherwise.
+        provided those lie on every side of the point (each quadrant about it holds one: the plane then
+        interpolates across the hole, it never extrapolates past the DEM's edge) and lie on a plane: their
+        RMS about it at most ``breakline`` or three times their own noise (``sigma``, same shape as ``band``),
+        as the survey's gridder decides (``survey.gridding``). A hole beside a step (the shadow at a riser's
+        foot) is not bridged: the plane through both levels would be neither. NaN otherwise.
 
         A 5 cm DEM has single empty cells inside the surveyed area (a cell no point fell in); a rover's
-        point there is on the survey, and leaving it out would drop it from a fit of a few points."""
+        point there is on the survey, and leaving it out would drop it from a fit of a few points.
+        ``x``, ``y``: (N,) coordinates."""
         band = np.asarray(band, dtype=np.float64)
-        x = np.asarray(x, dtype=np.float64)
-        y = np.asarray(y, dtype=np.float64)
+        x = np.atleast_1d(np.asarray(x, dtype=np.float64))
+        y = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        sg = None if sigma is None else np.asarray(sigma, dtype=np.float64)
         v = self.sample(band, x, y)
+        s = np.full(len(x), np.nan) if sg is None else self.sample(sg, x, y)
         row, col, inside = self.index(x, y)
-        v = np.where(np.isfinite(v), v, np.where(inside, band[row, col], np.nan))
+        own = np.isnan(v) & inside
+        v = np.where(own, band[row, col], v)
+        if sg is not None:
+            s = np.where(own, sg[row, col], s)
+        bridged, plane_rms, grad = np.zeros(len(x), bool), np.zeros(len(x)), np.full((len(x), 2), np.nan)
         hole = np.flatnonzero(inside & ~np.isfinite(v))
         if hole.size == 0 or fill_cells < 1:
-            return v
+            return PointSample(v, bridged, plane_rms, s, grad)
         # A (holes, K) window of cell offsets about each hole; cells off the grid count as no data.
         d = np.arange(-fill_cells, fill_cells + 1)
         dr, dc = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
         r = row[hole, None] + dr[None, :]
         c = col[hole, None] + dc[None, :]
         on = (r >= 0) & (r < self.ny) & (c >= 0) & (c < self.nx)
-        z = band[np.clip(r, 0, self.ny - 1), np.clip(c, 0, self.nx - 1)]
-        cx = self.x0_m + (c + 0.5) * self.cell_m - x[hole, None]
-        cy = self.y0_m + (self.ny - r - 0.5) * self.cell_m - y[hole, None]
+        rc = np.clip(r, 0, self.ny - 1), np.clip(c, 0, self.nx - 1)
+        z = band[rc]
+        # Offsets from the point in cells (rows run towards -y): the normal equations stay well scaled.
+        cx = (self.x0_m + (c + 0.5) * self.cell_m - x[hole, None]) / self.cell_m
+        cy = (self.y0_m + (self.ny - r - 0.5) * self.cell_m - y[hole, None]) / self.cell_m
         use = on & np.isfinite(z) & (np.hypot(dr, dc)[None, :] <= fill_cells + 1e-9)
         quadrants = np.stack(
             [
@@ -146,16 +180,25 @@ class Grid:
                 use & (cx >= 0) & (cy < 0),
             ]
         ).any(axis=2)
-        # Plane z = a + b dx + c dy about the point: its value there is a. Offsets in cells keep it well scaled.
+        # Plane z = a + b dx + c dy about the point: its value there is a.
         w = use.astype(np.float64)
-        A = np.stack([np.ones_like(cx), cx / self.cell_m, cy / self.cell_m], axis=2)
+        zu = np.where(use, z, 0.0)
+        A = np.stack([np.ones_like(cx), cx, cy], axis=2)
         N = np.einsum("hk,hki,hkj->hij", w, A, A)
-        b = np.einsum("hk,hki,hk->hi", w, A, np.where(use, z, 0.0))
         ok = quadrants.all(axis=0) & (np.abs(np.linalg.det(N)) > 1e-9)
         N[~ok] = np.eye(3)
-        a = np.linalg.solve(N, b[..., None])[:, 0, 0]
-        v[hole] = np.where(ok, a, np.nan)
-        return v
+        coef = np.linalg.solve(N, np.einsum("hk,hki,hk->hi", w, A, zu)[..., None])[..., 0]
+        n = np.maximum(w.sum(axis=1), 1.0)
+        rms = np.sqrt(np.sum(w * (zu - np.einsum("hki,hi->hk", A, coef)) ** 2, axis=1) / n)
+        noise = np.zeros(len(hole)) if sg is None else np.sqrt(np.nansum(w * sg[rc] ** 2, axis=1) / n)
+        ok &= rms <= np.maximum(breakline, 3 * noise)
+        v[hole] = np.where(ok, coef[:, 0], np.nan)
+        bridged[hole] = ok
+        plane_rms[hole] = np.where(ok, rms, 0.0)
+        # What the plane leaves unexplained is the bridged height's error too (the hole hides the rest).
+        s[hole] = np.where(ok, np.hypot(noise, rms), np.nan) if sg is not None else np.nan
+        grad[hole] = np.where(ok[:, None], coef[:, 1:] / self.cell_m, np.nan)
+        return PointSample(v, bridged, plane_rms, s, grad)
 
     def to_dict(self) -> dict:
         return {"x0_m": self.x0_m, "y0_m": self.y0_m, "cell_m": self.cell_m, "nx": self.nx, "ny": self.ny}

@@ -426,11 +426,8 @@ def cross_sections(dv: Deviation, design: Surface, cfg: ReportConfig) -> list[di
 
 
 def checkpoint_accuracy(dem: Dem, x: np.ndarray, y: np.ndarray, z: np.ndarray, names: list[str]) -> dict:
-    """Accuracy of the as-built DEM against independently surveyed points (DEM minus checkpoint).
-
-    The DEM's height at a point bridges small holes as the control points' does (a point in a cell no
-    survey point fell in, with data all round, is on the survey: :meth:`io.dem.Grid.sample_at_points`)."""
-    zs = dem.grid.sample_at_points(dem.elevation, x, y)
+    """Accuracy of the as-built DEM against independently surveyed points (DEM minus checkpoint)."""
+    zs = dem.grid.sample(dem.elevation, x, y)
     ok = np.isfinite(zs)
     dz = zs - z
     d = dz[ok]

@@ -42,7 +42,8 @@ def placed_cloud(
         return cloud, budget
     f = inputs.site_frame
     mpu = 1.0 if f is None else f.crs.metres_per_unit
-    fit = fit_control(cloud.dem, ctrl, ControlConfig(), mpu, prior_sigma=budget_prior(budget, mpu))
+    config = ControlConfig()
+    fit = fit_control(cloud.dem, ctrl, config, mpu, prior_sigma=budget_prior(budget, mpu))
     if fit.applied:
         C = fit.T_correction
         if f is None:
@@ -57,7 +58,7 @@ def placed_cloud(
                 T_vehicle_left,
             )
             cloud.frame["placement"]["corrected_by_control"] = True
-    fit = replace(fit, residual_after=residuals(cloud.dem, ctrl))
+    fit = replace(fit, residual_after=residuals(cloud.dem, ctrl, config, mpu))
     block = {
         "file": str(ctrl.path),
         "sha256": ctrl.sha256,

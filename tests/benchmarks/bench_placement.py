@@ -328,14 +328,13 @@ def off_dem(dem_path: Path, rows: list[dict]) -> tuple[str, ...]:
     samples it (:func:`inspect_cli.control.surface_z`: small holes bridged)."""
     import numpy as np
 
-    from inspect_cli.control import surface_z
+    from inspect_cli.control import ControlConfig, surface_z
     from inspect_cli.io.dem import read_dem
 
     if not dem_path.is_file():
         return ()
-    z = surface_z(
-        read_dem(dem_path), np.array([float(r["x"]) for r in rows]), np.array([float(r["y"]) for r in rows])
-    )
+    x, y = (np.array([float(r[k]) for r in rows]) for k in "xy")
+    z = surface_z(read_dem(dem_path), x, y, ControlConfig().breakline_m)  # EPSG:3006: metres
     return tuple(r["name"] for r, v in zip(rows, z, strict=True) if not np.isfinite(v))
 
 
