@@ -121,6 +121,15 @@ def test_survey_with_control_in_site_coordinates(geo_gnss, tmp_path):
     assert r.exit_code == 0, r.output
     html = next((tmp_path / "rep-ok").glob("*.html")).read_text()
     assert f"corrected to {c['points_used']} control points" in html
+    # ... and lists every point with how the fit took it (marked on the map too), as survey.json has them.
+    rep = json.loads((tmp_path / "rep-ok" / "summary.json").read_text())["survey"]["control"]
+    assert [p["name"] for p in rep["points"]] == [p["name"] for p in c["points"]]
+    assert [p["status"] for p in rep["points"]] == [p["status"] for p in c["points"]]
+    section = html[html.index('<section id="control">') :].split("</section>")[0]
+    shown = {"used": "fitted", "outlier": "outlier, left out", "off_area": "off the survey"}
+    for p in c["points"]:
+        assert f'<td class="l">{p["name"]}</td>' in section and shown[p["status"]] in section
+    assert f"{c['points_used']} of {len(c['points'])} used" in section
     # The control points are not checkpoints: the report refuses them (by name and by place).
     r = cli("report", out, "--design", design, "--checkpoints", ctrl, "-o", tmp_path / "rep")
     assert r.exit_code == 1 and "control points the survey was adjusted to" in r.output, r.output

@@ -256,8 +256,12 @@ def _map_furniture(ax, frame: MapFrame) -> None:
     )  # fmt: skip
 
 
-def heatmap(dv: Deviation, tolerance_m, frame: MapFrame, sections=(), hotspots=(), title=None) -> bytes:
-    """Deviation map: discrete bands centred on the tolerance (green within, reds above, blues below), grey = not surveyed."""
+def heatmap(
+    dv: Deviation, tolerance_m, frame: MapFrame, sections=(), hotspots=(), title=None, control=()
+) -> bytes:
+    """Deviation map: discrete bands centred on the tolerance (green within, reds above, blues below), grey = not
+    surveyed; ``control``: the control points the survey was adjusted to (dicts with ``x_m``, ``y_m`` in metres,
+    ``name``, ``status``), marked by how the fit took them."""
     plt = _plt()
     from matplotlib.colors import BoundaryNorm, ListedColormap
     from matplotlib.lines import Line2D
@@ -289,6 +293,7 @@ def heatmap(dv: Deviation, tolerance_m, frame: MapFrame, sections=(), hotspots=(
             zorder=5,
         )
     _label_hotspots(ax, hotspots, origin)
+    marked = _mark_control(ax, control, origin)
     _map_furniture(ax, frame)
     handles = [
         Patch(color=GREEN, label="within tolerance"),
@@ -300,10 +305,45 @@ def heatmap(dv: Deviation, tolerance_m, frame: MapFrame, sections=(), hotspots=(
         handles.append(Line2D([], [], color="k", lw=0.9, label="design outline"))
     if frame.stations:
         handles.append(Line2D([], [], color=STATION_COLOURS[0], lw=1.1, ls="--", label="station footprints"))
+    handles += [
+        Line2D([], [], ls="", label=f"control point: {CONTROL_STYLE[k][2]}", **_control_marker(k))
+        for k in marked
+    ]
     ax.legend(
         handles=handles, loc="upper left", bbox_to_anchor=(0.0, -0.09), ncol=3, fontsize=9, frameon=False
     )
     return _png(fig)
+
+
+CONTROL_STYLE = {
+    "used": ("^", "k", "fitted"),
+    "outlier": ("X", "#c00000", "outlier, left out"),
+    "off_area": ("^", "none", "off the survey"),
+}
+"""A control point's marker, face colour and legend text by its status in the fit."""
+
+
+def _control_marker(status: str) -> dict:
+    marker, face, _ = CONTROL_STYLE[status]
+    edge = "k" if face == "none" else "white"
+    return {"marker": marker, "markerfacecolor": face, "markeredgecolor": edge, "markersize": 8}
+
+
+def _mark_control(ax, control, origin) -> list[str]:
+    """Control points on a map, by status, each named; the statuses drawn, in ``CONTROL_STYLE`` order."""
+    drawn = []
+    for status in CONTROL_STYLE:
+        pts = [p for p in control if p.get("status") == status]
+        if not pts:
+            continue
+        drawn.append(status)
+        x = np.array([p["x_m"] for p in pts]) - origin[0]
+        y = np.array([p["y_m"] for p in pts]) - origin[1]
+        ax.plot(x, y, ls="", zorder=6, **_control_marker(status))
+        for xi, yi, p in zip(x, y, pts, strict=True):
+            ax.annotate(str(p.get("name", "")), (xi, yi), xytext=(4, 4), textcoords="offset points", fontsize=7,
+                        zorder=6, bbox={"boxstyle": "round,pad=0.1", "fc": "white", "alpha": 0.6, "lw": 0})  # fmt: skip
+    return drawn
 
 
 def _label_hotspots(ax, hotspots, origin, n=15):

@@ -197,6 +197,17 @@ TEMPLATE = r"""<!DOCTYPE html>
 </section>
 {% endif %}
 
+{% set ctl = sv.control %}{% if ctl %}
+<section id="control">
+ <h2>Control points the placement was adjusted to</h2>
+ <p class="note">The survey's placement was {% if ctl.applied %}corrected to the control points of {{ ctl.file }} (fitted: {{ ctl.fitted | join(", ") }}; held: {{ (ctl.held or []) | join(", ") or "none" }}){% else %}checked against the control points of {{ ctl.file }} and kept ({{ ctl.reason }}){% endif %}: {{ ctl.points_used }} of {{ ctl.points | length }} used, RMS {{ "%.2f" | format(ctl.rms_before_cm) if ctl.rms_before_cm is not none else "-" }} cm before{% if ctl.rms_after_cm is not none %}, {{ "%.2f" | format(ctl.rms_after_cm) }} cm after{% endif %}{% if ctl.outliers %}; outliers left out: {{ ctl.outliers | join(", ") }}{% endif %}{% if ctl.off_area %}; off the survey: {{ ctl.off_area | join(", ") }}{% endif %}. They are marked on the deviation map (triangles). Point minus survey, cm; leave-one-out: the point against the fit of the others.</p>
+ <div class="scroll"><table>
+  <tr><th class="l">point</th><th>x</th><th>y</th><th>z</th><th class="l">status</th><th>before</th><th>after</th><th>leave-one-out</th></tr>
+  {% for r in ctl.points[:100] %}<tr><td class="l">{{ r.name }}</td><td>{{ "%.3f" | format(r.x) }}</td><td>{{ "%.3f" | format(r.y) }}</td><td>{{ "%.3f" | format(r.z) }}</td><td class="l">{{ {"used": "fitted", "outlier": "outlier, left out", "off_area": "off the survey"}.get(r.status, r.status) }}</td>{% for k in ("before_cm", "after_cm", "loo_cm") %}<td>{{ "%+.2f" | format(r[k]) if r[k] is not none else "-" }}</td>{% endfor %}</tr>{% endfor %}
+ </table></div>
+</section>
+{% endif %}
+
 <section id="sections">
  <h2>Cross-sections</h2>
  <p class="note">Along the design's main direction (fall line, or long axis when level) and across it, through the centre of the surveyed area{% if s.parameters.section %}, and along the requested line{% endif %}.

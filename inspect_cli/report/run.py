@@ -108,6 +108,28 @@ def _measured_only(dem: Dem, cfg: ReportConfig) -> tuple[Dem, int]:
     return Dem(dem.grid, bands, dem.crs, dem.tags), n
 
 
+CONTROL_KEYS = ("file", "applied", "reason", "fitted", "held", "points_used", "outliers", "off_area",
+                "rms_before_cm", "rms_after_cm")  # fmt: skip
+CONTROL_POINT_KEYS = ("name", "x", "y", "z", "status", "before_cm", "after_cm", "loo_cm")
+
+
+def control_record(block) -> dict | None:
+    """survey.json's ``control`` block as a report shows it: the fit's outcome (``CONTROL_KEYS``) and each
+    point (``CONTROL_POINT_KEYS``; x, y, z in the DEM's units). None without control points, or for a block
+    this version cannot read (its points are then not shown rather than shown wrong)."""
+    if not isinstance(block, dict) or not isinstance(block.get("points"), list):
+        return None
+    points = [
+        {k: p.get(k) for k in CONTROL_POINT_KEYS}
+        for p in block["points"]
+        if isinstance(p, dict) and all(isinstance(p.get(k), (int, float)) for k in "xyz")
+    ]
+    if len(points) != len(block["points"]):
+        log.warning("survey.json: its control points are not all readable; they are not shown")
+        return None
+    return {**{k: block.get(k) for k in CONTROL_KEYS}, "points": points}
+
+
 def survey_record(dem_path: Path) -> dict:
     """What the survey.json beside ``dem_path`` records about how the survey was made.
 
@@ -117,6 +139,7 @@ def survey_record(dem_path: Path) -> dict:
     survey's prior was no measurement, e.g. the design), ``mount_warnings`` (the survey's mount check: the
     rig it ran with against its own data, docs/mount_check.md; ``[]`` when it had none), ``mount_refined``
     (the camera's x, y in cm the sweep moved the rig by, docs/mount_check.md ``--refine-mount``),
+    ``control`` (the control points the survey was adjusted to, :func:`control_record`),
     and ``survey_json`` (its path); None for anything not recorded (a DEM given without its
     survey folder, or a survey.json written before these were recorded).
     """
@@ -132,6 +155,7 @@ def survey_record(dem_path: Path) -> dict:
         "prior_kind": None,
         "mount_warnings": None,
         "mount_refined": None,
+        "control": None,
     }
     f = dem_path.parent / "survey.json"
     if dem_path.name not in DEM_NAMES or not f.is_file():
@@ -152,6 +176,8 @@ def survey_record(dem_path: Path) -> dict:
     applied = ((data.get("mount_refine") or {}) if isinstance(data, dict) else {}).get("applied")
     if isinstance(applied, dict) and all(isinstance(applied.get(k), (int, float)) for k in ("x_m", "y_m")):
         rec["mount_refined"] = (100.0 * applied["x_m"], 100.0 * applied["y_m"])
+    if isinstance(data, dict):
+        rec["control"] = control_record(data.get("control"))
     if isinstance(data, dict) and isinstance(data.get("placement_budget"), dict):
         rec["placement_sigma_cm"] = data.get("placement_sigma_cm")
         rec["placement_budget"] = data["placement_budget"]
@@ -485,7 +511,10 @@ def run(
         dv, surf, dem.crs or surf.crs, (origin[0] * kh, origin[1] * kh),
         origin_text=tuple(f"{o:.0f}" + ("" if unit == "m" else f" {unit}") for o in origin), stations=outlines_map,
     )  # fmt: skip
-    heat = figures.heatmap(dv, cfg.tolerance_m, frame, sections, hs)
+    ctrl = survey["control"]
+    # The map is in metres (the metric view); survey.json's control points are in the DEM's units.
+    ctrl_map = [{**p, "x_m": p["x"] * kh, "y_m": p["y"] * kh} for p in ctrl["points"]] if ctrl else []
+    heat = figures.heatmap(dv, cfg.tolerance_m, frame, sections, hs, control=ctrl_map)
     images = {
         "heatmap": heat,
         "classes": figures.class_map(dv, frame, hs),
