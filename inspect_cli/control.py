@@ -370,6 +370,7 @@ def fit_control(
             raise ControlPointError(
                 f"{where}: {int(on.sum())} of {len(p)} points lie on the surveyed area ({extent}); at least "
                 f"{MIN_POINTS} are needed. Off the area: {', '.join(off)} (are they in the survey's frame?)"
+                + swapped_hint(dem, x, y, int(on.sum()))
             )
         log.warning("%s: %d point(s) off the surveyed area, left out: %s", where, len(off), ", ".join(off))
     X, Y = g.centers()
@@ -675,6 +676,18 @@ def _check_spread(
         f"{where}: the {len(q)} points on the surveyed area lie nearly along a line (RMS spread "
         f"{along * metres_per_unit:.2f} m along it, {across * metres_per_unit:.3f} m across): {detail}; "
         "add a point away from the line"
+    )
+
+
+def swapped_hint(dem: Dem, x: np.ndarray, y: np.ndarray, on: int) -> str:
+    """A sentence for a message about points off the DEM when more of them lie on it with x and y swapped
+    (a file whose x is the northing, as Swedish, German or South African practice writes it); else ''."""
+    swapped = int(np.isfinite(dem.grid.sample_at_points(dem.elevation, y, x).value).sum())
+    if swapped <= on:
+        return ""
+    return (
+        f". With x and y swapped {swapped} of {len(x)} would lie on it: is x the northing in this file? Name "
+        "the columns easting, northing (or E, N) in its header, or give its column order (e.g. PNEZD)"
     )
 
 

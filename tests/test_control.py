@@ -171,6 +171,14 @@ def test_bad_geometry_and_area():
     assert fit.off_area == ("CP5", "CP6") and fit.status[:4] == ("used",) * 4
     with pytest.raises(ControlPointError, match=r"2 of 4 points lie on the surveyed area.*CP3, CP4"):
         fit_control(dem, points(0, xy=xy[[0, 1, 4, 5]]))
+    assert "swapped" not in str(
+        pytest.raises(ControlPointError, fit_control, dem, points(0, xy=xy[[0, 1, 4, 5]])).value
+    )
+    # A file whose x is the northing: every point is off, and the message says what would put them on.
+    with pytest.raises(
+        ControlPointError, match=r"0 of 4 points.*With x and y swapped 4 of 4 would lie on it"
+    ):
+        fit_control(dem, points(0, xy=xy[:4, ::-1]))
 
 
 def test_no_gain_keeps_the_placement():
@@ -187,7 +195,7 @@ def test_read_control(tmp_path):
     c = read_control(p)
     assert c.names == ("A", "B", "C") and np.allclose(c.sigma_m, [0.02, 0.01, 0.01]) and len(c.sha256) == 64
     for text, msg in (
-        ("x,y\n1,2\n", "missing column.*z"),
+        ("x,y\n1,2\n", "no column for z"),
         ("x,y,z\n1,2,nan\n2,3,4\n5,6,7\n", "empty, NaN"),
         ("x,y,z\n1,2,a\n2,3,4\n5,6,7\n", "must be numeric"),
         ("name,x,y,z\nA,1,2,3\nA,2,3,4\nB,5,6,7\n", "duplicate name.*A"),

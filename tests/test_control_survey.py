@@ -47,7 +47,12 @@ def test_survey_control_bad_input(tiny_site_no_calibration, tmp_path):
     bad.write_text("x,y\n1,2\n")
     base = ["survey", site, "--rig", site / "truth" / "rig.yaml", "--prior", prior, "-o", tmp_path / "o"]
     r = cli(*base, "--control", bad)
-    assert r.exit_code == 1 and "--control: control points" in r.output and "missing column" in r.output
+    assert r.exit_code == 1 and "--control: control points" in r.output and "no column for z" in r.output
+    bad.write_text("1,5,0,1\n2,6,1,1\n3,7,2,1\n")
+    r = cli(*base, "--control", bad)
+    assert r.exit_code == 1 and "no header row" in r.output and "column order" in r.output
+    r = cli(*base, "--control-columns", "PNEZ")
+    assert r.exit_code == 1 and "give the file too" in r.output
     bad.write_text("x,y,z\n5,0,1\n6,1,1\n")
     r = cli(*base, "--control", bad)
     assert r.exit_code == 1 and "at least 3" in r.output
@@ -153,13 +158,20 @@ def test_single_view_survey_with_control_in_the_vehicle_frame(tiny_site_no_calib
     site = tiny_site_no_calibration
     rig = site / "truth" / "rig.yaml"
     p = prior_stage.run(site, load_rig(rig), prior_stage.PriorConfig(), tmp_path / "prior.tif").paths[0]
-    ctrl = site / "truth" / "control.csv"
+    # As Civil 3D exports points: no header, point, northing, easting, elevation, description; spaces.
+    c0 = read_control(site / "truth" / "control.csv")
+    ctrl = tmp_path / "control.txt"
+    ctrl.write_text(
+        "".join(f"{n} {y:.4f} {x:.4f} {z:.4f} grade\n" for n, (x, y, z) in zip(c0.names, c0.xyz, strict=True))
+    )
     args = ["survey", site, "--rig", rig, "--prior", p, "--method", "single-view"]
     assert cli(*args, "-o", tmp_path / "a").exit_code == 0
-    r = cli(*args, "-o", tmp_path / "b", "--control", ctrl)
+    r = cli(*args, "-o", tmp_path / "b", "--control", ctrl, "--control-columns", "PNEZD")
     assert r.exit_code == 0, r.output
     c = json.loads((tmp_path / "b" / "survey.json").read_text())["control"]
     assert c["frame"] == "vehicle frame (m)"
+    assert [q["name"] for q in c["points"]] == list(c0.names)
+    assert np.allclose([[q["x"], q["y"], q["z"]] for q in c["points"]], c0.xyz, atol=1e-4)
     # The single view's error is mostly its shape (SGBM: ~3 cm std on the tiny preset), so the fit is
     # noisy: applied or not, the points' own residuals say which, and nothing is made worse at them.
     if c["applied"]:

@@ -329,6 +329,24 @@ def test_the_surveys_mount_check_warns_in_the_report(tmp_path):
     assert html.escape(f"survey: {w}") in (tmp_path / "rep" / "report.html").read_text()
 
 
+def test_checkpoints_from_a_headerless_export(tmp_path):
+    """A PNEZD export (no header) reads with its column order, and a header of other words reads too."""
+    write_dem(tmp_path / "dem.tif", dem_with(lambda x, y: np.zeros_like(x), sigma=0.003))
+    xy = np.array([[1.0, 0.5], [3.0, 1.0], [6.0, -2.0]])
+    design = f"plane:0,0,-1,0,{GRADE * 100}"
+    cp = tmp_path / "cp.txt"
+    z = design_z(xy[:, 0], xy[:, 1]) - 0.01  # the DEM lies on the design: 1 cm above these points
+    cp.write_text(
+        "".join(f"P{i} {y} {x} {zi:.6f} grade\n" for i, ((x, y), zi) in enumerate(zip(xy, z, strict=True)))
+    )
+    res = run(tmp_path / "dem.tif", design, tmp_path / "rep", checkpoints=cp, checkpoint_columns="PNEZD")
+    c = res.summary["checkpoints"]
+    assert c["used"] == 3 and c["mean_m"] == pytest.approx(0.01, abs=1e-6)  # DEM minus checkpoint
+    assert [r["name"] for r in c["residuals"]] == ["P0", "P1", "P2"]
+    with pytest.raises(InputDataError, match="`checkpoints` .*no header row"):
+        run(tmp_path / "dem.tif", design, tmp_path / "rep2", checkpoints=cp)
+
+
 def test_cheap_argument_checks_come_before_the_analysis(tmp_path, monkeypatch):
     write_dem(tmp_path / "dem.tif", dem_with(lambda x, y: np.zeros_like(x), sigma=0.01))
     (tmp_path / "rep").mkdir()

@@ -34,7 +34,16 @@ def report(
         "0.03m; a number without a unit is metres (above 0.5 it is refused as a likely unit slip).",
     ),
     checkpoints: Path | None = typer.Option(
-        None, "--checkpoints", help="CSV x,y,z[,name] of independent check points: RMSE and LE90."
+        None,
+        "--checkpoints",
+        help="Independent check points (x,y,z[,name] or easting,northing,elevation header; docs/formats.md "
+        "'Point files'): RMSE and LE90.",
+    ),
+    checkpoint_columns: str | None = typer.Option(
+        None,
+        "--checkpoint-columns",
+        help="Column order of a --checkpoints file without a header: P name, E easting, N northing, Z height, "
+        "D description, e.g. PNEZD (Civil 3D) or PENZD.",
     ),
     surface: str | None = typer.Option(None, "--surface", help="Surface of a LandXML file holding several."),
     section: str | None = typer.Option(
@@ -69,7 +78,10 @@ def report(
         section=parse_section(section, "--section"),
         export_grid=export_grid,
     )
-    res = run(out, design, output, cfg, surface=surface, checkpoints=checkpoints, force=force)
+    res = run(
+        out, design, output, cfg, surface=surface, checkpoints=checkpoints, force=force,
+        checkpoint_columns=checkpoint_columns,
+    )  # fmt: skip
     if as_json:
         sys.stdout.write(json.dumps(to_jsonable(key_figures(res.summary))) + "\n")
         sys.stdout.flush()

@@ -73,8 +73,15 @@ def survey(
     ),
     control: Path = typer.Option(
         None,
-        help="Control points CSV (x, y, z[, name, sigma]) in the survey's output frame: the placement is "
-        "adjusted to them (docs/survey.md, 'Control points'); a site only.",
+        help="Control points (a header x, y, z[, name, sigma] or easting, northing, elevation; docs/formats.md "
+        "'Point files') in the survey's output frame: the placement is adjusted to them (docs/survey.md, "
+        "'Control points'); a site only.",
+    ),
+    control_columns: str | None = typer.Option(
+        None,
+        "--control-columns",
+        help="Column order of a --control file without a header: P name, E easting, N northing, Z height, "
+        "S sigma (m), D description, e.g. PNEZD (Civil 3D) or PENZD.",
     ),
     force: bool = typer.Option(False, help="Replace OUT if it exists."),
     json_out: bool = typer.Option(
@@ -107,7 +114,7 @@ def survey(
             "--refine-mount needs --method multi-view (one stereo pair has no motion to see the mount by)"
         )
     if is_job(site):
-        if control is not None:
+        if control is not None or control_columns is not None:
             raise ParameterError(f"{site} is a job of stations: --control adjusts one site's survey")
         return _survey_job(
             site, out, rig, prior, prior_dir, config, jobs, scheduler, force, json_out, refine_mount
@@ -116,7 +123,12 @@ def survey(
         raise ParameterError(
             f"{site} is a site: give its prior with --prior (--prior-dir and --scheduler are for a job)"
         )
+    if control_columns is not None and control is None:
+        raise ParameterError("--control-columns names the columns of a --control file: give the file too")
     try:
+        from ..io.control_points import read_control
+
+        ctrl = read_control(control, columns=control_columns) if control is not None else None
         r = run(
             site,
             rig or site / "rig.yaml",
@@ -125,7 +137,7 @@ def survey(
             config,
             force=force,
             refine_mount=refine_mount,
-            control=control,
+            control=ctrl,
         )
     except ControlPointError as err:
         err.args = (f"--control: {err}",)

@@ -5,7 +5,6 @@ Format: docs/formats.md, "Control points". What the survey does with them: inspe
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,8 +35,11 @@ class ControlPoints:
         return len(self.names)
 
 
-def read_control(path: str | Path, default_sigma_m: float = 0.01) -> ControlPoints:
-    """Read a control-point CSV: header with ``x, y, z``; optional ``name`` and ``sigma`` (metres).
+def read_control(
+    path: str | Path, default_sigma_m: float = 0.01, columns: str | None = None
+) -> ControlPoints:
+    """Read a control-point file (:func:`io.points.read_points`: a header naming x, y, z or easting,
+    northing, elevation, optional name and sigma in metres; or no header and the column order ``columns``).
 
     Raises
     ------
@@ -45,27 +47,22 @@ def read_control(path: str | Path, default_sigma_m: float = 0.01) -> ControlPoin
         Missing file or column, an empty, NaN or non-numeric value, a duplicate name, a sigma that is
         not positive, fewer than three points.
     """
-    from .tables import read_table
+    from .points import read_points
 
     path = Path(path)
-    if not path.is_file():
-        raise ControlPointError(f"control points {path}: file not found")
     try:
-        t = read_table(path, ("x", "y", "z"), text=("name",))
+        t = read_points(path, columns, "control points")
     except InputDataError as err:
-        raise ControlPointError(f"control points {err} (docs/formats.md, 'Control points')") from err
+        raise ControlPointError(str(err)) from err
     n = len(t)
-    names = tuple(t["name"]) if "name" in t.columns else tuple(str(i + 1) for i in range(n))
+    names = t.names if t.names is not None else tuple(str(i + 1) for i in range(n))
     if any(not s for s in names):
         raise ControlPointError(f"control points {path}: a row has an empty name")
     if len(set(names)) != n:
         dup = sorted(s for s in set(names) if names.count(s) > 1)
         raise ControlPointError(f"control points {path}: duplicate name(s) {', '.join(dup)}")
-    if "sigma" in t.columns:
-        s = t["sigma"]
-        if not isinstance(s, np.ndarray):
-            raise ControlPointError(f"control points {path}: column 'sigma' must be numeric (metres)")
-        s = np.where(np.isnan(s), default_sigma_m, s)  # an empty cell takes the default
+    if t.sigma is not None:
+        s = np.where(np.isnan(t.sigma), default_sigma_m, t.sigma)  # an empty cell takes the default
         bad = ~np.isfinite(s) | (s <= 0)
         if bad.any():
             raise ControlPointError(
@@ -78,7 +75,4 @@ def read_control(path: str | Path, default_sigma_m: float = 0.01) -> ControlPoin
         raise ControlPointError(
             f"control points {path}: {n} point(s); at least {MIN_POINTS} are needed for an offset and a tilt"
         )
-    xyz = np.c_[t["x"], t["y"], t["z"]].astype(np.float64)
-    return ControlPoints(
-        path, xyz, names, np.asarray(s, np.float64), hashlib.sha256(path.read_bytes()).hexdigest()
-    )
+    return ControlPoints(path, t.xyz, names, np.asarray(s, np.float64), t.sha256)

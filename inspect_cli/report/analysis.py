@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..control import swapped_hint
 from ..design import Surface
 from ..errors import InputDataError, ParameterError
 from ..io.dem import Dem, Grid
@@ -447,7 +448,10 @@ def checkpoint_accuracy(dem: Dem, x: np.ndarray, y: np.ndarray, z: np.ndarray, n
         ],
     }
     if d.size == 0:
-        log.warning("no checkpoint falls on a surveyed DEM cell; no accuracy statement")
+        log.warning(
+            "no checkpoint falls on a surveyed DEM cell; no accuracy statement%s",
+            swapped_hint(dem, np.asarray(x, float), np.asarray(y, float), 0),
+        )
         return {**res, "rmse_m": None, "mean_m": None, "std_m": None, "le90_m": None, "le90_normal_m": None}
     rmse = float(np.sqrt(np.mean(d**2)))
     return {

@@ -276,12 +276,14 @@ def _write_hotspots_csv(path: Path, hs: list[dict]) -> None:
         w.writerows([[f"{h[c]:.6f}" if isinstance(h[c], float) else h[c] for c in cols] for h in hs])
 
 
-def _read_checkpoints(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
-    from ..io.tables import read_table
+def _read_checkpoints(
+    path: Path, columns: str | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    from ..io.points import read_points
 
-    t = read_table(path, ("x", "y", "z"))
-    names = next((list(map(str, t[c])) for c in ("name", "id", "point") if c in t.columns), None)
-    return t["x"], t["y"], t["z"], names or [str(i + 1) for i in range(len(t))]
+    t = read_points(path, columns, "`checkpoints`")
+    x, y, z = t.xyz.T
+    return x, y, z, list(t.names) if t.names is not None else [str(i + 1) for i in range(len(t))]
 
 
 def run(
@@ -293,6 +295,7 @@ def run(
     checkpoints: str | os.PathLike | None = None,
     force: bool = False,
     command: str | None = None,
+    checkpoint_columns: str | None = None,
 ) -> ReportResult:
     """Compare an as-built DEM with a design and write the report folder.
 
@@ -309,7 +312,10 @@ def run(
     surface
         Surface name when the design file holds several.
     checkpoints
-        CSV with columns x, y, z (and optionally name) of independently surveyed points.
+        A point file of independently surveyed points (``io.points.read_points``: a header naming x, y, z
+        or easting, northing, elevation, and optionally name).
+    checkpoint_columns
+        The column order of a ``checkpoints`` file without a header, e.g. ``PNEZD``.
     force
         Replace ``out_dir`` if it exists.
     command
@@ -363,7 +369,7 @@ def run(
     if view.is_scaled and surf.is_plane:
         x0, y0, z0, gx, gy = surf.plane
         surf = replace(surf, plane=(x0 * kh, y0 * kh, z0 * kv, gx * kv / kh, gy * kv / kh))
-    cp_table = _read_checkpoints(Path(checkpoints)) if checkpoints is not None else None
+    cp_table = _read_checkpoints(Path(checkpoints), checkpoint_columns) if checkpoints is not None else None
     # Before the metric view: control points and checkpoints are both in the DEM's own units.
     if cp_table is not None:
         reused, sj = checks.control_reuse(dem_path, cp_table[3], cp_table[0], cp_table[1])

@@ -22,7 +22,7 @@ import numpy as np
 from ..errors import InputDataError
 from ..geometry import from_rotvec
 from ..io.dem import Dem, Grid, read_dem
-from ..io.tables import read_table
+from ..io.points import read_points
 
 STAT_KEYS = ("count", "median_abs_cm", "mean_cm", "std_cm", "rmse_cm", "p95_abs_cm", "coverage")
 DEM_SUFFIXES = (".tif", ".tiff", ".npz")
@@ -177,8 +177,7 @@ def align_rigid(
 
 
 def _read_checkpoints(path: Path) -> np.ndarray:
-    t = read_table(path, ("x", "y", "z"))
-    return np.stack([t["x"], t["y"], t["z"]], axis=1)
+    return read_points(path, None, "reference").xyz
 
 
 def evaluate(out_or_dem, reference: str | os.PathLike | Dem) -> dict:
