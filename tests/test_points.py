@@ -58,11 +58,21 @@ def test_what_cannot_be_read_is_said(tmp_path):
         ("A,1,2,3\n", "PNEQ", "column order 'PNEQ'"),
         ("A,1,2,3\n", "PNEE", "column order"),
         ("A,1,2\n", "PNE", "needs E, N and Z"),
-        ("A,1,2,3\nB,1,2\n", "PNEZ", "line 2 has fewer than 4 columns"),
+        ("A,1,2,3\nB,1,2\n", "PNEZ", "line 2 has fewer than 4 fields"),
         ("x,y,z\n1,2,3\n\n4,five,6\n", None, r"y \(y\) must be numeric: 'five' at line 4"),
         ("A,1,2,3\nB,4,5,\n", "PNEZ", r"column 4 \(z\) has an empty.*line 2"),
         ("x,y,z\n", None, "no points after the header"),
         ("", None, "empty file"),
+        # A quoted decimal comma in a comma file is not a number there (it was a traceback).
+        ('name,x,y,z\nA,"1,5",2,3\n', None, r"x \(x\) must be numeric: '1,5' at line 2"),
+        # An empty coordinate in the first line of a file read by its order is an error, not a header.
+        ("1,200,100,,cp\n2,201,101,3,cp\n", "PNEZD", r"column 4 \(z\) has an empty.*line 1"),
+        # A header that contradicts the order given.
+        ("Point,Easting,Northing,Elevation\nA,1,2,3\n", "PNEZ", "puts x, y elsewhere than the column order"),
+        # A sigma in a unit that is not a length in m, cm or mm.
+        ("x,y,z,sigma (ft)\n1,2,3,0.1\n", None, "sigma column's unit 'ft'"),
+        # A line without the first line's delimiter (a footer, a broken row) is named.
+        ("x;y;z\n1;2;3\n4,5,6\n", None, "line 3 has no ';'"),
     ]
     for text, columns, msg in cases:
         p.write_text(text)
@@ -70,4 +80,28 @@ def test_what_cannot_be_read_is_said(tmp_path):
             read_points(p, columns)
     with pytest.raises(ControlPointError, match="control points .*no header row"):
         p.write_text(cases[0][0])
+        read_control(p)
+
+
+def test_units_encodings_and_line_ends(tmp_path):
+    p = tmp_path / "pts.csv"
+    # sigma in cm and mm is read in metres; CRLF line ends; a cp1252 description with an ellipsis (byte 0x85,
+    # a line break to str.splitlines) and curly quotes in a name.
+    p.write_bytes(
+        b"Point,E,N,Z,sigma (cm),Code\r\n\x93A\x94,1,2,3,2,kerb\x85north\r\nB,4,5,6,,x\r\nC,7,8,9,0.5,x\r\n"
+    )
+    t = read_points(p)
+    assert t.names == ("\u201cA\u201d", "B", "C")
+    np.testing.assert_allclose(t.sigma_m, [0.02, np.nan, 0.005])
+    c = read_control(p)
+    np.testing.assert_allclose(c.sigma_m, [0.02, 0.01, 0.005])  # the empty cell takes the default
+    # UTF-16 with its byte-order mark (Excel's "Unicode text"), tab-delimited.
+    p.write_bytes("Point\tE\tN\tZ\nA\t1\t2\t3\nB\t4\t5\t6\nC\t7\t8\t9\n".encode("utf-16"))
+    np.testing.assert_array_equal(read_points(p).xyz, [[1, 2, 3], [4, 5, 6], [7, 8, 9]])
+    # A P,N,E,Z,D header line in a file read by its order is skipped; it agrees with the order.
+    p.write_text("P,N,E,Z,D\nA,2,1,3,x\nB,5,4,6,x\nC,8,7,9,x\n")
+    np.testing.assert_array_equal(read_points(p, "PNEZD").xyz, [[1, 2, 3], [4, 5, 6], [7, 8, 9]])
+    # A sigma of 2 (centimetres meant, metres read) is refused as a unit slip.
+    p.write_text("x,y,z,sigma\n1,2,3,2\n4,5,6,0.01\n7,8,9,0.01\n")
+    with pytest.raises(ControlPointError, match="sigma 2 m .*likely another unit"):
         read_control(p)

@@ -185,7 +185,8 @@ def _survey_job(
 def evaluate(
     out: Path = typer.Argument(..., help="`inspect survey` output folder, or a DEM file."),
     reference: Path = typer.Option(
-        ..., help="Reference DEM (e.g. truth/asbuilt.tif) or checkpoints CSV (x,y,z)."
+        ...,
+        help="Reference DEM (e.g. truth/asbuilt.tif) or a point file of checkpoints (a header naming x, y, z or easting, northing, elevation; docs/formats.md 'Point files').",
     ),
     json_out: bool = typer.Option(False, "--json", help="Print the figures as one JSON object on stdout."),
 ) -> None:

@@ -14,6 +14,9 @@ from ..errors import ControlPointError, InputDataError
 
 MIN_POINTS = 3
 """Fewer control points on the surveyed area than this cannot fix an offset and a tilt."""
+MAX_SIGMA_M = 0.5
+"""A stated sigma above this is taken for a unit slip (2 for 2 cm), as the report's tolerances are: a point
+that loose could not correct a placement of a few centimetres anyway."""
 
 
 @dataclass(frozen=True)
@@ -61,13 +64,20 @@ def read_control(
     if len(set(names)) != n:
         dup = sorted(s for s in set(names) if names.count(s) > 1)
         raise ControlPointError(f"control points {path}: duplicate name(s) {', '.join(dup)}")
-    if t.sigma is not None:
-        s = np.where(np.isnan(t.sigma), default_sigma_m, t.sigma)  # an empty cell takes the default
+    if t.sigma_m is not None:
+        s = np.where(np.isnan(t.sigma_m), default_sigma_m, t.sigma_m)  # an empty cell takes the default
         bad = ~np.isfinite(s) | (s <= 0)
         if bad.any():
             raise ControlPointError(
                 f"control points {path}: sigma must be a positive number of metres "
                 f"(point {names[int(np.flatnonzero(bad)[0])]})"
+            )
+        big = s > MAX_SIGMA_M
+        if big.any():
+            raise ControlPointError(
+                f"control points {path}: sigma {s[big][0]:g} m (point {names[int(np.flatnonzero(big)[0])]}) is "
+                f"more than {MAX_SIGMA_M:g} m, likely another unit: give it in metres, or name the unit in the "
+                "header (sigma (cm), sigma (mm))"
             )
     else:
         s = np.full(n, float(default_sigma_m))

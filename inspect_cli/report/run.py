@@ -127,7 +127,12 @@ def control_record(block) -> dict | None:
     if len(points) != len(block["points"]):
         log.warning("survey.json: its control points are not all readable; they are not shown")
         return None
-    return {**{k: block.get(k) for k in CONTROL_KEYS}, "points": points}
+    rec = {k: block.get(k) for k in CONTROL_KEYS}
+    for k in ("fitted", "held", "outliers", "off_area"):  # lists the page joins: absent or null is none
+        v = rec[k]
+        rec[k] = [str(x) for x in v] if isinstance(v, list) else []
+    rec["applied"] = rec["applied"] is True
+    return {**rec, "points": points}
 
 
 def survey_record(dem_path: Path) -> dict:
