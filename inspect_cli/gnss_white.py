@@ -63,8 +63,9 @@ MIN_WINDOWS = 10
 """Fewer windows than this measure no white noise (NaN): the placement then keeps the stated sigma whole."""
 MAD_TO_SIGMA = 1.0 / 0.6744897501960817
 """The median absolute value of a unit normal is 0.6745."""
-WHITE_FLOOR = 0.9
-"""A white part at or above this fraction of the stated sigma: the stated sigma is kept whole (:func:`slow_part`)."""
+WHITE_CAP = 0.9
+"""The white part taken out of a stated sigma is at most this fraction of it (:func:`white_taken`): the slow part
+left is never below ``sqrt(1 - 0.9^2)`` = 0.44 of the stated sigma."""
 
 
 def normalised_differences(t_s: np.ndarray, x: np.ndarray, order: int) -> np.ndarray:
@@ -138,10 +139,39 @@ def white_noise(
     }
 
 
-def slow_part(stated: float, white: float, floor: float = WHITE_FLOOR) -> float:
-    """What of a stated sigma does not average out over a sweep: ``sqrt(stated^2 - white^2)``, or the stated sigma
-    whole when the white part is unknown (NaN) or ``floor`` of it or more (the receiver states its precision
-    only, or is optimistic: what averages cannot be told from what does not)."""
-    if not math.isfinite(white) or white >= floor * stated:
-        return float(stated)
-    return math.sqrt(stated**2 - white**2)
+def white_taken(stated: float, white: float, cap: float = WHITE_CAP) -> float:
+    """The white part taken out of a stated sigma: the measured ``white``, at most ``cap`` of ``stated``; 0 when
+    it is unknown (NaN: nothing is taken out, the stated sigma is kept whole).
+
+    Why a cap, and not the stated sigma kept whole above a threshold (the rule until issue 19's review): at the
+    threshold the slow part jumped from 0.44 to 1 times the stated sigma, and the white estimate's own sampling
+    spread (6 % over a sweep's 600 fixes, 18 % over 60: tests/test_gnss_white.py) decided the
+    side. Capped, the slow part ``sqrt(stated^2 - min(white, cap stated)^2)`` is continuous and never grows as
+    more white noise is measured; its slope against the white part is at most ``0.9 / 0.44`` = 2.1 (a white part
+    off by 0.05 of the stated sigma moves it by 0.1 of the stated or less) and zero above the cap, where the
+    white estimate's noise then no longer matters. Below
+    the cap nothing changes. Above it the split is not resolved: the estimate's sampling error and a receiver's
+    filter (correlated fixes read less white noise in their differences) are of the size of what is left, so
+    at least 0.44 of the stated sigma is kept as what does not average. 0.9 stays above the simulator's white
+    parts (0.74, 0.79 and 0.76 of the stated horizontal, vertical and heading sigma), so a draw's sampling noise
+    does not reach it. A receiver whose fixes scatter as much as it states, or more, has a figure that may not
+    cover its slow error at all: that is a warning (:func:`placement.gnss_sigma_parts`), and its sigma is then
+    the smaller one the cap gives (0.44 of the stated, before: all of it); state a realistic figure in the rig
+    (rig.yaml ``gnss.gnss``) for such a receiver.
+    """
+    if not (math.isfinite(white) and math.isfinite(stated)):
+        return 0.0
+    return min(max(float(white), 0.0), cap * float(stated))
+
+
+def capped(stated: float, white: float, cap: float = WHITE_CAP) -> bool:
+    """Whether the measured white part reaches the cap (or is unknown): :func:`white_taken` is then not the
+    measured figure, which the placement warns about."""
+    return not (math.isfinite(white) and white < cap * stated)
+
+
+def slow_part(stated: float, white: float, cap: float = WHITE_CAP) -> float:
+    """What of a stated sigma does not average out over a sweep: ``sqrt(stated^2 - w^2)``, ``w`` the white part
+    taken out (:func:`white_taken`: the measured one, capped at ``cap`` of the stated sigma; 0 when unknown)."""
+    w = white_taken(stated, white, cap)
+    return math.sqrt(max(float(stated) ** 2 - w**2, 0.0))

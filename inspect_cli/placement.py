@@ -45,7 +45,7 @@ from .errors import DegenerateCaptureError, InputDataError
 from .geometry import make_T, rot_z
 from .georef import SiteCRS, tilt_deg, yaw_to_azimuth_deg
 from .gnss_heading import without_heading_jumps
-from .gnss_white import WHITE_FLOOR, slow_part, white_noise
+from .gnss_white import WHITE_CAP, capped, slow_part, white_noise
 from .io.gnss import GnssFixes
 from .placement_model import FIT, Fixes, antenna, fix_jacobian, index, residual_scatter, rotation, theta_of
 from .placement_mount import MountFit, MountPriors, fit_mount, mount_priors
@@ -332,8 +332,9 @@ def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
     corrections) together. The white part is measured from the fixes' differences in time
     (:func:`gnss_white.white_noise`: no swing reading enters, so their noise is not taken for the fixes'), and it
     averages out over the sweep's fixes: what stays is ``sqrt(stated^2 - white^2)``
-    (:func:`gnss_white.slow_part`: the stated sigma whole when the white part is 0.9 of it or more, or
-    unknown), with the fit's formal sigma at the white noise. For the heading that is the azimuth's: an error
+    (:func:`gnss_white.slow_part`: the white part taken out capped at 0.9 of the stated sigma, none when
+    unknown; why a cap: :func:`gnss_white.white_taken`), with the fit's formal sigma at the white noise
+    measured. For the heading that is the azimuth's: an error
     common to every heading turns the fitted azimuth one to one (the error budget propagates it through the
     fit, which also moves the origin a little).
 
@@ -364,13 +365,11 @@ def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
     }
     # The formal part with each fix's white noise as its weight (the swing readings' noise, which an
     # a-posteriori factor would also hold, is the error budget's swing links). Rows are normalised by
-    # the stated sigmas: scaled by stated / white, they are at the white noise (unknown: at the stated).
+    # the stated sigmas: scaled by stated / white, they are at the white noise measured, capped or not (the
+    # fit's answer to the noise there is; only what is taken out of the stated sigma is capped), so the
+    # weights are as continuous in it as the slow part. Unknown (or none, noise-free fixes): at the stated.
     ratio = {
-        key: (
-            stated[key] / white[key]
-            if math.isfinite(white[key]) and 0 < white[key] < WHITE_FLOOR * stated[key]
-            else 1.0  # not told from the rest (below): at the stated, as the slow part keeps it whole
-        )
+        key: stated[key] / white[key] if math.isfinite(white[key]) and white[key] > 0 else 1.0
         for key in stated
     }
     n = len(use)
@@ -391,21 +390,24 @@ def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
             out[key] = float("nan")
             continue
         slow = slow_part(stated[key], white[key])
-        if not (math.isfinite(white[key]) and white[key] < WHITE_FLOOR * stated[key]):
-            # The fixes scatter as much as (or more than) their stated sigma, or too few tell: the receiver
-            # states its precision only, or is optimistic, and what does not average out cannot be told from
-            # what does. The stated sigma stays the floor, as a per-fix error that does not average.
+        if capped(stated[key], white[key]):
+            # The fixes scatter about as much as (or more than) their stated sigma, or too few tell: the
+            # receiver states its precision only, or is optimistic, and what does not average out cannot be told
+            # from what does. The white part taken out stops at the cap (none when unknown).
             u, unit = (1.0, "deg") if key.endswith("_deg") else (100.0, "cm")
             log.warning(
                 "GNSS fixes: their %s white noise (from their differences in time) is %s, their stated sigma "
-                "%.3g %s: the placement sigma keeps the stated one whole (the receiver's figure may not cover "
-                "its errors)",
+                "%.3g %s: the placement sigma keeps %s (the receiver's figure may not cover its errors)",
                 key.split("_")[0],
                 f"{u * white[key]:.3g} {unit}"
                 if math.isfinite(white[key])
                 else "not measured (too few fixes)",
                 u * stated[key],
                 unit,
+                f"{u * slow:.3g} {unit} of it as not averaging (the white part taken out capped at {WHITE_CAP:g} "
+                "of the stated)"
+                if math.isfinite(white[key])
+                else "the stated one whole",
             )
         out[key] = math.sqrt(formal2[key] + slow**2)
     return {**out, "stated": stated, "white": white}

@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .geometry import make_T, rot_z
-from .gnss_white import WHITE_FLOOR
+from .gnss_white import WHITE_CAP
 from .io.gnss import GnssFixes
 from .placement_model import (
     CAD_HEADING_OFFSET_DEG,
@@ -167,21 +167,20 @@ def _woodbury(d: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
 
 def _ratio(r) -> tuple[float, float]:
     """The white sigma's and the slow part's fractions of the stated sigma for a residual scatter ratio ``r``:
-    at or above the floor, all white, and as large as the scatter (the model misses something the residuals
-    show, e.g. the swing's path between two frames' readings, which the headings see)."""
+    white at the scatter (as large as it, also above the stated sigma: the model misses something the residuals
+    show, e.g. the swing's path between two frames' readings), slow what is left of the stated sigma with the
+    white part capped as :func:`gnss_white.slow_part` caps it (continuous in ``r``; unknown: all white)."""
     r = float(r) if math.isfinite(float(r)) else 1.0
-    if r >= WHITE_FLOOR:
-        return max(r, 1.0), 0.0
     r = max(r, 1e-3)
-    return r, math.sqrt(1.0 - r**2)
+    return r, math.sqrt(1.0 - min(r, WHITE_CAP) ** 2)
 
 
 def fix_noise(use: GnssFixes, white_ratio: dict, period_s: float = GNSS_BIAS_PERIOD_S) -> FixNoise:
     """The fixes' error covariance per axis: ``(r s_i)^2`` white and ``(1 - r^2) s^2 (t - t_0) / period_s`` of
     random walk from the first fix (its start is the placement's offset), ``s_i`` the stated sigmas, ``s``
     their median and ``r`` the white
-    ratio (the residuals' scatter over the stated sigma; 0.9 or more: all white, as gnss_sigma_parts, and at
-    the scatter when it exceeds the stated sigma). Headings: white at their scatter (at least 0.3 of the stated
+    ratio (the residuals' scatter over the stated sigma, also above 1; the slow part with ``r`` capped at 0.9, as
+    gnss_sigma_parts caps the white part). Headings: white at their scatter (at least 0.3 of the stated
     sigma) and one error common to the sweep at the stated sigma."""
     phi = _walk_basis(use.t_s)
     parts, ratio = [], {}

@@ -279,3 +279,78 @@ def test_a_duplicate_time_stamp_costs_one_window_not_the_component():
     with np.errstate(all="raise"):
         s = difference_sigma(t, x, 2)
     assert abs(s / 0.01 - 1) < _mad_tol(197, 2)
+
+
+def _level_arc_fixes(rng, n: int = 600, rate_hz: float = 10.0):
+    """``n`` fixes and headings of a level machine at ``rate_hz`` under a +-60 deg swing, white noise only
+    (1 cm, 2 cm, 0.05 deg), as :class:`placement_model.Fixes` (stated sigmas to be set) with the solution."""
+    from inspect_cli.placement_model import Fixes, antenna, index
+
+    t = np.arange(n) / rate_hz
+    psi = np.radians(60.0 * np.sin(2 * np.pi * t / 30.0))
+    theta = np.zeros(11)
+    theta[:3] = (674_000.0, 6_580_000.0, 30.0)
+    theta[index("lever_x")], theta[index("lever_z")] = 1.84, 3.1
+    f = Fixes(psi, np.zeros(n), np.ones((n, 3)), np.ones(n), 1.0)
+    p, az = antenna(theta, f)
+    enh = p + rng.normal(size=(n, 3)) * [0.01, 0.01, 0.02]
+    heading = np.mod(az + 0.05 * rng.normal(size=n), 360.0)
+    fixes = GnssFixes(Path("gnss.csv"), t, enh, heading, ("rtk_fixed",) * n, np.ones((n, 3)), np.ones(n))
+    return fixes, f, theta
+
+
+def _stating(fixes, f, stated):
+    """The fixes and their model stating ``stated`` (horizontal, vertical m, heading deg) for every fix."""
+    n = len(fixes)
+    sig = np.tile([stated[0], stated[0], stated[1]], (n, 1))
+    sh = np.full(n, stated[2])
+    return replace(fixes, sigma_enh=sig, sigma_heading_deg=sh), replace(
+        f, sigma_enh=sig, sigma_heading_deg=sh
+    )
+
+
+def test_the_slow_part_is_continuous_where_the_white_part_is_capped():
+    # Review: at white = 0.9 stated the stated sigma was kept whole, a jump from 0.44 to 1 times it. Capped, the
+    # slow part falls continuously with the white part, is left alone below the cap and stays at
+    # sqrt(1 - 0.9^2) of the stated above it.
+    from inspect_cli.gnss_white import WHITE_CAP, capped, slow_part
+
+    s = 0.0141
+    w = np.linspace(0.0, 1.5, 3001) * s
+    slow = np.array([slow_part(s, x) for x in w])
+    assert np.all(np.diff(slow) <= 1e-15)  # never larger for more white noise measured
+    assert np.abs(np.diff(slow)).max() < 2.1 * (w[1] - w[0])  # slope at most 0.9 / 0.44
+    below = w < WHITE_CAP * s
+    assert slow[below] == pytest.approx(np.sqrt(s**2 - w[below] ** 2), rel=1e-12)
+    assert slow[~below] == pytest.approx(s * math.sqrt(1 - WHITE_CAP**2), rel=1e-12)
+    assert slow_part(s, float("nan")) == s and capped(s, float("nan"))
+    eps = 1e-9
+    assert slow_part(s, WHITE_CAP * s * (1 + eps)) == pytest.approx(slow_part(s, WHITE_CAP * s * (1 - eps)))
+
+
+def test_the_placement_sigmas_are_continuous_across_the_cap(caplog):
+    # The same fixes (their white noise measured once: the differences do not take the stated sigmas) stating
+    # sigmas just above and just below white / 0.9: the placement's sigmas, slow part and formal part with its
+    # weights, move by as little as the stated ones (before: 2.3x for the slow part, the weights switched).
+    from inspect_cli.gnss_white import WHITE_CAP
+    from inspect_cli.placement import gnss_sigma_parts
+
+    fixes, f, theta = _level_arc_fixes(np.random.default_rng(21))
+    keys = ("horizontal_m", "vertical_m", "heading_deg")
+    white = gnss_sigma_parts(*_stating(fixes, f, (1.0, 1.0, 1.0)), theta)["white"]
+    at = np.array([white[k] for k in keys]) / WHITE_CAP
+    eps = 1e-6
+    with caplog.at_level(logging.WARNING, logger="inspect_cli.placement"):
+        lo = gnss_sigma_parts(*_stating(fixes, f, at * (1 - eps)), theta)  # white above the cap
+        warned = [r.getMessage() for r in caplog.records]
+        caplog.clear()
+        hi = gnss_sigma_parts(*_stating(fixes, f, at * (1 + eps)), theta)
+        assert not caplog.records
+    assert len(warned) == 3 and all("capped at 0.9" in m for m in warned), warned
+    # Well below the cap, as before: the slow part sqrt(stated^2 - white^2), and the formal part on top, at
+    # the white noise (a mean of n fixes: about white / sqrt(n) for each of the three).
+    far = gnss_sigma_parts(*_stating(fixes, f, 3 * at), theta)
+    for k, a in zip(keys, at, strict=True):
+        assert lo[k] == pytest.approx(hi[k], rel=10 * eps), k
+        formal2 = far[k] ** 2 - ((3 * a) ** 2 - white[k] ** 2)
+        assert 0.5 < formal2 / (white[k] ** 2 / len(fixes)) < 2, k

@@ -377,16 +377,22 @@ def test_as_is_error_of_a_gnss_placed_survey_against_its_budget(tiny_geo_survey)
     assert e["rmse_cm"] < 3 * math.hypot(b["total_cm"], own), (e["rmse_cm"], b["total_cm"])
 
 
-def test_fixes_that_scatter_beyond_their_stated_sigma_keep_it_whole(gnss_case):
-    # A receiver that states only its precision (or an optimistic one): the fit's residuals scatter as
-    # much as the stated sigma, nothing is left to call "does not average", and the placement sigma must
-    # not fall to the formal millimetres: the stated sigma stays its floor (and a warning says so).
+def test_fixes_that_scatter_beyond_their_stated_sigma_keep_the_capped_slow_part(gnss_case, caplog):
+    # A receiver that states only its precision (or an optimistic one): the fixes scatter as much as the stated
+    # sigma or more, and the placement sigma must not fall to the formal millimetres: the white part taken out
+    # is capped at 0.9 of the stated (gnss_white.white_taken), so sqrt(1 - 0.81) = 0.44 of it stays, and a
+    # warning says so.
+    import logging
     from dataclasses import replace as dc_replace
 
     c = gnss_case
     fx, _ = _fit(c, np.random.default_rng(7))
     optimistic = dc_replace(fx, sigma_enh=fx.sigma_enh * 0.3)
-    pl = fit_placement(optimistic, c["t"], c["r"][:, 0], 0.0, c["Tcg"], c["crs"])
+    with caplog.at_level(logging.WARNING, logger="inspect_cli.placement"):
+        pl = fit_placement(optimistic, c["t"], c["r"][:, 0], 0.0, c["Tcg"], c["crs"])
     stated = pl.sigma_parts["stated"]["vertical_m"]
-    assert pl.sigma_parts["white"]["vertical_m"] > 0.9 * stated  # the case this test is about
-    assert pl.sigma_vertical_m >= stated
+    assert pl.sigma_parts["white"]["vertical_m"] > stated  # the case this test is about
+    assert pl.sigma_vertical_m >= math.sqrt(1 - 0.9**2) * stated
+    assert any(
+        "vertical white noise" in r.getMessage() and "capped" in r.getMessage() for r in caplog.records
+    )

@@ -35,7 +35,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..georef import SiteCRS
-from ..gnss_white import slow_part
+from ..gnss_white import WHITE_CAP, capped, slow_part, white_taken
 from ..io.dem import Dem
 from ..io.gnss import GnssFixes
 from ..kinematics import T_vehicle_sensor, joints_from_readings, link_poses
@@ -259,6 +259,19 @@ class _Fit:
     fitted: dict
     """Mount parameter name -> (prior, posterior) 1-sigma (m, rad) of what the fit estimated with a prior
     (``lever`` and ``heading_offset`` above are then its answer to the prior's error); empty: the mount held."""
+
+
+def _white_note(what: str, stated: float, white: float, unit: str, digits: int, how: str) -> str:
+    """A GNSS link's note: the stated sigma, its white part and what of it was taken out (:mod:`gnss_white`)."""
+    st, wh = f"{stated:.{digits}f} {unit}", f"{white:.{digits}f} {unit}"
+    if not np.isfinite(white):
+        return f"{what} state {st}; their white noise not measured: the stated kept whole"
+    if capped(stated, white):
+        return (
+            f"{what} state {st}, white noise {wh} ({how}): not told from the rest, the white part taken out "
+            f"capped at {WHITE_CAP:g} of the stated ({white_taken(stated, white):.{digits}f} {unit})"
+        )
+    return f"{what} state {st}, {wh} of it white noise ({how}), which averages out over the sweep"
 
 
 def _fit_inputs(placement: Placement, fixes, t_s, swing_deg, rig, crs):
@@ -518,27 +531,21 @@ def placement_budget(
             # placement.py's own figure (gnss_sigma_parts): the budget and survey.json's placement agree.
             for key, what in (("horizontal_m", "horizontal"), ("vertical_m", "vertical")):
                 st_k, wh_k = gs["stated"][key], gs["white"][key]
-                notes[what] = (
-                    f"fixes state {st_k:.4f} m, {wh_k:.4f} m of it white noise (their differences in time), "
-                    "which averages out over the sweep"
-                    if np.isfinite(wh_k) and slow_part(st_k, wh_k) < st_k
-                    else f"fixes state {st_k:.4f} m; their white noise not told from the rest: the stated kept whole"
-                )
+                notes[what] = _white_note("fixes", st_k, wh_k, "m", 4, "their differences in time")
             st, wh = gs["stated"].get("heading_deg", np.nan), gs["white"].get("heading_deg", np.nan)
             if np.isfinite(st):
                 # Through the fit, as its other links: a heading error common to the sweep turns the azimuth
                 # and, through the arc, shifts the origin; the white part per heading averages out.
+                # The per-heading white part at the one measured (the fit's answer to the noise there), what
+                # is common at what the cap leaves of the stated (gnss_white.slow_part), as placement.py.
                 slow = slow_part(st, wh)
-                w = wh if np.isfinite(wh) and slow < st else 0.0
+                w = wh if np.isfinite(wh) else 0.0
                 heading_C = _cov(_p(fit.heading), rad(slow))
                 heading_C[6:, 6:] += fit.heading_white * rad(w) ** 2
                 notes["heading"] = (
-                    f"headings state {st:.3f} deg, {wh:.3f} deg of it white noise (their third differences), "
-                    f"which averages out; the {slow:.3f} deg common to the sweep through the fit's answer (its "
-                    "azimuth, and its origin through the arc)"
-                    if w > 0
-                    else f"headings state {st:.3f} deg; their white noise not told from the rest: the stated kept "
-                    "whole, common to the sweep, through the fit's answer"
+                    _white_note("headings", st, wh, "deg", 3, "their third differences")
+                    + f"; the {slow:.3f} deg common to the sweep through the fit's answer (its azimuth, and its "
+                    "origin through the arc)"
                 )
         for name, s, unit, rows in (
             ("GNSS placement, horizontal", s_h, "m per axis", [[1, 0, 0, 0], [0, 1, 0, 0]]),
