@@ -21,9 +21,10 @@ RTK errors are correlated over minutes (multipath, the reference station's corre
 of one sweep do not average them down, but their white noise does: a fix's stated sigma holds both, and
 the fixes' differences in time give the white part (:mod:`gnss_white`: their distance from the swing axis,
 their heights about the model and their headings, none of which takes the swing readings). The placement's
-horizontal, vertical and heading sigma is ``sqrt(stated^2 - white^2)`` (what stays common to the sweep) with
-the fit's formal sigma at the white noise (:func:`gnss_sigma_parts`; the error budget takes the same
-figures). Checked against the spread of simulated tracks in tests/test_placement_budget.py and
+horizontal and vertical sigma is ``sqrt(stated^2 - white^2)`` (what stays common to the sweep; the white part
+taken out capped, :func:`gnss_white.white_taken`) with the fit's formal sigma at the white noise, the
+heading's the azimuth's answer to the headings' common and white parts through the fit as it was solved
+(:func:`gnss_sigma_parts`, :func:`heading_link`; the error budget takes the same figures). Checked against the spread of simulated tracks in tests/test_placement_budget.py and
 tests/test_gnss_white.py; docs/calibration.md, "Error budget".
 
 The fit uses the same swing readings that fix the survey's gauge (its poses are placed on every
@@ -48,7 +49,7 @@ from .gnss_heading import without_heading_jumps
 from .gnss_white import WHITE_CAP, capped, slow_part, white_noise
 from .io.gnss import GnssFixes
 from .placement_model import FIT, Fixes, antenna, fix_jacobian, index, residual_scatter, rotation, theta_of
-from .placement_mount import MountFit, MountPriors, fit_mount, mount_priors
+from .placement_mount import FitAnswer, MountFit, MountPriors, fit_answer, fit_mount, mount_priors
 
 log = logging.getLogger(__name__)
 
@@ -274,7 +275,8 @@ def fit_placement(
         np.where(has_h, use.sigma_heading_deg, np.nan),
         k,
     )
-    parts = gnss_sigma_parts(use, f, theta_of(T, T_cabin_gnss, swing_offset_deg))
+    theta4 = theta_of(T, T_cabin_gnss, swing_offset_deg)
+    parts = gnss_sigma_parts(use, f, theta4)
     s_h, s_v = parts["horizontal_m"], parts["vertical_m"]
     # Without headings the arc alone gives the azimuth: its formal sigma, widened as the fit's residuals say.
     s_az = parts["heading_deg"] if has_h.any() else math.degrees(math.sqrt(cov[3, 3]))
@@ -286,32 +288,33 @@ def fit_placement(
     held = Placement(T, s_h, s_v, s_az, "gnss", len(use), dropped, rms, level, sigma_parts)
     if mount is None:
         return held
-    theta4 = theta_of(T, T_cabin_gnss, swing_offset_deg)
     # The mount fit weighs the fixes by what the model cannot explain about the fit of four (its residual
     # scatter: the readings' misfit between frames included, which its per-frame corrections only partly
     # take up), not by the fixes' own white noise: exact fixes would otherwise be weighed as exact.
+    # The headings' error common to the sweep is what of their stated sigma does not average (gnss_white).
     misfit = {
         "stated": {key: parts["stated"][key] for key in ("horizontal_m", "vertical_m")},
         "white": residual_scatter(theta4, f, use.enh),
+        "common": {"heading_deg": slow_part(parts["stated"]["heading_deg"], parts["white"]["heading_deg"])},
     }
     mf = fit_mount(use, t, swing, theta4, T_cabin_gnss, k, mount, swing_sigma_deg, misfit)
     if not mf.free:
         return replace(held, mount=mf.record())
-    return _mount_placement(held, mf, use, t, swing, k, has_h)
+    return _mount_placement(held, mf, use, f, t, swing, swing_offset_deg, has_h)
 
 
-def _mount_placement(held: Placement, mf: MountFit, use: GnssFixes, t, swing, k: float, has_h) -> Placement:
+def _mount_placement(
+    held: Placement, mf: MountFit, use: GnssFixes, f_rig: Fixes, t, swing, swing_offset_deg: float, has_h
+) -> Placement:
     """The placement of a fit with the mount (:func:`placement_mount.fit_mount`): its four numbers, their
-    sigmas as the fit of four states them (the GNSS's part; the mount's is the error budget's mount links)."""
+    sigmas as the fit states them (the GNSS's part; the mount's is the error budget's mount links). The
+    azimuth's from the headings through the mount fit's answer (:func:`heading_link`), linearised as the error
+    budget linearises it (``f_rig``: the readings without the fit's corrections), so the two are one figure."""
     T = mf.T_site_vehicle
-    f = Fixes(
-        np.radians(np.interp(use.t_s, t, swing)) + mf.swing_correction_rad,
-        np.zeros(len(use)),
-        use.sigma_enh,
-        np.where(has_h, use.sigma_heading_deg, np.nan),
-        k,
-    )
-    parts = gnss_sigma_parts(use, f, mf.theta)
+    f = replace(f_rig, swing_reading_rad=f_rig.swing_reading_rad + mf.swing_correction_rad)
+    record = mf.record()
+    answer = fit_answer(use, f_rig, theta_of(T, mf.T_cabin_gnss, swing_offset_deg), t, record)
+    parts = gnss_sigma_parts(use, f, mf.theta, answer)
     s_az = parts["heading_deg"] if has_h.any() else math.degrees(math.sqrt(mf.cov_fixes[3, 3]))
     return replace(
         held,
@@ -321,11 +324,11 @@ def _mount_placement(held: Placement, mf: MountFit, use: GnssFixes, t, swing, k:
         sigma_heading_deg=s_az,
         residual_rms=mf.residual_rms,
         sigma_parts={"stated": parts["stated"], "white": parts["white"]},
-        mount=mf.record(),
+        mount=record,
     )
 
 
-def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
+def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray, answer: FitAnswer | None = None) -> dict:
     """The GNSS placement's horizontal (per axis), vertical (m) and heading (deg) 1-sigma, the white noise taken out.
 
     A fix's stated sigma covers its white noise and its slowly varying error (multipath, the
@@ -334,15 +337,19 @@ def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
     averages out over the sweep's fixes: what stays is ``sqrt(stated^2 - white^2)``
     (:func:`gnss_white.slow_part`: the white part taken out capped at 0.9 of the stated sigma, none when
     unknown; why a cap: :func:`gnss_white.white_taken`), with the fit's formal sigma at the white noise
-    measured. For the heading that is the azimuth's: an error
-    common to every heading turns the fitted azimuth one to one (the error budget propagates it through the
-    fit, which also moves the origin a little).
+    measured. The heading's is the azimuth's part of :func:`heading_link`, the error budget's heading link:
+    the fit's answer to an error common to every heading (the slow part) and to each heading's own (the white
+    part), through the fit as it was solved (``answer``): with the mount fitted, the heading offset takes up a
+    share of a common heading error (0.19 of it with the CAD priors on the standard sweep), which a figure of
+    ``sqrt(formal^2 + slow^2)`` missed (survey.json stated 0.046 deg where the budget's link had 0.037).
 
     Parameters
     ----------
     use : the fixes the fit used (:func:`fitted_fixes`).
     f : the same as :class:`placement_model.Fixes` (swing readings at each fix, without the offset).
     theta : (11,) the fit's solution as :func:`placement_model.theta_of` gives it.
+    answer : the fit linearised as it was solved (:func:`placement_mount.fit_answer`); None: the fit of four
+        at ``theta`` and ``f``.
 
     Returns
     -------
@@ -382,7 +389,7 @@ def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
     formal2 = {
         "horizontal_m": (cov[0, 0] + cov[1, 1]) / 2 / k**2,
         "vertical_m": cov[2, 2] / k**2,
-        "heading_deg": math.degrees(math.sqrt(cov[3, 3])) ** 2,
+        "heading_deg": 0.0,  # in heading_link (below)
     }
     out = {}
     for key in formal2:
@@ -410,7 +417,32 @@ def gnss_sigma_parts(use: GnssFixes, f: Fixes, theta: np.ndarray) -> dict:
                 else "the stated one whole",
             )
         out[key] = math.sqrt(formal2[key] + slow**2)
+    if math.isfinite(stated["heading_deg"]):
+        answer = fit_answer(use, f, theta, (), {}) if answer is None else answer
+        C = heading_link(answer, f, stated["heading_deg"], white["heading_deg"])
+        out["heading_deg"] = math.degrees(math.sqrt(C[3, 3]))
     return {**out, "stated": stated, "white": white}
+
+
+def heading_link(answer: FitAnswer, f: Fixes, stated_deg: float, white_deg: float) -> np.ndarray:
+    """``(4, 4)`` covariance of the fitted dE, dN, dH (site units) and dyaw (rad) from the headings' errors: the
+    error budget's GNSS heading link, and placement.py's azimuth sigma its dyaw's.
+
+    The headings' stated sigma splits into the white part measured from their differences (``white_deg``,
+    :mod:`gnss_white`), independent per heading, and an error common to the sweep
+    (:func:`gnss_white.slow_part`), each carried through the fit's answer (``answer``: the fit of four, or the
+    mount fit, where a common heading error is shared between the azimuth and the heading offset, and through
+    the arc moves the origin a little). The white part at the one measured, capped or not (the fit's answer to
+    the noise there); none when not measured (the stated sigma then common whole).
+    """
+    j = answer.J[:, index("heading_offset")]  # the headings' column: their azimuth, the positions untouched
+    common = answer.through_fixes(j, f)
+    each = answer.each_heading(j, f)
+    w = white_deg if math.isfinite(white_deg) else 0.0
+    return (
+        np.outer(common, common) * math.radians(slow_part(stated_deg, white_deg)) ** 2
+        + (each @ each.T) * math.radians(w) ** 2
+    )
 
 
 def placement_of(

@@ -175,13 +175,20 @@ def _ratio(r) -> tuple[float, float]:
     return r, math.sqrt(1.0 - min(r, WHITE_CAP) ** 2)
 
 
-def fix_noise(use: GnssFixes, white_ratio: dict, period_s: float = GNSS_BIAS_PERIOD_S) -> FixNoise:
+def fix_noise(
+    use: GnssFixes,
+    white_ratio: dict,
+    period_s: float = GNSS_BIAS_PERIOD_S,
+    heading_common_deg: float | None = None,
+) -> FixNoise:
     """The fixes' error covariance per axis: ``(r s_i)^2`` white and ``(1 - r^2) s^2 (t - t_0) / period_s`` of
     random walk from the first fix (its start is the placement's offset), ``s_i`` the stated sigmas, ``s``
-    their median and ``r`` the white
-    ratio (the residuals' scatter over the stated sigma, also above 1; the slow part with ``r`` capped at 0.9, as
-    gnss_sigma_parts caps the white part). Headings: white at their scatter (at least 0.3 of the stated
-    sigma) and one error common to the sweep at the stated sigma."""
+    their median and ``r`` the white ratio (the residuals' scatter over the stated sigma, also above 1; the
+    slow part with ``r`` capped at 0.9, as gnss_sigma_parts caps the white part). Headings: white at their
+    scatter (at least 0.3 of the stated sigma) and one error common to the sweep at ``heading_common_deg``,
+    what of the stated sigma does not average (:func:`gnss_white.slow_part` of the headings' white part from
+    their differences in time, as placement.py's azimuth sigma and the budget's heading link take it); None
+    takes the median stated sigma whole."""
     phi = _walk_basis(use.t_s)
     parts, ratio = [], {}
     for key, cols in (("horizontal_m", [0, 1]), ("vertical_m", [2])):
@@ -190,17 +197,19 @@ def fix_noise(use: GnssFixes, white_ratio: dict, period_s: float = GNSS_BIAS_PER
         s_i = np.median(use.sigma_enh[:, cols], axis=1)
         F = phi * slow / math.sqrt(period_s) * float(np.median(s_i))
         parts.append(_woodbury(1.0 / (r * s_i), F))
-    # Headings: their scatter about the fit as the white part, and an error common to the sweep at the stated
-    # sigma. Nothing takes a common heading error up (the azimuth is also the arc's), and the scatter cannot
-    # show it, so its size is the receiver's statement. (placement.py's azimuth sigma and the budget's heading
-    # link now take the stated sigma less the headings' white part: this model is the more cautious one, left
-    # so because the mount's posterior was checked against draws with it.)
+    # Headings: their scatter about the fit as the white part, and an error common to the sweep. The scatter
+    # cannot show a common error (the azimuth and the heading offset take it up), so its size is what of the
+    # receiver's statement does not average: the stated sigma less the headings' white part measured from their
+    # differences, as placement.py's azimuth sigma and the budget's heading link take it (the common error of
+    # the simulator's headings is their bias walk, 0.05 deg of a stated 0.071). Until issue 19's second review
+    # it was the stated sigma whole, which over-weighted the common error (0.071 deg for 0.05).
     has_h = np.isfinite(use.heading_deg)
     r = float(white_ratio.get("heading_deg", 1.0))
     ratio["heading_deg"] = r = max(r if math.isfinite(r) else 1.0, 0.3)
     s_h = np.asarray(use.sigma_heading_deg, np.float64)[has_h]
     if has_h.any():
-        F = np.full((int(has_h.sum()), 1), float(np.median(s_h)))
+        common = float(np.median(s_h)) if heading_common_deg is None else float(heading_common_deg)
+        F = np.full((int(has_h.sum()), 1), common)
         parts.append(_woodbury(1.0 / (r * s_h), F))
     else:
         parts.append((np.zeros(0), np.zeros((0, 0)), np.zeros(0)))
@@ -293,6 +302,8 @@ class MountFit:
     """The fixes' error model (None when nothing was fitted)."""
     residual_rms: dict
     """As ``Placement.residual_rms``."""
+    heading_common_deg: float | None = None
+    """The headings' error common to the sweep in ``noise`` (:func:`fix_noise`; None: their stated sigma)."""
 
     def record(self) -> dict:
         """``Placement.mount``: per parameter its rig value, fitted value, prior and posterior sigma."""
@@ -323,6 +334,7 @@ class MountFit:
         out["swing_correction_rms_deg"] = float(np.degrees(np.sqrt(np.mean(self.swing_correction_rad**2))))
         out["white_ratio"] = {} if self.noise is None else dict(self.noise.white_ratio)
         out["bias_period_s"] = GNSS_BIAS_PERIOD_S
+        out["heading_common_deg"] = self.heading_common_deg
         return out
 
 
@@ -368,7 +380,9 @@ def fit_mount(
     sigma_parts : the fit of four's ``stated`` sigmas and its residual scatter as ``white``
         (:func:`placement_model.residual_scatter`, ``horizontal_m`` and ``vertical_m`` each): the fixes'
         first weights. The residuals, not the fixes' own white noise (:func:`placement.gnss_sigma_parts`), as
-        the model's misfit (the readings' between frames) is noise to this fit too.
+        the model's misfit (the readings' between frames) is noise to this fit too. An optional ``common``
+        ``{"heading_deg": ...}`` is the headings' error common to the sweep (:func:`fix_noise`; absent: their
+        stated sigma whole).
     """
     from scipy.optimize import least_squares
 
@@ -409,7 +423,8 @@ def fit_mount(
     info_prior = prior_information(priors, free, ns, swing_sigma_deg)
     s_prior = 1.0 / np.sqrt(info_prior[len(FIT) :])
 
-    noise = fix_noise(use, ratio)
+    common_h = sigma_parts.get("common", {}).get("heading_deg")
+    noise = fix_noise(use, ratio, heading_common_deg=common_h)
 
     def unpack(y):
         theta = np.array(theta_rig, np.float64, copy=True)
@@ -440,7 +455,9 @@ def fit_mount(
     theta, f, ds = unpack(y)
     for again in (False, True):
         if again:
-            noise = fix_noise(use, white_ratios(theta, f, use.enh, use.heading_deg))
+            noise = fix_noise(
+                use, white_ratios(theta, f, use.enh, use.heading_deg), heading_common_deg=common_h
+            )
         sol = least_squares(res, y, jac=jac, method="lm", x_scale=scale)
         y = sol.x
         theta, f, ds = unpack(y)
@@ -474,4 +491,84 @@ def fit_mount(
         float(swing_sigma_deg) if ns else 0.0,
         noise,
         rms,
+        common_h,
     )
+
+
+@dataclass(frozen=True)
+class FitAnswer:
+    """A placement fit linearised at its solution as it was solved: how its four numbers (dE, dN, dH site units,
+    dyaw rad) answer a change of its residual rows (:func:`placement_model.fix_residuals`' order, at the stated
+    sigmas) or of what it estimated with a prior. The error budget's GNSS links and placement.py's azimuth sigma
+    both take it (:func:`fit_answer`)."""
+
+    J: np.ndarray
+    """(rows, 11) :func:`placement_model.fix_jacobian` at the solution."""
+    S: np.ndarray
+    """(4, rows) the fit's answer per unit change of a residual row, whitened with ``noise`` for the mount fit."""
+    noise: FixNoise | None
+    """The mount fit's error model of the fixes (None: the fit of four, its rows at the stated sigmas)."""
+    Ai: np.ndarray | None
+    """The mount fit's inverse normal matrix, its priors' information ``P`` on the diagonal (None: the fit of four)."""
+    P: np.ndarray | None
+    """(columns,) that information on :func:`joint_design`'s columns."""
+
+    def through_fixes(self, cols: np.ndarray, f: Fixes) -> np.ndarray:
+        """The fit's answer ``(4,)`` or ``(4, P)`` to a change ``cols`` of its residual rows."""
+        return self.S @ (cols if self.noise is None else whiten(cols, f, self.noise))
+
+    def through_prior(self, c: int) -> np.ndarray:
+        """The mount fit's answer ``(4,)`` to a unit error of the prior of its column ``c``."""
+        return self.Ai[: len(FIT), c] * self.P[c]
+
+    def each_heading(self, col: np.ndarray, f: Fixes) -> np.ndarray:
+        """``(4, H)``: the answer to a change of each heading row alone by its entry of ``col`` (rows,): a
+        diagonal block, never an (rows x headings) matrix (20 Hz over 5 min: 3.7 GB)."""
+        n3 = 3 * len(f.sigma_enh)
+        Sh = self.S[:, n3:]
+        if self.noise is None:
+            return Sh * col[n3:]
+        # through_fixes of that diagonal block, by whiten's structure (D^-1/2, then I + U diag(g) U').
+        s_h = np.asarray(f.sigma_heading_deg, np.float64)
+        dv = self.noise.inv_sqrt_white[2] * col[n3:] * s_h[np.isfinite(s_h)]
+        U, g = self.noise.U[2], self.noise.g[2]
+        return Sh * dv + ((Sh @ U) * g) @ (U.T * dv)
+
+
+def fit_answer(use: GnssFixes, f: Fixes, theta: np.ndarray, t_s: np.ndarray, mount: dict) -> FitAnswer:
+    """The placement fit linearised at ``theta`` as it was solved: the fit of four (``mount`` empty or with
+    nothing ``fitted``: its rows at the stated sigmas), or the mount fit of ``mount`` (``Placement.mount``,
+    :meth:`MountFit.record`: the fixes whitened with its error model, the mount and each frame's reading with
+    their priors, at the frames' times ``t_s``).
+
+    Parameters
+    ----------
+    use : the fixes the fit used (:func:`placement.fitted_fixes`).
+    f : the same as :class:`placement_model.Fixes` (swing readings at each fix, without the offset).
+    theta : (11,) the solution (:func:`placement_model.theta_of` of the placement and the mount it took).
+    t_s : the frames' times, s.
+    mount : ``Placement.mount`` (empty: the mount held).
+    """
+    J = fix_jacobian(theta, f)
+    free = [index(n) for n in mount.get("fitted", ())]
+    if not free:
+        Jx = J[:, list(FIT)]
+        return FitAnswer(J, -np.linalg.solve(Jx.T @ Jx, Jx.T), None, None, None)
+    noise = fix_noise(use, mount["white_ratio"], mount["bias_period_s"], mount.get("heading_common_deg"))
+    s_sw = float(mount["swing_sigma_deg"])
+    t = np.asarray(t_s, np.float64)
+    D = joint_design(theta, f, noise, free, interp_weights(t, use.t_s) if s_sw > 0 else None)
+    key = {"lever_x": "lever_x_m", "lever_y": "lever_y_m", "heading_offset": "heading_offset_deg"}
+    prior = [
+        (math.radians if PARAMETERS[i] == "heading_offset" else float)(
+            mount[key[PARAMETERS[i]]]["prior_sigma"]
+        )
+        for i in free
+    ]
+    P = np.r_[
+        np.zeros(len(FIT)),
+        np.asarray(prior, np.float64) ** -2.0,
+        np.full(len(t) if s_sw > 0 else 0, math.radians(s_sw) ** -2.0 if s_sw > 0 else 0.0),
+    ]
+    Ai = np.linalg.inv(D.T @ D + np.diag(P))
+    return FitAnswer(J, -(Ai @ D.T)[: len(FIT)], noise, Ai, P)

@@ -347,10 +347,69 @@ def test_the_placement_sigmas_are_continuous_across_the_cap(caplog):
         hi = gnss_sigma_parts(*_stating(fixes, f, at * (1 + eps)), theta)
         assert not caplog.records
     assert len(warned) == 3 and all("capped at 0.9" in m for m in warned), warned
-    # Well below the cap, as before: the slow part sqrt(stated^2 - white^2), and the formal part on top, at
-    # the white noise (a mean of n fixes: about white / sqrt(n) for each of the three).
-    far = gnss_sigma_parts(*_stating(fixes, f, 3 * at), theta)
-    for k, a in zip(keys, at, strict=True):
+    for k in keys:
         assert lo[k] == pytest.approx(hi[k], rel=10 * eps), k
+    # Well below the cap, as before: the slow part sqrt(stated^2 - white^2), and the formal part on top, at
+    # the white noise (a mean of n fixes: about white / sqrt(n)). The heading's slow part goes through the
+    # fit's answer (heading_link), of which the positions' arc takes a little: between 0.95 and 1 of it.
+    far = gnss_sigma_parts(*_stating(fixes, f, 3 * at), theta)
+    n = len(fixes)
+    for k, a in zip(keys, at, strict=True):
         formal2 = far[k] ** 2 - ((3 * a) ** 2 - white[k] ** 2)
-        assert 0.5 < formal2 / (white[k] ** 2 / len(fixes)) < 2, k
+        if k == "heading_deg":
+            assert -0.1 * (3 * a) ** 2 < formal2 < 2 * white[k] ** 2 / n, (k, formal2)
+        else:
+            assert 0.5 < formal2 / (white[k] ** 2 / n) < 2, k
+
+
+def test_the_azimuth_sigma_is_the_budgets_heading_link_with_the_mount_fitted(tiny_case):
+    # Review: with the mount fitted survey.json's heading sigma (sqrt(formal^2 + slow^2)) was above the
+    # budget's heading link (0.046 against 0.037 deg with the CAD priors on the standard smooth-slope, seed 0):
+    # the fitted heading offset takes up a share of an error common to every heading. One figure now
+    # (placement.heading_link), and the share is the fit's: noise-free fixes with every heading 0.05 deg off,
+    # refitted, turn the azimuth by what the link's linear answer says.
+    from inspect_cli.placement import fitted_fixes, heading_link
+    from inspect_cli.placement_model import Fixes, theta_of
+    from inspect_cli.placement_mount import MountPriors, fit_answer
+
+    c = tiny_case
+    cad = MountPriors(0.02, 0.02, 0.02, 0.3, "assumed CAD", "assumed CAD")
+
+    def fit(fixes):
+        logging.disable(logging.WARNING)
+        try:
+            return fit_placement(
+                fixes, c["t"], c["swing"], 0.0, c["Tcg"], c["crs"], mount=cad, swing_sigma_deg=2.0
+            )
+        finally:
+            logging.disable(logging.NOTSET)
+
+    fx = simulate_fixes(c["truth"], c["geo"], 1.0, np.random.default_rng(5), Path("gnss.csv"))
+    pl = fit(fx)
+    assert pl.mount["fitted"] == ["lever_x", "lever_y", "heading_offset"]
+    dem = _plane_dem(c["T"], c["crs"])
+    b = placement_budget(c["rig"], _readings(c), c["t"], dem, pl, c["crs"], fx)
+    link = next(x for x in b.links if x.name == "GNSS placement, heading")
+    assert link.sigma == pytest.approx(pl.sigma_heading_deg, rel=1e-9)
+    # The answer to a common heading error, linear, against a refit of exact fixes with one.
+    exact = replace(fx, enh=c["truth"].enh, heading_deg=c["truth"].heading_deg)
+    p0 = fit(exact)
+    off = 0.05
+    p1 = fit(replace(exact, heading_deg=np.mod(exact.heading_deg + off, 360.0)))
+    turn = math.degrees(math.atan2(p1.T_site_vehicle[1, 0], p1.T_site_vehicle[0, 0]))
+    turn -= math.degrees(math.atan2(p0.T_site_vehicle[1, 0], p0.T_site_vehicle[0, 0]))
+    use = fitted_fixes(exact, c["t"])
+    f = Fixes(
+        np.radians(np.interp(use.t_s, c["t"], c["swing"])),
+        np.zeros(len(use)),
+        use.sigma_enh,
+        use.sigma_heading_deg,
+        1.0,
+    )
+    theta = theta_of(p0.T_site_vehicle, p0.mount["T_cabin_gnss"], 0.0)
+    C = heading_link(fit_answer(use, f, theta, c["t"], p0.mount), f, off, float("nan"))  # all common
+    print(
+        f"azimuth per common heading error: refit {turn / off:.3f}, the link {math.sqrt(C[3, 3]) / math.radians(off):.3f}"
+    )
+    assert abs(turn) == pytest.approx(math.degrees(math.sqrt(C[3, 3])), rel=0.05)
+    assert abs(turn) < 0.9 * off  # the heading offset's share: a 1:1 figure over-stated the azimuth's sigma

@@ -39,7 +39,7 @@ from ..gnss_white import WHITE_CAP, capped, slow_part, white_taken
 from ..io.dem import Dem
 from ..io.gnss import GnssFixes
 from ..kinematics import T_vehicle_sensor, joints_from_readings, link_poses
-from ..placement import Placement, fitted_fixes, gnss_sigma_parts, units_scale
+from ..placement import Placement, fitted_fixes, gnss_sigma_parts, heading_link, units_scale
 from ..placement_model import (
     CAD_HEADING_OFFSET_DEG,
     CAD_LEVER_ARM_M,
@@ -47,11 +47,10 @@ from ..placement_model import (
     PARAMETERS,
     Fixes,
     elevation_change,
-    fix_jacobian,
     index,
     theta_of,
 )
-from ..placement_mount import fix_noise, interp_weights, joint_design, mount_priors, whiten
+from ..placement_mount import fit_answer, interp_weights, mount_priors
 from ..rig import DEFAULT_JOINT_SENSORS, JOINTS
 from .ba.gauge import pose_delta, pose_prior_covariance
 from .mount_check.motion import CAD_CABIN_LEVEL_RAD, CAD_CABIN_XY_M, CAD_MOUNT_DEG, CAD_MOUNT_M, is_refined
@@ -252,10 +251,9 @@ class _Fit:
     """(4, F) per rad of each frame's swing reading."""
     sync: np.ndarray
     """(4,) per second of the fixes' clock offset."""
-    heading: np.ndarray
-    """(4,) per rad of an error common to every heading of the sweep (the headings' slow error)."""
-    heading_white: np.ndarray
-    """(4, 4) covariance per rad^2 of an independent error of each heading (their white noise)."""
+    heading: np.ndarray | None
+    """(4, 4) covariance (site units, rad) from the headings' errors (:func:`placement.heading_link`); None
+    without headings or a stated sigma for them."""
     fitted: dict
     """Mount parameter name -> (prior, posterior) 1-sigma (m, rad) of what the fit estimated with a prior
     (``lever`` and ``heading_offset`` above are then its answer to the prior's error); empty: the mount held."""
@@ -305,87 +303,66 @@ def _fit_response(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> _Fit
     """The GNSS fit linearised at its solution, with the fixes the fit used (RTK, inside the sweep).
 
     A fit that estimated the mount (``placement.mount``) is linearised as it was solved
-    (:func:`placement_mount.joint_design`: the fixes whitened, the mount and each frame's reading with their
+    (:func:`placement_mount.fit_answer`: the fixes whitened, the mount and each frame's reading with their
     priors): an error of what it estimated enters through its prior, ``A^-1 P``; the rest through the fixes.
     """
     t = np.asarray(t_s, np.float64)
     use, f, theta, sw = _fit_inputs(placement, fixes, t_s, swing_deg, rig, crs)
     tf = use.t_s
-    J = fix_jacobian(theta, f)
+    mount = placement.mount or {}
+    answer = fit_answer(use, f, theta, t, mount)
+    J = answer.J
     # Each residual row belongs to one fix: positions 3 per fix, then the fixes with a heading.
     has_h = np.isfinite(f.sigma_heading_deg)
     row_fix = np.r_[np.repeat(np.arange(len(tf)), 3), np.flatnonzero(has_h)]
     Wi = interp_weights(t, tf)  # the fit's np.interp of the frames' readings at each fix
     j_off = J[:, index("swing_offset")]
     rate = np.interp(tf, t, np.gradient(np.radians(sw), t))  # rad/s at each fix
-    # A heading error: the model's azimuth column of the heading offset (positions untouched), as a
-    # common error, and one column per heading for its own (white) error.
-    j_head = J[:, index("heading_offset")]
-    n3 = 3 * len(tf)
-    # Heading h's own error moves its own residual row only (a diagonal block): the fit's answer to each is a
-    # column of S times that row's entry, never an (rows x headings) matrix (20 Hz over 5 min: 3.7 GB).
     lever = [index("lever_x"), index("lever_y"), index("lever_z")]
-    mount = placement.mount or {}
     free = [index(n) for n in mount.get("fitted", ())]
+    gs = placement.sigma_parts or {}
+    st = gs.get("stated", {}).get("heading_deg", np.nan)
+    # The heading link: placement.py's own (placement.heading_link), so survey.json's azimuth sigma is its figure.
+    heading = heading_link(answer, f, st, gs["white"].get("heading_deg", np.nan)) if np.isfinite(st) else None
+
+    def through_fixes(cols):
+        return answer.through_fixes(cols, f)
+
     if not free:
-        Jx = J[:, list(FIT)]
-        S = -np.linalg.solve(Jx.T @ Jx, Jx.T)  # (4, rows): the fit's answer per unit residual change
-        each = S[:, n3:] * j_head[n3:]
         return _Fit(
-            lever=S @ J[:, lever],
-            heading_offset=S @ j_head,
-            swing_offset=S @ j_off,
-            frames=S @ (j_off[:, None] * Wi[row_fix]),
-            sync=S @ (j_off * rate[row_fix]),
-            heading=S @ j_head,
-            heading_white=each @ each.T,
+            lever=through_fixes(J[:, lever]),
+            heading_offset=through_fixes(J[:, index("heading_offset")]),
+            swing_offset=through_fixes(j_off),
+            frames=through_fixes(j_off[:, None] * Wi[row_fix]),
+            sync=through_fixes(j_off * rate[row_fix]),
+            heading=heading,
             fitted={},
         )
-    noise = fix_noise(use, mount["white_ratio"], mount["bias_period_s"])
-    s_sw = float(mount["swing_sigma_deg"])
-    D = joint_design(theta, f, noise, free, Wi if s_sw > 0 else None)
     key = {"lever_x": "lever_x_m", "lever_y": "lever_y_m", "heading_offset": "heading_offset_deg"}
     prior = {}
     for i in free:
         rec = mount[key[PARAMETERS[i]]]
         to = math.radians if PARAMETERS[i] == "heading_offset" else float
         prior[PARAMETERS[i]] = (to(rec["prior_sigma"]), to(rec["sigma"]))
-    P = np.r_[
-        np.zeros(len(FIT)),
-        [prior[PARAMETERS[i]][0] ** -2.0 for i in free],
-        np.full(len(t) if s_sw > 0 else 0, math.radians(s_sw) ** -2.0 if s_sw > 0 else 0.0),
-    ]
-    Ai = np.linalg.inv(D.T @ D + np.diag(P))
-    S = -(Ai @ D.T)[: len(FIT)]  # per unit whitened residual change
-
-    def through_fixes(cols):
-        return S @ whiten(cols, f, noise)
-
-    def through_prior(c):
-        return Ai[: len(FIT), c] * P[c]
-
+    s_sw = float(mount["swing_sigma_deg"])
     col = {i: len(FIT) + n for n, i in enumerate(free)}
-    lev = np.stack([through_prior(col[i]) if i in col else through_fixes(J[:, i]) for i in lever], axis=1)
+    lev = np.stack(
+        [answer.through_prior(col[i]) if i in col else through_fixes(J[:, i]) for i in lever], axis=1
+    )
     h = index("heading_offset")
+    first = len(FIT) + len(free)
     frames = (
-        Ai[: len(FIT), len(FIT) + len(free) :] * P[len(FIT) + len(free) :]
+        answer.Ai[: len(FIT), first:] * answer.P[first:]
         if s_sw > 0
         else through_fixes(j_off[:, None] * Wi[row_fix])
     )
-    # through_fixes of that diagonal block, by whiten's structure (D^-1/2, then I + U diag(g) U').
-    s_h = np.asarray(f.sigma_heading_deg, np.float64)
-    dv = noise.inv_sqrt_white[2] * j_head[n3:] * s_h[np.isfinite(s_h)]
-    Sh = S[:, n3:]
-    U, g = noise.U[2], noise.g[2]
-    each = Sh * dv + ((Sh @ U) * g) @ (U.T * dv)
     return _Fit(
         lever=lev,
-        heading_offset=through_prior(col[h]) if h in col else through_fixes(J[:, h]),
+        heading_offset=answer.through_prior(col[h]) if h in col else through_fixes(J[:, h]),
         swing_offset=through_fixes(j_off),
         frames=frames,
         sync=through_fixes(j_off * rate[row_fix]),
-        heading=through_fixes(j_head),
-        heading_white=each @ each.T,
+        heading=heading,
         fitted=prior,
     )
 
@@ -533,15 +510,13 @@ def placement_budget(
                 st_k, wh_k = gs["stated"][key], gs["white"][key]
                 notes[what] = _white_note("fixes", st_k, wh_k, "m", 4, "their differences in time")
             st, wh = gs["stated"].get("heading_deg", np.nan), gs["white"].get("heading_deg", np.nan)
-            if np.isfinite(st):
+            if fit.heading is not None:
                 # Through the fit, as its other links: a heading error common to the sweep turns the azimuth
-                # and, through the arc, shifts the origin; the white part per heading averages out.
-                # The per-heading white part at the one measured (the fit's answer to the noise there), what
-                # is common at what the cap leaves of the stated (gnss_white.slow_part), as placement.py.
+                # and, through the arc, shifts the origin; the white part per heading averages out
+                # (placement.heading_link: survey.json's azimuth sigma is this link's).
                 slow = slow_part(st, wh)
-                w = wh if np.isfinite(wh) else 0.0
-                heading_C = _cov(_p(fit.heading), rad(slow))
-                heading_C[6:, 6:] += fit.heading_white * rad(w) ** 2
+                heading_C = np.zeros((10, 10))
+                heading_C[6:, 6:] = fit.heading
                 notes["heading"] = (
                     _white_note("headings", st, wh, "deg", 3, "their third differences")
                     + f"; the {slow:.3f} deg common to the sweep through the fit's answer (its azimuth, and its "
@@ -561,7 +536,9 @@ def placement_budget(
             scale = rad(s) if unit == "deg" else s * k
             C = _cov(_p(np.array(rows, float)), scale)
             if unit == "deg" and heading_C is not None:
-                C = heading_C
+                # Its sigma is its azimuth's, which placement.py states (the same heading_link at the same
+                # linearisation: equal, tests/test_gnss_white.py).
+                C, s = heading_C, math.degrees(math.sqrt(heading_C[9, 9]))
             add(name, float(s), unit, src, C, notes.get(name.split(", ")[-1], ""))
         R = placement.T_site_vehicle[:3, :3]
         tilt = _g(np.c_[R.T[:2], np.zeros((2, 3))])  # turns about the site's horizontal axes
