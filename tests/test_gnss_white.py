@@ -3,6 +3,7 @@ error budget's GNSS links make of it: synthetic fixes and the tiny sweep, no sim
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import replace
@@ -28,14 +29,40 @@ from inspect_cli.survey.placement_budget import placement_budget
 
 ORIGIN = (674_000.0, 6_580_000.0, 30.0, 37.0)
 SLOPE = math.tan(math.radians(25.0))
-MAD_SD = 1.166
-"""Sampling sd of a median-absolute-deviation sigma from n independent normals, times sqrt(n)."""
+
+
+@functools.cache
+def _mad_sd(order: int) -> float:
+    """``sqrt(n)`` times the sampling sd of :func:`gnss_white.difference_sigma` over ``n`` windows of unit white
+    noise at even spacing, derived (not measured): 1.406 for second differences, 1.508 for third.
+
+    The sigma is the median of ``|d|`` over ``q = 0.6745``. A sample median's asymptotic variance is that of
+    its influence function, ``(1/2 - 1{|d| <= q}) / (2 phi(q))`` (``2 phi(q)`` the density of ``|d|`` at its
+    median), summed over the lags at which the windows correlate: overlapping windows share fixes, and the
+    normalised differences of lag ``k`` have ``rho_k = sum_j w_j w_(j+k)`` of the unit binomial weights (order
+    2: ``(1, -2, 1) / sqrt 6``, ``rho = -2/3, 1/6``). Each lag adds ``2 (P(|d_0| <= q, |d_k| <= q) - 1/4)``, a
+    bivariate normal rectangle. Independent windows would give 1.166 (the classic MAD figure); the tests' old
+    bound, ``1.166 sqrt((order + 1) / n)``, counted the windows as ``n / (order + 1)`` independent ones, 1.44 and
+    1.55 times the derived sd. A seeded Monte Carlo of 2000 series (60-3000 fixes) gave 1.38-1.41 and 1.46-1.50.
+    """
+    from scipy.stats import multivariate_normal, norm
+
+    q = norm.ppf(0.75)
+    w = np.array([math.comb(order, j) * (-1.0) ** j for j in range(order + 1)])
+    w /= np.linalg.norm(w)
+    var = 0.25
+    for k in range(1, order + 1):
+        rho = float(w[:-k] @ w[k:])
+        mvn = multivariate_normal([0.0, 0.0], [[1.0, rho], [rho, 1.0]])
+        inside = mvn.cdf([q, q]) - 2 * mvn.cdf([q, -q]) + mvn.cdf([-q, -q])
+        var += 2 * (inside - 0.25)
+    return math.sqrt(var) / (2 * norm.pdf(q) * q)
 
 
 def _mad_tol(windows: int, order: int, k: float = 4.0) -> float:
-    # Overlapping windows share fixes: counted as windows / (order + 1) independent ones (non-overlapping
-    # windows are independent; the overlapping ones only add information).
-    return k * MAD_SD * math.sqrt((order + 1) / windows)
+    """``k`` sd (:func:`_mad_sd`) of a white part measured over ``windows`` windows, relative. The tests' series
+    are uneven (10 % of the fixes missing), which changes the lags' correlations a little; 4 sd leaves room."""
+    return k * _mad_sd(order) / math.sqrt(windows)
 
 
 def _arc_fixes(
