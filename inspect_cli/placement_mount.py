@@ -571,4 +571,4 @@ def fit_answer(use: GnssFixes, f: Fixes, theta: np.ndarray, t_s: np.ndarray, mou
         np.full(len(t) if s_sw > 0 else 0, math.radians(s_sw) ** -2.0 if s_sw > 0 else 0.0),
     ]
     Ai = np.linalg.inv(D.T @ D + np.diag(P))
-    return FitAnswer(J, -(Ai @ D.T)[: len(FIT)], noise, Ai, P)
+    return FitAnswer(J, -(Ai[: len(FIT)] @ D.T), noise, Ai, P)
