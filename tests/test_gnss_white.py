@@ -3,6 +3,7 @@ error budget's GNSS links make of it: synthetic fixes and the tiny sweep, no sim
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import replace
@@ -28,14 +29,40 @@ from inspect_cli.survey.placement_budget import placement_budget
 
 ORIGIN = (674_000.0, 6_580_000.0, 30.0, 37.0)
 SLOPE = math.tan(math.radians(25.0))
-MAD_SD = 1.166
-"""Sampling sd of a median-absolute-deviation sigma from n independent normals, times sqrt(n)."""
+
+
+@functools.cache
+def _mad_sd(order: int) -> float:
+    """``sqrt(n)`` times the sampling sd of :func:`gnss_white.difference_sigma` over ``n`` windows of unit white
+    noise at even spacing, derived (not measured): 1.406 for second differences, 1.508 for third.
+
+    The sigma is the median of ``|d|`` over ``q = 0.6745``. A sample median's asymptotic variance is that of
+    its influence function, ``(1/2 - 1{|d| <= q}) / (2 phi(q))`` (``2 phi(q)`` the density of ``|d|`` at its
+    median), summed over the lags at which the windows correlate: overlapping windows share fixes, and the
+    normalised differences of lag ``k`` have ``rho_k = sum_j w_j w_(j+k)`` of the unit binomial weights (order
+    2: ``(1, -2, 1) / sqrt 6``, ``rho = -2/3, 1/6``). Each lag adds ``2 (P(|d_0| <= q, |d_k| <= q) - 1/4)``, a
+    bivariate normal rectangle. Independent windows would give 1.166 (the classic MAD figure); the tests' old
+    bound, ``1.166 sqrt((order + 1) / n)``, counted the windows as ``n / (order + 1)`` independent ones, 1.44 and
+    1.55 times the derived sd. A seeded Monte Carlo of 2000 series (60-3000 fixes) gave 1.38-1.41 and 1.46-1.50.
+    """
+    from scipy.stats import multivariate_normal, norm
+
+    q = norm.ppf(0.75)
+    w = np.array([math.comb(order, j) * (-1.0) ** j for j in range(order + 1)])
+    w /= np.linalg.norm(w)
+    var = 0.25
+    for k in range(1, order + 1):
+        rho = float(w[:-k] @ w[k:])
+        mvn = multivariate_normal([0.0, 0.0], [[1.0, rho], [rho, 1.0]])
+        inside = mvn.cdf([q, q]) - 2 * mvn.cdf([q, -q]) + mvn.cdf([-q, -q])
+        var += 2 * (inside - 0.25)
+    return math.sqrt(var) / (2 * norm.pdf(q) * q)
 
 
 def _mad_tol(windows: int, order: int, k: float = 4.0) -> float:
-    # Overlapping windows share fixes: counted as windows / (order + 1) independent ones (non-overlapping
-    # windows are independent; the overlapping ones only add information).
-    return k * MAD_SD * math.sqrt((order + 1) / windows)
+    """``k`` sd (:func:`_mad_sd`) of a white part measured over ``windows`` windows, relative. The tests' series
+    are uneven (10 % of the fixes missing), which changes the lags' correlations a little; 4 sd leaves room."""
+    return k * _mad_sd(order) / math.sqrt(windows)
 
 
 def _arc_fixes(
@@ -279,3 +306,137 @@ def test_a_duplicate_time_stamp_costs_one_window_not_the_component():
     with np.errstate(all="raise"):
         s = difference_sigma(t, x, 2)
     assert abs(s / 0.01 - 1) < _mad_tol(197, 2)
+
+
+def _level_arc_fixes(rng, n: int = 600, rate_hz: float = 10.0):
+    """``n`` fixes and headings of a level machine at ``rate_hz`` under a +-60 deg swing, white noise only
+    (1 cm, 2 cm, 0.05 deg), as :class:`placement_model.Fixes` (stated sigmas to be set) with the solution."""
+    from inspect_cli.placement_model import Fixes, antenna, index
+
+    t = np.arange(n) / rate_hz
+    psi = np.radians(60.0 * np.sin(2 * np.pi * t / 30.0))
+    theta = np.zeros(11)
+    theta[:3] = (674_000.0, 6_580_000.0, 30.0)
+    theta[index("lever_x")], theta[index("lever_z")] = 1.84, 3.1
+    f = Fixes(psi, np.zeros(n), np.ones((n, 3)), np.ones(n), 1.0)
+    p, az = antenna(theta, f)
+    enh = p + rng.normal(size=(n, 3)) * [0.01, 0.01, 0.02]
+    heading = np.mod(az + 0.05 * rng.normal(size=n), 360.0)
+    fixes = GnssFixes(Path("gnss.csv"), t, enh, heading, ("rtk_fixed",) * n, np.ones((n, 3)), np.ones(n))
+    return fixes, f, theta
+
+
+def _stating(fixes, f, stated):
+    """The fixes and their model stating ``stated`` (horizontal, vertical m, heading deg) for every fix."""
+    n = len(fixes)
+    sig = np.tile([stated[0], stated[0], stated[1]], (n, 1))
+    sh = np.full(n, stated[2])
+    return replace(fixes, sigma_enh=sig, sigma_heading_deg=sh), replace(
+        f, sigma_enh=sig, sigma_heading_deg=sh
+    )
+
+
+def test_the_slow_part_is_continuous_where_the_white_part_is_capped():
+    # Review: at white = 0.9 stated the stated sigma was kept whole, a jump from 0.44 to 1 times it. Capped, the
+    # slow part falls continuously with the white part, is left alone below the cap and stays at
+    # sqrt(1 - 0.9^2) of the stated above it.
+    from inspect_cli.gnss_white import WHITE_CAP, capped, slow_part
+
+    s = 0.0141
+    w = np.linspace(0.0, 1.5, 3001) * s
+    slow = np.array([slow_part(s, x) for x in w])
+    assert np.all(np.diff(slow) <= 1e-15)  # never larger for more white noise measured
+    assert np.abs(np.diff(slow)).max() < 2.1 * (w[1] - w[0])  # slope at most 0.9 / 0.44
+    below = w < WHITE_CAP * s
+    assert slow[below] == pytest.approx(np.sqrt(s**2 - w[below] ** 2), rel=1e-12)
+    assert slow[~below] == pytest.approx(s * math.sqrt(1 - WHITE_CAP**2), rel=1e-12)
+    assert slow_part(s, float("nan")) == s and capped(s, float("nan"))
+    eps = 1e-9
+    assert slow_part(s, WHITE_CAP * s * (1 + eps)) == pytest.approx(slow_part(s, WHITE_CAP * s * (1 - eps)))
+
+
+def test_the_placement_sigmas_are_continuous_across_the_cap(caplog):
+    # The same fixes (their white noise measured once: the differences do not take the stated sigmas) stating
+    # sigmas just above and just below white / 0.9: the placement's sigmas, slow part and formal part with its
+    # weights, move by as little as the stated ones (before: 2.3x for the slow part, the weights switched).
+    from inspect_cli.gnss_white import WHITE_CAP
+    from inspect_cli.placement import gnss_sigma_parts
+
+    fixes, f, theta = _level_arc_fixes(np.random.default_rng(21))
+    keys = ("horizontal_m", "vertical_m", "heading_deg")
+    white = gnss_sigma_parts(*_stating(fixes, f, (1.0, 1.0, 1.0)), theta)["white"]
+    at = np.array([white[k] for k in keys]) / WHITE_CAP
+    eps = 1e-6
+    with caplog.at_level(logging.WARNING, logger="inspect_cli.placement"):
+        lo = gnss_sigma_parts(*_stating(fixes, f, at * (1 - eps)), theta)  # white above the cap
+        warned = [r.getMessage() for r in caplog.records]
+        caplog.clear()
+        hi = gnss_sigma_parts(*_stating(fixes, f, at * (1 + eps)), theta)
+        assert not caplog.records
+    assert len(warned) == 3 and all("capped at 0.9" in m for m in warned), warned
+    for k in keys:
+        assert lo[k] == pytest.approx(hi[k], rel=10 * eps), k
+    # Well below the cap, as before: the slow part sqrt(stated^2 - white^2), and the formal part on top, at
+    # the white noise (a mean of n fixes: about white / sqrt(n)). The heading's slow part goes through the
+    # fit's answer (heading_link), of which the positions' arc takes a little: between 0.95 and 1 of it.
+    far = gnss_sigma_parts(*_stating(fixes, f, 3 * at), theta)
+    n = len(fixes)
+    for k, a in zip(keys, at, strict=True):
+        formal2 = far[k] ** 2 - ((3 * a) ** 2 - white[k] ** 2)
+        if k == "heading_deg":
+            assert -0.1 * (3 * a) ** 2 < formal2 < 2 * white[k] ** 2 / n, (k, formal2)
+        else:
+            assert 0.5 < formal2 / (white[k] ** 2 / n) < 2, k
+
+
+def test_the_azimuth_sigma_is_the_budgets_heading_link_with_the_mount_fitted(tiny_case):
+    # Review: with the mount fitted survey.json's heading sigma (sqrt(formal^2 + slow^2)) was above the
+    # budget's heading link (0.046 against 0.037 deg with the CAD priors on the standard smooth-slope, seed 0):
+    # the fitted heading offset takes up a share of an error common to every heading. One figure now
+    # (placement.heading_link), and the share is the fit's: noise-free fixes with every heading 0.05 deg off,
+    # refitted, turn the azimuth by what the link's linear answer says.
+    from inspect_cli.placement import fitted_fixes, heading_link
+    from inspect_cli.placement_model import Fixes, theta_of
+    from inspect_cli.placement_mount import MountPriors, fit_answer
+
+    c = tiny_case
+    cad = MountPriors(0.02, 0.02, 0.02, 0.3, "assumed CAD", "assumed CAD")
+
+    def fit(fixes):
+        logging.disable(logging.WARNING)
+        try:
+            return fit_placement(
+                fixes, c["t"], c["swing"], 0.0, c["Tcg"], c["crs"], mount=cad, swing_sigma_deg=2.0
+            )
+        finally:
+            logging.disable(logging.NOTSET)
+
+    fx = simulate_fixes(c["truth"], c["geo"], 1.0, np.random.default_rng(5), Path("gnss.csv"))
+    pl = fit(fx)
+    assert pl.mount["fitted"] == ["lever_x", "lever_y", "heading_offset"]
+    dem = _plane_dem(c["T"], c["crs"])
+    b = placement_budget(c["rig"], _readings(c), c["t"], dem, pl, c["crs"], fx)
+    link = next(x for x in b.links if x.name == "GNSS placement, heading")
+    assert link.sigma == pytest.approx(pl.sigma_heading_deg, rel=1e-9)
+    # The answer to a common heading error, linear, against a refit of exact fixes with one.
+    exact = replace(fx, enh=c["truth"].enh, heading_deg=c["truth"].heading_deg)
+    p0 = fit(exact)
+    off = 0.05
+    p1 = fit(replace(exact, heading_deg=np.mod(exact.heading_deg + off, 360.0)))
+    turn = math.degrees(math.atan2(p1.T_site_vehicle[1, 0], p1.T_site_vehicle[0, 0]))
+    turn -= math.degrees(math.atan2(p0.T_site_vehicle[1, 0], p0.T_site_vehicle[0, 0]))
+    use = fitted_fixes(exact, c["t"])
+    f = Fixes(
+        np.radians(np.interp(use.t_s, c["t"], c["swing"])),
+        np.zeros(len(use)),
+        use.sigma_enh,
+        use.sigma_heading_deg,
+        1.0,
+    )
+    theta = theta_of(p0.T_site_vehicle, p0.mount["T_cabin_gnss"], 0.0)
+    C = heading_link(fit_answer(use, f, theta, c["t"], p0.mount), f, off, float("nan"))  # all common
+    print(
+        f"azimuth per common heading error: refit {turn / off:.3f}, the link {math.sqrt(C[3, 3]) / math.radians(off):.3f}"
+    )
+    assert abs(turn) == pytest.approx(math.degrees(math.sqrt(C[3, 3])), rel=0.05)
+    assert abs(turn) < 0.9 * off  # the heading offset's share: a 1:1 figure over-stated the azimuth's sigma
