@@ -803,11 +803,13 @@ def findings(r: SiteResult) -> list[str]:
     s_h = stated_sigmas(r.geo)[0]
     w_fit, w_det = (float(np.median(a.white_h_m[:, j])) for j in (0, 1))
     per_axis = float(np.sqrt(np.mean(g.d_enh_m[:, :2] ** 2)))
-    floor = w_fit >= 0.9 * s_h  # gnss_sigma_parts' test
+    from inspect_cli.gnss_white import WHITE_CAP, capped, white_taken
+
     how = (
-        f"each fix's stated {_f(100 * s_h)} cm kept whole (`gnss_sigma_parts`' floor: the white part it finds, "
-        f"{_f(100 * w_fit)} cm, is above 0.9 of it)"
-        if floor
+        f"`sqrt(stated^2 - white^2)` with each fix's stated {_f(100 * s_h)} cm and the white part capped at "
+        f"{WHITE_CAP:g} of it (`gnss_white.white_taken`: it finds {_f(100 * w_fit)} cm, takes out "
+        f"{_f(100 * white_taken(s_h, w_fit))} cm)"
+        if capped(s_h, w_fit)
         else f"`sqrt(stated^2 - white^2)` with each fix's stated {_f(100 * s_h)} cm and the white part it finds, "
         f"{_f(100 * w_fit)} cm"
     )
