@@ -115,7 +115,11 @@ def survey(
         )
     if is_job(site):
         if control is not None or control_columns is not None:
-            raise ParameterError(f"{site} is a job of stations: --control adjusts one site's survey")
+            raise ParameterError(
+                f"{site} is a job of stations: --control adjusts one site's survey. Survey each station with "
+                "the control points on its area (`inspect survey STATION --control FILE`) and join them with "
+                "`inspect merge`"
+            )
         return _survey_job(
             site, out, rig, prior, prior_dir, config, jobs, scheduler, force, json_out, refine_mount
         )
