@@ -3,28 +3,41 @@
 `calibrate all` determines every sensor relative to every other; what it cannot observe is fixed by
 convention (s2v's gauge, docs/calibration.md): the cabin frame's yaw (the boom axis's azimuth at its CAD
 value) and the cabin LiDAR's x, y stay CAD; its roll, pitch and height come from the ground plane. The
-survey adds the swing encoder's offset (CAD) and, placed by GNSS, the antenna mount (CAD). This script
-surveys a georeferenced site (GNSS placement with the simulator's RTK noise) with the calibrated rig, then
-with one gauge parameter at a time replaced by its true value, and with all of them; each survey is
-evaluated as-is against truth/asbuilt.tif (median |error|, std, mean, cm) and by its aligned rotation
-about z (deg). The cabin frame's correction ``D = T_cabin_lidar_cabin(true) T_cabin_lidar_cabin(cal)^-1``
-is applied to the whole calibrated chain (boom axis, ``T_boom_*``), split into its yaw, its x, y and the
-rest (roll, pitch, z). The boom IMU's offset is not varied: s2v's mounts follow from it, so replacing it
-alone would only break the chain (docs/calibration.md).
+survey adds the swing encoder's offset (CAD) and, placed by GNSS, the antenna mount (heading offset from the
+straight drive, lever arm from the tape). This script surveys a georeferenced site (GNSS placement with the
+simulator's RTK noise) with the calibrated rig, then with one gauge parameter at a time replaced by its
+true value, and with all of them; each survey is evaluated as-is against truth/asbuilt.tif (median |error|,
+std, mean, cm) and by its aligned rotation about z (deg). The cabin frame's correction
+``D = T_cabin_lidar_cabin(true) T_cabin_lidar_cabin(cal)^-1`` is applied to the whole calibrated chain
+(boom axis, ``T_boom_*``), split into its yaw, its x, y and the rest (roll, pitch, z). The antenna mount
+is split into its heading offset, its lever arm's x, y and its height. The boom IMU's offset is not
+varied: s2v's mounts follow from it, so replacing it alone would only break the chain (docs/calibration.md).
 
-    .venv/bin/python tests/benchmarks/bench_gauge.py [--preset tiny] [--seeds 2 3] [--work DIR]
+Every variant is surveyed with ``refine_mount=False`` (``--no-refine-mount``): a survey in site coordinates
+by default moves the camera's place by what the sweep's own poses see (docs/mount_check.md), which would
+take up part of what the calibrated rig carries and hide it; one more row, the calibrated rig surveyed with
+that default, shows what the sweep takes.
 
-Writes docs/benchmarks/gauge.md. The site and its calibration are made once under --work (at the tiny
-preset a few minutes; at the standard preset a calibration takes ~15 min).
+    .venv/bin/python tests/benchmarks/bench_gauge.py [--preset tiny] [--scenes smooth-slope] [--seeds 2 3]
+        [--work DIR] [--placement-work DIR]
+
+Sites and calibrated rigs: by default each site is simulated and calibrated once under ``--work`` (at the
+tiny preset a few minutes; at the standard preset a calibration takes ~15 min). With ``--placement-work
+DIR`` they are taken, read only, from bench_placement.py's ``--work DIR`` (its sites
+``DIR/<scene>-<preset>-seed<seed>/site`` and the calibration of their captures,
+``DIR/calibrations-<preset>/<capture hash>/rig-calibrated.yaml``); a missing one is an error, never made
+there. The priors and surveys go under ``--work`` and are run every time. Writes docs/benchmarks/gauge.md,
+again after each site.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import sys
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +45,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from bench_placement import capture_hash  # noqa: E402
 from stamp import header, stamped  # noqa: E402
 
 from inspect_cli.geometry import make_T, rot_z  # noqa: E402
@@ -39,6 +53,10 @@ from inspect_cli.rig import BoomJoint, Rig, Transform, load_rig  # noqa: E402
 
 OUT = ROOT / "docs" / "benchmarks" / "gauge.md"
 ORIGIN = (674_000.0, 6_580_000.0, 30.0, 37.0)
+CALIBRATED = "calibrated (`calibrate all`)"
+TRUE_RIG = "true rig (truth/rig.yaml)"
+SWEEP = "calibrated, survey default (sweep refines the camera's place)"
+"""The one row surveyed with the survey's default ``refine_mount`` instead of False."""
 
 
 def with_cabin_correction(rig: Rig, D: np.ndarray) -> Rig:
@@ -73,9 +91,23 @@ def cabin_parts(cal: Rig, true: Rig) -> dict[str, np.ndarray]:
     return {"all": D, "yaw": D_yaw, "xy": D_xy, "rest": D_rest}
 
 
+def antenna_parts(cal: Rig, true: Rig) -> dict[str, Rig]:
+    """``cal`` with the antenna mount's heading offset (its rotation), its lever arm's x, y, or its height
+    replaced by the true one, each alone."""
+    Tg_t, Tg_c = true.T("T_cabin_gnss"), cal.T("T_cabin_gnss")
+
+    def mount(rows: slice, cols: slice) -> Rig:
+        M = Tg_c.copy()
+        M[rows, cols] = Tg_t[rows, cols]
+        return cal.with_transform(Transform("T_cabin_gnss", M, source="truth"))
+
+    return {"heading": mount(slice(0, 3), slice(0, 3)), "xy": mount(slice(0, 2), 3), "z": mount(2, 3)}
+
+
 def variants(cal: Rig, true: Rig) -> dict[str, tuple[Rig, str]]:
-    """Name -> (rig, the true-minus-calibrated value it corrects)."""
+    """Name -> (rig, the true-minus-calibrated value it corrects), each surveyed with ``refine_mount=False``."""
     parts = cabin_parts(cal, true)
+    ant = antenna_parts(cal, true)
     rest_tilt = math.degrees(math.acos(max(-1.0, min(1.0, parts["rest"][2, 2]))))
     d_off = true.arm.swing_offset_deg - cal.arm.swing_offset_deg
     Tg_t, Tg_c = true.T("T_cabin_gnss"), cal.T("T_cabin_gnss")
@@ -85,7 +117,7 @@ def variants(cal: Rig, true: Rig) -> dict[str, tuple[Rig, str]]:
     everything = with_cabin_correction(mount, parts["all"])
     everything = replace(everything, arm=replace(everything.arm, swing_offset_deg=true.arm.swing_offset_deg))
     return {
-        "calibrated (`calibrate all`)": (cal, "-"),
+        CALIBRATED: (cal, "-"),
         "cabin frame yaw true": (
             with_cabin_correction(cal, parts["yaw"]),
             f"{math.degrees(math.atan2(parts['yaw'][1, 0], parts['yaw'][0, 0])):+.3f} deg",
@@ -102,105 +134,228 @@ def variants(cal: Rig, true: Rig) -> dict[str, tuple[Rig, str]]:
             replace(cal, arm=replace(cal.arm, swing_offset_deg=true.arm.swing_offset_deg)),
             f"{d_off:+.3f} deg",
         ),
-        "antenna mount true": (
-            mount,
-            f"lever {d_lever[0]:+.1f}, {d_lever[1]:+.1f}, {d_lever[2]:+.1f} cm, heading {d_hoff:+.3f} deg",
-        ),
+        "antenna heading offset true": (ant["heading"], f"{d_hoff:+.3f} deg"),
+        "antenna lever x, y true": (ant["xy"], f"{d_lever[0]:+.2f}, {d_lever[1]:+.2f} cm"),
+        "antenna height true": (ant["z"], f"{d_lever[2]:+.2f} cm"),
         "all of them true": (everything, "-"),
-        "true rig (truth/rig.yaml)": (true, "-"),
+        TRUE_RIG: (true, "-"),
     }
 
 
-def study(site_dir: Path, w: Path, args) -> list[tuple]:
-    """The site (simulated once), its calibration (once), its prior (once) and one survey per variant."""
-    from inspect_cli import prior as prior_stage
+@dataclass(frozen=True)
+class Source:
+    """Where one site and its calibrated rig come from."""
+
+    site: Path
+    """The site folder."""
+    rig: Path
+    """Its rig from `calibrate all`."""
+    note: str
+    """Where the site and the rig were made, for the document."""
+
+
+def placement_cache(work: Path, scene: str, preset: str, seed: int) -> Source:
+    """The site and calibrated rig bench_placement.py made under its ``--work`` ``work``; read, never written.
+
+    Its layout (bench_placement.measure_site, provision_site): the site in
+    ``work/<scene>-<preset>-seed<seed>/site``, its rig in ``work/calibrations-<preset>/<capture_hash>/``
+    with made.json (which site it was calibrated on, the commit, seconds)."""
+    site = work / f"{scene}-{preset}-seed{seed}" / "site"
+    again = f"bench_placement.py --preset {preset} --scenes {scene} --seeds {seed} --work {work}"
+    if not (site / "site.yaml").is_file():
+        raise SystemExit(f"error: {site}: no cached site ({again} makes it)")
+    key = capture_hash(site)
+    c = work / f"calibrations-{preset}" / key
+    if not (c / "rig-calibrated.yaml").is_file():
+        raise SystemExit(f"error: {c}: no cached calibration of {site}'s captures ({again} makes it)")
+    made = json.loads((c / "made.json").read_text()) if (c / "made.json").is_file() else {}
+    note = (
+        f"{site}; rig {c / 'rig-calibrated.yaml'} (captures {key}, calibrated on {made.get('site', '?')} "
+        f"at commit {made.get('commit', '?')})"
+    )
+    return Source(site, c / "rig-calibrated.yaml", note)
+
+
+def own_site(w: Path, scene: str, preset: str, seed: int) -> Source:
+    """The site and its calibration under ``w``, each made once (the default, without ``--placement-work``)."""
     from inspect_cli.calibrate.api import run_all
     from inspect_cli.simulate.run import config_for, georef_for, simulate
+
+    site = w / "site"
+    if not site.is_dir():
+        simulate(site, config_for(scene, preset, seed), georef=georef_for("EPSG:3006", ORIGIN))
+    cal = w / "rig-calibrated.yaml"
+    if not cal.is_file():
+        run_all(site, w / "rig-calibrating.yaml", w / "calibration-report", force=True)
+        (w / "rig-calibrating.yaml").rename(cal)
+    return Source(site, cal, f"{site}; rig {cal} (made here)")
+
+
+def study(src: Source, w: Path, label: str) -> list[tuple]:
+    """The prior of the calibrated rig and one survey per variant, under ``w``; one row per survey."""
+    from inspect_cli import prior as prior_stage
     from inspect_cli.site import load_site
     from inspect_cli.survey.evaluate import evaluate
     from inspect_cli.survey.run import run as survey_run
 
-    if not site_dir.is_dir():
-        simulate(
-            site_dir, config_for(args.scene, args.preset, args.seed), georef=georef_for("EPSG:3006", ORIGIN)
-        )
-    cal_path = w / "rig-calibrated.yaml"
-    if not cal_path.is_file():
-        run_all(site_dir, w / "rig-calibrating.yaml", w / "calibration-report", force=True)
-        (w / "rig-calibrating.yaml").rename(cal_path)
-    cal, true = load_rig(cal_path), load_rig(site_dir / "truth" / "rig.yaml")
-    site = load_site(site_dir)
+    w.mkdir(parents=True, exist_ok=True)
+    cal, true = load_rig(src.rig), load_rig(src.site / "truth" / "rig.yaml")
+    site = load_site(src.site)
     prior = w / "prior-calibrated.tif"
-    if not prior.is_file():
-        prior_stage.run(site, cal, prior_stage.PriorConfig(), prior)
+    prior_stage.run(site, cal, prior_stage.PriorConfig(), prior)
+    runs = [(n, rig, delta, False) for n, (rig, delta) in variants(cal, true).items()]
+    runs.append((SWEEP, cal, None, None))
     rows = []
-    for name, (rig, delta) in variants(cal, true).items():
+    for name, rig, delta, refine in runs:
         slug = "".join(c if c.isalnum() else "-" for c in name.lower())[:40]
         out = w / f"survey-{slug}"
-        s = survey_run(site, rig, prior, out, force=True, refine_mount=False)  # the rig as calibrated
-        e = evaluate(out, site_dir / "truth" / "asbuilt.tif")
+        s = survey_run(site, rig, prior, out, force=True, refine_mount=refine)
+        if delta is None:  # what the sweep moved the camera by, cabin frame
+            a = (s.summary.get("mount_refine") or {}).get("applied") or {}
+            delta = (
+                f"camera moved {a['x_m'] * 100:+.2f}, {a['y_m'] * 100:+.2f} cm"
+                if "x_m" in a
+                else "not refined"
+            )
+        e = evaluate(out, src.site / "truth" / "asbuilt.tif")
         rows.append((name, delta, e, e["aligned"], s.summary.get("placement_sigma_cm")))
-        print(args.seed, name, f"{e['median_abs_cm']:.2f} {e['std_cm']:.2f} {e['mean_cm']:+.2f}", flush=True)
+        print(
+            f"{label}: {name}: {e['median_abs_cm']:.2f} / {e['std_cm']:.2f} / {e['mean_cm']:+.2f} cm, "
+            f"z-rotation {e['aligned']['rotation_deg'][2]:+.3f} deg",
+            file=sys.stderr,
+            flush=True,
+        )
     return rows
+
+
+def site_table(rows: list[tuple]) -> list[str]:
+    base, base_a = rows[0][2], rows[0][3]
+    out = [
+        "| rig | value corrected | median abs | std | mean | RMSE | mean change | aligned z-rotation "
+        "| z-rotation change | budget total |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, delta, e, a, pb in rows:
+        out.append(
+            f"| {name} | {delta} | {e['median_abs_cm']:.2f} | {e['std_cm']:.2f} | {e['mean_cm']:+.2f} | "
+            f"{e['rmse_cm']:.2f} | {e['mean_cm'] - base['mean_cm']:+.2f} | {a['rotation_deg'][2]:+.3f} | "
+            f"{a['rotation_deg'][2] - base_a['rotation_deg'][2]:+.3f} | "
+            + ("-" if pb is None else f"{pb:.2f}")
+            + " |"
+        )
+    return out
+
+
+def summary_table(done: dict[str, list[tuple]]) -> list[str]:
+    """One row per variant, one column per site: the change of the mean (cm) and of the aligned z-rotation
+    (deg) from the calibrated rig's; the first row is the calibrated rig's own median, mean and z-rotation."""
+    names = list(done)
+    out = [
+        "| rig | " + " | ".join(names) + " |",
+        "|---|" + "---:|" * len(names),
+    ]
+    first = next(iter(done.values()))
+
+    def cal_cell(rows):
+        e = rows[0][2]
+        return f"{e['median_abs_cm']:.2f} / {e['mean_cm']:+.2f} / {rows[0][3]['rotation_deg'][2]:+.3f}"
+
+    out.append(
+        f"| {CALIBRATED}: median / mean / z-rotation | "
+        + " | ".join(cal_cell(r) for r in done.values())
+        + " |"
+    )
+    for i, row in enumerate(first[1:], start=1):
+        cells = []
+        for rows in done.values():
+            e, a = rows[i][2], rows[i][3]
+            dm = e["mean_cm"] - rows[0][2]["mean_cm"]
+            dz = a["rotation_deg"][2] - rows[0][3]["rotation_deg"][2]
+            cells.append(f"{dm:+.2f} / {dz:+.3f}")
+        out.append(f"| {row[0]} | " + " | ".join(cells) + " |")
+    return out
+
+
+def document(head: str, args, asked: list[str], done: dict[str, list[tuple]], notes: dict[str, str]) -> str:
+    lines = stamped("## Gauge study: what each gauge parameter carries (`bench_gauge.py`)", head)
+    lines += [
+        f"Measured by `.venv/bin/python tests/benchmarks/bench_gauge.py --preset {args.preset} --scenes "
+        f"{' '.join(args.scenes)} --seeds {' '.join(map(str, args.seeds))}"
+        + (f" --placement-work {args.placement_work}" if args.placement_work else "")
+        + "`.",
+        f"{', '.join(args.scenes)}, {args.preset} preset, placed in EPSG:3006 by the simulator's GNSS (RTK noise and",
+        "bias); the rig from `calibrate all` on the site's own captures, then one gauge parameter at a time replaced by",
+        "its true value (the value column: true minus calibrated). As-is against truth/asbuilt.tif, cm; the change of",
+        "the mean from the calibrated rig's; the aligned rotation about z, deg, and its change; the budget's total",
+        "(survey.json `placement_sigma_cm`: every CAD link at its assumed sigma, whatever its value in this draw)",
+        "beside the RMSE. Every row is surveyed with `--no-refine-mount` (the rig as calibrated), but the last: the",
+        "calibrated rig with the survey's default, where the sweep's poses move the camera's place (value column:",
+        "by how much, cabin frame).",
+        "",
+        f"Sites done ({len(done)} of {len(asked)}): {', '.join(done) or 'none'}.",
+        "",
+    ]
+    if done:
+        lines += [
+            "### What each parameter carries, per site",
+            "",
+            "Change of the as-is mean (cm) / of the aligned z-rotation (deg) when that parameter alone is made true;",
+            "the first row is the calibrated rig's own as-is median |e| / mean (cm) / aligned z-rotation (deg).",
+            "",
+            *summary_table(done),
+            "",
+        ]
+    pooled: dict[str, list[tuple[float, float]]] = {}
+    for label, rows in done.items():
+        lines += [f"### {label}", "", f"Site and rig: {notes[label]}.", "", *site_table(rows), ""]
+        for name, _, e, _, pb in rows:
+            if pb is not None and name in (CALIBRATED, TRUE_RIG, SWEEP):
+                pooled.setdefault(name, []).append((e["rmse_cm"], pb))
+    if pooled:
+        lines += [
+            "### Budget against the measured as-is error, pooled over the sites",
+            "",
+            "The as-is RMSE also holds the survey's own error (a few mm with the true rig), which the budget leaves out.",
+            "",
+            "| rig | runs | pooled as-is RMSE | pooled budget total | ratio |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for name, v in pooled.items():
+            m = math.sqrt(np.mean([x[0] ** 2 for x in v]))
+            b = math.sqrt(np.mean([x[1] ** 2 for x in v]))
+            lines.append(f"| {name} | {len(v)} | {m:.2f} | {b:.2f} | {m / b:.2f} |")
+        lines.append("")
+    return "\n".join(lines)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", default="tiny", choices=("tiny", "standard"))
-    ap.add_argument("--scene", default="smooth-slope")
+    ap.add_argument("--scenes", "--scene", nargs="+", default=["smooth-slope"], dest="scenes")
     ap.add_argument("--seeds", type=int, nargs="+", default=[2, 3])
-    ap.add_argument("--work", type=Path, default=ROOT.parent / "tmp-bench-gauge")
+    ap.add_argument("--work", type=Path, default=ROOT.parent / "tmp-bench-gauge", help="Priors, surveys (and, "
+                    "without --placement-work, the sites and calibrations) go here.")  # fmt: skip
+    ap.add_argument("--placement-work", type=Path, default=None, help="Take the sites and calibrated rigs, read "
+                    "only, from bench_placement.py's --work DIR.")  # fmt: skip
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
     head = header()
-    lines = stamped("## Gauge study: what each gauge parameter carries (`bench_gauge.py`)", head)
-    lines += [
-        f"{args.scene}, {args.preset} preset, placed in EPSG:3006 by the simulator's GNSS (RTK noise and bias); the",
-        "rig from `calibrate all` on the site's own captures, then one gauge parameter at a time replaced by its true",
-        "value (the value column: true minus calibrated). As-is against truth/asbuilt.tif, cm; the change of the mean",
-        "from the calibrated rig's; the aligned rotation about z, deg; the budget's total (survey.json",
-        "`placement_sigma_cm`: every CAD link at its assumed sigma, whatever its value in this draw) beside the RMSE.",
-        "",
-    ]
-    pooled: dict[str, list[tuple[float, float]]] = {}
-    for seed in args.seeds:
-        args.seed = seed
-        w = args.work / f"{args.scene}-{args.preset}-{seed}"
-        rows = study(w / "site", w, args)
-        base = rows[0][2]
-        lines += [
-            f"### Seed {seed}",
-            "",
-            "| rig | value corrected | median abs | std | mean | RMSE | mean change | aligned z-rotation | budget total |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|",
-        ]
-        for name, delta, e, a, pb in rows:
-            lines.append(
-                f"| {name} | {delta} | {e['median_abs_cm']:.2f} | {e['std_cm']:.2f} | {e['mean_cm']:+.2f} | "
-                f"{e['rmse_cm']:.2f} | {e['mean_cm'] - base['mean_cm']:+.2f} | {a['rotation_deg'][2]:+.3f} | "
-                + ("-" if pb is None else f"{pb:.2f}")
-                + " |"
-            )
-            if pb is not None and name in (rows[0][0], rows[-1][0]):
-                pooled.setdefault(name, []).append((e["rmse_cm"], pb))
-        lines.append("")
-    lines += [
-        "### Budget against the measured as-is error, pooled over the seeds",
-        "",
-        "The as-is RMSE also holds the survey's own error (a few mm with the true rig on the tiny preset), which the",
-        "budget leaves out.",
-        "",
-        "| rig | runs | pooled as-is RMSE | pooled budget total | ratio |",
-        "|---|---:|---:|---:|---:|",
-    ]
-    for name, v in pooled.items():
-        m = math.sqrt(np.mean([x[0] ** 2 for x in v]))
-        b = math.sqrt(np.mean([x[1] ** 2 for x in v]))
-        lines.append(f"| {name} | {len(v)} | {m:.2f} | {b:.2f} | {m / b:.2f} |")
-    lines.append("")
+    asked = [f"{scene} seed {seed}" for scene in args.scenes for seed in args.seeds]
+    done: dict[str, list[tuple]] = {}
+    notes: dict[str, str] = {}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines))
+    for scene in args.scenes:  # a run cut short has every seed of the first scenes
+        for seed in args.seeds:
+            label = f"{scene} seed {seed}"
+            w = args.work / f"{scene}-{args.preset}-{seed}"
+            if args.placement_work is not None:
+                src = placement_cache(args.placement_work, scene, args.preset, seed)
+            else:
+                src = own_site(w, scene, args.preset, seed)
+            notes[label] = src.note
+            done[label] = study(src, w, label)
+            args.out.write_text(document(head, args, asked, done, notes))
     print(args.out)
 
 
