@@ -137,6 +137,12 @@ def variants(cal: Rig, true: Rig) -> dict[str, tuple[Rig, str]]:
         "antenna heading offset true": (ant["heading"], f"{d_hoff:+.3f} deg"),
         "antenna lever x, y true": (ant["xy"], f"{d_lever[0]:+.2f}, {d_lever[1]:+.2f} cm"),
         "antenna height true": (ant["z"], f"{d_lever[2]:+.2f} cm"),
+        # The drive finds the heading offset in the calibrated camera chain, cabin yaw error included (docs/
+        # calibration.md, placement calibration): the two are one link, and only the pair is "made true".
+        "cabin frame yaw and antenna heading offset true": (
+            with_cabin_correction(ant["heading"], parts["yaw"]),
+            "-",
+        ),
         "all of them true": (everything, "-"),
         TRUE_RIG: (true, "-"),
     }
