@@ -137,8 +137,8 @@ def variants(cal: Rig, true: Rig) -> dict[str, tuple[Rig, str]]:
         "antenna heading offset true": (ant["heading"], f"{d_hoff:+.3f} deg"),
         "antenna lever x, y true": (ant["xy"], f"{d_lever[0]:+.2f}, {d_lever[1]:+.2f} cm"),
         "antenna height true": (ant["z"], f"{d_lever[2]:+.2f} cm"),
-        # The drive finds the heading offset in the calibrated camera chain, cabin yaw error included (docs/
-        # calibration.md, placement calibration): the two are one link, and only the pair is "made true".
+        # The drive finds the heading offset in the calibrated camera chain, the cabin's yaw error included
+        # (docs/calibration.md, placement calibration): the two are one link, made true together.
         "cabin frame yaw and antenna heading offset true": (
             with_cabin_correction(ant["heading"], parts["yaw"]),
             "-",
@@ -289,6 +289,7 @@ def document(head: str, args, asked: list[str], done: dict[str, list[tuple]], no
         f"{' '.join(args.scenes)} --seeds {' '.join(map(str, args.seeds))}"
         + (f" --placement-work {args.placement_work}" if args.placement_work else "")
         + "`.",
+        "",
         f"{', '.join(args.scenes)}, {args.preset} preset, placed in EPSG:3006 by the simulator's GNSS (RTK noise and",
         "bias); the rig from `calibrate all` on the site's own captures, then one gauge parameter at a time replaced by",
         "its true value (the value column: true minus calibrated). As-is against truth/asbuilt.tif, cm; the change of",
