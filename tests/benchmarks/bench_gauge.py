@@ -49,7 +49,7 @@ from bench_placement import capture_hash  # noqa: E402
 from stamp import header, stamped  # noqa: E402
 
 from inspect_cli.geometry import make_T, rot_z  # noqa: E402
-from inspect_cli.rig import BoomJoint, Rig, Transform, load_rig  # noqa: E402
+from inspect_cli.rig import BoomJoint, Rig, load_rig  # noqa: E402
 
 OUT = ROOT / "docs" / "benchmarks" / "gauge.md"
 ORIGIN = (674_000.0, 6_580_000.0, 30.0, 37.0)
@@ -91,21 +91,31 @@ def cabin_parts(cal: Rig, true: Rig) -> dict[str, np.ndarray]:
     return {"all": D, "yaw": D_yaw, "xy": D_xy, "rest": D_rest}
 
 
+def with_mount(rig: Rig, M: np.ndarray) -> Rig:
+    """``rig`` with ``T_cabin_gnss``'s value ``M`` and the rig's own covariance and source kept: the survey's
+    mount fit then starts from ``M`` with the calibrated rig's priors. (Source ``truth`` would hold the mount
+    at 0 sigma, placement_mount.mount_priors, and so switch the fit off: another change than the value's.)"""
+    return rig.with_transform(replace(rig.transforms["T_cabin_gnss"], matrix=M))
+
+
 def antenna_parts(cal: Rig, true: Rig) -> dict[str, Rig]:
     """``cal`` with the antenna mount's heading offset (its rotation), its lever arm's x, y, or its height
-    replaced by the true one, each alone."""
+    replaced by the true one, each alone (``with_mount``)."""
     Tg_t, Tg_c = true.T("T_cabin_gnss"), cal.T("T_cabin_gnss")
 
     def mount(rows: slice, cols: slice) -> Rig:
         M = Tg_c.copy()
         M[rows, cols] = Tg_t[rows, cols]
-        return cal.with_transform(Transform("T_cabin_gnss", M, source="truth"))
+        return with_mount(cal, M)
 
     return {"heading": mount(slice(0, 3), slice(0, 3)), "xy": mount(slice(0, 2), 3), "z": mount(2, 3)}
 
 
 def variants(cal: Rig, true: Rig) -> dict[str, tuple[Rig, str]]:
-    """Name -> (rig, the true-minus-calibrated value it corrects), each surveyed with ``refine_mount=False``."""
+    """Name -> (rig, the true-minus-calibrated value it corrects), each surveyed with ``refine_mount=False``.
+
+    Only values change: every covariance and source stays the calibrated rig's, so that the survey weighs each
+    link as it does for the calibrated rig (the budget, the mount fit); the true rig is truth/rig.yaml whole."""
     parts = cabin_parts(cal, true)
     ant = antenna_parts(cal, true)
     rest_tilt = math.degrees(math.acos(max(-1.0, min(1.0, parts["rest"][2, 2]))))
@@ -113,7 +123,7 @@ def variants(cal: Rig, true: Rig) -> dict[str, tuple[Rig, str]]:
     Tg_t, Tg_c = true.T("T_cabin_gnss"), cal.T("T_cabin_gnss")
     d_lever = (Tg_t[:3, 3] - Tg_c[:3, 3]) * 100
     d_hoff = math.degrees(math.atan2(Tg_t[1, 0], Tg_t[0, 0]) - math.atan2(Tg_c[1, 0], Tg_c[0, 0]))
-    mount = cal.with_transform(Transform("T_cabin_gnss", Tg_t, source="truth"))
+    mount = with_mount(cal, Tg_t)
     everything = with_cabin_correction(mount, parts["all"])
     everything = replace(everything, arm=replace(everything.arm, swing_offset_deg=true.arm.swing_offset_deg))
     return {
@@ -292,10 +302,12 @@ def document(head: str, args, asked: list[str], done: dict[str, list[tuple]], no
         "",
         f"{', '.join(args.scenes)}, {args.preset} preset, placed in EPSG:3006 by the simulator's GNSS (RTK noise and",
         "bias); the rig from `calibrate all` on the site's own captures, then one gauge parameter at a time replaced by",
-        "its true value (the value column: true minus calibrated). As-is against truth/asbuilt.tif, cm; the change of",
-        "the mean from the calibrated rig's; the aligned rotation about z, deg, and its change; the budget's total",
-        "(survey.json `placement_sigma_cm`: every CAD link at its assumed sigma, whatever its value in this draw)",
-        "beside the RMSE. Every row is surveyed with `--no-refine-mount` (the rig as calibrated), but the last: the",
+        "its true value (the value column: true minus calibrated; only values change, every covariance and source",
+        "stays the calibrated rig's, so the survey's mount fit and the budget weigh each link as for the calibrated",
+        "rig; the drive's heading offset is also made true together with the cabin frame's yaw, which the drive found",
+        "it in). As-is against truth/asbuilt.tif, cm; the change of the mean from the calibrated rig's; the aligned",
+        "rotation about z, deg, and its change; the budget's total (survey.json `placement_sigma_cm`: every CAD link",
+        "at its assumed sigma, whatever its value in this draw) beside the RMSE. Every row is surveyed with `--no-refine-mount` (the rig as calibrated), but the last: the",
         "calibrated rig with the survey's default, where the sweep's poses move the camera's place (value column:",
         "by how much, cabin frame).",
         "",
