@@ -3,14 +3,17 @@
 `calibrate all` determines every sensor relative to every other; what it cannot observe is fixed by
 convention (s2v's gauge, docs/calibration.md): the cabin frame's yaw (the boom axis's azimuth at its CAD
 value) and the cabin LiDAR's x, y stay CAD; its roll, pitch and height come from the ground plane. The
-survey adds the swing encoder's offset (CAD) and, placed by GNSS, the antenna mount (heading offset from the
-straight drive, lever arm from the tape). This script surveys a georeferenced site (GNSS placement with the
+survey adds the swing encoder's offset (CAD) and, placed by GNSS, the antenna mount (`calibrate placement`:
+heading offset from the straight drive, height from the tape; lever x, y CAD, fitted by the survey's sweep).
+This script surveys a georeferenced site (GNSS placement with the
 simulator's RTK noise) with the calibrated rig, then with one gauge parameter at a time replaced by its
 true value, and with all of them; each survey is evaluated as-is against truth/asbuilt.tif (median |error|,
 std, mean, cm) and by its aligned rotation about z (deg). The cabin frame's correction
 ``D = T_cabin_lidar_cabin(true) T_cabin_lidar_cabin(cal)^-1`` is applied to the whole calibrated chain
 (boom axis, ``T_boom_*``), split into its yaw, its x, y and the rest (roll, pitch, z). The antenna mount
-is split into its heading offset, its lever arm's x, y and its height. The boom IMU's offset is not
+is split into its heading offset, its lever arm's x, y and its height; since the drive finds the heading
+offset in the calibrated chain, the cabin yaw and the heading offset are also made true together. Only values
+change (covariances and sources stay the calibrated rig's). The boom IMU's offset is not
 varied: s2v's mounts follow from it, so replacing it alone would only break the chain (docs/calibration.md).
 
 Every variant is surveyed with ``refine_mount=False`` (``--no-refine-mount``): a survey in site coordinates
