@@ -55,6 +55,8 @@ from inspect_cli.geometry import make_T, rot_z  # noqa: E402
 from inspect_cli.rig import BoomJoint, Rig, load_rig  # noqa: E402
 
 OUT = ROOT / "docs" / "benchmarks" / "gauge.md"
+PLACEMENT_WORK = ROOT.parent / "tmp-bench-placement"
+"""bench_placement.py's default --work: its cached standard sites and calibrated rigs."""
 ORIGIN = (674_000.0, 6_580_000.0, 30.0, 37.0)
 CALIBRATED = "calibrated (`calibrate all`)"
 TRUE_RIG = "true rig (truth/rig.yaml)"
@@ -352,15 +354,27 @@ def document(head: str, args, asked: list[str], done: dict[str, list[tuple]], no
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--preset", default="tiny", choices=("tiny", "standard"))
-    ap.add_argument("--scenes", "--scene", nargs="+", default=["smooth-slope"], dest="scenes")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[2, 3])
+    # By default the standard study on bench_placement's cache (make benchmark runs bench_placement first);
+    # --preset tiny simulates and calibrates its own small sites (seeds 2 and 3 unless given).
+    ap.add_argument("--preset", default="standard", choices=("tiny", "standard"))
+    ap.add_argument("--scenes", "--scene", nargs="+", default=None, dest="scenes")
+    ap.add_argument("--seeds", type=int, nargs="+", default=None)
     ap.add_argument("--work", type=Path, default=ROOT.parent / "tmp-bench-gauge", help="Priors, surveys (and, "
                     "without --placement-work, the sites and calibrations) go here.")  # fmt: skip
     ap.add_argument("--placement-work", type=Path, default=None, help="Take the sites and calibrated rigs, read "
-                    "only, from bench_placement.py's --work DIR.")  # fmt: skip
+                    "only, from bench_placement.py's --work DIR (standard default: its default --work; "
+                    "'none': simulate and calibrate here).")  # fmt: skip
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
+    standard = args.preset == "standard"
+    args.scenes = args.scenes or (
+        ["uneven-slope", "smooth-slope", "crater-slope", "flat"] if standard else ["smooth-slope"]
+    )
+    args.seeds = args.seeds or ([0, 1] if standard else [2, 3])
+    if args.placement_work is None and standard:
+        args.placement_work = PLACEMENT_WORK
+    elif args.placement_work is not None and str(args.placement_work) == "none":
+        args.placement_work = None
     logging.basicConfig(level=logging.ERROR)
     head = header()
     asked = [f"{scene} seed {seed}" for scene in args.scenes for seed in args.seeds]

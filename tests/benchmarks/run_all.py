@@ -62,15 +62,15 @@ SECTIONS = (
     Section("site_coords", "bench_site_coords.py", ("--preset", "tiny", "--scenes", "smooth-slope")),
     Section("guess_prior", "bench_guess_prior.py", ("--preset", "tiny", "--scenes", "smooth-slope")),
     Section("observability", "bench_observability.py", takes_sites=False),
-    # Tiny by default: a standard calibration takes ~15 min (cached under the script's --work).
-    Section("gauge", "bench_gauge.py", ("--seeds", "2"), takes_sites=False),
-    # Tiny by default: one scene, one seed; the standard run's calibrations are cached under its --work.
+    # Quick: one tiny scene, one seed; the standard run's calibrations are cached under its --work.
     Section(
         "placement",
         "bench_placement.py",
         ("--preset", "tiny", "--scenes", "smooth-slope", "--seeds", "0"),
         takes_sites=False,
     ),
+    # After placement: the standard study takes its cached sites and calibrated rigs (quick: its own tiny site).
+    Section("gauge", "bench_gauge.py", ("--preset", "tiny", "--seeds", "2"), takes_sites=False),
     # One survey per site, placed K times by fresh draws of the budget's sources (no re-survey); its sites are
     # simulated without calibration captures under the script's --work.
     Section(
