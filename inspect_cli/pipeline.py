@@ -88,6 +88,10 @@ def run(
     design: str | os.PathLike | None = None,
     configs: PipelineConfig | None = None,
     force: bool = False,
+    control: str | os.PathLike | None = None,
+    control_columns: str | None = None,
+    checkpoints: str | os.PathLike | None = None,
+    checkpoint_columns: str | None = None,
 ) -> PipelineResult:
     """Inspect a site: calibrate (when no rig is given), prior, survey, report; writes ``out_dir``.
 
@@ -100,6 +104,12 @@ def run(
         design/design.xml, and without one the report is skipped (a warning says so).
     configs : the stages' configurations.
     force : replace ``out_dir`` if it exists.
+    control, control_columns : control points the survey's placement is adjusted to (``survey.run``'s
+        ``control``; the column order of a file without a header).
+    checkpoints, checkpoint_columns : independent points the report checks the survey against.
+
+    Both point files are read before any work, and a checkpoint that is one of the control points (same name,
+    or within 1 cm in x and y) is refused then, not after the survey.
     """
     from . import prior as prior_stage
     from .calibrate.api import run_all as calibrate_all
@@ -119,6 +129,12 @@ def run(
         design = site.design_path
     if rig is not None and not Path(rig).is_file():
         raise InputDataError(f"rig {rig} does not exist")
+    from .io.control_points import read_control
+    from .io.points import read_points
+
+    ctrl = read_control(control, columns=control_columns) if control is not None else None
+    if checkpoints is not None:
+        _independent(read_points(checkpoints, checkpoint_columns, "`checkpoints`"), ctrl)
     if rig is not None and design is None:
         _prior_possible(load_rig(rig), Path(rig))  # before OUT is replaced
     if out.exists():
@@ -158,16 +174,36 @@ def run(
         prior, survey_prior = None, design
         log.info("rig '%s' has no LiDAR: the design %s is the survey's prior", the_rig.name, design)
     survey = stage(
-        "survey", survey_run, site, rig_path, survey_prior, out / "survey", configs.survey, force=True
-    )
+        "survey", survey_run, site, rig_path, survey_prior, out / "survey", configs.survey, force=True,
+        control=ctrl,
+    )  # fmt: skip
     report = None
     if design is None:
         log.warning("%s has no design/design.xml and none was given: no report (give a design)", site.root)
     else:
         report = stage(
-            "report", report_run, survey.out_dir, design, out / "report", configs.report, force=True
-        )
+            "report", report_run, survey.out_dir, design, out / "report", configs.report, force=True,
+            checkpoints=checkpoints, checkpoint_columns=checkpoint_columns,
+        )  # fmt: skip
     return PipelineResult(out, rig_path, calibration, prior, survey, report, seconds)
+
+
+def _independent(checks, control) -> None:
+    """An InputDataError when a checkpoint (``io.points.PointTable``) is one of the control points
+    (``io.control_points.ControlPoints``): the report would refuse it after the survey
+    (``report.checks.matching_control``, as ``control_reuse`` takes it: the same name, or within 1 cm)."""
+    if control is None:
+        return
+    from .report.checks import matching_control
+
+    names = list(checks.names) if checks.names is not None else [str(i + 1) for i in range(len(checks))]
+    x, y = checks.xyz[:, 0], checks.xyz[:, 1]
+    hit = matching_control(names, x, y, list(control.names), control.xyz[:, :2], 0.01)
+    if hit:
+        raise InputDataError(
+            f"`checkpoints` {checks.path}: {len(hit)} of its points are control points of {control.path}: "
+            f"{', '.join(hit)}; they cannot check a survey adjusted to them: give checkpoints not used as control"
+        )
 
 
 def _prior_possible(rig, path: Path) -> None:

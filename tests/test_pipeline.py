@@ -48,9 +48,43 @@ def test_run_with_a_rig_equals_the_stages_one_by_one(
 def test_run_without_design_skips_the_report(tiny_site, tmp_path):
     site = tmp_path / "site"
     shutil.copytree(tiny_site, site, ignore=shutil.ignore_patterns("calibration", "design"))
-    r = pipeline.run(site, tmp_path / "out", rig=site / "truth" / "rig.yaml")
+    # With the site's control points: `inspect run` passes them to the survey (a vehicle-frame site).
+    ctrl = site / "truth" / "control.csv"
+    r = pipeline.run(site, tmp_path / "out", rig=site / "truth" / "rig.yaml", control=ctrl)
     assert r.report is None and "report" not in r.outputs
     assert (r.out_dir / "survey" / "dem.tif").is_file()
+    c = r.survey.summary["control"]
+    assert c["file"] == str(ctrl) and c["points_used"] >= 3
+
+
+def test_run_reads_its_point_files_before_any_work(tiny_site, tmp_path, monkeypatch):
+    """A bad control file, or checkpoints that are control points, stop `inspect run` before it calibrates."""
+    from inspect_cli.calibrate import api
+
+    monkeypatch.setattr(api, "run_all", lambda *a, **k: pytest.fail("calibrated before reading the points"))
+    ctrl = tiny_site / "truth" / "control.csv"
+    res = runner.invoke(
+        app, ["run", str(tiny_site), "-o", str(tmp_path / "o"), "--control", str(tmp_path / "no.csv")]
+    )
+    assert res.exit_code == 1 and "no.csv: file not found" in res.output, res.output
+    res = runner.invoke(
+        app, ["run", str(tiny_site), "-o", str(tmp_path / "o"), "--checkpoint-columns", "PNEZ"]
+    )
+    assert (
+        res.exit_code == 1 and "--checkpoint-columns names the columns of a --checkpoints file" in res.output
+    )
+    # Three control rows renamed: still control points by their place (within 1 cm).
+    rows = ctrl.read_text().splitlines()
+    cp = tmp_path / "cp.csv"
+    cp.write_text(
+        "\n".join([rows[0]] + [f"K{i}," + ",".join(r.split(",")[1:]) for i, r in enumerate(rows[1:4])])
+    )
+    res = runner.invoke(
+        app,
+        ["run", str(tiny_site), "-o", str(tmp_path / "o"), "--control", str(ctrl), "--checkpoints", str(cp)],
+    )
+    assert res.exit_code == 1 and "K0 (control point CP01)" in res.output, res.output
+    assert not (tmp_path / "o").exists()
 
 
 def test_run_cli_bad_inputs(tiny_site, tmp_path):

@@ -60,11 +60,40 @@ def run_site(
         help="Exit 3 when the verdict is this or worse: fail | inconclusive.",
     ),
     as_json: bool = typer.Option(False, "--json", help="Print key figures as one JSON object on stdout."),
+    control: Path | None = typer.Option(
+        None,
+        "--control",
+        help="Control points the survey's placement is adjusted to (as `inspect survey --control`).",
+    ),
+    control_columns: str | None = typer.Option(
+        None, "--control-columns", help="Column order of a --control file without a header, e.g. PNEZD."
+    ),
+    checkpoints: Path | None = typer.Option(
+        None,
+        "--checkpoints",
+        help="Independent check points for the report (as `inspect report --checkpoints`).",
+    ),
+    checkpoint_columns: str | None = typer.Option(
+        None,
+        "--checkpoint-columns",
+        help="Column order of a --checkpoints file without a header, e.g. PNEZD.",
+    ),
 ) -> None:
     """Inspect a site: calibrate (unless --rig), LiDAR prior, survey, report against the design."""
+    from ..errors import ParameterError
     from ..pipeline import run
 
-    _emit(run(site, out, rig=rig, design=design, force=force), as_json, "run", fail_on)
+    for cols, f, flag, cols_flag in (
+        (control_columns, control, "--control", "--control-columns"),
+        (checkpoint_columns, checkpoints, "--checkpoints", "--checkpoint-columns"),
+    ):
+        if cols is not None and f is None:
+            raise ParameterError(f"{cols_flag} names the columns of a {flag} file: give the file too")
+    r = run(
+        site, out, rig=rig, design=design, force=force, control=control, control_columns=control_columns,
+        checkpoints=checkpoints, checkpoint_columns=checkpoint_columns,
+    )  # fmt: skip
+    _emit(r, as_json, "run", fail_on)
 
 
 @app.command()

@@ -258,6 +258,21 @@ def control_reuse(
         return [], None
     cn = [str(p.get("name")) for p in pts]
     cxy = np.array([[p.get("x", np.nan), p.get("y", np.nan)] for p in pts], np.float64)
+    return matching_control(names, x, y, cn, cxy, tol), str(f)
+
+
+def matching_control(
+    names: list[str],
+    x: np.ndarray,
+    y: np.ndarray,
+    control_names: list[str],
+    control_xy: np.ndarray,
+    tol: float,
+) -> list[str]:
+    """The checkpoints (``names`` at ``x``, ``y``) that are control points (``control_names`` at
+    ``control_xy`` (M, 2)): the same name, or within ``tol`` in x and y; each as ``name (control point c)``."""
+    cn = list(control_names)
+    cxy = np.asarray(control_xy, np.float64).reshape(-1, 2)
     d = np.hypot(
         np.asarray(x, np.float64)[:, None] - cxy[:, 0], np.asarray(y, np.float64)[:, None] - cxy[:, 1]
     )
@@ -269,9 +284,8 @@ def control_reuse(
     else:
         same = np.array([[n == c for c in cn] for n in names], bool).reshape(len(names), len(cn))
     hit = near | same
-    out = [
+    return [
         f"{n} (control point {cn[int(np.flatnonzero(hit[i])[0])]})"
         for i, n in enumerate(names)
         if hit[i].any()
     ]
-    return out, str(f)
