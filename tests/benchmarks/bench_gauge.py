@@ -24,9 +24,11 @@ that default, shows what the sweep takes.
     .venv/bin/python tests/benchmarks/bench_gauge.py [--preset tiny] [--scenes smooth-slope] [--seeds 2 3]
         [--work DIR] [--placement-work DIR]
 
-Sites and calibrated rigs: by default each site is simulated and calibrated once under ``--work`` (at the
-tiny preset a few minutes; at the standard preset a calibration takes ~15 min). With ``--placement-work
-DIR`` they are taken, read only, from bench_placement.py's ``--work DIR`` (its sites
+Sites and calibrated rigs: at the standard preset (the default) they are taken, read only, from
+bench_placement.py's default ``--work`` (``PLACEMENT_WORK``; run it first, as run_all.py does), or from
+``--placement-work DIR``; every site asked for must be there before anything is surveyed. At ``--preset
+tiny`` (or ``--placement-work none``) each site is simulated and calibrated once under ``--work`` (a few
+minutes at tiny). From bench_placement.py's ``--work DIR``: its sites
 ``DIR/<scene>-<preset>-seed<seed>/site`` and the calibration of their captures,
 ``DIR/calibrations-<preset>/<capture hash>/rig-calibrated.yaml``); a missing one is an error, never made
 there. The priors and surveys go under ``--work`` and are run every time. Writes docs/benchmarks/gauge.md,
@@ -87,11 +89,17 @@ def with_cabin_correction(rig: Rig, D: np.ndarray) -> Rig:
 
 
 def cabin_parts(cal: Rig, true: Rig) -> dict[str, np.ndarray]:
-    """The cabin frame's correction split into yaw, x, y, and the rest (roll, pitch, z), each a 4x4."""
-    D = true.T("T_cabin_lidar_cabin") @ np.linalg.inv(cal.T("T_cabin_lidar_cabin"))
+    """The cabin frame's correction ``D`` split into the cabin LiDAR's yaw (a turn about its own calibrated
+    place), its x, y (the true place's less the calibrated one's) and the rest (roll, pitch, z), each a 4x4:
+    ``D = rest xy yaw``. A yaw about the cabin origin (the swing axis) would also move the LiDAR along an arc
+    (1 cm for 0.4 deg at 1.5 m) and leave that in the x, y row, which would then not put the LiDAR where it is."""
+    T_c, T_t = cal.T("T_cabin_lidar_cabin"), true.T("T_cabin_lidar_cabin")
+    D = T_t @ np.linalg.inv(T_c)
     yaw = math.atan2(D[1, 0], D[0, 0])
-    D_yaw = make_T(rot_z(yaw), np.zeros(3))
-    D_xy = make_T(np.eye(3), np.r_[D[:2, 3], 0.0])
+    p_c, p_t = T_c[:3, 3], T_t[:3, 3]
+    Rz = rot_z(yaw)
+    D_yaw = make_T(Rz, p_c - Rz @ p_c)
+    D_xy = make_T(np.eye(3), np.r_[(p_t - p_c)[:2], 0.0])
     D_rest = D @ np.linalg.inv(D_xy @ D_yaw)
     return {"all": D, "yaw": D_yaw, "xy": D_xy, "rest": D_rest}
 
@@ -381,14 +389,21 @@ def main() -> None:
     done: dict[str, list[tuple]] = {}
     notes: dict[str, str] = {}
     args.out.parent.mkdir(parents=True, exist_ok=True)
+    # Every cached site first: a cache short of one must not leave gauge.md rewritten with part of the study.
+    cached = (
+        {
+            (sc, sd): placement_cache(args.placement_work, sc, args.preset, sd)
+            for sc in args.scenes
+            for sd in args.seeds
+        }
+        if args.placement_work is not None
+        else {}
+    )
     for scene in args.scenes:  # a run cut short has every seed of the first scenes
         for seed in args.seeds:
             label = f"{scene} seed {seed}"
             w = args.work / f"{scene}-{args.preset}-{seed}"
-            if args.placement_work is not None:
-                src = placement_cache(args.placement_work, scene, args.preset, seed)
-            else:
-                src = own_site(w, scene, args.preset, seed)
+            src = cached[(scene, seed)] if cached else own_site(w, scene, args.preset, seed)
             notes[label] = src.note
             done[label] = study(src, w, label)
             args.out.write_text(document(head, args, asked, done, notes))

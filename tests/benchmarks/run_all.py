@@ -2,8 +2,10 @@
 
 Each section is one script, tests/benchmarks/bench_<section>.py, which provisions the simulated sites it
 needs (sites.py: made once under the sites root, reused by every later section and run) and writes
-docs/benchmarks/<section>.md, stamped with its commit, date and host index. No section reads another's
-output, so any one can be run alone; on a fresh clone the whole run takes hours (sites, COLMAP, full BA).
+docs/benchmarks/<section>.md, stamped with its commit, date and host index. One section reads another's
+cache: gauge takes placement's standard sites and calibrated rigs (it runs after it, and refuses, naming the
+command, when they are missing); any other can be run alone. On a fresh clone the whole run takes hours
+(sites, calibrations, COLMAP, full BA).
 
     .venv/bin/python tests/benchmarks/run_all.py                       # every section, then assemble
     .venv/bin/python tests/benchmarks/run_all.py --only survey prior   # these sections, then assemble
