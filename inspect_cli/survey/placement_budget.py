@@ -39,7 +39,7 @@ from ..gnss_white import WHITE_CAP, capped, slow_part, white_taken
 from ..io.dem import Dem
 from ..io.gnss import GnssFixes
 from ..kinematics import T_vehicle_sensor, joints_from_readings, link_poses
-from ..placement import Placement, fitted_fixes, gnss_sigma_parts, heading_link, units_scale
+from ..placement import Placement, fitted_fixes, heading_link, units_scale
 from ..placement_model import (
     CAD_HEADING_OFFSET_DEG,
     CAD_LEVER_ARM_M,
@@ -290,13 +290,6 @@ def _fit_inputs(placement: Placement, fixes, t_s, swing_deg, rig, crs):
     T_cg = mount["T_cabin_gnss"] if mount.get("fitted") else rig.T("T_cabin_gnss")
     theta = theta_of(placement.T_site_vehicle, np.asarray(T_cg, np.float64), rig.arm.swing_offset_deg)
     return use, f, theta, sw
-
-
-def gnss_sigmas(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> dict:
-    """The GNSS placement's horizontal (per axis) and vertical 1-sigma, m, with the white noise taken out:
-    :func:`placement.gnss_sigma_parts` at the placement's solution (what ``fit_placement`` states)."""
-    use, f, theta, _ = _fit_inputs(placement, fixes, t_s, swing_deg, rig, crs)
-    return gnss_sigma_parts(use, f, theta)
 
 
 def _fit_response(placement: Placement, fixes, t_s, swing_deg, rig, crs) -> _Fit:
