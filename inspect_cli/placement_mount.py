@@ -142,8 +142,9 @@ class FixNoise:
     g: tuple[np.ndarray, ...]
     """(K,) the same three: ``(1 + S^2)^-1/2 - 1``."""
     white_ratio: dict
-    """``horizontal_m``, ``vertical_m``, ``heading_deg``: the white sigma over the stated one (1 or more: all
-    white, at the residuals' scatter when that is larger)."""
+    """``horizontal_m``, ``vertical_m``, ``heading_deg``: the white sigma over the stated one as :func:`fix_noise`
+    took it (the residuals' scatter, also above 1; the headings' at least 0.3; NaN for a position component
+    whose scatter was unknown: the stated sigma white and its random walk whole)."""
 
 
 def _walk_basis(t_s: np.ndarray) -> np.ndarray:
@@ -169,8 +170,16 @@ def _ratio(r) -> tuple[float, float]:
     """The white sigma's and the slow part's fractions of the stated sigma for a residual scatter ratio ``r``:
     white at the scatter (as large as it, also above the stated sigma: the model misses something the residuals
     show, e.g. the swing's path between two frames' readings), slow what is left of the stated sigma with the
-    white part capped as :func:`gnss_white.slow_part` caps it (continuous in ``r``; unknown: all white)."""
-    r = float(r) if math.isfinite(float(r)) else 1.0
+    white part capped as :func:`gnss_white.slow_part` caps it (continuous in ``r``).
+
+    Unknown (NaN): nothing is taken out, as :func:`placement.gnss_sigma_parts` takes nothing out of a stated
+    sigma whose white part is not measured: the white part at the stated sigma (the fit of four's weights) and
+    the random walk at the stated sigma whole (1, 1). All white (no walk) would let a short arc read the fixes'
+    drift as the radius, which the walk is there to prevent; until issue 19's third review unknown was taken as
+    ``r = 1``, above the cap (0.44 of the stated as walk), while this docstring said "all white"."""
+    r = float(r)
+    if not math.isfinite(r):
+        return 1.0, 1.0
     r = max(r, 1e-3)
     return r, math.sqrt(1.0 - min(r, WHITE_CAP) ** 2)
 
@@ -184,7 +193,8 @@ def fix_noise(
     """The fixes' error covariance per axis: ``(r s_i)^2`` white and ``(1 - r^2) s^2 (t - t_0) / period_s`` of
     random walk from the first fix (its start is the placement's offset), ``s_i`` the stated sigmas, ``s``
     their median and ``r`` the white ratio (the residuals' scatter over the stated sigma, also above 1; the
-    slow part with ``r`` capped at 0.9, as gnss_sigma_parts caps the white part). Headings: white at their
+    slow part with ``r`` capped at 0.9, as gnss_sigma_parts caps the white part; NaN, unknown: ``r`` 1 and the
+    walk at the stated sigma whole, as gnss_sigma_parts keeps an unmeasured one whole). Headings: white at their
     scatter (at least 0.3 of the stated sigma) and one error common to the sweep at ``heading_common_deg``,
     what of the stated sigma does not average (:func:`gnss_white.slow_part` of the headings' white part from
     their differences in time, as placement.py's azimuth sigma and the budget's heading link take it); None
@@ -193,7 +203,8 @@ def fix_noise(
     parts, ratio = [], {}
     for key, cols in (("horizontal_m", [0, 1]), ("vertical_m", [2])):
         r, slow = _ratio(white_ratio[key])
-        ratio[key] = r
+        # Unknown stays unknown in the record, so that fit_answer rebuilds this model (r = 1 would give 0.44).
+        ratio[key] = r if math.isfinite(float(white_ratio[key])) else float("nan")
         s_i = np.median(use.sigma_enh[:, cols], axis=1)
         F = phi * slow / math.sqrt(period_s) * float(np.median(s_i))
         parts.append(_woodbury(1.0 / (r * s_i), F))

@@ -15,6 +15,7 @@ import pytest
 
 from inspect_cli.geometry import rotvec
 from inspect_cli.georef import T_site_vehicle_from, load_crs
+from inspect_cli.io.gnss import GnssFixes
 from inspect_cli.placement import fit_placement
 from inspect_cli.placement_model import elevation_change
 from inspect_cli.placement_mount import MountPriors, mount_priors
@@ -273,3 +274,78 @@ def test_budget_of_a_fitted_mount_against_the_spread_of_the_fits():
     # fixes' stated bias: the budget is expected up to ~10 % below the measured spread.
     tol = 3 / math.sqrt(2 * n)
     assert 1 - tol < measured / predicted < 1.10 + tol, (measured, predicted)
+
+
+def _still_fixes(n: int = 40) -> GnssFixes:
+    """``n`` fixes at 1 Hz, their stated sigmas a little different from fix to fix (only the sigmas and the times
+    enter :func:`placement_mount.fix_noise`)."""
+    u = 1 + 0.1 * np.sin(np.arange(n))
+    return GnssFixes(
+        Path("gnss.csv"),
+        np.arange(n, dtype=float),
+        np.zeros((n, 3)),
+        np.zeros(n),
+        ("rtk_fixed",) * n,
+        np.c_[0.0141 * u, 0.0141 * u, 0.025 * u],
+        0.0707 * u,
+    )
+
+
+def _covariance(noise, axis: int) -> np.ndarray:
+    """The covariance of one axis (0 horizontal, 1 height, 2 headings) that ``noise`` whitens: ``(W' W)^-1``
+    with ``W = (I + U diag(g) U') D^-1/2`` (:class:`placement_mount.FixNoise`)."""
+    d, U, g = noise.inv_sqrt_white[axis], noise.U[axis], noise.g[axis]
+    W = (np.eye(len(d)) + (U * g) @ U.T) * d
+    return np.linalg.inv(W.T @ W)
+
+
+def test_the_fixes_random_walk_is_continuous_at_the_cap_and_whole_when_unknown():
+    # Review: the mount fit's fixes carry a random walk of what of the stated sigma does not average,
+    # 1 - min(r, 0.9)^2 of its variance for a white ratio r (as gnss_white caps the white part): continuous at the
+    # cap (the old rule dropped the walk there, a jump from 0.44 of the stated to none). Unknown (NaN) takes
+    # nothing out, as placement.gnss_sigma_parts does: white at the stated sigma and the walk whole (the code
+    # once took r = 1, 0.44 of the walk, where its docstring said "all white"); the record keeps it unknown, so
+    # that fit_answer rebuilds the same model from Placement.mount.
+    from inspect_cli.gnss_white import WHITE_CAP
+    from inspect_cli.placement_mount import GNSS_BIAS_PERIOD_S, fix_noise
+
+    fx = _still_fixes()
+    s_i = np.median(fx.sigma_enh[:, :2], axis=1)
+
+    def parts(r):
+        noise = fix_noise(fx, {"horizontal_m": r, "vertical_m": 0.5})
+        C = _covariance(noise, 0)
+        white = np.diag(s_i**2 * (1.0 if math.isnan(r) else r**2))
+        again = _covariance(fix_noise(fx, noise.white_ratio), 0)  # as fit_answer rebuilds it
+        np.testing.assert_allclose(again, C, rtol=1e-9, atol=1e-12 * np.abs(C).max())
+        return C - white, noise.white_ratio["horizontal_m"]
+
+    unit = parts(0.6)[0] / (1 - 0.6**2)  # the walk at the stated sigma whole
+    scale = np.abs(unit).max()
+    for r in (0.3, WHITE_CAP * (1 - 1e-9), WHITE_CAP * (1 + 1e-9), 1.3):
+        walk, kept = parts(r)
+        assert kept == r
+        np.testing.assert_allclose(walk, (1 - min(r, WHITE_CAP) ** 2) * unit, rtol=1e-6, atol=1e-9 * scale)
+    walk, kept = parts(float("nan"))
+    assert math.isnan(kept)
+    np.testing.assert_allclose(walk, unit, rtol=1e-6, atol=1e-9 * scale)
+    # The walk reaches the stated sigma over the period: at the last fix s^2 (t - t_0) / period, less the
+    # Karhunen-Loeve terms left out (under 1 % of the variance).
+    s = float(np.median(s_i))
+    assert unit[-1, -1] == pytest.approx(s**2 * (fx.t_s[-1] - fx.t_s[0]) / GNSS_BIAS_PERIOD_S, rel=0.02)
+
+
+def test_the_headings_common_error_is_the_one_given():
+    # The headings: white at their scatter (the ratio, at least 0.3) and one error common to the sweep at
+    # heading_common_deg (placement.py passes the headings' slow part); None takes their median stated sigma.
+    from inspect_cli.placement_mount import fix_noise
+
+    fx = _still_fixes()
+    s_h = fx.sigma_heading_deg
+    for common, ratio in ((0.03, 0.7), (None, 0.7), (0.03, 0.1)):
+        noise = fix_noise(
+            fx, {"horizontal_m": 0.5, "vertical_m": 0.5, "heading_deg": ratio}, heading_common_deg=common
+        )
+        c = float(np.median(s_h)) if common is None else common
+        want = np.diag((max(ratio, 0.3) * s_h) ** 2) + c**2
+        np.testing.assert_allclose(_covariance(noise, 2), want, rtol=1e-9)
