@@ -21,6 +21,7 @@ from inspect_cli.gnss_white import MIN_WINDOWS, difference_sigma, normalised_dif
 from inspect_cli.io.gnss import GnssFixes
 from inspect_cli.placement import fit_placement
 from inspect_cli.placement_model import elevation_change
+from inspect_cli.placement_mount import MountPriors, fit_answer
 from inspect_cli.simulate import rigs
 from inspect_cli.simulate.config import config_for, georef_for, sweep_swing_deg
 from inspect_cli.simulate.gnss import antenna_truth, fix_times_s, random_walk, simulate_fixes
@@ -389,7 +390,49 @@ def test_the_placement_sigmas_are_continuous_across_the_cap(caplog):
             assert 0.5 < formal2 / (white[k] ** 2 / n) < 2, k
 
 
-def test_the_azimuth_sigma_is_the_budgets_heading_link_with_the_mount_fitted(tiny_case):
+CAD_MOUNT = MountPriors(0.02, 0.02, 0.02, 0.3, "assumed CAD", "assumed CAD")
+"""The simulator's CAD mount sigmas (lever arm per axis, m; heading offset, deg)."""
+
+
+def _fit_mount(c, fixes):
+    logging.disable(logging.WARNING)
+    try:
+        return fit_placement(
+            fixes, c["t"], c["swing"], 0.0, c["Tcg"], c["crs"], mount=CAD_MOUNT, swing_sigma_deg=2.0
+        )
+    finally:
+        logging.disable(logging.NOTSET)
+
+
+@pytest.fixture(scope="module")
+def mount_fitted(tiny_case):
+    """One draw of the tiny sweep's fixes fitted with the mount (CAD priors), and that fit linearised as it was
+    solved (``answer``; ``four``: the fit of four's linearisation at the same solution) with its fixes."""
+    from inspect_cli.placement import fitted_fixes
+    from inspect_cli.placement_model import Fixes, theta_of
+
+    c = tiny_case
+    fx = simulate_fixes(c["truth"], c["geo"], 1.0, np.random.default_rng(5), Path("gnss.csv"))
+    pl = _fit_mount(c, fx)
+    use = fitted_fixes(fx, c["t"])
+    f = Fixes(
+        np.radians(np.interp(use.t_s, c["t"], c["swing"])),
+        np.zeros(len(use)),
+        use.sigma_enh,
+        use.sigma_heading_deg,
+        1.0,
+    )
+    theta = theta_of(pl.T_site_vehicle, pl.mount["T_cabin_gnss"], 0.0)
+    return {
+        "fixes": fx,
+        "placement": pl,
+        "f": f,
+        "answer": fit_answer(use, f, theta, c["t"], pl.mount),
+        "four": fit_answer(use, f, theta, (), {}),
+    }
+
+
+def test_the_azimuth_sigma_is_the_budgets_heading_link_with_the_mount_fitted(tiny_case, mount_fitted):
     # Review: with the mount fitted survey.json's heading sigma (sqrt(formal^2 + slow^2)) was above the
     # budget's heading link (0.046 against 0.037 deg with the CAD priors on the standard smooth-slope, seed 0):
     # the fitted heading offset takes up a share of an error common to every heading. One figure now
@@ -397,22 +440,10 @@ def test_the_azimuth_sigma_is_the_budgets_heading_link_with_the_mount_fitted(tin
     # refitted, turn the azimuth by what the link's linear answer says.
     from inspect_cli.placement import fitted_fixes, heading_link
     from inspect_cli.placement_model import Fixes, theta_of
-    from inspect_cli.placement_mount import MountPriors, fit_answer
 
     c = tiny_case
-    cad = MountPriors(0.02, 0.02, 0.02, 0.3, "assumed CAD", "assumed CAD")
-
-    def fit(fixes):
-        logging.disable(logging.WARNING)
-        try:
-            return fit_placement(
-                fixes, c["t"], c["swing"], 0.0, c["Tcg"], c["crs"], mount=cad, swing_sigma_deg=2.0
-            )
-        finally:
-            logging.disable(logging.NOTSET)
-
-    fx = simulate_fixes(c["truth"], c["geo"], 1.0, np.random.default_rng(5), Path("gnss.csv"))
-    pl = fit(fx)
+    fit = functools.partial(_fit_mount, c)
+    fx, pl = mount_fitted["fixes"], mount_fitted["placement"]
     assert pl.mount["fitted"] == ["lever_x", "lever_y", "heading_offset"]
     dem = _plane_dem(c["T"], c["crs"])
     b = placement_budget(c["rig"], _readings(c), c["t"], dem, pl, c["crs"], fx)
@@ -440,3 +471,72 @@ def test_the_azimuth_sigma_is_the_budgets_heading_link_with_the_mount_fitted(tin
     )
     assert abs(turn) == pytest.approx(math.degrees(math.sqrt(C[3, 3])), rel=0.05)
     assert abs(turn) < 0.9 * off  # the heading offset's share: a 1:1 figure over-stated the azimuth's sigma
+
+
+def test_the_mount_fits_common_heading_error_is_the_headings_slow_part(mount_fitted):
+    # Review: the mount fit once took the headings' stated sigma whole as their error common to the sweep; it
+    # takes what of it does not average (gnss_white.slow_part of the white part from their differences), the
+    # figure the azimuth's sigma and the budget's heading link take, and keeps it in Placement.mount for the
+    # budget's linearisation (placement_mount.fit_answer).
+    from inspect_cli.gnss_white import slow_part
+
+    pl = mount_fitted["placement"]
+    stated, white = pl.sigma_parts["stated"]["heading_deg"], pl.sigma_parts["white"]["heading_deg"]
+    assert math.isfinite(white) and 0 < white < stated  # 10 Hz headings: measured, below the cap
+    assert pl.mount["heading_common_deg"] == pytest.approx(slow_part(stated, white), rel=1e-12)
+
+
+def _each_alone(col: np.ndarray, f) -> np.ndarray:
+    """``(rows, H)``: column ``i`` is ``col`` on heading row ``i``, zero elsewhere (the dense form of
+    :meth:`placement_mount.FitAnswer.each_heading`'s diagonal block)."""
+    n3 = 3 * len(f.sigma_enh)
+    h = len(col) - n3
+    out = np.zeros((len(col), h))
+    out[n3 + np.arange(h), np.arange(h)] = col[n3:]
+    return out
+
+
+@pytest.mark.parametrize("fit", ["four", "answer"])
+def test_each_heading_is_the_fits_answer_to_each_heading_alone(mount_fitted, fit):
+    # each_heading is through_fixes of a diagonal block without forming it (20 Hz over 5 min would be 3.7 GB):
+    # for the fit of four the rows' answer times the column, for the mount fit through its whitening's
+    # low-rank part too (the headings' common error). Dense on the tiny sweep's 600 headings.
+    a, f = mount_fitted[fit], mount_fitted["f"]
+    assert (a.noise is None) == (fit == "four")
+    col = np.random.default_rng(3).normal(size=a.J.shape[0])
+    dense = a.through_fixes(_each_alone(col, f), f)
+    each = a.each_heading(col, f)
+    assert each.shape == dense.shape
+    np.testing.assert_allclose(each, dense, rtol=1e-9, atol=1e-12 * np.abs(dense).max())
+
+
+@pytest.mark.parametrize("fit", ["four", "answer"])
+def test_the_heading_links_white_term_is_the_spread_of_white_heading_errors(mount_fitted, fit):
+    # heading_link's white term against the fit's answer to independent white heading errors, drawn: P seeded
+    # draws of each heading off by N(0, white^2), through the dense rows. Its white term is 0.2 % of the
+    # link's azimuth variance on the tiny sweep's 600 headings (the common part dominates), too little to see in
+    # the whole, so it is taken apart: the link less its common term (the link with nothing white taken out is the common term at the stated sigma).
+    from inspect_cli.gnss_white import slow_part
+    from inspect_cli.placement import heading_link
+    from inspect_cli.placement_model import index
+
+    a, f = mount_fitted[fit], mount_fitted["f"]
+    parts = mount_fitted["placement"].sigma_parts
+    stated, white = parts["stated"]["heading_deg"], parts["white"]["heading_deg"]
+    link = heading_link(a, f, stated, white)
+    common = heading_link(a, f, stated, float("nan")) * (slow_part(stated, white) / stated) ** 2
+    white_term = (link - common)[3, 3]
+    j = a.J[:, index("heading_offset")]  # a heading's error in rad, as the link takes it
+    n3 = 3 * len(f.sigma_enh)
+    rng = np.random.default_rng([19, 3])
+    draws, ms = 2000, 0.0
+    for _ in range(draws // 500):
+        cols = np.zeros((len(j), 500))
+        cols[n3:] = j[n3:, None] * rng.normal(scale=math.radians(white), size=(len(j) - n3, 500))
+        ms += float(np.sum(a.through_fixes(cols, f)[3] ** 2))
+    measured = ms / draws
+    # The mean square of P zero-mean normal draws: relative sd sqrt(2 / P), 4 sd allowed (13 % at 2000).
+    tol = 4 * math.sqrt(2 / draws)
+    share = white_term / link[3, 3]
+    print(f"heading link's white term ({fit}): {white_term:.3e} rad^2 ({share:.1%}), drawn {measured:.3e}")
+    assert abs(measured / white_term - 1) < tol, (measured, white_term)
