@@ -149,14 +149,23 @@ def white_taken(stated: float, white: float, cap: float = WHITE_CAP) -> float:
     side. Capped, the slow part ``sqrt(stated^2 - min(white, cap stated)^2)`` is continuous and never grows as
     more white noise is measured; its slope against the white part is at most ``0.9 / 0.44`` = 2.1 (a white part
     off by 0.05 of the stated sigma moves it by 0.1 of the stated or less) and zero above the cap, where the
-    white estimate's noise then no longer matters. Below
-    the cap nothing changes. Above it the split is not resolved: the estimate's sampling error and a receiver's
+    white estimate's noise then no longer matters. Below the cap nothing changes. Above it the split is not resolved: the estimate's sampling error and a receiver's
     filter (correlated fixes read less white noise in their differences) are of the size of what is left, so
-    at least 0.44 of the stated sigma is kept as what does not average. 0.9 stays above the simulator's white
-    parts (0.74, 0.79 and 0.76 of the stated horizontal, vertical and heading sigma), so a draw's sampling noise
-    does not reach it. A receiver whose fixes scatter as much as it states, or more, has a figure that may not
-    cover its slow error at all: that is a warning (:func:`placement.gnss_sigma_parts`), and its sigma is then
-    the smaller one the cap gives (0.44 of the stated, before: all of it); state a realistic figure in the rig
+    at least 0.44 of the stated sigma is kept as what does not average.
+
+    The simulator's white parts are configured below the cap, at 0.71, 0.80 and 0.71 of the stated horizontal,
+    vertical and heading sigma (simulate.config.GeorefConfig: 1 of 1.41 cm, 2 of 2.5 cm, 0.05 of 0.071 deg),
+    but a draw's sampling noise does reach it: over a sweep's 600 fixes (10 Hz, 60 s) the vertical's in about
+    2 % of draws and the others' almost never (none of 4000); over 60 fixes the vertical's in about a quarter
+    (26 %), the horizontal's in 9 % and the heading's in 10 % (of 60 measured headings: at 1 Hz they are not
+    measured, :data:`HEADING_MAX_SPACING_S`). A seeded Monte Carlo of 4000 series each, white noise and the
+    bias walk; the normal approximation with the estimate's derived sd (tests/test_gnss_white.py) gives 25 %
+    for the vertical over 60. Such a draw keeps 0.44 of the stated sigma as slow (the vertical's configured
+    slow part is 0.60), what a white estimate just below the cap gives too, and the placement warns.
+
+    A receiver whose fixes scatter as much as it states, or more, has a figure that may not cover its slow
+    error at all: that is a warning (:func:`placement.gnss_sigma_parts`), and its sigma is then the smaller one
+    the cap gives (0.44 of the stated, before: all of it); state a realistic figure in the rig
     (rig.yaml ``gnss.gnss``) for such a receiver.
     """
     if not (math.isfinite(white) and math.isfinite(stated)):
