@@ -89,17 +89,19 @@ def with_cabin_correction(rig: Rig, D: np.ndarray) -> Rig:
 
 
 def cabin_parts(cal: Rig, true: Rig) -> dict[str, np.ndarray]:
-    """The cabin frame's correction ``D`` split into the cabin LiDAR's yaw (a turn about its own calibrated
-    place), its x, y (the true place's less the calibrated one's) and the rest (roll, pitch, z), each a 4x4:
-    ``D = rest xy yaw``. A yaw about the cabin origin (the swing axis) would also move the LiDAR along an arc
-    (1 cm for 0.4 deg at 1.5 m) and leave that in the x, y row, which would then not put the LiDAR where it is."""
-    T_c, T_t = cal.T("T_cabin_lidar_cabin"), true.T("T_cabin_lidar_cabin")
-    D = T_t @ np.linalg.inv(T_c)
+    """The cabin frame's correction ``D`` split into its yaw about the swing axis (the cabin origin), its x, y
+    (``D``'s translation) and the rest (roll, pitch, z), each a 4x4: ``D = rest xy yaw``.
+
+    The yaw is s2v's gauge parameter itself: the boom axis's azimuth, a turn of the whole calibrated chain about
+    the swing axis, which the drive's heading offset (found in that chain) takes out. The x, y is then where that
+    turn leaves the cabin LiDAR against its true place: not the LiDAR's own position error, which differs by the
+    turn's arc at the LiDAR (about 1 cm for 0.4 deg at 1.5 m). Split about the LiDAR instead (its own yaw, then
+    its own x, y), the as-is means add up as well, but the aligned z-rotations do not (measured on uneven-slope
+    seed 0: the singles' sum 0.25 deg against 0.08 deg split about the swing axis), so the swing axis is kept."""
+    D = true.T("T_cabin_lidar_cabin") @ np.linalg.inv(cal.T("T_cabin_lidar_cabin"))
     yaw = math.atan2(D[1, 0], D[0, 0])
-    p_c, p_t = T_c[:3, 3], T_t[:3, 3]
-    Rz = rot_z(yaw)
-    D_yaw = make_T(Rz, p_c - Rz @ p_c)
-    D_xy = make_T(np.eye(3), np.r_[(p_t - p_c)[:2], 0.0])
+    D_yaw = make_T(rot_z(yaw), np.zeros(3))
+    D_xy = make_T(np.eye(3), np.r_[D[:2, 3], 0.0])
     D_rest = D @ np.linalg.inv(D_xy @ D_yaw)
     return {"all": D, "yaw": D_yaw, "xy": D_xy, "rest": D_rest}
 
