@@ -50,7 +50,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_placement import capture_hash  # noqa: E402
+from bench_placement import capture_hash, provision_site  # noqa: E402
 from stamp import header, stamped  # noqa: E402
 
 from inspect_cli.geometry import make_T, rot_z  # noqa: E402
@@ -185,13 +185,17 @@ class Source:
     """Where the site and the rig were made, for the document."""
 
 
-def placement_cache(work: Path, scene: str, preset: str, seed: int) -> Source:
-    """The site and calibrated rig bench_placement.py made under its ``--work`` ``work``; read, never written.
+def placement_cache(work: Path, scene: str, preset: str, seed: int, provision: bool = False) -> Source:
+    """The site and calibrated rig bench_placement.py made under its ``--work`` ``work``; read, never written,
+    unless ``provision``: then a missing one is made there by bench_placement's own ``provision_site`` (the
+    site and the calibration bench_placement would make, about 12 min at the standard preset).
 
     Its layout (bench_placement.measure_site, provision_site): the site in
     ``work/<scene>-<preset>-seed<seed>/site``, its rig in ``work/calibrations-<preset>/<capture_hash>/``
     with made.json (which site it was calibrated on, the commit, seconds)."""
     site = work / f"{scene}-{preset}-seed{seed}" / "site"
+    if provision:
+        provision_site(site.parent, scene, preset, seed, work / f"calibrations-{preset}")
     again = f"bench_placement.py --preset {preset} --scenes {scene} --seeds {seed} --work {work}"
     if not (site / "site.yaml").is_file():
         raise SystemExit(f"error: {site}: no cached site ({again} makes it)")
@@ -374,6 +378,9 @@ def main() -> None:
     ap.add_argument("--placement-work", type=Path, default=None, help="Take the sites and calibrated rigs, read "
                     "only, from bench_placement.py's --work DIR (standard default: its default --work; "
                     "'none': simulate and calibrate here).")  # fmt: skip
+    ap.add_argument("--provision", action="store_true", help="Make a site and calibration missing from the "
+                    "--placement-work cache there, as bench_placement.py would (the issue's own site, seed 91731, "
+                    "is not in its default run).")  # fmt: skip
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
     standard = args.preset == "standard"
@@ -394,7 +401,7 @@ def main() -> None:
     # Every cached site first: a cache short of one must not leave gauge.md rewritten with part of the study.
     cached = (
         {
-            (sc, sd): placement_cache(args.placement_work, sc, args.preset, sd)
+            (sc, sd): placement_cache(args.placement_work, sc, args.preset, sd, args.provision)
             for sc in args.scenes
             for sd in args.seeds
         }

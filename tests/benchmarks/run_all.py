@@ -43,6 +43,8 @@ class Section:
     """Arguments for ``--quick``: tiny sites or small sizes, so that every section runs in minutes."""
     takes_sites: bool = True
     """Whether the script takes ``--sites`` and ``--dry-run`` (sites.py's arguments)."""
+    full: tuple[str, ...] = ()
+    """Arguments for the full run (without ``--quick``), where the script's defaults are not the section."""
 
 
 SECTIONS = (
@@ -73,6 +75,15 @@ SECTIONS = (
     ),
     # After placement: the standard study takes its cached sites and calibrated rigs (quick: its own tiny site).
     Section("gauge", "bench_gauge.py", ("--preset", "tiny", "--seeds", "2"), takes_sites=False),
+    # The issue's own site (uneven-slope seed 91731, where it measured 1.17 deg and 2.28 cm), made in
+    # placement's cache by placement's own code when missing.
+    Section(
+        "gauge_issue_site",
+        "bench_gauge.py",
+        ("--preset", "tiny", "--seeds", "3"),
+        takes_sites=False,
+        full=("--scenes", "uneven-slope", "--seeds", "91731", "--provision"),
+    ),
     # One survey per site, placed K times by fresh draws of the budget's sources (no re-survey); its sites are
     # simulated without calibration captures under the script's --work.
     Section(
@@ -134,6 +145,8 @@ def command(s: Section, a: argparse.Namespace, parts: Path) -> list[str]:
     cmd = [sys.executable, str(HERE / s.script), "--out", str(parts / f"{s.name}.md")]
     if a.quick:
         cmd += list(s.quick)
+    else:
+        cmd += list(s.full)
         if s.name == "ba":  # its stage results persist between runs: keep the quick ones apart
             cmd += ["--results", str(parts / "ba_results.json")]
     if s.takes_sites:
