@@ -312,7 +312,9 @@ def summary_table(done: dict[str, list[tuple]]) -> list[str]:
 
 
 def document(head: str, args, asked: list[str], done: dict[str, list[tuple]], notes: dict[str, str]) -> str:
-    lines = stamped("## Gauge study: what each gauge parameter carries (`bench_gauge.py`)", head)
+    # A study of one or two sites (the issue's own) is named by them: its part sits beside the full one.
+    where = f": {', '.join(asked)}" if len(asked) <= 2 else ""
+    lines = stamped(f"## Gauge study: what each gauge parameter carries (`bench_gauge.py`){where}", head)
     lines += [
         f"Measured by `.venv/bin/python tests/benchmarks/bench_gauge.py --preset {args.preset} --scenes "
         f"{' '.join(args.scenes)} --seeds {' '.join(map(str, args.seeds))}"
