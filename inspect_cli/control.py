@@ -377,6 +377,7 @@ def fit_control(
     cells = np.isfinite(dem.elevation)
     c = np.array([X[cells].mean(), Y[cells].mean(), float(np.nanmedian(dem.elevation))])
     r = p[:, 2] - z_dem
+    _datum_gate(r[on], p[on, 2], z_dem[on], where, metres_per_unit, prior_sigma)
     A = design(p - c, grad)
     # The correction's sigma is checked over the DEM's cells (a few thousand of them are plenty).
     step = max(1, int(cells.sum()) // 4000)
@@ -676,6 +677,52 @@ def _check_spread(
         f"{where}: the {len(q)} points on the surveyed area lie nearly along a line (RMS spread "
         f"{along * metres_per_unit:.2f} m along it, {across * metres_per_unit:.3f} m across): {detail}; "
         "add a point away from the line"
+    )
+
+
+DATUM_GATE_M = 0.5
+"""A common offset of the control points from the survey beyond this (and beyond ``DATUM_GATE_SIGMAS`` of the
+placement's stated common sigma) is refused as a datum or unit mismatch, not fitted: no placement error of a
+georeferenced machine is decimetres, but ellipsoidal against orthometric heights is tens of metres."""
+DATUM_GATE_SIGMAS = 20.0
+FEET_PER_METRE = 1.0 / 0.3048
+
+
+def _datum_gate(
+    r: np.ndarray,
+    z_points: np.ndarray,
+    z_dem: np.ndarray,
+    where: str,
+    metres_per_unit: float,
+    prior_sigma: tuple[float, float] | None,
+) -> None:
+    """A ControlPointError when the points sit a datum's or a unit's distance from the survey (their median
+    residual ``r``, DEM units): fitted, that offset would move the survey by it, silently."""
+    if r.size == 0:
+        return
+    off_m = float(np.median(r)) * metres_per_unit
+    gate = DATUM_GATE_M
+    if prior_sigma is not None and np.isfinite(prior_sigma[0]):
+        gate = max(gate, DATUM_GATE_SIGMAS * float(prior_sigma[0]) * metres_per_unit)
+    if abs(off_m) <= gate:
+        return
+    ratio = float(np.median(z_points) / np.median(z_dem)) if np.median(z_dem) != 0 else float("nan")
+    why = next(
+        (
+            f" Their heights are {ratio:.3f} times the survey's: {what}?"
+            for k, what in (
+                (FEET_PER_METRE, "feet against metres"),
+                (1 / FEET_PER_METRE, "metres against feet"),
+            )
+            if math.isfinite(ratio) and abs(ratio / k - 1) < 0.01
+        ),
+        " A vertical datum mismatch (ellipsoidal against orthometric heights, a missing geoid model)?",
+    )
+    spread = float(np.std(r)) * metres_per_unit
+    raise ControlPointError(
+        f"{where}: the points lie {abs(off_m):.2f} m {'above' if off_m > 0 else 'below'} the survey (median of "
+        f"{r.size}, spread {spread:.2f} m), more than the {gate:.2f} m any placement error could be.{why} Give "
+        "the points in the survey's CRS and vertical datum"
     )
 
 

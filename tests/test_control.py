@@ -385,3 +385,21 @@ def test_a_control_point_in_a_hole_of_the_dem_is_fitted():
     assert fit.off_area == () and fit.status == ("used",) * 5
     # The 3 cm drop comes back within 4 of the fit's own sigma (5 points of 1 cm).
     assert fit.applied and abs(fit.x[0] - 0.03) < 4 * np.sqrt(fit.cov[0, 0])
+
+
+def test_points_a_datum_or_a_unit_away_are_refused_not_fitted():
+    """A rover in ellipsoidal heights (tens of metres off) or in feet would move the survey by that, silently."""
+    _, dem = dems(motion((0, 0, -0.03)))
+    pts = points(8)
+    up = ControlPoints(None, pts.xyz + [0, 0, 32.4], pts.names, pts.sigma_m, "")
+    with pytest.raises(ControlPointError, match=r"32\.\d\d m above the survey.*vertical datum mismatch"):
+        fit_control(dem, up)
+    feet = ControlPoints(None, pts.xyz * [1, 1, 1 / 0.3048], pts.names, pts.sigma_m, "")
+    with pytest.raises(ControlPointError, match=r"3\.28\d times the survey's: feet against metres"):
+        fit_control(dem, feet)
+    # A placement stated loosely (20 cm common) lets a 1 m correction through; 40 cm always passes.
+    _, far = dems(motion((0, 0, -1.0)))
+    fit = fit_control(far, points(8), prior_sigma=(0.2, 0.01))
+    assert fit.applied and abs(fit.x[0] - 1.0) < 4 * np.sqrt(fit.cov[0, 0])
+    _, near = dems(motion((0, 0, -0.4)))
+    assert fit_control(near, points(8)).applied
