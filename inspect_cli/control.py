@@ -73,6 +73,11 @@ class ControlConfig:
     leave the tilt across it undetermined)."""
     gradient_window_m: float = 0.25
     """The DEM's gradient is taken over a box of this width (a 5 cm cell's own noise is too rough)."""
+    datum_gate_m: float = 0.5
+    """Points whose median offset from the survey exceeds this (or ``DATUM_GATE_SIGMAS`` of the placement's
+    stated common sigma, at most ``DATUM_GATE_MAX_M``) are refused as a datum or unit mismatch, not fitted: an
+    RTK-placed machine is not decimetres off, ellipsoidal against orthometric heights are tens of metres. A
+    placement known to be off by more (a wrong antenna height) raises it; ``inf`` turns the gate off."""
     breakline_m: float = 0.005
     """A point in a hole of the DEM takes the plane through the cells about it only when they scatter about
     it by at most this (or three times their own noise): the survey's gridder's breakline
@@ -316,6 +321,7 @@ def fit_control(
     config: ControlConfig = ControlConfig(),
     metres_per_unit: float = 1.0,
     prior_sigma: tuple[float, float] | None = None,
+    metres_per_vertical_unit: float | None = None,
 ) -> ControlFit:
     """Fit the placement correction of ``dem`` to ``points`` (both in the same frame and units).
 
@@ -324,6 +330,8 @@ def fit_control(
     dem : the survey's DEM (bands elevation and, if present, sigma).
     points : the control points (``read_control``).
     metres_per_unit : metres per unit of the DEM's coordinates (the points' sigmas are in metres).
+    metres_per_vertical_unit : the same of its heights, where the CRS's vertical unit differs (None: the same);
+        only the datum gate reads it.
     prior_sigma : the placement's own stated 1-sigma elevation error over the DEM, as its part common to
         every cell and the part that varies over them (survey.json's ``placement_budget``: the links'
         ``bias_cm`` and ``varying_cm``, root-sum-squared), DEM units. Given, the points and the placement
@@ -377,7 +385,9 @@ def fit_control(
     cells = np.isfinite(dem.elevation)
     c = np.array([X[cells].mean(), Y[cells].mean(), float(np.nanmedian(dem.elevation))])
     r = p[:, 2] - z_dem
-    _datum_gate(r[on], p[on, 2], z_dem[on], where, metres_per_unit, prior_sigma)
+    _datum_gate(
+        r[on], p[on, 2], z_dem[on], where, metres_per_vertical_unit or metres_per_unit, prior_sigma, config
+    )
     A = design(p - c, grad)
     # The correction's sigma is checked over the DEM's cells (a few thousand of them are plenty).
     step = max(1, int(cells.sum()) // 4000)
@@ -680,11 +690,12 @@ def _check_spread(
     )
 
 
-DATUM_GATE_M = 0.5
-"""A common offset of the control points from the survey beyond this (and beyond ``DATUM_GATE_SIGMAS`` of the
-placement's stated common sigma) is refused as a datum or unit mismatch, not fitted: no placement error of a
-georeferenced machine is decimetres, but ellipsoidal against orthometric heights is tens of metres."""
 DATUM_GATE_SIGMAS = 20.0
+"""The datum gate (``ControlConfig.datum_gate_m``) widens to this many of the placement's stated common sigma,
+up to ``DATUM_GATE_MAX_M``: a placement stated loosely may be off by more than half a metre."""
+DATUM_GATE_MAX_M = 5.0
+"""However loosely the placement is stated, an offset beyond this is a datum's (a geoid's separation is tens of
+metres almost everywhere) rather than a placement error's; ``ControlConfig.datum_gate_m`` above it still wins."""
 FEET_PER_METRE = 1.0 / 0.3048
 
 
@@ -693,36 +704,42 @@ def _datum_gate(
     z_points: np.ndarray,
     z_dem: np.ndarray,
     where: str,
-    metres_per_unit: float,
+    metres_per_vertical_unit: float,
     prior_sigma: tuple[float, float] | None,
+    config: ControlConfig,
 ) -> None:
     """A ControlPointError when the points sit a datum's or a unit's distance from the survey (their median
-    residual ``r``, DEM units): fitted, that offset would move the survey by it, silently."""
+    residual ``r``, vertical DEM units): fitted, that offset would move the survey by it, silently."""
     if r.size == 0:
         return
-    off_m = float(np.median(r)) * metres_per_unit
-    gate = DATUM_GATE_M
+    k = metres_per_vertical_unit
+    off_m = float(np.median(r)) * k
+    gate = config.datum_gate_m
     if prior_sigma is not None and np.isfinite(prior_sigma[0]):
-        gate = max(gate, DATUM_GATE_SIGMAS * float(prior_sigma[0]) * metres_per_unit)
+        gate = max(gate, min(DATUM_GATE_SIGMAS * float(prior_sigma[0]) * k, DATUM_GATE_MAX_M))
     if abs(off_m) <= gate:
         return
-    ratio = float(np.median(z_points) / np.median(z_dem)) if np.median(z_dem) != 0 else float("nan")
-    why = next(
-        (
-            f" Their heights are {ratio:.3f} times the survey's: {what}?"
-            for k, what in (
-                (FEET_PER_METRE, "feet against metres"),
-                (1 / FEET_PER_METRE, "metres against feet"),
-            )
-            if math.isfinite(ratio) and abs(ratio / k - 1) < 0.01
-        ),
-        " A vertical datum mismatch (ellipsoidal against orthometric heights, a missing geoid model)?",
+    # The ratio tells feet from metres only where heights are well away from 0 (a site at 30 m, not the
+    # vehicle frame's ground at about -2 m, where any offset makes some ratio).
+    z0 = float(np.median(z_dem)) * k
+    ratio = float(np.median(z_points) / np.median(z_dem)) if abs(z0) > 5.0 else float("nan")
+    units = [
+        what
+        for kf, what in ((FEET_PER_METRE, "feet against metres"), (1 / FEET_PER_METRE, "metres against feet"))
+        if math.isfinite(ratio) and abs(ratio / kf - 1) < 0.01
+    ]
+    why = (
+        f" Their heights are {ratio:.3f} times the survey's: {units[0]}?"
+        if units
+        else " A vertical datum mismatch (ellipsoidal against orthometric heights, a missing geoid model), or a "
+        "placement off by that much (a wrong antenna height)?"
     )
-    spread = float(np.std(r)) * metres_per_unit
+    spread = float(np.std(r)) * k
     raise ControlPointError(
         f"{where}: the points lie {abs(off_m):.2f} m {'above' if off_m > 0 else 'below'} the survey (median of "
-        f"{r.size}, spread {spread:.2f} m), more than the {gate:.2f} m any placement error could be.{why} Give "
-        "the points in the survey's CRS and vertical datum"
+        f"{r.size}, spread {spread:.2f} m), more than the {gate:.2f} m a placement error is taken to be "
+        f"(ControlConfig.datum_gate_m).{why} Give the points in the survey's frame and vertical datum, or, for a "
+        "placement known to be that far off, raise the gate"
     )
 
 

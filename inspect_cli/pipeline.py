@@ -139,7 +139,7 @@ def run(
         _prior_possible(load_rig(rig), Path(rig))  # before OUT is replaced
     if out.exists():
         # --force replaces OUT: what is read from inside it (last run's rig, a design put there) would go too.
-        for what, p in (("rig", rig), ("design", design)):
+        for what, p in (("rig", rig), ("design", design), ("checkpoints", checkpoints)):
             if p is not None and Path(str(p)).exists() and out.resolve() in Path(str(p)).resolve().parents:
                 raise InputDataError(
                     f"the {what} {p} is inside {out}, which force would replace: copy it out first"

@@ -397,9 +397,20 @@ def test_points_a_datum_or_a_unit_away_are_refused_not_fitted():
     feet = ControlPoints(None, pts.xyz * [1, 1, 1 / 0.3048], pts.names, pts.sigma_m, "")
     with pytest.raises(ControlPointError, match=r"3\.28\d times the survey's: feet against metres"):
         fit_control(dem, feet)
+    # However loosely the placement is stated (1.5 m, no RTK), a geoid's separation is not fitted.
+    with pytest.raises(ControlPointError, match="vertical datum mismatch"):
+        fit_control(dem, up, prior_sigma=(1.5, 0.01))
+    # A placement known to be that far off: the gate raised, the offset fitted.
+    assert fit_control(dem, up, ControlConfig(datum_gate_m=50.0)).applied
     # A placement stated loosely (20 cm common) lets a 1 m correction through; 40 cm always passes.
     _, far = dems(motion((0, 0, -1.0)))
     fit = fit_control(far, points(8), prior_sigma=(0.2, 0.01))
     assert fit.applied and abs(fit.x[0] - 1.0) < 4 * np.sqrt(fit.cov[0, 0])
     _, near = dems(motion((0, 0, -0.4)))
     assert fit_control(near, points(8)).applied
+    # Heights near 0 (a vehicle frame's ground): an offset is not read as feet against metres.
+    low = Dem(dem.grid, {"elevation": (dem.elevation - 30.0).astype(np.float32)}, dem.crs)
+    off = ControlPoints(None, pts.xyz + [0, 0, 0.6 - 30.0], pts.names, pts.sigma_m, "")
+    with pytest.raises(ControlPointError, match="vertical datum mismatch") as e:
+        fit_control(low, off)
+    assert "feet" not in str(e.value)

@@ -83,6 +83,12 @@ def survey(
         help="Column order of a --control file without a header: P name, E easting, N northing, Z height, "
         "S sigma (m), D description, e.g. PNEZD (Civil 3D) or PENZD.",
     ),
+    control_max_offset: float = typer.Option(
+        0.5,
+        "--control-max-offset",
+        help="Control points whose median offset from the survey exceeds this many metres are refused as a datum "
+        "or unit mismatch; raise it for a placement known to be that far off (docs/survey.md).",
+    ),
     force: bool = typer.Option(False, help="Replace OUT if it exists."),
     json_out: bool = typer.Option(
         False, "--json", help="Print survey.json's summary as one JSON object on stdout."
@@ -104,7 +110,11 @@ def survey(
     from ..survey.run import SurveyConfig, run
 
     opts = dict(method=method, ba=ba, ba_backend=ba_backend, cell_m=cell, frame_step_deg=frame_step)
-    config = SurveyConfig(**opts, threads=threads, prior_kind=prior_kind)
+    if not control_max_offset > 0:
+        raise ParameterError(f"--control-max-offset {control_max_offset}: a positive number of metres")
+    config = SurveyConfig(
+        **opts, threads=threads, prior_kind=prior_kind, control_max_offset_m=control_max_offset
+    )
     if not site.is_dir():
         raise InputDataError(
             f"site folder {site} does not exist" if not site.exists() else f"{site} is not a folder"

@@ -107,6 +107,9 @@ class SurveyConfig:
     """``prior_gate_m`` of the first pass over a guess prior: a cut up to this far from the design is kept."""
     max_point_sigma_m: float = 0.03
     """Dense points with a larger vertical 1-sigma (from their covariance) are dropped."""
+    control_max_offset_m: float = 0.5
+    """Control points whose median offset from the survey exceeds this are refused as a datum or unit mismatch
+    (``control.ControlConfig.datum_gate_m``); raise it for a placement known to be that far off."""
     roi: tuple[float, float, float, float] | None = None
     """``(xmin, xmax, ymin, ymax)`` vehicle frame; None: the site's ``roi_vehicle_m``, else the prior's extent."""
     single_view_frame: int | None = None

@@ -42,8 +42,11 @@ def placed_cloud(
         return cloud, budget
     f = inputs.site_frame
     mpu = 1.0 if f is None else f.crs.metres_per_unit
-    config = ControlConfig()
-    fit = fit_control(cloud.dem, ctrl, config, mpu, prior_sigma=budget_prior(budget, mpu))
+    config = ControlConfig(datum_gate_m=inputs.config.control_max_offset_m)
+    mpv = None if f is None else f.crs.metres_per_vertical_unit
+    fit = fit_control(
+        cloud.dem, ctrl, config, mpu, prior_sigma=budget_prior(budget, mpu), metres_per_vertical_unit=mpv
+    )
     if fit.applied:
         C = fit.T_correction
         if f is None:

@@ -145,10 +145,10 @@ def command(s: Section, a: argparse.Namespace, parts: Path) -> list[str]:
     cmd = [sys.executable, str(HERE / s.script), "--out", str(parts / f"{s.name}.md")]
     if a.quick:
         cmd += list(s.quick)
-    else:
-        cmd += list(s.full)
         if s.name == "ba":  # its stage results persist between runs: keep the quick ones apart
             cmd += ["--results", str(parts / "ba_results.json")]
+    else:
+        cmd += list(s.full)
     if s.takes_sites:
         cmd += ["--sites", str(a.sites)]
         if a.dry_run:
