@@ -404,16 +404,11 @@ def _fit_mount(c, fixes):
         logging.disable(logging.NOTSET)
 
 
-@pytest.fixture(scope="module")
-def mount_fitted(tiny_case):
-    """One draw of the tiny sweep's fixes fitted with the mount (CAD priors), and that fit linearised as it was
-    solved (``answer``; ``four``: the fit of four's linearisation at the same solution) with its fixes."""
+def _used_fixes(c, fx):
+    """The fixes the fit uses and their ``placement_model.Fixes`` (swing readings at each fix, no offset)."""
     from inspect_cli.placement import fitted_fixes
-    from inspect_cli.placement_model import Fixes, theta_of
+    from inspect_cli.placement_model import Fixes
 
-    c = tiny_case
-    fx = simulate_fixes(c["truth"], c["geo"], 1.0, np.random.default_rng(5), Path("gnss.csv"))
-    pl = _fit_mount(c, fx)
     use = fitted_fixes(fx, c["t"])
     f = Fixes(
         np.radians(np.interp(use.t_s, c["t"], c["swing"])),
@@ -422,6 +417,19 @@ def mount_fitted(tiny_case):
         use.sigma_heading_deg,
         1.0,
     )
+    return use, f
+
+
+@pytest.fixture(scope="module")
+def mount_fitted(tiny_case):
+    """One draw of the tiny sweep's fixes fitted with the mount (CAD priors), and that fit linearised as it was
+    solved (``answer``; ``four``: the fit of four's linearisation at the same solution) with its fixes."""
+    from inspect_cli.placement_model import theta_of
+
+    c = tiny_case
+    fx = simulate_fixes(c["truth"], c["geo"], 1.0, np.random.default_rng(5), Path("gnss.csv"))
+    pl = _fit_mount(c, fx)
+    use, f = _used_fixes(c, fx)
     theta = theta_of(pl.T_site_vehicle, pl.mount["T_cabin_gnss"], 0.0)
     return {
         "fixes": fx,
@@ -438,8 +446,8 @@ def test_the_azimuth_sigma_is_the_budgets_heading_link_with_the_mount_fitted(tin
     # the fitted heading offset takes up a share of an error common to every heading. One figure now
     # (placement.heading_link), and the share is the fit's: noise-free fixes with every heading 0.05 deg off,
     # refitted, turn the azimuth by what the link's linear answer says.
-    from inspect_cli.placement import fitted_fixes, heading_link
-    from inspect_cli.placement_model import Fixes, theta_of
+    from inspect_cli.placement import heading_link
+    from inspect_cli.placement_model import theta_of
 
     c = tiny_case
     fit = functools.partial(_fit_mount, c)
@@ -456,14 +464,7 @@ def test_the_azimuth_sigma_is_the_budgets_heading_link_with_the_mount_fitted(tin
     p1 = fit(replace(exact, heading_deg=np.mod(exact.heading_deg + off, 360.0)))
     turn = math.degrees(math.atan2(p1.T_site_vehicle[1, 0], p1.T_site_vehicle[0, 0]))
     turn -= math.degrees(math.atan2(p0.T_site_vehicle[1, 0], p0.T_site_vehicle[0, 0]))
-    use = fitted_fixes(exact, c["t"])
-    f = Fixes(
-        np.radians(np.interp(use.t_s, c["t"], c["swing"])),
-        np.zeros(len(use)),
-        use.sigma_enh,
-        use.sigma_heading_deg,
-        1.0,
-    )
+    use, f = _used_fixes(c, exact)
     theta = theta_of(p0.T_site_vehicle, p0.mount["T_cabin_gnss"], 0.0)
     C = heading_link(fit_answer(use, f, theta, c["t"], p0.mount), f, off, float("nan"))  # all common
     print(
