@@ -354,17 +354,17 @@ def fit_control(
     grad_grid = surface_gradient(dem, config.gradient_window_m / metres_per_unit)
     # In a bridged hole the box about the point is mostly hole: the bridging plane's slope is the better one.
     grad = np.nan_to_num(np.where(at.bridged[:, None], at.gradient, g.sample(grad_grid, x, y)))
-    s_dem = at.sigma if "sigma" in dem.bands else np.zeros(len(p))
-    sigma = np.hypot(points.sigma_m / metres_per_unit, np.nan_to_num(s_dem))
-    if at.bridged.any():
-        log.info(
-            "%s: %s in a hole of the DEM: each takes the plane through the cells about it",
-            f"control points {points.path}",
-            ", ".join(points.names[i] for i in np.flatnonzero(at.bridged)),
-        )
+    # at.sigma is NaN without a sigma band: the points' own sigma then stands alone.
+    sigma = np.hypot(points.sigma_m / metres_per_unit, np.nan_to_num(at.sigma))
     on = np.isfinite(z_dem)
     names = points.names
     where = f"control points {points.path}"
+    if at.bridged.any():
+        log.info(
+            "%s: %s in a hole of the DEM: each takes the plane through the cells about it",
+            where,
+            ", ".join(names[i] for i in np.flatnonzero(at.bridged)),
+        )
     if (~on).any():
         off = [names[i] for i in np.flatnonzero(~on)]
         if on.sum() < MIN_POINTS:

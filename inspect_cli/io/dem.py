@@ -31,8 +31,6 @@ class PointSample:
     """(N,) the band there; NaN: no data (off the grid, past the DEM's edge, in a wide hole or beside a step)."""
     bridged: np.ndarray
     """(N,) bool: in a hole, from the plane through the cells about it."""
-    plane_rms: np.ndarray
-    """(N,) those cells' RMS about their plane (0 where not bridged), band units."""
     sigma: np.ndarray
     """(N,) the ``sigma`` band there (NaN without one); bridged, its cells' with the plane's RMS in quadrature."""
     gradient: np.ndarray
@@ -156,10 +154,10 @@ class Grid:
         v = np.where(own, band[row, col], v)
         if sg is not None:
             s = np.where(own, sg[row, col], s)
-        bridged, plane_rms, grad = np.zeros(len(x), bool), np.zeros(len(x)), np.full((len(x), 2), np.nan)
+        bridged, grad = np.zeros(len(x), bool), np.full((len(x), 2), np.nan)
         hole = np.flatnonzero(inside & ~np.isfinite(v))
         if hole.size == 0 or fill_cells < 1:
-            return PointSample(v, bridged, plane_rms, s, grad)
+            return PointSample(v, bridged, s, grad)
         # A (holes, K) window of cell offsets about each hole; cells off the grid count as no data.
         d = np.arange(-fill_cells, fill_cells + 1)
         dr, dc = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
@@ -194,11 +192,10 @@ class Grid:
         ok &= rms <= np.maximum(breakline, 3 * noise)
         v[hole] = np.where(ok, coef[:, 0], np.nan)
         bridged[hole] = ok
-        plane_rms[hole] = np.where(ok, rms, 0.0)
         # What the plane leaves unexplained is the bridged height's error too (the hole hides the rest).
         s[hole] = np.where(ok, np.hypot(noise, rms), np.nan) if sg is not None else np.nan
         grad[hole] = np.where(ok[:, None], coef[:, 1:] / self.cell_m, np.nan)
-        return PointSample(v, bridged, plane_rms, s, grad)
+        return PointSample(v, bridged, s, grad)
 
     def to_dict(self) -> dict:
         return {"x0_m": self.x0_m, "y0_m": self.y0_m, "cell_m": self.cell_m, "nx": self.nx, "ny": self.ny}
