@@ -196,9 +196,8 @@ def _independent(checks, control) -> None:
         return
     from .report.checks import matching_control
 
-    names = list(checks.names) if checks.names is not None else [str(i + 1) for i in range(len(checks))]
     x, y = checks.xyz[:, 0], checks.xyz[:, 1]
-    hit = matching_control(names, x, y, list(control.names), control.xyz[:, :2], 0.01)
+    hit = matching_control(list(checks.row_names), x, y, list(control.names), control.xyz[:, :2], 0.01)
     if hit:
         raise InputDataError(
             f"`checkpoints` {checks.path}: {len(hit)} of its points are control points of {control.path}: "

@@ -58,7 +58,7 @@ def read_control(
     except InputDataError as err:
         raise ControlPointError(str(err)) from err
     n = len(t)
-    names = t.names if t.names is not None else tuple(str(i + 1) for i in range(n))
+    names = t.row_names
     if any(not s for s in names):
         raise ControlPointError(f"control points {path}: a row has an empty name")
     if len(set(names)) != n:

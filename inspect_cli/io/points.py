@@ -84,6 +84,11 @@ class PointTable:
     def __len__(self) -> int:
         return len(self.xyz)
 
+    @property
+    def row_names(self) -> tuple[str, ...]:
+        """``names``, or the row numbers 1..N for a file without a name column."""
+        return self.names if self.names is not None else tuple(str(i + 1) for i in range(len(self)))
+
 
 def _word(h: str) -> str:
     h = re.sub(r"\(.*?\)|\[.*?\]", "", h.strip().lower())

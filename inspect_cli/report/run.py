@@ -288,7 +288,7 @@ def _read_checkpoints(
 
     t = read_points(path, columns, "`checkpoints`")
     x, y, z = t.xyz.T
-    return x, y, z, list(t.names) if t.names is not None else [str(i + 1) for i in range(len(t))]
+    return x, y, z, list(t.row_names)
 
 
 def run(
