@@ -84,6 +84,15 @@ _PARAMETER_WORD = re.compile(r"`(\w+)(?:=([^`]*))?`|\b[A-Z]\w*Config\.(\w+)")
 """How library messages name a parameter: `name`, `name=VALUE` (backquoted), or ``SomeConfig.field``."""
 
 
+def columns_need_their_file(columns, file, columns_flag: str, file_flag: str) -> None:
+    """A ParameterError when a column order (``--control-columns``, ``--checkpoint-columns``) comes without the
+    point file it orders."""
+    from ..errors import ParameterError
+
+    if columns is not None and file is None:
+        raise ParameterError(f"{columns_flag} names the columns of a {file_flag} file: give the file too")
+
+
 def as_flags(text: str, flags: Mapping[str, str]) -> str:
     """``text`` of the library with each parameter it names written as the flag that sets it.
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ._common import app, cli_errors, emit, err_console
+from ._common import app, cli_errors, columns_need_their_file, emit, err_console
 
 
 def _emit(r, as_json: bool, title: str, fail_on: str | None = None) -> None:
@@ -80,15 +80,10 @@ def run_site(
     ),
 ) -> None:
     """Inspect a site: calibrate (unless --rig), LiDAR prior, survey, report against the design."""
-    from ..errors import ParameterError
     from ..pipeline import run
 
-    for cols, f, flag, cols_flag in (
-        (control_columns, control, "--control", "--control-columns"),
-        (checkpoint_columns, checkpoints, "--checkpoints", "--checkpoint-columns"),
-    ):
-        if cols is not None and f is None:
-            raise ParameterError(f"{cols_flag} names the columns of a {flag} file: give the file too")
+    columns_need_their_file(control_columns, control, "--control-columns", "--control")
+    columns_need_their_file(checkpoint_columns, checkpoints, "--checkpoint-columns", "--checkpoints")
     r = run(
         site, out, rig=rig, design=design, force=force, control=control, control_columns=control_columns,
         checkpoints=checkpoints, checkpoint_columns=checkpoint_columns,

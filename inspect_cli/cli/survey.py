@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from ..errors import InputDataError, ParameterError
-from ._common import app, cli_errors, emit, library_words_as_flags
+from ._common import app, cli_errors, columns_need_their_file, emit, library_words_as_flags
 
 
 def _ba_backend(value: str) -> str:
@@ -137,8 +137,7 @@ def survey(
         raise ParameterError(
             f"{site} is a site: give its prior with --prior (--prior-dir and --scheduler are for a job)"
         )
-    if control_columns is not None and control is None:
-        raise ParameterError("--control-columns names the columns of a --control file: give the file too")
+    columns_need_their_file(control_columns, control, "--control-columns", "--control")
     try:
         from ..io.control_points import read_control
 
