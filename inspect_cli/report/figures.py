@@ -315,10 +315,12 @@ def heatmap(
     return _png(fig)
 
 
+CONTROL_STATUS = {"used": "fitted", "outlier": "outlier, left out", "off_area": "off the survey"}
+"""A control point's status in the fit (survey.json ``control.points[].status``) as the report words it."""
 CONTROL_STYLE = {
-    "used": ("^", "k", "fitted"),
-    "outlier": ("X", "#c00000", "outlier, left out"),
-    "off_area": ("^", "none", "off the survey"),
+    "used": ("^", "k", CONTROL_STATUS["used"]),
+    "outlier": ("X", "#c00000", CONTROL_STATUS["outlier"]),
+    "off_area": ("^", "none", CONTROL_STATUS["off_area"]),
 }
 """A control point's marker, face colour and legend text by its status in the fit."""
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 
 from .checks import placement_note
+from .figures import CONTROL_STATUS
 
 TEMPLATE = r"""<!DOCTYPE html>
 <html lang="en">
@@ -200,10 +201,10 @@ TEMPLATE = r"""<!DOCTYPE html>
 {% set ctl = sv.control %}{% if ctl %}
 <section id="control">
  <h2>Control points the placement was adjusted to</h2>
- <p class="note">The survey's placement was {% if ctl.applied %}corrected to the control points of {{ ctl.file }} (fitted: {{ ctl.fitted | join(", ") }}; held: {{ (ctl.held or []) | join(", ") or "none" }}){% else %}checked against the control points of {{ ctl.file }} and kept ({{ ctl.reason or "reason not recorded" }}){% endif %}: {{ ctl.points_used if ctl.points_used is not none else "-" }} of {{ ctl.points | length }} used, RMS {{ "%.2f" | format(ctl.rms_before_cm) if ctl.rms_before_cm is not none else "-" }} cm before{% if ctl.rms_after_cm is not none %}, {{ "%.2f" | format(ctl.rms_after_cm) }} cm after{% endif %}{% if ctl.outliers %}; outliers left out: {{ ctl.outliers | join(", ") }}{% endif %}{% if ctl.off_area %}; off the survey: {{ ctl.off_area | join(", ") }}{% endif %}. They are marked on the deviation map by how the fit took them. Positions in the DEM's units; residuals point minus survey, cm; leave-one-out: the point against the fit of the others.{% if ctl.points | length > 100 %} The first 100 of {{ ctl.points | length }} are listed (all are in summary.json).{% endif %}</p>
+ <p class="note">The survey's placement was {% if ctl.applied %}corrected to the control points of {{ ctl.file }} (fitted: {{ ctl.fitted | join(", ") }}; held: {{ ctl.held | join(", ") or "none" }}){% else %}checked against the control points of {{ ctl.file }} and kept ({{ ctl.reason or "reason not recorded" }}){% endif %}: {{ ctl.points_used if ctl.points_used is not none else "-" }} of {{ ctl.points | length }} used, RMS {{ "%.2f" | format(ctl.rms_before_cm) if ctl.rms_before_cm is not none else "-" }} cm before{% if ctl.rms_after_cm is not none %}, {{ "%.2f" | format(ctl.rms_after_cm) }} cm after{% endif %}{% if ctl.outliers %}; outliers left out: {{ ctl.outliers | join(", ") }}{% endif %}{% if ctl.off_area %}; off the survey: {{ ctl.off_area | join(", ") }}{% endif %}. They are marked on the deviation map by how the fit took them. Positions in the DEM's units; residuals point minus survey, cm; leave-one-out: the point against the fit of the others.{% if ctl.points | length > 100 %} The first 100 of {{ ctl.points | length }} are listed (all are in summary.json).{% endif %}</p>
  <div class="scroll"><table>
   <tr><th class="l">point</th><th>x</th><th>y</th><th>z</th><th class="l">status</th><th>before</th><th>after</th><th>leave-one-out</th></tr>
-  {% for r in ctl.points[:100] %}<tr><td class="l">{{ r.name }}</td><td>{{ "%.3f" | format(r.x) }}</td><td>{{ "%.3f" | format(r.y) }}</td><td>{{ "%.3f" | format(r.z) }}</td><td class="l">{{ {"used": "fitted", "outlier": "outlier, left out", "off_area": "off the survey"}.get(r.status, r.status) }}</td>{% for k in ("before_cm", "after_cm", "loo_cm") %}<td>{{ "%+.2f" | format(r[k]) if r[k] is not none else "-" }}</td>{% endfor %}</tr>{% endfor %}
+  {% for r in ctl.points[:100] %}<tr><td class="l">{{ r.name }}</td><td>{{ "%.3f" | format(r.x) }}</td><td>{{ "%.3f" | format(r.y) }}</td><td>{{ "%.3f" | format(r.z) }}</td><td class="l">{{ control_status.get(r.status, r.status) }}</td>{% for k in ("before_cm", "after_cm", "loo_cm") %}<td>{{ "%+.2f" | format(r[k]) if r[k] is not none else "-" }}</td>{% endfor %}</tr>{% endfor %}
  </table></div>
 </section>
 {% endif %}
@@ -319,6 +320,7 @@ def render_html(summary: dict, images: dict, origin: tuple[float, float], unit: 
         origin=origin,
         unit=unit,
         sv=summary["survey"],
+        control_status=CONTROL_STATUS,
         pnote=placement_note(summary["survey"]),
         site=summary["survey"]["site"],
         m2=lambda m: f"{m:.2f} m²",
