@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .geometry import make_T, rot_z
-from .gnss_white import WHITE_CAP
+from .gnss_white import slow_part
 from .io.gnss import GnssFixes
 from .placement_model import (
     CAD_HEADING_OFFSET_DEG,
@@ -181,7 +181,7 @@ def _ratio(r) -> tuple[float, float]:
     if not math.isfinite(r):
         return 1.0, 1.0
     r = max(r, 1e-3)
-    return r, math.sqrt(1.0 - min(r, WHITE_CAP) ** 2)
+    return r, slow_part(1.0, r)
 
 
 def fix_noise(
